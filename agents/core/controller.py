@@ -1,0 +1,124 @@
+"""The formation controller, eqs. (15)-(17), the paper's baselines, and actuator limits.
+
+All functions are vectorised over any leading shape (a follower, a fleet, a batch of fleets).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from agents.core.angles import wrap
+from agents.core.baselines import jiang, kanayama
+from agents.core.errors import ParameterError
+
+Array = npt.NDArray[np.float64]
+
+# Defaults for a QBot 2e / Kobuki base.
+V_MAX_QBOT = 0.7  # m/s
+W_MAX_QBOT = np.pi  # rad/s
+
+CONTROLLERS = ("proposed", "proposed-no-apf", "kanayama", "jiang")
+
+# Below this |x| tanh(x)/x is evaluated by its series (relative error < 1e-16 there).
+_TANHC_SERIES = 1e-3
+
+
+def tanhc(x: Array) -> Array:
+    """tanh(x)/x, continuous at 0 where it equals 1 (the removable singularity of eq. (17))."""
+    x = np.asarray(x, dtype=np.float64)
+    small = np.abs(x) < _TANHC_SERIES
+    out = np.divide(np.tanh(x), x, out=np.ones(x.shape), where=~small)
+    if small.any():
+        x2 = x[small] ** 2
+        out[small] = 1.0 - x2 / 3.0 + 2.0 * x2 * x2 / 15.0
+    return out
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Gains and limits of the tracking laws.
+
+    Attributes:
+        name: one of CONTROLLERS. "proposed" is eq. (17) on the APF-shifted error of eq. (15);
+            the others ignore the APF.
+        alpha, beta: gains of eq. (17), > 0.
+        kx, ky, ktheta: Kanayama et al. (1990) gains.
+        c1, c2, gamma: Jiang & Nijmeijer (1997) gains.
+        v_max, w_max: actuator limits applied after the law (inf: unsaturated).
+    """
+
+    name: str = "proposed"
+    alpha: float = 1.0
+    beta: float = 1.0
+    kx: float = 1.0
+    ky: float = 4.0
+    ktheta: float = 2.0
+    c1: float = 1.0
+    c2: float = 1.0
+    gamma: float = 4.0
+    v_max: float = V_MAX_QBOT
+    w_max: float = W_MAX_QBOT
+
+    def __post_init__(self) -> None:
+        if self.name not in CONTROLLERS:
+            raise ParameterError(f"controller must be one of {', '.join(CONTROLLERS)}, got {self.name!r}")
+        for key in ("alpha", "beta", "kx", "ky", "ktheta", "c1", "c2", "gamma", "v_max", "w_max"):
+            value = getattr(self, key)
+            if not value > 0:
+                raise ParameterError(f"controller parameter {key} must be > 0, got {value}")
+
+    @property
+    def uses_apf(self) -> bool:
+        return self.name == "proposed"
+
+
+def tracking_error(
+    leader_xy_hat: Array, p_i: Array, xi: Array, grad_sum: Array | None
+) -> Array:
+    """World-frame error E_i of eq. (15a, b): x_hat_L - x_i + Xi^x - sum_j dV_ij/dx_i; (..., 2)."""
+    e = leader_xy_hat - p_i + xi
+    if grad_sum is not None:
+        e = e - grad_sum
+    return e
+
+
+def body_errors(e_world: Array, theta_i: Array, theta_hat: Array) -> tuple[Array, Array, Array]:
+    """Eq. (16): rotate E_i into robot i's frame; theta_E = wrap(theta_hat_L - theta_i) (15c)."""
+    c, s = np.cos(theta_i), np.sin(theta_i)
+    ex, ey = e_world[..., 0], e_world[..., 1]
+    return c * ex + s * ey, -s * ex + c * ey, wrap(theta_hat - theta_i)
+
+
+def control_law(
+    params: ControllerParams,
+    x_e: Array,
+    y_e: Array,
+    th_e: Array,
+    v_hat: Array,
+    w_hat: Array,
+) -> tuple[Array, Array]:
+    """(v, w) of the selected law, before actuator limits.
+
+    proposed / proposed-no-apf, eq. (17):
+        v = v_hat cos th_E + alpha x_E,  w = w_hat + beta th_E + tanh(th_E)/th_E * y_E * v_hat.
+    kanayama, jiang: see :mod:`agents.core.baselines`, fed with v_r = v_hat, w_r = w_hat.
+    """
+    name = params.name
+    if name in ("proposed", "proposed-no-apf"):
+        v = v_hat * np.cos(th_e) + params.alpha * x_e
+        w = w_hat + params.beta * th_e + tanhc(th_e) * y_e * v_hat
+    elif name == "kanayama":
+        v, w = kanayama(x_e, y_e, th_e, v_hat, w_hat, params.kx, params.ky, params.ktheta)
+    else:
+        v, w = jiang(x_e, y_e, th_e, v_hat, w_hat, params.c1, params.c2, params.gamma)
+    return v, w
+
+
+def saturate(v: Array, w: Array, v_max: float, w_max: float) -> tuple[Array, Array]:
+    """Actuator limits |v| <= v_max, |w| <= w_max, applied after the law."""
+    if v_max == np.inf and w_max == np.inf:
+        return v, w
+    return np.minimum(np.maximum(v, -v_max), v_max), np.minimum(np.maximum(w, -w_max), w_max)

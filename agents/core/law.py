@@ -1,0 +1,141 @@
+"""One tick of a follower: observers (3)-(6), APF (13)-(14), dynamic gain (22), control (15)-(17).
+
+This is the one implementation of the control law. The in-process simulator calls
+:func:`law_step` with every follower of a fleet (or of a batch of fleets) at once; a follower
+process calls it with itself alone. Only the shapes differ:
+
+=============  ==========================  =====================
+argument       simulator (M fleets of N)    follower process
+=============  ==========================  =====================
+pose           (M, N, 3)                   (3,)
+bodies         (M, 1, B, 2)                (B, 2)
+body_mask      (N, B)                      (B,)
+nb_est         (M, 1, N, 5)                (K, 5)
+nb_weight      (N, N) adjacency            (K,)
+gain           (M, N, B)                   (B,)
+=============  ==========================  =====================
+
+B counts every body the robot may meet (leader, followers, obstacles); the mask removes the
+robot itself and bodies it has never seen.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from agents.core import apf
+from agents.core.apf import ApfParams
+from agents.core.controller import ControllerParams, body_errors, control_law, saturate, tracking_error
+from agents.core.observer import TH, V, W, ObserverParams, observer_step
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class LawParams:
+    """Everything a follower's law needs besides its inputs."""
+
+    observer: ObserverParams = field(default_factory=ObserverParams)
+    apf: ApfParams = field(default_factory=ApfParams)
+    controller: ControllerParams = field(default_factory=ControllerParams)
+    dt: float = 0.01  # s
+    pose_timeout: float = 0.03  # s: no fresh own pose for longer -> zero command (watchdog)
+
+
+@dataclass(frozen=True)
+class LawState:
+    """What a follower carries from one tick to the next.
+
+    Attributes:
+        est: (..., 5) leader estimate [x, y, theta, v, w] valid at the current tick.
+        rate: (..., 3) estimate rate of the previous step (eq. (4)).
+        gain: (..., B) APF gains s_ij.
+    """
+
+    est: Array
+    rate: Array
+    gain: Array
+
+
+@dataclass(frozen=True)
+class LawInputs:
+    """What a follower reads at a tick (see the module docstring for shapes).
+
+    Attributes:
+        pose: own pose [x, y, theta] from mocap.
+        pose_age: seconds since the own pose was last fresh (0 on a fresh frame).
+        xi: formation offset Xi_i (world frame, m).
+        bodies: positions of the bodies around.
+        body_mask: which of them count.
+        nb_est, nb_rate, nb_weight: neighbours' estimates, their rates and link weights a_im.
+        leader, leader_rate, pin: leader state, its rates, and a_i0.
+    """
+
+    pose: Array
+    pose_age: Array
+    xi: Array
+    bodies: Array
+    body_mask: Array
+    nb_est: Array
+    nb_rate: Array
+    nb_weight: Array
+    leader: Array
+    leader_rate: Array
+    pin: Array
+
+
+@dataclass(frozen=True)
+class LawOutput:
+    """The command and what telemetry reports about how it was made.
+
+    Attributes:
+        v, w: command after actuator limits and the pose watchdog.
+        e_world: (..., 2) E_i of eq. (15) (with the APF term for the proposed law).
+        x_e, y_e, th_e: body-frame errors of eq. (16).
+        grad: (..., 2) sum over bodies of the saturated APF gradient.
+        stopped: (...,) bool, the watchdog zeroed the command.
+    """
+
+    v: Array
+    w: Array
+    e_world: Array
+    x_e: Array
+    y_e: Array
+    th_e: Array
+    grad: Array
+    stopped: Array
+
+
+def law_step(state: LawState, inputs: LawInputs, params: LawParams) -> tuple[LawState, LawOutput]:
+    """One tick of follower(s): command from the estimate at t_k, estimate and gains for t_k+1."""
+    dt = params.dt
+    est = state.est
+    p_i = inputs.pose[..., :2]
+
+    # APF, eqs. (13)-(14): pair gradients, summed over the bodies around robot i.
+    pull = tracking_error(est[..., :TH], p_i, inputs.xi, None)
+    if params.controller.uses_apf:
+        grad, h = apf.repulsion(p_i[..., None, :], inputs.bodies, state.gain, params.apf, inputs.body_mask, pull)
+        e_world = pull - grad  # eq. (15)
+        gain = apf.gain_step(state.gain, h, p_i[..., None, :], inputs.bodies, e_world, params.apf, dt)
+    else:
+        grad = np.zeros_like(p_i)
+        e_world = pull
+        gain = state.gain
+
+    x_e, y_e, th_e = body_errors(e_world, inputs.pose[..., TH], est[..., TH])  # eq. (16)
+    v, w = control_law(params.controller, x_e, y_e, th_e, est[..., V], est[..., W])  # eq. (17)
+    v, w = saturate(v, w, params.controller.v_max, params.controller.w_max)
+    stopped = inputs.pose_age > params.pose_timeout
+    v = np.where(stopped, 0.0, v)
+    w = np.where(stopped, 0.0, w)
+
+    est_next, rate = observer_step(
+        est, state.rate, inputs.nb_est, inputs.nb_rate, inputs.nb_weight,
+        inputs.leader, inputs.leader_rate, inputs.pin, params.observer, dt,
+    )
+    out = LawOutput(v=v, w=w, e_world=e_world, x_e=x_e, y_e=y_e, th_e=th_e, grad=grad, stopped=stopped)
+    return LawState(est=est_next, rate=rate, gain=gain), out

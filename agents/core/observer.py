@@ -1,0 +1,167 @@
+"""Distributed observers of the leader's state, eqs. (3)-(6).
+
+Every follower i keeps an estimate of the leader, ``est = [x_hat, y_hat, theta_hat, v_hat, w_hat]``,
+and the rate of its position/heading part, ``rate = [dx_hat, dy_hat, dtheta_hat]``. Eq. (4) feeds a
+follower's neighbours' estimate *rates* into its own, so the rates are part of what a follower
+shares with its neighbours.
+
+Discrete time (DESIGN.md): at tick k follower i reads its neighbours' estimates valid at t_k and
+the rates they used for their last step; a pinned follower also reads the leader's state at t_k.
+It then computes its rate for [t_k, t_k+1) and its estimate at t_k+1. This module does one such
+step for any number of followers at once: the in-process simulator calls it with every follower
+of a fleet (or a batch of fleets), a follower process with itself alone.
+
+* Position and heading, eqs. (3), (4): explicit Euler. ``-Gamma * e`` is a smooth contraction,
+  stable for Gamma * dt < 1 (0.04 with the paper's gains at 10 ms). Heading differences are
+  wrapped to (-pi, pi] before they enter e_theta, and theta_hat is wrapped after the step.
+* Velocities, eqs. (5), (6): the ``sgn`` term of eq. (6) chatters under explicit Euler (the
+  estimate overshoots by up to ``sigma * dt`` every tick and never settles). The default is the
+  implicit (backward) Euler step of follower i's own update with its neighbours frozen over the
+  step, with ``sgn`` read as the set-valued sign (``sgn(0) = [-1, 1]``). With
+  ``c = sum_m a_im v_hat_m + a_i0 v_L`` and ``u* = c / eta_i`` (the point where e_v = 0) the step
+  has the closed form ``v_hat+ = u* + soft(v_hat - u*, dt * sigma) / (1 + dt * kappa * eta_i)``,
+  ``soft(d, s) = sign(d) * max(|d| - s, 0)``: it lands exactly on e_v = 0 once within reach and
+  stays there, so no chattering. ``implicit=False`` gives the literal explicit form.
+* ``eta_i = a_i0 + sum_m a_im`` counts only the links that are present (a stale or dropped
+  neighbour has weight 0, and so does a pinned follower's lost leader link). A follower with
+  every link gone (eta_i = 0) dead-reckons: its position/heading estimate keeps moving at its
+  last rate and its velocity estimates hold.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import numpy.typing as npt
+
+from agents.core.angles import wrap
+from agents.core.errors import ParameterError
+
+# Column layout of an estimate vector (also used on the wire and in recordings).
+X, Y, TH, V, W = 0, 1, 2, 3, 4
+N_EST = 5
+N_RATE = 3
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ObserverParams:
+    """Observer gains (section V-A uses Gamma = 4, kappa = 1.5 or 1, sigma = 2 or 1).
+
+    Attributes:
+        gamma: (Gamma_x, Gamma_y, Gamma_theta) of eq. (4), > 0.
+        kappa_v, kappa_w: linear gains of eq. (6), > 0.
+        sigma_v, sigma_w: sign-term gains of eq. (6); must exceed the bounds rho_v, rho_w of
+            Assumption 2 on |dv_L/dt|, |dw_L/dt|.
+        implicit: chattering-free implicit step for eq. (6) (default) or the literal explicit one.
+    """
+
+    gamma: tuple[float, float, float] = (4.0, 4.0, 4.0)
+    kappa_v: float = 1.5
+    kappa_w: float = 1.5
+    sigma_v: float = 2.0
+    sigma_w: float = 2.0
+    implicit: bool = True
+
+    def __post_init__(self) -> None:
+        values = {"gamma": min(self.gamma), "kappa_v": self.kappa_v, "kappa_w": self.kappa_w,
+                  "sigma_v": self.sigma_v, "sigma_w": self.sigma_w}
+        for name, value in values.items():
+            if not value > 0:
+                raise ParameterError(f"observer gain {name} must be > 0, got {value}")
+        if len(self.gamma) != 3:
+            raise ParameterError(f"gamma needs 3 values (x, y, theta), got {len(self.gamma)}")
+
+    @cached_property
+    def gamma_array(self) -> Array:
+        return np.asarray(self.gamma, dtype=np.float64)
+
+    @cached_property
+    def kappa_array(self) -> Array:
+        return np.array([self.kappa_v, self.kappa_w])
+
+    @cached_property
+    def sigma_array(self) -> Array:
+        return np.array([self.sigma_v, self.sigma_w])
+
+
+def observer_step(
+    est: Array,
+    rate: Array,
+    nb_est: Array,
+    nb_rate: Array,
+    nb_weight: Array,
+    leader: Array,
+    leader_rate: Array,
+    pin: Array,
+    params: ObserverParams,
+    dt: float,
+) -> tuple[Array, Array]:
+    """One observer step of eqs. (3)-(6) for a set of followers.
+
+    Shapes broadcast: ``...`` is any batch shape (a follower, N followers, M fleets of N) and K
+    the neighbour axis. The fleet simulator passes ``nb_est`` shaped (M, 1, N, 5) with
+    ``nb_weight = A`` (N, N); a follower process passes its K neighbours and a 0/1 weight each.
+
+    Args:
+        est: (..., 5) own estimate at t_k.
+        rate: (..., 3) own rate of the previous step (used only to dead-reckon).
+        nb_est: (..., K, 5) neighbours' estimates at t_k.
+        nb_rate: (..., K, 3) neighbours' estimate rates (their previous step).
+        nb_weight: (..., K) a_im in {0, 1}; 0 for a missing, stale or dropped link.
+        leader: (..., 5) leader state [x_L, y_L, theta_L, v_L, w_L] at t_k (ignored where pin=0).
+        leader_rate: (..., 3) [dx_L, dy_L, dtheta_L] at t_k.
+        pin: (...,) a_i0 in {0, 1}: the leader link is present and fresh.
+        params: observer gains.
+        dt: step in seconds.
+
+    Returns:
+        (est at t_k+1, rate over [t_k, t_k+1)), shapes (..., 5) and (..., 3).
+    """
+    # Neighbour sums as contractions over K: sum_m a_im (z_i - z_m) = (sum_m a_im) z_i - sum_m a_im z_m
+    # for every column but the heading, whose differences must be wrapped one by one.
+    w_sum = nb_weight.sum(axis=-1)
+    eta = w_sum + pin  # (...,)
+    s_est = np.einsum("...k,...kc->...c", nb_weight, nb_est)
+    s_rate = np.einsum("...k,...kc->...c", nb_weight, nb_rate)
+    d_th = wrap(est[..., TH, None] - nb_est[..., TH])
+
+    # eq. (3) and eq. (5): neighbourhood errors.
+    diff_l = est - leader
+    diff_l[..., TH] = wrap(diff_l[..., TH])
+    e = w_sum[..., None] * est - s_est + pin[..., None] * diff_l
+    e[..., TH] = np.einsum("...k,...k->...", nb_weight, d_th) + pin * diff_l[..., TH]
+
+    alive = bool(np.all(eta > 0))
+    eta_c = (eta if alive else np.where(eta > 0, eta, 1.0))[..., None]
+    out = np.empty(np.broadcast_shapes(est.shape, e.shape))
+    # eq. (4): position and heading rates, then explicit Euler.
+    rate_new = (s_rate + pin[..., None] * leader_rate - params.gamma_array * e[..., :TH + 1]) / eta_c
+    if not alive:
+        rate_new = np.where(eta[..., None] > 0, rate_new, rate)
+    out[..., :TH + 1] = est[..., :TH + 1] + dt * rate_new
+    out[..., TH] = wrap(out[..., TH])
+
+    # eq. (6): velocity estimates.
+    vel = est[..., V:]
+    e_vel = e[..., V:]
+    if params.implicit:
+        # d = v_hat - u* = e / eta; the step lands on u* + soft(d, dt sigma) / (1 + dt kappa eta).
+        d = e_vel / eta_c
+        shrink = np.maximum(np.abs(d) - dt * params.sigma_array, 0.0) * np.sign(d)
+        vel_new = vel - d + shrink / (1.0 + dt * params.kappa_array * eta_c)
+    else:
+        vel_new = vel - dt * (params.kappa_array * e_vel + params.sigma_array * np.sign(e_vel))
+    if not alive:
+        vel_new = np.where(eta[..., None] > 0, vel_new, vel)
+    out[..., V:] = vel_new
+    return out, rate_new
+
+
+def leader_rates(leader: Array) -> Array:
+    """[dx_L, dy_L, dtheta_L] of a leader state [x, y, theta, v, w] through eq. (2); (..., 3)."""
+    theta, v, w = leader[..., TH], leader[..., V], leader[..., W]
+    return np.stack([v * np.cos(theta), v * np.sin(theta), w], axis=-1)

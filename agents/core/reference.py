@@ -1,0 +1,66 @@
+"""The leader's reference inputs v_L(t), w_L(t), written as small expressions of t.
+
+Scenario files give them as strings such as ``"0.6 * tanh(t)"`` or ``"0.5 * sin(pi * t / 4)"``
+(section V-A-1). Expressions are parsed with :mod:`ast` and only arithmetic, the names ``t``,
+``pi``, ``e`` and a fixed set of numpy functions are allowed, so a scenario file cannot run code.
+"""
+
+from __future__ import annotations
+
+import ast
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
+
+from agents.core.errors import ParameterError
+
+_FUNCTIONS: dict[str, Callable[..., object]] = {
+    "sin": np.sin, "cos": np.cos, "tan": np.tan, "tanh": np.tanh, "exp": np.exp,
+    "sqrt": np.sqrt, "abs": np.abs, "sign": np.sign, "arctan": np.arctan,
+    "minimum": np.minimum, "maximum": np.maximum, "clip": np.clip,
+    "heaviside": lambda x: np.heaviside(x, 1.0),
+}
+_CONSTANTS = {"pi": np.pi, "e": np.e}
+_NODES = (
+    ast.Expression, ast.BinOp, ast.UnaryOp, ast.Call, ast.Name, ast.Load, ast.Constant,
+    ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow, ast.Mod, ast.USub, ast.UAdd,
+)
+
+Reference = Callable[[npt.ArrayLike], npt.NDArray[np.float64]]
+
+
+def compile_reference(text: str) -> Reference:
+    """Compile an expression of t into a vectorised function t -> value.
+
+    Raises:
+        ParameterError: the text is not a valid expression of the allowed form.
+    """
+    try:
+        tree = ast.parse(text.strip(), mode="eval")
+    except SyntaxError as exc:
+        raise ParameterError(f"reference {text!r} is not an expression: {exc.msg}") from None
+    for node in ast.walk(tree):
+        if not isinstance(node, _NODES):
+            raise ParameterError(f"reference {text!r}: {type(node).__name__} is not allowed")
+        if isinstance(node, ast.Name) and node.id not in _FUNCTIONS and node.id not in _CONSTANTS and node.id != "t":
+            raise ParameterError(f"reference {text!r}: unknown name {node.id!r}")
+        if isinstance(node, ast.Call) and not (isinstance(node.func, ast.Name) and node.func.id in _FUNCTIONS):
+            raise ParameterError(f"reference {text!r}: only {', '.join(sorted(_FUNCTIONS))} may be called")
+        if isinstance(node, ast.Constant) and not isinstance(node.value, (int, float)):
+            raise ParameterError(f"reference {text!r}: constant {node.value!r} is not a number")
+    code = compile(tree, "<reference>", "eval")
+    namespace = {"__builtins__": {}, **_FUNCTIONS, **_CONSTANTS}
+
+    def reference(t: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        t_arr = np.asarray(t, dtype=np.float64)
+        value = eval(code, namespace, {"t": t_arr})  # noqa: S307 - AST checked above
+        return np.broadcast_to(np.asarray(value, dtype=np.float64), t_arr.shape).copy()
+
+    try:
+        probe = reference(np.array([0.0, 1.0]))
+    except Exception as exc:  # noqa: BLE001 - any failure of a user expression is reported
+        raise ParameterError(f"reference {text!r} cannot be evaluated: {exc}") from None
+    if not np.all(np.isfinite(probe)):
+        raise ParameterError(f"reference {text!r} is not finite at t = 0 or 1")
+    return reference

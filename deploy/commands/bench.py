@@ -1,0 +1,73 @@
+"""`formation bench`: performance measurements whose figures go in the README.
+
+``formation bench sim`` measures the in-process simulator: the sim speed of paper-avoidance at
+dt = 10 ms (what `formation sim` does, trajectory recorded), of a generated 100-follower grid, and
+the throughput of a batch of 1000 paper-avoidance instances in follower-steps per second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def add_parser(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="target", required=True, metavar="TARGET")
+    s = sub.add_parser("sim", help="simulator speed and batch throughput")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--batch", type=int, default=1000, help="batch size (default 1000)")
+    s.add_argument("--repeat", type=int, default=3, help="runs per figure; the best is kept")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.target == "sim":
+        return bench_sim(args)
+    raise SystemExit(f"unknown bench target {args.target}")
+
+
+def bench_sim(args: argparse.Namespace) -> int:
+    from deploy.generate import grid_scenario_toml
+    from deploy.scenario import load_scenario, parse_scenario
+    from mocap_sim.sim import random_initial_poses, simulate
+
+    avoid = load_scenario(SCENARIOS / "paper-avoidance.toml")
+    rows = []
+
+    def best(fn):
+        return max((fn() for _ in range(args.repeat)), key=lambda r: r["sim_speed"])
+
+    def single(sc, label):
+        def go():
+            res = simulate(sc, record=True)
+            ticks = len(res.t)
+            return {"case": label, "followers": sc.n_followers, "sim_s": float(res.t[-1]),
+                    "wall_s": round(res.wall_time_s, 3), "sim_speed": round(float(res.t[-1]) / res.wall_time_s, 1),
+                    "follower_steps_per_s": round(sc.n_followers * ticks / res.wall_time_s)}
+        return best(go)
+
+    rows.append(single(avoid, "paper-avoidance, dt 10 ms"))
+    grid = parse_scenario(grid_scenario_toml(100, duration_s=10.0), "<grid-100>")
+    rows.append(single(grid, "grid of 100 followers, dt 10 ms"))
+
+    poses = random_initial_poses(avoid, args.batch, 0)
+
+    def batch():
+        res = simulate(avoid, initial_poses=poses, duration=5.0, record=False)
+        ticks = len(res.t)
+        return {"case": f"batch of {args.batch} paper-avoidance", "followers": avoid.n_followers * args.batch,
+                "sim_s": float(res.t[-1]), "wall_s": round(res.wall_time_s, 3),
+                "sim_speed": round(float(res.t[-1]) / res.wall_time_s, 2),
+                "follower_steps_per_s": round(args.batch * avoid.n_followers * ticks / res.wall_time_s)}
+
+    rows.append(best(batch))
+    if args.json:
+        print(json.dumps({"sim": rows}, indent=2))
+    else:
+        print("| case | followers | simulated s | wall s | sim speed (x real time) | follower-steps/s |")
+        print("|---|---|---|---|---|---|")
+        for r in rows:
+            print(f"| {r['case']} | {r['followers']} | {r['sim_s']:g} | {r['wall_s']} | {r['sim_speed']} | {r['follower_steps_per_s']:,} |")
+    return 0

@@ -1,0 +1,58 @@
+"""`formation compare`: every controller and both APF gain modes on one scenario (Figs. 6, 15)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+RUNS = [
+    ("proposed", "dynamic"),
+    ("proposed", "static"),
+    ("proposed-no-apf", "static"),
+    ("kanayama", "static"),
+    ("jiang", "static"),
+]
+
+
+def add_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--out", help="output directory (default runs/compare-<scenario>-<time>)")
+    p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+
+
+def _fmt(value, spec: str = ".2f") -> str:
+    return "never" if value is None else format(value, spec)
+
+
+def run(args: argparse.Namespace) -> int:
+    from deploy.progress import Progress
+    from deploy.scenario import load_scenario
+    from mocap_sim.figures import compare_plot
+    from mocap_sim.sim import simulate
+
+    scenario = load_scenario(args.scenario)
+    out = Path(args.out) if args.out else Path("runs") / f"compare-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out.mkdir(parents=True, exist_ok=True)
+    rows = ["| controller | APF gain | settle time (s) | min distance (m) | collisions | max abs v (m/s) | max abs w (rad/s) | final E |",
+            "|---|---|---|---|---|---|---|---|"]
+    e_ctl: dict = {}
+    e_gain: dict = {}
+    for controller, gain in RUNS:
+        res = simulate(scenario, controller=controller, gain=gain, duration=args.duration, record=False,
+                       progress=Progress(f"{controller}/{gain}"))
+        m = res.metrics()
+        apf = gain if controller == "proposed" else "no APF"
+        rows.append(f"| {controller} | {apf} | {_fmt(m['settle_time_s'])} | {m['min_distance_m']:.3f} | "
+                    f"{m['collisions']} | {m['max_abs_v']:.2f} | {m['max_abs_w']:.2f} | {m['final_E']:.3g} |")
+        if controller == "proposed":
+            e_gain[f"{gain} gain"] = (res.t, res.E[:, 0])
+        if gain == "dynamic" or controller != "proposed":
+            e_ctl[controller] = (res.t, res.E[:, 0])
+    compare_plot(e_ctl, f"{scenario.name}: controllers (Fig. 6)", out / "compare_controllers.png")
+    compare_plot(e_gain, f"{scenario.name}: static vs dynamic APF gain (Fig. 15)", out / "compare_gain.png")
+    table = "\n".join(rows) + "\n"
+    (out / "compare.md").write_text(f"# {scenario.name}: controller comparison\n\n" + table)
+    print(table)
+    print(f"report: {out}")
+    return 0

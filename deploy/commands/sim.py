@@ -1,0 +1,83 @@
+"""`formation sim`: the in-process lockstep simulation of a scenario, with its report."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def add_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--out", help="output directory (default runs/<scenario>-<time>)")
+    p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--dt", type=float, help="step in seconds (default: the scenario's mocap period)")
+    p.add_argument("--controller", choices=["proposed", "proposed-no-apf", "kanayama", "jiang"])
+    p.add_argument("--gain", choices=["static", "dynamic"], help="APF gain mode")
+    p.add_argument("--seed", type=int, help="mocap noise seed (batch: also the random starts)")
+    p.add_argument("--batch", type=int, metavar="M", help="run M instances with random follower starts")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+
+
+def default_out(name: str) -> Path:
+    return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def run(args: argparse.Namespace) -> int:
+    from deploy.progress import Progress
+    from deploy.scenario import load_scenario
+    from mocap_sim.report import run_from_sim, write_report
+    from mocap_sim.sim import random_initial_poses, simulate
+
+    scenario = load_scenario(args.scenario)
+    if args.dt is not None and not args.dt > 0:
+        raise SystemExit("formation sim: error: --dt must be > 0")
+    out = Path(args.out) if args.out else default_out(scenario.name)
+    common = dict(dt=args.dt, duration=args.duration, controller=args.controller, gain=args.gain)
+    if args.batch:
+        return _batch(scenario, args, out, common)
+    seeds = [args.seed] if args.seed is not None else None
+    result = simulate(scenario, seeds=seeds, record=True, progress=Progress(f"sim {scenario.name}"), **common)
+    write_report(run_from_sim(result), out, figures=not args.no_figures)
+    m = result.metrics()
+    print(f"{scenario.name}: settle {m['settle_time_s']} s, observers {m['observer_settle_time_s']} s, "
+          f"min distance {m['min_distance_m']:.3f} m (r = {m['collision_radius_m']}), "
+          f"collisions {m['collisions']}, final E {m['final_E']:.3g}, {m['sim_speed']}x real time")
+    print(f"report: {out}")
+    return 0
+
+
+def _batch(scenario, args, out: Path, common: dict) -> int:
+    import numpy as np
+
+    from deploy.progress import Progress
+    from deploy.scenario import ScenarioError
+    from mocap_sim.sim import random_initial_poses, simulate
+
+    if scenario.spec.randomize is None:
+        raise ScenarioError(f"{scenario.source}: $.randomize: --batch needs a [randomize] table")
+    seed = args.seed if args.seed is not None else scenario.spec.randomize.seed
+    poses = random_initial_poses(scenario, args.batch, seed)
+    seeds = [scenario.spec.mocap.seed + seed * 100_003 + m for m in range(args.batch)]
+    result = simulate(scenario, initial_poses=poses, seeds=seeds, record=False,
+                      progress=Progress(f"batch {args.batch} x {scenario.name}"), **common)
+    per = [result.metrics(m) for m in range(args.batch)]
+    settle = [p["settle_time_s"] for p in per if p["settle_time_s"] is not None]
+    summary = {
+        "scenario": scenario.name, "instances": args.batch, "seed": seed,
+        "controller": result.params.controller.name, "gain": result.gain_mode,
+        "instances_with_collisions": int(sum(p["collisions"] > 0 for p in per)),
+        "min_distance_m": float(min(p["min_distance_m"] for p in per)),
+        "collision_radius_m": result.params.apf.r,
+        "settled_fraction": len(settle) / args.batch,
+        "settle_time_s_median": float(np.median(settle)) if settle else None,
+        "wall_time_s": round(result.wall_time_s, 3),
+        "follower_steps_per_s": round(args.batch * scenario.n_followers * len(result.t) / result.wall_time_s),
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "batch.json").write_text(json.dumps({"summary": summary, "instances": per}, indent=2) + "\n")
+    print(json.dumps(summary, indent=2))
+    print(f"report: {out}", file=sys.stderr)
+    return 0

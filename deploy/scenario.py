@@ -1,0 +1,316 @@
+"""Scenario files: TOML decoded by msgspec into typed Structs, then checked.
+
+A bad file raises :class:`ScenarioError` whose message is one line naming the file, the field
+path (``$.followers[2].xi``) and what was wrong; the CLI prints it and exits with code 2.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from functools import cached_property
+from pathlib import Path
+from typing import Annotated, Literal
+
+import msgspec
+import numpy as np
+
+from agents.core.apf import ApfParams
+from agents.core.controller import V_MAX_QBOT, W_MAX_QBOT, ControllerParams
+from agents.core.errors import FormationError
+from agents.core.graph import Graph, make_graph
+from agents.core.law import LawParams
+from agents.core.observer import ObserverParams
+from agents.core.reference import compile_reference
+
+Pos = Annotated[float, msgspec.Meta(gt=0)]
+NonNeg = Annotated[float, msgspec.Meta(ge=0)]
+Prob = Annotated[float, msgspec.Meta(ge=0, le=1)]
+Id = Annotated[int, msgspec.Meta(ge=1)]
+Pose = tuple[float, float, float]
+Vec2 = tuple[float, float]
+Range = tuple[float, float]
+
+
+class ScenarioError(FormationError, ValueError):
+    """A scenario file that cannot be used; str() is the one-line message for the user."""
+
+
+class _Spec(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
+    pass
+
+
+class LeaderSpec(_Spec):
+    pose: Pose
+    v: str = "0"  # reference v_L(t), m/s
+    w: str = "0"  # reference w_L(t), rad/s
+
+
+class FollowerSpec(_Spec):
+    id: Id
+    pose: Pose
+    xi: Vec2  # desired offset from the leader, world frame (m)
+    estimate: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+class ObstacleSpec(_Spec):
+    position: Vec2
+    id: Id | None = None  # default 100 + index
+
+
+class GraphSpec(_Spec):
+    edges: list[tuple[int, int]] = []
+    pinned: list[int] = []
+
+
+class ObserverSpec(_Spec):
+    # (Gamma_x, Gamma_y, Gamma_theta). A `Pos | tuple[...]` union would be friendlier, but
+    # msgspec 0.23 segfaults on a union of constrained floats, so this is always three numbers.
+    gamma: tuple[Pos, Pos, Pos] = (4.0, 4.0, 4.0)
+    kappa_v: Pos = 1.5
+    kappa_w: Pos = 1.5
+    sigma_v: Pos = 2.0
+    sigma_w: Pos = 2.0
+    discretisation: Literal["implicit", "explicit"] = "implicit"
+
+
+class ApfSpec(_Spec):
+    r: Pos = 0.165
+    R: Pos = 0.6
+    push_ratio: Annotated[float, msgspec.Meta(ge=1)] = 2.0  # see agents.core.apf.repulsion
+    grad_margin: Pos = 1.0  # m, see agents.core.apf.repulsion
+    gain: Literal["static", "dynamic"] = "dynamic"
+    gain_init: Pos = 1.0
+    gain_min: Pos = 0.1
+    gain_max: Pos = 4.0
+    gain_rate: Pos = 1.0
+    gain_sign: Literal[-1, 1] = -1
+
+
+class ControllerSpec(_Spec):
+    name: Literal["proposed", "proposed-no-apf", "kanayama", "jiang"] = "proposed"
+    alpha: Pos = 1.0
+    beta: Pos = 1.0
+    kx: Pos = 1.0
+    ky: Pos = 4.0
+    ktheta: Pos = 2.0
+    c1: Pos = 1.0
+    c2: Pos = 1.0
+    gamma: Pos = 4.0
+    v_max: Pos = V_MAX_QBOT
+    w_max: Pos = W_MAX_QBOT
+    pose_timeout_frames: Annotated[int, msgspec.Meta(ge=1)] = 3
+
+
+class MocapSpec(_Spec):
+    rate_hz: Pos = 100.0
+    noise_xy_m: NonNeg = 0.0
+    noise_theta_rad: NonNeg = 0.0
+    latency_frames: Annotated[int, msgspec.Meta(ge=0)] = 0
+    dropout: Prob = 0.0
+    seed: int = 0
+
+
+class RandomizeSpec(_Spec):
+    """Random follower starts for batches: uniform in a box, headings uniform."""
+
+    x: Range
+    y: Range
+    theta: Range = (-math.pi, math.pi)
+    min_clearance_m: NonNeg = 0.0  # from every other body, beyond r
+    seed: int = 0
+
+
+class ScenarioSpec(_Spec):
+    name: str
+    leader: LeaderSpec
+    followers: list[FollowerSpec]
+    description: str = ""
+    duration_s: Pos = 60.0
+    obstacles: list[ObstacleSpec] = []
+    graph: GraphSpec = GraphSpec()
+    observer: ObserverSpec = ObserverSpec()
+    apf: ApfSpec = ApfSpec()
+    controller: ControllerSpec = ControllerSpec()
+    mocap: MocapSpec = MocapSpec()
+    randomize: RandomizeSpec | None = None
+    fleet: str = "default"
+
+
+class Scenario:
+    """A checked scenario: the spec plus everything derived from it, ready to run.
+
+    Bodies are ordered leader (id 0), followers 1..N, then obstacles; ``body_ids`` gives the id of
+    each row of a (B, ...) array.
+    """
+
+    def __init__(self, spec: ScenarioSpec, source: str = "<scenario>") -> None:
+        self.spec = spec
+        self.source = source
+        self._check()
+
+    # -- checks -----------------------------------------------------------------------------
+    def _fail(self, path: str, message: str) -> ScenarioError:
+        return ScenarioError(f"{self.source}: {path}: {message}")
+
+    def _check(self) -> None:
+        spec = self.spec
+        n = len(spec.followers)
+        if n == 0:
+            raise self._fail("$.followers", "a scenario needs at least one follower")
+        ids = [f.id for f in spec.followers]
+        if sorted(ids) != list(range(1, n + 1)):
+            raise self._fail("$.followers", f"follower ids must be 1..{n} once each, got {ids}")
+        if not spec.apf.r < spec.apf.R:
+            raise self._fail("$.apf.r", f"must be smaller than R={spec.apf.R}, got {spec.apf.r}")
+        if not spec.apf.gain_min <= spec.apf.gain_init <= spec.apf.gain_max:
+            raise self._fail("$.apf.gain_init", "must lie in [gain_min, gain_max]")
+        for k, edge in enumerate(spec.graph.edges):
+            for i in edge:
+                if not 1 <= i <= n:
+                    raise self._fail(f"$.graph.edges[{k}]", f"names follower {i}, ids run 1..{n}")
+            if edge[0] == edge[1]:
+                raise self._fail(f"$.graph.edges[{k}]", "is a self loop")
+        for k, i in enumerate(spec.graph.pinned):
+            if not 1 <= i <= n:
+                raise self._fail(f"$.graph.pinned[{k}]", f"names follower {i}, ids run 1..{n}")
+        try:
+            self.graph  # noqa: B018 - builds and checks Assumption 1
+        except FormationError as exc:
+            raise self._fail("$.graph", str(exc)) from None
+        for name in ("v", "w"):
+            try:
+                compile_reference(getattr(spec.leader, name))
+            except FormationError as exc:
+                raise self._fail(f"$.leader.{name}", str(exc)) from None
+        obstacle_ids = self.obstacle_ids
+        if len(set(obstacle_ids)) != len(obstacle_ids) or set(obstacle_ids) & set(range(n + 1)):
+            raise self._fail("$.obstacles", f"obstacle ids must be unique and > {n}, got {obstacle_ids}")
+        if spec.randomize is not None:
+            for axis in ("x", "y", "theta"):
+                lo, hi = getattr(spec.randomize, axis)
+                if not lo <= hi:
+                    raise self._fail(f"$.randomize.{axis}", f"needs min <= max, got [{lo}, {hi}]")
+        if not re.fullmatch(r"[A-Za-z0-9_\-]+", spec.fleet):
+            raise self._fail("$.fleet", f"must be letters, digits, '-' or '_', got {spec.fleet!r}")
+
+    # -- derived ----------------------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def n_followers(self) -> int:
+        return len(self.spec.followers)
+
+    @cached_property
+    def followers(self) -> list[FollowerSpec]:
+        return sorted(self.spec.followers, key=lambda f: f.id)
+
+    @cached_property
+    def graph(self) -> Graph:
+        return make_graph(self.n_followers, self.spec.graph.edges, self.spec.graph.pinned)
+
+    @cached_property
+    def obstacle_ids(self) -> list[int]:
+        return [o.id if o.id is not None else 100 + k for k, o in enumerate(self.spec.obstacles)]
+
+    @property
+    def body_ids(self) -> list[int]:
+        return [0, *range(1, self.n_followers + 1), *self.obstacle_ids]
+
+    @property
+    def n_bodies(self) -> int:
+        return 1 + self.n_followers + len(self.spec.obstacles)
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.spec.mocap.rate_hz
+
+    @cached_property
+    def xi(self) -> np.ndarray:
+        """(N, 2) formation offsets."""
+        return np.array([f.xi for f in self.followers], dtype=np.float64)
+
+    @cached_property
+    def initial_poses(self) -> np.ndarray:
+        """(1 + N, 3) leader then followers."""
+        return np.array([self.spec.leader.pose, *[f.pose for f in self.followers]], dtype=np.float64)
+
+    @cached_property
+    def initial_estimates(self) -> np.ndarray:
+        """(N, 5) observer states."""
+        return np.array([f.estimate for f in self.followers], dtype=np.float64)
+
+    @cached_property
+    def obstacle_positions(self) -> np.ndarray:
+        """(n_obstacles, 2)."""
+        return np.array([o.position for o in self.spec.obstacles], dtype=np.float64).reshape(-1, 2)
+
+    def reference(self):
+        """(v_L(t), w_L(t)) as vectorised functions."""
+        return compile_reference(self.spec.leader.v), compile_reference(self.spec.leader.w)
+
+    def law_params(
+        self, *, dt: float | None = None, controller: str | None = None, gain: str | None = None
+    ) -> LawParams:
+        spec = self.spec
+        observer = ObserverParams(
+            gamma=spec.observer.gamma, kappa_v=spec.observer.kappa_v, kappa_w=spec.observer.kappa_w,
+            sigma_v=spec.observer.sigma_v, sigma_w=spec.observer.sigma_w,
+            implicit=spec.observer.discretisation == "implicit",
+        )
+        a = spec.apf
+        apf = ApfParams(
+            r=a.r, R=a.R, push_ratio=a.push_ratio, grad_margin=a.grad_margin, dynamic=(gain or a.gain) == "dynamic",
+            gain_init=a.gain_init, gain_min=a.gain_min, gain_max=a.gain_max,
+            gain_rate=a.gain_rate, gain_sign=float(a.gain_sign),
+        )
+        c = spec.controller
+        ctl = ControllerParams(
+            name=controller or c.name, alpha=c.alpha, beta=c.beta, kx=c.kx, ky=c.ky, ktheta=c.ktheta,
+            c1=c.c1, c2=c.c2, gamma=c.gamma, v_max=c.v_max, w_max=c.w_max,
+        )
+        step = dt if dt is not None else self.dt
+        return LawParams(
+            observer=observer, apf=apf, controller=ctl, dt=step,
+            pose_timeout=c.pose_timeout_frames * self.dt,
+        )
+
+
+_AT = re.compile(r"^(?P<msg>.*?)(?: - at `(?P<path>[^`]*)`)?$", re.S)
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())
+
+
+def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
+    """Decode and check scenario TOML text.
+
+    Raises:
+        ScenarioError: one line naming ``source``, the field path and the problem.
+    """
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: TOML syntax: {_one_line(str(exc))}") from None
+    try:
+        spec = msgspec.convert(raw, ScenarioSpec)
+    except msgspec.ValidationError as exc:
+        m = _AT.match(str(exc))
+        assert m is not None  # the pattern matches any string
+        path = m.group("path") or "$"
+        raise ScenarioError(f"{source}: {path}: {_one_line(m.group('msg'))}") from None
+    return Scenario(spec, source)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and check a scenario file (see :func:`parse_scenario`)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
+    return parse_scenario(text, str(path))

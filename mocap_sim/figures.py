@@ -1,0 +1,155 @@
+"""PNG figures of the kinds of the paper's Figs. 5-15, drawn with matplotlib (Agg, no screen)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mocap_sim import metrics  # noqa: E402
+from mocap_sim.report import RunData  # noqa: E402
+
+_COLORS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+
+
+def _color(i: int) -> str:
+    return _COLORS[i % len(_COLORS)]
+
+
+def _label(i: int) -> str:
+    return "leader" if i == 0 else f"follower {i}"
+
+
+def _save(fig, path: Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def trajectories(run: RunData, path: Path) -> None:
+    """Paths of every robot, obstacles with their r and R rings, final formation (Figs. 5, 11)."""
+    fig, ax = plt.subplots(figsize=(7, 6))
+    theta = np.linspace(0, 2 * np.pi, 100)
+    for k, (ox, oy) in enumerate(run.obstacles):
+        ax.fill(ox + run.r * np.cos(theta), oy + run.r * np.sin(theta), color="0.3", alpha=0.8,
+                label="obstacle (r)" if k == 0 else None)
+        ax.plot(ox + run.R * np.cos(theta), oy + run.R * np.sin(theta), "--", color="0.5", lw=0.8,
+                label="detection R" if k == 0 else None)
+    for i in range(run.poses.shape[1]):
+        p = run.poses[:, i]
+        ax.plot(p[:, 0], p[:, 1], color=_color(i), lw=1.2, label=_label(i))
+        ax.plot(p[0, 0], p[0, 1], "o", color=_color(i), mfc="none")
+        x, y, th = p[-1]
+        ax.arrow(x, y, 0.2 * np.cos(th), 0.2 * np.sin(th), color=_color(i), width=0.02)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"{run.name}: trajectories (o start, arrow end)")
+    ax.legend(fontsize=7, loc="best")
+    ax.grid(alpha=0.3)
+    _save(fig, path)
+
+
+def criterion(run: RunData, path: Path) -> None:
+    """E(t) of section V-A-1 (Fig. 6), log scale."""
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.semilogy(run.t, np.maximum(run.E, 1e-12))
+    ax.axhline(metrics.SETTLE_E, color="k", ls=":", lw=0.8, label=f"E = {metrics.SETTLE_E}")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("E(t)")
+    ax.set_title(f"{run.name}: criterion function E(t)")
+    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    _save(fig, path)
+
+
+def estimates(run: RunData, path: Path) -> None:
+    """Each follower's estimate of the leader's states and inputs against the truth (Figs. 7-8)."""
+    names = ["x_L (m)", "y_L (m)", "theta_L (rad)", "v_L (m/s)", "w_L (rad/s)"]
+    truth = run.leader_state
+    fig, axes = plt.subplots(5, 1, figsize=(7, 10), sharex=True)
+    for k, ax in enumerate(axes):
+        ax.plot(run.t, truth[:, k], "k", lw=2, alpha=0.5, label="leader")
+        for i in range(run.n_followers):
+            ax.plot(run.t, run.est[:, i, k], color=_color(i + 1), lw=1, label=f"estimate {i + 1}")
+        ax.set_ylabel(names[k])
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=4)
+    axes[0].set_title(f"{run.name}: estimated leader states and inputs")
+    axes[-1].set_xlabel("t (s)")
+    _save(fig, path)
+
+
+def formation_errors(run: RunData, path: Path) -> None:
+    """e_x, e_y, e_theta of every follower (Figs. 9, 13)."""
+    e = metrics.formation_errors(run.poses, run.xi)
+    fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    for k, (ax, name) in enumerate(zip(axes, ["e_x (m)", "e_y (m)", "e_theta (rad)"])):
+        for i in range(run.n_followers):
+            ax.plot(run.t, e[:, i, k], color=_color(i + 1), label=f"follower {i + 1}")
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    axes[0].set_title(f"{run.name}: formation errors")
+    axes[-1].set_xlabel("t (s)")
+    _save(fig, path)
+
+
+def input_errors(run: RunData, path: Path) -> None:
+    """v_L - v_i and w_L - w_i of every follower (Figs. 10, 14)."""
+    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    for k, (ax, name) in enumerate(zip(axes, ["e_v (m/s)", "e_w (rad/s)"])):
+        for i in range(run.n_followers):
+            ax.plot(run.t, run.leader_ref[:, k] - run.cmd[:, i + 1, k], color=_color(i + 1), label=f"follower {i + 1}")
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    axes[0].set_title(f"{run.name}: input errors")
+    axes[-1].set_xlabel("t (s)")
+    _save(fig, path)
+
+
+def distances(run: RunData, path: Path) -> None:
+    """Distances of every pair of objects with the r and R lines (Figs. 12, 21)."""
+    d = metrics.pair_distances(run.poses[..., :2], run.obstacles)
+    labels = metrics.pair_labels(list(range(run.poses.shape[1])), run.obstacle_ids)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for k in range(d.shape[1]):
+        ax.plot(run.t, d[:, k], lw=1, label=labels[k])
+    ax.axhline(run.r, color="r", ls="--", label=f"r = {run.r}")
+    ax.axhline(run.R, color="orange", ls="--", label=f"R = {run.R}")
+    ax.set_ylim(0, max(3 * run.R, float(np.percentile(d, 5)) + run.R))
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("distance (m)")
+    ax.set_title(f"{run.name}: pairwise distances")
+    ax.legend(fontsize=6, ncol=3)
+    ax.grid(alpha=0.3)
+    _save(fig, path)
+
+
+def all_figures(run: RunData, out: Path) -> None:
+    trajectories(run, out / "trajectories.png")
+    criterion(run, out / "criterion_E.png")
+    estimates(run, out / "estimates.png")
+    formation_errors(run, out / "formation_errors.png")
+    input_errors(run, out / "input_errors.png")
+    distances(run, out / "distances.png")
+
+
+def compare_plot(series: dict[str, tuple[np.ndarray, np.ndarray]], title: str, path: Path) -> None:
+    """E(t) of several runs on one axis (Figs. 6 and 15)."""
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for name, (t, e) in series.items():
+        ax.semilogy(t, np.maximum(e, 1e-12), label=name)
+    ax.axhline(metrics.SETTLE_E, color="k", ls=":", lw=0.8)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("E(t)")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    _save(fig, path)
+

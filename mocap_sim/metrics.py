@@ -1,0 +1,118 @@
+"""Run metrics, shared by `formation sim`, `formation report` and the fleet tests.
+
+Every function is vectorised over leading axes (ticks, batch instances), so the simulator can
+evaluate them per block of ticks and a recording can be evaluated in one call, with identical
+numbers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from agents.core.angles import wrap
+
+Array = npt.NDArray[np.float64]
+
+SETTLE_E = 0.01  # the formation has settled once E(t) stays below this
+SETTLE_OBSERVER = 0.05  # every observer error component stays below this
+E_AT_TIMES = (5.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 80.0, 100.0)
+
+
+def formation_error(poses: Array, xi: Array) -> Array:
+    """E(t) of section V-A-1: sum_i (x_i - x_L - Xi_x)^2 + (y_i - y_L - Xi_y)^2 + (theta_i - theta_L)^2.
+
+    Args:
+        poses: (..., 1 + N, 3) true poses, leader first.
+        xi: (N, 2) formation offsets.
+
+    Returns:
+        (...,) E, with heading differences wrapped.
+    """
+    d = poses[..., 1:, :] - poses[..., :1, :]
+    d[..., :2] -= xi
+    d[..., 2] = wrap(d[..., 2])
+    return np.einsum("...ik,...ik->...", d, d)
+
+
+def formation_errors(poses: Array, xi: Array) -> Array:
+    """Per-follower errors (e_x, e_y, e_theta) of section V-A-1 (Figs. 9, 13): (..., N, 3).
+
+    e_x = x_L - x_i + Xi_x, e_y = y_L - y_i + Xi_y, e_theta = theta_L - theta_i (wrapped).
+    """
+    leader = poses[..., :1, :]
+    e = np.empty(poses.shape[:-2] + (poses.shape[-2] - 1, 3))
+    e[..., :2] = leader[..., :2] - poses[..., 1:, :2] + xi
+    e[..., 2] = wrap(leader[..., 2] - poses[..., 1:, 2])
+    return e
+
+
+def pair_distances(robots_xy: Array, obstacles_xy: Array) -> Array:
+    """Centre distances of every robot-robot and robot-obstacle pair: (..., P).
+
+    Pairs are ordered robot-robot (i < j) then robot-obstacle, as :func:`pair_labels` names them.
+    """
+    return np.sqrt(_pair_d2(robots_xy, obstacles_xy))
+
+
+def _pair_d2(robots_xy: Array, obstacles_xy: Array) -> Array:
+    n = robots_xy.shape[-2]
+    ii, jj = np.triu_indices(n, k=1)
+    d = robots_xy[..., ii, :] - robots_xy[..., jj, :]
+    rr = d[..., 0] ** 2 + d[..., 1] ** 2
+    if obstacles_xy.shape[-2] == 0:
+        return rr
+    o = robots_xy[..., :, None, :] - obstacles_xy[..., None, :, :]
+    ro = o[..., 0] ** 2 + o[..., 1] ** 2
+    return np.concatenate([rr, ro.reshape(ro.shape[:-2] + (-1,))], axis=-1)
+
+
+def pair_labels(robot_ids: list[int], obstacle_ids: list[int]) -> list[str]:
+    """Names of the pairs of :func:`pair_distances`: "0-1" for robots, "2-o100" for obstacles."""
+    n = len(robot_ids)
+    ii, jj = np.triu_indices(n, k=1)
+    labels = [f"{robot_ids[i]}-{robot_ids[j]}" for i, j in zip(ii, jj)]
+    labels += [f"{r}-o{o}" for r in robot_ids for o in obstacle_ids]
+    return labels
+
+
+def min_distance(robots_xy: Array, obstacles_xy: Array) -> Array:
+    """Smallest centre distance between two robots or a robot and an obstacle: (...,)."""
+    return np.sqrt(_pair_d2(robots_xy, obstacles_xy).min(axis=-1))
+
+
+def observer_error(est: Array, leader_state: Array) -> Array:
+    """Largest observer error over followers and components: (...,).
+
+    Args:
+        est: (..., N, 5) estimates [x, y, theta, v, w].
+        leader_state: (..., 5) true leader [x, y, theta, v, w].
+    """
+    d = est - leader_state[..., None, :]
+    d[..., 2] = wrap(d[..., 2])
+    return np.abs(d).max(axis=(-1, -2))
+
+
+def settle_time(t: Array, series: Array, threshold: float) -> float | None:
+    """First t after which ``series < threshold`` holds to the end; None if it never settles.
+
+    Args:
+        t: (T,) times; series: (T,) values.
+    """
+    below = np.asarray(series) < threshold
+    if below.size == 0 or not below[-1]:
+        return None
+    above = np.flatnonzero(~below)
+    first = 0 if above.size == 0 else above[-1] + 1
+    return round(float(t[first]), 6)
+
+
+def value_at(t: Array, series: Array, times: tuple[float, ...] = E_AT_TIMES) -> dict[str, float]:
+    """Series sampled at the given times (nearest tick at or before), for times inside the run."""
+    out: dict[str, float] = {}
+    for when in times:
+        if when > t[-1] + 1e-9:
+            break
+        k = int(np.searchsorted(t, when + 1e-9) - 1)
+        out[f"{when:g}"] = float(series[max(k, 0)])
+    return out

@@ -1,0 +1,116 @@
+"""Run reports: metrics.json, timeseries.csv and the figures of the paper's Figs. 5-15 kinds.
+
+`formation sim` and `formation report` (from a recording) both build a :class:`RunData` and hand
+it to :func:`write_report`, so the files are the same whichever way the run was made.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from mocap_sim import metrics
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass
+class RunData:
+    """One run, tick by tick (T ticks, N followers, R = 1 + N robots, leader first).
+
+    Attributes:
+        name: scenario name.
+        t: (T,) times (s).
+        poses: (T, R, 3) true poses (or mocap poses for a recording).
+        cmd: (T, R, 2) commands (v, w).
+        est: (T, N, 5) leader estimates.
+        gain_min, gain_max: (T, N) APF gains (NaN where unknown).
+        leader_ref: (T, 2) the leader's reference (v_L, w_L).
+        obstacles: (O, 2) obstacle positions; obstacle_ids: their ids.
+        xi: (N, 2) formation offsets; r, R: APF radii.
+        metrics: the metrics.json dict.
+    """
+
+    name: str
+    t: Array
+    poses: Array
+    cmd: Array
+    est: Array
+    gain_min: Array
+    gain_max: Array
+    leader_ref: Array
+    obstacles: Array
+    obstacle_ids: list[int]
+    xi: Array
+    r: float
+    R: float
+    metrics: dict
+
+    @property
+    def n_followers(self) -> int:
+        return int(self.xi.shape[0])
+
+    @property
+    def E(self) -> Array:
+        return metrics.formation_error(self.poses, self.xi)
+
+    @property
+    def min_distance(self) -> Array:
+        return metrics.min_distance(self.poses[..., :2], self.obstacles)
+
+    @property
+    def leader_state(self) -> Array:
+        """(T, 5) true leader [x, y, theta, v, w]."""
+        return np.concatenate([self.poses[:, 0, :], self.leader_ref], axis=-1)
+
+    @property
+    def observer_error(self) -> Array:
+        return metrics.observer_error(self.est, self.leader_state)
+
+
+def run_from_sim(result, instance: int = 0) -> RunData:
+    """RunData of one instance of a :class:`mocap_sim.sim.SimResult` that kept its trajectory."""
+    tr = result.trajectory
+    if tr is None:
+        raise ValueError("this run did not keep its trajectory (record=False)")
+    sc = result.scenario
+    return RunData(
+        name=sc.name, t=result.t, poses=tr.poses[:, instance], cmd=tr.cmd[:, instance],
+        est=tr.est[:, instance], gain_min=tr.gain_min[:, instance], gain_max=tr.gain_max[:, instance],
+        leader_ref=result.leader_ref, obstacles=sc.obstacle_positions, obstacle_ids=sc.obstacle_ids,
+        xi=sc.xi, r=result.params.apf.r, R=result.params.apf.R, metrics=result.metrics(instance),
+    )
+
+
+def write_timeseries(run: RunData, path: Path) -> None:
+    """timeseries.csv: t, E, min_distance, observer_error, each robot's x, y, theta, v, w, then
+    each follower's estimate and APF gains."""
+    n = run.n_followers
+    cols = [run.t, run.E, run.min_distance, run.observer_error]
+    names = ["t", "E", "min_distance", "observer_error"]
+    for i in range(n + 1):
+        cols += [run.poses[:, i, 0], run.poses[:, i, 1], run.poses[:, i, 2], run.cmd[:, i, 0], run.cmd[:, i, 1]]
+        names += [f"x_{i}", f"y_{i}", f"theta_{i}", f"v_{i}", f"w_{i}"]
+    for i in range(n):
+        cols += [run.est[:, i, k] for k in range(5)] + [run.gain_min[:, i], run.gain_max[:, i]]
+        fid = i + 1
+        names += [f"xhat_{fid}", f"yhat_{fid}", f"thetahat_{fid}", f"vhat_{fid}", f"what_{fid}",
+                  f"gain_min_{fid}", f"gain_max_{fid}"]
+    np.savetxt(path, np.column_stack(cols), delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+
+
+def write_report(run: RunData, out_dir: str | Path, *, figures: bool = True) -> Path:
+    """Write metrics.json, timeseries.csv and (optionally) the figures into out_dir."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(run.metrics, indent=2) + "\n")
+    write_timeseries(run, out / "timeseries.csv")
+    if figures:
+        from mocap_sim import figures as fig
+
+        fig.all_figures(run, out)
+    return out

@@ -1,0 +1,321 @@
+"""The in-process lockstep simulator: world + leader + every follower through agents.core.
+
+Discrete time, the same as the distributed fleet (DESIGN.md). At tick k (t_k = k dt):
+
+1. the mocap produces frame k; each body's last valid sample is held;
+2. the leader commands its reference (v_L(t_k), w_L(t_k)) and publishes its state predicted for
+   t_k+1 (exact arc from its measured pose), for the pinned followers to read at tick k+1;
+3. every follower runs :func:`agents.core.law.law_step` on frame k, its neighbours' estimates
+   published at tick k-1 (valid at t_k) and, if pinned, the leader state published at tick k-1;
+   at tick 0 nothing has been published yet, so every link has weight 0 (the observers hold);
+4. the world applies command(k) over [t_k, t_k+1).
+
+A batch of M independent instances runs vectorised in one call: instance m uses its own initial
+poses and its own mocap seed, and gives the same numbers as a single run with those.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from agents.core.law import LawInputs, LawParams, LawState, law_step
+from agents.core.observer import leader_rates
+from agents.core.unicycle import unicycle_step
+from deploy.scenario import Scenario
+from mocap_sim import metrics
+from mocap_sim.world import MocapModel, World
+
+Array = npt.NDArray[np.float64]
+
+BLOCK = 512  # ticks between metric evaluations
+
+
+@dataclass
+class Trajectory:
+    """Everything recorded per tick (only for runs small enough to keep).
+
+    Attributes (T ticks, M instances, N followers, R = 1 + N robots):
+        poses: (T, M, R, 3) true poses, leader first.
+        cmd: (T, M, R, 2) commands (v, w) applied over [t_k, t_k+1).
+        est: (T, M, N, 5) leader estimates valid at t_k.
+        gain_min, gain_max: (T, M, N) smallest/largest APF gain of each follower.
+        stopped: (T, M, N) the pose watchdog zeroed the command.
+    """
+
+    poses: Array
+    cmd: Array
+    est: Array
+    gain_min: Array
+    gain_max: Array
+    stopped: Array
+
+
+@dataclass
+class SimResult:
+    """The outcome of a run (or a batch of runs)."""
+
+    scenario: Scenario
+    params: LawParams
+    gain_mode: str
+    t: Array  # (T,)
+    E: Array  # (T, M)
+    min_distance: Array  # (T, M)
+    observer_error: Array  # (T, M)
+    leader_ref: Array  # (T, 2) v_L(t), w_L(t)
+    max_abs_v: Array  # (M,) over followers
+    max_abs_w: Array  # (M,)
+    wall_time_s: float
+    initial_poses: Array  # (M, R, 3)
+    seeds: list[int]
+    trajectory: Trajectory | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n_instances(self) -> int:
+        return int(self.E.shape[1])
+
+    @property
+    def collisions(self) -> Array:
+        """(M,) ticks with a pair closer than r."""
+        return np.sum(self.min_distance < self.params.apf.r, axis=0)
+
+    def metrics(self, instance: int = 0) -> dict:
+        """The metrics.json of one instance (keys documented in the README)."""
+        return summarise(
+            scenario=self.scenario.name, controller=self.params.controller.name, gain=self.gain_mode,
+            t=self.t, E=self.E[:, instance], min_dist=self.min_distance[:, instance],
+            obs_err=self.observer_error[:, instance], r=self.params.apf.r, dt=self.params.dt,
+            max_abs_v=float(self.max_abs_v[instance]), max_abs_w=float(self.max_abs_w[instance]),
+            wall_time_s=self.wall_time_s,
+        )
+
+
+def summarise(
+    *, scenario: str, controller: str, gain: str, t: Array, E: Array, min_dist: Array, obs_err: Array,
+    r: float, dt: float, max_abs_v: float, max_abs_w: float, wall_time_s: float,
+) -> dict:
+    """metrics.json from per-tick series; shared by `formation sim` and `formation report`."""
+    duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    return {
+        "scenario": scenario,
+        "controller": controller,
+        "gain": gain,
+        "duration_s": round(duration, 9),
+        "dt_s": dt,
+        "settle_time_s": metrics.settle_time(t, E, metrics.SETTLE_E),
+        "observer_settle_time_s": metrics.settle_time(t, obs_err, metrics.SETTLE_OBSERVER),
+        "min_distance_m": float(np.min(min_dist)),
+        "collision_radius_m": r,
+        "collisions": int(np.sum(min_dist < r)),
+        "final_E": float(E[-1]),
+        "E_at": metrics.value_at(t, E),
+        "max_abs_v": max_abs_v,
+        "max_abs_w": max_abs_w,
+        "wall_time_s": round(wall_time_s, 4),
+        "sim_speed": round(duration / wall_time_s, 2) if wall_time_s > 0 else None,
+    }
+
+
+def random_initial_poses(scenario: Scenario, n: int, seed: int) -> Array:
+    """(n, 1 + N, 3) initial poses with followers drawn from the scenario's [randomize] box.
+
+    Instance m draws from ``default_rng([seed, m])`` and rejects a follower closer than
+    ``r + min_clearance_m`` to any body already placed (leader, obstacles, earlier followers).
+    """
+    spec = scenario.spec.randomize
+    if spec is None:
+        raise ValueError(f"scenario {scenario.name} has no [randomize] table for batch starts")
+    base = scenario.initial_poses
+    out = np.repeat(base[None], n, axis=0)
+    clearance = scenario.spec.apf.r + spec.min_clearance_m
+    for m in range(n):
+        rng = np.random.default_rng([seed, m])
+        placed = [base[0, :2], *scenario.obstacle_positions]
+        for i in range(1, scenario.n_followers + 1):
+            for _ in range(10_000):
+                p = np.array([rng.uniform(*spec.x), rng.uniform(*spec.y)])
+                if all(np.linalg.norm(p - q) > clearance for q in placed):
+                    break
+            else:
+                raise ValueError(f"cannot place follower {i} with clearance {clearance} m in the box")
+            placed.append(p)
+            out[m, i] = (p[0], p[1], rng.uniform(*spec.theta))
+    return out
+
+
+def simulate(
+    scenario: Scenario,
+    *,
+    dt: float | None = None,
+    duration: float | None = None,
+    controller: str | None = None,
+    gain: str | None = None,
+    initial_poses: Array | None = None,
+    seeds: list[int] | None = None,
+    record: bool | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> SimResult:
+    """Run a scenario (or a batch of instances of it) in lockstep.
+
+    Args:
+        scenario: the checked scenario.
+        dt: step (s); default the mocap period of the scenario.
+        duration: simulated seconds; default the scenario's.
+        controller: override the controller name (proposed, proposed-no-apf, kanayama, jiang).
+        gain: override the APF gain mode (static or dynamic).
+        initial_poses: (M, 1 + N, 3) starts of M instances; default the scenario's, M = 1.
+        seeds: mocap seeds, one per instance; default scenario seed + m.
+        record: keep the full trajectory; default when M * T * R is small.
+        progress: called with the completed fraction after each block of ticks.
+    """
+    params = scenario.law_params(dt=dt, controller=controller, gain=gain)
+    gain_mode = "dynamic" if params.apf.dynamic else "static"
+    dt = params.dt
+    duration = scenario.spec.duration_s if duration is None else duration
+    n_ticks = int(round(duration / dt)) + 1
+    poses0 = scenario.initial_poses[None] if initial_poses is None else np.asarray(initial_poses, float)
+    m_inst = poses0.shape[0]
+    n = scenario.n_followers
+    n_robots = n + 1
+    seeds = seeds if seeds is not None else [scenario.spec.mocap.seed + k for k in range(m_inst)]
+    mocap_spec = scenario.spec.mocap
+    world = World(
+        poses0, scenario.obstacle_positions,
+        MocapModel(mocap_spec.noise_xy_m, mocap_spec.noise_theta_rad, mocap_spec.latency_frames, mocap_spec.dropout),
+        seeds,
+    )
+    n_bodies = world.n_bodies
+    if record is None:
+        record = m_inst * n_ticks * n_robots <= 20_000_000
+
+    t_all = np.arange(n_ticks) * dt
+    v_fun, w_fun = scenario.reference()
+    v_ref = v_fun(np.append(t_all, n_ticks * dt))
+    w_ref = w_fun(np.append(t_all, n_ticks * dt))
+
+    graph = scenario.graph
+    adjacency = graph.adjacency
+    no_links = np.zeros_like(adjacency)
+    pin = np.broadcast_to(graph.pinning, (m_inst, n))
+    no_pin = np.zeros((m_inst, n))
+    xi = scenario.xi
+    # body_mask[i, b]: follower i counts body b (not itself).
+    not_self = np.ones((n, n_bodies), dtype=bool)
+    not_self[np.arange(n), np.arange(1, n + 1)] = False
+
+    state = LawState(
+        est=np.repeat(scenario.initial_estimates[None], m_inst, axis=0),
+        rate=np.zeros((m_inst, n, 3)),
+        gain=np.full((m_inst, n, n_bodies), params.apf.gain_init),
+    )
+    held = world.true_bodies().copy()
+    last_seen = np.zeros((m_inst, n_bodies))
+    seen_ever = np.zeros((m_inst, n_bodies), dtype=bool)
+    leader_msg = np.zeros((m_inst, 5))
+    leader_msg_rate = np.zeros((m_inst, 3))
+
+    E = np.empty((n_ticks, m_inst))
+    min_dist = np.empty((n_ticks, m_inst))
+    obs_err = np.empty((n_ticks, m_inst))
+    max_v = np.zeros(m_inst)
+    max_w = np.zeros(m_inst)
+    obstacles_xy = scenario.obstacle_positions
+    blk_poses = np.empty((BLOCK, m_inst, n_robots, 3))
+    blk_est = np.empty((BLOCK, m_inst, n, 5))
+    traj_parts: list[tuple[Array, ...]] = []
+    blk_cmd = np.empty((BLOCK, m_inst, n_robots, 2)) if record else None
+    blk_gain = np.empty((BLOCK, m_inst, n, 2)) if record else None
+    blk_stop = np.empty((BLOCK, m_inst, n), dtype=bool) if record else None
+
+    def flush(k_end: int, count: int) -> None:
+        k0 = k_end - count
+        poses = blk_poses[:count]
+        E[k0:k_end] = metrics.formation_error(poses, xi)
+        min_dist[k0:k_end] = metrics.min_distance(poses[..., :2], obstacles_xy)
+        leader_true = np.concatenate(
+            [poses[:, :, 0, :], np.broadcast_to(np.stack([v_ref[k0:k_end], w_ref[k0:k_end]], -1)[:, None, :], (count, m_inst, 2))],
+            axis=-1,
+        )
+        obs_err[k0:k_end] = metrics.observer_error(blk_est[:count], leader_true)
+        if record:
+            assert blk_cmd is not None and blk_gain is not None and blk_stop is not None
+            traj_parts.append((poses.copy(), blk_cmd[:count].copy(), blk_est[:count].copy(),
+                               blk_gain[:count, ..., 0].copy(), blk_gain[:count, ..., 1].copy(), blk_stop[:count].copy()))
+        if progress is not None:
+            progress(k_end / n_ticks)
+
+    wall0 = time.perf_counter()
+    j = 0
+    for k in range(n_ticks):
+        t = k * dt
+        frame, valid = world.frame()
+        if valid.all():
+            held = frame
+            last_seen[:] = t
+            seen_ever[:] = True
+        else:
+            held = np.where(valid[..., None], frame, held)
+            last_seen = np.where(valid, t, last_seen)
+            seen_ever |= valid
+        # Leader: command its reference, publish its state predicted for t_k+1.
+        v_l, w_l = v_ref[k], w_ref[k]
+        # Followers.
+        first = k == 0
+        inputs = LawInputs(
+            pose=held[:, 1:n_robots],
+            pose_age=np.where(seen_ever[:, 1:n_robots], t - last_seen[:, 1:n_robots], np.inf),
+            xi=xi,
+            bodies=held[:, None, :, :2],
+            body_mask=not_self & seen_ever[:, None, :],
+            nb_est=state.est[:, None],
+            nb_rate=state.rate[:, None],
+            nb_weight=no_links if first else adjacency,
+            leader=leader_msg[:, None],
+            leader_rate=leader_msg_rate[:, None],
+            pin=no_pin if first else pin,
+        )
+        blk_est[j] = state.est
+        state, out = law_step(state, inputs, params)
+        # What the leader publishes at tick k, for tick k+1.
+        pred = unicycle_step(held[:, 0], v_l, w_l, dt)
+        leader_msg = np.concatenate([pred, np.broadcast_to([v_ref[k + 1], w_ref[k + 1]], (m_inst, 2))], axis=-1)
+        leader_msg_rate = leader_rates(leader_msg)
+
+        blk_poses[j] = world.robots
+        np.maximum(max_v, np.abs(out.v).max(axis=-1), out=max_v)
+        np.maximum(max_w, np.abs(out.w).max(axis=-1), out=max_w)
+        if record:
+            assert blk_cmd is not None and blk_gain is not None and blk_stop is not None
+            blk_cmd[j, :, 0] = (v_l, w_l)
+            blk_cmd[j, :, 1:, 0] = out.v
+            blk_cmd[j, :, 1:, 1] = out.w
+            blk_gain[j, ..., 0] = state.gain.min(axis=-1)
+            blk_gain[j, ..., 1] = state.gain.max(axis=-1)
+            blk_stop[j] = out.stopped
+        v_all = np.concatenate([np.full((m_inst, 1), v_l), out.v], axis=-1)
+        w_all = np.concatenate([np.full((m_inst, 1), w_l), out.w], axis=-1)
+        world.apply(v_all, w_all)
+        world.step(dt)
+        j += 1
+        if j == BLOCK:
+            flush(k + 1, j)
+            j = 0
+    if j:
+        flush(n_ticks, j)
+    wall = time.perf_counter() - wall0
+
+    trajectory = None
+    if record:
+        parts = list(zip(*traj_parts))
+        trajectory = Trajectory(*(np.concatenate(p, axis=0) for p in parts))
+    return SimResult(
+        scenario=scenario, params=params, gain_mode=gain_mode, t=t_all, E=E, min_distance=min_dist,
+        observer_error=obs_err, leader_ref=np.stack([v_ref[:n_ticks], w_ref[:n_ticks]], -1),
+        max_abs_v=max_v, max_abs_w=max_w, wall_time_s=wall, initial_poses=poses0, seeds=seeds,
+        trajectory=trajectory,
+    )

@@ -1,0 +1,132 @@
+"""The world: unicycle robots applying their last command, static obstacles, and the mocap.
+
+Robots integrate eq. (2) exactly over each tick. The motion-capture model turns true poses into
+frames with Gaussian pose noise, a latency of whole frames and per-body dropout, all seeded. Every
+array carries a leading batch axis M so that one world can hold M independent instances; each
+instance draws its noise from its own generator, in fixed blocks of ticks, so instance m of a
+batch sees exactly the frames a single run with the same seed sees.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from agents.core.angles import wrap
+from agents.core.unicycle import unicycle_step
+
+Array = npt.NDArray[np.float64]
+
+NOISE_BLOCK = 256  # ticks of noise drawn at once per instance
+
+
+@dataclass(frozen=True)
+class MocapModel:
+    """Sensing imperfections of the motion-capture system.
+
+    Attributes:
+        noise_xy: standard deviation of position noise (m).
+        noise_theta: standard deviation of heading noise (rad).
+        latency_frames: a frame reports the poses of this many ticks ago.
+        dropout: probability that a body is missing from a frame.
+    """
+
+    noise_xy: float = 0.0
+    noise_theta: float = 0.0
+    latency_frames: int = 0
+    dropout: float = 0.0
+
+    @property
+    def ideal(self) -> bool:
+        return self.noise_xy == 0 and self.noise_theta == 0 and self.dropout == 0
+
+
+class World:
+    """M instances of R robots (leader first) and O static obstacles.
+
+    Bodies, in frames, are the R robots followed by the O obstacles (heading 0).
+    """
+
+    def __init__(
+        self,
+        robot_poses: Array,
+        obstacles: Array,
+        mocap: MocapModel | None = None,
+        seeds: list[int] | None = None,
+    ) -> None:
+        robot_poses = np.array(robot_poses, dtype=np.float64)
+        if robot_poses.ndim != 3 or robot_poses.shape[-1] != 3:
+            raise ValueError(f"robot poses should have shape (M, R, 3), got {robot_poses.shape}")
+        self.robots = robot_poses
+        self.cmd = np.zeros(robot_poses.shape[:-1] + (2,))
+        m = robot_poses.shape[0]
+        obstacles = np.asarray(obstacles, dtype=np.float64).reshape(-1, 2)
+        self._obstacle_poses = np.broadcast_to(
+            np.concatenate([obstacles, np.zeros((len(obstacles), 1))], axis=-1), (m, len(obstacles), 3)
+        )
+        self.mocap = mocap or MocapModel()
+        seeds = seeds if seeds is not None else list(range(m))
+        if len(seeds) != m:
+            raise ValueError(f"need one seed per instance ({m}), got {len(seeds)}")
+        self._rngs = [np.random.default_rng(s) for s in seeds]
+        self._history: deque[Array] = deque(maxlen=self.mocap.latency_frames + 1)
+        self._block_start = 0
+        self._noise: Array | None = None
+        self._drop: Array | None = None
+        self.tick = 0
+
+    @property
+    def n_instances(self) -> int:
+        return int(self.robots.shape[0])
+
+    @property
+    def n_bodies(self) -> int:
+        return int(self.robots.shape[1] + self._obstacle_poses.shape[1])
+
+    def true_bodies(self) -> Array:
+        """(M, B, 3) true poses of every body."""
+        return np.concatenate([self.robots, self._obstacle_poses], axis=1)
+
+    def apply(self, v: Array, w: Array) -> None:
+        """Set the command each robot holds over the next tick: (M, R) each."""
+        self.cmd[..., 0] = v
+        self.cmd[..., 1] = w
+
+    def step(self, dt: float) -> None:
+        """Advance every robot by dt under its held command (exact arcs of eq. (2))."""
+        self.robots = unicycle_step(self.robots, self.cmd[..., 0], self.cmd[..., 1], dt)
+        self.tick += 1
+
+    def frame(self) -> tuple[Array, Array]:
+        """The mocap frame of the current tick.
+
+        Returns:
+            (poses (M, B, 3), valid (M, B) bool). Invalid bodies carry their last true pose.
+        """
+        truth = self.true_bodies()
+        self._history.append(truth)
+        seen = self._history[0]  # latency_frames ticks ago (tick 0 until the history fills)
+        if self.mocap.ideal:
+            return seen, np.ones(seen.shape[:2], dtype=bool)
+        noise, drop = self._draw(seen.shape[1])
+        poses = seen + noise
+        poses[..., 2] = wrap(poses[..., 2])
+        return poses, ~drop
+
+    def _draw(self, n_bodies: int) -> tuple[Array, Array]:
+        k = self.tick - self._block_start
+        if self._noise is None or k >= NOISE_BLOCK:
+            self._block_start = self.tick
+            k = 0
+            scale = np.array([self.mocap.noise_xy, self.mocap.noise_xy, self.mocap.noise_theta])
+            noise, drop = [], []
+            for rng in self._rngs:
+                noise.append(rng.standard_normal((NOISE_BLOCK, n_bodies, 3)) * scale)
+                drop.append(rng.random((NOISE_BLOCK, n_bodies)) < self.mocap.dropout)
+            self._noise = np.stack(noise, axis=1)  # (block, M, B, 3)
+            self._drop = np.stack(drop, axis=1)
+        assert self._drop is not None
+        return self._noise[k], self._drop[k]

@@ -1,0 +1,31 @@
+"""Shared fixtures: scenario paths and a seeded RNG that reports its seed on failure."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS = ROOT / "deploy" / "scenarios"
+
+
+@pytest.fixture(scope="session")
+def scenarios_dir() -> Path:
+    return SCENARIOS
+
+
+@pytest.fixture
+def rng(request: pytest.FixtureRequest) -> np.random.Generator:
+    seed = int(os.environ.get("FORMATION_TEST_SEED", "20261213"))
+    request.node.user_properties.append(("rng_seed", seed))
+    return np.random.default_rng(seed)
+
+
+def pytest_runtest_makereport(item, call):
+    if call.when == "call" and call.excinfo is not None:
+        for name, value in item.user_properties:
+            if name == "rng_seed":
+                print(f"\n[seeded RNG: FORMATION_TEST_SEED={value}]")

@@ -1,0 +1,60 @@
+import numpy as np
+
+from agents.core.graph import make_graph
+from agents.core.observer import ObserverParams, leader_rates, observer_step
+
+
+def _run(implicit: bool, steps: int = 1500, dt: float = 0.01):
+    """Three followers on a chain observe a leader with constant v, w; returns the error history."""
+    g = make_graph(3, [(1, 2), (2, 3)], [1])
+    params = ObserverParams(gamma=(4, 4, 4), kappa_v=1.5, kappa_w=1.5, sigma_v=2, sigma_w=2, implicit=implicit)
+    est = np.array([[1, 0.2, 0.2, 0.3, 0.2], [0.8, 0.4, 0.8, 0.3, 0.2], [0.9, 0.3, 0.4, 0.3, 0.2]], float)
+    rate = np.zeros((3, 3))
+    leader = np.array([2.0, 0.0, 0.6, 0.6, 0.5])
+    errors = []
+    for _ in range(steps):
+        lr = leader_rates(leader)
+        est, rate = observer_step(est, rate, est[None], rate[None], g.adjacency, leader, lr, g.pinning, params, dt)
+        # exact leader motion on its arc
+        th = leader[2]
+        leader = leader.copy()
+        leader[0] += leader[3] / leader[4] * (np.sin(th + leader[4] * dt) - np.sin(th))
+        leader[1] -= leader[3] / leader[4] * (np.cos(th + leader[4] * dt) - np.cos(th))
+        leader[2] = np.pi - np.mod(np.pi - (th + leader[4] * dt), 2 * np.pi)
+        d = est - leader
+        d[:, 2] = np.pi - np.mod(np.pi - d[:, 2], 2 * np.pi)
+        errors.append(np.abs(d).max(axis=0))
+    return np.array(errors)
+
+
+def test_implicit_velocity_observer_settles_without_chattering():
+    err = _run(implicit=True)
+    assert err[-500:, 3:].max() < 1e-9  # v, w estimates exactly on the leader's constant inputs
+    assert err[-500:, :3].max() < 0.02  # positions track within the one-tick consensus lag
+
+
+def test_explicit_sign_term_chatters():
+    err = _run(implicit=False)
+    tail = err[-500:, 3:]
+    assert tail.max() > 0.005  # sigma * dt = 0.02 per step: the literal form never settles exactly
+
+
+def test_every_link_lost_dead_reckons():
+    params = ObserverParams()
+    est = np.array([1.0, 2.0, 0.5, 0.3, 0.1])
+    rate = np.array([0.1, -0.2, 0.05])
+    new, new_rate = observer_step(est, rate, np.zeros((1, 5)), np.zeros((1, 3)), np.zeros(1), np.zeros(5),
+                                  np.zeros(3), np.array(0.0), params, 0.1)
+    assert np.allclose(new_rate, rate)
+    assert np.allclose(new[:3], est[:3] + 0.1 * rate) and np.allclose(new[3:], est[3:])
+
+
+def test_heading_consensus_across_the_cut():
+    """Estimates either side of +-pi are close: wrapped errors, no 2 pi jump."""
+    params = ObserverParams()
+    est = np.array([0.0, 0.0, np.pi - 0.01, 0.0, 0.0])
+    leader = np.array([0.0, 0.0, -np.pi + 0.01, 0.0, 0.0])
+    new, rate = observer_step(est, np.zeros(3), np.zeros((1, 5)), np.zeros((1, 3)), np.zeros(1), leader,
+                              np.zeros(3), np.array(1.0), params, 0.01)
+    assert rate[2] > 0  # moves forward through pi, not back through 0
+    assert abs(new[2]) > np.pi - 0.01

@@ -1,0 +1,55 @@
+"""Scenario files: the shipped ones load; a bad one gives one clear line and exit code 2."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from deploy.scenario import ScenarioError, load_scenario, parse_scenario
+
+SHIPPED = sorted((Path(__file__).resolve().parents[2] / "deploy" / "scenarios").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_shipped_scenarios_load(path):
+    sc = load_scenario(path)
+    assert sc.n_followers >= 1 and sc.name == path.stem
+
+
+BASE = (Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / "paper-formation.toml").read_text()
+
+BAD = {
+    "unknown-field": (BASE.replace("alpha = 1.0", "alpha = 1.0\nalhpa = 2.0"), r"\$\.controller: .*unknown field `alhpa`"),
+    "negative-gain": (BASE.replace("kappa_v = 1.5", "kappa_v = -1.5"), r"\$\.observer\.kappa_v: Expected `float` > 0"),
+    "disconnected-graph": (BASE.replace("edges = [[1, 2], [2, 3]]", "edges = [[1, 2]]"),
+                           r"\$\.graph: follower 3 cannot reach the leader"),
+    "wrong-type": (BASE.replace("r = 0.165", 'r = "small"'), r"\$\.apf\.r: Expected `float`, got `str`"),
+    "short-vector": (BASE.replace("xi = [-1.5, 0.75]", "xi = [-1.5]"), r"\$\.followers\[1\]\.xi: Expected `array` of length 2"),
+    "toml-syntax": ('name = "x"\n[leader\n', r"TOML syntax: "),
+    "code-in-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "__import__(1)"'), r"\$\.leader\.v: reference"),
+    "r-above-R": (BASE.replace("r = 0.165", "r = 0.9"), r"\$\.apf\.r: must be smaller than R"),
+    "duplicate-follower": (BASE.replace("id = 3", "id = 2"), r"\$\.followers: follower ids must be 1\.\.3"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_scenario_parse_error(case):
+    text, pattern = BAD[case]
+    with pytest.raises(ScenarioError, match=pattern):
+        parse_scenario(text, "bad.toml")
+
+
+@pytest.mark.parametrize("case", ["unknown-field", "negative-gain", "disconnected-graph", "wrong-type"])
+def test_bad_scenario_cli_one_line_exit_2(tmp_path, case):
+    text, pattern = BAD[case]
+    path = tmp_path / f"{case}.toml"
+    path.write_text(text)
+    out = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(path), "--out", str(tmp_path / "o")],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr
+    assert lines[0].startswith(f"formation sim: error: {path}: ")
+    assert "Traceback" not in out.stderr
+    assert not (tmp_path / "o").exists()

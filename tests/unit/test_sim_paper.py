@@ -1,0 +1,70 @@
+"""The paper's scenarios in the in-process simulator, at dt = 10 ms (issue: core, section 6)."""
+
+import numpy as np
+import pytest
+
+from deploy.scenario import load_scenario
+from mocap_sim.sim import random_initial_poses, simulate
+
+
+@pytest.fixture(scope="module")
+def formation(scenarios_dir):
+    return load_scenario(scenarios_dir / "paper-formation.toml")
+
+
+@pytest.fixture(scope="module")
+def avoidance(scenarios_dir):
+    return load_scenario(scenarios_dir / "paper-avoidance.toml")
+
+
+def test_paper_formation_figures(formation):
+    m = simulate(formation, dt=0.01).metrics()
+    assert m["observer_settle_time_s"] is not None and m["observer_settle_time_s"] <= 1.5
+    assert m["settle_time_s"] is not None and m["settle_time_s"] <= 11.0
+    assert m["collisions"] == 0
+    assert m["dt_s"] == 0.01 and m["duration_s"] == 40.0
+
+
+@pytest.mark.parametrize("name,duration", [("paper-avoidance", 80.0), ("paper-experiment", 100.0)])
+@pytest.mark.parametrize("gain", ["static", "dynamic"])
+def test_avoidance_scenarios_settle_without_collision(scenarios_dir, name, duration, gain):
+    sc = load_scenario(scenarios_dir / f"{name}.toml")
+    assert sc.spec.duration_s == duration
+    m = simulate(sc, gain=gain, dt=0.01).metrics()
+    assert m["collisions"] == 0, m
+    assert m["min_distance_m"] > sc.spec.apf.r
+    assert m["settle_time_s"] is not None and m["settle_time_s"] < duration, m
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("gain", ["static", "dynamic"])
+def test_batch_of_200_random_starts_has_no_collision(avoidance, gain):
+    poses = random_initial_poses(avoidance, 200, seed=0)
+    assert np.all(poses[:, 1:, 0] < 0)  # every follower starts in the left half
+    res = simulate(avoidance, initial_poses=poses, gain=gain, record=False)
+    assert res.n_instances == 200
+    worst = int(np.argmin(res.min_distance.min(axis=0)))
+    assert res.collisions.sum() == 0, f"instance {worst}: min distance {res.min_distance[:, worst].min():.3f}"
+
+
+def test_batch_equals_single_runs(avoidance):
+    poses = random_initial_poses(avoidance, 3, seed=5)
+    seeds = [11, 12, 13]
+    batch = simulate(avoidance, initial_poses=poses, seeds=seeds, duration=8.0)
+    for m in range(3):
+        one = simulate(avoidance, initial_poses=poses[m:m + 1], seeds=[seeds[m]], duration=8.0)
+        assert np.array_equal(batch.E[:, m], one.E[:, 0])
+        assert np.array_equal(batch.trajectory.poses[:, m], one.trajectory.poses[:, 0])
+        assert batch.metrics(m)["settle_time_s"] == one.metrics()["settle_time_s"]
+
+
+def test_batch_equals_single_runs_with_mocap_noise(scenarios_dir):
+    sc = load_scenario(scenarios_dir / "paper-experiment.toml")  # has pose noise
+    assert sc.spec.mocap.noise_xy_m > 0
+    poses = np.repeat(sc.initial_poses[None], 2, axis=0)
+    poses[1, 1, 1] += 0.1
+    batch = simulate(sc, initial_poses=poses, seeds=[3, 4], duration=6.0)
+    for m in range(2):
+        one = simulate(sc, initial_poses=poses[m:m + 1], seeds=[3 + m], duration=6.0)
+        assert np.array_equal(batch.trajectory.poses[:, m], one.trajectory.poses[:, 0])
+    assert not np.array_equal(batch.trajectory.poses[:, 0, 2], batch.trajectory.poses[:, 1, 2])
