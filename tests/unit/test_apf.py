@@ -42,6 +42,8 @@ def test_zero_outside_band_and_antisymmetric(x, y, dist, ang):
     g_ji = pair_gradient(p_j, p_i, 1.3, R_SMALL, R_BIG)
     assert np.allclose(g_ij, -g_ji)
     d = np.linalg.norm(p_i - p_j)
+    if min(abs(d - R_SMALL), abs(d - R_BIG)) < 1e-9:
+        return  # on a boundary circle to rounding: either side is right
     if d <= R_SMALL or d >= R_BIG:
         assert np.all(g_ij == 0) and potential(p_i, p_j, 1.3, R_SMALL, R_BIG) == 0
     else:
