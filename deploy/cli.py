@@ -1,8 +1,8 @@
 """The `formation` command: one entry point, one subcommand per job.
 
-Subcommands live in :mod:`deploy.commands`; each module has ``add_parser(sub)`` and
-``run(args) -> int`` and is imported only when its subcommand runs, so `formation sim` never
-imports zenoh and `formation follower` never imports matplotlib.
+Each subcommand is a module with ``add_parser(parser)`` and ``main(args) -> int``; only the
+chosen one is imported, so `formation sim` never loads zenoh and `formation follower` never loads
+matplotlib.
 """
 
 from __future__ import annotations
@@ -19,11 +19,32 @@ from agents.core.errors import FormationError
 COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("deploy.commands.sim", "run a scenario in-process (lockstep) and write its report"),
     "compare": ("deploy.commands.compare", "run every controller and gain mode on a scenario"),
+    "run": ("deploy.launch", "start the distributed fleet: router, mocap, leader, followers, dashboard"),
+    "router": ("deploy.router", "a zenoh router (opened from Python)"),
+    "mocap": ("mocap_sim.process", "the simulated world and mocap system"),
+    "leader": ("agents.leader", "the leader robot process"),
+    "follower": ("agents.follower", "one follower robot process"),
+    "record": ("deploy.record", "record every message of a fleet to an MCAP file"),
+    "report": ("deploy.commands.report", "metrics, timeseries and figures of a recorded run"),
     "bench": ("deploy.commands.bench", "measure simulator / fleet / dashboard performance"),
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _chosen(argv: list[str]) -> str | None:
+    skip = False
+    for arg in argv:
+        if skip:
+            skip = False
+            continue
+        if arg == "--log-level":
+            skip = True
+            continue
+        if not arg.startswith("-"):
+            return arg
+    return None
+
+
+def build_parser(chosen: str | None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="formation", description=__doc__.splitlines()[0])
     parser.add_argument("--log-level", default=os.environ.get("FORMATION_LOG", "WARNING"),
                         help="logging level (default from $FORMATION_LOG, else WARNING)")
@@ -31,16 +52,20 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (module, help_text) in COMMANDS.items():
         sp = sub.add_parser(name, help=help_text, description=help_text)
         sp.set_defaults(_module=module)
-        importlib.import_module(module).add_parser(sp)
+        if name == chosen:
+            importlib.import_module(module).add_parser(sp)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    chosen = _chosen(argv)
+    parser = build_parser(chosen if chosen in COMMANDS else None)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format=f"%(asctime)s {args.command} %(levelname)s %(message)s")
     try:
-        return int(importlib.import_module(args._module).run(args) or 0)
+        return int(importlib.import_module(args._module).main(args) or 0)
     except FormationError as exc:
         print(f"formation {args.command}: error: {exc}", file=sys.stderr)
         return 2

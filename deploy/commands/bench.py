@@ -22,7 +22,7 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     s.add_argument("--repeat", type=int, default=3, help="runs per figure; the best is kept")
 
 
-def run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     if args.target == "sim":
         return bench_sim(args)
     raise SystemExit(f"unknown bench target {args.target}")

@@ -25,7 +25,7 @@ def _fmt(value, spec: str = ".2f") -> str:
     return "never" if value is None else format(value, spec)
 
 
-def run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     from deploy.progress import Progress
     from deploy.scenario import load_scenario
     from mocap_sim.figures import compare_plot

@@ -25,7 +25,7 @@ def default_out(name: str) -> Path:
     return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
-def run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     from deploy.progress import Progress
     from deploy.scenario import load_scenario
     from mocap_sim.report import run_from_sim, write_report

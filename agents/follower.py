@@ -1,0 +1,428 @@
+"""One follower robot as its own process: zenoh I/O around :func:`agents.core.law.law_step`.
+
+Subscriptions (nothing else, and no wildcard on estimates):
+
+* the mocap frame;
+* the estimate key of each graph neighbour, one subscriber per neighbour;
+* the leader state, if the follower is pinned;
+* its own control key (link drops, formation offsets);
+* liveliness of the fleet (to see a neighbour die or come back).
+
+Each frame k it publishes its estimate (valid at t_k+1), its command and its telemetry.
+
+Link freshness. A neighbour's (or the leader's) sample is used at tick k if the link is up (not
+dropped by an operator), the peer's liveliness token is present, and the sample is valid within
+``stale_after_s`` of t_k; it is then extrapolated to t_k along its rates. Otherwise it is stale
+and left out of eqs. (3)-(6): its weight a_im (a_i0 for the leader) is 0, so eta_i and the sums
+of eqs. (3)-(5) run over the fresh links only (see agents.core.observer).
+
+In lockstep mode the follower uses exactly the samples of tick k-1 (the discrete time of
+DESIGN.md), waiting for them (bounded) if they are late, so a run is deterministic.
+
+Watchdogs: no fresh own pose for longer than ``pose_timeout`` (sim time) -> command zero
+("no-pose"); no frame at all for 3 frame periods of wall time -> publish a zero command
+("no-frames"). The APF keeps acting on the bodies it last saw all the while.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+
+from agents import wire
+from agents.core.law import LawInputs, LawParams, LawState, law_step
+from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, endpoints_from, open_client
+
+log = logging.getLogger("formation.follower")
+
+HISTORY = 8  # samples kept per link (lockstep picks the one of tick k-1)
+
+
+@dataclass
+class Link:
+    """An incoming estimate link from a neighbour (peer > 0) or the leader (peer 0)."""
+
+    peer: int
+    key: str
+    up: bool = True  # False when an operator dropped it
+    history: OrderedDict = field(default_factory=OrderedDict)  # seq -> (msg, recv_wall)
+    subscriber: object | None = None
+
+    def latest(self):
+        return next(reversed(self.history.values()))[0] if self.history else None
+
+
+class FollowerNode:
+    """The follower's state and its per-frame step; zenoh I/O is attached by :meth:`run`."""
+
+    def __init__(self, scenario, robot_id: int, *, params: LawParams | None = None, lockstep: bool = False,
+                 stale_after_s: float = 0.25, lockstep_timeout_s: float = 2.0) -> None:
+        if not 1 <= robot_id <= scenario.n_followers:
+            raise ValueError(f"follower id {robot_id} is not in 1..{scenario.n_followers}")
+        self.sc = scenario
+        self.id = robot_id
+        self.fleet = scenario.spec.fleet
+        self.params = params or scenario.law_params()
+        self.lockstep = lockstep
+        self.stale_after = stale_after_s
+        self.lockstep_timeout = lockstep_timeout_s
+        spec = scenario.followers[robot_id - 1]
+        self.xi = np.array(spec.xi, dtype=np.float64)
+        self.initial_est = np.array(spec.estimate, dtype=np.float64)
+        graph = scenario.graph
+        self.neighbours = graph.neighbours(robot_id)
+        self.pinned = graph.is_pinned(robot_id)
+        self.links: dict[int, Link] = {j: Link(j, wire.estimate_key(self.fleet, j)) for j in self.neighbours}
+        if self.pinned:
+            self.links[0] = Link(0, wire.leader_key(self.fleet))
+        ids = scenario.body_ids
+        self.body_index = {bid: k for k, bid in enumerate(ids)}
+        self.n_bodies = len(ids)
+        self.bodies = np.zeros((self.n_bodies, 2))
+        self.seen = np.zeros(self.n_bodies, dtype=bool)
+        self.not_self = np.ones(self.n_bodies, dtype=bool)
+        self.not_self[self.body_index[robot_id]] = False
+        self.pose = np.zeros(3)
+        self.pose_stamp = -np.inf
+        self.last_stamp = -np.inf
+        self.state = self._initial_state()
+        self.started = False
+        self.lock = threading.Condition()
+        self.frame: wire.MocapFrame | None = None
+        self.frame_recv_wall = 0.0
+        self.frame_period_wall = 0.01
+        self.alive: set[str] = set()
+        self.est_inbox = wire.Inbox(wire.Estimate, log)
+        self.leader_inbox = wire.Inbox(wire.LeaderState, log)
+        self.frame_inbox = wire.Inbox(wire.MocapFrame, log)
+        self.ctl_inbox = wire.Inbox(wire.RobotControl, log, check_seq=False)
+        self.pending_ctl: list = []
+        self._last_zero = 0.0
+
+    # -- state ------------------------------------------------------------------------------
+    def _initial_state(self) -> LawState:
+        return LawState(est=self.initial_est.copy(), rate=np.zeros(3),
+                        gain=np.full(self.n_bodies, self.params.apf.gain_init))
+
+    @property
+    def rejected(self) -> int:
+        return sum(i.total_rejected for i in (self.est_inbox, self.leader_inbox, self.frame_inbox, self.ctl_inbox))
+
+    def peer_alive(self, peer: int) -> bool:
+        return str(peer) in self.alive
+
+    # -- callbacks (zenoh threads) ----------------------------------------------------------
+    def on_frame(self, sample: zenoh.Sample) -> None:
+        msg = self.frame_inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
+        if msg is None:
+            return
+        now = time.time()
+        with self.lock:
+            if self.frame is not None and msg.seq == self.frame.seq + 1:
+                gap = now - self.frame_recv_wall
+                self.frame_period_wall = 0.9 * self.frame_period_wall + 0.1 * gap
+            self.frame = msg
+            self.frame_recv_wall = now
+            self.lock.notify_all()
+
+    def on_link(self, peer: int, sample: zenoh.Sample) -> None:
+        link = self.links[peer]
+        key = str(sample.key_expr)
+        if peer == 0:
+            msg = self.leader_inbox.accept(key, sample.payload.to_bytes(), sender=wire.LEADER_ID)
+        else:
+            msg = self.est_inbox.accept(key, sample.payload.to_bytes(), sender=peer)
+        if msg is None:
+            return
+        with self.lock:
+            link.history[msg.seq] = (msg, time.time())
+            while len(link.history) > HISTORY:
+                link.history.popitem(last=False)
+            self.lock.notify_all()
+
+    def on_ctl(self, sample: zenoh.Sample) -> None:
+        msg = self.ctl_inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
+        if msg is None:
+            return
+        with self.lock:
+            self.pending_ctl.append(msg)
+            self.lock.notify_all()
+
+    def on_presence(self, name: str, up: bool) -> None:
+        with self.lock:
+            if up:
+                self.alive.add(name)
+            else:
+                self.alive.discard(name)
+            if name.isdigit() and int(name) in self.links:
+                # a restarted peer starts its seq again: forget the old one
+                inbox = self.leader_inbox if name == "0" else self.est_inbox
+                inbox.forget(self.links[int(name)].key)
+            self.lock.notify_all()
+
+    # -- one tick ---------------------------------------------------------------------------
+    def ingest_frame(self, frame: wire.MocapFrame) -> None:
+        """Hold the last valid position of every body; take the own pose."""
+        for body in frame.bodies:
+            k = self.body_index.get(body.id)
+            if k is None or not body.valid:
+                continue
+            self.bodies[k, 0] = body.x
+            self.bodies[k, 1] = body.y
+            self.seen[k] = True
+            if body.id == self.id:
+                self.pose[:] = (body.x, body.y, body.theta)
+                self.pose_stamp = frame.stamp
+
+    def _sample_for(self, link: Link, seq: int, t: float):
+        """The sample link contributes at tick seq (time t), or None if stale/dropped/missing."""
+        if not link.up or not self.peer_alive(link.peer) or not link.history:
+            return None
+        if self.lockstep:
+            entry = link.history.get(seq - 1)
+            return None if entry is None else entry[0]
+        msg = link.latest()
+        if abs(t - msg.stamp) > self.stale_after:
+            return None
+        return msg
+
+    def link_health(self, t: float) -> list[wire.LinkHealth]:
+        out = []
+        for peer, link in sorted(self.links.items()):
+            msg = link.latest()
+            age = -1.0 if msg is None else max(0.0, t - msg.stamp)
+            if not link.up:
+                state = "dropped"
+            elif msg is None:
+                state = "missing"
+            elif not self.peer_alive(peer) or abs(t - msg.stamp) > self.stale_after:
+                state = "stale"
+            else:
+                state = "fresh"
+            out.append(wire.LinkHealth(peer=peer, state=state, age=float(min(age, 1e9))))
+        return out
+
+    def ready_for(self, seq: int) -> bool:
+        """Lockstep: every live, up link has its sample of tick seq-1."""
+        if seq == 0:
+            return True
+        for link in self.links.values():
+            if link.up and self.peer_alive(link.peer) and (seq - 1) not in link.history:
+                if not link.history or max(link.history) < seq - 1:
+                    return False
+        return True
+
+    def step(self, frame: wire.MocapFrame) -> tuple[wire.Estimate, wire.Command, wire.Telemetry]:
+        """Compute tick ``frame.seq``: the messages to publish."""
+        t0 = time.perf_counter()
+        t = frame.stamp
+        if t < self.last_stamp - 1e-9:  # the world was reset
+            log.info("world reset at seq %d: re-initialising", frame.seq)
+            self.state = self._initial_state()
+            self.pose_stamp = -np.inf
+        self.last_stamp = t
+        if abs(frame.dt - self.params.dt) > 1e-12:  # the world ticks at another rate than the scenario's
+            frames = self.params.pose_timeout / self.params.dt
+            self.params = dataclasses.replace(self.params, dt=frame.dt, pose_timeout=frames * frame.dt)
+        self.ingest_frame(frame)
+        if not self.started:
+            self.started = True
+            self._init_from_peers(frame.seq, t)
+        dt = self.params.dt
+        nbs = self.neighbours
+        k = len(nbs)
+        nb_est = np.zeros((k, 5))
+        nb_rate = np.zeros((k, 3))
+        nb_w = np.zeros(k)
+        for n, j in enumerate(nbs):
+            msg = self._sample_for(self.links[j], frame.seq, t)
+            if msg is not None:
+                nb_est[n], nb_rate[n] = _extrapolated(msg, t)
+                nb_w[n] = 1.0
+        leader = np.zeros(5)
+        leader_rate = np.zeros(3)
+        pin = 0.0
+        if self.pinned:
+            msg = self._sample_for(self.links[0], frame.seq, t)
+            if msg is not None:
+                leader, leader_rate = _extrapolated(msg, t)
+                pin = 1.0
+        pose_age = t - self.pose_stamp
+        inputs = LawInputs(
+            pose=self.pose.copy(), pose_age=np.asarray(pose_age), xi=self.xi, bodies=self.bodies.copy(),
+            body_mask=self.not_self & self.seen, nb_est=nb_est, nb_rate=nb_rate, nb_weight=nb_w,
+            leader=leader, leader_rate=leader_rate, pin=np.asarray(pin),
+        )
+        self.state, out = law_step(self.state, inputs, self.params)
+        wall = time.time()
+        e = self.state.est
+        r = self.state.rate
+        estimate = wire.Estimate(
+            version=wire.PROTOCOL_VERSION, sender=self.id, seq=frame.seq, stamp=t + dt, wall=wall,
+            x=float(e[0]), y=float(e[1]), theta=float(e[2]), v=float(e[3]), w=float(e[4]),
+            dx=float(r[0]), dy=float(r[1]), dtheta=float(r[2]),
+        )
+        command = wire.Command(
+            version=wire.PROTOCOL_VERSION, sender=self.id, seq=frame.seq, stamp=t, wall=wall,
+            v=float(out.v), w=float(out.w), frame_wall=frame.wall,
+        )
+        gain = self.state.gain[self.not_self]
+        telemetry = wire.Telemetry(
+            version=wire.PROTOCOL_VERSION, sender=self.id, seq=frame.seq, stamp=t, wall=wall,
+            ex=float(out.e_world[0]), ey=float(out.e_world[1]), x_e=float(out.x_e), y_e=float(out.y_e),
+            th_e=float(out.th_e), grad_x=float(out.grad[0]), grad_y=float(out.grad[1]),
+            gain_min=float(gain.min()) if gain.size else 0.0, gain_max=float(gain.max()) if gain.size else 0.0,
+            xi_x=float(self.xi[0]), xi_y=float(self.xi[1]), links=self.link_health(t),
+            watchdog="no-pose" if bool(out.stopped) else "ok",
+            compute_ms=(time.perf_counter() - t0) * 1e3, latency_ms=(wall - frame.wall) * 1e3,
+            rejected=self.rejected,
+        )
+        return estimate, command, telemetry
+
+    def _init_from_peers(self, seq: int, t: float) -> None:
+        """A (re)started follower takes its first estimate from its peers, if any publish."""
+        samples = []
+        for link in self.links.values():
+            earlier = [m for m, _ in link.history.values() if m.seq < seq]  # published before this tick
+            if link.up and earlier and abs(t - earlier[-1].stamp) <= self.stale_after:
+                samples.append(_extrapolated(earlier[-1], t))
+        if not samples:
+            return
+        est = np.mean([s[0] for s in samples], axis=0)
+        # headings: circular mean
+        est[2] = float(np.angle(np.mean([np.exp(1j * s[0][2]) for s in samples])))
+        rate = np.mean([s[1] for s in samples], axis=0)
+        self.state = LawState(est=est, rate=rate, gain=self.state.gain)
+        log.info("follower %d initialised its estimate from %d peer(s) at seq %d", self.id, len(samples), seq)
+
+    def apply_control(self, msg, session: zenoh.Session) -> None:
+        if isinstance(msg, wire.SetFormation):
+            self.xi = np.array([msg.xi_x, msg.xi_y])
+            log.info("follower %d: new formation offset %s", self.id, self.xi.tolist())
+        elif isinstance(msg, wire.SetLink):
+            link = self.links.get(msg.peer)
+            if link is None:
+                log.warning("follower %d has no link from %d to %s", self.id, msg.peer, "restore" if msg.up else "drop")
+                return
+            if msg.up and not link.up:
+                link.up = True
+                self._subscribe(session, link)
+                log.info("follower %d: link from %d restored", self.id, msg.peer)
+            elif not msg.up and link.up:
+                link.up = False
+                if link.subscriber is not None:
+                    link.subscriber.undeclare()
+                    link.subscriber = None
+                link.history.clear()
+                log.info("follower %d: link from %d dropped (subscription undeclared)", self.id, msg.peer)
+
+    def _subscribe(self, session: zenoh.Session, link: Link) -> None:
+        peer = link.peer
+        link.subscriber = session.declare_subscriber(link.key, lambda s, p=peer: self.on_link(p, s))
+
+    # -- the process ------------------------------------------------------------------------
+    def run(self, session: zenoh.Session, stop: StopFlag) -> None:
+        fleet = self.fleet
+        pub_est = session.declare_publisher(wire.estimate_key(fleet, self.id), express=True,
+                                            congestion_control=zenoh.CongestionControl.DROP)
+        pub_cmd = session.declare_publisher(wire.cmd_key(fleet, self.id), express=True,
+                                            congestion_control=zenoh.CongestionControl.DROP,
+                                            priority=zenoh.Priority.REAL_TIME)
+        pub_tel = session.declare_publisher(wire.telemetry_key(fleet, self.id),
+                                            congestion_control=zenoh.CongestionControl.DROP)
+        presence = Presence(wire.alive_prefix(fleet), self.on_presence)
+        subs = [presence.attach(session),
+                session.declare_subscriber(wire.frame_key(fleet), self.on_frame),
+                session.declare_subscriber(wire.ctl_robot_key(fleet, self.id), self.on_ctl)]
+        for link in self.links.values():
+            self._subscribe(session, link)
+        token = session.liveliness().declare_token(wire.alive_key(fleet, self.id))
+        log.info("follower %d up: neighbours %s, pinned %s, lockstep %s", self.id, self.neighbours, self.pinned,
+                 self.lockstep)
+        last_seq = -1
+        try:
+            while not stop:
+                with self.lock:
+                    self.lock.wait_for(lambda: bool(stop) or self.pending_ctl or
+                                       (self.frame is not None and self.frame.seq != last_seq), timeout=0.05)
+                    ctl, self.pending_ctl = self.pending_ctl, []
+                    frame = self.frame
+                for msg in ctl:
+                    self.apply_control(msg, session)
+                if frame is None or frame.seq == last_seq:
+                    self._frame_watchdog(pub_cmd, pub_tel, last_seq)
+                    continue
+                if frame.paused:
+                    last_seq = frame.seq
+                    continue
+                if self.lockstep:
+                    with self.lock:
+                        ok = self.lock.wait_for(lambda: bool(stop) or self.ready_for(frame.seq),
+                                                timeout=self.lockstep_timeout)
+                    if not ok:
+                        log.warning("follower %d: lockstep wait for tick %d timed out", self.id, frame.seq - 1)
+                with self.lock:
+                    estimate, command, telemetry = self.step(frame)
+                pub_est.put(wire.encode(estimate))
+                pub_cmd.put(wire.encode(command))
+                pub_tel.put(wire.encode(telemetry))
+                last_seq = frame.seq
+        finally:
+            token.undeclare()
+            for s in subs:
+                s.undeclare()
+            for link in self.links.values():
+                if link.subscriber is not None:
+                    link.subscriber.undeclare()
+
+    def _frame_watchdog(self, pub_cmd, pub_tel, last_seq: int) -> None:
+        """No frame for 3 frame periods of wall time: command zero (once per period)."""
+        if self.frame is None or self.lockstep:
+            return
+        now = time.time()
+        period = max(self.frame_period_wall, 0.005)
+        if now - self.frame_recv_wall > 3 * period and now - self._last_zero > period:
+            self._last_zero = now
+            f = self.frame
+            pub_cmd.put(wire.encode(wire.Command(version=wire.PROTOCOL_VERSION, sender=self.id, seq=last_seq,
+                                                 stamp=f.stamp, wall=now, v=0.0, w=0.0, frame_wall=f.wall)))
+            pub_tel.put(wire.encode(wire.Telemetry(
+                version=wire.PROTOCOL_VERSION, sender=self.id, seq=last_seq, stamp=f.stamp, wall=now, ex=0.0,
+                ey=0.0, x_e=0.0, y_e=0.0, th_e=0.0, grad_x=0.0, grad_y=0.0, gain_min=0.0, gain_max=0.0,
+                xi_x=float(self.xi[0]), xi_y=float(self.xi[1]), links=self.link_health(f.stamp),
+                watchdog="no-frames", compute_ms=0.0, latency_ms=0.0, rejected=self.rejected)))
+
+
+def _extrapolated(msg, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """A peer's state moved from its stamp to t along its rates; (5,), (3,)."""
+    gap = t - msg.stamp
+    est = np.array([msg.x + gap * msg.dx, msg.y + gap * msg.dy, msg.theta + gap * msg.dtheta, msg.v, msg.w])
+    return est, np.array([msg.dx, msg.dy, msg.dtheta])
+
+
+def add_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--id", type=int, required=True, help="follower id (1..N)")
+    p.add_argument("--lockstep", action="store_true", help="use exactly the samples of the previous tick")
+    p.add_argument("--stale-after", type=float, default=0.25, metavar="S",
+                   help="a neighbour's estimate older than this (sim s) is left out (default 0.25)")
+    add_zenoh_args(p)
+
+
+def main(args: argparse.Namespace) -> int:
+    from deploy.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    node = FollowerNode(scenario, args.id, lockstep=args.lockstep, stale_after_s=args.stale_after)
+    stop = StopFlag()
+    with open_client(endpoints_from(args), Credentials.load(args.credentials)) as session:
+        node.run(session, stop)
+    return 0

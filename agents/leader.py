@@ -1,0 +1,116 @@
+"""The leader robot as its own process.
+
+It drives on the scenario's reference inputs v_L(t), w_L(t): on mocap frame k it commands
+(v_L(t_k), w_L(t_k)) and publishes the leader state valid at t_k+1 (its measured pose advanced
+one tick along the exact arc of eq. (2), with v_L(t_k+1), w_L(t_k+1) and the rates of eq. (2)),
+which the pinned followers use at tick k+1. Without a fresh own pose for longer than the pose
+timeout it commands zero, like a follower.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from agents import wire
+from agents.core.observer import leader_rates
+from agents.core.unicycle import unicycle_step
+from agents.transport import Credentials, StopFlag, add_zenoh_args, endpoints_from, open_client
+
+log = logging.getLogger("formation.leader")
+
+
+class LeaderNode:
+    def __init__(self, scenario) -> None:
+        self.sc = scenario
+        self.fleet = scenario.spec.fleet
+        self.v_ref, self.w_ref = scenario.reference()
+        self.dt = scenario.dt
+        self.pose_timeout = scenario.law_params().pose_timeout
+        self.pose = np.array(scenario.spec.leader.pose, dtype=np.float64)
+        self.pose_stamp = -np.inf
+        self.inbox = wire.Inbox(wire.MocapFrame, log)
+        self.lock = threading.Condition()
+        self.frame: wire.MocapFrame | None = None
+
+    def on_frame(self, sample: zenoh.Sample) -> None:
+        msg = self.inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
+        if msg is None:
+            return
+        with self.lock:
+            self.frame = msg
+            self.lock.notify_all()
+
+    def step(self, frame: wire.MocapFrame) -> tuple[wire.Command, wire.LeaderState]:
+        t = frame.stamp
+        self.dt = frame.dt
+        for body in frame.bodies:
+            if body.id == wire.LEADER_ID and body.valid:
+                self.pose[:] = (body.x, body.y, body.theta)
+                self.pose_stamp = t
+        v = float(self.v_ref(t))
+        w = float(self.w_ref(t))
+        if t - self.pose_stamp > self.pose_timeout:
+            v_cmd = w_cmd = 0.0
+        else:
+            v_cmd, w_cmd = v, w
+        pred = unicycle_step(self.pose, np.asarray(v_cmd), np.asarray(w_cmd), self.dt)
+        state = np.array([*pred, float(self.v_ref(t + self.dt)), float(self.w_ref(t + self.dt))])
+        rates = leader_rates(state)
+        wall = time.time()
+        cmd = wire.Command(version=wire.PROTOCOL_VERSION, sender=wire.LEADER_ID, seq=frame.seq, stamp=t, wall=wall,
+                           v=v_cmd, w=w_cmd, frame_wall=frame.wall)
+        msg = wire.LeaderState(
+            version=wire.PROTOCOL_VERSION, sender=wire.LEADER_ID, seq=frame.seq, stamp=t + self.dt, wall=wall,
+            x=float(state[0]), y=float(state[1]), theta=float(state[2]), v=float(state[3]), w=float(state[4]),
+            dx=float(rates[0]), dy=float(rates[1]), dtheta=float(rates[2]),
+        )
+        return cmd, msg
+
+    def run(self, session: zenoh.Session, stop: StopFlag) -> None:
+        pub_cmd = session.declare_publisher(wire.cmd_key(self.fleet, wire.LEADER_ID), express=True,
+                                            congestion_control=zenoh.CongestionControl.DROP,
+                                            priority=zenoh.Priority.REAL_TIME)
+        pub_state = session.declare_publisher(wire.leader_key(self.fleet), express=True,
+                                              congestion_control=zenoh.CongestionControl.DROP)
+        sub = session.declare_subscriber(wire.frame_key(self.fleet), self.on_frame)
+        token = session.liveliness().declare_token(wire.alive_key(self.fleet, wire.LEADER_ID))
+        log.info("leader up")
+        last_seq = -1
+        try:
+            while not stop:
+                with self.lock:
+                    self.lock.wait_for(lambda: bool(stop) or (self.frame is not None and self.frame.seq != last_seq),
+                                       timeout=0.05)
+                    frame = self.frame
+                if frame is None or frame.seq == last_seq:
+                    continue
+                last_seq = frame.seq
+                if frame.paused:
+                    continue
+                cmd, state = self.step(frame)
+                pub_state.put(wire.encode(state))
+                pub_cmd.put(wire.encode(cmd))
+        finally:
+            token.undeclare()
+            sub.undeclare()
+
+
+def add_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario TOML file")
+    add_zenoh_args(p)
+
+
+def main(args: argparse.Namespace) -> int:
+    from deploy.scenario import load_scenario
+
+    node = LeaderNode(load_scenario(args.scenario))
+    stop = StopFlag()
+    with open_client(endpoints_from(args), Credentials.load(args.credentials)) as session:
+        node.run(session, stop)
+    return 0

@@ -1,0 +1,194 @@
+"""Zenoh set-up shared by every process: configs, sessions, presence, stop signals.
+
+Every process is a zenoh *client* of a router with explicit endpoints; multicast scouting and
+gossip are off, so nothing is sent anywhere but to the endpoints given. The lease a client
+announces is short (1 s by default) so that a hung process is noticed fast (a killed one is
+noticed at once: its TCP connection closes). Shared memory is off so that runs are hermetic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+log = logging.getLogger(__name__)
+
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+LEASE_MS = 1000
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """How a client authenticates: usrpwd and/or TLS files (all optional)."""
+
+    user: str | None = None
+    password: str | None = None
+    ca: str | None = None
+    cert: str | None = None
+    key: str | None = None
+
+    @staticmethod
+    def load(path: str | os.PathLike | None) -> "Credentials":
+        """Read a credentials JSON file ({"user", "password", "ca", "cert", "key"})."""
+        if path is None:
+            return Credentials()
+        data = json.loads(Path(path).read_text())
+        return Credentials(**{k: data.get(k) for k in ("user", "password", "ca", "cert", "key")})
+
+
+# Transmission queue length per priority, in batches. Zenoh's default (2) drops express samples
+# published with CongestionControl.DROP whenever its tx task is not scheduled within 1 ms, which a
+# loaded 2-core machine does not guarantee (measured: ~0.3 % of samples lost). 16 batches absorb
+# scheduling hiccups without letting a frozen peer's queue grow large.
+TX_QUEUE_BATCHES = 16
+
+
+def _base(c: zenoh.Config) -> None:
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/gossip/enabled", "false")
+    c.insert_json5("transport/shared_memory/enabled", "false")
+    sizes = {k: TX_QUEUE_BATCHES for k in ("control", "real_time", "interactive_high", "interactive_low",
+                                           "data_high", "data", "data_low", "background")}
+    c.insert_json5("transport/link/tx/queue/size", json.dumps(sizes))
+
+
+def client_config(
+    endpoints: list[str], creds: Credentials | None = None, *, lease_ms: int = LEASE_MS, timeout_ms: int = 5000
+) -> zenoh.Config:
+    """A client that connects only to ``endpoints`` and retries fast after a router restart."""
+    c = zenoh.Config()
+    c.insert_json5("mode", '"client"')
+    c.insert_json5("connect/endpoints", json.dumps(list(endpoints)))
+    c.insert_json5("listen/endpoints", "[]")
+    _base(c)
+    c.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    c.insert_json5("transport/link/tx/keep_alive", "4")
+    c.insert_json5("connect/timeout_ms", str(int(timeout_ms)))
+    c.insert_json5("connect/retry", json.dumps({"period_init_ms": 100, "period_max_ms": 200, "period_increase_factor": 1.5}))
+    _apply_credentials(c, creds)
+    return c
+
+
+def _apply_credentials(c: zenoh.Config, creds: Credentials | None) -> None:
+    if creds is None:
+        return
+    if creds.user is not None:
+        c.insert_json5("transport/auth/usrpwd", json.dumps({"user": creds.user, "password": creds.password or ""}))
+    if creds.cert is not None:
+        c.insert_json5("transport/link/tls", json.dumps({
+            "root_ca_certificate": creds.ca, "enable_mtls": True, "verify_name_on_connect": True,
+            "connect_private_key": creds.key, "connect_certificate": creds.cert,
+        }))
+
+
+def router_config(listen: list[str], connect: list[str] | None = None, *, adminspace: bool = True) -> zenoh.Config:
+    """A router listening on ``listen`` (and linked to other routers on ``connect``)."""
+    c = zenoh.Config()
+    c.insert_json5("mode", '"router"')
+    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    c.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
+    _base(c)
+    c.insert_json5("scouting/delay", "0")
+    if adminspace:
+        c.insert_json5("adminspace", json.dumps({"enabled": True, "permissions": {"read": True, "write": False}}))
+    return c
+
+
+def open_client(endpoints: list[str], creds: Credentials | None = None, **kw) -> zenoh.Session:
+    """Open a client session (use it as a context manager: its callback threads are not daemons)."""
+    return zenoh.open(client_config(endpoints, creds, **kw))
+
+
+def add_zenoh_args(p: argparse.ArgumentParser) -> None:
+    """The options every zenoh process takes."""
+    p.add_argument("--router", action="append", metavar="ENDPOINT",
+                   help=f"zenoh router endpoint, repeatable (default {DEFAULT_ROUTER}, or $FORMATION_ROUTER)")
+    p.add_argument("--credentials", metavar="FILE", default=os.environ.get("FORMATION_CREDENTIALS"),
+                   help="JSON file with user/password and/or TLS ca/cert/key (default $FORMATION_CREDENTIALS)")
+
+
+def endpoints_from(args: argparse.Namespace) -> list[str]:
+    if args.router:
+        return list(args.router)
+    env = os.environ.get("FORMATION_ROUTER")
+    return env.split(",") if env else [DEFAULT_ROUTER]
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM; loops poll it (a thread blocked in zenoh would not see signals)."""
+
+    def __init__(self, install: bool = True) -> None:
+        self.event = threading.Event()
+        if install and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, self._handler)
+            signal.signal(signal.SIGINT, self._handler)
+
+    def _handler(self, signum, frame) -> None:  # noqa: ARG002 - signal signature
+        self.event.set()
+
+    def __bool__(self) -> bool:
+        return self.event.is_set()
+
+    def set(self) -> None:
+        self.event.set()
+
+    def wait(self, timeout: float) -> bool:
+        return self.event.wait(timeout)
+
+
+def die_with_parent() -> None:
+    """Ask the kernel to SIGTERM this process when its parent dies (Linux), so a SIGKILLed
+    launcher leaves no orphans. Called in the child right after fork (Popen preexec_fn)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    except OSError:  # not Linux: the parent-pid check in Presence.parent_alive covers it
+        pass
+
+
+@dataclass
+class Presence:
+    """Which liveliness tokens under a prefix are alive, kept up to date by a subscriber.
+
+    ``on_change(name, alive)`` is called from zenoh's thread on every change.
+    """
+
+    prefix: str
+    on_change: Callable[[str, bool], None] | None = None
+    alive: set[str] = field(default_factory=set)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def attach(self, session: zenoh.Session):
+        return session.liveliness().declare_subscriber(self.prefix + "**", self._sample, history=True)
+
+    def _sample(self, sample: zenoh.Sample) -> None:
+        name = str(sample.key_expr)[len(self.prefix):]
+        up = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            changed = (name in self.alive) != up
+            if up:
+                self.alive.add(name)
+            else:
+                self.alive.discard(name)
+        if changed and self.on_change is not None:
+            self.on_change(name, up)
+
+    def snapshot(self) -> set[str]:
+        with self._lock:
+            return set(self.alive)
+
+    def __contains__(self, name: object) -> bool:
+        with self._lock:
+            return str(name) in self.alive

@@ -1,0 +1,357 @@
+"""The wire protocol: every message as a msgspec Struct, and every key expression.
+
+Payloads are msgpack of frozen, tagged, array-like Structs (the tag is the first element). New
+fields go at the end with defaults (msgspec's schema evolution); the protocol version is both in
+the key prefix (``formation/v1``) and in each message's ``version`` field, which receivers check.
+
+Key expressions are built only by the functions below::
+
+    formation/v1/<fleet>/mocap/frame              all rigid bodies of one mocap frame
+    formation/v1/<fleet>/leader/state             leader pose, velocities and rates
+    formation/v1/<fleet>/robot/<id>/estimate      follower id's leader estimate + rates
+    formation/v1/<fleet>/robot/<id>/cmd           (v, w) with the frame seq it answers
+    formation/v1/<fleet>/robot/<id>/telemetry     errors, APF gains, link health, loop timing
+    formation/v1/<fleet>/ctl/robot/<id>           operator / fault commands to one robot
+    formation/v1/<fleet>/ctl/mocap                operator / fault commands to the world
+    formation/v1/<fleet>/alive/<name>             liveliness tokens (robots: their id)
+
+Receiving: :class:`Inbox` decodes with one typed decoder per subscriber and drops (counting, and
+logging once per source) any sample that fails to decode, has a wrong version, a non-finite or
+absurd number, a sender id that does not match its key, or a sequence number that is not newer
+than the last one accepted from that source. The process keeps running.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import time
+from collections import Counter
+from typing import Generic, Literal, TypeVar
+
+import msgspec
+
+PROTOCOL_VERSION = 1
+PREFIX = "formation/v1"
+LEADER_ID = 0
+
+_FLEET = re.compile(r"[A-Za-z0-9_\-]+")
+
+
+class _Msg(msgspec.Struct, frozen=True, array_like=True):
+    pass
+
+
+class Body(_Msg):
+    """One rigid body in a mocap frame. kind: 0 robot, 1 obstacle."""
+
+    id: int
+    kind: int
+    x: float
+    y: float
+    theta: float
+    valid: bool
+
+
+ROBOT, OBSTACLE = 0, 1
+
+
+class MocapFrame(_Msg, tag="frame"):
+    """All bodies at tick ``seq``; ``stamp`` is simulated time (s), ``wall`` the publisher's clock."""
+
+    version: int
+    seq: int
+    stamp: float
+    wall: float
+    bodies: list[Body]
+    dt: float = 0.01  # the world's tick (s)
+    paused: bool = False
+
+
+class LeaderState(_Msg, tag="leader"):
+    """The leader's state valid at ``stamp`` (published at tick ``seq``, for tick seq + 1)."""
+
+    version: int
+    sender: int
+    seq: int
+    stamp: float
+    wall: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    w: float
+    dx: float
+    dy: float
+    dtheta: float
+
+
+class Estimate(_Msg, tag="estimate"):
+    """Follower ``sender``'s leader estimate valid at ``stamp`` and the rates of its last step."""
+
+    version: int
+    sender: int
+    seq: int
+    stamp: float
+    wall: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    w: float
+    dx: float
+    dy: float
+    dtheta: float
+
+
+class Command(_Msg, tag="cmd"):
+    """A robot's (v, w) answering frame ``seq``; ``frame_wall`` echoes that frame's wall clock."""
+
+    version: int
+    sender: int
+    seq: int
+    stamp: float
+    wall: float
+    v: float
+    w: float
+    frame_wall: float
+
+
+LinkState = Literal["fresh", "stale", "dropped", "missing"]
+
+
+class LinkHealth(_Msg):
+    """State of one incoming link (peer 0 is the leader link) and the age of its last sample (s,
+    -1 if none yet)."""
+
+    peer: int
+    state: LinkState
+    age: float
+
+
+class Telemetry(_Msg, tag="telemetry"):
+    """What a follower reports every tick."""
+
+    version: int
+    sender: int
+    seq: int
+    stamp: float
+    wall: float
+    ex: float  # E_i of eq. (15), world frame
+    ey: float
+    x_e: float  # eq. (16)
+    y_e: float
+    th_e: float
+    grad_x: float  # summed, saturated APF gradient
+    grad_y: float
+    gain_min: float
+    gain_max: float
+    xi_x: float  # current formation offset
+    xi_y: float
+    links: list[LinkHealth]
+    watchdog: Literal["ok", "no-pose", "no-frames"]
+    compute_ms: float
+    latency_ms: float  # frame publication to command publication
+    rejected: int  # samples dropped by this process's inboxes so far
+
+
+class SetLink(_Msg, tag="set_link"):
+    """Drop (up=False) or restore a follower's incoming link from ``peer`` (0: the leader)."""
+
+    version: int
+    peer: int
+    up: bool
+
+
+class SetFormation(_Msg, tag="set_formation"):
+    """New formation offset Xi for the receiving follower (world frame, m)."""
+
+    version: int
+    xi_x: float
+    xi_y: float
+
+
+class WorldControl(_Msg, tag="world"):
+    """Pause, resume or reset the simulated world."""
+
+    version: int
+    action: Literal["pause", "resume", "reset"]
+
+
+class BodyDropout(_Msg, tag="dropout"):
+    """Blind the mocap for one body for ``duration`` seconds of simulated time (0: restore)."""
+
+    version: int
+    body: int
+    duration: float
+
+
+RobotControl = SetLink | SetFormation
+MocapControl = WorldControl | BodyDropout
+Message = MocapFrame | LeaderState | Estimate | Command | Telemetry | SetLink | SetFormation | WorldControl | BodyDropout
+
+# Bounds (absolute) a field may take before a sample counts as garbage; NaN and inf fail too.
+_BOUNDS = {"x": 1e4, "y": 1e4, "theta": 10.0, "v": 1e3, "w": 1e3, "dx": 1e3, "dy": 1e3, "dtheta": 1e3,
+           "xi_x": 1e4, "xi_y": 1e4, "duration": 1e6, "dt": 10.0}
+_DEFAULT_BOUND = 1e12
+
+
+def check_fleet(fleet: str) -> str:
+    if not _FLEET.fullmatch(fleet):
+        raise ValueError(f"fleet name must be letters, digits, '-' or '_', got {fleet!r}")
+    return fleet
+
+
+def fleet_prefix(fleet: str) -> str:
+    return f"{PREFIX}/{check_fleet(fleet)}"
+
+
+def all_key(fleet: str) -> str:
+    """Every key of a fleet (the dashboard's and the recorder's subscription)."""
+    return f"{fleet_prefix(fleet)}/**"
+
+
+def frame_key(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/mocap/frame"
+
+
+def leader_key(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/leader/state"
+
+
+def estimate_key(fleet: str, robot: int) -> str:
+    return f"{fleet_prefix(fleet)}/robot/{int(robot)}/estimate"
+
+
+def cmd_key(fleet: str, robot: int) -> str:
+    return f"{fleet_prefix(fleet)}/robot/{int(robot)}/cmd"
+
+
+def all_cmd_key(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/robot/*/cmd"
+
+
+def telemetry_key(fleet: str, robot: int) -> str:
+    return f"{fleet_prefix(fleet)}/robot/{int(robot)}/telemetry"
+
+
+def ctl_robot_key(fleet: str, robot: int) -> str:
+    return f"{fleet_prefix(fleet)}/ctl/robot/{int(robot)}"
+
+
+def ctl_mocap_key(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/ctl/mocap"
+
+
+def alive_key(fleet: str, name: str | int) -> str:
+    return f"{fleet_prefix(fleet)}/alive/{name}"
+
+
+def alive_prefix(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/alive/"
+
+
+_ROBOT_KEY = re.compile(r"formation/v1/[A-Za-z0-9_\-]+/robot/(\d+)/(estimate|cmd|telemetry)$")
+
+
+def robot_of_key(key: str) -> int | None:
+    """The robot id in a robot/<id>/... key, or None."""
+    m = _ROBOT_KEY.match(key)
+    return int(m.group(1)) if m else None
+
+
+def encode(msg: Message) -> bytes:
+    return msgspec.msgpack.encode(msg)
+
+
+def validate(msg: msgspec.Struct) -> str | None:
+    """Why a decoded message is unusable, or None if it is fine."""
+    if getattr(msg, "version", PROTOCOL_VERSION) != PROTOCOL_VERSION:
+        return f"protocol version {getattr(msg, 'version')} (expected {PROTOCOL_VERSION})"
+    return _check_numbers(msg)
+
+
+def _check_numbers(msg: msgspec.Struct) -> str | None:
+    for name in msg.__struct_fields__:
+        value = getattr(msg, name)
+        if type(value) is float:
+            bound = _BOUNDS.get(name, _DEFAULT_BOUND)
+            if not -bound <= value <= bound:
+                return f"field {name} = {value!r} is not finite or exceeds {bound:g}"
+        elif type(value) is list:
+            for item in value:
+                if isinstance(item, msgspec.Struct):
+                    reason = _check_numbers(item)
+                    if reason is not None:
+                        return reason
+    return None
+
+
+T = TypeVar("T")
+
+
+class Inbox(Generic[T]):
+    """Decodes and checks the samples of one subscriber.
+
+    Sequence numbers must increase per source (key); after ``restart_after_s`` of silence any seq
+    is accepted again, so a restarted process is heard. Rejections are counted by reason, and the
+    first rejection of each source is logged (later ones only counted).
+    """
+
+    def __init__(self, kind: type[T], log: logging.Logger, *, check_seq: bool = True,
+                 restart_after_s: float = 2.0) -> None:
+        self.kind = kind
+        self._decoder = msgspec.msgpack.Decoder(kind)
+        self._log = log
+        self._check_seq = check_seq
+        self._restart_after = restart_after_s
+        self._last_seq: dict[str, tuple[int, float]] = {}
+        self._logged: set[str] = set()
+        self.rejected: Counter[str] = Counter()
+
+    @property
+    def total_rejected(self) -> int:
+        return sum(self.rejected.values())
+
+    def accept(self, key: str, payload: bytes, *, sender: int | None = None) -> T | None:
+        """The decoded message, or None if it was dropped.
+
+        Args:
+            key: the sample's key expression (the source).
+            payload: its bytes.
+            sender: the robot id the key implies; a message claiming another is dropped.
+        """
+        try:
+            msg = self._decoder.decode(payload)
+        except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+            return self._reject(key, "undecodable", str(exc))
+        reason = validate(msg)  # type: ignore[arg-type]
+        if reason is not None:
+            return self._reject(key, "invalid", reason)
+        if sender is not None and getattr(msg, "sender", sender) != sender:
+            return self._reject(key, "spoofed", f"sender {getattr(msg, 'sender')} on the key of robot {sender}")
+        seq = getattr(msg, "seq", None)
+        if self._check_seq and seq is not None:
+            now = time.monotonic()
+            last = self._last_seq.get(key)
+            if last is not None and seq <= last[0] and now - last[1] < self._restart_after:
+                return self._reject(key, "old-seq", f"seq {seq} after {last[0]}")
+            self._last_seq[key] = (seq, now)
+        return msg
+
+    def forget(self, key: str) -> None:
+        """Forget a source's last seq (its process restarted: its liveliness token came back)."""
+        self._last_seq.pop(key, None)
+
+    def _reject(self, key: str, reason: str, detail: str) -> None:
+        self.rejected[reason] += 1
+        if key not in self._logged:
+            self._logged.add(key)
+            self._log.warning("dropped a sample on %s (%s: %s); further drops from it are only counted",
+                              key, reason, detail)
+        return None
+
+
+def is_finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)

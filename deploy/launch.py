@@ -1,0 +1,265 @@
+"""`formation run SCENARIO`: the whole fleet, one OS process per robot.
+
+Starts a zenoh router, the recorder (``--record``), one process per follower, the leader, the
+mocap world and the dashboard (unless ``--headless``), each a child with its log in the run
+directory. Prints ``router: tcp/127.0.0.1:P`` and the run directory, then a live status line (sim
+time, E, min distance, robots alive). Stops everything at the end of ``--duration`` or on
+Ctrl-C/SIGTERM; children ask the kernel to be SIGTERMed if the launcher dies, so even a SIGKILLed
+launcher leaves no orphan. Exits non-zero if a child crashed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from agents import wire
+from agents.transport import Presence, StopFlag, die_with_parent, open_client
+
+log = logging.getLogger("formation.run")
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen | None = None
+    expected_exit: bool = False  # stopped by us (or killed on purpose by a fault)
+
+    @property
+    def pid(self) -> int | None:
+        return None if self.proc is None else self.proc.pid
+
+
+@dataclass
+class Status:
+    """What the launcher's own zenoh client sees of the run."""
+
+    xi: np.ndarray
+    obstacles: np.ndarray
+    r: float
+    t: float = 0.0
+    E: float = math.nan
+    min_distance: float = math.inf
+    min_distance_run: float = math.inf
+    collisions: int = 0
+    frames: int = 0
+    alive: set = field(default_factory=set)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def on_frame(self, msg: wire.MocapFrame) -> None:
+        n = self.xi.shape[0]
+        poses = np.full((n + 1, 3), np.nan)
+        for b in msg.bodies:
+            if b.kind == wire.ROBOT and 0 <= b.id <= n:
+                poses[b.id] = (b.x, b.y, b.theta)
+        from mocap_sim import metrics
+
+        e = float(metrics.formation_error(poses, self.xi))
+        d = float(metrics.min_distance(poses[:, :2], self.obstacles))
+        with self.lock:
+            self.t = msg.stamp
+            self.E = e
+            self.min_distance = d
+            self.frames += 1
+            if not msg.paused:
+                self.min_distance_run = min(self.min_distance_run, d)
+                self.collisions += int(d < self.r)
+
+    def line(self, n_robots: int) -> str:
+        robots = sum(1 for name in self.alive if name.isdigit())
+        with self.lock:
+            return (f"t = {self.t:7.2f} s  E = {self.E:9.4g}  min distance = {self.min_distance:6.3f} m "
+                    f"(r = {self.r})  robots alive {robots}/{n_robots}")
+
+
+class Launcher:
+    def __init__(self, args: argparse.Namespace, scenario) -> None:
+        self.args = args
+        self.sc = scenario
+        self.fleet = scenario.spec.fleet
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        self.run_dir = Path(args.run_dir) if args.run_dir else Path("runs") / f"{scenario.name}-{stamp}-{os.getpid()}"
+        self.log_dir = self.run_dir / "logs"
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.endpoint = f"tcp/127.0.0.1:{args.port}"
+        self.children: list[Child] = []
+        self.stop = StopFlag()
+        self.status = Status(xi=scenario.xi.copy(), obstacles=scenario.obstacle_positions, r=scenario.spec.apf.r)
+        self.scenario_path = str(Path(args.scenario).resolve())
+
+    # -- children ---------------------------------------------------------------------------
+    def _argv(self, *sub: str) -> list[str]:
+        return [sys.executable, "-m", "deploy.cli", "--log-level", self.args.log_level, *sub]
+
+    def spawn(self, name: str, argv: list[str]) -> Child:
+        child = Child(name, argv, self.log_dir / f"{name}.log")
+        out = child.log_path.open("ab")
+        child.proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                      preexec_fn=die_with_parent, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        out.close()
+        self.children.append(child)
+        log.info("started %s (pid %d)", name, child.proc.pid)
+        return child
+
+    def child(self, name: str) -> Child | None:
+        for c in reversed(self.children):
+            if c.name == name:
+                return c
+        return None
+
+    def start_router(self) -> None:
+        router = self.spawn("router", self._argv("router", "--listen", self.endpoint))
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline:
+            text = router.log_path.read_text(errors="replace")
+            if f"router: {self.endpoint}" in text:
+                return
+            if router.proc.poll() is not None:
+                raise RuntimeError(f"the router exited with {router.proc.returncode}: {text.strip()[-500:]}")
+            time.sleep(0.02)
+        raise RuntimeError(f"the router did not come up within 15 s (see {router.log_path})")
+
+    def robot_argv(self, kind: str, robot: int | None = None) -> list[str]:
+        zen = ["--router", self.endpoint]
+        if kind == "follower":
+            extra = ["--lockstep"] if self.args.lockstep else []
+            return self._argv("follower", self.scenario_path, "--id", str(robot), *extra, *zen)
+        return self._argv("leader", self.scenario_path, *zen)
+
+    def start_fleet(self) -> None:
+        zen = ["--router", self.endpoint]
+        wait_for = []
+        if self.args.record:
+            self.spawn("recorder", self._argv("record", self.args.record, "--scenario", self.scenario_path, *zen))
+            wait_for += ["--wait-for", "recorder"]
+        for i in range(1, self.sc.n_followers + 1):
+            self.spawn(f"follower-{i}", self.robot_argv("follower", i))
+        self.spawn("leader", self.robot_argv("leader"))
+        mocap = ["mocap", self.scenario_path, "--speed", str(self.args.speed), *wait_for, *zen,
+                 "--stats", str(self.run_dir / "mocap-stats.json")]
+        if self.args.lockstep:
+            mocap.append("--lockstep")
+        if self.args.duration is not None:
+            mocap += ["--duration", str(self.args.duration)]
+        self.spawn("mocap", self._argv(*mocap))
+        if not self.args.headless:
+            self.spawn("dashboard", self._argv("dashboard", "--fleet", self.fleet, *zen, "--host", self.args.host,
+                                               "--port", str(self.args.dashboard_port)))
+
+    def crashed(self) -> list[Child]:
+        return [c for c in self.children
+                if c.proc is not None and c.proc.poll() is not None and c.proc.returncode != 0 and not c.expected_exit]
+
+    def shutdown(self) -> None:
+        order = [c for c in self.children if c.name != "router"] + [c for c in self.children if c.name == "router"]
+        for group in (order[:-1], order[-1:]):
+            for c in group:
+                if c.proc is not None and c.proc.poll() is None:
+                    c.expected_exit = True
+                    c.proc.send_signal(signal.SIGTERM)
+            deadline = time.monotonic() + 3.0
+            for c in group:
+                if c.proc is None:
+                    continue
+                try:
+                    c.proc.wait(max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    log.warning("%s (pid %d) ignored SIGTERM: killing it", c.name, c.proc.pid)
+                    c.proc.kill()
+                    c.proc.wait()
+
+    # -- the run ----------------------------------------------------------------------------
+    def run(self) -> int:
+        print(f"router: {self.endpoint}", flush=True)
+        print(f"run: {self.run_dir}", flush=True)
+        rc = 0
+        try:
+            self.start_router()
+            with open_client([self.endpoint]) as session:
+                presence = Presence(wire.alive_prefix(self.fleet))
+                inbox = wire.Inbox(wire.MocapFrame, log)
+
+                def on_frame(sample):
+                    msg = inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
+                    if msg is not None:
+                        self.status.on_frame(msg)
+
+                subs = [presence.attach(session), session.declare_subscriber(wire.frame_key(self.fleet), on_frame)]
+                self.status.alive = presence.alive
+                self.start_fleet()
+                rc = self._supervise()
+                for s in subs:
+                    s.undeclare()
+        except RuntimeError as exc:
+            print(f"formation run: error: {exc}", file=sys.stderr)
+            rc = 1
+        finally:
+            self.shutdown()
+        crashed = self.crashed()
+        if crashed:
+            for c in crashed:
+                print(f"formation run: {c.name} (pid {c.pid}) exited with {c.proc.returncode}; log: {c.log_path}",
+                      file=sys.stderr)
+            rc = rc or 1
+        st = self.status
+        print(f"end: t = {st.t:.2f} s, E = {st.E:.4g}, min distance {st.min_distance_run:.3f} m "
+              f"(r = {st.r}), collisions {st.collisions} ticks, frames {st.frames}", flush=True)
+        return rc
+
+    def _supervise(self) -> int:
+        tty = sys.stdout.isatty()
+        last_line = 0.0
+        n_robots = self.sc.n_followers + 1
+        while not self.stop.wait(0.2):
+            mocap = self.child("mocap")
+            if mocap is not None and mocap.proc.poll() is not None:
+                if mocap.proc.returncode == 0 and self.args.duration is not None:
+                    return 0
+                return 1
+            if self.crashed():
+                return 1
+            now = time.monotonic()
+            if tty:
+                sys.stdout.write("\r" + self.status.line(n_robots))
+                sys.stdout.flush()
+            elif now - last_line > 5.0:
+                last_line = now
+                print(self.status.line(n_robots), flush=True)
+        if tty:
+            sys.stdout.write("\n")
+        return 0
+
+
+def add_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--headless", action="store_true", help="no dashboard")
+    p.add_argument("--speed", type=float, default=1.0, metavar="K", help="run K times faster than real time")
+    p.add_argument("--lockstep", action="store_true", help="deterministic: the world waits for every command")
+    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds, then stop (default: until Ctrl-C)")
+    p.add_argument("--record", metavar="FILE", help="record every message to this .mcap file")
+    p.add_argument("--port", type=int, default=7447, help="router port on 127.0.0.1 (default 7447)")
+    p.add_argument("--dashboard-port", type=int, default=8080, help="dashboard port (default 8080)")
+    p.add_argument("--host", default="127.0.0.1", help="dashboard bind address (default 127.0.0.1)")
+    p.add_argument("--run-dir", help="directory for logs and run files (default runs/<scenario>-<time>-<pid>)")
+
+
+def main(args: argparse.Namespace) -> int:
+    from deploy.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if not args.speed > 0:
+        raise SystemExit("formation run: error: --speed must be > 0")
+    return Launcher(args, scenario).run()

@@ -1,0 +1,166 @@
+"""`formation record FILE.mcap`: every message of a fleet into an MCAP file.
+
+One channel per key expression, messages as JSON with a JSON schema per message type, so a run
+opens in Foxglove Studio; liveliness changes go on the channel ``<prefix>/alive`` as
+``{"name", "alive"}``. The scenario file is stored as metadata ``scenario`` (key ``toml``), which
+`formation report` uses to rebuild the run's metrics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import queue
+import time
+import typing
+from pathlib import Path
+
+import msgspec
+import zenoh
+from mcap.writer import Writer
+
+from agents import wire
+from agents.transport import Credentials, StopFlag, add_zenoh_args, endpoints_from, open_client
+
+log = logging.getLogger("formation.record")
+
+ALIVE_TOPIC = "alive"
+
+
+def to_json_obj(msg: msgspec.Struct) -> dict:
+    """A message as a JSON object: {"type": tag, field: value, ...}, nested structs as objects."""
+    out: dict = {}
+    tag = type(msg).__struct_config__.tag
+    if tag is not None:
+        out["type"] = tag
+    for name in msg.__struct_fields__:
+        value = getattr(msg, name)
+        if isinstance(value, list):
+            value = [to_json_obj(v) if isinstance(v, msgspec.Struct) else v for v in value]
+        out[name] = value
+    return out
+
+
+def _type_schema(tp) -> dict:
+    origin = typing.get_origin(tp)
+    if tp is float:
+        return {"type": "number"}
+    if tp is bool:
+        return {"type": "boolean"}
+    if tp is int:
+        return {"type": "integer"}
+    if tp is str:
+        return {"type": "string"}
+    if origin is typing.Literal:
+        return {"type": "string", "enum": list(typing.get_args(tp))}
+    if origin is list:
+        return {"type": "array", "items": _type_schema(typing.get_args(tp)[0])}
+    if isinstance(tp, type) and issubclass(tp, msgspec.Struct):
+        return struct_schema(tp)
+    return {}
+
+
+def struct_schema(cls: type[msgspec.Struct]) -> dict:
+    """JSON schema (object form) of a wire message, as :func:`to_json_obj` writes it."""
+    hints = typing.get_type_hints(cls)
+    props = {name: _type_schema(hints[name]) for name in cls.__struct_fields__}
+    tag = cls.__struct_config__.tag
+    if tag is not None:
+        props = {"type": {"type": "string", "const": tag}, **props}
+    return {"title": cls.__name__, "type": "object", "properties": props}
+
+
+class Recorder:
+    def __init__(self, path: str | Path, fleet: str, scenario_text: str | None = None) -> None:
+        self.path = Path(path)
+        self.fleet = fleet
+        self.scenario_text = scenario_text
+        self.queue: queue.Queue = queue.Queue()
+        self.inbox = wire.Inbox(wire.Message, log, check_seq=False)
+        self.prefix = wire.fleet_prefix(fleet)
+        self.count = 0
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        self.queue.put((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
+
+    def on_alive(self, sample: zenoh.Sample) -> None:
+        name = str(sample.key_expr)[len(wire.alive_prefix(self.fleet)):]
+        self.queue.put((time.time_ns(), None, {"name": name, "alive": sample.kind == zenoh.SampleKind.PUT}))
+
+    def run(self, session: zenoh.Session, stop: StopFlag) -> None:
+        subs = [session.declare_subscriber(wire.all_key(self.fleet), self.on_sample),
+                session.liveliness().declare_subscriber(wire.alive_prefix(self.fleet) + "**", self.on_alive,
+                                                        history=True)]
+        token = session.liveliness().declare_token(wire.alive_key(self.fleet, "recorder"))
+        with self.path.open("wb") as f:
+            writer = Writer(f)
+            writer.start(profile="", library="formation")
+            schemas: dict[str, int] = {}
+            channels: dict[str, int] = {}
+
+            def channel(topic: str, cls_name: str, schema: dict) -> int:
+                if cls_name not in schemas:
+                    schemas[cls_name] = writer.register_schema(
+                        name=cls_name, encoding="jsonschema", data=json.dumps(schema).encode())
+                if topic not in channels:
+                    channels[topic] = writer.register_channel(topic=topic, message_encoding="json",
+                                                              schema_id=schemas[cls_name])
+                return channels[topic]
+
+            if self.scenario_text is not None:
+                writer.add_metadata(name="scenario", data={"toml": self.scenario_text, "fleet": self.fleet})
+            alive_schema = {"title": "Alive", "type": "object",
+                            "properties": {"name": {"type": "string"}, "alive": {"type": "boolean"}}}
+            try:
+                while True:
+                    try:
+                        log_ns, key, payload = self.queue.get(timeout=0.1)
+                    except queue.Empty:
+                        if stop:
+                            break
+                        continue
+                    if key is None:
+                        cid = channel(f"{self.prefix}/{ALIVE_TOPIC}", "Alive", alive_schema)
+                        writer.add_message(channel_id=cid, log_time=log_ns, publish_time=log_ns,
+                                           data=json.dumps(payload).encode())
+                        continue
+                    msg = self.inbox.accept(key, payload)
+                    if msg is None:
+                        continue
+                    cls = type(msg)
+                    cid = channel(key, cls.__name__, struct_schema(cls))
+                    wall = getattr(msg, "wall", None)
+                    pub_ns = int(wall * 1e9) if wall is not None else log_ns
+                    writer.add_message(channel_id=cid, log_time=log_ns, publish_time=pub_ns,
+                                       data=msgspec.json.encode(to_json_obj(msg)))
+                    self.count += 1
+            finally:
+                token.undeclare()
+                for s in subs:
+                    s.undeclare()
+                writer.add_metadata(name="recorder", data={"messages": str(self.count),
+                                                           "rejected": str(self.inbox.total_rejected)})
+                writer.finish()
+        log.info("recorded %d messages to %s", self.count, self.path)
+
+
+def add_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", help="output .mcap file")
+    p.add_argument("--fleet", default="default", help="fleet name (default: default)")
+    p.add_argument("--scenario", help="scenario TOML to store in the recording (for `formation report`)")
+    add_zenoh_args(p)
+
+
+def main(args: argparse.Namespace) -> int:
+    text = Path(args.scenario).read_text() if args.scenario else None
+    fleet = args.fleet
+    if text is not None and args.fleet == "default":
+        from deploy.scenario import parse_scenario
+
+        fleet = parse_scenario(text, args.scenario).spec.fleet
+    rec = Recorder(args.file, fleet, text)
+    stop = StopFlag()
+    with open_client(endpoints_from(args), Credentials.load(args.credentials)) as session:
+        rec.run(session, stop)
+    return 0

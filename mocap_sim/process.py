@@ -1,0 +1,271 @@
+"""`formation mocap`: the simulated world and motion-capture system as a process.
+
+Each tick k it publishes mocap frame k (every body, seq k, stamp t_k in simulated seconds), then
+applies each robot's command over [t_k, t_k+1) and steps the world (exact arcs of eq. (2)).
+
+* Real time (default): ticks every dt / speed wall seconds; a robot's command is the latest it
+  sent, if that answers a frame no older than ``cmd_timeout_frames`` ticks; otherwise the robot
+  stops (no stale command ever drives a robot).
+* ``--lockstep``: after publishing frame k it waits (bounded) for command(k) of every live robot,
+  and applies exactly those: a run is deterministic.
+
+Before the first frame it waits (bounded) for every robot of the scenario to be alive, so all
+start from tick 0. Latency from a frame's publication to each command's arrival and the ticks
+whose command came too late are counted, and written with ``--stats FILE``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from agents import wire
+from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, endpoints_from, open_client
+from mocap_sim.world import MocapModel, World
+
+log = logging.getLogger("formation.mocap")
+
+
+class MocapNode:
+    def __init__(self, scenario, *, rate_hz: float | None = None, speed: float = 1.0, lockstep: bool = False,
+                 duration: float | None = None, cmd_timeout_frames: int = 3, lockstep_timeout_s: float = 2.0,
+                 start_timeout_s: float = 30.0, seed: int | None = None, wait_for: list[str] | None = None) -> None:
+        self.sc = scenario
+        self.fleet = scenario.spec.fleet
+        self.rate_hz = rate_hz or scenario.spec.mocap.rate_hz
+        self.dt = 1.0 / self.rate_hz
+        self.speed = speed
+        self.lockstep = lockstep
+        self.duration = duration
+        self.cmd_timeout_frames = cmd_timeout_frames
+        self.lockstep_timeout = lockstep_timeout_s
+        self.start_timeout = start_timeout_s
+        m = scenario.spec.mocap
+        self.model = MocapModel(m.noise_xy_m, m.noise_theta_rad, m.latency_frames, m.dropout)
+        self.seed = m.seed if seed is None else seed
+        self.robot_ids = list(range(scenario.n_followers + 1))
+        self.wait_for = [str(r) for r in self.robot_ids] + list(wait_for or [])
+        self.body_ids = scenario.body_ids
+        self.kinds = [wire.ROBOT] * len(self.robot_ids) + [wire.OBSTACLE] * len(scenario.obstacle_ids)
+        self.lock = threading.Condition()
+        self.cmd: dict[int, wire.Command] = {}
+        self.cmd_for_tick: dict[int, wire.Command] = {}
+        self.cmd_arrival: dict[int, float] = {}
+        self.inbox = wire.Inbox(wire.Command, log)
+        self.ctl_inbox = wire.Inbox(wire.MocapControl, log, check_seq=False)
+        self.presence = Presence(wire.alive_prefix(self.fleet), self._on_presence)
+        self.paused = False
+        self.dropout_until: dict[int, float] = {}
+        self.tick = 0
+        self.t = 0.0
+        self.frame_wall: dict[int, float] = {}
+        self.latency_ms: dict[int, list[float]] = {r: [] for r in self.robot_ids}
+        self.missed: dict[int, int] = {r: 0 for r in self.robot_ids}
+        self.answered: dict[int, int] = {r: 0 for r in self.robot_ids}
+        self.reset()
+
+    def reset(self) -> None:
+        self.world = World(self.sc.initial_poses[None], self.sc.obstacle_positions, self.model, [self.seed])
+        self.t = 0.0
+        with self.lock:
+            self.cmd.clear()
+            self.cmd_for_tick.clear()
+
+    # -- callbacks --------------------------------------------------------------------------
+    def _on_presence(self, name: str, up: bool) -> None:
+        with self.lock:
+            if name.isdigit():
+                self.inbox.forget(wire.cmd_key(self.fleet, int(name)))
+            self.lock.notify_all()
+
+    def on_cmd(self, sample: zenoh.Sample) -> None:
+        now = time.time()
+        key = str(sample.key_expr)
+        robot = wire.robot_of_key(key)
+        if robot is None or robot not in self.latency_ms:
+            return
+        msg = self.inbox.accept(key, sample.payload.to_bytes(), sender=robot)
+        if msg is None:
+            return
+        with self.lock:
+            self.cmd[robot] = msg
+            if msg.seq == self.tick:
+                self.cmd_for_tick[robot] = msg
+                if msg.seq in self.frame_wall and self.frame_wall[msg.seq] == msg.frame_wall:
+                    self.latency_ms[robot].append((now - msg.frame_wall) * 1e3)
+                    self.answered[robot] += 1
+            self.lock.notify_all()
+
+    def on_ctl(self, sample: zenoh.Sample) -> None:
+        msg = self.ctl_inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
+        if msg is None:
+            return
+        with self.lock:
+            if isinstance(msg, wire.WorldControl):
+                if msg.action == "pause":
+                    self.paused = True
+                elif msg.action == "resume":
+                    self.paused = False
+                else:
+                    self._reset_requested = True
+                log.info("world %s", msg.action)
+            elif isinstance(msg, wire.BodyDropout):
+                self.dropout_until[msg.body] = self.t + msg.duration
+                log.info("mocap blind for body %d until t = %.2f", msg.body, self.t + msg.duration)
+            self.lock.notify_all()
+
+    # -- ticks ------------------------------------------------------------------------------
+    def make_frame(self, wall: float) -> wire.MocapFrame:
+        poses, valid = self.world.frame()
+        bodies = []
+        for k, bid in enumerate(self.body_ids):
+            ok = bool(valid[0, k]) and self.t >= self.dropout_until.get(bid, -math.inf)
+            x, y, th = poses[0, k]
+            bodies.append(wire.Body(id=bid, kind=self.kinds[k], x=float(x), y=float(y), theta=float(th), valid=ok))
+        return wire.MocapFrame(version=wire.PROTOCOL_VERSION, seq=self.tick, stamp=self.t, wall=wall, bodies=bodies,
+                               dt=self.dt, paused=self.paused)
+
+    def live_robots(self) -> list[int]:
+        alive = self.presence.snapshot()
+        return [r for r in self.robot_ids if str(r) in alive]
+
+    def commands_for_step(self) -> tuple[np.ndarray, np.ndarray]:
+        v = np.zeros(len(self.robot_ids))
+        w = np.zeros(len(self.robot_ids))
+        with self.lock:
+            for r in self.robot_ids:
+                if self.lockstep:
+                    msg = self.cmd_for_tick.get(r)
+                else:
+                    msg = self.cmd.get(r)
+                    if msg is not None and self.tick - msg.seq > self.cmd_timeout_frames:
+                        msg = None  # too old: the robot stops
+                if msg is not None:
+                    v[r], w[r] = msg.v, msg.w
+        return v, w
+
+    def run(self, session: zenoh.Session, stop: StopFlag) -> None:
+        self._reset_requested = False
+        pub = session.declare_publisher(wire.frame_key(self.fleet), express=True,
+                                        congestion_control=zenoh.CongestionControl.DROP,
+                                        priority=zenoh.Priority.REAL_TIME)
+        subs = [
+            self.presence.attach(session),
+            session.declare_subscriber(wire.all_cmd_key(self.fleet), self.on_cmd),
+            session.declare_subscriber(wire.ctl_mocap_key(self.fleet), self.on_ctl),
+        ]
+        token = session.liveliness().declare_token(wire.alive_key(self.fleet, "mocap"))
+        try:
+            self._wait_for_robots(stop)
+            wall0 = time.monotonic()
+            period = self.dt / self.speed
+            while not stop:
+                if self.duration is not None and self.t > self.duration + 1e-9:
+                    log.info("duration %.1f s reached", self.duration)
+                    break
+                if self._reset_requested:
+                    self._reset_requested = False
+                    self.reset()
+                wall = time.time()
+                with self.lock:
+                    self.frame_wall = {self.tick: wall}
+                    self.cmd_for_tick = {}
+                frame = self.make_frame(wall)
+                pub.put(wire.encode(frame))
+                if self.lockstep and not self.paused:
+                    self._wait_for_commands(stop)
+                else:
+                    next_at = wall0 + (self.tick + 1) * period
+                    delay = next_at - time.monotonic()
+                    if delay > 0:
+                        stop.wait(delay)
+                    else:
+                        wall0 -= delay if delay < -10 * period else 0.0  # fell far behind: do not race
+                with self.lock:
+                    for r in self.robot_ids:
+                        if r not in self.cmd_for_tick and str(r) in self.presence:
+                            self.missed[r] += 1
+                if not self.paused:
+                    v, w = self.commands_for_step()
+                    self.world.apply(v[None], w[None])
+                    self.world.step(self.dt)
+                    self.t = self.world.tick * self.dt
+                self.tick += 1
+        finally:
+            token.undeclare()
+            for s in subs:
+                s.undeclare()
+
+    def _wait_for_robots(self, stop: StopFlag) -> None:
+        deadline = time.monotonic() + self.start_timeout
+        while not stop and time.monotonic() < deadline:
+            missing = [name for name in self.wait_for if name not in self.presence]
+            if not missing:
+                log.info("all of %s alive: starting", ", ".join(self.wait_for))
+                return
+            stop.wait(0.02)
+        missing = [name for name in self.wait_for if name not in self.presence]
+        if missing:
+            log.warning("starting without %s (not alive after %.0f s)", missing, self.start_timeout)
+
+    def _wait_for_commands(self, stop: StopFlag) -> None:
+        deadline = time.monotonic() + self.lockstep_timeout
+        with self.lock:
+            while not stop:
+                waiting = [r for r in self.live_robots() if r not in self.cmd_for_tick]
+                if not waiting:
+                    return
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    log.warning("tick %d: no command from %s within %.1f s", self.tick, waiting, self.lockstep_timeout)
+                    return
+                self.lock.wait(min(left, 0.05))
+
+    def stats(self) -> dict:
+        out = {}
+        for r in self.robot_ids:
+            lat = np.array(self.latency_ms[r])
+            ticks = max(self.tick, 1)
+            out[str(r)] = {
+                "answered": self.answered[r], "missed": self.missed[r], "ticks": self.tick,
+                "missed_ratio": self.missed[r] / ticks,
+                "p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
+                "p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
+            }
+        return out
+
+
+def add_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--rate", type=float, metavar="HZ", help="frames per simulated second (default: the scenario's)")
+    p.add_argument("--speed", type=float, default=1.0, metavar="K", help="run K times faster than real time")
+    p.add_argument("--lockstep", action="store_true", help="wait for every live robot's command each tick")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds (default: never)")
+    p.add_argument("--seed", type=int, help="mocap noise seed (default: the scenario's)")
+    p.add_argument("--stats", metavar="FILE", help="write latency / missed-tick statistics here at exit")
+    p.add_argument("--wait-for", action="append", default=[], metavar="NAME",
+                   help="also wait for this liveliness name (e.g. recorder) before the first frame")
+    add_zenoh_args(p)
+
+
+def main(args: argparse.Namespace) -> int:
+    from deploy.scenario import load_scenario
+
+    if not args.speed > 0:
+        raise SystemExit("formation mocap: error: --speed must be > 0")
+    node = MocapNode(load_scenario(args.scenario), rate_hz=args.rate, speed=args.speed, lockstep=args.lockstep,
+                     duration=args.duration, seed=args.seed, wait_for=args.wait_for)
+    stop = StopFlag()
+    with open_client(endpoints_from(args), Credentials.load(args.credentials)) as session:
+        node.run(session, stop)
+    if args.stats:
+        Path(args.stats).write_text(json.dumps(node.stats(), indent=2))
+    return 0

@@ -1,0 +1,105 @@
+"""Rebuild a run (:class:`mocap_sim.report.RunData`) from an MCAP recording of a fleet.
+
+Poses are the mocap frames' (what the system measured), commands and estimates the robots'
+messages matched to frames by seq: command(k) answers frame k; the estimate valid at t_k is the
+one a follower published at tick k-1. Missing samples are NaN. Metrics then go through the same
+code as `formation sim`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+
+from deploy.scenario import Scenario, parse_scenario
+from mocap_sim.report import RunData
+from mocap_sim.sim import summarise
+
+
+class RecordingError(ValueError):
+    pass
+
+
+def load_recording(path: str | Path) -> tuple[Scenario, dict[str, list[tuple[int, dict]]]]:
+    """The scenario stored in a recording and its messages by topic: [(log_time_ns, obj)]."""
+    path = Path(path)
+    topics: dict[str, list[tuple[int, dict]]] = {}
+    scenario_text = None
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        for meta in reader.iter_metadata():
+            if meta.name == "scenario":
+                scenario_text = meta.metadata.get("toml")
+        f.seek(0)
+        reader = make_reader(f)
+        for _schema, channel, message in reader.iter_messages(log_time_order=True):
+            topics.setdefault(channel.topic, []).append((message.log_time, json.loads(message.data)))
+    if scenario_text is None:
+        raise RecordingError(f"{path}: no scenario metadata (record with --scenario)")
+    return parse_scenario(scenario_text, f"{path}:scenario"), topics
+
+
+def run_from_recording(path: str | Path) -> RunData:
+    sc, topics = load_recording(path)
+    from agents import wire
+
+    fleet = sc.spec.fleet
+    frames = [m for _, m in topics.get(wire.frame_key(fleet), []) if not m.get("paused")]
+    if not frames:
+        raise RecordingError(f"{path}: no mocap frames recorded")
+    seqs = [f["seq"] for f in frames]
+    index = {s: k for k, s in enumerate(seqs)}
+    n = sc.n_followers
+    T = len(frames)
+    poses = np.full((T, n + 1, 3), np.nan)
+    for k, f in enumerate(frames):
+        for b in f["bodies"]:
+            if b["kind"] == wire.ROBOT and 0 <= b["id"] <= n:
+                poses[k, b["id"]] = (b["x"], b["y"], b["theta"])
+    # bodies missing from a frame (dropout) hold their last pose, as the robots do
+    for k in range(1, T):
+        miss = np.isnan(poses[k, :, 0])
+        poses[k, miss] = poses[k - 1, miss]
+    t = np.array([f["stamp"] for f in frames])
+    cmd = np.full((T, n + 1, 2), np.nan)
+    est = np.full((T, n, 5), np.nan)
+    gmin = np.full((T, n), np.nan)
+    gmax = np.full((T, n), np.nan)
+    for r in range(n + 1):
+        for _, m in topics.get(wire.cmd_key(fleet, r), []):
+            k = index.get(m["seq"])
+            if k is not None:
+                cmd[k, r] = (m["v"], m["w"])
+    for i in range(1, n + 1):
+        for _, m in topics.get(wire.estimate_key(fleet, i), []):
+            k = index.get(m["seq"] + 1)
+            if k is not None:
+                est[k, i - 1] = (m["x"], m["y"], m["theta"], m["v"], m["w"])
+        for _, m in topics.get(wire.telemetry_key(fleet, i), []):
+            k = index.get(m["seq"])
+            if k is not None:
+                gmin[k, i - 1], gmax[k, i - 1] = m["gain_min"], m["gain_max"]
+    v_ref, w_ref = sc.reference()
+    leader_ref = np.stack([v_ref(t), w_ref(t)], axis=-1)
+    run = RunData(
+        name=sc.name, t=t, poses=poses, cmd=cmd, est=est, gain_min=gmin, gain_max=gmax, leader_ref=leader_ref,
+        obstacles=sc.obstacle_positions, obstacle_ids=sc.obstacle_ids, xi=sc.xi, r=sc.spec.apf.r, R=sc.spec.apf.R,
+        metrics={},
+    )
+    followers_cmd = cmd[:, 1:]
+    wall = (frames[-1]["wall"] - frames[0]["wall"]) if T > 1 else 0.0
+    run.metrics = summarise(
+        scenario=sc.name, controller=sc.spec.controller.name, gain=sc.spec.apf.gain, t=t, E=run.E,
+        min_dist=run.min_distance, obs_err=np.nan_to_num(run.observer_error, nan=np.inf), r=sc.spec.apf.r,
+        dt=float(frames[1]["dt"]) if T > 1 else sc.dt,
+        max_abs_v=float(np.nanmax(np.abs(followers_cmd[..., 0]))) if np.isfinite(followers_cmd[..., 0]).any() else 0.0,
+        max_abs_w=float(np.nanmax(np.abs(followers_cmd[..., 1]))) if np.isfinite(followers_cmd[..., 1]).any() else 0.0,
+        wall_time_s=wall,
+    )
+    run.metrics["source"] = str(path)
+    run.metrics["frames"] = T
+    run.metrics["first_seq"] = seqs[0]
+    return run
