@@ -13,6 +13,8 @@ Key expressions are built only by the functions below::
     formation/v1/<fleet>/robot/<id>/telemetry     errors, APF gains, link health, loop timing
     formation/v1/<fleet>/ctl/robot/<id>           operator / fault commands to one robot
     formation/v1/<fleet>/ctl/mocap                operator / fault commands to the world
+    formation/v1/<fleet>/ctl/launcher             fault requests to the launcher (kill, restart, ...)
+    formation/v1/<fleet>/faults/events            the launcher's log of injected faults
     formation/v1/<fleet>/alive/<name>             liveliness tokens (robots: their id)
 
 Receiving: :class:`Inbox` decodes with one typed decoder per subscriber and drops (counting, and
@@ -24,7 +26,6 @@ than the last one accepted from that source. The process keeps running.
 from __future__ import annotations
 
 import logging
-import math
 import re
 import time
 from collections import Counter
@@ -52,6 +53,7 @@ class Body(_Msg):
     y: float
     theta: float
     valid: bool
+    cmd_seq: int = -1  # robots: seq of the command the world applied over the last step (-1: none, stopped)
 
 
 ROBOT, OBSTACLE = 0, 1
@@ -187,9 +189,39 @@ class BodyDropout(_Msg, tag="dropout"):
     duration: float
 
 
+FaultKind = Literal["drop_link", "restore_link", "drop_leader_link", "restore_leader_link", "kill", "restart",
+                    "blind", "partition", "heal", "restart_router", "garbage"]
+
+
+class FaultRequest(_Msg, tag="fault"):
+    """Ask the launcher to inject (or undo) a fault; ``duration`` > 0 undoes it after that many
+    simulated seconds. ``robot`` and ``peer`` name the target (a link is robot-peer)."""
+
+    version: int
+    kind: FaultKind
+    robot: int = -1
+    peer: int = -1
+    duration: float = 0.0
+
+
+class FaultEvent(_Msg, tag="fault_event"):
+    """The launcher's log of a fault: ``phase`` start or end, at simulated time ``stamp``."""
+
+    version: int
+    seq: int
+    stamp: float
+    wall: float
+    fault: int  # index of the fault in this run
+    kind: str
+    phase: Literal["start", "end"]
+    robot: int = -1
+    peer: int = -1
+
+
 RobotControl = SetLink | SetFormation
 MocapControl = WorldControl | BodyDropout
-Message = MocapFrame | LeaderState | Estimate | Command | Telemetry | SetLink | SetFormation | WorldControl | BodyDropout
+Message = (MocapFrame | LeaderState | Estimate | Command | Telemetry | SetLink | SetFormation | WorldControl
+           | BodyDropout | FaultRequest | FaultEvent)
 
 # Bounds (absolute) a field may take before a sample counts as garbage; NaN and inf fail too.
 _BOUNDS = {"x": 1e4, "y": 1e4, "theta": 10.0, "v": 1e3, "w": 1e3, "dx": 1e3, "dy": 1e3, "dtheta": 1e3,
@@ -242,6 +274,14 @@ def ctl_robot_key(fleet: str, robot: int) -> str:
 
 def ctl_mocap_key(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/ctl/mocap"
+
+
+def ctl_launcher_key(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/ctl/launcher"
+
+
+def fault_event_key(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/faults/events"
 
 
 def alive_key(fleet: str, name: str | int) -> str:
@@ -352,6 +392,3 @@ class Inbox(Generic[T]):
                               key, reason, detail)
         return None
 
-
-def is_finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)

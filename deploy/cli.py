@@ -24,8 +24,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "mocap": ("mocap_sim.process", "the simulated world and mocap system"),
     "leader": ("agents.leader", "the leader robot process"),
     "follower": ("agents.follower", "one follower robot process"),
+    "dashboard": ("dashboard.app", "the live browser dashboard (viser), or a replay of a recording"),
     "record": ("deploy.record", "record every message of a fleet to an MCAP file"),
     "report": ("deploy.commands.report", "metrics, timeseries and figures of a recorded run"),
+    "fault": ("deploy.commands.fault", "inject a fault into a running fleet (drop links, kill robots, ...)"),
     "bench": ("deploy.commands.bench", "measure simulator / fleet / dashboard performance"),
 }
 

@@ -99,13 +99,22 @@ class Launcher:
         self.stop = StopFlag()
         self.status = Status(xi=scenario.xi.copy(), obstacles=scenario.obstacle_positions, r=scenario.spec.apf.r)
         self.scenario_path = str(Path(args.scenario).resolve())
+        self.topology = None  # set by --netns
+        self.record_path = args.record
+        if self.record_path is None and (args.faults or scenario.spec.faults):
+            self.record_path = str(self.run_dir / "run.mcap")  # the fault report is computed from it
 
     # -- children ---------------------------------------------------------------------------
     def _argv(self, *sub: str) -> list[str]:
         return [sys.executable, "-m", "deploy.cli", "--log-level", self.args.log_level, *sub]
 
     def spawn(self, name: str, argv: list[str]) -> Child:
-        child = Child(name, argv, self.log_dir / f"{name}.log")
+        path = self.log_dir / f"{name}.log"
+        k = 1
+        while path.exists():  # a restarted process gets a log of its own
+            k += 1
+            path = self.log_dir / f"{name}-{k}.log"
+        child = Child(name, argv, path)
         out = child.log_path.open("ab")
         child.proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                       preexec_fn=die_with_parent, env={**os.environ, "PYTHONUNBUFFERED": "1"})
@@ -142,8 +151,8 @@ class Launcher:
     def start_fleet(self) -> None:
         zen = ["--router", self.endpoint]
         wait_for = []
-        if self.args.record:
-            self.spawn("recorder", self._argv("record", self.args.record, "--scenario", self.scenario_path, *zen))
+        if self.record_path:
+            self.spawn("recorder", self._argv("record", self.record_path, "--scenario", self.scenario_path, *zen))
             wait_for += ["--wait-for", "recorder"]
         for i in range(1, self.sc.n_followers + 1):
             self.spawn(f"follower-{i}", self.robot_argv("follower", i))
@@ -157,20 +166,64 @@ class Launcher:
         self.spawn("mocap", self._argv(*mocap))
         if not self.args.headless:
             self.spawn("dashboard", self._argv("dashboard", "--fleet", self.fleet, *zen, "--host", self.args.host,
-                                               "--port", str(self.args.dashboard_port)))
+                                               "--port", str(self.args.dashboard_port), "--scenario", self.scenario_path))
+
+    # -- faults (called by deploy.faults.FaultInjector) ---------------------------------------
+    def kill_follower(self, robot: int) -> None:
+        child = self.child(f"follower-{robot}")
+        if child is None or child.proc is None or child.proc.poll() is not None:
+            log.warning("kill: follower %d is not running", robot)
+            return
+        child.expected_exit = True
+        child.proc.send_signal(signal.SIGKILL)
+
+    def restart_follower(self, robot: int) -> None:
+        child = self.child(f"follower-{robot}")
+        if child is not None and child.proc is not None and child.proc.poll() is None:
+            log.warning("restart: follower %d is still running", robot)
+            return
+        self.spawn(f"follower-{robot}", self.robot_argv("follower", robot))
+
+    def restart_router(self, down_s: float) -> None:
+        router = self.child("router")
+
+        def bounce() -> None:
+            if router is not None and router.proc is not None:
+                router.expected_exit = True
+                router.proc.send_signal(signal.SIGKILL)
+                router.proc.wait()
+            self.stop.wait(down_s)
+            if not self.stop:
+                self.start_router()
+
+        threading.Thread(target=bounce, name="router-restart", daemon=True).start()
+
+    def partition(self, robot: int) -> None:
+        if self.topology is None:
+            log.error("partition needs `formation run --netns`")
+            return
+        self.topology.partition(f"follower-{robot}")
+
+    def heal(self, robot: int) -> None:
+        if self.topology is not None:
+            self.topology.heal(f"follower-{robot}")
 
     def crashed(self) -> list[Child]:
         return [c for c in self.children
                 if c.proc is not None and c.proc.poll() is not None and c.proc.returncode != 0 and not c.expected_exit]
 
     def shutdown(self) -> None:
-        order = [c for c in self.children if c.name != "router"] + [c for c in self.children if c.name == "router"]
-        for group in (order[:-1], order[-1:]):
+        # the fleet first, then the recorder (it writes its backlog), the router last
+        last = ("recorder", "router")
+        groups = [[c for c in self.children if c.name not in last]] + \
+                 [[c for c in self.children if c.name == name] for name in last]
+        for group in groups:
+            wait_s = 25.0 if group and group[0].name == "recorder" else 3.0
             for c in group:
                 if c.proc is not None and c.proc.poll() is None:
                     c.expected_exit = True
                     c.proc.send_signal(signal.SIGTERM)
-            deadline = time.monotonic() + 3.0
+            deadline = time.monotonic() + wait_s
             for c in group:
                 if c.proc is None:
                     continue
@@ -199,10 +252,16 @@ class Launcher:
 
                 subs = [presence.attach(session), session.declare_subscriber(wire.frame_key(self.fleet), on_frame)]
                 self.status.alive = presence.alive
+                from deploy.faults import FaultInjector
+
+                self.injector = FaultInjector(self, session)
                 self.start_fleet()
-                rc = self._supervise()
-                for s in subs:
-                    s.undeclare()
+                try:
+                    rc = self._supervise()
+                finally:
+                    self.injector.close()
+                    for s in subs:
+                        s.undeclare()
         except RuntimeError as exc:
             print(f"formation run: error: {exc}", file=sys.stderr)
             rc = 1
@@ -217,13 +276,34 @@ class Launcher:
         st = self.status
         print(f"end: t = {st.t:.2f} s, E = {st.E:.4g}, min distance {st.min_distance_run:.3f} m "
               f"(r = {st.r}), collisions {st.collisions} ticks, frames {st.frames}", flush=True)
+        if self.args.faults or self.sc.spec.faults:
+            self._fault_report()
         return rc
+
+    def _fault_report(self) -> None:
+        import json
+
+        from deploy.faults import format_report
+        from mocap_sim.recording import RecordingError, run_from_recording
+
+        try:
+            run = run_from_recording(self.record_path)
+        except (OSError, RecordingError) as exc:
+            print(f"formation run: no fault report: {exc}", file=sys.stderr)
+            return
+        rows = run.metrics.get("faults", [])
+        (self.run_dir / "faults.json").write_text(json.dumps({"faults": rows, "metrics": run.metrics}, indent=2))
+        print("fault report:")
+        print(format_report(rows))
+        print(f"collisions {run.metrics['collisions']}, min distance {run.metrics['min_distance_m']:.3f} m, "
+              f"stale commands applied {run.metrics.get('stale_command_ticks')}", flush=True)
 
     def _supervise(self) -> int:
         tty = sys.stdout.isatty()
         last_line = 0.0
         n_robots = self.sc.n_followers + 1
-        while not self.stop.wait(0.2):
+        while not self.stop.wait(0.05):
+            self.injector.poll()
             mocap = self.child("mocap")
             if mocap is not None and mocap.proc.poll() is not None:
                 if mocap.proc.returncode == 0 and self.args.duration is not None:
@@ -232,10 +312,11 @@ class Launcher:
             if self.crashed():
                 return 1
             now = time.monotonic()
-            if tty:
+            if tty and now - last_line > 0.2:
+                last_line = now
                 sys.stdout.write("\r" + self.status.line(n_robots))
                 sys.stdout.flush()
-            elif now - last_line > 5.0:
+            elif not tty and now - last_line > 5.0:
                 last_line = now
                 print(self.status.line(n_robots), flush=True)
         if tty:
@@ -254,6 +335,8 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dashboard-port", type=int, default=8080, help="dashboard port (default 8080)")
     p.add_argument("--host", default="127.0.0.1", help="dashboard bind address (default 127.0.0.1)")
     p.add_argument("--run-dir", help="directory for logs and run files (default runs/<scenario>-<time>-<pid>)")
+    p.add_argument("--faults", action="store_true",
+                   help="print a fault report at the end (implied when the scenario has [[faults]])")
 
 
 def main(args: argparse.Namespace) -> int:

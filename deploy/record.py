@@ -26,6 +26,7 @@ from agents.transport import Credentials, StopFlag, add_zenoh_args, endpoints_fr
 log = logging.getLogger("formation.record")
 
 ALIVE_TOPIC = "alive"
+DRAIN_S = 20.0  # after SIGTERM, seconds allowed to write the backlog before finishing the file
 
 
 def to_json_obj(msg: msgspec.Struct) -> dict:
@@ -112,8 +113,18 @@ class Recorder:
                 writer.add_metadata(name="scenario", data={"toml": self.scenario_text, "fleet": self.fleet})
             alive_schema = {"title": "Alive", "type": "object",
                             "properties": {"name": {"type": "string"}, "alive": {"type": "boolean"}}}
+            drain_until = None
             try:
                 while True:
+                    if stop and drain_until is None:
+                        # stop listening, then write what is queued (bounded), then finish the file
+                        for s in subs:
+                            s.undeclare()
+                        subs = []
+                        drain_until = time.monotonic() + DRAIN_S
+                    if drain_until is not None and time.monotonic() > drain_until:
+                        log.warning("stopped with %d samples unwritten", self.queue.qsize())
+                        break
                     try:
                         log_ns, key, payload = self.queue.get(timeout=0.1)
                     except queue.Empty:

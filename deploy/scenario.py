@@ -122,6 +122,23 @@ class RandomizeSpec(_Spec):
     seed: int = 0
 
 
+FaultKindSpec = Literal["drop_link", "drop_leader_link", "kill", "restart", "blind", "partition",
+                        "restart_router", "garbage"]
+
+
+class FaultSpec(_Spec):
+    """One entry of the fault plan: at simulated time ``at``, inject ``kind`` for ``duration`` s
+    (0: for good; a killed robot is then not restarted). Targets: ``link = [i, j]`` for
+    drop_link, ``robot`` for kill / restart / blind / partition (drop_leader_link: every pinned
+    follower unless ``robot`` names one)."""
+
+    at: NonNeg
+    kind: FaultKindSpec
+    duration: NonNeg = 0.0
+    link: tuple[int, int] | None = None
+    robot: int | None = None
+
+
 class ScenarioSpec(_Spec):
     name: str
     leader: LeaderSpec
@@ -136,6 +153,7 @@ class ScenarioSpec(_Spec):
     mocap: MocapSpec = MocapSpec()
     randomize: RandomizeSpec | None = None
     fleet: str = "default"
+    faults: list[FaultSpec] = []
 
 
 class Scenario:
@@ -192,6 +210,21 @@ class Scenario:
                 lo, hi = getattr(spec.randomize, axis)
                 if not lo <= hi:
                     raise self._fail(f"$.randomize.{axis}", f"needs min <= max, got [{lo}, {hi}]")
+        edges = {tuple(sorted(e)) for e in spec.graph.edges}
+        for k, fault in enumerate(spec.faults):
+            path = f"$.faults[{k}]"
+            if fault.kind == "drop_link":
+                if fault.link is None or tuple(sorted(fault.link)) not in edges:
+                    raise self._fail(f"{path}.link", f"drop_link needs a graph edge [i, j], got {fault.link}")
+            elif fault.kind in ("kill", "restart", "partition"):
+                if fault.robot is None or not 1 <= fault.robot <= n:
+                    raise self._fail(f"{path}.robot", f"{fault.kind} needs a follower id in 1..{n}, got {fault.robot}")
+            elif fault.kind == "blind":
+                if fault.robot is None or not 0 <= fault.robot <= n:
+                    raise self._fail(f"{path}.robot", f"blind needs a robot id in 0..{n}, got {fault.robot}")
+            elif fault.kind == "drop_leader_link" and fault.robot is not None:
+                if not 1 <= fault.robot <= n or not self.graph.is_pinned(fault.robot):
+                    raise self._fail(f"{path}.robot", f"follower {fault.robot} is not pinned")
         if not re.fullmatch(r"[A-Za-z0-9_\-]+", spec.fleet):
             raise self._fail("$.fleet", f"must be letters, digits, '-' or '_', got {spec.fleet!r}")
 

@@ -64,6 +64,7 @@ class MocapNode:
         self.presence = Presence(wire.alive_prefix(self.fleet), self._on_presence)
         self.paused = False
         self.dropout_until: dict[int, float] = {}
+        self.applied_seq: dict[int, int] = {r: -1 for r in self.robot_ids}
         self.tick = 0
         self.t = 0.0
         self.frame_wall: dict[int, float] = {}
@@ -129,7 +130,9 @@ class MocapNode:
         for k, bid in enumerate(self.body_ids):
             ok = bool(valid[0, k]) and self.t >= self.dropout_until.get(bid, -math.inf)
             x, y, th = poses[0, k]
-            bodies.append(wire.Body(id=bid, kind=self.kinds[k], x=float(x), y=float(y), theta=float(th), valid=ok))
+            applied = self.applied_seq.get(bid, -1) if self.kinds[k] == wire.ROBOT else -1
+            bodies.append(wire.Body(id=bid, kind=self.kinds[k], x=float(x), y=float(y), theta=float(th), valid=ok,
+                                    cmd_seq=applied))
         return wire.MocapFrame(version=wire.PROTOCOL_VERSION, seq=self.tick, stamp=self.t, wall=wall, bodies=bodies,
                                dt=self.dt, paused=self.paused)
 
@@ -150,6 +153,7 @@ class MocapNode:
                         msg = None  # too old: the robot stops
                 if msg is not None:
                     v[r], w[r] = msg.v, msg.w
+                self.applied_seq[r] = -1 if msg is None else msg.seq
         return v, w
 
     def run(self, session: zenoh.Session, stop: StopFlag) -> None:
@@ -230,17 +234,27 @@ class MocapNode:
                 self.lock.wait(min(left, 0.05))
 
     def stats(self) -> dict:
-        out = {}
+        """Per-robot latency (frame publication to command arrival) and missed ticks, and the
+        samples this process dropped."""
+        robots = {}
         for r in self.robot_ids:
             lat = np.array(self.latency_ms[r])
             ticks = max(self.tick, 1)
-            out[str(r)] = {
+            robots[str(r)] = {
                 "answered": self.answered[r], "missed": self.missed[r], "ticks": self.tick,
                 "missed_ratio": self.missed[r] / ticks,
                 "p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
                 "p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
             }
-        return out
+        every = np.concatenate([np.array(v) for v in self.latency_ms.values()] or [np.zeros(0)])
+        missed = sum(self.missed.values())
+        overall = {
+            "p50_ms": float(np.percentile(every, 50)) if every.size else None,
+            "p99_ms": float(np.percentile(every, 99)) if every.size else None,
+            "missed_ratio": missed / max(1, self.tick * len(self.robot_ids)),
+        }
+        return {"ticks": self.tick, "sim_time_s": self.t, "robots": robots, "all": overall,
+                "rejected": self.inbox.total_rejected + self.ctl_inbox.total_rejected}
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:

@@ -12,7 +12,9 @@ import json
 from pathlib import Path
 
 import numpy as np
-from mcap.reader import make_reader
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message, Metadata
+from mcap.stream_reader import StreamReader
 
 from deploy.scenario import Scenario, parse_scenario
 from mocap_sim.report import RunData
@@ -29,14 +31,24 @@ def load_recording(path: str | Path) -> tuple[Scenario, dict[str, list[tuple[int
     topics: dict[str, list[tuple[int, dict]]] = {}
     scenario_text = None
     with path.open("rb") as f:
-        reader = make_reader(f)
-        for meta in reader.iter_metadata():
-            if meta.name == "scenario":
-                scenario_text = meta.metadata.get("toml")
-        f.seek(0)
-        reader = make_reader(f)
-        for _schema, channel, message in reader.iter_messages(log_time_order=True):
-            topics.setdefault(channel.topic, []).append((message.log_time, json.loads(message.data)))
+        # Read the file as a stream: this also works for a recording whose writer was killed
+        # before it wrote the summary (everything up to the last complete chunk is kept).
+        channels: dict[int, str] = {}
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                elif isinstance(record, Message):
+                    topic = channels.get(record.channel_id)
+                    if topic is not None:
+                        topics.setdefault(topic, []).append((record.log_time, json.loads(record.data)))
+                elif isinstance(record, Metadata) and record.name == "scenario":
+                    scenario_text = record.metadata.get("toml")
+        except (McapError, EOFError, ValueError) as exc:
+            if not topics:
+                raise RecordingError(f"{path}: not a readable MCAP file ({exc})") from None
+    for items in topics.values():
+        items.sort(key=lambda x: x[0])
     if scenario_text is None:
         raise RecordingError(f"{path}: no scenario metadata (record with --scenario)")
     return parse_scenario(scenario_text, f"{path}:scenario"), topics
@@ -99,6 +111,11 @@ def run_from_recording(path: str | Path) -> RunData:
         max_abs_w=float(np.nanmax(np.abs(followers_cmd[..., 1]))) if np.isfinite(followers_cmd[..., 1]).any() else 0.0,
         wall_time_s=wall,
     )
+    from deploy.faults import fault_report, stale_command_ticks
+
+    run.metrics["stale_command_ticks"] = stale_command_ticks(frames, sc.spec.controller.pose_timeout_frames)
+    if topics.get(wire.fault_event_key(fleet)):
+        run.metrics["faults"] = fault_report(topics, sc, run.E, run.min_distance, t, frames)
     run.metrics["source"] = str(path)
     run.metrics["frames"] = T
     run.metrics["first_seq"] = seqs[0]

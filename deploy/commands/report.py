@@ -28,5 +28,10 @@ def main(args: argparse.Namespace) -> int:
     m = run.metrics
     print(json.dumps({k: m[k] for k in ("scenario", "duration_s", "settle_time_s", "min_distance_m",
                                         "collision_radius_m", "collisions", "final_E")}, indent=2))
+    if m.get("faults"):
+        from deploy.faults import format_report
+
+        print("fault report:")
+        print(format_report(m["faults"]))
     print(f"report: {out}")
     return 0

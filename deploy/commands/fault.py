@@ -1,0 +1,60 @@
+"""`formation fault KIND ...`: inject a fault into a running fleet, over its control keys.
+
+The request goes to the launcher (`formation run`), which executes it like a fault of the
+scenario's plan and logs it, so it appears in the fault report:
+
+    formation fault drop_link --link 1 2 --duration 5     drop link 1-2 for 5 s (0: until restore_link)
+    formation fault restore_link --link 1 2
+    formation fault drop_leader_link [--robot 1]          every pinned follower, or one
+    formation fault kill --robot 2 [--duration 10]        SIGKILL follower 2 (restart after 10 s)
+    formation fault restart --robot 2
+    formation fault blind --robot 2 --duration 3          mocap dropout of body 2
+    formation fault partition --robot 2 --duration 5      network partition (needs run --netns)
+    formation fault restart_router --duration 1           router down for 1 s
+    formation fault garbage --duration 2                  garbage on every key
+"""
+
+from __future__ import annotations
+
+import argparse
+import typing
+
+KINDS = typing.get_args(__import__("agents.wire", fromlist=["FaultKind"]).FaultKind)
+
+
+def add_parser(p: argparse.ArgumentParser) -> None:
+    from agents.transport import add_zenoh_args
+
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.description = __doc__
+    p.add_argument("kind", choices=KINDS)
+    p.add_argument("--robot", type=int, default=-1, help="target robot id")
+    p.add_argument("--link", type=int, nargs=2, metavar=("I", "J"), help="target link (drop_link, restore_link)")
+    p.add_argument("--duration", type=float, default=0.0, help="simulated seconds, then undo (0: until undone)")
+    p.add_argument("--fleet", default="default")
+    add_zenoh_args(p)
+
+
+def main(args: argparse.Namespace) -> int:
+    import time
+
+    from agents import wire
+    from agents.transport import Credentials, endpoints_from, open_client
+
+    robot, peer = args.robot, -1
+    if args.link:
+        robot, peer = args.link
+    msg = wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind=args.kind, robot=robot, peer=peer,
+                            duration=args.duration)
+    with open_client(endpoints_from(args), Credentials.load(args.credentials)) as session:
+        pub = session.declare_publisher(wire.ctl_launcher_key(args.fleet))
+        deadline = time.monotonic() + 3.0
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if not pub.matching_status.matching:
+            print(f"formation fault: no launcher of fleet {args.fleet!r} is listening", flush=True)
+            return 1
+        pub.put(wire.encode(msg))
+        time.sleep(0.1)  # let the sample leave before the session closes
+    print(f"sent {args.kind} robot {robot} peer {peer} duration {args.duration}")
+    return 0

@@ -1,0 +1,364 @@
+"""Fault injection: the scenario's fault plan and run-time requests, and the fault report.
+
+The launcher runs a :class:`FaultInjector`. It executes the ``[[faults]]`` of the scenario at
+their simulated times and every :class:`agents.wire.FaultRequest` published on the launcher's
+control key (``formation fault ...``), and logs each start and end as a
+:class:`agents.wire.FaultEvent` on the fault-event key, so a recording holds them.
+
+:func:`fault_report` computes, from a recording, per fault: time to detect, time to recover,
+max E during the fault and min distance; the same code serves ``formation run --faults`` and
+``formation report``.
+
+Detection (simulated seconds after the fault started, unless noted):
+
+==================  =======================================================================
+drop_link i-j       telemetry of i (or j) shows the link "dropped"
+drop_leader_link    telemetry of every target shows its leader link (peer 0) "dropped"
+kill r              r's liveliness token is gone, seen by the launcher (also in wall ms), and
+                    a neighbour's telemetry shows the link from r "stale"
+blind r             r's telemetry shows the watchdog "no-pose"
+partition r         r's liveliness token is gone (the router noticed the lost lease)
+restart_router      the clients' liveliness tokens are gone
+garbage             some follower's telemetry counts more rejected samples
+==================  =======================================================================
+
+Recovery: the fault has ended (restored, restarted, healed) and E(t) is back at or below
+max(E at the start of the fault, 0.01).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agents import wire
+
+log = logging.getLogger("formation.faults")
+
+RECOVERED_E = 0.01
+
+
+@dataclass
+class Action:
+    index: int
+    kind: str
+    at: float  # sim time to start
+    duration: float
+    robot: int = -1
+    peer: int = -1
+    started: bool = False
+    ended: bool = False
+    end_now: bool = False
+    start_t: float | None = None
+    start_wall: float | None = None
+
+
+class FaultInjector:
+    """Executes faults for a launcher. ``launcher`` provides: ``fleet``, ``sc`` (scenario),
+    ``kill_follower(i)``, ``restart_follower(i)``, ``restart_router(down_s)``, ``partition(i)``,
+    ``heal(i)`` and ``status`` (with the current sim time ``t`` and ``speed``)."""
+
+    def __init__(self, launcher, session) -> None:
+        self.launcher = launcher
+        self.session = session
+        self.fleet = launcher.fleet
+        self.actions: list[Action] = []
+        self.lock = threading.Lock()
+        self.seq = 0
+        self.pub = session.declare_publisher(wire.fault_event_key(self.fleet))
+        for k, f in enumerate(launcher.sc.spec.faults):
+            robot = f.robot if f.robot is not None else -1
+            peer = -1
+            if f.kind == "drop_link":
+                robot, peer = f.link
+            self.actions.append(Action(k, f.kind, f.at, f.duration, robot, peer))
+        self.inbox = wire.Inbox(wire.FaultRequest, log, check_seq=False)
+        self.sub = session.declare_subscriber(wire.ctl_launcher_key(self.fleet), self._on_request)
+
+    def _on_request(self, sample) -> None:
+        msg = self.inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
+        if msg is None:
+            return
+        with self.lock:
+            undo = {"restore_link": "drop_link", "restore_leader_link": "drop_leader_link", "heal": "partition"}
+            if msg.kind in undo:
+                for a in self.actions:
+                    if a.kind == undo[msg.kind] and a.started and not a.ended and \
+                            (msg.robot == -1 or a.robot == msg.robot) and (msg.peer == -1 or a.peer == msg.peer):
+                        a.end_now = True
+                return
+            self.actions.append(Action(len(self.actions), msg.kind, self.launcher.status.t, msg.duration, msg.robot,
+                                       msg.peer))
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.pub.undeclare()
+
+    def poll(self) -> None:
+        """Start and end what is due (called by the launcher several times per second)."""
+        t = self.launcher.status.t
+        with self.lock:
+            due = [a for a in self.actions if not a.started and t >= a.at]
+            ending = [a for a in self.actions if a.started and not a.ended and a.start_t is not None
+                      and (a.end_now or (a.duration > 0 and t >= a.start_t + a.duration))]
+        for a in due:
+            a.started = True
+            a.start_t = t
+            a.start_wall = time.time()
+            self._event(a, "start", t)
+            try:
+                self._start(a)
+            except Exception as exc:  # noqa: BLE001 - a failed fault is reported, the run goes on
+                log.error("fault %d (%s) failed to start: %s", a.index, a.kind, exc)
+        for a in ending:
+            a.ended = True
+            try:
+                self._end(a)
+            except Exception as exc:  # noqa: BLE001
+                log.error("fault %d (%s) failed to end: %s", a.index, a.kind, exc)
+            self._event(a, "end", self.launcher.status.t)
+
+    def _event(self, a: Action, phase: str, t: float) -> None:
+        self.seq += 1
+        msg = wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=self.seq, stamp=t, wall=time.time(), fault=a.index,
+                              kind=a.kind, phase=phase, robot=a.robot, peer=a.peer)
+        self.pub.put(wire.encode(msg))
+        log.warning("fault %d %s: %s robot %d peer %d at t = %.2f s", a.index, phase, a.kind, a.robot, a.peer, t)
+
+    def _link(self, robot: int, peer: int, up: bool) -> None:
+        self.session.put(wire.ctl_robot_key(self.fleet, robot),
+                         wire.encode(wire.SetLink(version=wire.PROTOCOL_VERSION, peer=peer, up=up)))
+
+    def _leader_targets(self, a: Action) -> list[int]:
+        g = self.launcher.sc.graph
+        return [a.robot] if a.robot > 0 else [i for i in range(1, g.n_followers + 1) if g.is_pinned(i)]
+
+    def _start(self, a: Action) -> None:
+        L = self.launcher
+        if a.kind == "drop_link":
+            self._link(a.robot, a.peer, False)
+            self._link(a.peer, a.robot, False)
+        elif a.kind == "drop_leader_link":
+            for i in self._leader_targets(a):
+                self._link(i, 0, False)
+        elif a.kind == "kill":
+            L.kill_follower(a.robot)
+        elif a.kind == "restart":
+            L.restart_follower(a.robot)
+        elif a.kind == "blind":
+            self.session.put(wire.ctl_mocap_key(self.fleet), wire.encode(wire.BodyDropout(
+                version=wire.PROTOCOL_VERSION, body=a.robot, duration=a.duration if a.duration > 0 else 1e5)))
+        elif a.kind == "partition":
+            L.partition(a.robot)
+        elif a.kind == "restart_router":
+            L.restart_router(max(a.duration, 0.0) / L.args.speed)
+        elif a.kind == "garbage":
+            threading.Thread(target=self._garbage, args=(a,), daemon=True).start()
+        else:
+            log.error("fault kind %s cannot be started", a.kind)
+
+    def _end(self, a: Action) -> None:
+        L = self.launcher
+        if a.kind == "drop_link":
+            self._link(a.robot, a.peer, True)
+            self._link(a.peer, a.robot, True)
+        elif a.kind == "drop_leader_link":
+            for i in self._leader_targets(a):
+                self._link(i, 0, True)
+        elif a.kind == "kill":
+            L.restart_follower(a.robot)
+        elif a.kind == "partition":
+            L.heal(a.robot)
+        # blind ends by itself in the mocap; a router restart ends when the router is back
+
+    def _garbage(self, a: Action) -> None:
+        """Random bytes and ill-formed messages on every key of the fleet."""
+        rng = np.random.default_rng(a.index)
+        keys = garbage_keys(self.fleet, self.launcher.sc.n_followers)
+        payloads = garbage_payloads(rng)
+        t_end = self.launcher.status.t + (a.duration if a.duration > 0 else 1.0)
+        while self.launcher.status.t < t_end and not self.launcher.stop:
+            for key in keys:
+                for p in payloads:
+                    self.session.put(key, p)
+            time.sleep(0.1)
+
+
+def garbage_keys(fleet: str, n: int) -> list[str]:
+    keys = [wire.frame_key(fleet), wire.leader_key(fleet), wire.ctl_mocap_key(fleet)]
+    for r in range(n + 1):
+        keys += [wire.cmd_key(fleet, r)]
+    for i in range(1, n + 1):
+        keys += [wire.estimate_key(fleet, i), wire.telemetry_key(fleet, i), wire.ctl_robot_key(fleet, i)]
+    return keys
+
+
+def garbage_payloads(rng: np.random.Generator) -> list[bytes]:
+    """Payloads every receiver must reject: random bytes, wrong types, NaN/inf, huge values, wrong
+    versions, a spoofed sender."""
+    import msgspec
+
+    V = wire.PROTOCOL_VERSION
+    nan, inf = float("nan"), float("inf")
+    est = dict(version=V, sender=1, seq=10**9, stamp=1.0, wall=0.0, x=0.0, y=0.0, theta=0.0, v=0.0, w=0.0,
+               dx=0.0, dy=0.0, dtheta=0.0)
+    return [
+        rng.bytes(48), b"", b"\xc1", msgspec.msgpack.encode({"a": 1}), msgspec.msgpack.encode(["frame", "x"]),
+        wire.encode(wire.MocapFrame(version=V, seq=10**9, stamp=nan, wall=0.0, bodies=[])),
+        wire.encode(wire.MocapFrame(version=V + 1, seq=10**9, stamp=1.0, wall=0.0, bodies=[])),
+        wire.encode(wire.MocapFrame(version=V, seq=10**9, stamp=1.0, wall=0.0,
+                                    bodies=[wire.Body(id=1, kind=0, x=1e300, y=0.0, theta=0.0, valid=True)])),
+        wire.encode(wire.Estimate(**{**est, "x": nan})),
+        wire.encode(wire.Estimate(**{**est, "v": inf})),
+        wire.encode(wire.Estimate(**{**est, "version": V + 5})),
+        wire.encode(wire.LeaderState(**{**est, "sender": 0, "y": 1e200})),
+        wire.encode(wire.Command(version=V, sender=1, seq=10**9, stamp=0.0, wall=0.0, v=nan, w=0.0, frame_wall=0.0)),
+        wire.encode(wire.SetFormation(version=V, xi_x=inf, xi_y=0.0)),
+        wire.encode(wire.WorldControl(version=V + 1, action="reset")),
+        wire.encode(wire.BodyDropout(version=V, body=1, duration=nan)),
+    ]
+
+
+# -- the report ---------------------------------------------------------------------------------
+
+@dataclass
+class FaultRecord:
+    index: int
+    kind: str
+    robot: int
+    peer: int
+    start: float
+    end: float | None = None
+    start_wall: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t: np.ndarray,
+                 frames: list[dict]) -> list[dict]:
+    """Per fault of a recording: detection, recovery, max E and min distance.
+
+    Args:
+        topics: the recording's messages by topic, [(log_time_ns, obj)] (mocap_sim.recording).
+        scenario: the run's scenario.
+        E, min_dist, t: per-frame series of the run.
+        frames: the recorded frames (for cmd_seq checks and wall <-> sim time).
+    """
+    fleet = scenario.spec.fleet
+    faults: dict[int, FaultRecord] = {}
+    for _, ev in topics.get(wire.fault_event_key(fleet), []):
+        rec = faults.setdefault(ev["fault"], FaultRecord(ev["fault"], ev["kind"], ev["robot"], ev["peer"], ev["stamp"],
+                                                         start_wall=ev["wall"]))
+        if ev["phase"] == "start":
+            rec.start, rec.start_wall = ev["stamp"], ev["wall"]
+        else:
+            rec.end = ev["stamp"]
+    tel: dict[int, list[dict]] = {}
+    for i in range(1, scenario.n_followers + 1):
+        tel[i] = [m for _, m in topics.get(wire.telemetry_key(fleet, i), [])]
+    alive = [(ns / 1e9, m["name"], m["alive"]) for ns, m in topics.get(f"{wire.fleet_prefix(fleet)}/alive", [])]
+    walls = np.array([f["wall"] for f in frames])
+    stamps = np.array([f["stamp"] for f in frames])
+
+    def sim_of_wall(w: float) -> float:
+        return float(np.interp(w, walls, stamps)) if walls.size else float("nan")
+
+    def first(items, cond, after):
+        for stamp, item in items:
+            if stamp >= after - 1e-9 and cond(item):
+                return stamp
+        return None
+
+    out = []
+    graph = scenario.graph
+    for rec in sorted(faults.values(), key=lambda r: r.index):
+        detect = None
+        extra: dict = {}
+        if rec.kind == "drop_link":
+            detect = first([(m["stamp"], m) for m in tel.get(rec.robot, [])],
+                           lambda m: any(l["peer"] == rec.peer and l["state"] == "dropped" for l in m["links"]), rec.start)
+        elif rec.kind == "drop_leader_link":
+            targets = [rec.robot] if rec.robot > 0 else [i for i in tel if graph.is_pinned(i)]
+            times = [first([(m["stamp"], m) for m in tel[i]],
+                           lambda m: any(l["peer"] == 0 and l["state"] == "dropped" for l in m["links"]), rec.start)
+                     for i in targets]
+            detect = None if None in times else max(times)
+        elif rec.kind in ("kill", "partition"):
+            gone = [w for w, name, up in alive if name == str(rec.robot) and not up and w >= rec.start_wall - 1e-3]
+            if gone:
+                extra["liveliness_gone_ms"] = round((gone[0] - rec.start_wall) * 1e3, 1)
+                detect = max(0.0, sim_of_wall(gone[0]))
+            stale = [first([(m["stamp"], m) for m in tel.get(j, [])],
+                           lambda m: any(l["peer"] == rec.robot and l["state"] in ("stale", "missing") for l in m["links"]),
+                           rec.start) for j in graph.neighbours(rec.robot)]
+            stale = [s for s in stale if s is not None]
+            if stale:
+                extra["neighbour_stale_after_s"] = round(min(stale) - rec.start, 3)
+                detect = min(stale) if detect is None else min(detect, min(stale))
+            back = [w for w, name, up in alive if name == str(rec.robot) and up and w > rec.start_wall]
+            if back:
+                extra["back_after_s"] = round(sim_of_wall(back[0]) - rec.start, 3)
+        elif rec.kind == "blind":
+            detect = first([(m["stamp"], m) for m in tel.get(rec.robot, [])], lambda m: m["watchdog"] == "no-pose",
+                           rec.start) if rec.robot > 0 else None
+        elif rec.kind == "restart_router":
+            gone = [w for w, name, up in alive if not up and w >= rec.start_wall - 1e-3]
+            back = [w for w, name, up in alive if up and gone and w > gone[0]]
+            if gone:
+                detect = max(0.0, sim_of_wall(gone[0]) - rec.start) + rec.start
+            if back:
+                extra["reconnected_after_s_wall"] = round(back[-1] - rec.start_wall, 3) if back else None
+        elif rec.kind == "garbage":
+            base = {i: max([m["rejected"] for m in tel[i] if m["stamp"] < rec.start] or [0]) for i in tel}
+            times = [first([(m["stamp"], m) for m in tel[i]], lambda m, i=i: m["rejected"] > base[i], rec.start)
+                     for i in tel]
+            times = [x for x in times if x is not None]
+            detect = min(times) if times else None
+            extra["rejected_total"] = sum(max([m["rejected"] for m in tel[i]] or [0]) for i in tel)
+        k0 = int(np.searchsorted(t, rec.start))
+        k1 = len(t) if rec.end is None else int(np.searchsorted(t, rec.end, side="right"))
+        e_start = float(E[min(k0, len(E) - 1)]) if len(E) else float("nan")
+        window = slice(k0, max(k1, k0 + 1))
+        recover = None
+        if rec.end is not None or rec.kind in ("restart_router", "blind"):
+            end = rec.end if rec.end is not None else rec.start
+            target = max(e_start, RECOVERED_E)
+            k_end = int(np.searchsorted(t, end))
+            below = np.flatnonzero(E[k_end:] <= target)
+            if below.size:
+                recover = round(float(t[k_end + below[0]] - end), 3)
+        out.append({
+            "fault": rec.index, "kind": rec.kind, "robot": rec.robot, "peer": rec.peer,
+            "start_s": round(rec.start, 3), "end_s": None if rec.end is None else round(rec.end, 3),
+            "detect_s": None if detect is None else round(detect - rec.start, 3),
+            "recover_s": recover,
+            "max_E": float(np.max(E[window])) if len(E) else None,
+            "min_distance_m": float(np.min(min_dist[window])) if len(min_dist) else None,
+            **extra,
+        })
+    return out
+
+
+def stale_command_ticks(frames: list[dict], timeout_frames: int) -> int:
+    """Ticks where the world applied to some robot a command answering a frame older than the
+    watchdog (should be 0: the mocap stops such a robot instead)."""
+    bad = 0
+    for f in frames[1:]:
+        for b in f["bodies"]:
+            seq = b.get("cmd_seq", -1)
+            if b["kind"] == wire.ROBOT and seq >= 0 and f["seq"] - 1 - seq > timeout_frames:
+                bad += 1
+    return bad
+
+
+def format_report(rows: list[dict]) -> str:
+    lines = ["| # | fault | target | start (s) | end (s) | detected after (s) | recovered after (s) | max E | min distance (m) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        target = f"{r['robot']}-{r['peer']}" if r["kind"] == "drop_link" else (str(r["robot"]) if r["robot"] >= 0 else "all")
+        lines.append(f"| {r['fault']} | {r['kind']} | {target} | {r['start_s']} | {r['end_s']} | {r['detect_s']} | "
+                     f"{r['recover_s']} | {r['max_E']:.4g} | {r['min_distance_m']:.3f} |")
+    return "\n".join(lines)

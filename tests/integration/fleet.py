@@ -1,0 +1,142 @@
+"""Helpers for tests that run the real fleet: free ports, a `formation run` under control,
+process inspection through /proc, and a zenoh client for the test itself."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+SCENARIOS = ROOT / "deploy" / "scenarios"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(predicate, timeout: float, interval: float = 0.05, what: str = "condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def children_of(pid: int) -> dict[int, str]:
+    """Direct children of pid: {child pid: command line}."""
+    out = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                stat = f.read()
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+            if ppid != pid:
+                continue
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                cmd = f.read().replace(b"\0", b" ").decode(errors="replace").strip()
+            out[int(entry)] = cmd
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            state = f.read().rsplit(")", 1)[1].split()[0]
+        return state != "Z"
+    except OSError:
+        return False
+
+
+class FleetRun:
+    """`formation run SCENARIO ...` as a subprocess; use as a context manager."""
+
+    def __init__(self, scenario: str | Path, *args: str, run_dir: Path, port: int | None = None,
+                 headless: bool = True) -> None:
+        self.port = port or free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.run_dir = Path(run_dir)
+        self.argv = [sys.executable, "-m", "deploy.cli", "--log-level", "INFO", "run", str(scenario),
+                     "--port", str(self.port), "--run-dir", str(self.run_dir), *args]
+        if headless:
+            self.argv.append("--headless")
+        self.proc: subprocess.Popen | None = None
+        self.lines: list[str] = []
+        self._reader: threading.Thread | None = None
+
+    def __enter__(self) -> "FleetRun":
+        self.proc = subprocess.Popen(self.argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, text=True)
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        wait_until(lambda: any(l.startswith("router: ") for l in self.lines), 30, what="the router line")
+        return self
+
+    def _read(self) -> None:
+        assert self.proc is not None and self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    def children(self) -> dict[int, str]:
+        assert self.proc is not None
+        return children_of(self.proc.pid)
+
+    def wait_for_robots(self, n: int, timeout: float = 60.0) -> dict[int, str]:
+        def robots():
+            kids = self.children()
+            return kids if sum(" follower " in c or " leader " in c for c in kids.values()) >= n else None
+
+        return wait_until(robots, timeout, what=f"{n} robot processes")
+
+    def wait_for_children(self, n: int, timeout: float = 60.0) -> dict[int, str]:
+        def enough():
+            kids = self.children()
+            return kids if len(kids) >= n else None
+
+        return wait_until(enough, timeout, what=f"{n} child processes")
+
+    def wait(self, timeout: float) -> int:
+        assert self.proc is not None
+        rc = self.proc.wait(timeout)
+        if self._reader is not None:
+            self._reader.join(5)
+        return rc
+
+    def stop(self, timeout: float = 15.0) -> int:
+        assert self.proc is not None
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        if self._reader is not None:
+            self._reader.join(5)
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+        return self.proc.returncode
+
+    def __exit__(self, *exc) -> None:
+        kids = self.children() if self.proc is not None and self.proc.poll() is None else {}
+        self.stop()
+        for pid in kids:  # the launcher stops its children; make sure, by pid
+            if pid_alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+    def log(self, name: str) -> str:
+        path = self.run_dir / "logs" / f"{name}.log"
+        return path.read_text(errors="replace") if path.exists() else ""

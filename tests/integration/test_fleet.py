@@ -1,0 +1,140 @@
+"""The distributed fleet for real: a zenoh router on loopback, one OS process per robot."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from agents import wire
+from agents.transport import open_client
+from deploy.scenario import load_scenario
+from mocap_sim.recording import run_from_recording
+from mocap_sim.sim import simulate
+
+from .fleet import SCENARIOS, FleetRun, pid_alive, wait_until
+
+pytestmark = pytest.mark.slow
+
+
+def test_lockstep_run_reproduces_the_simulator(tmp_path):
+    """`run --lockstep` of paper-formation (no noise) gives `formation sim`'s trajectories to 1e-6."""
+    rec = tmp_path / "run.mcap"
+    with FleetRun(SCENARIOS / "paper-formation.toml", "--lockstep", "--duration", "12", "--record", str(rec),
+                  run_dir=tmp_path / "run") as fleet:
+        assert fleet.wait(120) == 0, "\n".join(fleet.lines)
+    run = run_from_recording(rec)
+    sc = load_scenario(SCENARIOS / "paper-formation.toml")
+    ref = simulate(sc, duration=12.0)
+    poses = ref.trajectory.poses[:, 0]
+    assert run.poses.shape == poses.shape  # every frame recorded, none missing
+    d = run.poses - poses
+    d[..., 2] = np.angle(np.exp(1j * d[..., 2]))
+    assert np.abs(d).max() < 1e-6
+    assert np.nanmax(np.abs(run.cmd - ref.trajectory.cmd[:, 0])) < 1e-6
+    assert np.abs(run.E - ref.E[:, 0]).max() < 1e-6
+
+
+def test_avoidance_at_speed_5_matches_in_process_run(tmp_path):
+    """paper-avoidance distributed at --speed 5 for its full 80 s: no collision, E(40 s) close to the sim."""
+    rec = tmp_path / "run.mcap"
+    with FleetRun(SCENARIOS / "paper-avoidance.toml", "--speed", "5", "--duration", "80", "--record", str(rec),
+                  run_dir=tmp_path / "run") as fleet:
+        assert fleet.wait(240) == 0, "\n".join(fleet.lines)
+    run = run_from_recording(rec)
+    m = run.metrics
+    assert m["collisions"] == 0 and m["min_distance_m"] > 0.33
+    assert run.t[-1] >= 80.0 - 1e-9
+    sc = load_scenario(SCENARIOS / "paper-avoidance.toml")
+    ref = simulate(sc, duration=80.0)
+    k_run = int(np.searchsorted(run.t, 40.0))
+    k_ref = int(np.searchsorted(ref.t, 40.0))
+    e_run, e_ref = run.E[k_run], ref.E[k_ref, 0]
+    # the fleet applies most commands one tick late at --speed 5 (2 ms ticks): E levels off near 1e-3
+    assert abs(e_run - e_ref) <= 0.01, (e_run, e_ref)
+    stats = json.loads((tmp_path / "run" / "mocap-stats.json").read_text())
+    assert all(s["answered"] > 0 for s in stats["robots"].values())
+
+
+def _router_subscriptions(session: zenoh.Session, router_zid: str) -> dict[str, list[str]]:
+    prefix = f"@/{router_zid}/router/subscriber/"
+    out = {}
+    for reply in session.get(prefix + "**", timeout=2.0):
+        if reply.ok is not None:
+            out[str(reply.ok.key_expr)[len(prefix):]] = json.loads(reply.ok.payload.to_bytes())["clients"]
+    return out
+
+
+def _zid_of(session: zenoh.Session, fleet: FleetRun, robot: int) -> str:
+    """The zenoh id of robot `robot`'s session, from the router's view of its liveliness token."""
+    token = wire.alive_key("default", robot)
+    prefix = f"@/{fleet.router_zid}/router/token/"
+    for reply in session.get(prefix + "**", timeout=2.0):
+        if reply.ok is not None and str(reply.ok.key_expr)[len(prefix):] == token:
+            clients = json.loads(reply.ok.payload.to_bytes())["clients"]
+            assert len(clients) == 1
+            return clients[0]
+    raise AssertionError(f"no token {token} at the router")
+
+
+def test_topology_is_enforced_at_the_router(tmp_path):
+    """In the chain leader->1, 1-2, 2-3, follower 3 holds no subscription on follower 1's estimate
+    key, checked in the router's admin space, and holds the one on follower 2's."""
+    with FleetRun(SCENARIOS / "paper-formation.toml", "--duration", "30", run_dir=tmp_path / "run") as fleet:
+        fleet.wait_for_robots(4)
+        with open_client([fleet.endpoint]) as s:
+            fleet.router_zid = str(s.info.routers_zid()[0])
+            def tokens():
+                return [r for r in s.liveliness().get(wire.alive_prefix("default") + "**", timeout=1.0) if r.ok]
+
+            wait_until(lambda: len(tokens()) >= 5, 30, what="every liveliness token")
+            z3 = _zid_of(s, fleet, 3)
+            z2 = _zid_of(s, fleet, 2)
+            def subscribed():
+                subs = _router_subscriptions(s, fleet.router_zid)
+                return subs if z3 in subs.get(wire.estimate_key("default", 2), []) else None
+
+            subs = wait_until(subscribed, 30, what="follower 3's subscription on follower 2")
+            est1 = wire.estimate_key("default", 1)
+            assert z3 not in subs.get(est1, [])
+            assert z2 in subs.get(est1, [])  # the positive control: 2 does listen to 1
+            holders = {k: v for k, v in subs.items() if z3 in v}
+            assert "estimate" not in " ".join(k for k in holders if k != wire.estimate_key("default", 2))
+            assert not any("*" in k and "estimate" in k for k in holders)
+            assert wire.leader_key("default") not in holders  # 3 is not pinned
+
+
+def test_one_process_per_robot_and_clean_exit_on_sigterm(tmp_path):
+    with FleetRun(SCENARIOS / "paper-formation.toml", run_dir=tmp_path / "run") as fleet:
+        fleet.wait_for_robots(4)
+        kids = fleet.wait_for_children(6, 30)
+        followers = [p for p, c in kids.items() if " follower " in c]
+        leaders = [p for p, c in kids.items() if " leader " in c]
+        assert len(followers) == 3 and len(leaders) == 1
+        assert len({c.split("--id")[1].split()[0] for p, c in kids.items() if p in followers}) == 3
+        t0 = time.monotonic()
+        for pid in kids:
+            os.kill(pid, signal.SIGTERM)
+        exit_times = {}
+        while len(exit_times) < len(kids) and time.monotonic() - t0 < 5:
+            for pid in kids:
+                if pid not in exit_times and not pid_alive(pid):
+                    exit_times[pid] = time.monotonic() - t0
+            time.sleep(0.01)
+        slow = {kids[p]: t for p, t in exit_times.items() if t > 1.0}
+        assert len(exit_times) == len(kids) and not slow, (exit_times, slow)
+
+
+def test_no_orphan_after_sigkill_of_the_launcher(tmp_path):
+    with FleetRun(SCENARIOS / "paper-formation.toml", run_dir=tmp_path / "run") as fleet:
+        fleet.wait_for_robots(4)
+        kids = fleet.wait_for_children(6, 30)
+        assert len(kids) == 6  # router, mocap, leader, 3 followers (headless, no recorder)
+        fleet.proc.send_signal(signal.SIGKILL)
+        fleet.proc.wait(5)
+        wait_until(lambda: not any(pid_alive(p) for p in kids), 10, what="every child to exit")
