@@ -44,6 +44,7 @@ from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, en
 log = logging.getLogger("formation.follower")
 
 HISTORY = 8  # samples kept per link (lockstep picks the one of tick k-1)
+JOIN_WAIT_S = 1.0  # a follower joining a running fleet waits this long (wall) to hear a peer
 
 
 @dataclass
@@ -106,6 +107,7 @@ class FollowerNode:
         self.ctl_inbox = wire.Inbox(wire.RobotControl, log, check_seq=False)
         self.pending_ctl: list = []
         self._last_zero = 0.0
+        self._join_started: float | None = None
 
     # -- state ------------------------------------------------------------------------------
     def _initial_state(self) -> LawState:
@@ -287,6 +289,20 @@ class FollowerNode:
         )
         return estimate, command, telemetry
 
+    def _wait_for_peers(self, frame: wire.MocapFrame) -> bool:
+        """True while a follower that joins a running world (first frame seq > 0) has heard none
+        of its peers yet, for up to JOIN_WAIT_S: it then initialises its estimate from them."""
+        if frame.seq == 0 or not self.links or self.lockstep:
+            return False
+        now = time.monotonic()
+        if self._join_started is None:
+            self._join_started = now
+        if now - self._join_started > JOIN_WAIT_S:
+            return False
+        with self.lock:
+            return not any(m.seq < frame.seq for link in self.links.values() if link.up
+                           for m, _ in link.history.values())
+
     def _init_from_peers(self, seq: int, t: float) -> None:
         """A (re)started follower takes its first estimate from its peers, if any publish."""
         samples = []
@@ -369,6 +385,9 @@ class FollowerNode:
                                                 timeout=self.lockstep_timeout)
                     if not ok:
                         log.warning("follower %d: lockstep wait for tick %d timed out", self.id, frame.seq - 1)
+                if not self.started and self._wait_for_peers(frame):
+                    last_seq = frame.seq  # a restarted follower waits (bounded) to hear its peers first
+                    continue
                 with self.lock:
                     estimate, command, telemetry = self.step(frame)
                 pub_est.put(wire.encode(estimate))

@@ -216,6 +216,7 @@ class FaultEvent(_Msg, tag="fault_event"):
     phase: Literal["start", "end"]
     robot: int = -1
     peer: int = -1
+    detail: str = ""  # JSON object with the launcher's own measurements (e.g. router restart times)
 
 
 RobotControl = SetLink | SetFormation

@@ -28,6 +28,7 @@ max(E at the start of the fault, 0.01).
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
@@ -104,6 +105,7 @@ class FaultInjector:
         with self.lock:
             due = [a for a in self.actions if not a.started and t >= a.at]
             ending = [a for a in self.actions if a.started and not a.ended and a.start_t is not None
+                      and a.kind != "restart_router"
                       and (a.end_now or (a.duration > 0 and t >= a.start_t + a.duration))]
         for a in due:
             a.started = True
@@ -114,6 +116,14 @@ class FaultInjector:
                 self._start(a)
             except Exception as exc:  # noqa: BLE001 - a failed fault is reported, the run goes on
                 log.error("fault %d (%s) failed to start: %s", a.index, a.kind, exc)
+        for a in self.actions:
+            if a.kind == "restart_router" and a.started and not a.ended and "up_wall" in self.launcher.router_times:
+                expected = {str(r) for r in range(self.launcher.sc.n_followers + 1)} | {"mocap"}
+                back = expected <= set(self.launcher.status.alive)
+                if back or time.time() - self.launcher.router_times["up_wall"] > 10.0:
+                    a.ended = True
+                    detail = dict(self.launcher.router_times, all_back_wall=time.time() if back else None)
+                    self._event(a, "end", self.launcher.status.t, detail)
         for a in ending:
             a.ended = True
             try:
@@ -122,10 +132,11 @@ class FaultInjector:
                 log.error("fault %d (%s) failed to end: %s", a.index, a.kind, exc)
             self._event(a, "end", self.launcher.status.t)
 
-    def _event(self, a: Action, phase: str, t: float) -> None:
+    def _event(self, a: Action, phase: str, t: float, detail: dict | None = None) -> None:
         self.seq += 1
         msg = wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=self.seq, stamp=t, wall=time.time(), fault=a.index,
-                              kind=a.kind, phase=phase, robot=a.robot, peer=a.peer)
+                              kind=a.kind, phase=phase, robot=a.robot, peer=a.peer,
+                              detail=json.dumps(detail) if detail else "")
         self.pub.put(wire.encode(msg))
         log.warning("fault %d %s: %s robot %d peer %d at t = %.2f s", a.index, phase, a.kind, a.robot, a.peer, t)
 
@@ -256,6 +267,8 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
             rec.start, rec.start_wall = ev["stamp"], ev["wall"]
         else:
             rec.end = ev["stamp"]
+            if ev.get("detail"):
+                rec.extra.update(json.loads(ev["detail"]))
     tel: dict[int, list[dict]] = {}
     for i in range(1, scenario.n_followers + 1):
         tel[i] = [m for _, m in topics.get(wire.telemetry_key(fleet, i), [])]
@@ -305,12 +318,14 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
             detect = first([(m["stamp"], m) for m in tel.get(rec.robot, [])], lambda m: m["watchdog"] == "no-pose",
                            rec.start) if rec.robot > 0 else None
         elif rec.kind == "restart_router":
-            gone = [w for w, name, up in alive if not up and w >= rec.start_wall - 1e-3]
-            back = [w for w, name, up in alive if up and gone and w > gone[0]]
+            killed = rec.extra.get("killed_wall", rec.start_wall)
+            gone = [w for w, name, up in alive if not up and w >= killed - 1e-3]
             if gone:
-                detect = max(0.0, sim_of_wall(gone[0]) - rec.start) + rec.start
-            if back:
-                extra["reconnected_after_s_wall"] = round(back[-1] - rec.start_wall, 3) if back else None
+                detect = rec.start + max(0.0, gone[0] - rec.start_wall)
+                extra["clients_gone_ms"] = round(max(0.0, gone[0] - killed) * 1e3, 1)
+            if rec.extra.get("all_back_wall") and rec.extra.get("up_wall"):
+                extra["router_down_s"] = round(rec.extra["up_wall"] - killed, 3)
+                extra["reconnected_after_s_wall"] = round(rec.extra["all_back_wall"] - rec.extra["up_wall"], 3)
         elif rec.kind == "garbage":
             base = {i: max([m["rejected"] for m in tel[i] if m["stamp"] < rec.start] or [0]) for i in tel}
             times = [first([(m["stamp"], m) for m in tel[i]], lambda m, i=i: m["rejected"] > base[i], rec.start)
@@ -323,19 +338,22 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
         e_start = float(E[min(k0, len(E) - 1)]) if len(E) else float("nan")
         window = slice(k0, max(k1, k0 + 1))
         recover = None
-        if rec.end is not None or rec.kind in ("restart_router", "blind"):
+        if rec.end is not None or rec.kind == "blind":
             end = rec.end if rec.end is not None else rec.start
             target = max(e_start, RECOVERED_E)
             k_end = int(np.searchsorted(t, end))
             below = np.flatnonzero(E[k_end:] <= target)
             if below.size:
                 recover = round(float(t[k_end + below[0]] - end), 3)
+        span = (rec.end if rec.end is not None else float(t[-1])) - rec.start
+        kb = int(np.searchsorted(t, rec.start - min(10.0, max(span, 1.0))))
         out.append({
             "fault": rec.index, "kind": rec.kind, "robot": rec.robot, "peer": rec.peer,
             "start_s": round(rec.start, 3), "end_s": None if rec.end is None else round(rec.end, 3),
             "detect_s": None if detect is None else round(detect - rec.start, 3),
             "recover_s": recover,
             "max_E": float(np.max(E[window])) if len(E) else None,
+            "max_E_before": float(np.max(E[kb:max(k0, kb + 1)])) if len(E) else None,
             "min_distance_m": float(np.min(min_dist[window])) if len(min_dist) else None,
             **extra,
         })
@@ -355,10 +373,11 @@ def stale_command_ticks(frames: list[dict], timeout_frames: int) -> int:
 
 
 def format_report(rows: list[dict]) -> str:
-    lines = ["| # | fault | target | start (s) | end (s) | detected after (s) | recovered after (s) | max E | min distance (m) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| # | fault | target | start (s) | end (s) | detected after (s) | recovered after (s) | max E before | "
+             "max E during | min distance (m) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         target = f"{r['robot']}-{r['peer']}" if r["kind"] == "drop_link" else (str(r["robot"]) if r["robot"] >= 0 else "all")
         lines.append(f"| {r['fault']} | {r['kind']} | {target} | {r['start_s']} | {r['end_s']} | {r['detect_s']} | "
-                     f"{r['recover_s']} | {r['max_E']:.4g} | {r['min_distance_m']:.3f} |")
+                     f"{r['recover_s']} | {r['max_E_before']:.4g} | {r['max_E']:.4g} | {r['min_distance_m']:.3f} |")
     return "\n".join(lines)

@@ -100,6 +100,8 @@ class Launcher:
         self.status = Status(xi=scenario.xi.copy(), obstacles=scenario.obstacle_positions, r=scenario.spec.apf.r)
         self.scenario_path = str(Path(args.scenario).resolve())
         self.topology = None  # set by --netns
+        self._router_plan: list | None = None
+        self.router_times: dict[str, float] = {}
         self.record_path = args.record
         if self.record_path is None and (args.faults or scenario.spec.faults):
             self.record_path = str(self.run_dir / "run.mcap")  # the fault report is computed from it
@@ -185,18 +187,30 @@ class Launcher:
         self.spawn(f"follower-{robot}", self.robot_argv("follower", robot))
 
     def restart_router(self, down_s: float) -> None:
-        router = self.child("router")
+        """SIGKILL the router shortly (so the fault's start event is out), start a new one down_s
+        later. Both happen in the supervising loop: children are only spawned from the main thread,
+        as PR_SET_PDEATHSIG fires when the spawning *thread* exits."""
+        kill_at = time.monotonic() + 0.2
+        self._router_plan = [kill_at, kill_at + down_s]
+        self.router_times = {}
 
-        def bounce() -> None:
-            if router is not None and router.proc is not None:
+    def _router_restart_step(self) -> None:
+        if self._router_plan is None:
+            return
+        now = time.monotonic()
+        kill_at, up_at = self._router_plan
+        if kill_at is not None and now >= kill_at:
+            router = self.child("router")
+            if router is not None and router.proc is not None and router.proc.poll() is None:
                 router.expected_exit = True
                 router.proc.send_signal(signal.SIGKILL)
                 router.proc.wait()
-            self.stop.wait(down_s)
-            if not self.stop:
-                self.start_router()
-
-        threading.Thread(target=bounce, name="router-restart", daemon=True).start()
+            self.router_times["killed_wall"] = time.time()
+            self._router_plan[0] = None
+        elif kill_at is None and now >= up_at:
+            self._router_plan = None
+            self.start_router()
+            self.router_times["up_wall"] = time.time()
 
     def partition(self, robot: int) -> None:
         if self.topology is None:
@@ -304,6 +318,7 @@ class Launcher:
         n_robots = self.sc.n_followers + 1
         while not self.stop.wait(0.05):
             self.injector.poll()
+            self._router_restart_step()
             mocap = self.child("mocap")
             if mocap is not None and mocap.proc.poll() is not None:
                 if mocap.proc.returncode == 0 and self.args.duration is not None:

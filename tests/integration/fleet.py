@@ -82,7 +82,12 @@ class FleetRun:
                                      stdin=subprocess.DEVNULL, text=True)
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
-        wait_until(lambda: any(l.startswith("router: ") for l in self.lines), 30, what="the router line")
+        def started():
+            if self.proc.poll() is not None:
+                raise AssertionError(f"formation run exited with {self.proc.returncode}: " + "\n".join(self.lines))
+            return any(line.startswith("router: ") for line in self.lines)
+
+        wait_until(started, 30, what="the router line")
         return self
 
     def _read(self) -> None:
