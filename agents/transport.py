@@ -98,6 +98,10 @@ def router_config(listen: list[str], connect: list[str] | None = None, *, admins
     c.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
     _base(c)
     c.insert_json5("scouting/delay", "0")
+    # the lease this router announces to routers it links to (multi-host): a lost host is
+    # noticed in about a second instead of zenoh's default 10 s
+    c.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    c.insert_json5("transport/link/tx/keep_alive", "4")
     if adminspace:
         c.insert_json5("adminspace", json.dumps({"enabled": True, "permissions": {"read": True, "write": False}}))
     return c

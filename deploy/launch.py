@@ -44,6 +44,21 @@ class Child:
 
 
 @dataclass
+class RouterPlan:
+    """One zenoh router: on which host, where it listens and which other routers it links to.
+
+    ``client`` is the endpoint the processes on its host connect to; ``local`` the one the
+    launcher, recorder and dashboard (in the root namespace) use."""
+
+    name: str
+    host: str
+    listen: list[str]
+    connect: list[str]
+    client: str
+    local: str
+
+
+@dataclass
 class Status:
     """What the launcher's own zenoh client sees of the run."""
 
@@ -94,8 +109,11 @@ class Launcher:
         self.run_dir = Path(args.run_dir) if args.run_dir else Path("runs") / f"{scenario.name}-{stamp}-{os.getpid()}"
         self.log_dir = self.run_dir / "logs"
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        self.endpoint = f"tcp/127.0.0.1:{args.port}"
         self.children: list[Child] = []
+        self.netns = bool(getattr(args, "netns", False))
+        self.hosts = list(scenario.spec.deploy.hosts)
+        self.routers = self._plan_routers()
+        self.endpoint = self.routers[0].local
         self.stop = StopFlag()
         self.status = Status(xi=scenario.xi.copy(), obstacles=scenario.obstacle_positions, r=scenario.spec.apf.r)
         self.scenario_path = str(Path(args.scenario).resolve())
@@ -105,6 +123,32 @@ class Launcher:
         self.record_path = args.record
         if self.record_path is None and (args.faults or scenario.spec.faults):
             self.record_path = str(self.run_dir / "run.mcap")  # the fault report is computed from it
+
+    def _plan_routers(self) -> list[RouterPlan]:
+        """One router per host. Without --netns they all listen on loopback (ports P, P+1, ...);
+        with it, router k listens in host namespace k on its bridge address, plus a Unix socket in
+        the run directory for the processes of the root namespace. Router k links to routers
+        0..k-1."""
+        plans: list[RouterPlan] = []
+        for k, host in enumerate(self.hosts):
+            name = "router" if len(self.hosts) == 1 else f"router-{host}"
+            if self.netns:
+                tcp = f"tcp/10.{100 + k}.0.1:{self.args.port}"  # deploy.netns host addresses
+                sock = f"unixsock-stream/{(self.run_dir / f'{name}.sock').resolve()}"
+                listen, local = [tcp, sock], sock
+            else:
+                tcp = f"tcp/127.0.0.1:{self.args.port + k}"
+                listen, local = [tcp], tcp
+            plans.append(RouterPlan(name, host, listen, [p.client for p in plans], tcp, local))
+        return plans
+
+    def router_for(self, process: str) -> RouterPlan:
+        host = self.sc.host_of(process)
+        return next(p for p in self.routers if p.host == host)
+
+    def wrap(self, node: str, argv: list[str]) -> list[str]:
+        """argv run inside the node's (or host's) network namespace with --netns."""
+        return self.topology.exec_argv(node, argv) if self.topology is not None else argv
 
     # -- children ---------------------------------------------------------------------------
     def _argv(self, *sub: str) -> list[str]:
@@ -131,43 +175,58 @@ class Launcher:
                 return c
         return None
 
-    def start_router(self) -> None:
-        router = self.spawn("router", self._argv("router", "--listen", self.endpoint))
+    def start_router(self, plan: RouterPlan | None = None) -> None:
+        plans = [plan] if plan is not None else self.routers
+        started = []
+        for p in plans:
+            argv = self._argv("router", *[a for ep in p.listen for a in ("--listen", ep)],
+                              *[a for ep in p.connect for a in ("--connect", ep)])
+            started.append((p, self.spawn(p.name, self.wrap(p.host, argv) if self.netns else argv)))
         deadline = time.monotonic() + 15
-        while time.monotonic() < deadline:
-            text = router.log_path.read_text(errors="replace")
-            if f"router: {self.endpoint}" in text:
-                return
-            if router.proc.poll() is not None:
-                raise RuntimeError(f"the router exited with {router.proc.returncode}: {text.strip()[-500:]}")
-            time.sleep(0.02)
-        raise RuntimeError(f"the router did not come up within 15 s (see {router.log_path})")
+        for p, router in started:
+            while True:
+                text = router.log_path.read_text(errors="replace")
+                if f"router: {p.listen[0]}" in text:
+                    break
+                if router.proc.poll() is not None:
+                    raise RuntimeError(f"{p.name} exited with {router.proc.returncode}: {text.strip()[-500:]}")
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"{p.name} did not come up within 15 s (see {router.log_path})")
+                time.sleep(0.02)
+
+    def node_argv(self, name: str, *sub: str) -> list[str]:
+        """A process of the fleet (mocap, leader, follower-<i>): its host's router, and with
+        --netns its own namespace."""
+        argv = self._argv(*sub, "--router", self.router_for(name).client)
+        return self.wrap(name, argv)
 
     def robot_argv(self, kind: str, robot: int | None = None) -> list[str]:
-        zen = ["--router", self.endpoint]
         if kind == "follower":
             extra = ["--lockstep"] if self.args.lockstep else []
-            return self._argv("follower", self.scenario_path, "--id", str(robot), *extra, *zen)
-        return self._argv("leader", self.scenario_path, *zen)
+            return self.node_argv(f"follower-{robot}", "follower", self.scenario_path, "--id", str(robot), *extra)
+        return self.node_argv("leader", "leader", self.scenario_path)
 
     def start_fleet(self) -> None:
-        zen = ["--router", self.endpoint]
+        local = ["--router", self.endpoint]
         wait_for = []
+        if self.topology is not None:
+            for name in ["mocap", "leader", *(f"follower-{i}" for i in range(1, self.sc.n_followers + 1))]:
+                self.topology.add_node(name, self.sc.host_of(name))
         if self.record_path:
-            self.spawn("recorder", self._argv("record", self.record_path, "--scenario", self.scenario_path, *zen))
+            self.spawn("recorder", self._argv("record", self.record_path, "--scenario", self.scenario_path, *local))
             wait_for += ["--wait-for", "recorder"]
         for i in range(1, self.sc.n_followers + 1):
             self.spawn(f"follower-{i}", self.robot_argv("follower", i))
         self.spawn("leader", self.robot_argv("leader"))
-        mocap = ["mocap", self.scenario_path, "--speed", str(self.args.speed), *wait_for, *zen,
-                 "--stats", str(self.run_dir / "mocap-stats.json")]
+        mocap = ["mocap", self.scenario_path, "--speed", str(self.args.speed), *wait_for,
+                 "--stats", str((self.run_dir / "mocap-stats.json").resolve())]
         if self.args.lockstep:
             mocap.append("--lockstep")
         if self.args.duration is not None:
             mocap += ["--duration", str(self.args.duration)]
-        self.spawn("mocap", self._argv(*mocap))
+        self.spawn("mocap", self.node_argv("mocap", *mocap))
         if not self.args.headless:
-            self.spawn("dashboard", self._argv("dashboard", "--fleet", self.fleet, *zen, "--host", self.args.host,
+            self.spawn("dashboard", self._argv("dashboard", "--fleet", self.fleet, *local, "--host", self.args.host,
                                                "--port", str(self.args.dashboard_port), "--scenario", self.scenario_path))
 
     # -- faults (called by deploy.faults.FaultInjector) ---------------------------------------
@@ -199,8 +258,9 @@ class Launcher:
             return
         now = time.monotonic()
         kill_at, up_at = self._router_plan
+        plan = self.routers[0]
         if kill_at is not None and now >= kill_at:
-            router = self.child("router")
+            router = self.child(plan.name)
             if router is not None and router.proc is not None and router.proc.poll() is None:
                 router.expected_exit = True
                 router.proc.send_signal(signal.SIGKILL)
@@ -209,7 +269,7 @@ class Launcher:
             self._router_plan[0] = None
         elif kill_at is None and now >= up_at:
             self._router_plan = None
-            self.start_router()
+            self.start_router(plan)
             self.router_times["up_wall"] = time.time()
 
     def partition(self, robot: int) -> None:
@@ -228,9 +288,10 @@ class Launcher:
 
     def shutdown(self) -> None:
         # the fleet first, then the recorder (it writes its backlog), the router last
-        last = ("recorder", "router")
-        groups = [[c for c in self.children if c.name not in last]] + \
-                 [[c for c in self.children if c.name == name] for name in last]
+        routers = {p.name for p in self.routers}
+        groups = [[c for c in self.children if c.name != "recorder" and c.name not in routers],
+                  [c for c in self.children if c.name == "recorder"],
+                  [c for c in self.children if c.name in routers]]
         for group in groups:
             wait_s = 25.0 if group and group[0].name == "recorder" else 3.0
             for c in group:
@@ -250,10 +311,19 @@ class Launcher:
 
     # -- the run ----------------------------------------------------------------------------
     def run(self) -> int:
-        print(f"router: {self.endpoint}", flush=True)
+        for p in self.routers:
+            print(f"router: {p.client}" + (f" ({p.host})" if len(self.routers) > 1 else ""), flush=True)
         print(f"run: {self.run_dir}", flush=True)
         rc = 0
         try:
+            if self.netns:
+                from deploy.netns import Topology, cleanup_stale, netns_available
+
+                reason = netns_available()
+                if reason is not None:
+                    raise RuntimeError(f"--netns: {reason}")
+                cleanup_stale("fm")
+                self.topology = Topology(f"fm{os.getpid()}", self.hosts)
             self.start_router()
             with open_client([self.endpoint]) as session:
                 presence = Presence(wire.alive_prefix(self.fleet))
@@ -281,6 +351,8 @@ class Launcher:
             rc = 1
         finally:
             self.shutdown()
+            if self.topology is not None:
+                self.topology.close()
         crashed = self.crashed()
         if crashed:
             for c in crashed:
@@ -350,6 +422,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dashboard-port", type=int, default=8080, help="dashboard port (default 8080)")
     p.add_argument("--host", default="127.0.0.1", help="dashboard bind address (default 127.0.0.1)")
     p.add_argument("--run-dir", help="directory for logs and run files (default runs/<scenario>-<time>-<pid>)")
+    p.add_argument("--netns", action="store_true",
+                   help="every robot and the mocap in its own network namespace, one per host namespace router "
+                        "(root, iproute2, iptables)")
     p.add_argument("--faults", action="store_true",
                    help="print a fault report at the end (implied when the scenario has [[faults]])")
 

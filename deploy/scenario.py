@@ -139,6 +139,18 @@ class FaultSpec(_Spec):
     robot: int | None = None
 
 
+class DeploySpec(_Spec):
+    """Where processes run when the fleet spans several hosts (``formation run``; with ``--netns``
+    each host is a network namespace). One zenoh router per host, linked to each other; every
+    process is a client of its host's router. ``placement`` maps a process ("mocap", "leader",
+    "follower-<i>") to a host; unplaced robots go round-robin over the hosts, the mocap to the
+    first."""
+
+    hosts: list[Annotated[str, msgspec.Meta(pattern=r"^[a-z][a-z0-9]{0,7}$")]] = msgspec.field(
+        default_factory=lambda: ["h0"])
+    placement: dict[str, str] = {}
+
+
 class ScenarioSpec(_Spec):
     name: str
     leader: LeaderSpec
@@ -154,6 +166,7 @@ class ScenarioSpec(_Spec):
     randomize: RandomizeSpec | None = None
     fleet: str = "default"
     faults: list[FaultSpec] = []
+    deploy: DeploySpec = DeploySpec()
 
 
 class Scenario:
@@ -225,6 +238,15 @@ class Scenario:
             elif fault.kind == "drop_leader_link" and fault.robot is not None:
                 if not 1 <= fault.robot <= n or not self.graph.is_pinned(fault.robot):
                     raise self._fail(f"{path}.robot", f"follower {fault.robot} is not pinned")
+        hosts = spec.deploy.hosts
+        if not hosts or len(set(hosts)) != len(hosts):
+            raise self._fail("$.deploy.hosts", f"needs distinct host names, got {hosts}")
+        names = {"mocap", "leader", *(f"follower-{i}" for i in range(1, n + 1))}
+        for proc, host in spec.deploy.placement.items():
+            if proc not in names:
+                raise self._fail(f"$.deploy.placement.{proc}", "is not a process (mocap, leader, follower-<i>)")
+            if host not in hosts:
+                raise self._fail(f"$.deploy.placement.{proc}", f"host {host!r} is not in $.deploy.hosts")
         if not re.fullmatch(r"[A-Za-z0-9_\-]+", spec.fleet):
             raise self._fail("$.fleet", f"must be letters, digits, '-' or '_', got {spec.fleet!r}")
 
@@ -280,6 +302,16 @@ class Scenario:
     def obstacle_positions(self) -> np.ndarray:
         """(n_obstacles, 2)."""
         return np.array([o.position for o in self.spec.obstacles], dtype=np.float64).reshape(-1, 2)
+
+    def host_of(self, process: str) -> str:
+        """The host a process runs on (see DeploySpec)."""
+        d = self.spec.deploy
+        if process in d.placement:
+            return d.placement[process]
+        if process == "mocap":
+            return d.hosts[0]
+        k = 0 if process == "leader" else int(process.split("-")[1])
+        return d.hosts[k % len(d.hosts)]
 
     def reference(self):
         """(v_L(t), w_L(t)) as vectorised functions."""

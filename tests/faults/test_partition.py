@@ -1,0 +1,35 @@
+"""Case 7: a robot partitioned from the network at the kernel level (`formation run --netns`)."""
+
+from __future__ import annotations
+
+import pytest
+
+from deploy.netns import netns_available
+from mocap_sim.recording import load_recording
+
+from .helpers import FORMATION, check_invariants, run_plan, with_faults
+
+REASON = netns_available()
+pytestmark = [pytest.mark.slow, pytest.mark.netns,
+              pytest.mark.skipif(REASON is not None, reason=f"network namespaces unavailable: {REASON}")]
+
+
+def test_partitioned_robot_is_detected_stops_and_rejoins(tmp_path):
+    text = with_faults(FORMATION, [{"at": 14.0, "kind": "partition", "robot": 2, "duration": 5.0}],
+                       edges="[[1, 2], [2, 3], [1, 3]]")
+    res = run_plan(tmp_path, text, duration=36.0, extra=("--netns",))
+    check_invariants(res, 0.165)
+    (row,) = res["faults"]
+    # detected within the lease the client announced (1 s), plus the router's check period
+    assert row["liveliness_gone_ms"] is not None and row["liveliness_gone_ms"] <= 1600.0, row
+    assert row["back_after_s"] is not None, row  # its token came back after healing
+    assert row["recover_s"] is not None and row["recover_s"] <= 15.0, row
+    _, topics = load_recording(res["run_dir"] / "run.mcap")
+    frames = [m for _, m in topics["formation/v1/default/mocap/frame"]]
+    cut_from = row["start_s"] + row["liveliness_gone_ms"] / 1000.0 * 2.0  # speed 2: wall -> sim
+    during = [f for f in frames if cut_from <= f["stamp"] <= row["end_s"]]
+    body = [next(b for b in f["bodies"] if b["id"] == 2) for f in during]
+    assert during and all(b["cmd_seq"] == -1 for b in body)  # the world drives it with nothing: stopped
+    assert max(b["x"] for b in body) - min(b["x"] for b in body) < 1e-9
+    after = [next(b for b in f["bodies"] if b["id"] == 2) for f in frames if f["stamp"] > row["end_s"] + 3.0]
+    assert after and any(b["cmd_seq"] >= 0 for b in after)  # commanding again: it rejoined
