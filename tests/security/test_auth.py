@@ -1,0 +1,48 @@
+"""usrpwd: the router refuses a session with no credentials or wrong ones, and admits the run's."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+import zenoh
+
+from agents.transport import Credentials, open_client
+
+
+def _refusal_time(endpoints, creds) -> float:
+    t0 = time.monotonic()
+    # timeout_ms=0: no retry, so the refusal is seen at once (the processes' default retries 5 s)
+    with pytest.raises(zenoh.ZError, match="Unable to connect"):
+        with open_client(endpoints, creds, timeout_ms=0):
+            pass
+    return time.monotonic() - t0
+
+
+def test_the_runs_credentials_are_admitted(security, router):
+    with open_client(security.endpoints, security.credentials_for("follower-1"), timeout_ms=0) as s:
+        assert [str(z) for z in s.info.routers_zid()] == [router.zid]
+
+
+def test_a_session_without_credentials_is_refused(security, router):
+    assert _refusal_time(security.endpoints, None) < 1.0
+
+
+@pytest.mark.parametrize("case", ["wrong password", "empty password", "unknown user", "another role's password"])
+def test_a_session_with_wrong_credentials_is_refused(security, router, case):
+    good = security.credentials_for("follower-1")
+    other = security.credentials_for("dashboard")
+    creds = {
+        "wrong password": Credentials(user=good.user, password=good.password[:-1] + "x"),
+        "empty password": Credentials(user=good.user, password=""),
+        "unknown user": Credentials(user="intruder", password=good.password),
+        "another role's password": Credentials(user=good.user, password=other.password),
+    }[case]
+    assert _refusal_time(security.endpoints, creds) < 1.0
+
+
+def test_a_refused_session_does_not_disturb_the_router(security, router):
+    _refusal_time(security.endpoints, Credentials(user="intruder", password="x"))
+    with open_client(security.endpoints, security.credentials_for("admin"), timeout_ms=0) as s:
+        assert [str(z) for z in s.info.routers_zid()] == [router.zid]
+    assert router.proc.poll() is None
