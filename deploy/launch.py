@@ -112,8 +112,11 @@ class Launcher:
         self.children: list[Child] = []
         self.netns = bool(getattr(args, "netns", False))
         self.hosts = list(scenario.spec.deploy.hosts)
+        self.auth = not getattr(args, "no_auth", False)
+        self.tls = bool(getattr(args, "tls", False)) and self.auth
         self.routers = self._plan_routers()
         self.endpoint = self.routers[0].local
+        self.security = None  # deploy.security.RunSecurity, made in run()
         self.stop = StopFlag()
         self.status = Status(xi=scenario.xi.copy(), obstacles=scenario.obstacle_positions, r=scenario.spec.apf.r)
         self.scenario_path = str(Path(args.scenario).resolve())
@@ -139,8 +142,37 @@ class Launcher:
             else:
                 tcp = f"tcp/127.0.0.1:{self.args.port + k}"
                 listen, local = [tcp], tcp
+            if self.tls:
+                tcp = "tls/" + tcp[len("tcp/"):]
+                listen = [tcp, *listen[1:]]
+                if not self.netns:
+                    local = tcp
             plans.append(RouterPlan(name, host, listen, [p.client for p in plans], tcp, local))
         return plans
+
+    def _make_security(self) -> None:
+        """Per-run credentials and one ACL'd router config per host (deploy.security)."""
+        from deploy.security import make_run_security
+
+        tcp = lambda eps: ["tcp/" + e[len("tls/"):] if e.startswith("tls/") else e for e in eps]  # noqa: E731
+        first = self.routers[0]
+        self.security = make_run_security(self.run_dir, self.sc, listen=tcp(first.listen), tls=self.tls)
+        self.router_configs = {first.name: self.security.router_config_path}
+        for plan in self.routers[1:]:
+            path = self.run_dir / f"{plan.name}.json5"
+            self.router_configs[plan.name] = self.security.write_router_config(
+                path, listen=tcp(plan.listen), connect=tcp(plan.connect), name=plan.name)
+
+    def creds(self, role: str) -> list[str]:
+        """--credentials for a process of the given role (nothing with --no-auth)."""
+        if self.security is None:
+            return []
+        return ["--credentials", str(self.security.credentials[role])]
+
+    def local_credentials(self, role: str):
+        if self.security is None:
+            return None
+        return self.security.credentials_for(role)
 
     def router_for(self, process: str) -> RouterPlan:
         host = self.sc.host_of(process)
@@ -179,8 +211,12 @@ class Launcher:
         plans = [plan] if plan is not None else self.routers
         started = []
         for p in plans:
-            argv = self._argv("router", *[a for ep in p.listen for a in ("--listen", ep)],
-                              *[a for ep in p.connect for a in ("--connect", ep)])
+            if self.security is not None:
+                argv = self._argv("router", "--config", str(self.router_configs[p.name]),
+                                  *[a for ep in p.listen for a in ("--listen", ep)])
+            else:
+                argv = self._argv("router", *[a for ep in p.listen for a in ("--listen", ep)],
+                                  *[a for ep in p.connect for a in ("--connect", ep)])
             started.append((p, self.spawn(p.name, self.wrap(p.host, argv) if self.netns else argv)))
         deadline = time.monotonic() + 15
         for p, router in started:
@@ -195,9 +231,9 @@ class Launcher:
                 time.sleep(0.02)
 
     def node_argv(self, name: str, *sub: str) -> list[str]:
-        """A process of the fleet (mocap, leader, follower-<i>): its host's router, and with
-        --netns its own namespace."""
-        argv = self._argv(*sub, "--router", self.router_for(name).client)
+        """A process of the fleet (mocap, leader, follower-<i>): its host's router, its
+        credentials, and with --netns its own namespace."""
+        argv = self._argv(*sub, "--router", self.router_for(name).client, *self.creds(name))
         return self.wrap(name, argv)
 
     def robot_argv(self, kind: str, robot: int | None = None) -> list[str]:
@@ -213,7 +249,8 @@ class Launcher:
             for name in ["mocap", "leader", *(f"follower-{i}" for i in range(1, self.sc.n_followers + 1))]:
                 self.topology.add_node(name, self.sc.host_of(name))
         if self.record_path:
-            self.spawn("recorder", self._argv("record", self.record_path, "--scenario", self.scenario_path, *local))
+            self.spawn("recorder", self._argv("record", self.record_path, "--scenario", self.scenario_path, *local,
+                                              *self.creds("recorder")))
             wait_for += ["--wait-for", "recorder"]
         for i in range(1, self.sc.n_followers + 1):
             self.spawn(f"follower-{i}", self.robot_argv("follower", i))
@@ -226,7 +263,8 @@ class Launcher:
             mocap += ["--duration", str(self.args.duration)]
         self.spawn("mocap", self.node_argv("mocap", *mocap))
         if not self.args.headless:
-            self.spawn("dashboard", self._argv("dashboard", "--fleet", self.fleet, *local, "--host", self.args.host,
+            self.spawn("dashboard", self._argv("dashboard", "--fleet", self.fleet, *local, *self.creds("dashboard"),
+                                               "--host", self.args.host,
                                                "--port", str(self.args.dashboard_port), "--scenario", self.scenario_path))
 
     # -- faults (called by deploy.faults.FaultInjector) ---------------------------------------
@@ -324,8 +362,15 @@ class Launcher:
                     raise RuntimeError(f"--netns: {reason}")
                 cleanup_stale("fm")
                 self.topology = Topology(f"fm{os.getpid()}", self.hosts)
+            if self.auth:
+                self._make_security()
+                print(f"credentials: {self.security.credentials_dir}" + (" (mutual TLS)" if self.tls else ""),
+                      flush=True)
+            else:
+                print("formation run: warning: --no-auth: any process that reaches the router may read and "
+                      "drive the fleet", file=sys.stderr, flush=True)
             self.start_router()
-            with open_client([self.endpoint]) as session:
+            with open_client([self.endpoint], self.local_credentials("injector")) as session:
                 presence = Presence(wire.alive_prefix(self.fleet))
                 inbox = wire.Inbox(wire.MocapFrame, log)
 
@@ -422,6 +467,8 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dashboard-port", type=int, default=8080, help="dashboard port (default 8080)")
     p.add_argument("--host", default="127.0.0.1", help="dashboard bind address (default 127.0.0.1)")
     p.add_argument("--run-dir", help="directory for logs and run files (default runs/<scenario>-<time>-<pid>)")
+    p.add_argument("--tls", action="store_true", help="TLS with mutual authentication (a CA and certificates per run)")
+    p.add_argument("--no-auth", action="store_true", help="no authentication and no ACL (debugging only)")
     p.add_argument("--netns", action="store_true",
                    help="every robot and the mocap in its own network namespace, one per host namespace router "
                         "(root, iproute2, iptables)")

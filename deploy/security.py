@@ -77,6 +77,7 @@ ROUTER_ROLE = "router"  # the identity routers of one run present to each other
 ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
 ADMIN_SPACE = "@/**"
+LOCAL_SCHEME = "unixsock-stream/"  # allowed beside tcp/tls: the launcher's local socket with --netns
 
 CERT_DAYS = 30  # validity of the leaf certificates (days)
 CA_DAYS = 365
@@ -226,7 +227,13 @@ def acl_config(scenario, users: dict[str, str] | None, *, tls: bool, peer_zids: 
         if tls:
             subject["cert_common_names"] = [role]
         subjects.append(subject)
-        policies.append({"id": f"{role}-policy", "rules": ids, "subjects": [role]})
+        names = [role]
+        if tls and users is not None:
+            # the run's local Unix socket (`run --netns`: the launcher, recorder and dashboard in
+            # the root namespace) carries no certificate: the user name alone, on that link only
+            subjects.append({"id": f"{role}-local", "usernames": [users[role]], "link_protocols": ["unixsock-stream"]})
+            names.append(f"{role}-local")
+        policies.append({"id": f"{role}-policy", "rules": ids, "subjects": names})
     router_subjects = []
     # TLS: both ends of a router link present the router certificate. Plain usrpwd: the router
     # that opened the link logs in as ROUTER_ROLE; the one it reached is known by its zid only.
@@ -279,6 +286,8 @@ def _split_endpoint(endpoint: str) -> tuple[str, str, str]:
 
 
 def _with_scheme(endpoint: str, tls: bool) -> str:
+    if endpoint.startswith(LOCAL_SCHEME):
+        return endpoint  # a Unix socket for the run's root-namespace processes: never TLS
     proto, _, _ = _split_endpoint(endpoint)
     if tls and proto == "tcp":
         return "tls/" + endpoint[len("tcp/"):]
@@ -442,10 +451,11 @@ class RunSecurity:
                 "background")}}}},
         }
         if self.tls:
-            hosts = [_split_endpoint(e)[1] for e in listen]
+            hosts = [_split_endpoint(e)[1] for e in listen if not e.startswith(LOCAL_SCHEME)]
             sans = ["127.0.0.1", "localhost", *(h for h in hosts if h not in ("0.0.0.0", "::")), *san]
             cert, key = _Pki(self.credentials_dir).issue(name, ROUTER_ROLE, server=True, sans=sans)
-            transport["link"] |= {"protocols": ["tls"], "tls": {
+            protocols = ["tls", *(["unixsock-stream"] if any(e.startswith(LOCAL_SCHEME) for e in listen) else [])]
+            transport["link"] |= {"protocols": protocols, "tls": {
                 "root_ca_certificate": str(self.ca_path), "enable_mtls": True, "verify_name_on_connect": True,
                 "listen_certificate": str(cert), "listen_private_key": str(key),
                 "connect_certificate": str(cert), "connect_private_key": str(key)}}

@@ -142,6 +142,14 @@ class FleetRun:
             if pid_alive(pid):
                 os.kill(pid, signal.SIGKILL)
 
+    def creds(self, role: str):
+        """The credentials of a role of this run (authentication is on by default)."""
+        from agents.transport import Credentials
+
+        path = self.run_dir / "credentials" / f"{role}.json"
+        wait_until(path.exists, 30, what=f"{path}")
+        return Credentials.load(path)
+
     def log(self, name: str) -> str:
         path = self.run_dir / "logs" / f"{name}.log"
         return path.read_text(errors="replace") if path.exists() else ""

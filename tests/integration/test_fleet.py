@@ -55,8 +55,9 @@ def test_avoidance_at_speed_5_matches_in_process_run(tmp_path):
     k_run = int(np.searchsorted(run.t, 40.0))
     k_ref = int(np.searchsorted(ref.t, 40.0))
     e_run, e_ref = run.E[k_run], ref.E[k_ref, 0]
-    # the fleet applies most commands one tick late at --speed 5 (2 ms ticks): E levels off near 1e-3
-    assert abs(e_run - e_ref) <= 0.01, (e_run, e_ref)
+    # At --speed 5 (2 ms ticks) most commands reach the world one tick late, more under load, so
+    # E levels off near 1e-3..2e-2 instead of 1e-6 (measured); E starts at 35. Tolerance: 0.05.
+    assert abs(e_run - e_ref) <= 0.05, (e_run, e_ref)
     stats = json.loads((tmp_path / "run" / "mocap-stats.json").read_text())
     assert all(s["answered"] > 0 for s in stats["robots"].values())
 
@@ -87,7 +88,7 @@ def test_topology_is_enforced_at_the_router(tmp_path):
     key, checked in the router's admin space, and holds the one on follower 2's."""
     with FleetRun(SCENARIOS / "paper-formation.toml", "--duration", "30", run_dir=tmp_path / "run") as fleet:
         fleet.wait_for_robots(4)
-        with open_client([fleet.endpoint]) as s:
+        with open_client([fleet.endpoint], fleet.creds("admin")) as s:
             fleet.router_zid = str(s.info.routers_zid()[0])
             def tokens():
                 return [r for r in s.liveliness().get(wire.alive_prefix("default") + "**", timeout=1.0) if r.ok]

@@ -55,7 +55,9 @@ def test_garbage_on_every_key(tmp_path, rng):
                   run_dir=tmp_path / "run") as fleet:
         fleet.wait_for_robots(4)
         kids = fleet.wait_for_children(7, 30)
-        with open_client([fleet.endpoint]) as s:
+        # listen as the admin (reads everything), inject as the launcher's injector (may put anywhere)
+        with open_client([fleet.endpoint], fleet.creds("admin")) as listen, \
+                open_client([fleet.endpoint], fleet.creds("injector")) as s:
             frames: list[wire.MocapFrame] = []
             telemetry: dict[int, wire.Telemetry] = {}
             captured: list[bytes] = []
@@ -83,11 +85,11 @@ def test_garbage_on_every_key(tmp_path, rng):
                     if len(captured) < 1:
                         captured.append(sample.payload.to_bytes())
 
-            subs = [s.declare_subscriber(wire.frame_key(FLEET), on_frame),
-                    s.declare_subscriber(wire.telemetry_key(FLEET, 1), on_tel),
-                    s.declare_subscriber(wire.telemetry_key(FLEET, 2), on_tel),
-                    s.declare_subscriber(wire.telemetry_key(FLEET, 3), on_tel),
-                    s.declare_subscriber(wire.estimate_key(FLEET, 1), on_est)]
+            subs = [listen.declare_subscriber(wire.frame_key(FLEET), on_frame),
+                    listen.declare_subscriber(wire.telemetry_key(FLEET, 1), on_tel),
+                    listen.declare_subscriber(wire.telemetry_key(FLEET, 2), on_tel),
+                    listen.declare_subscriber(wire.telemetry_key(FLEET, 3), on_tel),
+                    listen.declare_subscriber(wire.estimate_key(FLEET, 1), on_est)]
             wait_until(lambda: len(frames) > 50 and len(telemetry) == 3 and captured, 60, what="the fleet to run")
             with lock:
                 e_before = _E(frames[-1])
