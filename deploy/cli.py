@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "leader": ("agents.leader", "the leader robot process"),
     "follower": ("agents.follower", "one follower robot process"),
     "dashboard": ("dashboard.app", "the live browser dashboard (viser), or a replay of a recording"),
+    "hosts": ("deploy.hosts", "write routers, credentials and start scripts to run a fleet on several machines"),
     "record": ("deploy.record", "record every message of a fleet to an MCAP file"),
     "report": ("deploy.commands.report", "metrics, timeseries and figures of a recorded run"),
     "fault": ("deploy.commands.fault", "inject a fault into a running fleet (drop links, kill robots, ...)"),

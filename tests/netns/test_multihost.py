@@ -1,0 +1,96 @@
+"""Several machines, rehearsed with network namespaces: one router per host, linked, auth and the
+graph ACL on (issue: secure, multi-host fleet)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from deploy.netns import Topology, netns_available
+from mocap_sim.recording import run_from_recording
+from tests.faults.helpers import AVOIDANCE, FORMATION, run_plan
+from tests.integration.fleet import ROOT, free_port, pid_alive, wait_until
+
+REASON = netns_available()
+pytestmark = [pytest.mark.slow, pytest.mark.netns,
+              pytest.mark.skipif(REASON is not None, reason=f"network namespaces unavailable: {REASON}")]
+
+TWO_HOSTS = """
+[deploy]
+hosts = ["h0", "h1"]
+placement = { "mocap" = "h0", "leader" = "h0", "follower-1" = "h0", "follower-2" = "h1", "follower-3" = "h1" }
+"""
+
+
+def test_paper_avoidance_on_two_host_namespaces_with_auth(tmp_path):
+    """`formation run --netns`: every robot in its own namespace, one router per host namespace,
+    routers linked, credentials and ACL on: no collision, and the formation converges."""
+    res = run_plan(tmp_path, AVOIDANCE + TWO_HOSTS, duration=80.0, speed=4.0, extra=("--netns", "--faults"))
+    assert res["rc"] == 0, "\n".join(res["lines"][-20:])
+    assert any(line.startswith("credentials: ") for line in res["lines"])  # auth was on
+    assert sum(line.startswith("router: ") for line in res["lines"]) == 2
+    m = res["metrics"]
+    assert m["collisions"] == 0 and m["min_distance_m"] > 0.33
+    assert m["settle_time_s"] is not None and m["settle_time_s"] < 80.0, m
+    argv_h1 = [p for p in res["lines"] if "(h1)" in p]
+    assert argv_h1 and argv_h1[0].startswith("router: tcp/10.101.0.1:")
+
+
+def test_generated_lab_scripts_run_a_fleet(tmp_path):
+    """`formation hosts` writes per-host routers, credentials and start scripts; run each host's
+    script in its own namespace (a machine) and check the fleet flies in formation."""
+    scenario = tmp_path / "lab.toml"
+    scenario.write_text(FORMATION + TWO_HOSTS)
+    port = free_port()
+    out = tmp_path / "lab"
+    with Topology(f"lab{os.getpid() % 100000}", ["h0", "h1"]) as topo:
+        gen = subprocess.run(
+            [sys.executable, "-m", "deploy.cli", "hosts", str(scenario), "--host", f"h0={topo.host_ip('h0')}",
+             "--host", f"h1={topo.host_ip('h1')}", "--port", str(port), "--out", str(out),
+             "--python", f"{sys.executable} -m deploy.cli"],
+            cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert gen.returncode == 0, gen.stderr
+        assert (out / "h0" / "start.sh").exists() and (out / "h1" / "router.json5").exists()
+        assert oct(os.stat(out / "credentials" / "follower-1.json").st_mode & 0o777) == "0o600"
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        procs = []
+        try:
+            procs.append(subprocess.Popen(topo.exec_argv("h0", ["sh", str(out / "h0" / "start.sh")]), cwd=ROOT, env=env))
+            procs[-1].wait(30)
+            rec = tmp_path / "lab.mcap"
+            recorder = subprocess.Popen(topo.exec_argv("h0", [
+                sys.executable, "-m", "deploy.cli", "record", str(rec), "--scenario", str(out / "scenario.toml"),
+                "--router", f"tcp/{topo.host_ip('h0')}:{port}", "--credentials", str(out / "credentials" / "recorder.json")]),
+                cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            time.sleep(1.5)
+            procs.append(subprocess.Popen(topo.exec_argv("h1", ["sh", str(out / "h1" / "start.sh")]), cwd=ROOT, env=env))
+            procs[-1].wait(30)
+            time.sleep(15.0)
+        finally:
+            pids = []
+            for host in ("h0", "h1"):
+                path = out / host / "pids"
+                if path.exists():
+                    pids += [int(x) for x in path.read_text().split()]
+            for pid in pids:
+                if pid_alive(pid):
+                    os.kill(pid, signal.SIGTERM)
+            wait_until(lambda: not any(pid_alive(p) for p in pids), 10, what="the lab processes to stop")
+            if "recorder" in locals():
+                recorder.send_signal(signal.SIGTERM)
+                recorder.communicate(timeout=30)
+        run = run_from_recording(rec)
+        assert run.metrics["frames"] > 1000  # the mocap (h0) ran; robots of both hosts answered
+        assert run.metrics["collisions"] == 0
+        import numpy as np
+
+        # followers 2 and 3 (host h1) answer the frames (in real time a loaded robot may skip one)
+        assert np.isfinite(run.cmd[100:-100, 2:, 0]).mean() > 0.8
+        assert run.E[-1] < 0.1 < run.E[0]
