@@ -20,8 +20,9 @@ In lockstep mode the follower uses exactly the samples of tick k-1 (the discrete
 DESIGN.md), waiting for them (bounded) if they are late, so a run is deterministic.
 
 Watchdogs: no fresh own pose for longer than ``pose_timeout`` (sim time) -> command zero
-("no-pose"); no frame at all for 3 frame periods of wall time -> publish a zero command
-("no-frames"). The APF keeps acting on the bodies it last saw all the while.
+("no-pose" in telemetry); no frame at all for 3 frame periods of wall time -> "no-frames" in
+telemetry (the actuator side stops a robot whose command is stale). The APF keeps acting on the
+bodies it last saw all the while.
 """
 
 from __future__ import annotations
@@ -374,7 +375,7 @@ class FollowerNode:
                 for msg in ctl:
                     self.apply_control(msg, session)
                 if frame is None or frame.seq == last_seq:
-                    self._frame_watchdog(pub_cmd, pub_tel, last_seq)
+                    self._frame_watchdog(pub_tel, last_seq)
                     continue
                 if frame.paused:
                     last_seq = frame.seq
@@ -402,8 +403,12 @@ class FollowerNode:
                 if link.subscriber is not None:
                     link.subscriber.undeclare()
 
-    def _frame_watchdog(self, pub_cmd, pub_tel, last_seq: int) -> None:
-        """No frame for 3 frame periods of wall time: command zero (once per period)."""
+    def _frame_watchdog(self, pub_tel, last_seq: int) -> None:
+        """No frame for 3 frame periods of wall time: say so in telemetry (once per period).
+
+        No command is sent: none can answer a frame that did not come, and the actuator side
+        stops a robot whose last command is older than its own timeout (the mocap does, as a
+        Kobuki base does)."""
         if self.frame is None or self.lockstep:
             return
         now = time.time()
@@ -411,8 +416,6 @@ class FollowerNode:
         if now - self.frame_recv_wall > 3 * period and now - self._last_zero > period:
             self._last_zero = now
             f = self.frame
-            pub_cmd.put(wire.encode(wire.Command(version=wire.PROTOCOL_VERSION, sender=self.id, seq=last_seq,
-                                                 stamp=f.stamp, wall=now, v=0.0, w=0.0, frame_wall=f.wall)))
             pub_tel.put(wire.encode(wire.Telemetry(
                 version=wire.PROTOCOL_VERSION, sender=self.id, seq=last_seq, stamp=f.stamp, wall=now, ex=0.0,
                 ey=0.0, x_e=0.0, y_e=0.0, th_e=0.0, grad_x=0.0, grad_y=0.0, gain_min=0.0, gain_max=0.0,

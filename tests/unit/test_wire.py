@@ -1,0 +1,125 @@
+"""The wire protocol: round trips, the Inbox's checks, and a fuzz test over every decoder."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+import msgspec
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agents import wire
+
+V = wire.PROTOCOL_VERSION
+LOG = logging.getLogger("test.wire")
+
+
+def est(**kw) -> wire.Estimate:
+    base = dict(version=V, sender=2, seq=5, stamp=1.0, wall=time.time(), x=1.0, y=2.0, theta=0.5, v=0.3, w=0.1,
+                dx=0.1, dy=0.0, dtheta=0.1)
+    base.update(kw)
+    return wire.Estimate(**base)
+
+
+SAMPLES = [
+    wire.MocapFrame(version=V, seq=3, stamp=0.03, wall=1.0, bodies=[wire.Body(id=1, kind=0, x=0.0, y=1.0, theta=0.2,
+                                                                                valid=True, cmd_seq=2)]),
+    wire.LeaderState(version=V, sender=0, seq=1, stamp=0.02, wall=1.0, x=0, y=0, theta=0, v=0.1, w=0.3, dx=0.1,
+                     dy=0.0, dtheta=0.3),
+    est(),
+    wire.Command(version=V, sender=1, seq=4, stamp=0.04, wall=1.0, v=0.2, w=-0.1, frame_wall=0.9),
+    wire.Telemetry(version=V, sender=1, seq=4, stamp=0.04, wall=1.0, ex=0, ey=0, x_e=0, y_e=0, th_e=0, grad_x=0,
+                   grad_y=0, gain_min=1, gain_max=1, xi_x=-1, xi_y=0, links=[wire.LinkHealth(peer=2, state="fresh", age=0.01)],
+                   watchdog="ok", compute_ms=0.1, latency_ms=0.5, rejected=0),
+    wire.SetLink(version=V, peer=2, up=False),
+    wire.SetFormation(version=V, xi_x=-1.0, xi_y=0.5),
+    wire.WorldControl(version=V, action="pause"),
+    wire.BodyDropout(version=V, body=2, duration=3.0),
+    wire.FaultRequest(version=V, kind="kill", robot=2, duration=1.0),
+    wire.FaultEvent(version=V, seq=1, stamp=1.0, wall=1.0, fault=0, kind="kill", phase="start", robot=2),
+]
+
+
+@pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: type(m).__name__)
+def test_round_trip_through_the_union(msg):
+    decoded = msgspec.msgpack.Decoder(wire.Message).decode(wire.encode(msg))
+    assert decoded == msg and wire.validate(decoded) is None
+
+
+def test_keys_are_built_in_one_place():
+    assert wire.estimate_key("lab", 3) == "formation/v1/lab/robot/3/estimate"
+    assert wire.robot_of_key(wire.cmd_key("lab", 12)) == 12 and wire.robot_of_key("formation/v1/lab/x") is None
+    with pytest.raises(ValueError):
+        wire.fleet_prefix("bad/fleet")
+
+
+@pytest.mark.parametrize("bad,reason", [
+    (est(x=math.nan), "invalid"), (est(v=math.inf), "invalid"), (est(y=1e300), "invalid"),
+    (est(version=V + 1), "invalid"), (est(sender=3), "spoofed"),
+])
+def test_inbox_rejects_and_counts(bad, reason):
+    inbox = wire.Inbox(wire.Estimate, LOG)
+    assert inbox.accept(wire.estimate_key("f", 2), wire.encode(bad), sender=2) is None
+    assert inbox.rejected == {reason: 1}
+
+
+def test_inbox_rejects_undecodable_and_wrong_types():
+    inbox = wire.Inbox(wire.Estimate, LOG)
+    for payload in (b"", b"\xc1", msgspec.msgpack.encode({"x": 1}), wire.encode(SAMPLES[3])):
+        assert inbox.accept("k", payload) is None
+    assert inbox.rejected == {"undecodable": 4}
+
+
+def test_inbox_sequence_numbers(caplog):
+    inbox = wire.Inbox(wire.Estimate, LOG, restart_after_s=0.2)
+    key = wire.estimate_key("f", 2)
+    assert inbox.accept(key, wire.encode(est(seq=10))) is not None
+    with caplog.at_level(logging.WARNING):
+        assert inbox.accept(key, wire.encode(est(seq=10))) is None  # replayed
+        assert inbox.accept(key, wire.encode(est(seq=9))) is None  # old
+    assert inbox.rejected == {"old-seq": 2}
+    assert sum("dropped a sample" in r.message for r in caplog.records) == 1  # logged once per source
+    assert inbox.accept(wire.estimate_key("f", 3), wire.encode(est(seq=1, sender=3))) is not None  # another source
+    time.sleep(0.25)
+    assert inbox.accept(key, wire.encode(est(seq=1))) is not None  # silent long enough: a restart
+    inbox.forget(key)
+    assert inbox.accept(key, wire.encode(est(seq=0))) is not None
+
+
+# -- fuzz: nothing a peer can send makes a decoder raise, and what passes is sane ------------------
+
+DECODERS = [wire.MocapFrame, wire.LeaderState, wire.Estimate, wire.Command, wire.Telemetry, wire.RobotControl,
+            wire.MocapControl, wire.FaultRequest, wire.Message]
+
+leaf = st.one_of(st.none(), st.booleans(), st.integers(-2**63, 2**63 - 1), st.floats(allow_nan=True, allow_infinity=True),
+                 st.text(max_size=8), st.binary(max_size=8))
+tree = st.recursive(leaf, lambda kids: st.lists(kids, max_size=8) | st.dictionaries(st.text(max_size=4), kids, max_size=4),
+                    max_leaves=30)
+tags = st.sampled_from(["frame", "leader", "estimate", "cmd", "telemetry", "set_link", "set_formation", "world",
+                        "dropout", "fault", "fault_event", "bogus"])
+tagged = st.builds(lambda t, rest: [t, *rest], tags, st.lists(leaf, max_size=22))
+
+
+@settings(max_examples=600, deadline=None)
+@given(st.sampled_from(DECODERS), st.one_of(st.binary(max_size=200), tree.map(msgspec.msgpack.encode),
+                                            tagged.map(msgspec.msgpack.encode)))
+def test_fuzz_every_decoder(kind, payload):
+    inbox = wire.Inbox(kind, LOG)
+    msg = inbox.accept("formation/v1/f/robot/1/estimate", payload, sender=1)
+    if msg is None:
+        assert inbox.total_rejected == 1
+    else:
+        assert wire.validate(msg) is None and getattr(msg, "version", V) == V
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(SAMPLES), st.integers(0, 200), st.integers(0, 255))
+def test_fuzz_bit_flips_of_valid_messages(msg, pos, byte):
+    data = bytearray(wire.encode(msg))
+    data[pos % len(data)] = byte
+    inbox = wire.Inbox(wire.Message, LOG, check_seq=False)
+    out = inbox.accept("k", bytes(data))
+    assert out is None or wire.validate(out) is None
