@@ -1,0 +1,505 @@
+"""`formation dashboard`: the live browser dashboard (viser), or the replay of a recording.
+
+Live: a zenoh client of the router subscribes once to everything of the fleet
+(``formation/v1/<fleet>/**``, into a ring buffer: a slow dashboard loses old samples, never
+memory) and to the fleet's liveliness tokens. A render thread wakes at most 20 times a second,
+drains the ring keeping only the latest sample of each key, decodes those, feeds the scene model
+(:mod:`dashboard.model`) and draws it (:mod:`dashboard.render`) in one ``server.atomic()`` update.
+Zenoh callbacks never touch viser. The panel's controls publish operator messages on the fleet's
+``ctl`` keys: pause/resume/reset the world, drop/restore links, formation presets.
+
+A router that cannot be reached is shown in the page and the log, and retried every second;
+once connected, zenoh itself reconnects after a router restart. Every browser tab is its own
+viser client and gets the same broadcast state; a tab opened late, or a dashboard restarted
+mid-run, picks the state up from the next messages (liveliness is replayed from history).
+
+Replay (``--replay RUN.mcap``): the recording's messages are fed to the same model on the
+recording's clock, with a timeline slider, play/pause and speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import viser
+import zenoh
+
+from agents import wire
+from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, endpoints_from, open_client
+from dashboard.decode import Decoder
+from dashboard.model import PRESETS, SceneModel, edge_label, formation_preset, parse_edge_label
+from dashboard.render import PanelView, SceneRenderer, fleet_centre
+
+log = logging.getLogger("formation.dashboard")
+
+RENDER_HZ = 20.0  # scene updates per second, at most
+DETAILS_PERIOD_S = 0.25  # tables, link states and link list: 4 Hz
+TRAILS_PERIOD_S = 0.1  # trails: 10 Hz (the largest message)
+DEFERRED_STREAMS = ("/telemetry", "/cmd")  # decoded at the tables' rate, not every update
+RING_SAMPLES = 4096  # samples kept between two updates: ~0.27 s of a 50-robot fleet at 100 Hz (15k/s)
+CAMERA_OFFSET = np.array([-0.4, -4.5, 4.0])  # m, from the point the camera looks at
+CONNECT_TIMEOUT_MS = 1000  # one attempt to reach the router; short, so SIGTERM is honoured fast
+RETRY_S = 1.0
+
+
+class Feed:
+    """The zenoh side of a live dashboard: one ring subscriber, presence, operator commands."""
+
+    def __init__(self, session: zenoh.Session, fleet: str, *, ring_samples: int | None = None) -> None:
+        self.session = session
+        self.fleet = fleet
+        self.ring_samples = ring_samples = ring_samples or RING_SAMPLES
+        self.sub = session.declare_subscriber(wire.all_key(fleet), zenoh.handlers.RingChannel(ring_samples))
+        self.presence = Presence(wire.alive_prefix(fleet))
+        self.alive_sub = self.presence.attach(session)
+
+    def drain(self) -> tuple[dict[str, bytes], int]:
+        """The latest payload of each key received since the last call, and how many samples came.
+
+        The ring keeps the newest ``ring_samples`` samples (zenoh drops the oldest), so memory stays
+        bounded however far behind this process falls; only the last sample of each key is used.
+        """
+        latest: dict[str, zenoh.Sample] = {}
+        n = 0
+        for n in range(1, self.ring_samples + 1):  # bounded: a fast publisher cannot keep us here
+            sample = self.sub.try_recv()
+            if sample is None:
+                n -= 1
+                break
+            latest[str(sample.key_expr)] = sample
+        return {k: s.payload.to_bytes() for k, s in latest.items()}, n
+
+    def publish(self, key: str, msg: wire.Message) -> None:
+        """Send one operator command with a plain ``session.put``: these messages are rare and go
+        to keys decided at the click, and a publisher declared at that moment may not yet know
+        its subscribers (zenoh's matching), which a plain put does not depend on."""
+        self.session.put(key, wire.encode(msg))
+
+    def router_connected(self) -> bool:
+        return bool(list(self.session.info.routers_zid()))
+
+    def close(self) -> None:
+        self.alive_sub.undeclare()
+        self.sub.undeclare()
+
+
+@dataclass
+class RenderRecord:
+    """One scene update, for `formation bench dashboard`."""
+
+    seq: int  # frame drawn (-1: none)
+    frame_wall: float  # its publisher clock
+    done_wall: float  # when the update had been handed to viser
+    render_s: float  # time spent in the update (drain + model + draw)
+    samples: int  # samples drained for it
+
+
+class Dashboard:
+    """The viser server, the model, the renderer and the render thread.
+
+    Args:
+        host, port: where viser serves (it silently takes the next free port if ``port`` is busy:
+            read :attr:`port`).
+        fleet: fleet name (keys ``formation/v1/<fleet>/...``).
+        scenario: optional scenario (fleet size, offsets, graph, radii before telemetry arrives).
+        replay: a :class:`dashboard.replay.Replay` instead of a live feed.
+        render_hz: scene updates per second, at most.
+        record_renders: keep :class:`RenderRecord` s (bench).
+    """
+
+    def __init__(self, *, host: str = "127.0.0.1", port: int = 8080, fleet: str = "default", scenario=None,
+                 replay=None, render_hz: float = RENDER_HZ, record_renders: bool = False) -> None:
+        self.fleet = wire.check_fleet(fleet)
+        self.scenario = scenario
+        self.replay = replay
+        self.period = 1.0 / render_hz
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        cx, cy = _scene_centre(scenario)
+        self.server.initial_camera.position = tuple(np.array([cx, cy, 0.0]) + CAMERA_OFFSET)
+        self.server.initial_camera.look_at = (cx, cy, 0.0)
+        self.lock = threading.RLock()  # the model and the feed
+        self.model = self.new_model()
+        self.decoder = Decoder(self.fleet)
+        self.renderer = SceneRenderer(self.server, r=self.model.r, R=self.model.R)
+        self.panel = PanelView(self.server)
+        self.feed: Feed | None = None
+        self._connection = (False, "connecting...")
+        self._connection_shown: tuple[bool, str] | None = None
+        self.renders: deque[RenderRecord] | None = deque(maxlen=1_000_000) if record_renders else None
+        self.render_errors = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="dashboard-render", daemon=True)
+        self._last_tick = time.monotonic()
+        self._details_at = -float("inf")
+        self._deferred: dict[str, bytes] = {}  # latest telemetry / command payload per key
+        self._trails_at = -float("inf")
+        self._edge_options: tuple[str, ...] = ()
+        with self.server.gui.add_folder("View", order=60):
+            self.follow = self.server.gui.add_checkbox("Follow the fleet", True,
+                                                       hint="move every tab's camera along with the robots")
+        if replay is None:
+            self.controls: LiveControls | ReplayControls = LiveControls(self)
+        else:
+            self.controls = ReplayControls(self)
+            self._connection = (True, "replay (no router)")
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    def new_model(self) -> SceneModel:
+        if self.scenario is not None:
+            return SceneModel.from_scenario(self.scenario)
+        return SceneModel()
+
+    # -- lifecycle --------------------------------------------------------------------------
+    def start(self) -> None:
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop rendering and the web server (without waiting on browsers' idle keep-alives)."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        # viser's stop() waits up to 1 s per idle browser socket; the loop thread is a daemon,
+        # so give it a moment and let the process exit regardless.
+        stopper = threading.Thread(target=self.server.stop, name="viser-stop", daemon=True)
+        stopper.start()
+        stopper.join(timeout=0.3)
+
+    def attach(self, feed: Feed | None) -> None:
+        with self.lock:
+            self.feed = feed
+
+    def set_connection(self, ok: bool, text: str) -> None:
+        self._connection = (ok, text)
+
+    # -- rendering --------------------------------------------------------------------------
+    def _loop(self) -> None:
+        next_at = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                self.tick()
+            except Exception:  # a bad update must not stop the dashboard; log it (once in a while)
+                self.render_errors += 1
+                if self.render_errors in (1, 10, 100) or self.render_errors % 1000 == 0:
+                    log.exception("scene update failed (%d so far)", self.render_errors)
+            next_at += self.period
+            delay = next_at - time.monotonic()
+            if delay < 0:  # fell behind: do not race to catch up, just start again
+                next_at = time.monotonic()
+                delay = 0.0
+            self._stop.wait(delay)
+
+    def tick(self) -> None:
+        """One scene update: take what arrived, feed the model, draw."""
+        t0 = time.perf_counter()
+        mono = time.monotonic()
+        wall_dt, self._last_tick = mono - self._last_tick, mono
+        n = 0
+        with self.lock:
+            if self.replay is not None:
+                self.replay.advance(self.model, wall_dt)
+                now = self.replay.now
+            details = mono - self._details_at >= DETAILS_PERIOD_S
+            trails = mono - self._trails_at >= TRAILS_PERIOD_S
+            if self.replay is None:
+                now = time.time()
+                feed = self.feed
+                if feed is not None:
+                    latest, n = feed.drain()
+                    for key, payload in latest.items():
+                        if key.endswith(DEFERRED_STREAMS):
+                            # only the tables, link states and offsets use these: decoded at their rate
+                            self._deferred[key] = payload
+                            continue
+                        msg = self.decoder.decode(key, payload)
+                        if msg is not None:
+                            self.model.feed(msg, now)
+                    if details:
+                        for key, payload in self._deferred.items():
+                            msg = self.decoder.decode(key, payload)
+                            if msg is not None:
+                                self.model.feed(msg, now)
+                        self._deferred.clear()
+                    self.model.set_alive(feed.presence.snapshot())
+            scene = self.model.scene(now, details=details, trails=trails)
+            labels = tuple(self.model.edge_labels) if details else self._edge_options
+        if details:
+            self._details_at = mono
+        if trails:
+            self._trails_at = mono
+        connection = self._connection
+        with self.server.atomic():
+            self.renderer.update(scene)
+            self.panel.update(scene, mono)
+            if connection != self._connection_shown:
+                self.panel.set_connection(*connection)
+                self._connection_shown = connection
+        self._follow(scene)
+        if labels != self._edge_options:
+            self._edge_options = labels
+            self.controls.set_links(labels)
+        self.controls.tick()
+        done = time.time()
+        if self.renders is not None:
+            self.renders.append(RenderRecord(scene.seq, scene.frame_wall, done, time.perf_counter() - t0, n))
+
+    def _follow(self, scene) -> None:
+        """Keep every tab's camera looking at the fleet, at the angle and distance the user chose.
+
+        The camera is placed absolutely (look-at = the fleet's centre, position = that plus the
+        tab's current camera-to-target vector), so a camera report from the tab that crosses our
+        update costs nothing; incremental moves would drift behind the fleet.
+        """
+        centre = fleet_centre(scene)
+        if centre is None or not self.follow.value:
+            return
+        c = np.array([centre[0], centre[1], 0.0])
+        for client in self.server.get_clients().values():
+            camera = client.camera
+            if camera.update_timestamp == 0.0:  # the tab has not told us its camera yet
+                continue
+            look_at = np.asarray(camera.look_at)
+            if np.hypot(*(c - look_at)[:2]) < 0.005:
+                continue
+            rel = np.asarray(camera.position) - look_at
+            if not np.all(np.isfinite(rel)) or np.linalg.norm(rel) < 0.1:
+                rel = CAMERA_OFFSET
+            camera.position = c + rel  # moves look-at along, onto c
+            camera.look_at = c
+
+    # -- operator commands ------------------------------------------------------------------
+    def publish(self, key: str, msg: wire.Message) -> bool:
+        with self.lock:
+            feed = self.feed
+        if feed is None:
+            return False
+        feed.publish(key, msg)
+        return True
+
+
+class LiveControls:
+    """Pause/resume/reset the world, drop/restore links, formation presets."""
+
+    def __init__(self, dash: Dashboard) -> None:
+        self.dash = dash
+        gui = dash.server.gui
+        with gui.add_folder("Controls", order=20):
+            self.pause = gui.add_button("Pause")
+            self.resume = gui.add_button("Resume")
+            self.reset = gui.add_button("Reset world")
+            self.link = gui.add_dropdown("Link", ("-",), hint="a graph link; 0 is the leader (pinned followers)")
+            self.drop = gui.add_button("Drop link")
+            self.restore = gui.add_button("Restore link")
+            self.preset = gui.add_dropdown("Formation", PRESETS, initial_value=PRESETS[0])
+            self.apply = gui.add_button("Apply formation")
+            self.action = gui.add_text("Last action", "-", disabled=True)
+        self.pause.on_click(lambda _ev: self._world("pause"))
+        self.resume.on_click(lambda _ev: self._world("resume"))
+        self.reset.on_click(lambda _ev: self._world("reset"))
+        self.drop.on_click(lambda _ev: self._link(False))
+        self.restore.on_click(lambda _ev: self._link(True))
+        self.apply.on_click(lambda _ev: self._formation())
+
+    def set_links(self, labels: tuple[str, ...]) -> None:
+        self.link.options = labels or ("-",)
+
+    def tick(self) -> None:
+        pass
+
+    def _say(self, text: str) -> None:
+        log.info("%s", text)
+        self.action.value = text
+
+    def _send(self, what: str, messages: list[tuple[str, wire.Message]]) -> None:
+        sent = all(self.dash.publish(key, msg) for key, msg in messages)
+        self._say(what if sent else f"not sent ({what}): not connected to the router")
+
+    def _world(self, action: str) -> None:
+        msg = wire.WorldControl(version=wire.PROTOCOL_VERSION, action=action)  # type: ignore[arg-type]
+        self._send(f"world {action}", [(wire.ctl_mocap_key(self.dash.fleet), msg)])
+
+    def _link(self, up: bool) -> None:
+        try:
+            a, b = parse_edge_label(self.link.value)
+        except ValueError as exc:
+            self._say(str(exc))
+            return
+        fleet = self.dash.fleet
+        v = wire.PROTOCOL_VERSION
+        messages: list[tuple[str, wire.Message]] = [(wire.ctl_robot_key(fleet, b), wire.SetLink(version=v, peer=a, up=up))]
+        if a != wire.LEADER_ID:  # a follower-follower link has two ends
+            messages.insert(0, (wire.ctl_robot_key(fleet, a), wire.SetLink(version=v, peer=b, up=up)))
+        self._send(f"link {edge_label(a, b)} {'restored' if up else 'dropped'}", messages)
+
+    def _formation(self) -> None:
+        name = self.preset.value
+        with self.dash.lock:
+            model = self.dash.model
+            ids = model.follower_ids
+            spacing = max(0.75, 1.25 * model.R)
+            scenario_xi = model.scenario_xi or None
+        if not ids:
+            self._say("no followers known yet")
+            return
+        try:
+            xi = formation_preset(name, ids, spacing, scenario_xi)
+        except ValueError as exc:
+            self._say(str(exc))
+            return
+        v = wire.PROTOCOL_VERSION
+        self._send(f"formation {name}", [(wire.ctl_robot_key(self.dash.fleet, i),
+                                          wire.SetFormation(version=v, xi_x=x, xi_y=y)) for i, (x, y) in xi.items()])
+
+
+class ReplayControls:
+    """Play/pause, a timeline slider and the speed of a replay."""
+
+    def __init__(self, dash: Dashboard) -> None:
+        self.dash = dash
+        replay = dash.replay
+        gui = dash.server.gui
+        with gui.add_folder("Replay", order=20):
+            self.play = gui.add_button("Play / pause")
+            self.time = gui.add_slider("Replay time", min=0.0, max=max(replay.duration, 0.1), step=0.05,
+                                       initial_value=0.0, hint="seconds since the first recorded message")
+            self.speed = gui.add_number("Replay speed", float(replay.speed), min=0.05, max=100.0, step=0.05)
+        self.play.on_click(lambda _ev: self._toggle())
+        self.time.on_update(self._seek)
+        self.speed.on_update(self._speed)
+
+    def set_links(self, labels: tuple[str, ...]) -> None:
+        pass
+
+    def tick(self) -> None:
+        replay = self.dash.replay
+        self.time.value = round(min(replay.now, self.time.max) / 0.05) * 0.05
+
+    def _toggle(self) -> None:
+        with self.dash.lock:
+            replay = self.dash.replay
+            if replay.at_end or replay.now >= replay.duration:
+                self.dash.model = replay.seek(0.0)
+            replay.playing = not replay.playing
+
+    def _seek(self, ev: viser.GuiEvent) -> None:
+        if ev.client is None:  # our own tick() moved the slider
+            return
+        with self.dash.lock:
+            self.dash.model = self.dash.replay.seek(float(self.time.value))
+
+    def _speed(self, ev: viser.GuiEvent) -> None:
+        if ev.client is not None and self.speed.value > 0:
+            self.dash.replay.speed = float(self.speed.value)
+
+
+def _scene_centre(scenario) -> tuple[float, float]:
+    """Where the camera looks first: the middle of the scenario's starting bodies (or 0, 0)."""
+    if scenario is None:
+        return 0.0, 0.0
+    xy = [p[:2] for p in scenario.initial_poses] + [tuple(o) for o in scenario.obstacle_positions]
+    return float(sum(p[0] for p in xy) / len(xy)), float(sum(p[1] for p in xy) / len(xy))
+
+
+# -- the command ------------------------------------------------------------------------------
+def run_live(dash: Dashboard, endpoints: list[str], creds: Credentials, stop: StopFlag,
+             *, on_connect: Callable[[], None] | None = None) -> None:
+    """Connect (retrying), feed the dashboard, and watch the router link until ``stop``."""
+    where = ", ".join(endpoints)
+    attempt = 0
+    first_failure = None
+    while not stop:
+        attempt += 1
+        try:
+            session = open_client(endpoints, creds, timeout_ms=CONNECT_TIMEOUT_MS)
+        except zenoh.ZError as exc:
+            now = time.monotonic()
+            text = f"router unreachable at {where}: retrying every {RETRY_S:g} s (attempt {attempt})"
+            dash.set_connection(False, text)
+            if first_failure is None or attempt % 30 == 0:
+                first_failure = first_failure or now
+                log.warning("%s: %s", text, str(exc).splitlines()[0])
+            stop.wait(RETRY_S)
+            continue
+        with session:
+            feed = Feed(session, dash.fleet)
+            # presence of the dashboard itself (not a robot: it does not count as online)
+            token = session.liveliness().declare_token(wire.alive_key(dash.fleet, "dashboard"))
+            dash.attach(feed)
+            if first_failure is not None:
+                log.warning("connected to the router at %s after %d attempts", where, attempt)
+            else:
+                log.info("connected to the router at %s", where)
+            attempt = 0
+            first_failure = None
+            if on_connect is not None:
+                on_connect()
+            try:
+                lost = False
+                while not stop:
+                    ok = feed.router_connected()
+                    if ok:
+                        dash.set_connection(True, f"connected to {where}")
+                    else:
+                        dash.set_connection(False, f"router lost at {where}: reconnecting")
+                    if lost != (not ok):
+                        lost = not ok
+                        (log.warning if lost else log.info)("router %s at %s", "lost" if lost else "back", where)
+                    stop.wait(0.2)
+            finally:
+                dash.attach(None)
+                token.undeclare()
+                feed.close()
+
+
+def add_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fleet", help="fleet name (default: the scenario's, else 'default')")
+    add_zenoh_args(p)
+    p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8080, help="HTTP/websocket port (default 8080)")
+    p.add_argument("--scenario", metavar="FILE",
+                   help="scenario TOML: fleet size, graph, offsets and radii before telemetry arrives")
+    p.add_argument("--replay", metavar="RUN.mcap", help="replay a recording instead of connecting to a router")
+    p.add_argument("--speed", type=float, default=1.0, metavar="K",
+                   help="replay K times as fast as recorded (default 1)")
+
+
+def main(args: argparse.Namespace) -> int:
+    from deploy.scenario import load_scenario
+
+    stop = StopFlag()
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    replay = None
+    if args.replay:
+        from dashboard.replay import Replay, load_replay
+
+        if not args.speed > 0:
+            raise SystemExit("formation dashboard: error: --speed must be > 0")
+        recorded, events = load_replay(args.replay)
+        scenario = scenario or recorded
+        replay = Replay(events, lambda: SceneModel.from_scenario(scenario), speed=args.speed)
+    fleet = args.fleet or (scenario.spec.fleet if scenario is not None else "default")
+    dash = Dashboard(host=args.host, port=args.port, fleet=fleet, scenario=scenario, replay=replay)
+    if dash.port != args.port:
+        log.warning("port %d is busy: serving on %d instead", args.port, dash.port)
+    print(f"dashboard: http://{args.host}:{dash.port}", flush=True)
+    dash.start()
+    try:
+        if replay is not None:
+            print(f"replay: {Path(args.replay)} ({replay.duration:.1f} s, {len(replay.events)} messages)", flush=True)
+            while not stop.wait(0.2):
+                pass
+        else:
+            run_live(dash, endpoints_from(args), Credentials.load(args.credentials), stop)
+    finally:
+        dash.close()
+    return 0

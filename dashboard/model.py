@@ -1,0 +1,568 @@
+"""The dashboard's scene model: wire messages in, what to draw out. No viser, no zenoh.
+
+The viser app (:mod:`dashboard.app`) feeds this model and renders :meth:`SceneModel.scene`; the
+replay feeds it from a recording; the unit tests feed it by hand. It keeps only the latest sample
+of each stream (frame, leader state, each follower's estimate, telemetry and command) plus a few
+bounded, derived series: a trail per robot and the E(t) / minimum-distance history of the plots.
+
+Definitions (the same as the README's, computed from what the dashboard receives):
+
+* **Robots online**: the robots whose process holds its liveliness token ``alive/<id>`` (the
+  leader is robot 0, followers 1..N). The world, the recorder and dashboards hold tokens with
+  non-numeric names and do not count.
+* **E(t)**: the criterion of section V-A-1 on the poses of the latest mocap frame, with each
+  follower's *current* offset Xi_i (from its telemetry, so a new formation preset counts; the
+  scenario's before telemetry arrives). NaN until every follower has a pose and an offset.
+* **Min distance**: the smallest centre distance between two robots or a robot and an obstacle.
+* **Frame rate**: mocap frames per wall-clock second, from the frames' sequence numbers over the
+  last ~2 s of receptions (frames the dashboard skipped still count); 0 once no frame came for 1 s.
+* **Intruded** ring: another body's centre is within R of this body's centre (an obstacle is
+  intruded only by robots: obstacles do not avoid each other).
+* **Link health**: follower i's telemetry reports the state of each incoming link (from peer j,
+  or from the leader, peer 0). An edge i-j is drawn in the worst state of its two directions
+  (dropped > stale > missing > fresh); a direction whose follower is offline or has sent no
+  telemetry for ``telemetry_timeout_s`` is unknown and does not count; an edge with no known
+  direction is "unknown".
+* **Observer error** of follower i: the largest absolute component of (x̂-x_L, ŷ-y_L, θ̂-θ_L
+  wrapped, v̂-v_L, ŵ-w_L), its estimate moved along its rates to the stamp of the leader state
+  (as ``observer_error`` of timeseries.csv, per follower).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from agents import wire
+from agents.core.angles import wrap
+
+Array = npt.NDArray[np.float64]
+
+LEADER_COLOUR = (255, 179, 0)  # amber
+OBSTACLE_COLOUR = (110, 110, 120)
+# followers cycle through these (Tableau 10 without its orange, which is close to the leader's)
+FOLLOWER_COLOURS = (
+    (31, 119, 180), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
+    (227, 119, 194), (23, 190, 207), (188, 189, 34), (127, 127, 127), (57, 59, 121),
+)
+
+LINK_STATES = ("fresh", "missing", "stale", "dropped")  # from best to worst
+PRESETS = ("scenario", "line", "wedge", "column")
+
+
+def robot_colour(robot: int) -> tuple[int, int, int]:
+    """The colour of a robot everywhere on the page (body, trail, target, ghost)."""
+    if robot == wire.LEADER_ID:
+        return LEADER_COLOUR
+    return FOLLOWER_COLOURS[(robot - 1) % len(FOLLOWER_COLOURS)]
+
+
+def edge_label(a: int, b: int) -> str:
+    """"1-2" for followers 1 and 2, "0-1" for the leader link of follower 1 (smaller id first)."""
+    a, b = sorted((int(a), int(b)))
+    return f"{a}-{b}"
+
+
+def parse_edge_label(label: str) -> tuple[int, int]:
+    """The inverse of :func:`edge_label`; raises ValueError on anything else."""
+    parts = label.strip().split("-")
+    if len(parts) != 2 or not all(p.isdigit() for p in parts):
+        raise ValueError(f"a link is written like 1-2 (0 is the leader), got {label!r}")
+    a, b = sorted((int(parts[0]), int(parts[1])))
+    if a == b:
+        raise ValueError(f"a link joins two different robots, got {label!r}")
+    return a, b
+
+
+def formation_preset(name: str, follower_ids: Sequence[int], spacing: float,
+                     scenario_xi: Mapping[int, tuple[float, float]] | None = None) -> dict[int, tuple[float, float]]:
+    """Offsets Xi_i (world frame, m) of a formation preset, by follower id (in id order).
+
+    Args:
+        name: "scenario" (the scenario's offsets), "line" (abreast, ``spacing`` behind the
+            leader), "wedge" (a V opening backwards) or "column" (single file).
+        follower_ids: the followers to place.
+        spacing: distance between neighbouring slots and from the leader (m); keep it above R.
+        scenario_xi: the scenario's offsets (needed for "scenario").
+
+    Raises:
+        ValueError: unknown preset, or "scenario" without offsets for every follower.
+    """
+    ids = sorted(int(i) for i in follower_ids)
+    s = float(spacing)
+    if name == "scenario":
+        missing = [i for i in ids if scenario_xi is None or i not in scenario_xi]
+        if missing:
+            raise ValueError(f"the scenario's formation is not known for followers {missing}")
+        return {i: (float(scenario_xi[i][0]), float(scenario_xi[i][1])) for i in ids}  # type: ignore[index]
+    n = len(ids)
+    out: dict[int, tuple[float, float]] = {}
+    for k, i in enumerate(ids):
+        if name == "line":
+            out[i] = (-s, (k - (n - 1) / 2) * s)
+        elif name == "column":
+            out[i] = (-(k + 1) * s, 0.0)
+        elif name == "wedge":
+            rank = k // 2 + 1
+            side = 1.0 if k % 2 == 0 else -1.0
+            out[i] = (-rank * s, side * rank * s)
+        else:
+            raise ValueError(f"unknown formation preset {name!r} (expected one of {', '.join(PRESETS)})")
+    return out
+
+
+# -- what the model hands out --------------------------------------------------------------
+@dataclass(frozen=True)
+class BodyView:
+    """One body of the latest frame (last valid pose if this frame had none for it)."""
+
+    id: int
+    kind: int  # wire.ROBOT or wire.OBSTACLE
+    x: float
+    y: float
+    theta: float
+    valid: bool  # the latest frame had a valid pose for it
+    colour: tuple[int, int, int]
+    label: str
+    online: bool  # robots: liveliness token present; obstacles: always True
+    intruded: bool  # another body within R (see the module docstring)
+
+    @property
+    def is_leader(self) -> bool:
+        return self.kind == wire.ROBOT and self.id == wire.LEADER_ID
+
+
+@dataclass(frozen=True)
+class EdgeView:
+    """A communication link: a < b, a = 0 for the leader link of pinned follower b."""
+
+    a: int
+    b: int
+    state: str  # "fresh", "missing", "stale", "dropped" or "unknown"
+    directions: tuple[tuple[int, int, str, float], ...]  # (receiver, sender, state, age s)
+
+    @property
+    def label(self) -> str:
+        return edge_label(self.a, self.b)
+
+
+@dataclass(frozen=True)
+class FollowerRow:
+    id: int
+    online: bool
+    observer_error: float  # NaN if unknown
+    gain_min: float
+    gain_max: float
+    latency_ms: float
+    compute_ms: float
+    watchdog: str  # "ok", "no-pose", "no-frames" or "-" (no telemetry)
+    xi: tuple[float, float] | None
+    v: float
+    w: float
+    rejected: int
+
+
+@dataclass(frozen=True)
+class Panel:
+    robots_online: int
+    robots_expected: int | None  # leader + followers, if known
+    sim_time: float  # s, NaN before the first frame
+    frame_rate: float  # frames per wall second
+    E: float
+    min_distance: float  # m, NaN if fewer than two bodies
+    r: float
+    R: float
+    paused: bool
+    frames_seen: int
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Everything the renderer needs, for one update."""
+
+    seq: int  # of the latest frame (-1: none yet)
+    frame_wall: float  # publisher clock of that frame (NaN: none)
+    bodies: tuple[BodyView, ...]
+    trails: Mapping[int, Array] | None  # robot id -> (k, 2) oldest first (None: not asked for)
+    targets: Mapping[int, tuple[float, float]]  # follower id -> p_L + Xi_i
+    ghosts: Mapping[int, tuple[float, float, float]]  # follower id -> its estimate (x̂, ŷ, θ̂)
+    edges: tuple[EdgeView, ...] | None  # None: not asked for
+    panel: Panel
+    rows: tuple[FollowerRow, ...] | None  # None: not asked for
+    history: tuple[Array, Array, Array]  # (t, E, min distance), each (H,)
+
+
+class _Trail:
+    """A robot's trail: a ring buffer of the last ``capacity`` points, (capacity, 2)."""
+
+    __slots__ = ("buf", "n", "head")
+
+    def __init__(self, capacity: int) -> None:
+        self.buf = np.empty((capacity, 2), dtype=np.float64)
+        self.n = 0
+        self.head = 0  # where the next point goes
+
+    def add(self, x: float, y: float, min_step: float) -> None:
+        if self.n:
+            last = self.buf[self.head - 1]
+            if math.hypot(x - last[0], y - last[1]) < min_step:
+                return
+        self.buf[self.head, 0] = x
+        self.buf[self.head, 1] = y
+        self.head = (self.head + 1) % self.buf.shape[0]
+        self.n = min(self.n + 1, self.buf.shape[0])
+
+    def array(self) -> Array:
+        """The points, oldest first: (n, 2), a copy."""
+        if self.n < self.buf.shape[0]:
+            return self.buf[:self.n].copy()
+        return np.concatenate([self.buf[self.head:], self.buf[:self.head]])
+
+
+@dataclass
+class _Stamped:
+    msg: object
+    recv_wall: float
+
+
+@dataclass
+class SceneModel:
+    """The latest state of a fleet as seen from its messages.
+
+    Args (all optional: without them the model learns the fleet from its messages):
+        n_followers: N, if known (scenario).
+        xi: scenario offsets by follower id.
+        edges: scenario graph edges (i, j) between followers.
+        pinned: pinned followers (each has a leader link 0-i).
+        r, R: collision and detection radii (m); defaults of the scenario schema.
+        trail_points: points kept per trail.
+        trail_step_m: a trail point is added once the robot moved this far from the last one.
+        history_points: points kept in the E / min-distance history.
+        telemetry_timeout_s: wall seconds after which a follower's telemetry no longer counts
+            for the link states.
+    """
+
+    n_followers: int | None = None
+    xi: dict[int, tuple[float, float]] = field(default_factory=dict)
+    edges: Sequence[tuple[int, int]] = ()
+    pinned: Sequence[int] = ()
+    r: float = 0.165
+    R: float = 0.6
+    trail_points: int = 200
+    trail_step_m: float = 0.05
+    history_points: int = 2400
+    telemetry_timeout_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.trail_points < 2 or self.history_points < 2:
+            raise ValueError("trail_points and history_points must be at least 2")
+        if not 0 < self.r < self.R:
+            raise ValueError(f"need 0 < r < R, got r={self.r}, R={self.R}")
+        self.scenario_xi: dict[int, tuple[float, float]] = dict(self.xi)
+        self._edges: set[tuple[int, int]] = {tuple(sorted((int(a), int(b)))) for a, b in self.edges}  # type: ignore[misc]
+        self._edges |= {(0, int(i)) for i in self.pinned}
+        self.frame: wire.MocapFrame | None = None
+        self.frame_recv = math.nan
+        self.leader: _Stamped | None = None
+        self.estimates: dict[int, _Stamped] = {}
+        self.telemetry: dict[int, _Stamped] = {}
+        self.commands: dict[int, _Stamped] = {}
+        self.alive: set[str] = set()
+        self._poses: dict[int, tuple[int, float, float, float]] = {}  # id -> (kind, x, y, theta), last valid
+        self._valid: dict[int, bool] = {}
+        self._trails: dict[int, _Trail] = {}
+        self._hist_t: deque = deque(maxlen=self.history_points)
+        self._hist_E: deque = deque(maxlen=self.history_points)
+        self._hist_d: deque = deque(maxlen=self.history_points)
+        self._rate_window: deque = deque()  # (seq, recv_wall)
+        self._frames_seen = 0
+        self._last_stamp = -math.inf
+        self.E = math.nan
+        self.min_distance = math.nan
+
+    @classmethod
+    def from_scenario(cls, scenario, **kw) -> "SceneModel":
+        """A model that knows the scenario's fleet size, offsets, graph and radii."""
+        return cls(
+            n_followers=scenario.n_followers,
+            xi={f.id: (float(f.xi[0]), float(f.xi[1])) for f in scenario.followers},
+            edges=scenario.graph.edges(),
+            pinned=[i for i in range(1, scenario.n_followers + 1) if scenario.graph.is_pinned(i)],
+            r=scenario.spec.apf.r, R=scenario.spec.apf.R, **kw,
+        )
+
+    # -- inputs -----------------------------------------------------------------------------
+    def feed(self, msg: object, recv_wall: float) -> None:
+        """Take any decoded wire message (others, e.g. control messages, are ignored)."""
+        match msg:
+            case wire.MocapFrame():
+                self.on_frame(msg, recv_wall)
+            case wire.Telemetry():
+                self.on_telemetry(msg, recv_wall)
+            case wire.Estimate():
+                self.on_estimate(msg, recv_wall)
+            case wire.LeaderState():
+                self.on_leader(msg, recv_wall)
+            case wire.Command():
+                self.on_command(msg, recv_wall)
+
+    def on_frame(self, frame: wire.MocapFrame, recv_wall: float) -> None:
+        if frame.stamp < self._last_stamp - 1e-9:  # the world was reset (or restarted)
+            self.clear_series()
+        self._last_stamp = frame.stamp
+        self.frame = frame
+        self.frame_recv = recv_wall
+        self._frames_seen += 1
+        for b in frame.bodies:
+            self._valid[b.id] = b.valid
+            if b.valid:
+                self._poses[b.id] = (b.kind, b.x, b.y, b.theta)
+        for b in frame.bodies:
+            if b.kind == wire.ROBOT and b.id in self._poses:
+                self._trail_add(b.id)
+        self._rate_window.append((frame.seq, recv_wall))
+        while len(self._rate_window) > 2 and recv_wall - self._rate_window[0][1] > 2.0:
+            self._rate_window.popleft()
+        self.E = self._formation_error()
+        self.min_distance = self._min_distance()
+        if not frame.paused and (not self._hist_t or frame.stamp > self._hist_t[-1]):
+            self._hist_t.append(frame.stamp)
+            self._hist_E.append(self.E)
+            self._hist_d.append(self.min_distance)
+
+    def on_telemetry(self, msg: wire.Telemetry, recv_wall: float) -> None:
+        self.telemetry[msg.sender] = _Stamped(msg, recv_wall)
+        self.xi[msg.sender] = (msg.xi_x, msg.xi_y)
+        for link in msg.links:
+            if link.peer != msg.sender:
+                self._edges.add(tuple(sorted((link.peer, msg.sender))))  # type: ignore[arg-type]
+
+    def on_estimate(self, msg: wire.Estimate, recv_wall: float) -> None:
+        self.estimates[msg.sender] = _Stamped(msg, recv_wall)
+
+    def on_leader(self, msg: wire.LeaderState, recv_wall: float) -> None:
+        self.leader = _Stamped(msg, recv_wall)
+
+    def on_command(self, msg: wire.Command, recv_wall: float) -> None:
+        self.commands[msg.sender] = _Stamped(msg, recv_wall)
+
+    def on_alive(self, name: str, up: bool) -> None:
+        """A liveliness token appeared (up) or went away."""
+        if up:
+            self.alive.add(name)
+        else:
+            self.alive.discard(name)
+
+    def set_alive(self, names: Iterable[str]) -> None:
+        """Replace the set of live tokens (a snapshot of :class:`agents.transport.Presence`)."""
+        self.alive = set(names)
+
+    def clear_series(self) -> None:
+        """Forget trails and plot history (on a world reset, or a replay seek)."""
+        self._trails.clear()
+        self._hist_t.clear()
+        self._hist_E.clear()
+        self._hist_d.clear()
+
+    # -- derived ----------------------------------------------------------------------------
+    @property
+    def robot_ids(self) -> list[int]:
+        """Robots known from frames, the scenario, telemetry or estimates: leader first."""
+        ids = {i for i, (kind, *_rest) in self._poses.items() if kind == wire.ROBOT}
+        if self.n_followers is not None:
+            ids |= set(range(self.n_followers + 1))
+        ids |= set(self.telemetry) | set(self.estimates)
+        return sorted(ids)
+
+    @property
+    def follower_ids(self) -> list[int]:
+        return [i for i in self.robot_ids if i != wire.LEADER_ID]
+
+    @property
+    def robots_online(self) -> int:
+        return sum(1 for name in self.alive if name.isdigit())
+
+    @property
+    def edge_labels(self) -> list[str]:
+        return [edge_label(a, b) for a, b in sorted(self._edges)]
+
+    def frame_rate(self, now_wall: float) -> float:
+        if not self._rate_window or now_wall - self._rate_window[-1][1] > 1.0:
+            return 0.0
+        (s0, w0), (s1, w1) = self._rate_window[0], self._rate_window[-1]
+        if w1 - w0 < 0.2:
+            return math.nan
+        return (s1 - s0) / (w1 - w0)
+
+    def _trail_add(self, robot: int) -> None:
+        _kind, x, y, _th = self._poses[robot]
+        trail = self._trails.get(robot)
+        if trail is None:
+            trail = self._trails[robot] = _Trail(self.trail_points)
+        trail.add(x, y, self.trail_step_m)
+
+    def _robot_xy(self, robot: int) -> tuple[float, float] | None:
+        p = self._poses.get(robot)
+        if p is None or p[0] != wire.ROBOT:
+            return None
+        return p[1], p[2]
+
+    def _formation_error(self) -> float:
+        leader = self._poses.get(wire.LEADER_ID)
+        followers = self.follower_ids
+        if leader is None or not followers:
+            return math.nan
+        total = 0.0
+        for i in followers:
+            p = self._poses.get(i)
+            xi = self.xi.get(i)
+            if p is None or xi is None:
+                return math.nan
+            ex = p[1] - leader[1] - xi[0]
+            ey = p[2] - leader[2] - xi[1]
+            eth = float(wrap(p[3] - leader[3]))
+            total += ex * ex + ey * ey + eth * eth  # section V-A-1
+        return total
+
+    def _positions(self) -> tuple[list[int], Array, npt.NDArray[np.bool_]]:
+        ids = sorted(self._poses)
+        xy = np.array([self._poses[i][1:3] for i in ids], dtype=np.float64).reshape(-1, 2)
+        robot = np.array([self._poses[i][0] == wire.ROBOT for i in ids], dtype=bool)
+        return ids, xy, robot
+
+    def _pair_matrix(self) -> tuple[list[int], Array, npt.NDArray[np.bool_]]:
+        """Centre distances of every body pair that counts (inf elsewhere), (B, B)."""
+        ids, xy, robot = self._positions()
+        d = np.sqrt(((xy[:, None, :] - xy[None, :, :]) ** 2).sum(axis=-1))
+        counts = robot[:, None] | robot[None, :]  # obstacle-obstacle pairs do not count
+        np.fill_diagonal(counts, False)
+        d[~counts] = np.inf
+        return ids, d, robot
+
+    def _min_distance(self) -> float:
+        ids, d, _robot = self._pair_matrix()
+        if len(ids) < 2 or not np.isfinite(d).any():
+            return math.nan
+        return float(d.min())
+
+    def _observer_error(self, i: int) -> float:
+        est = self.estimates.get(i)
+        if est is None:
+            return math.nan
+        e: wire.Estimate = est.msg  # type: ignore[assignment]
+        if self.leader is not None:
+            ls: wire.LeaderState = self.leader.msg  # type: ignore[assignment]
+            t, truth = ls.stamp, (ls.x, ls.y, ls.theta, ls.v, ls.w)
+        else:
+            leader = self._poses.get(wire.LEADER_ID)
+            if leader is None or self.frame is None:
+                return math.nan
+            t, truth = self.frame.stamp, (leader[1], leader[2], leader[3], math.nan, math.nan)
+        gap = t - e.stamp
+        if abs(gap) > 0.5:  # not about the same moment: no honest comparison
+            return math.nan
+        d = (e.x + gap * e.dx - truth[0], e.y + gap * e.dy - truth[1],
+             float(wrap(e.theta + gap * e.dtheta - truth[2])), e.v - truth[3], e.w - truth[4])
+        finite = [abs(c) for c in d if math.isfinite(c)]
+        return max(finite) if finite else math.nan
+
+    def _link_directions(self, now_wall: float) -> dict[tuple[int, int], tuple[str, float]]:
+        """(receiver, sender) -> (state, age) from telemetry that still counts."""
+        out: dict[tuple[int, int], tuple[str, float]] = {}
+        for i, st in self.telemetry.items():
+            if str(i) not in self.alive or now_wall - st.recv_wall > self.telemetry_timeout_s:
+                continue
+            tel: wire.Telemetry = st.msg  # type: ignore[assignment]
+            for link in tel.links:
+                out[(i, link.peer)] = (link.state, link.age)
+        return out
+
+    def _edge_views(self, now_wall: float) -> tuple[EdgeView, ...]:
+        known = self._link_directions(now_wall)
+        views = []
+        for a, b in sorted(self._edges):
+            dirs = []
+            for recv, send in ((a, b), (b, a)):
+                if recv == wire.LEADER_ID:
+                    continue  # the leader receives nothing
+                if (recv, send) in known:
+                    state, age = known[(recv, send)]
+                    dirs.append((recv, send, state, age))
+            states = [d[2] for d in dirs if d[2] in LINK_STATES]
+            state = max(states, key=LINK_STATES.index) if states else "unknown"
+            views.append(EdgeView(a, b, state, tuple(dirs)))
+        return tuple(views)
+
+    def _intruded(self) -> dict[int, bool]:
+        ids, d, _robot = self._pair_matrix()
+        if not ids:
+            return {}
+        hit = (d < self.R).any(axis=1)
+        return {bid: bool(h) for bid, h in zip(ids, hit)}
+
+    # -- output -----------------------------------------------------------------------------
+    def scene(self, now_wall: float, *, details: bool = True, trails: bool = True) -> Scene:
+        """The scene to draw now (``now_wall``: the dashboard's clock, for rates and timeouts).
+
+        ``details=False`` leaves out the follower rows and the link states (``rows`` and
+        ``edges`` are None), ``trails=False`` the trails (None): a renderer that refreshes those
+        less often than the bodies skips their cost.
+        """
+        intruded = self._intruded()
+        bodies = []
+        for bid in sorted(self._poses):
+            kind, x, y, th = self._poses[bid]
+            if kind == wire.ROBOT:
+                colour = robot_colour(bid)
+                label = "L" if bid == wire.LEADER_ID else str(bid)
+                online = str(bid) in self.alive
+            else:
+                colour, label, online = OBSTACLE_COLOUR, f"o{bid}", True
+            bodies.append(BodyView(bid, kind, x, y, th, self._valid.get(bid, False), colour, label, online,
+                                   intruded.get(bid, False)))
+        leader = self._robot_xy(wire.LEADER_ID)
+        targets = {}
+        if leader is not None:
+            for i in self.follower_ids:
+                if i in self.xi:
+                    targets[i] = (leader[0] + self.xi[i][0], leader[1] + self.xi[i][1])
+        ghosts = {}
+        for i, st in self.estimates.items():
+            e: wire.Estimate = st.msg  # type: ignore[assignment]
+            ghosts[i] = (e.x, e.y, e.theta)
+        rows: list[FollowerRow] | None = [] if details else None
+        for i in (self.follower_ids if details else ()):
+            tel = self.telemetry.get(i)
+            cmd = self.commands.get(i)
+            t: wire.Telemetry | None = tel.msg if tel is not None else None  # type: ignore[assignment]
+            c: wire.Command | None = cmd.msg if cmd is not None else None  # type: ignore[assignment]
+            nan = math.nan
+            rows.append(FollowerRow(  # type: ignore[union-attr]
+                id=i, online=str(i) in self.alive, observer_error=self._observer_error(i),
+                gain_min=t.gain_min if t else nan, gain_max=t.gain_max if t else nan,
+                latency_ms=t.latency_ms if t else nan, compute_ms=t.compute_ms if t else nan,
+                watchdog=t.watchdog if t else "-", xi=self.xi.get(i), v=c.v if c else nan, w=c.w if c else nan,
+                rejected=t.rejected if t else 0,
+            ))
+        f = self.frame
+        expected = None if self.n_followers is None else self.n_followers + 1
+        panel = Panel(
+            robots_online=self.robots_online, robots_expected=expected,
+            sim_time=f.stamp if f is not None else math.nan, frame_rate=self.frame_rate(now_wall),
+            E=self.E, min_distance=self.min_distance, r=self.r, R=self.R,
+            paused=bool(f.paused) if f is not None else False, frames_seen=self._frames_seen,
+        )
+        trail_arrays = {i: tr.array() for i, tr in self._trails.items()} if trails else None
+        history = (np.array(self._hist_t, dtype=np.float64), np.array(self._hist_E, dtype=np.float64),
+                   np.array(self._hist_d, dtype=np.float64))
+        return Scene(
+            seq=f.seq if f is not None else -1, frame_wall=f.wall if f is not None else math.nan,
+            bodies=tuple(bodies), trails=trail_arrays, targets=targets, ghosts=ghosts,
+            edges=self._edge_views(now_wall) if details else None, panel=panel,
+            rows=tuple(rows) if rows is not None else None, history=history,
+        )

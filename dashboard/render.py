@@ -1,0 +1,430 @@
+"""Drawing a :class:`dashboard.model.Scene` with viser: the 3D scene and the panel's live values.
+
+Nothing here decides what to show; the model does. Bodies, rings, targets and ghosts are batched
+meshes, so one update sends one message per kind whatever the fleet size; only labels are a node
+per body. An update is meant to run inside ``server.atomic()`` so a browser applies it at once.
+
+Scene tree (z up, metres, the world frame of the README):
+
+    /ground                 grid lines, 1 m and 5 m (moves with the fleet in 5 m steps, so the lines stay put)
+    /robots                 pointed blocks at the robots' poses (the leader larger, amber)
+    /obstacles              posts
+    /rings/r, /rings/R      the APF circles of every body (R turns orange while intruded)
+    /labels/robot<i>, ...   one label per body ("L" is the leader)
+    /trails                 one line-segment set, a colour per robot
+    /graph                  one line-segment set, an edge per link coloured by its health
+    /targets                markers at p_L + Xi_i
+    /ghosts                 translucent arrows at each follower's estimate of the leader
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import viser
+
+from agents import wire
+from dashboard.model import Scene
+
+RING_R_COLOUR = (200, 60, 60)  # collision circle r
+RING_BIG_COLOUR = (120, 120, 140)  # detection circle R, nobody inside
+RING_HOT_COLOUR = (255, 120, 0)  # detection circle R with another body inside
+LINK_COLOURS = {
+    "fresh": (40, 170, 70),
+    "missing": (190, 190, 190),
+    "stale": (245, 150, 0),
+    "dropped": (225, 30, 30),
+    "unknown": (110, 110, 110),
+}
+OFFLINE_COLOUR = (150, 150, 150)
+
+GRID_SECTION_M = 5.0  # the grid moves with the fleet in steps of this, so its lines stay put
+GRID_MINOR_COLOUR = (215, 215, 220)  # 1 m lines
+GRID_MAJOR_COLOUR = (170, 170, 180)  # 5 m lines
+
+Z_RING = 0.004
+Z_TRAIL = 0.008
+Z_GRAPH = 0.28
+Z_LABEL = 0.4
+
+
+def yaw_wxyz(theta: float) -> tuple[float, float, float, float]:
+    """Quaternion (w, x, y, z) of a rotation by theta about +z."""
+    return (math.cos(theta / 2), 0.0, 0.0, math.sin(theta / 2))
+
+
+def grid_lines(extent_m: float, step_m: float) -> np.ndarray:
+    """Lines every ``step_m`` across a square of side ``extent_m`` centred on 0: (K, 2, 3)."""
+    half = step_m * math.floor(extent_m / 2 / step_m)
+    ticks = np.arange(-half, half + step_m / 2, step_m)
+    k = ticks.size
+    pts = np.zeros((2 * k, 2, 3), np.float32)
+    pts[:k, 0, 0], pts[:k, 1, 0], pts[:k, :, 1] = -half, half, ticks[:, None]  # along x
+    pts[k:, :, 0], pts[k:, 0, 1], pts[k:, 1, 1] = ticks[:, None], -half, half  # along y
+    return pts
+
+
+def _arrow_mesh(length: float, width: float, z: float) -> tuple[np.ndarray, np.ndarray]:
+    """A flat arrowhead pointing along +x (a ghost of the leader)."""
+    v = np.array([[length / 2, 0, z], [-length / 2, width / 2, z], [-length / 4, 0, z], [-length / 2, -width / 2, z]],
+                 dtype=np.float32)
+    f = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
+    return v, f
+
+
+def _diamond_mesh(size: float, z: float) -> tuple[np.ndarray, np.ndarray]:
+    """A small octahedron (a formation target marker)."""
+    s = size
+    v = np.array([[s, 0, z], [-s, 0, z], [0, s, z], [0, -s, z], [0, 0, z + s], [0, 0, z - s]], dtype=np.float32)
+    f = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]],
+                 dtype=np.uint32)
+    return v, f
+
+
+def _prism_mesh(outline: np.ndarray, height: float) -> tuple[np.ndarray, np.ndarray]:
+    """A convex outline (K, 2), counter-clockwise, extruded from z = 0 to ``height``."""
+    k = outline.shape[0]
+    v = np.vstack([np.column_stack([outline, np.zeros(k)]), np.column_stack([outline, np.full(k, height)])])
+    faces = []
+    for i in range(1, k - 1):
+        faces.append([0, i + 1, i])  # bottom
+        faces.append([k, k + i, k + i + 1])  # top
+    for i in range(k):
+        j = (i + 1) % k
+        faces += [[i, j, k + j], [i, k + j, k + i]]
+    return v.astype(np.float32), np.array(faces, dtype=np.uint32)
+
+
+def robot_mesh() -> tuple[np.ndarray, np.ndarray]:
+    """A robot: a 0.3 x 0.2 m block, 0.12 m high, pointed along its heading (+x)."""
+    outline = np.array([[0.17, 0.0], [0.06, 0.1], [-0.13, 0.1], [-0.13, -0.1], [0.06, -0.1]])
+    return _prism_mesh(outline, 0.12)
+
+
+def post_mesh(radius: float = 0.08, height: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+    """An obstacle: an octagonal post."""
+    th = np.linspace(0, 2 * np.pi, 9)[:-1]
+    return _prism_mesh(np.column_stack([radius * np.cos(th), radius * np.sin(th)]), height)
+
+
+def annulus_mesh(radius: float, width: float, z: float, n: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """A flat ring (an APF circle) of the given radius."""
+    th = np.linspace(0, 2 * np.pi, n + 1)[:-1]
+    rings = [np.column_stack([rad * np.cos(th), rad * np.sin(th), np.full(n, z)])
+             for rad in (radius - width / 2, radius + width / 2)]
+    faces = []
+    for i in range(n):
+        j = (i + 1) % n
+        faces += [[i, j, n + j], [i, n + j, n + i]]
+    return np.vstack(rings).astype(np.float32), np.array(faces, dtype=np.uint32)
+
+
+class _Batched:
+    """A batched-mesh node, re-created when its set of instances changes."""
+
+    def __init__(self, scene: viser.SceneApi, name: str, mesh: tuple[np.ndarray, np.ndarray],
+                 opacity: float | None = None) -> None:
+        self.scene = scene
+        self.name = name
+        self.vertices, self.faces = mesh
+        self.opacity = opacity
+        self.handle: viser.BatchedMeshHandle | None = None
+        self.ids: tuple = ()
+        self._colours: np.ndarray | None = None
+
+    def update(self, ids: tuple, positions: np.ndarray, wxyzs: np.ndarray | None, colours: np.ndarray,
+               scales: np.ndarray | None = None) -> None:
+        if not ids:
+            if self.handle is not None:
+                self.handle.remove()
+                self.handle = None
+            self.ids = ()
+            return
+        if wxyzs is None:
+            wxyzs = np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (len(ids), 1))
+        if self.handle is None or ids != self.ids:
+            if self.handle is not None:
+                self.handle.remove()
+            self.handle = self.scene.add_batched_meshes_simple(
+                self.name, vertices=self.vertices, faces=self.faces, batched_wxyzs=wxyzs,
+                batched_positions=positions, batched_scales=scales, batched_colors=colours, opacity=self.opacity,
+                side="double", cast_shadow=False, receive_shadow=False, lod="off")
+            self.ids = ids
+            self._colours = colours.copy()
+            return
+        self.handle.batched_positions = positions
+        self.handle.batched_wxyzs = wxyzs
+        if not np.array_equal(colours, self._colours):
+            self.handle.batched_colors = colours
+            self._colours = colours.copy()
+
+
+class SceneRenderer:
+    """Keeps the viser scene in step with the model's :class:`Scene`."""
+
+    def __init__(self, server: viser.ViserServer, *, r: float, R: float, extent_m: float = 40.0) -> None:
+        self.server = server
+        self.scene = server.scene
+        self.r = r
+        self.R = R
+        # The ground grid as plain line segments: viser's shader grid covers the whole view, which
+        # costs software (SwiftShader) rendering most of its frame rate; so do shadows.
+        server.scene.configure_default_lights(True, cast_shadow=False)
+        minor, major = grid_lines(extent_m, 1.0), grid_lines(extent_m, GRID_SECTION_M)
+        self.grid = self.scene.add_frame("/ground", show_axes=False, position=(0.0, 0.0, -0.002))
+        self.scene.add_line_segments("/ground/minor", points=minor, colors=GRID_MINOR_COLOUR, thickness=1.0,
+                                     thickness_units="screen")
+        self.scene.add_line_segments("/ground/major", points=major, colors=GRID_MAJOR_COLOUR, thickness=2.0,
+                                     thickness_units="screen")
+        self.robots = _Batched(self.scene, "/robots", robot_mesh())
+        self.obstacles = _Batched(self.scene, "/obstacles", post_mesh())
+        self.rings_r = _Batched(self.scene, "/rings/r", annulus_mesh(r, 0.02, Z_RING))
+        self.rings_big = _Batched(self.scene, "/rings/R", annulus_mesh(R, 0.02, Z_RING))
+        self.targets = _Batched(self.scene, "/targets", _diamond_mesh(0.06, 0.08))
+        self.ghosts = _Batched(self.scene, "/ghosts", _arrow_mesh(0.34, 0.24, 0.03), opacity=0.45)
+        self.labels: dict[tuple[int, int], tuple[viser.LabelHandle, str, tuple[float, float]]] = {}
+        self.trails = self.scene.add_line_segments("/trails", points=np.zeros((1, 2, 3), np.float32),
+                                                   colors=np.zeros((1, 2, 3), np.uint8), thickness=0.025,
+                                                   visible=False)
+        self.graph = self.scene.add_line_segments("/graph", points=np.zeros((1, 2, 3), np.float32),
+                                                  colors=np.zeros((1, 2, 3), np.uint8), thickness=0.035,
+                                                  visible=False)
+        self._edges: tuple = ()
+
+    def update(self, scene: Scene) -> None:
+        robots = [b for b in scene.bodies if b.kind == wire.ROBOT]
+        obstacles = [b for b in scene.bodies if b.kind != wire.ROBOT]
+        self._update_bodies(robots, obstacles)
+        self._update_labels(scene)
+        if scene.trails is not None:
+            self._update_trails(scene)
+        if scene.edges is not None:
+            self._edges = scene.edges
+        self._update_graph(scene)
+        self._update_markers(scene)
+        centre = fleet_centre(scene)
+        if centre is not None:
+            snap = [round(c / GRID_SECTION_M) * GRID_SECTION_M for c in centre]
+            self.grid.position = (snap[0], snap[1], -0.002)
+
+    def _update_bodies(self, robots: list, obstacles: list) -> None:
+        ids = tuple(b.id for b in robots)
+        pos = np.array([(b.x, b.y, 0.0) for b in robots], np.float32).reshape(-1, 3)
+        wxyz = np.array([yaw_wxyz(b.theta) for b in robots], np.float32).reshape(-1, 4)
+        cols = np.array([b.colour if b.online else OFFLINE_COLOUR for b in robots], np.uint8).reshape(-1, 3)
+        scales = np.array([1.25 if b.is_leader else 1.0 for b in robots], np.float32)
+        self.robots.update(ids, pos, wxyz, cols, scales)
+        opos = np.array([(b.x, b.y, 0.0) for b in obstacles], np.float32).reshape(-1, 3)
+        self.obstacles.update(tuple(b.id for b in obstacles), opos, None,
+                              np.array([b.colour for b in obstacles], np.uint8).reshape(-1, 3))
+        every = robots + obstacles
+        keys = tuple((b.kind, b.id) for b in every)
+        allpos = np.concatenate([pos, opos])
+        self.rings_r.update(keys, allpos, None, np.tile(np.array(RING_R_COLOUR, np.uint8), (len(every), 1)))
+        hot = np.array([RING_HOT_COLOUR if b.intruded else RING_BIG_COLOUR for b in every], np.uint8).reshape(-1, 3)
+        self.rings_big.update(keys, allpos, None, hot)
+
+    def _update_labels(self, scene: Scene) -> None:
+        seen = set()
+        for b in scene.bodies:
+            key = (b.kind, b.id)
+            seen.add(key)
+            text = b.label
+            if b.kind == wire.ROBOT and not b.online:
+                text += " (offline)"
+            if not b.valid:
+                text += " (no pose)"
+            entry = self.labels.get(key)
+            if entry is None:
+                name = f"/labels/{'robot' if b.kind == wire.ROBOT else 'obstacle'}{b.id}"
+                self.labels[key] = (self.scene.add_label(name, text, position=(b.x, b.y, Z_LABEL)), text, (b.x, b.y))
+                continue
+            handle, shown, at = entry
+            moved = abs(b.x - at[0]) > 1e-3 or abs(b.y - at[1]) > 1e-3
+            if moved:
+                handle.position = (b.x, b.y, Z_LABEL)
+                at = (b.x, b.y)
+            if text != shown:
+                handle.text = text
+            self.labels[key] = (handle, text, at)
+        for key in [k for k in self.labels if k not in seen]:
+            self.labels.pop(key)[0].remove()
+
+    def _update_trails(self, scene: Scene) -> None:
+        colour = {b.id: b.colour for b in scene.bodies if b.kind == wire.ROBOT}
+        trails = [(rid, tr) for rid, tr in sorted(scene.trails.items()) if tr.shape[0] >= 2]  # type: ignore[union-attr]
+        if not trails:
+            self.trails.visible = False
+            return
+        pts = np.concatenate([tr for _, tr in trails])
+        lengths = np.array([tr.shape[0] for _, tr in trails])
+        starts = np.ones(pts.shape[0], dtype=bool)  # a segment starts at every point but a trail's last
+        starts[np.cumsum(lengths) - 1] = False
+        idx = np.flatnonzero(starts)
+        points = np.empty((idx.size, 2, 3), np.float32)
+        points[:, 0, :2] = pts[idx]
+        points[:, 1, :2] = pts[idx + 1]
+        points[:, :, 2] = Z_TRAIL
+        per_trail = np.array([colour.get(rid, OFFLINE_COLOUR) for rid, _ in trails], np.uint8)
+        colours = np.repeat(np.repeat(per_trail, lengths - 1, axis=0)[:, None, :], 2, axis=1)
+        # points and colours change together, in the same atomic update
+        self.trails.points = points
+        self.trails.colors = colours
+        self.trails.visible = True
+
+    def _update_graph(self, scene: Scene) -> None:
+        pos = {b.id: (b.x, b.y) for b in scene.bodies if b.kind == wire.ROBOT}
+        edges = [e for e in self._edges if e.a in pos and e.b in pos]
+        if not edges:
+            self.graph.visible = False
+            return
+        points = np.empty((len(edges), 2, 3), np.float32)
+        points[:, 0, :2] = [pos[e.a] for e in edges]
+        points[:, 1, :2] = [pos[e.b] for e in edges]
+        points[:, :, 2] = Z_GRAPH
+        c = np.array([LINK_COLOURS.get(e.state, LINK_COLOURS["unknown"]) for e in edges], np.uint8)
+        self.graph.points = points
+        self.graph.colors = np.repeat(c[:, None, :], 2, axis=1)
+        self.graph.visible = True
+
+    def _update_markers(self, scene: Scene) -> None:
+        colour = {b.id: b.colour for b in scene.bodies if b.kind == wire.ROBOT}
+        ids = tuple(sorted(scene.targets))
+        pos = np.array([[*scene.targets[i], 0.0] for i in ids], np.float32).reshape(-1, 3)
+        cols = np.array([colour.get(i, OFFLINE_COLOUR) for i in ids], np.uint8).reshape(-1, 3)
+        self.targets.update(ids, pos, None, cols)
+        ids = tuple(sorted(scene.ghosts))
+        pos = np.array([[scene.ghosts[i][0], scene.ghosts[i][1], 0.0] for i in ids], np.float32).reshape(-1, 3)
+        wxyz = np.array([yaw_wxyz(scene.ghosts[i][2]) for i in ids], np.float32).reshape(-1, 4)
+        cols = np.array([colour.get(i, OFFLINE_COLOUR) for i in ids], np.uint8).reshape(-1, 3)
+        self.ghosts.update(ids, pos, wxyz, cols)
+
+
+def fleet_centre(scene: Scene) -> tuple[float, float] | None:
+    """The mean position of the robots (where the camera follows), or None without robots."""
+    xy = [(b.x, b.y) for b in scene.bodies if b.kind == wire.ROBOT]
+    if not xy:
+        return None
+    return (sum(p[0] for p in xy) / len(xy), sum(p[1] for p in xy) / len(xy))
+
+
+def fmt(value: float, spec: str, unit: str = "") -> str:
+    """A number for the panel; "-" when unknown."""
+    if value is None or not math.isfinite(value):
+        return "-"
+    return f"{value:{spec}}{unit}"
+
+
+def followers_markdown(scene: Scene) -> str:
+    """The per-follower table (observer error, gains, loop latency, watchdog)."""
+    lines = ["| id | up | obs. err | ς min-max | latency ms | watchdog |", "|---|---|---|---|---|---|"]
+    for row in scene.rows or ():
+        gains = "-" if not math.isfinite(row.gain_min) else f"{row.gain_min:.2f}-{row.gain_max:.2f}"
+        lines.append(f"| {row.id} | {'yes' if row.online else 'no'} | {fmt(row.observer_error, '.3f')} | {gains} | "
+                     f"{fmt(row.latency_ms, '.1f')} | {row.watchdog} |")
+    if not scene.rows:
+        lines.append("| - | - | - | - | - | - |")
+    return "\n".join(lines)
+
+
+def links_markdown(scene: Scene) -> str:
+    """The link table: one row per graph link (0 is the leader), its state and each direction's."""
+    lines = ["| link | state | as received |", "|---|---|---|"]
+    for e in scene.edges or ():
+        dirs = ", ".join(f"{recv}←{send} {state} ({fmt(age, '.2f', ' s')})" for recv, send, state, age in e.directions)
+        lines.append(f"| {e.label} | {e.state} | {dirs or '-'} |")
+    if not scene.edges:
+        lines.append("| - | - | - |")
+    return "\n".join(lines)
+
+
+class PanelView:
+    """The live values, tables and plots of the panel."""
+
+    PLOT_POINTS = 600
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        gui = server.gui
+        self.banner = gui.add_markdown("", visible=False, order=0)
+        with gui.add_folder("Status", order=10):
+            self.connection = gui.add_text("Router", "connecting...", disabled=True)
+            self.online = gui.add_number("Robots online", 0, disabled=True,
+                                         hint="robots (leader and followers) holding their liveliness token")
+            self.sim_time = gui.add_text("Sim time", "-", disabled=True)
+            self.world = gui.add_text("World", "no frames yet", disabled=True)
+            self.frame_rate = gui.add_text("Frame rate", "-", disabled=True)
+            self.E = gui.add_text("E(t)", "-", disabled=True, hint="formation criterion of section V-A-1")
+            self.min_distance = gui.add_text("Min distance", "-", disabled=True,
+                                             hint="smallest robot-robot / robot-obstacle centre distance, with r")
+        with gui.add_folder("Plots", order=30):
+            empty = np.zeros(0)
+            self.plot_E = gui.add_uplot(
+                data=(empty, empty), series=({"label": "t (s)"}, {"label": "E(t)", "stroke": "#1f77b4", "width": 2}),
+                scales={"x": {"time": False}, "y": {"distr": 3}}, title="E(t)", aspect=2.0)
+            self.plot_d = gui.add_uplot(
+                data=(empty, empty, empty),
+                series=({"label": "t (s)"}, {"label": "min distance (m)", "stroke": "#2ca02c", "width": 2},
+                        {"label": "r", "stroke": "#d62728", "width": 1, "dash": [6, 4]}),
+                scales={"x": {"time": False}}, title="Min distance", aspect=2.0)
+        with gui.add_folder("Followers", order=40):
+            self.followers = gui.add_markdown(followers_markdown(_EMPTY))
+        with gui.add_folder("Links", order=50):
+            self.links = gui.add_markdown(links_markdown(_EMPTY))
+        self._plots_at = -math.inf
+        self._last_hist_len = -1
+
+    def set_connection(self, ok: bool, text: str) -> None:
+        self.connection.value = text
+        if ok:
+            self.banner.visible = False
+        else:
+            self.banner.content = f"**{text}**"
+            self.banner.visible = True
+
+    def update(self, scene: Scene, now: float, *, plots_period: float = 0.25) -> None:
+        """Live values every update; the tables when the scene has them; plots every
+        ``plots_period`` seconds (``now``: a monotonic clock)."""
+        p = scene.panel
+        self.online.value = int(p.robots_online)
+        self.sim_time.value = fmt(p.sim_time, ".2f", " s")
+        if p.frames_seen == 0:
+            self.world.value = "no frames yet"
+        else:
+            self.world.value = "paused" if p.paused else "running"
+        self.frame_rate.value = fmt(p.frame_rate, ".1f", " Hz")
+        self.E.value = fmt(p.E, ".4g")
+        self.min_distance.value = f"{fmt(p.min_distance, '.3f', ' m')} (r = {p.r:g} m)"
+        if scene.rows is not None:
+            self.followers.content = followers_markdown(scene)
+        if scene.edges is not None:
+            self.links.content = links_markdown(scene)
+        if now - self._plots_at >= plots_period:
+            self._plots_at = now
+            self._update_plots(scene)
+
+    def _update_plots(self, scene: Scene) -> None:
+        t, E, d = scene.history
+        if t.size == 0:
+            if self._last_hist_len != 0:
+                empty = np.zeros(0)
+                self.plot_E.data = (empty, empty)
+                self.plot_d.data = (empty, empty, empty)
+                self._last_hist_len = 0
+            return
+        stride = max(1, int(math.ceil(t.size / self.PLOT_POINTS)))
+        t, E, d = t[::-1][::stride][::-1], E[::-1][::stride][::-1], d[::-1][::stride][::-1]  # keep the newest
+        ok = np.isfinite(E) & (E > 0)
+        self.plot_E.data = (t[ok], E[ok])
+        okd = np.isfinite(d)
+        self.plot_d.data = (t[okd], d[okd], np.full(int(okd.sum()), scene.panel.r))
+        self._last_hist_len = t.size
+
+
+def _empty_scene() -> Scene:
+    from dashboard.model import SceneModel
+
+    return SceneModel().scene(0.0)
+
+
+_EMPTY = _empty_scene()

@@ -1,0 +1,459 @@
+"""The live dashboard in a real browser: Debian's chromium (headless, driven by playwright)
+looking at a real fleet (`formation run`: router, mocap, leader, 3 followers, dashboard).
+
+"Robots online" counts the robots whose process holds its liveliness token ``alive/<id>``: the
+leader (0) and the followers (1..3) of paper-formation, so 4. Chromium must be installed
+(``apt-get install chromium``; .ci/run does it): without it these tests fail, they do not skip.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents import wire
+from agents.transport import Credentials, open_client
+
+pytestmark = pytest.mark.browser
+
+ROOT = Path(__file__).resolve().parents[2]
+SCENARIO = ROOT / "deploy" / "scenarios" / "paper-formation.toml"
+ARTIFACTS = ROOT / "test-artifacts"
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
+                 "--disable-background-networking", "--disable-component-update", "--no-first-run"]
+FLEET = "default"  # paper-formation names no fleet
+FLEET_SIZE = 4  # leader + 3 followers
+
+# SwiftShader on a shared 2-core machine: the first frames of a page can take many seconds.
+STARTUP_S = 120.0
+UI_S = 20.0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(predicate, timeout: float, what: str, interval: float = 0.1):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+class Fleet:
+    """`formation run paper-formation` as a subprocess, stopped by its pid."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.run_dir = run_dir
+        self.router_port = free_port()
+        self.dashboard_port = free_port()
+        self.log_path = run_dir / "launcher.log"
+        self.log = self.log_path.open("wb")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "deploy.cli", "run", str(SCENARIO), "--port", str(self.router_port),
+             "--dashboard-port", str(self.dashboard_port), "--run-dir", str(run_dir)],
+            stdout=self.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT)
+        self.endpoint = f"tcp/127.0.0.1:{self.router_port}"
+        self.url = f"http://127.0.0.1:{self.dashboard_port}/"
+
+    def credentials(self, role: str) -> list[str]:
+        """``--credentials FILE`` of a role of this run, if the run made credentials (the router
+        then refuses clients without them), else nothing."""
+        path = self.run_dir / "credentials" / f"{role}.json"
+        return ["--credentials", str(path)] if path.exists() else []
+
+    def logs(self) -> str:
+        parts = [self.log_path.read_text(errors="replace")]
+        dash = self.run_dir / "logs" / "dashboard.log"
+        if dash.exists():
+            parts.append("--- dashboard.log ---\n" + dash.read_text(errors="replace"))
+        return "\n".join(parts)[-6000:]
+
+    def serving(self) -> bool:
+        if self.proc.poll() is not None:
+            raise AssertionError(f"formation run exited with {self.proc.returncode}:\n{self.logs()}")
+        try:
+            with urllib.request.urlopen(self.url, timeout=2) as resp:
+                return resp.status == 200
+        except OSError:
+            return False
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            os.kill(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=10)
+                raise AssertionError(f"formation run ignored SIGTERM for 30 s:\n{self.logs()}") from None
+        self.log.close()
+        return self.proc.returncode
+
+
+class Watcher:
+    """The test's own zenoh client: follower 1's telemetry and the control messages to 1 and 2."""
+
+    def __init__(self, session) -> None:
+        self.lock = threading.Lock()
+        self.telemetry: dict[int, wire.Telemetry] = {}
+        self.ctl: list[tuple[int, object]] = []
+        self._tel_inbox = wire.Inbox(wire.Telemetry, _log(), check_seq=False)
+        self._ctl_inbox = wire.Inbox(wire.RobotControl, _log(), check_seq=False)
+        self.subs = [session.declare_subscriber(wire.telemetry_key(FLEET, i), self._on_tel) for i in (1, 2)]
+        self.subs += [session.declare_subscriber(wire.ctl_robot_key(FLEET, i), lambda s, i=i: self._on_ctl(i, s))
+                      for i in (1, 2)]
+
+    def _on_tel(self, sample) -> None:
+        msg = self._tel_inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
+        if msg is not None:
+            with self.lock:
+                self.telemetry[msg.sender] = msg
+
+    def _on_ctl(self, robot: int, sample) -> None:
+        msg = self._ctl_inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
+        if msg is not None:
+            with self.lock:
+                self.ctl.append((robot, msg))
+
+    def link_state(self, robot: int, peer: int) -> str | None:
+        with self.lock:
+            tel = self.telemetry.get(robot)
+        if tel is None:
+            return None
+        return next((link.state for link in tel.links if link.peer == peer), None)
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+
+
+def _log():
+    import logging
+
+    return logging.getLogger("test.browser")
+
+
+def gui_input(page, label: str):
+    """The input of a labelled viser GUI row (works for text inputs, whose id is generated)."""
+    return page.locator(f"xpath=//label[normalize-space(.)='{label}']"
+                        "/ancestor::div[.//input[not(@type='hidden')] or .//textarea][1]"
+                        "//*[self::input[not(@type='hidden')] or self::textarea][1]")
+
+
+def gui_float(page, label: str) -> float:
+    text = gui_input(page, label).input_value().split()[0]
+    return float("nan") if text == "-" else float(text)
+
+
+def click(page, button: str) -> None:
+    """Click a panel button. Without waiting for navigations afterwards: the page never navigates,
+    and a page busy drawing in software can leave that wait hanging."""
+    page.get_by_role("button", name=button, exact=True).click(no_wait_after=True)
+
+
+def link_row(page, label: str):
+    return page.locator("tr").filter(has=page.get_by_role("cell", name=label, exact=True))
+
+
+# -- fixtures -------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory):
+    f = Fleet(tmp_path_factory.mktemp("fleet"))
+    try:
+        wait_until(f.serving, STARTUP_S, "the dashboard to serve its page")
+        yield f
+    finally:
+        rc = f.stop()
+    assert rc == 0, f"formation run exited with {rc}:\n{f.logs()}"
+    dash_log = (f.run_dir / "logs" / "dashboard.log").read_text(errors="replace")
+    assert "Traceback" not in dash_log and "scene update failed" not in dash_log, dash_log[-4000:]
+
+
+@pytest.fixture(scope="module")
+def watcher(fleet):
+    creds = fleet.credentials("admin")  # reads everything of the fleet, when the run has an ACL
+    with open_client([fleet.endpoint], Credentials.load(creds[1] if creds else None)) as session:
+        w = Watcher(session)
+        try:
+            yield w
+        finally:
+            w.close()
+
+
+@pytest.fixture(scope="module")
+def browser(fleet, tmp_path_factory):
+    """A fresh chromium profile; torn down before the fleet (viser stops slowly under open sockets)."""
+    if not Path(CHROMIUM).exists() or shutil.which(CHROMIUM) is None:
+        pytest.fail(f"{CHROMIUM} is missing: install Debian's chromium (apt-get install chromium; .ci/run does it)")
+    from playwright.sync_api import sync_playwright
+
+    profile = tmp_path_factory.mktemp("chromium-profile")
+    assert not any(profile.iterdir())
+    with sync_playwright() as p:
+        ctx = p.chromium.launch_persistent_context(
+            str(profile), executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
+            viewport={"width": 1280, "height": 800})
+        ctx.set_default_timeout(UI_S * 1000)
+        try:
+            yield ctx
+        finally:
+            ctx.close()
+
+
+@pytest.fixture(scope="module")
+def page(browser, fleet):
+    page = browser.pages[0] if browser.pages else browser.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(fleet.url)
+    yield page
+    assert not errors, f"errors in the page: {errors}"
+
+
+# -- tests ---------------------------------------------------------------------------------------
+def test_robots_online_equals_the_fleet_size(page, fleet):
+    from playwright.sync_api import expect
+
+    expect(page.get_by_label("Robots online", exact=True)).to_have_value(str(FLEET_SIZE), timeout=STARTUP_S * 1000)
+    expect(gui_input(page, "Router")).to_have_value(f"connected to {fleet.endpoint}")
+    wait_until(lambda: gui_input(page, "Frame rate").input_value() != "-", UI_S, "a frame rate")
+    assert gui_float(page, "Frame rate") > 20.0  # a 100 Hz world, with slack for a loaded machine
+
+
+def test_E_falls_after_a_reset(page):
+    """Reset the world from the page; E(t) starts high again and falls as the followers form up."""
+    click(page, "Reset world")
+    wait_until(lambda: gui_float(page, "Sim time") < 2.0, UI_S, "the reset to show in Sim time")
+    t1, e1 = gui_float(page, "Sim time"), gui_float(page, "E(t)")
+    assert np.isfinite(e1) and e1 > 1.0, f"E right after the reset: {e1}"
+    wait_until(lambda: gui_float(page, "Sim time") > t1 + 5.0, 60.0, "5 s of simulated time")
+    e2 = gui_float(page, "E(t)")
+    assert e2 < 0.5 * e1, f"E(t) did not fall: {e1} at t = {t1} s, {e2} later"
+    assert gui_input(page, "Last action").input_value() == "world reset"
+
+
+def test_pause_and_resume(page):
+    click(page, "Pause")
+    wait_until(lambda: gui_input(page, "World").input_value() == "paused", UI_S, "World: paused")
+    t1 = gui_float(page, "Sim time")
+    time.sleep(1.0)
+    assert gui_float(page, "Sim time") == t1
+    click(page, "Resume")
+    wait_until(lambda: gui_float(page, "Sim time") > t1 + 0.5, UI_S, "the world to run again")
+    assert gui_input(page, "World").input_value() == "running"
+
+
+def test_dropping_link_1_2_shows_in_the_page_and_in_follower_1_telemetry(page, watcher):
+    from playwright.sync_api import expect
+
+    row = link_row(page, "1-2")
+    expect(row.get_by_role("cell", name="fresh", exact=True)).to_have_count(1, timeout=UI_S * 1000)
+    wait_until(lambda: watcher.link_state(1, 2) == "fresh", UI_S, "follower 1 to report link 1-2 fresh")
+
+    page.get_by_label("Link", exact=True).click()
+    page.get_by_role("option", name="1-2", exact=True).click()
+    expect(page.get_by_label("Link", exact=True)).to_have_value("1-2")
+    click(page, "Drop link")
+
+    wait_until(lambda: watcher.link_state(1, 2) == "dropped", UI_S, "follower 1's telemetry: link from 2 dropped")
+    expect(row.get_by_role("cell", name="dropped", exact=True)).to_have_count(1, timeout=UI_S * 1000)
+    with watcher.lock:
+        sent = list(watcher.ctl)
+    assert (1, wire.SetLink(version=wire.PROTOCOL_VERSION, peer=2, up=False)) in sent
+    assert (2, wire.SetLink(version=wire.PROTOCOL_VERSION, peer=1, up=False)) in sent
+    assert watcher.link_state(2, 1) == "dropped"
+    assert watcher.link_state(1, 0) == "fresh"  # the leader link of follower 1 is untouched
+
+    click(page, "Restore link")
+    wait_until(lambda: watcher.link_state(1, 2) == "fresh", UI_S, "follower 1's telemetry: link from 2 fresh again")
+    expect(row.get_by_role("cell", name="fresh", exact=True)).to_have_count(1, timeout=UI_S * 1000)
+
+
+def test_formation_presets_reach_the_followers(page, watcher):
+    """"column" then back to the scenario's formation: new offsets Xi in the followers' telemetry."""
+    def offsets():
+        with watcher.lock:
+            return {i: (watcher.telemetry[i].xi_x, watcher.telemetry[i].xi_y) for i in (1, 2) if i in watcher.telemetry}
+
+    page.get_by_label("Formation", exact=True).click()
+    page.get_by_role("option", name="column", exact=True).click()
+    click(page, "Apply formation")
+    spacing = 0.75  # max(0.75 m, 1.25 R) with R = 0.6
+    wait_until(lambda: offsets() == {1: (-spacing, 0.0), 2: (-2 * spacing, 0.0)}, UI_S, "the column offsets")
+    assert gui_input(page, "Last action").input_value() == "formation column"
+
+    page.get_by_label("Formation", exact=True).click()
+    page.get_by_role("option", name="scenario", exact=True).click()
+    click(page, "Apply formation")
+    wait_until(lambda: offsets() == {1: (-0.75, 0.0), 2: (-1.5, 0.75)}, UI_S, "the scenario's offsets again")
+
+
+def test_a_second_tab_shows_the_same_fleet(browser, fleet, page):
+    from playwright.sync_api import expect
+
+    tab = browser.new_page()
+    try:
+        tab.goto(fleet.url)
+        expect(tab.get_by_label("Robots online", exact=True)).to_have_value(str(FLEET_SIZE), timeout=60_000)
+        wait_until(lambda: gui_input(tab, "Sim time").input_value() != "-", UI_S, "Sim time in the second tab")
+    finally:
+        tab.close()
+
+
+def test_the_webgl_canvas_is_not_blank(page):
+    from PIL import Image
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "dashboard.png"))  # the whole page, kept for people
+    canvas = page.locator('canvas[data-engine^="three.js"]')
+    page.add_style_tag(content=".mantine-Paper-root, .mantine-Notification-root {visibility: hidden !important}")
+
+    def pixels():
+        png = canvas.screenshot(timeout=60_000)
+        return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float64)
+
+    def colourful(a):
+        """Pixels of the robots, rings, trails and links: saturated colours (the grid is grey),
+        leaving out the orientation gizmo in the bottom-left corner."""
+        a = a[:-90] if a.shape[0] > 180 else a
+        return int(((a.max(axis=-1) - a.min(axis=-1)) > 60).sum())
+
+    # An empty scene shows only the gizmo (variance ~11); ours has a grid, robots, rings, trails.
+    # The first frames under SwiftShader can take seconds: retry within a bound.
+    seen = []
+    deadline = time.monotonic() + 60.0
+    while True:
+        a = pixels()
+        seen.append((round(float(a.var()), 1), colourful(a)))
+        if a.var() > 50 and colourful(a) > 300:
+            break
+        assert time.monotonic() < deadline, f"the canvas stayed blank: (variance, colourful pixels) {seen}"
+        time.sleep(0.5)
+    Image.fromarray(a.astype(np.uint8)).save(ARTIFACTS / "dashboard-canvas.png")
+
+
+# -- a dashboard of its own (no scenario), against the fleet's router or none --------------------
+class Dashboard:
+    """`formation dashboard` as a subprocess, stopped by its pid."""
+
+    def __init__(self, log_path: Path, *args: str) -> None:
+        self.port = free_port()
+        self.log_path = log_path
+        self.log = log_path.open("wb")
+        self.proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "--log-level", "INFO", "dashboard",
+                                      "--port", str(self.port), *args],
+                                     stdout=self.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT)
+        self.url = f"http://127.0.0.1:{self.port}/"
+
+    def text(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def serving(self) -> bool:
+        if self.proc.poll() is not None:
+            raise AssertionError(f"formation dashboard exited with {self.proc.returncode}:\n{self.text()[-3000:]}")
+        try:
+            with urllib.request.urlopen(self.url, timeout=2) as resp:
+                return resp.status == 200
+        except OSError:
+            return False
+
+    def stop(self) -> tuple[int, float]:
+        """SIGTERM; (exit code, seconds it took)."""
+        t0 = time.monotonic()
+        if self.proc.poll() is None:
+            os.kill(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=10)
+                raise AssertionError(f"formation dashboard ignored SIGTERM:\n{self.text()[-3000:]}") from None
+        self.log.close()
+        return self.proc.returncode, time.monotonic() - t0
+
+
+def test_a_dashboard_started_mid_run_without_a_scenario_picks_up_the_fleet(browser, fleet, tmp_path):
+    """No --scenario: the graph comes from telemetry links, the offsets Xi from telemetry."""
+    from playwright.sync_api import expect
+
+    dash = Dashboard(tmp_path / "dashboard.log", "--router", fleet.endpoint, *fleet.credentials("dashboard"))
+    tab = None
+    try:
+        wait_until(dash.serving, 60.0, "the second dashboard to serve")
+        tab = browser.new_page()
+        tab.goto(dash.url)
+        expect(tab.get_by_label("Robots online", exact=True)).to_have_value(str(FLEET_SIZE), timeout=60_000)
+        for label in ("0-1", "1-2", "2-3"):
+            expect(link_row(tab, label).get_by_role("cell", name="fresh", exact=True)).to_have_count(
+                1, timeout=UI_S * 1000)
+        wait_until(lambda: np.isfinite(gui_float(tab, "E(t)")), UI_S, "a finite E(t) (offsets from telemetry)")
+        assert gui_input(tab, "Min distance").input_value().endswith("(r = 0.165 m)")  # the default r
+    finally:
+        if tab is not None:
+            tab.close()
+        rc, took = dash.stop()
+    assert rc == 0, dash.text()[-3000:]
+    assert took < 3.0, f"the dashboard took {took:.1f} s to stop (SIGTERM)"
+
+
+def test_an_unreachable_router_is_shown_and_retried_then_robots_come_and_go(browser, tmp_path):
+    from playwright.sync_api import expect
+
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    dash = Dashboard(tmp_path / "dashboard.log", "--router", endpoint, "--fleet", "lonely")
+    router = None
+    tab = None
+    try:
+        wait_until(dash.serving, 60.0, "the dashboard to serve without a router")
+        tab = browser.new_page()
+        tab.goto(dash.url)
+        router_box = gui_input(tab, "Router")
+        expect(router_box).to_have_value(re.compile(rf"^router unreachable at {re.escape(endpoint)}: retrying"),
+                                          timeout=60_000)
+        expect(tab.get_by_text(f"router unreachable at {endpoint}", exact=False).first).to_be_visible()
+        wait_until(lambda: "router unreachable" in dash.text(), UI_S, "the log to say the router is unreachable")
+        first = router_box.input_value()
+        wait_until(lambda: router_box.input_value() != first, UI_S, "another connection attempt")  # it retries
+
+        router = subprocess.Popen([sys.executable, "-m", "deploy.cli", "router", "--listen", endpoint],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        expect(router_box).to_have_value(f"connected to {endpoint}", timeout=30_000)
+        online = tab.get_by_label("Robots online", exact=True)
+        expect(online).to_have_value("0")
+        with open_client([endpoint]) as session:
+            token = session.liveliness().declare_token(wire.alive_key("lonely", 7))
+            other = session.liveliness().declare_token(wire.alive_key("lonely", "recorder"))  # not a robot
+            expect(online).to_have_value("1", timeout=UI_S * 1000)
+            token.undeclare()
+            expect(online).to_have_value("0", timeout=UI_S * 1000)
+            other.undeclare()
+    finally:
+        if tab is not None:
+            tab.close()
+        rc, took = dash.stop()
+        if router is not None:
+            router.send_signal(signal.SIGTERM)
+            router.wait(timeout=10)
+    assert rc == 0, dash.text()[-3000:]
+    assert took < 3.0, f"the dashboard took {took:.1f} s to stop (SIGTERM)"

@@ -1,0 +1,445 @@
+"""The dashboard's scene model (and its decoder and replay), without a browser or a router."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import subprocess
+import sys
+import typing
+
+import msgspec
+import numpy as np
+import pytest
+
+from agents import wire
+from dashboard.decode import Decoder
+from dashboard.model import (
+    PRESETS,
+    SceneModel,
+    edge_label,
+    formation_preset,
+    parse_edge_label,
+    robot_colour,
+)
+from dashboard.replay import Replay, events_from_topics, message_from_json
+from deploy.record import to_json_obj
+from deploy.scenario import load_scenario
+from mocap_sim import metrics
+
+V = wire.PROTOCOL_VERSION
+
+
+def frame(seq, stamp, robots, obstacles=None, *, wall=0.0, paused=False, invalid=()):
+    bodies = [wire.Body(id=i, kind=wire.ROBOT, x=float(p[0]), y=float(p[1]), theta=float(p[2]), valid=i not in invalid)
+              for i, p in robots.items()]
+    bodies += [wire.Body(id=i, kind=wire.OBSTACLE, x=float(p[0]), y=float(p[1]), theta=0.0, valid=True)
+               for i, p in (obstacles or {}).items()]
+    return wire.MocapFrame(version=V, seq=seq, stamp=stamp, wall=wall, bodies=bodies, paused=paused)
+
+
+def telemetry(sender, seq=0, *, links=(), xi=(0.0, 0.0), gain=(1.0, 1.0), latency=1.5, watchdog="ok"):
+    return wire.Telemetry(
+        version=V, sender=sender, seq=seq, stamp=seq * 0.01, wall=0.0, ex=0.0, ey=0.0, x_e=0.0, y_e=0.0, th_e=0.0,
+        grad_x=0.0, grad_y=0.0, gain_min=gain[0], gain_max=gain[1], xi_x=xi[0], xi_y=xi[1],
+        links=[wire.LinkHealth(peer=p, state=s, age=0.01) for p, s in links], watchdog=watchdog,
+        compute_ms=0.2, latency_ms=latency, rejected=0)
+
+
+def estimate(sender, stamp, x, y, theta, v=0.0, w=0.0, dx=0.0, dy=0.0, dtheta=0.0, seq=0):
+    return wire.Estimate(version=V, sender=sender, seq=seq, stamp=stamp, wall=0.0, x=x, y=y, theta=theta, v=v, w=w,
+                         dx=dx, dy=dy, dtheta=dtheta)
+
+
+def leader_state(stamp, x, y, theta, v=0.0, w=0.0, seq=0):
+    return wire.LeaderState(version=V, sender=0, seq=seq, stamp=stamp, wall=0.0, x=x, y=y, theta=theta, v=v, w=w,
+                            dx=0.0, dy=0.0, dtheta=0.0)
+
+
+@pytest.fixture(scope="module")
+def formation_sc(scenarios_dir):
+    return load_scenario(scenarios_dir / "paper-formation.toml")
+
+
+@pytest.fixture(scope="module")
+def avoidance_sc(scenarios_dir):
+    return load_scenario(scenarios_dir / "paper-avoidance.toml")
+
+
+def initial_frame(sc, seq=0, stamp=0.0, wall=0.0):
+    robots = {i: tuple(p) for i, p in enumerate(sc.initial_poses)}
+    obstacles = {oid: tuple(p) for oid, p in zip(sc.obstacle_ids, sc.obstacle_positions)}
+    return frame(seq, stamp, robots, obstacles, wall=wall)
+
+
+# -- panel values -----------------------------------------------------------------------------
+def test_E_and_min_distance_match_the_metrics_of_formation_sim(avoidance_sc, rng):
+    sc = avoidance_sc
+    model = SceneModel.from_scenario(sc)
+    for k in range(5):
+        poses = sc.initial_poses + rng.normal(0, 0.3, sc.initial_poses.shape)
+        robots = {i: tuple(p) for i, p in enumerate(poses)}
+        obstacles = {oid: tuple(p) for oid, p in zip(sc.obstacle_ids, sc.obstacle_positions)}
+        model.on_frame(frame(k, 0.01 * k, robots, obstacles), 0.0)
+        p = model.scene(0.0).panel
+        assert p.E == pytest.approx(float(metrics.formation_error(poses, sc.xi)), rel=1e-12)
+        assert p.min_distance == pytest.approx(float(metrics.min_distance(poses[:, :2], sc.obstacle_positions)),
+                                               rel=1e-12)
+        assert p.r == sc.spec.apf.r and p.sim_time == pytest.approx(0.01 * k)
+
+
+def test_E_uses_the_offsets_the_followers_report(formation_sc):
+    """After a formation preset the criterion is taken against the new offsets Xi_i."""
+    sc = formation_sc
+    model = SceneModel.from_scenario(sc)
+    leader = np.array([1.0, 2.0, 0.3])
+    new_xi = {1: (-1.0, 0.0), 2: (-2.0, 0.0), 3: (-3.0, 0.0)}
+    robots = {0: tuple(leader)} | {i: (leader[0] + x, leader[1] + y, leader[2]) for i, (x, y) in new_xi.items()}
+    model.on_frame(frame(0, 0.0, robots), 0.0)
+    assert model.scene(0.0).panel.E > 1.0  # far from the scenario's slots
+    for i, xi in new_xi.items():
+        model.on_telemetry(telemetry(i, xi=xi), 0.0)
+    model.on_frame(frame(1, 0.01, robots), 0.0)
+    assert model.scene(0.0).panel.E == pytest.approx(0.0, abs=1e-12)
+    assert model.scenario_xi[1] == (-0.75, 0.0)  # the "scenario" preset still knows the original
+
+
+def test_E_is_unknown_until_every_follower_has_a_pose_and_an_offset():
+    model = SceneModel()
+    model.on_frame(frame(0, 0.0, {0: (0, 0, 0), 1: (-1, 0, 0), 2: (-2, 0, 0)}), 0.0)
+    assert math.isnan(model.scene(0.0).panel.E)
+    model.on_telemetry(telemetry(1, xi=(-1.0, 0.0)), 0.0)
+    model.on_frame(frame(1, 0.01, {0: (0, 0, 0), 1: (-1, 0, 0), 2: (-2, 0, 0)}), 0.0)
+    assert math.isnan(model.scene(0.0).panel.E)
+    model.on_telemetry(telemetry(2, xi=(-2.0, 0.5)), 0.0)
+    model.on_frame(frame(2, 0.02, {0: (0, 0, 0), 1: (-1, 0, 0), 2: (-2, 0, 0)}), 0.0)
+    assert model.scene(0.0).panel.E == pytest.approx(0.25)
+
+
+def test_heading_error_in_E_is_wrapped():
+    model = SceneModel(xi={1: (-1.0, 0.0)})
+    model.on_frame(frame(0, 0.0, {0: (0, 0, math.pi - 0.1), 1: (-1, 0, -math.pi + 0.1)}), 0.0)
+    assert model.scene(0.0).panel.E == pytest.approx(0.04)
+
+
+def test_min_distance_ignores_obstacle_pairs_and_counts_robot_obstacle_pairs():
+    model = SceneModel()
+    model.on_frame(frame(0, 0.0, {0: (0, 0, 0), 1: (5, 0, 0)}, {100: (10, 0), 101: (10.1, 0), 102: (0.4, 0)}), 0.0)
+    assert model.scene(0.0).panel.min_distance == pytest.approx(0.4)
+
+
+def test_robots_online_counts_numeric_liveliness_tokens_only():
+    model = SceneModel(n_followers=3)
+    for name in ("0", "1", "2", "3", "mocap", "recorder"):
+        model.on_alive(name, True)
+    assert model.scene(0.0).panel.robots_online == 4
+    assert model.scene(0.0).panel.robots_expected == 4
+    model.on_alive("2", False)
+    model.on_alive("2", False)  # twice: no harm
+    assert model.scene(0.0).panel.robots_online == 3
+    model.set_alive({"0", "1", "mocap"})
+    assert model.scene(0.0).panel.robots_online == 2
+
+
+def test_a_robot_without_its_token_is_shown_offline():
+    model = SceneModel()
+    model.set_alive({"0"})
+    model.on_frame(frame(0, 0.0, {0: (0, 0, 0), 1: (-1, 0, 0)}), 0.0)
+    bodies = {b.id: b for b in model.scene(0.0).bodies}
+    assert bodies[0].online and not bodies[1].online
+    assert bodies[0].is_leader and not bodies[1].is_leader
+    assert bodies[0].colour == robot_colour(0) != robot_colour(1) == bodies[1].colour
+
+
+def test_frame_rate_comes_from_sequence_numbers_even_when_frames_are_skipped():
+    model = SceneModel()
+    for k in range(0, 201, 5):  # a 100 Hz world, the dashboard takes every 5th frame
+        model.on_frame(frame(k, k * 0.01, {0: (0, 0, 0)}), 1000.0 + k * 0.01)
+    assert model.scene(1002.0).panel.frame_rate == pytest.approx(100.0)
+    assert model.scene(1003.5).panel.frame_rate == 0.0  # nothing for more than 1 s
+
+
+def test_invalid_bodies_keep_their_last_valid_pose():
+    model = SceneModel()
+    model.on_frame(frame(0, 0.0, {0: (1, 2, 0.5)}), 0.0)
+    model.on_frame(frame(1, 0.01, {0: (9, 9, 0)}, invalid={0}), 0.0)
+    (b,) = model.scene(0.0).bodies
+    assert (b.x, b.y, b.theta, b.valid) == (1, 2, 0.5, False)
+
+
+# -- rings ------------------------------------------------------------------------------------
+def test_rings_are_intruded_while_another_body_is_inside_R():
+    model = SceneModel(r=0.165, R=0.6)
+    model.on_frame(frame(0, 0.0, {0: (0, 0, 0), 1: (0.5, 0, 0), 2: (5, 0, 0)},
+                         {100: (5.55, 0), 101: (20, 0), 102: (20.3, 0)}), 0.0)
+    intruded = {(b.kind, b.id): b.intruded for b in model.scene(0.0).bodies}
+    assert intruded[(wire.ROBOT, 0)] and intruded[(wire.ROBOT, 1)]  # 0.5 m apart
+    assert intruded[(wire.ROBOT, 2)] and intruded[(wire.OBSTACLE, 100)]  # robot 2 near obstacle 100
+    assert not intruded[(wire.OBSTACLE, 101)] and not intruded[(wire.OBSTACLE, 102)]  # obstacles only
+    model.on_frame(frame(1, 0.01, {0: (0, 0, 0), 1: (0.61, 0, 0), 2: (5, 0, 0)},
+                         {100: (5.55, 0), 101: (20, 0), 102: (20.3, 0)}), 0.0)
+    intruded = {(b.kind, b.id): b.intruded for b in model.scene(0.0).bodies}
+    assert not intruded[(wire.ROBOT, 0)] and not intruded[(wire.ROBOT, 1)]
+
+
+def test_radii_are_checked():
+    with pytest.raises(ValueError, match="r < R"):
+        SceneModel(r=0.6, R=0.5)
+
+
+# -- trails and history -------------------------------------------------------------------------
+def test_trails_are_bounded_and_hold_the_newest_points():
+    model = SceneModel(trail_points=50, trail_step_m=0.02)
+    for k in range(500):
+        model.on_frame(frame(k, k * 0.01, {0: (k * 0.05, 0, 0)}), 0.0)
+    trail = model.scene(0.0).trails[0]
+    assert trail.shape == (50, 2)
+    np.testing.assert_allclose(trail[:, 0], np.arange(450, 500) * 0.05)
+
+
+def test_trails_skip_points_closer_than_the_step():
+    model = SceneModel(trail_step_m=0.1)
+    for k in range(100):
+        model.on_frame(frame(k, k * 0.01, {0: (k * 0.01, 0, 0)}), 0.0)  # 1 cm per frame
+    trail = model.scene(0.0).trails[0]
+    assert 9 <= trail.shape[0] <= 11
+    assert np.all(np.diff(trail[:, 0]) >= 0.1 - 1e-12)
+
+
+def test_history_is_bounded_skips_pauses_and_clears_on_a_world_reset():
+    model = SceneModel(history_points=100, xi={1: (-1.0, 0.0)})
+    for k in range(300):
+        model.on_frame(frame(k, k * 0.01, {0: (0, 0, 0), 1: (-1 - 0.001 * k, 0, 0)}), 0.0)
+    t, E, d = model.scene(0.0).history
+    assert t.shape == E.shape == d.shape == (100,)
+    assert t[-1] == pytest.approx(2.99)
+    assert E[-1] == pytest.approx(0.299 ** 2)
+    # paused frames (stamp frozen) and repeated stamps add nothing
+    for k in range(300, 320):
+        model.on_frame(frame(k, 2.99, {0: (0, 0, 0), 1: (-1, 0, 0)}, paused=True), 0.0)
+    assert model.scene(0.0).history[0].shape == (100,)
+    assert model.scene(0.0).panel.paused
+    # the world was reset: time goes back to 0
+    model.on_frame(frame(320, 0.0, {0: (0, 0, 0), 1: (-1, 0, 0)}), 0.0)
+    sc = model.scene(0.0)
+    assert sc.history[0].tolist() == [0.0]
+    assert all(tr.shape[0] == 1 for tr in sc.trails.values())
+
+
+# -- streams: only the latest sample --------------------------------------------------------------
+def test_the_follower_table_shows_the_latest_telemetry_and_command():
+    model = SceneModel(n_followers=2)
+    model.set_alive({"1"})
+    model.on_telemetry(telemetry(1, 1, gain=(0.5, 2.0), latency=3.0), 0.0)
+    model.on_telemetry(telemetry(1, 2, gain=(0.7, 1.5), latency=1.0, watchdog="no-pose"), 0.0)
+    model.on_command(wire.Command(version=V, sender=1, seq=2, stamp=0.02, wall=0.0, v=0.3, w=-0.1, frame_wall=0.0), 0.0)
+    rows = {r.id: r for r in model.scene(0.0).rows}
+    assert set(rows) == {1, 2}
+    r1 = rows[1]
+    assert (r1.gain_min, r1.gain_max, r1.latency_ms, r1.watchdog, r1.v, r1.w, r1.online) == \
+        (0.7, 1.5, 1.0, "no-pose", 0.3, -0.1, True)
+    assert rows[2].watchdog == "-" and math.isnan(rows[2].gain_min) and not rows[2].online
+
+
+def test_observer_error_is_the_largest_component_at_the_leader_state_stamp():
+    model = SceneModel()
+    model.on_leader(leader_state(1.0, 2.0, 1.0, 0.5, v=0.4, w=0.1), 0.0)
+    # estimate valid at 0.99 at x = 2.02, moving at dx = 2 m/s: at 1.0 it is at 2.04, 0.04 off
+    model.on_estimate(estimate(1, 0.99, 2.02, 1.0, 0.5, v=0.4, w=0.1, dx=2.0), 0.0)
+    (row,) = model.scene(0.0).rows
+    assert row.observer_error == pytest.approx(0.04)
+    model.on_estimate(estimate(1, 1.0, 2.0, 1.0, 0.5 + 2 * math.pi - 0.2, v=0.4, w=0.1), 0.0)
+    assert model.scene(0.0).rows[0].observer_error == pytest.approx(0.2)  # heading wrapped
+    model.on_estimate(estimate(1, 5.0, 2.0, 1.0, 0.5, v=0.4, w=0.1), 0.0)
+    assert math.isnan(model.scene(0.0).rows[0].observer_error)  # not about the same moment
+
+
+def test_targets_are_leader_plus_offsets_and_ghosts_are_estimates(formation_sc):
+    sc = formation_sc
+    model = SceneModel.from_scenario(sc)
+    model.on_frame(initial_frame(sc), 0.0)
+    model.on_estimate(estimate(2, 0.01, 1.5, -0.5, 0.25), 0.0)
+    scene = model.scene(0.0)
+    leader = sc.initial_poses[0]
+    for i in (1, 2, 3):
+        assert scene.targets[i] == pytest.approx((leader[0] + sc.xi[i - 1][0], leader[1] + sc.xi[i - 1][1]))
+    assert scene.ghosts == {2: (1.5, -0.5, 0.25)}
+
+
+# -- the graph --------------------------------------------------------------------------------------
+def test_edges_come_from_the_scenario_with_health_from_telemetry(formation_sc):
+    model = SceneModel.from_scenario(formation_sc)  # chain 1-2-3, leader -> 1
+    edges = {e.label: e for e in model.scene(0.0).edges}
+    assert set(edges) == {"0-1", "1-2", "2-3"} and {e.state for e in edges.values()} == {"unknown"}
+    model.set_alive({"1", "2", "3"})
+    model.on_telemetry(telemetry(1, links=[(0, "fresh"), (2, "fresh")]), 10.0)
+    model.on_telemetry(telemetry(2, links=[(1, "fresh"), (3, "stale")]), 10.0)
+    model.on_telemetry(telemetry(3, links=[(2, "fresh")]), 10.0)
+    edges = {e.label: e.state for e in model.scene(10.1).edges}
+    assert edges == {"0-1": "fresh", "1-2": "fresh", "2-3": "stale"}  # the worse direction wins
+    model.on_telemetry(telemetry(1, 1, links=[(0, "fresh"), (2, "dropped")]), 10.2)
+    edges = {e.label: e for e in model.scene(10.3).edges}
+    assert edges["1-2"].state == "dropped"
+    assert (1, 2, "dropped", 0.01) in edges["1-2"].directions and (2, 1, "fresh", 0.01) in edges["1-2"].directions
+
+
+def test_link_states_from_silent_or_offline_followers_do_not_count():
+    model = SceneModel(telemetry_timeout_s=1.0)
+    model.set_alive({"1", "2"})
+    model.on_telemetry(telemetry(1, links=[(2, "fresh")]), 0.0)
+    model.on_telemetry(telemetry(2, links=[(1, "dropped")]), 0.0)
+    assert {e.label: e.state for e in model.scene(0.5).edges} == {"1-2": "dropped"}
+    model.set_alive({"1"})  # follower 2 went away: its report no longer counts
+    assert {e.label: e.state for e in model.scene(0.5).edges} == {"1-2": "fresh"}
+    assert {e.label: e.state for e in model.scene(1.5).edges} == {"1-2": "unknown"}  # 1's report too old
+
+
+def test_without_a_scenario_the_graph_is_learnt_from_telemetry():
+    model = SceneModel()
+    assert model.edge_labels == []
+    model.on_telemetry(telemetry(3, links=[(0, "fresh"), (1, "missing")]), 0.0)
+    assert model.edge_labels == ["0-3", "1-3"]
+    assert model.follower_ids == [3]
+
+
+def test_edge_labels_round_trip():
+    assert edge_label(2, 1) == "1-2" and parse_edge_label("2-1") == (1, 2) and parse_edge_label("0-3") == (0, 3)
+    for bad in ("1", "1-1", "a-b", "1-2-3", ""):
+        with pytest.raises(ValueError):
+            parse_edge_label(bad)
+
+
+# -- formation presets ------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", [p for p in PRESETS if p != "scenario"])
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 7])
+def test_presets_keep_every_slot_spacing_apart_and_behind_the_leader(name, n):
+    s = 0.75
+    xi = formation_preset(name, list(range(1, n + 1)), s)
+    assert sorted(xi) == list(range(1, n + 1))
+    slots = np.array([(0.0, 0.0)] + [xi[i] for i in sorted(xi)])  # the leader's own slot is (0, 0)
+    for a, b in itertools.combinations(range(n + 1), 2):
+        assert np.hypot(*(slots[a] - slots[b])) >= s - 1e-9
+    assert all(x < 0 for x, _ in xi.values())
+
+
+def test_preset_shapes():
+    assert formation_preset("line", [1, 2, 3], 1.0) == {1: (-1.0, -1.0), 2: (-1.0, 0.0), 3: (-1.0, 1.0)}
+    assert formation_preset("column", [3, 1, 2], 1.0) == {1: (-1.0, 0.0), 2: (-2.0, 0.0), 3: (-3.0, 0.0)}
+    assert formation_preset("wedge", [1, 2, 3], 1.0) == {1: (-1.0, 1.0), 2: (-1.0, -1.0), 3: (-2.0, 2.0)}
+    assert formation_preset("scenario", [1, 2], 1.0, {1: (0.5, 0.5), 2: (1, 2)}) == {1: (0.5, 0.5), 2: (1.0, 2.0)}
+    with pytest.raises(ValueError, match="not known for followers \\[2\\]"):
+        formation_preset("scenario", [1, 2], 1.0, {1: (0.5, 0.5)})
+    with pytest.raises(ValueError, match="unknown formation preset"):
+        formation_preset("circle", [1, 2], 1.0)
+
+
+# -- decoding ------------------------------------------------------------------------------------------
+def test_decoder_drops_and_counts_bad_samples():
+    dec = Decoder("fleet-a")
+    key = wire.telemetry_key("fleet-a", 2)
+    good = telemetry(2)
+    assert dec.decode(key, wire.encode(good)) == good
+    assert dec.decode(key, b"\x00garbage") is None
+    assert dec.decode(wire.telemetry_key("fleet-a", 3), wire.encode(good)) is None  # sender 2 on robot 3's key
+    nan = msgspec.structs.replace(good, latency_ms=float("nan"))
+    assert dec.decode(key, wire.encode(nan)) is None
+    old = msgspec.structs.replace(good, version=V + 1)
+    assert dec.decode(key, wire.encode(old)) is None
+    assert dec.rejected == 4
+    f = frame(0, 0.0, {0: (0, 0, 0)})
+    assert dec.decode(wire.frame_key("fleet-a"), wire.encode(f)) == f
+    assert dec.decode(wire.frame_key("fleet-b"), wire.encode(f)) is None  # another fleet
+    ctl = wire.SetLink(version=V, peer=1, up=False)
+    assert dec.decode(wire.ctl_robot_key("fleet-a", 2), wire.encode(ctl)) is None  # not a scene stream
+    # a restarted process starts its seq again: still shown
+    assert dec.decode(key, wire.encode(msgspec.structs.replace(good, seq=0))) is not None
+
+
+def test_model_modules_import_without_viser_or_zenoh():
+    code = ("import sys\nimport dashboard.model, dashboard.decode, dashboard.replay\n"
+            "print(','.join(m for m in ('viser', 'zenoh') if m in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert out.stdout.strip() == ""
+
+
+# -- replay --------------------------------------------------------------------------------------------
+def _one_of_each() -> list[msgspec.Struct]:
+    return [
+        frame(3, 0.03, {0: (1, 2, 0.1), 1: (0, 0, 0)}, {100: (4, 4)}),
+        leader_state(0.04, 1, 2, 0.1, v=0.5, seq=3),
+        estimate(1, 0.04, 1.1, 2.1, 0.2, seq=3),
+        wire.Command(version=V, sender=1, seq=3, stamp=0.03, wall=1.0, v=0.2, w=0.1, frame_wall=0.9),
+        telemetry(1, 3, links=[(0, "fresh"), (2, "dropped")]),
+        wire.SetLink(version=V, peer=2, up=False),
+        wire.SetFormation(version=V, xi_x=-1.0, xi_y=0.5),
+        wire.WorldControl(version=V, action="reset"),
+        wire.BodyDropout(version=V, body=2, duration=1.5),
+    ]
+
+
+def test_recorded_json_converts_back_to_the_same_messages():
+    msgs = _one_of_each()
+    covered = {type(m) for m in msgs}
+    recordable = {cls for cls in typing.get_args(wire.Message)}
+    assert {wire.MocapFrame, wire.Telemetry, wire.Estimate, wire.LeaderState, wire.Command} <= covered <= recordable
+    for msg in msgs:
+        assert message_from_json(to_json_obj(msg)) == msg
+    with pytest.raises(ValueError, match="not a wire message"):
+        message_from_json({"type": "nope"})
+    with pytest.raises(ValueError, match="does not fit"):
+        message_from_json({**to_json_obj(msgs[0]), "seq": "three"})
+
+
+def _recorded_run(sc, ticks=300):
+    """Topics as load_recording returns them: a fleet drifting towards its slots, 100 Hz."""
+    topics: dict[str, list] = {}
+    ns0 = 1_700_000_000_000_000_000
+    fleet = sc.spec.fleet
+    topics["formation/v1/%s/alive" % fleet] = [(ns0, {"name": str(i), "alive": True}) for i in range(4)]
+    poses = sc.initial_poses.copy()
+    for k in range(ticks):
+        slots = poses[0, :2] + sc.xi
+        poses[1:, :2] += 0.02 * (slots - poses[1:, :2])
+        poses[0, 0] += 0.005
+        f = frame(k, k * 0.01, {i: tuple(p) for i, p in enumerate(poses)}, wall=k * 0.01)
+        topics.setdefault(wire.frame_key(fleet), []).append((ns0 + k * 10_000_000, to_json_obj(f)))
+        for i in (1, 2, 3):
+            tel = telemetry(i, k, xi=tuple(sc.xi[i - 1]), links=[])
+            topics.setdefault(wire.telemetry_key(fleet, i), []).append((ns0 + k * 10_000_000 + 1000, to_json_obj(tel)))
+    return topics
+
+
+def test_replay_plays_a_recording_and_seeks(formation_sc):
+    sc = formation_sc
+    events = events_from_topics(_recorded_run(sc))
+    assert events[0].t == 0.0 and events[-1].t == pytest.approx(2.99, abs=1e-6)
+    live = SceneModel.from_scenario(sc)
+    replay = Replay(events, lambda: SceneModel.from_scenario(sc), speed=2.0)
+    for _ in range(40):  # 40 ticks of 50 ms at 2x: 4 s of recording, past its end
+        replay.advance(live, 0.05)
+    assert replay.at_end and not replay.playing
+    end = live.scene(replay.now)
+    assert end.panel.robots_online == 4 and end.panel.sim_time == pytest.approx(2.99)
+    assert end.panel.frame_rate == pytest.approx(100.0, rel=0.01)  # on the recording's clock
+    assert end.history[0].size == 300
+    # seeking builds the state at that time (plots and trails at 20 Hz)
+    sought = replay.seek(1.0).scene(replay.now)
+    assert sought.panel.sim_time == pytest.approx(1.0, abs=0.011)
+    assert 20 <= sought.history[0].size <= 22
+    # E at the sought time is the E of that frame
+    direct = SceneModel.from_scenario(sc)
+    for ev in events:
+        if ev.t > 1.0:
+            break
+        if ev.key:
+            direct.feed(ev.msg, ev.t)
+        else:
+            direct.on_alive(*ev.msg)
+    assert sought.panel.E == pytest.approx(direct.scene(1.0).panel.E, rel=1e-12)
+    # and playing on from there continues the recording
+    model = replay.seek(2.0)
+    replay.playing = True
+    replay.advance(model, 10.0)
+    assert model.scene(replay.now).panel.sim_time == pytest.approx(2.99)
+    with pytest.raises(ValueError):
+        Replay(events, SceneModel, speed=0.0)
