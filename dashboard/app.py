@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import threading
 import time
 from collections import deque
@@ -44,7 +45,10 @@ RENDER_HZ = 20.0  # scene updates per second, at most
 DETAILS_PERIOD_S = 0.25  # tables, link states and link list: 4 Hz
 TRAILS_PERIOD_S = 0.1  # trails: 10 Hz (the largest message)
 DEFERRED_STREAMS = ("/telemetry", "/cmd")  # decoded at the tables' rate, not every update
-RING_SAMPLES = 4096  # samples kept between two updates: ~0.27 s of a 50-robot fleet at 100 Hz (15k/s)
+# Samples kept between two updates: ~70 ms of a 50-robot fleet at 100 Hz (15k samples/s), i.e.
+# several samples of every stream, of which only the last is used. Each queued sample pins zenoh's
+# receive buffer (measured: a full ring of 4096 held ~180 MB), so the ring is kept small.
+RING_SAMPLES = 1024
 CAMERA_OFFSET = np.array([-0.4, -4.5, 4.0])  # m, from the point the camera looks at
 CONNECT_TIMEOUT_MS = 1000  # one attempt to reach the router; short, so SIGTERM is honoured fast
 RETRY_S = 1.0
@@ -484,7 +488,15 @@ def main(args: argparse.Namespace) -> int:
 
         if not args.speed > 0:
             raise SystemExit("formation dashboard: error: --speed must be > 0")
-        recorded, events = load_replay(args.replay)
+        try:
+            recorded, events = load_replay(args.replay)
+        except (OSError, ValueError) as exc:  # unreadable, not MCAP, no scenario (RecordingError)
+            where = "" if str(args.replay) in str(exc) else f"{args.replay}: "
+            print(f"formation dashboard: error: {where}{exc}", file=sys.stderr)
+            return 2
+        if not events:
+            print(f"formation dashboard: error: {args.replay}: no messages recorded", file=sys.stderr)
+            return 2
         scenario = scenario or recorded
         replay = Replay(events, lambda: SceneModel.from_scenario(scenario), speed=args.speed)
     fleet = args.fleet or (scenario.spec.fleet if scenario is not None else "default")

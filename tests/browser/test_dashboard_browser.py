@@ -249,7 +249,8 @@ def test_E_falls_after_a_reset(page):
     wait_until(lambda: gui_float(page, "Sim time") > t1 + 5.0, 60.0, "5 s of simulated time")
     e2 = gui_float(page, "E(t)")
     assert e2 < 0.5 * e1, f"E(t) did not fall: {e1} at t = {t1} s, {e2} later"
-    assert gui_input(page, "Last action").input_value() == "world reset"
+    wait_until(lambda: gui_input(page, "Last action").input_value() == "world reset", UI_S,
+               "Last action: world reset")
 
 
 def test_pause_and_resume(page):
@@ -260,7 +261,7 @@ def test_pause_and_resume(page):
     assert gui_float(page, "Sim time") == t1
     click(page, "Resume")
     wait_until(lambda: gui_float(page, "Sim time") > t1 + 0.5, UI_S, "the world to run again")
-    assert gui_input(page, "World").input_value() == "running"
+    wait_until(lambda: gui_input(page, "World").input_value() == "running", UI_S, "World: running")
 
 
 def test_dropping_link_1_2_shows_in_the_page_and_in_follower_1_telemetry(page, watcher):
@@ -277,11 +278,14 @@ def test_dropping_link_1_2_shows_in_the_page_and_in_follower_1_telemetry(page, w
 
     wait_until(lambda: watcher.link_state(1, 2) == "dropped", UI_S, "follower 1's telemetry: link from 2 dropped")
     expect(row.get_by_role("cell", name="dropped", exact=True)).to_have_count(1, timeout=UI_S * 1000)
-    with watcher.lock:
-        sent = list(watcher.ctl)
-    assert (1, wire.SetLink(version=wire.PROTOCOL_VERSION, peer=2, up=False)) in sent
-    assert (2, wire.SetLink(version=wire.PROTOCOL_VERSION, peer=1, up=False)) in sent
-    assert watcher.link_state(2, 1) == "dropped"
+    def sent():
+        with watcher.lock:
+            return list(watcher.ctl)
+
+    drop_1 = (1, wire.SetLink(version=wire.PROTOCOL_VERSION, peer=2, up=False))
+    drop_2 = (2, wire.SetLink(version=wire.PROTOCOL_VERSION, peer=1, up=False))
+    wait_until(lambda: drop_1 in sent() and drop_2 in sent(), UI_S, "SetLink to both ends of 1-2")
+    wait_until(lambda: watcher.link_state(2, 1) == "dropped", UI_S, "follower 2's telemetry: link from 1 dropped")
     assert watcher.link_state(1, 0) == "fresh"  # the leader link of follower 1 is untouched
 
     click(page, "Restore link")
@@ -300,7 +304,8 @@ def test_formation_presets_reach_the_followers(page, watcher):
     click(page, "Apply formation")
     spacing = 0.75  # max(0.75 m, 1.25 R) with R = 0.6
     wait_until(lambda: offsets() == {1: (-spacing, 0.0), 2: (-2 * spacing, 0.0)}, UI_S, "the column offsets")
-    assert gui_input(page, "Last action").input_value() == "formation column"
+    wait_until(lambda: gui_input(page, "Last action").input_value() == "formation column", UI_S,
+               "Last action: formation column")
 
     page.get_by_label("Formation", exact=True).click()
     page.get_by_role("option", name="scenario", exact=True).click()
@@ -457,3 +462,40 @@ def test_an_unreachable_router_is_shown_and_retried_then_robots_come_and_go(brow
             router.wait(timeout=10)
     assert rc == 0, dash.text()[-3000:]
     assert took < 3.0, f"the dashboard took {took:.1f} s to stop (SIGTERM)"
+
+
+def test_replay_of_a_recording_plays_and_seeks(browser, tmp_path):
+    from playwright.sync_api import expect
+
+    record = tmp_path / "run.mcap"
+    run = subprocess.run(
+        [sys.executable, "-m", "deploy.cli", "run", str(SCENARIO), "--headless", "--port", str(free_port()),
+         "--duration", "4", "--record", str(record), "--run-dir", str(tmp_path / "run")],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT, timeout=180)
+    assert run.returncode == 0 and record.exists(), run.stdout.decode(errors="replace")[-3000:]
+    dash = Dashboard(tmp_path / "replay.log", "--replay", str(record), "--speed", "1")
+    tab = None
+    try:
+        wait_until(dash.serving, 60.0, "the replay dashboard to serve")
+        tab = browser.new_page()
+        tab.goto(dash.url)
+        expect(gui_input(tab, "Router")).to_have_value("replay (no router)", timeout=60_000)
+        # it plays on its own, to the end of the 4 s run
+        wait_until(lambda: gui_float(tab, "Sim time") > 3.9, 60.0, "the replay to reach the end")
+        # back to the start with the timeline slider (before the first frame: no sim time yet)
+        slider = tab.get_by_role("slider")
+        slider.focus()
+        slider.press("Home")
+        wait_until(lambda: not gui_float(tab, "Sim time") > 0.5, UI_S, "the seek to the start")
+        click(tab, "Play / pause")
+        wait_until(lambda: gui_float(tab, "Sim time") > 0.3, 30.0, "the replay to play again")
+        t1, e1 = gui_float(tab, "Sim time"), gui_float(tab, "E(t)")
+        expect(tab.get_by_label("Robots online", exact=True)).to_have_value(str(FLEET_SIZE))
+        wait_until(lambda: gui_float(tab, "Sim time") > t1 + 1.5, 30.0, "1.5 s more of the replay")
+        e2 = gui_float(tab, "E(t)")
+        assert e2 < e1, f"E(t) did not fall in the replay: {e1} at {t1} s, then {e2}"
+    finally:
+        if tab is not None:
+            tab.close()
+        rc, _took = dash.stop()
+    assert rc == 0, dash.text()[-3000:]
