@@ -17,7 +17,9 @@ Measured over ``--seconds`` after ``--warmup``:
   behind shows a lag that grows, as would the process's memory (RSS growth is reported);
 * samples drained per update, samples received / published (the ring keeps 1024 samples:
   a slow dashboard loses the oldest, never queues them);
-* with a browser: how far the page's ``Sim time`` trails the server's latest frame.
+* with a browser: how far the page's ``Sim time`` trails the server's latest frame. The tab's
+  chromium runs at nice 10: its software WebGL would otherwise take both cores of a small
+  machine from the dashboard it measures (a user's browser has a GPU, or another machine).
 
 Targets (issue 4): N = 50, >= 20 Hz scene updates, p99 latency <= 100 ms. The dashboard updates
 at a 20 Hz cadence (never faster), so the check is: the cadence holds (measured rate >= 19.5 /s,
@@ -46,6 +48,7 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe
                  "--disable-background-networking", "--disable-component-update", "--no-first-run"]
 TARGET_HZ = 20.0
 TARGET_P99_MS = 100.0
+BROWSER_NICE = 10  # the bench's chromium tab yields the CPU to the dashboard it measures
 HZ_TOLERANCE = 0.025  # of the 20 Hz cadence, lost to scheduling stalls on a shared machine
 
 
@@ -97,7 +100,7 @@ def _publish(args: argparse.Namespace) -> int:
             while not stop:
                 t = k * dt
                 # the leader on a circle of 4 m, the followers near their slots
-                th = 0.1 * t
+                th = math.remainder(0.1 * t, 2 * math.pi)  # headings in (-pi, pi], or receivers drop them
                 leader = [4.0 * math.sin(th), 4.0 * (1 - math.cos(th)), th]  # floats: msgspec takes no numpy
                 jitter = 0.05 * np.sin(t + np.arange(n))[:, None]
                 robots = np.column_stack([np.array(leader[:2]) + xi + jitter, np.full(n, leader[2])])
@@ -301,6 +304,7 @@ class _Browser:
             self.profile.name, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
             viewport={"width": 800, "height": 600})  # software WebGL: fewer pixels, less CPU taken
         self.page = self.ctx.pages[0] if self.ctx.pages else self.ctx.new_page()
+        self.reniced = self.renice()
         self.page.goto(f"http://127.0.0.1:{port}/")
 
     def _sim_time(self) -> float | None:
@@ -315,6 +319,35 @@ class _Browser:
             return None
         return None if text == "-" else float(text)
 
+    def renice(self, niceness: int = BROWSER_NICE) -> int:
+        """Lower the priority of this tab's chromium processes (found by their profile directory,
+        then their children): software WebGL would otherwise take both cores from the dashboard
+        being measured. Returns how many processes were reniced."""
+        procs: dict[int, tuple[int, str]] = {}
+        for entry in os.listdir("/proc"):
+            if not entry.isdigit():
+                continue
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+                with open(f"/proc/{entry}/cmdline", "rb") as f:
+                    cmd = f.read().decode(errors="replace")
+            except (OSError, IndexError, ValueError):
+                continue
+            procs[int(entry)] = (ppid, cmd)
+        ours = {pid for pid, (_, cmd) in procs.items() if self.profile.name in cmd}
+        grew = True
+        while grew:
+            more = {pid for pid, (ppid, _) in procs.items() if ppid in ours} - ours
+            ours |= more
+            grew = bool(more)
+        for pid in ours:
+            try:
+                os.setpriority(os.PRIO_PROCESS, pid, niceness)
+            except OSError:
+                pass
+        return len(ours)
+
     def wait_ready(self, timeout: float) -> None:
         from playwright.sync_api import expect
 
@@ -322,6 +355,7 @@ class _Browser:
             str(self.robots_online), timeout=timeout * 1000)
         # the first frames under SwiftShader are slow: wait for the canvas to be attached
         self.page.locator('canvas[data-engine^="three.js"]').wait_for(timeout=timeout * 1000)
+        self.reniced = self.renice()  # and the renderer processes started since
 
     def sample_lag(self, dash, seconds: float) -> list[float]:
         """Page Sim time behind the server's latest drawn frame, sampled every 0.5 s (s)."""
@@ -368,8 +402,9 @@ def _summarise(args, dash, frames, t_start, t_end, cpu_s, rss, page_lag, ring) -
     hz = (done.size - 1) / duration if done.size > 1 else 0.0
     per_tick = 3 + 3 * args.robots
     in_window = int(sel.sum())
-    drained_total = int(drained.sum())
-    published_total = in_window * per_tick
+    drained_total = int(drained[1:].sum())  # samples that arrived between the first and last update
+    between = (f_wall > done[0]) & (f_wall <= done[-1]) if done.size > 1 else np.zeros(f_wall.shape, bool)
+    published_total = int(between.sum()) * per_tick
     out = {
         "robots": args.robots + 1, "followers": args.robots, "rate_hz": args.rate, "seconds": round(duration, 2),
         "browser": bool(args.browser), "scene_updates_per_s": round(hz, 2),
@@ -385,8 +420,10 @@ def _summarise(args, dash, frames, t_start, t_end, cpu_s, rss, page_lag, ring) -
         "received_ratio": round(drained_total / published_total, 4) if published_total else math.nan,
         "frames_in_window": in_window, "cpu_percent": round(100.0 * cpu_s / (t_end - t_start), 1),
         "rss_mb_start": round(rss[0][1], 1), "rss_mb_end": round(rss[-1][1], 1),
+        "rss_mb_max": round(max(m for _, m in rss), 1),
+        "rss_mb_series": [round(m, 1) for _, m in rss[::5]],
         "rss_mb_per_min_second_half": round(_slope_per_min(rss[len(rss) // 2:]), 2),
-        "render_errors": dash.render_errors,
+        "render_errors": dash.render_errors, "rejected_samples": dash.decoder.rejected,
         "page_lag_s_p50": round(_pct(page_lag, 50), 2) if page_lag else None,
         "page_lag_s_max": round(float(max(page_lag)), 2) if page_lag else None,
         "machine": f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}",
@@ -395,7 +432,8 @@ def _summarise(args, dash, frames, t_start, t_end, cpu_s, rss, page_lag, ring) -
     # rate can only fall short of 20 through stalls of this process; we accept 2.5 % of that, and
     # require an update to fit in its 50 ms budget at p99 (otherwise the cadence could not hold).
     out["meets_targets"] = bool(hz >= TARGET_HZ * (1 - HZ_TOLERANCE) and out["update_ms_p99"] < 1000.0 / TARGET_HZ
-                                and out["latency_ms_p99"] <= TARGET_P99_MS and dash.render_errors == 0)
+                                and out["latency_ms_p99"] <= TARGET_P99_MS and dash.render_errors == 0
+                                and dash.decoder.rejected == 0)
     return out
 
 
@@ -406,7 +444,7 @@ def _print(r: dict, as_json: bool) -> None:
     rows = [
         ("robots (leader + followers)", f"{r['robots']}", ""),
         ("mocap rate", f"{r['rate_hz']:g} Hz", f"{3 + 3 * r['followers']} messages per tick"),
-        ("browser tab", "yes" if r["browser"] else "no", ""),
+        ("browser tab", "yes (chromium at nice 10)" if r["browser"] else "no", ""),
         ("scene updates", f"{r['scene_updates_per_s']} /s",
          f"{TARGET_HZ:g} Hz cadence (>= {TARGET_HZ * (1 - HZ_TOLERANCE):g} measured)"),
         ("update time p50 / p99 / max", f"{r['update_ms_p50']} / {r['update_ms_p99']} / {r['update_ms_max']} ms",
@@ -418,6 +456,7 @@ def _print(r: dict, as_json: bool) -> None:
         ("samples drained per update p50 / max", f"{r['samples_per_update_p50']} / {r['samples_per_update_max']}",
          f"ring of {r['ring_samples']}"),
         ("samples received / published", f"{r['received_ratio']}", ""),
+        ("samples rejected by the decoder / failed updates", f"{r['rejected_samples']} / {r['render_errors']}", "0 / 0"),
         ("dashboard process CPU", f"{r['cpu_percent']} %", "of one core"),
         ("RSS start -> end (growth over the 2nd half)",
          f"{r['rss_mb_start']} -> {r['rss_mb_end']} MB ({r['rss_mb_per_min_second_half']} MB/min)", "does not grow"),

@@ -11,7 +11,8 @@ Scene tree (z up, metres, the world frame of the README):
     /obstacles              posts
     /rings/r, /rings/R      the APF circles of every body (R turns orange while intruded)
     /labels/robot<i>, ...   one label per body ("L" is the leader)
-    /trails                 one line-segment set, a colour per robot
+    /trails                 one line-segment set, a colour per robot (re-sent every second)
+    /trails_recent          what each robot drew since /trails was sent (re-sent at 10 Hz)
     /graph                  one line-segment set, an edge per link coloured by its health
     /targets                markers at p_L + Xi_i
     /ghosts                 translucent arrows at each follower's estimate of the leader
@@ -20,6 +21,7 @@ Scene tree (z up, metres, the world frame of the README):
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import viser
@@ -42,6 +44,8 @@ OFFLINE_COLOUR = (150, 150, 150)
 GRID_SECTION_M = 5.0  # the grid moves with the fleet in steps of this, so its lines stay put
 GRID_MINOR_COLOUR = (215, 215, 220)  # 1 m lines
 GRID_MAJOR_COLOUR = (170, 170, 180)  # 5 m lines
+
+TRAIL_REFRESH_S = 1.0  # the whole trails are re-sent this often; in between, only their new ends
 
 Z_RING = 0.004
 Z_TRAIL = 0.008
@@ -187,6 +191,11 @@ class SceneRenderer:
         self.trails = self.scene.add_line_segments("/trails", points=np.zeros((1, 2, 3), np.float32),
                                                    colors=np.zeros((1, 2, 3), np.uint8), thickness=0.025,
                                                    visible=False)
+        self.trails_recent = self.scene.add_line_segments(
+            "/trails_recent", points=np.zeros((1, 2, 3), np.float32), colors=np.zeros((1, 2, 3), np.uint8),
+            thickness=0.025, visible=False)
+        self._trails_at = -math.inf
+        self._anchors: dict[int, np.ndarray] = {}  # last point of each trail when /trails was sent
         self.graph = self.scene.add_line_segments("/graph", points=np.zeros((1, 2, 3), np.float32),
                                                   colors=np.zeros((1, 2, 3), np.uint8), thickness=0.035,
                                                   visible=False)
@@ -252,26 +261,29 @@ class SceneRenderer:
             self.labels.pop(key)[0].remove()
 
     def _update_trails(self, scene: Scene) -> None:
+        """Trails in two nodes: the whole trails, re-sent every ``TRAIL_REFRESH_S``, and only what
+        each robot drew since then, re-sent at every trails update (the whole set of a 50-robot
+        fleet is ~300 kB: sending it 10 times a second slowed both the server and the page)."""
         colour = {b.id: b.colour for b in scene.bodies if b.kind == wire.ROBOT}
-        trails = [(rid, tr) for rid, tr in sorted(scene.trails.items()) if tr.shape[0] >= 2]  # type: ignore[union-attr]
-        if not trails:
-            self.trails.visible = False
-            return
-        pts = np.concatenate([tr for _, tr in trails])
-        lengths = np.array([tr.shape[0] for _, tr in trails])
-        starts = np.ones(pts.shape[0], dtype=bool)  # a segment starts at every point but a trail's last
-        starts[np.cumsum(lengths) - 1] = False
-        idx = np.flatnonzero(starts)
-        points = np.empty((idx.size, 2, 3), np.float32)
-        points[:, 0, :2] = pts[idx]
-        points[:, 1, :2] = pts[idx + 1]
-        points[:, :, 2] = Z_TRAIL
-        per_trail = np.array([colour.get(rid, OFFLINE_COLOUR) for rid, _ in trails], np.uint8)
-        colours = np.repeat(np.repeat(per_trail, lengths - 1, axis=0)[:, None, :], 2, axis=1)
-        # points and colours change together, in the same atomic update
-        self.trails.points = points
-        self.trails.colors = colours
-        self.trails.visible = True
+        trails = {rid: tr for rid, tr in scene.trails.items() if tr.shape[0] >= 2}  # type: ignore[union-attr]
+        now = time.monotonic()
+        recent: dict[int, np.ndarray] | None = None
+        if now - self._trails_at < TRAIL_REFRESH_S and set(trails) == set(self._anchors):
+            recent = {}
+            for rid, tr in trails.items():
+                a = self._anchors[rid]
+                at = np.flatnonzero((tr[:, 0] == a[0]) & (tr[:, 1] == a[1]))
+                if at.size == 0:  # the anchor fell off the trail (or the world was reset)
+                    recent = None
+                    break
+                recent[rid] = tr[at[-1]:]
+        if recent is None:
+            self._trails_at = now
+            self._anchors = {rid: tr[-1].copy() for rid, tr in trails.items()}
+            _set_segments(self.trails, trails, colour)
+            _set_segments(self.trails_recent, {}, colour)
+        else:
+            _set_segments(self.trails_recent, recent, colour)
 
     def _update_graph(self, scene: Scene) -> None:
         pos = {b.id: (b.x, b.y) for b in scene.bodies if b.kind == wire.ROBOT}
@@ -299,6 +311,30 @@ class SceneRenderer:
         wxyz = np.array([yaw_wxyz(scene.ghosts[i][2]) for i in ids], np.float32).reshape(-1, 4)
         cols = np.array([colour.get(i, OFFLINE_COLOUR) for i in ids], np.uint8).reshape(-1, 3)
         self.ghosts.update(ids, pos, wxyz, cols)
+
+
+def _set_segments(node: viser.LineSegmentsHandle, trails: dict[int, np.ndarray],
+                  colour: dict[int, tuple[int, int, int]]) -> None:
+    """Draw polylines (robot id -> (k, 2) points) as one line-segment node, a colour per robot."""
+    trails = {rid: tr for rid, tr in sorted(trails.items()) if tr.shape[0] >= 2}
+    if not trails:
+        node.visible = False
+        return
+    pts = np.concatenate(list(trails.values()))
+    lengths = np.array([tr.shape[0] for tr in trails.values()])
+    starts = np.ones(pts.shape[0], dtype=bool)  # a segment starts at every point but a trail's last
+    starts[np.cumsum(lengths) - 1] = False
+    idx = np.flatnonzero(starts)
+    points = np.empty((idx.size, 2, 3), np.float32)
+    points[:, 0, :2] = pts[idx]
+    points[:, 1, :2] = pts[idx + 1]
+    points[:, :, 2] = Z_TRAIL
+    per_trail = np.array([colour.get(rid, OFFLINE_COLOUR) for rid in trails], np.uint8)
+    colours = np.repeat(np.repeat(per_trail, lengths - 1, axis=0)[:, None, :], 2, axis=1)
+    # points and colours change together, in the same atomic update
+    node.points = points
+    node.colors = colours
+    node.visible = True
 
 
 def fleet_centre(scene: Scene) -> tuple[float, float] | None:

@@ -443,3 +443,38 @@ def test_replay_plays_a_recording_and_seeks(formation_sc):
     assert model.scene(replay.now).panel.sim_time == pytest.approx(2.99)
     with pytest.raises(ValueError):
         Replay(events, SceneModel, speed=0.0)
+
+
+# -- the bench's arithmetic ------------------------------------------------------------------------------
+def test_bench_latency_counts_until_the_first_update_showing_the_frame_or_a_newer_one():
+    from types import SimpleNamespace
+
+    from dashboard.app import RenderRecord
+    from dashboard.bench import _summarise
+
+    t0 = 1000.0
+    f_seq = np.arange(1000)
+    f_wall = t0 + f_seq * 0.01  # 100 Hz for 10 s
+    renders = []
+    for k in range(200):  # 20 Hz; each update draws the newest frame, 5 ms after it came
+        done = t0 + 0.005 + k * 0.05
+        newest = int(np.searchsorted(f_wall, done - 0.005, side="right") - 1)
+        renders.append(RenderRecord(seq=newest, frame_wall=float(f_wall[newest]), done_wall=done, render_s=0.004,
+                                    samples=765))
+    dash = SimpleNamespace(renders=renders, render_errors=0, decoder=SimpleNamespace(rejected=0))
+    args = SimpleNamespace(robots=50, rate=100.0, browser=False)
+    rss = [(0.0, 100.0), (1.0, 100.0), (2.0, 100.0)]
+    r = _summarise(args, dash, {"seq": f_seq, "wall": f_wall}, t0, t0 + 10.0, 2.0, rss, None, 1024)
+    # a frame waits for the next update: 5 ms for the one just drawn, up to 50 ms for the one after it
+    assert r["latency_ms_p50"] == pytest.approx(25.0, abs=3.0)
+    assert 45.0 <= r["latency_ms_max"] <= 50.0 + 1e-6
+    assert r["drawn_frame_age_ms_p99"] == pytest.approx(5.0, abs=0.1)
+    assert r["scene_updates_per_s"] == pytest.approx(20.0)
+    assert r["lag_frames_max"] == 0
+    assert r["meets_targets"]
+    # an update that stalls for half a second shows up in the latency, the lag and the rate
+    for rec in renders[100:110]:
+        rec.done_wall = renders[110].done_wall
+        rec.seq = renders[110].seq
+    stalled = _summarise(args, dash, {"seq": f_seq, "wall": f_wall}, t0, t0 + 10.0, 2.0, rss, None, 1024)
+    assert stalled["latency_ms_max"] >= 500.0 and not stalled["meets_targets"]
