@@ -29,7 +29,7 @@ import logging
 import re
 import time
 from collections import Counter
-from typing import Generic, Literal, TypeVar
+from typing import Annotated, Generic, Literal, TypeVar
 
 import msgspec
 
@@ -38,6 +38,14 @@ PREFIX = "formation/v1"
 LEADER_ID = 0
 
 _FLEET = re.compile(r"[A-Za-z0-9_\-]+")
+
+# Constrained floats: msgspec checks them in C while decoding, and a NaN fails every comparison,
+# so NaN, inf and absurd values are rejected at decode time. Bounds are generous physical limits.
+Coord = Annotated[float, msgspec.Meta(ge=-1e4, le=1e4)]  # m
+Angle = Annotated[float, msgspec.Meta(ge=-10.0, le=10.0)]  # rad (wrapped values are in (-pi, pi])
+Rate = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]  # m/s, rad/s and their rates
+Time = Annotated[float, msgspec.Meta(ge=-1e12, le=1e12)]  # s (simulated or wall clock)
+Number = Annotated[float, msgspec.Meta(ge=-1e12, le=1e12)]  # anything else that must be finite
 
 
 class _Msg(msgspec.Struct, frozen=True, array_like=True):
@@ -49,9 +57,9 @@ class Body(_Msg):
 
     id: int
     kind: int
-    x: float
-    y: float
-    theta: float
+    x: Coord
+    y: Coord
+    theta: Angle
     valid: bool
     cmd_seq: int = -1  # robots: seq of the command the world applied over the last step (-1: none, stopped)
 
@@ -64,10 +72,10 @@ class MocapFrame(_Msg, tag="frame"):
 
     version: int
     seq: int
-    stamp: float
-    wall: float
+    stamp: Time
+    wall: Time
     bodies: list[Body]
-    dt: float = 0.01  # the world's tick (s)
+    dt: Annotated[float, msgspec.Meta(gt=0, le=10.0)] = 0.01  # the world's tick (s)
     paused: bool = False
 
 
@@ -77,16 +85,16 @@ class LeaderState(_Msg, tag="leader"):
     version: int
     sender: int
     seq: int
-    stamp: float
-    wall: float
-    x: float
-    y: float
-    theta: float
-    v: float
-    w: float
-    dx: float
-    dy: float
-    dtheta: float
+    stamp: Time
+    wall: Time
+    x: Coord
+    y: Coord
+    theta: Angle
+    v: Rate
+    w: Rate
+    dx: Rate
+    dy: Rate
+    dtheta: Rate
 
 
 class Estimate(_Msg, tag="estimate"):
@@ -95,16 +103,16 @@ class Estimate(_Msg, tag="estimate"):
     version: int
     sender: int
     seq: int
-    stamp: float
-    wall: float
-    x: float
-    y: float
-    theta: float
-    v: float
-    w: float
-    dx: float
-    dy: float
-    dtheta: float
+    stamp: Time
+    wall: Time
+    x: Coord
+    y: Coord
+    theta: Angle
+    v: Rate
+    w: Rate
+    dx: Rate
+    dy: Rate
+    dtheta: Rate
 
 
 class Command(_Msg, tag="cmd"):
@@ -113,11 +121,11 @@ class Command(_Msg, tag="cmd"):
     version: int
     sender: int
     seq: int
-    stamp: float
-    wall: float
-    v: float
-    w: float
-    frame_wall: float
+    stamp: Time
+    wall: Time
+    v: Rate
+    w: Rate
+    frame_wall: Time
 
 
 LinkState = Literal["fresh", "stale", "dropped", "missing"]
@@ -129,7 +137,7 @@ class LinkHealth(_Msg):
 
     peer: int
     state: LinkState
-    age: float
+    age: Number
 
 
 class Telemetry(_Msg, tag="telemetry"):
@@ -138,23 +146,23 @@ class Telemetry(_Msg, tag="telemetry"):
     version: int
     sender: int
     seq: int
-    stamp: float
-    wall: float
-    ex: float  # E_i of eq. (15), world frame
-    ey: float
-    x_e: float  # eq. (16)
-    y_e: float
-    th_e: float
-    grad_x: float  # summed, saturated APF gradient
-    grad_y: float
-    gain_min: float
-    gain_max: float
-    xi_x: float  # current formation offset
-    xi_y: float
+    stamp: Time
+    wall: Time
+    ex: Number  # E_i of eq. (15), world frame
+    ey: Number
+    x_e: Number  # eq. (16)
+    y_e: Number
+    th_e: Number
+    grad_x: Number  # summed, saturated APF gradient
+    grad_y: Number
+    gain_min: Number
+    gain_max: Number
+    xi_x: Coord  # current formation offset
+    xi_y: Coord
     links: list[LinkHealth]
     watchdog: Literal["ok", "no-pose", "no-frames"]
-    compute_ms: float
-    latency_ms: float  # frame publication to command publication
+    compute_ms: Number
+    latency_ms: Number  # frame publication to command publication
     rejected: int  # samples dropped by this process's inboxes so far
 
 
@@ -170,8 +178,8 @@ class SetFormation(_Msg, tag="set_formation"):
     """New formation offset Xi for the receiving follower (world frame, m)."""
 
     version: int
-    xi_x: float
-    xi_y: float
+    xi_x: Coord
+    xi_y: Coord
 
 
 class WorldControl(_Msg, tag="world"):
@@ -186,7 +194,7 @@ class BodyDropout(_Msg, tag="dropout"):
 
     version: int
     body: int
-    duration: float
+    duration: Annotated[float, msgspec.Meta(ge=0, le=1e6)]
 
 
 FaultKind = Literal["drop_link", "restore_link", "drop_leader_link", "restore_leader_link", "kill", "restart",
@@ -201,7 +209,7 @@ class FaultRequest(_Msg, tag="fault"):
     kind: FaultKind
     robot: int = -1
     peer: int = -1
-    duration: float = 0.0
+    duration: Annotated[float, msgspec.Meta(ge=0, le=1e6)] = 0.0
 
 
 class FaultEvent(_Msg, tag="fault_event"):
@@ -209,8 +217,8 @@ class FaultEvent(_Msg, tag="fault_event"):
 
     version: int
     seq: int
-    stamp: float
-    wall: float
+    stamp: Time
+    wall: Time
     fault: int  # index of the fault in this run
     kind: str
     phase: Literal["start", "end"]
@@ -224,10 +232,6 @@ MocapControl = WorldControl | BodyDropout
 Message = (MocapFrame | LeaderState | Estimate | Command | Telemetry | SetLink | SetFormation | WorldControl
            | BodyDropout | FaultRequest | FaultEvent)
 
-# Bounds (absolute) a field may take before a sample counts as garbage; NaN and inf fail too.
-_BOUNDS = {"x": 1e4, "y": 1e4, "theta": 10.0, "v": 1e3, "w": 1e3, "dx": 1e3, "dy": 1e3, "dtheta": 1e3,
-           "xi_x": 1e4, "xi_y": 1e4, "duration": 1e6, "dt": 10.0}
-_DEFAULT_BOUND = 1e12
 
 
 def check_fleet(fleet: str) -> str:
@@ -307,25 +311,10 @@ def encode(msg: Message) -> bytes:
 
 
 def validate(msg: msgspec.Struct) -> str | None:
-    """Why a decoded message is unusable, or None if it is fine."""
+    """Why a decoded message is unusable, or None if it is fine. (Numbers were range-checked by
+    the decoder: every float field is a constrained type.)"""
     if getattr(msg, "version", PROTOCOL_VERSION) != PROTOCOL_VERSION:
         return f"protocol version {getattr(msg, 'version')} (expected {PROTOCOL_VERSION})"
-    return _check_numbers(msg)
-
-
-def _check_numbers(msg: msgspec.Struct) -> str | None:
-    for name in msg.__struct_fields__:
-        value = getattr(msg, name)
-        if type(value) is float:
-            bound = _BOUNDS.get(name, _DEFAULT_BOUND)
-            if not -bound <= value <= bound:
-                return f"field {name} = {value!r} is not finite or exceeds {bound:g}"
-        elif type(value) is list:
-            for item in value:
-                if isinstance(item, msgspec.Struct):
-                    reason = _check_numbers(item)
-                    if reason is not None:
-                        return reason
     return None
 
 
@@ -365,7 +354,9 @@ class Inbox(Generic[T]):
         """
         try:
             msg = self._decoder.decode(payload)
-        except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+        except msgspec.ValidationError as exc:  # well-formed msgpack, wrong type or value (NaN, inf, huge)
+            return self._reject(key, "invalid", str(exc))
+        except msgspec.DecodeError as exc:
             return self._reject(key, "undecodable", str(exc))
         reason = validate(msg)  # type: ignore[arg-type]
         if reason is not None:

@@ -68,9 +68,11 @@ def test_inbox_rejects_and_counts(bad, reason):
 
 def test_inbox_rejects_undecodable_and_wrong_types():
     inbox = wire.Inbox(wire.Estimate, LOG)
-    for payload in (b"", b"\xc1", msgspec.msgpack.encode({"x": 1}), wire.encode(SAMPLES[3])):
+    for payload in (b"", b"\xc1"):
         assert inbox.accept("k", payload) is None
-    assert inbox.rejected == {"undecodable": 4}
+    for payload in (msgspec.msgpack.encode({"x": 1}), wire.encode(SAMPLES[3])):
+        assert inbox.accept("k", payload) is None
+    assert inbox.rejected == {"undecodable": 2, "invalid": 2}
 
 
 def test_inbox_sequence_numbers(caplog):
