@@ -326,10 +326,12 @@ class Launcher:
 
     def shutdown(self) -> None:
         # the fleet first, then the recorder (it writes its backlog), the router last
-        routers = {p.name for p in self.routers}
+        routers = [p.name for p in self.routers]
+        # linked routers one at a time, last host first: zenoh 1.10.2 can panic when two linked
+        # routers close at the same instant (seen in about 1 run in 6)
         groups = [[c for c in self.children if c.name != "recorder" and c.name not in routers],
                   [c for c in self.children if c.name == "recorder"],
-                  [c for c in self.children if c.name in routers]]
+                  *[[c for c in self.children if c.name == name] for name in reversed(routers)]]
         for group in groups:
             wait_s = 25.0 if group and group[0].name == "recorder" else 3.0
             for c in group:
