@@ -10,13 +10,14 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from agents.core.angles import wrap
+from agents.core.angles import wrap, wrap_
 
 Array = npt.NDArray[np.float64]
 
 SETTLE_E = 0.01  # the formation has settled once E(t) stays below this
 SETTLE_OBSERVER = 0.05  # every observer error component stays below this
 E_AT_TIMES = (5.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 80.0, 100.0)
+_PAIRWISE_MAX = 12  # robots up to which min_distance goes pair by pair
 
 
 def formation_error(poses: Array, xi: Array) -> Array:
@@ -31,7 +32,10 @@ def formation_error(poses: Array, xi: Array) -> Array:
     """
     d = poses[..., 1:, :] - poses[..., :1, :]
     d[..., :2] -= xi
-    d[..., 2] = wrap(d[..., 2])
+    wrap_(d[..., 2])
+    # The sum runs over (i, k) in C order; np.einsum adds a contiguous row in its own (SIMD)
+    # order, so d is made C-contiguous whatever the memory layout of poses: the same E always.
+    d = np.ascontiguousarray(d)
     return np.einsum("...ik,...ik->...", d, d)
 
 
@@ -77,8 +81,50 @@ def pair_labels(robot_ids: list[int], obstacle_ids: list[int]) -> list[str]:
 
 
 def min_distance(robots_xy: Array, obstacles_xy: Array) -> Array:
-    """Smallest centre distance between two robots or a robot and an obstacle: (...,)."""
-    return np.sqrt(_pair_d2(robots_xy, obstacles_xy).min(axis=-1))
+    """Smallest centre distance between two robots or a robot and an obstacle: (...,).
+
+    The minimum of :func:`pair_distances` (the same squared distances, so the same numbers),
+    without building the (..., P) array of pairs: pair by pair for a few robots, robot i against
+    robots i+1.. at a time for many.
+    """
+    x, y = robots_xy[..., 0], robots_xy[..., 1]
+    n = x.shape[-1]
+    obstacles_xy = np.asarray(obstacles_xy, dtype=np.float64)
+    n_obs = obstacles_xy.shape[-2]
+    best = None
+    if n <= _PAIRWISE_MAX:
+        for i in range(n):
+            xi, yi = x[..., i], y[..., i]
+            others = [(x[..., j], y[..., j]) for j in range(i + 1, n)]
+            others += [(obstacles_xy[..., q, 0], obstacles_xy[..., q, 1]) for q in range(n_obs)]
+            for xj, yj in others:
+                dx = xi - xj
+                dy = yi - yj
+                d2 = dx * dx
+                d2 += dy * dy
+                best = _running_min(best, d2)
+    else:
+        for i in range(n - 1):
+            dx = x[..., i, None] - x[..., i + 1:]
+            dy = y[..., i, None] - y[..., i + 1:]
+            d2 = dx * dx
+            d2 += dy * dy
+            best = _running_min(best, d2.min(axis=-1))
+        for q in range(n_obs):
+            dx = x - obstacles_xy[..., q, None, 0]
+            dy = y - obstacles_xy[..., q, None, 1]
+            d2 = dx * dx
+            d2 += dy * dy
+            best = _running_min(best, d2.min(axis=-1))
+    if best is None:
+        raise ValueError("min_distance needs two robots, or a robot and an obstacle")
+    return np.sqrt(best)
+
+
+def _running_min(best: Array | None, new: Array) -> Array:
+    if best is None:
+        return new
+    return np.minimum(best, new, out=best if isinstance(best, np.ndarray) and best.shape == np.shape(new) else None)
 
 
 def observer_error(est: Array, leader_state: Array) -> Array:
@@ -88,9 +134,17 @@ def observer_error(est: Array, leader_state: Array) -> Array:
         est: (..., N, 5) estimates [x, y, theta, v, w].
         leader_state: (..., 5) true leader [x, y, theta, v, w].
     """
-    d = est - leader_state[..., None, :]
-    d[..., 2] = wrap(d[..., 2])
-    return np.abs(d).max(axis=(-1, -2))
+    # One component at a time (the maximum does not depend on the order): no (..., N, 5) array
+    # and no reduction over two small axes, which numpy does slowly on a batch.
+    best = None
+    for c in range(est.shape[-1]):
+        d = est[..., c] - leader_state[..., c, None]
+        if c == 2:
+            wrap_(d)
+        np.abs(d, out=d)
+        m = np.maximum.reduce(d, axis=-1)
+        best = m if best is None else np.maximum(best, m, out=best if isinstance(best, np.ndarray) else None)
+    return best
 
 
 def settle_time(t: Array, series: Array, threshold: float) -> float | None:

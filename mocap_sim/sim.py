@@ -24,7 +24,6 @@ import numpy as np
 import numpy.typing as npt
 
 from agents.core.law import LawInputs, LawParams, LawState, law_step
-from agents.core.observer import leader_rates
 from agents.core.unicycle import unicycle_step
 from deploy.scenario import Scenario
 from mocap_sim import metrics
@@ -32,7 +31,8 @@ from mocap_sim.world import MocapModel, World
 
 Array = npt.NDArray[np.float64]
 
-BLOCK = 512  # ticks between metric evaluations
+BLOCK = 512  # ticks between metric evaluations (at most)
+BLOCK_BYTES = 4 << 20  # per-tick block buffers, in bytes (at least 16 ticks)
 
 
 @dataclass
@@ -184,40 +184,54 @@ def simulate(
     n_robots = n + 1
     seeds = seeds if seeds is not None else [scenario.spec.mocap.seed + k for k in range(m_inst)]
     mocap_spec = scenario.spec.mocap
-    world = World(
-        poses0, scenario.obstacle_positions,
-        MocapModel(mocap_spec.noise_xy_m, mocap_spec.noise_theta_rad, mocap_spec.latency_frames, mocap_spec.dropout),
-        seeds,
-    )
+    mocap = MocapModel(mocap_spec.noise_xy_m, mocap_spec.noise_theta_rad, mocap_spec.latency_frames, mocap_spec.dropout)
+    world = World(poses0, scenario.obstacle_positions, mocap, seeds)
     n_bodies = world.n_bodies
     if record is None:
         record = m_inst * n_ticks * n_robots <= 20_000_000
+    # Every per-instance array is stored like the world's (see mocap_sim.world): shape (M, ...),
+    # Fortran order, so a column is contiguous and numpy loops run along the instance axis.
+    F = np.asfortranarray
 
     t_all = np.arange(n_ticks) * dt
     v_fun, w_fun = scenario.reference()
     v_ref = v_fun(np.append(t_all, n_ticks * dt))
     w_ref = w_fun(np.append(t_all, n_ticks * dt))
 
+    # The law takes any batch shape: a single instance goes without the instance axis (one
+    # dimension fewer in every numpy call, which is what a small fleet pays for).
+    inst = 0 if m_inst == 1 else slice(None)
     graph = scenario.graph
     adjacency = graph.adjacency
     no_links = np.zeros_like(adjacency)
-    pin = np.broadcast_to(graph.pinning, (m_inst, n))
-    no_pin = np.zeros((m_inst, n))
+    pin = F(np.broadcast_to(graph.pinning, (m_inst, n)))[inst]
+    no_pin = np.zeros((m_inst, n), order="F")[inst]
     xi = scenario.xi
+    # Arrays the law combines elementwise are given their full (M, ...) shape: numpy's fast path
+    # for same-shape operands skips the broadcasting machinery (what a small fleet pays most).
+    xi_f = F(np.broadcast_to(xi, (m_inst, n, 2)))[inst]
     # body_mask[i, b]: follower i counts body b (not itself).
-    not_self = np.ones((n, n_bodies), dtype=bool)
-    not_self[np.arange(n), np.arange(1, n + 1)] = False
+    not_self = np.ones((m_inst, n, n_bodies), dtype=bool, order="F")
+    not_self[:, np.arange(n), np.arange(1, n + 1)] = False
+    not_self = not_self[inst]
+    fresh_age = np.zeros((m_inst, n), order="F")[inst]  # pose_age when every pose is fresh
+    ideal = mocap.ideal
+    # With an ideal mocap and no latency the leader's measured pose is its true pose, and the arc
+    # it predicts for t_k+1 is the world's own step of the leader (the same unicycle_step numbers).
+    leader_from_world = ideal and mocap.latency_frames == 0
 
     state = LawState(
-        est=np.repeat(scenario.initial_estimates[None], m_inst, axis=0),
-        rate=np.zeros((m_inst, n, 3)),
-        gain=np.full((m_inst, n, n_bodies), params.apf.gain_init),
+        est=F(np.repeat(scenario.initial_estimates[None], m_inst, axis=0))[inst],
+        rate=np.zeros((m_inst, n, 3), order="F")[inst],
+        gain=np.full((m_inst, n, n_bodies), params.apf.gain_init, order="F")[inst],
     )
-    held = world.true_bodies().copy()
-    last_seen = np.zeros((m_inst, n_bodies))
-    seen_ever = np.zeros((m_inst, n_bodies), dtype=bool)
-    leader_msg = np.zeros((m_inst, 5))
-    leader_msg_rate = np.zeros((m_inst, 3))
+    held = world.true_bodies().copy(order="K")
+    last_seen = np.zeros((m_inst, n_bodies), order="F")
+    seen_ever = np.zeros((m_inst, n_bodies), dtype=bool, order="F")
+    # What the leader published at tick k-1 (valid at t_k): state and rates, written in place.
+    leader_msg = np.zeros((m_inst, 5), order="F")
+    leader_msg_rate = np.zeros((m_inst, 3), order="F")
+    leader_in, leader_rate_in = leader_msg[inst][..., None, :], leader_msg_rate[inst][..., None, :]
 
     E = np.empty((n_ticks, m_inst))
     min_dist = np.empty((n_ticks, m_inst))
@@ -225,84 +239,114 @@ def simulate(
     max_v = np.zeros(m_inst)
     max_w = np.zeros(m_inst)
     obstacles_xy = scenario.obstacle_positions
-    blk_poses = np.empty((BLOCK, m_inst, n_robots, 3))
-    blk_est = np.empty((BLOCK, m_inst, n, 5))
+
+    # Ticks per block: up to BLOCK, fewer for a big batch so that the block buffers stay a few
+    # MB (written every tick, reread by the metrics: they stay in cache, no fresh pages).
+    bytes_per_tick = 8 * m_inst * (n_robots * 5 + n * 5 + n * n_bodies * record)
+    blk_len = int(min(BLOCK, max(16, BLOCK_BYTES // bytes_per_tick)))
+
+    def block(*shape: int, dtype: type = np.float64) -> Array:
+        """(blk_len, *shape) buffer whose [j] slices are Fortran-ordered, like the arrays above."""
+        buf = np.empty((blk_len,) + shape[::-1], dtype=dtype)
+        return buf.transpose((0,) + tuple(range(len(shape), 0, -1)))
+
+    blk_poses = block(m_inst, n_robots, 3)
+    blk_est = block(m_inst, n, 5)
+    blk_cmd = block(m_inst, n_robots, 2)
+    blk_leader = block(m_inst, 5)  # true leader state, for the observer error
     traj_parts: list[tuple[Array, ...]] = []
-    blk_cmd = np.empty((BLOCK, m_inst, n_robots, 2)) if record else None
-    blk_gain = np.empty((BLOCK, m_inst, n, 2)) if record else None
-    blk_stop = np.empty((BLOCK, m_inst, n), dtype=bool) if record else None
+    blk_gain = block(m_inst, n, n_bodies) if record else None
+    blk_stop = block(m_inst, n, dtype=bool) if record else None
+    vw_ref = np.stack([v_ref, w_ref], axis=-1)
 
     def flush(k_end: int, count: int) -> None:
         k0 = k_end - count
         poses = blk_poses[:count]
+        cmd = blk_cmd[:count]
         E[k0:k_end] = metrics.formation_error(poses, xi)
         min_dist[k0:k_end] = metrics.min_distance(poses[..., :2], obstacles_xy)
-        leader_true = np.concatenate(
-            [poses[:, :, 0, :], np.broadcast_to(np.stack([v_ref[k0:k_end], w_ref[k0:k_end]], -1)[:, None, :], (count, m_inst, 2))],
-            axis=-1,
-        )
+        leader_true = blk_leader[:count]
+        leader_true[..., :3] = poses[:, :, 0, :]
+        leader_true[..., 3:] = vw_ref[k0:k_end, None, :]
         obs_err[k0:k_end] = metrics.observer_error(blk_est[:count], leader_true)
+        for c, peak in ((0, max_v), (1, max_w)):
+            np.maximum(peak, np.abs(cmd[:, :, 1:, c]).max(axis=0).max(axis=-1), out=peak)
         if record:
-            assert blk_cmd is not None and blk_gain is not None and blk_stop is not None
-            traj_parts.append((poses.copy(), blk_cmd[:count].copy(), blk_est[:count].copy(),
-                               blk_gain[:count, ..., 0].copy(), blk_gain[:count, ..., 1].copy(), blk_stop[:count].copy()))
+            assert blk_gain is not None and blk_stop is not None
+            gains = blk_gain[:count]
+            parts = (poses, cmd, blk_est[:count], gains.min(axis=-1), gains.max(axis=-1), blk_stop[:count])
+            traj_parts.append(tuple(p.copy(order="C") for p in parts))
         if progress is not None:
             progress(k_end / n_ticks)
 
     wall0 = time.perf_counter()
     j = 0
+    cmd = world.cmd
     for k in range(n_ticks):
         t = k * dt
         frame, valid = world.frame()
-        if valid.all():
+        if ideal:
+            held = frame  # every body in every frame: all poses fresh
+            fresh = True
+        elif valid.all():
             held = frame
             last_seen[:] = t
             seen_ever[:] = True
+            fresh = True
         else:
             held = np.where(valid[..., None], frame, held)
             last_seen = np.where(valid, t, last_seen)
             seen_ever |= valid
+            fresh = False
         # Leader: command its reference, publish its state predicted for t_k+1.
         v_l, w_l = v_ref[k], w_ref[k]
         # Followers.
         first = k == 0
+        if fresh:  # pose_age = t - last_seen = 0 and every body seen
+            pose_age, body_mask = fresh_age, not_self
+        else:
+            pose_age = np.where(seen_ever[inst, 1:n_robots], t - last_seen[inst, 1:n_robots], np.inf)
+            body_mask = not_self & seen_ever[inst, None, :]
         inputs = LawInputs(
-            pose=held[:, 1:n_robots],
-            pose_age=np.where(seen_ever[:, 1:n_robots], t - last_seen[:, 1:n_robots], np.inf),
-            xi=xi,
-            bodies=held[:, None, :, :2],
-            body_mask=not_self & seen_ever[:, None, :],
-            nb_est=state.est[:, None],
-            nb_rate=state.rate[:, None],
+            pose=held[inst, 1:n_robots].copy(order="F"),  # contiguous: cheaper for the law's column math
+            pose_age=pose_age,
+            xi=xi_f,
+            bodies=held[inst, None, :, :2],
+            body_mask=body_mask,
+            nb_est=state.est[..., None, :, :],
+            nb_rate=state.rate[..., None, :, :],
             nb_weight=no_links if first else adjacency,
-            leader=leader_msg[:, None],
-            leader_rate=leader_msg_rate[:, None],
+            leader=leader_in,
+            leader_rate=leader_rate_in,
             pin=no_pin if first else pin,
         )
         blk_est[j] = state.est
         state, out = law_step(state, inputs, params)
-        # What the leader publishes at tick k, for tick k+1.
-        pred = unicycle_step(held[:, 0], v_l, w_l, dt)
-        leader_msg = np.concatenate([pred, np.broadcast_to([v_ref[k + 1], w_ref[k + 1]], (m_inst, 2))], axis=-1)
-        leader_msg_rate = leader_rates(leader_msg)
+        if not leader_from_world:
+            pred = unicycle_step(held[:, 0], v_l, w_l, dt)
 
         blk_poses[j] = world.robots
-        np.maximum(max_v, np.abs(out.v).max(axis=-1), out=max_v)
-        np.maximum(max_w, np.abs(out.w).max(axis=-1), out=max_w)
+        cmd[:, 0, 0] = v_l
+        cmd[:, 0, 1] = w_l
+        cmd[:, 1:, 0] = out.v
+        cmd[:, 1:, 1] = out.w
+        blk_cmd[j] = cmd
         if record:
-            assert blk_cmd is not None and blk_gain is not None and blk_stop is not None
-            blk_cmd[j, :, 0] = (v_l, w_l)
-            blk_cmd[j, :, 1:, 0] = out.v
-            blk_cmd[j, :, 1:, 1] = out.w
-            blk_gain[j, ..., 0] = state.gain.min(axis=-1)
-            blk_gain[j, ..., 1] = state.gain.max(axis=-1)
+            assert blk_gain is not None and blk_stop is not None
+            blk_gain[j] = state.gain
             blk_stop[j] = out.stopped
-        v_all = np.concatenate([np.full((m_inst, 1), v_l), out.v], axis=-1)
-        w_all = np.concatenate([np.full((m_inst, 1), w_l), out.w], axis=-1)
-        world.apply(v_all, w_all)
         world.step(dt)
+        if leader_from_world:
+            pred = world.robots[:, 0]
+        # What the leader publishes at tick k, for tick k+1 (eq. (2) rates of that state).
+        v_next, w_next = v_ref[k + 1], w_ref[k + 1]
+        leader_msg[:, :3] = pred
+        leader_msg[:, 3:] = vw_ref[k + 1]
+        np.multiply(v_next, np.cos(pred[:, 2]), out=leader_msg_rate[:, 0])
+        np.multiply(v_next, np.sin(pred[:, 2]), out=leader_msg_rate[:, 1])
+        leader_msg_rate[:, 2] = w_next
         j += 1
-        if j == BLOCK:
+        if j == blk_len:
             flush(k + 1, j)
             j = 0
     if j:

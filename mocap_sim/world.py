@@ -5,6 +5,11 @@ frames with Gaussian pose noise, a latency of whole frames and per-body dropout,
 array carries a leading batch axis M so that one world can hold M independent instances; each
 instance draws its noise from its own generator, in fixed blocks of ticks, so instance m of a
 batch sees exactly the frames a single run with the same seed sees.
+
+Memory layout: pose and command arrays are shaped (M, R, 3) and (M, R, 2) but stored in Fortran
+order (component slowest, instance fastest), as the batched simulator keeps all its arrays: one
+column (x, y or theta of every robot of every instance) is then contiguous, and numpy's loops run
+along the instance axis instead of the 2- or 3-long last axis. Values do not depend on it.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from agents.core.angles import wrap
+from agents.core.angles import wrap_
 from agents.core.unicycle import unicycle_step
 
 Array = npt.NDArray[np.float64]
@@ -57,17 +62,20 @@ class World:
         mocap: MocapModel | None = None,
         seeds: list[int] | None = None,
     ) -> None:
-        robot_poses = np.array(robot_poses, dtype=np.float64)
+        robot_poses = np.array(robot_poses, dtype=np.float64, order="F")
         if robot_poses.ndim != 3 or robot_poses.shape[-1] != 3:
             raise ValueError(f"robot poses should have shape (M, R, 3), got {robot_poses.shape}")
         self.robots = robot_poses
-        self.cmd = np.zeros(robot_poses.shape[:-1] + (2,))
+        self.cmd = np.zeros(robot_poses.shape[:-1] + (2,), order="F")
         m = robot_poses.shape[0]
         obstacles = np.asarray(obstacles, dtype=np.float64).reshape(-1, 2)
-        self._obstacle_poses = np.broadcast_to(
+        self._obstacle_poses = np.array(np.broadcast_to(
             np.concatenate([obstacles, np.zeros((len(obstacles), 1))], axis=-1), (m, len(obstacles), 3)
-        )
+        ), order="F")
+        self._all_valid = np.ones((m, robot_poses.shape[1] + len(obstacles)), dtype=bool)
+        self._all_valid.setflags(write=False)
         self.mocap = mocap or MocapModel()
+        self._ideal = self.mocap.ideal
         seeds = seeds if seeds is not None else list(range(m))
         if len(seeds) != m:
             raise ValueError(f"need one seed per instance ({m}), got {len(seeds)}")
@@ -104,16 +112,17 @@ class World:
         """The mocap frame of the current tick.
 
         Returns:
-            (poses (M, B, 3), valid (M, B) bool). Invalid bodies carry their last true pose.
+            (poses (M, B, 3), valid (M, B) bool, read-only). Invalid bodies carry their last
+            true pose.
         """
         truth = self.true_bodies()
         self._history.append(truth)
         seen = self._history[0]  # latency_frames ticks ago (tick 0 until the history fills)
-        if self.mocap.ideal:
-            return seen, np.ones(seen.shape[:2], dtype=bool)
+        if self._ideal:
+            return seen, self._all_valid
         noise, drop = self._draw(seen.shape[1])
         poses = seen + noise
-        poses[..., 2] = wrap(poses[..., 2])
+        wrap_(poses[..., 2])
         return poses, ~drop
 
     def _draw(self, n_bodies: int) -> tuple[Array, Array]:

@@ -41,10 +41,12 @@ for comparison only. See the README ("Choices where the paper is ambiguous").
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
 
+from agents.core._np import FOUR, ONE, ZERO, einsum
 from agents.core.errors import ParameterError
 
 Array = npt.NDArray[np.float64]
@@ -53,6 +55,8 @@ Array = npt.NDArray[np.float64]
 _DEN_FLOOR = 1e-12  # m^2
 # Pair gradient (m) standing for a body inside the collision circle: beats any H in (r, R).
 _INSIDE_PUSH = 1e40
+# The same numbers as 0-d arrays, for the hot path (see agents.core._np).
+_TINY, _FLOOR = np.array(1e-300), np.array(_DEN_FLOOR)
 
 
 @dataclass(frozen=True)
@@ -96,6 +100,31 @@ class ApfParams:
             )
         if self.gain_sign not in (-1.0, 1.0):
             raise ParameterError(f"gain_sign must be -1 or +1, got {self.gain_sign}")
+
+    # Derived constants, computed once with the same float operations as the formulas use, as 0-d
+    # arrays (numpy combines those with an array faster than a Python float, same arithmetic).
+    @cached_property
+    def r_sq(self) -> Array:
+        return np.array(self.r * self.r)
+
+    @cached_property
+    def big_r_sq(self) -> Array:
+        return np.array(self.R * self.R)
+
+    @cached_property
+    def h_scale(self) -> Array:
+        """R^2 - r^2, the factor of H in eq. (14)."""
+        return np.array(self.R * self.R - self.r * self.r)
+
+    @cached_property
+    def gain_descent(self) -> Array:
+        """-(gain_sign * gain_rate * 4): the gain rate per unit H (diff . E_i), see gain_step_terms."""
+        return np.array(-(self.gain_sign * self.gain_rate * 4.0))
+
+    @cached_property
+    def consts(self) -> tuple[Array, Array, Array, Array]:
+        """push_ratio, grad_margin, gain_min, gain_max as 0-d arrays."""
+        return tuple(np.array(x) for x in (self.push_ratio, self.grad_margin, self.gain_min, self.gain_max))
 
 
 def h_coefficient(d2: Array, r: float, R: float) -> Array:
@@ -151,21 +180,56 @@ def repulsion(
     Returns:
         (grad (..., 2), H (..., B)); H is 0 out of (r, R) and where masked.
     """
-    diff = p_i - p_j
-    d2 = np.einsum("...k,...k->...", diff, diff)
-    h = h_coefficient(d2, params.r, params.R)
-    inner = (d2 <= params.r * params.r) & (d2 > 0)
+    return repulsion_terms(p_i - p_j, gain, params, mask, pull)
+
+
+def repulsion_terms(
+    diff: Array, gain: Array, params: ApfParams, mask: Array | None, pull: Array
+) -> tuple[Array, Array]:
+    """:func:`repulsion` from ``diff = p_i - p_j`` (..., B, 2), which :func:`gain_step_terms` reuses.
+
+    Every quantity is evaluated with the same floating-point operations, in the same order, as
+    the formulas of :func:`h_coefficient` and the module docstring (so the same numbers); the
+    code only saves numpy calls and temporaries, which is what a small fleet's tick costs.
+    """
+    dx, dy = diff[..., 0], diff[..., 1]
+    d2 = dx * dx
+    den = dy * dy
+    d2 += den  # = sum_k diff_k^2, as np.einsum would sum it
+    r2, big_r2, coef = params.r_sq, params.big_r_sq, params.h_scale
+    # H of eq. (14), (R^2 - r^2)(D^2 - R^2) / (D^2 - r^2)^3 inside (r, R), else 0: the upper
+    # end by min{0, D^2 - R^2}, the lower end (and the mask) by `valid`. The floor keeps H finite.
+    np.subtract(d2, r2, out=den)
+    np.maximum(den, _FLOOR, out=den)
+    num = d2 - big_r2
+    np.minimum(num, ZERO, out=num)
+    num *= coef  # (R^2 - r^2) * min{0, D^2 - R^2}
+    den3 = den * den
+    den3 *= den
+    num /= den3
+    valid = d2 > r2
     if mask is not None:
-        h = np.where(mask, h, 0.0)
-        inner &= mask
-    scale = 4.0 * gain * h  # pair gradient = scale * (p_i - p_j), eq. (14)
-    if inner.any():
-        scale = np.where(inner, -_INSIDE_PUSH / np.sqrt(np.where(inner, d2, 1.0)), scale)
-    grad = np.einsum("...b,...bk->...k", scale, diff)
-    norm = np.sqrt(np.einsum("...k,...k->...", grad, grad))
-    bound = params.push_ratio * np.sqrt(np.einsum("...k,...k->...", pull, pull)) + params.grad_margin
-    clip = np.minimum(1.0, bound / np.maximum(norm, 1e-300))
-    return grad * clip[..., None], h
+        valid = valid & mask
+    h = np.where(valid, num, ZERO)
+    scale = FOUR * gain  # pair gradient = scale * (p_i - p_j), eq. (14): 4 s H
+    if scale.shape == h.shape:
+        scale *= h
+    else:
+        scale = scale * h
+    hit = ~valid if mask is None else mask ^ valid  # counted bodies with D <= r
+    if hit.any():
+        inner = hit & (d2 > 0)
+        if inner.any():
+            scale = np.where(inner, -_INSIDE_PUSH / np.sqrt(np.where(inner, d2, 1.0)), scale)
+    grad = einsum("...b,...bk->...k", scale, diff)
+    gx, gy = grad[..., 0], grad[..., 1]
+    px, py = pull[..., 0], pull[..., 1]
+    push_ratio, grad_margin, _, _ = params.consts
+    norm = np.sqrt(gx * gx + gy * gy)
+    bound = np.sqrt(px * px + py * py) * push_ratio + grad_margin
+    clip = np.minimum(bound / np.maximum(norm, _TINY), ONE)  # min(1, bound / max(|grad|, 1e-300))
+    grad *= clip[..., None]
+    return grad, h
 
 
 def gain_step(
@@ -186,6 +250,29 @@ def gain_step(
     """
     if not params.dynamic:
         return gain
-    bracket = np.einsum("...bk,...k->...b", p_j - p_i, e_world)
-    rate = params.gain_sign * params.gain_rate * 4.0 * h * bracket
-    return np.minimum(np.maximum(gain + dt * rate, params.gain_min), params.gain_max)
+    return gain_step_terms(gain, h, p_i - p_j, e_world, params, dt)
+
+
+def gain_step_terms(gain: Array, h: Array, diff: Array, e_world: Array, params: ApfParams, dt: float) -> Array:
+    """:func:`gain_step` from ``diff = p_i - p_j`` (..., B, 2), as :func:`repulsion_terms` has it."""
+    if not params.dynamic:
+        return gain
+    # bracket = (p_j - p_i) . E_i = -(diff . E_i), and rate = k 4 H bracket with k = sign * rate:
+    # (-k 4) H (diff . E_i) is the same float (negation is exact).
+    ex, ey = e_world[..., None, 0], e_world[..., None, 1]
+    dot = diff[..., 0] * ex
+    rate = diff[..., 1] * ey
+    dot += rate
+    if rate.shape == np.shape(h):
+        np.multiply(params.gain_descent, h, out=rate)
+    else:
+        rate = params.gain_descent * h
+    rate *= dot
+    rate *= dt
+    if rate.shape == np.shape(gain):
+        rate += gain
+    else:
+        rate = rate + gain
+    _, _, gain_min, gain_max = params.consts
+    np.maximum(rate, gain_min, out=rate)
+    return np.minimum(rate, gain_max, out=rate)

@@ -6,6 +6,7 @@ All functions are vectorised over any leading shape (a follower, a fleet, a batc
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -29,11 +30,14 @@ _TANHC_SERIES = 1e-3
 def tanhc(x: Array) -> Array:
     """tanh(x)/x, continuous at 0 where it equals 1 (the removable singularity of eq. (17))."""
     x = np.asarray(x, dtype=np.float64)
-    small = np.abs(x) < _TANHC_SERIES
-    out = np.divide(np.tanh(x), x, out=np.ones(x.shape), where=~small)
-    if small.any():
-        x2 = x[small] ** 2
-        out[small] = 1.0 - x2 / 3.0 + 2.0 * x2 * x2 / 15.0
+    big = np.abs(x) >= _TANHC_SERIES
+    if big.all():
+        return np.tanh(x) / x
+    small = ~big
+    out = np.tanh(x, out=np.empty_like(x))
+    out /= x + small  # x + 1 where the series takes over below: never 0 / 0
+    x2 = x[small] ** 2
+    out[small] = 1.0 - x2 / 3.0 + 2.0 * x2 * x2 / 15.0
     return out
 
 
@@ -74,6 +78,15 @@ class ControllerParams:
     def uses_apf(self) -> bool:
         return self.name == "proposed"
 
+    @cached_property
+    def alpha_0d(self) -> Array:
+        """alpha as a 0-d array (see agents.core._np)."""
+        return np.array(self.alpha)
+
+    @cached_property
+    def beta_0d(self) -> Array:
+        return np.array(self.beta)
+
 
 def tracking_error(
     leader_xy_hat: Array, p_i: Array, xi: Array, grad_sum: Array | None
@@ -89,7 +102,8 @@ def body_errors(e_world: Array, theta_i: Array, theta_hat: Array) -> tuple[Array
     """Eq. (16): rotate E_i into robot i's frame; theta_E = wrap(theta_hat_L - theta_i) (15c)."""
     c, s = np.cos(theta_i), np.sin(theta_i)
     ex, ey = e_world[..., 0], e_world[..., 1]
-    return c * ex + s * ey, -s * ex + c * ey, wrap(theta_hat - theta_i)
+    # -s ex + c ey, written as c ey - s ex (the same float result, one operation fewer)
+    return c * ex + s * ey, c * ey - s * ex, wrap(theta_hat - theta_i)
 
 
 def control_law(
@@ -108,8 +122,8 @@ def control_law(
     """
     name = params.name
     if name in ("proposed", "proposed-no-apf"):
-        v = v_hat * np.cos(th_e) + params.alpha * x_e
-        w = w_hat + params.beta * th_e + tanhc(th_e) * y_e * v_hat
+        v = v_hat * np.cos(th_e) + params.alpha_0d * x_e
+        w = w_hat + params.beta_0d * th_e + tanhc(th_e) * y_e * v_hat
     elif name == "kanayama":
         v, w = kanayama(x_e, y_e, th_e, v_hat, w_hat, params.kx, params.ky, params.ktheta)
     else:

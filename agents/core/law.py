@@ -16,7 +16,15 @@ gain           (M, N, B)                   (B,)
 =============  ==========================  =====================
 
 B counts every body the robot may meet (leader, followers, obstacles); the mask removes the
-robot itself and bodies it has never seen.
+robot itself and bodies it has never seen. ``est``, ``rate`` and ``gain`` carry the full batch
+shape (the other inputs broadcast against it); the simulator passes a single instance without
+its M axis.
+
+Speed. The numbers do not depend on the memory layout of the inputs, the time does: a tick is a
+few hundred numpy calls, and numpy's fast path needs contiguous, same-shape operands. The
+simulator therefore stores every (M, ..., C) array in Fortran order (instance axis fastest,
+component axis slowest): a column such as ``est[..., TH]`` is then contiguous, and on a batch the
+loops run along the instance axis rather than along a 2-, 3- or 5-long last axis.
 """
 
 from __future__ import annotations
@@ -113,25 +121,30 @@ def law_step(state: LawState, inputs: LawInputs, params: LawParams) -> tuple[Law
     """One tick of follower(s): command from the estimate at t_k, estimate and gains for t_k+1."""
     dt = params.dt
     est = state.est
-    p_i = inputs.pose[..., :2]
+    pose = inputs.pose
+    p_i = pose[..., :2]
+    ctl = params.controller
 
     # APF, eqs. (13)-(14): pair gradients, summed over the bodies around robot i.
     pull = tracking_error(est[..., :TH], p_i, inputs.xi, None)
-    if params.controller.uses_apf:
-        grad, h = apf.repulsion(p_i[..., None, :], inputs.bodies, state.gain, params.apf, inputs.body_mask, pull)
+    if ctl.uses_apf:
+        # Fortran order: diff[..., 0] and diff[..., 1] are contiguous whatever the batch shape.
+        diff = np.subtract(p_i[..., None, :], inputs.bodies, order="F")
+        grad, h = apf.repulsion_terms(diff, state.gain, params.apf, inputs.body_mask, pull)
         e_world = pull - grad  # eq. (15)
-        gain = apf.gain_step(state.gain, h, p_i[..., None, :], inputs.bodies, e_world, params.apf, dt)
+        gain = apf.gain_step_terms(state.gain, h, diff, e_world, params.apf, dt)
     else:
         grad = np.zeros_like(p_i)
         e_world = pull
         gain = state.gain
 
-    x_e, y_e, th_e = body_errors(e_world, inputs.pose[..., TH], est[..., TH])  # eq. (16)
-    v, w = control_law(params.controller, x_e, y_e, th_e, est[..., V], est[..., W])  # eq. (17)
-    v, w = saturate(v, w, params.controller.v_max, params.controller.w_max)
+    x_e, y_e, th_e = body_errors(e_world, pose[..., TH], est[..., TH])  # eq. (16)
+    v, w = control_law(ctl, x_e, y_e, th_e, est[..., V], est[..., W])  # eq. (17)
+    v, w = saturate(v, w, ctl.v_max, ctl.w_max)
     stopped = inputs.pose_age > params.pose_timeout
-    v = np.where(stopped, 0.0, v)
-    w = np.where(stopped, 0.0, w)
+    if stopped.any():
+        v = np.where(stopped, 0.0, v)
+        w = np.where(stopped, 0.0, w)
 
     est_next, rate = observer_step(
         est, state.rate, inputs.nb_est, inputs.nb_rate, inputs.nb_weight,

@@ -36,7 +36,8 @@ from functools import cached_property
 import numpy as np
 import numpy.typing as npt
 
-from agents.core.angles import wrap
+from agents.core._np import ONE, ZERO, einsum
+from agents.core.angles import wrap_
 from agents.core.errors import ParameterError
 
 # Column layout of an estimate vector (also used on the wire and in recordings).
@@ -87,6 +88,25 @@ class ObserverParams:
     def sigma_array(self) -> Array:
         return np.array([self.sigma_v, self.sigma_w])
 
+    def scaled(self, dt: float) -> tuple[Array, Array]:
+        """(dt * sigma, dt * kappa), the same floats as inline, computed once per dt; 0-d arrays
+        when the v and w gains agree (the usual case), else arrays [v, w]."""
+        cache = self._scaled
+        got = cache.get(dt)
+        if got is None:
+            if self.sigma_v == self.sigma_w and self.kappa_v == self.kappa_w:
+                got = (np.array(dt * self.sigma_v), np.array(dt * self.kappa_v))
+            else:
+                got = (dt * self.sigma_array, dt * self.kappa_array)
+            cache[dt] = got
+        return got
+
+    @cached_property
+    def _scaled(self) -> dict[float, tuple[Array, Array]]:
+        return {}
+
+
+
 
 def observer_step(
     est: Array,
@@ -107,7 +127,8 @@ def observer_step(
     ``nb_weight = A`` (N, N); a follower process passes its K neighbours and a 0/1 weight each.
 
     Args:
-        est: (..., 5) own estimate at t_k.
+        est: (..., 5) own estimate at t_k; with ``rate``, it has the full batch shape (the other
+            inputs broadcast against it, intermediate results are computed in place).
         rate: (..., 3) own rate of the previous step (used only to dead-reckon).
         nb_est: (..., K, 5) neighbours' estimates at t_k.
         nb_rate: (..., K, 3) neighbours' estimate rates (their previous step).
@@ -125,40 +146,78 @@ def observer_step(
     # for every column but the heading, whose differences must be wrapped one by one.
     w_sum = nb_weight.sum(axis=-1)
     eta = w_sum + pin  # (...,)
-    s_est = np.einsum("...k,...kc->...c", nb_weight, nb_est)
-    s_rate = np.einsum("...k,...kc->...c", nb_weight, nb_rate)
-    d_th = wrap(est[..., TH, None] - nb_est[..., TH])
+    s_est = _contract(nb_weight, nb_est, est)
+    s_rate = _contract(nb_weight, nb_rate, rate)
+    d_th = wrap_(est[..., TH, None] - nb_est[..., TH])
+    pin_c = pin[..., None]
 
     # eq. (3) and eq. (5): neighbourhood errors.
     diff_l = est - leader
-    diff_l[..., TH] = wrap(diff_l[..., TH])
-    e = w_sum[..., None] * est - s_est + pin[..., None] * diff_l
-    e[..., TH] = np.einsum("...k,...k->...", nb_weight, d_th) + pin * diff_l[..., TH]
+    wrap_(diff_l[..., TH])
+    diff_l *= pin_c
+    e = w_sum[..., None] * est
+    e -= s_est
+    e += diff_l
+    e_th = e[..., TH]
+    einsum("...k,...k->...", nb_weight, d_th, out=e_th)
+    e_th += diff_l[..., TH]
 
-    alive = bool(np.all(eta > 0))
+    alive = bool(eta.min() > 0) if eta.size else True  # eta >= 0 (0/1 weights): all(eta > 0)
     eta_c = (eta if alive else np.where(eta > 0, eta, 1.0))[..., None]
-    out = np.empty(np.broadcast_shapes(est.shape, e.shape))
     # eq. (4): position and heading rates, then explicit Euler.
-    rate_new = (s_rate + pin[..., None] * leader_rate - params.gamma_array * e[..., :TH + 1]) / eta_c
+    rate_new = _like(rate, np.multiply, pin_c, leader_rate)
+    rate_new += s_rate
+    rate_new -= params.gamma_array * e[..., :TH + 1]
+    rate_new /= eta_c
     if not alive:
         rate_new = np.where(eta[..., None] > 0, rate_new, rate)
-    out[..., :TH + 1] = est[..., :TH + 1] + dt * rate_new
-    out[..., TH] = wrap(out[..., TH])
+    out = np.empty_like(e)
+    pos = out[..., :TH + 1]
+    np.multiply(rate_new, dt, out=pos)
+    pos += est[..., :TH + 1]
+    wrap_(out[..., TH])
 
     # eq. (6): velocity estimates.
     vel = est[..., V:]
     e_vel = e[..., V:]
+    vel_new = out[..., V:]
+    sigma_dt, kappa_dt = params.scaled(dt)
     if params.implicit:
         # d = v_hat - u* = e / eta; the step lands on u* + soft(d, dt sigma) / (1 + dt kappa eta).
         d = e_vel / eta_c
-        shrink = np.maximum(np.abs(d) - dt * params.sigma_array, 0.0) * np.sign(d)
-        vel_new = vel - d + shrink / (1.0 + dt * params.kappa_array * eta_c)
+        shrink = np.abs(d)
+        shrink -= sigma_dt
+        np.maximum(shrink, ZERO, out=shrink)
+        shrink *= np.sign(d)
+        den = _like(eta_c, np.multiply, kappa_dt, eta_c) if kappa_dt.ndim == 0 else _like(d, np.multiply, kappa_dt, eta_c)
+        den += ONE
+        shrink /= den
+        np.subtract(vel, d, out=vel_new)
+        vel_new += shrink
     else:
-        vel_new = vel - dt * (params.kappa_array * e_vel + params.sigma_array * np.sign(e_vel))
+        step = params.kappa_array * e_vel + params.sigma_array * np.sign(e_vel)
+        step *= dt
+        np.subtract(vel, step, out=vel_new)
     if not alive:
-        vel_new = np.where(eta[..., None] > 0, vel_new, vel)
-    out[..., V:] = vel_new
+        vel_new[...] = np.where(eta[..., None] > 0, vel_new, vel)
     return out, rate_new
+
+
+def _contract(weight: Array, z: Array, like: Array) -> Array:
+    """sum_k weight[..., k] z[..., k, :], summed in k order, laid out like ``like`` if it fits."""
+    try:
+        return einsum("...k,...kc->...c", weight, z, out=np.empty_like(like))
+    except ValueError:  # the result has another shape than `like`
+        return einsum("...k,...kc->...c", weight, z)
+
+
+def _like(like: Array, ufunc: np.ufunc, a: Array, b: Array) -> Array:
+    """ufunc(a, b) into an array laid out like ``like`` (numpy cannot infer a layout from a
+    product of two broadcast operands), or a new one if the result has another shape."""
+    try:
+        return ufunc(a, b, out=np.empty_like(like))
+    except ValueError:
+        return ufunc(a, b)
 
 
 def leader_rates(leader: Array) -> Array:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from agents.core.angles import wrap
+from agents.core.angles import wrap_
 
 Array = npt.NDArray[np.float64]
 
@@ -22,15 +22,23 @@ def unicycle_step(pose: Array, v: Array, w: Array, dt: float) -> Array:
         dt: step (s).
 
     Returns:
-        (..., 3) poses at t + dt, heading wrapped to (-pi, pi].
+        (..., 3) poses at t + dt, heading wrapped to (-pi, pi]; with the memory layout of
+        ``pose`` when the shapes agree (the batched simulator keeps its instance axis fastest).
     """
     half = np.multiply(0.5 * dt, w)
     # sinc(half) = sin(half) / half, 1 at half = 0 (where the division is skipped).
-    sinc_half = np.divide(np.sin(half), half, out=np.ones(np.shape(half)), where=half != 0)
+    if half.all():  # no zero turn (the usual case): a plain division
+        sinc_half = np.sin(half) / half
+    else:
+        sinc_half = np.divide(np.sin(half), half, out=np.ones(np.shape(half)), where=half != 0)
     chord = np.multiply(v, dt) * sinc_half
     mid = pose[..., 2] + half
-    out = np.empty(np.broadcast_shapes(pose.shape, np.shape(chord) + (3,)))
-    out[..., 0] = pose[..., 0] + chord * np.cos(mid)
-    out[..., 1] = pose[..., 1] + chord * np.sin(mid)
-    out[..., 2] = wrap(mid + half)
+    shape = np.shape(chord) + (3,)
+    out = np.empty_like(pose, dtype=np.float64) if pose.shape == shape else np.empty(np.broadcast_shapes(pose.shape, shape))
+    np.multiply(chord, np.cos(mid), out=out[..., 0])
+    out[..., 0] += pose[..., 0]
+    np.multiply(chord, np.sin(mid), out=out[..., 1])
+    out[..., 1] += pose[..., 1]
+    np.add(mid, half, out=out[..., 2])
+    wrap_(out[..., 2])
     return out
