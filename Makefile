@@ -16,14 +16,18 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# The live fleet: one process per robot, dashboard at http://127.0.0.1:8080, until Ctrl-C.
 demo: install
-	$(BIN)/formation sim $(SCENARIO)
+	$(BIN)/formation run $(SCENARIO)
 
 test: install
 	$(BIN)/python -m pytest
 
 bench: install
 	$(BIN)/formation bench sim
+	$(BIN)/formation bench fleet --followers 10 --rate 100
+	$(BIN)/formation bench fleet --followers 50 --rate 50
+	$(BIN)/formation bench dashboard
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .hypothesis

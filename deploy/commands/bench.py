@@ -1,5 +1,8 @@
 """`formation bench`: performance measurements whose figures go in the README.
 
+``formation bench fleet`` (deploy/bench_fleet.py) and ``formation bench dashboard``
+(dashboard/bench.py) measure the distributed fleet and the dashboard.
+
 ``formation bench sim`` measures the in-process simulator: the sim speed of paper-avoidance at
 dt = 10 ms (what `formation sim` does, trajectory recorded), of a generated 100-follower grid, and
 the throughput of a batch of 1000 paper-avoidance instances in follower-steps per second.
@@ -20,11 +23,27 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--batch", type=int, default=1000, help="batch size (default 1000)")
     s.add_argument("--repeat", type=int, default=3, help="runs per figure; the best is kept")
+    from deploy import bench_fleet
+
+    bench_fleet.add_arguments(sub.add_parser("fleet", help="latency, missed ticks, CPU and memory of a real fleet",
+                                             description=bench_fleet.__doc__))
+    from dashboard import bench as bench_dashboard
+
+    bench_dashboard.add_arguments(sub.add_parser("dashboard", help="scene update rate and latency of the dashboard",
+                                                 description=bench_dashboard.__doc__))
 
 
 def main(args: argparse.Namespace) -> int:
     if args.target == "sim":
         return bench_sim(args)
+    if args.target == "fleet":
+        from deploy import bench_fleet
+
+        return bench_fleet.run(args)
+    if args.target == "dashboard":
+        from dashboard import bench as bench_dashboard
+
+        return bench_dashboard.run(args)
     raise SystemExit(f"unknown bench target {args.target}")
 
 
