@@ -66,7 +66,7 @@ from pathlib import Path
 
 from agents import wire
 from agents.core.errors import FormationError
-from agents.transport import TX_QUEUE_BATCHES, Credentials
+from agents.transport import LEASE_MS, TX_QUEUE_BATCHES, Credentials
 
 log = logging.getLogger("formation.security")
 
@@ -446,7 +446,8 @@ class RunSecurity:
         transport: dict = {
             "shared_memory": {"enabled": False},
             "auth": {"usrpwd": usrpwd},
-            "link": {"tx": {"queue": {"size": {k: TX_QUEUE_BATCHES for k in (
+            # the lease this router announces (to the routers it links to): as agents.transport.router_config
+            "link": {"tx": {"lease": LEASE_MS, "keep_alive": 4, "queue": {"size": {k: TX_QUEUE_BATCHES for k in (
                 "control", "real_time", "interactive_high", "interactive_low", "data_high", "data", "data_low",
                 "background")}}}},
         }

@@ -20,9 +20,9 @@ def test_partitioned_robot_is_detected_stops_and_rejoins(tmp_path):
     res = run_plan(tmp_path, text, duration=36.0, extra=("--netns",))
     check_invariants(res, 0.165)
     (row,) = res["faults"]
-    # detected within the lease the client announced (1 s): zenoh's lease task checks once per
-    # lease, so 1-2 s; measured 1.0-1.3 s on a quiet machine, up to 3.5 s at load average 13.
-    assert row["liveliness_gone_ms"] is not None and row["liveliness_gone_ms"] <= 3000.0, row
+    # detected within the 1 s lease (router and clients both announce it; zenoh's lease task checks
+    # once per lease, so 1-2 s): measured 1.27-1.28 s with and without auth
+    assert row["liveliness_gone_ms"] is not None and row["liveliness_gone_ms"] <= 2000.0, row
     assert row["back_after_s"] is not None, row  # its token came back after healing
     assert row["recover_s"] is not None and row["recover_s"] <= 15.0, row
     _, topics = load_recording(res["run_dir"] / "run.mcap")

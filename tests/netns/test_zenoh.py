@@ -94,6 +94,7 @@ def test_two_hosts_with_linked_routers(topology, procs, record_property):
     record_property("host_partition_detect_s", round(detect_s, 3))
     record_property("host_heal_token_back_s", round(heal_s, 3))
     print(f"\nhost partition -> token DELETE across routers: {detect_s:.3f} s; heal -> PUT again: {heal_s:.3f} s")
-    # Routers announce zenoh's default lease (10 s): that, not the clients' 1 s, bounds a host partition.
-    assert 5 < detect_s < 15, detect_s
+    # Routers announce a 1 s lease to each other (agents.transport.router_config; zenoh's default
+    # is 10 s): a cut host is seen within about two leases.
+    assert detect_s < 3.0, detect_s
     assert heal_s < 20, heal_s
