@@ -11,56 +11,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
-CLK_TCK = os.sysconf("SC_CLK_TCK")
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--followers", type=int, default=10, metavar="N", help="followers (default 10)")
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="mocap rate (default 100)")
-    p.add_argument("--seconds", type=float, default=20.0, metavar="S", help="measured wall seconds (default 20)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--find-max", action="store_true",
-                   help="grow N until more than 1 %% of ticks are missed at --rate; report the largest N that held")
-
-
-def _children(pid: int) -> dict[int, str]:
-    out = {}
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{entry}/stat").read_text()
-            if int(stat.rsplit(")", 1)[1].split()[1]) != pid:
-                continue
-            cmd = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            out[int(entry)] = cmd
-        except (OSError, ValueError, IndexError):
-            continue
-    return out
-
-
-def _cpu_rss(pid: int) -> tuple[float, float] | None:
-    """(cpu seconds, rss MiB) of a process, or None if it is gone."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        cpu = (int(fields[11]) + int(fields[12])) / CLK_TCK
-        rss = 0.0
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                rss = int(line.split()[1]) / 1024
-        return cpu, rss
-    except (OSError, ValueError, IndexError):
-        return None
-
+from deploy.procs import children_of, cpu_rss
 
 def _role(cmd: str) -> str:
     for role in ("follower", "leader", "mocap", "router", "record"):
@@ -88,7 +46,7 @@ def measure(followers: int, rate: float, seconds: float) -> dict:
         try:
             deadline = time.monotonic() + 60 + followers
             while time.monotonic() < deadline:
-                kids = _children(proc.pid)
+                kids = children_of(proc.pid)
                 if sum(_role(c) == "follower" for c in kids.values()) >= followers and \
                         any(_role(c) == "mocap" for c in kids.values()):
                     break
@@ -99,17 +57,17 @@ def measure(followers: int, rate: float, seconds: float) -> dict:
                 raise RuntimeError("the fleet did not start in time")
             # let the start-up barrier pass and the fleet settle into its rhythm
             time.sleep(3.0)
-            start = {pid: _cpu_rss(pid) for pid in kids}
+            start = {pid: cpu_rss(pid) for pid in kids}
             t0 = time.monotonic()
             rss_peak = {pid: 0.0 for pid in kids}
             while time.monotonic() - t0 < seconds:
                 for pid in kids:
-                    cr = _cpu_rss(pid)
+                    cr = cpu_rss(pid)
                     if cr is not None:
                         rss_peak[pid] = max(rss_peak[pid], cr[1])
                 time.sleep(0.5)
             wall = time.monotonic() - t0
-            end = {pid: _cpu_rss(pid) for pid in kids}
+            end = {pid: cpu_rss(pid) for pid in kids}
         finally:
             proc.send_signal(signal.SIGTERM)
             try:
@@ -161,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(r, indent=2))
         return 0
-    print(f"| followers | rate (Hz) | p50 (ms) | p99 (ms) | missed | follower CPU % (mean/max) | follower RSS (MiB) |")
+    print("| followers | rate (Hz) | p50 (ms) | p99 (ms) | missed | follower CPU % (mean/max) | follower RSS (MiB) |")
     print("|---|---|---|---|---|---|---|")
     f = r["processes"].get("follower", {})
     print(f"| {r['followers']} | {r['rate_hz']:g} | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | "

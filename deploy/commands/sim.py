@@ -29,7 +29,7 @@ def main(args: argparse.Namespace) -> int:
     from deploy.progress import Progress
     from deploy.scenario import load_scenario
     from mocap_sim.report import run_from_sim, write_report
-    from mocap_sim.sim import random_initial_poses, simulate
+    from mocap_sim.sim import simulate
 
     scenario = load_scenario(args.scenario)
     if args.dt is not None and not args.dt > 0:

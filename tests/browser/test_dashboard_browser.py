@@ -13,7 +13,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -26,6 +25,7 @@ import pytest
 
 from agents import wire
 from agents.transport import Credentials, open_client
+from tests.support import free_port, wait_until
 
 pytestmark = pytest.mark.browser
 
@@ -41,22 +41,6 @@ FLEET_SIZE = 4  # leader + 3 followers
 # SwiftShader on a shared 2-core machine: the first frames of a page can take many seconds.
 STARTUP_S = 120.0
 UI_S = 20.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_until(predicate, timeout: float, what: str, interval: float = 0.1):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
 
 
 class Fleet:

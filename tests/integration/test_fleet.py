@@ -17,6 +17,8 @@ from deploy.scenario import load_scenario
 from mocap_sim.recording import run_from_recording
 from mocap_sim.sim import simulate
 
+from tests.support import router_subscriptions
+
 from .fleet import SCENARIOS, FleetRun, pid_alive, wait_until
 
 pytestmark = pytest.mark.slow
@@ -62,15 +64,6 @@ def test_avoidance_at_speed_5_matches_in_process_run(tmp_path):
     assert all(s["answered"] > 0 for s in stats["robots"].values())
 
 
-def _router_subscriptions(session: zenoh.Session, router_zid: str) -> dict[str, list[str]]:
-    prefix = f"@/{router_zid}/router/subscriber/"
-    out = {}
-    for reply in session.get(prefix + "**", timeout=2.0):
-        if reply.ok is not None:
-            out[str(reply.ok.key_expr)[len(prefix):]] = json.loads(reply.ok.payload.to_bytes())["clients"]
-    return out
-
-
 def _zid_of(session: zenoh.Session, fleet: FleetRun, robot: int) -> str:
     """The zenoh id of robot `robot`'s session, from the router's view of its liveliness token."""
     token = wire.alive_key("default", robot)
@@ -97,7 +90,7 @@ def test_topology_is_enforced_at_the_router(tmp_path):
             z3 = _zid_of(s, fleet, 3)
             z2 = _zid_of(s, fleet, 2)
             def subscribed():
-                subs = _router_subscriptions(s, fleet.router_zid)
+                subs = router_subscriptions(s, fleet.router_zid)
                 return subs if z3 in subs.get(wire.estimate_key("default", 2), []) else None
 
             subs = wait_until(subscribed, 30, what="follower 3's subscription on follower 2")

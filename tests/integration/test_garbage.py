@@ -11,7 +11,6 @@ import time
 import msgspec
 import numpy as np
 import pytest
-import zenoh
 
 from agents import wire
 from agents.transport import open_client

@@ -3,13 +3,11 @@ graph ACL on (issue: secure, multi-host fleet)."""
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 

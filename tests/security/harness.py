@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -20,21 +19,7 @@ import zenoh
 ROOT = Path(__file__).resolve().parents[2]
 PAPER_FORMATION = ROOT / "deploy" / "scenarios" / "paper-formation.toml"
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_until(predicate: Callable[[], object], timeout: float, what: str, interval: float = 0.01):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+from tests.support import free_port, router_subscriptions, wait_until  # noqa: E402,F401 - shared helpers
 
 
 @dataclass
@@ -122,16 +107,6 @@ def pump(actions: list[Callable[[], None]], until: Callable[[], bool], *, timeou
         for act in actions:
             act()
         time.sleep(period)
-
-
-def router_subscriptions(admin: zenoh.Session, router_zid: str) -> dict[str, list[str]]:
-    """Key expression -> zids of the local clients subscribed to exactly it (admin space)."""
-    prefix = f"@/{router_zid}/router/subscriber/"
-    out = {}
-    for reply in admin.get(prefix + "**", timeout=2.0):
-        if reply.ok is not None:
-            out[str(reply.ok.key_expr)[len(prefix):]] = json.loads(reply.ok.payload.to_bytes())["clients"]
-    return out
 
 
 def router_sessions(admin: zenoh.Session, router_zid: str) -> list[dict]:

@@ -1,0 +1,40 @@
+"""Helpers every test that runs real processes uses: free ports, bounded waits, /proc, the
+router's admin space."""
+
+from __future__ import annotations
+
+import json
+import socket
+import time
+from collections.abc import Callable
+
+from deploy.procs import children_of, pid_alive  # noqa: F401 - re-exported for the tests
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(predicate: Callable[[], object], timeout: float, what: str = "condition", interval: float = 0.05):
+    """The first truthy value of predicate(), polled every interval; AssertionError after timeout."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+def router_subscriptions(admin, router_zid: str) -> dict[str, list[str]]:
+    """Key expression -> zids of the local clients subscribed to exactly it (the router's admin
+    space; the session needs the right to query it)."""
+    prefix = f"@/{router_zid}/router/subscriber/"
+    out = {}
+    for reply in admin.get(prefix + "**", timeout=2.0):
+        if reply.ok is not None:
+            out[str(reply.ok.key_expr)[len(prefix):]] = json.loads(reply.ok.payload.to_bytes())["clients"]
+    return out
