@@ -3,7 +3,8 @@
 Discrete time, the same as the distributed fleet (DESIGN.md). At tick k (t_k = k dt):
 
 1. the mocap produces frame k; each body's last valid sample is held;
-2. the leader commands its reference (v_L(t_k), w_L(t_k)) and publishes its state predicted for
+2. the leader commands its reference (v_L(t_k), w_L(t_k)) (zero when its own pose is older
+   than the pose timeout, as the leader process does) and publishes its state predicted for
    t_k+1 (exact arc from its measured pose), for the pinned followers to read at tick k+1;
 3. every follower runs :func:`agents.core.law.law_step` on frame k, its neighbours' estimates
    published at tick k-1 (valid at t_k) and, if pinned, the leader state published at tick k-1;
@@ -298,8 +299,14 @@ def simulate(
             last_seen = np.where(valid, t, last_seen)
             seen_ever |= valid
             fresh = False
-        # Leader: command its reference, publish its state predicted for t_k+1.
+        # Leader: command its reference, publish its state predicted for t_k+1. Without a fresh
+        # own pose for longer than the pose timeout it stops, like the leader process.
         v_l, w_l = v_ref[k], w_ref[k]
+        if not fresh:
+            blind = ~seen_ever[:, 0] | (t - last_seen[:, 0] > params.pose_timeout)
+            if blind.any():
+                v_l = np.where(blind, 0.0, v_l)
+                w_l = np.where(blind, 0.0, w_l)
         # Followers.
         first = k == 0
         if fresh:  # pose_age = t - last_seen = 0 and every body seen

@@ -68,3 +68,18 @@ def test_batch_equals_single_runs_with_mocap_noise(scenarios_dir):
         one = simulate(sc, initial_poses=poses[m:m + 1], seeds=[3 + m], duration=6.0)
         assert np.array_equal(batch.trajectory.poses[:, m], one.trajectory.poses[:, 0])
     assert not np.array_equal(batch.trajectory.poses[:, 0, 2], batch.trajectory.poses[:, 1, 2])
+
+
+def test_blind_leader_stops_in_the_simulator_as_in_its_process(scenarios_dir):
+    """With heavy mocap dropout the leader (like agents.leader) commands zero while its own pose is
+    older than the pose timeout, and the reference otherwise."""
+    import msgspec
+
+    from deploy.scenario import Scenario
+
+    base = load_scenario(scenarios_dir / "paper-avoidance.toml")
+    sc = Scenario(msgspec.structs.replace(base.spec, mocap=msgspec.structs.replace(base.spec.mocap, dropout=0.6)))
+    res = simulate(sc, duration=5.0)
+    v_leader = res.trajectory.cmd[:, 0, 0, 0]
+    assert (v_leader == 0.0).any() and (v_leader == 0.1).any()
+    assert set(np.unique(v_leader)) <= {0.0, 0.1}
