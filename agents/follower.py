@@ -97,7 +97,7 @@ class FollowerNode:
         self.last_stamp = -np.inf
         self.state = self._initial_state()
         self.started = False
-        self.lock = threading.Condition()
+        self.lock = threading.Condition(threading.Lock())  # not reentrant: cheaper
         self.frame: wire.MocapFrame | None = None
         self.frame_recv_wall = 0.0
         self.frame_period_wall = 0.01
@@ -149,7 +149,8 @@ class FollowerNode:
             link.history[msg.seq] = (msg, time.time())
             while len(link.history) > HISTORY:
                 link.history.popitem(last=False)
-            self.lock.notify_all()
+            if self.lockstep:  # only lockstep waits for peers; in real time, waking the loop costs a GIL hand-off
+                self.lock.notify_all()
 
     def on_ctl(self, sample: zenoh.Sample) -> None:
         msg = self.ctl_inbox.accept(str(sample.key_expr), sample.payload.to_bytes())

@@ -20,6 +20,16 @@ from pathlib import Path
 
 from deploy.procs import children_of, cpu_rss
 
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--followers", type=int, default=10, metavar="N", help="followers (default 10)")
+    p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="mocap rate (default 100)")
+    p.add_argument("--seconds", type=float, default=20.0, metavar="S", help="measured wall seconds (default 20)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--find-max", action="store_true",
+                   help="grow N until more than 1 %% of ticks are missed at --rate; report the largest N that held")
+
+
 def _role(cmd: str) -> str:
     for role in ("follower", "leader", "mocap", "router", "record"):
         if f" {role} " in f" {cmd} ":
