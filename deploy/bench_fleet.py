@@ -27,7 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=float, default=20.0, metavar="S", help="measured wall seconds (default 20)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--find-max", action="store_true",
-                   help="grow N until more than 1 %% of ticks are missed at --rate; report the largest N that held")
+                   help="grow N until more than 1 %% of ticks are missed at --rate, then bisect; report the largest N that held")
 
 
 def _role(cmd: str) -> str:
@@ -109,22 +109,39 @@ def measure(followers: int, rate: float, seconds: float) -> dict:
     }
 
 
+def find_max(args: argparse.Namespace) -> int:
+    """Grow N by 25 % until a run misses more than 1 % of its ticks, then bisect between the last
+    N that held and the first that did not (each N measured once: the machine is noisy)."""
+    results = []
+
+    def holds(n: int) -> bool:
+        r = measure(n, args.rate, args.seconds)
+        results.append(r)
+        print(f"N = {n}: p99 {r['p99_ms']:.2f} ms, missed {100 * r['missed_ratio']:.2f} %", file=sys.stderr)
+        return r["missed_ratio"] <= 0.01
+
+    held, failed = None, None
+    n = max(1, args.followers)
+    while failed is None:
+        if holds(n):
+            held, n = n, int(n * 1.25) + 1
+        else:
+            failed = n
+    lo = held if held is not None else 0
+    while failed - lo > 1:
+        mid = (lo + failed) // 2
+        if holds(mid):
+            lo = mid
+        else:
+            failed = mid
+    out = {"rate_hz": args.rate, "largest_n_held": lo or None, "first_n_missed": failed, "runs": results}
+    print(json.dumps(out, indent=2))
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     if args.find_max:
-        held = None
-        n = max(1, args.followers)
-        results = []
-        while True:
-            r = measure(n, args.rate, args.seconds)
-            results.append(r)
-            print(f"N = {n}: p99 {r['p99_ms']:.2f} ms, missed {100 * r['missed_ratio']:.2f} %", file=sys.stderr)
-            if r["missed_ratio"] > 0.01:
-                break
-            held = n
-            n = int(n * 1.25) + 1
-        out = {"rate_hz": args.rate, "largest_n_held": held, "runs": results}
-        print(json.dumps(out, indent=2))
-        return 0
+        return find_max(args)
     r = measure(args.followers, args.rate, args.seconds)
     if args.json:
         print(json.dumps(r, indent=2))
