@@ -27,6 +27,8 @@ bench: install
 	$(BIN)/formation bench sim
 	$(BIN)/formation bench fleet --followers 10 --rate 100
 	$(BIN)/formation bench fleet --followers 50 --rate 50
+	$(BIN)/formation bench fleet --floor --followers 10 --rate 100
+	$(BIN)/formation bench fleet --floor --followers 50 --rate 50
 	$(BIN)/formation bench dashboard
 
 clean:

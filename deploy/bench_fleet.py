@@ -28,6 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--find-max", action="store_true",
                    help="grow N until more than 1 %% of ticks are missed at --rate, then bisect; report the largest N that held")
+    p.add_argument("--floor", action="store_true",
+                   help="the same topology with stub processes that compute nothing: the transport's floor")
 
 
 def _role(cmd: str) -> str:
@@ -140,6 +142,12 @@ def find_max(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.floor:
+        if args.find_max:
+            raise SystemExit("formation bench fleet: error: --floor and --find-max do not combine")
+        from deploy.bench_floor import run_floor
+
+        return run_floor(args)
     if args.find_max:
         return find_max(args)
     r = measure(args.followers, args.rate, args.seconds)

@@ -33,6 +33,8 @@ from mocap_sim.world import MocapModel, World
 
 log = logging.getLogger("formation.mocap")
 
+FRAME_WALL_KEPT = 200  # ticks whose publication time is kept, to time late commands too
+
 
 class MocapNode:
     def __init__(self, scenario, *, rate_hz: float | None = None, speed: float = 1.0, lockstep: bool = False,
@@ -98,10 +100,13 @@ class MocapNode:
             return
         with self.lock:
             self.cmd[robot] = msg
+            # latency of every command answering a frame of this run, late ones included (a late
+            # one is also a missed tick: it did not reach the world before the next frame)
+            if self.frame_wall.get(msg.seq) == msg.frame_wall:
+                self.latency_ms[robot].append((now - msg.frame_wall) * 1e3)
             if msg.seq == self.tick:
                 self.cmd_for_tick[robot] = msg
-                if msg.seq in self.frame_wall and self.frame_wall[msg.seq] == msg.frame_wall:
-                    self.latency_ms[robot].append((now - msg.frame_wall) * 1e3)
+                if self.frame_wall.get(msg.seq) == msg.frame_wall:
                     self.answered[robot] += 1
             self.lock.notify_all()
 
@@ -180,7 +185,8 @@ class MocapNode:
                     self.reset()
                 wall = time.time()
                 with self.lock:
-                    self.frame_wall = {self.tick: wall}
+                    self.frame_wall[self.tick] = wall
+                    self.frame_wall.pop(self.tick - FRAME_WALL_KEPT, None)
                     self.cmd_for_tick = {}
                 frame = self.make_frame(wall)
                 pub.put(wire.encode(frame))

@@ -1,0 +1,17 @@
+"""`formation bench fleet --floor` runs its stub fleet (real router and processes) and reports
+every figure; the figures themselves are benchmarks, not asserted here beyond being sane."""
+
+import os
+
+from deploy.bench_floor import measure_floor
+from deploy.procs import children_of
+
+
+def test_the_floor_bench_measures_a_stub_fleet_and_stops_it():
+    r = measure_floor(2, 50.0, 2.0, warmup=1.0)
+    assert r["followers"] == 2 and r["floor"] is True
+    assert r["ticks"] >= 80  # 2 s at 50 Hz, give or take scheduling
+    assert 0.0 < r["p50_ms"] <= r["p99_ms"]
+    assert 0.0 <= r["missed_ratio"] < 0.5  # nearly every stub answers in time on an idle loopback
+    assert all(r["cpu_percent_mean"][role] is not None for role in ("router", "follower", "mocap"))
+    assert not children_of(os.getpid())  # every stub process was stopped
