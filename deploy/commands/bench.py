@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
@@ -64,8 +65,32 @@ def bench_sim(args: argparse.Namespace) -> int:
             ticks = len(res.t)
             return {"case": label, "followers": sc.n_followers, "sim_s": float(res.t[-1]),
                     "wall_s": round(res.wall_time_s, 3), "sim_speed": round(float(res.t[-1]) / res.wall_time_s, 1),
-                    "follower_steps_per_s": round(sc.n_followers * ticks / res.wall_time_s)}
-        return best(go)
+                    "follower_steps_per_s": round(sc.n_followers * ticks / res.wall_time_s),
+                    "tick_us": round(1e6 * res.wall_time_s / ticks, 1)}
+        row = best(go)
+        row["law_us_per_tick"] = law_share(sc)
+        return row
+
+    def law_share(sc):
+        """Microseconds per tick spent in law_step, timed from outside it in one more run (the
+        rest of a tick is the world, the mocap model, metrics and recording)."""
+        import mocap_sim.sim as sim_module
+
+        inner, spent = sim_module.law_step, [0.0]
+
+        def timed(*a, **kw):
+            t0 = time.perf_counter()
+            try:
+                return inner(*a, **kw)
+            finally:
+                spent[0] += time.perf_counter() - t0
+
+        sim_module.law_step = timed
+        try:
+            res = simulate(sc, record=True)
+        finally:
+            sim_module.law_step = inner
+        return round(1e6 * spent[0] / len(res.t), 1)
 
     rows.append(single(avoid, "paper-avoidance, dt 10 ms"))
     grid = parse_scenario(grid_scenario_toml(100, duration_s=10.0), "<grid-100>")
@@ -79,14 +104,17 @@ def bench_sim(args: argparse.Namespace) -> int:
         return {"case": f"batch of {args.batch} paper-avoidance", "followers": avoid.n_followers * args.batch,
                 "sim_s": float(res.t[-1]), "wall_s": round(res.wall_time_s, 3),
                 "sim_speed": round(float(res.t[-1]) / res.wall_time_s, 2),
-                "follower_steps_per_s": round(args.batch * avoid.n_followers * ticks / res.wall_time_s)}
+                "follower_steps_per_s": round(args.batch * avoid.n_followers * ticks / res.wall_time_s),
+                "tick_us": round(1e6 * res.wall_time_s / ticks, 1)}
 
     rows.append(best(batch))
     if args.json:
         print(json.dumps({"sim": rows}, indent=2))
     else:
-        print("| case | followers | simulated s | wall s | sim speed (x real time) | follower-steps/s |")
-        print("|---|---|---|---|---|---|")
+        print("| case | followers | simulated s | wall s | sim speed (x real time) | follower-steps/s | µs per tick (in law_step) |")
+        print("|---|---|---|---|---|---|---|")
         for r in rows:
-            print(f"| {r['case']} | {r['followers']} | {r['sim_s']:g} | {r['wall_s']} | {r['sim_speed']} | {r['follower_steps_per_s']:,} |")
+            per_tick = f"{r['tick_us']} ({r['law_us_per_tick']})" if "law_us_per_tick" in r else f"{r['tick_us']}"
+            print(f"| {r['case']} | {r['followers']} | {r['sim_s']:g} | {r['wall_s']} | {r['sim_speed']} | "
+                  f"{r['follower_steps_per_s']:,} | {per_tick} |")
     return 0
