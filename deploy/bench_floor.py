@@ -196,7 +196,9 @@ def measure_floor(followers: int, rate: float, seconds: float, warmup: float = 3
         endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
     neighbours, frame_n = _graph_neighbours(followers)
     stub = [sys.executable, "-m", "deploy.bench_floor"]
-    quiet = {"stdin": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    from agents.transport import die_with_parent
+
+    quiet = {"stdin": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "preexec_fn": die_with_parent}
     procs: list[subprocess.Popen] = []
     try:
         router = subprocess.Popen(stub + ["router", endpoint], stdout=subprocess.DEVNULL, **quiet)
@@ -207,13 +209,14 @@ def measure_floor(followers: int, rate: float, seconds: float, warmup: float = 3
         procs += nodes
         time.sleep(2.0 + 0.05 * followers)  # every stub connected and subscribed
         mocap = subprocess.Popen(stub + ["mocap", endpoint, str(followers), str(rate), str(frame_n), str(warmup),
-                                         str(seconds)], stdout=subprocess.PIPE, text=True, **quiet)
+                                         str(seconds)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                 stdin=subprocess.DEVNULL, text=True, preexec_fn=die_with_parent)
         procs.append(mocap)
         time.sleep(warmup)
         watched = {"router": [router.pid], "follower": [p.pid for p in nodes]}
         start = {pid: cpu_rss(pid) for pids in watched.values() for pid in pids}
         t0 = time.monotonic()
-        out, _ = mocap.communicate(timeout=seconds + 60)
+        out, err = mocap.communicate(timeout=seconds + 60)
         wall = time.monotonic() - t0
         end = {pid: cpu_rss(pid) for pids in watched.values() for pid in pids}
     finally:
@@ -227,7 +230,8 @@ def measure_floor(followers: int, rate: float, seconds: float, warmup: float = 3
                 p.kill()
                 p.wait()
     if mocap.returncode != 0 or not out.strip():
-        raise RuntimeError(f"the mocap stub failed (exit {mocap.returncode})")
+        last = (err or "").strip().splitlines()[-1:] or ["no output"]
+        raise RuntimeError(f"the mocap stub failed (exit {mocap.returncode}): {last[0]}")
     stats = json.loads(out.strip().splitlines()[-1])
     cpu = {}
     for role, pids in watched.items():
