@@ -1,0 +1,52 @@
+"""`formation new --followers N [--out FILE]`: a scenario file of your own fleet size to start from.
+
+It writes a grid formation (the generator of the benchmarks, `deploy/generate.py`): N followers
+in rows behind the leader, the 4-neighbour grid graph with the first column pinned, each follower
+starting a little off its slot. The file is checked by the same decoder as every scenario before
+it is written; edit the graph, gains, obstacles and the leader's reference from there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--followers", type=int, required=True, metavar="N", help="number of followers (1-500)")
+    p.add_argument("--spacing", type=float, default=1.0, metavar="M",
+                   help="distance between formation slots in metres (default 1.0; keep it above R = 0.6)")
+    p.add_argument("--duration", type=float, default=60.0, metavar="S", help="scenario duration in s (default 60)")
+    p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="mocap rate (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the start offsets (default 0)")
+    p.add_argument("--name", help="scenario name (default grid-N)")
+    p.add_argument("--out", metavar="FILE", help="write here (refuses to overwrite); default: standard output")
+
+
+def main(args: argparse.Namespace) -> int:
+    from agents.core.errors import FormationError
+    from deploy.generate import grid_scenario_toml
+    from deploy.scenario import parse_scenario
+
+    if not 1 <= args.followers <= 500:
+        raise FormationError(f"--followers: {args.followers} is not in 1..500")
+    for flag, value in (("--spacing", args.spacing), ("--duration", args.duration), ("--rate", args.rate)):
+        if not value > 0:
+            raise FormationError(f"{flag}: {value} is not > 0")
+    name = args.name or f"grid-{args.followers}"
+    text = grid_scenario_toml(args.followers, spacing=args.spacing, duration_s=args.duration, rate_hz=args.rate,
+                              seed=args.seed, name=name)
+    parse_scenario(text, f"<{name}>")  # a bad combination (e.g. a name the schema refuses) fails here
+    command = (f"formation new --followers {args.followers} --spacing {args.spacing:g} --duration {args.duration:g} "
+               f"--rate {args.rate:g} --seed {args.seed}")
+    header = f"# written by `{command}`: edit freely, `formation sim` checks it\n"
+    if args.out is None:
+        sys.stdout.write(header + text)
+        return 0
+    out = Path(args.out)
+    if out.exists():
+        raise FormationError(f"{out}: exists (not overwritten)")
+    out.write_text(header + text)
+    print(f"scenario: {out}")
+    return 0

@@ -1,0 +1,38 @@
+"""`formation new`: a scenario of the user's fleet size that loads, simulates and refuses bad input."""
+
+import subprocess
+import sys
+
+import pytest
+
+from deploy.cli import main
+from deploy.scenario import load_scenario
+
+
+@pytest.mark.parametrize("n", [1, 7, 30])
+def test_the_written_scenario_loads_with_n_followers(tmp_path, n):
+    out = tmp_path / "mine.toml"
+    assert main(["new", "--followers", str(n), "--out", str(out), "--spacing", "1.5"]) == 0
+    sc = load_scenario(out)
+    assert sc.n_followers == n
+    assert out.read_text().startswith(f"# written by `formation new --followers {n} --spacing 1.5")
+
+
+def test_it_refuses_to_overwrite_and_bad_values_in_one_line(tmp_path):
+    out = tmp_path / "mine.toml"
+    out.write_text("keep me")
+    for argv in (["--followers", "3", "--out", str(out)], ["--followers", "0"], ["--followers", "3", "--spacing", "-1"]):
+        r = subprocess.run([sys.executable, "-m", "deploy.cli", "new", *argv], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, argv
+        assert r.stderr.count("\n") == 1 and r.stderr.startswith("formation new: error: "), r.stderr
+    assert out.read_text() == "keep me"
+
+
+def test_a_small_generated_fleet_forms_up_without_collision(tmp_path):
+    from mocap_sim.sim import simulate
+
+    out = tmp_path / "six.toml"
+    assert main(["new", "--followers", "6", "--out", str(out), "--duration", "40"]) == 0
+    m = simulate(load_scenario(out)).metrics()
+    assert m["collisions"] == 0
+    assert m["settle_time_s"] is not None
