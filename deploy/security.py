@@ -29,6 +29,8 @@ Roles and what the ACL lets them do (``<p>`` = ``formation/v1/<fleet>``)::
     injector      the launcher's fault injector: the monitor's rights, sub <p>/ctl/launcher, and put
                   on every key under <p>/** (the "garbage" fault) -- the strongest credential of a run
     admin         sub   <p>/**; watches; queries the router admin space @/** (read only)
+    driver-<i>    sub   <p>/robot/<i>/cmd (a real robot's base driver; i = 0 is the leader);
+                  token alive/driver-<i>
     router        (another router of the run) everything under <p>/** and @/**, both ways
 
 How zenoh 1.10's ACL behaves, and so why the rules look as they do (measured, see the tests):
@@ -72,6 +74,9 @@ log = logging.getLogger("formation.security")
 
 FIXED_ROLES = ("leader", "mocap", "dashboard", "recorder", "monitor", "operator", "injector", "admin")
 FOLLOWER_ROLE = "follower-{}"
+# the base driver of robot i on real hardware: reads robot i's command, nothing else (no process
+# of this project uses it: the simulated world reads every command as the mocap role)
+DRIVER_ROLE = "driver-{}"
 ROUTER_ROLE = "router"  # the identity routers of one run present to each other
 
 ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
@@ -94,9 +99,15 @@ def follower_role(robot: int) -> str:
     return FOLLOWER_ROLE.format(int(robot))
 
 
+def driver_role(robot: int) -> str:
+    return DRIVER_ROLE.format(int(robot))
+
+
 def roles(scenario) -> list[str]:
-    """Every role of a run: ``follower-1`` .. ``follower-N``, then :data:`FIXED_ROLES`."""
-    return [follower_role(i) for i in range(1, scenario.n_followers + 1)] + list(FIXED_ROLES)
+    """Every role of a run: ``follower-1`` .. ``follower-N``, :data:`FIXED_ROLES`, then a base
+    driver per robot, ``driver-0`` (the leader) .. ``driver-N``."""
+    return ([follower_role(i) for i in range(1, scenario.n_followers + 1)] + list(FIXED_ROLES)
+            + [driver_role(i) for i in range(scenario.n_followers + 1)])
 
 
 def liveliness_name(role: str) -> str | None:
@@ -154,6 +165,8 @@ def grants(scenario) -> dict[str, Grant]:
     out["injector"] = Grant(put=(wire.all_key(fleet),),
                             subscribe=(wire.frame_key(fleet), telemetry_all, wire.ctl_launcher_key(fleet)), watch=True)
     out["admin"] = Grant(subscribe=(wire.all_key(fleet),), watch=True, admin_space=True)
+    for i in range(scenario.n_followers + 1):
+        out[driver_role(i)] = Grant(subscribe=(wire.cmd_key(fleet, i),))
     # each role may declare its own presence token only
     for role, grant in out.items():
         name = liveliness_name(role)

@@ -173,3 +173,26 @@ def test_fault_requests_reach_the_injector_and_its_events_the_dashboard(security
     assert events.payloads() == {event}
     for s in subs:
         s.undeclare()
+
+
+def test_a_base_driver_reads_only_its_own_robots_command(security, router, sessions, scenario):
+    fleet = scenario.spec.fleet
+    # the spy and the forger are other sessions of the same credential: within one session, a
+    # sample the router lets in (or the session's own put) reaches every matching local subscriber
+    f1, f2, driver_2, spying, forger, mocap = sessions("follower-1", "follower-2", "driver-2", "driver-2", "driver-2",
+                                                       "mocap")
+    own = Collector()  # positive control: driver 2 hears robot 2's command
+    subs = [driver_2.declare_subscriber(wire.cmd_key(fleet, 2), own)]
+    spy = Collector()
+    subs += [spying.declare_subscriber(key, spy) for key in (wire.cmd_key(fleet, 1), wire.all_cmd_key(fleet), "**")]
+    seen = Collector()  # what the world receives: a driver may not command anything
+    subs.append(mocap.declare_subscriber(wire.all_cmd_key(fleet), seen))
+    pub_1 = f1.declare_publisher(wire.cmd_key(fleet, 1))
+    pub_2 = f2.declare_publisher(wire.cmd_key(fleet, 2))
+    pump([lambda: pub_1.put(b"cmd-1"), lambda: pub_2.put(b"cmd-2"), lambda: forger.put(wire.cmd_key(fleet, 2), b"forged")],
+         until=lambda: own.count() >= 20 and seen.count(payload=b"cmd-1") >= 20)
+    assert own.payloads() == {b"cmd-2"}
+    assert spy.items == []
+    assert b"forged" not in seen.payloads()
+    for s in subs:
+        s.undeclare()

@@ -122,7 +122,8 @@ def test_acl_subjects(scenario):
 
 
 def test_every_role_has_a_grant(scenario):
-    assert set(grants(scenario)) == {f"follower-{i}" for i in (1, 2, 3)} | set(FIXED_ROLES)
+    assert set(grants(scenario)) == ({f"follower-{i}" for i in (1, 2, 3)} | set(FIXED_ROLES)
+                                     | {f"driver-{i}" for i in (0, 1, 2, 3)})
     assert "injector" in FIXED_ROLES and "monitor" in FIXED_ROLES
 
 
