@@ -51,6 +51,12 @@ Z_RING = 0.004
 Z_TRAIL = 0.008
 Z_GRAPH = 0.28
 Z_LABEL = 0.4
+# A label follows its body once the body is this far from where the label was last put. Each
+# label move is one viser message through a costly setter: with every label moving every update,
+# they were about 45 % of an update of 51 bodies (py-spy, `formation bench dashboard`). At 5 cm a
+# label (text 0.4 m above a 0.35 m robot) trails its body by at most a seventh of the body's size
+# and, at the paper's 0.1-0.4 m/s, moves every 3rd to 10th update.
+LABEL_STEP_M = 0.05
 
 
 def yaw_wxyz(theta: float) -> tuple[float, float, float, float]:
@@ -250,7 +256,7 @@ class SceneRenderer:
                 self.labels[key] = (self.scene.add_label(name, text, position=(b.x, b.y, Z_LABEL)), text, (b.x, b.y))
                 continue
             handle, shown, at = entry
-            moved = abs(b.x - at[0]) > 1e-3 or abs(b.y - at[1]) > 1e-3
+            moved = abs(b.x - at[0]) > LABEL_STEP_M or abs(b.y - at[1]) > LABEL_STEP_M
             if moved:
                 handle.position = (b.x, b.y, Z_LABEL)
                 at = (b.x, b.y)
