@@ -40,7 +40,7 @@ import zenoh
 
 from agents import wire
 from agents.core.law import LawInputs, LawParams, LawState, law_step
-from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, endpoints_from, open_client
+from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, endpoints_from, open_client_until
 
 log = logging.getLogger("formation.follower")
 
@@ -97,6 +97,7 @@ class FollowerNode:
         self.last_stamp = -np.inf
         self.state = self._initial_state()
         self.started = False
+        self.prev_seq: int | None = None  # the last tick stepped (lockstep reads the peers' samples of it)
         self.lock = threading.Condition(threading.Lock())  # not reentrant: cheaper
         self.frame: wire.MocapFrame | None = None
         self.frame_recv_wall = 0.0
@@ -187,11 +188,14 @@ class FollowerNode:
                 self.pose_stamp = frame.stamp
 
     def _sample_for(self, link: Link, seq: int, t: float):
-        """The sample link contributes at tick seq (time t), or None if stale/dropped/missing."""
+        """The sample link contributes at tick seq (time t), or None if stale/dropped/missing.
+
+        In lockstep that is the peer's sample of the previous tick this follower stepped (seq - 1,
+        or the last tick before a pause); none at the first tick and after a world reset."""
         if not link.up or not self.peer_alive(link.peer) or not link.history:
             return None
         if self.lockstep:
-            entry = link.history.get(seq - 1)
+            entry = None if self.prev_seq is None else link.history.get(self.prev_seq)
             return None if entry is None else entry[0]
         msg = link.latest()
         if abs(t - msg.stamp) > self.stale_after:
@@ -215,24 +219,34 @@ class FollowerNode:
         return out
 
     def ready_for(self, seq: int) -> bool:
-        """Lockstep: every live, up link has its sample of tick seq-1."""
-        if seq == 0:
+        """Lockstep: every live, up link has its sample of the previous tick stepped (seq - 1, or
+        the last tick before a pause); nothing to wait for at the first tick or after a reset."""
+        prev = self.prev_seq
+        if seq == 0 or prev is None:
             return True
         for link in self.links.values():
-            if link.up and self.peer_alive(link.peer) and (seq - 1) not in link.history:
-                if not link.history or max(link.history) < seq - 1:
+            if link.up and self.peer_alive(link.peer) and prev not in link.history:
+                if not link.history or max(link.history) < prev:
                     return False
         return True
+
+    def check_reset(self, frame: wire.MocapFrame) -> None:
+        """A frame stamped before the last one: the world was reset. Start again as at tick 0 (the
+        estimate from the scenario, no pose, no samples of the old run)."""
+        if frame.stamp < self.last_stamp - 1e-9:
+            log.info("world reset at seq %d: re-initialising", frame.seq)
+            self.state = self._initial_state()
+            self.pose_stamp = -np.inf
+            self.prev_seq = None
+            for link in self.links.values():
+                link.history.clear()
+        self.last_stamp = frame.stamp
 
     def step(self, frame: wire.MocapFrame) -> tuple[wire.Estimate, wire.Command, wire.Telemetry]:
         """Compute tick ``frame.seq``: the messages to publish."""
         t0 = time.perf_counter()
         t = frame.stamp
-        if t < self.last_stamp - 1e-9:  # the world was reset
-            log.info("world reset at seq %d: re-initialising", frame.seq)
-            self.state = self._initial_state()
-            self.pose_stamp = -np.inf
-        self.last_stamp = t
+        self.check_reset(frame)
         if abs(frame.dt - self.params.dt) > 1e-12:  # the world ticks at another rate than the scenario's
             frames = self.params.pose_timeout / self.params.dt
             self.params = dataclasses.replace(self.params, dt=frame.dt, pose_timeout=frames * frame.dt)
@@ -289,6 +303,7 @@ class FollowerNode:
             compute_ms=(time.perf_counter() - t0) * 1e3, latency_ms=(wall - frame.wall) * 1e3,
             rejected=self.rejected,
         )
+        self.prev_seq = frame.seq
         return estimate, command, telemetry
 
     def _wait_for_peers(self, frame: wire.MocapFrame) -> bool:
@@ -383,8 +398,15 @@ class FollowerNode:
                     continue
                 if self.lockstep:
                     with self.lock:
-                        ok = self.lock.wait_for(lambda: bool(stop) or self.ready_for(frame.seq),
-                                                timeout=self.lockstep_timeout)
+                        self.check_reset(frame)
+                        deadline = time.monotonic() + self.lockstep_timeout
+                        while not (ok := self.ready_for(frame.seq)) and not stop:  # slices: SIGTERM is seen
+                            left = deadline - time.monotonic()
+                            if left <= 0:
+                                break
+                            self.lock.wait(min(left, 0.05))
+                    if stop:
+                        break
                     if not ok:
                         log.warning("follower %d: lockstep wait for tick %d timed out", self.id, frame.seq - 1)
                 if not self.started and self._wait_for_peers(frame):
@@ -416,11 +438,13 @@ class FollowerNode:
         period = max(self.frame_period_wall, 0.005)
         if now - self.frame_recv_wall > 3 * period and now - self._last_zero > period:
             self._last_zero = now
-            f = self.frame
+            with self.lock:  # the link histories change under zenoh's threads
+                f = self.frame
+                links = self.link_health(f.stamp)
             pub_tel.put(wire.encode(wire.Telemetry(
                 version=wire.PROTOCOL_VERSION, sender=self.id, seq=last_seq, stamp=f.stamp, wall=now, ex=0.0,
                 ey=0.0, x_e=0.0, y_e=0.0, th_e=0.0, grad_x=0.0, grad_y=0.0, gain_min=0.0, gain_max=0.0,
-                xi_x=float(self.xi[0]), xi_y=float(self.xi[1]), links=self.link_health(f.stamp),
+                xi_x=float(self.xi[0]), xi_y=float(self.xi[1]), links=links,
                 watchdog="no-frames", compute_ms=0.0, latency_ms=0.0, rejected=self.rejected)))
 
 
@@ -446,6 +470,9 @@ def main(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     node = FollowerNode(scenario, args.id, lockstep=args.lockstep, stale_after_s=args.stale_after)
     stop = StopFlag()
-    with open_client(endpoints_from(args), Credentials.load(args.credentials)) as session:
+    session = open_client_until(endpoints_from(args), Credentials.load(args.credentials), stop)
+    if session is None:  # stopped before a router answered
+        return 0
+    with session:
         node.run(session, stop)
     return 0

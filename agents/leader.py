@@ -20,7 +20,7 @@ import zenoh
 from agents import wire
 from agents.core.observer import leader_rates
 from agents.core.unicycle import unicycle_step
-from agents.transport import Credentials, StopFlag, add_zenoh_args, endpoints_from, open_client
+from agents.transport import Credentials, StopFlag, add_zenoh_args, endpoints_from, open_client_until
 
 log = logging.getLogger("formation.leader")
 
@@ -31,7 +31,9 @@ class LeaderNode:
         self.fleet = scenario.spec.fleet
         self.v_ref, self.w_ref = scenario.reference()
         self.dt = scenario.dt
-        self.pose_timeout = scenario.law_params().pose_timeout
+        params = scenario.law_params()
+        self.pose_timeout_frames = params.pose_timeout / params.dt  # the watchdog counts frames, as a follower's
+        self.last_stamp = -np.inf
         self.pose = np.array(scenario.spec.leader.pose, dtype=np.float64)
         self.pose_stamp = -np.inf
         self.inbox = wire.Inbox(wire.MocapFrame, log)
@@ -49,13 +51,16 @@ class LeaderNode:
     def step(self, frame: wire.MocapFrame) -> tuple[wire.Command, wire.LeaderState]:
         t = frame.stamp
         self.dt = frame.dt
+        if t < self.last_stamp - 1e-9:  # the world was reset: no pose of the new run yet
+            self.pose_stamp = -np.inf
+        self.last_stamp = t
         for body in frame.bodies:
             if body.id == wire.LEADER_ID and body.valid:
                 self.pose[:] = (body.x, body.y, body.theta)
                 self.pose_stamp = t
         v = float(self.v_ref(t))
         w = float(self.w_ref(t))
-        if t - self.pose_stamp > self.pose_timeout:
+        if t - self.pose_stamp > (self.pose_timeout_frames + 1e-6) * self.dt:  # as agents.core.law
             v_cmd = w_cmd = 0.0
         else:
             v_cmd, w_cmd = v, w
@@ -111,6 +116,9 @@ def main(args: argparse.Namespace) -> int:
 
     node = LeaderNode(load_scenario(args.scenario))
     stop = StopFlag()
-    with open_client(endpoints_from(args), Credentials.load(args.credentials)) as session:
+    session = open_client_until(endpoints_from(args), Credentials.load(args.credentials), stop)
+    if session is None:  # stopped before a router answered
+        return 0
+    with session:
         node.run(session, stop)
     return 0

@@ -14,11 +14,14 @@ import logging
 import os
 import signal
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
+
+from agents.core.errors import FormationError
 
 log = logging.getLogger(__name__)
 
@@ -110,6 +113,37 @@ def router_config(listen: list[str], connect: list[str] | None = None, *, admins
 def open_client(endpoints: list[str], creds: Credentials | None = None, **kw) -> zenoh.Session:
     """Open a client session (use it as a context manager: its callback threads are not daemons)."""
     return zenoh.open(client_config(endpoints, creds, **kw))
+
+
+class RouterUnreachable(FormationError):
+    """No router answered at the endpoints for as long as a process was willing to wait."""
+
+
+def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "StopFlag", *,
+                      patience_s: float = 30.0, attempt_ms: int = 1000, **kw) -> zenoh.Session | None:
+    """Open a client session, retrying while the router is unreachable (it may be restarting).
+
+    Each attempt is bounded by ``attempt_ms``, so SIGTERM is honoured within about a second even
+    while no router answers (zenoh.open itself cannot be interrupted). Returns None if ``stop`` was
+    set first; raises :class:`RouterUnreachable` (one line) after ``patience_s``."""
+    deadline = time.monotonic() + patience_s
+    where = ", ".join(endpoints)
+    attempt = 0
+    while True:
+        attempt += 1
+        try:
+            return zenoh.open(client_config(endpoints, creds, timeout_ms=attempt_ms, **kw))
+        except zenoh.ZError as exc:
+            reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            if stop:
+                return None
+            if time.monotonic() > deadline:
+                raise RouterUnreachable(f"no router at {where} after {attempt} attempts in {patience_s:g} s: "
+                                        f"{reason}") from None
+            if attempt == 1:
+                log.warning("router unreachable at %s (%s): retrying", where, reason)
+        if stop.wait(0.1):
+            return None
 
 
 def add_zenoh_args(p: argparse.ArgumentParser) -> None:

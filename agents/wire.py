@@ -306,6 +306,32 @@ def robot_of_key(key: str) -> int | None:
     return int(m.group(1)) if m else None
 
 
+_KEY_TYPES = {"mocap/frame": (MocapFrame,), "leader/state": (LeaderState,), "estimate": (Estimate,),
+              "cmd": (Command,), "telemetry": (Telemetry,), "ctl/robot": (SetLink, SetFormation),
+              "ctl/mocap": (WorldControl, BodyDropout), "ctl/launcher": (FaultRequest,),
+              "faults/events": (FaultEvent,)}
+
+
+def key_problem(key: str, msg: msgspec.Struct) -> str | None:
+    """Why a decoded message does not belong on ``key`` (another kind of message, or a robot id
+    that is not the key's), or None. For subscribers that take every message type (recorder)."""
+    rest = key.split("/", 3)[-1] if key.startswith(PREFIX + "/") else key
+    kind = rest
+    robot = robot_of_key(key)
+    if robot is not None:
+        kind = rest.rsplit("/", 1)[-1]
+    elif rest.startswith("ctl/robot/"):
+        kind = "ctl/robot"
+    allowed = _KEY_TYPES.get(kind)
+    if allowed is None:
+        return f"no message belongs on {key}"
+    if not isinstance(msg, allowed):
+        return f"a {type(msg).__name__} on a key of {'/'.join(c.__name__ for c in allowed)}"
+    if robot is not None and getattr(msg, "sender", robot) != robot:
+        return f"sender {getattr(msg, 'sender')} on the key of robot {robot}"
+    return None
+
+
 def encode(msg: Message) -> bytes:
     return msgspec.msgpack.encode(msg)
 
@@ -344,13 +370,17 @@ class Inbox(Generic[T]):
     def total_rejected(self) -> int:
         return sum(self.rejected.values())
 
-    def accept(self, key: str, payload: bytes, *, sender: int | None = None) -> T | None:
+    def accept(self, key: str, payload: bytes, *, sender: int | None = None, seq_limit: int | None = None,
+               check_key: bool = False) -> T | None:
         """The decoded message, or None if it was dropped.
 
         Args:
             key: the sample's key expression (the source).
             payload: its bytes.
             sender: the robot id the key implies; a message claiming another is dropped.
+            seq_limit: the largest seq that can be genuine (a command cannot answer a frame not yet
+                published); a larger one is dropped before it is remembered as the source's last.
+            check_key: drop a message that does not belong on its key (:func:`key_problem`).
         """
         try:
             msg = self._decoder.decode(payload)
@@ -363,7 +393,13 @@ class Inbox(Generic[T]):
             return self._reject(key, "invalid", reason)
         if sender is not None and getattr(msg, "sender", sender) != sender:
             return self._reject(key, "spoofed", f"sender {getattr(msg, 'sender')} on the key of robot {sender}")
+        if check_key:
+            problem = key_problem(key, msg)  # type: ignore[arg-type]
+            if problem is not None:
+                return self._reject(key, "wrong-key", problem)
         seq = getattr(msg, "seq", None)
+        if seq_limit is not None and seq is not None and seq > seq_limit:
+            return self._reject(key, "future-seq", f"seq {seq} after the latest possible {seq_limit}")
         if self._check_seq and seq is not None:
             now = time.monotonic()
             last = self._last_seq.get(key)

@@ -71,8 +71,13 @@ class Status:
     min_distance_run: float = math.inf
     collisions: int = 0
     frames: int = 0
-    alive: set = field(default_factory=set)
+    presence: Presence | None = None  # the launcher's view of the liveliness tokens
     lock: threading.Lock = field(default_factory=threading.Lock)
+
+    @property
+    def alive(self) -> set[str]:
+        """The names alive now: a copy (zenoh's thread changes the presence set meanwhile)."""
+        return set() if self.presence is None else self.presence.snapshot()
 
     def on_frame(self, msg: wire.MocapFrame) -> None:
         n = self.xi.shape[0]
@@ -382,7 +387,7 @@ class Launcher:
                         self.status.on_frame(msg)
 
                 subs = [presence.attach(session), session.declare_subscriber(wire.frame_key(self.fleet), on_frame)]
-                self.status.alive = presence.alive
+                self.status.presence = presence
                 from deploy.faults import FaultInjector
 
                 self.injector = FaultInjector(self, session)

@@ -21,7 +21,7 @@ import zenoh
 from mcap.writer import Writer
 
 from agents import wire
-from agents.transport import Credentials, StopFlag, add_zenoh_args, endpoints_from, open_client
+from agents.transport import Credentials, StopFlag, add_zenoh_args, endpoints_from, open_client_until
 
 log = logging.getLogger("formation.record")
 
@@ -136,7 +136,7 @@ class Recorder:
                         writer.add_message(channel_id=cid, log_time=log_ns, publish_time=log_ns,
                                            data=json.dumps(payload).encode())
                         continue
-                    msg = self.inbox.accept(key, payload)
+                    msg = self.inbox.accept(key, payload, check_key=True)
                     if msg is None:
                         continue
                     cls = type(msg)
@@ -172,6 +172,9 @@ def main(args: argparse.Namespace) -> int:
         fleet = parse_scenario(text, args.scenario).spec.fleet
     rec = Recorder(args.file, fleet, text)
     stop = StopFlag()
-    with open_client(endpoints_from(args), Credentials.load(args.credentials)) as session:
+    session = open_client_until(endpoints_from(args), Credentials.load(args.credentials), stop)
+    if session is None:  # stopped before a router answered
+        return 0
+    with session:
         rec.run(session, stop)
     return 0

@@ -73,6 +73,9 @@ class ObserverSpec(_Spec):
     sigma_v: Pos = 2.0
     sigma_w: Pos = 2.0
     discretisation: Literal["implicit", "explicit"] = "implicit"
+    # omega of the rate step of eq. (4): 0.5 is stable on every graph, 1 the literal (undamped)
+    # form, which diverges on large grids and chains (agents/core/observer.py)
+    rate_relaxation: Annotated[float, msgspec.Meta(gt=0, le=1)] = 0.5
 
 
 class ApfSpec(_Spec):
@@ -324,7 +327,7 @@ class Scenario:
         observer = ObserverParams(
             gamma=spec.observer.gamma, kappa_v=spec.observer.kappa_v, kappa_w=spec.observer.kappa_w,
             sigma_v=spec.observer.sigma_v, sigma_w=spec.observer.sigma_w,
-            implicit=spec.observer.discretisation == "implicit",
+            implicit=spec.observer.discretisation == "implicit", rate_relaxation=spec.observer.rate_relaxation,
         )
         a = spec.apf
         apf = ApfParams(

@@ -22,18 +22,20 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
 import zenoh
 
 from agents import wire
-from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, endpoints_from, open_client
+from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, endpoints_from, open_client_until
 from mocap_sim.world import MocapModel, World
 
 log = logging.getLogger("formation.mocap")
 
 FRAME_WALL_KEPT = 200  # ticks whose publication time is kept, to time late commands too
+LATENCY_KEPT = 200_000  # latency samples kept per robot for the statistics (the newest: ~33 min at 100 Hz)
 
 
 class MocapNode:
@@ -70,7 +72,7 @@ class MocapNode:
         self.tick = 0
         self.t = 0.0
         self.frame_wall: dict[int, float] = {}
-        self.latency_ms: dict[int, list[float]] = {r: [] for r in self.robot_ids}
+        self.latency_ms: dict[int, deque[float]] = {r: deque(maxlen=LATENCY_KEPT) for r in self.robot_ids}
         self.missed: dict[int, int] = {r: 0 for r in self.robot_ids}
         self.answered: dict[int, int] = {r: 0 for r in self.robot_ids}
         self.reset()
@@ -81,6 +83,7 @@ class MocapNode:
         with self.lock:
             self.cmd.clear()
             self.cmd_for_tick.clear()
+            self.dropout_until.clear()  # blackouts were in the old run's time
 
     # -- callbacks --------------------------------------------------------------------------
     def _on_presence(self, name: str, up: bool) -> None:
@@ -95,7 +98,8 @@ class MocapNode:
         robot = wire.robot_of_key(key)
         if robot is None or robot not in self.latency_ms:
             return
-        msg = self.inbox.accept(key, sample.payload.to_bytes(), sender=robot)
+        # a command answers a frame already published: a later seq is forged or broken
+        msg = self.inbox.accept(key, sample.payload.to_bytes(), sender=robot, seq_limit=self.tick)
         if msg is None:
             return
         with self.lock:
@@ -124,6 +128,9 @@ class MocapNode:
                     self._reset_requested = True
                 log.info("world %s", msg.action)
             elif isinstance(msg, wire.BodyDropout):
+                if msg.body not in self.body_ids:
+                    log.warning("mocap: no body %d to blind (bodies %s)", msg.body, self.body_ids)
+                    return
                 self.dropout_until[msg.body] = self.t + msg.duration
                 log.info("mocap blind for body %d until t = %.2f", msg.body, self.t + msg.duration)
             self.lock.notify_all()
@@ -190,8 +197,11 @@ class MocapNode:
                     self.cmd_for_tick = {}
                 frame = self.make_frame(wall)
                 pub.put(wire.encode(frame))
-                if self.lockstep and not self.paused:
-                    self._wait_for_commands(stop)
+                if self.lockstep:
+                    if not self.paused and self.live_robots():
+                        self._wait_for_commands(stop)
+                    else:  # paused, or no robot live (all down, the router restarting): tick at
+                        stop.wait(period)  # the nominal rate, neither racing through the run nor stalling
                 else:
                     next_at = wall0 + (self.tick + 1) * period
                     delay = next_at - time.monotonic()
@@ -284,7 +294,10 @@ def main(args: argparse.Namespace) -> int:
     node = MocapNode(load_scenario(args.scenario), rate_hz=args.rate, speed=args.speed, lockstep=args.lockstep,
                      duration=args.duration, seed=args.seed, wait_for=args.wait_for)
     stop = StopFlag()
-    with open_client(endpoints_from(args), Credentials.load(args.credentials)) as session:
+    session = open_client_until(endpoints_from(args), Credentials.load(args.credentials), stop)
+    if session is None:  # stopped before a router answered
+        return 0
+    with session:
         node.run(session, stop)
     if args.stats:
         Path(args.stats).write_text(json.dumps(node.stats(), indent=2))

@@ -141,7 +141,9 @@ def law_step(state: LawState, inputs: LawInputs, params: LawParams) -> tuple[Law
     x_e, y_e, th_e = body_errors(e_world, pose[..., TH], est[..., TH])  # eq. (16)
     v, w = control_law(ctl, x_e, y_e, th_e, est[..., V], est[..., W])  # eq. (17)
     v, w = saturate(v, w, ctl.v_max, ctl.w_max)
-    stopped = inputs.pose_age > params.pose_timeout
+    # "longer than" pose_timeout, with the ages of whole frames (t = k dt) compared free of
+    # rounding: an age of exactly 3 frames never trips a 3-frame watchdog, 3 frames and a bit do
+    stopped = inputs.pose_age > params.pose_timeout + 1e-6 * dt
     if stopped.any():
         v = np.where(stopped, 0.0, v)
         w = np.where(stopped, 0.0, w)

@@ -14,6 +14,19 @@ of a fleet (or a batch of fleets), a follower process with itself alone.
 * Position and heading, eqs. (3), (4): explicit Euler. ``-Gamma * e`` is a smooth contraction,
   stable for Gamma * dt < 1 (0.04 with the paper's gains at 10 ms). Heading differences are
   wrapped to (-pi, pi] before they enter e_theta, and theta_hat is wrapped after the step.
+* The neighbours' rates in eq. (4). Continuous-time eq. (4) is an algebraic loop (each rate
+  depends on the neighbours' rates of the same instant); discretely a follower can only use
+  the rates its neighbours shared at the previous tick, which makes the rates a Jacobi
+  iteration of that loop, r_k = D^-1 (A r_k-1 + a_i0 r_L - Gamma e_k), D = diag(eta_i). On a
+  bipartite graph (a chain, a grid) D^-1 A has an eigenvalue mu close to -1, and coupled with
+  the Euler step of the position the undamped iteration is unstable once
+  dt Gamma (1 - mu) > 2 (1 + mu) (a root of z^2 - (1 + mu - c) z + mu with c = dt Gamma (1 - mu)
+  leaves the unit circle): measured, `formation new --followers 21` diverged (E ~ 1e3) at the
+  paper's gains and 10 ms. The default therefore relaxes the step, r_k = (1 - omega) r_k-1 +
+  omega * (the literal rate), with omega = ``rate_relaxation`` = 0.5: the iteration matrix
+  (1 - omega) I + omega D^-1 A then has eigenvalues in (0, 1) on every graph, the fixed point
+  (and so the continuous-time eq. (4)) is unchanged, and the consensus of the rates takes about
+  twice as many ticks. ``rate_relaxation = 1`` is the literal form.
 * Velocities, eqs. (5), (6): the ``sgn`` term of eq. (6) chatters under explicit Euler (the
   estimate overshoots by up to ``sigma * dt`` every tick and never settles). The default is the
   implicit (backward) Euler step of follower i's own update with its neighbours frozen over the
@@ -58,6 +71,8 @@ class ObserverParams:
         sigma_v, sigma_w: sign-term gains of eq. (6); must exceed the bounds rho_v, rho_w of
             Assumption 2 on |dv_L/dt|, |dw_L/dt|.
         implicit: chattering-free implicit step for eq. (6) (default) or the literal explicit one.
+        rate_relaxation: omega in (0, 1] of the rate step of eq. (4) (module docstring); 1 is the
+            literal, undamped form, unstable on large bipartite graphs.
     """
 
     gamma: tuple[float, float, float] = (4.0, 4.0, 4.0)
@@ -66,8 +81,11 @@ class ObserverParams:
     sigma_v: float = 2.0
     sigma_w: float = 2.0
     implicit: bool = True
+    rate_relaxation: float = 0.5
 
     def __post_init__(self) -> None:
+        if not 0.0 < self.rate_relaxation <= 1.0:
+            raise ParameterError(f"observer rate_relaxation must be in (0, 1], got {self.rate_relaxation}")
         values = {"gamma": min(self.gamma), "kappa_v": self.kappa_v, "kappa_w": self.kappa_w,
                   "sigma_v": self.sigma_v, "sigma_w": self.sigma_w}
         for name, value in values.items():
@@ -169,6 +187,10 @@ def observer_step(
     rate_new += s_rate
     rate_new -= params.gamma_array * e[..., :TH + 1]
     rate_new /= eta_c
+    omega = params.rate_relaxation
+    if omega != 1.0:  # r_k = (1 - omega) r_k-1 + omega * (literal eq. (4)); see the module docstring
+        rate_new *= omega
+        rate_new += (1.0 - omega) * rate
     if not alive:
         rate_new = np.where(eta[..., None] > 0, rate_new, rate)
     out = np.empty_like(e)

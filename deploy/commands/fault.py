@@ -12,6 +12,9 @@ scenario's plan and logs it, so it appears in the fault report:
     formation fault partition --robot 2 --duration 5      network partition (needs run --netns)
     formation fault restart_router --duration 1           router down for 1 s
     formation fault garbage --duration 2                  garbage on every key
+
+A request naming a robot or link the fleet does not have is refused by the launcher (logged);
+with ``--scenario`` it is refused here, with a one-line error, before anything is sent.
 """
 
 from __future__ import annotations
@@ -32,6 +35,8 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link", type=int, nargs=2, metavar=("I", "J"), help="target link (drop_link, restore_link)")
     p.add_argument("--duration", type=float, default=0.0, help="simulated seconds, then undo (0: until undone)")
     p.add_argument("--fleet", default="default")
+    p.add_argument("--scenario", metavar="FILE",
+                   help="the fleet's scenario: check the target exists before sending (the launcher refuses it anyway)")
     add_zenoh_args(p)
 
 
@@ -44,6 +49,14 @@ def main(args: argparse.Namespace) -> int:
     robot, peer = args.robot, -1
     if args.link:
         robot, peer = args.link
+    if args.scenario:
+        from agents.core.errors import FormationError
+        from deploy.faults import request_problem
+        from deploy.scenario import load_scenario
+
+        problem = request_problem(args.kind, robot, peer, load_scenario(args.scenario))
+        if problem is not None:
+            raise FormationError(f"{args.scenario}: {problem}")
     msg = wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind=args.kind, robot=robot, peer=peer,
                             duration=args.duration)
     with open_client(endpoints_from(args), Credentials.load(args.credentials)) as session:

@@ -58,3 +58,30 @@ def test_heading_consensus_across_the_cut():
                               np.zeros(3), np.array(1.0), params, 0.01)
     assert rate[2] > 0  # moves forward through pi, not back through 0
     assert abs(new[2]) > np.pi - 0.01
+
+
+def test_rate_relaxation_keeps_a_large_grid_stable():
+    """On a 21-follower grid (bipartite: D^-1 A has an eigenvalue near -1) the literal, undamped
+    rate step of eq. (4) diverges at the paper's gains and 10 ms; the default relaxation does not."""
+    from deploy.generate import grid_scenario_toml
+    from deploy.scenario import parse_scenario
+    from mocap_sim.sim import simulate
+
+    text = grid_scenario_toml(21, duration_s=50.0)
+    relaxed = simulate(parse_scenario(text, "<grid-21>")).metrics()
+    with np.errstate(all="ignore"):  # the diverging run overflows, as it should
+        literal = simulate(parse_scenario(text + "\n[observer]\nrate_relaxation = 1.0\n", "<grid-21 literal>")).metrics()
+    assert relaxed["final_E"] < 0.01
+    assert relaxed["collisions"] == 0
+    assert not literal["final_E"] < 1.0  # diverged (E grows without bound, or nan)
+
+
+def test_rate_relaxation_is_checked():
+    import pytest
+
+    from agents.core.errors import ParameterError
+    from agents.core.observer import ObserverParams
+
+    for bad in (0.0, -0.5, 1.5):
+        with pytest.raises(ParameterError, match="rate_relaxation"):
+            ObserverParams(rate_relaxation=bad)

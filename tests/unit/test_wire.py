@@ -125,3 +125,45 @@ def test_fuzz_bit_flips_of_valid_messages(msg, pos, byte):
     inbox = wire.Inbox(wire.Message, LOG, check_seq=False)
     out = inbox.accept("k", bytes(data))
     assert out is None or wire.validate(out) is None
+
+
+def _home(msg) -> str:
+    """The key each sample message belongs on."""
+    f = "lab"
+    return {wire.MocapFrame: wire.frame_key(f), wire.LeaderState: wire.leader_key(f),
+            wire.Estimate: wire.estimate_key(f, getattr(msg, "sender", 0)),
+            wire.Command: wire.cmd_key(f, getattr(msg, "sender", 0)),
+            wire.Telemetry: wire.telemetry_key(f, getattr(msg, "sender", 0)),
+            wire.SetLink: wire.ctl_robot_key(f, 3), wire.SetFormation: wire.ctl_robot_key(f, 3),
+            wire.WorldControl: wire.ctl_mocap_key(f), wire.BodyDropout: wire.ctl_mocap_key(f),
+            wire.FaultRequest: wire.ctl_launcher_key(f), wire.FaultEvent: wire.fault_event_key(f)}[type(msg)]
+
+
+@pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: type(m).__name__)
+def test_every_message_belongs_on_its_own_key_and_on_no_other(msg):
+    assert wire.key_problem(_home(msg), msg) is None
+    others = {_home(m) for m in SAMPLES if type(m) is not type(msg)} - {_home(msg)}
+    # the control kinds that share a key (SetLink/SetFormation, WorldControl/BodyDropout) are fine there
+    for key in others:
+        assert wire.key_problem(key, msg) is not None, key
+
+
+def test_a_recorder_inbox_drops_wrong_kinds_and_spoofed_senders():
+    inbox = wire.Inbox(wire.Message, LOG, check_seq=False)
+    tel = SAMPLES[4]  # follower 1's telemetry
+    assert inbox.accept(wire.telemetry_key("lab", 1), wire.encode(tel), check_key=True) is not None
+    assert inbox.accept(wire.telemetry_key("lab", 2), wire.encode(tel), check_key=True) is None  # robot 2's key
+    assert inbox.accept(wire.frame_key("lab"), wire.encode(tel), check_key=True) is None
+    assert inbox.accept("formation/v1/lab/unknown/key", wire.encode(tel), check_key=True) is None
+    assert inbox.rejected["wrong-key"] == 3
+
+
+def test_a_seq_from_the_future_is_dropped_and_not_remembered():
+    inbox = wire.Inbox(wire.Command, LOG)
+    key = wire.cmd_key("lab", 1)
+    cmd = SAMPLES[3]  # seq 4
+    forged = msgspec.structs.replace(cmd, seq=10_000)
+    assert inbox.accept(key, wire.encode(forged), sender=1, seq_limit=10) is None
+    assert inbox.rejected["future-seq"] == 1
+    # the genuine command after it is still taken (the forged seq was not remembered)
+    assert inbox.accept(key, wire.encode(cmd), sender=1, seq_limit=10) is not None
