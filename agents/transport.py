@@ -44,7 +44,12 @@ class Credentials:
         """Read a credentials JSON file ({"user", "password", "ca", "cert", "key"})."""
         if path is None:
             return Credentials()
-        data = json.loads(Path(path).read_text())
+        try:
+            data = json.loads(Path(path).read_text())
+            if not isinstance(data, dict):
+                raise ValueError("not a JSON object")
+        except (OSError, ValueError) as exc:
+            raise FormationError(f"credentials {path}: {exc}") from None
         return Credentials(**{k: data.get(k) for k in ("user", "password", "ca", "cert", "key")})
 
 
@@ -135,6 +140,7 @@ def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "St
             return zenoh.open(client_config(endpoints, creds, timeout_ms=attempt_ms, **kw))
         except zenoh.ZError as exc:
             reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            reason = reason.split(" at /", 1)[0]  # zenoh appends the Rust source location
             if stop:
                 return None
             if time.monotonic() > deadline:

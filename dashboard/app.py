@@ -38,6 +38,7 @@ from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, en
 from dashboard.decode import Decoder
 from dashboard.model import PRESETS, SceneModel, edge_label, formation_preset, parse_edge_label
 from dashboard.render import PanelView, SceneRenderer, fleet_centre
+from deploy.argtypes import positive_float
 
 log = logging.getLogger("formation.dashboard")
 
@@ -473,7 +474,7 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", metavar="FILE",
                    help="scenario TOML: fleet size, graph, offsets and radii before telemetry arrives")
     p.add_argument("--replay", metavar="RUN.mcap", help="replay a recording instead of connecting to a router")
-    p.add_argument("--speed", type=float, default=1.0, metavar="K",
+    p.add_argument("--speed", type=positive_float, default=1.0, metavar="K",
                    help="replay K times as fast as recorded (default 1)")
 
 

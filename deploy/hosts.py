@@ -27,7 +27,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
                    help="a host of [deploy].hosts and the address its router listens on, repeatable")
     p.add_argument("--port", type=int, default=7447, help="router port on every host (default 7447)")
     p.add_argument("--tls", action="store_true", help="TLS with mutual authentication")
-    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--out", required=True, help="output directory (refused if it holds files, unless --force)")
+    p.add_argument("--force", action="store_true",
+                   help="write into a non-empty --out: new credentials, so copies on the hosts stop matching")
     p.add_argument("--python", default="formation", help="how to call formation on the hosts (default: formation)")
 
 
@@ -49,6 +51,8 @@ def main(args: argparse.Namespace) -> int:
         raise ScenarioError(f"{sc.source}: $.deploy.hosts: hosts {hosts}; --host gave {sorted(addresses)}"
                             + (f" (missing {missing})" if missing else "") + (f" (unknown {extra})" if extra else ""))
     out = Path(args.out).resolve()
+    if out.exists() and any(out.iterdir()) and not args.force:
+        raise ScenarioError(f"--out {out}: not empty (it would get new credentials: add --force to replace them)")
     scheme = "tls" if args.tls else "tcp"
     endpoint = {h: f"tcp/{addresses[h]}:{args.port}" for h in hosts}
     client = {h: f"{scheme}/{addresses[h]}:{args.port}" for h in hosts}

@@ -26,6 +26,7 @@ import numpy as np
 
 from agents import wire
 from agents.transport import Presence, StopFlag, die_with_parent, open_client
+from deploy.argtypes import positive_float
 
 log = logging.getLogger("formation.run")
 
@@ -466,9 +467,9 @@ class Launcher:
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--headless", action="store_true", help="no dashboard")
-    p.add_argument("--speed", type=float, default=1.0, metavar="K", help="run K times faster than real time")
+    p.add_argument("--speed", type=positive_float, default=1.0, metavar="K", help="run K times faster than real time")
     p.add_argument("--lockstep", action="store_true", help="deterministic: the world waits for every command")
-    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds, then stop (default: until Ctrl-C)")
+    p.add_argument("--duration", type=positive_float, metavar="S", help="simulated seconds, then stop (default: until Ctrl-C)")
     p.add_argument("--record", metavar="FILE", help="record every message to this .mcap file")
     p.add_argument("--port", type=int, default=7447, help="router port on 127.0.0.1 (default 7447)")
     p.add_argument("--dashboard-port", type=int, default=8080, help="dashboard port (default 8080)")

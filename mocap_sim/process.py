@@ -30,6 +30,7 @@ import zenoh
 
 from agents import wire
 from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, endpoints_from, open_client_until
+from deploy.argtypes import non_negative_int, positive_float
 from mocap_sim.world import MocapModel, World
 
 log = logging.getLogger("formation.mocap")
@@ -275,11 +276,11 @@ class MocapNode:
 
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
-    p.add_argument("--rate", type=float, metavar="HZ", help="frames per simulated second (default: the scenario's)")
-    p.add_argument("--speed", type=float, default=1.0, metavar="K", help="run K times faster than real time")
+    p.add_argument("--rate", type=positive_float, metavar="HZ", help="frames per simulated second (default: the scenario's)")
+    p.add_argument("--speed", type=positive_float, default=1.0, metavar="K", help="run K times faster than real time")
     p.add_argument("--lockstep", action="store_true", help="wait for every live robot's command each tick")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds (default: never)")
-    p.add_argument("--seed", type=int, help="mocap noise seed (default: the scenario's)")
+    p.add_argument("--duration", type=positive_float, metavar="S", help="stop after S simulated seconds (default: never)")
+    p.add_argument("--seed", type=non_negative_int, help="mocap noise seed (default: the scenario's)")
     p.add_argument("--stats", metavar="FILE", help="write latency / missed-tick statistics here at exit")
     p.add_argument("--wait-for", action="append", default=[], metavar="NAME",
                    help="also wait for this liveliness name (e.g. recorder) before the first frame")

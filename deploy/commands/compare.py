@@ -6,6 +6,8 @@ import argparse
 import time
 from pathlib import Path
 
+from deploy.argtypes import positive_float
+
 RUNS = [
     ("proposed", "dynamic"),
     ("proposed", "static"),
@@ -18,7 +20,7 @@ RUNS = [
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--out", help="output directory (default runs/compare-<scenario>-<time>)")
-    p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--duration", type=positive_float, help="simulated seconds (default: the scenario's)")
 
 
 def _fmt(value, spec: str = ".2f") -> str:

@@ -22,6 +22,8 @@ from __future__ import annotations
 import argparse
 import typing
 
+from deploy.argtypes import non_negative_float
+
 KINDS = typing.get_args(__import__("agents.wire", fromlist=["FaultKind"]).FaultKind)
 
 
@@ -33,7 +35,7 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("kind", choices=KINDS)
     p.add_argument("--robot", type=int, default=-1, help="target robot id")
     p.add_argument("--link", type=int, nargs=2, metavar=("I", "J"), help="target link (drop_link, restore_link)")
-    p.add_argument("--duration", type=float, default=0.0, help="simulated seconds, then undo (0: until undone)")
+    p.add_argument("--duration", type=non_negative_float, default=0.0, help="simulated seconds, then undo (0: until undone)")
     p.add_argument("--fleet", default="default")
     p.add_argument("--scenario", metavar="FILE",
                    help="the fleet's scenario: check the target exists before sending (the launcher refuses it anyway)")
@@ -44,13 +46,18 @@ def main(args: argparse.Namespace) -> int:
     import time
 
     from agents import wire
-    from agents.transport import Credentials, endpoints_from, open_client
+    from agents.transport import Credentials, StopFlag, endpoints_from, open_client_until
+
+    from agents.core.errors import FormationError
 
     robot, peer = args.robot, -1
     if args.link:
         robot, peer = args.link
+    if args.kind in ("kill", "restart", "partition", "blind") and robot < 0:
+        raise FormationError(f"{args.kind} needs --robot")
+    if args.kind == "drop_link" and not args.link:
+        raise FormationError("drop_link needs --link I J")
     if args.scenario:
-        from agents.core.errors import FormationError
         from deploy.faults import request_problem
         from deploy.scenario import load_scenario
 
@@ -59,7 +66,11 @@ def main(args: argparse.Namespace) -> int:
             raise FormationError(f"{args.scenario}: {problem}")
     msg = wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind=args.kind, robot=robot, peer=peer,
                             duration=args.duration)
-    with open_client(endpoints_from(args), Credentials.load(args.credentials)) as session:
+    creds = Credentials.load(args.credentials)
+    session = open_client_until(endpoints_from(args), creds, StopFlag(), patience_s=5.0)
+    if session is None:
+        return 130
+    with session:
         pub = session.declare_publisher(wire.ctl_launcher_key(args.fleet))
         deadline = time.monotonic() + 3.0
         while not pub.matching_status.matching and time.monotonic() < deadline:

@@ -12,14 +12,16 @@ import argparse
 import sys
 from pathlib import Path
 
+from deploy.argtypes import non_negative_int, positive_float
+
 
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--followers", type=int, required=True, metavar="N", help="number of followers (1-500)")
-    p.add_argument("--spacing", type=float, default=1.0, metavar="M",
+    p.add_argument("--spacing", type=positive_float, default=1.0, metavar="M",
                    help="distance between formation slots in metres (default 1.0; keep it above R = 0.6)")
-    p.add_argument("--duration", type=float, default=60.0, metavar="S", help="scenario duration in s (default 60)")
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="mocap rate (default 100)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the start offsets (default 0)")
+    p.add_argument("--duration", type=positive_float, default=60.0, metavar="S", help="scenario duration in s (default 60)")
+    p.add_argument("--rate", type=positive_float, default=100.0, metavar="HZ", help="mocap rate (default 100)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the start offsets (default 0)")
     p.add_argument("--name", help="scenario name (default grid-N)")
     p.add_argument("--out", metavar="FILE", help="write here (refuses to overwrite); default: standard output")
 
@@ -47,6 +49,9 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists():
         raise FormationError(f"{out}: exists (not overwritten)")
-    out.write_text(header + text)
+    try:
+        out.write_text(header + text)
+    except OSError as exc:
+        raise FormationError(f"{out}: {exc.strerror or exc}") from None
     print(f"scenario: {out}")
     return 0

@@ -8,16 +8,18 @@ import sys
 import time
 from pathlib import Path
 
+from deploy.argtypes import non_negative_int, positive_float, positive_int
+
 
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--out", help="output directory (default runs/<scenario>-<time>)")
-    p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
-    p.add_argument("--dt", type=float, help="step in seconds (default: the scenario's mocap period)")
+    p.add_argument("--duration", type=positive_float, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--dt", type=positive_float, help="step in seconds (default: the scenario's mocap period)")
     p.add_argument("--controller", choices=["proposed", "proposed-no-apf", "kanayama", "jiang"])
     p.add_argument("--gain", choices=["static", "dynamic"], help="APF gain mode")
-    p.add_argument("--seed", type=int, help="mocap noise seed (batch: also the random starts)")
-    p.add_argument("--batch", type=int, metavar="M", help="run M instances with random follower starts")
+    p.add_argument("--seed", type=non_negative_int, help="mocap noise seed (batch: also the random starts)")
+    p.add_argument("--batch", type=positive_int, metavar="M", help="run M instances with random follower starts")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
 

@@ -21,10 +21,13 @@ def test_the_written_scenario_loads_with_n_followers(tmp_path, n):
 def test_it_refuses_to_overwrite_and_bad_values_in_one_line(tmp_path):
     out = tmp_path / "mine.toml"
     out.write_text("keep me")
-    for argv in (["--followers", "3", "--out", str(out)], ["--followers", "0"], ["--followers", "3", "--spacing", "-1"]):
+    for argv in (["--followers", "3", "--out", str(out)], ["--followers", "0"], ["--followers", "3", "--spacing", "-1"],
+                 ["--followers", "3", "--out", str(tmp_path / "no" / "such" / "dir.toml")]):
         r = subprocess.run([sys.executable, "-m", "deploy.cli", "new", *argv], capture_output=True, text=True, timeout=60)
         assert r.returncode == 2, argv
-        assert r.stderr.count("\n") == 1 and r.stderr.startswith("formation new: error: "), r.stderr
+        # one error line (argparse puts its usage before it for a malformed option value)
+        assert r.stderr.strip().splitlines()[-1].startswith("formation new: error: "), r.stderr
+        assert "Traceback" not in r.stderr
     assert out.read_text() == "keep me"
 
 
