@@ -487,8 +487,6 @@ def main(args: argparse.Namespace) -> int:
     if args.replay:
         from dashboard.replay import Replay, load_replay
 
-        if not args.speed > 0:
-            raise SystemExit("formation dashboard: error: --speed must be > 0")
         try:
             recorded, events = load_replay(args.replay)
         except (OSError, ValueError) as exc:  # unreadable, not MCAP, no scenario (RecordingError)

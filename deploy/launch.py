@@ -130,6 +130,7 @@ class Launcher:
         self._router_plan: list | None = None
         self.router_times: dict[str, float] = {}
         self.record_path = args.record
+        self._dashboard_shown = False
         if self.record_path is None and (args.faults or scenario.spec.faults):
             self.record_path = str(self.run_dir / "run.mcap")  # the fault report is computed from it
 
@@ -437,6 +438,25 @@ class Launcher:
         print(f"collisions {run.metrics['collisions']}, min distance {run.metrics['min_distance_m']:.3f} m, "
               f"stale commands applied {run.metrics.get('stale_command_ticks')}", flush=True)
 
+    def _announce_dashboard(self, tty: bool) -> None:
+        """Print the dashboard's address once it serves (it takes the next free port when the one
+        asked for is busy, and says which in its log)."""
+        child = self.child("dashboard")
+        if child is None or self._dashboard_shown:
+            return
+        try:
+            text = child.log_path.read_text(errors="replace")
+        except OSError:
+            return
+        for line in text.splitlines():
+            if line.startswith("dashboard: http"):
+                self._dashboard_shown = True
+                url = line.split(" ", 1)[1]
+                busy = "" if url.endswith(f":{self.args.dashboard_port}") else \
+                    f" (port {self.args.dashboard_port} was busy)"
+                print(("\n" if tty else "") + f"dashboard: {url}{busy}", flush=True)
+                return
+
     def _supervise(self) -> int:
         tty = sys.stdout.isatty()
         last_line = 0.0
@@ -451,6 +471,7 @@ class Launcher:
                 return 1
             if self.crashed():
                 return 1
+            self._announce_dashboard(tty)
             now = time.monotonic()
             if tty and now - last_line > 0.2:
                 last_line = now
@@ -488,6 +509,4 @@ def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
-    if not args.speed > 0:
-        raise SystemExit("formation run: error: --speed must be > 0")
     return Launcher(args, scenario).run()

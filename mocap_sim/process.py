@@ -290,8 +290,6 @@ def add_parser(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
-    if not args.speed > 0:
-        raise SystemExit("formation mocap: error: --speed must be > 0")
     node = MocapNode(load_scenario(args.scenario), rate_hz=args.rate, speed=args.speed, lockstep=args.lockstep,
                      duration=args.duration, seed=args.seed, wait_for=args.wait_for)
     stop = StopFlag()

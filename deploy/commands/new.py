@@ -33,9 +33,6 @@ def main(args: argparse.Namespace) -> int:
 
     if not 1 <= args.followers <= 500:
         raise FormationError(f"--followers: {args.followers} is not in 1..500")
-    for flag, value in (("--spacing", args.spacing), ("--duration", args.duration), ("--rate", args.rate)):
-        if not value > 0:
-            raise FormationError(f"{flag}: {value} is not > 0")
     name = args.name or f"grid-{args.followers}"
     text = grid_scenario_toml(args.followers, spacing=args.spacing, duration_s=args.duration, rate_hz=args.rate,
                               seed=args.seed, name=name)

@@ -34,8 +34,6 @@ def main(args: argparse.Namespace) -> int:
     from mocap_sim.sim import simulate
 
     scenario = load_scenario(args.scenario)
-    if args.dt is not None and not args.dt > 0:
-        raise SystemExit("formation sim: error: --dt must be > 0")
     out = Path(args.out) if args.out else default_out(scenario.name)
     common = dict(dt=args.dt, duration=args.duration, controller=args.controller, gain=args.gain)
     if args.batch:
