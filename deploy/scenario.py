@@ -215,7 +215,7 @@ class Scenario:
             raise self._fail("$.graph", str(exc)) from None
         for name in ("v", "w"):
             try:
-                compile_reference(getattr(spec.leader, name))
+                compile_reference(getattr(spec.leader, name), duration=spec.duration_s)
             except FormationError as exc:
                 raise self._fail(f"$.leader.{name}", str(exc)) from None
         obstacle_ids = self.obstacle_ids

@@ -7,6 +7,7 @@ it to :func:`write_report`, so the files are the same whichever way the run was 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -103,11 +104,23 @@ def write_timeseries(run: RunData, path: Path) -> None:
     np.savetxt(path, np.column_stack(cols), delimiter=",", header=",".join(names), comments="", fmt="%.9g")
 
 
+def strict_json(value):
+    """``value`` with every NaN or infinity replaced by None: JSON has no such numbers, and strict
+    parsers refuse Python's ``NaN`` (a diverged run has them)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    return value
+
+
 def write_report(run: RunData, out_dir: str | Path, *, figures: bool = True) -> Path:
     """Write metrics.json, timeseries.csv and (optionally) the figures into out_dir."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(run.metrics, indent=2) + "\n")
+    (out / "metrics.json").write_text(json.dumps(strict_json(run.metrics), indent=2, allow_nan=False) + "\n")
     write_timeseries(run, out / "timeseries.csv")
     if figures:
         from mocap_sim import figures as fig

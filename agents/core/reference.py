@@ -30,8 +30,17 @@ _NODES = (
 Reference = Callable[[npt.ArrayLike], npt.NDArray[np.float64]]
 
 
-def compile_reference(text: str) -> Reference:
+REFERENCE_LIMIT = 1e3  # |v_L|, |w_L| beyond this cannot go on the wire (agents.wire.Rate)
+PROBE_STEP_S = 1e-3  # the reference is checked on this grid over the scenario's duration
+
+
+def compile_reference(text: str, *, duration: float | None = None) -> Reference:
     """Compile an expression of t into a vectorised function t -> value.
+
+    Args:
+        text: the expression.
+        duration: if given, the reference must be finite and within +-REFERENCE_LIMIT on a 1 ms
+            grid of [0, duration] (a singular expression such as 1/(t - 0.5) is refused).
 
     Raises:
         ParameterError: the text is not a valid expression of the allowed form.
@@ -63,4 +72,13 @@ def compile_reference(text: str) -> Reference:
         raise ParameterError(f"reference {text!r} cannot be evaluated: {exc}") from None
     if not np.all(np.isfinite(probe)):
         raise ParameterError(f"reference {text!r} is not finite at t = 0 or 1")
+    if duration is not None:
+        grid = np.linspace(0.0, duration, int(round(duration / PROBE_STEP_S)) + 1)
+        with np.errstate(all="ignore"):
+            values = reference(grid)
+        bad = ~(np.isfinite(values) & (np.abs(values) <= REFERENCE_LIMIT))
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise ParameterError(f"reference {text!r} is {values[k]:.6g} at t = {grid[k]:.3f} s "
+                                 f"(it must stay finite and within +-{REFERENCE_LIMIT:g} over the run)")
     return reference

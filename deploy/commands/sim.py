@@ -30,7 +30,7 @@ def default_out(name: str) -> Path:
 def main(args: argparse.Namespace) -> int:
     from deploy.progress import Progress
     from deploy.scenario import load_scenario
-    from mocap_sim.report import run_from_sim, write_report
+    from mocap_sim.report import run_from_sim, strict_json, write_report
     from mocap_sim.sim import simulate
 
     scenario = load_scenario(args.scenario)
@@ -77,7 +77,8 @@ def _batch(scenario, args, out: Path, common: dict) -> int:
         "follower_steps_per_s": round(args.batch * scenario.n_followers * len(result.t) / result.wall_time_s),
     }
     out.mkdir(parents=True, exist_ok=True)
-    (out / "batch.json").write_text(json.dumps({"summary": summary, "instances": per}, indent=2) + "\n")
+    (out / "batch.json").write_text(json.dumps(strict_json({"summary": summary, "instances": per}), indent=2,
+                                               allow_nan=False) + "\n")
     print(json.dumps(summary, indent=2))
     print(f"report: {out}", file=sys.stderr)
     return 0

@@ -30,6 +30,9 @@ BAD = {
     "code-in-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "__import__(1)"'), r"\$\.leader\.v: reference"),
     "r-above-R": (BASE.replace("r = 0.165", "r = 0.9"), r"\$\.apf\.r: must be smaller than R"),
     "duplicate-follower": (BASE.replace("id = 3", "id = 2"), r"\$\.followers: follower ids must be 1\.\.3"),
+    "singular-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "1 / (t - 0.5)"'),
+                           r"\$\.leader\.v: reference .* is inf at t = 0\.500 s"),
+    "huge-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "exp(t)"'), r"\$\.leader\.v: reference .* at t = 6\.9"),
 }
 
 
@@ -53,3 +56,14 @@ def test_bad_scenario_cli_one_line_exit_2(tmp_path, case):
     assert lines[0].startswith(f"formation sim: error: {path}: ")
     assert "Traceback" not in out.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_reports_write_strict_json_even_for_a_diverged_run():
+    import json
+    import math
+
+    from mocap_sim.report import strict_json
+
+    metrics = {"final_E": math.nan, "min_distance_m": math.inf, "E_at": {"5": 1.0, "10": -math.inf}, "ok": [1, math.nan]}
+    text = json.dumps(strict_json(metrics), allow_nan=False)
+    assert json.loads(text) == {"final_E": None, "min_distance_m": None, "E_at": {"5": 1.0, "10": None}, "ok": [1, None]}
