@@ -197,7 +197,10 @@ def die_with_parent() -> None:
 
         libc = ctypes.CDLL("libc.so.6", use_errno=True)
         PR_SET_PDEATHSIG = 1
+        parent = os.getppid()
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent:  # the parent died just before prctl: nobody will signal us
+            os.kill(os.getpid(), signal.SIGTERM)
     except OSError:  # not Linux: the parent-pid check in Presence.parent_alive covers it
         pass
 

@@ -112,6 +112,8 @@ class ObserverParams:
         cache = self._scaled
         got = cache.get(dt)
         if got is None:
+            if len(cache) >= 16:  # a world whose frame period keeps changing: stay bounded
+                cache.clear()
             if self.sigma_v == self.sigma_w and self.kappa_v == self.kappa_w:
                 got = (np.array(dt * self.sigma_v), np.array(dt * self.kappa_v))
             else:
