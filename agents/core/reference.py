@@ -31,7 +31,8 @@ Reference = Callable[[npt.ArrayLike], npt.NDArray[np.float64]]
 
 
 REFERENCE_LIMIT = 1e3  # |v_L|, |w_L| beyond this cannot go on the wire (agents.wire.Rate)
-PROBE_STEP_S = 1e-3  # the reference is checked on this grid over the scenario's duration
+PROBE_STEP_S = 1e-3  # the reference is checked on this grid over the scenario's duration,
+PROBE_POINTS_MAX = 200_001  # or on this many points for a very long one (a coarser grid)
 
 
 def compile_reference(text: str, *, duration: float | None = None) -> Reference:
@@ -40,7 +41,8 @@ def compile_reference(text: str, *, duration: float | None = None) -> Reference:
     Args:
         text: the expression.
         duration: if given, the reference must be finite and within +-REFERENCE_LIMIT on a 1 ms
-            grid of [0, duration] (a singular expression such as 1/(t - 0.5) is refused).
+            grid of [0, duration] (at most PROBE_POINTS_MAX points); a singular expression such as
+            1/(t - 0.5) is refused.
 
     Raises:
         ParameterError: the text is not a valid expression of the allowed form.
@@ -73,7 +75,7 @@ def compile_reference(text: str, *, duration: float | None = None) -> Reference:
     if not np.all(np.isfinite(probe)):
         raise ParameterError(f"reference {text!r} is not finite at t = 0 or 1")
     if duration is not None:
-        grid = np.linspace(0.0, duration, int(round(duration / PROBE_STEP_S)) + 1)
+        grid = np.linspace(0.0, duration, min(int(round(duration / PROBE_STEP_S)) + 1, PROBE_POINTS_MAX))
         with np.errstate(all="ignore"):
             values = reference(grid)
         bad = ~(np.isfinite(values) & (np.abs(values) <= REFERENCE_LIMIT))

@@ -67,3 +67,21 @@ def test_reports_write_strict_json_even_for_a_diverged_run():
     metrics = {"final_E": math.nan, "min_distance_m": math.inf, "E_at": {"5": 1.0, "10": -math.inf}, "ok": [1, math.nan]}
     text = json.dumps(strict_json(metrics), allow_nan=False)
     assert json.loads(text) == {"final_E": None, "min_distance_m": None, "E_at": {"5": 1.0, "10": None}, "ok": [1, None]}
+
+
+def test_a_very_long_run_checks_its_reference_on_a_bounded_grid(monkeypatch):
+    """A 1e6 s scenario (the benchmarks run until stopped) must not probe 1e9 points."""
+    import numpy as np
+
+    from agents.core import reference
+
+    sizes = []
+    real = np.linspace
+
+    def counting(start, stop, num=50, **kw):
+        sizes.append(num)
+        return real(start, stop, num, **kw)
+
+    monkeypatch.setattr(reference.np, "linspace", counting)
+    reference.compile_reference("0.2 * tanh(t)", duration=1e6)
+    assert sizes and max(sizes) <= reference.PROBE_POINTS_MAX
