@@ -97,6 +97,7 @@ class FollowerNode:
         self.last_stamp = -np.inf
         self.state = self._initial_state()
         self.started = False
+        self._unknown_peers: set[int] = set()
         self.prev_seq: int | None = None  # the last tick stepped (lockstep reads the peers' samples of it)
         self.lock = threading.Condition(threading.Lock())  # not reentrant: cheaper
         self.frame: wire.MocapFrame | None = None
@@ -343,7 +344,10 @@ class FollowerNode:
         elif isinstance(msg, wire.SetLink):
             link = self.links.get(msg.peer)
             if link is None:
-                log.warning("follower %d has no link from %d to %s", self.id, msg.peer, "restore" if msg.up else "drop")
+                if msg.peer not in self._unknown_peers:  # once per peer: a control message may repeat
+                    self._unknown_peers.add(msg.peer)
+                    log.warning("follower %d has no link from %d to %s", self.id, msg.peer,
+                                "restore" if msg.up else "drop")
                 return
             if msg.up and not link.up:
                 link.up = True

@@ -27,6 +27,7 @@ log = logging.getLogger("formation.record")
 
 ALIVE_TOPIC = "alive"
 DRAIN_S = 20.0  # after SIGTERM, seconds allowed to write the backlog before finishing the file
+QUEUE_MAX = 200_000  # samples waiting to be written (about 13 s of a 50-robot fleet at 100 Hz)
 
 
 def to_json_obj(msg: msgspec.Struct) -> dict:
@@ -77,17 +78,28 @@ class Recorder:
         self.path = Path(path)
         self.fleet = fleet
         self.scenario_text = scenario_text
-        self.queue: queue.Queue = queue.Queue()
+        # bounded: a writer that cannot keep up loses samples (counted) instead of memory
+        self.queue: queue.Queue = queue.Queue(maxsize=QUEUE_MAX)
+        self.dropped = 0
         self.inbox = wire.Inbox(wire.Message, log, check_seq=False)
         self.prefix = wire.fleet_prefix(fleet)
         self.count = 0
 
+    def _enqueue(self, item) -> None:
+        try:
+            self.queue.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1
+            if self.dropped == 1:
+                log.warning("recorder queue full (%d samples): dropping samples until the writer catches up",
+                            QUEUE_MAX)
+
     def on_sample(self, sample: zenoh.Sample) -> None:
-        self.queue.put((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
+        self._enqueue((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
 
     def on_alive(self, sample: zenoh.Sample) -> None:
         name = str(sample.key_expr)[len(wire.alive_prefix(self.fleet)):]
-        self.queue.put((time.time_ns(), None, {"name": name, "alive": sample.kind == zenoh.SampleKind.PUT}))
+        self._enqueue((time.time_ns(), None, {"name": name, "alive": sample.kind == zenoh.SampleKind.PUT}))
 
     def run(self, session: zenoh.Session, stop: StopFlag) -> None:
         subs = [session.declare_subscriber(wire.all_key(self.fleet), self.on_sample),
@@ -151,7 +163,8 @@ class Recorder:
                 for s in subs:
                     s.undeclare()
                 writer.add_metadata(name="recorder", data={"messages": str(self.count),
-                                                           "rejected": str(self.inbox.total_rejected)})
+                                                           "rejected": str(self.inbox.total_rejected),
+                                                           "dropped": str(self.dropped)})
                 writer.finish()
         log.info("recorded %d messages to %s", self.count, self.path)
 

@@ -34,6 +34,9 @@ def main(args: argparse.Namespace) -> int:
     from mocap_sim.sim import simulate
 
     scenario = load_scenario(args.scenario)
+    if scenario.spec.faults:
+        print(f"formation sim: warning: {scenario.source}: its {len(scenario.spec.faults)} [[faults]] act only in "
+              "the distributed fleet (`formation run`); the in-process simulation runs without them", file=sys.stderr)
     out = Path(args.out) if args.out else default_out(scenario.name)
     common = dict(dt=args.dt, duration=args.duration, controller=args.controller, gain=args.gain)
     if args.batch:
@@ -42,7 +45,10 @@ def main(args: argparse.Namespace) -> int:
     result = simulate(scenario, seeds=seeds, record=True, progress=Progress(f"sim {scenario.name}"), **common)
     write_report(run_from_sim(result), out, figures=not args.no_figures)
     m = result.metrics()
-    print(f"{scenario.name}: settle {m['settle_time_s']} s, observers {m['observer_settle_time_s']} s, "
+    def secs(v):
+        return "never (within the run)" if v is None else f"{v} s"
+
+    print(f"{scenario.name}: settle {secs(m['settle_time_s'])}, observers {secs(m['observer_settle_time_s'])}, "
           f"min distance {m['min_distance_m']:.3f} m (r = {m['collision_radius_m']}), "
           f"collisions {m['collisions']}, final E {m['final_E']:.3g}, {m['sim_speed']}x real time")
     print(f"report: {out}")
