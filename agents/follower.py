@@ -40,7 +40,7 @@ import zenoh
 
 from agents import wire
 from agents.core.law import LawInputs, LawParams, LawState, law_step
-from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, endpoints_from, open_client_until
+from agents.transport import Presence, StopFlag, add_zenoh_args, run_client
 
 log = logging.getLogger("formation.follower")
 
@@ -473,10 +473,5 @@ def main(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     node = FollowerNode(scenario, args.id, lockstep=args.lockstep, stale_after_s=args.stale_after)
-    stop = StopFlag()
-    session = open_client_until(endpoints_from(args), Credentials.load(args.credentials), stop)
-    if session is None:  # stopped before a router answered
-        return 0
-    with session:
-        node.run(session, stop)
+    run_client(args, node.run)
     return 0

@@ -18,9 +18,10 @@ import numpy as np
 import zenoh
 
 from agents import wire
+from agents.core.law import pose_is_stale
 from agents.core.observer import leader_rates
 from agents.core.unicycle import unicycle_step
-from agents.transport import Credentials, StopFlag, add_zenoh_args, endpoints_from, open_client_until
+from agents.transport import StopFlag, add_zenoh_args, run_client
 
 log = logging.getLogger("formation.leader")
 
@@ -60,7 +61,7 @@ class LeaderNode:
                 self.pose_stamp = t
         v = float(self.v_ref(t))
         w = float(self.w_ref(t))
-        if t - self.pose_stamp > (self.pose_timeout_frames + 1e-6) * self.dt:  # as agents.core.law
+        if pose_is_stale(t - self.pose_stamp, self.pose_timeout_frames * self.dt, self.dt):
             v_cmd = w_cmd = 0.0
         else:
             v_cmd, w_cmd = v, w
@@ -115,10 +116,5 @@ def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
     node = LeaderNode(load_scenario(args.scenario))
-    stop = StopFlag()
-    session = open_client_until(endpoints_from(args), Credentials.load(args.credentials), stop)
-    if session is None:  # stopped before a router answered
-        return 0
-    with session:
-        node.run(session, stop)
+    run_client(args, node.run)
     return 0

@@ -152,6 +152,19 @@ def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "St
             return None
 
 
+def run_client(args: argparse.Namespace, run: Callable[[zenoh.Session, "StopFlag"], None]) -> bool:
+    """What every node's ``main`` does: install the stop signals, open its session from the
+    ``--router``/``--credentials`` arguments (retrying, see :func:`open_client_until`), call
+    ``run(session, stop)`` and close the session. False if stopped before a router answered."""
+    stop = StopFlag()
+    session = open_client_until(endpoints_from(args), Credentials.load(args.credentials), stop)
+    if session is None:
+        return False
+    with session:
+        run(session, stop)
+    return True
+
+
 def add_zenoh_args(p: argparse.ArgumentParser) -> None:
     """The options every zenoh process takes."""
     p.add_argument("--router", action="append", metavar="ENDPOINT",

@@ -79,40 +79,31 @@ class MocapFrame(_Msg, tag="frame"):
     paused: bool = False
 
 
-class LeaderState(_Msg, tag="leader"):
+class _LeaderFields(_Msg):
+    """A leader state [x, y, theta, v, w] and its rates [dx, dy, dtheta], valid at ``stamp``: the
+    fields the leader's own state and a follower's estimate of it share (not a message itself)."""
+
+    version: int
+    sender: int
+    seq: int
+    stamp: Time
+    wall: Time
+    x: Coord
+    y: Coord
+    theta: Angle
+    v: Rate
+    w: Rate
+    dx: Rate
+    dy: Rate
+    dtheta: Rate
+
+
+class LeaderState(_LeaderFields, tag="leader"):
     """The leader's state valid at ``stamp`` (published at tick ``seq``, for tick seq + 1)."""
 
-    version: int
-    sender: int
-    seq: int
-    stamp: Time
-    wall: Time
-    x: Coord
-    y: Coord
-    theta: Angle
-    v: Rate
-    w: Rate
-    dx: Rate
-    dy: Rate
-    dtheta: Rate
 
-
-class Estimate(_Msg, tag="estimate"):
+class Estimate(_LeaderFields, tag="estimate"):
     """Follower ``sender``'s leader estimate valid at ``stamp`` and the rates of its last step."""
-
-    version: int
-    sender: int
-    seq: int
-    stamp: Time
-    wall: Time
-    x: Coord
-    y: Coord
-    theta: Angle
-    v: Rate
-    w: Rate
-    dx: Rate
-    dy: Rate
-    dtheta: Rate
 
 
 class Command(_Msg, tag="cmd"):

@@ -58,31 +58,6 @@ class Action:
     start_wall: float | None = None
 
 
-def request_problem(kind: str, robot: int, peer: int, scenario) -> str | None:
-    """Why a fault request cannot be carried out on this fleet (a robot or link it does not
-    have), or None. The same rules as the scenario's ``[[faults]]`` plan; the undo kinds also
-    take -1 for "every matching fault"."""
-    n = scenario.n_followers
-    graph = scenario.graph
-    follower = 1 <= robot <= n
-    if kind in ("kill", "restart", "partition"):
-        return None if follower else f"{kind} needs a follower id in 1..{n}, got {robot}"
-    if kind == "heal":
-        return None if robot == -1 or follower else f"heal needs a follower id in 1..{n} or -1, got {robot}"
-    if kind == "blind":
-        return None if 0 <= robot <= n else f"blind needs a robot id in 0..{n}, got {robot}"
-    if kind == "drop_link":
-        ok = follower and 1 <= peer <= n and peer in graph.neighbours(robot)
-        return None if ok else f"drop_link needs a graph edge, got {robot}-{peer}"
-    if kind == "restore_link":
-        ok = robot in (-1, *range(1, n + 1)) and peer in (-1, *range(1, n + 1))
-        return None if ok else f"restore_link needs followers in 1..{n} or -1, got {robot}-{peer}"
-    if kind in ("drop_leader_link", "restore_leader_link"):
-        ok = robot == -1 or (follower and graph.is_pinned(robot))
-        return None if ok else f"{kind} needs a pinned follower or -1, got {robot}"
-    return None  # restart_router, garbage: no target
-
-
 class FaultInjector:
     """Executes faults for a launcher. ``launcher`` provides: ``fleet``, ``sc`` (scenario),
     ``kill_follower(i)``, ``restart_follower(i)``, ``restart_router(down_s)``, ``partition(i)``,
@@ -93,7 +68,6 @@ class FaultInjector:
         self.session = session
         self.fleet = launcher.fleet
         self.actions: list[Action] = []
-        self.refused = 0  # requests naming a robot or link the fleet does not have
         self.lock = threading.Lock()
         self.seq = 0
         self.pub = session.declare_publisher(wire.fault_event_key(self.fleet))
@@ -110,9 +84,8 @@ class FaultInjector:
         msg = self.inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
         if msg is None:
             return
-        problem = request_problem(msg.kind, msg.robot, msg.peer, self.launcher.sc)
+        problem = self.launcher.sc.fault_target_problem(msg.kind, msg.robot, msg.peer)
         if problem is not None:
-            self.refused += 1
             log.warning("fault request refused: %s", problem)
             return
         with self.lock:

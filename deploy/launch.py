@@ -131,6 +131,7 @@ class Launcher:
         self.router_times: dict[str, float] = {}
         self.record_path = args.record
         self._dashboard_shown = False
+        self._dashboard_log_at = 0  # bytes of the dashboard's log already looked at
         if self.record_path is None and (args.faults or scenario.spec.faults):
             self.record_path = str(self.run_dir / "run.mcap")  # the fault report is computed from it
 
@@ -444,11 +445,15 @@ class Launcher:
         child = self.child("dashboard")
         if child is None or self._dashboard_shown:
             return
-        try:
-            text = child.log_path.read_text(errors="replace")
+        try:  # only what the log gained since the last look (this runs 20 times a second)
+            with child.log_path.open("rb") as f:
+                f.seek(self._dashboard_log_at)
+                chunk = f.read()
         except OSError:
             return
-        for line in text.splitlines():
+        complete = chunk[:chunk.rfind(b"\n") + 1]  # whole lines only; the rest is read next time
+        self._dashboard_log_at += len(complete)
+        for line in complete.decode(errors="replace").splitlines():
             if line.startswith("dashboard: http"):
                 self._dashboard_shown = True
                 url = line.split(" ", 1)[1]

@@ -21,7 +21,7 @@ import zenoh
 from mcap.writer import Writer
 
 from agents import wire
-from agents.transport import Credentials, StopFlag, add_zenoh_args, endpoints_from, open_client_until
+from agents.transport import StopFlag, add_zenoh_args, run_client
 
 log = logging.getLogger("formation.record")
 
@@ -184,10 +184,5 @@ def main(args: argparse.Namespace) -> int:
 
         fleet = parse_scenario(text, args.scenario).spec.fleet
     rec = Recorder(args.file, fleet, text)
-    stop = StopFlag()
-    session = open_client_until(endpoints_from(args), Credentials.load(args.credentials), stop)
-    if session is None:  # stopped before a router answered
-        return 0
-    with session:
-        rec.run(session, stop)
+    run_client(args, rec.run)
     return 0

@@ -226,21 +226,11 @@ class Scenario:
                 lo, hi = getattr(spec.randomize, axis)
                 if not lo <= hi:
                     raise self._fail(f"$.randomize.{axis}", f"needs min <= max, got [{lo}, {hi}]")
-        edges = {tuple(sorted(e)) for e in spec.graph.edges}
         for k, fault in enumerate(spec.faults):
-            path = f"$.faults[{k}]"
-            if fault.kind == "drop_link":
-                if fault.link is None or tuple(sorted(fault.link)) not in edges:
-                    raise self._fail(f"{path}.link", f"drop_link needs a graph edge [i, j], got {fault.link}")
-            elif fault.kind in ("kill", "restart", "partition"):
-                if fault.robot is None or not 1 <= fault.robot <= n:
-                    raise self._fail(f"{path}.robot", f"{fault.kind} needs a follower id in 1..{n}, got {fault.robot}")
-            elif fault.kind == "blind":
-                if fault.robot is None or not 0 <= fault.robot <= n:
-                    raise self._fail(f"{path}.robot", f"blind needs a robot id in 0..{n}, got {fault.robot}")
-            elif fault.kind == "drop_leader_link" and fault.robot is not None:
-                if not 1 <= fault.robot <= n or not self.graph.is_pinned(fault.robot):
-                    raise self._fail(f"{path}.robot", f"follower {fault.robot} is not pinned")
+            robot, peer = fault.link if fault.link is not None else (-1 if fault.robot is None else fault.robot, -1)
+            problem = self.fault_target_problem(fault.kind, robot, peer)
+            if problem is not None:
+                raise self._fail(f"$.faults[{k}].{'link' if fault.kind == 'drop_link' else 'robot'}", problem)
         hosts = spec.deploy.hosts
         if not hosts or len(set(hosts)) != len(hosts):
             raise self._fail("$.deploy.hosts", f"needs distinct host names, got {hosts}")
@@ -315,6 +305,30 @@ class Scenario:
             return d.hosts[0]
         k = 0 if process == "leader" else int(process.split("-")[1])
         return d.hosts[k % len(d.hosts)]
+
+    def fault_target_problem(self, kind: str, robot: int, peer: int) -> str | None:
+        """Why a fault (of the plan, or requested at run time) names a robot or link this fleet does
+        not have, or None. ``robot``/``peer`` are -1 when not given; the undo kinds take -1 for
+        "every matching fault"."""
+        n = self.n_followers
+        graph = self.graph
+        follower = 1 <= robot <= n
+        if kind in ("kill", "restart", "partition"):
+            return None if follower else f"{kind} needs a follower id in 1..{n}, got {robot}"
+        if kind == "heal":
+            return None if robot == -1 or follower else f"heal needs a follower id in 1..{n} or -1, got {robot}"
+        if kind == "blind":
+            return None if 0 <= robot <= n else f"blind needs a robot id in 0..{n}, got {robot}"
+        if kind == "drop_link":
+            ok = follower and 1 <= peer <= n and peer in graph.neighbours(robot)
+            return None if ok else f"drop_link needs a graph edge, got {robot}-{peer}"
+        if kind == "restore_link":
+            ok = robot in (-1, *range(1, n + 1)) and peer in (-1, *range(1, n + 1))
+            return None if ok else f"restore_link needs followers in 1..{n} or -1, got {robot}-{peer}"
+        if kind in ("drop_leader_link", "restore_leader_link"):
+            ok = robot == -1 or (follower and graph.is_pinned(robot))
+            return None if ok else f"{kind} needs a pinned follower or -1, got {robot}"
+        return None  # restart_router, garbage: no target
 
     def reference(self):
         """(v_L(t), w_L(t)) as vectorised functions."""

@@ -29,7 +29,7 @@ import numpy as np
 import zenoh
 
 from agents import wire
-from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, endpoints_from, open_client_until
+from agents.transport import Presence, StopFlag, add_zenoh_args, run_client
 from deploy.argtypes import non_negative_int, positive_float
 from mocap_sim.world import MocapModel, World
 
@@ -107,11 +107,12 @@ class MocapNode:
             self.cmd[robot] = msg
             # latency of every command answering a frame of this run, late ones included (a late
             # one is also a missed tick: it did not reach the world before the next frame)
-            if self.frame_wall.get(msg.seq) == msg.frame_wall:
+            of_this_run = self.frame_wall.get(msg.seq) == msg.frame_wall
+            if of_this_run:
                 self.latency_ms[robot].append((now - msg.frame_wall) * 1e3)
             if msg.seq == self.tick:
                 self.cmd_for_tick[robot] = msg
-                if self.frame_wall.get(msg.seq) == msg.frame_wall:
+                if of_this_run:
                     self.answered[robot] += 1
             self.lock.notify_all()
 
@@ -292,12 +293,8 @@ def main(args: argparse.Namespace) -> int:
 
     node = MocapNode(load_scenario(args.scenario), rate_hz=args.rate, speed=args.speed, lockstep=args.lockstep,
                      duration=args.duration, seed=args.seed, wait_for=args.wait_for)
-    stop = StopFlag()
-    session = open_client_until(endpoints_from(args), Credentials.load(args.credentials), stop)
-    if session is None:  # stopped before a router answered
+    if not run_client(args, node.run):  # stopped before a router answered
         return 0
-    with session:
-        node.run(session, stop)
     if args.stats:
         Path(args.stats).write_text(json.dumps(node.stats(), indent=2))
     return 0

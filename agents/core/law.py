@@ -117,6 +117,13 @@ class LawOutput:
     stopped: Array
 
 
+def pose_is_stale(pose_age, pose_timeout: float, dt: float):
+    """The pose watchdog (followers here, the leader process too): no fresh pose for *longer* than
+    ``pose_timeout``. Ages are whole frames (t = k dt), compared free of rounding: an age of
+    exactly 3 frames never trips a 3-frame watchdog, 3 frames and a bit do."""
+    return pose_age > pose_timeout + 1e-6 * dt
+
+
 def law_step(state: LawState, inputs: LawInputs, params: LawParams) -> tuple[LawState, LawOutput]:
     """One tick of follower(s): command from the estimate at t_k, estimate and gains for t_k+1."""
     dt = params.dt
@@ -141,9 +148,7 @@ def law_step(state: LawState, inputs: LawInputs, params: LawParams) -> tuple[Law
     x_e, y_e, th_e = body_errors(e_world, pose[..., TH], est[..., TH])  # eq. (16)
     v, w = control_law(ctl, x_e, y_e, th_e, est[..., V], est[..., W])  # eq. (17)
     v, w = saturate(v, w, ctl.v_max, ctl.w_max)
-    # "longer than" pose_timeout, with the ages of whole frames (t = k dt) compared free of
-    # rounding: an age of exactly 3 frames never trips a 3-frame watchdog, 3 frames and a bit do
-    stopped = inputs.pose_age > params.pose_timeout + 1e-6 * dt
+    stopped = pose_is_stale(inputs.pose_age, params.pose_timeout, dt)
     if stopped.any():
         v = np.where(stopped, 0.0, v)
         w = np.where(stopped, 0.0, w)

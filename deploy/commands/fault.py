@@ -58,10 +58,9 @@ def main(args: argparse.Namespace) -> int:
     if args.kind == "drop_link" and not args.link:
         raise FormationError("drop_link needs --link I J")
     if args.scenario:
-        from deploy.faults import request_problem
         from deploy.scenario import load_scenario
 
-        problem = request_problem(args.kind, robot, peer, load_scenario(args.scenario))
+        problem = load_scenario(args.scenario).fault_target_problem(args.kind, robot, peer)
         if problem is not None:
             raise FormationError(f"{args.scenario}: {problem}")
     msg = wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind=args.kind, robot=robot, peer=peer,

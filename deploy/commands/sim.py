@@ -30,7 +30,7 @@ def default_out(name: str) -> Path:
 def main(args: argparse.Namespace) -> int:
     from deploy.progress import Progress
     from deploy.scenario import load_scenario
-    from mocap_sim.report import run_from_sim, strict_json, write_report
+    from mocap_sim.report import run_from_sim, write_report
     from mocap_sim.sim import simulate
 
     scenario = load_scenario(args.scenario)
@@ -60,6 +60,7 @@ def _batch(scenario, args, out: Path, common: dict) -> int:
 
     from deploy.progress import Progress
     from deploy.scenario import ScenarioError
+    from mocap_sim.report import strict_json
     from mocap_sim.sim import random_initial_poses, simulate
 
     if scenario.spec.randomize is None:

@@ -16,3 +16,15 @@ def test_help(argv):
                          timeout=60)
     assert out.returncode == 0, out.stderr
     assert "usage: formation" in out.stdout
+
+
+def test_a_batch_from_the_command_line_writes_strict_json(tmp_path):
+    """`formation sim --batch` end to end (its writer once lost an import that no other test reached)."""
+    import json
+
+    out = tmp_path / "batch"
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", "deploy/scenarios/paper-avoidance.toml", "--batch", "3",
+                        "--duration", "2", "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    data = json.loads((out / "batch.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in batch.json"))
+    assert data["summary"]["instances"] == 3 and len(data["instances"]) == 3

@@ -6,7 +6,6 @@ import sys
 
 import pytest
 
-from deploy.faults import request_problem
 from deploy.scenario import load_scenario
 
 
@@ -22,7 +21,7 @@ def chain(scenarios_dir):
     ("restart_router", -1, -1), ("garbage", -1, -1),
 ])
 def test_targets_the_fleet_has_are_accepted(chain, kind, robot, peer):
-    assert request_problem(kind, robot, peer, chain) is None
+    assert chain.fault_target_problem(kind, robot, peer) is None
 
 
 @pytest.mark.parametrize("kind,robot,peer", [
@@ -31,7 +30,7 @@ def test_targets_the_fleet_has_are_accepted(chain, kind, robot, peer):
     ("drop_leader_link", 2, -1), ("restore_leader_link", 5, -1), ("heal", 0, -1),
 ])
 def test_targets_it_does_not_have_are_refused_with_a_reason(chain, kind, robot, peer):
-    problem = request_problem(kind, robot, peer, chain)
+    problem = chain.fault_target_problem(kind, robot, peer)
     assert problem is not None and kind in problem
 
 
