@@ -32,12 +32,15 @@ def test_a_session_without_credentials_is_refused(security, router):
 def test_a_session_with_wrong_credentials_is_refused(security, router, case):
     good = security.credentials_for("follower-1")
     other = security.credentials_for("dashboard")
+    # the last character changed to one it is not (a fixed "x" was the right password 1 time in 64)
+    wrong_last = "y" if good.password.endswith("x") else "x"
     creds = {
-        "wrong password": Credentials(user=good.user, password=good.password[:-1] + "x"),
+        "wrong password": Credentials(user=good.user, password=good.password[:-1] + wrong_last),
         "empty password": Credentials(user=good.user, password=""),
         "unknown user": Credentials(user="intruder", password=good.password),
         "another role's password": Credentials(user=good.user, password=other.password),
     }[case]
+    assert creds.password != good.password or creds.user != good.user
     assert _refusal_time(security.endpoints, creds) < 1.0
 
 
