@@ -168,10 +168,11 @@ class FollowerNode:
                 self.alive.add(name)
             else:
                 self.alive.discard(name)
-            if name.isdigit() and int(name) in self.links:
+            peer = wire.robot_of_alive(name)
+            if peer in self.links:
                 # a restarted peer starts its seq again: forget the old one
-                inbox = self.leader_inbox if name == "0" else self.est_inbox
-                inbox.forget(self.links[int(name)].key)
+                inbox = self.leader_inbox if peer == wire.LEADER_ID else self.est_inbox
+                inbox.forget(self.links[peer].key)
             self.lock.notify_all()
 
     # -- one tick ---------------------------------------------------------------------------

@@ -47,6 +47,13 @@ Rate = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]  # m/s, rad/s and their r
 Time = Annotated[float, msgspec.Meta(ge=-1e12, le=1e12)]  # s (simulated or wall clock)
 Number = Annotated[float, msgspec.Meta(ge=-1e12, le=1e12)]  # anything else that must be finite
 
+# Sizes a receiver may have to hold. A frame lists at most MAX_BODIES bodies (a scenario with
+# more is refused), a telemetry message at most as many links, and body / robot ids run
+# 0..MAX_ID: what a sender can make a receiver remember is bounded (see Inbox.MAX_SOURCES too).
+MAX_BODIES = 1024
+MAX_ID = 999_999
+BodyId = Annotated[int, msgspec.Meta(ge=0, le=MAX_ID)]
+
 
 class _Msg(msgspec.Struct, frozen=True, array_like=True):
     pass
@@ -55,7 +62,7 @@ class _Msg(msgspec.Struct, frozen=True, array_like=True):
 class Body(_Msg):
     """One rigid body in a mocap frame. kind: 0 robot, 1 obstacle."""
 
-    id: int
+    id: BodyId
     kind: int
     x: Coord
     y: Coord
@@ -74,7 +81,7 @@ class MocapFrame(_Msg, tag="frame"):
     seq: int
     stamp: Time
     wall: Time
-    bodies: list[Body]
+    bodies: Annotated[list[Body], msgspec.Meta(max_length=MAX_BODIES)]
     dt: Annotated[float, msgspec.Meta(gt=0, le=10.0)] = 0.01  # the world's tick (s)
     paused: bool = False
 
@@ -84,7 +91,7 @@ class _LeaderFields(_Msg):
     fields the leader's own state and a follower's estimate of it share (not a message itself)."""
 
     version: int
-    sender: int
+    sender: BodyId
     seq: int
     stamp: Time
     wall: Time
@@ -110,7 +117,7 @@ class Command(_Msg, tag="cmd"):
     """A robot's (v, w) answering frame ``seq``; ``frame_wall`` echoes that frame's wall clock."""
 
     version: int
-    sender: int
+    sender: BodyId
     seq: int
     stamp: Time
     wall: Time
@@ -126,7 +133,7 @@ class LinkHealth(_Msg):
     """State of one incoming link (peer 0 is the leader link) and the age of its last sample (s,
     -1 if none yet)."""
 
-    peer: int
+    peer: BodyId
     state: LinkState
     age: Number
 
@@ -135,7 +142,7 @@ class Telemetry(_Msg, tag="telemetry"):
     """What a follower reports every tick."""
 
     version: int
-    sender: int
+    sender: BodyId
     seq: int
     stamp: Time
     wall: Time
@@ -150,7 +157,7 @@ class Telemetry(_Msg, tag="telemetry"):
     gain_max: Number
     xi_x: Coord  # current formation offset
     xi_y: Coord
-    links: list[LinkHealth]
+    links: Annotated[list[LinkHealth], msgspec.Meta(max_length=MAX_BODIES)]
     watchdog: Literal["ok", "no-pose", "no-frames"]
     compute_ms: Number
     latency_ms: Number  # frame publication to command publication
@@ -161,7 +168,7 @@ class SetLink(_Msg, tag="set_link"):
     """Drop (up=False) or restore a follower's incoming link from ``peer`` (0: the leader)."""
 
     version: int
-    peer: int
+    peer: BodyId
     up: bool
 
 
@@ -184,7 +191,7 @@ class BodyDropout(_Msg, tag="dropout"):
     """Blind the mocap for one body for ``duration`` seconds of simulated time (0: restore)."""
 
     version: int
-    body: int
+    body: BodyId
     duration: Annotated[float, msgspec.Meta(ge=0, le=1e6)]
 
 
@@ -198,8 +205,8 @@ class FaultRequest(_Msg, tag="fault"):
 
     version: int
     kind: FaultKind
-    robot: int = -1
-    peer: int = -1
+    robot: Annotated[int, msgspec.Meta(ge=-1, le=MAX_ID)] = -1  # -1: none
+    peer: Annotated[int, msgspec.Meta(ge=-1, le=MAX_ID)] = -1
     duration: Annotated[float, msgspec.Meta(ge=0, le=1e6)] = 0.0
 
 
@@ -211,11 +218,11 @@ class FaultEvent(_Msg, tag="fault_event"):
     stamp: Time
     wall: Time
     fault: int  # index of the fault in this run
-    kind: str
+    kind: Annotated[str, msgspec.Meta(max_length=64)]
     phase: Literal["start", "end"]
     robot: int = -1
     peer: int = -1
-    detail: str = ""  # JSON object with the launcher's own measurements (e.g. router restart times)
+    detail: Annotated[str, msgspec.Meta(max_length=65536)] = ""  # JSON object with the launcher's own measurements (e.g. router restart times)
 
 
 RobotControl = SetLink | SetFormation
@@ -288,7 +295,17 @@ def alive_prefix(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/alive/"
 
 
-_ROBOT_KEY = re.compile(r"formation/v1/[A-Za-z0-9_\-]+/robot/(\d+)/(estimate|cmd|telemetry)$")
+# at most 6 digits (MAX_ID): a longer number is no robot's (and int() of a 5000-digit one raises)
+_ROBOT_KEY = re.compile(r"formation/v1/[A-Za-z0-9_\-]+/robot/(\d{1,6})/(estimate|cmd|telemetry)$")
+
+
+_ALIVE_ROBOT = re.compile(r"[0-9]{1,6}")
+
+
+def robot_of_alive(name: str) -> int | None:
+    """The robot id a liveliness token name stands for (``alive/<id>``), or None (another process,
+    or no number a robot can have; str.isdigit() also passes digits int() refuses, e.g. '²')."""
+    return int(name) if _ALIVE_ROBOT.fullmatch(name) else None
 
 
 def robot_of_key(key: str) -> int | None:
@@ -344,7 +361,14 @@ class Inbox(Generic[T]):
     Sequence numbers must increase per source (key); after ``restart_after_s`` of silence any seq
     is accepted again, so a restarted process is heard. Rejections are counted by reason, and the
     first rejection of each source is logged (later ones only counted).
+
+    Memory is bounded: the last seqs of at most MAX_SOURCES sources are kept (the one heard least
+    recently is forgotten first, so a flood of made-up keys cannot push out a live source that
+    keeps publishing for long), and at most MAX_SOURCES sources are logged by name, then one line
+    says that further sources are only counted.
     """
+
+    MAX_SOURCES = 4 * MAX_BODIES  # a fleet's every robot has 3 keys (estimate, cmd, telemetry)
 
     def __init__(self, kind: type[T], log: logging.Logger, *, check_seq: bool = True,
                  restart_after_s: float = 2.0) -> None:
@@ -396,6 +420,10 @@ class Inbox(Generic[T]):
             last = self._last_seq.get(key)
             if last is not None and seq <= last[0] and now - last[1] < self._restart_after:
                 return self._reject(key, "old-seq", f"seq {seq} after {last[0]}")
+            if last is not None:
+                del self._last_seq[key]  # re-inserted last: the dict runs from least to most recent
+            elif len(self._last_seq) >= self.MAX_SOURCES:
+                del self._last_seq[next(iter(self._last_seq))]
             self._last_seq[key] = (seq, now)
         return msg
 
@@ -406,6 +434,12 @@ class Inbox(Generic[T]):
     def _reject(self, key: str, reason: str, detail: str) -> None:
         self.rejected[reason] += 1
         if key not in self._logged:
+            if len(self._logged) >= self.MAX_SOURCES:
+                if len(self._logged) == self.MAX_SOURCES:
+                    self._logged.add("")  # the marker: this line is written once
+                    self._log.warning("dropped samples from %d sources; drops from further sources are only "
+                                      "counted", self.MAX_SOURCES)
+                return None
             self._logged.add(key)
             self._log.warning("dropped a sample on %s (%s: %s); further drops from it are only counted",
                               key, reason, detail)

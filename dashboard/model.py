@@ -30,6 +30,7 @@ Definitions (the same as the README's, computed from what the dashboard receives
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
@@ -40,6 +41,10 @@ import numpy.typing as npt
 
 from agents import wire
 from agents.core.angles import wrap
+
+log = logging.getLogger("formation.dashboard")
+
+MAX_EDGES = 16 * wire.MAX_BODIES  # link edges drawn at most (a fleet's graph has far fewer)
 
 Array = npt.NDArray[np.float64]
 
@@ -276,6 +281,9 @@ class SceneModel:
         self._poses: dict[int, tuple[int, float, float, float]] = {}  # id -> (kind, x, y, theta), last valid
         self._valid: dict[int, bool] = {}
         self._trails: dict[int, _Trail] = {}
+        # every per-id table holds only admitted ids: at most wire.MAX_BODIES, the first seen
+        self._ids: set[int] = set()
+        self.ignored = 0  # messages about ids (or edges) beyond those bounds, left out
         self._hist_t: deque = deque(maxlen=self.history_points)
         self._hist_E: deque = deque(maxlen=self.history_points)
         self._hist_d: deque = deque(maxlen=self.history_points)
@@ -319,6 +327,8 @@ class SceneModel:
         self.frame_recv = recv_wall
         self._frames_seen += 1
         for b in frame.bodies:
+            if not self._admit(b.id):
+                continue
             self._valid[b.id] = b.valid
             if b.valid:
                 self._poses[b.id] = (b.kind, b.x, b.y, b.theta)
@@ -336,20 +346,47 @@ class SceneModel:
             self._hist_d.append(self.min_distance)
 
     def on_telemetry(self, msg: wire.Telemetry, recv_wall: float) -> None:
+        if not self._admit(msg.sender):
+            return
         self.telemetry[msg.sender] = _Stamped(msg, recv_wall)
         self.xi[msg.sender] = (msg.xi_x, msg.xi_y)
         for link in msg.links:
             if link.peer != msg.sender:
-                self._edges.add(tuple(sorted((link.peer, msg.sender))))  # type: ignore[arg-type]
+                edge = tuple(sorted((link.peer, msg.sender)))
+                if edge in self._edges:
+                    continue
+                if len(self._edges) >= MAX_EDGES or not self._admit(link.peer):
+                    self._ignore(f"link {edge[0]}-{edge[1]}")
+                    continue
+                self._edges.add(edge)  # type: ignore[arg-type]
 
     def on_estimate(self, msg: wire.Estimate, recv_wall: float) -> None:
-        self.estimates[msg.sender] = _Stamped(msg, recv_wall)
+        if self._admit(msg.sender):
+            self.estimates[msg.sender] = _Stamped(msg, recv_wall)
 
     def on_leader(self, msg: wire.LeaderState, recv_wall: float) -> None:
         self.leader = _Stamped(msg, recv_wall)
 
     def on_command(self, msg: wire.Command, recv_wall: float) -> None:
-        self.commands[msg.sender] = _Stamped(msg, recv_wall)
+        if self._admit(msg.sender):
+            self.commands[msg.sender] = _Stamped(msg, recv_wall)
+
+    def _admit(self, bid: int) -> bool:
+        """Whether the model keeps state for id ``bid``: any id already known, and new ones while
+        fewer than wire.MAX_BODIES are (garbage inventing ids cannot grow the tables)."""
+        if bid in self._ids:
+            return True
+        if len(self._ids) >= wire.MAX_BODIES:
+            self._ignore(f"id {bid}")
+            return False
+        self._ids.add(bid)
+        return True
+
+    def _ignore(self, what: str) -> None:
+        self.ignored += 1
+        if self.ignored == 1:
+            log.warning("the scene holds %d ids and %d links at most: %s and any further new ones are left out",
+                        wire.MAX_BODIES, MAX_EDGES, what)
 
     def on_alive(self, name: str, up: bool) -> None:
         """A liveliness token appeared (up) or went away."""

@@ -28,6 +28,9 @@ log = logging.getLogger("formation.record")
 ALIVE_TOPIC = "alive"
 DRAIN_S = 20.0  # after SIGTERM, seconds allowed to write the backlog before finishing the file
 QUEUE_MAX = 200_000  # samples waiting to be written (about 13 s of a 50-robot fleet at 100 Hz)
+# channels (keys) a file gets at most: every key of the largest fleet the wire allows, and a flood
+# of made-up keys cannot grow the file's channel table (nor the recorder's memory) without bound
+CHANNELS_MAX = wire.Inbox.MAX_SOURCES + 64
 
 
 def to_json_obj(msg: msgspec.Struct) -> dict:
@@ -81,6 +84,7 @@ class Recorder:
         # bounded: a writer that cannot keep up loses samples (counted) instead of memory
         self.queue: queue.Queue = queue.Queue(maxsize=QUEUE_MAX)
         self.dropped = 0
+        self.unrecorded = 0  # valid samples on keys beyond CHANNELS_MAX, left out
         self.inbox = wire.Inbox(wire.Message, log, check_seq=False)
         self.prefix = wire.fleet_prefix(fleet)
         self.count = 0
@@ -152,6 +156,12 @@ class Recorder:
                     if msg is None:
                         continue
                     cls = type(msg)
+                    if key not in channels and len(channels) >= CHANNELS_MAX:
+                        self.unrecorded += 1
+                        if self.unrecorded == 1:
+                            log.warning("the recording has %d channels, its most: %s and any further new key "
+                                        "are left out", CHANNELS_MAX, key)
+                        continue
                     cid = channel(key, cls.__name__, struct_schema(cls))
                     wall = getattr(msg, "wall", None)
                     pub_ns = int(wall * 1e9) if wall is not None else log_ns
@@ -164,7 +174,8 @@ class Recorder:
                     s.undeclare()
                 writer.add_metadata(name="recorder", data={"messages": str(self.count),
                                                            "rejected": str(self.inbox.total_rejected),
-                                                           "dropped": str(self.dropped)})
+                                                           "dropped": str(self.dropped),
+                                                           "unrecorded": str(self.unrecorded)})
                 writer.finish()
         log.info("recorded %d messages to %s", self.count, self.path)
 

@@ -23,11 +23,12 @@ from agents.core.graph import Graph, make_graph
 from agents.core.law import LawParams
 from agents.core.observer import ObserverParams
 from agents.core.reference import compile_reference
+from agents.wire import MAX_BODIES, MAX_ID
 
 Pos = Annotated[float, msgspec.Meta(gt=0)]
 NonNeg = Annotated[float, msgspec.Meta(ge=0)]
 Prob = Annotated[float, msgspec.Meta(ge=0, le=1)]
-Id = Annotated[int, msgspec.Meta(ge=1)]
+Id = Annotated[int, msgspec.Meta(ge=1, le=MAX_ID)]  # the wire carries ids up to MAX_ID
 Pose = tuple[float, float, float]
 Vec2 = tuple[float, float]
 Range = tuple[float, float]
@@ -193,6 +194,10 @@ class Scenario:
         n = len(spec.followers)
         if n == 0:
             raise self._fail("$.followers", "a scenario needs at least one follower")
+        bodies = 1 + n + len(spec.obstacles)
+        if bodies > MAX_BODIES:
+            raise self._fail("$.followers", f"{n} followers and {len(spec.obstacles)} obstacles make {bodies} bodies; "
+                             f"a mocap frame carries at most {MAX_BODIES}")
         ids = [f.id for f in spec.followers]
         if sorted(ids) != list(range(1, n + 1)):
             raise self._fail("$.followers", f"follower ids must be 1..{n} once each, got {ids}")

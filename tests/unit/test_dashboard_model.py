@@ -302,6 +302,26 @@ def test_without_a_scenario_the_graph_is_learnt_from_telemetry():
     assert model.follower_ids == [3]
 
 
+def test_ids_and_links_made_up_by_garbage_cannot_grow_the_scene_without_bound(caplog):
+    model = SceneModel()
+    model.on_frame(frame(0, 0.0, {0: (0, 0, 0), 1: (1, 0, 0)}), 0.0)
+    n = wire.MAX_BODIES
+    for k in range(3):  # three frames, each naming n new ids: only the first n - 2 new ones fit
+        model.on_frame(frame(k + 1, 0.01 * (k + 1), {1000 + k * n + i: (i * 0.001, 5.0, 0.0) for i in range(n)}), 0.0)
+    assert len(model._ids) == n and len(model._poses) == n and len(model._trails) <= n
+    assert model.ignored == 3 * n - (n - 2)
+    assert model.robot_ids[:2] == [0, 1]  # the fleet's own bodies stay
+    model.on_estimate(estimate(999_999, 0.0, 0.0, 0.0, 0.0), 0.0)  # an id beyond the bound: left out
+    model.on_command(wire.Command(version=V, sender=999_998, seq=0, stamp=0.0, wall=0.0, v=0.0, w=0.0,
+                                  frame_wall=0.0), 0.0)
+    assert 999_999 not in model.estimates and 999_998 not in model.commands
+    model.on_telemetry(telemetry(1, links=[(p, "fresh") for p in range(500_000, 500_000 + n)]), 0.0)
+    assert model.edge_labels == []  # links to unknown peers: none drawn
+    model.on_telemetry(telemetry(1, links=[(0, "fresh")]), 0.0)
+    assert model.edge_labels == ["0-1"]  # a link between known bodies still is
+    assert sum("left out" in r.message for r in caplog.records) <= 1
+
+
 def test_edge_labels_round_trip():
     assert edge_label(2, 1) == "1-2" and parse_edge_label("2-1") == (1, 2) and parse_edge_label("0-3") == (0, 3)
     for bad in ("1", "1-1", "a-b", "1-2-3", ""):

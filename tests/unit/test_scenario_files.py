@@ -33,6 +33,11 @@ BAD = {
     "singular-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "1 / (t - 0.5)"'),
                            r"\$\.leader\.v: reference .* is inf at t = 0\.500 s"),
     "huge-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "exp(t)"'), r"\$\.leader\.v: reference .* at t = 6\.9"),
+    # 1 leader + 3 followers + 1021 obstacles: one body more than a mocap frame carries
+    "too-many-bodies": (BASE + "".join(f"\n[[obstacles]]\nid = {100 + k}\nposition = [{k}.0, 50.0]\n" for k in range(1021)),
+                        r"\$\.followers: 3 followers and 1021 obstacles make 1025 bodies; a mocap frame carries at most 1024"),
+    "id-beyond-the-wire": (BASE + "\n[[obstacles]]\nid = 1000000\nposition = [9.0, 9.0]\n",
+                           r"\$\.obstacles\[0\]\.id: Expected `int` <= 999999"),
 }
 
 

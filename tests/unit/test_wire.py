@@ -167,3 +167,54 @@ def test_a_seq_from_the_future_is_dropped_and_not_remembered():
     assert inbox.rejected["future-seq"] == 1
     # the genuine command after it is still taken (the forged seq was not remembered)
     assert inbox.accept(key, wire.encode(cmd), sender=1, seq_limit=10) is not None
+
+
+# -- what a sender can make a receiver remember is bounded -------------------------------------
+
+def test_sizes_and_ids_beyond_the_wire_bounds_are_dropped():
+    body = dict(kind=wire.ROBOT, x=0.0, y=0.0, theta=0.0, valid=True)
+    inbox = wire.Inbox(wire.MocapFrame, LOG)
+    key = wire.frame_key("f")
+
+    def frame(seq, ids):
+        return wire.encode(wire.MocapFrame(version=V, seq=seq, stamp=0.0, wall=0.0,
+                                           bodies=[wire.Body(id=i, **body) for i in ids]))
+
+    assert inbox.accept(key, frame(1, range(wire.MAX_BODIES))) is not None
+    assert inbox.accept(key, frame(2, range(wire.MAX_BODIES + 1))) is None
+    assert inbox.accept(key, frame(3, [wire.MAX_ID])) is not None
+    assert inbox.accept(key, frame(4, [wire.MAX_ID + 1])) is None
+    assert inbox.accept(key, frame(5, [-1])) is None
+    assert inbox.rejected == {"invalid": 3}
+    est_inbox = wire.Inbox(wire.Estimate, LOG)
+    assert est_inbox.accept(wire.estimate_key("f", 2), wire.encode(est(sender=wire.MAX_ID + 1))) is None
+    tel = SAMPLES[4]
+    many = msgspec.structs.replace(tel, links=[wire.LinkHealth(peer=1, state="fresh", age=0.0)] * (wire.MAX_BODIES + 1))
+    assert wire.Inbox(wire.Telemetry, LOG).accept(wire.telemetry_key("f", 1), wire.encode(many)) is None
+
+
+def test_ids_in_keys_and_token_names_are_parsed_only_within_the_bounds():
+    assert wire.robot_of_key(wire.estimate_key("f", wire.MAX_ID)) == wire.MAX_ID
+    assert wire.robot_of_key(f"formation/v1/f/robot/{wire.MAX_ID + 1}/estimate") is None
+    assert wire.robot_of_key("formation/v1/f/robot/" + "9" * 5000 + "/cmd") is None  # int() of it would raise
+    assert [wire.robot_of_alive(n) for n in ("0", "12", "mocap", "²", "1" * 5000, "", "-1")] == \
+        [0, 12, None, None, None, None, None]
+
+
+def test_an_inbox_remembers_a_bounded_number_of_sources(caplog):
+    inbox = wire.Inbox(wire.Estimate, LOG)
+    live = wire.estimate_key("f", 1)
+    assert inbox.accept(live, wire.encode(est(sender=1, seq=10))) is not None
+    with caplog.at_level(logging.WARNING):
+        for k in range(2 * inbox.MAX_SOURCES):
+            key = f"garbage/{k}"
+            inbox.accept(key, wire.encode(est(seq=5)))
+            inbox.accept(key, wire.encode(est(seq=5)))  # a replay: rejected, logged while sources are few
+            if k % 100 == 0:  # the live source keeps publishing, so it is never the least recent
+                assert inbox.accept(live, wire.encode(est(sender=1, seq=11 + k))) is not None
+    assert len(inbox._last_seq) <= inbox.MAX_SOURCES
+    assert inbox.accept(live, wire.encode(est(sender=1, seq=11))) is None  # its seq is still known: a replay
+    assert inbox.rejected["old-seq"] == 2 * inbox.MAX_SOURCES + 1
+    named = [r for r in caplog.records if "dropped a sample" in r.message]
+    assert len(named) == inbox.MAX_SOURCES
+    assert sum("only counted" in r.message and "further sources" in r.message for r in caplog.records) == 1
