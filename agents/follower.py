@@ -17,7 +17,9 @@ and left out of eqs. (3)-(6): its weight a_im (a_i0 for the leader) is 0, so eta
 of eqs. (3)-(5) run over the fresh links only (see agents.core.observer).
 
 In lockstep mode the follower uses exactly the samples of tick k-1 (the discrete time of
-DESIGN.md), waiting for them (bounded) if they are late, so a run is deterministic.
+DESIGN.md), waiting for them (bounded) if they are late, so a run is deterministic. A peer whose
+token went away and came back (a restarted process) is stale, and not waited for, until its
+first sample of the new run: it never publishes the tick before the first frame it sees.
 
 Watchdogs: no fresh own pose for longer than ``pose_timeout`` (sim time) -> command zero
 ("no-pose" in telemetry); no frame at all for 3 frame periods of wall time -> "no-frames" in
@@ -57,6 +59,8 @@ class Link:
     up: bool = True  # False when an operator dropped it
     history: OrderedDict = field(default_factory=OrderedDict)  # seq -> (msg, recv_wall)
     subscriber: object | None = None
+    left: bool = False  # the peer's liveliness token went away
+    joining: bool = False  # it came back and has not published since: lockstep does not wait for it
 
     def latest(self):
         return next(reversed(self.history.values()))[0] if self.history else None
@@ -148,6 +152,7 @@ class FollowerNode:
         if msg is None:
             return
         with self.lock:
+            link.joining = False
             link.history[msg.seq] = (msg, time.time())
             while len(link.history) > HISTORY:
                 link.history.popitem(last=False)
@@ -171,8 +176,18 @@ class FollowerNode:
             peer = wire.robot_of_alive(name)
             if peer in self.links:
                 # a restarted peer starts its seq again: forget the old one
+                link = self.links[peer]
                 inbox = self.leader_inbox if peer == wire.LEADER_ID else self.est_inbox
-                inbox.forget(self.links[peer].key)
+                inbox.forget(link.key)
+                if not up:
+                    link.left = True
+                elif link.left:
+                    # restarted: its first step answers the first frame it sees, so it never
+                    # publishes the sample of the tick before; lockstep waits for it again once it
+                    # has published. (A token that is merely late at the start, with no loss
+                    # before, is waited for as usual: that keeps a lockstep run deterministic.)
+                    link.left = False
+                    link.joining = True
             self.lock.notify_all()
 
     # -- one tick ---------------------------------------------------------------------------
@@ -194,7 +209,7 @@ class FollowerNode:
 
         In lockstep that is the peer's sample of the previous tick this follower stepped (seq - 1,
         or the last tick before a pause); none at the first tick and after a world reset."""
-        if not link.up or not self.peer_alive(link.peer) or not link.history:
+        if not link.up or link.joining or not self.peer_alive(link.peer) or not link.history:
             return None
         if self.lockstep:
             entry = None if self.prev_seq is None else link.history.get(self.prev_seq)
@@ -213,7 +228,7 @@ class FollowerNode:
                 state = "dropped"
             elif msg is None:
                 state = "missing"
-            elif not self.peer_alive(peer) or abs(t - msg.stamp) > self.stale_after:
+            elif link.joining or not self.peer_alive(peer) or abs(t - msg.stamp) > self.stale_after:
                 state = "stale"
             else:
                 state = "fresh"
@@ -227,7 +242,7 @@ class FollowerNode:
         if seq == 0 or prev is None:
             return True
         for link in self.links.values():
-            if link.up and self.peer_alive(link.peer) and prev not in link.history:
+            if link.up and not link.joining and self.peer_alive(link.peer) and prev not in link.history:
                 if not link.history or max(link.history) < prev:
                     return False
         return True
@@ -242,6 +257,7 @@ class FollowerNode:
             self.prev_seq = None
             for link in self.links.values():
                 link.history.clear()
+                link.left = link.joining = False
         self.last_stamp = frame.stamp
 
     def step(self, frame: wire.MocapFrame) -> tuple[wire.Estimate, wire.Command, wire.Telemetry]:

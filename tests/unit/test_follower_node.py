@@ -1,0 +1,83 @@
+"""FollowerNode's lockstep bookkeeping, driven directly (no router): which peers a tick waits for."""
+
+from __future__ import annotations
+
+import time
+
+from agents import wire
+from agents.follower import FollowerNode
+from deploy.scenario import load_scenario
+
+V = wire.PROTOCOL_VERSION
+
+
+def _frame(sc, seq):
+    bodies = [wire.Body(id=b, kind=wire.ROBOT, x=float(b), y=0.0, theta=0.0, valid=True) for b in sc.body_ids]
+    return wire.MocapFrame(version=V, seq=seq, stamp=seq * 0.01, wall=time.time(), bodies=bodies)
+
+
+def _estimate(sender, seq):
+    return wire.Estimate(version=V, sender=sender, seq=seq, stamp=(seq + 1) * 0.01, wall=time.time(), x=0.0, y=0.0,
+                         theta=0.0, v=0.0, w=0.0, dx=0.0, dy=0.0, dtheta=0.0)
+
+
+class _Sample:
+    def __init__(self, key, payload):
+        self.key_expr, self.payload = key, self
+
+    def to_bytes(self):
+        return self._bytes
+
+
+def _deliver(node, peer, seq):
+    sample = _Sample(node.links[peer].key, None)
+    sample._bytes = wire.encode(_estimate(peer, seq))
+    node.on_link(peer, sample)
+
+
+def test_a_token_late_at_the_start_is_waited_for_as_usual(scenarios_dir):
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = FollowerNode(sc, 2, lockstep=True)
+    for name in ("0", "1", "2"):
+        node.on_presence(name, True)
+    node.step(_frame(sc, 0))
+    node.on_presence("3", True)  # seen only after tick 0, never lost: not a restart
+    _deliver(node, 1, 0)
+    assert not node.ready_for(1)  # tick 1 needs follower 3's sample of tick 0 (deterministic lockstep)
+    _deliver(node, 3, 0)
+    assert node.ready_for(1)
+
+
+def test_lockstep_does_not_wait_for_a_peer_that_rejoined_until_it_publishes(scenarios_dir):
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")  # chain: leader -> 1, 1-2, 2-3
+    node = FollowerNode(sc, 2, lockstep=True)
+    for name in ("0", "1", "2", "3"):
+        node.on_presence(name, True)
+    assert not any(getattr(link, "joining", False) for link in node.links.values())  # present before tick 0
+    for seq in range(3):
+        assert node.ready_for(seq)
+        node.step(_frame(sc, seq))
+        _deliver(node, 1, seq)
+        _deliver(node, 3, seq)
+    assert node.ready_for(3)
+    node.step(_frame(sc, 3))
+    assert not node.ready_for(4)  # peers 1 and 3 have not published tick 3 yet: wait
+    _deliver(node, 1, 3)
+    node.on_presence("3", False)  # follower 3 is killed...
+    assert node.ready_for(4)  # ...and a dead peer is not waited for
+    node.step(_frame(sc, 4))
+    _deliver(node, 1, 4)
+    node.on_presence("3", True)  # ...and restarted: its first step answers frame 5, never tick 4
+    assert node.ready_for(5)  # so tick 5 does not wait for it (it used to wait out the 2 s timeout)
+    assert node.links[3].joining
+    est, _, tel = node.step(_frame(sc, 5))
+    assert {link.peer: link.state for link in tel.links}[3] == "stale"  # the old incarnation's last sample
+    _deliver(node, 1, 5)
+    _deliver(node, 3, 5)  # its first sample
+    assert not node.links[3].joining
+    assert node.ready_for(6)
+    node.step(_frame(sc, 6))
+    _deliver(node, 1, 6)
+    assert not node.ready_for(7)  # from now on it is waited for like any live peer
+    _deliver(node, 3, 6)
+    assert node.ready_for(7)
