@@ -22,7 +22,8 @@ Roles and what the ACL lets them do (``<p>`` = ``formation/v1/<fleet>``)::
                   token <p>/alive/<i>; watches <p>/alive/**
     leader        put   <p>/leader/state, <p>/robot/0/cmd; sub <p>/mocap/frame; token <p>/alive/0
     mocap         put   <p>/mocap/frame; sub <p>/robot/*/cmd, <p>/ctl/mocap; token alive/mocap; watches
-    dashboard     put   <p>/ctl/**; sub <p>/**; token alive/dashboard; watches
+    dashboard     put   <p>/ctl/robot/*, <p>/ctl/mocap (not fault requests); sub <p>/**; token
+                  alive/dashboard; watches
     recorder      sub   <p>/**; token alive/recorder; watches
     monitor       sub   <p>/mocap/frame, <p>/robot/*/telemetry; token alive/monitor; watches
     operator      put   <p>/ctl/**; sub <p>/robot/*/telemetry; token alive/operator; watches
@@ -158,7 +159,10 @@ def grants(scenario) -> dict[str, Grant]:
                           subscribe=(wire.frame_key(fleet),))
     out["mocap"] = Grant(put=(wire.frame_key(fleet),), subscribe=(wire.all_cmd_key(fleet), wire.ctl_mocap_key(fleet)),
                          watch=True)
-    out["dashboard"] = Grant(put=(ctl_all,), subscribe=(wire.all_key(fleet),), watch=True)
+    # the panel's controls (links, formation, pause / reset) and nothing else: fault requests to
+    # the launcher (kill, restart, partition, ...) are the operator's
+    out["dashboard"] = Grant(put=(_under(fleet, "ctl", "robot", "*"), wire.ctl_mocap_key(fleet)),
+                             subscribe=(wire.all_key(fleet),), watch=True)
     out["recorder"] = Grant(subscribe=(wire.all_key(fleet),), watch=True)
     out["monitor"] = Grant(subscribe=(wire.frame_key(fleet), telemetry_all), watch=True)
     out["operator"] = Grant(put=(ctl_all,), subscribe=(telemetry_all,), watch=True)

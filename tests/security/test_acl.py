@@ -113,6 +113,8 @@ def test_dashboard_controls_reach_the_follower_and_only_it(security, router, ses
     ("follower-2", lambda f: wire.estimate_key(f, 1)),
     ("follower-2", lambda f: wire.ctl_robot_key(f, 2)),
     ("operator", lambda f: wire.cmd_key(f, 2)),
+    ("dashboard", lambda f: wire.ctl_launcher_key(f)),  # fault requests (kill, ...) are the operator's
+    ("dashboard", lambda f: wire.fault_event_key(f)),
 ])
 def test_roles_cannot_put_outside_their_grant(security, router, sessions, scenario, role, key):
     fleet = scenario.spec.fleet

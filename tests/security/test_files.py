@@ -97,7 +97,8 @@ def test_acl_follows_the_chain_graph(scenario):
         assert _rules_of(acl, role, "put", "ingress") == {
             wire.estimate_key(fleet, i), wire.cmd_key(fleet, i), wire.telemetry_key(fleet, i)}
         assert _rules_of(acl, role, "liveliness_token", "ingress") == {wire.alive_key(fleet, i)}
-    assert _rules_of(acl, "dashboard", "put", "ingress") == {f"{wire.fleet_prefix(fleet)}/ctl/**"}
+    assert _rules_of(acl, "dashboard", "put", "ingress") == {f"{wire.fleet_prefix(fleet)}/ctl/robot/*",
+                                                             wire.ctl_mocap_key(fleet)}
     assert _rules_of(acl, "recorder", "put", "ingress") == set()
     assert _rules_of(acl, "admin", "put", "ingress") == set()
     assert _rules_of(acl, "monitor", "put", "ingress") == set()
