@@ -211,7 +211,9 @@ class FaultRequest(_Msg, tag="fault"):
 
 
 class FaultEvent(_Msg, tag="fault_event"):
-    """The launcher's log of a fault: ``phase`` start or end, at simulated time ``stamp``."""
+    """The launcher's log of a fault: ``phase`` start or end, at simulated time ``stamp``; or its
+    answer to a request it did not carry out (``refused``, ``fault`` -1, the reason in ``detail``
+    as {"reason": ...})."""
 
     version: int
     seq: int
@@ -219,7 +221,7 @@ class FaultEvent(_Msg, tag="fault_event"):
     wall: Time
     fault: int  # index of the fault in this run
     kind: Annotated[str, msgspec.Meta(max_length=64)]
-    phase: Literal["start", "end"]
+    phase: Literal["start", "end", "refused"]
     robot: int = -1
     peer: int = -1
     detail: Annotated[str, msgspec.Meta(max_length=65536)] = ""  # JSON object with the launcher's own measurements (e.g. router restart times)

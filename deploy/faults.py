@@ -34,6 +34,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+import msgspec
 import numpy as np
 
 from agents import wire
@@ -41,6 +42,27 @@ from agents import wire
 log = logging.getLogger("formation.faults")
 
 RECOVERED_E = 0.01
+
+
+def _same_target(a: "Action", msg: wire.FaultRequest) -> bool:
+    """Whether an undo request names fault ``a``'s target (-1: any; a link either way round)."""
+    if a.kind == "drop_link" and msg.robot != -1 and msg.peer != -1:
+        return {a.robot, a.peer} == {msg.robot, msg.peer}
+    return (msg.robot == -1 or a.robot == msg.robot) and (msg.peer == -1 or a.peer == msg.peer)
+
+
+def unsupported(kind: str, *, netns: bool) -> str | None:
+    """Why a launcher cannot inject fault ``kind`` at all, or None: a partition is a network fault
+    and needs ``formation run --netns``."""
+    if kind in ("partition", "heal") and not netns:
+        return f"{kind} needs `formation run --netns` (a partition is a network fault)"
+    return None
+
+
+def refusal(scenario, kind: str, robot: int, peer: int, *, netns: bool) -> str | None:
+    """Why the launcher cannot carry out fault ``kind`` on this target, or None: :func:`unsupported`,
+    or a target the fleet does not have (Scenario.fault_target_problem)."""
+    return unsupported(kind, netns=netns) or scenario.fault_target_problem(kind, robot, peer)
 
 
 @dataclass
@@ -69,7 +91,11 @@ class FaultInjector:
         self.fleet = launcher.fleet
         self.actions: list[Action] = []
         self.lock = threading.Lock()
+        self._pub_lock = threading.Lock()
         self.seq = 0
+        self._garbage_threads: list[threading.Thread] = []
+        self._closing = False
+        self.requested = 0  # faults asked for at run time (formation fault), not in the plan
         self.pub = session.declare_publisher(wire.fault_event_key(self.fleet))
         for k, f in enumerate(launcher.sc.spec.faults):
             robot = f.robot if f.robot is not None else -1
@@ -84,23 +110,38 @@ class FaultInjector:
         msg = self.inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
         if msg is None:
             return
-        problem = self.launcher.sc.fault_target_problem(msg.kind, msg.robot, msg.peer)
+        problem = refusal(self.launcher.sc, msg.kind, msg.robot, msg.peer, netns=self.launcher.netns)
         if problem is not None:
-            log.warning("fault request refused: %s", problem)
+            self._refuse(msg, problem)
             return
         with self.lock:
             undo = {"restore_link": "drop_link", "restore_leader_link": "drop_leader_link", "heal": "partition"}
             if msg.kind in undo:
-                for a in self.actions:
-                    if a.kind == undo[msg.kind] and a.started and not a.ended and \
-                            (msg.robot == -1 or a.robot == msg.robot) and (msg.peer == -1 or a.peer == msg.peer):
-                        a.end_now = True
+                undone = [a for a in self.actions if a.kind == undo[msg.kind] and a.started and not a.ended
+                          and _same_target(a, msg)]
+                for a in undone:
+                    a.end_now = True
+                if not undone:
+                    self._refuse(msg, f"no {undo[msg.kind]} of that target is going on")
                 return
             self.actions.append(Action(len(self.actions), msg.kind, self.launcher.status.t, msg.duration, msg.robot,
                                        msg.peer))
+            self.requested += 1
+
+    def _refuse(self, msg: wire.FaultRequest, reason: str) -> None:
+        """Log a request not carried out and answer it (``formation fault`` prints the reason)."""
+        log.warning("fault request refused: %s %d %d: %s", msg.kind, msg.robot, msg.peer, reason)
+        self._publish(wire.FaultEvent(
+            version=wire.PROTOCOL_VERSION, seq=0, stamp=self.launcher.status.t, wall=time.time(), fault=-1,
+            kind=msg.kind, phase="refused", robot=msg.robot, peer=msg.peer, detail=json.dumps({"reason": reason})))
 
     def close(self) -> None:
+        """Stop taking requests and wait (bounded) for garbage still being sent: the session
+        closes after this, and a put on a closed session raises."""
         self.sub.undeclare()
+        self._closing = True
+        for thread in self._garbage_threads:
+            thread.join(timeout=2.0)
         self.pub.undeclare()
 
     def poll(self) -> None:
@@ -137,12 +178,16 @@ class FaultInjector:
             self._event(a, "end", self.launcher.status.t)
 
     def _event(self, a: Action, phase: str, t: float, detail: dict | None = None) -> None:
-        self.seq += 1
-        msg = wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=self.seq, stamp=t, wall=time.time(), fault=a.index,
-                              kind=a.kind, phase=phase, robot=a.robot, peer=a.peer,
-                              detail=json.dumps(detail) if detail else "")
-        self.pub.put(wire.encode(msg))
+        self._publish(wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=0, stamp=t, wall=time.time(), fault=a.index,
+                                      kind=a.kind, phase=phase, robot=a.robot, peer=a.peer,
+                                      detail=json.dumps(detail) if detail else ""))
         log.warning("fault %d %s: %s robot %d peer %d at t = %.2f s", a.index, phase, a.kind, a.robot, a.peer, t)
+
+    def _publish(self, msg: wire.FaultEvent) -> None:
+        """Number and put an event (from the launcher's loop and from zenoh's callback threads)."""
+        with self._pub_lock:
+            self.seq += 1
+            self.pub.put(wire.encode(msgspec.structs.replace(msg, seq=self.seq)))
 
     def _link(self, robot: int, peer: int, up: bool) -> None:
         self.session.put(wire.ctl_robot_key(self.fleet, robot),
@@ -172,7 +217,9 @@ class FaultInjector:
         elif a.kind == "restart_router":
             L.restart_router(max(a.duration, 0.0) / L.args.speed)
         elif a.kind == "garbage":
-            threading.Thread(target=self._garbage, args=(a,), daemon=True).start()
+            thread = threading.Thread(target=self._garbage, args=(a,), daemon=True)
+            self._garbage_threads.append(thread)
+            thread.start()
         else:
             log.error("fault kind %s cannot be started", a.kind)
 
@@ -196,11 +243,16 @@ class FaultInjector:
         keys = garbage_keys(self.fleet, self.launcher.sc.n_followers)
         payloads = garbage_payloads(rng)
         t_end = self.launcher.status.t + (a.duration if a.duration > 0 else 1.0)
-        while self.launcher.status.t < t_end and not self.launcher.stop:
-            for key in keys:
-                for p in payloads:
-                    self.session.put(key, p)
-            time.sleep(0.1)
+        import zenoh
+
+        try:
+            while self.launcher.status.t < t_end and not self.launcher.stop and not self._closing:
+                for key in keys:
+                    for p in payloads:
+                        self.session.put(key, p)
+                time.sleep(0.1)
+        except zenoh.ZError as exc:  # the run ended under it (close() waits, but only so long)
+            log.info("garbage fault %d stopped: %s", a.index, exc)
 
 
 def garbage_keys(fleet: str, n: int) -> list[str]:
@@ -265,6 +317,8 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
     fleet = scenario.spec.fleet
     faults: dict[int, FaultRecord] = {}
     for _, ev in topics.get(wire.fault_event_key(fleet), []):
+        if ev["phase"] == "refused":  # a request the launcher did not carry out: no fault
+            continue
         rec = faults.setdefault(ev["fault"], FaultRecord(ev["fault"], ev["kind"], ev["robot"], ev["peer"], ev["stamp"],
                                                          start_wall=ev["wall"]))
         if ev["phase"] == "start":
@@ -377,11 +431,17 @@ def stale_command_ticks(frames: list[dict], timeout_frames: int) -> int:
 
 
 def format_report(rows: list[dict]) -> str:
+    """The fault report as a markdown table. A fault still going at the end of the run has end
+    "running"; a time not measured (no detection, no recovery) is "-"."""
+
+    def cell(value, missing: str = "-") -> str:
+        return missing if value is None else str(value)
+
     lines = ["| # | fault | target | start (s) | end (s) | detected after (s) | recovered after (s) | max E before | "
              "max E during | min distance (m) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         target = f"{r['robot']}-{r['peer']}" if r["kind"] == "drop_link" else (str(r["robot"]) if r["robot"] >= 0 else "all")
-        lines.append(f"| {r['fault']} | {r['kind']} | {target} | {r['start_s']} | {r['end_s']} | {r['detect_s']} | "
-                     f"{r['recover_s']} | {r['max_E_before']:.4g} | {r['max_E']:.4g} | {r['min_distance_m']:.3f} |")
+        lines.append(f"| {r['fault']} | {r['kind']} | {target} | {r['start_s']} | {cell(r['end_s'], 'running')} | "
+                     f"{cell(r['detect_s'])} | {cell(r['recover_s'])} | {r['max_E_before']:.4g} | {r['max_E']:.4g} | {r['min_distance_m']:.3f} |")
     return "\n".join(lines)

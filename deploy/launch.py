@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from agents import wire
+from agents.core.errors import FormationError
 from agents.transport import Presence, StopFlag, die_with_parent, open_client
 from deploy.argtypes import positive_float
 
@@ -108,6 +109,11 @@ class Status:
 
 class Launcher:
     def __init__(self, args: argparse.Namespace, scenario) -> None:
+        from deploy.faults import unsupported
+
+        for k, f in enumerate(scenario.spec.faults):  # before anything is made or started
+            if (problem := unsupported(f.kind, netns=bool(getattr(args, "netns", False)))) is not None:
+                raise FormationError(f"{args.scenario}: $.faults[{k}]: {problem}")
         self.args = args
         self.sc = scenario
         self.fleet = scenario.spec.fleet
@@ -127,6 +133,7 @@ class Launcher:
         self.status = Status(xi=scenario.xi.copy(), obstacles=scenario.obstacle_positions, r=scenario.spec.apf.r)
         self.scenario_path = str(Path(args.scenario).resolve())
         self.topology = None  # set by --netns
+        self.injector = None  # deploy.faults.FaultInjector, made in run()
         self._router_plan: list | None = None
         self.router_times: dict[str, float] = {}
         self.record_path = args.record
@@ -417,8 +424,12 @@ class Launcher:
         st = self.status
         print(f"end: t = {st.t:.2f} s, E = {st.E:.4g}, min distance {st.min_distance_run:.3f} m "
               f"(r = {st.r}), collisions {st.collisions} ticks, frames {st.frames}", flush=True)
-        if self.args.faults or self.sc.spec.faults:
+        injected = self.injector.requested if self.injector is not None else 0
+        if self.args.faults or self.sc.spec.faults or (injected and self.record_path is not None):
             self._fault_report()
+        elif injected:
+            print(f"formation run: {injected} fault(s) injected by `formation fault`; for a fault report, run with "
+                  "--faults (or --record FILE, then `formation report FILE`)", flush=True)
         return rc
 
     def _fault_report(self) -> None:

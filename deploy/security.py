@@ -26,7 +26,8 @@ Roles and what the ACL lets them do (``<p>`` = ``formation/v1/<fleet>``)::
                   alive/dashboard; watches
     recorder      sub   <p>/**; token alive/recorder; watches
     monitor       sub   <p>/mocap/frame, <p>/robot/*/telemetry; token alive/monitor; watches
-    operator      put   <p>/ctl/**; sub <p>/robot/*/telemetry; token alive/operator; watches
+    operator      put   <p>/ctl/**; sub <p>/robot/*/telemetry, <p>/faults/events; token alive/operator;
+                  watches
     injector      the launcher's fault injector: the monitor's rights, sub <p>/ctl/launcher, and put
                   on every key under <p>/** (the "garbage" fault) -- the strongest credential of a run
     admin         sub   <p>/**; watches; queries the router admin space @/** (read only)
@@ -165,7 +166,7 @@ def grants(scenario) -> dict[str, Grant]:
                              subscribe=(wire.all_key(fleet),), watch=True)
     out["recorder"] = Grant(subscribe=(wire.all_key(fleet),), watch=True)
     out["monitor"] = Grant(subscribe=(wire.frame_key(fleet), telemetry_all), watch=True)
-    out["operator"] = Grant(put=(ctl_all,), subscribe=(telemetry_all,), watch=True)
+    out["operator"] = Grant(put=(ctl_all,), subscribe=(telemetry_all, wire.fault_event_key(fleet)), watch=True)
     out["injector"] = Grant(put=(wire.all_key(fleet),),
                             subscribe=(wire.frame_key(fleet), telemetry_all, wire.ctl_launcher_key(fleet)), watch=True)
     out["admin"] = Grant(subscribe=(wire.all_key(fleet),), watch=True, admin_space=True)

@@ -1,7 +1,8 @@
 """`formation fault KIND ...`: inject a fault into a running fleet, over its control keys.
 
 The request goes to the launcher (`formation run`), which executes it like a fault of the
-scenario's plan and logs it, so it appears in the fault report:
+scenario's plan and logs it, so it appears in the fault report (of `run --faults` or `run
+--record FILE`, and of `formation report FILE`):
 
     formation fault drop_link --link 1 2 --duration 5     drop link 1-2 for 5 s (0: until restore_link)
     formation fault restore_link --link 1 2
@@ -13,13 +14,19 @@ scenario's plan and logs it, so it appears in the fault report:
     formation fault restart_router --duration 1           router down for 1 s
     formation fault garbage --duration 2                  garbage on every key
 
-A request naming a robot or link the fleet does not have is refused by the launcher (logged);
-with ``--scenario`` it is refused here, with a one-line error, before anything is sent.
+A request naming a robot or link the fleet does not have, or a partition without ``run --netns``,
+is refused by the launcher (logged); with ``--scenario`` a bad target is refused here, with a
+one-line error, before anything is sent. The command waits for the launcher's answer (its fault
+event) and says what happened: started, ended, refused and why, or no answer (exit 1: no launcher,
+or a credential that may not send requests; the operator's may).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import logging
+import queue
 import typing
 
 from deploy.argtypes import non_negative_float
@@ -69,7 +76,17 @@ def main(args: argparse.Namespace) -> int:
     session = open_client_until(endpoints_from(args), creds, StopFlag(), patience_s=5.0)
     if session is None:
         return 130
+    what = f"{args.kind} robot {robot} peer {peer} duration {args.duration}"
+    answers: queue.Queue = queue.Queue()
+    inbox = wire.Inbox(wire.FaultEvent, logging.getLogger("formation.fault"), check_seq=False)
+
+    def on_event(sample) -> None:
+        ev = inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
+        if ev is not None and answers_request(ev, msg):
+            answers.put(ev)
+
     with session:
+        sub = session.declare_subscriber(wire.fault_event_key(args.fleet), on_event)
         pub = session.declare_publisher(wire.ctl_launcher_key(args.fleet))
         deadline = time.monotonic() + 3.0
         while not pub.matching_status.matching and time.monotonic() < deadline:
@@ -77,7 +94,42 @@ def main(args: argparse.Namespace) -> int:
         if not pub.matching_status.matching:
             print(f"formation fault: no launcher of fleet {args.fleet!r} is listening", flush=True)
             return 1
+        time.sleep(0.2)  # the event subscription reaches the router before the request
         pub.put(wire.encode(msg))
-        time.sleep(0.1)  # let the sample leave before the session closes
-    print(f"sent {args.kind} robot {robot} peer {peer} duration {args.duration}")
+        try:
+            ev = answers.get(timeout=ANSWER_TIMEOUT_S)
+        except queue.Empty:
+            ev = None
+        sub.undeclare()
+    if ev is None:
+        print(f"formation fault: sent {what}, but the launcher did not answer within {ANSWER_TIMEOUT_S:g} s: "
+              "this credential may not send fault requests (the operator's may), or the run is ending", flush=True)
+        return 1
+    if ev.phase == "refused":
+        reason = json.loads(ev.detail).get("reason", "?") if ev.detail else "?"
+        print(f"formation fault: refused by the launcher: {reason}", flush=True)
+        return 1
+    if ev.phase == "start":
+        print(f"started {what} (fault {ev.fault}, t = {ev.stamp:.2f} s)")
+    else:
+        print(f"{what}: fault {ev.fault} ({ev.kind}) ended at t = {ev.stamp:.2f} s")
     return 0
+
+
+ANSWER_TIMEOUT_S = 3.0
+UNDO = {"restore_link": "drop_link", "restore_leader_link": "drop_leader_link", "heal": "partition"}
+
+
+def answers_request(ev, req) -> bool:
+    """Whether fault event ``ev`` is the launcher's answer to request ``req``: its refusal, the
+    start of the fault it asked for, or (for restore_link, restore_leader_link, heal) the end of
+    the fault it undoes. Another operator's request for the same fault at the same moment would
+    match too; the answer is then still true of the fleet."""
+    if ev.phase == "refused":
+        return ev.kind == req.kind and ev.robot == req.robot and ev.peer == req.peer
+    kind, phase = (UNDO[req.kind], "end") if req.kind in UNDO else (req.kind, "start")
+    if ev.kind != kind or ev.phase != phase:
+        return False
+    if kind == "drop_link":
+        return {ev.robot, ev.peer} == {req.robot, req.peer} or (req.kind in UNDO and req.robot == -1)
+    return req.robot == -1 or ev.robot == req.robot

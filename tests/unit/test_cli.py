@@ -3,10 +3,13 @@ or parser in a command no other test starts)."""
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from deploy.cli import COMMANDS
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.parametrize("argv", [[name] for name in COMMANDS] + [["bench", t] for t in ("sim", "fleet", "dashboard")],
@@ -28,3 +31,15 @@ def test_a_batch_from_the_command_line_writes_strict_json(tmp_path):
     assert r.returncode == 0, r.stderr
     data = json.loads((out / "batch.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in batch.json"))
     assert data["summary"]["instances"] == 3 and len(data["instances"]) == 3
+
+
+def test_a_plan_with_a_partition_needs_netns_and_says_so_before_starting(tmp_path):
+    text = (ROOT / "deploy" / "scenarios" / "paper-formation.toml").read_text()
+    path = tmp_path / "partition.toml"
+    path.write_text(text + '\n[[faults]]\nat = 2.0\nkind = "partition"\nrobot = 2\nduration = 1.0\n')
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "run", str(path), "--headless", "--run-dir",
+                        str(tmp_path / "run")], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 2
+    assert r.stderr.strip() == (f"formation run: error: {path}: $.faults[0]: partition needs `formation run --netns` "
+                                "(a partition is a network fault)")
+    assert not (tmp_path / "run").exists()  # nothing was made, nothing started

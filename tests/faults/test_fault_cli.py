@@ -1,0 +1,46 @@
+"""`formation fault` against a running fleet: it says what the launcher did with the request
+(started, ended, refused and why), and a credential that may not send requests gets no fault."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from tests.integration.fleet import ROOT, SCENARIOS, FleetRun
+
+
+def _fault(fleet: FleetRun, *args: str, role: str = "operator") -> subprocess.CompletedProcess:
+    creds = fleet.run_dir / "credentials" / f"{role}.json"
+    return subprocess.run([sys.executable, "-m", "deploy.cli", "fault", *args, "--router", fleet.endpoint,
+                           "--credentials", str(creds)], cwd=ROOT, capture_output=True, text=True, timeout=60)
+
+
+def test_the_fault_command_reports_the_launchers_answer(tmp_path):
+    run_dir = tmp_path / "run"
+    with FleetRun(SCENARIOS / "paper-formation.toml", "--speed", "2", "--duration", "50", "--record",
+                  str(tmp_path / "run.mcap"), run_dir=run_dir) as fleet:
+        fleet.creds("operator")
+        fleet.wait_for_robots(4)
+        follower_2 = [pid for pid, cmd in fleet.children().items() if "--id 2" in cmd]
+
+        dropped = _fault(fleet, "drop_link", "--link", "1", "2")
+        assert dropped.returncode == 0 and dropped.stdout.startswith("started drop_link robot 1 peer 2"), dropped
+        restored = _fault(fleet, "restore_link", "--link", "2", "1")  # the same link, named the other way round
+        assert restored.returncode == 0 and "ended at t =" in restored.stdout, restored
+        again = _fault(fleet, "restore_link", "--link", "1", "2")
+        assert again.returncode == 1 and "refused by the launcher: no drop_link of that target" in again.stdout, again
+        partition = _fault(fleet, "partition", "--robot", "2", "--duration", "2")
+        assert partition.returncode == 1 and "partition needs `formation run --netns`" in partition.stdout, partition
+        unknown = _fault(fleet, "restart", "--robot", "99")
+        assert unknown.returncode == 1 and "refused by the launcher" in unknown.stdout, unknown
+        # the dashboard's credential may not send fault requests: the router drops it, nothing happens
+        denied = _fault(fleet, "kill", "--robot", "2", role="dashboard")
+        assert denied.returncode == 1 and "did not answer" in denied.stdout, denied
+        assert all(pid in fleet.children() for pid in follower_2)
+        rc = fleet.wait(120)
+    assert rc == 0, "\n".join(fleet.lines[-20:])
+    report = json.loads((run_dir / "faults.json").read_text())["faults"]
+    assert [(r["kind"], r["robot"], r["peer"]) for r in report] == [("drop_link", 1, 2)]  # refusals are no faults
+    assert report[0]["end_s"] is not None
+    assert any(line.startswith("| 0 | drop_link | 1-2 |") for line in fleet.lines)
