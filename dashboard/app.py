@@ -172,8 +172,8 @@ class Dashboard:
     def close(self) -> None:
         """Stop rendering and the web server (without waiting on browsers' idle keep-alives)."""
         self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
+        if self._thread.is_alive():  # a daemon: an update still running does not hold the exit (<= 1 s)
+            self._thread.join(timeout=0.5)
         # viser's stop() waits up to 1 s per idle browser socket; the loop thread is a daemon,
         # so give it a moment and let the process exit regardless.
         stopper = threading.Thread(target=self.server.stop, name="viser-stop", daemon=True)

@@ -482,6 +482,7 @@ class Launcher:
             self._router_restart_step()
             mocap = self.child("mocap")
             if mocap is not None and mocap.proc.poll() is not None:
+                self._announce_dashboard(tty)  # a short run can end before the loop's next look
                 if mocap.proc.returncode == 0 and self.args.duration is not None:
                     return 0
                 return 1

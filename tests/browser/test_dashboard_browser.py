@@ -25,7 +25,7 @@ import pytest
 
 from agents import wire
 from agents.transport import Credentials, open_client
-from tests.support import free_port, wait_until
+from tests.support import free_port, free_ports, wait_until
 
 pytestmark = pytest.mark.browser
 
@@ -48,8 +48,7 @@ class Fleet:
 
     def __init__(self, run_dir: Path) -> None:
         self.run_dir = run_dir
-        self.router_port = free_port()
-        self.dashboard_port = free_port()
+        self.router_port, self.dashboard_port = free_ports(2)
         self.log_path = run_dir / "launcher.log"
         self.log = self.log_path.open("wb")
         self.proc = subprocess.Popen(
@@ -221,13 +220,16 @@ def test_robots_online_equals_the_fleet_size(page, fleet):
     expect(page.get_by_label("Robots online", exact=True)).to_have_value(str(FLEET_SIZE), timeout=STARTUP_S * 1000)
     expect(gui_input(page, "Router")).to_have_value(f"connected to {fleet.endpoint}")
     wait_until(lambda: gui_input(page, "Frame rate").input_value() != "-", UI_S, "a frame rate")
-    assert gui_float(page, "Frame rate") > 20.0  # a 100 Hz world, with slack for a loaded machine
+    # a 100 Hz world, with slack for a loaded machine (a read during a stall says 0: read again)
+    wait_until(lambda: gui_float(page, "Frame rate") > 20.0, UI_S, "a frame rate above 20 Hz")
 
 
 def test_E_falls_after_a_reset(page):
     """Reset the world from the page; E(t) starts high again and falls as the followers form up."""
+    before = gui_float(page, "Sim time")
     click(page, "Reset world")
-    wait_until(lambda: gui_float(page, "Sim time") < 2.0, UI_S, "the reset to show in Sim time")
+    # E of paper-formation stays above 1 until t = 5.2 s: a reset seen before t = 4 s shows it high
+    wait_until(lambda: gui_float(page, "Sim time") < min(4.0, before), UI_S, "the reset to show in Sim time")
     t1, e1 = gui_float(page, "Sim time"), gui_float(page, "E(t)")
     assert np.isfinite(e1) and e1 > 1.0, f"E right after the reset: {e1}"
     wait_until(lambda: gui_float(page, "Sim time") > t1 + 5.0, 60.0, "5 s of simulated time")
@@ -270,7 +272,8 @@ def test_dropping_link_1_2_shows_in_the_page_and_in_follower_1_telemetry(page, w
     drop_2 = (2, wire.SetLink(version=wire.PROTOCOL_VERSION, peer=1, up=False))
     wait_until(lambda: drop_1 in sent() and drop_2 in sent(), UI_S, "SetLink to both ends of 1-2")
     wait_until(lambda: watcher.link_state(2, 1) == "dropped", UI_S, "follower 2's telemetry: link from 1 dropped")
-    assert watcher.link_state(1, 0) == "fresh"  # the leader link of follower 1 is untouched
+    # the leader link of follower 1 is untouched (a stalled leader can make it stale for a moment)
+    wait_until(lambda: watcher.link_state(1, 0) == "fresh", UI_S, "follower 1's leader link fresh")
 
     click(page, "Restore link")
     wait_until(lambda: watcher.link_state(1, 2) == "fresh", UI_S, "follower 1's telemetry: link from 2 fresh again")

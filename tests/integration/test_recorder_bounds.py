@@ -46,7 +46,7 @@ def test_new_keys_beyond_the_channel_bound_are_counted_not_recorded(endpoint, tm
     try:
         with open_client([endpoint]) as s:
             own = s.declare_publisher(wire.cmd_key("bounds", 1))
-            time.sleep(0.5)  # the recorder's subscription reaches the router
+            assert wait_until(lambda: own.matching_status.matching, timeout=10)  # the recorder subscribed
             own.put(_command(1, 0))
             for robot in range(100, 130):  # 30 made-up robots, one valid command each
                 s.put(wire.cmd_key("bounds", robot), _command(robot, 0))

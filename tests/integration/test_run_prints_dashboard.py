@@ -16,7 +16,7 @@ def test_the_dashboard_address_is_printed_with_the_port_it_really_took(tmp_path)
         busy.listen()
         taken = busy.getsockname()[1]
         out = subprocess.run([sys.executable, "-m", "deploy.cli", "run", str(ROOT / "deploy/scenarios/paper-formation.toml"),
-                              "--duration", "4", "--speed", "2", "--port", str(free_port()),
+                              "--duration", "12", "--speed", "2", "--port", str(free_port()),
                               "--dashboard-port", str(taken), "--run-dir", str(tmp_path / "run")],
                              capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-2000:]

@@ -19,7 +19,7 @@ import zenoh
 ROOT = Path(__file__).resolve().parents[2]
 PAPER_FORMATION = ROOT / "deploy" / "scenarios" / "paper-formation.toml"
 
-from tests.support import free_port, router_subscriptions, wait_until  # noqa: E402,F401 - shared helpers
+from tests.support import free_port, free_ports, router_subscriptions, wait_until  # noqa: E402,F401 - shared helpers
 
 
 @dataclass

@@ -13,7 +13,7 @@ from agents import wire
 from agents.transport import open_client
 from deploy.security import SecurityError, load_router_config, load_run_security, make_run_security
 
-from .harness import Collector, free_port, pump, router_sessions, start_router, stop_router, wait_until
+from .harness import Collector, free_ports, pump, router_sessions, start_router, stop_router, wait_until
 
 
 def _listen_of(config_path) -> str:
@@ -22,9 +22,10 @@ def _listen_of(config_path) -> str:
 
 @pytest.fixture(params=[False, True], ids=["usrpwd", "tls"])
 def two_routers(request, tmp_path, scenario):
-    sec = make_run_security(tmp_path / "run", scenario, listen=[f"tcp/127.0.0.1:{free_port()}"], tls=request.param)
+    port_b, port_a = free_ports(2)
+    sec = make_run_security(tmp_path / "run", scenario, listen=[f"tcp/127.0.0.1:{port_b}"], tls=request.param)
     sec = load_run_security(sec.run_dir, scenario)  # as another host would, from a copy of the run directory
-    a_config = sec.write_router_config(sec.run_dir / "router-a.json5", listen=[f"tcp/127.0.0.1:{free_port()}"],
+    a_config = sec.write_router_config(sec.run_dir / "router-a.json5", listen=[f"tcp/127.0.0.1:{port_a}"],
                                        connect=sec.endpoints, name="host-a")
     b = start_router(sec.router_config_path, sec.endpoints[0], sec.run_dir / "router-b.log")
     try:
@@ -68,8 +69,9 @@ def test_the_graph_acl_holds_across_routers(two_routers, scenario):
 
 
 def test_a_router_with_a_wrong_router_password_is_not_linked(tmp_path, scenario):
-    sec = make_run_security(tmp_path / "run", scenario, listen=[f"tcp/127.0.0.1:{free_port()}"])
-    a_config = sec.write_router_config(sec.run_dir / "router-a.json5", listen=[f"tcp/127.0.0.1:{free_port()}"],
+    port_b, port_a = free_ports(2)
+    sec = make_run_security(tmp_path / "run", scenario, listen=[f"tcp/127.0.0.1:{port_b}"])
+    a_config = sec.write_router_config(sec.run_dir / "router-a.json5", listen=[f"tcp/127.0.0.1:{port_a}"],
                                        connect=sec.endpoints, name="host-a")
     config = load_router_config(a_config)
     config["transport"]["auth"]["usrpwd"]["password"] = "not-the-router-password"

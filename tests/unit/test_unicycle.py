@@ -15,7 +15,9 @@ def test_exact_arc_matches_fine_integration(v, w, theta, dt):
     for _ in range(n):  # midpoint rule with tiny steps
         mid = fine[2] + 0.5 * w * dt / n
         fine = fine + np.array([v * np.cos(mid), v * np.sin(mid), w]) * dt / n
-    assert np.allclose(exact[:2], fine[:2], atol=1e-9)
+    # the midpoint rule's error over the arc is about |v| dt (w dt / n)^2 / 24 <= 2.4e-8 here; an
+    # absolute bound (no rtol): a relative one failed ~1 run in 100 when a draw put x or y near 0
+    assert np.allclose(exact[:2], fine[:2], rtol=0.0, atol=1e-7)
     assert np.isclose(np.cos(exact[2]), np.cos(fine[2])) and np.isclose(np.sin(exact[2]), np.sin(fine[2]))
 
 

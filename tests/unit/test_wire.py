@@ -75,17 +75,21 @@ def test_inbox_rejects_undecodable_and_wrong_types():
     assert inbox.rejected == {"undecodable": 2, "invalid": 2}
 
 
-def test_inbox_sequence_numbers(caplog):
+def test_inbox_sequence_numbers(caplog, monkeypatch):
+    clock = [1000.0]  # the inbox's clock, moved by hand: a stall of the test cannot look like silence
+    monkeypatch.setattr(wire.time, "monotonic", lambda: clock[0])
     inbox = wire.Inbox(wire.Estimate, LOG, restart_after_s=0.2)
     key = wire.estimate_key("f", 2)
     assert inbox.accept(key, wire.encode(est(seq=10))) is not None
     with caplog.at_level(logging.WARNING):
         assert inbox.accept(key, wire.encode(est(seq=10))) is None  # replayed
         assert inbox.accept(key, wire.encode(est(seq=9))) is None  # old
-    assert inbox.rejected == {"old-seq": 2}
+    assert inbox.rejected == {"old-seq": 2}  # (one more below)
     assert sum("dropped a sample" in r.message for r in caplog.records) == 1  # logged once per source
     assert inbox.accept(wire.estimate_key("f", 3), wire.encode(est(seq=1, sender=3))) is not None  # another source
-    time.sleep(0.25)
+    clock[0] += 0.19
+    assert inbox.accept(key, wire.encode(est(seq=1))) is None  # silent, but not long enough
+    clock[0] += 0.25
     assert inbox.accept(key, wire.encode(est(seq=1))) is not None  # silent long enough: a restart
     inbox.forget(key)
     assert inbox.accept(key, wire.encode(est(seq=0))) is not None
