@@ -130,6 +130,9 @@ def _running_min(best: Array | None, new: Array) -> Array:
 def observer_error(est: Array, leader_state: Array) -> Array:
     """Largest observer error over followers and components: (...,).
 
+    A follower whose estimate is unknown (NaN: a recording where it published none for a while)
+    is left out; NaN only where no follower has one.
+
     Args:
         est: (..., N, 5) estimates [x, y, theta, v, w].
         leader_state: (..., 5) true leader [x, y, theta, v, w].
@@ -142,8 +145,8 @@ def observer_error(est: Array, leader_state: Array) -> Array:
         if c == 2:
             wrap_(d)
         np.abs(d, out=d)
-        m = np.maximum.reduce(d, axis=-1)
-        best = m if best is None else np.maximum(best, m, out=best if isinstance(best, np.ndarray) else None)
+        m = np.fmax.reduce(d, axis=-1)  # fmax: NaN (unknown) loses to any number
+        best = m if best is None else np.fmax(best, m, out=best if isinstance(best, np.ndarray) else None)
     return best
 
 

@@ -2,8 +2,13 @@
 
 Poses are the mocap frames' (what the system measured), commands and estimates the robots'
 messages matched to frames by seq: command(k) answers frame k; the estimate valid at t_k is the
-one a follower published at tick k-1. Missing samples are NaN. Metrics then go through the same
-code as `formation sim`.
+one a follower published at tick k-1. A follower running in real time answers the latest frame
+and so skips ticks when it is late (often at ``--speed 5``): a tick without its estimate takes
+the follower's last one moved along its rates to t_k, as its neighbours take it, for up to
+ESTIMATE_HOLD_S; beyond that, and for missing commands, the sample is NaN. The observer error
+leaves a follower without an estimate out (a stalled or dead process does not make the others'
+observers unsettled); a tick where no follower has one counts as not settled. Metrics then go
+through the same code as `formation sim`.
 """
 
 from __future__ import annotations
@@ -19,6 +24,11 @@ from mcap.stream_reader import StreamReader
 from deploy.scenario import Scenario, parse_scenario
 from mocap_sim.report import RunData
 from mocap_sim.sim import summarise
+
+
+# How long a follower's last estimate stands for the ticks it skipped: the fleet's default
+# --stale-after, the age at which its neighbours stop using it.
+ESTIMATE_HOLD_S = 0.25
 
 
 class RecordingError(ValueError):
@@ -46,7 +56,7 @@ def load_recording(path: str | Path) -> tuple[Scenario, dict[str, list[tuple[int
                     scenario_text = record.metadata.get("toml")
         except (McapError, EOFError, ValueError) as exc:
             if not topics:
-                raise RecordingError(f"{path}: not a readable MCAP file ({exc})") from None
+                raise RecordingError(f"{path}: not a readable MCAP file ({exc or type(exc).__name__})") from None
     for items in topics.values():
         items.sort(key=lambda x: x[0])
     if scenario_text is None:
@@ -56,7 +66,14 @@ def load_recording(path: str | Path) -> tuple[Scenario, dict[str, list[tuple[int
 
 def run_from_recording(path: str | Path) -> RunData:
     sc, topics = load_recording(path)
+    return run_from_topics(sc, topics, str(path))
+
+
+def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], source: str = "<recording>") -> RunData:
+    """The run of a recording's messages by topic (see :func:`load_recording`)."""
     from agents import wire
+
+    path = source
 
     fleet = sc.spec.fleet
     frames = [m for _, m in topics.get(wire.frame_key(fleet), []) if not m.get("paused")]
@@ -78,6 +95,7 @@ def run_from_recording(path: str | Path) -> RunData:
     t = np.array([f["stamp"] for f in frames])
     cmd = np.full((T, n + 1, 2), np.nan)
     est = np.full((T, n, 5), np.nan)
+    est_rate = np.full((T, n, 3), np.nan)
     gmin = np.full((T, n), np.nan)
     gmax = np.full((T, n), np.nan)
     for r in range(n + 1):
@@ -90,10 +108,12 @@ def run_from_recording(path: str | Path) -> RunData:
             k = index.get(m["seq"] + 1)
             if k is not None:
                 est[k, i - 1] = (m["x"], m["y"], m["theta"], m["v"], m["w"])
+                est_rate[k, i - 1] = (m["dx"], m["dy"], m["dtheta"])
         for _, m in topics.get(wire.telemetry_key(fleet, i), []):
             k = index.get(m["seq"])
             if k is not None:
                 gmin[k, i - 1], gmax[k, i - 1] = m["gain_min"], m["gain_max"]
+    _hold_estimates(t, est, est_rate)
     v_ref, w_ref = sc.reference()
     leader_ref = np.stack([v_ref(t), w_ref(t)], axis=-1)
     run = RunData(
@@ -120,3 +140,26 @@ def run_from_recording(path: str | Path) -> RunData:
     run.metrics["frames"] = T
     run.metrics["first_seq"] = seqs[0]
     return run
+
+
+def _hold_estimates(t: np.ndarray, est: np.ndarray, rate: np.ndarray, hold_s: float = ESTIMATE_HOLD_S) -> None:
+    """Fill, in place, the ticks a follower skipped: est[k] = est[j] moved along rate[j] to t[k],
+    j the last tick with an estimate, if 0 < t[k] - t[j] <= hold_s (a world reset, where t
+    falls, ends the hold). Heading stays as extrapolated: the metrics wrap differences."""
+    T, n = est.shape[:2]
+    for i in range(n):
+        have = ~np.isnan(est[:, i, 0])
+        if have.all() or not have.any():
+            continue
+        last = -1
+        for k in range(T):
+            if have[k]:
+                last = k
+                continue
+            if last < 0:
+                continue
+            gap = t[k] - t[last]
+            if not 0.0 < gap <= hold_s + 1e-9:
+                continue
+            est[k, i, :3] = est[last, i, :3] + gap * rate[last, i]
+            est[k, i, 3:] = est[last, i, 3:]

@@ -60,6 +60,8 @@ def test_avoidance_at_speed_5_matches_in_process_run(tmp_path):
     # At --speed 5 (2 ms ticks) most commands reach the world one tick late, more under load, so
     # E levels off near 1e-3..2e-2 instead of 1e-6 (measured); E starts at 35. Tolerance: 0.05.
     assert abs(e_run - e_ref) <= 0.05, (e_run, e_ref)
+    # the followers skip ticks at this speed; their observers still settle as in process (1.18 s)
+    assert m["observer_settle_time_s"] is not None and m["observer_settle_time_s"] < 5.0, m["observer_settle_time_s"]
     stats = json.loads((tmp_path / "run" / "mocap-stats.json").read_text())
     assert all(s["answered"] > 0 for s in stats["robots"].values())
 

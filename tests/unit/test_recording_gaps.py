@@ -1,0 +1,67 @@
+"""A recording's run (mocap_sim.recording.run_from_topics) where followers skipped ticks, as a
+follower running in real time does when it is late: the last estimate stands, moved along its
+rates, for up to ESTIMATE_HOLD_S; longer gaps stay unknown."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents import wire
+from deploy.record import to_json_obj
+from deploy.scenario import load_scenario
+from mocap_sim import metrics
+from mocap_sim.recording import ESTIMATE_HOLD_S, run_from_topics
+
+V = wire.PROTOCOL_VERSION
+DT = 0.01
+
+
+def _topics(sc, ticks: int, published):
+    """Frames 0..ticks-1 and, for follower i, an estimate at each tick k with published(i, k)."""
+    fleet = sc.spec.fleet
+    topics: dict[str, list] = {}
+
+    def add(key, msg):
+        topics.setdefault(key, []).append((len(topics.get(key, [])), to_json_obj(msg)))
+
+    for k in range(ticks):
+        bodies = [wire.Body(id=b, kind=wire.ROBOT, x=float(b), y=0.0, theta=0.0, valid=True)
+                  for b in range(sc.n_followers + 1)]
+        add(wire.frame_key(fleet), wire.MocapFrame(version=V, seq=k, stamp=k * DT, wall=k * DT, bodies=bodies, dt=DT))
+        for i in range(1, sc.n_followers + 1):
+            if published(i, k):  # valid at t_k+1, moving at (1, -2) m/s and 0.5 rad/s
+                add(wire.estimate_key(fleet, i), wire.Estimate(
+                    version=V, sender=i, seq=k, stamp=(k + 1) * DT, wall=0.0, x=i + (k + 1) * DT, y=-2 * (k + 1) * DT,
+                    theta=0.5 * (k + 1) * DT, v=0.3, w=0.1, dx=1.0, dy=-2.0, dtheta=0.5))
+    return topics
+
+
+def test_skipped_ticks_hold_the_last_estimate_moved_along_its_rates(scenarios_dir):
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    hold_ticks = int(round(ESTIMATE_HOLD_S / DT))
+    # follower 1 every tick; follower 2 every third; follower 3 stops at tick 10
+    run = run_from_topics(sc, _topics(sc, 60, lambda i, k: i == 1 or (i == 2 and k % 3 == 0) or (i == 3 and k < 10)))
+    t = run.t
+    est = run.est
+    truth = np.stack([np.arange(1, 4)[None, :] + t[:, None], np.broadcast_to(-2 * t[:, None], (60, 3)),
+                      np.broadcast_to(0.5 * t[:, None], (60, 3))], axis=-1)
+    assert np.isnan(est[0]).all()  # nothing was published before tick 0
+    known_1 = slice(1, None)
+    np.testing.assert_allclose(est[known_1, 0, :3], truth[known_1, 0], atol=1e-12)  # as published
+    np.testing.assert_allclose(est[2:, 1, :3], truth[2:, 1], atol=1e-12)  # gaps of 2 ticks: extrapolated exactly
+    assert np.all(est[2:, 1, 3] == 0.3) and np.all(est[2:, 1, 4] == 0.1)  # velocities held
+    last = 10  # follower 3's last estimate is valid at tick 10; it stands for hold_ticks more
+    np.testing.assert_allclose(est[1:last + hold_ticks + 1, 2, :3], truth[1:last + hold_ticks + 1, 2], atol=1e-12)
+    assert np.isnan(est[last + hold_ticks + 1:, 2]).all()  # then it is unknown
+    # the observer error leaves it out there (unknown), and counts followers 1 and 2
+    later = slice(last + hold_ticks + 1, None)
+    np.testing.assert_array_equal(run.observer_error[later],
+                                  metrics.observer_error(est[later, :2], run.leader_state[later]))
+    assert np.isnan(run.observer_error[0])  # no follower has an estimate at tick 0: unknown
+
+
+def test_estimates_moving_along_their_rates_are_rebuilt_exactly_from_a_quarter_of_ticks_missing(scenarios_dir):
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    full = run_from_topics(sc, _topics(sc, 60, lambda i, k: True))
+    skipping = run_from_topics(sc, _topics(sc, 60, lambda i, k: (k + i) % 4 != 0))  # a quarter of ticks missed
+    np.testing.assert_allclose(skipping.est[1:], full.est[1:], atol=1e-12)
