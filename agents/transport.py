@@ -124,6 +124,28 @@ class RouterUnreachable(FormationError):
     """No router answered at the endpoints for as long as a process was willing to wait."""
 
 
+class SessionRefused(FormationError):
+    """A router listens at the endpoint but refuses the session: credentials (or a TLS
+    certificate) missing or not the run's."""
+
+
+def _listening(endpoints: list[str], timeout_s: float = 0.3) -> str | None:
+    """The first tcp/ or tls/ endpoint that accepts a TCP connection, or None."""
+    import socket
+
+    for ep in endpoints:
+        proto, _, addr = ep.partition("/")
+        host, _, port = addr.rpartition(":")
+        if proto not in ("tcp", "tls") or not port.isdigit():
+            continue
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+                return ep
+        except OSError:
+            continue
+    return None
+
+
 def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "StopFlag", *,
                       patience_s: float = 30.0, attempt_ms: int = 1000, **kw) -> zenoh.Session | None:
     """Open a client session, retrying while the router is unreachable (it may be restarting).
@@ -134,6 +156,7 @@ def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "St
     deadline = time.monotonic() + patience_s
     where = ", ".join(endpoints)
     attempt = 0
+    refused = 0
     while True:
         attempt += 1
         try:
@@ -143,6 +166,15 @@ def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "St
             reason = reason.split(" at /", 1)[0]  # zenoh appends the Rust source location
             if stop:
                 return None
+            # a router that listens yet refuses twice running is not restarting: the login failed
+            listener = _listening(endpoints)
+            refused = refused + 1 if listener is not None else 0
+            if refused >= 2:
+                raise SessionRefused(
+                    f"the router at {listener} refused the session: "
+                    + ("no credentials given (--credentials FILE, from the run's credentials directory)"
+                       if creds is None else f"the credentials of user {creds.user!r} (or the TLS certificate) "
+                       "are not this router's")) from None
             if time.monotonic() > deadline:
                 raise RouterUnreachable(f"no router at {where} after {attempt} attempts in {patience_s:g} s: "
                                         f"{reason}") from None

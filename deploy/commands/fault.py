@@ -92,7 +92,8 @@ def main(args: argparse.Namespace) -> int:
         while not pub.matching_status.matching and time.monotonic() < deadline:
             time.sleep(0.02)
         if not pub.matching_status.matching:
-            print(f"formation fault: no launcher of fleet {args.fleet!r} is listening", flush=True)
+            print(f"formation fault: no launcher of fleet {args.fleet!r} is listening to this credential "
+                  "(is the run going, and is it the operator's credential?)", flush=True)
             return 1
         time.sleep(0.2)  # the event subscription reaches the router before the request
         pub.put(wire.encode(msg))

@@ -49,3 +49,25 @@ def test_a_refused_session_does_not_disturb_the_router(security, router):
     with open_client(security.endpoints, security.credentials_for("admin"), timeout_ms=0) as s:
         assert [str(z) for z in s.info.routers_zid()] == [router.zid]
     assert router.proc.poll() is None
+
+
+@pytest.mark.parametrize("case", ["no credentials", "wrong password"])
+def test_a_refused_login_says_so_instead_of_no_router(security, router, case):
+    from agents.transport import SessionRefused, StopFlag, open_client_until
+
+    good = security.credentials_for("follower-1")
+    creds = None if case == "no credentials" else Credentials(user=good.user, password=good.password + "-not")
+    t0 = time.monotonic()
+    with pytest.raises(SessionRefused, match=r"^the router at tcp/127\.0\.0\.1:\d+ refused the session: "
+                       + ("no credentials given" if creds is None else "the credentials of user 'follower-1'")):
+        open_client_until(security.endpoints, creds, StopFlag(install=False), patience_s=30.0)
+    assert time.monotonic() - t0 < 10.0  # two refused attempts, not the whole patience
+
+
+def test_an_absent_router_is_still_retried_and_reported_as_unreachable(security):
+    from agents.transport import RouterUnreachable, StopFlag, open_client_until
+    from tests.support import free_port
+
+    with pytest.raises(RouterUnreachable, match="no router at"):
+        open_client_until([f"tcp/127.0.0.1:{free_port()}"], security.credentials_for("follower-1"),
+                          StopFlag(install=False), patience_s=1.5)
