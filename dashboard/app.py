@@ -481,12 +481,12 @@ def add_parser(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
-    stop = StopFlag()
     scenario = load_scenario(args.scenario) if args.scenario else None
     replay = None
-    if args.replay:
+    if args.replay:  # loaded before the stop signals are taken over: Ctrl-C stops a long load too
         from dashboard.replay import Replay, load_replay
 
+        print(f"loading {args.replay} ...", flush=True)
         try:
             recorded, events = load_replay(args.replay)
         except (OSError, ValueError) as exc:  # unreadable, not MCAP, no scenario (RecordingError)
@@ -498,6 +498,7 @@ def main(args: argparse.Namespace) -> int:
             return 2
         scenario = scenario or recorded
         replay = Replay(events, lambda: SceneModel.from_scenario(scenario), speed=args.speed)
+    stop = StopFlag()
     fleet = args.fleet or (scenario.spec.fleet if scenario is not None else "default")
     dash = Dashboard(host=args.host, port=args.port, fleet=fleet, scenario=scenario, replay=replay)
     if dash.port != args.port:

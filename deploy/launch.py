@@ -11,6 +11,7 @@ launcher leaves no orphan. Exits non-zero if a child crashed.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import os
@@ -103,6 +104,8 @@ class Status:
     def line(self, n_robots: int) -> str:
         robots = sum(1 for name in self.alive if name.isdigit())
         with self.lock:
+            if self.frames == 0:
+                return f"waiting for the first frame: robots alive {robots}/{n_robots}"
             return (f"t = {self.t:7.2f} s  E = {self.E:9.4g}  min distance = {self.min_distance:6.3f} m "
                     f"(r = {self.r})  robots alive {robots}/{n_robots}")
 
@@ -424,6 +427,9 @@ class Launcher:
         st = self.status
         print(f"end: t = {st.t:.2f} s, E = {st.E:.4g}, min distance {st.min_distance_run:.3f} m "
               f"(r = {st.r}), collisions {st.collisions} ticks, frames {st.frames}", flush=True)
+        self._late_commands_note()
+        if self.record_path is not None and Path(self.record_path).exists():
+            print(f"recording: {self.record_path}", flush=True)
         injected = self.injector.requested if self.injector is not None else 0
         if self.args.faults or self.sc.spec.faults or (injected and self.record_path is not None):
             self._fault_report()
@@ -432,9 +438,24 @@ class Launcher:
                   "--faults (or --record FILE, then `formation report FILE`)", flush=True)
         return rc
 
-    def _fault_report(self) -> None:
-        import json
+    LATE_NOTE_RATIO = 0.05  # late commands above this share of ticks get a line at the end
 
+    def _late_commands_note(self) -> None:
+        """Say so when many commands reached the world after the next frame (a busy machine, or a
+        --speed the processes cannot keep): such a run differs from `formation sim` / --lockstep."""
+        if self.args.lockstep:
+            return
+        try:
+            stats = json.loads((self.run_dir / "mocap-stats.json").read_text())
+            late = float(stats["all"]["missed_ratio"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return
+        if late > self.LATE_NOTE_RATIO:
+            print(f"note: {100 * late:.0f} % of commands reached the world after the next frame (mocap-stats.json): "
+                  f"the run differs from `formation sim` / --lockstep by that delay; a lower --speed or a quieter "
+                  f"machine gets closer", flush=True)
+
+    def _fault_report(self) -> None:
         from deploy.faults import format_report
         from mocap_sim.recording import RecordingError, run_from_recording
 

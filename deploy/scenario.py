@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 import re
 import tomllib
+import types
+import typing
 from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Literal
@@ -389,8 +391,30 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         m = _AT.match(str(exc))
         assert m is not None  # the pattern matches any string
         path = m.group("path") or "$"
-        raise ScenarioError(f"{source}: {path}: {_one_line(m.group('msg'))}") from None
+        msg = _one_line(m.group("msg"))
+        if msg.startswith("Invalid enum value") and (allowed := _allowed_values(path)):
+            msg += f" (one of {', '.join(repr(v) for v in allowed)})"
+        raise ScenarioError(f"{source}: {path}: {msg}") from None
     return Scenario(spec, source)
+
+
+def _allowed_values(path: str) -> tuple | None:
+    """The values a Literal field at a validation error's path (``$.controller.name``,
+    ``$.faults[0].kind``) allows, or None when the path does not lead to one."""
+    tp: object = ScenarioSpec
+    for name, _index in re.findall(r"\.(\w+)|\[(\d+)\]", path):
+        while typing.get_origin(tp) in (list, tuple, typing.Union, types.UnionType):
+            tp = next((a for a in typing.get_args(tp) if a is not type(None)), None)
+        if not name:
+            continue
+        try:
+            fields = {f.name: f.type for f in msgspec.structs.fields(tp)}
+        except TypeError:
+            return None
+        if name not in fields:
+            return None
+        tp = fields[name]
+    return typing.get_args(tp) if typing.get_origin(tp) is Literal else None
 
 
 def load_scenario(path: str | Path) -> Scenario:

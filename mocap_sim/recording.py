@@ -40,7 +40,11 @@ def load_recording(path: str | Path) -> tuple[Scenario, dict[str, list[tuple[int
     path = Path(path)
     topics: dict[str, list[tuple[int, dict]]] = {}
     scenario_text = None
-    with path.open("rb") as f:
+    try:
+        f = path.open("rb")
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    with f:
         # Read the file as a stream: this also works for a recording whose writer was killed
         # before it wrote the summary (everything up to the last complete chunk is kept).
         channels: dict[int, str] = {}
@@ -56,7 +60,7 @@ def load_recording(path: str | Path) -> tuple[Scenario, dict[str, list[tuple[int
                     scenario_text = record.metadata.get("toml")
         except (McapError, EOFError, ValueError) as exc:
             if not topics:
-                raise RecordingError(f"{path}: not a readable MCAP file ({exc or type(exc).__name__})") from None
+                raise RecordingError(f"{path}: not a readable MCAP file ({str(exc) or type(exc).__name__})") from None
     for items in topics.values():
         items.sort(key=lambda x: x[0])
     if scenario_text is None:

@@ -36,7 +36,15 @@ def main(args: argparse.Namespace) -> int:
     name = args.name or f"grid-{args.followers}"
     text = grid_scenario_toml(args.followers, spacing=args.spacing, duration_s=args.duration, rate_hz=args.rate,
                               seed=args.seed, name=name)
-    parse_scenario(text, f"<{name}>")  # a bad combination (e.g. a name the schema refuses) fails here
+    apf = parse_scenario(text, f"<{name}>").spec.apf  # a bad combination (e.g. a name the schema refuses) fails here
+    text_r, text_big_r = apf.r, apf.R
+    if args.spacing <= text_r:
+        raise FormationError(f"--spacing: {args.spacing:g} m puts neighbouring slots inside the collision radius "
+                             f"r = {text_r}")
+    if args.spacing <= text_big_r:
+        print(f"formation new: warning: --spacing {args.spacing:g} m is not above R = {text_big_r}: neighbours in "
+              "their slots repel each other, so the formation cannot settle and robots may come closer than r "
+              "(raise --spacing, or lower R in the file)", file=sys.stderr)
     command = (f"formation new --followers {args.followers} --spacing {args.spacing:g} --duration {args.duration:g} "
                f"--rate {args.rate:g} --seed {args.seed}")
     header = f"# written by `{command}`: edit freely, `formation sim` checks it\n"

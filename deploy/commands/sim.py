@@ -79,7 +79,7 @@ def _batch(scenario, args, out: Path, common: dict) -> int:
         "min_distance_m": float(min(p["min_distance_m"] for p in per)),
         "collision_radius_m": result.params.apf.r,
         "settled_fraction": len(settle) / args.batch,
-        "settle_time_s_median": float(np.median(settle)) if settle else None,
+        "settle_time_s_median": round(float(np.median(settle)), 6) if settle else None,  # as settle times are
         "wall_time_s": round(result.wall_time_s, 3),
         "follower_steps_per_s": round(args.batch * scenario.n_followers * len(result.t) / result.wall_time_s),
     }

@@ -22,13 +22,22 @@ def test_it_refuses_to_overwrite_and_bad_values_in_one_line(tmp_path):
     out = tmp_path / "mine.toml"
     out.write_text("keep me")
     for argv in (["--followers", "3", "--out", str(out)], ["--followers", "0"], ["--followers", "3", "--spacing", "-1"],
-                 ["--followers", "3", "--out", str(tmp_path / "no" / "such" / "dir.toml")]):
+                 ["--followers", "3", "--out", str(tmp_path / "no" / "such" / "dir.toml")],
+                 ["--followers", "3", "--spacing", "0.1"]):  # slots inside the collision radius
         r = subprocess.run([sys.executable, "-m", "deploy.cli", "new", *argv], capture_output=True, text=True, timeout=60)
         assert r.returncode == 2, argv
         # one error line (argparse puts its usage before it for a malformed option value)
         assert r.stderr.strip().splitlines()[-1].startswith("formation new: error: "), r.stderr
         assert "Traceback" not in r.stderr
     assert out.read_text() == "keep me"
+
+
+def test_slots_closer_than_R_are_written_with_a_warning(tmp_path):
+    out = tmp_path / "tight.toml"
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "new", "--followers", "4", "--spacing", "0.3", "--out",
+                        str(out)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and out.exists()
+    assert r.stderr.startswith("formation new: warning: --spacing 0.3 m is not above R = 0.6"), r.stderr
 
 
 def test_a_small_generated_fleet_forms_up_without_collision(tmp_path):

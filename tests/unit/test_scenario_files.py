@@ -36,6 +36,11 @@ BAD = {
     # 1 leader + 3 followers + 1021 obstacles: one body more than a mocap frame carries
     "too-many-bodies": (BASE + "".join(f"\n[[obstacles]]\nid = {100 + k}\nposition = [{k}.0, 50.0]\n" for k in range(1021)),
                         r"\$\.followers: 3 followers and 1021 obstacles make 1025 bodies; a mocap frame carries at most 1024"),
+    "enum-typo": (BASE.replace('name = "proposed"', 'name = "propsed"'),
+                  r"\$\.controller\.name: Invalid enum value 'propsed' \(one of 'proposed', 'proposed-no-apf', "
+                  r"'kanayama', 'jiang'\)$"),
+    "fault-kind-typo": (BASE + '\n[[faults]]\nat = 1.0\nkind = "kil"\nrobot = 2\n',
+                        r"\$\.faults\[0\]\.kind: Invalid enum value 'kil' \(one of 'drop_link', .*'garbage'\)$"),
     "id-beyond-the-wire": (BASE + "\n[[obstacles]]\nid = 1000000\nposition = [9.0, 9.0]\n",
                            r"\$\.obstacles\[0\]\.id: Expected `int` <= 999999"),
 }
