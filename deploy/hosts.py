@@ -16,7 +16,9 @@ Copy DIR to the same path on every machine (the scripts use absolute paths), the
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import os
+import re
 import shlex
 from pathlib import Path
 
@@ -33,6 +35,21 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--python", default="formation", help="how to call formation on the hosts (default: formation)")
 
 
+_HOSTNAME = re.compile(r"(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*")
+
+
+def _address_problem(address: str) -> str | None:
+    """Why ``address`` cannot be a router's listening address (an IP address or a host name)."""
+    try:
+        ipaddress.ip_address(address)
+        return None
+    except ValueError:
+        pass
+    if _HOSTNAME.fullmatch(address):
+        return None
+    return f"{address!r} is neither an IP address nor a host name"
+
+
 def main(args: argparse.Namespace) -> int:
     from deploy.scenario import ScenarioError, load_scenario
     from deploy.security import make_run_security
@@ -43,7 +60,9 @@ def main(args: argparse.Namespace) -> int:
         name, sep, address = item.partition("=")
         if not sep or not address:
             raise ScenarioError(f"--host {item!r}: expected NAME=ADDRESS")
-        addresses[name] = address
+        if (problem := _address_problem(address)) is not None:
+            raise ScenarioError(f"--host {item!r}: {problem}")
+        addresses[name] = f"[{address}]" if ":" in address else address  # an IPv6 address in an endpoint
     hosts = list(sc.spec.deploy.hosts)
     missing = [h for h in hosts if h not in addresses]
     extra = [h for h in addresses if h not in hosts]
@@ -64,8 +83,8 @@ def main(args: argparse.Namespace) -> int:
         hdir = out / host
         hdir.mkdir(parents=True, exist_ok=True)
         config = hdir / "router.json5"
-        if k == 0:
-            config.write_bytes(sec.router_config_path.read_bytes())
+        if k == 0:  # the run's router config becomes the first host's (no copy left at the top)
+            sec.router_config_path.replace(config)
             os.chmod(config, 0o600)
         else:
             sec.write_router_config(config, listen=[endpoint[host]], connect=[endpoint[h] for h in hosts[:k]],

@@ -1,0 +1,37 @@
+"""`formation hosts`: what it writes for a lab, and the addresses it refuses (no router started)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+LAB = ROOT / "deploy" / "scenarios" / "lab-two-hosts.toml"
+
+
+def _hosts(tmp_path, *hosts: str):
+    return subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), *(a for h in hosts for a in ("--host", h)),
+                           "--out", str(tmp_path / "lab")], capture_output=True, text=True, timeout=60, cwd=ROOT)
+
+
+@pytest.mark.parametrize("h1", ["robot-pc.lab", "192.168.1.11", "fd00::11"])
+def test_a_router_per_host_and_nothing_else_at_the_top(tmp_path, h1):
+    r = _hosts(tmp_path, "h0=192.168.1.10", f"h1={h1}")
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "lab"
+    assert sorted(p.name for p in out.iterdir()) == ["credentials", "h0", "h1", "scenario.toml"]
+    for host in ("h0", "h1"):
+        assert (out / host / "router.json5").stat().st_mode & 0o777 == 0o600
+    listen = f"tcp/[{h1}]:7447" if ":" in h1 else f"tcp/{h1}:7447"
+    assert f"--listen {listen}" in (out / "h1" / "start.sh").read_text()
+
+
+@pytest.mark.parametrize("bad", ["bad host", "tcp/10.0.0.1", "10.0.0.1:7447", "-lab", ""])
+def test_an_address_that_is_no_ip_or_host_name_is_refused_in_one_line(tmp_path, bad):
+    r = _hosts(tmp_path, "h0=192.168.1.10", f"h1={bad}")
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("formation hosts: error: --host "), r.stderr
+    assert not (tmp_path / "lab").exists()
