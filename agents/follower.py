@@ -18,8 +18,10 @@ of eqs. (3)-(5) run over the fresh links only (see agents.core.observer).
 
 In lockstep mode the follower uses exactly the samples of tick k-1 (the discrete time of
 DESIGN.md), waiting for them (bounded) if they are late, so a run is deterministic. A peer whose
-token went away and came back (a restarted process) is stale, and not waited for, until its
-first sample of the new run: it never publishes the tick before the first frame it sees.
+token went away and came back (a restarted process) is not waited for until its first sample
+after that: restarted, it never publishes the tick before the first frame it sees. (A token lost
+with the router, the peer still running, is treated the same for that one tick: a lockstep run
+through a router restart is not deterministic anyway.)
 
 Watchdogs: no fresh own pose for longer than ``pose_timeout`` (sim time) -> command zero
 ("no-pose" in telemetry); no frame at all for 3 frame periods of wall time -> "no-frames" in
@@ -60,7 +62,10 @@ class Link:
     history: OrderedDict = field(default_factory=OrderedDict)  # seq -> (msg, recv_wall)
     subscriber: object | None = None
     left: bool = False  # the peer's liveliness token went away
-    joining: bool = False  # it came back and has not published since: lockstep does not wait for it
+    # it came back and has not published since: lockstep does not wait for it (its samples, if
+    # any, are still used: a token lost and back with the router, the peer still running, is the
+    # same process; waiting resumes with its next sample)
+    joining: bool = False
 
     def latest(self):
         return next(reversed(self.history.values()))[0] if self.history else None
@@ -209,7 +214,7 @@ class FollowerNode:
 
         In lockstep that is the peer's sample of the previous tick this follower stepped (seq - 1,
         or the last tick before a pause); none at the first tick and after a world reset."""
-        if not link.up or link.joining or not self.peer_alive(link.peer) or not link.history:
+        if not link.up or not self.peer_alive(link.peer) or not link.history:
             return None
         if self.lockstep:
             entry = None if self.prev_seq is None else link.history.get(self.prev_seq)
@@ -228,7 +233,7 @@ class FollowerNode:
                 state = "dropped"
             elif msg is None:
                 state = "missing"
-            elif link.joining or not self.peer_alive(peer) or abs(t - msg.stamp) > self.stale_after:
+            elif not self.peer_alive(peer) or abs(t - msg.stamp) > self.stale_after:
                 state = "stale"
             else:
                 state = "fresh"
@@ -257,7 +262,7 @@ class FollowerNode:
             self.prev_seq = None
             for link in self.links.values():
                 link.history.clear()
-                link.left = link.joining = False
+                link.joining = False  # (`left` stays: a peer down at the reset and back later has restarted)
         self.last_stamp = frame.stamp
 
     def step(self, frame: wire.MocapFrame) -> tuple[wire.Estimate, wire.Command, wire.Telemetry]:

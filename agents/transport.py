@@ -129,6 +129,18 @@ class SessionRefused(FormationError):
     certificate) missing or not the run's."""
 
 
+def _probe(endpoints: list[str], creds: "Credentials | None", **kw):
+    """One try without retries and with a short handshake timeout: the session, "refused" (the
+    router answered no within 0.25 s: a refusal takes about 2 ms here) or "silent"."""
+    config = client_config(endpoints, creds, timeout_ms=0, **kw)
+    config.insert_json5("transport/unicast/open_timeout", "500")
+    started = time.monotonic()
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError:
+        return "refused" if time.monotonic() - started < 0.25 else "silent"
+
+
 def _listening(endpoints: list[str], timeout_s: float = 0.3) -> str | None:
     """The first tcp/ or tls/ endpoint that accepts a TCP connection, or None."""
     import socket
@@ -166,9 +178,14 @@ def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "St
             reason = reason.split(" at /", 1)[0]  # zenoh appends the Rust source location
             if stop:
                 return None
-            # a router that listens yet refuses twice running is not restarting: the login failed
+            # A router that listens and refuses at once, twice running, is not busy or restarting:
+            # the login failed. zenoh retries a refusal until the attempt's timeout and says
+            # "Timeout!" as for a silent port, so a single try without retries tells them apart.
             listener = _listening(endpoints)
-            refused = refused + 1 if listener is not None else 0
+            verdict = _probe(endpoints, creds, **kw) if listener is not None else "silent"
+            if isinstance(verdict, zenoh.Session):
+                return verdict  # the router let us in after all (it had just come up)
+            refused = refused + 1 if verdict == "refused" else 0
             if refused >= 2:
                 raise SessionRefused(
                     f"the router at {listener} refused the session: "

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import re
+import threading
 import time
 from collections import Counter
 from typing import Annotated, Generic, Literal, TypeVar
@@ -298,7 +299,7 @@ def alive_prefix(fleet: str) -> str:
 
 
 # at most 6 digits (MAX_ID): a longer number is no robot's (and int() of a 5000-digit one raises)
-_ROBOT_KEY = re.compile(r"formation/v1/[A-Za-z0-9_\-]+/robot/(\d{1,6})/(estimate|cmd|telemetry)$")
+_ROBOT_KEY = re.compile(r"formation/v1/[A-Za-z0-9_\-]+/robot/([0-9]{1,6})/(estimate|cmd|telemetry)$")
 
 
 _ALIVE_ROBOT = re.compile(r"[0-9]{1,6}")
@@ -380,6 +381,7 @@ class Inbox(Generic[T]):
         self._check_seq = check_seq
         self._restart_after = restart_after_s
         self._last_seq: dict[str, tuple[int, float]] = {}
+        self._seq_lock = threading.Lock()
         self._logged: set[str] = set()
         self.rejected: Counter[str] = Counter()
 
@@ -419,19 +421,24 @@ class Inbox(Generic[T]):
             return self._reject(key, "future-seq", f"seq {seq} after the latest possible {seq_limit}")
         if self._check_seq and seq is not None:
             now = time.monotonic()
-            last = self._last_seq.get(key)
-            if last is not None and seq <= last[0] and now - last[1] < self._restart_after:
-                return self._reject(key, "old-seq", f"seq {seq} after {last[0]}")
-            if last is not None:
-                del self._last_seq[key]  # re-inserted last: the dict runs from least to most recent
-            elif len(self._last_seq) >= self.MAX_SOURCES:
-                del self._last_seq[next(iter(self._last_seq))]
-            self._last_seq[key] = (seq, now)
+            with self._seq_lock:  # accept() runs in several callback threads, forget() in another
+                last = self._last_seq.get(key)
+                if last is not None and seq <= last[0] and now - last[1] < self._restart_after:
+                    old = last[0]
+                else:
+                    old = None
+                    self._last_seq.pop(key, None)  # re-inserted last: the dict runs from least to most recent
+                    if len(self._last_seq) >= self.MAX_SOURCES:
+                        del self._last_seq[next(iter(self._last_seq))]
+                    self._last_seq[key] = (seq, now)
+            if old is not None:
+                return self._reject(key, "old-seq", f"seq {seq} after {old}")
         return msg
 
     def forget(self, key: str) -> None:
         """Forget a source's last seq (its process restarted: its liveliness token came back)."""
-        self._last_seq.pop(key, None)
+        with self._seq_lock:
+            self._last_seq.pop(key, None)
 
     def _reject(self, key: str, reason: str, detail: str) -> None:
         self.rejected[reason] += 1

@@ -262,6 +262,7 @@ class SceneModel:
     trail_step_m: float = 0.05
     history_points: int = 2400
     telemetry_timeout_s: float = 1.0
+    body_ids: Sequence[int] = ()  # the scenario's bodies: always admitted (see _admit)
 
     def __post_init__(self) -> None:
         if self.trail_points < 2 or self.history_points < 2:
@@ -282,7 +283,7 @@ class SceneModel:
         self._valid: dict[int, bool] = {}
         self._trails: dict[int, _Trail] = {}
         # every per-id table holds only admitted ids: at most wire.MAX_BODIES, the first seen
-        self._ids: set[int] = set()
+        self._ids: set[int] = set(list(self.body_ids)[:wire.MAX_BODIES])
         self.ignored = 0  # messages about ids (or edges) beyond those bounds, left out
         self._hist_t: deque = deque(maxlen=self.history_points)
         self._hist_E: deque = deque(maxlen=self.history_points)
@@ -301,7 +302,7 @@ class SceneModel:
             xi={f.id: (float(f.xi[0]), float(f.xi[1])) for f in scenario.followers},
             edges=scenario.graph.edges(),
             pinned=[i for i in range(1, scenario.n_followers + 1) if scenario.graph.is_pinned(i)],
-            r=scenario.spec.apf.r, R=scenario.spec.apf.R, **kw,
+            r=scenario.spec.apf.r, R=scenario.spec.apf.R, body_ids=scenario.body_ids, **kw,
         )
 
     # -- inputs -----------------------------------------------------------------------------

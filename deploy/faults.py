@@ -44,11 +44,17 @@ log = logging.getLogger("formation.faults")
 RECOVERED_E = 0.01
 
 
+def same_link_or_robot(fault_kind: str, robot: int, peer: int, want_robot: int, want_peer: int) -> bool:
+    """Whether a fault on (robot, peer) is one an undo request for (want_robot, want_peer) names:
+    -1 is any; a link counts either way round, and one end given names every link of that robot."""
+    if fault_kind == "drop_link":
+        wanted = {x for x in (want_robot, want_peer) if x != -1}
+        return wanted <= {robot, peer}
+    return (want_robot == -1 or robot == want_robot) and (want_peer == -1 or peer == want_peer)
+
+
 def _same_target(a: "Action", msg: wire.FaultRequest) -> bool:
-    """Whether an undo request names fault ``a``'s target (-1: any; a link either way round)."""
-    if a.kind == "drop_link" and msg.robot != -1 and msg.peer != -1:
-        return {a.robot, a.peer} == {msg.robot, msg.peer}
-    return (msg.robot == -1 or a.robot == msg.robot) and (msg.peer == -1 or a.peer == msg.peer)
+    return same_link_or_robot(a.kind, a.robot, a.peer, msg.robot, msg.peer)
 
 
 def unsupported(kind: str, *, netns: bool) -> str | None:

@@ -127,15 +127,15 @@ def _running_min(best: Array | None, new: Array) -> Array:
     return np.minimum(best, new, out=best if isinstance(best, np.ndarray) and best.shape == np.shape(new) else None)
 
 
-def observer_error(est: Array, leader_state: Array) -> Array:
+def observer_error(est: Array, leader_state: Array, *, skip_unknown: bool = False) -> Array:
     """Largest observer error over followers and components: (...,).
-
-    A follower whose estimate is unknown (NaN: a recording where it published none for a while)
-    is left out; NaN only where no follower has one.
 
     Args:
         est: (..., N, 5) estimates [x, y, theta, v, w].
         leader_state: (..., 5) true leader [x, y, theta, v, w].
+        skip_unknown: leave out a follower whose estimate is NaN (a recording where it published
+            none for a while), NaN only where no follower has one. Without it (the simulator, where
+            a NaN estimate is a blown-up observer) any NaN makes the error NaN.
     """
     # One component at a time (the maximum does not depend on the order): no (..., N, 5) array
     # and no reduction over two small axes, which numpy does slowly on a batch.
@@ -145,8 +145,9 @@ def observer_error(est: Array, leader_state: Array) -> Array:
         if c == 2:
             wrap_(d)
         np.abs(d, out=d)
-        m = np.fmax.reduce(d, axis=-1)  # fmax: NaN (unknown) loses to any number
-        best = m if best is None else np.fmax(best, m, out=best if isinstance(best, np.ndarray) else None)
+        top = np.fmax if skip_unknown else np.maximum  # fmax: NaN (unknown) loses to any number
+        m = top.reduce(d, axis=-1)
+        best = m if best is None else top(best, m, out=best if isinstance(best, np.ndarray) else None)
     return best
 
 

@@ -89,8 +89,9 @@ class MocapNode:
     # -- callbacks --------------------------------------------------------------------------
     def _on_presence(self, name: str, up: bool) -> None:
         with self.lock:
-            if name.isdigit():
-                self.inbox.forget(wire.cmd_key(self.fleet, int(name)))
+            robot = wire.robot_of_alive(name)
+            if robot is not None:
+                self.inbox.forget(wire.cmd_key(self.fleet, robot))
             self.lock.notify_all()
 
     def on_cmd(self, sample: zenoh.Sample) -> None:

@@ -123,7 +123,7 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
     run = RunData(
         name=sc.name, t=t, poses=poses, cmd=cmd, est=est, gain_min=gmin, gain_max=gmax, leader_ref=leader_ref,
         obstacles=sc.obstacle_positions, obstacle_ids=sc.obstacle_ids, xi=sc.xi, r=sc.spec.apf.r, R=sc.spec.apf.R,
-        metrics={},
+        metrics={}, estimates_may_lapse=True,
     )
     followers_cmd = cmd[:, 1:]
     wall = (frames[-1]["wall"] - frames[0]["wall"]) if T > 1 else 0.0
@@ -157,6 +157,8 @@ def _hold_estimates(t: np.ndarray, est: np.ndarray, rate: np.ndarray, hold_s: fl
             continue
         last = -1
         for k in range(T):
+            if k and t[k] < t[k - 1]:
+                last = -1  # a world reset: the old run's estimates do not carry into the new one
             if have[k]:
                 last = k
                 continue

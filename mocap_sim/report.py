@@ -50,6 +50,7 @@ class RunData:
     r: float
     R: float
     metrics: dict
+    estimates_may_lapse: bool = False  # a recording: a follower may have no estimate for a while
 
     @property
     def n_followers(self) -> int:
@@ -70,7 +71,7 @@ class RunData:
 
     @property
     def observer_error(self) -> Array:
-        return metrics.observer_error(self.est, self.leader_state)
+        return metrics.observer_error(self.est, self.leader_state, skip_unknown=self.estimates_may_lapse)
 
 
 def run_from_sim(result, instance: int = 0) -> RunData:

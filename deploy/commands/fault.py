@@ -64,6 +64,9 @@ def main(args: argparse.Namespace) -> int:
         raise FormationError(f"{args.kind} needs --robot")
     if args.kind == "drop_link" and not args.link:
         raise FormationError("drop_link needs --link I J")
+    for what, value in (("--robot / --link", robot), ("--link", peer)):
+        if not -1 <= value <= wire.MAX_ID:
+            raise FormationError(f"{what}: {value} is not a robot id (0..{wire.MAX_ID})")
     if args.scenario:
         from deploy.scenario import load_scenario
 
@@ -128,9 +131,9 @@ def answers_request(ev, req) -> bool:
     match too; the answer is then still true of the fleet."""
     if ev.phase == "refused":
         return ev.kind == req.kind and ev.robot == req.robot and ev.peer == req.peer
+    from deploy.faults import same_link_or_robot
+
     kind, phase = (UNDO[req.kind], "end") if req.kind in UNDO else (req.kind, "start")
     if ev.kind != kind or ev.phase != phase:
         return False
-    if kind == "drop_link":
-        return {ev.robot, ev.peer} == {req.robot, req.peer} or (req.kind in UNDO and req.robot == -1)
-    return req.robot == -1 or ev.robot == req.robot
+    return same_link_or_robot(kind, ev.robot, ev.peer, req.robot, req.peer)

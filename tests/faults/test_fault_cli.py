@@ -28,10 +28,15 @@ def test_the_fault_command_reports_the_launchers_answer(tmp_path):
         assert dropped.returncode == 0 and dropped.stdout.startswith("started drop_link robot 1 peer 2"), dropped
         restored = _fault(fleet, "restore_link", "--link", "2", "1")  # the same link, named the other way round
         assert restored.returncode == 0 and "ended at t =" in restored.stdout, restored
+        _fault(fleet, "drop_link", "--link", "2", "3")
+        one_end = _fault(fleet, "restore_link", "--robot", "3")  # one end names every link of robot 3
+        assert one_end.returncode == 0 and "(drop_link) ended" in one_end.stdout, one_end
         again = _fault(fleet, "restore_link", "--link", "1", "2")
         assert again.returncode == 1 and "refused by the launcher: no drop_link of that target" in again.stdout, again
         partition = _fault(fleet, "partition", "--robot", "2", "--duration", "2")
         assert partition.returncode == 1 and "partition needs `formation run --netns`" in partition.stdout, partition
+        bad_id = _fault(fleet, "drop_link", "--link", "1", "1000000")
+        assert bad_id.returncode == 2 and "is not a robot id" in bad_id.stderr, bad_id
         unknown = _fault(fleet, "restart", "--robot", "99")
         assert unknown.returncode == 1 and "refused by the launcher" in unknown.stdout, unknown
         # the dashboard's credential may not send fault requests: the router drops it, nothing happens
@@ -41,6 +46,6 @@ def test_the_fault_command_reports_the_launchers_answer(tmp_path):
         rc = fleet.wait(120)
     assert rc == 0, "\n".join(fleet.lines[-20:])
     report = json.loads((run_dir / "faults.json").read_text())["faults"]
-    assert [(r["kind"], r["robot"], r["peer"]) for r in report] == [("drop_link", 1, 2)]  # refusals are no faults
-    assert report[0]["end_s"] is not None
+    assert [(r["kind"], r["robot"], r["peer"]) for r in report] == [("drop_link", 1, 2), ("drop_link", 2, 3)]
+    assert all(r["end_s"] is not None for r in report)  # both restored (refusals are no faults)
     assert any(line.startswith("| 0 | drop_link | 1-2 |") for line in fleet.lines)

@@ -71,3 +71,39 @@ def test_an_absent_router_is_still_retried_and_reported_as_unreachable(security)
     with pytest.raises(RouterUnreachable, match="no router at"):
         open_client_until([f"tcp/127.0.0.1:{free_port()}"], security.credentials_for("follower-1"),
                           StopFlag(install=False), patience_s=1.5)
+
+
+def test_a_port_that_accepts_but_never_answers_is_not_taken_for_a_refused_login(security):
+    """A handshake that times out (a router still starting, or not zenoh at all) is retried and
+    reported as no router, not as bad credentials."""
+    import socket
+    import threading
+
+    from agents.transport import RouterUnreachable, StopFlag, open_client_until
+
+    silent = socket.socket()
+    silent.bind(("127.0.0.1", 0))
+    silent.listen(16)
+    held: list[socket.socket] = []
+    done = threading.Event()
+
+    def accept():
+        silent.settimeout(0.2)
+        while not done.is_set():
+            try:
+                held.append(silent.accept()[0])  # accepted and never answered
+            except OSError:
+                continue
+
+    thread = threading.Thread(target=accept, daemon=True)
+    thread.start()
+    try:
+        with pytest.raises(RouterUnreachable, match="no router at"):
+            open_client_until([f"tcp/127.0.0.1:{silent.getsockname()[1]}"], security.credentials_for("follower-1"),
+                              StopFlag(install=False), patience_s=4.0)
+    finally:
+        done.set()
+        thread.join(5)
+        for c in held:
+            c.close()
+        silent.close()

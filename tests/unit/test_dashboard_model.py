@@ -322,6 +322,14 @@ def test_ids_and_links_made_up_by_garbage_cannot_grow_the_scene_without_bound(ca
     assert sum("left out" in r.message for r in caplog.records) <= 1
 
 
+def test_the_scenarios_own_bodies_keep_their_place_whatever_garbage_came_first(formation_sc):
+    model = SceneModel.from_scenario(formation_sc)
+    n = wire.MAX_BODIES
+    model.on_frame(frame(0, 0.0, {5000 + i: (i * 0.001, 5.0, 0.0) for i in range(n)}), 0.0)  # garbage first
+    model.on_frame(frame(1, 0.01, {0: (0, 0, 0), 1: (1, 0, 0), 2: (2, 0, 0), 3: (3, 0, 0)}), 0.0)
+    assert {0, 1, 2, 3} <= set(model.robot_ids)
+
+
 def test_edge_labels_round_trip():
     assert edge_label(2, 1) == "1-2" and parse_edge_label("2-1") == (1, 2) and parse_edge_label("0-3") == (0, 3)
     for bad in ("1", "1-1", "a-b", "1-2-3", ""):

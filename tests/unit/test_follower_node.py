@@ -70,8 +70,8 @@ def test_lockstep_does_not_wait_for_a_peer_that_rejoined_until_it_publishes(scen
     node.on_presence("3", True)  # ...and restarted: its first step answers frame 5, never tick 4
     assert node.ready_for(5)  # so tick 5 does not wait for it (it used to wait out the 2 s timeout)
     assert node.links[3].joining
-    est, _, tel = node.step(_frame(sc, 5))
-    assert {link.peer: link.state for link in tel.links}[3] == "stale"  # the old incarnation's last sample
+    assert node._sample_for(node.links[3], 5, 0.05) is None  # it has no sample of tick 4: weight 0
+    node.step(_frame(sc, 5))
     _deliver(node, 1, 5)
     _deliver(node, 3, 5)  # its first sample
     assert not node.links[3].joining
@@ -81,3 +81,38 @@ def test_lockstep_does_not_wait_for_a_peer_that_rejoined_until_it_publishes(scen
     assert not node.ready_for(7)  # from now on it is waited for like any live peer
     _deliver(node, 3, 6)
     assert node.ready_for(7)
+
+
+def test_a_token_lost_with_the_router_keeps_the_samples_it_has(scenarios_dir):
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = FollowerNode(sc, 2, lockstep=True)
+    for name in ("0", "1", "2", "3"):
+        node.on_presence(name, True)
+    for seq in range(3):
+        node.step(_frame(sc, seq))
+        _deliver(node, 1, seq)
+        _deliver(node, 3, seq)
+    for name in ("1", "3"):  # the router restarts: every token goes and comes back
+        node.on_presence(name, False)
+        node.on_presence(name, True)
+    assert node.ready_for(3)
+    # the samples of tick 2 that had arrived are used: the peers did not restart
+    assert node._sample_for(node.links[1], 3, 0.03) is not None and node._sample_for(node.links[3], 3, 0.03) is not None
+    _, _, tel = node.step(_frame(sc, 3))
+    assert {link.peer: link.state for link in tel.links if link.peer} == {1: "fresh", 3: "fresh"}
+
+
+def test_a_peer_down_at_a_world_reset_and_back_after_it_is_not_waited_for(scenarios_dir):
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = FollowerNode(sc, 2, lockstep=True)
+    for name in ("0", "1", "2", "3"):
+        node.on_presence(name, True)
+    for seq in range(3):
+        node.step(_frame(sc, seq))
+        _deliver(node, 1, seq)
+        _deliver(node, 3, seq)
+    node.on_presence("3", False)
+    node.step(wire.MocapFrame(version=V, seq=3, stamp=0.0, wall=time.time(), bodies=_frame(sc, 0).bodies))  # reset
+    _deliver(node, 1, 3)
+    node.on_presence("3", True)  # restarted after the reset
+    assert node.ready_for(4)
