@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 import threading
 import time
@@ -127,6 +128,8 @@ class Dashboard:
         self.replay = replay
         self.period = 1.0 / render_hz
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        # a wide panel: the follower and link tables fit without wrapping
+        self.server.gui.configure_theme(control_width="large", show_share_button=False)
         cx, cy = _scene_centre(scenario)
         self.server.initial_camera.position = tuple(np.array([cx, cy, 0.0]) + CAMERA_OFFSET)
         self.server.initial_camera.look_at = (cx, cy, 0.0)
@@ -331,7 +334,13 @@ class LiveControls:
 
     def _world(self, action: str) -> None:
         msg = wire.WorldControl(version=wire.PROTOCOL_VERSION, action=action)  # type: ignore[arg-type]
-        self._send(f"world {action}", [(wire.ctl_mocap_key(self.dash.fleet), msg)])
+        what = f"world {action}"
+        if action == "reset":  # a reset restarts the world, not the links an operator dropped
+            with self.dash.lock:
+                dropped = [e.label for e in self.dash.model.scene(time.time()).edges or () if e.state == "dropped"]
+            if dropped:
+                what += f" (still dropped: {', '.join(dropped)}; restore in Links)"
+        self._send(what, [(wire.ctl_mocap_key(self.dash.fleet), msg)])
 
     def _link(self, up: bool) -> None:
         try:
@@ -375,7 +384,8 @@ class ReplayControls:
         gui = dash.server.gui
         with gui.add_folder("Replay", order=20):
             self.play = gui.add_button("Play / pause")
-            self.time = gui.add_slider("Replay time", min=0.0, max=max(replay.duration, 0.1), step=0.05,
+            end = round(math.ceil(max(replay.duration, 0.1) / 0.05) * 0.05, 2)  # on the step: no 60.150000000000006
+            self.time = gui.add_slider("Replay time", min=0.0, max=end, step=0.05,
                                        initial_value=0.0, hint="seconds since the first recorded message")
             self.speed = gui.add_number("Replay speed", float(replay.speed), min=0.05, max=100.0, step=0.05)
         self.play.on_click(lambda _ev: self._toggle())
@@ -387,7 +397,7 @@ class ReplayControls:
 
     def tick(self) -> None:
         replay = self.dash.replay
-        self.time.value = round(min(replay.now, self.time.max) / 0.05) * 0.05
+        self.time.value = round(round(min(replay.now, self.time.max) / 0.05) * 0.05, 2)
 
     def _toggle(self) -> None:
         with self.dash.lock:

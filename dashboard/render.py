@@ -32,13 +32,21 @@ from dashboard.model import Scene
 RING_R_COLOUR = (200, 60, 60)  # collision circle r
 RING_BIG_COLOUR = (120, 120, 140)  # detection circle R, nobody inside
 RING_HOT_COLOUR = (255, 120, 0)  # detection circle R with another body inside
+# Link states in colours no robot has (robots take tab10 and amber, see dashboard.model), and a
+# dropped link dashed as well: an edge never reads as a robot's trail.
 LINK_COLOURS = {
-    "fresh": (40, 170, 70),
+    "fresh": (25, 25, 25),
     "missing": (190, 190, 190),
-    "stale": (245, 150, 0),
-    "dropped": (225, 30, 30),
+    "stale": (230, 0, 230),
+    "dropped": (230, 0, 230),
     "unknown": (110, 110, 110),
 }
+LINK_DASHES = 7  # a dropped link is drawn as this many dashes
+E_PLOT_DECADES = (-6, 3)  # the E(t) plot's axis: 1e-6 .. 1e3
+
+
+def _decade_label(x: float) -> str:
+    return f"{x:g}" if 1e-2 <= x <= 1e3 else f"1e{round(np.log10(x))}"
 OFFLINE_COLOUR = (150, 150, 150)
 
 GRID_SECTION_M = 5.0  # the grid moves with the fleet in steps of this, so its lines stay put
@@ -297,13 +305,23 @@ class SceneRenderer:
         if not edges:
             self.graph.visible = False
             return
-        points = np.empty((len(edges), 2, 3), np.float32)
-        points[:, 0, :2] = [pos[e.a] for e in edges]
-        points[:, 1, :2] = [pos[e.b] for e in edges]
+        segs, cols = [], []
+        for e in edges:
+            a, b = np.array(pos[e.a], np.float32), np.array(pos[e.b], np.float32)
+            colour = LINK_COLOURS.get(e.state, LINK_COLOURS["unknown"])
+            if e.state == "dropped":  # dashes: k-th dash over [2k, 2k+1] of 2 * LINK_DASHES - 1 parts
+                parts = 2 * LINK_DASHES - 1
+                for k in range(LINK_DASHES):
+                    segs.append((a + (b - a) * (2 * k / parts), a + (b - a) * ((2 * k + 1) / parts)))
+                    cols.append(colour)
+            else:
+                segs.append((a, b))
+                cols.append(colour)
+        points = np.empty((len(segs), 2, 3), np.float32)
+        points[:, :, :2] = np.array(segs, np.float32)
         points[:, :, 2] = Z_GRAPH
-        c = np.array([LINK_COLOURS.get(e.state, LINK_COLOURS["unknown"]) for e in edges], np.uint8)
         self.graph.points = points
-        self.graph.colors = np.repeat(c[:, None, :], 2, axis=1)
+        self.graph.colors = np.repeat(np.array(cols, np.uint8)[:, None, :], 2, axis=1)
         self.graph.visible = True
 
     def _update_markers(self, scene: Scene) -> None:
@@ -360,7 +378,7 @@ def fmt(value: float, spec: str, unit: str = "") -> str:
 
 def followers_markdown(scene: Scene) -> str:
     """The per-follower table (observer error, gains, loop latency, watchdog)."""
-    lines = ["| id | up | obs. err | ς min-max | latency ms | watchdog |", "|---|---|---|---|---|---|"]
+    lines = ["| id | up | observer error | APF gain ς (min-max) | latency ms | watchdog |", "|---|---|---|---|---|---|"]
     for row in scene.rows or ():
         gains = "-" if not math.isfinite(row.gain_min) else f"{row.gain_min:.2f}-{row.gain_max:.2f}"
         lines.append(f"| {row.id} | {'yes' if row.online else 'no'} | {fmt(row.observer_error, '.3f')} | {gains} | "
@@ -372,9 +390,11 @@ def followers_markdown(scene: Scene) -> str:
 
 def links_markdown(scene: Scene) -> str:
     """The link table: one row per graph link (0 is the leader), its state and each direction's."""
-    lines = ["| link | state | as received |", "|---|---|---|"]
+    lines = ["| link | state | as received (age of the last sample) |", "|---|---|---|"]
     for e in scene.edges or ():
-        dirs = ", ".join(f"{recv}←{send} {state} ({fmt(age, '.2f', ' s')})" for recv, send, state, age in e.directions)
+        # an age below 0 is the telemetry's "no sample yet" (a dropped link forgets its samples)
+        dirs = ", ".join(f"{recv}←{send} {state}" + (f" ({fmt(age, '.2f', ' s')})" if age >= 0 else "")
+                         for recv, send, state, age in e.directions)
         lines.append(f"| {e.label} | {e.state} | {dirs or '-'} |")
     if not scene.edges:
         lines.append("| - | - | - |")
@@ -401,9 +421,15 @@ class PanelView:
                                              hint="smallest robot-robot / robot-obstacle centre distance, with r")
         with gui.add_folder("Plots", order=30):
             empty = np.zeros(0)
+            # a log axis with one labelled line per decade (uPlot's own labels of a log axis read
+            # "0" below 1e-3, and its minor lines fill the plot); E below 1e-6 is settled anyway
+            decades = tuple(10.0 ** k for k in range(E_PLOT_DECADES[0], E_PLOT_DECADES[1] + 1))
             self.plot_E = gui.add_uplot(
                 data=(empty, empty), series=({"label": "t (s)"}, {"label": "E(t)", "stroke": "#1f77b4", "width": 2}),
-                scales={"x": {"time": False}, "y": {"distr": 3}}, title="E(t)", aspect=2.0)
+                scales={"x": {"time": False}, "y": {"distr": 3, "range": (decades[0], decades[-1])}},
+                axes=({}, {"splits": decades, "size": 48,  # a line per decade, a label every other one
+                           "values": tuple(_decade_label(d) if round(np.log10(d)) % 2 == 0 else "" for d in decades)}),
+                padding=(14, 8, 0, 0), title="E(t)", aspect=2.0)
             self.plot_d = gui.add_uplot(
                 data=(empty, empty, empty),
                 series=({"label": "t (s)"}, {"label": "min distance (m)", "stroke": "#2ca02c", "width": 2},

@@ -102,10 +102,18 @@ class Replay:
     """
 
     SEEK_FRAME_STEP_S = 0.05  # when seeking, frames are fed every 50 ms of recording (trails, plots)
+    # the timeline ends this long after the last frame: the answers to it are in, the shutdown that
+    # follows (every robot's "no-frames" telemetry, the tokens going) is not shown as the run's end
+    END_AFTER_LAST_FRAME_S = 0.02
 
     def __init__(self, events: list[Event], make_model: Callable[[], SceneModel], *, speed: float = 1.0) -> None:
         if not speed > 0:
             raise ValueError(f"replay speed must be > 0, got {speed}")
+        frames = [ev.t for ev in events if isinstance(ev.msg, wire.MocapFrame)]
+        if frames:
+            end = frames[-1] + self.END_AFTER_LAST_FRAME_S
+            events = [ev for ev in events if ev.t <= end]
+        self.first_frame_t = frames[0] if frames else 0.0
         self.events = events
         self.make_model = make_model
         self.speed = float(speed)
@@ -139,8 +147,9 @@ class Replay:
         self.now = max(self.now, t)
 
     def seek(self, t: float) -> SceneModel:
-        """A fresh model holding the state at recording time ``t`` (trails and plots at 20 Hz)."""
-        t = min(max(0.0, float(t)), self.duration)
+        """A fresh model holding the state at recording time ``t`` (trails and plots at 20 Hz); no
+        earlier than the first frame, so the scene is never empty."""
+        t = min(max(self.first_frame_t, float(t)), self.duration)
         model = self.make_model()
         latest: dict[str, Event] = {}
         last_frame_t = -float("inf")

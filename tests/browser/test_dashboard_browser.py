@@ -235,7 +235,7 @@ def test_E_falls_after_a_reset(page):
     wait_until(lambda: gui_float(page, "Sim time") > t1 + 5.0, 60.0, "5 s of simulated time")
     e2 = gui_float(page, "E(t)")
     assert e2 < 0.5 * e1, f"E(t) did not fall: {e1} at t = {t1} s, {e2} later"
-    wait_until(lambda: gui_input(page, "Last action").input_value() == "world reset", UI_S,
+    wait_until(lambda: gui_input(page, "Last action").input_value().startswith("world reset"), UI_S,
                "Last action: world reset")
 
 
