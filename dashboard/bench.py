@@ -164,7 +164,17 @@ def _pct(a, q) -> float:
 
 def run(args: argparse.Namespace) -> int:
     """`formation bench dashboard`: print the table (or ``--json``); with ``--check``, exit 1 when a
-    target is not met."""
+    target is not met. With ``--json`` standard output holds the JSON object only: what viser
+    prints there itself (its banner, "Server stopped") goes to standard error."""
+    import contextlib
+
+    with contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext():
+        result = _measure(args)
+    _print(result, args.json)
+    return 1 if args.check and not result["meets_targets"] else 0
+
+
+def _measure(args: argparse.Namespace) -> dict:
     if args.robots < 1 or not args.rate > 0 or not args.seconds > 0:
         raise SystemExit("formation bench dashboard: error: need --robots >= 1, --rate > 0, --seconds > 0")
     if args.browser and not Path(CHROMIUM).exists():
@@ -236,8 +246,7 @@ def run(args: argparse.Namespace) -> int:
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait()
-    _print(result, args.json)
-    return 1 if args.check and not result["meets_targets"] else 0
+    return result
 
 
 class _RssSampler:
