@@ -593,8 +593,10 @@ def cleanup_stale(prefix: str) -> int:
     """Remove the namespaces of crashed runs whose names start with ``prefix``; return how many.
 
     A namespace is removed if the process that made it (recorded in its ``lo`` alias) is gone,
-    or if it is empty and unmarked (a run killed between ``ip netns add`` and the mark). Live
-    runs' namespaces and namespaces made by anything else are left alone. Processes still inside
+    or if it is empty and unmarked (a run killed between ``ip netns add`` and the mark) and the
+    pid its name carries after the prefix (``fm<pid>-h0``), if any, is not alive: a run that is
+    making its namespaces at this moment is not taken for a dead one. Live runs' namespaces and
+    namespaces made by anything else are left alone. Processes still inside
     a removed namespace are stopped first. Deleting a namespace deletes its links, so nothing
     else is left (the root namespace never holds any of them).
     """
@@ -612,6 +614,8 @@ def cleanup_stale(prefix: str) -> int:
                 continue
         elif not (alias is None and n_links <= 1 and not _ns_pids(ns)):
             continue  # not ours
+        elif (m := re.match(re.escape(prefix) + r"([0-9]+)", ns)) is not None and _running(int(m.group(1))):
+            continue  # unmarked yet: its run is still setting it up
         _remove_ns(ns)
         removed += 1
         log.info("removed stale network namespace %s", ns)

@@ -106,12 +106,16 @@ def test_cleanup_stale_removes_a_killed_runs_leftovers_only():
         assert left == {f"{dead}-h0", f"{dead}-h1", f"{dead}.wan", f"{dead}-a", f"{dead}-c"}
         assert running(sleeper_pid)
         subprocess.run(["ip", "netns", "add", empty], check=True, timeout=10)  # killed before its mark
+        # a run setting up its namespaces this moment (named after its live pid, not marked yet)
+        starting = f"{prefix}{os.getpid()}-h0"
+        subprocess.run(["ip", "netns", "add", starting], check=True, timeout=10)
         subprocess.run(["ip", "netns", "add", foreign], check=True, timeout=10)  # someone else's
         subprocess.run(["ip", "-n", foreign, "link", "set", "lo", "alias", "not formation"], check=True, timeout=10)
         with Topology(f"{prefix}live", ["h0"]) as live:
             live.add_node("a", "h0")
             assert cleanup_stale(prefix) == len(left) + 1
-            assert mine(prefix) == {f"{prefix}live-h0", f"{prefix}live-a", foreign}
+            assert mine(prefix) == {f"{prefix}live-h0", f"{prefix}live-a", foreign, starting}
+            subprocess.run(["ip", "netns", "del", starting], check=True, timeout=10)
             assert not running(sleeper_pid), "processes inside stale namespaces are stopped"
             assert cleanup_stale(prefix) == 0
         assert mine(prefix) == {foreign}
