@@ -75,7 +75,7 @@ class FollowerNode:
     """The follower's state and its per-frame step; zenoh I/O is attached by :meth:`run`."""
 
     def __init__(self, scenario, robot_id: int, *, params: LawParams | None = None, lockstep: bool = False,
-                 stale_after_s: float = 0.25, lockstep_timeout_s: float = 2.0) -> None:
+                 stale_after_s: float = wire.STALE_AFTER_S, lockstep_timeout_s: float = 2.0) -> None:
         if not 1 <= robot_id <= scenario.n_followers:
             raise ValueError(f"follower id {robot_id} is not in 1..{scenario.n_followers}")
         self.sc = scenario
@@ -485,8 +485,8 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--id", type=int, required=True, help="follower id (1..N)")
     p.add_argument("--lockstep", action="store_true", help="use exactly the samples of the previous tick")
-    p.add_argument("--stale-after", type=float, default=0.25, metavar="S",
-                   help="a neighbour's estimate older than this (sim s) is left out (default 0.25)")
+    p.add_argument("--stale-after", type=float, default=wire.STALE_AFTER_S, metavar="S",
+                   help=f"a neighbour's estimate older than this (sim s) is left out (default {wire.STALE_AFTER_S:g})")
     add_zenoh_args(p)
 
 

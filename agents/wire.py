@@ -54,6 +54,11 @@ Number = Annotated[float, msgspec.Meta(ge=-1e12, le=1e12)]  # anything else that
 MAX_BODIES = 1024
 MAX_ID = 999_999
 BodyId = Annotated[int, msgspec.Meta(ge=0, le=MAX_ID)]
+_ID_DIGITS = f"[0-9]{{1,{len(str(MAX_ID))}}}"  # an id in a key or a token name (ASCII digits, as int() takes)
+
+# How old (simulated s) a peer's estimate may be and still count: a follower's default
+# --stale-after, and how long `formation report` holds a follower's last estimate.
+STALE_AFTER_S = 0.25
 
 
 class _Msg(msgspec.Struct, frozen=True, array_like=True):
@@ -298,11 +303,9 @@ def alive_prefix(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/alive/"
 
 
-# at most 6 digits (MAX_ID): a longer number is no robot's (and int() of a 5000-digit one raises)
-_ROBOT_KEY = re.compile(r"formation/v1/[A-Za-z0-9_\-]+/robot/([0-9]{1,6})/(estimate|cmd|telemetry)$")
-
-
-_ALIVE_ROBOT = re.compile(r"[0-9]{1,6}")
+# no more digits than MAX_ID has: a longer number is no robot's (and int() of a 5000-digit one raises)
+_ROBOT_KEY = re.compile(rf"formation/v1/[A-Za-z0-9_\-]+/robot/({_ID_DIGITS})/(estimate|cmd|telemetry)$")
+_ALIVE_ROBOT = re.compile(_ID_DIGITS)
 
 
 def robot_of_alive(name: str) -> int | None:
@@ -383,6 +386,7 @@ class Inbox(Generic[T]):
         self._last_seq: dict[str, tuple[int, float]] = {}
         self._seq_lock = threading.Lock()
         self._logged: set[str] = set()
+        self._logged_full = False  # MAX_SOURCES sources named: the line saying so was written
         self.rejected: Counter[str] = Counter()
 
     @property
@@ -444,8 +448,8 @@ class Inbox(Generic[T]):
         self.rejected[reason] += 1
         if key not in self._logged:
             if len(self._logged) >= self.MAX_SOURCES:
-                if len(self._logged) == self.MAX_SOURCES:
-                    self._logged.add("")  # the marker: this line is written once
+                if not self._logged_full:
+                    self._logged_full = True
                     self._log.warning("dropped samples from %d sources; drops from further sources are only "
                                       "counted", self.MAX_SOURCES)
                 return None

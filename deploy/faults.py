@@ -44,6 +44,10 @@ log = logging.getLogger("formation.faults")
 RECOVERED_E = 0.01
 
 
+# the requests that undo a fault, and the fault each undoes
+UNDO_KINDS = {"restore_link": "drop_link", "restore_leader_link": "drop_leader_link", "heal": "partition"}
+
+
 def same_link_or_robot(fault_kind: str, robot: int, peer: int, want_robot: int, want_peer: int) -> bool:
     """Whether a fault on (robot, peer) is one an undo request for (want_robot, want_peer) names:
     -1 is any; a link counts either way round, and one end given names every link of that robot."""
@@ -51,10 +55,6 @@ def same_link_or_robot(fault_kind: str, robot: int, peer: int, want_robot: int, 
         wanted = {x for x in (want_robot, want_peer) if x != -1}
         return wanted <= {robot, peer}
     return (want_robot == -1 or robot == want_robot) and (want_peer == -1 or peer == want_peer)
-
-
-def _same_target(a: "Action", msg: wire.FaultRequest) -> bool:
-    return same_link_or_robot(a.kind, a.robot, a.peer, msg.robot, msg.peer)
 
 
 def unsupported(kind: str, *, netns: bool) -> str | None:
@@ -121,14 +121,13 @@ class FaultInjector:
             self._refuse(msg, problem)
             return
         with self.lock:
-            undo = {"restore_link": "drop_link", "restore_leader_link": "drop_leader_link", "heal": "partition"}
-            if msg.kind in undo:
-                undone = [a for a in self.actions if a.kind == undo[msg.kind] and a.started and not a.ended
-                          and _same_target(a, msg)]
+            if msg.kind in UNDO_KINDS:
+                undone = [a for a in self.actions if a.kind == UNDO_KINDS[msg.kind] and a.started and not a.ended
+                          and same_link_or_robot(a.kind, a.robot, a.peer, msg.robot, msg.peer)]
                 for a in undone:
                     a.end_now = True
                 if not undone:
-                    self._refuse(msg, f"no {undo[msg.kind]} of that target is going on")
+                    self._refuse(msg, f"no {UNDO_KINDS[msg.kind]} of that target is going on")
                 return
             self.actions.append(Action(len(self.actions), msg.kind, self.launcher.status.t, msg.duration, msg.robot,
                                        msg.peer))

@@ -21,14 +21,15 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 
+from agents import wire
 from deploy.scenario import Scenario, parse_scenario
 from mocap_sim.report import RunData
 from mocap_sim.sim import summarise
 
 
-# How long a follower's last estimate stands for the ticks it skipped: the fleet's default
-# --stale-after, the age at which its neighbours stop using it.
-ESTIMATE_HOLD_S = 0.25
+# How long a follower's last estimate stands for the ticks it skipped: the age at which its
+# neighbours stop using it (a follower's default --stale-after).
+ESTIMATE_HOLD_S = wire.STALE_AFTER_S
 
 
 class RecordingError(ValueError):
@@ -75,14 +76,11 @@ def run_from_recording(path: str | Path) -> RunData:
 
 def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], source: str = "<recording>") -> RunData:
     """The run of a recording's messages by topic (see :func:`load_recording`)."""
-    from agents import wire
-
-    path = source
 
     fleet = sc.spec.fleet
     frames = [m for _, m in topics.get(wire.frame_key(fleet), []) if not m.get("paused")]
     if not frames:
-        raise RecordingError(f"{path}: no mocap frames recorded")
+        raise RecordingError(f"{source}: no mocap frames recorded")
     seqs = [f["seq"] for f in frames]
     index = {s: k for k, s in enumerate(seqs)}
     n = sc.n_followers
@@ -140,7 +138,7 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
     run.metrics["stale_command_ticks"] = stale_command_ticks(frames, sc.spec.controller.pose_timeout_frames)
     if topics.get(wire.fault_event_key(fleet)):
         run.metrics["faults"] = fault_report(topics, sc, run.E, run.min_distance, t, frames)
-    run.metrics["source"] = str(path)
+    run.metrics["source"] = source
     run.metrics["frames"] = T
     run.metrics["first_seq"] = seqs[0]
     return run

@@ -121,7 +121,6 @@ def main(args: argparse.Namespace) -> int:
 
 
 ANSWER_TIMEOUT_S = 3.0
-UNDO = {"restore_link": "drop_link", "restore_leader_link": "drop_leader_link", "heal": "partition"}
 
 
 def answers_request(ev, req) -> bool:
@@ -131,9 +130,9 @@ def answers_request(ev, req) -> bool:
     match too; the answer is then still true of the fleet."""
     if ev.phase == "refused":
         return ev.kind == req.kind and ev.robot == req.robot and ev.peer == req.peer
-    from deploy.faults import same_link_or_robot
+    from deploy.faults import UNDO_KINDS, same_link_or_robot
 
-    kind, phase = (UNDO[req.kind], "end") if req.kind in UNDO else (req.kind, "start")
+    kind, phase = (UNDO_KINDS[req.kind], "end") if req.kind in UNDO_KINDS else (req.kind, "start")
     if ev.kind != kind or ev.phase != phase:
         return False
     return same_link_or_robot(kind, ev.robot, ev.peer, req.robot, req.peer)

@@ -35,6 +35,20 @@ def _deliver(node, peer, seq):
     node.on_link(peer, sample)
 
 
+def _running_follower_2(scenarios_dir, ticks: int):
+    """Follower 2 of the chain 1-2-3 in lockstep, every token up, after ``ticks`` ticks in which
+    its neighbours 1 and 3 published."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = FollowerNode(sc, 2, lockstep=True)
+    for name in ("0", "1", "2", "3"):
+        node.on_presence(name, True)
+    for seq in range(ticks):
+        node.step(_frame(sc, seq))
+        _deliver(node, 1, seq)
+        _deliver(node, 3, seq)
+    return sc, node
+
+
 def test_a_token_late_at_the_start_is_waited_for_as_usual(scenarios_dir):
     sc = load_scenario(scenarios_dir / "paper-formation.toml")
     node = FollowerNode(sc, 2, lockstep=True)
@@ -84,14 +98,7 @@ def test_lockstep_does_not_wait_for_a_peer_that_rejoined_until_it_publishes(scen
 
 
 def test_a_token_lost_with_the_router_keeps_the_samples_it_has(scenarios_dir):
-    sc = load_scenario(scenarios_dir / "paper-formation.toml")
-    node = FollowerNode(sc, 2, lockstep=True)
-    for name in ("0", "1", "2", "3"):
-        node.on_presence(name, True)
-    for seq in range(3):
-        node.step(_frame(sc, seq))
-        _deliver(node, 1, seq)
-        _deliver(node, 3, seq)
+    sc, node = _running_follower_2(scenarios_dir, ticks=3)
     for name in ("1", "3"):  # the router restarts: every token goes and comes back
         node.on_presence(name, False)
         node.on_presence(name, True)
@@ -103,14 +110,7 @@ def test_a_token_lost_with_the_router_keeps_the_samples_it_has(scenarios_dir):
 
 
 def test_a_peer_down_at_a_world_reset_and_back_after_it_is_not_waited_for(scenarios_dir):
-    sc = load_scenario(scenarios_dir / "paper-formation.toml")
-    node = FollowerNode(sc, 2, lockstep=True)
-    for name in ("0", "1", "2", "3"):
-        node.on_presence(name, True)
-    for seq in range(3):
-        node.step(_frame(sc, seq))
-        _deliver(node, 1, seq)
-        _deliver(node, 3, seq)
+    sc, node = _running_follower_2(scenarios_dir, ticks=3)
     node.on_presence("3", False)
     node.step(wire.MocapFrame(version=V, seq=3, stamp=0.0, wall=time.time(), bodies=_frame(sc, 0).bodies))  # reset
     _deliver(node, 1, 3)
