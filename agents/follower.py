@@ -8,7 +8,9 @@ Subscriptions (nothing else, and no wildcard on estimates):
 * its own control key (link drops, formation offsets);
 * liveliness of the fleet (to see a neighbour die or come back).
 
-Each frame k it publishes its estimate (valid at t_k+1), its command and its telemetry.
+Each frame k it publishes its command, its estimate (valid at t_k+1) and its telemetry, in that
+order. In real time it answers the newest frame only; after skipped frames its own estimate is
+first moved along its rates to the frame's time (``_catch_up``).
 
 Link freshness. A neighbour's (or the leader's) sample is used at tick k if the link is up (not
 dropped by an operator), the peer's liveliness token is present, and the sample is valid within
@@ -37,12 +39,14 @@ import logging
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
 
 from agents import wire
+from agents.core.angles import wrap
 from agents.core.law import LawInputs, LawParams, LawState, law_step
 from agents.transport import Presence, StopFlag, add_zenoh_args, run_client
 
@@ -108,6 +112,7 @@ class FollowerNode:
         self.started = False
         self._unknown_peers: set[int] = set()
         self.prev_seq: int | None = None  # the last tick stepped (lockstep reads the peers' samples of it)
+        self.est_valid_at: float | None = None  # sim time the own estimate is valid at (None: not stepped)
         self.lock = threading.Condition(threading.Lock())  # not reentrant: cheaper
         self.frame: wire.MocapFrame | None = None
         self.frame_recv_wall = 0.0
@@ -260,6 +265,7 @@ class FollowerNode:
             self.state = self._initial_state()
             self.pose_stamp = -np.inf
             self.prev_seq = None
+            self.est_valid_at = None
             for link in self.links.values():
                 link.history.clear()
                 link.joining = False  # (`left` stays: a peer down at the reset and back later has restarted)
@@ -267,6 +273,13 @@ class FollowerNode:
 
     def step(self, frame: wire.MocapFrame) -> tuple[wire.Estimate, wire.Command, wire.Telemetry]:
         """Compute tick ``frame.seq``: the messages to publish."""
+        estimate, command, telemetry = self.compute(frame)
+        return estimate, command, telemetry()
+
+    def compute(self, frame: wire.MocapFrame) -> tuple[wire.Estimate, wire.Command, Callable[[], wire.Telemetry]]:
+        """Compute tick ``frame.seq``: its estimate and command, and a function that builds its
+        telemetry. The run loop sends the command (what the mocap waits for) before it spends
+        time on the rest; the telemetry's link states and compute time are those at the call."""
         t0 = time.perf_counter()
         t = frame.stamp
         self.check_reset(frame)
@@ -277,6 +290,7 @@ class FollowerNode:
         if not self.started:
             self.started = True
             self._init_from_peers(frame.seq, t)
+        self._catch_up(t)
         dt = self.params.dt
         nbs = self.neighbours
         k = len(nbs)
@@ -316,18 +330,38 @@ class FollowerNode:
             v=float(out.v), w=float(out.w), frame_wall=frame.wall,
         )
         gain = self.state.gain[self.not_self]
-        telemetry = wire.Telemetry(
-            version=wire.PROTOCOL_VERSION, sender=self.id, seq=frame.seq, stamp=t, wall=wall,
-            ex=float(out.e_world[0]), ey=float(out.e_world[1]), x_e=float(out.x_e), y_e=float(out.y_e),
-            th_e=float(out.th_e), grad_x=float(out.grad[0]), grad_y=float(out.grad[1]),
-            gain_min=float(gain.min()) if gain.size else 0.0, gain_max=float(gain.max()) if gain.size else 0.0,
-            xi_x=float(self.xi[0]), xi_y=float(self.xi[1]), links=self.link_health(t),
-            watchdog="no-pose" if bool(out.stopped) else "ok",
-            compute_ms=(time.perf_counter() - t0) * 1e3, latency_ms=(wall - frame.wall) * 1e3,
-            rejected=self.rejected,
-        )
+        compute_ms = (time.perf_counter() - t0) * 1e3
         self.prev_seq = frame.seq
+        self.est_valid_at = t + dt
+
+        def telemetry() -> wire.Telemetry:
+            return wire.Telemetry(
+                version=wire.PROTOCOL_VERSION, sender=self.id, seq=frame.seq, stamp=t, wall=wall,
+                ex=float(out.e_world[0]), ey=float(out.e_world[1]), x_e=float(out.x_e), y_e=float(out.y_e),
+                th_e=float(out.th_e), grad_x=float(out.grad[0]), grad_y=float(out.grad[1]),
+                gain_min=float(gain.min()) if gain.size else 0.0, gain_max=float(gain.max()) if gain.size else 0.0,
+                xi_x=float(self.xi[0]), xi_y=float(self.xi[1]), links=self.link_health(t),
+                watchdog="no-pose" if bool(out.stopped) else "ok",
+                compute_ms=compute_ms, latency_ms=(wall - frame.wall) * 1e3, rejected=self.rejected,
+            )
+
         return estimate, command, telemetry
+
+    def _catch_up(self, t: float) -> None:
+        """Frames skipped (in real time a busy follower answers the newest frame only): its
+        estimate is valid at the tick after the last one it stepped, earlier than t. Move it to t
+        along its rates (eq. (4)), by at most ``stale_after`` (as a neighbour's sample is moved,
+        and as `formation report` holds a skipped tick), so the observer does not fall behind the
+        leader by a tick per skipped frame. In lockstep no frame is skipped: nothing changes."""
+        if self.est_valid_at is None:
+            return
+        gap = min(t - self.est_valid_at, self.stale_after)
+        if gap <= 0.5 * self.params.dt:
+            return
+        est = self.state.est.copy()
+        est[:3] += gap * self.state.rate
+        est[2] = float(wrap(est[2]))
+        self.state = dataclasses.replace(self.state, est=est)
 
     def _wait_for_peers(self, frame: wire.MocapFrame) -> bool:
         """True while a follower that joins a running world (first frame seq > 0) has heard none
@@ -439,10 +473,14 @@ class FollowerNode:
                     last_seq = frame.seq  # a restarted follower waits (bounded) to hear its peers first
                     continue
                 with self.lock:
-                    estimate, command, telemetry = self.step(frame)
-                pub_est.put(wire.encode(estimate))
+                    estimate, command, telemetry = self.compute(frame)
+                # The command first: the mocap's tick waits for it, the neighbours read the estimate
+                # at the next frame (a lockstep neighbour waits for it: ready_for).
                 pub_cmd.put(wire.encode(command))
-                pub_tel.put(wire.encode(telemetry))
+                pub_est.put(wire.encode(estimate))
+                with self.lock:  # the link states change under zenoh's threads
+                    tel = telemetry()
+                pub_tel.put(wire.encode(tel))
                 last_seq = frame.seq
         finally:
             token.undeclare()

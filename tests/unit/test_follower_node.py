@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 from agents import wire
 from agents.follower import FollowerNode
 from deploy.scenario import load_scenario
@@ -116,3 +118,52 @@ def test_a_peer_down_at_a_world_reset_and_back_after_it_is_not_waited_for(scenar
     _deliver(node, 1, 3)
     node.on_presence("3", True)  # restarted after the reset
     assert node.ready_for(4)
+
+
+def _leader(seq, v=0.1):
+    """The leader state published at tick seq, valid at t_seq+1: driving along x at v."""
+    t = (seq + 1) * 0.01
+    return wire.LeaderState(version=V, sender=0, seq=seq, stamp=t, wall=time.time(), x=v * t, y=0.0, theta=0.0,
+                            v=v, w=0.0, dx=v, dy=0.0, dtheta=0.0)
+
+
+def _lag_after_skipping(sc, every: int) -> float:
+    """Pinned follower 1 (real time) answering every ``every``-th frame while the leader publishes
+    every tick: how far its estimate of x_L trails the leader at the end."""
+    node = FollowerNode(sc, 1, lockstep=False)
+    for name in ("0", "1", "2"):
+        node.on_presence(name, True)
+    for seq in range(400):
+        if seq % every == 0:
+            node.step(_frame(sc, seq))
+        sample = _Sample(node.links[0].key, None)
+        sample._bytes = wire.encode(_leader(seq))
+        node.on_link(0, sample)
+    return abs(float(node.state.est[0]) - 0.1 * node.est_valid_at)
+
+
+def test_a_follower_that_skips_frames_moves_its_estimate_to_the_frame_time(scenarios_dir):
+    # paper-formation: leader -> 1, 1-2, 2-3. The leader drives at 0.1 m/s along x.
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    every_frame = _lag_after_skipping(sc, 1)
+    every_fifth = _lag_after_skipping(sc, 5)
+    # Without the catch-up the estimate advances one tick per step while the leader moves five:
+    # it trails by 57 mm at the end (measured), which the pinning term cannot close.
+    assert every_frame < 1e-4
+    assert every_fifth < 1e-3, every_fifth
+
+
+def test_the_catch_up_is_bounded_and_leaves_a_stepped_tick_alone(scenarios_dir):
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = FollowerNode(sc, 2, lockstep=False)
+    node.est_valid_at = 1.0
+    node.state = node.state.__class__(est=node.state.est.copy(), rate=np.array([0.1, -0.2, 0.5]), gain=node.state.gain)
+    est0 = node.state.est.copy()
+    node._catch_up(1.004)  # under half a tick: the estimate is already at this frame's time
+    assert (node.state.est == est0).all()
+    node._catch_up(1.03)
+    assert abs(node.state.est[0] - (est0[0] + 0.003)) < 1e-12 and abs(node.state.est[1] - (est0[1] - 0.006)) < 1e-12
+    node.state = node.state.__class__(est=est0.copy(), rate=node.state.rate, gain=node.state.gain)
+    node._catch_up(11.0)  # a follower frozen for 10 s moves by at most stale_after along its rates
+    assert abs(node.state.est[0] - (est0[0] + 0.1 * node.stale_after)) < 1e-12
+    assert abs(node.state.est[3] - est0[3]) == 0.0  # v, w are not rates of anything here
