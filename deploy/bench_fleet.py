@@ -30,6 +30,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="grow N until more than 1 %% of ticks are missed at --rate, then bisect; report the largest N that held")
     p.add_argument("--floor", action="store_true",
                    help="the same topology with stub processes that compute nothing: the transport's floor")
+    p.add_argument("--command-only", action="store_true",
+                   help="with --floor: stubs exchange only the frame and the commands (the least a fleet can send)")
 
 
 def _role(cmd: str) -> str:
@@ -142,6 +144,8 @@ def find_max(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.command_only and not args.floor:
+        raise SystemExit("formation bench fleet: error: --command-only needs --floor")
     if args.floor:
         if args.find_max:
             raise SystemExit("formation bench fleet: error: --floor and --find-max do not combine")

@@ -8,6 +8,10 @@ messages' sizes, and computes nothing. Its latency and CPU are therefore the flo
 zenoh clients on this machine put under any follower, whatever its law costs. Authentication and
 the ACL are off here (the real bench has them on).
 
+With ``--command-only`` a stub follower subscribes to the frame alone and answers it with its
+command alone: the least any fleet of N processes behind one router can exchange per tick (one
+frame out to N clients, N replies back), whatever protocol it speaks.
+
 The mocap stub stamps each frame with its seq; a stub follower echoes the seq in its command, so
 the latency of a command is measured from the publication of the frame it answers, and a command
 that arrives after the next frame was published is a missed tick, as in the real bench.
@@ -70,7 +74,8 @@ def _stub_router(endpoint: str, stop: threading.Event) -> None:
         stop.wait()
 
 
-def _stub_follower(endpoint: str, me: int, neighbours: list[int], stop: threading.Event) -> None:
+def _stub_follower(endpoint: str, me: int, neighbours: list[int], stop: threading.Event,
+                   command_only: bool = False) -> None:
     from agents.transport import open_client
 
     import zenoh
@@ -90,7 +95,8 @@ def _stub_follower(endpoint: str, me: int, neighbours: list[int], stop: threadin
 
     with open_client([endpoint]) as s:
         subs = [s.declare_subscriber("bench-floor/frame", on_frame)]
-        subs += [s.declare_subscriber(f"bench-floor/est/{j}", on_estimate) for j in neighbours]
+        if not command_only:
+            subs += [s.declare_subscriber(f"bench-floor/est/{j}", on_estimate) for j in neighbours]
         drop = zenoh.CongestionControl.DROP
         pub_est = s.declare_publisher(f"bench-floor/est/{me}", express=True, congestion_control=drop)
         pub_cmd = s.declare_publisher(f"bench-floor/cmd/{me}", express=True, congestion_control=drop,
@@ -106,9 +112,10 @@ def _stub_follower(endpoint: str, me: int, neighbours: list[int], stop: threadin
                     continue
                 done = seq
                 head = _SEQ.pack(seq)
-                pub_est.put(head + bytes(est_n - 8))
-                pub_cmd.put(head + bytes(cmd_n - 8))
-                pub_tel.put(head + bytes(tel_n - 8))
+                pub_cmd.put(head + bytes(cmd_n - 8))  # first, as a real follower sends it
+                if not command_only:
+                    pub_est.put(head + bytes(est_n - 8))
+                    pub_tel.put(head + bytes(tel_n - 8))
         finally:
             for sub in subs:
                 sub.undeclare()
@@ -180,7 +187,8 @@ def _stub_main(argv: list[str]) -> int:
     if role == "router":
         _stub_router(endpoint, stop)
     elif role == "follower":
-        _stub_follower(endpoint, int(argv[2]), [int(j) for j in argv[3].split(",") if j], stop)
+        _stub_follower(endpoint, int(argv[2]), [int(j) for j in argv[3].split(",") if j], stop,
+                       command_only=argv[4:5] == ["command-only"])
     elif role == "mocap":
         _stub_mocap(endpoint, int(argv[2]), float(argv[3]), int(argv[4]), float(argv[5]), float(argv[6]))
     else:
@@ -189,7 +197,8 @@ def _stub_main(argv: list[str]) -> int:
 
 
 # -- the benchmark ----------------------------------------------------------------------------
-def measure_floor(followers: int, rate: float, seconds: float, warmup: float = 3.0) -> dict:
+def measure_floor(followers: int, rate: float, seconds: float, warmup: float = 3.0,
+                  command_only: bool = False) -> dict:
     """Run the stub fleet once; latency and missed ticks as in the real bench, CPU per process."""
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -204,7 +213,8 @@ def measure_floor(followers: int, rate: float, seconds: float, warmup: float = 3
         router = subprocess.Popen(stub + ["router", endpoint], stdout=subprocess.DEVNULL, **quiet)
         procs.append(router)
         time.sleep(1.0)
-        nodes = [subprocess.Popen(stub + ["follower", endpoint, str(i), ",".join(map(str, neighbours[i]))],
+        mode = ["command-only"] if command_only else []
+        nodes = [subprocess.Popen(stub + ["follower", endpoint, str(i), ",".join(map(str, neighbours[i]))] + mode,
                                   stdout=subprocess.DEVNULL, **quiet) for i in range(1, followers + 1)]
         procs += nodes
         time.sleep(2.0 + 0.05 * followers)  # every stub connected and subscribed
@@ -240,11 +250,11 @@ def measure_floor(followers: int, rate: float, seconds: float, warmup: float = 3
     cpu["mocap"] = None if stats["cpu_percent"] is None else round(stats["cpu_percent"], 1)
     return {"followers": followers, "rate_hz": rate, "seconds": round(wall, 1), "ticks": stats["ticks"],
             "p50_ms": stats["p50_ms"], "p99_ms": stats["p99_ms"], "missed_ratio": stats["missed_ratio"],
-            "cpu_percent_mean": cpu, "floor": True}
+            "cpu_percent_mean": cpu, "floor": True, "command_only": command_only}
 
 
 def run_floor(args: argparse.Namespace) -> int:
-    r = measure_floor(args.followers, args.rate, args.seconds)
+    r = measure_floor(args.followers, args.rate, args.seconds, command_only=args.command_only)
     if args.json:
         print(json.dumps(r, indent=2))
         return 0

@@ -127,6 +127,7 @@ class Recorder:
 
             if self.scenario_text is not None:
                 writer.add_metadata(name="scenario", data={"toml": self.scenario_text, "fleet": self.fleet})
+            f.flush()  # the file shows its header once the recorder listens (scripts can wait for it)
             alive_schema = {"title": "Alive", "type": "object",
                             "properties": {"name": {"type": "string"}, "alive": {"type": "boolean"}}}
             drain_until = None

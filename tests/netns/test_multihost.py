@@ -67,7 +67,10 @@ def test_generated_lab_scripts_run_a_fleet(tmp_path):
                 sys.executable, "-m", "deploy.cli", "record", str(rec), "--scenario", str(out / "scenario.toml"),
                 "--router", f"tcp/{topo.host_ip('h0')}:{port}", "--credentials", str(out / "credentials" / "recorder.json")]),
                 cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-            time.sleep(1.5)
+            # the recorder opens its file once it has subscribed: h1's robots start after that
+            wait_until(lambda: rec.exists() and rec.stat().st_size > 0 or recorder.poll() is not None, 30,
+                       what="the recorder to subscribe")
+            assert recorder.poll() is None, recorder.stderr.read()
             procs.append(subprocess.Popen(topo.exec_argv("h1", ["sh", str(out / "h1" / "start.sh")]), cwd=ROOT, env=env))
             procs[-1].wait(30)
             time.sleep(15.0)
