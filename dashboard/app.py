@@ -37,6 +37,7 @@ import zenoh
 from agents import wire
 from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, endpoints_from, open_client
 from dashboard.decode import Decoder
+from dashboard.framing import ASSUMED_ASPECT, CAMERA_DIRECTION, FOV_Y, body_points, camera_offset, scenario_framing
 from dashboard.model import PRESETS, SceneModel, edge_label, formation_preset, parse_edge_label
 from dashboard.render import PanelView, SceneRenderer, fleet_centre
 from deploy.argtypes import positive_float
@@ -51,7 +52,12 @@ DEFERRED_STREAMS = ("/telemetry", "/cmd")  # decoded at the tables' rate, not ev
 # several samples of every stream, of which only the last is used. Each queued sample pins zenoh's
 # receive buffer (measured: a full ring of 4096 held ~180 MB), so the ring is kept small.
 RING_SAMPLES = 1024
-CAMERA_OFFSET = np.array([-0.4, -4.5, 4.0])  # m, from the point the camera looks at
+CAMERA_OFFSET = 6.0 * CAMERA_DIRECTION  # m, from the point the camera looks at (nothing to frame)
+# A new tab's camera is placed by us (framing the scenario, dashboard.framing) and held there until
+# the tab reports that pose back, for at least PLACE_HOLD_S: a tab first reports viser's default
+# camera, and that report (or its late initial camera) could otherwise become the followed offset.
+PLACE_HOLD_S = 1.5
+PLACE_TIMEOUT_S = 5.0  # then the tab's camera is its own whatever it reported
 CONNECT_TIMEOUT_MS = 1000  # one attempt to reach the router; short, so SIGTERM is honoured fast
 RETRY_S = 1.0
 
@@ -128,11 +134,18 @@ class Dashboard:
         self.replay = replay
         self.period = 1.0 / render_hz
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
-        # a wide panel: the follower and link tables fit without wrapping
+        # a wide panel: the follower and link tables fit without wrapping; docked at the right
+        # edge, so the 3D view is the rest of the window and nothing of the scene hides under it
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
-        cx, cy = _scene_centre(scenario)
-        self.server.initial_camera.position = tuple(np.array([cx, cy, 0.0]) + CAMERA_OFFSET)
-        self.server.initial_camera.look_at = (cx, cy, 0.0)
+        self.server.gui.main_panel.dock_right()
+        # the scenario's points to frame and the robots' start centre (None: no scenario)
+        self._framing = scenario_framing(scenario) if scenario is not None else None
+        look = self._framing[1] if self._framing is not None else np.zeros(3)
+        rel = camera_offset(*self._framing) if self._framing is not None else CAMERA_OFFSET
+        self.server.initial_camera.position = tuple(look + rel)
+        self.server.initial_camera.look_at = tuple(look)
+        self._placing: dict[int, _Placing] = {}  # client id -> its camera, being placed
+        self._placed: set[int] = set()
         self.lock = threading.RLock()  # the model and the feed
         self.model = self.new_model()
         self.decoder = Decoder(self.fleet)
@@ -153,6 +166,7 @@ class Dashboard:
         with self.server.gui.add_folder("View", order=60):
             self.follow = self.server.gui.add_checkbox("Follow the fleet", True,
                                                        hint="move every tab's camera along with the robots")
+            self.legend = self.server.gui.add_markdown(legend_markdown(self.model.trail_fade_s))
         if replay is None:
             self.controls: LiveControls | ReplayControls = LiveControls(self)
         else:
@@ -266,24 +280,60 @@ class Dashboard:
 
         The camera is placed absolutely (look-at = the fleet's centre, position = that plus the
         tab's current camera-to-target vector), so a camera report from the tab that crosses our
-        update costs nothing; incremental moves would drift behind the fleet.
+        update costs nothing; incremental moves would drift behind the fleet. A new tab first
+        gets the vector that frames the scenario on its canvas (see PLACE_HOLD_S).
         """
         centre = fleet_centre(scene)
         if centre is None or not self.follow.value:
             return
         c = np.array([centre[0], centre[1], 0.0])
-        for client in self.server.get_clients().values():
+        now = time.time()
+        clients = self.server.get_clients()
+        for cid in [cid for cid in self._placing if cid not in clients]:
+            del self._placing[cid]
+        self._placed &= set(clients)
+        for cid, client in clients.items():
             camera = client.camera
             if camera.update_timestamp == 0.0:  # the tab has not told us its camera yet
                 continue
             look_at = np.asarray(camera.look_at)
+            rel = np.asarray(camera.position) - look_at
+            placing = self._placing.get(cid)
+            if placing is None and cid not in self._placed:
+                placing = self._placing[cid] = _Placing(self._framing_offset(camera, scene), now)
+            if placing is not None:
+                placing.rel = self._framing_offset(camera, scene)  # the canvas may still change size
+                on_it = np.allclose(rel, placing.rel, atol=0.02) and np.hypot(*(c - look_at)[:2]) < 0.005
+                echoed = camera.update_timestamp > placing.pushed  # the tab's own report, not our last set
+                if (on_it and echoed and now - placing.since >= PLACE_HOLD_S) or now - placing.since > PLACE_TIMEOUT_S:
+                    del self._placing[cid]  # placed: from now on its offset is the user's
+                    self._placed.add(cid)
+                else:
+                    if not on_it:
+                        camera.position = c + placing.rel
+                        camera.look_at = c
+                        placing.pushed = time.time()
+                    continue
             if np.hypot(*(c - look_at)[:2]) < 0.005:
                 continue
-            rel = np.asarray(camera.position) - look_at
             if not np.all(np.isfinite(rel)) or np.linalg.norm(rel) < 0.1:
                 rel = CAMERA_OFFSET
             camera.position = c + rel  # moves look-at along, onto c
             camera.look_at = c
+
+    def _framing_offset(self, camera, scene) -> np.ndarray:
+        """Camera minus look-at that frames the scenario (or, without one, the bodies in view) on
+        this tab's canvas."""
+        w, h = camera.image_width, camera.image_height
+        aspect = w / h if w > 0 and h > 0 else ASSUMED_ASPECT
+        fov = camera.fov if camera.fov > 0 else FOV_Y
+        if self._framing is not None:
+            return camera_offset(*self._framing, aspect=aspect, fov_y=fov)
+        xy = [(b.x, b.y) for b in scene.bodies]
+        centre = fleet_centre(scene)
+        if not xy or centre is None:
+            return CAMERA_OFFSET
+        return camera_offset(body_points(xy, self.model.R), (*centre, 0.0), aspect=aspect, fov_y=fov)
 
     # -- operator commands ------------------------------------------------------------------
     def publish(self, key: str, msg: wire.Message) -> bool:
@@ -417,12 +467,22 @@ class ReplayControls:
             self.dash.replay.speed = float(self.speed.value)
 
 
-def _scene_centre(scenario) -> tuple[float, float]:
-    """Where the camera looks first: the middle of the scenario's starting bodies (or 0, 0)."""
-    if scenario is None:
-        return 0.0, 0.0
-    xy = [p[:2] for p in scenario.initial_poses] + [tuple(o) for o in scenario.obstacle_positions]
-    return float(sum(p[0] for p in xy) / len(xy)), float(sum(p[1] for p in xy) / len(xy))
+def legend_markdown(trail_fade_s: float) -> str:
+    """What the scene's marks mean (the View folder)."""
+    return (f"**Trails**: each robot's path over the last {trail_fade_s:g} s, fading with age.  \n"
+            "**Outlined chevrons**: each follower's estimate of the leader (x̂, ŷ, θ̂), in its colour, "
+            "above the leader; their sizes cycle with the id, so agreeing estimates nest.  \n"
+            "**Diamonds**: formation targets p_L + Ξ_i.  \n"
+            "**Rings**: r (red) and R (grey, orange while another body is inside).")
+
+
+@dataclass
+class _Placing:
+    """A tab's camera being placed: the offset it gets, since when, when we last sent it."""
+
+    rel: np.ndarray
+    since: float
+    pushed: float = -math.inf
 
 
 # -- the command ------------------------------------------------------------------------------

@@ -23,6 +23,14 @@ Definitions (the same as the README's, computed from what the dashboard receives
   (dropped > stale > missing > fresh); a direction whose follower is offline or has sent no
   telemetry for ``telemetry_timeout_s`` is unknown and does not count; an edge with no known
   direction is "unknown".
+* **Trail fade**: a trail point's weight in [0, 1] (1 at the robot, 0 where the trail ends),
+  the square root of the smaller of its age ramp (1 - age / ``trail_fade_s``, age in simulated
+  seconds) and its place in the trail's buffer (the root keeps most of a trail strong and fades
+  its end); the renderer blends the robot's colour toward the background by it, so a
+  trail reads as a path with a head (a circling robot leaves a fading arc, not a closed ring).
+* **Ghost**: follower i's estimate (x̂, ŷ, θ̂) of the leader, drawn as an outlined chevron in i's
+  colour whose size cycles with i (:func:`ghost_scale`), so estimates that agree with each
+  other and with the leader nest instead of hiding one another.
 * **Observer error** of follower i: the largest absolute component of (x̂-x_L, ŷ-y_L, θ̂-θ_L
   wrapped, v̂-v_L, ŵ-w_L), its estimate moved along its rates to the stamp of the leader state
   (as ``observer_error`` of timeseries.csv, per follower).
@@ -56,6 +64,11 @@ FOLLOWER_COLOURS = (
     (227, 119, 194), (23, 190, 207), (188, 189, 34), (127, 127, 127), (57, 59, 121),
 )
 
+BACKGROUND_COLOUR = (255, 255, 255)  # the page's (viser's light theme): trails fade toward it
+GHOST_SCALES = (1.0, 1.3, 1.6, 1.9)  # follower i's ghost takes GHOST_SCALES[(i - 1) % 4]
+GHOST_LENGTH_M = 0.32  # a ghost chevron at scale 1: tip to back (m)
+GHOST_WIDTH_M = 0.24  # and across its back (m)
+
 LINK_STATES = ("fresh", "missing", "stale", "dropped")  # from best to worst
 PRESETS = ("scenario", "line", "wedge", "column")
 
@@ -65,6 +78,63 @@ def robot_colour(robot: int) -> tuple[int, int, int]:
     if robot == wire.LEADER_ID:
         return LEADER_COLOUR
     return FOLLOWER_COLOURS[(robot - 1) % len(FOLLOWER_COLOURS)]
+
+
+def ghost_scale(follower: int) -> float:
+    """The size of follower ``follower``'s ghost relative to GHOST_LENGTH_M (see the module docstring)."""
+    return GHOST_SCALES[(int(follower) - 1) % len(GHOST_SCALES)]
+
+
+def chevron_segments(poses: npt.ArrayLike, scales: npt.ArrayLike) -> Array:
+    """The outline of a chevron (an arrowhead pointing along the heading) at each pose.
+
+    Args:
+        poses: (G, 3) x, y, theta (world frame, m and rad).
+        scales: (G,) size of each chevron relative to GHOST_LENGTH_M x GHOST_WIDTH_M.
+
+    Returns:
+        (4 G, 2, 2) line segments in the plane, the 4 of chevron g at rows 4 g .. 4 g + 3: tip to
+        left back corner, to the notch, to the right back corner, back to the tip. The chevron is
+        centred on its pose (tip at +L/2 along the heading, back corners at -L/2).
+    """
+    p = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    s = np.asarray(scales, dtype=np.float64).reshape(-1)
+    if s.shape[0] != p.shape[0]:
+        raise ValueError(f"need one scale per pose, got {s.shape[0]} scales for {p.shape[0]} poses")
+    half_l, half_w = GHOST_LENGTH_M / 2, GHOST_WIDTH_M / 2
+    # the outline in the chevron's own frame, closed: tip, left back, notch, right back, tip
+    local = np.array([[half_l, 0.0], [-half_l, half_w], [-half_l / 2, 0.0], [-half_l, -half_w], [half_l, 0.0]])
+    c, sn = np.cos(p[:, 2]), np.sin(p[:, 2])
+    rot = np.stack([np.stack([c, -sn], -1), np.stack([sn, c], -1)], -2)  # (G, 2, 2)
+    pts = np.einsum("gij,kj->gki", rot, local) * s[:, None, None] + p[:, None, :2]  # (G, 5, 2)
+    return np.stack([pts[:, :-1], pts[:, 1:]], axis=2).reshape(-1, 2, 2)
+
+
+def trail_weights(stamps: npt.ArrayLike, now: float, fade_s: float, capacity: int) -> Array:
+    """The fade weight of each point of a trail (see the module docstring): (k,) in [0, 1].
+
+    Args:
+        stamps: (k,) simulated time of each point, oldest first.
+        now: the latest frame's stamp (s).
+        fade_s: age at which a point has faded out (s).
+        capacity: points the trail's buffer holds (a full buffer fades out at its oldest point,
+            so a fast robot's trail does not end abruptly).
+    """
+    t = np.asarray(stamps, dtype=np.float64).reshape(-1)
+    k = t.shape[0]
+    by_age = 1.0 - (now - t) / fade_s
+    by_place = (np.arange(k) + 1 + max(capacity - k, 0)) / capacity
+    return np.sqrt(np.clip(np.minimum(by_age, by_place), 0.0, 1.0))
+
+
+def fade_toward(colour: npt.ArrayLike, weights: npt.ArrayLike,
+                background: tuple[int, int, int] = BACKGROUND_COLOUR) -> npt.NDArray[np.uint8]:
+    """``colour`` (3,) or (k, 3) blended toward ``background`` by (k,) weights (1: the colour,
+    0: the background): (k, 3) uint8."""
+    w = np.asarray(weights, dtype=np.float64).reshape(-1, 1)
+    c = np.asarray(colour, dtype=np.float64).reshape(-1, 3)
+    bg = np.asarray(background, dtype=np.float64)
+    return np.rint(bg + (c - bg) * w).astype(np.uint8)
 
 
 def edge_label(a: int, b: int) -> str:
@@ -194,6 +264,7 @@ class Scene:
     frame_wall: float  # publisher clock of that frame (NaN: none)
     bodies: tuple[BodyView, ...]
     trails: Mapping[int, Array] | None  # robot id -> (k, 2) oldest first (None: not asked for)
+    trail_fade: Mapping[int, Array] | None  # robot id -> (k,) fade weight of each trail point
     targets: Mapping[int, tuple[float, float]]  # follower id -> p_L + Xi_i
     ghosts: Mapping[int, tuple[float, float, float]]  # follower id -> its estimate (x̂, ŷ, θ̂)
     edges: tuple[EdgeView, ...] | None  # None: not asked for
@@ -203,27 +274,26 @@ class Scene:
 
 
 class _Trail:
-    """A robot's trail: a ring buffer of the last ``capacity`` points, (capacity, 2)."""
+    """A robot's trail: a ring buffer of the last ``capacity`` points (x, y, stamp), (capacity, 3)."""
 
     __slots__ = ("buf", "n", "head")
 
     def __init__(self, capacity: int) -> None:
-        self.buf = np.empty((capacity, 2), dtype=np.float64)
+        self.buf = np.empty((capacity, 3), dtype=np.float64)
         self.n = 0
         self.head = 0  # where the next point goes
 
-    def add(self, x: float, y: float, min_step: float) -> None:
+    def add(self, x: float, y: float, stamp: float, min_step: float) -> None:
         if self.n:
             last = self.buf[self.head - 1]
             if math.hypot(x - last[0], y - last[1]) < min_step:
                 return
-        self.buf[self.head, 0] = x
-        self.buf[self.head, 1] = y
+        self.buf[self.head] = (x, y, stamp)
         self.head = (self.head + 1) % self.buf.shape[0]
         self.n = min(self.n + 1, self.buf.shape[0])
 
     def array(self) -> Array:
-        """The points, oldest first: (n, 2), a copy."""
+        """The points with their stamps, oldest first: (n, 3), a copy."""
         if self.n < self.buf.shape[0]:
             return self.buf[:self.n].copy()
         return np.concatenate([self.buf[self.head:], self.buf[:self.head]])
@@ -247,6 +317,7 @@ class SceneModel:
         r, R: collision and detection radii (m); defaults of the scenario schema.
         trail_points: points kept per trail.
         trail_step_m: a trail point is added once the robot moved this far from the last one.
+        trail_fade_s: simulated seconds over which a trail point fades out (and is dropped).
         history_points: points kept in the E / min-distance history.
         telemetry_timeout_s: wall seconds after which a follower's telemetry no longer counts
             for the link states.
@@ -260,6 +331,7 @@ class SceneModel:
     R: float = 0.6
     trail_points: int = 200
     trail_step_m: float = 0.05
+    trail_fade_s: float = 15.0
     history_points: int = 2400
     telemetry_timeout_s: float = 1.0
     body_ids: Sequence[int] = ()  # the scenario's bodies: always admitted (see _admit)
@@ -267,6 +339,8 @@ class SceneModel:
     def __post_init__(self) -> None:
         if self.trail_points < 2 or self.history_points < 2:
             raise ValueError("trail_points and history_points must be at least 2")
+        if not self.trail_fade_s > 0:
+            raise ValueError(f"trail_fade_s must be positive, got {self.trail_fade_s}")
         if not 0 < self.r < self.R:
             raise ValueError(f"need 0 < r < R, got r={self.r}, R={self.R}")
         self.scenario_xi: dict[int, tuple[float, float]] = dict(self.xi)
@@ -442,7 +516,7 @@ class SceneModel:
         trail = self._trails.get(robot)
         if trail is None:
             trail = self._trails[robot] = _Trail(self.trail_points)
-        trail.add(x, y, self.trail_step_m)
+        trail.add(x, y, self.frame.stamp if self.frame is not None else 0.0, self.trail_step_m)
 
     def _robot_xy(self, robot: int) -> tuple[float, float] | None:
         p = self._poses.get(robot)
@@ -595,12 +669,21 @@ class SceneModel:
             E=self.E, min_distance=self.min_distance, r=self.r, R=self.R,
             paused=bool(f.paused) if f is not None else False, frames_seen=self._frames_seen,
         )
-        trail_arrays = {i: tr.array() for i, tr in self._trails.items()} if trails else None
+        trail_arrays: dict[int, Array] | None = None
+        trail_fade: dict[int, Array] | None = None
+        if trails:
+            trail_arrays, trail_fade = {}, {}
+            for i, tr in self._trails.items():
+                pts = tr.array()
+                w = trail_weights(pts[:, 2], self._last_stamp, self.trail_fade_s, self.trail_points)
+                # points that faded out are dropped, but for the last one: the trail fades into it
+                keep = max(int(np.argmax(w > 0)) - 1, 0) if (w > 0).any() else max(w.shape[0] - 1, 0)
+                trail_arrays[i], trail_fade[i] = pts[keep:, :2].copy(), w[keep:]
         history = (np.array(self._hist_t, dtype=np.float64), np.array(self._hist_E, dtype=np.float64),
                    np.array(self._hist_d, dtype=np.float64))
         return Scene(
             seq=f.seq if f is not None else -1, frame_wall=f.wall if f is not None else math.nan,
-            bodies=tuple(bodies), trails=trail_arrays, targets=targets, ghosts=ghosts,
+            bodies=tuple(bodies), trails=trail_arrays, trail_fade=trail_fade, targets=targets, ghosts=ghosts,
             edges=self._edge_views(now_wall) if details else None, panel=panel,
             rows=tuple(rows) if rows is not None else None, history=history,
         )

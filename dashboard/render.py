@@ -11,11 +11,14 @@ Scene tree (z up, metres, the world frame of the README):
     /obstacles              posts
     /rings/r, /rings/R      the APF circles of every body (R turns orange while intruded)
     /labels/robot<i>, ...   one label per body ("L" is the leader)
-    /trails                 one line-segment set, a colour per robot (re-sent every second)
+    /trails                 one line-segment set, a colour per robot fading toward the
+                            background with age (re-sent every second)
     /trails_recent          what each robot drew since /trails was sent (re-sent at 10 Hz)
     /graph                  one line-segment set, an edge per link coloured by its health
     /targets                markers at p_L + Xi_i
-    /ghosts                 translucent arrows at each follower's estimate of the leader
+    /ghosts                 one line-segment set: an outlined chevron at each follower's estimate
+                            of the leader, in its colour, just above the leader's top, its size
+                            cycling with the follower's id (coinciding estimates nest)
 """
 
 from __future__ import annotations
@@ -27,7 +30,8 @@ import numpy as np
 import viser
 
 from agents import wire
-from dashboard.model import Scene
+from dashboard.framing import robots_centre
+from dashboard.model import Scene, chevron_segments, fade_toward, ghost_scale
 
 RING_R_COLOUR = (200, 60, 60)  # collision circle r
 RING_BIG_COLOUR = (120, 120, 140)  # detection circle R, nobody inside
@@ -57,6 +61,8 @@ TRAIL_REFRESH_S = 1.0  # the whole trails are re-sent this often; in between, on
 
 Z_RING = 0.004
 Z_TRAIL = 0.008
+Z_GHOST = 0.17  # just above the leader's top (0.12 m x its scale 1.25): a ghost on the leader shows
+GHOST_THICKNESS_PX = 2.5
 Z_GRAPH = 0.28
 Z_LABEL = 0.4
 # A label follows its body once the body is this far from where the label was last put. Each
@@ -81,14 +87,6 @@ def grid_lines(extent_m: float, step_m: float) -> np.ndarray:
     pts[:k, 0, 0], pts[:k, 1, 0], pts[:k, :, 1] = -half, half, ticks[:, None]  # along x
     pts[k:, :, 0], pts[k:, 0, 1], pts[k:, 1, 1] = ticks[:, None], -half, half  # along y
     return pts
-
-
-def _arrow_mesh(length: float, width: float, z: float) -> tuple[np.ndarray, np.ndarray]:
-    """A flat arrowhead pointing along +x (a ghost of the leader)."""
-    v = np.array([[length / 2, 0, z], [-length / 2, width / 2, z], [-length / 4, 0, z], [-length / 2, -width / 2, z]],
-                 dtype=np.float32)
-    f = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
-    return v, f
 
 
 def _diamond_mesh(size: float, z: float) -> tuple[np.ndarray, np.ndarray]:
@@ -200,7 +198,11 @@ class SceneRenderer:
         self.rings_r = _Batched(self.scene, "/rings/r", annulus_mesh(r, 0.02, Z_RING))
         self.rings_big = _Batched(self.scene, "/rings/R", annulus_mesh(R, 0.02, Z_RING))
         self.targets = _Batched(self.scene, "/targets", _diamond_mesh(0.06, 0.08))
-        self.ghosts = _Batched(self.scene, "/ghosts", _arrow_mesh(0.34, 0.24, 0.03), opacity=0.45)
+        self.ghosts = self.scene.add_line_segments("/ghosts", points=np.zeros((1, 2, 3), np.float32),
+                                                   colors=np.zeros((1, 2, 3), np.uint8), thickness=GHOST_THICKNESS_PX,
+                                                   thickness_units="screen", visible=False)
+        self._ghost_ids: tuple = ()
+        self._ghost_colours: np.ndarray | None = None
         self.labels: dict[tuple[int, int], tuple[viser.LabelHandle, str, tuple[float, float]]] = {}
         self.trails = self.scene.add_line_segments("/trails", points=np.zeros((1, 2, 3), np.float32),
                                                    colors=np.zeros((1, 2, 3), np.uint8), thickness=0.025,
@@ -281,7 +283,10 @@ class SceneRenderer:
         colour = {b.id: b.colour for b in scene.bodies if b.kind == wire.ROBOT}
         trails = {rid: tr for rid, tr in scene.trails.items() if tr.shape[0] >= 2}  # type: ignore[union-attr]
         now = time.monotonic()
+        fade = scene.trail_fade or {}
+        weights = {rid: fade.get(rid, np.ones(tr.shape[0])) for rid, tr in trails.items()}
         recent: dict[int, np.ndarray] | None = None
+        recent_w: dict[int, np.ndarray] = {}
         if now - self._trails_at < TRAIL_REFRESH_S and set(trails) == set(self._anchors):
             recent = {}
             for rid, tr in trails.items():
@@ -291,13 +296,14 @@ class SceneRenderer:
                     recent = None
                     break
                 recent[rid] = tr[at[-1]:]
+                recent_w[rid] = weights[rid][at[-1]:]
         if recent is None:
             self._trails_at = now
             self._anchors = {rid: tr[-1].copy() for rid, tr in trails.items()}
-            _set_segments(self.trails, trails, colour)
-            _set_segments(self.trails_recent, {}, colour)
+            _set_segments(self.trails, trails, colour, weights)
+            _set_segments(self.trails_recent, {}, colour, {})
         else:
-            _set_segments(self.trails_recent, recent, colour)
+            _set_segments(self.trails_recent, recent, colour, recent_w)
 
     def _update_graph(self, scene: Scene) -> None:
         pos = {b.id: (b.x, b.y) for b in scene.bodies if b.kind == wire.ROBOT}
@@ -330,16 +336,36 @@ class SceneRenderer:
         pos = np.array([[*scene.targets[i], 0.0] for i in ids], np.float32).reshape(-1, 3)
         cols = np.array([colour.get(i, OFFLINE_COLOUR) for i in ids], np.uint8).reshape(-1, 3)
         self.targets.update(ids, pos, None, cols)
+        self._update_ghosts(scene, colour)
+
+    def _update_ghosts(self, scene: Scene, colour: dict[int, tuple[int, int, int]]) -> None:
         ids = tuple(sorted(scene.ghosts))
-        pos = np.array([[scene.ghosts[i][0], scene.ghosts[i][1], 0.0] for i in ids], np.float32).reshape(-1, 3)
-        wxyz = np.array([yaw_wxyz(scene.ghosts[i][2]) for i in ids], np.float32).reshape(-1, 4)
-        cols = np.array([colour.get(i, OFFLINE_COLOUR) for i in ids], np.uint8).reshape(-1, 3)
-        self.ghosts.update(ids, pos, wxyz, cols)
+        if not ids:
+            if self._ghost_ids:
+                self.ghosts.visible = False
+                self._ghost_ids = ()
+            return
+        poses = np.array([scene.ghosts[i] for i in ids], np.float64)
+        segs = chevron_segments(poses, [ghost_scale(i) for i in ids])  # (4 G, 2, 2)
+        points = np.empty((segs.shape[0], 2, 3), np.float32)
+        points[:, :, :2] = segs
+        # a level per chevron, 1 mm apart, so coinciding outlines do not z-fight
+        points[:, :, 2] = (Z_GHOST + 0.001 * np.repeat(np.arange(len(ids)) % 16, 4))[:, None]
+        cols = np.array([colour.get(i, OFFLINE_COLOUR) for i in ids], np.uint8)
+        cols = np.repeat(np.repeat(cols, 4, axis=0)[:, None, :], 2, axis=1)
+        self.ghosts.points = points
+        if ids != self._ghost_ids or not np.array_equal(cols, self._ghost_colours):
+            self.ghosts.colors = cols
+            self._ghost_colours = cols
+        if not self._ghost_ids:
+            self.ghosts.visible = True
+        self._ghost_ids = ids
 
 
 def _set_segments(node: viser.LineSegmentsHandle, trails: dict[int, np.ndarray],
-                  colour: dict[int, tuple[int, int, int]]) -> None:
-    """Draw polylines (robot id -> (k, 2) points) as one line-segment node, a colour per robot."""
+                  colour: dict[int, tuple[int, int, int]], weights: dict[int, np.ndarray]) -> None:
+    """Draw polylines (robot id -> (k, 2) points) as one line-segment node, a colour per robot
+    faded toward the background by each point's weight (robot id -> (k,))."""
     trails = {rid: tr for rid, tr in sorted(trails.items()) if tr.shape[0] >= 2}
     if not trails:
         node.visible = False
@@ -354,7 +380,9 @@ def _set_segments(node: viser.LineSegmentsHandle, trails: dict[int, np.ndarray],
     points[:, 1, :2] = pts[idx + 1]
     points[:, :, 2] = Z_TRAIL
     per_trail = np.array([colour.get(rid, OFFLINE_COLOUR) for rid in trails], np.uint8)
-    colours = np.repeat(np.repeat(per_trail, lengths - 1, axis=0)[:, None, :], 2, axis=1)
+    w = np.concatenate([weights.get(rid, np.ones(tr.shape[0])) for rid, tr in trails.items()])
+    per_point = fade_toward(np.repeat(per_trail, lengths, axis=0), w)
+    colours = np.stack([per_point[idx], per_point[idx + 1]], axis=1)
     # points and colours change together, in the same atomic update
     node.points = points
     node.colors = colours
@@ -362,11 +390,13 @@ def _set_segments(node: viser.LineSegmentsHandle, trails: dict[int, np.ndarray],
 
 
 def fleet_centre(scene: Scene) -> tuple[float, float] | None:
-    """The mean position of the robots (where the camera follows), or None without robots."""
+    """The middle of the robots' extent (where the camera follows, see
+    :func:`dashboard.framing.robots_centre`), or None without robots."""
     xy = [(b.x, b.y) for b in scene.bodies if b.kind == wire.ROBOT]
     if not xy:
         return None
-    return (sum(p[0] for p in xy) / len(xy), sum(p[1] for p in xy) / len(xy))
+    c = robots_centre(xy)
+    return float(c[0]), float(c[1])
 
 
 def fmt(value: float, spec: str, unit: str = "") -> str:

@@ -312,6 +312,23 @@ def test_a_second_tab_shows_the_same_fleet(browser, fleet, page):
         tab.close()
 
 
+def test_the_panel_is_docked_beside_the_scene_and_explains_its_marks(page):
+    """Nothing of the scene hides under the panel: the 3D canvas ends where the docked panel starts
+    (the initial camera frames the scenario on that canvas); the View folder says what the trails,
+    chevrons, diamonds and rings are."""
+    from playwright.sync_api import expect
+
+    canvas = page.locator('canvas[data-engine^="three.js"]')
+    expect(canvas).to_be_visible(timeout=STARTUP_S * 1000)
+    box = canvas.bounding_box()
+    width = page.viewport_size["width"]
+    assert box is not None and box["x"] == 0 and 0.5 * width < box["width"] < width - 300, (box, width)
+    panel = page.get_by_role("button", name="Pause", exact=True).bounding_box()
+    assert panel is not None and panel["x"] >= box["width"] - 1, (panel, box)
+    expect(page.get_by_text("Outlined chevrons", exact=False)).to_be_visible()
+    expect(page.get_by_text("fading with age", exact=False)).to_be_visible()
+
+
 def test_the_webgl_canvas_is_not_blank(page):
     from PIL import Image
 

@@ -6,6 +6,7 @@ import itertools
 import math
 import subprocess
 import sys
+import time
 import typing
 
 import msgspec
@@ -14,13 +15,21 @@ import pytest
 
 from agents import wire
 from dashboard.decode import Decoder
+from dashboard import framing
 from dashboard.model import (
+    BACKGROUND_COLOUR,
+    GHOST_LENGTH_M,
+    GHOST_WIDTH_M,
     PRESETS,
     SceneModel,
+    chevron_segments,
     edge_label,
+    fade_toward,
     formation_preset,
+    ghost_scale,
     parse_edge_label,
     robot_colour,
+    trail_weights,
 )
 from dashboard.replay import Replay, events_from_topics, message_from_json
 from deploy.record import to_json_obj
@@ -266,6 +275,236 @@ def test_targets_are_leader_plus_offsets_and_ghosts_are_estimates(formation_sc):
     assert scene.ghosts == {2: (1.5, -0.5, 0.25)}
 
 
+# -- trail fade ------------------------------------------------------------------------------------
+def test_trail_weights_are_one_at_the_head_and_fade_out_with_age():
+    stamps = np.array([0.0, 5.0, 10.0, 12.5, 15.0, 20.0])
+    w = trail_weights(stamps, now=20.0, fade_s=10.0, capacity=100)
+    np.testing.assert_allclose(w, [0.0, 0.0, 0.0, math.sqrt(0.25), math.sqrt(0.5), 1.0])
+    assert np.all(np.diff(w) >= 0)
+
+
+def test_a_full_trail_buffer_fades_out_at_its_oldest_point_whatever_the_age():
+    stamps = np.zeros(50)  # all new
+    w = trail_weights(stamps, now=0.0, fade_s=10.0, capacity=50)
+    assert w[-1] == 1.0 and w[0] == pytest.approx(math.sqrt(1 / 50))
+    assert np.all(np.diff(w) > 0)
+    short = trail_weights(stamps[:10], now=0.0, fade_s=10.0, capacity=50)  # room left: the place barely fades
+    assert short[0] == pytest.approx(math.sqrt(41 / 50)) and short[-1] == 1.0
+
+
+def test_fade_toward_blends_a_colour_into_the_background():
+    out = fade_toward((31, 119, 180), [1.0, 0.5, 0.0])
+    assert out.dtype == np.uint8 and out.shape == (3, 3)
+    assert tuple(out[0]) == (31, 119, 180)
+    assert tuple(out[2]) == BACKGROUND_COLOUR
+    assert tuple(out[1]) == (143, 187, 218)  # halfway to white, rounded
+    np.testing.assert_array_equal(fade_toward([(0, 0, 0), (255, 0, 0)], [0.0, 1.0], (10, 20, 30)),
+                                  [(10, 20, 30), (255, 0, 0)])
+
+
+def _circle_frames(model, seconds, dt=0.05, v=0.1, w=0.3, paused_after=None):
+    x, y, th = 3.0, 0.0, 0.6
+    for k in range(int(round(seconds / dt)) + 1):
+        t = k * dt if paused_after is None else min(k * dt, paused_after)
+        model.on_frame(frame(k, t, {0: (x, y, th)}), 0.0)
+        x, y, th = x + v * math.cos(th) * dt, y + v * math.sin(th) * dt, th + w * dt
+    return x, y
+
+
+def test_a_circling_leaders_trail_is_an_open_fading_arc_not_a_closed_ring():
+    """paper-avoidance: the leader circles on radius v/w = 1/3 m (a lap in 21 s); after 60 s its
+    trail must not be a closed circle (the look of an APF ring)."""
+    model = SceneModel(trail_fade_s=15.0)
+    _circle_frames(model, 60.0)
+    scene = model.scene(0.0)
+    trail, w = scene.trails[0], scene.trail_fade[0]
+    assert trail.shape == (w.shape[0], 2)
+    assert w[-1] > 0.99 and w[0] == 0.0  # strong at the head (its last point), faded out at its end
+    assert np.all(np.diff(w) >= 0)
+    # the arc covers 15 s of the 21 s lap (one faded point more): a gap of over 70 degrees is left
+    centre = trail.mean(axis=0)
+    ang = np.unwrap(np.arctan2(*(trail - centre).T[::-1]))
+    assert abs(ang[-1] - ang[0]) < 2 * math.pi * 0.8
+    # the whole 60 s are in the buffer, but only the visible part is handed out
+    assert len(trail) < 0.3 * len(model._trails[0].array())
+
+
+def test_trails_do_not_fade_while_the_world_is_paused():
+    model = SceneModel(trail_fade_s=15.0)
+    _circle_frames(model, 10.0)
+    before = model.scene(0.0).trail_fade[0].copy()
+    last = model.frame
+    for k in range(1, 400):  # 20 s of paused frames: same stamp, same poses
+        model.on_frame(msgspec.structs.replace(last, seq=last.seq + k, paused=True), 0.0)
+    np.testing.assert_array_equal(model.scene(0.0).trail_fade[0], before)
+
+
+def test_trails_none_means_no_fade_either():
+    model = SceneModel()
+    _circle_frames(model, 1.0)
+    sc = model.scene(0.0, trails=False)
+    assert sc.trails is None and sc.trail_fade is None
+    with pytest.raises(ValueError, match="trail_fade_s"):
+        SceneModel(trail_fade_s=0.0)
+
+
+# -- ghosts ------------------------------------------------------------------------------------------
+def test_chevron_segments_outline_an_arrowhead_along_the_heading():
+    segs = chevron_segments([(1.0, 2.0, math.pi / 2)], [2.0])
+    assert segs.shape == (4, 2, 2)
+    np.testing.assert_allclose(segs[1:, 0], segs[:-1, 1])  # a closed polyline
+    np.testing.assert_allclose(segs[-1, 1], segs[0, 0])
+    L, W = GHOST_LENGTH_M * 2.0, GHOST_WIDTH_M * 2.0
+    np.testing.assert_allclose(segs[0, 0], (1.0, 2.0 + L / 2), atol=1e-12)  # the tip, ahead (+y)
+    np.testing.assert_allclose(segs[0, 1], (1.0 - W / 2, 2.0 - L / 2), atol=1e-12)  # left back corner
+    np.testing.assert_allclose(segs[1, 1], (1.0, 2.0 - L / 4), atol=1e-12)  # the notch
+    np.testing.assert_allclose(segs[2, 1], (1.0 + W / 2, 2.0 - L / 2), atol=1e-12)  # right back corner
+    assert chevron_segments(np.zeros((0, 3)), []).shape == (0, 2, 2)
+    with pytest.raises(ValueError, match="one scale per pose"):
+        chevron_segments([(0.0, 0.0, 0.0)] * 2, [1.0])
+
+
+def test_coinciding_ghosts_nest_instead_of_hiding_each_other():
+    """Four followers whose estimates agree exactly: four chevrons of four sizes, so each one's
+    outline is drawn apart from the others (the tips are over 4 cm apart)."""
+    ids = [1, 2, 3, 4]
+    scales = [ghost_scale(i) for i in ids]
+    assert len(set(scales)) == 4 and ghost_scale(5) == ghost_scale(1)
+    segs = chevron_segments([(0.5, -0.5, 0.3)] * 4, scales)
+    tips = segs[0::4, 0]
+    gaps = np.linalg.norm(tips[:, None] - tips[None], axis=-1)[np.triu_indices(4, 1)]
+    assert gaps.min() > 0.04
+
+
+# -- camera framing ------------------------------------------------------------------------------------
+def test_leader_path_is_exact_on_a_circle_and_a_line():
+    path = framing.leader_path((3.0, 0.0, 0.6), lambda t: np.full_like(t, 0.1), lambda t: np.full_like(t, 0.3),
+                               2 * math.pi / 0.3, dt=0.05)
+    centre = np.array([3.0 - math.sin(0.6) / 3, math.cos(0.6) / 3])
+    np.testing.assert_allclose(np.hypot(*(path - centre).T), 1 / 3, atol=1e-9)
+    np.testing.assert_allclose(path[-1], path[0], atol=2e-3)  # a lap later (the grid ends within a step)
+    line = framing.leader_path((0.0, 0.0, 0.0), lambda t: np.full_like(t, 0.5), lambda t: np.zeros_like(t), 4.0)
+    np.testing.assert_allclose(line[-1], (2.0, 0.0), atol=1e-12)
+
+
+def _project(points, look_at, offset, fov_y, aspect):
+    """Normalised screen coordinates (x, y in [-1, 1] on screen) and depths of points seen from
+    look_at + offset looking at look_at, z up (a plain look-at camera, written out again)."""
+    cam = np.asarray(look_at) + offset
+    f = -offset / np.linalg.norm(offset)
+    r = np.cross(f, (0, 0, 1.0))
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    q = np.asarray(points) - cam
+    depth = q @ f
+    t = math.tan(fov_y / 2)
+    return (q @ r) / (depth * t * aspect), (q @ u) / (depth * t), depth
+
+
+@pytest.mark.parametrize("name", ["paper-avoidance", "paper-formation", "paper-experiment"])
+@pytest.mark.parametrize("aspect", [892 / 800, 1280 / 800, 0.8])
+def test_the_initial_camera_frames_every_start_the_obstacles_and_the_leaders_path(scenarios_dir, name, aspect):
+    sc = load_scenario(scenarios_dir / f"{name}.toml")
+    points, look = framing.scenario_framing(sc)
+    # what must be in view: every start, every obstacle, the leader's path (near the start area)
+    starts = np.vstack([sc.initial_poses[:, :2], sc.obstacle_positions.reshape(-1, 2)])
+    v, w = sc.reference()
+    path = framing.leader_path(sc.initial_poses[0], v, w, sc.spec.duration_s)
+    path = path[np.hypot(*(path - look[:2]).T) <= framing.REACH_M]
+    must = np.vstack([np.column_stack([starts, np.zeros(len(starts))]), np.column_stack([path, np.zeros(len(path))])])
+    offset = framing.camera_offset(points, look, aspect=aspect)
+    for pts in (points, must):
+        x, y, depth = _project(pts, look, offset, framing.FOV_Y, aspect)
+        assert depth.min() > 0 and np.abs(x).max() <= framing.MARGIN + 1e-9 and np.abs(y).max() <= framing.MARGIN + 1e-9
+    # and it is the closest such camera: 5 % nearer, something falls off the framed area
+    x, y, _ = _project(points, look, 0.95 * offset, framing.FOV_Y, aspect)
+    assert max(np.abs(x).max(), np.abs(y).max()) > framing.MARGIN
+    np.testing.assert_allclose(look[:2], framing.robots_centre(sc.initial_poses[:, :2]))
+
+
+def test_a_leader_that_drives_far_away_is_framed_only_near_the_start(scenarios_dir):
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")  # 20 m north in 40 s
+    points, look = framing.scenario_framing(sc)
+    v, w = sc.reference()
+    full = framing.leader_path(sc.initial_poses[0], v, w, sc.spec.duration_s)
+    assert np.hypot(*(full - look[:2]).T).max() > 15.0
+    reach = np.hypot(*(points[:, :2] - look[:2]).T).max()
+    assert reach <= framing.REACH_M + sc.spec.apf.R + 1e-9
+
+
+def test_camera_distance_is_kept_within_its_limits():
+    look = np.zeros(3)
+    near = framing.camera_offset(np.zeros((1, 3)), look)
+    far = framing.camera_offset(framing.circle_points([(0.0, 0.0)], 500.0), look)
+    assert np.linalg.norm(near) == pytest.approx(framing.DISTANCE_M[0])
+    assert np.linalg.norm(far) == pytest.approx(framing.DISTANCE_M[1])
+    np.testing.assert_allclose(near / np.linalg.norm(near), framing.CAMERA_DIRECTION)
+    with pytest.raises(ValueError, match="vertical"):
+        framing.fit_distance(np.zeros((1, 3)), look, direction=(0.0, 0.0, 1.0))
+
+
+def test_robots_centre_is_the_middle_of_their_extent():
+    np.testing.assert_allclose(framing.robots_centre([(0, 0), (1, 0), (1, 1), (10, 4)]), (5.0, 2.0))
+    with pytest.raises(ValueError):
+        framing.robots_centre(np.zeros((0, 2)))
+
+
+class _FakeCamera:
+    """What Dashboard._follow uses of a viser camera; setting position moves look_at along, like viser."""
+
+    def __init__(self, position, look_at):
+        self.position, self.look_at = np.array(position, float), np.array(look_at, float)
+        self.update_timestamp = time.time()
+        self.image_width, self.image_height, self.fov = 892, 800, framing.FOV_Y
+        self.sets = 0
+
+    def report(self, position, look_at):  # a camera message from the tab
+        self.__dict__.update(position=np.array(position, float), look_at=np.array(look_at, float))
+        self.update_timestamp = time.time() + 1e-6
+
+    def __setattr__(self, name, value):
+        if name == "position" and "sets" in self.__dict__:
+            value = np.asarray(value, float)
+            self.__dict__["look_at"] = self.look_at + (value - self.position)
+            self.__dict__["sets"] += 1
+            self.__dict__["update_timestamp"] = time.time()
+        object.__setattr__(self, name, np.asarray(value, float) if name in ("position", "look_at") else value)
+
+
+def test_a_new_tab_gets_the_framing_camera_even_if_it_first_reports_vipers_default(avoidance_sc, monkeypatch):
+    """A tab first reports viser's default camera (3, 3, 3) and may do so again after our first
+    placement: the followed offset must still become the framing one, then stay the user's."""
+    from types import SimpleNamespace
+
+    from dashboard import app
+
+    monkeypatch.setattr(app, "PLACE_HOLD_S", 0.0)
+    dash = app.Dashboard(port=0, scenario=avoidance_sc)
+    try:
+        dash.model.on_frame(initial_frame(avoidance_sc), 0.0)
+        scene = dash.model.scene(0.0)
+        c = np.array([*framing.robots_centre(avoidance_sc.initial_poses[:, :2]), 0.0])
+        want = framing.camera_offset(*framing.scenario_framing(avoidance_sc), aspect=892 / 800)
+        cam = _FakeCamera((3.0, 3.0, 3.0), (0.0, 0.0, 0.0))
+        monkeypatch.setattr(dash.server, "get_clients", lambda: {7: SimpleNamespace(camera=cam)})
+        dash._follow(scene)
+        np.testing.assert_allclose(cam.look_at, c, atol=1e-9)
+        np.testing.assert_allclose(cam.position - cam.look_at, want, atol=1e-9)
+        cam.report((3.0, 3.0, 3.0), (0.0, 0.0, 0.0))  # a stale report of the default arrives late
+        dash._follow(scene)
+        np.testing.assert_allclose(cam.position - cam.look_at, want, atol=1e-9)  # placed again
+        cam.report(c + want, c)  # the tab echoes our camera: placed
+        dash._follow(scene)
+        assert 7 in dash._placed
+        user = np.array([1.0, -2.0, 2.0])  # the user zooms and orbits: the follow keeps that
+        cam.report(c + (0.5, 0.0, 0.0) + user, c + (0.5, 0.0, 0.0))
+        dash._follow(scene)
+        np.testing.assert_allclose(cam.look_at, c, atol=1e-9)
+        np.testing.assert_allclose(cam.position - cam.look_at, user, atol=1e-9)
+    finally:
+        dash.close()
+
+
 # -- the graph --------------------------------------------------------------------------------------
 def test_edges_come_from_the_scenario_with_health_from_telemetry(formation_sc):
     model = SceneModel.from_scenario(formation_sc)  # chain 1-2-3, leader -> 1
@@ -384,7 +623,7 @@ def test_decoder_drops_and_counts_bad_samples():
 
 
 def test_model_modules_import_without_viser_or_zenoh():
-    code = ("import sys\nimport dashboard.model, dashboard.decode, dashboard.replay\n"
+    code = ("import sys\nimport dashboard.model, dashboard.decode, dashboard.replay, dashboard.framing\n"
             "print(','.join(m for m in ('viser', 'zenoh') if m in sys.modules))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.strip() == ""
