@@ -9,6 +9,7 @@ opens in Foxglove Studio; liveliness changes go on the channel ``<prefix>/alive`
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import logging
 import queue
@@ -66,6 +67,7 @@ def _type_schema(tp) -> dict:
     return {}
 
 
+@functools.cache
 def struct_schema(cls: type[msgspec.Struct]) -> dict:
     """JSON schema (object form) of a wire message, as :func:`to_json_obj` writes it."""
     hints = typing.get_type_hints(cls)
@@ -163,7 +165,9 @@ class Recorder:
                             log.warning("the recording has %d channels, its most: %s and any further new key "
                                         "are left out", CHANNELS_MAX, key)
                         continue
-                    cid = channel(key, cls.__name__, struct_schema(cls))
+                    cid = channels.get(key)
+                    if cid is None:  # (a schema costs ~0.6 ms to build: once per channel, not per message)
+                        cid = channel(key, cls.__name__, struct_schema(cls))
                     wall = getattr(msg, "wall", None)
                     pub_ns = int(wall * 1e9) if wall is not None else log_ns
                     writer.add_message(channel_id=cid, log_time=log_ns, publish_time=pub_ns,
