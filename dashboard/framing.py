@@ -16,6 +16,8 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from agents.core.unicycle import unicycle_step
+
 Array = npt.NDArray[np.float64]
 
 CAMERA_DIRECTION = np.array([-0.4, -4.5, 6.4]) / np.linalg.norm([-0.4, -4.5, 6.4])  # look-at -> camera, 55 deg up
@@ -41,18 +43,16 @@ def robots_centre(xy: npt.ArrayLike) -> Array:
 def leader_path(pose0: npt.ArrayLike, v, w, duration: float, dt: float = PATH_STEP_S) -> Array:
     """The leader's positions from ``pose0`` (x, y, theta) under v(t), w(t) (vectorised functions
     of t, as :meth:`deploy.scenario.Scenario.reference` gives), every ``dt`` over [0, duration]:
-    (K, 2). Unicycle kinematics, integrated exactly for piecewise-constant inputs."""
-    x0, y0, th0 = (float(c) for c in np.asarray(pose0, dtype=np.float64)[:3])
+    (K, 2). The world's own kinematics (agents.core.unicycle), inputs held over each step."""
     t = np.arange(0.0, max(float(duration), 0.0) + dt / 2, dt)
     vs, ws = np.asarray(v(t[:-1]), np.float64), np.asarray(w(t[:-1]), np.float64)
-    th = th0 + np.concatenate([[0.0], np.cumsum(ws * dt)])
-    # over one step at constant (v, w): chord of the arc (sinc form, exact for w = 0 too)
-    half = ws * dt / 2
-    chord = vs * dt * np.sinc(half / np.pi)
-    mid = th[:-1] + half
-    x = x0 + np.concatenate([[0.0], np.cumsum(chord * np.cos(mid))])
-    y = y0 + np.concatenate([[0.0], np.cumsum(chord * np.sin(mid))])
-    return np.column_stack([x, y])
+    pose = np.asarray(pose0, dtype=np.float64)[:3].copy()
+    out = np.empty((len(t), 2))
+    out[0] = pose[:2]
+    for k in range(len(t) - 1):
+        pose = unicycle_step(pose, vs[k], ws[k], dt)
+        out[k + 1] = pose[:2]
+    return out
 
 
 def circle_points(centres: npt.ArrayLike, radius: float, n: int = RING_POINTS) -> Array:
