@@ -279,7 +279,8 @@ class FollowerNode:
     def compute(self, frame: wire.MocapFrame) -> tuple[wire.Estimate, wire.Command, Callable[[], wire.Telemetry]]:
         """Compute tick ``frame.seq``: its estimate and command, and a function that builds its
         telemetry. The run loop sends the command (what the mocap waits for) before it spends
-        time on the rest; the telemetry's link states and compute time are those at the call."""
+        time on the rest. The telemetry's compute time is this call's; its link states are read
+        when the function runs (under the lock, after the command and estimate went out)."""
         t0 = time.perf_counter()
         t = frame.stamp
         self.check_reset(frame)
@@ -352,7 +353,8 @@ class FollowerNode:
         estimate is valid at the tick after the last one it stepped, earlier than t. Move it to t
         along its rates (eq. (4)), by at most ``stale_after`` (as a neighbour's sample is moved,
         and as `formation report` holds a skipped tick), so the observer does not fall behind the
-        leader by a tick per skipped frame. In lockstep no frame is skipped: nothing changes."""
+        leader by a tick per skipped frame. A lockstep run in which every command arrives skips
+        no frame: nothing changes then (the gap is 0 up to rounding, far below half a tick)."""
         if self.est_valid_at is None:
             return
         gap = min(t - self.est_valid_at, self.stale_after)

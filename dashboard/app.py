@@ -283,12 +283,18 @@ class Dashboard:
         update costs nothing; incremental moves would drift behind the fleet. A new tab first
         gets the vector that frames the scenario on its canvas (see PLACE_HOLD_S).
         """
+        clients = self.server.get_clients()
+        if not self.follow.value:
+            # the user steers every tab now: turned back on, Follow keeps each tab's view (no
+            # placement snapping a close-up back to the wide framing)
+            self._placing.clear()
+            self._placed |= {cid for cid, cl in clients.items() if cl.camera.update_timestamp != 0.0}
+            return
         centre = fleet_centre(scene)
-        if centre is None or not self.follow.value:
+        if centre is None:
             return
         c = np.array([centre[0], centre[1], 0.0])
         now = time.time()
-        clients = self.server.get_clients()
         for cid in [cid for cid in self._placing if cid not in clients]:
             del self._placing[cid]
         self._placed &= set(clients)
@@ -303,7 +309,9 @@ class Dashboard:
                 placing = self._placing[cid] = _Placing(self._framing_offset(camera, scene), now)
             if placing is not None:
                 placing.rel = self._framing_offset(camera, scene)  # the canvas may still change size
-                on_it = np.allclose(rel, placing.rel, atol=0.02) and np.hypot(*(c - look_at)[:2]) < 0.005
+                # on it: the tab shows what we last sent (the fleet may have moved on since)
+                on_it = (placing.look is not None and np.allclose(rel, placing.rel, atol=0.02)
+                         and np.hypot(*(placing.look - look_at)[:2]) < 0.005)
                 echoed = camera.update_timestamp > placing.pushed  # the tab's own report, not our last set
                 if (on_it and echoed and now - placing.since >= PLACE_HOLD_S) or now - placing.since > PLACE_TIMEOUT_S:
                     del self._placing[cid]  # placed: from now on its offset is the user's
@@ -312,6 +320,7 @@ class Dashboard:
                     if not on_it:
                         camera.position = c + placing.rel
                         camera.look_at = c
+                        placing.look = c
                         placing.pushed = time.time()
                     continue
             if np.hypot(*(c - look_at)[:2]) < 0.005:
@@ -478,10 +487,12 @@ def legend_markdown(trail_fade_s: float) -> str:
 
 @dataclass
 class _Placing:
-    """A tab's camera being placed: the offset it gets, since when, when we last sent it."""
+    """A tab's camera being placed: the offset it gets, since when, where it was last sent to
+    look and when."""
 
     rel: np.ndarray
     since: float
+    look: np.ndarray | None = None
     pushed: float = -math.inf
 
 

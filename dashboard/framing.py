@@ -28,6 +28,7 @@ MARGIN = 0.9  # the scene fills at most this fraction of the half-width / half-h
 DISTANCE_M = (3.0, 40.0)  # the camera distance is kept within these
 LABEL_Z_M = 0.4  # height of the bodies' labels (dashboard.render.Z_LABEL)
 PATH_STEP_S = 0.05  # integration step of the leader's path
+PATH_MAX_S = 300.0  # the leader's path is framed over this much of the run at most
 RING_POINTS = 12  # points on each framed circle R
 
 
@@ -83,7 +84,9 @@ def scenario_framing(scenario, reach_m: float = REACH_M) -> tuple[Array, Array]:
     R = float(scenario.spec.apf.R)
     starts = np.vstack([poses[:, :2], np.asarray(scenario.obstacle_positions, dtype=np.float64).reshape(-1, 2)])
     v, w = scenario.reference()
-    path = leader_path(poses[0], v, w, scenario.spec.duration_s)
+    # (at most PATH_MAX_S of it: the path is framed within REACH_M anyway, and a long scenario
+    # would cost the dashboard's start a Python step per PATH_STEP_S)
+    path = leader_path(poses[0], v, w, min(scenario.spec.duration_s, PATH_MAX_S))
     path = path[np.hypot(*(path - centre[:2]).T) <= reach_m]
     path = path[::max(1, path.shape[0] // 400)]  # a few hundred points are plenty
     return np.vstack([body_points(starts, R), circle_points(path, R, 8)]), centre

@@ -23,7 +23,8 @@ Definitions (the same as the README's, computed from what the dashboard receives
   (dropped > stale > missing > fresh); a direction whose follower is offline or has sent no
   telemetry for ``telemetry_timeout_s`` is unknown and does not count; an edge with no known
   direction is "unknown".
-* **Trail fade**: a trail point's weight in [0, 1] (1 at the robot, 0 where the trail ends),
+* **Trail fade**: a trail point's weight in [0, 1] (1 at the newest point, 0 where the trail
+  ends; a robot that stands still adds no point, so after ``trail_fade_s`` its trail is gone),
   the square root of the smaller of its age ramp (1 - age / ``trail_fade_s``, age in simulated
   seconds) and its place in the trail's buffer (the root keeps most of a trail strong and fades
   its end); the renderer blends the robot's colour toward the background by it, so a

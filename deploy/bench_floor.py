@@ -98,10 +98,11 @@ def _stub_follower(endpoint: str, me: int, neighbours: list[int], stop: threadin
         if not command_only:
             subs += [s.declare_subscriber(f"bench-floor/est/{j}", on_estimate) for j in neighbours]
         drop = zenoh.CongestionControl.DROP
-        pub_est = s.declare_publisher(f"bench-floor/est/{me}", express=True, congestion_control=drop)
         pub_cmd = s.declare_publisher(f"bench-floor/cmd/{me}", express=True, congestion_control=drop,
                                       priority=zenoh.Priority.REAL_TIME)
-        pub_tel = s.declare_publisher(f"bench-floor/tel/{me}", congestion_control=drop)
+        if not command_only:
+            pub_est = s.declare_publisher(f"bench-floor/est/{me}", express=True, congestion_control=drop)
+            pub_tel = s.declare_publisher(f"bench-floor/tel/{me}", congestion_control=drop)
         done = -1
         try:
             while not stop.is_set():
@@ -258,6 +259,8 @@ def run_floor(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(r, indent=2))
         return 0
+    if r["command_only"]:
+        print("stubs exchange the frame and the commands only (--command-only)")
     print("| followers | rate (Hz) | p50 (ms) | p99 (ms) | missed | CPU % per stub follower | router CPU % | mocap CPU % |")
     print("|---|---|---|---|---|---|---|---|")
     c = r["cpu_percent_mean"]

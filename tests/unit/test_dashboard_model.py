@@ -505,6 +505,64 @@ def test_a_new_tab_gets_the_framing_camera_even_if_it_first_reports_vipers_defau
         dash.close()
 
 
+def _moved_scene(dash, sc, dx, k):
+    """The scene after the whole fleet moved by dx along x (frame k)."""
+    robots = {i: (p[0] + dx, p[1], p[2]) for i, p in enumerate(sc.initial_poses)}
+    obstacles = {oid: tuple(p) for oid, p in zip(sc.obstacle_ids, sc.obstacle_positions)}
+    dash.model.on_frame(frame(k, 0.01 * k, robots, obstacles), 0.01 * k)
+    return dash.model.scene(0.01 * k)
+
+
+def test_placement_ends_when_the_tab_echoes_it_though_the_fleet_moved_on(avoidance_sc, monkeypatch):
+    """The tab echoes the camera we sent a tick later, by which time a moving fleet's centre has
+    moved on: that echo still completes the placement (no re-sending every tick until a timeout)."""
+    from types import SimpleNamespace
+
+    from dashboard import app
+
+    monkeypatch.setattr(app, "PLACE_HOLD_S", 0.0)
+    dash = app.Dashboard(port=0, scenario=avoidance_sc)
+    try:
+        scene = _moved_scene(dash, avoidance_sc, 0.0, 0)
+        cam = _FakeCamera((3.0, 3.0, 3.0), (0.0, 0.0, 0.0))
+        monkeypatch.setattr(dash.server, "get_clients", lambda: {7: SimpleNamespace(camera=cam)})
+        dash._follow(scene)
+        sent_pos, sent_look = cam.position.copy(), cam.look_at.copy()
+        scene = _moved_scene(dash, avoidance_sc, 0.05, 1)  # the fleet moved 5 cm meanwhile
+        cam.report(sent_pos, sent_look)  # the tab's echo of what we sent
+        dash._follow(scene)
+        assert 7 in dash._placed and 7 not in dash._placing
+        c = np.array([*framing.robots_centre(avoidance_sc.initial_poses[:, :2] + (0.05, 0.0)), 0.0])
+        np.testing.assert_allclose(cam.look_at, c, atol=1e-9)  # and it follows the fleet from there
+        np.testing.assert_allclose(cam.position - cam.look_at, sent_pos - sent_look, atol=1e-9)
+    finally:
+        dash.close()
+
+
+def test_turning_follow_back_on_keeps_each_tabs_view(avoidance_sc, monkeypatch):
+    from types import SimpleNamespace
+
+    from dashboard import app
+
+    dash = app.Dashboard(port=0, scenario=avoidance_sc)
+    try:
+        scene = _moved_scene(dash, avoidance_sc, 0.0, 0)
+        cam = _FakeCamera((3.0, 3.0, 3.0), (0.0, 0.0, 0.0))
+        monkeypatch.setattr(dash.server, "get_clients", lambda: {7: SimpleNamespace(camera=cam)})
+        dash.follow.value = False
+        dash._follow(scene)
+        close_up = np.array([0.2, -0.5, 0.6])
+        look = np.array([-1.0, 0.5, 0.0])
+        cam.report(look + close_up, look)  # the user zooms in while Follow is off
+        dash.follow.value = True
+        dash._follow(scene)
+        # the tab is not placed again (no snap to the wide framing): the follow keeps its offset
+        assert 7 in dash._placed
+        np.testing.assert_allclose(cam.position - cam.look_at, close_up, atol=1e-9)
+    finally:
+        dash.close()
+
+
 # -- the graph --------------------------------------------------------------------------------------
 def test_edges_come_from_the_scenario_with_health_from_telemetry(formation_sc):
     model = SceneModel.from_scenario(formation_sc)  # chain 1-2-3, leader -> 1
