@@ -349,16 +349,22 @@ class FollowerNode:
         return estimate, command, telemetry
 
     def _catch_up(self, t: float) -> None:
-        """Frames skipped (in real time a busy follower answers the newest frame only): its
-        estimate is valid at the tick after the last one it stepped, earlier than t. Move it to t
-        along its rates (eq. (4)), by at most ``stale_after`` (as a neighbour's sample is moved,
-        and as `formation report` holds a skipped tick), so the observer does not fall behind the
-        leader by a tick per skipped frame. A lockstep run in which every command arrives skips
-        no frame: nothing changes then (the gap is 0 up to rounding, far below half a tick)."""
+        """Move the own estimate to the frame's time t along its rates (eq. (4)), by at most
+        ``stale_after`` either way (as a neighbour's sample is moved, and as `formation report`
+        holds a skipped tick), when it is valid at another time than t:
+
+        * frames skipped (in real time a busy follower answers the newest frame only): the
+          estimate is valid at the tick after the last one stepped, earlier than t; without this
+          the observer would fall behind the leader by a tick per skipped frame;
+        * a tick stepped again: a pause that lands between frame k and the world's step makes the
+          first frame after it carry t_k again, for which the estimate is a tick ahead.
+
+        A lockstep run in which every command arrives skips no frame: nothing changes then (the
+        gap is 0 up to rounding, far below half a tick). The APF gains are not moved."""
         if self.est_valid_at is None:
             return
-        gap = min(t - self.est_valid_at, self.stale_after)
-        if gap <= 0.5 * self.params.dt:
+        gap = max(-self.stale_after, min(t - self.est_valid_at, self.stale_after))
+        if abs(gap) <= 0.5 * self.params.dt:
             return
         est = self.state.est.copy()
         est[:3] += gap * self.state.rate

@@ -167,3 +167,19 @@ def test_the_catch_up_is_bounded_and_leaves_a_stepped_tick_alone(scenarios_dir):
     node._catch_up(11.0)  # a follower frozen for 10 s moves by at most stale_after along its rates
     assert abs(node.state.est[0] - (est0[0] + 0.1 * node.stale_after)) < 1e-12
     assert abs(node.state.est[3] - est0[3]) == 0.0  # v, w are not rates of anything here
+
+
+def test_a_tick_stepped_again_after_a_pause_starts_from_the_estimate_for_that_time(scenarios_dir):
+    """A pause that lands between frame k and the world's step: the first frame after it carries
+    t_k again, for which the estimate (valid at t_k + dt) is a tick ahead: it is moved back."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = FollowerNode(sc, 2, lockstep=False)
+    rate = np.array([0.1, -0.2, 0.5])
+    node.state = node.state.__class__(est=node.state.est.copy(), rate=rate, gain=node.state.gain)
+    est0 = node.state.est.copy()
+    node.est_valid_at = 1.0
+    node._catch_up(0.99)
+    np.testing.assert_allclose(node.state.est[:3], est0[:3] - 0.01 * rate, atol=1e-12)
+    node.state = node.state.__class__(est=est0.copy(), rate=rate, gain=node.state.gain)
+    node._catch_up(-9.0)  # however far back, at most stale_after
+    np.testing.assert_allclose(node.state.est[:2], est0[:2] - node.stale_after * rate[:2], atol=1e-12)
