@@ -60,8 +60,14 @@ def test_avoidance_at_speed_5_matches_in_process_run(tmp_path):
     # At --speed 5 (2 ms ticks) most commands reach the world one tick late, more under load, so
     # E levels off near 1e-3..2e-2 instead of 1e-6 (measured); E starts at 35. Tolerance: 0.05.
     assert abs(e_run - e_ref) <= 0.05, (e_run, e_ref)
-    # the followers skip ticks at this speed; their observers still settle as in process (1.18 s)
-    assert m["observer_settle_time_s"] is not None and m["observer_settle_time_s"] < 5.0, m["observer_settle_time_s"]
+    # The followers skip ticks at this speed; their observers still converge as in process (1.18 s)
+    # and stay there: under 0.05 in at least 98 % of the ticks after 5 s. (Not "settled to the
+    # end": a robot whose command comes more than 3 frames late, 6 ms at this speed, is stopped by
+    # the world, and a leader stopped for a few ticks under load takes every estimate past 0.05
+    # for half a second, measured; an observer that converged late or drifted fails this.)
+    after = run.observer_error[run.t >= 5.0]
+    share = float(np.mean(after < 0.05))
+    assert share >= 0.98, (share, m["observer_settle_time_s"])
     stats = json.loads((tmp_path / "run" / "mocap-stats.json").read_text())
     assert all(s["answered"] > 0 for s in stats["robots"].values())
 
