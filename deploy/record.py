@@ -9,12 +9,12 @@ opens in Foxglove Studio; liveliness changes go on the channel ``<prefix>/alive`
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import logging
 import queue
 import time
 import typing
+from collections.abc import Callable
 from pathlib import Path
 
 import msgspec
@@ -67,7 +67,6 @@ def _type_schema(tp) -> dict:
     return {}
 
 
-@functools.cache
 def struct_schema(cls: type[msgspec.Struct]) -> dict:
     """JSON schema (object form) of a wire message, as :func:`to_json_obj` writes it."""
     hints = typing.get_type_hints(cls)
@@ -118,14 +117,18 @@ class Recorder:
             schemas: dict[str, int] = {}
             channels: dict[str, int] = {}
 
-            def channel(topic: str, cls_name: str, schema: dict) -> int:
+            def channel(topic: str, cls_name: str, schema_of: Callable[[], dict]) -> int:
+                """The topic's channel id, registered (with its type's schema) on first use: a
+                schema costs ~0.6 ms to build, so it is built once per type, never per message."""
+                cid = channels.get(topic)
+                if cid is not None:
+                    return cid
                 if cls_name not in schemas:
                     schemas[cls_name] = writer.register_schema(
-                        name=cls_name, encoding="jsonschema", data=json.dumps(schema).encode())
-                if topic not in channels:
-                    channels[topic] = writer.register_channel(topic=topic, message_encoding="json",
-                                                              schema_id=schemas[cls_name])
-                return channels[topic]
+                        name=cls_name, encoding="jsonschema", data=json.dumps(schema_of()).encode())
+                cid = channels[topic] = writer.register_channel(topic=topic, message_encoding="json",
+                                                                schema_id=schemas[cls_name])
+                return cid
 
             if self.scenario_text is not None:
                 writer.add_metadata(name="scenario", data={"toml": self.scenario_text, "fleet": self.fleet})
@@ -151,7 +154,7 @@ class Recorder:
                             break
                         continue
                     if key is None:
-                        cid = channel(f"{self.prefix}/{ALIVE_TOPIC}", "Alive", alive_schema)
+                        cid = channel(f"{self.prefix}/{ALIVE_TOPIC}", "Alive", lambda: alive_schema)
                         writer.add_message(channel_id=cid, log_time=log_ns, publish_time=log_ns,
                                            data=json.dumps(payload).encode())
                         continue
@@ -165,9 +168,7 @@ class Recorder:
                             log.warning("the recording has %d channels, its most: %s and any further new key "
                                         "are left out", CHANNELS_MAX, key)
                         continue
-                    cid = channels.get(key)
-                    if cid is None:  # (a schema costs ~0.6 ms to build: once per channel, not per message)
-                        cid = channel(key, cls.__name__, struct_schema(cls))
+                    cid = channel(key, cls.__name__, lambda: struct_schema(cls))
                     wall = getattr(msg, "wall", None)
                     pub_ns = int(wall * 1e9) if wall is not None else log_ns
                     writer.add_message(channel_id=cid, log_time=log_ns, publish_time=pub_ns,
