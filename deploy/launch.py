@@ -32,6 +32,9 @@ from deploy.argtypes import positive_float
 
 log = logging.getLogger("formation.run")
 
+# seconds a stopped process is given to exit before it is killed: the recorder writes its backlog
+SHUTDOWN_GRACE_S = {"node": 10.0, "recorder": 25.0}
+
 
 @dataclass
 class Child:
@@ -350,22 +353,28 @@ class Launcher:
         groups = [[c for c in self.children if c.name != "recorder" and c.name not in routers],
                   [c for c in self.children if c.name == "recorder"],
                   *[[c for c in self.children if c.name == name] for name in reversed(routers)]]
+        stopped = []
         for group in groups:
-            wait_s = 25.0 if group and group[0].name == "recorder" else 3.0
-            for c in group:
-                if c.proc is not None and c.proc.poll() is None:
-                    c.expected_exit = True
-                    c.proc.send_signal(signal.SIGTERM)
-            deadline = time.monotonic() + wait_s
-            for c in group:
-                if c.proc is None:
-                    continue
+            # a node exits in about 0.2 s (measured, also with both cores busy); the grace is for a
+            # machine far worse off than that
+            wait_s = SHUTDOWN_GRACE_S["recorder" if group and group[0].name == "recorder" else "node"]
+            asked = time.monotonic()
+            running = [c for c in group if c.proc is not None and c.proc.poll() is None]
+            for c in running:
+                c.expected_exit = True
+                c.proc.send_signal(signal.SIGTERM)
+            deadline = asked + wait_s
+            for c in running:
                 try:
                     c.proc.wait(max(0.0, deadline - time.monotonic()))
+                    stopped.append(f"{c.name} {time.monotonic() - asked:.2f}")
                 except subprocess.TimeoutExpired:
-                    log.warning("%s (pid %d) ignored SIGTERM: killing it", c.name, c.proc.pid)
+                    log.warning("%s (pid %d) still running %.0f s after SIGTERM: killing it", c.name, c.proc.pid, wait_s)
                     c.proc.kill()
                     c.proc.wait()
+                    stopped.append(f"{c.name} killed")
+        if stopped:
+            log.info("stopped (s after SIGTERM): %s", ", ".join(stopped))
 
     # -- the run ----------------------------------------------------------------------------
     def run(self) -> int:

@@ -294,8 +294,12 @@ def main(args: argparse.Namespace) -> int:
 
     node = MocapNode(load_scenario(args.scenario), rate_hz=args.rate, speed=args.speed, lockstep=args.lockstep,
                      duration=args.duration, seed=args.seed, wait_for=args.wait_for)
-    if not run_client(args, node.run):  # stopped before a router answered
-        return 0
-    if args.stats:
-        Path(args.stats).write_text(json.dumps(node.stats(), indent=2))
+    def run(session: zenoh.Session, stop: StopFlag) -> None:
+        try:
+            node.run(session, stop)
+        finally:  # as soon as the loop ends, before the session closes (closing can take a while)
+            if args.stats:
+                Path(args.stats).write_text(json.dumps(node.stats(), indent=2))
+
+    run_client(args, run)
     return 0

@@ -3,6 +3,7 @@ process inspection through /proc, and a zenoh client for the test itself."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -75,7 +76,9 @@ class FleetRun:
             self._reader.join(5)
         return rc
 
-    def stop(self, timeout: float = 15.0) -> int:
+    def stop(self, timeout: float = 60.0) -> int:
+        """SIGTERM the launcher and wait (past its own worst case: every node's grace, then the
+        recorder's, then each router's); killed if it does not exit."""
         assert self.proc is not None
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
@@ -96,6 +99,16 @@ class FleetRun:
         for pid in kids:  # the launcher stops its children; make sure, by pid
             if pid_alive(pid):
                 os.kill(pid, signal.SIGKILL)
+
+    def mocap_stats(self) -> dict:
+        """The mocap's statistics, written when it stops: after the run (call outside the ``with``)."""
+        path = self.run_dir / "mocap-stats.json"
+        if not path.exists():
+            tail = "\n".join(self.lines[-30:])
+            log_tail = "\n".join(self.log("mocap").splitlines()[-30:])
+            raise AssertionError(f"{path} was not written; the launcher's last lines:\n{tail}\n"
+                                 f"the mocap's log ends:\n{log_tail}")
+        return json.loads(path.read_text())
 
     def creds(self, role: str):
         """The credentials of a role of this run (authentication is on by default)."""

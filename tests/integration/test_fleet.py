@@ -68,7 +68,7 @@ def test_avoidance_at_speed_5_matches_in_process_run(tmp_path):
     after = run.observer_error[run.t >= 5.0]
     share = float(np.mean(after < 0.05))
     assert share >= 0.98, (share, m["observer_settle_time_s"])
-    stats = json.loads((tmp_path / "run" / "mocap-stats.json").read_text())
+    stats = fleet.mocap_stats()
     assert all(s["answered"] > 0 for s in stats["robots"].values())
 
 

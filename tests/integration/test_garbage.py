@@ -3,7 +3,6 @@ no process dies and the formation keeps converging."""
 
 from __future__ import annotations
 
-import json
 import re
 import threading
 import time
@@ -134,7 +133,7 @@ def test_garbage_on_every_key(tmp_path, rng):
             per_key[m.group(1)] = per_key.get(m.group(1), 0) + 1
         assert per_key, f"{name} logged no drop"
         assert max(per_key.values()) == 1, (name, per_key)
-    stats = json.loads((tmp_path / "run" / "mocap-stats.json").read_text())
+    stats = fleet.mocap_stats()
     assert stats["rejected"] > 0
 
 
@@ -155,3 +154,4 @@ def _poses(frame: wire.MocapFrame) -> np.ndarray:
 def _E(frame: wire.MocapFrame) -> float:
     xi = np.array([[-0.75, 0.0], [-1.5, 0.75], [-1.5, -0.75]])
     return float(metrics.formation_error(_poses(frame), xi))
+

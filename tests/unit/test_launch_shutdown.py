@@ -1,0 +1,80 @@
+"""The launcher's shutdown: each group is asked with SIGTERM, given its grace, then killed; and
+the mocap writes its statistics as its loop ends, whatever ended it."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from deploy import launch
+from mocap_sim import process as mocap_process
+
+ROOT = Path(__file__).resolve().parents[2]
+
+POLITE = "import time\nwhile True: time.sleep(0.05)\n"  # SIGTERM's default action ends it
+STUBBORN = "import signal, time\nsignal.signal(signal.SIGTERM, signal.SIG_IGN)\nprint('ready', flush=True)\ntime.sleep(60)\n"
+
+
+def _child(name: str, code: str, tmp_path: Path) -> launch.Child:
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    return launch.Child(name=name, argv=[], log_path=tmp_path / f"{name}.log", proc=proc)
+
+
+def test_a_process_that_ignores_sigterm_is_killed_after_its_grace(tmp_path, monkeypatch, caplog):
+    monkeypatch.setitem(launch.SHUTDOWN_GRACE_S, "node", 0.5)
+    polite, stubborn = _child("mocap", POLITE, tmp_path), _child("follower-1", STUBBORN, tmp_path)
+    try:
+        assert stubborn.proc.stdout.readline().strip() == "ready"  # its handler is installed
+        launcher = launch.Launcher.__new__(launch.Launcher)
+        launcher.routers, launcher.children = [], [polite, stubborn]
+        t0 = time.monotonic()
+        with caplog.at_level(logging.INFO, logger="formation.run"):
+            launcher.shutdown()
+        took = time.monotonic() - t0
+        assert polite.proc.returncode == -15 and stubborn.proc.returncode == -9
+        assert polite.expected_exit and stubborn.expected_exit
+        assert 0.5 <= took < 5.0, took
+        text = caplog.text
+        assert "follower-1 (pid" in text and "killing it" in text
+        assert "follower-1 killed" in text and "mocap 0." in text
+        # a process that had already exited is neither signalled nor listed
+        caplog.clear()
+        with caplog.at_level(logging.INFO, logger="formation.run"):
+            launcher.shutdown()
+        assert "stopped" not in caplog.text
+    finally:
+        for c in (polite, stubborn):
+            if c.proc.poll() is None:
+                c.proc.kill()
+            c.proc.wait(5)
+            c.proc.stdout.close()
+
+
+def test_mocap_writes_its_statistics_when_its_loop_fails(tmp_path, monkeypatch):
+    """The statistics are written as the loop ends, before the session closes, also when the loop
+    raised (no router needed: the session part is replaced)."""
+    def fake_run_client(args, run):
+        run(None, None)
+        return True
+
+    def failing_run(self, session, stop):
+        self.tick = 7
+        raise RuntimeError("the loop failed")
+
+    monkeypatch.setattr(mocap_process, "run_client", fake_run_client)
+    monkeypatch.setattr(mocap_process.MocapNode, "run", failing_run)
+    p = argparse.ArgumentParser()
+    mocap_process.add_parser(p)
+    stats = tmp_path / "stats.json"
+    args = p.parse_args([str(ROOT / "deploy" / "scenarios" / "paper-formation.toml"), "--stats", str(stats)])
+    with pytest.raises(RuntimeError, match="the loop failed"):
+        mocap_process.main(args)
+    written = json.loads(stats.read_text())
+    assert written["ticks"] == 7 and set(written["robots"]) == {"0", "1", "2", "3"}
