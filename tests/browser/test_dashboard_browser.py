@@ -225,18 +225,25 @@ def test_robots_online_equals_the_fleet_size(page, fleet):
 
 
 def test_E_falls_after_a_reset(page):
-    """Reset the world from the page; E(t) starts high again and falls as the followers form up."""
-    before = gui_float(page, "Sim time")
+    """Reset the world from the page; E(t) starts high again and falls as the followers form up.
+
+    The world is paused first, so the reset holds at t = 0 until resumed: a page that shows the
+    fleet a few seconds late (a loaded machine: seen in CI) still sees it, where a running world
+    would be past the formation's first seconds by then."""
+    click(page, "Pause")
+    wait_until(lambda: gui_input(page, "World").input_value() == "paused", UI_S, "World: paused")
     click(page, "Reset world")
-    # E of paper-formation stays above 1 until t = 5.2 s: a reset seen before t = 4 s shows it high
-    wait_until(lambda: gui_float(page, "Sim time") < min(4.0, before), UI_S, "the reset to show in Sim time")
-    t1, e1 = gui_float(page, "Sim time"), gui_float(page, "E(t)")
-    assert np.isfinite(e1) and e1 > 1.0, f"E right after the reset: {e1}"
-    wait_until(lambda: gui_float(page, "Sim time") > t1 + 5.0, 60.0, "5 s of simulated time")
-    e2 = gui_float(page, "E(t)")
-    assert e2 < 0.5 * e1, f"E(t) did not fall: {e1} at t = {t1} s, {e2} later"
+    wait_until(lambda: gui_float(page, "Sim time") == 0.0, UI_S, "the reset to show in Sim time")
     wait_until(lambda: gui_input(page, "Last action").input_value().startswith("world reset"), UI_S,
                "Last action: world reset")
+    # E of paper-formation at its start poses: 35 (it stays above 1 until t = 5.2 s)
+    wait_until(lambda: gui_float(page, "E(t)") > 1.0, UI_S, "E(t) of the start poses")
+    e1 = gui_float(page, "E(t)")
+    click(page, "Resume")
+    wait_until(lambda: gui_float(page, "Sim time") > 5.0, 60.0, "5 s of simulated time")
+    e2 = gui_float(page, "E(t)")
+    assert e2 < 0.5 * e1, f"E(t) did not fall: {e1} at t = 0, {e2} later"
+    wait_until(lambda: gui_input(page, "World").input_value() == "running", UI_S, "World: running")
 
 
 def test_pause_and_resume(page):
