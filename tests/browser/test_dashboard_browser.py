@@ -43,16 +43,32 @@ STARTUP_S = 120.0
 UI_S = 20.0
 
 
+LIVE_RATE_HZ = 50.0  # the live fleet's frame rate here (the scenario's is 100 Hz)
+
+
+def live_scenario(directory: Path) -> Path:
+    """paper-formation with the world at LIVE_RATE_HZ: chromium draws the live scene in software
+    (about one core of the two, whatever the update rate: measured), and the fleet at 100 Hz takes
+    0.6 of a core against 0.3 at 50 Hz, room the page needs on a slow machine (in a CI run about
+    1.6 times slower than usual a tab got no panel within 60 s)."""
+    text = SCENARIO.read_text()
+    assert text.count("rate_hz = 100.0") == 1, "paper-formation.toml no longer says rate_hz = 100.0"
+    path = directory / "paper-formation-live.toml"
+    path.write_text(text.replace("rate_hz = 100.0", f"rate_hz = {LIVE_RATE_HZ}"))
+    return path
+
+
 class Fleet:
     """`formation run paper-formation` as a subprocess, stopped by its pid."""
 
     def __init__(self, run_dir: Path) -> None:
         self.run_dir = run_dir
+        scenario = live_scenario(run_dir)
         self.router_port, self.dashboard_port = free_ports(2)
         self.log_path = run_dir / "launcher.log"
         self.log = self.log_path.open("wb")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "deploy.cli", "run", str(SCENARIO), "--port", str(self.router_port),
+            [sys.executable, "-m", "deploy.cli", "run", str(scenario), "--port", str(self.router_port),
              "--dashboard-port", str(self.dashboard_port), "--run-dir", str(run_dir)],
             stdout=self.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT)
         self.endpoint = f"tcp/127.0.0.1:{self.router_port}"
@@ -220,7 +236,7 @@ def test_robots_online_equals_the_fleet_size(page, fleet):
     expect(page.get_by_label("Robots online", exact=True)).to_have_value(str(FLEET_SIZE), timeout=STARTUP_S * 1000)
     expect(gui_input(page, "Router")).to_have_value(f"connected to {fleet.endpoint}")
     wait_until(lambda: gui_input(page, "Frame rate").input_value() != "-", UI_S, "a frame rate")
-    # a 100 Hz world, with slack for a loaded machine (a read during a stall says 0: read again)
+    # a 50 Hz world (LIVE_RATE_HZ), with slack for a loaded machine (a read during a stall says 0: read again)
     wait_until(lambda: gui_float(page, "Frame rate") > 20.0, UI_S, "a frame rate above 20 Hz")
 
 
