@@ -297,7 +297,7 @@ def main(args: argparse.Namespace) -> int:
     def run(session: zenoh.Session, stop: StopFlag) -> None:
         try:
             node.run(session, stop)
-        finally:  # as soon as the loop ends, before the session closes (closing can take a while)
+        finally:  # as the loop ends, before the session closes: a close that hangs or is killed loses none
             if args.stats:
                 Path(args.stats).write_text(json.dumps(node.stats(), indent=2))
 
