@@ -278,6 +278,8 @@ class Launcher:
         self.spawn("leader", self.robot_argv("leader"))
         mocap = ["mocap", self.scenario_path, "--speed", str(self.args.speed), *wait_for,
                  "--stats", str((self.run_dir / "mocap-stats.json").resolve())]
+        if self.args.rate is not None:
+            mocap += ["--rate", repr(self.args.rate)]
         if self.args.lockstep:
             mocap.append("--lockstep")
         if self.args.duration is not None:
@@ -536,6 +538,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--headless", action="store_true", help="no dashboard")
     p.add_argument("--speed", type=positive_float, default=1.0, metavar="K", help="run K times faster than real time")
+    p.add_argument("--rate", type=positive_float, metavar="HZ",
+                   help="mocap frames per simulated second (default: the scenario's [mocap] rate_hz); the "
+                        "robots step at the frames' period")
     p.add_argument("--lockstep", action="store_true", help="deterministic: the world waits for every command")
     p.add_argument("--duration", type=positive_float, metavar="S", help="simulated seconds, then stop (default: until Ctrl-C)")
     p.add_argument("--record", metavar="FILE", help="record every message to this .mcap file")

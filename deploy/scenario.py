@@ -364,7 +364,7 @@ class Scenario:
         step = dt if dt is not None else self.dt
         return LawParams(
             observer=observer, apf=apf, controller=ctl, dt=step,
-            pose_timeout=c.pose_timeout_frames * self.dt,
+            pose_timeout=c.pose_timeout_frames * step,  # whole frames of the step run, as the robots count them
         )
 
 

@@ -43,19 +43,11 @@ STARTUP_S = 120.0
 UI_S = 20.0
 
 
-LIVE_RATE_HZ = 50.0  # the live fleet's frame rate here (the scenario's is 100 Hz)
-
-
-def live_scenario(directory: Path) -> Path:
-    """paper-formation with the world at LIVE_RATE_HZ: chromium draws the live scene in software
-    (about one core of the two, whatever the update rate: measured), and the fleet at 100 Hz takes
-    0.6 of a core against 0.3 at 50 Hz, room the page needs on a slow machine (in a CI run about
-    1.6 times slower than usual a tab got no panel within 60 s)."""
-    text = SCENARIO.read_text()
-    assert text.count("rate_hz = 100.0") == 1, "paper-formation.toml no longer says rate_hz = 100.0"
-    path = directory / "paper-formation-live.toml"
-    path.write_text(text.replace("rate_hz = 100.0", f"rate_hz = {LIVE_RATE_HZ}"))
-    return path
+# The live fleet's frame rate here (paper-formation's is 100 Hz). chromium draws the live scene in
+# software at about one core whatever the update rate (measured), and the fleet takes 0.6 of a
+# core at 100 Hz against 0.3 at 50 Hz: room the page needs on a slow machine (in a CI run about
+# 1.6 times slower than usual a tab got no panel within 60 s).
+LIVE_RATE_HZ = 50.0
 
 
 class Fleet:
@@ -63,13 +55,12 @@ class Fleet:
 
     def __init__(self, run_dir: Path) -> None:
         self.run_dir = run_dir
-        scenario = live_scenario(run_dir)
         self.router_port, self.dashboard_port = free_ports(2)
         self.log_path = run_dir / "launcher.log"
         self.log = self.log_path.open("wb")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "deploy.cli", "run", str(scenario), "--port", str(self.router_port),
-             "--dashboard-port", str(self.dashboard_port), "--run-dir", str(run_dir)],
+            [sys.executable, "-m", "deploy.cli", "run", str(SCENARIO), "--rate", str(LIVE_RATE_HZ),
+             "--port", str(self.router_port), "--dashboard-port", str(self.dashboard_port), "--run-dir", str(run_dir)],
             stdout=self.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT)
         self.endpoint = f"tcp/127.0.0.1:{self.router_port}"
         self.url = f"http://127.0.0.1:{self.dashboard_port}/"

@@ -42,6 +42,25 @@ def test_lockstep_run_reproduces_the_simulator(tmp_path):
     assert np.abs(run.E - ref.E[:, 0]).max() < 1e-6
 
 
+def test_a_run_at_another_frame_rate_steps_every_robot_at_it(tmp_path):
+    """`run --rate 50 --lockstep` (the scenario says 100 Hz): every robot takes its step from the
+    frames' period, so the run reproduces `formation sim --dt 0.02` to 1e-6."""
+    rec = tmp_path / "run.mcap"
+    with FleetRun(SCENARIOS / "paper-formation.toml", "--rate", "50", "--lockstep", "--duration", "6",
+                  "--record", str(rec), run_dir=tmp_path / "run") as fleet:
+        assert fleet.wait(120) == 0, "\n".join(fleet.lines)
+    run = run_from_recording(rec)
+    assert run.metrics["dt_s"] == 0.02 and np.allclose(np.diff(run.t), 0.02)
+    ref = simulate(load_scenario(SCENARIOS / "paper-formation.toml"), dt=0.02, duration=6.0)
+    assert run.poses.shape == ref.trajectory.poses[:, 0].shape == (301, 4, 3)
+    d = run.poses - ref.trajectory.poses[:, 0]
+    d[..., 2] = np.angle(np.exp(1j * d[..., 2]))
+    assert np.abs(d).max() < 1e-6
+    assert np.abs(run.E - ref.E[:, 0]).max() < 1e-6
+    stats = fleet.mocap_stats()
+    assert stats["ticks"] >= 300 and all(s["answered"] >= 300 for s in stats["robots"].values())
+
+
 def test_avoidance_at_speed_5_matches_in_process_run(tmp_path):
     """paper-avoidance distributed at --speed 5 for its full 80 s: no collision, E(40 s) close to the sim."""
     rec = tmp_path / "run.mcap"
@@ -57,9 +76,12 @@ def test_avoidance_at_speed_5_matches_in_process_run(tmp_path):
     k_run = int(np.searchsorted(run.t, 40.0))
     k_ref = int(np.searchsorted(ref.t, 40.0))
     e_run, e_ref = run.E[k_run], ref.E[k_ref, 0]
-    # At --speed 5 (2 ms ticks) most commands reach the world one tick late, more under load, so
-    # E levels off near 1e-3..2e-2 instead of 1e-6 (measured); E starts at 35. Tolerance: 0.05.
-    assert abs(e_run - e_ref) <= 0.05, (e_run, e_ref)
+    # At --speed 5 (2 ms ticks) every command reaches the world one or more ticks late, so the
+    # formation forms later than in process (E(40) = 6.7e-4 there; E starts at 35). Measured E(40):
+    # 0.0008-0.0033 in 6 runs early on 2026-12-18; 0.023-0.058 in 6 runs hours later, when the
+    # machine's frame-to-command latency was 5.4 ms at the median (99 % of commands late; the
+    # command-only floor 2.66 ms, against 1.8-2.0 earlier). Tolerance: 0.1.
+    assert abs(e_run - e_ref) <= 0.1, (e_run, e_ref)
     # The followers skip ticks at this speed; their observers still converge as in process (1.18 s)
     # and stay there: under 0.05 in at least 98 % of the ticks after 5 s. (Not "settled to the
     # end": a robot whose command comes more than 3 frames late, 6 ms at this speed, is stopped by
