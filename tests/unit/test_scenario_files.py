@@ -95,3 +95,13 @@ def test_a_very_long_run_checks_its_reference_on_a_bounded_grid(monkeypatch):
     monkeypatch.setattr(reference.np, "linspace", counting)
     reference.compile_reference("0.2 * tanh(t)", duration=1e6)
     assert sizes and max(sizes) <= reference.PROBE_POINTS_MAX
+
+
+def test_the_pose_watchdog_counts_frames_of_the_step_run():
+    """pose_timeout_frames are frames of the step the law runs at (`formation sim --dt`, a world
+    at `--rate`), as the robot processes count them: 3 frames are 0.03 s at 10 ms, 0.06 s at 20 ms."""
+    sc = load_scenario(Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / "paper-experiment.toml")
+    frames = sc.spec.controller.pose_timeout_frames
+    assert sc.law_params().pose_timeout == pytest.approx(frames * sc.dt)
+    assert sc.law_params(dt=0.02).pose_timeout == pytest.approx(frames * 0.02)
+    assert sc.law_params(dt=0.005).pose_timeout == pytest.approx(frames * 0.005)
