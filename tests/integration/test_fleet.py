@@ -78,9 +78,10 @@ def test_avoidance_at_speed_5_matches_in_process_run(tmp_path):
     e_run, e_ref = run.E[k_run], ref.E[k_ref, 0]
     # At --speed 5 (2 ms ticks) every command reaches the world one or more ticks late, so the
     # formation forms later than in process (E(40) = 6.7e-4 there; E starts at 35). Measured E(40):
-    # 0.0008-0.0033 in 6 runs early on 2026-12-18; 0.023-0.058 in 6 runs hours later, when the
-    # machine's frame-to-command latency was 5.4 ms at the median (99 % of commands late; the
-    # command-only floor 2.66 ms, against 1.8-2.0 earlier). Tolerance: 0.1.
+    # 0.0008-0.0033 in 6 runs early on 2026-12-18; 0.023-0.058 in 5 runs hours later (a sixth
+    # failed the old tolerance of 0.05, its value not kept), when the machine's frame-to-command
+    # latency was 5.4 ms at the median (99 % of commands late; the command-only floor 2.66 ms,
+    # against 1.8-2.0 earlier). Tolerance: 0.1.
     assert abs(e_run - e_ref) <= 0.1, (e_run, e_ref)
     # The followers skip ticks at this speed; their observers still converge as in process (1.18 s)
     # and stay there: under 0.05 in at least 98 % of the ticks after 5 s. (Not "settled to the
