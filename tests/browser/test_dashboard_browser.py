@@ -500,8 +500,12 @@ def test_replay_of_a_recording_plays_and_seeks(browser, tmp_path):
         expect(gui_input(tab, "Router")).to_have_value("replay (no router)", timeout=60_000)
         # it plays on its own, to the end of the 4 s run
         wait_until(lambda: gui_float(tab, "Sim time") > 3.9, 60.0, "the replay to reach the end")
-        # back to the start with the timeline slider (before the first frame: no sim time yet)
+        # it stops at its end, past the last frame (the recording runs on after it): a seek before
+        # that keeps playing from the start, past 0.5 s sooner than a busy page may show it (CI)
         slider = tab.get_by_role("slider")
+        wait_until(lambda: slider.get_attribute("aria-valuenow") == slider.get_attribute("aria-valuemax"), 30.0,
+                   "the replay to stop at its end")
+        # back to the start with the timeline slider (before the first frame: no sim time yet)
         slider.focus()
         slider.press("Home")
         wait_until(lambda: not gui_float(tab, "Sim time") > 0.5, UI_S, "the seek to the start")
