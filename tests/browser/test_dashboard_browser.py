@@ -505,10 +505,20 @@ def test_replay_of_a_recording_plays_and_seeks(browser, tmp_path):
         slider = tab.get_by_role("slider")
         wait_until(lambda: slider.get_attribute("aria-valuenow") == slider.get_attribute("aria-valuemax"), 30.0,
                    "the replay to stop at its end")
-        # back to the start with the timeline slider (before the first frame: no sim time yet)
-        slider.focus()
-        slider.press("Home")
-        wait_until(lambda: not gui_float(tab, "Sim time") > 0.5, UI_S, "the seek to the start")
+        # back to the start with the timeline slider (before the first frame: no sim time yet).
+        # A key press can be lost on a page that is busy drawing (CI, twice: the seek never came):
+        # press again, at most three times, and say where the slider was if it never came.
+        for attempt in range(3):
+            slider.focus()
+            slider.press("Home")
+            try:
+                wait_until(lambda: not gui_float(tab, "Sim time") > 0.5, UI_S / 2, "the seek to the start")
+                break
+            except AssertionError:
+                if attempt == 2:
+                    raise AssertionError(f"no seek to the start after 3 presses of Home: the slider says "
+                                         f"{slider.get_attribute('aria-valuenow')}, Sim time "
+                                         f"{gui_input(tab, 'Sim time').input_value()}\n{dash.text()[-2000:]}") from None
         click(tab, "Play / pause")
         wait_until(lambda: gui_float(tab, "Sim time") > 0.3, 30.0, "the replay to play again")
         t1, e1 = gui_float(tab, "Sim time"), gui_float(tab, "E(t)")
