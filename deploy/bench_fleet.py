@@ -18,6 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from deploy.launch import MOCAP_STATS
 from deploy.procs import children_of, cpu_rss
 
 
@@ -89,7 +90,7 @@ def measure(followers: int, rate: float, seconds: float) -> dict:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-        stats = json.loads((run_dir / "mocap-stats.json").read_text())
+        stats = json.loads((run_dir / MOCAP_STATS).read_text())
     per_role: dict[str, dict] = {}
     for pid, cmd in kids.items():
         if start.get(pid) is None or end.get(pid) is None:

@@ -34,6 +34,7 @@ log = logging.getLogger("formation.run")
 
 # seconds a stopped process is given to exit before it is killed: the recorder writes its backlog
 SHUTDOWN_GRACE_S = {"node": 10.0, "recorder": 25.0}
+MOCAP_STATS = "mocap-stats.json"  # in the run directory: the mocap's statistics, written as it stops
 
 
 @dataclass
@@ -277,7 +278,7 @@ class Launcher:
             self.spawn(f"follower-{i}", self.robot_argv("follower", i))
         self.spawn("leader", self.robot_argv("leader"))
         mocap = ["mocap", self.scenario_path, "--speed", str(self.args.speed), *wait_for,
-                 "--stats", str((self.run_dir / "mocap-stats.json").resolve())]
+                 "--stats", str((self.run_dir / MOCAP_STATS).resolve())]
         if self.args.rate is not None:
             mocap += ["--rate", repr(self.args.rate)]
         if self.args.lockstep:
@@ -457,7 +458,7 @@ class Launcher:
         if self.args.lockstep:
             return
         try:
-            stats = json.loads((self.run_dir / "mocap-stats.json").read_text())
+            stats = json.loads((self.run_dir / MOCAP_STATS).read_text())
             late = float(stats["all"]["missed_ratio"])
         except (OSError, ValueError, KeyError, TypeError):
             return

@@ -11,6 +11,7 @@ import sys
 import threading
 from pathlib import Path
 
+from deploy.launch import MOCAP_STATS
 from tests.support import children_of, free_port, pid_alive, wait_until  # noqa: F401 - used by the tests
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -102,7 +103,7 @@ class FleetRun:
 
     def mocap_stats(self) -> dict:
         """The mocap's statistics, written when it stops: after the run (call outside the ``with``)."""
-        path = self.run_dir / "mocap-stats.json"
+        path = self.run_dir / MOCAP_STATS
         if not path.exists():
             tail = "\n".join(self.lines[-30:])
             log_tail = "\n".join(self.log("mocap").splitlines()[-30:])
