@@ -285,7 +285,7 @@ class FollowerNode:
         t = frame.stamp
         self.check_reset(frame)
         if abs(frame.dt - self.params.dt) > 1e-12:  # the world ticks at another rate than the scenario's
-            frames = self.params.pose_timeout / self.params.dt
+            frames = round(self.params.pose_timeout / self.params.dt)  # whole frames (Scenario.law_params)
             self.params = dataclasses.replace(self.params, dt=frame.dt, pose_timeout=frames * frame.dt)
         self.ingest_frame(frame)
         if not self.started:

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from agents.core.law import LawInputs, LawParams, LawState, law_step
+from agents.core.law import LawInputs, LawParams, LawState, law_step, pose_is_stale
 from agents.core.unicycle import unicycle_step
 from deploy.scenario import Scenario
 from mocap_sim import metrics
@@ -303,7 +303,7 @@ def simulate(
         # own pose for longer than the pose timeout it stops, like the leader process.
         v_l, w_l = v_ref[k], w_ref[k]
         if not fresh:
-            blind = ~seen_ever[:, 0] | (t - last_seen[:, 0] > params.pose_timeout)
+            blind = ~seen_ever[:, 0] | pose_is_stale(t - last_seen[:, 0], params.pose_timeout, dt)
             if blind.any():
                 v_l = np.where(blind, 0.0, v_l)
                 w_l = np.where(blind, 0.0, w_l)

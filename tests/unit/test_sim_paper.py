@@ -83,3 +83,17 @@ def test_blind_leader_stops_in_the_simulator_as_in_its_process(scenarios_dir):
     v_leader = res.trajectory.cmd[:, 0, 0, 0]
     assert (v_leader == 0.0).any() and (v_leader == 0.1).any()
     assert set(np.unique(v_leader)) <= {0.0, 0.1}
+    # exactly when: the leader's pose is older than pose_timeout_frames whole frames (an age of
+    # exactly that many frames does not stop it, as in agents.leader), or was never seen. The
+    # frames' dropouts depend only on the seed, so a world with the same seed redraws them.
+    from mocap_sim.world import MocapModel, World
+
+    world = World(sc.initial_poses[None], sc.obstacle_positions, MocapModel(dropout=0.6), [sc.spec.mocap.seed])
+    frames = sc.spec.controller.pose_timeout_frames
+    last_seen, expect_stop = None, []
+    for k in range(len(v_leader)):
+        if world.frame()[1][0, 0]:
+            last_seen = k
+        expect_stop.append(last_seen is None or k - last_seen > frames)
+        world.step(0.01)
+    assert np.array_equal(v_leader == 0.0, np.array(expect_stop))
