@@ -434,6 +434,24 @@ class LiveControls:
                                           wire.SetFormation(version=v, xi_x=x, xi_y=y)) for i, (x, y) in xi.items()])
 
 
+REPLAY_STEP_S = 0.05  # the timeline slider's step
+
+
+def slider_end(duration: float) -> float:
+    """The timeline slider's maximum: the recording's length rounded up onto the step (so no
+    60.150000000000006), at least one step."""
+    return round(math.ceil(max(duration, 0.1) / REPLAY_STEP_S) * REPLAY_STEP_S, 2)
+
+
+def slider_position(now: float, duration: float, end: float) -> float:
+    """Where the timeline slider shows the play head: ``now`` on the step, and the slider's end
+    once the replay is at its end (a length that is not on the step would otherwise leave the
+    slider one step short of it for good)."""
+    if now >= duration:
+        return end
+    return round(round(min(now, end) / REPLAY_STEP_S) * REPLAY_STEP_S, 2)
+
+
 class ReplayControls:
     """Play/pause, a timeline slider and the speed of a replay."""
 
@@ -443,8 +461,8 @@ class ReplayControls:
         gui = dash.server.gui
         with gui.add_folder("Replay", order=20):
             self.play = gui.add_button("Play / pause")
-            end = round(math.ceil(max(replay.duration, 0.1) / 0.05) * 0.05, 2)  # on the step: no 60.150000000000006
-            self.time = gui.add_slider("Replay time", min=0.0, max=end, step=0.05,
+            end = slider_end(replay.duration)
+            self.time = gui.add_slider("Replay time", min=0.0, max=end, step=REPLAY_STEP_S,
                                        initial_value=0.0, hint="seconds since the first recorded message")
             self.speed = gui.add_number("Replay speed", float(replay.speed), min=0.05, max=100.0, step=0.05)
         self.play.on_click(lambda _ev: self._toggle())
@@ -455,8 +473,7 @@ class ReplayControls:
         pass
 
     def tick(self) -> None:
-        replay = self.dash.replay
-        self.time.value = round(round(min(replay.now, self.time.max) / 0.05) * 0.05, 2)
+        self.time.value = slider_position(self.dash.replay.now, self.dash.replay.duration, self.time.max)
 
     def _toggle(self) -> None:
         with self.dash.lock:

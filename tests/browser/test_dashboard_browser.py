@@ -501,11 +501,14 @@ def test_replay_of_a_recording_plays_and_seeks(browser, tmp_path):
         # it plays on its own, to the end of the 4 s run
         wait_until(lambda: gui_float(tab, "Sim time") > 3.9, 60.0, "the replay to reach the end")
         slider = tab.get_by_role("slider")
-        # back to the start with the timeline slider (before the first frame: no sim time yet).
         # The recording runs on past its last frame, and a seek while it still plays plays on from
-        # the start, past 0.5 s sooner than a busy page may show it; a key press can also be lost
-        # on a page busy drawing (CI, twice: the seek never came). So press again, at most three
-        # times (by then the replay has stopped at its end), and say where the slider was.
+        # the start, past 0.5 s sooner than a busy page may show it (CI failed so): wait until it
+        # stops at its end, where the slider stands at its maximum.
+        wait_until(lambda: slider.get_attribute("aria-valuenow") == slider.get_attribute("aria-valuemax"), 30.0,
+                   "the replay to stop at its end (the slider at its maximum)")
+        # back to the start with the timeline slider (before the first frame: no sim time yet). A
+        # key press might be lost on a page busy drawing (not seen since the wait above): press
+        # again, at most three times, and say where the slider was.
         for attempt in range(3):
             slider.focus()
             slider.press("Home")

@@ -770,6 +770,28 @@ def test_replay_plays_a_recording_and_seeks(formation_sc):
         Replay(events, SceneModel, speed=0.0)
 
 
+def test_the_timeline_slider_reaches_its_end_when_the_replay_does(formation_sc):
+    from dashboard.app import slider_end, slider_position
+
+    # a length off the slider's 0.05 s step, nearer the step below: rounding the play head alone
+    # would leave the slider at 4.10 of 4.15 for good
+    assert slider_end(4.12) == 4.15
+    assert slider_position(4.12, 4.12, 4.15) == 4.15
+    assert slider_position(2.0, 4.12, 4.15) == 2.0
+    assert slider_position(2.034, 4.12, 4.15) == 2.05
+    assert slider_position(4.11, 4.12, 4.15) == 4.10  # still playing: where the play head is
+    assert slider_end(60.15) == 60.15 and slider_end(0.0) == 0.1
+    # and so with a replay played to its end
+    events = events_from_topics(_recorded_run(formation_sc, ticks=262))  # 2.61 s, near 2.60 on the step
+    replay = Replay(events, lambda: SceneModel.from_scenario(formation_sc), speed=4.0)
+    end = slider_end(replay.duration)
+    assert end == 2.65
+    live = SceneModel.from_scenario(formation_sc)
+    while not replay.at_end:
+        replay.advance(live, 0.05)
+    assert slider_position(replay.now, replay.duration, end) == end
+
+
 # -- the bench's arithmetic ------------------------------------------------------------------------------
 def test_bench_latency_counts_until_the_first_update_showing_the_frame_or_a_newer_one():
     from types import SimpleNamespace
