@@ -34,6 +34,14 @@ log = logging.getLogger("formation.run")
 
 # seconds a stopped process is given to exit before it is killed: the recorder writes its backlog
 SHUTDOWN_GRACE_S = {"node": 10.0, "recorder": 25.0}
+
+
+def shutdown_worst_case_s(routers: int = 1) -> float:
+    """The longest a launcher takes to stop after SIGTERM: the fleet's grace, the recorder's, then
+    each router's in turn (see :meth:`Launcher.shutdown`); for whoever waits on a launcher."""
+    return SHUTDOWN_GRACE_S["node"] * (1 + routers) + SHUTDOWN_GRACE_S["recorder"]
+
+
 MOCAP_STATS = "mocap-stats.json"  # in the run directory: the mocap's statistics, written as it stops
 
 

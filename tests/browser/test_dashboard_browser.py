@@ -25,6 +25,7 @@ import pytest
 
 from agents import wire
 from agents.transport import Credentials, open_client
+from deploy.launch import shutdown_worst_case_s
 from tests.support import free_port, free_ports, wait_until
 
 pytestmark = pytest.mark.browser
@@ -90,12 +91,13 @@ class Fleet:
     def stop(self) -> int:
         if self.proc.poll() is None:
             os.kill(self.proc.pid, signal.SIGTERM)
+            wait_s = shutdown_worst_case_s() + 10.0  # past the launcher's own kills, which it logs
             try:
-                self.proc.wait(timeout=30)
+                self.proc.wait(timeout=wait_s)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(timeout=10)
-                raise AssertionError(f"formation run ignored SIGTERM for 30 s:\n{self.logs()}") from None
+                raise AssertionError(f"formation run ignored SIGTERM for {wait_s:.0f} s:\n{self.logs()}") from None
         self.log.close()
         return self.proc.returncode
 

@@ -11,7 +11,7 @@ import sys
 import threading
 from pathlib import Path
 
-from deploy.launch import MOCAP_STATS
+from deploy.launch import MOCAP_STATS, shutdown_worst_case_s
 from tests.support import children_of, free_port, pid_alive, wait_until  # noqa: F401 - used by the tests
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -77,10 +77,13 @@ class FleetRun:
             self._reader.join(5)
         return rc
 
-    def stop(self, timeout: float = 60.0) -> int:
-        """SIGTERM the launcher and wait (past its own worst case: every node's grace, then the
-        recorder's, then each router's); killed if it does not exit."""
+    def stop(self, timeout: float | None = None) -> int:
+        """SIGTERM the launcher and wait (by default 10 s past its own worst case: every node's
+        grace, then the recorder's, then each router's); killed if it does not exit."""
         assert self.proc is not None
+        if timeout is None:
+            routers = sum(line.startswith("router: ") for line in self.lines)
+            timeout = shutdown_worst_case_s(max(1, routers)) + 10.0
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
             try:

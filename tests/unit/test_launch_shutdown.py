@@ -57,6 +57,34 @@ def test_a_process_that_ignores_sigterm_is_killed_after_its_grace(tmp_path, monk
             c.proc.stdout.close()
 
 
+def test_the_launchers_worst_case_is_every_groups_grace_in_turn(tmp_path, monkeypatch):
+    """A fleet, a recorder and a router that all ignore SIGTERM: the launcher waits out each
+    group's grace in turn, which is what shutdown_worst_case_s tells whoever waits on it."""
+    from types import SimpleNamespace
+
+    monkeypatch.setitem(launch.SHUTDOWN_GRACE_S, "node", 0.3)
+    monkeypatch.setitem(launch.SHUTDOWN_GRACE_S, "recorder", 0.6)
+    kids = [_child(name, STUBBORN, tmp_path) for name in ("follower-1", "recorder", "router")]
+    try:
+        for c in kids:
+            assert c.proc.stdout.readline().strip() == "ready"
+        launcher = launch.Launcher.__new__(launch.Launcher)
+        launcher.routers, launcher.children = [SimpleNamespace(name="router")], kids
+        t0 = time.monotonic()
+        launcher.shutdown()
+        took = time.monotonic() - t0
+        assert all(c.proc.returncode == -9 for c in kids)
+        worst = launch.shutdown_worst_case_s(1)
+        assert worst == pytest.approx(1.2)
+        assert worst <= took < worst + 3.0, took
+    finally:
+        for c in kids:
+            if c.proc.poll() is None:
+                c.proc.kill()
+            c.proc.wait(5)
+            c.proc.stdout.close()
+
+
 def test_mocap_writes_its_statistics_when_its_loop_fails(tmp_path, monkeypatch):
     """The statistics are written as the loop ends, before the session closes, also when the loop
     raised (no router needed: the session part is replaced)."""
