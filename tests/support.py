@@ -4,7 +4,10 @@ router's admin space."""
 from __future__ import annotations
 
 import json
+import os
+import signal
 import socket
+import subprocess
 import time
 from collections.abc import Callable
 
@@ -38,6 +41,18 @@ def wait_until(predicate: Callable[[], object], timeout: float, what: str = "con
             return value
         time.sleep(interval)
     raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 5.0) -> int:
+    """SIGTERM by pid, SIGKILL if it is still there after ``timeout``; the exit code."""
+    if proc.poll() is None:
+        os.kill(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(timeout)
+    return proc.returncode
 
 
 def router_subscriptions(admin, router_zid: str) -> dict[str, list[str]]:

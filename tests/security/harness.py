@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -19,7 +18,7 @@ import zenoh
 ROOT = Path(__file__).resolve().parents[2]
 PAPER_FORMATION = ROOT / "deploy" / "scenarios" / "paper-formation.toml"
 
-from tests.support import free_port, free_ports, router_subscriptions, wait_until  # noqa: E402,F401 - shared helpers
+from tests.support import free_port, free_ports, router_subscriptions, stop_process, wait_until  # noqa: E402,F401 - shared helpers
 
 
 @dataclass
@@ -54,15 +53,7 @@ def start_router(config: Path, endpoint: str, log_path: Path, timeout: float = 1
 
 def stop_router(router: Router, timeout: float = 5.0) -> int:
     """SIGTERM by pid, SIGKILL if it is still there after ``timeout``; the exit code."""
-    proc = router.proc
-    if proc.poll() is None:
-        os.kill(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(timeout)
-    return proc.returncode
+    return stop_process(router.proc, timeout)
 
 
 class Collector:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import signal
 import subprocess
 import sys
@@ -21,7 +20,7 @@ from agents import wire
 from agents.transport import open_client
 from deploy.security import make_run_security
 
-from .harness import PAPER_FORMATION, ROOT, Collector, free_port, start_router, stop_router
+from .harness import PAPER_FORMATION, ROOT, Collector, free_port, start_router, stop_process, stop_router
 
 DURATION_S = 2.0  # simulated seconds: 200 lockstep ticks at 100 Hz
 
@@ -33,17 +32,6 @@ def _spawn(argv: list[str], log_path) -> subprocess.Popen:
                                 stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     finally:
         out.close()
-
-
-def _stop(proc: subprocess.Popen, timeout: float = 5.0) -> int:
-    if proc.poll() is None:
-        os.kill(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(timeout)
-    return proc.returncode
 
 
 @pytest.mark.slow
@@ -77,10 +65,10 @@ def test_the_fleet_runs_in_lockstep_under_the_acl(tmp_path, scenario, tls):
                 pytest.fail("the lockstep run did not finish within 60 s")
             sub.undeclare()
         for name in list(procs):
-            assert _stop(procs[name]) in (0, -signal.SIGTERM), (tmp_path / f"{name}.log").read_text()
+            assert stop_process(procs[name]) in (0, -signal.SIGTERM), (tmp_path / f"{name}.log").read_text()
     finally:
         for proc in procs.values():
-            _stop(proc)
+            stop_process(proc)
         stop_router(router)
 
     robots = json.loads(stats.read_text())["robots"]
