@@ -42,6 +42,35 @@ def test_lockstep_run_reproduces_the_simulator(tmp_path):
     assert np.abs(run.E - ref.E[:, 0]).max() < 1e-6
 
 
+def test_lockstep_run_reproduces_the_simulator_with_an_imperfect_mocap(tmp_path):
+    """The same discrete time under imperfect sensing: with pose noise, one frame of latency and
+    30 % per-body dropout (the mocap process draws the simulator's frames from the same seed), a
+    lockstep run gives `formation sim`'s commands to 1e-6, watchdog stops of the leader and the
+    followers included (measured 4.4e-14; before the simulated leader's watchdog went through
+    pose_is_stale, the leader parted from it at tick 70). The recording's poses are the mocap's
+    measurements, so the commands are what is compared: the same commands in the same world are
+    the same true poses."""
+    text = (SCENARIOS / "paper-formation.toml").read_text()
+    assert text.count("\nrate_hz = 100.0\n") == 1
+    text = text.replace("\nrate_hz = 100.0\n", "\nrate_hz = 100.0\nnoise_xy_m = 0.002\nnoise_theta_rad = 0.005\n"
+                        "latency_frames = 1\ndropout = 0.3\nseed = 7\n")
+    scenario = tmp_path / "noisy.toml"
+    scenario.write_text(text)
+    rec = tmp_path / "run.mcap"
+    with FleetRun(scenario, "--lockstep", "--duration", "6", "--record", str(rec), run_dir=tmp_path / "run") as fleet:
+        assert fleet.wait(120) == 0, "\n".join(fleet.lines)
+    run = run_from_recording(rec)
+    ref = simulate(load_scenario(scenario), duration=6.0)
+    cmd_ref = ref.trajectory.cmd[:, 0]
+    assert run.cmd.shape == cmd_ref.shape == (601, 4, 2) and not np.isnan(run.cmd).any()
+    assert np.abs(run.cmd - cmd_ref).max() < 1e-6
+    # the run did meet what it is about: frames without a body, watchdog stops, noisy poses
+    stopped = ref.trajectory.stopped[:, 0]
+    leader_blind = (cmd_ref[1:, 0, 0] == 0.0) & (ref.leader_ref[1:, 0] != 0.0)  # v_L(0) = 0 does not count
+    assert stopped.any() and leader_blind.any()
+    assert np.abs(run.poses - ref.trajectory.poses[:, 0]).max() > 1e-3
+
+
 def test_a_run_at_another_frame_rate_steps_every_robot_at_it(tmp_path):
     """`run --rate 50 --lockstep` (the scenario says 100 Hz): every robot takes its step from the
     frames' period, so the run reproduces `formation sim --dt 0.02` to 1e-6."""
