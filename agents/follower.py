@@ -259,15 +259,22 @@ class FollowerNode:
 
     def check_reset(self, frame: wire.MocapFrame) -> None:
         """A frame stamped before the last one: the world was reset. Start again as at tick 0 (the
-        estimate from the scenario, no pose, no samples of the old run)."""
+        estimate from the scenario, no pose, no body seen, no samples of the old run).
+
+        Frame seqs run on across a reset, so the old run's samples are those of the ticks before
+        this frame's; a quicker peer may already have answered this frame (or a later one), and
+        that sample of the new run is kept (dropping it left the next tick without it in lockstep:
+        a peer already past a tick is not waited for)."""
         if frame.stamp < self.last_stamp - 1e-9:
             log.info("world reset at seq %d: re-initialising", frame.seq)
             self.state = self._initial_state()
             self.pose_stamp = -np.inf
+            self.seen[:] = False  # a body of the new run counts once a frame of it has shown it
             self.prev_seq = None
             self.est_valid_at = None
             for link in self.links.values():
-                link.history.clear()
+                for seq in [s for s in link.history if s < frame.seq]:
+                    del link.history[seq]
                 link.joining = False  # (`left` stays: a peer down at the reset and back later has restarted)
         self.last_stamp = frame.stamp
 

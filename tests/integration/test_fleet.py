@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -42,6 +44,17 @@ def test_lockstep_run_reproduces_the_simulator(tmp_path):
     assert np.abs(run.E - ref.E[:, 0]).max() < 1e-6
 
 
+def _imperfect_mocap_scenario(tmp_path) -> Path:
+    """paper-formation with pose noise, one frame of latency and 30 % per-body dropout."""
+    text = (SCENARIOS / "paper-formation.toml").read_text()
+    assert text.count("\nrate_hz = 100.0\n") == 1
+    text = text.replace("\nrate_hz = 100.0\n", "\nrate_hz = 100.0\nnoise_xy_m = 0.002\nnoise_theta_rad = 0.005\n"
+                        "latency_frames = 1\ndropout = 0.3\nseed = 7\n")
+    path = tmp_path / "noisy.toml"
+    path.write_text(text)
+    return path
+
+
 def test_lockstep_run_reproduces_the_simulator_with_an_imperfect_mocap(tmp_path):
     """The same discrete time under imperfect sensing: with pose noise, one frame of latency and
     30 % per-body dropout (the mocap process draws the simulator's frames from the same seed), a
@@ -50,12 +63,7 @@ def test_lockstep_run_reproduces_the_simulator_with_an_imperfect_mocap(tmp_path)
     pose_is_stale, the leader parted from it at tick 70). The recording's poses are the mocap's
     measurements, so the commands are what is compared: the same commands in the same world are
     the same true poses."""
-    text = (SCENARIOS / "paper-formation.toml").read_text()
-    assert text.count("\nrate_hz = 100.0\n") == 1
-    text = text.replace("\nrate_hz = 100.0\n", "\nrate_hz = 100.0\nnoise_xy_m = 0.002\nnoise_theta_rad = 0.005\n"
-                        "latency_frames = 1\ndropout = 0.3\nseed = 7\n")
-    scenario = tmp_path / "noisy.toml"
-    scenario.write_text(text)
+    scenario = _imperfect_mocap_scenario(tmp_path)
     rec = tmp_path / "run.mcap"
     with FleetRun(scenario, "--lockstep", "--duration", "6", "--record", str(rec), run_dir=tmp_path / "run") as fleet:
         assert fleet.wait(120) == 0, "\n".join(fleet.lines)
@@ -69,6 +77,46 @@ def test_lockstep_run_reproduces_the_simulator_with_an_imperfect_mocap(tmp_path)
     leader_blind = (cmd_ref[1:, 0, 0] == 0.0) & (ref.leader_ref[1:, 0] != 0.0)  # v_L(0) = 0 does not count
     assert stopped.any() and leader_blind.any()
     assert np.abs(run.poses - ref.trajectory.poses[:, 0]).max() > 1e-3
+
+
+def test_a_world_reset_starts_the_lockstep_run_again_from_tick_0(tmp_path):
+    """A reset (the dashboard's, on the mocap's control key) mid-run: the world, its noise, the
+    leader and every follower start again, so what follows is `formation sim` from t = 0 again, to
+    1e-6, with the imperfect mocap above (measured 3.4e-14 in 12 runs, 4 of them with a CPU hog).
+    Before, a follower that read the reset frame after a quicker neighbour had answered it dropped
+    that sample with the old run's, and its next tick went without it: 0.025-0.06 off from the
+    second tick after the reset, in 2 of 9 runs (tests/unit/test_follower_node.py has the case)."""
+    scenario = _imperfect_mocap_scenario(tmp_path)
+    sc = load_scenario(scenario)
+    rec = tmp_path / "run.mcap"
+    stamps: list[float] = []
+    with FleetRun(scenario, "--lockstep", "--duration", "4", "--record", str(rec), run_dir=tmp_path / "run") as fleet:
+        with open_client([fleet.endpoint], fleet.creds("admin")) as watch, \
+                open_client([fleet.endpoint], fleet.creds("operator")) as operator:
+            inbox = wire.Inbox(wire.MocapFrame, logging.getLogger("test"), check_seq=False)
+
+            def on_frame(sample):
+                msg = inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
+                if msg is not None:
+                    stamps.append(msg.stamp)
+
+            sub = watch.declare_subscriber(wire.frame_key(sc.spec.fleet), on_frame)
+            wait_until(lambda: stamps and stamps[-1] >= 1.5, 60, "the run at t = 1.5 s")
+            operator.put(wire.ctl_mocap_key(sc.spec.fleet),
+                         wire.encode(wire.WorldControl(version=wire.PROTOCOL_VERSION, action="reset")))
+            wait_until(lambda: stamps[-1] < 1.0, 30, "frames of the reset world")
+            sub.undeclare()
+        assert fleet.wait(120) == 0, "\n".join(fleet.lines)
+    run = run_from_recording(rec)
+    back = np.flatnonzero(np.diff(run.t) < 0)
+    assert back.size == 1, "one reset"
+    k = int(back[0]) + 1
+    assert run.t[k] == 0.0 and run.t[k - 1] >= 1.5 and run.t[-1] >= 4.0 - 1e-9
+    cmd_ref = simulate(sc, duration=4.0).trajectory.cmd[:, 0]
+    after = len(run.t) - k
+    assert not np.isnan(run.cmd).any()
+    assert np.abs(run.cmd[:k] - cmd_ref[:k]).max() < 1e-6  # before the reset
+    assert np.abs(run.cmd[k:] - cmd_ref[:after]).max() < 1e-6  # and after it, from t = 0
 
 
 def test_a_run_at_another_frame_rate_steps_every_robot_at_it(tmp_path):

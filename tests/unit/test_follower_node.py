@@ -114,10 +114,44 @@ def test_a_token_lost_with_the_router_keeps_the_samples_it_has(scenarios_dir):
 def test_a_peer_down_at_a_world_reset_and_back_after_it_is_not_waited_for(scenarios_dir):
     sc, node = _running_follower_2(scenarios_dir, ticks=3)
     node.on_presence("3", False)
-    node.step(wire.MocapFrame(version=V, seq=3, stamp=0.0, wall=time.time(), bodies=_frame(sc, 0).bodies))  # reset
+    node.step(_reset_frame(sc, 3))
     _deliver(node, 1, 3)
     node.on_presence("3", True)  # restarted after the reset
     assert node.ready_for(4)
+
+
+def _reset_frame(sc, seq):
+    """Frame ``seq`` of a world reset just before it (stamp 0 again; seqs run on)."""
+    return wire.MocapFrame(version=V, seq=seq, stamp=0.0, wall=time.time(), bodies=_frame(sc, 0).bodies)
+
+
+def test_a_sample_of_the_new_run_that_comes_before_the_reset_frame_is_kept(scenarios_dir):
+    """A quicker neighbour answers the reset frame (seq 3) before this follower has read it: its
+    sample is of the new run, and the next tick uses it (it was dropped with the old run's, and a
+    neighbour already past seq 3 is not waited for, so that tick went without it: a lockstep run
+    parted from `formation sim` after a reset in about 1 run in 5)."""
+    sc, node = _running_follower_2(scenarios_dir, ticks=3)
+    _deliver(node, 1, 3)  # follower 1 answered the reset frame already
+    node.step(_reset_frame(sc, 3))
+    link = node.links[1]
+    assert 3 in link.history and 2 not in link.history  # the new run's sample kept, the old run's gone
+    _deliver(node, 3, 3)
+    _deliver(node, 1, 4)  # and follower 1 is on to the next tick
+    assert node.ready_for(4)
+    assert node._sample_for(link, 4, 0.01).seq == 3
+    assert node._sample_for(node.links[3], 4, 0.01).seq == 3
+
+
+def test_a_world_reset_forgets_the_bodies_of_the_old_run(scenarios_dir):
+    """A body that the first frames after a reset do not show is not avoided where it was in the
+    old run: it counts again once a frame of the new run shows it (as in `formation sim`)."""
+    sc, node = _running_follower_2(scenarios_dir, ticks=3)
+    k3 = node.body_index[3]
+    assert node.seen[k3]
+    bodies = [b if b.id != 3 else wire.Body(id=3, kind=wire.ROBOT, x=0.0, y=0.0, theta=0.0, valid=False)
+              for b in _frame(sc, 0).bodies]
+    node.step(wire.MocapFrame(version=V, seq=3, stamp=0.0, wall=time.time(), bodies=bodies))
+    assert not node.seen[k3] and node.seen[node.body_index[1]]
 
 
 def _leader(seq, v=0.1):
