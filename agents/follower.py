@@ -363,8 +363,9 @@ class FollowerNode:
         * frames skipped (in real time a busy follower answers the newest frame only): the
           estimate is valid at the tick after the last one stepped, earlier than t; without this
           the observer would fall behind the leader by a tick per skipped frame;
-        * a tick stepped again: a pause that lands between frame k and the world's step makes the
-          first frame after it carry t_k again, for which the estimate is a tick ahead.
+        * a tick stepped again: a world that repeats frame k's time t_k (`formation mocap` does
+          not: a pause takes effect at a frame; a mocap bridge might), for which the estimate is
+          a tick ahead.
 
         A lockstep run in which every command arrives skips no frame: nothing changes then (the
         gap is 0 up to rounding, far below half a tick). The APF gains are not moved."""

@@ -200,8 +200,13 @@ class MocapNode:
                     self.cmd_for_tick = {}
                 frame = self.make_frame(wall)
                 pub.put(wire.encode(frame))
+                # A pause takes effect at a frame: a tick whose frame went out unpaused is finished
+                # (its commands applied, the world stepped) even if the pause comes during it, so
+                # the first frame after the resume is the next tick and the run goes on as if it
+                # had not paused (a lockstep run stays `formation sim`'s; test_fleet.py).
+                paused = frame.paused
                 if self.lockstep:
-                    if not self.paused and self.live_robots():
+                    if not paused and self.live_robots():
                         self._wait_for_commands(stop)
                     else:  # paused, or no robot live (all down, the router restarting): tick at
                         stop.wait(period)  # the nominal rate, neither racing through the run nor stalling
@@ -216,7 +221,7 @@ class MocapNode:
                     for r in self.robot_ids:
                         if r not in self.cmd_for_tick and str(r) in self.presence:
                             self.missed[r] += 1
-                if not self.paused:
+                if not paused:
                     v, w = self.commands_for_step()
                     self.world.apply(v[None], w[None])
                     self.world.step(self.dt)

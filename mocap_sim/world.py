@@ -84,6 +84,7 @@ class World:
         self._block_start = 0
         self._noise: Array | None = None
         self._drop: Array | None = None
+        self._frame: tuple[int, tuple[Array, Array]] | None = None  # (tick, frame) last asked for
         self.tick = 0
 
     @property
@@ -109,21 +110,27 @@ class World:
         self.tick += 1
 
     def frame(self) -> tuple[Array, Array]:
-        """The mocap frame of the current tick.
+        """The mocap frame of the current tick; asked again within the tick (a paused world's
+        frames), the same frame: the latency counts ticks of the world, not frames asked for.
 
         Returns:
             (poses (M, B, 3), valid (M, B) bool, read-only). Invalid bodies carry their last
             true pose.
         """
+        if self._frame is not None and self._frame[0] == self.tick:
+            return self._frame[1]
         truth = self.true_bodies()
         self._history.append(truth)
         seen = self._history[0]  # latency_frames ticks ago (tick 0 until the history fills)
         if self._ideal:
-            return seen, self._all_valid
-        noise, drop = self._draw(seen.shape[1])
-        poses = seen + noise
-        wrap_(poses[..., 2])
-        return poses, ~drop
+            out = (seen, self._all_valid)
+        else:
+            noise, drop = self._draw(seen.shape[1])
+            poses = seen + noise
+            wrap_(poses[..., 2])
+            out = (poses, ~drop)
+        self._frame = (self.tick, out)
+        return out
 
     def _draw(self, n_bodies: int) -> tuple[Array, Array]:
         k = self.tick - self._block_start

@@ -16,7 +16,7 @@ import zenoh
 from agents import wire
 from agents.transport import open_client
 from deploy.scenario import load_scenario
-from mocap_sim.recording import run_from_recording
+from mocap_sim.recording import load_recording, run_from_recording
 from mocap_sim.sim import simulate
 
 from tests.support import router_subscriptions
@@ -79,18 +79,14 @@ def test_lockstep_run_reproduces_the_simulator_with_an_imperfect_mocap(tmp_path)
     assert np.abs(run.poses - ref.trajectory.poses[:, 0]).max() > 1e-3
 
 
-def test_a_world_reset_starts_the_lockstep_run_again_from_tick_0(tmp_path):
-    """A reset (the dashboard's, on the mocap's control key) mid-run: the world, its noise, the
-    leader and every follower start again, so what follows is `formation sim` from t = 0 again, to
-    1e-6, with the imperfect mocap above (measured 3.4e-14 in 12 runs, 4 of them with a CPU hog).
-    Before, a follower that read the reset frame after a quicker neighbour had answered it dropped
-    that sample with the old run's, and its next tick went without it: 0.025-0.06 off from the
-    second tick after the reset, in 2 of 9 runs (tests/unit/test_follower_node.py has the case)."""
-    scenario = _imperfect_mocap_scenario(tmp_path)
-    sc = load_scenario(scenario)
+def _lockstep_run_with_world_control(tmp_path, sc_path: Path, actions: list[str], *, duration: float = 4.0):
+    """A lockstep run of ``duration`` s in which the operator sends ``actions`` (WorldControl,
+    0.5 s of wall time apart) once the run is at t = 1.5 s; the recording's path."""
+    sc = load_scenario(sc_path)
     rec = tmp_path / "run.mcap"
     stamps: list[float] = []
-    with FleetRun(scenario, "--lockstep", "--duration", "4", "--record", str(rec), run_dir=tmp_path / "run") as fleet:
+    with FleetRun(sc_path, "--lockstep", "--duration", f"{duration:g}", "--record", str(rec),
+                  run_dir=tmp_path / "run") as fleet:
         with open_client([fleet.endpoint], fleet.creds("admin")) as watch, \
                 open_client([fleet.endpoint], fleet.creds("operator")) as operator:
             inbox = wire.Inbox(wire.MocapFrame, logging.getLogger("test"), check_seq=False)
@@ -102,21 +98,54 @@ def test_a_world_reset_starts_the_lockstep_run_again_from_tick_0(tmp_path):
 
             sub = watch.declare_subscriber(wire.frame_key(sc.spec.fleet), on_frame)
             wait_until(lambda: stamps and stamps[-1] >= 1.5, 60, "the run at t = 1.5 s")
-            operator.put(wire.ctl_mocap_key(sc.spec.fleet),
-                         wire.encode(wire.WorldControl(version=wire.PROTOCOL_VERSION, action="reset")))
-            wait_until(lambda: stamps[-1] < 1.0, 30, "frames of the reset world")
+            for k, action in enumerate(actions):
+                if k:
+                    time.sleep(0.5)
+                operator.put(wire.ctl_mocap_key(sc.spec.fleet),
+                             wire.encode(wire.WorldControl(version=wire.PROTOCOL_VERSION, action=action)))
+            n = len(stamps)
+            wait_until(lambda: len(stamps) > n + 10, 30, "frames after the last control message")
             sub.undeclare()
         assert fleet.wait(120) == 0, "\n".join(fleet.lines)
-    run = run_from_recording(rec)
+    return rec
+
+
+def test_a_world_reset_starts_the_lockstep_run_again_from_tick_0(tmp_path):
+    """A reset (the dashboard's, on the mocap's control key) mid-run: the world, its noise, the
+    leader and every follower start again, so what follows is `formation sim` from t = 0 again, to
+    1e-6, with the imperfect mocap above (measured 3.4e-14 in 12 runs, 4 of them with a CPU hog).
+    Before, a follower that read the reset frame after a quicker neighbour had answered it dropped
+    that sample with the old run's, and its next tick went without it: 0.025-0.06 off from the
+    second tick after the reset, in 2 of 9 runs (tests/unit/test_follower_node.py has the case)."""
+    scenario = _imperfect_mocap_scenario(tmp_path)
+    run = run_from_recording(_lockstep_run_with_world_control(tmp_path, scenario, ["reset"]))
     back = np.flatnonzero(np.diff(run.t) < 0)
     assert back.size == 1, "one reset"
     k = int(back[0]) + 1
     assert run.t[k] == 0.0 and run.t[k - 1] >= 1.5 and run.t[-1] >= 4.0 - 1e-9
-    cmd_ref = simulate(sc, duration=4.0).trajectory.cmd[:, 0]
+    cmd_ref = simulate(load_scenario(scenario), duration=4.0).trajectory.cmd[:, 0]
     after = len(run.t) - k
     assert not np.isnan(run.cmd).any()
     assert np.abs(run.cmd[:k] - cmd_ref[:k]).max() < 1e-6  # before the reset
     assert np.abs(run.cmd[k:] - cmd_ref[:after]).max() < 1e-6  # and after it, from t = 0
+
+
+def test_a_paused_lockstep_run_goes_on_as_if_it_had_not_paused(tmp_path):
+    """Pause, 0.5 s, resume (the dashboard's buttons) mid-run: the run is `formation sim`'s to 1e-6
+    (measured 3.4e-14). Before, a pause that came while the world waited for a tick's commands
+    skipped that tick's step, the first frame after the resume repeated its time, and every
+    follower stepped it again from an estimate moved back along its rates: 0.16-0.18 off from the
+    pause on, in 5 of 5 runs, also without mocap noise."""
+    scenario = _imperfect_mocap_scenario(tmp_path)
+    rec = _lockstep_run_with_world_control(tmp_path, scenario, ["pause", "resume"])
+    _, topics = load_recording(rec)
+    frames = [m for _, m in topics[wire.frame_key(load_scenario(scenario).spec.fleet)]]
+    assert sum(bool(f.get("paused")) for f in frames) >= 10, "the world paused"
+    run = run_from_recording(rec)  # the frames that were not paused
+    assert np.all(np.diff(run.t) > 0) and run.t[-1] >= 4.0 - 1e-9
+    cmd_ref = simulate(load_scenario(scenario), duration=4.0).trajectory.cmd[:, 0]
+    assert run.cmd.shape == cmd_ref.shape and not np.isnan(run.cmd).any()
+    assert np.abs(run.cmd - cmd_ref).max() < 1e-6
 
 
 def test_a_run_at_another_frame_rate_steps_every_robot_at_it(tmp_path):

@@ -203,9 +203,9 @@ def test_the_catch_up_is_bounded_and_leaves_a_stepped_tick_alone(scenarios_dir):
     assert abs(node.state.est[3] - est0[3]) == 0.0  # v, w are not rates of anything here
 
 
-def test_a_tick_stepped_again_after_a_pause_starts_from_the_estimate_for_that_time(scenarios_dir):
-    """A pause that lands between frame k and the world's step: the first frame after it carries
-    t_k again, for which the estimate (valid at t_k + dt) is a tick ahead: it is moved back."""
+def test_a_tick_stepped_again_starts_from_the_estimate_for_that_time(scenarios_dir):
+    """A world that repeats frame k's time t_k (not `formation mocap`, whose pause takes effect at
+    a frame; a bridge might): the estimate (valid at t_k + dt) is a tick ahead, and is moved back."""
     sc = load_scenario(scenarios_dir / "paper-formation.toml")
     node = FollowerNode(sc, 2, lockstep=False)
     rate = np.array([0.1, -0.2, 0.5])

@@ -97,3 +97,23 @@ def test_blind_leader_stops_in_the_simulator_as_in_its_process(scenarios_dir):
         expect_stop.append(last_seen is None or k - last_seen > frames)
         world.step(0.01)
     assert np.array_equal(v_leader == 0.0, np.array(expect_stop))
+
+
+def test_a_frame_asked_for_again_within_a_tick_is_the_same_frame():
+    """A paused world publishes frames without stepping: they repeat the tick's frame, and the
+    latency still counts ticks of the world (2 here), not frames asked for."""
+    from mocap_sim.world import MocapModel, World
+
+    poses = np.array([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]])
+    world = World(poses, np.zeros((0, 2)), MocapModel(noise_xy=0.01, latency_frames=2, dropout=0.2), [3])
+    world.apply(np.array([[1.0, 0.0]]), np.zeros((1, 2)))
+    seen_x = []
+    for tick in range(6):
+        first, valid = world.frame()
+        for _ in range(3):  # paused frames of this tick
+            again, valid_again = world.frame()
+            assert np.array_equal(again, first) and np.array_equal(valid_again, valid)
+        seen_x.append(float(first[0, 0, 0]))
+        world.step(0.1)
+    # robot 0 drives at 1 m/s: frame k shows it at about 0.1 (k - 2) (0 until the latency fills)
+    assert np.allclose(seen_x, [0.0, 0.0, 0.0, 0.1, 0.2, 0.3], atol=0.05)
