@@ -76,6 +76,7 @@ class MocapNode:
         self.latency_ms: dict[int, deque[float]] = {r: deque(maxlen=LATENCY_KEPT) for r in self.robot_ids}
         self.missed: dict[int, int] = {r: 0 for r in self.robot_ids}
         self.answered: dict[int, int] = {r: 0 for r in self.robot_ids}
+        self.paused_frames = 0  # frames published paused (counted in `tick`, answered by none)
         self.reset()
 
     def reset(self) -> None:
@@ -218,9 +219,12 @@ class MocapNode:
                     else:
                         wall0 -= delay if delay < -10 * period else 0.0  # fell far behind: do not race
                 with self.lock:
-                    for r in self.robot_ids:
-                        if r not in self.cmd_for_tick and str(r) in self.presence:
-                            self.missed[r] += 1
+                    if paused:  # robots do not answer a paused frame: nothing is missed
+                        self.paused_frames += 1
+                    else:
+                        for r in self.robot_ids:
+                            if r not in self.cmd_for_tick and str(r) in self.presence:
+                                self.missed[r] += 1
                 if not paused:
                     v, w = self.commands_for_step()
                     self.world.apply(v[None], w[None])
@@ -261,12 +265,12 @@ class MocapNode:
         """Per-robot latency (frame publication to command arrival) and missed ticks, and the
         samples this process dropped."""
         robots = {}
+        running = self.tick - self.paused_frames  # the frames a robot was to answer
         for r in self.robot_ids:
             lat = np.array(self.latency_ms[r])
-            ticks = max(self.tick, 1)
             robots[str(r)] = {
                 "answered": self.answered[r], "missed": self.missed[r], "ticks": self.tick,
-                "missed_ratio": self.missed[r] / ticks,
+                "missed_ratio": self.missed[r] / max(running, 1),
                 "p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
                 "p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
             }
@@ -275,9 +279,10 @@ class MocapNode:
         overall = {
             "p50_ms": float(np.percentile(every, 50)) if every.size else None,
             "p99_ms": float(np.percentile(every, 99)) if every.size else None,
-            "missed_ratio": missed / max(1, self.tick * len(self.robot_ids)),
+            "missed_ratio": missed / max(1, running * len(self.robot_ids)),
         }
-        return {"ticks": self.tick, "sim_time_s": self.t, "robots": robots, "all": overall,
+        return {"ticks": self.tick, "paused_frames": self.paused_frames, "sim_time_s": self.t, "robots": robots,
+                "all": overall,
                 "rejected": self.inbox.total_rejected + self.ctl_inbox.total_rejected}
 
 

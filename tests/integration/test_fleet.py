@@ -81,7 +81,7 @@ def test_lockstep_run_reproduces_the_simulator_with_an_imperfect_mocap(tmp_path)
 
 def _lockstep_run_with_world_control(tmp_path, sc_path: Path, actions: list[str], *, duration: float = 4.0):
     """A lockstep run of ``duration`` s in which the operator sends ``actions`` (WorldControl,
-    0.5 s of wall time apart) once the run is at t = 1.5 s; the recording's path."""
+    0.5 s of wall time apart) once the run is at t = 1.5 s; the recording's path and the run."""
     sc = load_scenario(sc_path)
     rec = tmp_path / "run.mcap"
     stamps: list[float] = []
@@ -107,7 +107,7 @@ def _lockstep_run_with_world_control(tmp_path, sc_path: Path, actions: list[str]
             wait_until(lambda: len(stamps) > n + 10, 30, "frames after the last control message")
             sub.undeclare()
         assert fleet.wait(120) == 0, "\n".join(fleet.lines)
-    return rec
+    return rec, fleet
 
 
 def test_a_world_reset_starts_the_lockstep_run_again_from_tick_0(tmp_path):
@@ -118,7 +118,8 @@ def test_a_world_reset_starts_the_lockstep_run_again_from_tick_0(tmp_path):
     that sample with the old run's, and its next tick went without it: 0.025-0.06 off from the
     second tick after the reset, in 2 of 9 runs (tests/unit/test_follower_node.py has the case)."""
     scenario = _imperfect_mocap_scenario(tmp_path)
-    run = run_from_recording(_lockstep_run_with_world_control(tmp_path, scenario, ["reset"]))
+    rec, _ = _lockstep_run_with_world_control(tmp_path, scenario, ["reset"])
+    run = run_from_recording(rec)
     back = np.flatnonzero(np.diff(run.t) < 0)
     assert back.size == 1, "one reset"
     k = int(back[0]) + 1
@@ -137,10 +138,15 @@ def test_a_paused_lockstep_run_goes_on_as_if_it_had_not_paused(tmp_path):
     follower stepped it again from an estimate moved back along its rates: 0.16-0.18 off from the
     pause on, in 5 of 5 runs, also without mocap noise."""
     scenario = _imperfect_mocap_scenario(tmp_path)
-    rec = _lockstep_run_with_world_control(tmp_path, scenario, ["pause", "resume"])
+    rec, fleet = _lockstep_run_with_world_control(tmp_path, scenario, ["pause", "resume"])
     _, topics = load_recording(rec)
     frames = [m for _, m in topics[wire.frame_key(load_scenario(scenario).spec.fleet)]]
-    assert sum(bool(f.get("paused")) for f in frames) >= 10, "the world paused"
+    paused = sum(bool(f.get("paused")) for f in frames)
+    assert paused >= 10, "the world paused"
+    # no robot answers a paused frame, and none is counted as having missed one
+    stats = fleet.mocap_stats()
+    assert stats["paused_frames"] >= paused and stats["ticks"] >= len(frames)  # (a recording may miss a frame)
+    assert all(s["missed"] == 0 for s in stats["robots"].values()), stats["robots"]
     run = run_from_recording(rec)  # the frames that were not paused
     assert np.all(np.diff(run.t) > 0) and run.t[-1] >= 4.0 - 1e-9
     cmd_ref = simulate(load_scenario(scenario), duration=4.0).trajectory.cmd[:, 0]
