@@ -20,10 +20,12 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from agents import wire
 from agents.core.errors import FormationError
@@ -75,7 +77,14 @@ class RouterPlan:
 
 @dataclass
 class Status:
-    """What the launcher's own zenoh client sees of the run."""
+    """What the launcher's own zenoh client sees of the run: the newest frame, sampled.
+
+    The launcher reads only the newest frame, when it looks (20 times a second): zenoh keeps it in
+    a one-slot ring, so the frames in between cost it nothing (one Python callback per frame took
+    11 % of a core at --speed 5, measured, on a machine the fleet fills). The run's closest
+    approach and its collisions, which need every frame, come from the mocap at the end
+    (`mocap-stats.json`, on the true poses); ``min_distance_run`` and ``collisions`` are what the
+    sampled frames saw, for a run whose mocap wrote none."""
 
     xi: np.ndarray
     obstacles: np.ndarray
@@ -85,7 +94,7 @@ class Status:
     min_distance: float = math.inf
     min_distance_run: float = math.inf
     collisions: int = 0
-    frames: int = 0
+    frames: int = 0  # frames sampled
     presence: Presence | None = None  # the launcher's view of the liveliness tokens
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -93,6 +102,16 @@ class Status:
     def alive(self) -> set[str]:
         """The names alive now: a copy (zenoh's thread changes the presence set meanwhile)."""
         return set() if self.presence is None else self.presence.snapshot()
+
+    def sample(self, subscriber, inbox: wire.Inbox) -> None:
+        """Take the newest frame, if one came since the last look (``subscriber`` has a
+        one-slot ring channel)."""
+        got = subscriber.try_recv()
+        if got is None:
+            return
+        msg = inbox.accept(str(got.key_expr), got.payload.to_bytes())
+        if msg is not None:
+            self.on_frame(msg)
 
     def on_frame(self, msg: wire.MocapFrame) -> None:
         n = self.xi.shape[0]
@@ -146,6 +165,8 @@ class Launcher:
         self.security = None  # deploy.security.RunSecurity, made in run()
         self.stop = StopFlag()
         self.status = Status(xi=scenario.xi.copy(), obstacles=scenario.obstacle_positions, r=scenario.spec.apf.r)
+        self._frame_inbox = wire.Inbox(wire.MocapFrame, log)
+        self._sample_status: Callable[[], None] = lambda: None  # set once the launcher's session is open
         self.scenario_path = str(Path(args.scenario).resolve())
         self.topology = None  # set by --netns
         self.injector = None  # deploy.faults.FaultInjector, made in run()
@@ -412,14 +433,9 @@ class Launcher:
             self.start_router()
             with open_client([self.endpoint], self.local_credentials("injector")) as session:
                 presence = Presence(wire.alive_prefix(self.fleet))
-                inbox = wire.Inbox(wire.MocapFrame, log)
-
-                def on_frame(sample):
-                    msg = inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
-                    if msg is not None:
-                        self.status.on_frame(msg)
-
-                subs = [presence.attach(session), session.declare_subscriber(wire.frame_key(self.fleet), on_frame)]
+                frames = session.declare_subscriber(wire.frame_key(self.fleet), zenoh.handlers.RingChannel(1))
+                self._sample_status = lambda: self.status.sample(frames, self._frame_inbox)
+                subs = [presence.attach(session), frames]
                 self.status.presence = presence
                 from deploy.faults import FaultInjector
 
@@ -428,6 +444,7 @@ class Launcher:
                 try:
                     rc = self._supervise()
                 finally:
+                    self._sample_status()  # the newest frame, for the last line
                     self.injector.close()
                     for s in subs:
                         s.undeclare()
@@ -444,9 +461,7 @@ class Launcher:
                 print(f"formation run: {c.name} (pid {c.pid}) exited with {c.proc.returncode}; log: {c.log_path}",
                       file=sys.stderr)
             rc = rc or 1
-        st = self.status
-        print(f"end: t = {st.t:.2f} s, E = {st.E:.4g}, min distance {st.min_distance_run:.3f} m "
-              f"(r = {st.r}), collisions {st.collisions} ticks, frames {st.frames}", flush=True)
+        print(self.end_line(), flush=True)
         self._late_commands_note()
         if self.record_path is not None and Path(self.record_path).exists():
             print(f"recording: {self.record_path}", flush=True)
@@ -457,6 +472,22 @@ class Launcher:
             print(f"formation run: {injected} fault(s) injected by `formation fault`; for a fault report, run with "
                   "--faults (or --record FILE, then `formation report FILE`)", flush=True)
         return rc
+
+    def end_line(self) -> str:
+        """The run's last line: where it ended (the newest frame seen), and its closest approach,
+        collisions and frames as the mocap counted them (every frame, true poses), or as the
+        sampled frames saw them when the mocap wrote no statistics."""
+        st = self.status
+        try:
+            stats = json.loads((self.run_dir / MOCAP_STATS).read_text())
+            closest, collisions, frames = stats["min_distance_m"], int(stats["collision_frames"]), int(stats["ticks"])
+            closest = math.inf if closest is None else float(closest)
+            source = ""
+        except (OSError, ValueError, KeyError, TypeError):
+            closest, collisions, frames = st.min_distance_run, st.collisions, st.frames
+            source = " (of the frames sampled: the mocap wrote no statistics)"
+        return (f"end: t = {st.t:.2f} s, E = {st.E:.4g}, min distance {closest:.3f} m (r = {st.r}), "
+                f"collisions {collisions} ticks, frames {frames}{source}")
 
     LATE_NOTE_RATIO = 0.05  # late commands above this share of ticks get a line at the end
 
@@ -519,6 +550,7 @@ class Launcher:
         last_line = 0.0
         n_robots = self.sc.n_followers + 1
         while not self.stop.wait(0.05):
+            self._sample_status()
             self.injector.poll()
             self._router_restart_step()
             mocap = self.child("mocap")

@@ -77,6 +77,15 @@ class MocapNode:
         self.missed: dict[int, int] = {r: 0 for r in self.robot_ids}
         self.answered: dict[int, int] = {r: 0 for r in self.robot_ids}
         self.paused_frames = 0  # frames published paused (counted in `tick`, answered by none)
+        # the run's closest approach and the frames closer than r, on the true poses of every
+        # frame that went out unpaused (what `formation run` ends with: mocap-stats.json)
+        self.min_distance = math.inf
+        self.collision_frames = 0
+        # those pairs (metrics.pair_distances's) as indices into [robots, obstacles], built once
+        n, n_obs = len(self.robot_ids), len(scenario.obstacle_ids)
+        ii, jj = np.triu_indices(n, k=1)
+        self._pair_a = np.concatenate([ii, np.repeat(np.arange(n), n_obs)])
+        self._pair_b = np.concatenate([jj, n + np.tile(np.arange(n_obs), n)])
         self.reset()
 
     def reset(self) -> None:
@@ -152,6 +161,17 @@ class MocapNode:
         return wire.MocapFrame(version=wire.PROTOCOL_VERSION, seq=self.tick, stamp=self.t, wall=wall, bodies=bodies,
                                dt=self.dt, paused=self.paused)
 
+    def _track_distance(self) -> None:
+        """The smallest centre distance of this frame's true poses (robot pairs and robot-obstacle
+        pairs, as `formation sim` counts them), into the run's minimum and collision count."""
+        if not self._pair_a.size:
+            return
+        xy = np.concatenate((self.world.robots[0, :, :2], self.sc.obstacle_positions))
+        d = xy[self._pair_a] - xy[self._pair_b]
+        closest = math.sqrt(float(np.einsum("pk,pk->p", d, d).min()))  # ~10 us a frame, not 40 as pair by pair
+        self.min_distance = min(self.min_distance, closest)
+        self.collision_frames += closest < self.sc.spec.apf.r
+
     def live_robots(self) -> list[int]:
         alive = self.presence.snapshot()
         return [r for r in self.robot_ids if str(r) in alive]
@@ -206,6 +226,8 @@ class MocapNode:
                 # the first frame after the resume is the next tick and the run goes on as if it
                 # had not paused (a lockstep run stays `formation sim`'s; test_fleet.py).
                 paused = frame.paused
+                if not paused:
+                    self._track_distance()
                 if self.lockstep:
                     if not paused and self.live_robots():
                         self._wait_for_commands(stop)
@@ -281,8 +303,9 @@ class MocapNode:
             "p99_ms": float(np.percentile(every, 99)) if every.size else None,
             "missed_ratio": missed / max(1, running * len(self.robot_ids)),
         }
-        return {"ticks": self.tick, "paused_frames": self.paused_frames, "sim_time_s": self.t, "robots": robots,
-                "all": overall,
+        return {"ticks": self.tick, "paused_frames": self.paused_frames, "sim_time_s": self.t,
+                "min_distance_m": self.min_distance if self.min_distance < math.inf else None,
+                "collision_frames": self.collision_frames, "robots": robots, "all": overall,
                 "rejected": self.inbox.total_rejected + self.ctl_inbox.total_rejected}
 
 

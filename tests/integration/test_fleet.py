@@ -171,6 +171,13 @@ def test_a_run_at_another_frame_rate_steps_every_robot_at_it(tmp_path):
     assert np.abs(run.E - ref.E[:, 0]).max() < 1e-6
     stats = fleet.mocap_stats()
     assert stats["ticks"] >= 300 and all(s["answered"] >= 300 for s in stats["robots"].values())
+    # the launcher's last line: the mocap's count over every frame (true poses), not a sample
+    end = [line for line in fleet.lines if line.startswith("end: ")]
+    assert len(end) == 1, fleet.lines[-10:]
+    closest = ref.metrics()["min_distance_m"]
+    assert stats["min_distance_m"] == pytest.approx(closest, abs=1e-6) and stats["collision_frames"] == 0
+    assert f"min distance {closest:.3f} m" in end[0] and "collisions 0 ticks" in end[0], end[0]
+    assert f"frames {stats['ticks']}" in end[0] and "t = 6.0" in end[0], end[0]
 
 
 def test_avoidance_at_speed_5_matches_in_process_run(tmp_path):
