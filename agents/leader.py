@@ -100,8 +100,10 @@ class LeaderNode:
                 if frame.paused:
                     continue
                 cmd, state = self.step(frame)
-                pub_state.put(wire.encode(state))
+                # the command first, as a follower sends it: the mocap's tick waits for it, the
+                # pinned followers read the state at the next frame
                 pub_cmd.put(wire.encode(cmd))
+                pub_state.put(wire.encode(state))
         finally:
             token.undeclare()
             sub.undeclare()

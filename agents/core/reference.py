@@ -65,8 +65,10 @@ def compile_reference(text: str, *, duration: float | None = None) -> Reference:
 
     def reference(t: npt.ArrayLike) -> npt.NDArray[np.float64]:
         t_arr = np.asarray(t, dtype=np.float64)
-        value = eval(code, namespace, {"t": t_arr})  # noqa: S307 - AST checked above
-        return np.broadcast_to(np.asarray(value, dtype=np.float64), t_arr.shape).copy()
+        value = np.asarray(eval(code, namespace, {"t": t_arr}), dtype=np.float64)  # noqa: S307 - AST checked above
+        if value.shape == t_arr.shape:  # (a constant gives a 0-d value for any t: broadcast below)
+            return value.copy()  # a fresh array, the same numbers; broadcast_to costs ~6 us a call
+        return np.broadcast_to(value, t_arr.shape).copy()
 
     try:
         probe = reference(np.array([0.0, 1.0]))
