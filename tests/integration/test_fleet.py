@@ -200,7 +200,8 @@ def test_avoidance_at_speed_5_matches_in_process_run(tmp_path):
     # 0.0008-0.0033 in 6 runs early on 2026-12-18; 0.023-0.058 in 5 runs hours later (a sixth
     # failed the old tolerance of 0.05, its value not kept), when the machine's frame-to-command
     # latency was 5.4 ms at the median (99 % of commands late; the command-only floor 2.66 ms,
-    # against 1.8-2.0 earlier). Tolerance: 0.1.
+    # against 1.8-2.0 earlier). Once the launcher sampled frames (11 % of a core less): 0.0006-0.0008
+    # in 5 runs, 0.0009-0.0013 in 2 beside a CPU hog (before: 0.013-0.040). Tolerance: 0.1.
     assert abs(e_run - e_ref) <= 0.1, (e_run, e_ref)
     # The followers skip ticks at this speed; their observers still converge as in process (1.18 s)
     # and stay there: under 0.05 in at least 98 % of the ticks after 5 s. (Not "settled to the
