@@ -155,6 +155,8 @@ class Launcher:
         self.run_dir = Path(args.run_dir) if args.run_dir else Path("runs") / f"{scenario.name}-{stamp}-{os.getpid()}"
         self.log_dir = self.run_dir / "logs"
         self.log_dir.mkdir(parents=True, exist_ok=True)
+        # a --run-dir used before may hold an earlier run's statistics: only this run's may be read
+        (self.run_dir / MOCAP_STATS).unlink(missing_ok=True)
         self.children: list[Child] = []
         self.netns = bool(getattr(args, "netns", False))
         self.hosts = list(scenario.spec.deploy.hosts)
