@@ -70,6 +70,9 @@ class Link:
     # any, are still used: a token lost and back with the router, the peer still running, is the
     # same process; waiting resumes with its next sample)
     joining: bool = False
+    # lockstep waits for this link's samples of ticks >= wait_from only: a link restored while this
+    # follower had stepped tick k subscribes again after the peer published its sample of k
+    wait_from: int = 0
 
     def latest(self):
         return next(reversed(self.history.values()))[0] if self.history else None
@@ -252,7 +255,8 @@ class FollowerNode:
         if seq == 0 or prev is None:
             return True
         for link in self.links.values():
-            if link.up and not link.joining and self.peer_alive(link.peer) and prev not in link.history:
+            if (link.up and not link.joining and prev >= link.wait_from and self.peer_alive(link.peer)
+                    and prev not in link.history):
                 if not link.history or max(link.history) < prev:
                     return False
         return True
@@ -423,6 +427,7 @@ class FollowerNode:
                 return
             if msg.up and not link.up:
                 link.up = True
+                link.wait_from = 0 if self.prev_seq is None else self.prev_seq + 1
                 self._subscribe(session, link)
                 log.info("follower %d: link from %d restored", self.id, msg.peer)
             elif not msg.up and link.up:

@@ -90,6 +90,9 @@ class MocapFrame(_Msg, tag="frame"):
     bodies: Annotated[list[Body], msgspec.Meta(max_length=MAX_BODIES)]
     dt: Annotated[float, msgspec.Meta(gt=0, le=10.0)] = 0.01  # the world's tick (s)
     paused: bool = False
+    # >= 0: the world holds (paused) at this tick for fault number ``hold`` of a lockstep run's
+    # plan, until the launcher has injected it and sends WorldControl("release", hold)
+    hold: int = -1
 
 
 class _LeaderFields(_Msg):
@@ -187,10 +190,12 @@ class SetFormation(_Msg, tag="set_formation"):
 
 
 class WorldControl(_Msg, tag="world"):
-    """Pause, resume or reset the simulated world."""
+    """Pause, resume or reset the simulated world, or release its hold number ``hold`` (see
+    MocapFrame.hold; a release of another hold than the current one is ignored)."""
 
     version: int
-    action: Literal["pause", "resume", "reset"]
+    action: Literal["pause", "resume", "reset", "release"]
+    hold: int = -1
 
 
 class BodyDropout(_Msg, tag="dropout"):

@@ -71,6 +71,10 @@ def refusal(scenario, kind: str, robot: int, peer: int, *, netns: bool) -> str |
     return unsupported(kind, netns=netns) or scenario.fault_target_problem(kind, robot, peer)
 
 
+# A fault time is met by a frame stamped this little before it (the mocap's holds use the same).
+FAULT_TIME_EPS_S = 1e-9
+
+
 @dataclass
 class Action:
     index: int
@@ -152,11 +156,12 @@ class FaultInjector:
     def poll(self) -> None:
         """Start and end what is due (called by the launcher several times per second)."""
         t = self.launcher.status.t
+        eps = FAULT_TIME_EPS_S  # frame stamps are k * dt: a plan time on a tick is met on that tick
         with self.lock:
-            due = [a for a in self.actions if not a.started and t >= a.at]
+            due = [a for a in self.actions if not a.started and t >= a.at - eps]
             ending = [a for a in self.actions if a.started and not a.ended and a.start_t is not None
                       and a.kind != "restart_router"
-                      and (a.end_now or (a.duration > 0 and t >= a.start_t + a.duration))]
+                      and (a.end_now or (a.duration > 0 and t >= a.start_t + a.duration - eps))]
         for a in due:
             a.started = True
             a.start_t = t
@@ -193,6 +198,11 @@ class FaultInjector:
         with self._pub_lock:
             self.seq += 1
             self.pub.put(wire.encode(msgspec.structs.replace(msg, seq=self.seq)))
+
+    def world_control(self, action: str, hold: int = -1) -> None:
+        """A WorldControl to the mocap (the launcher releases a hold of a lockstep run with it)."""
+        self.session.put(wire.ctl_mocap_key(self.fleet),
+                         wire.encode(wire.WorldControl(version=wire.PROTOCOL_VERSION, action=action, hold=hold)))
 
     def _link(self, robot: int, peer: int, up: bool) -> None:
         self.session.put(wire.ctl_robot_key(self.fleet, robot),
@@ -425,12 +435,16 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
 
 def stale_command_ticks(frames: list[dict], timeout_frames: int) -> int:
     """Ticks where the world applied to some robot a command answering a frame older than the
-    watchdog (should be 0: the mocap stops such a robot instead)."""
+    watchdog (should be 0: the mocap stops such a robot instead).
+
+    ``frames`` are the frames that went out unpaused, in order; each reports (``cmd_seq``) the
+    command applied over the step that followed the one before it, so the command's age is
+    counted from that frame: a pause between them (its frames numbered too, no step) adds none."""
     bad = 0
-    for f in frames[1:]:
+    for prev, f in zip(frames, frames[1:]):
         for b in f["bodies"]:
             seq = b.get("cmd_seq", -1)
-            if b["kind"] == wire.ROBOT and seq >= 0 and f["seq"] - 1 - seq > timeout_frames:
+            if b["kind"] == wire.ROBOT and seq >= 0 and prev["seq"] - seq > timeout_frames:
                 bad += 1
     return bad
 

@@ -95,6 +95,7 @@ class Status:
     min_distance_run: float = math.inf
     collisions: int = 0
     frames: int = 0  # frames sampled
+    hold: int = -1  # the newest frame's hold (MocapFrame.hold)
     presence: Presence | None = None  # the launcher's view of the liveliness tokens
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -125,6 +126,7 @@ class Status:
         d = float(metrics.min_distance(poses[:, :2], self.obstacles))
         with self.lock:
             self.t = msg.stamp
+            self.hold = msg.hold
             self.E = e
             self.min_distance = d
             self.frames += 1
@@ -168,6 +170,8 @@ class Launcher:
         self.stop = StopFlag()
         self.status = Status(xi=scenario.xi.copy(), obstacles=scenario.obstacle_positions, r=scenario.spec.apf.r)
         self._frame_inbox = wire.Inbox(wire.MocapFrame, log)
+        self._released = -1  # the last hold of the world released (a lockstep run's fault plan)
+        self._release_at: tuple[int, float] | None = None
         self._sample_status: Callable[[], None] = lambda: None  # set once the launcher's session is open
         self.scenario_path = str(Path(args.scenario).resolve())
         self.topology = None  # set by --netns
@@ -314,6 +318,8 @@ class Launcher:
             mocap += ["--rate", repr(self.args.rate)]
         if self.args.lockstep:
             mocap.append("--lockstep")
+            if self.sc.spec.faults:
+                mocap.append("--hold-for-faults")  # the plan at the same ticks in every run (see _release_hold)
         if self.args.duration is not None:
             mocap += ["--duration", str(self.args.duration)]
         self.spawn("mocap", self.node_argv("mocap", *mocap))
@@ -475,6 +481,24 @@ class Launcher:
                   "--faults (or --record FILE, then `formation report FILE`)", flush=True)
         return rc
 
+    HOLD_SETTLE_S = 0.2  # wall seconds between injecting a held fault and releasing the world
+
+    def _release_hold(self) -> None:
+        """Release the world's hold for the fault plan (a lockstep run): the fault due at the held
+        tick has just been started or ended by ``injector.poll`` (status.t is that tick's time);
+        its control messages get HOLD_SETTLE_S to reach the robots before the tick runs."""
+        hold = self.status.hold
+        if hold < 0 or hold == self._released:
+            return
+        now = time.monotonic()
+        if self._release_at is None or self._release_at[0] != hold:
+            self._release_at = (hold, now + self.HOLD_SETTLE_S)
+            return
+        if now >= self._release_at[1]:
+            self.injector.world_control("release", hold)
+            self._released = hold
+            log.info("released hold %d at t = %.3f s", hold, self.status.t)
+
     def end_line(self) -> str:
         """The run's last line: where it ended (the newest frame seen), and its closest approach,
         collisions and frames as the mocap counted them (every frame, true poses), or as the
@@ -554,6 +578,7 @@ class Launcher:
         while not self.stop.wait(0.05):
             self._sample_status()
             self.injector.poll()
+            self._release_hold()
             self._router_restart_step()
             mocap = self.child("mocap")
             if mocap is not None and mocap.proc.poll() is not None:

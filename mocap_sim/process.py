@@ -31,6 +31,7 @@ import zenoh
 from agents import wire
 from agents.transport import Presence, StopFlag, add_zenoh_args, run_client
 from deploy.argtypes import non_negative_int, positive_float
+from deploy.faults import FAULT_TIME_EPS_S
 from mocap_sim.world import MocapModel, World
 
 log = logging.getLogger("formation.mocap")
@@ -42,7 +43,8 @@ LATENCY_KEPT = 200_000  # latency samples kept per robot for the statistics (the
 class MocapNode:
     def __init__(self, scenario, *, rate_hz: float | None = None, speed: float = 1.0, lockstep: bool = False,
                  duration: float | None = None, cmd_timeout_frames: int = 3, lockstep_timeout_s: float = 2.0,
-                 start_timeout_s: float = 30.0, seed: int | None = None, wait_for: list[str] | None = None) -> None:
+                 start_timeout_s: float = 30.0, seed: int | None = None, wait_for: list[str] | None = None,
+                 hold_for_faults: bool = False) -> None:
         self.sc = scenario
         self.fleet = scenario.spec.fleet
         self.rate_hz = rate_hz or scenario.spec.mocap.rate_hz
@@ -77,6 +79,16 @@ class MocapNode:
         self.missed: dict[int, int] = {r: 0 for r in self.robot_ids}
         self.answered: dict[int, int] = {r: 0 for r in self.robot_ids}
         self.paused_frames = 0  # frames published paused (counted in `tick`, answered by none)
+        # Holds (lockstep with the launcher, `--hold-for-faults`): the world pauses at the first frame
+        # at or after each fault of the plan, and again `duration` after it, until the launcher,
+        # which sees the held frame, has injected or undone the fault and releases it: every run
+        # meets the plan at the same ticks. Sim times of the holds to come, in order.
+        self.hold_at: list[float] = sorted({f.at for f in scenario.spec.faults}) if hold_for_faults and lockstep else []
+        self._durations = {}  # fault start time -> the durations of the faults starting then
+        for f in scenario.spec.faults:
+            self._durations.setdefault(f.at, []).append(f.duration)
+        self.hold = -1  # number of the hold going on, -1: none
+        self.holds = 0  # holds so far
         # the run's closest approach and the frames closer than r, on the true poses of every
         # frame that went out unpaused (what `formation run` ends with: mocap-stats.json)
         self.min_distance = math.inf
@@ -137,6 +149,9 @@ class MocapNode:
                     self.paused = True
                 elif msg.action == "resume":
                     self.paused = False
+                elif msg.action == "release":
+                    if msg.hold == self.hold >= 0:  # a release of an earlier hold does nothing
+                        self.hold = -1
                 else:
                     self._reset_requested = True
                 log.info("world %s", msg.action)
@@ -159,7 +174,25 @@ class MocapNode:
             bodies.append(wire.Body(id=bid, kind=self.kinds[k], x=float(x), y=float(y), theta=float(th), valid=ok,
                                     cmd_seq=applied))
         return wire.MocapFrame(version=wire.PROTOCOL_VERSION, seq=self.tick, stamp=self.t, wall=wall, bodies=bodies,
-                               dt=self.dt, paused=self.paused)
+                               dt=self.dt, paused=self.paused or self.hold >= 0, hold=self.hold)
+
+    def _maybe_hold(self) -> None:
+        """Start a hold if this frame is the first at or after the next fault of the plan (and plan
+        the hold that undoes it); the frames then go out paused until the launcher releases it."""
+        eps = FAULT_TIME_EPS_S
+        if self.hold >= 0 or not self.hold_at or self.t < self.hold_at[0] - eps:
+            return
+        due = [a for a in self.hold_at if a <= self.t + eps]
+        self.hold_at = [a for a in self.hold_at if a > self.t + eps]
+        for at in due:
+            for d in self._durations.pop(at, []):
+                if d > 0:  # ended `duration` after the tick it started at, as the launcher times it
+                    self.hold_at.append(self.t + d)
+        self.hold_at.sort()
+        with self.lock:
+            self.hold = self.holds
+            self.holds += 1
+        log.info("holding at t = %.3f s for the fault plan (hold %d)", self.t, self.hold)
 
     def _track_distance(self) -> None:
         """The smallest centre distance of this frame's true poses (robot pairs and robot-obstacle
@@ -214,6 +247,7 @@ class MocapNode:
                 if self._reset_requested:
                     self._reset_requested = False
                     self.reset()
+                self._maybe_hold()
                 wall = time.time()
                 with self.lock:
                     self.frame_wall[self.tick] = wall
@@ -319,6 +353,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stats", metavar="FILE", help="write latency / missed-tick statistics here at exit")
     p.add_argument("--wait-for", action="append", default=[], metavar="NAME",
                    help="also wait for this liveliness name (e.g. recorder) before the first frame")
+    p.add_argument("--hold-for-faults", action="store_true",
+                   help="with --lockstep: hold the world at each fault of the scenario's plan until the launcher "
+                        "releases it (formation run --lockstep passes it)")
     add_zenoh_args(p)
 
 
@@ -326,7 +363,8 @@ def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
     node = MocapNode(load_scenario(args.scenario), rate_hz=args.rate, speed=args.speed, lockstep=args.lockstep,
-                     duration=args.duration, seed=args.seed, wait_for=args.wait_for)
+                     duration=args.duration, seed=args.seed, wait_for=args.wait_for,
+                     hold_for_faults=args.hold_for_faults)
     def run(session: zenoh.Session, stop: StopFlag) -> None:
         try:
             node.run(session, stop)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import re
 
+import numpy as np
 import pytest
 
 from .helpers import AVOIDANCE, FORMATION, check_invariants, run_plan, with_faults
@@ -94,3 +95,34 @@ def test_router_restart(tmp_path):
     down_wall = 1.0
     assert row["reconnected_after_s_wall"] is not None and row["reconnected_after_s_wall"] <= down_wall + 2.0, row
     assert row["recover_s"] is not None and row["recover_s"] <= 10.0, row
+
+
+def test_a_lockstep_run_meets_its_fault_plan_at_the_same_ticks_every_time(tmp_path):
+    """`run --lockstep` with a fault plan: the world holds at each fault's time (and at its end)
+    until the launcher has injected (or undone) it, so two runs are the same run, the faults on
+    the plan's ticks. Measured: the commands of two runs identical (0.0); without the holds the
+    faults started 0.02-0.18 s late and two runs' commands differed by up to 1.33. A link restored
+    during a hold is not waited for at the first tick after it (it subscribes again after the
+    peer's sample of the tick before): without that, each restore stalled the run 2 s."""
+    from mocap_sim.recording import run_from_recording
+
+    plan = [{"at": 1.0, "kind": "drop_link", "link": [1, 2], "duration": 1.0},
+            {"at": 1.5, "kind": "blind", "robot": 2, "duration": 0.5},
+            {"at": 2.5, "kind": "drop_leader_link", "duration": 0.5}]
+    text = with_faults(FORMATION, plan)
+    runs = []
+    for k in range(2):
+        (tmp_path / f"r{k}").mkdir()
+        rec = tmp_path / f"r{k}" / "run.mcap"
+        res = run_plan(tmp_path / f"r{k}", text, duration=4.0, extra=("--lockstep", "--record", str(rec)))
+        check_invariants(res, 0.165)
+        rows = sorted(res["faults"], key=lambda r: r["fault"])
+        assert [(r["start_s"], r["end_s"]) for r in rows] == [(1.0, 2.0), (1.5, 2.0), (2.5, 3.0)], rows
+        logs = (res["run_dir"] / "logs" / "mocap.log").read_text()
+        assert logs.count("holding at t =") == 5, logs  # at 1.0, 1.5, 2.0 (both ends), 2.5 and 3.0
+        assert "lockstep wait" not in "".join((res["run_dir"] / "logs" / f"follower-{i}.log").read_text()
+                                             for i in (1, 2, 3))
+        runs.append(run_from_recording(rec))
+    a, b = runs
+    assert a.cmd.shape == b.cmd.shape == (401, 4, 2) and not np.isnan(a.cmd).any()
+    assert np.abs(a.cmd - b.cmd).max() < 1e-12

@@ -217,3 +217,31 @@ def test_a_tick_stepped_again_starts_from_the_estimate_for_that_time(scenarios_d
     node.state = node.state.__class__(est=est0.copy(), rate=rate, gain=node.state.gain)
     node._catch_up(-9.0)  # however far back, at most stale_after
     np.testing.assert_allclose(node.state.est[:2], est0[:2] - node.stale_after * rate[:2], atol=1e-12)
+
+
+class _Session:
+    """What apply_control needs of a zenoh session to drop and restore a link."""
+
+    class _Sub:
+        def undeclare(self):
+            pass
+
+    def declare_subscriber(self, key, callback):
+        return self._Sub()
+
+
+def test_a_restored_link_is_waited_for_from_the_tick_after_its_restore(scenarios_dir):
+    """Lockstep: a link restored after tick 2 subscribes again after the peer published its sample
+    of tick 2, so tick 3 does not wait for it (it waited 2 s, its timeout, at every restore); tick
+    4 waits for the peer's sample of tick 3, as for any link."""
+    sc, node = _running_follower_2(scenarios_dir, ticks=3)
+    session = _Session()
+    node.apply_control(wire.SetLink(version=V, peer=1, up=False), session)
+    node.apply_control(wire.SetLink(version=V, peer=1, up=True), session)
+    _deliver(node, 3, 2)
+    assert node.ready_for(3)
+    node.step(_frame(sc, 3))
+    _deliver(node, 3, 3)
+    assert not node.ready_for(4)  # follower 1's sample of tick 3 is waited for again
+    _deliver(node, 1, 3)
+    assert node.ready_for(4)

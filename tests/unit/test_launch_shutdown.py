@@ -107,25 +107,3 @@ def test_mocap_writes_its_statistics_when_its_loop_fails(tmp_path, monkeypatch):
     written = json.loads(stats.read_text())
     assert written["ticks"] == 7 and set(written["robots"]) == {"0", "1", "2", "3"}
 
-
-def test_the_mocap_counts_the_runs_closest_approach_as_the_simulator_does(scenarios_dir):
-    """The run's min distance and collision frames (what `formation run` ends with) over robot pairs
-    and robot-obstacle pairs, the same numbers as mocap_sim.metrics.min_distance."""
-    import numpy as np
-
-    from deploy.scenario import load_scenario
-    from mocap_sim import metrics
-
-    sc = load_scenario(scenarios_dir / "paper-avoidance.toml")  # 4 robots, 2 obstacles
-    node = mocap_process.MocapNode(sc)
-    rng = np.random.default_rng(5)
-    expected, hits = np.inf, 0
-    for _ in range(200):
-        node.world.robots[0, :, :2] = rng.uniform(-1.5, 1.5, size=(4, 2))
-        node._track_distance()
-        d = float(metrics.min_distance(node.world.robots[0, :, :2], sc.obstacle_positions))
-        expected, hits = min(expected, d), hits + (d < sc.spec.apf.r)
-    assert node.min_distance == pytest.approx(expected, rel=1e-12)
-    assert node.collision_frames == hits > 0
-    stats = node.stats()
-    assert stats["min_distance_m"] == node.min_distance and stats["collision_frames"] == hits

@@ -65,3 +65,18 @@ def test_estimates_moving_along_their_rates_are_rebuilt_exactly_from_a_quarter_o
     full = run_from_topics(sc, _topics(sc, 60, lambda i, k: True))
     skipping = run_from_topics(sc, _topics(sc, 60, lambda i, k: (k + i) % 4 != 0))  # a quarter of ticks missed
     np.testing.assert_allclose(skipping.est[1:], full.est[1:], atol=1e-12)
+
+
+def test_a_command_applied_across_a_pause_is_not_stale():
+    """A frame reports the command applied over the step after the frame before it: a pause in
+    between (its frames numbered, no step) makes the command no older. A command more than 3
+    frames older than the frame it was applied after is stale."""
+    from deploy.faults import stale_command_ticks
+
+    def frame(seq, cmd_seq):
+        return {"seq": seq, "bodies": [{"kind": wire.ROBOT, "cmd_seq": cmd_seq}, {"kind": wire.OBSTACLE, "cmd_seq": -1}]}
+
+    resumed = [frame(9, 8), frame(10, 9), frame(31, 10), frame(32, 31)]  # frames 11-30 paused
+    assert stale_command_ticks(resumed, 3) == 0
+    assert stale_command_ticks([frame(30, 29), frame(31, 27), frame(32, 26)], 3) == 1  # 31 - 26 > 3
+    assert stale_command_ticks([frame(5, 4), frame(6, -1)], 3) == 0  # -1: stopped, nothing applied

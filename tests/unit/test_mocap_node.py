@@ -1,0 +1,74 @@
+"""The mocap process's bookkeeping, without a router: the run's closest approach, and the holds
+of a lockstep run's fault plan."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents import wire
+from deploy.scenario import Scenario, load_scenario
+from mocap_sim import metrics
+from mocap_sim import process as mocap_process
+
+
+def test_the_mocap_counts_the_runs_closest_approach_as_the_simulator_does(scenarios_dir):
+    """The run's min distance and collision frames (what `formation run` ends with) over robot pairs
+    and robot-obstacle pairs, the same numbers as mocap_sim.metrics.min_distance."""
+    sc = load_scenario(scenarios_dir / "paper-avoidance.toml")  # 4 robots, 2 obstacles
+    node = mocap_process.MocapNode(sc)
+    rng = np.random.default_rng(5)
+    expected, hits = np.inf, 0
+    for _ in range(200):
+        node.world.robots[0, :, :2] = rng.uniform(-1.5, 1.5, size=(4, 2))
+        node._track_distance()
+        d = float(metrics.min_distance(node.world.robots[0, :, :2], sc.obstacle_positions))
+        expected, hits = min(expected, d), hits + (d < sc.spec.apf.r)
+    assert node.min_distance == pytest.approx(expected, rel=1e-12)
+    assert node.collision_frames == hits > 0
+    stats = node.stats()
+    assert stats["min_distance_m"] == node.min_distance and stats["collision_frames"] == hits
+
+
+class _Ctl:
+    """A control sample as zenoh hands it to MocapNode.on_ctl."""
+
+    def __init__(self, key, msg):
+        self.key_expr, self.payload, self._bytes = key, self, wire.encode(msg)
+
+    def to_bytes(self):
+        return self._bytes
+
+
+def test_a_lockstep_world_holds_at_each_fault_of_its_plan_until_released(scenarios_dir):
+    """With --hold-for-faults the world holds at the first frame at or after each fault's time, and
+    `duration` after the tick it held at (the fault's end), until the launcher releases that hold;
+    a release of another hold does nothing. Without --lockstep it never holds."""
+    import msgspec
+
+    from deploy.scenario import FaultSpec
+
+    base = load_scenario(scenarios_dir / "paper-formation.toml")
+    plan = [FaultSpec(at=0.05, kind="drop_link", link=(1, 2), duration=0.03),
+            FaultSpec(at=0.05, kind="blind", robot=2, duration=0.0)]
+    sc = Scenario(msgspec.structs.replace(base.spec, faults=plan))
+    assert not mocap_process.MocapNode(sc, hold_for_faults=True).hold_at  # real time: no holds
+    node = mocap_process.MocapNode(sc, lockstep=True, hold_for_faults=True)
+    key = wire.ctl_mocap_key(sc.spec.fleet)
+
+    def release(hold):
+        node.on_ctl(_Ctl(key, wire.WorldControl(version=wire.PROTOCOL_VERSION, action="release", hold=hold)))
+
+    held = []
+    for tick in range(12):
+        node.t = tick * node.dt
+        node._maybe_hold()
+        frame = node.make_frame(0.0)
+        if frame.hold >= 0:
+            assert frame.paused
+            held.append((tick, frame.hold))
+            release(frame.hold + 1)  # not this hold: still held
+            assert node.make_frame(0.0).hold == frame.hold
+            release(frame.hold)
+        assert not node.make_frame(0.0).paused
+    assert held == [(5, 0), (8, 1)]  # at 0.05 (both faults), and 0.03 later (the drop's end)
