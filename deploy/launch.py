@@ -20,7 +20,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -172,7 +171,7 @@ class Launcher:
         self._frame_inbox = wire.Inbox(wire.MocapFrame, log)
         self._released = -1  # the last hold of the world released (a lockstep run's fault plan)
         self._release_at: tuple[int, float] | None = None
-        self._sample_status: Callable[[], None] = lambda: None  # set once the launcher's session is open
+        self._frames = None  # the launcher's one-slot subscriber to the frames, once its session is open
         self.scenario_path = str(Path(args.scenario).resolve())
         self.topology = None  # set by --netns
         self.injector = None  # deploy.faults.FaultInjector, made in run()
@@ -441,9 +440,8 @@ class Launcher:
             self.start_router()
             with open_client([self.endpoint], self.local_credentials("injector")) as session:
                 presence = Presence(wire.alive_prefix(self.fleet))
-                frames = session.declare_subscriber(wire.frame_key(self.fleet), zenoh.handlers.RingChannel(1))
-                self._sample_status = lambda: self.status.sample(frames, self._frame_inbox)
-                subs = [presence.attach(session), frames]
+                self._frames = session.declare_subscriber(wire.frame_key(self.fleet), zenoh.handlers.RingChannel(1))
+                subs = [presence.attach(session), self._frames]
                 self.status.presence = presence
                 from deploy.faults import FaultInjector
 
@@ -469,8 +467,9 @@ class Launcher:
                 print(f"formation run: {c.name} (pid {c.pid}) exited with {c.proc.returncode}; log: {c.log_path}",
                       file=sys.stderr)
             rc = rc or 1
-        print(self.end_line(), flush=True)
-        self._late_commands_note()
+        stats = self._mocap_stats()
+        print(self.end_line(stats), flush=True)
+        self._late_commands_note(stats)
         if self.record_path is not None and Path(self.record_path).exists():
             print(f"recording: {self.record_path}", flush=True)
         injected = self.injector.requested if self.injector is not None else 0
@@ -499,17 +498,28 @@ class Launcher:
             self._released = hold
             log.info("released hold %d at t = %.3f s", hold, self.status.t)
 
-    def end_line(self) -> str:
+    def _sample_status(self) -> None:
+        """The newest frame into the status, if one came since the last look."""
+        if self._frames is not None:
+            self.status.sample(self._frames, self._frame_inbox)
+
+    def _mocap_stats(self) -> dict | None:
+        """The mocap's statistics of this run (written as it stopped), or None."""
+        try:
+            return json.loads((self.run_dir / MOCAP_STATS).read_text())
+        except (OSError, ValueError):
+            return None
+
+    def end_line(self, stats: dict | None) -> str:
         """The run's last line: where it ended (the newest frame seen), and its closest approach,
-        collisions and frames as the mocap counted them (every frame, true poses), or as the
-        sampled frames saw them when the mocap wrote no statistics."""
+        collisions and frames as the mocap counted them (every frame, true poses; ``stats``), or as
+        the sampled frames saw them when the mocap wrote no statistics."""
         st = self.status
         try:
-            stats = json.loads((self.run_dir / MOCAP_STATS).read_text())
             closest, collisions, frames = stats["min_distance_m"], int(stats["collision_frames"]), int(stats["ticks"])
             closest = math.inf if closest is None else float(closest)
             source = ""
-        except (OSError, ValueError, KeyError, TypeError):
+        except (ValueError, KeyError, TypeError):  # (None: no statistics)
             closest, collisions, frames = st.min_distance_run, st.collisions, st.frames
             source = " (of the frames sampled: the mocap wrote no statistics)"
         return (f"end: t = {st.t:.2f} s, E = {st.E:.4g}, min distance {closest:.3f} m (r = {st.r}), "
@@ -517,15 +527,14 @@ class Launcher:
 
     LATE_NOTE_RATIO = 0.05  # late commands above this share of ticks get a line at the end
 
-    def _late_commands_note(self) -> None:
+    def _late_commands_note(self, stats: dict | None) -> None:
         """Say so when many commands reached the world after the next frame (a busy machine, or a
         --speed the processes cannot keep): such a run differs from `formation sim` / --lockstep."""
         if self.args.lockstep:
             return
         try:
-            stats = json.loads((self.run_dir / MOCAP_STATS).read_text())
             late = float(stats["all"]["missed_ratio"])
-        except (OSError, ValueError, KeyError, TypeError):
+        except (ValueError, KeyError, TypeError):
             return
         if late > self.LATE_NOTE_RATIO:
             print(f"note: {100 * late:.0f} % of commands reached the world after the next frame (mocap-stats.json): "

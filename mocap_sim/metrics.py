@@ -71,13 +71,20 @@ def _pair_d2(robots_xy: Array, obstacles_xy: Array) -> Array:
     return np.concatenate([rr, ro.reshape(ro.shape[:-2] + (-1,))], axis=-1)
 
 
+def pair_indices(n_robots: int, n_obstacles: int) -> tuple[Array, Array]:
+    """The pairs of :func:`pair_distances`, in its order, as indices (a, b) into the bodies
+    [robots..., obstacles...]: robot-robot (i < j), then every robot with every obstacle."""
+    ii, jj = np.triu_indices(n_robots, k=1)
+    a = np.concatenate([ii, np.repeat(np.arange(n_robots), n_obstacles)])
+    b = np.concatenate([jj, n_robots + np.tile(np.arange(n_obstacles), n_robots)])
+    return a, b
+
+
 def pair_labels(robot_ids: list[int], obstacle_ids: list[int]) -> list[str]:
     """Names of the pairs of :func:`pair_distances`: "0-1" for robots, "2-o100" for obstacles."""
     n = len(robot_ids)
-    ii, jj = np.triu_indices(n, k=1)
-    labels = [f"{robot_ids[i]}-{robot_ids[j]}" for i, j in zip(ii, jj)]
-    labels += [f"{r}-o{o}" for r in robot_ids for o in obstacle_ids]
-    return labels
+    names = [str(r) for r in robot_ids] + [f"o{o}" for o in obstacle_ids]
+    return [f"{names[i]}-{names[j]}" for i, j in zip(*pair_indices(n, len(obstacle_ids)))]
 
 
 def min_distance(robots_xy: Array, obstacles_xy: Array) -> Array:

@@ -32,6 +32,7 @@ from agents import wire
 from agents.transport import Presence, StopFlag, add_zenoh_args, run_client
 from deploy.argtypes import non_negative_int, positive_float
 from deploy.faults import FAULT_TIME_EPS_S
+from mocap_sim import metrics
 from mocap_sim.world import MocapModel, World
 
 log = logging.getLogger("formation.mocap")
@@ -93,11 +94,7 @@ class MocapNode:
         # frame that went out unpaused (what `formation run` ends with: mocap-stats.json)
         self.min_distance = math.inf
         self.collision_frames = 0
-        # those pairs (metrics.pair_distances's) as indices into [robots, obstacles], built once
-        n, n_obs = len(self.robot_ids), len(scenario.obstacle_ids)
-        ii, jj = np.triu_indices(n, k=1)
-        self._pair_a = np.concatenate([ii, np.repeat(np.arange(n), n_obs)])
-        self._pair_b = np.concatenate([jj, n + np.tile(np.arange(n_obs), n)])
+        self._pair_a, self._pair_b = metrics.pair_indices(len(self.robot_ids), len(scenario.obstacle_ids))
         self.reset()
 
     def reset(self) -> None:
