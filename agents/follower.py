@@ -94,7 +94,7 @@ class FollowerNode:
         self.lockstep_timeout = lockstep_timeout_s
         spec = scenario.followers[robot_id - 1]
         self.xi = np.array(spec.xi, dtype=np.float64)
-        self.initial_est = np.array(spec.estimate, dtype=np.float64)
+        self.initial_est = scenario.initial_estimates[robot_id - 1].copy()
         graph = scenario.graph
         self.neighbours = graph.neighbours(robot_id)
         self.pinned = graph.is_pinned(robot_id)
@@ -328,6 +328,7 @@ class FollowerNode:
             body_mask=self.not_self & self.seen, nb_est=nb_est, nb_rate=nb_rate, nb_weight=nb_w,
             leader=leader, leader_rate=leader_rate, pin=np.asarray(pin),
         )
+        gain = self.state.gain[self.not_self]  # the gains this command is made with (telemetry)
         self.state, out = law_step(self.state, inputs, self.params)
         wall = time.time()
         e = self.state.est
@@ -341,7 +342,6 @@ class FollowerNode:
             version=wire.PROTOCOL_VERSION, sender=self.id, seq=frame.seq, stamp=t, wall=wall,
             v=float(out.v), w=float(out.w), frame_wall=frame.wall,
         )
-        gain = self.state.gain[self.not_self]
         compute_ms = (time.perf_counter() - t0) * 1e3
         self.prev_seq = frame.seq
         self.est_valid_at = t + dt

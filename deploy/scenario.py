@@ -18,6 +18,7 @@ from typing import Annotated, Literal
 import msgspec
 import numpy as np
 
+from agents.core.angles import wrap
 from agents.core.apf import ApfParams
 from agents.core.controller import V_MAX_QBOT, W_MAX_QBOT, ControllerParams
 from agents.core.errors import FormationError
@@ -290,13 +291,17 @@ class Scenario:
 
     @cached_property
     def initial_poses(self) -> np.ndarray:
-        """(1 + N, 3) leader then followers."""
-        return np.array([self.spec.leader.pose, *[f.pose for f in self.followers]], dtype=np.float64)
+        """(1 + N, 3) leader then followers, headings wrapped to (-pi, pi] (a file may say 4 rad)."""
+        poses = np.array([self.spec.leader.pose, *[f.pose for f in self.followers]], dtype=np.float64)
+        poses[:, 2] = wrap(poses[:, 2])
+        return poses
 
     @cached_property
     def initial_estimates(self) -> np.ndarray:
-        """(N, 5) observer states."""
-        return np.array([f.estimate for f in self.followers], dtype=np.float64)
+        """(N, 5) observer states, heading estimates wrapped to (-pi, pi]."""
+        est = np.array([f.estimate for f in self.followers], dtype=np.float64)
+        est[:, 2] = wrap(est[:, 2])
+        return est
 
     @cached_property
     def obstacle_positions(self) -> np.ndarray:

@@ -102,9 +102,10 @@ def formation_errors(run: RunData, path: Path) -> None:
 def input_errors(run: RunData, path: Path) -> None:
     """v_L - v_i and w_L - w_i of every follower (Figs. 10, 14)."""
     fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    leader = run.leader_vw
     for k, (ax, name) in enumerate(zip(axes, ["e_v (m/s)", "e_w (rad/s)"])):
         for i in range(run.n_followers):
-            ax.plot(run.t, run.leader_ref[:, k] - run.cmd[:, i + 1, k], color=_color(i + 1), label=f"follower {i + 1}")
+            ax.plot(run.t, leader[:, k] - run.cmd[:, i + 1, k], color=_color(i + 1), label=f"follower {i + 1}")
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)

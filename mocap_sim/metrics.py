@@ -16,7 +16,8 @@ Array = npt.NDArray[np.float64]
 
 SETTLE_E = 0.01  # the formation has settled once E(t) stays below this
 SETTLE_OBSERVER = 0.05  # every observer error component stays below this
-E_AT_TIMES = (5.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 80.0, 100.0)
+E_AT_FIRST = 5.0  # E_at: E at 5 s, then every E_AT_EVERY seconds (10, 20, 30, ...) to the end
+E_AT_EVERY = 10.0
 _PAIRWISE_MAX = 12  # robots up to which min_distance goes pair by pair
 
 
@@ -172,12 +173,44 @@ def settle_time(t: Array, series: Array, threshold: float) -> float | None:
     return round(float(t[first]), 6)
 
 
-def value_at(t: Array, series: Array, times: tuple[float, ...] = E_AT_TIMES) -> dict[str, float]:
-    """Series sampled at the given times (nearest tick at or before), for times inside the run."""
+def e_at_times(t_end: float) -> list[float]:
+    """The times of ``E_at``: 5 s, then 10, 20, 30, ... s, up to ``t_end`` (included)."""
+    times = [E_AT_FIRST] if E_AT_FIRST <= t_end + 1e-9 else []
+    k = 1
+    while k * E_AT_EVERY <= t_end + 1e-9:
+        times.append(k * E_AT_EVERY)
+        k += 1
+    return times
+
+
+def last_segment(t: Array) -> int:
+    """Index where the last run of a time series starts: 0, or the tick after the last world
+    reset (where t falls back) in a recording."""
+    back = np.flatnonzero(np.diff(t) < 0)
+    return int(back[-1] + 1) if back.size else 0
+
+
+def simulated_seconds(t: Array) -> float:
+    """Simulated time a series covers: t[-1] - t[0], or, across world resets (t falls back), the
+    sum of each run's span."""
+    if len(t) < 2:
+        return 0.0
+    steps = np.diff(t)
+    return float(np.sum(steps[steps > 0]))
+
+
+def value_at(t: Array, series: Array, times: list[float] | None = None) -> dict[str, float]:
+    """Series sampled at the given times (default :func:`e_at_times`; the nearest tick at or
+    before), for times inside the run: from its first tick to its last. A recording with world
+    resets is sampled in its last run (the one that ends the recording)."""
+    k0 = last_segment(t)
+    t, series = t[k0:], series[k0:]
     out: dict[str, float] = {}
-    for when in times:
-        if when > t[-1] + 1e-9:
-            break
+    if len(t) == 0:
+        return out
+    for when in e_at_times(float(t[-1])) if times is None else times:
+        if when < t[0] - 1e-9 or when > t[-1] + 1e-9:
+            continue
         k = int(np.searchsorted(t, when + 1e-9) - 1)
-        out[f"{when:g}"] = float(series[max(k, 0)])
+        out[f"{when:g}"] = float(series[k])
     return out

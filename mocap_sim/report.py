@@ -30,7 +30,8 @@ class RunData:
         cmd: (T, R, 2) commands (v, w).
         est: (T, N, 5) leader estimates.
         gain_min, gain_max: (T, N) APF gains (NaN where unknown).
-        leader_ref: (T, 2) the leader's reference (v_L, w_L).
+        leader_ref: (T, 2) the leader's reference (v_L, w_L): what it commands unless it is
+            blind (no fresh own pose), when it stops; see :attr:`leader_vw`.
         obstacles: (O, 2) obstacle positions; obstacle_ids: their ids.
         xi: (N, 2) formation offsets; r, R: APF radii.
         metrics: the metrics.json dict.
@@ -65,9 +66,16 @@ class RunData:
         return metrics.min_distance(self.poses[..., :2], self.obstacles)
 
     @property
+    def leader_vw(self) -> Array:
+        """(T, 2) the leader's true inputs (v_L, w_L): the command it applied (0 while it was
+        blind), or its reference at a tick whose command a recording lacks."""
+        applied = self.cmd[:, 0, :]
+        return np.where(np.isfinite(applied), applied, self.leader_ref)
+
+    @property
     def leader_state(self) -> Array:
-        """(T, 5) true leader [x, y, theta, v, w]."""
-        return np.concatenate([self.poses[:, 0, :], self.leader_ref], axis=-1)
+        """(T, 5) true leader [x, y, theta, v, w] (the observers' target)."""
+        return np.concatenate([self.poses[:, 0, :], self.leader_vw], axis=-1)
 
     @property
     def observer_error(self) -> Array:

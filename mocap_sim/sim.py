@@ -101,7 +101,7 @@ def summarise(
     r: float, dt: float, max_abs_v: float, max_abs_w: float, wall_time_s: float,
 ) -> dict:
     """metrics.json from per-tick series; shared by `formation sim` and `formation report`."""
-    duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    duration = metrics.simulated_seconds(t)
     return {
         "scenario": scenario,
         "controller": controller,
@@ -178,7 +178,9 @@ def simulate(
     gain_mode = "dynamic" if params.apf.dynamic else "static"
     dt = params.dt
     duration = scenario.spec.duration_s if duration is None else duration
-    n_ticks = int(round(duration / dt)) + 1
+    # Ticks t_k = k dt up to the last one at or before the duration (as `formation mocap` stops):
+    # a duration that is not a whole number of steps ends on the tick before it.
+    n_ticks = int(np.floor(duration / dt + 1e-9)) + 1
     poses0 = scenario.initial_poses[None] if initial_poses is None else np.asarray(initial_poses, float)
     m_inst = poses0.shape[0]
     n = scenario.n_followers
@@ -215,6 +217,7 @@ def simulate(
     not_self = np.ones((m_inst, n, n_bodies), dtype=bool, order="F")
     not_self[:, np.arange(n), np.arange(1, n + 1)] = False
     not_self = not_self[inst]
+    others = not_self if m_inst == 1 else not_self[0]  # (N, B): the bodies a follower's gains are for
     fresh_age = np.zeros((m_inst, n), order="F")[inst]  # pose_age when every pose is fresh
     ideal = mocap.ideal
     # With an ideal mocap and no latency the leader's measured pose is its true pose, and the arc
@@ -268,14 +271,15 @@ def simulate(
         min_dist[k0:k_end] = metrics.min_distance(poses[..., :2], obstacles_xy)
         leader_true = blk_leader[:count]
         leader_true[..., :3] = poses[:, :, 0, :]
-        leader_true[..., 3:] = vw_ref[k0:k_end, None, :]
+        leader_true[..., 3:] = cmd[:, :, 0, :]  # what the leader applied: its reference, or 0 when blind
         obs_err[k0:k_end] = metrics.observer_error(blk_est[:count], leader_true)
         for c, peak in ((0, max_v), (1, max_w)):
             np.maximum(peak, np.abs(cmd[:, :, 1:, c]).max(axis=0).max(axis=-1), out=peak)
         if record:
             assert blk_gain is not None and blk_stop is not None
-            gains = blk_gain[:count]
-            parts = (poses, cmd, blk_est[:count], gains.min(axis=-1), gains.max(axis=-1), blk_stop[:count])
+            gains = blk_gain[:count]  # a follower's own slot (never used) is left out, as the fleet does
+            parts = (poses, cmd, blk_est[:count], np.where(others, gains, np.inf).min(axis=-1),
+                     np.where(others, gains, -np.inf).max(axis=-1), blk_stop[:count])
             traj_parts.append(tuple(p.copy(order="C") for p in parts))
         if progress is not None:
             progress(k_end / n_ticks)
@@ -328,6 +332,8 @@ def simulate(
             pin=no_pin if first else pin,
         )
         blk_est[j] = state.est
+        if record:
+            blk_gain[j] = state.gain  # the gains this tick's command uses (as its estimate)
         state, out = law_step(state, inputs, params)
         if not leader_from_world:
             pred = unicycle_step(held[:, 0], v_l, w_l, dt)
@@ -339,8 +345,7 @@ def simulate(
         cmd[:, 1:, 1] = out.w
         blk_cmd[j] = cmd
         if record:
-            assert blk_gain is not None and blk_stop is not None
-            blk_gain[j] = state.gain
+            assert blk_stop is not None
             blk_stop[j] = out.stopped
         world.step(dt)
         if leader_from_world:

@@ -71,21 +71,51 @@ def _batch(scenario, args, out: Path, common: dict) -> int:
     result = simulate(scenario, initial_poses=poses, seeds=seeds, record=False,
                       progress=Progress(f"batch {args.batch} x {scenario.name}"), **common)
     per = [result.metrics(m) for m in range(args.batch)]
+    for p in per:  # one wall clock for the whole batch: no instance has a time of its own
+        del p["wall_time_s"], p["sim_speed"]
     settle = [p["settle_time_s"] for p in per if p["settle_time_s"] is not None]
+    observers = [p["observer_settle_time_s"] for p in per if p["observer_settle_time_s"] is not None]
+    closest = int(np.argmin([p["min_distance_m"] for p in per]))
     summary = {
         "scenario": scenario.name, "instances": args.batch, "seed": seed,
         "controller": result.params.controller.name, "gain": result.gain_mode,
+        "duration_s": per[0]["duration_s"], "dt_s": per[0]["dt_s"],
         "instances_with_collisions": int(sum(p["collisions"] > 0 for p in per)),
-        "min_distance_m": float(min(p["min_distance_m"] for p in per)),
+        "min_distance_m": per[closest]["min_distance_m"],
+        "closest_instance": closest,
         "collision_radius_m": result.params.apf.r,
         "settled_fraction": len(settle) / args.batch,
         "settle_time_s_median": round(float(np.median(settle)), 6) if settle else None,  # as settle times are
+        "settle_time_s_max": max(settle) if settle else None,
+        "observers_settled_fraction": len(observers) / args.batch,
+        "observer_settle_time_s_max": max(observers) if observers else None,
+        "max_abs_v": max(p["max_abs_v"] for p in per),
+        "max_abs_w": max(p["max_abs_w"] for p in per),
         "wall_time_s": round(result.wall_time_s, 3),
         "follower_steps_per_s": round(args.batch * scenario.n_followers * len(result.t) / result.wall_time_s),
     }
     out.mkdir(parents=True, exist_ok=True)
     (out / "batch.json").write_text(json.dumps(strict_json({"summary": summary, "instances": per}), indent=2,
                                                allow_nan=False) + "\n")
-    print(json.dumps(summary, indent=2))
+    _closest_report(scenario, poses[closest:closest + 1], seeds[closest], closest, per[closest], out, args, common)
+    print(json.dumps(strict_json(summary), indent=2))
     print(f"report: {out}", file=sys.stderr)
     return 0
+
+
+def _closest_report(scenario, poses, seed: int, m: int, batch_metrics: dict, out: Path, args, common: dict) -> None:
+    """The full report (metrics.json, timeseries.csv, figures) of the batch's closest call, in
+    ``out/instance-<m>``: instance m run again alone (a batch gives the numbers of single runs)."""
+    from mocap_sim.report import run_from_sim, write_report
+    from mocap_sim.sim import simulate
+
+    alone = simulate(scenario, initial_poses=poses, seeds=[seed], record=True, **common)
+    m_alone = alone.metrics()
+    differs = [k for k, v in batch_metrics.items() if m_alone.get(k) != v]
+    if differs:  # cannot happen unless the simulator breaks its batch = single runs property
+        print(f"formation sim: warning: instance {m} alone differs from the batch in {', '.join(differs)}",
+              file=sys.stderr)
+    m_alone["instance"] = m
+    run = run_from_sim(alone)
+    run.metrics = m_alone
+    write_report(run, out / f"instance-{m}", figures=not args.no_figures)

@@ -17,6 +17,7 @@ from agents import wire
 from agents.transport import open_client
 from deploy.scenario import load_scenario
 from mocap_sim.recording import load_recording, run_from_recording
+from mocap_sim.report import run_from_sim
 from mocap_sim.sim import simulate
 
 from tests.support import router_subscriptions
@@ -42,6 +43,14 @@ def test_lockstep_run_reproduces_the_simulator(tmp_path):
     assert np.abs(d).max() < 1e-6
     assert np.nanmax(np.abs(run.cmd - ref.trajectory.cmd[:, 0])) < 1e-6
     assert np.abs(run.E - ref.E[:, 0]).max() < 1e-6
+    # the report's other series mean the same in both: the gains a tick's command used (over the
+    # bodies around, from the followers' telemetry) and the observers' error
+    sim_run = run_from_sim(ref)
+    for got, want in ((run.gain_min, sim_run.gain_min), (run.gain_max, sim_run.gain_max)):
+        assert np.isfinite(got).mean() > 0.99
+        assert np.nanmax(np.abs(got - want)) < 1e-6
+    assert sim_run.gain_min.min() < 1.0 < sim_run.gain_max.max(), "the dynamic gains moved"
+    assert np.nanmax(np.abs(run.observer_error - sim_run.observer_error)) < 1e-6
 
 
 def _imperfect_mocap_scenario(tmp_path) -> Path:

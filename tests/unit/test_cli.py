@@ -31,6 +31,14 @@ def test_a_batch_from_the_command_line_writes_strict_json(tmp_path):
     assert r.returncode == 0, r.stderr
     data = json.loads((out / "batch.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in batch.json"))
     assert data["summary"]["instances"] == 3 and len(data["instances"]) == 3
+    # the closest call's full report, run again alone: the batch's numbers for it
+    m = data["summary"]["closest_instance"]
+    closest = min(data["instances"], key=lambda p: p["min_distance_m"])
+    assert data["instances"][m] is closest and data["summary"]["min_distance_m"] == closest["min_distance_m"]
+    alone = json.loads((out / f"instance-{m}" / "metrics.json").read_text())
+    assert alone["instance"] == m and {k: alone[k] for k in closest} == closest
+    assert (out / f"instance-{m}" / "timeseries.csv").exists() and (out / f"instance-{m}" / "trajectories.png").exists()
+    assert "differs" not in r.stderr
 
 
 def test_a_plan_with_a_partition_needs_netns_and_says_so_before_starting(tmp_path):

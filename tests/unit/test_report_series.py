@@ -1,0 +1,130 @@
+"""What a report's series mean, tick by tick: gains, the observers' target, E_at, duration."""
+
+import msgspec
+import numpy as np
+import pytest
+
+from deploy.scenario import Scenario, parse_scenario
+from mocap_sim import metrics
+from mocap_sim.report import run_from_sim
+from mocap_sim.sim import simulate
+
+ONE_FOLLOWER = """
+name = "one"
+duration_s = 2.0
+[leader]
+pose = [0.0, 0.0, {leader_theta}]
+v = "0.0"
+w = "0.0"
+[[followers]]
+id = 1
+pose = [0.5, 0.0, 0.0]
+xi = [0.9, 0.0]
+estimate = [0.0, 0.0, 0.0, 0.0, 0.0]
+[[obstacles]]
+id = 101
+position = [0.5, 0.5]
+[graph]
+edges = []
+pinned = [1]
+[apf]
+r = 0.33
+R = 0.7
+gain = "dynamic"
+[controller]
+alpha = 0.3
+beta = 0.6
+[mocap]
+rate_hz = 100.0
+"""
+
+
+def _one(leader_theta: float = 0.0) -> Scenario:
+    return parse_scenario(ONE_FOLLOWER.format(leader_theta=leader_theta), "<one>")
+
+
+def test_gain_columns_are_the_gains_of_the_bodies_around_as_used_at_the_tick(monkeypatch):
+    """A follower's gain_min/gain_max at tick k are over the bodies around it (its own slot,
+    which never moves, left out, as the fleet's telemetry does) and are the gains that tick's
+    command is made with (the state before the step, like the estimate of the same row)."""
+    import mocap_sim.sim as sim_module
+
+    used = []
+    inner = sim_module.law_step
+
+    def spy(state, inputs, params):
+        used.append(np.array(state.gain))
+        return inner(state, inputs, params)
+
+    monkeypatch.setattr(sim_module, "law_step", spy)
+    res = simulate(_one())
+    gains = np.array(used)[:, 0]  # (T, B) of the one follower: leader, itself, the obstacle
+    others = gains[:, [0, 2]]
+    tr = res.trajectory
+    assert np.array_equal(tr.gain_min[:, 0, 0], others.min(axis=-1))
+    assert np.array_equal(tr.gain_max[:, 0, 0], others.max(axis=-1))
+    # the case the old columns hid: both gains lowered below gain_init (1.0), the own slot at 1.0
+    assert (tr.gain_max[:, 0, 0] < 1.0).any() and (gains[:, 1] == 1.0).all()
+    assert tr.gain_min[0, 0, 0] == tr.gain_max[0, 0, 0] == 1.0  # tick 0: the initial gains
+
+
+def test_observers_are_measured_against_what_the_leader_did():
+    """With mocap dropout the leader stops while its pose is stale: the observers' target is then
+    v_L = w_L = 0 (its applied command), not its reference."""
+    from tests.conftest import SCENARIOS
+    from deploy.scenario import load_scenario
+
+    base = load_scenario(SCENARIOS / "paper-avoidance.toml")
+    sc = Scenario(msgspec.structs.replace(base.spec, mocap=msgspec.structs.replace(base.spec.mocap, dropout=0.3)))
+    res = simulate(sc, duration=4.0)
+    run = run_from_sim(res)
+    applied = res.trajectory.cmd[:, 0, 0]
+    blind = (applied[:, 0] == 0.0) & (res.leader_ref[:, 0] != 0.0)
+    assert blind.any()
+    assert np.array_equal(run.leader_vw, applied)
+    assert np.array_equal(run.leader_state[:, 3:], applied)
+    assert np.array_equal(res.observer_error[:, 0], run.observer_error)  # the simulator's own series agrees
+    v_err = np.abs(res.trajectory.est[:, 0, :, 3] - applied[:, None, 0]).max(axis=-1)
+    assert (res.observer_error[:, 0] >= v_err).all()
+    # and a recording's ticks without the leader's command fall back to its reference
+    run.cmd[5, 0] = np.nan
+    assert np.array_equal(run.leader_vw[5], res.leader_ref[5])
+
+
+def test_e_at_is_at_5_s_then_every_10_s_to_the_end():
+    assert metrics.e_at_times(4.99) == []
+    assert metrics.e_at_times(9.99) == [5.0]
+    assert metrics.e_at_times(130.0) == [5.0] + [10.0 * k for k in range(1, 14)]
+    t = np.arange(0, 13001) * 0.01
+    got = metrics.value_at(t, t * 2.0)
+    assert list(got) == ["5", "10", "20", "30", "40", "50", "60", "70", "80", "90", "100", "110", "120", "130"]
+    assert got["70"] == pytest.approx(140.0) and got["130"] == pytest.approx(260.0)
+
+
+def test_e_at_only_inside_the_run_and_in_its_last_run_after_a_reset():
+    t = np.arange(700, 2001) * 0.01  # a recording that starts at 7 s
+    got = metrics.value_at(t, t)
+    assert "5" not in got and got["10"] == pytest.approx(10.0) and got["20"] == pytest.approx(20.0)
+    # a world reset at t = 12 s: the recording's second run goes from 0 to 8 s
+    t = np.concatenate([np.arange(0, 1201) * 0.01, np.arange(0, 801) * 0.01])
+    e = np.concatenate([np.full(1201, 1.0), np.full(801, 2.0)])
+    assert metrics.value_at(t, e) == {"5": 2.0}
+    assert metrics.simulated_seconds(t) == pytest.approx(20.0)
+    assert metrics.last_segment(t) == 1201
+
+
+def test_a_duration_between_ticks_ends_on_the_tick_before_it_as_the_mocap_stops():
+    sc = _one()
+    res = simulate(sc, duration=1.0, dt=0.03)
+    assert res.t[-1] == pytest.approx(0.99) and res.metrics()["duration_s"] == pytest.approx(0.99)
+    res = simulate(sc, duration=0.027, dt=0.01)  # round() made this 0.03 s: past the duration
+    assert res.t[-1] == pytest.approx(0.02)
+    assert simulate(sc, duration=1.0, dt=0.01).t[-1] == pytest.approx(1.0)  # whole ticks: to the end
+
+
+def test_start_headings_are_wrapped():
+    sc = _one(leader_theta=4.0)
+    assert sc.initial_poses[0, 2] == pytest.approx(4.0 - 2 * np.pi)
+    res = simulate(sc, duration=0.1)
+    theta = res.trajectory.poses[:, 0, :, 2]
+    assert (theta > -np.pi).all() and (theta <= np.pi).all()
