@@ -331,17 +331,22 @@ _KEY_TYPES = {"mocap/frame": (MocapFrame,), "leader/state": (LeaderState,), "est
               "faults/events": (FaultEvent,)}
 
 
-def key_problem(key: str, msg: msgspec.Struct) -> str | None:
-    """Why a decoded message does not belong on ``key`` (another kind of message, or a robot id
-    that is not the key's), or None. For subscribers that take every message type (recorder)."""
+def key_types(key: str) -> tuple[type[msgspec.Struct], ...] | None:
+    """The message types that belong on ``key``, or None for a key no message belongs on."""
     rest = key.split("/", 3)[-1] if key.startswith(PREFIX + "/") else key
     kind = rest
-    robot = robot_of_key(key)
-    if robot is not None:
+    if robot_of_key(key) is not None:
         kind = rest.rsplit("/", 1)[-1]
     elif rest.startswith("ctl/robot/"):
         kind = "ctl/robot"
-    allowed = _KEY_TYPES.get(kind)
+    return _KEY_TYPES.get(kind)
+
+
+def key_problem(key: str, msg: msgspec.Struct) -> str | None:
+    """Why a decoded message does not belong on ``key`` (another kind of message, or a robot id
+    that is not the key's), or None. For subscribers that take every message type (recorder)."""
+    robot = robot_of_key(key)
+    allowed = key_types(key)
     if allowed is None:
         return f"no message belongs on {key}"
     if not isinstance(msg, allowed):

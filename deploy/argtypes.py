@@ -44,3 +44,43 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"{text} is not >= 1")
     return value
+
+
+def bounded_float(lo: float, hi: float):
+    """An argparse type: a finite number in [lo, hi] (a rate, a spacing: beyond is a typo)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not lo <= value <= hi:  # (NaN fails too)
+            raise argparse.ArgumentTypeError(f"{text} is not a number in [{lo:g}, {hi:g}]")
+        return value
+
+    return parse
+
+
+def output_dir(text: str) -> str:
+    """A directory to write into (made if missing): not empty, and not an existing file."""
+    from pathlib import Path
+
+    if not text:
+        raise argparse.ArgumentTypeError("an empty path")
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} exists and is not a directory")
+    return text
+
+
+def make_output_dir(path, option: str = "--out") -> None:
+    """mkdir -p ``path`` before a run rather than after it; a path that cannot be a directory
+    gets one line (FormationError) naming the option."""
+    from pathlib import Path
+
+    from agents.core.errors import FormationError
+
+    try:
+        Path(path).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise FormationError(f"{option} {path}: cannot make the directory: {exc.strerror or exc}") from None

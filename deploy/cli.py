@@ -48,9 +48,18 @@ def _chosen(argv: list[str]) -> str | None:
     return None
 
 
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+
+
+def _log_level(text: str) -> str:
+    if text.upper() not in LOG_LEVELS:
+        raise argparse.ArgumentTypeError(f"{text!r} is not one of {', '.join(LOG_LEVELS)} (any case)")
+    return text.upper()
+
+
 def build_parser(chosen: str | None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="formation", description=__doc__.splitlines()[0])
-    parser.add_argument("--log-level", default=os.environ.get("FORMATION_LOG", "WARNING"),
+    parser.add_argument("--log-level", type=_log_level, default=os.environ.get("FORMATION_LOG", "WARNING"),
                         help="logging level (default from $FORMATION_LOG, else WARNING)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():

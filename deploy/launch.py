@@ -29,7 +29,7 @@ import zenoh
 from agents import wire
 from agents.core.errors import FormationError
 from agents.transport import Presence, StopFlag, die_with_parent, open_client
-from deploy.argtypes import positive_float
+from deploy.argtypes import bounded_float, positive_float
 
 log = logging.getLogger("formation.run")
 
@@ -615,11 +615,12 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--headless", action="store_true", help="no dashboard")
     p.add_argument("--speed", type=positive_float, default=1.0, metavar="K", help="run K times faster than real time")
-    p.add_argument("--rate", type=positive_float, metavar="HZ",
+    p.add_argument("--rate", type=bounded_float(0.1, 1e4), metavar="HZ",
                    help="mocap frames per simulated second (default: the scenario's [mocap] rate_hz); the "
                         "robots step at the frames' period")
     p.add_argument("--lockstep", action="store_true", help="deterministic: the world waits for every command")
-    p.add_argument("--duration", type=positive_float, metavar="S", help="simulated seconds, then stop (default: until Ctrl-C)")
+    p.add_argument("--duration", type=bounded_float(1e-4, 1e6), metavar="S",
+                   help="simulated seconds, then stop (default: until Ctrl-C)")
     p.add_argument("--record", metavar="FILE", help="record every message to this .mcap file")
     p.add_argument("--port", type=int, default=7447, help="router port on 127.0.0.1 (default 7447)")
     p.add_argument("--dashboard-port", type=int, default=8080, help="dashboard port (default 8080)")
@@ -638,4 +639,8 @@ def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
+    if args.duration is not None and args.duration > scenario.spec.duration_s:
+        scenario.check_duration(args.duration)
+    for line in scenario.start_warnings():
+        print(f"formation run: warning: {line}", file=sys.stderr)
     return Launcher(args, scenario).run()

@@ -21,20 +21,30 @@ import numpy as np
 from agents.core.angles import wrap
 from agents.core.apf import ApfParams
 from agents.core.controller import V_MAX_QBOT, W_MAX_QBOT, ControllerParams
-from agents.core.errors import FormationError
+from agents.core.errors import FormationError, ParameterError
 from agents.core.graph import Graph, make_graph
 from agents.core.law import LawParams
 from agents.core.observer import ObserverParams
 from agents.core.reference import compile_reference
 from agents.wire import MAX_BODIES, MAX_ID
 
-Pos = Annotated[float, msgspec.Meta(gt=0)]
-NonNeg = Annotated[float, msgspec.Meta(ge=0)]
+# Every number is bounded: a NaN fails every comparison and inf or 1e308 a bound, so a file
+# that would run to NaN is refused at decode time. The bounds are generous physical limits, those
+# of the wire (agents.wire) where a value goes on it.
+LIMIT = 1e6  # gains, radii, noise, seconds: any larger value is a typo or an overflow
+Pos = Annotated[float, msgspec.Meta(gt=0, le=LIMIT)]
+PosOrInf = Annotated[float, msgspec.Meta(gt=0)]  # actuator limits: inf means unsaturated
+NonNeg = Annotated[float, msgspec.Meta(ge=0, le=LIMIT)]
 Prob = Annotated[float, msgspec.Meta(ge=0, le=1)]
 Id = Annotated[int, msgspec.Meta(ge=1, le=MAX_ID)]  # the wire carries ids up to MAX_ID
-Pose = tuple[float, float, float]
-Vec2 = tuple[float, float]
-Range = tuple[float, float]
+Seed = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
+Frames = Annotated[int, msgspec.Meta(ge=0, le=1000)]
+Coord = Annotated[float, msgspec.Meta(ge=-1e4, le=1e4)]  # m (agents.wire.Coord); a heading in rad too
+Speed = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]  # m/s, rad/s (agents.wire.Rate)
+Pose = tuple[Coord, Coord, Coord]
+Vec2 = tuple[Coord, Coord]
+Range = tuple[Coord, Coord]
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._\-]{0,63}$"  # a run directory is named after it
 
 
 class ScenarioError(FormationError, ValueError):
@@ -55,7 +65,7 @@ class FollowerSpec(_Spec):
     id: Id
     pose: Pose
     xi: Vec2  # desired offset from the leader, world frame (m)
-    estimate: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    estimate: tuple[Coord, Coord, Coord, Speed, Speed] = (0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 class ObstacleSpec(_Spec):
@@ -85,7 +95,7 @@ class ObserverSpec(_Spec):
 class ApfSpec(_Spec):
     r: Pos = 0.165
     R: Pos = 0.6
-    push_ratio: Annotated[float, msgspec.Meta(ge=1)] = 2.0  # see agents.core.apf.repulsion
+    push_ratio: Annotated[float, msgspec.Meta(ge=1, le=LIMIT)] = 2.0  # see agents.core.apf.repulsion
     grad_margin: Pos = 1.0  # m, see agents.core.apf.repulsion
     gain: Literal["static", "dynamic"] = "dynamic"
     gain_init: Pos = 1.0
@@ -105,18 +115,18 @@ class ControllerSpec(_Spec):
     c1: Pos = 1.0
     c2: Pos = 1.0
     gamma: Pos = 4.0
-    v_max: Pos = V_MAX_QBOT
-    w_max: Pos = W_MAX_QBOT
-    pose_timeout_frames: Annotated[int, msgspec.Meta(ge=1)] = 3
+    v_max: PosOrInf = V_MAX_QBOT
+    w_max: PosOrInf = W_MAX_QBOT
+    pose_timeout_frames: Annotated[int, msgspec.Meta(ge=1, le=1000)] = 3
 
 
 class MocapSpec(_Spec):
-    rate_hz: Pos = 100.0
+    rate_hz: Annotated[float, msgspec.Meta(ge=0.1, le=1e4)] = 100.0  # a frame's dt is at most 10 s on the wire
     noise_xy_m: NonNeg = 0.0
     noise_theta_rad: NonNeg = 0.0
-    latency_frames: Annotated[int, msgspec.Meta(ge=0)] = 0
+    latency_frames: Frames = 0
     dropout: Prob = 0.0
-    seed: int = 0
+    seed: Seed = 0
 
 
 class RandomizeSpec(_Spec):
@@ -126,7 +136,7 @@ class RandomizeSpec(_Spec):
     y: Range
     theta: Range = (-math.pi, math.pi)
     min_clearance_m: NonNeg = 0.0  # from every other body, beyond r
-    seed: int = 0
+    seed: Seed = 0
 
 
 FaultKindSpec = Literal["drop_link", "drop_leader_link", "kill", "restart", "blind", "partition",
@@ -159,7 +169,7 @@ class DeploySpec(_Spec):
 
 
 class ScenarioSpec(_Spec):
-    name: str
+    name: Annotated[str, msgspec.Meta(pattern=NAME_PATTERN)]
     leader: LeaderSpec
     followers: list[FollowerSpec]
     description: str = ""
@@ -171,7 +181,7 @@ class ScenarioSpec(_Spec):
     controller: ControllerSpec = ControllerSpec()
     mocap: MocapSpec = MocapSpec()
     randomize: RandomizeSpec | None = None
-    fleet: str = "default"
+    fleet: Annotated[str, msgspec.Meta(max_length=64)] = "default"
     faults: list[FaultSpec] = []
     deploy: DeploySpec = DeploySpec()
 
@@ -221,11 +231,10 @@ class Scenario:
             self.graph  # noqa: B018 - builds and checks Assumption 1
         except FormationError as exc:
             raise self._fail("$.graph", str(exc)) from None
-        for name in ("v", "w"):
-            try:
-                compile_reference(getattr(spec.leader, name), duration=spec.duration_s)
-            except FormationError as exc:
-                raise self._fail(f"$.leader.{name}", str(exc)) from None
+        if spec.duration_s < self.dt - 1e-9:
+            raise self._fail("$.duration_s", f"must be at least one frame period ({self.dt:g} s at "
+                             f"{spec.mocap.rate_hz:g} Hz), got {spec.duration_s:g}")
+        self.check_duration(spec.duration_s, what="$.duration_s")
         obstacle_ids = self.obstacle_ids
         if len(set(obstacle_ids)) != len(obstacle_ids) or set(obstacle_ids) & set(range(n + 1)):
             raise self._fail("$.obstacles", f"obstacle ids must be unique and > {n}, got {obstacle_ids}")
@@ -250,6 +259,50 @@ class Scenario:
                 raise self._fail(f"$.deploy.placement.{proc}", f"host {host!r} is not in $.deploy.hosts")
         if not re.fullmatch(r"[A-Za-z0-9_\-]+", spec.fleet):
             raise self._fail("$.fleet", f"must be letters, digits, '-' or '_', got {spec.fleet!r}")
+
+    def check_duration(self, duration: float, *, what: str = "--duration") -> None:
+        """The leader's reference must be finite (and fit the wire) over a run of ``duration``
+        seconds: checked over the file's duration on load, and again for a longer run asked for
+        on the command line (``what`` names where the duration came from)."""
+        for name in ("v", "w"):
+            try:
+                compile_reference(getattr(self.spec.leader, name), duration=duration)
+            except FormationError as exc:
+                where = "" if what == "$.duration_s" else f" (over {what} {duration:g} s)"
+                raise self._fail(f"$.leader.{name}", f"{exc}{where}") from None
+
+    def check_run(self, duration: float, dt: float) -> None:
+        """A run of ``duration`` s at step ``dt`` (the command line's, or the file's): at least one
+        step long, and the leader's reference fine over all of it (FormationError otherwise)."""
+        if duration < dt - 1e-9:
+            raise ParameterError(f"a run of {duration:g} s is shorter than its step dt = {dt:g} s")
+        if duration > self.spec.duration_s:
+            self.check_duration(duration)
+
+    START_CLEARANCE_NOTE = "starts inside"
+
+    def start_warnings(self) -> list[str]:
+        """One line per start that is already a collision (two bodies closer than r) and per two
+        followers given the same formation slot: legal, since a test may want them, but rarely
+        meant."""
+        poses, r = self.initial_poses, self.spec.apf.r
+        names = ["the leader", *(f"follower {i}" for i in range(1, self.n_followers + 1))]
+        points = [(names[k], poses[k, :2]) for k in range(len(names))]
+        points += [(f"obstacle {oid}", p) for oid, p in zip(self.obstacle_ids, self.obstacle_positions)]
+        out = []
+        for a in range(len(names)):
+            for b in range(a + 1, len(points)):
+                d = float(np.hypot(*(points[a][1] - points[b][1])))
+                if d < r:
+                    out.append(f"{self.source}: {names[a]} {self.START_CLEARANCE_NOTE} r = {r:g} m of {points[b][0]} "
+                               f"({d:.3g} m apart): the run counts a collision from t = 0")
+        xi = self.xi
+        for i in range(self.n_followers):
+            for j in range(i + 1, self.n_followers):
+                if np.array_equal(xi[i], xi[j]):
+                    out.append(f"{self.source}: followers {i + 1} and {j + 1} have the same xi {tuple(xi[i].tolist())}: "
+                               "one slot for two robots, the formation cannot settle")
+        return out
 
     # -- derived ----------------------------------------------------------------------------
     @property
@@ -422,11 +475,27 @@ def _allowed_values(path: str) -> tuple | None:
     return typing.get_args(tp) if typing.get_origin(tp) is Literal else None
 
 
+MAX_FILE_BYTES = 1 << 20  # a scenario is a few kB; more is not a scenario
+
+
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and check a scenario file (see :func:`parse_scenario`)."""
+    """Read and check a scenario file (see :func:`parse_scenario`): a regular file of UTF-8
+    text (a byte-order mark is allowed), at most MAX_FILE_BYTES."""
+    if str(path) == "":
+        raise ScenarioError("no scenario file given (an empty path)")
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        if path.exists() and not path.is_file():  # a FIFO or a device would block or never end
+            what = "a directory" if path.is_dir() else "not a regular file"
+            raise ScenarioError(f"{path}: cannot read: {what}")
+        with path.open("rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ScenarioError(f"{path}: larger than {MAX_FILE_BYTES >> 20} MiB: not a scenario file")
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not UTF-8 text (byte {exc.start}: {data[exc.start:exc.start + 1]!r})") from None
     return parse_scenario(text, str(path))

@@ -14,8 +14,11 @@ through the same code as `formation sim`.
 from __future__ import annotations
 
 import json
+import logging
+import typing
 from pathlib import Path
 
+import msgspec
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Metadata
@@ -36,8 +39,67 @@ class RecordingError(ValueError):
     pass
 
 
-def load_recording(path: str | Path) -> tuple[Scenario, dict[str, list[tuple[int, dict]]]]:
-    """The scenario stored in a recording and its messages by topic: [(log_time_ns, obj)]."""
+log = logging.getLogger("formation.recording")
+
+
+def _checked(topic: str, data: bytes):
+    """A recorded message as its JSON object if it is what the wire carries on ``topic`` (the
+    recorder wrote it from a checked message; a file written otherwise may hold anything), else
+    None. Topics that are not wire keys (the liveliness log) are kept as JSON."""
+    try:
+        obj = json.loads(data)
+    except ValueError:
+        return None
+    kinds = wire.key_types(topic)
+    if kinds is None:
+        return obj
+    if not isinstance(obj, dict):
+        return None
+    for cls in kinds:
+        if obj.get("type") == cls.__struct_config__.tag:
+            try:
+                msg = msgspec.convert(_as_array(obj, cls), cls)
+            except (msgspec.ValidationError, TypeError, KeyError):
+                return None
+            return obj if wire.key_problem(topic, msg) is None and wire.validate(msg) is None else None
+    return None
+
+
+def _as_array(obj: dict, cls: type[msgspec.Struct]) -> list:
+    """The array form a wire struct decodes from, of its JSON object form (deploy.record's
+    to_json_obj): the tag, then the fields in order; a missing field ends the array there, so its
+    default (or the decoder's error) applies."""
+    tag = cls.__struct_config__.tag
+    out: list = [] if tag is None else [tag]
+    hints = typing.get_type_hints(cls, include_extras=True)
+    for name in cls.__struct_fields__:
+        if name not in obj:
+            break
+        value = obj[name]
+        item = _struct_item(hints[name])
+        if item is not None and isinstance(value, list):
+            value = [_as_array(v, item) if isinstance(v, dict) else v for v in value]
+        out.append(value)
+    return out
+
+
+def _struct_item(tp) -> type[msgspec.Struct] | None:
+    """The struct type of a list[Struct] field (possibly Annotated), else None."""
+    while typing.get_origin(tp) is typing.Annotated:
+        tp = typing.get_args(tp)[0]
+    if typing.get_origin(tp) is list:
+        (item,) = typing.get_args(tp)
+        if isinstance(item, type) and issubclass(item, msgspec.Struct):
+            return item
+    return None
+
+
+def load_recording(path: str | Path, rejected: dict[str, int] | None = None
+                   ) -> tuple[Scenario, dict[str, list[tuple[int, dict]]]]:
+    """The scenario stored in a recording and its messages by topic: [(log_time_ns, obj)].
+
+    A message that is not what the wire carries on its topic (a file not written by the
+    recorder, or damaged) is left out, logged, and counted by topic into ``rejected``."""
     path = Path(path)
     topics: dict[str, list[tuple[int, dict]]] = {}
     scenario_text = None
@@ -49,6 +111,7 @@ def load_recording(path: str | Path) -> tuple[Scenario, dict[str, list[tuple[int
         # Read the file as a stream: this also works for a recording whose writer was killed
         # before it wrote the summary (everything up to the last complete chunk is kept).
         channels: dict[int, str] = {}
+        rejected = {} if rejected is None else rejected  # topic -> messages the wire does not carry there
         try:
             for record in StreamReader(f, skip_magic=False).records:
                 if isinstance(record, Channel):
@@ -56,12 +119,19 @@ def load_recording(path: str | Path) -> tuple[Scenario, dict[str, list[tuple[int
                 elif isinstance(record, Message):
                     topic = channels.get(record.channel_id)
                     if topic is not None:
-                        topics.setdefault(topic, []).append((record.log_time, json.loads(record.data)))
+                        obj = _checked(topic, record.data)
+                        if obj is None:
+                            rejected[topic] = rejected.get(topic, 0) + 1
+                        else:
+                            topics.setdefault(topic, []).append((record.log_time, obj))
                 elif isinstance(record, Metadata) and record.name == "scenario":
                     scenario_text = record.metadata.get("toml")
         except (McapError, EOFError, ValueError) as exc:
             if not topics:
                 raise RecordingError(f"{path}: not a readable MCAP file ({str(exc) or type(exc).__name__})") from None
+    if rejected:
+        log.warning("%s: %d malformed message(s) left out (%s)", path, sum(rejected.values()),
+                    ", ".join(f"{k}: {v}" for k, v in sorted(rejected.items())))
     for items in topics.values():
         items.sort(key=lambda x: x[0])
     if scenario_text is None:
@@ -70,8 +140,11 @@ def load_recording(path: str | Path) -> tuple[Scenario, dict[str, list[tuple[int
 
 
 def run_from_recording(path: str | Path) -> RunData:
-    sc, topics = load_recording(path)
-    return run_from_topics(sc, topics, str(path))
+    rejected: dict[str, int] = {}
+    sc, topics = load_recording(path, rejected)
+    run = run_from_topics(sc, topics, str(path))
+    run.metrics["rejected_messages"] = sum(rejected.values())
+    return run
 
 
 def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], source: str = "<recording>") -> RunData:

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from agents.core.errors import ParameterError
 from agents.core.law import LawInputs, LawParams, LawState, law_step, pose_is_stale
 from agents.core.unicycle import unicycle_step
 from deploy.scenario import Scenario
@@ -32,6 +33,7 @@ from mocap_sim.world import MocapModel, World
 
 Array = npt.NDArray[np.float64]
 
+MAX_TICKS = 50_000_000  # ticks x instances of a run (its per-tick metrics: 1.2 GB)
 BLOCK = 512  # ticks between metric evaluations (at most)
 BLOCK_BYTES = 4 << 20  # per-tick block buffers, in bytes (at least 16 ticks)
 
@@ -178,11 +180,15 @@ def simulate(
     gain_mode = "dynamic" if params.apf.dynamic else "static"
     dt = params.dt
     duration = scenario.spec.duration_s if duration is None else duration
+    scenario.check_run(duration, dt)  # (the leader's reference was checked over the file's duration only)
     # Ticks t_k = k dt up to the last one at or before the duration (as `formation mocap` stops):
     # a duration that is not a whole number of steps ends on the tick before it.
     n_ticks = int(np.floor(duration / dt + 1e-9)) + 1
     poses0 = scenario.initial_poses[None] if initial_poses is None else np.asarray(initial_poses, float)
     m_inst = poses0.shape[0]
+    if n_ticks * m_inst > MAX_TICKS:
+        raise ParameterError(f"{n_ticks} ticks x {m_inst} instance(s) is more than {MAX_TICKS:.0e} to keep the "
+                             "per-tick metrics of: a shorter duration, a longer dt or a smaller batch")
     n = scenario.n_followers
     n_robots = n + 1
     seeds = seeds if seeds is not None else [scenario.spec.mocap.seed + k for k in range(m_inst)]

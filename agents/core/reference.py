@@ -30,6 +30,19 @@ _NODES = (
 Reference = Callable[[npt.ArrayLike], npt.NDArray[np.float64]]
 
 
+MAX_LENGTH = 1000  # characters of an expression
+
+
+class _FloatConstants(ast.NodeTransformer):
+    """Integer constants become floats, so that arithmetic on constants alone is float arithmetic
+    (9**9**9 overflows at once instead of computing an integer of 370 million digits)."""
+
+    def visit_Constant(self, node: ast.Constant) -> ast.Constant:
+        if isinstance(node.value, int) and not isinstance(node.value, bool):
+            return ast.copy_location(ast.Constant(float(node.value)), node)
+        return node
+
+
 REFERENCE_LIMIT = 1e3  # |v_L|, |w_L| beyond this cannot go on the wire (agents.wire.Rate)
 PROBE_STEP_S = 1e-3  # the reference is checked on this grid over the scenario's duration,
 PROBE_POINTS_MAX = 200_001  # or on this many points for a very long one (a coarser grid)
@@ -47,10 +60,14 @@ def compile_reference(text: str, *, duration: float | None = None) -> Reference:
     Raises:
         ParameterError: the text is not a valid expression of the allowed form.
     """
+    if len(text) > MAX_LENGTH:
+        raise ParameterError(f"reference of {len(text)} characters: at most {MAX_LENGTH}")
     try:
         tree = ast.parse(text.strip(), mode="eval")
     except SyntaxError as exc:
         raise ParameterError(f"reference {text!r} is not an expression: {exc.msg}") from None
+    except (MemoryError, RecursionError):  # nested too deeply for the parser
+        raise ParameterError(f"reference {text[:40]!r}...: nested too deeply") from None
     for node in ast.walk(tree):
         if not isinstance(node, _NODES):
             raise ParameterError(f"reference {text!r}: {type(node).__name__} is not allowed")
@@ -60,6 +77,10 @@ def compile_reference(text: str, *, duration: float | None = None) -> Reference:
             raise ParameterError(f"reference {text!r}: only {', '.join(sorted(_FUNCTIONS))} may be called")
         if isinstance(node, ast.Constant) and not isinstance(node.value, (int, float)):
             raise ParameterError(f"reference {text!r}: constant {node.value!r} is not a number")
+    try:
+        tree = ast.fix_missing_locations(_FloatConstants().visit(tree))
+    except OverflowError:
+        raise ParameterError(f"reference {text!r}: a constant is too large for a float") from None
     code = compile(tree, "<reference>", "eval")
     namespace = {"__builtins__": {}, **_FUNCTIONS, **_CONSTANTS}
 
@@ -72,6 +93,8 @@ def compile_reference(text: str, *, duration: float | None = None) -> Reference:
 
     try:
         probe = reference(np.array([0.0, 1.0]))
+    except OverflowError:
+        raise ParameterError(f"reference {text!r} overflows a float") from None
     except Exception as exc:  # noqa: BLE001 - any failure of a user expression is reported
         raise ParameterError(f"reference {text!r} cannot be evaluated: {exc}") from None
     if not np.all(np.isfinite(probe)):

@@ -6,7 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
-from deploy.argtypes import positive_float
+from deploy.argtypes import bounded_float, make_output_dir, output_dir
 
 RUNS = [
     ("proposed", "dynamic"),
@@ -19,8 +19,8 @@ RUNS = [
 
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
-    p.add_argument("--out", help="output directory (default runs/compare-<scenario>-<time>)")
-    p.add_argument("--duration", type=positive_float, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--out", type=output_dir, help="output directory (default runs/compare-<scenario>-<time>)")
+    p.add_argument("--duration", type=bounded_float(1e-4, 1e6), help="simulated seconds (default: the scenario's)")
 
 
 def _fmt(value, spec: str = ".2f") -> str:
@@ -35,7 +35,7 @@ def main(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("runs") / f"compare-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    out.mkdir(parents=True, exist_ok=True)
+    make_output_dir(out)
     rows = ["| controller | APF gain | settle time (s) | min distance (m) | collisions | max abs v (m/s) | max abs w (rad/s) | final E |",
             "|---|---|---|---|---|---|---|---|"]
     e_ctl: dict = {}

@@ -9,18 +9,20 @@ it is written; edit the graph, gains, obstacles and the leader's reference from 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
-from deploy.argtypes import non_negative_int, positive_float
+from deploy.argtypes import bounded_float, non_negative_int
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--followers", type=int, required=True, metavar="N", help="number of followers (1-500)")
-    p.add_argument("--spacing", type=positive_float, default=1.0, metavar="M",
+    p.add_argument("--spacing", type=bounded_float(1e-3, 100.0), default=1.0, metavar="M",
                    help="distance between formation slots in metres (default 1.0; keep it above R = 0.6)")
-    p.add_argument("--duration", type=positive_float, default=60.0, metavar="S", help="scenario duration in s (default 60)")
-    p.add_argument("--rate", type=positive_float, default=100.0, metavar="HZ", help="mocap rate (default 100)")
+    p.add_argument("--duration", type=bounded_float(1e-4, 1e6), default=60.0, metavar="S",
+                   help="scenario duration in s (default 60)")
+    p.add_argument("--rate", type=bounded_float(0.1, 1e4), default=100.0, metavar="HZ", help="mocap rate (default 100)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the start offsets (default 0)")
     p.add_argument("--name", help="scenario name (default grid-N)")
     p.add_argument("--out", metavar="FILE", help="write here (refuses to overwrite); default: standard output")
@@ -29,11 +31,14 @@ def add_parser(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from agents.core.errors import FormationError
     from deploy.generate import grid_scenario_toml
-    from deploy.scenario import parse_scenario
+    from deploy.scenario import NAME_PATTERN, parse_scenario
 
     if not 1 <= args.followers <= 500:
         raise FormationError(f"--followers: {args.followers} is not in 1..500")
     name = args.name or f"grid-{args.followers}"
+    if not re.fullmatch(NAME_PATTERN, name):
+        raise FormationError(f"--name: {name!r} is not a scenario name (letters, digits, '.', '-', '_', "
+                             "at most 64, starting with a letter or digit)")
     text = grid_scenario_toml(args.followers, spacing=args.spacing, duration_s=args.duration, rate_hz=args.rate,
                               seed=args.seed, name=name)
     apf = parse_scenario(text, f"<{name}>").spec.apf  # a bad combination (e.g. a name the schema refuses) fails here

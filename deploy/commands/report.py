@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
+
+from deploy.argtypes import make_output_dir, output_dir
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("recording", help="an .mcap file written by `formation record` or `formation run --record`")
-    p.add_argument("--out", help="output directory (default: next to the recording, <name>-report)")
+    p.add_argument("--out", type=output_dir, help="output directory (default: next to the recording, <name>-report)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
 
@@ -19,12 +22,18 @@ def main(args: argparse.Namespace) -> int:
     from mocap_sim.report import write_report
 
     path = Path(args.recording)
+    if path.exists() and not path.is_file():  # a directory, or a FIFO or device that would block
+        raise FormationError(f"{path}: not a recording file ({'a directory' if path.is_dir() else 'not a regular file'})")
     out = Path(args.out) if args.out else path.with_name(path.stem + "-report")
     try:
         run = run_from_recording(path)
     except (OSError, RecordingError) as exc:
         raise FormationError(str(exc)) from None
+    make_output_dir(out)
     write_report(run, out, figures=not args.no_figures)
+    if run.metrics.get("rejected_messages"):
+        print(f"formation report: warning: {run.metrics['rejected_messages']} malformed message(s) in {path} "
+              "were left out", file=sys.stderr)
     m = run.metrics
     print(json.dumps({k: m[k] for k in ("scenario", "duration_s", "settle_time_s", "min_distance_m",
                                         "collision_radius_m", "collisions", "final_E")}, indent=2))

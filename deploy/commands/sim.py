@@ -8,14 +8,17 @@ import sys
 import time
 from pathlib import Path
 
-from deploy.argtypes import non_negative_int, positive_float, positive_int
+from deploy.argtypes import bounded_float, make_output_dir, non_negative_int, output_dir, positive_int
+
+DURATION = bounded_float(1e-4, 1e6)  # s, as a scenario's duration_s
+STEP = bounded_float(1e-4, 10.0)  # s, as a mocap frame's period (rate_hz 0.1 to 10 kHz)
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
-    p.add_argument("--out", help="output directory (default runs/<scenario>-<time>)")
-    p.add_argument("--duration", type=positive_float, help="simulated seconds (default: the scenario's)")
-    p.add_argument("--dt", type=positive_float, help="step in seconds (default: the scenario's mocap period)")
+    p.add_argument("--out", type=output_dir, help="output directory (default runs/<scenario>-<time>)")
+    p.add_argument("--duration", type=DURATION, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--dt", type=STEP, help="step in seconds, 1e-4 to 10 (default: the scenario's mocap period)")
     p.add_argument("--controller", choices=["proposed", "proposed-no-apf", "kanayama", "jiang"])
     p.add_argument("--gain", choices=["static", "dynamic"], help="APF gain mode")
     p.add_argument("--seed", type=non_negative_int, help="mocap noise seed (batch: also the random starts)")
@@ -37,7 +40,11 @@ def main(args: argparse.Namespace) -> int:
     if scenario.spec.faults:
         print(f"formation sim: warning: {scenario.source}: its {len(scenario.spec.faults)} [[faults]] act only in "
               "the distributed fleet (`formation run`); the in-process simulation runs without them", file=sys.stderr)
+    for line in scenario.start_warnings():
+        print(f"formation sim: warning: {line}", file=sys.stderr)
     out = Path(args.out) if args.out else default_out(scenario.name)
+    scenario.check_run(args.duration or scenario.spec.duration_s, args.dt or scenario.dt)  # before anything is made
+    make_output_dir(out)
     common = dict(dt=args.dt, duration=args.duration, controller=args.controller, gain=args.gain)
     if args.batch:
         return _batch(scenario, args, out, common)
@@ -66,7 +73,10 @@ def _batch(scenario, args, out: Path, common: dict) -> int:
     if scenario.spec.randomize is None:
         raise ScenarioError(f"{scenario.source}: $.randomize: --batch needs a [randomize] table")
     seed = args.seed if args.seed is not None else scenario.spec.randomize.seed
-    poses = random_initial_poses(scenario, args.batch, seed)
+    try:
+        poses = random_initial_poses(scenario, args.batch, seed)
+    except ValueError as exc:  # no room for the followers in the box
+        raise ScenarioError(f"{scenario.source}: $.randomize: {exc}") from None
     seeds = [scenario.spec.mocap.seed + seed * 100_003 + m for m in range(args.batch)]
     result = simulate(scenario, initial_poses=poses, seeds=seeds, record=False,
                       progress=Progress(f"batch {args.batch} x {scenario.name}"), **common)

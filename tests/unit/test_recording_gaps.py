@@ -80,3 +80,49 @@ def test_a_command_applied_across_a_pause_is_not_stale():
     assert stale_command_ticks(resumed, 3) == 0
     assert stale_command_ticks([frame(30, 29), frame(31, 27), frame(32, 26)], 3) == 1  # 31 - 26 > 3
     assert stale_command_ticks([frame(5, 4), frame(6, -1)], 3) == 0  # -1: stopped, nothing applied
+
+
+def test_malformed_recorded_messages_are_counted_and_left_out(scenarios_dir, tmp_path):
+    """A recording is a file anyone can write: each message is checked as the wire's decoder
+    checks it (its type for the topic, every field, its sender) and a bad one is counted, logged
+    and left out; the rest of the run is kept."""
+    import json
+
+    from mcap.writer import Writer
+
+    from mocap_sim.recording import load_recording, run_from_recording
+
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    topics = _topics(sc, 20, lambda i, k: True)
+    frame_key, est_key = wire.frame_key(sc.spec.fleet), wire.estimate_key(sc.spec.fleet, 1)
+    good = topics[frame_key][3][1]
+    bad = {
+        frame_key: [b"\xff not json", json.dumps([1, 2, 3]).encode(), json.dumps({"seq": 0}).encode(),
+                    json.dumps({**good, "seq": "a"}).encode(), json.dumps({**good, "stamp": float("nan")}).encode(),
+                    json.dumps({**good, "bodies": [{"kind": "x"}]}).encode(),
+                    json.dumps({**good, "version": V + 1}).encode()],
+        est_key: [json.dumps({**topics[est_key][0][1], "sender": 2}).encode(),  # robot 2's estimate on 1's key
+                  json.dumps(topics[frame_key][0][1]).encode()],  # a frame on an estimate key
+    }
+    path = tmp_path / "x.mcap"
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start()
+        w.add_metadata("scenario", {"toml": (scenarios_dir / "paper-formation.toml").read_text()})
+        sid = w.register_schema("x", "jsonschema", b"{}")
+        channels = {}
+        for key in set(topics) | set(bad):
+            channels[key] = w.register_channel(key, "json", sid)
+        for key, items in topics.items():
+            for n, (_, obj) in enumerate(items):
+                w.add_message(channels[key], log_time=n, data=json.dumps(obj).encode(), publish_time=n)
+        for key, items in bad.items():
+            for data in items:
+                w.add_message(channels[key], log_time=5, data=data, publish_time=5)
+        w.finish()
+    rejected: dict = {}
+    _, loaded = load_recording(path, rejected)
+    assert rejected == {frame_key: 7, est_key: 2}
+    assert [m for _, m in loaded[frame_key]] == [m for _, m in topics[frame_key]]
+    run = run_from_recording(path)
+    assert run.metrics["rejected_messages"] == 9 and run.metrics["frames"] == 20

@@ -1,5 +1,6 @@
 """Scenario files: the shipped ones load; a bad one gives one clear line and exit code 2."""
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -43,6 +44,30 @@ BAD = {
                         r"\$\.faults\[0\]\.kind: Invalid enum value 'kil' \(one of 'drop_link', .*'garbage'\)$"),
     "id-beyond-the-wire": (BASE + "\n[[obstacles]]\nid = 1000000\nposition = [9.0, 9.0]\n",
                            r"\$\.obstacles\[0\]\.id: Expected `int` <= 999999"),
+    # every number is bounded: NaN, inf and overflowing values would run to NaN and exit 0
+    "nan-pose": (BASE.replace("pose = [2.0, 0.0, 0.6]", "pose = [nan, 0.0, 0.6]"),
+                 r"\$\.leader\.pose\[0\]: Expected `float` >= -10000"),
+    "inf-xi": (BASE.replace("xi = [-1.5, 0.75]", "xi = [-1.5, inf]"), r"\$\.followers\[1\]\.xi\[1\]: Expected `float` <= 10000"),
+    "huge-estimate": (BASE.replace("estimate = [1.0, 0.2, 0.2, 0.3, 0.2]", "estimate = [1.0, 0.2, 0.2, 1e308, 0.2]"),
+                      r"\$\.followers\[0\]\.estimate\[3\]: Expected `float` <= 1000"),
+    "inf-gain": (BASE.replace("alpha = 1.0", "alpha = inf"), r"\$\.controller\.alpha: Expected `float` <= 1000000"),
+    "inf-gamma": (BASE.replace("gamma = [4.0, 4.0, 4.0]", "gamma = [4.0, 1e308, 4.0]"),
+                  r"\$\.observer\.gamma\[1\]: Expected `float` <= 1000000"),
+    "inf-noise": (BASE.replace("rate_hz = 100.0", "rate_hz = 100.0\nnoise_xy_m = inf"),
+                  r"\$\.mocap\.noise_xy_m: Expected `float` <= 1000000"),
+    "inf-rate": (BASE.replace("rate_hz = 100.0", "rate_hz = inf"), r"\$\.mocap\.rate_hz: Expected `float` <= 10000"),
+    "slow-rate": (BASE.replace("rate_hz = 100.0", "rate_hz = 1e-308"), r"\$\.mocap\.rate_hz: Expected `float` >= 0\.1"),
+    "inf-duration": (BASE.replace("duration_s = 40.0", "duration_s = inf"), r"\$\.duration_s: Expected `float` <= 1000000"),
+    "duration-below-a-frame": (BASE.replace("duration_s = 40.0", "duration_s = 0.001"),
+                               r"\$\.duration_s: must be at least one frame period \(0\.01 s at 100 Hz\)"),
+    "negative-seed": (BASE.replace("rate_hz = 100.0", "rate_hz = 100.0\nseed = -1"), r"\$\.mocap\.seed: Expected `int` >= 0"),
+    "huge-latency": (BASE.replace("rate_hz = 100.0", "rate_hz = 100.0\nlatency_frames = 9223372036854775807"),
+                     r"\$\.mocap\.latency_frames: Expected `int` <= 1000"),
+    "name-with-a-path": (BASE.replace('name = "paper-formation"', 'name = "../../escaped"'), r"\$\.name: Expected `str` matching"),
+    "empty-name": (BASE.replace('name = "paper-formation"', 'name = ""'), r"\$\.name: Expected `str` matching"),
+    "integer-power-tower": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "9**9**9"'), r"\$\.leader\.v: reference .* overflows a float"),
+    "deep-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "-" * 5000 + 't"'),
+                       r"\$\.leader\.v: reference of 5001 characters: at most 1000"),
 }
 
 
@@ -105,3 +130,96 @@ def test_the_pose_watchdog_counts_frames_of_the_step_run():
     assert sc.law_params().pose_timeout == pytest.approx(frames * sc.dt)
     assert sc.law_params(dt=0.02).pose_timeout == pytest.approx(frames * 0.02)
     assert sc.law_params(dt=0.005).pose_timeout == pytest.approx(frames * 0.005)
+
+
+@pytest.mark.parametrize("data, problem", [
+    (BASE.encode("latin-1") + "# caf\u00e9\n".encode("latin-1"), r"not UTF-8 text \(byte \d+: b'\\xe9'\)"),
+    (b"\xab\xcd\x00\x01", r"not UTF-8 text \(byte 0"),
+])
+def test_a_file_that_is_not_utf8_text_is_refused(tmp_path, data, problem):
+    path = tmp_path / "bad.toml"
+    path.write_bytes(data)
+    with pytest.raises(ScenarioError, match=rf"^{path}: {problem}"):
+        load_scenario(path)
+
+
+def test_a_byte_order_mark_is_read_over(tmp_path):
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + BASE.encode())
+    assert load_scenario(path).name == "paper-formation"
+
+
+def test_a_fifo_or_a_device_is_refused_without_reading_it(tmp_path):
+    import os
+
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)  # reading it would block until a writer came
+    for path, what in ((fifo, "not a regular file"), (Path("/dev/zero"), "not a regular file"), (tmp_path, "a directory")):
+        with pytest.raises(ScenarioError, match=f"^{path}: cannot read: {what}$"):
+            load_scenario(path)
+    with pytest.raises(ScenarioError, match="no scenario file given"):
+        load_scenario("")
+
+
+def test_a_longer_run_than_the_file_checks_the_reference_over_it():
+    """The reference is probed over the file's duration on load; `--duration` beyond it is
+    probed again (1/(t - 45) is fine to the file's 40 s, not to 50 s)."""
+    from mocap_sim.sim import simulate
+
+    sc = parse_scenario(BASE.replace('v = "0.6 * tanh(t)"', 'v = "1 / (t - 45)"'), "sing.toml")
+    with pytest.raises(ScenarioError, match=r"^sing\.toml: \$\.leader\.v: reference .* at t = 44\.999 s .*"
+                                            r"\(over --duration 50 s\)$"):
+        simulate(sc, duration=50.0)
+
+
+def test_starts_that_already_collide_and_shared_slots_are_warned_about():
+    sc = parse_scenario(BASE.replace("pose = [-1.5, 1.5, 1.0]", "pose = [2.0, 0.05, 1.0]")
+                        .replace("xi = [-1.5, -0.75]", "xi = [-1.5, 0.75]"), "w.toml")
+    lines = sc.start_warnings()
+    assert lines == [
+        "w.toml: the leader starts inside r = 0.165 m of follower 1 (0.05 m apart): the run counts a collision from t = 0",
+        "w.toml: followers 2 and 3 have the same xi (-1.5, 0.75): one slot for two robots, the formation cannot settle",
+    ]
+    assert parse_scenario(BASE, "ok.toml").start_warnings() == []
+
+
+@pytest.mark.parametrize("argv, line", [
+    (["sim", "{base}", "--dt", "5", "--duration", "0.2"], "formation sim: error: a run of 0.2 s is shorter than its step dt = 5 s"),
+    (["sim", "{base}", "--out", "{file}"], "formation sim: error: argument --out: {file} exists and is not a directory"),
+    (["sim", "{base}", "--out", "{file}/sub"], "formation sim: error: --out {file}/sub: cannot make the directory: Not a directory"),
+    (["compare", "{base}", "--out", "{file}/sub"],
+     "formation compare: error: --out {file}/sub: cannot make the directory: Not a directory"),
+    (["--log-level", "bogus", "sim", "{base}"],
+     "formation: error: argument --log-level: 'bogus' is not one of DEBUG, INFO, WARNING, ERROR, CRITICAL (any case)"),
+    (["new", "--followers", "2", "--name", "../x"],
+     "formation new: error: --name: '../x' is not a scenario name (letters, digits, '.', '-', '_', at most 64, "
+     "starting with a letter or digit)"),
+    (["new", "--followers", "2", "--spacing", "1e308"], "formation new: error: argument --spacing: 1e308 is not a number in [0.001, 100]"),
+    (["report", "{fifo}"], "formation report: error: {fifo}: not a recording file (not a regular file)"),
+])
+def test_bad_arguments_get_one_error_line_and_exit_2_before_any_run(tmp_path, argv, line):
+    import os
+
+    base = Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / "paper-formation.toml"
+    (tmp_path / "file").write_text("x")
+    os.mkfifo(tmp_path / "fifo")
+    subs = {"base": str(base), "file": str(tmp_path / "file"), "fifo": str(tmp_path / "fifo")}
+    argv = [a.format(**subs) for a in argv]
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", *argv], capture_output=True, text=True, timeout=60,
+                       cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    errors = [x for x in r.stderr.splitlines() if "error" in x]
+    assert errors == [line.format(**subs)], r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "runs").exists()
+
+
+def test_a_batch_box_without_room_for_the_followers_is_one_line(tmp_path):
+    text = (Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / "paper-avoidance.toml").read_text()
+    assert text.count("min_clearance_m = ") == 1
+    path = tmp_path / "tight.toml"
+    path.write_text(re.sub(r"min_clearance_m = [0-9.]+", "min_clearance_m = 1000.0", text))
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(path), "--batch", "2", "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines() == [
+        f"formation sim: error: {path}: $.randomize: cannot place follower 1 with clearance 1000.33 m in the box"]
