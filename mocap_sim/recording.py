@@ -13,6 +13,7 @@ through the same code as `formation sim`.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import typing
@@ -50,7 +51,7 @@ def _checked(topic: str, data: bytes):
         obj = json.loads(data)
     except ValueError:
         return None
-    kinds = wire.key_types(topic)
+    kinds = _key_types(topic)
     if kinds is None:
         return obj
     if not isinstance(obj, dict):
@@ -65,22 +66,31 @@ def _checked(topic: str, data: bytes):
     return None
 
 
+_key_types = functools.lru_cache(maxsize=4096)(wire.key_types)
+
+
 def _as_array(obj: dict, cls: type[msgspec.Struct]) -> list:
     """The array form a wire struct decodes from, of its JSON object form (deploy.record's
     to_json_obj): the tag, then the fields in order; a missing field ends the array there, so its
     default (or the decoder's error) applies."""
     tag = cls.__struct_config__.tag
     out: list = [] if tag is None else [tag]
-    hints = typing.get_type_hints(cls, include_extras=True)
-    for name in cls.__struct_fields__:
+    for name, item in _layout(cls):
         if name not in obj:
             break
         value = obj[name]
-        item = _struct_item(hints[name])
         if item is not None and isinstance(value, list):
             value = [_as_array(v, item) if isinstance(v, dict) else v for v in value]
         out.append(value)
     return out
+
+
+@functools.cache
+def _layout(cls: type[msgspec.Struct]) -> tuple[tuple[str, type[msgspec.Struct] | None], ...]:
+    """A struct's fields in order, each with the struct type of its items if it is a list of
+    structs (type hints are slow to evaluate: once per type)."""
+    hints = typing.get_type_hints(cls, include_extras=True)
+    return tuple((name, _struct_item(hints[name])) for name in cls.__struct_fields__)
 
 
 def _struct_item(tp) -> type[msgspec.Struct] | None:
