@@ -124,6 +124,19 @@ def summarise(
     }
 
 
+def tick_count(duration: float, dt: float) -> int:
+    """Ticks t_k = k dt of a run, up to the last one at or before the duration (as `formation
+    mocap` stops): a duration that is not a whole number of steps ends on the tick before it."""
+    return int(np.floor(duration / dt + 1e-9)) + 1
+
+
+def check_size(n_ticks: int, m_inst: int) -> None:
+    """Refuse (ParameterError) a run whose per-tick metrics would not fit in memory."""
+    if n_ticks * m_inst > MAX_TICKS:
+        raise ParameterError(f"{n_ticks} ticks x {m_inst} instance(s) is more than {MAX_TICKS:.0e} to keep the "
+                             "per-tick metrics of: a shorter duration, a longer dt or a smaller batch")
+
+
 def random_initial_poses(scenario: Scenario, n: int, seed: int) -> Array:
     """(n, 1 + N, 3) initial poses with followers drawn from the scenario's [randomize] box.
 
@@ -181,14 +194,10 @@ def simulate(
     dt = params.dt
     duration = scenario.spec.duration_s if duration is None else duration
     scenario.check_run(duration, dt)  # (the leader's reference was checked over the file's duration only)
-    # Ticks t_k = k dt up to the last one at or before the duration (as `formation mocap` stops):
-    # a duration that is not a whole number of steps ends on the tick before it.
-    n_ticks = int(np.floor(duration / dt + 1e-9)) + 1
+    n_ticks = tick_count(duration, dt)
     poses0 = scenario.initial_poses[None] if initial_poses is None else np.asarray(initial_poses, float)
     m_inst = poses0.shape[0]
-    if n_ticks * m_inst > MAX_TICKS:
-        raise ParameterError(f"{n_ticks} ticks x {m_inst} instance(s) is more than {MAX_TICKS:.0e} to keep the "
-                             "per-tick metrics of: a shorter duration, a longer dt or a smaller batch")
+    check_size(n_ticks, m_inst)
     n = scenario.n_followers
     n_robots = n + 1
     seeds = seeds if seeds is not None else [scenario.spec.mocap.seed + k for k in range(m_inst)]

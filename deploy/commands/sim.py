@@ -44,10 +44,10 @@ def main(args: argparse.Namespace) -> int:
         print(f"formation sim: warning: {line}", file=sys.stderr)
     out = Path(args.out) if args.out else default_out(scenario.name)
     scenario.check_run(args.duration or scenario.spec.duration_s, args.dt or scenario.dt)  # before anything is made
-    make_output_dir(out)
     common = dict(dt=args.dt, duration=args.duration, controller=args.controller, gain=args.gain)
     if args.batch:
         return _batch(scenario, args, out, common)
+    make_output_dir(out)
     seeds = [args.seed] if args.seed is not None else None
     result = simulate(scenario, seeds=seeds, record=True, progress=Progress(f"sim {scenario.name}"), **common)
     write_report(run_from_sim(result), out, figures=not args.no_figures)
@@ -68,15 +68,17 @@ def _batch(scenario, args, out: Path, common: dict) -> int:
     from deploy.progress import Progress
     from deploy.scenario import ScenarioError
     from mocap_sim.report import strict_json
-    from mocap_sim.sim import random_initial_poses, simulate
+    from mocap_sim.sim import check_size, random_initial_poses, simulate, tick_count
 
     if scenario.spec.randomize is None:
         raise ScenarioError(f"{scenario.source}: $.randomize: --batch needs a [randomize] table")
+    check_size(tick_count(args.duration or scenario.spec.duration_s, args.dt or scenario.dt), args.batch)
     seed = args.seed if args.seed is not None else scenario.spec.randomize.seed
     try:
         poses = random_initial_poses(scenario, args.batch, seed)
     except ValueError as exc:  # no room for the followers in the box
         raise ScenarioError(f"{scenario.source}: $.randomize: {exc}") from None
+    make_output_dir(out)
     seeds = [scenario.spec.mocap.seed + seed * 100_003 + m for m in range(args.batch)]
     result = simulate(scenario, initial_poses=poses, seeds=seeds, record=False,
                       progress=Progress(f"batch {args.batch} x {scenario.name}"), **common)
@@ -104,7 +106,6 @@ def _batch(scenario, args, out: Path, common: dict) -> int:
         "wall_time_s": round(result.wall_time_s, 3),
         "follower_steps_per_s": round(args.batch * scenario.n_followers * len(result.t) / result.wall_time_s),
     }
-    out.mkdir(parents=True, exist_ok=True)
     (out / "batch.json").write_text(json.dumps(strict_json({"summary": summary, "instances": per}), indent=2,
                                                allow_nan=False) + "\n")
     _closest_report(scenario, poses[closest:closest + 1], seeds[closest], closest, per[closest], out, args, common)

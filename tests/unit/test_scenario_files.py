@@ -196,6 +196,8 @@ def test_starts_that_already_collide_and_shared_slots_are_warned_about():
      "starting with a letter or digit)"),
     (["new", "--followers", "2", "--spacing", "1e308"], "formation new: error: argument --spacing: 1e308 is not a number in [0.001, 100]"),
     (["report", "{fifo}"], "formation report: error: {fifo}: not a recording file (not a regular file)"),
+    (["sim", "{avoid}", "--batch", "99999999999"], "formation sim: error: 8001 ticks x 99999999999 instance(s) is "
+     "more than 5e+07 to keep the per-tick metrics of: a shorter duration, a longer dt or a smaller batch"),
 ])
 def test_bad_arguments_get_one_error_line_and_exit_2_before_any_run(tmp_path, argv, line):
     import os
@@ -203,7 +205,8 @@ def test_bad_arguments_get_one_error_line_and_exit_2_before_any_run(tmp_path, ar
     base = Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / "paper-formation.toml"
     (tmp_path / "file").write_text("x")
     os.mkfifo(tmp_path / "fifo")
-    subs = {"base": str(base), "file": str(tmp_path / "file"), "fifo": str(tmp_path / "fifo")}
+    subs = {"base": str(base), "file": str(tmp_path / "file"), "fifo": str(tmp_path / "fifo"),
+            "avoid": str(base.with_name("paper-avoidance.toml"))}
     argv = [a.format(**subs) for a in argv]
     r = subprocess.run([sys.executable, "-m", "deploy.cli", *argv], capture_output=True, text=True, timeout=60,
                        cwd=tmp_path)
@@ -223,3 +226,4 @@ def test_a_batch_box_without_room_for_the_followers_is_one_line(tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert r.stderr.strip().splitlines() == [
         f"formation sim: error: {path}: $.randomize: cannot place follower 1 with clearance 1000.33 m in the box"]
+    assert not (tmp_path / "o").exists()
