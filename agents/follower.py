@@ -108,6 +108,7 @@ class FollowerNode:
         self.seen = np.zeros(self.n_bodies, dtype=bool)
         self.not_self = np.ones(self.n_bodies, dtype=bool)
         self.not_self[self.body_index[robot_id]] = False
+        self.other_ids = np.array(ids)[self.not_self]  # the body of each gain in telemetry
         self.pose = np.zeros(3)
         self.pose_stamp = -np.inf
         self.last_stamp = -np.inf
@@ -355,9 +356,15 @@ class FollowerNode:
                 xi_x=float(self.xi[0]), xi_y=float(self.xi[1]), links=self.link_health(t),
                 watchdog="no-pose" if bool(out.stopped) else "ok",
                 compute_ms=compute_ms, latency_ms=(wall - frame.wall) * 1e3, rejected=self.rejected,
+                gains=self._moved_gains(gain),
             )
 
         return estimate, command, telemetry
+
+    def _moved_gains(self, gain: np.ndarray) -> list[wire.BodyGain]:
+        """The gains (of the bodies other than itself, in body order) that left gain_init."""
+        moved = np.flatnonzero(gain != self.params.apf.gain_init)
+        return [wire.BodyGain(id=int(self.other_ids[k]), gain=float(gain[k])) for k in moved]
 
     def _catch_up(self, t: float) -> None:
         """Move the own estimate to the frame's time t along its rates (eq. (4)), by at most

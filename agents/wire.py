@@ -147,8 +147,17 @@ class LinkHealth(_Msg):
     age: Number
 
 
+class BodyGain(_Msg):
+    """The APF gain s_ij a follower holds for body ``id``."""
+
+    id: BodyId
+    gain: Number
+
+
 class Telemetry(_Msg, tag="telemetry"):
-    """What a follower reports every tick."""
+    """What a follower reports every tick. ``gain_min``/``gain_max`` and ``gains`` are the APF
+    gains the tick's command was made with; ``gains`` lists only those that differ from the
+    scenario's gain_init (the others are at it)."""
 
     version: int
     sender: BodyId
@@ -171,6 +180,7 @@ class Telemetry(_Msg, tag="telemetry"):
     compute_ms: Number
     latency_ms: Number  # frame publication to command publication
     rejected: int  # samples dropped by this process's inboxes so far
+    gains: Annotated[list[BodyGain], msgspec.Meta(max_length=MAX_BODIES)] = []
 
 
 class SetLink(_Msg, tag="set_link"):

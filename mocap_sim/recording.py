@@ -181,6 +181,8 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
     cmd = np.full((T, n + 1, 2), np.nan)
     est = np.full((T, n, 5), np.nan)
     est_rate = np.full((T, n, 3), np.nan)
+    body_col = {bid: c for c, bid in enumerate(sc.body_ids)}
+    gains = np.full((T, n, len(body_col)), np.nan)
     gmin = np.full((T, n), np.nan)
     gmax = np.full((T, n), np.nan)
     for r in range(n + 1):
@@ -198,13 +200,20 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
             k = index.get(m["seq"])
             if k is not None:
                 gmin[k, i - 1], gmax[k, i - 1] = m["gain_min"], m["gain_max"]
+                row = gains[k, i - 1]
+                row[:] = sc.spec.apf.gain_init  # every gain not listed is at gain_init
+                row[body_col[i]] = np.nan
+                for g in m.get("gains", []):
+                    col = body_col.get(g["id"])
+                    if col is not None:
+                        row[col] = g["gain"]
     _hold_estimates(t, est, est_rate)
     v_ref, w_ref = sc.reference()
     leader_ref = np.stack([v_ref(t), w_ref(t)], axis=-1)
     run = RunData(
         name=sc.name, t=t, poses=poses, cmd=cmd, est=est, gain_min=gmin, gain_max=gmax, leader_ref=leader_ref,
         obstacles=sc.obstacle_positions, obstacle_ids=sc.obstacle_ids, xi=sc.xi, r=sc.spec.apf.r, R=sc.spec.apf.R,
-        metrics={}, estimates_may_lapse=True,
+        metrics={}, estimates_may_lapse=True, gains=gains, body_ids=sc.body_ids, gain_init=sc.spec.apf.gain_init,
     )
     followers_cmd = cmd[:, 1:]
     wall = (frames[-1]["wall"] - frames[0]["wall"]) if T > 1 else 0.0

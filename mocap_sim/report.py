@@ -30,6 +30,8 @@ class RunData:
         cmd: (T, R, 2) commands (v, w).
         est: (T, N, 5) leader estimates.
         gain_min, gain_max: (T, N) APF gains (NaN where unknown).
+        gains: (T, N, B) each follower's gain s_ij for every body (``body_ids`` order; NaN for
+            its own slot and where unknown), or None when the run did not keep them.
         leader_ref: (T, 2) the leader's reference (v_L, w_L): what it commands unless it is
             blind (no fresh own pose), when it stops; see :attr:`leader_vw`.
         obstacles: (O, 2) obstacle positions; obstacle_ids: their ids.
@@ -52,6 +54,9 @@ class RunData:
     R: float
     metrics: dict
     estimates_may_lapse: bool = False  # a recording: a follower may have no estimate for a while
+    gains: Array | None = None
+    body_ids: list[int] | None = None
+    gain_init: float = 1.0
 
     @property
     def n_followers(self) -> int:
@@ -93,6 +98,8 @@ def run_from_sim(result, instance: int = 0) -> RunData:
         est=tr.est[:, instance], gain_min=tr.gain_min[:, instance], gain_max=tr.gain_max[:, instance],
         leader_ref=result.leader_ref, obstacles=sc.obstacle_positions, obstacle_ids=sc.obstacle_ids,
         xi=sc.xi, r=result.params.apf.r, R=result.params.apf.R, metrics=result.metrics(instance),
+        gains=None if tr.gains is None else tr.gains[:, instance], body_ids=sc.body_ids,
+        gain_init=result.params.apf.gain_init,
     )
 
 
@@ -113,6 +120,21 @@ def write_timeseries(run: RunData, path: Path) -> None:
     np.savetxt(path, np.column_stack(cols), delimiter=",", header=",".join(names), comments="", fmt="%.9g")
 
 
+def write_gains(run: RunData, path: Path) -> bool:
+    """gains.csv: t, then ``gain_<i>_<j>`` (follower i's APF gain s_ij for body j) for every pair
+    whose gain left gain_init during the run (with a static gain: t alone). False, and no file,
+    when the run did not keep its gains."""
+    if run.gains is None or run.body_ids is None:
+        return False
+    cols, names = [run.t], ["t"]
+    moved = np.any(np.isfinite(run.gains) & (run.gains != run.gain_init), axis=0)  # (N, B)
+    for i, b in zip(*np.nonzero(moved)):
+        cols.append(run.gains[:, i, b])
+        names.append(f"gain_{i + 1}_{run.body_ids[b]}")
+    np.savetxt(path, np.column_stack(cols), delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+    return True
+
+
 def strict_json(value):
     """``value`` with every NaN or infinity replaced by None: JSON has no such numbers, and strict
     parsers refuse Python's ``NaN`` (a diverged run has them)."""
@@ -131,6 +153,7 @@ def write_report(run: RunData, out_dir: str | Path, *, figures: bool = True) -> 
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(strict_json(run.metrics), indent=2, allow_nan=False) + "\n")
     write_timeseries(run, out / "timeseries.csv")
+    write_gains(run, out / "gains.csv")
     if figures:
         from mocap_sim import figures as fig
 

@@ -33,6 +33,7 @@ from mocap_sim.world import MocapModel, World
 
 Array = npt.NDArray[np.float64]
 
+GAINS_KEPT_MAX = 10_000_000  # per-body gains kept in a recorded trajectory (T x M x N x B), at most
 MAX_TICKS = 50_000_000  # ticks x instances of a run (its per-tick metrics: 1.2 GB)
 BLOCK = 512  # ticks between metric evaluations (at most)
 BLOCK_BYTES = 4 << 20  # per-tick block buffers, in bytes (at least 16 ticks)
@@ -48,6 +49,8 @@ class Trajectory:
         est: (T, M, N, 5) leader estimates valid at t_k.
         gain_min, gain_max: (T, M, N) smallest/largest APF gain of each follower.
         stopped: (T, M, N) the pose watchdog zeroed the command.
+        gains: (T, M, N, B) every APF gain s_ij (bodies in Scenario.body_ids order; a follower's
+            own slot is NaN), or None for a run too large to keep them (GAINS_KEPT_MAX).
     """
 
     poses: Array
@@ -56,6 +59,7 @@ class Trajectory:
     gain_min: Array
     gain_max: Array
     stopped: Array
+    gains: Array | None = None
 
 
 @dataclass
@@ -275,6 +279,7 @@ def simulate(
     blk_leader = block(m_inst, 5)  # true leader state, for the observer error
     traj_parts: list[tuple[Array, ...]] = []
     blk_gain = block(m_inst, n, n_bodies) if record else None
+    keep_gains = record and n_ticks * m_inst * n * n_bodies <= GAINS_KEPT_MAX
     blk_stop = block(m_inst, n, dtype=bool) if record else None
     vw_ref = np.stack([v_ref, w_ref], axis=-1)
 
@@ -295,6 +300,8 @@ def simulate(
             gains = blk_gain[:count]  # a follower's own slot (never used) is left out, as the fleet does
             parts = (poses, cmd, blk_est[:count], np.where(others, gains, np.inf).min(axis=-1),
                      np.where(others, gains, -np.inf).max(axis=-1), blk_stop[:count])
+            if keep_gains:
+                parts += (np.where(others, gains, np.nan),)
             traj_parts.append(tuple(p.copy(order="C") for p in parts))
         if progress is not None:
             progress(k_end / n_ticks)

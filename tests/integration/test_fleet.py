@@ -50,6 +50,9 @@ def test_lockstep_run_reproduces_the_simulator(tmp_path):
         assert np.isfinite(got).mean() > 0.99
         assert np.nanmax(np.abs(got - want)) < 1e-6
     assert sim_run.gain_min.min() < 1.0 < sim_run.gain_max.max(), "the dynamic gains moved"
+    known = ~np.isnan(run.gains[:, :, 0])  # the ticks whose telemetry was recorded
+    assert known.mean() > 0.99 and np.array_equal(np.isnan(run.gains[known]), np.isnan(sim_run.gains[known]))
+    assert np.nanmax(np.abs(run.gains - sim_run.gains)) < 1e-6  # every pair's gain (telemetry's `gains`)
     assert np.nanmax(np.abs(run.observer_error - sim_run.observer_error)) < 1e-6
 
 
@@ -291,4 +294,14 @@ def test_no_orphan_after_sigkill_of_the_launcher(tmp_path):
         assert len(kids) == 6  # router, mocap, leader, 3 followers (headless, no recorder)
         fleet.proc.send_signal(signal.SIGKILL)
         fleet.proc.wait(5)
-        wait_until(lambda: not any(pid_alive(p) for p in kids), 10, what="every child to exit")
+        try:
+            wait_until(lambda: not any(pid_alive(p) for p in kids), 10, what="every child to exit")
+        except AssertionError:  # say who stayed and what its log says, then stop it
+            alive = {p: c for p, c in kids.items() if pid_alive(p)}
+            logs = {f.name: f.read_text(errors="replace")[-600:] for f in (tmp_path / "run" / "logs").glob("*.log")}
+            for p in alive:
+                try:
+                    os.kill(p, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+            raise AssertionError(f"still alive 10 s after the launcher's SIGKILL: {alive}; logs: {logs}") from None

@@ -128,3 +128,21 @@ def test_start_headings_are_wrapped():
     res = simulate(sc, duration=0.1)
     theta = res.trajectory.poses[:, 0, :, 2]
     assert (theta > -np.pi).all() and (theta <= np.pi).all()
+
+
+def test_every_gain_is_kept_and_gains_csv_has_the_pairs_that_moved(tmp_path):
+    from mocap_sim.report import write_report
+
+    res = simulate(_one())
+    gains = res.trajectory.gains[:, 0, 0]  # (T, B): leader, itself, obstacle 101
+    assert np.isnan(gains[:, 1]).all() and np.isfinite(gains[:, [0, 2]]).all()
+    assert np.array_equal(res.trajectory.gain_min[:, 0, 0], np.nanmin(gains, axis=-1))
+    assert np.array_equal(res.trajectory.gain_max[:, 0, 0], np.nanmax(gains, axis=-1))
+    write_report(run_from_sim(res), tmp_path, figures=False)
+    lines = (tmp_path / "gains.csv").read_text().splitlines()
+    assert lines[0] == "t,gain_1_0,gain_1_101"  # follower 1's gains for the leader and the obstacle
+    table = np.loadtxt(tmp_path / "gains.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(table[:, 1:], gains[:, [0, 2]], rtol=1e-8)
+    # a static gain never moves: the file has the times alone
+    write_report(run_from_sim(simulate(_one(), gain="static")), tmp_path / "static", figures=False)
+    assert (tmp_path / "static" / "gains.csv").read_text().splitlines()[0] == "t"

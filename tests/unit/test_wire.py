@@ -34,6 +34,9 @@ SAMPLES = [
     wire.Telemetry(version=V, sender=1, seq=4, stamp=0.04, wall=1.0, ex=0, ey=0, x_e=0, y_e=0, th_e=0, grad_x=0,
                    grad_y=0, gain_min=1, gain_max=1, xi_x=-1, xi_y=0, links=[wire.LinkHealth(peer=2, state="fresh", age=0.01)],
                    watchdog="ok", compute_ms=0.1, latency_ms=0.5, rejected=0),
+    wire.Telemetry(version=V, sender=1, seq=4, stamp=0.04, wall=1.0, ex=0, ey=0, x_e=0, y_e=0, th_e=0, grad_x=0,
+                   grad_y=0, gain_min=0.5, gain_max=1, xi_x=-1, xi_y=0, links=[], watchdog="ok", compute_ms=0.1,
+                   latency_ms=0.5, rejected=0, gains=[wire.BodyGain(id=101, gain=0.5)]),
     wire.SetLink(version=V, peer=2, up=False),
     wire.SetFormation(version=V, xi_x=-1.0, xi_y=0.5),
     wire.WorldControl(version=V, action="pause"),
@@ -222,3 +225,11 @@ def test_an_inbox_remembers_a_bounded_number_of_sources(caplog):
     named = [r for r in caplog.records if "dropped a sample" in r.message]
     assert len(named) == inbox.MAX_SOURCES
     assert sum("only counted" in r.message and "further sources" in r.message for r in caplog.records) == 1
+
+
+def test_a_telemetry_without_per_body_gains_still_decodes():
+    """`gains` came last, with a default: a sender that does not know it is still heard."""
+    t = SAMPLES[4]
+    old = msgspec.msgpack.encode([*msgspec.msgpack.decode(wire.encode(t))][:-1])  # the message without the field
+    decoded = msgspec.msgpack.Decoder(wire.Message).decode(old)
+    assert decoded == t and decoded.gains == []
