@@ -582,6 +582,16 @@ class Launcher:
 
     def _supervise(self) -> int:
         tty = sys.stdout.isatty()
+        try:
+            return self._supervise_loop(tty)
+        finally:
+            if tty and self._status_drawn:  # end the status line, whichever way the run ended
+                sys.stdout.write("\n")
+                sys.stdout.flush()
+
+    _status_drawn = False  # a status line is on the terminal, without its newline
+
+    def _supervise_loop(self, tty: bool) -> int:
         last_line = 0.0
         n_robots = self.sc.n_followers + 1
         while not self.stop.wait(0.05):
@@ -603,11 +613,10 @@ class Launcher:
                 last_line = now
                 sys.stdout.write("\r" + self.status.line(n_robots))
                 sys.stdout.flush()
+                self._status_drawn = True
             elif not tty and now - last_line > 5.0:
                 last_line = now
                 print(self.status.line(n_robots), flush=True)
-        if tty:
-            sys.stdout.write("\n")
         return 0
 
 

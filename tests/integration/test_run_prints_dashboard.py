@@ -24,3 +24,44 @@ def test_the_dashboard_address_is_printed_with_the_port_it_really_took(tmp_path)
     assert len(lines) == 1, out.stdout
     port = int(lines[0].split()[1].rsplit(":", 1)[1])
     assert port != taken and f"(port {taken} was busy)" in lines[0]
+
+
+def test_on_a_terminal_the_end_line_is_a_line_of_its_own(tmp_path):
+    """On a terminal the status line is redrawn in place (\\r); the end line must still start a
+    line when the run ends by its --duration (it used to follow the status line on the same one)."""
+    import os
+    import pty
+    import select
+    import time
+
+    from tests.support import stop_process
+
+    leader_fd, follower_fd = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "run", str(ROOT / "deploy/scenarios/paper-formation.toml"),
+                             "--headless", "--lockstep", "--duration", "2", "--port", str(free_port()),
+                             "--run-dir", str(tmp_path / "run")],
+                            stdin=subprocess.DEVNULL, stdout=follower_fd, stderr=subprocess.DEVNULL, cwd=ROOT)
+    os.close(follower_fd)
+    out = b""
+    deadline = time.monotonic() + 120
+    try:
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([leader_fd], [], [], 1.0)
+            if ready:
+                try:
+                    chunk = os.read(leader_fd, 4096)
+                except OSError:  # the terminal closed: the launcher and its children are gone
+                    break
+                if not chunk:
+                    break
+                out += chunk
+            elif proc.poll() is not None:
+                break
+        assert proc.wait(30) == 0, out[-2000:]
+    finally:
+        stop_process(proc)
+        os.close(leader_fd)
+    text = out.decode(errors="replace").replace("\r\n", "\n")
+    assert "\rrobots" in text or "\rt = " in text or "\rwaiting" in text, text[-1000:]  # a status line was drawn
+    ends = [line for line in text.split("\n") if "end: t = " in line]
+    assert len(ends) == 1 and ends[0].startswith("end: t = 2.00 s"), text[-1000:]
