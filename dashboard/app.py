@@ -40,7 +40,7 @@ from dashboard.decode import Decoder
 from dashboard.framing import ASSUMED_ASPECT, CAMERA_DIRECTION, FOV_Y, body_points, camera_offset, scenario_framing
 from dashboard.model import PRESETS, SceneModel, edge_label, formation_preset, parse_edge_label
 from dashboard.render import PanelView, SceneRenderer, fleet_centre
-from deploy.argtypes import positive_float
+from deploy.argtypes import bind_address, bind_problem, positive_float
 
 log = logging.getLogger("formation.dashboard")
 
@@ -567,7 +567,8 @@ def run_live(dash: Dashboard, endpoints: list[str], creds: Credentials, stop: St
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fleet", help="fleet name (default: the scenario's, else 'default')")
     add_zenoh_args(p)
-    p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
+    p.add_argument("--host", type=bind_address, default="127.0.0.1",
+                   help="address to serve on, an IP address (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="HTTP/websocket port (default 8080)")
     p.add_argument("--scenario", metavar="FILE",
                    help="scenario TOML: fleet size, graph, offsets and radii before telemetry arrives")
@@ -596,6 +597,10 @@ def main(args: argparse.Namespace) -> int:
             return 2
         scenario = scenario or recorded
         replay = Replay(events, lambda: SceneModel.from_scenario(scenario), speed=args.speed)
+    problem = bind_problem(args.host)
+    if problem is not None:
+        print(f"formation dashboard: error: --host {args.host}: cannot serve on it: {problem}", file=sys.stderr)
+        return 2
     stop = StopFlag()
     fleet = args.fleet or (scenario.spec.fleet if scenario is not None else "default")
     dash = Dashboard(host=args.host, port=args.port, fleet=fleet, scenario=scenario, replay=replay)

@@ -84,3 +84,33 @@ def make_output_dir(path, option: str = "--out") -> None:
         Path(path).mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise FormationError(f"{option} {path}: cannot make the directory: {exc.strerror or exc}") from None
+
+
+def bind_address(text: str) -> str:
+    """An address to serve on: an IPv4 or IPv6 literal, or ``localhost``. A host name is refused:
+    resolving it can block for as long as the resolver likes (with no DNS here, a mistyped
+    address hung the dashboard before it listened, deaf to SIGTERM)."""
+    import ipaddress
+
+    if text == "localhost":
+        return text
+    try:
+        ipaddress.ip_address(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an IP address (e.g. 127.0.0.1, 0.0.0.0, ::1)") from None
+    return text
+
+
+def bind_problem(host: str) -> str | None:
+    """Why nothing can listen on ``host`` (an address not on this machine), or None. viser tries
+    1000 ports on any bind error and then never reports back: its constructor would wait for ever
+    (and, waiting, not exit on SIGTERM)."""
+    import socket
+
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        try:
+            probe.bind((host, 0))
+        except OSError as exc:
+            return exc.strerror or str(exc)
+    return None

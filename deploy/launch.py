@@ -29,7 +29,7 @@ import zenoh
 from agents import wire
 from agents.core.errors import FormationError
 from agents.transport import Presence, StopFlag, die_with_parent, open_client
-from deploy.argtypes import bounded_float, positive_float
+from deploy.argtypes import bind_address, bind_problem, bounded_float, positive_float
 
 log = logging.getLogger("formation.run")
 
@@ -633,7 +633,8 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record", metavar="FILE", help="record every message to this .mcap file")
     p.add_argument("--port", type=int, default=7447, help="router port on 127.0.0.1 (default 7447)")
     p.add_argument("--dashboard-port", type=int, default=8080, help="dashboard port (default 8080)")
-    p.add_argument("--host", default="127.0.0.1", help="dashboard bind address (default 127.0.0.1)")
+    p.add_argument("--host", type=bind_address, default="127.0.0.1",
+                   help="dashboard bind address, an IP address (default 127.0.0.1)")
     p.add_argument("--run-dir", help="directory for logs and run files (default runs/<scenario>-<time>-<pid>)")
     p.add_argument("--tls", action="store_true", help="TLS with mutual authentication (a CA and certificates per run)")
     p.add_argument("--no-auth", action="store_true", help="no authentication and no ACL (debugging only)")
@@ -648,6 +649,8 @@ def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
+    if not args.headless and (problem := bind_problem(args.host)) is not None:
+        raise FormationError(f"--host {args.host}: the dashboard cannot serve on it: {problem}")
     if args.duration is not None and args.duration > scenario.spec.duration_s:
         scenario.check_duration(args.duration)
     for line in scenario.start_warnings():

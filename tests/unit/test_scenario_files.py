@@ -196,6 +196,13 @@ def test_starts_that_already_collide_and_shared_slots_are_warned_about():
      "starting with a letter or digit)"),
     (["new", "--followers", "2", "--spacing", "1e308"], "formation new: error: argument --spacing: 1e308 is not a number in [0.001, 100]"),
     (["report", "{fifo}"], "formation report: error: {fifo}: not a recording file (not a regular file)"),
+    (["dashboard", "--host", "999.1.1.1"],
+     "formation dashboard: error: argument --host: '999.1.1.1' is not an IP address (e.g. 127.0.0.1, 0.0.0.0, ::1)"),
+    # an address that is not this machine's (binding sends nothing): viser's constructor used to wait for ever
+    (["dashboard", "--host", "10.99.99.99", "--router", "tcp/127.0.0.1:9"],
+     "formation dashboard: error: --host 10.99.99.99: cannot serve on it: Cannot assign requested address"),
+    (["run", "{base}", "--host", "10.99.99.99"],
+     "formation run: error: --host 10.99.99.99: the dashboard cannot serve on it: Cannot assign requested address"),
     (["sim", "{avoid}", "--batch", "99999999999"], "formation sim: error: 8001 ticks x 99999999999 instance(s) is "
      "more than 5e+07 to keep the per-tick metrics of: a shorter duration, a longer dt or a smaller batch"),
 ])
