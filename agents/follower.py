@@ -548,18 +548,23 @@ def _extrapolated(msg, t: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
+    from deploy.argtypes import bounded_float
+
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--id", type=int, required=True, help="follower id (1..N)")
     p.add_argument("--lockstep", action="store_true", help="use exactly the samples of the previous tick")
-    p.add_argument("--stale-after", type=float, default=wire.STALE_AFTER_S, metavar="S",
+    p.add_argument("--stale-after", type=bounded_float(1e-3, 1e3), default=wire.STALE_AFTER_S, metavar="S",
                    help=f"a neighbour's estimate older than this (sim s) is left out (default {wire.STALE_AFTER_S:g})")
     add_zenoh_args(p)
 
 
 def main(args: argparse.Namespace) -> int:
+    from agents.core.errors import FormationError
     from deploy.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
+    if not 1 <= args.id <= scenario.n_followers:
+        raise FormationError(f"--id {args.id}: {args.scenario} has followers 1..{scenario.n_followers}")
     node = FollowerNode(scenario, args.id, lockstep=args.lockstep, stale_after_s=args.stale_after)
     run_client(args, node.run)
     return 0

@@ -50,7 +50,11 @@ class Credentials:
                 raise ValueError("not a JSON object")
         except (OSError, ValueError) as exc:
             raise FormationError(f"credentials {path}: {exc}") from None
-        return Credentials(**{k: data.get(k) for k in ("user", "password", "ca", "cert", "key")})
+        fields = {k: data.get(k) for k in ("user", "password", "ca", "cert", "key")}
+        for k, v in fields.items():
+            if v is not None and not isinstance(v, str):
+                raise FormationError(f"credentials {path}: {k} must be a string, got {type(v).__name__}")
+        return Credentials(**fields)
 
 
 # Transmission queue length per priority, in batches. Zenoh's default (2) drops express samples
@@ -190,7 +194,7 @@ def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "St
                 raise SessionRefused(
                     f"the router at {listener} refused the session: "
                     + ("no credentials given (--credentials FILE, from the run's credentials directory)"
-                       if creds is None else f"the credentials of user {creds.user!r} (or the TLS certificate) "
+                       if creds is None or (creds.user is None and creds.cert is None) else f"the credentials of user {creds.user!r} (or the TLS certificate) "
                        "are not this router's")) from None
             if time.monotonic() > deadline:
                 raise RouterUnreachable(f"no router at {where} after {attempt} attempts in {patience_s:g} s: "
@@ -234,11 +238,13 @@ class StopFlag:
 
     def __init__(self, install: bool = True) -> None:
         self.event = threading.Event()
+        self.signalled: int | None = None  # the signal that set it, if one did
         if install and threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, self._handler)
             signal.signal(signal.SIGINT, self._handler)
 
     def _handler(self, signum, frame) -> None:  # noqa: ARG002 - signal signature
+        self.signalled = signum
         self.event.set()
 
     def __bool__(self) -> bool:

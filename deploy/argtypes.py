@@ -114,3 +114,24 @@ def bind_problem(host: str) -> str | None:
         except OSError as exc:
             return exc.strerror or str(exc)
     return None
+
+
+def port_number(text: str) -> int:
+    """A TCP port, 1-65535."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"{text} is not a port number (1-65535)")
+    return value
+
+
+def fleet_name(text: str) -> str:
+    """A fleet name (it goes into every key): letters, digits, '-' and '_'."""
+    from agents import wire
+
+    try:
+        return wire.check_fleet(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None

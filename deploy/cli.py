@@ -11,6 +11,7 @@ import argparse
 import importlib
 import logging
 import os
+import re
 import sys
 
 from agents.core.errors import FormationError
@@ -72,9 +73,12 @@ def build_parser(chosen: str | None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    chosen = _chosen(argv)
-    parser = build_parser(chosen if chosen in COMMANDS else None)
-    args = parser.parse_args(argv)
+    try:  # (Ctrl-C while the command's modules are still importing: no traceback either)
+        chosen = _chosen(argv)
+        parser = build_parser(chosen if chosen in COMMANDS else None)
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt:
+        return 130
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format=f"%(asctime)s {args.command} %(levelname)s %(message)s")
     try:
@@ -84,6 +88,18 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # `formation ... | head`: the reader left; say nothing more
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # (the interpreter flushes stdout at exit)
+        return 141
+    except Exception as exc:
+        if type(exc).__module__.split(".")[0] != "zenoh":
+            raise
+        # zenoh refused a session: an endpoint it cannot parse, listen on or reach, a config file
+        # it cannot read; its message names what
+        message = re.sub(r" at /\S+?\.rs:\d+\.?", "", " ".join(str(exc).split()))  # (zenoh's source lines)
+        print(f"formation {args.command}: error: zenoh: {message[:300]}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -71,6 +71,19 @@ def refusal(scenario, kind: str, robot: int, peer: int, *, netns: bool) -> str |
     return unsupported(kind, netns=netns) or scenario.fault_target_problem(kind, robot, peer)
 
 
+def detail_of(ev) -> dict:
+    """The JSON object in a fault event's ``detail`` (a FaultEvent or its recorded dict), or {}
+    when it is empty or not a JSON object: anyone who may publish events may put anything there,
+    and a bad one must not take a report (or a waiting `formation fault`) down."""
+    text = ev.get("detail", "") if isinstance(ev, dict) else ev.detail
+    try:
+        value = json.loads(text) if text else {}
+    except ValueError:
+        log.warning("fault event with a detail that is not JSON: %.80r", text)
+        return {}
+    return value if isinstance(value, dict) else {}
+
+
 # A fault time is met by a frame stamped this little before it (the mocap's holds use the same).
 FAULT_TIME_EPS_S = 1e-9
 
@@ -121,6 +134,10 @@ class FaultInjector:
         if msg is None:
             return
         problem = refusal(self.launcher.sc, msg.kind, msg.robot, msg.peer, netns=self.launcher.netns)
+        if problem is None and msg.kind in ("kill", "restart"):
+            running = self.launcher.follower_running(msg.robot)
+            if running == (msg.kind == "restart"):
+                problem = f"follower {msg.robot} is {'already running' if running else 'not running'}"
         if problem is not None:
             self._refuse(msg, problem)
             return
@@ -341,7 +358,7 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
         else:
             rec.end = ev["stamp"]
             if ev.get("detail"):
-                rec.extra.update(json.loads(ev["detail"]))
+                rec.extra.update(detail_of(ev))
     tel: dict[int, list[dict]] = {}
     for i in range(1, scenario.n_followers + 1):
         tel[i] = [m for _, m in topics.get(wire.telemetry_key(fleet, i), [])]

@@ -29,7 +29,7 @@ import zenoh
 from agents import wire
 from agents.core.errors import FormationError
 from agents.transport import Presence, StopFlag, die_with_parent, open_client
-from deploy.argtypes import bind_address, bind_problem, bounded_float, positive_float
+from deploy.argtypes import bind_address, bind_problem, bounded_float, make_output_dir, output_dir, port_number
 
 log = logging.getLogger("formation.run")
 
@@ -142,6 +142,10 @@ class Status:
                     f"(r = {self.r})  robots alive {robots}/{n_robots}")
 
 
+class RouterStartError(RuntimeError):
+    """A router exited before it listened (its port taken, an address it cannot bind)."""
+
+
 class Launcher:
     def __init__(self, args: argparse.Namespace, scenario) -> None:
         from deploy.faults import unsupported
@@ -155,14 +159,14 @@ class Launcher:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         self.run_dir = Path(args.run_dir) if args.run_dir else Path("runs") / f"{scenario.name}-{stamp}-{os.getpid()}"
         self.log_dir = self.run_dir / "logs"
-        self.log_dir.mkdir(parents=True, exist_ok=True)
+        make_output_dir(self.log_dir, "--run-dir")
         # a --run-dir used before may hold an earlier run's statistics: only this run's may be read
         (self.run_dir / MOCAP_STATS).unlink(missing_ok=True)
         self.children: list[Child] = []
         self.netns = bool(getattr(args, "netns", False))
         self.hosts = list(scenario.spec.deploy.hosts)
         self.auth = not getattr(args, "no_auth", False)
-        self.tls = bool(getattr(args, "tls", False)) and self.auth
+        self.tls = bool(getattr(args, "tls", False)) and self.auth  # (main refuses --tls with --no-auth)
         self.routers = self._plan_routers()
         self.endpoint = self.routers[0].local
         self.security = None  # deploy.security.RunSecurity, made in run()
@@ -281,7 +285,10 @@ class Launcher:
                 if f"router: {p.listen[0]}" in text:
                     break
                 if router.proc.poll() is not None:
-                    raise RuntimeError(f"{p.name} exited with {router.proc.returncode}: {text.strip()[-500:]}")
+                    lines = [x for x in text.splitlines() if x.strip()]
+                    said = next((x for x in reversed(lines) if "error" in x.lower()), lines[-1] if lines else "")
+                    raise RouterStartError(f"{p.name} could not start (exit {router.proc.returncode}): "
+                                           f"{said.strip()[-300:]} (log: {router.log_path})")
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"{p.name} did not come up within 15 s (see {router.log_path})")
                 time.sleep(0.02)
@@ -328,6 +335,11 @@ class Launcher:
                                                "--port", str(self.args.dashboard_port), "--scenario", self.scenario_path))
 
     # -- faults (called by deploy.faults.FaultInjector) ---------------------------------------
+    def follower_running(self, robot: int) -> bool:
+        """Whether follower ``robot``'s process is running (from any thread: Popen.poll locks)."""
+        child = self.child(f"follower-{robot}")
+        return child is not None and child.proc is not None and child.proc.poll() is None
+
     def kill_follower(self, robot: int) -> None:
         child = self.child(f"follower-{robot}")
         if child is None or child.proc is None or child.proc.poll() is not None:
@@ -380,9 +392,15 @@ class Launcher:
         if self.topology is not None:
             self.topology.heal(f"follower-{robot}")
 
+    # exits of a child that the user's own stop explains: Ctrl-C reaches the whole process group,
+    # and a child still importing when it comes dies of it before its handler is installed
+    USER_STOP_CODES = frozenset({-signal.SIGINT, -signal.SIGTERM, 130})
+
     def crashed(self) -> list[Child]:
+        user_stop = self.stop.signalled is not None
         return [c for c in self.children
-                if c.proc is not None and c.proc.poll() is not None and c.proc.returncode != 0 and not c.expected_exit]
+                if c.proc is not None and c.proc.poll() is not None and c.proc.returncode != 0 and not c.expected_exit
+                and not (user_stop and c.proc.returncode in self.USER_STOP_CODES)]
 
     def shutdown(self) -> None:
         # the fleet first, then the recorder (it writes its backlog), the router last
@@ -454,6 +472,13 @@ class Launcher:
                     self.injector.close()
                     for s in subs:
                         s.undeclare()
+        except RouterStartError as exc:  # e.g. its port is taken: the user's to fix
+            for c in self.children:  # said once, here; no fleet ran, so no end line either (the
+                c.expected_exit = True  # finally below still stops what was started)
+            if self.stop.signalled is not None:  # it died of the user's Ctrl-C while starting
+                return 130
+            print(f"formation run: error: {exc}", file=sys.stderr)
+            return 2
         except RuntimeError as exc:
             print(f"formation run: error: {exc}", file=sys.stderr)
             rc = 1
@@ -623,7 +648,8 @@ class Launcher:
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--headless", action="store_true", help="no dashboard")
-    p.add_argument("--speed", type=positive_float, default=1.0, metavar="K", help="run K times faster than real time")
+    p.add_argument("--speed", type=bounded_float(1e-3, 1e3), default=1.0, metavar="K",
+                   help="run K times faster than real time (1e-3 to 1e3)")
     p.add_argument("--rate", type=bounded_float(0.1, 1e4), metavar="HZ",
                    help="mocap frames per simulated second (default: the scenario's [mocap] rate_hz); the "
                         "robots step at the frames' period")
@@ -631,11 +657,11 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=bounded_float(1e-4, 1e6), metavar="S",
                    help="simulated seconds, then stop (default: until Ctrl-C)")
     p.add_argument("--record", metavar="FILE", help="record every message to this .mcap file")
-    p.add_argument("--port", type=int, default=7447, help="router port on 127.0.0.1 (default 7447)")
-    p.add_argument("--dashboard-port", type=int, default=8080, help="dashboard port (default 8080)")
+    p.add_argument("--port", type=port_number, default=7447, help="router port on 127.0.0.1 (default 7447)")
+    p.add_argument("--dashboard-port", type=port_number, default=8080, help="dashboard port (default 8080)")
     p.add_argument("--host", type=bind_address, default="127.0.0.1",
                    help="dashboard bind address, an IP address (default 127.0.0.1)")
-    p.add_argument("--run-dir", help="directory for logs and run files (default runs/<scenario>-<time>-<pid>)")
+    p.add_argument("--run-dir", type=output_dir, help="directory for logs and run files (default runs/<scenario>-<time>-<pid>)")
     p.add_argument("--tls", action="store_true", help="TLS with mutual authentication (a CA and certificates per run)")
     p.add_argument("--no-auth", action="store_true", help="no authentication and no ACL (debugging only)")
     p.add_argument("--netns", action="store_true",
@@ -649,10 +675,19 @@ def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
+    if args.tls and args.no_auth:
+        raise FormationError("--tls needs authentication: it cannot go with --no-auth")
+    last_port = args.port + len(scenario.spec.deploy.hosts) - 1
+    if last_port > 65535:
+        raise FormationError(f"--port {args.port}: {len(scenario.spec.deploy.hosts)} routers need ports up to {last_port}")
+    if args.duration is not None:  # at least one frame, and the leader's reference fine over it all
+        scenario.check_run(args.duration, 1.0 / (args.rate or scenario.spec.mocap.rate_hz))
+    if args.record is not None:
+        record = Path(args.record)
+        if record.is_dir() or not record.parent.is_dir():
+            raise FormationError(f"--record {args.record}: not a file in an existing directory")
     if not args.headless and (problem := bind_problem(args.host)) is not None:
         raise FormationError(f"--host {args.host}: the dashboard cannot serve on it: {problem}")
-    if args.duration is not None and args.duration > scenario.spec.duration_s:
-        scenario.check_duration(args.duration)
     for line in scenario.start_warnings():
         print(f"formation run: warning: {line}", file=sys.stderr)
     return Launcher(args, scenario).run()

@@ -23,6 +23,7 @@ from mcap.writer import Writer
 
 from agents import wire
 from agents.transport import StopFlag, add_zenoh_args, run_client
+from deploy.argtypes import fleet_name
 
 log = logging.getLogger("formation.record")
 
@@ -188,18 +189,26 @@ class Recorder:
 
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", help="output .mcap file")
-    p.add_argument("--fleet", default="default", help="fleet name (default: default)")
+    p.add_argument("--fleet", type=fleet_name, default="default", help="fleet name (default: default)")
     p.add_argument("--scenario", help="scenario TOML to store in the recording (for `formation report`)")
     add_zenoh_args(p)
 
 
 def main(args: argparse.Namespace) -> int:
-    text = Path(args.scenario).read_text() if args.scenario else None
-    fleet = args.fleet
-    if text is not None and args.fleet == "default":
-        from deploy.scenario import parse_scenario
+    from deploy.scenario import load_scenario
 
-        fleet = parse_scenario(text, args.scenario).spec.fleet
+    text = None
+    fleet = args.fleet
+    if args.scenario:
+        scenario = load_scenario(args.scenario)  # a bad or missing file: one line (ScenarioError)
+        text = Path(args.scenario).read_text(encoding="utf-8-sig")
+        if args.fleet == "default":
+            fleet = scenario.spec.fleet
+    out = Path(args.file)
+    if out.is_dir() or not out.parent.is_dir():
+        from agents.core.errors import FormationError
+
+        raise FormationError(f"{args.file}: not a file in an existing directory")
     rec = Recorder(args.file, fleet, text)
     run_client(args, rec.run)
     return 0

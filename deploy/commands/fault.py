@@ -24,12 +24,12 @@ or a credential that may not send requests; the operator's may).
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import queue
 import typing
 
-from deploy.argtypes import non_negative_float
+from deploy.argtypes import bounded_float, fleet_name
+from deploy.faults import detail_of
 
 KINDS = typing.get_args(__import__("agents.wire", fromlist=["FaultKind"]).FaultKind)
 
@@ -42,8 +42,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("kind", choices=KINDS)
     p.add_argument("--robot", type=int, default=-1, help="target robot id")
     p.add_argument("--link", type=int, nargs=2, metavar=("I", "J"), help="target link (drop_link, restore_link)")
-    p.add_argument("--duration", type=non_negative_float, default=0.0, help="simulated seconds, then undo (0: until undone)")
-    p.add_argument("--fleet", default="default")
+    p.add_argument("--duration", type=bounded_float(0.0, 1e6), default=0.0,
+                   help="simulated seconds, then undo (0: until undone; at most 1e6)")
+    p.add_argument("--fleet", type=fleet_name, default="default")
     p.add_argument("--scenario", metavar="FILE",
                    help="the fleet's scenario: check the target exists before sending (the launcher refuses it anyway)")
     add_zenoh_args(p)
@@ -59,6 +60,10 @@ def main(args: argparse.Namespace) -> int:
 
     robot, peer = args.robot, -1
     if args.link:
+        if args.kind not in ("drop_link", "restore_link"):
+            raise FormationError(f"--link is for drop_link and restore_link; {args.kind} takes --robot")
+        if args.robot != -1:
+            raise FormationError("--link names the robots: leave --robot out")
         robot, peer = args.link
     if args.kind in ("kill", "restart", "partition", "blind") and robot < 0:
         raise FormationError(f"{args.kind} needs --robot")
@@ -110,7 +115,7 @@ def main(args: argparse.Namespace) -> int:
               "this credential may not send fault requests (the operator's may), or the run is ending", flush=True)
         return 1
     if ev.phase == "refused":
-        reason = json.loads(ev.detail).get("reason", "?") if ev.detail else "?"
+        reason = detail_of(ev).get("reason", "?")
         print(f"formation fault: refused by the launcher: {reason}", flush=True)
         return 1
     if ev.phase == "start":

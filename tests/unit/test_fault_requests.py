@@ -41,3 +41,70 @@ def test_the_cli_refuses_before_sending(scenarios_dir):
     assert r.returncode == 2
     assert r.stderr.strip().endswith("restart needs a follower id in 1..3, got 99")
     assert r.stderr.count("\n") == 1
+
+
+class _Pub:
+    def __init__(self):
+        self.sent = []
+
+    def put(self, data):
+        self.sent.append(data)
+
+    def undeclare(self):
+        pass
+
+
+class _Session:
+    def __init__(self):
+        self.pub = _Pub()
+
+    def declare_publisher(self, key):
+        return self.pub
+
+    def declare_subscriber(self, key, callback):
+        return _Pub()
+
+
+class _Sample:
+    def __init__(self, key, payload):
+        self.key_expr, self._payload = key, payload
+
+    @property
+    def payload(self):
+        return self
+
+    def to_bytes(self):
+        return self._payload
+
+
+def test_a_kill_of_a_stopped_follower_or_a_restart_of_a_running_one_is_refused(chain):
+    """Both used to be answered "started" while the launcher only logged that it could not."""
+    import msgspec
+
+    from agents import wire
+    from deploy.faults import FaultInjector, detail_of
+
+    class Launcher:
+        fleet, sc, netns = "default", chain, False
+        status = type("S", (), {"t": 1.0})()
+        running = {1: True, 2: False, 3: True}
+
+        def follower_running(self, i):
+            return self.running[i]
+
+    session = _Session()
+    inj = FaultInjector(Launcher(), session)
+    key = wire.ctl_launcher_key("default")
+    for kind, robot in (("kill", 2), ("restart", 1), ("kill", 1), ("restart", 2)):
+        inj._on_request(_Sample(key, wire.encode(wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind=kind, robot=robot))))
+    events = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(b) for b in session.pub.sent]
+    assert [(e.kind, e.robot, e.phase, detail_of(e)["reason"]) for e in events] == [
+        ("kill", 2, "refused", "follower 2 is not running"), ("restart", 1, "refused", "follower 1 is already running")]
+    assert [(a.kind, a.robot) for a in inj.actions] == [("kill", 1), ("restart", 2)]  # the two it can do
+
+
+def test_a_fault_event_detail_that_is_not_a_json_object_reads_as_empty():
+    from deploy.faults import detail_of
+
+    assert detail_of({"detail": "not json{"}) == {} and detail_of({"detail": "[1, 2]"}) == {}
+    assert detail_of({"detail": ""}) == {} and detail_of({"detail": '{"reason": "x"}'}) == {"reason": "x"}

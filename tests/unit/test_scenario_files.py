@@ -203,6 +203,25 @@ def test_starts_that_already_collide_and_shared_slots_are_warned_about():
      "formation dashboard: error: --host 10.99.99.99: cannot serve on it: Cannot assign requested address"),
     (["run", "{base}", "--host", "10.99.99.99"],
      "formation run: error: --host 10.99.99.99: the dashboard cannot serve on it: Cannot assign requested address"),
+    (["run", "{base}", "--port", "0"], "formation run: error: argument --port: 0 is not a port number (1-65535)"),
+    (["run", "{base}", "--run-dir", "{file}"], "formation run: error: argument --run-dir: {file} exists and is not a directory"),
+    (["run", "{base}", "--headless", "--record", "{dir}"], "formation run: error: --record {dir}: not a file in an existing directory"),
+    (["run", "{base}", "--tls", "--no-auth"], "formation run: error: --tls needs authentication: it cannot go with --no-auth"),
+    (["run", "{base}", "--speed", "1e-9"], "formation run: error: argument --speed: 1e-9 is not a number in [0.001, 1000]"),
+    (["run", "{base}", "--headless", "--duration", "0.001"],
+     "formation run: error: a run of 0.001 s is shorter than its step dt = 0.01 s"),
+    (["fault", "kill", "--robot", "1", "--link", "2", "3"],
+     "formation fault: error: --link is for drop_link and restore_link; kill takes --robot"),
+    (["fault", "blind", "--robot", "1", "--duration", "1e308"],
+     "formation fault: error: argument --duration: 1e308 is not a number in [0, 1e+06]"),
+    (["fault", "kill", "--robot", "1", "--fleet", "bad fleet"],
+     "formation fault: error: argument --fleet: fleet name must be letters, digits, '-' or '_', got 'bad fleet'"),
+    (["fault", "kill", "--robot", "1", "--credentials", "{creds}"],
+     "formation fault: error: credentials {creds}: user must be a string, got int"),
+    (["record", "x.mcap", "--scenario", "{dir}/missing.toml"],
+     "formation record: error: {dir}/missing.toml: cannot read: No such file or directory"),
+    (["record", "{dir}", "--router", "tcp/127.0.0.1:9"], "formation record: error: {dir}: not a file in an existing directory"),
+    (["follower", "{base}", "--id", "0"], "formation follower: error: --id 0: {base} has followers 1..3"),
     (["sim", "{avoid}", "--batch", "99999999999"], "formation sim: error: 8001 ticks x 99999999999 instance(s) is "
      "more than 5e+07 to keep the per-tick metrics of: a shorter duration, a longer dt or a smaller batch"),
 ])
@@ -212,8 +231,9 @@ def test_bad_arguments_get_one_error_line_and_exit_2_before_any_run(tmp_path, ar
     base = Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / "paper-formation.toml"
     (tmp_path / "file").write_text("x")
     os.mkfifo(tmp_path / "fifo")
+    (tmp_path / "creds.json").write_text('{"user": 5}')
     subs = {"base": str(base), "file": str(tmp_path / "file"), "fifo": str(tmp_path / "fifo"),
-            "avoid": str(base.with_name("paper-avoidance.toml"))}
+            "avoid": str(base.with_name("paper-avoidance.toml")), "dir": str(tmp_path), "creds": str(tmp_path / "creds.json")}
     argv = [a.format(**subs) for a in argv]
     r = subprocess.run([sys.executable, "-m", "deploy.cli", *argv], capture_output=True, text=True, timeout=60,
                        cwd=tmp_path)
@@ -234,3 +254,28 @@ def test_a_batch_box_without_room_for_the_followers_is_one_line(tmp_path):
     assert r.stderr.strip().splitlines() == [
         f"formation sim: error: {path}: $.randomize: cannot place follower 1 with clearance 1000.33 m in the box"]
     assert not (tmp_path / "o").exists()
+
+
+def test_a_router_port_in_use_is_one_line_and_exit_2(tmp_path):
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        r = subprocess.run([sys.executable, "-m", "deploy.cli", "run", str(Path(__file__).resolve().parents[2] / "deploy"
+                            / "scenarios" / "paper-formation.toml"), "--headless", "--port", str(port), "--duration", "1",
+                            "--run-dir", str(tmp_path / "run")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith("formation run: error: router could not start (exit 2): formation router: error: zenoh: "
+                           f"Can not create a new TCP listener bound to tcp/127.0.0.1:{port}"), line
+    assert "Address already in use" in line and "end: t" not in r.stdout
+
+
+def test_an_endpoint_zenoh_refuses_is_one_line_without_its_source_locations():
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "router", "--listen", "garbage"], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith("formation router: error: zenoh: ") and "garbage" in line and ".rs:" not in line, line
