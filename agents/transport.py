@@ -12,6 +12,7 @@ import argparse
 import json
 import logging
 import os
+import re
 import signal
 import threading
 import time
@@ -44,6 +45,8 @@ class Credentials:
         """Read a credentials JSON file ({"user", "password", "ca", "cert", "key"})."""
         if path is None:
             return Credentials()
+        if Path(path).exists() and not Path(path).is_file():  # a FIFO would block (deaf to SIGTERM)
+            raise FormationError(f"credentials {path}: not a regular file")
         try:
             data = json.loads(Path(path).read_text())
             if not isinstance(data, dict):
@@ -218,9 +221,32 @@ def run_client(args: argparse.Namespace, run: Callable[[zenoh.Session, "StopFlag
     return True
 
 
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/([^?#]+)([?#].*)?$")
+
+
+def endpoint_problem(text: str) -> str | None:
+    """Why ``text`` is not a zenoh endpoint a client can connect to, or None. (zenoh reads a
+    malformed one as an unreachable router, and a client would retry it for its whole patience.)"""
+    m = _ENDPOINT.match(text)
+    if m is None:
+        return f"{text!r} is not a zenoh endpoint (<protocol>/<address>, e.g. tcp/127.0.0.1:7447)"
+    if m.group(1) != "unixsock-stream":
+        host, _, port = m.group(2).rpartition(":")
+        if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+            return f"{text!r}: the address needs a host and a port 1-65535 (e.g. tcp/127.0.0.1:7447)"
+    return None
+
+
+def _endpoint(text: str) -> str:
+    problem = endpoint_problem(text)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
+    return text
+
+
 def add_zenoh_args(p: argparse.ArgumentParser) -> None:
     """The options every zenoh process takes."""
-    p.add_argument("--router", action="append", metavar="ENDPOINT",
+    p.add_argument("--router", action="append", metavar="ENDPOINT", type=_endpoint,
                    help=f"zenoh router endpoint, repeatable (default {DEFAULT_ROUTER}, or $FORMATION_ROUTER)")
     p.add_argument("--credentials", metavar="FILE", default=os.environ.get("FORMATION_CREDENTIALS"),
                    help="JSON file with user/password and/or TLS ca/cert/key (default $FORMATION_CREDENTIALS)")
@@ -230,7 +256,11 @@ def endpoints_from(args: argparse.Namespace) -> list[str]:
     if args.router:
         return list(args.router)
     env = os.environ.get("FORMATION_ROUTER")
-    return env.split(",") if env else [DEFAULT_ROUTER]
+    endpoints = env.split(",") if env else [DEFAULT_ROUTER]
+    for e in endpoints:
+        if (problem := endpoint_problem(e)) is not None:
+            raise FormationError(f"$FORMATION_ROUTER: {problem}")
+    return endpoints
 
 
 class StopFlag:
@@ -244,17 +274,29 @@ class StopFlag:
             signal.signal(signal.SIGINT, self._handler)
 
     def _handler(self, signum, frame) -> None:  # noqa: ARG002 - signal signature
+        # Not self.event.set() here: it takes the event's lock, and the handler runs in the main
+        # thread, which the signal may have interrupted inside Event.wait() holding that very lock
+        # (a non-reentrant one): the process then hangs for good in its own handler. Seen once in
+        # CI: a router, SIGTERMed by PR_SET_PDEATHSIG after its launcher's SIGKILL, stayed up for
+        # an hour. A short thread sets the event once the main thread lets go of the lock.
         self.signalled = signum
-        self.event.set()
+        try:
+            threading.Thread(target=self.event.set, name="stop-flag", daemon=True).start()
+        except RuntimeError:  # the interpreter is shutting down: `signalled` is what is seen
+            pass
 
     def __bool__(self) -> bool:
-        return self.event.is_set()
+        return self.signalled is not None or self.event.is_set()
+
+    is_set = __bool__
 
     def set(self) -> None:
         self.event.set()
 
-    def wait(self, timeout: float) -> bool:
-        return self.event.wait(timeout)
+    def wait(self, timeout: float | None = None) -> bool:
+        if self.signalled is not None:
+            return True
+        return self.event.wait(timeout) or self.signalled is not None
 
 
 def die_with_parent() -> None:

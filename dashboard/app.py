@@ -40,7 +40,9 @@ from dashboard.decode import Decoder
 from dashboard.framing import ASSUMED_ASPECT, CAMERA_DIRECTION, FOV_Y, body_points, camera_offset, scenario_framing
 from dashboard.model import PRESETS, SceneModel, edge_label, formation_preset, parse_edge_label
 from dashboard.render import PanelView, SceneRenderer, fleet_centre
-from deploy.argtypes import bind_address, bind_problem, positive_float
+from deploy.argtypes import bind_address, bind_problem, bounded_float, fleet_name, port_number
+
+REPLAY_SPEED_MIN, REPLAY_SPEED_MAX = 0.05, 100.0  # the replay panel's speed control (and --speed)
 
 log = logging.getLogger("formation.dashboard")
 
@@ -464,7 +466,8 @@ class ReplayControls:
             end = slider_end(replay.duration)
             self.time = gui.add_slider("Replay time", min=0.0, max=end, step=REPLAY_STEP_S,
                                        initial_value=0.0, hint="seconds since the first recorded message")
-            self.speed = gui.add_number("Replay speed", float(replay.speed), min=0.05, max=100.0, step=0.05)
+            self.speed = gui.add_number("Replay speed", float(replay.speed), min=REPLAY_SPEED_MIN, max=REPLAY_SPEED_MAX,
+                                        step=0.05)
         self.play.on_click(lambda _ev: self._toggle())
         self.time.on_update(self._seek)
         self.speed.on_update(self._speed)
@@ -565,15 +568,15 @@ def run_live(dash: Dashboard, endpoints: list[str], creds: Credentials, stop: St
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--fleet", help="fleet name (default: the scenario's, else 'default')")
+    p.add_argument("--fleet", type=fleet_name, help="fleet name (default: the scenario's, else 'default')")
     add_zenoh_args(p)
     p.add_argument("--host", type=bind_address, default="127.0.0.1",
                    help="address to serve on, an IP address (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=8080, help="HTTP/websocket port (default 8080)")
+    p.add_argument("--port", type=port_number, default=8080, help="HTTP/websocket port (default 8080)")
     p.add_argument("--scenario", metavar="FILE",
                    help="scenario TOML: fleet size, graph, offsets and radii before telemetry arrives")
     p.add_argument("--replay", metavar="RUN.mcap", help="replay a recording instead of connecting to a router")
-    p.add_argument("--speed", type=positive_float, default=1.0, metavar="K",
+    p.add_argument("--speed", type=bounded_float(REPLAY_SPEED_MIN, REPLAY_SPEED_MAX), default=1.0, metavar="K",
                    help="replay K times as fast as recorded (default 1)")
 
 
@@ -606,7 +609,8 @@ def main(args: argparse.Namespace) -> int:
     dash = Dashboard(host=args.host, port=args.port, fleet=fleet, scenario=scenario, replay=replay)
     if dash.port != args.port:
         log.warning("port %d is busy: serving on %d instead", args.port, dash.port)
-    print(f"dashboard: http://{args.host}:{dash.port}", flush=True)
+    url_host = f"[{args.host}]" if ":" in args.host else args.host  # an IPv6 address goes in brackets
+    print(f"dashboard: http://{url_host}:{dash.port}", flush=True)
     dash.start()
     try:
         if replay is not None:

@@ -41,6 +41,8 @@ import threading
 import time
 from pathlib import Path
 
+from deploy.argtypes import bounded_float, positive_int
+
 import numpy as np
 
 CHROMIUM = "/usr/bin/chromium"
@@ -53,10 +55,11 @@ HZ_TOLERANCE = 0.025  # of the 20 Hz cadence, lost to scheduling stalls on a sha
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--robots", type=int, default=50, metavar="N", help="followers (plus one leader; default 50)")
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="mocap frames per second (default 100)")
-    p.add_argument("--seconds", type=float, default=20.0, help="measured seconds (default 20)")
-    p.add_argument("--warmup", type=float, default=5.0, help="seconds before measuring (default 5)")
+    p.add_argument("--robots", type=positive_int, default=50, metavar="N", help="followers (plus one leader; default 50)")
+    p.add_argument("--rate", type=bounded_float(0.1, 1e4), default=100.0, metavar="HZ",
+                   help="mocap frames per second (default 100)")
+    p.add_argument("--seconds", type=bounded_float(0.1, 1e5), default=20.0, help="measured seconds (default 20)")
+    p.add_argument("--warmup", type=bounded_float(0.0, 1e4), default=5.0, help="seconds before measuring (default 5)")
     p.add_argument("--browser", action=argparse.BooleanOptionalAction, default=True,
                    help=f"connect a headless chromium tab ({CHROMIUM}; default on)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
@@ -168,8 +171,15 @@ def run(args: argparse.Namespace) -> int:
     prints there itself (its banner, "Server stopped") goes to standard error."""
     import contextlib
 
-    with contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext():
-        result = _measure(args)
+    def on_sigterm(signum, frame):  # noqa: ARG001 - unwind, so that _measure stops its router and publisher
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm)  # (the default would leave them running)
+    try:
+        with contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext():
+            result = _measure(args)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     _print(result, args.json)
     return 1 if args.check and not result["meets_targets"] else 0
 
@@ -180,7 +190,7 @@ def _measure(args: argparse.Namespace) -> dict:
     if args.browser and not Path(CHROMIUM).exists():
         raise SystemExit(f"formation bench dashboard: error: {CHROMIUM} not found (apt-get install chromium, "
                          "or --no-browser)")
-    from agents.transport import StopFlag
+    from agents.transport import StopFlag, die_with_parent
     from dashboard.app import RING_SAMPLES, Dashboard, run_live
     from deploy.generate import grid_scenario_toml
     from deploy.scenario import parse_scenario
@@ -197,7 +207,7 @@ def _measure(args: argparse.Namespace) -> dict:
     result: dict = {}
     try:
         router = subprocess.Popen([sys.executable, "-m", "deploy.cli", "router", "--listen", endpoint],
-                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=die_with_parent)
         procs.append(router)
         _wait_line(router, "router:", 20.0)
         dash = Dashboard(port=0, fleet=scenario.spec.fleet, scenario=scenario, record_renders=True)
@@ -210,7 +220,7 @@ def _measure(args: argparse.Namespace) -> dict:
             raise RuntimeError("the dashboard did not connect to the router")
         pub = subprocess.Popen([sys.executable, "-m", "dashboard.bench", "--publish", "--router", endpoint,
                                 "--robots", str(args.robots), "--rate", str(args.rate), "--out", str(out_npz)],
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=die_with_parent)
         procs.append(pub)
         pub_out = _wait_line(pub, "publishing", 30.0)
         browser = _Browser(dash.port, args.robots + 1) if args.browser else None

@@ -18,14 +18,16 @@ import tempfile
 import time
 from pathlib import Path
 
+from deploy.argtypes import bounded_float, positive_int
 from deploy.launch import MOCAP_STATS
 from deploy.procs import children_of, cpu_rss
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--followers", type=int, default=10, metavar="N", help="followers (default 10)")
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="mocap rate (default 100)")
-    p.add_argument("--seconds", type=float, default=20.0, metavar="S", help="measured wall seconds (default 20)")
+    p.add_argument("--followers", type=positive_int, default=10, metavar="N", help="followers (default 10)")
+    p.add_argument("--rate", type=bounded_float(0.1, 1e4), default=100.0, metavar="HZ", help="mocap rate (default 100)")
+    p.add_argument("--seconds", type=bounded_float(0.1, 1e5), default=20.0, metavar="S",
+                   help="measured wall seconds (default 20)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--find-max", action="store_true",
                    help="grow N until more than 1 %% of ticks are missed at --rate, then bisect; report the largest N that held")

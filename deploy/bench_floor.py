@@ -181,9 +181,9 @@ def _stub_mocap(endpoint: str, followers: int, rate: float, frame_n: int, warmup
 
 
 def _stub_main(argv: list[str]) -> int:
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    from agents.transport import StopFlag
+
+    stop = StopFlag()  # (its handler does not take the lock that its wait may hold)
     role, endpoint = argv[0], argv[1]
     if role == "router":
         _stub_router(endpoint, stop)

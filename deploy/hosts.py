@@ -22,14 +22,17 @@ import re
 import shlex
 from pathlib import Path
 
+from deploy.argtypes import make_output_dir, output_dir, port_number
+
 
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file (its [deploy] table places the processes)")
     p.add_argument("--host", action="append", required=True, metavar="NAME=ADDRESS",
                    help="a host of [deploy].hosts and the address its router listens on, repeatable")
-    p.add_argument("--port", type=int, default=7447, help="router port on every host (default 7447)")
+    p.add_argument("--port", type=port_number, default=7447, help="router port on every host (default 7447)")
     p.add_argument("--tls", action="store_true", help="TLS with mutual authentication")
-    p.add_argument("--out", required=True, help="output directory (refused if it holds files, unless --force)")
+    p.add_argument("--out", type=output_dir, required=True,
+                   help="output directory (refused if it holds files, unless --force)")
     p.add_argument("--force", action="store_true",
                    help="write into a non-empty --out: new credentials, so copies on the hosts stop matching")
     p.add_argument("--python", default="formation", help="how to call formation on the hosts (default: formation)")
@@ -70,7 +73,8 @@ def main(args: argparse.Namespace) -> int:
         raise ScenarioError(f"{sc.source}: $.deploy.hosts: hosts {hosts}; --host gave {sorted(addresses)}"
                             + (f" (missing {missing})" if missing else "") + (f" (unknown {extra})" if extra else ""))
     out = Path(args.out).resolve()
-    if out.exists() and any(out.iterdir()) and not args.force:
+    make_output_dir(out)  # (a path that cannot be a directory: one line, before anything is written)
+    if any(out.iterdir()) and not args.force:
         raise ScenarioError(f"--out {out}: not empty (it would get new credentials: add --force to replace them)")
     scheme = "tls" if args.tls else "tcp"
     endpoint = {h: f"tcp/{addresses[h]}:{args.port}" for h in hosts}

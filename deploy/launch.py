@@ -472,13 +472,17 @@ class Launcher:
                     self.injector.close()
                     for s in subs:
                         s.undeclare()
-        except RouterStartError as exc:  # e.g. its port is taken: the user's to fix
-            for c in self.children:  # said once, here; no fleet ran, so no end line either (the
-                c.expected_exit = True  # finally below still stops what was started)
-            if self.stop.signalled is not None:  # it died of the user's Ctrl-C while starting
-                return 130
-            print(f"formation run: error: {exc}", file=sys.stderr)
-            return 2
+        except RouterStartError as exc:
+            if self.injector is not None:  # a router restarted by a fault failed mid-run: report the run
+                print(f"formation run: error: {exc}", file=sys.stderr)
+                rc = 1
+            else:  # at start-up (its port taken): the user's to fix; no fleet ran, so no end line
+                for c in self.children:  # (said once, here; the finally below stops what was started)
+                    c.expected_exit = True
+                if self.stop.signalled is not None:  # it died of the user's Ctrl-C while starting
+                    return 130
+                print(f"formation run: error: {exc}", file=sys.stderr)
+                return 2
         except RuntimeError as exc:
             print(f"formation run: error: {exc}", file=sys.stderr)
             rc = 1
@@ -677,7 +681,7 @@ def main(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     if args.tls and args.no_auth:
         raise FormationError("--tls needs authentication: it cannot go with --no-auth")
-    last_port = args.port + len(scenario.spec.deploy.hosts) - 1
+    last_port = args.port + (0 if args.netns else len(scenario.spec.deploy.hosts) - 1)  # (netns: one port each)
     if last_port > 65535:
         raise FormationError(f"--port {args.port}: {len(scenario.spec.deploy.hosts)} routers need ports up to {last_port}")
     if args.duration is not None:  # at least one frame, and the leader's reference fine over it all

@@ -479,15 +479,15 @@ MAX_FILE_BYTES = 1 << 20  # a scenario is a few kB; more is not a scenario
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and check a scenario file (see :func:`parse_scenario`): a regular file of UTF-8
-    text (a byte-order mark is allowed), at most MAX_FILE_BYTES."""
+    """Read and check a scenario file (see :func:`parse_scenario`): UTF-8 text (a byte-order
+    mark is allowed) of at most MAX_FILE_BYTES, from a file or a pipe (`formation new | formation
+    sim /dev/stdin`); a device that never ends (/dev/zero) is cut at the limit."""
     if str(path) == "":
         raise ScenarioError("no scenario file given (an empty path)")
     path = Path(path)
     try:
-        if path.exists() and not path.is_file():  # a FIFO or a device would block or never end
-            what = "a directory" if path.is_dir() else "not a regular file"
-            raise ScenarioError(f"{path}: cannot read: {what}")
+        if path.is_dir():
+            raise ScenarioError(f"{path}: cannot read: a directory")
         with path.open("rb") as f:
             data = f.read(MAX_FILE_BYTES + 1)
     except OSError as exc:

@@ -30,7 +30,7 @@ import zenoh
 
 from agents import wire
 from agents.transport import Presence, StopFlag, add_zenoh_args, run_client
-from deploy.argtypes import non_negative_int, positive_float
+from deploy.argtypes import bounded_float, non_negative_int, positive_float
 from deploy.faults import FAULT_TIME_EPS_S
 from mocap_sim import metrics
 from mocap_sim.world import MocapModel, World
@@ -342,8 +342,10 @@ class MocapNode:
 
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
-    p.add_argument("--rate", type=positive_float, metavar="HZ", help="frames per simulated second (default: the scenario's)")
-    p.add_argument("--speed", type=positive_float, default=1.0, metavar="K", help="run K times faster than real time")
+    p.add_argument("--rate", type=bounded_float(0.1, 1e4), metavar="HZ",
+                   help="frames per simulated second, 0.1 to 1e4 (default: the scenario's)")
+    p.add_argument("--speed", type=bounded_float(1e-3, 1e3), default=1.0, metavar="K",
+                   help="run K times faster than real time (1e-3 to 1e3)")
     p.add_argument("--lockstep", action="store_true", help="wait for every live robot's command each tick")
     p.add_argument("--duration", type=positive_float, metavar="S", help="stop after S simulated seconds (default: never)")
     p.add_argument("--seed", type=non_negative_int, help="mocap noise seed (default: the scenario's)")
@@ -357,8 +359,11 @@ def add_parser(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from agents.core.errors import FormationError
     from deploy.scenario import load_scenario
 
+    if args.stats is not None and (Path(args.stats).is_dir() or not Path(args.stats).parent.is_dir()):
+        raise FormationError(f"--stats {args.stats}: not a file in an existing directory")
     node = MocapNode(load_scenario(args.scenario), rate_hz=args.rate, speed=args.speed, lockstep=args.lockstep,
                      duration=args.duration, seed=args.seed, wait_for=args.wait_for,
                      hold_for_faults=args.hold_for_faults)

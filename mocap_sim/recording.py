@@ -28,7 +28,7 @@ from mcap.stream_reader import StreamReader
 from agents import wire
 from deploy.scenario import Scenario, parse_scenario
 from mocap_sim.report import RunData
-from mocap_sim.sim import summarise
+from mocap_sim.sim import GAINS_KEPT_MAX, summarise
 
 
 # How long a follower's last estimate stands for the ticks it skipped: the age at which its
@@ -49,7 +49,7 @@ def _checked(topic: str, data: bytes):
     None. Topics that are not wire keys (the liveliness log) are kept as JSON."""
     try:
         obj = json.loads(data)
-    except ValueError:
+    except (ValueError, RecursionError):  # (nested deeper than the parser goes)
         return None
     kinds = _key_types(topic)
     if kinds is None:
@@ -113,6 +113,8 @@ def load_recording(path: str | Path, rejected: dict[str, int] | None = None
     path = Path(path)
     topics: dict[str, list[tuple[int, dict]]] = {}
     scenario_text = None
+    if path.is_dir():
+        raise RecordingError(f"{path}: cannot read: a directory")
     try:
         f = path.open("rb")
     except OSError as exc:
@@ -182,7 +184,8 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
     est = np.full((T, n, 5), np.nan)
     est_rate = np.full((T, n, 3), np.nan)
     body_col = {bid: c for c, bid in enumerate(sc.body_ids)}
-    gains = np.full((T, n, len(body_col)), np.nan)
+    # every gain per body, as the simulator keeps them: up to the same size (else no gains.csv)
+    gains = np.full((T, n, len(body_col)), np.nan) if T * n * len(body_col) <= GAINS_KEPT_MAX else None
     gmin = np.full((T, n), np.nan)
     gmax = np.full((T, n), np.nan)
     for r in range(n + 1):
@@ -200,10 +203,12 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
             k = index.get(m["seq"])
             if k is not None:
                 gmin[k, i - 1], gmax[k, i - 1] = m["gain_min"], m["gain_max"]
+                if gains is None or "gains" not in m:  # (a recording from before Telemetry.gains: unknown)
+                    continue
                 row = gains[k, i - 1]
                 row[:] = sc.spec.apf.gain_init  # every gain not listed is at gain_init
                 row[body_col[i]] = np.nan
-                for g in m.get("gains", []):
+                for g in m["gains"]:
                     col = body_col.get(g["id"])
                     if col is not None:
                         row[col] = g["gain"]

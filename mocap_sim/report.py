@@ -122,9 +122,11 @@ def write_timeseries(run: RunData, path: Path) -> None:
 
 def write_gains(run: RunData, path: Path) -> bool:
     """gains.csv: t, then ``gain_<i>_<j>`` (follower i's APF gain s_ij for body j) for every pair
-    whose gain left gain_init during the run (with a static gain: t alone). False, and no file,
-    when the run did not keep its gains."""
-    if run.gains is None or run.body_ids is None:
+    whose gain left gain_init during the run (with a static gain: t alone). False, and no file
+    (an earlier run's in the same directory removed), when the run did not keep its gains or none
+    is known (a recording from before the telemetry carried them)."""
+    if run.gains is None or run.body_ids is None or not np.isfinite(run.gains).any():
+        path.unlink(missing_ok=True)
         return False
     cols, names = [run.t], ["t"]
     moved = np.any(np.isfinite(run.gains) & (run.gains != run.gain_init), axis=0)  # (N, B)

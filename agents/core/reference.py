@@ -33,16 +33,6 @@ Reference = Callable[[npt.ArrayLike], npt.NDArray[np.float64]]
 MAX_LENGTH = 1000  # characters of an expression
 
 
-class _FloatConstants(ast.NodeTransformer):
-    """Integer constants become floats, so that arithmetic on constants alone is float arithmetic
-    (9**9**9 overflows at once instead of computing an integer of 370 million digits)."""
-
-    def visit_Constant(self, node: ast.Constant) -> ast.Constant:
-        if isinstance(node.value, int) and not isinstance(node.value, bool):
-            return ast.copy_location(ast.Constant(float(node.value)), node)
-        return node
-
-
 REFERENCE_LIMIT = 1e3  # |v_L|, |w_L| beyond this cannot go on the wire (agents.wire.Rate)
 PROBE_STEP_S = 1e-3  # the reference is checked on this grid over the scenario's duration,
 PROBE_POINTS_MAX = 200_001  # or on this many points for a very long one (a coarser grid)
@@ -77,11 +67,16 @@ def compile_reference(text: str, *, duration: float | None = None) -> Reference:
             raise ParameterError(f"reference {text!r}: only {', '.join(sorted(_FUNCTIONS))} may be called")
         if isinstance(node, ast.Constant) and not isinstance(node.value, (int, float)):
             raise ParameterError(f"reference {text!r}: constant {node.value!r} is not a number")
+    for node in ast.walk(tree):  # (iterative: a long sum is a deep tree)
+        if isinstance(node, ast.Constant) and type(node.value) is int:
+            try:
+                node.value = float(node.value)
+            except OverflowError:
+                raise ParameterError(f"reference {text!r}: a constant is too large for a float") from None
     try:
-        tree = ast.fix_missing_locations(_FloatConstants().visit(tree))
-    except OverflowError:
-        raise ParameterError(f"reference {text!r}: a constant is too large for a float") from None
-    code = compile(tree, "<reference>", "eval")
+        code = compile(tree, "<reference>", "eval")
+    except (RecursionError, MemoryError):
+        raise ParameterError(f"reference {text[:40]!r}...: nested too deeply") from None
     namespace = {"__builtins__": {}, **_FUNCTIONS, **_CONSTANTS}
 
     def reference(t: npt.ArrayLike) -> npt.NDArray[np.float64]:

@@ -15,6 +15,8 @@ import json
 import time
 from pathlib import Path
 
+from deploy.argtypes import positive_int
+
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
 
@@ -22,8 +24,8 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="target", required=True, metavar="TARGET")
     s = sub.add_parser("sim", help="simulator speed and batch throughput")
     s.add_argument("--json", action="store_true", help="print one JSON object")
-    s.add_argument("--batch", type=int, default=1000, help="batch size (default 1000)")
-    s.add_argument("--repeat", type=int, default=3, help="runs per figure; the best is kept")
+    s.add_argument("--batch", type=positive_int, default=1000, help="batch size (default 1000)")
+    s.add_argument("--repeat", type=positive_int, default=3, help="runs per figure; the best is kept")
     from deploy import bench_fleet
 
     bench_fleet.add_arguments(sub.add_parser("fleet", help="latency, missed ticks, CPU and memory of a real fleet",

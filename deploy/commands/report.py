@@ -22,8 +22,8 @@ def main(args: argparse.Namespace) -> int:
     from mocap_sim.report import write_report
 
     path = Path(args.recording)
-    if path.exists() and not path.is_file():  # a directory, or a FIFO or device that would block
-        raise FormationError(f"{path}: not a recording file ({'a directory' if path.is_dir() else 'not a regular file'})")
+    if path.is_dir():
+        raise FormationError(f"{path}: not a recording file (a directory)")
     out = Path(args.out) if args.out else path.with_name(path.stem + "-report")
     try:
         run = run_from_recording(path)

@@ -126,3 +126,30 @@ def test_malformed_recorded_messages_are_counted_and_left_out(scenarios_dir, tmp
     assert [m for _, m in loaded[frame_key]] == [m for _, m in topics[frame_key]]
     run = run_from_recording(path)
     assert run.metrics["rejected_messages"] == 9 and run.metrics["frames"] == 20
+
+
+def test_a_recording_whose_telemetry_has_no_per_body_gains_writes_no_gains_csv(scenarios_dir, tmp_path):
+    """Telemetry from before Telemetry.gains says nothing of the gains per body: unknown, not
+    "all at gain_init" (that read as "no gain moved")."""
+    from mocap_sim.report import write_gains
+
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    topics = _topics(sc, 5, lambda i, k: True)
+    fleet = sc.spec.fleet
+    for i in range(1, sc.n_followers + 1):
+        for k in range(5):
+            tel = to_json_obj(wire.Telemetry(
+                version=V, sender=i, seq=k, stamp=k * DT, wall=0.0, ex=0, ey=0, x_e=0, y_e=0, th_e=0, grad_x=0, grad_y=0,
+                gain_min=0.5, gain_max=1.0, xi_x=0, xi_y=0, links=[], watchdog="ok", compute_ms=0, latency_ms=0,
+                rejected=0, gains=[wire.BodyGain(id=0, gain=0.5)]))
+            if i == 1:
+                del tel["gains"]  # follower 1 runs the older code
+            topics.setdefault(wire.telemetry_key(fleet, i), []).append((k, tel))
+    run = run_from_topics(sc, topics)
+    assert np.isnan(run.gains[:, 0]).all()  # follower 1: unknown
+    assert (run.gains[:, 1, 0] == 0.5).all() and (run.gains[:, 1, 1] == sc.spec.apf.gain_init).all()
+    assert np.isnan(run.gains[:, 1, 2]).all()  # follower 2's own slot
+    assert write_gains(run, tmp_path / "gains.csv")
+    assert (tmp_path / "gains.csv").read_text().splitlines()[0] == "t,gain_2_0,gain_3_0"
+    run.gains[:, 1:] = np.nan  # nobody's known: no file, and an earlier one is removed
+    assert not write_gains(run, tmp_path / "gains.csv") and not (tmp_path / "gains.csv").exists()

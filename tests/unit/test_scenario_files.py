@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from deploy.scenario import ScenarioError, load_scenario, parse_scenario
@@ -66,8 +67,10 @@ BAD = {
     "name-with-a-path": (BASE.replace('name = "paper-formation"', 'name = "../../escaped"'), r"\$\.name: Expected `str` matching"),
     "empty-name": (BASE.replace('name = "paper-formation"', 'name = ""'), r"\$\.name: Expected `str` matching"),
     "integer-power-tower": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "9**9**9"'), r"\$\.leader\.v: reference .* overflows a float"),
-    "deep-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "-" * 5000 + 't"'),
+    "long-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "-" * 5000 + 't"'),
                        r"\$\.leader\.v: reference of 5001 characters: at most 1000"),
+    "deep-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "-" * 998 + 't"'),
+                       r"\$\.leader\.v: reference '-{40}'\.\.\.: nested too deeply"),
 }
 
 
@@ -149,14 +152,18 @@ def test_a_byte_order_mark_is_read_over(tmp_path):
     assert load_scenario(path).name == "paper-formation"
 
 
-def test_a_fifo_or_a_device_is_refused_without_reading_it(tmp_path):
-    import os
-
-    fifo = tmp_path / "fifo.toml"
-    os.mkfifo(fifo)  # reading it would block until a writer came
-    for path, what in ((fifo, "not a regular file"), (Path("/dev/zero"), "not a regular file"), (tmp_path, "a directory")):
-        with pytest.raises(ScenarioError, match=f"^{path}: cannot read: {what}$"):
-            load_scenario(path)
+def test_a_pipe_is_read_a_device_is_cut_at_the_limit_a_directory_is_refused(tmp_path):
+    """`formation new --followers 2 | formation sim /dev/stdin` is a fine way to pass a scenario."""
+    new = subprocess.run([sys.executable, "-m", "deploy.cli", "new", "--followers", "2"], capture_output=True,
+                         check=True, timeout=60)
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", "/dev/stdin", "--duration", "0.5", "--no-figures",
+                        "--out", str(tmp_path / "o")], input=new.stdout, capture_output=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert b"grid-2: settle" in r.stdout
+    with pytest.raises(ScenarioError, match=r"^/dev/zero: larger than 1 MiB: not a scenario file$"):
+        load_scenario("/dev/zero")
+    with pytest.raises(ScenarioError, match=f"^{tmp_path}: cannot read: a directory$"):
+        load_scenario(tmp_path)
     with pytest.raises(ScenarioError, match="no scenario file given"):
         load_scenario("")
 
@@ -195,7 +202,15 @@ def test_starts_that_already_collide_and_shared_slots_are_warned_about():
      "formation new: error: --name: '../x' is not a scenario name (letters, digits, '.', '-', '_', at most 64, "
      "starting with a letter or digit)"),
     (["new", "--followers", "2", "--spacing", "1e308"], "formation new: error: argument --spacing: 1e308 is not a number in [0.001, 100]"),
-    (["report", "{fifo}"], "formation report: error: {fifo}: not a recording file (not a regular file)"),
+    (["report", "{dir}"], "formation report: error: {dir}: not a recording file (a directory)"),
+    (["dashboard", "--credentials", "{fifo}", "--router", "tcp/127.0.0.1:9"],
+     "formation dashboard: error: credentials {fifo}: not a regular file"),
+    (["dashboard", "--port", "70000"], "formation dashboard: error: argument --port: 70000 is not a port number (1-65535)"),
+    (["leader", "{base}", "--router", "bogus"],
+     "formation leader: error: argument --router: 'bogus' is not a zenoh endpoint (<protocol>/<address>, e.g. "
+     "tcp/127.0.0.1:7447)"),
+    (["bench", "sim", "--repeat", "0"], "formation bench sim: error: argument --repeat: 0 is not >= 1"),
+    (["mocap", "{base}", "--stats", "{dir}"], "formation mocap: error: --stats {dir}: not a file in an existing directory"),
     (["dashboard", "--host", "999.1.1.1"],
      "formation dashboard: error: argument --host: '999.1.1.1' is not an IP address (e.g. 127.0.0.1, 0.0.0.0, ::1)"),
     # an address that is not this machine's (binding sends nothing): viser's constructor used to wait for ever
@@ -279,3 +294,9 @@ def test_an_endpoint_zenoh_refuses_is_one_line_without_its_source_locations():
     assert r.returncode == 2 and "Traceback" not in r.stderr
     (line,) = r.stderr.strip().splitlines()
     assert line.startswith("formation router: error: zenoh: ") and "garbage" in line and ".rs:" not in line, line
+
+
+def test_a_long_sum_within_the_length_limit_is_a_fine_reference():
+    sc = parse_scenario(BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "+".join(["0.001 * t"] * 99) + '"'), "sum.toml")
+    v, _ = sc.reference()
+    assert v(np.array([2.0]))[0] == pytest.approx(0.198)
