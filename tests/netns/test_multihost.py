@@ -30,7 +30,11 @@ placement = { "mocap" = "h0", "leader" = "h0", "follower-1" = "h0", "follower-2"
 def test_paper_avoidance_on_two_host_namespaces_with_auth(tmp_path):
     """`formation run --netns`: every robot in its own namespace, one router per host namespace,
     routers linked, credentials and ACL on: no collision, and the formation converges."""
-    res = run_plan(tmp_path, AVOIDANCE + TWO_HOSTS, duration=80.0, speed=4.0, extra=("--netns", "--faults"))
+    # --speed 2: at 4 (a frame every 2.5 ms of wall time), on this machine when it ran slower
+    # (paper-avoidance at 258 us a tick in-process instead of 181), every robot answered after the
+    # next frame in 95-100 % of the ticks and the formation had not formed by 80 s (E 1.37), with
+    # the code of the previous landing too. At 2, the same hour: 49-68 %, E 1e-4 after 70 s.
+    res = run_plan(tmp_path, AVOIDANCE + TWO_HOSTS, duration=80.0, speed=2.0, extra=("--netns", "--faults"))
     assert res["rc"] == 0, "\n".join(res["lines"][-20:])
     assert any(line.startswith("credentials: ") for line in res["lines"])  # auth was on
     assert sum(line.startswith("router: ") for line in res["lines"]) == 2
