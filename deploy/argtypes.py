@@ -86,6 +86,18 @@ def make_output_dir(path, option: str = "--out") -> None:
         raise FormationError(f"{option} {path}: cannot make the directory: {exc.strerror or exc}") from None
 
 
+def check_output_file(path, label: str) -> None:
+    """A file to be written at the end of a run must be able to exist: not a directory, in a
+    directory that exists. FormationError (one line, starting with ``label``) otherwise."""
+    from pathlib import Path
+
+    from agents.core.errors import FormationError
+
+    p = Path(path)
+    if p.is_dir() or not p.parent.is_dir():
+        raise FormationError(f"{label}: not a file in an existing directory")
+
+
 def bind_address(text: str) -> str:
     """An address to serve on: an IPv4 or IPv6 literal, or ``localhost``. A host name is refused:
     resolving it can block for as long as the resolver likes (with no DNS here, a mistyped

@@ -29,7 +29,8 @@ import zenoh
 from agents import wire
 from agents.core.errors import FormationError
 from agents.transport import Presence, StopFlag, die_with_parent, open_client
-from deploy.argtypes import bind_address, bind_problem, bounded_float, make_output_dir, output_dir, port_number
+from deploy.argtypes import (bind_address, bind_problem, bounded_float, check_output_file, make_output_dir, output_dir,
+                             port_number)
 
 log = logging.getLogger("formation.run")
 
@@ -687,9 +688,7 @@ def main(args: argparse.Namespace) -> int:
     if args.duration is not None:  # at least one frame, and the leader's reference fine over it all
         scenario.check_run(args.duration, 1.0 / (args.rate or scenario.spec.mocap.rate_hz))
     if args.record is not None:
-        record = Path(args.record)
-        if record.is_dir() or not record.parent.is_dir():
-            raise FormationError(f"--record {args.record}: not a file in an existing directory")
+        check_output_file(args.record, f"--record {args.record}")
     if not args.headless and (problem := bind_problem(args.host)) is not None:
         raise FormationError(f"--host {args.host}: the dashboard cannot serve on it: {problem}")
     for line in scenario.start_warnings():

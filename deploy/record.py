@@ -23,7 +23,7 @@ from mcap.writer import Writer
 
 from agents import wire
 from agents.transport import StopFlag, add_zenoh_args, run_client
-from deploy.argtypes import fleet_name
+from deploy.argtypes import check_output_file, fleet_name
 
 log = logging.getLogger("formation.record")
 
@@ -204,11 +204,7 @@ def main(args: argparse.Namespace) -> int:
         text = Path(args.scenario).read_text(encoding="utf-8-sig")
         if args.fleet == "default":
             fleet = scenario.spec.fleet
-    out = Path(args.file)
-    if out.is_dir() or not out.parent.is_dir():
-        from agents.core.errors import FormationError
-
-        raise FormationError(f"{args.file}: not a file in an existing directory")
+    check_output_file(args.file, args.file)
     rec = Recorder(args.file, fleet, text)
     run_client(args, rec.run)
     return 0

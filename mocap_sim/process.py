@@ -359,11 +359,11 @@ def add_parser(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from agents.core.errors import FormationError
+    from deploy.argtypes import check_output_file
     from deploy.scenario import load_scenario
 
-    if args.stats is not None and (Path(args.stats).is_dir() or not Path(args.stats).parent.is_dir()):
-        raise FormationError(f"--stats {args.stats}: not a file in an existing directory")
+    if args.stats is not None:
+        check_output_file(args.stats, f"--stats {args.stats}")
     node = MocapNode(load_scenario(args.scenario), rate_hz=args.rate, speed=args.speed, lockstep=args.lockstep,
                      duration=args.duration, seed=args.seed, wait_for=args.wait_for,
                      hold_for_faults=args.hold_for_faults)
