@@ -134,14 +134,18 @@ class FaultInjector:
         if msg is None:
             return
         problem = refusal(self.launcher.sc, msg.kind, msg.robot, msg.peer, netns=self.launcher.netns)
-        if problem is None and msg.kind in ("kill", "restart"):
-            running = self.launcher.follower_running(msg.robot)
-            if running == (msg.kind == "restart"):
-                problem = f"follower {msg.robot} is {'already running' if running else 'not running'}"
         if problem is not None:
             self._refuse(msg, problem)
             return
-        with self.lock:
+        with self.lock:  # held from the check to the append: two quick kills cannot both pass
+            if msg.kind in ("kill", "restart"):
+                running, pending = self._running_once_due_start(msg.robot)
+                if running == (msg.kind == "restart"):
+                    reason = f"follower {msg.robot} is {'already running' if running else 'not running'}"
+                    if pending:
+                        reason += f" once the {pending} already asked for has started"
+                    self._refuse(msg, reason)
+                    return
             if msg.kind in UNDO_KINDS:
                 undone = [a for a in self.actions if a.kind == UNDO_KINDS[msg.kind] and a.started and not a.ended
                           and same_link_or_robot(a.kind, a.robot, a.peer, msg.robot, msg.peer)]
@@ -153,6 +157,18 @@ class FaultInjector:
             self.actions.append(Action(len(self.actions), msg.kind, self.launcher.status.t, msg.duration, msg.robot,
                                        msg.peer))
             self.requested += 1
+
+    def _running_once_due_start(self, robot: int) -> tuple[bool, str | None]:
+        """Whether follower ``robot`` will be running once the kills and restarts of it already
+        due have started (poll() carries a request out a little later), and the last of those, if
+        any. Called under self.lock."""
+        running = self.launcher.follower_running(robot)
+        pending = None
+        t = self.launcher.status.t
+        for a in self.actions:
+            if a.kind in ("kill", "restart") and a.robot == robot and not a.started and a.at <= t + FAULT_TIME_EPS_S:
+                running, pending = a.kind == "restart", a.kind
+        return running, pending
 
     def _refuse(self, msg: wire.FaultRequest, reason: str) -> None:
         """Log a request not carried out and answer it (``formation fault`` prints the reason)."""
@@ -180,14 +196,15 @@ class FaultInjector:
                       and a.kind != "restart_router"
                       and (a.end_now or (a.duration > 0 and t >= a.start_t + a.duration - eps))]
         for a in due:
-            a.started = True
-            a.start_t = t
-            a.start_wall = time.time()
-            self._event(a, "start", t)
-            try:
-                self._start(a)
-            except Exception as exc:  # noqa: BLE001 - a failed fault is reported, the run goes on
-                log.error("fault %d (%s) failed to start: %s", a.index, a.kind, exc)
+            with self.lock:  # a request's check (_on_request) sees a fault either due or done, never halfway
+                a.started = True
+                a.start_t = t
+                a.start_wall = time.time()
+                self._event(a, "start", t)
+                try:
+                    self._start(a)
+                except Exception as exc:  # noqa: BLE001 - a failed fault is reported, the run goes on
+                    log.error("fault %d (%s) failed to start: %s", a.index, a.kind, exc)
         for a in self.actions:
             if a.kind == "restart_router" and a.started and not a.ended and "up_wall" in self.launcher.router_times:
                 expected = {str(r) for r in range(self.launcher.sc.n_followers + 1)} | {"mocap"}

@@ -348,6 +348,10 @@ class Launcher:
             return
         child.expected_exit = True
         child.proc.send_signal(signal.SIGKILL)
+        try:  # reaped before returning, so a restart right after sees it stopped (a SIGKILL takes ms)
+            child.proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            log.warning("kill: follower %d (pid %d) has not died 5 s after SIGKILL", robot, child.proc.pid)
 
     def restart_follower(self, robot: int) -> None:
         child = self.child(f"follower-{robot}")

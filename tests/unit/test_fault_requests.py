@@ -108,3 +108,54 @@ def test_a_fault_event_detail_that_is_not_a_json_object_reads_as_empty():
 
     assert detail_of({"detail": "not json{"}) == {} and detail_of({"detail": "[1, 2]"}) == {}
     assert detail_of({"detail": ""}) == {} and detail_of({"detail": '{"reason": "x"}'}) == {"reason": "x"}
+
+
+def test_requests_are_checked_against_the_kills_and_restarts_already_due(chain):
+    """A request is carried out by the launcher's loop (poll) a little after it arrives: two
+    quick kills of one follower used to both pass the running check and be answered "started"."""
+    import msgspec
+
+    from agents import wire
+    from deploy.faults import FaultInjector, detail_of
+
+    class Launcher:
+        fleet, sc, netns = "default", chain, False
+        status = type("S", (), {"t": 1.0})()
+
+        def __init__(self):
+            self.running = {1: True, 2: True, 3: True}
+            self.calls = []
+
+        def follower_running(self, i):
+            return self.running[i]
+
+        def kill_follower(self, i):
+            self.calls.append(("kill", i, self.running[i]))
+            self.running[i] = False
+
+        def restart_follower(self, i):
+            self.calls.append(("restart", i, self.running[i]))
+            self.running[i] = True
+
+    launcher, session = Launcher(), _Session()
+    inj = FaultInjector(launcher, session)
+    key = wire.ctl_launcher_key("default")
+
+    def request(kind, robot):
+        inj._on_request(_Sample(key, wire.encode(wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind=kind, robot=robot))))
+
+    for kind, robot in (("kill", 1), ("kill", 1), ("restart", 1), ("restart", 1), ("kill", 2)):
+        request(kind, robot)
+    inj.poll()
+    request("kill", 1)  # after the poll: the restart has run, follower 1 is up again
+    request("restart", 2)
+    inj.poll()
+    events = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(b) for b in session.pub.sent]
+    refused = [(e.kind, e.robot, detail_of(e)["reason"]) for e in events if e.phase == "refused"]
+    assert refused == [("kill", 1, "follower 1 is not running once the kill already asked for has started"),
+                       ("restart", 1, "follower 1 is already running once the restart already asked for has started")]
+    assert [(e.kind, e.robot) for e in events if e.phase == "start"] == [
+        ("kill", 1), ("restart", 1), ("kill", 2), ("kill", 1), ("restart", 2)]
+    # every kill found its follower running and every restart found it stopped
+    assert launcher.calls == [("kill", 1, True), ("restart", 1, False), ("kill", 2, True), ("kill", 1, True),
+                              ("restart", 2, False)]
