@@ -41,6 +41,7 @@ import threading
 import time
 from pathlib import Path
 
+from agents.core.errors import FormationError
 from deploy.argtypes import bounded_float, positive_int
 
 import numpy as np
@@ -185,10 +186,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _measure(args: argparse.Namespace) -> dict:
-    if args.robots < 1 or not args.rate > 0 or not args.seconds > 0:
-        raise SystemExit("formation bench dashboard: error: need --robots >= 1, --rate > 0, --seconds > 0")
     if args.browser and not Path(CHROMIUM).exists():
-        raise SystemExit(f"formation bench dashboard: error: {CHROMIUM} not found (apt-get install chromium, "
+        raise FormationError(f"{CHROMIUM} not found (apt-get install chromium, "
                          "or --no-browser)")
     from agents.transport import StopFlag, die_with_parent
     from dashboard.app import RING_SAMPLES, Dashboard, run_live

@@ -18,6 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from agents.core.errors import FormationError
 from deploy.argtypes import bounded_float, positive_int
 from deploy.launch import MOCAP_STATS
 from deploy.procs import children_of, cpu_rss
@@ -148,10 +149,10 @@ def find_max(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     if args.command_only and not args.floor:
-        raise SystemExit("formation bench fleet: error: --command-only needs --floor")
+        raise FormationError("--command-only needs --floor")
     if args.floor:
         if args.find_max:
-            raise SystemExit("formation bench fleet: error: --floor and --find-max do not combine")
+            raise FormationError("--floor and --find-max do not combine")
         from deploy.bench_floor import run_floor
 
         return run_floor(args)

@@ -210,6 +210,8 @@ def test_starts_that_already_collide_and_shared_slots_are_warned_about():
      "formation leader: error: argument --router: 'bogus' is not a zenoh endpoint (<protocol>/<address>, e.g. "
      "tcp/127.0.0.1:7447)"),
     (["bench", "sim", "--repeat", "0"], "formation bench sim: error: argument --repeat: 0 is not >= 1"),
+    (["bench", "fleet", "--command-only"], "formation bench: error: --command-only needs --floor"),
+    (["bench", "fleet", "--floor", "--find-max"], "formation bench: error: --floor and --find-max do not combine"),
     (["mocap", "{base}", "--stats", "{dir}"], "formation mocap: error: --stats {dir}: not a file in an existing directory"),
     (["dashboard", "--host", "999.1.1.1"],
      "formation dashboard: error: argument --host: '999.1.1.1' is not an IP address (e.g. 127.0.0.1, 0.0.0.0, ::1)"),
