@@ -33,6 +33,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -187,8 +188,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _measure(args: argparse.Namespace) -> dict:
     if args.browser and not Path(CHROMIUM).exists():
-        raise FormationError(f"{CHROMIUM} not found (apt-get install chromium, "
-                         "or --no-browser)")
+        raise FormationError(f"{CHROMIUM} not found (apt-get install chromium, or --no-browser)")
     from agents.transport import StopFlag, die_with_parent
     from dashboard.app import RING_SAMPLES, Dashboard, run_live
     from deploy.generate import grid_scenario_toml
@@ -255,6 +255,7 @@ def _measure(args: argparse.Namespace) -> dict:
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait()
+        shutil.rmtree(tmp, ignore_errors=True)
     return result
 
 
