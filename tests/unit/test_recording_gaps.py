@@ -153,3 +153,31 @@ def test_a_recording_whose_telemetry_has_no_per_body_gains_writes_no_gains_csv(s
     assert (tmp_path / "gains.csv").read_text().splitlines()[0] == "t,gain_2_0,gain_3_0"
     run.gains[:, 1:] = np.nan  # nobody's known: no file, and an earlier one is removed
     assert not write_gains(run, tmp_path / "gains.csv") and not (tmp_path / "gains.csv").exists()
+
+
+def test_a_recording_too_large_for_its_gains_keeps_none_and_writes_no_gains_csv(scenarios_dir, tmp_path, monkeypatch):
+    """Per-body gains are kept up to the simulator's cap (T x N x B values); a longer recording
+    keeps only gain_min/gain_max, and says nothing of the pairs rather than something wrong."""
+    from mocap_sim import recording
+    from mocap_sim.report import write_gains
+
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    fleet = sc.spec.fleet
+
+    def topics_with_gains():
+        topics = _topics(sc, 5, lambda i, k: True)
+        for i in range(1, sc.n_followers + 1):
+            topics[wire.telemetry_key(fleet, i)] = [(k, to_json_obj(wire.Telemetry(
+                version=V, sender=i, seq=k, stamp=k * DT, wall=0.0, ex=0, ey=0, x_e=0, y_e=0, th_e=0, grad_x=0,
+                grad_y=0, gain_min=0.5, gain_max=1.0, xi_x=0, xi_y=0, links=[], watchdog="ok", compute_ms=0,
+                latency_ms=0, rejected=0, gains=[wire.BodyGain(id=0, gain=0.5)]))) for k in range(5)]
+        return topics
+
+    size = 5 * sc.n_followers * len(sc.body_ids)
+    monkeypatch.setattr(recording, "GAINS_KEPT_MAX", size)  # just fits
+    run = run_from_topics(sc, topics_with_gains())
+    assert run.gains is not None and (run.gains[:, :, 0] == 0.5).all() and (run.gain_min == 0.5).all()
+    monkeypatch.setattr(recording, "GAINS_KEPT_MAX", size - 1)
+    run = run_from_topics(sc, topics_with_gains())
+    assert run.gains is None and (run.gain_min == 0.5).all() and (run.gain_max == 1.0).all()
+    assert not write_gains(run, tmp_path / "gains.csv") and not (tmp_path / "gains.csv").exists()
