@@ -426,7 +426,7 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
                            rec.start) if rec.robot > 0 else None
         elif rec.kind == "restart_router":
             killed = rec.extra.get("killed_wall", rec.start_wall)
-            gone = [w for w, name, up in alive if not up and w >= killed - 1e-3]
+            gone = [w for w, name, up in alive if not up and w >= killed]  # (killed: stamped before the SIGKILL)
             if gone:
                 detect = rec.start + max(0.0, gone[0] - rec.start_wall)
                 extra["clients_gone_ms"] = round(max(0.0, gone[0] - killed) * 1e3, 1)

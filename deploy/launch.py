@@ -288,6 +288,7 @@ class Launcher:
                 if router.proc.poll() is not None:
                     lines = [x for x in text.splitlines() if x.strip()]
                     said = next((x for x in reversed(lines) if "error" in x.lower()), lines[-1] if lines else "")
+                    router.expected_exit = True  # (its exit is said here, once)
                     raise RouterStartError(f"{p.name} could not start (exit {router.proc.returncode}): "
                                            f"{said.strip()[-300:]} (log: {router.log_path})")
                 if time.monotonic() > deadline:
@@ -376,11 +377,14 @@ class Launcher:
         plan = self.routers[0]
         if kill_at is not None and now >= kill_at:
             router = self.child(plan.name)
+            # stamped before the signal: the recorder can log the clients' tokens gone before wait()
+            # returns here, and the fault report looks for them from this time on (they were missed
+            # about 1 run in 4 when stamped after, and the report took the end of the run for them)
+            self.router_times["killed_wall"] = time.time()
             if router is not None and router.proc is not None and router.proc.poll() is None:
                 router.expected_exit = True
                 router.proc.send_signal(signal.SIGKILL)
                 router.proc.wait()
-            self.router_times["killed_wall"] = time.time()
             self._router_plan[0] = None
         elif kill_at is None and now >= up_at:
             self._router_plan = None

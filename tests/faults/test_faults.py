@@ -8,6 +8,8 @@ import re
 import numpy as np
 import pytest
 
+from tests.support import pid_alive
+
 from .helpers import AVOIDANCE, FORMATION, check_invariants, run_plan, with_faults
 
 pytestmark = pytest.mark.slow
@@ -93,6 +95,9 @@ def test_router_restart(tmp_path):
     check_invariants(res, 0.165)
     (row,) = res["faults"]
     down_wall = 1.0
+    # the launcher kills the router 0.2 s (wall) after the start; the clients' tokens go at once
+    # (the report used to miss them about 1 run in 4, and took the end of the run instead)
+    assert row["detect_s"] <= 0.5 and 0 <= row["clients_gone_ms"] <= 300, row
     assert row["reconnected_after_s_wall"] is not None and row["reconnected_after_s_wall"] <= down_wall + 2.0, row
     assert row["recover_s"] is not None and row["recover_s"] <= 10.0, row
 
@@ -126,3 +131,40 @@ def test_a_lockstep_run_meets_its_fault_plan_at_the_same_ticks_every_time(tmp_pa
     a, b = runs
     assert a.cmd.shape == b.cmd.shape == (401, 4, 2) and not np.isnan(a.cmd).any()
     assert np.abs(a.cmd - b.cmd).max() < 1e-12
+
+
+def test_a_router_that_cannot_come_back_ends_the_run_with_an_error_and_leaves_nothing(tmp_path):
+    """The restarted router finds its port taken (here by the test, between the kill and the
+    restart): the launcher says so in one line, stops the fleet, still prints its end line and
+    the fault report, and exits 1."""
+    import socket
+    import time
+
+    from tests.integration.fleet import FleetRun
+
+    scenario = tmp_path / "scenario.toml"
+    scenario.write_text(with_faults(FORMATION, [{"at": 3.0, "kind": "restart_router", "duration": 3.0}]))
+    with FleetRun(scenario, "--speed", "1", "--duration", "20", run_dir=tmp_path / "run") as fleet:
+        kids = fleet.wait_for_robots(4)
+        squatter = socket.socket()
+        squatter.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # (the old router's connections wait in TIME_WAIT)
+        try:
+            deadline = time.monotonic() + 60
+            while True:  # the port is free between the router's SIGKILL and its restart 3 s later
+                try:
+                    squatter.bind(("127.0.0.1", fleet.port))
+                    squatter.listen()
+                    break
+                except OSError:
+                    assert time.monotonic() < deadline and fleet.proc.poll() is None, "\n".join(fleet.lines[-20:])
+                    time.sleep(0.01)
+            rc = fleet.wait(120)
+        finally:
+            squatter.close()
+    text = "\n".join(fleet.lines)
+    assert rc == 1, text[-3000:]
+    errors = [line for line in fleet.lines if line.startswith("formation run: error: ")]
+    assert len(errors) == 1 and "router could not start" in errors[0], text[-3000:]
+    assert not [line for line in fleet.lines if "exited with" in line], text[-3000:]  # said once, above
+    assert any(line.startswith("end: t = ") for line in fleet.lines), text[-3000:]
+    assert not [pid for pid in kids if pid_alive(pid)]
