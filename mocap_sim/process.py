@@ -74,6 +74,7 @@ class MocapNode:
         self.dropout_until: dict[int, float] = {}
         self.applied_seq: dict[int, int] = {r: -1 for r in self.robot_ids}
         self.tick = 0
+        self.run_first_tick = 0  # the first frame of the run going on (tick numbers run on across a reset)
         self.t = 0.0
         self.frame_wall: dict[int, float] = {}
         self.latency_ms: dict[int, deque[float]] = {r: deque(maxlen=LATENCY_KEPT) for r in self.robot_ids}
@@ -101,6 +102,7 @@ class MocapNode:
         self.world = World(self.sc.initial_poses[None], self.sc.obstacle_positions, self.model, [self.seed])
         self.t = 0.0
         with self.lock:
+            self.run_first_tick = self.tick  # the next frame is the new run's first
             self.cmd.clear()
             self.cmd_for_tick.clear()
             self.dropout_until.clear()  # blackouts were in the old run's time
@@ -124,6 +126,8 @@ class MocapNode:
         if msg is None:
             return
         with self.lock:
+            if msg.seq < self.run_first_tick:  # answers a frame of the world before a reset (late, or queued)
+                return
             self.cmd[robot] = msg
             # latency of every command answering a frame of this run, late ones included (a late
             # one is also a missed tick: it did not reach the world before the next frame)

@@ -72,3 +72,27 @@ def test_a_lockstep_world_holds_at_each_fault_of_its_plan_until_released(scenari
             release(frame.hold)
         assert not node.make_frame(0.0).paused
     assert held == [(5, 0), (8, 1)]  # at 0.05 (both faults), and 0.03 later (the drop's end)
+
+
+def test_a_command_for_a_frame_before_a_reset_does_not_drive_the_new_world(scenarios_dir):
+    """Tick numbers run on across a reset, so a late command answering the old world's last frame
+    passed every age check and drove the fresh world's first steps (commands computed for the
+    poses before the reset)."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = mocap_process.MocapNode(sc)
+    key = wire.cmd_key(sc.spec.fleet, 1)
+
+    def command(seq, v):
+        msg = wire.Command(version=wire.PROTOCOL_VERSION, sender=1, seq=seq, stamp=seq * 0.01, wall=0.0, v=v, w=0.0,
+                           frame_wall=0.0)
+        node.on_cmd(_Ctl(key, msg))
+
+    node.tick = 10  # the old world's frame 10 is out; robot 1 answered frame 9
+    command(9, 0.3)
+    assert node.commands_for_step()[0][1] == 0.3
+    node.tick = 11  # stepped; then "Reset world": frame 11 is the new world's first
+    node.reset()
+    command(10, 0.5)  # late, for the old world's frame 10
+    assert node.commands_for_step()[0][1] == 0.0
+    command(11, 0.2)  # the new world's first frame
+    assert node.commands_for_step()[0][1] == 0.2
