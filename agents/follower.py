@@ -166,6 +166,8 @@ class FollowerNode:
         if msg is None:
             return
         with self.lock:
+            if not link.up:  # dropped by a fault: a sample zenoh had queued before the undeclare
+                return
             link.joining = False
             link.history[msg.seq] = (msg, time.time())
             while len(link.history) > HISTORY:
@@ -433,16 +435,20 @@ class FollowerNode:
                                 "restore" if msg.up else "drop")
                 return
             if msg.up and not link.up:
-                link.up = True
-                link.wait_from = 0 if self.prev_seq is None else self.prev_seq + 1
+                with self.lock:
+                    link.up = True
+                    link.wait_from = 0 if self.prev_seq is None else self.prev_seq + 1
                 self._subscribe(session, link)
                 log.info("follower %d: link from %d restored", self.id, msg.peer)
             elif not msg.up and link.up:
-                link.up = False
+                # zenoh still delivers the samples it had queued after undeclare() returns: on_link
+                # drops them once the link is down (they used to refill the history just cleared)
+                with self.lock:
+                    link.up = False
+                    link.history.clear()
                 if link.subscriber is not None:
                     link.subscriber.undeclare()
                     link.subscriber = None
-                link.history.clear()
                 log.info("follower %d: link from %d dropped (subscription undeclared)", self.id, msg.peer)
 
     def _subscribe(self, session: zenoh.Session, link: Link) -> None:

@@ -245,3 +245,27 @@ def test_a_restored_link_is_waited_for_from_the_tick_after_its_restore(scenarios
     assert not node.ready_for(4)  # follower 1's sample of tick 3 is waited for again
     _deliver(node, 1, 3)
     assert node.ready_for(4)
+
+
+def test_a_sample_zenoh_delivers_after_a_link_is_dropped_is_not_kept(scenarios_dir):
+    """zenoh hands over the samples it had queued even after undeclare() returned: they used to
+    refill the history the drop had just cleared (so a link restored soon after looked fresh on a
+    sample from before the drop). Once restored, samples are kept again."""
+    sc, node = _running_follower_2(scenarios_dir, 3)
+
+    class _Sub:
+        def undeclare(self):
+            pass
+
+    class _Session:
+        def declare_subscriber(self, key, callback):
+            return _Sub()
+
+    node.links[3].subscriber = _Sub()
+    node.apply_control(wire.SetLink(version=V, peer=3, up=False), _Session())
+    assert not node.links[3].up and not node.links[3].history
+    _deliver(node, 3, 3)  # queued before the drop, delivered after it
+    assert not node.links[3].history
+    node.apply_control(wire.SetLink(version=V, peer=3, up=True), _Session())
+    _deliver(node, 3, 4)
+    assert list(node.links[3].history) == [4]
