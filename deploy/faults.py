@@ -118,6 +118,7 @@ class FaultInjector:
         self.seq = 0
         self._garbage_threads: list[threading.Thread] = []
         self._closing = False
+        self._closed = False  # the event publisher is undeclared
         self.requested = 0  # faults asked for at run time (formation fault), not in the plan
         self.pub = session.declare_publisher(wire.fault_event_key(self.fleet))
         for k, f in enumerate(launcher.sc.spec.faults):
@@ -130,6 +131,8 @@ class FaultInjector:
         self.sub = session.declare_subscriber(wire.ctl_launcher_key(self.fleet), self._on_request)
 
     def _on_request(self, sample) -> None:
+        if self._closing:
+            return
         msg = self.inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
         if msg is None:
             return
@@ -143,7 +146,7 @@ class FaultInjector:
                 if running == (msg.kind == "restart"):
                     reason = f"follower {msg.robot} is {'already running' if running else 'not running'}"
                     if pending:
-                        reason += f" once the {pending} already asked for has started"
+                        reason += f" once the {pending} already due has started"
                     self._refuse(msg, reason)
                     return
             if msg.kind in UNDO_KINDS:
@@ -165,9 +168,15 @@ class FaultInjector:
         running = self.launcher.follower_running(robot)
         pending = None
         t = self.launcher.status.t
+        eps = FAULT_TIME_EPS_S
         for a in self.actions:
-            if a.kind in ("kill", "restart") and a.robot == robot and not a.started and a.at <= t + FAULT_TIME_EPS_S:
+            if a.kind not in ("kill", "restart") or a.robot != robot:
+                continue
+            if not a.started and a.at <= t + eps:
                 running, pending = a.kind == "restart", a.kind
+            elif (a.kind == "kill" and a.started and not a.ended and a.start_t is not None and a.duration > 0
+                  and t >= a.start_t + a.duration - eps):
+                running, pending = True, "restart"  # a timed kill whose end (a restart) is due
         return running, pending
 
     def _refuse(self, msg: wire.FaultRequest, reason: str) -> None:
@@ -180,11 +189,13 @@ class FaultInjector:
     def close(self) -> None:
         """Stop taking requests and wait (bounded) for garbage still being sent: the session
         closes after this, and a put on a closed session raises."""
+        self._closing = True  # (a request zenoh still delivers after the undeclare is dropped)
         self.sub.undeclare()
-        self._closing = True
         for thread in self._garbage_threads:
             thread.join(timeout=2.0)
-        self.pub.undeclare()
+        with self._pub_lock:
+            self._closed = True
+            self.pub.undeclare()
 
     def poll(self) -> None:
         """Start and end what is due (called by the launcher several times per second)."""
@@ -214,12 +225,13 @@ class FaultInjector:
                     detail = dict(self.launcher.router_times, all_back_wall=time.time() if back else None)
                     self._event(a, "end", self.launcher.status.t, detail)
         for a in ending:
-            a.ended = True
-            try:
-                self._end(a)
-            except Exception as exc:  # noqa: BLE001
-                log.error("fault %d (%s) failed to end: %s", a.index, a.kind, exc)
-            self._event(a, "end", self.launcher.status.t)
+            with self.lock:  # (a timed kill ends by a restart: as for the starts above)
+                a.ended = True
+                try:
+                    self._end(a)
+                except Exception as exc:  # noqa: BLE001
+                    log.error("fault %d (%s) failed to end: %s", a.index, a.kind, exc)
+                self._event(a, "end", self.launcher.status.t)
 
     def _event(self, a: Action, phase: str, t: float, detail: dict | None = None) -> None:
         self._publish(wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=0, stamp=t, wall=time.time(), fault=a.index,
@@ -230,6 +242,8 @@ class FaultInjector:
     def _publish(self, msg: wire.FaultEvent) -> None:
         """Number and put an event (from the launcher's loop and from zenoh's callback threads)."""
         with self._pub_lock:
+            if self._closed:  # an answer to a request that came as the run ended: nobody to tell
+                return
             self.seq += 1
             self.pub.put(wire.encode(msgspec.structs.replace(msg, seq=self.seq)))
 

@@ -152,10 +152,56 @@ def test_requests_are_checked_against_the_kills_and_restarts_already_due(chain):
     inj.poll()
     events = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(b) for b in session.pub.sent]
     refused = [(e.kind, e.robot, detail_of(e)["reason"]) for e in events if e.phase == "refused"]
-    assert refused == [("kill", 1, "follower 1 is not running once the kill already asked for has started"),
-                       ("restart", 1, "follower 1 is already running once the restart already asked for has started")]
+    assert refused == [("kill", 1, "follower 1 is not running once the kill already due has started"),
+                       ("restart", 1, "follower 1 is already running once the restart already due has started")]
     assert [(e.kind, e.robot) for e in events if e.phase == "start"] == [
         ("kill", 1), ("restart", 1), ("kill", 2), ("kill", 1), ("restart", 2)]
     # every kill found its follower running and every restart found it stopped
     assert launcher.calls == [("kill", 1, True), ("restart", 1, False), ("kill", 2, True), ("kill", 1, True),
                               ("restart", 2, False)]
+
+
+def test_the_end_of_a_timed_kill_counts_as_a_restart_due_and_a_closed_injector_answers_nothing(chain):
+    import msgspec
+
+    from agents import wire
+    from deploy.faults import Action, FaultInjector, detail_of
+
+    class Launcher:
+        fleet, sc, netns = "default", chain, False
+        status = type("S", (), {"t": 1.0})()
+
+        def __init__(self):
+            self.running = {1: True, 2: True, 3: True}
+
+        def follower_running(self, i):
+            return self.running[i]
+
+        def kill_follower(self, i):
+            self.running[i] = False
+
+        def restart_follower(self, i):
+            assert not self.running[i], "restarted a running follower"
+            self.running[i] = True
+
+    launcher, session = Launcher(), _Session()
+    inj = FaultInjector(launcher, session)
+    inj.actions.append(Action(0, "kill", 1.0, 2.0, robot=1))  # as a plan's timed kill
+    key = wire.ctl_launcher_key("default")
+
+    def request(kind, robot):
+        inj._on_request(_Sample(key, wire.encode(wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind=kind, robot=robot))))
+
+    inj.poll()
+    assert launcher.running[1] is False
+    launcher.status.t = 3.0  # the kill's end (a restart) is due, poll has not run yet
+    request("restart", 1)
+    inj.poll()
+    events = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(b) for b in session.pub.sent]
+    assert [(e.kind, e.phase) for e in events] == [("kill", "start"), ("restart", "refused"), ("kill", "end")]
+    assert detail_of(events[1])["reason"] == "follower 1 is already running once the restart already due has started"
+    inj.close()
+    request("kill", 1)  # delivered by zenoh after close(): neither carried out nor answered
+    assert len(session.pub.sent) == 3 and len(inj.actions) == 1
+    inj._refuse(wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind="kill", robot=1), "late")
+    assert len(session.pub.sent) == 3
