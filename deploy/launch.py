@@ -281,7 +281,7 @@ class Launcher:
             started.append((p, self.spawn(p.name, self.wrap(p.host, argv) if self.netns else argv)))
         deadline = time.monotonic() + 15
         for p, router in started:
-            while True:
+            while not self.stop:  # (Ctrl-C while a router comes up: the caller shuts down)
                 text = router.log_path.read_text(errors="replace")
                 if f"router: {p.listen[0]}" in text:
                     break
@@ -384,7 +384,10 @@ class Launcher:
             if router is not None and router.proc is not None and router.proc.poll() is None:
                 router.expected_exit = True
                 router.proc.send_signal(signal.SIGKILL)
-                router.proc.wait()
+                try:
+                    router.proc.wait(timeout=5.0)
+                except subprocess.TimeoutExpired:
+                    log.warning("the router (pid %d) has not died 5 s after SIGKILL", router.proc.pid)
             self._router_plan[0] = None
         elif kill_at is None and now >= up_at:
             self._router_plan = None
@@ -465,6 +468,8 @@ class Launcher:
                 print("formation run: warning: --no-auth: any process that reaches the router may read and "
                       "drive the fleet", file=sys.stderr, flush=True)
             self.start_router()
+            if self.stop:  # stopped while the router came up: no fleet to start
+                raise RouterStartError("stopped while the router came up")
             with open_client([self.endpoint], self.local_credentials("injector")) as session:
                 presence = Presence(wire.alive_prefix(self.fleet))
                 self._frames = session.declare_subscriber(wire.frame_key(self.fleet), zenoh.handlers.RingChannel(1))
