@@ -35,3 +35,39 @@ def test_an_address_that_is_no_ip_or_host_name_is_refused_in_one_line(tmp_path, 
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("formation hosts: error: --host "), r.stderr
     assert not (tmp_path / "lab").exists()
+
+
+def test_start_sh_calls_this_formation_by_path_and_stops_if_its_router_does_not_come_up(tmp_path):
+    """A venv's formation is not on PATH: the scripts used to call a bare `formation`, exit 0 and
+    leave the log saying "formation: not found". Now they call this installation's by absolute
+    path, and stop with a message when the command is missing or the router does not listen."""
+    import socket
+
+    from tests.support import free_port
+
+    port = free_port()
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+                        "h1=127.0.0.2", "--port", str(port), "--out", str(tmp_path / "lab")],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    script = (tmp_path / "lab" / "h0" / "start.sh").read_text()
+    formation = Path(sys.executable).parent / "formation"
+    if formation.exists():
+        assert f"{formation} router --config" in script
+    with socket.socket() as squatter:  # the router's port is taken: it exits, the script says so
+        squatter.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        squatter.bind(("127.0.0.1", port))
+        squatter.listen()
+        run = subprocess.run(["sh", str(tmp_path / "lab" / "h0" / "start.sh")], capture_output=True, text=True,
+                             timeout=60)
+    assert run.returncode == 1 and "start.sh: the router did not come up; router.log ends:" in run.stderr, run.stderr
+    assert "Address already in use" in run.stderr
+    pids = [int(x) for x in (tmp_path / "lab" / "h0" / "pids").read_text().split()]
+    assert len(pids) == 1  # the router only: no robot was started
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+                        "h1=127.0.0.2", "--port", str(port), "--out", str(tmp_path / "lab2"), "--python",
+                        "/nonexistent/formation"],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    run = subprocess.run(["sh", str(tmp_path / "lab2" / "h0" / "start.sh")], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 1 and run.stderr.startswith("start.sh: /nonexistent/formation not found"), run.stderr
