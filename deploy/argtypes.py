@@ -86,6 +86,21 @@ def make_output_dir(path, option: str = "--out") -> None:
         raise FormationError(f"{option} {path}: cannot make the directory: {exc.strerror or exc}") from None
 
 
+def make_report_dir(path, command: str) -> None:
+    """:func:`make_output_dir` for a run report, and an earlier report in it removed (it would mix
+    with the new one: mocap_sim.report.clear_report), with a note on stderr saying so."""
+    import sys
+    from pathlib import Path
+
+    from mocap_sim.report import clear_report
+
+    make_output_dir(path)
+    removed = clear_report(Path(path))
+    if removed:
+        print(f"formation {command}: note: {path} held an earlier report ({len(removed)} file(s)): replaced",
+              file=sys.stderr)
+
+
 def check_output_file(path, label: str) -> None:
     """A file to be written at the end of a run must be able to exist: not a directory, in a
     directory that exists. FormationError (one line, starting with ``label``) otherwise."""

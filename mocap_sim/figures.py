@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mocap_sim import metrics  # noqa: E402
-from mocap_sim.report import RunData  # noqa: E402
+from mocap_sim.report import FIGURE_FILES, RunData  # noqa: E402
 
 _COLORS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 
@@ -133,12 +133,10 @@ def distances(run: RunData, path: Path) -> None:
 
 
 def all_figures(run: RunData, out: Path) -> None:
-    trajectories(run, out / "trajectories.png")
-    criterion(run, out / "criterion_E.png")
-    estimates(run, out / "estimates.png")
-    formation_errors(run, out / "formation_errors.png")
-    input_errors(run, out / "input_errors.png")
-    distances(run, out / "distances.png")
+    """Every figure of a report, into out (report.FIGURE_FILES names them, in this order)."""
+    for draw, name in zip((trajectories, criterion, estimates, formation_errors, input_errors, distances),
+                          FIGURE_FILES, strict=True):
+        draw(run, out / name)
 
 
 def compare_plot(series: dict[str, tuple[np.ndarray, np.ndarray]], title: str, path: Path) -> None:

@@ -149,6 +149,35 @@ def strict_json(value):
     return value
 
 
+FIGURE_FILES = ("trajectories.png", "criterion_E.png", "estimates.png", "formation_errors.png", "input_errors.png",
+                "distances.png")  # what mocap_sim.figures.all_figures writes
+REPORT_FILES = ("metrics.json", "timeseries.csv", "gains.csv", *FIGURE_FILES)
+BATCH_FILE = "batch.json"  # `formation sim --batch`, with the closest call's report in instance-<m>/
+
+
+def clear_report(out: Path) -> list[str]:
+    """Remove the files an earlier report left in ``out`` (a report, a batch's summary and its
+    instance-<m>/ reports), so that a report written into a used directory does not mix with the
+    last one (figures of another scenario, a batch's closest call from another run). Files the
+    reports never write stay. Returns what was removed, relative to ``out``."""
+    removed = []
+    if not out.is_dir():
+        return removed
+    for name in (*REPORT_FILES, BATCH_FILE):
+        if (out / name).is_file():
+            (out / name).unlink()
+            removed.append(name)
+    for sub in sorted(out.glob("instance-*")):
+        if sub.is_dir() and sub.name[len("instance-"):].isdigit():
+            for name in REPORT_FILES:
+                if (sub / name).is_file():
+                    (sub / name).unlink()
+                    removed.append(f"{sub.name}/{name}")
+            if not any(sub.iterdir()):
+                sub.rmdir()
+    return removed
+
+
 def write_report(run: RunData, out_dir: str | Path, *, figures: bool = True) -> Path:
     """Write metrics.json, timeseries.csv and (optionally) the figures into out_dir."""
     out = Path(out_dir)

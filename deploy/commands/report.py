@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from deploy.argtypes import make_output_dir, output_dir
+from deploy.argtypes import make_report_dir, output_dir
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
@@ -29,7 +29,7 @@ def main(args: argparse.Namespace) -> int:
         run = run_from_recording(path)
     except (OSError, RecordingError) as exc:
         raise FormationError(str(exc)) from None
-    make_output_dir(out)
+    make_report_dir(out, "report")
     write_report(run, out, figures=not args.no_figures)
     if run.metrics.get("rejected_messages"):
         print(f"formation report: warning: {run.metrics['rejected_messages']} malformed message(s) in {path} "

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from deploy.argtypes import bounded_float, make_output_dir, non_negative_int, output_dir, positive_int
+from deploy.argtypes import bounded_float, make_report_dir, non_negative_int, output_dir, positive_int
 
 DURATION = bounded_float(1e-4, 1e6)  # s, as a scenario's duration_s
 STEP = bounded_float(1e-4, 10.0)  # s, as a mocap frame's period (rate_hz 0.1 to 10 kHz)
@@ -47,7 +47,7 @@ def main(args: argparse.Namespace) -> int:
     common = dict(dt=args.dt, duration=args.duration, controller=args.controller, gain=args.gain)
     if args.batch:
         return _batch(scenario, args, out, common)
-    make_output_dir(out)
+    make_report_dir(out, "sim")
     seeds = [args.seed] if args.seed is not None else None
     result = simulate(scenario, seeds=seeds, record=True, progress=Progress(f"sim {scenario.name}"), **common)
     write_report(run_from_sim(result), out, figures=not args.no_figures)
@@ -78,7 +78,7 @@ def _batch(scenario, args, out: Path, common: dict) -> int:
         poses = random_initial_poses(scenario, args.batch, seed)
     except ValueError as exc:  # no room for the followers in the box
         raise ScenarioError(f"{scenario.source}: $.randomize: {exc}") from None
-    make_output_dir(out)
+    make_report_dir(out, "sim")
     seeds = [scenario.spec.mocap.seed + seed * 100_003 + m for m in range(args.batch)]
     result = simulate(scenario, initial_poses=poses, seeds=seeds, record=False,
                       progress=Progress(f"batch {args.batch} x {scenario.name}"), **common)
