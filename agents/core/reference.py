@@ -86,14 +86,17 @@ def compile_reference(text: str, *, duration: float | None = None) -> Reference:
             return value.copy()  # a fresh array, the same numbers; broadcast_to costs ~6 us a call
         return np.broadcast_to(value, t_arr.shape).copy()
 
+    probe_t = np.array([0.0, 1.0])
     try:
-        probe = reference(np.array([0.0, 1.0]))
+        with np.errstate(all="ignore"):  # (numpy's RuntimeWarning would be a second line: the check below says it)
+            probe = reference(probe_t)
     except OverflowError:
         raise ParameterError(f"reference {text!r} overflows a float") from None
     except Exception as exc:  # noqa: BLE001 - any failure of a user expression is reported
         raise ParameterError(f"reference {text!r} cannot be evaluated: {exc}") from None
     if not np.all(np.isfinite(probe)):
-        raise ParameterError(f"reference {text!r} is not finite at t = 0 or 1")
+        k = int(np.argmax(~np.isfinite(probe)))
+        raise ParameterError(f"reference {text!r} is {probe[k]:.6g} at t = {probe_t[k]:.3f} s (it must stay finite)")
     if duration is not None:
         grid = np.linspace(0.0, duration, min(int(round(duration / PROBE_STEP_S)) + 1, PROBE_POINTS_MAX))
         with np.errstate(all="ignore"):

@@ -34,6 +34,9 @@ BAD = {
     "duplicate-follower": (BASE.replace("id = 3", "id = 2"), r"\$\.followers: follower ids must be 1\.\.3"),
     "singular-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "1 / (t - 0.5)"'),
                            r"\$\.leader\.v: reference .* is inf at t = 0\.500 s"),
+    # numpy's RuntimeWarning for sqrt of a negative number used to come out as a second line
+    "nan-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "sqrt(t - 3)"'),
+                      r"\$\.leader\.v: reference 'sqrt\(t - 3\)' is nan at t = 0\.000 s \(it must stay finite\)$"),
     "huge-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "exp(t)"'), r"\$\.leader\.v: reference .* at t = 6\.9"),
     # 1 leader + 3 followers + 1021 obstacles: one body more than a mocap frame carries
     "too-many-bodies": (BASE + "".join(f"\n[[obstacles]]\nid = {100 + k}\nposition = [{k}.0, 50.0]\n" for k in range(1021)),
@@ -81,7 +84,7 @@ def test_bad_scenario_parse_error(case):
         parse_scenario(text, "bad.toml")
 
 
-@pytest.mark.parametrize("case", ["unknown-field", "negative-gain", "disconnected-graph", "wrong-type"])
+@pytest.mark.parametrize("case", ["unknown-field", "negative-gain", "disconnected-graph", "wrong-type", "nan-reference"])
 def test_bad_scenario_cli_one_line_exit_2(tmp_path, case):
     text, pattern = BAD[case]
     path = tmp_path / f"{case}.toml"
