@@ -71,6 +71,18 @@ def refusal(scenario, kind: str, robot: int, peer: int, *, netns: bool) -> str |
     return unsupported(kind, netns=netns) or scenario.fault_target_problem(kind, robot, peer)
 
 
+def describe(kind: str, robot: int, peer: int, duration: float = 0.0) -> str:
+    """A fault for people: ``drop_link 1-2 for 5 s``, ``kill robot 2``, ``garbage for 2 s`` (-1,
+    the wire's "none", never shows)."""
+    if kind in ("drop_link", "restore_link") and robot >= 0 and peer >= 0:
+        text = f"{kind} {robot}-{peer}"
+    elif kind in ("drop_link", "restore_link") and max(robot, peer) >= 0:
+        text = f"{kind} of robot {max(robot, peer)}"
+    else:
+        text = kind + (f" robot {robot}" if robot >= 0 else "")
+    return text + (f" for {duration:g} s" if duration > 0 else "")
+
+
 def detail_of(ev) -> dict:
     """The JSON object in a fault event's ``detail`` (a FaultEvent or its recorded dict), or {}
     when it is empty or not a JSON object: anyone who may publish events may put anything there,
@@ -181,7 +193,7 @@ class FaultInjector:
 
     def _refuse(self, msg: wire.FaultRequest, reason: str) -> None:
         """Log a request not carried out and answer it (``formation fault`` prints the reason)."""
-        log.warning("fault request refused: %s %d %d: %s", msg.kind, msg.robot, msg.peer, reason)
+        log.warning("fault request refused: %s: %s", describe(msg.kind, msg.robot, msg.peer, msg.duration), reason)
         self._publish(wire.FaultEvent(
             version=wire.PROTOCOL_VERSION, seq=0, stamp=self.launcher.status.t, wall=time.time(), fault=-1,
             kind=msg.kind, phase="refused", robot=msg.robot, peer=msg.peer, detail=json.dumps({"reason": reason})))
@@ -237,7 +249,7 @@ class FaultInjector:
         self._publish(wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=0, stamp=t, wall=time.time(), fault=a.index,
                                       kind=a.kind, phase=phase, robot=a.robot, peer=a.peer,
                                       detail=json.dumps(detail) if detail else ""))
-        log.warning("fault %d %s: %s robot %d peer %d at t = %.2f s", a.index, phase, a.kind, a.robot, a.peer, t)
+        log.warning("fault %d %s: %s at t = %.2f s", a.index, phase, describe(a.kind, a.robot, a.peer, a.duration), t)
 
     def _publish(self, msg: wire.FaultEvent) -> None:
         """Number and put an event (from the launcher's loop and from zenoh's callback threads)."""

@@ -29,7 +29,7 @@ import queue
 import typing
 
 from deploy.argtypes import bounded_float, fleet_name
-from deploy.faults import detail_of
+from deploy.faults import describe, detail_of
 
 KINDS = typing.get_args(__import__("agents.wire", fromlist=["FaultKind"]).FaultKind)
 
@@ -44,7 +44,8 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link", type=int, nargs=2, metavar=("I", "J"), help="target link (drop_link, restore_link)")
     p.add_argument("--duration", type=bounded_float(0.0, 1e6), default=0.0,
                    help="simulated seconds, then undo (0: until undone; at most 1e6)")
-    p.add_argument("--fleet", type=fleet_name, default="default")
+    p.add_argument("--fleet", type=fleet_name, default=None,
+                   help="the run's fleet (default: the --scenario's `fleet`, else 'default')")
     p.add_argument("--scenario", metavar="FILE",
                    help="the fleet's scenario: check the target exists before sending (the launcher refuses it anyway)")
     add_zenoh_args(p)
@@ -72,10 +73,13 @@ def main(args: argparse.Namespace) -> int:
     for what, value in (("--robot / --link", robot), ("--link", peer)):
         if not -1 <= value <= wire.MAX_ID:
             raise FormationError(f"{what}: {value} is not a robot id (0..{wire.MAX_ID})")
+    fleet = args.fleet or "default"
     if args.scenario:
         from deploy.scenario import load_scenario
 
-        problem = load_scenario(args.scenario).fault_target_problem(args.kind, robot, peer)
+        scenario = load_scenario(args.scenario)
+        fleet = args.fleet or scenario.spec.fleet
+        problem = scenario.fault_target_problem(args.kind, robot, peer)
         if problem is not None:
             raise FormationError(f"{args.scenario}: {problem}")
     msg = wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind=args.kind, robot=robot, peer=peer,
@@ -84,7 +88,7 @@ def main(args: argparse.Namespace) -> int:
     session = open_client_until(endpoints_from(args), creds, StopFlag(), patience_s=5.0)
     if session is None:
         return 130
-    what = f"{args.kind} robot {robot} peer {peer} duration {args.duration}"
+    what = describe(args.kind, robot, peer, args.duration)
     answers: queue.Queue = queue.Queue()
     inbox = wire.Inbox(wire.FaultEvent, logging.getLogger("formation.fault"), check_seq=False)
 
@@ -94,14 +98,15 @@ def main(args: argparse.Namespace) -> int:
             answers.put(ev)
 
     with session:
-        sub = session.declare_subscriber(wire.fault_event_key(args.fleet), on_event)
-        pub = session.declare_publisher(wire.ctl_launcher_key(args.fleet))
+        sub = session.declare_subscriber(wire.fault_event_key(fleet), on_event)
+        pub = session.declare_publisher(wire.ctl_launcher_key(fleet))
         deadline = time.monotonic() + 3.0
         while not pub.matching_status.matching and time.monotonic() < deadline:
             time.sleep(0.02)
         if not pub.matching_status.matching:
-            print(f"formation fault: no launcher of fleet {args.fleet!r} is listening to this credential "
-                  "(is the run going, and is it the operator's credential?)", flush=True)
+            print(f"formation fault: no launcher of fleet {fleet!r} is listening to this credential "
+                  "(is the run going, is it the operator's credential, and is it that fleet? a scenario's "
+                  "`fleet` needs --fleet NAME or --scenario FILE)", flush=True)
             return 1
         time.sleep(0.2)  # the event subscription reaches the router before the request
         pub.put(wire.encode(msg))

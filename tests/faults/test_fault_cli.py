@@ -25,7 +25,7 @@ def test_the_fault_command_reports_the_launchers_answer(tmp_path):
         follower_2 = [pid for pid, cmd in fleet.children().items() if "--id 2" in cmd]
 
         dropped = _fault(fleet, "drop_link", "--link", "1", "2")
-        assert dropped.returncode == 0 and dropped.stdout.startswith("started drop_link robot 1 peer 2"), dropped
+        assert dropped.returncode == 0 and dropped.stdout.startswith("started drop_link 1-2 (fault "), dropped
         restored = _fault(fleet, "restore_link", "--link", "2", "1")  # the same link, named the other way round
         assert restored.returncode == 0 and "ended at t =" in restored.stdout, restored
         _fault(fleet, "drop_link", "--link", "2", "3")
