@@ -119,10 +119,17 @@ def distances(run: RunData, path: Path) -> None:
     d = metrics.pair_distances(run.poses[..., :2], run.obstacles)
     labels = metrics.pair_labels(list(range(run.poses.shape[1])), run.obstacle_ids)
     fig, ax = plt.subplots(figsize=(7, 4))
+    # robot pairs solid, robot-obstacle pairs dotted, each kind through the 10 colours: no two of
+    # the first 10 of a kind look alike (one cycle for all reused two colours in paper-avoidance's 12)
+    colours = plt.get_cmap("tab10").colors
+    n_robot_pairs = run.poses.shape[1] * (run.poses.shape[1] - 1) // 2
     for k in range(d.shape[1]):
-        ax.plot(run.t, d[:, k], lw=1, label=labels[k])
-    ax.axhline(run.r, color="r", ls="--", label=f"r = {run.r}")
-    ax.axhline(run.R, color="orange", ls="--", label=f"R = {run.R}")
+        robots = k < n_robot_pairs
+        j = k if robots else k - n_robot_pairs
+        ax.plot(run.t, d[:, k], lw=1.0 if robots else 1.3, ls="-" if robots else ":", color=colours[j % len(colours)],
+                label=labels[k] if j < 20 else None)
+    ax.axhline(run.r, color="r", ls="--", lw=1.5, label=f"r = {run.r}")
+    ax.axhline(run.R, color="orange", ls="--", lw=1.5, label=f"R = {run.R}")
     ax.set_ylim(0, max(3 * run.R, float(np.percentile(d, 5)) + run.R))
     ax.set_xlabel("t (s)")
     ax.set_ylabel("distance (m)")
