@@ -139,7 +139,7 @@ class Status:
         with self.lock:
             if self.frames == 0:
                 return f"waiting for the first frame: robots alive {robots}/{n_robots}"
-            return (f"t = {self.t:7.2f} s  E = {self.E:9.4g}  min distance = {self.min_distance:6.3f} m "
+            return (f"t = {self.t:7.2f} s  E = {self.E:9.4g}  closest now = {self.min_distance:6.3f} m "
                     f"(r = {self.r})  robots alive {robots}/{n_robots}")
 
 
