@@ -79,6 +79,7 @@ class MocapNode:
         self.frame_wall: dict[int, float] = {}
         self.latency_ms: dict[int, deque[float]] = {r: deque(maxlen=LATENCY_KEPT) for r in self.robot_ids}
         self.missed: dict[int, int] = {r: 0 for r in self.robot_ids}
+        self.absent: dict[int, int] = {r: 0 for r in self.robot_ids}  # ticks with its token gone, unanswered
         self.answered: dict[int, int] = {r: 0 for r in self.robot_ids}
         self.paused_frames = 0  # frames published paused (counted in `tick`, answered by none)
         # Holds (lockstep with the launcher, `--hold-for-faults`): the world pauses at the first frame
@@ -280,8 +281,11 @@ class MocapNode:
                         self.paused_frames += 1
                     else:
                         for r in self.robot_ids:
-                            if r not in self.cmd_for_tick and str(r) in self.presence:
-                                self.missed[r] += 1
+                            if r not in self.cmd_for_tick:
+                                if str(r) in self.presence:
+                                    self.missed[r] += 1
+                                else:  # killed, partitioned, not started yet: not a robot that was late
+                                    self.absent[r] += 1
                 if not paused:
                     v, w = self.commands_for_step()
                     self.world.apply(v[None], w[None])
@@ -326,7 +330,7 @@ class MocapNode:
         for r in self.robot_ids:
             lat = np.array(self.latency_ms[r])
             robots[str(r)] = {
-                "answered": self.answered[r], "missed": self.missed[r], "ticks": self.tick,
+                "answered": self.answered[r], "missed": self.missed[r], "absent": self.absent[r], "ticks": self.tick,
                 "missed_ratio": self.missed[r] / max(running, 1),
                 "p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
                 "p99_ms": float(np.percentile(lat, 99)) if lat.size else None,

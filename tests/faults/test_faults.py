@@ -55,6 +55,13 @@ def test_killed_follower_is_avoided_and_rejoins(tmp_path):
     assert row["liveliness_gone_ms"] <= 100.0, row
     assert row["neighbour_stale_after_s"] <= 0.5, row
     assert row["recover_s"] is not None and row["recover_s"] <= 15.0, row
+    # every unpaused frame is answered, missed or, while its token is gone, absent (5 s of kill:
+    # 500 frames, and more until the restarted process is up)
+    stats = res["fleet"].mocap_stats()
+    robot = stats["robots"]["3"]
+    assert robot["absent"] >= 400 and robot["answered"] + robot["missed"] + robot["absent"] == (
+        stats["ticks"] - stats["paused_frames"]), stats
+    assert stats["robots"]["1"]["absent"] == 0, stats
     restarted = (res["run_dir"] / "logs" / "follower-3-2.log").read_text()
     assert re.search(r"follower 3 initialised its estimate from [12] peer", restarted), restarted[-2000:]
 
