@@ -202,7 +202,7 @@ def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "St
             if time.monotonic() > deadline:
                 raise RouterUnreachable(f"no router at {where} after {attempt} attempts in {patience_s:g} s: "
                                         f"{reason}") from None
-            if attempt == 1:
+            if attempt == 1 and verdict != "refused":  # (a refusal is said once it is sure, above)
                 log.warning("router unreachable at %s (%s): retrying", where, reason)
         if stop.wait(0.1):
             return None

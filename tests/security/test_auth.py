@@ -52,7 +52,7 @@ def test_a_refused_session_does_not_disturb_the_router(security, router):
 
 
 @pytest.mark.parametrize("case", ["no credentials", "wrong password"])
-def test_a_refused_login_says_so_instead_of_no_router(security, router, case):
+def test_a_refused_login_says_so_instead_of_no_router(security, router, case, caplog):
     from agents.transport import SessionRefused, StopFlag, open_client_until
 
     good = security.credentials_for("follower-1")
@@ -62,6 +62,8 @@ def test_a_refused_login_says_so_instead_of_no_router(security, router, case):
                        + ("no credentials given" if creds is None else "the credentials of user 'follower-1'")):
         open_client_until(security.endpoints, creds, StopFlag(install=False), patience_s=30.0)
     assert time.monotonic() - t0 < 10.0  # two refused attempts, not the whole patience
+    # and no "router unreachable ... retrying" warning before it (the router was there all along)
+    assert not [r for r in caplog.records if "unreachable" in r.getMessage()], caplog.text
 
 
 def test_an_absent_router_is_still_retried_and_reported_as_unreachable(security):
