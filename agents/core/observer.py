@@ -37,8 +37,9 @@ of a fleet (or a batch of fleets), a follower process with itself alone.
   stays there, so no chattering. ``implicit=False`` gives the literal explicit form.
 * ``eta_i = a_i0 + sum_m a_im`` counts only the links that are present (a stale or dropped
   neighbour has weight 0, and so does a pinned follower's lost leader link). A follower with
-  every link gone (eta_i = 0) dead-reckons: its position/heading estimate keeps moving at its
-  last rate and its velocity estimates hold.
+  every link gone (eta_i = 0) dead-reckons: its velocity estimates hold, and its position rate
+  turns by its heading rate every step (the heading rate kept), so the estimate goes on along the
+  arc a leader at constant (v, w) drives; at tick 0, with no rate yet, it holds.
 """
 
 from __future__ import annotations
@@ -194,7 +195,7 @@ def observer_step(
         rate_new *= omega
         rate_new += (1.0 - omega) * rate
     if not alive:
-        rate_new = np.where(eta[..., None] > 0, rate_new, rate)
+        rate_new = np.where(eta[..., None] > 0, rate_new, _turned(rate, dt))
     out = np.empty_like(e)
     pos = out[..., :TH + 1]
     np.multiply(rate_new, dt, out=pos)
@@ -225,6 +226,22 @@ def observer_step(
     if not alive:
         vel_new[...] = np.where(eta[..., None] > 0, vel_new, vel)
     return out, rate_new
+
+
+def _turned(rate: Array, dt: float) -> Array:
+    """A follower with no link left dead-reckons (module docstring): its position rate turned by
+    its heading rate over the step, as a leader's velocity turns on an arc, the heading rate kept.
+    A settled estimate then follows a leader driving at constant (v, w) on its circle: within
+    1 mm after 4 s of paper-avoidance's leader, where moving at the last rate alone went off along
+    the tangent, 0.23 m (tests/unit/test_observer.py). A zero rate (tick 0, nothing heard yet)
+    stays zero."""
+    turn = rate[..., TH] * dt
+    cos, sin = np.cos(turn), np.sin(turn)
+    out = np.empty_like(rate)
+    out[..., X] = cos * rate[..., X] - sin * rate[..., Y]
+    out[..., Y] = sin * rate[..., X] + cos * rate[..., Y]
+    out[..., TH] = rate[..., TH]
+    return out
 
 
 def _contract(weight: Array, z: Array, like: Array) -> Array:

@@ -39,14 +39,34 @@ def test_explicit_sign_term_chatters():
     assert tail.max() > 0.005  # sigma * dt = 0.02 per step: the literal form never settles exactly
 
 
+def _isolated_step(est, rate, dt):
+    return observer_step(est, rate, np.zeros((1, 5)), np.zeros((1, 3)), np.zeros(1), np.zeros(5), np.zeros(3),
+                         np.array(0.0), ObserverParams(), dt)
+
+
 def test_every_link_lost_dead_reckons():
-    params = ObserverParams()
     est = np.array([1.0, 2.0, 0.5, 0.3, 0.1])
     rate = np.array([0.1, -0.2, 0.05])
-    new, new_rate = observer_step(est, rate, np.zeros((1, 5)), np.zeros((1, 3)), np.zeros(1), np.zeros(5),
-                                  np.zeros(3), np.array(0.0), params, 0.1)
-    assert np.allclose(new_rate, rate)
-    assert np.allclose(new[:3], est[:3] + 0.1 * rate) and np.allclose(new[3:], est[3:])
+    new, new_rate = _isolated_step(est, rate, 0.1)
+    turn = 0.05 * 0.1  # the position rate turns by the heading rate over the step
+    assert np.allclose(new_rate, [0.1 * np.cos(turn) + 0.2 * np.sin(turn), 0.1 * np.sin(turn) - 0.2 * np.cos(turn), 0.05])
+    assert np.allclose(new[:3], est[:3] + 0.1 * new_rate) and np.allclose(new[3:], est[3:])
+    new, new_rate = _isolated_step(est, np.zeros(3), 0.1)  # tick 0: no rate yet, it holds
+    assert np.array_equal(new, est) and not new_rate.any()
+
+
+def test_a_cut_off_estimate_follows_a_leader_on_its_circle():
+    """An estimate settled on a leader driving at constant (v, w) goes on along its arc when every
+    link is gone: 4 s of paper-avoidance's leader (v 0.1, w 0.3) stay within 1 mm of it (moving at
+    the last rate alone, along the tangent, ended 0.23 m off)."""
+    v, w, dt = 0.1, 0.3, 0.01
+    leader = np.array([3.0, 0.0, 0.6, v, w])
+    est, rate = leader.copy(), leader_rates(leader)
+    for _ in range(400):
+        est, rate = _isolated_step(est, rate, dt)
+    th = 0.6 + w * 4.0
+    exact = [3.0 + v / w * (np.sin(th) - np.sin(0.6)), -v / w * (np.cos(th) - np.cos(0.6)), th]
+    assert np.abs(est[:3] - exact).max() < 1e-3, (est, exact)
 
 
 def test_heading_consensus_across_the_cut():
