@@ -447,8 +447,6 @@ class Launcher:
 
     # -- the run ----------------------------------------------------------------------------
     def run(self) -> int:
-        for p in self.routers:
-            print(f"router: {p.client}" + (f" ({p.host})" if len(self.routers) > 1 else ""), flush=True)
         print(f"run: {self.run_dir}", flush=True)
         rc = 0
         try:
@@ -470,6 +468,8 @@ class Launcher:
             self.start_router()
             if self.stop:  # stopped while the router came up: no fleet to start
                 raise RouterStartError("stopped while the router came up")
+            for p in self.routers:  # (once they listen: a port taken is one error line, not this first)
+                print(f"router: {p.client}" + (f" ({p.host})" if len(self.routers) > 1 else ""), flush=True)
             with open_client([self.endpoint], self.local_credentials("injector")) as session:
                 presence = Presence(wire.alive_prefix(self.fleet))
                 self._frames = session.declare_subscriber(wire.frame_key(self.fleet), zenoh.handlers.RingChannel(1))
