@@ -65,3 +65,41 @@ def test_on_a_terminal_the_end_line_is_a_line_of_its_own(tmp_path):
     assert "\rrobots" in text or "\rt = " in text or "\rwaiting" in text, text[-1000:]  # a status line was drawn
     ends = [line for line in text.split("\n") if "end: t = " in line]
     assert len(ends) == 1 and ends[0].startswith("end: t = 2.00 s"), text[-1000:]
+
+
+def test_a_dashboard_on_an_ipv6_address_prints_a_url_that_works(tmp_path):
+    """An IPv6 host goes in brackets in the URL (http://::1:8080 is no URL); the page is served
+    there. No router is needed: the dashboard serves and retries the router meanwhile."""
+    import socket
+    import time
+    import urllib.request
+
+    from tests.support import stop_process
+
+    with socket.socket(socket.AF_INET6) as s:  # a port free on ::1
+        s.bind(("::1", 0))
+        port = s.getsockname()[1]
+    log = (tmp_path / "dashboard.log").open("w+")
+    proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "dashboard", "--host", "::1", "--port", str(port),
+                             "--router", f"tcp/127.0.0.1:{free_port()}"], stdout=log, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 60
+        url = None
+        while url is None and time.monotonic() < deadline and proc.poll() is None:
+            lines = [x for x in (tmp_path / "dashboard.log").read_text().splitlines() if x.startswith("dashboard: ")]
+            url = lines[0].split(" ", 1)[1] if lines else None
+            time.sleep(0.1)
+        assert url == f"http://[::1]:{port}", (tmp_path / "dashboard.log").read_text()
+        page = None
+        while page is None and time.monotonic() < deadline:
+            try:
+                with urllib.request.urlopen(url, timeout=5) as r:
+                    page = (r.status, r.read(200))
+            except OSError:
+                time.sleep(0.2)
+        assert page is not None and page[0] == 200, (tmp_path / "dashboard.log").read_text()
+    finally:
+        rc = stop_process(proc, timeout=15)
+        log.close()
+    assert rc == 0, (tmp_path / "dashboard.log").read_text()[-2000:]
