@@ -450,18 +450,18 @@ class PanelView:
             self.min_distance = gui.add_text("Min distance", "-", disabled=True,
                                              hint="smallest robot-robot / robot-obstacle centre distance, with r")
         with gui.add_folder("Plots", order=30):
-            empty = np.zeros(0)
+            empty = _no_points(1)
             # a log axis with one labelled line per decade (uPlot's own labels of a log axis read
             # "0" below 1e-3, and its minor lines fill the plot); E below 1e-6 is settled anyway
             decades = tuple(10.0 ** k for k in range(E_PLOT_DECADES[0], E_PLOT_DECADES[1] + 1))
             self.plot_E = gui.add_uplot(
-                data=(empty, empty), series=({"label": "t (s)"}, {"label": "E(t)", "stroke": "#1f77b4", "width": 2}),
+                data=empty, series=({"label": "t (s)"}, {"label": "E(t)", "stroke": "#1f77b4", "width": 2}),
                 scales={"x": {"time": False}, "y": {"distr": 3, "range": (decades[0], decades[-1])}},
                 axes=({}, {"splits": decades, "size": 48,  # a line per decade, a label every other one
                            "values": tuple(_decade_label(d) if round(np.log10(d)) % 2 == 0 else "" for d in decades)}),
                 padding=(14, 8, 0, 0), title="E(t)", aspect=2.0)
             self.plot_d = gui.add_uplot(
-                data=(empty, empty, empty),
+                data=_no_points(2),
                 series=({"label": "t (s)"}, {"label": "min distance (m)", "stroke": "#2ca02c", "width": 2},
                         {"label": "r", "stroke": "#d62728", "width": 1, "dash": [6, 4]}),
                 scales={"x": {"time": False}}, title="Min distance", aspect=2.0)
@@ -505,9 +505,8 @@ class PanelView:
         t, E, d = scene.history
         if t.size == 0:
             if self._last_hist_len != 0:
-                empty = np.zeros(0)
-                self.plot_E.data = (empty, empty)
-                self.plot_d.data = (empty, empty, empty)
+                self.plot_E.data = _no_points(1)
+                self.plot_d.data = _no_points(2)
                 self._last_hist_len = 0
             return
         stride = max(1, int(math.ceil(t.size / self.PLOT_POINTS)))
@@ -517,6 +516,14 @@ class PanelView:
         okd = np.isfinite(d)
         self.plot_d.data = (t[okd], d[okd], np.full(int(okd.sum()), scene.panel.r))
         self._last_hist_len = t.size
+
+
+def _no_points(n_series: int) -> tuple[np.ndarray, ...]:
+    """What a panel plot shows before its first point: one point at t = 0, NaN in every series.
+    Not zero-length arrays: a uPlot the page drew with no point at all never draws again (seen
+    after Pause, Reset world, Resume: blank for good in the open tab; viser 1.1.1's uPlot, and the
+    same for a tab open before the first frame)."""
+    return (np.zeros(1), *(np.full(1, np.nan) for _ in range(n_series)))
 
 
 def _empty_scene() -> Scene:

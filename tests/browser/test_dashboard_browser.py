@@ -255,6 +255,45 @@ def test_E_falls_after_a_reset(page):
     wait_until(lambda: gui_input(page, "World").input_value() == "running", UI_S, "World: running")
 
 
+def _plot_pixels(page, title: str, rgb: tuple[int, int, int]) -> int:
+    """Pixels of a panel plot's canvas within 40 of colour ``rgb`` (its line)."""
+    from PIL import Image
+
+    plot = page.locator(".uplot").filter(has_text=title).first
+    png = plot.locator("canvas").first.screenshot(timeout=60_000)
+    a = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int64)
+    return int((np.abs(a - np.array(rgb)).max(axis=-1) < 40).sum())
+
+
+def test_the_plots_draw_again_after_a_reset_while_paused(page):
+    """Pause, Reset world (the history is emptied and stays empty while paused), Resume: the E(t)
+    and min-distance plots went blank for good in the open tab (only their axes drawn), though the
+    server had the new history (a second tab showed it)."""
+    _wait_for_plot_lines(page, "before the reset")
+    click(page, "Pause")
+    wait_until(lambda: gui_input(page, "World").input_value() == "paused", UI_S, "World: paused")
+    click(page, "Reset world")
+    wait_until(lambda: gui_float(page, "Sim time") == 0.0, UI_S, "the reset to show in Sim time")
+    time.sleep(2.0)  # several plot updates while paused after the reset
+    click(page, "Resume")
+    wait_until(lambda: gui_float(page, "Sim time") > 3.0, 60.0, "3 s of simulated time")
+    _wait_for_plot_lines(page, "after the reset")
+
+
+def _wait_for_plot_lines(page, when: str) -> None:
+    seen = []
+    deadline = time.monotonic() + UI_S
+    while True:
+        seen.append((_plot_pixels(page, "E(t)", (31, 119, 180)), _plot_pixels(page, "Min distance", (44, 160, 44))))
+        if seen[-1][0] > 30 and seen[-1][1] > 30:
+            return
+        if time.monotonic() > deadline:
+            ARTIFACTS.mkdir(exist_ok=True)
+            page.screenshot(path=str(ARTIFACTS / "plots-blank.png"))
+            raise AssertionError(f"the plots drew no line {when}: line pixels (E, distance) {seen}")
+        time.sleep(0.5)
+
+
 def test_pause_and_resume(page):
     click(page, "Pause")
     wait_until(lambda: gui_input(page, "World").input_value() == "paused", UI_S, "World: paused")
