@@ -470,17 +470,37 @@ class SceneModel:
             self.alive.add(name)
         else:
             self.alive.discard(name)
+            self._forget_process(name)
 
     def set_alive(self, names: Iterable[str]) -> None:
         """Replace the set of live tokens (a snapshot of :class:`agents.transport.Presence`)."""
+        gone = self.alive - set(names)
         self.alive = set(names)
+        for name in gone:
+            self._forget_process(name)
+
+    def _forget_process(self, name: str) -> None:
+        """A robot's token went: what its process said (telemetry, estimate, command) is not its
+        state any more. It showed as the dead process's last words: watchdog "ok", a latency, an
+        estimate chevron standing where it was. Its body stays (the mocap still sees it)."""
+        robot = wire.robot_of_alive(name)
+        if robot is not None:
+            for table in (self.telemetry, self.estimates, self.commands):
+                table.pop(robot, None)
 
     def clear_series(self) -> None:
-        """Forget trails and plot history (on a world reset, or a replay seek)."""
+        """Forget what belongs to the run before (on a world reset, or a replay seek): trails, plot
+        history, and the robots' last telemetry, estimates and commands (after a reset while
+        paused the table showed the old run's observer errors, and its chevrons stood at the
+        leader, until the robots answered again)."""
         self._trails.clear()
         self._hist_t.clear()
         self._hist_E.clear()
         self._hist_d.clear()
+        self.telemetry.clear()
+        self.estimates.clear()
+        self.commands.clear()
+        self.leader = None
 
     # -- derived ----------------------------------------------------------------------------
     @property

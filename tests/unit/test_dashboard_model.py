@@ -235,6 +235,42 @@ def test_history_is_bounded_skips_pauses_and_clears_on_a_world_reset():
     assert all(tr.shape[0] == 1 for tr in sc.trails.values())
 
 
+def test_a_reset_forgets_the_old_runs_estimates_telemetry_and_commands():
+    """After a reset while paused the table showed the old run's observer errors and the chevrons
+    stood at the leader, until the robots answered again (a browser review)."""
+    model = SceneModel(n_followers=1, xi={1: (-1.0, 0.0)})
+    model.set_alive({"0", "1"})
+    model.on_frame(frame(100, 1.0, {0: (0, 0, 0), 1: (-1, 0, 0)}), 0.0)
+    model.on_leader(leader_state(1.0, 0.0, 0.0, 0.0), 0.0)
+    model.on_estimate(estimate(1, 1.0, 0.0, 0.0, 0.0), 0.0)
+    model.on_telemetry(telemetry(1, 100), 0.0)
+    model.on_command(wire.Command(version=V, sender=1, seq=100, stamp=1.0, wall=0.0, v=0.3, w=0.0, frame_wall=0.0), 0.0)
+    (row,) = model.scene(0.0).rows
+    assert row.observer_error == 0.0 and row.watchdog == "ok" and model.scene(0.0).ghosts
+    model.on_frame(frame(101, 0.0, {0: (0, 0, 0), 1: (-1, 0, 0)}, paused=True), 0.0)  # reset, paused
+    sc = model.scene(0.0)
+    (row,) = sc.rows
+    assert math.isnan(row.observer_error) and row.watchdog == "-" and math.isnan(row.v) and not sc.ghosts
+    assert model.xi[1] == (0.0, 0.0)  # the offset the follower last reported stays (a preset survives a reset)
+
+
+def test_a_robot_whose_token_went_shows_nothing_of_its_dead_process():
+    model = SceneModel(n_followers=2)
+    model.set_alive({"0", "1", "2"})
+    model.on_frame(frame(0, 0.0, {0: (0, 0, 0), 1: (-1, 0, 0), 2: (-1, 1, 0)}), 0.0)
+    for i in (1, 2):
+        model.on_telemetry(telemetry(i, 0, latency=2.2), 0.0)
+        model.on_estimate(estimate(i, 0.0, 0.1, 0.0, 0.0), 0.0)
+    model.on_alive("2", False)  # killed
+    sc = model.scene(0.0)
+    rows = {r.id: r for r in sc.rows}
+    assert rows[1].watchdog == "ok" and rows[1].latency_ms == 2.2
+    assert rows[2].watchdog == "-" and math.isnan(rows[2].latency_ms) and not rows[2].online
+    assert set(sc.ghosts) == {1} and {b.id for b in sc.bodies} >= {0, 1, 2}  # its body stays
+    model.set_alive({"0", "2"})  # a snapshot without follower 1
+    assert not model.scene(0.0).ghosts
+
+
 # -- streams: only the latest sample --------------------------------------------------------------
 def test_the_follower_table_shows_the_latest_telemetry_and_command():
     model = SceneModel(n_followers=2)
