@@ -120,7 +120,7 @@ def main(args: argparse.Namespace) -> int:
                  "n=0",
                  "until grep -q '^router: ' router.log; do",
                  "  if ! kill -0 $router 2> /dev/null || [ $n -ge 150 ]; then",
-                 f"    echo \"start.sh: the router did not come up; router.log ends:\" >&2; tail -n 3 router.log >&2; exit 1",
+                 "    echo \"start.sh: the router did not come up; router.log ends:\" >&2; tail -n 3 router.log >&2; exit 1",
                  "  fi",
                  "  n=$((n + 1)); sleep 0.1",
                  "done"]
