@@ -379,7 +379,7 @@ class Launcher:
             router = self.child(plan.name)
             # stamped before the signal: the recorder can log the clients' tokens gone before wait()
             # returns here, and the fault report looks for them from this time on (they were missed
-            # about 1 run in 4 when stamped after, and the report took the end of the run for them)
+            # in 1 of 5 runs seen when stamped after, and the report took the end of the run for them)
             self.router_times["killed_wall"] = time.time()
             if router is not None and router.proc is not None and router.proc.poll() is None:
                 router.expected_exit = True
