@@ -54,10 +54,32 @@ def trajectories(run: RunData, path: Path) -> None:
     _save(fig, path)
 
 
+def fault_spans(run: RunData) -> list[tuple[float, float, str]]:
+    """(start, end, label) of each fault of a recorded run (its fault report, in run.metrics);
+    a fault still going at the end runs to the last tick. Empty for a simulation."""
+    end_of_run = float(run.t[-1]) if len(run.t) else 0.0
+    spans = []
+    for row in run.metrics.get("faults") or ():
+        end = row["end_s"] if row.get("end_s") is not None else end_of_run
+        target = (f" {row['robot']}-{row['peer']}" if row["kind"] == "drop_link"
+                  else f" {row['robot']}" if row.get("robot", -1) >= 0 else "")
+        spans.append((float(row["start_s"]), float(end), f"#{row['fault']} {row['kind']}{target}"))
+    return spans
+
+
+def _shade_faults(ax, run: RunData) -> None:
+    """Grey bands over the faults' intervals, each named at its start, so a bump in a curve can be
+    matched to the fault that made it."""
+    for k, (start, end, label) in enumerate(fault_spans(run)):
+        ax.axvspan(start, max(end, start + 1e-3), color="0.5", alpha=0.15, lw=0, label="fault" if k == 0 else None)
+        ax.text(start, 0.98, label, transform=ax.get_xaxis_transform(), fontsize=6, va="top", rotation=90)
+
+
 def criterion(run: RunData, path: Path) -> None:
-    """E(t) of section V-A-1 (Fig. 6), log scale."""
+    """E(t) of section V-A-1 (Fig. 6), log scale; a recorded run's faults shaded."""
     fig, ax = plt.subplots(figsize=(7, 3.5))
     ax.semilogy(run.t, np.maximum(run.E, 1e-12))
+    _shade_faults(ax, run)
     ax.axhline(metrics.SETTLE_E, color="k", ls=":", lw=0.8, label=f"E = {metrics.SETTLE_E}")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("E(t)")
@@ -115,7 +137,8 @@ def input_errors(run: RunData, path: Path) -> None:
 
 
 def distances(run: RunData, path: Path) -> None:
-    """Distances of every pair of objects with the r and R lines (Figs. 12, 21)."""
+    """Distances of every pair of objects with the r and R lines (Figs. 12, 21); a recorded run's
+    faults shaded."""
     d = metrics.pair_distances(run.poses[..., :2], run.obstacles)
     labels = metrics.pair_labels(list(range(run.poses.shape[1])), run.obstacle_ids)
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -128,6 +151,7 @@ def distances(run: RunData, path: Path) -> None:
         j = k if robots else k - n_robot_pairs
         ax.plot(run.t, d[:, k], lw=1.0 if robots else 1.3, ls="-" if robots else ":", color=colours[j % len(colours)],
                 label=labels[k] if j < 20 else None)
+    _shade_faults(ax, run)
     ax.axhline(run.r, color="r", ls="--", lw=1.5, label=f"r = {run.r}")
     ax.axhline(run.R, color="orange", ls="--", lw=1.5, label=f"R = {run.R}")
     ax.set_ylim(0, max(3 * run.R, float(np.percentile(d, 5)) + run.R))

@@ -146,3 +146,29 @@ def test_every_gain_is_kept_and_gains_csv_has_the_pairs_that_moved(tmp_path):
     # a static gain never moves: the file has the times alone
     write_report(run_from_sim(simulate(_one(), gain="static")), tmp_path / "static", figures=False)
     assert (tmp_path / "static" / "gains.csv").read_text().splitlines()[0] == "t"
+
+
+def test_a_recorded_runs_faults_are_shaded_in_the_E_and_distance_figures(tmp_path):
+    """A bump in E(t) could not be matched to the fault that made it (user-journey review): the
+    fault report's intervals are grey bands, each named; a fault still going runs to the end."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mocap_sim import figures
+
+    run = run_from_sim(simulate(parse_scenario(ONE_FOLLOWER.format(leader_theta=0.0), "one.toml"), record=True))
+    assert figures.fault_spans(run) == []  # a simulation has none
+    run.metrics["faults"] = [
+        {"fault": 0, "kind": "drop_link", "robot": 1, "peer": 2, "start_s": 0.5, "end_s": 1.0},
+        {"fault": 1, "kind": "garbage", "robot": -1, "peer": -1, "start_s": 1.5, "end_s": None},
+    ]
+    assert figures.fault_spans(run) == [(0.5, 1.0, "#0 drop_link 1-2"), (1.5, float(run.t[-1]), "#1 garbage")]
+    fig, ax = plt.subplots()
+    figures._shade_faults(ax, run)
+    assert len(ax.patches) == 2 and [t.get_text() for t in ax.texts] == ["#0 drop_link 1-2", "#1 garbage"]
+    plt.close(fig)
+    figures.criterion(run, tmp_path / "E.png")
+    figures.distances(run, tmp_path / "d.png")
+    assert (tmp_path / "E.png").stat().st_size > 0 and (tmp_path / "d.png").stat().st_size > 0
