@@ -21,8 +21,8 @@ Definitions (the same as the README's, computed from what the dashboard receives
 * **Link health**: follower i's telemetry reports the state of each incoming link (from peer j,
   or from the leader, peer 0). An edge i-j is drawn in the worst state of its two directions
   (dropped > stale > missing > fresh); a direction whose follower is offline or has sent no
-  telemetry for ``telemetry_timeout_s`` is unknown and does not count; an edge with no known
-  direction is "unknown".
+  telemetry for ``telemetry_timeout_s`` (while the world runs: robots do not answer a paused
+  one) is unknown and does not count; an edge with no known direction is "unknown".
 * **Trail fade**: a trail point's weight in [0, 1] (1 at the newest point, 0 where the trail
   ends; a robot that stands still adds no point, so after ``trail_fade_s`` its trail is gone),
   the square root of the smaller of its age ramp (1 - age / ``trail_fade_s``, age in simulated
@@ -607,8 +607,11 @@ class SceneModel:
     def _link_directions(self, now_wall: float) -> dict[tuple[int, int], tuple[str, float]]:
         """(receiver, sender) -> (state, age) from telemetry that still counts."""
         out: dict[tuple[int, int], tuple[str, float]] = {}
+        # robots do not answer a paused world: their last telemetry stands until it resumes (the
+        # links read "unknown" a second into every pause, like a network fault)
+        paused = self.frame is not None and self.frame.paused
         for i, st in self.telemetry.items():
-            if str(i) not in self.alive or now_wall - st.recv_wall > self.telemetry_timeout_s:
+            if str(i) not in self.alive or (now_wall - st.recv_wall > self.telemetry_timeout_s and not paused):
                 continue
             tel: wire.Telemetry = st.msg  # type: ignore[assignment]
             for link in tel.links:

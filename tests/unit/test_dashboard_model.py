@@ -625,6 +625,9 @@ def test_link_states_from_silent_or_offline_followers_do_not_count():
     model.set_alive({"1"})  # follower 2 went away: its report no longer counts
     assert {e.label: e.state for e in model.scene(0.5).edges} == {"1-2": "fresh"}
     assert {e.label: e.state for e in model.scene(1.5).edges} == {"1-2": "unknown"}  # 1's report too old
+    model.on_frame(frame(0, 1.0, {1: (0, 0, 0), 2: (1, 0, 0)}, paused=True), 1.5)
+    # while the world is paused nobody reports: the last report stands, not "unknown"
+    assert {e.label: e.state for e in model.scene(9.0).edges} == {"1-2": "fresh"}
 
 
 def test_without_a_scenario_the_graph_is_learnt_from_telemetry():
