@@ -505,17 +505,23 @@ class PanelView:
         t, E, d = scene.history
         if t.size == 0:
             if self._last_hist_len != 0:
-                self.plot_E.data = _no_points(1)
-                self.plot_d.data = _no_points(2)
+                _set_plot(self.plot_E, t, E)
+                _set_plot(self.plot_d, t, d, d)
                 self._last_hist_len = 0
             return
         stride = max(1, int(math.ceil(t.size / self.PLOT_POINTS)))
         t, E, d = t[::-1][::stride][::-1], E[::-1][::stride][::-1], d[::-1][::stride][::-1]  # keep the newest
         ok = np.isfinite(E) & (E > 0)
-        self.plot_E.data = (t[ok], E[ok])
+        _set_plot(self.plot_E, t[ok], E[ok])
         okd = np.isfinite(d)
-        self.plot_d.data = (t[okd], d[okd], np.full(int(okd.sum()), scene.panel.r))
+        _set_plot(self.plot_d, t[okd], d[okd], np.full(int(okd.sum()), scene.panel.r))
         self._last_hist_len = t.size
+
+
+def _set_plot(plot, t: np.ndarray, *series: np.ndarray) -> None:
+    """A panel plot's data, or :func:`_no_points` when there is no point (a history just cleared,
+    or one whose E is not known yet: every point filtered out)."""
+    plot.data = (t, *series) if t.size else _no_points(len(series))
 
 
 def _no_points(n_series: int) -> tuple[np.ndarray, ...]:

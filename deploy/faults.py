@@ -115,6 +115,18 @@ class Action:
     start_wall: float | None = None
 
 
+def _start_due(a: Action, t: float) -> bool:
+    """Whether fault ``a`` is to start at sim time t (and has not)."""
+    return not a.started and t >= a.at - FAULT_TIME_EPS_S  # a plan time on a tick is met on that tick
+
+
+def _end_due(a: Action, t: float) -> bool:
+    """Whether fault ``a`` is to end at sim time t: undone on request, or its duration is over (a
+    router restart ends when the clients are back, see poll)."""
+    return (a.started and not a.ended and a.start_t is not None and a.kind != "restart_router"
+            and (a.end_now or (a.duration > 0 and t >= a.start_t + a.duration - FAULT_TIME_EPS_S)))
+
+
 class FaultInjector:
     """Executes faults for a launcher. ``launcher`` provides: ``fleet``, ``sc`` (scenario),
     ``kill_follower(i)``, ``restart_follower(i)``, ``restart_router(down_s)``, ``partition(i)``,
@@ -129,8 +141,7 @@ class FaultInjector:
         self._pub_lock = threading.Lock()
         self.seq = 0
         self._garbage_threads: list[threading.Thread] = []
-        self._closing = False
-        self._closed = False  # the event publisher is undeclared
+        self._closing = False  # close() began: no request is taken, no event published
         self.requested = 0  # faults asked for at run time (formation fault), not in the plan
         self.pub = session.declare_publisher(wire.fault_event_key(self.fleet))
         for k, f in enumerate(launcher.sc.spec.faults):
@@ -180,14 +191,12 @@ class FaultInjector:
         running = self.launcher.follower_running(robot)
         pending = None
         t = self.launcher.status.t
-        eps = FAULT_TIME_EPS_S
         for a in self.actions:
             if a.kind not in ("kill", "restart") or a.robot != robot:
                 continue
-            if not a.started and a.at <= t + eps:
+            if _start_due(a, t):
                 running, pending = a.kind == "restart", a.kind
-            elif (a.kind == "kill" and a.started and not a.ended and a.start_t is not None and a.duration > 0
-                  and t >= a.start_t + a.duration - eps):
+            elif a.kind == "kill" and _end_due(a, t):
                 running, pending = True, "restart"  # a timed kill whose end (a restart) is due
         return running, pending
 
@@ -201,23 +210,20 @@ class FaultInjector:
     def close(self) -> None:
         """Stop taking requests and wait (bounded) for garbage still being sent: the session
         closes after this, and a put on a closed session raises."""
-        self._closing = True  # (a request zenoh still delivers after the undeclare is dropped)
+        with self._pub_lock:  # (a request zenoh still delivers after the undeclare is dropped)
+            self._closing = True
         self.sub.undeclare()
         for thread in self._garbage_threads:
             thread.join(timeout=2.0)
         with self._pub_lock:
-            self._closed = True
             self.pub.undeclare()
 
     def poll(self) -> None:
         """Start and end what is due (called by the launcher several times per second)."""
         t = self.launcher.status.t
-        eps = FAULT_TIME_EPS_S  # frame stamps are k * dt: a plan time on a tick is met on that tick
         with self.lock:
-            due = [a for a in self.actions if not a.started and t >= a.at - eps]
-            ending = [a for a in self.actions if a.started and not a.ended and a.start_t is not None
-                      and a.kind != "restart_router"
-                      and (a.end_now or (a.duration > 0 and t >= a.start_t + a.duration - eps))]
+            due = [a for a in self.actions if _start_due(a, t)]
+            ending = [a for a in self.actions if _end_due(a, t)]
         for a in due:
             with self.lock:  # a request's check (_on_request) sees a fault either due or done, never halfway
                 a.started = True
@@ -254,7 +260,7 @@ class FaultInjector:
     def _publish(self, msg: wire.FaultEvent) -> None:
         """Number and put an event (from the launcher's loop and from zenoh's callback threads)."""
         with self._pub_lock:
-            if self._closed:  # an answer to a request that came as the run ended: nobody to tell
+            if self._closing:  # an answer to a request that came as the run ended: nobody to tell
                 return
             self.seq += 1
             self.pub.put(wire.encode(msgspec.structs.replace(msg, seq=self.seq)))

@@ -201,7 +201,7 @@ def main(args: argparse.Namespace) -> int:
     fleet = args.fleet
     if args.scenario:
         scenario = load_scenario(args.scenario)  # a bad or missing file: one line (ScenarioError)
-        text = Path(args.scenario).read_text(encoding="utf-8-sig")
+        text = scenario.text  # (read once: a pipe has nothing left for a second read)
         if args.fleet == "default":
             fleet = scenario.spec.fleet
     check_output_file(args.file, args.file)

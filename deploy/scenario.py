@@ -193,9 +193,10 @@ class Scenario:
     each row of a (B, ...) array.
     """
 
-    def __init__(self, spec: ScenarioSpec, source: str = "<scenario>") -> None:
+    def __init__(self, spec: ScenarioSpec, source: str = "<scenario>", text: str | None = None) -> None:
         self.spec = spec
         self.source = source
+        self.text = text  # the TOML it was parsed from (to store or copy as it is), if any
         self._check()
 
     # -- checks -----------------------------------------------------------------------------
@@ -453,7 +454,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         if msg.startswith("Invalid enum value") and (allowed := _allowed_values(path)):
             msg += f" (one of {', '.join(repr(v) for v in allowed)})"
         raise ScenarioError(f"{source}: {path}: {msg}") from None
-    return Scenario(spec, source)
+    return Scenario(spec, source, text)
 
 
 def _allowed_values(path: str) -> tuple | None:

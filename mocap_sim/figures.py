@@ -57,13 +57,14 @@ def trajectories(run: RunData, path: Path) -> None:
 def fault_spans(run: RunData) -> list[tuple[float, float, str]]:
     """(start, end, label) of each fault of a recorded run (its fault report, in run.metrics);
     a fault still going at the end runs to the last tick. Empty for a simulation."""
+    from deploy.faults import describe
+
     end_of_run = float(run.t[-1]) if len(run.t) else 0.0
     spans = []
     for row in run.metrics.get("faults") or ():
         end = row["end_s"] if row.get("end_s") is not None else end_of_run
-        target = (f" {row['robot']}-{row['peer']}" if row["kind"] == "drop_link"
-                  else f" {row['robot']}" if row.get("robot", -1) >= 0 else "")
-        spans.append((float(row["start_s"]), float(end), f"#{row['fault']} {row['kind']}{target}"))
+        label = f"#{row['fault']} {describe(row['kind'], row.get('robot', -1), row.get('peer', -1))}"
+        spans.append((float(row["start_s"]), float(end), label))
     return spans
 
 
