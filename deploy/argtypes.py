@@ -7,24 +7,15 @@ import argparse
 import math
 
 
-def _number(text: str, *, strict: bool) -> float:
+def positive_float(text: str) -> float:
+    """A finite number > 0 (durations, steps, rates, speeds)."""
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and (value > 0 if strict else value >= 0)):
-        raise argparse.ArgumentTypeError(f"{text} is not a finite number {'>' if strict else '>='} 0")
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text} is not a finite number > 0")
     return value
-
-
-def positive_float(text: str) -> float:
-    """A finite number > 0 (durations, steps, rates, speeds)."""
-    return _number(text, strict=True)
-
-
-def non_negative_float(text: str) -> float:
-    """A finite number >= 0 (a fault's duration, 0 meaning until undone)."""
-    return _number(text, strict=False)
 
 
 def non_negative_int(text: str) -> int:
