@@ -57,18 +57,21 @@ def same_link_or_robot(fault_kind: str, robot: int, peer: int, want_robot: int, 
     return (want_robot == -1 or robot == want_robot) and (want_peer == -1 or peer == want_peer)
 
 
-def unsupported(kind: str, *, netns: bool) -> str | None:
+def unsupported(kind: str, *, netns: bool, world: bool = True) -> str | None:
     """Why a launcher cannot inject fault ``kind`` at all, or None: a partition is a network fault
-    and needs ``formation run --netns``."""
+    and needs ``formation run --netns``; a mocap dropout is made by the simulated world, which a
+    ``--no-mocap`` run (``world`` False) does not start."""
     if kind in ("partition", "heal") and not netns:
         return f"{kind} needs `formation run --netns` (a partition is a network fault)"
+    if kind == "blind" and not world:
+        return "blind needs the simulated world (the mocap dropout is made there): not with `formation run --no-mocap`"
     return None
 
 
-def refusal(scenario, kind: str, robot: int, peer: int, *, netns: bool) -> str | None:
+def refusal(scenario, kind: str, robot: int, peer: int, *, netns: bool, world: bool = True) -> str | None:
     """Why the launcher cannot carry out fault ``kind`` on this target, or None: :func:`unsupported`,
     or a target the fleet does not have (Scenario.fault_target_problem)."""
-    return unsupported(kind, netns=netns) or scenario.fault_target_problem(kind, robot, peer)
+    return unsupported(kind, netns=netns, world=world) or scenario.fault_target_problem(kind, robot, peer)
 
 
 def describe(kind: str, robot: int, peer: int, duration: float = 0.0) -> str:
@@ -159,7 +162,8 @@ class FaultInjector:
         msg = self.inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
         if msg is None:
             return
-        problem = refusal(self.launcher.sc, msg.kind, msg.robot, msg.peer, netns=self.launcher.netns)
+        problem = refusal(self.launcher.sc, msg.kind, msg.robot, msg.peer, netns=self.launcher.netns,
+                          world=self.launcher.world)
         if problem is not None:
             self._refuse(msg, problem)
             return

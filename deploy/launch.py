@@ -151,8 +151,9 @@ class Launcher:
     def __init__(self, args: argparse.Namespace, scenario) -> None:
         from deploy.faults import unsupported
 
+        world = not getattr(args, "no_mocap", False)
         for k, f in enumerate(scenario.spec.faults):  # before anything is made or started
-            if (problem := unsupported(f.kind, netns=bool(getattr(args, "netns", False)))) is not None:
+            if (problem := unsupported(f.kind, netns=bool(getattr(args, "netns", False)), world=world)) is not None:
                 raise FormationError(f"{args.scenario}: $.faults[{k}]: {problem}")
         self.args = args
         self.sc = scenario
@@ -165,6 +166,7 @@ class Launcher:
         (self.run_dir / MOCAP_STATS).unlink(missing_ok=True)
         self.children: list[Child] = []
         self.netns = bool(getattr(args, "netns", False))
+        self.world = world  # the simulated world (`formation mocap`) is ours to start; False: --no-mocap
         self.hosts = list(scenario.spec.deploy.hosts)
         self.auth = not getattr(args, "no_auth", False)
         self.tls = bool(getattr(args, "tls", False)) and self.auth  # (main refuses --tls with --no-auth)
@@ -330,11 +332,24 @@ class Launcher:
                 mocap.append("--hold-for-faults")  # the plan at the same ticks in every run (see _release_hold)
         if self.args.duration is not None:
             mocap += ["--duration", str(self.args.duration)]
-        self.spawn("mocap", self.node_argv("mocap", *mocap))
+        if self.world:
+            self.spawn("mocap", self.node_argv("mocap", *mocap))
+        else:
+            self._announce_bridges()
         if not self.args.headless:
             self.spawn("dashboard", self._argv("dashboard", "--fleet", self.fleet, *local, *self.creds("dashboard"),
                                                "--host", self.args.host,
                                                "--port", str(self.args.dashboard_port), "--scenario", self.scenario_path))
+
+    def _announce_bridges(self) -> None:
+        """--no-mocap: say where the motion-capture bridge puts its frames and the base drivers
+        read their commands, with the credentials they log in with (README, "Towards real robots")."""
+        cred = lambda role: (f", credentials {self.security.credentials[role]}"  # noqa: E731
+                             if self.security is not None else "")
+        print(f"mocap: not started (--no-mocap): the robots wait for frames on {wire.frame_key(self.fleet)} "
+              f"through {self.router_for('mocap').client}{cred('mocap')}", flush=True)
+        print(f"drivers: robot <i> (0 = leader) reads its commands on {wire.fleet_prefix(self.fleet)}/robot/<i>/cmd" + (f", credentials {self.security.credentials_dir}/driver-<i>.json"
+                             if self.security is not None else ""), flush=True)
 
     # -- faults (called by deploy.faults.FaultInjector) ---------------------------------------
     def follower_running(self, robot: int) -> bool:
@@ -564,7 +579,8 @@ class Launcher:
             source = ""
         except (ValueError, KeyError, TypeError):  # (None: no statistics)
             closest, collisions, frames = st.min_distance_run, st.collisions, st.frames
-            source = " (of the frames sampled: the mocap wrote no statistics)"
+            source = (" (of the frames sampled: the mocap wrote no statistics)" if self.world
+                      else " (of the frames sampled)")
         return (f"end: t = {st.t:.2f} s, E = {st.E:.4g}, min distance {closest:.3f} m (r = {st.r}), "
                 f"collisions {collisions} ticks, frames {frames}{source}")
 
@@ -648,6 +664,8 @@ class Launcher:
                 if mocap.proc.returncode == 0 and self.args.duration is not None:
                     return 0
                 return 1
+            if not self.world and self.args.duration is not None and self.status.t >= self.args.duration:
+                return 0  # (--no-mocap: no world to end the run; the frames' stamps are the run's time)
             if self.crashed():
                 return 1
             self._announce_dashboard(tty)
@@ -666,8 +684,8 @@ class Launcher:
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--headless", action="store_true", help="no dashboard")
-    p.add_argument("--speed", type=bounded_float(1e-3, 1e3), default=1.0, metavar="K",
-                   help="run K times faster than real time (1e-3 to 1e3)")
+    p.add_argument("--speed", type=bounded_float(1e-3, 1e3), metavar="K",
+                   help="run K times faster than real time (1e-3 to 1e3; default 1)")
     p.add_argument("--rate", type=bounded_float(0.1, 1e4), metavar="HZ",
                    help="mocap frames per simulated second (default: the scenario's [mocap] rate_hz); the "
                         "robots step at the frames' period")
@@ -687,6 +705,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
                         "(root, iproute2, iptables)")
     p.add_argument("--faults", action="store_true",
                    help="print a fault report at the end (implied when the scenario has [[faults]])")
+    p.add_argument("--no-mocap", action="store_true",
+                   help="start no simulated world: the frames come from your motion-capture bridge (or a "
+                        "`formation mocap` started apart), and the robots' commands go to their base drivers")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -695,6 +716,14 @@ def main(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     if args.tls and args.no_auth:
         raise FormationError("--tls needs authentication: it cannot go with --no-auth")
+    if args.no_mocap:  # the world's own options: a bridge (or a world started apart) sets them
+        given = [name for name, on in (("--speed", args.speed is not None), ("--rate", args.rate is not None),
+                                       ("--lockstep", args.lockstep), ("--netns", args.netns)) if on]
+        if given:
+            raise FormationError(f"--no-mocap: {', '.join(given)} belong to the world, which this run does not start "
+                                 f"(a bridge runs in real time at its own rate)")
+    if args.speed is None:
+        args.speed = 1.0
     last_port = args.port + (0 if args.netns else len(scenario.spec.deploy.hosts) - 1)  # (netns: one port each)
     if last_port > 65535:
         raise FormationError(f"--port {args.port}: {len(scenario.spec.deploy.hosts)} routers need ports up to {last_port}")

@@ -51,3 +51,30 @@ def test_a_plan_with_a_partition_needs_netns_and_says_so_before_starting(tmp_pat
     assert r.stderr.strip() == (f"formation run: error: {path}: $.faults[0]: partition needs `formation run --netns` "
                                 "(a partition is a network fault)")
     assert not (tmp_path / "run").exists()  # nothing was made, nothing started
+
+
+def test_a_plan_with_a_mocap_dropout_needs_the_simulated_world(tmp_path):
+    """`run --no-mocap` starts no world, and the world is what makes a `blind` fault."""
+    text = (ROOT / "deploy" / "scenarios" / "paper-formation.toml").read_text()
+    path = tmp_path / "blind.toml"
+    path.write_text(text + '\n[[faults]]\nat = 2.0\nkind = "blind"\nrobot = 2\nduration = 1.0\n')
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "run", str(path), "--headless", "--no-mocap", "--run-dir",
+                        str(tmp_path / "run")], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 2
+    assert r.stderr.strip() == (f"formation run: error: {path}: $.faults[0]: blind needs the simulated world (the "
+                                "mocap dropout is made there): not with `formation run --no-mocap`")
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("extra, named", [(["--speed", "1"], "--speed"), (["--rate", "50"], "--rate"),
+                                          (["--lockstep"], "--lockstep"), (["--netns"], "--netns"),
+                                          (["--lockstep", "--speed", "2"], "--speed, --lockstep")],
+                         ids=lambda v: " ".join(v) if isinstance(v, list) else None)
+def test_no_mocap_refuses_the_options_of_the_world(tmp_path, extra, named):
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "run", "deploy/scenarios/paper-formation.toml",
+                        "--headless", "--no-mocap", *extra, "--run-dir", str(tmp_path / "run")],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 2
+    assert r.stderr.strip() == (f"formation run: error: --no-mocap: {named} belong to the world, which this run does "
+                                "not start (a bridge runs in real time at its own rate)")
+    assert not (tmp_path / "run").exists()

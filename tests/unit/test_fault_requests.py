@@ -85,7 +85,7 @@ def test_a_kill_of_a_stopped_follower_or_a_restart_of_a_running_one_is_refused(c
     from deploy.faults import FaultInjector, detail_of
 
     class Launcher:
-        fleet, sc, netns = "default", chain, False
+        fleet, sc, netns, world = "default", chain, False, True
         status = type("S", (), {"t": 1.0})()
         running = {1: True, 2: False, 3: True}
 
@@ -119,7 +119,7 @@ def test_requests_are_checked_against_the_kills_and_restarts_already_due(chain):
     from deploy.faults import FaultInjector, detail_of
 
     class Launcher:
-        fleet, sc, netns = "default", chain, False
+        fleet, sc, netns, world = "default", chain, False, True
         status = type("S", (), {"t": 1.0})()
 
         def __init__(self):
@@ -168,7 +168,7 @@ def test_the_end_of_a_timed_kill_counts_as_a_restart_due_and_a_closed_injector_a
     from deploy.faults import Action, FaultInjector, detail_of
 
     class Launcher:
-        fleet, sc, netns = "default", chain, False
+        fleet, sc, netns, world = "default", chain, False, True
         status = type("S", (), {"t": 1.0})()
 
         def __init__(self):
@@ -205,3 +205,25 @@ def test_the_end_of_a_timed_kill_counts_as_a_restart_due_and_a_closed_injector_a
     assert len(session.pub.sent) == 3 and len(inj.actions) == 1
     inj._refuse(wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind="kill", robot=1), "late")
     assert len(session.pub.sent) == 3
+
+
+def test_a_mocap_dropout_is_refused_when_the_launcher_started_no_world(chain):
+    """`run --no-mocap`: the frames come from a bridge, which makes no dropout; the request is
+    answered "refused" with the reason, not "started" and then never seen."""
+    import msgspec
+
+    from agents import wire
+    from deploy.faults import FaultInjector, detail_of
+
+    class Launcher:
+        fleet, sc, netns, world = "default", chain, False, False
+        status = type("S", (), {"t": 1.0})()
+
+    session = _Session()
+    inj = FaultInjector(Launcher(), session)
+    inj._on_request(_Sample(wire.ctl_launcher_key("default"), wire.encode(wire.FaultRequest(
+        version=wire.PROTOCOL_VERSION, kind="blind", robot=2, duration=1.0))))
+    (event,) = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(b) for b in session.pub.sent]
+    assert (event.kind, event.phase) == ("blind", "refused")
+    assert detail_of(event)["reason"].startswith("blind needs the simulated world")
+    assert inj.actions == []
