@@ -15,6 +15,7 @@ import json
 import logging
 import math
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -341,6 +342,18 @@ class Launcher:
                                                "--host", self.args.host,
                                                "--port", str(self.args.dashboard_port), "--scenario", self.scenario_path))
 
+    def fault_example(self) -> str:
+        """A `formation fault` command for this run, ready to paste into another terminal: this
+        installation's `formation`, a link of this fleet dropped for 5 s, its router and the
+        operator's credentials."""
+        from deploy.hosts import default_command
+
+        edges = self.sc.spec.graph.edges
+        what = (f"drop_link --link {edges[0][0]} {edges[0][1]}" if edges else "drop_leader_link") + " --duration 5"
+        creds = self.security.credentials["operator"] if self.security is not None else None
+        return shlex.join([default_command(), "fault", *what.split(), "--scenario", self.scenario_path,
+                           "--router", self.endpoint, *(["--credentials", str(creds)] if creds else [])])
+
     def _announce_bridges(self) -> None:
         """--no-mocap: say where the motion-capture bridge puts its frames and the base drivers
         read their commands, with the credentials they log in with (README, "Towards real robots")."""
@@ -485,6 +498,7 @@ class Launcher:
                 raise RouterStartError("stopped while the router came up")
             for p in self.routers:  # (once they listen: a port taken is one error line, not this first)
                 print(f"router: {p.client}" + (f" ({p.host})" if len(self.routers) > 1 else ""), flush=True)
+            print(f"fault: {self.fault_example()}", flush=True)
             with open_client([self.endpoint], self.local_credentials("injector")) as session:
                 presence = Presence(wire.alive_prefix(self.fleet))
                 self._frames = session.declare_subscriber(wire.frame_key(self.fleet), zenoh.handlers.RingChannel(1))

@@ -4,8 +4,10 @@
 from __future__ import annotations
 
 import json
+import shlex
 import subprocess
 import sys
+from pathlib import Path
 
 from tests.integration.fleet import ROOT, SCENARIOS, FleetRun
 
@@ -43,9 +45,17 @@ def test_the_fault_command_reports_the_launchers_answer(tmp_path):
         denied = _fault(fleet, "kill", "--robot", "2", role="dashboard")
         assert denied.returncode == 1 and "did not answer" in denied.stdout, denied
         assert all(pid in fleet.children() for pid in follower_2)
+        # the command the launcher printed for the user to paste, run as printed
+        (printed,) = [line.split(" ", 1)[1] for line in fleet.lines if line.startswith("fault: ")]
+        argv = shlex.split(printed)
+        assert argv[0] == str(Path(sys.executable).parent / "formation") and "--credentials" in argv, printed
+        pasted = subprocess.run(argv, cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert pasted.returncode == 0 and pasted.stdout.startswith("started drop_link 1-2 for 5 s (fault "), pasted
         rc = fleet.wait(120)
     assert rc == 0, "\n".join(fleet.lines[-20:])
     report = json.loads((run_dir / "faults.json").read_text())["faults"]
-    assert [(r["kind"], r["robot"], r["peer"]) for r in report] == [("drop_link", 1, 2), ("drop_link", 2, 3)]
-    assert all(r["end_s"] is not None for r in report)  # both restored (refusals are no faults)
+    assert [(r["kind"], r["robot"], r["peer"]) for r in report] == [("drop_link", 1, 2), ("drop_link", 2, 3),
+                                                                    ("drop_link", 1, 2)]
+    assert all(r["end_s"] is not None for r in report)  # all restored (refusals are no faults)
+    assert abs(report[2]["end_s"] - report[2]["start_s"] - 5.0) < 0.5  # the pasted one, by its --duration
     assert any(line.startswith("| 0 | drop_link | 1-2 |") for line in fleet.lines)
