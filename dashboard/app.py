@@ -256,6 +256,7 @@ class Dashboard:
                         self._deferred.clear()
                     self.model.set_alive(feed.presence.snapshot())
             scene = self.model.scene(now, details=details, trails=trails)
+            ended = self.replay is not None and self.replay.at_end
             labels = tuple(self.model.edge_labels) if details else self._edge_options
         if details:
             self._details_at = mono
@@ -264,7 +265,7 @@ class Dashboard:
         connection = self._connection
         with self.server.atomic():
             self.renderer.update(scene)
-            self.panel.update(scene, mono)
+            self.panel.update(scene, mono, ended=ended)
             if connection != self._connection_shown:
                 self.panel.set_connection(*connection)
                 self._connection_shown = connection

@@ -255,6 +255,7 @@ class Panel:
     R: float
     paused: bool
     frames_seen: int
+    frames_missing_s: float = 0.0  # wall s since the last frame, when longer than the world's usual gap; else 0
 
 
 @dataclass(frozen=True)
@@ -524,6 +525,18 @@ class SceneModel:
     def edge_labels(self) -> list[str]:
         return [edge_label(a, b) for a, b in sorted(self._edges)]
 
+    FRAME_GAP_MIN_S = 2.0  # wall s: a shorter gap between frames is no news (a busy machine, a GC pause)
+
+    def frames_missing_for(self, now_wall: float) -> float:
+        """Wall seconds since the last frame, if that is longer than the world's usual gap (3 of
+        its last frame intervals, at least FRAME_GAP_MIN_S), else 0.0: frames are coming. A fleet
+        that ended, a world killed or a router down: the panel said "running" for ever."""
+        if not self._rate_window:
+            return 0.0
+        age = now_wall - self._rate_window[-1][1]
+        interval = self._rate_window[-1][1] - self._rate_window[-2][1] if len(self._rate_window) > 1 else 0.0
+        return age if age > max(self.FRAME_GAP_MIN_S, 3.0 * interval) else 0.0
+
     def frame_rate(self, now_wall: float) -> float:
         if not self._rate_window or now_wall - self._rate_window[-1][1] > 1.0:
             return 0.0
@@ -692,6 +705,7 @@ class SceneModel:
             sim_time=f.stamp if f is not None else math.nan, frame_rate=self.frame_rate(now_wall),
             E=self.E, min_distance=self.min_distance, r=self.r, R=self.R,
             paused=bool(f.paused) if f is not None else False, frames_seen=self._frames_seen,
+            frames_missing_s=self.frames_missing_for(now_wall),
         )
         trail_arrays: dict[int, Array] | None = None
         trail_fade: dict[int, Array] | None = None

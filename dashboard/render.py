@@ -31,7 +31,7 @@ import viser
 
 from agents import wire
 from dashboard.framing import robots_centre
-from dashboard.model import Scene, chevron_segments, fade_toward, ghost_scale
+from dashboard.model import Panel, Scene, chevron_segments, fade_toward, ghost_scale
 
 RING_R_COLOUR = (200, 60, 60)  # collision circle r
 RING_BIG_COLOUR = (120, 120, 140)  # detection circle R, nobody inside
@@ -431,6 +431,18 @@ def links_markdown(scene: Scene) -> str:
     return "\n".join(lines)
 
 
+def world_label(p: Panel, *, ended: bool = False) -> str:
+    """The panel's World field: no frames yet, paused / running (as the newest frame says), no
+    frames for a while (the fleet ended, the world or the router is down), or a replay's end."""
+    if p.frames_seen == 0:
+        return "no frames yet"
+    if ended:
+        return "end of the recording"
+    if p.frames_missing_s > 0:
+        return f"no frames for {p.frames_missing_s:.0f} s"
+    return "paused" if p.paused else "running"
+
+
 class PanelView:
     """The live values, tables and plots of the panel."""
 
@@ -480,16 +492,13 @@ class PanelView:
             self.banner.content = f"**{text}**"
             self.banner.visible = True
 
-    def update(self, scene: Scene, now: float, *, plots_period: float = 0.25) -> None:
+    def update(self, scene: Scene, now: float, *, plots_period: float = 0.25, ended: bool = False) -> None:
         """Live values every update; the tables when the scene has them; plots every
-        ``plots_period`` seconds (``now``: a monotonic clock)."""
+        ``plots_period`` seconds (``now``: a monotonic clock; ``ended``: a replay at its end)."""
         p = scene.panel
         self.online.value = int(p.robots_online)
         self.sim_time.value = fmt(p.sim_time, ".2f", " s")
-        if p.frames_seen == 0:
-            self.world.value = "no frames yet"
-        else:
-            self.world.value = "paused" if p.paused else "running"
+        self.world.value = world_label(p, ended=ended)
         self.frame_rate.value = fmt(p.frame_rate, ".1f", " Hz")
         self.E.value = fmt(p.E, ".4g")
         self.min_distance.value = f"{fmt(p.min_distance, '.3f', ' m')} (r = {p.r:g} m)"

@@ -512,6 +512,17 @@ def test_an_unreachable_router_is_shown_and_retried_then_robots_come_and_go(brow
             token.undeclare()
             expect(online).to_have_value("0", timeout=UI_S * 1000)
             other.undeclare()
+            # frames for a second, then none: the World field says so (it said "running" for ever)
+            world = gui_input(tab, "World")
+            expect(world).to_have_value("no frames yet")
+            with session.declare_publisher(wire.frame_key("lonely")) as pub:
+                for k in range(100):
+                    pub.put(wire.encode(wire.MocapFrame(
+                        version=wire.PROTOCOL_VERSION, seq=k, stamp=k * 0.01, wall=time.time(),
+                        bodies=[wire.Body(id=0, kind=wire.ROBOT, x=0.0, y=0.0, theta=0.0, valid=True)])))
+                    time.sleep(0.01)
+                expect(world).to_have_value("running", timeout=UI_S * 1000)
+            expect(world).to_have_value(re.compile(r"^no frames for \d+ s$"), timeout=UI_S * 1000)
     finally:
         if tab is not None:
             tab.close()
@@ -547,6 +558,7 @@ def test_replay_of_a_recording_plays_and_seeks(browser, tmp_path):
         # stops at its end, where the slider stands at its maximum.
         wait_until(lambda: slider.get_attribute("aria-valuenow") == slider.get_attribute("aria-valuemax"), 30.0,
                    "the replay to stop at its end (the slider at its maximum)")
+        expect(gui_input(tab, "World")).to_have_value("end of the recording", timeout=UI_S * 1000)
         # back to the start with the timeline slider (before the first frame: no sim time yet). A
         # key press might be lost on a page busy drawing (not seen since the wait above): press
         # again, at most three times, and say where the slider was.
@@ -563,6 +575,7 @@ def test_replay_of_a_recording_plays_and_seeks(browser, tmp_path):
                                          f"{gui_input(tab, 'Sim time').input_value()}\n{dash.text()[-2000:]}") from None
         click(tab, "Play / pause")
         wait_until(lambda: gui_float(tab, "Sim time") > 0.3, 30.0, "the replay to play again")
+        expect(gui_input(tab, "World")).to_have_value("running")
         t1, e1 = gui_float(tab, "Sim time"), gui_float(tab, "E(t)")
         expect(tab.get_by_label("Robots online", exact=True)).to_have_value(str(FLEET_SIZE))
         wait_until(lambda: gui_float(tab, "Sim time") > t1 + 1.5, 30.0, "1.5 s more of the replay")

@@ -168,6 +168,28 @@ def test_frame_rate_comes_from_sequence_numbers_even_when_frames_are_skipped():
     assert model.scene(1003.5).panel.frame_rate == 0.0  # nothing for more than 1 s
 
 
+def test_the_world_field_says_when_frames_stopped_coming():
+    """After the fleet ended (or its world or router went down) the panel said "running" for
+    ever; it now says for how long no frame came, once that is longer than the world's usual gap."""
+    from dashboard.render import world_label
+
+    model = SceneModel()
+    assert world_label(model.scene(0.0).panel) == "no frames yet"
+    for k in range(101):  # 100 Hz for 1 s
+        model.on_frame(frame(k, k * 0.01, {0: (0, 0, 0)}), 1000.0 + k * 0.01)
+    assert world_label(model.scene(1001.5).panel) == "running"  # 0.5 s: a hiccup, no news
+    assert world_label(model.scene(1003.2).panel) == "no frames for 2 s"
+    assert world_label(model.scene(1012.0).panel) == "no frames for 11 s"
+    assert world_label(model.scene(1012.0).panel, ended=True) == "end of the recording"
+    model.on_frame(frame(101, 1.01, {0: (0, 0, 0)}, paused=True), 1012.0)
+    assert world_label(model.scene(1012.1).panel) == "paused"  # back (a paused world's frames keep coming)
+    slow = SceneModel()  # a world at 0.2 Hz: a frame every 5 s is its usual gap
+    for k in range(3):
+        slow.on_frame(frame(k, k * 5.0, {0: (0, 0, 0)}), 1000.0 + k * 5.0)
+    assert world_label(slow.scene(1014.0).panel) == "running"
+    assert world_label(slow.scene(1026.0).panel) == "no frames for 16 s"
+
+
 def test_invalid_bodies_keep_their_last_valid_pose():
     model = SceneModel()
     model.on_frame(frame(0, 0.0, {0: (1, 2, 0.5)}), 0.0)
