@@ -259,6 +259,14 @@ def _measure(args: argparse.Namespace) -> dict:
     return result
 
 
+
+def gui_input(page, label: str):
+    """The input of a labelled viser GUI row, on a playwright page (viser's text inputs have a
+    generated id and no label association, so ``get_by_label`` does not find them)."""
+    return page.locator(f"xpath=//label[normalize-space(.)='{label}']"
+                        "/ancestor::div[.//input[not(@type='hidden')] or .//textarea][1]"
+                        "//*[self::input[not(@type='hidden')] or self::textarea][1]")
+
 class _RssSampler:
     """This process's resident memory every second, on a thread: [(t, MB)]."""
 
@@ -370,8 +378,8 @@ class _Browser:
     def wait_ready(self, timeout: float) -> None:
         from playwright.sync_api import expect
 
-        expect(self.page.get_by_label("Robots online", exact=True)).to_have_value(
-            str(self.robots_online), timeout=timeout * 1000)
+        expect(gui_input(self.page, "Robots online")).to_have_value(  # (the scenario's fleet)
+            f"{self.robots_online} of {self.robots_online}", timeout=timeout * 1000)
         # the first frames under SwiftShader are slow: wait for the canvas to be attached
         self.page.locator('canvas[data-engine^="three.js"]').wait_for(timeout=timeout * 1000)
         self.reniced = self.renice()  # and the renderer processes started since

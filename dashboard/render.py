@@ -431,6 +431,11 @@ def links_markdown(scene: Scene) -> str:
     return "\n".join(lines)
 
 
+def online_label(p: Panel) -> str:
+    """The panel's Robots online: ``3 of 4`` when the fleet's size is known (a scenario), else ``3``."""
+    return str(p.robots_online) + ("" if p.robots_expected is None else f" of {p.robots_expected}")
+
+
 def world_label(p: Panel, *, ended: bool = False) -> str:
     """The panel's World field: no frames yet, paused / running (as the newest frame says), no
     frames for a while (the fleet ended, the world or the router is down), or a replay's end."""
@@ -453,8 +458,9 @@ class PanelView:
         self.banner = gui.add_markdown("", visible=False, order=0)
         with gui.add_folder("Status", order=10):
             self.connection = gui.add_text("Router", "connecting...", disabled=True)
-            self.online = gui.add_number("Robots online", 0, disabled=True,
-                                         hint="robots (leader and followers) holding their liveliness token")
+            self.online = gui.add_text("Robots online", "0", disabled=True,  # (a number field looked editable)
+                                       hint="robots (leader and followers) holding their liveliness token, "
+                                            "of the scenario's")
             self.sim_time = gui.add_text("Sim time", "-", disabled=True)
             self.world = gui.add_text("World", "no frames yet", disabled=True)
             self.frame_rate = gui.add_text("Frame rate", "-", disabled=True)
@@ -496,7 +502,7 @@ class PanelView:
         """Live values every update; the tables when the scene has them; plots every
         ``plots_period`` seconds (``now``: a monotonic clock; ``ended``: a replay at its end)."""
         p = scene.panel
-        self.online.value = int(p.robots_online)
+        self.online.value = online_label(p)
         self.sim_time.value = fmt(p.sim_time, ".2f", " s")
         self.world.value = world_label(p, ended=ended)
         self.frame_rate.value = fmt(p.frame_rate, ".1f", " Hz")

@@ -25,6 +25,7 @@ import pytest
 
 from agents import wire
 from agents.transport import Credentials, open_client
+from dashboard.bench import gui_input
 from deploy.launch import shutdown_worst_case_s
 from tests.support import free_port, free_ports, wait_until
 
@@ -145,13 +146,6 @@ def _log():
     return logging.getLogger("test.browser")
 
 
-def gui_input(page, label: str):
-    """The input of a labelled viser GUI row (works for text inputs, whose id is generated)."""
-    return page.locator(f"xpath=//label[normalize-space(.)='{label}']"
-                        "/ancestor::div[.//input[not(@type='hidden')] or .//textarea][1]"
-                        "//*[self::input[not(@type='hidden')] or self::textarea][1]")
-
-
 def gui_float(page, label: str) -> float:
     text = gui_input(page, label).input_value().split()[0]
     return float("nan") if text == "-" else float(text)
@@ -226,7 +220,7 @@ def page(browser, fleet):
 def test_robots_online_equals_the_fleet_size(page, fleet):
     from playwright.sync_api import expect
 
-    expect(page.get_by_label("Robots online", exact=True)).to_have_value(str(FLEET_SIZE), timeout=STARTUP_S * 1000)
+    expect(gui_input(page, "Robots online")).to_have_value(f"{FLEET_SIZE} of {FLEET_SIZE}", timeout=STARTUP_S * 1000)
     expect(gui_input(page, "Router")).to_have_value(f"connected to {fleet.endpoint}")
     wait_until(lambda: gui_input(page, "Frame rate").input_value() != "-", UI_S, "a frame rate")
     # a 50 Hz world (LIVE_RATE_HZ), with slack for a loaded machine (a read during a stall says 0: read again)
@@ -361,7 +355,7 @@ def test_a_second_tab_shows_the_same_fleet(browser, fleet, page):
     tab = browser.new_page()
     try:
         tab.goto(fleet.url)
-        expect(tab.get_by_label("Robots online", exact=True)).to_have_value(str(FLEET_SIZE), timeout=60_000)
+        expect(gui_input(tab, "Robots online")).to_have_value(f"{FLEET_SIZE} of {FLEET_SIZE}", timeout=60_000)
         wait_until(lambda: gui_input(tab, "Sim time").input_value() != "-", UI_S, "Sim time in the second tab")
     finally:
         tab.close()
@@ -466,7 +460,7 @@ def test_a_dashboard_started_mid_run_without_a_scenario_picks_up_the_fleet(brows
         wait_until(dash.serving, 60.0, "the second dashboard to serve")
         tab = browser.new_page()
         tab.goto(dash.url)
-        expect(tab.get_by_label("Robots online", exact=True)).to_have_value(str(FLEET_SIZE), timeout=60_000)
+        expect(gui_input(tab, "Robots online")).to_have_value(str(FLEET_SIZE), timeout=60_000)
         for label in ("0-1", "1-2", "2-3"):
             expect(link_row(tab, label).get_by_role("cell", name="fresh", exact=True)).to_have_count(
                 1, timeout=UI_S * 1000)
@@ -503,7 +497,7 @@ def test_an_unreachable_router_is_shown_and_retried_then_robots_come_and_go(brow
         router = subprocess.Popen([sys.executable, "-m", "deploy.cli", "router", "--listen", endpoint],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         expect(router_box).to_have_value(f"connected to {endpoint}", timeout=30_000)
-        online = tab.get_by_label("Robots online", exact=True)
+        online = gui_input(tab, "Robots online")
         expect(online).to_have_value("0")
         with open_client([endpoint]) as session:
             token = session.liveliness().declare_token(wire.alive_key("lonely", 7))
@@ -577,7 +571,7 @@ def test_replay_of_a_recording_plays_and_seeks(browser, tmp_path):
         wait_until(lambda: gui_float(tab, "Sim time") > 0.3, 30.0, "the replay to play again")
         expect(gui_input(tab, "World")).to_have_value("running")
         t1, e1 = gui_float(tab, "Sim time"), gui_float(tab, "E(t)")
-        expect(tab.get_by_label("Robots online", exact=True)).to_have_value(str(FLEET_SIZE))
+        expect(gui_input(tab, "Robots online")).to_have_value(f"{FLEET_SIZE} of {FLEET_SIZE}")
         wait_until(lambda: gui_float(tab, "Sim time") > t1 + 1.5, 30.0, "1.5 s more of the replay")
         e2 = gui_float(tab, "E(t)")
         assert e2 < e1, f"E(t) did not fall in the replay: {e1} at {t1} s, then {e2}"
