@@ -256,7 +256,8 @@ class Dashboard:
                         self._deferred.clear()
                     self.model.set_alive(feed.presence.snapshot())
             scene = self.model.scene(now, details=details, trails=trails)
-            ended = self.replay is not None and self.replay.at_end
+            replay = None if self.replay is None else (
+                "ended" if self.replay.at_end else "playing" if self.replay.playing else "paused")
             labels = tuple(self.model.edge_labels) if details else self._edge_options
         if details:
             self._details_at = mono
@@ -265,7 +266,7 @@ class Dashboard:
         connection = self._connection
         with self.server.atomic():
             self.renderer.update(scene)
-            self.panel.update(scene, mono, ended=ended)
+            self.panel.update(scene, mono, replay=replay)
             if connection != self._connection_shown:
                 self.panel.set_connection(*connection)
                 self._connection_shown = connection

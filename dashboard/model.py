@@ -365,6 +365,7 @@ class SceneModel:
         self._hist_E: deque = deque(maxlen=self.history_points)
         self._hist_d: deque = deque(maxlen=self.history_points)
         self._rate_window: deque = deque()  # (seq, recv_wall)
+        self._frame_gaps: deque = deque(maxlen=5)  # wall s between the last frames received
         self._frames_seen = 0
         self._last_stamp = -math.inf
         self.E = math.nan
@@ -412,6 +413,8 @@ class SceneModel:
         for b in frame.bodies:
             if b.kind == wire.ROBOT and b.id in self._poses:
                 self._trail_add(b.id)
+        if self._rate_window:
+            self._frame_gaps.append(recv_wall - self._rate_window[-1][1])
         self._rate_window.append((frame.seq, recv_wall))
         while len(self._rate_window) > 2 and recv_wall - self._rate_window[0][1] > 2.0:
             self._rate_window.popleft()
@@ -529,12 +532,13 @@ class SceneModel:
 
     def frames_missing_for(self, now_wall: float) -> float:
         """Wall seconds since the last frame, if that is longer than the world's usual gap (3 of
-        its last frame intervals, at least FRAME_GAP_MIN_S), else 0.0: frames are coming. A fleet
-        that ended, a world killed or a router down: the panel said "running" for ever."""
+        its frame intervals, the median of the last 5, and at least FRAME_GAP_MIN_S), else 0.0:
+        frames are coming. A fleet that ended, a world killed or a router down: the panel said
+        "running" for ever."""
         if not self._rate_window:
             return 0.0
         age = now_wall - self._rate_window[-1][1]
-        interval = self._rate_window[-1][1] - self._rate_window[-2][1] if len(self._rate_window) > 1 else 0.0
+        interval = float(np.median(self._frame_gaps)) if self._frame_gaps else 0.0
         return age if age > max(self.FRAME_GAP_MIN_S, 3.0 * interval) else 0.0
 
     def frame_rate(self, now_wall: float) -> float:

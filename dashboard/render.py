@@ -436,13 +436,16 @@ def online_label(p: Panel) -> str:
     return str(p.robots_online) + ("" if p.robots_expected is None else f" of {p.robots_expected}")
 
 
-def world_label(p: Panel, *, ended: bool = False) -> str:
+def world_label(p: Panel, *, replay: str | None = None) -> str:
     """The panel's World field: no frames yet, paused / running (as the newest frame says), no
-    frames for a while (the fleet ended, the world or the router is down), or a replay's end."""
+    frames for a while (the fleet ended, the world or the router is down); in a replay
+    (``replay`` "playing", "paused" or "ended") also the replay paused, or at its end."""
     if p.frames_seen == 0:
         return "no frames yet"
-    if ended:
+    if replay == "ended":
         return "end of the recording"
+    if replay == "paused":
+        return "replay paused"
     if p.frames_missing_s > 0:
         return f"no frames for {p.frames_missing_s:.0f} s"
     return "paused" if p.paused else "running"
@@ -498,13 +501,13 @@ class PanelView:
             self.banner.content = f"**{text}**"
             self.banner.visible = True
 
-    def update(self, scene: Scene, now: float, *, plots_period: float = 0.25, ended: bool = False) -> None:
+    def update(self, scene: Scene, now: float, *, plots_period: float = 0.25, replay: str | None = None) -> None:
         """Live values every update; the tables when the scene has them; plots every
-        ``plots_period`` seconds (``now``: a monotonic clock; ``ended``: a replay at its end)."""
+        ``plots_period`` seconds (``now``: a monotonic clock; ``replay``: see :func:`world_label`)."""
         p = scene.panel
         self.online.value = online_label(p)
         self.sim_time.value = fmt(p.sim_time, ".2f", " s")
-        self.world.value = world_label(p, ended=ended)
+        self.world.value = world_label(p, replay=replay)
         self.frame_rate.value = fmt(p.frame_rate, ".1f", " Hz")
         self.E.value = fmt(p.E, ".4g")
         self.min_distance.value = f"{fmt(p.min_distance, '.3f', ' m')} (r = {p.r:g} m)"

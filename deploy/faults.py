@@ -62,7 +62,8 @@ def unsupported(kind: str, *, netns: bool, world: bool = True) -> str | None:
     and needs ``formation run --netns``; a mocap dropout is made by the simulated world, which a
     ``--no-mocap`` run (``world`` False) does not start."""
     if kind in ("partition", "heal") and not netns:
-        return f"{kind} needs `formation run --netns` (a partition is a network fault)"
+        return f"{kind} needs `formation run --netns` (a partition is a network fault)" + (
+            "" if world else ", which does not go with --no-mocap")
     if kind == "blind" and not world:
         return "blind needs the simulated world (the mocap dropout is made there): not with `formation run --no-mocap`"
     return None
@@ -240,7 +241,9 @@ class FaultInjector:
                     log.error("fault %d (%s) failed to start: %s", a.index, a.kind, exc)
         for a in self.actions:
             if a.kind == "restart_router" and a.started and not a.ended and "up_wall" in self.launcher.router_times:
-                expected = {str(r) for r in range(self.launcher.sc.n_followers + 1)} | {"mocap"}
+                # the robots, and the simulated world's token (a bridge of --no-mocap holds none)
+                expected = {str(r) for r in range(self.launcher.sc.n_followers + 1)} | (
+                    {"mocap"} if self.launcher.world else set())
                 back = expected <= set(self.launcher.status.alive)
                 if back or time.time() - self.launcher.router_times["up_wall"] > 10.0:
                     a.ended = True

@@ -351,18 +351,23 @@ class Launcher:
         edges = self.sc.spec.graph.edges
         what = (f"drop_link --link {edges[0][0]} {edges[0][1]}" if edges else "drop_leader_link") + " --duration 5"
         creds = self.security.credentials["operator"] if self.security is not None else None
-        return shlex.join([default_command(), "fault", *what.split(), "--scenario", self.scenario_path,
+        formation = default_command()  # (no `formation` beside this interpreter: this one runs the module)
+        prefix = [formation] if formation != "formation" else [sys.executable, "-m", "deploy.cli"]
+        return shlex.join([*prefix, "fault", *what.split(), "--scenario", self.scenario_path,
                            "--router", self.endpoint, *(["--credentials", str(creds)] if creds else [])])
 
     def _announce_bridges(self) -> None:
         """--no-mocap: say where the motion-capture bridge puts its frames and the base drivers
         read their commands, with the credentials they log in with (README, "Towards real robots")."""
-        cred = lambda role: (f", credentials {self.security.credentials[role]}"  # noqa: E731
-                             if self.security is not None else "")
+        from deploy.security import DRIVER_ROLE
+
+        auth = self.security is not None
+        mocap = f", credentials {self.security.credentials['mocap']}" if auth else ""
         print(f"mocap: not started (--no-mocap): the robots wait for frames on {wire.frame_key(self.fleet)} "
-              f"through {self.router_for('mocap').client}{cred('mocap')}", flush=True)
-        print(f"drivers: robot <i> (0 = leader) reads its commands on {wire.fleet_prefix(self.fleet)}/robot/<i>/cmd" + (f", credentials {self.security.credentials_dir}/driver-<i>.json"
-                             if self.security is not None else ""), flush=True)
+              f"through {self.router_for('mocap').client}{mocap}", flush=True)
+        driver = f", credentials {self.security.credentials_dir / DRIVER_ROLE.format('<i>')}.json" if auth else ""
+        print(f"drivers: robot <i> (0 = leader) reads its commands on {wire.fleet_prefix(self.fleet)}/robot/<i>/cmd"
+              f"{driver}", flush=True)
 
     # -- faults (called by deploy.faults.FaultInjector) ---------------------------------------
     def follower_running(self, robot: int) -> bool:
@@ -664,6 +669,22 @@ class Launcher:
 
     _status_drawn = False  # a status line is on the terminal, without its newline
 
+    FIRST_STAMP_WARN_S = 2.0  # --no-mocap: a first frame stamped later than this gets a warning
+
+    _first_stamp_checked = False
+
+    def _check_first_stamp(self) -> None:
+        """--no-mocap: say so once when the bridge's first frame is stamped well after 0 (a bridge
+        that was already running, or one stamping its tracker's clock): --duration, the fault plan
+        and the leader's reference all count on the stamps."""
+        if self._first_stamp_checked or self.status.frames == 0:
+            return
+        self._first_stamp_checked = True
+        if self.status.t > self.FIRST_STAMP_WARN_S:
+            print(f"formation run: warning: the first frame is stamped t = {self.status.t:.2f} s: --duration, the "
+                  f"fault plan and the leader's reference count on the frames' stamps, which a bridge starts at 0 "
+                  f"when the robots start", file=sys.stderr, flush=True)
+
     def _supervise_loop(self, tty: bool) -> int:
         last_line = 0.0
         n_robots = self.sc.n_followers + 1
@@ -678,8 +699,11 @@ class Launcher:
                 if mocap.proc.returncode == 0 and self.args.duration is not None:
                     return 0
                 return 1
-            if not self.world and self.args.duration is not None and self.status.t >= self.args.duration:
-                return 0  # (--no-mocap: no world to end the run; the frames' stamps are the run's time)
+            if not self.world:
+                self._check_first_stamp()
+                if self.args.duration is not None and self.status.t >= self.args.duration:
+                    self._announce_dashboard(tty)  # (as above)
+                    return 0  # (--no-mocap: no world to end the run; the frames' stamps are the run's time)
             if self.crashed():
                 return 1
             self._announce_dashboard(tty)
@@ -734,8 +758,8 @@ def main(args: argparse.Namespace) -> int:
         given = [name for name, on in (("--speed", args.speed is not None), ("--rate", args.rate is not None),
                                        ("--lockstep", args.lockstep), ("--netns", args.netns)) if on]
         if given:
-            raise FormationError(f"--no-mocap: {', '.join(given)} belong to the world, which this run does not start "
-                                 f"(a bridge runs in real time at its own rate)")
+            raise FormationError(f"--no-mocap: {', '.join(given)} {'belongs' if len(given) == 1 else 'belong'} to the "
+                                 f"world, which this run does not start (a bridge runs in real time at its own rate)")
     if args.speed is None:
         args.speed = 1.0
     last_port = args.port + (0 if args.netns else len(scenario.spec.deploy.hosts) - 1)  # (netns: one port each)

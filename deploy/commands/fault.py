@@ -14,8 +14,9 @@ scenario's plan and logs it, so it appears in the fault report (of `run --faults
     formation fault restart_router --duration 1           router down for 1 s
     formation fault garbage --duration 2                  garbage on every key
 
-A request naming a robot or link the fleet does not have, or a partition without ``run --netns``,
-is refused by the launcher (logged); with ``--scenario`` a bad target is refused here, with a
+A request naming a robot or link the fleet does not have, a partition without ``run --netns``, or
+a blind under ``run --no-mocap`` (no simulated world to make the dropout) is refused by the
+launcher (logged); with ``--scenario`` a bad target is refused here, with a
 one-line error, before anything is sent. The command waits for the launcher's answer (its fault
 event) and says what happened: started, ended, refused and why, or no answer (exit 1: no launcher,
 or a credential that may not send requests; the operator's may).

@@ -510,12 +510,25 @@ def test_an_unreachable_router_is_shown_and_retried_then_robots_come_and_go(brow
             world = gui_input(tab, "World")
             expect(world).to_have_value("no frames yet")
             with session.declare_publisher(wire.frame_key("lonely")) as pub:
-                for k in range(100):
-                    pub.put(wire.encode(wire.MocapFrame(
-                        version=wire.PROTOCOL_VERSION, seq=k, stamp=k * 0.01, wall=time.time(),
-                        bodies=[wire.Body(id=0, kind=wire.ROBOT, x=0.0, y=0.0, theta=0.0, valid=True)])))
-                    time.sleep(0.01)
-                expect(world).to_have_value("running", timeout=UI_S * 1000)
+                publishing = threading.Event()
+                publishing.set()
+
+                def publish():  # 100 Hz until the page has said "running" (a busy page may take seconds)
+                    k = 0
+                    while publishing.is_set() and k < 100 * 60:
+                        pub.put(wire.encode(wire.MocapFrame(
+                            version=wire.PROTOCOL_VERSION, seq=k, stamp=k * 0.01, wall=time.time(),
+                            bodies=[wire.Body(id=0, kind=wire.ROBOT, x=0.0, y=0.0, theta=0.0, valid=True)])))
+                        k += 1
+                        time.sleep(0.01)
+
+                publisher = threading.Thread(target=publish, daemon=True)
+                publisher.start()
+                try:
+                    expect(world).to_have_value("running", timeout=UI_S * 1000)
+                finally:
+                    publishing.clear()
+                    publisher.join(5)
             expect(world).to_have_value(re.compile(r"^no frames for \d+ s$"), timeout=UI_S * 1000)
     finally:
         if tab is not None:
@@ -567,6 +580,7 @@ def test_replay_of_a_recording_plays_and_seeks(browser, tmp_path):
                     raise AssertionError(f"no seek to the start after 3 presses of Home: the slider says "
                                          f"{slider.get_attribute('aria-valuenow')}, Sim time "
                                          f"{gui_input(tab, 'Sim time').input_value()}\n{dash.text()[-2000:]}") from None
+        expect(gui_input(tab, "World")).to_have_value("replay paused", timeout=UI_S * 1000)  # (stopped at its end)
         click(tab, "Play / pause")
         wait_until(lambda: gui_float(tab, "Sim time") > 0.3, 30.0, "the replay to play again")
         expect(gui_input(tab, "World")).to_have_value("running")

@@ -75,6 +75,7 @@ def test_no_mocap_refuses_the_options_of_the_world(tmp_path, extra, named):
                         "--headless", "--no-mocap", *extra, "--run-dir", str(tmp_path / "run")],
                        capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 2
-    assert r.stderr.strip() == (f"formation run: error: --no-mocap: {named} belong to the world, which this run does "
+    verb = "belong" if "," in named else "belongs"
+    assert r.stderr.strip() == (f"formation run: error: --no-mocap: {named} {verb} to the world, which this run does "
                                 "not start (a bridge runs in real time at its own rate)")
     assert not (tmp_path / "run").exists()

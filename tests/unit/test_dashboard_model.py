@@ -180,7 +180,9 @@ def test_the_world_field_says_when_frames_stopped_coming():
     assert world_label(model.scene(1001.5).panel) == "running"  # 0.5 s: a hiccup, no news
     assert world_label(model.scene(1003.2).panel) == "no frames for 2 s"
     assert world_label(model.scene(1012.0).panel) == "no frames for 11 s"
-    assert world_label(model.scene(1012.0).panel, ended=True) == "end of the recording"
+    assert world_label(model.scene(1012.0).panel, replay="ended") == "end of the recording"
+    assert world_label(model.scene(1001.0).panel, replay="paused") == "replay paused"
+    assert world_label(model.scene(1001.0).panel, replay="playing") == "running"
     model.on_frame(frame(101, 1.01, {0: (0, 0, 0)}, paused=True), 1012.0)
     assert world_label(model.scene(1012.1).panel) == "paused"  # back (a paused world's frames keep coming)
     slow = SceneModel()  # a world at 0.2 Hz: a frame every 5 s is its usual gap
@@ -188,6 +190,8 @@ def test_the_world_field_says_when_frames_stopped_coming():
         slow.on_frame(frame(k, k * 5.0, {0: (0, 0, 0)}), 1000.0 + k * 5.0)
     assert world_label(slow.scene(1014.0).panel) == "running"
     assert world_label(slow.scene(1026.0).panel) == "no frames for 16 s"
+    slow.on_frame(frame(3, 15.0, {0: (0, 0, 0)}), 1040.0)  # one frame after a 30 s gap: the usual gap stays 5 s
+    assert world_label(slow.scene(1056.0).panel) == "no frames for 16 s"
 
 
 def test_invalid_bodies_keep_their_last_valid_pose():

@@ -227,3 +227,43 @@ def test_a_mocap_dropout_is_refused_when_the_launcher_started_no_world(chain):
     assert (event.kind, event.phase) == ("blind", "refused")
     assert detail_of(event)["reason"].startswith("blind needs the simulated world")
     assert inj.actions == []
+
+
+@pytest.mark.parametrize("world", [True, False])
+def test_a_router_restart_ends_when_the_robots_and_the_world_are_back(chain, world):
+    """The fault ends once every token is back: the robots' and the simulated world's. A bridge
+    (`run --no-mocap`) holds no token, so there the robots' suffice (it waited 10 s for a token
+    that never comes, and the report lost the fault's times)."""
+    import time
+
+    import msgspec
+
+    from agents import wire
+    from deploy.faults import FaultInjector, detail_of
+
+    class Launcher:
+        fleet, sc, netns = "default", chain, False
+        status = type("S", (), {"t": 1.0, "alive": {"0", "1", "2", "3"}})()
+
+        def __init__(self):
+            self.world = world
+            self.router_times = {}
+            self.args = type("A", (), {"speed": 1.0})()
+
+        def restart_router(self, down_s):
+            self.router_times = {"killed_wall": time.time(), "up_wall": time.time()}
+
+    launcher, session = Launcher(), _Session()
+    inj = FaultInjector(launcher, session)
+    inj._on_request(_Sample(wire.ctl_launcher_key("default"), wire.encode(wire.FaultRequest(
+        version=wire.PROTOCOL_VERSION, kind="restart_router", duration=1.0))))
+    inj.poll()  # started, and the router is back at once (the stub)
+    inj.poll()
+    events = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(b) for b in session.pub.sent]
+    assert [e.phase for e in events] == ["start"] + ([] if world else ["end"])
+    if not world:
+        assert detail_of(events[-1])["all_back_wall"] is not None
+    launcher.status.alive = {"0", "1", "2", "3", "mocap"}
+    inj.poll()
+    events = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(b) for b in session.pub.sent]
+    assert [e.phase for e in events] == ["start", "end"]

@@ -1,0 +1,92 @@
+"""The lines `formation run` prints for its user: the ready-to-paste `formation fault` command and,
+with --no-mocap, where a bridge and the base drivers connect. Built from a real Launcher (its run
+directory and credentials made; no process started)."""
+
+from __future__ import annotations
+
+import argparse
+import re
+import shlex
+import sys
+from pathlib import Path
+
+import pytest
+
+from deploy.launch import Launcher, add_parser
+from deploy.scenario import load_scenario, parse_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _launcher(tmp_path, scenario_path, *argv: str) -> Launcher:
+    p = argparse.ArgumentParser()
+    p.add_argument("--log-level", default="WARNING")
+    add_parser(p)
+    args = p.parse_args([str(scenario_path), "--run-dir", str(tmp_path / "run"), "--port", "17000", *argv])
+    args.speed = 1.0 if args.speed is None else args.speed  # (as deploy.launch.main does)
+    launcher = Launcher(args, load_scenario(args.scenario))
+    if launcher.auth:
+        launcher._make_security()
+    return launcher
+
+
+def test_the_fault_line_is_one_command_of_this_installation_for_this_run(tmp_path):
+    launcher = _launcher(tmp_path, ROOT / "deploy/scenarios/paper-formation.toml")
+    argv = shlex.split(launcher.fault_example())
+    formation = Path(sys.executable).parent / "formation"
+    prefix = [str(formation)] if formation.exists() else [sys.executable, "-m", "deploy.cli"]
+    creds = (tmp_path / "run" / "credentials" / "operator.json").resolve()
+    assert argv == [*prefix, "fault", "drop_link", "--link", "1", "2", "--duration", "5", "--scenario",
+                    str((ROOT / "deploy/scenarios/paper-formation.toml").resolve()), "--router",
+                    "tcp/127.0.0.1:17000", "--credentials", str(creds)]
+    assert creds.exists()
+
+
+def test_the_fault_line_without_auth_and_for_a_fleet_without_follower_links(tmp_path):
+    """A fleet whose followers are all pinned and share no edge: the leader's links are dropped."""
+    text = (ROOT / "deploy/scenarios/paper-formation.toml").read_text()
+    assert parse_scenario(text, "x").spec.graph.edges  # (paper-formation has follower links: made edgeless below)
+    edgeless = re.sub(r"(?m)^edges\s*=.*$", "edges = []", text)
+    edgeless = re.sub(r"(?m)^pinned\s*=.*$", "pinned = [1, 2, 3]", edgeless)
+    path = tmp_path / "star.toml"
+    path.write_text(edgeless)
+    launcher = _launcher(tmp_path, path, "--no-auth")
+    argv = shlex.split(launcher.fault_example())
+    assert argv[argv.index("fault") + 1:argv.index("--scenario")] == ["drop_leader_link", "--duration", "5"]
+    assert "--credentials" not in argv
+
+
+@pytest.mark.parametrize("auth", [True, False])
+def test_no_mocap_says_where_the_bridge_and_the_drivers_connect(tmp_path, capsys, auth):
+    """On the router of the mocap's host: here the second of two (port P + 1)."""
+    text = (ROOT / "deploy/scenarios/lab-two-hosts.toml").read_text()
+    assert '"mocap" = "h0"' in text
+    path = tmp_path / "two-hosts.toml"
+    path.write_text(text.replace('"mocap" = "h0"', '"mocap" = "h1"'))
+    launcher = _launcher(tmp_path, path, "--no-mocap", *(() if auth else ("--no-auth",)))
+    launcher._announce_bridges()
+    mocap_line, drivers_line = capsys.readouterr().out.splitlines()
+    creds = tmp_path / "run" / "credentials"
+    fleet = launcher.fleet
+    assert mocap_line == (f"mocap: not started (--no-mocap): the robots wait for frames on formation/v1/{fleet}/"
+                          f"mocap/frame through tcp/127.0.0.1:17001"
+                          + (f", credentials {launcher.security.credentials['mocap']}" if auth else ""))
+    assert drivers_line == (f"drivers: robot <i> (0 = leader) reads its commands on formation/v1/{fleet}/robot/<i>/cmd"
+                            + (f", credentials {launcher.security.credentials_dir}/driver-<i>.json" if auth else ""))
+    if auth:
+        assert Path(launcher.security.credentials["mocap"]).parent.resolve() == creds.resolve()
+        assert (creds / "driver-0.json").exists() and (creds / f"driver-{launcher.sc.n_followers}.json").exists()
+
+
+@pytest.mark.parametrize("first_t, warned", [(0.04, False), (2.0, False), (512.3, True)])
+def test_no_mocap_warns_once_of_a_first_frame_stamped_long_after_0(tmp_path, capsys, first_t, warned):
+    launcher = _launcher(tmp_path, ROOT / "deploy/scenarios/paper-formation.toml", "--no-mocap", "--no-auth")
+    launcher._check_first_stamp()  # no frame yet: nothing to say, and the check is still to come
+    launcher.status.t, launcher.status.frames = first_t, 1
+    launcher._check_first_stamp()
+    launcher.status.t, launcher.status.frames = first_t + 600.0, 2
+    launcher._check_first_stamp()  # (once: later frames are later, of course)
+    err = capsys.readouterr().err.splitlines()
+    assert err == ([f"formation run: warning: the first frame is stamped t = {first_t:.2f} s: --duration, the fault "
+                    "plan and the leader's reference count on the frames' stamps, which a bridge starts at 0 when "
+                    "the robots start"] if warned else [])
