@@ -26,6 +26,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "mocap": ("mocap_sim.process", "the simulated world and mocap system"),
     "leader": ("agents.leader", "the leader robot process"),
     "follower": ("agents.follower", "one follower robot process"),
+    "bridge": ("deploy.bridge", "motion-capture bridge: poses as JSON lines on stdin, published as mocap frames"),
+    "driver": ("deploy.driver", "one robot's commands as JSON lines on stdout, for a base driver"),
     "dashboard": ("dashboard.app", "the live browser dashboard (viser), or a replay of a recording"),
     "hosts": ("deploy.hosts", "write routers, credentials and start scripts to run a fleet on several machines"),
     "record": ("deploy.record", "record every message of a fleet to an MCAP file"),

@@ -1,0 +1,129 @@
+"""Real robots the way a lab wires them, with this test as the hardware: `formation run --no-mocap`,
+`formation bridge` fed poses as JSON lines on its stdin, one `formation driver` per robot whose
+stdout lines are the commands. The test integrates each robot's unicycle from the latest line of
+its driver (a base), in real time at 100 Hz, and writes the poses to the bridge (a tracker)."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+
+from agents.core.unicycle import unicycle_step
+from deploy.scenario import load_scenario
+from tests.integration.fleet import ROOT, SCENARIOS, FleetRun, wait_until
+from tests.support import stop_process
+
+
+class Base:
+    """One robot's base: applies the newest line of its driver."""
+
+    def __init__(self, proc: subprocess.Popen) -> None:
+        self.proc = proc
+        self.v = self.w = 0.0
+        self.lines: list[dict] = []
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            cmd = json.loads(line)
+            self.lines.append(cmd)
+            self.v, self.w = cmd["v"], cmd["w"]
+
+
+def test_a_fleet_on_real_robot_pipes_forms_without_collision(tmp_path):
+    from mocap_sim.recording import run_from_recording
+
+    scenario = SCENARIOS / "paper-formation.toml"
+    sc = load_scenario(scenario)
+    n = sc.n_followers + 1
+    rec = tmp_path / "run.mcap"
+    procs: list[subprocess.Popen] = []
+    running = threading.Event()
+    running.set()
+    with FleetRun(scenario, "--no-mocap", "--duration", "15", "--record", str(rec), run_dir=tmp_path / "run") as fleet:
+        wait_until(lambda: any(x.startswith("mocap: ") for x in fleet.lines), 30, what="the mocap line")
+        creds = tmp_path / "run" / "credentials"
+        node = [sys.executable, "-m", "deploy.cli", "--log-level", "INFO"]
+        zenoh_args = ["--router", fleet.endpoint]
+        bridge = subprocess.Popen([*node, "bridge", str(scenario), *zenoh_args, "--credentials", str(creds / "mocap.json")],
+                                  cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                  text=True, bufsize=1)
+        procs.append(bridge)
+        bases = []
+        for i in range(n):
+            p = subprocess.Popen([*node, "driver", str(scenario), "--id", str(i), *zenoh_args,
+                                  "--credentials", str(creds / f"driver-{i}.json")],
+                                 cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                 stderr=subprocess.DEVNULL, text=True, bufsize=1)
+            procs.append(p)
+            bases.append(Base(p))
+
+        poses = sc.initial_poses.copy()
+        true_poses: list[np.ndarray] = []
+
+        def hardware() -> None:  # the robots and the tracker, at 100 Hz of wall time
+            last = time.monotonic()
+            while running.is_set():
+                now = time.monotonic()
+                v = np.array([b.v for b in bases])
+                w = np.array([b.w for b in bases])
+                poses[:] = unicycle_step(poses, v, w, now - last)
+                last = now
+                true_poses.append(poses.copy())
+                try:
+                    for i in range(n):
+                        bridge.stdin.write(json.dumps({"id": i, "x": poses[i, 0], "y": poses[i, 1],
+                                                       "theta": poses[i, 2]}) + "\n")
+                    bridge.stdin.flush()
+                except (BrokenPipeError, ValueError):
+                    return
+                time.sleep(max(0.0, 0.01 - (time.monotonic() - now)))
+
+        world = threading.Thread(target=hardware, daemon=True)
+        world.start()
+        try:
+            rc = fleet.wait(90)
+            time.sleep(0.3)  # the drivers' stop lines (3 frames after the last command)
+        finally:
+            running.clear()
+            world.join(5)
+            bridge.stdin.close()
+            try:  # it ends at the end of its input, by itself
+                bridge.wait(10)
+            except subprocess.TimeoutExpired:
+                pass
+            ended_by_itself = bridge.poll() is not None
+            codes = [stop_process(p) for p in procs]
+            bridge_out = bridge.stdout.read()
+            bridge.stdout.close()
+            for b in bases:
+                b.thread.join(5)
+                b.proc.stdout.close()
+    assert rc == 0, "\n".join(fleet.lines)
+    assert ended_by_itself and codes[0] == 0, bridge_out
+    assert re.search(r"bridge: \d+ input lines \(0 rejected\), \d+ frames published \(end of input\)", bridge_out), \
+        bridge_out
+    assert all(c in (0, -15) for c in codes[1:]), codes
+    assert "bridge: publishing frames at 100 Hz on formation/v1/default/mocap/frame" in bridge_out
+    end = next(x for x in fleet.lines if x.startswith("end: "))
+    m = re.match(r"end: t = ([\d.]+) s, E = (\S+), min distance ([\d.]+) m \(r = 0.165\), collisions 0 ticks", end)
+    assert m is not None, end
+    assert float(m.group(2)) < 0.01, end  # formed (paper-formation in lockstep: E < 0.01 by 11 s)
+    # the robots drove on the drivers' lines, and each base got its stop line when the fleet ended
+    for i, b in enumerate(bases):
+        moving = [x for x in b.lines if "stop" not in x]
+        assert len(moving) > 500, (i, len(b.lines))  # ~100 a second for 15 s
+        assert b.lines[-1] == {"v": 0.0, "w": 0.0, "seq": -1, "stamp": None, "stop": "no command for 0.030 s"}, i
+    true = np.array(true_poses)  # (steps, robots, 3): no two robots ever closer than r, on the true poses
+    d = np.linalg.norm(true[:, :, None, :2] - true[:, None, :, :2], axis=-1)
+    d[:, np.arange(n), np.arange(n)] = np.inf
+    assert d.min() > sc.spec.apf.r
+    metrics = run_from_recording(rec).metrics
+    assert metrics["collisions"] == 0 and metrics["final_E"] < 0.01

@@ -1,0 +1,104 @@
+"""`formation bridge` (poses as JSON lines in, mocap frames out) and `formation driver` (a robot's
+commands out as JSON lines): their pure parts, without zenoh."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from pathlib import Path
+
+import pytest
+
+from agents import wire
+from deploy.bridge import PoseBook
+from deploy.driver import CommandLines
+from deploy.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def avoidance():
+    return load_scenario(ROOT / "deploy/scenarios/paper-avoidance.toml")
+
+
+def _bodies(book, now, max_age=0.03):
+    return {b.id: b for b in book.bodies(now, max_age)}
+
+
+def test_the_bridge_sends_each_bodys_newest_pose_wrapped_and_the_scenarios_obstacles(avoidance):
+    book = PoseBook(avoidance)
+    book.feed(b'{"id": 1, "x": 0.5, "y": -1.0, "theta": 0.25}\n', 10.0)
+    book.feed(b'{"id": 1, "x": 0.6, "y": -1.1, "theta": 7.0, "z": 0.1, "qw": 1.0}\n', 10.01)  # extra fields ignored
+    book.feed(b'{"id": 2, "x": 1.0, "y": 2.0, "theta": 0.0, "valid": false}\n', 10.01)
+    bodies = _bodies(book, 10.02)
+    assert set(bodies) == {0, 1, 2, 3, *avoidance.obstacle_ids}
+    one = bodies[1]
+    assert (one.kind, one.x, one.y, one.valid) == (wire.ROBOT, 0.6, -1.1, True)
+    assert one.theta == pytest.approx(7.0 - 2 * math.pi)  # wrapped to (-pi, pi]
+    assert not bodies[2].valid  # the tracker said so
+    assert not bodies[0].valid and not bodies[3].valid  # never seen
+    for oid, (x, y) in zip(avoidance.obstacle_ids, avoidance.obstacle_positions, strict=True):
+        assert (bodies[oid].kind, bodies[oid].x, bodies[oid].y, bodies[oid].valid) == (wire.OBSTACLE, x, y, True)
+    assert not _bodies(book, 10.05)[1].valid  # 40 ms old, more than 3 frames at 100 Hz: stale
+    # every body is one the robots accept: the frame passes the receivers' decoder
+    frame = wire.MocapFrame(version=wire.PROTOCOL_VERSION, seq=0, stamp=0.0, wall=0.0, bodies=list(bodies.values()))
+    assert wire.Inbox(wire.MocapFrame, logging.getLogger("test")).accept("k", wire.encode(frame)) == frame
+
+
+@pytest.mark.parametrize("line, kind", [
+    (b"not json\n", "bad line"),
+    (b'{"id": 1, "x": 0.5}\n', "bad line"),  # no y, theta
+    (b'{"id": 1, "x": 1e999, "y": 0, "theta": 0}\n', "bad line"),  # inf
+    (b'{"id": 1, "x": 2e4, "y": 0, "theta": 0}\n', "bad line"),  # beyond the wire's 1e4 m
+    (b'{"id": -3, "x": 0, "y": 0, "theta": 0}\n', "bad line"),
+    (b'{"id": 7, "x": 0, "y": 0, "theta": 0}\n', "unknown id"),
+    (b'[1, 0, 0, 0]\n', "bad line"),
+])
+def test_a_bad_input_line_is_counted_logged_once_and_dropped(avoidance, caplog, line, kind):
+    book = PoseBook(avoidance)
+    book.feed(b'{"id": 1, "x": 0.5, "y": -1.0, "theta": 0.25}\n', 10.0)
+    for _ in range(3):
+        book.feed(line, 10.0)
+    book.feed(b"\n", 10.0)  # blank lines are no lines
+    assert book.lines == 4 and book.rejected == {kind: 3}
+    assert sum("dropped an input line" in r.message for r in caplog.records) == 1
+    assert _bodies(book, 10.0)[1].x == 0.5  # nothing else lost
+
+
+class _Out:
+    def __init__(self):
+        self.lines = []
+        self.broken = False
+
+    def __call__(self, line):
+        if self.broken:
+            raise BrokenPipeError
+        self.lines.append(json.loads(line))
+
+
+def _cmd(sender, seq, v=0.1, w=-0.2):
+    return wire.encode(wire.Command(version=wire.PROTOCOL_VERSION, sender=sender, seq=seq, stamp=seq * 0.01, wall=0.0,
+                                    v=v, w=w, frame_wall=0.0))
+
+
+def test_the_driver_writes_each_command_then_one_stop_line_when_they_stop():
+    out = _Out()
+    lines = CommandLines(2, "default", 0.03, out)
+    key = wire.cmd_key("default", 2)
+    lines.check(0.0)  # nothing yet: no stop line (the base is stopped)
+    lines.accept(key, _cmd(2, 5), 1.00)
+    lines.accept(key, _cmd(3, 6), 1.005)  # another robot's command on this key: spoofed, dropped
+    lines.accept(key, _cmd(2, 4), 1.006)  # older than the last: dropped
+    lines.check(1.02)
+    assert out.lines == [{"v": 0.1, "w": -0.2, "seq": 5, "stamp": 0.05}]
+    lines.check(1.04)
+    lines.check(1.50)  # once
+    assert out.lines[1:] == [{"v": 0.0, "w": 0.0, "seq": -1, "stamp": None, "stop": "no command for 0.030 s"}]
+    lines.accept(key, _cmd(2, 0, v=0.3), 2.0)  # a world started anew counts from 0: taken after the gap
+    assert out.lines[2]["seq"] == 0 and out.lines[2]["v"] == 0.3
+    assert (lines.commands, lines.stops, lines.inbox.total_rejected) == (2, 1, 2)
+    out.broken = True  # the base's program ended
+    lines.accept(key, _cmd(2, 1), 2.01)
+    assert lines.closed.is_set()
