@@ -36,6 +36,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
                    help="output directory (refused if it holds files, unless --force)")
     p.add_argument("--force", action="store_true",
                    help="write into a non-empty --out: new credentials, so copies on the hosts stop matching")
+    p.add_argument("--no-mocap", action="store_true",
+                   help="real robots: no simulated world; the mocap's host gets the `formation bridge` line and each "
+                        "robot's host its `formation driver` line, as comments to complete with the lab's programs")
     p.add_argument("--python", default=None, metavar="COMMAND",
                    help="how to call formation on the hosts (default: the absolute path of this formation, "
                         "so install the project at the same path on every host)")
@@ -65,7 +68,7 @@ def _address_problem(address: str) -> str | None:
 
 def main(args: argparse.Namespace) -> int:
     from deploy.scenario import ScenarioError, load_scenario
-    from deploy.security import make_run_security
+    from deploy.security import driver_role, make_run_security
 
     sc = load_scenario(args.scenario)
     addresses: dict[str, str] = {}
@@ -125,15 +128,28 @@ def main(args: argparse.Namespace) -> int:
                  "  n=$((n + 1)); sleep 0.1",
                  "done"]
         for name in procs:
+            zenoh_args = f"--router {client[host]} --credentials {f(str(sec.credentials[name]))}"
+            if name == "mocap" and args.no_mocap:  # the lab's tracker instead, through the bridge (README)
+                lines += ["# the motion-capture bridge: your tracker's poses as JSON lines on its stdin (README, "
+                          "\"Towards real robots\"); complete and uncomment",
+                          f"# YOUR-TRACKER-PROGRAM | {command} bridge {f(str(scenario_path))} {zenoh_args} "
+                          "> bridge.log 2>&1 &", "# echo $! >> pids"]
+                continue
             if name == "mocap":
                 cmd = f"mocap {f(str(scenario_path))}"
             elif name == "leader":
                 cmd = f"leader {f(str(scenario_path))}"
             else:
                 cmd = f"follower {f(str(scenario_path))} --id {name.split('-')[1]}"
-            cred = sec.credentials[name]
-            lines += [f"{command} {cmd} --router {client[host]} --credentials {f(str(cred))} > {name}.log 2>&1 &",
-                      "echo $! >> pids"]
+            lines += [f"{command} {cmd} {zenoh_args} > {name}.log 2>&1 &", "echo $! >> pids"]
+            if args.no_mocap:  # this robot's base, fed by its driver
+                robot = 0 if name == "leader" else int(name.split("-")[1])
+                driver = sec.credentials[driver_role(robot)]
+                lines += [f"# robot {robot}'s base: its commands as JSON lines into your base program; complete and "
+                          "uncomment",
+                          f"# {command} driver {f(str(scenario_path))} --id {robot} --router {client[host]} "
+                          f"--credentials {f(str(driver))} 2> driver-{robot}.log | YOUR-BASE-PROGRAM &",
+                          "# echo $! >> pids"]
         script = hdir / "start.sh"
         script.write_text("\n".join(lines) + "\n")
         os.chmod(script, 0o700)

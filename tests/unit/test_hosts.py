@@ -71,3 +71,36 @@ def test_start_sh_calls_this_formation_by_path_and_stops_if_its_router_does_not_
     assert r.returncode == 0, r.stderr
     run = subprocess.run(["sh", str(tmp_path / "lab2" / "h0" / "start.sh")], capture_output=True, text=True, timeout=60)
     assert run.returncode == 1 and run.stderr.startswith("start.sh: /nonexistent/formation not found"), run.stderr
+
+
+def test_no_mocap_puts_the_bridge_and_the_drivers_where_the_scenario_places_them(tmp_path):
+    """Real robots: the mocap's host gets the bridge's line in place of the simulated world, each
+    robot's host a driver line per robot, as comments for the lab to complete (its tracker and
+    base programs); everything else is as without --no-mocap."""
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=192.168.1.10", "--host",
+                        "h1=192.168.1.11", "--no-mocap", "--out", str(tmp_path / "lab")],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "lab"
+    creds = out / "credentials"
+    scenario = out / "scenario.toml"
+    h0, h1 = ((out / h / "start.sh").read_text().splitlines() for h in ("h0", "h1"))
+    # lab-two-hosts: the mocap, the leader and follower 1 on h0, followers 2 and 3 on h1
+    assert not any(f" mocap {scenario}" in line for line in h0 + h1)
+    bridge = [line for line in h0 if " bridge " in line]
+    assert bridge == [f"# YOUR-TRACKER-PROGRAM | {_formation()} bridge {scenario} --router tcp/192.168.1.10:7447 "
+                      f"--credentials {creds / 'mocap.json'} > bridge.log 2>&1 &"]
+    for lines, host, robots in ((h0, "192.168.1.10", (0, 1)), (h1, "192.168.1.11", (2, 3))):
+        drivers = [line for line in lines if " driver " in line]
+        assert drivers == [f"# {_formation()} driver {scenario} --id {i} --router tcp/{host}:7447 --credentials "
+                           f"{creds / f'driver-{i}.json'} 2> driver-{i}.log | YOUR-BASE-PROGRAM &" for i in robots]
+        assert all((creds / f"driver-{i}.json").exists() for i in robots)
+    assert sum(" leader " in line for line in h0) == 1 and sum(" follower " in line for line in h1) == 2
+    for host in ("h0", "h1"):  # still a valid script
+        assert subprocess.run(["sh", "-n", str(out / host / "start.sh")], timeout=10).returncode == 0
+
+
+def _formation() -> str:
+    from deploy.hosts import default_command
+
+    return default_command()
