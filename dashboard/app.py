@@ -609,10 +609,9 @@ def main(args: argparse.Namespace) -> int:
     stop = StopFlag()
     fleet = args.fleet or (scenario.spec.fleet if scenario is not None else "default")
     dash = Dashboard(host=args.host, port=args.port, fleet=fleet, scenario=scenario, replay=replay)
-    if dash.port != args.port:
-        log.warning("port %d is busy: serving on %d instead", args.port, dash.port)
     url_host = f"[{args.host}]" if ":" in args.host else args.host  # an IPv6 address goes in brackets
-    print(f"dashboard: http://{url_host}:{dash.port}", flush=True)
+    busy = "" if dash.port == args.port else f" (port {args.port} was busy)"
+    print(f"dashboard: http://{url_host}:{dash.port}{busy}", flush=True)
     dash.start()
     try:
         if replay is not None:

@@ -11,9 +11,10 @@ lab's own, in any language, that writes one line per pose update::
 ignored, so a line may carry z or a quaternion too.) The bridge publishes a frame every period of
 the scenario's rate (or ``--rate``), on its own clock: ``seq`` counts frames, ``stamp`` is
 ``seq / rate`` from 0 when every robot of the scenario is alive (as the simulated world starts),
-and each body has its newest pose. A body whose newest pose is older than ``--stale-frames``
-periods, or that was never seen, is sent ``valid = false`` (its follower's watchdog then stops
-it). The scenario's obstacles are sent from the scenario unless the lines give them.
+and each body its newest pose. A body whose newest pose is older than ``--stale-frames``
+periods is sent with that pose and ``valid = false`` (its follower's watchdog then stops it); a
+body never seen yet is left out of the frame (a pose at the origin would read as a collision in
+the run's metrics). The scenario's obstacles are sent from the scenario unless the lines give them.
 
 A line that is not such a JSON object, a pose out of range or an id that is not a body of the
 scenario is counted, logged (the first of each kind) and dropped; the bridge goes on. It stops on
@@ -25,6 +26,8 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
+import select
 import sys
 import threading
 import time
@@ -41,6 +44,7 @@ from deploy.argtypes import bounded_float, non_negative_int
 
 log = logging.getLogger("formation.bridge")
 
+MAX_LINE_BYTES = 1 << 16  # a longer line is no pose: dropped, not buffered without end
 START_TIMEOUT_S = 30.0  # wall s to wait for every robot's token before the first frame (as the world)
 
 
@@ -81,8 +85,11 @@ class PoseBook:
         self.lines += 1
         try:
             pose = self.decoder.decode(line)
-        except msgspec.DecodeError as exc:  # (ValidationError is one)
-            self._reject("bad line", f"{exc}: {line[:200]!r}")
+        except msgspec.ValidationError as exc:  # JSON, but not a pose in range
+            self._reject("invalid pose", f"{exc}: {line[:200]!r}")
+            return
+        except msgspec.DecodeError as exc:
+            self._reject("not JSON", f"{exc}: {line[:200]!r}")
             return
         if pose.id not in self.kind:
             self._reject("unknown id", f"id {pose.id} is not a body of the scenario (robots {self.robot_ids[0]}.."
@@ -97,35 +104,56 @@ class PoseBook:
         self.rejected[kind] += 1
 
     def bodies(self, now: float, max_age: float) -> list[wire.Body]:
-        """Every body of the scenario as it stands at ``now``: its newest pose, valid if it is
-        fresh (obstacles from the scenario are always fresh)."""
+        """Every body of the scenario seen so far, as it stands at ``now``: its newest pose, valid
+        if it is fresh (obstacles from the scenario are always fresh)."""
         out = []
         with self.lock:
             for bid, kind in self.kind.items():
-                x, y, theta, valid, at = self.pose.get(bid, (0.0, 0.0, 0.0, False, -math.inf))
+                if bid not in self.pose:
+                    continue  # never seen
+                x, y, theta, valid, at = self.pose[bid]
                 fresh = at == math.inf or now - at <= max_age
                 out.append(wire.Body(id=bid, kind=kind, x=x, y=y, theta=theta, valid=valid and fresh))
         return out
 
 
-def read_lines(stream, book: PoseBook, stop: StopFlag, eof: threading.Event) -> None:
-    """Feed ``stream``'s lines to ``book`` until its end (then set ``eof``) or the stop."""
+READ_POLL_S = 0.1  # the reader looks at the stop this often while no input comes
+
+
+def read_lines(fd: int, book: PoseBook, stop: StopFlag, eof: threading.Event) -> None:
+    """Feed the lines of file descriptor ``fd`` to ``book`` until its end (then set ``eof``) or
+    the stop. Raw reads with a timeout: a thread blocked in ``sys.stdin`` at the interpreter's
+    exit aborts it ("could not acquire lock for <stdin> at interpreter shutdown"), and a daemon
+    thread would not be joined."""
+    pending = b""
     try:
-        for line in stream:
-            if stop:
+        while not stop:
+            ready, _, _ = select.select([fd], [], [], READ_POLL_S)
+            if not ready:
+                continue
+            chunk = os.read(fd, 1 << 16)
+            if not chunk:
+                if pending:
+                    book.feed(pending, time.monotonic())
                 return
-            book.feed(line, time.monotonic())
+            *lines, pending = (pending + chunk).split(b"\n")
+            now = time.monotonic()
+            for line in lines:
+                book.feed(line, now)
+            if len(pending) > MAX_LINE_BYTES:
+                book.feed(pending[:200] + b"...", now)  # (refused: counted and logged as not JSON)
+                pending = b""
     finally:
         eof.set()
 
 
 def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_frames: int,
-        stream=None) -> dict:
+        fd: int | None = None) -> dict:
     fleet = scenario.spec.fleet
     book = PoseBook(scenario)
     eof = threading.Event()
-    reader = threading.Thread(target=read_lines, args=(stream or sys.stdin.buffer, book, stop, eof),
-                              name="bridge-stdin", daemon=True)  # (a blocked read must not hold the exit)
+    reader = threading.Thread(target=read_lines, args=(sys.stdin.fileno() if fd is None else fd, book, stop, eof),
+                              name="bridge-stdin")
     reader.start()
     presence = Presence(wire.alive_prefix(fleet))
     sub = presence.attach(session)
@@ -136,6 +164,7 @@ def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_
     frames = 0
     try:
         robots = [str(r) for r in book.robot_ids]
+        print(f"bridge: waiting for robots {robots[0]}..{robots[-1]} to be alive", flush=True)
         deadline = time.monotonic() + START_TIMEOUT_S
         while not stop and not eof.is_set():
             missing = [r for r in robots if r not in presence]
@@ -160,11 +189,15 @@ def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_
             elif delay < -10 * period:  # fell far behind: go on from now rather than race
                 t0 -= delay
     finally:
+        input_ended = eof.is_set()
+        stop.set()  # (the reader too)
+        reader.join(2 * READ_POLL_S + 1.0)
         pub.undeclare()
         sub.undeclare()
     stats = {"lines": book.lines, "rejected": dict(book.rejected), "frames": frames}
-    log.warning("bridge: %d input lines (%s rejected), %d frames published%s", book.lines,
-                sum(book.rejected.values()), frames, " (end of input)" if eof.is_set() else "")
+    rejected = ", ".join(f"{v} {k}" for k, v in sorted(book.rejected.items()))
+    print(f"bridge: {book.lines} input lines ({rejected or 'none rejected'}), {frames} frames published"
+          + (" (end of input)" if input_ended else ""), file=sys.stderr, flush=True)
     return stats
 
 

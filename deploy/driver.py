@@ -14,7 +14,9 @@ scenario's rate or ``--rate``), one stop line follows, and the base must stop::
 A robot process that is killed, a paused world, a router down: all end in that line. The next
 command starts the lines again. The driver holds the token ``alive/driver-<I>`` and, with
 authentication, logs in as ``driver-<I>``, which may read robot I's command key and nothing
-else. It stops on SIGINT/SIGTERM, or when stdout is closed (the base's program ended).
+else (another robot's credentials are refused here, in one line: the router would silently give
+it no command). It stops on SIGINT/SIGTERM, with a last stop line (``"stop": "driver
+stopped"``) if the base was moving, or when stdout is closed (the base's program ended).
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
+import select
 import sys
 import threading
 import time
@@ -33,6 +37,8 @@ from agents.transport import StopFlag, add_zenoh_args, run_client
 from deploy.argtypes import bounded_float, non_negative_int
 
 log = logging.getLogger("formation.driver")
+
+NO_COMMAND_WARN_S = 10.0  # wall s without a first command before the driver says so
 
 
 class CommandLines:
@@ -62,6 +68,15 @@ class CommandLines:
         self._emit({"v": msg.v, "w": msg.w, "seq": msg.seq, "stamp": msg.stamp}, now)
         self.commands += 1
 
+    def finish(self) -> None:
+        """The driver stops: a last stop line if the base was moving (it would keep the last
+        command until its own timeout)."""
+        with self.lock:
+            moving = self.last_at is not None
+        if moving:
+            self._emit({"v": 0.0, "w": 0.0, "seq": -1, "stamp": None, "stop": "driver stopped"}, None)
+            self.stops += 1
+
     def check(self, now: float) -> None:
         """The stop line, once, when the last command is older than the timeout."""
         with self.lock:
@@ -90,18 +105,40 @@ def _stdout_write(line: str) -> None:
     sys.stdout.flush()
 
 
-def run(session: zenoh.Session, stop: StopFlag, robot: int, fleet: str, timeout_s: float, write=_stdout_write) -> dict:
+def reader_gone(fd: int) -> bool:
+    """Whether the reader of pipe ``fd`` has closed it (POLLERR on the write end), without writing:
+    a driver whose base stands still writes nothing, and would not learn it otherwise."""
+    try:
+        poller = select.poll()
+        poller.register(fd, select.POLLERR | select.POLLHUP)
+        return bool(poller.poll(0))
+    except (OSError, ValueError):
+        return False
+
+
+def run(session: zenoh.Session, stop: StopFlag, robot: int, fleet: str, timeout_s: float, write=_stdout_write,
+        out_fd: int | None = None) -> dict:
     lines = CommandLines(robot, fleet, timeout_s, write)
     sub = session.declare_subscriber(lines.key, lines.on_sample)
     token = session.liveliness().declare_token(wire.alive_key(fleet, f"driver-{robot}"))
     log.info("driver %d: reading %s", robot, lines.key)
+    started = time.monotonic()
+    warned = False
     try:
         while not stop and not lines.closed.is_set():
             stop.wait(min(0.01, timeout_s / 4))
-            lines.check(time.monotonic())
+            now = time.monotonic()
+            lines.check(now)
+            if out_fd is not None and reader_gone(out_fd):
+                lines.closed.set()
+            if not warned and lines.commands == 0 and now - started > NO_COMMAND_WARN_S:
+                warned = True
+                log.warning("driver %d: no command in %.0f s: is the fleet running, and are these the run's "
+                            "credentials of driver-%d?", robot, NO_COMMAND_WARN_S, robot)
     finally:
-        token.undeclare()
         sub.undeclare()
+        lines.finish()
+        token.undeclare()
     if lines.closed.is_set():
         log.warning("driver %d: stdout closed: stopping", robot)
     log.info("driver %d: %d commands, %d stop lines, %d rejected", robot, lines.commands, lines.stops,
@@ -123,9 +160,20 @@ def main(args: argparse.Namespace) -> int:
     from agents.core.errors import FormationError
     from deploy.scenario import load_scenario
 
+    from agents.transport import Credentials
+    from deploy.security import driver_role
+
     scenario = load_scenario(args.scenario)
     if args.id > scenario.n_followers:
         raise FormationError(f"--id {args.id}: {args.scenario} has robots 0..{scenario.n_followers}")
+    user = Credentials.load(args.credentials).user
+    if user is not None and re.fullmatch(r"driver-\d+", user) and user != driver_role(args.id):
+        raise FormationError(f"--credentials {args.credentials}: those of {user}, not of {driver_role(args.id)} "
+                             f"(the router lets a driver read its own robot's commands only)")
     timeout_s = args.timeout_frames / (args.rate or scenario.spec.mocap.rate_hz)
-    run_client(args, lambda session, stop: run(session, stop, args.id, scenario.spec.fleet, timeout_s))
+    try:
+        out_fd = sys.stdout.fileno()
+    except (OSError, ValueError):  # (no real stdout)
+        out_fd = None
+    run_client(args, lambda session, stop: run(session, stop, args.id, scenario.spec.fleet, timeout_s, out_fd=out_fd))
     return 0

@@ -131,7 +131,7 @@ def main(args: argparse.Namespace) -> int:
             zenoh_args = f"--router {client[host]} --credentials {f(str(sec.credentials[name]))}"
             if name == "mocap" and args.no_mocap:  # the lab's tracker instead, through the bridge (README)
                 lines += ["# the motion-capture bridge: your tracker's poses as JSON lines on its stdin (README, "
-                          "\"Towards real robots\"); complete and uncomment",
+                          "\"Towards real robots\"); complete it, then uncomment it and the echo below",
                           f"# YOUR-TRACKER-PROGRAM | {command} bridge {f(str(scenario_path))} {zenoh_args} "
                           "> bridge.log 2>&1 &", "# echo $! >> pids"]
                 continue
@@ -145,8 +145,9 @@ def main(args: argparse.Namespace) -> int:
             if args.no_mocap:  # this robot's base, fed by its driver
                 robot = 0 if name == "leader" else int(name.split("-")[1])
                 driver = sec.credentials[driver_role(robot)]
-                lines += [f"# robot {robot}'s base: its commands as JSON lines into your base program; complete and "
-                          "uncomment",
+                lines += [f"# robot {robot}'s base: its commands as JSON lines into your base program; complete it, "
+                          "then uncomment it and the echo below (the pid is your program's: when it is killed, the "
+                          "driver ends with it)",
                           f"# {command} driver {f(str(scenario_path))} --id {robot} --router {client[host]} "
                           f"--credentials {f(str(driver))} 2> driver-{robot}.log | YOUR-BASE-PROGRAM &",
                           "# echo $! >> pids"]

@@ -98,7 +98,12 @@ class Status:
     frames: int = 0  # frames sampled
     hold: int = -1  # the newest frame's hold (MocapFrame.hold)
     presence: Presence | None = None  # the launcher's view of the liveliness tokens
+    drivers: int = 0  # base drivers to count in the line (--no-mocap: one per robot), 0: none
+    frame_at: float = -math.inf  # monotonic time of the newest frame sampled
+    went_back: tuple[float, float] | None = None  # (from, to) s: the frames' time went back, not yet said
     lock: threading.Lock = field(default_factory=threading.Lock)
+
+    NO_FRAMES_S = 2.0  # wall s without a new frame before the line says so
 
     @property
     def alive(self) -> set[str]:
@@ -126,7 +131,10 @@ class Status:
         e = float(metrics.formation_error(poses, self.xi))
         d = float(metrics.min_distance(poses[:, :2], self.obstacles))
         with self.lock:
+            if self.frames and msg.stamp < self.t - 1e-9:
+                self.went_back = (self.t, msg.stamp)
             self.t = msg.stamp
+            self.frame_at = time.monotonic()
             self.hold = msg.hold
             self.E = e
             self.min_distance = d
@@ -136,12 +144,19 @@ class Status:
                 self.collisions += int(d < self.r)
 
     def line(self, n_robots: int) -> str:
-        robots = sum(1 for name in self.alive if name.isdigit())
+        alive = self.alive
+        robots = sum(1 for name in alive if name.isdigit())
+        alive_text = f"robots alive {robots}/{n_robots}"
+        if self.drivers:
+            alive_text += f"  drivers {sum(1 for name in alive if name.startswith('driver-'))}/{self.drivers}"
         with self.lock:
             if self.frames == 0:
-                return f"waiting for the first frame: robots alive {robots}/{n_robots}"
+                return f"waiting for the first frame: {alive_text}"
+            quiet = time.monotonic() - self.frame_at
+            if quiet > self.NO_FRAMES_S:  # (a world, bridge or router down: the last line stood still)
+                return f"no frames for {quiet:.0f} s since t = {self.t:.2f} s  {alive_text}"
             return (f"t = {self.t:7.2f} s  E = {self.E:9.4g}  closest now = {self.min_distance:6.3f} m "
-                    f"(r = {self.r})  robots alive {robots}/{n_robots}")
+                    f"(r = {self.r})  {alive_text}")
 
 
 class RouterStartError(RuntimeError):
@@ -175,7 +190,8 @@ class Launcher:
         self.endpoint = self.routers[0].local
         self.security = None  # deploy.security.RunSecurity, made in run()
         self.stop = StopFlag()
-        self.status = Status(xi=scenario.xi.copy(), obstacles=scenario.obstacle_positions, r=scenario.spec.apf.r)
+        self.status = Status(xi=scenario.xi.copy(), obstacles=scenario.obstacle_positions, r=scenario.spec.apf.r,
+                             drivers=0 if world else scenario.n_followers + 1)
         self._frame_inbox = wire.Inbox(wire.MocapFrame, log)
         self._released = -1  # the last hold of the world released (a lockstep run's fault plan)
         self._release_at: tuple[int, float] | None = None
@@ -579,6 +595,13 @@ class Launcher:
         """The newest frame into the status, if one came since the last look."""
         if self._frames is not None:
             self.status.sample(self._frames, self._frame_inbox)
+        with self.status.lock:
+            back, self.status.went_back = self.status.went_back, None
+        if back is not None:  # (on a terminal, below the status line)
+            print(("\n" if self._status_drawn and sys.stdout.isatty() else "")
+                  + f"note: the frames' time went back from {back[0]:.2f} s to {back[1]:.2f} s (a world reset, or "
+                  f"a bridge started again): the run's clock starts over, and --duration and the fault plan count "
+                  f"on it", flush=True)
 
     def _mocap_stats(self) -> dict | None:
         """The mocap's statistics of this run (written as it stopped), or None."""
@@ -652,7 +675,7 @@ class Launcher:
         for line in complete.decode(errors="replace").splitlines():
             if line.startswith("dashboard: http"):
                 self._dashboard_shown = True
-                url = line.split(" ", 1)[1]
+                url = line.split()[1]  # (the dashboard's own "(port P was busy)" is said again below)
                 busy = "" if url.endswith(f":{self.args.dashboard_port}") else \
                     f" (port {self.args.dashboard_port} was busy)"
                 print(("\n" if tty else "") + f"dashboard: {url}{busy}", flush=True)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import json
 import logging
+import struct
 import typing
 from pathlib import Path
 
@@ -138,9 +139,11 @@ def load_recording(path: str | Path, rejected: dict[str, int] | None = None
                             topics.setdefault(topic, []).append((record.log_time, obj))
                 elif isinstance(record, Metadata) and record.name == "scenario":
                     scenario_text = record.metadata.get("toml")
-        except (McapError, EOFError, ValueError) as exc:
+        except (McapError, EOFError, ValueError, struct.error) as exc:  # (struct.error: cut inside a record)
             if not topics:
                 raise RecordingError(f"{path}: not a readable MCAP file ({str(exc) or type(exc).__name__})") from None
+            log.warning("%s: the file ends early (%s; a recorder that did not finish?): read up to its last "
+                        "complete chunk", path, str(exc) or type(exc).__name__)
     if rejected:
         log.warning("%s: %d malformed message(s) left out (%s)", path, sum(rejected.values()),
                     ", ".join(f"{k}: {v}" for k, v in sorted(rejected.items())))

@@ -108,7 +108,7 @@ def test_a_fleet_on_real_robot_pipes_forms_without_collision(tmp_path):
                 b.proc.stdout.close()
     assert rc == 0, "\n".join(fleet.lines)
     assert ended_by_itself and codes[0] == 0, bridge_out
-    assert re.search(r"bridge: \d+ input lines \(0 rejected\), \d+ frames published \(end of input\)", bridge_out), \
+    assert re.search(r"bridge: \d+ input lines \(none rejected\), \d+ frames published \(end of input\)", bridge_out), \
         bridge_out
     assert all(c in (0, -15) for c in codes[1:]), codes
     assert "bridge: publishing frames at 100 Hz on formation/v1/default/mocap/frame" in bridge_out
@@ -127,3 +127,60 @@ def test_a_fleet_on_real_robot_pipes_forms_without_collision(tmp_path):
     assert d.min() > sc.spec.apf.r
     metrics = run_from_recording(rec).metrics
     assert metrics["collisions"] == 0 and metrics["final_E"] < 0.01
+
+
+def test_the_bridge_stops_cleanly_on_a_signal_while_its_input_is_open(tmp_path):
+    """Ctrl-C, and `kill` of a start.sh: the bridge's reader of stdin used to abort the interpreter
+    at exit ("could not acquire lock for <stdin> at interpreter shutdown", exit 134)."""
+    import signal
+
+    from agents import wire
+    from agents.transport import open_client
+    from tests.support import free_port
+
+    scenario = SCENARIOS / "paper-formation.toml"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = subprocess.Popen([sys.executable, "-m", "deploy.cli", "router", "--listen", endpoint], cwd=ROOT,
+                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        with open_client([endpoint]) as session:
+            tokens = [session.liveliness().declare_token(wire.alive_key("default", i)) for i in range(4)]
+            frames = []
+            sub = session.declare_subscriber(wire.frame_key("default"), lambda s: frames.append(s))
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                frames.clear()
+                bridge = subprocess.Popen([sys.executable, "-m", "deploy.cli", "bridge", str(scenario), "--router",
+                                           endpoint], cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                          stderr=subprocess.PIPE, text=True)
+                try:
+                    bridge.stdin.write('{"id": 1, "x": 0.5, "y": 0.0, "theta": 0.0}\n')
+                    bridge.stdin.flush()
+                    wait_until(lambda: len(frames) > 20, 30, what="the bridge's frames")  # publishing, input open
+                    bridge.send_signal(sig)
+                    rc = bridge.wait(10)
+                finally:
+                    stop_process(bridge)
+                    err = bridge.stderr.read()
+                    for f in (bridge.stdin, bridge.stdout, bridge.stderr):
+                        f.close()
+                assert rc == 0 and "Fatal" not in err, (sig, rc, err)
+                assert re.search(r"bridge: 1 input lines \(none rejected\), \d+ frames published$", err.strip()), err
+            # a driver whose base program ends (its stdout's reader gone) ends too, with nothing to write
+            driver = subprocess.Popen([sys.executable, "-m", "deploy.cli", "--log-level", "INFO", "driver",
+                                       str(scenario), "--id", "2", "--router", endpoint], cwd=ROOT,
+                                      stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            try:
+                wait_until(lambda: driver.poll() is not None or any(
+                    "2 in" in x or "reading" in x for x in [driver.stderr.readline()]), 30, what="the driver's start")
+                driver.stdout.close()
+                rc = driver.wait(5)
+            finally:
+                stop_process(driver)
+                err = driver.stderr.read()
+                driver.stderr.close()
+            assert rc == 0 and "stdout closed: stopping" in err, (rc, err)
+            sub.undeclare()
+            for t in tokens:
+                t.undeclare()
+    finally:
+        stop_process(router)

@@ -1,8 +1,10 @@
 """`formation run` prints where its dashboard serves, also when the port asked for was busy."""
 
+import re
 import socket
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 from tests.support import free_port
@@ -103,3 +105,28 @@ def test_a_dashboard_on_an_ipv6_address_prints_a_url_that_works(tmp_path):
         rc = stop_process(proc, timeout=15)
         log.close()
     assert rc == 0, (tmp_path / "dashboard.log").read_text()[-2000:]
+
+
+def test_a_dashboard_on_its_own_says_when_its_port_was_busy(tmp_path):
+    from tests.support import stop_process, wait_until
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        taken = busy.getsockname()[1]
+        proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "dashboard", "--port", str(taken), "--router",
+                                 f"tcp/127.0.0.1:{free_port()}"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                stdin=subprocess.DEVNULL, cwd=ROOT, text=True)
+        lines: list[str] = []
+        reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)  # (viser's banner first)
+        reader.start()
+        try:
+            line = wait_until(lambda: next((x for x in list(lines) if x.startswith("dashboard: ")), None), 60,
+                              what="the dashboard's line")
+        finally:
+            rc = stop_process(proc, timeout=15)
+            reader.join(5)
+            proc.stdout.close()
+    m = re.fullmatch(r"dashboard: http://127\.0\.0\.1:(\d+) \(port (\d+) was busy\)\n", line)
+    assert m is not None and int(m.group(2)) == taken != int(m.group(1)), line
+    assert rc == 0

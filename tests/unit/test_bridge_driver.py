@@ -33,12 +33,12 @@ def test_the_bridge_sends_each_bodys_newest_pose_wrapped_and_the_scenarios_obsta
     book.feed(b'{"id": 1, "x": 0.6, "y": -1.1, "theta": 7.0, "z": 0.1, "qw": 1.0}\n', 10.01)  # extra fields ignored
     book.feed(b'{"id": 2, "x": 1.0, "y": 2.0, "theta": 0.0, "valid": false}\n', 10.01)
     bodies = _bodies(book, 10.02)
-    assert set(bodies) == {0, 1, 2, 3, *avoidance.obstacle_ids}
+    # robots 0 and 3, never seen, are left out (at the origin they would read as a collision)
+    assert set(bodies) == {1, 2, *avoidance.obstacle_ids}
     one = bodies[1]
     assert (one.kind, one.x, one.y, one.valid) == (wire.ROBOT, 0.6, -1.1, True)
     assert one.theta == pytest.approx(7.0 - 2 * math.pi)  # wrapped to (-pi, pi]
     assert not bodies[2].valid  # the tracker said so
-    assert not bodies[0].valid and not bodies[3].valid  # never seen
     for oid, (x, y) in zip(avoidance.obstacle_ids, avoidance.obstacle_positions, strict=True):
         assert (bodies[oid].kind, bodies[oid].x, bodies[oid].y, bodies[oid].valid) == (wire.OBSTACLE, x, y, True)
     assert not _bodies(book, 10.05)[1].valid  # 40 ms old, more than 3 frames at 100 Hz: stale
@@ -48,13 +48,14 @@ def test_the_bridge_sends_each_bodys_newest_pose_wrapped_and_the_scenarios_obsta
 
 
 @pytest.mark.parametrize("line, kind", [
-    (b"not json\n", "bad line"),
-    (b'{"id": 1, "x": 0.5}\n', "bad line"),  # no y, theta
-    (b'{"id": 1, "x": 1e999, "y": 0, "theta": 0}\n', "bad line"),  # inf
-    (b'{"id": 1, "x": 2e4, "y": 0, "theta": 0}\n', "bad line"),  # beyond the wire's 1e4 m
-    (b'{"id": -3, "x": 0, "y": 0, "theta": 0}\n', "bad line"),
+    (b"not json\n", "not JSON"),
+    (b'{"id": 1, "x": 0.5\n', "not JSON"),  # cut short
+    (b'{"id": 1, "x": 0.5}\n', "invalid pose"),  # no y, theta
+    (b'{"id": 1, "x": 1e999, "y": 0, "theta": 0}\n', "invalid pose"),  # inf
+    (b'{"id": 1, "x": 2e4, "y": 0, "theta": 0}\n', "invalid pose"),  # beyond the wire's 1e4 m
+    (b'{"id": -3, "x": 0, "y": 0, "theta": 0}\n', "invalid pose"),
     (b'{"id": 7, "x": 0, "y": 0, "theta": 0}\n', "unknown id"),
-    (b'[1, 0, 0, 0]\n', "bad line"),
+    (b'[1, 0, 0, 0]\n', "invalid pose"),
 ])
 def test_a_bad_input_line_is_counted_logged_once_and_dropped(avoidance, caplog, line, kind):
     book = PoseBook(avoidance)
@@ -102,3 +103,84 @@ def test_the_driver_writes_each_command_then_one_stop_line_when_they_stop():
     out.broken = True  # the base's program ended
     lines.accept(key, _cmd(2, 1), 2.01)
     assert lines.closed.is_set()
+
+
+def test_the_bridge_reads_whole_lines_from_its_fd_and_stops_when_told(avoidance):
+    """Raw reads with a timeout (a thread blocked in sys.stdin at exit aborted the interpreter)."""
+    import os
+    import threading
+    import time
+
+    from agents.transport import StopFlag
+    from deploy.bridge import read_lines
+
+    book = PoseBook(avoidance)
+    r, w = os.pipe()
+    stop, eof = StopFlag(install=False), threading.Event()
+    reader = threading.Thread(target=read_lines, args=(r, book, stop, eof))
+    reader.start()
+    try:
+        os.write(w, b'{"id": 1, "x": 0.5, "y": -1.0, "th')  # a line in two pieces
+        os.write(w, b'eta": 0.25}\n{"id": 2, "x": 1.0, "y": 2.0, "theta": 0.0}\n')
+        time.sleep(0.3)
+        assert book.lines == 2 and not book.rejected and not eof.is_set()
+        t0 = time.monotonic()
+        stop.set()  # no input coming: it stops within its poll
+        reader.join(2.0)
+        assert not reader.is_alive() and time.monotonic() - t0 < 1.0 and eof.is_set()
+        # at the end of the input, with a last line without its newline
+        book2, eof2 = PoseBook(avoidance), threading.Event()
+        r2, w2 = os.pipe()
+        os.write(w2, b'{"id": 3, "x": 0.0, "y": 0.0, "theta": 0.0}\n{"id": 0, "x": 1.0, "y": 0.0, "theta": 0.0}')
+        os.close(w2)
+        read_lines(r2, book2, StopFlag(install=False), eof2)
+        os.close(r2)
+        assert book2.lines == 2 and not book2.rejected and eof2.is_set()
+        assert {b.id for b in book2.bodies(time.monotonic(), 1.0)} >= {0, 3}
+    finally:
+        stop.set()
+        reader.join(2.0)
+        os.close(r)
+        os.close(w)
+
+
+def test_a_stopped_driver_leaves_its_base_stopped():
+    out = _Out()
+    lines = CommandLines(1, "default", 0.03, out)
+    lines.finish()  # no command yet: the base stands, nothing to say
+    assert out.lines == []
+    lines.accept(wire.cmd_key("default", 1), _cmd(1, 3, v=0.9, w=-2.6), 1.0)
+    lines.finish()  # SIGINT / SIGTERM while the base moves
+    assert out.lines[-1] == {"v": 0.0, "w": 0.0, "seq": -1, "stamp": None, "stop": "driver stopped"}
+    stopped = CommandLines(1, "default", 0.03, _Out())
+    stopped.accept(wire.cmd_key("default", 1), _cmd(1, 3), 1.0)
+    stopped.check(1.1)  # already stopped by the timeout: one stop line, not two
+    stopped.finish()
+    assert [x.get("stop") for x in stopped.write.lines] == [None, "no command for 0.030 s"]
+
+
+def test_a_driver_with_another_robots_credentials_is_refused_in_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    creds = tmp_path / "driver-2.json"
+    creds.write_text(json.dumps({"user": "driver-2", "password": "x"}))
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "driver", "deploy/scenarios/paper-formation.toml", "--id",
+                        "1", "--credentials", str(creds)], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 2
+    assert r.stderr.strip() == (f"formation driver: error: --credentials {creds}: those of driver-2, not of driver-1 "
+                                "(the router lets a driver read its own robot's commands only)")
+
+
+def test_the_driver_sees_its_base_program_end_without_writing():
+    import os
+
+    from deploy.driver import reader_gone
+
+    r, w = os.pipe()
+    try:
+        assert not reader_gone(w)
+        os.close(r)
+        assert reader_gone(w)
+    finally:
+        os.close(w)

@@ -90,3 +90,43 @@ def test_no_mocap_warns_once_of_a_first_frame_stamped_long_after_0(tmp_path, cap
     assert err == ([f"formation run: warning: the first frame is stamped t = {first_t:.2f} s: --duration, the fault "
                     "plan and the leader's reference count on the frames' stamps, which a bridge starts at 0 when "
                     "the robots start"] if warned else [])
+
+
+def test_the_status_line_says_when_frames_stop_and_counts_the_drivers(tmp_path, capsys):
+    import time
+
+    from agents import wire
+
+    launcher = _launcher(tmp_path, ROOT / "deploy/scenarios/paper-formation.toml", "--no-mocap", "--no-auth")
+    st = launcher.status
+
+    class _Presence:
+        def __init__(self, names):
+            self.names = names
+
+        def snapshot(self):
+            return set(self.names)
+
+    st.presence = _Presence({"0", "1", "2", "3", "mocap", "driver-0", "driver-1", "driver-3"})
+    assert st.line(4) == "waiting for the first frame: robots alive 4/4  drivers 3/4"
+
+    def frame(seq, t):
+        return wire.MocapFrame(version=wire.PROTOCOL_VERSION, seq=seq, stamp=t, wall=0.0, bodies=[
+            wire.Body(id=i, kind=wire.ROBOT, x=float(i), y=0.0, theta=0.0, valid=True) for i in range(4)])
+
+    st.on_frame(frame(0, 6.73))
+    assert st.line(4).startswith("t =    6.73 s") and st.line(4).endswith("robots alive 4/4  drivers 3/4")
+    st.frame_at = time.monotonic() - 3.2  # then nothing for 3 s: a bridge, world or router down
+    assert st.line(4) == "no frames for 3 s since t = 6.73 s  robots alive 4/4  drivers 3/4"
+    launcher._sample_status()
+    assert capsys.readouterr().out == ""
+    st.on_frame(frame(1, 0.0))  # a bridge started again: its clock from 0
+    launcher._sample_status()
+    launcher._sample_status()  # (said once)
+    assert capsys.readouterr().out == (
+        "note: the frames' time went back from 6.73 s to 0.00 s (a world reset, or a bridge started again): the run's "
+        "clock starts over, and --duration and the fault plan count on it\n")
+    assert st.line(4).startswith("t =    0.00 s")
+    world = _launcher(tmp_path / "w", ROOT / "deploy/scenarios/paper-formation.toml", "--no-auth")
+    world.status.presence = st.presence
+    assert world.status.line(4) == "waiting for the first frame: robots alive 4/4"  # the world's run: no drivers

@@ -181,3 +181,43 @@ def test_a_recording_too_large_for_its_gains_keeps_none_and_writes_no_gains_csv(
     run = run_from_topics(sc, topics_with_gains())
     assert run.gains is None and (run.gain_min == 0.5).all() and (run.gain_max == 1.0).all()
     assert not write_gains(run, tmp_path / "gains.csv") and not (tmp_path / "gains.csv").exists()
+
+
+def test_a_truncated_recording_gives_what_it_holds_or_one_error(scenarios_dir, tmp_path):
+    """A recorder killed mid-write (or a disk full) leaves a file cut anywhere: the complete chunks
+    before the cut are read, and a cut that leaves none is a RecordingError (one line), never a
+    traceback (a cut inside a record header raised struct.error)."""
+    import json
+
+    from mcap.writer import Writer
+
+    from mocap_sim.recording import RecordingError, load_recording
+
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    topics = _topics(sc, 60, lambda i, k: True)
+    frame_key = wire.frame_key(sc.spec.fleet)
+    path = tmp_path / "x.mcap"
+    with path.open("wb") as f:
+        w = Writer(f, chunk_size=2048)
+        w.start()
+        w.add_metadata("scenario", {"toml": (scenarios_dir / "paper-formation.toml").read_text()})
+        sid = w.register_schema("x", "jsonschema", b"{}")
+        channels = {key: w.register_channel(key, "json", sid) for key in topics}
+        for key, items in topics.items():
+            for n, (_, obj) in enumerate(items):
+                w.add_message(channels[key], log_time=n, data=json.dumps(obj).encode(), publish_time=n)
+        w.finish()
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    read = []
+    for size in range(0, len(data), 61):
+        cut.write_bytes(data[:size])
+        try:
+            _, loaded = load_recording(cut)
+        except RecordingError as exc:
+            assert "\n" not in str(exc)
+            continue
+        frames = [m for _, m in loaded.get(frame_key, [])]
+        assert frames == [m for _, m in topics[frame_key]][:len(frames)]  # a prefix of what was written
+        read.append(len(frames))
+    assert read and read == sorted(read) and max(read) == 60  # more of the file, more of the run
