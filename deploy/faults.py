@@ -402,6 +402,8 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
         E, min_dist, t: per-frame series of the run.
         frames: the recorded frames (for cmd_seq checks and wall <-> sim time).
     """
+    from mocap_sim.metrics import finite_max, finite_min
+
     fleet = scenario.spec.fleet
     faults: dict[int, FaultRecord] = {}
     for _, ev in topics.get(wire.fault_event_key(fleet), []):
@@ -498,9 +500,9 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
             "start_s": round(rec.start, 3), "end_s": None if rec.end is None else round(rec.end, 3),
             "detect_s": None if detect is None else round(detect - rec.start, 3),
             "recover_s": recover,
-            "max_E": float(np.max(E[window])) if len(E) else None,
-            "max_E_before": float(np.max(E[kb:max(k0, kb + 1)])) if len(E) else None,
-            "min_distance_m": float(np.min(min_dist[window])) if len(min_dist) else None,
+            "max_E": finite_max(E[window]),
+            "max_E_before": finite_max(E[kb:max(k0, kb + 1)]),
+            "min_distance_m": finite_min(min_dist[window]),
             **extra,
         })
     return out
@@ -526,8 +528,8 @@ def format_report(rows: list[dict]) -> str:
     """The fault report as a markdown table. A fault still going at the end of the run has end
     "running"; a time not measured (no detection, no recovery) is "-"."""
 
-    def cell(value, missing: str = "-") -> str:
-        return missing if value is None else str(value)
+    def cell(value, missing: str = "-", fmt: str = "") -> str:
+        return missing if value is None else format(value, fmt) if fmt else str(value)
 
     lines = ["| # | fault | target | start (s) | end (s) | detected after (s) | recovered after (s) | max E before | "
              "max E during | min distance (m) |",
@@ -535,5 +537,6 @@ def format_report(rows: list[dict]) -> str:
     for r in rows:
         target = f"{r['robot']}-{r['peer']}" if r["kind"] == "drop_link" else (str(r["robot"]) if r["robot"] >= 0 else "all")
         lines.append(f"| {r['fault']} | {r['kind']} | {target} | {r['start_s']} | {cell(r['end_s'], 'running')} | "
-                     f"{cell(r['detect_s'])} | {cell(r['recover_s'])} | {r['max_E_before']:.4g} | {r['max_E']:.4g} | {r['min_distance_m']:.3f} |")
+                     f"{cell(r['detect_s'])} | {cell(r['recover_s'])} | {cell(r['max_E_before'], fmt='.4g')} | "
+                     f"{cell(r['max_E'], fmt='.4g')} | {cell(r['min_distance_m'], fmt='.3f')} |")
     return "\n".join(lines)

@@ -655,7 +655,9 @@ class Launcher:
         (self.run_dir / "faults.json").write_text(json.dumps({"faults": rows, "metrics": run.metrics}, indent=2))
         print("fault report:")
         print(format_report(rows))
-        print(f"collisions {run.metrics['collisions']}, min distance {run.metrics['min_distance_m']:.3f} m, "
+        closest = run.metrics["min_distance_m"]
+        print(f"collisions {run.metrics['collisions']}, min distance "
+              f"{'-' if closest is None else format(closest, '.3f')} m, "
               f"stale commands applied {run.metrics.get('stale_command_ticks')}", flush=True)
 
     def _announce_dashboard(self, tty: bool) -> None:

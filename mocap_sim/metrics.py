@@ -88,6 +88,21 @@ def pair_labels(robot_ids: list[int], obstacle_ids: list[int]) -> list[str]:
     return [f"{names[i]}-{names[j]}" for i, j in zip(*pair_indices(n, len(obstacle_ids)))]
 
 
+def finite_min(values: Array) -> float | None:
+    """The smallest finite value, or None when there is none. A recording's first ticks can have
+    no pose of some robot yet (a tracker that starts late): NaN there, which is no distance."""
+    values = np.asarray(values, dtype=np.float64)
+    finite = values[np.isfinite(values)]
+    return float(finite.min()) if finite.size else None
+
+
+def finite_max(values: Array) -> float | None:
+    """The largest finite value, or None (see :func:`finite_min`)."""
+    values = np.asarray(values, dtype=np.float64)
+    finite = values[np.isfinite(values)]
+    return float(finite.max()) if finite.size else None
+
+
 def min_distance(robots_xy: Array, obstacles_xy: Array) -> Array:
     """Smallest centre distance between two robots or a robot and an obstacle: (...,).
 

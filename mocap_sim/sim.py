@@ -116,7 +116,7 @@ def summarise(
         "dt_s": dt,
         "settle_time_s": metrics.settle_time(t, E, metrics.SETTLE_E),
         "observer_settle_time_s": metrics.settle_time(t, obs_err, metrics.SETTLE_OBSERVER),
-        "min_distance_m": float(np.min(min_dist)),
+        "min_distance_m": metrics.finite_min(min_dist),
         "collision_radius_m": r,
         "collisions": int(np.sum(min_dist < r)),
         "final_E": float(E[-1]),

@@ -13,6 +13,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 from agents.core.unicycle import unicycle_step
 from deploy.scenario import load_scenario
@@ -69,6 +70,10 @@ def test_a_fleet_on_real_robot_pipes_forms_without_collision(tmp_path):
         true_poses: list[np.ndarray] = []
 
         def hardware() -> None:  # the robots and the tracker, at 100 Hz of wall time
+            # the tracker starts 2 s after the bridge: frames with no robot in them (robots never
+            # seen used to go out at the origin, and the run counted collisions that never were)
+            running.wait()
+            time.sleep(2.0)
             last = time.monotonic()
             while running.is_set():
                 now = time.monotonic()
@@ -127,6 +132,8 @@ def test_a_fleet_on_real_robot_pipes_forms_without_collision(tmp_path):
     assert d.min() > sc.spec.apf.r
     metrics = run_from_recording(rec).metrics
     assert metrics["collisions"] == 0 and metrics["final_E"] < 0.01
+    # over the ticks with the robots' poses (none in the first 2 s: the report said NaN)
+    assert metrics["min_distance_m"] == pytest.approx(d.min(), abs=0.02)
 
 
 def test_the_bridge_stops_cleanly_on_a_signal_while_its_input_is_open(tmp_path):
