@@ -175,7 +175,8 @@ def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_
                             START_TIMEOUT_S)
                 break
             stop.wait(0.02)
-        print(f"bridge: publishing frames at {rate_hz:g} Hz on {wire.frame_key(fleet)}", flush=True)
+        if not stop and not eof.is_set():
+            print(f"bridge: publishing frames at {rate_hz:g} Hz on {wire.frame_key(fleet)}", flush=True)
         t0 = time.monotonic()
         while not stop and not eof.is_set():
             now = time.monotonic()

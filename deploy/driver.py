@@ -65,39 +65,43 @@ class CommandLines:
         msg = self.inbox.accept(key, payload, sender=self.robot)
         if msg is None:
             return
-        self._emit({"v": msg.v, "w": msg.w, "seq": msg.seq, "stamp": msg.stamp}, now)
-        self.commands += 1
+        with self.lock:  # (zenoh's thread and the timeout loop: one line at a time, in order)
+            if self._write({"v": msg.v, "w": msg.w, "seq": msg.seq, "stamp": msg.stamp}):
+                self.last_at = now
+                self.commands += 1
 
     def finish(self) -> None:
         """The driver stops: a last stop line if the base was moving (it would keep the last
         command until its own timeout)."""
         with self.lock:
-            moving = self.last_at is not None
-        if moving:
-            self._emit({"v": 0.0, "w": 0.0, "seq": -1, "stamp": None, "stop": "driver stopped"}, None)
-            self.stops += 1
+            if self.last_at is not None and self._write(
+                    {"v": 0.0, "w": 0.0, "seq": -1, "stamp": None, "stop": "driver stopped"}):
+                self.last_at = None
+                self.stops += 1
 
     def check(self, now: float) -> None:
-        """The stop line, once, when the last command is older than the timeout."""
+        """The stop line, once, when the last command is older than the timeout. (The test and
+        the line under one lock: a command that comes in between is not followed by a stop.)"""
         with self.lock:
-            due = self.last_at is not None and now - self.last_at > self.timeout_s
-        if due:
-            self._emit({"v": 0.0, "w": 0.0, "seq": -1, "stamp": None,
-                        "stop": f"no command for {self.timeout_s:.3f} s"}, None)
-            self.stops += 1
-            # after a gap any seq is taken again: a world or bridge started anew counts frames from 0
-            self.inbox.forget(self.key)
+            if self.last_at is None or now - self.last_at <= self.timeout_s:
+                return
+            if self._write({"v": 0.0, "w": 0.0, "seq": -1, "stamp": None,
+                            "stop": f"no command for {self.timeout_s:.3f} s"}):
+                self.last_at = None
+                self.stops += 1
+        # after a gap any seq is taken again: a world or bridge started anew counts frames from 0
+        self.inbox.forget(self.key)
 
-    def _emit(self, obj: dict, last_at: float | None) -> None:
-        with self.lock:  # (zenoh's thread and the timeout loop: one line at a time, in order)
-            if self.closed.is_set():
-                return
-            try:
-                self.write(json.dumps(obj) + "\n")
-            except (BrokenPipeError, ValueError, OSError):  # (ValueError: a closed file)
-                self.closed.set()
-                return
-            self.last_at = last_at
+    def _write(self, obj: dict) -> bool:
+        """One line out (the lock held); False once the reader is gone."""
+        if self.closed.is_set():
+            return False
+        try:
+            self.write(json.dumps(obj) + "\n")
+        except (BrokenPipeError, ValueError, OSError):  # (ValueError: a closed file)
+            self.closed.set()
+            return False
+        return True
 
 
 def _stdout_write(line: str) -> None:
