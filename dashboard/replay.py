@@ -18,30 +18,13 @@ import msgspec
 
 from agents import wire
 from dashboard.model import SceneModel
+from mocap_sim.recording import as_array
 
 log = logging.getLogger("formation.dashboard")
 
 _BY_TAG: dict[str, type[msgspec.Struct]] = {
     cls.__struct_config__.tag: cls for cls in typing.get_args(wire.Message)  # type: ignore[misc]
 }
-
-
-def _as_array(cls: type[msgspec.Struct], obj: dict) -> list:
-    """A JSON object (as the recorder writes it) in the array form of an array-like Struct."""
-    hints = typing.get_type_hints(cls)
-    tag = cls.__struct_config__.tag
-    out: list = [tag] if tag is not None else []
-    for name in cls.__struct_fields__:
-        if name not in obj:
-            break  # trailing fields with defaults may be left out
-        value = obj[name]
-        if isinstance(value, list):
-            args = typing.get_args(hints[name])
-            item = args[0] if args else None
-            if isinstance(item, type) and issubclass(item, msgspec.Struct):
-                value = [_as_array(item, v) for v in value]
-        out.append(value)
-    return out
 
 
 def message_from_json(obj: dict) -> msgspec.Struct:
@@ -54,7 +37,7 @@ def message_from_json(obj: dict) -> msgspec.Struct:
     if cls is None:
         raise ValueError(f"not a wire message: type {obj.get('type')!r}")
     try:
-        return msgspec.convert(_as_array(cls, obj), cls)
+        return msgspec.convert(as_array(obj, cls), cls)
     except msgspec.ValidationError as exc:
         raise ValueError(f"a recorded {cls.__name__} does not fit the protocol: {exc}") from None
 

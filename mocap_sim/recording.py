@@ -60,7 +60,7 @@ def _checked(topic: str, data: bytes):
     for cls in kinds:
         if obj.get("type") == cls.__struct_config__.tag:
             try:
-                msg = msgspec.convert(_as_array(obj, cls), cls)
+                msg = msgspec.convert(as_array(obj, cls), cls)
             except (msgspec.ValidationError, TypeError, KeyError):
                 return None
             return obj if wire.key_problem(topic, msg) is None and wire.validate(msg) is None else None
@@ -70,7 +70,7 @@ def _checked(topic: str, data: bytes):
 _key_types = functools.lru_cache(maxsize=4096)(wire.key_types)
 
 
-def _as_array(obj: dict, cls: type[msgspec.Struct]) -> list:
+def as_array(obj: dict, cls: type[msgspec.Struct]) -> list:
     """The array form a wire struct decodes from, of its JSON object form (deploy.record's
     to_json_obj): the tag, then the fields in order; a missing field ends the array there, so its
     default (or the decoder's error) applies."""
@@ -81,7 +81,7 @@ def _as_array(obj: dict, cls: type[msgspec.Struct]) -> list:
             break
         value = obj[name]
         if item is not None and isinstance(value, list):
-            value = [_as_array(v, item) if isinstance(v, dict) else v for v in value]
+            value = [as_array(v, item) if isinstance(v, dict) else v for v in value]
         out.append(value)
     return out
 
