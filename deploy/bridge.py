@@ -40,7 +40,7 @@ import zenoh
 from agents import wire
 from agents.core.angles import wrap
 from agents.transport import Presence, StopFlag, add_zenoh_args, run_client
-from deploy.argtypes import bounded_float, non_negative_int
+from deploy.argtypes import bounded_float, positive_int
 
 log = logging.getLogger("formation.bridge")
 
@@ -98,6 +98,11 @@ class PoseBook:
         with self.lock:
             self.pose[pose.id] = (pose.x, pose.y, float(wrap(pose.theta)), pose.valid, now)
 
+    def too_long(self, start: bytes) -> None:
+        """A line longer than the reader takes (no pose is): counted, logged the first time."""
+        self.lines += 1
+        self._reject("too long", f"a line of more than {MAX_LINE_BYTES} bytes, starting {start!r}")
+
     def _reject(self, kind: str, detail: str) -> None:
         if not self.rejected[kind]:
             log.warning("bridge: dropped an input line (%s): %s; later ones are only counted", kind, detail)
@@ -121,30 +126,49 @@ READ_POLL_S = 0.1  # the reader looks at the stop this often while no input come
 
 
 def read_lines(fd: int, book: PoseBook, stop: StopFlag, eof: threading.Event) -> None:
-    """Feed the lines of file descriptor ``fd`` to ``book`` until its end (then set ``eof``) or
-    the stop. Raw reads with a timeout: a thread blocked in ``sys.stdin`` at the interpreter's
-    exit aborts it ("could not acquire lock for <stdin> at interpreter shutdown"), and a daemon
-    thread would not be joined."""
+    """Feed the lines of file descriptor ``fd`` to ``book`` until its end (then set ``eof``; a
+    stop does not) or the stop. Raw reads with a timeout: a thread blocked in ``sys.stdin`` at
+    the interpreter's exit aborts it ("could not acquire lock for <stdin> at interpreter
+    shutdown"), and a daemon thread would not be joined. A line longer than MAX_LINE_BYTES is
+    dropped whole (counted once, as "too long")."""
     pending = b""
-    try:
-        while not stop:
+    skipping = False  # inside a line that was too long: its bytes up to the next newline go
+    while not stop:
+        try:
             ready, _, _ = select.select([fd], [], [], READ_POLL_S)
-            if not ready:
+            chunk = os.read(fd, 1 << 16) if ready else None
+        except OSError as exc:  # (a descriptor gone bad: as the end of the input)
+            log.error("bridge: cannot read stdin: %s", exc)
+            chunk = b""
+        if chunk is None:
+            continue
+        now = time.monotonic()
+        if not chunk:
+            if pending and not skipping:
+                book.feed(pending, now)
+            eof.set()
+            return
+        if skipping:
+            end = chunk.find(b"\n")
+            if end < 0:
                 continue
-            chunk = os.read(fd, 1 << 16)
-            if not chunk:
-                if pending:
-                    book.feed(pending, time.monotonic())
-                return
-            *lines, pending = (pending + chunk).split(b"\n")
-            now = time.monotonic()
-            for line in lines:
-                book.feed(line, now)
-            if len(pending) > MAX_LINE_BYTES:
-                book.feed(pending[:200] + b"...", now)  # (refused: counted and logged as not JSON)
-                pending = b""
-    finally:
-        eof.set()
+            chunk, skipping = chunk[end + 1:], False
+        *lines, pending = (pending + chunk).split(b"\n")
+        for line in lines:
+            book.feed(line, now)
+        if len(pending) > MAX_LINE_BYTES:
+            book.too_long(pending[:200])
+            pending, skipping = b"", True
+
+
+def stdin_fd() -> int:
+    """The descriptor of stdin; a FormationError when there is none (started with ``<&-``)."""
+    from agents.core.errors import FormationError
+
+    try:
+        return sys.stdin.fileno()
+    except (AttributeError, OSError, ValueError):
+        raise FormationError("no stdin to read poses from (it is closed)") from None
 
 
 def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_frames: int,
@@ -152,7 +176,7 @@ def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_
     fleet = scenario.spec.fleet
     book = PoseBook(scenario)
     eof = threading.Event()
-    reader = threading.Thread(target=read_lines, args=(sys.stdin.fileno() if fd is None else fd, book, stop, eof),
+    reader = threading.Thread(target=read_lines, args=(stdin_fd() if fd is None else fd, book, stop, eof),
                               name="bridge-stdin")
     reader.start()
     presence = Presence(wire.alive_prefix(fleet))
@@ -206,7 +230,7 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file (its bodies, fleet and frame rate)")
     p.add_argument("--rate", type=bounded_float(0.1, 1e4), metavar="HZ",
                    help="frames per second, 0.1 to 1e4 (default: the scenario's [mocap] rate_hz)")
-    p.add_argument("--stale-frames", type=non_negative_int, default=3, metavar="N",
+    p.add_argument("--stale-frames", type=positive_int, default=3, metavar="N",
                    help="a pose older than N frame periods is sent invalid (default 3)")
     add_zenoh_args(p)
 
@@ -216,5 +240,6 @@ def main(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     rate = args.rate or scenario.spec.mocap.rate_hz
+    stdin_fd()  # (before connecting: a closed stdin is one line)
     run_client(args, lambda session, stop: run(session, stop, scenario, rate, args.stale_frames))
     return 0

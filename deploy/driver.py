@@ -24,8 +24,11 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import fcntl
+import os
 import re
 import select
+import stat
 import sys
 import threading
 import time
@@ -43,8 +46,9 @@ NO_COMMAND_WARN_S = 10.0  # wall s without a first command before the driver say
 
 class CommandLines:
     """Commands in, lines out: the newest command of the robot, and the stop line once commands
-    stop coming. ``write`` takes one line (with its newline); it raises OSError (BrokenPipeError)
-    when its reader is gone."""
+    stop coming. ``write`` takes one line (with its newline); it raises BlockingIOError when
+    there is no room for it (:class:`LineOut` on a full pipe) and BrokenPipeError when its reader
+    is gone."""
 
     def __init__(self, robot: int, fleet: str, timeout_s: float, write) -> None:
         self.robot = robot
@@ -56,6 +60,7 @@ class CommandLines:
         self.last_at = None  # monotonic time of the last command written; None: stopped (or none yet)
         self.commands = 0
         self.stops = 0
+        self.dropped = 0  # command lines the base's pipe had no room for (it reads slowly)
         self.closed = threading.Event()  # stdout went away
 
     def on_sample(self, sample: zenoh.Sample) -> None:
@@ -66,18 +71,29 @@ class CommandLines:
         if msg is None:
             return
         with self.lock:  # (zenoh's thread and the timeout loop: one line at a time, in order)
-            if self._write({"v": msg.v, "w": msg.w, "seq": msg.seq, "stamp": msg.stamp}):
+            done = self._write({"v": msg.v, "w": msg.w, "seq": msg.seq, "stamp": msg.stamp})
+            if done:
                 self.last_at = now
                 self.commands += 1
+            elif done is None:
+                self.dropped += 1
 
-    def finish(self) -> None:
+    def finish(self, patience_s: float = 0.5) -> None:
         """The driver stops: a last stop line if the base was moving (it would keep the last
-        command until its own timeout)."""
-        with self.lock:
-            if self.last_at is not None and self._write(
-                    {"v": 0.0, "w": 0.0, "seq": -1, "stamp": None, "stop": "driver stopped"}):
-                self.last_at = None
-                self.stops += 1
+        command until its own timeout), waiting up to ``patience_s`` for room in its pipe."""
+        deadline = time.monotonic() + patience_s
+        while True:
+            with self.lock:
+                if self.last_at is None or self.closed.is_set():
+                    return
+                if self._write({"v": 0.0, "w": 0.0, "seq": -1, "stamp": None, "stop": "driver stopped"}):
+                    self.last_at = None
+                    self.stops += 1
+                    return
+            if time.monotonic() > deadline:
+                log.error("driver %d: no room in the base's pipe for the last stop line", self.robot)
+                return
+            time.sleep(0.005)
 
     def check(self, now: float) -> None:
         """The stop line, once, when the last command is older than the timeout. (The test and
@@ -85,28 +101,64 @@ class CommandLines:
         with self.lock:
             if self.last_at is None or now - self.last_at <= self.timeout_s:
                 return
-            if self._write({"v": 0.0, "w": 0.0, "seq": -1, "stamp": None,
-                            "stop": f"no command for {self.timeout_s:.3f} s"}):
-                self.last_at = None
-                self.stops += 1
+            if not self._write({"v": 0.0, "w": 0.0, "seq": -1, "stamp": None,
+                                "stop": f"no command for {self.timeout_s:.3f} s"}):
+                return  # (a full pipe: tried again at the next check, the base still moving)
+            self.last_at = None
+            self.stops += 1
         # after a gap any seq is taken again: a world or bridge started anew counts frames from 0
         self.inbox.forget(self.key)
 
-    def _write(self, obj: dict) -> bool:
-        """One line out (the lock held); False once the reader is gone."""
+    def _write(self, obj: dict) -> bool | None:
+        """One line out (the lock held): True; None when the pipe is full (the line is not
+        written); False once the reader is gone."""
         if self.closed.is_set():
             return False
         try:
             self.write(json.dumps(obj) + "\n")
+        except BlockingIOError:
+            return None
         except (BrokenPipeError, ValueError, OSError):  # (ValueError: a closed file)
             self.closed.set()
             return False
         return True
 
 
-def _stdout_write(line: str) -> None:
-    sys.stdout.write(line)
-    sys.stdout.flush()
+PIPE_BYTES = 4096  # the base's pipe (one page, the least): 60-80 lines, under 1 s at 100 Hz, not read yet
+
+
+class LineOut:
+    """Lines to a file descriptor, never blocking the driver: on a pipe (to the base's program)
+    the pipe is shrunk to PIPE_BYTES and written without blocking, so a base that reads slowly
+    gets at most that much backlog of old commands and a full pipe drops a line (BlockingIOError)
+    instead of stalling the driver, its stop lines and its SIGTERM. A line (< PIPE_BUF bytes) is
+    written whole or not at all. A terminal or a file is written as usual."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.flags = None
+        if stat.S_ISFIFO(os.fstat(fd).st_mode):
+            try:
+                fcntl.fcntl(fd, getattr(fcntl, "F_SETPIPE_SZ", 1031), PIPE_BYTES)
+            except OSError:  # (another process's pipe, or a kernel that refuses: its own size)
+                pass
+            self.flags = fcntl.fcntl(fd, fcntl.F_GETFL)
+            fcntl.fcntl(fd, fcntl.F_SETFL, self.flags | os.O_NONBLOCK)
+
+    def __call__(self, line: str) -> None:
+        data = line.encode()
+        if self.flags is not None:
+            os.write(self.fd, data)  # (whole or BlockingIOError: a pipe write up to PIPE_BUF is atomic)
+            return
+        while data:
+            data = data[os.write(self.fd, data):]
+
+    def close(self) -> None:
+        if self.flags is not None:
+            try:
+                fcntl.fcntl(self.fd, fcntl.F_SETFL, self.flags)
+            except OSError:
+                pass
 
 
 def reader_gone(fd: int) -> bool:
@@ -120,7 +172,7 @@ def reader_gone(fd: int) -> bool:
         return False
 
 
-def run(session: zenoh.Session, stop: StopFlag, robot: int, fleet: str, timeout_s: float, write=_stdout_write,
+def run(session: zenoh.Session, stop: StopFlag, robot: int, fleet: str, timeout_s: float, write,
         out_fd: int | None = None) -> dict:
     lines = CommandLines(robot, fleet, timeout_s, write)
     sub = session.declare_subscriber(lines.key, lines.on_sample)
@@ -145,9 +197,13 @@ def run(session: zenoh.Session, stop: StopFlag, robot: int, fleet: str, timeout_
         token.undeclare()
     if lines.closed.is_set():
         log.warning("driver %d: stdout closed: stopping", robot)
+    if lines.dropped:
+        log.warning("driver %d: %d command lines dropped: the base's program read them too slowly (it should "
+                    "read every line as it comes and act on the newest)", robot, lines.dropped)
     log.info("driver %d: %d commands, %d stop lines, %d rejected", robot, lines.commands, lines.stops,
              lines.inbox.total_rejected)
-    return {"commands": lines.commands, "stops": lines.stops, "rejected": lines.inbox.total_rejected}
+    return {"commands": lines.commands, "stops": lines.stops, "rejected": lines.inbox.total_rejected,
+            "dropped": lines.dropped}
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
@@ -177,7 +233,12 @@ def main(args: argparse.Namespace) -> int:
     timeout_s = args.timeout_frames / (args.rate or scenario.spec.mocap.rate_hz)
     try:
         out_fd = sys.stdout.fileno()
-    except (OSError, ValueError):  # (no real stdout)
-        out_fd = None
-    run_client(args, lambda session, stop: run(session, stop, args.id, scenario.spec.fleet, timeout_s, out_fd=out_fd))
+    except (AttributeError, OSError, ValueError):  # (None: started with >&-)
+        raise FormationError("no stdout to write the commands to (it is closed)") from None
+    out = LineOut(out_fd)
+    try:
+        run_client(args, lambda session, stop: run(session, stop, args.id, scenario.spec.fleet, timeout_s, out,
+                                                   out_fd=out_fd))
+    finally:
+        out.close()
     return 0

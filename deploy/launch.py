@@ -103,7 +103,9 @@ class Status:
     went_back: tuple[float, float] | None = None  # (from, to) s: the frames' time went back, not yet said
     lock: threading.Lock = field(default_factory=threading.Lock)
 
-    NO_FRAMES_S = 2.0  # wall s without a new frame before the line says so
+    NO_FRAMES_S = 2.0  # wall s without a new frame before the line says so (or 3 frame periods, if longer)
+    speed: float = 1.0  # the run's --speed: a frame period is dt / speed wall seconds
+    frame_dt: float = 0.0  # the newest frame's dt (s of simulated time)
 
     @property
     def alive(self) -> set[str]:
@@ -135,6 +137,7 @@ class Status:
                 self.went_back = (self.t, msg.stamp)
             self.t = msg.stamp
             self.frame_at = time.monotonic()
+            self.frame_dt = msg.dt
             self.hold = msg.hold
             self.E = e
             self.min_distance = d
@@ -153,7 +156,7 @@ class Status:
             if self.frames == 0:
                 return f"waiting for the first frame: {alive_text}"
             quiet = time.monotonic() - self.frame_at
-            if quiet > self.NO_FRAMES_S:  # (a world, bridge or router down: the last line stood still)
+            if quiet > max(self.NO_FRAMES_S, 3.0 * self.frame_dt / self.speed):  # (a world, bridge or router down: the last line stood still)
                 return f"no frames for {quiet:.0f} s since t = {self.t:.2f} s  {alive_text}"
             return (f"t = {self.t:7.2f} s  E = {self.E:9.4g}  closest now = {self.min_distance:6.3f} m "
                     f"(r = {self.r})  {alive_text}")
@@ -191,7 +194,7 @@ class Launcher:
         self.security = None  # deploy.security.RunSecurity, made in run()
         self.stop = StopFlag()
         self.status = Status(xi=scenario.xi.copy(), obstacles=scenario.obstacle_positions, r=scenario.spec.apf.r,
-                             drivers=0 if world else scenario.n_followers + 1)
+                             drivers=0 if world else scenario.n_followers + 1, speed=args.speed)
         self._frame_inbox = wire.Inbox(wire.MocapFrame, log)
         self._released = -1  # the last hold of the world released (a lockstep run's fault plan)
         self._release_at: tuple[int, float] | None = None
@@ -652,7 +655,10 @@ class Launcher:
             print(f"formation run: no fault report: {exc}", file=sys.stderr)
             return
         rows = run.metrics.get("faults", [])
-        (self.run_dir / "faults.json").write_text(json.dumps({"faults": rows, "metrics": run.metrics}, indent=2))
+        from mocap_sim.report import strict_json
+
+        (self.run_dir / "faults.json").write_text(  # (NaN, e.g. E at 5 s before a late tracker's first pose: null)
+            json.dumps(strict_json({"faults": rows, "metrics": run.metrics}), indent=2, allow_nan=False))
         print("fault report:")
         print(format_report(rows))
         closest = run.metrics["min_distance_m"]

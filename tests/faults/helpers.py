@@ -31,7 +31,10 @@ def run_plan(tmp_path: Path, text: str, *, duration: float, speed: float = 2.0, 
     run_dir = tmp_path / "run"
     with FleetRun(scenario, "--speed", str(speed), "--duration", str(duration), *extra, run_dir=run_dir) as fleet:
         rc = fleet.wait(60 + 4 * duration / speed)
-    out = json.loads((run_dir / "faults.json").read_text())
+    def refuse(constant):  # faults.json is strict JSON: other tools read it
+        raise AssertionError(f"{constant} in faults.json")
+
+    out = json.loads((run_dir / "faults.json").read_text(), parse_constant=refuse)
     out["rc"] = rc
     out["lines"] = fleet.lines
     out["run_dir"] = run_dir

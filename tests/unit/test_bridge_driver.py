@@ -127,7 +127,8 @@ def test_the_bridge_reads_whole_lines_from_its_fd_and_stops_when_told(avoidance)
         t0 = time.monotonic()
         stop.set()  # no input coming: it stops within its poll
         reader.join(2.0)
-        assert not reader.is_alive() and time.monotonic() - t0 < 1.0 and eof.is_set()
+        assert not reader.is_alive() and time.monotonic() - t0 < 1.0
+        assert not eof.is_set()  # stopped, not the end of the input (the bridge's last line says which)
         # at the end of the input, with a last line without its newline
         book2, eof2 = PoseBook(avoidance), threading.Event()
         r2, w2 = os.pipe()
@@ -183,4 +184,56 @@ def test_the_driver_sees_its_base_program_end_without_writing():
         os.close(r)
         assert reader_gone(w)
     finally:
+        os.close(w)
+
+
+def test_a_line_too_long_is_dropped_whole_and_counted_once(avoidance):
+    import os
+    import threading
+
+    from agents.transport import StopFlag
+    from deploy.bridge import MAX_LINE_BYTES, read_lines
+
+    book, eof = PoseBook(avoidance), threading.Event()
+    r, w = os.pipe()
+    writer = threading.Thread(target=lambda: (os.write(w, b'{"id": 1, "x": ' + b"1" * (3 * MAX_LINE_BYTES) + b"}\n"
+                                                       + b'{"id": 2, "x": 1.0, "y": 2.0, "theta": 0.0}\n'),
+                                              os.close(w)))
+    writer.start()
+    read_lines(r, book, StopFlag(install=False), eof)
+    writer.join(5)
+    os.close(r)
+    assert book.lines == 2 and book.rejected == {"too long": 1} and eof.is_set()
+    assert {b.id for b in book.bodies(1e9, math.inf)} >= {2}
+
+
+def test_a_base_that_reads_slowly_never_stalls_the_driver_and_still_gets_its_stop_line():
+    """The base's pipe holds at most 4 KiB of commands it has not read (60-80 lines); beyond,
+    command lines are dropped and counted, and a stop line waits for room rather than be lost.
+    (A blocking pipe held 64 KiB, 10 s of old commands, and a base that stopped reading blocked
+    the driver, its stop lines and its SIGTERM.)"""
+    import fcntl
+    import os
+
+    from deploy.driver import PIPE_BYTES, LineOut
+
+    r, w = os.pipe()
+    out = LineOut(w)
+    try:
+        assert fcntl.fcntl(w, getattr(fcntl, "F_GETPIPE_SZ", 1032)) == PIPE_BYTES
+        lines = CommandLines(1, "default", 0.03, out)
+        key = wire.cmd_key("default", 1)
+        for seq in range(200):  # 2 s of commands, nothing read
+            lines.accept(key, _cmd(1, seq), 1.0 + seq * 0.01)
+        assert 40 < lines.commands < 100 and lines.commands + lines.dropped == 200  # 4 KiB of lines
+        lines.check(10.0)  # commands stopped: no room for the stop line yet
+        assert lines.stops == 0 and lines.last_at is not None
+        os.read(r, 1 << 16)  # the base reads
+        lines.check(10.01)
+        assert lines.stops == 1
+        text = os.read(r, 1 << 16).decode()
+        assert json.loads(text.splitlines()[-1])["stop"] == "no command for 0.030 s"
+    finally:
+        out.close()
+        os.close(r)
         os.close(w)

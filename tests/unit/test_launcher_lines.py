@@ -118,6 +118,11 @@ def test_the_status_line_says_when_frames_stop_and_counts_the_drivers(tmp_path, 
     assert st.line(4).startswith("t =    6.73 s") and st.line(4).endswith("robots alive 4/4  drivers 3/4")
     st.frame_at = time.monotonic() - 3.2  # then nothing for 3 s: a bridge, world or router down
     assert st.line(4) == "no frames for 3 s since t = 6.73 s  robots alive 4/4  drivers 3/4"
+    st.frame_dt = 2.0  # a world at 0.5 Hz: 3.2 s between frames is its way (3 periods: 6 s)
+    assert st.line(4).startswith("t =    6.73 s")
+    st.speed = 4.0  # the same at --speed 4: a frame every 0.5 s of wall time
+    assert st.line(4).startswith("no frames for 3 s")
+    st.frame_dt, st.speed = 0.01, 1.0
     launcher._sample_status()
     assert capsys.readouterr().out == ""
     st.on_frame(frame(1, 0.0))  # a bridge started again: its clock from 0
