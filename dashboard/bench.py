@@ -259,13 +259,13 @@ def _measure(args: argparse.Namespace) -> dict:
     return result
 
 
-
 def gui_input(page, label: str):
     """The input of a labelled viser GUI row, on a playwright page (viser's text inputs have a
     generated id and no label association, so ``get_by_label`` does not find them)."""
     return page.locator(f"xpath=//label[normalize-space(.)='{label}']"
                         "/ancestor::div[.//input[not(@type='hidden')] or .//textarea][1]"
                         "//*[self::input[not(@type='hidden')] or self::textarea][1]")
+
 
 class _RssSampler:
     """This process's resident memory every second, on a thread: [(t, MB)]."""

@@ -462,8 +462,8 @@ class PanelView:
         with gui.add_folder("Status", order=10):
             self.connection = gui.add_text("Router", "connecting...", disabled=True)
             self.online = gui.add_text("Robots online", "0", disabled=True,  # (a number field looked editable)
-                                       hint="robots (leader and followers) holding their liveliness token, "
-                                            "of the scenario's")
+                                       hint="robots (leader and followers) holding their liveliness token, of "
+                                            "the scenario's fleet")
             self.sim_time = gui.add_text("Sim time", "-", disabled=True)
             self.world = gui.add_text("World", "no frames yet", disabled=True)
             self.frame_rate = gui.add_text("Frame rate", "-", disabled=True)
