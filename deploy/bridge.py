@@ -172,7 +172,7 @@ def stdin_fd() -> int:
 
 
 def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_frames: int,
-        fd: int | None = None) -> dict:
+        fd: int | None = None) -> None:
     fleet = scenario.spec.fleet
     book = PoseBook(scenario)
     eof = threading.Event()
@@ -219,11 +219,9 @@ def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_
         reader.join(2 * READ_POLL_S + 1.0)
         pub.undeclare()
         sub.undeclare()
-    stats = {"lines": book.lines, "rejected": dict(book.rejected), "frames": frames}
     rejected = ", ".join(f"{v} {k}" for k, v in sorted(book.rejected.items()))
     print(f"bridge: {book.lines} input lines ({rejected or 'none rejected'}), {frames} frames published"
           + (" (end of input)" if input_ended else ""), file=sys.stderr, flush=True)
-    return stats
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:

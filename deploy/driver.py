@@ -44,6 +44,11 @@ log = logging.getLogger("formation.driver")
 NO_COMMAND_WARN_S = 10.0  # wall s without a first command before the driver says so
 
 
+def stop_line(reason: str) -> dict:
+    """The line that stops the base, and why."""
+    return {"v": 0.0, "w": 0.0, "seq": -1, "stamp": None, "stop": reason}
+
+
 class CommandLines:
     """Commands in, lines out: the newest command of the robot, and the stop line once commands
     stop coming. ``write`` takes one line (with its newline); it raises BlockingIOError when
@@ -86,7 +91,7 @@ class CommandLines:
             with self.lock:
                 if self.last_at is None or self.closed.is_set():
                     return
-                if self._write({"v": 0.0, "w": 0.0, "seq": -1, "stamp": None, "stop": "driver stopped"}):
+                if self._write(stop_line("driver stopped")):
                     self.last_at = None
                     self.stops += 1
                     return
@@ -101,8 +106,7 @@ class CommandLines:
         with self.lock:
             if self.last_at is None or now - self.last_at <= self.timeout_s:
                 return
-            if not self._write({"v": 0.0, "w": 0.0, "seq": -1, "stamp": None,
-                                "stop": f"no command for {self.timeout_s:.3f} s"}):
+            if not self._write(stop_line(f"no command for {self.timeout_s:.3f} s")):
                 return  # (a full pipe: tried again at the next check, the base still moving)
             self.last_at = None
             self.stops += 1
@@ -173,7 +177,7 @@ def reader_gone(fd: int) -> bool:
 
 
 def run(session: zenoh.Session, stop: StopFlag, robot: int, fleet: str, timeout_s: float, write,
-        out_fd: int | None = None) -> dict:
+        out_fd: int | None = None) -> None:
     lines = CommandLines(robot, fleet, timeout_s, write)
     sub = session.declare_subscriber(lines.key, lines.on_sample)
     token = session.liveliness().declare_token(wire.alive_key(fleet, f"driver-{robot}"))
@@ -202,8 +206,6 @@ def run(session: zenoh.Session, stop: StopFlag, robot: int, fleet: str, timeout_
                     "read every line as it comes and act on the newest)", robot, lines.dropped)
     log.info("driver %d: %d commands, %d stop lines, %d rejected", robot, lines.commands, lines.stops,
              lines.inbox.total_rejected)
-    return {"commands": lines.commands, "stops": lines.stops, "rejected": lines.inbox.total_rejected,
-            "dropped": lines.dropped}
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
