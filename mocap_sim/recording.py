@@ -166,11 +166,12 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
     """The run of a recording's messages by topic (see :func:`load_recording`)."""
 
     fleet = sc.spec.fleet
-    frames = [m for _, m in topics.get(wire.frame_key(fleet), []) if not m.get("paused")]
-    if not frames:
+    frame_items = [(log_time, m) for log_time, m in topics.get(wire.frame_key(fleet), []) if not m.get("paused")]
+    if not frame_items:
         raise RecordingError(f"{source}: no mocap frames recorded")
+    frames = [m for _, m in frame_items]
     seqs = [f["seq"] for f in frames]
-    index = {s: k for k, s in enumerate(seqs)}
+    frame_index = _frame_matcher(frames, [log_time for log_time, _ in frame_items])
     n = sc.n_followers
     T = len(frames)
     poses = np.full((T, n + 1, 3), np.nan)
@@ -192,18 +193,18 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
     gmin = np.full((T, n), np.nan)
     gmax = np.full((T, n), np.nan)
     for r in range(n + 1):
-        for _, m in topics.get(wire.cmd_key(fleet, r), []):
-            k = index.get(m["seq"])
+        for log_time, m in topics.get(wire.cmd_key(fleet, r), []):
+            k = frame_index(m["seq"], log_time, m.get("frame_wall"))
             if k is not None:
                 cmd[k, r] = (m["v"], m["w"])
     for i in range(1, n + 1):
-        for _, m in topics.get(wire.estimate_key(fleet, i), []):
-            k = index.get(m["seq"] + 1)
+        for log_time, m in topics.get(wire.estimate_key(fleet, i), []):
+            k = frame_index(m["seq"] + 1, log_time)
             if k is not None:
                 est[k, i - 1] = (m["x"], m["y"], m["theta"], m["v"], m["w"])
                 est_rate[k, i - 1] = (m["dx"], m["dy"], m["dtheta"])
-        for _, m in topics.get(wire.telemetry_key(fleet, i), []):
-            k = index.get(m["seq"])
+        for log_time, m in topics.get(wire.telemetry_key(fleet, i), []):
+            k = frame_index(m["seq"], log_time)
             if k is not None:
                 gmin[k, i - 1], gmax[k, i - 1] = m["gain_min"], m["gain_max"]
                 if gains is None or "gains" not in m:  # (a recording from before Telemetry.gains: unknown)
@@ -242,6 +243,31 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
     run.metrics["frames"] = T
     run.metrics["first_seq"] = seqs[0]
     return run
+
+
+def _frame_matcher(frames: list[dict], frame_log: list[int]):
+    """``frame_index(seq, log_time, frame_wall=None)``: the index of the frame a message numbered
+    ``seq`` belongs to, or None. A seq names one frame, except in a recording of a mocap bridge
+    started again mid-run, which numbers its frames from 0 again: there the frame whose wall
+    clock the message echoes (a command's ``frame_wall``) is taken, else the one recorded nearest
+    in time to the message (the runs are seconds apart, a message follows its frame by a tick)."""
+    at_seq: dict[int, list[int]] = {}
+    for k, f in enumerate(frames):
+        at_seq.setdefault(f["seq"], []).append(k)
+
+    def frame_index(seq: int, log_time: int, frame_wall: float | None = None) -> int | None:
+        ks = at_seq.get(seq)
+        if ks is None:
+            return None
+        if len(ks) == 1:
+            return ks[0]
+        if frame_wall is not None:
+            same = [k for k in ks if frames[k]["wall"] == frame_wall]
+            if len(same) == 1:
+                return same[0]
+        return min(ks, key=lambda k: abs(frame_log[k] - log_time))
+
+    return frame_index
 
 
 def _hold_estimates(t: np.ndarray, est: np.ndarray, rate: np.ndarray, hold_s: float = ESTIMATE_HOLD_S) -> None:

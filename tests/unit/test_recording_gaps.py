@@ -221,3 +221,46 @@ def test_a_truncated_recording_gives_what_it_holds_or_one_error(scenarios_dir, t
         assert frames == [m for _, m in topics[frame_key]][:len(frames)]  # a prefix of what was written
         read.append(len(frames))
     assert read and read == sorted(read) and max(read) == 60  # more of the file, more of the run
+
+
+def test_a_bridge_started_again_numbers_frames_from_0_and_each_run_keeps_its_own_messages(scenarios_dir):
+    """A mocap bridge started again mid-run numbers its frames from 0 again, so two frames share
+    each seq: a command goes to the frame whose wall clock it echoes, an estimate and telemetry
+    to the frame recorded nearest in time. (Matched by seq alone, the first run's messages went
+    to the second run's frames and the first run had none.)"""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    fleet = sc.spec.fleet
+    n = sc.n_followers
+    topics: dict[str, list] = {}
+
+    def add(key, log_time, msg):
+        topics.setdefault(key, []).append((log_time, to_json_obj(msg)))
+
+    ticks = 30
+    for run, start_ns in ((0, 0), (1, 5_000_000_000)):  # the second run 5 s later, from seq 0
+        for k in range(ticks):
+            log_ns = start_ns + k * 10_000_000
+            wall = 1000.0 + start_ns * 1e-9 + k * DT
+            bodies = [wire.Body(id=b, kind=wire.ROBOT, x=float(b), y=0.0, theta=0.0, valid=True) for b in range(n + 1)]
+            add(wire.frame_key(fleet), log_ns, wire.MocapFrame(version=V, seq=k, stamp=k * DT, wall=wall, bodies=bodies,
+                                                               dt=DT))
+            for i in range(1, n + 1):
+                add(wire.cmd_key(fleet, i), log_ns + 1_000_000, wire.Command(
+                    version=V, sender=i, seq=k, stamp=k * DT, wall=wall, v=0.1 + run, w=0.0, frame_wall=wall))
+                add(wire.estimate_key(fleet, i), log_ns + 1_000_000, wire.Estimate(
+                    version=V, sender=i, seq=k, stamp=(k + 1) * DT, wall=wall, x=10.0 * run, y=0.0, theta=0.0, v=0.3,
+                    w=0.1, dx=0.0, dy=0.0, dtheta=0.0))
+                add(wire.telemetry_key(fleet, i), log_ns + 1_000_000, wire.Telemetry(
+                    version=V, sender=i, seq=k, stamp=k * DT, wall=wall, ex=0, ey=0, x_e=0, y_e=0, th_e=0, grad_x=0,
+                    grad_y=0, gain_min=0.5 + run, gain_max=2.0, xi_x=0, xi_y=0, links=[], watchdog="ok",
+                    compute_ms=0, latency_ms=0, rejected=0))
+    for items in topics.values():
+        items.sort(key=lambda x: x[0])
+    run = run_from_topics(sc, topics)
+    assert run.t.shape == (2 * ticks,)
+    first, second = slice(0, ticks), slice(ticks, None)
+    assert (run.cmd[first, 1:, 0] == 0.1).all() and (run.cmd[second, 1:, 0] == 1.1).all()
+    assert (run.gain_min[first] == 0.5).all() and (run.gain_min[second] == 1.5).all()
+    # estimate k is valid at tick k + 1 of its own run; tick 0 of each run has none
+    assert np.isnan(run.est[0]).all() and np.isnan(run.est[ticks]).all()
+    assert (run.est[1:ticks, :, 0] == 0.0).all() and (run.est[ticks + 1:, :, 0] == 10.0).all()
