@@ -208,11 +208,13 @@ def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "St
             return None
 
 
-def run_client(args: argparse.Namespace, run: Callable[[zenoh.Session, "StopFlag"], None]) -> bool:
+def run_client(args: argparse.Namespace, run: Callable[[zenoh.Session, "StopFlag"], None],
+               stop: "StopFlag | None" = None) -> bool:
     """What every node's ``main`` does: install the stop signals, open its session from the
     ``--router``/``--credentials`` arguments (retrying, see :func:`open_client_until`), call
-    ``run(session, stop)`` and close the session. False if stopped before a router answered."""
-    stop = StopFlag()
+    ``run(session, stop)`` and close the session. False if stopped before a router answered.
+    ``stop``: a flag of the caller's (which something else may set too), else a new one."""
+    stop = StopFlag() if stop is None else stop
     session = open_client_until(endpoints_from(args), Credentials.load(args.credentials), stop)
     if session is None:
         return False

@@ -18,7 +18,8 @@ the run's metrics). The scenario's obstacles are sent from the scenario unless t
 
 A line that is not such a JSON object, a pose out of range or an id that is not a body of the
 scenario is counted, logged (the first of each kind) and dropped; the bridge goes on. It stops on
-SIGINT/SIGTERM, or at the end of stdin.
+SIGINT/SIGTERM, or at the end of stdin, also while it still waits for its router (exit 1, nothing
+was published).
 """
 
 from __future__ import annotations
@@ -233,11 +234,45 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     add_zenoh_args(p)
 
 
+def watch_hangup(fd: int, stop: StopFlag, connected: threading.Event, hung_up: threading.Event) -> None:
+    """Until ``connected`` (or the stop): if the writer of ``fd`` goes away (the tracker's
+    program ended; a pipe's POLLHUP), set ``hung_up`` and the stop, so that a bridge still
+    waiting for its router ends at the end of its input as it does once connected, instead of
+    retrying the router for its whole patience with nothing left to publish. A file or a
+    terminal never hangs up here."""
+    poller = select.poll()
+    poller.register(fd, 0)  # no events asked: only POLLHUP, POLLERR and POLLNVAL are reported
+    while not connected.is_set() and not stop:
+        if poller.poll(int(READ_POLL_S * 1000)):
+            hung_up.set()
+            stop.set()
+            return
+
+
 def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     rate = args.rate or scenario.spec.mocap.rate_hz
-    stdin_fd()  # (before connecting: a closed stdin is one line)
-    run_client(args, lambda session, stop: run(session, stop, scenario, rate, args.stale_frames))
+    fd = stdin_fd()  # (before connecting: a closed stdin is one line)
+    stop = StopFlag()
+    connected, hung_up = threading.Event(), threading.Event()
+    watcher = threading.Thread(target=watch_hangup, args=(fd, stop, connected, hung_up), name="bridge-hangup")
+    watcher.start()
+
+    def go(session: zenoh.Session, stop: StopFlag) -> None:
+        connected.set()
+        watcher.join()  # (it ends within a poll; a hang-up it saw just now is in the stop)
+        if not stop:
+            run(session, stop, scenario, rate, args.stale_frames, fd)
+
+    try:
+        run_client(args, go, stop)
+    finally:
+        connected.set()
+        watcher.join()
+    if hung_up.is_set():  # (then run() did not start: the watcher ends before it does)
+        print("formation bridge: error: the input ended before a router answered: nothing published",
+              file=sys.stderr, flush=True)
+        return 1
     return 0

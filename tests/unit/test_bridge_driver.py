@@ -237,3 +237,34 @@ def test_a_base_that_reads_slowly_never_stalls_the_driver_and_still_gets_its_sto
         out.close()
         os.close(r)
         os.close(w)
+
+
+def test_a_bridge_whose_input_ends_before_a_router_answers_stops_at_once_with_one_line():
+    """The tracker's program ended (its pipe hung up) while the bridge still waited for its
+    router: it ends as it does at the end of its input once connected, with one line and exit 1.
+    (It went on retrying the router for its whole 30 s and then blamed the router.)"""
+    import subprocess
+    import sys
+    import time
+
+    from tests.support import free_port
+
+    t0 = time.monotonic()
+    with subprocess.Popen([sys.executable, "-m", "deploy.cli", "bridge", "deploy/scenarios/paper-formation.toml",
+                           "--router", f"tcp/127.0.0.1:{free_port()}"], stdin=subprocess.PIPE,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT) as proc:
+        try:
+            time.sleep(2.0)  # importing zenoh, then a first attempt that no router answers
+            assert proc.poll() is None
+            proc.stdin.write('{"id": 1, "x": 0.0, "y": 0.0, "theta": 0.0}\n')
+            proc.stdin.close()
+            proc.wait(timeout=20)
+            err = proc.stderr.read()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(10)
+    assert proc.returncode == 1
+    assert time.monotonic() - t0 < 25  # the router's patience is 30 s
+    assert err.strip().splitlines()[-1] == ("formation bridge: error: the input ended before a router answered: "
+                                            "nothing published")
