@@ -496,7 +496,9 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
         span = (rec.end if rec.end is not None else float(t[-1])) - rec.start
         kb = int(np.searchsorted(t, rec.start - min(10.0, max(span, 1.0))))
         out.append({
-            "fault": rec.index, "kind": rec.kind, "robot": rec.robot, "peer": rec.peer,
+            # the wire's -1 ("none": the fleet, no peer) is null here, as a reader of faults.json expects
+            "fault": rec.index, "kind": rec.kind, "robot": rec.robot if rec.robot >= 0 else None,
+            "peer": rec.peer if rec.peer >= 0 else None,
             "start_s": round(rec.start, 3), "end_s": None if rec.end is None else round(rec.end, 3),
             "detect_s": None if detect is None else round(detect - rec.start, 3),
             "recover_s": recover,
@@ -535,7 +537,11 @@ def format_report(rows: list[dict]) -> str:
              "max E during | min distance (m) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        target = f"{r['robot']}-{r['peer']}" if r["kind"] == "drop_link" else (str(r["robot"]) if r["robot"] >= 0 else "all")
+        robot, peer = r["robot"], r["peer"]
+        if r["kind"] == "drop_link":
+            target = "-".join(str(x) for x in (robot, peer) if x is not None)
+        else:
+            target = "all" if robot is None else str(robot)
         lines.append(f"| {r['fault']} | {r['kind']} | {target} | {r['start_s']} | {cell(r['end_s'], 'running')} | "
                      f"{cell(r['detect_s'])} | {cell(r['recover_s'])} | {cell(r['max_E_before'], fmt='.4g')} | "
                      f"{cell(r['max_E'], fmt='.4g')} | {cell(r['min_distance_m'], fmt='.3f')} |")

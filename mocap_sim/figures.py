@@ -63,7 +63,8 @@ def fault_spans(run: RunData) -> list[tuple[float, float, str]]:
     spans = []
     for row in run.metrics.get("faults") or ():
         end = row["end_s"] if row.get("end_s") is not None else end_of_run
-        label = f"#{row['fault']} {describe(row['kind'], row.get('robot', -1), row.get('peer', -1))}"
+        robot, peer = (-1 if row.get(key) is None else row[key] for key in ("robot", "peer"))  # (null: none)
+        label = f"#{row['fault']} {describe(row['kind'], robot, peer)}"
         spans.append((float(row["start_s"]), float(end), label))
     return spans
 

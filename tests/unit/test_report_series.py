@@ -162,7 +162,7 @@ def test_a_recorded_runs_faults_are_shaded_in_the_E_and_distance_figures(tmp_pat
     assert figures.fault_spans(run) == []  # a simulation has none
     run.metrics["faults"] = [
         {"fault": 0, "kind": "drop_link", "robot": 1, "peer": 2, "start_s": 0.5, "end_s": 1.0},
-        {"fault": 1, "kind": "garbage", "robot": -1, "peer": -1, "start_s": 1.5, "end_s": None},
+        {"fault": 1, "kind": "garbage", "robot": None, "peer": None, "start_s": 1.5, "end_s": None},
     ]
     assert figures.fault_spans(run) == [(0.5, 1.0, "#0 drop_link 1-2"), (1.5, float(run.t[-1]), "#1 garbage")]
     fig, ax = plt.subplots()
@@ -172,3 +172,18 @@ def test_a_recorded_runs_faults_are_shaded_in_the_E_and_distance_figures(tmp_pat
     figures.criterion(run, tmp_path / "E.png")
     figures.distances(run, tmp_path / "d.png")
     assert (tmp_path / "E.png").stat().st_size > 0 and (tmp_path / "d.png").stat().st_size > 0
+
+
+def test_the_fault_table_names_each_target_and_null_stands_for_none():
+    """faults.json and the printed table: a fault on the whole fleet or without a peer has
+    robot / peer null (the wire's -1 is not shown to people)."""
+    from deploy.faults import format_report
+
+    common = {"start_s": 1.0, "end_s": None, "detect_s": None, "recover_s": None, "max_E_before": None,
+              "max_E": 0.5, "min_distance_m": 0.8}
+    rows = [{"fault": 0, "kind": "drop_link", "robot": 1, "peer": 2, **common},
+            {"fault": 1, "kind": "drop_link", "robot": 2, "peer": None, **common},
+            {"fault": 2, "kind": "kill", "robot": 3, "peer": None, **common},
+            {"fault": 3, "kind": "garbage", "robot": None, "peer": None, **common}]
+    targets = [line.split(" | ")[2] for line in format_report(rows).splitlines()[2:]]
+    assert targets == ["1-2", "2", "3", "all"]
