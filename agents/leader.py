@@ -4,7 +4,7 @@ It drives on the scenario's reference inputs v_L(t), w_L(t): on mocap frame k it
 (v_L(t_k), w_L(t_k)) and publishes the leader state valid at t_k+1 (its measured pose advanced
 one tick along the exact arc of eq. (2), with v_L(t_k+1), w_L(t_k+1) and the rates of eq. (2)),
 which the pinned followers use at tick k+1. Without a fresh own pose for longer than the pose
-timeout it commands zero, like a follower.
+timeout it commands zero, like a follower, and publishes a state standing still (v = w = 0).
 """
 
 from __future__ import annotations
@@ -61,12 +61,17 @@ class LeaderNode:
                 self.pose_stamp = t
         v = float(self.v_ref(t))
         w = float(self.w_ref(t))
-        if pose_is_stale(t - self.pose_stamp, self.pose_timeout_frames * self.dt, self.dt):
+        blind = pose_is_stale(t - self.pose_stamp, self.pose_timeout_frames * self.dt, self.dt)
+        if blind:
             v_cmd = w_cmd = 0.0
         else:
             v_cmd, w_cmd = v, w
         pred = unicycle_step(self.pose, np.asarray(v_cmd), np.asarray(w_cmd), self.dt)
-        state = np.array([*pred, float(self.v_ref(t + self.dt)), float(self.w_ref(t + self.dt))])
+        # The state it will have at t_k+1: moving on its reference, or, blind, standing (eqs. (4)-(5)
+        # take the leader's actual rates and speeds; the reference's would tell the pinned followers
+        # that a stopped leader drives on).
+        v_next, w_next = (0.0, 0.0) if blind else (float(self.v_ref(t + self.dt)), float(self.w_ref(t + self.dt)))
+        state = np.array([*pred, v_next, w_next])
         rates = leader_rates(state)
         wall = time.time()
         cmd = wire.Command(version=wire.PROTOCOL_VERSION, sender=wire.LEADER_ID, seq=frame.seq, stamp=t, wall=wall,

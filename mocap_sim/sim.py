@@ -5,7 +5,8 @@ Discrete time, the same as the distributed fleet (DESIGN.md). At tick k (t_k = k
 1. the mocap produces frame k; each body's last valid sample is held;
 2. the leader commands its reference (v_L(t_k), w_L(t_k)) (zero when its own pose is older
    than the pose timeout, as the leader process does) and publishes its state predicted for
-   t_k+1 (exact arc from its measured pose), for the pinned followers to read at tick k+1;
+   t_k+1 (exact arc from its measured pose; standing still, v = w = 0, while it is blind), for
+   the pinned followers to read at tick k+1;
 3. every follower runs :func:`agents.core.law.law_step` on frame k, its neighbours' estimates
    published at tick k-1 (valid at t_k) and, if pinned, the leader state published at tick k-1;
    at tick 0 nothing has been published yet, so every link has weight 0 (the observers hold);
@@ -328,11 +329,14 @@ def simulate(
         # Leader: command its reference, publish its state predicted for t_k+1. Without a fresh
         # own pose for longer than the pose timeout it stops, like the leader process.
         v_l, w_l = v_ref[k], w_ref[k]
+        blind = None
         if not fresh:
             blind = ~seen_ever[:, 0] | pose_is_stale(t - last_seen[:, 0], params.pose_timeout, dt)
             if blind.any():
                 v_l = np.where(blind, 0.0, v_l)
                 w_l = np.where(blind, 0.0, w_l)
+            else:
+                blind = None
         # Followers.
         first = k == 0
         if fresh:  # pose_age = t - last_seen = 0 and every body seen
@@ -372,10 +376,16 @@ def simulate(
         world.step(dt)
         if leader_from_world:
             pred = world.robots[:, 0]
-        # What the leader publishes at tick k, for tick k+1 (eq. (2) rates of that state).
+        # What the leader publishes at tick k, for tick k+1 (eq. (2) rates of that state): its
+        # reference then, or standing still where it is blind (as agents.leader).
         v_next, w_next = v_ref[k + 1], w_ref[k + 1]
         leader_msg[:, :3] = pred
-        leader_msg[:, 3:] = vw_ref[k + 1]
+        if blind is None:
+            leader_msg[:, 3:] = vw_ref[k + 1]
+        else:
+            v_next, w_next = np.where(blind, 0.0, v_next), np.where(blind, 0.0, w_next)
+            leader_msg[:, 3] = v_next
+            leader_msg[:, 4] = w_next
         np.multiply(v_next, np.cos(pred[:, 2]), out=leader_msg_rate[:, 0])
         np.multiply(v_next, np.sin(pred[:, 2]), out=leader_msg_rate[:, 1])
         leader_msg_rate[:, 2] = w_next
