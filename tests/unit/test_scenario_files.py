@@ -305,3 +305,26 @@ def test_a_long_sum_within_the_length_limit_is_a_fine_reference():
     sc = parse_scenario(BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "+".join(["0.001 * t"] * 99) + '"'), "sum.toml")
     v, _ = sc.reference()
     assert v(np.array([2.0]))[0] == pytest.approx(0.198)
+
+
+@pytest.mark.parametrize("name", ["paper-avoidance", "paper-experiment"])
+def test_the_final_formation_clears_every_obstacle_by_more_than_R(name):
+    """What the scenarios' comments promise: once the leader is on its circle, every formation
+    slot (leader + Xi_i) stays more than R from every obstacle over a whole lap, so the formed
+    fleet is not pushed by an obstacle each time round (paper-experiment's obstacle 101 stood
+    0.79 m from slot 2's circle, inside R = 0.9, until it was moved)."""
+    from agents.core.unicycle import unicycle_step
+
+    sc = load_scenario(Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / f"{name}.toml")
+    v_ref, w_ref = sc.reference()
+    t_from, dt = 40.0, 0.01  # the references' ramps are over by then
+    lap = 2 * np.pi / abs(float(w_ref(t_from)))
+    pose, t, path = np.array(sc.spec.leader.pose, dtype=float), 0.0, []
+    while t < t_from + lap:
+        if t >= t_from:
+            path.append(pose[:2].copy())
+        pose = unicycle_step(pose, np.asarray(float(v_ref(t))), np.asarray(float(w_ref(t))), dt)
+        t += dt
+    slots = np.array(path)[:, None, :] + sc.xi[None]  # (T, N, 2)
+    gaps = np.linalg.norm(slots[:, :, None, :] - sc.obstacle_positions[None, None], axis=-1)
+    assert gaps.min() > sc.spec.apf.R, gaps.min(axis=0)
