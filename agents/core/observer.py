@@ -24,9 +24,11 @@ of a fleet (or a batch of fleets), a follower process with itself alone.
   leaves the unit circle): measured, `formation new --followers 21` diverged (E ~ 1e3) at the
   paper's gains and 10 ms. The default therefore relaxes the step, r_k = (1 - omega) r_k-1 +
   omega * (the literal rate), with omega = ``rate_relaxation`` = 0.5: the iteration matrix
-  (1 - omega) I + omega D^-1 A then has eigenvalues in (0, 1) on every graph, the fixed point
+  (1 - omega) I + omega D^-1 A then has eigenvalues in [0, 1) on every graph, the fixed point
   (and so the continuous-time eq. (4)) is unchanged, and the consensus of the rates takes about
-  twice as many ticks. ``rate_relaxation = 1`` is the literal form.
+  twice as many ticks. Coupled with the position step it is stable on every graph while
+  dt Gamma < 2 (the same polynomial, with a = (1 + mu) / 2 and c = dt Gamma (1 - mu) / 2, needs
+  c < 2 (1 + a), tightest at mu = -1). ``rate_relaxation = 1`` is the literal form.
 * Velocities, eqs. (5), (6): the ``sgn`` term of eq. (6) chatters under explicit Euler (the
   estimate overshoots by up to ``sigma * dt`` every tick and never settles). The default is the
   implicit (backward) Euler step of follower i's own update with its neighbours frozen over the
