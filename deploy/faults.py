@@ -239,6 +239,16 @@ class FaultInjector:
                     self._start(a)
                 except Exception as exc:  # noqa: BLE001 - a failed fault is reported, the run goes on
                     log.error("fault %d (%s) failed to start: %s", a.index, a.kind, exc)
+                if a.kind == "restart":
+                    # A restart is done once started, and it ends the kill for good that had
+                    # stopped its follower (their rows in the fault report read "running" to the
+                    # end of the run, their max E over all of it).
+                    for kill in self.actions:
+                        if kill.kind == "kill" and kill.robot == a.robot and kill.started and not kill.ended:
+                            kill.ended = True
+                            self._event(kill, "end", t)
+                    a.ended = True
+                    self._event(a, "end", t)
         for a in self.actions:
             if a.kind == "restart_router" and a.started and not a.ended and "up_wall" in self.launcher.router_times:
                 # the robots, and the simulated world's token (a bridge of --no-mocap holds none)
@@ -462,6 +472,11 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
             back = [w for w, name, up in alive if name == str(rec.robot) and up and w > rec.start_wall]
             if back:
                 extra["back_after_s"] = round(sim_of_wall(back[0]) - rec.start, 3)
+        elif rec.kind == "restart":  # "detected" when its liveliness token is back
+            back = [w for w, name, up in alive if name == str(rec.robot) and up and w >= rec.start_wall - 1e-3]
+            if back:
+                detect = max(rec.start, sim_of_wall(back[0]))
+                extra["back_after_s"] = round(detect - rec.start, 3)
         elif rec.kind == "blind":
             detect = first([(m["stamp"], m) for m in tel.get(rec.robot, [])], lambda m: m["watchdog"] == "no-pose",
                            rec.start) if rec.robot > 0 else None

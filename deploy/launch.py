@@ -804,4 +804,16 @@ def main(args: argparse.Namespace) -> int:
         raise FormationError(f"--host {args.host}: the dashboard cannot serve on it: {problem}")
     for line in scenario.start_warnings():
         print(f"formation run: warning: {line}", file=sys.stderr)
+    if args.duration is not None and (late := late_faults(scenario, args.duration)):
+        print(f"formation run: warning: {late}", file=sys.stderr)
     return Launcher(args, scenario).run()
+
+
+def late_faults(scenario, duration: float) -> str | None:
+    """A line naming the plan's faults that start after the run ends (``--duration``), or None:
+    they would be left out without a word (the fault report lists the faults that happened)."""
+    late = [(k, f.at) for k, f in enumerate(scenario.spec.faults) if f.at > duration + 1e-9]
+    if not late:
+        return None
+    names = ", ".join(f"$.faults[{k}] at {at:g} s" for k, at in late)
+    return f"{names} start{'s' if len(late) == 1 else ''} after --duration {duration:g} s: not injected"

@@ -267,3 +267,42 @@ def test_a_router_restart_ends_when_the_robots_and_the_world_are_back(chain, wor
     inj.poll()
     events = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(b) for b in session.pub.sent]
     assert [e.phase for e in events] == ["start", "end"]
+
+
+def test_a_restart_is_done_once_started_and_ends_the_kill_for_good_before_it(chain):
+    """A kill for good (duration 0) ends when a restart of its follower starts, and the restart
+    itself ends at once: both rows of the fault report read "running" to the end of the run, with
+    the max E of all of it, before (user-journey review)."""
+    import msgspec
+
+    from agents import wire
+    from deploy.faults import Action, FaultInjector
+
+    class Launcher:
+        fleet, sc, netns, world = "default", chain, False, True
+        status = type("S", (), {"t": 0.0})()
+
+        def __init__(self):
+            self.running = {1: True, 2: True, 3: True}
+
+        def follower_running(self, i):
+            return self.running[i]
+
+        def kill_follower(self, i):
+            self.running[i] = False
+
+        def restart_follower(self, i):
+            self.running[i] = True
+
+    launcher, session = Launcher(), _Session()
+    inj = FaultInjector(launcher, session)
+    inj.actions += [Action(0, "kill", 3.0, 0.0, robot=2), Action(1, "kill", 4.0, 0.0, robot=3),
+                    Action(2, "restart", 6.0, 0.0, robot=2)]
+    for t in (3.0, 4.0, 6.0, 8.0):
+        launcher.status.t = t
+        inj.poll()
+    events = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(b) for b in session.pub.sent]
+    assert [(e.fault, e.kind, e.phase, e.stamp) for e in events] == [
+        (0, "kill", "start", 3.0), (1, "kill", "start", 4.0), (2, "restart", "start", 6.0), (0, "kill", "end", 6.0),
+        (2, "restart", "end", 6.0)]  # follower 3's kill goes on
+    assert launcher.running == {1: True, 2: True, 3: False}

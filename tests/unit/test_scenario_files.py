@@ -46,6 +46,18 @@ BAD = {
                   r"'kanayama', 'jiang'\)$"),
     "fault-kind-typo": (BASE + '\n[[faults]]\nat = 1.0\nkind = "kil"\nrobot = 2\n',
                         r"\$\.faults\[0\]\.kind: Invalid enum value 'kil' \(one of 'drop_link', .*'garbage'\)$"),
+    # the plan's kills and restarts must each find the follower as it needs it
+    "restart-of-a-running-follower": (BASE + '\n[[faults]]\nat = 7.0\nkind = "restart"\nrobot = 3\n',
+                                      r"\$\.faults\[0\]: restart of follower 3 at 7 s: it is running then \(a restart "
+                                      r"needs an earlier kill for good, duration 0\)$"),
+    "kill-of-a-killed-follower": (BASE + '\n[[faults]]\nat = 3.0\nkind = "kill"\nrobot = 2\n'
+                                  '\n[[faults]]\nat = 5.0\nkind = "kill"\nrobot = 2\n',
+                                  r"\$\.faults\[1\]: kill of follower 2 at 5 s: it is not running then \(\$\.faults\[0\] "
+                                  r"stopped it\)$"),
+    "restart-within-a-timed-kill": (BASE + '\n[[faults]]\nat = 3.0\nkind = "kill"\nrobot = 2\nduration = 5.0\n'
+                                    '\n[[faults]]\nat = 6.0\nkind = "restart"\nrobot = 2\n',
+                                    r"\$\.faults\[1\]: restart of follower 2 at 6 s: \$\.faults\[0\]'s kill restarts "
+                                    r"it itself at 8 s \(or give it duration 0\)$"),
     "id-beyond-the-wire": (BASE + "\n[[obstacles]]\nid = 1000000\nposition = [9.0, 9.0]\n",
                            r"\$\.obstacles\[0\]\.id: Expected `int` <= 999999"),
     # every number is bounded: NaN, inf and overflowing values would run to NaN and exit 0
@@ -328,3 +340,26 @@ def test_the_final_formation_clears_every_obstacle_by_more_than_R(name):
     slots = np.array(path)[:, None, :] + sc.xi[None]  # (T, N, 2)
     gaps = np.linalg.norm(slots[:, :, None, :] - sc.obstacle_positions[None, None], axis=-1)
     assert gaps.min() > sc.spec.apf.R, gaps.min(axis=0)
+
+
+def test_a_plan_of_kills_and_restarts_that_each_find_their_follower_loads():
+    plan = "".join(f'\n[[faults]]\nat = {at}\nkind = "{kind}"\nrobot = {robot}\nduration = {d}\n' for at, kind, robot, d in (
+        (3.0, "kill", 2, 0.0), (6.0, "restart", 2, 0.0), (7.0, "kill", 2, 2.0), (10.0, "kill", 2, 0.0),  # back at 9
+        (12.0, "restart", 2, 0.0), (4.0, "kill", 3, 1.0)))
+    sc = parse_scenario(BASE + plan, "plan.toml")
+    assert len(sc.spec.faults) == 6
+    # at one time a start comes before an end, as the launcher takes them: a kill at the very end
+    # of a timed kill finds its follower stopped
+    tie = BASE + '\n[[faults]]\nat = 7.0\nkind = "kill"\nrobot = 2\nduration = 2.0\n\n[[faults]]\nat = 9.0\nkind = "kill"\nrobot = 2\n'
+    with pytest.raises(ScenarioError, match=r"\$\.faults\[1\]: kill of follower 2 at 9 s: it is not running then"):
+        parse_scenario(tie, "tie.toml")
+
+
+def test_faults_after_the_end_of_a_run_get_a_warning():
+    from deploy.launch import late_faults
+
+    plan = "".join(f'\n[[faults]]\nat = {at}\nkind = "garbage"\nduration = 1.0\n' for at in (6.0, 12.0, 16.0))
+    sc = parse_scenario(BASE + plan, "plan.toml")
+    assert late_faults(sc, 8.0) == "$.faults[1] at 12 s, $.faults[2] at 16 s start after --duration 8 s: not injected"
+    assert late_faults(sc, 12.0) == "$.faults[2] at 16 s starts after --duration 12 s: not injected"
+    assert late_faults(sc, 20.0) is None
