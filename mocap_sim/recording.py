@@ -216,6 +216,13 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
                     col = body_col.get(g["id"])
                     if col is not None:
                         row[col] = g["gain"]
+    # A run's tick 0 (stamped 0: the first frame, or the first after a world reset) has no
+    # estimate message before it; every follower makes that tick's command from the scenario's
+    # initial estimate, which is what the simulator's row 0 shows too.
+    for k in np.flatnonzero((t <= 1e-9) & np.r_[True, t[1:] < t[:-1]]):
+        unknown = np.isnan(est[k, :, 0])
+        est[k, unknown] = sc.initial_estimates[unknown]
+        est_rate[k, unknown] = 0.0
     _hold_estimates(t, est, est_rate)
     v_ref, w_ref = sc.reference()
     leader_ref = np.stack([v_ref(t), w_ref(t)], axis=-1)

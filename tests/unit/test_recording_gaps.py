@@ -45,7 +45,8 @@ def test_skipped_ticks_hold_the_last_estimate_moved_along_its_rates(scenarios_di
     est = run.est
     truth = np.stack([np.arange(1, 4)[None, :] + t[:, None], np.broadcast_to(-2 * t[:, None], (60, 3)),
                       np.broadcast_to(0.5 * t[:, None], (60, 3))], axis=-1)
-    assert np.isnan(est[0]).all()  # nothing was published before tick 0
+    # nothing was published before tick 0: its command was made from the scenario's initial estimate
+    np.testing.assert_array_equal(est[0], sc.initial_estimates)
     known_1 = slice(1, None)
     np.testing.assert_allclose(est[known_1, 0, :3], truth[known_1, 0], atol=1e-12)  # as published
     np.testing.assert_allclose(est[2:, 1, :3], truth[2:, 1], atol=1e-12)  # gaps of 2 ticks: extrapolated exactly
@@ -57,7 +58,7 @@ def test_skipped_ticks_hold_the_last_estimate_moved_along_its_rates(scenarios_di
     later = slice(last + hold_ticks + 1, None)
     np.testing.assert_array_equal(run.observer_error[later],
                                   metrics.observer_error(est[later, :2], run.leader_state[later]))
-    assert np.isnan(run.observer_error[0])  # no follower has an estimate at tick 0: unknown
+    assert run.observer_error[0] == metrics.observer_error(sc.initial_estimates, run.leader_state[0])
 
 
 def test_estimates_moving_along_their_rates_are_rebuilt_exactly_from_a_quarter_of_ticks_missing(scenarios_dir):
@@ -261,6 +262,21 @@ def test_a_bridge_started_again_numbers_frames_from_0_and_each_run_keeps_its_own
     first, second = slice(0, ticks), slice(ticks, None)
     assert (run.cmd[first, 1:, 0] == 0.1).all() and (run.cmd[second, 1:, 0] == 1.1).all()
     assert (run.gain_min[first] == 0.5).all() and (run.gain_min[second] == 1.5).all()
-    # estimate k is valid at tick k + 1 of its own run; tick 0 of each run has none
-    assert np.isnan(run.est[0]).all() and np.isnan(run.est[ticks]).all()
+    # estimate k is valid at tick k + 1 of its own run; tick 0 of each run has the initial estimate
+    np.testing.assert_array_equal(run.est[0], sc.initial_estimates)
+    np.testing.assert_array_equal(run.est[ticks], sc.initial_estimates)
     assert (run.est[1:ticks, :, 0] == 0.0).all() and (run.est[ticks + 1:, :, 0] == 10.0).all()
+
+
+def test_a_recording_started_late_has_no_estimate_before_its_first_message(scenarios_dir):
+    """Only a run's tick 0 (stamped 0) takes the scenario's initial estimate: a recording whose
+    first frame is a later tick (the recorder started late) knows nothing of the estimates then."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    topics = _topics(sc, 30, lambda i, k: True)
+    key = wire.frame_key(sc.spec.fleet)
+    topics[key] = topics[key][5:]  # the first recorded frame is tick 5
+    run = run_from_topics(sc, topics)
+    assert run.t[0] == 5 * DT and not np.isnan(run.est[0]).any()  # (estimate 4, valid at tick 5, was recorded)
+    topics = {k: [(n, m) for n, m in v if k == key or m["seq"] >= 5] for k, v in topics.items()}
+    run = run_from_topics(sc, topics)
+    assert np.isnan(run.est[0]).all() and not np.isnan(run.est[1]).any()
