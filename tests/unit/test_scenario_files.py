@@ -238,6 +238,11 @@ def test_starts_that_already_collide_and_shared_slots_are_warned_about():
     (["run", "{base}", "--port", "0"], "formation run: error: argument --port: 0 is not a port number (1-65535)"),
     (["run", "{base}", "--run-dir", "{file}"], "formation run: error: argument --run-dir: {file} exists and is not a directory"),
     (["run", "{base}", "--headless", "--record", "{dir}"], "formation run: error: --record {dir}: not a file in an existing directory"),
+    # an earlier run's recording is data: not overwritten
+    (["run", "{base}", "--headless", "--record", "{file}"],
+     "formation run: error: --record {file}: the file exists (an earlier recording?): remove it or give another name"),
+    (["record", "{file}", "--router", "tcp/127.0.0.1:9"],
+     "formation record: error: {file}: the file exists (an earlier recording?): remove it or give another name"),
     (["run", "{base}", "--tls", "--no-auth"], "formation run: error: --tls needs authentication: it cannot go with --no-auth"),
     (["run", "{base}", "--speed", "1e-9"], "formation run: error: argument --speed: 1e-9 is not a number in [0.001, 1000]"),
     (["run", "{base}", "--headless", "--duration", "0.001"],
