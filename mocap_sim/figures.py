@@ -32,24 +32,29 @@ def _save(fig, path: Path) -> None:
 
 def trajectories(run: RunData, path: Path) -> None:
     """Paths of every robot, obstacles with their r and R rings, final formation (Figs. 5, 11)."""
-    fig, ax = plt.subplots(figsize=(7, 6))
+    fig, ax = plt.subplots(figsize=(8.5, 6))
     theta = np.linspace(0, 2 * np.pi, 100)
     for k, (ox, oy) in enumerate(run.obstacles):
         ax.fill(ox + run.r * np.cos(theta), oy + run.r * np.sin(theta), color="0.3", alpha=0.8,
                 label="obstacle (r)" if k == 0 else None)
         ax.plot(ox + run.R * np.cos(theta), oy + run.R * np.sin(theta), "--", color="0.5", lw=0.8,
                 label="detection R" if k == 0 else None)
+    xy = run.poses[..., :2]
+    span = float(np.nanmax(np.nanmax(xy, axis=(0, 1)) - np.nanmin(xy, axis=(0, 1)))) if np.isfinite(xy).any() else 1.0
+    arrow = max(0.2, 0.04 * span)  # m: a fixed 0.2 m arrow vanished on a 15 m plot
     for i in range(run.poses.shape[1]):
         p = run.poses[:, i]
         ax.plot(p[:, 0], p[:, 1], color=_color(i), lw=1.2, label=_label(i))
         ax.plot(p[0, 0], p[0, 1], "o", color=_color(i), mfc="none")
         x, y, th = p[-1]
-        ax.arrow(x, y, 0.2 * np.cos(th), 0.2 * np.sin(th), color=_color(i), width=0.02)
+        ax.arrow(x, y, arrow * np.cos(th), arrow * np.sin(th), color=_color(i), width=0.12 * arrow,
+                 head_width=0.45 * arrow, head_length=0.45 * arrow, length_includes_head=True)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(f"{run.name}: trajectories (o start, arrow end)")
-    ax.legend(fontsize=7, loc="best")
+    # beside the axes: inside, "best" still sat on a path's end in a wide fleet's plot
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     ax.grid(alpha=0.3)
     _save(fig, path)
 
@@ -143,16 +148,33 @@ def distances(run: RunData, path: Path) -> None:
     faults shaded."""
     d = metrics.pair_distances(run.poses[..., :2], run.obstacles)
     labels = metrics.pair_labels(list(range(run.poses.shape[1])), run.obstacle_ids)
-    fig, ax = plt.subplots(figsize=(7, 4))
-    # robot pairs solid, robot-obstacle pairs dotted, each kind through the 10 colours: no two of
-    # the first 10 of a kind look alike (one cycle for all reused two colours in paper-avoidance's 12)
-    colours = plt.get_cmap("tab10").colors
+    fig, ax = plt.subplots(figsize=(8.5, 4.5))
+    # Robot pairs solid, robot-obstacle pairs dotted, each kind through 9 colours: no two of a
+    # kind look alike (one cycle for all reused two colours in paper-avoidance's 12). A kind with
+    # more pairs than colours (a fleet of 5 or more robots) shows in colour, named, the 9 that
+    # came closest, and the others thin and grey: 21 pairs in 10 colours told nobody which pair
+    # was which.
+    colours = [c for k, c in enumerate(plt.get_cmap("tab10").colors) if k != 7]  # (its grey: the other pairs')
     n_robot_pairs = run.poses.shape[1] * (run.poses.shape[1] - 1) // 2
-    for k in range(d.shape[1]):
-        robots = k < n_robot_pairs
-        j = k if robots else k - n_robot_pairs
-        ax.plot(run.t, d[:, k], lw=1.0 if robots else 1.3, ls="-" if robots else ":", color=colours[j % len(colours)],
-                label=labels[k] if j < 20 else None)
+    closest = np.where(np.isfinite(d), d, np.inf).min(axis=0) if len(d) else np.zeros(d.shape[1])
+    greyed = False
+    for kind in (slice(0, n_robot_pairs), slice(n_robot_pairs, d.shape[1])):
+        ks = np.arange(d.shape[1])[kind]
+        shown = ks if len(ks) <= len(colours) else ks[np.argsort(closest[ks], kind="stable")[:len(colours)]]
+        robots = kind.start == 0
+        for k in ks:
+            if k not in shown:
+                ax.plot(run.t, d[:, k], lw=0.6, ls="-" if robots else ":", color="0.75", zorder=1)
+                greyed = True
+        for j, k in enumerate(sorted(shown)):
+            ax.plot(run.t, d[:, k], lw=1.0 if robots else 1.3, ls="-" if robots else ":", color=colours[j],
+                    label=labels[k], zorder=2)
+    if greyed:
+        ax.plot([], [], lw=0.6, color="0.75", label="other pairs")
+    best = run.closest_pair()
+    if best is not None:
+        name, t_best, d_best = best
+        ax.plot([t_best], [d_best], "kx", ms=7, zorder=3, label=f"closest: {name}, {d_best:.3f} m at {t_best:g} s")
     _shade_faults(ax, run)
     ax.axhline(run.r, color="r", ls="--", lw=1.5, label=f"r = {run.r}")
     ax.axhline(run.R, color="orange", ls="--", lw=1.5, label=f"R = {run.R}")
@@ -160,7 +182,7 @@ def distances(run: RunData, path: Path) -> None:
     ax.set_xlabel("t (s)")
     ax.set_ylabel("distance (m)")
     ax.set_title(f"{run.name}: pairwise distances")
-    ax.legend(fontsize=6, ncol=3)
+    ax.legend(fontsize=6, ncol=2, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     ax.grid(alpha=0.3)
     _save(fig, path)
 

@@ -86,6 +86,19 @@ class RunData:
     def observer_error(self) -> Array:
         return metrics.observer_error(self.est, self.leader_state, skip_unknown=self.estimates_may_lapse)
 
+    def closest_pair(self) -> tuple[str, float, float] | None:
+        """(pair label, t, distance) of the run's closest approach (labels of
+        :func:`metrics.pair_labels`, "1-6" or "2-o101"), or None when no distance is known."""
+        dist = self.min_distance
+        finite = np.isfinite(dist)
+        if not finite.any():
+            return None
+        k = int(np.flatnonzero(finite)[np.argmin(dist[finite])])
+        pairs = metrics.pair_distances(self.poses[k, :, :2], self.obstacles)
+        labels = metrics.pair_labels(list(range(self.poses.shape[1])), list(self.obstacle_ids))
+        j = int(np.nanargmin(pairs))
+        return labels[j], float(self.t[k]), float(pairs[j])
+
 
 def run_from_sim(result, instance: int = 0) -> RunData:
     """RunData of one instance of a :class:`mocap_sim.sim.SimResult` that kept its trajectory."""
@@ -182,7 +195,10 @@ def write_report(run: RunData, out_dir: str | Path, *, figures: bool = True) -> 
     """Write metrics.json, timeseries.csv and (optionally) the figures into out_dir."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(strict_json(run.metrics), indent=2, allow_nan=False) + "\n")
+    closest = run.closest_pair()
+    extra = {} if closest is None else {"closest_pair": closest[0], "closest_at_s": round(closest[1], 6)}
+    (out / "metrics.json").write_text(json.dumps(strict_json({**run.metrics, **extra}), indent=2, allow_nan=False)
+                                      + "\n")
     write_timeseries(run, out / "timeseries.csv")
     write_gains(run, out / "gains.csv")
     if figures:

@@ -187,3 +187,50 @@ def test_the_fault_table_names_each_target_and_null_stands_for_none():
             {"fault": 3, "kind": "garbage", "robot": None, "peer": None, **common}]
     targets = [line.split(" | ")[2] for line in format_report(rows).splitlines()[2:]]
     assert targets == ["1-2", "2", "3", "all"]
+
+
+def test_a_report_names_the_closest_pair_and_a_big_fleets_distances_figure_names_the_closest_pairs(tmp_path,
+                                                                                                   scenarios_dir):
+    """metrics.json says which pair came closest and when; the distance figure of a fleet with
+    more pairs than colours (7 robots: 21 pairs) names, in colour, the 9 pairs that came closest
+    and greys the others (it repeated 10 colours over them and left the 21st out of the legend)."""
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from deploy.generate import grid_scenario_toml
+    from mocap_sim import figures
+    from mocap_sim.report import write_report
+
+    res = simulate(parse_scenario(grid_scenario_toml(6, duration_s=3.0), "six.toml"), record=True)
+    run = run_from_sim(res)
+    name, t_best, d_best = run.closest_pair()
+    k = int(np.argmin(run.min_distance))
+    assert d_best == run.min_distance[k] == run.metrics["min_distance_m"] and t_best == run.t[k]
+    a, b = (int(x) for x in name.split("-"))
+    assert np.linalg.norm(run.poses[k, a, :2] - run.poses[k, b, :2]) == d_best
+    write_report(run, tmp_path, figures=False)
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert (saved["closest_pair"], saved["closest_at_s"]) == (name, round(t_best, 6))
+
+    captured = {}
+    real_legend = plt.Axes.legend
+
+    def keep_labels(ax, *args, **kwargs):
+        captured["labels"] = [t for t in ax.get_legend_handles_labels()[1]]
+        return real_legend(ax, *args, **kwargs)
+
+    plt.Axes.legend = keep_labels
+    try:
+        figures.distances(run, tmp_path / "d.png")
+    finally:
+        plt.Axes.legend = real_legend
+    labels = captured["labels"]
+    pairs = [x for x in labels if "-" in x and ":" not in x and "=" not in x]
+    d = metrics.pair_distances(run.poses[..., :2], run.obstacles).min(axis=0)
+    nearest = {metrics.pair_labels(list(range(7)), [])[j] for j in np.argsort(d)[:9]}
+    assert len(pairs) == 9 and set(pairs) == nearest
+    assert "other pairs" in labels and any(x.startswith(f"closest: {name}, ") for x in labels)
