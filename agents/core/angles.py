@@ -21,7 +21,8 @@ def wrap(theta: npt.ArrayLike) -> np.ndarray:
         theta: angles in radians, any shape.
 
     Returns:
-        The same angles, wrapped; pi stays pi and -pi becomes pi.
+        The same angles, wrapped; pi stays pi and -pi becomes pi. Up to rounding: an angle a few
+        ulps above pi comes out as -pi (the float nearest its wrapped value), the same heading.
     """
     theta = np.asarray(theta, dtype=np.float64)
     if theta.size < _SHIFT_MIN_SIZE:

@@ -12,7 +12,7 @@ With the static gain s = 1 both readings coincide. H < 0 inside (r, R), so -grad
 j to i: subtracting it in eq. (15) moves robot i's target away from j.
 
 Saturation (Assumption 3). H -> -inf as D -> r+, and already at D = 0.6 m with r = 0.33, R = 0.7
-a single pair's gradient is 5 m: the gradient enters eq. (15) as a displacement of robot i's
+a single pair's gradient is 7.5 m: the gradient enters eq. (15) as a displacement of robot i's
 target, so it must be bounded. Clipping each pair at one bound would flatten the field (every body
 inside ~R would push equally hard, and a robot squeezed between two bodies would be pushed into
 one of them by the other: measured here). :func:`repulsion` therefore sums the exact pair
@@ -165,9 +165,10 @@ def repulsion(
     The pair gradients of eq. (14) are summed unsaturated, so the nearest body dominates (H
     grows without bound as D -> r+); a body inside the collision circle (0 < D <= r) counts as
     an overwhelming push away from it. The norm of the sum is then clipped at
-    ``|pull| + grad_margin``, with ``pull`` the formation part of E_i (x_hat_L - x_i + Xi): near
-    a body the push always beats the pull by ``grad_margin`` metres, however far the formation
-    target is, and the term stays bounded.
+    ``push_ratio * |pull| + grad_margin``, with ``pull`` the formation part of E_i
+    (x_hat_L - x_i + Xi): near a body the push always beats the pull (push_ratio >= 1) by at
+    least ``grad_margin`` metres, however far the formation target is, and the term stays
+    bounded.
 
     Args:
         p_i: (..., 1, 2) position of robot i (broadcast against the bodies).
