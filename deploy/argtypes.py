@@ -93,10 +93,8 @@ def make_report_dir(path, command: str) -> None:
 
 
 def check_output_file(path, label: str) -> None:
-    """A recording to be written must be able to exist, and must not be one already: not a
-    directory, in a directory that exists, no file of that name (an earlier run's recording is
-    data, which a run does not overwrite; ros2 bag record refuses an existing output too).
-    FormationError (one line, starting with ``label``) otherwise."""
+    """A file to be written at the end of a run must be able to exist: not a directory, in a
+    directory that exists. FormationError (one line, starting with ``label``) otherwise."""
     from pathlib import Path
 
     from agents.core.errors import FormationError
@@ -104,6 +102,17 @@ def check_output_file(path, label: str) -> None:
     p = Path(path)
     if p.is_dir() or not p.parent.is_dir():
         raise FormationError(f"{label}: not a file in an existing directory")
+
+
+def check_new_recording(path, label: str) -> None:
+    """:func:`check_output_file`, and no file of that name yet: an earlier run's recording is
+    data, which a run does not overwrite (ros2 bag record refuses an existing output too)."""
+    from pathlib import Path
+
+    from agents.core.errors import FormationError
+
+    check_output_file(path, label)
+    p = Path(path)
     if p.exists() or p.is_symlink():
         raise FormationError(f"{label}: the file exists (an earlier recording?): remove it or give another name")
 

@@ -30,7 +30,7 @@ import zenoh
 from agents import wire
 from agents.core.errors import FormationError
 from agents.transport import Presence, StopFlag, die_with_parent, open_client
-from deploy.argtypes import (bind_address, bind_problem, bounded_float, check_output_file, make_output_dir, output_dir,
+from deploy.argtypes import (bind_address, bind_problem, bounded_float, check_new_recording, make_output_dir, output_dir,
                              port_number)
 
 log = logging.getLogger("formation.run")
@@ -181,8 +181,10 @@ class Launcher:
         self.run_dir = Path(args.run_dir) if args.run_dir else Path("runs") / f"{scenario.name}-{stamp}-{os.getpid()}"
         self.log_dir = self.run_dir / "logs"
         make_output_dir(self.log_dir, "--run-dir")
-        # a --run-dir used before may hold an earlier run's statistics: only this run's may be read
+        # a --run-dir used before may hold an earlier run's statistics and fault report: only this
+        # run's may be read
         (self.run_dir / MOCAP_STATS).unlink(missing_ok=True)
+        (self.run_dir / "faults.json").unlink(missing_ok=True)
         self.children: list[Child] = []
         self.netns = bool(getattr(args, "netns", False))
         self.world = world  # the simulated world (`formation mocap`) is ours to start; False: --no-mocap
@@ -209,6 +211,11 @@ class Launcher:
         self._dashboard_log_at = 0  # bytes of the dashboard's log already looked at
         if self.record_path is None and (args.faults or scenario.spec.faults):
             self.record_path = str(self.run_dir / "run.mcap")  # the fault report is computed from it
+            earlier = Path(self.record_path)
+            if earlier.exists():  # a --run-dir used before: its recording is the launcher's own, replaced
+                earlier.unlink()
+                print(f"formation run: note: {earlier} of an earlier run in this --run-dir is replaced "
+                      "(--record FILE keeps a recording)", file=sys.stderr, flush=True)
 
     def _plan_routers(self) -> list[RouterPlan]:
         """One router per host. Without --netns they all listen on loopback (ports P, P+1, ...);
@@ -799,7 +806,7 @@ def main(args: argparse.Namespace) -> int:
     if args.duration is not None:  # at least one frame, and the leader's reference fine over it all
         scenario.check_run(args.duration, 1.0 / (args.rate or scenario.spec.mocap.rate_hz))
     if args.record is not None:
-        check_output_file(args.record, f"--record {args.record}")
+        check_new_recording(args.record, f"--record {args.record}")
     if not args.headless and (problem := bind_problem(args.host)) is not None:
         raise FormationError(f"--host {args.host}: the dashboard cannot serve on it: {problem}")
     for line in scenario.start_warnings():

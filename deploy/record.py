@@ -23,7 +23,7 @@ from mcap.writer import Writer
 
 from agents import wire
 from agents.transport import StopFlag, add_zenoh_args, run_client
-from deploy.argtypes import check_output_file, fleet_name
+from deploy.argtypes import check_new_recording, fleet_name
 
 log = logging.getLogger("formation.record")
 
@@ -204,7 +204,7 @@ def main(args: argparse.Namespace) -> int:
         text = scenario.text  # (read once: a pipe has nothing left for a second read)
         if args.fleet == "default":
             fleet = scenario.spec.fleet
-    check_output_file(args.file, args.file)
+    check_new_recording(args.file, args.file)
     rec = Recorder(args.file, fleet, text)
     run_client(args, rec.run)
     return 0

@@ -135,3 +135,18 @@ def test_the_status_line_says_when_frames_stop_and_counts_the_drivers(tmp_path, 
     world = _launcher(tmp_path / "w", ROOT / "deploy/scenarios/paper-formation.toml", "--no-auth")
     world.status.presence = st.presence
     assert world.status.line(4) == "waiting for the first frame: robots alive 4/4"  # the world's run: no drivers
+
+
+def test_a_run_dir_used_before_gets_its_own_recording_and_no_earlier_fault_report(tmp_path, capsys):
+    """The launcher records a run with faults into its --run-dir. A --run-dir used before holds
+    that earlier run.mcap and faults.json: the recorder, which refuses an existing file, would stop
+    the run, and the fault report would read the earlier recording. The launcher's own files are
+    replaced, with a note."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.mcap").write_bytes(b"an earlier recording")
+    (run / "faults.json").write_text("{}")
+    launcher = _launcher(tmp_path, ROOT / "deploy/scenarios/paper-avoidance-faults.toml")
+    assert launcher.record_path == str(run / "run.mcap")
+    assert not (run / "run.mcap").exists() and not (run / "faults.json").exists()
+    assert f"{run / 'run.mcap'} of an earlier run in this --run-dir is replaced" in capsys.readouterr().err
