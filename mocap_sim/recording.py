@@ -200,7 +200,9 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
     for i in range(1, n + 1):
         for log_time, m in topics.get(wire.estimate_key(fleet, i), []):
             k = frame_index(m["seq"] + 1, log_time)
-            if k is not None:
+            # valid at that frame's time: the last estimate before a world reset is valid at the
+            # old run's next tick, not at the new run's first (frame numbers run on across a reset)
+            if k is not None and abs(m["stamp"] - t[k]) <= 1e-6:
                 est[k, i - 1] = (m["x"], m["y"], m["theta"], m["v"], m["w"])
                 est_rate[k, i - 1] = (m["dx"], m["dy"], m["dtheta"])
         for log_time, m in topics.get(wire.telemetry_key(fleet, i), []):
@@ -217,10 +219,10 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
                     if col is not None:
                         row[col] = g["gain"]
     # A run's tick 0 (stamped 0: the first frame, or the first after a world reset) has no
-    # estimate message before it; every follower makes that tick's command from the scenario's
-    # initial estimate, which is what the simulator's row 0 shows too.
+    # estimate message before it; a follower that answered it made its command from the
+    # scenario's initial estimate, which is what the simulator's row 0 shows too.
     for k in np.flatnonzero((t <= 1e-9) & np.r_[True, t[1:] < t[:-1]]):
-        unknown = np.isnan(est[k, :, 0])
+        unknown = np.isnan(est[k, :, 0]) & np.isfinite(cmd[k, 1:, 0])
         est[k, unknown] = sc.initial_estimates[unknown]
         est_rate[k, unknown] = 0.0
     _hold_estimates(t, est, est_rate)
@@ -252,27 +254,36 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
     return run
 
 
+# A recording whose frame numbers repeat: a message belongs to a frame of its number recorded
+# at most this long before or after it.
+MATCH_WINDOW_NS = 1_000_000_000
+
+
 def _frame_matcher(frames: list[dict], frame_log: list[int]):
     """``frame_index(seq, log_time, frame_wall=None)``: the index of the frame a message numbered
     ``seq`` belongs to, or None. A seq names one frame, except in a recording of a mocap bridge
-    started again mid-run, which numbers its frames from 0 again: there the frame whose wall
-    clock the message echoes (a command's ``frame_wall``) is taken, else the one recorded nearest
-    in time to the message (the runs are seconds apart, a message follows its frame by a tick)."""
+    started again mid-run, which numbers its frames from 0 again. In such a recording the frame
+    whose wall clock the message echoes (a command's ``frame_wall``) is taken, else the one of
+    that number recorded nearest in time to the message, and none farther than MATCH_WINDOW_NS
+    (the runs are seconds apart, a message follows its frame by a tick or so: a run's last
+    estimate, numbered for the frame after it, must not land in a longer run's frame)."""
     at_seq: dict[int, list[int]] = {}
     for k, f in enumerate(frames):
         at_seq.setdefault(f["seq"], []).append(k)
+    repeated = len(at_seq) < len(frames)
 
     def frame_index(seq: int, log_time: int, frame_wall: float | None = None) -> int | None:
         ks = at_seq.get(seq)
         if ks is None:
             return None
-        if len(ks) == 1:
+        if not repeated:
             return ks[0]
         if frame_wall is not None:
             same = [k for k in ks if frames[k]["wall"] == frame_wall]
             if len(same) == 1:
                 return same[0]
-        return min(ks, key=lambda k: abs(frame_log[k] - log_time))
+        k = min(ks, key=lambda k: abs(frame_log[k] - log_time))
+        return k if abs(frame_log[k] - log_time) <= MATCH_WINDOW_NS else None
 
     return frame_index
 

@@ -17,7 +17,8 @@ DT = 0.01
 
 
 def _topics(sc, ticks: int, published):
-    """Frames 0..ticks-1 and, for follower i, an estimate at each tick k with published(i, k)."""
+    """Frames 0..ticks-1, every follower's command for each, and, for follower i, an estimate at
+    each tick k with published(i, k)."""
     fleet = sc.spec.fleet
     topics: dict[str, list] = {}
 
@@ -29,6 +30,8 @@ def _topics(sc, ticks: int, published):
                   for b in range(sc.n_followers + 1)]
         add(wire.frame_key(fleet), wire.MocapFrame(version=V, seq=k, stamp=k * DT, wall=k * DT, bodies=bodies, dt=DT))
         for i in range(1, sc.n_followers + 1):
+            add(wire.cmd_key(fleet, i), wire.Command(version=V, sender=i, seq=k, stamp=k * DT, wall=k * DT, v=0.1,
+                                                     w=0.0, frame_wall=k * DT))
             if published(i, k):  # valid at t_k+1, moving at (1, -2) m/s and 0.5 rad/s
                 add(wire.estimate_key(fleet, i), wire.Estimate(
                     version=V, sender=i, seq=k, stamp=(k + 1) * DT, wall=0.0, x=i + (k + 1) * DT, y=-2 * (k + 1) * DT,
@@ -238,8 +241,8 @@ def test_a_bridge_started_again_numbers_frames_from_0_and_each_run_keeps_its_own
         topics.setdefault(key, []).append((log_time, to_json_obj(msg)))
 
     ticks = 30
-    for run, start_ns in ((0, 0), (1, 5_000_000_000)):  # the second run 5 s later, from seq 0
-        for k in range(ticks):
+    for run, start_ns in ((0, 0), (1, 5_000_000_000)):  # the second run 5 s later, from seq 0, 10 ticks longer
+        for k in range(ticks + 10 * run):
             log_ns = start_ns + k * 10_000_000
             wall = 1000.0 + start_ns * 1e-9 + k * DT
             bodies = [wire.Body(id=b, kind=wire.ROBOT, x=float(b), y=0.0, theta=0.0, valid=True) for b in range(n + 1)]
@@ -248,9 +251,10 @@ def test_a_bridge_started_again_numbers_frames_from_0_and_each_run_keeps_its_own
             for i in range(1, n + 1):
                 add(wire.cmd_key(fleet, i), log_ns + 1_000_000, wire.Command(
                     version=V, sender=i, seq=k, stamp=k * DT, wall=wall, v=0.1 + run, w=0.0, frame_wall=wall))
-                add(wire.estimate_key(fleet, i), log_ns + 1_000_000, wire.Estimate(
-                    version=V, sender=i, seq=k, stamp=(k + 1) * DT, wall=wall, x=10.0 * run, y=0.0, theta=0.0, v=0.3,
-                    w=0.1, dx=0.0, dy=0.0, dtheta=0.0))
+                if not (run == 1 and k == ticks - 1):  # the second run's estimate for its tick 30 is lost:
+                    add(wire.estimate_key(fleet, i), log_ns + 1_000_000, wire.Estimate(  # the first run's must not stand in
+                        version=V, sender=i, seq=k, stamp=(k + 1) * DT, wall=wall, x=10.0 * run, y=0.0, theta=0.0,
+                        v=0.3, w=0.1, dx=0.0, dy=0.0, dtheta=0.0))
                 add(wire.telemetry_key(fleet, i), log_ns + 1_000_000, wire.Telemetry(
                     version=V, sender=i, seq=k, stamp=k * DT, wall=wall, ex=0, ey=0, x_e=0, y_e=0, th_e=0, grad_x=0,
                     grad_y=0, gain_min=0.5 + run, gain_max=2.0, xi_x=0, xi_y=0, links=[], watchdog="ok",
@@ -258,7 +262,7 @@ def test_a_bridge_started_again_numbers_frames_from_0_and_each_run_keeps_its_own
     for items in topics.values():
         items.sort(key=lambda x: x[0])
     run = run_from_topics(sc, topics)
-    assert run.t.shape == (2 * ticks,)
+    assert run.t.shape == (2 * ticks + 10,)
     first, second = slice(0, ticks), slice(ticks, None)
     assert (run.cmd[first, 1:, 0] == 0.1).all() and (run.cmd[second, 1:, 0] == 1.1).all()
     assert (run.gain_min[first] == 0.5).all() and (run.gain_min[second] == 1.5).all()
@@ -280,3 +284,33 @@ def test_a_recording_started_late_has_no_estimate_before_its_first_message(scena
     topics = {k: [(n, m) for n, m in v if k == key or m["seq"] >= 5] for k, v in topics.items()}
     run = run_from_topics(sc, topics)
     assert np.isnan(run.est[0]).all() and not np.isnan(run.est[1]).any()
+
+
+def test_after_a_world_reset_the_first_tick_has_the_initial_estimate_not_the_old_runs_last(scenarios_dir):
+    """A world reset (the simulated mocap) numbers its frames on, and restarts their time: the old
+    run's last estimate, numbered for the frame after it, is valid at the old run's next tick and
+    is not the new run's tick 0, which shows the initial estimate of every follower that answered
+    it (one that did not stays unknown)."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    fleet = sc.spec.fleet
+    topics: dict[str, list] = {}
+
+    def add(key, msg):
+        topics.setdefault(key, []).append((len(topics.get(key, [])), to_json_obj(msg)))
+
+    for seq in range(40):
+        k = seq % 20  # the world is reset at seq 20
+        bodies = [wire.Body(id=b, kind=wire.ROBOT, x=float(b), y=0.0, theta=0.0, valid=True)
+                  for b in range(sc.n_followers + 1)]
+        add(wire.frame_key(fleet), wire.MocapFrame(version=V, seq=seq, stamp=k * DT, wall=seq * DT, bodies=bodies, dt=DT))
+        for i in range(1, sc.n_followers + 1):
+            if not (seq == 20 and i == 3):  # follower 3 missed the new run's first tick
+                add(wire.cmd_key(fleet, i), wire.Command(version=V, sender=i, seq=seq, stamp=k * DT, wall=seq * DT,
+                                                         v=0.1, w=0.0, frame_wall=seq * DT))
+            add(wire.estimate_key(fleet, i), wire.Estimate(
+                version=V, sender=i, seq=seq, stamp=(k + 1) * DT, wall=0.0, x=99.0, y=0.0, theta=0.0, v=0.3, w=0.1,
+                dx=0.0, dy=0.0, dtheta=0.0))
+    run = run_from_topics(sc, topics)
+    np.testing.assert_array_equal(run.est[20, :2], sc.initial_estimates[:2])
+    assert np.isnan(run.est[20, 2]).all()
+    assert (run.est[21:, :, 0] == 99.0).all() and (run.est[1:20, :, 0] == 99.0).all()
