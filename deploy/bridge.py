@@ -18,8 +18,8 @@ the run's metrics). The scenario's obstacles are sent from the scenario unless t
 
 A line that is not such a JSON object, a pose out of range or an id that is not a body of the
 scenario is counted, logged (the first of each kind) and dropped; the bridge goes on. It stops on
-SIGINT/SIGTERM, or at the end of stdin, also while it still waits for its router (exit 1, nothing
-was published).
+SIGINT/SIGTERM, or at the end of stdin; a pipe whose writer ends while the bridge still waits for
+its router ends it too (exit 1, nothing was published).
 """
 
 from __future__ import annotations

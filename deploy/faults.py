@@ -112,11 +112,21 @@ class Action:
     duration: float
     robot: int = -1
     peer: int = -1
+    planned: bool = False  # from the scenario's plan (else asked for at run time)
     started: bool = False
     ended: bool = False
     end_now: bool = False
     start_t: float | None = None
     start_wall: float | None = None
+
+    @property
+    def end_t(self) -> float | None:
+        """When a timed fault is to end: a plan's at ``at + duration``, as the plan was checked
+        (Scenario.kill_restart_problem) and as a lockstep world holds for it, however late its
+        start was met; a request's ``duration`` after it started. None: not started, or untimed."""
+        if self.start_t is None or self.duration <= 0:
+            return None
+        return (self.at if self.planned else self.start_t) + self.duration
 
 
 def _start_due(a: Action, t: float) -> bool:
@@ -127,8 +137,9 @@ def _start_due(a: Action, t: float) -> bool:
 def _end_due(a: Action, t: float) -> bool:
     """Whether fault ``a`` is to end at sim time t: undone on request, or its duration is over (a
     router restart ends when the clients are back, see poll)."""
+    end_t = a.end_t
     return (a.started and not a.ended and a.start_t is not None and a.kind != "restart_router"
-            and (a.end_now or (a.duration > 0 and t >= a.start_t + a.duration - FAULT_TIME_EPS_S)))
+            and (a.end_now or (end_t is not None and t >= end_t - FAULT_TIME_EPS_S)))
 
 
 class FaultInjector:
@@ -153,7 +164,7 @@ class FaultInjector:
             peer = -1
             if f.kind == "drop_link":
                 robot, peer = f.link
-            self.actions.append(Action(k, f.kind, f.at, f.duration, robot, peer))
+            self.actions.append(Action(k, f.kind, f.at, f.duration, robot, peer, planned=True))
         self.inbox = wire.Inbox(wire.FaultRequest, log, check_seq=False)
         self.sub = session.declare_subscriber(wire.ctl_launcher_key(self.fleet), self._on_request)
 
@@ -224,31 +235,19 @@ class FaultInjector:
             self.pub.undeclare()
 
     def poll(self) -> None:
-        """Start and end what is due (called by the launcher several times per second)."""
+        """Start and end what is due (called by the launcher several times per second), in the
+        order they were due: an end planned before a start that this look also finds due comes
+        first (a kill ending at 9 s restarts its follower before a kill at 9.02 s), and at one
+        time starts come before ends, as Scenario.kill_restart_problem checks a plan."""
         t = self.launcher.status.t
         with self.lock:
-            due = [a for a in self.actions if _start_due(a, t)]
-            ending = [a for a in self.actions if _end_due(a, t)]
-        for a in due:
-            with self.lock:  # a request's check (_on_request) sees a fault either due or done, never halfway
-                a.started = True
-                a.start_t = t
-                a.start_wall = time.time()
-                self._event(a, "start", t)
-                try:
-                    self._start(a)
-                except Exception as exc:  # noqa: BLE001 - a failed fault is reported, the run goes on
-                    log.error("fault %d (%s) failed to start: %s", a.index, a.kind, exc)
-                if a.kind == "restart":
-                    # A restart is done once started, and it ends the kill for good that had
-                    # stopped its follower (their rows in the fault report read "running" to the
-                    # end of the run, their max E over all of it).
-                    for kill in self.actions:
-                        if kill.kind == "kill" and kill.robot == a.robot and kill.started and not kill.ended:
-                            kill.ended = True
-                            self._event(kill, "end", t)
-                    a.ended = True
-                    self._event(a, "end", t)
+            due = [(a.at, 0, a) for a in self.actions if _start_due(a, t)]
+            due += [(t if a.end_now or a.end_t is None else a.end_t, 1, a) for a in self.actions if _end_due(a, t)]
+        for _, phase, a in sorted(due, key=lambda d: (d[0], d[1], d[2].index)):
+            if phase == 0:
+                self._start_action(a, t)
+            else:
+                self._end_action(a)
         for a in self.actions:
             if a.kind == "restart_router" and a.started and not a.ended and "up_wall" in self.launcher.router_times:
                 # the robots, and the simulated world's token (a bridge of --no-mocap holds none)
@@ -259,14 +258,39 @@ class FaultInjector:
                     a.ended = True
                     detail = dict(self.launcher.router_times, all_back_wall=time.time() if back else None)
                     self._event(a, "end", self.launcher.status.t, detail)
-        for a in ending:
-            with self.lock:  # (a timed kill ends by a restart: as for the starts above)
+
+    def _start_action(self, a: Action, t: float) -> None:
+        with self.lock:  # a request's check (_on_request) sees a fault either due or done, never halfway
+            a.started = True
+            a.start_t = t
+            a.start_wall = time.time()
+            self._event(a, "start", t)
+            try:
+                self._start(a)
+            except Exception as exc:  # noqa: BLE001 - a failed fault is reported, the run goes on
+                log.error("fault %d (%s) failed to start: %s", a.index, a.kind, exc)
+                return
+            if a.kind == "restart":
+                # A restart is done once started, and it ends the kill that had stopped its
+                # follower (else both rows of the fault report would read "running" to the end
+                # of the run, with the max E of all of it).
+                for kill in self.actions:
+                    if kill.kind == "kill" and kill.robot == a.robot and kill.started and not kill.ended:
+                        kill.ended = True
+                        self._event(kill, "end", t)
                 a.ended = True
-                try:
-                    self._end(a)
-                except Exception as exc:  # noqa: BLE001
-                    log.error("fault %d (%s) failed to end: %s", a.index, a.kind, exc)
-                self._event(a, "end", self.launcher.status.t)
+                self._event(a, "end", t)
+
+    def _end_action(self, a: Action) -> None:
+        with self.lock:  # (a timed kill ends by a restart: as for the starts)
+            if a.ended:  # (a restart started in this same look has ended it)
+                return
+            a.ended = True
+            try:
+                self._end(a)
+            except Exception as exc:  # noqa: BLE001
+                log.error("fault %d (%s) failed to end: %s", a.index, a.kind, exc)
+            self._event(a, "end", self.launcher.status.t)
 
     def _event(self, a: Action, phase: str, t: float, detail: dict | None = None) -> None:
         self._publish(wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=0, stamp=t, wall=time.time(), fault=a.index,

@@ -669,8 +669,10 @@ class Launcher:
         print("fault report:")
         print(format_report(rows))
         closest = run.metrics["min_distance_m"]
+        pair = (f" ({run.metrics['closest_pair']} at t = {run.metrics['closest_at_s']:g} s)"
+                if "closest_pair" in run.metrics else "")
         print(f"collisions {run.metrics['collisions']}, min distance "
-              f"{'-' if closest is None else format(closest, '.3f')} m, "
+              f"{'-' if closest is None else format(closest, '.3f')} m{pair}, "
               f"stale commands applied {run.metrics.get('stale_command_ticks')}", flush=True)
 
     def _announce_dashboard(self, tty: bool) -> None:
@@ -809,18 +811,29 @@ def main(args: argparse.Namespace) -> int:
         check_new_recording(args.record, f"--record {args.record}")
     if not args.headless and (problem := bind_problem(args.host)) is not None:
         raise FormationError(f"--host {args.host}: the dashboard cannot serve on it: {problem}")
+    if (problem := scenario.kill_restart_problem()) is not None:
+        raise FormationError(f"{args.scenario}: {problem}")
     for line in scenario.start_warnings():
         print(f"formation run: warning: {line}", file=sys.stderr)
-    if args.duration is not None and (late := late_faults(scenario, args.duration)):
+    dt = 1.0 / (args.rate or scenario.spec.mocap.rate_hz)
+    if args.duration is not None and (late := late_faults(scenario, args.duration, dt, args.lockstep)):
         print(f"formation run: warning: {late}", file=sys.stderr)
     return Launcher(args, scenario).run()
 
 
-def late_faults(scenario, duration: float) -> str | None:
-    """A line naming the plan's faults that start after the run ends (``--duration``), or None:
-    they would be left out without a word (the fault report lists the faults that happened)."""
-    late = [(k, f.at) for k, f in enumerate(scenario.spec.faults) if f.at > duration + 1e-9]
+def late_faults(scenario, duration: float, dt: float, lockstep: bool) -> str | None:
+    """A line naming the plan's faults that the run ends before, or None: they would be left out
+    without a word (the fault report lists the faults that happened). The run's last frame is
+    its last tick at or before ``--duration``; a lockstep world holds there for a fault due then,
+    a real-time launcher ends with it (it looks at the frames 20 times a second)."""
+    from mocap_sim.sim import tick_count
+
+    last = (tick_count(duration, dt) - 1) * dt
+    late = [(k, f.at) for k, f in enumerate(scenario.spec.faults)
+            if f.at > last + 1e-9 or (not lockstep and f.at > last - 1e-9)]
     if not late:
         return None
     names = ", ".join(f"$.faults[{k}] at {at:g} s" for k, at in late)
-    return f"{names} start{'s' if len(late) == 1 else ''} after --duration {duration:g} s: not injected"
+    when = "after the run's last frame" if lockstep else "at or after the run's last frame"
+    return (f"{names} start{'s' if len(late) == 1 else ''} {when} (t = {last:g} s, --duration {duration:g}): "
+            "not injected")

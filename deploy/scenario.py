@@ -249,7 +249,6 @@ class Scenario:
             problem = self.fault_target_problem(fault.kind, robot, peer)
             if problem is not None:
                 raise self._fail(f"$.faults[{k}].{'link' if fault.kind == 'drop_link' else 'robot'}", problem)
-        self._check_kills_and_restarts(spec.faults)
         hosts = spec.deploy.hosts
         if not hosts or len(set(hosts)) != len(hosts):
             raise self._fail("$.deploy.hosts", f"needs distinct host names, got {hosts}")
@@ -373,12 +372,16 @@ class Scenario:
         k = 0 if process == "leader" else int(process.split("-")[1])
         return d.hosts[k % len(d.hosts)]
 
-    def _check_kills_and_restarts(self, faults: list[FaultSpec]) -> None:
-        """The plan's kills and restarts, in time order, must each find its follower as it needs
-        it: a kill a running follower, a restart one that a kill for good (duration 0) stopped; a
-        timed kill restarts its follower itself at its end. (The launcher would log that it
-        cannot, and the fault report list a fault that did nothing.)"""
-        events: list[tuple[float, int, str]] = []  # (t, fault index, what) per follower, below
+    def kill_restart_problem(self) -> str | None:
+        """Why the plan's kills and restarts cannot be carried out, or None: in time order each
+        must find its follower as it needs it, a kill a running follower, a restart one that a
+        kill for good (duration 0) stopped; a timed kill restarts its follower itself at its end.
+        At one time starts come before ends, as the launcher's injector takes them (the launcher
+        would log that it cannot, and the fault report list a fault that did nothing). Checked by
+        `formation run`, not when a scenario is loaded: a recording's scenario must load whatever
+        its plan."""
+        faults = self.spec.faults
+        events: list[tuple[float, int, str]] = []  # (t, fault index, what)
         for k, f in enumerate(faults):
             if f.kind == "kill":
                 events.append((f.at, k, "kill"))
@@ -387,27 +390,25 @@ class Scenario:
             elif f.kind == "restart":
                 events.append((f.at, k, "restart"))
         down_by: dict[int, int] = {}  # follower -> the kill that stopped it
-        # at one time, starts before ends, as the launcher's injector takes them (FaultInjector.poll)
         for t, k, what in sorted(events, key=lambda e: (e[0], e[2] == "end", e[1])):
             robot = faults[k].robot
-            assert robot is not None  # (fault_target_problem: kill and restart name a follower)
             if what == "end":
                 down_by.pop(robot, None)
             elif what == "kill":
                 if robot in down_by:
-                    raise self._fail(f"$.faults[{k}]", f"kill of follower {robot} at {t:g} s: it is not running "
-                                     f"then ($.faults[{down_by[robot]}] stopped it)")
+                    return (f"$.faults[{k}]: kill of follower {robot} at {t:g} s: it is not running then "
+                            f"($.faults[{down_by[robot]}] stopped it)")
                 down_by[robot] = k
             elif robot not in down_by:
-                raise self._fail(f"$.faults[{k}]", f"restart of follower {robot} at {t:g} s: it is running then "
-                                 "(a restart needs an earlier kill for good, duration 0)")
+                return (f"$.faults[{k}]: restart of follower {robot} at {t:g} s: it is running then (a restart "
+                        "needs an earlier kill for good, duration 0)")
             elif faults[down_by[robot]].duration > 0:
                 j = down_by[robot]
-                raise self._fail(f"$.faults[{k}]", f"restart of follower {robot} at {t:g} s: $.faults[{j}]'s kill "
-                                 f"restarts it itself at {faults[j].at + faults[j].duration:g} s (or give it "
-                                 "duration 0)")
+                return (f"$.faults[{k}]: restart of follower {robot} at {t:g} s: $.faults[{j}]'s kill restarts it "
+                        f"itself at {faults[j].at + faults[j].duration:g} s (or give it duration 0)")
             else:
                 del down_by[robot]
+        return None
 
     def fault_target_problem(self, kind: str, robot: int, peer: int) -> str | None:
         """Why a fault (of the plan, or requested at run time) names a robot or link this fleet does

@@ -248,6 +248,7 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
     run.metrics["stale_command_ticks"] = stale_command_ticks(frames, sc.spec.controller.pose_timeout_frames)
     if topics.get(wire.fault_event_key(fleet)):
         run.metrics["faults"] = fault_report(topics, sc, run.E, run.min_distance, t, frames)
+    run.add_closest_pair()
     run.metrics["source"] = source
     run.metrics["frames"] = T
     run.metrics["first_seq"] = seqs[0]

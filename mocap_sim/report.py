@@ -99,6 +99,13 @@ class RunData:
         j = int(np.nanargmin(pairs))
         return labels[j], float(self.t[k]), float(pairs[j])
 
+    def add_closest_pair(self) -> None:
+        """Put :meth:`closest_pair`'s pair and time into the metrics (``closest_pair``,
+        ``closest_at_s``; the time is the run's own, which a recording with world resets repeats)."""
+        closest = self.closest_pair()
+        if closest is not None:
+            self.metrics["closest_pair"], self.metrics["closest_at_s"] = closest[0], round(closest[1], 6)
+
 
 def run_from_sim(result, instance: int = 0) -> RunData:
     """RunData of one instance of a :class:`mocap_sim.sim.SimResult` that kept its trajectory."""
@@ -106,7 +113,7 @@ def run_from_sim(result, instance: int = 0) -> RunData:
     if tr is None:
         raise ValueError("this run did not keep its trajectory (record=False)")
     sc = result.scenario
-    return RunData(
+    run = RunData(
         name=sc.name, t=result.t, poses=tr.poses[:, instance], cmd=tr.cmd[:, instance],
         est=tr.est[:, instance], gain_min=tr.gain_min[:, instance], gain_max=tr.gain_max[:, instance],
         leader_ref=result.leader_ref, obstacles=sc.obstacle_positions, obstacle_ids=sc.obstacle_ids,
@@ -114,6 +121,8 @@ def run_from_sim(result, instance: int = 0) -> RunData:
         gains=None if tr.gains is None else tr.gains[:, instance], body_ids=sc.body_ids,
         gain_init=result.params.apf.gain_init,
     )
+    run.add_closest_pair()
+    return run
 
 
 def write_timeseries(run: RunData, path: Path) -> None:
@@ -195,10 +204,7 @@ def write_report(run: RunData, out_dir: str | Path, *, figures: bool = True) -> 
     """Write metrics.json, timeseries.csv and (optionally) the figures into out_dir."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    closest = run.closest_pair()
-    extra = {} if closest is None else {"closest_pair": closest[0], "closest_at_s": round(closest[1], 6)}
-    (out / "metrics.json").write_text(json.dumps(strict_json({**run.metrics, **extra}), indent=2, allow_nan=False)
-                                      + "\n")
+    (out / "metrics.json").write_text(json.dumps(strict_json(run.metrics), indent=2, allow_nan=False) + "\n")
     write_timeseries(run, out / "timeseries.csv")
     write_gains(run, out / "gains.csv")
     if figures:

@@ -126,7 +126,6 @@ def _closest_report(scenario, poses, seed: int, m: int, batch_metrics: dict, out
     if differs:  # cannot happen unless the simulator breaks its batch = single runs property
         print(f"formation sim: warning: instance {m} alone differs from the batch in {', '.join(differs)}",
               file=sys.stderr)
-    m_alone["instance"] = m
-    run = run_from_sim(alone)
-    run.metrics = m_alone
+    run = run_from_sim(alone)  # (its metrics: alone's, and the closest pair)
+    run.metrics["instance"] = m
     write_report(run, out / f"instance-{m}", figures=not args.no_figures)

@@ -306,3 +306,126 @@ def test_a_restart_is_done_once_started_and_ends_the_kill_for_good_before_it(cha
         (0, "kill", "start", 3.0), (1, "kill", "start", 4.0), (2, "restart", "start", 6.0), (0, "kill", "end", 6.0),
         (2, "restart", "end", 6.0)]  # follower 3's kill goes on
     assert launcher.running == {1: True, 2: True, 3: False}
+
+
+class _FleetOfThree:
+    """A launcher of paper-formation's 3 followers for the injector, which kills and restarts
+    them in a dict and records the calls."""
+
+    fleet, netns, world = "default", False, True
+
+    def __init__(self, sc):
+        self.sc = sc
+        self.status = type("S", (), {"t": 0.0})()
+        self.running = {1: True, 2: True, 3: True}
+        self.calls = []
+        self.fail_restart = False
+
+    def follower_running(self, i):
+        return self.running[i]
+
+    def kill_follower(self, i):
+        self.calls.append(("kill", i, self.running[i]))
+        self.running[i] = False
+
+    def restart_follower(self, i):
+        self.calls.append(("restart", i, self.running[i]))
+        if self.fail_restart:
+            raise OSError("cannot spawn")
+        self.running[i] = True
+
+
+def _events(session):
+    import msgspec
+
+    from agents import wire
+
+    return [(e.fault, e.kind, e.phase) for e in (msgspec.msgpack.Decoder(wire.FaultEvent).decode(b)
+                                                 for b in session.pub.sent)]
+
+
+def test_one_look_takes_what_is_due_in_the_order_it_was_planned(chain):
+    """A plan's kill from 7 s to 9 s and a kill for good at 9.02 s, both found due by one look at
+    t = 9.05 (the launcher looks 20 times a wall second): the first kill's end (a restart) comes
+    first, as the plan was checked; the end of a plan's fault is timed from its `at`."""
+    from deploy.faults import Action, FaultInjector
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    inj = FaultInjector(launcher, session)
+    inj.actions += [Action(0, "kill", 7.0, 2.0, robot=2, planned=True), Action(1, "kill", 9.02, 0.0, robot=2, planned=True)]
+    launcher.status.t = 7.04  # the first kill met late
+    inj.poll()
+    launcher.status.t = 9.05
+    inj.poll()
+    assert launcher.calls == [("kill", 2, True), ("restart", 2, False), ("kill", 2, True)]
+    assert _events(session) == [(0, "kill", "start"), (0, "kill", "end"), (1, "kill", "start")]
+
+
+def test_a_restart_in_the_look_that_ends_a_timed_kill_restarts_once(chain):
+    """A run-time restart of a follower whose timed kill ends in the same look: the restart ends
+    the kill, which is not ended (and its follower restarted) a second time."""
+    from deploy.faults import Action, FaultInjector
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    inj = FaultInjector(launcher, session)
+    inj.actions.append(Action(0, "kill", 1.0, 2.0, robot=1))
+    launcher.status.t = 1.0
+    inj.poll()
+    inj.actions.append(Action(1, "restart", 2.5, 0.0, robot=1))  # asked for at 2.5 s, taken at the next look
+    launcher.status.t = 3.0
+    inj.poll()
+    assert launcher.calls == [("kill", 1, True), ("restart", 1, False)]
+    assert _events(session) == [(0, "kill", "start"), (1, "restart", "start"), (0, "kill", "end"),
+                                (1, "restart", "end")]
+
+
+def test_a_restart_that_fails_does_not_end_the_kill(chain):
+    from deploy.faults import Action, FaultInjector
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    inj = FaultInjector(launcher, session)
+    inj.actions += [Action(0, "kill", 1.0, 0.0, robot=3, planned=True), Action(1, "restart", 2.0, 0.0, robot=3, planned=True)]
+    launcher.fail_restart = True
+    for t in (1.0, 2.0):
+        launcher.status.t = t
+        inj.poll()
+    assert _events(session) == [(0, "kill", "start"), (1, "restart", "start")]
+    assert not inj.actions[0].ended and not launcher.running[3]
+
+
+def test_the_fault_report_of_a_kill_for_good_then_a_restart(chain):
+    """From recorded events: the kill for good ends at the restart; the restart is "detected"
+    when the follower's liveliness token is back; a fault on the whole fleet has robot and peer
+    null (the wire's -1)."""
+    import numpy as np
+
+    from agents import wire
+    from deploy.faults import fault_report
+    from deploy.record import to_json_obj
+
+    dt, T = 0.01, 1000
+    t = np.arange(T) * dt
+    wall0 = 1000.0
+    frames = [{"seq": k, "stamp": k * dt, "wall": wall0 + k * dt, "bodies": []} for k in range(T)]
+    V = wire.PROTOCOL_VERSION
+
+    def event(fault, kind, phase, stamp, robot=-1):
+        msg = wire.FaultEvent(version=V, seq=0, stamp=stamp, wall=wall0 + stamp, fault=fault, kind=kind, phase=phase,
+                              robot=robot, peer=-1, detail="")
+        return (0, to_json_obj(msg))
+
+    fleet = chain.spec.fleet
+    topics = {
+        wire.fault_event_key(fleet): [event(0, "kill", "start", 2.0, 2), event(1, "restart", "start", 5.0, 2),
+                                      event(0, "kill", "end", 5.0, 2), event(1, "restart", "end", 5.0, 2),
+                                      event(2, "garbage", "start", 7.0), event(2, "garbage", "end", 8.0)],
+        f"{wire.fleet_prefix(fleet)}/alive": [(int((wall0 + 2.012) * 1e9), {"name": "2", "alive": False}),
+                                              (int((wall0 + 5.4) * 1e9), {"name": "2", "alive": True})],
+    }
+    E = np.full(T, 0.005)
+    rows = {r["fault"]: r for r in fault_report(topics, chain, E, np.full(T, 1.0), t, frames)}
+    assert (rows[0]["kind"], rows[0]["robot"], rows[0]["peer"], rows[0]["end_s"]) == ("kill", 2, None, 5.0)
+    assert rows[0]["liveliness_gone_ms"] == 12.0 and rows[0]["back_after_s"] == 3.4
+    assert (rows[1]["kind"], rows[1]["start_s"], rows[1]["end_s"]) == ("restart", 5.0, 5.0)
+    assert rows[1]["detect_s"] == 0.4 and rows[1]["back_after_s"] == 0.4
+    assert (rows[2]["robot"], rows[2]["peer"]) == (None, None)

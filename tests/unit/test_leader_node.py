@@ -40,6 +40,6 @@ def test_a_blind_leader_stops_and_says_it_stands_still(scenarios_dir):
     assert (state.v, state.w, state.dx, state.dy, state.dtheta) == (0.0, 0.0, 0.0, 0.0, 0.0)
     pose = np.array([state.x, state.y, state.theta])
     _, again = node.step(_frame(sc, k + 1, False))
-    assert np.array_equal([again.x, again.y, again.theta], pose)  # it stands where it stopped
+    assert np.array_equal([again.x, again.y, again.theta], pose)  # it stands: at its last pose seen
     cmd, state = node.step(_frame(sc, k + 2, True))  # its pose is back: it drives on
     assert cmd.v == float(v_ref((k + 2) * sc.dt)) and state.v == float(v_ref((k + 3) * sc.dt))

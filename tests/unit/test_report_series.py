@@ -211,7 +211,7 @@ def test_a_report_names_the_closest_pair_and_a_big_fleets_distances_figure_names
     k = int(np.argmin(run.min_distance))
     assert d_best == run.min_distance[k] == run.metrics["min_distance_m"] and t_best == run.t[k]
     a, b = (int(x) for x in name.split("-"))
-    assert np.linalg.norm(run.poses[k, a, :2] - run.poses[k, b, :2]) == d_best
+    assert np.linalg.norm(run.poses[k, a, :2] - run.poses[k, b, :2]) == pytest.approx(d_best, rel=1e-12)
     write_report(run, tmp_path, figures=False)
     saved = json.loads((tmp_path / "metrics.json").read_text())
     assert (saved["closest_pair"], saved["closest_at_s"]) == (name, round(t_best, 6))

@@ -46,18 +46,6 @@ BAD = {
                   r"'kanayama', 'jiang'\)$"),
     "fault-kind-typo": (BASE + '\n[[faults]]\nat = 1.0\nkind = "kil"\nrobot = 2\n',
                         r"\$\.faults\[0\]\.kind: Invalid enum value 'kil' \(one of 'drop_link', .*'garbage'\)$"),
-    # the plan's kills and restarts must each find the follower as it needs it
-    "restart-of-a-running-follower": (BASE + '\n[[faults]]\nat = 7.0\nkind = "restart"\nrobot = 3\n',
-                                      r"\$\.faults\[0\]: restart of follower 3 at 7 s: it is running then \(a restart "
-                                      r"needs an earlier kill for good, duration 0\)$"),
-    "kill-of-a-killed-follower": (BASE + '\n[[faults]]\nat = 3.0\nkind = "kill"\nrobot = 2\n'
-                                  '\n[[faults]]\nat = 5.0\nkind = "kill"\nrobot = 2\n',
-                                  r"\$\.faults\[1\]: kill of follower 2 at 5 s: it is not running then \(\$\.faults\[0\] "
-                                  r"stopped it\)$"),
-    "restart-within-a-timed-kill": (BASE + '\n[[faults]]\nat = 3.0\nkind = "kill"\nrobot = 2\nduration = 5.0\n'
-                                    '\n[[faults]]\nat = 6.0\nkind = "restart"\nrobot = 2\n',
-                                    r"\$\.faults\[1\]: restart of follower 2 at 6 s: \$\.faults\[0\]'s kill restarts "
-                                    r"it itself at 8 s \(or give it duration 0\)$"),
     "id-beyond-the-wire": (BASE + "\n[[obstacles]]\nid = 1000000\nposition = [9.0, 9.0]\n",
                            r"\$\.obstacles\[0\]\.id: Expected `int` <= 999999"),
     # every number is bounded: NaN, inf and overflowing values would run to NaN and exit 0
@@ -347,17 +335,45 @@ def test_the_final_formation_clears_every_obstacle_by_more_than_R(name):
     assert gaps.min() > sc.spec.apf.R, gaps.min(axis=0)
 
 
-def test_a_plan_of_kills_and_restarts_that_each_find_their_follower_loads():
-    plan = "".join(f'\n[[faults]]\nat = {at}\nkind = "{kind}"\nrobot = {robot}\nduration = {d}\n' for at, kind, robot, d in (
-        (3.0, "kill", 2, 0.0), (6.0, "restart", 2, 0.0), (7.0, "kill", 2, 2.0), (10.0, "kill", 2, 0.0),  # back at 9
-        (12.0, "restart", 2, 0.0), (4.0, "kill", 3, 1.0)))
-    sc = parse_scenario(BASE + plan, "plan.toml")
-    assert len(sc.spec.faults) == 6
+def _plan(*faults) -> str:
+    return BASE + "".join(f'\n[[faults]]\nat = {at}\nkind = "{kind}"\nrobot = {robot}\nduration = {d}\n'
+                          for at, kind, robot, d in faults)
+
+
+@pytest.mark.parametrize("faults, problem", [
+    ([(7.0, "restart", 3, 0.0)],
+     "$.faults[0]: restart of follower 3 at 7 s: it is running then (a restart needs an earlier kill for good, "
+     "duration 0)"),
+    ([(3.0, "kill", 2, 0.0), (5.0, "kill", 2, 0.0)],
+     "$.faults[1]: kill of follower 2 at 5 s: it is not running then ($.faults[0] stopped it)"),
+    ([(3.0, "kill", 2, 5.0), (6.0, "restart", 2, 0.0)],
+     "$.faults[1]: restart of follower 2 at 6 s: $.faults[0]'s kill restarts it itself at 8 s (or give it "
+     "duration 0)"),
     # at one time a start comes before an end, as the launcher takes them: a kill at the very end
     # of a timed kill finds its follower stopped
-    tie = BASE + '\n[[faults]]\nat = 7.0\nkind = "kill"\nrobot = 2\nduration = 2.0\n\n[[faults]]\nat = 9.0\nkind = "kill"\nrobot = 2\n'
-    with pytest.raises(ScenarioError, match=r"\$\.faults\[1\]: kill of follower 2 at 9 s: it is not running then"):
-        parse_scenario(tie, "tie.toml")
+    ([(7.0, "kill", 2, 2.0), (9.0, "kill", 2, 0.0)],
+     "$.faults[1]: kill of follower 2 at 9 s: it is not running then ($.faults[0] stopped it)"),
+])
+def test_a_plan_whose_kills_and_restarts_cannot_find_their_follower_is_refused_by_formation_run(faults, problem):
+    sc = parse_scenario(_plan(*faults), "plan.toml")  # (it loads: a recording's scenario must, whatever its plan)
+    assert sc.kill_restart_problem() == problem
+
+
+def test_formation_run_refuses_such_a_plan_in_one_line_before_it_starts(tmp_path):
+    path = tmp_path / "plan.toml"
+    path.write_text(_plan((7.0, "restart", 3, 0.0)))
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "run", str(path), "--headless", "--run-dir",
+                        str(tmp_path / "run")], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert r.returncode == 2 and not (tmp_path / "run").exists()
+    assert r.stderr.strip().splitlines() == [f"formation run: error: {path}: $.faults[0]: restart of follower 3 at "
+                                             "7 s: it is running then (a restart needs an earlier kill for good, "
+                                             "duration 0)"]
+
+
+def test_a_plan_of_kills_and_restarts_that_each_find_their_follower_passes():
+    sc = parse_scenario(_plan((3.0, "kill", 2, 0.0), (6.0, "restart", 2, 0.0), (7.0, "kill", 2, 2.0),
+                              (10.0, "kill", 2, 0.0), (12.0, "restart", 2, 0.0), (4.0, "kill", 3, 1.0)), "plan.toml")
+    assert sc.kill_restart_problem() is None
 
 
 def test_faults_after_the_end_of_a_run_get_a_warning():
@@ -365,6 +381,14 @@ def test_faults_after_the_end_of_a_run_get_a_warning():
 
     plan = "".join(f'\n[[faults]]\nat = {at}\nkind = "garbage"\nduration = 1.0\n' for at in (6.0, 12.0, 16.0))
     sc = parse_scenario(BASE + plan, "plan.toml")
-    assert late_faults(sc, 8.0) == "$.faults[1] at 12 s, $.faults[2] at 16 s start after --duration 8 s: not injected"
-    assert late_faults(sc, 12.0) == "$.faults[2] at 16 s starts after --duration 12 s: not injected"
-    assert late_faults(sc, 20.0) is None
+    assert late_faults(sc, 8.0, 0.01, False) == ("$.faults[1] at 12 s, $.faults[2] at 16 s start at or after the "
+                                                 "run's last frame (t = 8 s, --duration 8): not injected")
+    # a fault on the last frame: a lockstep world holds for it, a real-time run ends with it
+    assert late_faults(sc, 12.0, 0.01, True) == ("$.faults[2] at 16 s starts after the run's last frame (t = 12 s, "
+                                                 "--duration 12): not injected")
+    assert late_faults(sc, 12.0, 0.01, False).startswith("$.faults[1] at 12 s, $.faults[2] at 16 s start at or")
+    # --duration between two frames ends on the one before it
+    assert late_faults(sc, 12.005, 0.01, True).startswith("$.faults[2] at 16 s starts after the run's last frame (t = 12 s")
+    assert late_faults(sc, 11.995, 0.01, True).startswith(
+        "$.faults[1] at 12 s, $.faults[2] at 16 s start after the run's last frame (t = 11.99 s")
+    assert late_faults(sc, 20.0, 0.01, False) is None

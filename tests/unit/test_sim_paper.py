@@ -117,3 +117,22 @@ def test_a_frame_asked_for_again_within_a_tick_is_the_same_frame():
         world.step(0.1)
     # robot 0 drives at 1 m/s: frame k shows it at about 0.1 (k - 2) (0 until the latency fills)
     assert np.allclose(seen_x, [0.0, 0.0, 0.0, 0.1, 0.2, 0.3], atol=0.05)
+
+
+def test_a_leader_blind_most_of_the_time_is_estimated_as_the_stopped_leader_it_is(scenarios_dir):
+    """With 95 % mocap dropout the leader is blind (stopped) 80 % of the ticks; what it publishes
+    then stands still, so the followers' speed estimates follow what it does (means of 0.015 m/s
+    and 0.022 rad/s, measured), not its reference (0.1 m/s and 0.3 rad/s, where they sat exactly
+    when it published the reference's)."""
+    import msgspec
+
+    from deploy.scenario import Scenario
+
+    base = load_scenario(scenarios_dir / "paper-avoidance.toml")
+    sc = Scenario(msgspec.structs.replace(base.spec, mocap=msgspec.structs.replace(base.spec.mocap, dropout=0.95)))
+    res = simulate(sc, duration=10.0)
+    applied = res.trajectory.cmd[500:, 0, 0]  # the leader's (v, w) over the last 5 s
+    assert (applied[:, 0] == 0.0).mean() > 0.6
+    for c, ref in ((0, 0.1), (1, 0.3)):  # v_hat, w_hat of every follower
+        est = res.trajectory.est[500:, 0, :, 3 + c].mean(axis=0)
+        assert np.all(est < ref / 3) and applied[:, c].max() == ref, (c, est)
