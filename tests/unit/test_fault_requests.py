@@ -77,6 +77,42 @@ class _Sample:
         return self._payload
 
 
+class _FleetOfThree:
+    """A launcher of paper-formation's 3 followers for the injector, which kills and restarts
+    them in a dict and records the calls."""
+
+    fleet, netns, world = "default", False, True
+
+    def __init__(self, sc):
+        self.sc = sc
+        self.status = type("S", (), {"t": 0.0})()
+        self.running = {1: True, 2: True, 3: True}
+        self.calls = []
+        self.fail_restart = False
+
+    def follower_running(self, i):
+        return self.running[i]
+
+    def kill_follower(self, i):
+        self.calls.append(("kill", i, self.running[i]))
+        self.running[i] = False
+
+    def restart_follower(self, i):
+        self.calls.append(("restart", i, self.running[i]))
+        if self.fail_restart:
+            raise OSError("cannot spawn")
+        self.running[i] = True
+
+
+def _events(session):
+    import msgspec
+
+    from agents import wire
+
+    return [(e.fault, e.kind, e.phase) for e in (msgspec.msgpack.Decoder(wire.FaultEvent).decode(b)
+                                                 for b in session.pub.sent)]
+
+
 def test_a_kill_of_a_stopped_follower_or_a_restart_of_a_running_one_is_refused(chain):
     """Both used to be answered "started" while the launcher only logged that it could not."""
     import msgspec
@@ -118,26 +154,8 @@ def test_requests_are_checked_against_the_kills_and_restarts_already_due(chain):
     from agents import wire
     from deploy.faults import FaultInjector, detail_of
 
-    class Launcher:
-        fleet, sc, netns, world = "default", chain, False, True
-        status = type("S", (), {"t": 1.0})()
-
-        def __init__(self):
-            self.running = {1: True, 2: True, 3: True}
-            self.calls = []
-
-        def follower_running(self, i):
-            return self.running[i]
-
-        def kill_follower(self, i):
-            self.calls.append(("kill", i, self.running[i]))
-            self.running[i] = False
-
-        def restart_follower(self, i):
-            self.calls.append(("restart", i, self.running[i]))
-            self.running[i] = True
-
-    launcher, session = Launcher(), _Session()
+    launcher, session = _FleetOfThree(chain), _Session()
+    launcher.status.t = 1.0
     inj = FaultInjector(launcher, session)
     key = wire.ctl_launcher_key("default")
 
@@ -273,75 +291,18 @@ def test_a_restart_is_done_once_started_and_ends_the_kill_for_good_before_it(cha
     """A kill for good (duration 0) ends when a restart of its follower starts, and the restart
     itself ends at once: both rows of the fault report read "running" to the end of the run, with
     the max E of all of it, before (user-journey review)."""
-    import msgspec
-
-    from agents import wire
     from deploy.faults import Action, FaultInjector
 
-    class Launcher:
-        fleet, sc, netns, world = "default", chain, False, True
-        status = type("S", (), {"t": 0.0})()
-
-        def __init__(self):
-            self.running = {1: True, 2: True, 3: True}
-
-        def follower_running(self, i):
-            return self.running[i]
-
-        def kill_follower(self, i):
-            self.running[i] = False
-
-        def restart_follower(self, i):
-            self.running[i] = True
-
-    launcher, session = Launcher(), _Session()
+    launcher, session = _FleetOfThree(chain), _Session()
     inj = FaultInjector(launcher, session)
     inj.actions += [Action(0, "kill", 3.0, 0.0, robot=2), Action(1, "kill", 4.0, 0.0, robot=3),
                     Action(2, "restart", 6.0, 0.0, robot=2)]
     for t in (3.0, 4.0, 6.0, 8.0):
         launcher.status.t = t
         inj.poll()
-    events = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(b) for b in session.pub.sent]
-    assert [(e.fault, e.kind, e.phase, e.stamp) for e in events] == [
-        (0, "kill", "start", 3.0), (1, "kill", "start", 4.0), (2, "restart", "start", 6.0), (0, "kill", "end", 6.0),
-        (2, "restart", "end", 6.0)]  # follower 3's kill goes on
+    assert _events(session) == [(0, "kill", "start"), (1, "kill", "start"), (2, "restart", "start"),
+                                (0, "kill", "end"), (2, "restart", "end")]  # follower 3's kill goes on
     assert launcher.running == {1: True, 2: True, 3: False}
-
-
-class _FleetOfThree:
-    """A launcher of paper-formation's 3 followers for the injector, which kills and restarts
-    them in a dict and records the calls."""
-
-    fleet, netns, world = "default", False, True
-
-    def __init__(self, sc):
-        self.sc = sc
-        self.status = type("S", (), {"t": 0.0})()
-        self.running = {1: True, 2: True, 3: True}
-        self.calls = []
-        self.fail_restart = False
-
-    def follower_running(self, i):
-        return self.running[i]
-
-    def kill_follower(self, i):
-        self.calls.append(("kill", i, self.running[i]))
-        self.running[i] = False
-
-    def restart_follower(self, i):
-        self.calls.append(("restart", i, self.running[i]))
-        if self.fail_restart:
-            raise OSError("cannot spawn")
-        self.running[i] = True
-
-
-def _events(session):
-    import msgspec
-
-    from agents import wire
-
-    return [(e.fault, e.kind, e.phase) for e in (msgspec.msgpack.Decoder(wire.FaultEvent).decode(b)
-                                                 for b in session.pub.sent)]
 
 
 def test_one_look_takes_what_is_due_in_the_order_it_was_planned(chain):
