@@ -121,9 +121,9 @@ class Action:
 
     @property
     def end_t(self) -> float | None:
-        """When a timed fault is to end: a plan's at ``at + duration``, as the plan was checked
-        (Scenario.kill_restart_problem) and as a lockstep world holds for it, however late its
-        start was met; a request's ``duration`` after it started. None: not started, or untimed."""
+        """When a timed fault is to end: a plan's fault at ``at + duration``, however late its
+        start was met, as the plan was checked (Scenario.kill_restart_problem) and as a lockstep
+        world holds for it; a request ``duration`` after it started. None: not started, or untimed."""
         if self.start_t is None or self.duration <= 0:
             return None
         return (self.at if self.planned else self.start_t) + self.duration
