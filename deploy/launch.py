@@ -509,12 +509,9 @@ class Launcher:
         print(f"run: {self.run_dir}", flush=True)
         rc = 0
         try:
-            if self.netns:
-                from deploy.netns import Topology, cleanup_stale, netns_available
+            if self.netns:  # (main checked that namespaces can be made here)
+                from deploy.netns import Topology, cleanup_stale
 
-                reason = netns_available()
-                if reason is not None:
-                    raise RuntimeError(f"--netns: {reason}")
                 cleanup_stale("fm")
                 self.topology = Topology(f"fm{os.getpid()}", self.hosts)
             if self.auth:
@@ -813,6 +810,11 @@ def main(args: argparse.Namespace) -> int:
         raise FormationError(f"--host {args.host}: the dashboard cannot serve on it: {problem}")
     if (problem := scenario.kill_restart_problem()) is not None:
         raise FormationError(f"{args.scenario}: {problem}")
+    if args.netns:  # a precondition: one line and exit 2 before anything is made (root, ip, iptables)
+        from deploy.netns import netns_available
+
+        if (reason := netns_available()) is not None:
+            raise FormationError(f"--netns: {reason}")
     for line in scenario.start_warnings():
         print(f"formation run: warning: {line}", file=sys.stderr)
     dt = 1.0 / (args.rate or scenario.spec.mocap.rate_hz)

@@ -298,12 +298,18 @@ class MocapNode:
                 s.undeclare()
 
     def _wait_for_robots(self, stop: StopFlag) -> None:
-        deadline = time.monotonic() + self.start_timeout
-        while not stop and time.monotonic() < deadline:
+        """Until every robot (and ``wait_for``) is alive, or ``start_timeout`` s (0: no limit,
+        saying every 10 s who is missing, as robots on other machines may take a while)."""
+        start = time.monotonic()
+        said = start
+        while not stop and (self.start_timeout <= 0 or time.monotonic() < start + self.start_timeout):
             missing = [name for name in self.wait_for if name not in self.presence]
             if not missing:
                 log.info("all of %s alive: starting", ", ".join(self.wait_for))
                 return
+            if self.start_timeout <= 0 and time.monotonic() - said >= 10.0:
+                said = time.monotonic()
+                log.warning("waiting for %s to be alive (%.0f s so far)", ", ".join(missing), said - start)
             stop.wait(0.02)
         missing = [name for name in self.wait_for if name not in self.presence]
         if missing:
@@ -358,6 +364,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=positive_float, metavar="S", help="stop after S simulated seconds (default: never)")
     p.add_argument("--seed", type=non_negative_int, help="mocap noise seed (default: the scenario's)")
     p.add_argument("--stats", metavar="FILE", help="write latency / missed-tick statistics here at exit")
+    p.add_argument("--start-timeout", type=bounded_float(0.0, 1e6), default=30.0, metavar="S",
+                   help="wait at most S wall seconds for every robot to be alive before the first frame, then start "
+                        "without the missing ones (default 30; 0: wait for all of them)")
     p.add_argument("--wait-for", action="append", default=[], metavar="NAME",
                    help="also wait for this liveliness name (e.g. recorder) before the first frame")
     p.add_argument("--hold-for-faults", action="store_true",
@@ -374,7 +383,7 @@ def main(args: argparse.Namespace) -> int:
         check_output_file(args.stats, f"--stats {args.stats}")
     node = MocapNode(load_scenario(args.scenario), rate_hz=args.rate, speed=args.speed, lockstep=args.lockstep,
                      duration=args.duration, seed=args.seed, wait_for=args.wait_for,
-                     hold_for_faults=args.hold_for_faults)
+                     hold_for_faults=args.hold_for_faults, start_timeout_s=args.start_timeout)
     def run(session: zenoh.Session, stop: StopFlag) -> None:
         try:
             node.run(session, stop)

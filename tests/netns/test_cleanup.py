@@ -127,3 +127,22 @@ def test_cleanup_stale_removes_a_killed_runs_leftovers_only():
             subprocess.run(["ip", "netns", "del", ns], timeout=10)
     with pytest.raises(NetnsError, match="non-empty prefix"):
         cleanup_stale("")
+
+
+def test_formation_run_without_the_rights_for_namespaces_is_one_line_and_exit_2_before_anything(tmp_path):
+    """--netns needs root's CAP_SYS_ADMIN and CAP_NET_ADMIN: without them (here dropped with
+    setpriv) formation run says so in one line and exits 2 before making its run directory, as
+    for any precondition (it printed its run line, made the directory and exited 1)."""
+    import shutil
+    import sys
+    from pathlib import Path
+
+    if shutil.which("setpriv") is None:
+        pytest.skip("no setpriv (util-linux) to drop the capabilities with")
+    scenario = Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / "lab-two-hosts.toml"
+    r = subprocess.run(["setpriv", "--bounding-set=-sys_admin,-net_admin", sys.executable, "-m", "deploy.cli", "run",
+                        str(scenario), "--netns", "--headless", "--run-dir", str(tmp_path / "run")],
+                       capture_output=True, text=True, timeout=60, cwd=Path(__file__).resolve().parents[2])
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.startswith("formation run: error: --netns: ") and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert r.stdout == "" and not (tmp_path / "run").exists()

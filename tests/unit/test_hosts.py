@@ -104,3 +104,98 @@ def _formation() -> str:
     from deploy.hosts import default_command
 
     return default_command()
+
+
+@pytest.mark.parametrize("hosts, problem", [
+    (("h0=0.0.0.0", "h1=192.168.1.11"), "--host h0=0.0.0.0: an unspecified address, which the other hosts cannot dial"),
+    (("h0=127.0.0.1", "h1=192.168.1.11"), "--host h0=127.0.0.1: a loopback address, which the other hosts cannot dial"),
+    (("h0=192.168.1.10", "h1=192.168.1.10"), "--host h1=192.168.1.10: the address of host h0 too"),
+    (("h0=192.168.1.10", "h0=192.168.1.12", "h1=192.168.1.11"), "--host 'h0=192.168.1.12': host h0 is given twice"),
+])
+def test_addresses_the_other_hosts_cannot_dial_are_refused(tmp_path, hosts, problem):
+    """Each host's address is the one the others dial: 0.0.0.0, a loopback address beside real
+    ones, or one address for two hosts gave a fleet whose routers never met, and a host given twice
+    took the last address."""
+    r = _hosts(tmp_path, *hosts)
+    assert r.returncode == 2 and r.stderr.startswith(f"formation hosts: error: {problem}"), r.stderr
+    assert not (tmp_path / "lab").exists()
+
+
+def test_hosts_no_longer_in_the_scenario_go_and_a_fault_plan_gets_a_warning(tmp_path):
+    """--force writes the files again: a host the scenario no longer has loses its directory (its
+    start.sh would still start its processes), and a fault plan, which no launcher carries out
+    across machines, gets a warning."""
+    out = tmp_path / "lab"
+    (out / "h2").mkdir(parents=True)
+    (out / "h2" / "start.sh").write_text("#!/bin/sh\n")
+    (out / "notes").mkdir()
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=192.168.1.10", "--host",
+                        "h1=192.168.1.11", "--out", str(out), "--force"], capture_output=True, text=True, timeout=60,
+                       cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert not (out / "h2").exists() and (out / "notes").is_dir()  # (not a host's: kept)
+    assert f"formation hosts: removed {out / 'h2'} (host h2 is not in $.deploy.hosts any more)" in r.stderr
+    text = LAB.read_text() + '\n[[faults]]\nat = 5.0\nkind = "garbage"\nduration = 1.0\n'
+    (tmp_path / "faulty.toml").write_text(text)
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(tmp_path / "faulty.toml"), "--host",
+                        "h0=192.168.1.10", "--host", "h1=192.168.1.11", "--out", str(tmp_path / "f")],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0 and "its 1 planned fault(s) are not run across machines" in r.stderr, r.stderr
+
+
+def test_start_sh_refuses_an_edited_scenario_and_a_second_start_and_its_fleet_ignores_sighup(tmp_path):
+    """The routers' access rules come from the scenario: start.sh refuses a scenario.toml edited
+    after `formation hosts` (the fleet ran, with robots the ACL kept apart). Started again while its
+    fleet runs, it refuses (the first run's processes were left running, out of the pids file). Its
+    processes ignore SIGHUP: a terminal or ssh session that ends no longer takes the fleet with it."""
+    import os
+    import signal
+    import time
+
+    from tests.support import free_port
+
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+                        "h1=127.0.0.2", "--port", str(free_port()), "--out", str(tmp_path / "lab")],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    lab = tmp_path / "lab"
+    start = ["sh", str(lab / "h0" / "start.sh")]
+    original = (lab / "scenario.toml").read_text()
+    pids: list[int] = []
+    try:
+        (lab / "scenario.toml").write_text(original.replace("edges = [[1, 2], [2, 3]]", "edges = [[1, 2], [1, 3]]"))
+        run = subprocess.run(start, capture_output=True, text=True, timeout=60)
+        if (lab / "h0" / "pids").exists():  # (it started something after all: stopped below)
+            pids = [int(x) for x in (lab / "h0" / "pids").read_text().split()]
+        assert run.returncode == 1 and "start.sh: ../scenario.toml changed since formation hosts wrote" in run.stderr
+        assert not pids
+        (lab / "scenario.toml").write_text(original)
+        run = subprocess.run(start, capture_output=True, text=True, timeout=60)
+        pids = [int(x) for x in (lab / "h0" / "pids").read_text().split()]
+        assert run.returncode == 0, run.stderr
+        assert len(pids) == 4  # router, mocap, leader, follower 1
+        again = subprocess.run(start, capture_output=True, text=True, timeout=60)
+        assert again.returncode == 1 and f"this host's fleet is running (pid {pids[0]} of pids)" in again.stderr
+        assert [int(x) for x in (lab / "h0" / "pids").read_text().split()] == pids
+        for pid in pids:
+            os.kill(pid, signal.SIGHUP)
+        time.sleep(1.0)
+        for pid in pids:
+            os.kill(pid, 0)  # (raises if it died of the SIGHUP)
+    finally:
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + 20
+        for pid in pids:
+            while time.monotonic() < deadline:
+                try:
+                    os.kill(pid, 0)
+                except ProcessLookupError:
+                    break
+                time.sleep(0.1)
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
