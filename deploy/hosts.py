@@ -206,7 +206,7 @@ def main(args: argparse.Namespace) -> int:
                           "> bridge.log 2>&1 &", "# echo $! >> pids"]
                 continue
             if name == "mocap":  # (it waits for every robot, on whichever host: they are started by hand)
-                cmd = f"mocap {f(str(scenario_path))} --start-timeout 0"
+                cmd = f"mocap {f(str(scenario_path))} --start-timeout forever"
             elif name == "leader":
                 cmd = f"leader {f(str(scenario_path))}"
             else:

@@ -298,16 +298,17 @@ class MocapNode:
                 s.undeclare()
 
     def _wait_for_robots(self, stop: StopFlag) -> None:
-        """Until every robot (and ``wait_for``) is alive, or ``start_timeout`` s (0: no limit,
-        saying every 10 s who is missing, as robots on other machines may take a while)."""
+        """Until every robot (and ``wait_for``) is alive, or ``start_timeout`` s (0: start at once;
+        inf: no limit, saying every 10 s who is missing, as robots on other machines may take a
+        while to be started)."""
         start = time.monotonic()
         said = start
-        while not stop and (self.start_timeout <= 0 or time.monotonic() < start + self.start_timeout):
+        while not stop and time.monotonic() < start + self.start_timeout:
             missing = [name for name in self.wait_for if name not in self.presence]
             if not missing:
                 log.info("all of %s alive: starting", ", ".join(self.wait_for))
                 return
-            if self.start_timeout <= 0 and time.monotonic() - said >= 10.0:
+            if self.start_timeout == math.inf and time.monotonic() - said >= 10.0:
                 said = time.monotonic()
                 log.warning("waiting for %s to be alive (%.0f s so far)", ", ".join(missing), said - start)
             stop.wait(0.02)
@@ -354,6 +355,11 @@ class MocapNode:
                 "rejected": self.inbox.total_rejected + self.ctl_inbox.total_rejected}
 
 
+def _start_timeout(text: str) -> float:
+    """--start-timeout: seconds, or ``forever`` (inf)."""
+    return math.inf if text == "forever" else bounded_float(0.0, 1e6)(text)
+
+
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--rate", type=bounded_float(0.1, 1e4), metavar="HZ",
@@ -364,9 +370,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=positive_float, metavar="S", help="stop after S simulated seconds (default: never)")
     p.add_argument("--seed", type=non_negative_int, help="mocap noise seed (default: the scenario's)")
     p.add_argument("--stats", metavar="FILE", help="write latency / missed-tick statistics here at exit")
-    p.add_argument("--start-timeout", type=bounded_float(0.0, 1e6), default=30.0, metavar="S",
-                   help="wait at most S wall seconds for every robot to be alive before the first frame, then start "
-                        "without the missing ones (default 30; 0: wait for all of them)")
+    p.add_argument("--start-timeout", type=_start_timeout, default=30.0, metavar="S",
+                   help="wait at most S wall seconds (0 to 1e6, or 'forever') for every robot to be alive before "
+                        "the first frame, then start without the missing ones (default 30)")
     p.add_argument("--wait-for", action="append", default=[], metavar="NAME",
                    help="also wait for this liveliness name (e.g. recorder) before the first frame")
     p.add_argument("--hold-for-faults", action="store_true",

@@ -96,3 +96,38 @@ def test_a_command_for_a_frame_before_a_reset_does_not_drive_the_new_world(scena
     assert node.commands_for_step()[0][1] == 0.0
     command(11, 0.2)  # the new world's first frame
     assert node.commands_for_step()[0][1] == 0.2
+
+
+def test_a_mocap_told_to_wait_forever_waits_for_every_robot_and_says_who_is_missing(scenarios_dir, monkeypatch,
+                                                                                    caplog):
+    """`--start-timeout forever` (what `formation hosts` writes: robots on other machines are
+    started by hand): no limit, a line every 10 s naming the robots not alive yet, and the first
+    frame once they all are. (It started without them after 30 s, unlike the README.)"""
+    import logging
+
+    from agents.transport import StopFlag
+
+    assert mocap_process._start_timeout("forever") == float("inf") and mocap_process._start_timeout("0") == 0.0
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = mocap_process.MocapNode(sc, start_timeout_s=float("inf"))
+    clock = {"t": 0.0, "calls": 0}
+
+    def fake_monotonic():  # 3 s a look: after a 10-minute wait every robot comes up
+        clock["t"] += 3.0
+        clock["calls"] += 1
+        if clock["t"] > 600.0:
+            node.presence.alive.update({"0", "1", "2", "3"})
+        return clock["t"]
+
+    monkeypatch.setattr(mocap_process.time, "monotonic", fake_monotonic)
+    node.presence.alive.update({"0", "2"})
+    stop = StopFlag(install=False)
+    with caplog.at_level(logging.INFO, logger="formation.mocap"):
+        node._wait_for_robots(stop)
+    import re
+
+    waiting = [r.getMessage() for r in caplog.records if r.getMessage().startswith("waiting for")]
+    said = [int(re.fullmatch(r"waiting for 1, 3 to be alive \((\d+) s so far\)", w).group(1)) for w in waiting]
+    assert len(said) >= 30 and said[0] >= 10 and all(b - a >= 10 for a, b in zip(said, said[1:]))
+    assert caplog.records[-1].getMessage() == "all of 0, 1, 2, 3 alive: starting"
+    assert not any("starting without" in r.getMessage() for r in caplog.records)
