@@ -167,9 +167,11 @@ def main(args: argparse.Namespace) -> int:
                  "host\" >&2; exit 1",
                  "fi",
                  # started twice, the first run's processes would be left running, out of the pids file
+                 # (a pid of this fleet's: running, with this directory in its command line, not one
+                 # the system has given to another process since)
                  "if [ -s pids ]; then",
                  "  for p in $(cat pids); do",
-                 "    if kill -0 $p 2> /dev/null; then",
+                 f"    if kill -0 $p 2> /dev/null && grep -qF {f(str(out))} /proc/$p/cmdline 2> /dev/null; then",
                  "      echo \"start.sh: this host's fleet is running (pid $p of pids): stop it first with kill \\$(cat "
                  "pids)\" >&2; exit 1",
                  "    fi",

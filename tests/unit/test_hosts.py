@@ -199,3 +199,22 @@ def test_start_sh_refuses_an_edited_scenario_and_a_second_start_and_its_fleet_ig
     for pid in pids:
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
+
+
+def test_a_pids_file_whose_pids_are_no_longer_the_fleets_does_not_stop_a_start(tmp_path):
+    """After a reboot the pids file may name processes the system has since given those numbers:
+    start.sh counts only a pid with its fleet's directory in its command line (else it refused to
+    start, telling the user to kill an unrelated process)."""
+    import os
+
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+                        "h1=127.0.0.2", "--port", "9", "--out", str(tmp_path / "lab")],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    h1 = tmp_path / "lab" / "h1"
+    (h1 / "pids").write_text(f"{os.getpid()}\n")  # alive, but this test's, not the fleet's
+    script = (h1 / "start.sh").read_text()
+    probe = script[:script.index(": > pids")] + "echo passed\n"  # the checks only: start nothing
+    (h1 / "probe.sh").write_text(probe)
+    run = subprocess.run(["sh", str(h1 / "probe.sh")], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0 and run.stdout == "passed\n", run.stderr
