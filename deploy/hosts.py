@@ -135,8 +135,9 @@ def main(args: argparse.Namespace) -> int:
     client = {h: f"{scheme}/{addresses[h]}:{args.port}" for h in hosts}
     sec = make_run_security(out, sc, listen=[endpoint[hosts[0]]], tls=args.tls)
     scenario_path = out / "scenario.toml"  # the hosts read the scenario from DIR too
-    scenario_path.write_text(sc.text)
-    digest = hashlib.sha256(sc.text.encode()).hexdigest()
+    data = sc.text.encode()  # (bytes: start.sh checks this digest of the file)
+    scenario_path.write_bytes(data)
+    digest = hashlib.sha256(data).hexdigest()
     f = shlex.quote
     command = args.python or default_command()
     program = shlex.split(command)[0]
