@@ -461,6 +461,10 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
     def sim_of_wall(w: float) -> float:
         return float(np.interp(w, walls, stamps)) if walls.size else float("nan")
 
+    def token_back(robot: int, after_wall: float) -> float | None:
+        """The wall time robot's liveliness token came up after ``after_wall``, or None."""
+        return next((w for w, name, up in alive if name == str(robot) and up and w > after_wall), None)
+
     def first(items, cond, after):
         for stamp, item in items:
             if stamp >= after - 1e-9 and cond(item):
@@ -493,13 +497,13 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
             if stale:
                 extra["neighbour_stale_after_s"] = round(min(stale) - rec.start, 3)
                 detect = min(stale) if detect is None else min(detect, min(stale))
-            back = [w for w, name, up in alive if name == str(rec.robot) and up and w > rec.start_wall]
-            if back:
-                extra["back_after_s"] = round(sim_of_wall(back[0]) - rec.start, 3)
+            back = token_back(rec.robot, rec.start_wall)
+            if back is not None:
+                extra["back_after_s"] = round(sim_of_wall(back) - rec.start, 3)
         elif rec.kind == "restart":  # "detected" when its liveliness token is back
-            back = [w for w, name, up in alive if name == str(rec.robot) and up and w >= rec.start_wall - 1e-3]
-            if back:
-                detect = max(rec.start, sim_of_wall(back[0]))
+            back = token_back(rec.robot, rec.start_wall - 1e-3)
+            if back is not None:
+                detect = max(rec.start, sim_of_wall(back))
                 extra["back_after_s"] = round(detect - rec.start, 3)
         elif rec.kind == "blind":
             detect = first([(m["stamp"], m) for m in tel.get(rec.robot, [])], lambda m: m["watchdog"] == "no-pose",

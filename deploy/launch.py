@@ -46,6 +46,7 @@ def shutdown_worst_case_s(routers: int = 1) -> float:
 
 
 MOCAP_STATS = "mocap-stats.json"  # in the run directory: the mocap's statistics, written as it stops
+FAULT_REPORT = "faults.json"  # in the run directory: the fault report of a run with faults
 
 
 @dataclass
@@ -184,7 +185,7 @@ class Launcher:
         # a --run-dir used before may hold an earlier run's statistics and fault report: only this
         # run's may be read
         (self.run_dir / MOCAP_STATS).unlink(missing_ok=True)
-        (self.run_dir / "faults.json").unlink(missing_ok=True)
+        (self.run_dir / FAULT_REPORT).unlink(missing_ok=True)
         self.children: list[Child] = []
         self.netns = bool(getattr(args, "netns", False))
         self.world = world  # the simulated world (`formation mocap`) is ours to start; False: --no-mocap
@@ -661,7 +662,7 @@ class Launcher:
         rows = run.metrics.get("faults", [])
         from mocap_sim.report import strict_json
 
-        (self.run_dir / "faults.json").write_text(  # (NaN, e.g. E at 5 s before a late tracker's first pose: null)
+        (self.run_dir / FAULT_REPORT).write_text(  # (NaN, e.g. E at 5 s before a late tracker's first pose: null)
             json.dumps(strict_json({"faults": rows, "metrics": run.metrics}), indent=2, allow_nan=False))
         print("fault report:")
         print(format_report(rows))

@@ -171,7 +171,7 @@ def distances(run: RunData, path: Path) -> None:
                     label=labels[k], zorder=2)
     if greyed:
         ax.plot([], [], lw=0.6, color="0.75", label="other pairs")
-    best = run.closest_pair()
+    best = run.closest_pair(d)
     if best is not None:
         name, t_best, d_best = best
         ax.plot([t_best], [d_best], "kx", ms=7, zorder=3, label=f"closest: {name}, {d_best:.3f} m at {t_best:g} s")

@@ -86,18 +86,22 @@ class RunData:
     def observer_error(self) -> Array:
         return metrics.observer_error(self.est, self.leader_state, skip_unknown=self.estimates_may_lapse)
 
-    def closest_pair(self) -> tuple[str, float, float] | None:
+    def closest_pair(self, pairs: Array | None = None) -> tuple[str, float, float] | None:
         """(pair label, t, distance) of the run's closest approach (labels of
-        :func:`metrics.pair_labels`, "1-6" or "2-o101"), or None when no distance is known."""
-        dist = self.min_distance
-        finite = np.isfinite(dist)
-        if not finite.any():
+        :func:`metrics.pair_labels`, "1-6" or "2-o101"), or None when no distance is known: the
+        first tick of the smallest distance, and its first pair at it.
+
+        Args:
+            pairs: (T, P) :func:`metrics.pair_distances` of the run, if the caller has them.
+        """
+        if pairs is None:
+            pairs = metrics.pair_distances(self.poses[..., :2], self.obstacles)
+        d = np.where(np.isfinite(pairs), pairs, np.inf)
+        if not d.size or not np.isfinite(d).any():
             return None
-        k = int(np.flatnonzero(finite)[np.argmin(dist[finite])])
-        pairs = metrics.pair_distances(self.poses[k, :, :2], self.obstacles)
+        k, j = np.unravel_index(int(np.argmin(d)), d.shape)
         labels = metrics.pair_labels(list(range(self.poses.shape[1])), list(self.obstacle_ids))
-        j = int(np.nanargmin(pairs))
-        return labels[j], float(self.t[k]), float(pairs[j])
+        return labels[j], float(self.t[k]), float(pairs[k, j])
 
     def add_closest_pair(self) -> None:
         """Put :meth:`closest_pair`'s pair and time into the metrics (``closest_pair``,
