@@ -133,7 +133,7 @@ def main(args: argparse.Namespace) -> int:
     scheme = "tls" if args.tls else "tcp"
     endpoint = {h: f"tcp/{addresses[h]}:{args.port}" for h in hosts}
     client = {h: f"{scheme}/{addresses[h]}:{args.port}" for h in hosts}
-    sec = make_run_security(out, sc, listen=[endpoint[hosts[0]]], tls=args.tls)
+    sec = make_run_security(out, sc, listen=[endpoint[hosts[0]]], tls=args.tls, router_name=f"router-{hosts[0]}")
     scenario_path = out / "scenario.toml"  # the hosts read the scenario from DIR too
     data = sc.text.encode()  # (bytes: start.sh checks this digest of the file)
     scenario_path.write_bytes(data)

@@ -45,6 +45,12 @@ Pose = tuple[Coord, Coord, Coord]
 Vec2 = tuple[Coord, Coord]
 Range = tuple[Coord, Coord]
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._\-]{0,63}$"  # a run directory is named after it
+HOST_PATTERN = r"^[a-z][a-z0-9]{0,7}$"  # it names a network namespace, a directory and a router
+# What a pattern asks for, in words: a decode error says this instead of the regex.
+PATTERN_WORDS = {
+    NAME_PATTERN: "1 to 64 letters, digits, '.', '-' or '_', starting with a letter or digit",
+    HOST_PATTERN: "1 to 8 lowercase letters or digits, starting with a letter",
+}
 
 
 class ScenarioError(FormationError, ValueError):
@@ -163,7 +169,7 @@ class DeploySpec(_Spec):
     "follower-<i>") to a host; unplaced robots go round-robin over the hosts, the mocap to the
     first."""
 
-    hosts: list[Annotated[str, msgspec.Meta(pattern=r"^[a-z][a-z0-9]{0,7}$")]] = msgspec.field(
+    hosts: list[Annotated[str, msgspec.Meta(pattern=HOST_PATTERN)]] = msgspec.field(
         default_factory=lambda: ["h0"])
     placement: dict[str, str] = {}
 
@@ -491,8 +497,18 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         msg = _one_line(m.group("msg"))
         if msg.startswith("Invalid enum value") and (allowed := _allowed_values(path)):
             msg += f" (one of {', '.join(repr(v) for v in allowed)})"
+        for pattern, words in PATTERN_WORDS.items():
+            if msg == f"Expected `str` matching regex {pattern!r}":
+                msg = f"Expected {words}, got {_value_at(raw, path)!r}"
         raise ScenarioError(f"{source}: {path}: {msg}") from None
     return Scenario(spec, source, text)
+
+
+def _value_at(raw: object, path: str) -> object:
+    """The value at a validation error's path (``$.deploy.hosts[0]``) in the decoded TOML."""
+    for name, index in re.findall(r"\.(\w+)|\[(\d+)\]", path):
+        raw = raw[name] if name else raw[int(index)]  # type: ignore[index]
+    return raw
 
 
 def _allowed_values(path: str) -> tuple | None:

@@ -527,7 +527,7 @@ def load_router_config(path: str | os.PathLike) -> dict:
 
 
 def make_run_security(run_dir: str | os.PathLike, scenario, *, listen: list[str], connect: list[str] = (),
-                      tls: bool = False) -> RunSecurity:
+                      tls: bool = False, router_name: str = "router-1") -> RunSecurity:
     """Create the credentials, CA (with ``tls``) and router config of a run.
 
     Args:
@@ -537,6 +537,7 @@ def make_run_security(run_dir: str | os.PathLike, scenario, *, listen: list[str]
         connect: other routers this one links to (multi-host; see
             :meth:`RunSecurity.write_router_config`).
         tls: TLS with mutual authentication; ACL subjects are then also the certificates' CNs.
+        router_name: the name of this router in the run (its certificate is ``<name>.crt``).
 
     Returns:
         The :class:`RunSecurity` describing the files.
@@ -563,6 +564,6 @@ def make_run_security(run_dir: str | os.PathLike, scenario, *, listen: list[str]
         run_dir=run_dir, router_config_path=run_dir / "router.json5", credentials=credentials, tls=tls,
         ca_path=None if pki is None else pki.ca_cert_path, endpoints=[_with_scheme(e, tls) for e in listen],
         dictionary_path=dictionary, router_credentials_path=router_creds, scenario=scenario)
-    sec.write_router_config(sec.router_config_path, listen=listen, connect=connect, name="router-1")
+    sec.write_router_config(sec.router_config_path, listen=listen, connect=connect, name=router_name)
     log.info("run security in %s (%s, %d roles)", cred_dir, "usrpwd + mTLS" if tls else "usrpwd", len(credentials))
     return sec

@@ -29,6 +29,17 @@ def test_a_router_per_host_and_nothing_else_at_the_top(tmp_path, h1):
     assert f"--listen {listen}" in (out / "h1" / "start.sh").read_text()
 
 
+def test_with_tls_every_hosts_router_certificate_is_named_after_its_host(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=192.168.1.10",
+                        "--host", "h1=192.168.1.11", "--tls", "--out", str(tmp_path / "lab")],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    cred = tmp_path / "lab" / "credentials"
+    assert sorted(p.name for p in cred.glob("router-*.crt")) == ["router-h0.crt", "router-h1.crt"]
+    for host in ("h0", "h1"):
+        assert f"router-{host}.crt" in (tmp_path / "lab" / host / "router.json5").read_text()
+
+
 @pytest.mark.parametrize("bad", ["bad host", "tcp/10.0.0.1", "10.0.0.1:7447", "-lab", ""])
 def test_an_address_that_is_no_ip_or_host_name_is_refused_in_one_line(tmp_path, bad):
     r = _hosts(tmp_path, "h0=192.168.1.10", f"h1={bad}")

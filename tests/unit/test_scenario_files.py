@@ -67,8 +67,13 @@ BAD = {
     "negative-seed": (BASE.replace("rate_hz = 100.0", "rate_hz = 100.0\nseed = -1"), r"\$\.mocap\.seed: Expected `int` >= 0"),
     "huge-latency": (BASE.replace("rate_hz = 100.0", "rate_hz = 100.0\nlatency_frames = 9223372036854775807"),
                      r"\$\.mocap\.latency_frames: Expected `int` <= 1000"),
-    "name-with-a-path": (BASE.replace('name = "paper-formation"', 'name = "../../escaped"'), r"\$\.name: Expected `str` matching"),
-    "empty-name": (BASE.replace('name = "paper-formation"', 'name = ""'), r"\$\.name: Expected `str` matching"),
+    "name-with-a-path": (BASE.replace('name = "paper-formation"', 'name = "../../escaped"'),
+                         r"\$\.name: Expected 1 to 64 letters, digits, '\.', '-' or '_', starting with a letter or digit, "
+                         r"got '\.\./\.\./escaped'$"),
+    "empty-name": (BASE.replace('name = "paper-formation"', 'name = ""'), r"\$\.name: Expected 1 to 64 .*, got ''$"),
+    "capital-host": (BASE + '\n[deploy]\nhosts = ["h0", "Lab2"]\n',
+                     r"\$\.deploy\.hosts\[1\]: Expected 1 to 8 lowercase letters or digits, starting with a letter, "
+                     r"got 'Lab2'$"),
     "integer-power-tower": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "9**9**9"'), r"\$\.leader\.v: reference .* overflows a float"),
     "long-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "-" * 5000 + 't"'),
                        r"\$\.leader\.v: reference of 5001 characters: at most 1000"),
