@@ -667,8 +667,11 @@ class Launcher:
         print("fault report:")
         print(format_report(rows))
         closest = run.metrics["min_distance_m"]
-        pair = (f" ({run.metrics['closest_pair']} at t = {run.metrics['closest_at_s']:g} s)"
-                if "closest_pair" in run.metrics else "")
+        pair = ""
+        if "closest_pair" in run.metrics:
+            of_run = (f" of run {run.metrics['closest_run']} of {run.metrics['runs']}"
+                      if "closest_run" in run.metrics else "")  # world resets: t repeats
+            pair = f" ({run.metrics['closest_pair']} at t = {run.metrics['closest_at_s']:g} s{of_run})"
         print(f"collisions {run.metrics['collisions']}, min distance "
               f"{'-' if closest is None else format(closest, '.3f')} m{pair}, "
               f"stale commands applied {run.metrics.get('stale_command_ticks')}", flush=True)

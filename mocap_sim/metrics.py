@@ -205,6 +205,12 @@ def last_segment(t: Array) -> int:
     return int(back[-1] + 1) if back.size else 0
 
 
+def run_of(t: Array, k: int) -> int:
+    """Which run (1, 2, ...) of a recording tick k belongs to: 1 + the world resets (t falls
+    back) at or before it."""
+    return 1 + int(np.count_nonzero(np.diff(t[:k + 1]) < 0))
+
+
 def simulated_seconds(t: Array) -> float:
     """Simulated time a series covers: t[-1] - t[0], or, across world resets (t falls back), the
     sum of each run's span."""

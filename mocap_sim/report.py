@@ -94,6 +94,14 @@ class RunData:
         Args:
             pairs: (T, P) :func:`metrics.pair_distances` of the run, if the caller has them.
         """
+        found = self._closest_tick(pairs)
+        if found is None:
+            return None
+        label, k, distance = found
+        return label, float(self.t[k]), distance
+
+    def _closest_tick(self, pairs: Array | None = None) -> tuple[str, int, float] | None:
+        """(pair label, tick, distance) of :meth:`closest_pair`."""
         if pairs is None:
             pairs = metrics.pair_distances(self.poses[..., :2], self.obstacles)
         d = np.where(np.isfinite(pairs), pairs, np.inf)
@@ -101,14 +109,20 @@ class RunData:
             return None
         k, j = np.unravel_index(int(np.argmin(d)), d.shape)
         labels = metrics.pair_labels(list(range(self.poses.shape[1])), list(self.obstacle_ids))
-        return labels[j], float(self.t[k]), float(pairs[k, j])
+        return labels[j], int(k), float(pairs[k, j])
 
     def add_closest_pair(self) -> None:
         """Put :meth:`closest_pair`'s pair and time into the metrics (``closest_pair``,
-        ``closest_at_s``; the time is the run's own, which a recording with world resets repeats)."""
-        closest = self.closest_pair()
-        if closest is not None:
-            self.metrics["closest_pair"], self.metrics["closest_at_s"] = closest[0], round(closest[1], 6)
+        ``closest_at_s``; the time is the run's own, which a recording with world resets repeats: it
+        then also gets ``closest_run``, which of its ``runs`` that was, counted from 1)."""
+        found = self._closest_tick()
+        if found is None:
+            return
+        label, k, _ = found
+        self.metrics["closest_pair"], self.metrics["closest_at_s"] = label, round(float(self.t[k]), 6)
+        if metrics.last_segment(self.t):  # world resets
+            self.metrics["closest_run"] = metrics.run_of(self.t, k)
+            self.metrics["runs"] = metrics.run_of(self.t, len(self.t) - 1)
 
 
 def run_from_sim(result, instance: int = 0) -> RunData:

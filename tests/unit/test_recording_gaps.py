@@ -5,6 +5,7 @@ rates, for up to ESTIMATE_HOLD_S; longer gaps stay unknown."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from agents import wire
 from deploy.record import to_json_obj
@@ -314,3 +315,26 @@ def test_after_a_world_reset_the_first_tick_has_the_initial_estimate_not_the_old
     np.testing.assert_array_equal(run.est[20, :2], sc.initial_estimates[:2])
     assert np.isnan(run.est[20, 2]).all()
     assert (run.est[21:, :, 0] == 99.0).all() and (run.est[1:20, :, 0] == 99.0).all()
+
+
+def test_the_closest_approach_of_a_recording_with_a_world_reset_says_which_run_it_was_in(scenarios_dir):
+    """Across a world reset every run's time starts at 0 again, so closest_at_s alone does not say
+    when the closest approach was: the metrics also name its run (``closest_run`` of ``runs``)."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    fleet = sc.spec.fleet
+    topics: dict[str, list] = {}
+    for seq in range(60):
+        k = seq % 20  # resets at seq 20 and 40: three runs
+        near = seq == 25  # robots 1 and 2 come within 0.2 m at t = 0.05 s of the second run
+        bodies = [wire.Body(id=b, kind=wire.ROBOT, x=1.2 if near and b == 2 else float(b), y=0.0, theta=0.0,
+                            valid=True) for b in range(sc.n_followers + 1)]
+        frame = wire.MocapFrame(version=V, seq=seq, stamp=k * DT, wall=seq * DT, bodies=bodies, dt=DT)
+        topics.setdefault(wire.frame_key(fleet), []).append((seq, to_json_obj(frame)))
+    run = run_from_topics(sc, topics)
+    m = run.metrics
+    assert (m["closest_pair"], m["closest_at_s"], m["closest_run"], m["runs"]) == ("1-2", 0.05, 2, 3)
+    assert m["min_distance_m"] == pytest.approx(0.2)
+
+    topics[wire.frame_key(fleet)] = topics[wire.frame_key(fleet)][20:40]  # the second run alone
+    m = run_from_topics(sc, topics).metrics
+    assert m["closest_at_s"] == 0.05 and "closest_run" not in m and "runs" not in m
