@@ -49,6 +49,8 @@ log = logging.getLogger("formation.dashboard")
 RENDER_HZ = 20.0  # scene updates per second, at most
 DETAILS_PERIOD_S = 0.25  # tables, link states and link list: 4 Hz
 TRAILS_PERIOD_S = 0.1  # trails: 10 Hz (the largest message)
+PRESENCE_GRACE_S = 0.5  # s a token gone still counts, in case its router is what went
+STOPPED_NOTICE_S = 0.2  # s the stopping dashboard leaves viser to send its tabs the "stopped" notice
 DEFERRED_STREAMS = ("/telemetry", "/cmd")  # decoded at the tables' rate, not every update
 # Samples kept between two updates: ~70 ms of a 50-robot fleet at 100 Hz (15k samples/s), i.e.
 # several samples of every stream, of which only the last is used. Each queued sample pins zenoh's
@@ -163,6 +165,7 @@ class Dashboard:
         self._last_tick = time.monotonic()
         self._details_at = -float("inf")
         self._deferred: dict[str, bytes] = {}  # latest telemetry / command payload per key
+        self._gone_at: dict[str, float] = {}  # token -> monotonic time it went (see _presence)
         self._trails_at = -float("inf")
         self._edge_options: tuple[str, ...] = ()
         with self.server.gui.add_folder("View", order=60):
@@ -193,6 +196,14 @@ class Dashboard:
         self._stop.set()
         if self._thread.is_alive():  # a daemon: an update still running does not hold the exit (<= 1 s)
             self._thread.join(timeout=0.5)
+        with self.lock:
+            f = self.model.frame
+        when = "" if f is None else f" at t = {f.stamp:.2f} s"
+        try:  # the open tabs are told (the launcher stops the dashboard with the fleet)
+            self.panel.show_stopped(f"dashboard stopped{when}")
+            time.sleep(STOPPED_NOTICE_S)  # (viser sends the update from its own thread)
+        except Exception:  # (the server already gone)
+            log.debug("could not tell the tabs the dashboard stopped", exc_info=True)
         # viser's stop() waits up to 1 s per idle browser socket; the loop thread is a daemon,
         # so give it a moment and let the process exit regardless.
         stopper = threading.Thread(target=self.server.stop, name="viser-stop", daemon=True)
@@ -205,6 +216,17 @@ class Dashboard:
 
     def set_connection(self, ok: bool, text: str) -> None:
         self._connection = (ok, text)
+
+    def _presence(self, snapshot: set[str], mono: float) -> set[str]:
+        """The tokens up, with a token gone counted as up for PRESENCE_GRACE_S: when the router
+        goes, every token goes at once, a moment before the router check says so, and the fleet
+        then read "0 online" instead of "unknown"."""
+        for name in self.model.alive - snapshot:
+            self._gone_at.setdefault(name, mono)
+        for name in list(self._gone_at):
+            if name in snapshot or mono - self._gone_at[name] >= PRESENCE_GRACE_S:
+                del self._gone_at[name]
+        return set(snapshot) | set(self._gone_at)
 
     # -- rendering --------------------------------------------------------------------------
     def _loop(self) -> None:
@@ -239,6 +261,11 @@ class Dashboard:
                 now = time.time()
                 feed = self.feed
                 if feed is not None:
+                    # presence first: what a process sent before its token went is not taken;
+                    # without a router the tokens' absence means nothing (the last known stays)
+                    self.model.presence_lost = not self._connection[0]
+                    if not self.model.presence_lost:
+                        self.model.set_alive(self._presence(feed.presence.snapshot(), mono))
                     latest, n = feed.drain()
                     for key, payload in latest.items():
                         if key.endswith(DEFERRED_STREAMS):
@@ -254,7 +281,6 @@ class Dashboard:
                             if msg is not None:
                                 self.model.feed(msg, now)
                         self._deferred.clear()
-                    self.model.set_alive(feed.presence.snapshot())
             scene = self.model.scene(now, details=details, trails=trails)
             replay = None if self.replay is None else (
                 "ended" if self.replay.at_end else "playing" if self.replay.playing else "paused")

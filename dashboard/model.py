@@ -256,6 +256,7 @@ class Panel:
     paused: bool
     frames_seen: int
     frames_missing_s: float = 0.0  # wall s since the last frame, when longer than the world's usual gap; else 0
+    presence_lost: bool = False  # no router: who is alive is unknown (the last known is kept)
 
 
 @dataclass(frozen=True)
@@ -355,6 +356,12 @@ class SceneModel:
         self.telemetry: dict[int, _Stamped] = {}
         self.commands: dict[int, _Stamped] = {}
         self.alive: set[str] = set()
+        # Whether liveliness is known at all (a live fleet, a recording with tokens): then only a
+        # robot whose token is up speaks for itself (see _speaks).
+        self.presence_known = False
+        # The router is lost: the tokens' absence says nothing (every robot read "offline" while
+        # they all ran); the last known set stays, marked unknown (set by the live dashboard).
+        self.presence_lost = False
         self._poses: dict[int, tuple[int, float, float, float]] = {}  # id -> (kind, x, y, theta), last valid
         self._valid: dict[int, bool] = {}
         self._trails: dict[int, _Trail] = {}
@@ -425,8 +432,16 @@ class SceneModel:
             self._hist_E.append(self.E)
             self._hist_d.append(self.min_distance)
 
+    def _speaks(self, robot: int) -> bool:
+        """Whether a message of ``robot``'s process counts: yes while its token is up (or while no
+        liveliness is known). The last words of a process that is gone (a sample still on its way,
+        a payload held for the next table update, a replay seek's latest sample) are not its
+        state: they showed a killed robot's watchdog "ok", gain and latency for as long as it was
+        down."""
+        return not self.presence_known or str(robot) in self.alive
+
     def on_telemetry(self, msg: wire.Telemetry, recv_wall: float) -> None:
-        if not self._admit(msg.sender):
+        if not self._speaks(msg.sender) or not self._admit(msg.sender):
             return
         self.telemetry[msg.sender] = _Stamped(msg, recv_wall)
         self.xi[msg.sender] = (msg.xi_x, msg.xi_y)
@@ -441,14 +456,15 @@ class SceneModel:
                 self._edges.add(edge)  # type: ignore[arg-type]
 
     def on_estimate(self, msg: wire.Estimate, recv_wall: float) -> None:
-        if self._admit(msg.sender):
+        if self._speaks(msg.sender) and self._admit(msg.sender):
             self.estimates[msg.sender] = _Stamped(msg, recv_wall)
 
     def on_leader(self, msg: wire.LeaderState, recv_wall: float) -> None:
-        self.leader = _Stamped(msg, recv_wall)
+        if self._speaks(wire.LEADER_ID):
+            self.leader = _Stamped(msg, recv_wall)
 
     def on_command(self, msg: wire.Command, recv_wall: float) -> None:
-        if self._admit(msg.sender):
+        if self._speaks(msg.sender) and self._admit(msg.sender):
             self.commands[msg.sender] = _Stamped(msg, recv_wall)
 
     def _admit(self, bid: int) -> bool:
@@ -470,6 +486,7 @@ class SceneModel:
 
     def on_alive(self, name: str, up: bool) -> None:
         """A liveliness token appeared (up) or went away."""
+        self.presence_known = True
         if up:
             self.alive.add(name)
         else:
@@ -478,6 +495,7 @@ class SceneModel:
 
     def set_alive(self, names: Iterable[str]) -> None:
         """Replace the set of live tokens (a snapshot of :class:`agents.transport.Presence`)."""
+        self.presence_known = True
         gone = self.alive - set(names)
         self.alive = set(names)
         for name in gone:
@@ -491,6 +509,8 @@ class SceneModel:
         if robot is not None:
             for table in (self.telemetry, self.estimates, self.commands):
                 table.pop(robot, None)
+            if robot == wire.LEADER_ID:
+                self.leader = None
 
     def clear_series(self) -> None:
         """Forget what belongs to the run before (on a world reset, or a replay seek): trails, plot
@@ -695,10 +715,13 @@ class SceneModel:
             t: wire.Telemetry | None = tel.msg if tel is not None else None  # type: ignore[assignment]
             c: wire.Command | None = cmd.msg if cmd is not None else None  # type: ignore[assignment]
             nan = math.nan
+            # a follower without frames sends its watchdog, links and offset; its gain, latency
+            # and compute fields are placeholders (0), not values to show
+            loop = t if t is not None and t.watchdog != "no-frames" else None
             rows.append(FollowerRow(  # type: ignore[union-attr]
                 id=i, online=str(i) in self.alive, observer_error=self._observer_error(i),
-                gain_min=t.gain_min if t else nan, gain_max=t.gain_max if t else nan,
-                latency_ms=t.latency_ms if t else nan, compute_ms=t.compute_ms if t else nan,
+                gain_min=loop.gain_min if loop else nan, gain_max=loop.gain_max if loop else nan,
+                latency_ms=loop.latency_ms if loop else nan, compute_ms=loop.compute_ms if loop else nan,
                 watchdog=t.watchdog if t else "-", xi=self.xi.get(i), v=c.v if c else nan, w=c.w if c else nan,
                 rejected=t.rejected if t else 0,
             ))
@@ -709,7 +732,7 @@ class SceneModel:
             sim_time=f.stamp if f is not None else math.nan, frame_rate=self.frame_rate(now_wall),
             E=self.E, min_distance=self.min_distance, r=self.r, R=self.R,
             paused=bool(f.paused) if f is not None else False, frames_seen=self._frames_seen,
-            frames_missing_s=self.frames_missing_for(now_wall),
+            frames_missing_s=self.frames_missing_for(now_wall), presence_lost=self.presence_lost,
         )
         trail_arrays: dict[int, Array] | None = None
         trail_fade: dict[int, Array] | None = None

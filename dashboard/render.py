@@ -256,7 +256,7 @@ class SceneRenderer:
             key = (b.kind, b.id)
             seen.add(key)
             text = b.label
-            if b.kind == wire.ROBOT and not b.online:
+            if b.kind == wire.ROBOT and not b.online and not scene.panel.presence_lost:
                 text += " (offline)"
             if not b.valid:
                 text += " (no pose)"
@@ -411,7 +411,8 @@ def followers_markdown(scene: Scene) -> str:
     lines = ["| id | up | observer error | APF gain ς (min-max) | latency ms | watchdog |", "|---|---|---|---|---|---|"]
     for row in scene.rows or ():
         gains = "-" if not math.isfinite(row.gain_min) else f"{row.gain_min:.2f}-{row.gain_max:.2f}"
-        lines.append(f"| {row.id} | {'yes' if row.online else 'no'} | {fmt(row.observer_error, '.3f')} | {gains} | "
+        up = "?" if scene.panel.presence_lost else "yes" if row.online else "no"  # (router lost: unknown)
+        lines.append(f"| {row.id} | {up} | {fmt(row.observer_error, '.3f')} | {gains} | "
                      f"{fmt(row.latency_ms, '.1f')} | {row.watchdog} |")
     if not scene.rows:
         lines.append("| - | - | - | - | - | - |")
@@ -432,8 +433,10 @@ def links_markdown(scene: Scene) -> str:
 
 
 def online_label(p: Panel) -> str:
-    """The panel's Robots online: ``3 of 4`` when the fleet's size is known (a scenario), else ``3``."""
-    return str(p.robots_online) + ("" if p.robots_expected is None else f" of {p.robots_expected}")
+    """The panel's Robots online: ``3 of 4`` when the fleet's size is known (a scenario), else ``3``;
+    unknown while the router is lost (with the count last seen)."""
+    count = str(p.robots_online) + ("" if p.robots_expected is None else f" of {p.robots_expected}")
+    return f"unknown: router lost (last seen {count})" if p.presence_lost else count
 
 
 def world_label(p: Panel, *, replay: str | None = None) -> str:
@@ -446,6 +449,8 @@ def world_label(p: Panel, *, replay: str | None = None) -> str:
         return "end of the recording"
     if replay == "paused":
         return "replay paused"
+    if p.presence_lost:
+        return "router lost: no news of the world"
     if p.frames_missing_s > 0:
         return f"no frames for {p.frames_missing_s:.0f} s"
     return "paused" if p.paused else "running"
@@ -500,6 +505,15 @@ class PanelView:
         else:
             self.banner.content = f"**{text}**"
             self.banner.visible = True
+
+    def show_stopped(self, text: str) -> None:
+        """The dashboard's last words to its tabs: a tab kept the last update (World "running",
+        every robot online, links fresh) as if the fleet still ran."""
+        self.world.value = text
+        self.frame_rate.value = "-"
+        self.connection.value = "dashboard stopped"
+        self.banner.content = f"**{text}: the values below are the last it had**"
+        self.banner.visible = True
 
     def update(self, scene: Scene, now: float, *, plots_period: float = 0.25, replay: str | None = None) -> None:
         """Live values every update; the tables when the scene has them; plots every

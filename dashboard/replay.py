@@ -142,6 +142,11 @@ class Replay:
             k += 1
             if ev.key == "":
                 self._apply(model, ev)
+                robot = wire.robot_of_alive(ev.msg[0])  # type: ignore[index]
+                if robot is not None and not ev.msg[1]:  # type: ignore[index]
+                    # a token gone: its process's latest samples are from before (the model
+                    # would refuse them anyway; a restarted process's come after this)
+                    latest = {key: e for key, e in latest.items() if not _from_robot(e.msg, robot)}
             elif isinstance(ev.msg, wire.MocapFrame):
                 latest[ev.key] = ev
                 if ev.t - last_frame_t >= self.SEEK_FRAME_STEP_S:
@@ -154,6 +159,13 @@ class Replay:
         self._next = k
         self.now = t
         return model
+
+
+def _from_robot(msg: object, robot: int) -> bool:
+    """Whether a message was sent by robot ``robot``'s process (its sender, or the leader's state)."""
+    if isinstance(msg, wire.LeaderState):
+        return robot == wire.LEADER_ID
+    return not isinstance(msg, wire.MocapFrame) and getattr(msg, "sender", None) == robot
 
 
 def load_replay(path: str | Path):

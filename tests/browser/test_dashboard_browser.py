@@ -482,6 +482,7 @@ def test_an_unreachable_router_is_shown_and_retried_then_robots_come_and_go(brow
     dash = Dashboard(tmp_path / "dashboard.log", "--router", endpoint, "--fleet", "lonely")
     router = None
     tab = None
+    rc, took = None, 0.0
     try:
         wait_until(dash.serving, 60.0, "the dashboard to serve without a router")
         tab = browser.new_page()
@@ -530,10 +531,25 @@ def test_an_unreachable_router_is_shown_and_retried_then_robots_come_and_go(brow
                     publishing.clear()
                     publisher.join(5)
             expect(world).to_have_value(re.compile(r"^no frames for \d+ s$"), timeout=UI_S * 1000)
+            token = session.liveliness().declare_token(wire.alive_key("lonely", 7))
+            expect(online).to_have_value("1", timeout=UI_S * 1000)
+            # the router goes: the robot's token is out of sight, which does not make it offline
+            router.send_signal(signal.SIGTERM)
+            router.wait(timeout=10)
+            router = None
+            expect(router_box).to_have_value(re.compile(r"^router lost at "), timeout=UI_S * 1000)
+            expect(online).to_have_value("unknown: router lost (last seen 1)")
+            expect(world).to_have_value("router lost: no news of the world")
+        # the dashboard stops (as the launcher stops it with the fleet): the tab is told, it used
+        # to keep its last update
+        rc, took = dash.stop()
+        expect(world).to_have_value(re.compile(r"^dashboard stopped at t = \d+\.\d\d s$"), timeout=UI_S * 1000)
+        expect(router_box).to_have_value("dashboard stopped")
     finally:
         if tab is not None:
             tab.close()
-        rc, took = dash.stop()
+        if rc is None:
+            rc, took = dash.stop()
         if router is not None:
             router.send_signal(signal.SIGTERM)
             router.wait(timeout=10)

@@ -297,6 +297,67 @@ def test_a_robot_whose_token_went_shows_nothing_of_its_dead_process():
     assert not model.scene(0.0).ghosts
 
 
+def test_what_a_dead_process_sent_before_its_token_went_is_not_taken_later():
+    """A killed robot's last telemetry, estimate and command can reach the model after its token
+    went (still on the way, or held for the next table update): they are not its state. The row
+    read watchdog "ok", its gain and latency for as long as the robot was down. Once its token is
+    back, it speaks again; a model that knows no liveliness takes every message."""
+    model = SceneModel(n_followers=2)
+    model.set_alive({"0", "1", "2"})
+    model.on_frame(frame(0, 0.0, {0: (0, 0, 0), 1: (-1, 0, 0), 2: (-1, 1, 0)}), 0.0)
+    model.set_alive({"0", "1"})  # follower 2 killed, then its last words arrive
+    model.on_telemetry(telemetry(2, 5, latency=2.4), 0.1)
+    model.on_estimate(estimate(2, 0.05, 0.1, 0.0, 0.0), 0.1)
+    model.on_command(wire.Command(version=V, sender=2, seq=5, stamp=0.05, wall=0.0, v=0.3, w=0.1, frame_wall=0.0), 0.1)
+    row = {r.id: r for r in model.scene(0.1).rows}[2]
+    assert (row.watchdog, row.online) == ("-", False) and math.isnan(row.latency_ms) and math.isnan(row.v)
+    assert 2 not in model.scene(0.1).ghosts
+    model.on_alive("2", True)  # restarted
+    model.on_telemetry(telemetry(2, 9, latency=1.1), 0.2)
+    assert {r.id: r for r in model.scene(0.2).rows}[2].latency_ms == 1.1
+    model.on_alive("0", False)  # the leader's state goes with its token, and is not taken while it is gone
+    model.on_leader(leader_state(0.2, 0.0, 0.0, 0.0), 0.2)
+    assert model.leader is None
+    blind = SceneModel(n_followers=2)  # e.g. a recording without liveliness
+    blind.on_telemetry(telemetry(2, 0), 0.0)
+    assert 2 in blind.telemetry
+
+
+def test_a_follower_without_frames_shows_its_watchdog_not_zero_gains_and_latency():
+    """A follower's "no-frames" telemetry carries 0 in its gain, latency and compute fields (it
+    made no command): the table read an APF gain of 0.00-0.00 and a latency of 0.0 ms."""
+    model = SceneModel(n_followers=1)
+    model.on_telemetry(telemetry(1, 3, gain=(0.0, 0.0), latency=0.0, watchdog="no-frames"), 0.0)
+    row = model.scene(0.0).rows[0]
+    assert row.watchdog == "no-frames"
+    assert all(math.isnan(x) for x in (row.gain_min, row.gain_max, row.latency_ms, row.compute_ms))
+    model.on_telemetry(telemetry(1, 4, gain=(0.9, 1.2), latency=2.0), 0.0)
+    assert (model.scene(0.0).rows[0].gain_min, model.scene(0.0).rows[0].latency_ms) == (0.9, 2.0)
+
+
+def test_while_the_router_is_lost_who_is_online_is_unknown_not_offline():
+    """Without a router the dashboard sees no tokens: every robot read "offline" and the world
+    "running" while the whole fleet ran on. The panel says the presence is unknown, with the last
+    count seen, the table's up column "?", and no body is labelled offline."""
+    from dashboard.render import followers_markdown, online_label, world_label
+
+    model = SceneModel(n_followers=2)
+    model.set_alive({"0", "1", "2"})
+    model.on_frame(frame(0, 0.0, {0: (0, 0, 0), 1: (-1, 0, 0), 2: (-1, 1, 0)}, wall=1000.0), 1000.0)
+    model.on_telemetry(telemetry(1), 1000.0)
+    model.presence_lost = True  # (the live dashboard sets it, and stops taking presence snapshots)
+    sc = model.scene(1000.1)
+    assert online_label(sc.panel) == "unknown: router lost (last seen 3 of 3)"
+    assert world_label(sc.panel) == "router lost: no news of the world"
+    assert [line.split(" | ")[1] for line in followers_markdown(sc).splitlines()[2:]] == ["?", "?"]
+    assert all(b.online for b in sc.bodies)
+    model.presence_lost = False
+    model.set_alive({"0", "1"})
+    sc = model.scene(1000.1)
+    assert online_label(sc.panel) == "2 of 3" and world_label(sc.panel) == "running"
+    assert [line.split(" | ")[1] for line in followers_markdown(sc).splitlines()[2:]] == ["yes", "no"]
+
+
 # -- streams: only the latest sample --------------------------------------------------------------
 def test_the_follower_table_shows_the_latest_telemetry_and_command():
     model = SceneModel(n_followers=2)
@@ -794,7 +855,7 @@ def _recorded_run(sc, ticks=300):
         f = frame(k, k * 0.01, {i: tuple(p) for i, p in enumerate(poses)}, wall=k * 0.01)
         topics.setdefault(wire.frame_key(fleet), []).append((ns0 + k * 10_000_000, to_json_obj(f)))
         for i in (1, 2, 3):
-            tel = telemetry(i, k, xi=tuple(sc.xi[i - 1]), links=[])
+            tel = telemetry(i, k, xi=tuple(float(c) for c in sc.xi[i - 1]), links=[])
             topics.setdefault(wire.telemetry_key(fleet, i), []).append((ns0 + k * 10_000_000 + 1000, to_json_obj(tel)))
     return topics
 
@@ -802,7 +863,7 @@ def _recorded_run(sc, ticks=300):
 def test_replay_plays_a_recording_and_seeks(formation_sc):
     sc = formation_sc
     events = events_from_topics(_recorded_run(sc))
-    assert events[0].t == 0.0 and events[-1].t == pytest.approx(2.99, abs=1e-6)
+    assert events[0].t == 0.0 and events[-1].t == pytest.approx(2.99, abs=1e-5)  # (the last telemetry, 1 µs after its frame)
     live = SceneModel.from_scenario(sc)
     replay = Replay(events, lambda: SceneModel.from_scenario(sc), speed=2.0)
     for _ in range(40):  # 40 ticks of 50 ms at 2x: 4 s of recording, past its end
@@ -833,6 +894,28 @@ def test_replay_plays_a_recording_and_seeks(formation_sc):
     assert model.scene(replay.now).panel.sim_time == pytest.approx(2.99)
     with pytest.raises(ValueError):
         Replay(events, SceneModel, speed=0.0)
+
+
+def test_seeking_into_a_robots_down_time_shows_nothing_of_its_process(formation_sc):
+    """A seek applies the tokens' events in order and then the latest sample of every stream: the
+    latest of a robot killed before the sought time is from before its kill. It showed the dead
+    robot's row and its estimate chevron; after its restart its new samples count again."""
+    sc = formation_sc
+    topics = _recorded_run(sc)
+    ns0 = topics["formation/v1/%s/alive" % sc.spec.fleet][0][0]
+    fleet = sc.spec.fleet
+    # follower 2 is down from 1.0 s to 2.0 s of the recording: no telemetry from it in between
+    topics["formation/v1/%s/alive" % fleet] += [(ns0 + 1_000_000_000, {"name": "2", "alive": False}),
+                                                (ns0 + 2_000_000_000, {"name": "2", "alive": True})]
+    key = wire.telemetry_key(fleet, 2)
+    topics[key] = [(ns, m) for ns, m in topics[key] if not 1_000_000_000 <= ns - ns0 < 2_000_000_000]
+    replay = Replay(events_from_topics(topics), lambda: SceneModel.from_scenario(sc))
+    down = replay.seek(1.5)
+    rows = {r.id: r for r in down.scene(replay.now).rows}
+    assert not rows[2].online and rows[2].watchdog == "-" and 2 not in down.telemetry
+    assert rows[1].watchdog == "ok"
+    up = replay.seek(2.5)
+    assert {r.id: r for r in up.scene(replay.now).rows}[2].watchdog == "ok"
 
 
 def test_the_timeline_slider_reaches_its_end_when_the_replay_does(formation_sc):
