@@ -38,7 +38,7 @@ from agents import wire
 from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, endpoints_from, open_client
 from dashboard.decode import Decoder
 from dashboard.framing import ASSUMED_ASPECT, CAMERA_DIRECTION, FOV_Y, body_points, camera_offset, scenario_framing
-from dashboard.model import PRESETS, SceneModel, edge_label, formation_preset, parse_edge_label
+from dashboard.model import PRESETS, FormationKeeper, SceneModel, edge_label, formation_preset, parse_edge_label
 from dashboard.render import PanelView, SceneRenderer, fleet_centre
 from deploy.argtypes import bind_address, bind_problem, bounded_float, fleet_name, port_number
 
@@ -406,20 +406,34 @@ class LiveControls:
         self.drop.on_click(lambda _ev: self._link(False))
         self.restore.on_click(lambda _ev: self._link(True))
         self.apply.on_click(lambda _ev: self._formation())
+        self.keeper = FormationKeeper()
+        self.keeper_name = ""
 
     def set_links(self, labels: tuple[str, ...]) -> None:
         self.link.options = labels or ("-",)
 
     def tick(self) -> None:
-        pass
+        """A follower restarted after a preset gets the preset's offset again (FormationKeeper)."""
+        with self.dash.lock:
+            model = self.dash.model
+            alive = set(model.alive)
+            reported = {i: (st.msg.xi_x, st.msg.xi_y) for i, st in model.telemetry.items()}  # type: ignore[attr-defined]
+            due = self.keeper.due(alive, reported, time.monotonic())  # (the lock: a click applies a preset)
+        if due:
+            v = wire.PROTOCOL_VERSION
+            names = ", ".join(str(i) for i in due)
+            self._send(f"formation {self.keeper_name} sent again to restarted follower {names}",
+                       [(wire.ctl_robot_key(self.dash.fleet, i), wire.SetFormation(version=v, xi_x=x, xi_y=y))
+                        for i, (x, y) in due.items()])
 
     def _say(self, text: str) -> None:
         log.info("%s", text)
         self.action.value = text
 
-    def _send(self, what: str, messages: list[tuple[str, wire.Message]]) -> None:
+    def _send(self, what: str, messages: list[tuple[str, wire.Message]]) -> bool:
         sent = all(self.dash.publish(key, msg) for key, msg in messages)
         self._say(what if sent else f"not sent ({what}): not connected to the router")
+        return sent
 
     def _world(self, action: str) -> None:
         msg = wire.WorldControl(version=wire.PROTOCOL_VERSION, action=action)  # type: ignore[arg-type]
@@ -460,8 +474,11 @@ class LiveControls:
             self._say(str(exc))
             return
         v = wire.PROTOCOL_VERSION
-        self._send(f"formation {name}", [(wire.ctl_robot_key(self.dash.fleet, i),
-                                          wire.SetFormation(version=v, xi_x=x, xi_y=y)) for i, (x, y) in xi.items()])
+        if self._send(f"formation {name}", [(wire.ctl_robot_key(self.dash.fleet, i),
+                                             wire.SetFormation(version=v, xi_x=x, xi_y=y)) for i, (x, y) in xi.items()]):
+            with self.dash.lock:
+                self.keeper.apply(xi)
+                self.keeper_name = name
 
 
 REPLAY_STEP_S = 0.05  # the timeline slider's step

@@ -193,6 +193,53 @@ def formation_preset(name: str, follower_ids: Sequence[int], spacing: float,
 
 
 # -- what the model hands out --------------------------------------------------------------
+class FormationKeeper:
+    """The formation an operator applied from the panel, kept for followers that start again.
+
+    A follower process starts on its scenario offset: a follower killed and restarted after a
+    preset stood on its old slot among the others on the new ones, with the panel still naming
+    the preset. :meth:`due` names the followers to send their applied offset again: those whose
+    token came back after the preset was applied, until their telemetry reports that offset
+    (sent again every RESEND_S, since a process just started may not yet hear its control key).
+    Only restarted followers: two dashboards with different presets do not fight over the rest.
+    """
+
+    RESEND_S = 1.0  # s
+
+    def __init__(self) -> None:
+        self.applied: dict[int, tuple[float, float]] = {}
+        self._alive: set[int] = set()
+        self._back: set[int] = set()
+        self._sent_at: dict[int, float] = {}
+
+    def apply(self, xi: dict[int, tuple[float, float]]) -> None:
+        """The operator sent these offsets to every follower."""
+        self.applied = {int(i): (float(x), float(y)) for i, (x, y) in xi.items()}
+        self._back.clear()
+
+    def due(self, alive: Iterable[str], reported: dict[int, tuple[float, float]], now: float) -> dict[int, tuple[float, float]]:
+        """Offsets to send now.
+
+        Args:
+            alive: the tokens up.
+            reported: the offset each follower's current process reports (its telemetry since
+                its token came up; a dead process's is not its).
+            now: a monotonic clock (s).
+        """
+        robots = {r for r in (wire.robot_of_alive(n) for n in alive) if r is not None}
+        self._back |= (robots - self._alive) & set(self.applied)
+        self._alive = robots
+        out = {}
+        for i in sorted(self._back):
+            xi = reported.get(i)
+            if xi is not None and math.dist(xi, self.applied[i]) < 1e-9:
+                self._back.discard(i)
+            elif i in robots and now - self._sent_at.get(i, -math.inf) >= self.RESEND_S:
+                out[i] = self.applied[i]
+                self._sent_at[i] = now
+        return out
+
+
 @dataclass(frozen=True)
 class BodyView:
     """One body of the latest frame (last valid pose if this frame had none for it)."""

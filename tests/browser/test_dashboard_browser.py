@@ -329,8 +329,9 @@ def test_dropping_link_1_2_shows_in_the_page_and_in_follower_1_telemetry(page, w
     expect(row.get_by_role("cell", name="fresh", exact=True)).to_have_count(1, timeout=UI_S * 1000)
 
 
-def test_formation_presets_reach_the_followers(page, watcher):
-    """"column" then back to the scenario's formation: new offsets Xi in the followers' telemetry."""
+def test_formation_presets_reach_the_followers(page, watcher, fleet):
+    """"column" then back to the scenario's formation: new offsets Xi in the followers' telemetry;
+    a follower restarted in between gets the column again."""
     def offsets():
         with watcher.lock:
             return {i: (watcher.telemetry[i].xi_x, watcher.telemetry[i].xi_y) for i in (1, 2) if i in watcher.telemetry}
@@ -342,6 +343,15 @@ def test_formation_presets_reach_the_followers(page, watcher):
     wait_until(lambda: offsets() == {1: (-spacing, 0.0), 2: (-2 * spacing, 0.0)}, UI_S, "the column offsets")
     wait_until(lambda: gui_input(page, "Last action").input_value() == "formation column", UI_S,
                "Last action: formation column")
+    # follower 2 killed for 1 s and restarted by the launcher: its new process starts on its
+    # scenario slot, and the dashboard sends it the column's offset again
+    fault = subprocess.run([sys.executable, "-m", "deploy.cli", "fault", "kill", "--robot", "2", "--duration", "1",
+                            "--router", fleet.endpoint, *fleet.credentials("operator")],
+                           capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert fault.returncode == 0, fault.stdout + fault.stderr
+    wait_until(lambda: gui_input(page, "Last action").input_value()
+               == "formation column sent again to restarted follower 2", 60.0, "the column sent again to follower 2")
+    wait_until(lambda: offsets() == {1: (-spacing, 0.0), 2: (-2 * spacing, 0.0)}, UI_S, "the column offsets again")
 
     page.get_by_label("Formation", exact=True).click()
     page.get_by_role("option", name="scenario", exact=True).click()

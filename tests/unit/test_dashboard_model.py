@@ -753,6 +753,29 @@ def test_the_scenarios_own_bodies_keep_their_place_whatever_garbage_came_first(f
     assert {0, 1, 2, 3} <= set(model.robot_ids)
 
 
+def test_a_follower_restarted_after_a_preset_is_sent_the_preset_again_until_it_reports_it():
+    """A restarted follower starts on its scenario slot: it stood there among the others on the
+    preset's slots, and the panel still named the preset. The keeper names it (every second,
+    until its new process reports the preset's offset); followers that did not restart are left
+    alone, so two dashboards with different presets do not fight over them."""
+    from dashboard.model import FormationKeeper
+
+    keeper = FormationKeeper()
+    alive = {"0", "1", "2", "3", "dashboard"}
+    column = {1: (-1.0, 0.0), 2: (-2.0, 0.0), 3: (-3.0, 0.0)}
+    assert keeper.due(alive, {}, 0.0) == {}  # no preset applied: nothing to keep
+    keeper.apply(column)
+    assert keeper.due(alive, {1: (-0.5, 0.5)}, 0.1) == {}  # 1 did not restart: left alone
+    assert keeper.due(alive - {"3"}, {}, 0.2) == {}  # 3 killed
+    assert keeper.due(alive, {3: (-2.0, -1.0)}, 0.3) == {3: (-3.0, 0.0)}  # back, on its scenario slot
+    assert keeper.due(alive, {3: (-2.0, -1.0)}, 0.8) == {}  # (once a second)
+    assert keeper.due(alive, {}, 1.3) == {3: (-3.0, 0.0)}  # no telemetry of its new process yet
+    assert keeper.due(alive, {3: (-3.0, 0.0)}, 2.4) == {}  # it reports the preset: done
+    assert keeper.due(alive, {3: (-2.0, -1.0)}, 3.5) == {}  # (someone else's preset since: not fought)
+    keeper.apply({1: (0.0, 1.0)})  # a new preset forgets the old one's restarts
+    assert keeper.due(alive - {"1"}, {}, 4.0) == {} and keeper.due(alive, {}, 4.1) == {1: (0.0, 1.0)}
+
+
 def test_edge_labels_round_trip():
     assert edge_label(2, 1) == "1-2" and parse_edge_label("2-1") == (1, 2) and parse_edge_label("0-3") == (0, 3)
     for bad in ("1", "1-1", "a-b", "1-2-3", ""):
