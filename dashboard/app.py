@@ -407,6 +407,7 @@ class LiveControls:
         self.restore.on_click(lambda _ev: self._link(True))
         self.apply.on_click(lambda _ev: self._formation())
         self.keeper = FormationKeeper()
+        self.dropped: set[str] = set()  # links dropped from this panel and not restored from it
         self.keeper_name = ""
 
     def set_links(self, labels: tuple[str, ...]) -> None:
@@ -440,9 +441,11 @@ class LiveControls:
         what = f"world {action}"
         if action == "reset":  # a reset restarts the world, not the links an operator dropped
             with self.dash.lock:
-                dropped = [e.label for e in self.dash.model.scene(time.time()).edges or () if e.state == "dropped"]
+                seen = {e.label for e in self.dash.model.scene(time.time()).edges or () if e.state == "dropped"}
+            # (and those dropped from this panel: while paused, the states shown are the last reported)
+            dropped = sorted(seen | self.dropped, key=parse_edge_label)
             if dropped:
-                what += f" (still dropped: {', '.join(dropped)}; restore in Links)"
+                what += f" (still dropped: {', '.join(dropped)}; restore with Restore link)"
         self._send(what, [(wire.ctl_mocap_key(self.dash.fleet), msg)])
 
     def _link(self, up: bool) -> None:
@@ -456,7 +459,8 @@ class LiveControls:
         messages: list[tuple[str, wire.Message]] = [(wire.ctl_robot_key(fleet, b), wire.SetLink(version=v, peer=a, up=up))]
         if a != wire.LEADER_ID:  # a follower-follower link has two ends
             messages.insert(0, (wire.ctl_robot_key(fleet, a), wire.SetLink(version=v, peer=b, up=up)))
-        self._send(f"link {edge_label(a, b)} {'restored' if up else 'dropped'}", messages)
+        if self._send(f"link {edge_label(a, b)} {'restored' if up else 'dropped'}", messages):
+            (self.dropped.discard if up else self.dropped.add)(edge_label(a, b))
 
     def _formation(self) -> None:
         name = self.preset.value

@@ -686,6 +686,30 @@ def test_turning_follow_back_on_keeps_each_tabs_view(avoidance_sc, monkeypatch):
         dash.close()
 
 
+def test_a_reset_names_the_links_dropped_from_the_panel_even_while_paused(formation_sc, monkeypatch):
+    """While the world is paused the link states shown are the last reported (fresh): a reset
+    after a drop said only "world reset", and the link stayed dropped. The panel remembers the
+    links it dropped (until it restores them) and names the control that restores them."""
+    from dashboard import app
+
+    dash = app.Dashboard(port=0, scenario=formation_sc)
+    try:
+        sent = []
+        monkeypatch.setattr(dash, "publish", lambda key, msg: sent.append((key, msg)) or True)
+        controls = dash.controls
+        controls.set_links(("0-1", "1-2", "2-3"))
+        controls.link.value = "1-2"
+        controls._link(False)
+        assert [m.up for _k, m in sent] == [False, False]
+        controls._world("reset")
+        assert controls.action.value == "world reset (still dropped: 1-2; restore with Restore link)"
+        controls._link(True)
+        controls._world("reset")
+        assert controls.action.value == "world reset"
+    finally:
+        dash.close()
+
+
 # -- the graph --------------------------------------------------------------------------------------
 def test_edges_come_from_the_scenario_with_health_from_telemetry(formation_sc):
     model = SceneModel.from_scenario(formation_sc)  # chain 1-2-3, leader -> 1
