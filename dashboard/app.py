@@ -513,8 +513,9 @@ class ReplayControls:
         with gui.add_folder("Replay", order=20):
             self.play = gui.add_button("Play / pause")
             end = slider_end(replay.duration)
-            self.time = gui.add_slider("Replay time", min=0.0, max=end, step=REPLAY_STEP_S,
-                                       initial_value=0.0, hint="seconds since the first recorded message")
+            self.time = gui.add_slider("Recording time", min=0.0, max=end, step=REPLAY_STEP_S, initial_value=0.0,
+                                       hint="wall seconds since the first recorded message (a run at --speed K "
+                                            "records K simulated seconds a second; Sim time is the world's clock)")
             self.speed = gui.add_number("Replay speed", float(replay.speed), min=REPLAY_SPEED_MIN, max=REPLAY_SPEED_MAX,
                                         step=0.05)
         self.play.on_click(lambda _ev: self._toggle())
