@@ -20,6 +20,8 @@ recording's clock, with a timeline slider, play/pause and speed.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import logging
 import math
 import sys
@@ -137,7 +139,8 @@ class Dashboard:
         self.scenario = scenario
         self.replay = replay
         self.period = 1.0 / render_hz
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        with contextlib.redirect_stdout(io.StringIO()):  # viser prints its URL box whatever verbose says
+            self.server = viser.ViserServer(host=host, port=port, verbose=False)
         # a wide panel: the follower and link tables fit without wrapping; docked at the right
         # edge, so the 3D view is the rest of the window and nothing of the scene hides under it
         self.server.gui.configure_theme(control_width="large", show_share_button=False)

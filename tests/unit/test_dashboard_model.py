@@ -686,6 +686,17 @@ def test_turning_follow_back_on_keeps_each_tabs_view(avoidance_sc, monkeypatch):
         dash.close()
 
 
+def test_the_dashboard_prints_no_banner_of_vipers(formation_sc, capfd):
+    """viser prints a box with its URLs whatever ``verbose`` says; `formation dashboard` prints its
+    own `dashboard: http://…` line (the launcher reads it), and nothing before it."""
+    from dashboard import app
+
+    dash = app.Dashboard(port=0, scenario=formation_sc)
+    dash.close()
+    out = capfd.readouterr().out
+    assert "Websocket" not in out and "HTTP" not in out, out
+
+
 def test_a_reset_names_the_links_dropped_from_the_panel_even_while_paused(formation_sc, monkeypatch):
     """While the world is paused the link states shown are the last reported (fresh): a reset
     after a drop said only "world reset", and the link stayed dropped. The panel remembers the
