@@ -25,7 +25,7 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     s = sub.add_parser("sim", help="simulator speed and batch throughput")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--batch", type=positive_int, default=1000, help="batch size (default 1000)")
-    s.add_argument("--repeat", type=positive_int, default=3, help="runs per figure; the best is kept")
+    s.add_argument("--repeat", type=positive_int, default=3, help="runs per figure; the best is kept (default 3)")
     from deploy import bench_fleet
 
     bench_fleet.add_arguments(sub.add_parser("fleet", help="latency, missed ticks, CPU and memory of a real fleet",
@@ -63,19 +63,19 @@ def bench_sim(args: argparse.Namespace) -> int:
 
     def single(sc, label):
         def go():
-            res = simulate(sc, record=True)
+            res, law_s = timing_law_step(lambda: simulate(sc, record=True))
             ticks = len(res.t)
             return {"case": label, "followers": sc.n_followers, "sim_s": float(res.t[-1]),
                     "wall_s": round(res.wall_time_s, 3), "sim_speed": round(float(res.t[-1]) / res.wall_time_s, 1),
                     "follower_steps_per_s": round(sc.n_followers * ticks / res.wall_time_s),
-                    "tick_us": round(1e6 * res.wall_time_s / ticks, 1)}
-        row = best(go)
-        row["law_us_per_tick"] = law_share(sc)
-        return row
+                    "tick_us": round(1e6 * res.wall_time_s / ticks, 1),
+                    "law_us_per_tick": round(1e6 * law_s / ticks, 1)}
+        return best(go)
 
-    def law_share(sc):
-        """Microseconds per tick spent in law_step, timed from outside it in one more run (the
-        rest of a tick is the world, the mocap model, metrics and recording)."""
+    def timing_law_step(run):
+        """run() with law_step timed from outside it, and the seconds spent in it: the law's share
+        of that very run's ticks (the rest of a tick is the world, the mocap model, metrics and
+        recording)."""
         import mocap_sim.sim as sim_module
 
         inner, spent = sim_module.law_step, [0.0]
@@ -89,10 +89,10 @@ def bench_sim(args: argparse.Namespace) -> int:
 
         sim_module.law_step = timed
         try:
-            res = simulate(sc, record=True)
+            res = run()
         finally:
             sim_module.law_step = inner
-        return round(1e6 * spent[0] / len(res.t), 1)
+        return res, spent[0]
 
     rows.append(single(avoid, "paper-avoidance, dt 10 ms"))
     grid = parse_scenario(grid_scenario_toml(100, duration_s=10.0), "<grid-100>")
