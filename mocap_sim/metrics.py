@@ -88,6 +88,51 @@ def pair_labels(robot_ids: list[int], obstacle_ids: list[int]) -> list[str]:
     return [f"{names[i]}-{names[j]}" for i, j in zip(*pair_indices(n, len(obstacle_ids)))]
 
 
+def closest_in_block(dist: Array, robots_xy: Array, obstacles_xy: Array) -> tuple[Array, Array]:
+    """Each instance's closest approach over a block of ticks, as a run's report finds it
+    (mocap_sim.report.RunData.closest_pair): the first tick of the smallest finite pair distance
+    (:func:`closest_pair_at` then names its pair).
+
+    Args:
+        dist: (T, M) :func:`min_distance` of the block's ticks.
+        robots_xy: (T, M, R, 2) the robots' positions at those ticks.
+        obstacles_xy: (O, 2).
+
+    Returns:
+        (M,) distance and (M,) tick in the block (inf and -1 where no distance is finite).
+    """
+    # argmin takes a NaN for the smallest: a column with a NaN (or with no finite distance at
+    # all) is not finite here
+    k_out = np.argmin(dist, axis=0)
+    d_out = dist[k_out, np.arange(dist.shape[1])]
+    ms = np.flatnonzero(~np.isfinite(d_out))
+    if ms.size:  # a diverged run: every pair of every tick, the finite ones only, as the report
+        # takes them (a tick with a NaN pair can have a finite closest one)
+        pairs = pair_distances(robots_xy[:, ms], obstacles_xy)  # (T, S, P)
+        flat = np.where(np.isfinite(pairs), pairs, np.inf).min(axis=-1)  # (T, S)
+        k = np.argmin(flat, axis=0)
+        d = flat[k, np.arange(ms.size)]
+        ok = np.isfinite(d)
+        d_out[ms], k_out[ms] = np.where(ok, d, np.inf), np.where(ok, k, -1)
+    return d_out, k_out
+
+
+def closest_pair_at(robots_xy: Array, obstacles_xy: Array) -> Array:
+    """The pair (index in :func:`pair_labels` order) of the smallest finite distance, the first
+    of them on a tie, as :meth:`mocap_sim.report.RunData.closest_pair` picks it at its tick.
+
+    Args:
+        robots_xy: (..., R, 2) positions at the closest approach's tick.
+
+    Returns:
+        (...,) pair indices (-1 where no pair's distance is finite).
+    """
+    pairs = pair_distances(robots_xy, obstacles_xy)
+    pairs = np.where(np.isfinite(pairs), pairs, np.inf)
+    j = np.argmin(pairs, axis=-1)
+    return np.where(np.isfinite(np.take_along_axis(pairs, j[..., None], -1)[..., 0]), j, -1)
+
+
 def finite_min(values: Array) -> float | None:
     """The smallest finite value, or None when there is none. A recording's first ticks can have
     no pose of some robot yet (a tracker that starts late): NaN there, which is no distance."""

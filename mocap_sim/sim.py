@@ -82,6 +82,10 @@ class SimResult:
     seeds: list[int]
     trajectory: Trajectory | None = None
     extra: dict = field(default_factory=dict)
+    # (M,) each instance's closest approach (metrics.closest_in_block): its tick and its pair's
+    # index in metrics.pair_labels order, -1 when no distance was finite
+    closest_tick: Array | None = None
+    closest_pair_index: Array | None = None
 
     @property
     def n_instances(self) -> int:
@@ -94,13 +98,19 @@ class SimResult:
 
     def metrics(self, instance: int = 0) -> dict:
         """The metrics.json of one instance (keys documented in the README)."""
-        return summarise(
+        out = summarise(
             scenario=self.scenario.name, controller=self.params.controller.name, gain=self.gain_mode,
             t=self.t, E=self.E[:, instance], min_dist=self.min_distance[:, instance],
             obs_err=self.observer_error[:, instance], r=self.params.apf.r, dt=self.params.dt,
             max_abs_v=float(self.max_abs_v[instance]), max_abs_w=float(self.max_abs_w[instance]),
             wall_time_s=self.wall_time_s,
         )
+        if self.closest_tick is not None and self.closest_tick[instance] >= 0:
+            sc = self.scenario
+            labels = metrics.pair_labels(list(range(sc.n_followers + 1)), list(sc.obstacle_ids))
+            out["closest_pair"] = labels[int(self.closest_pair_index[instance])]
+            out["closest_at_s"] = round(float(self.t[self.closest_tick[instance]]), 6)
+        return out
 
 
 def summarise(
@@ -263,6 +273,11 @@ def simulate(
     max_v = np.zeros(m_inst)
     max_w = np.zeros(m_inst)
     obstacles_xy = scenario.obstacle_positions
+    # Each instance's closest approach so far (distance, tick, robots' positions then), kept per
+    # block: the pair and time of metrics.json without keeping a batch's trajectory.
+    closest_d = np.full(m_inst, np.inf)
+    closest_k = np.full(m_inst, -1)
+    closest_xy = np.full((m_inst, n_robots, 2), np.nan)
 
     # Ticks per block: up to BLOCK, fewer for a big batch so that the block buffers stay a few
     # MB (written every tick, reread by the metrics: they stay in cache, no fresh pages).
@@ -290,6 +305,11 @@ def simulate(
         cmd = blk_cmd[:count]
         E[k0:k_end] = metrics.formation_error(poses, xi)
         min_dist[k0:k_end] = metrics.min_distance(poses[..., :2], obstacles_xy)
+        d, kb = metrics.closest_in_block(min_dist[k0:k_end], poses[..., :2], obstacles_xy)
+        closer = np.flatnonzero(d < closest_d)  # (strictly: the first tick of the smallest distance stays)
+        if closer.size:
+            closest_d[closer], closest_k[closer] = d[closer], k0 + kb[closer]
+            closest_xy[closer] = poses[kb[closer], closer, :, :2]
         leader_true = blk_leader[:count]
         leader_true[..., :3] = poses[:, :, 0, :]
         leader_true[..., 3:] = cmd[:, :, 0, :]  # what the leader applied: its reference, or 0 when blind
@@ -405,5 +425,6 @@ def simulate(
         scenario=scenario, params=params, gain_mode=gain_mode, t=t_all, E=E, min_distance=min_dist,
         observer_error=obs_err, leader_ref=np.stack([v_ref[:n_ticks], w_ref[:n_ticks]], -1),
         max_abs_v=max_v, max_abs_w=max_w, wall_time_s=wall, initial_poses=poses0, seeds=seeds,
-        trajectory=trajectory,
+        trajectory=trajectory, closest_tick=closest_k,
+        closest_pair_index=np.where(closest_k >= 0, metrics.closest_pair_at(closest_xy, obstacles_xy), -1),
     )
