@@ -330,91 +330,94 @@ def simulate(
     wall0 = time.perf_counter()
     j = 0
     cmd = world.cmd
-    for k in range(n_ticks):
-        t = k * dt
-        frame, valid = world.frame()
-        if ideal:
-            held = frame  # every body in every frame: all poses fresh
-            fresh = True
-        elif valid.all():
-            held = frame
-            last_seen[:] = t
-            seen_ever[:] = True
-            fresh = True
-        else:
-            held = np.where(valid[..., None], frame, held)
-            last_seen = np.where(valid, t, last_seen)
-            seen_ever |= valid
-            fresh = False
-        # Leader: command its reference, publish its state predicted for t_k+1. Without a fresh
-        # own pose for longer than the pose timeout it stops, like the leader process.
-        v_l, w_l = v_ref[k], w_ref[k]
-        blind = None
-        if not fresh:
-            blind = ~seen_ever[:, 0] | pose_is_stale(t - last_seen[:, 0], params.pose_timeout, dt)
-            if blind.any():
-                v_l = np.where(blind, 0.0, v_l)
-                w_l = np.where(blind, 0.0, w_l)
+    # A diverging run (the summary says so) overflows: numpy's floating-point warnings would be
+    # raw lines on stderr. One errstate around the loop: one per call would cost time every tick.
+    with np.errstate(all="ignore"):
+        for k in range(n_ticks):
+            t = k * dt
+            frame, valid = world.frame()
+            if ideal:
+                held = frame  # every body in every frame: all poses fresh
+                fresh = True
+            elif valid.all():
+                held = frame
+                last_seen[:] = t
+                seen_ever[:] = True
+                fresh = True
             else:
-                blind = None
-        # Followers.
-        first = k == 0
-        if fresh:  # pose_age = t - last_seen = 0 and every body seen
-            pose_age, body_mask = fresh_age, not_self
-        else:
-            pose_age = np.where(seen_ever[inst, 1:n_robots], t - last_seen[inst, 1:n_robots], np.inf)
-            body_mask = not_self & seen_ever[inst, None, :]
-        inputs = LawInputs(
-            pose=held[inst, 1:n_robots].copy(order="F"),  # contiguous: cheaper for the law's column math
-            pose_age=pose_age,
-            xi=xi_f,
-            bodies=held[inst, None, :, :2],
-            body_mask=body_mask,
-            nb_est=state.est[..., None, :, :],
-            nb_rate=state.rate[..., None, :, :],
-            nb_weight=no_links if first else adjacency,
-            leader=leader_in,
-            leader_rate=leader_rate_in,
-            pin=no_pin if first else pin,
-        )
-        blk_est[j] = state.est
-        if record:
-            blk_gain[j] = state.gain  # the gains this tick's command uses (as its estimate)
-        state, out = law_step(state, inputs, params)
-        if not leader_from_world:
-            pred = unicycle_step(held[:, 0], v_l, w_l, dt)
+                held = np.where(valid[..., None], frame, held)
+                last_seen = np.where(valid, t, last_seen)
+                seen_ever |= valid
+                fresh = False
+            # Leader: command its reference, publish its state predicted for t_k+1. Without a fresh
+            # own pose for longer than the pose timeout it stops, like the leader process.
+            v_l, w_l = v_ref[k], w_ref[k]
+            blind = None
+            if not fresh:
+                blind = ~seen_ever[:, 0] | pose_is_stale(t - last_seen[:, 0], params.pose_timeout, dt)
+                if blind.any():
+                    v_l = np.where(blind, 0.0, v_l)
+                    w_l = np.where(blind, 0.0, w_l)
+                else:
+                    blind = None
+            # Followers.
+            first = k == 0
+            if fresh:  # pose_age = t - last_seen = 0 and every body seen
+                pose_age, body_mask = fresh_age, not_self
+            else:
+                pose_age = np.where(seen_ever[inst, 1:n_robots], t - last_seen[inst, 1:n_robots], np.inf)
+                body_mask = not_self & seen_ever[inst, None, :]
+            inputs = LawInputs(
+                pose=held[inst, 1:n_robots].copy(order="F"),  # contiguous: cheaper for the law's column math
+                pose_age=pose_age,
+                xi=xi_f,
+                bodies=held[inst, None, :, :2],
+                body_mask=body_mask,
+                nb_est=state.est[..., None, :, :],
+                nb_rate=state.rate[..., None, :, :],
+                nb_weight=no_links if first else adjacency,
+                leader=leader_in,
+                leader_rate=leader_rate_in,
+                pin=no_pin if first else pin,
+            )
+            blk_est[j] = state.est
+            if record:
+                blk_gain[j] = state.gain  # the gains this tick's command uses (as its estimate)
+            state, out = law_step(state, inputs, params)
+            if not leader_from_world:
+                pred = unicycle_step(held[:, 0], v_l, w_l, dt)
 
-        blk_poses[j] = world.robots
-        cmd[:, 0, 0] = v_l
-        cmd[:, 0, 1] = w_l
-        cmd[:, 1:, 0] = out.v
-        cmd[:, 1:, 1] = out.w
-        blk_cmd[j] = cmd
-        if record:
-            assert blk_stop is not None
-            blk_stop[j] = out.stopped
-        world.step(dt)
-        if leader_from_world:
-            pred = world.robots[:, 0]
-        # What the leader publishes at tick k, for tick k+1 (eq. (2) rates of that state): its
-        # reference then, or standing still where it is blind (as agents.leader).
-        v_next, w_next = v_ref[k + 1], w_ref[k + 1]
-        leader_msg[:, :3] = pred
-        if blind is None:
-            leader_msg[:, 3:] = vw_ref[k + 1]
-        else:
-            v_next, w_next = np.where(blind, 0.0, v_next), np.where(blind, 0.0, w_next)
-            leader_msg[:, 3] = v_next
-            leader_msg[:, 4] = w_next
-        np.multiply(v_next, np.cos(pred[:, 2]), out=leader_msg_rate[:, 0])
-        np.multiply(v_next, np.sin(pred[:, 2]), out=leader_msg_rate[:, 1])
-        leader_msg_rate[:, 2] = w_next
-        j += 1
-        if j == blk_len:
-            flush(k + 1, j)
-            j = 0
-    if j:
-        flush(n_ticks, j)
+            blk_poses[j] = world.robots
+            cmd[:, 0, 0] = v_l
+            cmd[:, 0, 1] = w_l
+            cmd[:, 1:, 0] = out.v
+            cmd[:, 1:, 1] = out.w
+            blk_cmd[j] = cmd
+            if record:
+                assert blk_stop is not None
+                blk_stop[j] = out.stopped
+            world.step(dt)
+            if leader_from_world:
+                pred = world.robots[:, 0]
+            # What the leader publishes at tick k, for tick k+1 (eq. (2) rates of that state): its
+            # reference then, or standing still where it is blind (as agents.leader).
+            v_next, w_next = v_ref[k + 1], w_ref[k + 1]
+            leader_msg[:, :3] = pred
+            if blind is None:
+                leader_msg[:, 3:] = vw_ref[k + 1]
+            else:
+                v_next, w_next = np.where(blind, 0.0, v_next), np.where(blind, 0.0, w_next)
+                leader_msg[:, 3] = v_next
+                leader_msg[:, 4] = w_next
+            np.multiply(v_next, np.cos(pred[:, 2]), out=leader_msg_rate[:, 0])
+            np.multiply(v_next, np.sin(pred[:, 2]), out=leader_msg_rate[:, 1])
+            leader_msg_rate[:, 2] = w_next
+            j += 1
+            if j == blk_len:
+                flush(k + 1, j)
+                j = 0
+        if j:
+            flush(n_ticks, j)
     wall = time.perf_counter() - wall0
 
     trajectory = None

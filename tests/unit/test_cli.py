@@ -79,3 +79,23 @@ def test_no_mocap_refuses_the_options_of_the_world(tmp_path, extra, named):
     assert r.stderr.strip() == (f"formation run: error: --no-mocap: {named} {verb} to the world, which this run does "
                                 "not start (a bridge runs in real time at its own rate)")
     assert not (tmp_path / "run").exists()
+
+
+def test_a_diverging_sim_says_so_without_numpy_warnings(tmp_path):
+    """The literal rate step on a 21-follower grid diverges (the summary line says so): numpy's raw
+    `RuntimeWarning: overflow encountered in divide` lines are not printed on top."""
+    scenario = tmp_path / "g21.toml"
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "new", "--followers", "21", "--out", str(scenario)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    text = scenario.read_text()
+    assert "[observer]" not in text  # (else the line below would be a second table)
+    scenario.write_text(text + "\n[observer]\nrate_relaxation = 1.0\n")
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(scenario), "--duration", "30", "--no-figures",
+                        "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    import re
+
+    final_e = float(re.search(r"final E (\S+),", r.stdout).group(1))
+    assert "settle never" in r.stdout and final_e > 10, r.stdout  # diverged (200)
+    assert "Warning" not in r.stderr, r.stderr
