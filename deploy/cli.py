@@ -62,7 +62,8 @@ def _log_level(text: str) -> str:
 
 def build_parser(chosen: str | None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="formation", description=__doc__.splitlines()[0])
-    parser.add_argument("--log-level", type=_log_level, default=os.environ.get("FORMATION_LOG", "WARNING"),
+    # (None: $FORMATION_LOG, checked in main, so that a bad value there is named as coming from it)
+    parser.add_argument("--log-level", type=_log_level, default=None,
                         help="logging level (default from $FORMATION_LOG, else WARNING)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
@@ -81,6 +82,13 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except KeyboardInterrupt:
         return 130
+    if args.log_level is None:
+        env = os.environ.get("FORMATION_LOG", "WARNING")
+        try:
+            args.log_level = _log_level(env)
+        except argparse.ArgumentTypeError as exc:
+            print(f"formation: error: $FORMATION_LOG: {exc}", file=sys.stderr)
+            return 2
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format=f"%(asctime)s {args.command} %(levelname)s %(message)s")
     try:

@@ -99,3 +99,18 @@ def test_a_diverging_sim_says_so_without_numpy_warnings(tmp_path):
     final_e = float(re.search(r"final E (\S+),", r.stdout).group(1))
     assert "settle never" in r.stdout and final_e > 10, r.stdout  # diverged (200)
     assert "Warning" not in r.stderr, r.stderr
+
+
+def test_a_bad_formation_log_is_named_as_the_environment_variable(tmp_path):
+    import os
+
+    env = {**os.environ, "FORMATION_LOG": "bogus"}
+    sim = [sys.executable, "-m", "deploy.cli", "sim", str(ROOT / "deploy/scenarios/paper-formation.toml"), "--duration",
+           "0.1", "--no-figures", "--out", str(tmp_path / "out")]
+    r = subprocess.run(sim, capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 2
+    assert r.stderr.splitlines() == ["formation: error: $FORMATION_LOG: 'bogus' is not one of DEBUG, INFO, WARNING, "
+                                     "ERROR, CRITICAL (any case)"]
+    assert not (tmp_path / "out").exists()
+    r = subprocess.run([*sim[:3], "--log-level", "info", *sim[3:]], capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 0, r.stderr  # the command line's level: $FORMATION_LOG is not read
