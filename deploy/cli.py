@@ -60,18 +60,32 @@ def _log_level(text: str) -> str:
     return text.upper()
 
 
+LOG_HELP = "logging level (default from $FORMATION_LOG, else WARNING)"
+
+
 def build_parser(chosen: str | None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="formation", description=__doc__.splitlines()[0])
     # (None: $FORMATION_LOG, checked in main, so that a bad value there is named as coming from it)
-    parser.add_argument("--log-level", type=_log_level, default=None,
-                        help="logging level (default from $FORMATION_LOG, else WARNING)")
+    parser.add_argument("--log-level", type=_log_level, default=None, help=LOG_HELP)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         sp = sub.add_parser(name, help=help_text, description=help_text)
         sp.set_defaults(_module=module)
         if name == chosen:
             importlib.import_module(module).add_parser(sp)
+        _add_log_level(sp)
     return parser
+
+
+def _add_log_level(parser: argparse.ArgumentParser) -> None:
+    """--log-level after the command too (`formation run SCENARIO --log-level INFO`, and after a
+    command's own subcommand, `formation bench fleet ... --log-level INFO`): given there, it
+    overrides the one before the command; not given, it leaves that one alone (SUPPRESS)."""
+    parser.add_argument("--log-level", type=_log_level, default=argparse.SUPPRESS, help=LOG_HELP)
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                _add_log_level(sub)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -112,5 +112,22 @@ def test_a_bad_formation_log_is_named_as_the_environment_variable(tmp_path):
     assert r.stderr.splitlines() == ["formation: error: $FORMATION_LOG: 'bogus' is not one of DEBUG, INFO, WARNING, "
                                      "ERROR, CRITICAL (any case)"]
     assert not (tmp_path / "out").exists()
-    r = subprocess.run([*sim[:3], "--log-level", "info", *sim[3:]], capture_output=True, text=True, timeout=60, env=env)
+    r = subprocess.run([*sim, "--log-level", "info"], capture_output=True, text=True, timeout=60, env=env)
     assert r.returncode == 0, r.stderr  # the command line's level: $FORMATION_LOG is not read
+
+
+@pytest.mark.parametrize("argv, level", [
+    (["--log-level", "INFO", "run", "x.toml"], "INFO"),
+    (["run", "x.toml", "--log-level", "info"], "INFO"),
+    (["run", "--log-level", "debug", "x.toml", "--headless"], "DEBUG"),
+    (["--log-level", "ERROR", "run", "x.toml", "--log-level", "INFO"], "INFO"),  # the later one
+    (["bench", "fleet", "--followers", "2", "--log-level", "info"], "INFO"),  # after a command's own subcommand
+    (["--log-level", "error", "bench", "sim"], "ERROR"),
+    (["run", "x.toml"], None),  # not given: main takes $FORMATION_LOG
+])
+def test_log_level_before_or_after_the_command(argv, level):
+    from deploy.cli import _chosen, build_parser
+
+    chosen = _chosen(argv)
+    assert chosen == next(a for a in argv if a in COMMANDS)  # (the value after --log-level skipped)
+    assert build_parser(chosen).parse_args(argv).log_level == level
