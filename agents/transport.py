@@ -166,12 +166,15 @@ def _listening(endpoints: list[str], timeout_s: float = 0.3) -> str | None:
 
 
 def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "StopFlag", *,
-                      patience_s: float = 30.0, attempt_ms: int = 1000, **kw) -> zenoh.Session | None:
+                      patience_s: float = 30.0, attempt_ms: int = 1000, retry_level: int = logging.WARNING,
+                      **kw) -> zenoh.Session | None:
     """Open a client session, retrying while the router is unreachable (it may be restarting).
 
     Each attempt is bounded by ``attempt_ms``, so SIGTERM is honoured within about a second even
     while no router answers (zenoh.open itself cannot be interrupted). Returns None if ``stop`` was
-    set first; raises :class:`RouterUnreachable` (one line) after ``patience_s``."""
+    set first; raises :class:`RouterUnreachable` (one line) after ``patience_s``. The first retry
+    is logged at ``retry_level``: a warning for a long-lived node (its router may be restarting),
+    lower for a one-shot command whose error line says it all."""
     deadline = time.monotonic() + patience_s
     where = ", ".join(endpoints)
     attempt = 0
@@ -203,7 +206,7 @@ def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "St
                 raise RouterUnreachable(f"no router at {where} after {attempt} attempts in {patience_s:g} s: "
                                         f"{reason}") from None
             if attempt == 1 and verdict != "refused":  # (a refusal is said once it is sure, above)
-                log.warning("router unreachable at %s (%s): retrying", where, reason)
+                log.log(retry_level, "router unreachable at %s (%s): retrying", where, reason)
         if stop.wait(0.1):
             return None
 

@@ -86,7 +86,8 @@ def main(args: argparse.Namespace) -> int:
     msg = wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind=args.kind, robot=robot, peer=peer,
                             duration=args.duration)
     creds = Credentials.load(args.credentials)
-    session = open_client_until(endpoints_from(args), creds, StopFlag(), patience_s=5.0)
+    # one-shot: no router is one error line (RouterUnreachable), its retry only with --log-level INFO
+    session = open_client_until(endpoints_from(args), creds, StopFlag(), patience_s=5.0, retry_level=logging.INFO)
     if session is None:
         return 130
     what = describe(args.kind, robot, peer, args.duration)

@@ -390,3 +390,32 @@ def test_the_fault_report_of_a_kill_for_good_then_a_restart(chain):
     assert (rows[1]["kind"], rows[1]["start_s"], rows[1]["end_s"]) == ("restart", 5.0, 5.0)
     assert rows[1]["detect_s"] == 0.4 and rows[1]["back_after_s"] == 0.4
     assert (rows[2]["robot"], rows[2]["peer"]) == (None, None)
+
+
+def test_formation_fault_without_a_router_is_one_error_line():
+    """The one-shot command says only its error line (README: one line); the retry warning is for
+    long-lived nodes, whose router may be restarting (next test)."""
+    import subprocess
+    import sys
+
+    from tests.support import free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nobody listens there
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "fault", "kill", "--robot", "1", "--router", endpoint],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    (line,) = r.stderr.splitlines()
+    assert line.startswith(f"formation fault: error: no router at {endpoint} after ") and " in 5 s: " in line, line
+
+
+def test_a_node_still_warns_that_it_retries_an_absent_router(caplog):
+    import logging
+
+    import pytest
+
+    from agents.transport import RouterUnreachable, StopFlag, open_client_until
+    from tests.support import free_port
+
+    with caplog.at_level(logging.WARNING), pytest.raises(RouterUnreachable):
+        open_client_until([f"tcp/127.0.0.1:{free_port()}"], None, StopFlag(install=False), patience_s=2.5)
+    assert [r.levelname for r in caplog.records if "unreachable" in r.getMessage()] == ["WARNING"], caplog.text
