@@ -5,6 +5,8 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 SCENARIO ?= deploy/scenarios/paper-avoidance.toml
+# More options of `formation run` for `make demo`, e.g. make demo ARGS="--port 7500"
+ARGS     ?=
 
 .PHONY: install demo test bench clean
 
@@ -18,7 +20,7 @@ $(STAMP): pyproject.toml
 
 # The live fleet: one process per robot, dashboard at http://127.0.0.1:8080, until Ctrl-C.
 demo: install
-	$(BIN)/formation run $(SCENARIO)
+	$(BIN)/formation run $(SCENARIO) $(ARGS)
 
 test: install
 	$(BIN)/python -m pytest
