@@ -79,3 +79,55 @@ def test_no_mocap_refuses_the_options_of_the_world(tmp_path, extra, named):
     assert r.stderr.strip() == (f"formation run: error: --no-mocap: {named} {verb} to the world, which this run does "
                                 "not start (a bridge runs in real time at its own rate)")
     assert not (tmp_path / "run").exists()
+
+
+def test_a_diverging_sim_says_so_without_numpy_warnings(tmp_path):
+    """The literal rate step on a 21-follower grid diverges (the summary line says so): numpy's raw
+    `RuntimeWarning: overflow encountered in divide` lines are not printed on top."""
+    scenario = tmp_path / "g21.toml"
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "new", "--followers", "21", "--out", str(scenario)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    text = scenario.read_text()
+    assert "[observer]" not in text  # (else the line below would be a second table)
+    scenario.write_text(text + "\n[observer]\nrate_relaxation = 1.0\n")
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(scenario), "--duration", "30", "--no-figures",
+                        "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    import re
+
+    final_e = float(re.search(r"final E (\S+),", r.stdout).group(1))
+    assert "settle never" in r.stdout and final_e > 10, r.stdout  # diverged (200)
+    assert "Warning" not in r.stderr, r.stderr
+
+
+def test_a_bad_formation_log_is_named_as_the_environment_variable(tmp_path):
+    import os
+
+    env = {**os.environ, "FORMATION_LOG": "bogus"}
+    sim = [sys.executable, "-m", "deploy.cli", "sim", str(ROOT / "deploy/scenarios/paper-formation.toml"), "--duration",
+           "0.1", "--no-figures", "--out", str(tmp_path / "out")]
+    r = subprocess.run(sim, capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 2
+    assert r.stderr.splitlines() == ["formation: error: $FORMATION_LOG: 'bogus' is not one of DEBUG, INFO, WARNING, "
+                                     "ERROR, CRITICAL (any case)"]
+    assert not (tmp_path / "out").exists()
+    r = subprocess.run([*sim, "--log-level", "info"], capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 0, r.stderr  # the command line's level: $FORMATION_LOG is not read
+
+
+@pytest.mark.parametrize("argv, level", [
+    (["--log-level", "INFO", "run", "x.toml"], "INFO"),
+    (["run", "x.toml", "--log-level", "info"], "INFO"),
+    (["run", "--log-level", "debug", "x.toml", "--headless"], "DEBUG"),
+    (["--log-level", "ERROR", "run", "x.toml", "--log-level", "INFO"], "INFO"),  # the later one
+    (["bench", "fleet", "--followers", "2", "--log-level", "info"], "INFO"),  # after a command's own subcommand
+    (["--log-level", "error", "bench", "sim"], "ERROR"),
+    (["run", "x.toml"], None),  # not given: main takes $FORMATION_LOG
+])
+def test_log_level_before_or_after_the_command(argv, level):
+    from deploy.cli import _chosen, build_parser
+
+    chosen = _chosen(argv)
+    assert chosen == next(a for a in argv if a in COMMANDS)  # (the value after --log-level skipped)
+    assert build_parser(chosen).parse_args(argv).log_level == level
