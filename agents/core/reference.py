@@ -21,6 +21,9 @@ _FUNCTIONS: dict[str, Callable[..., object]] = {
     "minimum": np.minimum, "maximum": np.maximum, "clip": np.clip,
     "heaviside": lambda x: np.heaviside(x, 1.0),
 }
+# How many arguments each function takes: numpy's extra positional ones are outputs (sin(t, t)
+# writes into t) or options, and a wrong count failed with numpy's or a lambda's own words.
+_ARITY = {name: 1 for name in _FUNCTIONS} | {"minimum": 2, "maximum": 2, "clip": 3}
 _CONSTANTS = {"pi": np.pi, "e": np.e}
 _NODES = (
     ast.Expression, ast.BinOp, ast.UnaryOp, ast.Call, ast.Name, ast.Load, ast.Constant,
@@ -65,6 +68,11 @@ def compile_reference(text: str, *, duration: float | None = None) -> Reference:
             raise ParameterError(f"reference {text!r}: unknown name {node.id!r}")
         if isinstance(node, ast.Call) and not (isinstance(node.func, ast.Name) and node.func.id in _FUNCTIONS):
             raise ParameterError(f"reference {text!r}: only {', '.join(sorted(_FUNCTIONS))} may be called")
+        if isinstance(node, ast.Call) and node.keywords:
+            raise ParameterError(f"reference {text!r}: {node.func.id} takes no keyword arguments")
+        if isinstance(node, ast.Call) and len(node.args) != (arity := _ARITY[node.func.id]):
+            raise ParameterError(f"reference {text!r}: {node.func.id} takes {arity} argument{'s' if arity > 1 else ''}, "
+                                 f"got {len(node.args)}")
         if isinstance(node, ast.Constant) and not isinstance(node.value, (int, float)):
             raise ParameterError(f"reference {text!r}: constant {node.value!r} is not a number")
     for node in ast.walk(tree):  # (iterative: a long sum is a deep tree)
