@@ -500,6 +500,8 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         for pattern, words in PATTERN_WORDS.items():
             if msg == f"Expected `str` matching regex {pattern!r}":
                 msg = f"Expected {words}, got {_value_at(raw, path)!r}"
+        if re.fullmatch(r"Expected `(float|int)` [<>]=? \S+", msg):  # a number out of its bounds: which one
+            msg += f", got {_short_repr(_value_at(raw, path))}"
         raise ScenarioError(f"{source}: {path}: {msg}") from None
     return Scenario(spec, source, text)
 
@@ -509,6 +511,12 @@ def _value_at(raw: object, path: str) -> object:
     for name, index in re.findall(r"\.(\w+)|\[(\d+)\]", path):
         raw = raw[name] if name else raw[int(index)]  # type: ignore[index]
     return raw
+
+
+def _short_repr(value: object, limit: int = 40) -> str:
+    """repr of a value, cut to about ``limit`` characters (a 400-digit constant is not echoed whole)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit - 3]}..."
 
 
 def _allowed_values(path: str) -> tuple | None:

@@ -61,7 +61,13 @@ BAD = {
                   r"\$\.mocap\.noise_xy_m: Expected `float` <= 1000000"),
     "inf-rate": (BASE.replace("rate_hz = 100.0", "rate_hz = inf"), r"\$\.mocap\.rate_hz: Expected `float` <= 10000"),
     "slow-rate": (BASE.replace("rate_hz = 100.0", "rate_hz = 1e-308"), r"\$\.mocap\.rate_hz: Expected `float` >= 0\.1"),
-    "inf-duration": (BASE.replace("duration_s = 40.0", "duration_s = inf"), r"\$\.duration_s: Expected `float` <= 1000000"),
+    # the value that broke the bound is named: NaN fails every comparison, and "Expected > 0" alone hid it
+    "nan-duration": (BASE.replace("duration_s = 40.0", "duration_s = nan"), r"\$\.duration_s: Expected `float` > 0\.0, got nan$"),
+    "negative-radius": (BASE.replace("r = 0.165", "r = -0.5"), r"\$\.apf\.r: Expected `float` > 0\.0, got -0\.5$"),
+    # a 400-digit constant is cut to about 40 characters
+    "huge-seed": (BASE.replace("rate_hz = 100.0", "rate_hz = 100.0\nseed = -1" + "0" * 400),
+                  r"\$\.mocap\.seed: Expected `int` >= 0, got -1000{33}\.\.\.$"),
+    "inf-duration": (BASE.replace("duration_s = 40.0", "duration_s = inf"), r"\$\.duration_s: Expected `float` <= 1000000\.0, got inf$"),
     "duration-below-a-frame": (BASE.replace("duration_s = 40.0", "duration_s = 0.001"),
                                r"\$\.duration_s: must be at least one frame period \(0\.01 s at 100 Hz\)"),
     "negative-seed": (BASE.replace("rate_hz = 100.0", "rate_hz = 100.0\nseed = -1"), r"\$\.mocap\.seed: Expected `int` >= 0"),
