@@ -444,6 +444,13 @@ class Scenario:
         """(v_L(t), w_L(t)) as vectorised functions."""
         return compile_reference(self.spec.leader.v), compile_reference(self.spec.leader.w)
 
+    def gain_mode(self, controller: str | None = None, gain: str | None = None) -> str:
+        """The APF gain mode a run uses (metrics.json's ``gain``): "static" or "dynamic", or "none"
+        for a law without the APF (kanayama, jiang, proposed-no-apf), whatever ``[apf] gain`` says."""
+        if ControllerParams(name=controller or self.spec.controller.name).uses_apf:
+            return gain or self.spec.apf.gain
+        return "none"
+
     def law_params(
         self, *, dt: float | None = None, controller: str | None = None, gain: str | None = None
     ) -> LawParams:

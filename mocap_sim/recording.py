@@ -236,7 +236,7 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
     followers_cmd = cmd[:, 1:]
     wall = (frames[-1]["wall"] - frames[0]["wall"]) if T > 1 else 0.0
     run.metrics = summarise(
-        scenario=sc.name, controller=sc.spec.controller.name, gain=sc.spec.apf.gain, t=t, E=run.E,
+        scenario=sc.name, controller=sc.spec.controller.name, gain=sc.gain_mode(), t=t, E=run.E,
         min_dist=run.min_distance, obs_err=np.nan_to_num(run.observer_error, nan=np.inf), r=sc.spec.apf.r,
         dt=float(frames[1]["dt"]) if T > 1 else sc.dt,
         max_abs_v=float(np.nanmax(np.abs(followers_cmd[..., 0]))) if np.isfinite(followers_cmd[..., 0]).any() else 0.0,

@@ -195,7 +195,7 @@ def simulate(
         progress: called with the completed fraction after each block of ticks.
     """
     params = scenario.law_params(dt=dt, controller=controller, gain=gain)
-    gain_mode = "dynamic" if params.apf.dynamic else "static"
+    gain_mode = scenario.gain_mode(controller, gain)
     dt = params.dt
     duration = scenario.spec.duration_s if duration is None else duration
     scenario.check_run(duration, dt)  # (the leader's reference was checked over the file's duration only)

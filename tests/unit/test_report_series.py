@@ -234,3 +234,16 @@ def test_a_report_names_the_closest_pair_and_a_big_fleets_distances_figure_names
     nearest = {metrics.pair_labels(list(range(7)), [])[j] for j in np.argsort(d)[:9]}
     assert len(pairs) == 9 and set(pairs) == nearest
     assert "other pairs" in labels and any(x.startswith(f"closest: {name}, ") for x in labels)
+
+
+@pytest.mark.parametrize("controller, gain, expected", [
+    ("proposed", None, "dynamic"), ("proposed", "static", "static"),
+    ("proposed-no-apf", None, "none"), ("kanayama", "static", "none"), ("jiang", None, "none"),
+])
+def test_metrics_say_no_gain_for_a_law_without_the_apf(controller, gain, expected):
+    """compare.md says "no APF" for these laws; metrics.json said the file's gain mode."""
+    res = simulate(_one(), controller=controller, gain=gain, duration=0.1)
+    assert res.metrics()["gain"] == expected
+    # as a recording's report has it (its scenario names the law)
+    sc = parse_scenario(ONE_FOLLOWER.format(leader_theta=0.0).replace("alpha = 0.3", f'name = "{controller}"\nalpha = 0.3'))
+    assert sc.gain_mode() == ("dynamic" if expected != "none" else "none")
