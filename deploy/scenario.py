@@ -309,6 +309,23 @@ class Scenario:
                 if np.array_equal(xi[i], xi[j]):
                     out.append(f"{self.source}: followers {i + 1} and {j + 1} have the same xi {tuple(xi[i].tolist())}: "
                                "one slot for two robots, the formation cannot settle")
+        out += self._slot_warnings()
+        return out
+
+    def _slot_warnings(self) -> list[str]:
+        """Two formation slots (the followers' xi, and the leader's own place, (0, 0)) closer than
+        R (two followers' same xi has its own line): the APF keeps the robots off them, so E(t) does not settle (the
+        warning `formation new` gives for a --spacing not above R)."""
+        R = self.spec.apf.R
+        slots = [("the leader", np.zeros(2)), *((f"follower {i + 1}", x) for i, x in enumerate(self.xi))]
+        out = []
+        for a in range(len(slots)):
+            for b in range(a + 1, len(slots)):
+                d = float(np.hypot(*(slots[a][1] - slots[b][1])))
+                if d < R and (a == 0 or d > 0):
+                    out.append(f"{self.source}: the slots of {slots[a][0]} and {slots[b][0]} are {d:.3g} m apart, "
+                               f"closer than R = {R:g} m: robots in their slots repel each other, so the formation "
+                               "cannot settle")
         return out
 
     # -- derived ----------------------------------------------------------------------------

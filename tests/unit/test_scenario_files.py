@@ -403,3 +403,18 @@ def test_faults_after_the_end_of_a_run_get_a_warning():
     assert late_faults(sc, 11.995, 0.01, True).startswith(
         "$.faults[1] at 12 s, $.faults[2] at 16 s start after the run's last frame (t = 11.99 s")
     assert late_faults(sc, 20.0, 0.01, False) is None
+
+
+def test_formation_slots_closer_than_R_are_warned_about():
+    """The APF keeps robots off slots closer than R (the leader's own place, (0, 0), is one):
+    the formation cannot settle, as `formation new` says of a --spacing not above R."""
+    sc = parse_scenario(BASE.replace("xi = [-1.5, 0.75]", "xi = [0.3, 0.2]").replace("xi = [-1.5, -0.75]",
+                                                                                       "xi = [0.3, -0.2]"), "s.toml")
+    tail = "closer than R = 0.6 m: robots in their slots repel each other, so the formation cannot settle"
+    assert sc.start_warnings() == [
+        f"s.toml: the slots of the leader and follower 2 are 0.361 m apart, {tail}",
+        f"s.toml: the slots of the leader and follower 3 are 0.361 m apart, {tail}",
+        f"s.toml: the slots of follower 2 and follower 3 are 0.4 m apart, {tail}",
+    ]
+    on_leader = parse_scenario(BASE.replace("xi = [-1.5, 0.75]", "xi = [0.0, 0.0]"), "l.toml")
+    assert on_leader.start_warnings() == [f"l.toml: the slots of the leader and follower 2 are 0 m apart, {tail}"]
