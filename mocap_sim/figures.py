@@ -24,6 +24,15 @@ def _label(i: int) -> str:
     return "leader" if i == 0 else f"follower {i}"
 
 
+PLOT_LIMIT = 1e9  # |value| drawn at most: a diverged run's 1e300 or inf broke matplotlib's axis ticks
+
+
+def _plottable(values) -> np.ndarray:
+    """``values`` as floats fit to draw: NaN kept (matplotlib leaves a gap), +-inf and anything
+    beyond +-PLOT_LIMIT clipped to it (a diverging curve runs into the plot's edge)."""
+    return np.clip(np.asarray(values, dtype=np.float64), -PLOT_LIMIT, PLOT_LIMIT)
+
+
 def _save(fig, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -39,16 +48,18 @@ def trajectories(run: RunData, path: Path) -> None:
                 label="obstacle (r)" if k == 0 else None)
         ax.plot(ox + run.R * np.cos(theta), oy + run.R * np.sin(theta), "--", color="0.5", lw=0.8,
                 label="detection R" if k == 0 else None)
-    xy = run.poses[..., :2]
+    poses = _plottable(run.poses)
+    xy = poses[..., :2]
     span = float(np.nanmax(np.nanmax(xy, axis=(0, 1)) - np.nanmin(xy, axis=(0, 1)))) if np.isfinite(xy).any() else 1.0
     arrow = max(0.2, 0.04 * span)  # m: a fixed 0.2 m arrow vanished on a 15 m plot
-    for i in range(run.poses.shape[1]):
-        p = run.poses[:, i]
+    for i in range(poses.shape[1]):
+        p = poses[:, i]
         ax.plot(p[:, 0], p[:, 1], color=_color(i), lw=1.2, label=_label(i))
         ax.plot(p[0, 0], p[0, 1], "o", color=_color(i), mfc="none")
         x, y, th = p[-1]
-        ax.arrow(x, y, arrow * np.cos(th), arrow * np.sin(th), color=_color(i), width=0.12 * arrow,
-                 head_width=0.45 * arrow, head_length=0.45 * arrow, length_includes_head=True)
+        if np.isfinite(p[-1]).all():  # (a diverged run's last pose may be NaN)
+            ax.arrow(x, y, arrow * np.cos(th), arrow * np.sin(th), color=_color(i), width=0.12 * arrow,
+                     head_width=0.45 * arrow, head_length=0.45 * arrow, length_includes_head=True)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
@@ -85,7 +96,7 @@ def _shade_faults(ax, run: RunData) -> None:
 def criterion(run: RunData, path: Path) -> None:
     """E(t) of section V-A-1 (Fig. 6), log scale; a recorded run's faults shaded."""
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.semilogy(run.t, np.maximum(run.E, 1e-12))
+    ax.semilogy(run.t, np.maximum(_plottable(run.E), 1e-12))
     _shade_faults(ax, run)
     ax.axhline(metrics.SETTLE_E, color="k", ls=":", lw=0.8, label=f"E = {metrics.SETTLE_E}")
     ax.set_xlabel("t (s)")
@@ -99,12 +110,13 @@ def criterion(run: RunData, path: Path) -> None:
 def estimates(run: RunData, path: Path) -> None:
     """Each follower's estimate of the leader's states and inputs against the truth (Figs. 7-8)."""
     names = ["x_L (m)", "y_L (m)", "theta_L (rad)", "v_L (m/s)", "w_L (rad/s)"]
-    truth = run.leader_state
+    truth = _plottable(run.leader_state)
+    est = _plottable(run.est)
     fig, axes = plt.subplots(5, 1, figsize=(7, 10), sharex=True)
     for k, ax in enumerate(axes):
         ax.plot(run.t, truth[:, k], "k", lw=2, alpha=0.5, label="leader")
         for i in range(run.n_followers):
-            ax.plot(run.t, run.est[:, i, k], color=_color(i + 1), lw=1, label=f"estimate {i + 1}")
+            ax.plot(run.t, est[:, i, k], color=_color(i + 1), lw=1, label=f"estimate {i + 1}")
         ax.set_ylabel(names[k])
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7, ncol=4)
@@ -115,7 +127,7 @@ def estimates(run: RunData, path: Path) -> None:
 
 def formation_errors(run: RunData, path: Path) -> None:
     """e_x, e_y, e_theta of every follower (Figs. 9, 13)."""
-    e = metrics.formation_errors(run.poses, run.xi)
+    e = _plottable(metrics.formation_errors(run.poses, run.xi))
     fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
     for k, (ax, name) in enumerate(zip(axes, ["e_x (m)", "e_y (m)", "e_theta (rad)"])):
         for i in range(run.n_followers):
@@ -131,10 +143,10 @@ def formation_errors(run: RunData, path: Path) -> None:
 def input_errors(run: RunData, path: Path) -> None:
     """v_L - v_i and w_L - w_i of every follower (Figs. 10, 14)."""
     fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    leader = run.leader_vw
+    errors = _plottable(run.leader_vw[:, None, :] - run.cmd[:, 1:, :])  # (T, N, 2)
     for k, (ax, name) in enumerate(zip(axes, ["e_v (m/s)", "e_w (rad/s)"])):
         for i in range(run.n_followers):
-            ax.plot(run.t, leader[:, k] - run.cmd[:, i + 1, k], color=_color(i + 1), label=f"follower {i + 1}")
+            ax.plot(run.t, errors[:, i, k], color=_color(i + 1), label=f"follower {i + 1}")
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
@@ -146,7 +158,8 @@ def input_errors(run: RunData, path: Path) -> None:
 def distances(run: RunData, path: Path) -> None:
     """Distances of every pair of objects with the r and R lines (Figs. 12, 21); a recorded run's
     faults shaded."""
-    d = metrics.pair_distances(run.poses[..., :2], run.obstacles)
+    pairs = metrics.pair_distances(run.poses[..., :2], run.obstacles)
+    d = _plottable(pairs)
     labels = metrics.pair_labels(list(range(run.poses.shape[1])), run.obstacle_ids)
     fig, ax = plt.subplots(figsize=(8.5, 4.5))
     # Robot pairs solid, robot-obstacle pairs dotted, each kind through 9 colours: no two of a
@@ -171,14 +184,15 @@ def distances(run: RunData, path: Path) -> None:
                     label=labels[k], zorder=2)
     if greyed:
         ax.plot([], [], lw=0.6, color="0.75", label="other pairs")
-    best = run.closest_pair(d)
+    best = run.closest_pair(pairs)
     if best is not None:
         name, t_best, d_best = best
         ax.plot([t_best], [d_best], "kx", ms=7, zorder=3, label=f"closest: {name}, {d_best:.3f} m at {t_best:g} s")
     _shade_faults(ax, run)
     ax.axhline(run.r, color="r", ls="--", lw=1.5, label=f"r = {run.r}")
     ax.axhline(run.R, color="orange", ls="--", lw=1.5, label=f"R = {run.R}")
-    ax.set_ylim(0, max(3 * run.R, float(np.percentile(d, 5)) + run.R))
+    low = float(np.nanpercentile(d, 5)) if np.isfinite(d).any() else 0.0
+    ax.set_ylim(0, max(3 * run.R, low + run.R))
     ax.set_xlabel("t (s)")
     ax.set_ylabel("distance (m)")
     ax.set_title(f"{run.name}: pairwise distances")
@@ -187,18 +201,32 @@ def distances(run: RunData, path: Path) -> None:
     _save(fig, path)
 
 
-def all_figures(run: RunData, out: Path) -> None:
-    """Every figure of a report, into out (report.FIGURE_FILES names them, in this order)."""
+def all_figures(run: RunData, out: Path) -> list[str]:
+    """Every figure of a report, into out (report.FIGURE_FILES names them, in this order).
+
+    Returns:
+        One line per figure that could not be drawn (its file name and why); the others are
+        written all the same (a diverged run's metrics and series are worth having).
+    """
+    problems = []
     for draw, name in zip((trajectories, criterion, estimates, formation_errors, input_errors, distances),
                           FIGURE_FILES, strict=True):
-        draw(run, out / name)
+        try:
+            with np.errstate(all="ignore"):  # (a diverged run's inf - inf: NaN, drawn as a gap)
+                draw(run, out / name)
+        except Exception as exc:  # noqa: BLE001 - matplotlib's failures are many kinds: report, go on
+            plt.close("all")
+            (out / name).unlink(missing_ok=True)  # (no half-written file, nor an earlier run's)
+            why = " ".join(f"{type(exc).__name__}: {exc}".split())
+            problems.append(f"{out / name}: not drawn: {why[:200]}")
+    return problems
 
 
 def compare_plot(series: dict[str, tuple[np.ndarray, np.ndarray]], title: str, path: Path) -> None:
     """E(t) of several runs on one axis (Figs. 6 and 15)."""
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for name, (t, e) in series.items():
-        ax.semilogy(t, np.maximum(e, 1e-12), label=name)
+        ax.semilogy(t, np.maximum(_plottable(e), 1e-12), label=name)
     ax.axhline(metrics.SETTLE_E, color="k", ls=":", lw=0.8)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("E(t)")

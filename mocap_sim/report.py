@@ -7,7 +7,9 @@ it to :func:`write_report`, so the files are the same whichever way the run was 
 from __future__ import annotations
 
 import json
+import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +19,8 @@ import numpy.typing as npt
 from mocap_sim import metrics
 
 Array = npt.NDArray[np.float64]
+
+log = logging.getLogger("formation.report")
 
 
 @dataclass
@@ -218,8 +222,11 @@ def clear_report(out: Path) -> list[str]:
     return removed
 
 
-def write_report(run: RunData, out_dir: str | Path, *, figures: bool = True) -> Path:
-    """Write metrics.json, timeseries.csv and (optionally) the figures into out_dir."""
+def write_report(run: RunData, out_dir: str | Path, *, figures: bool = True,
+                 warn: Callable[[str], None] | None = None) -> Path:
+    """Write metrics.json, timeseries.csv and (optionally) the figures into out_dir. A figure that
+    cannot be drawn is left out, the others written: ``warn`` gets a line naming it and why
+    (default: a logged warning)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(strict_json(run.metrics), indent=2, allow_nan=False) + "\n")
@@ -228,5 +235,6 @@ def write_report(run: RunData, out_dir: str | Path, *, figures: bool = True) -> 
     if figures:
         from mocap_sim import figures as fig
 
-        fig.all_figures(run, out)
+        for line in fig.all_figures(run, out):
+            (warn or log.warning)(line)
     return out

@@ -30,7 +30,8 @@ def main(args: argparse.Namespace) -> int:
     except (OSError, RecordingError) as exc:
         raise FormationError(str(exc)) from None
     make_report_dir(out, "report")
-    write_report(run, out, figures=not args.no_figures)
+    write_report(run, out, figures=not args.no_figures,
+                 warn=lambda line: print(f"formation report: warning: {line}", file=sys.stderr))
     if run.metrics.get("rejected_messages"):
         print(f"formation report: warning: {run.metrics['rejected_messages']} malformed message(s) in {path} "
               "were left out", file=sys.stderr)

@@ -26,6 +26,10 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
 
+def _warn(line: str) -> None:
+    print(f"formation sim: warning: {line}", file=sys.stderr)
+
+
 def default_out(name: str) -> Path:
     return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
 
@@ -50,7 +54,7 @@ def main(args: argparse.Namespace) -> int:
     make_report_dir(out, "sim")
     seeds = [args.seed] if args.seed is not None else None
     result = simulate(scenario, seeds=seeds, record=True, progress=Progress(f"sim {scenario.name}"), **common)
-    write_report(run_from_sim(result), out, figures=not args.no_figures)
+    write_report(run_from_sim(result), out, figures=not args.no_figures, warn=_warn)
     m = result.metrics()
     def secs(v):
         return "never (within the run)" if v is None else f"{v} s"
@@ -128,4 +132,4 @@ def _closest_report(scenario, poses, seed: int, m: int, batch_metrics: dict, out
               file=sys.stderr)
     run = run_from_sim(alone)  # (its metrics: alone's, and the closest pair)
     run.metrics["instance"] = m
-    write_report(run, out / f"instance-{m}", figures=not args.no_figures)
+    write_report(run, out / f"instance-{m}", figures=not args.no_figures, warn=_warn)
