@@ -288,10 +288,11 @@ class Scenario:
 
     START_CLEARANCE_NOTE = "starts inside"
 
-    def start_warnings(self) -> list[str]:
-        """One line per start that is already a collision (two bodies closer than r) and per two
-        followers given the same formation slot: legal, since a test may want them, but rarely
-        meant."""
+    def start_warnings(self, dt: float | None = None) -> list[str]:
+        """One line per start that is already a collision (two bodies closer than r), per two
+        followers given the same formation slot, per two slots closer than R, and for observer
+        gains too high for the run's step ``dt`` (default the file's frame period): legal, since a
+        test may want them, but rarely meant."""
         poses, r = self.initial_poses, self.spec.apf.r
         names = ["the leader", *(f"follower {i}" for i in range(1, self.n_followers + 1))]
         points = [(names[k], poses[k, :2]) for k in range(len(names))]
@@ -310,7 +311,19 @@ class Scenario:
                     out.append(f"{self.source}: followers {i + 1} and {j + 1} have the same xi {tuple(xi[i].tolist())}: "
                                "one slot for two robots, the formation cannot settle")
         out += self._slot_warnings()
+        out += self._observer_step_warnings(self.dt if dt is None else dt)
         return out
+
+    def _observer_step_warnings(self, dt: float) -> list[str]:
+        """The Euler step of the observers' eqs. (3)-(4), with the rates relaxed as shipped, is
+        stable on every graph only while dt * Gamma < 2 (agents/core/observer.py; whatever
+        `discretisation`, which is eqs. (5)-(6)'s): beyond, the estimates may run to NaN."""
+        gamma = max(self.spec.observer.gamma)
+        if dt * gamma < 2.0:
+            return []
+        return [f"{self.source}: $.observer.gamma: dt * max(gamma) = {dt * gamma:.3g} (dt = {dt:g} s, gamma = "
+                f"{gamma:g}) is not below 2, where the observers' step is stable on every graph: the estimates "
+                "may diverge (a smaller gamma or dt)"]
 
     def _slot_warnings(self) -> list[str]:
         """Two formation slots (the followers' xi, and the leader's own place, (0, 0)) closer than

@@ -418,3 +418,22 @@ def test_formation_slots_closer_than_R_are_warned_about():
     ]
     on_leader = parse_scenario(BASE.replace("xi = [-1.5, 0.75]", "xi = [0.0, 0.0]"), "l.toml")
     assert on_leader.start_warnings() == [f"l.toml: the slots of the leader and follower 2 are 0 m apart, {tail}"]
+
+
+def test_observer_gains_too_high_for_the_step_are_warned_about_at_load_and_for_dt(tmp_path):
+    """dt * Gamma < 2 keeps the observers' step stable on every graph (README); gamma = 300 at
+    10 ms ran to a final E of NaN without a word."""
+    big = BASE.replace("gamma = [4.0, 4.0, 4.0]", "gamma = [4.0, 300.0, 4.0]")
+    line = ("g.toml: $.observer.gamma: dt * max(gamma) = 3 (dt = 0.01 s, gamma = 300) is not below 2, where the "
+            "observers' step is stable on every graph: the estimates may diverge (a smaller gamma or dt)")
+    assert parse_scenario(big, "g.toml").start_warnings() == [line]
+    sc = parse_scenario(BASE, "ok.toml")
+    assert sc.start_warnings() == [] and sc.start_warnings(dt=0.49) == []
+    assert [w.split(": ", 2)[1] for w in sc.start_warnings(dt=0.5)] == ["$.observer.gamma"]
+    path = tmp_path / "ok.toml"
+    path.write_text(BASE)
+    done = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(path), "--dt", "0.6", "--duration", "1.2",
+                           "--no-figures", "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0
+    assert done.stderr.splitlines()[0].startswith(f"formation sim: warning: {path}: $.observer.gamma: dt * max(gamma) "
+                                                  "= 2.4 (dt = 0.6 s, gamma = 4) is not below 2")
