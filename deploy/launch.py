@@ -808,6 +808,8 @@ def main(args: argparse.Namespace) -> int:
         raise FormationError(f"--port {args.port}: {len(scenario.spec.deploy.hosts)} routers need ports up to {last_port}")
     if args.duration is not None:  # at least one frame, and the leader's reference fine over it all
         scenario.check_run(args.duration, 1.0 / (args.rate or scenario.spec.mocap.rate_hz))
+    else:  # until Ctrl-C: the reference at the ticks of the file's duration (later ones: the leader's own check)
+        scenario.check_ticks(scenario.spec.duration_s, 1.0 / (args.rate or scenario.spec.mocap.rate_hz))
     if args.record is not None:
         check_new_recording(args.record, f"--record {args.record}")
     if not args.headless and (problem := bind_problem(args.host)) is not None:

@@ -25,7 +25,7 @@ from agents.core.errors import FormationError, ParameterError
 from agents.core.graph import Graph, make_graph
 from agents.core.law import LawParams
 from agents.core.observer import ObserverParams
-from agents.core.reference import compile_reference
+from agents.core.reference import REFERENCE_LIMIT, compile_reference
 from agents.wire import MAX_BODIES, MAX_ID
 
 # Every number is bounded: a NaN fails every comparison and inf or 1e308 a bound, so a file
@@ -44,6 +44,8 @@ Speed = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]  # m/s, rad/s (agents.wi
 Pose = tuple[Coord, Coord, Coord]
 Vec2 = tuple[Coord, Coord]
 Range = tuple[Coord, Coord]
+MAX_CHECKED_TICKS = 10_000_000  # a run up to this many ticks gets its reference checked at each before it starts
+TICKS_PER_CHUNK = 1_000_000  # (checked this many at a time: 8 MB arrays)
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._\-]{0,63}$"  # a run directory is named after it
 HOST_PATTERN = r"^[a-z][a-z0-9]{0,7}$"  # it names a network namespace, a directory and a router
 # What a pattern asks for, in words: a decode error says this instead of the regex.
@@ -280,11 +282,42 @@ class Scenario:
 
     def check_run(self, duration: float, dt: float) -> None:
         """A run of ``duration`` s at step ``dt`` (the command line's, or the file's): at least one
-        step long, and the leader's reference fine over all of it (FormationError otherwise)."""
+        step long, and the leader's reference fine over all of it, at its own ticks too
+        (:meth:`check_ticks`; FormationError otherwise)."""
         if duration < dt - 1e-9:
             raise ParameterError(f"a run of {duration:g} s is shorter than its step dt = {dt:g} s")
         if duration > self.spec.duration_s:
             self.check_duration(duration)
+        self.check_ticks(duration, dt)
+
+    def check_ticks(self, duration: float, dt: float) -> None:
+        """The leader's reference at every tick t_k = k dt of a run (and the one after its last,
+        which the leader's last state is predicted for), if it has at most MAX_CHECKED_TICKS: the
+        grid that :meth:`check_duration` probes is not the run's, and 1e-6/(t - 0.3705) is inf at
+        tick 741 of a run at dt = 0.5 ms only (ScenarioError)."""
+        from mocap_sim.sim import tick_count  # (mocap_sim.sim imports this module)
+
+        n = tick_count(duration, dt) + 1
+        if n > MAX_CHECKED_TICKS:
+            return
+        for start in range(0, n, TICKS_PER_CHUNK):
+            self.reference_at(np.arange(start, min(n, start + TICKS_PER_CHUNK)) * dt, dt)
+
+    def reference_at(self, t: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(v_L(t), w_L(t)) at ticks ``t`` of a run at step ``dt``, each finite and within the
+        wire's +-REFERENCE_LIMIT, else ScenarioError naming the field and the tick."""
+        out = []
+        for name, fun in zip(("v", "w"), self.reference(), strict=True):
+            with np.errstate(all="ignore"):  # (the check below says it, in one line)
+                values = fun(t)
+            bad = ~(np.isfinite(values) & (np.abs(values) <= REFERENCE_LIMIT))
+            if bad.any():
+                k = int(np.argmax(bad))
+                raise self._fail(f"$.leader.{name}", f"reference {getattr(self.spec.leader, name)!r} is {values[k]:.6g} "
+                                 f"at t = {t[k]:.9g} s, a tick of the run at dt = {dt:g} s (it must stay finite and "
+                                 f"within +-{REFERENCE_LIMIT:g})")
+            out.append(values)
+        return out[0], out[1]
 
     START_CLEARANCE_NOTE = "starts inside"
 

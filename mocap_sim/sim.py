@@ -217,9 +217,7 @@ def simulate(
     F = np.asfortranarray
 
     t_all = np.arange(n_ticks) * dt
-    v_fun, w_fun = scenario.reference()
-    v_ref = v_fun(np.append(t_all, n_ticks * dt))
-    w_ref = w_fun(np.append(t_all, n_ticks * dt))
+    v_ref, w_ref = scenario.reference_at(np.append(t_all, n_ticks * dt), dt)  # (checked: finite, fit for the wire)
 
     # The law takes any batch shape: a single instance goes without the instance axis (one
     # dimension fewer in every numpy call, which is what a small fleet pays for).

@@ -437,3 +437,39 @@ def test_observer_gains_too_high_for_the_step_are_warned_about_at_load_and_for_d
     assert done.returncode == 0
     assert done.stderr.splitlines()[0].startswith(f"formation sim: warning: {path}: $.observer.gamma: dt * max(gamma) "
                                                   "= 2.4 (dt = 0.6 s, gamma = 4) is not below 2")
+
+
+HIDDEN = BASE.replace('w = "0.5 * sin(pi * t / 4)"', 'w = "1e-6/(t-0.3705)"')  # inf at tick 741 of 0.5 ms only
+HIDDEN_LINE = ("hidden.toml: $.leader.w: reference '1e-6/(t-0.3705)' is inf at t = 0.3705 s, a tick of the run at "
+               "dt = 0.0005 s (it must stay finite and within +-1000)")
+
+
+def test_a_reference_bad_at_a_tick_of_the_run_only_is_refused(monkeypatch):
+    """The load-time check probes a 1 ms grid, not the run's ticks: at dt = 0.5 ms the run got
+    w_L = inf at t = 0.3705 s and NaN from then on, exit 0."""
+    import deploy.scenario
+    from mocap_sim.sim import simulate
+
+    sc = parse_scenario(HIDDEN, "hidden.toml")  # it loads: the 1 ms grid misses it
+    assert sc.spec.leader.w == "1e-6/(t-0.3705)"
+    with pytest.raises(ScenarioError) as exc:
+        sc.check_run(2.0, 0.0005)
+    assert str(exc.value) == HIDDEN_LINE
+    simulate(sc, duration=2.0)  # at the file's 10 ms no tick meets it
+    # a run too long to check beforehand: the simulation checks the values it evaluates anyway
+    monkeypatch.setattr(deploy.scenario, "MAX_CHECKED_TICKS", 10)
+    sc.check_run(2.0, 0.0005)
+    with pytest.raises(ScenarioError) as exc:
+        simulate(sc, dt=0.0005, duration=2.0)
+    assert str(exc.value) == HIDDEN_LINE
+
+
+def test_formation_run_refuses_a_reference_bad_at_one_of_its_ticks_before_it_starts(tmp_path):
+    path = tmp_path / "hidden.toml"
+    path.write_text(HIDDEN)
+    for extra in (["--duration", "2"], []):  # (without --duration: the ticks of the file's duration)
+        done = subprocess.run([sys.executable, "-m", "deploy.cli", "run", str(path), "--headless", "--rate", "2000",
+                               "--run-dir", str(tmp_path / "run"), *extra], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 2
+        assert done.stderr.splitlines() == [f"formation run: error: {tmp_path}/{HIDDEN_LINE}"]
+        assert not (tmp_path / "run").exists()
