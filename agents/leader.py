@@ -5,12 +5,16 @@ It drives on the scenario's reference inputs v_L(t), w_L(t): on mocap frame k it
 one tick along the exact arc of eq. (2), with v_L(t_k+1), w_L(t_k+1) and the rates of eq. (2)),
 which the pinned followers use at tick k+1. Without a fresh own pose for longer than the pose
 timeout it commands zero, like a follower, and publishes a state standing still (v = w = 0).
+A reference that is not finite or leaves the wire's range at a tick (`formation run` checks the
+ticks of a run before it starts, up to 1e7 of them) stops it the same way, for the rest of the
+run, with one error line: a message out of range would be dropped by every receiver.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 import threading
 import time
 
@@ -20,6 +24,7 @@ import zenoh
 from agents import wire
 from agents.core.law import pose_is_stale
 from agents.core.observer import leader_rates
+from agents.core.reference import REFERENCE_LIMIT
 from agents.core.unicycle import unicycle_step
 from agents.transport import StopFlag, add_zenoh_args, run_client
 
@@ -40,6 +45,28 @@ class LeaderNode:
         self.inbox = wire.Inbox(wire.MocapFrame, log)
         self.lock = threading.Condition()
         self.frame: wire.MocapFrame | None = None
+        self.halted: str | None = None  # why the reference stopped the leader, if it did
+
+    def reference_at(self, t: float) -> tuple[float, float] | None:
+        """(v_L(t), w_L(t)), or None (once with an error line, then for the rest of the run) when
+        either is not finite or beyond the wire's +-REFERENCE_LIMIT."""
+        if self.halted is not None:
+            return None
+        try:
+            with np.errstate(all="ignore"):
+                v, w = float(self.v_ref(t)), float(self.w_ref(t))
+        except (ArithmeticError, ValueError) as exc:  # a user expression: whatever it raises, no crash
+            v = w = math.nan
+            self.halted = f"cannot be evaluated ({exc})"
+        for name, value in (("v", v), ("w", w)):
+            if self.halted is None and not (math.isfinite(value) and abs(value) <= REFERENCE_LIMIT):
+                self.halted = f"$.leader.{name} is {value:.6g}"
+        if self.halted is None:
+            return v, w
+        self.halted = (f"{self.sc.source}: the leader's reference at t = {t:.9g} s: {self.halted} (it must stay finite "
+                       f"and within +-{REFERENCE_LIMIT:g}): stopping the leader for the rest of the run")
+        log.error("%s", self.halted)
+        return None
 
     def on_frame(self, sample: zenoh.Sample) -> None:
         msg = self.inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
@@ -54,23 +81,22 @@ class LeaderNode:
         self.dt = frame.dt
         if t < self.last_stamp - 1e-9:  # the world was reset: no pose of the new run yet
             self.pose_stamp = -np.inf
+            self.halted = None  # (a new run: its reference is checked afresh)
         self.last_stamp = t
         for body in frame.bodies:
             if body.id == wire.LEADER_ID and body.valid:
                 self.pose[:] = (body.x, body.y, body.theta)
                 self.pose_stamp = t
-        v = float(self.v_ref(t))
-        w = float(self.w_ref(t))
-        blind = pose_is_stale(t - self.pose_stamp, self.pose_timeout_frames * self.dt, self.dt)
-        if blind:
-            v_cmd = w_cmd = 0.0
-        else:
-            v_cmd, w_cmd = v, w
+        now, then = self.reference_at(t), self.reference_at(t + self.dt)
+        # blind, or halted by a reference gone out of range: it stands (a state standing still too)
+        blind = now is None or then is None or pose_is_stale(t - self.pose_stamp, self.pose_timeout_frames * self.dt,
+                                                              self.dt)
+        v_cmd, w_cmd = (0.0, 0.0) if blind else now
         pred = unicycle_step(self.pose, np.asarray(v_cmd), np.asarray(w_cmd), self.dt)
         # The state it will have at t_k+1: moving on its reference, or, blind, standing (eqs. (4)-(5)
         # take the leader's actual rates and speeds; the reference's would tell the pinned followers
         # that a stopped leader drives on).
-        v_next, w_next = (0.0, 0.0) if blind else (float(self.v_ref(t + self.dt)), float(self.w_ref(t + self.dt)))
+        v_next, w_next = (0.0, 0.0) if blind else then
         state = np.array([*pred, v_next, w_next])
         rates = leader_rates(state)
         wall = time.time()

@@ -43,3 +43,44 @@ def test_a_blind_leader_stops_and_says_it_stands_still(scenarios_dir):
     assert np.array_equal([again.x, again.y, again.theta], pose)  # it stands: at its last pose seen
     cmd, state = node.step(_frame(sc, k + 2, True))  # its pose is back: it drives on
     assert cmd.v == float(v_ref((k + 2) * sc.dt)) and state.v == float(v_ref((k + 3) * sc.dt))
+
+
+def test_a_reference_that_leaves_the_wire_at_a_tick_stops_the_leader_with_one_line(caplog):
+    """1e-6/(t - 0.3705) passes the load-time check (a 1 ms grid) and is inf at tick 741 of a
+    run at 2 kHz: the leader published messages every receiver drops (w = inf). It stands
+    instead, says so once, and every message it sends decodes."""
+    import logging
+
+    import msgspec
+
+    from deploy.scenario import parse_scenario
+
+    sc = parse_scenario("""
+name = "hidden"
+duration_s = 1.0
+[leader]
+pose = [0.0, 0.0, 0.0]
+v = "0.1"
+w = "1e-6/(t-0.3705)"
+[[followers]]
+id = 1
+pose = [-1.0, 0.0, 0.0]
+xi = [-1.0, 0.0]
+[graph]
+pinned = [1]
+[mocap]
+rate_hz = 2000.0
+""", "hidden.toml")
+    node = LeaderNode(sc)
+    decode_cmd, decode_state = msgspec.msgpack.Decoder(wire.Command), msgspec.msgpack.Decoder(wire.LeaderState)
+    sent = []
+    with caplog.at_level(logging.ERROR, logger="formation.leader"):
+        for k in range(760):
+            cmd, state = node.step(_frame(sc, k, True))
+            sent.append((decode_cmd.decode(wire.encode(cmd)), decode_state.decode(wire.encode(state))))
+    # tick 740 publishes the state for t = 0.3705 s: from there on it stands
+    assert sent[739][0].v == 0.1 and sent[739][1].v == 0.1
+    assert all((c.v, c.w, s.v, s.w, s.dx, s.dy, s.dtheta) == (0.0,) * 7 for c, s in sent[740:])
+    errors = [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR]
+    assert len(errors) == 1
+    assert errors[0].startswith("hidden.toml: the leader's reference at t = 0.3705 s: $.leader.w is inf")
