@@ -42,9 +42,11 @@ _FLEET = re.compile(r"[A-Za-z0-9_\-]+")
 
 # Constrained floats: msgspec checks them in C while decoding, and a NaN fails every comparison,
 # so NaN, inf and absurd values are rejected at decode time. Bounds are generous physical limits.
-Coord = Annotated[float, msgspec.Meta(ge=-1e4, le=1e4)]  # m
+COORD_LIMIT = 1e4  # m: |x|, |y| a message carries
+RATE_LIMIT = 1e3  # m/s, rad/s: |v|, |w| and rates a message carries
+Coord = Annotated[float, msgspec.Meta(ge=-COORD_LIMIT, le=COORD_LIMIT)]  # m
 Angle = Annotated[float, msgspec.Meta(ge=-10.0, le=10.0)]  # rad (wrapped values are in (-pi, pi])
-Rate = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]  # m/s, rad/s and their rates
+Rate = Annotated[float, msgspec.Meta(ge=-RATE_LIMIT, le=RATE_LIMIT)]  # m/s, rad/s and their rates
 Time = Annotated[float, msgspec.Meta(ge=-1e12, le=1e12)]  # s (simulated or wall clock)
 Number = Annotated[float, msgspec.Meta(ge=-1e12, le=1e12)]  # anything else that must be finite
 

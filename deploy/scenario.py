@@ -26,7 +26,7 @@ from agents.core.graph import Graph, make_graph
 from agents.core.law import LawParams
 from agents.core.observer import ObserverParams
 from agents.core.reference import REFERENCE_LIMIT, compile_reference
-from agents.wire import MAX_BODIES, MAX_ID
+from agents.wire import COORD_LIMIT, MAX_BODIES, MAX_ID, RATE_LIMIT
 
 # Every number is bounded: a NaN fails every comparison and inf or 1e308 a bound, so a file
 # that would run to NaN is refused at decode time. The bounds are generous physical limits, those
@@ -532,7 +532,10 @@ class Scenario:
         c = spec.controller
         ctl = ControllerParams(
             name=controller or c.name, alpha=c.alpha, beta=c.beta, kx=c.kx, ky=c.ky, ktheta=c.ktheta,
-            c1=c.c1, c2=c.c2, gamma=c.gamma, v_max=c.v_max, w_max=c.w_max,
+            c1=c.c1, c2=c.c2, gamma=c.gamma,
+            # never beyond the wire's speeds: a command of |v| > 1e3 (v_max = inf) is dropped by the
+            # mocap every tick, and `formation sim` and the fleet must drive the same
+            v_max=min(c.v_max, RATE_LIMIT), w_max=min(c.w_max, RATE_LIMIT),
         )
         step = dt if dt is not None else self.dt
         return LawParams(

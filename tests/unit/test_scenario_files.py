@@ -473,3 +473,20 @@ def test_formation_run_refuses_a_reference_bad_at_one_of_its_ticks_before_it_sta
         assert done.returncode == 2
         assert done.stderr.splitlines() == [f"formation run: error: {tmp_path}/{HIDDEN_LINE}"]
         assert not (tmp_path / "run").exists()
+
+
+def test_unsaturated_actuators_stop_at_the_wires_speeds():
+    """v_max = inf let a follower far from its slot command |v| > 1e3 m/s, which the mocap drops as
+    invalid every tick (the fleet stalled where `formation sim` drove on): the law's limits are
+    the wire's at most, the same in both."""
+    from mocap_sim.sim import simulate
+
+    far = BASE.replace("pose = [-1.5, 1.5, 1.0]", "pose = [-9000.0, 1.5, 1.0]").replace("duration_s = 40.0",
+                                                                                         "duration_s = 0.5")
+    sc = parse_scenario(far, "far.toml")
+    assert sc.spec.controller.v_max == np.inf and sc.spec.controller.w_max == np.inf  # (the file allows it)
+    ctl = sc.law_params().controller
+    assert (ctl.v_max, ctl.w_max) == (1e3, 1e3)
+    assert simulate(sc).max_abs_v[0] == 1e3  # it was 9000 and more
+    sat = parse_scenario(BASE.replace("v_max = inf", "v_max = 0.5"), "s.toml").law_params().controller
+    assert sat.v_max == 0.5
