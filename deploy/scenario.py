@@ -25,7 +25,8 @@ from agents.core.errors import FormationError, ParameterError
 from agents.core.graph import Graph, make_graph
 from agents.core.law import LawParams
 from agents.core.observer import ObserverParams
-from agents.core.reference import REFERENCE_LIMIT, compile_reference
+from agents.core.reference import REFERENCE_LIMIT, compile_reference, probe_grid
+from agents.core.unicycle import unicycle_step
 from agents.wire import COORD_LIMIT, MAX_BODIES, MAX_ID, RATE_LIMIT
 
 # Every number is bounded: a NaN fails every comparison and inf or 1e308 a bound, so a file
@@ -279,6 +280,34 @@ class Scenario:
             except FormationError as exc:
                 where = "" if what == "$.duration_s" else f" (over {what} {duration:g} s)"
                 raise self._fail(f"$.leader.{name}", f"{exc}{where}") from None
+        if (problem := self.leader_path_problem(duration)) is not None:
+            where = "" if what == "$.duration_s" else f" (over {what} {duration:g} s)"
+            raise self._fail("$.leader", f"{problem}{where}")
+
+    def leader_path_problem(self, duration: float) -> str | None:
+        """Why the leader's path over a run of ``duration`` s leaves the positions the wire
+        carries (+-COORD_LIMIT, less the room its formation takes: max |xi| + R), or None. The
+        path: its start pose driven on its reference, the exact arc of eq. (2) over each step of
+        the grid its reference is checked on (where every frame would be dropped by every receiver,
+        and the run stall)."""
+        t = probe_grid(duration)
+        v_fun, w_fun = self.reference()
+        v, w = v_fun(t[:-1]), w_fun(t[:-1])  # (finite: checked over the same grid)
+        h = float(t[1] - t[0]) if len(t) > 1 else 0.0
+        x0, y0, theta0 = self.initial_poses[0]
+        theta = theta0 + h * np.concatenate(([0.0], np.cumsum(w)))[:-1]  # heading at each step's start
+        step = unicycle_step(np.column_stack((np.zeros_like(theta), np.zeros_like(theta), theta)), v, w, h)
+        xy = np.array([x0, y0]) + np.concatenate((np.zeros((1, 2)), np.cumsum(step[:, :2], axis=0)))
+        room = float(np.hypot(*self.xi.T).max()) + self.spec.apf.R
+        limit = COORD_LIMIT - room
+        out = np.abs(xy).max(axis=1) > limit
+        if not out.any():
+            return None
+        k = int(np.argmax(out))
+        x, y = xy[k]
+        return (f"the leader's path {'starts' if k == 0 else 'goes'} beyond |x|, |y| <= {limit:g} m at t = {t[k]:.3f} s "
+                f"(at ({x:.6g}, {y:.6g})): the wire carries positions within +-{COORD_LIMIT:g} m, less the room of its "
+                f"formation (max |xi| + R = {room:g} m)")
 
     def check_run(self, duration: float, dt: float) -> None:
         """A run of ``duration`` s at step ``dt`` (the command line's, or the file's): at least one

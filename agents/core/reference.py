@@ -41,6 +41,12 @@ PROBE_STEP_S = 1e-3  # the reference is checked on this grid over the scenario's
 PROBE_POINTS_MAX = 200_001  # or on this many points for a very long one (a coarser grid)
 
 
+def probe_grid(duration: float) -> npt.NDArray[np.float64]:
+    """The times a reference is checked at over [0, duration]: a PROBE_STEP_S grid, or
+    PROBE_POINTS_MAX points for a very long run."""
+    return np.linspace(0.0, duration, min(int(round(duration / PROBE_STEP_S)) + 1, PROBE_POINTS_MAX))
+
+
 def compile_reference(text: str, *, duration: float | None = None) -> Reference:
     """Compile an expression of t into a vectorised function t -> value.
 
@@ -106,7 +112,7 @@ def compile_reference(text: str, *, duration: float | None = None) -> Reference:
         k = int(np.argmax(~np.isfinite(probe)))
         raise ParameterError(f"reference {text!r} is {probe[k]:.6g} at t = {probe_t[k]:.3f} s (it must stay finite)")
     if duration is not None:
-        grid = np.linspace(0.0, duration, min(int(round(duration / PROBE_STEP_S)) + 1, PROBE_POINTS_MAX))
+        grid = probe_grid(duration)
         with np.errstate(all="ignore"):
             values = reference(grid)
         bad = ~(np.isfinite(values) & (np.abs(values) <= REFERENCE_LIMIT))

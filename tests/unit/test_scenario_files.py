@@ -80,6 +80,15 @@ BAD = {
     "capital-host": (BASE + '\n[deploy]\nhosts = ["h0", "Lab2"]\n',
                      r"\$\.deploy\.hosts\[1\]: Expected 1 to 8 lowercase letters or digits, starting with a letter, "
                      r"got 'Lab2'$"),
+    # a leader driven off the positions the wire carries: every process drops the frames, and the
+    # launcher said "no frames for 95 s" for ever (+-1e4 m, less max |xi| + R = 1.677 + 0.6 m)
+    "leader-off-the-wire": (BASE.replace("pose = [2.0, 0.0, 0.6]", "pose = [9990.0, 0.0, 0.0]")
+                            .replace('v = "0.6 * tanh(t)"', 'v = "10"').replace('w = "0.5 * sin(pi * t / 4)"', 'w = "0"'),
+                            r"\$\.leader: the leader's path goes beyond \|x\|, \|y\| <= 9997\.72 m at t = 0\.773 s "
+                            r"\(at \(9997\.73, 0\)\): the wire carries positions within \+-10000 m, less the room of its "
+                            r"formation \(max \|xi\| \+ R = 2\.27705 m\)$"),
+    "leader-starts-off-the-wire": (BASE.replace("pose = [2.0, 0.0, 0.6]", "pose = [-9999.0, 0.0, 0.0]"),
+                                   r"\$\.leader: the leader's path starts beyond .* at t = 0\.000 s \(at \(-9999, 0\)\)"),
     "integer-power-tower": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "9**9**9"'), r"\$\.leader\.v: reference .* overflows a float"),
     "long-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "-" * 5000 + 't"'),
                        r"\$\.leader\.v: reference of 5001 characters: at most 1000"),
@@ -490,3 +499,14 @@ def test_unsaturated_actuators_stop_at_the_wires_speeds():
     assert simulate(sc).max_abs_v[0] == 1e3  # it was 9000 and more
     sat = parse_scenario(BASE.replace("v_max = inf", "v_max = 0.5"), "s.toml").law_params().controller
     assert sat.v_max == 0.5
+
+
+def test_a_longer_run_than_the_file_checks_the_leaders_path_over_it():
+    """Straight on at 0.6 m/s from x = 2 m the leader is within the wire's positions for the file's
+    40 s, not for 20000 s."""
+    sc = parse_scenario(BASE.replace('w = "0.5 * sin(pi * t / 4)"', 'w = "0"').replace("pose = [2.0, 0.0, 0.6]",
+                                                                                       "pose = [2.0, 0.0, 0.0]"), "s.toml")
+    with pytest.raises(ScenarioError, match=r"^s\.toml: \$\.leader: the leader's path goes beyond \|x\|, \|y\| <= "
+                                            r"9997\.72 m at t = 1666\d\.\d+ s .*\(over --duration 20000 s\)$"):
+        sc.check_run(20000.0, 0.01)
+    sc.check_run(16000.0, 0.01)
