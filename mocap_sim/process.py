@@ -41,6 +41,23 @@ FRAME_WALL_KEPT = 200  # ticks whose publication time is kept, to time late comm
 LATENCY_KEPT = 200_000  # latency samples kept per robot for the statistics (the newest: ~33 min at 100 Hz)
 
 
+class WorldOutOfRange(RuntimeError):
+    """A body of the frame about to go out is beyond the positions a frame carries."""
+
+
+def out_of_range_problem(body_ids: list[int], poses: np.ndarray) -> str | None:
+    """Why a frame of these (B, 3) poses could not be read by anyone (a body beyond
+    +-wire.COORD_LIMIT, or not a number: every receiver drops the whole frame), or None."""
+    bad = ~(np.abs(poses[:, :2]) <= wire.COORD_LIMIT).all(axis=1) | ~np.isfinite(poses[:, 2])
+    if not bad.any():
+        return None
+    k = int(np.argmax(bad))
+    x, y, _ = poses[k]
+    more = f" (and {int(bad.sum()) - 1} other bodies)" if bad.sum() > 1 else ""
+    return (f"body {body_ids[k]} is at ({x:.6g}, {y:.6g}){more}, beyond the +-{wire.COORD_LIMIT:g} m a frame "
+            "carries: ending the run (every receiver would drop every frame)")
+
+
 class MocapNode:
     def __init__(self, scenario, *, rate_hz: float | None = None, speed: float = 1.0, lockstep: bool = False,
                  duration: float | None = None, cmd_timeout_frames: int = 3, lockstep_timeout_s: float = 2.0,
@@ -71,6 +88,7 @@ class MocapNode:
         self.ctl_inbox = wire.Inbox(wire.MocapControl, log, check_seq=False)
         self.presence = Presence(wire.alive_prefix(self.fleet), self._on_presence)
         self.paused = False
+        self.failure: str | None = None  # why the run ended early (a body beyond the wire's positions)
         self.dropout_until: dict[int, float] = {}
         self.applied_seq: dict[int, int] = {r: -1 for r in self.robot_ids}
         self.tick = 0
@@ -168,6 +186,8 @@ class MocapNode:
     # -- ticks ------------------------------------------------------------------------------
     def make_frame(self, wall: float) -> wire.MocapFrame:
         poses, valid = self.world.frame()
+        if (problem := out_of_range_problem(self.body_ids, poses[0])) is not None:
+            raise WorldOutOfRange(f"tick {self.tick}, t = {self.t:.3f} s: {problem}")
         bodies = []
         for k, bid in enumerate(self.body_ids):
             ok = bool(valid[0, k]) and self.t >= self.dropout_until.get(bid, -math.inf)
@@ -255,7 +275,12 @@ class MocapNode:
                     self.frame_wall[self.tick] = wall
                     self.frame_wall.pop(self.tick - FRAME_WALL_KEPT, None)
                     self.cmd_for_tick = {}
-                frame = self.make_frame(wall)
+                try:
+                    frame = self.make_frame(wall)
+                except WorldOutOfRange as exc:  # a diverging fleet: say so, end the run (exit 1)
+                    self.failure = str(exc)
+                    log.error("%s", exc)
+                    break
                 pub.put(wire.encode(frame))
                 # A pause takes effect at a frame: a tick whose frame went out unpaused is finished
                 # (its commands applied, the world stepped) even if the pause comes during it, so
@@ -398,4 +423,4 @@ def main(args: argparse.Namespace) -> int:
                 Path(args.stats).write_text(json.dumps(node.stats(), indent=2))
 
     run_client(args, run)
-    return 0
+    return 1 if node.failure is not None else 0  # (the launcher reports a mocap that exits non-zero)

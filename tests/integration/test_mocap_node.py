@@ -6,6 +6,7 @@ from __future__ import annotations
 import threading
 import time
 
+import msgspec
 import pytest
 import zenoh
 
@@ -73,3 +74,53 @@ def test_a_reset_clears_blackouts_and_unknown_bodies_are_refused(endpoint, scena
         stop.set()
         thread.join(timeout=10)
     assert not thread.is_alive()
+
+
+EDGE = """
+name = "edge"
+duration_s = 5.0
+[leader]
+pose = [0.0, 0.0, 0.0]
+[[followers]]
+id = 1
+pose = [9995.0, 0.0, 0.0]
+xi = [-1.0, 0.0]
+[graph]
+pinned = [1]
+"""
+
+
+def test_a_body_driven_beyond_the_wires_positions_ends_the_run_in_one_error_line(endpoint, tmp_path):
+    """A frame with a body beyond +-1e4 m is dropped by every receiver: the mocap published such
+    frames for ever (the launcher: "no frames for 95 s"). A real `formation mocap` process, a
+    follower driven off the edge at 1000 m/s (10 m a tick): it says so and exits 1."""
+    import subprocess
+    import sys
+
+    scenario = tmp_path / "edge.toml"
+    scenario.write_text(EDGE)
+    frames = []
+    decoder = msgspec.msgpack.Decoder(wire.MocapFrame)
+    with open_client([endpoint]) as client:
+        key = wire.cmd_key("default", 1)
+
+        def on_frame(sample):
+            frame = decoder.decode(sample.payload.to_bytes())  # (a frame out of range would raise here)
+            frames.append(frame)
+            client.put(key, wire.encode(wire.Command(version=wire.PROTOCOL_VERSION, sender=1, seq=frame.seq,
+                                                     stamp=frame.stamp, wall=time.time(), v=1000.0, w=0.0,
+                                                     frame_wall=frame.wall)))
+
+        sub = client.declare_subscriber(wire.frame_key("default"), on_frame)
+        try:
+            proc = subprocess.run([sys.executable, "-m", "deploy.cli", "mocap", str(scenario), "--router", endpoint,
+                                   "--start-timeout", "0", "--duration", "5"],
+                                  capture_output=True, text=True, timeout=60)
+        finally:
+            sub.undeclare()
+    assert proc.returncode == 1, proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if " ERROR " in line]
+    assert len(errors) == 1, proc.stderr
+    assert "body 1 is at (10005, 0), beyond the +-10000 m a frame carries: ending the run" in errors[0]
+    assert "Traceback" not in proc.stderr
+    assert frames and max(b.x for f in frames for b in f.bodies) <= 1e4

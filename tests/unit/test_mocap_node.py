@@ -131,3 +131,17 @@ def test_a_mocap_told_to_wait_forever_waits_for_every_robot_and_says_who_is_miss
     assert len(said) >= 30 and said[0] >= 10 and all(b - a >= 10 for a, b in zip(said, said[1:]))
     assert caplog.records[-1].getMessage() == "all of 0, 1, 2, 3 alive: starting"
     assert not any("starting without" in r.getMessage() for r in caplog.records)
+
+
+def test_a_frame_with_a_body_beyond_the_wire_is_not_made(scenarios_dir):
+    """Every receiver would drop it (wire.Coord): make_frame refuses it, naming the body."""
+    sc = load_scenario(scenarios_dir / "paper-avoidance.toml")
+    node = mocap_process.MocapNode(sc)
+    node.world.robots[0, 2, :2] = (3.0, -10000.5)
+    node.world.robots[0, 3, 2] = np.nan
+    with pytest.raises(mocap_process.WorldOutOfRange, match=r"^tick 0, t = 0\.000 s: body 2 is at \(3, -10000\.5\) "
+                                                            r"\(and 1 other bodies\), beyond the \+-10000 m"):
+        node.make_frame(0.0)
+    node.world.robots[0, 2:, :] = 0.0
+    node.world.step(node.dt)  # (a frame is made once a tick)
+    assert len(node.make_frame(0.0).bodies) == sc.n_bodies  # in range: fine
