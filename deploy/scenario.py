@@ -25,8 +25,9 @@ from agents.core.errors import FormationError, ParameterError
 from agents.core.graph import Graph, make_graph
 from agents.core.law import LawParams
 from agents.core.observer import ObserverParams
-from agents.core.reference import compile_reference
-from agents.wire import MAX_BODIES, MAX_ID
+from agents.core.reference import REFERENCE_LIMIT, compile_reference, probe_grid
+from agents.core.unicycle import unicycle_step
+from agents.wire import COORD_LIMIT, MAX_BODIES, MAX_ID, RATE_LIMIT
 
 # Every number is bounded: a NaN fails every comparison and inf or 1e308 a bound, so a file
 # that would run to NaN is refused at decode time. The bounds are generous physical limits, those
@@ -44,6 +45,8 @@ Speed = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]  # m/s, rad/s (agents.wi
 Pose = tuple[Coord, Coord, Coord]
 Vec2 = tuple[Coord, Coord]
 Range = tuple[Coord, Coord]
+MAX_CHECKED_TICKS = 10_000_000  # a run up to this many ticks gets its reference checked at each before it starts
+TICKS_PER_CHUNK = 1_000_000  # (checked this many at a time: 8 MB arrays)
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._\-]{0,63}$"  # a run directory is named after it
 HOST_PATTERN = r"^[a-z][a-z0-9]{0,7}$"  # it names a network namespace, a directory and a router
 # What a pattern asks for, in words: a decode error says this instead of the regex.
@@ -277,21 +280,81 @@ class Scenario:
             except FormationError as exc:
                 where = "" if what == "$.duration_s" else f" (over {what} {duration:g} s)"
                 raise self._fail(f"$.leader.{name}", f"{exc}{where}") from None
+        if (problem := self.leader_path_problem(duration)) is not None:
+            where = "" if what == "$.duration_s" else f" (over {what} {duration:g} s)"
+            raise self._fail("$.leader", f"{problem}{where}")
+
+    def leader_path_problem(self, duration: float) -> str | None:
+        """Why the leader's path over a run of ``duration`` s leaves the positions the wire
+        carries (+-COORD_LIMIT, less the room its formation takes: max |xi| + R), or None. The
+        path: its start pose driven on its reference, the exact arc of eq. (2) over each step of
+        the grid its reference is checked on (where every frame would be dropped by every receiver,
+        and the run stall)."""
+        t = probe_grid(duration)
+        v_fun, w_fun = self.reference()
+        v, w = v_fun(t[:-1]), w_fun(t[:-1])  # (finite: checked over the same grid)
+        h = float(t[1] - t[0]) if len(t) > 1 else 0.0
+        x0, y0, theta0 = self.initial_poses[0]
+        theta = theta0 + h * np.concatenate(([0.0], np.cumsum(w)))[:-1]  # heading at each step's start
+        step = unicycle_step(np.column_stack((np.zeros_like(theta), np.zeros_like(theta), theta)), v, w, h)
+        xy = np.array([x0, y0]) + np.concatenate((np.zeros((1, 2)), np.cumsum(step[:, :2], axis=0)))
+        room = float(np.hypot(*self.xi.T).max()) + self.spec.apf.R
+        limit = COORD_LIMIT - room
+        out = np.abs(xy).max(axis=1) > limit
+        if not out.any():
+            return None
+        k = int(np.argmax(out))
+        x, y = xy[k]
+        return (f"the leader's path {'starts' if k == 0 else 'goes'} beyond |x|, |y| <= {limit:g} m at t = {t[k]:.3f} s "
+                f"(at ({x:.6g}, {y:.6g})): the wire carries positions within +-{COORD_LIMIT:g} m, less the room of its "
+                f"formation (max |xi| + R = {room:g} m)")
 
     def check_run(self, duration: float, dt: float) -> None:
         """A run of ``duration`` s at step ``dt`` (the command line's, or the file's): at least one
-        step long, and the leader's reference fine over all of it (FormationError otherwise)."""
+        step long, and the leader's reference fine over all of it, at its own ticks too
+        (:meth:`check_ticks`; FormationError otherwise)."""
         if duration < dt - 1e-9:
             raise ParameterError(f"a run of {duration:g} s is shorter than its step dt = {dt:g} s")
         if duration > self.spec.duration_s:
             self.check_duration(duration)
+        self.check_ticks(duration, dt)
+
+    def check_ticks(self, duration: float, dt: float) -> None:
+        """The leader's reference at every tick t_k = k dt of a run (and the one after its last,
+        which the leader's last state is predicted for), if it has at most MAX_CHECKED_TICKS: the
+        grid that :meth:`check_duration` probes is not the run's, and 1e-6/(t - 0.3705) is inf at
+        tick 741 of a run at dt = 0.5 ms only (ScenarioError)."""
+        from mocap_sim.sim import tick_count  # (mocap_sim.sim imports this module)
+
+        n = tick_count(duration, dt) + 1
+        if n > MAX_CHECKED_TICKS:
+            return
+        for start in range(0, n, TICKS_PER_CHUNK):
+            self.reference_at(np.arange(start, min(n, start + TICKS_PER_CHUNK)) * dt, dt)
+
+    def reference_at(self, t: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(v_L(t), w_L(t)) at ticks ``t`` of a run at step ``dt``, each finite and within the
+        wire's +-REFERENCE_LIMIT, else ScenarioError naming the field and the tick."""
+        out = []
+        for name, fun in zip(("v", "w"), self.reference(), strict=True):
+            with np.errstate(all="ignore"):  # (the check below says it, in one line)
+                values = fun(t)
+            bad = ~(np.isfinite(values) & (np.abs(values) <= REFERENCE_LIMIT))
+            if bad.any():
+                k = int(np.argmax(bad))
+                raise self._fail(f"$.leader.{name}", f"reference {getattr(self.spec.leader, name)!r} is {values[k]:.6g} "
+                                 f"at t = {t[k]:.9g} s, a tick of the run at dt = {dt:g} s (it must stay finite and "
+                                 f"within +-{REFERENCE_LIMIT:g})")
+            out.append(values)
+        return out[0], out[1]
 
     START_CLEARANCE_NOTE = "starts inside"
 
-    def start_warnings(self) -> list[str]:
-        """One line per start that is already a collision (two bodies closer than r) and per two
-        followers given the same formation slot: legal, since a test may want them, but rarely
-        meant."""
+    def start_warnings(self, dt: float | None = None) -> list[str]:
+        """One line per start that is already a collision (two bodies closer than r), per two
+        followers given the same formation slot, per two slots closer than R, and for observer
+        gains too high for the run's step ``dt`` (default the file's frame period): legal, since a
+        test may want them, but rarely meant."""
         poses, r = self.initial_poses, self.spec.apf.r
         names = ["the leader", *(f"follower {i}" for i in range(1, self.n_followers + 1))]
         points = [(names[k], poses[k, :2]) for k in range(len(names))]
@@ -309,6 +372,35 @@ class Scenario:
                 if np.array_equal(xi[i], xi[j]):
                     out.append(f"{self.source}: followers {i + 1} and {j + 1} have the same xi {tuple(xi[i].tolist())}: "
                                "one slot for two robots, the formation cannot settle")
+        out += self._slot_warnings()
+        out += self._observer_step_warnings(self.dt if dt is None else dt)
+        return out
+
+    def _observer_step_warnings(self, dt: float) -> list[str]:
+        """The Euler step of the observers' eqs. (3)-(4), with the rates relaxed as shipped, is
+        stable on every graph only while dt * Gamma < 2 (agents/core/observer.py; whatever
+        `discretisation`, which is eqs. (5)-(6)'s): beyond, the estimates may run to NaN."""
+        gamma = max(self.spec.observer.gamma)
+        if dt * gamma < 2.0:
+            return []
+        return [f"{self.source}: $.observer.gamma: dt * max(gamma) = {dt * gamma:.3g} (dt = {dt:g} s, gamma = "
+                f"{gamma:g}) is not below 2, where the observers' step is stable on every graph: the estimates "
+                "may diverge (a smaller gamma or dt)"]
+
+    def _slot_warnings(self) -> list[str]:
+        """Two formation slots (the followers' xi, and the leader's own place, (0, 0)) closer than
+        R (two followers' same xi has its own line): the APF keeps the robots off them, so E(t) does not settle (the
+        warning `formation new` gives for a --spacing not above R)."""
+        R = self.spec.apf.R
+        slots = [("the leader", np.zeros(2)), *((f"follower {i + 1}", x) for i, x in enumerate(self.xi))]
+        out = []
+        for a in range(len(slots)):
+            for b in range(a + 1, len(slots)):
+                d = float(np.hypot(*(slots[a][1] - slots[b][1])))
+                if d < R and (a == 0 or d > 0):
+                    out.append(f"{self.source}: the slots of {slots[a][0]} and {slots[b][0]} are {d:.3g} m apart, "
+                               f"closer than R = {R:g} m: robots in their slots repel each other, so the formation "
+                               "cannot settle")
         return out
 
     # -- derived ----------------------------------------------------------------------------
@@ -444,6 +536,13 @@ class Scenario:
         """(v_L(t), w_L(t)) as vectorised functions."""
         return compile_reference(self.spec.leader.v), compile_reference(self.spec.leader.w)
 
+    def gain_mode(self, controller: str | None = None, gain: str | None = None) -> str:
+        """The APF gain mode a run uses (metrics.json's ``gain``): "static" or "dynamic", or "none"
+        for a law without the APF (kanayama, jiang, proposed-no-apf), whatever ``[apf] gain`` says."""
+        if ControllerParams(name=controller or self.spec.controller.name).uses_apf:
+            return gain or self.spec.apf.gain
+        return "none"
+
     def law_params(
         self, *, dt: float | None = None, controller: str | None = None, gain: str | None = None
     ) -> LawParams:
@@ -462,7 +561,10 @@ class Scenario:
         c = spec.controller
         ctl = ControllerParams(
             name=controller or c.name, alpha=c.alpha, beta=c.beta, kx=c.kx, ky=c.ky, ktheta=c.ktheta,
-            c1=c.c1, c2=c.c2, gamma=c.gamma, v_max=c.v_max, w_max=c.w_max,
+            c1=c.c1, c2=c.c2, gamma=c.gamma,
+            # never beyond the wire's speeds: a command of |v| > 1e3 (v_max = inf) is dropped by the
+            # mocap every tick, and `formation sim` and the fleet must drive the same
+            v_max=min(c.v_max, RATE_LIMIT), w_max=min(c.w_max, RATE_LIMIT),
         )
         step = dt if dt is not None else self.dt
         return LawParams(
@@ -500,6 +602,8 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         for pattern, words in PATTERN_WORDS.items():
             if msg == f"Expected `str` matching regex {pattern!r}":
                 msg = f"Expected {words}, got {_value_at(raw, path)!r}"
+        if re.fullmatch(r"Expected `(float|int)` [<>]=? \S+", msg):  # a number out of its bounds: which one
+            msg += f", got {_short_repr(_value_at(raw, path))}"
         raise ScenarioError(f"{source}: {path}: {msg}") from None
     return Scenario(spec, source, text)
 
@@ -509,6 +613,12 @@ def _value_at(raw: object, path: str) -> object:
     for name, index in re.findall(r"\.(\w+)|\[(\d+)\]", path):
         raw = raw[name] if name else raw[int(index)]  # type: ignore[index]
     return raw
+
+
+def _short_repr(value: object, limit: int = 40) -> str:
+    """repr of a value, cut to about ``limit`` characters (a 400-digit constant is not echoed whole)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit - 3]}..."
 
 
 def _allowed_values(path: str) -> tuple | None:

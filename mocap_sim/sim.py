@@ -205,7 +205,7 @@ def simulate(
         progress: called with the completed fraction after each block of ticks.
     """
     params = scenario.law_params(dt=dt, controller=controller, gain=gain)
-    gain_mode = "dynamic" if params.apf.dynamic else "static"
+    gain_mode = scenario.gain_mode(controller, gain)
     dt = params.dt
     duration = scenario.spec.duration_s if duration is None else duration
     scenario.check_run(duration, dt)  # (the leader's reference was checked over the file's duration only)
@@ -227,9 +227,7 @@ def simulate(
     F = np.asfortranarray
 
     t_all = np.arange(n_ticks) * dt
-    v_fun, w_fun = scenario.reference()
-    v_ref = v_fun(np.append(t_all, n_ticks * dt))
-    w_ref = w_fun(np.append(t_all, n_ticks * dt))
+    v_ref, w_ref = scenario.reference_at(np.append(t_all, n_ticks * dt), dt)  # (checked: finite, fit for the wire)
 
     # The law takes any batch shape: a single instance goes without the instance axis (one
     # dimension fewer in every numpy call, which is what a small fleet pays for).

@@ -61,7 +61,13 @@ BAD = {
                   r"\$\.mocap\.noise_xy_m: Expected `float` <= 1000000"),
     "inf-rate": (BASE.replace("rate_hz = 100.0", "rate_hz = inf"), r"\$\.mocap\.rate_hz: Expected `float` <= 10000"),
     "slow-rate": (BASE.replace("rate_hz = 100.0", "rate_hz = 1e-308"), r"\$\.mocap\.rate_hz: Expected `float` >= 0\.1"),
-    "inf-duration": (BASE.replace("duration_s = 40.0", "duration_s = inf"), r"\$\.duration_s: Expected `float` <= 1000000"),
+    # the value that broke the bound is named: NaN fails every comparison, and "Expected > 0" alone hid it
+    "nan-duration": (BASE.replace("duration_s = 40.0", "duration_s = nan"), r"\$\.duration_s: Expected `float` > 0\.0, got nan$"),
+    "negative-radius": (BASE.replace("r = 0.165", "r = -0.5"), r"\$\.apf\.r: Expected `float` > 0\.0, got -0\.5$"),
+    # a 400-digit constant is cut to about 40 characters
+    "huge-seed": (BASE.replace("rate_hz = 100.0", "rate_hz = 100.0\nseed = -1" + "0" * 400),
+                  r"\$\.mocap\.seed: Expected `int` >= 0, got -1000{33}\.\.\.$"),
+    "inf-duration": (BASE.replace("duration_s = 40.0", "duration_s = inf"), r"\$\.duration_s: Expected `float` <= 1000000\.0, got inf$"),
     "duration-below-a-frame": (BASE.replace("duration_s = 40.0", "duration_s = 0.001"),
                                r"\$\.duration_s: must be at least one frame period \(0\.01 s at 100 Hz\)"),
     "negative-seed": (BASE.replace("rate_hz = 100.0", "rate_hz = 100.0\nseed = -1"), r"\$\.mocap\.seed: Expected `int` >= 0"),
@@ -74,6 +80,15 @@ BAD = {
     "capital-host": (BASE + '\n[deploy]\nhosts = ["h0", "Lab2"]\n',
                      r"\$\.deploy\.hosts\[1\]: Expected 1 to 8 lowercase letters or digits, starting with a letter, "
                      r"got 'Lab2'$"),
+    # a leader driven off the positions the wire carries: every process drops the frames, and the
+    # launcher said "no frames for 95 s" for ever (+-1e4 m, less max |xi| + R = 1.677 + 0.6 m)
+    "leader-off-the-wire": (BASE.replace("pose = [2.0, 0.0, 0.6]", "pose = [9990.0, 0.0, 0.0]")
+                            .replace('v = "0.6 * tanh(t)"', 'v = "10"').replace('w = "0.5 * sin(pi * t / 4)"', 'w = "0"'),
+                            r"\$\.leader: the leader's path goes beyond \|x\|, \|y\| <= 9997\.72 m at t = 0\.773 s "
+                            r"\(at \(9997\.73, 0\)\): the wire carries positions within \+-10000 m, less the room of its "
+                            r"formation \(max \|xi\| \+ R = 2\.27705 m\)$"),
+    "leader-starts-off-the-wire": (BASE.replace("pose = [2.0, 0.0, 0.6]", "pose = [-9999.0, 0.0, 0.0]"),
+                                   r"\$\.leader: the leader's path starts beyond .* at t = 0\.000 s \(at \(-9999, 0\)\)"),
     "integer-power-tower": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "9**9**9"'), r"\$\.leader\.v: reference .* overflows a float"),
     "long-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "-" * 5000 + 't"'),
                        r"\$\.leader\.v: reference of 5001 characters: at most 1000"),
@@ -397,3 +412,101 @@ def test_faults_after_the_end_of_a_run_get_a_warning():
     assert late_faults(sc, 11.995, 0.01, True).startswith(
         "$.faults[1] at 12 s, $.faults[2] at 16 s start after the run's last frame (t = 11.99 s")
     assert late_faults(sc, 20.0, 0.01, False) is None
+
+
+def test_formation_slots_closer_than_R_are_warned_about():
+    """The APF keeps robots off slots closer than R (the leader's own place, (0, 0), is one):
+    the formation cannot settle, as `formation new` says of a --spacing not above R."""
+    sc = parse_scenario(BASE.replace("xi = [-1.5, 0.75]", "xi = [0.3, 0.2]").replace("xi = [-1.5, -0.75]",
+                                                                                       "xi = [0.3, -0.2]"), "s.toml")
+    tail = "closer than R = 0.6 m: robots in their slots repel each other, so the formation cannot settle"
+    assert sc.start_warnings() == [
+        f"s.toml: the slots of the leader and follower 2 are 0.361 m apart, {tail}",
+        f"s.toml: the slots of the leader and follower 3 are 0.361 m apart, {tail}",
+        f"s.toml: the slots of follower 2 and follower 3 are 0.4 m apart, {tail}",
+    ]
+    on_leader = parse_scenario(BASE.replace("xi = [-1.5, 0.75]", "xi = [0.0, 0.0]"), "l.toml")
+    assert on_leader.start_warnings() == [f"l.toml: the slots of the leader and follower 2 are 0 m apart, {tail}"]
+
+
+def test_observer_gains_too_high_for_the_step_are_warned_about_at_load_and_for_dt(tmp_path):
+    """dt * Gamma < 2 keeps the observers' step stable on every graph (README); gamma = 300 at
+    10 ms ran to a final E of NaN without a word."""
+    big = BASE.replace("gamma = [4.0, 4.0, 4.0]", "gamma = [4.0, 300.0, 4.0]")
+    line = ("g.toml: $.observer.gamma: dt * max(gamma) = 3 (dt = 0.01 s, gamma = 300) is not below 2, where the "
+            "observers' step is stable on every graph: the estimates may diverge (a smaller gamma or dt)")
+    assert parse_scenario(big, "g.toml").start_warnings() == [line]
+    sc = parse_scenario(BASE, "ok.toml")
+    assert sc.start_warnings() == [] and sc.start_warnings(dt=0.49) == []
+    assert [w.split(": ", 2)[1] for w in sc.start_warnings(dt=0.5)] == ["$.observer.gamma"]
+    path = tmp_path / "ok.toml"
+    path.write_text(BASE)
+    done = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(path), "--dt", "0.6", "--duration", "1.2",
+                           "--no-figures", "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0
+    assert done.stderr.splitlines()[0].startswith(f"formation sim: warning: {path}: $.observer.gamma: dt * max(gamma) "
+                                                  "= 2.4 (dt = 0.6 s, gamma = 4) is not below 2")
+
+
+HIDDEN = BASE.replace('w = "0.5 * sin(pi * t / 4)"', 'w = "1e-6/(t-0.3705)"')  # inf at tick 741 of 0.5 ms only
+HIDDEN_LINE = ("hidden.toml: $.leader.w: reference '1e-6/(t-0.3705)' is inf at t = 0.3705 s, a tick of the run at "
+               "dt = 0.0005 s (it must stay finite and within +-1000)")
+
+
+def test_a_reference_bad_at_a_tick_of_the_run_only_is_refused(monkeypatch):
+    """The load-time check probes a 1 ms grid, not the run's ticks: at dt = 0.5 ms the run got
+    w_L = inf at t = 0.3705 s and NaN from then on, exit 0."""
+    import deploy.scenario
+    from mocap_sim.sim import simulate
+
+    sc = parse_scenario(HIDDEN, "hidden.toml")  # it loads: the 1 ms grid misses it
+    assert sc.spec.leader.w == "1e-6/(t-0.3705)"
+    with pytest.raises(ScenarioError) as exc:
+        sc.check_run(2.0, 0.0005)
+    assert str(exc.value) == HIDDEN_LINE
+    simulate(sc, duration=2.0)  # at the file's 10 ms no tick meets it
+    # a run too long to check beforehand: the simulation checks the values it evaluates anyway
+    monkeypatch.setattr(deploy.scenario, "MAX_CHECKED_TICKS", 10)
+    sc.check_run(2.0, 0.0005)
+    with pytest.raises(ScenarioError) as exc:
+        simulate(sc, dt=0.0005, duration=2.0)
+    assert str(exc.value) == HIDDEN_LINE
+
+
+def test_formation_run_refuses_a_reference_bad_at_one_of_its_ticks_before_it_starts(tmp_path):
+    path = tmp_path / "hidden.toml"
+    path.write_text(HIDDEN)
+    for extra in (["--duration", "2"], []):  # (without --duration: the ticks of the file's duration)
+        done = subprocess.run([sys.executable, "-m", "deploy.cli", "run", str(path), "--headless", "--rate", "2000",
+                               "--run-dir", str(tmp_path / "run"), *extra], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 2
+        assert done.stderr.splitlines() == [f"formation run: error: {tmp_path}/{HIDDEN_LINE}"]
+        assert not (tmp_path / "run").exists()
+
+
+def test_unsaturated_actuators_stop_at_the_wires_speeds():
+    """v_max = inf let a follower far from its slot command |v| > 1e3 m/s, which the mocap drops as
+    invalid every tick (the fleet stalled where `formation sim` drove on): the law's limits are
+    the wire's at most, the same in both."""
+    from mocap_sim.sim import simulate
+
+    far = BASE.replace("pose = [-1.5, 1.5, 1.0]", "pose = [-9000.0, 1.5, 1.0]").replace("duration_s = 40.0",
+                                                                                         "duration_s = 0.5")
+    sc = parse_scenario(far, "far.toml")
+    assert sc.spec.controller.v_max == np.inf and sc.spec.controller.w_max == np.inf  # (the file allows it)
+    ctl = sc.law_params().controller
+    assert (ctl.v_max, ctl.w_max) == (1e3, 1e3)
+    assert simulate(sc).max_abs_v[0] == 1e3  # it was 9000 and more
+    sat = parse_scenario(BASE.replace("v_max = inf", "v_max = 0.5"), "s.toml").law_params().controller
+    assert sat.v_max == 0.5
+
+
+def test_a_longer_run_than_the_file_checks_the_leaders_path_over_it():
+    """Straight on at 0.6 m/s from x = 2 m the leader is within the wire's positions for the file's
+    40 s, not for 20000 s."""
+    sc = parse_scenario(BASE.replace('w = "0.5 * sin(pi * t / 4)"', 'w = "0"').replace("pose = [2.0, 0.0, 0.6]",
+                                                                                       "pose = [2.0, 0.0, 0.0]"), "s.toml")
+    with pytest.raises(ScenarioError, match=r"^s\.toml: \$\.leader: the leader's path goes beyond \|x\|, \|y\| <= "
+                                            r"9997\.72 m at t = 1666\d\.\d+ s .*\(over --duration 20000 s\)$"):
+        sc.check_run(20000.0, 0.01)
+    sc.check_run(16000.0, 0.01)
