@@ -39,6 +39,22 @@ log = logging.getLogger("formation.run")
 SHUTDOWN_GRACE_S = {"node": 10.0, "recorder": 25.0}
 
 
+def last_error(log_path: Path, tail_bytes: int = 65536) -> str | None:
+    """The last ERROR line a child logged (``<time> <command> ERROR <message>``), its message
+    part, or None: why a child that exited non-zero did (its log may be long; its tail is read)."""
+    try:
+        with open(log_path, "rb") as f:
+            f.seek(max(0, f.seek(0, os.SEEK_END) - tail_bytes))
+            lines = f.read().decode(errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        _, sep, message = line.partition(" ERROR ")
+        if sep:
+            return message.strip()[:500]
+    return None
+
+
 def shutdown_worst_case_s(routers: int = 1) -> float:
     """The longest a launcher takes to stop after SIGTERM: the fleet's grace, the recorder's, then
     each router's in turn (see :meth:`Launcher.shutdown`); for whoever waits on a launcher."""
@@ -565,8 +581,9 @@ class Launcher:
         crashed = self.crashed()
         if crashed:
             for c in crashed:
-                print(f"formation run: {c.name} (pid {c.pid}) exited with {c.proc.returncode}; log: {c.log_path}",
-                      file=sys.stderr)
+                why = last_error(c.log_path)
+                print(f"formation run: {c.name} (pid {c.pid}) exited with {c.proc.returncode}"
+                      f"{'' if why is None else ': ' + why}; log: {c.log_path}", file=sys.stderr)
             rc = rc or 1
         stats = self._mocap_stats()
         print(self.end_line(stats), flush=True)

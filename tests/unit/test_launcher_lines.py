@@ -150,3 +150,17 @@ def test_a_run_dir_used_before_gets_its_own_recording_and_no_earlier_fault_repor
     assert launcher.record_path == str(run / "run.mcap")
     assert not (run / "run.mcap").exists() and not (run / "faults.json").exists()
     assert f"{run / 'run.mcap'} of an earlier run in this --run-dir is replaced" in capsys.readouterr().err
+
+
+def test_a_child_that_exits_non_zero_is_reported_with_its_last_error_line(tmp_path):
+    """The launcher's line for a crashed child names why (its last ERROR line), not just its log:
+    a mocap that ends a run whose bodies left the wire's range said only 'exited with 1'."""
+    from deploy.launch import last_error
+
+    log = tmp_path / "mocap.log"
+    log.write_text("2026-12-18 20:00:00,000 mocap WARNING something minor\n"
+                   "2026-12-18 20:00:01,000 mocap ERROR tick 5, t = 0.050 s: body 2 is at (1.2e+04, 0) ...\n"
+                   + "2026-12-18 20:00:02,000 mocap INFO closing\n" * 500)
+    assert last_error(log) == "tick 5, t = 0.050 s: body 2 is at (1.2e+04, 0) ..."
+    log.write_text("2026-12-18 20:00:00,000 mocap INFO fine\n")
+    assert last_error(log) is None and last_error(tmp_path / "missing.log") is None
