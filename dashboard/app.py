@@ -52,6 +52,7 @@ RENDER_HZ = 20.0  # scene updates per second, at most
 DETAILS_PERIOD_S = 0.25  # tables, link states and link list: 4 Hz
 TRAILS_PERIOD_S = 0.1  # trails: 10 Hz (the largest message)
 PRESENCE_GRACE_S = 0.5  # s a token gone still counts, in case its router is what went
+LINK_REPORT_S = 2.0  # s a link dropped from the panel counts as dropped before telemetry says so
 STOPPED_NOTICE_S = 0.2  # s the stopping dashboard leaves viser to send its tabs the "stopped" notice
 DEFERRED_STREAMS = ("/telemetry", "/cmd")  # decoded at the tables' rate, not every update
 # Samples kept between two updates: ~70 ms of a 50-robot fleet at 100 Hz (15k samples/s), i.e.
@@ -169,6 +170,7 @@ class Dashboard:
         self._details_at = -float("inf")
         self._deferred: dict[str, bytes] = {}  # latest telemetry / command payload per key
         self._gone_at: dict[str, float] = {}  # token -> monotonic time it went (see _presence)
+        self.tokens: set[str] = set()  # the tokens up at the last update, without the grace
         self._trails_at = -float("inf")
         self._edge_options: tuple[str, ...] = ()
         with self.server.gui.add_folder("View", order=60):
@@ -203,8 +205,9 @@ class Dashboard:
             f = self.model.frame
         when = "" if f is None else f" at t = {f.stamp:.2f} s"
         try:  # the open tabs are told (the launcher stops the dashboard with the fleet)
-            self.panel.show_stopped(f"dashboard stopped{when}")
-            time.sleep(STOPPED_NOTICE_S)  # (viser sends the update from its own thread)
+            if not self._thread.is_alive():  # (an update still running would write over it)
+                self.panel.show_stopped(f"dashboard stopped{when}")
+                time.sleep(STOPPED_NOTICE_S)  # (viser sends the update from its own thread)
         except Exception:  # (the server already gone)
             log.debug("could not tell the tabs the dashboard stopped", exc_info=True)
         # viser's stop() waits up to 1 s per idle browser socket; the loop thread is a daemon,
@@ -267,8 +270,11 @@ class Dashboard:
                     # presence first: what a process sent before its token went is not taken;
                     # without a router the tokens' absence means nothing (the last known stays)
                     self.model.presence_lost = not self._connection[0]
-                    if not self.model.presence_lost:
-                        self.model.set_alive(self._presence(feed.presence.snapshot(), mono))
+                    if self.model.presence_lost:
+                        self._gone_at.clear()  # (tokens that went with the router: no grace to run out on its return)
+                    else:
+                        self.tokens = feed.presence.snapshot()
+                        self.model.set_alive(self._presence(self.tokens, mono))
                     latest, n = feed.drain()
                     for key, payload in latest.items():
                         if key.endswith(DEFERRED_STREAMS):
@@ -303,7 +309,7 @@ class Dashboard:
         if labels != self._edge_options:
             self._edge_options = labels
             self.controls.set_links(labels)
-        self.controls.tick()
+        self.controls.tick(scene)
         done = time.time()
         if self.renders is not None:
             self.renders.append(RenderRecord(scene.seq, scene.frame_wall, done, time.perf_counter() - t0, n))
@@ -410,25 +416,35 @@ class LiveControls:
         self.restore.on_click(lambda _ev: self._link(True))
         self.apply.on_click(lambda _ev: self._formation())
         self.keeper = FormationKeeper()
-        self.dropped: set[str] = set()  # links dropped from this panel and not restored from it
         self.keeper_name = ""
+        # links dropped from this panel (label -> monotonic time), for a reset while paused, when
+        # the states shown are the last reported; while the world runs the telemetry's are kept
+        self.dropped: dict[str, float] = {}
 
     def set_links(self, labels: tuple[str, ...]) -> None:
         self.link.options = labels or ("-",)
 
-    def tick(self) -> None:
-        """A follower restarted after a preset gets the preset's offset again (FormationKeeper)."""
-        with self.dash.lock:
+    def tick(self, scene) -> None:
+        """A follower restarted after a preset gets the preset's offset again (FormationKeeper),
+        and, while the world runs, the links dropped are the telemetry's."""
+        mono = time.monotonic()
+        with self.dash.lock:  # (a click's preset or link is sent under it too: no old offset after a new one)
             model = self.dash.model
-            alive = set(model.alive)
-            reported = {i: (st.msg.xi_x, st.msg.xi_y) for i, st in model.telemetry.items()}  # type: ignore[attr-defined]
-            due = self.keeper.due(alive, reported, time.monotonic())  # (the lock: a click applies a preset)
-        if due:
-            v = wire.PROTOCOL_VERSION
-            names = ", ".join(str(i) for i in due)
-            self._send(f"formation {self.keeper_name} sent again to restarted follower {names}",
-                       [(wire.ctl_robot_key(self.dash.fleet, i), wire.SetFormation(version=v, xi_x=x, xi_y=y))
-                        for i, (x, y) in due.items()])
+            if scene.edges is not None and not scene.panel.paused and not scene.panel.presence_lost:
+                fresh = {label: at for label, at in self.dropped.items() if mono - at < LINK_REPORT_S}
+                self.dropped = {e.label: self.dropped.get(e.label, mono) for e in scene.edges if e.state == "dropped"}
+                self.dropped |= fresh
+            if model.presence_lost:
+                return
+            reported = {i: ((st.msg.xi_x, st.msg.xi_y), st.recv_wall)  # type: ignore[attr-defined]
+                        for i, st in model.telemetry.items()}
+            due = self.keeper.due(self.dash.tokens, reported, time.time())  # (raw tokens: a quick restart too)
+            if due:
+                v = wire.PROTOCOL_VERSION
+                names = ", ".join(str(i) for i in due)
+                self._send(f"formation {self.keeper_name} sent again to restarted follower {names}",
+                           [(wire.ctl_robot_key(self.dash.fleet, i), wire.SetFormation(version=v, xi_x=x, xi_y=y))
+                            for i, (x, y) in due.items()])
 
     def _say(self, text: str) -> None:
         log.info("%s", text)
@@ -445,8 +461,8 @@ class LiveControls:
         if action == "reset":  # a reset restarts the world, not the links an operator dropped
             with self.dash.lock:
                 seen = {e.label for e in self.dash.model.scene(time.time()).edges or () if e.state == "dropped"}
-            # (and those dropped from this panel: while paused, the states shown are the last reported)
-            dropped = sorted(seen | self.dropped, key=parse_edge_label)
+                # (and those dropped from this panel: while paused, the states shown are the last reported)
+                dropped = sorted(seen | set(self.dropped), key=parse_edge_label)
             if dropped:
                 what += f" (still dropped: {', '.join(dropped)}; restore with Restore link)"
         self._send(what, [(wire.ctl_mocap_key(self.dash.fleet), msg)])
@@ -462,8 +478,13 @@ class LiveControls:
         messages: list[tuple[str, wire.Message]] = [(wire.ctl_robot_key(fleet, b), wire.SetLink(version=v, peer=a, up=up))]
         if a != wire.LEADER_ID:  # a follower-follower link has two ends
             messages.insert(0, (wire.ctl_robot_key(fleet, a), wire.SetLink(version=v, peer=b, up=up)))
-        if self._send(f"link {edge_label(a, b)} {'restored' if up else 'dropped'}", messages):
-            (self.dropped.discard if up else self.dropped.add)(edge_label(a, b))
+        label = edge_label(a, b)
+        with self.dash.lock:
+            if self._send(f"link {label} {'restored' if up else 'dropped'}", messages):
+                if up:
+                    self.dropped.pop(label, None)
+                else:
+                    self.dropped[label] = time.monotonic()
 
     def _formation(self) -> None:
         name = self.preset.value
@@ -481,9 +502,9 @@ class LiveControls:
             self._say(str(exc))
             return
         v = wire.PROTOCOL_VERSION
-        if self._send(f"formation {name}", [(wire.ctl_robot_key(self.dash.fleet, i),
-                                             wire.SetFormation(version=v, xi_x=x, xi_y=y)) for i, (x, y) in xi.items()]):
-            with self.dash.lock:
+        with self.dash.lock:  # (the keeper's resends go under it too)
+            if self._send(f"formation {name}", [(wire.ctl_robot_key(self.dash.fleet, i),
+                                                 wire.SetFormation(version=v, xi_x=x, xi_y=y)) for i, (x, y) in xi.items()]):
                 self.keeper.apply(xi)
                 self.keeper_name = name
 
@@ -528,7 +549,7 @@ class ReplayControls:
     def set_links(self, labels: tuple[str, ...]) -> None:
         pass
 
-    def tick(self) -> None:
+    def tick(self, scene) -> None:
         self.time.value = slider_position(self.dash.replay.now, self.dash.replay.duration, self.time.max)
 
     def _toggle(self) -> None:

@@ -199,17 +199,21 @@ class FormationKeeper:
     A follower process starts on its scenario offset: a follower killed and restarted after a
     preset stood on its old slot among the others on the new ones, with the panel still naming
     the preset. :meth:`due` names the followers to send their applied offset again: those whose
-    token came back after the preset was applied, until their telemetry reports that offset
+    token came back after the preset was applied and whose new process reports another offset
     (sent again every RESEND_S, since a process just started may not yet hear its control key).
-    Only restarted followers: two dashboards with different presets do not fight over the rest.
+    Only those: two dashboards with different presets do not fight over the others, and a router
+    that comes back (every token back at once) sends nothing to followers that kept their offset.
     """
 
     RESEND_S = 1.0  # s
+    # s after a token came back before a report counts as its new process's (the dashboard holds
+    # telemetry up to 0.25 s before it decodes it: the old process's last could come after)
+    REPORT_DELAY_S = 0.5
 
     def __init__(self) -> None:
         self.applied: dict[int, tuple[float, float]] = {}
         self._alive: set[int] = set()
-        self._back: set[int] = set()
+        self._back: dict[int, float] = {}  # follower -> when its token came back
         self._sent_at: dict[int, float] = {}
 
     def apply(self, xi: dict[int, tuple[float, float]]) -> None:
@@ -217,24 +221,29 @@ class FormationKeeper:
         self.applied = {int(i): (float(x), float(y)) for i, (x, y) in xi.items()}
         self._back.clear()
 
-    def due(self, alive: Iterable[str], reported: dict[int, tuple[float, float]], now: float) -> dict[int, tuple[float, float]]:
+    def due(self, tokens: Iterable[str], reported: dict[int, tuple[tuple[float, float], float]],
+            now: float) -> dict[int, tuple[float, float]]:
         """Offsets to send now.
 
         Args:
-            alive: the tokens up.
-            reported: the offset each follower's current process reports (its telemetry since
-                its token came up; a dead process's is not its).
-            now: a monotonic clock (s).
+            tokens: the tokens up now (as they are: a restart shorter than the dashboard's grace
+                for a token gone must still be seen).
+            reported: each follower's last reported offset and when it was received (the clock
+                of ``now``); what came before its token came back is its old process's.
+            now: the time (s).
         """
-        robots = {r for r in (wire.robot_of_alive(n) for n in alive) if r is not None}
-        self._back |= (robots - self._alive) & set(self.applied)
+        robots = {r for r in (wire.robot_of_alive(n) for n in tokens) if r is not None}
+        for i in (robots - self._alive) & set(self.applied):
+            self._back[i] = now
         self._alive = robots
         out = {}
-        for i in sorted(self._back):
-            xi = reported.get(i)
-            if xi is not None and math.dist(xi, self.applied[i]) < 1e-9:
-                self._back.discard(i)
-            elif i in robots and now - self._sent_at.get(i, -math.inf) >= self.RESEND_S:
+        for i, since in sorted(self._back.items()):
+            xi, at = reported.get(i, (None, -math.inf))
+            if i not in robots or xi is None or at < since + self.REPORT_DELAY_S:
+                continue  # down again, or no word from its new process yet
+            if math.dist(xi, self.applied[i]) < 1e-9:
+                del self._back[i]
+            elif now - self._sent_at.get(i, -math.inf) >= self.RESEND_S:
                 out[i] = self.applied[i]
                 self._sent_at[i] = now
         return out

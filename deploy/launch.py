@@ -15,6 +15,7 @@ import json
 import logging
 import math
 import os
+import re
 import shlex
 import signal
 import subprocess
@@ -39,19 +40,29 @@ log = logging.getLogger("formation.run")
 SHUTDOWN_GRACE_S = {"node": 10.0, "recorder": 25.0}
 
 
+_LOGGED_ERROR = re.compile(r"^\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} \S+ ERROR (?P<msg>.*)$")  # (cli.py's format)
+_COMMAND_ERROR = re.compile(r"^formation \S+: error: (?P<msg>.*)$")  # a command's one-line error (cli.py)
+
+
 def last_error(log_path: Path, tail_bytes: int = 65536) -> str | None:
-    """The last ERROR line a child logged (``<time> <command> ERROR <message>``), its message
-    part, or None: why a child that exited non-zero did (its log may be long; its tail is read)."""
+    """Why a child that exited non-zero did, from its log's tail: the last of its ERROR log lines,
+    its command's one-line error (``formation mocap: error: …``) or an uncaught exception's
+    last line (``ValueError: …``), whichever came last; None if there is none."""
     try:
         with open(log_path, "rb") as f:
             f.seek(max(0, f.seek(0, os.SEEK_END) - tail_bytes))
             lines = f.read().decode(errors="replace").splitlines()
     except OSError:
         return None
-    for line in reversed(lines):
-        _, sep, message = line.partition(" ERROR ")
-        if sep:
-            return message.strip()[:500]
+    for k in range(len(lines) - 1, -1, -1):
+        line = lines[k]
+        if m := _LOGGED_ERROR.match(line) or _COMMAND_ERROR.match(line):
+            return m.group("msg").strip()[:500]
+        if line.startswith("Traceback (most recent call last):"):
+            # the exception's line: the first after the traceback's indented frames
+            cause = next((x for x in lines[k + 1:] if x and not x[0].isspace()), None)
+            if cause is not None:
+                return cause.strip()[:500]
     return None
 
 

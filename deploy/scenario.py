@@ -388,20 +388,23 @@ class Scenario:
                 "may diverge (a smaller gamma or dt)"]
 
     def _slot_warnings(self) -> list[str]:
-        """Two formation slots (the followers' xi, and the leader's own place, (0, 0)) closer than
-        R (two followers' same xi has its own line): the APF keeps the robots off them, so E(t) does not settle (the
-        warning `formation new` gives for a --spacing not above R)."""
+        """Formation slots (the followers' xi, and the leader's own place, (0, 0)) closer than R,
+        in one line (two followers' same xi has its own): the APF keeps the robots off them, so
+        E(t) does not settle (the warning `formation new` gives for a --spacing not above R)."""
         R = self.spec.apf.R
-        slots = [("the leader", np.zeros(2)), *((f"follower {i + 1}", x) for i, x in enumerate(self.xi))]
-        out = []
-        for a in range(len(slots)):
-            for b in range(a + 1, len(slots)):
-                d = float(np.hypot(*(slots[a][1] - slots[b][1])))
-                if d < R and (a == 0 or d > 0):
-                    out.append(f"{self.source}: the slots of {slots[a][0]} and {slots[b][0]} are {d:.3g} m apart, "
-                               f"closer than R = {R:g} m: robots in their slots repel each other, so the formation "
-                               "cannot settle")
-        return out
+        names = ["the leader", *(f"follower {i + 1}" for i in range(self.n_followers))]
+        slots = np.vstack([np.zeros((1, 2)), self.xi])
+        a, b = np.triu_indices(len(slots), k=1)
+        d = np.hypot(*(slots[a] - slots[b]).T)
+        near = (d < R) & ((a == 0) | (d > 0))
+        if not near.any():
+            return []
+        k = int(np.flatnonzero(near)[np.argmin(d[near])])
+        pair = f"the slots of {names[a[k]]} and {names[b[k]]} are {d[k]:.3g} m apart"
+        count = int(near.sum())
+        what = pair if count == 1 else f"{count} pairs of slots are closer than R, the closest: {pair}"
+        return [f"{self.source}: {what}, closer than R = {R:g} m: robots in their slots repel each other, so the "
+                "formation cannot settle"]
 
     # -- derived ----------------------------------------------------------------------------
     @property

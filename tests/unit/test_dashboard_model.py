@@ -697,6 +697,35 @@ def test_the_dashboard_prints_no_banner_of_vipers(formation_sc, capfd):
     assert "Websocket" not in out and "HTTP" not in out, out
 
 
+def test_a_restart_quicker_than_the_grace_for_a_gone_token_still_gets_the_preset(formation_sc, monkeypatch):
+    """The model counts a token gone as up for 0.5 s (a router going takes every token a moment
+    before the dashboard notices): a follower restarted within that never left the model's set,
+    and the keeper fed from it never saw it come back. The keeper takes the tokens as they are."""
+    from dashboard import app
+
+    monkeypatch.setattr(app.FormationKeeper, "REPORT_DELAY_S", 0.0)
+    dash = app.Dashboard(port=0, scenario=formation_sc)
+    try:
+        sent = []
+        monkeypatch.setattr(dash, "publish", lambda key, msg: sent.append((key, msg)) or True)
+        controls, model = dash.controls, dash.model
+        controls.keeper.apply({1: (-1.0, 0.0), 2: (-2.0, 0.0), 3: (-3.0, 0.0)})
+        controls.keeper_name = "column"
+        everyone = {"0", "1", "2", "3"}
+        model.set_alive(everyone)
+        for tokens in (everyone, everyone - {"2"}, everyone):  # a restart between two updates (as Dashboard.tick)
+            dash.tokens = set(tokens)
+            model.set_alive(dash._presence(dash.tokens, time.monotonic()))
+            assert model.alive == everyone  # (the grace: the model never saw 2 go)
+            controls.tick(model.scene(time.time()))
+        model.on_telemetry(telemetry(2, xi=(-0.75, 0.0)), time.time())  # its new process, on its own slot
+        controls.tick(model.scene(time.time()))
+        assert sent == [(wire.ctl_robot_key(dash.fleet, 2), wire.SetFormation(version=V, xi_x=-2.0, xi_y=0.0))]
+        assert controls.action.value == "formation column sent again to restarted follower 2"
+    finally:
+        dash.close()
+
+
 def test_a_reset_names_the_links_dropped_from_the_panel_even_while_paused(formation_sc, monkeypatch):
     """While the world is paused the link states shown are the last reported (fresh): a reset
     after a drop said only "world reset", and the link stayed dropped. The panel remembers the
@@ -790,25 +819,36 @@ def test_the_scenarios_own_bodies_keep_their_place_whatever_garbage_came_first(f
 
 def test_a_follower_restarted_after_a_preset_is_sent_the_preset_again_until_it_reports_it():
     """A restarted follower starts on its scenario slot: it stood there among the others on the
-    preset's slots, and the panel still named the preset. The keeper names it (every second,
-    until its new process reports the preset's offset); followers that did not restart are left
-    alone, so two dashboards with different presets do not fight over them."""
+    preset's slots, and the panel still named the preset. The keeper names it once its new
+    process reports another offset (every second, until it reports the preset's); followers that
+    did not restart are left alone, so two dashboards with different presets do not fight over
+    them, and a router that comes back (every token back at once) resends nothing."""
     from dashboard.model import FormationKeeper
 
     keeper = FormationKeeper()
+    delay = keeper.REPORT_DELAY_S
     alive = {"0", "1", "2", "3", "dashboard"}
     column = {1: (-1.0, 0.0), 2: (-2.0, 0.0), 3: (-3.0, 0.0)}
     assert keeper.due(alive, {}, 0.0) == {}  # no preset applied: nothing to keep
     keeper.apply(column)
-    assert keeper.due(alive, {1: (-0.5, 0.5)}, 0.1) == {}  # 1 did not restart: left alone
-    assert keeper.due(alive - {"3"}, {}, 0.2) == {}  # 3 killed
-    assert keeper.due(alive, {3: (-2.0, -1.0)}, 0.3) == {3: (-3.0, 0.0)}  # back, on its scenario slot
-    assert keeper.due(alive, {3: (-2.0, -1.0)}, 0.8) == {}  # (once a second)
-    assert keeper.due(alive, {}, 1.3) == {3: (-3.0, 0.0)}  # no telemetry of its new process yet
-    assert keeper.due(alive, {3: (-3.0, 0.0)}, 2.4) == {}  # it reports the preset: done
-    assert keeper.due(alive, {3: (-2.0, -1.0)}, 3.5) == {}  # (someone else's preset since: not fought)
+    assert keeper.due(alive, {1: ((-0.5, 0.5), 0.1)}, 0.1) == {}  # 1 did not restart: left alone
+    assert keeper.due(alive - {"3"}, {3: ((-3.0, 0.0), 0.2)}, 0.2) == {}  # 3 killed (its last report: the column)
+    t = 0.45  # back 0.25 s later (quicker than the dashboard's grace for a token gone)
+    assert keeper.due(alive, {3: ((-3.0, 0.0), t)}, t) == {}  # its old process's last words: not its new one's
+    new = t + delay
+    assert keeper.due(alive, {3: ((-2.0, -1.0), new)}, new) == {3: (-3.0, 0.0)}  # on its scenario slot
+    assert keeper.due(alive, {3: ((-2.0, -1.0), new + 0.5)}, new + 0.5) == {}  # (once a second)
+    assert keeper.due(alive, {3: ((-2.0, -1.0), new + 1.0)}, new + 1.0) == {3: (-3.0, 0.0)}
+    assert keeper.due(alive, {3: ((-3.0, 0.0), new + 2.0)}, new + 2.1) == {}  # it reports the preset: done
+    assert keeper.due(alive, {3: ((-2.0, -1.0), 9.0)}, 9.0) == {}  # (someone else's preset since: not fought)
+    # the router goes and comes back: every token back at once, the followers kept their offsets
+    assert keeper.due({"dashboard"}, {}, 10.0) == {}
+    back = {i: (xi, 12.0) for i, xi in column.items()}
+    assert keeper.due(alive, back, 11.0) == {} and keeper.due(alive, back, 12.0) == {}
     keeper.apply({1: (0.0, 1.0)})  # a new preset forgets the old one's restarts
-    assert keeper.due(alive - {"1"}, {}, 4.0) == {} and keeper.due(alive, {}, 4.1) == {1: (0.0, 1.0)}
+    assert keeper.due(alive - {"1"}, {}, 13.0) == {}
+    assert keeper.due(alive, {}, 14.0) == {}  # back
+    assert keeper.due(alive, {1: ((-1.0, 0.0), 14.6)}, 14.6) == {1: (0.0, 1.0)}
 
 
 def test_edge_labels_round_trip():
@@ -962,16 +1002,20 @@ def test_seeking_into_a_robots_down_time_shows_nothing_of_its_process(formation_
     topics = _recorded_run(sc)
     ns0 = topics["formation/v1/%s/alive" % sc.spec.fleet][0][0]
     fleet = sc.spec.fleet
-    # follower 2 is down from 1.0 s to 2.0 s of the recording: no telemetry from it in between
+    # follower 2 is down from 1.0 s to 2.0 s of the recording; its new process's first telemetry
+    # comes at 2.2 s
     topics["formation/v1/%s/alive" % fleet] += [(ns0 + 1_000_000_000, {"name": "2", "alive": False}),
                                                 (ns0 + 2_000_000_000, {"name": "2", "alive": True})]
     key = wire.telemetry_key(fleet, 2)
-    topics[key] = [(ns, m) for ns, m in topics[key] if not 1_000_000_000 <= ns - ns0 < 2_000_000_000]
+    topics[key] = [(ns, m) for ns, m in topics[key] if not 1_000_000_000 <= ns - ns0 < 2_200_000_000]
     replay = Replay(events_from_topics(topics), lambda: SceneModel.from_scenario(sc))
     down = replay.seek(1.5)
     rows = {r.id: r for r in down.scene(replay.now).rows}
     assert not rows[2].online and rows[2].watchdog == "-" and 2 not in down.telemetry
     assert rows[1].watchdog == "ok"
+    restarted = replay.seek(2.1)  # up again, and nothing from its new process yet: nothing of its old one
+    rows = {r.id: r for r in restarted.scene(replay.now).rows}
+    assert rows[2].online and rows[2].watchdog == "-" and 2 not in restarted.telemetry
     up = replay.seek(2.5)
     assert {r.id: r for r in up.scene(replay.now).rows}[2].watchdog == "ok"
 

@@ -162,5 +162,14 @@ def test_a_child_that_exits_non_zero_is_reported_with_its_last_error_line(tmp_pa
                    "2026-12-18 20:00:01,000 mocap ERROR tick 5, t = 0.050 s: body 2 is at (1.2e+04, 0) ...\n"
                    + "2026-12-18 20:00:02,000 mocap INFO closing\n" * 500)
     assert last_error(log) == "tick 5, t = 0.050 s: body 2 is at (1.2e+04, 0) ..."
-    log.write_text("2026-12-18 20:00:00,000 mocap INFO fine\n")
+    log.write_text("2026-12-18 20:00:00,000 mocap INFO fine\n"
+                   "2026-12-18 20:00:00,100 mocap WARNING a peer said: ERROR x\n")  # (not an ERROR line)
     assert last_error(log) is None and last_error(tmp_path / "missing.log") is None
+    # a command's one-line error, or an uncaught exception after an older ERROR line: the later one
+    log.write_text("2026-12-18 20:00:00,000 follower ERROR decode failed once\n"
+                   "formation follower: error: zenoh: cannot reach the router\n")
+    assert last_error(log) == "zenoh: cannot reach the router"
+    log.write_text("2026-12-18 20:00:00,000 follower ERROR decode failed once\n"
+                   "Traceback (most recent call last):\n  File \"x.py\", line 1, in <module>\n    f()\n"
+                   "ValueError: the real reason\n")
+    assert last_error(log) == "ValueError: the real reason"

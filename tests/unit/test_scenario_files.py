@@ -420,11 +420,9 @@ def test_formation_slots_closer_than_R_are_warned_about():
     sc = parse_scenario(BASE.replace("xi = [-1.5, 0.75]", "xi = [0.3, 0.2]").replace("xi = [-1.5, -0.75]",
                                                                                        "xi = [0.3, -0.2]"), "s.toml")
     tail = "closer than R = 0.6 m: robots in their slots repel each other, so the formation cannot settle"
-    assert sc.start_warnings() == [
-        f"s.toml: the slots of the leader and follower 2 are 0.361 m apart, {tail}",
-        f"s.toml: the slots of the leader and follower 3 are 0.361 m apart, {tail}",
-        f"s.toml: the slots of follower 2 and follower 3 are 0.4 m apart, {tail}",
-    ]
+    assert sc.start_warnings() == [  # one line, however many pairs (500 followers 0.5 m apart gave 957)
+        f"s.toml: 3 pairs of slots are closer than R, the closest: the slots of the leader and follower 2 are "
+        f"0.361 m apart, {tail}"]
     on_leader = parse_scenario(BASE.replace("xi = [-1.5, 0.75]", "xi = [0.0, 0.0]"), "l.toml")
     assert on_leader.start_warnings() == [f"l.toml: the slots of the leader and follower 2 are 0 m apart, {tail}"]
 
