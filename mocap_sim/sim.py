@@ -18,6 +18,8 @@ poses and its own mocap seed, and gives the same numbers as a single run with th
 
 from __future__ import annotations
 
+import contextlib
+
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -190,6 +192,7 @@ def simulate(
     seeds: list[int] | None = None,
     record: bool | None = None,
     progress: Callable[[float], None] | None = None,
+    quiet: bool = False,
 ) -> SimResult:
     """Run a scenario (or a batch of instances of it) in lockstep.
 
@@ -203,6 +206,8 @@ def simulate(
         seeds: mocap seeds, one per instance; default scenario seed + m.
         record: keep the full trajectory; default when M * T * R is small.
         progress: called with the completed fraction after each block of ticks.
+        quiet: no numpy floating-point warnings (the commands: a diverging run's summary says
+            so; off by default, so that a test, where a warning is an error, sees a 0/0 in the law).
     """
     params = scenario.law_params(dt=dt, controller=controller, gain=gain)
     gain_mode = scenario.gain_mode(controller, gain)
@@ -330,7 +335,7 @@ def simulate(
     cmd = world.cmd
     # A diverging run (the summary says so) overflows: numpy's floating-point warnings would be
     # raw lines on stderr. One errstate around the loop: one per call would cost time every tick.
-    with np.errstate(all="ignore"):
+    with np.errstate(all="ignore") if quiet else contextlib.nullcontext():
         for k in range(n_ticks):
             t = k * dt
             frame, valid = world.frame()

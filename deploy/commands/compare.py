@@ -41,7 +41,7 @@ def main(args: argparse.Namespace) -> int:
     e_ctl: dict = {}
     e_gain: dict = {}
     for controller, gain in RUNS:
-        res = simulate(scenario, controller=controller, gain=gain, duration=args.duration, record=False,
+        res = simulate(scenario, controller=controller, gain=gain, duration=args.duration, quiet=True, record=False,
                        progress=Progress(f"{controller}/{gain}"))
         m = res.metrics()
         apf = gain if controller == "proposed" else "no APF"

@@ -53,7 +53,8 @@ def main(args: argparse.Namespace) -> int:
         return _batch(scenario, args, out, common)
     make_report_dir(out, "sim")
     seeds = [args.seed] if args.seed is not None else None
-    result = simulate(scenario, seeds=seeds, record=True, progress=Progress(f"sim {scenario.name}"), **common)
+    result = simulate(scenario, seeds=seeds, record=True, progress=Progress(f"sim {scenario.name}"), quiet=True,
+                      **common)
     write_report(run_from_sim(result), out, figures=not args.no_figures, warn=_warn)
     m = result.metrics()
     def secs(v):
@@ -84,7 +85,7 @@ def _batch(scenario, args, out: Path, common: dict) -> int:
         raise ScenarioError(f"{scenario.source}: $.randomize: {exc}") from None
     make_report_dir(out, "sim")
     seeds = [scenario.spec.mocap.seed + seed * 100_003 + m for m in range(args.batch)]
-    result = simulate(scenario, initial_poses=poses, seeds=seeds, record=False,
+    result = simulate(scenario, initial_poses=poses, seeds=seeds, quiet=True, record=False,
                       progress=Progress(f"batch {args.batch} x {scenario.name}"), **common)
     per = [result.metrics(m) for m in range(args.batch)]
     for p in per:  # one wall clock for the whole batch: no instance has a time of its own
@@ -124,7 +125,7 @@ def _closest_report(scenario, poses, seed: int, m: int, batch_metrics: dict, out
     from mocap_sim.report import run_from_sim, write_report
     from mocap_sim.sim import simulate
 
-    alone = simulate(scenario, initial_poses=poses, seeds=[seed], record=True, **common)
+    alone = simulate(scenario, initial_poses=poses, seeds=[seed], quiet=True, record=True, **common)
     m_alone = alone.metrics()
     differs = [k for k, v in batch_metrics.items() if m_alone.get(k) != v]
     if differs:  # cannot happen unless the simulator breaks its batch = single runs property

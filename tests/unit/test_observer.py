@@ -89,8 +89,8 @@ def test_rate_relaxation_keeps_a_large_grid_stable():
 
     text = grid_scenario_toml(21, duration_s=50.0)
     relaxed = simulate(parse_scenario(text, "<grid-21>")).metrics()
-    # the diverging run overflows, as it should, without a numpy warning (an error under pytest)
-    literal = simulate(parse_scenario(text + "\n[observer]\nrate_relaxation = 1.0\n", "<grid-21 literal>")).metrics()
+    with np.errstate(all="ignore"):  # the diverging run overflows, as it should
+        literal = simulate(parse_scenario(text + "\n[observer]\nrate_relaxation = 1.0\n", "<grid-21 literal>")).metrics()
     assert relaxed["final_E"] < 0.01
     assert relaxed["collisions"] == 0
     assert not literal["final_E"] < 1.0  # diverged (E grows without bound, or nan)
