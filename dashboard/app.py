@@ -267,8 +267,8 @@ class Dashboard:
                 now = time.time()
                 feed = self.feed
                 if feed is not None:
-                    # presence first: what a process sent before its token went is not taken;
-                    # without a router the tokens' absence means nothing (the last known stays)
+                    # presence first: once a token is gone (past the grace), what its process sent
+                    # is not taken; without a router the tokens' absence means nothing (the last known stays)
                     self.model.presence_lost = not self._connection[0]
                     if self.model.presence_lost:
                         self._gone_at.clear()  # (tokens that went with the router: no grace to run out on its return)

@@ -25,7 +25,7 @@ from agents.core.errors import FormationError, ParameterError
 from agents.core.graph import Graph, make_graph
 from agents.core.law import LawParams
 from agents.core.observer import ObserverParams
-from agents.core.reference import REFERENCE_LIMIT, compile_reference, probe_grid
+from agents.core.reference import REFERENCE_LIMIT, compile_reference, first_unfit, probe_grid
 from agents.core.unicycle import unicycle_step
 from agents.wire import COORD_LIMIT, MAX_BODIES, MAX_ID, RATE_LIMIT
 
@@ -34,7 +34,7 @@ from agents.wire import COORD_LIMIT, MAX_BODIES, MAX_ID, RATE_LIMIT
 # of the wire (agents.wire) where a value goes on it.
 LIMIT = 1e6  # gains, radii, noise, seconds: any larger value is a typo or an overflow
 Pos = Annotated[float, msgspec.Meta(gt=0, le=LIMIT)]
-PosOrInf = Annotated[float, msgspec.Meta(gt=0)]  # actuator limits: inf means unsaturated
+PosOrInf = Annotated[float, msgspec.Meta(gt=0)]  # actuator limits: inf means unsaturated (up to the wire's 1e3: Scenario.law_params)
 NonNeg = Annotated[float, msgspec.Meta(ge=0, le=LIMIT)]
 Prob = Annotated[float, msgspec.Meta(ge=0, le=1)]
 Id = Annotated[int, msgspec.Meta(ge=1, le=MAX_ID)]  # the wire carries ids up to MAX_ID
@@ -309,15 +309,17 @@ class Scenario:
                 f"(at ({x:.6g}, {y:.6g})): the wire carries positions within +-{COORD_LIMIT:g} m, less the room of its "
                 f"formation (max |xi| + R = {room:g} m)")
 
-    def check_run(self, duration: float, dt: float) -> None:
+    def check_run(self, duration: float, dt: float, *, ticks: bool = True) -> None:
         """A run of ``duration`` s at step ``dt`` (the command line's, or the file's): at least one
         step long, and the leader's reference fine over all of it, at its own ticks too
-        (:meth:`check_ticks`; FormationError otherwise)."""
+        (:meth:`check_ticks`, unless ``ticks`` is False: the simulator evaluates them itself;
+        FormationError otherwise)."""
         if duration < dt - 1e-9:
             raise ParameterError(f"a run of {duration:g} s is shorter than its step dt = {dt:g} s")
         if duration > self.spec.duration_s:
             self.check_duration(duration)
-        self.check_ticks(duration, dt)
+        if ticks:
+            self.check_ticks(duration, dt)
 
     def check_ticks(self, duration: float, dt: float) -> None:
         """The leader's reference at every tick t_k = k dt of a run (and the one after its last,
@@ -339,9 +341,7 @@ class Scenario:
         for name, fun in zip(("v", "w"), self.reference(), strict=True):
             with np.errstate(all="ignore"):  # (the check below says it, in one line)
                 values = fun(t)
-            bad = ~(np.isfinite(values) & (np.abs(values) <= REFERENCE_LIMIT))
-            if bad.any():
-                k = int(np.argmax(bad))
+            if (k := first_unfit(values)) is not None:
                 raise self._fail(f"$.leader.{name}", f"reference {getattr(self.spec.leader, name)!r} is {values[k]:.6g} "
                                  f"at t = {t[k]:.9g} s, a tick of the run at dt = {dt:g} s (it must stay finite and "
                                  f"within +-{REFERENCE_LIMIT:g})")

@@ -52,10 +52,12 @@ def out_of_range_problem(body_ids: list[int], poses: np.ndarray) -> str | None:
     if not bad.any():
         return None
     k = int(np.argmax(bad))
-    x, y, _ = poses[k]
-    more = f" (and {int(bad.sum()) - 1} other bodies)" if bad.sum() > 1 else ""
-    return (f"body {body_ids[k]} is at ({x:.6g}, {y:.6g}){more}, beyond the +-{wire.COORD_LIMIT:g} m a frame "
-            "carries: ending the run (every receiver would drop every frame)")
+    x, y, theta = poses[k]
+    others = int(bad.sum()) - 1
+    more = "" if not others else f" (and {others} other {'body' if others == 1 else 'bodies'})"
+    where = (f"is at ({x:.6g}, {y:.6g}), not within the +-{wire.COORD_LIMIT:g} m a frame carries"
+             if not (np.abs(poses[k, :2]) <= wire.COORD_LIMIT).all() else f"has a heading of {theta:.6g}")
+    return f"body {body_ids[k]} {where}{more}: ending the run (every receiver would drop every frame)"
 
 
 class MocapNode:

@@ -213,7 +213,8 @@ def simulate(
     gain_mode = scenario.gain_mode(controller, gain)
     dt = params.dt
     duration = scenario.spec.duration_s if duration is None else duration
-    scenario.check_run(duration, dt)  # (the leader's reference was checked over the file's duration only)
+    # (the leader's reference was checked over the file's duration only; at the run's ticks: below)
+    scenario.check_run(duration, dt, ticks=False)
     n_ticks = tick_count(duration, dt)
     poses0 = scenario.initial_poses[None] if initial_poses is None else np.asarray(initial_poses, float)
     m_inst = poses0.shape[0]

@@ -51,7 +51,8 @@ class ControllerParams:
         alpha, beta: gains of eq. (17), > 0.
         kx, ky, ktheta: Kanayama et al. (1990) gains.
         c1, c2, gamma: Jiang & Nijmeijer (1997) gains.
-        v_max, w_max: actuator limits applied after the law (inf: unsaturated).
+        v_max, w_max: actuator limits applied after the law (inf: unsaturated; a scenario's are
+            at most the wire's 1e3, see deploy.scenario.Scenario.law_params).
     """
 
     name: str = "proposed"

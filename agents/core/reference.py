@@ -41,6 +41,14 @@ PROBE_STEP_S = 1e-3  # the reference is checked on this grid over the scenario's
 PROBE_POINTS_MAX = 200_001  # or on this many points for a very long one (a coarser grid)
 
 
+def first_unfit(values: npt.ArrayLike) -> int | None:
+    """Index of the first value a reference may not take (not finite, or beyond
+    +-REFERENCE_LIMIT: it could not go on the wire), or None when all are fit."""
+    values = np.asarray(values, dtype=np.float64).reshape(-1)
+    bad = ~(np.isfinite(values) & (np.abs(values) <= REFERENCE_LIMIT))
+    return int(np.argmax(bad)) if bad.any() else None
+
+
 def probe_grid(duration: float) -> npt.NDArray[np.float64]:
     """The times a reference is checked at over [0, duration]: a PROBE_STEP_S grid, or
     PROBE_POINTS_MAX points for a very long run."""
@@ -115,9 +123,7 @@ def compile_reference(text: str, *, duration: float | None = None) -> Reference:
         grid = probe_grid(duration)
         with np.errstate(all="ignore"):
             values = reference(grid)
-        bad = ~(np.isfinite(values) & (np.abs(values) <= REFERENCE_LIMIT))
-        if bad.any():
-            k = int(np.argmax(bad))
+        if (k := first_unfit(values)) is not None:
             raise ParameterError(f"reference {text!r} is {values[k]:.6g} at t = {grid[k]:.3f} s "
                                  f"(it must stay finite and within +-{REFERENCE_LIMIT:g} over the run)")
     return reference

@@ -121,6 +121,6 @@ def test_a_body_driven_beyond_the_wires_positions_ends_the_run_in_one_error_line
     assert proc.returncode == 1, proc.stderr
     errors = [line for line in proc.stderr.splitlines() if " ERROR " in line]
     assert len(errors) == 1, proc.stderr
-    assert "body 1 is at (10005, 0), beyond the +-10000 m a frame carries: ending the run" in errors[0]
+    assert "body 1 is at (10005, 0), not within the +-10000 m a frame carries: ending the run" in errors[0]
     assert "Traceback" not in proc.stderr
     assert frames and max(b.x for f in frames for b in f.bodies) <= 1e4

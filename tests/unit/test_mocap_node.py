@@ -139,9 +139,15 @@ def test_a_frame_with_a_body_beyond_the_wire_is_not_made(scenarios_dir):
     node = mocap_process.MocapNode(sc)
     node.world.robots[0, 2, :2] = (3.0, -10000.5)
     node.world.robots[0, 3, 2] = np.nan
-    with pytest.raises(mocap_process.WorldOutOfRange, match=r"^tick 0, t = 0\.000 s: body 2 is at \(3, -10000\.5\) "
-                                                            r"\(and 1 other bodies\), beyond the \+-10000 m"):
+    with pytest.raises(mocap_process.WorldOutOfRange, match=r"^tick 0, t = 0\.000 s: body 2 is at \(3, -10000\.5\), "
+                                                            r"not within the \+-10000 m a frame carries \(and 1 other "
+                                                            r"body\): "):
         node.make_frame(0.0)
     node.world.robots[0, 2:, :] = 0.0
     node.world.step(node.dt)  # (a frame is made once a tick)
+    node.world.robots[0, 3, 2] = np.nan  # the heading alone is what is wrong
+    with pytest.raises(mocap_process.WorldOutOfRange, match=r"body 3 has a heading of nan: ending the run"):
+        node.make_frame(0.0)
+    node.world.robots[0, 3, 2] = 0.0
+    node.world.step(node.dt)
     assert len(node.make_frame(0.0).bodies) == sc.n_bodies  # in range: fine
