@@ -39,7 +39,7 @@ import logging
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -82,7 +82,8 @@ class FollowerNode:
     """The follower's state and its per-frame step; zenoh I/O is attached by :meth:`run`."""
 
     def __init__(self, scenario, robot_id: int, *, params: LawParams | None = None, lockstep: bool = False,
-                 stale_after_s: float = wire.STALE_AFTER_S, lockstep_timeout_s: float = 2.0) -> None:
+                 stale_after_s: float = wire.STALE_AFTER_S, lockstep_timeout_s: float = 2.0,
+                 links_down: Iterable[int] = ()) -> None:
         if not 1 <= robot_id <= scenario.n_followers:
             raise ValueError(f"follower id {robot_id} is not in 1..{scenario.n_followers}")
         self.sc = scenario
@@ -101,6 +102,12 @@ class FollowerNode:
         self.links: dict[int, Link] = {j: Link(j, wire.estimate_key(self.fleet, j)) for j in self.neighbours}
         if self.pinned:
             self.links[0] = Link(0, wire.leader_key(self.fleet))
+        # links dropped before this process started (a restart during a drop: the launcher says
+        # which), down from the start as a SetLink would have left them
+        for peer in links_down:
+            if peer not in self.links:
+                raise ValueError(f"follower {robot_id} has no link from {peer} (its links: {sorted(self.links)})")
+            self.links[peer].up = False
         ids = scenario.body_ids
         self.body_index = {bid: k for k, bid in enumerate(ids)}
         self.n_bodies = len(ids)
@@ -470,7 +477,8 @@ class FollowerNode:
                 session.declare_subscriber(wire.frame_key(fleet), self.on_frame),
                 session.declare_subscriber(wire.ctl_robot_key(fleet, self.id), self.on_ctl)]
         for link in self.links.values():
-            self._subscribe(session, link)
+            if link.up:
+                self._subscribe(session, link)
         token = session.liveliness().declare_token(wire.alive_key(fleet, self.id))
         log.info("follower %d up: neighbours %s, pinned %s, lockstep %s", self.id, self.neighbours, self.pinned,
                  self.lockstep)
@@ -561,6 +569,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lockstep", action="store_true", help="use exactly the samples of the previous tick")
     p.add_argument("--stale-after", type=bounded_float(1e-3, 1e3), default=wire.STALE_AFTER_S, metavar="S",
                    help=f"a neighbour's estimate older than this (sim s) is left out (default {wire.STALE_AFTER_S:g})")
+    p.add_argument("--link-down", type=int, action="append", default=[], metavar="PEER",
+                   help="start with the link from PEER (0: the leader) dropped, as a SetLink would; repeatable "
+                        "(the launcher restarts a follower so during a drop_link fault)")
     add_zenoh_args(p)
 
 
@@ -571,6 +582,10 @@ def main(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     if not 1 <= args.id <= scenario.n_followers:
         raise FormationError(f"--id {args.id}: {args.scenario} has followers 1..{scenario.n_followers}")
-    node = FollowerNode(scenario, args.id, lockstep=args.lockstep, stale_after_s=args.stale_after)
+    try:
+        node = FollowerNode(scenario, args.id, lockstep=args.lockstep, stale_after_s=args.stale_after,
+                            links_down=args.link_down)
+    except ValueError as exc:
+        raise FormationError(f"--link-down: {exc}") from None
     run_client(args, node.run)
     return 0

@@ -100,6 +100,7 @@ def detail_of(ev) -> dict:
     return value if isinstance(value, dict) else {}
 
 
+GARBAGE_BURST_S = 1.0  # s of garbage a fault of duration 0 sends (garbage has no undo to end it)
 # A fault time is met by a frame stamped this little before it (the mocap's holds use the same).
 FAULT_TIME_EPS_S = 1e-9
 
@@ -124,9 +125,10 @@ class Action:
         """When a timed fault is to end: a plan's fault at ``at + duration``, however late its
         start was met, as the plan was checked (Scenario.kill_restart_problem) and as a lockstep
         world holds for it; a request ``duration`` after it started. None: not started, or untimed."""
-        if self.start_t is None or self.duration <= 0:
+        duration = GARBAGE_BURST_S if self.kind == "garbage" and self.duration <= 0 else self.duration
+        if self.start_t is None or duration <= 0:
             return None
-        return (self.at if self.planned else self.start_t) + self.duration
+        return (self.at if self.planned else self.start_t) + duration
 
 
 def _start_due(a: Action, t: float) -> bool:
@@ -239,6 +241,8 @@ class FaultInjector:
         order they were due: an end planned before a start that this look also finds due comes
         first (a kill ending at 9 s restarts its follower before a kill at 9.02 s), and at one
         time starts come before ends, as Scenario.kill_restart_problem checks a plan."""
+        if self.launcher.status.frames == 0:
+            return  # no world yet (t reads 0 before the first frame): a fault at 0 would do nothing
         t = self.launcher.status.t
         with self.lock:
             due = [(a.at, 0, a) for a in self.actions if _start_due(a, t)]
@@ -251,7 +255,10 @@ class FaultInjector:
         for a in self.actions:
             if a.kind == "restart_router" and a.started and not a.ended and "up_wall" in self.launcher.router_times:
                 # the robots, and the simulated world's token (a bridge of --no-mocap holds none)
-                expected = {str(r) for r in range(self.launcher.sc.n_followers + 1)} | (
+                # (not a follower that a fault keeps down: killed, or cut off in a partition)
+                cut = {x.robot for x in self.actions if x.kind == "partition" and x.started and not x.ended}
+                expected = {"0"} | {str(r) for r in range(1, self.launcher.sc.n_followers + 1)
+                                    if r not in cut and self.launcher.follower_running(r)} | (
                     {"mocap"} if self.launcher.world else set())
                 back = expected <= set(self.launcher.status.alive)
                 if back or time.time() - self.launcher.router_times["up_wall"] > 10.0:
@@ -315,6 +322,33 @@ class FaultInjector:
         self.session.put(wire.ctl_robot_key(self.fleet, robot),
                          wire.encode(wire.SetLink(version=wire.PROTOCOL_VERSION, peer=peer, up=up)))
 
+    def _dropped_links(self, robot: int, but: Action | None = None) -> set[int]:
+        """The peers (0: the leader) whose links into follower ``robot`` a fault going on (other
+        than ``but``) has dropped. Called under self.lock."""
+        peers = set()
+        for a in self.actions:
+            if a is but or not a.started or a.ended:
+                continue
+            if a.kind == "drop_link" and robot in (a.robot, a.peer):
+                peers.add(a.peer if a.robot == robot else a.robot)
+            elif a.kind == "drop_leader_link" and robot in self._leader_targets(a):
+                peers.add(wire.LEADER_ID)
+        return peers
+
+    def _restore(self, robot: int, peer: int, a: Action) -> None:
+        """Restore the link from ``peer`` into ``robot`` as fault ``a`` ends, unless another
+        fault going on drops it too (two overlapping drops of a link: the first to end restored
+        it under the other, which the report showed running)."""
+        if peer in self._dropped_links(robot, but=a):
+            log.info("fault %d ends: link %d -> %d stays dropped (another fault drops it)", a.index, peer, robot)
+            return
+        self._link(robot, peer, True)
+
+    def _restart(self, robot: int) -> None:
+        """Start a follower again with the links faults going on have dropped still down (a new
+        process had them all up: the link was dropped on one side only)."""
+        self.launcher.restart_follower(robot, sorted(self._dropped_links(robot)))
+
     def _leader_targets(self, a: Action) -> list[int]:
         g = self.launcher.sc.graph
         return [a.robot] if a.robot > 0 else [i for i in range(1, g.n_followers + 1) if g.is_pinned(i)]
@@ -330,7 +364,7 @@ class FaultInjector:
         elif a.kind == "kill":
             L.kill_follower(a.robot)
         elif a.kind == "restart":
-            L.restart_follower(a.robot)
+            self._restart(a.robot)
         elif a.kind == "blind":
             self.session.put(wire.ctl_mocap_key(self.fleet), wire.encode(wire.BodyDropout(
                 version=wire.PROTOCOL_VERSION, body=a.robot, duration=a.duration if a.duration > 0 else 1e5)))
@@ -348,13 +382,13 @@ class FaultInjector:
     def _end(self, a: Action) -> None:
         L = self.launcher
         if a.kind == "drop_link":
-            self._link(a.robot, a.peer, True)
-            self._link(a.peer, a.robot, True)
+            self._restore(a.robot, a.peer, a)
+            self._restore(a.peer, a.robot, a)
         elif a.kind == "drop_leader_link":
             for i in self._leader_targets(a):
-                self._link(i, 0, True)
+                self._restore(i, wire.LEADER_ID, a)
         elif a.kind == "kill":
-            L.restart_follower(a.robot)
+            self._restart(a.robot)
         elif a.kind == "partition":
             L.heal(a.robot)
         # blind ends by itself in the mocap; a router restart ends when the router is back
@@ -364,7 +398,7 @@ class FaultInjector:
         rng = np.random.default_rng(a.index)
         keys = garbage_keys(self.fleet, self.launcher.sc.n_followers)
         payloads = garbage_payloads(rng)
-        t_end = self.launcher.status.t + (a.duration if a.duration > 0 else 1.0)
+        t_end = self.launcher.status.t + (a.duration if a.duration > 0 else GARBAGE_BURST_S)
         import zenoh
 
         try:
@@ -489,7 +523,7 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
             gone = [w for w, name, up in alive if name == str(rec.robot) and not up and w >= rec.start_wall - 1e-3]
             if gone:
                 extra["liveliness_gone_ms"] = round((gone[0] - rec.start_wall) * 1e3, 1)
-                detect = max(0.0, sim_of_wall(gone[0]))
+                detect = max(rec.start, sim_of_wall(gone[0]))  # (a lockstep hold: interpolated before it)
             stale = [first([(m["stamp"], m) for m in tel.get(j, [])],
                            lambda m: any(l["peer"] == rec.robot and l["state"] in ("stale", "missing") for l in m["links"]),
                            rec.start) for j in graph.neighbours(rec.robot)]
@@ -511,8 +545,8 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
         elif rec.kind == "restart_router":
             killed = rec.extra.get("killed_wall", rec.start_wall)
             gone = [w for w, name, up in alive if not up and w >= killed]  # (killed: stamped before the SIGKILL)
-            if gone:
-                detect = rec.start + max(0.0, gone[0] - rec.start_wall)
+            if gone:  # (in simulated seconds, as every figure: at --speed 2 a wall second is two)
+                detect = max(rec.start, sim_of_wall(gone[0]))
                 extra["clients_gone_ms"] = round(max(0.0, gone[0] - killed) * 1e3, 1)
             if rec.extra.get("all_back_wall") and rec.extra.get("up_wall"):
                 extra["router_down_s"] = round(rec.extra["up_wall"] - killed, 3)
@@ -529,8 +563,8 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
         e_start = float(E[min(k0, len(E) - 1)]) if len(E) else float("nan")
         window = slice(k0, max(k1, k0 + 1))
         recover = None
-        if rec.end is not None or rec.kind == "blind":
-            end = rec.end if rec.end is not None else rec.start
+        if rec.end is not None:  # (a fault still going on at the end of the run has not been recovered from)
+            end = rec.end
             target = max(e_start, RECOVERED_E)
             k_end = int(np.searchsorted(t, end))
             below = np.flatnonzero(E[k_end:] <= target)

@@ -441,12 +441,15 @@ class Launcher:
         except subprocess.TimeoutExpired:
             log.warning("kill: follower %d (pid %d) has not died 5 s after SIGKILL", robot, child.proc.pid)
 
-    def restart_follower(self, robot: int) -> None:
+    def restart_follower(self, robot: int, links_down: list[int] = ()) -> None:
+        """Start follower ``robot`` again, with the links a fault has dropped (``links_down``:
+        peers, 0 the leader) down from its start: a new process starts with all its links up."""
         child = self.child(f"follower-{robot}")
         if child is not None and child.proc is not None and child.proc.poll() is None:
             log.warning("restart: follower %d is still running", robot)
             return
-        self.spawn(f"follower-{robot}", self.robot_argv("follower", robot))
+        down = [a for peer in links_down for a in ("--link-down", str(peer))]
+        self.spawn(f"follower-{robot}", self.robot_argv("follower", robot) + down)
 
     def restart_router(self, down_s: float) -> None:
         """SIGKILL the router shortly (so the fault's start event is out), start a new one down_s
@@ -610,21 +613,31 @@ class Launcher:
         return rc
 
     HOLD_SETTLE_S = 0.2  # wall seconds between injecting a held fault and releasing the world
+    RELEASE_RETRY_S = 0.5  # wall seconds after which a release the world does not show is sent again
 
     def _release_hold(self) -> None:
         """Release the world's hold for the fault plan (a lockstep run): the fault due at the held
         tick has just been started or ended by ``injector.poll`` (status.t is that tick's time);
         its control messages get HOLD_SETTLE_S to reach the robots before the tick runs."""
         hold = self.status.hold
-        if hold < 0 or hold == self._released:
+        if hold < 0:
             return
         now = time.monotonic()
+        if hold == self._released:
+            # the world still shows it: the release was lost (a router restarted by this very
+            # fault was down when it went, and the world held for ever); again, until it is seen
+            if now - self._release_at[1] >= self.RELEASE_RETRY_S:  # type: ignore[index]
+                self._release_at = (hold, now)
+                self.injector.world_control("release", hold)
+                log.info("released hold %d again at t = %.3f s", hold, self.status.t)
+            return
         if self._release_at is None or self._release_at[0] != hold:
             self._release_at = (hold, now + self.HOLD_SETTLE_S)
             return
         if now >= self._release_at[1]:
             self.injector.world_control("release", hold)
             self._released = hold
+            self._release_at = (hold, now)  # (when it went)
             log.info("released hold %d at t = %.3f s", hold, self.status.t)
 
     def _sample_status(self) -> None:

@@ -152,6 +152,11 @@ FaultKindSpec = Literal["drop_link", "drop_leader_link", "kill", "restart", "bli
                         "restart_router", "garbage"]
 
 
+# The target fields a plan's fault kind takes (others are refused: a blind's stray link did nothing).
+FAULT_TARGETS = {"drop_link": ("link",), "drop_leader_link": ("robot",), "kill": ("robot",), "restart": ("robot",),
+                 "blind": ("robot",), "partition": ("robot",), "restart_router": (), "garbage": ()}
+
+
 class FaultSpec(_Spec):
     """One entry of the fault plan: at simulated time ``at``, inject ``kind`` for ``duration`` s
     (0: for good; a killed robot is then not restarted). Targets: ``link = [i, j]`` for
@@ -254,6 +259,13 @@ class Scenario:
                 if not lo <= hi:
                     raise self._fail(f"$.randomize.{axis}", f"needs min <= max, got [{lo}, {hi}]")
         for k, fault in enumerate(spec.faults):
+            takes = FAULT_TARGETS[fault.kind]
+            if fault.kind == "drop_link" and fault.link is None:
+                raise self._fail(f"$.faults[{k}]", "drop_link needs link = [i, j], a graph edge")
+            for name in ("link", "robot"):
+                if getattr(fault, name) is not None and name not in takes:
+                    raise self._fail(f"$.faults[{k}].{name}", f"{fault.kind} takes no {name} "
+                                     f"({'it takes ' + ' or '.join(takes) if takes else 'it acts on the whole fleet'})")
             robot, peer = fault.link if fault.link is not None else (-1 if fault.robot is None else fault.robot, -1)
             problem = self.fault_target_problem(fault.kind, robot, peer)
             if problem is not None:

@@ -57,6 +57,10 @@ class _Pub:
 class _Session:
     def __init__(self):
         self.pub = _Pub()
+        self.puts = []  # (key, payload) of session.put: control messages
+
+    def put(self, key, data):
+        self.puts.append((key, data))
 
     def declare_publisher(self, key):
         return self.pub
@@ -85,7 +89,7 @@ class _FleetOfThree:
 
     def __init__(self, sc):
         self.sc = sc
-        self.status = type("S", (), {"t": 0.0})()
+        self.status = type("S", (), {"t": 0.0, "frames": 1})()
         self.running = {1: True, 2: True, 3: True}
         self.calls = []
         self.fail_restart = False
@@ -97,7 +101,7 @@ class _FleetOfThree:
         self.calls.append(("kill", i, self.running[i]))
         self.running[i] = False
 
-    def restart_follower(self, i):
+    def restart_follower(self, i, links_down=()):
         self.calls.append(("restart", i, self.running[i]))
         if self.fail_restart:
             raise OSError("cannot spawn")
@@ -122,7 +126,7 @@ def test_a_kill_of_a_stopped_follower_or_a_restart_of_a_running_one_is_refused(c
 
     class Launcher:
         fleet, sc, netns, world = "default", chain, False, True
-        status = type("S", (), {"t": 1.0})()
+        status = type("S", (), {"t": 1.0, "frames": 1})()
         running = {1: True, 2: False, 3: True}
 
         def follower_running(self, i):
@@ -187,7 +191,7 @@ def test_the_end_of_a_timed_kill_counts_as_a_restart_due_and_a_closed_injector_a
 
     class Launcher:
         fleet, sc, netns, world = "default", chain, False, True
-        status = type("S", (), {"t": 1.0})()
+        status = type("S", (), {"t": 1.0, "frames": 1})()
 
         def __init__(self):
             self.running = {1: True, 2: True, 3: True}
@@ -198,7 +202,7 @@ def test_the_end_of_a_timed_kill_counts_as_a_restart_due_and_a_closed_injector_a
         def kill_follower(self, i):
             self.running[i] = False
 
-        def restart_follower(self, i):
+        def restart_follower(self, i, links_down=()):
             assert not self.running[i], "restarted a running follower"
             self.running[i] = True
 
@@ -235,7 +239,7 @@ def test_a_mocap_dropout_is_refused_when_the_launcher_started_no_world(chain):
 
     class Launcher:
         fleet, sc, netns, world = "default", chain, False, False
-        status = type("S", (), {"t": 1.0})()
+        status = type("S", (), {"t": 1.0, "frames": 1})()
 
     session = _Session()
     inj = FaultInjector(Launcher(), session)
@@ -261,7 +265,7 @@ def test_a_router_restart_ends_when_the_robots_and_the_world_are_back(chain, wor
 
     class Launcher:
         fleet, sc, netns = "default", chain, False
-        status = type("S", (), {"t": 1.0, "alive": {"0", "1", "2", "3"}})()
+        status = type("S", (), {"t": 1.0, "frames": 1, "alive": {"0", "1", "2", "3"}})()
 
         def __init__(self):
             self.world = world
@@ -270,6 +274,9 @@ def test_a_router_restart_ends_when_the_robots_and_the_world_are_back(chain, wor
 
         def restart_router(self, down_s):
             self.router_times = {"killed_wall": time.time(), "up_wall": time.time()}
+
+        def follower_running(self, i):
+            return True
 
     launcher, session = Launcher(), _Session()
     inj = FaultInjector(launcher, session)
@@ -419,3 +426,112 @@ def test_a_node_still_warns_that_it_retries_an_absent_router(caplog):
     with caplog.at_level(logging.WARNING), pytest.raises(RouterUnreachable):
         open_client_until([f"tcp/127.0.0.1:{free_port()}"], None, StopFlag(install=False), patience_s=2.5)
     assert [r.levelname for r in caplog.records if "unreachable" in r.getMessage()] == ["WARNING"], caplog.text
+
+
+def test_a_router_restart_does_not_wait_for_a_follower_a_fault_keeps_down(chain):
+    """A follower killed (or partitioned) while the router was down has no token to come back:
+    the restart's end waited for it, up to 10 s, and the report took that for the router's."""
+    import time
+
+    import msgspec
+
+    from agents import wire
+    from deploy.faults import Action, FaultInjector
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    launcher.world = False
+    launcher.status.alive = {"0", "1", "3"}  # follower 2 is down
+    launcher.router_times = {}
+    launcher.args = type("A", (), {"speed": 1.0})()
+
+    def restart_router(down_s):
+        launcher.router_times = {"killed_wall": time.time(), "up_wall": time.time()}
+
+    launcher.restart_router = restart_router
+    inj = FaultInjector(launcher, session)
+    inj.actions.append(Action(0, "restart_router", 1.0, 1.0))
+    launcher.running[2] = False  # killed
+    launcher.status.t = 1.0
+    inj.poll()
+    inj.poll()
+    events = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(b) for b in session.pub.sent]
+    assert [(e.kind, e.phase) for e in events] == [("restart_router", "start"), ("restart_router", "end")]
+
+
+def _links_sent(session):
+    """(robot, peer, up) of every SetLink the injector put."""
+    import msgspec
+
+    from agents import wire
+
+    out = []
+    for key, data in session.puts:
+        msg = msgspec.msgpack.Decoder(wire.RobotControl).decode(data)
+        if isinstance(msg, wire.SetLink):
+            out.append((int(key.rsplit("/", 1)[1]), msg.peer, msg.up))  # (.../ctl/robot/<id>)
+    return out
+
+
+def test_nothing_starts_before_the_first_frame(chain):
+    """Before the first frame the launcher's t reads 0: faults planned at 0 were started then,
+    into no world (a blind the world never saw, a drop the followers never got), and the report
+    listed them as done."""
+    from deploy.faults import Action, FaultInjector
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    inj = FaultInjector(launcher, session)
+    inj.actions.append(Action(0, "drop_link", 0.0, 2.0, robot=1, peer=2, planned=True))
+    launcher.status.frames = 0
+    inj.poll()
+    assert not inj.actions[0].started and session.puts == []
+    launcher.status.frames = 1
+    inj.poll()
+    assert inj.actions[0].started and _links_sent(session) == [(1, 2, False), (2, 1, False)]
+
+
+def test_overlapping_drops_of_a_link_restore_it_when_the_last_ends(chain):
+    """2-3 dropped 34-36 s and 3-2 dropped 35-38 s: the first to end restored the link under the
+    second, which the report showed running to 38 s."""
+    from deploy.faults import Action, FaultInjector
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    inj = FaultInjector(launcher, session)
+    inj.actions += [Action(0, "drop_link", 34.0, 2.0, robot=2, peer=3, planned=True),
+                    Action(1, "drop_link", 35.0, 3.0, robot=3, peer=2, planned=True)]
+    for t in (34.0, 35.0, 36.0):
+        launcher.status.t = t
+        inj.poll()
+    assert (2, 3, True) not in _links_sent(session) and (3, 2, True) not in _links_sent(session)
+    launcher.status.t = 38.0
+    inj.poll()
+    assert _links_sent(session)[-2:] == [(3, 2, True), (2, 3, True)]
+
+
+def test_a_follower_restarted_during_a_drop_starts_with_the_link_down(chain):
+    """A new process starts with every link up: after a kill and restart during a drop of 1-2,
+    1 heard 2 again while 2 did not hear 1 (the report said 1-2 was dropped)."""
+    from deploy.faults import Action, FaultInjector
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    restarts = []
+    launcher.restart_follower = lambda i, links_down=(): restarts.append((i, list(links_down)))
+    inj = FaultInjector(launcher, session)
+    inj.actions += [Action(0, "drop_link", 6.0, 0.0, robot=1, peer=2, planned=True),
+                    Action(1, "drop_leader_link", 7.0, 0.0, robot=1, planned=True),
+                    Action(2, "kill", 10.0, 4.0, robot=1, planned=True)]
+    for t in (6.0, 7.0, 10.0, 14.0):
+        launcher.status.t = t
+        inj.poll()
+    assert restarts == [(1, [0, 2])]
+
+
+def test_garbage_of_duration_0_is_a_burst_that_ends():
+    """garbage has no undo: 'duration 0' sent for 1 s, and the report said it ran to the end."""
+    from deploy.faults import GARBAGE_BURST_S, Action
+
+    a = Action(0, "garbage", 30.0, 0.0, planned=True)
+    a.start_t = 30.0
+    assert a.end_t == 30.0 + GARBAGE_BURST_S
+    kill = Action(1, "kill", 30.0, 0.0, robot=2, planned=True)
+    kill.start_t = 30.0
+    assert kill.end_t is None  # (a kill for good stays until a restart)

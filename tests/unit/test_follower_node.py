@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 
 from agents import wire
 from agents.follower import FollowerNode
@@ -269,3 +270,17 @@ def test_a_sample_zenoh_delivers_after_a_link_is_dropped_is_not_kept(scenarios_d
     node.apply_control(wire.SetLink(version=V, peer=3, up=True), _Session())
     _deliver(node, 3, 4)
     assert list(node.links[3].history) == [4]
+
+
+def test_a_follower_can_start_with_links_dropped(scenarios_dir):
+    """A follower restarted during a drop_link fault starts with that link down (the launcher
+    passes --link-down): a new process had every link up, so the link was dropped on one side."""
+    from agents.follower import FollowerNode
+    from deploy.scenario import load_scenario
+
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")  # leader -> 1, 1-2, 2-3
+    node = FollowerNode(sc, 1, links_down=[2, 0])
+    assert {p: link.up for p, link in node.links.items()} == {0: False, 2: False}
+    assert {p: link.up for p, link in FollowerNode(sc, 2).links.items()} == {1: True, 3: True}
+    with pytest.raises(ValueError, match=r"follower 1 has no link from 3 \(its links: \[0, 2\]\)"):
+        FollowerNode(sc, 1, links_down=[3])

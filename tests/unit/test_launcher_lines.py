@@ -173,3 +173,36 @@ def test_a_child_that_exits_non_zero_is_reported_with_its_last_error_line(tmp_pa
                    "Traceback (most recent call last):\n  File \"x.py\", line 1, in <module>\n    f()\n"
                    "ValueError: the real reason\n")
     assert last_error(log) == "ValueError: the real reason"
+
+
+def test_a_release_the_world_does_not_show_is_sent_again(monkeypatch):
+    """A lockstep plan's restart_router: the release of the world's hold went while the router
+    it had just killed was down, was lost, and the world held for ever (t stood at 3.00 s)."""
+    from types import SimpleNamespace
+
+    from deploy import launch
+
+    sent = []
+    clock = [100.0]
+    monkeypatch.setattr(launch.time, "monotonic", lambda: clock[0])
+    me = SimpleNamespace(status=SimpleNamespace(hold=300, t=3.0), _released=-1, _release_at=None,
+                         injector=SimpleNamespace(world_control=lambda action, hold: sent.append((action, hold))),
+                         HOLD_SETTLE_S=launch.Launcher.HOLD_SETTLE_S, RELEASE_RETRY_S=launch.Launcher.RELEASE_RETRY_S)
+    release = launch.Launcher._release_hold
+    for dt in (0.0, 0.1, 0.15):  # the hold seen; released after HOLD_SETTLE_S
+        clock[0] = 100.0 + dt
+        release(me)
+    assert sent == []
+    clock[0] = 100.2
+    release(me)
+    assert sent == [("release", 300)]
+    clock[0] = 100.6
+    release(me)  # still held, 0.4 s on: not yet again
+    assert sent == [("release", 300)]
+    clock[0] = 100.75
+    release(me)  # lost: again
+    assert sent == [("release", 300)] * 2
+    me.status.hold = -1  # the world runs on
+    clock[0] = 102.0
+    release(me)
+    assert len(sent) == 2
