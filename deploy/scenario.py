@@ -361,29 +361,34 @@ class Scenario:
         return out[0], out[1]
 
     START_CLEARANCE_NOTE = "starts inside"
+    WARNED_PAIRS = 3  # pairs named one a line, the rest counted in one more (a big fleet: not a line a pair)
 
     def start_warnings(self, dt: float | None = None) -> list[str]:
-        """One line per start that is already a collision (two bodies closer than r), per two
-        followers given the same formation slot, per two slots closer than R, and for observer
+        """One line per start that is already a collision (two bodies closer than r) and per two
+        followers given the same formation slot (the first WARNED_PAIRS of each, then a count), one
+        for slots closer than R, and one for observer
         gains too high for the run's step ``dt`` (default the file's frame period): legal, since a
         test may want them, but rarely meant."""
         poses, r = self.initial_poses, self.spec.apf.r
         names = ["the leader", *(f"follower {i}" for i in range(1, self.n_followers + 1))]
-        points = [(names[k], poses[k, :2]) for k in range(len(names))]
-        points += [(f"obstacle {oid}", p) for oid, p in zip(self.obstacle_ids, self.obstacle_positions)]
-        out = []
-        for a in range(len(names)):
-            for b in range(a + 1, len(points)):
-                d = float(np.hypot(*(points[a][1] - points[b][1])))
-                if d < r:
-                    out.append(f"{self.source}: {names[a]} {self.START_CLEARANCE_NOTE} r = {r:g} m of {points[b][0]} "
-                               f"({d:.3g} m apart): the run counts a collision from t = 0")
+        others = names + [f"obstacle {oid}" for oid in self.obstacle_ids]
+        points = np.vstack([poses[:, :2], self.obstacle_positions.reshape(-1, 2)])
+        a, b = np.triu_indices(len(points), k=1)
+        robot = a < len(names)  # (two obstacles may overlap: no robot's start)
+        a, b = a[robot], b[robot]
+        d = np.hypot(*(points[a] - points[b]).T)
+        close = np.flatnonzero(d < r)
+        out = [f"{self.source}: {names[a[k]]} {self.START_CLEARANCE_NOTE} r = {r:g} m of {others[b[k]]} "
+               f"({d[k]:.3g} m apart): the run counts a collision from t = 0" for k in close[:self.WARNED_PAIRS]]
+        if close.size > self.WARNED_PAIRS:
+            out.append(f"{self.source}: and {close.size - self.WARNED_PAIRS} more pairs of starts closer than r")
         xi = self.xi
-        for i in range(self.n_followers):
-            for j in range(i + 1, self.n_followers):
-                if np.array_equal(xi[i], xi[j]):
-                    out.append(f"{self.source}: followers {i + 1} and {j + 1} have the same xi {tuple(xi[i].tolist())}: "
-                               "one slot for two robots, the formation cannot settle")
+        i, j = np.triu_indices(self.n_followers, k=1)
+        same = np.flatnonzero((xi[i] == xi[j]).all(axis=1))
+        out += [f"{self.source}: followers {i[k] + 1} and {j[k] + 1} have the same xi {tuple(xi[i[k]].tolist())}: "
+                "one slot for two robots, the formation cannot settle" for k in same[:self.WARNED_PAIRS]]
+        if same.size > self.WARNED_PAIRS:
+            out.append(f"{self.source}: and {same.size - self.WARNED_PAIRS} more pairs of followers with the same xi")
         out += self._slot_warnings()
         out += self._observer_step_warnings(self.dt if dt is None else dt)
         return out

@@ -522,3 +522,19 @@ def test_a_plans_fault_with_a_target_it_does_not_take_is_refused(fault, where, m
     with pytest.raises(ScenarioError) as exc:
         parse_scenario(BASE + f"\n[[faults]]\nat = 1.0\n{fault}\n", "f.toml")
     assert str(exc.value) == f"f.toml: {where}: {message}"
+
+
+def test_many_colliding_starts_or_shared_slots_are_named_three_and_counted():
+    """A line a pair flooded the terminal for a big fleet's starts: three are named, the rest counted."""
+    text = BASE
+    for pose in ("[-1.5, 1.5, 1.0]", "[-2.5, -0.5, 0.0]", "[-1.0, -2.0, 1.0]"):
+        text = text.replace(f"pose = {pose}", "pose = [2.0, 0.0, 0.0]")  # every robot on the leader
+    for xi in ("[-0.75, 0.0]", "[-1.5, 0.75]", "[-1.5, -0.75]"):
+        text = text.replace(f"xi = {xi}", "xi = [-1.0, 0.0]")
+    lines = parse_scenario(text, "m.toml").start_warnings()
+    assert [line.split(": ", 1)[1][:40] for line in lines] == [
+        "the leader starts inside r = 0.165 m of ", "the leader starts inside r = 0.165 m of ",
+        "the leader starts inside r = 0.165 m of ", "and 3 more pairs of starts closer than r",
+        "followers 1 and 2 have the same xi (-1.0", "followers 1 and 3 have the same xi (-1.0",
+        "followers 2 and 3 have the same xi (-1.0"]
+    assert sum("same xi" in line for line in lines) == 3  # (3 pairs: named, none counted)
