@@ -417,8 +417,8 @@ class LiveControls:
         self.apply.on_click(lambda _ev: self._formation())
         self.keeper = FormationKeeper()
         self.keeper_name = ""
-        # links dropped from this panel (label -> monotonic time), for a reset while paused, when
-        # the states shown are the last reported; while the world runs the telemetry's are kept
+        # links dropped from this panel and not restored (label -> monotonic time of the drop), for
+        # a reset while paused, when the states shown are the last reported
         self.dropped: dict[str, float] = {}
 
     def set_links(self, labels: tuple[str, ...]) -> None:
@@ -426,14 +426,16 @@ class LiveControls:
 
     def tick(self, scene) -> None:
         """A follower restarted after a preset gets the preset's offset again (FormationKeeper),
-        and, while the world runs, the links dropped are the telemetry's."""
+        and the panel's drops that the running fleet no longer shows are forgotten."""
         mono = time.monotonic()
         with self.dash.lock:  # (a click's preset or link is sent under it too: no old offset after a new one)
             model = self.dash.model
             if scene.edges is not None and not scene.panel.paused and not scene.panel.presence_lost:
-                fresh = {label: at for label, at in self.dropped.items() if mono - at < LINK_REPORT_S}
-                self.dropped = {e.label: self.dropped.get(e.label, mono) for e in scene.edges if e.state == "dropped"}
-                self.dropped |= fresh
+                # a drop of this panel's that the running fleet's telemetry no longer shows (after
+                # the time it takes to say so) was undone elsewhere (formation fault, a restart)
+                shown = {e.label for e in scene.edges if e.state == "dropped"}
+                self.dropped = {label: at for label, at in self.dropped.items()
+                                if label in shown or mono - at < LINK_REPORT_S}
             if model.presence_lost:
                 return
             reported = {i: ((st.msg.xi_x, st.msg.xi_y), st.recv_wall)  # type: ignore[attr-defined]

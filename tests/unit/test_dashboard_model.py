@@ -746,6 +746,19 @@ def test_a_reset_names_the_links_dropped_from_the_panel_even_while_paused(format
         controls._link(True)
         controls._world("reset")
         assert controls.action.value == "world reset"
+        # dropped from the panel, restored elsewhere (formation fault): the running fleet's
+        # telemetry says so, and the panel forgets it once the drop had time to show
+        controls._link(False)
+        model = dash.model
+        model.set_alive({"0", "1", "2", "3"})
+        model.on_frame(initial_frame(formation_sc), 0.0)
+        model.on_telemetry(telemetry(1, links=[(0, "fresh"), (2, "fresh")]), time.time())
+        model.on_telemetry(telemetry(2, links=[(1, "fresh"), (3, "fresh")]), time.time())
+        controls.tick(model.scene(time.time()))
+        assert "1-2" in controls.dropped  # (just dropped: the telemetry may not say so yet)
+        controls.dropped["1-2"] -= app.LINK_REPORT_S
+        controls.tick(model.scene(time.time()))
+        assert controls.dropped == {}
     finally:
         dash.close()
 
