@@ -24,7 +24,7 @@ import zenoh
 from agents import wire
 from agents.core.law import pose_is_stale
 from agents.core.observer import leader_rates
-from agents.core.reference import REFERENCE_LIMIT, first_unfit
+from agents.core.reference import REFERENCE_LIMIT, is_fit
 from agents.core.unicycle import unicycle_step
 from agents.transport import StopFlag, add_zenoh_args, run_client
 
@@ -59,7 +59,7 @@ class LeaderNode:
             v = w = math.nan
             self.halted = f"cannot be evaluated ({exc})"
         for name, value in (("v", v), ("w", w)):
-            if self.halted is None and first_unfit(value) is not None:
+            if self.halted is None and not is_fit(value):
                 self.halted = f"$.leader.{name} is {value:.6g}"
         if self.halted is None:
             return v, w

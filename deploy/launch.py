@@ -22,6 +22,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -441,7 +442,7 @@ class Launcher:
         except subprocess.TimeoutExpired:
             log.warning("kill: follower %d (pid %d) has not died 5 s after SIGKILL", robot, child.proc.pid)
 
-    def restart_follower(self, robot: int, links_down: list[int] = ()) -> None:
+    def restart_follower(self, robot: int, links_down: Sequence[int] = ()) -> None:
         """Start follower ``robot`` again, with the links a fault has dropped (``links_down``:
         peers, 0 the leader) down from its start: a new process starts with all its links up."""
         child = self.child(f"follower-{robot}")

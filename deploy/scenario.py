@@ -211,6 +211,7 @@ class Scenario:
         self.spec = spec
         self.source = source
         self.text = text  # the TOML it was parsed from (to store or copy as it is), if any
+        self._reference: tuple | None = None  # (v_L, w_L) compiled once (see reference)
         self._check()
 
     # -- checks -----------------------------------------------------------------------------
@@ -286,14 +287,13 @@ class Scenario:
         """The leader's reference must be finite (and fit the wire) over a run of ``duration``
         seconds: checked over the file's duration on load, and again for a longer run asked for
         on the command line (``what`` names where the duration came from)."""
+        where = "" if what == "$.duration_s" else f" (over {what} {duration:g} s)"
         for name in ("v", "w"):
             try:
                 compile_reference(getattr(self.spec.leader, name), duration=duration)
             except FormationError as exc:
-                where = "" if what == "$.duration_s" else f" (over {what} {duration:g} s)"
                 raise self._fail(f"$.leader.{name}", f"{exc}{where}") from None
         if (problem := self.leader_path_problem(duration)) is not None:
-            where = "" if what == "$.duration_s" else f" (over {what} {duration:g} s)"
             raise self._fail("$.leader", f"{problem}{where}")
 
     def leader_path_problem(self, duration: float) -> str | None:
@@ -553,8 +553,11 @@ class Scenario:
         return None  # restart_router, garbage: no target
 
     def reference(self):
-        """(v_L(t), w_L(t)) as vectorised functions."""
-        return compile_reference(self.spec.leader.v), compile_reference(self.spec.leader.w)
+        """(v_L(t), w_L(t)) as vectorised functions (compiled on first use: the checks, the
+        simulator and the leader each ask for them)."""
+        if self._reference is None:
+            self._reference = (compile_reference(self.spec.leader.v), compile_reference(self.spec.leader.w))
+        return self._reference
 
     def gain_mode(self, controller: str | None = None, gain: str | None = None) -> str:
         """The APF gain mode a run uses (metrics.json's ``gain``): "static" or "dynamic", or "none"

@@ -64,3 +64,10 @@ def router_subscriptions(admin, router_zid: str) -> dict[str, list[str]]:
         if reply.ok is not None:
             out[str(reply.ok.key_expr)[len(prefix):]] = json.loads(reply.ok.payload.to_bytes())["clients"]
     return out
+
+
+def one_follower_toml(name: str = "one", duration_s: float = 0.5, *, extra_leader: str = "", tail: str = "") -> str:
+    """A scenario of a leader at the origin driving at 0.1 m/s and one pinned follower 1 m behind
+    it, on its slot (``extra_leader``: more lines of [leader]; ``tail``: more tables)."""
+    return (f'name = "{name}"\nduration_s = {duration_s}\n[leader]\npose = [0.0, 0.0, 0.0]\nv = "0.1"\n{extra_leader}'
+            "[[followers]]\nid = 1\npose = [-1.0, 0.0, 0.0]\nxi = [-1.0, 0.0]\n[graph]\npinned = [1]\n" + tail)

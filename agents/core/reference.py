@@ -8,6 +8,7 @@ Scenario files give them as strings such as ``"0.6 * tanh(t)"`` or ``"0.5 * sin(
 from __future__ import annotations
 
 import ast
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -39,6 +40,12 @@ MAX_LENGTH = 1000  # characters of an expression
 REFERENCE_LIMIT = 1e3  # |v_L|, |w_L| beyond this cannot go on the wire (agents.wire.Rate)
 PROBE_STEP_S = 1e-3  # the reference is checked on this grid over the scenario's duration,
 PROBE_POINTS_MAX = 200_001  # or on this many points for a very long one (a coarser grid)
+
+
+def is_fit(value: float) -> bool:
+    """Whether one value is one a reference may take (:func:`first_unfit` for a single float,
+    without numpy's per-call cost: the leader checks two a tick)."""
+    return math.isfinite(value) and abs(value) <= REFERENCE_LIMIT
 
 
 def first_unfit(values: npt.ArrayLike) -> int | None:

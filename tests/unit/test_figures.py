@@ -10,20 +10,9 @@ from deploy.scenario import load_scenario, parse_scenario
 from mocap_sim import figures
 from mocap_sim.report import FIGURE_FILES, run_from_sim, write_report
 from mocap_sim.sim import simulate
+from tests.support import one_follower_toml
 
-ONE = """
-name = "one"
-duration_s = 0.5
-[leader]
-pose = [0.0, 0.0, 0.0]
-v = "0.1"
-[[followers]]
-id = 1
-pose = [-1.0, 0.0, 0.0]
-xi = [-1.0, 0.0]
-[graph]
-pinned = [1]
-"""
+ONE = one_follower_toml()
 
 
 def _diverged_run():

@@ -55,22 +55,10 @@ def test_a_reference_that_leaves_the_wire_at_a_tick_stops_the_leader_with_one_li
 
     from deploy.scenario import parse_scenario
 
-    sc = parse_scenario("""
-name = "hidden"
-duration_s = 1.0
-[leader]
-pose = [0.0, 0.0, 0.0]
-v = "0.1"
-w = "1e-6/(t-0.3705)"
-[[followers]]
-id = 1
-pose = [-1.0, 0.0, 0.0]
-xi = [-1.0, 0.0]
-[graph]
-pinned = [1]
-[mocap]
-rate_hz = 2000.0
-""", "hidden.toml")
+    from tests.support import one_follower_toml
+
+    sc = parse_scenario(one_follower_toml("hidden", 1.0, extra_leader='w = "1e-6/(t-0.3705)"\n',
+                                          tail="[mocap]\nrate_hz = 2000.0\n"), "hidden.toml")
     node = LeaderNode(sc)
     decode_cmd, decode_state = msgspec.msgpack.Decoder(wire.Command), msgspec.msgpack.Decoder(wire.LeaderState)
     sent = []
