@@ -505,6 +505,17 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
                 return stamp
         return None
 
+    def onset(items, cond, after):
+        """The first stamp from ``after`` on where cond starts to hold: a state already holding
+        before it (a link stale since a partition, when the robot is then killed) is no sign."""
+        held = False
+        for stamp, item in items:
+            now = cond(item)
+            if now and not held and stamp >= after - 1e-9:
+                return stamp
+            held = now
+        return None
+
     out = []
     graph = scenario.graph
     for rec in sorted(faults.values(), key=lambda r: r.index):
@@ -524,7 +535,7 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
             if gone:
                 extra["liveliness_gone_ms"] = round((gone[0] - rec.start_wall) * 1e3, 1)
                 detect = max(rec.start, sim_of_wall(gone[0]))  # (a lockstep hold: interpolated before it)
-            stale = [first([(m["stamp"], m) for m in tel.get(j, [])],
+            stale = [onset([(m["stamp"], m) for m in tel.get(j, [])],
                            lambda m: any(l["peer"] == rec.robot and l["state"] in ("stale", "missing") for l in m["links"]),
                            rec.start) for j in graph.neighbours(rec.robot)]
             stale = [s for s in stale if s is not None]

@@ -535,3 +535,40 @@ def test_garbage_of_duration_0_is_a_burst_that_ends():
     kill = Action(1, "kill", 30.0, 0.0, robot=2, planned=True)
     kill.start_t = 30.0
     assert kill.end_t is None  # (a kill for good stays until a restart)
+
+
+def test_a_kill_during_a_partition_is_detected_when_its_token_goes_not_by_links_stale_already(chain):
+    """Follower 2 partitioned at 1 s (its neighbours' links to it stale from then), killed at 2 s:
+    the kill is detected when its liveliness token goes (12 ms), not at once by the links that
+    were stale before it (the report read 0.0). A kill alone is still detected by the links."""
+    import numpy as np
+
+    from agents import wire
+    from deploy.faults import fault_report
+    from deploy.record import to_json_obj
+
+    dt, T = 0.01, 600
+    t = np.arange(T) * dt
+    wall0 = 1000.0
+    frames = [{"seq": k, "stamp": k * dt, "wall": wall0 + k * dt, "bodies": []} for k in range(T)]
+    V = wire.PROTOCOL_VERSION
+    fleet = chain.spec.fleet
+
+    def event(fault, kind, phase, stamp, robot=-1):
+        return (0, to_json_obj(wire.FaultEvent(version=V, seq=0, stamp=stamp, wall=wall0 + stamp, fault=fault,
+                                               kind=kind, phase=phase, robot=robot, peer=-1, detail="")))
+
+    def telemetry(stale_from):
+        return [(0, {"stamp": k * dt, "links": [{"peer": 2, "state": "stale" if k * dt >= stale_from else "fresh"}],
+                     "watchdog": "ok", "rejected": 0}) for k in range(T)]
+
+    def detect(events, stale_from, gone_at):
+        topics = {wire.fault_event_key(fleet): events,
+                  f"{wire.fleet_prefix(fleet)}/alive": [(int((wall0 + gone_at) * 1e9), {"name": "2", "alive": False})],
+                  wire.telemetry_key(fleet, 1): telemetry(stale_from), wire.telemetry_key(fleet, 3): telemetry(stale_from)}
+        rows = fault_report(topics, chain, np.full(T, 0.005), np.full(T, 1.0), t, frames)
+        return {r["kind"]: r["detect_s"] for r in rows}
+
+    partitioned = [event(0, "partition", "start", 1.0, 2), event(1, "kill", "start", 2.0, 2)]
+    assert detect(partitioned, stale_from=1.05, gone_at=2.012)["kill"] == 0.012
+    assert detect([event(1, "kill", "start", 2.0, 2)], stale_from=2.05, gone_at=2.3)["kill"] == 0.05
