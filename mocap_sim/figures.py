@@ -10,6 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from agents.core.angles import wrap  # noqa: E402
 from mocap_sim import metrics  # noqa: E402
 from mocap_sim.report import FIGURE_FILES, RunData  # noqa: E402
 
@@ -25,6 +26,7 @@ def _label(i: int) -> str:
 
 
 PLOT_LIMIT = 1e9  # |value| drawn at most: a diverged run's 1e300 or inf broke matplotlib's axis ticks
+ERROR_FLOOR = 1e-12  # an error of exactly 0 drawn here on a log axis
 
 
 def _plottable(values) -> np.ndarray:
@@ -108,20 +110,40 @@ def criterion(run: RunData, path: Path) -> None:
 
 
 def estimates(run: RunData, path: Path) -> None:
-    """Each follower's estimate of the leader's states and inputs against the truth (Figs. 7-8)."""
+    """Each follower's estimate of the leader's states and inputs against the truth (Figs. 7-8),
+    and beside each, the estimation errors |estimate - truth| on a log axis with the 0.05 below
+    which the observers count as settled (the kind of Figs. 22-23).
+
+    The truth is drawn dashed on top: once the estimates agree, the last follower's curve hid
+    every other one and the truth, and their convergence (about 1 s) was a few pixels of a
+    40-100 s axis; the error column shows it whatever the run's length.
+    """
     names = ["x_L (m)", "y_L (m)", "theta_L (rad)", "v_L (m/s)", "w_L (rad/s)"]
+    err_names = ["|x̂ - x_L| (m)", "|ŷ - y_L| (m)", "|θ̂ - θ_L| (rad)", "|v̂ - v_L| (m/s)", "|ŵ - w_L| (rad/s)"]
     truth = _plottable(run.leader_state)
     est = _plottable(run.est)
-    fig, axes = plt.subplots(5, 1, figsize=(7, 10), sharex=True)
-    for k, ax in enumerate(axes):
-        ax.plot(run.t, truth[:, k], "k", lw=2, alpha=0.5, label="leader")
+    err = est - truth[:, None, :]  # (T, N, 5)
+    err[..., 2] = wrap(err[..., 2])
+    err = np.maximum(np.abs(err), ERROR_FLOOR)  # (log axis: an exact 0 drawn at the floor)
+    fig, axes = plt.subplots(5, 2, figsize=(11, 10), sharex=True)
+    for k in range(5):
+        ax, ax_err = axes[k]
         for i in range(run.n_followers):
             ax.plot(run.t, est[:, i, k], color=_color(i + 1), lw=1, label=f"estimate {i + 1}")
+            ax_err.semilogy(run.t, err[:, i, k], color=_color(i + 1), lw=1, label=f"follower {i + 1}")
+        ax.plot(run.t, truth[:, k], "k--", lw=1, label="leader (true)", zorder=3)
+        ax_err.axhline(metrics.SETTLE_OBSERVER, color="k", ls=":", lw=0.8,
+                       label=f"{metrics.SETTLE_OBSERVER} (observers settled below)")
         ax.set_ylabel(names[k])
+        ax_err.set_ylabel(err_names[k])
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, ncol=4)
-    axes[0].set_title(f"{run.name}: estimated leader states and inputs")
-    axes[-1].set_xlabel("t (s)")
+        ax_err.grid(alpha=0.3, which="both")
+    axes[0, 0].legend(fontsize=7, ncol=2)
+    axes[0, 1].legend(fontsize=7, ncol=2)
+    axes[0, 0].set_title(f"{run.name}: estimated leader states and inputs")
+    axes[0, 1].set_title("estimation errors")
+    axes[-1, 0].set_xlabel("t (s)")
+    axes[-1, 1].set_xlabel("t (s)")
     _save(fig, path)
 
 
@@ -171,6 +193,17 @@ def distances(run: RunData, path: Path) -> None:
     n_robot_pairs = run.poses.shape[1] * (run.poses.shape[1] - 1) // 2
     closest = np.where(np.isfinite(d), d, np.inf).min(axis=0) if len(d) else np.zeros(d.shape[1])
     greyed = False
+    # The axis stops at max(3 R, 5th percentile + R), so that r and R stay readable; a pair that is
+    # farther than that all along is not seen at all, and its legend entry says so (paper-avoidance's
+    # leader and followers 1 and 3, 2.24 m apart once formed, were listed but never drawn).
+    low = float(np.nanpercentile(d, 5)) if np.isfinite(d).any() else 0.0
+    top = max(3 * run.R, low + run.R)
+
+    def name(k: int) -> str:
+        if closest[k] <= top or not np.isfinite(closest[k]):  # (no distance at all: not "far")
+            return labels[k]
+        return f"{labels[k]} (> {top:.2f} m all along: off the plot)"
+
     for kind in (slice(0, n_robot_pairs), slice(n_robot_pairs, d.shape[1])):
         ks = np.arange(d.shape[1])[kind]
         shown = ks if len(ks) <= len(colours) else ks[np.argsort(closest[ks], kind="stable")[:len(colours)]]
@@ -181,7 +214,7 @@ def distances(run: RunData, path: Path) -> None:
                 greyed = True
         for j, k in enumerate(sorted(shown)):
             ax.plot(run.t, d[:, k], lw=1.0 if robots else 1.3, ls="-" if robots else ":", color=colours[j],
-                    label=labels[k], zorder=2)
+                    label=name(k), zorder=2)
     if greyed:
         ax.plot([], [], lw=0.6, color="0.75", label="other pairs")
     best = run.closest_pair(pairs)
@@ -191,8 +224,7 @@ def distances(run: RunData, path: Path) -> None:
     _shade_faults(ax, run)
     ax.axhline(run.r, color="r", ls="--", lw=1.5, label=f"r = {run.r}")
     ax.axhline(run.R, color="orange", ls="--", lw=1.5, label=f"R = {run.R}")
-    low = float(np.nanpercentile(d, 5)) if np.isfinite(d).any() else 0.0
-    ax.set_ylim(0, max(3 * run.R, low + run.R))
+    ax.set_ylim(0, top)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("distance (m)")
     ax.set_title(f"{run.name}: pairwise distances")

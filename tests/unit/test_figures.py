@@ -1,13 +1,16 @@
 """Figures of a run that diverged: drawn (non-finite values left out, huge ones clipped), and a
-figure that still fails is named in one line while the others and the metrics are written."""
+figure that still fails is named in one line while the others and the metrics are written. What
+the paper scenarios' figures show: every pair of distances.png drawn or said to be off the plot,
+the estimation errors beside the estimates."""
 
 import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from deploy.scenario import load_scenario, parse_scenario
-from mocap_sim import figures
+from mocap_sim import figures, metrics
 from mocap_sim.report import FIGURE_FILES, run_from_sim, write_report
 from mocap_sim.sim import simulate
 from tests.support import one_follower_toml
@@ -75,3 +78,55 @@ def test_an_unstable_step_ends_in_a_full_report_and_exit_0(tmp_path, scenarios_d
     assert done.returncode == 0, done.stderr[-2000:]
     assert "Traceback" not in done.stderr
     assert all((out / name).exists() for name in FIGURE_FILES)
+
+
+def _drawn(monkeypatch, draw, run, path):
+    """The matplotlib figure ``draw`` makes for ``run``, caught before it is saved and closed."""
+    caught = []
+    monkeypatch.setattr(figures, "_save", lambda fig, _path: caught.append(fig))
+    draw(run, path)
+    assert len(caught) == 1
+    return caught[0]
+
+
+def test_distances_name_the_pairs_that_stay_above_the_plot(tmp_path, monkeypatch, scenarios_dir):
+    """distances.png cuts its axis at max(3 R, 5th percentile + R): paper-avoidance's leader and
+    followers 1 and 3 (2.24 m apart once formed, over 2.1 m all along) were in the legend but
+    never drawn. Their entries now say they are off the plot; the others are named as before."""
+    run = run_from_sim(simulate(load_scenario(scenarios_dir / "paper-avoidance.toml"), duration=30.0, record=True))
+    fig = _drawn(monkeypatch, figures.distances, run, tmp_path / "d.png")
+    ax = fig.axes[0]
+    top = ax.get_ylim()[1]
+    assert top == pytest.approx(2.1)
+    labels = [text.get_text() for text in ax.get_legend().get_texts()]
+    assert "0-1 (> 2.10 m all along: off the plot)" in labels
+    assert "0-3 (> 2.10 m all along: off the plot)" in labels
+    assert "1-2" in labels and "2-o101" in labels
+    pairs = metrics.pair_distances(run.poses[..., :2], run.obstacles)
+    names = metrics.pair_labels(list(range(run.poses.shape[1])), run.obstacle_ids)
+    for k, name in enumerate(names):  # off the plot exactly when the pair never came below the top
+        assert (f"{name} (> 2.10 m all along: off the plot)" in labels) == bool(np.nanmin(pairs[:, k]) > top)
+
+
+def test_estimates_show_each_error_on_a_log_axis_with_the_settle_line(tmp_path, monkeypatch, scenarios_dir):
+    """estimates.png drew the truth first, under the estimates: once they agreed the last
+    follower's curve hid the others and the truth, and the convergence (about 1 s) was a few
+    pixels of the run's axis. Each panel now has the estimation errors beside it, on a log
+    axis with the observers' 0.05, and the truth is drawn on top."""
+    run = run_from_sim(simulate(load_scenario(scenarios_dir / "paper-formation.toml"), duration=5.0, record=True))
+    fig = _drawn(monkeypatch, figures.estimates, run, tmp_path / "e.png")
+    assert len(fig.axes) == 10
+    states, errors = fig.axes[0::2], fig.axes[1::2]
+    for ax in errors:
+        assert ax.get_yscale() == "log"
+        flat = [line for line in ax.get_lines() if np.allclose(line.get_ydata(), metrics.SETTLE_OBSERVER)]
+        assert len(flat) == 1
+    for k, ax in enumerate(states):
+        lines = ax.get_lines()
+        truth = [line for line in lines if line.get_label() == "leader (true)"]
+        assert len(truth) == 1 and truth[0].get_zorder() > max(line.get_zorder() for line in lines if line is not truth[0])
+        np.testing.assert_allclose(truth[0].get_ydata(), run.leader_state[:, k])
+    # the error curves are |estimate - truth| (heading wrapped), floored for the log axis
+    expect = np.abs(run.est[:, 0, 2] - run.leader_state[:, 2])
+    expect = np.minimum(expect, 2 * np.pi - expect)
+    np.testing.assert_allclose(errors[2].get_lines()[0].get_ydata(), np.maximum(expect, figures.ERROR_FLOOR), atol=1e-12)
