@@ -42,7 +42,9 @@ def _save(fig, path: Path) -> None:
 
 
 def trajectories(run: RunData, path: Path) -> None:
-    """Paths of every robot, obstacles with their r and R rings, final formation (Figs. 5, 11)."""
+    """Paths of every robot, obstacles with their r and R rings, and the formation slots
+    p_L + Xi_i at the end of the run (Figs. 5, 11): a follower off its slot is seen at once (the
+    docstring promised the final formation; nothing drew it)."""
     fig, ax = plt.subplots(figsize=(8.5, 6))
     theta = np.linspace(0, 2 * np.pi, 100)
     for k, (ox, oy) in enumerate(run.obstacles):
@@ -62,10 +64,15 @@ def trajectories(run: RunData, path: Path) -> None:
         if np.isfinite(p[-1]).all():  # (a diverged run's last pose may be NaN)
             ax.arrow(x, y, arrow * np.cos(th), arrow * np.sin(th), color=_color(i), width=0.12 * arrow,
                      head_width=0.45 * arrow, head_length=0.45 * arrow, length_includes_head=True)
+    slots = poses[-1, 0, :2] + np.asarray(run.xi, dtype=np.float64)  # (N, 2)
+    if np.isfinite(slots).all():
+        for i, (sx, sy) in enumerate(slots):
+            ax.plot([sx], [sy], "x", color=_color(i + 1), ms=8, mew=1.5,
+                    label="slot (end)" if i == 0 else None)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"{run.name}: trajectories (o start, arrow end)")
+    ax.set_title(f"{run.name}: trajectories (o start, arrow end, x slot p_L + Ξ_i at the end)")
     # beside the axes: inside, "best" still sat on a path's end in a wide fleet's plot
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     ax.grid(alpha=0.3)
@@ -259,7 +266,7 @@ def compare_plot(series: dict[str, tuple[np.ndarray, np.ndarray]], title: str, p
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for name, (t, e) in series.items():
         ax.semilogy(t, np.maximum(_plottable(e), 1e-12), label=name)
-    ax.axhline(metrics.SETTLE_E, color="k", ls=":", lw=0.8)
+    ax.axhline(metrics.SETTLE_E, color="k", ls=":", lw=0.8, label=f"E = {metrics.SETTLE_E} (settled below)")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("E(t)")
     ax.set_title(title)

@@ -130,3 +130,25 @@ def test_estimates_show_each_error_on_a_log_axis_with_the_settle_line(tmp_path, 
     expect = np.abs(run.est[:, 0, 2] - run.leader_state[:, 2])
     expect = np.minimum(expect, 2 * np.pi - expect)
     np.testing.assert_allclose(errors[2].get_lines()[0].get_ydata(), np.maximum(expect, figures.ERROR_FLOOR), atol=1e-12)
+
+
+def test_trajectories_mark_each_followers_slot_at_the_end(tmp_path, monkeypatch, scenarios_dir):
+    """trajectories.png promised the final formation and drew none: each follower's slot
+    p_L + Xi_i at the last tick is now an x in its colour, so one stuck off its slot shows."""
+    run = run_from_sim(simulate(load_scenario(scenarios_dir / "paper-avoidance.toml"), duration=5.0, record=True))
+    fig = _drawn(monkeypatch, figures.trajectories, run, tmp_path / "t.png")
+    marks = [line for line in fig.axes[0].get_lines() if line.get_marker() == "x"]
+    assert len(marks) == run.n_followers
+    got = np.array([[line.get_xdata()[0], line.get_ydata()[0]] for line in marks])
+    np.testing.assert_allclose(got, run.poses[-1, 0, :2] + run.xi)
+    assert [line.get_color() for line in marks] == [figures._color(i + 1) for i in range(run.n_followers)]
+    labels = [text.get_text() for text in fig.axes[0].get_legend().get_texts()]
+    assert "slot (end)" in labels
+    assert fig.axes[0].get_title().endswith("(o start, arrow end, x slot p_L + Ξ_i at the end)")
+
+
+def test_a_comparison_names_its_settle_line(tmp_path, monkeypatch):
+    t = np.linspace(0.0, 1.0, 11)
+    fig = _drawn(monkeypatch, lambda run, path: figures.compare_plot(run, "x", path), {"a": (t, np.exp(-t))}, tmp_path / "c.png")
+    labels = [text.get_text() for text in fig.axes[0].get_legend().get_texts()]
+    assert labels == ["a", "E = 0.01 (settled below)"]
