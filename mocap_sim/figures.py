@@ -25,6 +25,16 @@ def _label(i: int) -> str:
     return "leader" if i == 0 else f"follower {i}"
 
 
+def _follower_label(i: int, n: int, what: str = "follower") -> str | None:
+    """Legend label of follower i + 1 of n in a per-follower plot. Past 9 followers the 10 colours
+    repeat (follower 10 wears the leader's), so a legend naming each would name two curves of one
+    colour, and grow over the data (a 20-follower grid's covered its top panels): one entry then
+    stands for them all."""
+    if n < len(_COLORS):
+        return f"{what} {i + 1}"
+    return f"{what}s 1-{n} (colours repeat)" if i == 0 else None
+
+
 PLOT_LIMIT = 1e9  # |value| drawn at most: a diverged run's 1e300 or inf broke matplotlib's axis ticks
 ERROR_FLOOR = 1e-12  # an error of exactly 0 drawn here on a log axis
 
@@ -58,7 +68,8 @@ def trajectories(run: RunData, path: Path) -> None:
     arrow = max(0.2, 0.04 * span)  # m: a fixed 0.2 m arrow vanished on a 15 m plot
     for i in range(poses.shape[1]):
         p = poses[:, i]
-        ax.plot(p[:, 0], p[:, 1], color=_color(i), lw=1.2, label=_label(i))
+        label = _label(i) if i == 0 else _follower_label(i - 1, poses.shape[1] - 1)
+        ax.plot(p[:, 0], p[:, 1], color=_color(i), lw=1.2, label=label)
         ax.plot(p[0, 0], p[0, 1], "o", color=_color(i), mfc="none")
         x, y, th = p[-1]
         if np.isfinite(p[-1]).all():  # (a diverged run's last pose may be NaN)
@@ -136,8 +147,8 @@ def estimates(run: RunData, path: Path) -> None:
     for k in range(5):
         ax, ax_err = axes[k]
         for i in range(run.n_followers):
-            ax.plot(run.t, est[:, i, k], color=_color(i + 1), lw=1, label=f"estimate {i + 1}")
-            ax_err.semilogy(run.t, err[:, i, k], color=_color(i + 1), lw=1, label=f"follower {i + 1}")
+            ax.plot(run.t, est[:, i, k], color=_color(i + 1), lw=1, label=_follower_label(i, run.n_followers, "estimate"))
+            ax_err.semilogy(run.t, err[:, i, k], color=_color(i + 1), lw=1, label=_follower_label(i, run.n_followers))
         ax.plot(run.t, truth[:, k], "k--", lw=1, label="leader (true)", zorder=3)
         ax_err.axhline(metrics.SETTLE_OBSERVER, color="k", ls=":", lw=0.8,
                        label=f"{metrics.SETTLE_OBSERVER} (observers settled below)")
@@ -160,7 +171,7 @@ def formation_errors(run: RunData, path: Path) -> None:
     fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
     for k, (ax, name) in enumerate(zip(axes, ["e_x (m)", "e_y (m)", "e_theta (rad)"])):
         for i in range(run.n_followers):
-            ax.plot(run.t, e[:, i, k], color=_color(i + 1), label=f"follower {i + 1}")
+            ax.plot(run.t, e[:, i, k], color=_color(i + 1), label=_follower_label(i, run.n_followers))
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
@@ -175,7 +186,7 @@ def input_errors(run: RunData, path: Path) -> None:
     errors = _plottable(run.leader_vw[:, None, :] - run.cmd[:, 1:, :])  # (T, N, 2)
     for k, (ax, name) in enumerate(zip(axes, ["e_v (m/s)", "e_w (rad/s)"])):
         for i in range(run.n_followers):
-            ax.plot(run.t, errors[:, i, k], color=_color(i + 1), label=f"follower {i + 1}")
+            ax.plot(run.t, errors[:, i, k], color=_color(i + 1), label=_follower_label(i, run.n_followers))
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)

@@ -152,3 +152,22 @@ def test_a_comparison_names_its_settle_line(tmp_path, monkeypatch):
     fig = _drawn(monkeypatch, lambda run, path: figures.compare_plot(run, "x", path), {"a": (t, np.exp(-t))}, tmp_path / "c.png")
     labels = [text.get_text() for text in fig.axes[0].get_legend().get_texts()]
     assert labels == ["a", "E = 0.01 (settled below)"]
+
+
+def test_a_fleet_past_the_colour_cycle_gets_one_legend_entry_for_its_followers(tmp_path, monkeypatch):
+    """Past 9 followers the colours repeat: the per-follower legends named two curves of one
+    colour each and covered the top panels (a 20-follower grid's estimates.png). One entry then
+    stands for the followers; 9 are still named one by one."""
+    from deploy.generate import grid_scenario_toml
+
+    for n, expect in ((9, [f"follower {i}" for i in range(1, 10)]), (12, ["followers 1-12 (colours repeat)"])):
+        run = run_from_sim(simulate(parse_scenario(grid_scenario_toml(n, duration_s=0.5), f"<grid-{n}>"), record=True))
+        for draw in (figures.formation_errors, figures.input_errors):
+            fig = _drawn(monkeypatch, draw, run, tmp_path / "f.png")
+            assert [text.get_text() for text in fig.axes[0].get_legend().get_texts()] == expect
+        fig = _drawn(monkeypatch, figures.estimates, run, tmp_path / "e.png")
+        labels = [text.get_text() for text in fig.axes[0].get_legend().get_texts()]
+        assert labels == [x.replace("follower", "estimate") for x in expect] + ["leader (true)"]
+        fig = _drawn(monkeypatch, figures.trajectories, run, tmp_path / "t.png")
+        labels = [text.get_text() for text in fig.axes[0].get_legend().get_texts()]
+        assert labels == ["leader", *expect, "slot (end)"]
