@@ -10,6 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from agents.core.angles import wrap  # noqa: E402
 from mocap_sim import metrics  # noqa: E402
 from mocap_sim.report import FIGURE_FILES, RunData  # noqa: E402
 
@@ -24,7 +25,18 @@ def _label(i: int) -> str:
     return "leader" if i == 0 else f"follower {i}"
 
 
+def _follower_label(i: int, n: int, what: str = "follower") -> str | None:
+    """Legend label of follower i + 1 of n in a per-follower plot. Past 9 followers the 10 colours
+    repeat (follower 10 wears the leader's), so a legend naming each would name two curves of one
+    colour, and grow over the data (a 20-follower grid's covered its top panels): one entry then
+    stands for them all."""
+    if n < len(_COLORS):
+        return f"{what} {i + 1}"
+    return f"{what}s 1-{n} (colours repeat)" if i == 0 else None
+
+
 PLOT_LIMIT = 1e9  # |value| drawn at most: a diverged run's 1e300 or inf broke matplotlib's axis ticks
+ERROR_FLOOR = 1e-12  # an error of exactly 0 drawn here on a log axis
 
 
 def _plottable(values) -> np.ndarray:
@@ -40,7 +52,9 @@ def _save(fig, path: Path) -> None:
 
 
 def trajectories(run: RunData, path: Path) -> None:
-    """Paths of every robot, obstacles with their r and R rings, final formation (Figs. 5, 11)."""
+    """Paths of every robot, obstacles with their r and R rings, and the formation slots
+    p_L + Xi_i at the end of the run (Figs. 5, 11): a follower off its slot is seen at once (the
+    docstring promised the final formation; nothing drew it)."""
     fig, ax = plt.subplots(figsize=(8.5, 6))
     theta = np.linspace(0, 2 * np.pi, 100)
     for k, (ox, oy) in enumerate(run.obstacles):
@@ -54,16 +68,22 @@ def trajectories(run: RunData, path: Path) -> None:
     arrow = max(0.2, 0.04 * span)  # m: a fixed 0.2 m arrow vanished on a 15 m plot
     for i in range(poses.shape[1]):
         p = poses[:, i]
-        ax.plot(p[:, 0], p[:, 1], color=_color(i), lw=1.2, label=_label(i))
+        label = _label(i) if i == 0 else _follower_label(i - 1, poses.shape[1] - 1)
+        ax.plot(p[:, 0], p[:, 1], color=_color(i), lw=1.2, label=label)
         ax.plot(p[0, 0], p[0, 1], "o", color=_color(i), mfc="none")
         x, y, th = p[-1]
         if np.isfinite(p[-1]).all():  # (a diverged run's last pose may be NaN)
             ax.arrow(x, y, arrow * np.cos(th), arrow * np.sin(th), color=_color(i), width=0.12 * arrow,
                      head_width=0.45 * arrow, head_length=0.45 * arrow, length_includes_head=True)
+    slots = poses[-1, 0, :2] + np.asarray(run.xi, dtype=np.float64)  # (N, 2)
+    if np.isfinite(slots).all():
+        for i, (sx, sy) in enumerate(slots):
+            ax.plot([sx], [sy], "x", color=_color(i + 1), ms=8, mew=1.5,
+                    label="slot (end)" if i == 0 else None)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"{run.name}: trajectories (o start, arrow end)")
+    ax.set_title(f"{run.name}: trajectories (o start, arrow end, x slot p_L + Ξ_i at the end)")
     # beside the axes: inside, "best" still sat on a path's end in a wide fleet's plot
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     ax.grid(alpha=0.3)
@@ -108,20 +128,40 @@ def criterion(run: RunData, path: Path) -> None:
 
 
 def estimates(run: RunData, path: Path) -> None:
-    """Each follower's estimate of the leader's states and inputs against the truth (Figs. 7-8)."""
+    """Each follower's estimate of the leader's states and inputs against the truth (Figs. 7-8),
+    and beside each, the estimation errors |estimate - truth| on a log axis with the 0.05 below
+    which the observers count as settled (the kind of Figs. 22-23).
+
+    The truth is drawn dashed on top: once the estimates agree, the last follower's curve hid
+    every other one and the truth, and their convergence (about 1 s) was a few pixels of a
+    40-100 s axis; the error column shows it whatever the run's length.
+    """
     names = ["x_L (m)", "y_L (m)", "theta_L (rad)", "v_L (m/s)", "w_L (rad/s)"]
+    err_names = ["|x̂ - x_L| (m)", "|ŷ - y_L| (m)", "|θ̂ - θ_L| (rad)", "|v̂ - v_L| (m/s)", "|ŵ - w_L| (rad/s)"]
     truth = _plottable(run.leader_state)
     est = _plottable(run.est)
-    fig, axes = plt.subplots(5, 1, figsize=(7, 10), sharex=True)
-    for k, ax in enumerate(axes):
-        ax.plot(run.t, truth[:, k], "k", lw=2, alpha=0.5, label="leader")
+    err = est - truth[:, None, :]  # (T, N, 5)
+    err[..., 2] = wrap(err[..., 2])
+    err = np.maximum(np.abs(err), ERROR_FLOOR)  # (log axis: an exact 0 drawn at the floor)
+    fig, axes = plt.subplots(5, 2, figsize=(11, 10), sharex=True)
+    for k in range(5):
+        ax, ax_err = axes[k]
         for i in range(run.n_followers):
-            ax.plot(run.t, est[:, i, k], color=_color(i + 1), lw=1, label=f"estimate {i + 1}")
+            ax.plot(run.t, est[:, i, k], color=_color(i + 1), lw=1, label=_follower_label(i, run.n_followers, "estimate"))
+            ax_err.semilogy(run.t, err[:, i, k], color=_color(i + 1), lw=1, label=_follower_label(i, run.n_followers))
+        ax.plot(run.t, truth[:, k], "k--", lw=1, label="leader (true)", zorder=3)
+        ax_err.axhline(metrics.SETTLE_OBSERVER, color="k", ls=":", lw=0.8,
+                       label=f"{metrics.SETTLE_OBSERVER} (observers settled below)")
         ax.set_ylabel(names[k])
+        ax_err.set_ylabel(err_names[k])
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, ncol=4)
-    axes[0].set_title(f"{run.name}: estimated leader states and inputs")
-    axes[-1].set_xlabel("t (s)")
+        ax_err.grid(alpha=0.3, which="both")
+    axes[0, 0].legend(fontsize=7, ncol=2)
+    axes[0, 1].legend(fontsize=7, ncol=2)
+    axes[0, 0].set_title(f"{run.name}: estimated leader states and inputs")
+    axes[0, 1].set_title("estimation errors")
+    axes[-1, 0].set_xlabel("t (s)")
+    axes[-1, 1].set_xlabel("t (s)")
     _save(fig, path)
 
 
@@ -131,7 +171,7 @@ def formation_errors(run: RunData, path: Path) -> None:
     fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
     for k, (ax, name) in enumerate(zip(axes, ["e_x (m)", "e_y (m)", "e_theta (rad)"])):
         for i in range(run.n_followers):
-            ax.plot(run.t, e[:, i, k], color=_color(i + 1), label=f"follower {i + 1}")
+            ax.plot(run.t, e[:, i, k], color=_color(i + 1), label=_follower_label(i, run.n_followers))
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
@@ -146,7 +186,7 @@ def input_errors(run: RunData, path: Path) -> None:
     errors = _plottable(run.leader_vw[:, None, :] - run.cmd[:, 1:, :])  # (T, N, 2)
     for k, (ax, name) in enumerate(zip(axes, ["e_v (m/s)", "e_w (rad/s)"])):
         for i in range(run.n_followers):
-            ax.plot(run.t, errors[:, i, k], color=_color(i + 1), label=f"follower {i + 1}")
+            ax.plot(run.t, errors[:, i, k], color=_color(i + 1), label=_follower_label(i, run.n_followers))
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
@@ -171,6 +211,17 @@ def distances(run: RunData, path: Path) -> None:
     n_robot_pairs = run.poses.shape[1] * (run.poses.shape[1] - 1) // 2
     closest = np.where(np.isfinite(d), d, np.inf).min(axis=0) if len(d) else np.zeros(d.shape[1])
     greyed = False
+    # The axis stops at max(3 R, 5th percentile + R), so that r and R stay readable; a pair that is
+    # farther than that all along is not seen at all, and its legend entry says so (paper-avoidance's
+    # leader and followers 1 and 3, 2.24 m apart once formed, were listed but never drawn).
+    low = float(np.nanpercentile(d, 5)) if np.isfinite(d).any() else 0.0
+    top = max(3 * run.R, low + run.R)
+
+    def name(k: int) -> str:
+        if closest[k] <= top or not np.isfinite(closest[k]):  # (no distance at all: not "far")
+            return labels[k]
+        return f"{labels[k]} (> {top:.2f} m all along: off the plot)"
+
     for kind in (slice(0, n_robot_pairs), slice(n_robot_pairs, d.shape[1])):
         ks = np.arange(d.shape[1])[kind]
         shown = ks if len(ks) <= len(colours) else ks[np.argsort(closest[ks], kind="stable")[:len(colours)]]
@@ -181,7 +232,7 @@ def distances(run: RunData, path: Path) -> None:
                 greyed = True
         for j, k in enumerate(sorted(shown)):
             ax.plot(run.t, d[:, k], lw=1.0 if robots else 1.3, ls="-" if robots else ":", color=colours[j],
-                    label=labels[k], zorder=2)
+                    label=name(k), zorder=2)
     if greyed:
         ax.plot([], [], lw=0.6, color="0.75", label="other pairs")
     best = run.closest_pair(pairs)
@@ -191,8 +242,7 @@ def distances(run: RunData, path: Path) -> None:
     _shade_faults(ax, run)
     ax.axhline(run.r, color="r", ls="--", lw=1.5, label=f"r = {run.r}")
     ax.axhline(run.R, color="orange", ls="--", lw=1.5, label=f"R = {run.R}")
-    low = float(np.nanpercentile(d, 5)) if np.isfinite(d).any() else 0.0
-    ax.set_ylim(0, max(3 * run.R, low + run.R))
+    ax.set_ylim(0, top)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("distance (m)")
     ax.set_title(f"{run.name}: pairwise distances")
@@ -227,7 +277,7 @@ def compare_plot(series: dict[str, tuple[np.ndarray, np.ndarray]], title: str, p
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for name, (t, e) in series.items():
         ax.semilogy(t, np.maximum(_plottable(e), 1e-12), label=name)
-    ax.axhline(metrics.SETTLE_E, color="k", ls=":", lw=0.8)
+    ax.axhline(metrics.SETTLE_E, color="k", ls=":", lw=0.8, label=f"E = {metrics.SETTLE_E} (settled below)")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("E(t)")
     ax.set_title(title)
