@@ -12,7 +12,8 @@ step for any number of followers at once: the in-process simulator calls it with
 of a fleet (or a batch of fleets), a follower process with itself alone.
 
 * Position and heading, eqs. (3), (4): explicit Euler. ``-Gamma * e`` is a smooth contraction,
-  stable for Gamma * dt < 1 (0.04 with the paper's gains at 10 ms). Heading differences are
+  without overshoot for Gamma * dt < 1 (0.04 with the paper's gains at 10 ms); with the rates
+  relaxed (below) the step is stable on every graph while Gamma * dt < 2. Heading differences are
   wrapped to (-pi, pi] before they enter e_theta, and theta_hat is wrapped after the step.
 * The neighbours' rates in eq. (4). Continuous-time eq. (4) is an algebraic loop (each rate
   depends on the neighbours' rates of the same instant); discretely a follower can only use

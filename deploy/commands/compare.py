@@ -51,8 +51,8 @@ def main(args: argparse.Namespace) -> int:
             e_gain[f"{gain} gain"] = (res.t, res.E[:, 0])
         if gain == "dynamic" or controller != "proposed":
             e_ctl[controller] = (res.t, res.E[:, 0])
-    compare_plot(e_ctl, f"{scenario.name}: controllers (Fig. 6)", out / "compare_controllers.png")
-    compare_plot(e_gain, f"{scenario.name}: static vs dynamic APF gain (Fig. 15)", out / "compare_gain.png")
+    compare_plot(e_ctl, f"{scenario.name}: controllers (the comparison of Fig. 6)", out / "compare_controllers.png")
+    compare_plot(e_gain, f"{scenario.name}: static vs dynamic APF gain (the comparison of Fig. 15)", out / "compare_gain.png")
     table = "\n".join(rows) + "\n"
     (out / "compare.md").write_text(f"# {scenario.name}: controller comparison\n\n" + table)
     print(table)
