@@ -56,7 +56,9 @@ Number = Annotated[float, msgspec.Meta(ge=-1e12, le=1e12)]  # anything else that
 MAX_BODIES = 1024
 MAX_ID = 999_999
 BodyId = Annotated[int, msgspec.Meta(ge=0, le=MAX_ID)]
-_ID_DIGITS = f"[0-9]{{1,{len(str(MAX_ID))}}}"  # an id in a key or a token name (ASCII digits, as int() takes)
+# an id in a key or a token name: ASCII digits, as int() takes, written as the key builders write it (no
+# leading zero: robot/01/cmd is not robot 1's key, whose inbox source is robot/1/cmd, nor alive/01 its token)
+_ID_DIGITS = f"(?:0|[1-9][0-9]{{0,{len(str(MAX_ID)) - 1}}})"
 
 # How old (simulated s) a peer's estimate may be and still count: a follower's default
 # --stale-after, and how long `formation report` holds a follower's last estimate.
@@ -460,6 +462,11 @@ class Inbox(Generic[T]):
             if old is not None:
                 return self._reject(key, "old-seq", f"seq {seq} after {old}")
         return msg
+
+    def reject(self, key: str, reason: str, detail: str) -> None:
+        """Count and log (once per source, as every drop) a sample its subscriber drops for a reason
+        of its own, before decoding (e.g. a key naming no robot it knows)."""
+        self._reject(key, reason, detail)
 
     def forget(self, key: str) -> None:
         """Forget a source's last seq (its process restarted: its liveliness token came back)."""

@@ -140,7 +140,8 @@ class MocapNode:
         now = time.time()
         key = str(sample.key_expr)
         robot = wire.robot_of_key(key)
-        if robot is None or robot not in self.latency_ms:
+        if robot is None or robot not in self.latency_ms:  # (the subscription is robot/*/cmd: any key there)
+            self.inbox.reject(key, "unknown-robot", f"no robot of this world's {self.robot_ids} has this key")
             return
         # a command answers a frame already published: a later seq is forged or broken
         msg = self.inbox.accept(key, sample.payload.to_bytes(), sender=robot, seq_limit=self.tick)

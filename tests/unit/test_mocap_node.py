@@ -151,3 +151,27 @@ def test_a_frame_with_a_body_beyond_the_wire_is_not_made(scenarios_dir):
     node.world.robots[0, 3, 2] = 0.0
     node.world.step(node.dt)
     assert len(node.make_frame(0.0).bodies) == sc.n_bodies  # in range: fine
+
+
+def test_commands_on_keys_of_no_robot_of_the_world_are_counted_and_logged(scenarios_dir, caplog):
+    """The mocap subscribes to robot/*/cmd: a command on the key of a robot the world does not have
+    (robot 7 of a fleet of 4, robot/01, robot/abc) is dropped, and counted in its statistics and
+    logged, as every other drop (it was dropped silently); robot 1's own key still drives it."""
+    import logging
+
+    sc = load_scenario(scenarios_dir / "paper-avoidance.toml")  # robots 0..3
+    node = mocap_process.MocapNode(sc)
+    fleet = sc.spec.fleet
+    prefix = wire.fleet_prefix(fleet)
+
+    def cmd(sender, seq=0):
+        return wire.Command(version=wire.PROTOCOL_VERSION, sender=sender, seq=seq, stamp=0.0, wall=0.0, v=0.5,
+                            w=0.0, frame_wall=0.0)
+    with caplog.at_level(logging.WARNING, logger="formation.mocap"):
+        for key, sender in ((wire.cmd_key(fleet, 7), 7), (f"{prefix}/robot/01/cmd", 1), (f"{prefix}/robot/abc/cmd", 1)):
+            node.on_cmd(_Ctl(key, cmd(sender)))
+    assert node.cmd == {}
+    assert node.stats()["rejected"] == 3
+    assert sum("robot/01/cmd" in r.getMessage() for r in caplog.records) == 1
+    node.on_cmd(_Ctl(wire.cmd_key(fleet, 1), cmd(1)))
+    assert node.cmd[1].v == 0.5 and node.stats()["rejected"] == 3

@@ -206,6 +206,11 @@ def test_ids_in_keys_and_token_names_are_parsed_only_within_the_bounds():
     assert wire.robot_of_key("formation/v1/f/robot/" + "9" * 5000 + "/cmd") is None  # int() of it would raise
     assert [wire.robot_of_alive(n) for n in ("0", "12", "mocap", "²", "1" * 5000, "", "-1")] == \
         [0, 12, None, None, None, None, None]
+    # only the key builders' spelling of an id: robot/01/cmd is no robot's key (the mocap took it as
+    # robot 1's, a second source beside robot/1/cmd with a sequence of its own), alive/01 no robot's token
+    assert [wire.robot_of_key(f"formation/v1/f/robot/{i}/cmd") for i in ("01", "00", "007", "0", "10", "100000")] == \
+        [None, None, None, 0, 10, 100000]
+    assert [wire.robot_of_alive(n) for n in ("01", "00", "0999999", "999999")] == [None, None, None, 999999]
 
 
 def test_an_inbox_remembers_a_bounded_number_of_sources(caplog):
