@@ -55,6 +55,7 @@ PRESENCE_GRACE_S = 0.5  # s a token gone still counts, in case its router is wha
 LINK_REPORT_S = 2.0  # s a link dropped from the panel counts as dropped before telemetry says so
 STOPPED_NOTICE_S = 0.2  # s the stopping dashboard leaves viser to send its tabs the "stopped" notice
 DEFERRED_STREAMS = ("/telemetry", "/cmd")  # decoded at the tables' rate, not every update
+DEFERRED_KEPT = 8  # payloads of such a key kept until then (the newest that decodes is taken)
 # Samples kept between two updates: ~70 ms of a 50-robot fleet at 100 Hz (15k samples/s), i.e.
 # several samples of every stream, of which only the last is used. Each queued sample pins zenoh's
 # receive buffer (measured: a full ring of 4096 held ~180 MB), so the ring is kept small.
@@ -80,21 +81,26 @@ class Feed:
         self.presence = Presence(wire.alive_prefix(fleet))
         self.alive_sub = self.presence.attach(session)
 
-    def drain(self) -> tuple[dict[str, bytes], int]:
-        """The latest payload of each key received since the last call, and how many samples came.
+    def drain(self) -> tuple[dict[str, list], int]:
+        """The payloads of each key received since the last call, oldest first, and how many
+        samples came.
 
         The ring keeps the newest ``ring_samples`` samples (zenoh drops the oldest), so memory stays
-        bounded however far behind this process falls; only the last sample of each key is used.
+        bounded however far behind this process falls. The newest sample of a key that decodes is
+        used (:meth:`dashboard.decode.Decoder.decode_newest`): a bad sample after the last good
+        one (garbage on the frame key) hid that key's update; under a flood of it the scene took 2-5
+        frames a second of the world's 100. The payloads stay zenoh's buffers (no copy) until
+        decoded.
         """
-        latest: dict[str, zenoh.Sample] = {}
+        payloads: dict[str, list] = {}
         n = 0
         for n in range(1, self.ring_samples + 1):  # bounded: a fast publisher cannot keep us here
             sample = self.sub.try_recv()
             if sample is None:
                 n -= 1
                 break
-            latest[str(sample.key_expr)] = sample
-        return {k: s.payload.to_bytes() for k, s in latest.items()}, n
+            payloads.setdefault(str(sample.key_expr), []).append(sample.payload)
+        return payloads, n
 
     def publish(self, key: str, msg: wire.Message) -> None:
         """Send one operator command with a plain ``session.put``: these messages are rare and go
@@ -168,7 +174,7 @@ class Dashboard:
         self._thread = threading.Thread(target=self._loop, name="dashboard-render", daemon=True)
         self._last_tick = time.monotonic()
         self._details_at = -float("inf")
-        self._deferred: dict[str, bytes] = {}  # latest telemetry / command payload per key
+        self._deferred: dict[str, list] = {}  # the newest telemetry / command payloads per key
         self._gone_at: dict[str, float] = {}  # token -> monotonic time it went (see _presence)
         self.tokens: set[str] = set()  # the tokens up at the last update, without the grace
         self._trails_at = -float("inf")
@@ -275,18 +281,21 @@ class Dashboard:
                     else:
                         self.tokens = feed.presence.snapshot()
                         self.model.set_alive(self._presence(self.tokens, mono))
-                    latest, n = feed.drain()
-                    for key, payload in latest.items():
+                    received, n = feed.drain()
+                    for key, payloads in received.items():
                         if key.endswith(DEFERRED_STREAMS):
                             # only the tables, link states and offsets use these: decoded at their rate
-                            self._deferred[key] = payload
+                            # (the newest few kept: a bad one after a good one does not hide it)
+                            pending = self._deferred.setdefault(key, [])
+                            pending.extend(payloads)
+                            del pending[:-DEFERRED_KEPT]
                             continue
-                        msg = self.decoder.decode(key, payload)
+                        msg = self.decoder.decode_newest(key, payloads)
                         if msg is not None:
                             self.model.feed(msg, now)
                     if details:
-                        for key, payload in self._deferred.items():
-                            msg = self.decoder.decode(key, payload)
+                        for key, payloads in self._deferred.items():
+                            msg = self.decoder.decode_newest(key, payloads)
                             if msg is not None:
                                 self.model.feed(msg, now)
                         self._deferred.clear()

@@ -32,6 +32,16 @@ class Decoder:
     def rejected(self) -> int:
         return sum(i.total_rejected for i in (self.frames, self.leader, *self.robot.values()))
 
+    def decode_newest(self, key: str, payloads):
+        """The message of the newest of a key's samples (oldest first: bytes, or zenoh payloads)
+        that is not dropped, or None. The ones after it are dropped and counted; older ones are not
+        decoded (only the newest state is shown)."""
+        for payload in reversed(payloads):
+            msg = self.decode(key, payload if isinstance(payload, bytes) else payload.to_bytes())
+            if msg is not None:
+                return msg
+        return None
+
     def decode(self, key: str, payload: bytes):
         """The message of one sample, or None (dropped, or not a stream the scene shows)."""
         if not key.startswith(self.prefix):

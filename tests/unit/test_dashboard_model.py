@@ -1088,3 +1088,60 @@ def test_bench_latency_counts_until_the_first_update_showing_the_frame_or_a_newe
         rec.seq = renders[110].seq
     stalled = _summarise(args, dash, {"seq": f_seq, "wall": f_wall}, t0, t0 + 10.0, 2.0, rss, None, 1024)
     assert stalled["latency_ms_max"] >= 500.0 and not stalled["meets_targets"]
+
+
+def test_a_bad_sample_after_a_good_one_does_not_hide_it_from_the_dashboard(formation_sc):
+    """The dashboard draws the newest sample of each key: when garbage came after the last good
+    frame, estimate or telemetry of an update (a flood of it on the frame key: the scene took 2-5 of
+    the world's 100 frames a second), that key was not updated at all. The newest sample that
+    decodes is taken, the garbage after it counted."""
+    from types import SimpleNamespace
+
+    from dashboard import app
+
+    fleet = formation_sc.spec.fleet
+    good_frame = initial_frame(formation_sc, seq=5, stamp=0.05)
+    tel = telemetry(1, seq=5, xi=(-0.5, 0.25))
+    batches = [{wire.frame_key(fleet): [wire.encode(initial_frame(formation_sc, seq=4, stamp=0.04)),
+                                        wire.encode(good_frame), b"\xc1", b"\x93\xa5frame\x01"],
+                wire.estimate_key(fleet, 1): [wire.encode(estimate(1, 0.05, 0.1, 0.2, 0.3, seq=4)), b""],
+                wire.telemetry_key(fleet, 1): [wire.encode(tel), b"\x00"]},
+               {wire.telemetry_key(fleet, 1): [b"garbage"]}]  # the next update: only garbage on it
+
+    class Ring:  # the feed's zenoh ring subscriber: one update's samples in arrival order, then none
+        def __init__(self):
+            self.samples = []
+
+        def try_recv(self):
+            return self.samples.pop(0) if self.samples else None
+
+        def undeclare(self):
+            pass
+
+    ring = Ring()
+    session = SimpleNamespace(declare_subscriber=lambda key, handler: ring,
+                              liveliness=lambda: SimpleNamespace(declare_subscriber=lambda *a, **kw: ring))
+
+    def arrive(batch):
+        ring.samples = [SimpleNamespace(key_expr=key, payload=SimpleNamespace(to_bytes=lambda p=p: p))
+                        for key, payloads in batch.items() for p in payloads]
+
+    dash = app.Dashboard(port=0, scenario=formation_sc)
+    try:
+        feed = app.Feed(session, fleet)
+        feed.presence.alive = {"0", "1", "2", "3"}
+        dash.attach(feed)
+        dash.set_connection(True, "connected")
+        dash._details_at = time.monotonic()  # the first update is not a tables' one: telemetry waits
+        arrive(batches[0])
+        dash.tick()
+        assert dash.model.frame == good_frame
+        assert dash.model.estimates[1].msg.x == 0.1
+        assert 1 not in dash.model.telemetry
+        dash._details_at = -math.inf
+        arrive(batches[1])
+        dash.tick()  # the tables' update: the good telemetry of the update before is still taken
+        assert dash.model.telemetry[1].msg == tel
+        assert dash.decoder.rejected == 5  # the garbage after each key's good sample
+    finally:
+        dash.close()
