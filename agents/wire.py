@@ -63,6 +63,9 @@ _ID_DIGITS = f"(?:0|[1-9][0-9]{{0,{len(str(MAX_ID)) - 1}}})"
 # How old (simulated s) a peer's estimate may be and still count: a follower's default
 # --stale-after, and how long `formation report` holds a follower's last estimate.
 STALE_AFTER_S = 0.25
+# After this long (wall s) without a sample from a source, an inbox takes any seq from it again (a
+# restarted process numbers from 0); before, a seq not newer than its last is dropped.
+RESTART_AFTER_S = 2.0
 
 
 class _Msg(msgspec.Struct, frozen=True, array_like=True):
@@ -401,7 +404,7 @@ class Inbox(Generic[T]):
     MAX_SOURCES = 4 * MAX_BODIES  # a fleet's every robot has 3 keys (estimate, cmd, telemetry)
 
     def __init__(self, kind: type[T], log: logging.Logger, *, check_seq: bool = True,
-                 restart_after_s: float = 2.0) -> None:
+                 restart_after_s: float = RESTART_AFTER_S) -> None:
         self.kind = kind
         self._decoder = msgspec.msgpack.Decoder(kind)
         self._log = log

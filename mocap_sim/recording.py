@@ -144,14 +144,38 @@ def load_recording(path: str | Path, rejected: dict[str, int] | None = None
                 raise RecordingError(f"{path}: not a readable MCAP file ({str(exc) or type(exc).__name__})") from None
             log.warning("%s: the file ends early (%s; a recorder that did not finish?): read up to its last "
                         "complete chunk", path, str(exc) or type(exc).__name__)
-    if rejected:
-        log.warning("%s: %d malformed message(s) left out (%s)", path, sum(rejected.values()),
-                    ", ".join(f"{k}: {v}" for k, v in sorted(rejected.items())))
     for items in topics.values():
         items.sort(key=lambda x: x[0])
     if scenario_text is None:
         raise RecordingError(f"{path}: no scenario metadata (record with --scenario)")
-    return parse_scenario(scenario_text, f"{path}:scenario"), topics
+    sc = parse_scenario(scenario_text, f"{path}:scenario")
+    key = wire.frame_key(sc.spec.fleet)
+    if key in topics:
+        topics[key], old = frames_taken(topics[key])
+        if old:
+            rejected[key] = rejected.get(key, 0) + old
+    if rejected:
+        log.warning("%s: %d malformed message(s) left out (%s)", path, sum(rejected.values()),
+                    ", ".join(f"{k}: {v}" for k, v in sorted(rejected.items())))
+    return sc, topics
+
+
+def frames_taken(items: list[tuple[int, dict]]) -> tuple[list[tuple[int, dict]], int]:
+    """The recorded frames (log time order) the robots took, and how many they dropped: as
+    wire.Inbox does, a frame numbered no later than the last one taken, less than
+    wire.RESTART_AFTER_S after it, is no frame of the run (a stale or forged one: the recorder
+    keeps every message that decodes, whatever its number). Such a frame of body 1 on obstacle 101,
+    put once with an old seq while the robots dropped it, made a run's fault report read 3
+    collisions and 2 world resets where the world counted none."""
+    window = wire.RESTART_AFTER_S * 1e9
+    out: list[tuple[int, dict]] = []
+    last: tuple[int, int] | None = None  # (seq, log time) of the last frame taken
+    for log_time, m in items:
+        if last is not None and m["seq"] <= last[0] and log_time - last[1] < window:
+            continue
+        last = (m["seq"], log_time)
+        out.append((log_time, m))
+    return out, len(items) - len(out)
 
 
 def run_from_recording(path: str | Path) -> RunData:

@@ -338,3 +338,45 @@ def test_the_closest_approach_of_a_recording_with_a_world_reset_says_which_run_i
     topics[wire.frame_key(fleet)] = topics[wire.frame_key(fleet)][20:40]  # the second run alone
     m = run_from_topics(sc, topics).metrics
     assert m["closest_at_s"] == 0.05 and "closest_run" not in m and "runs" not in m
+
+
+def test_a_frame_the_robots_dropped_for_its_old_seq_is_no_frame_of_the_recorded_run(scenarios_dir, tmp_path):
+    """The recorder keeps every message that decodes, whatever its seq; the robots drop a frame
+    numbered no later than the last they took, within wire.RESTART_AFTER_S of it. One such frame
+    (put with the injector's credential on a running fleet: body 1 on obstacle 101, seq 1, stamp
+    1 s, while the world was at seq 7750) made the run's fault report read 3 collisions and 2 world
+    resets where the world counted none. It is left out and counted; a world started again later
+    (a mocap bridge restarted: seq from 0, seconds on) is kept."""
+    import json
+
+    from mcap.writer import Writer
+
+    from mocap_sim.recording import run_from_recording
+
+    sc = load_scenario(scenarios_dir / "paper-avoidance.toml")  # obstacle 101 at (0, 0)
+    fleet = sc.spec.fleet
+    key = wire.frame_key(fleet)
+
+    def frame(seq, stamp, robots):
+        bodies = [wire.Body(id=b, kind=wire.ROBOT, x=x, y=y, theta=0.0, valid=True) for b, (x, y) in robots.items()]
+        bodies += [wire.Body(id=o, kind=wire.OBSTACLE, x=float(p[0]), y=float(p[1]), theta=0.0, valid=True)
+                   for o, p in zip(sc.obstacle_ids, sc.obstacle_positions)]
+        return to_json_obj(wire.MocapFrame(version=V, seq=seq, stamp=stamp, wall=0.0, bodies=bodies, dt=DT))
+
+    apart = {b: (3.0 * b - 5.0, 3.0) for b in range(sc.n_followers + 1)}  # robots 3 m apart, far from the obstacles
+    items = [(k * 10_000_000, frame(100 + k, k * DT, apart)) for k in range(50)]
+    items.insert(25, (245_000_000, frame(1, 1.0, {**apart, 1: (0.0, 0.0)})))  # forged: robot 1 on obstacle 101
+    later = 50 * 10_000_000 + 3_000_000_000  # 3 s after the last: a world numbering from 0 again
+    items += [(later + k * 10_000_000, frame(k, k * DT, apart)) for k in range(10)]
+    path = tmp_path / "x.mcap"
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start()
+        w.add_metadata("scenario", {"toml": (scenarios_dir / "paper-avoidance.toml").read_text()})
+        ch = w.register_channel(key, "json", w.register_schema("x", "jsonschema", b"{}"))
+        for log_time, obj in items:
+            w.add_message(ch, log_time=log_time, data=json.dumps(obj).encode(), publish_time=log_time)
+        w.finish()
+    m = run_from_recording(path).metrics
+    assert m["collisions"] == 0 and m["min_distance_m"] == pytest.approx(3.0)
+    assert m["frames"] == 60 and m["runs"] == 2 and m["rejected_messages"] == 1
