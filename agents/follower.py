@@ -133,7 +133,11 @@ class FollowerNode:
         self.leader_inbox = wire.Inbox(wire.LeaderState, log)
         self.frame_inbox = wire.Inbox(wire.MocapFrame, log)
         self.ctl_inbox = wire.Inbox(wire.RobotControl, log, check_seq=False)
-        self.pending_ctl: list = []
+        # control messages not yet applied, the newest per target only (a link's peer, or the
+        # offset): a flood of them (160k SetLinks in 8 s) queued every one, each a subscription
+        # declared or undeclared by the control loop, which then sent no command for minutes
+        self.pending_ctl: dict[tuple, object] = {}
+        self.ctl_superseded = 0  # control messages replaced by a newer one before they were applied
         self._last_zero = 0.0
         self._join_started: float | None = None
 
@@ -186,9 +190,16 @@ class FollowerNode:
         msg = self.ctl_inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
         if msg is None:
             return
+        target = ("link", msg.peer) if isinstance(msg, wire.SetLink) else ("formation",)
         with self.lock:
-            self.pending_ctl.append(msg)
+            superseded = self.pending_ctl.pop(target, None) is not None
+            self.pending_ctl[target] = msg  # (last in order: the dict runs in order of arrival)
+            self.ctl_superseded += superseded
+            first = superseded and self.ctl_superseded == 1
             self.lock.notify_all()
+        if first:
+            log.warning("follower %d: control messages come faster than they are applied: only the newest for "
+                        "each link and for the offset is applied (the others counted)", self.id)
 
     def on_presence(self, name: str, up: bool) -> None:
         with self.lock:
@@ -488,7 +499,7 @@ class FollowerNode:
                 with self.lock:
                     self.lock.wait_for(lambda: bool(stop) or self.pending_ctl or
                                        (self.frame is not None and self.frame.seq != last_seq), timeout=0.05)
-                    ctl, self.pending_ctl = self.pending_ctl, []
+                    ctl, self.pending_ctl = list(self.pending_ctl.values()), {}
                     frame = self.frame
                 for msg in ctl:
                     self.apply_control(msg, session)

@@ -284,3 +284,37 @@ def test_a_follower_can_start_with_links_dropped(scenarios_dir):
     assert {p: link.up for p, link in FollowerNode(sc, 2).links.items()} == {1: True, 3: True}
     with pytest.raises(ValueError, match=r"follower 1 has no link from 3 \(its links: \[0, 2\]\)"):
         FollowerNode(sc, 1, links_down=[3])
+
+
+def test_a_flood_of_control_messages_leaves_the_newest_per_target_to_apply(scenarios_dir, caplog):
+    """Every SetLink/SetFormation waited in a list for the control loop, which applies each one (a
+    link's drop or restore undeclares or declares a subscription). 160k SetLinks toggling a link,
+    put in 8 s with the dashboard's credential, kept a follower of a running fleet from sending a
+    single command for the remaining 77 s of the run. Only the newest message per link and for the
+    offset waits now, in order of arrival; the ones it replaced are counted and logged once."""
+    import logging
+
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = FollowerNode(sc, 2)
+    key = wire.ctl_robot_key(sc.spec.fleet, 2)
+
+    def ctl(msg):
+        sample = _Sample(key, None)
+        sample._bytes = wire.encode(msg)
+        node.on_ctl(sample)
+    with caplog.at_level(logging.WARNING, logger="formation.follower"):
+        for k in range(10_000):
+            ctl(wire.SetLink(version=V, peer=1, up=k % 2 == 1))
+            ctl(wire.SetFormation(version=V, xi_x=float(k), xi_y=0.0))
+        ctl(wire.SetLink(version=V, peer=3, up=False))
+        ctl(wire.SetLink(version=V, peer=1, up=False))
+    pending = list(node.pending_ctl.values() if isinstance(node.pending_ctl, dict) else node.pending_ctl)
+    assert len(pending) == 3  # (every one of the 20,002 before)
+    assert pending == [wire.SetFormation(version=V, xi_x=9999.0, xi_y=0.0),
+                                               wire.SetLink(version=V, peer=3, up=False),
+                                               wire.SetLink(version=V, peer=1, up=False)]
+    assert node.ctl_superseded == 2 * 10_000 - 1
+    assert sum("control messages come faster" in r.getMessage() for r in caplog.records) == 1
+    for msg in pending:
+        node.apply_control(msg, _Session())
+    assert not node.links[1].up and not node.links[3].up and node.xi.tolist() == [9999.0, 0.0]
