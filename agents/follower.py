@@ -132,6 +132,7 @@ class FollowerNode:
         self.est_inbox = wire.Inbox(wire.Estimate, log)
         self.leader_inbox = wire.Inbox(wire.LeaderState, log)
         self.frame_inbox = wire.Inbox(wire.MocapFrame, log)
+        self.frame_period = wire.FramePeriod()  # a frame of another dt than the world's is dropped
         self.ctl_inbox = wire.Inbox(wire.RobotControl, log, check_seq=False)
         # control messages not yet applied, the newest per target only (a link's peer, or the
         # offset): a flood of them (160k SetLinks in 8 s) queued every one, each a subscription
@@ -155,9 +156,10 @@ class FollowerNode:
 
     # -- callbacks (zenoh threads) ----------------------------------------------------------
     def on_frame(self, sample: zenoh.Sample) -> None:
-        msg = self.frame_inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
+        msg = self.frame_inbox.accept(str(sample.key_expr), sample.payload.to_bytes(), check=self.frame_period.problem)
         if msg is None:
             return
+        self.frame_period.took(msg)
         now = time.time()
         with self.lock:
             if self.frame is not None and msg.seq == self.frame.seq + 1:

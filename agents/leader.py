@@ -43,6 +43,7 @@ class LeaderNode:
         self.pose = np.array(scenario.spec.leader.pose, dtype=np.float64)
         self.pose_stamp = -np.inf
         self.inbox = wire.Inbox(wire.MocapFrame, log)
+        self.frame_period = wire.FramePeriod()  # a frame of another dt than the world's is dropped
         self.lock = threading.Condition()
         self.frame: wire.MocapFrame | None = None
         self.halted: str | None = None  # why the reference stopped the leader, if it did
@@ -69,9 +70,10 @@ class LeaderNode:
         return None
 
     def on_frame(self, sample: zenoh.Sample) -> None:
-        msg = self.inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
+        msg = self.inbox.accept(str(sample.key_expr), sample.payload.to_bytes(), check=self.frame_period.problem)
         if msg is None:
             return
+        self.frame_period.took(msg)
         with self.lock:
             self.frame = msg
             self.lock.notify_all()

@@ -30,6 +30,7 @@ import re
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from typing import Annotated, Generic, Literal, TypeVar
 
 import msgspec
@@ -388,6 +389,33 @@ def validate(msg: msgspec.Struct) -> str | None:
 T = TypeVar("T")
 
 
+class FramePeriod:
+    """The period (``dt``) of the frames a robot takes, which it steps its law by.
+
+    A world keeps its rate: `formation mocap` and `formation bridge` stamp every frame with the
+    same dt. One frame of another (valid on the wire: up to 10 s, a world at 0.1 Hz) made two
+    followers of a running fleet step their observers by 10 s, publish rates beyond the wire's
+    (dropped by their neighbours for 11 s) and the fleet collide. A frame whose dt is not that of
+    the frames taken before it is refused (:meth:`problem`, for :meth:`Inbox.accept`'s ``check``),
+    unless none was taken for RESTART_AFTER_S: a world started again, maybe at another rate.
+    """
+
+    def __init__(self) -> None:
+        self.dt: float | None = None
+        self._at = -float("inf")  # monotonic time of the last frame taken
+
+    def problem(self, frame: MocapFrame) -> str | None:
+        if (self.dt is None or time.monotonic() - self._at >= RESTART_AFTER_S
+                or abs(frame.dt - self.dt) <= 1e-9 * self.dt):
+            return None
+        return f"dt {frame.dt:.9g} s, where the world's frames have {self.dt:.9g} s"
+
+    def took(self, frame: MocapFrame) -> None:
+        """A frame was taken: its dt is the world's (from now on, or again)."""
+        self.dt = frame.dt
+        self._at = time.monotonic()
+
+
 class Inbox(Generic[T]):
     """Decodes and checks the samples of one subscriber.
 
@@ -421,7 +449,7 @@ class Inbox(Generic[T]):
         return sum(self.rejected.values())
 
     def accept(self, key: str, payload: bytes, *, sender: int | None = None, seq_limit: int | None = None,
-               check_key: bool = False) -> T | None:
+               check_key: bool = False, check: Callable[[T], str | None] | None = None) -> T | None:
         """The decoded message, or None if it was dropped.
 
         Args:
@@ -431,6 +459,9 @@ class Inbox(Generic[T]):
             seq_limit: the largest seq that can be genuine (a command cannot answer a frame not yet
                 published); a larger one is dropped before it is remembered as the source's last.
             check_key: drop a message that does not belong on its key (:func:`key_problem`).
+            check: the receiver's own check of a decoded message: why it is unusable, or None (e.g.
+                :meth:`FramePeriod.problem`); a message it refuses is dropped as invalid, before
+                its seq is remembered.
         """
         try:
             msg = self._decoder.decode(payload)
@@ -447,6 +478,8 @@ class Inbox(Generic[T]):
             problem = key_problem(key, msg)  # type: ignore[arg-type]
             if problem is not None:
                 return self._reject(key, "wrong-key", problem)
+        if check is not None and (problem := check(msg)) is not None:
+            return self._reject(key, "invalid", problem)
         seq = getattr(msg, "seq", None)
         if seq_limit is not None and seq is not None and seq > seq_limit:
             return self._reject(key, "future-seq", f"seq {seq} after the latest possible {seq_limit}")

@@ -318,3 +318,33 @@ def test_a_flood_of_control_messages_leaves_the_newest_per_target_to_apply(scena
     for msg in pending:
         node.apply_control(msg, _Session())
     assert not node.links[1].up and not node.links[3].up and node.xi.tolist() == [9999.0, 0.0]
+
+
+def test_a_frame_of_another_period_than_the_worlds_is_dropped(scenarios_dir, monkeypatch):
+    """A robot steps its law by the frames' dt. One forged frame of dt 10 s (valid on the wire: a
+    world at 0.1 Hz), numbered as the next of a running paper-avoidance fleet every 0.5 s, made
+    followers step their observers 10 s, publish rates beyond the wire's (their neighbours dropped
+    11 s of their estimates) and the fleet collide (5 ticks, 0.072 m). A frame whose dt is not the
+    world's is now dropped and counted, before its seq is taken (the real frame of that number is
+    kept); after wire.RESTART_AFTER_S without frames, a world at another rate is taken."""
+    from agents.leader import LeaderNode
+
+    clock = [1000.0]
+    monkeypatch.setattr(wire.time, "monotonic", lambda: clock[0])
+    sc = load_scenario(scenarios_dir / "paper-avoidance.toml")
+    key = wire.frame_key(sc.spec.fleet)
+    for node, inbox in ((n := FollowerNode(sc, 2), n.frame_inbox), (n := LeaderNode(sc), n.inbox)):
+        def deliver(seq, dt):
+            sample = _Sample(key, None)
+            sample._bytes = wire.encode(wire.MocapFrame(version=V, seq=seq, stamp=seq * 0.01, wall=0.0, bodies=[], dt=dt))
+            node.on_frame(sample)
+            clock[0] += 0.01
+        for seq in range(5):
+            deliver(seq, 0.01)
+        deliver(5, 10.0)  # forged
+        assert node.frame.seq == 4 and inbox.rejected == {"invalid": 1}
+        deliver(5, 0.01)  # the world's frame 5
+        assert node.frame.seq == 5 and node.frame.dt == 0.01
+        clock[0] += wire.RESTART_AFTER_S
+        deliver(6, 0.02)  # the world came back at 50 Hz
+        assert node.frame.seq == 6 and node.frame.dt == 0.02 and inbox.total_rejected == 1
