@@ -12,6 +12,7 @@ import argparse
 import json
 import logging
 import queue
+import threading
 import time
 import typing
 from collections.abc import Callable
@@ -30,6 +31,11 @@ log = logging.getLogger("formation.record")
 ALIVE_TOPIC = "alive"
 DRAIN_S = 20.0  # after SIGTERM, seconds allowed to write the backlog before finishing the file
 QUEUE_MAX = 200_000  # samples waiting to be written (about 13 s of a 50-robot fleet at 100 Hz)
+# bytes of payload waiting, at most: 200k samples of the fleet's own (mostly < 1 KB) take ~120 MB,
+# but a follower may put valid telemetry of 32 KB on its own key as fast as it likes, faster than
+# the writer writes it (measured: 3000 a second grew the recorder by 87 MB a second, up to 6.4 GB
+# at QUEUE_MAX)
+QUEUE_BYTES_MAX = 256 * 1024 * 1024
 # channels (keys) a file gets at most: every key of the largest fleet the wire allows, and a flood
 # of made-up keys cannot grow the file's channel table (nor the recorder's memory) without bound
 CHANNELS_MAX = wire.Inbox.MAX_SOURCES + 64
@@ -86,19 +92,35 @@ class Recorder:
         # bounded: a writer that cannot keep up loses samples (counted) instead of memory
         self.queue: queue.Queue = queue.Queue(maxsize=QUEUE_MAX)
         self.dropped = 0
+        self.queued_bytes = 0  # payload bytes in the queue
+        self._bytes_lock = threading.Lock()
         self.unrecorded = 0  # valid samples on keys beyond CHANNELS_MAX, left out
         self.inbox = wire.Inbox(wire.Message, log, check_seq=False)
         self.prefix = wire.fleet_prefix(fleet)
         self.count = 0
 
     def _enqueue(self, item) -> None:
-        try:
-            self.queue.put_nowait(item)
-        except queue.Full:
-            self.dropped += 1
-            if self.dropped == 1:
-                log.warning("recorder queue full (%d samples): dropping samples until the writer catches up",
-                            QUEUE_MAX)
+        size = len(item[2]) if isinstance(item[2], bytes) else 0
+        with self._bytes_lock:
+            full = self.queued_bytes + size > QUEUE_BYTES_MAX
+            if not full:
+                try:
+                    self.queue.put_nowait(item)
+                    self.queued_bytes += size
+                except queue.Full:
+                    full = True
+            if full:
+                self.dropped += 1
+        if full and self.dropped == 1:
+            log.warning("recorder queue full (%d samples or %d MiB): dropping samples until the writer catches up",
+                        QUEUE_MAX, QUEUE_BYTES_MAX >> 20)
+
+    def _dequeue(self, timeout: float):
+        item = self.queue.get(timeout=timeout)
+        if isinstance(item[2], bytes):
+            with self._bytes_lock:
+                self.queued_bytes -= len(item[2])
+        return item
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         self._enqueue((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
@@ -149,7 +171,7 @@ class Recorder:
                         log.warning("stopped with %d samples unwritten", self.queue.qsize())
                         break
                     try:
-                        log_ns, key, payload = self.queue.get(timeout=0.1)
+                        log_ns, key, payload = self._dequeue(timeout=0.1)
                     except queue.Empty:
                         if stop:
                             break
