@@ -141,15 +141,21 @@ class Status:
         """The names alive now: a copy (zenoh's thread changes the presence set meanwhile)."""
         return set() if self.presence is None else self.presence.snapshot()
 
+    FRAME_RING = 16  # the last samples on the frame key kept between two looks
+
     def sample(self, subscriber, inbox: wire.Inbox) -> None:
-        """Take the newest frame, if one came since the last look (``subscriber`` has a
-        one-slot ring channel)."""
-        got = subscriber.try_recv()
-        if got is None:
-            return
-        msg = inbox.accept(str(got.key_expr), got.payload.to_bytes())
-        if msg is not None:
-            self.on_frame(msg)
+        """Take the newest frame, if one came since the last look (``subscriber`` has a ring
+        channel of FRAME_RING samples): the newest sample that decodes. (With a one-slot ring, a
+        bad sample after the last frame hid it: under 2000 garbage samples a second on the frame
+        key the launcher saw about one frame a second.)"""
+        got = []
+        while len(got) < self.FRAME_RING and (sample := subscriber.try_recv()) is not None:
+            got.append(sample)
+        for sample in reversed(got):
+            msg = inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
+            if msg is not None:
+                self.on_frame(msg)
+                return
 
     def on_frame(self, msg: wire.MocapFrame) -> None:
         n = self.xi.shape[0]
@@ -561,7 +567,7 @@ class Launcher:
             print(f"fault: {self.fault_example()}", flush=True)
             with open_client([self.endpoint], self.local_credentials("injector")) as session:
                 presence = Presence(wire.alive_prefix(self.fleet))
-                self._frames = session.declare_subscriber(wire.frame_key(self.fleet), zenoh.handlers.RingChannel(1))
+                self._frames = session.declare_subscriber(wire.frame_key(self.fleet), zenoh.handlers.RingChannel(Status.FRAME_RING))
                 subs = [presence.attach(session), self._frames]
                 self.status.presence = presence
                 from deploy.faults import FaultInjector

@@ -5,6 +5,7 @@ directory and credentials made; no process started)."""
 from __future__ import annotations
 
 import argparse
+import logging
 import re
 import shlex
 import sys
@@ -206,3 +207,32 @@ def test_a_release_the_world_does_not_show_is_sent_again(monkeypatch):
     clock[0] = 102.0
     release(me)
     assert len(sent) == 2
+
+
+def test_the_status_takes_the_newest_frame_that_decodes(tmp_path):
+    """The launcher looks at the frames 20 times a second and took the newest sample on the frame
+    key: a bad one after the last frame hid it (under a flood of garbage on that key its clock, the
+    fault plan's, stood still). It takes the newest that decodes, and counts the ones after it."""
+    from types import SimpleNamespace
+
+    from agents import wire
+
+    launcher = _launcher(tmp_path, ROOT / "deploy/scenarios/paper-formation.toml", "--no-auth")
+    st = launcher.status
+    key = wire.frame_key("default")
+
+    def frame(seq, t):
+        return wire.encode(wire.MocapFrame(version=wire.PROTOCOL_VERSION, seq=seq, stamp=t, wall=0.0, bodies=[]))
+
+    class Ring:
+        def __init__(self, payloads):
+            self.samples = [SimpleNamespace(key_expr=key, payload=SimpleNamespace(to_bytes=lambda p=p: p))
+                            for p in payloads]
+
+        def try_recv(self):
+            return self.samples.pop(0) if self.samples else None
+    inbox = wire.Inbox(wire.MocapFrame, logging.getLogger("test"))
+    st.sample(Ring([frame(7, 0.07), frame(8, 0.08), b"\xc1", b"garbage"]), inbox)
+    assert st.t == 0.08 and st.frames == 1 and inbox.total_rejected == 2
+    st.sample(Ring([b"\xc1"]), inbox)
+    assert st.t == 0.08 and st.frames == 1
