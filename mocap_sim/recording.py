@@ -164,16 +164,19 @@ def frames_taken(items: list[tuple[int, dict]]) -> tuple[list[tuple[int, dict]],
     """The recorded frames (log time order) the robots took, and how many they dropped: as
     wire.Inbox does, a frame numbered no later than the last one taken, less than
     wire.RESTART_AFTER_S after it, is no frame of the run (a stale or forged one: the recorder
-    keeps every message that decodes, whatever its number). Such a frame of body 1 on obstacle 101,
-    put once with an old seq while the robots dropped it, made a run's fault report read 3
-    collisions and 2 world resets where the world counted none."""
+    keeps every message that decodes, whatever its number), and so is one whose dt is not that of
+    the frame taken before it (wire.FramePeriod). A frame of body 1 on obstacle 101 put with an old
+    seq, which the robots dropped, made a run's fault report read 3 collisions and 2 world
+    resets where the world counted none."""
     window = wire.RESTART_AFTER_S * 1e9
     out: list[tuple[int, dict]] = []
-    last: tuple[int, int] | None = None  # (seq, log time) of the last frame taken
+    last: tuple[int, int, float] | None = None  # (seq, log time, dt) of the last frame taken
     for log_time, m in items:
-        if last is not None and m["seq"] <= last[0] and log_time - last[1] < window:
+        dt = m.get("dt", 0.01)
+        if last is not None and log_time - last[1] < window and (
+                m["seq"] <= last[0] or abs(dt - last[2]) > 1e-9 * last[2]):  # (wire.FramePeriod's rule too)
             continue
-        last = (m["seq"], log_time)
+        last = (m["seq"], log_time, dt)
         out.append((log_time, m))
     return out, len(items) - len(out)
 

@@ -345,8 +345,9 @@ def test_a_frame_the_robots_dropped_for_its_old_seq_is_no_frame_of_the_recorded_
     numbered no later than the last they took, within wire.RESTART_AFTER_S of it. One such frame
     (put with the injector's credential on a running fleet: body 1 on obstacle 101, seq 1, stamp
     1 s, while the world was at seq 7750) made the run's fault report read 3 collisions and 2 world
-    resets where the world counted none. It is left out and counted; a world started again later
-    (a mocap bridge restarted: seq from 0, seconds on) is kept."""
+    resets where the world counted none. It is left out and counted, and so is a frame of another dt
+    than the world's, as the robots drop it; a world started again later (a mocap bridge restarted:
+    seq from 0, seconds on) is kept."""
     import json
 
     from mcap.writer import Writer
@@ -357,15 +358,18 @@ def test_a_frame_the_robots_dropped_for_its_old_seq_is_no_frame_of_the_recorded_
     fleet = sc.spec.fleet
     key = wire.frame_key(fleet)
 
-    def frame(seq, stamp, robots):
+    def frame(seq, stamp, robots, dt=DT):
         bodies = [wire.Body(id=b, kind=wire.ROBOT, x=x, y=y, theta=0.0, valid=True) for b, (x, y) in robots.items()]
         bodies += [wire.Body(id=o, kind=wire.OBSTACLE, x=float(p[0]), y=float(p[1]), theta=0.0, valid=True)
                    for o, p in zip(sc.obstacle_ids, sc.obstacle_positions)]
-        return to_json_obj(wire.MocapFrame(version=V, seq=seq, stamp=stamp, wall=0.0, bodies=bodies, dt=DT))
+        return to_json_obj(wire.MocapFrame(version=V, seq=seq, stamp=stamp, wall=0.0, bodies=bodies, dt=dt))
 
     apart = {b: (3.0 * b - 5.0, 3.0) for b in range(sc.n_followers + 1)}  # robots 3 m apart, far from the obstacles
     items = [(k * 10_000_000, frame(100 + k, k * DT, apart)) for k in range(50)]
     items.insert(25, (245_000_000, frame(1, 1.0, {**apart, 1: (0.0, 0.0)})))  # forged: robot 1 on obstacle 101
+    # forged too: the next frame's number, robot 2 on obstacle 101, a dt of 10 s (the robots drop it,
+    # wire.FramePeriod, and take the world's frame of that number, recorded after it)
+    items.insert(40, (385_000_000, frame(100 + 39, 0.39, {**apart, 2: (0.0, 0.0)}, dt=10.0)))
     later = 50 * 10_000_000 + 3_000_000_000  # 3 s after the last: a world numbering from 0 again
     items += [(later + k * 10_000_000, frame(k, k * DT, apart)) for k in range(10)]
     path = tmp_path / "x.mcap"
@@ -379,4 +383,4 @@ def test_a_frame_the_robots_dropped_for_its_old_seq_is_no_frame_of_the_recorded_
         w.finish()
     m = run_from_recording(path).metrics
     assert m["collisions"] == 0 and m["min_distance_m"] == pytest.approx(3.0)
-    assert m["frames"] == 60 and m["runs"] == 2 and m["rejected_messages"] == 1
+    assert m["frames"] == 60 and m["runs"] == 2 and m["rejected_messages"] == 2
