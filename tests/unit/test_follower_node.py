@@ -284,3 +284,67 @@ def test_a_follower_can_start_with_links_dropped(scenarios_dir):
     assert {p: link.up for p, link in FollowerNode(sc, 2).links.items()} == {1: True, 3: True}
     with pytest.raises(ValueError, match=r"follower 1 has no link from 3 \(its links: \[0, 2\]\)"):
         FollowerNode(sc, 1, links_down=[3])
+
+
+def test_a_flood_of_control_messages_leaves_the_newest_per_target_to_apply(scenarios_dir, caplog):
+    """Every SetLink/SetFormation waited in a list for the control loop, which applies each one (a
+    link's drop or restore undeclares or declares a subscription). 160k SetLinks toggling a link,
+    put in 8 s with the dashboard's credential, kept a follower of a running fleet from sending a
+    single command for the remaining 77 s of the run. Only the newest message per link and for the
+    offset waits now, in order of arrival; the ones it replaced are counted and logged once."""
+    import logging
+
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = FollowerNode(sc, 2)
+    key = wire.ctl_robot_key(sc.spec.fleet, 2)
+
+    def ctl(msg):
+        sample = _Sample(key, None)
+        sample._bytes = wire.encode(msg)
+        node.on_ctl(sample)
+    with caplog.at_level(logging.WARNING, logger="formation.follower"):
+        for k in range(10_000):
+            ctl(wire.SetLink(version=V, peer=1, up=k % 2 == 1))
+            ctl(wire.SetFormation(version=V, xi_x=float(k), xi_y=0.0))
+        ctl(wire.SetLink(version=V, peer=3, up=False))
+        ctl(wire.SetLink(version=V, peer=1, up=False))
+    pending = list(node.pending_ctl.values() if isinstance(node.pending_ctl, dict) else node.pending_ctl)
+    assert len(pending) == 3  # (every one of the 20,002 before)
+    assert pending == [wire.SetFormation(version=V, xi_x=9999.0, xi_y=0.0),
+                                               wire.SetLink(version=V, peer=3, up=False),
+                                               wire.SetLink(version=V, peer=1, up=False)]
+    assert node.ctl_superseded == 2 * 10_000 - 1
+    assert sum("control messages come faster" in r.getMessage() for r in caplog.records) == 1
+    for msg in pending:
+        node.apply_control(msg, _Session())
+    assert not node.links[1].up and not node.links[3].up and node.xi.tolist() == [9999.0, 0.0]
+
+
+def test_a_frame_of_another_period_than_the_worlds_is_dropped(scenarios_dir, monkeypatch):
+    """A robot steps its law by the frames' dt. One forged frame of dt 10 s (valid on the wire: a
+    world at 0.1 Hz), numbered as the next of a running paper-avoidance fleet every 0.5 s, made
+    followers step their observers 10 s, publish rates beyond the wire's (their neighbours dropped
+    11 s of their estimates) and the fleet collide (5 ticks, 0.072 m). A frame whose dt is not the
+    world's is now dropped and counted, before its seq is taken (the real frame of that number is
+    kept); after wire.RESTART_AFTER_S without frames, a world at another rate is taken."""
+    from agents.leader import LeaderNode
+
+    clock = [1000.0]
+    monkeypatch.setattr(wire.time, "monotonic", lambda: clock[0])
+    sc = load_scenario(scenarios_dir / "paper-avoidance.toml")
+    key = wire.frame_key(sc.spec.fleet)
+    for node, inbox in ((n := FollowerNode(sc, 2), n.frame_inbox), (n := LeaderNode(sc), n.inbox)):
+        def deliver(seq, dt):
+            sample = _Sample(key, None)
+            sample._bytes = wire.encode(wire.MocapFrame(version=V, seq=seq, stamp=seq * 0.01, wall=0.0, bodies=[], dt=dt))
+            node.on_frame(sample)
+            clock[0] += 0.01
+        for seq in range(5):
+            deliver(seq, 0.01)
+        deliver(5, 10.0)  # forged
+        assert node.frame.seq == 4 and inbox.rejected == {"invalid": 1}
+        deliver(5, 0.01)  # the world's frame 5
+        assert node.frame.seq == 5 and node.frame.dt == 0.01
+        clock[0] += wire.RESTART_AFTER_S
+        deliver(6, 0.02)  # the world came back at 50 Hz
+        assert node.frame.seq == 6 and node.frame.dt == 0.02 and inbox.total_rejected == 1
