@@ -179,6 +179,10 @@ def main(args: argparse.Namespace) -> int:
                  "  done",
                  "fi",
                  ": > pids",
+                 # emptied here, not by the router's own `> router.log` (done in its child, after the
+                 # loop below may have read the file): that loop said "grep: router.log: No such file
+                 # or directory" on a first start, and on a restart could read the last run's lines
+                 ": > router.log",
                  f"{command} router --config {f(str(config))} --listen {client[host]} > router.log 2>&1 < /dev/null &",
                  "router=$!", "echo $router >> pids",
                  # the robots only once the router listens (its port may be taken, its config refused)

@@ -229,3 +229,33 @@ def test_a_pids_file_whose_pids_are_no_longer_the_fleets_does_not_stop_a_start(t
     (h1 / "probe.sh").write_text(probe)
     run = subprocess.run(["sh", str(h1 / "probe.sh")], capture_output=True, text=True, timeout=60)
     assert run.returncode == 0 and run.stdout == "passed\n", run.stderr
+
+
+def test_start_sh_empties_router_log_itself_before_it_waits_on_it(tmp_path):
+    """start.sh waits for the router's first line in router.log. The file used to be emptied only
+    by the router's own redirection, in its child process, so the wait could run first: on a first
+    start it said "grep: router.log: No such file or directory" (seen in a lab rehearsal), and on
+    a restart it could read the last run's `router:` and `link: ... up` lines and start the robots
+    before this router listened. Now the script empties router.log before it starts the router."""
+    fake = tmp_path / "fake-formation"  # a router that never comes up; robots that do nothing
+    fake.write_text("#!/bin/sh\nif [ \"$1\" = router ]; then sleep 0.3; echo 'formation router: error: fake' >&2; "
+                    "exit 1; fi\nexit 0\n")
+    fake.chmod(0o755)
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+                        "h1=127.0.0.2", "--port", "9", "--out", str(tmp_path / "lab"), "--python", str(fake)],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    for host in ("h0", "h1"):
+        lines = (tmp_path / "lab" / host / "start.sh").read_text().splitlines()
+        router = next(i for i, line in enumerate(lines) if line.startswith(f"{fake} router "))
+        assert ": > router.log" in lines[:router], host
+    h1 = tmp_path / "lab" / "h1"
+    run = subprocess.run(["sh", str(h1 / "start.sh")], capture_output=True, text=True, timeout=60)  # a first start
+    assert run.returncode == 1 and "start.sh: the router did not come up" in run.stderr, run.stderr
+    assert "No such file" not in run.stderr, run.stderr
+    # a restart over the last run's log: its lines are not taken for this router's
+    (h1 / "router.log").write_text("router: tcp/127.0.0.2:9 0123abcd\nlink: router 4567ef up\n")
+    (h1 / "pids").unlink()
+    run = subprocess.run(["sh", str(h1 / "start.sh")], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 1 and "start.sh: the router did not come up" in run.stderr, run.stderr
+    assert len((h1 / "pids").read_text().split()) == 1  # the router only: no robot was started
