@@ -57,6 +57,10 @@ class Credentials:
         for k, v in fields.items():
             if v is not None and not isinstance(v, str):
                 raise FormationError(f"credentials {path}: {k} must be a string, got {type(v).__name__}")
+        for k in ("ca", "cert", "key"):  # (zenoh would fail the handshake: "refused", as for a wrong password)
+            if fields[k] is not None and not Path(fields[k]).is_file():
+                raise FormationError(f"credentials {path}: {k} {fields[k]}: no such file (the TLS files are read "
+                                     "from where the credentials file names them)")
         return Credentials(**fields)
 
 
@@ -165,6 +169,21 @@ def _listening(endpoints: list[str], timeout_s: float = 0.3) -> str | None:
     return None
 
 
+def _refusal_reason(listener: str, creds: "Credentials | None") -> str:
+    """What a refused login most likely means, for its error line."""
+    if creds is None or (creds.user is None and creds.cert is None):
+        return "no credentials given (--credentials FILE, from the run's credentials directory)"
+    reason = f"the credentials of user {creds.user!r} (or the TLS certificate) are not this router's"
+    if creds.cert is not None and listener.startswith("tcp/"):
+        reason += (f" (they hold a TLS certificate: a --tls fleet's router is dialled at tls/"
+                   f"{listener.partition('/')[2]}, not tcp/)")
+    elif creds.cert is None and listener.startswith("tls/"):
+        reason += " (a tls/ router asks for a certificate, and these credentials hold none)"
+    elif creds.cert is not None:
+        reason += " (or the address is not one the router's certificate names: dial it as formation hosts wrote it)"
+    return reason
+
+
 def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "StopFlag", *,
                       patience_s: float = 30.0, attempt_ms: int = 1000, retry_level: int = logging.WARNING,
                       **kw) -> zenoh.Session | None:
@@ -197,11 +216,8 @@ def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "St
                 return verdict  # the router let us in after all (it had just come up)
             refused = refused + 1 if verdict == "refused" else 0
             if refused >= 2:
-                raise SessionRefused(
-                    f"the router at {listener} refused the session: "
-                    + ("no credentials given (--credentials FILE, from the run's credentials directory)"
-                       if creds is None or (creds.user is None and creds.cert is None) else f"the credentials of user {creds.user!r} (or the TLS certificate) "
-                       "are not this router's")) from None
+                raise SessionRefused(f"the router at {listener} refused the session: "
+                                     + _refusal_reason(listener, creds)) from None
             if time.monotonic() > deadline:
                 raise RouterUnreachable(f"no router at {where} after {attempt} attempts in {patience_s:g} s: "
                                         f"{reason}") from None

@@ -102,3 +102,31 @@ def test_the_router_certificate_names_loopback(tls_security):
     san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     assert "localhost" in san.get_values_for_type(x509.DNSName)
     assert [str(ip) for ip in san.get_values_for_type(x509.IPAddress)] == ["127.0.0.1"]
+
+
+def test_tls_credentials_dialled_on_tcp_are_told_to_dial_tls(tls_security, tls_router):
+    """A --tls fleet's router dialled at tcp/ (as README's plain-TCP examples show) refuses the
+    session: the line used to blame the credentials alone, which are the right ones; it now says
+    to dial tls/."""
+    from agents.transport import SessionRefused, StopFlag, open_client_until
+
+    port = tls_security.endpoints[0].rsplit(":", 1)[1]
+    with pytest.raises(SessionRefused, match=rf"a --tls fleet's router is dialled at tls/127\.0\.0\.1:{port}, not tcp/"):
+        open_client_until([f"tcp/127.0.0.1:{port}"], tls_security.credentials_for("follower-1"),
+                          StopFlag(install=False), patience_s=20.0)
+
+
+def test_credentials_naming_a_missing_tls_file_are_refused_in_one_line(tls_security, tmp_path):
+    """A credentials file copied without its certificate (or pointing at another machine's path):
+    zenoh's handshake failed and the line said the router refused the credentials."""
+    import json
+
+    from agents.core.errors import FormationError
+
+    creds = tls_security.credentials_for("follower-1")
+    path = tmp_path / "follower-1.json"
+    path.write_text(json.dumps({**creds.__dict__, "cert": str(tmp_path / "follower-1.crt")}))
+    with pytest.raises(FormationError, match=rf"^credentials {path}: cert {tmp_path}/follower-1.crt: no such file"):
+        Credentials.load(path)
+    path.write_text(json.dumps(creds.__dict__))
+    assert Credentials.load(path) == creds
