@@ -48,7 +48,7 @@ import zenoh
 from agents import wire
 from agents.core.angles import wrap
 from agents.core.law import LawInputs, LawParams, LawState, law_step
-from agents.transport import Presence, StopFlag, add_zenoh_args, run_client
+from agents.transport import Presence, StopFlag, add_zenoh_args, check_role, run_client
 
 log = logging.getLogger("formation.follower")
 
@@ -582,6 +582,7 @@ def main(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     if not 1 <= args.id <= scenario.n_followers:
         raise FormationError(f"--id {args.id}: {args.scenario} has followers 1..{scenario.n_followers}")
+    check_role(args.credentials, f"follower-{args.id}", "the router lets a robot publish on its own keys only")
     try:
         node = FollowerNode(scenario, args.id, lockstep=args.lockstep, stale_after_s=args.stale_after,
                             links_down=args.link_down)

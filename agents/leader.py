@@ -26,7 +26,7 @@ from agents.core.law import pose_is_stale
 from agents.core.observer import leader_rates
 from agents.core.reference import REFERENCE_LIMIT, is_fit
 from agents.core.unicycle import unicycle_step
-from agents.transport import StopFlag, add_zenoh_args, run_client
+from agents.transport import StopFlag, add_zenoh_args, check_role, run_client
 
 log = logging.getLogger("formation.leader")
 
@@ -149,5 +149,6 @@ def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
     node = LeaderNode(load_scenario(args.scenario))
+    check_role(args.credentials, "leader", "the router lets a robot publish on its own keys only")
     run_client(args, node.run)
     return 0

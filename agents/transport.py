@@ -64,6 +64,19 @@ class Credentials:
         return Credentials(**fields)
 
 
+# The run's roles (deploy.security): a credentials file of one of these is that role's.
+_FLEET_ROLE = re.compile(r"(follower|driver)-\d+|leader|mocap|dashboard|recorder|monitor|operator|injector|admin")
+
+
+def check_role(path: str | os.PathLike | None, role: str, why: str) -> None:
+    """Refuse, in one line, credentials of another of the run's roles than ``role``: the router
+    would log the process in and its ACL silently give it nothing (``why`` says what it lacks).
+    A user name that is no fleet role (credentials made by hand) is left to the router."""
+    user = Credentials.load(path).user
+    if user is not None and user != role and _FLEET_ROLE.fullmatch(user):
+        raise FormationError(f"--credentials {path}: those of {user}, not of {role} ({why})")
+
+
 # Transmission queue length per priority, in batches. Zenoh's default (2) drops express samples
 # published with CongestionControl.DROP whenever its tx task is not scheduled within 1 ms, which a
 # loaded 2-core machine does not guarantee (measured: ~0.3 % of samples lost). 16 batches absorb

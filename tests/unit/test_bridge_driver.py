@@ -173,6 +173,28 @@ def test_a_driver_with_another_robots_credentials_is_refused_in_one_line(tmp_pat
                                 "(the router lets a driver read its own robot's commands only)")
 
 
+@pytest.mark.parametrize("argv, user, role", [
+    (["follower", "--id", "2"], "follower-3", "follower-2"),
+    (["follower", "--id", "1"], "driver-1", "follower-1"),
+    (["leader"], "follower-1", "leader"),
+])
+def test_a_robot_with_another_roles_credentials_is_refused_in_one_line(tmp_path, argv, user, role):
+    """As the driver: a robot started by hand with the wrong file of the run's credentials
+    directory logged in, and the router's ACL silently let it publish nothing (it ran on, its
+    robot never moving, without a word)."""
+    import subprocess
+    import sys
+
+    creds = tmp_path / f"{user}.json"
+    creds.write_text(json.dumps({"user": user, "password": "x"}))
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", argv[0], "deploy/scenarios/paper-formation.toml", *argv[1:],
+                        "--router", "tcp/127.0.0.1:9", "--credentials", str(creds)],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 2
+    assert r.stderr.strip() == (f"formation {argv[0]}: error: --credentials {creds}: those of {user}, not of {role} "
+                                "(the router lets a robot publish on its own keys only)")
+
+
 def test_the_driver_sees_its_base_program_end_without_writing():
     import os
 
