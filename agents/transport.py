@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import re
 import signal
@@ -295,6 +296,41 @@ def endpoints_from(args: argparse.Namespace) -> list[str]:
         if (problem := endpoint_problem(e)) is not None:
             raise FormationError(f"$FORMATION_ROUTER: {problem}")
     return endpoints
+
+
+ROUTER_LOST_WARN_S = 5.0  # wall s without a router before a long-lived client (bridge, driver) says so
+
+
+class RouterWatch:
+    """Says when a long-lived client of the lab's (a bridge, a driver) has had no router for
+    ``after_s``, and when one is back: zenoh reconnects silently, so a router stopped, or started
+    again by a new `formation run` (new passwords, which refuse this process's), left a bridge
+    publishing into nothing and a driver waiting without a word. ``poll()`` is cheap between its
+    checks (one every ``period_s``)."""
+
+    def __init__(self, session, who: str, where: str, log: logging.Logger, *, after_s: float = ROUTER_LOST_WARN_S,
+                 period_s: float = 0.5) -> None:
+        self.session, self.who, self.where, self.log = session, who, where, log
+        self.after_s, self.period_s = after_s, period_s
+        self.checked = -math.inf
+        self.lost_at: float | None = None
+        self.warned = False
+
+    def poll(self, now: float) -> None:
+        if now - self.checked < self.period_s:
+            return
+        self.checked = now
+        if list(self.session.info.routers_zid()):
+            if self.warned:
+                self.log.warning("%s: the router at %s answers again", self.who, self.where)
+            self.lost_at, self.warned = None, False
+        elif self.lost_at is None:
+            self.lost_at = now
+        elif not self.warned and now - self.lost_at >= self.after_s:
+            self.warned = True
+            self.log.warning("%s: no router at %s for %.0f s (stopped? a new `formation run` has new credentials, "
+                             "which refuse these: then start this again with the new run's)", self.who, self.where,
+                             now - self.lost_at)
 
 
 class StopFlag:

@@ -40,7 +40,7 @@ import zenoh
 
 from agents import wire
 from agents.core.angles import wrap
-from agents.transport import Presence, StopFlag, add_zenoh_args, run_client
+from agents.transport import Presence, RouterWatch, StopFlag, add_zenoh_args, endpoints_from, run_client
 from deploy.argtypes import bounded_float, positive_int
 
 log = logging.getLogger("formation.bridge")
@@ -173,7 +173,7 @@ def stdin_fd() -> int:
 
 
 def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_frames: int,
-        fd: int | None = None) -> None:
+        fd: int | None = None, where: str = "its router") -> None:
     fleet = scenario.spec.fleet
     book = PoseBook(scenario)
     eof = threading.Event()
@@ -187,11 +187,13 @@ def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_
                                     priority=zenoh.Priority.REAL_TIME)
     period = 1.0 / rate_hz
     frames = 0
+    watch = RouterWatch(session, "bridge", where, log)
     try:
         robots = [str(r) for r in book.robot_ids]
         print(f"bridge: waiting for robots {robots[0]}..{robots[-1]} to be alive", flush=True)
         deadline = time.monotonic() + START_TIMEOUT_S
         while not stop and not eof.is_set():
+            watch.poll(time.monotonic())
             missing = [r for r in robots if r not in presence]
             if not missing:
                 break
@@ -209,6 +211,7 @@ def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_
             pub.put(wire.encode(wire.MocapFrame(version=wire.PROTOCOL_VERSION, seq=frames, stamp=frames * period,
                                                 wall=time.time(), bodies=bodies, dt=period)))
             frames += 1
+            watch.poll(now)
             delay = t0 + frames * period - time.monotonic()
             if delay > 0:
                 stop.wait(delay)
@@ -264,7 +267,7 @@ def main(args: argparse.Namespace) -> int:
         connected.set()
         watcher.join()  # (it ends within a poll; a hang-up it saw just now is in the stop)
         if not stop:
-            run(session, stop, scenario, rate, args.stale_frames, fd)
+            run(session, stop, scenario, rate, args.stale_frames, fd, where=", ".join(endpoints_from(args)))
 
     try:
         run_client(args, go, stop)

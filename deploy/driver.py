@@ -36,7 +36,7 @@ import time
 import zenoh
 
 from agents import wire
-from agents.transport import StopFlag, add_zenoh_args, run_client
+from agents.transport import RouterWatch, StopFlag, add_zenoh_args, endpoints_from, run_client
 from deploy.argtypes import bounded_float, non_negative_int
 
 log = logging.getLogger("formation.driver")
@@ -177,8 +177,9 @@ def reader_gone(fd: int) -> bool:
 
 
 def run(session: zenoh.Session, stop: StopFlag, robot: int, fleet: str, timeout_s: float, write,
-        out_fd: int | None = None) -> None:
+        out_fd: int | None = None, where: str = "its router") -> None:
     lines = CommandLines(robot, fleet, timeout_s, write)
+    watch = RouterWatch(session, f"driver {robot}", where, log)
     sub = session.declare_subscriber(lines.key, lines.on_sample)
     token = session.liveliness().declare_token(wire.alive_key(fleet, f"driver-{robot}"))
     log.info("driver %d: reading %s", robot, lines.key)
@@ -189,6 +190,7 @@ def run(session: zenoh.Session, stop: StopFlag, robot: int, fleet: str, timeout_
             stop.wait(min(0.01, timeout_s / 4))
             now = time.monotonic()
             lines.check(now)
+            watch.poll(now)
             if out_fd is not None and reader_gone(out_fd):
                 lines.closed.set()
             if not warned and lines.commands == 0 and now - started > NO_COMMAND_WARN_S:
@@ -240,7 +242,7 @@ def main(args: argparse.Namespace) -> int:
     out = LineOut(out_fd)
     try:
         run_client(args, lambda session, stop: run(session, stop, args.id, scenario.spec.fleet, timeout_s, out,
-                                                   out_fd=out_fd))
+                                                   out_fd=out_fd, where=", ".join(endpoints_from(args))))
     finally:
         out.close()
     return 0

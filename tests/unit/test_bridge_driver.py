@@ -290,3 +290,38 @@ def test_a_bridge_whose_input_ends_before_a_router_answers_stops_at_once_with_on
     assert time.monotonic() - t0 < 25  # the router's patience is 30 s
     assert err.strip().splitlines()[-1] == ("formation bridge: error: the input ended before a router answered: "
                                             "nothing published")
+
+
+def test_a_lost_router_is_said_once_after_a_while_and_its_return_too(caplog):
+    """zenoh reconnects silently: a bridge or driver whose router stopped, or was started again by
+    a new `formation run` whose new passwords refuse it, went on without a word (the bridge
+    publishing into nothing, the driver waiting), while the launcher waited for their frames and
+    tokens. RouterWatch says it once the loss lasts 5 s, and says when a router answers again."""
+    from agents.transport import RouterWatch
+
+    class Info:
+        routers: list = ["zid"]
+
+        def routers_zid(self):
+            return list(self.routers)
+
+    class Session:
+        info = Info()
+
+    session = Session()
+    log = logging.getLogger("test.watch")
+    watch = RouterWatch(session, "driver 2", "tcp/10.0.0.1:7447", log, after_s=5.0, period_s=0.5)
+    with caplog.at_level(logging.WARNING, logger="test.watch"):
+        for t in (0.0, 0.5, 1.0):
+            watch.poll(t)
+        session.info.routers = []
+        for k in range(30):  # 1.5 .. 16 s
+            watch.poll(1.5 + 0.5 * k)
+        session.info.routers = ["zid"]
+        watch.poll(20.0)
+        watch.poll(21.0)
+    said = [r.getMessage() for r in caplog.records]
+    assert said == [
+        "driver 2: no router at tcp/10.0.0.1:7447 for 5 s (stopped? a new `formation run` has new credentials, which "
+        "refuse these: then start this again with the new run's)",
+        "driver 2: the router at tcp/10.0.0.1:7447 answers again"], said
