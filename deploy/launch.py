@@ -673,6 +673,9 @@ class Launcher:
             closest, collisions, frames = st.min_distance_run, st.collisions, st.frames
             source = (" (of the frames sampled: the mocap wrote no statistics)" if self.world
                       else " (of the frames sampled)")
+        if frames == 0 and st.frames == 0:  # (t, E and distances of no frame read "0.00 s, nan, inf m")
+            return ("end: no frame came" + ("" if self.world else f" (--no-mocap: no bridge published on "
+                                           f"{wire.frame_key(self.sc.spec.fleet)}, with this run's credentials?)"))
         return (f"end: t = {st.t:.2f} s, E = {st.E:.4g}, min distance {closest:.3f} m (r = {st.r}), "
                 f"collisions {collisions} ticks, frames {frames}{source}")
 

@@ -206,3 +206,16 @@ def test_a_release_the_world_does_not_show_is_sent_again(monkeypatch):
     clock[0] = 102.0
     release(me)
     assert len(sent) == 2
+
+
+def test_a_run_that_saw_no_frame_ends_with_a_line_that_says_so(tmp_path):
+    """`formation run --no-mocap` stopped before any bridge published (or with a bridge holding
+    another run's credentials) ended with `end: t = 0.00 s, E = nan, min distance inf m ...`."""
+    launcher = _launcher(tmp_path, ROOT / "deploy/scenarios/paper-formation.toml", "--no-mocap", "--headless")
+    assert launcher.end_line(None) == ("end: no frame came (--no-mocap: no bridge published on "
+                                       "formation/v1/default/mocap/frame, with this run's credentials?)")
+    world = _launcher(tmp_path / "w", ROOT / "deploy/scenarios/paper-formation.toml", "--headless")
+    assert world.end_line({"min_distance_m": None, "collision_frames": 0, "ticks": 0}) == "end: no frame came"
+    # a run with frames keeps its line
+    line = world.end_line({"min_distance_m": 0.5, "collision_frames": 0, "ticks": 10})
+    assert line.startswith("end: t = ") and line.endswith("collisions 0 ticks, frames 10"), line
