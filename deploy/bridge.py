@@ -173,7 +173,7 @@ def stdin_fd() -> int:
 
 
 def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_frames: int,
-        fd: int | None = None, where: str = "its router") -> None:
+        fd: int | None = None, where: str = "its router", start_timeout_s: float = START_TIMEOUT_S) -> None:
     fleet = scenario.spec.fleet
     book = PoseBook(scenario)
     eof = threading.Event()
@@ -191,16 +191,21 @@ def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_
     try:
         robots = [str(r) for r in book.robot_ids]
         print(f"bridge: waiting for robots {robots[0]}..{robots[-1]} to be alive", flush=True)
-        deadline = time.monotonic() + START_TIMEOUT_S
+        started = said = time.monotonic()
         while not stop and not eof.is_set():
-            watch.poll(time.monotonic())
+            now = time.monotonic()
+            watch.poll(now)
             missing = [r for r in robots if r not in presence]
             if not missing:
                 break
-            if time.monotonic() > deadline:
+            if now > started + start_timeout_s:
                 log.warning("bridge: robots %s not alive after %.0f s: starting anyway", ", ".join(missing),
-                            START_TIMEOUT_S)
+                            start_timeout_s)
                 break
+            if start_timeout_s == math.inf and now - said >= 10.0:  # (robots on other machines: as the mocap)
+                said = now
+                log.warning("bridge: waiting for robots %s to be alive (%.0f s so far)", ", ".join(missing),
+                            now - started)
             stop.wait(0.02)
         if not stop and not eof.is_set():
             print(f"bridge: publishing frames at {rate_hz:g} Hz on {wire.frame_key(fleet)}", flush=True)
@@ -228,12 +233,20 @@ def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_
           + (" (end of input)" if input_ended else ""), file=sys.stderr, flush=True)
 
 
+def _start_timeout(text: str) -> float:
+    """--start-timeout: seconds, or ``forever`` (inf), as the mocap's."""
+    return math.inf if text == "forever" else bounded_float(0.0, 1e6)(text)
+
+
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file (its bodies, fleet and frame rate)")
     p.add_argument("--rate", type=bounded_float(0.1, 1e4), metavar="HZ",
                    help="frames per second, 0.1 to 1e4 (default: the scenario's [mocap] rate_hz)")
     p.add_argument("--stale-frames", type=positive_int, default=3, metavar="N",
                    help="a pose older than N frame periods is sent invalid (default 3)")
+    p.add_argument("--start-timeout", type=_start_timeout, default=START_TIMEOUT_S, metavar="S",
+                   help=f"wait up to S wall seconds for every robot before the first frame, or 'forever' (saying every "
+                        f"10 s which it waits for: robots on other machines; default {START_TIMEOUT_S:g})")
     add_zenoh_args(p)
 
 
@@ -267,7 +280,8 @@ def main(args: argparse.Namespace) -> int:
         connected.set()
         watcher.join()  # (it ends within a poll; a hang-up it saw just now is in the stop)
         if not stop:
-            run(session, stop, scenario, rate, args.stale_frames, fd, where=", ".join(endpoints_from(args)))
+            run(session, stop, scenario, rate, args.stale_frames, fd, where=", ".join(endpoints_from(args)),
+                start_timeout_s=args.start_timeout)
 
     try:
         run_client(args, go, stop)

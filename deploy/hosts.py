@@ -209,8 +209,8 @@ def main(args: argparse.Namespace) -> int:
             if name == "mocap" and args.no_mocap:  # the lab's tracker instead, through the bridge (README)
                 lines += ["# the motion-capture bridge: your tracker's poses as JSON lines on its stdin (README, "
                           "\"Towards real robots\"); complete it, then uncomment it and the echo below",
-                          f"# YOUR-TRACKER-PROGRAM | {command} bridge {f(str(scenario_path))} {zenoh_args} "
-                          "> bridge.log 2>&1 &", "# echo $! >> pids"]
+                          f"# YOUR-TRACKER-PROGRAM | {command} bridge {f(str(scenario_path))} --start-timeout forever "
+                          f"{zenoh_args} > bridge.log 2>&1 &", "# echo $! >> pids"]
                 continue
             if name == "mocap":  # (it waits for every robot, on whichever host: they are started by hand)
                 cmd = f"mocap {f(str(scenario_path))} --start-timeout forever"

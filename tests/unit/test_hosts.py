@@ -99,7 +99,9 @@ def test_no_mocap_puts_the_bridge_and_the_drivers_where_the_scenario_places_them
     # lab-two-hosts: the mocap, the leader and follower 1 on h0, followers 2 and 3 on h1
     assert not any(f" mocap {scenario}" in line for line in h0 + h1)
     bridge = [line for line in h0 if " bridge " in line and "--credentials" in line]
-    assert bridge == [f"# YOUR-TRACKER-PROGRAM | {_formation()} bridge {scenario} --router tcp/192.168.1.10:7447 "
+    # (it waits for every robot however long the other hosts take, as the simulated world does)
+    assert bridge == [f"# YOUR-TRACKER-PROGRAM | {_formation()} bridge {scenario} --start-timeout forever "
+                      "--router tcp/192.168.1.10:7447 "
                       f"--credentials {creds / 'mocap.json'} > bridge.log 2>&1 &"]
     for lines, host, robots in ((h0, "192.168.1.10", (0, 1)), (h1, "192.168.1.11", (2, 3))):
         drivers = [line for line in lines if " driver " in line and "--credentials" in line]

@@ -1,6 +1,7 @@
-"""The lab's long-lived pieces, `formation bridge` and `formation driver`, say when their router is
-gone and when it is back: a launcher stopped and started again (new credentials) left them running
-without a word, the new run waiting for frames and driver tokens that never came."""
+"""The lab's long-lived pieces, `formation bridge` and `formation driver`, with a real router: they
+say when their router is gone and when it is back (a launcher stopped and started again, with new
+credentials, left them running without a word, the new run waiting for frames and driver tokens
+that never came), and the bridge waits for the robots as long as it is told."""
 
 from __future__ import annotations
 
@@ -68,4 +69,37 @@ def test_bridge_and_driver_say_their_router_is_gone_and_back():
             tracker.kill()
             tracker.wait(5)
             tracker.stdout.close()
+        router.stop()
+
+
+def test_a_bridge_waits_for_every_robot_as_long_as_it_is_told():
+    """`formation hosts --no-mocap` writes the bridge's line: it waited 30 s for the robots, then
+    started the run's clock (the leader driving off) without those of hosts started later, where
+    the simulated world of the same deployment waits for them forever. `--start-timeout forever`
+    waits, saying every 10 s which it waits for; a number of seconds starts without them."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router = _Router("--listen", endpoint)
+    nodes: list[_Node] = []
+    trackers = []
+    try:
+        wait_until(lambda: router.has(r"^router: "), 30, "the router listening")
+        for timeout in ("forever", "1"):
+            trackers.append(subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"],
+                                             stdout=subprocess.PIPE))
+            nodes.append(_Node("bridge", SCENARIO, "--router", endpoint, "--start-timeout", timeout,
+                               stdin=trackers[-1].stdout))
+        forever, brief = nodes
+        wait_until(lambda: brief.said("bridge: publishing frames"), 30, "the 1 s bridge to start")
+        assert brief.said("bridge: robots 0, 1, 2, 3 not alive after 1 s: starting anyway"), brief.lines
+        wait_until(lambda: forever.said("bridge: waiting for robots 0, 1, 2, 3 to be alive (10 s so far)"), 30,
+                   "the patient bridge to say which robots it waits for")
+        assert not forever.said("publishing frames") and forever.proc.poll() is None, forever.lines
+    finally:
+        for n in nodes:
+            n.stop()
+        for t in trackers:
+            t.kill()
+            t.wait(5)
+            t.stdout.close()
         router.stop()
