@@ -224,7 +224,7 @@ def main(args: argparse.Namespace) -> int:
                 driver = sec.credentials[driver_role(robot)]
                 lines += [f"# robot {robot}'s base: its commands as JSON lines into your base program; complete it, "
                           "then uncomment it and the echo below (the pid is your program's: when it is killed, the "
-                          "driver ends with it)",
+                          "driver ends with it, so your program must stop the base as it ends)",
                           f"# {command} driver {f(str(scenario_path))} --id {robot} --router {client[host]} "
                           f"--credentials {f(str(driver))} 2> driver-{robot}.log | YOUR-BASE-PROGRAM &",
                           "# echo $! >> pids"]
