@@ -55,10 +55,15 @@ class CommandLines:
     there is no room for it (:class:`LineOut` on a full pipe) and BrokenPipeError when its reader
     is gone."""
 
-    def __init__(self, robot: int, fleet: str, timeout_s: float, write) -> None:
+    def __init__(self, robot: int, fleet: str, timeout_s: float, write, timeout_frames: float | None = None) -> None:
         self.robot = robot
         self.key = wire.cmd_key(fleet, robot)
         self.timeout_s = timeout_s
+        # with timeout_frames, the timeout follows frames that come slower than the rate it was
+        # given (a bridge at --rate 30, the driver at the scenario's 100 Hz: a stop line between
+        # every two commands)
+        self.timeout_frames = timeout_frames
+        self.last_frame: tuple[int, float] | None = None  # (seq, stamp) of the last command's frame
         self.write = write
         self.inbox = wire.Inbox(wire.Command, log)
         self.lock = threading.Lock()
@@ -76,12 +81,27 @@ class CommandLines:
         if msg is None:
             return
         with self.lock:  # (zenoh's thread and the timeout loop: one line at a time, in order)
+            self._learn_period(msg.seq, msg.stamp)
             done = self._write({"v": msg.v, "w": msg.w, "seq": msg.seq, "stamp": msg.stamp})
             if done:
                 self.last_at = now
                 self.commands += 1
             elif done is None:
                 self.dropped += 1
+
+    def _learn_period(self, seq: int, stamp: float) -> None:
+        """Lengthen the timeout to ``timeout_frames`` periods of the frames the commands answer,
+        when those come slower than the rate given (never shortened; a reset or a bridge started
+        again, whose seq or stamp goes back, and a paused world's frames teach nothing)."""
+        last, self.last_frame = self.last_frame, (seq, stamp)
+        if self.timeout_frames is None or last is None or not 0 < seq - last[0] <= 10:
+            return
+        period = (stamp - last[1]) / (seq - last[0])
+        if period > 0 and self.timeout_frames * period > 1.05 * self.timeout_s:
+            self.timeout_s = self.timeout_frames * period
+            log.warning("driver %d: frames come every %.3f s, slower than the rate this driver was given: a stop "
+                        "line after %.3f s without a command (--rate HZ, the bridge's, to say so)", self.robot, period,
+                        self.timeout_s)
 
     def finish(self, patience_s: float = 0.5) -> None:
         """The driver stops: a last stop line if the base was moving (it would keep the last
@@ -177,8 +197,8 @@ def reader_gone(fd: int) -> bool:
 
 
 def run(session: zenoh.Session, stop: StopFlag, robot: int, fleet: str, timeout_s: float, write,
-        out_fd: int | None = None, where: str = "its router") -> None:
-    lines = CommandLines(robot, fleet, timeout_s, write)
+        out_fd: int | None = None, where: str = "its router", timeout_frames: float | None = None) -> None:
+    lines = CommandLines(robot, fleet, timeout_s, write, timeout_frames)
     watch = RouterWatch(session, f"driver {robot}", where, log)
     sub = session.declare_subscriber(lines.key, lines.on_sample)
     token = session.liveliness().declare_token(wire.alive_key(fleet, f"driver-{robot}"))
@@ -242,7 +262,8 @@ def main(args: argparse.Namespace) -> int:
     out = LineOut(out_fd)
     try:
         run_client(args, lambda session, stop: run(session, stop, args.id, scenario.spec.fleet, timeout_s, out,
-                                                   out_fd=out_fd, where=", ".join(endpoints_from(args))))
+                                                   out_fd=out_fd, where=", ".join(endpoints_from(args)),
+                                                   timeout_frames=None if args.rate else args.timeout_frames))
     finally:
         out.close()
     return 0

@@ -325,3 +325,35 @@ def test_a_lost_router_is_said_once_after_a_while_and_its_return_too(caplog):
         "driver 2: no router at tcp/10.0.0.1:7447 for 5 s (stopped? a new `formation run` has new credentials, which "
         "refuse these: then start this again with the new run's)",
         "driver 2: the router at tcp/10.0.0.1:7447 answers again"], said
+
+
+def test_a_driver_follows_frames_slower_than_its_rate_instead_of_stopping_between_commands(caplog):
+    """A bridge at --rate 30 and a driver left at the scenario's 100 Hz: its 3-frame timeout
+    (30 ms) was shorter than the commands' period (33 ms), and measured with a real fleet 189 of
+    its 603 lines were stop lines, one between almost every two commands (a base driven
+    stop-and-go). The driver now lengthens its timeout to 3 of the frames' own periods, with a
+    warning, unless --rate says the rate."""
+    key = wire.cmd_key("default", 1)
+
+    def drive(timeout_frames):
+        out = _Out()
+        lines = CommandLines(1, "default", 0.03, out, timeout_frames)
+        for k in range(60):  # 30 Hz commands, checked every 5 ms between them
+            lines.accept(key, wire.encode(wire.Command(version=wire.PROTOCOL_VERSION, sender=1, seq=k, stamp=k / 30,
+                                                       wall=0.0, v=0.1, w=0.0, frame_wall=0.0)), k / 30)
+            for j in range(1, 7):
+                lines.check(k / 30 + j * 0.005)
+        for j in range(1, 40):  # then they stop: one stop line, after 3 frames of 33 ms
+            lines.check(59 / 30 + j * 0.005)
+        return lines, [x for x in out.lines if "stop" in x]
+
+    with caplog.at_level(logging.WARNING, logger="formation.driver"):
+        learnt, stops = drive(3.0)
+    # the one stop line after the last command (none between commands)
+    assert len(stops) == 1 and stops[-1]["stop"] == "no command for 0.100 s", stops
+    assert learnt.timeout_s == pytest.approx(0.1)
+    assert [r.getMessage() for r in caplog.records] == [
+        "driver 1: frames come every 0.033 s, slower than the rate this driver was given: a stop line after 0.100 s "
+        "without a command (--rate HZ, the bridge's, to say so)"]
+    fixed, stops = drive(None)  # --rate given: as told (a stop line between most two commands)
+    assert fixed.timeout_s == 0.03 and len(stops) > 40
