@@ -656,6 +656,12 @@ def add_parser(p: argparse.ArgumentParser) -> None:
                    help="replay K times as fast as recorded (default 1)")
 
 
+def _loopback(host: str) -> bool:
+    import ipaddress
+
+    return host == "localhost" or ipaddress.ip_address(host).is_loopback
+
+
 def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
@@ -686,6 +692,11 @@ def main(args: argparse.Namespace) -> int:
     url_host = f"[{args.host}]" if ":" in args.host else args.host  # an IPv6 address goes in brackets
     busy = "" if dash.port == args.port else f" (port {args.port} was busy)"
     print(f"dashboard: http://{url_host}:{dash.port}{busy}", flush=True)
+    if replay is None and not _loopback(args.host):
+        print(f"formation dashboard: warning: the page has no login: anyone who reaches port {dash.port} of this "
+              "machine can use its controls (drop links, change the formation, pause the world); an ssh tunnel "
+              f"(ssh -L {dash.port}:127.0.0.1:{dash.port} ...) to a dashboard on 127.0.0.1 keeps them yours",
+              file=sys.stderr, flush=True)
     dash.start()
     try:
         if replay is not None:

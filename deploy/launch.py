@@ -195,6 +195,12 @@ class RouterStartError(RuntimeError):
     """A router exited before it listened (its port taken, an address it cannot bind)."""
 
 
+def _loopback(host: str) -> bool:
+    import ipaddress
+
+    return host == "localhost" or ipaddress.ip_address(host).is_loopback
+
+
 class Launcher:
     def __init__(self, args: argparse.Namespace, scenario) -> None:
         from deploy.faults import unsupported
@@ -742,6 +748,10 @@ class Launcher:
                 busy = "" if url.endswith(f":{self.args.dashboard_port}") else \
                     f" (port {self.args.dashboard_port} was busy)"
                 print(("\n" if tty else "") + f"dashboard: {url}{busy}", flush=True)
+                if not _loopback(self.args.host):  # (as the dashboard says in its log)
+                    port = url.rsplit(":", 1)[1]
+                    print(f"note: the dashboard's page has no login: anyone who reaches port {port} of this machine "
+                          "can use its controls (drop links, change the formation, pause the world)", flush=True)
                 return
 
     def _supervise(self) -> int:

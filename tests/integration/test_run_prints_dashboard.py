@@ -5,6 +5,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 from tests.support import free_port
@@ -130,3 +131,46 @@ def test_a_dashboard_on_its_own_says_when_its_port_was_busy(tmp_path):
     m = re.fullmatch(r"dashboard: http://127\.0\.0\.1:(\d+) \(port (\d+) was busy\)\n", line)
     assert m is not None and int(m.group(2)) == taken != int(m.group(1)), line
     assert rc == 0
+
+
+def test_a_dashboard_served_beyond_loopback_warns_that_its_page_has_no_login(tmp_path):
+    """README step 4 of "Running on several machines" says `--host 0.0.0.0` to open the dashboard
+    from another machine: its page has no login, so anyone who reaches the port holds the
+    dashboard's grants (drop links, change the formation, pause the world), and nothing said so."""
+    from tests.support import stop_process, wait_until
+
+    for host, warned in (("0.0.0.0", True), ("127.0.0.1", False)):
+        port = free_port()
+        proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "dashboard", "--host", host, "--port", str(port),
+                                 "--router", f"tcp/127.0.0.1:{free_port()}"], stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT, text=True)
+        lines: list[str] = []
+        reader = threading.Thread(target=lambda p=proc: lines.extend(x.rstrip("\n") for x in p.stdout), daemon=True)
+        reader.start()
+        try:
+            wait_until(lambda: any(x.startswith("dashboard: ") for x in lines), 60, what="the dashboard line")
+            time.sleep(0.5)  # (the warning, if any, follows that line at once)
+        finally:
+            stop_process(proc, timeout=15)
+            reader.join(5)
+            proc.stdout.close()
+        warning = [x for x in lines if "warning: the page has no login" in x]
+        assert bool(warning) == warned, lines
+        if warned:
+            assert warning == [f"formation dashboard: warning: the page has no login: anyone who reaches port {port} "
+                               "of this machine can use its controls (drop links, change the formation, pause the "
+                               f"world); an ssh tunnel (ssh -L {port}:127.0.0.1:{port} ...) to a dashboard on 127.0.0.1 "
+                               "keeps them yours"], lines
+
+
+def test_formation_run_with_its_dashboard_beyond_loopback_says_its_page_has_no_login(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "deploy.cli", "run", str(ROOT / "deploy/scenarios/paper-formation.toml"),
+                          "--duration", "2", "--port", str(free_port()), "--host", "0.0.0.0",
+                          "--dashboard-port", str(free_port()), "--run-dir", str(tmp_path / "run")],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = out.stdout.splitlines()
+    i = next(k for k, line in enumerate(lines) if line.startswith("dashboard: http://0.0.0.0:"))
+    port = lines[i].split()[1].rsplit(":", 1)[1]
+    assert lines[i + 1] == (f"note: the dashboard's page has no login: anyone who reaches port {port} of this machine "
+                            "can use its controls (drop links, change the formation, pause the world)"), out.stdout
