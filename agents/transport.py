@@ -69,12 +69,12 @@ class Credentials:
 _FLEET_ROLE = re.compile(r"(follower|driver)-\d+|leader|mocap|dashboard|recorder|monitor|operator|injector|admin")
 
 
-def check_role(path: str | os.PathLike | None, role: str, why: str) -> None:
-    """Refuse, in one line, credentials of another of the run's roles than ``role``: the router
-    would log the process in and its ACL silently give it nothing (``why`` says what it lacks).
-    A user name that is no fleet role (credentials made by hand) is left to the router."""
+def check_role(path: str | os.PathLike | None, role: str, why: str, also: tuple[str, ...] = ()) -> None:
+    """Refuse, in one line, credentials of another of the run's roles than ``role`` (or ``also``):
+    the router would log the process in and its ACL silently give it nothing (``why`` says what it
+    lacks). A user name that is no fleet role (credentials made by hand) is left to the router."""
     user = Credentials.load(path).user
-    if user is not None and user != role and _FLEET_ROLE.fullmatch(user):
+    if user is not None and user not in (role, *also) and _FLEET_ROLE.fullmatch(user):
         raise FormationError(f"--credentials {path}: those of {user}, not of {role} ({why})")
 
 

@@ -40,7 +40,8 @@ import zenoh
 
 from agents import wire
 from agents.core.angles import wrap
-from agents.transport import Presence, RouterWatch, StopFlag, add_zenoh_args, endpoints_from, run_client
+from agents.transport import (Presence, RouterWatch, StopFlag, add_zenoh_args, check_role, endpoints_from,
+                              run_client)
 from deploy.argtypes import bounded_float, positive_int
 
 log = logging.getLogger("formation.bridge")
@@ -270,6 +271,7 @@ def main(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     rate = args.rate or scenario.spec.mocap.rate_hz
+    check_role(args.credentials, "mocap", "the router lets only the mocap's credentials publish frames", ("injector",))
     fd = stdin_fd()  # (before connecting: a closed stdin is one line)
     stop = StopFlag()
     connected, hung_up = threading.Event(), threading.Event()

@@ -22,7 +22,7 @@ import zenoh
 from mcap.writer import Writer
 
 from agents import wire
-from agents.transport import StopFlag, add_zenoh_args, run_client
+from agents.transport import StopFlag, add_zenoh_args, check_role, run_client
 from deploy.argtypes import check_new_recording, fleet_name
 
 log = logging.getLogger("formation.record")
@@ -205,6 +205,7 @@ def main(args: argparse.Namespace) -> int:
         if args.fleet == "default":
             fleet = scenario.spec.fleet
     check_new_recording(args.file, args.file)
+    check_role(args.credentials, "recorder", "the router lets the recorder's credentials receive everything", ("admin",))
     rec = Recorder(args.file, fleet, text)
     run_client(args, rec.run)
     return 0

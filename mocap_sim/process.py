@@ -29,7 +29,7 @@ import numpy as np
 import zenoh
 
 from agents import wire
-from agents.transport import Presence, StopFlag, add_zenoh_args, run_client
+from agents.transport import Presence, StopFlag, add_zenoh_args, check_role, run_client
 from deploy.argtypes import bounded_float, non_negative_int, positive_float
 from deploy.faults import FAULT_TIME_EPS_S
 from mocap_sim import metrics
@@ -414,6 +414,7 @@ def main(args: argparse.Namespace) -> int:
 
     if args.stats is not None:
         check_output_file(args.stats, f"--stats {args.stats}")
+    check_role(args.credentials, "mocap", "the router lets only the mocap's credentials publish frames", ("injector",))
     node = MocapNode(load_scenario(args.scenario), rate_hz=args.rate, speed=args.speed, lockstep=args.lockstep,
                      duration=args.duration, seed=args.seed, wait_for=args.wait_for,
                      hold_for_faults=args.hold_for_faults, start_timeout_s=args.start_timeout)

@@ -177,22 +177,30 @@ def test_a_driver_with_another_robots_credentials_is_refused_in_one_line(tmp_pat
     (["follower", "--id", "2"], "follower-3", "follower-2"),
     (["follower", "--id", "1"], "driver-1", "follower-1"),
     (["leader"], "follower-1", "leader"),
+    (["bridge"], "driver-0", "mocap"),
+    (["mocap"], "leader", "mocap"),
+    (["record", "{tmp}/x.mcap", "--scenario"], "follower-2", "recorder"),
 ])
 def test_a_robot_with_another_roles_credentials_is_refused_in_one_line(tmp_path, argv, user, role):
-    """As the driver: a robot started by hand with the wrong file of the run's credentials
-    directory logged in, and the router's ACL silently let it publish nothing (it ran on, its
-    robot never moving, without a word)."""
+    """As the driver: a robot (or the world, a bridge, a recorder) started by hand with the wrong
+    file of the run's credentials directory logged in, and the router's ACL silently let it
+    publish (or receive) nothing: it ran on without a word."""
     import subprocess
     import sys
 
     creds = tmp_path / f"{user}.json"
     creds.write_text(json.dumps({"user": user, "password": "x"}))
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", argv[0], "deploy/scenarios/paper-formation.toml", *argv[1:],
-                        "--router", "tcp/127.0.0.1:9", "--credentials", str(creds)],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
-    assert r.returncode == 2
+    argv = [a.format(tmp=tmp_path) for a in argv]
+    scenario = "deploy/scenarios/paper-formation.toml"
+    args = [*argv, scenario] if argv[-1] == "--scenario" else [argv[0], scenario, *argv[1:]]
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", *args, "--router", "tcp/127.0.0.1:9", "--credentials",
+                        str(creds)], capture_output=True, text=True, timeout=60, cwd=ROOT, stdin=subprocess.DEVNULL)
+    why = {"mocap": "the router lets only the mocap's credentials publish frames",
+           "recorder": "the router lets the recorder's credentials receive everything"}.get(
+        role, "the router lets a robot publish on its own keys only")
+    assert r.returncode == 2, r.stderr
     assert r.stderr.strip() == (f"formation {argv[0]}: error: --credentials {creds}: those of {user}, not of {role} "
-                                "(the router lets a robot publish on its own keys only)")
+                                f"({why})")
 
 
 def test_the_driver_sees_its_base_program_end_without_writing():
