@@ -198,6 +198,37 @@ def _refusal_reason(listener: str, creds: "Credentials | None") -> str:
     return reason
 
 
+def _unresolved(endpoints: list[str], timeout_s: float = 2.0) -> list[str]:
+    """The host names of ``endpoints`` that do not resolve here (looked up for at most ``timeout_s``
+    in all, in a thread: a resolver may take its time; what it has not answered by then is left out)."""
+    import ipaddress
+    import socket
+
+    names = []
+    for ep in endpoints:
+        proto, _, addr = ep.partition("/")
+        host = addr.rpartition(":")[0].strip("[]")
+        if proto in ("tcp", "tls", "udp", "quic") and host:
+            try:
+                ipaddress.ip_address(host)
+            except ValueError:
+                names.append(host)
+    found: list[str] = []
+
+    def look() -> None:
+        for host in names:
+            try:
+                socket.getaddrinfo(host, None)
+            except (OSError, UnicodeError):  # (socket.gaierror is an OSError)
+                found.append(host)
+
+    if names:
+        worker = threading.Thread(target=look, name="resolve", daemon=True)
+        worker.start()
+        worker.join(timeout_s)
+    return list(found)
+
+
 def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "StopFlag", *,
                       patience_s: float = 30.0, attempt_ms: int = 1000, retry_level: int = logging.WARNING,
                       **kw) -> zenoh.Session | None:
@@ -233,8 +264,10 @@ def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "St
                 raise SessionRefused(f"the router at {listener} refused the session: "
                                      + _refusal_reason(listener, creds)) from None
             if time.monotonic() > deadline:
+                unresolved = _unresolved(endpoints)  # (zenoh says "Timeout!" for a name that does not resolve)
                 raise RouterUnreachable(f"no router at {where} after {attempt} attempts in {patience_s:g} s: "
-                                        f"{reason}") from None
+                                        f"{reason}" + (f" ({', '.join(unresolved)}: no such host name here, it does "
+                                                       "not resolve)" if unresolved else "")) from None
             if attempt == 1 and verdict != "refused":  # (a refusal is said once it is sure, above)
                 log.log(retry_level, "router unreachable at %s (%s): retrying", where, reason)
         if stop.wait(0.1):

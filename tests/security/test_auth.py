@@ -109,3 +109,16 @@ def test_a_port_that_accepts_but_never_answers_is_not_taken_for_a_refused_login(
         for c in held:
             c.close()
         silent.close()
+
+
+def test_a_router_host_name_that_does_not_resolve_is_named_in_the_error_line():
+    """A mistyped host name (`--router tcp/lab-pc0:7447`) ended, after the whole patience, in
+    zenoh's "Timeout!" alone, as for a router that is not started."""
+    from agents.transport import RouterUnreachable, StopFlag, open_client_until
+    from tests.support import free_port
+
+    with pytest.raises(RouterUnreachable, match=r"Timeout! \(lab-pc0\.invalid: no such host name here, it does not "
+                                                r"resolve\)$"):
+        open_client_until(["tcp/lab-pc0.invalid:7447"], None, StopFlag(install=False), patience_s=1.0)
+    with pytest.raises(RouterUnreachable, match=r"Timeout!$"):  # an address: nothing to resolve
+        open_client_until([f"tcp/127.0.0.1:{free_port()}"], None, StopFlag(install=False), patience_s=1.0)
