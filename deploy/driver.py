@@ -254,6 +254,8 @@ def main(args: argparse.Namespace) -> int:
     if user is not None and re.fullmatch(r"driver-\d+", user) and user != driver_role(args.id):
         raise FormationError(f"--credentials {args.credentials}: those of {user}, not of {driver_role(args.id)} "
                              f"(the router lets a driver read its own robot's commands only)")
+    if (line := scenario.unsaturated_warning()) is not None:
+        log.warning("driver %d: %s", args.id, line)
     timeout_s = args.timeout_frames / (args.rate or scenario.spec.mocap.rate_hz)
     try:
         out_fd = sys.stdout.fileno()

@@ -363,6 +363,17 @@ class Scenario:
     START_CLEARANCE_NOTE = "starts inside"
     WARNED_PAIRS = 3  # pairs named one a line, the rest counted in one more (a big fleet: not a line a pair)
 
+    def unsaturated_warning(self) -> str | None:
+        """A line for real robots (``--no-mocap``, a driver) when the file sets no actuator limit:
+        the paper's simulations are unsaturated, a real base is not; or None."""
+        c = self.spec.controller
+        unlimited = [name for name, value in (("v_max", c.v_max), ("w_max", c.w_max)) if math.isinf(value)]
+        if not unlimited:
+            return None
+        return (f"{self.source}: [controller] {', '.join(f'{n} = inf' for n in unlimited)}: real bases get the law's "
+                "commands unsaturated (up to the wire's 1e3); set them to your bases' limits (as "
+                "paper-experiment.toml does: v_max = 0.7, w_max = pi)")
+
     def start_warnings(self, dt: float | None = None) -> list[str]:
         """One line per start that is already a collision (two bodies closer than r) and per two
         followers given the same formation slot (the first WARNED_PAIRS of each, then a count), one

@@ -261,3 +261,31 @@ def test_start_sh_empties_router_log_itself_before_it_waits_on_it(tmp_path):
     run = subprocess.run(["sh", str(h1 / "start.sh")], capture_output=True, text=True, timeout=60)
     assert run.returncode == 1 and "start.sh: the router did not come up" in run.stderr, run.stderr
     assert len((h1 / "pids").read_text().split()) == 1  # the router only: no robot was started
+
+
+def test_real_robots_of_a_scenario_without_actuator_limits_get_a_warning(tmp_path):
+    """"Towards real robots" with the shipped lab-two-hosts.toml (v_max = w_max = inf, as the
+    paper's simulations): the drivers passed the law's commands on unsaturated (1.24 m/s in
+    `formation sim` of that file, beyond a Kobuki's 0.7). `formation hosts --no-mocap`, `formation
+    run --no-mocap` and `formation driver` now say so; a file with limits gets no such line."""
+    warning = (f"{LAB}: [controller] v_max = inf, w_max = inf: real bases get the law's commands unsaturated (up to "
+               "the wire's 1e3); set them to your bases' limits (as paper-experiment.toml does: v_max = 0.7, w_max = pi)")
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=192.168.1.10", "--host",
+                        "h1=192.168.1.11", "--out", str(tmp_path / "lab"), "--no-mocap"],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0 and r.stderr.splitlines() == [f"formation hosts: warning: {warning}"], r.stderr
+    r = _hosts(tmp_path / "sim", "h0=192.168.1.10", "h1=192.168.1.11")  # a simulated world: no line
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    driver = subprocess.Popen([sys.executable, "-m", "deploy.cli", "driver", str(LAB), "--id", "1", "--router",
+                               "tcp/127.0.0.1:9"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        first = driver.stderr.readline()  # (said before it connects: then it retries its absent router)
+    finally:
+        driver.kill()
+        driver.wait(10)
+        driver.stderr.close()
+    assert first.rstrip("\n").endswith(f"driver WARNING driver 1: {warning}"), first
+    from deploy.scenario import load_scenario
+
+    assert load_scenario(LAB).unsaturated_warning() == warning
+    assert load_scenario(LAB.with_name("paper-experiment.toml")).unsaturated_warning() is None
