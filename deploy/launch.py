@@ -879,11 +879,12 @@ def main(args: argparse.Namespace) -> int:
     dt = 1.0 / (args.rate or scenario.spec.mocap.rate_hz)
     for line in scenario.start_warnings(dt=dt):
         print(f"formation run: warning: {line}", file=sys.stderr)
-    if args.no_mocap and (line := scenario.unsaturated_warning()) is not None:
-        print(f"formation run: warning: {line}", file=sys.stderr)
     if args.duration is not None and (late := late_faults(scenario, args.duration, dt, args.lockstep)):
         print(f"formation run: warning: {late}", file=sys.stderr)
-    return Launcher(args, scenario).run()
+    launcher = Launcher(args, scenario)  # (it refuses a plan the run cannot carry out: before the line below)
+    if args.no_mocap and (line := scenario.unsaturated_warning()) is not None:
+        print(f"formation run: warning: {line}", file=sys.stderr)
+    return launcher.run()
 
 
 def late_faults(scenario, duration: float, dt: float, lockstep: bool) -> str | None:
