@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import re
 import signal
@@ -57,7 +58,24 @@ class Credentials:
         for k, v in fields.items():
             if v is not None and not isinstance(v, str):
                 raise FormationError(f"credentials {path}: {k} must be a string, got {type(v).__name__}")
+        for k in ("ca", "cert", "key"):  # (zenoh would fail the handshake: "refused", as for a wrong password)
+            if fields[k] is not None and not Path(fields[k]).is_file():
+                raise FormationError(f"credentials {path}: {k} {fields[k]}: no such file (the TLS files are read "
+                                     "from where the credentials file names them)")
         return Credentials(**fields)
+
+
+# The run's roles (deploy.security): a credentials file of one of these is that role's.
+_FLEET_ROLE = re.compile(r"(follower|driver)-\d+|leader|mocap|dashboard|recorder|monitor|operator|injector|admin")
+
+
+def check_role(path: str | os.PathLike | None, role: str, why: str, also: tuple[str, ...] = ()) -> None:
+    """Refuse, in one line, credentials of another of the run's roles than ``role`` (or ``also``):
+    the router would log the process in and its ACL silently give it nothing (``why`` says what it
+    lacks). A user name that is no fleet role (credentials made by hand) is left to the router."""
+    user = Credentials.load(path).user
+    if user is not None and user not in (role, *also) and _FLEET_ROLE.fullmatch(user):
+        raise FormationError(f"--credentials {path}: those of {user}, not of {role} ({why})")
 
 
 # Transmission queue length per priority, in batches. Zenoh's default (2) drops express samples
@@ -165,6 +183,52 @@ def _listening(endpoints: list[str], timeout_s: float = 0.3) -> str | None:
     return None
 
 
+def _refusal_reason(listener: str, creds: "Credentials | None") -> str:
+    """What a refused login most likely means, for its error line."""
+    if creds is None or (creds.user is None and creds.cert is None):
+        return "no credentials given (--credentials FILE, from the run's credentials directory)"
+    reason = f"the credentials of user {creds.user!r} (or the TLS certificate) are not this router's"
+    if creds.cert is not None and listener.startswith("tcp/"):
+        reason += (f" (they hold a TLS certificate: a --tls fleet's router is dialled at tls/"
+                   f"{listener.partition('/')[2]}, not tcp/)")
+    elif creds.cert is None and listener.startswith("tls/"):
+        reason += " (a tls/ router asks for a certificate, and these credentials hold none)"
+    elif creds.cert is not None:
+        reason += " (or the address is not one the router's certificate names: dial it as formation hosts wrote it)"
+    return reason
+
+
+def _unresolved(endpoints: list[str], timeout_s: float = 2.0) -> list[str]:
+    """The host names of ``endpoints`` that do not resolve here (looked up for at most ``timeout_s``
+    in all, in a thread: a resolver may take its time; what it has not answered by then is left out)."""
+    import ipaddress
+    import socket
+
+    names = []
+    for ep in endpoints:
+        proto, _, addr = ep.partition("/")
+        host = addr.rpartition(":")[0].strip("[]")
+        if proto in ("tcp", "tls", "udp", "quic") and host:
+            try:
+                ipaddress.ip_address(host)
+            except ValueError:
+                names.append(host)
+    found: list[str] = []
+
+    def look() -> None:
+        for host in names:
+            try:
+                socket.getaddrinfo(host, None)
+            except (OSError, UnicodeError):  # (socket.gaierror is an OSError)
+                found.append(host)
+
+    if names:
+        worker = threading.Thread(target=look, name="resolve", daemon=True)
+        worker.start()
+        worker.join(timeout_s)
+    return list(found)
+
+
 def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "StopFlag", *,
                       patience_s: float = 30.0, attempt_ms: int = 1000, retry_level: int = logging.WARNING,
                       **kw) -> zenoh.Session | None:
@@ -197,14 +261,13 @@ def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "St
                 return verdict  # the router let us in after all (it had just come up)
             refused = refused + 1 if verdict == "refused" else 0
             if refused >= 2:
-                raise SessionRefused(
-                    f"the router at {listener} refused the session: "
-                    + ("no credentials given (--credentials FILE, from the run's credentials directory)"
-                       if creds is None or (creds.user is None and creds.cert is None) else f"the credentials of user {creds.user!r} (or the TLS certificate) "
-                       "are not this router's")) from None
+                raise SessionRefused(f"the router at {listener} refused the session: "
+                                     + _refusal_reason(listener, creds)) from None
             if time.monotonic() > deadline:
+                unresolved = _unresolved(endpoints)  # (zenoh says "Timeout!" for a name that does not resolve)
                 raise RouterUnreachable(f"no router at {where} after {attempt} attempts in {patience_s:g} s: "
-                                        f"{reason}") from None
+                                        f"{reason}" + (f" ({', '.join(unresolved)}: no such host name here, it does "
+                                                       "not resolve)" if unresolved else "")) from None
             if attempt == 1 and verdict != "refused":  # (a refusal is said once it is sure, above)
                 log.log(retry_level, "router unreachable at %s (%s): retrying", where, reason)
         if stop.wait(0.1):
@@ -266,6 +329,41 @@ def endpoints_from(args: argparse.Namespace) -> list[str]:
         if (problem := endpoint_problem(e)) is not None:
             raise FormationError(f"$FORMATION_ROUTER: {problem}")
     return endpoints
+
+
+ROUTER_LOST_WARN_S = 5.0  # wall s without a router before a long-lived client (bridge, driver) says so
+
+
+class RouterWatch:
+    """Says when a long-lived client of the lab's (a bridge, a driver) has had no router for
+    ``after_s``, and when one is back: zenoh reconnects silently, so a router stopped, or started
+    again by a new `formation run` (new passwords, which refuse this process's), left a bridge
+    publishing into nothing and a driver waiting without a word. ``poll()`` is cheap between its
+    checks (one every ``period_s``)."""
+
+    def __init__(self, session, who: str, where: str, log: logging.Logger, *, after_s: float = ROUTER_LOST_WARN_S,
+                 period_s: float = 0.5) -> None:
+        self.session, self.who, self.where, self.log = session, who, where, log
+        self.after_s, self.period_s = after_s, period_s
+        self.checked = -math.inf
+        self.lost_at: float | None = None
+        self.warned = False
+
+    def poll(self, now: float) -> None:
+        if now - self.checked < self.period_s:
+            return
+        self.checked = now
+        if list(self.session.info.routers_zid()):
+            if self.warned:
+                self.log.warning("%s: the router at %s answers again", self.who, self.where)
+            self.lost_at, self.warned = None, False
+        elif self.lost_at is None:
+            self.lost_at = now
+        elif not self.warned and now - self.lost_at >= self.after_s:
+            self.warned = True
+            self.log.warning("%s: no router at %s for %.0f s (stopped? a new `formation run` has new credentials, "
+                             "which refuse these: then start this again with the new run's)", self.who, self.where,
+                             now - self.lost_at)
 
 
 class StopFlag:

@@ -123,6 +123,8 @@ def main(args: argparse.Namespace) -> int:
     make_output_dir(out)  # (a path that cannot be a directory: one line, before anything is written)
     if any(out.iterdir()) and not args.force:
         raise ScenarioError(f"--out {out}: not empty (it would get new credentials: add --force to replace them)")
+    if args.no_mocap and (line := sc.unsaturated_warning()) is not None:
+        print(f"formation hosts: warning: {line}", file=sys.stderr)
     if sc.spec.faults:
         print(f"formation hosts: warning: {sc.source}: its {len(sc.spec.faults)} planned fault(s) are not run across "
               "machines (no launcher there: `formation run` carries out a plan)", file=sys.stderr)
@@ -179,6 +181,10 @@ def main(args: argparse.Namespace) -> int:
                  "  done",
                  "fi",
                  ": > pids",
+                 # emptied here, not by the router's own `> router.log` (done in its child, after the
+                 # loop below may have read the file): that loop said "grep: router.log: No such file
+                 # or directory" on a first start, and on a restart could read the last run's lines
+                 ": > router.log",
                  f"{command} router --config {f(str(config))} --listen {client[host]} > router.log 2>&1 < /dev/null &",
                  "router=$!", "echo $router >> pids",
                  # the robots only once the router listens (its port may be taken, its config refused)
@@ -205,8 +211,8 @@ def main(args: argparse.Namespace) -> int:
             if name == "mocap" and args.no_mocap:  # the lab's tracker instead, through the bridge (README)
                 lines += ["# the motion-capture bridge: your tracker's poses as JSON lines on its stdin (README, "
                           "\"Towards real robots\"); complete it, then uncomment it and the echo below",
-                          f"# YOUR-TRACKER-PROGRAM | {command} bridge {f(str(scenario_path))} {zenoh_args} "
-                          "> bridge.log 2>&1 &", "# echo $! >> pids"]
+                          f"# YOUR-TRACKER-PROGRAM | {command} bridge {f(str(scenario_path))} --start-timeout forever "
+                          f"{zenoh_args} > bridge.log 2>&1 &", "# echo $! >> pids"]
                 continue
             if name == "mocap":  # (it waits for every robot, on whichever host: they are started by hand)
                 cmd = f"mocap {f(str(scenario_path))} --start-timeout forever"
@@ -220,7 +226,7 @@ def main(args: argparse.Namespace) -> int:
                 driver = sec.credentials[driver_role(robot)]
                 lines += [f"# robot {robot}'s base: its commands as JSON lines into your base program; complete it, "
                           "then uncomment it and the echo below (the pid is your program's: when it is killed, the "
-                          "driver ends with it)",
+                          "driver ends with it, so your program must stop the base as it ends)",
                           f"# {command} driver {f(str(scenario_path))} --id {robot} --router {client[host]} "
                           f"--credentials {f(str(driver))} 2> driver-{robot}.log | YOUR-BASE-PROGRAM &",
                           "# echo $! >> pids"]

@@ -201,6 +201,12 @@ class RouterStartError(RuntimeError):
     """A router exited before it listened (its port taken, an address it cannot bind)."""
 
 
+def _loopback(host: str) -> bool:
+    import ipaddress
+
+    return host == "localhost" or ipaddress.ip_address(host).is_loopback
+
+
 class Launcher:
     def __init__(self, args: argparse.Namespace, scenario) -> None:
         from deploy.faults import unsupported
@@ -679,6 +685,9 @@ class Launcher:
             closest, collisions, frames = st.min_distance_run, st.collisions, st.frames
             source = (" (of the frames sampled: the mocap wrote no statistics)" if self.world
                       else " (of the frames sampled)")
+        if frames == 0 and st.frames == 0:  # (t, E and distances of no frame read "0.00 s, nan, inf m")
+            return ("end: no frame came" + ("" if self.world else f" (--no-mocap: no bridge published on "
+                                           f"{wire.frame_key(self.sc.spec.fleet)}, with this run's credentials?)"))
         return (f"end: t = {st.t:.2f} s, E = {st.E:.4g}, min distance {closest:.3f} m (r = {st.r}), "
                 f"collisions {collisions} ticks, frames {frames}{source}")
 
@@ -745,6 +754,10 @@ class Launcher:
                 busy = "" if url.endswith(f":{self.args.dashboard_port}") else \
                     f" (port {self.args.dashboard_port} was busy)"
                 print(("\n" if tty else "") + f"dashboard: {url}{busy}", flush=True)
+                if not _loopback(self.args.host):  # (as the dashboard says in its log)
+                    port = url.rsplit(":", 1)[1]
+                    print(f"note: the dashboard's page has no login: anyone who reaches port {port} of this machine "
+                          "can use its controls (drop links, change the formation, pause the world)", flush=True)
                 return
 
     def _supervise(self) -> int:
@@ -874,7 +887,10 @@ def main(args: argparse.Namespace) -> int:
         print(f"formation run: warning: {line}", file=sys.stderr)
     if args.duration is not None and (late := late_faults(scenario, args.duration, dt, args.lockstep)):
         print(f"formation run: warning: {late}", file=sys.stderr)
-    return Launcher(args, scenario).run()
+    launcher = Launcher(args, scenario)  # (it refuses a plan the run cannot carry out: before the line below)
+    if args.no_mocap and (line := scenario.unsaturated_warning()) is not None:
+        print(f"formation run: warning: {line}", file=sys.stderr)
+    return launcher.run()
 
 
 def late_faults(scenario, duration: float, dt: float, lockstep: bool) -> str | None:

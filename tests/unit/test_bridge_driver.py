@@ -173,6 +173,36 @@ def test_a_driver_with_another_robots_credentials_is_refused_in_one_line(tmp_pat
                                 "(the router lets a driver read its own robot's commands only)")
 
 
+@pytest.mark.parametrize("argv, user, role", [
+    (["follower", "--id", "2"], "follower-3", "follower-2"),
+    (["follower", "--id", "1"], "driver-1", "follower-1"),
+    (["leader"], "follower-1", "leader"),
+    (["bridge"], "driver-0", "mocap"),
+    (["mocap"], "leader", "mocap"),
+    (["record", "{tmp}/x.mcap", "--scenario"], "follower-2", "recorder"),
+])
+def test_a_robot_with_another_roles_credentials_is_refused_in_one_line(tmp_path, argv, user, role):
+    """As the driver: a robot (or the world, a bridge, a recorder) started by hand with the wrong
+    file of the run's credentials directory logged in, and the router's ACL silently let it
+    publish (or receive) nothing: it ran on without a word."""
+    import subprocess
+    import sys
+
+    creds = tmp_path / f"{user}.json"
+    creds.write_text(json.dumps({"user": user, "password": "x"}))
+    argv = [a.format(tmp=tmp_path) for a in argv]
+    scenario = "deploy/scenarios/paper-formation.toml"
+    args = [*argv, scenario] if argv[-1] == "--scenario" else [argv[0], scenario, *argv[1:]]
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", *args, "--router", "tcp/127.0.0.1:9", "--credentials",
+                        str(creds)], capture_output=True, text=True, timeout=60, cwd=ROOT, stdin=subprocess.DEVNULL)
+    why = {"mocap": "the router lets only the mocap's credentials publish frames",
+           "recorder": "the router lets the recorder's credentials receive everything"}.get(
+        role, "the router lets a robot publish on its own keys only")
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip() == (f"formation {argv[0]}: error: --credentials {creds}: those of {user}, not of {role} "
+                                f"({why})")
+
+
 def test_the_driver_sees_its_base_program_end_without_writing():
     import os
 
@@ -268,3 +298,70 @@ def test_a_bridge_whose_input_ends_before_a_router_answers_stops_at_once_with_on
     assert time.monotonic() - t0 < 25  # the router's patience is 30 s
     assert err.strip().splitlines()[-1] == ("formation bridge: error: the input ended before a router answered: "
                                             "nothing published")
+
+
+def test_a_lost_router_is_said_once_after_a_while_and_its_return_too(caplog):
+    """zenoh reconnects silently: a bridge or driver whose router stopped, or was started again by
+    a new `formation run` whose new passwords refuse it, went on without a word (the bridge
+    publishing into nothing, the driver waiting), while the launcher waited for their frames and
+    tokens. RouterWatch says it once the loss lasts 5 s, and says when a router answers again."""
+    from agents.transport import RouterWatch
+
+    class Info:
+        routers: list = ["zid"]
+
+        def routers_zid(self):
+            return list(self.routers)
+
+    class Session:
+        info = Info()
+
+    session = Session()
+    log = logging.getLogger("test.watch")
+    watch = RouterWatch(session, "driver 2", "tcp/10.0.0.1:7447", log, after_s=5.0, period_s=0.5)
+    with caplog.at_level(logging.WARNING, logger="test.watch"):
+        for t in (0.0, 0.5, 1.0):
+            watch.poll(t)
+        session.info.routers = []
+        for k in range(30):  # 1.5 .. 16 s
+            watch.poll(1.5 + 0.5 * k)
+        session.info.routers = ["zid"]
+        watch.poll(20.0)
+        watch.poll(21.0)
+    said = [r.getMessage() for r in caplog.records]
+    assert said == [
+        "driver 2: no router at tcp/10.0.0.1:7447 for 5 s (stopped? a new `formation run` has new credentials, which "
+        "refuse these: then start this again with the new run's)",
+        "driver 2: the router at tcp/10.0.0.1:7447 answers again"], said
+
+
+def test_a_driver_follows_frames_slower_than_its_rate_instead_of_stopping_between_commands(caplog):
+    """A bridge at --rate 30 and a driver left at the scenario's 100 Hz: its 3-frame timeout
+    (30 ms) was shorter than the commands' period (33 ms), and measured with a real fleet 189 of
+    its 603 lines were stop lines, one between almost every two commands (a base driven
+    stop-and-go). The driver now lengthens its timeout to 3 of the frames' own periods, with a
+    warning, unless --rate says the rate."""
+    key = wire.cmd_key("default", 1)
+
+    def drive(timeout_frames):
+        out = _Out()
+        lines = CommandLines(1, "default", 0.03, out, timeout_frames)
+        for k in range(60):  # 30 Hz commands, checked every 5 ms between them
+            lines.accept(key, wire.encode(wire.Command(version=wire.PROTOCOL_VERSION, sender=1, seq=k, stamp=k / 30,
+                                                       wall=0.0, v=0.1, w=0.0, frame_wall=0.0)), k / 30)
+            for j in range(1, 7):
+                lines.check(k / 30 + j * 0.005)
+        for j in range(1, 40):  # then they stop: one stop line, after 3 frames of 33 ms
+            lines.check(59 / 30 + j * 0.005)
+        return lines, [x for x in out.lines if "stop" in x]
+
+    with caplog.at_level(logging.WARNING, logger="formation.driver"):
+        learnt, stops = drive(3.0)
+    # the one stop line after the last command (none between commands)
+    assert len(stops) == 1 and stops[-1]["stop"] == "no command for 0.100 s", stops
+    assert learnt.timeout_s == pytest.approx(0.1)
+    assert [r.getMessage() for r in caplog.records] == [
+        "driver 1: frames come every 0.033 s, slower than the rate this driver was given: a stop line after 0.100 s "
+        "without a command (--rate HZ, the bridge's, to say so)"]
+    fixed, stops = drive(None)  # --rate given: as told (a stop line between most two commands)
+    assert fixed.timeout_s == 0.03 and len(stops) > 40

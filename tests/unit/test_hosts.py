@@ -99,7 +99,9 @@ def test_no_mocap_puts_the_bridge_and_the_drivers_where_the_scenario_places_them
     # lab-two-hosts: the mocap, the leader and follower 1 on h0, followers 2 and 3 on h1
     assert not any(f" mocap {scenario}" in line for line in h0 + h1)
     bridge = [line for line in h0 if " bridge " in line and "--credentials" in line]
-    assert bridge == [f"# YOUR-TRACKER-PROGRAM | {_formation()} bridge {scenario} --router tcp/192.168.1.10:7447 "
+    # (it waits for every robot however long the other hosts take, as the simulated world does)
+    assert bridge == [f"# YOUR-TRACKER-PROGRAM | {_formation()} bridge {scenario} --start-timeout forever "
+                      "--router tcp/192.168.1.10:7447 "
                       f"--credentials {creds / 'mocap.json'} > bridge.log 2>&1 &"]
     for lines, host, robots in ((h0, "192.168.1.10", (0, 1)), (h1, "192.168.1.11", (2, 3))):
         drivers = [line for line in lines if " driver " in line and "--credentials" in line]
@@ -229,3 +231,61 @@ def test_a_pids_file_whose_pids_are_no_longer_the_fleets_does_not_stop_a_start(t
     (h1 / "probe.sh").write_text(probe)
     run = subprocess.run(["sh", str(h1 / "probe.sh")], capture_output=True, text=True, timeout=60)
     assert run.returncode == 0 and run.stdout == "passed\n", run.stderr
+
+
+def test_start_sh_empties_router_log_itself_before_it_waits_on_it(tmp_path):
+    """start.sh waits for the router's first line in router.log. The file used to be emptied only
+    by the router's own redirection, in its child process, so the wait could run first: on a first
+    start it said "grep: router.log: No such file or directory" (seen in a lab rehearsal), and on
+    a restart it could read the last run's `router:` and `link: ... up` lines and start the robots
+    before this router listened. Now the script empties router.log before it starts the router."""
+    fake = tmp_path / "fake-formation"  # a router that never comes up; robots that do nothing
+    fake.write_text("#!/bin/sh\nif [ \"$1\" = router ]; then sleep 0.3; echo 'formation router: error: fake' >&2; "
+                    "exit 1; fi\nexit 0\n")
+    fake.chmod(0o755)
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+                        "h1=127.0.0.2", "--port", "9", "--out", str(tmp_path / "lab"), "--python", str(fake)],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    for host in ("h0", "h1"):
+        lines = (tmp_path / "lab" / host / "start.sh").read_text().splitlines()
+        router = next(i for i, line in enumerate(lines) if line.startswith(f"{fake} router "))
+        assert ": > router.log" in lines[:router], host
+    h1 = tmp_path / "lab" / "h1"
+    run = subprocess.run(["sh", str(h1 / "start.sh")], capture_output=True, text=True, timeout=60)  # a first start
+    assert run.returncode == 1 and "start.sh: the router did not come up" in run.stderr, run.stderr
+    assert "No such file" not in run.stderr, run.stderr
+    # a restart over the last run's log: its lines are not taken for this router's
+    (h1 / "router.log").write_text("router: tcp/127.0.0.2:9 0123abcd\nlink: router 4567ef up\n")
+    (h1 / "pids").unlink()
+    run = subprocess.run(["sh", str(h1 / "start.sh")], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 1 and "start.sh: the router did not come up" in run.stderr, run.stderr
+    assert len((h1 / "pids").read_text().split()) == 1  # the router only: no robot was started
+
+
+def test_real_robots_of_a_scenario_without_actuator_limits_get_a_warning(tmp_path):
+    """"Towards real robots" with the shipped lab-two-hosts.toml (v_max = w_max = inf, as the
+    paper's simulations): the drivers passed the law's commands on unsaturated (1.24 m/s in
+    `formation sim` of that file, beyond a Kobuki's 0.7). `formation hosts --no-mocap`, `formation
+    run --no-mocap` and `formation driver` now say so; a file with limits gets no such line."""
+    warning = (f"{LAB}: [controller] v_max = inf, w_max = inf: real bases get the law's commands unsaturated (up to "
+               "the wire's 1e3); set them to your bases' limits (as paper-experiment.toml does: v_max = 0.7, w_max = pi)")
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=192.168.1.10", "--host",
+                        "h1=192.168.1.11", "--out", str(tmp_path / "lab"), "--no-mocap"],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0 and r.stderr.splitlines() == [f"formation hosts: warning: {warning}"], r.stderr
+    r = _hosts(tmp_path / "sim", "h0=192.168.1.10", "h1=192.168.1.11")  # a simulated world: no line
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    driver = subprocess.Popen([sys.executable, "-m", "deploy.cli", "driver", str(LAB), "--id", "1", "--router",
+                               "tcp/127.0.0.1:9"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        first = driver.stderr.readline()  # (said before it connects: then it retries its absent router)
+    finally:
+        driver.kill()
+        driver.wait(10)
+        driver.stderr.close()
+    assert first.rstrip("\n").endswith(f"driver WARNING driver 1: {warning}"), first
+    from deploy.scenario import load_scenario
+
+    assert load_scenario(LAB).unsaturated_warning() == warning
+    assert load_scenario(LAB.with_name("paper-experiment.toml")).unsaturated_warning() is None
