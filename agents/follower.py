@@ -54,6 +54,7 @@ log = logging.getLogger("formation.follower")
 
 HISTORY = 8  # samples kept per link (lockstep picks the one of tick k-1)
 JOIN_WAIT_S = 1.0  # a follower joining a running fleet waits this long (wall) to hear a peer
+UNKNOWN_PEERS_LOGGED = 16  # SetLinks naming a peer of no link: logged for this many peers, then dropped silently
 
 
 @dataclass
@@ -192,7 +193,10 @@ class FollowerNode:
         msg = self.ctl_inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
         if msg is None:
             return
-        target = ("link", msg.peer) if isinstance(msg, wire.SetLink) else ("formation",)
+        # (the links are fixed at the start: a peer of no link shares one slot, so that a flood of
+        # made-up peers holds one message, as the links and the offset do)
+        target = (("link", msg.peer if msg.peer in self.links else None) if isinstance(msg, wire.SetLink)
+                  else ("formation",))
         with self.lock:
             superseded = self.pending_ctl.pop(target, None) is not None
             self.pending_ctl[target] = msg  # (last in order: the dict runs in order of arrival)
@@ -449,7 +453,9 @@ class FollowerNode:
         elif isinstance(msg, wire.SetLink):
             link = self.links.get(msg.peer)
             if link is None:
-                if msg.peer not in self._unknown_peers:  # once per peer: a control message may repeat
+                # once per peer (a control message may repeat), for the first few peers (made-up ones
+                # are no end of them)
+                if msg.peer not in self._unknown_peers and len(self._unknown_peers) < UNKNOWN_PEERS_LOGGED:
                     self._unknown_peers.add(msg.peer)
                     log.warning("follower %d has no link from %d to %s", self.id, msg.peer,
                                 "restore" if msg.up else "drop")

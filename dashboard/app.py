@@ -42,7 +42,7 @@ from dashboard.decode import Decoder
 from dashboard.framing import ASSUMED_ASPECT, CAMERA_DIRECTION, FOV_Y, body_points, camera_offset, scenario_framing
 from dashboard.model import PRESETS, FormationKeeper, SceneModel, edge_label, formation_preset, parse_edge_label
 from dashboard.render import PanelView, SceneRenderer, fleet_centre
-from deploy.argtypes import bind_address, bind_problem, bounded_float, fleet_name, port_number
+from deploy.argtypes import bind_address, bind_problem, bounded_float, fleet_name, is_loopback, port_number
 
 REPLAY_SPEED_MIN, REPLAY_SPEED_MAX = 0.05, 100.0  # the replay panel's speed control (and --speed)
 
@@ -57,8 +57,8 @@ STOPPED_NOTICE_S = 0.2  # s the stopping dashboard leaves viser to send its tabs
 DEFERRED_STREAMS = ("/telemetry", "/cmd")  # decoded at the tables' rate, not every update
 DEFERRED_KEPT = 8  # payloads of such a key kept until then (the newest that decodes is taken)
 # Samples kept between two updates: ~70 ms of a 50-robot fleet at 100 Hz (15k samples/s), i.e.
-# several samples of every stream, of which only the last is used. Each queued sample pins zenoh's
-# receive buffer (measured: a full ring of 4096 held ~180 MB), so the ring is kept small.
+# several samples of every stream, of which the newest that decodes is used. Each queued sample
+# pins zenoh's receive buffer (measured: a full ring of 4096 held ~180 MB), so the ring is kept small.
 RING_SAMPLES = 1024
 CAMERA_OFFSET = 6.0 * CAMERA_DIRECTION  # m, from the point the camera looks at (nothing to frame)
 # A new tab's camera is placed by us (framing the scenario, dashboard.framing) and held there until
@@ -286,8 +286,9 @@ class Dashboard:
                         if key.endswith(DEFERRED_STREAMS):
                             # only the tables, link states and offsets use these: decoded at their rate
                             # (the newest few kept: a bad one after a good one does not hide it)
+                            # (as bytes: a zenoh payload kept pins its receive buffer, see RING_SAMPLES)
                             pending = self._deferred.setdefault(key, [])
-                            pending.extend(payloads)
+                            pending.extend(p.to_bytes() for p in payloads[-DEFERRED_KEPT:])
                             del pending[:-DEFERRED_KEPT]
                             continue
                         msg = self.decoder.decode_newest(key, payloads)
@@ -665,12 +666,6 @@ def add_parser(p: argparse.ArgumentParser) -> None:
                    help="replay K times as fast as recorded (default 1)")
 
 
-def _loopback(host: str) -> bool:
-    import ipaddress
-
-    return host == "localhost" or ipaddress.ip_address(host).is_loopback
-
-
 def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
@@ -701,7 +696,7 @@ def main(args: argparse.Namespace) -> int:
     url_host = f"[{args.host}]" if ":" in args.host else args.host  # an IPv6 address goes in brackets
     busy = "" if dash.port == args.port else f" (port {args.port} was busy)"
     print(f"dashboard: http://{url_host}:{dash.port}{busy}", flush=True)
-    if replay is None and not _loopback(args.host):
+    if replay is None and not is_loopback(args.host):
         print(f"formation dashboard: warning: the page has no login: anyone who reaches port {dash.port} of this "
               "machine can use its controls (drop links, change the formation, pause the world); an ssh tunnel "
               f"(ssh -L {dash.port}:127.0.0.1:{dash.port} ...) to a dashboard on 127.0.0.1 keeps them yours",

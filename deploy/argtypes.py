@@ -132,6 +132,18 @@ def bind_address(text: str) -> str:
     return text
 
 
+def is_loopback(host: str) -> bool:
+    """An address of :func:`bind_address` that only this machine reaches."""
+    import ipaddress
+
+    return host == "localhost" or ipaddress.ip_address(host).is_loopback
+
+
+def seconds_or_forever(text: str) -> float:
+    """A wait in seconds (0 to 1e6), or ``forever`` (inf): the world's and a bridge's --start-timeout."""
+    return math.inf if text == "forever" else bounded_float(0.0, 1e6)(text)
+
+
 def bind_problem(host: str) -> str | None:
     """Why nothing can listen on ``host`` (an address not on this machine), or None. viser tries
     1000 ports on any bind error and then never reports back: its constructor would wait for ever

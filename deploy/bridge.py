@@ -42,7 +42,7 @@ from agents import wire
 from agents.core.angles import wrap
 from agents.transport import (Presence, RouterWatch, StopFlag, add_zenoh_args, check_role, endpoints_from,
                               run_client)
-from deploy.argtypes import bounded_float, positive_int
+from deploy.argtypes import bounded_float, positive_int, seconds_or_forever
 
 log = logging.getLogger("formation.bridge")
 
@@ -234,18 +234,13 @@ def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_
           + (" (end of input)" if input_ended else ""), file=sys.stderr, flush=True)
 
 
-def _start_timeout(text: str) -> float:
-    """--start-timeout: seconds, or ``forever`` (inf), as the mocap's."""
-    return math.inf if text == "forever" else bounded_float(0.0, 1e6)(text)
-
-
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file (its bodies, fleet and frame rate)")
     p.add_argument("--rate", type=bounded_float(0.1, 1e4), metavar="HZ",
                    help="frames per second, 0.1 to 1e4 (default: the scenario's [mocap] rate_hz)")
     p.add_argument("--stale-frames", type=positive_int, default=3, metavar="N",
                    help="a pose older than N frame periods is sent invalid (default 3)")
-    p.add_argument("--start-timeout", type=_start_timeout, default=START_TIMEOUT_S, metavar="S",
+    p.add_argument("--start-timeout", type=seconds_or_forever, default=START_TIMEOUT_S, metavar="S",
                    help=f"wait up to S wall seconds for every robot before the first frame, or 'forever' (saying every "
                         f"10 s which it waits for: robots on other machines; default {START_TIMEOUT_S:g})")
     add_zenoh_args(p)
@@ -271,7 +266,8 @@ def main(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     rate = args.rate or scenario.spec.mocap.rate_hz
-    check_role(args.credentials, "mocap", "the router lets only the mocap's credentials publish frames", ("injector",))
+    check_role(args.credentials, "mocap",
+               "the router lets only the mocap's (and the injector's) credentials publish frames", ("injector",))
     fd = stdin_fd()  # (before connecting: a closed stdin is one line)
     stop = StopFlag()
     connected, hung_up = threading.Event(), threading.Event()

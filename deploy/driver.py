@@ -26,7 +26,6 @@ import json
 import logging
 import fcntl
 import os
-import re
 import select
 import stat
 import sys
@@ -42,6 +41,7 @@ from deploy.argtypes import bounded_float, non_negative_int
 log = logging.getLogger("formation.driver")
 
 NO_COMMAND_WARN_S = 10.0  # wall s without a first command before the driver says so
+LEARNED_TIMEOUT_MAX_S = 1.0  # s: the longest timeout the driver takes from slow frames (a stop line must come)
 
 
 def stop_line(reason: str) -> dict:
@@ -64,6 +64,7 @@ class CommandLines:
         # every two commands)
         self.timeout_frames = timeout_frames
         self.last_frame: tuple[int, float] | None = None  # (seq, stamp) of the last command's frame
+        self.last_period: float | None = None  # stamp step of the last two commands of consecutive frames
         self.write = write
         self.inbox = wire.Inbox(wire.Command, log)
         self.lock = threading.Lock()
@@ -91,17 +92,24 @@ class CommandLines:
 
     def _learn_period(self, seq: int, stamp: float) -> None:
         """Lengthen the timeout to ``timeout_frames`` periods of the frames the commands answer,
-        when those come slower than the rate given (never shortened; a reset or a bridge started
-        again, whose seq or stamp goes back, and a paused world's frames teach nothing)."""
+        when those come slower than the rate given: learnt from commands answering consecutive
+        frames, once two such periods in a row agree (one command's stamp, forged or glitched,
+        teaches nothing), and at most LEARNED_TIMEOUT_MAX_S (a stop line must come). Never
+        shortened; a reset or a bridge started again, whose seq or stamp goes back, and a paused
+        world's frames teach nothing."""
         last, self.last_frame = self.last_frame, (seq, stamp)
-        if self.timeout_frames is None or last is None or not 0 < seq - last[0] <= 10:
+        if self.timeout_frames is None or last is None or seq - last[0] != 1:
             return
-        period = (stamp - last[1]) / (seq - last[0])
-        if period > 0 and self.timeout_frames * period > 1.05 * self.timeout_s:
-            self.timeout_s = self.timeout_frames * period
+        period, before = stamp - last[1], self.last_period
+        self.last_period = period
+        if not (period > 0 and before is not None and abs(period - before) <= 0.05 * before):
+            return
+        timeout = min(self.timeout_frames * period, LEARNED_TIMEOUT_MAX_S)
+        if timeout > 1.05 * self.timeout_s:
+            self.timeout_s = timeout
             log.warning("driver %d: frames come every %.3f s, slower than the rate this driver was given: a stop "
-                        "line after %.3f s without a command (--rate HZ, the bridge's, to say so)", self.robot, period,
-                        self.timeout_s)
+                        "line after %.3f s without a command%s (--rate HZ, the bridge's, to say so)", self.robot,
+                        period, self.timeout_s, " (at most)" if timeout == LEARNED_TIMEOUT_MAX_S else "")
 
     def finish(self, patience_s: float = 0.5) -> None:
         """The driver stops: a last stop line if the base was moving (it would keep the last
@@ -244,16 +252,13 @@ def main(args: argparse.Namespace) -> int:
     from agents.core.errors import FormationError
     from deploy.scenario import load_scenario
 
-    from agents.transport import Credentials
+    from agents.transport import check_role
     from deploy.security import driver_role
 
     scenario = load_scenario(args.scenario)
     if args.id > scenario.n_followers:
         raise FormationError(f"--id {args.id}: {args.scenario} has robots 0..{scenario.n_followers}")
-    user = Credentials.load(args.credentials).user
-    if user is not None and re.fullmatch(r"driver-\d+", user) and user != driver_role(args.id):
-        raise FormationError(f"--credentials {args.credentials}: those of {user}, not of {driver_role(args.id)} "
-                             f"(the router lets a driver read its own robot's commands only)")
+    check_role(args.credentials, driver_role(args.id), "the router lets a driver read its own robot's commands only")
     if (line := scenario.unsaturated_warning()) is not None:
         log.warning("driver %d: %s", args.id, line)
     timeout_s = args.timeout_frames / (args.rate or scenario.spec.mocap.rate_hz)

@@ -32,8 +32,8 @@ import zenoh
 from agents import wire
 from agents.core.errors import FormationError
 from agents.transport import Presence, StopFlag, die_with_parent, open_client
-from deploy.argtypes import (bind_address, bind_problem, bounded_float, check_new_recording, make_output_dir, output_dir,
-                             port_number)
+from deploy.argtypes import (bind_address, bind_problem, bounded_float, check_new_recording, is_loopback, make_output_dir,
+                             output_dir, port_number)
 
 log = logging.getLogger("formation.run")
 
@@ -109,9 +109,9 @@ class RouterPlan:
 class Status:
     """What the launcher's own zenoh client sees of the run: the newest frame, sampled.
 
-    The launcher reads only the newest frame, when it looks (20 times a second): zenoh keeps it in
-    a one-slot ring, so the frames in between cost it nothing (one Python callback per frame took
-    11 % of a core at --speed 5, measured, on a machine the fleet fills). The run's closest
+    The launcher reads only the newest frame that decodes, when it looks (20 times a second): zenoh
+    keeps the last 16 in a ring, so the frames in between cost it nothing (one Python callback per
+    frame took 11 % of a core at --speed 5, measured, on a machine the fleet fills). The run's closest
     approach and its collisions, which need every frame, come from the mocap at the end
     (`mocap-stats.json`, on the true poses); ``min_distance_run`` and ``collisions`` are what the
     sampled frames saw, for a run whose mocap wrote none."""
@@ -201,12 +201,6 @@ class RouterStartError(RuntimeError):
     """A router exited before it listened (its port taken, an address it cannot bind)."""
 
 
-def _loopback(host: str) -> bool:
-    import ipaddress
-
-    return host == "localhost" or ipaddress.ip_address(host).is_loopback
-
-
 class Launcher:
     def __init__(self, args: argparse.Namespace, scenario) -> None:
         from deploy.faults import unsupported
@@ -241,7 +235,7 @@ class Launcher:
         self._frame_inbox = wire.Inbox(wire.MocapFrame, log)
         self._released = -1  # the last hold of the world released (a lockstep run's fault plan)
         self._release_at: tuple[int, float] | None = None
-        self._frames = None  # the launcher's one-slot subscriber to the frames, once its session is open
+        self._frames = None  # the launcher's ring subscriber to the frames (16 slots), once its session is open
         self.scenario_path = str(Path(args.scenario).resolve())
         self.topology = None  # set by --netns
         self.injector = None  # deploy.faults.FaultInjector, made in run()
@@ -754,7 +748,7 @@ class Launcher:
                 busy = "" if url.endswith(f":{self.args.dashboard_port}") else \
                     f" (port {self.args.dashboard_port} was busy)"
                 print(("\n" if tty else "") + f"dashboard: {url}{busy}", flush=True)
-                if not _loopback(self.args.host):  # (as the dashboard says in its log)
+                if not is_loopback(self.args.host):  # (as the dashboard says in its log)
                     port = url.rsplit(":", 1)[1]
                     print(f"note: the dashboard's page has no login: anyone who reaches port {port} of this machine "
                           "can use its controls (drop links, change the formation, pause the world)", flush=True)

@@ -111,7 +111,8 @@ class Recorder:
                     full = True
             if full:
                 self.dropped += 1
-        if full and self.dropped == 1:
+            first = full and self.dropped == 1  # (read under the lock: two zenoh threads may drop at once)
+        if first:
             log.warning("recorder queue full (%d samples or %d MiB): dropping samples until the writer catches up",
                         QUEUE_MAX, QUEUE_BYTES_MAX >> 20)
 

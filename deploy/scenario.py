@@ -372,7 +372,7 @@ class Scenario:
             return None
         return (f"{self.source}: [controller] {', '.join(f'{n} = inf' for n in unlimited)}: real bases get the law's "
                 "commands unsaturated (up to the wire's 1e3); set them to your bases' limits (as "
-                "paper-experiment.toml does: v_max = 0.7, w_max = pi)")
+                "paper-experiment.toml does: v_max = 0.7, w_max = 3.141592653589793)")
 
     def start_warnings(self, dt: float | None = None) -> list[str]:
         """One line per start that is already a collision (two bodies closer than r) and per two

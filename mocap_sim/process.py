@@ -30,7 +30,7 @@ import zenoh
 
 from agents import wire
 from agents.transport import Presence, StopFlag, add_zenoh_args, check_role, run_client
-from deploy.argtypes import bounded_float, non_negative_int, positive_float
+from deploy.argtypes import bounded_float, non_negative_int, positive_float, seconds_or_forever
 from deploy.faults import FAULT_TIME_EPS_S
 from mocap_sim import metrics
 from mocap_sim.world import MocapModel, World
@@ -383,11 +383,6 @@ class MocapNode:
                 "rejected": self.inbox.total_rejected + self.ctl_inbox.total_rejected}
 
 
-def _start_timeout(text: str) -> float:
-    """--start-timeout: seconds, or ``forever`` (inf)."""
-    return math.inf if text == "forever" else bounded_float(0.0, 1e6)(text)
-
-
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--rate", type=bounded_float(0.1, 1e4), metavar="HZ",
@@ -398,7 +393,7 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=positive_float, metavar="S", help="stop after S simulated seconds (default: never)")
     p.add_argument("--seed", type=non_negative_int, help="mocap noise seed (default: the scenario's)")
     p.add_argument("--stats", metavar="FILE", help="write latency / missed-tick statistics here at exit")
-    p.add_argument("--start-timeout", type=_start_timeout, default=30.0, metavar="S",
+    p.add_argument("--start-timeout", type=seconds_or_forever, default=30.0, metavar="S",
                    help="wait at most S wall seconds (0 to 1e6, or 'forever') for every robot to be alive before "
                         "the first frame, then start without the missing ones (default 30)")
     p.add_argument("--wait-for", action="append", default=[], metavar="NAME",
@@ -415,7 +410,7 @@ def main(args: argparse.Namespace) -> int:
 
     if args.stats is not None:
         check_output_file(args.stats, f"--stats {args.stats}")
-    check_role(args.credentials, "mocap", "the router lets only the mocap's credentials publish frames", ("injector",))
+    check_role(args.credentials, "mocap", "the router lets only the mocap's credentials read the robots' commands")
     node = MocapNode(load_scenario(args.scenario), rate_hz=args.rate, speed=args.speed, lockstep=args.lockstep,
                      duration=args.duration, seed=args.seed, wait_for=args.wait_for,
                      hold_for_faults=args.hold_for_faults, start_timeout_s=args.start_timeout)

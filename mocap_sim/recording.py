@@ -155,7 +155,8 @@ def load_recording(path: str | Path, rejected: dict[str, int] | None = None
         if old:
             rejected[key] = rejected.get(key, 0) + old
     if rejected:
-        log.warning("%s: %d malformed message(s) left out (%s)", path, sum(rejected.values()),
+        log.warning("%s: %d message(s) left out: malformed, or frames the robots dropped (an old seq, another "
+                    "dt) (%s)", path, sum(rejected.values()),
                     ", ".join(f"{k}: {v}" for k, v in sorted(rejected.items())))
     return sc, topics
 

@@ -179,6 +179,8 @@ def test_a_driver_with_another_robots_credentials_is_refused_in_one_line(tmp_pat
     (["leader"], "follower-1", "leader"),
     (["bridge"], "driver-0", "mocap"),
     (["mocap"], "leader", "mocap"),
+    (["mocap"], "injector", "mocap"),  # (it may publish frames, not read the robots' commands)
+    (["driver", "--id", "1"], "follower-1", "driver-1"),
     (["record", "{tmp}/x.mcap", "--scenario"], "follower-2", "recorder"),
 ])
 def test_a_robot_with_another_roles_credentials_is_refused_in_one_line(tmp_path, argv, user, role):
@@ -195,9 +197,11 @@ def test_a_robot_with_another_roles_credentials_is_refused_in_one_line(tmp_path,
     args = [*argv, scenario] if argv[-1] == "--scenario" else [argv[0], scenario, *argv[1:]]
     r = subprocess.run([sys.executable, "-m", "deploy.cli", *args, "--router", "tcp/127.0.0.1:9", "--credentials",
                         str(creds)], capture_output=True, text=True, timeout=60, cwd=ROOT, stdin=subprocess.DEVNULL)
-    why = {"mocap": "the router lets only the mocap's credentials publish frames",
-           "recorder": "the router lets the recorder's credentials receive everything"}.get(
-        role, "the router lets a robot publish on its own keys only")
+    why = {"bridge": "the router lets only the mocap's (and the injector's) credentials publish frames",
+           "mocap": "the router lets only the mocap's credentials read the robots' commands",
+           "driver": "the router lets a driver read its own robot's commands only",
+           "record": "the router lets the recorder's credentials receive everything"}.get(
+        argv[0], "the router lets a robot publish on its own keys only")
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip() == (f"formation {argv[0]}: error: --credentials {creds}: those of {user}, not of {role} "
                                 f"({why})")
@@ -365,3 +369,42 @@ def test_a_driver_follows_frames_slower_than_its_rate_instead_of_stopping_betwee
         "without a command (--rate HZ, the bridge's, to say so)"]
     fixed, stops = drive(None)  # --rate given: as told (a stop line between most two commands)
     assert fixed.timeout_s == 0.03 and len(stops) > 40
+
+
+def test_the_role_check_lets_through_the_roles_a_process_may_take_and_users_made_by_hand(tmp_path):
+    """check_role refuses only another of the run's roles: the bridge may take the injector's
+    credentials, the recorder the admin's, and a user the run did not make is left to the router."""
+    from agents.core.errors import FormationError
+    from agents.transport import check_role
+
+    def creds(user):
+        path = tmp_path / f"{user}.json"
+        path.write_text(json.dumps({"user": user, "password": "x"}))
+        return path
+
+    check_role(creds("injector"), "mocap", "why", ("injector",))
+    check_role(creds("admin"), "recorder", "why", ("admin",))
+    check_role(creds("alice"), "follower-1", "why")
+    check_role(creds("follower-10"), "follower-10", "why")
+    check_role(None, "leader", "why")  # --no-auth
+    with pytest.raises(FormationError, match="those of follower-1, not of follower-10"):
+        check_role(creds("follower-1"), "follower-10", "why")
+
+
+def test_one_command_of_a_far_stamp_does_not_lengthen_the_drivers_timeout_and_slow_frames_lengthen_it_to_1_s():
+    """The learnt timeout took any two commands' stamps: one forged (or glitched) stamp of 1e6 s
+    after the last made the timeout days long, and the stop line never came. It now takes two
+    agreeing periods of consecutive frames, and at most 1 s."""
+    key = wire.cmd_key("default", 1)
+    lines = CommandLines(1, "default", 0.03, _Out(), 3.0)
+
+    def command(seq, stamp):
+        lines.accept(key, wire.encode(wire.Command(version=wire.PROTOCOL_VERSION, sender=1, seq=seq, stamp=stamp,
+                                                   wall=0.0, v=0.1, w=0.0, frame_wall=0.0)), 0.0)
+
+    for seq, stamp in ((0, 0.0), (1, 0.01), (2, 1e6), (3, 1e6 + 0.01)):
+        command(seq, stamp)
+    assert lines.timeout_s == 0.03
+    for seq in range(4, 8):  # a world at 0.5 Hz: 3 frames would be 6 s
+        command(seq, 1e6 + 2.0 * seq)
+    assert lines.timeout_s == 1.0

@@ -308,12 +308,15 @@ def test_a_flood_of_control_messages_leaves_the_newest_per_target_to_apply(scena
             ctl(wire.SetFormation(version=V, xi_x=float(k), xi_y=0.0))
         ctl(wire.SetLink(version=V, peer=3, up=False))
         ctl(wire.SetLink(version=V, peer=1, up=False))
-    pending = list(node.pending_ctl.values() if isinstance(node.pending_ctl, dict) else node.pending_ctl)
-    assert len(pending) == 3  # (every one of the 20,002 before)
+        for peer in range(100, 5_100):  # made-up peers, of no link: one slot for them all
+            ctl(wire.SetLink(version=V, peer=peer, up=False))
+    pending = list(node.pending_ctl.values())
+    assert len(pending) == 4  # (every one of the 25,002 before)
     assert pending == [wire.SetFormation(version=V, xi_x=9999.0, xi_y=0.0),
-                                               wire.SetLink(version=V, peer=3, up=False),
-                                               wire.SetLink(version=V, peer=1, up=False)]
-    assert node.ctl_superseded == 2 * 10_000 - 1
+                       wire.SetLink(version=V, peer=3, up=False),
+                       wire.SetLink(version=V, peer=1, up=False),
+                       wire.SetLink(version=V, peer=5_099, up=False)]
+    assert node.ctl_superseded == 2 * 10_000 - 1 + 4_999
     assert sum("control messages come faster" in r.getMessage() for r in caplog.records) == 1
     for msg in pending:
         node.apply_control(msg, _Session())

@@ -269,7 +269,7 @@ def test_real_robots_of_a_scenario_without_actuator_limits_get_a_warning(tmp_pat
     `formation sim` of that file, beyond a Kobuki's 0.7). `formation hosts --no-mocap`, `formation
     run --no-mocap` and `formation driver` now say so; a file with limits gets no such line."""
     warning = (f"{LAB}: [controller] v_max = inf, w_max = inf: real bases get the law's commands unsaturated (up to "
-               "the wire's 1e3); set them to your bases' limits (as paper-experiment.toml does: v_max = 0.7, w_max = pi)")
+               "the wire's 1e3); set them to your bases' limits (as paper-experiment.toml does: v_max = 0.7, w_max = 3.141592653589793)")
     r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=192.168.1.10", "--host",
                         "h1=192.168.1.11", "--out", str(tmp_path / "lab"), "--no-mocap"],
                        capture_output=True, text=True, timeout=60, cwd=ROOT)

@@ -106,8 +106,9 @@ def test_a_mocap_told_to_wait_forever_waits_for_every_robot_and_says_who_is_miss
     import logging
 
     from agents.transport import StopFlag
+    from deploy.argtypes import seconds_or_forever
 
-    assert mocap_process._start_timeout("forever") == float("inf") and mocap_process._start_timeout("0") == 0.0
+    assert seconds_or_forever("forever") == float("inf") and seconds_or_forever("0") == 0.0
     sc = load_scenario(scenarios_dir / "paper-formation.toml")
     node = mocap_process.MocapNode(sc, start_timeout_s=float("inf"))
     clock = {"t": 0.0, "calls": 0}
