@@ -157,10 +157,9 @@ class FollowerNode:
 
     # -- callbacks (zenoh threads) ----------------------------------------------------------
     def on_frame(self, sample: zenoh.Sample) -> None:
-        msg = self.frame_inbox.accept(str(sample.key_expr), sample.payload.to_bytes(), check=self.frame_period.problem)
+        msg = self.frame_period.accept(self.frame_inbox, str(sample.key_expr), sample.payload.to_bytes())
         if msg is None:
             return
-        self.frame_period.took(msg)
         now = time.time()
         with self.lock:
             if self.frame is not None and msg.seq == self.frame.seq + 1:

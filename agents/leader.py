@@ -70,10 +70,9 @@ class LeaderNode:
         return None
 
     def on_frame(self, sample: zenoh.Sample) -> None:
-        msg = self.inbox.accept(str(sample.key_expr), sample.payload.to_bytes(), check=self.frame_period.problem)
+        msg = self.frame_period.accept(self.inbox, str(sample.key_expr), sample.payload.to_bytes())
         if msg is None:
             return
-        self.frame_period.took(msg)
         with self.lock:
             self.frame = msg
             self.lock.notify_all()

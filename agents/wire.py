@@ -403,6 +403,16 @@ class FramePeriod:
     def __init__(self) -> None:
         self.dt: float | None = None
         self._at = -float("inf")  # monotonic time of the last frame taken
+        self._lock = threading.Lock()
+
+    def accept(self, inbox: "Inbox[MocapFrame]", key: str, payload: bytes) -> MocapFrame | None:
+        """``inbox.accept`` of a frame, checked and taken in one step: zenoh may call a subscriber
+        on several threads, and two first frames (one forged) checked at once would both pass."""
+        with self._lock:
+            msg = inbox.accept(key, payload, check=self.problem)
+            if msg is not None:
+                self.took(msg)
+            return msg
 
     def problem(self, frame: MocapFrame) -> str | None:
         if (self.dt is None or time.monotonic() - self._at >= RESTART_AFTER_S

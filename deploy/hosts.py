@@ -160,6 +160,13 @@ def main(args: argparse.Namespace) -> int:
                  # the processes outlive the terminal or ssh session that started them (SIGHUP killed them all)
                  "trap '' HUP",
                  f"cd {f(str(hdir))}",
+                 # a process's start time (field 22 of its stat, counted after its name's closing
+                 # parenthesis): a pid the system has given to another process since has another
+                 "started() { sed 's/.*) //' /proc/$1/stat 2> /dev/null | cut -d ' ' -f 20; }",
+                 # a lab program's pid (a base program's, fed by its driver): in pids, which stops it,
+                 # and in lab-pids with its start time, which the check below reads (its command
+                 # line need not name this directory)
+                 "lab_pid() { echo $1 >> pids; echo \"$1 $(started $1)\" >> lab-pids; }",
                  f"command -v {f(program)} > /dev/null || {{ echo \"start.sh: {program} not found: install formation "
                  "at that path on this host, or write the scripts again with formation hosts --python COMMAND\" >&2; "
                  "exit 1; }",
@@ -180,7 +187,16 @@ def main(args: argparse.Namespace) -> int:
                  "    fi",
                  "  done",
                  "fi",
+                 "if [ -s lab-pids ]; then",
+                 "  while read p t; do",
+                 "    if [ -n \"$t\" ] && [ \"$(started $p)\" = \"$t\" ]; then",
+                 "      echo \"start.sh: this host's fleet is running (pid $p of lab-pids, a lab program): stop it "
+                 "first with kill \\$(cat pids)\" >&2; exit 1",
+                 "    fi",
+                 "  done < lab-pids",
+                 "fi",
                  ": > pids",
+                 ": > lab-pids",
                  # emptied here, not by the router's own `> router.log` (done in its child, after the
                  # loop below may have read the file): that loop said "grep: router.log: No such file
                  # or directory" on a first start, and on a restart could read the last run's lines
@@ -225,11 +241,11 @@ def main(args: argparse.Namespace) -> int:
                 robot = 0 if name == "leader" else int(name.split("-")[1])
                 driver = sec.credentials[driver_role(robot)]
                 lines += [f"# robot {robot}'s base: its commands as JSON lines into your base program; complete it, "
-                          "then uncomment it and the echo below (the pid is your program's: when it is killed, the "
-                          "driver ends with it, so your program must stop the base as it ends)",
+                          "then uncomment it and the lab_pid below (the pid is your program's: when it is killed, "
+                          "the driver ends with it, so your program must stop the base as it ends)",
                           f"# {command} driver {f(str(scenario_path))} --id {robot} --router {client[host]} "
                           f"--credentials {f(str(driver))} 2> driver-{robot}.log | YOUR-BASE-PROGRAM &",
-                          "# echo $! >> pids"]
+                          "# lab_pid $!"]
         script = hdir / "start.sh"
         script.write_text("\n".join(lines) + "\n")
         os.chmod(script, 0o700)

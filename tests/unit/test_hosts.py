@@ -289,3 +289,62 @@ def test_real_robots_of_a_scenario_without_actuator_limits_get_a_warning(tmp_pat
 
     assert load_scenario(LAB).unsaturated_warning() == warning
     assert load_scenario(LAB.with_name("paper-experiment.toml")).unsaturated_warning() is None
+
+
+def test_start_sh_refuses_a_second_start_while_a_lab_program_of_the_first_still_runs(tmp_path):
+    """A driver's pid in `pids` is the lab's base program's, whose command line need not name the
+    fleet's directory: start.sh's check of a running fleet missed it, and a second start would run
+    a second driver and base program beside the first. A base program recorded with lab_pid is
+    checked by its start time (a pid given to another process since is no fleet's)."""
+    import os
+    import signal
+    import time
+
+    fake = tmp_path / "fake-formation"  # a router that comes up and stays; robots that end at once
+    fake.write_text("#!/bin/sh\nif [ \"$1\" = router ]; then echo 'router: up'; exec sleep 30; fi\nexit 0\n")
+    fake.chmod(0o755)
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+                        "h1=127.0.0.2", "--port", "9", "--out", str(tmp_path / "lab"), "--python", str(fake),
+                        "--no-mocap"], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    h0 = tmp_path / "lab" / "h0"
+    lines = (h0 / "start.sh").read_text().splitlines()
+    k = next(i for i, line in enumerate(lines) if "| YOUR-BASE-PROGRAM &" in line)
+    assert lines[k + 1] == "# lab_pid $!"
+    lines[k] = lines[k][2:].replace("YOUR-BASE-PROGRAM", "sleep 30")  # (the driver is the fake: it ends at once)
+    lines[k + 1] = "lab_pid $!"
+    (h0 / "start.sh").write_text("\n".join(lines) + "\n")
+    pids: list[int] = []
+
+    def start():  # (the base program keeps the script's stdout: not a pipe to wait on)
+        with open(tmp_path / "start.err", "w+") as err:
+            done = subprocess.run(["sh", str(h0 / "start.sh")], stdout=subprocess.DEVNULL, stderr=err, timeout=60)
+            err.seek(0)
+            return done.returncode, err.read()
+    try:
+        code, err = start()
+        pids = [int(x) for x in (h0 / "pids").read_text().split()]
+        assert code == 0, err
+        base = int((h0 / "lab-pids").read_text().split()[0])
+        assert base in pids
+        for p in (p for p in pids if p != base):  # the fleet's own processes stopped; the base program left running
+            try:
+                os.kill(p, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+        time.sleep(0.2)
+        again = subprocess.run(["sh", str(h0 / "start.sh")], capture_output=True, text=True, timeout=60)
+        assert again.returncode == 1
+        assert again.stderr.strip() == (f"start.sh: this host's fleet is running (pid {base} of lab-pids, a lab "
+                                        "program): stop it first with kill $(cat pids)")
+        # a pid of lab-pids whose start time is another (given to another process since) is none of the fleet's
+        (h0 / "lab-pids").write_text(f"{base} 1\n")
+        code, err = start()
+        pids += [int(x) for x in (h0 / "pids").read_text().split()]
+        assert code == 0, err
+    finally:
+        for p in pids:
+            try:
+                os.kill(p, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
