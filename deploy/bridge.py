@@ -247,11 +247,11 @@ def add_parser(p: argparse.ArgumentParser) -> None:
 
 
 def watch_hangup(fd: int, stop: StopFlag, connected: threading.Event, hung_up: threading.Event) -> None:
-    """Until ``connected`` (or the stop): if the writer of ``fd`` goes away (the tracker's
-    program ended; a pipe's POLLHUP), set ``hung_up`` and the stop, so that a bridge still
-    waiting for its router ends at the end of its input as it does once connected, instead of
-    retrying the router for its whole patience with nothing left to publish. A file or a
-    terminal never hangs up here."""
+    """Until ``connected`` (or the stop): if the other end of pipe ``fd`` goes away (the
+    tracker's program ended: POLLHUP on the bridge's input; the base program ended: POLLERR on
+    a driver's output), set ``hung_up`` and the stop, so that a bridge or a driver still waiting
+    for its router ends as it does once connected, instead of retrying the router for its whole
+    patience with nothing left to do. A file or a terminal never hangs up here."""
     poller = select.poll()
     poller.register(fd, 0)  # no events asked: only POLLHUP, POLLERR and POLLNVAL are reported
     while not connected.is_set() and not stop:

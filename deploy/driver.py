@@ -253,6 +253,7 @@ def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
     from agents.transport import check_role
+    from deploy.bridge import watch_hangup
     from deploy.security import driver_role
 
     scenario = load_scenario(args.scenario)
@@ -267,10 +268,28 @@ def main(args: argparse.Namespace) -> int:
     except (AttributeError, OSError, ValueError):  # (None: started with >&-)
         raise FormationError("no stdout to write the commands to (it is closed)") from None
     out = LineOut(out_fd)
+    # (a base program that ends while the driver still waits for its router ends the driver too,
+    # as it does once connected: it used to retry the router for its whole patience, 30 s)
+    stop = StopFlag()
+    connected, hung_up = threading.Event(), threading.Event()
+    watcher = threading.Thread(target=watch_hangup, args=(out_fd, stop, connected, hung_up), name="driver-hangup")
+    watcher.start()
+
+    def go(session: zenoh.Session, stop: StopFlag) -> None:
+        connected.set()
+        watcher.join()  # (it ends within a poll; a hang-up it saw just now is in the stop)
+        if not stop:
+            run(session, stop, args.id, scenario.spec.fleet, timeout_s, out, out_fd=out_fd,
+                where=", ".join(endpoints_from(args)), timeout_frames=None if args.rate else args.timeout_frames)
+
     try:
-        run_client(args, lambda session, stop: run(session, stop, args.id, scenario.spec.fleet, timeout_s, out,
-                                                   out_fd=out_fd, where=", ".join(endpoints_from(args)),
-                                                   timeout_frames=None if args.rate else args.timeout_frames))
+        run_client(args, go, stop)
     finally:
+        connected.set()
+        watcher.join()
         out.close()
+    if hung_up.is_set():
+        print("formation driver: error: the program reading its commands ended before a router answered",
+              file=sys.stderr, flush=True)
+        return 1
     return 0

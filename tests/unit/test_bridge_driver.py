@@ -408,3 +408,28 @@ def test_one_command_of_a_far_stamp_does_not_lengthen_the_drivers_timeout_and_sl
     for seq in range(4, 8):  # a world at 0.5 Hz: 3 frames would be 6 s
         command(seq, 1e6 + 2.0 * seq)
     assert lines.timeout_s == 1.0
+
+
+def test_a_driver_waiting_for_its_router_ends_when_the_program_reading_it_ends(tmp_path):
+    """A driver whose base program ended while it still waited for its router retried the router
+    for its whole patience (30 s) with nothing to write to; it now ends at once with one line, as
+    a bridge whose tracker ends does."""
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "driver", "deploy/scenarios/paper-formation.toml",
+                             "--id", "1", "--router", "tcp/127.0.0.1:9"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, cwd=ROOT)
+    try:
+        time.sleep(1.5)  # (started, waiting for the router)
+        assert proc.poll() is None
+        proc.stdout.close()  # the base program ends
+        _, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 1
+    assert err.decode().strip().splitlines()[-1] == ("formation driver: error: the program reading its commands "
+                                                      "ended before a router answered")
