@@ -33,6 +33,7 @@ import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from typing import Annotated
 
 import msgspec
@@ -261,6 +262,29 @@ def watch_hangup(fd: int, stop: StopFlag, connected: threading.Event, hung_up: t
             return
 
 
+def run_unless_hung_up(args: argparse.Namespace, fd: int, name: str,
+                       run: Callable[[zenoh.Session, StopFlag], None]) -> bool:
+    """``run_client(args, run)``, unless the other end of pipe ``fd`` goes away before a router
+    answers (:func:`watch_hangup`): True then, and ``run`` was not called."""
+    stop = StopFlag()
+    connected, hung_up = threading.Event(), threading.Event()
+    watcher = threading.Thread(target=watch_hangup, args=(fd, stop, connected, hung_up), name=name)
+    watcher.start()
+
+    def go(session: zenoh.Session, stop: StopFlag) -> None:
+        connected.set()
+        watcher.join()  # (it ends within a poll; a hang-up it saw just now is in the stop)
+        if not stop:
+            run(session, stop)
+
+    try:
+        run_client(args, go, stop)
+    finally:
+        connected.set()
+        watcher.join()
+    return hung_up.is_set()
+
+
 def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
@@ -269,24 +293,9 @@ def main(args: argparse.Namespace) -> int:
     check_role(args.credentials, "mocap",
                "the router lets only the mocap's (and the injector's) credentials publish frames", ("injector",))
     fd = stdin_fd()  # (before connecting: a closed stdin is one line)
-    stop = StopFlag()
-    connected, hung_up = threading.Event(), threading.Event()
-    watcher = threading.Thread(target=watch_hangup, args=(fd, stop, connected, hung_up), name="bridge-hangup")
-    watcher.start()
-
-    def go(session: zenoh.Session, stop: StopFlag) -> None:
-        connected.set()
-        watcher.join()  # (it ends within a poll; a hang-up it saw just now is in the stop)
-        if not stop:
-            run(session, stop, scenario, rate, args.stale_frames, fd, where=", ".join(endpoints_from(args)),
-                start_timeout_s=args.start_timeout)
-
-    try:
-        run_client(args, go, stop)
-    finally:
-        connected.set()
-        watcher.join()
-    if hung_up.is_set():  # (then run() did not start: the watcher ends before it does)
+    if run_unless_hung_up(args, fd, "bridge-hangup", lambda session, stop: run(
+            session, stop, scenario, rate, args.stale_frames, fd, where=", ".join(endpoints_from(args)),
+            start_timeout_s=args.start_timeout)):
         print("formation bridge: error: the input ended before a router answered: nothing published",
               file=sys.stderr, flush=True)
         return 1

@@ -35,7 +35,7 @@ import time
 import zenoh
 
 from agents import wire
-from agents.transport import RouterWatch, StopFlag, add_zenoh_args, endpoints_from, run_client
+from agents.transport import RouterWatch, StopFlag, add_zenoh_args, endpoints_from
 from deploy.argtypes import bounded_float, non_negative_int
 
 log = logging.getLogger("formation.driver")
@@ -253,7 +253,7 @@ def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
     from agents.transport import check_role
-    from deploy.bridge import watch_hangup
+    from deploy.bridge import run_unless_hung_up
     from deploy.security import driver_role
 
     scenario = load_scenario(args.scenario)
@@ -270,25 +270,13 @@ def main(args: argparse.Namespace) -> int:
     out = LineOut(out_fd)
     # (a base program that ends while the driver still waits for its router ends the driver too,
     # as it does once connected: it used to retry the router for its whole patience, 30 s)
-    stop = StopFlag()
-    connected, hung_up = threading.Event(), threading.Event()
-    watcher = threading.Thread(target=watch_hangup, args=(out_fd, stop, connected, hung_up), name="driver-hangup")
-    watcher.start()
-
-    def go(session: zenoh.Session, stop: StopFlag) -> None:
-        connected.set()
-        watcher.join()  # (it ends within a poll; a hang-up it saw just now is in the stop)
-        if not stop:
-            run(session, stop, args.id, scenario.spec.fleet, timeout_s, out, out_fd=out_fd,
-                where=", ".join(endpoints_from(args)), timeout_frames=None if args.rate else args.timeout_frames)
-
     try:
-        run_client(args, go, stop)
+        hung_up = run_unless_hung_up(args, out_fd, "driver-hangup", lambda session, stop: run(
+            session, stop, args.id, scenario.spec.fleet, timeout_s, out, out_fd=out_fd,
+            where=", ".join(endpoints_from(args)), timeout_frames=None if args.rate else args.timeout_frames))
     finally:
-        connected.set()
-        watcher.join()
         out.close()
-    if hung_up.is_set():
+    if hung_up:
         print("formation driver: error: the program reading its commands ended before a router answered",
               file=sys.stderr, flush=True)
         return 1
