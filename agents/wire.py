@@ -389,6 +389,12 @@ def validate(msg: msgspec.Struct) -> str | None:
 T = TypeVar("T")
 
 
+def same_period(dt: float, world_dt: float) -> bool:
+    """A frame's dt is the world's (to rounding): the rule of :class:`FramePeriod`, and of the
+    report's frames (mocap_sim.recording.frames_taken)."""
+    return abs(dt - world_dt) <= 1e-9 * world_dt
+
+
 class FramePeriod:
     """The period (``dt``) of the frames a robot takes, which it steps its law by.
 
@@ -416,7 +422,7 @@ class FramePeriod:
 
     def problem(self, frame: MocapFrame) -> str | None:
         if (self.dt is None or time.monotonic() - self._at >= RESTART_AFTER_S
-                or abs(frame.dt - self.dt) <= 1e-9 * self.dt):
+                or same_period(frame.dt, self.dt)):
             return None
         return f"dt {frame.dt:.9g} s, where the world's frames have {self.dt:.9g} s"
 

@@ -499,19 +499,14 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
         """The wall time robot's liveliness token came up after ``after_wall``, or None."""
         return next((w for w, name, up in alive if name == str(robot) and up and w > after_wall), None)
 
-    def first(items, cond, after):
-        for stamp, item in items:
-            if stamp >= after - 1e-9 and cond(item):
-                return stamp
-        return None
-
-    def onset(items, cond, after):
-        """The first stamp from ``after`` on where cond starts to hold: a state already holding
-        before it (a link stale since a partition, when the robot is then killed) is no sign."""
+    def first(items, cond, after, onset=False):
+        """The first stamp from ``after`` on where cond holds; with ``onset``, where it starts to
+        hold: a state already holding before it (a link stale since a partition, when the robot
+        is then killed) is no sign."""
         held = False
         for stamp, item in items:
             now = cond(item)
-            if now and not held and stamp >= after - 1e-9:
+            if now and not (onset and held) and stamp >= after - 1e-9:
                 return stamp
             held = now
         return None
@@ -535,9 +530,9 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
             if gone:
                 extra["liveliness_gone_ms"] = round((gone[0] - rec.start_wall) * 1e3, 1)
                 detect = max(rec.start, sim_of_wall(gone[0]))  # (a lockstep hold: interpolated before it)
-            stale = [onset([(m["stamp"], m) for m in tel.get(j, [])],
+            stale = [first([(m["stamp"], m) for m in tel.get(j, [])],
                            lambda m: any(l["peer"] == rec.robot and l["state"] in ("stale", "missing") for l in m["links"]),
-                           rec.start) for j in graph.neighbours(rec.robot)]
+                           rec.start, onset=True) for j in graph.neighbours(rec.robot)]
             stale = [s for s in stale if s is not None]
             if stale:
                 extra["neighbour_stale_after_s"] = round(min(stale) - rec.start, 3)

@@ -567,7 +567,8 @@ class Launcher:
             print(f"fault: {self.fault_example()}", flush=True)
             with open_client([self.endpoint], self.local_credentials("injector")) as session:
                 presence = Presence(wire.alive_prefix(self.fleet))
-                self._frames = session.declare_subscriber(wire.frame_key(self.fleet), zenoh.handlers.RingChannel(Status.FRAME_RING))
+                self._frames = session.declare_subscriber(wire.frame_key(self.fleet),
+                                                          zenoh.handlers.RingChannel(Status.FRAME_RING))
                 subs = [presence.attach(session), self._frames]
                 self.status.presence = presence
                 from deploy.faults import FaultInjector

@@ -175,7 +175,7 @@ def frames_taken(items: list[tuple[int, dict]]) -> tuple[list[tuple[int, dict]],
     for log_time, m in items:
         dt = m.get("dt", 0.01)
         if last is not None and log_time - last[1] < window and (
-                m["seq"] <= last[0] or abs(dt - last[2]) > 1e-9 * last[2]):  # (wire.FramePeriod's rule too)
+                m["seq"] <= last[0] or not wire.same_period(dt, last[2])):
             continue
         last = (m["seq"], log_time, dt)
         out.append((log_time, m))
