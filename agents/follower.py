@@ -23,7 +23,9 @@ DESIGN.md), waiting for them (bounded) if they are late, so a run is determinist
 token went away and came back (a restarted process) is not waited for until its first sample
 after that: restarted, it never publishes the tick before the first frame it sees. (A token lost
 with the router, the peer still running, is treated the same for that one tick: a lockstep run
-through a router restart is not deterministic anyway.)
+through a router restart is not deterministic anyway.) A follower (re)started into a running
+lockstep world waits (bounded) for its peers' samples of the tick it joins on and starts its
+estimate from them (``heard_to_join``); the launcher holds the world until its token is up.
 
 Watchdogs: no fresh own pose for longer than ``pose_timeout`` (sim time) -> command zero
 ("no-pose" in telemetry); no frame at all for 3 frame periods of wall time -> "no-frames" in
@@ -287,6 +289,20 @@ class FollowerNode:
                     return False
         return True
 
+    def heard_to_join(self, frame: wire.MocapFrame) -> bool:
+        """Lockstep, a follower (re)started into a running world (its first frame is not a run's
+        first): every up link to a live peer has the peer's sample of the tick before or of this
+        one, to take its first estimate from (``_init_from_peers``). A restart held for by the
+        world hears only the latter: its peers answered the tick before it was up. They do not wait
+        for a joining follower (``ready_for``), so they answer this tick without it.
+
+        Two neighbours (re)started on one tick wait for each other until the lockstep timeout:
+        such a run is not deterministic."""
+        if self.started or frame.stamp < 0.5 * self.params.dt:
+            return True
+        return all(frame.seq - 1 in link.history or frame.seq in link.history
+                   for link in self.links.values() if link.up and self.peer_alive(link.peer))
+
     def check_reset(self, frame: wire.MocapFrame) -> None:
         """A frame stamped before the last one: the world was reset. Start again as at tick 0 (the
         estimate from the scenario, no pose, no body seen, no samples of the old run).
@@ -430,12 +446,21 @@ class FollowerNode:
                            for m, _ in link.history.values())
 
     def _init_from_peers(self, seq: int, t: float) -> None:
-        """A (re)started follower takes its first estimate from its peers, if any publish."""
+        """A (re)started follower takes its first estimate from its peers, if any publish: their
+        newest sample published before this tick; in lockstep the sample of the tick before, else
+        that of this tick (``heard_to_join``), the same in every run."""
         samples = []
         for link in self.links.values():
-            earlier = [m for m, _ in link.history.values() if m.seq < seq]  # published before this tick
-            if link.up and earlier and abs(t - earlier[-1].stamp) <= self.stale_after:
-                samples.append(_extrapolated(earlier[-1], t))
+            if not link.up:
+                continue
+            if self.lockstep:
+                entry = link.history.get(seq - 1) or link.history.get(seq)
+                msg = None if entry is None else entry[0]
+            else:
+                earlier = [m for m, _ in link.history.values() if m.seq < seq]  # published before this tick
+                msg = earlier[-1] if earlier else None
+            if msg is not None and abs(t - msg.stamp) <= self.stale_after:
+                samples.append(_extrapolated(msg, t))
         if not samples:
             return
         est = np.mean([s[0] for s in samples], axis=0)
@@ -520,7 +545,8 @@ class FollowerNode:
                     with self.lock:
                         self.check_reset(frame)
                         deadline = time.monotonic() + self.lockstep_timeout
-                        while not (ok := self.ready_for(frame.seq)) and not stop:  # slices: SIGTERM is seen
+                        # (in slices: SIGTERM is seen)
+                        while not (ok := self.ready_for(frame.seq) and self.heard_to_join(frame)) and not stop:
                             left = deadline - time.monotonic()
                             if left <= 0:
                                 break

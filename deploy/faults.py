@@ -256,7 +256,7 @@ class FaultInjector:
             if a.kind == "restart_router" and a.started and not a.ended and "up_wall" in self.launcher.router_times:
                 # the robots, and the simulated world's token (a bridge of --no-mocap holds none)
                 # (not a follower that a fault keeps down: killed, or cut off in a partition)
-                cut = {x.robot for x in self.actions if x.kind == "partition" and x.started and not x.ended}
+                cut = self.partitioned()
                 expected = {"0"} | {str(r) for r in range(1, self.launcher.sc.n_followers + 1)
                                     if r not in cut and self.launcher.follower_running(r)} | (
                     {"mocap"} if self.launcher.world else set())
@@ -265,6 +265,10 @@ class FaultInjector:
                     a.ended = True
                     detail = dict(self.launcher.router_times, all_back_wall=time.time() if back else None)
                     self._event(a, "end", self.launcher.status.t, detail)
+
+    def partitioned(self) -> set[int]:
+        """The robots a partition going on cuts off (their tokens go with the lease)."""
+        return {a.robot for a in self.actions if a.kind == "partition" and a.started and not a.ended}
 
     def _start_action(self, a: Action, t: float) -> None:
         with self.lock:  # a request's check (_on_request) sees a fault either due or done, never halfway

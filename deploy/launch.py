@@ -235,6 +235,7 @@ class Launcher:
         self._frame_inbox = wire.Inbox(wire.MocapFrame, log)
         self._released = -1  # the last hold of the world released (a lockstep run's fault plan)
         self._release_at: tuple[int, float] | None = None
+        self._hold_seen: tuple[int, float] | None = None  # the hold going on and when the launcher saw it
         self._frames = None  # the launcher's ring subscriber to the frames (16 slots), once its session is open
         self.scenario_path = str(Path(args.scenario).resolve())
         self.topology = None  # set by --netns
@@ -622,15 +623,29 @@ class Launcher:
 
     HOLD_SETTLE_S = 0.2  # wall seconds between injecting a held fault and releasing the world
     RELEASE_RETRY_S = 0.5  # wall seconds after which a release the world does not show is sent again
+    HOLD_TOKENS_WAIT_S = 10.0  # wall seconds a hold waits for the followers' tokens to agree with their processes
+
+    def _tokens_disagree(self) -> list[int]:
+        """The followers whose liveliness token does not (yet) show what their process does: a
+        restarted one not up, a killed one not gone (a partitioned follower aside: its token goes
+        with the lease)."""
+        alive = self.status.alive
+        cut = self.injector.partitioned()
+        return [r for r in range(1, self.sc.n_followers + 1)
+                if r not in cut and self.follower_running(r) != (str(r) in alive)]
 
     def _release_hold(self) -> None:
         """Release the world's hold for the fault plan (a lockstep run): the fault due at the held
-        tick has just been started or ended by ``injector.poll`` (status.t is that tick's time);
-        its control messages get HOLD_SETTLE_S to reach the robots before the tick runs."""
+        tick has just been started or ended by ``injector.poll`` (status.t is that tick's time).
+        Once every follower's token shows what its process does (a restarted process takes 0.3-0.6
+        s to start: the tick it joined on was the machine's), its control messages and the tokens
+        get HOLD_SETTLE_S to reach the robots and the world before the tick runs."""
         hold = self.status.hold
         if hold < 0:
             return
         now = time.monotonic()
+        if self._hold_seen is None or self._hold_seen[0] != hold:
+            self._hold_seen = (hold, now)
         if hold == self._released:
             # the world still shows it: the release was lost (a router restarted by this very
             # fault was down when it went, and the world held for ever); again, until it is seen
@@ -640,6 +655,12 @@ class Launcher:
                 log.info("released hold %d again at t = %.3f s", hold, self.status.t)
             return
         if self._release_at is None or self._release_at[0] != hold:
+            waiting = self._tokens_disagree()
+            if waiting and now - self._hold_seen[1] < self.HOLD_TOKENS_WAIT_S:
+                return
+            if waiting:
+                log.warning("hold %d: the tokens of followers %s still disagree with their processes after %.0f s: "
+                            "released", hold, waiting, self.HOLD_TOKENS_WAIT_S)
             self._release_at = (hold, now + self.HOLD_SETTLE_S)
             return
         if now >= self._release_at[1]:

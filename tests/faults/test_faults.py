@@ -140,6 +140,35 @@ def test_a_lockstep_run_meets_its_fault_plan_at_the_same_ticks_every_time(tmp_pa
     assert np.abs(a.cmd - b.cmd).max() < 1e-12
 
 
+def test_a_lockstep_run_with_a_kill_and_its_restart_is_the_same_run_every_time(tmp_path):
+    """`run --lockstep` with a kill and its restart: the world's hold at the restart lasts until
+    the new process holds its token (it took 0.3-0.6 s to start, and the world went on after 0.2
+    s, so the tick it joined on was the machine's: two runs' end E 2.344 and 2.233), and the new
+    process takes its estimate from its peers' samples of the tick it joins on (before, it had
+    none in lockstep and started from the scenario's initial estimate). Two runs' commands are
+    then the same."""
+    from mocap_sim.recording import run_from_recording
+
+    plan = [{"at": 1.0, "kind": "kill", "robot": 3, "duration": 1.0}]
+    text = with_faults(FORMATION, plan, edges=TRIANGLE)
+    runs = []
+    for k in range(2):
+        (tmp_path / f"r{k}").mkdir()
+        rec = tmp_path / f"r{k}" / "run.mcap"
+        res = run_plan(tmp_path / f"r{k}", text, duration=4.0, extra=("--lockstep", "--record", str(rec)))
+        check_invariants(res, 0.165)
+        restarted = (res["run_dir"] / "logs" / "follower-3-2.log").read_text()
+        joined = re.findall(r"follower 3 initialised its estimate from 2 peer\(s\) at seq (\d+)", restarted)
+        assert len(joined) == 1, restarted[-2000:]
+        runs.append(run_from_recording(rec))
+    a, b = runs
+    assert a.cmd.shape == b.cmd.shape == (401, 4, 2)
+    alive = ~np.isnan(a.cmd[:, 3, 0])  # follower 3 answers no frame while it is down
+    assert alive[:100].all() and not alive[101:200].any() and alive[200:].all(), np.flatnonzero(~alive)
+    assert np.array_equal(np.isnan(a.cmd), np.isnan(b.cmd))
+    assert np.nanmax(np.abs(a.cmd - b.cmd)) < 1e-12
+
+
 def test_a_router_that_cannot_come_back_ends_the_run_with_an_error_and_leaves_nothing(tmp_path):
     """The restarted router finds its port taken (here by the test, between the kill and the
     restart): the launcher says so in one line, stops the fleet, still prints its end line and

@@ -351,3 +351,45 @@ def test_a_frame_of_another_period_than_the_worlds_is_dropped(scenarios_dir, mon
         clock[0] += wire.RESTART_AFTER_S
         deliver(6, 0.02)  # the world came back at 50 Hz
         assert node.frame.seq == 6 and node.frame.dt == 0.02 and inbox.total_rejected == 1
+
+
+def _estimate_at(sender, seq, x, dx):
+    return wire.Estimate(version=V, sender=sender, seq=seq, stamp=(seq + 1) * 0.01, wall=time.time(), x=x, y=0.0,
+                         theta=0.0, v=0.1, w=0.0, dx=dx, dy=0.0, dtheta=0.0)
+
+
+def test_a_lockstep_follower_restarted_into_a_running_world_waits_for_its_peers_and_starts_from_them(scenarios_dir):
+    """Follower 2 (re)started while the world held at tick 200: its peers answered tick 199 before
+    it was up, so it waits for their samples of tick 200 (valid at t = 2.01 s) and takes the mean
+    of them, moved back to 2.00 s along their rates. Before, it heard none in lockstep and started
+    from the scenario's initial estimate."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")  # chain: leader -> 1, 1-2, 2-3
+    node = FollowerNode(sc, 2, lockstep=True)
+    for name in ("0", "1", "2", "3"):
+        node.on_presence(name, True)
+    frame = _frame(sc, 200)
+    node.check_reset(frame)
+    assert node.ready_for(200)  # nothing stepped: no tick before to wait for
+    assert not node.heard_to_join(frame)
+    for peer, x in ((1, 1.0), (3, 3.0)):
+        sample = _Sample(node.links[peer].key, None)
+        sample._bytes = wire.encode(_estimate_at(peer, 200, x, dx=0.5))
+        node.on_link(peer, sample)
+        assert node.heard_to_join(frame) == (peer == 3)
+    node.step(frame)
+    # the estimate it steps from is the peers' mean at t = 2.00 s (2.0 - 0.01 * 0.5); stepped by dt
+    # with no sample of a tick before (dead-reckoning along that rate)
+    assert node.state.est[0] == pytest.approx(2.0 - 0.005 + 0.01 * 0.5)
+    assert node.state.est[3] == pytest.approx(0.1)
+    assert node.heard_to_join(_frame(sc, 201))  # started: never again
+
+
+def test_a_follower_at_a_runs_first_tick_does_not_wait_to_join(scenarios_dir):
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = FollowerNode(sc, 2, lockstep=True)
+    for name in ("0", "1", "2", "3"):
+        node.on_presence(name, True)
+    frame = _frame(sc, 0)
+    assert node.heard_to_join(frame)
+    reset = wire.MocapFrame(version=V, seq=500, stamp=0.0, wall=time.time(), bodies=frame.bodies)  # after a reset
+    assert node.heard_to_join(reset)

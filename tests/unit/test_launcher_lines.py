@@ -176,19 +176,81 @@ def test_a_child_that_exits_non_zero_is_reported_with_its_last_error_line(tmp_pa
     assert last_error(log) == "ValueError: the real reason"
 
 
-def test_a_release_the_world_does_not_show_is_sent_again(monkeypatch):
-    """A lockstep plan's restart_router: the release of the world's hold went while the router
-    it had just killed was down, was lost, and the world held for ever (t stood at 3.00 s)."""
+def _holding_launcher(launch, sent, disagree=()):
+    """What Launcher._release_hold reads of its launcher: a world held at hold 300 (t = 3 s)."""
     from types import SimpleNamespace
 
+    return SimpleNamespace(status=SimpleNamespace(hold=300, t=3.0), _released=-1, _release_at=None, _hold_seen=None,
+                           injector=SimpleNamespace(world_control=lambda action, hold: sent.append((action, hold))),
+                           _tokens_disagree=lambda: list(disagree),
+                           HOLD_SETTLE_S=launch.Launcher.HOLD_SETTLE_S, RELEASE_RETRY_S=launch.Launcher.RELEASE_RETRY_S,
+                           HOLD_TOKENS_WAIT_S=launch.Launcher.HOLD_TOKENS_WAIT_S)
+
+
+def test_a_hold_waits_for_a_restarted_followers_token(monkeypatch, caplog):
+    """A lockstep plan's restart: the new process took 0.3-0.6 s to hold its token, and the world,
+    released 0.2 s after the restart, went on without it (it joined on a tick of the machine's).
+    The hold now lasts until the tokens agree with the processes, then HOLD_SETTLE_S; at most
+    HOLD_TOKENS_WAIT_S, then with a warning."""
     from deploy import launch
 
     sent = []
     clock = [100.0]
     monkeypatch.setattr(launch.time, "monotonic", lambda: clock[0])
-    me = SimpleNamespace(status=SimpleNamespace(hold=300, t=3.0), _released=-1, _release_at=None,
-                         injector=SimpleNamespace(world_control=lambda action, hold: sent.append((action, hold))),
-                         HOLD_SETTLE_S=launch.Launcher.HOLD_SETTLE_S, RELEASE_RETRY_S=launch.Launcher.RELEASE_RETRY_S)
+    disagree = [3]
+    me = _holding_launcher(launch, sent, disagree)
+    for dt in (0.0, 0.2, 0.5):  # follower 3's new process not up yet
+        clock[0] = 100.0 + dt
+        launch.Launcher._release_hold(me)
+    assert sent == []
+    disagree.clear()  # its token is up
+    clock[0] = 100.55
+    launch.Launcher._release_hold(me)
+    clock[0] = 100.7
+    launch.Launcher._release_hold(me)
+    assert sent == []  # the settle time, from the token on
+    clock[0] = 100.76
+    launch.Launcher._release_hold(me)
+    assert sent == [("release", 300)]
+
+    sent.clear()
+    me = _holding_launcher(launch, sent, [2])  # a token that never comes
+    clock[0] = 200.0
+    launch.Launcher._release_hold(me)
+    clock[0] = 200.0 + launch.Launcher.HOLD_TOKENS_WAIT_S
+    with caplog.at_level("WARNING", logger="formation.run"):
+        launch.Launcher._release_hold(me)
+    assert "followers [2] still disagree" in caplog.text
+    clock[0] += launch.Launcher.HOLD_SETTLE_S
+    launch.Launcher._release_hold(me)
+    assert sent == [("release", 300)]
+
+
+def test_the_tokens_that_disagree_with_their_processes():
+    from types import SimpleNamespace
+
+    from deploy import launch
+
+    running = {1: True, 2: False, 3: True, 4: True}
+    me = SimpleNamespace(status=SimpleNamespace(alive={"0", "1", "2", "mocap", "4"}), sc=SimpleNamespace(n_followers=4),
+                         injector=SimpleNamespace(partitioned=lambda: {4}), follower_running=running.get)
+    # 2 killed but its token still up, 3 restarted and not up yet; 4 cut off by a partition: aside
+    assert launch.Launcher._tokens_disagree(me) == [2, 3]
+    me.status.alive = {"1", "3"}
+    assert launch.Launcher._tokens_disagree(me) == []
+    running[4] = False
+    assert launch.Launcher._tokens_disagree(me) == []  # (partitioned)
+
+
+def test_a_release_the_world_does_not_show_is_sent_again(monkeypatch):
+    """A lockstep plan's restart_router: the release of the world's hold went while the router
+    it had just killed was down, was lost, and the world held for ever (t stood at 3.00 s)."""
+    from deploy import launch
+
+    sent = []
+    clock = [100.0]
+    monkeypatch.setattr(launch.time, "monotonic", lambda: clock[0])
+    me = _holding_launcher(launch, sent)
     release = launch.Launcher._release_hold
     for dt in (0.0, 0.1, 0.15):  # the hold seen; released after HOLD_SETTLE_S
         clock[0] = 100.0 + dt
