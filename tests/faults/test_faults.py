@@ -109,6 +109,22 @@ def test_router_restart(tmp_path):
     assert row["recover_s"] is not None and row["recover_s"] <= 10.0, row
 
 
+def _two_lockstep_runs(tmp_path, text, check):
+    """Two recorded 4 s `run --lockstep` runs of a scenario with its plan, each checked for the
+    invariants and by ``check(result)``; their recordings' runs."""
+    from mocap_sim.recording import run_from_recording
+
+    runs = []
+    for k in range(2):
+        (tmp_path / f"r{k}").mkdir()
+        rec = tmp_path / f"r{k}" / "run.mcap"
+        res = run_plan(tmp_path / f"r{k}", text, duration=4.0, extra=("--lockstep", "--record", str(rec)))
+        check_invariants(res, 0.165)
+        check(res)
+        runs.append(run_from_recording(rec))
+    return runs
+
+
 def test_a_lockstep_run_meets_its_fault_plan_at_the_same_ticks_every_time(tmp_path):
     """`run --lockstep` with a fault plan: the world holds at each fault's time (and at its end)
     until the launcher has injected (or undone) it, so two runs are the same run, the faults on
@@ -116,26 +132,19 @@ def test_a_lockstep_run_meets_its_fault_plan_at_the_same_ticks_every_time(tmp_pa
     faults started 0.02-0.18 s late and two runs' commands differed by up to 1.33. A link restored
     during a hold is not waited for at the first tick after it (it subscribes again after the
     peer's sample of the tick before): without that, each restore stalled the run 2 s."""
-    from mocap_sim.recording import run_from_recording
-
     plan = [{"at": 1.0, "kind": "drop_link", "link": [1, 2], "duration": 1.0},
             {"at": 1.5, "kind": "blind", "robot": 2, "duration": 0.5},
             {"at": 2.5, "kind": "drop_leader_link", "duration": 0.5}]
-    text = with_faults(FORMATION, plan)
-    runs = []
-    for k in range(2):
-        (tmp_path / f"r{k}").mkdir()
-        rec = tmp_path / f"r{k}" / "run.mcap"
-        res = run_plan(tmp_path / f"r{k}", text, duration=4.0, extra=("--lockstep", "--record", str(rec)))
-        check_invariants(res, 0.165)
+
+    def check(res):
         rows = sorted(res["faults"], key=lambda r: r["fault"])
         assert [(r["start_s"], r["end_s"]) for r in rows] == [(1.0, 2.0), (1.5, 2.0), (2.5, 3.0)], rows
         logs = (res["run_dir"] / "logs" / "mocap.log").read_text()
         assert logs.count("holding at t =") == 5, logs  # at 1.0, 1.5, 2.0 (both ends), 2.5 and 3.0
         assert "lockstep wait" not in "".join((res["run_dir"] / "logs" / f"follower-{i}.log").read_text()
                                              for i in (1, 2, 3))
-        runs.append(run_from_recording(rec))
-    a, b = runs
+
+    a, b = _two_lockstep_runs(tmp_path, with_faults(FORMATION, plan), check)
     assert a.cmd.shape == b.cmd.shape == (401, 4, 2) and not np.isnan(a.cmd).any()
     assert np.abs(a.cmd - b.cmd).max() < 1e-12
 
@@ -147,21 +156,14 @@ def test_a_lockstep_run_with_a_kill_and_its_restart_is_the_same_run_every_time(t
     process takes its estimate from its peers' samples of the tick it joins on (before, it had
     none in lockstep and started from the scenario's initial estimate). Two runs' commands are
     then the same."""
-    from mocap_sim.recording import run_from_recording
-
     plan = [{"at": 1.0, "kind": "kill", "robot": 3, "duration": 1.0}]
-    text = with_faults(FORMATION, plan, edges=TRIANGLE)
-    runs = []
-    for k in range(2):
-        (tmp_path / f"r{k}").mkdir()
-        rec = tmp_path / f"r{k}" / "run.mcap"
-        res = run_plan(tmp_path / f"r{k}", text, duration=4.0, extra=("--lockstep", "--record", str(rec)))
-        check_invariants(res, 0.165)
+
+    def check(res):
         restarted = (res["run_dir"] / "logs" / "follower-3-2.log").read_text()
         joined = re.findall(r"follower 3 initialised its estimate from 2 peer\(s\) at seq (\d+)", restarted)
-        assert len(joined) == 1, restarted[-2000:]
-        runs.append(run_from_recording(rec))
-    a, b = runs
+        assert len(joined) == 1 and "timed out" not in restarted, restarted[-2000:]
+
+    a, b = _two_lockstep_runs(tmp_path, with_faults(FORMATION, plan, edges=TRIANGLE), check)
     assert a.cmd.shape == b.cmd.shape == (401, 4, 2)
     alive = ~np.isnan(a.cmd[:, 3, 0])  # follower 3 answers no frame while it is down
     assert alive[:100].all() and not alive[101:200].any() and alive[200:].all(), np.flatnonzero(~alive)
