@@ -391,7 +391,7 @@ T = TypeVar("T")
 
 def same_period(dt: float, world_dt: float) -> bool:
     """A frame's dt is the world's (to rounding): the rule of :class:`FramePeriod`, and of the
-    report's frames (mocap_sim.recording.frames_taken)."""
+    report's frames (mocap_sim.recording.taken)."""
     return abs(dt - world_dt) <= 1e-9 * world_dt
 
 

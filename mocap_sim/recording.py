@@ -149,33 +149,43 @@ def load_recording(path: str | Path, rejected: dict[str, int] | None = None
     if scenario_text is None:
         raise RecordingError(f"{path}: no scenario metadata (record with --scenario)")
     sc = parse_scenario(scenario_text, f"{path}:scenario")
-    key = wire.frame_key(sc.spec.fleet)
-    if key in topics:
-        topics[key], old = frames_taken(topics[key])
-        if old:
-            rejected[key] = rejected.get(key, 0) + old
+    frame_key = wire.frame_key(sc.spec.fleet)
+    for key, items in topics.items():
+        if key == frame_key or _seq_checked(sc.spec.fleet, key):
+            topics[key], old = taken(items, frames=key == frame_key)
+            if old:
+                rejected[key] = rejected.get(key, 0) + old
     if rejected:
-        log.warning("%s: %d message(s) left out: malformed, or frames the robots dropped (an old seq, another "
-                    "dt) (%s)", path, sum(rejected.values()),
+        log.warning("%s: %d message(s) left out: malformed, or dropped by the robots and the world (an old "
+                    "seq, a frame of another dt) (%s)", path, sum(rejected.values()),
                     ", ".join(f"{k}: {v}" for k, v in sorted(rejected.items())))
     return sc, topics
 
 
-def frames_taken(items: list[tuple[int, dict]]) -> tuple[list[tuple[int, dict]], int]:
-    """The recorded frames (log time order) the robots took, and how many they dropped: as
-    wire.Inbox does, a frame numbered no later than the last one taken, less than
-    wire.RESTART_AFTER_S after it, is no frame of the run (a stale or forged one: the recorder
-    keeps every message that decodes, whatever its number), and so is one whose dt is not that of
-    the frame taken before it (wire.FramePeriod). A frame of body 1 on obstacle 101 put with an old
-    seq, which the robots dropped, made a run's fault report read 3 collisions and 2 world
-    resets where the world counted none."""
+def _seq_checked(fleet: str, key: str) -> bool:
+    """The streams their readers take in increasing seq only (wire.Inbox): a robot's commands (the
+    world, a driver) and estimates (its neighbours), the leader's state (the pinned followers)."""
+    return key == wire.leader_key(fleet) or (
+        wire.robot_of_key(key) is not None and key.startswith(wire.fleet_prefix(fleet) + "/")
+        and key.rsplit("/", 1)[1] in ("cmd", "estimate"))
+
+
+def taken(items: list[tuple[int, dict]], *, frames: bool = False) -> tuple[list[tuple[int, dict]], int]:
+    """The messages of one stream (log time order) that its readers took, and how many they
+    dropped. As wire.Inbox does, a message numbered no later than the last one taken, less than
+    wire.RESTART_AFTER_S after it, is a stale or forged one (the recorder keeps every message that
+    decodes, whatever its number); and so is a frame whose dt is not that of the frame taken
+    before it (wire.FramePeriod). A frame of body 1 on obstacle 101 put with an old seq, which the
+    robots dropped, made a run's fault report read 3 collisions and 2 world resets where the
+    world counted none; a command replayed with another v took the place of the one the world had
+    applied."""
     window = wire.RESTART_AFTER_S * 1e9
     out: list[tuple[int, dict]] = []
-    last: tuple[int, int, float] | None = None  # (seq, log time, dt) of the last frame taken
+    last: tuple[int, int, float] | None = None  # (seq, log time, dt) of the last message taken
     for log_time, m in items:
-        dt = m.get("dt", 0.01)
+        dt = m.get("dt", 0.01) if frames else 0.0
         if last is not None and log_time - last[1] < window and (
-                m["seq"] <= last[0] or not wire.same_period(dt, last[2])):
+                m["seq"] <= last[0] or (frames and not wire.same_period(dt, last[2]))):
             continue
         last = (m["seq"], log_time, dt)
         out.append((log_time, m))

@@ -384,3 +384,45 @@ def test_a_frame_the_robots_dropped_for_its_old_seq_is_no_frame_of_the_recorded_
     m = run_from_recording(path).metrics
     assert m["collisions"] == 0 and m["min_distance_m"] == pytest.approx(3.0)
     assert m["frames"] == 60 and m["runs"] == 2 and m["rejected_messages"] == 2
+
+
+def test_a_command_or_estimate_replayed_with_an_old_seq_is_not_what_the_run_applied(scenarios_dir, tmp_path):
+    """The world (and a driver) takes a robot's commands, and its neighbours its estimates, in
+    increasing seq only (wire.Inbox). Forged copies of follower 1's command and estimate of tick
+    5, other values and put 0.1 s later, were what the report showed at tick 5 (v 9.0 where the
+    world had applied 0.1); they are left out and counted, as the forged frames are. A robot's
+    stream numbered from 0 again after RESTART_AFTER_S (a bridge started again) is still taken."""
+    import json
+
+    from mcap.writer import Writer
+
+    from mocap_sim.recording import run_from_recording, taken
+
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    fleet = sc.spec.fleet
+    topics = _topics(sc, 20, lambda i, k: True)
+    log = {key: [(k * 10_000_000 + (key != wire.frame_key(fleet)) * 1_000_000, m) for k, (_, m) in enumerate(items)]
+           for key, items in topics.items()}
+    cmd, est = wire.cmd_key(fleet, 1), wire.estimate_key(fleet, 1)
+    forged_cmd = dict(log[cmd][5][1], v=9.0)
+    forged_est = dict(log[est][5][1], x=-50.0)
+    log[cmd].insert(16, (155_000_000, forged_cmd))
+    log[est].insert(16, (155_000_000, forged_est))
+    path = tmp_path / "x.mcap"
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start()
+        w.add_metadata("scenario", {"toml": (scenarios_dir / "paper-formation.toml").read_text()})
+        schema = w.register_schema("x", "jsonschema", b"{}")
+        for key, items in log.items():
+            ch = w.register_channel(key, "json", schema)
+            for log_time, obj in items:
+                w.add_message(ch, log_time=log_time, data=json.dumps(obj).encode(), publish_time=log_time)
+        w.finish()
+    run = run_from_recording(path)
+    assert run.cmd[5, 1, 0] == 0.1 and (run.cmd[:, 1:, 0] == 0.1).all()
+    assert run.est[6, 0, 0] == pytest.approx(1 + 6 * DT)
+    assert run.metrics["rejected_messages"] == 2
+
+    restarted = [(0, {"seq": 7}), (1_000_000, {"seq": 8}), (3_000_000_000, {"seq": 0}), (3_010_000_000, {"seq": 0})]
+    assert taken(restarted) == (restarted[:3], 1)
