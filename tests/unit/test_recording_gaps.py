@@ -40,6 +40,26 @@ def _topics(sc, ticks: int, published):
     return topics
 
 
+def _write_recording(path, scenario_toml: str, messages: dict[str, list]) -> None:
+    """An MCAP file as the recorder writes one: the scenario as metadata, a JSON channel per key,
+    its messages [(log_time_ns, obj or raw bytes)] in that order."""
+    import json
+
+    from mcap.writer import Writer
+
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start()
+        w.add_metadata("scenario", {"toml": scenario_toml})
+        schema = w.register_schema("x", "jsonschema", b"{}")
+        for key, items in messages.items():
+            ch = w.register_channel(key, "json", schema)
+            for log_time, obj in items:
+                data = obj if isinstance(obj, bytes) else json.dumps(obj).encode()
+                w.add_message(ch, log_time=log_time, data=data, publish_time=log_time)
+        w.finish()
+
+
 def test_skipped_ticks_hold_the_last_estimate_moved_along_its_rates(scenarios_dir):
     sc = load_scenario(scenarios_dir / "paper-formation.toml")
     hold_ticks = int(round(ESTIMATE_HOLD_S / DT))
@@ -93,8 +113,6 @@ def test_malformed_recorded_messages_are_counted_and_left_out(scenarios_dir, tmp
     and left out; the rest of the run is kept."""
     import json
 
-    from mcap.writer import Writer
-
     from mocap_sim.recording import load_recording, run_from_recording
 
     sc = load_scenario(scenarios_dir / "paper-formation.toml")
@@ -110,21 +128,10 @@ def test_malformed_recorded_messages_are_counted_and_left_out(scenarios_dir, tmp
                   json.dumps(topics[frame_key][0][1]).encode()],  # a frame on an estimate key
     }
     path = tmp_path / "x.mcap"
-    with path.open("wb") as f:
-        w = Writer(f)
-        w.start()
-        w.add_metadata("scenario", {"toml": (scenarios_dir / "paper-formation.toml").read_text()})
-        sid = w.register_schema("x", "jsonschema", b"{}")
-        channels = {}
-        for key in set(topics) | set(bad):
-            channels[key] = w.register_channel(key, "json", sid)
-        for key, items in topics.items():
-            for n, (_, obj) in enumerate(items):
-                w.add_message(channels[key], log_time=n, data=json.dumps(obj).encode(), publish_time=n)
-        for key, items in bad.items():
-            for data in items:
-                w.add_message(channels[key], log_time=5, data=data, publish_time=5)
-        w.finish()
+    messages = {key: [(n, obj) for n, (_, obj) in enumerate(items)] for key, items in topics.items()}
+    for key, items in bad.items():
+        messages[key] = messages.get(key, []) + [(5, data) for data in items]
+    _write_recording(path, (scenarios_dir / "paper-formation.toml").read_text(), messages)
     rejected: dict = {}
     _, loaded = load_recording(path, rejected)
     assert rejected == {frame_key: 7, est_key: 2}
@@ -348,10 +355,6 @@ def test_a_frame_the_robots_dropped_for_its_old_seq_is_no_frame_of_the_recorded_
     resets where the world counted none. It is left out and counted, and so is a frame of another dt
     than the world's, as the robots drop it; a world started again later (a mocap bridge restarted:
     seq from 0, seconds on) is kept."""
-    import json
-
-    from mcap.writer import Writer
-
     from mocap_sim.recording import run_from_recording
 
     sc = load_scenario(scenarios_dir / "paper-avoidance.toml")  # obstacle 101 at (0, 0)
@@ -373,14 +376,7 @@ def test_a_frame_the_robots_dropped_for_its_old_seq_is_no_frame_of_the_recorded_
     later = 50 * 10_000_000 + 3_000_000_000  # 3 s after the last: a world numbering from 0 again
     items += [(later + k * 10_000_000, frame(k, k * DT, apart)) for k in range(10)]
     path = tmp_path / "x.mcap"
-    with path.open("wb") as f:
-        w = Writer(f)
-        w.start()
-        w.add_metadata("scenario", {"toml": (scenarios_dir / "paper-avoidance.toml").read_text()})
-        ch = w.register_channel(key, "json", w.register_schema("x", "jsonschema", b"{}"))
-        for log_time, obj in items:
-            w.add_message(ch, log_time=log_time, data=json.dumps(obj).encode(), publish_time=log_time)
-        w.finish()
+    _write_recording(path, (scenarios_dir / "paper-avoidance.toml").read_text(), {key: items})
     m = run_from_recording(path).metrics
     assert m["collisions"] == 0 and m["min_distance_m"] == pytest.approx(3.0)
     assert m["frames"] == 60 and m["runs"] == 2 and m["rejected_messages"] == 2
@@ -392,10 +388,6 @@ def test_a_command_or_estimate_replayed_with_an_old_seq_is_not_what_the_run_appl
     5, other values and put 0.1 s later, were what the report showed at tick 5 (v 9.0 where the
     world had applied 0.1); they are left out and counted, as the forged frames are. A robot's
     stream numbered from 0 again after RESTART_AFTER_S (a bridge started again) is still taken."""
-    import json
-
-    from mcap.writer import Writer
-
     from mocap_sim.recording import run_from_recording, taken
 
     sc = load_scenario(scenarios_dir / "paper-formation.toml")
@@ -409,16 +401,7 @@ def test_a_command_or_estimate_replayed_with_an_old_seq_is_not_what_the_run_appl
     log[cmd].insert(16, (155_000_000, forged_cmd))
     log[est].insert(16, (155_000_000, forged_est))
     path = tmp_path / "x.mcap"
-    with path.open("wb") as f:
-        w = Writer(f)
-        w.start()
-        w.add_metadata("scenario", {"toml": (scenarios_dir / "paper-formation.toml").read_text()})
-        schema = w.register_schema("x", "jsonschema", b"{}")
-        for key, items in log.items():
-            ch = w.register_channel(key, "json", schema)
-            for log_time, obj in items:
-                w.add_message(ch, log_time=log_time, data=json.dumps(obj).encode(), publish_time=log_time)
-        w.finish()
+    _write_recording(path, (scenarios_dir / "paper-formation.toml").read_text(), log)
     run = run_from_recording(path)
     assert run.cmd[5, 1, 0] == 0.1 and (run.cmd[:, 1:, 0] == 0.1).all()
     assert run.est[6, 0, 0] == pytest.approx(1 + 6 * DT)
