@@ -150,9 +150,14 @@ def load_recording(path: str | Path, rejected: dict[str, int] | None = None
         raise RecordingError(f"{path}: no scenario metadata (record with --scenario)")
     sc = parse_scenario(scenario_text, f"{path}:scenario")
     frame_key = wire.frame_key(sc.spec.fleet)
+    if frame_key in topics:  # first: a command may not answer a frame the world had not published
+        topics[frame_key], old = taken(topics[frame_key], frames=True)
+        if old:
+            rejected[frame_key] = old
+    published = _latest_frame_seq(topics.get(frame_key, []))
     for key, items in topics.items():
-        if key == frame_key or _seq_checked(sc.spec.fleet, key):
-            topics[key], old = taken(items, frames=key == frame_key)
+        if _seq_checked(sc.spec.fleet, key):
+            topics[key], old = taken(items, seq_limit=published if key.endswith("/cmd") else None)
             if old:
                 rejected[key] = rejected.get(key, 0) + old
     if rejected:
@@ -170,19 +175,44 @@ def _seq_checked(fleet: str, key: str) -> bool:
         and key.rsplit("/", 1)[1] in ("cmd", "estimate"))
 
 
-def taken(items: list[tuple[int, dict]], *, frames: bool = False) -> tuple[list[tuple[int, dict]], int]:
+# A command is logged after the frame it answers; this much earlier still counts (the recorder
+# stamps messages as its callback threads take them).
+FRAME_LOG_SLACK_NS = 100_000_000
+
+
+def _latest_frame_seq(frames: list[tuple[int, dict]]):
+    """``limit(log_time)``: the number of the last frame recorded by then (FRAME_LOG_SLACK_NS
+    allowed), -1 before the first: the world takes no command numbered after it (wire.Inbox's
+    seq_limit)."""
+    import bisect
+
+    logged = [log_time for log_time, _ in frames]
+    seqs = [m["seq"] for _, m in frames]
+
+    def limit(log_time: int) -> int:
+        k = bisect.bisect_right(logged, log_time + FRAME_LOG_SLACK_NS) - 1
+        return seqs[k] if k >= 0 else -1
+
+    return limit
+
+
+def taken(items: list[tuple[int, dict]], *, frames: bool = False,
+          seq_limit=None) -> tuple[list[tuple[int, dict]], int]:
     """The messages of one stream (log time order) that its readers took, and how many they
     dropped. As wire.Inbox does, a message numbered no later than the last one taken, less than
     wire.RESTART_AFTER_S after it, is a stale or forged one (the recorder keeps every message that
     decodes, whatever its number); and so is a frame whose dt is not that of the frame taken
-    before it (wire.FramePeriod). A frame of body 1 on obstacle 101 put with an old seq, which the
-    robots dropped, made a run's fault report read 3 collisions and 2 world resets where the
-    world counted none; a command replayed with another v took the place of the one the world had
-    applied."""
+    before it (wire.FramePeriod), and a message numbered after ``seq_limit(log_time)`` (a command
+    for a frame not yet published: the world drops it, and taken here it hid the genuine ones for
+    2 s). A frame of body 1 on obstacle 101 put with an old seq, which the robots dropped, made a
+    run's fault report read 3 collisions and 2 world resets where the world counted none; a
+    command replayed with another v took the place of the one the world had applied."""
     window = wire.RESTART_AFTER_S * 1e9
     out: list[tuple[int, dict]] = []
     last: tuple[int, int, float] | None = None  # (seq, log time, dt) of the last message taken
     for log_time, m in items:
+        if seq_limit is not None and m["seq"] > seq_limit(log_time):
+            continue
         dt = m.get("dt", 0.01) if frames else 0.0
         if last is not None and log_time - last[1] < window and (
                 m["seq"] <= last[0] or (frames and not wire.same_period(dt, last[2]))):

@@ -386,7 +386,8 @@ def test_a_command_or_estimate_replayed_with_an_old_seq_is_not_what_the_run_appl
     """The world (and a driver) takes a robot's commands, and its neighbours its estimates, in
     increasing seq only (wire.Inbox). Forged copies of follower 1's command and estimate of tick
     5, other values and put 0.1 s later, were what the report showed at tick 5 (v 9.0 where the
-    world had applied 0.1); they are left out and counted, as the forged frames are. A robot's
+    world had applied 0.1); they are left out and counted, as the forged frames are, and so is a
+    command numbered for a frame not yet published. A robot's
     stream numbered from 0 again after RESTART_AFTER_S (a bridge started again) is still taken."""
     from mocap_sim.recording import run_from_recording, taken
 
@@ -400,12 +401,15 @@ def test_a_command_or_estimate_replayed_with_an_old_seq_is_not_what_the_run_appl
     forged_est = dict(log[est][5][1], x=-50.0)
     log[cmd].insert(16, (155_000_000, forged_cmd))
     log[est].insert(16, (155_000_000, forged_est))
+    # and a command for a frame 50 ticks ahead: the world drops it (wire.Inbox's seq_limit); taken,
+    # it would have hidden the genuine commands of the next 2 s
+    log[cmd].insert(3, (25_000_000, dict(log[cmd][3][1], seq=53, v=7.0)))
     path = tmp_path / "x.mcap"
     _write_recording(path, (scenarios_dir / "paper-formation.toml").read_text(), log)
     run = run_from_recording(path)
     assert run.cmd[5, 1, 0] == 0.1 and (run.cmd[:, 1:, 0] == 0.1).all()
     assert run.est[6, 0, 0] == pytest.approx(1 + 6 * DT)
-    assert run.metrics["rejected_messages"] == 2
+    assert run.metrics["rejected_messages"] == 3
 
     restarted = [(0, {"seq": 7}), (1_000_000, {"seq": 8}), (3_000_000_000, {"seq": 0}), (3_010_000_000, {"seq": 0})]
     assert taken(restarted) == (restarted[:3], 1)
