@@ -899,7 +899,7 @@ def main(args: argparse.Namespace) -> int:
         if (reason := netns_available()) is not None:
             raise FormationError(f"--netns: {reason}")
     dt = 1.0 / (args.rate or scenario.spec.mocap.rate_hz)
-    for line in scenario.start_warnings(dt=dt):
+    for line in scenario.start_warnings(dt=dt, duration=args.duration):
         print(f"formation run: warning: {line}", file=sys.stderr)
     if args.duration is not None and (late := late_faults(scenario, args.duration, dt, args.lockstep)):
         print(f"formation run: warning: {late}", file=sys.stderr)

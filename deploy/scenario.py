@@ -296,12 +296,10 @@ class Scenario:
         if (problem := self.leader_path_problem(duration)) is not None:
             raise self._fail("$.leader", f"{problem}{where}")
 
-    def leader_path_problem(self, duration: float) -> str | None:
-        """Why the leader's path over a run of ``duration`` s leaves the positions the wire
-        carries (+-COORD_LIMIT, less the room its formation takes: max |xi| + R), or None. The
-        path: its start pose driven on its reference, the exact arc of eq. (2) over each step of
-        the grid its reference is checked on (where every frame would be dropped by every receiver,
-        and the run stall)."""
+    def leader_path(self, duration: float) -> tuple[np.ndarray, np.ndarray]:
+        """The leader's path over a run of ``duration`` s: its start pose driven on its reference,
+        the exact arc of eq. (2) over each step of the grid its reference is checked on
+        (:func:`probe_grid`); returns the grid's times (T,) and the positions (T, 2)."""
         t = probe_grid(duration)
         v_fun, w_fun = self.reference()
         v, w = v_fun(t[:-1]), w_fun(t[:-1])  # (finite: checked over the same grid)
@@ -309,7 +307,15 @@ class Scenario:
         x0, y0, theta0 = self.initial_poses[0]
         theta = theta0 + h * np.concatenate(([0.0], np.cumsum(w)))[:-1]  # heading at each step's start
         step = unicycle_step(np.column_stack((np.zeros_like(theta), np.zeros_like(theta), theta)), v, w, h)
-        xy = np.array([x0, y0]) + np.concatenate((np.zeros((1, 2)), np.cumsum(step[:, :2], axis=0)))
+        return t, np.array([x0, y0]) + np.concatenate((np.zeros((1, 2)), np.cumsum(step[:, :2], axis=0)))
+
+    def leader_path_problem(self, duration: float) -> str | None:
+        """Why the leader's path over a run of ``duration`` s leaves the positions the wire
+        carries (+-COORD_LIMIT, less the room its formation takes: max |xi| + R), or None. The
+        path: its start pose driven on its reference, the exact arc of eq. (2) over each step of
+        the grid its reference is checked on (where every frame would be dropped by every receiver,
+        and the run stall)."""
+        t, xy = self.leader_path(duration)
         room = float(np.hypot(*self.xi.T).max()) + self.spec.apf.R
         limit = COORD_LIMIT - room
         out = np.abs(xy).max(axis=1) > limit
@@ -374,12 +380,12 @@ class Scenario:
                 "commands unsaturated (up to the wire's 1e3); set them to your bases' limits (as "
                 "paper-experiment.toml does: v_max = 0.7, w_max = 3.141592653589793)")
 
-    def start_warnings(self, dt: float | None = None) -> list[str]:
+    def start_warnings(self, dt: float | None = None, duration: float | None = None) -> list[str]:
         """One line per start that is already a collision (two bodies closer than r) and per two
         followers given the same formation slot (the first WARNED_PAIRS of each, then a count), one
-        for slots closer than R, and one for observer
-        gains too high for the run's step ``dt`` (default the file's frame period): legal, since a
-        test may want them, but rarely meant."""
+        for slots closer than R, one for observer gains too high for the run's step ``dt``
+        (default the file's frame period), and one per obstacle on the leader's path over a run of
+        ``duration`` s (default the file's): legal, since a test may want them, but rarely meant."""
         poses, r = self.initial_poses, self.spec.apf.r
         names = ["the leader", *(f"follower {i}" for i in range(1, self.n_followers + 1))]
         others = names + [f"obstacle {oid}" for oid in self.obstacle_ids]
@@ -402,6 +408,31 @@ class Scenario:
             out.append(f"{self.source}: and {same.size - self.WARNED_PAIRS} more pairs of followers with the same xi")
         out += self._slot_warnings()
         out += self._observer_step_warnings(self.dt if dt is None else dt)
+        out += self._leader_obstacle_warnings(self.spec.duration_s if duration is None else duration)
+        return out
+
+    def _leader_obstacle_warnings(self, duration: float) -> list[str]:
+        """One line per obstacle (the first WARNED_PAIRS, then a count) that the leader's path
+        over the run passes within r of: the leader drives its reference and avoids nothing (only
+        the followers have the APF), so the run counts collisions there whatever the law does."""
+        if not self.spec.obstacles:
+            return []
+        t, xy = self.leader_path(duration)
+        r = self.spec.apf.r
+        obstacles = self.obstacle_positions.reshape(-1, 2)
+        k = np.empty(len(obstacles), dtype=np.intp)
+        closest = np.empty(len(obstacles))
+        for o, (ox, oy) in enumerate(obstacles):  # (one at a time: T is up to PROBE_POINTS_MAX)
+            d = np.hypot(xy[:, 0] - ox, xy[:, 1] - oy)
+            k[o] = int(d.argmin())
+            closest[o] = d[k[o]]
+        started_inside = np.hypot(*(obstacles - xy[0]).T) < r  # (warned about as a start already)
+        hit = np.flatnonzero((closest < r) & ~started_inside)
+        out = [f"{self.source}: the leader's path passes within r = {r:g} m of obstacle {self.obstacle_ids[o]} "
+               f"({closest[o]:.3g} m at t = {t[k[o]]:.2f} s): the leader drives its reference and avoids nothing, so "
+               "the run counts collisions there (move the obstacle or change $.leader)" for o in hit[:self.WARNED_PAIRS]]
+        if hit.size > self.WARNED_PAIRS:
+            out.append(f"{self.source}: and {hit.size - self.WARNED_PAIRS} more obstacles on the leader's path")
         return out
 
     def _observer_step_warnings(self, dt: float) -> list[str]:

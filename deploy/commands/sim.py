@@ -44,10 +44,10 @@ def main(args: argparse.Namespace) -> int:
     if scenario.spec.faults:
         print(f"formation sim: warning: {scenario.source}: its {len(scenario.spec.faults)} [[faults]] act only in "
               "the distributed fleet (`formation run`); the in-process simulation runs without them", file=sys.stderr)
-    for line in scenario.start_warnings(dt=args.dt):
-        print(f"formation sim: warning: {line}", file=sys.stderr)
     out = Path(args.out) if args.out else default_out(scenario.name)
     scenario.check_run(args.duration or scenario.spec.duration_s, args.dt or scenario.dt)  # before anything is made
+    for line in scenario.start_warnings(dt=args.dt, duration=args.duration):  # (the leader's path: once checked)
+        print(f"formation sim: warning: {line}", file=sys.stderr)
     common = dict(dt=args.dt, duration=args.duration, controller=args.controller, gain=args.gain)
     if args.batch:
         return _batch(scenario, args, out, common)

@@ -538,3 +538,24 @@ def test_many_colliding_starts_or_shared_slots_are_named_three_and_counted():
         "followers 1 and 2 have the same xi (-1.0", "followers 1 and 3 have the same xi (-1.0",
         "followers 2 and 3 have the same xi (-1.0"]
     assert sum("same xi" in line for line in lines) == 3  # (3 pairs: named, none counted)
+
+
+def test_an_obstacle_on_the_leaders_path_is_warned_about(tmp_path):
+    """The leader drives its reference and avoids nothing: an obstacle its path crosses is a
+    collision whatever the followers' law does (a ring of 6 with an obstacle on the leader's
+    S-curve counted 129 collision ticks, closest pair 0-o101, and nothing said so before the run)."""
+    straight = BASE.replace('v = "0.6 * tanh(t)"', 'v = "0.5"').replace('w = "0.5 * sin(pi * t / 4)"', 'w = "0"')
+    ahead = (2.0 + 2.0 * np.cos(0.6), 2.0 * np.sin(0.6))  # the leader at t = 4 s; 0.05 m up: 0.05 cos(0.6) off its line
+    text = straight + f"\n[[obstacles]]\nid = 107\nposition = [{ahead[0]:.4f}, {ahead[1] + 0.05:.4f}]\n"
+    sc = parse_scenario(text, "o.toml")
+    assert sc.start_warnings() == [
+        "o.toml: the leader's path passes within r = 0.165 m of obstacle 107 (0.0413 m at t = 4.06 s): the leader "
+        "drives its reference and avoids nothing, so the run counts collisions there (move the obstacle or change "
+        "$.leader)"]
+    assert sc.start_warnings(duration=3.0) == []  # a run over before the leader gets there
+    assert parse_scenario(straight, "ok.toml").start_warnings() == []
+    path = tmp_path / "o.toml"
+    path.write_text(text)
+    out = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(path), "--out", str(tmp_path / "r"),
+                          "--duration", "2", "--no-figures"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and "leader's path" not in out.stderr, out.stderr
