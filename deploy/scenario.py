@@ -232,8 +232,12 @@ class Scenario:
             raise self._fail("$.followers", f"follower ids must be 1..{n} once each, got {ids}")
         if not spec.apf.r < spec.apf.R:
             raise self._fail("$.apf.r", f"must be smaller than R={spec.apf.R}, got {spec.apf.r}")
-        if not spec.apf.gain_min <= spec.apf.gain_init <= spec.apf.gain_max:
-            raise self._fail("$.apf.gain_init", "must lie in [gain_min, gain_max]")
+        a = spec.apf
+        if not a.gain_min <= a.gain_max:
+            raise self._fail("$.apf.gain_max", f"must be at least gain_min = {a.gain_min:g}, got {a.gain_max:g}")
+        if not a.gain_min <= a.gain_init <= a.gain_max:
+            raise self._fail("$.apf.gain_init", f"must lie in [gain_min, gain_max] = [{a.gain_min:g}, {a.gain_max:g}], "
+                             f"got {a.gain_init:g}")
         for k, edge in enumerate(spec.graph.edges):
             for i in edge:
                 if not 1 <= i <= n:

@@ -31,6 +31,12 @@ BAD = {
     "toml-syntax": ('name = "x"\n[leader\n', r"TOML syntax: "),
     "code-in-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "__import__(1)"'), r"\$\.leader\.v: reference"),
     "r-above-R": (BASE.replace("r = 0.165", "r = 0.9"), r"\$\.apf\.r: must be smaller than R"),
+    # the bound that is wrong is named, with the values (it read "$.apf.gain_init: must lie in
+    # [gain_min, gain_max]" for a gain_max below the default gain_min, gain_init untouched)
+    "gain-max-below-min": (BASE.replace("gain_init = 1.0", "gain_init = 1.0\ngain_max = 0.05"),
+                           r"\$\.apf\.gain_max: must be at least gain_min = 0\.1, got 0\.05$"),
+    "gain-init-outside": (BASE.replace("gain_init = 1.0", "gain_init = 5.0"),
+                          r"\$\.apf\.gain_init: must lie in \[gain_min, gain_max\] = \[0\.1, 4\], got 5$"),
     "duplicate-follower": (BASE.replace("id = 3", "id = 2"), r"\$\.followers: follower ids must be 1\.\.3"),
     "singular-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "1 / (t - 0.5)"'),
                            r"\$\.leader\.v: reference .* is inf at t = 0\.500 s"),
