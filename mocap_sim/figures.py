@@ -18,7 +18,10 @@ _COLORS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 
 
 def _color(i: int) -> str:
-    return _COLORS[i % len(_COLORS)]
+    """Body i's colour (0 the leader, i the follower i): the leader's is its own, followers take
+    the other 9 in turn (cycling over all 10 put follower 10, 20, ... in the leader's blue, and a
+    12-follower ring's trajectories.png showed two leaders)."""
+    return _COLORS[0] if i == 0 else _COLORS[1 + (i - 1) % (len(_COLORS) - 1)]
 
 
 def _label(i: int) -> str:
@@ -26,8 +29,8 @@ def _label(i: int) -> str:
 
 
 def _follower_label(i: int, n: int, what: str = "follower") -> str | None:
-    """Legend label of follower i + 1 of n in a per-follower plot. Past 9 followers the 10 colours
-    repeat (follower 10 wears the leader's), so a legend naming each would name two curves of one
+    """Legend label of follower i + 1 of n in a per-follower plot. Past 9 followers the 9 followers'
+    colours repeat (follower 10 wears follower 1's), so a legend naming each would name two curves of one
     colour, and grow over the data (a 20-follower grid's covered its top panels): one entry then
     stands for them all."""
     if n < len(_COLORS):

@@ -171,3 +171,18 @@ def test_a_fleet_past_the_colour_cycle_gets_one_legend_entry_for_its_followers(t
         fig = _drawn(monkeypatch, figures.trajectories, run, tmp_path / "t.png")
         labels = [text.get_text() for text in fig.axes[0].get_legend().get_texts()]
         assert labels == ["leader", *expect, "slot (end)"]
+
+
+def test_no_follower_wears_the_leaders_colour_past_the_cycle(tmp_path, monkeypatch):
+    """10 colours in turn put follower 10 in the leader's blue: a 12-follower ring's
+    trajectories.png showed two "leader" paths. The leader keeps its colour; followers cycle
+    over the other 9 (followers 1-9 as before)."""
+    from deploy.generate import grid_scenario_toml
+
+    run = run_from_sim(simulate(parse_scenario(grid_scenario_toml(12, duration_s=0.5), "<grid-12>"), record=True))
+    fig = _drawn(monkeypatch, figures.trajectories, run, tmp_path / "t.png")
+    paths = [line for line in fig.axes[0].get_lines() if line.get_marker() in ("None", "", None)]
+    assert len(paths) == 1 + run.n_followers
+    assert [line.get_color() for line in paths[1:]].count(paths[0].get_color()) == 0
+    assert [figures._color(i) for i in range(10)] == figures._COLORS  # the paper's fleets look as before
+    assert figures._color(10) == figures._color(1)
