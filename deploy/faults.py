@@ -492,9 +492,14 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
     tel: dict[int, list[dict]] = {}
     for i in range(1, scenario.n_followers + 1):
         tel[i] = [m for _, m in topics.get(wire.telemetry_key(fleet, i), [])]
-    alive = [(ns / 1e9, m["name"], m["alive"]) for ns, m in topics.get(f"{wire.fleet_prefix(fleet)}/alive", [])]
     walls = np.array([f["wall"] for f in frames])
     stamps = np.array([f["stamp"] for f in frames])
+    # tokens that came or went after the run's last frame are none of its events: sim_of_wall
+    # would pin them to the last frame's time (a follower restarted at 26 s of a 35 s run, whose
+    # process came up only after the world had stopped, read "back after 8.94 s")
+    last_wall = float(walls[-1]) if walls.size else float("inf")
+    alive = [(ns / 1e9, m["name"], m["alive"]) for ns, m in topics.get(f"{wire.fleet_prefix(fleet)}/alive", [])
+             if ns / 1e9 <= last_wall]
 
     def sim_of_wall(w: float) -> float:
         return float(np.interp(w, walls, stamps)) if walls.size else float("nan")

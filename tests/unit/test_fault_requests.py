@@ -399,6 +399,39 @@ def test_the_fault_report_of_a_kill_for_good_then_a_restart(chain):
     assert (rows[2]["robot"], rows[2]["peer"]) == (None, None)
 
 
+def test_a_follower_whose_token_comes_back_after_the_last_frame_is_not_back_in_the_report(chain):
+    """A restarted follower that came up only after the world had stopped (9 s to start on a
+    loaded machine, a 35 s run) read "detected after 8.94 s", the last frame's time, and its kill
+    "back_after_s" 12.96: wall times past the last frame were pinned to it. It was never back."""
+    import numpy as np
+
+    from agents import wire
+    from deploy.faults import fault_report
+    from deploy.record import to_json_obj
+
+    dt, T = 0.01, 1000
+    t = np.arange(T) * dt
+    wall0 = 1000.0
+    frames = [{"seq": k, "stamp": k * dt, "wall": wall0 + k * dt, "bodies": []} for k in range(T)]
+    V = wire.PROTOCOL_VERSION
+
+    def event(fault, kind, phase, stamp, robot=-1):
+        msg = wire.FaultEvent(version=V, seq=0, stamp=stamp, wall=wall0 + stamp, fault=fault, kind=kind, phase=phase,
+                              robot=robot, peer=-1, detail="")
+        return (0, to_json_obj(msg))
+
+    fleet = chain.spec.fleet
+    topics = {
+        wire.fault_event_key(fleet): [event(0, "kill", "start", 2.0, 2), event(1, "restart", "start", 5.0, 2),
+                                      event(0, "kill", "end", 5.0, 2), event(1, "restart", "end", 5.0, 2)],
+        f"{wire.fleet_prefix(fleet)}/alive": [(int((wall0 + 2.012) * 1e9), {"name": "2", "alive": False}),
+                                              (int((wall0 + 10.2) * 1e9), {"name": "2", "alive": True})],
+    }
+    rows = {r["fault"]: r for r in fault_report(topics, chain, np.full(T, 0.005), np.full(T, 1.0), t, frames)}
+    assert rows[0]["liveliness_gone_ms"] == 12.0 and "back_after_s" not in rows[0]
+    assert rows[1]["detect_s"] is None and "back_after_s" not in rows[1]
+
+
 def test_formation_fault_without_a_router_is_one_error_line():
     """The one-shot command says only its error line (README: one line); the retry warning is for
     long-lived nodes, whose router may be restarting (next test)."""
