@@ -38,6 +38,7 @@ def _follower_label(i: int, n: int, what: str = "follower") -> str | None:
     return f"{what}s 1-{n} (colours repeat)" if i == 0 else None
 
 
+OFF_PLOT_NAMED = 6  # pairs off distances.png all along named one by one; more are counted in one entry
 PLOT_LIMIT = 1e9  # |value| drawn at most: a diverged run's 1e300 or inf broke matplotlib's axis ticks
 ERROR_FLOOR = 1e-12  # an error of exactly 0 drawn here on a log axis
 
@@ -220,13 +221,21 @@ def distances(run: RunData, path: Path) -> None:
     low = float(np.nanpercentile(d, 5)) if np.isfinite(d).any() else 0.0
     top = max(3 * run.R, low + run.R)
 
+    off = np.isfinite(closest) & (closest > top)  # (no distance at all: not "far")
+    # A few such pairs are named one by one (paper-avoidance has 4); more (a ring of 6 past 3
+    # obstacles had 17) would fill the legend with pairs nobody sees, squeeze the plot, and take
+    # the colours of pairs it draws: then one entry counts them and they take no colour.
+    collapse = int(off.sum()) > OFF_PLOT_NAMED
+
     def name(k: int) -> str:
-        if closest[k] <= top or not np.isfinite(closest[k]):  # (no distance at all: not "far")
+        if not off[k]:
             return labels[k]
         return f"{labels[k]} (> {top:.2f} m all along: off the plot)"
 
     for kind in (slice(0, n_robot_pairs), slice(n_robot_pairs, d.shape[1])):
         ks = np.arange(d.shape[1])[kind]
+        if collapse:
+            ks = ks[~off[ks]]
         shown = ks if len(ks) <= len(colours) else ks[np.argsort(closest[ks], kind="stable")[:len(colours)]]
         robots = kind.start == 0
         for k in ks:
@@ -238,6 +247,8 @@ def distances(run: RunData, path: Path) -> None:
                     label=name(k), zorder=2)
     if greyed:
         ax.plot([], [], lw=0.6, color="0.75", label="other pairs")
+    if collapse:
+        ax.plot([], [], lw=0, label=f"{int(off.sum())} pairs > {top:.2f} m all along: off the plot")
     best = run.closest_pair(pairs)
     if best is not None:
         name, t_best, d_best = best

@@ -186,3 +186,26 @@ def test_no_follower_wears_the_leaders_colour_past_the_cycle(tmp_path, monkeypat
     assert [line.get_color() for line in paths[1:]].count(paths[0].get_color()) == 0
     assert [figures._color(i) for i in range(10)] == figures._COLORS  # the paper's fleets look as before
     assert figures._color(10) == figures._color(1)
+
+
+def test_many_pairs_off_the_distance_plot_are_counted_in_one_entry(tmp_path, monkeypatch):
+    """A ring of 6 with 3 obstacles had 17 pairs over the axis all along, each named in the legend
+    ("1-o101 (> 1.80 m all along: off the plot)", ...): two columns that squeezed the plot to
+    half its width, and colours spent on pairs never drawn. Past 6, one entry counts them; the
+    colours go to pairs on the plot."""
+    from deploy.generate import grid_scenario_toml
+
+    text = grid_scenario_toml(6, duration_s=2.0) + "".join(
+        f"\n[[obstacles]]\nposition = [{x}, {y}]\n" for x, y in ((6.0, 6.0), (8.0, -6.0), (-9.0, 7.0)))
+    run = run_from_sim(simulate(parse_scenario(text, "<ring>"), record=True))
+    fig = _drawn(monkeypatch, figures.distances, run, tmp_path / "d.png")
+    ax = fig.axes[0]
+    top = ax.get_ylim()[1]
+    pairs = metrics.pair_distances(run.poses[..., :2], run.obstacles)
+    names = metrics.pair_labels(list(range(run.poses.shape[1])), run.obstacle_ids)
+    far = {name for k, name in enumerate(names) if np.nanmin(pairs[:, k]) > top}
+    assert len(far) > figures.OFF_PLOT_NAMED
+    labels = [text.get_text() for text in ax.get_legend().get_texts()]
+    assert not [x for x in labels if "all along: off the plot" in x and not x.startswith(f"{len(far)} pairs")]
+    assert f"{len(far)} pairs > {top:.2f} m all along: off the plot" in labels
+    assert not far & set(labels)
