@@ -38,6 +38,7 @@ def _follower_label(i: int, n: int, what: str = "follower") -> str | None:
     return f"{what}s 1-{n} (colours repeat)" if i == 0 else None
 
 
+FAULT_LABEL_GAP = 0.01  # of the run's span: faults starting closer than this share one label
 OFF_PLOT_NAMED = 6  # pairs off distances.png all along named one by one; more are counted in one entry
 PLOT_LIMIT = 1e9  # |value| drawn at most: a diverged run's 1e300 or inf broke matplotlib's axis ticks
 ERROR_FLOOR = 1e-12  # an error of exactly 0 drawn here on a log axis
@@ -112,9 +113,17 @@ def fault_spans(run: RunData) -> list[tuple[float, float, str]]:
 def _shade_faults(ax, run: RunData) -> None:
     """Grey bands over the faults' intervals, each named at its start, so a bump in a curve can be
     matched to the fault that made it."""
-    for k, (start, end, label) in enumerate(fault_spans(run)):
+    spans = fault_spans(run)
+    near = FAULT_LABEL_GAP * (float(run.t[-1] - run.t[0]) if len(run.t) > 1 else 1.0)
+    groups: list[tuple[float, list[str]]] = []  # faults starting together share one label: two texts
+    for k, (start, end, label) in enumerate(spans):  # at one t wrote over each other, unreadable
         ax.axvspan(start, max(end, start + 1e-3), color="0.5", alpha=0.15, lw=0, label="fault" if k == 0 else None)
-        ax.text(start, 0.98, label, transform=ax.get_xaxis_transform(), fontsize=6, va="top", rotation=90)
+        if groups and start - groups[-1][0] <= near:
+            groups[-1][1].append(label)
+        else:
+            groups.append((start, [label]))
+    for start, labels in groups:
+        ax.text(start, 0.98, ", ".join(labels), transform=ax.get_xaxis_transform(), fontsize=6, va="top", rotation=90)
 
 
 def criterion(run: RunData, path: Path) -> None:

@@ -174,6 +174,29 @@ def test_a_recorded_runs_faults_are_shaded_in_the_E_and_distance_figures(tmp_pat
     assert (tmp_path / "E.png").stat().st_size > 0 and (tmp_path / "d.png").stat().st_size > 0
 
 
+def test_faults_that_start_together_share_one_label(tmp_path):
+    """A fault sent with `formation fault` at the moment a plan's router restart started (both at
+    t = 12.00 s) had its name written over the other's: one unreadable smudge in criterion_E.png."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mocap_sim import figures
+
+    run = run_from_sim(simulate(parse_scenario(ONE_FOLLOWER.format(leader_theta=0.0), "one.toml"), record=True))
+    run.metrics["faults"] = [
+        {"fault": 0, "kind": "restart_router", "robot": None, "peer": None, "start_s": 0.5, "end_s": 0.6},
+        {"fault": 1, "kind": "drop_link", "robot": 1, "peer": 2, "start_s": 0.5, "end_s": 1.0},
+        {"fault": 2, "kind": "garbage", "robot": None, "peer": None, "start_s": 1.5, "end_s": None},
+    ]
+    fig, ax = plt.subplots()
+    figures._shade_faults(ax, run)
+    assert len(ax.patches) == 3
+    assert [t.get_text() for t in ax.texts] == ["#0 restart_router, #1 drop_link 1-2", "#2 garbage"]
+    plt.close(fig)
+
+
 def test_the_fault_table_names_each_target_and_null_stands_for_none():
     """faults.json and the printed table: a fault on the whole fleet or without a peer has
     robot / peer null (the wire's -1 is not shown to people)."""
