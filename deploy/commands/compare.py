@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -28,12 +29,16 @@ def _fmt(value, spec: str = ".2f") -> str:
 
 
 def main(args: argparse.Namespace) -> int:
+    from deploy.commands.sim import in_process_warnings
     from deploy.progress import Progress
     from deploy.scenario import load_scenario
     from mocap_sim.figures import compare_plot
     from mocap_sim.sim import simulate
 
     scenario = load_scenario(args.scenario)
+    scenario.check_run(args.duration or scenario.spec.duration_s, scenario.dt)  # before anything is made
+    for line in in_process_warnings(scenario, dt=None, duration=args.duration):  # (as `formation sim` says them)
+        print(f"formation compare: warning: {line}", file=sys.stderr)
     out = Path(args.out) if args.out else Path("runs") / f"compare-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     make_output_dir(out)
     rows = ["| controller | APF gain | settle time (s) | min distance (m) | collisions | max abs v (m/s) | max abs w (rad/s) | final E |",

@@ -30,6 +30,17 @@ def _warn(line: str) -> None:
     print(f"formation sim: warning: {line}", file=sys.stderr)
 
 
+def in_process_warnings(scenario, dt: float | None, duration: float | None) -> list[str]:
+    """The lines `formation sim` and `formation compare` warn with before they run: a fault plan
+    they leave out, and the scenario's start warnings (once its run is checked: the leader's path
+    over ``duration``)."""
+    out = []
+    if scenario.spec.faults:
+        out.append(f"{scenario.source}: its {len(scenario.spec.faults)} [[faults]] act only in the distributed fleet "
+                   "(`formation run`); the in-process simulation runs without them")
+    return out + scenario.start_warnings(dt=dt, duration=duration)
+
+
 def default_out(name: str) -> Path:
     return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
 
@@ -41,12 +52,9 @@ def main(args: argparse.Namespace) -> int:
     from mocap_sim.sim import simulate
 
     scenario = load_scenario(args.scenario)
-    if scenario.spec.faults:
-        print(f"formation sim: warning: {scenario.source}: its {len(scenario.spec.faults)} [[faults]] act only in "
-              "the distributed fleet (`formation run`); the in-process simulation runs without them", file=sys.stderr)
     out = Path(args.out) if args.out else default_out(scenario.name)
     scenario.check_run(args.duration or scenario.spec.duration_s, args.dt or scenario.dt)  # before anything is made
-    for line in scenario.start_warnings(dt=args.dt, duration=args.duration):  # (the leader's path: once checked)
+    for line in in_process_warnings(scenario, dt=args.dt, duration=args.duration):
         print(f"formation sim: warning: {line}", file=sys.stderr)
     common = dict(dt=args.dt, duration=args.duration, controller=args.controller, gain=args.gain)
     if args.batch:

@@ -565,3 +565,20 @@ def test_an_obstacle_on_the_leaders_path_is_warned_about(tmp_path):
     out = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(path), "--out", str(tmp_path / "r"),
                           "--duration", "2", "--no-figures"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and "leader's path" not in out.stderr, out.stderr
+
+
+def test_formation_compare_warns_as_formation_sim_does(tmp_path):
+    """`formation compare` ran a start that already collides, and a fault plan it leaves out,
+    without the warning lines `formation sim` gives for the same file."""
+    text = (BASE.replace("pose = [-1.5, 1.5, 1.0]", "pose = [2.0, 0.05, 1.0]")
+            + '\n[[faults]]\nat = 1.0\nkind = "drop_link"\nlink = [1, 2]\nduration = 1.0\n')
+    path = tmp_path / "w.toml"
+    path.write_text(text)
+    warned = {}
+    for command in ("sim", "compare"):
+        out = subprocess.run([sys.executable, "-m", "deploy.cli", command, str(path), "--out", str(tmp_path / command),
+                              "--duration", "0.05", *(["--no-figures"] if command == "sim" else [])],
+                             capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr
+        warned[command] = [line.split(": warning: ", 1)[1] for line in out.stderr.splitlines() if ": warning: " in line]
+    assert len(warned["sim"]) == 2 and warned["compare"] == warned["sim"]
