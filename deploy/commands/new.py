@@ -39,6 +39,9 @@ def main(args: argparse.Namespace) -> int:
     if not re.fullmatch(NAME_PATTERN, name):
         raise FormationError(f"--name: {name!r} is not a scenario name (letters, digits, '.', '-', '_', "
                              "at most 64, starting with a letter or digit)")
+    if args.duration < 1.0 / args.rate - 1e-9:  # (the file's check would name "$.duration_s" of no file)
+        raise FormationError(f"--duration: {args.duration:g} s is shorter than one frame period "
+                             f"({1.0 / args.rate:g} s at --rate {args.rate:g})")
     text = grid_scenario_toml(args.followers, spacing=args.spacing, duration_s=args.duration, rate_hz=args.rate,
                               seed=args.seed, name=name)
     apf = parse_scenario(text, f"<{name}>").spec.apf  # a bad combination (e.g. a name the schema refuses) fails here

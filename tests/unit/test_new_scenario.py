@@ -48,3 +48,13 @@ def test_a_small_generated_fleet_forms_up_without_collision(tmp_path):
     m = simulate(load_scenario(out)).metrics()
     assert m["collisions"] == 0
     assert m["settle_time_s"] is not None
+
+
+def test_a_duration_shorter_than_a_frame_is_named_as_the_option_given():
+    """`--duration 0.001` was refused as "<grid-3>: $.duration_s: ...", a file and field the user
+    never wrote: the line names the option (and --rate, whose period it is measured against)."""
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "new", "--followers", "3", "--duration", "0.001",
+                        "--rate", "50"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip() == ("formation new: error: --duration: 0.001 s is shorter than one frame period "
+                                "(0.02 s at --rate 50)")
