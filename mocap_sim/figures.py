@@ -39,6 +39,7 @@ def _follower_label(i: int, n: int, what: str = "follower") -> str | None:
 
 
 FAULT_LABEL_GAP = 0.01  # of the run's span: faults starting closer than this share one label
+FOLLOWERS_LEGEND_INSIDE = 3  # followers whose legend fits inside a panel (the paper's fleets)
 OFF_PLOT_NAMED = 6  # pairs off distances.png all along named one by one; more are counted in one entry
 PLOT_LIMIT = 1e9  # |value| drawn at most: a diverged run's 1e300 or inf broke matplotlib's axis ticks
 ERROR_FLOOR = 1e-12  # an error of exactly 0 drawn here on a log axis
@@ -178,6 +179,16 @@ def estimates(run: RunData, path: Path) -> None:
     _save(fig, path)
 
 
+def _follower_legend(ax, n: int) -> None:
+    """The per-follower legend of a column of panels: inside the top panel for the paper's few
+    followers, beside it for 4 to 9, whose 4-9 rows covered the top panel's curves (a tree of 8's
+    e_x panel hid the middle of the run), and inside again past 9 (one entry)."""
+    if FOLLOWERS_LEGEND_INSIDE < n < len(_COLORS):
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    else:
+        ax.legend(fontsize=7)
+
+
 def formation_errors(run: RunData, path: Path) -> None:
     """e_x, e_y, e_theta of every follower (Figs. 9, 13)."""
     e = _plottable(metrics.formation_errors(run.poses, run.xi))
@@ -187,7 +198,7 @@ def formation_errors(run: RunData, path: Path) -> None:
             ax.plot(run.t, e[:, i, k], color=_color(i + 1), label=_follower_label(i, run.n_followers))
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
+    _follower_legend(axes[0], run.n_followers)
     axes[0].set_title(f"{run.name}: formation errors")
     axes[-1].set_xlabel("t (s)")
     _save(fig, path)
@@ -202,7 +213,7 @@ def input_errors(run: RunData, path: Path) -> None:
             ax.plot(run.t, errors[:, i, k], color=_color(i + 1), label=_follower_label(i, run.n_followers))
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
+    _follower_legend(axes[0], run.n_followers)
     axes[0].set_title(f"{run.name}: input errors")
     axes[-1].set_xlabel("t (s)")
     _save(fig, path)

@@ -209,3 +209,19 @@ def test_many_pairs_off_the_distance_plot_are_counted_in_one_entry(tmp_path, mon
     assert not [x for x in labels if "all along: off the plot" in x and not x.startswith(f"{len(far)} pairs")]
     assert f"{len(far)} pairs > {top:.2f} m all along: off the plot" in labels
     assert not far & set(labels)
+
+
+def test_a_legend_of_4_to_9_followers_stands_beside_the_panels(tmp_path, monkeypatch):
+    """formation_errors.png and input_errors.png put a legend of 8 rows inside their top panel,
+    over the curves (a tree of 8 followers' e_x hid the middle of its run): beside it now, and
+    inside, as before, for the paper's 2 or 3 followers."""
+    from deploy.generate import grid_scenario_toml
+
+    for n, beside in ((3, False), (8, True)):
+        run = run_from_sim(simulate(parse_scenario(grid_scenario_toml(n, duration_s=0.5), f"<grid-{n}>"), record=True))
+        for draw in (figures.formation_errors, figures.input_errors):
+            fig = _drawn(monkeypatch, draw, run, tmp_path / "f.png")
+            fig.canvas.draw()
+            legend = fig.axes[0].get_legend().get_window_extent()
+            panel = fig.axes[0].get_window_extent()
+            assert (legend.x0 >= panel.x1) == beside, (n, draw.__name__)
