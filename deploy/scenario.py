@@ -666,6 +666,8 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         assert m is not None  # the pattern matches any string
         path = m.group("path") or "$"
         msg = _one_line(m.group("msg"))
+        if (unknown := re.fullmatch(r"Object contains unknown field `(.*)`", msg)) is not None:
+            msg += _field_hint(path, unknown.group(1))
         if msg.startswith("Invalid enum value") and (allowed := _allowed_values(path)):
             msg += f" (one of {', '.join(repr(v) for v in allowed)})"
         for pattern, words in PATTERN_WORDS.items():
@@ -690,13 +692,18 @@ def _short_repr(value: object, limit: int = 40) -> str:
     return text if len(text) <= limit else f"{text[:limit - 3]}..."
 
 
-def _allowed_values(path: str) -> tuple | None:
-    """The values a Literal field at a validation error's path (``$.controller.name``,
-    ``$.faults[0].kind``) allows, or None when the path does not lead to one."""
+def _type_at(path: str) -> object | None:
+    """The schema type at a validation error's path (``$.controller.name``, ``$.faults[0]``),
+    lists and optionals unwrapped, or None when the path does not lead to one."""
     tp: object = ScenarioSpec
-    for name, _index in re.findall(r"\.(\w+)|\[(\d+)\]", path):
+
+    def unwrap(tp: object) -> object:
         while typing.get_origin(tp) in (list, tuple, typing.Union, types.UnionType):
             tp = next((a for a in typing.get_args(tp) if a is not type(None)), None)
+        return tp
+
+    for name, _index in re.findall(r"\.(\w+)|\[(\d+)\]", path):
+        tp = unwrap(tp)
         if not name:
             continue
         try:
@@ -706,7 +713,28 @@ def _allowed_values(path: str) -> tuple | None:
         if name not in fields:
             return None
         tp = fields[name]
+    return tp if typing.get_origin(tp) is Literal else unwrap(tp)
+
+
+def _allowed_values(path: str) -> tuple | None:
+    """The values a Literal field at a validation error's path (``$.controller.name``,
+    ``$.faults[0].kind``) allows, or None when the path does not lead to one."""
+    tp = _type_at(path)
     return typing.get_args(tp) if typing.get_origin(tp) is Literal else None
+
+
+def _field_hint(path: str, unknown: str) -> str:
+    """What a table at ``path`` takes instead of its unknown field: the name it looks like
+    (`kapa_v`: `kappa_v`), else every field's name ("" when the path leads to no table)."""
+    import difflib
+
+    try:
+        names = [f.name for f in msgspec.structs.fields(_type_at(path))]
+    except TypeError:
+        return ""
+    if close := difflib.get_close_matches(unknown, names, n=1, cutoff=0.6):
+        return f" (did you mean `{close[0]}`?)"
+    return f" (it takes {', '.join(names)})"
 
 
 MAX_FILE_BYTES = 1 << 20  # a scenario is a few kB; more is not a scenario

@@ -23,6 +23,16 @@ BASE = (Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / "paper-fo
 
 BAD = {
     "unknown-field": (BASE.replace("alpha = 1.0", "alpha = 1.0\nalhpa = 2.0"), r"\$\.controller: .*unknown field `alhpa`"),
+    # a typo is answered with the name it looks like, else with the names the table takes
+    "typo-in-a-table": (BASE.replace("kappa_v = 1.5", "kapa_v = 1.5"),
+                        r"\$\.observer: Object contains unknown field `kapa_v` \(did you mean `kappa_v`\?\)$"),
+    "typo-in-a-section": (BASE.replace("[controller]", "[controler]"),
+                          r"\$: Object contains unknown field `controler` \(did you mean `controller`\?\)$"),
+    "typo-in-a-follower": (BASE.replace("xi = [-1.5, 0.75]", "xii = [-1.5, 0.75]"),
+                           r"\$\.followers\[1\]: Object contains unknown field `xii` \(did you mean `xi`\?\)$"),
+    "unlike-any-field": (BASE.replace("rate_hz = 100.0", "rate_hz = 100.0\nzzz = 3"),
+                         r"\$\.mocap: Object contains unknown field `zzz` \(it takes rate_hz, noise_xy_m, "
+                         r"noise_theta_rad, latency_frames, dropout, seed\)$"),
     "negative-gain": (BASE.replace("kappa_v = 1.5", "kappa_v = -1.5"), r"\$\.observer\.kappa_v: Expected `float` > 0"),
     "disconnected-graph": (BASE.replace("edges = [[1, 2], [2, 3]]", "edges = [[1, 2]]"),
                            r"\$\.graph: follower 3 cannot reach the leader"),
