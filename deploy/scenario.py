@@ -412,16 +412,35 @@ class Scenario:
             out.append(f"{self.source}: and {same.size - self.WARNED_PAIRS} more pairs of followers with the same xi")
         out += self._slot_warnings()
         out += self._observer_step_warnings(self.dt if dt is None else dt)
-        out += self._leader_obstacle_warnings(self.spec.duration_s if duration is None else duration)
+        if self.spec.obstacles:
+            path = self.leader_path(self.spec.duration_s if duration is None else duration)
+            out += self._leader_obstacle_warnings(*path)
+            out += self._end_slot_warnings(*path)
         return out
 
-    def _leader_obstacle_warnings(self, duration: float) -> list[str]:
+    def _end_slot_warnings(self, t: np.ndarray, xy: np.ndarray) -> list[str]:
+        """One line per formation slot (p_L + Xi_i where the leader's path ends, after ``duration``
+        s) within R of an obstacle (the first WARNED_PAIRS, then a count): the APF keeps its
+        follower off it, so E(t) may not settle (a slot passing an obstacle on the way is the
+        scenario's business; the one the run ends on decides its final E and settle time).
+        ``t``, ``xy``: the leader's path over the run (:meth:`leader_path`)."""
+        R = self.spec.apf.R
+        slots = xy[-1] + self.xi  # (N, 2)
+        d = np.linalg.norm(slots[:, None, :] - self.obstacle_positions.reshape(-1, 2)[None], axis=-1)  # (N, O)
+        i, o = np.nonzero(d < R)
+        out = [f"{self.source}: the slot of follower {i[k] + 1} where the run ends (t = {t[-1]:g} s) is {d[i[k], o[k]]:.3g} "
+               f"m from obstacle {self.obstacle_ids[o[k]]}, inside R = {R:g} m: the APF keeps follower {i[k] + 1} off "
+               "it, so E(t) may not settle (move the obstacle, $.followers.xi or $.leader)"
+               for k in range(min(len(i), self.WARNED_PAIRS))]
+        if len(i) > self.WARNED_PAIRS:
+            out.append(f"{self.source}: and {len(i) - self.WARNED_PAIRS} more slots inside R of an obstacle at the end")
+        return out
+
+    def _leader_obstacle_warnings(self, t: np.ndarray, xy: np.ndarray) -> list[str]:
         """One line per obstacle (the first WARNED_PAIRS, then a count) that the leader's path
         over the run passes within r of: the leader drives its reference and avoids nothing (only
-        the followers have the APF), so the run counts collisions there whatever the law does."""
-        if not self.spec.obstacles:
-            return []
-        t, xy = self.leader_path(duration)
+        the followers have the APF), so the run counts collisions there whatever the law does.
+        ``t``, ``xy``: the leader's path over the run (:meth:`leader_path`)."""
         r = self.spec.apf.r
         obstacles = self.obstacle_positions.reshape(-1, 2)
         k = np.empty(len(obstacles), dtype=np.intp)

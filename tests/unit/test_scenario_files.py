@@ -592,3 +592,17 @@ def test_formation_compare_warns_as_formation_sim_does(tmp_path):
         assert out.returncode == 0, out.stderr
         warned[command] = [line.split(": warning: ", 1)[1] for line in out.stderr.splitlines() if ": warning: " in line]
     assert len(warned["sim"]) == 2 and warned["compare"] == warned["sim"]
+
+
+def test_a_slot_that_ends_inside_R_of_an_obstacle_is_warned_about():
+    """An offset that puts a follower's slot on an obstacle where the run ends was run without
+    a word: the APF keeps the follower off it, so E(t) may not settle."""
+    straight = BASE.replace('v = "0.6 * tanh(t)"', 'v = "0.5"').replace('w = "0.5 * sin(pi * t / 4)"', 'w = "0"')
+    end = np.array([2.0 + 20.0 * np.cos(0.6), 20.0 * np.sin(0.6)])  # the leader after the file's 40 s
+    slot_3 = end + (-1.5, -0.75)
+    text = straight + f"\n[[obstacles]]\nposition = [{slot_3[0]:.4f}, {slot_3[1] + 0.3:.4f}]\n"
+    sc = parse_scenario(text, "s.toml")
+    assert sc.start_warnings() == [
+        "s.toml: the slot of follower 3 where the run ends (t = 40 s) is 0.3 m from obstacle 100, inside R = 0.6 m: "
+        "the APF keeps follower 3 off it, so E(t) may not settle (move the obstacle, $.followers.xi or $.leader)"]
+    assert sc.start_warnings(duration=30.0) == []  # the leader, and its formation, are elsewhere by then
