@@ -101,6 +101,10 @@ class MocapNode:
         self.missed: dict[int, int] = {r: 0 for r in self.robot_ids}
         self.absent: dict[int, int] = {r: 0 for r in self.robot_ids}  # ticks with its token gone, unanswered
         self.answered: dict[int, int] = {r: 0 for r in self.robot_ids}
+        # steps a live robot stood still for want of a command answering one of the last
+        # cmd_timeout_frames frames (late beyond them, or none): "missed" counts late commands too,
+        # and a run whose leader stood still in 97 % of its steps read only "late"
+        self.stopped: dict[int, int] = {r: 0 for r in self.robot_ids}
         self.paused_frames = 0  # frames published paused (counted in `tick`, answered by none)
         # Holds (lockstep with the launcher, `--hold-for-faults`): the world pauses at the first frame
         # at or after each fault of the plan, and again `duration` after it, until the launcher,
@@ -247,6 +251,8 @@ class MocapNode:
                         msg = None  # too old: the robot stops
                 if msg is not None:
                     v[r], w[r] = msg.v, msg.w
+                elif str(r) in self.presence:  # (a killed or partitioned robot is "absent")
+                    self.stopped[r] += 1
                 self.applied_seq[r] = -1 if msg is None else msg.seq
         return v, w
 
@@ -367,6 +373,7 @@ class MocapNode:
             robots[str(r)] = {
                 "answered": self.answered[r], "missed": self.missed[r], "absent": self.absent[r], "ticks": self.tick,
                 "missed_ratio": self.missed[r] / max(running, 1),
+                "stopped": self.stopped[r], "stopped_ratio": self.stopped[r] / max(running, 1),
                 "p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
                 "p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
             }
@@ -376,8 +383,10 @@ class MocapNode:
             "p50_ms": float(np.percentile(every, 50)) if every.size else None,
             "p99_ms": float(np.percentile(every, 99)) if every.size else None,
             "missed_ratio": missed / max(1, running * len(self.robot_ids)),
+            "stopped_ratio": sum(self.stopped.values()) / max(1, running * len(self.robot_ids)),
         }
         return {"ticks": self.tick, "paused_frames": self.paused_frames, "sim_time_s": self.t,
+                "cmd_timeout_frames": self.cmd_timeout_frames,
                 "min_distance_m": self.min_distance if self.min_distance < math.inf else None,
                 "collision_frames": self.collision_frames, "robots": robots, "all": overall,
                 "rejected": self.inbox.total_rejected + self.ctl_inbox.total_rejected}

@@ -176,3 +176,43 @@ def test_commands_on_keys_of_no_robot_of_the_world_are_counted_and_logged(scenar
     assert sum("robot/01/cmd" in r.getMessage() for r in caplog.records) == 1
     node.on_cmd(_Ctl(wire.cmd_key(fleet, 1), cmd(1)))
     assert node.cmd[1].v == 0.5 and node.stats()["rejected"] == 3
+
+
+def test_steps_a_live_robot_stood_still_for_want_of_a_fresh_command_are_counted(scenarios_dir):
+    """At --speed 10 the leader's commands came 12 frames late: the world stopped it in 920 of
+    951 steps, and mocap-stats.json and the end of `formation run` said only that 97 % of the
+    commands were late (its obstacle on the path was never reached: min distance 0.818 m, not
+    0.058). Such steps are counted per robot; a robot without its token is absent, not stopped."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = mocap_process.MocapNode(sc)
+    key = wire.cmd_key(sc.spec.fleet, 1)
+    node.presence.alive.update({"0", "1", "2"})  # follower 3 is down
+
+    def command(seq):
+        msg = wire.Command(version=wire.PROTOCOL_VERSION, sender=1, seq=seq, stamp=seq * 0.01, wall=0.0, v=0.1,
+                           w=0.0, frame_wall=0.0)
+        node.on_cmd(_Ctl(key, msg))
+
+    node.tick = 10
+    command(9)
+    node.commands_for_step()  # robot 1 moves; 0 and 2 have no command; 3 has no token
+    node.tick = 14  # robot 1's command answers frame 9: more than 3 frames old
+    node.commands_for_step()
+    stats = node.stats()["robots"]
+    assert [stats[str(r)]["stopped"] for r in range(4)] == [2, 1, 2, 0]
+
+
+def test_the_end_of_a_run_says_when_robots_stood_still(capsys):
+    """The launcher's note names the share of steps the robots stood still and the worst robot."""
+    from deploy.launch import Launcher
+
+    launcher = Launcher.__new__(Launcher)
+    launcher.args = type("A", (), {"lockstep": False})()
+    stats = {"all": {"missed_ratio": 0.97}, "cmd_timeout_frames": 3,
+             "robots": {"0": {"stopped_ratio": 0.96}, "1": {"stopped_ratio": 0.5}}}
+    launcher._late_commands_note(stats)
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1] == ("note: with no command from the last 3 frames the robots stood still in 73 % of their steps "
+                        "(the leader in 96 %): their motion is not the scenario's; a lower --speed gets closer")
+    launcher._late_commands_note({"all": {"missed_ratio": 0.5}, "robots": {"0": {"missed": 3}}})  # an older mocap's
+    assert len(capsys.readouterr().out.splitlines()) == 1
