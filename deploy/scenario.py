@@ -412,10 +412,30 @@ class Scenario:
             out.append(f"{self.source}: and {same.size - self.WARNED_PAIRS} more pairs of followers with the same xi")
         out += self._slot_warnings()
         out += self._observer_step_warnings(self.dt if dt is None else dt)
+        out += self._reference_limit_warnings(self.spec.duration_s if duration is None else duration)
         if self.spec.obstacles:
             path = self.leader_path(self.spec.duration_s if duration is None else duration)
             out += self._leader_obstacle_warnings(*path)
             out += self._end_slot_warnings(*path)
+        return out
+
+    def _reference_limit_warnings(self, duration: float) -> list[str]:
+        """One line per reference input (v, w) that goes beyond the followers' actuator limit over
+        a run of ``duration`` s: the leader drives its reference unsaturated, and a follower keeps a
+        world-frame offset only at the leader's own speeds, so the saturated followers fall behind
+        (their slots run away from them)."""
+        t = probe_grid(duration)
+        c = self.spec.controller
+        out = []
+        for name, fun, limit, unit in zip(("v", "w"), self.reference(), (c.v_max, c.w_max), ("m/s", "rad/s"),
+                                          strict=True):
+            values = np.abs(fun(t))  # (finite: checked over the same grid)
+            over = values > limit
+            if over.any():
+                out.append(f"{self.source}: $.leader.{name}: the leader's reference goes above [controller] {name}_max = "
+                           f"{limit:g} {unit} from t = {t[int(np.argmax(over))]:.2f} s (up to |{name}| = "
+                           f"{values.max():.3g}): the leader is not saturated, its followers are, so they cannot keep "
+                           "their slots")
         return out
 
     def _end_slot_warnings(self, t: np.ndarray, xy: np.ndarray) -> list[str]:

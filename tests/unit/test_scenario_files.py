@@ -606,3 +606,17 @@ def test_a_slot_that_ends_inside_R_of_an_obstacle_is_warned_about():
         "s.toml: the slot of follower 3 where the run ends (t = 40 s) is 0.3 m from obstacle 100, inside R = 0.6 m: "
         "the APF keeps follower 3 off it, so E(t) may not settle (move the obstacle, $.followers.xi or $.leader)"]
     assert sc.start_warnings(duration=30.0) == []  # the leader, and its formation, are elsewhere by then
+
+
+def test_a_reference_beyond_the_actuator_limits_is_warned_about():
+    """The leader drives its reference unsaturated; followers keep a world-frame offset only at
+    the leader's own speeds, so saturated ones fall behind (a ring of 6 with v = 0.9 tanh(t/2) and
+    v_max = 0.5 ended at E = 2.8e3), and nothing said why."""
+    limited = BASE.replace("v_max = inf", "v_max = 0.5").replace("w_max = inf", "w_max = 0.4")  # 0.6 tanh(t), 0.5 sin(pi t / 4): above from t = atanh(5/6), 4 asin(0.8) / pi
+    sc = parse_scenario(limited, "l.toml")
+    assert sc.start_warnings() == [
+        "l.toml: $.leader.v: the leader's reference goes above [controller] v_max = 0.5 m/s from t = 1.20 s (up to "
+        "|v| = 0.6): the leader is not saturated, its followers are, so they cannot keep their slots",
+        "l.toml: $.leader.w: the leader's reference goes above [controller] w_max = 0.4 rad/s from t = 1.18 s (up to "
+        "|w| = 0.5): the leader is not saturated, its followers are, so they cannot keep their slots"]
+    assert parse_scenario(BASE, "ok.toml").start_warnings() == []  # unsaturated
