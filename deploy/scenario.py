@@ -388,8 +388,10 @@ class Scenario:
         """One line per start that is already a collision (two bodies closer than r) and per two
         followers given the same formation slot (the first WARNED_PAIRS of each, then a count), one
         for slots closer than R, one for observer gains too high for the run's step ``dt``
-        (default the file's frame period), and one per obstacle on the leader's path over a run of
-        ``duration`` s (default the file's): legal, since a test may want them, but rarely meant."""
+        (default the file's frame period), and, over a run of ``duration`` s (default the file's),
+        one per reference input beyond the actuator limits, per obstacle on the leader's path and
+        per slot ending within R of an obstacle: legal, since a test may want them, but rarely
+        meant."""
         poses, r = self.initial_poses, self.spec.apf.r
         names = ["the leader", *(f"follower {i}" for i in range(1, self.n_followers + 1))]
         others = names + [f"obstacle {oid}" for oid in self.obstacle_ids]
@@ -439,8 +441,8 @@ class Scenario:
         return out
 
     def _end_slot_warnings(self, t: np.ndarray, xy: np.ndarray) -> list[str]:
-        """One line per formation slot (p_L + Xi_i where the leader's path ends, after ``duration``
-        s) within R of an obstacle (the first WARNED_PAIRS, then a count): the APF keeps its
+        """One line per formation slot (p_L + Xi_i where the leader's path ends) within R of an
+        obstacle (the first WARNED_PAIRS, then a count): the APF keeps its
         follower off it, so E(t) may not settle (a slot passing an obstacle on the way is the
         scenario's business; the one the run ends on decides its final E and settle time).
         ``t``, ``xy``: the leader's path over the run (:meth:`leader_path`)."""
