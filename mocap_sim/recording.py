@@ -44,13 +44,20 @@ class RecordingError(ValueError):
 log = logging.getLogger("formation.recording")
 
 
+# One decoder for every message: msgspec shares the dict keys it decodes (short ASCII keys come
+# from a cache), where json.loads made each message's own copies. A recording's messages are all
+# kept (load_recording), so that was most of a report's memory: 3.6 KB a telemetry message against
+# 2.2 KB (a 25-minute recording of a 6-follower fleet at 50 Hz: 1.6 million messages).
+_json_decode = msgspec.json.Decoder().decode
+
+
 def _checked(topic: str, data: bytes):
     """A recorded message as its JSON object if it is what the wire carries on ``topic`` (the
     recorder wrote it from a checked message; a file written otherwise may hold anything), else
     None. Topics that are not wire keys (the liveliness log) are kept as JSON."""
     try:
-        obj = json.loads(data)
-    except (ValueError, RecursionError):  # (nested deeper than the parser goes)
+        obj = _json_decode(data)
+    except (ValueError, RecursionError):  # (msgspec.DecodeError is a ValueError; nested too deep)
         return None
     kinds = _key_types(topic)
     if kinds is None:
