@@ -22,7 +22,6 @@ import logging
 import math
 import threading
 import time
-from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +37,33 @@ from mocap_sim.world import MocapModel, World
 log = logging.getLogger("formation.mocap")
 
 FRAME_WALL_KEPT = 200  # ticks whose publication time is kept, to time late commands too
-LATENCY_KEPT = 200_000  # latency samples kept per robot for the statistics (the newest: ~33 min at 100 Hz)
+# Latency samples kept for the statistics, shared by the fleet's robots (the newest of each): 200,000
+# a robot (~33 min at 100 Hz) for a fleet of 7 (6 followers), 2,794 (28 s) for 500 followers. As
+# 8-byte floats, 11 MiB at most; it was 200,000 a robot in a deque of Python floats (32 bytes a
+# sample): 43 MiB for 7 robots, 3.1 GiB for a fleet of 500, reached after half an hour.
+LATENCY_KEPT = 1_400_000
+LATENCY_KEPT_MIN = 1_000  # per robot, whatever the fleet size (1000 robots: 8 MiB)
+
+
+class LatencyWindow:
+    """The newest ``size`` latency samples (ms) of one robot, as float64 in a ring (its order is
+    lost: percentiles do not need it). Memory is taken as samples come (np.empty)."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._ring = np.empty(size, dtype=np.float64)
+        self._n = 0
+
+    def append(self, x: float) -> None:
+        self._ring[self._n % self.size] = x
+        self._n += 1
+
+    def values(self) -> np.ndarray:
+        """The samples kept, (min(n, size),), oldest first only until the ring wraps."""
+        return self._ring[:min(self._n, self.size)]
+
+    def __len__(self) -> int:
+        return min(self._n, self.size)
 
 
 class WorldOutOfRange(RuntimeError):
@@ -97,7 +122,8 @@ class MocapNode:
         self.run_first_tick = 0  # the first frame of the run going on (tick numbers run on across a reset)
         self.t = 0.0
         self.frame_wall: dict[int, float] = {}
-        self.latency_ms: dict[int, deque[float]] = {r: deque(maxlen=LATENCY_KEPT) for r in self.robot_ids}
+        kept = max(LATENCY_KEPT_MIN, LATENCY_KEPT // len(self.robot_ids))
+        self.latency_ms: dict[int, LatencyWindow] = {r: LatencyWindow(kept) for r in self.robot_ids}
         self.missed: dict[int, int] = {r: 0 for r in self.robot_ids}
         self.absent: dict[int, int] = {r: 0 for r in self.robot_ids}  # ticks with its token gone, unanswered
         self.answered: dict[int, int] = {r: 0 for r in self.robot_ids}
@@ -363,14 +389,14 @@ class MocapNode:
         robots = {}
         running = self.tick - self.paused_frames  # the frames a robot was to answer
         for r in self.robot_ids:
-            lat = np.array(self.latency_ms[r])
+            lat = self.latency_ms[r].values()
             robots[str(r)] = {
                 "answered": self.answered[r], "missed": self.missed[r], "absent": self.absent[r], "ticks": self.tick,
                 "missed_ratio": self.missed[r] / max(running, 1),
                 "p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
                 "p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
             }
-        every = np.concatenate([np.array(v) for v in self.latency_ms.values()] or [np.zeros(0)])
+        every = np.concatenate([v.values() for v in self.latency_ms.values()] or [np.zeros(0)])
         missed = sum(self.missed.values())
         overall = {
             "p50_ms": float(np.percentile(every, 50)) if every.size else None,

@@ -176,3 +176,33 @@ def test_commands_on_keys_of_no_robot_of_the_world_are_counted_and_logged(scenar
     assert sum("robot/01/cmd" in r.getMessage() for r in caplog.records) == 1
     node.on_cmd(_Ctl(wire.cmd_key(fleet, 1), cmd(1)))
     assert node.cmd[1].v == 0.5 and node.stats()["rejected"] == 3
+
+
+def test_the_latency_statistics_keep_a_bounded_number_of_samples_for_the_whole_fleet():
+    """The latency samples of mocap-stats.json are the newest of each robot, within one budget
+    for the fleet: 200,000 a robot whatever the fleet size held 3.1 GiB of Python floats for 500
+    followers once half an hour had passed (0.6 MiB a minute for 7 robots at 50 Hz, measured)."""
+    from deploy.generate import grid_scenario_toml
+    from deploy.scenario import parse_scenario
+
+    node = mocap_process.MocapNode(parse_scenario(grid_scenario_toml(500)))
+    windows = node.latency_ms.values()
+    assert sum(w.size for w in windows) <= mocap_process.LATENCY_KEPT
+    assert min(w.size for w in windows) >= mocap_process.LATENCY_KEPT_MIN
+    w = node.latency_ms[3]
+    for k in range(3 * w.size):  # the oldest go first: the statistics are those of the newest samples
+        w.append(float(k))
+    lat = w.values()
+    assert lat.dtype == np.float64 and lat.shape == (w.size,) and lat.min() == 2 * w.size
+    stats = node.stats()["robots"]["3"]
+    assert stats["p50_ms"] == pytest.approx(np.percentile(np.arange(2 * w.size, 3 * w.size), 50))
+    assert node.stats()["robots"]["4"]["p50_ms"] is None
+
+
+def test_a_fleet_of_6_followers_keeps_200000_latency_samples_a_robot():
+    """As many as before the budget was shared (about 33 minutes at 100 Hz)."""
+    from deploy.generate import grid_scenario_toml
+    from deploy.scenario import parse_scenario
+
+    node = mocap_process.MocapNode(parse_scenario(grid_scenario_toml(6)))
+    assert {w.size for w in node.latency_ms.values()} == {200_000}
