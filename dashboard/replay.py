@@ -170,7 +170,8 @@ def _from_robot(msg: object, robot: int) -> bool:
 
 def load_replay(path: str | Path):
     """(scenario, events) of a recording (see :func:`mocap_sim.recording.load_recording`)."""
-    from mocap_sim.recording import load_recording
+    from mocap_sim.recording import collector_paused, load_recording
 
-    scenario, topics = load_recording(path)
-    return scenario, events_from_topics(topics)
+    with collector_paused():
+        scenario, topics = load_recording(path)
+        return scenario, events_from_topics(topics)

@@ -13,8 +13,9 @@ through the same code as `formation sim`.
 
 from __future__ import annotations
 
+import contextlib
 import functools
-import json
+import gc
 import logging
 import struct
 import typing
@@ -46,8 +47,9 @@ log = logging.getLogger("formation.recording")
 
 # One decoder for every message: msgspec shares the dict keys it decodes (short ASCII keys come
 # from a cache), where json.loads made each message's own copies. A recording's messages are all
-# kept (load_recording), so that was most of a report's memory: 3.6 KB a telemetry message against
-# 2.2 KB (a 25-minute recording of a 6-follower fleet at 50 Hz: 1.6 million messages).
+# kept (load_recording), so that was most of a report's memory: 3.8 KB a telemetry message against
+# 2.3 KB (a 25-minute recording of a 6-follower fleet at 50 Hz, 115 MB, 1.1 million messages: 2.9
+# GB to report, 2.0 GB since).
 _json_decode = msgspec.json.Decoder().decode
 
 
@@ -112,12 +114,33 @@ def _struct_item(tp) -> type[msgspec.Struct] | None:
     return None
 
 
+@contextlib.contextmanager
+def collector_paused():
+    """No garbage collection inside (it is turned on again after, if it was on). A recording's
+    messages are millions of small dicts and lists, kept until the run is rebuilt, that make no
+    reference cycles; each of the collector's full passes walked them all, for nothing: of a
+    25-minute recording's 64 s of loading and rebuilding (1.1 million messages, 28 passes), 18 s."""
+    was_on = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_on:
+            gc.enable()
+
+
 def load_recording(path: str | Path, rejected: dict[str, int] | None = None
                    ) -> tuple[Scenario, dict[str, list[tuple[int, dict]]]]:
     """The scenario stored in a recording and its messages by topic: [(log_time_ns, obj)].
 
     A message that is not what the wire carries on its topic (a file not written by the
     recorder, or damaged) is left out, logged, and counted by topic into ``rejected``."""
+    with collector_paused():
+        return _load_recording(path, rejected)
+
+
+def _load_recording(path: str | Path, rejected: dict[str, int] | None
+                    ) -> tuple[Scenario, dict[str, list[tuple[int, dict]]]]:
     path = Path(path)
     topics: dict[str, list[tuple[int, dict]]] = {}
     scenario_text = None
@@ -191,8 +214,9 @@ def frames_taken(items: list[tuple[int, dict]]) -> tuple[list[tuple[int, dict]],
 
 def run_from_recording(path: str | Path) -> RunData:
     rejected: dict[str, int] = {}
-    sc, topics = load_recording(path, rejected)
-    run = run_from_topics(sc, topics, str(path))
+    with collector_paused():
+        sc, topics = load_recording(path, rejected)
+        run = run_from_topics(sc, topics, str(path))
     run.metrics["rejected_messages"] = sum(rejected.values())
     return run
 

@@ -37,8 +37,8 @@ def _telemetry_recording(path, scenario_toml: str) -> None:
 
 def test_a_loaded_telemetry_message_holds_no_copy_of_its_field_names(scenarios_dir, tmp_path):
     """json.loads gave every message its own copy of each of its 25 keys (3.6 KB a telemetry
-    message; a 3.5-minute recording of a 6-follower fleet took 450 MiB to load, a 25-minute one
-    about 2.5 GiB); the shared keys of one reused decoder leave 2.2 KB."""
+    message; a 3.5-minute recording of a 6-follower fleet took 450 MiB to load, and a 25-minute
+    one 2.9 GB to report); the shared keys of one reused decoder leave 2.3 KB (2.0 GB)."""
     from mocap_sim.recording import load_recording
 
     path = tmp_path / "t.mcap"
@@ -54,3 +54,29 @@ def test_a_loaded_telemetry_message_holds_no_copy_of_its_field_names(scenarios_d
     assert len(items) == N and items[-1][1]["links"][2] == {"peer": 3, "state": "fresh", "age": 0.001 * (N - 1)}
     per_message = (held - base) / N
     assert per_message < 2800, f"{per_message:.0f} bytes held per telemetry message"
+
+
+def test_loading_a_recording_makes_no_garbage_collection_pass(scenarios_dir, tmp_path):
+    """Its messages make no reference cycles: a collector's pass over them finds nothing, and the
+    passes took 18 s of the 64 of loading and rebuilding a 25-minute recording. The collector is on
+    again after."""
+    import gc
+
+    from mocap_sim.recording import load_recording
+
+    path = tmp_path / "t.mcap"
+    _telemetry_recording(path, (scenarios_dir / "paper-formation.toml").read_text())
+    passes = []
+
+    def count(phase, info):
+        if phase == "start":
+            passes.append(info["generation"])
+
+    gc.collect()
+    gc.callbacks.append(count)
+    try:
+        load_recording(path)
+    finally:
+        gc.callbacks.remove(count)
+    # (the one pass the collector may start as it is on again, counting what the load made, comes after)
+    assert len(passes) <= 1 and gc.isenabled(), f"{len(passes)} collector passes while loading"
