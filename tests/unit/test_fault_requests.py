@@ -361,10 +361,10 @@ def test_a_restart_that_fails_does_not_end_the_kill(chain):
     assert not inj.actions[0].ended and not launcher.running[3]
 
 
-def test_the_fault_report_of_a_kill_for_good_then_a_restart(chain):
-    """From recorded events: the kill for good ends at the restart; the restart is "detected"
-    when the follower's liveliness token is back; a fault on the whole fleet has robot and peer
-    null (the wire's -1)."""
+def _kill_then_restart_report(chain, back_at: float, more_events=()):
+    """The fault report of a recorded 10 s run (E 0.005 all along) in which follower 2 is killed
+    for good at 2 s (its token gone 12 ms later) and restarted at 5 s, its token back ``back_at``
+    s into the run; ``more_events``: (fault, kind, phase, stamp) of faults on the whole fleet."""
     import numpy as np
 
     from agents import wire
@@ -375,23 +375,28 @@ def test_the_fault_report_of_a_kill_for_good_then_a_restart(chain):
     t = np.arange(T) * dt
     wall0 = 1000.0
     frames = [{"seq": k, "stamp": k * dt, "wall": wall0 + k * dt, "bodies": []} for k in range(T)]
-    V = wire.PROTOCOL_VERSION
 
     def event(fault, kind, phase, stamp, robot=-1):
-        msg = wire.FaultEvent(version=V, seq=0, stamp=stamp, wall=wall0 + stamp, fault=fault, kind=kind, phase=phase,
-                              robot=robot, peer=-1, detail="")
+        msg = wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=0, stamp=stamp, wall=wall0 + stamp, fault=fault,
+                              kind=kind, phase=phase, robot=robot, peer=-1, detail="")
         return (0, to_json_obj(msg))
 
     fleet = chain.spec.fleet
     topics = {
         wire.fault_event_key(fleet): [event(0, "kill", "start", 2.0, 2), event(1, "restart", "start", 5.0, 2),
                                       event(0, "kill", "end", 5.0, 2), event(1, "restart", "end", 5.0, 2),
-                                      event(2, "garbage", "start", 7.0), event(2, "garbage", "end", 8.0)],
+                                      *(event(*e) for e in more_events)],
         f"{wire.fleet_prefix(fleet)}/alive": [(int((wall0 + 2.012) * 1e9), {"name": "2", "alive": False}),
-                                              (int((wall0 + 5.4) * 1e9), {"name": "2", "alive": True})],
+                                              (int((wall0 + back_at) * 1e9), {"name": "2", "alive": True})],
     }
-    E = np.full(T, 0.005)
-    rows = {r["fault"]: r for r in fault_report(topics, chain, E, np.full(T, 1.0), t, frames)}
+    return {r["fault"]: r for r in fault_report(topics, chain, np.full(T, 0.005), np.full(T, 1.0), t, frames)}
+
+
+def test_the_fault_report_of_a_kill_for_good_then_a_restart(chain):
+    """From recorded events: the kill for good ends at the restart; the restart is "detected"
+    when the follower's liveliness token is back; a fault on the whole fleet has robot and peer
+    null (the wire's -1)."""
+    rows = _kill_then_restart_report(chain, 5.4, [(2, "garbage", "start", 7.0), (2, "garbage", "end", 8.0)])
     assert (rows[0]["kind"], rows[0]["robot"], rows[0]["peer"], rows[0]["end_s"]) == ("kill", 2, None, 5.0)
     assert rows[0]["liveliness_gone_ms"] == 12.0 and rows[0]["back_after_s"] == 3.4
     assert (rows[1]["kind"], rows[1]["start_s"], rows[1]["end_s"]) == ("restart", 5.0, 5.0)
@@ -403,31 +408,7 @@ def test_a_follower_whose_token_comes_back_after_the_last_frame_is_not_back_in_t
     """A restarted follower that came up only after the world had stopped (9 s to start on a
     loaded machine, a 35 s run) read "detected after 8.94 s", the last frame's time, and its kill
     "back_after_s" 12.96: wall times past the last frame were pinned to it. It was never back."""
-    import numpy as np
-
-    from agents import wire
-    from deploy.faults import fault_report
-    from deploy.record import to_json_obj
-
-    dt, T = 0.01, 1000
-    t = np.arange(T) * dt
-    wall0 = 1000.0
-    frames = [{"seq": k, "stamp": k * dt, "wall": wall0 + k * dt, "bodies": []} for k in range(T)]
-    V = wire.PROTOCOL_VERSION
-
-    def event(fault, kind, phase, stamp, robot=-1):
-        msg = wire.FaultEvent(version=V, seq=0, stamp=stamp, wall=wall0 + stamp, fault=fault, kind=kind, phase=phase,
-                              robot=robot, peer=-1, detail="")
-        return (0, to_json_obj(msg))
-
-    fleet = chain.spec.fleet
-    topics = {
-        wire.fault_event_key(fleet): [event(0, "kill", "start", 2.0, 2), event(1, "restart", "start", 5.0, 2),
-                                      event(0, "kill", "end", 5.0, 2), event(1, "restart", "end", 5.0, 2)],
-        f"{wire.fleet_prefix(fleet)}/alive": [(int((wall0 + 2.012) * 1e9), {"name": "2", "alive": False}),
-                                              (int((wall0 + 10.2) * 1e9), {"name": "2", "alive": True})],
-    }
-    rows = {r["fault"]: r for r in fault_report(topics, chain, np.full(T, 0.005), np.full(T, 1.0), t, frames)}
+    rows = _kill_then_restart_report(chain, 10.2)  # (the last frame: 9.99 s)
     assert rows[0]["liveliness_gone_ms"] == 12.0 and "back_after_s" not in rows[0]
     assert rows[1]["detect_s"] is None and "back_after_s" not in rows[1]
 
