@@ -123,6 +123,8 @@ def main(args: argparse.Namespace) -> int:
     make_output_dir(out)  # (a path that cannot be a directory: one line, before anything is written)
     if any(out.iterdir()) and not args.force:
         raise ScenarioError(f"--out {out}: not empty (it would get new credentials: add --force to replace them)")
+    for line in sc.start_warnings():  # (as formation run and formation sim say them)
+        print(f"formation hosts: warning: {line}", file=sys.stderr)
     if args.no_mocap and (line := sc.unsaturated_warning()) is not None:
         print(f"formation hosts: warning: {line}", file=sys.stderr)
     if sc.spec.faults:

@@ -22,7 +22,7 @@ from agents.core.angles import wrap
 from agents.core.apf import ApfParams
 from agents.core.controller import V_MAX_QBOT, W_MAX_QBOT, ControllerParams
 from agents.core.errors import FormationError, ParameterError
-from agents.core.graph import Graph, make_graph
+from agents.core.graph import Graph, make_graph, unreachable_followers
 from agents.core.law import LawParams
 from agents.core.observer import ObserverParams
 from agents.core.reference import REFERENCE_LIMIT, compile_reference, first_unfit, probe_grid
@@ -614,6 +614,63 @@ class Scenario:
             else:
                 del down_by[robot]
         return None
+
+    CUT_OFF_KINDS = ("drop_link", "drop_leader_link", "kill", "partition")  # faults that take links away
+
+    def plan_cut_off_warnings(self) -> list[str]:
+        """One line per fault of the plan that, with the others going on when it starts, leaves
+        running followers with no path to the leader (Assumption 1 broken for its duration):
+        legal, a test may want it, but the cut-off observers then dead-reckon (agents.core.observer)
+        and do not see the leader change course (a drop of 1-3 on a tree cut off 3, 6 and 7 for 6
+        s, unsaid).
+        A killed or partitioned follower takes its links with it; a kill for good lasts until a
+        restart of its follower."""
+        faults = self.spec.faults
+
+        def end(k: int) -> float:
+            f = faults[k]
+            if f.duration > 0:
+                return f.at + f.duration
+            if f.kind == "kill":
+                return min((g.at for g in faults if g.kind == "restart" and g.robot == f.robot and g.at > f.at),
+                           default=math.inf)
+            return math.inf
+
+        out = []
+        for k, f in enumerate(faults):
+            if f.kind not in self.CUT_OFF_KINDS:
+                continue
+            on = [j for j, g in enumerate(faults) if g.kind in self.CUT_OFF_KINDS and g.at <= f.at < end(j)]
+            a = self.graph.adjacency.copy()
+            b = self.graph.pinning.copy()
+            gone: set[int] = set()
+            for j in on:
+                g = faults[j]
+                if g.kind == "drop_link":
+                    i, m = g.link  # type: ignore[misc]
+                    a[i - 1, m - 1] = a[m - 1, i - 1] = 0.0
+                elif g.kind == "drop_leader_link":
+                    if g.robot is None:
+                        b[:] = 0.0
+                    else:
+                        b[g.robot - 1] = 0.0
+                else:  # kill, partition
+                    gone.add(g.robot)  # type: ignore[arg-type]
+                    a[g.robot - 1, :] = a[:, g.robot - 1] = 0.0
+                    b[g.robot - 1] = 0.0
+            cut = [i for i in unreachable_followers(a, b) if i not in gone]
+            if not cut:
+                continue
+            others = [j for j in on if j != k]
+            one = len(cut) == 1
+            out.append(f"{self.source}: $.faults[{k}] ({f.kind} at {f.at:g} s"
+                       + (f" for {f.duration:g} s" if f.duration > 0 else
+                          f" until its restart at {end(k):g} s" if end(k) < math.inf else " for good")
+                       + (f", with {', '.join(f'$.faults[{j}]' for j in others)}" if others else "")
+                       + f") leaves follower{'' if one else 's'} {', '.join(str(i) for i in cut)} with no path to "
+                       + f"the leader: {'its observer dead-reckons' if one else 'their observers dead-reckon'} the "
+                       + "leader meanwhile (Assumption 1 does not hold)")
+        return out
 
     def fault_target_problem(self, kind: str, robot: int, peer: int) -> str | None:
         """Why a fault (of the plan, or requested at run time) names a robot or link this fleet does

@@ -156,6 +156,21 @@ def test_hosts_no_longer_in_the_scenario_go_and_a_fault_plan_gets_a_warning(tmp_
     assert r.returncode == 0 and "its 1 planned fault(s) are not run across machines" in r.stderr, r.stderr
 
 
+def test_a_scenario_the_run_would_warn_of_gets_the_same_warning_from_formation_hosts(tmp_path):
+    """formation run and formation sim warn of a start that already collides (and the other start
+    warnings of Scenario.start_warnings); formation hosts said nothing of them."""
+    text = LAB.read_text() + "\n[[obstacles]]\nid = 103\nposition = [3.0, 0.1]\n"  # 0.1 m from the leader's start
+    (tmp_path / "close.toml").write_text(text)
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(tmp_path / "close.toml"), "--host",
+                        "h0=192.168.1.10", "--host", "h1=192.168.1.11", "--out", str(tmp_path / "f")],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    from deploy.scenario import load_scenario
+
+    warnings = load_scenario(tmp_path / "close.toml").start_warnings()
+    assert r.returncode == 0 and warnings and "the leader starts inside r = 0.33 m of obstacle 103" in warnings[0], (warnings, r.stderr)
+    assert [f"formation hosts: warning: {line}" for line in warnings] == r.stderr.splitlines()[:len(warnings)]
+
+
 def test_start_sh_refuses_an_edited_scenario_and_a_second_start_and_its_fleet_ignores_sighup(tmp_path):
     """The routers' access rules come from the scenario: start.sh refuses a scenario.toml edited
     after `formation hosts` (the fleet ran, with robots the ACL kept apart). Started again while its

@@ -412,6 +412,33 @@ def test_a_plan_of_kills_and_restarts_that_each_find_their_follower_passes():
     assert sc.kill_restart_problem() is None
 
 
+def test_a_plan_that_cuts_followers_off_the_leader_gets_a_warning():
+    """paper-formation's chain (leader -> 1, 1-2, 2-3): the faults that leave a running follower
+    with no path to the leader, with the others going on when each starts, are named (a drop of
+    1-3 on a tree cut off 3, 6 and 7 for 6 s, and nothing said so). A killed follower is not
+    itself cut off; a kill for good lasts until its restart."""
+    plan = (_plan((5.0, "kill", 2, 0.0), (8.0, "restart", 2, 0.0), (20.0, "drop_leader_link", 1, 1.0),
+                  (30.0, "blind", 1, 5.0), (40.0, "kill", 3, 2.0))
+            + '\n[[faults]]\nat = 9.0\nkind = "drop_link"\nlink = [2, 3]\nduration = 2.0\n'
+            + '\n[[faults]]\nat = 41.0\nkind = "drop_link"\nlink = [1, 2]\nduration = 2.0\n')
+    lines = parse_scenario(plan, "plan.toml").plan_cut_off_warnings()
+    assert lines == [
+        "plan.toml: $.faults[0] (kill at 5 s until its restart at 8 s) leaves follower 3 with no path to the leader: its observer "
+        "dead-reckons the leader meanwhile (Assumption 1 does not hold)",
+        "plan.toml: $.faults[2] (drop_leader_link at 20 s for 1 s) leaves followers 1, 2, 3 with no path to the "
+        "leader: their observers dead-reckon the leader meanwhile (Assumption 1 does not hold)",
+        "plan.toml: $.faults[5] (drop_link at 9 s for 2 s) leaves follower 3 with no path to the leader: its "
+        "observer dead-reckons the leader meanwhile (Assumption 1 does not hold)",
+        "plan.toml: $.faults[6] (drop_link at 41 s for 2 s, with $.faults[4]) leaves follower 2 with no path to "
+        "the leader: its observer dead-reckons the leader meanwhile (Assumption 1 does not hold)",
+    ]
+    # (the kill of 3 at 40 s cuts nobody off; nor does a blind)
+    triangle = BASE.replace("edges = [[1, 2], [2, 3]]", "edges = [[1, 2], [2, 3], [1, 3]]")
+    assert "[1, 3]" in triangle
+    dropped = triangle + '\n[[faults]]\nat = 9.0\nkind = "drop_link"\nlink = [2, 3]\nduration = 2.0\n'
+    assert parse_scenario(dropped, "plan.toml").plan_cut_off_warnings() == []
+
+
 def test_faults_after_the_end_of_a_run_get_a_warning():
     from deploy.launch import late_faults
 
