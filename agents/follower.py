@@ -298,10 +298,15 @@ class FollowerNode:
 
         Two neighbours (re)started on one tick wait for each other until the lockstep timeout:
         such a run is not deterministic."""
-        if self.started or frame.stamp < 0.5 * self.params.dt:
+        if self.started or self._first_tick_of_run(frame.stamp):
             return True
         return all(frame.seq - 1 in link.history or frame.seq in link.history
                    for link in self.links.values() if link.up and self.peer_alive(link.peer))
+
+    def _first_tick_of_run(self, t: float) -> bool:
+        """A frame stamped 0: the world's first, or its first after a reset. Every follower starts
+        it from the scenario's estimate, as `formation sim` does."""
+        return t < 0.5 * self.params.dt
 
     def check_reset(self, frame: wire.MocapFrame) -> None:
         """A frame stamped before the last one: the world was reset. Start again as at tick 0 (the
@@ -453,8 +458,8 @@ class FollowerNode:
         for link in self.links.values():
             if not link.up:
                 continue
-            if self.lockstep:
-                entry = link.history.get(seq - 1) or link.history.get(seq)
+            if self.lockstep:  # (at a run's first tick a quick peer's sample of it may be here already)
+                entry = None if self._first_tick_of_run(t) else link.history.get(seq - 1) or link.history.get(seq)
                 msg = None if entry is None else entry[0]
             else:
                 earlier = [m for m, _ in link.history.values() if m.seq < seq]  # published before this tick

@@ -393,3 +393,21 @@ def test_a_follower_at_a_runs_first_tick_does_not_wait_to_join(scenarios_dir):
     assert node.heard_to_join(frame)
     reset = wire.MocapFrame(version=V, seq=500, stamp=0.0, wall=time.time(), bodies=frame.bodies)  # after a reset
     assert node.heard_to_join(reset)
+
+
+def test_a_lockstep_follower_at_a_runs_first_tick_starts_from_the_scenarios_estimate(scenarios_dir):
+    """At tick 0 a quick peer's sample of tick 0 (here the leader's) may come before the follower
+    steps it; in lockstep it was taken as a joining follower's first estimate (the lockstep run
+    then differed from `formation sim` at tick 0, and from one run to the next: a CI failure)."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = FollowerNode(sc, 1, lockstep=True)  # pinned
+    for name in ("0", "1", "2", "3"):
+        node.on_presence(name, True)
+    sample = _Sample(node.links[0].key, None)
+    sample._bytes = wire.encode(wire.LeaderState(version=V, sender=0, seq=0, stamp=0.01, wall=time.time(), x=5.0,
+                                                 y=5.0, theta=1.0, v=0.5, w=0.1, dx=0.1, dy=0.2, dtheta=0.1))
+    node.on_link(0, sample)
+    init = node.state.est.copy()
+    node.step(_frame(sc, 0))
+    np.testing.assert_array_equal(init, sc.initial_estimates[0])
+    assert abs(node.state.est[0] - init[0]) < 0.1  # stepped from the scenario's estimate, not from x = 5
