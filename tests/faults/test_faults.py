@@ -163,8 +163,15 @@ def test_a_lockstep_run_with_a_kill_and_its_restart_is_the_same_run_every_time(t
         joined = re.findall(r"follower 3 initialised its estimate from 2 peer\(s\) at seq (\d+)", restarted)
         assert len(joined) == 1 and "timed out" not in restarted, restarted[-2000:]
 
-    a, b = _two_lockstep_runs(tmp_path, with_faults(FORMATION, plan, edges=TRIANGLE), check)
+    text = with_faults(FORMATION, plan, edges=TRIANGLE)
+    a, b = _two_lockstep_runs(tmp_path, text, check)
     assert a.cmd.shape == b.cmd.shape == (401, 4, 2)
+    # before the kill, formation sim's run (which leaves the plan out)
+    from deploy.scenario import parse_scenario
+    from mocap_sim.sim import simulate
+
+    ref = simulate(parse_scenario(text), duration=0.99).trajectory.cmd[:, 0]
+    assert np.abs(a.cmd[:100] - ref).max() < 1e-6
     alive = ~np.isnan(a.cmd[:, 3, 0])  # follower 3 answers no frame while it is down
     assert alive[:100].all() and not alive[101:200].any() and alive[200:].all(), np.flatnonzero(~alive)
     assert np.array_equal(np.isnan(a.cmd), np.isnan(b.cmd))
