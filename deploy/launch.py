@@ -913,10 +913,10 @@ def main(args: argparse.Namespace) -> int:
         print(f"formation run: warning: {line}", file=sys.stderr)
     if args.duration is not None and (late := late_faults(scenario, args.duration, dt, args.lockstep)):
         print(f"formation run: warning: {late}", file=sys.stderr)
-    for line in scenario.plan_cut_off_warnings():
-        print(f"formation run: warning: {line}", file=sys.stderr)
-    launcher = Launcher(args, scenario)  # (it refuses a plan the run cannot carry out: before the line below)
+    launcher = Launcher(args, scenario)  # (it refuses a plan the run cannot carry out: before the lines below)
     if args.no_mocap and (line := scenario.unsaturated_warning()) is not None:
+        print(f"formation run: warning: {line}", file=sys.stderr)
+    for line in scenario.plan_cut_off_warnings():
         print(f"formation run: warning: {line}", file=sys.stderr)
     return launcher.run()
 
