@@ -183,7 +183,7 @@ def _load_recording(path: str | Path, rejected: dict[str, int] | None
     if frame_key in topics:  # first: a command may not answer a frame the world had not published
         topics[frame_key], old = taken(topics[frame_key], frames=True)
         if old:
-            rejected[frame_key] = old
+            rejected[frame_key] = rejected.get(frame_key, 0) + old  # (malformed ones counted already)
     published = _latest_frame_seq(topics.get(frame_key, []))
     for key, items in topics.items():
         if _seq_checked(sc.spec.fleet, key):

@@ -131,13 +131,14 @@ def test_malformed_recorded_messages_are_counted_and_left_out(scenarios_dir, tmp
     messages = {key: [(n, obj) for n, (_, obj) in enumerate(items)] for key, items in topics.items()}
     for key, items in bad.items():
         messages[key] = messages.get(key, []) + [(5, data) for data in items]
+    messages[frame_key].insert(11, (10, good))  # and a well-formed frame of an old seq: counted with them
     _write_recording(path, (scenarios_dir / "paper-formation.toml").read_text(), messages)
     rejected: dict = {}
     _, loaded = load_recording(path, rejected)
-    assert rejected == {frame_key: 7, est_key: 2}
+    assert rejected == {frame_key: 8, est_key: 2}
     assert [m for _, m in loaded[frame_key]] == [m for _, m in topics[frame_key]]
     run = run_from_recording(path)
-    assert run.metrics["rejected_messages"] == 9 and run.metrics["frames"] == 20
+    assert run.metrics["rejected_messages"] == 10 and run.metrics["frames"] == 20
 
 
 def test_a_recording_whose_telemetry_has_no_per_body_gains_writes_no_gains_csv(scenarios_dir, tmp_path):
