@@ -5,10 +5,11 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import time
 
 import pytest
 
-from deploy.netns import NetnsError, Topology, cleanup_stale, netns_available
+from deploy.netns import NetnsError, Topology, _ns_pids, cleanup_stale, netns_available
 
 from .conftest import new_tag
 from .helpers import Proc, py
@@ -62,6 +63,12 @@ def test_close_removes_every_namespace_and_link():
         assert mine(tag) == {f"{tag}-h0", f"{tag}-h1", f"{tag}.wan", f"{tag}-a", f"{tag}-c"}
         assert root_links() == links_before, "the root namespace must hold no link of the topology"
         sleeper = subprocess.Popen(topo.exec_argv("c", ["sleep", "300"]))  # left running on purpose
+        # inside once `ip netns exec` has entered the namespace: a close() before that found no pid
+        # in it and the sleeper ran on in a deleted namespace (one CI run: killed by this test 10 s on)
+        deadline = time.monotonic() + 10.0
+        while sleeper.pid not in _ns_pids(topo.namespace("c")) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert sleeper.pid in _ns_pids(topo.namespace("c"))
     finally:
         topo.close()
     try:
