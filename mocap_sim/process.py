@@ -62,9 +62,6 @@ class LatencyWindow:
         """The samples kept, (min(n, size),), oldest first only until the ring wraps."""
         return self._ring[:min(self._n, self.size)]
 
-    def __len__(self) -> int:
-        return min(self._n, self.size)
-
 
 class WorldOutOfRange(RuntimeError):
     """A body of the frame about to go out is beyond the positions a frame carries."""

@@ -13,6 +13,7 @@ through the same code as `formation sim`.
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import functools
 import gc
@@ -214,8 +215,6 @@ def _latest_frame_seq(frames: list[tuple[int, dict]]):
     """``limit(log_time)``: the number of the last frame recorded by then (FRAME_LOG_SLACK_NS
     allowed), -1 before the first: the world takes no command numbered after it (wire.Inbox's
     seq_limit)."""
-    import bisect
-
     logged = [log_time for log_time, _ in frames]
     seqs = [m["seq"] for _, m in frames]
 
