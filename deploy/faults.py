@@ -461,6 +461,7 @@ class FaultRecord:
     start: float
     end: float | None = None
     start_wall: float = 0.0
+    end_wall: float | None = None
     extra: dict = field(default_factory=dict)
 
 
@@ -486,7 +487,7 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
         if ev["phase"] == "start":
             rec.start, rec.start_wall = ev["stamp"], ev["wall"]
         else:
-            rec.end = ev["stamp"]
+            rec.end, rec.end_wall = ev["stamp"], ev["wall"]
             if ev.get("detail"):
                 rec.extra.update(detail_of(ev))
     tel: dict[int, list[dict]] = {}
@@ -507,6 +508,16 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
     def token_back(robot: int, after_wall: float) -> float | None:
         """The wall time robot's liveliness token came up after ``after_wall``, or None."""
         return next((w for w, name, up in alive if name == str(robot) and up and w > after_wall), None)
+
+    def came_back(rec: FaultRecord) -> bool:
+        """Whether a killed, partitioned or restarted follower was up again before the run's last
+        frame: its token came up after it last went during the fault (a partition shorter than
+        the lease takes no token away), or, for a restart, after the restart began."""
+        if rec.kind == "restart":
+            return token_back(rec.robot, rec.start_wall - 1e-3) is not None
+        end = rec.end_wall if rec.end_wall is not None else last_wall
+        went = [w for w, name, up in alive if name == str(rec.robot) and not up and rec.start_wall - 1e-3 <= w <= end]
+        return not went or token_back(rec.robot, went[-1]) is not None
 
     def first(items, cond, after, onset=False):
         """The first stamp from ``after`` on where cond holds; with ``onset``, where it starts to
@@ -578,7 +589,10 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
         e_start = float(E[min(k0, len(E) - 1)]) if len(E) else float("nan")
         window = slice(k0, max(k1, k0 + 1))
         recover = None
-        if rec.end is not None:  # (a fault still going on at the end of the run has not been recovered from)
+        if rec.kind in ("kill", "partition", "restart") and rec.end is not None and not came_back(rec):
+            # (a follower that never came back has not recovered, though E may stay low a while)
+            extra["never_back"] = True
+        elif rec.end is not None:  # (a fault still going on at the end of the run has not been recovered from)
             end = rec.end
             target = max(e_start, RECOVERED_E)
             k_end = int(np.searchsorted(t, end))
@@ -635,6 +649,6 @@ def format_report(rows: list[dict]) -> str:
         else:
             target = "all" if robot is None else str(robot)
         lines.append(f"| {r['fault']} | {r['kind']} | {target} | {r['start_s']} | {cell(r['end_s'], 'running')} | "
-                     f"{cell(r['detect_s'])} | {cell(r['recover_s'])} | {cell(r['max_E_before'], fmt='.4g')} | "
+                     f"{cell(r['detect_s'])} | {'never back' if r.get('never_back') else cell(r['recover_s'])} | {cell(r['max_E_before'], fmt='.4g')} | "
                      f"{cell(r['max_E'], fmt='.4g')} | {cell(r['min_distance_m'], fmt='.3f')} |")
     return "\n".join(lines)

@@ -401,6 +401,7 @@ def test_the_fault_report_of_a_kill_for_good_then_a_restart(chain):
     assert rows[0]["liveliness_gone_ms"] == 12.0 and rows[0]["back_after_s"] == 3.4
     assert (rows[1]["kind"], rows[1]["start_s"], rows[1]["end_s"]) == ("restart", 5.0, 5.0)
     assert rows[1]["detect_s"] == 0.4 and rows[1]["back_after_s"] == 0.4
+    assert rows[0]["recover_s"] == rows[1]["recover_s"] == 0.0 and "never_back" not in rows[0]  # (E 0.005 all along)
     assert (rows[2]["robot"], rows[2]["peer"]) == (None, None)
 
 
@@ -411,6 +412,20 @@ def test_a_follower_whose_token_comes_back_after_the_last_frame_is_not_back_in_t
     rows = _kill_then_restart_report(chain, 10.2)  # (the last frame: 9.99 s)
     assert rows[0]["liveliness_gone_ms"] == 12.0 and "back_after_s" not in rows[0]
     assert rows[1]["detect_s"] is None and "back_after_s" not in rows[1]
+
+
+def test_a_kill_and_a_restart_whose_follower_never_came_back_have_not_recovered(chain):
+    """E stayed at 0.005 (the follower stood still a while): by E alone both faults read
+    "recovered after 0.0", with the follower gone for good. A partition shorter than the lease
+    takes no token away: its follower was never gone."""
+    from deploy.faults import format_report
+
+    rows = _kill_then_restart_report(chain, 10.2, [(2, "partition", "start", 7.0, 3), (2, "partition", "end", 7.5, 3)])
+    for r in (rows[0], rows[1]):
+        assert r["recover_s"] is None and r["never_back"] is True, r
+    assert rows[2]["recover_s"] == 0.0 and "never_back" not in rows[2]
+    table = format_report(list(rows.values()))
+    assert table.count("| never back |") == 2, table
 
 
 def test_formation_fault_without_a_router_is_one_error_line():
