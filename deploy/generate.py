@@ -1,10 +1,41 @@
-"""Generated scenarios: a grid fleet of any size, for benchmarks and scaling tests."""
+"""Generated scenarios: a grid fleet of any size and graph, for benchmarks, scaling tests and
+`formation new`."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+
+
+# The graphs `formation new --graph` offers; each meets Assumption 1 (every follower reaches the
+# leader). Followers are numbered down the grid's columns, first column nearest the leader.
+GRAPHS = {
+    "grid": "4-neighbour grid, the first column pinned",
+    "chain": "1-2, 2-3, ..., (n-1)-n, follower 1 pinned",
+    "ring": "the chain closed by n-1, follower 1 pinned",
+    "complete": "every pair of followers, follower 1 pinned",
+    "star": "no links between followers, every follower pinned",
+}
+
+
+def graph_edges(graph: str, slot: dict[tuple[int, int], int]) -> tuple[list[tuple[int, int]], list[int]]:
+    """Edges and pinned followers of ``graph`` (a GRAPHS key) over grid slots {(row, col): id}."""
+    ids = sorted(slot.values())
+    n = len(ids)
+    if graph == "grid":
+        edges = [(i, slot[nb]) for (r, c), i in slot.items() for nb in ((r + 1, c), (r, c + 1)) if nb in slot]
+        return edges, [i for (r, c), i in slot.items() if c == 0]
+    if graph in ("chain", "ring"):
+        edges = list(zip(ids, ids[1:]))
+        if graph == "ring" and n > 2:
+            edges.append((ids[-1], ids[0]))
+        return edges, [ids[0]]
+    if graph == "complete":
+        return [(i, j) for a, i in enumerate(ids) for j in ids[a + 1:]], [ids[0]]
+    if graph == "star":
+        return [], ids
+    raise ValueError(f"graph must be one of {', '.join(GRAPHS)}, got {graph!r}")
 
 
 def grid_scenario_toml(
@@ -17,12 +48,13 @@ def grid_scenario_toml(
     seed: int = 0,
     name: str | None = None,
     fleet: str = "default",
+    graph: str = "grid",
 ) -> str:
     """TOML of n followers in a grid formation behind a leader, starting near their slots.
 
-    Slots are ``spacing`` apart (above R = 0.6), the graph is the 4-neighbour grid with the first
-    column pinned, and each follower starts up to ``jitter`` metres off its slot with a random
-    heading error of up to 0.3 rad.
+    Slots are ``spacing`` apart (above R = 0.6), and each follower starts up to ``jitter`` metres
+    off its slot with a random heading error of up to 0.3 rad. ``graph`` is one of GRAPHS (see
+    :func:`graph_edges`).
     """
     rows = max(1, int(math.floor(math.sqrt(n))))
     cols = int(math.ceil(n / rows))
@@ -30,7 +62,7 @@ def grid_scenario_toml(
     leader = (0.0, 0.0, 0.0)
     lines = [
         f'name = "{name or f"grid-{n}"}"',
-        f'description = "{n} followers in a {rows}x{cols} grid behind a leader (generated)"',
+        f'description = "{n} followers in a {rows}x{cols} grid behind a leader, {graph} graph (generated)"',
         f"duration_s = {duration_s}",
         f'fleet = "{fleet}"',
         "",
@@ -55,12 +87,7 @@ def grid_scenario_toml(
             f"estimate = [{leader[0]}, {leader[1]}, {leader[2]}, 0.0, 0.0]",
             "",
         ]
-    edges = []
-    for (r, c), i in slot.items():
-        for nb in ((r + 1, c), (r, c + 1)):
-            if nb in slot:
-                edges.append((i, slot[nb]))
-    pinned = [i for (r, c), i in slot.items() if c == 0]
+    edges, pinned = graph_edges(graph, slot)
     lines += [
         "[graph]",
         "edges = [" + ", ".join(f"[{i}, {j}]" for i, j in edges) + "]",

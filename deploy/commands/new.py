@@ -1,8 +1,9 @@
-"""`formation new --followers N [--out FILE]`: a scenario file of your own fleet size to start from.
+"""`formation new --followers N [--graph G] [--out FILE]`: a scenario file of your own fleet size to
+start from.
 
 It writes a grid formation (the generator of the benchmarks, `deploy/generate.py`): N followers
-in rows behind the leader, the 4-neighbour grid graph with the first column pinned, each follower
-starting a little off its slot. The file is checked by the same decoder as every scenario before
+in rows behind the leader, each starting a little off its slot, with the communication graph G
+(`deploy.generate.GRAPHS`: by default the 4-neighbour grid with the first column pinned). The file is checked by the same decoder as every scenario before
 it is written; edit the graph, gains, obstacles and the leader's reference from there.
 """
 
@@ -23,6 +24,10 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=bounded_float(1e-4, 1e6), default=60.0, metavar="S",
                    help="scenario duration in s (default 60)")
     p.add_argument("--rate", type=bounded_float(0.1, 1e4), default=100.0, metavar="HZ", help="mocap rate (default 100)")
+    from deploy.generate import GRAPHS
+
+    p.add_argument("--graph", choices=list(GRAPHS), default="grid",
+                   help="communication graph: " + "; ".join(f"{k}: {v}" for k, v in GRAPHS.items()) + " (default grid)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the start offsets (default 0)")
     p.add_argument("--name", help="scenario name (default grid-N)")
     p.add_argument("--out", metavar="FILE", help="write here (refuses to overwrite); default: standard output")
@@ -43,7 +48,7 @@ def main(args: argparse.Namespace) -> int:
         raise FormationError(f"--duration: {args.duration:g} s is shorter than one frame period "
                              f"({1.0 / args.rate:g} s at --rate {args.rate:g})")
     text = grid_scenario_toml(args.followers, spacing=args.spacing, duration_s=args.duration, rate_hz=args.rate,
-                              seed=args.seed, name=name)
+                              seed=args.seed, name=name, graph=args.graph)
     apf = parse_scenario(text, f"<{name}>").spec.apf  # a bad combination (e.g. a name the schema refuses) fails here
     text_r, text_big_r = apf.r, apf.R
     if args.spacing <= text_r:
@@ -54,7 +59,7 @@ def main(args: argparse.Namespace) -> int:
               "their slots repel each other, so the formation cannot settle and robots may come closer than r "
               "(raise --spacing, or lower R in the file)", file=sys.stderr)
     command = (f"formation new --followers {args.followers} --spacing {args.spacing:g} --duration {args.duration:g} "
-               f"--rate {args.rate:g} --seed {args.seed}")
+               f"--rate {args.rate:g} --seed {args.seed}" + (f" --graph {args.graph}" if args.graph != "grid" else ""))
     header = f"# written by `{command}`: edit freely, `formation sim` checks it\n"
     if args.out is None:
         sys.stdout.write(header + text)

@@ -40,14 +40,38 @@ def test_slots_closer_than_R_are_written_with_a_warning(tmp_path):
     assert r.stderr.startswith("formation new: warning: --spacing 0.3 m is not above R = 0.6"), r.stderr
 
 
-def test_a_small_generated_fleet_forms_up_without_collision(tmp_path):
+@pytest.mark.parametrize("graph", ["grid", "chain", "ring", "complete", "star"])
+def test_a_small_generated_fleet_forms_up_without_collision(tmp_path, graph):
     from mocap_sim.sim import simulate
 
     out = tmp_path / "six.toml"
-    assert main(["new", "--followers", "6", "--out", str(out), "--duration", "40"]) == 0
+    assert main(["new", "--followers", "6", "--out", str(out), "--duration", "40", "--graph", graph]) == 0
     m = simulate(load_scenario(out)).metrics()
     assert m["collisions"] == 0
     assert m["settle_time_s"] is not None
+
+
+def test_the_graph_chosen_is_the_one_written():
+    from deploy.generate import grid_scenario_toml
+    from deploy.scenario import parse_scenario
+
+    def graph(name, n=5):
+        spec = parse_scenario(grid_scenario_toml(n, graph=name), "<new>").spec.graph
+        return sorted(tuple(sorted(e)) for e in spec.edges), sorted(spec.pinned)
+
+    assert graph("chain") == ([(1, 2), (2, 3), (3, 4), (4, 5)], [1])
+    assert graph("ring") == ([(1, 2), (1, 5), (2, 3), (3, 4), (4, 5)], [1])
+    assert graph("ring", 2) == ([(1, 2)], [1])  # (a ring of two is their one link)
+    assert graph("complete", 4) == ([(1, 2), (1, 3), (1, 4), (2, 3), (2, 4), (3, 4)], [1])
+    assert graph("star") == ([], [1, 2, 3, 4, 5])
+    assert graph("grid", 4) == ([(1, 2), (1, 3), (2, 4), (3, 4)], [1, 2])  # 2x2, first column pinned
+    assert graph("chain", 1) == ([], [1])
+
+
+def test_the_header_names_a_graph_other_than_the_grid(tmp_path):
+    out = tmp_path / "ring.toml"
+    assert main(["new", "--followers", "3", "--graph", "ring", "--out", str(out)]) == 0
+    assert out.read_text().splitlines()[0].endswith("--seed 0 --graph ring`: edit freely, `formation sim` checks it")
 
 
 def test_a_duration_shorter_than_a_frame_is_named_as_the_option_given():
