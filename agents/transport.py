@@ -23,6 +23,7 @@ from pathlib import Path
 
 import zenoh
 
+from agents import wire
 from agents.core.errors import FormationError
 
 log = logging.getLogger(__name__)
@@ -423,25 +424,50 @@ class Presence:
     """Which liveliness tokens under a prefix are alive, kept up to date by a subscriber.
 
     ``on_change(name, alive)`` is called from zenoh's thread on every change.
+
+    Memory is bounded: a token no process of the fleet declares (a name longer than
+    MAX_NAME_CHARS, or with a '/') is ignored, and so is a new one once MAX_NAMES are alive; both
+    are counted in ``ignored`` and logged once. With authentication on, each role may declare
+    its own token only (deploy/security.py); with ``--no-auth`` anyone on the router may declare
+    any, and a flood of made-up tokens grew this set without end.
     """
+
+    MAX_NAMES = 4 * wire.MAX_BODIES  # a robot's token and its driver's, the mocap, dashboard, recorder...
+    MAX_NAME_CHARS = 64
 
     prefix: str
     on_change: Callable[[str, bool], None] | None = None
     alive: set[str] = field(default_factory=set)
+    ignored: int = 0
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def attach(self, session: zenoh.Session):
         return session.liveliness().declare_subscriber(self.prefix + "**", self._sample, history=True)
 
     def _sample(self, sample: zenoh.Sample) -> None:
-        name = str(sample.key_expr)[len(self.prefix):]
-        up = sample.kind == zenoh.SampleKind.PUT
+        self.update(str(sample.key_expr)[len(self.prefix):], sample.kind == zenoh.SampleKind.PUT)
+
+    def update(self, name: str, up: bool) -> None:
+        """Token ``name`` came up or went."""
         with self._lock:
-            changed = (name in self.alive) != up
-            if up:
-                self.alive.add(name)
+            if up and name not in self.alive and (
+                    len(name) > self.MAX_NAME_CHARS or "/" in name or len(self.alive) >= self.MAX_NAMES):
+                self.ignored += 1
+                first = self.ignored == 1
+                name_shown = name[:self.MAX_NAME_CHARS]
             else:
-                self.alive.discard(name)
+                first = None
+                changed = (name in self.alive) != up
+                if up:
+                    self.alive.add(name)
+                else:
+                    self.alive.discard(name)
+        if first is not None:
+            if first:
+                log.warning("liveliness token %r%s ignored: no process of the fleet declares it, or %d are alive "
+                            "already (ignored ones are counted, not logged again)", name_shown,
+                            "..." if len(name) > self.MAX_NAME_CHARS else "", self.MAX_NAMES)
+            return
         if changed and self.on_change is not None:
             self.on_change(name, up)
 
