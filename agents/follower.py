@@ -25,7 +25,9 @@ after that: restarted, it never publishes the tick before the first frame it see
 with the router, the peer still running, is treated the same for that one tick: a lockstep run
 through a router restart is not deterministic anyway.) A follower (re)started into a running
 lockstep world waits (bounded) for its peers' samples of the tick it joins on and starts its
-estimate from them (``heard_to_join``); the launcher holds the world until its token is up.
+estimate from them (``heard_to_join``); the launcher holds the world until its token is up, and
+tells it which of its neighbours it restarts on the same tick (``joining_with``): those it
+neither waits for nor starts from.
 
 Watchdogs: no fresh own pose for longer than ``pose_timeout`` (sim time) -> command zero
 ("no-pose" in telemetry); no frame at all for 3 frame periods of wall time -> "no-frames" in
@@ -86,7 +88,7 @@ class FollowerNode:
 
     def __init__(self, scenario, robot_id: int, *, params: LawParams | None = None, lockstep: bool = False,
                  stale_after_s: float = wire.STALE_AFTER_S, lockstep_timeout_s: float = 2.0,
-                 links_down: Iterable[int] = ()) -> None:
+                 links_down: Iterable[int] = (), joining_with: Iterable[int] = ()) -> None:
         if not 1 <= robot_id <= scenario.n_followers:
             raise ValueError(f"follower id {robot_id} is not in 1..{scenario.n_followers}")
         self.sc = scenario
@@ -111,6 +113,13 @@ class FollowerNode:
             if peer not in self.links:
                 raise ValueError(f"follower {robot_id} has no link from {peer} (its links: {sorted(self.links)})")
             self.links[peer].up = False
+        # lockstep: neighbours (re)started on the same tick as this process (the launcher says
+        # which): none of them can send its sample of that tick before its own first step, so a
+        # joining follower neither waits for them nor takes its first estimate from them
+        self.joining_with = set(joining_with)
+        for peer in self.joining_with:
+            if peer not in self.neighbours:
+                raise ValueError(f"follower {robot_id} has no neighbour {peer} (its neighbours: {self.neighbours})")
         ids = scenario.body_ids
         self.body_index = {bid: k for k, bid in enumerate(ids)}
         self.n_bodies = len(ids)
@@ -294,14 +303,13 @@ class FollowerNode:
         first): every up link to a live peer has the peer's sample of the tick before or of this
         one, to take its first estimate from (``_init_from_peers``). A restart held for by the
         world hears only the latter: its peers answered the tick before it was up. They do not wait
-        for a joining follower (``ready_for``), so they answer this tick without it.
-
-        Two neighbours (re)started on one tick wait for each other until the lockstep timeout:
-        such a run is not deterministic."""
+        for a joining follower (``ready_for``), so they answer this tick without it. Neighbours
+        (re)started with it (``joining_with``) are not waited for: each would wait for the other."""
         if self.started or self._first_tick_of_run(frame.stamp):
             return True
         return all(frame.seq - 1 in link.history or frame.seq in link.history
-                   for link in self.links.values() if link.up and self.peer_alive(link.peer))
+                   for link in self.links.values()
+                   if link.up and link.peer not in self.joining_with and self.peer_alive(link.peer))
 
     def _first_tick_of_run(self, t: float) -> bool:
         """A frame stamped 0: the world's first, or its first after a reset. Every follower starts
@@ -453,10 +461,11 @@ class FollowerNode:
     def _init_from_peers(self, seq: int, t: float) -> None:
         """A (re)started follower takes its first estimate from its peers, if any publish: their
         newest sample published before this tick; in lockstep the sample of the tick before, else
-        that of this tick (``heard_to_join``), the same in every run."""
+        that of this tick (``heard_to_join``), the same in every run, and none from a neighbour
+        (re)started with it (which may or may not have stepped this tick by now)."""
         samples = []
         for link in self.links.values():
-            if not link.up:
+            if not link.up or (self.lockstep and link.peer in self.joining_with):
                 continue
             if self.lockstep:  # (at a run's first tick a quick peer's sample of it may be here already)
                 entry = None if self._first_tick_of_run(t) else link.history.get(seq - 1) or link.history.get(seq)
@@ -621,6 +630,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link-down", type=int, action="append", default=[], metavar="PEER",
                    help="start with the link from PEER (0: the leader) dropped, as a SetLink would; repeatable "
                         "(the launcher restarts a follower so during a drop_link fault)")
+    p.add_argument("--joining-with", type=int, action="append", default=[], metavar="PEER",
+                   help="lockstep: neighbour PEER is (re)started on the same tick as this follower, so it is "
+                        "not waited for at the first tick; repeatable (the launcher's restarts say so)")
     add_zenoh_args(p)
 
 
@@ -634,8 +646,8 @@ def main(args: argparse.Namespace) -> int:
     check_role(args.credentials, f"follower-{args.id}", "the router lets a robot publish on its own keys only")
     try:
         node = FollowerNode(scenario, args.id, lockstep=args.lockstep, stale_after_s=args.stale_after,
-                            links_down=args.link_down)
+                            links_down=args.link_down, joining_with=args.joining_with)
     except ValueError as exc:
-        raise FormationError(f"--link-down: {exc}") from None
+        raise FormationError(f"--{'joining-with' if 'neighbour' in str(exc) else 'link-down'}: {exc}") from None
     run_client(args, node.run)
     return 0

@@ -155,6 +155,7 @@ class FaultInjector:
         self.fleet = launcher.fleet
         self.actions: list[Action] = []
         self.lock = threading.Lock()
+        self._restarting: set[int] = set()  # the followers the look going on (re)starts (poll)
         self._pub_lock = threading.Lock()
         self.seq = 0
         self._garbage_threads: list[threading.Thread] = []
@@ -247,6 +248,8 @@ class FaultInjector:
         with self.lock:
             due = [(a.at, 0, a) for a in self.actions if _start_due(a, t)]
             due += [(t if a.end_now or a.end_t is None else a.end_t, 1, a) for a in self.actions if _end_due(a, t)]
+            # the followers this look (re)starts: a lockstep world holds this one tick for them all
+            self._restarting = {a.robot for _, phase, a in due if (a.kind, phase) in (("restart", 0), ("kill", 1))}
         for _, phase, a in sorted(due, key=lambda d: (d[0], d[1], d[2].index)):
             if phase == 0:
                 self._start_action(a, t)
@@ -350,8 +353,10 @@ class FaultInjector:
 
     def _restart(self, robot: int) -> None:
         """Start a follower again with the links faults going on have dropped still down (a new
-        process had them all up: the link was dropped on one side only)."""
-        self.launcher.restart_follower(robot, sorted(self._dropped_links(robot)))
+        process had them all up: the link was dropped on one side only), and told which of its
+        neighbours this same look restarts (in lockstep they must not wait for each other)."""
+        others = sorted(set(self.launcher.sc.graph.neighbours(robot)) & self._restarting)
+        self.launcher.restart_follower(robot, sorted(self._dropped_links(robot)), others)
 
     def _leader_targets(self, a: Action) -> list[int]:
         g = self.launcher.sc.graph

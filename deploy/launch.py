@@ -449,14 +449,16 @@ class Launcher:
         except subprocess.TimeoutExpired:
             log.warning("kill: follower %d (pid %d) has not died 5 s after SIGKILL", robot, child.proc.pid)
 
-    def restart_follower(self, robot: int, links_down: Sequence[int] = ()) -> None:
+    def restart_follower(self, robot: int, links_down: Sequence[int] = (), joining_with: Sequence[int] = ()) -> None:
         """Start follower ``robot`` again, with the links a fault has dropped (``links_down``:
-        peers, 0 the leader) down from its start: a new process starts with all its links up."""
+        peers, 0 the leader) down from its start: a new process starts with all its links up;
+        ``joining_with``: its neighbours (re)started on the same tick (a lockstep run's hold)."""
         child = self.child(f"follower-{robot}")
         if child is not None and child.proc is not None and child.proc.poll() is None:
             log.warning("restart: follower %d is still running", robot)
             return
         down = [a for peer in links_down for a in ("--link-down", str(peer))]
+        down += [a for peer in joining_with for a in ("--joining-with", str(peer))] if self.args.lockstep else []
         self.spawn(f"follower-{robot}", self.robot_argv("follower", robot) + down)
 
     def restart_router(self, down_s: float) -> None:

@@ -178,6 +178,29 @@ def test_a_lockstep_run_with_a_kill_and_its_restart_is_the_same_run_every_time(t
     assert np.nanmax(np.abs(a.cmd - b.cmd)) < 1e-12
 
 
+def test_two_neighbours_restarted_on_one_lockstep_tick_are_the_same_run_every_time(tmp_path):
+    """Followers 2 and 3 (neighbours on a triangle) killed together and restarted together: each
+    waited for the other's sample of the tick they joined on, which neither could send before
+    its own first step, until the lockstep timeout (2 s of wall time), and then took whatever had
+    come by then. The launcher now tells each who is restarted with it; they start from the
+    peer that ran on (follower 1) and do not wait for each other."""
+    plan = [{"at": 1.0, "kind": "kill", "robot": 2, "duration": 1.0},
+            {"at": 1.0, "kind": "kill", "robot": 3, "duration": 1.0}]
+
+    def check(res):
+        for i in (2, 3):
+            restarted = (res["run_dir"] / "logs" / f"follower-{i}-2.log").read_text()
+            joined = re.findall(rf"follower {i} initialised its estimate from 1 peer\(s\) at seq (\d+)", restarted)
+            assert len(joined) == 1 and "timed out" not in restarted, restarted[-2000:]
+
+    a, b = _two_lockstep_runs(tmp_path, with_faults(FORMATION, plan, edges=TRIANGLE), check)
+    assert a.cmd.shape == b.cmd.shape == (401, 4, 2)
+    alive = ~np.isnan(a.cmd[:, 2:, 0])
+    assert alive[:100].all() and not alive[101:200].any() and alive[200:].all(), np.flatnonzero(~alive.all(axis=1))
+    assert np.array_equal(np.isnan(a.cmd), np.isnan(b.cmd))
+    assert np.nanmax(np.abs(a.cmd - b.cmd)) < 1e-12
+
+
 def test_a_router_that_cannot_come_back_ends_the_run_with_an_error_and_leaves_nothing(tmp_path):
     """The restarted router finds its port taken (here by the test, between the kill and the
     restart): the launcher says so in one line, stops the fleet, still prints its end line and

@@ -92,6 +92,7 @@ class _FleetOfThree:
         self.status = type("S", (), {"t": 0.0, "frames": 1})()
         self.running = {1: True, 2: True, 3: True}
         self.calls = []
+        self.joining_with = {}  # robot -> the neighbours its last restart was told restart with it
         self.fail_restart = False
 
     def follower_running(self, i):
@@ -101,8 +102,9 @@ class _FleetOfThree:
         self.calls.append(("kill", i, self.running[i]))
         self.running[i] = False
 
-    def restart_follower(self, i, links_down=()):
+    def restart_follower(self, i, links_down=(), joining_with=()):
         self.calls.append(("restart", i, self.running[i]))
+        self.joining_with[i] = list(joining_with)
         if self.fail_restart:
             raise OSError("cannot spawn")
         self.running[i] = True
@@ -202,7 +204,7 @@ def test_the_end_of_a_timed_kill_counts_as_a_restart_due_and_a_closed_injector_a
         def kill_follower(self, i):
             self.running[i] = False
 
-        def restart_follower(self, i, links_down=()):
+        def restart_follower(self, i, links_down=(), joining_with=()):
             assert not self.running[i], "restarted a running follower"
             self.running[i] = True
 
@@ -359,6 +361,22 @@ def test_a_restart_that_fails_does_not_end_the_kill(chain):
         inj.poll()
     assert _events(session) == [(0, "kill", "start"), (1, "restart", "start")]
     assert not inj.actions[0].ended and not launcher.running[3]
+
+
+def test_neighbours_restarted_in_one_look_are_told_of_each_other(chain):
+    """Timed kills of 2 and 3 (neighbours on the chain) end in one look, and a restart of 1 comes
+    later: 2 and 3 are each told the other restarts with it (a lockstep run holds that one tick
+    for both), 1 is told of none."""
+    from deploy.faults import Action, FaultInjector
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    inj = FaultInjector(launcher, session)
+    inj.actions += [Action(0, "kill", 1.0, 1.0, robot=2, planned=True), Action(1, "kill", 1.0, 1.0, robot=3, planned=True),
+                    Action(2, "kill", 3.0, 0.0, robot=1, planned=True), Action(3, "restart", 4.0, 0.0, robot=1, planned=True)]
+    for t in (1.0, 2.0, 3.0, 4.0):
+        launcher.status.t = t
+        inj.poll()
+    assert launcher.joining_with == {2: [3], 3: [2], 1: []}
 
 
 def _kill_then_restart_report(chain, back_at: float, more_events=()):
@@ -543,7 +561,7 @@ def test_a_follower_restarted_during_a_drop_starts_with_the_link_down(chain):
 
     launcher, session = _FleetOfThree(chain), _Session()
     restarts = []
-    launcher.restart_follower = lambda i, links_down=(): restarts.append((i, list(links_down)))
+    launcher.restart_follower = lambda i, links_down=(), joining_with=(): restarts.append((i, list(links_down)))
     inj = FaultInjector(launcher, session)
     inj.actions += [Action(0, "drop_link", 6.0, 0.0, robot=1, peer=2, planned=True),
                     Action(1, "drop_leader_link", 7.0, 0.0, robot=1, planned=True),

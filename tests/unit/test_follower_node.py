@@ -384,6 +384,31 @@ def test_a_lockstep_follower_restarted_into_a_running_world_waits_for_its_peers_
     assert node.heard_to_join(_frame(sc, 201))  # started: never again
 
 
+def test_a_lockstep_follower_restarted_with_a_neighbour_neither_waits_for_it_nor_starts_from_it(scenarios_dir):
+    """Followers 2 and 3 restarted on the same held tick: each waited for the other's sample of
+    it, which neither sends before its own first step, until the lockstep timeout. Told by the
+    launcher (``joining_with``), 2 waits for follower 1 only and starts from it alone, even if
+    a quick 3 has already sent its sample of the tick."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")  # chain: leader -> 1, 1-2, 2-3
+    node = FollowerNode(sc, 2, lockstep=True, joining_with=[3])
+    for name in ("0", "1", "2", "3"):
+        node.on_presence(name, True)
+    frame = _frame(sc, 200)
+    node.check_reset(frame)
+    assert not node.heard_to_join(frame)
+    sample = _Sample(node.links[1].key, None)
+    sample._bytes = wire.encode(_estimate_at(1, 200, 1.0, dx=0.5))
+    node.on_link(1, sample)
+    assert node.heard_to_join(frame)
+    sample = _Sample(node.links[3].key, None)
+    sample._bytes = wire.encode(_estimate_at(3, 200, 3.0, dx=0.5))
+    node.on_link(3, sample)
+    node.step(frame)
+    assert node.state.est[0] == pytest.approx(1.0 - 0.005 + 0.01 * 0.5)  # follower 1's alone
+    with pytest.raises(ValueError, match="has no neighbour 1"):
+        FollowerNode(sc, 3, lockstep=True, joining_with=[1])
+
+
 def test_a_follower_at_a_runs_first_tick_does_not_wait_to_join(scenarios_dir):
     sc = load_scenario(scenarios_dir / "paper-formation.toml")
     node = FollowerNode(sc, 2, lockstep=True)
