@@ -209,11 +209,15 @@ class SetFormation(_Msg, tag="set_formation"):
 
 class WorldControl(_Msg, tag="world"):
     """Pause, resume or reset the simulated world, or release its hold number ``hold`` (see
-    MocapFrame.hold; a release of another hold than the current one is ignored)."""
+    MocapFrame.hold; a release of another hold than the current one is ignored); ``hold_at``: a
+    lockstep world holding for faults holds also at the first frame at or after simulated time
+    ``at``, and ``duration`` after that when it is > 0 (a fault requested for a time to come)."""
 
     version: int
-    action: Literal["pause", "resume", "reset", "release"]
+    action: Literal["pause", "resume", "reset", "release", "hold_at"]
     hold: int = -1
+    at: Annotated[float, msgspec.Meta(ge=-1, le=1e9)] = -1.0  # s (simulated)
+    duration: Annotated[float, msgspec.Meta(ge=0, le=1e6)] = 0.0
 
 
 class BodyDropout(_Msg, tag="dropout"):
@@ -230,13 +234,15 @@ FaultKind = Literal["drop_link", "restore_link", "drop_leader_link", "restore_le
 
 class FaultRequest(_Msg, tag="fault"):
     """Ask the launcher to inject (or undo) a fault; ``duration`` > 0 undoes it after that many
-    simulated seconds. ``robot`` and ``peer`` name the target (a link is robot-peer)."""
+    simulated seconds. ``robot`` and ``peer`` name the target (a link is robot-peer). ``at`` >= 0:
+    start it at that simulated time, as a fault of the plan (-1: at once)."""
 
     version: int
     kind: FaultKind
     robot: Annotated[int, msgspec.Meta(ge=-1, le=MAX_ID)] = -1  # -1: none
     peer: Annotated[int, msgspec.Meta(ge=-1, le=MAX_ID)] = -1
     duration: Annotated[float, msgspec.Meta(ge=0, le=1e6)] = 0.0
+    at: Annotated[float, msgspec.Meta(ge=-1, le=1e9)] = -1.0  # s (simulated)
 
 
 class FaultEvent(_Msg, tag="fault_event"):
@@ -250,7 +256,7 @@ class FaultEvent(_Msg, tag="fault_event"):
     wall: Time
     fault: int  # index of the fault in this run
     kind: Annotated[str, msgspec.Meta(max_length=64)]
-    phase: Literal["start", "end", "refused"]
+    phase: Literal["start", "end", "refused", "scheduled"]
     robot: int = -1
     peer: int = -1
     detail: Annotated[str, msgspec.Meta(max_length=65536)] = ""  # JSON object with the launcher's own measurements (e.g. router restart times)

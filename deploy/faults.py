@@ -114,6 +114,7 @@ class Action:
     robot: int = -1
     peer: int = -1
     planned: bool = False  # from the scenario's plan (else asked for at run time)
+    scheduled: bool = False  # asked for at run time for a simulated time (formation fault --at): timed as the plan's
     started: bool = False
     ended: bool = False
     end_now: bool = False
@@ -128,7 +129,7 @@ class Action:
         duration = GARBAGE_BURST_S if self.kind == "garbage" and self.duration <= 0 else self.duration
         if self.start_t is None or duration <= 0:
             return None
-        return (self.at if self.planned else self.start_t) + duration
+        return (self.at if self.planned or self.scheduled else self.start_t) + duration
 
 
 def _start_due(a: Action, t: float) -> bool:
@@ -156,6 +157,7 @@ class FaultInjector:
         self.actions: list[Action] = []
         self.lock = threading.Lock()
         self._restarting: set[int] = set()  # the followers the look going on (re)starts (poll)
+        self._holds_asked: list[tuple[float, float]] = []  # (at, duration) of faults requested for a time to come
         self._pub_lock = threading.Lock()
         self.seq = 0
         self._garbage_threads: list[threading.Thread] = []
@@ -179,12 +181,19 @@ class FaultInjector:
             return
         problem = refusal(self.launcher.sc, msg.kind, msg.robot, msg.peer, netns=self.launcher.netns,
                           world=self.launcher.world)
+        t = self.launcher.status.t
+        if problem is None and msg.at >= 0:
+            if msg.kind in UNDO_KINDS:
+                problem = f"{msg.kind} undoes a fault going on at once: it takes no start time"
+            elif msg.at < t - FAULT_TIME_EPS_S:
+                problem = f"its start time t = {msg.at:g} s has passed (t = {t:.3f} s)"
         if problem is not None:
             self._refuse(msg, problem)
             return
+        start = t if msg.at < 0 else msg.at
         with self.lock:  # held from the check to the append: two quick kills cannot both pass
             if msg.kind in ("kill", "restart"):
-                running, pending = self._running_once_due_start(msg.robot)
+                running, pending = self._running_once_due_start(msg.robot, start)
                 if running == (msg.kind == "restart"):
                     reason = f"follower {msg.robot} is {'already running' if running else 'not running'}"
                     if pending:
@@ -199,24 +208,42 @@ class FaultInjector:
                 if not undone:
                     self._refuse(msg, f"no {UNDO_KINDS[msg.kind]} of that target is going on")
                 return
-            self.actions.append(Action(len(self.actions), msg.kind, self.launcher.status.t, msg.duration, msg.robot,
-                                       msg.peer))
+            action = Action(len(self.actions), msg.kind, start, msg.duration, msg.robot, msg.peer, scheduled=msg.at >= 0)
+            self.actions.append(action)
             self.requested += 1
+            if msg.at >= 0:
+                # said at once (it starts later), and a lockstep world holds at that time as for
+                # the plan's faults (one already there cannot: the fault then starts late)
+                self._publish(wire.FaultEvent(
+                    version=wire.PROTOCOL_VERSION, seq=0, stamp=t, wall=time.time(), fault=action.index, kind=msg.kind,
+                    phase="scheduled", robot=msg.robot, peer=msg.peer, detail=json.dumps({"at": msg.at})))
+                self._holds_asked.append((msg.at, msg.duration))
+        if msg.at >= 0:
+            self._ask_holds(t)  # (not under self.lock: it takes it)
 
-    def _running_once_due_start(self, robot: int) -> tuple[bool, str | None]:
-        """Whether follower ``robot`` will be running once the kills and restarts of it already
-        due have started (poll() carries a request out a little later), and the last of those, if
-        any. Called under self.lock."""
+    def _running_once_due_start(self, robot: int, when: float | None = None) -> tuple[bool, str | None]:
+        """Whether follower ``robot`` will be running once the kills and restarts of it due by
+        sim time ``when`` (default: now; poll() carries a request out a little later) have
+        started, and the last of those, if any. Called under self.lock."""
         running = self.launcher.follower_running(robot)
         pending = None
         t = self.launcher.status.t
+        when = t if when is None else max(when, t)
+        later = when > t + FAULT_TIME_EPS_S  # (a request for a time to come: formation fault --at)
+        changes = []  # (sim time, order, running after, kind), in the order poll() will meet them
         for a in self.actions:
             if a.kind not in ("kill", "restart") or a.robot != robot:
                 continue
-            if _start_due(a, t):
-                running, pending = a.kind == "restart", a.kind
-            elif a.kind == "kill" and _end_due(a, t):
-                running, pending = True, "restart"  # a timed kill whose end (a restart) is due
+            if _start_due(a, when):
+                changes.append((a.at, 0, a.index, a.kind == "restart", a.kind))
+                end = a.at + a.duration if a.kind == "kill" and a.duration > 0 else None
+                if later and end is not None and when >= end - FAULT_TIME_EPS_S:
+                    changes.append((end, 1, a.index, True, "restart"))  # and ended by then
+            elif a.kind == "kill" and _end_due(a, when):
+                # a timed kill whose end (a restart) is due
+                changes.append((t if a.end_t is None else a.end_t, 1, a.index, True, "restart"))
+        if changes:  # the last of them (now: in the order they were asked for, as before)
+            _, _, _, running, pending = (sorted(changes) if later else changes)[-1]
         return running, pending
 
     def _refuse(self, msg: wire.FaultRequest, reason: str) -> None:
@@ -242,6 +269,7 @@ class FaultInjector:
         order they were due: an end planned before a start that this look also finds due comes
         first (a kill ending at 9 s restarts its follower before a kill at 9.02 s), and at one
         time starts come before ends, as Scenario.kill_restart_problem checks a plan."""
+        self._ask_holds(self.launcher.status.t)
         if self.launcher.status.frames == 0:
             return  # no world yet (t reads 0 before the first frame): a fault at 0 would do nothing
         t = self.launcher.status.t
@@ -268,6 +296,17 @@ class FaultInjector:
                     a.ended = True
                     detail = dict(self.launcher.router_times, all_back_wall=time.time() if back else None)
                     self._event(a, "end", self.launcher.status.t, detail)
+
+    def _ask_holds(self, t: float) -> None:
+        """Ask the world (again) to hold at the times of faults requested for a time to come, at
+        every look until it is there: a put before the mocap has subscribed (a request made as
+        the run starts) reaches nobody, and the mocap takes each (at, duration) once."""
+        with self.lock:
+            self._holds_asked = [(at, d) for at, d in self._holds_asked if at > t + FAULT_TIME_EPS_S]
+            asked = list(self._holds_asked)
+        for at, d in asked:
+            self.session.put(wire.ctl_mocap_key(self.fleet), wire.encode(wire.WorldControl(
+                version=wire.PROTOCOL_VERSION, action="hold_at", at=at, duration=d)))
 
     def partitioned(self) -> set[int]:
         """The robots a partition going on cuts off (their tokens go with the lease)."""
@@ -485,7 +524,7 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
     fleet = scenario.spec.fleet
     faults: dict[int, FaultRecord] = {}
     for _, ev in topics.get(wire.fault_event_key(fleet), []):
-        if ev["phase"] == "refused":  # a request the launcher did not carry out: no fault
+        if ev["phase"] in ("refused", "scheduled"):  # not carried out, or not yet: no fault (yet)
             continue
         rec = faults.setdefault(ev["fault"], FaultRecord(ev["fault"], ev["kind"], ev["robot"], ev["peer"], ev["stamp"],
                                                          start_wall=ev["wall"]))

@@ -390,9 +390,9 @@ class Launcher:
         if self.args.rate is not None:
             mocap += ["--rate", repr(self.args.rate)]
         if self.args.lockstep:
-            mocap.append("--lockstep")
-            if self.sc.spec.faults:
-                mocap.append("--hold-for-faults")  # the plan at the same ticks in every run (see _release_hold)
+            # the plan, and faults requested for a time to come (formation fault --at), at the same
+            # ticks in every run (see _release_hold)
+            mocap += ["--lockstep", "--hold-for-faults"]
         if self.args.duration is not None:
             mocap += ["--duration", str(self.args.duration)]
         if self.world:

@@ -133,8 +133,10 @@ class MocapNode:
         # at or after each fault of the plan, and again `duration` after it, until the launcher,
         # which sees the held frame, has injected or undone the fault and releases it: every run
         # meets the plan at the same ticks. Sim times of the holds to come, in order.
-        self.hold_at: list[float] = sorted({f.at for f in scenario.spec.faults}) if hold_for_faults and lockstep else []
+        self.hold_for_faults = hold_for_faults and lockstep  # (faults requested at run time for a time: _plan_hold)
+        self.hold_at: list[float] = sorted({f.at for f in scenario.spec.faults}) if self.hold_for_faults else []
         self._durations = {}  # fault start time -> the durations of the faults starting then
+        self._holds_asked: set[tuple[float, float]] = set()  # (at, duration) of WorldControl hold_at taken
         for f in scenario.spec.faults:
             self._durations.setdefault(f.at, []).append(f.duration)
         self.hold = -1  # number of the hold going on, -1: none
@@ -202,6 +204,8 @@ class MocapNode:
                 elif msg.action == "release":
                     if msg.hold == self.hold >= 0:  # a release of an earlier hold does nothing
                         self.hold = -1
+                elif msg.action == "hold_at":
+                    self._plan_hold(msg.at, msg.duration)
                 else:
                     self._reset_requested = True
                 log.info("world %s", msg.action)
@@ -228,20 +232,38 @@ class MocapNode:
         return wire.MocapFrame(version=wire.PROTOCOL_VERSION, seq=self.tick, stamp=self.t, wall=wall, bodies=bodies,
                                dt=self.dt, paused=self.paused or self.hold >= 0, hold=self.hold)
 
+    def _plan_hold(self, at: float, duration: float) -> None:
+        """A hold at ``at`` (and ``duration`` after it) for a fault requested at run time for that
+        time; too late once the world is there (the fault then starts when the launcher sees it
+        due, on no fixed tick). Called under self.lock."""
+        if not self.hold_for_faults or (at, duration) in self._holds_asked:  # (the launcher asks again and again)
+            return
+        self._holds_asked.add((at, duration))
+        if at < self.t + FAULT_TIME_EPS_S:
+            log.warning("mocap: a hold at t = %.3f s asked for at t = %.3f s: too late, not held (the fault it is for "
+                        "starts on no fixed tick)", at, self.t)
+            return
+        if at not in self.hold_at:
+            self.hold_at.append(at)
+            self.hold_at.sort()
+        self._durations.setdefault(at, []).append(duration)
+        log.info("mocap: will hold at t = %.3f s for a fault requested at run time", at)
+
     def _maybe_hold(self) -> None:
         """Start a hold if this frame is the first at or after the next fault of the plan (and plan
-        the hold that undoes it); the frames then go out paused until the launcher releases it."""
+        the hold that undoes it); the frames then go out paused until the launcher releases it.
+        (Under the lock: a fault requested for a time to come adds holds from zenoh's thread.)"""
         eps = FAULT_TIME_EPS_S
-        if self.hold >= 0 or not self.hold_at or self.t < self.hold_at[0] - eps:
-            return
-        due = [a for a in self.hold_at if a <= self.t + eps]
-        self.hold_at = [a for a in self.hold_at if a > self.t + eps]
-        for at in due:
-            for d in self._durations.pop(at, []):
-                if d > 0:  # ended `duration` after the tick it started at, as the launcher times it
-                    self.hold_at.append(self.t + d)
-        self.hold_at.sort()
         with self.lock:
+            if self.hold >= 0 or not self.hold_at or self.t < self.hold_at[0] - eps:
+                return
+            due = [a for a in self.hold_at if a <= self.t + eps]
+            self.hold_at = [a for a in self.hold_at if a > self.t + eps]
+            for at in due:
+                for d in self._durations.pop(at, []):
+                    if d > 0:  # ended `duration` after the tick it started at, as the launcher times it
+                        self.hold_at.append(self.t + d)
+            self.hold_at.sort()
             self.hold = self.holds
             self.holds += 1
         log.info("holding at t = %.3f s for the fault plan (hold %d)", self.t, self.hold)

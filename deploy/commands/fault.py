@@ -13,6 +13,7 @@ scenario's plan and logs it, so it appears in the fault report (of `run --faults
     formation fault partition --robot 2 --duration 5      network partition (needs run --netns)
     formation fault restart_router --duration 1           router down for 1 s
     formation fault garbage --duration 2                  garbage on every key
+    formation fault kill --robot 2 --duration 5 --at 30   at simulated t = 30 s, as a fault of the plan
 
 A request naming a robot or link the fleet does not have, a partition without ``run --netns``, or
 a blind under ``run --no-mocap`` (no simulated world to make the dropout) is refused by the
@@ -20,6 +21,13 @@ launcher (logged); with ``--scenario`` a bad target is refused here, with a
 one-line error, before anything is sent. The command waits for the launcher's answer (its fault
 event) and says what happened: started, ended, refused and why, or no answer (exit 1: no launcher,
 or a credential that may not send requests; the operator's may).
+
+With ``--at S`` the fault starts at simulated time S (it must not have passed; not for the
+restore kinds), and its ``--duration`` is timed from S, as a fault of the scenario's plan; the
+launcher answers at once that it is scheduled. In a ``run --lockstep`` the world then holds at S
+as for the plan, so two runs with the same requests are the same run, provided the request comes
+before the world is at S (a world there already is not held: its log says so, and the fault
+starts when the launcher next looks, late by what the machine made it).
 """
 
 from __future__ import annotations
@@ -45,6 +53,8 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link", type=int, nargs=2, metavar=("I", "J"), help="target link (drop_link, restore_link)")
     p.add_argument("--duration", type=bounded_float(0.0, 1e6), default=0.0,
                    help="simulated seconds, then undo (0: until undone; at most 1e6)")
+    p.add_argument("--at", type=bounded_float(0.0, 1e9), default=None, metavar="S",
+                   help="start at simulated time S (default: at once)")
     p.add_argument("--fleet", type=fleet_name, default=None,
                    help="the run's fleet (default: the --scenario's `fleet`, else 'default')")
     p.add_argument("--scenario", metavar="FILE",
@@ -71,6 +81,10 @@ def main(args: argparse.Namespace) -> int:
         raise FormationError(f"{args.kind} needs --robot")
     if args.kind == "drop_link" and not args.link:
         raise FormationError("drop_link needs --link I J")
+    from deploy.faults import UNDO_KINDS
+
+    if args.at is not None and args.kind in UNDO_KINDS:
+        raise FormationError(f"--at: {args.kind} undoes a fault going on at once (give the fault a --duration instead)")
     for what, value in (("--robot / --link", robot), ("--link", peer)):
         if not -1 <= value <= wire.MAX_ID:
             raise FormationError(f"{what}: {value} is not a robot id (0..{wire.MAX_ID})")
@@ -84,7 +98,7 @@ def main(args: argparse.Namespace) -> int:
         if problem is not None:
             raise FormationError(f"{args.scenario}: {problem}")
     msg = wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind=args.kind, robot=robot, peer=peer,
-                            duration=args.duration)
+                            duration=args.duration, at=-1.0 if args.at is None else args.at)
     creds = Credentials.load(args.credentials)
     # one-shot: no router is one error line (RouterUnreachable), its retry only with --log-level INFO
     session = open_client_until(endpoints_from(args), creds, StopFlag(), patience_s=5.0, retry_level=logging.INFO)
@@ -125,7 +139,9 @@ def main(args: argparse.Namespace) -> int:
         reason = detail_of(ev).get("reason", "?")
         print(f"formation fault: refused by the launcher: {reason}", flush=True)
         return 1
-    if ev.phase == "start":
+    if ev.phase == "scheduled":
+        print(f"scheduled {what} at t = {msg.at:g} s (fault {ev.fault}; now t = {ev.stamp:.2f} s)")
+    elif ev.phase == "start":
         print(f"started {what} (fault {ev.fault}, t = {ev.stamp:.2f} s)")
     else:
         print(f"{what}: fault {ev.fault} ({ev.kind}) ended at t = {ev.stamp:.2f} s")
@@ -137,11 +153,17 @@ ANSWER_TIMEOUT_S = 3.0
 
 def answers_request(ev, req) -> bool:
     """Whether fault event ``ev`` is the launcher's answer to request ``req``: its refusal, the
-    start of the fault it asked for, or (for restore_link, restore_leader_link, heal) the end of
-    the fault it undoes. Another operator's request for the same fault at the same moment would
-    match too; the answer is then still true of the fleet."""
+    start of the fault it asked for (its scheduling, for a request with a start time), or (for
+    restore_link, restore_leader_link, heal) the end of the fault it undoes. Another operator's
+    request for the same fault at the same moment would match too; the answer is then still true
+    of the fleet."""
+    same_target = ev.kind == req.kind and ev.robot == req.robot and ev.peer == req.peer
     if ev.phase == "refused":
-        return ev.kind == req.kind and ev.robot == req.robot and ev.peer == req.peer
+        return same_target
+    if (ev.phase == "scheduled") != (req.at >= 0):
+        return False
+    if ev.phase == "scheduled":
+        return same_target
     from deploy.faults import UNDO_KINDS, same_link_or_robot
 
     kind, phase = (UNDO_KINDS[req.kind], "end") if req.kind in UNDO_KINDS else (req.kind, "start")

@@ -619,3 +619,78 @@ def test_a_kill_during_a_partition_is_detected_when_its_token_goes_not_by_links_
     partitioned = [event(0, "partition", "start", 1.0, 2), event(1, "kill", "start", 2.0, 2)]
     assert detect(partitioned, stale_from=1.05, gone_at=2.012)["kill"] == 0.012
     assert detect([event(1, "kill", "start", 2.0, 2)], stale_from=2.05, gone_at=2.3)["kill"] == 0.05
+
+
+def test_a_request_for_a_time_to_come_is_scheduled_and_timed_as_a_fault_of_the_plan(chain):
+    """`formation fault kill --robot 2 --duration 2 --at 5`: answered "scheduled" at once, the
+    world asked to hold at 5 s (and again at every look until it is there: a put before the mocap
+    subscribed reached nobody), started at the first look at or after 5 s, ended at 7 s. A start
+    time already past, or one given to an undo, is refused; a kill or restart is checked against
+    the follower's state at its start time."""
+    import msgspec
+
+    from agents import wire
+    from deploy.faults import FaultInjector, detail_of
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    launcher.status.t = 1.0
+    inj = FaultInjector(launcher, session)
+    key = wire.ctl_launcher_key("default")
+
+    def request(kind, robot, at, duration=0.0, peer=-1):
+        inj._on_request(_Sample(key, wire.encode(wire.FaultRequest(
+            version=wire.PROTOCOL_VERSION, kind=kind, robot=robot, peer=peer, duration=duration, at=at))))
+
+    def holds_asked():
+        out = [msgspec.msgpack.Decoder(wire.WorldControl).decode(d) for k, d in session.puts if k.endswith("/ctl/mocap")]
+        session.puts.clear()
+        return [(m.action, m.at, m.duration) for m in out]
+
+    request("kill", 2, 5.0, duration=2.0)
+    assert holds_asked() == [("hold_at", 5.0, 2.0)]
+    request("kill", 2, 6.0)  # 2 is down from 5 to 7
+    request("restart", 2, 8.0)  # and up again after 7
+    request("kill", 3, 0.5)  # past
+    request("restore_link", 1, 9.0, peer=2)  # an undo takes no time
+    events = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(b) for b in session.pub.sent]
+    assert [(e.fault, e.kind, e.phase) for e in events if e.phase == "scheduled"] == [(0, "kill", "scheduled")]
+    assert [detail_of(e)["reason"] for e in events if e.phase == "refused"] == [
+        "follower 2 is not running once the kill already due has started",
+        "follower 2 is already running once the restart already due has started",
+        "its start time t = 0.5 s has passed (t = 1.000 s)",
+        "restore_link undoes a fault going on at once: it takes no start time"]
+    session.pub.sent.clear()
+    for t in (2.0, 4.99):
+        launcher.status.t = t
+        inj.poll()
+        assert holds_asked() == [("hold_at", 5.0, 2.0)] and not session.pub.sent and launcher.running[2]
+    for t in (5.0, 6.0, 7.0):
+        launcher.status.t = t
+        inj.poll()
+        assert holds_asked() == []
+    assert _events(session) == [(0, "kill", "start"), (0, "kill", "end")]
+    assert launcher.calls == [("kill", 2, True), ("restart", 2, False)]
+
+
+def test_formation_fault_takes_the_scheduled_answer_for_a_request_with_a_start_time_only():
+    import subprocess
+    import sys
+
+    from agents import wire
+    from deploy.commands.fault import answers_request
+
+    V = wire.PROTOCOL_VERSION
+
+    def event(phase):
+        return wire.FaultEvent(version=V, seq=1, stamp=1.0, wall=0.0, fault=0, kind="kill", phase=phase, robot=2)
+
+    now = wire.FaultRequest(version=V, kind="kill", robot=2)
+    later = wire.FaultRequest(version=V, kind="kill", robot=2, at=5.0)
+    assert answers_request(event("start"), now) and not answers_request(event("scheduled"), now)
+    assert answers_request(event("scheduled"), later) and not answers_request(event("start"), later)
+    assert answers_request(event("refused"), now) and answers_request(event("refused"), later)
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "fault", "restore_link", "--link", "1", "2", "--at", "3"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and r.stderr.strip() == (
+        "formation fault: error: --at: restore_link undoes a fault going on at once (give the fault a --duration "
+        "instead)"), r.stderr

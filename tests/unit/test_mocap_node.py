@@ -74,6 +74,41 @@ def test_a_lockstep_world_holds_at_each_fault_of_its_plan_until_released(scenari
     assert held == [(5, 0), (8, 1)]  # at 0.05 (both faults), and 0.03 later (the drop's end)
 
 
+def test_a_lockstep_world_holds_for_a_fault_requested_for_a_time_to_come(scenarios_dir, caplog):
+    """WorldControl hold_at (the launcher's, for `formation fault --at`): held at the first frame
+    at or after it and `duration` later, as for the plan; asked again (the launcher repeats it
+    until the world is there) it is taken once; a time already past is not held, and said."""
+    import logging
+
+    base = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = mocap_process.MocapNode(base, lockstep=True, hold_for_faults=True)
+    key = wire.ctl_mocap_key(base.spec.fleet)
+
+    def ctl(**kw):
+        node.on_ctl(_Ctl(key, wire.WorldControl(version=wire.PROTOCOL_VERSION, **kw)))
+
+    held = []
+    with caplog.at_level(logging.WARNING, logger="formation.mocap"):
+        for tick in range(12):
+            node.t = tick * node.dt
+            if tick in (1, 2):
+                ctl(action="hold_at", at=0.045, duration=0.03)  # (the second: the launcher asking again)
+            if tick == 6:
+                ctl(action="hold_at", at=0.02)  # too late
+            node._maybe_hold()
+            frame = node.make_frame(0.0)
+            if frame.hold >= 0:
+                held.append(tick)
+                ctl(action="release", hold=frame.hold)
+    assert held == [5, 8]  # the first frame at or after 0.045 s, then 0.03 s after it
+    assert [r.getMessage() for r in caplog.records if "too late" in r.getMessage()] == [
+        "mocap: a hold at t = 0.020 s asked for at t = 0.060 s: too late, not held (the fault it is for starts on no "
+        "fixed tick)"]
+    real_time = mocap_process.MocapNode(base, hold_for_faults=True)
+    real_time.on_ctl(_Ctl(key, wire.WorldControl(version=wire.PROTOCOL_VERSION, action="hold_at", at=1.0)))
+    assert real_time.hold_at == []
+
+
 def test_a_command_for_a_frame_before_a_reset_does_not_drive_the_new_world(scenarios_dir):
     """Tick numbers run on across a reset, so a late command answering the old world's last frame
     passed every age check and drove the fresh world's first steps (commands computed for the
