@@ -151,6 +151,8 @@ class FollowerNode:
         # declared or undeclared by the control loop, which then sent no command for minutes
         self.pending_ctl: dict[tuple, object] = {}
         self.ctl_superseded = 0  # control messages replaced by a newer one before they were applied
+        self.offsets_refused = 0  # SetFormations larger than the arena (apply_control)
+        self.fenced = False  # outside the arena at the last tick (said once each time it goes out)
         self._last_zero = 0.0
         self._join_started: float | None = None
 
@@ -401,6 +403,13 @@ class FollowerNode:
         self.prev_seq = frame.seq
         self.est_valid_at = t + dt
 
+        fenced = out.fenced is not None and bool(out.fenced)
+        if fenced != self.fenced:
+            self.fenced = fenced
+            if fenced:
+                log.warning("follower %d outside the arena at (%.3f, %.3f), t = %.2f s: stopped (geofence)", self.id,
+                            *self.pose[:2], t)
+
         def telemetry() -> wire.Telemetry:
             return wire.Telemetry(
                 version=wire.PROTOCOL_VERSION, sender=self.id, seq=frame.seq, stamp=t, wall=wall,
@@ -408,7 +417,7 @@ class FollowerNode:
                 th_e=float(out.th_e), grad_x=float(out.grad[0]), grad_y=float(out.grad[1]),
                 gain_min=float(gain.min()) if gain.size else 0.0, gain_max=float(gain.max()) if gain.size else 0.0,
                 xi_x=float(self.xi[0]), xi_y=float(self.xi[1]), links=self.link_health(t),
-                watchdog="no-pose" if bool(out.stopped) else "ok",
+                watchdog="no-pose" if bool(out.stopped) else "geofence" if fenced else "ok",
                 compute_ms=compute_ms, latency_ms=(wall - frame.wall) * 1e3, rejected=self.rejected,
                 gains=self._moved_gains(gain),
             )
@@ -486,6 +495,16 @@ class FollowerNode:
 
     def apply_control(self, msg, session: zenoh.Session) -> None:
         if isinstance(msg, wire.SetFormation):
+            arena = self.params.arena
+            if arena is not None and (abs(msg.xi_x) > arena[1] - arena[0] or abs(msg.xi_y) > arena[3] - arena[2]):
+                # no slot that far from a leader inside the arena is inside it: the follower would
+                # drive to the fence and stop there
+                self.offsets_refused += 1
+                if self.offsets_refused == 1:
+                    log.warning("follower %d: formation offset (%g, %g) refused: larger than the arena, %g x %g m "
+                                "(refused ones are counted, not logged again)", self.id, msg.xi_x, msg.xi_y,
+                                arena[1] - arena[0], arena[3] - arena[2])
+                return
             self.xi = np.array([msg.xi_x, msg.xi_y])
             log.info("follower %d: new formation offset %s", self.id, self.xi.tolist())
         elif isinstance(msg, wire.SetLink):

@@ -22,7 +22,7 @@ import numpy as np
 import zenoh
 
 from agents import wire
-from agents.core.law import pose_is_stale
+from agents.core.law import outside_arena, pose_is_stale
 from agents.core.observer import leader_rates
 from agents.core.reference import REFERENCE_LIMIT, is_fit
 from agents.core.unicycle import unicycle_step
@@ -39,6 +39,8 @@ class LeaderNode:
         self.dt = scenario.dt
         params = scenario.law_params()
         self.pose_timeout_frames = params.pose_timeout / params.dt  # the watchdog counts frames, as a follower's
+        self.arena = params.arena
+        self.fenced = False  # outside the arena (said once each time it goes out)
         self.last_stamp = -np.inf
         self.pose = np.array(scenario.spec.leader.pose, dtype=np.float64)
         self.pose_stamp = -np.inf
@@ -89,9 +91,15 @@ class LeaderNode:
                 self.pose[:] = (body.x, body.y, body.theta)
                 self.pose_stamp = t
         now, then = self.reference_at(t), self.reference_at(t + self.dt)
-        # blind, or halted by a reference gone out of range: it stands (a state standing still too)
-        blind = now is None or then is None or pose_is_stale(t - self.pose_stamp, self.pose_timeout_frames * self.dt,
-                                                              self.dt)
+        # blind, halted by a reference gone out of range, or outside the arena (its geofence): it
+        # stands (a state standing still too)
+        fenced = bool(outside_arena(self.pose[:2], self.arena)) if self.arena is not None else False
+        if fenced != self.fenced:
+            self.fenced = fenced
+            if fenced:
+                log.warning("leader outside the arena at (%.3f, %.3f), t = %.2f s: stopped (geofence)", *self.pose[:2], t)
+        blind = now is None or then is None or fenced or pose_is_stale(
+            t - self.pose_stamp, self.pose_timeout_frames * self.dt, self.dt)
         v_cmd, w_cmd = (0.0, 0.0) if blind else now
         pred = unicycle_step(self.pose, np.asarray(v_cmd), np.asarray(w_cmd), self.dt)
         # The state it will have at t_k+1: moving on its reference, or, blind, standing (eqs. (4)-(5)

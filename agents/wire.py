@@ -184,7 +184,7 @@ class Telemetry(_Msg, tag="telemetry"):
     xi_x: Coord  # current formation offset
     xi_y: Coord
     links: Annotated[list[LinkHealth], msgspec.Meta(max_length=MAX_BODIES)]
-    watchdog: Literal["ok", "no-pose", "no-frames"]
+    watchdog: Literal["ok", "no-pose", "no-frames", "geofence"]
     compute_ms: Number
     latency_ms: Number  # frame publication to command publication
     rejected: int  # samples dropped by this process's inboxes so far

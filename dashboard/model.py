@@ -292,7 +292,7 @@ class FollowerRow:
     gain_max: float
     latency_ms: float
     compute_ms: float
-    watchdog: str  # "ok", "no-pose", "no-frames" or "-" (no telemetry)
+    watchdog: str  # "ok", "no-pose", "no-frames", "geofence" or "-" (no telemetry)
     xi: tuple[float, float] | None
     v: float
     w: float

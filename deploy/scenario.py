@@ -23,7 +23,7 @@ from agents.core.apf import ApfParams
 from agents.core.controller import V_MAX_QBOT, W_MAX_QBOT, ControllerParams
 from agents.core.errors import FormationError, ParameterError
 from agents.core.graph import Graph, make_graph, unreachable_followers
-from agents.core.law import LawParams
+from agents.core.law import LawParams, outside_arena
 from agents.core.observer import ObserverParams
 from agents.core.reference import REFERENCE_LIMIT, compile_reference, first_unfit, probe_grid
 from agents.core.unicycle import unicycle_step
@@ -148,6 +148,14 @@ class RandomizeSpec(_Spec):
     seed: Seed = 0
 
 
+class ArenaSpec(_Spec):
+    """The area the robots may drive in (the mocap's volume, the lab's floor): a robot outside it
+    stops (its geofence), and a formation offset larger than the arena is refused."""
+
+    x: Range
+    y: Range
+
+
 FaultKindSpec = Literal["drop_link", "drop_leader_link", "kill", "restart", "blind", "partition",
                         "restart_router", "garbage"]
 
@@ -195,6 +203,7 @@ class ScenarioSpec(_Spec):
     controller: ControllerSpec = ControllerSpec()
     mocap: MocapSpec = MocapSpec()
     randomize: RandomizeSpec | None = None
+    arena: ArenaSpec | None = None
     fleet: Annotated[str, msgspec.Meta(max_length=64)] = "default"
     faults: list[FaultSpec] = []
     deploy: DeploySpec = DeploySpec()
@@ -263,6 +272,8 @@ class Scenario:
                 lo, hi = getattr(spec.randomize, axis)
                 if not lo <= hi:
                     raise self._fail(f"$.randomize.{axis}", f"needs min <= max, got [{lo}, {hi}]")
+        if spec.arena is not None:
+            self._check_arena(spec.arena)
         for k, fault in enumerate(spec.faults):
             takes = FAULT_TARGETS[fault.kind]
             if fault.kind == "drop_link" and fault.link is None:
@@ -286,6 +297,32 @@ class Scenario:
                 raise self._fail(f"$.deploy.placement.{proc}", f"host {host!r} is not in $.deploy.hosts")
         if not re.fullmatch(r"[A-Za-z0-9_\-]+", spec.fleet):
             raise self._fail("$.fleet", f"must be letters, digits, '-' or '_', got {spec.fleet!r}")
+
+    def _check_arena(self, arena: ArenaSpec) -> None:
+        """The arena is a box, every start inside it (a robot outside stops at once), and so is a
+        batch's box of random starts."""
+        for axis in ("x", "y"):
+            lo, hi = getattr(arena, axis)
+            if not lo < hi:
+                raise self._fail(f"$.arena.{axis}", f"needs min < max, got [{lo:g}, {hi:g}]")
+        box = self.arena
+        assert box is not None
+        starts = [("$.leader.pose", self.spec.leader.pose)] + [
+            (f"$.followers[{k}].pose", f.pose) for k, f in enumerate(self.spec.followers)]
+        for path, pose in starts:
+            if outside_arena(np.array(pose[:2]), box):
+                raise self._fail(path, f"({pose[0]:g}, {pose[1]:g}) is outside the arena x = [{box[0]:g}, {box[1]:g}], "
+                                 f"y = [{box[2]:g}, {box[3]:g}]: the robot would stand still all run")
+        rnd = self.spec.randomize
+        if rnd is not None and (rnd.x[0] < box[0] or rnd.x[1] > box[1] or rnd.y[0] < box[2] or rnd.y[1] > box[3]):
+            raise self._fail("$.randomize", f"its box x = [{rnd.x[0]:g}, {rnd.x[1]:g}], y = [{rnd.y[0]:g}, "
+                             f"{rnd.y[1]:g}] reaches outside the arena")
+
+    @property
+    def arena(self) -> tuple[float, float, float, float] | None:
+        """(x_min, x_max, y_min, y_max) of the arena, or None."""
+        a = self.spec.arena
+        return None if a is None else (float(a.x[0]), float(a.x[1]), float(a.y[0]), float(a.y[1]))
 
     def check_duration(self, duration: float, *, what: str = "--duration") -> None:
         """The leader's reference must be finite (and fit the wire) over a run of ``duration``
@@ -419,6 +456,27 @@ class Scenario:
             path = self.leader_path(self.spec.duration_s if duration is None else duration)
             out += self._leader_obstacle_warnings(*path)
             out += self._end_slot_warnings(*path)
+        if self.arena is not None:
+            out += self._arena_warnings(*self.leader_path(self.spec.duration_s if duration is None else duration))
+        return out
+
+    def _arena_warnings(self, t: np.ndarray, xy: np.ndarray) -> list[str]:
+        """A line if the leader's path leaves the arena (it stops at the fence, and its followers
+        at or inside theirs), and one if a formation slot where the path ends lies outside it (its
+        follower stops at the fence). ``t``, ``xy``: the leader's path (:meth:`leader_path`)."""
+        box = self.arena
+        out = []
+        outside = outside_arena(xy, box)
+        if outside.any():
+            k = int(np.argmax(outside))
+            out.append(f"{self.source}: the leader's path leaves the arena at t = {t[k]:.2f} s (at ({xy[k, 0]:.3g}, "
+                       f"{xy[k, 1]:.3g})): it stops there, and so does every follower that reaches the fence")
+            return out
+        slots = outside_arena(xy[-1] + self.xi, box)
+        if slots.any():
+            ids = ", ".join(str(i + 1) for i in np.flatnonzero(slots)[:self.WARNED_PAIRS])
+            out.append(f"{self.source}: the slots of followers {ids}{' and more' if slots.sum() > self.WARNED_PAIRS else ''} "
+                       f"where the run ends (t = {t[-1]:g} s) lie outside the arena: those followers stop at the fence")
         return out
 
     def _reference_limit_warnings(self, duration: float) -> list[str]:
@@ -737,6 +795,7 @@ class Scenario:
         return LawParams(
             observer=observer, apf=apf, controller=ctl, dt=step,
             pose_timeout=c.pose_timeout_frames * step,  # whole frames of the step run, as the robots count them
+            arena=self.arena,
         )
 
 

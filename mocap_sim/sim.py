@@ -28,7 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agents.core.errors import ParameterError
-from agents.core.law import LawInputs, LawParams, LawState, law_step, pose_is_stale
+from agents.core.law import LawInputs, LawParams, LawState, law_step, outside_arena, pose_is_stale
 from agents.core.unicycle import unicycle_step
 from deploy.scenario import Scenario
 from mocap_sim import metrics
@@ -254,6 +254,7 @@ def simulate(
     others = not_self if m_inst == 1 else not_self[0]  # (N, B): the bodies a follower's gains are for
     fresh_age = np.zeros((m_inst, n), order="F")[inst]  # pose_age when every pose is fresh
     ideal = mocap.ideal
+    arena = params.arena  # (the leader's geofence here; the followers' is in the law)
     # With an ideal mocap and no latency the leader's measured pose is its true pose, and the arc
     # it predicts for t_k+1 is the world's own step of the leader (the same unicycle_step numbers).
     leader_from_world = ideal and mocap.latency_frames == 0
@@ -354,11 +355,15 @@ def simulate(
                 seen_ever |= valid
                 fresh = False
             # Leader: command its reference, publish its state predicted for t_k+1. Without a fresh
-            # own pose for longer than the pose timeout it stops, like the leader process.
+            # own pose for longer than the pose timeout, or outside the arena, it stops, like the
+            # leader process.
             v_l, w_l = v_ref[k], w_ref[k]
             blind = None
-            if not fresh:
-                blind = ~seen_ever[:, 0] | pose_is_stale(t - last_seen[:, 0], params.pose_timeout, dt)
+            if not fresh or arena is not None:
+                blind = np.zeros(m_inst, dtype=bool) if fresh else (
+                    ~seen_ever[:, 0] | pose_is_stale(t - last_seen[:, 0], params.pose_timeout, dt))
+                if arena is not None:
+                    blind |= outside_arena(held[:, 0, :2], arena)
                 if blind.any():
                     v_l = np.where(blind, 0.0, v_l)
                     w_l = np.where(blind, 0.0, w_l)

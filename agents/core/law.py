@@ -51,6 +51,7 @@ class LawParams:
     controller: ControllerParams = field(default_factory=ControllerParams)
     dt: float = 0.01  # s
     pose_timeout: float = 0.03  # s: no fresh own pose for longer -> zero command (watchdog)
+    arena: tuple[float, float, float, float] | None = None  # (x_min, x_max, y_min, y_max), m: the geofence
 
 
 @dataclass(frozen=True)
@@ -105,6 +106,8 @@ class LawOutput:
         x_e, y_e, th_e: body-frame errors of eq. (16).
         grad: (..., 2) sum over bodies of the saturated APF gradient.
         stopped: (...,) bool, the watchdog zeroed the command.
+        fenced: (...,) bool, the robot is outside the arena and its command is zero (None: no
+            arena).
     """
 
     v: Array
@@ -115,6 +118,17 @@ class LawOutput:
     th_e: Array
     grad: Array
     stopped: Array
+    fenced: Array | None = None
+
+
+def outside_arena(xy, arena: tuple[float, float, float, float] | None):
+    """The geofence: where positions ``xy`` (..., 2) lie outside ``arena`` (x_min, x_max, y_min,
+    y_max); None without an arena. A robot outside stops (zero command) until it is moved back
+    in: the followers here, the leader too (agents.leader, the simulator)."""
+    if arena is None:
+        return None
+    x, y = xy[..., 0], xy[..., 1]
+    return (x < arena[0]) | (x > arena[1]) | (y < arena[2]) | (y > arena[3])
 
 
 def pose_is_stale(pose_age, pose_timeout: float, dt: float):
@@ -152,10 +166,14 @@ def law_step(state: LawState, inputs: LawInputs, params: LawParams) -> tuple[Law
     if stopped.any():
         v = np.where(stopped, 0.0, v)
         w = np.where(stopped, 0.0, w)
+    fenced = outside_arena(p_i, params.arena)
+    if fenced is not None and fenced.any():
+        v = np.where(fenced, 0.0, v)
+        w = np.where(fenced, 0.0, w)
 
     est_next, rate = observer_step(
         est, state.rate, inputs.nb_est, inputs.nb_rate, inputs.nb_weight,
         inputs.leader, inputs.leader_rate, inputs.pin, params.observer, dt,
     )
-    out = LawOutput(v=v, w=w, e_world=e_world, x_e=x_e, y_e=y_e, th_e=th_e, grad=grad, stopped=stopped)
+    out = LawOutput(v=v, w=w, e_world=e_world, x_e=x_e, y_e=y_e, th_e=th_e, grad=grad, stopped=stopped, fenced=fenced)
     return LawState(est=est_next, rate=rate, gain=gain), out

@@ -148,12 +148,13 @@ LAWS = [
               apf=ApfParams(r=0.33, R=0.7, dynamic=False)),
     LawParams(observer=ObserverParams(implicit=False), controller=ControllerParams(name="kanayama")),
     LawParams(controller=ControllerParams(name="jiang")),
+    LawParams(arena=(-0.5, 0.5, -2.0, 2.0)),  # (some of the random poses outside: their commands zero)
 ]
 
 
 def _outputs(result):
     state, out = result
-    return [np.asarray(x) for x in dataclasses.astuple(state) + dataclasses.astuple(out)]
+    return [np.asarray(x) for x in dataclasses.astuple(state) + dataclasses.astuple(out) if x is not None]  # (fenced: no arena)
 
 
 @pytest.mark.parametrize("linked", [True, False])
