@@ -230,7 +230,7 @@ class FaultInjector:
         t = self.launcher.status.t
         when = t if when is None else max(when, t)
         later = when > t + FAULT_TIME_EPS_S  # (a request for a time to come: formation fault --at)
-        changes = []  # (sim time, order, running after, kind), in the order poll() will meet them
+        changes = []  # (sim time, start 0 / end 1, index, running after, kind): poll() meets them in this order
         for a in self.actions:
             if a.kind not in ("kill", "restart") or a.robot != robot:
                 continue

@@ -205,10 +205,11 @@ class MocapNode:
                     if msg.hold == self.hold >= 0:  # a release of an earlier hold does nothing
                         self.hold = -1
                 elif msg.action == "hold_at":
-                    self._plan_hold(msg.at, msg.duration)
+                    self._plan_hold(msg.at, msg.duration)  # (logged there, once: the launcher asks again and again)
                 else:
                     self._reset_requested = True
-                log.info("world %s", msg.action)
+                if msg.action != "hold_at":
+                    log.info("world %s", msg.action)
             elif isinstance(msg, wire.BodyDropout):
                 if msg.body not in self.body_ids:
                     log.warning("mocap: no body %d to blind (bodies %s)", msg.body, self.body_ids)
