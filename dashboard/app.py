@@ -163,7 +163,8 @@ class Dashboard:
         self.lock = threading.RLock()  # the model and the feed
         self.model = self.new_model()
         self.decoder = Decoder(self.fleet)
-        self.renderer = SceneRenderer(self.server, r=self.model.r, R=self.model.R)
+        self.renderer = SceneRenderer(self.server, r=self.model.r, R=self.model.R,
+                                      arena=scenario.arena if scenario is not None else None)
         self.panel = PanelView(self.server)
         self.feed: Feed | None = None
         self._connection = (False, "connecting...")

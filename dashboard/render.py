@@ -7,6 +7,7 @@ per body. An update is meant to run inside ``server.atomic()`` so a browser appl
 Scene tree (z up, metres, the world frame of the README):
 
     /ground                 grid lines, 1 m and 5 m (moves with the fleet in 5 m steps, so the lines stay put)
+    /arena                  the scenario's arena, its geofence (if it has one): a red outline
     /robots                 pointed blocks at the robots' poses (the leader larger, amber)
     /obstacles              posts
     /rings/r, /rings/R      the APF circles of every body (R turns orange while intruded)
@@ -60,6 +61,7 @@ GRID_MAJOR_COLOUR = (170, 170, 180)  # 5 m lines
 TRAIL_REFRESH_S = 1.0  # the whole trails are re-sent this often; in between, only their new ends
 
 Z_RING = 0.004
+ARENA_COLOUR = (200, 40, 40)
 Z_TRAIL = 0.008
 Z_GHOST = 0.17  # just above the leader's top (0.12 m x its scale 1.25): a ghost on the leader shows
 GHOST_THICKNESS_PX = 2.5
@@ -86,6 +88,15 @@ def grid_lines(extent_m: float, step_m: float) -> np.ndarray:
     pts = np.zeros((2 * k, 2, 3), np.float32)
     pts[:k, 0, 0], pts[:k, 1, 0], pts[:k, :, 1] = -half, half, ticks[:, None]  # along x
     pts[k:, :, 0], pts[k:, 0, 1], pts[k:, 1, 1] = ticks[:, None], -half, half  # along y
+    return pts
+
+
+def arena_lines(arena: tuple[float, float, float, float]) -> np.ndarray:
+    """The outline of an arena (x_min, x_max, y_min, y_max) on the ground: (4, 2, 3)."""
+    x0, x1, y0, y1 = arena
+    corners = np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1)], np.float32)
+    pts = np.full((4, 2, 3), Z_RING, np.float32)
+    pts[:, 0, :2], pts[:, 1, :2] = corners, np.roll(corners, -1, axis=0)
     return pts
 
 
@@ -179,7 +190,8 @@ class _Batched:
 class SceneRenderer:
     """Keeps the viser scene in step with the model's :class:`Scene`."""
 
-    def __init__(self, server: viser.ViserServer, *, r: float, R: float, extent_m: float = 40.0) -> None:
+    def __init__(self, server: viser.ViserServer, *, r: float, R: float, extent_m: float = 40.0,
+                 arena: tuple[float, float, float, float] | None = None) -> None:
         self.server = server
         self.scene = server.scene
         self.r = r
@@ -193,6 +205,9 @@ class SceneRenderer:
                                      thickness_units="screen")
         self.scene.add_line_segments("/ground/major", points=major, colors=GRID_MAJOR_COLOUR, thickness=2.0,
                                      thickness_units="screen")
+        if arena is not None:  # (fixed in the world frame: drawn once)
+            self.scene.add_line_segments("/arena", points=arena_lines(arena), colors=ARENA_COLOUR, thickness=3.0,
+                                         thickness_units="screen")
         self.robots = _Batched(self.scene, "/robots", robot_mesh())
         self.obstacles = _Batched(self.scene, "/obstacles", post_mesh())
         self.rings_r = _Batched(self.scene, "/rings/r", annulus_mesh(r, 0.02, Z_RING))

@@ -122,3 +122,11 @@ def test_a_leader_path_leaving_the_arena_gets_a_start_warning(scenarios_dir):
         "follower that reaches the fence"]
     assert not [w for w in _formation(scenarios_dir, "\n[arena]\nx = [-9, 9]\ny = [-9, 29]\n").start_warnings(
         duration=20.0) if "arena" in w]
+
+
+def test_the_dashboard_draws_the_arena_outline():
+    from dashboard.render import Z_RING, arena_lines
+
+    lines = arena_lines((-3.0, 4.0, -1.0, 5.0))
+    assert lines.shape == (4, 2, 3) and (lines[..., 2] == np.float32(Z_RING)).all()
+    assert lines[..., :2].tolist() == [[[-3, -1], [4, -1]], [[4, -1], [4, 5]], [[4, 5], [-3, 5]], [[-3, 5], [-3, -1]]]
