@@ -124,6 +124,9 @@ class MocapNode:
         self.missed: dict[int, int] = {r: 0 for r in self.robot_ids}
         self.absent: dict[int, int] = {r: 0 for r in self.robot_ids}  # ticks with its token gone, unanswered
         self.answered: dict[int, int] = {r: 0 for r in self.robot_ids}
+        # the tick whose commands still count as answered (-1: none): from its frame's publication
+        # until the world takes its commands, when each robot's tick is answered, missed or absent
+        self.answering = -1
         # steps a live robot stood still for want of a command answering one of the last
         # cmd_timeout_frames frames (late beyond them, or none): "missed" counts late commands too,
         # and a run whose leader stood still in 97 % of its steps read only "late"
@@ -187,7 +190,7 @@ class MocapNode:
                 self.latency_ms[robot].append((now - msg.frame_wall) * 1e3)
             if msg.seq == self.tick:
                 self.cmd_for_tick[robot] = msg
-                if of_this_run:
+                if of_this_run and msg.seq == self.answering:  # (not once the tick is counted missed)
                     self.answered[robot] += 1
             self.lock.notify_all()
 
@@ -330,6 +333,7 @@ class MocapNode:
                     self.frame_wall[self.tick] = wall
                     self.frame_wall.pop(self.tick - FRAME_WALL_KEPT, None)
                     self.cmd_for_tick = {}
+                    self.answering = self.tick
                 try:
                     frame = self.make_frame(wall)
                 except WorldOutOfRange as exc:  # a diverging fleet: say so, end the run (exit 1)
@@ -356,7 +360,12 @@ class MocapNode:
                         stop.wait(delay)
                     else:
                         wall0 -= delay if delay < -10 * period else 0.0  # fell far behind: do not race
+                # The tick closes in one hold of the lock: each robot's frame is answered, missed or
+                # absent, and the commands counted answered are the ones taken. A command that comes
+                # later is late (one that came while the world stepped was counted answered as well
+                # as missed: answered + missed exceeded the frames on a loaded machine)
                 with self.lock:
+                    self.answering = -1
                     if paused:  # robots do not answer a paused frame: nothing is missed
                         self.paused_frames += 1
                     else:
@@ -366,8 +375,8 @@ class MocapNode:
                                     self.missed[r] += 1
                                 else:  # killed, partitioned, not started yet: not a robot that was late
                                     self.absent[r] += 1
+                        v, w = self.commands_for_step()  # (self.lock is reentrant)
                 if not paused:
-                    v, w = self.commands_for_step()
                     self.world.apply(v[None], w[None])
                     self.world.step(self.dt)
                     self.t = self.world.tick * self.dt

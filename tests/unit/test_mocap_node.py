@@ -281,3 +281,42 @@ def test_a_fleet_of_6_followers_keeps_200000_latency_samples_a_robot():
 
     node = mocap_process.MocapNode(parse_scenario(grid_scenario_toml(6)))
     assert {w.size for w in node.latency_ms.values()} == {200_000}
+
+
+class _Session:
+    """Enough of a zenoh session for MocapNode.run: every declaration is a stub that takes any call."""
+
+    def __getattr__(self, name):
+        return lambda *args, **kwargs: _Session()
+
+
+def test_each_unpaused_frame_is_answered_missed_or_absent_once(scenarios_dir):
+    """mocap-stats.json splits a robot's frames into answered, missed and absent. A command that
+    came after the world had counted its tick as missed (while the world stepped, on a loaded
+    machine) was counted answered as well: a `--speed 5` run on a busy machine had the leader's
+    answered + missed = 8007 of 8001 frames. A command counts as answered only if it came before
+    the world took the tick's commands."""
+    from agents.transport import StopFlag
+
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = mocap_process.MocapNode(sc, speed=1000.0, duration=0.1, start_timeout_s=0.0)
+    node.presence.alive.update({"0", "1", "2"})  # follower 3 is down: absent
+    key = wire.cmd_key(sc.spec.fleet, 1)
+    step = node.world.step
+
+    def step_with_a_late_command(dt):  # robot 1 answers every frame, but after the world took its commands
+        msg = wire.Command(version=wire.PROTOCOL_VERSION, sender=1, seq=node.tick, stamp=node.t, wall=0.0, v=0.1,
+                           w=0.0, frame_wall=node.frame_wall[node.tick])
+        node.on_cmd(_Ctl(key, msg))
+        step(dt)
+
+    node.world.step = step_with_a_late_command
+    node.run(_Session(), StopFlag())
+    stats = node.stats()
+    running = stats["ticks"] - stats["paused_frames"]
+    assert running == 11  # frames at 0.00, ..., 0.10 s
+    for r in range(4):
+        robot = stats["robots"][str(r)]
+        assert robot["answered"] + robot["missed"] + robot["absent"] == running, (r, robot)
+    assert stats["robots"]["1"]["missed"] == running
+    assert stats["robots"]["3"]["absent"] == running
