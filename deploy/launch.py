@@ -918,21 +918,29 @@ def main(args: argparse.Namespace) -> int:
     launcher = Launcher(args, scenario)  # (it refuses a plan the run cannot carry out: before the lines below)
     if args.no_mocap and (line := scenario.unsaturated_warning()) is not None:
         print(f"formation run: warning: {line}", file=sys.stderr)
-    for line in scenario.plan_cut_off_warnings():
+    not_run = late_fault_indices(scenario, args.duration, dt, args.lockstep) if args.duration is not None else []
+    for line in scenario.plan_cut_off_warnings(not_run=not_run):  # (of the faults the run meets)
         print(f"formation run: warning: {line}", file=sys.stderr)
     return launcher.run()
 
 
-def late_faults(scenario, duration: float, dt: float, lockstep: bool) -> str | None:
-    """A line naming the plan's faults that the run ends before, or None: they would be left out
-    without a word (the fault report lists the faults that happened). The run's last frame is
-    its last tick at or before ``--duration``; a lockstep world holds there for a fault due then,
-    a real-time launcher ends with it (it looks at the frames 20 times a second)."""
+def late_fault_indices(scenario, duration: float, dt: float, lockstep: bool) -> list[int]:
+    """The plan's faults (their indices) that the run ends before. The run's last frame is its
+    last tick at or before ``--duration``; a lockstep world holds there for a fault due then, a
+    real-time launcher ends with it (it looks at the frames 20 times a second)."""
     from mocap_sim.sim import tick_count
 
     last = (tick_count(duration, dt) - 1) * dt
-    late = [(k, f.at) for k, f in enumerate(scenario.spec.faults)
-            if f.at > last + 1e-9 or (not lockstep and f.at > last - 1e-9)]
+    return [k for k, f in enumerate(scenario.spec.faults) if f.at > last + 1e-9 or (not lockstep and f.at > last - 1e-9)]
+
+
+def late_faults(scenario, duration: float, dt: float, lockstep: bool) -> str | None:
+    """A line naming the plan's faults that the run ends before, or None: they would be left out
+    without a word (the fault report lists the faults that happened)."""
+    from mocap_sim.sim import tick_count
+
+    last = (tick_count(duration, dt) - 1) * dt
+    late = [(k, scenario.spec.faults[k].at) for k in late_fault_indices(scenario, duration, dt, lockstep)]
     if not late:
         return None
     names = ", ".join(f"$.faults[{k}] at {at:g} s" for k, at in late)

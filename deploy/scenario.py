@@ -11,6 +11,7 @@ import re
 import tomllib
 import types
 import typing
+from collections.abc import Collection
 from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Literal
@@ -675,14 +676,15 @@ class Scenario:
 
     CUT_OFF_KINDS = ("drop_link", "drop_leader_link", "kill", "partition")  # faults that take links away
 
-    def plan_cut_off_warnings(self) -> list[str]:
+    def plan_cut_off_warnings(self, not_run: Collection[int] = ()) -> list[str]:
         """One line per fault of the plan that, with the others going on when it starts, leaves
         running followers with no path to the leader (Assumption 1 broken for its duration):
         legal, a test may want it, but the cut-off observers then dead-reckon (agents.core.observer)
         and do not see the leader change course (a drop of 1-3 on a tree cut off 3, 6 and 7 for 6
         s, unsaid).
         A killed or partitioned follower takes its links with it; a kill for good lasts until a
-        restart of its follower."""
+        restart of its follower. The faults ``not_run`` (indices: those a run ends before) are
+        left out, as neither warned about nor going on."""
         faults = self.spec.faults
 
         def end(k: int) -> float:
@@ -696,9 +698,10 @@ class Scenario:
 
         out = []
         for k, f in enumerate(faults):
-            if f.kind not in self.CUT_OFF_KINDS:
+            if f.kind not in self.CUT_OFF_KINDS or k in not_run:
                 continue
-            on = [j for j, g in enumerate(faults) if g.kind in self.CUT_OFF_KINDS and g.at <= f.at < end(j)]
+            on = [j for j, g in enumerate(faults)
+                  if g.kind in self.CUT_OFF_KINDS and j not in not_run and g.at <= f.at < end(j)]
             a = self.graph.adjacency.copy()
             b = self.graph.pinning.copy()
             gone: set[int] = set()

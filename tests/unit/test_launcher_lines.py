@@ -311,3 +311,28 @@ def test_a_run_that_saw_no_frame_ends_with_a_line_that_says_so(tmp_path):
     # a run with frames keeps its line
     line = world.end_line({"min_distance_m": 0.5, "collision_frames": 0, "ticks": 10})
     assert line.startswith("end: t = ") and line.endswith("collisions 0 ticks, frames 10"), line
+
+
+def test_a_fault_the_run_ends_before_gets_no_warning_about_its_effect(tmp_path, capsys, monkeypatch):
+    """`formation run paper-avoidance-faults.toml --duration 2` said its three faults were not
+    injected, then warned that the first one (a drop at 15 s) would cut follower 3 off the
+    leader. Only the faults the run meets are weighed (with a --duration the drop comes)."""
+    from deploy import launch
+
+    class Idle:  # the launcher's checks and lines, no process started
+        def __init__(self, args, scenario):
+            pass
+
+        def run(self):
+            return 0
+
+    monkeypatch.setattr(launch, "Launcher", Idle)
+    p = argparse.ArgumentParser()
+    add_parser(p)
+    scenario = ROOT / "deploy/scenarios/paper-avoidance-faults.toml"
+    for duration, cut_off in (("2", False), ("20", True)):
+        args = p.parse_args([str(scenario), "--headless", "--run-dir", str(tmp_path / "run"), "--duration", duration])
+        assert launch.main(args) == 0
+        err = capsys.readouterr().err
+        assert "not injected" in err  # (at 20 s: the kill at 30 s and the garbage at 45 s)
+        assert ("$.faults[0] (drop_link at 15 s for 10 s) leaves follower 3 with no path" in err) == cut_off, err
