@@ -62,7 +62,7 @@ def grid_scenario_toml(
     leader = (0.0, 0.0, 0.0)
     lines = [
         f'name = "{name or f"grid-{n}"}"',
-        f'description = "{n} followers in a {rows}x{cols} grid behind a leader, {graph} graph (generated)"',
+        f'description = "{n} follower{"" if n == 1 else "s"} in a {rows}x{cols} grid behind a leader, {graph} graph (generated)"',
         f"duration_s = {duration_s}",
         f'fleet = "{fleet}"',
         "",

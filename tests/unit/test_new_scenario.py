@@ -74,6 +74,17 @@ def test_the_header_names_a_graph_other_than_the_grid(tmp_path):
     assert out.read_text().splitlines()[0].endswith("--seed 0 --graph ring`: edit freely, `formation sim` checks it")
 
 
+def test_the_description_counts_its_followers_in_words():
+    from deploy.generate import grid_scenario_toml
+    from deploy.scenario import parse_scenario
+
+    def description(n):
+        return parse_scenario(grid_scenario_toml(n, graph="ring"), "<new>").spec.description
+
+    assert description(1) == "1 follower in a 1x1 grid behind a leader, ring graph (generated)"  # was "1 followers"
+    assert description(6) == "6 followers in a 2x3 grid behind a leader, ring graph (generated)"
+
+
 def test_a_duration_shorter_than_a_frame_is_named_as_the_option_given():
     """`--duration 0.001` was refused as "<grid-3>: $.duration_s: ...", a file and field the user
     never wrote: the line names the option (and --rate, whose period it is measured against)."""
