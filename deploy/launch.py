@@ -215,6 +215,7 @@ class Launcher:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         self.run_dir = Path(args.run_dir) if args.run_dir else Path("runs") / f"{scenario.name}-{stamp}-{os.getpid()}"
         self.log_dir = self.run_dir / "logs"
+        make_output_dir(self.run_dir, "--run-dir")  # (first: a refusal names the directory given)
         make_output_dir(self.log_dir, "--run-dir")
         # a --run-dir used before may hold an earlier run's statistics and fault report: only this
         # run's may be read

@@ -336,3 +336,17 @@ def test_a_fault_the_run_ends_before_gets_no_warning_about_its_effect(tmp_path, 
         err = capsys.readouterr().err
         assert "not injected" in err  # (at 20 s: the kill at 30 s and the garbage at 45 s)
         assert ("$.faults[0] (drop_link at 15 s for 10 s) leaves follower 3 with no path" in err) == cut_off, err
+
+
+def test_a_run_dir_that_cannot_be_made_is_named_as_given(tmp_path):
+    """`--run-dir /proc/x` was refused as "--run-dir /proc/x/logs: ...", a path the user never gave."""
+    from agents.core.errors import FormationError
+
+    (tmp_path / "file").write_text("")
+    run_dir = tmp_path / "file" / "run"
+    p = argparse.ArgumentParser()
+    add_parser(p)
+    args = p.parse_args([str(ROOT / "deploy/scenarios/paper-formation.toml"), "--run-dir", str(run_dir)])
+    args.speed = 1.0
+    with pytest.raises(FormationError, match=f"^--run-dir {re.escape(str(run_dir))}: cannot make the directory: "):
+        Launcher(args, load_scenario(args.scenario))
