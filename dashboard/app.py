@@ -37,7 +37,7 @@ import viser
 import zenoh
 
 from agents import wire
-from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, endpoints_from, open_client
+from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, check_role, endpoints_from, open_client
 from dashboard.decode import Decoder
 from dashboard.framing import ASSUMED_ASPECT, CAMERA_DIRECTION, FOV_Y, body_points, camera_offset, scenario_framing
 from dashboard.model import PRESETS, FormationKeeper, SceneModel, edge_label, formation_preset, parse_edge_label
@@ -619,7 +619,11 @@ def run_live(dash: Dashboard, endpoints: list[str], creds: Credentials, stop: St
             dash.set_connection(False, text)
             if first_failure is None or attempt % 30 == 0:
                 first_failure = first_failure or now
-                log.warning("%s: %s", text, str(exc).splitlines()[0])
+                # (a router that refuses a client without credentials looks down: say so)
+                hint = ("" if creds.user is not None or creds.cert is not None else
+                        " (no --credentials given: the router of a `formation run` refuses a dashboard without its "
+                        "credentials, <run>/credentials/dashboard.json)")
+                log.warning("%s: %s%s", text, str(exc).splitlines()[0], hint)
             stop.wait(RETRY_S)
             continue
         with session:
@@ -690,6 +694,12 @@ def main(args: argparse.Namespace) -> int:
     if problem is not None:
         print(f"formation dashboard: error: --host {args.host}: cannot serve on it: {problem}", file=sys.stderr)
         return 2
+    creds = None
+    if replay is None:  # a bad file, or another role's, is one line before the page serves
+        creds = Credentials.load(args.credentials)
+        check_role(args.credentials, "dashboard",
+                   "the router lets the dashboard's credentials receive the fleet and send its panel's controls",
+                   ("admin",))
     stop = StopFlag()
     fleet = args.fleet or (scenario.spec.fleet if scenario is not None else "default")
     dash = Dashboard(host=args.host, port=args.port, fleet=fleet, scenario=scenario, replay=replay)
@@ -708,7 +718,7 @@ def main(args: argparse.Namespace) -> int:
             while not stop.wait(0.2):
                 pass
         else:
-            run_live(dash, endpoints_from(args), Credentials.load(args.credentials), stop)
+            run_live(dash, endpoints_from(args), creds, stop)
     finally:
         dash.close()
     return 0
