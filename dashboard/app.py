@@ -24,6 +24,7 @@ import contextlib
 import io
 import logging
 import math
+import re
 import sys
 import threading
 import time
@@ -623,7 +624,8 @@ def run_live(dash: Dashboard, endpoints: list[str], creds: Credentials, stop: St
                 hint = ("" if creds.user is not None or creds.cert is not None else
                         " (no --credentials given: the router of a `formation run` refuses a dashboard without its "
                         "credentials, <run>/credentials/dashboard.json)")
-                log.warning("%s: %s%s", text, str(exc).splitlines()[0], hint)
+                reason = re.sub(r" at /\S+?\.rs:\d+\.?", "", str(exc).splitlines()[0])  # (zenoh's source line)
+                log.warning("%s: %s%s", text, reason, hint)
             stop.wait(RETRY_S)
             continue
         with session:

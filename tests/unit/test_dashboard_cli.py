@@ -39,12 +39,15 @@ def test_another_roles_credentials_are_refused_in_one_line_before_the_page_serve
 @pytest.mark.parametrize("creds, hinted", [(Credentials(), True), (Credentials(user="dashboard", password="x"), False)])
 def test_a_refused_connection_without_credentials_says_they_are_missing(monkeypatch, caplog, creds, hinted):
     """Without --credentials a router of `formation run` refuses the dashboard, which said only
-    "router unreachable ... Timeout!": the router looked down."""
+    "router unreachable ... Timeout! at /root/.cargo/.../orchestrator.rs:388.": the router looked
+    down."""
     stop = StopFlag()
 
     def refused(*args, **kwargs):
         stop.set()
-        raise zenoh.ZError("Unable to connect to any of [Single(tcp/127.0.0.1:9)]. Timeout!")
+        raise zenoh.ZError("Unable to connect to any of [Single(tcp/127.0.0.1:9)]. Timeout! at "
+                           "/root/.cargo/git/checkouts/zenoh-9c599d5ef3e0480e/cc83980/zenoh/src/net/runtime/"
+                           "orchestrator.rs:388.")
 
     class Dash:
         def set_connection(self, up, text):
@@ -55,3 +58,4 @@ def test_a_refused_connection_without_credentials_says_they_are_missing(monkeypa
         app.run_live(Dash(), ["tcp/127.0.0.1:9"], creds, stop)
     hint = "no --credentials given: the router of a `formation run` refuses a dashboard without its credentials"
     assert (hint in caplog.text) == hinted, caplog.text
+    assert "Timeout!" in caplog.text and ".rs:" not in caplog.text  # (zenoh's source line: not the user's concern)
