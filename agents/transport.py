@@ -199,6 +199,22 @@ def _refusal_reason(listener: str, creds: "Credentials | None") -> str:
     return reason
 
 
+def refusal(endpoints: list[str], creds: "Credentials | None", **kw) -> str | None:
+    """Why a router listening at ``endpoints`` refuses a session with ``creds``, in words (zenoh
+    says "Timeout!" as for a router that is down), or None: none listens, or it lets the session
+    in (the probe's session is closed)."""
+    listener = _listening(endpoints)
+    if listener is None:
+        return None
+    verdict = _probe(endpoints, creds, **kw)
+    if isinstance(verdict, zenoh.Session):
+        verdict.close()
+        return None
+    if verdict != "refused":
+        return None
+    return f"the router at {listener} refused the session: {_refusal_reason(listener, creds)}"
+
+
 def _unresolved(endpoints: list[str], timeout_s: float = 2.0) -> list[str]:
     """The host names of ``endpoints`` that do not resolve here (looked up for at most ``timeout_s``
     in all, in a thread: a resolver may take its time; what it has not answered by then is left out)."""

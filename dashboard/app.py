@@ -38,7 +38,8 @@ import viser
 import zenoh
 
 from agents import wire
-from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, check_role, endpoints_from, open_client
+from agents.transport import (Credentials, Presence, StopFlag, add_zenoh_args, check_role, endpoints_from, open_client,
+                              refusal)
 from dashboard.decode import Decoder
 from dashboard.framing import ASSUMED_ASPECT, CAMERA_DIRECTION, FOV_Y, body_points, camera_offset, scenario_framing
 from dashboard.model import PRESETS, FormationKeeper, SceneModel, edge_label, formation_preset, parse_edge_label
@@ -610,22 +611,23 @@ def run_live(dash: Dashboard, endpoints: list[str], creds: Credentials, stop: St
     where = ", ".join(endpoints)
     attempt = 0
     first_failure = None
+    refused = None  # why the router refuses us, as last found (zenoh says "Timeout!" as for a router down)
     while not stop:
         attempt += 1
         try:
             session = open_client(endpoints, creds, timeout_ms=CONNECT_TIMEOUT_MS)
         except zenoh.ZError as exc:
             now = time.monotonic()
-            text = f"router unreachable at {where}: retrying every {RETRY_S:g} s (attempt {attempt})"
+            said = first_failure is None or attempt % 30 == 0
+            if said:  # (a probe of its own: not at every attempt)
+                refused = refusal(endpoints, creds)
+            text = (f"{refused}: retrying every {RETRY_S:g} s (attempt {attempt})" if refused else
+                    f"router unreachable at {where}: retrying every {RETRY_S:g} s (attempt {attempt})")
             dash.set_connection(False, text)
-            if first_failure is None or attempt % 30 == 0:
+            if said:
                 first_failure = first_failure or now
-                # (a router that refuses a client without credentials looks down: say so)
-                hint = ("" if creds.user is not None or creds.cert is not None else
-                        " (no --credentials given: the router of a `formation run` refuses a dashboard without its "
-                        "credentials, <run>/credentials/dashboard.json)")
                 reason = re.sub(r" at /\S+?\.rs:\d+\.?", "", str(exc).splitlines()[0])  # (zenoh's source line)
-                log.warning("%s: %s%s", text, reason, hint)
+                log.warning("%s", text if refused else f"{text}: {reason}")
             stop.wait(RETRY_S)
             continue
         with session:
@@ -639,6 +641,7 @@ def run_live(dash: Dashboard, endpoints: list[str], creds: Credentials, stop: St
                 log.info("connected to the router at %s", where)
             attempt = 0
             first_failure = None
+            refused = None
             if on_connect is not None:
                 on_connect()
             try:
