@@ -24,6 +24,7 @@ import contextlib
 import io
 import logging
 import math
+import re
 import sys
 import threading
 import time
@@ -37,7 +38,8 @@ import viser
 import zenoh
 
 from agents import wire
-from agents.transport import Credentials, Presence, StopFlag, add_zenoh_args, endpoints_from, open_client
+from agents.transport import (Credentials, Presence, StopFlag, add_zenoh_args, check_role, endpoints_from, open_client,
+                              refusal)
 from dashboard.decode import Decoder
 from dashboard.framing import ASSUMED_ASPECT, CAMERA_DIRECTION, FOV_Y, body_points, camera_offset, scenario_framing
 from dashboard.model import PRESETS, FormationKeeper, SceneModel, edge_label, formation_preset, parse_edge_label
@@ -610,17 +612,23 @@ def run_live(dash: Dashboard, endpoints: list[str], creds: Credentials, stop: St
     where = ", ".join(endpoints)
     attempt = 0
     first_failure = None
+    refused = None  # why the router refuses us, as last found (zenoh says "Timeout!" as for a router down)
     while not stop:
         attempt += 1
         try:
             session = open_client(endpoints, creds, timeout_ms=CONNECT_TIMEOUT_MS)
         except zenoh.ZError as exc:
             now = time.monotonic()
-            text = f"router unreachable at {where}: retrying every {RETRY_S:g} s (attempt {attempt})"
+            said = first_failure is None or attempt % 30 == 0
+            if said:  # (a probe of its own: not at every attempt)
+                refused = refusal(endpoints, creds)
+            text = (f"{refused}: retrying every {RETRY_S:g} s (attempt {attempt})" if refused else
+                    f"router unreachable at {where}: retrying every {RETRY_S:g} s (attempt {attempt})")
             dash.set_connection(False, text)
-            if first_failure is None or attempt % 30 == 0:
+            if said:
                 first_failure = first_failure or now
-                log.warning("%s: %s", text, str(exc).splitlines()[0])
+                reason = re.sub(r" at /\S+?\.rs:\d+\.?", "", str(exc).splitlines()[0])  # (zenoh's source line)
+                log.warning("%s", text if refused else f"{text}: {reason}")
             stop.wait(RETRY_S)
             continue
         with session:
@@ -634,6 +642,7 @@ def run_live(dash: Dashboard, endpoints: list[str], creds: Credentials, stop: St
                 log.info("connected to the router at %s", where)
             attempt = 0
             first_failure = None
+            refused = None
             if on_connect is not None:
                 on_connect()
             try:
@@ -691,6 +700,12 @@ def main(args: argparse.Namespace) -> int:
     if problem is not None:
         print(f"formation dashboard: error: --host {args.host}: cannot serve on it: {problem}", file=sys.stderr)
         return 2
+    creds = None
+    if replay is None:  # a bad file, or another role's, is one line before the page serves
+        creds = Credentials.load(args.credentials)
+        check_role(args.credentials, "dashboard",
+                   "the router lets the dashboard's credentials receive the fleet and send its panel's controls",
+                   ("admin",))
     stop = StopFlag()
     fleet = args.fleet or (scenario.spec.fleet if scenario is not None else "default")
     dash = Dashboard(host=args.host, port=args.port, fleet=fleet, scenario=scenario, replay=replay)
@@ -709,7 +724,7 @@ def main(args: argparse.Namespace) -> int:
             while not stop.wait(0.2):
                 pass
         else:
-            run_live(dash, endpoints_from(args), Credentials.load(args.credentials), stop)
+            run_live(dash, endpoints_from(args), creds, stop)
     finally:
         dash.close()
     return 0
