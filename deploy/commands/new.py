@@ -29,7 +29,7 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--graph", choices=list(GRAPHS), default="grid",
                    help="communication graph: " + "; ".join(f"{k}: {v}" for k, v in GRAPHS.items()) + " (default grid)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the start offsets (default 0)")
-    p.add_argument("--name", help="scenario name (default grid-N)")
+    p.add_argument("--name", help="scenario name (default grid-N, or the graph's name and N: ring-N, ...)")
     p.add_argument("--out", metavar="FILE", help="write here (refuses to overwrite); default: standard output")
 
 
@@ -40,7 +40,7 @@ def main(args: argparse.Namespace) -> int:
 
     if not 1 <= args.followers <= 500:
         raise FormationError(f"--followers: {args.followers} is not in 1..500")
-    name = args.name or f"grid-{args.followers}"
+    name = args.name or f"{args.graph}-{args.followers}"
     if not re.fullmatch(NAME_PATTERN, name):
         raise FormationError(f"--name: {name!r} is not a scenario name (letters, digits, '.', '-', '_', "
                              "at most 64, starting with a letter or digit)")

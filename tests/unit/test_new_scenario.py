@@ -68,10 +68,11 @@ def test_the_graph_chosen_is_the_one_written():
     assert graph("chain", 1) == ([], [1])
 
 
-def test_the_header_names_a_graph_other_than_the_grid(tmp_path):
+def test_the_header_and_the_name_say_a_graph_other_than_the_grid(tmp_path):
     out = tmp_path / "ring.toml"
     assert main(["new", "--followers", "3", "--graph", "ring", "--out", str(out)]) == 0
     assert out.read_text().splitlines()[0].endswith("--seed 0 --graph ring`: edit freely, `formation sim` checks it")
+    assert load_scenario(out).name == "ring-3"  # (it was grid-3: a run directory named after another graph)
 
 
 def test_the_description_counts_its_followers_in_words():
