@@ -678,7 +678,9 @@ def stale_command_ticks(frames: list[dict], timeout_frames: int) -> int:
 
 def format_report(rows: list[dict]) -> str:
     """The fault report as a markdown table. A fault still going at the end of the run has end
-    "running"; a time not measured (no detection, no recovery) is "-"."""
+    "running"; a time not measured (no detection, no recovery) is "-". Times have the same
+    decimals down a column: 2 (10 ms, a tick of the paper's rate), 3 for the detection (a link's
+    drop shows within a tick or two); one table mixed 16.8, 5.27 and 2.119."""
 
     def cell(value, missing: str = "-", fmt: str = "") -> str:
         return missing if value is None else format(value, fmt) if fmt else str(value)
@@ -692,7 +694,9 @@ def format_report(rows: list[dict]) -> str:
             target = "-".join(str(x) for x in (robot, peer) if x is not None)
         else:
             target = "all" if robot is None else str(robot)
-        lines.append(f"| {r['fault']} | {r['kind']} | {target} | {r['start_s']} | {cell(r['end_s'], 'running')} | "
-                     f"{cell(r['detect_s'])} | {'never back' if r.get('never_back') else cell(r['recover_s'])} | {cell(r['max_E_before'], fmt='.4g')} | "
-                     f"{cell(r['max_E'], fmt='.4g')} | {cell(r['min_distance_m'], fmt='.3f')} |")
+        recovered = "never back" if r.get("never_back") else cell(r["recover_s"], fmt=".2f")
+        lines.append(f"| {r['fault']} | {r['kind']} | {target} | {r['start_s']:.2f} | "
+                     f"{cell(r['end_s'], 'running', '.2f')} | {cell(r['detect_s'], fmt='.3f')} | {recovered} | "
+                     f"{cell(r['max_E_before'], fmt='.4g')} | {cell(r['max_E'], fmt='.4g')} | "
+                     f"{cell(r['min_distance_m'], fmt='.3f')} |")
     return "\n".join(lines)

@@ -270,3 +270,15 @@ def test_metrics_say_no_gain_for_a_law_without_the_apf(controller, gain, expecte
     # as a recording's report has it (its scenario names the law)
     sc = parse_scenario(ONE_FOLLOWER.format(leader_theta=0.0).replace("alpha = 0.3", f'name = "{controller}"\nalpha = 0.3'))
     assert sc.gain_mode() == ("dynamic" if expected != "none" else "none")
+
+
+def test_the_fault_tables_times_have_the_same_decimals_down_a_column():
+    """One table mixed 16.8, 5.27 and 2.119: each column of times now has fixed decimals."""
+    from deploy.faults import format_report
+
+    rows = [{"fault": 0, "kind": "kill", "robot": 3, "peer": None, "start_s": 16.8, "end_s": 21.8, "detect_s": 0.015,
+             "recover_s": 2.119, "max_E_before": 0.065, "max_E": 2.4, "min_distance_m": 0.84},
+            {"fault": 1, "kind": "restart", "robot": 3, "peer": None, "start_s": 5.27, "end_s": None, "detect_s": 0.4,
+             "recover_s": None, "max_E_before": None, "max_E": 0.5, "min_distance_m": 0.8}]
+    cells = [line.split(" | ")[3:7] for line in format_report(rows).splitlines()[2:]]
+    assert cells == [["16.80", "21.80", "0.015", "2.12"], ["5.27", "running", "0.400", "-"]]
