@@ -270,7 +270,7 @@ class MocapNode:
             self.hold_at.sort()
             self.hold = self.holds
             self.holds += 1
-        log.info("holding at t = %.3f s for the fault plan (hold %d)", self.t, self.hold)
+        log.info("holding at t = %.3f s for a fault of the plan or one requested for then (hold %d)", self.t, self.hold)
 
     def _track_distance(self) -> None:
         """The smallest centre distance of this frame's true poses (robot pairs and robot-obstacle

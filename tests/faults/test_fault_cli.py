@@ -62,10 +62,12 @@ def test_the_fault_command_reports_the_launchers_answer(tmp_path):
 
 
 def test_a_fault_requested_for_a_time_to_come_makes_the_same_lockstep_run_every_time(tmp_path):
-    """`formation fault kill --robot 3 --duration 1 --at 6` sent to a `run --lockstep` as it starts:
-    answered "scheduled", the world holds at 6 s and at 7 s as for a fault of the plan, and two
+    """`formation fault kill --robot 3 --duration 1 --at 3` sent to a `run --lockstep` as it starts:
+    answered "scheduled", the world holds at 3 s and at 4 s as for a fault of the plan, and two
     runs are the same run (runtime faults were not held for: they started on whatever tick the
-    launcher's loop met them)."""
+    launcher's loop met them). At 500 Hz a lockstep world takes some 1500 ticks to reach 3 s,
+    seconds of wall time after the robots are up: the request, sent as they start, comes first
+    (at 100 Hz, beside other tests on the 2 cores, it once did not)."""
     import numpy as np
 
     from mocap_sim.recording import run_from_recording
@@ -73,21 +75,21 @@ def test_a_fault_requested_for_a_time_to_come_makes_the_same_lockstep_run_every_
     cmds = []
     for k in range(2):
         run_dir, rec = tmp_path / f"run{k}", tmp_path / f"run{k}.mcap"
-        with FleetRun(SCENARIOS / "paper-formation.toml", "--lockstep", "--duration", "9", "--record", str(rec),
-                      run_dir=run_dir) as fleet:
+        with FleetRun(SCENARIOS / "paper-formation.toml", "--lockstep", "--rate", "500", "--duration", "4.5",
+                      "--record", str(rec), run_dir=run_dir) as fleet:
             fleet.creds("operator")
-            asked = _fault(fleet, "kill", "--robot", "3", "--duration", "1", "--at", "6")
-            assert asked.returncode == 0 and asked.stdout.startswith("scheduled kill robot 3 for 1 s at t = 6 s (fault 0;"), asked
+            asked = _fault(fleet, "kill", "--robot", "3", "--duration", "1", "--at", "3")
+            assert asked.returncode == 0 and asked.stdout.startswith("scheduled kill robot 3 for 1 s at t = 3 s (fault 0;"), asked
             rc = fleet.wait(120)
         assert rc == 0, "\n".join(fleet.lines[-20:])
         mocap = fleet.log("mocap")
         assert "too late" not in mocap and mocap.count("holding at t =") == 2, mocap[-3000:]
         (row,) = json.loads((run_dir / "faults.json").read_text())["faults"]
-        assert (row["kind"], row["robot"], row["start_s"], row["end_s"]) == ("kill", 3, 6.0, 7.0), row
+        assert (row["kind"], row["robot"], row["start_s"], row["end_s"]) == ("kill", 3, 3.0, 4.0), row
         cmds.append(run_from_recording(rec).cmd)
     a, b = cmds
-    assert a.shape == b.shape == (901, 4, 2)
+    assert a.shape == b.shape == (2251, 4, 2)
     down = np.isnan(a[:, 3, 0])
-    assert not down[:600].any() and down[601:700].all() and not down[700:].any(), np.flatnonzero(down)
+    assert not down[:1500].any() and down[1501:2000].all() and not down[2000:].any(), np.flatnonzero(down)
     assert np.array_equal(np.isnan(a), np.isnan(b))
     assert np.nanmax(np.abs(a - b)) < 1e-12
