@@ -467,19 +467,42 @@ class FaultRecord:
 
 def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t: np.ndarray,
                  frames: list[dict]) -> list[dict]:
+    """:func:`report_faults` of a recording's messages by topic, [(log_time_ns, obj)]
+    (mocap_sim.recording.load_recording); ``frames``: the recorded frames (their ``wall`` and
+    ``stamp``). Of telemetry only ``stamp``, ``links``, ``watchdog`` and ``rejected`` are read."""
+    from mocap_sim.streams import TelemetryStream
+
+    fleet = scenario.spec.fleet
+    telemetry = {}
+    for i in range(1, scenario.n_followers + 1):
+        stream = TelemetryStream()
+        for log_time, m in topics.get(wire.telemetry_key(fleet, i), []):
+            stream.add(log_time, {"seq": 0, "gain_min": 0.0, "gain_max": 0.0, **m})
+        telemetry[i] = stream.finish()
+    return report_faults(topics.get(wire.fault_event_key(fleet), []),
+                         topics.get(f"{wire.fleet_prefix(fleet)}/alive", []), telemetry, scenario, E, min_dist, t,
+                         np.array([f["wall"] for f in frames]), np.array([f["stamp"] for f in frames]))
+
+
+def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dict]], telemetry: dict, scenario,
+                  E: np.ndarray, min_dist: np.ndarray, t: np.ndarray, walls: np.ndarray,
+                  stamps: np.ndarray) -> list[dict]:
     """Per fault of a recording: detection, recovery, max E and min distance.
 
     Args:
-        topics: the recording's messages by topic, [(log_time_ns, obj)] (mocap_sim.recording).
+        events: the recorded fault events, [(log_time_ns, obj)] in log time order.
+        alive_log: the recorder's liveliness log, [(log_time_ns, {"name", "alive"})].
+        telemetry: follower id -> its telemetry (mocap_sim.streams.TelemetryStream, log time
+            order), for every follower of the scenario (None: none recorded).
         scenario: the run's scenario.
         E, min_dist, t: per-frame series of the run.
-        frames: the recorded frames (for cmd_seq checks and wall <-> sim time).
+        walls, stamps: the frames' wall clocks and stamps (wall <-> sim time).
     """
     from mocap_sim.metrics import finite_max, finite_min
+    from mocap_sim.streams import TelemetryStream
 
-    fleet = scenario.spec.fleet
     faults: dict[int, FaultRecord] = {}
-    for _, ev in topics.get(wire.fault_event_key(fleet), []):
+    for _, ev in events:
         if ev["phase"] == "refused":  # a request the launcher did not carry out: no fault
             continue
         rec = faults.setdefault(ev["fault"], FaultRecord(ev["fault"], ev["kind"], ev["robot"], ev["peer"], ev["stamp"],
@@ -490,17 +513,13 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
             rec.end, rec.end_wall = ev["stamp"], ev["wall"]
             if ev.get("detail"):
                 rec.extra.update(detail_of(ev))
-    tel: dict[int, list[dict]] = {}
-    for i in range(1, scenario.n_followers + 1):
-        tel[i] = [m for _, m in topics.get(wire.telemetry_key(fleet, i), [])]
-    walls = np.array([f["wall"] for f in frames])
-    stamps = np.array([f["stamp"] for f in frames])
+    none = TelemetryStream().finish()
+    tel = {i: s if s is not None else none for i, s in telemetry.items()}
     # tokens that came or went after the run's last frame are none of its events: sim_of_wall
     # would pin them to the last frame's time (a follower restarted at 26 s of a 35 s run, whose
     # process came up only after the world had stopped, read "back after 8.94 s")
     last_wall = float(walls[-1]) if walls.size else float("inf")
-    alive = [(ns / 1e9, m["name"], m["alive"]) for ns, m in topics.get(f"{wire.fleet_prefix(fleet)}/alive", [])
-             if ns / 1e9 <= last_wall]
+    alive = [(ns / 1e9, m["name"], m["alive"]) for ns, m in alive_log if ns / 1e9 <= last_wall]
 
     def sim_of_wall(w: float) -> float:
         return float(np.interp(w, walls, stamps)) if walls.size else float("nan")
@@ -519,17 +538,21 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
         went = [w for w, name, up in alive if name == str(rec.robot) and not up and rec.start_wall - 1e-3 <= w <= end]
         return not went or token_back(rec.robot, went[-1]) is not None
 
-    def first(items, cond, after, onset=False):
-        """The first stamp from ``after`` on where cond holds; with ``onset``, where it starts to
-        hold: a state already holding before it (a link stale since a partition, when the robot
-        is then killed) is no sign."""
-        held = False
-        for stamp, item in items:
-            now = cond(item)
-            if now and not (onset and held) and stamp >= after - 1e-9:
-                return stamp
-            held = now
-        return None
+    def first(s: TelemetryStream, cond: np.ndarray, after: float, onset: bool = False) -> float | None:
+        """The first stamp of telemetry ``s`` from ``after`` on where cond (per message) holds;
+        with ``onset``, where it starts to hold: a state already holding before it (a link stale
+        since a partition, when the robot is then killed) is no sign."""
+        stamp = s.column("stamp")
+        cond = np.asarray(cond, dtype=bool)
+        sign = cond & ~np.r_[False, cond[:-1]] if onset else cond
+        at = np.flatnonzero(sign & (stamp >= after - 1e-9))
+        return float(stamp[at[0]]) if at.size else None
+
+    def of(i: int) -> TelemetryStream:
+        return tel.get(i, none)
+
+    def most(values: np.ndarray) -> int:
+        return int(values.max()) if values.size else 0
 
     out = []
     graph = scenario.graph
@@ -537,22 +560,18 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
         detect = None
         extra: dict = {}
         if rec.kind == "drop_link":
-            detect = first([(m["stamp"], m) for m in tel.get(rec.robot, [])],
-                           lambda m: any(l["peer"] == rec.peer and l["state"] == "dropped" for l in m["links"]), rec.start)
+            detect = first(of(rec.robot), of(rec.robot).link_is(rec.peer, ("dropped",)), rec.start)
         elif rec.kind == "drop_leader_link":
             targets = [rec.robot] if rec.robot > 0 else [i for i in tel if graph.is_pinned(i)]
-            times = [first([(m["stamp"], m) for m in tel[i]],
-                           lambda m: any(l["peer"] == 0 and l["state"] == "dropped" for l in m["links"]), rec.start)
-                     for i in targets]
+            times = [first(of(i), of(i).link_is(wire.LEADER_ID, ("dropped",)), rec.start) for i in targets]
             detect = None if None in times else max(times)
         elif rec.kind in ("kill", "partition"):
             gone = [w for w, name, up in alive if name == str(rec.robot) and not up and w >= rec.start_wall - 1e-3]
             if gone:
                 extra["liveliness_gone_ms"] = round((gone[0] - rec.start_wall) * 1e3, 1)
                 detect = max(rec.start, sim_of_wall(gone[0]))  # (a lockstep hold: interpolated before it)
-            stale = [first([(m["stamp"], m) for m in tel.get(j, [])],
-                           lambda m: any(l["peer"] == rec.robot and l["state"] in ("stale", "missing") for l in m["links"]),
-                           rec.start, onset=True) for j in graph.neighbours(rec.robot)]
+            stale = [first(of(j), of(j).link_is(rec.robot, ("stale", "missing")), rec.start, onset=True)
+                     for j in graph.neighbours(rec.robot)]
             stale = [s for s in stale if s is not None]
             if stale:
                 extra["neighbour_stale_after_s"] = round(min(stale) - rec.start, 3)
@@ -566,8 +585,7 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
                 detect = max(rec.start, sim_of_wall(back))
                 extra["back_after_s"] = round(detect - rec.start, 3)
         elif rec.kind == "blind":
-            detect = first([(m["stamp"], m) for m in tel.get(rec.robot, [])], lambda m: m["watchdog"] == "no-pose",
-                           rec.start) if rec.robot > 0 else None
+            detect = first(of(rec.robot), of(rec.robot).no_pose, rec.start) if rec.robot > 0 else None
         elif rec.kind == "restart_router":
             killed = rec.extra.get("killed_wall", rec.start_wall)
             gone = [w for w, name, up in alive if not up and w >= killed]  # (killed: stamped before the SIGKILL)
@@ -578,12 +596,11 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
                 extra["router_down_s"] = round(rec.extra["up_wall"] - killed, 3)
                 extra["reconnected_after_s_wall"] = round(rec.extra["all_back_wall"] - rec.extra["up_wall"], 3)
         elif rec.kind == "garbage":
-            base = {i: max([m["rejected"] for m in tel[i] if m["stamp"] < rec.start] or [0]) for i in tel}
-            times = [first([(m["stamp"], m) for m in tel[i]], lambda m, i=i: m["rejected"] > base[i], rec.start)
-                     for i in tel]
+            base = {i: most(s.rejected[s.column("stamp") < rec.start]) for i, s in tel.items()}
+            times = [first(s, s.rejected > base[i], rec.start) for i, s in tel.items()]
             times = [x for x in times if x is not None]
             detect = min(times) if times else None
-            extra["rejected_total"] = sum(max([m["rejected"] for m in tel[i]] or [0]) for i in tel)
+            extra["rejected_total"] = sum(most(s.rejected) for s in tel.values())
         k0 = int(np.searchsorted(t, rec.start))
         k1 = len(t) if rec.end is None else int(np.searchsorted(t, rec.end, side="right"))
         e_start = float(E[min(k0, len(E) - 1)]) if len(E) else float("nan")
@@ -617,19 +634,30 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
 
 
 def stale_command_ticks(frames: list[dict], timeout_frames: int) -> int:
+    """:func:`stale_ticks` of frames as recorded objects (``seq``, ``bodies``)."""
+    robots = [[b.get("cmd_seq", -1) for b in f["bodies"] if b["kind"] == wire.ROBOT] for f in frames]
+    count = np.array([len(r) for r in robots], dtype=np.int64)
+    return stale_ticks(np.array([f["seq"] for f in frames], dtype=object), np.cumsum(count) - count, count,
+                       np.array([s for r in robots for s in r], dtype=object), timeout_frames)
+
+
+def stale_ticks(seq: np.ndarray, body_start: np.ndarray, body_count: np.ndarray, cmd_seq: np.ndarray,
+                timeout_frames: int) -> int:
     """Ticks where the world applied to some robot a command answering a frame older than the
     watchdog (should be 0: the mocap stops such a robot instead).
 
-    ``frames`` are the frames that went out unpaused, in order; each reports (``cmd_seq``) the
-    command applied over the step that followed the one before it, so the command's age is
-    counted from that frame: a pause between them (its frames numbered too, no step) adds none."""
-    bad = 0
-    for prev, f in zip(frames, frames[1:]):
-        for b in f["bodies"]:
-            seq = b.get("cmd_seq", -1)
-            if b["kind"] == wire.ROBOT and seq >= 0 and prev["seq"] - seq > timeout_frames:
-                bad += 1
-    return bad
+    The frames (``seq``) are those that went out unpaused, in order; each reports, for each robot
+    body (``cmd_seq[body_start[k] : body_start[k] + body_count[k]]``), the command applied over
+    the step that followed the one before it, so the command's age is counted from that frame: a
+    pause between them (its frames numbered too, no step) adds none."""
+    from mocap_sim.streams import segments
+
+    if len(seq) < 2:
+        return 0
+    items = segments(body_start[1:], body_count[1:])
+    before = np.repeat(seq[:-1], body_count[1:])  # the number of the frame before each body's
+    applied = cmd_seq[items]
+    return int(np.count_nonzero((applied >= 0) & (before - applied > timeout_frames)))
 
 
 def format_report(rows: list[dict]) -> str:

@@ -9,11 +9,14 @@ ESTIMATE_HOLD_S; beyond that, and for missing commands, the sample is NaN. The o
 leaves a follower without an estimate out (a stalled or dead process does not make the others'
 observers unsettled); a tick where no follower has one counts as not settled. Metrics then go
 through the same code as `formation sim`.
+
+A report (:func:`run_from_recording`) reads each message into a few numbers as it goes
+(:func:`load_streams`, :mod:`mocap_sim.streams`); :func:`load_recording` gives every message as its
+JSON object (the dashboard's replay).
 """
 
 from __future__ import annotations
 
-import bisect
 import contextlib
 import functools
 import gc
@@ -33,6 +36,7 @@ from agents import wire
 from deploy.scenario import Scenario, parse_scenario
 from mocap_sim.report import RunData
 from mocap_sim.sim import GAINS_KEPT_MAX, summarise
+from mocap_sim.streams import Streams, segments
 
 
 # How long a follower's last estimate stands for the ticks it skipped: the age at which its
@@ -191,16 +195,87 @@ def load_recording(path: str | Path, rejected: dict[str, int] | None = None
     """The scenario stored in a recording and its messages by topic: [(log_time_ns, obj)].
 
     A message that is not what the wire carries on its topic (a file not written by the
-    recorder, or damaged) is left out, logged, and counted by topic into ``rejected``."""
+    recorder, or damaged) is left out, logged, and counted by topic into ``rejected``. Every
+    message is kept as its JSON object (about 2 KB each): a report reads a recording with
+    :func:`load_streams`, which keeps a few numbers a message."""
     with collector_paused():
         return _load_recording(path, rejected)
 
 
 def _load_recording(path: str | Path, rejected: dict[str, int] | None
                     ) -> tuple[Scenario, dict[str, list[tuple[int, dict]]]]:
-    path = Path(path)
     topics: dict[str, list[tuple[int, dict]]] = {}
+    rejected = {} if rejected is None else rejected  # topic -> messages the wire does not carry there
+    scenario_text = _read_messages(path, lambda topic, log_time, obj: topics.setdefault(topic, []).append(
+        (log_time, obj)), rejected)
+    for items in topics.values():
+        items.sort(key=lambda x: x[0])
+    sc = _scenario(path, scenario_text)
+    frame_key = wire.frame_key(sc.spec.fleet)
+    if frame_key in topics:  # first: a command may not answer a frame the world had not published
+        topics[frame_key], old = taken(topics[frame_key], frames=True)
+        if old:
+            rejected[frame_key] = rejected.get(frame_key, 0) + old  # (malformed ones counted already)
+    frames = topics.get(frame_key, [])
+    frame_log = np.array([log_time for log_time, _ in frames], dtype=np.uint64)
+    frame_seq = _ints([m["seq"] for _, m in frames])
+    for key, items in topics.items():
+        if _seq_checked(sc.spec.fleet, key):
+            limits = _seq_limits(frame_log, frame_seq, np.array([lt for lt, _ in items], dtype=np.uint64)) \
+                if key.endswith("/cmd") else None
+            rows = _taken_rows([lt for lt, _ in items], [m["seq"] for _, m in items], None, limits)
+            if len(rows) < len(items):
+                rejected[key] = rejected.get(key, 0) + len(items) - len(rows)
+                topics[key] = [items[j] for j in rows]
+    _log_rejected(path, rejected)
+    return sc, topics
+
+
+def load_streams(path: str | Path, rejected: dict[str, int] | None = None) -> tuple[Scenario, Streams]:
+    """The scenario stored in a recording and what a report reads of its messages
+    (:class:`mocap_sim.streams.Streams`), as :func:`load_recording` checks and takes them: a
+    report of a 25-minute recording of a 6-follower fleet at 50 Hz took 2.0 GB with its
+    messages kept as JSON objects."""
+    with collector_paused():
+        rejected = {} if rejected is None else rejected
+        streams = Streams()
+        scenario_text = _read_messages(path, streams.add, rejected)
+        streams.finish()
+        for stream in streams.columns.values():
+            stream.sort()
+        for items in streams.objects.values():
+            items.sort(key=lambda x: x[0])
+        sc = _scenario(path, scenario_text)
+        fleet = sc.spec.fleet
+        frames = streams.columns.get(wire.frame_key(fleet))
+        if frames is not None:  # first: a command may not answer a frame the world had not published
+            _take(frames, wire.frame_key(fleet), rejected, _taken_rows(
+                frames.log_time.tolist(), frames.seq.tolist(), frames.column("dt").tolist(), None))
+        for key, stream in streams.columns.items():
+            if _seq_checked(fleet, key):
+                limits = None
+                if key.endswith("/cmd"):
+                    limits = _seq_limits(frames.log_time if frames is not None else np.zeros(0, np.uint64),
+                                         frames.seq if frames is not None else np.zeros(0, np.int64), stream.log_time)
+                _take(stream, key, rejected, _taken_rows(stream.log_time.tolist(), stream.seq.tolist(), None, limits))
+        _log_rejected(path, rejected)
+        return sc, streams
+
+
+def _take(stream, key: str, rejected: dict[str, int], rows: list[int]) -> None:
+    """Keep ``rows`` of a stream, counting the others into ``rejected``."""
+    if len(rows) < len(stream):
+        rejected[key] = rejected.get(key, 0) + len(stream) - len(rows)
+        stream.take(np.array(rows, dtype=np.int64))
+
+
+def _read_messages(path: str | Path, add, rejected: dict[str, int]) -> str | None:
+    """Read a recording's messages into ``add(topic, log_time_ns, obj)`` (each checked, see
+    :func:`_checked`; the others counted by topic into ``rejected``), in file order, and return
+    its scenario's TOML (None if it has none)."""
+    path = Path(path)
     scenario_text = None
+    kept = 0
     if path.is_dir():
         raise RecordingError(f"{path}: cannot read: a directory")
     try:
@@ -211,47 +286,40 @@ def _load_recording(path: str | Path, rejected: dict[str, int] | None
         # Read the file as a stream: this also works for a recording whose writer was killed
         # before it wrote the summary (everything up to the last complete chunk is kept).
         channels: dict[int, str] = {}
-        rejected = {} if rejected is None else rejected  # topic -> messages the wire does not carry there
         try:
             for record in StreamReader(f, skip_magic=False).records:
-                if isinstance(record, Channel):
-                    channels[record.id] = record.topic
-                elif isinstance(record, Message):
+                if isinstance(record, Message):
                     topic = channels.get(record.channel_id)
                     if topic is not None:
                         obj = _checked(topic, record.data)
                         if obj is None:
                             rejected[topic] = rejected.get(topic, 0) + 1
                         else:
-                            topics.setdefault(topic, []).append((record.log_time, obj))
+                            add(topic, record.log_time, obj)
+                            kept += 1
+                elif isinstance(record, Channel):
+                    channels[record.id] = record.topic
                 elif isinstance(record, Metadata) and record.name == "scenario":
                     scenario_text = record.metadata.get("toml")
         except (McapError, EOFError, ValueError, struct.error) as exc:  # (struct.error: cut inside a record)
-            if not topics:
+            if not kept:
                 raise RecordingError(f"{path}: not a readable MCAP file ({str(exc) or type(exc).__name__})") from None
             log.warning("%s: the file ends early (%s; a recorder that did not finish?): read up to its last "
                         "complete chunk", path, str(exc) or type(exc).__name__)
-    for items in topics.values():
-        items.sort(key=lambda x: x[0])
+    return scenario_text
+
+
+def _scenario(path: str | Path, scenario_text: str | None) -> Scenario:
     if scenario_text is None:
         raise RecordingError(f"{path}: no scenario metadata (record with --scenario)")
-    sc = parse_scenario(scenario_text, f"{path}:scenario")
-    frame_key = wire.frame_key(sc.spec.fleet)
-    if frame_key in topics:  # first: a command may not answer a frame the world had not published
-        topics[frame_key], old = taken(topics[frame_key], frames=True)
-        if old:
-            rejected[frame_key] = rejected.get(frame_key, 0) + old  # (malformed ones counted already)
-    published = _latest_frame_seq(topics.get(frame_key, []))
-    for key, items in topics.items():
-        if _seq_checked(sc.spec.fleet, key):
-            topics[key], old = taken(items, seq_limit=published if key.endswith("/cmd") else None)
-            if old:
-                rejected[key] = rejected.get(key, 0) + old
+    return parse_scenario(scenario_text, f"{path}:scenario")
+
+
+def _log_rejected(path: str | Path, rejected: dict[str, int]) -> None:
     if rejected:
         log.warning("%s: %d message(s) left out: malformed, or dropped by the robots and the world (an old "
                     "seq, a frame of another dt) (%s)", path, sum(rejected.values()),
                     ", ".join(f"{k}: {v}" for k, v in sorted(rejected.items())))
-    return sc, topics
 
 
 def _seq_checked(fleet: str, key: str) -> bool:
@@ -265,79 +333,104 @@ def _seq_checked(fleet: str, key: str) -> bool:
 # A command is logged after the frame it answers; this much earlier still counts (the recorder
 # stamps messages as its callback threads take them).
 FRAME_LOG_SLACK_NS = 100_000_000
+_U64_MAX = np.iinfo(np.uint64).max
 
 
-def _latest_frame_seq(frames: list[tuple[int, dict]]):
-    """``limit(log_time)``: the number of the last frame recorded by then (FRAME_LOG_SLACK_NS
+def _ints(values: list) -> np.ndarray:
+    """Python ints as int64, or as objects if one does not fit (a seq is any int)."""
+    try:
+        return np.array(values, dtype=np.int64)
+    except OverflowError:
+        return np.array(values, dtype=object)
+
+
+def _seq_limits(frame_log: np.ndarray, frame_seq: np.ndarray, log_time: np.ndarray) -> list:
+    """For each log time, the number of the last frame recorded by then (FRAME_LOG_SLACK_NS
     allowed), -1 before the first: the world takes no command numbered after it (wire.Inbox's
-    seq_limit)."""
-    logged = [log_time for log_time, _ in frames]
-    seqs = [m["seq"] for _, m in frames]
-
-    def limit(log_time: int) -> int:
-        k = bisect.bisect_right(logged, log_time + FRAME_LOG_SLACK_NS) - 1
-        return seqs[k] if k >= 0 else -1
-
-    return limit
+    seq_limit). ``frame_log`` (uint64, ns) in log time order."""
+    at = np.minimum(log_time, _U64_MAX - np.uint64(FRAME_LOG_SLACK_NS)) + np.uint64(FRAME_LOG_SLACK_NS)
+    k = np.searchsorted(frame_log, at, side="right") - 1
+    seq = frame_seq.tolist()
+    return [seq[j] if j >= 0 else -1 for j in k.tolist()]
 
 
 def taken(items: list[tuple[int, dict]], *, frames: bool = False,
           seq_limit=None) -> tuple[list[tuple[int, dict]], int]:
     """The messages of one stream (log time order) that its readers took, and how many they
-    dropped. As wire.Inbox does, a message numbered no later than the last one taken, less than
-    wire.RESTART_AFTER_S after it, is a stale or forged one (the recorder keeps every message that
-    decodes, whatever its number); and so is a frame whose dt is not that of the frame taken
-    before it (wire.FramePeriod), and a message numbered after ``seq_limit(log_time)`` (a command
-    for a frame not yet published: the world drops it, and taken here it hid the genuine ones for
-    2 s). A frame of body 1 on obstacle 101 put with an old seq, which the robots dropped, made a
-    run's fault report read 3 collisions and 2 world resets where the world counted none; a
-    command replayed with another v took the place of the one the world had applied."""
+    dropped (see :func:`_taken_rows`); ``seq_limit(log_time)``: the last frame number published
+    by then, or None."""
+    rows = _taken_rows([log_time for log_time, _ in items], [m["seq"] for _, m in items],
+                       [m.get("dt", 0.01) for _, m in items] if frames else None,
+                       [seq_limit(log_time) for log_time, _ in items] if seq_limit is not None else None)
+    return [items[j] for j in rows], len(items) - len(rows)
+
+
+def _taken_rows(log_times: list[int], seqs: list[int], dts: list[float] | None, limits: list[int] | None
+                ) -> list[int]:
+    """The rows of one stream (log time order) that its readers took. As wire.Inbox does, a
+    message numbered no later than the last one taken, less than wire.RESTART_AFTER_S after it,
+    is a stale or forged one (the recorder keeps every message that decodes, whatever its
+    number); and so is a frame (``dts``: the frames' dt, None for other streams) whose dt is not
+    that of the frame taken before it (wire.FramePeriod), and a message numbered after
+    ``limits[j]`` (a command for a frame not yet published: the world drops it, and taken here
+    it hid the genuine ones for 2 s). A frame of body 1 on obstacle 101 put with an old seq,
+    which the robots dropped, made a run's fault report read 3 collisions and 2 world resets
+    where the world counted none; a command replayed with another v took the place of the one
+    the world had applied."""
     window = wire.RESTART_AFTER_S * 1e9
-    out: list[tuple[int, dict]] = []
+    out: list[int] = []
     last: tuple[int, int, float] | None = None  # (seq, log time, dt) of the last message taken
-    for log_time, m in items:
-        if seq_limit is not None and m["seq"] > seq_limit(log_time):
+    for j, (log_time, seq) in enumerate(zip(log_times, seqs)):
+        if limits is not None and seq > limits[j]:
             continue
-        dt = m.get("dt", 0.01) if frames else 0.0
+        dt = dts[j] if dts is not None else 0.0
         if last is not None and log_time - last[1] < window and (
-                m["seq"] <= last[0] or (frames and not wire.same_period(dt, last[2]))):
+                seq <= last[0] or (dts is not None and not wire.same_period(dt, last[2]))):
             continue
-        last = (m["seq"], log_time, dt)
-        out.append((log_time, m))
-    return out, len(items) - len(out)
+        last = (seq, log_time, dt)
+        out.append(j)
+    return out
 
 
 def run_from_recording(path: str | Path) -> RunData:
     rejected: dict[str, int] = {}
     with collector_paused():
-        sc, topics = load_recording(path, rejected)
-        run = run_from_topics(sc, topics, str(path))
+        sc, streams = load_streams(path, rejected)
+        run = run_from_streams(sc, streams, str(path))
     run.metrics["rejected_messages"] = sum(rejected.values())
     return run
 
 
 def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], source: str = "<recording>") -> RunData:
     """The run of a recording's messages by topic (see :func:`load_recording`)."""
+    return run_from_streams(sc, Streams.of_topics(topics), source)
 
+
+def run_from_streams(sc: Scenario, streams: Streams, source: str = "<recording>") -> RunData:
+    """The run of a recording's streams (see :func:`load_streams`; its frame stream is left with
+    the frames that went out unpaused)."""
     fleet = sc.spec.fleet
-    frame_items = [(log_time, m) for log_time, m in topics.get(wire.frame_key(fleet), []) if not m.get("paused")]
-    if not frame_items:
+    frames = streams.columns.get(wire.frame_key(fleet))
+    if frames is None or frames.paused.all():
         raise RecordingError(f"{source}: no mocap frames recorded")
-    frames = [m for _, m in frame_items]
-    seqs = [f["seq"] for f in frames]
-    frame_index = _frame_matcher(frames, [log_time for log_time, _ in frame_items])
+    frames.take(np.flatnonzero(~frames.paused))
+    seqs = _exact(frames.seq)
+    t = frames.column("stamp").copy()
+    walls = frames.column("wall")
+    frame_index = _frame_matcher(seqs, frames.log_time, walls)
     n = sc.n_followers
-    T = len(frames)
+    T = len(t)
     poses = np.full((T, n + 1, 3), np.nan)
-    for k, f in enumerate(frames):
-        for b in f["bodies"]:
-            if b["kind"] == wire.ROBOT and 0 <= b["id"] <= n:
-                poses[k, b["id"]] = (b["x"], b["y"], b["theta"])
+    items = segments(frames.body_start, frames.body_count)
+    tick = np.repeat(np.arange(T), frames.body_count)
+    body = frames.body_id[items]
+    robot = (body >= 0) & (body <= n)
+    last = _last_of(tick[robot] * (n + 1) + body[robot])  # (a body listed twice: its last pose)
+    poses[tick[robot][last], body[robot][last]] = frames.body_pose[items[robot][last]]
     # bodies missing from a frame (dropout) hold their last pose, as the robots do
     for k in range(1, T):
         miss = np.isnan(poses[k, :, 0])
         poses[k, miss] = poses[k - 1, miss]
-    t = np.array([f["stamp"] for f in frames])
     cmd = np.full((T, n + 1, 2), np.nan)
     est = np.full((T, n, 5), np.nan)
     est_rate = np.full((T, n, 3), np.nan)
@@ -347,31 +440,33 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
     gmin = np.full((T, n), np.nan)
     gmax = np.full((T, n), np.nan)
     for r in range(n + 1):
-        for log_time, m in topics.get(wire.cmd_key(fleet, r), []):
-            k = frame_index(m["seq"], log_time, m.get("frame_wall"))
-            if k is not None:
-                cmd[k, r] = (m["v"], m["w"])
+        s = streams.columns.get(wire.cmd_key(fleet, r))
+        if s is not None:
+            k = frame_index(_exact(s.seq), s.log_time, s.column("frame_wall"))
+            rows = np.flatnonzero(k >= 0)
+            rows = rows[_last_of(k[rows])]
+            cmd[k[rows], r] = s.floats[rows][:, [s.FLOATS.index("v"), s.FLOATS.index("w")]]
     for i in range(1, n + 1):
-        for log_time, m in topics.get(wire.estimate_key(fleet, i), []):
-            k = frame_index(m["seq"] + 1, log_time)
+        s = streams.columns.get(wire.estimate_key(fleet, i))
+        if s is not None:
+            k = frame_index(_exact(s.seq) + 1, s.log_time)
             # valid at that frame's time: the last estimate before a world reset is valid at the
             # old run's next tick, not at the new run's first (frame numbers run on across a reset)
-            if k is not None and abs(m["stamp"] - t[k]) <= 1e-6:
-                est[k, i - 1] = (m["x"], m["y"], m["theta"], m["v"], m["w"])
-                est_rate[k, i - 1] = (m["dx"], m["dy"], m["dtheta"])
-        for log_time, m in topics.get(wire.telemetry_key(fleet, i), []):
-            k = frame_index(m["seq"], log_time)
-            if k is not None:
-                gmin[k, i - 1], gmax[k, i - 1] = m["gain_min"], m["gain_max"]
-                if gains is None or "gains" not in m:  # (a recording from before Telemetry.gains: unknown)
-                    continue
-                row = gains[k, i - 1]
-                row[:] = sc.spec.apf.gain_init  # every gain not listed is at gain_init
-                row[body_col[i]] = np.nan
-                for g in m["gains"]:
-                    col = body_col.get(g["id"])
-                    if col is not None:
-                        row[col] = g["gain"]
+            rows = np.flatnonzero(k >= 0)
+            rows = rows[np.abs(s.column("stamp")[rows] - t[k[rows]]) <= 1e-6]
+            rows = rows[_last_of(k[rows])]
+            est[k[rows], i - 1] = s.floats[rows, 1:6]  # x, y, theta, v, w
+            est_rate[k[rows], i - 1] = s.floats[rows, 6:9]  # dx, dy, dtheta
+        s = streams.columns.get(wire.telemetry_key(fleet, i))
+        if s is not None:
+            k = frame_index(_exact(s.seq), s.log_time)
+            rows = np.flatnonzero(k >= 0)
+            last_rows = rows[_last_of(k[rows])]
+            gmin[k[last_rows], i - 1] = s.column("gain_min")[last_rows]
+            gmax[k[last_rows], i - 1] = s.column("gain_max")[last_rows]
+            if gains is not None:  # (telemetry from before Telemetry.gains: unknown)
+                _fill_gains(gains[:, i - 1], s, k, rows[s.has_gains[rows]], body_col, body_col[i],
+                            sc.spec.apf.gain_init)
     # A run's tick 0 (stamped 0: the first frame, or the first after a world reset) has no
     # estimate message before it; a follower that answered it made its command from the
     # scenario's initial estimate, which is what the simulator's row 0 shows too.
@@ -388,25 +483,64 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
         metrics={}, estimates_may_lapse=True, gains=gains, body_ids=sc.body_ids, gain_init=sc.spec.apf.gain_init,
     )
     followers_cmd = cmd[:, 1:]
-    wall = (frames[-1]["wall"] - frames[0]["wall"]) if T > 1 else 0.0
+    wall = float(walls[-1] - walls[0]) if T > 1 else 0.0
     run.metrics = summarise(
         scenario=sc.name, controller=sc.spec.controller.name, gain=sc.gain_mode(), t=t, E=run.E,
         min_dist=run.min_distance, obs_err=np.nan_to_num(run.observer_error, nan=np.inf), r=sc.spec.apf.r,
-        dt=float(frames[1]["dt"]) if T > 1 else sc.dt,
+        dt=float(frames.column("dt")[1]) if T > 1 else sc.dt,
         max_abs_v=float(np.nanmax(np.abs(followers_cmd[..., 0]))) if np.isfinite(followers_cmd[..., 0]).any() else 0.0,
         max_abs_w=float(np.nanmax(np.abs(followers_cmd[..., 1]))) if np.isfinite(followers_cmd[..., 1]).any() else 0.0,
         wall_time_s=wall,
     )
-    from deploy.faults import fault_report, stale_command_ticks
+    from deploy.faults import report_faults, stale_ticks
 
-    run.metrics["stale_command_ticks"] = stale_command_ticks(frames, sc.spec.controller.pose_timeout_frames)
-    if topics.get(wire.fault_event_key(fleet)):
-        run.metrics["faults"] = fault_report(topics, sc, run.E, run.min_distance, t, frames)
+    run.metrics["stale_command_ticks"] = stale_ticks(seqs, frames.body_start, frames.body_count,
+                                                     _exact(frames.body_cmd_seq), sc.spec.controller.pose_timeout_frames)
+    events = streams.objects.get(wire.fault_event_key(fleet))
+    if events:
+        telemetry = {i: streams.columns.get(wire.telemetry_key(fleet, i)) for i in range(1, n + 1)}
+        run.metrics["faults"] = report_faults(events, streams.objects.get(f"{wire.fleet_prefix(fleet)}/alive", []),
+                                              telemetry, sc, run.E, run.min_distance, t, walls, t)
     run.add_closest_pair()
     run.metrics["source"] = source
     run.metrics["frames"] = T
-    run.metrics["first_seq"] = seqs[0]
+    run.metrics["first_seq"] = int(seqs[0])
     return run
+
+
+def _exact(ints: np.ndarray) -> np.ndarray:
+    """Integers (seq numbers: any int) as Python ints if int64 arithmetic on them could overflow
+    (|x| > 2**62), else as they are."""
+    if ints.dtype != object and ints.size and (ints.max() > 2**62 or ints.min() < -2**62):
+        return ints.astype(object)
+    return ints
+
+
+def _last_of(keys: np.ndarray) -> np.ndarray:
+    """The positions of the last occurrence of each key, in key order (rows written one after
+    another: the last one stands)."""
+    if keys.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    _, first_from_end = np.unique(keys[::-1], return_index=True)
+    return keys.size - 1 - first_from_end
+
+
+def _fill_gains(gains: np.ndarray, s, k: np.ndarray, rows: np.ndarray, body_col: dict[int, int], own: int,
+                gain_init: float) -> None:
+    """Follower gains (T, B) from its telemetry rows ``rows`` (those that list their gains,
+    matched to ticks ``k[rows]``): every gain not listed is at gain_init, its own slot NaN; a
+    tick's last message stands."""
+    rows = rows[_last_of(k[rows])]
+    ticks = k[rows]
+    gains[ticks] = gain_init
+    gains[ticks, own] = np.nan
+    items = segments(s.gain_start[rows], s.gain_count[rows])
+    item_tick = np.repeat(ticks, s.gain_count[rows])
+    col = np.array([body_col.get(b, -1) for b in s.gain_id[items].tolist()], dtype=np.int64)
+    listed = col >= 0
+    item_tick, col, items = item_tick[listed], col[listed], items[listed]
+    last = _last_of(item_tick * len(body_col) + col)
+    gains[item_tick[last], col[last]] = s.gain[items[last]]
 
 
 # A recording whose frame numbers repeat: a message belongs to a frame of its number recorded
@@ -414,33 +548,53 @@ def run_from_topics(sc: Scenario, topics: dict[str, list[tuple[int, dict]]], sou
 MATCH_WINDOW_NS = 1_000_000_000
 
 
-def _frame_matcher(frames: list[dict], frame_log: list[int]):
-    """``frame_index(seq, log_time, frame_wall=None)``: the index of the frame a message numbered
-    ``seq`` belongs to, or None. A seq names one frame, except in a recording of a mocap bridge
-    started again mid-run, which numbers its frames from 0 again. In such a recording the frame
-    whose wall clock the message echoes (a command's ``frame_wall``) is taken, else the one of
-    that number recorded nearest in time to the message, and none farther than MATCH_WINDOW_NS
-    (the runs are seconds apart, a message follows its frame by a tick or so: a run's last
-    estimate, numbered for the frame after it, must not land in a longer run's frame)."""
-    at_seq: dict[int, list[int]] = {}
-    for k, f in enumerate(frames):
-        at_seq.setdefault(f["seq"], []).append(k)
-    repeated = len(at_seq) < len(frames)
+def _frame_matcher(seqs: np.ndarray, frame_log: np.ndarray, walls: np.ndarray):
+    """``frame_index(seq, log_time, frame_wall=None)``: for messages numbered ``seq`` (arrays),
+    the index of the frame each belongs to, or -1. A seq names one frame, except in a recording
+    of a mocap bridge started again mid-run, which numbers its frames from 0 again. In such a
+    recording the frame whose wall clock the message echoes (a command's ``frame_wall``) is
+    taken, else the one of that number recorded nearest in time to the message, and none farther
+    than MATCH_WINDOW_NS (the runs are seconds apart, a message follows its frame by a tick or
+    so: a run's last estimate, numbered for the frame after it, must not land in a longer run's
+    frame)."""
+    order = np.argsort(seqs, kind="stable")
+    sorted_seqs = seqs[order]
+    repeated = bool(np.any(sorted_seqs[1:] == sorted_seqs[:-1]))
+    if not repeated and seqs.dtype != object:
+        def frame_index(seq: np.ndarray, log_time: np.ndarray, frame_wall: np.ndarray | None = None) -> np.ndarray:
+            if seq.dtype == object:
+                return _frame_index_slow(seqs, frame_log, walls, seq, log_time, frame_wall)
+            pos = np.minimum(np.searchsorted(sorted_seqs, seq), len(order) - 1)
+            return np.where(sorted_seqs[pos] == seq, order[pos], -1)
 
-    def frame_index(seq: int, log_time: int, frame_wall: float | None = None) -> int | None:
-        ks = at_seq.get(seq)
+        return frame_index
+    return lambda seq, log_time, frame_wall=None: _frame_index_slow(seqs, frame_log, walls, seq, log_time, frame_wall)
+
+
+def _frame_index_slow(seqs, frame_log, walls, seq, log_time, frame_wall) -> np.ndarray:
+    """:func:`_frame_matcher`'s frame_index, one message at a time (frame numbers that repeat)."""
+    at_seq: dict[int, list[int]] = {}
+    for k, s in enumerate(seqs.tolist()):
+        at_seq.setdefault(s, []).append(k)
+    repeated = len(at_seq) < len(seqs)
+    logged = frame_log.tolist()
+    wall = walls.tolist()
+
+    def one(s: int, log_ns: int, echoed: float | None) -> int:
+        ks = at_seq.get(s)
         if ks is None:
-            return None
+            return -1
         if not repeated:
             return ks[0]
-        if frame_wall is not None:
-            same = [k for k in ks if frames[k]["wall"] == frame_wall]
+        if echoed is not None:
+            same = [k for k in ks if wall[k] == echoed]
             if len(same) == 1:
                 return same[0]
-        k = min(ks, key=lambda k: abs(frame_log[k] - log_time))
-        return k if abs(frame_log[k] - log_time) <= MATCH_WINDOW_NS else None
+        k = min(ks, key=lambda k: abs(logged[k] - log_ns))
+        return k if abs(logged[k] - log_ns) <= MATCH_WINDOW_NS else -1
 
-    return frame_index
+    echoes = frame_wall.tolist() if frame_wall is not None else [None] * len(seq)
+    return np.array([one(s, ns, w) for s, ns, w in zip(seq.tolist(), log_time.tolist(), echoes)], dtype=np.int64)
 
 
 def _hold_estimates(t: np.ndarray, est: np.ndarray, rate: np.ndarray, hold_s: float = ESTIMATE_HOLD_S) -> None:

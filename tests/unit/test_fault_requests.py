@@ -566,6 +566,13 @@ def test_garbage_of_duration_0_is_a_burst_that_ends():
     assert kill.end_t is None  # (a kill for good stays until a restart)
 
 
+def test_a_recorded_fault_on_a_follower_the_fleet_does_not_have_is_reported_undetected(chain):
+    """A recording is a file anyone can write: an event of drop_leader_link on follower 9 (the
+    launcher refuses such a target) stopped the report on a KeyError; it is a row never detected."""
+    rows = _kill_then_restart_report(chain, 5.4, [(2, "drop_leader_link", "start", 7.0, 9)])
+    assert rows[2]["robot"] == 9 and rows[2]["detect_s"] is None and rows[2]["end_s"] is None
+
+
 def test_a_kill_during_a_partition_is_detected_when_its_token_goes_not_by_links_stale_already(chain):
     """Follower 2 partitioned at 1 s (its neighbours' links to it stale from then), killed at 2 s:
     the kill is detected when its liveliness token goes (12 ms), not at once by the links that
