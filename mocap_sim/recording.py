@@ -56,10 +56,11 @@ log = logging.getLogger("formation.recording")
 _json_decode = msgspec.json.Decoder().decode
 
 
-def _checked(topic: str, data: bytes):
+def _checked(topic: str, data: bytes, problems: dict | None = None):
     """A recorded message as its JSON object if it is what the wire carries on ``topic`` (the
     recorder wrote it from a checked message; a file written otherwise may hold anything), else
-    None. Topics that are not wire keys (the liveliness log) are kept as JSON."""
+    None. Topics that are not wire keys (the liveliness log) are kept as JSON. ``problems``: the
+    key checks of one file's messages so far (see :func:`_key_problem`)."""
     try:
         obj = _json_decode(data)
     except (ValueError, RecursionError):  # (msgspec.DecodeError is a ValueError; nested too deep)
@@ -72,7 +73,7 @@ def _checked(topic: str, data: bytes):
     for cls in kinds:
         if obj.get("type") == cls.__struct_config__.tag:
             msg = _as_message(obj, cls)
-            return obj if msg is not None and _key_problem(topic, msg) is None and wire.validate(msg) is None else None
+            return obj if msg is not None and _key_problem(topic, msg, problems) is None and wire.validate(msg) is None else None
     return None
 
 
@@ -120,20 +121,19 @@ def _object_form(cls: type[msgspec.Struct]) -> tuple[type[msgspec.Struct], froze
     return form, frozenset(cls.__struct_fields__)
 
 
-# (topic, message type, sender) -> wire.key_problem's answer: all it depends on, and the same for
-# every message of a topic but a forged one (it matches the key against regular expressions);
-# bounded, as a file may hold any number of senders
-_problems: dict[tuple, str | None] = {}
-
-
-def _key_problem(topic: str, msg: msgspec.Struct) -> str | None:
+def _key_problem(topic: str, msg: msgspec.Struct, problems: dict | None) -> str | None:
+    """wire.key_problem, remembered in ``problems`` by (topic, message type, sender): all it
+    depends on, and the same for every message of a topic but a forged one (it matches the key
+    against regular expressions). Bounded: a file may hold any number of senders."""
+    if problems is None:
+        return wire.key_problem(topic, msg)
     key = (topic, type(msg), getattr(msg, "sender", None))
     try:
-        return _problems[key]
+        return problems[key]
     except KeyError:
-        if len(_problems) > 65536:
-            _problems.clear()
-        problem = _problems[key] = wire.key_problem(topic, msg)
+        if len(problems) > 65536:
+            problems.clear()
+        problem = problems[key] = wire.key_problem(topic, msg)
         return problem
 
 
@@ -286,12 +286,13 @@ def _read_messages(path: str | Path, add, rejected: dict[str, int]) -> str | Non
         # Read the file as a stream: this also works for a recording whose writer was killed
         # before it wrote the summary (everything up to the last complete chunk is kept).
         channels: dict[int, str] = {}
+        problems: dict = {}  # (see _key_problem)
         try:
             for record in StreamReader(f, skip_magic=False).records:
                 if isinstance(record, Message):
                     topic = channels.get(record.channel_id)
                     if topic is not None:
-                        obj = _checked(topic, record.data)
+                        obj = _checked(topic, record.data, problems)
                         if obj is None:
                             rejected[topic] = rejected.get(topic, 0) + 1
                         else:

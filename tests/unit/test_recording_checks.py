@@ -97,11 +97,12 @@ def _variants(obj: dict):
 def test_every_recorded_message_gets_the_verdict_of_the_array_form(topic, msg):
     obj = to_json_obj(msg)
     checked = 0
+    problems: dict = {}  # one file's key checks, remembered across its messages
     for variant in [obj, *_variants(obj)]:
         data = json.dumps(variant).encode()
         for key in (topic, wire.estimate_key(FLEET, 1), wire.ctl_robot_key(FLEET, 2)):  # and on other keys
             expected = _verdict_by_the_array_form(key, data)
-            got = recording._checked(key, data)
+            got = recording._checked(key, data, problems)
             assert (got is not None) == expected, (key, variant)
             if expected:
                 assert got == variant
