@@ -73,7 +73,9 @@ def _checked(topic: str, data: bytes, problems: dict | None = None):
     for cls in kinds:
         if obj.get("type") == cls.__struct_config__.tag:
             msg = _as_message(obj, cls)
-            return obj if msg is not None and _key_problem(topic, msg, problems) is None and wire.validate(msg) is None else None
+            if msg is None or _key_problem(topic, msg, problems) is not None or wire.validate(msg) is not None:
+                return None
+            return obj
     return None
 
 
@@ -233,9 +235,9 @@ def _load_recording(path: str | Path, rejected: dict[str, int] | None
 
 def load_streams(path: str | Path, rejected: dict[str, int] | None = None) -> tuple[Scenario, Streams]:
     """The scenario stored in a recording and what a report reads of its messages
-    (:class:`mocap_sim.streams.Streams`), as :func:`load_recording` checks and takes them: a
-    report of a 25-minute recording of a 6-follower fleet at 50 Hz took 2.0 GB with its
-    messages kept as JSON objects."""
+    (:class:`mocap_sim.streams.Streams`), as :func:`load_recording` checks and takes them. A
+    report of a 25-minute recording of a 6-follower fleet at 50 Hz (1.5 million messages) took
+    2.46 GB with its messages kept as JSON objects, 0.64 GB so (figures included)."""
     with collector_paused():
         rejected = {} if rejected is None else rejected
         streams = Streams()
@@ -495,8 +497,8 @@ def run_from_streams(sc: Scenario, streams: Streams, source: str = "<recording>"
     )
     from deploy.faults import report_faults, stale_ticks
 
-    run.metrics["stale_command_ticks"] = stale_ticks(seqs, frames.body_start, frames.body_count,
-                                                     _exact(frames.body_cmd_seq), sc.spec.controller.pose_timeout_frames)
+    run.metrics["stale_command_ticks"] = stale_ticks(
+        seqs, frames.body_start, frames.body_count, _exact(frames.body_cmd_seq), sc.spec.controller.pose_timeout_frames)
     events = streams.objects.get(wire.fault_event_key(fleet))
     if events:
         telemetry = {i: streams.columns.get(wire.telemetry_key(fleet, i)) for i in range(1, n + 1)}

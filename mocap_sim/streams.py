@@ -2,13 +2,14 @@
 
 A report of a recording needs a handful of fields per message (a frame's robot poses, a
 command's (v, w), an estimate's state and rates, a telemetry's gains and link states); kept as
-the decoded JSON objects, a 25-minute recording of a 6-follower fleet at 50 Hz (1.1 million
-messages) took 2.0 GB. Here every checked message is read once, as it is read from the file, into
-typed arrays (``array.array``: 8 bytes a number), and its object is dropped.
+the decoded JSON objects, a 25-minute recording of a 6-follower fleet at 50 Hz (1.5 million
+messages) took 2.46 GB to report. Here every checked message is read once, as it is read from the
+file, into typed arrays (``array.array``: 8 bytes a number, about 100 bytes a message), and its
+object is dropped: 0.64 GB to report, figures included.
 
 The fields are read from the message's JSON object exactly as the report read the objects it
 kept (``m["v"]``, ``m.get("dt", 0.01)``, a body's ``cmd_seq`` -1 if absent), so the run it
-rebuilds is the same. A stream's rows are in the order they were added until :meth:`sorted`.
+rebuilds is the same. A stream's rows are in the order they were added until :meth:`Stream.sort`.
 
 Per-message lists (a frame's bodies, a telemetry's links and gains) are flat arrays of items, a
 message's items at ``start[j] : start[j] + count[j]`` (see :func:`segments`).
@@ -48,14 +49,18 @@ class _Ints:
     def numpy(self) -> np.ndarray:
         """(n,) int64, or object (Python ints) if one does not fit."""
         if isinstance(self.values, array):
-            return np.frombuffer(self.values, dtype=np.int64) if len(self.values) else np.zeros(0, np.int64)
+            return _numpy(self.values, np.int64)
         return np.array(self.values, dtype=object)
+
+
+def _numpy(values: array, dtype) -> np.ndarray:
+    """An array.array as numpy, without a copy (read-only)."""
+    return np.frombuffer(values, dtype=dtype)
 
 
 def _floats(values: array, rows: int, width: int) -> npt.NDArray[np.float64]:
     """(rows, width) float64 of a flat array('d')."""
-    out = np.frombuffer(values, dtype=np.float64) if len(values) else np.zeros(0)
-    return out.reshape(rows, width)
+    return _numpy(values, np.float64).reshape(rows, width)
 
 
 def segments(start: np.ndarray, count: np.ndarray) -> np.ndarray:
@@ -85,7 +90,7 @@ class Stream:
 
     def finish(self) -> Stream:
         """The columns as numpy arrays (rows as added); no more add() after."""
-        self.log_time = np.frombuffer(self._log_time, dtype=np.uint64) if len(self._log_time) else np.zeros(0, np.uint64)
+        self.log_time = _numpy(self._log_time, np.uint64)
         self.seq = self._seq.numpy()
         self.floats = _floats(self._floats, len(self._log_time), len(self.FLOATS))
         return self
@@ -144,10 +149,10 @@ class FrameStream(Stream):
 
     def finish(self) -> FrameStream:
         super().finish()
-        self.paused = np.frombuffer(self._paused, dtype=np.int8).astype(bool)
-        self.body_count = np.frombuffer(self._body_count, dtype=np.int64) if len(self._body_count) else np.zeros(0, np.int64)
+        self.paused = _numpy(self._paused, np.int8).astype(bool)
+        self.body_count = _numpy(self._body_count, np.int64)
         self.body_start = np.cumsum(self.body_count) - self.body_count
-        self.body_id = np.frombuffer(self._body_id, dtype=np.int64) if len(self._body_id) else np.zeros(0, np.int64)
+        self.body_id = _numpy(self._body_id, np.int64)
         self.body_pose = _floats(self._body_pose, len(self._body_id), 3)
         self.body_cmd_seq = self._body_cmd_seq.numpy()
         return self
@@ -195,18 +200,15 @@ class TelemetryStream(Stream):
     def finish(self) -> TelemetryStream:
         super().finish()
 
-        def ints(a: array) -> np.ndarray:
-            return np.frombuffer(a, dtype=np.int64) if len(a) else np.zeros(0, np.int64)
-
         self.rejected = self._rejected.numpy()
-        flags = np.frombuffer(self._flags, dtype=np.int8)
+        flags = _numpy(self._flags, np.int8)
         self.no_pose, self.has_gains = (flags & 1).astype(bool), (flags & 2).astype(bool)
-        self.link_count, self.link_peer = ints(self._link_count), ints(self._link_peer)
+        self.link_count, self.link_peer = _numpy(self._link_count, np.int64), _numpy(self._link_peer, np.int64)
         self.link_start = np.cumsum(self.link_count) - self.link_count
-        self.link_state = np.frombuffer(self._link_state, dtype=np.int8) if len(self._link_state) else np.zeros(0, np.int8)
-        self.gain_count, self.gain_id = ints(self._gain_count), ints(self._gain_id)
+        self.link_state = _numpy(self._link_state, np.int8)
+        self.gain_count, self.gain_id = _numpy(self._gain_count, np.int64), _numpy(self._gain_id, np.int64)
         self.gain_start = np.cumsum(self.gain_count) - self.gain_count
-        self.gain = np.frombuffer(self._gain, dtype=np.float64) if len(self._gain) else np.zeros(0)
+        self.gain = _numpy(self._gain, np.float64)
         return self
 
     def take(self, rows: np.ndarray) -> None:
