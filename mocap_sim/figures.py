@@ -86,6 +86,9 @@ def trajectories(run: RunData, path: Path) -> None:
         for i, (sx, sy) in enumerate(slots):
             ax.plot([sx], [sy], "x", color=_color(i + 1), ms=8, mew=1.5,
                     label="slot (end)" if i == 0 else None)
+    if run.arena is not None:  # (the plot grows to show the whole fence)
+        x0, x1, y0, y1 = run.arena
+        ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], color="tab:red", lw=1.2, label="arena (geofence)")
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")

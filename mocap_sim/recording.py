@@ -484,6 +484,7 @@ def run_from_streams(sc: Scenario, streams: Streams, source: str = "<recording>"
         name=sc.name, t=t, poses=poses, cmd=cmd, est=est, gain_min=gmin, gain_max=gmax, leader_ref=leader_ref,
         obstacles=sc.obstacle_positions, obstacle_ids=sc.obstacle_ids, xi=sc.xi, r=sc.spec.apf.r, R=sc.spec.apf.R,
         metrics={}, estimates_may_lapse=True, gains=gains, body_ids=sc.body_ids, gain_init=sc.spec.apf.gain_init,
+        arena=sc.arena,
     )
     followers_cmd = cmd[:, 1:]
     wall = float(walls[-1] - walls[0]) if T > 1 else 0.0

@@ -61,6 +61,7 @@ class RunData:
     gains: Array | None = None
     body_ids: list[int] | None = None
     gain_init: float = 1.0
+    arena: tuple[float, float, float, float] | None = None  # the scenario's (x_min, x_max, y_min, y_max)
 
     @property
     def n_followers(self) -> int:
@@ -139,7 +140,7 @@ def run_from_sim(result, instance: int = 0) -> RunData:
         name=sc.name, t=result.t, poses=tr.poses[:, instance], cmd=tr.cmd[:, instance],
         est=tr.est[:, instance], gain_min=tr.gain_min[:, instance], gain_max=tr.gain_max[:, instance],
         leader_ref=result.leader_ref, obstacles=sc.obstacle_positions, obstacle_ids=sc.obstacle_ids,
-        xi=sc.xi, r=result.params.apf.r, R=result.params.apf.R, metrics=result.metrics(instance),
+        xi=sc.xi, r=result.params.apf.r, R=result.params.apf.R, metrics=result.metrics(instance), arena=sc.arena,
         gains=None if tr.gains is None else tr.gains[:, instance], body_ids=sc.body_ids,
         gain_init=result.params.apf.gain_init,
     )

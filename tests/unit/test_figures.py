@@ -225,3 +225,14 @@ def test_a_legend_of_4_to_9_followers_stands_beside_the_panels(tmp_path, monkeyp
             legend = fig.axes[0].get_legend().get_window_extent()
             panel = fig.axes[0].get_window_extent()
             assert (legend.x0 >= panel.x1) == beside, (n, draw.__name__)
+
+
+def test_trajectories_draw_the_arena_of_a_scenario_that_has_one(tmp_path, monkeypatch, scenarios_dir):
+    text = (scenarios_dir / "paper-formation.toml").read_text() + "\n[arena]\nx = [-3.0, 4.0]\ny = [-3.0, 5.0]\n"
+    run = run_from_sim(simulate(parse_scenario(text, "<arena>"), duration=1.0, record=True))
+    fig = _drawn(monkeypatch, figures.trajectories, run, tmp_path / "t.png")
+    (fence,) = [line for line in fig.axes[0].get_lines() if line.get_label() == "arena (geofence)"]
+    assert list(fence.get_xdata()) == [-3, 4, 4, -3, -3] and list(fence.get_ydata()) == [-3, -3, 5, 5, -3]
+    plain = run_from_sim(simulate(load_scenario(scenarios_dir / "paper-formation.toml"), duration=1.0, record=True))
+    fig = _drawn(monkeypatch, figures.trajectories, plain, tmp_path / "p.png")
+    assert not [line for line in fig.axes[0].get_lines() if line.get_label() == "arena (geofence)"]
