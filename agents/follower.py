@@ -75,6 +75,10 @@ class Link:
     # any, are still used: a token lost and back with the router, the peer still running, is the
     # same process; waiting resumes with its next sample)
     joining: bool = False
+    # the newest frame this follower had when the peer's token came back: the first tick after it
+    # is the peer's first too (its token comes after its frame subscription), so once this
+    # follower has stepped that tick, the peer's sample of it is waited for like any other
+    joined_after: int = -1
     # lockstep waits for this link's samples of ticks >= wait_from only: a link restored while this
     # follower had stepped tick k subscribes again after the peer published its sample of k
     wait_from: int = 0
@@ -236,10 +240,13 @@ class FollowerNode:
                 elif link.left:
                     # restarted: its first step answers the first frame it sees, so it never
                     # publishes the sample of the tick before; lockstep waits for it again once it
-                    # has published. (A token that is merely late at the start, with no loss
+                    # has published, or once this follower has stepped that first frame (see
+                    # joined_after). (A token that is merely late at the start, with no loss
                     # before, is waited for as usual: that keeps a lockstep run deterministic.)
                     link.left = False
                     link.joining = True
+                    newest = self.frame.seq if self.frame is not None else -1
+                    link.joined_after = max(newest, -1 if self.prev_seq is None else self.prev_seq)
             self.lock.notify_all()
 
     # -- one tick ---------------------------------------------------------------------------
@@ -402,6 +409,12 @@ class FollowerNode:
         compute_ms = (time.perf_counter() - t0) * 1e3
         self.prev_seq = frame.seq
         self.est_valid_at = t + dt
+        for link in self.links.values():
+            # a restarted peer steps the first frame after its token came back, as this follower
+            # just did: its sample of it is waited for at the next tick (before, only the sample's
+            # arrival ended the joining, and a next frame that came first went on without it)
+            if link.joining and frame.seq > link.joined_after:
+                link.joining = False
 
         fenced = out.fenced is not None and bool(out.fenced)
         if fenced != self.fenced:

@@ -80,8 +80,19 @@ def test_an_unstable_step_ends_in_a_full_report_and_exit_0(tmp_path, scenarios_d
     assert all((out / name).exists() for name in FIGURE_FILES)
 
 
+@pytest.fixture(autouse=True)
+def _close_figures():
+    """The figures _drawn caught are closed after each test: left open, they added up across the
+    suite past matplotlib's 20, whose warning (an error here) then failed other files' tests."""
+    yield
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
+
+
 def _drawn(monkeypatch, draw, run, path):
-    """The matplotlib figure ``draw`` makes for ``run``, caught before it is saved and closed."""
+    """The matplotlib figure ``draw`` makes for ``run``, caught before it is saved (and closed
+    after the test)."""
     caught = []
     monkeypatch.setattr(figures, "_save", lambda fig, _path: caught.append(fig))
     draw(run, path)

@@ -409,6 +409,31 @@ def test_a_lockstep_follower_restarted_with_a_neighbour_neither_waits_for_it_nor
         FollowerNode(sc, 3, lockstep=True, joining_with=[1])
 
 
+def test_a_restarted_peers_sample_of_its_first_tick_is_waited_for_even_if_the_next_frame_comes_first(scenarios_dir):
+    """Follower 3 restarted while frame 4 was the newest: it steps frame 5, its first. Follower 2
+    stopped waiting for it only when its first sample came, so a frame 6 that came before that
+    sample was stepped without it, on some runs and not others (two lockstep runs with two
+    neighbours restarted together differed by 1.3e-4 in a command, in CI)."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")  # chain: leader -> 1, 1-2, 2-3
+    node = FollowerNode(sc, 2, lockstep=True)
+    for name in ("0", "1", "2", "3"):
+        node.on_presence(name, True)
+    for seq in range(5):
+        node.step(_frame(sc, seq))
+        _deliver(node, 1, seq)
+        if seq < 3:
+            _deliver(node, 3, seq)
+        if seq == 3:
+            node.on_presence("3", False)  # killed after its sample of tick 2
+    node.on_presence("3", True)  # back, the newest frame stepped being 4
+    assert node.ready_for(5) and node.links[3].joining  # it has no sample of tick 4
+    node.step(_frame(sc, 5))
+    _deliver(node, 1, 5)
+    assert not node.links[3].joining and not node.ready_for(6)  # its sample of tick 5 is waited for
+    _deliver(node, 3, 5)
+    assert node.ready_for(6)
+
+
 def test_a_follower_at_a_runs_first_tick_does_not_wait_to_join(scenarios_dir):
     sc = load_scenario(scenarios_dir / "paper-formation.toml")
     node = FollowerNode(sc, 2, lockstep=True)
