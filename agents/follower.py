@@ -267,12 +267,16 @@ class FollowerNode:
         """The sample link contributes at tick seq (time t), or None if stale/dropped/missing.
 
         In lockstep that is the peer's sample of the previous tick this follower stepped (seq - 1,
-        or the last tick before a pause); none at the first tick and after a world reset."""
-        if not link.up or not self.peer_alive(link.peer) or not link.history:
+        or the last tick before a pause), whether or not the peer's token is still up (a peer
+        killed after publishing it: whether its token was already seen gone depended on the
+        machine); none at the first tick and after a world reset."""
+        if not link.up or not link.history:
             return None
         if self.lockstep:
             entry = None if self.prev_seq is None else link.history.get(self.prev_seq)
             return None if entry is None else entry[0]
+        if not self.peer_alive(link.peer):
+            return None
         msg = link.latest()
         if abs(t - msg.stamp) > self.stale_after:
             return None

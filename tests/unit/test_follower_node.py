@@ -434,6 +434,28 @@ def test_a_restarted_peers_sample_of_its_first_tick_is_waited_for_even_if_the_ne
     assert node.ready_for(6)
 
 
+def test_lockstep_takes_a_killed_peers_sample_of_the_tick_before_whether_or_not_its_token_is_seen_gone(scenarios_dir):
+    """Follower 3 published its sample of tick 3 and was killed before tick 4: whether tick 4 took
+    that sample depended on whether follower 2 had already seen its token go (a race with the
+    world's release). In lockstep the sample of the tick before counts either way."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")  # chain: leader -> 1, 1-2, 2-3
+    runs = []
+    for token_seen_gone in (False, True):
+        node = FollowerNode(sc, 2, lockstep=True)
+        for name in ("0", "1", "2", "3"):
+            node.on_presence(name, True)
+        for seq in range(4):
+            node.step(_frame(sc, seq))
+            _deliver(node, 1, seq)
+            _deliver(node, 3, seq)
+        if token_seen_gone:
+            node.on_presence("3", False)
+        assert node._sample_for(node.links[3], 4, 0.04) is not None
+        node.step(_frame(sc, 4))
+        runs.append(node.state.est.copy())
+    assert np.array_equal(runs[0], runs[1])
+
+
 def test_a_follower_at_a_runs_first_tick_does_not_wait_to_join(scenarios_dir):
     sc = load_scenario(scenarios_dir / "paper-formation.toml")
     node = FollowerNode(sc, 2, lockstep=True)
