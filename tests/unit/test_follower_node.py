@@ -409,15 +409,21 @@ def test_a_lockstep_follower_restarted_with_a_neighbour_neither_waits_for_it_nor
         FollowerNode(sc, 3, lockstep=True, joining_with=[1])
 
 
+def _lockstep_follower_2(scenarios_dir):
+    """paper-formation (chain: leader -> 1, 1-2, 2-3) and a lockstep follower 2 that sees every token."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = FollowerNode(sc, 2, lockstep=True)
+    for name in ("0", "1", "2", "3"):
+        node.on_presence(name, True)
+    return sc, node
+
+
 def test_a_restarted_peers_sample_of_its_first_tick_is_waited_for_even_if_the_next_frame_comes_first(scenarios_dir):
     """Follower 3 restarted while frame 4 was the newest: it steps frame 5, its first. Follower 2
     stopped waiting for it only when its first sample came, so a frame 6 that came before that
     sample was stepped without it, on some runs and not others (two lockstep runs with two
     neighbours restarted together differed by 1.3e-4 in a command, in CI)."""
-    sc = load_scenario(scenarios_dir / "paper-formation.toml")  # chain: leader -> 1, 1-2, 2-3
-    node = FollowerNode(sc, 2, lockstep=True)
-    for name in ("0", "1", "2", "3"):
-        node.on_presence(name, True)
+    sc, node = _lockstep_follower_2(scenarios_dir)
     for seq in range(5):
         node.step(_frame(sc, seq))
         _deliver(node, 1, seq)
@@ -438,12 +444,9 @@ def test_lockstep_takes_a_killed_peers_sample_of_the_tick_before_whether_or_not_
     """Follower 3 published its sample of tick 3 and was killed before tick 4: whether tick 4 took
     that sample depended on whether follower 2 had already seen its token go (a race with the
     world's release). In lockstep the sample of the tick before counts either way."""
-    sc = load_scenario(scenarios_dir / "paper-formation.toml")  # chain: leader -> 1, 1-2, 2-3
     runs = []
     for token_seen_gone in (False, True):
-        node = FollowerNode(sc, 2, lockstep=True)
-        for name in ("0", "1", "2", "3"):
-            node.on_presence(name, True)
+        sc, node = _lockstep_follower_2(scenarios_dir)
         for seq in range(4):
             node.step(_frame(sc, seq))
             _deliver(node, 1, seq)
