@@ -38,7 +38,7 @@ import queue
 import typing
 
 from deploy.argtypes import bounded_float, fleet_name
-from deploy.faults import describe, detail_of
+from deploy.faults import UNDO_KINDS, describe, detail_of, same_link_or_robot
 
 KINDS = typing.get_args(__import__("agents.wire", fromlist=["FaultKind"]).FaultKind)
 
@@ -81,8 +81,6 @@ def main(args: argparse.Namespace) -> int:
         raise FormationError(f"{args.kind} needs --robot")
     if args.kind == "drop_link" and not args.link:
         raise FormationError("drop_link needs --link I J")
-    from deploy.faults import UNDO_KINDS
-
     if args.at is not None and args.kind in UNDO_KINDS:
         raise FormationError(f"--at: {args.kind} undoes a fault going on at once (give the fault a --duration instead)")
     for what, value in (("--robot / --link", robot), ("--link", peer)):
@@ -164,8 +162,6 @@ def answers_request(ev, req) -> bool:
         return False
     if ev.phase == "scheduled":
         return same_target
-    from deploy.faults import UNDO_KINDS, same_link_or_robot
-
     kind, phase = (UNDO_KINDS[req.kind], "end") if req.kind in UNDO_KINDS else (req.kind, "start")
     if ev.kind != kind or ev.phase != phase:
         return False
