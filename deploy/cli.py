@@ -20,6 +20,7 @@ from agents.core.errors import FormationError
 COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("deploy.commands.sim", "run a scenario in-process (lockstep) and write its report"),
     "compare": ("deploy.commands.compare", "run every controller and gain mode on a scenario"),
+    "sweep": ("deploy.commands.sweep", "run a scenario for every combination of values of some of its fields"),
     "new": ("deploy.commands.new", "write a scenario file for a fleet of your size (a grid formation) to start from"),
     "run": ("deploy.launch", "start the distributed fleet: router, mocap, leader, followers, dashboard"),
     "router": ("deploy.router", "a zenoh router (opened from Python)"),

@@ -11,7 +11,7 @@ import re
 import tomllib
 import types
 import typing
-from collections.abc import Collection
+from collections.abc import Collection, Sequence
 from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Literal
@@ -809,16 +809,25 @@ def _one_line(text: str) -> str:
     return " ".join(text.split())
 
 
-def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
-    """Decode and check scenario TOML text.
+def parse_scenario(text: str, source: str = "<scenario>", overrides: Sequence = ()) -> Scenario:
+    """Decode and check scenario TOML text, with ``overrides`` (deploy.overrides.Override, the
+    command line's ``--set``) applied to it before it is checked.
 
     Raises:
-        ScenarioError: one line naming ``source``, the field path and the problem.
+        ScenarioError: one line naming ``source`` (and the overrides), the field path and the problem.
     """
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: TOML syntax: {_one_line(str(exc))}") from None
+    if overrides:
+        from deploy.overrides import apply, describe
+
+        for o in overrides:
+            if (problem := apply(raw, o)) is not None:
+                raise ScenarioError(f"{source}: --set {o.text}: {problem}")
+        source = f"{source} with {describe(overrides)}"
+        text = None  # (the file's text is not this scenario's: nothing may store or copy it as such)
     try:
         spec = msgspec.convert(raw, ScenarioSpec)
     except msgspec.ValidationError as exc:
@@ -900,7 +909,7 @@ def _field_hint(path: str, unknown: str) -> str:
 MAX_FILE_BYTES = 1 << 20  # a scenario is a few kB; more is not a scenario
 
 
-def load_scenario(path: str | Path) -> Scenario:
+def load_scenario(path: str | Path, overrides: Sequence = ()) -> Scenario:
     """Read and check a scenario file (see :func:`parse_scenario`): UTF-8 text (a byte-order
     mark is allowed) of at most MAX_FILE_BYTES, from a file or a pipe (`formation new | formation
     sim /dev/stdin`); a device that never ends (/dev/zero) is cut at the limit."""
@@ -920,4 +929,4 @@ def load_scenario(path: str | Path) -> Scenario:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise ScenarioError(f"{path}: not UTF-8 text (byte {exc.start}: {data[exc.start:exc.start + 1]!r})") from None
-    return parse_scenario(text, str(path))
+    return parse_scenario(text, str(path), overrides)

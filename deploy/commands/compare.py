@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from deploy.argtypes import bounded_float, make_output_dir, output_dir
+from deploy.commands.sim import add_set_option
 
 RUNS = [
     ("proposed", "dynamic"),
@@ -22,6 +23,7 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--out", type=output_dir, help="output directory (default runs/compare-<scenario>-<time>)")
     p.add_argument("--duration", type=bounded_float(1e-4, 1e6), help="simulated seconds (default: the scenario's)")
+    add_set_option(p)
 
 
 def _fmt(value, spec: str = ".2f") -> str:
@@ -35,7 +37,7 @@ def main(args: argparse.Namespace) -> int:
     from mocap_sim.figures import compare_plot
     from mocap_sim.sim import simulate
 
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, args.overrides)
     scenario.check_run(args.duration or scenario.spec.duration_s, scenario.dt)  # before anything is made
     for line in in_process_warnings(scenario, dt=None, duration=args.duration):  # (as `formation sim` says them)
         print(f"formation compare: warning: {line}", file=sys.stderr)

@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from deploy.argtypes import bounded_float, make_report_dir, non_negative_int, output_dir, positive_int
@@ -24,6 +25,16 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=non_negative_int, help="mocap noise seed (batch: also the random starts)")
     p.add_argument("--batch", type=positive_int, metavar="M", help="run M instances with random follower starts")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    add_set_option(p)
+
+
+def add_set_option(p: argparse.ArgumentParser) -> None:
+    """``--set KEY=VALUE`` (repeatable): a scenario field set for this run (deploy.overrides)."""
+    from deploy.overrides import set_arg
+
+    p.add_argument("--set", dest="overrides", type=set_arg, action="append", default=[], metavar="KEY=VALUE",
+                   help="set a scenario field for this run, as the TOML spells it (apf.R=0.6, "
+                        "controller.alpha=0.5, followers.2.xi=[-1,0], apf.gain=static); repeatable")
 
 
 def _warn(line: str) -> None:
@@ -51,7 +62,7 @@ def main(args: argparse.Namespace) -> int:
     from mocap_sim.report import run_from_sim, write_report
     from mocap_sim.sim import simulate
 
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, args.overrides)
     out = Path(args.out) if args.out else default_out(scenario.name)
     scenario.check_run(args.duration or scenario.spec.duration_s, args.dt or scenario.dt)  # before anything is made
     for line in in_process_warnings(scenario, dt=args.dt, duration=args.duration):
@@ -63,7 +74,10 @@ def main(args: argparse.Namespace) -> int:
     seeds = [args.seed] if args.seed is not None else None
     result = simulate(scenario, seeds=seeds, record=True, progress=Progress(f"sim {scenario.name}"), quiet=True,
                       **common)
-    write_report(run_from_sim(result), out, figures=not args.no_figures, warn=_warn)
+    run = run_from_sim(result)
+    if args.overrides:
+        run.metrics["overrides"] = [o.text for o in args.overrides]
+    write_report(run, out, figures=not args.no_figures, warn=_warn)
     m = result.metrics()
     def secs(v):
         return "never (within the run)" if v is None else f"{v} s"
@@ -76,55 +90,94 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _batch(scenario, args, out: Path, common: dict) -> int:
-    import numpy as np
-
-    from deploy.progress import Progress
-    from deploy.scenario import ScenarioError
     from mocap_sim.report import strict_json
-    from mocap_sim.sim import check_size, random_initial_poses, simulate, tick_count
+
+    batch = run_batch(scenario, args.batch, args.seed, common, before_run=lambda: make_report_dir(out, "sim"))
+    summary = batch.summary
+    if args.overrides:
+        summary["overrides"] = [o.text for o in args.overrides]
+    (out / "batch.json").write_text(json.dumps(strict_json({"summary": summary, "instances": batch.per}), indent=2,
+                                               allow_nan=False) + "\n")
+    closest = summary["closest_instance"]
+    _closest_report(scenario, batch.poses[closest:closest + 1], batch.seeds[closest], closest, batch.per[closest], out,
+                    args, common)
+    print(json.dumps(strict_json(summary), indent=2))
+    print(f"report: {out}", file=sys.stderr)
+    return 0
+
+
+@dataclass
+class Batch:
+    """A batch's summary (batch.json's), each instance's metrics, its starts and mocap seeds."""
+
+    summary: dict
+    per: list
+    poses: object
+    seeds: list
+
+
+def batch_starts(scenario, m: int, seed: int | None):
+    """(seed, the M random starts, the M mocap seeds) of a batch: the same for every run of the
+    scenario with that seed (and so for every combination of a sweep that keeps its followers
+    and its [randomize])."""
+    from deploy.scenario import ScenarioError
+    from mocap_sim.sim import random_initial_poses
+
+    _need_randomize(scenario)
+    seed = seed if seed is not None else scenario.spec.randomize.seed
+    try:
+        poses = random_initial_poses(scenario, m, seed)
+    except ValueError as exc:  # no room for the followers in the box
+        raise ScenarioError(f"{scenario.source}: $.randomize: {exc}") from None
+    return seed, poses, [scenario.spec.mocap.seed + seed * 100_003 + k for k in range(m)]
+
+
+def _need_randomize(scenario) -> None:
+    from deploy.scenario import ScenarioError
 
     if scenario.spec.randomize is None:
         raise ScenarioError(f"{scenario.source}: $.randomize: --batch needs a [randomize] table")
-    check_size(tick_count(args.duration or scenario.spec.duration_s, args.dt or scenario.dt), args.batch)
-    seed = args.seed if args.seed is not None else scenario.spec.randomize.seed
-    try:
-        poses = random_initial_poses(scenario, args.batch, seed)
-    except ValueError as exc:  # no room for the followers in the box
-        raise ScenarioError(f"{scenario.source}: $.randomize: {exc}") from None
-    make_report_dir(out, "sim")
-    seeds = [scenario.spec.mocap.seed + seed * 100_003 + m for m in range(args.batch)]
+
+
+def run_batch(scenario, m: int, seed: int | None, common: dict, before_run=None, label: str | None = None) -> Batch:
+    """M instances of ``scenario`` from random follower starts (``formation sim --batch``), summed up."""
+    import numpy as np
+
+    from deploy.progress import Progress
+    from mocap_sim.sim import check_size, simulate, tick_count
+
+    _need_randomize(scenario)  # (said before the size: a scenario without one cannot batch at any size)
+    check_size(tick_count(common.get("duration") or scenario.spec.duration_s, common.get("dt") or scenario.dt), m)
+    seed, poses, seeds = batch_starts(scenario, m, seed)
+    if before_run is not None:
+        before_run()
     result = simulate(scenario, initial_poses=poses, seeds=seeds, quiet=True, record=False,
-                      progress=Progress(f"batch {args.batch} x {scenario.name}"), **common)
-    per = [result.metrics(m) for m in range(args.batch)]
+                      progress=Progress(label or f"batch {m} x {scenario.name}"), **common)
+    per = [result.metrics(k) for k in range(m)]
     for p in per:  # one wall clock for the whole batch: no instance has a time of its own
         del p["wall_time_s"], p["sim_speed"]
     settle = [p["settle_time_s"] for p in per if p["settle_time_s"] is not None]
     observers = [p["observer_settle_time_s"] for p in per if p["observer_settle_time_s"] is not None]
     closest = int(np.argmin([p["min_distance_m"] for p in per]))
     summary = {
-        "scenario": scenario.name, "instances": args.batch, "seed": seed,
+        "scenario": scenario.name, "instances": m, "seed": seed,
         "controller": result.params.controller.name, "gain": result.gain_mode,
         "duration_s": per[0]["duration_s"], "dt_s": per[0]["dt_s"],
         "instances_with_collisions": int(sum(p["collisions"] > 0 for p in per)),
         "min_distance_m": per[closest]["min_distance_m"],
         "closest_instance": closest,
         "collision_radius_m": result.params.apf.r,
-        "settled_fraction": len(settle) / args.batch,
+        "settled_fraction": len(settle) / m,
         "settle_time_s_median": round(float(np.median(settle)), 6) if settle else None,  # as settle times are
         "settle_time_s_max": max(settle) if settle else None,
-        "observers_settled_fraction": len(observers) / args.batch,
+        "observers_settled_fraction": len(observers) / m,
         "observer_settle_time_s_max": max(observers) if observers else None,
         "max_abs_v": max(p["max_abs_v"] for p in per),
         "max_abs_w": max(p["max_abs_w"] for p in per),
         "wall_time_s": round(result.wall_time_s, 3),
-        "follower_steps_per_s": round(args.batch * scenario.n_followers * len(result.t) / result.wall_time_s),
+        "follower_steps_per_s": round(m * scenario.n_followers * len(result.t) / result.wall_time_s),
     }
-    (out / "batch.json").write_text(json.dumps(strict_json({"summary": summary, "instances": per}), indent=2,
-                                               allow_nan=False) + "\n")
-    _closest_report(scenario, poses[closest:closest + 1], seeds[closest], closest, per[closest], out, args, common)
-    print(json.dumps(strict_json(summary), indent=2))
-    print(f"report: {out}", file=sys.stderr)
-    return 0
+    return Batch(summary, per, poses, seeds)
 
 
 def _closest_report(scenario, poses, seed: int, m: int, batch_metrics: dict, out: Path, args, common: dict) -> None:

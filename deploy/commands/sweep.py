@@ -1,0 +1,189 @@
+"""`formation sweep`: a scenario run in-process for every combination of the values of a few of
+its fields (``--vary apf.R=0.5,0.6,0.7 --vary controller.alpha=0.3,1``), one table of results.
+
+Each combination is the scenario with those fields set (deploy.overrides), checked as a file
+holding them would be: every combination is checked before the first one runs. Without
+``--batch`` each combination is one run from the scenario's own starts; with ``--batch M`` it is
+M runs from random follower starts, the same M starts (and mocap seeds) for every combination
+that keeps the followers and the [randomize] box, so the rows differ only by the values varied.
+
+Writes into ``--out`` (default ``runs/sweep-<scenario>-<time>``): ``sweep.csv`` and
+``sweep.md`` (one row per combination), ``sweep.json`` (the same rows, with each combination's
+``formation sim`` command), and, for up to 12 single runs, ``sweep_E.png`` (E(t) of each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import json
+import sys
+import time
+from pathlib import Path
+
+from agents.core.errors import FormationError
+from deploy.argtypes import make_output_dir, non_negative_int, output_dir, positive_int
+from deploy.commands.sim import DURATION, STEP, add_set_option
+from deploy.overrides import vary_arg
+
+MAX_COMBINATIONS = 1000  # a sweep beyond is a typo (or a job for a script around `formation sim --set`)
+MAX_PLOTTED = 12  # E(t) curves on one axis
+
+# (column, metrics key) of a single run's row, and of a batch's (batch.json's summary keys)
+SINGLE = [("settle (s)", "settle_time_s"), ("observers settle (s)", "observer_settle_time_s"),
+          ("min distance (m)", "min_distance_m"), ("collisions", "collisions"), ("final E", "final_E"),
+          ("max abs v (m/s)", "max_abs_v"), ("max abs w (rad/s)", "max_abs_w")]
+BATCH = [("with collisions", "instances_with_collisions"), ("min distance (m)", "min_distance_m"),
+         ("settled", "settled_fraction"), ("settle median (s)", "settle_time_s_median"),
+         ("settle max (s)", "settle_time_s_max"), ("observers settled", "observers_settled_fraction"),
+         ("max abs v (m/s)", "max_abs_v"), ("max abs w (rad/s)", "max_abs_w")]
+
+
+def add_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--vary", type=vary_arg, action="append", required=True, metavar="KEY=V1,V2,...",
+                   help="a scenario field and the values to try, as the TOML spells them (apf.R=0.5,0.6,0.7; "
+                        "graph.edges=[[1,2],[2,3]],[[1,2],[2,3],[1,3]]); repeatable: every combination runs")
+    add_set_option(p)
+    p.add_argument("--batch", type=positive_int, metavar="M",
+                   help="each combination: M instances from random follower starts, the same M for every combination")
+    p.add_argument("--seed", type=non_negative_int, help="mocap noise seed (batch: also the random starts)")
+    p.add_argument("--duration", type=DURATION, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--dt", type=STEP, help="step in seconds (default: the scenario's mocap period)")
+    p.add_argument("--out", type=output_dir, help="output directory (default runs/sweep-<scenario>-<time>)")
+
+
+def _key(o) -> str:
+    return ".".join(o.path)
+
+
+def _value_text(o) -> str:
+    return o.text.partition("=")[2]
+
+
+def _cell(value) -> str:
+    if value is None:
+        return "never"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def combinations(args: argparse.Namespace) -> list[tuple]:
+    """Every combination of the --vary values (the first --vary slowest), refused in one line when
+    a key is varied twice or both set and varied, or when there are too many."""
+    keys = [_key(v[0]) for v in args.vary]
+    for k in keys:
+        if keys.count(k) > 1:
+            raise FormationError(f"--vary {k} is given twice: give all its values in one --vary")
+        if k in {_key(o) for o in args.overrides}:
+            raise FormationError(f"{k} is both --set and --vary")
+    count = 1
+    for v in args.vary:
+        count *= len(v)
+    if count > MAX_COMBINATIONS:
+        raise FormationError(f"--vary gives {count} combinations, more than {MAX_COMBINATIONS}")
+    return list(itertools.product(*args.vary))
+
+
+def main(args: argparse.Namespace) -> int:
+    from deploy.commands.sim import run_batch
+    from deploy.progress import Progress
+    from deploy.scenario import load_scenario, parse_scenario
+    from mocap_sim.figures import compare_plot
+    from mocap_sim.report import strict_json
+    from mocap_sim.sim import simulate
+
+    combos = combinations(args)
+    base = load_scenario(args.scenario)  # (read once: a pipe has nothing left for a second read)
+    scenarios = []
+    for combo in combos:  # every combination checked before anything runs
+        sc = parse_scenario(base.text, str(args.scenario), [*args.overrides, *combo])
+        sc.check_run(args.duration or sc.spec.duration_s, args.dt or sc.dt)
+        scenarios.append(sc)
+    _warn_once(scenarios, combos, args)
+    out = Path(args.out) if args.out else Path("runs") / f"sweep-{base.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    make_output_dir(out)
+    keys = [_key(v[0]) for v in args.vary]
+    columns = BATCH if args.batch else SINGLE
+    common = dict(dt=args.dt, duration=args.duration)
+    rows, curves = [], {}
+    for n, (sc, combo) in enumerate(zip(scenarios, combos), 1):
+        label = " ".join(o.text for o in combo)
+        progress = f"{n}/{len(combos)} {label}"
+        if args.batch:
+            m = run_batch(sc, args.batch, args.seed, common, label=progress).summary
+        else:
+            seeds = [args.seed] if args.seed is not None else None
+            res = simulate(sc, seeds=seeds, record=False, quiet=True, progress=Progress(progress), **common)
+            m = res.metrics()
+            if len(combos) <= MAX_PLOTTED:
+                curves[label] = (res.t, res.E[:, 0])
+        rows.append({"values": {k: _value_text(o) for k, o in zip(keys, combo)},
+                     "metrics": {key: m[key] for _, key in columns},
+                     "command": _command(args, combo)})
+    header = [*keys, *(name for name, _ in columns)]
+    with (out / "sweep.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow([*keys, *(key for _, key in columns)])
+        for r in rows:
+            w.writerow([*r["values"].values(), *("" if v is None else v for v in r["metrics"].values())])
+    table = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    table += ["| " + " | ".join([*(f"`{v}`" for v in r["values"].values()),
+                                 *(_cell(v) for v in r["metrics"].values())]) + " |" for r in rows]
+    what = f"batches of {args.batch} random starts (seed {rows and _batch_seed(args, scenarios[0])})" if args.batch \
+        else "one run each from the scenario's starts"
+    intro = [f"# Sweep of {base.name}", "",
+             f"`{args.scenario}`{''.join(f' --set {o.text}' for o in args.overrides)}: {len(rows)} combinations, "
+             f"{what}.", ""]
+    (out / "sweep.md").write_text("\n".join(intro + table) + "\n")
+    summary = {"scenario": base.name, "file": str(args.scenario), "set": [o.text for o in args.overrides],
+               "vary": {k: [_value_text(o) for o in v] for k, v in zip(keys, args.vary)},
+               "batch": args.batch, "seed": args.seed, "rows": rows}
+    (out / "sweep.json").write_text(json.dumps(strict_json(summary), indent=2, allow_nan=False) + "\n")
+    if curves:
+        compare_plot(curves, f"{base.name}: sweep", out / "sweep_E.png")
+    print("\n".join(table))
+    print(f"report: {out}", file=sys.stderr)
+    return 0
+
+
+def _batch_seed(args, scenario) -> int:
+    return args.seed if args.seed is not None else scenario.spec.randomize.seed
+
+
+def _command(args, combo) -> str:
+    """The `formation sim` command that runs one combination alone (a batch: the same batch)."""
+    import shlex
+
+    parts = ["formation", "sim", str(args.scenario)]
+    for o in [*args.overrides, *combo]:
+        parts += ["--set", o.text]
+    for flag, value in (("--batch", args.batch), ("--seed", args.seed), ("--duration", args.duration),
+                        ("--dt", args.dt)):
+        if value is not None:
+            parts += [flag, str(value)]
+    return shlex.join(parts)
+
+
+def _warn_once(scenarios, combos, args) -> None:
+    """Every combination's start warnings, each line once: a line that every combination gives is
+    said without a label, the others with their combination's."""
+    from deploy.commands.sim import in_process_warnings
+    from deploy.overrides import describe
+
+    # (each line names its scenario as the file with its --set and --vary: named here as the file
+    # with the --set, the combination's label saying the rest)
+    fixed = f"{args.scenario} with {describe(args.overrides)}" if args.overrides else str(args.scenario)
+    lines = [[line.replace(sc.source, fixed) for line in in_process_warnings(sc, dt=args.dt, duration=args.duration)]
+             for sc in scenarios]
+    seen = set()
+    for sc_lines, combo in zip(lines, combos):
+        for line in sc_lines:
+            if line in seen:
+                continue
+            seen.add(line)
+            common = all(line in other for other in lines)
+            where = "" if common else f"[{' '.join(o.text for o in combo)}] "
+            print(f"formation sweep: warning: {where}{line}", file=sys.stderr)

@@ -1,0 +1,133 @@
+"""Scenario fields set from the command line: ``--set apf.R=0.6`` (`formation sim`, `compare`,
+`sweep`) and ``--vary apf.R=0.5,0.6,0.7`` (`formation sweep`).
+
+A key is a dotted path into the scenario's TOML, as the file spells it: ``apf.R``,
+``controller.alpha``, ``duration_s``, ``mocap.rate_hz``. An entry of ``[[followers]]`` or
+``[[obstacles]]`` is named by its id (``followers.2.xi``, ``obstacles.101.position``), not by
+its place in the file. A value is a TOML value (``0.6``, ``[4.0, 4.0, 4.0]``, ``inf``,
+``"0.1 + 0.01*t"``, ``true``); a bare word that is no TOML value is taken as a string
+(``apf.gain=static``). A table the file does not have is made (``arena.x=[-3, 4]``).
+
+The overrides are applied to the decoded TOML before it is checked, so an overridden scenario
+is checked exactly as a file holding those values would be, and a wrong key or value gets the
+same one line, naming the file, the ``--set`` and the field.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import tomllib
+from dataclasses import dataclass
+
+# arrays of tables whose entries are named by their `id` field
+_BY_ID = ("followers", "obstacles")
+_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*|-?\d+")
+
+
+@dataclass(frozen=True)
+class Override:
+    """One field to set: its path, its value, and how the user wrote it (for messages)."""
+
+    path: tuple[str, ...]
+    value: object
+    text: str  # KEY=VALUE, as given
+
+
+def _split_key(text: str) -> tuple[str, str]:
+    key, sep, value = text.partition("=")
+    key, value = key.strip(), value.strip()
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE (e.g. apf.R=0.6)")
+    parts = key.split(".")
+    if not all(_KEY.fullmatch(p) for p in parts):
+        raise argparse.ArgumentTypeError(f"{text!r}: {key!r} is not a dotted key (e.g. apf.R, followers.2.xi)")
+    if not value:
+        raise argparse.ArgumentTypeError(f"{text!r}: no value after '='")
+    return key, value
+
+
+def parse_value(text: str) -> object:
+    """A TOML value, or the text itself when it is none (a bare word: a string)."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def split_values(text: str) -> list[str]:
+    """``a,b,c`` split at the commas outside brackets, braces and quotes (``[1, 2],[3, 4]`` is two)."""
+    out, depth, quote, start = [], 0, "", 0
+    for k, ch in enumerate(text):
+        if quote:
+            if ch == quote:
+                quote = ""
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            out.append(text[start:k].strip())
+            start = k + 1
+    out.append(text[start:].strip())
+    return out
+
+
+def set_arg(text: str) -> Override:
+    """argparse type of ``--set KEY=VALUE``."""
+    key, value = _split_key(text)
+    return Override(tuple(key.split(".")), parse_value(value), f"{key}={value}")
+
+
+def vary_arg(text: str) -> list[Override]:
+    """argparse type of ``--vary KEY=V1,V2,...``: one override per value, in the order given."""
+    key, values = _split_key(text)
+    parts = split_values(values)
+    if any(not p for p in parts):
+        raise argparse.ArgumentTypeError(f"{text!r}: an empty value between commas")
+    if len(set(parts)) != len(parts):
+        raise argparse.ArgumentTypeError(f"{text!r}: a value given twice")
+    return [Override(tuple(key.split(".")), parse_value(p), f"{key}={p}") for p in parts]
+
+
+def apply(raw: dict, override: Override) -> str | None:
+    """Set ``override`` in the decoded TOML ``raw`` (in place); what is wrong with its key, or None."""
+    node: object = raw
+    path = override.path
+    k = 0
+    while k < len(path) - 1:
+        name = path[k]
+        if not isinstance(node, dict):  # (cannot happen: every step below leaves a table)
+            return f"{'.'.join(path[:k])} is not a table"
+        child = node.get(name)
+        if child is None:
+            child = node[name] = {}  # a table the file leaves out
+        if isinstance(child, list) and (name in _BY_ID or any(isinstance(e, dict) for e in child)):  # [[tables]]
+            if name not in _BY_ID:
+                return f"{name} is a list: only the entries of {' and '.join(_BY_ID)} can be named (by their id)"
+            k += 1
+            ident = path[k]
+            if not ident.lstrip("-").isdigit():
+                return f"name an entry of {name} by its id ({name}.<id>.<field>), not {ident!r}"
+            entries = [e for e in child if isinstance(e, dict) and e.get("id") == int(ident)]
+            if not entries:
+                ids = [e.get("id") for e in child if isinstance(e, dict)]
+                return f"no entry of {name} has id {ident} (ids: {', '.join(map(str, ids)) or 'none'})"
+            if k == len(path) - 1:
+                return f"{'.'.join(path)} names a whole entry: name one of its fields"
+            child = entries[0]
+        elif not isinstance(child, dict):
+            return f"{'.'.join(path[:k + 1])} is a value, not a table"
+        node = child
+        k += 1
+    if not isinstance(node, dict):  # pragma: no cover - see above
+        return f"{'.'.join(path[:-1])} is not a table"
+    node[path[-1]] = override.value
+    return None
+
+
+def describe(overrides) -> str:
+    """``--set a=1 --set b=2``, as a source's suffix in messages."""
+    return " ".join(f"--set {o.text}" for o in overrides)
