@@ -26,6 +26,7 @@ import sys
 from pathlib import Path
 
 from deploy.argtypes import make_output_dir, output_dir, port_number
+from deploy.overrides import add_set_option
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
@@ -41,6 +42,7 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-mocap", action="store_true",
                    help="real robots: no simulated world; the mocap's host gets the `formation bridge` line and each "
                         "robot's host its `formation driver` line, as comments to complete with the lab's programs")
+    add_set_option(p)  # (DIR/scenario.toml is then the scenario with them)
     p.add_argument("--python", default=None, metavar="COMMAND",
                    help="how to call formation on the hosts (default: the absolute path of this formation, "
                         "so install the project at the same path on every host)")
@@ -99,7 +101,7 @@ def main(args: argparse.Namespace) -> int:
     from deploy.scenario import ScenarioError, load_scenario
     from deploy.security import driver_role, make_run_security
 
-    sc = load_scenario(args.scenario)
+    sc = load_scenario(args.scenario, args.overrides)
     addresses: dict[str, str] = {}
     for item in args.host:
         name, sep, address = item.partition("=")

@@ -34,6 +34,7 @@ from agents.core.errors import FormationError
 from agents.transport import Presence, StopFlag, die_with_parent, open_client
 from deploy.argtypes import (bind_address, bind_problem, bounded_float, check_new_recording, is_loopback, make_output_dir,
                              output_dir, port_number)
+from deploy.overrides import add_set_option
 
 log = logging.getLogger("formation.run")
 
@@ -239,6 +240,10 @@ class Launcher:
         self._hold_seen: tuple[int, float] | None = None  # the hold going on and when the launcher saw it
         self._frames = None  # the launcher's ring subscriber to the frames (16 slots), once its session is open
         self.scenario_path = str(Path(args.scenario).resolve())
+        if getattr(args, "overrides", None):  # --set: every process reads the scenario with them
+            path = self.run_dir / "scenario.toml"
+            path.write_text(scenario.text)
+            self.scenario_path = str(path.resolve())
         self.topology = None  # set by --netns
         self.injector = None  # deploy.faults.FaultInjector, made in run()
         self._router_plan: list | None = None
@@ -866,6 +871,7 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dashboard-port", type=port_number, default=8080, help="dashboard port (default 8080)")
     p.add_argument("--host", type=bind_address, default="127.0.0.1",
                    help="dashboard bind address, an IP address (default 127.0.0.1)")
+    add_set_option(p)  # (the processes then read RUN_DIR/scenario.toml)
     p.add_argument("--run-dir", type=output_dir, help="directory for logs and run files (default runs/<scenario>-<time>-<pid>)")
     p.add_argument("--tls", action="store_true", help="TLS with mutual authentication (a CA and certificates per run)")
     p.add_argument("--no-auth", action="store_true", help="no authentication and no ACL (debugging only)")
@@ -882,7 +888,7 @@ def add_parser(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, args.overrides)
     if args.tls and args.no_auth:
         raise FormationError("--tls needs authentication: it cannot go with --no-auth")
     if args.no_mocap:  # the world's own options: a bridge (or a world started apart) sets them

@@ -92,6 +92,13 @@ def vary_arg(text: str) -> list[Override]:
     return [Override(tuple(key.split(".")), parse_value(p), f"{key}={p}") for p in parts]
 
 
+def add_set_option(p: argparse.ArgumentParser) -> None:
+    """``--set KEY=VALUE`` (repeatable) on a command's parser, into ``args.overrides``."""
+    p.add_argument("--set", dest="overrides", type=set_arg, action="append", default=[], metavar="KEY=VALUE",
+                   help="set a scenario field for this run, as the TOML spells it (apf.R=0.6, "
+                        "controller.alpha=0.5, followers.2.xi=[-1,0], apf.gain=static); repeatable")
+
+
 def apply(raw: dict, override: Override) -> str | None:
     """Set ``override`` in the decoded TOML ``raw`` (in place); what is wrong with its key, or None."""
     node: object = raw
@@ -131,3 +138,68 @@ def apply(raw: dict, override: Override) -> str | None:
 def describe(overrides) -> str:
     """``--set a=1 --set b=2``, as a source's suffix in messages."""
     return " ".join(f"--set {o.text}" for o in overrides)
+
+
+def to_toml(raw: dict) -> str:
+    """TOML text of a decoded scenario (tables, arrays of tables, strings, numbers, booleans,
+    arrays): what `formation run --set` and `formation hosts --set` hand their processes as the
+    scenario file. ``tomllib.loads(to_toml(raw)) == raw`` (floats are written by repr, which
+    reads back to the same float)."""
+    lines: list[str] = []
+    _table(lines, raw, ())
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def _is_table_array(value: object) -> bool:
+    return isinstance(value, list) and bool(value) and all(isinstance(e, dict) for e in value)
+
+
+def _table(lines: list[str], table: dict, where: tuple[str, ...]) -> None:
+    nested = []
+    for key, value in table.items():
+        if isinstance(value, dict) or _is_table_array(value):
+            nested.append((key, value))
+        else:
+            lines.append(f"{_bare_or_quoted(key)} = {_value(value)}")
+    for key, value in nested:
+        path = (*where, key)
+        name = ".".join(_bare_or_quoted(p) for p in path)
+        if isinstance(value, dict):
+            lines += ["", f"[{name}]"]
+            _table(lines, value, path)
+        else:
+            for entry in value:
+                lines += ["", f"[[{name}]]"]
+                _table(lines, entry, path)
+
+
+def _bare_or_quoted(key: str) -> str:
+    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else _string(key)
+
+
+def _string(text: str) -> str:
+    import json
+
+    return json.dumps(text)  # (a JSON string is a TOML basic string: the same escapes)
+
+
+def _value(value: object) -> str:
+    import math
+
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return _string(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{_bare_or_quoted(k)} = {_value(v)}" for k, v in value.items()) + "}"
+    return _string(str(value))  # (a TOML date or time: the scenario schema has none)

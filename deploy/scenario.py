@@ -821,13 +821,15 @@ def parse_scenario(text: str, source: str = "<scenario>", overrides: Sequence = 
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: TOML syntax: {_one_line(str(exc))}") from None
     if overrides:
-        from deploy.overrides import apply, describe
+        from deploy.overrides import apply, describe, to_toml
 
         for o in overrides:
             if (problem := apply(raw, o)) is not None:
                 raise ScenarioError(f"{source}: --set {o.text}: {problem}")
         source = f"{source} with {describe(overrides)}"
-        text = None  # (the file's text is not this scenario's: nothing may store or copy it as such)
+        # the file's text is not this scenario's: what is stored or handed on (a recording, the
+        # processes of `run --set`, the files of `hosts --set`) is this one, comments lost
+        text = f"# {_one_line(source)}\n{to_toml(raw)}"
     try:
         spec = msgspec.convert(raw, ScenarioSpec)
     except msgspec.ValidationError as exc:

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from deploy.argtypes import bounded_float, make_output_dir, output_dir
-from deploy.commands.sim import add_set_option
+from deploy.overrides import add_set_option
 
 RUNS = [
     ("proposed", "dynamic"),

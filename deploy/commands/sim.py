@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from deploy.argtypes import bounded_float, make_report_dir, non_negative_int, output_dir, positive_int
+from deploy.overrides import add_set_option
 
 DURATION = bounded_float(1e-4, 1e6)  # s, as a scenario's duration_s
 STEP = bounded_float(1e-4, 10.0)  # s, as a mocap frame's period (rate_hz 0.1 to 10 kHz)
@@ -26,15 +27,6 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch", type=positive_int, metavar="M", help="run M instances with random follower starts")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     add_set_option(p)
-
-
-def add_set_option(p: argparse.ArgumentParser) -> None:
-    """``--set KEY=VALUE`` (repeatable): a scenario field set for this run (deploy.overrides)."""
-    from deploy.overrides import set_arg
-
-    p.add_argument("--set", dest="overrides", type=set_arg, action="append", default=[], metavar="KEY=VALUE",
-                   help="set a scenario field for this run, as the TOML spells it (apf.R=0.6, "
-                        "controller.alpha=0.5, followers.2.xi=[-1,0], apf.gain=static); repeatable")
 
 
 def _warn(line: str) -> None:

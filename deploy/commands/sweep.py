@@ -24,8 +24,8 @@ from pathlib import Path
 
 from agents.core.errors import FormationError
 from deploy.argtypes import make_output_dir, non_negative_int, output_dir, positive_int
-from deploy.commands.sim import DURATION, STEP, add_set_option
-from deploy.overrides import vary_arg
+from deploy.commands.sim import DURATION, STEP
+from deploy.overrides import add_set_option, vary_arg
 
 MAX_COMBINATIONS = 1000  # a sweep beyond is a typo (or a job for a script around `formation sim --set`)
 MAX_PLOTTED = 12  # E(t) curves on one axis

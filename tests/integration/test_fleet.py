@@ -56,6 +56,31 @@ def test_lockstep_run_reproduces_the_simulator(tmp_path):
     assert np.nanmax(np.abs(run.observer_error - sim_run.observer_error)) < 1e-6
 
 
+def test_a_lockstep_run_with_set_runs_every_process_on_the_overridden_scenario(tmp_path):
+    """`run --set`: the launcher hands its processes the scenario with the fields set
+    (RUN_DIR/scenario.toml), so the lockstep run is `formation sim --set`'s, not the file's."""
+    from deploy.overrides import set_arg
+
+    sets = ["controller.alpha=2", "apf.R=0.5", "followers.3.xi=[-1.2, -0.8]"]
+    rec = tmp_path / "run.mcap"
+    argv = [a for s in sets for a in ("--set", s)]
+    with FleetRun(SCENARIOS / "paper-formation.toml", *argv, "--lockstep", "--duration", "4", "--record", str(rec),
+                  run_dir=tmp_path / "run") as fleet:
+        assert fleet.wait(120) == 0, "\n".join(fleet.lines)
+    sc = load_scenario(SCENARIOS / "paper-formation.toml", [set_arg(s) for s in sets])
+    assert load_scenario(tmp_path / "run" / "scenario.toml").spec == sc.spec
+    recorded, _ = load_recording(rec)
+    assert recorded.spec == sc.spec
+    run = run_from_recording(rec)
+    ref = simulate(sc, duration=4.0).trajectory.poses[:, 0]
+    plain = simulate(load_scenario(SCENARIOS / "paper-formation.toml"), duration=4.0).trajectory.poses[:, 0]
+    assert run.poses.shape == ref.shape
+    d = run.poses - ref
+    d[..., 2] = np.angle(np.exp(1j * d[..., 2]))
+    assert np.abs(d).max() < 1e-6
+    assert np.abs(run.poses[..., :2] - plain[..., :2]).max() > 0.05  # (the fields set made another run)
+
+
 def _imperfect_mocap_scenario(tmp_path) -> Path:
     """paper-formation with pose noise, one frame of latency and 30 % per-body dropout."""
     text = (SCENARIOS / "paper-formation.toml").read_text()

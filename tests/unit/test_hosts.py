@@ -363,3 +363,22 @@ def test_start_sh_refuses_a_second_start_while_a_lab_program_of_the_first_still_
                 os.kill(p, signal.SIGKILL)
             except ProcessLookupError:
                 pass
+
+
+def test_hosts_with_set_writes_the_overridden_scenario_for_every_host(tmp_path):
+    """`formation hosts --set`: DIR/scenario.toml, which every host's processes read, is the
+    scenario with the fields set (and start.sh's digest is of that file)."""
+    import hashlib
+
+    from deploy.overrides import set_arg
+    from deploy.scenario import load_scenario
+
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=192.168.1.10", "--host",
+                        "h1=192.168.1.11", "--set", "apf.R=0.5", "--set", "controller.alpha=2", "--out",
+                        str(tmp_path / "lab")], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    written = tmp_path / "lab" / "scenario.toml"
+    want = load_scenario(LAB, [set_arg("apf.R=0.5"), set_arg("controller.alpha=2")])
+    assert load_scenario(written).spec == want.spec != load_scenario(LAB).spec
+    digest = hashlib.sha256(written.read_bytes()).hexdigest()
+    assert digest in (tmp_path / "lab" / "h0" / "start.sh").read_text()

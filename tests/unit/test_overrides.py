@@ -49,6 +49,20 @@ def test_values_split_at_the_commas_outside_brackets_and_quotes():
         vary_arg("apf.R=0.6,,0.7")
 
 
+@pytest.mark.parametrize("path", sorted((ROOT / "deploy" / "scenarios").glob("*.toml")), ids=lambda p: p.name)
+def test_a_scenario_written_back_as_toml_reads_back_the_same(path):
+    import tomllib
+
+    from deploy.overrides import to_toml
+
+    raw = tomllib.loads(path.read_text())
+    assert tomllib.loads(to_toml(raw)) == raw
+    odd = {"s": 'a "quoted"\nline \u0001 é', "x": [float("inf"), -float("inf"), 1e-300, 0.1, [1, [2]]], "k.y": True,
+           "t": {"u": {"v": 1}, "e": []}, "arr": [{"id": 1, "p": {"q": 2}}, {"id": 2}]}
+    text = to_toml(odd)
+    assert tomllib.loads(text) == odd
+
+
 # -- applying -----------------------------------------------------------------------------------
 def test_an_overridden_scenario_is_the_file_with_those_values_written_in(tmp_path):
     """--set is the same as editing the file: the same checked spec, field for field."""
@@ -67,7 +81,9 @@ def test_an_overridden_scenario_is_the_file_with_those_values_written_in(tmp_pat
     assert got.spec == load_scenario(path).spec
     assert got.spec != load_scenario(AVOID).spec
     assert got.source == f"{AVOID} with " + " ".join(f"--set {o.text}" for o in overrides)
-    assert got.text is None  # nothing may store the file's text as this scenario's
+    # what is stored or handed on (a recording, `run --set`'s processes) is this scenario's TOML
+    assert got.text.startswith(f"# {got.source}\n")
+    assert parse_scenario(got.text).spec == got.spec
     assert load_scenario(AVOID).text == text
 
 
