@@ -131,7 +131,8 @@ def _need_randomize(scenario) -> None:
         raise ScenarioError(f"{scenario.source}: $.randomize: --batch needs a [randomize] table")
 
 
-def run_batch(scenario, m: int, seed: int | None, common: dict, before_run=None, label: str | None = None) -> Batch:
+def run_batch(scenario, m: int, seed: int | None, common: dict, before_run=None, label: str | None = None,
+              progress: bool = True) -> Batch:
     """M instances of ``scenario`` from random follower starts (``formation sim --batch``), summed up."""
     import numpy as np
 
@@ -144,7 +145,8 @@ def run_batch(scenario, m: int, seed: int | None, common: dict, before_run=None,
     if before_run is not None:
         before_run()
     result = simulate(scenario, initial_poses=poses, seeds=seeds, quiet=True, record=False,
-                      progress=Progress(label or f"batch {m} x {scenario.name}"), **common)
+                      progress=Progress(label or f"batch {m} x {scenario.name}", enabled=None if progress else False),
+                      **common)
     per = [result.metrics(k) for k in range(m)]
     for p in per:  # one wall clock for the whole batch: no instance has a time of its own
         del p["wall_time_s"], p["sim_speed"]

@@ -52,6 +52,8 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=DURATION, help="simulated seconds (default: the scenario's)")
     p.add_argument("--dt", type=STEP, help="step in seconds (default: the scenario's mocap period)")
     p.add_argument("--out", type=output_dir, help="output directory (default runs/sweep-<scenario>-<time>)")
+    p.add_argument("--jobs", type=positive_int, default=1, metavar="N",
+                   help="run N combinations at a time, each in its own process (default 1; the results are the same)")
 
 
 def _key(o) -> str:
@@ -88,12 +90,9 @@ def combinations(args: argparse.Namespace) -> list[tuple]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from deploy.commands.sim import run_batch
-    from deploy.progress import Progress
     from deploy.scenario import load_scenario, parse_scenario
     from mocap_sim.figures import compare_plot
     from mocap_sim.report import strict_json
-    from mocap_sim.sim import simulate
 
     combos = combinations(args)
     base = load_scenario(args.scenario)  # (read once: a pipe has nothing left for a second read)
@@ -108,18 +107,15 @@ def main(args: argparse.Namespace) -> int:
     keys = [_key(v[0]) for v in args.vary]
     columns = BATCH if args.batch else SINGLE
     common = dict(dt=args.dt, duration=args.duration)
+    plot = not args.batch and len(combos) <= MAX_PLOTTED
+    tasks = [dict(text=base.text, source=str(args.scenario), overrides=[*args.overrides, *combo], batch=args.batch,
+                  seed=args.seed, common=common, label=f"{n}/{len(combos)} {_label(combo)}", curve=plot)
+             for n, combo in enumerate(combos, 1)]
+    results = _run_all(tasks, args.jobs)
     rows, curves = [], {}
-    for n, (sc, combo) in enumerate(zip(scenarios, combos), 1):
-        label = " ".join(o.text for o in combo)
-        progress = f"{n}/{len(combos)} {label}"
-        if args.batch:
-            m = run_batch(sc, args.batch, args.seed, common, label=progress).summary
-        else:
-            seeds = [args.seed] if args.seed is not None else None
-            res = simulate(sc, seeds=seeds, record=False, quiet=True, progress=Progress(progress), **common)
-            m = res.metrics()
-            if len(combos) <= MAX_PLOTTED:
-                curves[label] = (res.t, res.E[:, 0])
+    for combo, (m, curve) in zip(combos, results):
+        if curve is not None:
+            curves[_label(combo)] = curve
         rows.append({"values": {k: _value_text(o) for k, o in zip(keys, combo)},
                      "metrics": {key: m[key] for _, key in columns},
                      "command": _command(args, combo)})
@@ -132,7 +128,7 @@ def main(args: argparse.Namespace) -> int:
     table = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     table += ["| " + " | ".join([*(f"`{v}`" for v in r["values"].values()),
                                  *(_cell(v) for v in r["metrics"].values())]) + " |" for r in rows]
-    what = f"batches of {args.batch} random starts (seed {rows and _batch_seed(args, scenarios[0])})" if args.batch \
+    what = f"batches of {args.batch} random starts (seed {_batch_seed(args, scenarios[0])})" if args.batch \
         else "one run each from the scenario's starts"
     intro = [f"# Sweep of {base.name}", "",
              f"`{args.scenario}`{''.join(f' --set {o.text}' for o in args.overrides)}: {len(rows)} combinations, "
@@ -147,6 +143,52 @@ def main(args: argparse.Namespace) -> int:
     print("\n".join(table))
     print(f"report: {out}", file=sys.stderr)
     return 0
+
+
+def _label(combo) -> str:
+    return " ".join(o.text for o in combo)
+
+
+def run_combination(text: str, source: str, overrides: list, batch: int | None, seed: int | None, common: dict,
+                    label: str, curve: bool, progress: bool = True):
+    """(metrics, (t, E) or None) of one combination: its batch's summary, or its single run's
+    metrics.json (and E(t) if ``curve``). A function of its arguments alone, so a pool's worker
+    gives what the sweep's own process would."""
+    from deploy.commands.sim import run_batch
+    from deploy.progress import Progress
+    from deploy.scenario import parse_scenario
+    from mocap_sim.sim import simulate
+
+    sc = parse_scenario(text, source, overrides)
+    if batch:
+        return run_batch(sc, batch, seed, common, label=label, progress=progress).summary, None
+    res = simulate(sc, seeds=[seed] if seed is not None else None, record=False, quiet=True,
+                   progress=Progress(label, enabled=None if progress else False), **common)
+    return res.metrics(), ((res.t, res.E[:, 0]) if curve else None)
+
+
+def _run_all(tasks: list[dict], jobs: int) -> list:
+    """Every combination's result, in order: here, one after the other (with a progress bar), or
+    in ``jobs`` worker processes (a line as each ends)."""
+    if jobs <= 1 or len(tasks) <= 1:
+        return [run_combination(**task) for task in tasks]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    results: list = [None] * len(tasks)
+    # spawn: a worker starts clean (no copy of this process's threads or locks)
+    with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pool.submit(run_combination, **task, progress=False): k for k, task in enumerate(tasks)}
+        try:
+            for done, future in enumerate(as_completed(futures), 1):
+                k = futures[future]
+                results[k] = future.result()
+                print(f"sweep: {done}/{len(tasks)} done ({tasks[k]['label'].partition(' ')[2]})", file=sys.stderr,
+                      flush=True)
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+    return results
 
 
 def _batch_seed(args, scenario) -> int:

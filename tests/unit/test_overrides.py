@@ -166,6 +166,12 @@ def test_a_batch_sweep_gives_every_combination_the_same_random_starts(tmp_path):
     assert set(rows[0]["metrics"]) >= {"instances_with_collisions", "settled_fraction", "min_distance_m"}
     assert rows[2]["command"].endswith("--set apf.R=0.9 --batch 4 --duration 3.0")
     assert not (out / "sweep_E.png").exists()  # (batches: no single E(t) to draw)
+    # in worker processes, the same rows
+    par = tmp_path / "jobs"
+    r = cli("sweep", AVOID, "--vary", "apf.R=0.7,0.70,0.9", "--batch", "4", "--duration", "3", "--jobs", "2", "--out", par)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((par / "sweep.json").read_text())["rows"] == rows
+    assert r.stderr.count(" done (apf.R=") == 3
 
 
 @pytest.mark.parametrize("argv, message", [
