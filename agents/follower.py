@@ -18,6 +18,15 @@ dropped by an operator), the peer's liveliness token is present, and the sample 
 and left out of eqs. (3)-(6): its weight a_im (a_i0 for the leader) is 0, so eta_i and the sums
 of eqs. (3)-(5) run over the fresh links only (see agents.core.observer).
 
+Lossy links (a lossy_link fault, ``SetLink.loss`` p > 0). Each of the peer's samples is lost
+with probability p, independently, decided when it would be used by :func:`sample_lost` from the
+fault's seed, this follower's id, the peer and the sample's stamp (simulated time, unlike its seq
+not moved on by the paused frames of a hold, whose number is the machine's): the same samples in
+every run.
+A lost sample is as if it never came: in lockstep the link is left out of that tick (eqs.
+(3)-(6) run without it), in real time the newest sample not lost is used if it is fresh (an older
+one extrapolated further, or stale). Telemetry shows such a link "lossy" while it is fresh.
+
 In lockstep mode the follower uses exactly the samples of tick k-1 (the discrete time of
 DESIGN.md), waiting for them (bounded) if they are late, so a run is deterministic. A peer whose
 token went away and came back (a restarted process) is not waited for until its first sample
@@ -39,7 +48,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import logging
+import struct
 import threading
 import time
 from collections import OrderedDict
@@ -82,9 +93,32 @@ class Link:
     # lockstep waits for this link's samples of ticks >= wait_from only: a link restored while this
     # follower had stepped tick k subscribes again after the peer published its sample of k
     wait_from: int = 0
+    # a lossy link (SetLink.loss > 0): the fraction of the peer's samples lost, and the seed that
+    # picks them (sample_lost); ``receiver``: this follower's id (it picks them too)
+    loss: float = 0.0
+    loss_seed: int = 0
+    receiver: int = 0
+    lost: int = 0  # ticks whose sample this link lost (counted when it would have been used)
 
     def latest(self):
         return next(reversed(self.history.values()))[0] if self.history else None
+
+    def is_lost(self, msg) -> bool:
+        return self.loss > 0.0 and sample_lost(self.loss, self.loss_seed, self.receiver, self.peer, msg.stamp)
+
+    def latest_kept(self):
+        """The newest sample that is not lost (all of them on a link that is not lossy), or None."""
+        if self.loss <= 0.0:
+            return self.latest()
+        return next((m for m, _ in reversed(self.history.values()) if not self.is_lost(m)), None)
+
+
+def sample_lost(loss: float, seed: int, receiver: int, peer: int, stamp: float) -> bool:
+    """Whether follower ``receiver`` loses the sample stamped ``stamp`` of the link from ``peer``
+    at loss rate ``loss``: a hash of (seed, receiver, peer, stamp) below ``loss``, so each sample
+    is lost with probability ``loss``, independently of the others and of when it arrives."""
+    digest = hashlib.blake2b(struct.pack("<3qd", seed, receiver, peer, stamp), digest_size=8).digest()
+    return int.from_bytes(digest, "little") < loss * 2.0 ** 64
 
 
 class FollowerNode:
@@ -92,7 +126,8 @@ class FollowerNode:
 
     def __init__(self, scenario, robot_id: int, *, params: LawParams | None = None, lockstep: bool = False,
                  stale_after_s: float = wire.STALE_AFTER_S, lockstep_timeout_s: float = 2.0,
-                 links_down: Iterable[int] = (), joining_with: Iterable[int] = ()) -> None:
+                 links_down: Iterable[int] = (), joining_with: Iterable[int] = (),
+                 links_lossy: dict[int, tuple[float, int]] | None = None) -> None:
         if not 1 <= robot_id <= scenario.n_followers:
             raise ValueError(f"follower id {robot_id} is not in 1..{scenario.n_followers}")
         self.sc = scenario
@@ -108,15 +143,21 @@ class FollowerNode:
         graph = scenario.graph
         self.neighbours = graph.neighbours(robot_id)
         self.pinned = graph.is_pinned(robot_id)
-        self.links: dict[int, Link] = {j: Link(j, wire.estimate_key(self.fleet, j)) for j in self.neighbours}
+        self.links: dict[int, Link] = {j: Link(j, wire.estimate_key(self.fleet, j), receiver=robot_id)
+                                       for j in self.neighbours}
         if self.pinned:
-            self.links[0] = Link(0, wire.leader_key(self.fleet))
+            self.links[0] = Link(0, wire.leader_key(self.fleet), receiver=robot_id)
         # links dropped before this process started (a restart during a drop: the launcher says
         # which), down from the start as a SetLink would have left them
         for peer in links_down:
             if peer not in self.links:
                 raise ValueError(f"follower {robot_id} has no link from {peer} (its links: {sorted(self.links)})")
             self.links[peer].up = False
+        # links lossy before this process started (a restart during a lossy_link fault)
+        for peer, (loss, seed) in (links_lossy or {}).items():
+            if peer not in self.links:
+                raise ValueError(f"follower {robot_id} has no link from {peer} (its links: {sorted(self.links)})")
+            self.links[peer].loss, self.links[peer].loss_seed = loss, seed
         # lockstep: neighbours (re)started on the same tick as this process (the launcher says
         # which): none of them can send its sample of that tick before its own first step, so a
         # joining follower neither waits for them nor takes its first estimate from them
@@ -274,18 +315,23 @@ class FollowerNode:
             return None
         if self.lockstep:
             entry = None if self.prev_seq is None else link.history.get(self.prev_seq)
+            if entry is not None and link.is_lost(entry[0]):
+                link.lost += 1
+                return None
             return None if entry is None else entry[0]
         if not self.peer_alive(link.peer):
             return None
-        msg = link.latest()
-        if abs(t - msg.stamp) > self.stale_after:
+        msg = link.latest_kept()
+        if msg is not link.latest():
+            link.lost += 1
+        if msg is None or abs(t - msg.stamp) > self.stale_after:
             return None
         return msg
 
     def link_health(self, t: float) -> list[wire.LinkHealth]:
         out = []
         for peer, link in sorted(self.links.items()):
-            msg = link.latest()
+            msg = link.latest_kept()  # (a lossy link's age: of the newest sample it did not lose)
             age = -1.0 if msg is None else max(0.0, t - msg.stamp)
             if not link.up:
                 state = "dropped"
@@ -294,7 +340,7 @@ class FollowerNode:
             elif not self.peer_alive(peer) or abs(t - msg.stamp) > self.stale_after:
                 state = "stale"
             else:
-                state = "fresh"
+                state = "lossy" if link.loss > 0.0 else "fresh"
             out.append(wire.LinkHealth(peer=peer, state=state, age=float(min(age, 1e9))))
         return out
 
@@ -495,9 +541,9 @@ class FollowerNode:
                 continue
             if self.lockstep:  # (at a run's first tick a quick peer's sample of it may be here already)
                 entry = None if self._first_tick_of_run(t) else link.history.get(seq - 1) or link.history.get(seq)
-                msg = None if entry is None else entry[0]
-            else:
-                earlier = [m for m, _ in link.history.values() if m.seq < seq]  # published before this tick
+                msg = None if entry is None or link.is_lost(entry[0]) else entry[0]
+            else:  # published before this tick (and not lost)
+                earlier = [m for m, _ in link.history.values() if m.seq < seq and not link.is_lost(m)]
                 msg = earlier[-1] if earlier else None
             if msg is not None and abs(t - msg.stamp) <= self.stale_after:
                 samples.append(_extrapolated(msg, t))
@@ -534,6 +580,14 @@ class FollowerNode:
                     log.warning("follower %d has no link from %d to %s", self.id, msg.peer,
                                 "restore" if msg.up else "drop")
                 return
+            if msg.up and (msg.loss, msg.seed) != (link.loss, link.loss_seed):
+                with self.lock:
+                    if link.loss > 0.0:
+                        log.info("follower %d: link from %d lost %d sample(s) at loss %g", self.id, msg.peer,
+                                 link.lost, link.loss)
+                    link.loss, link.loss_seed, link.lost = msg.loss, msg.seed, 0
+                log.info("follower %d: link from %d %s", self.id, msg.peer,
+                         f"loses {msg.loss:.0%} of its samples" if msg.loss > 0 else "loses no more samples")
             if msg.up and not link.up:
                 with self.lock:
                     link.up = True
@@ -655,6 +709,18 @@ def _extrapolated(msg, t: float) -> tuple[np.ndarray, np.ndarray]:
     return est, np.array([msg.dx, msg.dy, msg.dtheta])
 
 
+def _link_loss(text: str) -> tuple[int, float, int]:
+    """``--link-loss PEER:LOSS:SEED``."""
+    try:
+        peer, loss, seed = text.split(":")
+        out = int(peer), float(loss), int(seed)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not PEER:LOSS:SEED (e.g. 2:0.3:5)") from None
+    if not 0.0 <= out[1] <= 1.0 or not 0 <= out[2] <= 2**31:
+        raise argparse.ArgumentTypeError(f"{text!r}: LOSS must be in [0, 1] and SEED in [0, 2^31]")
+    return out
+
+
 def add_parser(p: argparse.ArgumentParser) -> None:
     from deploy.argtypes import bounded_float
 
@@ -666,6 +732,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link-down", type=int, action="append", default=[], metavar="PEER",
                    help="start with the link from PEER (0: the leader) dropped, as a SetLink would; repeatable "
                         "(the launcher restarts a follower so during a drop_link fault)")
+    p.add_argument("--link-loss", type=_link_loss, action="append", default=[], metavar="PEER:LOSS:SEED",
+                   help="start with the link from PEER losing the fraction LOSS of its samples (picked by SEED), "
+                        "as a SetLink would; repeatable (the launcher restarts a follower so during a lossy_link fault)")
     p.add_argument("--joining-with", type=int, action="append", default=[], metavar="PEER",
                    help="lockstep: neighbour PEER is (re)started on the same tick as this follower, so it is "
                         "not waited for at the first tick; repeatable (the launcher's restarts say so)")
@@ -682,8 +751,11 @@ def main(args: argparse.Namespace) -> int:
     check_role(args.credentials, f"follower-{args.id}", "the router lets a robot publish on its own keys only")
     try:
         node = FollowerNode(scenario, args.id, lockstep=args.lockstep, stale_after_s=args.stale_after,
-                            links_down=args.link_down, joining_with=args.joining_with)
+                            links_down=args.link_down, joining_with=args.joining_with,
+                            links_lossy={peer: (loss, seed) for peer, loss, seed in args.link_loss})
     except ValueError as exc:
-        raise FormationError(f"--{'joining-with' if 'neighbour' in str(exc) else 'link-down'}: {exc}") from None
+        option = ("joining-with" if "neighbour" in str(exc) else
+                  "link-loss" if any(f"link from {p} " in str(exc) for p, _, _ in args.link_loss) else "link-down")
+        raise FormationError(f"--{option}: {exc}") from None
     run_client(args, node.run)
     return 0

@@ -143,7 +143,9 @@ class Command(_Msg, tag="cmd"):
     frame_wall: Time
 
 
-LinkState = Literal["fresh", "stale", "dropped", "missing"]
+# "lossy": up and fresh, with some of its samples lost on purpose (a lossy_link fault, SetLink.loss)
+LinkState = Literal["fresh", "stale", "dropped", "missing", "lossy"]
+Probability = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 
 
 class LinkHealth(_Msg):
@@ -192,11 +194,15 @@ class Telemetry(_Msg, tag="telemetry"):
 
 
 class SetLink(_Msg, tag="set_link"):
-    """Drop (up=False) or restore a follower's incoming link from ``peer`` (0: the leader)."""
+    """Drop (up=False) or restore a follower's incoming link from ``peer`` (0: the leader). An up
+    link with ``loss`` > 0 loses that fraction of the peer's samples, chosen by ``seed`` and each
+    sample's stamp (agents.follower.sample_lost): a lossy_link fault."""
 
     version: int
     peer: BodyId
     up: bool
+    loss: Probability = 0.0
+    seed: Annotated[int, msgspec.Meta(ge=0, le=2**31)] = 0
 
 
 class SetFormation(_Msg, tag="set_formation"):
@@ -229,7 +235,7 @@ class BodyDropout(_Msg, tag="dropout"):
 
 
 FaultKind = Literal["drop_link", "restore_link", "drop_leader_link", "restore_leader_link", "kill", "restart",
-                    "blind", "partition", "heal", "restart_router", "garbage"]
+                    "blind", "partition", "heal", "restart_router", "garbage", "lossy_link", "lossy_leader_link"]
 
 
 class FaultRequest(_Msg, tag="fault"):
@@ -243,6 +249,7 @@ class FaultRequest(_Msg, tag="fault"):
     peer: Annotated[int, msgspec.Meta(ge=-1, le=MAX_ID)] = -1
     duration: Annotated[float, msgspec.Meta(ge=0, le=1e6)] = 0.0
     at: Annotated[float, msgspec.Meta(ge=-1, le=1e9)] = -1.0  # s (simulated)
+    loss: Probability = 0.0  # lossy_link, lossy_leader_link: the fraction of samples lost (> 0)
 
 
 class FaultEvent(_Msg, tag="fault_event"):

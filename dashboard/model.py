@@ -20,7 +20,7 @@ Definitions (the same as the README's, computed from what the dashboard receives
   intruded only by robots: obstacles do not avoid each other).
 * **Link health**: follower i's telemetry reports the state of each incoming link (from peer j,
   or from the leader, peer 0). An edge i-j is drawn in the worst state of its two directions
-  (dropped > stale > missing > fresh); a direction whose follower is offline or has sent no
+  (dropped > stale > missing > lossy > fresh); a direction whose follower is offline or has sent no
   telemetry for ``telemetry_timeout_s`` (while the world runs: robots do not answer a paused
   one) is unknown and does not count; an edge with no known direction is "unknown".
 * **Trail fade**: a trail point's weight in [0, 1] (1 at the newest point, 0 where the trail
@@ -70,7 +70,7 @@ GHOST_SCALES = (1.0, 1.3, 1.6, 1.9)  # follower i's ghost takes GHOST_SCALES[(i 
 GHOST_LENGTH_M = 0.32  # a ghost chevron at scale 1: tip to back (m)
 GHOST_WIDTH_M = 0.24  # and across its back (m)
 
-LINK_STATES = ("fresh", "missing", "stale", "dropped")  # from best to worst
+LINK_STATES = ("fresh", "lossy", "missing", "stale", "dropped")  # from best to worst
 PRESETS = ("scenario", "line", "wedge", "column")
 
 
@@ -275,7 +275,7 @@ class EdgeView:
 
     a: int
     b: int
-    state: str  # "fresh", "missing", "stale", "dropped" or "unknown"
+    state: str  # "fresh", "lossy", "missing", "stale", "dropped" or "unknown"
     directions: tuple[tuple[int, int, str, float], ...]  # (receiver, sender, state, age s)
 
     @property

@@ -41,6 +41,7 @@ RING_HOT_COLOUR = (255, 120, 0)  # detection circle R with another body inside
 # dropped link dashed as well: an edge never reads as a robot's trail.
 LINK_COLOURS = {
     "fresh": (25, 25, 25),
+    "lossy": (0, 110, 110),  # dark teal (a lossy_link fault)
     "missing": (190, 190, 190),
     "stale": (230, 0, 230),
     "dropped": (230, 0, 230),

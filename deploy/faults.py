@@ -14,6 +14,8 @@ Detection (simulated seconds after the fault started, unless noted):
 ==================  =======================================================================
 drop_link i-j       telemetry of i (or j) shows the link "dropped"
 drop_leader_link    telemetry of every target shows its leader link (peer 0) "dropped"
+lossy_link i-j      telemetry of i (or j) shows the link "lossy"
+lossy_leader_link   telemetry of every target shows its leader link "lossy"
 kill r              r's liveliness token is gone, seen by the launcher (also in wall ms), and
                     a neighbour's telemetry shows the link from r "stale"
 blind r             r's telemetry shows the watchdog "no-pose"
@@ -44,14 +46,18 @@ log = logging.getLogger("formation.faults")
 RECOVERED_E = 0.01
 
 
-# the requests that undo a fault, and the fault each undoes
-UNDO_KINDS = {"restore_link": "drop_link", "restore_leader_link": "drop_leader_link", "heal": "partition"}
+# the requests that undo a fault, and the faults each undoes
+UNDO_KINDS = {"restore_link": ("drop_link", "lossy_link"), "restore_leader_link": ("drop_leader_link", "lossy_leader_link"),
+              "heal": ("partition",)}
+LINK_KINDS = ("drop_link", "lossy_link")  # faults of a graph edge, both ways (robot-peer)
+LEADER_LINK_KINDS = ("drop_leader_link", "lossy_leader_link")  # faults of leader links (robot, or every pinned one)
+LOSSY_KINDS = ("lossy_link", "lossy_leader_link")
 
 
 def same_link_or_robot(fault_kind: str, robot: int, peer: int, want_robot: int, want_peer: int) -> bool:
     """Whether a fault on (robot, peer) is one an undo request for (want_robot, want_peer) names:
     -1 is any; a link counts either way round, and one end given names every link of that robot."""
-    if fault_kind == "drop_link":
+    if fault_kind in LINK_KINDS:
         wanted = {x for x in (want_robot, want_peer) if x != -1}
         return wanted <= {robot, peer}
     return (want_robot == -1 or robot == want_robot) and (want_peer == -1 or peer == want_peer)
@@ -75,15 +81,17 @@ def refusal(scenario, kind: str, robot: int, peer: int, *, netns: bool, world: b
     return unsupported(kind, netns=netns, world=world) or scenario.fault_target_problem(kind, robot, peer)
 
 
-def describe(kind: str, robot: int, peer: int, duration: float = 0.0) -> str:
-    """A fault for people: ``drop_link 1-2 for 5 s``, ``kill robot 2``, ``garbage for 2 s`` (-1,
-    the wire's "none", never shows)."""
-    if kind in ("drop_link", "restore_link") and robot >= 0 and peer >= 0:
+def describe(kind: str, robot: int, peer: int, duration: float = 0.0, loss: float = 0.0) -> str:
+    """A fault for people: ``drop_link 1-2 for 5 s``, ``kill robot 2``, ``garbage for 2 s``,
+    ``lossy_link 1-2 (30 % lost)`` (-1, the wire's "none", never shows)."""
+    if kind in (*LINK_KINDS, "restore_link") and robot >= 0 and peer >= 0:
         text = f"{kind} {robot}-{peer}"
-    elif kind in ("drop_link", "restore_link") and max(robot, peer) >= 0:
+    elif kind in (*LINK_KINDS, "restore_link") and max(robot, peer) >= 0:
         text = f"{kind} of robot {max(robot, peer)}"
     else:
         text = kind + (f" robot {robot}" if robot >= 0 else "")
+    if kind in LOSSY_KINDS:
+        text += f" ({loss * 100:g} % lost)"
     return text + (f" for {duration:g} s" if duration > 0 else "")
 
 
@@ -113,6 +121,7 @@ class Action:
     duration: float
     robot: int = -1
     peer: int = -1
+    loss: float = 0.0  # lossy_link, lossy_leader_link: the fraction of samples lost
     planned: bool = False  # from the scenario's plan (else asked for at run time)
     scheduled: bool = False  # asked for at run time for a simulated time (formation fault --at): timed as the plan's
     started: bool = False
@@ -167,9 +176,9 @@ class FaultInjector:
         for k, f in enumerate(launcher.sc.spec.faults):
             robot = f.robot if f.robot is not None else -1
             peer = -1
-            if f.kind == "drop_link":
+            if f.kind in LINK_KINDS:
                 robot, peer = f.link
-            self.actions.append(Action(k, f.kind, f.at, f.duration, robot, peer, planned=True))
+            self.actions.append(Action(k, f.kind, f.at, f.duration, robot, peer, loss=f.loss or 0.0, planned=True))
         self.inbox = wire.Inbox(wire.FaultRequest, log, check_seq=False)
         self.sub = session.declare_subscriber(wire.ctl_launcher_key(self.fleet), self._on_request)
 
@@ -182,6 +191,9 @@ class FaultInjector:
         problem = refusal(self.launcher.sc, msg.kind, msg.robot, msg.peer, netns=self.launcher.netns,
                           world=self.launcher.world)
         t = self.launcher.status.t
+        if problem is None and (msg.kind in LOSSY_KINDS) != (msg.loss > 0):
+            problem = (f"{msg.kind} needs a loss > 0 (the fraction of samples lost)" if msg.kind in LOSSY_KINDS
+                       else f"{msg.kind} takes no loss")
         if problem is None and msg.at >= 0:
             if msg.kind in UNDO_KINDS:
                 problem = f"{msg.kind} undoes a fault going on at once: it takes no start time"
@@ -201,14 +213,15 @@ class FaultInjector:
                     self._refuse(msg, reason)
                     return
             if msg.kind in UNDO_KINDS:
-                undone = [a for a in self.actions if a.kind == UNDO_KINDS[msg.kind] and a.started and not a.ended
+                undone = [a for a in self.actions if a.kind in UNDO_KINDS[msg.kind] and a.started and not a.ended
                           and same_link_or_robot(a.kind, a.robot, a.peer, msg.robot, msg.peer)]
                 for a in undone:
                     a.end_now = True
                 if not undone:
-                    self._refuse(msg, f"no {UNDO_KINDS[msg.kind]} of that target is going on")
+                    self._refuse(msg, f"no {' or '.join(UNDO_KINDS[msg.kind])} of that target is going on")
                 return
-            action = Action(len(self.actions), msg.kind, start, msg.duration, msg.robot, msg.peer, scheduled=msg.at >= 0)
+            action = Action(len(self.actions), msg.kind, start, msg.duration, msg.robot, msg.peer, loss=msg.loss,
+                            scheduled=msg.at >= 0)
             self.actions.append(action)
             self.requested += 1
             if msg.at >= 0:
@@ -248,7 +261,8 @@ class FaultInjector:
 
     def _refuse(self, msg: wire.FaultRequest, reason: str) -> None:
         """Log a request not carried out and answer it (``formation fault`` prints the reason)."""
-        log.warning("fault request refused: %s: %s", describe(msg.kind, msg.robot, msg.peer, msg.duration), reason)
+        log.warning("fault request refused: %s: %s", describe(msg.kind, msg.robot, msg.peer, msg.duration, msg.loss),
+                    reason)
         self._publish(wire.FaultEvent(
             version=wire.PROTOCOL_VERSION, seq=0, stamp=self.launcher.status.t, wall=time.time(), fault=-1,
             kind=msg.kind, phase="refused", robot=msg.robot, peer=msg.peer, detail=json.dumps({"reason": reason})))
@@ -317,7 +331,7 @@ class FaultInjector:
             a.started = True
             a.start_t = t
             a.start_wall = time.time()
-            self._event(a, "start", t)
+            self._event(a, "start", t, {"loss": a.loss} if a.kind in LOSSY_KINDS else None)
             try:
                 self._start(a)
             except Exception as exc:  # noqa: BLE001 - a failed fault is reported, the run goes on
@@ -349,7 +363,7 @@ class FaultInjector:
         self._publish(wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=0, stamp=t, wall=time.time(), fault=a.index,
                                       kind=a.kind, phase=phase, robot=a.robot, peer=a.peer,
                                       detail=json.dumps(detail) if detail else ""))
-        log.warning("fault %d %s: %s at t = %.2f s", a.index, phase, describe(a.kind, a.robot, a.peer, a.duration), t)
+        log.warning("fault %d %s: %s at t = %.2f s", a.index, phase, describe(a.kind, a.robot, a.peer, a.duration, a.loss), t)
 
     def _publish(self, msg: wire.FaultEvent) -> None:
         """Number and put an event (from the launcher's loop and from zenoh's callback threads)."""
@@ -364,38 +378,53 @@ class FaultInjector:
         self.session.put(wire.ctl_mocap_key(self.fleet),
                          wire.encode(wire.WorldControl(version=wire.PROTOCOL_VERSION, action=action, hold=hold)))
 
-    def _link(self, robot: int, peer: int, up: bool) -> None:
-        self.session.put(wire.ctl_robot_key(self.fleet, robot),
-                         wire.encode(wire.SetLink(version=wire.PROTOCOL_VERSION, peer=peer, up=up)))
+    def _directions(self, a: Action) -> list[tuple[int, int]]:
+        """The incoming links (follower, peer; peer 0 the leader) a link fault acts on: a graph
+        edge both ways, or leader links."""
+        if a.kind in LINK_KINDS:
+            return [(a.robot, a.peer), (a.peer, a.robot)]
+        if a.kind in LEADER_LINK_KINDS:
+            return [(i, wire.LEADER_ID) for i in self._leader_targets(a)]
+        return []
 
-    def _dropped_links(self, robot: int, but: Action | None = None) -> set[int]:
-        """The peers (0: the leader) whose links into follower ``robot`` a fault going on (other
-        than ``but``) has dropped. Called under self.lock."""
-        peers = set()
+    def _link_states(self, robot: int) -> dict[int, tuple[bool, float, int]]:
+        """The links into follower ``robot`` that faults going on act on: peer -> (up, loss,
+        seed). A drop takes the link down whatever else goes on; of overlapping lossy faults the
+        largest loss counts (its fault's index is the seed). Called under self.lock."""
+        out: dict[int, tuple[bool, float, int]] = {}
         for a in self.actions:
-            if a is but or not a.started or a.ended:
+            if not a.started or a.ended:
                 continue
-            if a.kind == "drop_link" and robot in (a.robot, a.peer):
-                peers.add(a.peer if a.robot == robot else a.robot)
-            elif a.kind == "drop_leader_link" and robot in self._leader_targets(a):
-                peers.add(wire.LEADER_ID)
-        return peers
+            for r, peer in self._directions(a):
+                if r != robot:
+                    continue
+                up, loss, seed = out.get(peer, (True, 0.0, 0))
+                if a.kind in LOSSY_KINDS:
+                    if a.loss > loss:
+                        loss, seed = a.loss, a.index
+                else:
+                    up = False
+                out[peer] = (up, loss, seed)
+        return out
 
-    def _restore(self, robot: int, peer: int, a: Action) -> None:
-        """Restore the link from ``peer`` into ``robot`` as fault ``a`` ends, unless another
-        fault going on drops it too (two overlapping drops of a link: the first to end restored
-        it under the other, which the report showed running)."""
-        if peer in self._dropped_links(robot, but=a):
-            log.info("fault %d ends: link %d -> %d stays dropped (another fault drops it)", a.index, peer, robot)
-            return
-        self._link(robot, peer, True)
+    def _send_link(self, robot: int, peer: int) -> None:
+        """Tell follower ``robot`` the state the faults going on give its link from ``peer``
+        (none: up, nothing lost). Two overlapping drops of a link: the first to end leaves it
+        dropped under the other (it used to restore it, and the report showed the other running)."""
+        up, loss, seed = self._link_states(robot).get(peer, (True, 0.0, 0))
+        self.session.put(wire.ctl_robot_key(self.fleet, robot), wire.encode(
+            wire.SetLink(version=wire.PROTOCOL_VERSION, peer=peer, up=up, loss=loss, seed=seed)))
 
     def _restart(self, robot: int) -> None:
-        """Start a follower again with the links faults going on have dropped still down (a new
-        process had them all up: the link was dropped on one side only), and told which of its
-        neighbours this same look restarts (in lockstep they must not wait for each other)."""
+        """Start a follower again with the links faults going on have dropped still down, and the
+        lossy ones lossy (a new process had them all up: the fault acted on one side only), and
+        told which of its neighbours this same look restarts (in lockstep they must not wait for
+        each other)."""
         others = sorted(set(self.launcher.sc.graph.neighbours(robot)) & self._restarting)
-        self.launcher.restart_follower(robot, sorted(self._dropped_links(robot)), others)
+        states = self._link_states(robot)
+        down = sorted(peer for peer, (up, _, _) in states.items() if not up)
+        lossy = {peer: (loss, seed) for peer, (up, loss, seed) in sorted(states.items()) if up and loss > 0}
+        self.launcher.restart_follower(robot, down, others, lossy)
 
     def _leader_targets(self, a: Action) -> list[int]:
         g = self.launcher.sc.graph
@@ -403,12 +432,9 @@ class FaultInjector:
 
     def _start(self, a: Action) -> None:
         L = self.launcher
-        if a.kind == "drop_link":
-            self._link(a.robot, a.peer, False)
-            self._link(a.peer, a.robot, False)
-        elif a.kind == "drop_leader_link":
-            for i in self._leader_targets(a):
-                self._link(i, 0, False)
+        if a.kind in LINK_KINDS or a.kind in LEADER_LINK_KINDS:
+            for robot, peer in self._directions(a):
+                self._send_link(robot, peer)
         elif a.kind == "kill":
             L.kill_follower(a.robot)
         elif a.kind == "restart":
@@ -429,12 +455,11 @@ class FaultInjector:
 
     def _end(self, a: Action) -> None:
         L = self.launcher
-        if a.kind == "drop_link":
-            self._restore(a.robot, a.peer, a)
-            self._restore(a.peer, a.robot, a)
-        elif a.kind == "drop_leader_link":
-            for i in self._leader_targets(a):
-                self._restore(i, wire.LEADER_ID, a)
+        if a.kind in LINK_KINDS or a.kind in LEADER_LINK_KINDS:
+            for robot, peer in self._directions(a):
+                if not self._link_states(robot).get(peer, (True,))[0]:
+                    log.info("fault %d ends: link %d -> %d stays dropped (another fault drops it)", a.index, peer, robot)
+                self._send_link(robot, peer)
         elif a.kind == "kill":
             self._restart(a.robot)
         elif a.kind == "partition":
@@ -553,6 +578,8 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
                                                          start_wall=ev["wall"]))
         if ev["phase"] == "start":
             rec.start, rec.start_wall = ev["stamp"], ev["wall"]
+            if ev.get("detail"):  # (a lossy fault's loss)
+                rec.extra.update(detail_of(ev))
         else:
             rec.end, rec.end_wall = ev["stamp"], ev["wall"]
             if ev.get("detail"):
@@ -603,11 +630,14 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
     for rec in sorted(faults.values(), key=lambda r: r.index):
         detect = None
         extra: dict = {}
-        if rec.kind == "drop_link":
-            detect = first(of(rec.robot), of(rec.robot).link_is(rec.peer, ("dropped",)), rec.start)
-        elif rec.kind == "drop_leader_link":
+        shown = ("lossy",) if rec.kind in LOSSY_KINDS else ("dropped",)  # what telemetry shows of a link fault
+        if rec.kind in LOSSY_KINDS and isinstance(rec.extra.get("loss"), (int, float)):
+            extra["loss"] = rec.extra["loss"]
+        if rec.kind in LINK_KINDS:
+            detect = first(of(rec.robot), of(rec.robot).link_is(rec.peer, shown), rec.start)
+        elif rec.kind in LEADER_LINK_KINDS:
             targets = [rec.robot] if rec.robot > 0 else [i for i in tel if graph.is_pinned(i)]
-            times = [first(of(i), of(i).link_is(wire.LEADER_ID, ("dropped",)), rec.start) for i in targets]
+            times = [first(of(i), of(i).link_is(wire.LEADER_ID, shown), rec.start) for i in targets]
             detect = None if None in times else max(times)
         elif rec.kind in ("kill", "partition"):
             gone = [w for w, name, up in alive if name == str(rec.robot) and not up and w >= rec.start_wall - 1e-3]
@@ -718,12 +748,13 @@ def format_report(rows: list[dict]) -> str:
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         robot, peer = r["robot"], r["peer"]
-        if r["kind"] == "drop_link":
+        if r["kind"] in LINK_KINDS:
             target = "-".join(str(x) for x in (robot, peer) if x is not None)
         else:
             target = "all" if robot is None else str(robot)
         recovered = "never back" if r.get("never_back") else cell(r["recover_s"], fmt=".2f")
-        lines.append(f"| {r['fault']} | {r['kind']} | {target} | {r['start_s']:.2f} | "
+        kind = r["kind"] + (f" ({r['loss'] * 100:g} %)" if isinstance(r.get("loss"), (int, float)) else "")
+        lines.append(f"| {r['fault']} | {kind} | {target} | {r['start_s']:.2f} | "
                      f"{cell(r['end_s'], 'running', '.2f')} | {cell(r['detect_s'], fmt='.3f')} | {recovered} | "
                      f"{cell(r['max_E_before'], fmt='.4g')} | {cell(r['max_E'], fmt='.4g')} | "
                      f"{cell(r['min_distance_m'], fmt='.3f')} |")

@@ -455,15 +455,18 @@ class Launcher:
         except subprocess.TimeoutExpired:
             log.warning("kill: follower %d (pid %d) has not died 5 s after SIGKILL", robot, child.proc.pid)
 
-    def restart_follower(self, robot: int, links_down: Sequence[int] = (), joining_with: Sequence[int] = ()) -> None:
+    def restart_follower(self, robot: int, links_down: Sequence[int] = (), joining_with: Sequence[int] = (),
+                         links_lossy: dict[int, tuple[float, int]] | None = None) -> None:
         """Start follower ``robot`` again, with the links a fault has dropped (``links_down``:
-        peers, 0 the leader) down from its start: a new process starts with all its links up;
+        peers, 0 the leader) down from its start and those a fault makes lossy (``links_lossy``:
+        peer -> (loss, seed)) lossy: a new process starts with all its links up and whole;
         ``joining_with``: its neighbours (re)started on the same tick (a lockstep run's hold)."""
         child = self.child(f"follower-{robot}")
         if child is not None and child.proc is not None and child.proc.poll() is None:
             log.warning("restart: follower %d is still running", robot)
             return
         down = [a for peer in links_down for a in ("--link-down", str(peer))]
+        down += [a for peer, (loss, seed) in (links_lossy or {}).items() for a in ("--link-loss", f"{peer}:{loss!r}:{seed}")]
         down += [a for peer in joining_with for a in ("--joining-with", str(peer))] if self.args.lockstep else []
         self.spawn(f"follower-{robot}", self.robot_argv("follower", robot) + down)
 

@@ -158,25 +158,30 @@ class ArenaSpec(_Spec):
 
 
 FaultKindSpec = Literal["drop_link", "drop_leader_link", "kill", "restart", "blind", "partition",
-                        "restart_router", "garbage"]
+                        "restart_router", "garbage", "lossy_link", "lossy_leader_link"]
+LINK_KINDS = ("drop_link", "lossy_link")  # the faults of a graph edge (link = [i, j])
+LOSSY_KINDS = ("lossy_link", "lossy_leader_link")  # the faults that take a loss
 
 
 # The target fields a plan's fault kind takes (others are refused: a blind's stray link did nothing).
 FAULT_TARGETS = {"drop_link": ("link",), "drop_leader_link": ("robot",), "kill": ("robot",), "restart": ("robot",),
-                 "blind": ("robot",), "partition": ("robot",), "restart_router": (), "garbage": ()}
+                 "blind": ("robot",), "partition": ("robot",), "restart_router": (), "garbage": (),
+                 "lossy_link": ("link",), "lossy_leader_link": ("robot",)}
 
 
 class FaultSpec(_Spec):
     """One entry of the fault plan: at simulated time ``at``, inject ``kind`` for ``duration`` s
     (0: for good; a killed robot is then not restarted). Targets: ``link = [i, j]`` for
-    drop_link, ``robot`` for kill / restart / blind / partition (drop_leader_link: every pinned
-    follower unless ``robot`` names one)."""
+    drop_link and lossy_link, ``robot`` for kill / restart / blind / partition (drop_leader_link,
+    lossy_leader_link: every pinned follower unless ``robot`` names one). ``loss``: the fraction
+    of samples a lossy_link or lossy_leader_link loses, in (0, 1]."""
 
     at: NonNeg
     kind: FaultKindSpec
     duration: NonNeg = 0.0
     link: tuple[int, int] | None = None
     robot: int | None = None
+    loss: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] | None = None
 
 
 class DeploySpec(_Spec):
@@ -277,8 +282,13 @@ class Scenario:
             self._check_arena(spec.arena)
         for k, fault in enumerate(spec.faults):
             takes = FAULT_TARGETS[fault.kind]
-            if fault.kind == "drop_link" and fault.link is None:
-                raise self._fail(f"$.faults[{k}]", "drop_link needs link = [i, j], a graph edge")
+            if fault.kind in LINK_KINDS and fault.link is None:
+                raise self._fail(f"$.faults[{k}]", f"{fault.kind} needs link = [i, j], a graph edge")
+            if (fault.loss is None) == (fault.kind in LOSSY_KINDS):
+                raise self._fail(f"$.faults[{k}]" if fault.loss is None else f"$.faults[{k}].loss",
+                                 f"{fault.kind} needs loss = p, the fraction of samples lost (0 < p <= 1)"
+                                 if fault.loss is None else f"{fault.kind} takes no loss (lossy_link and "
+                                 "lossy_leader_link do)")
             for name in ("link", "robot"):
                 if getattr(fault, name) is not None and name not in takes:
                     raise self._fail(f"$.faults[{k}].{name}", f"{fault.kind} takes no {name} "
@@ -286,7 +296,7 @@ class Scenario:
             robot, peer = fault.link if fault.link is not None else (-1 if fault.robot is None else fault.robot, -1)
             problem = self.fault_target_problem(fault.kind, robot, peer)
             if problem is not None:
-                raise self._fail(f"$.faults[{k}].{'link' if fault.kind == 'drop_link' else 'robot'}", problem)
+                raise self._fail(f"$.faults[{k}].{'link' if fault.kind in LINK_KINDS else 'robot'}", problem)
         hosts = spec.deploy.hosts
         if not hosts or len(set(hosts)) != len(hosts):
             raise self._fail("$.deploy.hosts", f"needs distinct host names, got {hosts}")
@@ -746,13 +756,13 @@ class Scenario:
             return None if robot == -1 or follower else f"heal needs a follower id in 1..{n} or -1, got {robot}"
         if kind == "blind":
             return None if 0 <= robot <= n else f"blind needs a robot id in 0..{n}, got {robot}"
-        if kind == "drop_link":
+        if kind in LINK_KINDS:
             ok = follower and 1 <= peer <= n and peer in graph.neighbours(robot)
-            return None if ok else f"drop_link needs a graph edge, got {robot}-{peer}"
+            return None if ok else f"{kind} needs a graph edge, got {robot}-{peer}"
         if kind == "restore_link":
             ok = robot in (-1, *range(1, n + 1)) and peer in (-1, *range(1, n + 1))
             return None if ok else f"restore_link needs followers in 1..{n} or -1, got {robot}-{peer}"
-        if kind in ("drop_leader_link", "restore_leader_link"):
+        if kind in ("drop_leader_link", "restore_leader_link", "lossy_leader_link"):
             ok = robot == -1 or (follower and graph.is_pinned(robot))
             return None if ok else f"{kind} needs a pinned follower or -1, got {robot}"
         return None  # restart_router, garbage: no target

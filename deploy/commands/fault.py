@@ -7,6 +7,8 @@ scenario's plan and logs it, so it appears in the fault report (of `run --faults
     formation fault drop_link --link 1 2 --duration 5     drop link 1-2 for 5 s (0: until restore_link)
     formation fault restore_link --link 1 2
     formation fault drop_leader_link [--robot 1]          every pinned follower, or one
+    formation fault lossy_link --link 1 2 --loss 0.3      link 1-2 loses 30 % of its samples (restore_link ends it)
+    formation fault lossy_leader_link --loss 0.5 [--robot 1]
     formation fault kill --robot 2 [--duration 10]        SIGKILL follower 2 (restart after 10 s)
     formation fault restart --robot 2
     formation fault blind --robot 2 --duration 3          mocap dropout of body 2
@@ -50,7 +52,10 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.description = __doc__
     p.add_argument("kind", choices=KINDS)
     p.add_argument("--robot", type=int, default=-1, help="target robot id")
-    p.add_argument("--link", type=int, nargs=2, metavar=("I", "J"), help="target link (drop_link, restore_link)")
+    p.add_argument("--link", type=int, nargs=2, metavar=("I", "J"),
+                   help="target link (drop_link, lossy_link, restore_link)")
+    p.add_argument("--loss", type=bounded_float(0.0, 1.0), default=None, metavar="P",
+                   help="lossy_link, lossy_leader_link: the fraction of the link's samples lost, in (0, 1]")
     p.add_argument("--duration", type=bounded_float(0.0, 1e6), default=0.0,
                    help="simulated seconds, then undo (0: until undone; at most 1e6)")
     p.add_argument("--at", type=bounded_float(0.0, 1e9), default=None, metavar="S",
@@ -72,15 +77,20 @@ def main(args: argparse.Namespace) -> int:
 
     robot, peer = args.robot, -1
     if args.link:
-        if args.kind not in ("drop_link", "restore_link"):
-            raise FormationError(f"--link is for drop_link and restore_link; {args.kind} takes --robot")
+        if args.kind not in ("drop_link", "lossy_link", "restore_link"):
+            raise FormationError(f"--link is for drop_link, lossy_link and restore_link; {args.kind} takes --robot")
         if args.robot != -1:
             raise FormationError("--link names the robots: leave --robot out")
         robot, peer = args.link
     if args.kind in ("kill", "restart", "partition", "blind") and robot < 0:
         raise FormationError(f"{args.kind} needs --robot")
-    if args.kind == "drop_link" and not args.link:
-        raise FormationError("drop_link needs --link I J")
+    if args.kind in ("drop_link", "lossy_link") and not args.link:
+        raise FormationError(f"{args.kind} needs --link I J")
+    lossy = args.kind in ("lossy_link", "lossy_leader_link")
+    if lossy and not (args.loss or 0.0) > 0.0:
+        raise FormationError(f"{args.kind} needs --loss P, the fraction of samples lost (0 < P <= 1)")
+    if not lossy and args.loss is not None:
+        raise FormationError(f"--loss is for lossy_link and lossy_leader_link, not {args.kind}")
     if args.at is not None and args.kind in UNDO_KINDS:
         raise FormationError(f"--at: {args.kind} undoes a fault going on at once (give the fault a --duration instead)")
     for what, value in (("--robot / --link", robot), ("--link", peer)):
@@ -96,13 +106,13 @@ def main(args: argparse.Namespace) -> int:
         if problem is not None:
             raise FormationError(f"{args.scenario}: {problem}")
     msg = wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind=args.kind, robot=robot, peer=peer,
-                            duration=args.duration, at=-1.0 if args.at is None else args.at)
+                            duration=args.duration, at=-1.0 if args.at is None else args.at, loss=args.loss or 0.0)
     creds = Credentials.load(args.credentials)
     # one-shot: no router is one error line (RouterUnreachable), its retry only with --log-level INFO
     session = open_client_until(endpoints_from(args), creds, StopFlag(), patience_s=5.0, retry_level=logging.INFO)
     if session is None:
         return 130
-    what = describe(args.kind, robot, peer, args.duration)
+    what = describe(args.kind, robot, peer, args.duration, args.loss or 0.0)
     answers: queue.Queue = queue.Queue()
     inbox = wire.Inbox(wire.FaultEvent, logging.getLogger("formation.fault"), check_seq=False)
 
@@ -162,7 +172,7 @@ def answers_request(ev, req) -> bool:
         return False
     if ev.phase == "scheduled":
         return same_target
-    kind, phase = (UNDO_KINDS[req.kind], "end") if req.kind in UNDO_KINDS else (req.kind, "start")
-    if ev.kind != kind or ev.phase != phase:
+    kinds, phase = (UNDO_KINDS[req.kind], "end") if req.kind in UNDO_KINDS else ((req.kind,), "start")
+    if ev.kind not in kinds or ev.phase != phase:
         return False
-    return same_link_or_robot(kind, ev.robot, ev.peer, req.robot, req.peer)
+    return same_link_or_robot(ev.kind, ev.robot, ev.peer, req.robot, req.peer)

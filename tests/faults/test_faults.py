@@ -149,6 +149,37 @@ def test_a_lockstep_run_meets_its_fault_plan_at_the_same_ticks_every_time(tmp_pa
     assert np.abs(a.cmd - b.cmd).max() < 1e-12
 
 
+def test_a_lockstep_run_with_lossy_links_loses_the_same_samples_every_time(tmp_path):
+    """lossy_link 1-2 and lossy_leader_link at 50 %: each lost sample is picked by the fault's
+    seed and the sample's seq, so two lockstep runs lose the same ones and are the same run; the
+    run is not the one without the faults (`formation sim`'s), and the telemetry shows the links
+    "lossy" at once."""
+    from deploy.scenario import parse_scenario
+    from mocap_sim.sim import simulate
+
+    plan = [{"at": 1.0, "kind": "lossy_link", "link": [1, 2], "duration": 2.0, "loss": 0.5},
+            {"at": 1.5, "kind": "lossy_leader_link", "duration": 1.0, "loss": 0.5}]
+
+    def check(res):
+        rows = sorted(res["faults"], key=lambda r: r["fault"])
+        assert [(r["kind"], r["start_s"], r["end_s"], r["loss"]) for r in rows] == [
+            ("lossy_link", 1.0, 3.0, 0.5), ("lossy_leader_link", 1.5, 2.5, 0.5)], rows
+        assert all(r["detect_s"] <= 0.05 for r in rows), rows
+        logs = {i: (res["run_dir"] / "logs" / f"follower-{i}.log").read_text() for i in (1, 2)}
+        assert "link from 1 loses 50% of its samples" in logs[2] and "link from 2 loses 50% of its samples" in logs[1]
+        assert "link from 0 loses 50% of its samples" in logs[1]
+        lost = [int(n) for n in re.findall(r"link from 1 lost (\d+) sample\(s\) at loss 0\.5", logs[2])]
+        assert len(lost) == 1 and 60 < lost[0] < 140, logs[2]  # of the 200 ticks from 1 to 3 s
+        assert "lockstep wait" not in "".join(logs.values())
+
+    a, b = _two_lockstep_runs(tmp_path, with_faults(FORMATION, plan), check)
+    assert a.cmd.shape == b.cmd.shape == (401, 4, 2) and not np.isnan(a.cmd).any()
+    assert np.abs(a.cmd - b.cmd).max() < 1e-12
+    whole = simulate(parse_scenario(FORMATION), duration=4.0).trajectory.cmd[:, 0]
+    assert np.abs(a.cmd[:100] - whole[:100]).max() < 1e-6  # before the faults: the run without them
+    assert np.abs(a.cmd[100:] - whole[100:]).max() > 1e-3  # lossy links made another run
+
+
 def test_a_lockstep_run_with_a_kill_and_its_restart_is_the_same_run_every_time(tmp_path):
     """`run --lockstep` with a kill and its restart: the world's hold at the restart lasts until
     the new process holds its token (it took 0.3-0.6 s to start, and the world went on after 0.2

@@ -794,6 +794,18 @@ def test_link_states_from_silent_or_offline_followers_do_not_count():
     assert {e.label: e.state for e in model.scene(9.0).edges} == {"1-2": "fresh"}
 
 
+def test_a_lossy_link_is_drawn_lossy_unless_its_other_direction_is_worse():
+    """A lossy_link fault's "lossy" is better than missing, stale or dropped, worse than fresh (it
+    showed "unknown": the model did not know the state)."""
+    model = SceneModel(telemetry_timeout_s=1.0)
+    model.set_alive({"1", "2"})
+    for other, shown in (("fresh", "lossy"), ("lossy", "lossy"), ("missing", "missing"), ("stale", "stale"),
+                         ("dropped", "dropped")):
+        model.on_telemetry(telemetry(1, links=[(2, "lossy")]), 0.0)
+        model.on_telemetry(telemetry(2, links=[(1, other)]), 0.0)
+        assert {e.label: e.state for e in model.scene(0.5).edges} == {"1-2": shown}, other
+
+
 def test_without_a_scenario_the_graph_is_learnt_from_telemetry():
     model = SceneModel()
     assert model.edge_labels == []

@@ -93,6 +93,7 @@ class _FleetOfThree:
         self.running = {1: True, 2: True, 3: True}
         self.calls = []
         self.joining_with = {}  # robot -> the neighbours its last restart was told restart with it
+        self.restarted_with = {}  # robot -> (links down, lossy links) its last restart started it with
         self.fail_restart = False
 
     def follower_running(self, i):
@@ -102,9 +103,10 @@ class _FleetOfThree:
         self.calls.append(("kill", i, self.running[i]))
         self.running[i] = False
 
-    def restart_follower(self, i, links_down=(), joining_with=()):
+    def restart_follower(self, i, links_down=(), joining_with=(), links_lossy=None):
         self.calls.append(("restart", i, self.running[i]))
         self.joining_with[i] = list(joining_with)
+        self.restarted_with[i] = (list(links_down), dict(links_lossy or {}))
         if self.fail_restart:
             raise OSError("cannot spawn")
         self.running[i] = True
@@ -204,7 +206,7 @@ def test_the_end_of_a_timed_kill_counts_as_a_restart_due_and_a_closed_injector_a
         def kill_follower(self, i):
             self.running[i] = False
 
-        def restart_follower(self, i, links_down=(), joining_with=()):
+        def restart_follower(self, i, links_down=(), joining_with=(), links_lossy=None):
             assert not self.running[i], "restarted a running follower"
             self.running[i] = True
 
@@ -561,7 +563,7 @@ def test_a_follower_restarted_during_a_drop_starts_with_the_link_down(chain):
 
     launcher, session = _FleetOfThree(chain), _Session()
     restarts = []
-    launcher.restart_follower = lambda i, links_down=(), joining_with=(): restarts.append((i, list(links_down)))
+    launcher.restart_follower = lambda i, links_down=(), joining_with=(), links_lossy=None: restarts.append((i, list(links_down)))
     inj = FaultInjector(launcher, session)
     inj.actions += [Action(0, "drop_link", 6.0, 0.0, robot=1, peer=2, planned=True),
                     Action(1, "drop_leader_link", 7.0, 0.0, robot=1, planned=True),
@@ -701,3 +703,80 @@ def test_formation_fault_takes_the_scheduled_answer_for_a_request_with_a_start_t
     assert r.returncode == 2 and r.stderr.strip() == (
         "formation fault: error: --at: restore_link undoes a fault going on at once (give the fault a --duration "
         "instead)"), r.stderr
+
+
+def _link_states_sent(session):
+    """(robot, peer, up, loss, seed) of every SetLink the injector put."""
+    import msgspec
+
+    from agents import wire
+
+    out = []
+    for key, data in session.puts:
+        msg = msgspec.msgpack.Decoder(wire.RobotControl).decode(data)
+        if isinstance(msg, wire.SetLink):
+            out.append((int(key.rsplit("/", 1)[1]), msg.peer, msg.up, msg.loss, msg.seed))
+    return out
+
+
+def test_a_lossy_link_is_lossy_both_ways_and_a_drop_under_it_leaves_it_lossy_when_it_ends(chain):
+    """lossy_link 1-2 (30 %, 5-20 s) with drop_link 2-1 (8-10 s) under it: both directions lose
+    30 % (the fault's index is the seed), the drop takes them down, its end gives them back
+    lossy (not whole), and the lossy fault's end gives them back whole."""
+    from deploy.faults import Action, FaultInjector
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    inj = FaultInjector(launcher, session)
+    inj.actions += [Action(0, "lossy_link", 5.0, 15.0, robot=1, peer=2, loss=0.3, planned=True),
+                    Action(1, "drop_link", 8.0, 2.0, robot=2, peer=1, planned=True)]
+    sent = []
+    for t in (5.0, 8.0, 10.0, 20.0):
+        launcher.status.t = t
+        inj.poll()
+        sent.append(sorted(_link_states_sent(session)[len(sum(sent, [])):]))
+    assert sent == [[(1, 2, True, 0.3, 0), (2, 1, True, 0.3, 0)],
+                    [(1, 2, False, 0.3, 0), (2, 1, False, 0.3, 0)],
+                    [(1, 2, True, 0.3, 0), (2, 1, True, 0.3, 0)],
+                    [(1, 2, True, 0.0, 0), (2, 1, True, 0.0, 0)]]
+
+
+def test_restore_link_ends_a_lossy_link_and_a_restart_during_one_starts_lossy(chain):
+    from agents import wire
+    from deploy.faults import Action, FaultInjector
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    inj = FaultInjector(launcher, session)
+    inj.actions += [Action(0, "lossy_leader_link", 1.0, 0.0, robot=-1, loss=0.5, planned=True),
+                    Action(1, "kill", 2.0, 1.0, robot=1, planned=True)]
+    for t in (1.0, 2.0, 3.0):
+        launcher.status.t = t
+        inj.poll()
+    assert _link_states_sent(session) == [(1, 0, True, 0.5, 0)]  # (1 is the only pinned follower)
+    assert launcher.restarted_with[1] == ([], {0: (0.5, 0)})
+    req = wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind="restore_leader_link")
+    inj._on_request(_Sample(wire.ctl_launcher_key("default"), wire.encode(req)))
+    launcher.status.t = 3.5
+    inj.poll()
+    assert _link_states_sent(session)[-1] == (1, 0, True, 0.0, 0)
+    assert inj.actions[0].ended
+
+
+@pytest.mark.parametrize("kind,loss,reason", [
+    ("lossy_link", 0.0, "lossy_link needs a loss > 0 (the fraction of samples lost)"),
+    ("drop_link", 0.5, "drop_link takes no loss"),
+])
+def test_a_lossy_request_without_a_loss_or_a_loss_on_another_is_refused(chain, kind, loss, reason):
+    import json
+
+    import msgspec
+
+    from agents import wire
+    from deploy.faults import FaultInjector
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    inj = FaultInjector(launcher, session)
+    req = wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind=kind, robot=1, peer=2, loss=loss)
+    inj._on_request(_Sample(wire.ctl_launcher_key("default"), wire.encode(req)))
+    events = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(d) for d in session.pub.sent]
+    assert [(e.phase, json.loads(e.detail)["reason"]) for e in events] == [("refused", reason)]
+    assert not inj.actions

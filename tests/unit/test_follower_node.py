@@ -486,3 +486,82 @@ def test_a_lockstep_follower_at_a_runs_first_tick_starts_from_the_scenarios_esti
     node.step(_frame(sc, 0))
     np.testing.assert_array_equal(init, sc.initial_estimates[0])
     assert abs(node.state.est[0] - init[0]) < 0.1  # stepped from the scenario's estimate, not from x = 5
+
+
+# -- lossy links (a lossy_link fault: SetLink.loss) ------------------------------------------------
+def test_each_sample_is_lost_with_the_links_loss_the_same_ones_every_time():
+    from agents.follower import sample_lost
+
+    stamps = [(k + 1) * 0.01 for k in range(20_000)]  # (an estimate's: valid at the next tick)
+    for loss in (0.1, 0.5, 0.9):
+        lost = [sample_lost(loss, 3, 2, 1, t) for t in stamps]
+        assert abs(np.mean(lost) - loss) < 0.015
+        assert lost == [sample_lost(loss, 3, 2, 1, t) for t in stamps]  # a function of its arguments
+    # another seed, receiver or peer: other samples (independent), at the same rate
+    base = np.array([sample_lost(0.5, 3, 2, 1, t) for t in stamps])
+    for other in ((4, 2, 1), (3, 1, 2), (3, 2, 0)):
+        again = np.array([sample_lost(0.5, *other, t) for t in stamps])
+        assert abs(np.mean(base == again) - 0.5) < 0.015
+    assert all(sample_lost(1.0, 0, 1, 2, t) for t in stamps[:1000])
+    assert not any(sample_lost(0.0, 0, 1, 2, t) for t in stamps[:1000])
+
+
+def test_a_lockstep_follower_leaves_a_lossy_links_lost_samples_out_and_waits_for_them_as_for_any(scenarios_dir):
+    """Follower 2 with its link from 1 at loss 0.4: at tick k the link counts only if the
+    sample of tick k-1 is not lost (sample_lost of seed, 2, 1 and its stamp); lost or not, the
+    sample is waited for, so a run is the same every time; telemetry shows the link "lossy"."""
+    from agents.follower import sample_lost
+
+    sc, node = _running_follower_2(scenarios_dir, ticks=3)
+    node.apply_control(wire.SetLink(version=V, peer=1, up=True, loss=0.4, seed=7), _Session())
+    link = node.links[1]
+    used, lost = [], 0
+    for seq in range(3, 403):
+        got = node._sample_for(link, seq, seq * 0.01)
+        used.append(got is not None)
+        stamp = link.history[seq - 1][0].stamp
+        lost += sample_lost(0.4, 7, 2, 1, stamp)
+        assert (got is None) == sample_lost(0.4, 7, 2, 1, stamp)
+        node.step(_frame(sc, seq))
+        _deliver(node, 3, seq)
+        assert not node.ready_for(seq + 1)  # the sample of a lossy link is waited for, lost or not
+        _deliver(node, 1, seq)
+        assert node.ready_for(seq + 1)
+    assert 0.3 < 1 - np.mean(used) < 0.5
+    assert link.lost >= lost  # (step counted each lost tick once more: _sample_for is called there too)
+    assert [h.state for h in node.link_health(4.0)] == ["lossy", "fresh"]
+    node.apply_control(wire.SetLink(version=V, peer=1, up=True), _Session())  # restored: nothing lost
+    assert link.loss == 0.0 and [h.state for h in node.link_health(4.0)] == ["fresh", "fresh"]
+    assert node._sample_for(link, 403, 4.03) is not None
+
+
+def test_a_real_time_follower_takes_the_newest_sample_a_lossy_link_did_not_lose(scenarios_dir):
+    from agents.follower import sample_lost
+
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = FollowerNode(sc, 2, links_lossy={1: (0.5, 11)})
+    for name in ("0", "1", "2", "3"):
+        node.on_presence(name, True)
+    link = node.links[1]
+    for seq in range(40):
+        _deliver(node, 1, seq)
+        got = node._sample_for(link, seq + 1, (seq + 1) * 0.01)
+        kept = [s for s, (m, _) in link.history.items() if not sample_lost(0.5, 11, 2, 1, m.stamp)]
+        assert (got is None and not kept) or got.seq == kept[-1]
+    assert link.lost > 0 and link.loss == 0.5
+
+
+def test_a_follower_started_with_a_lossy_link_and_its_option(scenarios_dir):
+    import argparse
+
+    from agents.follower import _link_loss
+
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")  # leader -> 1, 1-2, 2-3
+    node = FollowerNode(sc, 1, links_lossy={0: (0.25, 3)})
+    assert (node.links[0].loss, node.links[0].loss_seed, node.links[2].loss) == (0.25, 3, 0.0)
+    with pytest.raises(ValueError, match=r"follower 1 has no link from 3"):
+        FollowerNode(sc, 1, links_lossy={3: (0.5, 0)})
+    assert _link_loss("0:0.25:3") == (0, 0.25, 3)
+    for bad in ("0:0.25", "a:0.2:1", "1:1.5:0", "1:0.5:-1"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            _link_loss(bad)
