@@ -7,6 +7,7 @@ import json
 import shlex
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from tests.integration.fleet import ROOT, SCENARIOS, FleetRun
@@ -34,7 +35,12 @@ def test_the_fault_command_reports_the_launchers_answer(tmp_path):
         one_end = _fault(fleet, "restore_link", "--robot", "3")  # one end names every link of robot 3
         assert one_end.returncode == 0 and "(drop_link) ended" in one_end.stdout, one_end
         again = _fault(fleet, "restore_link", "--link", "1", "2")
-        assert again.returncode == 1 and "refused by the launcher: no drop_link of that target" in again.stdout, again
+        assert again.returncode == 1 and "refused by the launcher: no drop_link or lossy_link of that target" in again.stdout, again
+        lossy = _fault(fleet, "lossy_link", "--link", "2", "3", "--loss", "0.4")
+        assert lossy.returncode == 0 and lossy.stdout.startswith("started lossy_link 2-3 (40 % lost) (fault "), lossy
+        time.sleep(1.0)  # (a few frames lossy: the telemetry says so)
+        ended = _fault(fleet, "restore_link", "--link", "3", "2")
+        assert ended.returncode == 0 and "(lossy_link) ended" in ended.stdout, ended
         partition = _fault(fleet, "partition", "--robot", "2", "--duration", "2")
         assert partition.returncode == 1 and "partition needs `formation run --netns`" in partition.stdout, partition
         bad_id = _fault(fleet, "drop_link", "--link", "1", "1000000")
@@ -55,9 +61,10 @@ def test_the_fault_command_reports_the_launchers_answer(tmp_path):
     assert rc == 0, "\n".join(fleet.lines[-20:])
     report = json.loads((run_dir / "faults.json").read_text())["faults"]
     assert [(r["kind"], r["robot"], r["peer"]) for r in report] == [("drop_link", 1, 2), ("drop_link", 2, 3),
-                                                                    ("drop_link", 1, 2)]
+                                                                    ("lossy_link", 2, 3), ("drop_link", 1, 2)]
+    assert report[2]["loss"] == 0.4 and report[2]["detect_s"] is not None and report[2]["detect_s"] < 0.5, report[2]
     assert all(r["end_s"] is not None for r in report)  # all restored (refusals are no faults)
-    assert abs(report[2]["end_s"] - report[2]["start_s"] - 5.0) < 0.5  # the pasted one, by its --duration
+    assert abs(report[3]["end_s"] - report[3]["start_s"] - 5.0) < 0.5  # the pasted one, by its --duration
     assert any(line.startswith("| 0 | drop_link | 1-2 |") for line in fleet.lines)
 
 
