@@ -48,9 +48,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import logging
-import struct
 import threading
 import time
 from collections import OrderedDict
@@ -63,6 +61,7 @@ import zenoh
 from agents import wire
 from agents.core.angles import wrap
 from agents.core.law import LawInputs, LawParams, LawState, law_step
+from agents.core.loss import sample_lost
 from agents.transport import Presence, StopFlag, add_zenoh_args, check_role, run_client
 
 log = logging.getLogger("formation.follower")
@@ -111,14 +110,6 @@ class Link:
         if self.loss <= 0.0:
             return self.latest()
         return next((m for m, _ in reversed(self.history.values()) if not self.is_lost(m)), None)
-
-
-def sample_lost(loss: float, seed: int, receiver: int, peer: int, stamp: float) -> bool:
-    """Whether follower ``receiver`` loses the sample stamped ``stamp`` of the link from ``peer``
-    at loss rate ``loss``: a hash of (seed, receiver, peer, stamp) below ``loss``, so each sample
-    is lost with probability ``loss``, independently of the others and of when it arrives."""
-    digest = hashlib.blake2b(struct.pack("<3qd", seed, receiver, peer, stamp), digest_size=8).digest()
-    return int.from_bytes(digest, "little") < loss * 2.0 ** 64
 
 
 class FollowerNode:

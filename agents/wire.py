@@ -196,7 +196,7 @@ class Telemetry(_Msg, tag="telemetry"):
 class SetLink(_Msg, tag="set_link"):
     """Drop (up=False) or restore a follower's incoming link from ``peer`` (0: the leader). An up
     link with ``loss`` > 0 loses that fraction of the peer's samples, chosen by ``seed`` and each
-    sample's stamp (agents.follower.sample_lost): a lossy_link fault."""
+    sample's stamp (agents.core.loss.sample_lost): a lossy_link fault."""
 
     version: int
     peer: BodyId

@@ -4,7 +4,8 @@
 A key is a dotted path into the scenario's TOML, as the file spells it: ``apf.R``,
 ``controller.alpha``, ``duration_s``, ``mocap.rate_hz``. An entry of ``[[followers]]`` or
 ``[[obstacles]]`` is named by its id (``followers.2.xi``, ``obstacles.101.position``), not by
-its place in the file. A value is a TOML value (``0.6``, ``[4.0, 4.0, 4.0]``, ``inf``,
+its place in the file; an entry of ``[[faults]]``, which have no id, by its place, from 0
+(``faults.0.loss``). A value is a TOML value (``0.6``, ``[4.0, 4.0, 4.0]``, ``inf``,
 ``"0.1 + 0.01*t"``, ``true``); a bare word that is no TOML value is taken as a string
 (``apf.gain=static``). A table the file does not have is made (``arena.x=[-3, 4]``).
 
@@ -112,16 +113,23 @@ def apply(raw: dict, override: Override) -> str | None:
         if child is None:
             child = node[name] = {}  # a table the file leaves out
         if isinstance(child, list) and (name in _BY_ID or any(isinstance(e, dict) for e in child)):  # [[tables]]
-            if name not in _BY_ID:
-                return f"{name} is a list: only the entries of {' and '.join(_BY_ID)} can be named (by their id)"
             k += 1
             ident = path[k]
-            if not ident.lstrip("-").isdigit():
+            if name not in _BY_ID:  # (no ids: by place)
+                if not ident.isdigit():
+                    return f"name an entry of {name} by its place from 0 ({name}.0.<field>), not {ident!r}"
+                if int(ident) >= len(child):
+                    return f"{name} has {len(child)} entr{'y' if len(child) == 1 else 'ies'}: no {name}.{ident}"
+                entries = [child[int(ident)]]
+            elif not ident.lstrip("-").isdigit():
                 return f"name an entry of {name} by its id ({name}.<id>.<field>), not {ident!r}"
-            entries = [e for e in child if isinstance(e, dict) and e.get("id") == int(ident)]
+            else:
+                entries = [e for e in child if isinstance(e, dict) and e.get("id") == int(ident)]
             if not entries:
                 ids = [e.get("id") for e in child if isinstance(e, dict)]
                 return f"no entry of {name} has id {ident} (ids: {', '.join(map(str, ids)) or 'none'})"
+            if not isinstance(entries[0], dict):
+                return f"{name}.{ident} is a value, not a table"
             if k == len(path) - 1:
                 return f"{'.'.join(path)} names a whole entry: name one of its fields"
             child = entries[0]

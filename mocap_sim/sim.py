@@ -19,6 +19,7 @@ poses and its own mocap seed, and gives the same numbers as a single run with th
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 
 import time
 from collections.abc import Callable
@@ -32,6 +33,7 @@ from agents.core.law import LawInputs, LawParams, LawState, law_step, outside_ar
 from agents.core.unicycle import unicycle_step
 from deploy.scenario import Scenario
 from mocap_sim import metrics
+from mocap_sim.linkfaults import LinkSchedule
 from mocap_sim.world import MocapModel, World
 
 Array = npt.NDArray[np.float64]
@@ -258,6 +260,9 @@ def simulate(
     # With an ideal mocap and no latency the leader's measured pose is its true pose, and the arc
     # it predicts for t_k+1 is the world's own step of the leader (the same unicycle_step numbers).
     leader_from_world = ideal and mocap.latency_frames == 0
+    # The fault plan's link faults (drops and losses), as a lockstep fleet meets them
+    # (mocap_sim.linkfaults); the other kinds act only in the fleet.
+    links = LinkSchedule(scenario, dt)
 
     state = LawState(
         est=F(np.repeat(scenario.initial_estimates[None], m_inst, axis=0))[inst],
@@ -389,6 +394,9 @@ def simulate(
                 leader_rate=leader_rate_in,
                 pin=no_pin if first else pin,
             )
+            if links and not first and (faulted := links.at(k)) is not None:
+                inputs = dataclasses.replace(inputs, nb_weight=faulted[0],
+                                             pin=F(np.broadcast_to(faulted[1], (m_inst, n)))[inst])
             blk_est[j] = state.est
             if record:
                 blk_gain[j] = state.gain  # the gains this tick's command uses (as its estimate)

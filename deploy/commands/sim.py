@@ -34,13 +34,16 @@ def _warn(line: str) -> None:
 
 
 def in_process_warnings(scenario, dt: float | None, duration: float | None) -> list[str]:
-    """The lines `formation sim` and `formation compare` warn with before they run: a fault plan
-    they leave out, and the scenario's start warnings (once its run is checked: the leader's path
+    """The lines `formation sim` and `formation compare` warn with before they run: the faults of
+    the plan they leave out (all but the link faults), and the scenario's start warnings (once its run is checked: the leader's path
     over ``duration``)."""
+    from mocap_sim.linkfaults import fleet_only_faults
+
     out = []
-    if scenario.spec.faults:
-        out.append(f"{scenario.source}: its {len(scenario.spec.faults)} [[faults]] act only in the distributed fleet "
-                   "(`formation run`); the in-process simulation runs without them")
+    if kinds := fleet_only_faults(scenario):
+        out.append(f"{scenario.source}: its {len(kinds)} [[faults]] of kind {', '.join(dict.fromkeys(kinds))} act "
+                   "only in the distributed fleet (`formation run`); the in-process simulation runs without them "
+                   "(it runs the link faults: drop_link, drop_leader_link, lossy_link, lossy_leader_link)")
     return out + scenario.start_warnings(dt=dt, duration=duration)
 
 

@@ -180,6 +180,36 @@ def test_a_lockstep_run_with_lossy_links_loses_the_same_samples_every_time(tmp_p
     assert np.abs(a.cmd[100:] - whole[100:]).max() > 1e-3  # lossy links made another run
 
 
+def test_formation_sim_runs_a_plans_link_faults_as_a_lockstep_fleet_does(tmp_path):
+    """Drops and losses of links and of leader links, overlapping (a drop under a lossy link, two
+    lossy faults on one link): `formation sim` of the scenario with its plan gives the lockstep
+    fleet's run (mocap_sim.linkfaults), and not the run without the faults."""
+    from deploy.scenario import parse_scenario
+    from mocap_sim.recording import run_from_recording
+    from mocap_sim.sim import simulate
+
+    plan = [{"at": 0.5, "kind": "lossy_link", "link": [1, 2], "duration": 2.0, "loss": 0.4},
+            {"at": 1.0, "kind": "drop_link", "link": [2, 1], "duration": 0.5},
+            {"at": 1.2, "kind": "lossy_link", "link": [2, 3], "duration": 1.0, "loss": 0.7},
+            {"at": 1.4, "kind": "lossy_link", "link": [3, 2], "duration": 0.5, "loss": 0.3},
+            {"at": 2.0, "kind": "lossy_leader_link", "duration": 0.8, "loss": 0.6},
+            {"at": 3.0, "kind": "drop_leader_link", "robot": 1, "duration": 0.3}]
+    text = with_faults(FORMATION, plan)
+    rec = tmp_path / "run.mcap"
+    res = run_plan(tmp_path, text, duration=4.0, extra=("--lockstep", "--record", str(rec)))
+    check_invariants(res, 0.165)
+    run = run_from_recording(rec)
+    sim = simulate(parse_scenario(text), duration=4.0)
+    whole = simulate(parse_scenario(FORMATION), duration=4.0)
+    ref = sim.trajectory.cmd[:, 0]
+    assert run.cmd.shape == ref.shape and not np.isnan(run.cmd).any()
+    assert np.abs(run.cmd - ref).max() < 1e-6
+    d = run.poses - sim.trajectory.poses[:, 0]
+    d[..., 2] = np.angle(np.exp(1j * d[..., 2]))
+    assert np.abs(d).max() < 1e-6
+    assert np.abs(ref[50:] - whole.trajectory.cmd[50:, 0]).max() > 1e-3  # the faults made another run
+
+
 def test_a_lockstep_run_with_a_kill_and_its_restart_is_the_same_run_every_time(tmp_path):
     """`run --lockstep` with a kill and its restart: the world's hold at the restart lasts until
     the new process holds its token (it took 0.3-0.6 s to start, and the world went on after 0.2

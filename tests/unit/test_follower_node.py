@@ -490,7 +490,7 @@ def test_a_lockstep_follower_at_a_runs_first_tick_starts_from_the_scenarios_esti
 
 # -- lossy links (a lossy_link fault: SetLink.loss) ------------------------------------------------
 def test_each_sample_is_lost_with_the_links_loss_the_same_ones_every_time():
-    from agents.follower import sample_lost
+    from agents.core.loss import sample_lost
 
     stamps = [(k + 1) * 0.01 for k in range(20_000)]  # (an estimate's: valid at the next tick)
     for loss in (0.1, 0.5, 0.9):
@@ -510,7 +510,7 @@ def test_a_lockstep_follower_leaves_a_lossy_links_lost_samples_out_and_waits_for
     """Follower 2 with its link from 1 at loss 0.4: at tick k the link counts only if the
     sample of tick k-1 is not lost (sample_lost of seed, 2, 1 and its stamp); lost or not, the
     sample is waited for, so a run is the same every time; telemetry shows the link "lossy"."""
-    from agents.follower import sample_lost
+    from agents.core.loss import sample_lost
 
     sc, node = _running_follower_2(scenarios_dir, ticks=3)
     node.apply_control(wire.SetLink(version=V, peer=1, up=True, loss=0.4, seed=7), _Session())
@@ -536,7 +536,7 @@ def test_a_lockstep_follower_leaves_a_lossy_links_lost_samples_out_and_waits_for
 
 
 def test_a_real_time_follower_takes_the_newest_sample_a_lossy_link_did_not_lose(scenarios_dir):
-    from agents.follower import sample_lost
+    from agents.core.loss import sample_lost
 
     sc = load_scenario(scenarios_dir / "paper-formation.toml")
     node = FollowerNode(sc, 2, links_lossy={1: (0.5, 11)})

@@ -108,6 +108,21 @@ def test_a_wrong_override_is_one_line_naming_the_file_the_set_and_the_field(text
         assert line == f"{AVOID}{message}"
 
 
+def test_a_fault_of_the_plan_is_named_by_its_place():
+    from tests.faults.helpers import FORMATION, with_faults
+
+    text = with_faults(FORMATION, [{"at": 1.0, "kind": "drop_link", "link": [1, 2], "duration": 1.0},
+                                   {"at": 2.0, "kind": "lossy_leader_link", "duration": 1.0, "loss": 0.5}])
+    sc = parse_scenario(text, "plan.toml", [set_arg("faults.1.loss=0.9"), set_arg("faults.0.at=1.5")])
+    assert [(f.at, f.loss) for f in sc.spec.faults] == [(1.5, None), (2.0, 0.9)]
+    for bad, message in (("faults.2.loss=0.9", "plan.toml: --set faults.2.loss=0.9: faults has 2 entries: no faults.2"),
+                         ("faults.x.loss=0.9", "plan.toml: --set faults.x.loss=0.9: name an entry of faults by its "
+                                               "place from 0 (faults.0.<field>), not 'x'")):
+        with pytest.raises(ScenarioError) as err:
+            parse_scenario(text, "plan.toml", [set_arg(bad)])
+        assert str(err.value) == message
+
+
 def test_formation_sim_set_runs_the_overridden_scenario_and_says_so_in_its_metrics(tmp_path):
     out = tmp_path / "one"
     r = cli("sim", FORMATION, "--set", "apf.R=0.5", "--set", "controller.alpha=2", "--duration", "3", "--no-figures",

@@ -1,0 +1,111 @@
+"""A fault plan's link faults in the in-process simulator: which links count at each tick.
+
+`formation sim` runs the link faults of a scenario's ``[[faults]]`` (drop_link,
+drop_leader_link, lossy_link, lossy_leader_link) as a ``formation run --lockstep`` of the fleet
+meets them, so the two give the same run (tests/faults/test_faults.py):
+
+* a fault is met at the first tick k with t_k >= ``at`` (the world holds there while the
+  launcher injects it) and ends at the first tick with t_k >= ``at + duration`` (0: never);
+* a dropped link counts at no tick from its start to its end, that tick included: a follower
+  restores it during the hold, after the peer had published its sample of the tick before, so
+  it has no sample for that tick;
+* a lossy link counts at tick k, from its start to the tick before its end, unless its sample
+  of tick k-1 is lost (agents.core.loss.sample_lost of the fault's index, the receiver, the
+  peer and the sample's stamp t_k-1 + dt, as the estimate or the leader state of tick k-1 is
+  stamped); a drop during it wins; of two lossy faults on a link the larger loss counts, the
+  first of them in the plan on a tie (deploy.faults.FaultInjector does the same).
+
+The other kinds (kill, restart, blind, partition, restart_router, garbage) act only in the
+fleet: `formation sim` warns and runs without them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from agents.core.loss import sample_lost
+
+LINK_FAULT_KINDS = ("drop_link", "drop_leader_link", "lossy_link", "lossy_leader_link")
+_EPS_S = 1e-9  # a fault time on a tick is met on it (deploy.faults.FAULT_TIME_EPS_S)
+
+
+@dataclass(frozen=True)
+class _Fault:
+    index: int  # in the plan (a lossy fault's seed)
+    lossy: bool
+    loss: float
+    k_start: int
+    k_end: float  # first tick it no longer acts on (inf: for good)
+    directions: tuple[tuple[int, int], ...]  # (receiver, peer) as follower ids, 0 the leader
+
+
+def _first_tick_at(t: float, dt: float) -> int:
+    """The first tick k (t_k = k dt) with t_k >= t (to rounding: _EPS_S)."""
+    k = max(0, math.ceil((t - _EPS_S) / dt) - 1)
+    while k * dt < t - _EPS_S:
+        k += 1
+    return k
+
+
+class LinkSchedule:
+    """The adjacency and pinning of every tick of a run with a fault plan's link faults."""
+
+    def __init__(self, scenario, dt: float) -> None:
+        graph = scenario.graph
+        self.adjacency = graph.adjacency
+        self.pinning = graph.pinning
+        self.dt = dt
+        pinned = [i for i in range(1, graph.n_followers + 1) if graph.is_pinned(i)]
+        self.faults: list[_Fault] = []
+        for index, f in enumerate(scenario.spec.faults):
+            if f.kind not in LINK_FAULT_KINDS:
+                continue
+            if f.kind in ("drop_link", "lossy_link"):
+                i, j = f.link
+                directions = ((i, j), (j, i))
+            else:
+                directions = tuple((i, 0) for i in ([f.robot] if f.robot is not None and f.robot > 0 else pinned))
+            k_start = _first_tick_at(f.at, dt)
+            k_end = _first_tick_at(f.at + f.duration, dt) if f.duration > 0 else math.inf
+            self.faults.append(_Fault(index, f.kind.startswith("lossy"), f.loss or 0.0, k_start, k_end, directions))
+
+    def __bool__(self) -> bool:
+        return bool(self.faults)
+
+    def _acts_at(self, f: _Fault, k: int) -> bool:
+        # a drop's end tick too: the restored link has no sample of the tick before it
+        return f.k_start <= k < f.k_end or (not f.lossy and k == f.k_end)
+
+    def at(self, k: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
+        """(adjacency, pinning) at tick k: a_ij = 0 (b_i = 0) where follower i's link from j (the
+        leader) does not count; None when no fault acts at tick k (the graph's own)."""
+        acting = [f for f in self.faults if self._acts_at(f, k)]
+        if not acting:
+            return None
+        a, b = self.adjacency.copy(), self.pinning.copy()
+        state: dict[tuple[int, int], tuple[bool, float, int]] = {}  # direction -> (dropped, loss, seed)
+        for f in acting:  # (in plan order)
+            for d in f.directions:
+                dropped, loss, seed = state.get(d, (False, 0.0, 0))
+                if not f.lossy:
+                    dropped = True
+                elif f.loss > loss:
+                    loss, seed = f.loss, f.index
+                state[d] = (dropped, loss, seed)
+        stamp = (k - 1) * self.dt + self.dt  # the sample of tick k-1: stamped t_k-1 + dt
+        for (receiver, peer), (dropped, loss, seed) in state.items():
+            if dropped or (loss > 0 and sample_lost(loss, seed, receiver, peer, stamp)):
+                if peer == 0:
+                    b[receiver - 1] = 0.0
+                else:
+                    a[receiver - 1, peer - 1] = 0.0
+        return a, b
+
+
+def fleet_only_faults(scenario) -> list[str]:
+    """The kinds of a scenario's faults that the in-process simulator does not run, in plan order."""
+    return [f.kind for f in scenario.spec.faults if f.kind not in LINK_FAULT_KINDS]

@@ -1,0 +1,96 @@
+"""A fault plan's link faults in the in-process simulator (mocap_sim.linkfaults). That they give
+the lockstep fleet's run is tests/faults/test_faults.py's; here: which links count at which tick."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from agents.core.loss import sample_lost
+from deploy.scenario import parse_scenario
+from mocap_sim.linkfaults import LinkSchedule, _first_tick_at
+from mocap_sim.sim import simulate
+from tests.faults.helpers import FORMATION, with_faults
+
+
+def _schedule(plan, dt=0.01):
+    return LinkSchedule(parse_scenario(with_faults(FORMATION, plan)), dt)  # leader -> 1, 1-2, 2-3
+
+
+@pytest.mark.parametrize("t, dt, k", [(1.0, 0.01, 100), (1.005, 0.01, 101), (0.0, 0.01, 0), (0.3, 0.1, 3),
+                                      (0.7, 0.1, 7), (2.9999999999, 0.01, 300)])
+def test_a_fault_time_is_met_at_the_first_tick_at_or_after_it(t, dt, k):
+    assert _first_tick_at(t, dt) == k
+    assert k * dt >= t - 1e-9 and (k == 0 or (k - 1) * dt < t - 1e-9)
+
+
+def test_a_drop_counts_no_tick_from_its_start_to_its_end_that_tick_included():
+    s = _schedule([{"at": 1.0, "kind": "drop_link", "link": [1, 2], "duration": 0.5}])
+    assert s.at(99) is None and s.at(151) is None
+    for k in (100, 125, 150):  # (150: restored in the hold, no sample of tick 149 yet)
+        a, b = s.at(k)
+        assert a[0, 1] == a[1, 0] == 0.0 and a[1, 2] == a[2, 1] == 1.0 and b.tolist() == [1.0, 0.0, 0.0]
+
+
+def test_a_lossy_link_loses_the_samples_sample_lost_picks_and_a_drop_under_it_wins():
+    s = _schedule([{"at": 1.0, "kind": "lossy_link", "link": [2, 3], "duration": 1.0, "loss": 0.5},
+                   {"at": 1.5, "kind": "drop_link", "link": [3, 2], "duration": 0.2}])
+    lost_32, lost_23 = [], []
+    for k in range(100, 200):
+        got = s.at(k)
+        assert got is not None
+        a = got[0]
+        if 150 <= k <= 170:
+            assert a[1, 2] == a[2, 1] == 0.0
+            continue
+        stamp = (k - 1) * 0.01 + 0.01
+        assert (a[1, 2] == 0.0) == sample_lost(0.5, 0, 2, 3, stamp)  # follower 2's link from 3 (fault 0)
+        assert (a[2, 1] == 0.0) == sample_lost(0.5, 0, 3, 2, stamp)
+        lost_32.append(a[1, 2] == 0.0)
+        lost_23.append(a[2, 1] == 0.0)
+        assert a[0, 1] == a[1, 0] == 1.0  # the other edge untouched
+    assert 0.3 < np.mean(lost_32) < 0.7 and 0.3 < np.mean(lost_23) < 0.7 and lost_32 != lost_23
+    assert s.at(200) is None  # ended: nothing lost at its end tick
+
+
+def test_of_two_lossy_faults_on_a_link_the_larger_loss_counts_with_its_seed():
+    s = _schedule([{"at": 1.0, "kind": "lossy_leader_link", "duration": 1.0, "loss": 0.2},
+                   {"at": 1.0, "kind": "lossy_leader_link", "robot": 1, "duration": 1.0, "loss": 0.9}])
+    lost = [s.at(k)[1][0] == 0.0 for k in range(100, 200)]
+    assert lost == [sample_lost(0.9, 1, 1, 0, (k - 1) * 0.01 + 0.01) for k in range(100, 200)]
+    tie = _schedule([{"at": 1.0, "kind": "lossy_leader_link", "duration": 1.0, "loss": 0.5},
+                     {"at": 1.0, "kind": "lossy_leader_link", "robot": 1, "duration": 1.0, "loss": 0.5}])
+    assert [tie.at(k)[1][0] == 0.0 for k in range(100, 200)] == [
+        sample_lost(0.5, 0, 1, 0, (k - 1) * 0.01 + 0.01) for k in range(100, 200)]  # the first in the plan
+
+
+def test_other_kinds_are_not_scheduled_and_a_batch_runs_the_faults_of_a_single_run():
+    text = with_faults(FORMATION, [{"at": 1.0, "kind": "kill", "robot": 3, "duration": 1.0},
+                                   {"at": 0.5, "kind": "lossy_leader_link", "duration": 2.0, "loss": 0.5}])
+    sc = parse_scenario(text)
+    assert len(LinkSchedule(sc, 0.01).faults) == 1
+    one = simulate(sc, duration=3.0)
+    poses = np.repeat(sc.initial_poses[None], 3, axis=0)
+    batch = simulate(sc, duration=3.0, initial_poses=poses, seeds=[0, 0, 0])
+    assert np.array_equal(batch.E[:, 1], one.E[:, 0]) and np.array_equal(batch.E[:, 2], one.E[:, 0])
+    assert not np.array_equal(one.E[:, 0], simulate(parse_scenario(FORMATION), duration=3.0).E[:, 0])
+
+
+def test_formation_sim_warns_of_the_faults_it_leaves_out_only(tmp_path):
+    path = tmp_path / "plan.toml"
+    path.write_text(with_faults(FORMATION, [{"at": 1.0, "kind": "kill", "robot": 3, "duration": 1.0},
+                                            {"at": 1.0, "kind": "blind", "robot": 2, "duration": 1.0},
+                                            {"at": 0.5, "kind": "drop_link", "link": [1, 2], "duration": 1.0}]))
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(path), "--duration", "2", "--no-figures",
+                        "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    warned = [line for line in r.stderr.splitlines() if "[[faults]]" in line]
+    assert warned == [f"formation sim: warning: {path}: its 2 [[faults]] of kind kill, blind act only in the "
+                      "distributed fleet (`formation run`); the in-process simulation runs without them (it runs "
+                      "the link faults: drop_link, drop_leader_link, lossy_link, lossy_leader_link)"]
+    only_links = tmp_path / "links.toml"
+    only_links.write_text(with_faults(FORMATION, [{"at": 0.5, "kind": "drop_link", "link": [1, 2], "duration": 1.0}]))
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(only_links), "--duration", "2", "--no-figures",
+                        "--out", str(tmp_path / "out2")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "[[faults]]" not in r.stderr, r.stderr
