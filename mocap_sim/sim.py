@@ -262,7 +262,7 @@ def simulate(
     leader_from_world = ideal and mocap.latency_frames == 0
     # The fault plan's link faults (drops and losses), as a lockstep fleet meets them
     # (mocap_sim.linkfaults); the other kinds act only in the fleet.
-    links = LinkSchedule(scenario, dt)
+    links = LinkSchedule(scenario, dt) or None
 
     state = LawState(
         est=F(np.repeat(scenario.initial_estimates[None], m_inst, axis=0))[inst],
@@ -394,7 +394,7 @@ def simulate(
                 leader_rate=leader_rate_in,
                 pin=no_pin if first else pin,
             )
-            if links and not first and (faulted := links.at(k)) is not None:
+            if links is not None and not first and (faulted := links.at(k)) is not None:
                 inputs = dataclasses.replace(inputs, nb_weight=faulted[0],
                                              pin=F(np.broadcast_to(faulted[1], (m_inst, n)))[inst])
             blk_est[j] = state.est
