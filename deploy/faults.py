@@ -40,6 +40,7 @@ import msgspec
 import numpy as np
 
 from agents import wire
+from deploy.scenario import LEADER_LINK_KINDS, LINK_KINDS, LOSSY_KINDS
 
 log = logging.getLogger("formation.faults")
 
@@ -49,9 +50,6 @@ RECOVERED_E = 0.01
 # the requests that undo a fault, and the faults each undoes
 UNDO_KINDS = {"restore_link": ("drop_link", "lossy_link"), "restore_leader_link": ("drop_leader_link", "lossy_leader_link"),
               "heal": ("partition",)}
-LINK_KINDS = ("drop_link", "lossy_link")  # faults of a graph edge, both ways (robot-peer)
-LEADER_LINK_KINDS = ("drop_leader_link", "lossy_leader_link")  # faults of leader links (robot, or every pinned one)
-LOSSY_KINDS = ("lossy_link", "lossy_leader_link")
 
 
 def same_link_or_robot(fault_kind: str, robot: int, peer: int, want_robot: int, want_peer: int) -> bool:

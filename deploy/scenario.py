@@ -159,7 +159,8 @@ class ArenaSpec(_Spec):
 
 FaultKindSpec = Literal["drop_link", "drop_leader_link", "kill", "restart", "blind", "partition",
                         "restart_router", "garbage", "lossy_link", "lossy_leader_link"]
-LINK_KINDS = ("drop_link", "lossy_link")  # the faults of a graph edge (link = [i, j])
+LINK_KINDS = ("drop_link", "lossy_link")  # the faults of a graph edge (link = [i, j]), both ways
+LEADER_LINK_KINDS = ("drop_leader_link", "lossy_leader_link")  # of leader links (robot, or every pinned one)
 LOSSY_KINDS = ("lossy_link", "lossy_leader_link")  # the faults that take a loss
 
 

@@ -28,8 +28,9 @@ import numpy as np
 import numpy.typing as npt
 
 from agents.core.loss import sample_lost
+from deploy.scenario import LEADER_LINK_KINDS, LINK_KINDS, LOSSY_KINDS
 
-LINK_FAULT_KINDS = ("drop_link", "drop_leader_link", "lossy_link", "lossy_leader_link")
+LINK_FAULT_KINDS = (*LINK_KINDS, *LEADER_LINK_KINDS)
 _EPS_S = 1e-9  # a fault time on a tick is met on it (deploy.faults.FAULT_TIME_EPS_S)
 
 
@@ -64,14 +65,14 @@ class LinkSchedule:
         for index, f in enumerate(scenario.spec.faults):
             if f.kind not in LINK_FAULT_KINDS:
                 continue
-            if f.kind in ("drop_link", "lossy_link"):
+            if f.kind in LINK_KINDS:
                 i, j = f.link
                 directions = ((i, j), (j, i))
             else:
                 directions = tuple((i, 0) for i in ([f.robot] if f.robot is not None and f.robot > 0 else pinned))
             k_start = _first_tick_at(f.at, dt)
             k_end = _first_tick_at(f.at + f.duration, dt) if f.duration > 0 else math.inf
-            self.faults.append(_Fault(index, f.kind.startswith("lossy"), f.loss or 0.0, k_start, k_end, directions))
+            self.faults.append(_Fault(index, f.kind in LOSSY_KINDS, f.loss or 0.0, k_start, k_end, directions))
 
     def __bool__(self) -> bool:
         return bool(self.faults)
