@@ -565,7 +565,6 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
         E, min_dist, t: per-frame series of the run.
         walls, stamps: the frames' wall clocks and stamps (wall <-> sim time).
     """
-    from mocap_sim.metrics import finite_max, finite_min
     from mocap_sim.streams import TelemetryStream
 
     faults: dict[int, FaultRecord] = {}
@@ -673,36 +672,44 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
             times = [x for x in times if x is not None]
             detect = min(times) if times else None
             extra["rejected_total"] = sum(most(s.rejected) for s in tel.values())
-        k0 = int(np.searchsorted(t, rec.start))
-        k1 = len(t) if rec.end is None else int(np.searchsorted(t, rec.end, side="right"))
-        e_start = float(E[min(k0, len(E) - 1)]) if len(E) else float("nan")
-        window = slice(k0, max(k1, k0 + 1))
-        recover = None
-        if rec.kind in ("kill", "partition", "restart") and rec.end is not None and not came_back(rec):
-            # (a follower that never came back has not recovered, though E may stay low a while)
+        never_back = rec.kind in ("kill", "partition", "restart") and rec.end is not None and not came_back(rec)
+        if never_back:  # (a follower that never came back has not recovered, though E may stay low a while)
             extra["never_back"] = True
-        elif rec.end is not None:  # (a fault still going on at the end of the run has not been recovered from)
-            end = rec.end
-            target = max(e_start, RECOVERED_E)
-            k_end = int(np.searchsorted(t, end))
-            below = np.flatnonzero(E[k_end:] <= target)
-            if below.size:
-                recover = round(float(t[k_end + below[0]] - end), 3)
-        span = (rec.end if rec.end is not None else float(t[-1])) - rec.start
-        kb = int(np.searchsorted(t, rec.start - min(10.0, max(span, 1.0))))
         out.append({
             # the wire's -1 ("none": the fleet, no peer) is null here, as a reader of faults.json expects
             "fault": rec.index, "kind": rec.kind, "robot": rec.robot if rec.robot >= 0 else None,
             "peer": rec.peer if rec.peer >= 0 else None,
             "start_s": round(rec.start, 3), "end_s": None if rec.end is None else round(rec.end, 3),
             "detect_s": None if detect is None else round(detect - rec.start, 3),
-            "recover_s": recover,
-            "max_E": finite_max(E[window]),
-            "max_E_before": finite_max(E[kb:max(k0, kb + 1)]),
-            "min_distance_m": finite_min(min_dist[window]),
+            **window_figures(E, min_dist, t, rec.start, rec.end, recovered=not never_back),
             **extra,
         })
     return out
+
+
+def window_figures(E: np.ndarray, min_dist: np.ndarray, t: np.ndarray, start: float, end: float | None,
+                   *, recovered: bool = True) -> dict:
+    """A fault's figures from a run's per-tick series: ``recover_s`` (from its end until E is back
+    at or below max(E at its start, 0.01); None while it goes on, or not ``recovered``),
+    ``max_E`` and ``min_distance_m`` while it lasts, and ``max_E_before`` over as long before it
+    (1 to 10 s). The fleet's fault report and `formation sim`'s (mocap_sim.report) both use it."""
+    from mocap_sim.metrics import finite_max, finite_min
+
+    k0 = int(np.searchsorted(t, start))
+    k1 = len(t) if end is None else int(np.searchsorted(t, end, side="right"))
+    e_start = float(E[min(k0, len(E) - 1)]) if len(E) else float("nan")
+    window = slice(k0, max(k1, k0 + 1))
+    recover = None
+    if end is not None and recovered:  # (a fault still going on at the end of the run has not been recovered from)
+        target = max(e_start, RECOVERED_E)
+        k_end = int(np.searchsorted(t, end))
+        below = np.flatnonzero(E[k_end:] <= target)
+        if below.size:
+            recover = round(float(t[k_end + below[0]] - end), 3)
+    span = (end if end is not None else float(t[-1])) - start
+    kb = int(np.searchsorted(t, start - min(10.0, max(span, 1.0))))
+    return {"recover_s": recover, "max_E": finite_max(E[window]), "max_E_before": finite_max(E[kb:max(k0, kb + 1)]),
+            "min_distance_m": finite_min(min_dist[window])}
 
 
 def stale_command_ticks(frames: list[dict], timeout_frames: int) -> int:
