@@ -110,3 +110,27 @@ class LinkSchedule:
 def fleet_only_faults(scenario) -> list[str]:
     """The kinds of a scenario's faults that the in-process simulator does not run, in plan order."""
     return [f.kind for f in scenario.spec.faults if f.kind not in LINK_FAULT_KINDS]
+
+
+def fault_rows(scenario, t: npt.NDArray[np.float64], E: npt.NDArray[np.float64],
+               min_dist: npt.NDArray[np.float64], dt: float) -> list[dict]:
+    """The fault report's rows (deploy.faults.report_faults) of an in-process run's link faults:
+    each starts and ends on the ticks it is met on; ``detect_s`` is null (nothing to detect it:
+    no telemetry), the recovery, max E and min distance are the fleet report's
+    (deploy.faults.window_figures)."""
+    from deploy.faults import window_figures
+
+    rows = []
+    n_ticks = len(t)
+    for f in LinkSchedule(scenario, dt).faults:
+        spec = scenario.spec.faults[f.index]
+        if f.k_start >= n_ticks:
+            continue  # (the run ends before it)
+        start = float(t[f.k_start])
+        end = float(t[int(f.k_end)]) if f.k_end < n_ticks else None
+        robot, peer = spec.link if spec.link is not None else (spec.robot, None)
+        rows.append({"fault": f.index, "kind": spec.kind, "robot": robot if robot and robot > 0 else None,
+                     "peer": peer, "start_s": round(start, 3), "end_s": None if end is None else round(end, 3),
+                     "detect_s": None, **window_figures(E, min_dist, t, start, end),
+                     **({"loss": spec.loss} if f.lossy else {})})
+    return rows

@@ -74,6 +74,12 @@ def main(args: argparse.Namespace) -> int:
         run.metrics["overrides"] = [o.text for o in args.overrides]
     write_report(run, out, figures=not args.no_figures, warn=_warn)
     m = result.metrics()
+    if rows := fault_rows_of(result):  # the plan's link faults, as the fleet's fault report has them
+        from deploy.faults import format_report
+        from mocap_sim.report import strict_json
+
+        (out / "faults.json").write_text(json.dumps(strict_json({"faults": rows}), indent=2, allow_nan=False) + "\n")
+        print(format_report(rows))
     def secs(v):
         return "never (within the run)" if v is None else f"{v} s"
 
@@ -82,6 +88,14 @@ def main(args: argparse.Namespace) -> int:
           f"collisions {m['collisions']}, final E {m['final_E']:.3g}, {m['sim_speed']}x real time")
     print(f"report: {out}")
     return 0
+
+
+def fault_rows_of(result, instance: int = 0) -> list[dict]:
+    """The fault report's rows of a run's link faults (mocap_sim.linkfaults.fault_rows)."""
+    from mocap_sim.linkfaults import fault_rows
+
+    return fault_rows(result.scenario, result.t, result.E[:, instance], result.min_distance[:, instance],
+                      result.params.dt)
 
 
 def _batch(scenario, args, out: Path, common: dict) -> int:

@@ -34,6 +34,9 @@ MAX_PLOTTED = 12  # E(t) curves on one axis
 SINGLE = [("settle (s)", "settle_time_s"), ("observers settle (s)", "observer_settle_time_s"),
           ("min distance (m)", "min_distance_m"), ("collisions", "collisions"), ("final E", "final_E"),
           ("max abs v (m/s)", "max_abs_v"), ("max abs w (rad/s)", "max_abs_w")]
+# a single run's with a plan of link faults (mocap_sim.linkfaults): over its faults, the largest
+# max E during one and the longest recovery (null: one not recovered by the end of the run)
+FAULTS = [("faults: max E", "faults_max_E"), ("faults: recovered after (s)", "faults_recover_max_s")]
 BATCH = [("with collisions", "instances_with_collisions"), ("min distance (m)", "min_distance_m"),
          ("settled", "settled_fraction"), ("settle median (s)", "settle_time_s_median"),
          ("settle max (s)", "settle_time_s_max"), ("observers settled", "observers_settled_fraction"),
@@ -105,7 +108,10 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{base.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     make_output_dir(out)
     keys = [_key(v[0]) for v in args.vary]
-    columns = BATCH if args.batch else SINGLE
+    from mocap_sim.linkfaults import LinkSchedule
+
+    faulted = any(LinkSchedule(sc, args.dt or sc.dt) for sc in scenarios)
+    columns = BATCH if args.batch else SINGLE + (FAULTS if faulted else [])
     common = dict(dt=args.dt, duration=args.duration)
     plot = not args.batch and len(combos) <= MAX_PLOTTED
     tasks = [dict(text=base.text, source=str(args.scenario), overrides=[*args.overrides, *combo], batch=args.batch,
@@ -162,9 +168,16 @@ def run_combination(text: str, source: str, overrides: list, batch: int | None, 
     sc = parse_scenario(text, source, overrides)
     if batch:
         return run_batch(sc, batch, seed, common, label=label, progress=progress).summary, None
+    from deploy.commands.sim import fault_rows_of
+
     res = simulate(sc, seeds=[seed] if seed is not None else None, record=False, quiet=True,
                    progress=Progress(label, enabled=None if progress else False), **common)
-    return res.metrics(), ((res.t, res.E[:, 0]) if curve else None)
+    m = res.metrics()
+    rows = fault_rows_of(res)
+    m["faults_max_E"] = max((r["max_E"] for r in rows if r["max_E"] is not None), default=None)
+    recover = [r["recover_s"] for r in rows]
+    m["faults_recover_max_s"] = max(recover) if rows and None not in recover else None
+    return m, ((res.t, res.E[:, 0]) if curve else None)
 
 
 def _run_all(tasks: list[dict], jobs: int) -> list:

@@ -94,3 +94,30 @@ def test_formation_sim_warns_of_the_faults_it_leaves_out_only(tmp_path):
     r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(only_links), "--duration", "2", "--no-figures",
                         "--out", str(tmp_path / "out2")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "[[faults]]" not in r.stderr, r.stderr
+
+
+def test_formation_sim_reports_a_plans_link_faults_as_the_fleet_does_and_a_sweep_sums_them_up(tmp_path):
+    """faults.json and the fault table of `formation sim` (the fleet report's rows and
+    deploy.faults.window_figures); a sweep of the loss gets the largest max E and recovery."""
+    import json
+
+    path = tmp_path / "plan.toml"
+    path.write_text(with_faults(FORMATION, [{"at": 12.0, "kind": "lossy_leader_link", "duration": 1.0, "loss": 0.8},
+                                            {"at": 15.9, "kind": "drop_link", "link": [2, 3], "duration": 0.0}]))
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(path), "--duration", "16", "--no-figures",
+                        "--out", str(tmp_path / "one")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    rows = json.loads((tmp_path / "one" / "faults.json").read_text())["faults"]
+    assert [(x["fault"], x["kind"], x["robot"], x["peer"], x["start_s"], x["end_s"], x["detect_s"], x.get("loss"))
+            for x in rows] == [(0, "lossy_leader_link", None, None, 12.0, 13.0, None, 0.8),
+                               (1, "drop_link", 2, 3, 15.9, None, None, None)]
+    assert rows[1]["recover_s"] is None  # (for good: not recovered from)
+    assert rows[0]["max_E"] > 0 and rows[0]["min_distance_m"] > 0.165
+    assert "| 0 | lossy_leader_link (80 %) | all | 12.00 | 13.00 | - |" in r.stdout
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "sweep", str(path), "--vary", "faults.0.loss=0.8,0.2",
+                        "--duration", "16", "--out", str(tmp_path / "sweep")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    swept = json.loads((tmp_path / "sweep" / "sweep.json").read_text())["rows"]
+    assert swept[0]["metrics"]["faults_max_E"] == max(x["max_E"] for x in rows)
+    assert swept[0]["metrics"]["faults_recover_max_s"] is None  # (the drop for good)
+    assert swept[1]["metrics"]["faults_max_E"] != swept[0]["metrics"]["faults_max_E"]
