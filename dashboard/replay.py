@@ -9,14 +9,17 @@ resets and pauses included. No viser, no zenoh.
 from __future__ import annotations
 
 import logging
+import math
 import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import msgspec
+import numpy as np
 
 from agents import wire
+from dashboard.eventlog import KIND_ALIVE, KIND_FRAME, NO_ROBOT, EventLog, ListLog
 from dashboard.model import SceneModel
 from mocap_sim.recording import as_array
 
@@ -77,7 +80,8 @@ def events_from_topics(topics: dict[str, list[tuple[int, dict]]]) -> list[Event]
 
 
 class Replay:
-    """A play head over a recording's events.
+    """A play head over a recording's events (an :class:`dashboard.eventlog.EventLog`, or a
+    list of :class:`Event` in time order).
 
     ``now`` is the recording's clock (s since its first message); it stands in for the wall clock
     of a live dashboard (frame rate, telemetry timeouts). ``speed`` K plays K times as fast as the
@@ -89,32 +93,51 @@ class Replay:
     # follows (every robot's "no-frames" telemetry, the tokens going) is not shown as the run's end
     END_AFTER_LAST_FRAME_S = 0.02
 
-    def __init__(self, events: list[Event], make_model: Callable[[], SceneModel], *, speed: float = 1.0) -> None:
+    def __init__(self, events: EventLog | list[Event], make_model: Callable[[], SceneModel], *,
+                 speed: float = 1.0) -> None:
         if not speed > 0:
             raise ValueError(f"replay speed must be > 0, got {speed}")
-        frames = [ev.t for ev in events if isinstance(ev.msg, wire.MocapFrame)]
-        if frames:
-            end = frames[-1] + self.END_AFTER_LAST_FRAME_S
-            events = [ev for ev in events if ev.t <= end]
-        self.first_frame_t = frames[0] if frames else 0.0
+        events = events if isinstance(events, EventLog) else ListLog(events)
+        frames = np.flatnonzero(events.kind == KIND_FRAME)
+        if frames.size:
+            n = int(np.searchsorted(events.t, events.t[frames[-1]] + self.END_AFTER_LAST_FRAME_S, side="right"))
+            if n < len(events):
+                events = events.truncated(n)
+        self.first_frame_t = float(events.t[frames[0]]) if frames.size else 0.0
         self.events = events
         self.make_model = make_model
         self.speed = float(speed)
-        self.duration = events[-1].t if events else 0.0
+        self.duration = float(events.t[-1]) if len(events) else 0.0
         self.now = 0.0
         self.playing = True
         self._next = 0
+        # what a seek feeds besides the latest sample of each stream: the frames SEEK_FRAME_STEP_S
+        # apart (each the first frame at least that long after the one before) and the tokens' changes
+        sampled, last = [], -math.inf
+        for i, t in zip(frames.tolist(), events.t[frames].tolist()):
+            if t - last >= self.SEEK_FRAME_STEP_S:
+                sampled.append(i)
+                last = t
+        self._sampled = np.array(sampled, dtype=np.int64)
+        self._alive = np.flatnonzero(events.kind == KIND_ALIVE)
+        gone = [(int(i), wire.robot_of_alive(name)) for i in self._alive.tolist()
+                for name, up in (events.message(int(i)),) if not up]
+        self._gone = np.array([i for i, r in gone if r is not None], dtype=np.int64)  # a robot's token went
+        self._gone_robot = np.array([r for _i, r in gone if r is not None], dtype=np.int64)
 
     @property
     def at_end(self) -> bool:
         return self._next >= len(self.events) and self.now >= self.duration
 
-    def _apply(self, model: SceneModel, ev: Event) -> None:
-        if ev.key == "":
-            name, up = ev.msg  # type: ignore[misc]
+    def _apply(self, model: SceneModel, i: int) -> None:
+        msg = self.events.message(i)
+        if msg is None:
+            return
+        if self.events.kind[i] == KIND_ALIVE:
+            name, up = msg  # type: ignore[misc]
             model.on_alive(name, up)
         else:
-            model.feed(ev.msg, ev.t)
+            model.feed(msg, float(self.events.t[i]))
 
     def advance(self, model: SceneModel, wall_dt: float) -> None:
         """Move the play head by ``wall_dt`` wall seconds (if playing) and feed what it passed."""
@@ -124,54 +147,62 @@ class Replay:
                 self.playing = False
 
     def feed_until(self, model: SceneModel, t: float) -> None:
-        while self._next < len(self.events) and self.events[self._next].t <= t:
-            self._apply(model, self.events[self._next])
-            self._next += 1
+        stop = int(np.searchsorted(self.events.t, t, side="right"))
+        for i in range(self._next, stop):
+            self._apply(model, i)
+        self._next = max(self._next, stop)
         self.now = max(self.now, t)
 
     def seek(self, t: float) -> SceneModel:
         """A fresh model holding the state at recording time ``t`` (trails and plots at 20 Hz); no
-        earlier than the first frame, so the scene is never empty."""
+        earlier than the first frame, so the scene is never empty.
+
+        It is fed, in recording order, the tokens' changes and the frames SEEK_FRAME_STEP_S apart
+        up to ``t``, then the latest sample of every stream (frames included), oldest first; the
+        latest sample of a robot's process is left out if that robot's token went after it (the
+        model would refuse it anyway; a restarted process's samples come after). Samples with the
+        same time go in the order their streams' first samples came since the stream was last left
+        out (the order a dict of the latest samples, filled as the recording went, held them).
+        """
         t = min(max(self.first_frame_t, float(t)), self.duration)
+        ev = self.events
         model = self.make_model()
-        latest: dict[str, Event] = {}
-        last_frame_t = -float("inf")
-        k = 0
-        while k < len(self.events) and self.events[k].t <= t:
-            ev = self.events[k]
-            k += 1
-            if ev.key == "":
-                self._apply(model, ev)
-                robot = wire.robot_of_alive(ev.msg[0])  # type: ignore[index]
-                if robot is not None and not ev.msg[1]:  # type: ignore[index]
-                    # a token gone: its process's latest samples are from before (the model
-                    # would refuse them anyway; a restarted process's come after this)
-                    latest = {key: e for key, e in latest.items() if not _from_robot(e.msg, robot)}
-            elif isinstance(ev.msg, wire.MocapFrame):
-                latest[ev.key] = ev
-                if ev.t - last_frame_t >= self.SEEK_FRAME_STEP_S:
-                    last_frame_t = ev.t
-                    self._apply(model, ev)
-            else:
-                latest[ev.key] = ev  # only the latest of every other stream matters
-        for ev in sorted(latest.values(), key=lambda e: e.t):
-            self._apply(model, ev)
-        self._next = k
+        n = int(np.searchsorted(ev.t, t, side="right"))  # the events up to t
+        fed = np.concatenate([self._sampled[:np.searchsorted(self._sampled, n)],
+                              self._alive[:np.searchsorted(self._alive, n)]])
+        for i in np.sort(fed).tolist():
+            self._apply(model, i)
+        gone_n = int(np.searchsorted(self._gone, n))
+        gone, gone_robot = self._gone[:gone_n], self._gone_robot[:gone_n]
+        latest = []
+        for idx in ev.topic_events():
+            p = int(np.searchsorted(idx, n))
+            if p == 0:
+                continue
+            last = int(idx[p - 1])
+            robot = int(ev.robot[last])
+            first = int(idx[0])
+            if robot != NO_ROBOT:
+                after = gone > last
+                if np.any(gone_robot[after] == robot):
+                    continue  # its process's token went after it
+                # where this stream last went out (a token going while its latest was from that robot)
+                for g, r in zip(gone[~after][::-1].tolist(), gone_robot[~after][::-1].tolist()):
+                    q = int(np.searchsorted(idx, g)) - 1
+                    if q >= 0 and int(ev.robot[idx[q]]) == r:
+                        first = int(idx[q + 1])
+                        break
+            latest.append((float(ev.t[last]), first, last))
+        for _t, _first, last in sorted(latest):
+            self._apply(model, last)
+        self._next = n
         self.now = t
         return model
 
 
-def _from_robot(msg: object, robot: int) -> bool:
-    """Whether a message was sent by robot ``robot``'s process (its sender, or the leader's state)."""
-    if isinstance(msg, wire.LeaderState):
-        return robot == wire.LEADER_ID
-    return not isinstance(msg, wire.MocapFrame) and getattr(msg, "sender", None) == robot
+def load_replay(path: str | Path) -> tuple[object, EventLog]:
+    """(scenario, events) of a recording, its messages left in the file (see
+    :func:`dashboard.eventlog.load_log`)."""
+    from dashboard.eventlog import load_log
 
-
-def load_replay(path: str | Path):
-    """(scenario, events) of a recording (see :func:`mocap_sim.recording.load_recording`)."""
-    from mocap_sim.recording import collector_paused, load_recording
-
-    with collector_paused():
-        scenario, topics = load_recording(path)
-        return scenario, events_from_topics(topics)
+    return load_log(path)
