@@ -471,6 +471,17 @@ def world_label(p: Panel, *, replay: str | None = None) -> str:
     return "paused" if p.paused else "running"
 
 
+def frame_rate_label(p: Panel, *, replay: str | None = None) -> str:
+    """The panel's Frame rate: frames per second as the model counts them; at the end of a replay
+    (``replay`` "ended", see :func:`world_label`) no frame comes any more: 0 Hz, and the rate the
+    recording ended at (the replay's clock stops at its end, so the rate of its last 2 s stood
+    there as if frames still came)."""
+    if replay == "ended" and p.frames_seen:
+        ended = "" if not math.isfinite(p.frame_rate) or p.frame_rate <= 0 else f" (ended at {p.frame_rate:.1f} Hz)"
+        return "0 Hz" + ended
+    return fmt(p.frame_rate, ".1f", " Hz")
+
+
 class PanelView:
     """The live values, tables and plots of the panel."""
 
@@ -537,7 +548,7 @@ class PanelView:
         self.online.value = online_label(p)
         self.sim_time.value = fmt(p.sim_time, ".2f", " s")
         self.world.value = world_label(p, replay=replay)
-        self.frame_rate.value = fmt(p.frame_rate, ".1f", " Hz")
+        self.frame_rate.value = frame_rate_label(p, replay=replay)
         self.E.value = fmt(p.E, ".4g")
         self.min_distance.value = f"{fmt(p.min_distance, '.3f', ' m')} (r = {p.r:g} m)"
         if scene.rows is not None:

@@ -1,0 +1,54 @@
+"""What the panel of a replay says at the end of the recording (a viser server on loopback, no
+browser, no router)."""
+
+from __future__ import annotations
+
+import time
+
+from dashboard.model import SceneModel
+from dashboard.replay import Replay, events_from_topics
+from tests.unit.test_dashboard_model import _recorded_run, formation_sc  # noqa: F401 (a fixture)
+
+PORT = 17490  # (viser takes the next free port if it is busy)
+
+
+def test_at_the_end_of_a_replay_the_frame_rate_says_no_frame_comes(formation_sc):  # noqa: F811
+    """The replay's clock stops at its end, and the model's rate (frames over its last 2 s of
+    clock) stood at the recording's last rate for good, beside "end of the recording". It says
+    0 Hz, and the rate the recording ended at; while the replay plays, and after a seek back, the
+    recording's rate as before."""
+    from dashboard import app
+
+    replay = Replay(events_from_topics(_recorded_run(formation_sc)), lambda: SceneModel.from_scenario(formation_sc),
+                    speed=20.0)  # (3 s of a 100 Hz recording)
+    dash = app.Dashboard(port=PORT, scenario=formation_sc, replay=replay)
+    try:
+        dash.tick()
+        deadline = time.monotonic() + 30
+        rates = []
+        while not replay.at_end and time.monotonic() < deadline:
+            time.sleep(0.02)
+            dash.tick()
+            rates.append(dash.panel.frame_rate.value)
+        assert replay.at_end
+        assert dash.panel.world.value == "end of the recording"
+        assert dash.panel.frame_rate.value == "0 Hz (ended at 100.0 Hz)"
+        assert "100.0 Hz" in rates[:-1]  # (while it played)
+        with dash.lock:
+            dash.model = replay.seek(1.0)
+        dash.tick()
+        assert dash.panel.world.value == "replay paused" and dash.panel.frame_rate.value == "100.0 Hz"
+    finally:
+        dash.close()
+
+
+def test_the_frame_rate_label(formation_sc):  # noqa: F811
+    from dashboard.render import frame_rate_label
+
+    model = SceneModel.from_scenario(formation_sc)
+    assert frame_rate_label(model.scene(0.0).panel, replay="ended") == "0.0 Hz"  # (no frame at all: as before)
+    replay = Replay(events_from_topics(_recorded_run(formation_sc, ticks=10)), lambda: SceneModel.from_scenario(formation_sc))
+    replay.feed_until(model, replay.duration)
+    p = model.scene(replay.now).panel
+    assert frame_rate_label(p, replay="playing") == "-"  # (0.09 s of frames: too few for a rate)
+    assert frame_rate_label(p, replay="ended") == "0 Hz"
