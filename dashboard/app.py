@@ -44,6 +44,7 @@ from dashboard.decode import Decoder
 from dashboard.framing import ASSUMED_ASPECT, CAMERA_DIRECTION, FOV_Y, body_points, camera_offset, scenario_framing
 from dashboard.model import PRESETS, FormationKeeper, SceneModel, edge_label, formation_preset, parse_edge_label
 from dashboard.render import PanelView, SceneRenderer, fleet_centre
+from dashboard.urls import local_addresses, served_urls, wildcard
 from deploy.argtypes import bind_address, bind_problem, bounded_float, fleet_name, is_loopback, port_number
 
 REPLAY_SPEED_MIN, REPLAY_SPEED_MAX = 0.05, 100.0  # the replay panel's speed control (and --speed)
@@ -709,9 +710,15 @@ def main(args: argparse.Namespace) -> int:
     stop = StopFlag()
     fleet = args.fleet or (scenario.spec.fleet if scenario is not None else "default")
     dash = Dashboard(host=args.host, port=args.port, fleet=fleet, scenario=scenario, replay=replay)
-    url_host = f"[{args.host}]" if ":" in args.host else args.host  # an IPv6 address goes in brackets
+    # the first line is the one `formation run` reads; a wildcard host's URL (http://0.0.0.0:P) is
+    # none a browser opens: its loopback URL, then the machine's other addresses (dashboard.urls)
+    version = wildcard(args.host)
+    first, others = served_urls(args.host, dash.port, local_addresses() if version else ())
     busy = "" if dash.port == args.port else f" (port {args.port} was busy)"
-    print(f"dashboard: http://{url_host}:{dash.port}{busy}", flush=True)
+    print(f"dashboard: {first}{busy}", flush=True)
+    if version:
+        print(f"dashboard also serves on every IPv{version} address of this machine ({args.host}): "
+              f"{', '.join(others) if others else 'no other address found'}", flush=True)
     if replay is None and not is_loopback(args.host):
         print(f"formation dashboard: warning: the page has no login: anyone who reaches port {dash.port} of this "
               "machine can use its controls (drop links, change the formation, pause the world); an ssh tunnel "

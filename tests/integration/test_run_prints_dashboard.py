@@ -170,7 +170,39 @@ def test_formation_run_with_its_dashboard_beyond_loopback_says_its_page_has_no_l
                          capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-2000:]
     lines = out.stdout.splitlines()
-    i = next(k for k, line in enumerate(lines) if line.startswith("dashboard: http://0.0.0.0:"))
+    i = next(k for k, line in enumerate(lines) if line.startswith("dashboard: http://127.0.0.1:"))  # (not 0.0.0.0)
     port = lines[i].split()[1].rsplit(":", 1)[1]
     assert lines[i + 1] == (f"note: the dashboard's page has no login: anyone who reaches port {port} of this machine "
                             "can use its controls (drop links, change the formation, pause the world)"), out.stdout
+
+
+def test_a_dashboard_on_every_address_prints_urls_a_browser_opens(tmp_path):
+    """`--host 0.0.0.0` printed http://0.0.0.0:P, which no browser opens: the first line (the one
+    `formation run` reads) is the loopback URL, the next names the machine's other addresses; the
+    page opens at each. Likewise for ::. No router is needed (ports 17492-17495)."""
+    import urllib.request
+
+    from dashboard.urls import local_addresses, served_urls
+    from tests.support import stop_process, wait_until
+
+    for host, port, family in (("0.0.0.0", 17492, "IPv4"), ("::", 17494, "IPv6")):
+        proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "dashboard", "--host", host, "--port", str(port),
+                                 "--router", f"tcp/127.0.0.1:{port + 1}"], stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT, text=True)
+        lines: list[str] = []
+        reader = threading.Thread(target=lambda p=proc: lines.extend(x.rstrip("\n") for x in p.stdout), daemon=True)
+        reader.start()
+        try:
+            wait_until(lambda: any(x.startswith("dashboard also serves") for x in lines), 60, what="the dashboard's lines")
+            first, others = served_urls(host, port, local_addresses())
+            ours = [x for x in lines if x.startswith("dashboard")]
+            assert ours[:2] == [f"dashboard: {first}", f"dashboard also serves on every {family} address of this "
+                                f"machine ({host}): {', '.join(others) or 'no other address found'}"], lines
+            for address in [first, *others]:
+                with urllib.request.urlopen(address, timeout=10) as r:
+                    assert r.status == 200, address
+        finally:
+            rc = stop_process(proc, timeout=15)
+            reader.join(5)
+            proc.stdout.close()
+        assert rc == 0, lines
