@@ -47,6 +47,8 @@ NO_ROBOT = -1  # EventLog.robot of an event no robot's process sent (a frame, a 
 
 _FRAME_TAG = wire.MocapFrame.__struct_config__.tag
 _LEADER_TAG = wire.LeaderState.__struct_config__.tag
+_decode_frame = msgspec.msgpack.Decoder(wire.MocapFrame).decode
+_encode = msgspec.msgpack.Encoder().encode
 _HEADER = struct.Struct("<BQ")  # a record's opcode and length
 _MESSAGE = struct.Struct("<HIQQ")  # a message record's channel id, sequence, log time, publish time
 
@@ -73,6 +75,9 @@ class EventLog:
     def truncated(self, n: int) -> EventLog:
         """The first ``n`` events."""
         raise NotImplementedError
+
+    def keep(self, indices: npt.NDArray[np.int64]) -> None:
+        """Frames to keep once read (the replay's seek feeds them every time: see RecordingLog)."""
 
     def topic_events(self) -> list[npt.NDArray[np.int64]]:
         """For every topic, the indices of its events, in order (computed once)."""
@@ -129,11 +134,22 @@ class RecordingLog(EventLog):
         self._chunks: OrderedDict[int, bytes] = OrderedDict()
         self._decode = msgspec.json.Decoder().decode
         self.unconverted = 0  # messages that did not convert when fed (see message)
+        self._keep: set[int] = set()
+        self._kept: dict[int, bytes] = {}  # event -> its frame, msgpack-encoded (see keep)
+
+    def keep(self, indices: npt.NDArray[np.int64]) -> None:
+        """Keep these frames, once read, as their msgpack encoding (about 300 bytes a frame of 7
+        robots), so that reading them again reads no chunk and decodes no JSON: a seek feeds the
+        frames 50 ms apart up to the time it seeks (a seek to the end of an hour's recording
+        decompressed the whole file, 2 of its 6 s). The replay keeps 1 frame of 2 to 5 (1 in 50
+        messages of a 6-follower fleet at 50 Hz)."""
+        self._keep = set(indices.tolist())
 
     def truncated(self, n: int) -> RecordingLog:
-        return RecordingLog(self.path, self.t[:n], self.kind[:n], self.robot[:n], self.topic[:n], self.topics,
-                            self.chunk[:n], self.offset[:n], self.chunk_spans,
-                            {i: a for i, a in self.alive.items() if i < n})
+        out = RecordingLog(self.path, self.t[:n], self.kind[:n], self.robot[:n], self.topic[:n], self.topics,
+                           self.chunk[:n], self.offset[:n], self.chunk_spans, {i: a for i, a in self.alive.items() if i < n})
+        out._keep, out._kept = {i for i in self._keep if i < n}, {i: b for i, b in self._kept.items() if i < n}
+        return out
 
     def message(self, i: int) -> object | None:
         """Event ``i``'s message, read from the file (None if it does not convert: not applied)."""
@@ -141,9 +157,15 @@ class RecordingLog(EventLog):
 
         if self.kind[i] == KIND_ALIVE:
             return self.alive[i]
+        kept = self._kept.get(i)
+        if kept is not None:
+            return _decode_frame(kept)
         data = self._record_data(int(self.chunk[i]), int(self.offset[i]))
         try:
-            return message_from_json(self._decode(data))
+            msg = message_from_json(self._decode(data))
+            if i in self._keep:
+                self._kept[i] = _encode(msg)
+            return msg
         except (ValueError, RecursionError) as exc:  # (it was checked when the file was read: the file changed?)
             if self.unconverted == 0:
                 log.warning("replay: a recorded message does not convert (left out): %s", exc)

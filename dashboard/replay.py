@@ -119,6 +119,7 @@ class Replay:
                 sampled.append(i)
                 last = t
         self._sampled = np.array(sampled, dtype=np.int64)
+        events.keep(self._sampled)
         self._alive = np.flatnonzero(events.kind == KIND_ALIVE)
         gone = [(int(i), wire.robot_of_alive(name)) for i in self._alive.tolist()
                 for name, up in (events.message(int(i)),) if not up]
