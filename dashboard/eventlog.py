@@ -63,7 +63,7 @@ class EventLog:
     def __init__(self, t: npt.NDArray[np.float64], kind: npt.NDArray[np.int8], robot: npt.NDArray[np.int32],
                  topic: npt.NDArray[np.int32], topics: list[str]) -> None:
         self.t, self.kind, self.robot, self.topic, self.topics = t, kind, robot, topic, topics
-        self._by_topic: list[npt.NDArray[np.int64]] | None = None
+        self._by_topic: list[npt.NDArray[np.int32]] | None = None
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -79,10 +79,11 @@ class EventLog:
     def keep(self, indices: npt.NDArray[np.int64]) -> None:
         """Frames to keep once read (the replay's seek feeds them every time: see RecordingLog)."""
 
-    def topic_events(self) -> list[npt.NDArray[np.int64]]:
-        """For every topic, the indices of its events, in order (computed once)."""
+    def topic_events(self) -> list[npt.NDArray[np.int32]]:
+        """For every topic, the indices of its events, in order (computed once; int32: 4 bytes an
+        event, for up to 2**31 events)."""
         if self._by_topic is None:
-            order = np.argsort(self.topic, kind="stable")
+            order = np.argsort(self.topic, kind="stable").astype(np.int32)
             bounds = np.searchsorted(self.topic[order], np.arange(len(self.topics) + 1))
             self._by_topic = [order[bounds[k]:bounds[k + 1]] for k in range(len(self.topics))]
         return self._by_topic
@@ -141,8 +142,8 @@ class RecordingLog(EventLog):
         """Keep these frames, once read, as their msgpack encoding (about 300 bytes a frame of 7
         robots), so that reading them again reads no chunk and decodes no JSON: a seek feeds the
         frames 50 ms apart up to the time it seeks (a seek to the end of an hour's recording
-        decompressed the whole file, 2 of its 6 s). The replay keeps 1 frame of 2 to 5 (1 in 50
-        messages of a 6-follower fleet at 50 Hz)."""
+        took 6.4 s reading them from the file, every time; 2.6-3.2 s with them kept). The replay
+        keeps 1 frame in 2 to 5 (1 message in 50 of a 6-follower fleet at 50 Hz)."""
         self._keep = set(indices.tolist())
 
     def truncated(self, n: int) -> RecordingLog:
@@ -193,7 +194,7 @@ class RecordingLog(EventLog):
             while True:  # (records the reader skipped may come first: the chunk is the one ending at end)
                 at = f.tell()
                 opcode, length = _HEADER.unpack(f.read(_HEADER.size))
-                if opcode == Opcode.CHUNK and at + _HEADER.size + length == end:
+                if opcode == Opcode.CHUNK and at + _HEADER.size + length <= end:  # (<: padded)
                     record = Chunk.read(_data_stream(f.read(length)))
                     break
                 f.seek(length, io.SEEK_CUR)

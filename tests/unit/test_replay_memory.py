@@ -232,8 +232,9 @@ def test_a_replay_holds_a_few_numbers_a_message_not_the_message(scenarios_dir, t
     object too): an hour of a 6-follower fleet at 50 Hz (3.7 million messages) took 7.1 GiB before
     its page served. It holds an index of the file (dashboard.eventlog). Measured per message as
     the growth from a recording to one four times as long (a load's own costs, a scenario parsed,
-    a chunk decompressed, are the same for both): 35 bytes at the peak (loading), 29 held, where
-    the old replay held 690 and peaked at 1,780."""
+    are the same for both; the last chunks read, 4 at most, are not counted): 52 bytes at the peak, 39 held after a seek to
+    the end (the frames a seek feeds kept among them), where the old replay held 690 and peaked
+    at 1,780."""
     from tests.unit.test_recording_memory import _fleet_recording as fleet_recording
 
     toml = (scenarios_dir / "paper-formation.toml").read_text()
@@ -248,6 +249,9 @@ def test_a_replay_holds_a_few_numbers_a_message_not_the_message(scenarios_dir, t
         try:
             base, _ = tracemalloc.get_traced_memory()
             replay = Replay(load_replay(path)[1], make)
+            model = replay.seek(replay.duration)  # (what a seek builds and keeps is counted)
+            del model
+            getattr(replay.events, "_chunks", {}).clear()  # (not the chunks read last: 4 at most, for any length)
             held, peak = tracemalloc.get_traced_memory()
         finally:
             tracemalloc.stop()
