@@ -4,6 +4,13 @@ The recording holds every message as JSON (see :mod:`deploy.record`); here they 
 messages again and are fed to a :class:`dashboard.model.SceneModel` on the recording's own clock
 (the recorder's receive time), so the replay shows what a dashboard would have shown live,
 resets and pauses included. No viser, no zenoh.
+
+A recording is not held in memory: :func:`load_replay` reads it into an index of its file
+(:mod:`dashboard.eventlog`, about 30 bytes a message, where the decoded messages took about 2 KB
+each: 7 GiB for an hour of a 6-follower fleet at 50 Hz), and a message is read from the file when
+the play head passes it. A seek needs, besides the frames 50 ms apart and the tokens' changes up
+to the time sought, the latest sample of every stream there; it finds them in each stream's
+event indices (a search, not a pass over the recording) and reads only those.
 """
 
 from __future__ import annotations
