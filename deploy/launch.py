@@ -250,6 +250,7 @@ class Launcher:
         self.router_times: dict[str, float] = {}
         self.record_path = args.record
         self._dashboard_shown = False
+        self._dashboard_also = False  # the dashboard serves on a wildcard address: its line naming them is to come
         self._dashboard_log_at = 0  # bytes of the dashboard's log already looked at
         if self.record_path is None and (args.faults or scenario.spec.faults):
             self.record_path = str(self.run_dir / "run.mcap")  # the fault report is computed from it
@@ -774,7 +775,7 @@ class Launcher:
         """Print the dashboard's address once it serves (it takes the next free port when the one
         asked for is busy, and says which in its log)."""
         child = self.child("dashboard")
-        if child is None or self._dashboard_shown:
+        if child is None or (self._dashboard_shown and not self._dashboard_also):
             return
         try:  # only what the log gained since the last look (this runs 20 times a second)
             with child.log_path.open("rb") as f:
@@ -785,8 +786,15 @@ class Launcher:
         complete = chunk[:chunk.rfind(b"\n") + 1]  # whole lines only; the rest is read next time
         self._dashboard_log_at += len(complete)
         for line in complete.decode(errors="replace").splitlines():
-            if line.startswith("dashboard: http"):
+            if self._dashboard_also and line.startswith("dashboard also serves on"):  # (its other addresses)
+                print(line, flush=True)
+                self._dashboard_also = False
+                return
+            if line.startswith("dashboard: http") and not self._dashboard_shown:
                 self._dashboard_shown = True
+                from dashboard.urls import wildcard
+
+                self._dashboard_also = wildcard(self.args.host) is not None  # its next line names the addresses
                 url = line.split()[1]  # (the dashboard's own "(port P was busy)" is said again below)
                 busy = "" if url.endswith(f":{self.args.dashboard_port}") else \
                     f" (port {self.args.dashboard_port} was busy)"
@@ -795,7 +803,6 @@ class Launcher:
                     port = url.rsplit(":", 1)[1]
                     print(f"note: the dashboard's page has no login: anyone who reaches port {port} of this machine "
                           "can use its controls (drop links, change the formation, pause the world)", flush=True)
-                return
 
     def _supervise(self) -> int:
         tty = sys.stdout.isatty()

@@ -174,20 +174,23 @@ def test_formation_run_with_its_dashboard_beyond_loopback_says_its_page_has_no_l
     port = lines[i].split()[1].rsplit(":", 1)[1]
     assert lines[i + 1] == (f"note: the dashboard's page has no login: anyone who reaches port {port} of this machine "
                             "can use its controls (drop links, change the formation, pause the world)"), out.stdout
+    # and where else it serves (the dashboard's second line, passed on)
+    assert lines[i + 2].startswith("dashboard also serves on every IPv4 address of this machine (0.0.0.0): "), out.stdout
 
 
 def test_a_dashboard_on_every_address_prints_urls_a_browser_opens(tmp_path):
     """`--host 0.0.0.0` printed http://0.0.0.0:P, which no browser opens: the first line (the one
     `formation run` reads) is the loopback URL, the next names the machine's other addresses; the
-    page opens at each. Likewise for ::. No router is needed (ports 17492-17495)."""
+    page opens at each. Likewise for ::. No router is needed."""
     import urllib.request
 
     from dashboard.urls import local_addresses, served_urls
     from tests.support import stop_process, wait_until
 
-    for host, port, family in (("0.0.0.0", 17492, "IPv4"), ("::", 17494, "IPv6")):
+    for host, family in (("0.0.0.0", "IPv4"), ("::", "IPv6")):
+        port = free_port()
         proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "dashboard", "--host", host, "--port", str(port),
-                                 "--router", f"tcp/127.0.0.1:{port + 1}"], stdout=subprocess.PIPE,
+                                 "--router", f"tcp/127.0.0.1:{free_port()}"], stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT, text=True)
         lines: list[str] = []
         reader = threading.Thread(target=lambda p=proc: lines.extend(x.rstrip("\n") for x in p.stdout), daemon=True)
