@@ -33,7 +33,6 @@ from pathlib import Path
 import msgspec
 import numpy as np
 import numpy.typing as npt
-from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Metadata
 from mcap.stream_reader import StreamReader, get_chunk_data_stream
@@ -362,7 +361,7 @@ def _read(path: Path, topics: dict[str, _Topic], alive_items: dict[str, list], c
     stream, as that reader does (a recording whose writer was killed: up to its last complete
     chunk)."""
     from dashboard.replay import message_from_json
-    from mocap_sim.recording import RecordingError, _checked
+    from mocap_sim.recording import UNREADABLE, RecordingError, _checked, ended_early
 
     scenario_text = None
     kept = 0
@@ -441,9 +440,6 @@ def _read(path: Path, topics: dict[str, _Topic], alive_items: dict[str, list], c
                     channels[record.id] = record.topic
                 elif isinstance(record, Metadata) and record.name == "scenario":
                     scenario_text = record.metadata.get("toml")
-        except (McapError, EOFError, ValueError, struct.error) as exc:  # (struct.error: cut inside a record)
-            if not kept:
-                raise RecordingError(f"{path}: not a readable MCAP file ({str(exc) or type(exc).__name__})") from None
-            log.warning("%s: the file ends early (%s; a recorder that did not finish?): read up to its last "
-                        "complete chunk", path, str(exc) or type(exc).__name__)
+        except UNREADABLE as exc:
+            ended_early(path, exc, bool(kept))
     return scenario_text

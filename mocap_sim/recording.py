@@ -304,12 +304,23 @@ def _read_messages(path: str | Path, add, rejected: dict[str, int]) -> str | Non
                     channels[record.id] = record.topic
                 elif isinstance(record, Metadata) and record.name == "scenario":
                     scenario_text = record.metadata.get("toml")
-        except (McapError, EOFError, ValueError, struct.error) as exc:  # (struct.error: cut inside a record)
-            if not kept:
-                raise RecordingError(f"{path}: not a readable MCAP file ({str(exc) or type(exc).__name__})") from None
-            log.warning("%s: the file ends early (%s; a recorder that did not finish?): read up to its last "
-                        "complete chunk", path, str(exc) or type(exc).__name__)
+        except UNREADABLE as exc:
+            ended_early(path, exc, bool(kept))
     return scenario_text
+
+
+# what reading a recording that is no MCAP file, or one cut short, raises (struct.error: cut
+# inside a record)
+UNREADABLE = (McapError, EOFError, ValueError, struct.error)
+
+
+def ended_early(path, exc: BaseException, kept: bool) -> None:
+    """A recording read up to ``exc``: with messages ``kept`` before it, one cut short (a
+    recorder that did not finish), logged; with none, not a recording (RecordingError)."""
+    if not kept:
+        raise RecordingError(f"{path}: not a readable MCAP file ({str(exc) or type(exc).__name__})") from None
+    log.warning("%s: the file ends early (%s; a recorder that did not finish?): read up to its last "
+                "complete chunk", path, str(exc) or type(exc).__name__)
 
 
 def _scenario(path: str | Path, scenario_text: str | None) -> Scenario:

@@ -133,27 +133,44 @@ def test_a_dashboard_on_its_own_says_when_its_port_was_busy(tmp_path):
     assert rc == 0
 
 
+class _Dashboard:
+    """A `formation dashboard --host HOST` on a free port (no router: the page serves without
+    one) and its output lines as they come; ``rc`` once stopped."""
+
+    def __init__(self, host: str) -> None:
+        self.host, self.port = host, free_port()
+        self.lines: list[str] = []
+        self.rc: int | None = None
+
+    def __enter__(self) -> "_Dashboard":
+        self.proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "dashboard", "--host", self.host, "--port",
+                                      str(self.port), "--router", f"tcp/127.0.0.1:{free_port()}"],
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                     cwd=ROOT, text=True)
+        self.reader = threading.Thread(target=lambda: self.lines.extend(x.rstrip("\n") for x in self.proc.stdout),
+                                       daemon=True)
+        self.reader.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        from tests.support import stop_process
+
+        self.rc = stop_process(self.proc, timeout=15)
+        self.reader.join(5)
+        self.proc.stdout.close()
+
+
 def test_a_dashboard_served_beyond_loopback_warns_that_its_page_has_no_login(tmp_path):
     """README step 4 of "Running on several machines" says `--host 0.0.0.0` to open the dashboard
     from another machine: its page has no login, so anyone who reaches the port holds the
     dashboard's grants (drop links, change the formation, pause the world), and nothing said so."""
-    from tests.support import stop_process, wait_until
+    from tests.support import wait_until
 
     for host, warned in (("0.0.0.0", True), ("127.0.0.1", False)):
-        port = free_port()
-        proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "dashboard", "--host", host, "--port", str(port),
-                                 "--router", f"tcp/127.0.0.1:{free_port()}"], stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT, text=True)
-        lines: list[str] = []
-        reader = threading.Thread(target=lambda p=proc: lines.extend(x.rstrip("\n") for x in p.stdout), daemon=True)
-        reader.start()
-        try:
-            wait_until(lambda: any(x.startswith("dashboard: ") for x in lines), 60, what="the dashboard line")
+        with _Dashboard(host) as dash:
+            wait_until(lambda: any(x.startswith("dashboard: ") for x in dash.lines), 60, what="the dashboard line")
             time.sleep(0.5)  # (the warning, if any, follows that line at once)
-        finally:
-            stop_process(proc, timeout=15)
-            reader.join(5)
-            proc.stdout.close()
+        lines, port = dash.lines, dash.port
         warning = [x for x in lines if "warning: the page has no login" in x]
         assert bool(warning) == warned, lines
         if warned:
@@ -185,27 +202,17 @@ def test_a_dashboard_on_every_address_prints_urls_a_browser_opens(tmp_path):
     import urllib.request
 
     from dashboard.urls import local_addresses, served_urls
-    from tests.support import stop_process, wait_until
+    from tests.support import wait_until
 
     for host, family in (("0.0.0.0", "IPv4"), ("::", "IPv6")):
-        port = free_port()
-        proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "dashboard", "--host", host, "--port", str(port),
-                                 "--router", f"tcp/127.0.0.1:{free_port()}"], stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT, text=True)
-        lines: list[str] = []
-        reader = threading.Thread(target=lambda p=proc: lines.extend(x.rstrip("\n") for x in p.stdout), daemon=True)
-        reader.start()
-        try:
+        with _Dashboard(host) as dash:
+            lines = dash.lines
             wait_until(lambda: any(x.startswith("dashboard also serves") for x in lines), 60, what="the dashboard's lines")
-            first, others = served_urls(host, port, local_addresses())
+            first, others = served_urls(host, dash.port, local_addresses())
             ours = [x for x in lines if x.startswith("dashboard")]
             assert ours[:2] == [f"dashboard: {first}", f"dashboard also serves on every {family} address of this "
                                 f"machine ({host}): {', '.join(others) or 'no other address found'}"], lines
             for address in [first, *others]:
                 with urllib.request.urlopen(address, timeout=10) as r:
                     assert r.status == 200, address
-        finally:
-            rc = stop_process(proc, timeout=15)
-            reader.join(5)
-            proc.stdout.close()
-        assert rc == 0, lines
+        assert dash.rc == 0, dash.lines
