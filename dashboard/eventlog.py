@@ -361,17 +361,12 @@ def _read(path: Path, topics: dict[str, _Topic], alive_items: dict[str, list], c
     stream, as that reader does (a recording whose writer was killed: up to its last complete
     chunk)."""
     from dashboard.replay import message_from_json
-    from mocap_sim.recording import UNREADABLE, RecordingError, _checked, ended_early
+    from mocap_sim.recording import UNREADABLE, _checked, ended_early, open_recording
 
     scenario_text = None
     kept = 0
     unconverted = 0
-    if path.is_dir():
-        raise RecordingError(f"{path}: cannot read: a directory")
-    try:
-        f = path.open("rb")
-    except OSError as exc:
-        raise RecordingError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    f = open_recording(path)
     channels: dict[int, str] = {}
     problems: dict = {}
 

@@ -278,13 +278,7 @@ def _read_messages(path: str | Path, add, rejected: dict[str, int]) -> str | Non
     path = Path(path)
     scenario_text = None
     kept = 0
-    if path.is_dir():
-        raise RecordingError(f"{path}: cannot read: a directory")
-    try:
-        f = path.open("rb")
-    except OSError as exc:
-        raise RecordingError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    with f:
+    with open_recording(path) as f:
         # Read the file as a stream: this also works for a recording whose writer was killed
         # before it wrote the summary (everything up to the last complete chunk is kept).
         channels: dict[int, str] = {}
@@ -307,6 +301,17 @@ def _read_messages(path: str | Path, add, rejected: dict[str, int]) -> str | Non
         except UNREADABLE as exc:
             ended_early(path, exc, bool(kept))
     return scenario_text
+
+
+def open_recording(path: Path):
+    """The recording file ``path`` open for reading; a directory or a file that cannot be read is
+    one line (RecordingError)."""
+    if path.is_dir():
+        raise RecordingError(f"{path}: cannot read: a directory")
+    try:
+        return path.open("rb")
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot read: {exc.strerror or exc}") from None
 
 
 # what reading a recording that is no MCAP file, or one cut short, raises (struct.error: cut
