@@ -33,7 +33,7 @@ from agents.core.law import LawInputs, LawParams, LawState, law_step, outside_ar
 from agents.core.unicycle import unicycle_step
 from deploy.scenario import Scenario
 from mocap_sim import metrics
-from mocap_sim.linkfaults import LinkSchedule
+from mocap_sim.simfaults import BlindSchedule, LinkSchedule
 from mocap_sim.world import MocapModel, World
 
 Array = npt.NDArray[np.float64]
@@ -255,14 +255,16 @@ def simulate(
     not_self = not_self[inst]
     others = not_self if m_inst == 1 else not_self[0]  # (N, B): the bodies a follower's gains are for
     fresh_age = np.zeros((m_inst, n), order="F")[inst]  # pose_age when every pose is fresh
-    ideal = mocap.ideal
+    # The fault plan's mocap dropouts (blind) and link faults (drops and losses), as a lockstep
+    # fleet meets them (mocap_sim.simfaults); the other kinds act only in the fleet. A blind takes
+    # the run off the ideal mocap's shortcut (which keeps no time a body was last seen).
+    blinds = BlindSchedule(scenario, dt) or None
+    links = LinkSchedule(scenario, dt) or None
+    ideal = mocap.ideal and blinds is None
     arena = params.arena  # (the leader's geofence here; the followers' is in the law)
     # With an ideal mocap and no latency the leader's measured pose is its true pose, and the arc
     # it predicts for t_k+1 is the world's own step of the leader (the same unicycle_step numbers).
     leader_from_world = ideal and mocap.latency_frames == 0
-    # The fault plan's link faults (drops and losses), as a lockstep fleet meets them
-    # (mocap_sim.linkfaults); the other kinds act only in the fleet.
-    links = LinkSchedule(scenario, dt) or None
 
     state = LawState(
         est=F(np.repeat(scenario.initial_estimates[None], m_inst, axis=0))[inst],
@@ -346,6 +348,8 @@ def simulate(
         for k in range(n_ticks):
             t = k * dt
             frame, valid = world.frame()
+            if blinds is not None and (seen := blinds.seen(k, n_bodies)) is not None:
+                valid = valid & seen
             if ideal:
                 held = frame  # every body in every frame: all poses fresh
                 fresh = True

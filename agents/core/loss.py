@@ -1,7 +1,7 @@
 """Which samples a lossy link loses (a lossy_link or lossy_leader_link fault).
 
 One pure function, used by the follower process (agents.follower) and by the in-process
-simulator (mocap_sim.linkfaults), so that both lose the same samples.
+simulator (mocap_sim.simfaults), so that both lose the same samples.
 """
 
 from __future__ import annotations

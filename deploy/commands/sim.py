@@ -37,13 +37,13 @@ def in_process_warnings(scenario, dt: float | None, duration: float | None) -> l
     """The lines `formation sim` and `formation compare` warn with before they run: the faults of
     the plan they leave out (all but the link faults), and the scenario's start warnings (once its run is checked: the leader's path
     over ``duration``)."""
-    from mocap_sim.linkfaults import fleet_only_faults
+    from mocap_sim.simfaults import fleet_only_faults
 
     out = []
     if kinds := fleet_only_faults(scenario):
         out.append(f"{scenario.source}: its {len(kinds)} [[faults]] of kind {', '.join(dict.fromkeys(kinds))} act "
                    "only in the distributed fleet (`formation run`); the in-process simulation runs without them "
-                   "(it runs the link faults: drop_link, drop_leader_link, lossy_link, lossy_leader_link)")
+                   "(it runs blind and the link faults: drop_link, drop_leader_link, lossy_link, lossy_leader_link)")
     return out + scenario.start_warnings(dt=dt, duration=duration)
 
 
@@ -91,8 +91,8 @@ def main(args: argparse.Namespace) -> int:
 
 
 def fault_rows_of(result, instance: int = 0) -> list[dict]:
-    """The fault report's rows of a run's link faults (mocap_sim.linkfaults.fault_rows)."""
-    from mocap_sim.linkfaults import fault_rows
+    """The fault report's rows of a run's link faults (mocap_sim.simfaults.fault_rows)."""
+    from mocap_sim.simfaults import fault_rows
 
     return fault_rows(result.scenario, result.t, result.E[:, instance], result.min_distance[:, instance],
                       result.params.dt)

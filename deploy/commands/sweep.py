@@ -34,7 +34,7 @@ MAX_PLOTTED = 12  # E(t) curves on one axis
 SINGLE = [("settle (s)", "settle_time_s"), ("observers settle (s)", "observer_settle_time_s"),
           ("min distance (m)", "min_distance_m"), ("collisions", "collisions"), ("final E", "final_E"),
           ("max abs v (m/s)", "max_abs_v"), ("max abs w (rad/s)", "max_abs_w")]
-# a single run's with a plan of link faults (mocap_sim.linkfaults): over its faults, the largest
+# a single run's with a plan of faults the simulator runs (mocap_sim.simfaults): over them, the largest
 # max E during one and the longest recovery (null: one not recovered by the end of the run)
 FAULTS = [("faults: max E", "faults_max_E"), ("faults: recovered after (s)", "faults_recover_max_s")]
 BATCH = [("with collisions", "instances_with_collisions"), ("min distance (m)", "min_distance_m"),
@@ -108,9 +108,9 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{base.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     make_output_dir(out)
     keys = [_key(v[0]) for v in args.vary]
-    from mocap_sim.linkfaults import LinkSchedule
+    from mocap_sim.simfaults import BlindSchedule, LinkSchedule
 
-    faulted = any(LinkSchedule(sc, args.dt or sc.dt) for sc in scenarios)
+    faulted = any(LinkSchedule(sc, args.dt or sc.dt) or BlindSchedule(sc, args.dt or sc.dt) for sc in scenarios)
     columns = BATCH if args.batch else SINGLE + (FAULTS if faulted else [])
     common = dict(dt=args.dt, duration=args.duration)
     plot = not args.batch and len(combos) <= MAX_PLOTTED

@@ -1,8 +1,10 @@
-"""A fault plan's link faults in the in-process simulator: which links count at each tick.
+"""A fault plan in the in-process simulator: which links count, and which bodies the mocap
+sees, at each tick.
 
 `formation sim` runs the link faults of a scenario's ``[[faults]]`` (drop_link,
-drop_leader_link, lossy_link, lossy_leader_link) as a ``formation run --lockstep`` of the fleet
-meets them, so the two give the same run (tests/faults/test_faults.py):
+drop_leader_link, lossy_link, lossy_leader_link) and its mocap dropouts (blind) as a
+``formation run --lockstep`` of the fleet meets them, so the two give the same run
+(tests/faults/test_faults.py):
 
 * a fault is met at the first tick k with t_k >= ``at`` (the world holds there while the
   launcher injects it) and ends at the first tick with t_k >= ``at + duration`` (0: never);
@@ -13,10 +15,15 @@ meets them, so the two give the same run (tests/faults/test_faults.py):
   of tick k-1 is lost (agents.core.loss.sample_lost of the fault's index, the receiver, the
   peer and the sample's stamp t_k-1 + dt, as the estimate or the leader state of tick k-1 is
   stamped); a drop during it wins; of two lossy faults on a link the larger loss counts, the
-  first of them in the plan on a tie (deploy.faults.FaultInjector does the same).
+  first of them in the plan on a tie (deploy.faults.FaultInjector does the same);
+* a blinded robot is in no frame from the fault's first tick until t_k >= t_start + duration
+  (the mocap times the dropout from the tick it is asked at, with no rounding allowance; 0:
+  for good), whatever the world's own dropouts; the robots then do what they do when the mocap
+  loses a body (agents.core.law: a robot without a fresh own pose stops, the others keep the
+  body where it was last seen).
 
-The other kinds (kill, restart, blind, partition, restart_router, garbage) act only in the
-fleet: `formation sim` warns and runs without them.
+The other kinds (kill, restart, partition, restart_router, garbage) act only in the fleet:
+`formation sim` warns and runs without them.
 """
 
 from __future__ import annotations
@@ -31,6 +38,8 @@ from agents.core.loss import sample_lost
 from deploy.scenario import LEADER_LINK_KINDS, LINK_KINDS, LOSSY_KINDS
 
 LINK_FAULT_KINDS = (*LINK_KINDS, *LEADER_LINK_KINDS)
+SIM_FAULT_KINDS = (*LINK_FAULT_KINDS, "blind")  # the kinds the in-process simulator runs
+BLIND_FOR_GOOD_S = 1e5  # a blind of duration 0 (deploy.faults: the BodyDropout it sends)
 _EPS_S = 1e-9  # a fault time on a tick is met on it (deploy.faults.FAULT_TIME_EPS_S)
 
 
@@ -50,6 +59,34 @@ def _first_tick_at(t: float, dt: float) -> int:
     while k * dt < t - _EPS_S:
         k += 1
     return k
+
+
+class BlindSchedule:
+    """The bodies a plan's blind faults take out of the mocap's frames, tick by tick."""
+
+    def __init__(self, scenario, dt: float) -> None:
+        self.dt = dt
+        ids = scenario.body_ids
+        self.blinds = []  # (index in the plan, body row, first tick, t_start + duration)
+        for index, f in enumerate(scenario.spec.faults):
+            if f.kind == "blind":
+                k = _first_tick_at(f.at, dt)
+                self.blinds.append((index, ids.index(f.robot), k, k * dt + (f.duration or BLIND_FOR_GOOD_S)))
+
+    def __bool__(self) -> bool:
+        return bool(self.blinds)
+
+    def seen(self, k: int, n_bodies: int) -> npt.NDArray[np.bool_] | None:
+        """(B,) False for the bodies blinded at tick k (t_k = k dt, as the mocap stamps it); None
+        when none is."""
+        t = k * self.dt
+        out = None
+        for _, row, k_start, until in self.blinds:
+            if k >= k_start and not t >= until:  # (the mocap's own comparison: self.t >= dropout_until)
+                if out is None:
+                    out = np.ones(n_bodies, dtype=bool)
+                out[row] = False
+        return out
 
 
 class LinkSchedule:
@@ -109,7 +146,7 @@ class LinkSchedule:
 
 def fleet_only_faults(scenario) -> list[str]:
     """The kinds of a scenario's faults that the in-process simulator does not run, in plan order."""
-    return [f.kind for f in scenario.spec.faults if f.kind not in LINK_FAULT_KINDS]
+    return [f.kind for f in scenario.spec.faults if f.kind not in SIM_FAULT_KINDS]
 
 
 def fault_rows(scenario, t: npt.NDArray[np.float64], E: npt.NDArray[np.float64],
@@ -122,15 +159,25 @@ def fault_rows(scenario, t: npt.NDArray[np.float64], E: npt.NDArray[np.float64],
 
     rows = []
     n_ticks = len(t)
-    for f in LinkSchedule(scenario, dt).faults:
-        spec = scenario.spec.faults[f.index]
-        if f.k_start >= n_ticks:
+    spans = [(f.index, f.k_start, f.k_end) for f in LinkSchedule(scenario, dt).faults]
+    for index, _, k_start, until in BlindSchedule(scenario, dt).blinds:  # (its end: the first tick seeing it)
+        k_end = math.ceil(until / dt)
+        while k_end * dt < until:  # (the mocap's comparison, exact)
+            k_end += 1
+        while k_end > 0 and (k_end - 1) * dt >= until:
+            k_end -= 1
+        spans.append((index, k_start, k_end if until - k_start * dt < BLIND_FOR_GOOD_S else math.inf))
+    for index, k_start, k_end in sorted(spans):
+        spec = scenario.spec.faults[index]
+        if k_start >= n_ticks:
             continue  # (the run ends before it)
-        start = float(t[f.k_start])
-        end = float(t[int(f.k_end)]) if f.k_end < n_ticks else None
+        start = float(t[k_start])
+        end = float(t[int(k_end)]) if k_end < n_ticks else None
         robot, peer = spec.link if spec.link is not None else (spec.robot, None)
-        rows.append({"fault": f.index, "kind": spec.kind, "robot": robot if robot and robot > 0 else None,
-                     "peer": peer, "start_s": round(start, 3), "end_s": None if end is None else round(end, 3),
-                     "detect_s": None, **window_figures(E, min_dist, t, start, end),
-                     **({"loss": spec.loss} if f.lossy else {})})
+        if spec.kind != "blind" and not robot:
+            robot = None  # (a leader-link fault of every pinned follower)
+        rows.append({"fault": index, "kind": spec.kind, "robot": robot, "peer": peer, "start_s": round(start, 3),
+                     "end_s": None if end is None else round(end, 3), "detect_s": None,
+                     **window_figures(E, min_dist, t, start, end),
+                     **({"loss": spec.loss} if spec.kind in LOSSY_KINDS else {})})
     return rows

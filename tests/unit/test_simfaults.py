@@ -1,4 +1,4 @@
-"""A fault plan's link faults in the in-process simulator (mocap_sim.linkfaults). That they give
+"""A fault plan's link faults in the in-process simulator (mocap_sim.simfaults). That they give
 the lockstep fleet's run is tests/faults/test_faults.py's; here: which links count at which tick."""
 
 import subprocess
@@ -9,7 +9,7 @@ import pytest
 
 from agents.core.loss import sample_lost
 from deploy.scenario import parse_scenario
-from mocap_sim.linkfaults import LinkSchedule, _first_tick_at
+from mocap_sim.simfaults import LinkSchedule, _first_tick_at
 from mocap_sim.sim import simulate
 from tests.faults.helpers import FORMATION, with_faults
 
@@ -80,15 +80,16 @@ def test_other_kinds_are_not_scheduled_and_a_batch_runs_the_faults_of_a_single_r
 def test_formation_sim_warns_of_the_faults_it_leaves_out_only(tmp_path):
     path = tmp_path / "plan.toml"
     path.write_text(with_faults(FORMATION, [{"at": 1.0, "kind": "kill", "robot": 3, "duration": 1.0},
+                                            {"at": 1.0, "kind": "restart_router", "duration": 1.0},
                                             {"at": 1.0, "kind": "blind", "robot": 2, "duration": 1.0},
                                             {"at": 0.5, "kind": "drop_link", "link": [1, 2], "duration": 1.0}]))
     r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(path), "--duration", "2", "--no-figures",
                         "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     warned = [line for line in r.stderr.splitlines() if "[[faults]]" in line]
-    assert warned == [f"formation sim: warning: {path}: its 2 [[faults]] of kind kill, blind act only in the "
-                      "distributed fleet (`formation run`); the in-process simulation runs without them (it runs "
-                      "the link faults: drop_link, drop_leader_link, lossy_link, lossy_leader_link)"]
+    assert warned == [f"formation sim: warning: {path}: its 2 [[faults]] of kind kill, restart_router act only in "
+                      "the distributed fleet (`formation run`); the in-process simulation runs without them (it runs "
+                      "blind and the link faults: drop_link, drop_leader_link, lossy_link, lossy_leader_link)"]
     only_links = tmp_path / "links.toml"
     only_links.write_text(with_faults(FORMATION, [{"at": 0.5, "kind": "drop_link", "link": [1, 2], "duration": 1.0}]))
     r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(only_links), "--duration", "2", "--no-figures",
@@ -121,3 +122,19 @@ def test_formation_sim_reports_a_plans_link_faults_as_the_fleet_does_and_a_sweep
     assert swept[0]["metrics"]["faults_max_E"] == max(x["max_E"] for x in rows)
     assert swept[0]["metrics"]["faults_recover_max_s"] is None  # (the drop for good)
     assert swept[1]["metrics"]["faults_max_E"] != swept[0]["metrics"]["faults_max_E"]
+
+
+def test_a_blind_takes_its_body_out_of_the_frames_until_its_duration_is_over_as_the_mocap_times_it():
+    from mocap_sim.simfaults import BlindSchedule, fault_rows
+
+    sc = parse_scenario(with_faults(FORMATION, [{"at": 1.005, "kind": "blind", "robot": 2, "duration": 0.5},
+                                                {"at": 2.0, "kind": "blind", "robot": 0, "duration": 0.0}]))
+    s = BlindSchedule(sc, 0.01)
+    assert s.seen(100, 4) is None and s.seen(101, 4).tolist() == [True, True, False, True]  # (met at 1.01)
+    assert s.seen(150, 4).tolist() == [True, True, False, True]
+    assert s.seen(151, 4) is None  # 1.51 >= 1.01 + 0.5: seen again
+    assert s.seen(200, 4).tolist() == [False, True, True, True] and s.seen(10_000, 4)[0] == False  # noqa: E712
+    res = simulate(sc, duration=3.0)
+    rows = fault_rows(sc, res.t, res.E[:, 0], res.min_distance[:, 0], 0.01)
+    assert [(r["kind"], r["robot"], r["start_s"], r["end_s"]) for r in rows] == [("blind", 2, 1.01, 1.51),
+                                                                                ("blind", 0, 2.0, None)]
