@@ -33,7 +33,7 @@ from agents.core.law import LawInputs, LawParams, LawState, law_step, outside_ar
 from agents.core.unicycle import unicycle_step
 from deploy.scenario import Scenario
 from mocap_sim import metrics
-from mocap_sim.simfaults import BlindSchedule, LinkSchedule
+from mocap_sim.simfaults import BlindSchedule, KillSchedule, LinkSchedule
 from mocap_sim.world import MocapModel, World
 
 Array = npt.NDArray[np.float64]
@@ -141,6 +141,78 @@ def summarise(
         "wall_time_s": round(wall_time_s, 4),
         "sim_speed": round(duration / wall_time_s, 2) if wall_time_s > 0 else None,
     }
+
+
+def _without_killed(inputs: LawInputs, gone, joining, m_inst: int, n: int, inst) -> LawInputs:
+    """Tick k's inputs without the samples of the followers that did not step tick k-1 (``gone``:
+    killed, or restarted on tick k), and with no link for a follower joining tick k."""
+    if not gone and not joining:
+        return inputs
+    w = np.array(inputs.nb_weight, dtype=np.float64)
+    pin = np.array(np.broadcast_to(inputs.pin, (m_inst, n))[inst], order="F")
+    for r in gone:
+        w[..., :, r - 1] = 0.0
+    for r in joining:
+        w[..., r - 1, :] = 0.0
+        pin[..., r - 1] = 0.0
+    return dataclasses.replace(inputs, nb_weight=w, pin=pin)
+
+
+def _leader_sample(leader_now, pred, v_l, w_l, k: int, blind, v_ref, w_ref, dt: float):
+    """(M, 5), (M, 3): the leader state the leader publishes at tick k (valid at t_k+1) and its
+    rates, as the simulator's loop computes it after the tick (for a follower joining tick k)."""
+    if leader_now is not None:  # (the world's own step of the leader: the same unicycle_step numbers)
+        pred = unicycle_step(leader_now, v_l, w_l, dt)
+    v_next, w_next = v_ref[k + 1], w_ref[k + 1]
+    if blind is not None:
+        v_next, w_next = np.where(blind, 0.0, v_next), np.where(blind, 0.0, w_next)
+    m = pred.shape[0]
+    est = np.empty((m, 5))
+    est[:, :3] = pred
+    est[:, 3] = v_next
+    est[:, 4] = w_next
+    rate = np.stack([v_next * np.cos(pred[:, 2]), v_next * np.sin(pred[:, 2]), np.broadcast_to(w_next, (m,))], -1)
+    return est, rate
+
+
+def _join(joining, before: LawState, state: LawState, out, inputs: LawInputs, params: LawParams, lead,
+          links, dead, k: int, scenario: Scenario, inst):
+    """The followers restarted on tick k join it, as agents.follower does: the first estimate is
+    the mean of the samples their peers publish of tick k (valid at t_k + dt, moved back to t_k
+    along their rates; headings by their circular mean), or the scenario's if none counts; their
+    APF gains gain_init; and they step tick k with no link."""
+    dt = params.dt
+    graph = scenario.graph
+    t = k * dt
+    stamp = t + dt
+    gap = t - stamp
+    est0, rate0, gain0 = before.est.copy(), before.rate.copy(), before.gain.copy()
+    for r in joining:
+        samples = []  # (est, rate), (..., 5), (..., 3): in the follower's link order (neighbours up, then the leader)
+        for j in graph.neighbours(r):
+            if j in dead or j in joining or (links is not None and not links.counts(r, j, k, stamp)):
+                continue
+            samples.append((state.est[..., j - 1, :], state.rate[..., j - 1, :]))
+        if graph.is_pinned(r) and (links is None or links.counts(r, 0, k, stamp)):
+            samples.append((lead[0][inst], lead[1][inst]))
+        if samples:
+            moved = [np.concatenate([e[..., :3] + gap * q, e[..., 3:]], axis=-1) for e, q in samples]
+            est = np.mean(moved, axis=0)
+            est[..., 2] = np.angle(np.mean([np.exp(1j * m[..., 2]) for m in moved], axis=0))
+            est0[..., r - 1, :] = est
+            rate0[..., r - 1, :] = np.mean([q for _, q in samples], axis=0)
+        else:  # (no peer heard: the scenario's estimate, no rate)
+            est0[..., r - 1, :] = scenario.initial_estimates[r - 1]
+            rate0[..., r - 1, :] = 0.0
+        gain0[..., r - 1, :] = params.apf.gain_init
+    joined, jout = law_step(LawState(est=est0, rate=rate0, gain=gain0), inputs, params)
+    for r in joining:
+        i = r - 1
+        for now, new in ((state.est, joined.est), (state.rate, joined.rate), (state.gain, joined.gain)):
+            now[..., i, :] = new[..., i, :]
+        for name in ("v", "w", "stopped"):
+            getattr(out, name)[..., i] = getattr(jout, name)[..., i]
+    return state, out
 
 
 def tick_count(duration: float, dt: float) -> int:
@@ -260,6 +332,7 @@ def simulate(
     # the run off the ideal mocap's shortcut (which keeps no time a body was last seen).
     blinds = BlindSchedule(scenario, dt) or None
     links = LinkSchedule(scenario, dt) or None
+    kills = KillSchedule(scenario, dt) or None
     ideal = mocap.ideal and blinds is None
     arena = params.arena  # (the leader's geofence here; the followers' is in the law)
     # With an ideal mocap and no latency the leader's measured pose is its true pose, and the arc
@@ -401,12 +474,29 @@ def simulate(
             if links is not None and not first and (faulted := links.at(k)) is not None:
                 inputs = dataclasses.replace(inputs, nb_weight=faulted[0],
                                              pin=F(np.broadcast_to(faulted[1], (m_inst, n)))[inst])
+            dead, joining = (kills.dead(k), kills.joining(k)) if kills is not None else ((), ())
+            if kills is not None and not first:
+                inputs = _without_killed(inputs, kills.dead(k - 1), joining, m_inst, n, inst)
             blk_est[j] = state.est
             if record:
                 blk_gain[j] = state.gain  # the gains this tick's command uses (as its estimate)
+            before = state
             state, out = law_step(state, inputs, params)
             if not leader_from_world:
                 pred = unicycle_step(held[:, 0], v_l, w_l, dt)
+            if dead or joining:
+                # a killed follower steps nothing (no command); a restarted one joins the tick
+                # from its peers' samples of it (mocap_sim.simfaults.KillSchedule)
+                for r in dead:
+                    for now, was in ((state.est, before.est), (state.rate, before.rate), (state.gain, before.gain)):
+                        now[..., r - 1, :] = was[..., r - 1, :]
+                    out.v[..., r - 1] = 0.0
+                    out.w[..., r - 1] = 0.0
+                if joining:
+                    lead = _leader_sample(held[:, 0] if leader_from_world else None, pred, v_l, w_l, k, blind,
+                                          v_ref, w_ref, dt)
+                    state, out = _join(joining, before, state, out, inputs, params, lead, links, dead, k,
+                                       scenario, inst)
 
             blk_poses[j] = world.robots
             cmd[:, 0, 0] = v_l

@@ -22,8 +22,11 @@ drop_leader_link, lossy_link, lossy_leader_link) and its mocap dropouts (blind) 
   loses a body (agents.core.law: a robot without a fresh own pose stops, the others keep the
   body where it was last seen).
 
-The other kinds (kill, restart, partition, restart_router, garbage) act only in the fleet:
-`formation sim` warns and runs without them.
+* a killed follower steps no tick until it is restarted, and a restarted one joins its tick
+  from its peers' samples of it (KillSchedule).
+
+The other kinds (partition, restart_router, garbage) act only in the fleet: `formation sim`
+warns and runs without them.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ from agents.core.loss import sample_lost
 from deploy.scenario import LEADER_LINK_KINDS, LINK_KINDS, LOSSY_KINDS
 
 LINK_FAULT_KINDS = (*LINK_KINDS, *LEADER_LINK_KINDS)
-SIM_FAULT_KINDS = (*LINK_FAULT_KINDS, "blind")  # the kinds the in-process simulator runs
+SIM_FAULT_KINDS = (*LINK_FAULT_KINDS, "blind", "kill", "restart")  # the kinds the in-process simulator runs
 BLIND_FOR_GOOD_S = 1e5  # a blind of duration 0 (deploy.faults: the BodyDropout it sends)
 _EPS_S = 1e-9  # a fault time on a tick is met on it (deploy.faults.FAULT_TIME_EPS_S)
 
@@ -89,6 +92,44 @@ class BlindSchedule:
         return out
 
 
+class KillSchedule:
+    """The followers a plan's kills stop, tick by tick, and the ticks they are restarted on.
+
+    A follower killed at tick k_s steps no tick from k_s on: the world gives it no command (v = w
+    = 0) and its neighbours have its sample of tick k_s - 1 at k_s, none after. Restarted at tick
+    k_r (a timed kill's end, or a ``restart`` of one killed for good), a new process joins the
+    tick: it takes its first estimate from the samples its peers publish of tick k_r (its links
+    that a fault leaves up; they answer k_r without it), moved back to t_k_r along their rates,
+    steps k_r with no link (it has heard no sample of the tick before), its APF gains at
+    gain_init; its neighbours have its sample of k_r at k_r + 1. (agents.follower: heard_to_join,
+    _init_from_peers.)"""
+
+    def __init__(self, scenario, dt: float) -> None:
+        self.spans: list[tuple[int, int, int, float]] = []  # (plan index, follower, k_s, k_r; inf: never)
+        open_kills: dict[int, int] = {}  # follower -> its kill for good (index in spans)
+        for index, f in enumerate(scenario.spec.faults):
+            k = _first_tick_at(f.at, dt)
+            if f.kind == "kill":
+                k_r = _first_tick_at(f.at + f.duration, dt) if f.duration > 0 else math.inf
+                self.spans.append((index, f.robot, k, k_r))
+                if f.duration <= 0:
+                    open_kills[f.robot] = len(self.spans) - 1
+            elif f.kind == "restart" and f.robot in open_kills:  # (Scenario.kill_restart_problem checked the plan)
+                i = open_kills.pop(f.robot)
+                self.spans[i] = (*self.spans[i][:3], k)
+
+    def __bool__(self) -> bool:
+        return bool(self.spans)
+
+    def dead(self, k: int) -> list[int]:
+        """The followers (ids) that do not step tick k."""
+        return [r for _, r, k_s, k_r in self.spans if k_s <= k < k_r]
+
+    def joining(self, k: int) -> list[int]:
+        """The followers (ids) restarted on tick k."""
+        return [r for _, r, _, k_r in self.spans if k_r == k]
+
+
 class LinkSchedule:
     """The adjacency and pinning of every tick of a run with a fault plan's link faults."""
 
@@ -117,6 +158,18 @@ class LinkSchedule:
     def _acts_at(self, f: _Fault, k: int) -> bool:
         # a drop's end tick too: the restored link has no sample of the tick before it
         return f.k_start <= k < f.k_end or (not f.lossy and k == f.k_end)
+
+    def counts(self, receiver: int, peer: int, k: int, stamp: float) -> bool:
+        """Whether follower ``receiver``'s link from ``peer`` (0: the leader) is up at tick k and
+        keeps its sample stamped ``stamp`` (a joining follower's first samples: those of tick k)."""
+        dropped, loss, seed = False, 0.0, 0
+        for f in self.faults:
+            if (receiver, peer) in f.directions and self._acts_at(f, k):
+                if not f.lossy:
+                    dropped = True
+                elif f.loss > loss:
+                    loss, seed = f.loss, f.index
+        return not dropped and not (loss > 0 and sample_lost(loss, seed, receiver, peer, stamp))
 
     def at(self, k: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
         """(adjacency, pinning) at tick k: a_ij = 0 (b_i = 0) where follower i's link from j (the
@@ -160,6 +213,12 @@ def fault_rows(scenario, t: npt.NDArray[np.float64], E: npt.NDArray[np.float64],
     rows = []
     n_ticks = len(t)
     spans = [(f.index, f.k_start, f.k_end) for f in LinkSchedule(scenario, dt).faults]
+    for index, _, k_start, k_end in KillSchedule(scenario, dt).spans:  # (its end: the restart's tick)
+        spans.append((index, k_start, k_end))
+    for index, f in enumerate(scenario.spec.faults):  # a restart is done once started (as the fleet reports it)
+        if f.kind == "restart":
+            k = _first_tick_at(f.at, dt)
+            spans.append((index, k, k))
     for index, _, k_start, until in BlindSchedule(scenario, dt).blinds:  # (its end: the first tick seeing it)
         k_end = math.ceil(until / dt)
         while k_end * dt < until:  # (the mocap's comparison, exact)

@@ -43,7 +43,8 @@ def in_process_warnings(scenario, dt: float | None, duration: float | None) -> l
     if kinds := fleet_only_faults(scenario):
         out.append(f"{scenario.source}: its {len(kinds)} [[faults]] of kind {', '.join(dict.fromkeys(kinds))} act "
                    "only in the distributed fleet (`formation run`); the in-process simulation runs without them "
-                   "(it runs blind and the link faults: drop_link, drop_leader_link, lossy_link, lossy_leader_link)")
+                   "(it runs kill, restart, blind and the link faults: drop_link, drop_leader_link, lossy_link, "
+                   "lossy_leader_link)")
     return out + scenario.start_warnings(dt=dt, duration=duration)
 
 

@@ -215,6 +215,37 @@ def test_formation_sim_runs_a_plans_link_faults_and_blinds_as_a_lockstep_fleet_d
     assert np.abs(ref[50:] - whole.trajectory.cmd[50:, 0]).max() > 1e-3  # the faults made another run
 
 
+@pytest.mark.parametrize("edges, plan", [
+    (TRIANGLE, [{"at": 1.0, "kind": "kill", "robot": 3, "duration": 1.0}]),
+    (None, [{"at": 1.0, "kind": "kill", "robot": 1, "duration": 0.0},  # the pinned one, back by a restart
+            {"at": 2.0, "kind": "restart", "robot": 1},
+            {"at": 0.5, "kind": "lossy_link", "link": [2, 3], "duration": 3.0, "loss": 0.5},
+            {"at": 2.5, "kind": "kill", "robot": 2, "duration": 0.5}]),
+], ids=["triangle-kill-3", "chain-kill-1-restart-kill-2"])
+def test_formation_sim_runs_a_plans_kills_and_restarts_as_a_lockstep_fleet_does(tmp_path, edges, plan):
+    """A killed follower steps no tick (no command, no sample after the one of the tick before);
+    restarted, it joins the tick from its peers' samples of it (mocap_sim.simfaults.KillSchedule):
+    `formation sim` gives the lockstep fleet's commands and poses."""
+    from deploy.scenario import parse_scenario
+    from mocap_sim.recording import run_from_recording
+    from mocap_sim.sim import simulate
+
+    text = with_faults(FORMATION, plan, edges=edges)
+    rec = tmp_path / "run.mcap"
+    res = run_plan(tmp_path, text, duration=4.0, extra=("--lockstep", "--record", str(rec)))
+    assert res["rc"] == 0, "\n".join(res["lines"][-20:])
+    run = run_from_recording(rec)
+    sim = simulate(parse_scenario(text), duration=4.0)
+    ref = sim.trajectory.cmd[:, 0]
+    assert run.cmd.shape == ref.shape
+    both = ~np.isnan(run.cmd)  # (a killed follower sends no command: none recorded, the world applies 0)
+    assert both.mean() > 0.9 and np.abs(run.cmd[both] - ref[both]).max() < 1e-6
+    assert (ref[~both] == 0.0).all()
+    d = run.poses - sim.trajectory.poses[:, 0]
+    d[..., 2] = np.angle(np.exp(1j * d[..., 2]))
+    assert np.abs(d).max() < 1e-6
+
+
 def test_a_lockstep_run_with_a_kill_and_its_restart_is_the_same_run_every_time(tmp_path):
     """`run --lockstep` with a kill and its restart: the world's hold at the restart lasts until
     the new process holds its token (it took 0.3-0.6 s to start, and the world went on after 0.2

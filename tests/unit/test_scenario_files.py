@@ -623,8 +623,8 @@ def test_an_obstacle_on_the_leaders_path_is_warned_about(tmp_path):
 def test_formation_compare_warns_as_formation_sim_does(tmp_path):
     """`formation compare` ran a start that already collides, and a fault plan it leaves out,
     without the warning lines `formation sim` gives for the same file."""
-    text = (BASE.replace("pose = [-1.5, 1.5, 1.0]", "pose = [2.0, 0.05, 1.0]")  # (a kill: the simulator runs links')
-            + '\n[[faults]]\nat = 1.0\nkind = "kill"\nrobot = 2\nduration = 1.0\n')
+    text = (BASE.replace("pose = [-1.5, 1.5, 1.0]", "pose = [2.0, 0.05, 1.0]")  # (a router restart: the simulator
+            + '\n[[faults]]\nat = 1.0\nkind = "restart_router"\nduration = 1.0\n')  # runs links, blinds, kills)
     path = tmp_path / "w.toml"
     path.write_text(text)
     warned = {}

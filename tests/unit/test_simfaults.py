@@ -81,15 +81,17 @@ def test_formation_sim_warns_of_the_faults_it_leaves_out_only(tmp_path):
     path = tmp_path / "plan.toml"
     path.write_text(with_faults(FORMATION, [{"at": 1.0, "kind": "kill", "robot": 3, "duration": 1.0},
                                             {"at": 1.0, "kind": "restart_router", "duration": 1.0},
+                                            {"at": 1.5, "kind": "garbage", "duration": 0.5},
                                             {"at": 1.0, "kind": "blind", "robot": 2, "duration": 1.0},
                                             {"at": 0.5, "kind": "drop_link", "link": [1, 2], "duration": 1.0}]))
     r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(path), "--duration", "2", "--no-figures",
                         "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     warned = [line for line in r.stderr.splitlines() if "[[faults]]" in line]
-    assert warned == [f"formation sim: warning: {path}: its 2 [[faults]] of kind kill, restart_router act only in "
+    assert warned == [f"formation sim: warning: {path}: its 2 [[faults]] of kind restart_router, garbage act only in "
                       "the distributed fleet (`formation run`); the in-process simulation runs without them (it runs "
-                      "blind and the link faults: drop_link, drop_leader_link, lossy_link, lossy_leader_link)"]
+                      "kill, restart, blind and the link faults: drop_link, drop_leader_link, lossy_link, "
+                      "lossy_leader_link)"]
     only_links = tmp_path / "links.toml"
     only_links.write_text(with_faults(FORMATION, [{"at": 0.5, "kind": "drop_link", "link": [1, 2], "duration": 1.0}]))
     r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(only_links), "--duration", "2", "--no-figures",
