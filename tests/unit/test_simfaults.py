@@ -140,3 +140,17 @@ def test_a_blind_takes_its_body_out_of_the_frames_until_its_duration_is_over_as_
     rows = fault_rows(sc, res.t, res.E[:, 0], res.min_distance[:, 0], 0.01)
     assert [(r["kind"], r["robot"], r["start_s"], r["end_s"]) for r in rows] == [("blind", 2, 1.01, 1.51),
                                                                                 ("blind", 0, 2.0, None)]
+
+
+def test_a_batch_runs_kills_and_restarts_as_single_runs_do():
+    text = with_faults(FORMATION, [{"at": 0.5, "kind": "kill", "robot": 1, "duration": 0.0},
+                                   {"at": 1.0, "kind": "restart", "robot": 1},
+                                   {"at": 1.5, "kind": "kill", "robot": 3, "duration": 0.5}])
+    sc = parse_scenario(text)
+    starts = np.stack([sc.initial_poses, sc.initial_poses + [0.0, 0.1, 0.0], sc.initial_poses - [0.1, 0.0, 0.0]])
+    batch = simulate(sc, duration=3.0, initial_poses=starts, seeds=[0, 0, 0])
+    for m in range(3):
+        one = simulate(sc, duration=3.0, initial_poses=starts[m:m + 1], seeds=[0])
+        assert np.array_equal(batch.E[:, m], one.E[:, 0]), m
+    dead = simulate(sc, duration=3.0).trajectory.cmd[:, 0]
+    assert (dead[50:100, 1] == 0).all() and (dead[150:200, 3] == 0).all() and (dead[100:150, 1] != 0).any()
