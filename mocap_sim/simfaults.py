@@ -1,9 +1,9 @@
-"""A fault plan in the in-process simulator: which links count, and which bodies the mocap
-sees, at each tick.
+"""A fault plan in the in-process simulator: which links count, which bodies the mocap sees
+and which followers step, at each tick.
 
 `formation sim` runs the link faults of a scenario's ``[[faults]]`` (drop_link,
-drop_leader_link, lossy_link, lossy_leader_link) and its mocap dropouts (blind) as a
-``formation run --lockstep`` of the fleet meets them, so the two give the same run
+drop_leader_link, lossy_link, lossy_leader_link), its mocap dropouts (blind) and its kills and
+restarts as a ``formation run --lockstep`` of the fleet meets them, so the two give the same run
 (tests/faults/test_faults.py):
 
 * a fault is met at the first tick k with t_k >= ``at`` (the world holds there while the
@@ -20,8 +20,7 @@ drop_leader_link, lossy_link, lossy_leader_link) and its mocap dropouts (blind) 
   (the mocap times the dropout from the tick it is asked at, with no rounding allowance; 0:
   for good), whatever the world's own dropouts; the robots then do what they do when the mocap
   loses a body (agents.core.law: a robot without a fresh own pose stops, the others keep the
-  body where it was last seen).
-
+  body where it was last seen);
 * a killed follower steps no tick until it is restarted, and a restarted one joins its tick
   from its peers' samples of it (KillSchedule).
 
@@ -159,27 +158,12 @@ class LinkSchedule:
         # a drop's end tick too: the restored link has no sample of the tick before it
         return f.k_start <= k < f.k_end or (not f.lossy and k == f.k_end)
 
-    def counts(self, receiver: int, peer: int, k: int, stamp: float) -> bool:
-        """Whether follower ``receiver``'s link from ``peer`` (0: the leader) is up at tick k and
-        keeps its sample stamped ``stamp`` (a joining follower's first samples: those of tick k)."""
-        dropped, loss, seed = False, 0.0, 0
-        for f in self.faults:
-            if (receiver, peer) in f.directions and self._acts_at(f, k):
-                if not f.lossy:
-                    dropped = True
-                elif f.loss > loss:
-                    loss, seed = f.loss, f.index
-        return not dropped and not (loss > 0 and sample_lost(loss, seed, receiver, peer, stamp))
-
-    def at(self, k: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
-        """(adjacency, pinning) at tick k: a_ij = 0 (b_i = 0) where follower i's link from j (the
-        leader) does not count; None when no fault acts at tick k (the graph's own)."""
-        acting = [f for f in self.faults if self._acts_at(f, k)]
-        if not acting:
-            return None
-        a, b = self.adjacency.copy(), self.pinning.copy()
-        state: dict[tuple[int, int], tuple[bool, float, int]] = {}  # direction -> (dropped, loss, seed)
-        for f in acting:  # (in plan order)
+    def _states(self, k: int) -> dict[tuple[int, int], tuple[bool, float, int]]:
+        """(receiver, peer) -> (dropped, loss, seed) of the links the faults act on at tick k."""
+        state: dict[tuple[int, int], tuple[bool, float, int]] = {}
+        for f in self.faults:  # (in plan order)
+            if not self._acts_at(f, k):
+                continue
             for d in f.directions:
                 dropped, loss, seed = state.get(d, (False, 0.0, 0))
                 if not f.lossy:
@@ -187,9 +171,27 @@ class LinkSchedule:
                 elif f.loss > loss:
                     loss, seed = f.loss, f.index
                 state[d] = (dropped, loss, seed)
+        return state
+
+    @staticmethod
+    def _lost(receiver: int, peer: int, dropped: bool, loss: float, seed: int, stamp: float) -> bool:
+        return dropped or (loss > 0 and sample_lost(loss, seed, receiver, peer, stamp))
+
+    def counts(self, receiver: int, peer: int, k: int, stamp: float) -> bool:
+        """Whether follower ``receiver``'s link from ``peer`` (0: the leader) is up at tick k and
+        keeps its sample stamped ``stamp`` (a joining follower's first samples: those of tick k)."""
+        return not self._lost(receiver, peer, *self._states(k).get((receiver, peer), (False, 0.0, 0)), stamp)
+
+    def at(self, k: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
+        """(adjacency, pinning) at tick k: a_ij = 0 (b_i = 0) where follower i's link from j (the
+        leader) does not count; None when no fault acts at tick k (the graph's own)."""
+        state = self._states(k)
+        if not state:
+            return None
+        a, b = self.adjacency.copy(), self.pinning.copy()
         stamp = (k - 1) * self.dt + self.dt  # the sample of tick k-1: stamped t_k-1 + dt
         for (receiver, peer), (dropped, loss, seed) in state.items():
-            if dropped or (loss > 0 and sample_lost(loss, seed, receiver, peer, stamp)):
+            if self._lost(receiver, peer, dropped, loss, seed, stamp):
                 if peer == 0:
                     b[receiver - 1] = 0.0
                 else:
@@ -204,7 +206,7 @@ def fleet_only_faults(scenario) -> list[str]:
 
 def fault_rows(scenario, t: npt.NDArray[np.float64], E: npt.NDArray[np.float64],
                min_dist: npt.NDArray[np.float64], dt: float) -> list[dict]:
-    """The fault report's rows (deploy.faults.report_faults) of an in-process run's link faults:
+    """The fault report's rows (deploy.faults.report_faults) of an in-process run's faults:
     each starts and ends on the ticks it is met on; ``detect_s`` is null (nothing to detect it:
     no telemetry), the recovery, max E and min distance are the fleet report's
     (deploy.faults.window_figures)."""

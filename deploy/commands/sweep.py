@@ -96,6 +96,7 @@ def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario, parse_scenario
     from mocap_sim.figures import compare_plot
     from mocap_sim.report import strict_json
+    from mocap_sim.simfaults import SIM_FAULT_KINDS
 
     combos = combinations(args)
     base = load_scenario(args.scenario)  # (read once: a pipe has nothing left for a second read)
@@ -108,9 +109,7 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{base.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     make_output_dir(out)
     keys = [_key(v[0]) for v in args.vary]
-    from mocap_sim.simfaults import BlindSchedule, LinkSchedule
-
-    faulted = any(LinkSchedule(sc, args.dt or sc.dt) or BlindSchedule(sc, args.dt or sc.dt) for sc in scenarios)
+    faulted = any(f.kind in SIM_FAULT_KINDS for sc in scenarios for f in sc.spec.faults)
     columns = BATCH if args.batch else SINGLE + (FAULTS if faulted else [])
     common = dict(dt=args.dt, duration=args.duration)
     plot = not args.batch and len(combos) <= MAX_PLOTTED
