@@ -35,8 +35,8 @@ def _warn(line: str) -> None:
 
 def in_process_warnings(scenario, dt: float | None, duration: float | None) -> list[str]:
     """The lines `formation sim` and `formation compare` warn with before they run: the faults of
-    the plan they leave out (all but the link faults), and the scenario's start warnings (once its run is checked: the leader's path
-    over ``duration``)."""
+    the plan they leave out (mocap_sim.simfaults.fleet_only_faults), and the scenario's start
+    warnings (once its run is checked: the leader's path over ``duration``)."""
     from mocap_sim.simfaults import fleet_only_faults
 
     out = []
@@ -75,7 +75,7 @@ def main(args: argparse.Namespace) -> int:
         run.metrics["overrides"] = [o.text for o in args.overrides]
     write_report(run, out, figures=not args.no_figures, warn=_warn)
     m = result.metrics()
-    if rows := fault_rows_of(result):  # the plan's link faults, as the fleet's fault report has them
+    if rows := fault_rows_of(result):  # the plan's faults it ran, as the fleet's fault report has them
         from deploy.faults import format_report
         from mocap_sim.report import strict_json
 
@@ -92,7 +92,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def fault_rows_of(result, instance: int = 0) -> list[dict]:
-    """The fault report's rows of a run's link faults (mocap_sim.simfaults.fault_rows)."""
+    """The fault report's rows of the faults a run ran (mocap_sim.simfaults.fault_rows)."""
     from mocap_sim.simfaults import fault_rows
 
     return fault_rows(result.scenario, result.t, result.E[:, instance], result.min_distance[:, instance],
