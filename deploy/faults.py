@@ -40,7 +40,7 @@ import msgspec
 import numpy as np
 
 from agents import wire
-from deploy.scenario import LEADER_LINK_KINDS, LINK_KINDS, LOSSY_KINDS
+from deploy.scenario import LEADER_LINK_KINDS, LINK_KINDS, LOSSY_KINDS, link_state
 
 log = logging.getLogger("formation.faults")
 
@@ -107,6 +107,7 @@ def detail_of(ev) -> dict:
 
 
 GARBAGE_BURST_S = 1.0  # s of garbage a fault of duration 0 sends (garbage has no undo to end it)
+BLIND_FOR_GOOD_S = 1e5  # s of mocap dropout a blind of duration 0 asks for (blind has no undo)
 # A fault time is met by a frame stamped this little before it (the mocap's holds use the same).
 FAULT_TIME_EPS_S = 1e-9
 
@@ -377,33 +378,19 @@ class FaultInjector:
                          wire.encode(wire.WorldControl(version=wire.PROTOCOL_VERSION, action=action, hold=hold)))
 
     def _directions(self, a: Action) -> list[tuple[int, int]]:
-        """The incoming links (follower, peer; peer 0 the leader) a link fault acts on: a graph
-        edge both ways, or leader links."""
-        if a.kind in LINK_KINDS:
-            return [(a.robot, a.peer), (a.peer, a.robot)]
-        if a.kind in LEADER_LINK_KINDS:
-            return [(i, wire.LEADER_ID) for i in self._leader_targets(a)]
-        return []
+        """The incoming links (follower, peer; peer 0 the leader) a link fault acts on."""
+        return self.launcher.sc.link_directions(a.kind, a.robot, a.peer)
 
     def _link_states(self, robot: int) -> dict[int, tuple[bool, float, int]]:
         """The links into follower ``robot`` that faults going on act on: peer -> (up, loss,
-        seed). A drop takes the link down whatever else goes on; of overlapping lossy faults the
-        largest loss counts (its fault's index is the seed). Called under self.lock."""
-        out: dict[int, tuple[bool, float, int]] = {}
+        seed), deploy.scenario.link_state of them. Called under self.lock."""
+        acting: dict[int, list] = {}
         for a in self.actions:
-            if not a.started or a.ended:
-                continue
-            for r, peer in self._directions(a):
-                if r != robot:
-                    continue
-                up, loss, seed = out.get(peer, (True, 0.0, 0))
-                if a.kind in LOSSY_KINDS:
-                    if a.loss > loss:
-                        loss, seed = a.loss, a.index
-                else:
-                    up = False
-                out[peer] = (up, loss, seed)
-        return out
+            if a.started and not a.ended:
+                for r, peer in self._directions(a):
+                    if r == robot:
+                        acting.setdefault(peer, []).append((a.kind, a.loss, a.index))
+        return {peer: link_state(faults) for peer, faults in acting.items()}
 
     def _send_link(self, robot: int, peer: int) -> None:
         """Tell follower ``robot`` the state the faults going on give its link from ``peer``
@@ -424,10 +411,6 @@ class FaultInjector:
         lossy = {peer: (loss, seed) for peer, (up, loss, seed) in sorted(states.items()) if up and loss > 0}
         self.launcher.restart_follower(robot, down, others, lossy)
 
-    def _leader_targets(self, a: Action) -> list[int]:
-        g = self.launcher.sc.graph
-        return [a.robot] if a.robot > 0 else [i for i in range(1, g.n_followers + 1) if g.is_pinned(i)]
-
     def _start(self, a: Action) -> None:
         L = self.launcher
         if a.kind in LINK_KINDS or a.kind in LEADER_LINK_KINDS:
@@ -439,7 +422,7 @@ class FaultInjector:
             self._restart(a.robot)
         elif a.kind == "blind":
             self.session.put(wire.ctl_mocap_key(self.fleet), wire.encode(wire.BodyDropout(
-                version=wire.PROTOCOL_VERSION, body=a.robot, duration=a.duration if a.duration > 0 else 1e5)))
+                version=wire.PROTOCOL_VERSION, body=a.robot, duration=a.duration if a.duration > 0 else BLIND_FOR_GOOD_S)))
         elif a.kind == "partition":
             L.partition(a.robot)
         elif a.kind == "restart_router":

@@ -164,6 +164,20 @@ LEADER_LINK_KINDS = ("drop_leader_link", "lossy_leader_link")  # of leader links
 LOSSY_KINDS = ("lossy_link", "lossy_leader_link")  # the faults that take a loss
 
 
+def link_state(faults) -> tuple[bool, float, int]:
+    """(up, loss, seed) of a link that the link faults ``faults`` act on, (kind, loss, index in
+    the run) in the order they were asked for: a drop takes it down whatever else goes on; of
+    lossy ones the largest loss counts (the first on a tie), its index the seed. The launcher's
+    injector and the in-process simulator (mocap_sim.simfaults) both fold them so."""
+    up, loss, seed = True, 0.0, 0
+    for kind, f_loss, index in faults:
+        if kind not in LOSSY_KINDS:
+            up = False
+        elif f_loss > loss:
+            loss, seed = f_loss, index
+    return up, loss, seed
+
+
 # The target fields a plan's fault kind takes (others are refused: a blind's stray link did nothing).
 FAULT_TARGETS = {"drop_link": ("link",), "drop_leader_link": ("robot",), "kill": ("robot",), "restart": ("robot",),
                  "blind": ("robot",), "partition": ("robot",), "restart_router": (), "garbage": (),
@@ -743,6 +757,20 @@ class Scenario:
                        + f"the leader: {'its observer dead-reckons' if one else 'their observers dead-reckon'} the "
                        + "leader meanwhile (Assumption 1 does not hold)")
         return out
+
+    def link_directions(self, kind: str, robot: int, peer: int) -> list[tuple[int, int]]:
+        """The incoming links (follower, peer; peer 0 the leader) a link fault acts on: a graph
+        edge both ways (LINK_KINDS, robot-peer), or the leader link of ``robot``, of every pinned
+        follower when ``robot`` is none (-1, 0 or None: LEADER_LINK_KINDS); [] for other kinds.
+        The launcher's injector and the in-process simulator (mocap_sim.simfaults) both use it."""
+        if kind in LINK_KINDS:
+            return [(robot, peer), (peer, robot)]
+        if kind in LEADER_LINK_KINDS:
+            g = self.graph
+            targets = [robot] if robot is not None and robot > 0 else [
+                i for i in range(1, g.n_followers + 1) if g.is_pinned(i)]
+            return [(i, 0) for i in targets]
+        return []
 
     def fault_target_problem(self, kind: str, robot: int, peer: int) -> str | None:
         """Why a fault (of the plan, or requested at run time) names a robot or link this fleet does

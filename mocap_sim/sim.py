@@ -158,20 +158,21 @@ def _without_killed(inputs: LawInputs, gone, joining, m_inst: int, n: int, inst)
     return dataclasses.replace(inputs, nb_weight=w, pin=pin)
 
 
-def _leader_sample(leader_now, pred, v_l, w_l, k: int, blind, v_ref, w_ref, dt: float):
-    """(M, 5), (M, 3): the leader state the leader publishes at tick k (valid at t_k+1) and its
-    rates, as the simulator's loop computes it after the tick (for a follower joining tick k)."""
-    if leader_now is not None:  # (the world's own step of the leader: the same unicycle_step numbers)
-        pred = unicycle_step(leader_now, v_l, w_l, dt)
+def _leader_message(pred, k: int, blind, v_ref, w_ref, vw_ref, est, rate):
+    """What the leader publishes at tick k, for tick k+1, into ``est`` (M, 5) and ``rate``
+    (M, 3), which it returns: its predicted pose ``pred`` and its reference then, or standing
+    still where it is ``blind`` (as agents.leader), and the eq. (2) rates of that state."""
     v_next, w_next = v_ref[k + 1], w_ref[k + 1]
-    if blind is not None:
-        v_next, w_next = np.where(blind, 0.0, v_next), np.where(blind, 0.0, w_next)
-    m = pred.shape[0]
-    est = np.empty((m, 5))
     est[:, :3] = pred
-    est[:, 3] = v_next
-    est[:, 4] = w_next
-    rate = np.stack([v_next * np.cos(pred[:, 2]), v_next * np.sin(pred[:, 2]), np.broadcast_to(w_next, (m,))], -1)
+    if blind is None:
+        est[:, 3:] = vw_ref[k + 1]
+    else:
+        v_next, w_next = np.where(blind, 0.0, v_next), np.where(blind, 0.0, w_next)
+        est[:, 3] = v_next
+        est[:, 4] = w_next
+    np.multiply(v_next, np.cos(pred[:, 2]), out=rate[:, 0])
+    np.multiply(v_next, np.sin(pred[:, 2]), out=rate[:, 1])
+    rate[:, 2] = w_next
     return est, rate
 
 
@@ -492,9 +493,9 @@ def simulate(
                         now[..., r - 1, :] = was[..., r - 1, :]
                     out.v[..., r - 1] = 0.0
                     out.w[..., r - 1] = 0.0
-                if joining:
-                    lead = _leader_sample(held[:, 0] if leader_from_world else None, pred, v_l, w_l, k, blind,
-                                          v_ref, w_ref, dt)
+                if joining:  # (the leader's message of this tick, which its loop writes after the world's step)
+                    lead = _leader_message(unicycle_step(held[:, 0], v_l, w_l, dt) if leader_from_world else pred,
+                                           k, blind, v_ref, w_ref, vw_ref, np.empty((m_inst, 5)), np.empty((m_inst, 3)))
                     state, out = _join(joining, before, state, out, inputs, params, lead, links, dead, k,
                                        scenario, inst)
 
@@ -510,19 +511,7 @@ def simulate(
             world.step(dt)
             if leader_from_world:
                 pred = world.robots[:, 0]
-            # What the leader publishes at tick k, for tick k+1 (eq. (2) rates of that state): its
-            # reference then, or standing still where it is blind (as agents.leader).
-            v_next, w_next = v_ref[k + 1], w_ref[k + 1]
-            leader_msg[:, :3] = pred
-            if blind is None:
-                leader_msg[:, 3:] = vw_ref[k + 1]
-            else:
-                v_next, w_next = np.where(blind, 0.0, v_next), np.where(blind, 0.0, w_next)
-                leader_msg[:, 3] = v_next
-                leader_msg[:, 4] = w_next
-            np.multiply(v_next, np.cos(pred[:, 2]), out=leader_msg_rate[:, 0])
-            np.multiply(v_next, np.sin(pred[:, 2]), out=leader_msg_rate[:, 1])
-            leader_msg_rate[:, 2] = w_next
+            _leader_message(pred, k, blind, v_ref, w_ref, vw_ref, leader_msg, leader_msg_rate)
             j += 1
             if j == blk_len:
                 flush(k + 1, j)

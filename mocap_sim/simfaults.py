@@ -37,12 +37,11 @@ import numpy as np
 import numpy.typing as npt
 
 from agents.core.loss import sample_lost
-from deploy.scenario import LEADER_LINK_KINDS, LINK_KINDS, LOSSY_KINDS
+from deploy.faults import BLIND_FOR_GOOD_S, FAULT_TIME_EPS_S
+from deploy.scenario import LEADER_LINK_KINDS, LINK_KINDS, LOSSY_KINDS, link_state
 
 LINK_FAULT_KINDS = (*LINK_KINDS, *LEADER_LINK_KINDS)
 SIM_FAULT_KINDS = (*LINK_FAULT_KINDS, "blind", "kill", "restart")  # the kinds the in-process simulator runs
-BLIND_FOR_GOOD_S = 1e5  # a blind of duration 0 (deploy.faults: the BodyDropout it sends)
-_EPS_S = 1e-9  # a fault time on a tick is met on it (deploy.faults.FAULT_TIME_EPS_S)
 
 
 @dataclass(frozen=True)
@@ -53,13 +52,17 @@ class _Fault:
     k_start: int
     k_end: float  # first tick it no longer acts on (inf: for good)
     directions: tuple[tuple[int, int], ...]  # (receiver, peer) as follower ids, 0 the leader
+    kind: str
 
 
-def _first_tick_at(t: float, dt: float) -> int:
-    """The first tick k (t_k = k dt) with t_k >= t (to rounding: _EPS_S)."""
-    k = max(0, math.ceil((t - _EPS_S) / dt) - 1)
-    while k * dt < t - _EPS_S:
+def _first_tick_at(t: float, dt: float, eps: float = FAULT_TIME_EPS_S) -> int:
+    """The first tick k (t_k = k dt) with t_k >= t - eps (a fault time on a tick is met on it,
+    as the launcher and the mocap meet it; the mocap ends a dropout with eps 0)."""
+    k = max(0, math.ceil((t - eps) / dt) - 1)
+    while k * dt < t - eps:
         k += 1
+    while k > 0 and (k - 1) * dt >= t - eps:
+        k -= 1
     return k
 
 
@@ -69,11 +72,13 @@ class BlindSchedule:
     def __init__(self, scenario, dt: float) -> None:
         self.dt = dt
         ids = scenario.body_ids
-        self.blinds = []  # (index in the plan, body row, first tick, t_start + duration)
+        self.blinds = []  # (index in the plan, body row, first tick, first tick it is seen again)
         for index, f in enumerate(scenario.spec.faults):
             if f.kind == "blind":
                 k = _first_tick_at(f.at, dt)
-                self.blinds.append((index, ids.index(f.robot), k, k * dt + (f.duration or BLIND_FOR_GOOD_S)))
+                # seen again once t_k >= t_start + duration, compared as the mocap does (no eps)
+                end = _first_tick_at(k * dt + (f.duration if f.duration > 0 else BLIND_FOR_GOOD_S), dt, eps=0.0)
+                self.blinds.append((index, ids.index(f.robot), k, end))
 
     def __bool__(self) -> bool:
         return bool(self.blinds)
@@ -81,10 +86,9 @@ class BlindSchedule:
     def seen(self, k: int, n_bodies: int) -> npt.NDArray[np.bool_] | None:
         """(B,) False for the bodies blinded at tick k (t_k = k dt, as the mocap stamps it); None
         when none is."""
-        t = k * self.dt
         out = None
-        for _, row, k_start, until in self.blinds:
-            if k >= k_start and not t >= until:  # (the mocap's own comparison: self.t >= dropout_until)
+        for _, row, k_start, k_end in self.blinds:
+            if k_start <= k < k_end:
                 if out is None:
                     out = np.ones(n_bodies, dtype=bool)
                 out[row] = False
@@ -137,19 +141,15 @@ class LinkSchedule:
         self.adjacency = graph.adjacency
         self.pinning = graph.pinning
         self.dt = dt
-        pinned = [i for i in range(1, graph.n_followers + 1) if graph.is_pinned(i)]
         self.faults: list[_Fault] = []
         for index, f in enumerate(scenario.spec.faults):
             if f.kind not in LINK_FAULT_KINDS:
                 continue
-            if f.kind in LINK_KINDS:
-                i, j = f.link
-                directions = ((i, j), (j, i))
-            else:
-                directions = tuple((i, 0) for i in ([f.robot] if f.robot is not None and f.robot > 0 else pinned))
+            robot, peer = f.link if f.kind in LINK_KINDS else (f.robot, -1)
+            directions = tuple(scenario.link_directions(f.kind, robot, peer))
             k_start = _first_tick_at(f.at, dt)
             k_end = _first_tick_at(f.at + f.duration, dt) if f.duration > 0 else math.inf
-            self.faults.append(_Fault(index, f.kind in LOSSY_KINDS, f.loss or 0.0, k_start, k_end, directions))
+            self.faults.append(_Fault(index, f.kind in LOSSY_KINDS, f.loss or 0.0, k_start, k_end, directions, f.kind))
 
     def __bool__(self) -> bool:
         return bool(self.faults)
@@ -160,18 +160,16 @@ class LinkSchedule:
 
     def _states(self, k: int) -> dict[tuple[int, int], tuple[bool, float, int]]:
         """(receiver, peer) -> (dropped, loss, seed) of the links the faults act on at tick k."""
-        state: dict[tuple[int, int], tuple[bool, float, int]] = {}
+        acting: dict[tuple[int, int], list] = {}
         for f in self.faults:  # (in plan order)
-            if not self._acts_at(f, k):
-                continue
-            for d in f.directions:
-                dropped, loss, seed = state.get(d, (False, 0.0, 0))
-                if not f.lossy:
-                    dropped = True
-                elif f.loss > loss:
-                    loss, seed = f.loss, f.index
-                state[d] = (dropped, loss, seed)
-        return state
+            if self._acts_at(f, k):
+                for d in f.directions:
+                    acting.setdefault(d, []).append((f.kind, f.loss, f.index))
+        out = {}
+        for d, faults in acting.items():
+            up, loss, seed = link_state(faults)  # (as the launcher's injector folds them)
+            out[d] = (not up, loss, seed)
+        return out
 
     @staticmethod
     def _lost(receiver: int, peer: int, dropped: bool, loss: float, seed: int, stamp: float) -> bool:
@@ -221,13 +219,8 @@ def fault_rows(scenario, t: npt.NDArray[np.float64], E: npt.NDArray[np.float64],
         if f.kind == "restart":
             k = _first_tick_at(f.at, dt)
             spans.append((index, k, k))
-    for index, _, k_start, until in BlindSchedule(scenario, dt).blinds:  # (its end: the first tick seeing it)
-        k_end = math.ceil(until / dt)
-        while k_end * dt < until:  # (the mocap's comparison, exact)
-            k_end += 1
-        while k_end > 0 and (k_end - 1) * dt >= until:
-            k_end -= 1
-        spans.append((index, k_start, k_end if until - k_start * dt < BLIND_FOR_GOOD_S else math.inf))
+    for index, _, k_start, k_end in BlindSchedule(scenario, dt).blinds:  # (its end: the first tick seeing it)
+        spans.append((index, k_start, k_end))
     for index, k_start, k_end in sorted(spans):
         spec = scenario.spec.faults[index]
         if k_start >= n_ticks:
