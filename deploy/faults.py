@@ -727,23 +727,48 @@ def format_report(rows: list[dict]) -> str:
     "running"; a time not measured (no detection, no recovery) is "-". Times have the same
     decimals down a column: 2 (10 ms, a tick of the paper's rate), 3 for the detection (a link's
     drop shows within a tick or two); one table mixed 16.8, 5.27 and 2.119."""
-
-    def cell(value, missing: str = "-", fmt: str = "") -> str:
-        return missing if value is None else format(value, fmt) if fmt else str(value)
-
     lines = ["| # | fault | target | start (s) | end (s) | detected after (s) | recovered after (s) | max E before | "
              "max E during | min distance (m) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        robot, peer = r["robot"], r["peer"]
-        if r["kind"] in LINK_KINDS:
-            target = "-".join(str(x) for x in (robot, peer) if x is not None)
-        else:
-            target = "all" if robot is None else str(robot)
-        recovered = "never back" if r.get("never_back") else cell(r["recover_s"], fmt=".2f")
-        kind = r["kind"] + (f" ({r['loss'] * 100:g} %)" if isinstance(r.get("loss"), (int, float)) else "")
-        lines.append(f"| {r['fault']} | {kind} | {target} | {r['start_s']:.2f} | "
-                     f"{cell(r['end_s'], 'running', '.2f')} | {cell(r['detect_s'], fmt='.3f')} | {recovered} | "
-                     f"{cell(r['max_E_before'], fmt='.4g')} | {cell(r['max_E'], fmt='.4g')} | "
-                     f"{cell(r['min_distance_m'], fmt='.3f')} |")
+        recovered = "never back" if r.get("never_back") else _cell(r["recover_s"], fmt=".2f")
+        lines.append(f"| {r['fault']} | {_kind(r)} | {_target(r)} | {r['start_s']:.2f} | "
+                     f"{_cell(r['end_s'], 'running', '.2f')} | {_cell(r['detect_s'], fmt='.3f')} | {recovered} | "
+                     f"{_cell(r['max_E_before'], fmt='.4g')} | {_cell(r['max_E'], fmt='.4g')} | "
+                     f"{_cell(r['min_distance_m'], fmt='.3f')} |")
     return "\n".join(lines)
+
+
+def format_batch_report(rows: list[dict]) -> str:
+    """A batch's faults (mocap_sim.simfaults.batch_fault_rows) as a markdown table: per fault,
+    how many of the instances recovered, the median and longest recovery, the median and largest
+    max E during it (with the instance), and the smallest distance (with the instance)."""
+    lines = ["| # | fault | target | start (s) | end (s) | recovered | recovered after, median / max (s) | "
+             "max E during, median / max (instance) | min distance (m) (instance) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        recovered = "running" if r["end_s"] is None else f"{r['recovered']} of {r['instances']}"
+        worst = "-" if r["max_E_max"] is None else f"{r['max_E_median']:.4g} / {r['max_E_max']:.4g} ({r['max_E_instance']})"
+        near = "-" if r["min_distance_m"] is None else f"{r['min_distance_m']:.3f} ({r['min_distance_instance']})"
+        lines.append(f"| {r['fault']} | {_kind(r)} | {_target(r)} | {r['start_s']:.2f} | "
+                     f"{_cell(r['end_s'], 'running', '.2f')} | {recovered} | "
+                     f"{_cell(r['recover_s_median'], fmt='.2f')} / {_cell(r['recover_s_max'], fmt='.2f')} | "
+                     f"{worst} | {near} |")
+    return "\n".join(lines)
+
+
+def _cell(value, missing: str = "-", fmt: str = "") -> str:
+    return missing if value is None else format(value, fmt) if fmt else str(value)
+
+
+def _target(row: dict) -> str:
+    """A report row's target: the link "i-j" (an end may be missing), or the robot ("all": every pinned follower)."""
+    robot, peer = row["robot"], row["peer"]
+    if row["kind"] in LINK_KINDS:
+        return "-".join(str(x) for x in (robot, peer) if x is not None)
+    return "all" if robot is None else str(robot)
+
+
+def _kind(row: dict) -> str:
+    """A report row's kind, with a lossy fault's loss: "lossy_link (30 %)"."""
+    return row["kind"] + (f" ({row['loss'] * 100:g} %)" if isinstance(row.get("loss"), (int, float)) else "")

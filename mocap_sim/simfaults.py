@@ -235,3 +235,40 @@ def fault_rows(scenario, t: npt.NDArray[np.float64], E: npt.NDArray[np.float64],
                      **window_figures(E, min_dist, t, start, end),
                      **({"loss": spec.loss} if spec.kind in LOSSY_KINDS else {})})
     return rows
+
+
+def fault_totals(runs: list[list[dict]]) -> dict:
+    """A sweep's figures of the faults of one or more runs (:func:`fault_rows` of each instance
+    of a batch, or of a single run): ``faults_recovered_fraction``, the share of the runs that
+    recovered from every fault (a fault still going at a run's end is not recovered from);
+    ``faults_recover_max_s``, the longest recovery in those runs (None: none did); and
+    ``faults_max_E``, the largest max E during a fault, in any run (None: no finite E)."""
+    recovered = [rows for rows in runs if all(r["recover_s"] is not None for r in rows)]
+    return {"faults_recovered_fraction": len(recovered) / len(runs) if runs else None,
+            "faults_recover_max_s": max((r["recover_s"] for rows in recovered for r in rows), default=None),
+            "faults_max_E": max((r["max_E"] for rows in runs for r in rows if r["max_E"] is not None), default=None)}
+
+
+def batch_fault_rows(runs: list[list[dict]]) -> list[dict]:
+    """Each fault of a batch over its M instances, from :func:`fault_rows` of each (the same
+    faults, on the same ticks, in every instance): how many recovered from it, the median and
+    the longest of their recoveries, the median and the largest max E during it (and in which
+    instance), and the smallest distance during it (and where). Medians are of the instances
+    that have the figure: ``recovered`` says how many recovered, and a max E that is not finite
+    (a diverged instance) counts in no median or maximum."""
+    out = []
+    for rows in zip(*runs):
+        first = rows[0]
+        recover = [r["recover_s"] for r in rows if r["recover_s"] is not None]
+        peaks = [(r["max_E"], m) for m, r in enumerate(rows) if r["max_E"] is not None]
+        closest = [(r["min_distance_m"], m) for m, r in enumerate(rows) if r["min_distance_m"] is not None]
+        worst, near = max(peaks, default=(None, None)), min(closest, default=(None, None))
+        out.append({key: first[key] for key in ("fault", "kind", "robot", "peer", "start_s", "end_s")}
+                   | ({"loss": first["loss"]} if "loss" in first else {})
+                   | {"instances": len(rows), "recovered": len(recover),
+                      "recover_s_median": round(float(np.median(recover)), 3) if recover else None,
+                      "recover_s_max": max(recover, default=None),
+                      "max_E_median": float(np.median([p for p, _ in peaks])) if peaks else None,
+                      "max_E_max": worst[0], "max_E_instance": worst[1],
+                      "min_distance_m": near[0], "min_distance_instance": near[1]})
+    return out

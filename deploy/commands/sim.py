@@ -77,9 +77,8 @@ def main(args: argparse.Namespace) -> int:
     m = result.metrics()
     if rows := fault_rows_of(result):  # the plan's faults it ran, as the fleet's fault report has them
         from deploy.faults import format_report
-        from mocap_sim.report import strict_json
 
-        (out / "faults.json").write_text(json.dumps(strict_json({"faults": rows}), indent=2, allow_nan=False) + "\n")
+        _write_faults(rows, out)
         print(format_report(rows))
     def secs(v):
         return "never (within the run)" if v is None else f"{v} s"
@@ -89,6 +88,12 @@ def main(args: argparse.Namespace) -> int:
           f"collisions {m['collisions']}, final E {m['final_E']:.3g}, {m['sim_speed']}x real time")
     print(f"report: {out}")
     return 0
+
+
+def _write_faults(rows: list[dict], out: Path) -> None:
+    from mocap_sim.report import strict_json
+
+    (out / "faults.json").write_text(json.dumps(strict_json({"faults": rows}), indent=2, allow_nan=False) + "\n")
 
 
 def fault_rows_of(result, instance: int = 0) -> list[dict]:
@@ -108,6 +113,10 @@ def _batch(scenario, args, out: Path, common: dict) -> int:
         summary["overrides"] = [o.text for o in args.overrides]
     (out / "batch.json").write_text(json.dumps(strict_json({"summary": summary, "instances": batch.per}), indent=2,
                                                allow_nan=False) + "\n")
+    if faults := summary.get("faults"):
+        from deploy.faults import format_batch_report
+
+        print(format_batch_report(faults), file=sys.stderr)
     closest = summary["closest_instance"]
     _closest_report(scenario, batch.poses[closest:closest + 1], batch.seeds[closest], closest, batch.per[closest], out,
                     args, common)
@@ -189,6 +198,16 @@ def run_batch(scenario, m: int, seed: int | None, common: dict, before_run=None,
         "wall_time_s": round(result.wall_time_s, 3),
         "follower_steps_per_s": round(m * scenario.n_followers * len(result.t) / result.wall_time_s),
     }
+    from mocap_sim.simfaults import SIM_FAULT_KINDS, batch_fault_rows, fault_totals
+
+    if any(f.kind in SIM_FAULT_KINDS for f in scenario.spec.faults):
+        # the plan's faults it ran (none if the run ends before them): each instance's fault
+        # report, and each fault over the batch
+        runs = [fault_rows_of(result, k) for k in range(m)]
+        for p, rows in zip(per, runs):
+            p["faults"] = rows
+        summary |= fault_totals(runs)
+        summary["faults"] = batch_fault_rows(runs)
     return Batch(summary, per, poses, seeds)
 
 
@@ -200,6 +219,8 @@ def _closest_report(scenario, poses, seed: int, m: int, batch_metrics: dict, out
 
     alone = simulate(scenario, initial_poses=poses, seeds=[seed], quiet=True, record=True, **common)
     m_alone = alone.metrics()
+    if "faults" in batch_metrics:
+        m_alone["faults"] = fault_rows_of(alone)
     differs = [k for k, v in batch_metrics.items() if m_alone.get(k) != v]
     if differs:  # cannot happen unless the simulator breaks its batch = single runs property
         print(f"formation sim: warning: instance {m} alone differs from the batch in {', '.join(differs)}",
@@ -207,3 +228,5 @@ def _closest_report(scenario, poses, seed: int, m: int, batch_metrics: dict, out
     run = run_from_sim(alone)  # (its metrics: alone's, and the closest pair)
     run.metrics["instance"] = m
     write_report(run, out / f"instance-{m}", figures=not args.no_figures, warn=_warn)
+    if m_alone.get("faults"):
+        _write_faults(m_alone["faults"], out / f"instance-{m}")

@@ -37,6 +37,10 @@ SINGLE = [("settle (s)", "settle_time_s"), ("observers settle (s)", "observer_se
 # a single run's with a plan of faults the simulator runs (mocap_sim.simfaults): over them, the largest
 # max E during one and the longest recovery (null: one not recovered by the end of the run)
 FAULTS = [("faults: max E", "faults_max_E"), ("faults: recovered after (s)", "faults_recover_max_s")]
+# a batch's with such a plan (mocap_sim.simfaults.fault_totals): the share of its instances that
+# recovered from every fault, the longest recovery in those, the largest max E in any
+BATCH_FAULTS = [("faults: recovered", "faults_recovered_fraction"), ("faults: max E", "faults_max_E"),
+                ("faults: recovered after, max (s)", "faults_recover_max_s")]
 BATCH = [("with collisions", "instances_with_collisions"), ("min distance (m)", "min_distance_m"),
          ("settled", "settled_fraction"), ("settle median (s)", "settle_time_s_median"),
          ("settle max (s)", "settle_time_s_max"), ("observers settled", "observers_settled_fraction"),
@@ -110,7 +114,7 @@ def main(args: argparse.Namespace) -> int:
     make_output_dir(out)
     keys = [_key(v[0]) for v in args.vary]
     faulted = any(f.kind in SIM_FAULT_KINDS for sc in scenarios for f in sc.spec.faults)
-    columns = BATCH if args.batch else SINGLE + (FAULTS if faulted else [])
+    columns = BATCH + (BATCH_FAULTS if faulted else []) if args.batch else SINGLE + (FAULTS if faulted else [])
     common = dict(dt=args.dt, duration=args.duration)
     plot = not args.batch and len(combos) <= MAX_PLOTTED
     tasks = [dict(text=base.text, source=str(args.scenario), overrides=[*args.overrides, *combo], batch=args.batch,
@@ -171,11 +175,13 @@ def run_combination(text: str, source: str, overrides: list, batch: int | None, 
 
     res = simulate(sc, seeds=[seed] if seed is not None else None, record=False, quiet=True,
                    progress=Progress(label, enabled=None if progress else False), **common)
+    from mocap_sim.simfaults import fault_totals
+
     m = res.metrics()
     rows = fault_rows_of(res)
-    m["faults_max_E"] = max((r["max_E"] for r in rows if r["max_E"] is not None), default=None)
-    recover = [r["recover_s"] for r in rows]
-    m["faults_recover_max_s"] = max(recover) if rows and None not in recover else None
+    totals = fault_totals([rows])  # (a single run recovered from every fault or not: its recovery, or null)
+    m["faults_max_E"] = totals["faults_max_E"]
+    m["faults_recover_max_s"] = totals["faults_recover_max_s"]
     return m, ((res.t, res.E[:, 0]) if curve else None)
 
 

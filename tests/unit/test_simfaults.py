@@ -154,3 +154,73 @@ def test_a_batch_runs_kills_and_restarts_as_single_runs_do():
         assert np.array_equal(batch.E[:, m], one.E[:, 0]), m
     dead = simulate(sc, duration=3.0).trajectory.cmd[:, 0]
     assert (dead[50:100, 1] == 0).all() and (dead[150:200, 3] == 0).all() and (dead[100:150, 1] != 0).any()
+
+
+def test_fault_totals_count_a_run_recovered_only_from_every_fault():
+    from mocap_sim.simfaults import fault_totals
+
+    def row(recover, max_e):
+        return {"recover_s": recover, "max_E": max_e}
+
+    runs = [[row(1.0, 2.0), row(3.0, 5.0)], [row(None, 9.0), row(0.5, None)], [row(2.5, 1.0)]]
+    assert fault_totals(runs) == {"faults_recovered_fraction": 2 / 3, "faults_recover_max_s": 3.0, "faults_max_E": 9.0}
+    assert fault_totals([[row(None, 1.0)]]) == {"faults_recovered_fraction": 0.0, "faults_recover_max_s": None,
+                                                "faults_max_E": 1.0}
+    assert fault_totals([[]]) == {"faults_recovered_fraction": 1.0, "faults_recover_max_s": None, "faults_max_E": None}
+
+
+def test_a_batch_reports_each_instances_faults_as_its_run_alone_and_each_fault_over_the_batch(tmp_path):
+    """`formation sim --batch` with a plan: batch.json holds every instance's fault report (that of
+    the instance run alone) and each fault summed up over the batch, printed as a table; the
+    closest call's own report has its faults.json; a batch sweep gets the totals."""
+    import json
+
+    from deploy.commands.sim import batch_starts, fault_rows_of
+    from deploy.faults import format_batch_report
+    from tests.faults.helpers import AVOIDANCE
+
+    path = tmp_path / "plan.toml"
+    path.write_text(with_faults(AVOIDANCE, [{"at": 3.0, "kind": "drop_link", "link": [2, 3], "duration": 2.0},
+                                            {"at": 6.0, "kind": "kill", "robot": 3, "duration": 1.0},
+                                            {"at": 11.0, "kind": "lossy_leader_link", "duration": 0.0, "loss": 0.5}]))
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(path), "--batch", "3", "--duration", "12",
+                        "--no-figures", "--out", str(tmp_path / "b")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "differs" not in r.stderr
+    data = json.loads((tmp_path / "b" / "batch.json").read_text())
+    summary, per = data["summary"], data["instances"]
+    sc = parse_scenario(path.read_text(), str(path))
+    _, poses, seeds = batch_starts(sc, 3, None)
+    runs = []
+    for m in range(3):
+        alone = fault_rows_of(simulate(sc, duration=12.0, initial_poses=poses[m:m + 1], seeds=[seeds[m]]))
+        assert per[m]["faults"] == alone, m
+        runs.append(alone)
+    faults = summary["faults"]
+    assert [(f["fault"], f["kind"], f["start_s"], f["end_s"], f["instances"]) for f in faults] == [
+        (0, "drop_link", 3.0, 5.0, 3), (1, "kill", 6.0, 7.0, 3), (2, "lossy_leader_link", 11.0, None, 3)]
+    for f, rows in zip(faults, zip(*runs)):
+        recover = [x["recover_s"] for x in rows if x["recover_s"] is not None]
+        peaks = [x["max_E"] for x in rows]
+        assert f["recovered"] == len(recover) and f["recover_s_max"] == max(recover, default=None)
+        assert f["max_E_max"] == max(peaks) == peaks[f["max_E_instance"]]
+        assert f["max_E_median"] == float(np.median(peaks))
+        assert f["min_distance_m"] == min(x["min_distance_m"] for x in rows)
+    assert faults[2]["recovered"] == 0 and faults[2]["loss"] == 0.5  # (still going at the end)
+    assert summary["faults_recovered_fraction"] == 0.0 and summary["faults_recover_max_s"] is None
+    assert summary["faults_max_E"] == max(f["max_E_max"] for f in faults)
+    assert format_batch_report(faults) in r.stderr
+    assert "| 2 | lossy_leader_link (50 %) | all | 11.00 | running | running | - / - |" in r.stderr
+    closest = summary["closest_instance"]
+    assert json.loads((tmp_path / "b" / f"instance-{closest}" / "faults.json").read_text())["faults"] == runs[closest]
+
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "sweep", str(path), "--vary", "faults.2.at=11.0,20.0",
+                        "--batch", "3", "--duration", "12", "--out", str(tmp_path / "s")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    rows = json.loads((tmp_path / "s" / "sweep.json").read_text())["rows"]
+    assert rows[0]["metrics"]["faults_max_E"] == summary["faults_max_E"]
+    assert rows[0]["metrics"]["faults_recovered_fraction"] == 0.0
+    # the lossy fault after the run's end: every instance recovered from the other two
+    assert rows[1]["metrics"]["faults_recovered_fraction"] == 1.0
+    assert rows[1]["metrics"]["faults_recover_max_s"] == max(x["recover_s"] for alone in runs for x in alone[:2])
