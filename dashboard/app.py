@@ -6,7 +6,7 @@ memory) and to the fleet's liveliness tokens. A render thread wakes at most 20 t
 drains the ring keeping only the latest sample of each key, decodes those, feeds the scene model
 (:mod:`dashboard.model`) and draws it (:mod:`dashboard.render`) in one ``server.atomic()`` update.
 Zenoh callbacks never touch viser. The panel's controls publish operator messages on the fleet's
-``ctl`` keys: pause/resume/reset the world, drop/restore links, formation presets.
+``ctl`` keys: pause/resume/reset the world, drop/restore links or make them lossy, formation presets.
 
 A router that cannot be reached is shown in the page and the log, and retried every second;
 once connected, zenoh itself reconnects after a router restart. Every browser tab is its own
@@ -55,6 +55,8 @@ RENDER_HZ = 20.0  # scene updates per second, at most
 DETAILS_PERIOD_S = 0.25  # tables, link states and link list: 4 Hz
 TRAILS_PERIOD_S = 0.1  # trails: 10 Hz (the largest message)
 PRESENCE_GRACE_S = 0.5  # s a token gone still counts, in case its router is what went
+LOSSY_DEFAULT = 0.5  # the Loss field's first value
+LOSSY_SEED = 0  # SetLink.seed of a link made lossy from the panel (agents.core.loss.sample_lost)
 LINK_REPORT_S = 2.0  # s a link dropped from the panel counts as dropped before telemetry says so
 STOPPED_NOTICE_S = 0.2  # s the stopping dashboard leaves viser to send its tabs the "stopped" notice
 DEFERRED_STREAMS = ("/telemetry", "/cmd")  # decoded at the tables' rate, not every update
@@ -408,7 +410,7 @@ class Dashboard:
 
 
 class LiveControls:
-    """Pause/resume/reset the world, drop/restore links, formation presets."""
+    """Pause/resume/reset the world, drop/restore links or make them lossy, formation presets."""
 
     def __init__(self, dash: Dashboard) -> None:
         self.dash = dash
@@ -420,6 +422,10 @@ class LiveControls:
             self.link = gui.add_dropdown("Link", ("-",), hint="a graph link; 0 is the leader (pinned followers)")
             self.drop = gui.add_button("Drop link")
             self.restore = gui.add_button("Restore link")
+            self.loss = gui.add_number("Loss", LOSSY_DEFAULT, min=0.05, max=1.0, step=0.05,
+                                       hint="the fraction of the link's samples that Make link lossy loses, "
+                                            "both ways (Restore link ends it)")
+            self.lossy = gui.add_button("Make link lossy")
             self.preset = gui.add_dropdown("Formation", PRESETS, initial_value=PRESETS[0])
             self.apply = gui.add_button("Apply formation")
             self.action = gui.add_text("Last action", "-", disabled=True)
@@ -428,6 +434,7 @@ class LiveControls:
         self.reset.on_click(lambda _ev: self._world("reset"))
         self.drop.on_click(lambda _ev: self._link(False))
         self.restore.on_click(lambda _ev: self._link(True))
+        self.lossy.on_click(lambda _ev: self._link(True, lossy=True))
         self.apply.on_click(lambda _ev: self._formation())
         self.keeper = FormationKeeper()
         self.keeper_name = ""
@@ -483,20 +490,34 @@ class LiveControls:
                 what += f" (still dropped: {', '.join(dropped)}; restore with Restore link)"
         self._send(what, [(wire.ctl_mocap_key(self.dash.fleet), msg)])
 
-    def _link(self, up: bool) -> None:
+    def _link(self, up: bool, lossy: bool = False) -> None:
+        """Drop, restore (up, nothing lost) or make lossy (up, losing the Loss field's fraction
+        of the samples) the selected link, at both ends of a follower-follower link, as
+        `formation fault drop_link / restore_link / lossy_link` would."""
         try:
             a, b = parse_edge_label(self.link.value)
         except ValueError as exc:
             self._say(str(exc))
             return
+        loss = 0.0
+        if lossy:
+            loss = float(self.loss.value)
+            if not 0.0 < loss <= 1.0:  # (the field's bounds hold in the page; a value set otherwise)
+                self._say(f"no link made lossy: the loss must be in (0, 1], got {loss:g}")
+                return
         fleet = self.dash.fleet
         v = wire.PROTOCOL_VERSION
-        messages: list[tuple[str, wire.Message]] = [(wire.ctl_robot_key(fleet, b), wire.SetLink(version=v, peer=a, up=up))]
+
+        def set_link(peer: int) -> wire.SetLink:
+            return wire.SetLink(version=v, peer=peer, up=up, loss=loss, seed=LOSSY_SEED)
+
+        messages: list[tuple[str, wire.Message]] = [(wire.ctl_robot_key(fleet, b), set_link(a))]
         if a != wire.LEADER_ID:  # a follower-follower link has two ends
-            messages.insert(0, (wire.ctl_robot_key(fleet, a), wire.SetLink(version=v, peer=b, up=up)))
+            messages.insert(0, (wire.ctl_robot_key(fleet, a), set_link(b)))
         label = edge_label(a, b)
+        what = f"link {label} lossy ({loss * 100:g} %)" if lossy else f"link {label} {'restored' if up else 'dropped'}"
         with self.dash.lock:
-            if self._send(f"link {label} {'restored' if up else 'dropped'}", messages):
+            if self._send(what, messages):
                 if up:
                     self.dropped.pop(label, None)
                 else:

@@ -104,7 +104,7 @@ class Fleet:
 
 
 class Watcher:
-    """The test's own zenoh client: follower 1's telemetry and the control messages to 1 and 2."""
+    """The test's own zenoh client: the followers' telemetry and the control messages to them."""
 
     def __init__(self, session) -> None:
         self.lock = threading.Lock()
@@ -112,9 +112,9 @@ class Watcher:
         self.ctl: list[tuple[int, object]] = []
         self._tel_inbox = wire.Inbox(wire.Telemetry, _log(), check_seq=False)
         self._ctl_inbox = wire.Inbox(wire.RobotControl, _log(), check_seq=False)
-        self.subs = [session.declare_subscriber(wire.telemetry_key(FLEET, i), self._on_tel) for i in (1, 2)]
+        self.subs = [session.declare_subscriber(wire.telemetry_key(FLEET, i), self._on_tel) for i in (1, 2, 3)]
         self.subs += [session.declare_subscriber(wire.ctl_robot_key(FLEET, i), lambda s, i=i: self._on_ctl(i, s))
-                      for i in (1, 2)]
+                      for i in (1, 2, 3)]
 
     def _on_tel(self, sample) -> None:
         msg = self._tel_inbox.accept(str(sample.key_expr), sample.payload.to_bytes())
@@ -326,6 +326,38 @@ def test_dropping_link_1_2_shows_in_the_page_and_in_follower_1_telemetry(page, w
 
     click(page, "Restore link")
     wait_until(lambda: watcher.link_state(1, 2) == "fresh", UI_S, "follower 1's telemetry: link from 2 fresh again")
+    expect(row.get_by_role("cell", name="fresh", exact=True)).to_have_count(1, timeout=UI_S * 1000)
+
+
+def test_making_link_2_3_lossy_shows_in_the_page_and_in_both_ends_telemetry(page, watcher):
+    """Loss 0.3, Make link lossy: both ends get SetLink with the loss and report the link
+    "lossy" (up, losing samples on purpose), the link table too; Restore link ends it."""
+    from playwright.sync_api import expect
+
+    row = link_row(page, "2-3")
+    wait_until(lambda: watcher.link_state(2, 3) == "fresh", UI_S, "follower 2 to report link 2-3 fresh")
+    page.get_by_label("Link", exact=True).click()
+    page.get_by_role("option", name="2-3", exact=True).click()
+    expect(page.get_by_label("Link", exact=True)).to_have_value("2-3")
+    loss = gui_input(page, "Loss")
+    loss.fill("0.3")
+    loss.press("Tab")
+    click(page, "Make link lossy")
+    def sent():
+        with watcher.lock:
+            return list(watcher.ctl)
+
+    lossy = [(2, wire.SetLink(version=wire.PROTOCOL_VERSION, peer=3, up=True, loss=0.3, seed=0)),
+             (3, wire.SetLink(version=wire.PROTOCOL_VERSION, peer=2, up=True, loss=0.3, seed=0))]
+    wait_until(lambda: all(m in sent() for m in lossy), UI_S, f"SetLink with loss 0.3 to both ends of 2-3 (sent: {sent()})")
+    wait_until(lambda: watcher.link_state(2, 3) == watcher.link_state(3, 2) == "lossy", UI_S,
+               "followers 2 and 3 to report link 2-3 lossy")
+    expect(row.get_by_role("cell", name="lossy", exact=True)).to_have_count(1, timeout=UI_S * 1000)
+    expect(gui_input(page, "Last action")).to_have_value("link 2-3 lossy (30 %)", timeout=UI_S * 1000)
+
+    click(page, "Restore link")
+    wait_until(lambda: watcher.link_state(2, 3) == watcher.link_state(3, 2) == "fresh", UI_S,
+               "followers 2 and 3 to report link 2-3 fresh again")
     expect(row.get_by_role("cell", name="fresh", exact=True)).to_have_count(1, timeout=UI_S * 1000)
 
 

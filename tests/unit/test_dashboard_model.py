@@ -1157,3 +1157,39 @@ def test_a_bad_sample_after_a_good_one_does_not_hide_it_from_the_dashboard(forma
         assert dash.decoder.rejected == 5  # the garbage after each key's good sample
     finally:
         dash.close()
+
+
+def test_make_link_lossy_sends_the_loss_to_both_ends_and_restore_ends_it(formation_sc, monkeypatch):
+    """Make link lossy: SetLink up with the Loss field's fraction to both ends of a follower
+    link (one end of a leader link), as `formation fault lossy_link` has the follower do; it
+    undoes a drop of the panel's, and Restore link ends it (nothing lost)."""
+    from dashboard import app
+
+    dash = app.Dashboard(port=0, scenario=formation_sc)
+    try:
+        sent = []
+        monkeypatch.setattr(dash, "publish", lambda key, msg: sent.append((key, msg)) or True)
+        controls, fleet = dash.controls, dash.fleet
+        controls.set_links(("0-1", "1-2", "2-3"))
+        controls.link.value = "1-2"
+        controls._link(False)
+        assert "1-2" in controls.dropped
+        sent.clear()
+        controls.loss.value = 0.3
+        controls._link(True, lossy=True)
+        assert sent == [(wire.ctl_robot_key(fleet, 1), wire.SetLink(version=V, peer=2, up=True, loss=0.3, seed=0)),
+                        (wire.ctl_robot_key(fleet, 2), wire.SetLink(version=V, peer=1, up=True, loss=0.3, seed=0))]
+        assert controls.action.value == "link 1-2 lossy (30 %)" and not controls.dropped
+        sent.clear()
+        controls.link.value = "0-1"
+        controls._link(True, lossy=True)
+        assert sent == [(wire.ctl_robot_key(fleet, 1), wire.SetLink(version=V, peer=0, up=True, loss=0.3, seed=0))]
+        sent.clear()
+        controls._link(True)
+        assert [m.loss for _k, m in sent] == [0.0] and controls.action.value == "link 0-1 restored"
+        sent.clear()
+        controls.loss.value = 0.0  # (not in the field's bounds: the page cannot give it)
+        controls._link(True, lossy=True)
+        assert sent == [] and controls.action.value == "no link made lossy: the loss must be in (0, 1], got 0"
+    finally:
+        dash.close()
