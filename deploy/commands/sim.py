@@ -211,6 +211,17 @@ def run_batch(scenario, m: int, seed: int | None, common: dict, before_run=None,
     return Batch(summary, per, poses, seeds)
 
 
+def _same_value(a, b) -> bool:
+    """a == b, with NaN equal to NaN (a diverged run's E and peaks are NaN in the batch and alone)."""
+    if isinstance(a, float) and isinstance(b, float) and a != a and b != b:
+        return True
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same_value(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same_value(x, y) for x, y in zip(a, b))
+    return a == b
+
+
 def _closest_report(scenario, poses, seed: int, m: int, batch_metrics: dict, out: Path, args, common: dict) -> None:
     """The full report (metrics.json, timeseries.csv, figures) of the batch's closest call, in
     ``out/instance-<m>``: instance m run again alone (a batch gives the numbers of single runs)."""
@@ -221,7 +232,7 @@ def _closest_report(scenario, poses, seed: int, m: int, batch_metrics: dict, out
     m_alone = alone.metrics()
     if "faults" in batch_metrics:
         m_alone["faults"] = fault_rows_of(alone)
-    differs = [k for k, v in batch_metrics.items() if m_alone.get(k) != v]
+    differs = [k for k, v in batch_metrics.items() if not _same_value(m_alone.get(k), v)]
     if differs:  # cannot happen unless the simulator breaks its batch = single runs property
         print(f"formation sim: warning: instance {m} alone differs from the batch in {', '.join(differs)}",
               file=sys.stderr)

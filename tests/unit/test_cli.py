@@ -41,6 +41,23 @@ def test_a_batch_from_the_command_line_writes_strict_json(tmp_path):
     assert "differs" not in r.stderr
 
 
+def test_a_diverged_batch_is_not_said_to_differ_from_its_closest_call_run_alone(tmp_path):
+    """A diverged instance has NaN for its final E and peaks, in the batch and alone: the check
+    that they agree said "instance 0 alone differs from the batch in final_E, E_at, ..." (NaN is
+    not equal to NaN)."""
+    import json
+
+    out = tmp_path / "batch"
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", "deploy/scenarios/paper-avoidance.toml", "--batch", "2",
+                        "--duration", "5", "--no-figures", "--set", "observer.gamma=[400,400,400]",
+                        "--set", "observer.rate_relaxation=1.0", "--out", str(out)],
+                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    data = json.loads((out / "batch.json").read_text())
+    assert all(p["final_E"] is None for p in data["instances"])  # (diverged: NaN, written as null)
+    assert "differs" not in r.stderr, r.stderr
+
+
 def test_a_plan_with_a_partition_needs_netns_and_says_so_before_starting(tmp_path):
     text = (ROOT / "deploy" / "scenarios" / "paper-formation.toml").read_text()
     path = tmp_path / "partition.toml"
