@@ -31,11 +31,12 @@ def _fmt(value, spec: str = ".2f") -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    from deploy.commands.sim import in_process_warnings
+    from deploy.commands.sim import fault_rows_of, in_process_warnings
     from deploy.progress import Progress
     from deploy.scenario import load_scenario
     from mocap_sim.figures import compare_plot
     from mocap_sim.sim import simulate
+    from mocap_sim.simfaults import SIM_FAULT_KINDS, fault_totals
 
     scenario = load_scenario(args.scenario, args.overrides)
     scenario.check_run(args.duration or scenario.spec.duration_s, scenario.dt)  # before anything is made
@@ -43,8 +44,12 @@ def main(args: argparse.Namespace) -> int:
         print(f"formation compare: warning: {line}", file=sys.stderr)
     out = Path(args.out) if args.out else Path("runs") / f"compare-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     make_output_dir(out)
-    rows = ["| controller | APF gain | settle time (s) | min distance (m) | collisions | max abs v (m/s) | max abs w (rad/s) | final E |",
-            "|---|---|---|---|---|---|---|---|"]
+    # with a plan of faults the simulator runs: over them, the largest max E during one and the
+    # longest recovery (as a sweep's columns; "not by the end": one not recovered from by then)
+    faulted = any(f.kind in SIM_FAULT_KINDS for f in scenario.spec.faults)
+    rows = ["| controller | APF gain | settle time (s) | min distance (m) | collisions | max abs v (m/s) | max abs w (rad/s) | final E |"
+            + (" faults: max E | faults: recovered after (s) |" if faulted else ""),
+            "|---|---|---|---|---|---|---|---|" + ("---|---|" if faulted else "")]
     e_ctl: dict = {}
     e_gain: dict = {}
     for controller, gain in RUNS:
@@ -52,8 +57,14 @@ def main(args: argparse.Namespace) -> int:
                        progress=Progress(f"{controller}/{gain}"))
         m = res.metrics()
         apf = gain if controller == "proposed" else "no APF"
-        rows.append(f"| {controller} | {apf} | {_fmt(m['settle_time_s'])} | {m['min_distance_m']:.3f} | "
-                    f"{m['collisions']} | {m['max_abs_v']:.2f} | {m['max_abs_w']:.2f} | {m['final_E']:.3g} |")
+        row = (f"| {controller} | {apf} | {_fmt(m['settle_time_s'])} | {m['min_distance_m']:.3f} | "
+               f"{m['collisions']} | {m['max_abs_v']:.2f} | {m['max_abs_w']:.2f} | {m['final_E']:.3g} |")
+        if faulted:
+            totals = fault_totals([fault_rows_of(res)])
+            recover = totals["faults_recover_max_s"]
+            row += (f" {'-' if totals['faults_max_E'] is None else format(totals['faults_max_E'], '.4g')} | "
+                    f"{'not by the end' if recover is None else format(recover, '.2f')} |")
+        rows.append(row)
         if controller == "proposed":
             e_gain[f"{gain} gain"] = (res.t, res.E[:, 0])
         if gain == "dynamic" or controller != "proposed":

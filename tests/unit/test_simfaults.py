@@ -224,3 +224,25 @@ def test_a_batch_reports_each_instances_faults_as_its_run_alone_and_each_fault_o
     # the lossy fault after the run's end: every instance recovered from the other two
     assert rows[1]["metrics"]["faults_recovered_fraction"] == 1.0
     assert rows[1]["metrics"]["faults_recover_max_s"] == max(x["recover_s"] for alone in runs for x in alone[:2])
+
+
+def test_formation_compare_gets_each_controllers_fault_figures(tmp_path):
+    """compare.md with a plan the simulator runs: the largest max E during a fault and the longest
+    recovery of each controller's run (mocap_sim.simfaults.fault_totals of its fault rows)."""
+    from deploy.commands.sim import fault_rows_of
+    from mocap_sim.simfaults import fault_totals
+
+    path = tmp_path / "plan.toml"
+    path.write_text(with_faults(FORMATION, [{"at": 2.0, "kind": "drop_leader_link", "duration": 1.0},
+                                            {"at": 4.5, "kind": "kill", "robot": 2, "duration": 0.0}]))
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "compare", str(path), "--duration", "5",
+                        "--out", str(tmp_path / "c")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    lines = (tmp_path / "c" / "compare.md").read_text().splitlines()
+    assert lines[2].endswith("| faults: max E | faults: recovered after (s) |")
+    sc = parse_scenario(path.read_text(), str(path))
+    for controller, gain in (("proposed", "dynamic"), ("jiang", "static")):
+        totals = fault_totals([fault_rows_of(simulate(sc, controller=controller, gain=gain, duration=5.0))])
+        assert totals["faults_recover_max_s"] is None  # (the kill, for good)
+        row = next(x for x in lines if x.startswith(f"| {controller} | {'dynamic' if gain == 'dynamic' else 'no APF'} |"))
+        assert row.endswith(f"| {totals['faults_max_E']:.4g} | not by the end |"), row
