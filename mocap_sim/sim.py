@@ -26,6 +26,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from agents.core.angles import sincos
 import numpy.typing as npt
 
 from agents.core.errors import ParameterError
@@ -170,8 +172,9 @@ def _leader_message(pred, k: int, blind, v_ref, w_ref, vw_ref, est, rate):
         v_next, w_next = np.where(blind, 0.0, v_next), np.where(blind, 0.0, w_next)
         est[:, 3] = v_next
         est[:, 4] = w_next
-    np.multiply(v_next, np.cos(pred[:, 2]), out=rate[:, 0])
-    np.multiply(v_next, np.sin(pred[:, 2]), out=rate[:, 1])
+    sin, cos = sincos(pred[:, 2])
+    np.multiply(v_next, cos, out=rate[:, 0])
+    np.multiply(v_next, sin, out=rate[:, 1])
     rate[:, 2] = w_next
     return est, rate
 

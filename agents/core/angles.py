@@ -1,4 +1,10 @@
-"""Angle wrapping. Every heading and every heading difference in the project goes through here."""
+"""Angle wrapping, and the sine and cosine of an angle together.
+
+Every heading and every heading difference in the project is wrapped here. Where the law, the
+world or the leader needs both the sine and the cosine of one angle (the arcs of eq. (2), the
+rotation of eq. (16), the leader's rates, Kanayama's law, a dead-reckoned estimate), it takes them
+from :func:`sincos`.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +16,7 @@ TWO_PI = 2.0 * np.pi
 # 0-d float64 operands (see agents.core._np).
 _PI = np.array(np.pi)
 _TWO_PI = np.array(TWO_PI)
+_ONE, _HALF, _TWO = np.array(1.0), np.array(0.5), np.array(2.0)
 # From this many elements on, wrap without np.mod (see _finish); below, fewer numpy calls win.
 _SHIFT_MIN_SIZE = 128
 
@@ -58,3 +65,35 @@ def _finish(a: np.ndarray) -> np.ndarray:
     else:
         np.mod(a, _TWO_PI, out=a)
     return np.subtract(_PI, a, out=a)
+
+
+def sincos(theta: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """(sin theta, cos theta), elementwise, from one tangent of the half angle: with
+    t = tan(theta / 2), sin theta = 2 t / (1 + t^2) and cos theta = 2 / (1 + t^2) - 1.
+
+    Why: numpy (2.4) evaluates a float64 sin or cos with scalar libm, about 8 ns an element
+    each, and a float64 tan with SIMD on a CPU with AVX-512, about 1 ns (`python -m timeit` on
+    3000 elements: 25 and 3.2 us); on a CPU without it, one scalar tan still replaces two
+    calls. The arithmetic around it is five more numpy calls, which a big batch does not feel and
+    a 3-robot fleet, whose tick is call overhead, does (README, Benchmarks, measures both). A
+    lone sine or cosine stays np.sin / np.cos.
+
+    Accuracy: within 3.4e-16 of np.sin / np.cos (absolute) for any finite angle (measured on
+    10^7 random points in each of [-pi, pi], [-1e6, 1e6] and [-1e-6, 1e-6]); the sine keeps its
+    relative accuracy near its zeros (a few ulp), the cosine near +-pi/2 is accurate to 2.2e-16
+    absolute only. sin(+-0) = +-0 and cos(0) = 1 exactly; nan and +-inf give nan. The result
+    does not depend on the array's shape, memory layout or length (tests/unit/test_angles.py),
+    which a batch needs to give the numbers of its runs alone.
+
+    Returns:
+        (sin, cos), float64 arrays of ``theta``'s shape, laid out like it (0-d for a scalar).
+    """
+    x = np.asarray(theta, dtype=np.float64)
+    t = np.multiply(x, _HALF, out=np.empty_like(x))
+    np.tan(t, out=t)
+    r = np.multiply(t, t, out=np.empty_like(t))
+    r += _ONE
+    np.divide(_TWO, r, out=r)  # 2 / (1 + t^2) = 1 + cos
+    t *= r  # sin
+    r -= _ONE  # cos
+    return t, r

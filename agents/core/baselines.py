@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from agents.core.angles import sincos
+
 Array = npt.NDArray[np.float64]
 
 
@@ -22,7 +24,8 @@ def kanayama(
     x_e: Array, y_e: Array, th_e: Array, v_r: Array, w_r: Array, kx: float, ky: float, kth: float
 ) -> tuple[Array, Array]:
     """Kanayama et al. (1990): v = v_r cos th_E + Kx x_E, w = w_r + v_r (Ky y_E + Kth sin th_E)."""
-    return v_r * np.cos(th_e) + kx * x_e, w_r + v_r * (ky * y_e + kth * np.sin(th_e))
+    sin, cos = sincos(th_e)
+    return v_r * cos + kx * x_e, w_r + v_r * (ky * y_e + kth * sin)
 
 
 def jiang(

@@ -11,7 +11,7 @@ from functools import cached_property
 import numpy as np
 import numpy.typing as npt
 
-from agents.core.angles import wrap
+from agents.core.angles import sincos, wrap
 from agents.core.baselines import jiang, kanayama
 from agents.core.errors import ParameterError
 
@@ -101,7 +101,7 @@ def tracking_error(
 
 def body_errors(e_world: Array, theta_i: Array, theta_hat: Array) -> tuple[Array, Array, Array]:
     """Eq. (16): rotate E_i into robot i's frame; theta_E = wrap(theta_hat_L - theta_i) (15c)."""
-    c, s = np.cos(theta_i), np.sin(theta_i)
+    s, c = sincos(theta_i)
     ex, ey = e_world[..., 0], e_world[..., 1]
     # -s ex + c ey, written as c ey - s ex (the same float result, one operation fewer)
     return c * ex + s * ey, c * ey - s * ex, wrap(theta_hat - theta_i)

@@ -54,7 +54,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agents.core._np import ONE, ZERO, einsum
-from agents.core.angles import wrap_
+from agents.core.angles import sincos, wrap_
 from agents.core.errors import ParameterError
 
 # Column layout of an estimate vector (also used on the wire and in recordings).
@@ -239,7 +239,7 @@ def _turned(rate: Array, dt: float) -> Array:
     the tangent, 0.23 m (tests/unit/test_observer.py). A zero rate (tick 0, nothing heard yet)
     stays zero."""
     turn = rate[..., TH] * dt
-    cos, sin = np.cos(turn), np.sin(turn)
+    sin, cos = sincos(turn)
     out = np.empty_like(rate)
     out[..., X] = cos * rate[..., X] - sin * rate[..., Y]
     out[..., Y] = sin * rate[..., X] + cos * rate[..., Y]
@@ -267,4 +267,5 @@ def _like(like: Array, ufunc: np.ufunc, a: Array, b: Array) -> Array:
 def leader_rates(leader: Array) -> Array:
     """[dx_L, dy_L, dtheta_L] of a leader state [x, y, theta, v, w] through eq. (2); (..., 3)."""
     theta, v, w = leader[..., TH], leader[..., V], leader[..., W]
-    return np.stack([v * np.cos(theta), v * np.sin(theta), w], axis=-1)
+    sin, cos = sincos(theta)
+    return np.stack([v * cos, v * sin, w], axis=-1)

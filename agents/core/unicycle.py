@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from agents.core.angles import wrap_
+from agents.core.angles import sincos, wrap_
 
 Array = npt.NDArray[np.float64]
 
@@ -35,9 +35,10 @@ def unicycle_step(pose: Array, v: Array, w: Array, dt: float) -> Array:
     mid = pose[..., 2] + half
     shape = np.shape(chord) + (3,)
     out = np.empty_like(pose, dtype=np.float64) if pose.shape == shape else np.empty(np.broadcast_shapes(pose.shape, shape))
-    np.multiply(chord, np.cos(mid), out=out[..., 0])
+    sin_mid, cos_mid = sincos(mid)
+    np.multiply(chord, cos_mid, out=out[..., 0])
     out[..., 0] += pose[..., 0]
-    np.multiply(chord, np.sin(mid), out=out[..., 1])
+    np.multiply(chord, sin_mid, out=out[..., 1])
     out[..., 1] += pose[..., 1]
     np.add(mid, half, out=out[..., 2])
     wrap_(out[..., 2])

@@ -1,0 +1,51 @@
+"""agents.core.angles.sincos: the sine and cosine from one tangent of the half angle."""
+
+import numpy as np
+import pytest
+
+from agents.core.angles import sincos
+
+
+@pytest.mark.parametrize("scale", [1e-6, np.pi, 4 * np.pi, 1e6])
+def test_sincos_is_within_3_4e_16_of_np_sin_and_cos(rng, scale):
+    x = rng.uniform(-scale, scale, 200_000)
+    s, c = sincos(x)
+    assert np.abs(s - np.sin(x)).max() <= 3.4e-16
+    assert np.abs(c - np.cos(x)).max() <= 3.4e-16
+    near_zero = np.abs(np.sin(x)) < 1e-3  # the sine keeps its relative accuracy there
+    if near_zero.any():
+        assert (np.abs(s - np.sin(x))[near_zero] <= 4 * np.spacing(np.abs(np.sin(x)))[near_zero]).all()
+
+
+def test_sincos_edges():
+    k = np.arange(-8, 9)
+    x = np.concatenate([k * np.pi / 2, [0.0, -0.0, 1e-300, -5e-324]])
+    s, c = sincos(x)
+    assert np.abs(s - np.sin(x)).max() <= 3.4e-16 and np.abs(c - np.cos(x)).max() <= 3.4e-16
+    s0, c0 = sincos(np.array([0.0, -0.0]))
+    assert list(s0) == [0.0, 0.0] and list(np.signbit(s0)) == [False, True] and list(c0) == [1.0, 1.0]
+    assert sincos(1e-300)[0] == 1e-300  # the sine of a tiny angle is the angle
+    with np.errstate(invalid="ignore"):
+        s, c = sincos(np.array([np.nan, np.inf, -np.inf]))
+    assert np.isnan(s).all() and np.isnan(c).all()
+
+
+def test_sincos_gives_the_same_bits_whatever_the_shape_layout_and_length(rng):
+    """What lets a batch give the numbers of its runs alone: an element's sine and cosine do not
+    depend on the array around it (numpy's SIMD tan included: lengths that are no multiple of
+    its vector width, strided and Fortran-ordered views, 0-d arrays and Python floats)."""
+    x = rng.uniform(-4, 4, 6000)
+    ref_s, ref_c = sincos(x)
+    for n in (1, 2, 3, 5, 7, 8, 9, 17, 33):
+        for start in (0, 1, 13):
+            s, c = sincos(x[start:start + n])
+            assert np.array_equal(s, ref_s[start:start + n]) and np.array_equal(c, ref_c[start:start + n])
+    s, c = sincos(x[::7])
+    assert np.array_equal(s, ref_s[::7]) and np.array_equal(c, ref_c[::7])
+    f = np.asfortranarray(x.reshape(1000, 2, 3))
+    s, c = sincos(f[..., 2])
+    assert s.flags.f_contiguous  # laid out like its input
+    assert np.array_equal(s, ref_s.reshape(1000, 2, 3)[..., 2]) and np.array_equal(c, ref_c.reshape(1000, 2, 3)[..., 2])
+    for i in (0, 1, 2999):
+        s, c = sincos(float(x[i]))
+        assert s.shape == () and s == ref_s[i] and c == ref_c[i]
