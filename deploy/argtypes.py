@@ -18,23 +18,24 @@ def positive_float(text: str) -> float:
     return value
 
 
-def non_negative_int(text: str) -> int:
-    """An integer >= 0 (seeds)."""
+def _int_at_least(text: str, lo: int) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text} is not >= 0")
+    if value < lo:
+        raise argparse.ArgumentTypeError(f"{text} is not >= {lo}")
     return value
+
+
+def non_negative_int(text: str) -> int:
+    """An integer >= 0 (seeds)."""
+    return _int_at_least(text, 0)
 
 
 def positive_int(text: str) -> int:
     """An integer >= 1 (batch sizes, counts)."""
-    value = non_negative_int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text} is not >= 1")
-    return value
+    return _int_at_least(text, 1)
 
 
 def bounded_float(lo: float, hi: float):
@@ -50,6 +51,17 @@ def bounded_float(lo: float, hi: float):
         return value
 
     return parse
+
+
+def loss_fraction(text: str) -> float:
+    """The fraction of a link's samples a lossy fault loses: a number in (0, 1]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 < value <= 1.0:  # (NaN fails too)
+        raise argparse.ArgumentTypeError(f"{text} is not a number in (0, 1]")
+    return value
 
 
 def output_dir(text: str) -> str:

@@ -74,6 +74,7 @@ def shutdown_worst_case_s(routers: int = 1) -> float:
     return SHUTDOWN_GRACE_S["node"] * (1 + routers) + SHUTDOWN_GRACE_S["recorder"]
 
 
+DASHBOARD_HOST, DASHBOARD_PORT = "127.0.0.1", 8080  # --host, --dashboard-port not given
 MOCAP_STATS = "mocap-stats.json"  # in the run directory: the mocap's statistics, written as it stops
 FAULT_REPORT = "faults.json"  # in the run directory: the fault report of a run with faults
 
@@ -223,6 +224,10 @@ class Launcher:
         (self.run_dir / MOCAP_STATS).unlink(missing_ok=True)
         (self.run_dir / FAULT_REPORT).unlink(missing_ok=True)
         self.children: list[Child] = []
+        if getattr(args, "host", None) is None:  # (main has warned of them under --headless)
+            args.host = DASHBOARD_HOST
+        if getattr(args, "dashboard_port", None) is None:
+            args.dashboard_port = DASHBOARD_PORT
         self.netns = bool(getattr(args, "netns", False))
         self.world = world  # the simulated world (`formation mocap`) is ours to start; False: --no-mocap
         self.hosts = list(scenario.spec.deploy.hosts)
@@ -878,9 +883,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
                    help="simulated seconds, then stop (default: until Ctrl-C)")
     p.add_argument("--record", metavar="FILE", help="record every message to this .mcap file")
     p.add_argument("--port", type=port_number, default=7447, help="router port on 127.0.0.1 (default 7447)")
-    p.add_argument("--dashboard-port", type=port_number, default=8080, help="dashboard port (default 8080)")
-    p.add_argument("--host", type=bind_address, default="127.0.0.1",
-                   help="dashboard bind address, an IP address (default 127.0.0.1)")
+    p.add_argument("--dashboard-port", type=port_number, default=None, help=f"dashboard port (default {DASHBOARD_PORT})")
+    p.add_argument("--host", type=bind_address, default=None,
+                   help=f"dashboard bind address, an IP address (default {DASHBOARD_HOST})")
     add_set_option(p)  # (the processes then read RUN_DIR/scenario.toml)
     p.add_argument("--run-dir", type=output_dir, help="directory for logs and run files (default runs/<scenario>-<time>-<pid>)")
     p.add_argument("--tls", action="store_true", help="TLS with mutual authentication (a CA and certificates per run)")
@@ -918,8 +923,12 @@ def main(args: argparse.Namespace) -> int:
         scenario.check_ticks(scenario.spec.duration_s, 1.0 / (args.rate or scenario.spec.mocap.rate_hz))
     if args.record is not None:
         check_new_recording(args.record, f"--record {args.record}")
-    if not args.headless and (problem := bind_problem(args.host)) is not None:
-        raise FormationError(f"--host {args.host}: the dashboard cannot serve on it: {problem}")
+    if args.headless and (given := [o for o, v in (("--host", args.host), ("--dashboard-port", args.dashboard_port))
+                                    if v is not None]):
+        print(f"formation run: warning: --headless starts no dashboard: {' and '.join(given)} "
+              f"{'is' if len(given) == 1 else 'are'} not used", file=sys.stderr)
+    if not args.headless and (problem := bind_problem(args.host or DASHBOARD_HOST)) is not None:
+        raise FormationError(f"--host {args.host or DASHBOARD_HOST}: the dashboard cannot serve on it: {problem}")
     if (problem := scenario.kill_restart_problem()) is not None:
         raise FormationError(f"{args.scenario}: {problem}")
     if args.netns:  # a precondition: one line and exit 2 before anything is made (root, ip, iptables)

@@ -33,13 +33,14 @@ class Override:
     path: tuple[str, ...]
     value: object
     text: str  # KEY=VALUE, as given
+    option: str = "--set"  # the option it came from (--set, or --vary for one value of it), for messages
 
 
-def _split_key(text: str) -> tuple[str, str]:
+def _split_key(text: str, form: str = "KEY=VALUE (e.g. apf.R=0.6)") -> tuple[str, str]:
     key, sep, value = text.partition("=")
     key, value = key.strip(), value.strip()
     if not sep or not key:
-        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE (e.g. apf.R=0.6)")
+        raise argparse.ArgumentTypeError(f"{text!r} is not {form}")
     parts = key.split(".")
     if not all(_KEY.fullmatch(p) for p in parts):
         raise argparse.ArgumentTypeError(f"{text!r}: {key!r} is not a dotted key (e.g. apf.R, followers.2.xi)")
@@ -49,11 +50,21 @@ def _split_key(text: str) -> tuple[str, str]:
 
 
 def parse_value(text: str) -> object:
-    """A TOML value, or the text itself when it is none (a bare word: a string)."""
+    """A TOML value, or the text itself when it is none (a bare word: a string). Text that opens
+    an array, an inline table or a string (``[``, ``{``, a quote) is meant as TOML: if it is no
+    TOML value, argparse's error names what is wrong with it (``[1, 2`` is not the string "[1, 2")."""
     try:
         return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
+    except tomllib.TOMLDecodeError as exc:
+        if text[:1] in "[{\"'":
+            raise argparse.ArgumentTypeError(f"{text!r} is not a TOML value: {_toml_problem(exc)}") from None
         return text
+
+
+def _toml_problem(exc: tomllib.TOMLDecodeError) -> str:
+    """tomllib's message without its position, which is in the ``v = ...`` line parsed here."""
+    text = re.sub(r"\s*\(at (line \d+, )?column \d+\)$|\s*\(at end of document\)$", "", str(exc))
+    return text[:1].lower() + text[1:]
 
 
 def split_values(text: str) -> list[str]:
@@ -76,21 +87,28 @@ def split_values(text: str) -> list[str]:
     return out
 
 
+def _arg_value(arg: str, text: str) -> object:
+    try:
+        return parse_value(text)
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"{arg!r}: {exc}") from None
+
+
 def set_arg(text: str) -> Override:
     """argparse type of ``--set KEY=VALUE``."""
     key, value = _split_key(text)
-    return Override(tuple(key.split(".")), parse_value(value), f"{key}={value}")
+    return Override(tuple(key.split(".")), _arg_value(text, value), f"{key}={value}")
 
 
 def vary_arg(text: str) -> list[Override]:
     """argparse type of ``--vary KEY=V1,V2,...``: one override per value, in the order given."""
-    key, values = _split_key(text)
+    key, values = _split_key(text, "KEY=V1,V2,... (e.g. apf.R=0.5,0.7,0.9)")
     parts = split_values(values)
     if any(not p for p in parts):
         raise argparse.ArgumentTypeError(f"{text!r}: an empty value between commas")
     if len(set(parts)) != len(parts):
         raise argparse.ArgumentTypeError(f"{text!r}: a value given twice")
-    return [Override(tuple(key.split(".")), parse_value(p), f"{key}={p}") for p in parts]
+    return [Override(tuple(key.split(".")), _arg_value(text, p), f"{key}={p}", "--vary") for p in parts]
 
 
 def add_set_option(p: argparse.ArgumentParser) -> None:
@@ -111,6 +129,10 @@ def apply(raw: dict, override: Override) -> str | None:
             return f"{'.'.join(path[:k])} is not a table"
         child = node.get(name)
         if child is None:
+            ident = path[k + 1]
+            if ident.lstrip("-").isdigit():  # an entry of an array of tables the file has none of
+                return (f"no entry of {name} has id {ident} (ids: none)" if name in _BY_ID
+                        else f"{name} has 0 entries: no {name}.{ident}")
             child = node[name] = {}  # a table the file leaves out
         if isinstance(child, list) and (name in _BY_ID or any(isinstance(e, dict) for e in child)):  # [[tables]]
             k += 1
@@ -144,8 +166,8 @@ def apply(raw: dict, override: Override) -> str | None:
 
 
 def describe(overrides) -> str:
-    """``--set a=1 --set b=2``, as a source's suffix in messages."""
-    return " ".join(f"--set {o.text}" for o in overrides)
+    """``--set a=1 --set b=2`` (``--vary b=2`` for a sweep's value), as a source's suffix in messages."""
+    return " ".join(f"{o.option} {o.text}" for o in overrides)
 
 
 def to_toml(raw: dict) -> str:

@@ -864,7 +864,7 @@ def parse_scenario(text: str, source: str = "<scenario>", overrides: Sequence = 
 
         for o in overrides:
             if (problem := apply(raw, o)) is not None:
-                raise ScenarioError(f"{source}: --set {o.text}: {problem}")
+                raise ScenarioError(f"{source}: {o.option} {o.text}: {problem}")
         source = f"{source} with {describe(overrides)}"
         # the file's text is not this scenario's: what is stored or handed on (a recording, the
         # processes of `run --set`, the files of `hosts --set`) is this one, comments lost

@@ -39,7 +39,7 @@ import logging
 import queue
 import typing
 
-from deploy.argtypes import bounded_float, fleet_name
+from deploy.argtypes import bounded_float, fleet_name, loss_fraction
 from deploy.faults import UNDO_KINDS, describe, detail_of, same_link_or_robot
 
 KINDS = typing.get_args(__import__("agents.wire", fromlist=["FaultKind"]).FaultKind)
@@ -54,7 +54,7 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", type=int, default=-1, help="target robot id")
     p.add_argument("--link", type=int, nargs=2, metavar=("I", "J"),
                    help="target link (drop_link, lossy_link, restore_link)")
-    p.add_argument("--loss", type=bounded_float(0.0, 1.0), default=None, metavar="P",
+    p.add_argument("--loss", type=loss_fraction, default=None, metavar="P",
                    help="lossy_link, lossy_leader_link: the fraction of the link's samples lost, in (0, 1]")
     p.add_argument("--duration", type=bounded_float(0.0, 1e6), default=0.0,
                    help="simulated seconds, then undo (0: until undone; at most 1e6)")
@@ -87,7 +87,7 @@ def main(args: argparse.Namespace) -> int:
     if args.kind in ("drop_link", "lossy_link") and not args.link:
         raise FormationError(f"{args.kind} needs --link I J")
     lossy = args.kind in ("lossy_link", "lossy_leader_link")
-    if lossy and not (args.loss or 0.0) > 0.0:
+    if lossy and args.loss is None:
         raise FormationError(f"{args.kind} needs --loss P, the fraction of samples lost (0 < P <= 1)")
     if not lossy and args.loss is not None:
         raise FormationError(f"--loss is for lossy_link and lossy_leader_link, not {args.kind}")

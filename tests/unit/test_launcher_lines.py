@@ -350,3 +350,37 @@ def test_a_run_dir_that_cannot_be_made_is_named_as_given(tmp_path):
     args.speed = 1.0
     with pytest.raises(FormationError, match=f"^--run-dir {re.escape(str(run_dir))}: cannot make the directory: "):
         Launcher(args, load_scenario(args.scenario))
+
+
+def test_headless_says_the_dashboards_options_are_not_used_and_the_dashboard_gets_its_defaults(tmp_path, capsys,
+                                                                                              monkeypatch):
+    """`run --headless --host 8.8.8.8` started a fleet without a word: the address, refused
+    without --headless, was silently unused. Now a warning names the unused options; without
+    them nothing is said, and a launcher gets the dashboard's default address and port."""
+    from deploy import launch
+
+    seen = []
+
+    class Idle:
+        def __init__(self, args, scenario):
+            seen.append((args.host, args.dashboard_port))
+
+        def run(self):
+            return 0
+
+    monkeypatch.setattr(launch, "Launcher", Idle)
+    p = argparse.ArgumentParser()
+    add_parser(p)
+    scenario = str(ROOT / "deploy/scenarios/paper-formation.toml")
+    for extra, warning in (([], None), (["--host", "8.8.8.8"], "--host is not used"),
+                           (["--host", "8.8.8.8", "--dashboard-port", "9000"], "--host and --dashboard-port are not used")):
+        assert launch.main(p.parse_args([scenario, "--headless", "--run-dir", str(tmp_path / "run"), *extra])) == 0
+        err = capsys.readouterr().err
+        if warning is None:
+            assert "--headless" not in err, err
+        else:
+            assert f"formation run: warning: --headless starts no dashboard: {warning}\n" in err, err
+    launcher = _launcher(tmp_path, scenario)
+    assert (launcher.args.host, launcher.args.dashboard_port) == (launch.DASHBOARD_HOST, launch.DASHBOARD_PORT) == \
+        ("127.0.0.1", 8080)
+    assert _launcher(tmp_path, scenario, "--host", "0.0.0.0", "--dashboard-port", "9000").args.dashboard_port == 9000

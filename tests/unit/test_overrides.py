@@ -121,6 +121,25 @@ def test_a_fault_of_the_plan_is_named_by_its_place():
         with pytest.raises(ScenarioError) as err:
             parse_scenario(text, "plan.toml", [set_arg(bad)])
         assert str(err.value) == message
+    # a scenario without a plan: its faults have no entry 0 (it was "$.faults: Expected `array`,
+    # got `object`", the override having made a table of them)
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario((ROOT / "deploy" / "scenarios" / "paper-formation.toml").read_text(), "f.toml",
+                       [set_arg("faults.0.loss=0.5")])
+    assert str(err.value) == "f.toml: --set faults.0.loss=0.5: faults has 0 entries: no faults.0"
+
+
+@pytest.mark.parametrize("text, message", [
+    ("apf.R=[", "'apf.R=[': '[' is not a TOML value: invalid value"),
+    ("apf.xi=[1, 2", "'apf.xi=[1, 2': '[1, 2' is not a TOML value: unclosed array"),
+    ("apf.gain='static", "\"apf.gain='static\": \"'static\" is not a TOML value: expected \"'\""),
+])
+def test_a_value_that_opens_toml_and_is_none_is_refused_not_taken_for_a_string(text, message):
+    """`--set 'apf.R=['` was taken for the string "[" (then: Expected `float`, got `str`)."""
+    with pytest.raises(argparse.ArgumentTypeError) as err:
+        set_arg(text)
+    assert str(err.value) == message
+    assert set_arg("apf.gain=static").value == "static"  # (a bare word is a string)
 
 
 def test_formation_sim_set_runs_the_overridden_scenario_and_says_so_in_its_metrics(tmp_path):
@@ -194,7 +213,9 @@ def test_a_batch_sweep_gives_every_combination_the_same_random_starts(tmp_path):
     (["--vary", "apf.R=0.6,0.7", "--set", "apf.R=0.8"], "apf.R is both --set and --vary"),
     (["--vary", "apf.R=" + ",".join(f"0.{k:03d}" for k in range(400, 450)), "--vary",
       "controller.alpha=" + ",".join(str(k) for k in range(1, 22))], "--vary gives 1050 combinations, more than 1000"),
-    (["--vary", "apf.R=0.7,0.2"], f"{AVOID} with --set apf.R=0.2: $.apf.r: must be smaller than R=0.2, got 0.33"),
+    (["--vary", "apf.R=0.7,0.2"], f"{AVOID} with --vary apf.R=0.2: $.apf.r: must be smaller than R=0.2, got 0.33"),
+    (["--set", "controller.alpha=2", "--vary", "apf.R=0.7,0.2"],
+     f"{AVOID} with --set controller.alpha=2 --vary apf.R=0.2: $.apf.r: must be smaller than R=0.2, got 0.33"),
 ])
 def test_a_bad_sweep_is_refused_in_one_line_before_anything_runs(tmp_path, argv, message):
     out = tmp_path / "sweep"
@@ -202,3 +223,9 @@ def test_a_bad_sweep_is_refused_in_one_line_before_anything_runs(tmp_path, argv,
     assert r.returncode == 2
     assert r.stderr == f"formation sweep: error: {message}\n"
     assert not out.exists()
+
+
+def test_a_vary_without_values_names_the_form_of_a_vary():
+    with pytest.raises(argparse.ArgumentTypeError) as err:
+        vary_arg("apf.R")
+    assert str(err.value) == "'apf.R' is not KEY=V1,V2,... (e.g. apf.R=0.5,0.7,0.9)"
