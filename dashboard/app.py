@@ -46,6 +46,7 @@ from dashboard.model import PRESETS, FormationKeeper, SceneModel, edge_label, fo
 from dashboard.render import PanelView, SceneRenderer, fleet_centre
 from dashboard.urls import local_addresses, served_urls, wildcard
 from deploy.argtypes import bind_address, bind_problem, bounded_float, fleet_name, is_loopback, port_number
+from deploy.scenario import cut_off_phrase
 
 REPLAY_SPEED_MIN, REPLAY_SPEED_MAX = 0.05, 100.0  # the replay panel's speed control (and --speed)
 
@@ -517,11 +518,24 @@ class LiveControls:
         label = edge_label(a, b)
         what = f"link {label} lossy ({loss * 100:g} %)" if lossy else f"link {label} {'restored' if up else 'dropped'}"
         with self.dash.lock:
+            if not up and (cut := self._cut_off({*self.dropped, label})):
+                what += f"; it leaves {cut_off_phrase(cut)}"
             if self._send(what, messages):
                 if up:
                     self.dropped.pop(label, None)
                 else:
                     self.dropped[label] = time.monotonic()
+
+    def _cut_off(self, dropped) -> list[int]:
+        """The followers the links ``dropped`` (labels; 0-i: follower i's leader link) leave with
+        no path to the leader, by the scenario's graph ([] without a scenario)."""
+        sc = self.dash.scenario
+        if sc is None:
+            return []
+        drops = []
+        for a, b in map(parse_edge_label, dropped):
+            drops.append(("drop_leader_link", b, None, None) if a == wire.LEADER_ID else ("drop_link", None, a, b))
+        return sc.cut_off_by(drops)
 
     def _formation(self) -> None:
         name = self.preset.value

@@ -40,7 +40,7 @@ import msgspec
 import numpy as np
 
 from agents import wire
-from deploy.scenario import LEADER_LINK_KINDS, LINK_KINDS, LOSSY_KINDS, link_state
+from deploy.scenario import LEADER_LINK_KINDS, LINK_KINDS, LOSSY_KINDS, Scenario, cut_off_phrase, link_state
 
 log = logging.getLogger("formation.faults")
 
@@ -330,7 +330,11 @@ class FaultInjector:
             a.started = True
             a.start_t = t
             a.start_wall = time.time()
-            self._event(a, "start", t, {"loss": a.loss} if a.kind in LOSSY_KINDS else None)
+            detail = {"loss": a.loss} if a.kind in LOSSY_KINDS else {}
+            if a.kind in Scenario.CUT_OFF_KINDS and (cut := self._cut_off()):
+                detail["cut_off"] = cut  # (`formation fault` says so; the plan's were warned of before the run)
+                log.warning("fault %d (%s) leaves %s", a.index, a.kind, cut_off_phrase(cut))
+            self._event(a, "start", t, detail or None)
             try:
                 self._start(a)
             except Exception as exc:  # noqa: BLE001 - a failed fault is reported, the run goes on
@@ -346,6 +350,12 @@ class FaultInjector:
                         self._event(kill, "end", t)
                 a.ended = True
                 self._event(a, "end", t)
+
+    def _cut_off(self) -> list[int]:
+        """The running followers the faults going on leave with no path to the leader. Called
+        under self.lock."""
+        return self.launcher.sc.cut_off_by([(a.kind, a.robot, a.robot, a.peer) for a in self.actions
+                                            if a.started and not a.ended])
 
     def _end_action(self, a: Action) -> None:
         with self.lock:  # (a timed kill ends by a restart: as for the starts)

@@ -11,7 +11,7 @@ import re
 import tomllib
 import types
 import typing
-from collections.abc import Collection, Sequence
+from collections.abc import Collection, Iterable, Sequence
 from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Literal
@@ -701,6 +701,32 @@ class Scenario:
 
     CUT_OFF_KINDS = ("drop_link", "drop_leader_link", "kill", "partition")  # faults that take links away
 
+    def cut_off_by(self, going_on: Iterable[tuple]) -> list[int]:
+        """The running followers with no path to the leader while the faults ``going_on`` act,
+        each (kind, robot, i, j): a drop_link drops link i-j, a drop_leader_link robot's leader
+        link (robot None or < 0: every pinned follower's), and a killed or partitioned robot takes
+        its links with it (and is not counted itself); other kinds take no link away, and nor do
+        ids the graph does not have (a dashboard's link made up by a stray message)."""
+        a = self.graph.adjacency.copy()
+        b = self.graph.pinning.copy()
+        gone: set[int] = set()
+        ids = range(1, len(b) + 1)
+        for kind, robot, i, j in going_on:
+            if any(x is not None and x >= 0 and x not in ids for x in (robot, i, j)):
+                continue
+            if kind == "drop_link":
+                a[i - 1, j - 1] = a[j - 1, i - 1] = 0.0
+            elif kind == "drop_leader_link":
+                if robot is None or robot < 0:
+                    b[:] = 0.0
+                else:
+                    b[robot - 1] = 0.0
+            elif kind in ("kill", "partition"):
+                gone.add(robot)
+                a[robot - 1, :] = a[:, robot - 1] = 0.0
+                b[robot - 1] = 0.0
+        return [i for i in unreachable_followers(a, b) if i not in gone]
+
     def plan_cut_off_warnings(self, not_run: Collection[int] = ()) -> list[str]:
         """One line per fault of the plan that, with the others going on when it starts, leaves
         running followers with no path to the leader (Assumption 1 broken for its duration):
@@ -727,35 +753,16 @@ class Scenario:
                 continue
             on = [j for j, g in enumerate(faults)
                   if g.kind in self.CUT_OFF_KINDS and j not in not_run and g.at <= f.at < end(j)]
-            a = self.graph.adjacency.copy()
-            b = self.graph.pinning.copy()
-            gone: set[int] = set()
-            for j in on:
-                g = faults[j]
-                if g.kind == "drop_link":
-                    i, m = g.link  # type: ignore[misc]
-                    a[i - 1, m - 1] = a[m - 1, i - 1] = 0.0
-                elif g.kind == "drop_leader_link":
-                    if g.robot is None:
-                        b[:] = 0.0
-                    else:
-                        b[g.robot - 1] = 0.0
-                else:  # kill, partition
-                    gone.add(g.robot)  # type: ignore[arg-type]
-                    a[g.robot - 1, :] = a[:, g.robot - 1] = 0.0
-                    b[g.robot - 1] = 0.0
-            cut = [i for i in unreachable_followers(a, b) if i not in gone]
+            cut = self.cut_off_by([(faults[j].kind, faults[j].robot, *(faults[j].link or (None, None)))
+                                   for j in on])
             if not cut:
                 continue
             others = [j for j in on if j != k]
-            one = len(cut) == 1
             out.append(f"{self.source}: $.faults[{k}] ({f.kind} at {f.at:g} s"
                        + (f" for {f.duration:g} s" if f.duration > 0 else
                           f" until its restart at {end(k):g} s" if end(k) < math.inf else " for good")
                        + (f", with {', '.join(f'$.faults[{j}]' for j in others)}" if others else "")
-                       + f") leaves follower{'' if one else 's'} {', '.join(str(i) for i in cut)} with no path to "
-                       + f"the leader: {'its observer dead-reckons' if one else 'their observers dead-reckon'} the "
-                       + "leader meanwhile (Assumption 1 does not hold)")
+                       + f") leaves {cut_off_phrase(cut)}")
         return out
 
     def link_directions(self, kind: str, robot: int, peer: int) -> list[tuple[int, int]]:
@@ -948,6 +955,15 @@ def _field_hint(path: str, unknown: str) -> str:
 
 
 MAX_FILE_BYTES = 1 << 20  # a scenario is a few kB; more is not a scenario
+
+
+def cut_off_phrase(cut: Sequence[int]) -> str:
+    """What followers ``cut`` off the leader means, after "leaves": the plan's warnings and the
+    answer to a `formation fault` that cuts some off say it alike."""
+    one = len(cut) == 1
+    return (f"follower{'' if one else 's'} {', '.join(str(i) for i in cut)} with no path to the leader: "
+            f"{'its observer dead-reckons' if one else 'their observers dead-reckon'} the leader meanwhile "
+            "(Assumption 1 does not hold)")
 
 
 def load_scenario(path: str | Path, overrides: Sequence = ()) -> Scenario:

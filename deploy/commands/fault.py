@@ -41,6 +41,7 @@ import typing
 
 from deploy.argtypes import bounded_float, fleet_name, loss_fraction
 from deploy.faults import UNDO_KINDS, describe, detail_of, same_link_or_robot
+from deploy.scenario import cut_off_phrase
 
 KINDS = typing.get_args(__import__("agents.wire", fromlist=["FaultKind"]).FaultKind)
 
@@ -143,16 +144,24 @@ def main(args: argparse.Namespace) -> int:
         print(f"formation fault: sent {what}, but the launcher did not answer within {ANSWER_TIMEOUT_S:g} s: "
               "this credential may not send fault requests (the operator's may), or the run is ending", flush=True)
         return 1
+    return print_answer(ev, what, msg.at)
+
+
+def print_answer(ev, what: str, at: float = -1.0) -> int:
+    """Print the launcher's answer ``ev`` to the request ``what`` (started at simulated time
+    ``at``, or at once: < 0) as `formation fault` says it; its exit code (1: refused)."""
     if ev.phase == "refused":
         reason = detail_of(ev).get("reason", "?")
         print(f"formation fault: refused by the launcher: {reason}", flush=True)
         return 1
     if ev.phase == "scheduled":
-        print(f"scheduled {what} at t = {msg.at:g} s (fault {ev.fault}; now t = {ev.stamp:.2f} s)")
+        print(f"scheduled {what} at t = {at:g} s (fault {ev.fault}; now t = {ev.stamp:.2f} s)", flush=True)
     elif ev.phase == "start":
-        print(f"started {what} (fault {ev.fault}, t = {ev.stamp:.2f} s)")
+        cut = detail_of(ev).get("cut_off")  # (followers the faults going on leave with no path to the leader)
+        print(f"started {what} (fault {ev.fault}, t = {ev.stamp:.2f} s)"
+              + (f"; it leaves {cut_off_phrase(cut)}" if isinstance(cut, list) and cut else ""), flush=True)
     else:
-        print(f"{what}: fault {ev.fault} ({ev.kind}) ended at t = {ev.stamp:.2f} s")
+        print(f"{what}: fault {ev.fault} ({ev.kind}) ended at t = {ev.stamp:.2f} s", flush=True)
     return 0
 
 

@@ -57,6 +57,8 @@ def test_the_fault_command_reports_the_launchers_answer(tmp_path):
         assert argv[0] == str(Path(sys.executable).parent / "formation") and "--credentials" in argv, printed
         pasted = subprocess.run(argv, cwd=tmp_path, capture_output=True, text=True, timeout=60)
         assert pasted.returncode == 0 and pasted.stdout.startswith("started drop_link 1-2 for 5 s (fault "), pasted
+        # on paper-formation's chain it cuts 2 and 3 off the leader, and says so
+        assert "; it leaves followers 2, 3 with no path to the leader: their observers dead-reckon" in pasted.stdout, pasted
         rc = fleet.wait(120)
     assert rc == 0, "\n".join(fleet.lines[-20:])
     report = json.loads((run_dir / "faults.json").read_text())["faults"]

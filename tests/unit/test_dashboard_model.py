@@ -741,11 +741,21 @@ def test_a_reset_names_the_links_dropped_from_the_panel_even_while_paused(format
         controls.link.value = "1-2"
         controls._link(False)
         assert [m.up for _k, m in sent] == [False, False]
+        # (on the chain the drop cuts 2 and 3 off the leader: said, as `formation fault` says it)
+        assert controls.action.value == ("link 1-2 dropped; it leaves followers 2, 3 with no path to the leader: "
+                                         "their observers dead-reckon the leader meanwhile (Assumption 1 does not hold)")
         controls._world("reset")
         assert controls.action.value == "world reset (still dropped: 1-2; restore with Restore link)"
         controls._link(True)
+        assert controls.action.value == "link 1-2 restored"
         controls._world("reset")
         assert controls.action.value == "world reset"
+        controls.link.value = "2-3"
+        controls._link(False)
+        assert controls.action.value.startswith("link 2-3 dropped; it leaves follower 3 with no path")
+        controls._link(True)
+        assert controls._cut_off({"0-1"}) == [1, 2, 3] and controls._cut_off({"1-99", "0-7"}) == []
+        controls.link.value = "1-2"
         # dropped from the panel, restored elsewhere (formation fault): the running fleet's
         # telemetry says so, and the panel forgets it once the drop had time to show
         controls._link(False)

@@ -780,3 +780,41 @@ def test_a_lossy_request_without_a_loss_or_a_loss_on_another_is_refused(chain, k
     events = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(d) for d in session.pub.sent]
     assert [(e.phase, json.loads(e.detail)["reason"]) for e in events] == [("refused", reason)]
     assert not inj.actions
+
+
+def test_a_fault_that_cuts_followers_off_the_leader_says_so_when_it_starts(chain, capsys):
+    """The launcher's paste-ready fault (drop 1-2 on paper-formation's chain) cut followers 2 and
+    3 off the leader for 5 s with no word, where a plan's fault gets a warning before the run:
+    the start event now names them with the faults going on counted, and `formation fault`
+    prints it."""
+    import msgspec
+
+    from agents import wire
+    from deploy.commands.fault import print_answer
+    from deploy.faults import FaultInjector, detail_of
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    launcher.status.t = 1.0
+    inj = FaultInjector(launcher, session)
+    key = wire.ctl_launcher_key("default")
+
+    def request(kind, robot=-1, peer=-1, loss=0.0):
+        inj._on_request(_Sample(key, wire.encode(wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind=kind, robot=robot,
+                                                                   peer=peer, loss=loss))))
+        inj.poll()
+        return msgspec.msgpack.Decoder(wire.FaultEvent).decode(session.pub.sent[-1])
+
+    lossy = request("lossy_link", 1, 2, loss=0.5)  # the link stays up, losing samples: nobody cut off
+    assert lossy.phase == "start" and detail_of(lossy) == {"loss": 0.5}
+    drop = request("drop_link", 2, 3)
+    assert drop.phase == "start" and detail_of(drop) == {"cut_off": [3]}
+    kill = request("kill", 1)  # with 2-3 dropped: 2 cut off too (1 is not counted, it is down)
+    assert detail_of(kill) == {"cut_off": [2, 3]}
+    request("restore_link", 2, 3)
+    blind = request("blind", 2)  # not a kind that takes a link away
+    assert blind.phase == "start" and detail_of(blind) == {}
+
+    print_answer(drop, "drop_link 2-3")
+    assert capsys.readouterr().out == ("started drop_link 2-3 (fault 1, t = 1.00 s); it leaves follower 3 with no "
+                                       "path to the leader: its observer dead-reckons the leader meanwhile "
+                                       "(Assumption 1 does not hold)\n")
