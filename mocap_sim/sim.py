@@ -26,10 +26,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from agents.core.angles import sincos
 import numpy.typing as npt
 
+from agents.core.angles import sincos
 from agents.core.errors import ParameterError
 from agents.core.law import LawInputs, LawParams, LawState, law_step, outside_arena, pose_is_stale
 from agents.core.unicycle import unicycle_step

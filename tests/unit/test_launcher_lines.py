@@ -380,6 +380,7 @@ def test_headless_says_the_dashboards_options_are_not_used_and_the_dashboard_get
             assert "--headless" not in err, err
         else:
             assert f"formation run: warning: --headless starts no dashboard: {warning}\n" in err, err
+    assert seen == [(None, None), ("8.8.8.8", None), ("8.8.8.8", 9000)]  # (the launcher fills in the defaults)
     launcher = _launcher(tmp_path, scenario)
     assert (launcher.args.host, launcher.args.dashboard_port) == (launch.DASHBOARD_HOST, launch.DASHBOARD_PORT) == \
         ("127.0.0.1", 8080)
