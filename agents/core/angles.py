@@ -89,9 +89,12 @@ def sincos(theta: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         (sin, cos), float64 arrays of ``theta``'s shape, laid out like it (0-d for a scalar).
     """
     x = np.asarray(theta, dtype=np.float64)
-    t = np.multiply(x, _HALF, out=np.empty_like(x))
+    if x.ndim == 0:  # (a ufunc hands a 0-d result back as a scalar, which takes no out=)
+        s, c = sincos(x.reshape(1))
+        return s.reshape(()), c.reshape(())
+    t = np.multiply(x, _HALF)  # (laid out like x: numpy's order "K")
     np.tan(t, out=t)
-    r = np.multiply(t, t, out=np.empty_like(t))
+    r = np.multiply(t, t)
     r += _ONE
     np.divide(_TWO, r, out=r)  # 2 / (1 + t^2) = 1 + cos
     t *= r  # sin
