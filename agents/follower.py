@@ -62,6 +62,7 @@ from agents import wire
 from agents.core.angles import wrap
 from agents.core.law import LawInputs, LawParams, LawState, law_step
 from agents.core.loss import sample_lost
+from agents.core.observer import peers_mean
 from agents.transport import Presence, StopFlag, add_zenoh_args, check_role, run_client
 
 log = logging.getLogger("formation.follower")
@@ -98,12 +99,23 @@ class Link:
     loss_seed: int = 0
     receiver: int = 0
     lost: int = 0  # ticks whose sample this link lost (counted when it would have been used)
+    # sample_lost's verdicts, by (seq, stamp, loss, seed): a sample is looked at several times a
+    # tick (the newest kept one, the telemetry's link health), a hash each time otherwise
+    verdicts: dict = field(default_factory=dict)
 
     def latest(self):
         return next(reversed(self.history.values()))[0] if self.history else None
 
     def is_lost(self, msg) -> bool:
-        return self.loss > 0.0 and sample_lost(self.loss, self.loss_seed, self.receiver, self.peer, msg.stamp)
+        if self.loss <= 0.0:
+            return False
+        key = (msg.seq, msg.stamp, self.loss, self.loss_seed)
+        lost = self.verdicts.get(key)
+        if lost is None:
+            if len(self.verdicts) >= 4 * HISTORY:  # (the history's samples, and those just gone)
+                self.verdicts.clear()
+            lost = self.verdicts[key] = sample_lost(self.loss, self.loss_seed, self.receiver, self.peer, msg.stamp)
+        return lost
 
     def latest_kept(self):
         """The newest sample that is not lost (all of them on a link that is not lossy), or None."""
@@ -313,7 +325,7 @@ class FollowerNode:
         if not self.peer_alive(link.peer):
             return None
         msg = link.latest_kept()
-        if msg is not link.latest():
+        if link.loss > 0.0 and msg is not link.latest():
             link.lost += 1
         if msg is None or abs(t - msg.stamp) > self.stale_after:
             return None
@@ -540,10 +552,7 @@ class FollowerNode:
                 samples.append(_extrapolated(msg, t))
         if not samples:
             return
-        est = np.mean([s[0] for s in samples], axis=0)
-        # headings: circular mean
-        est[2] = float(np.angle(np.mean([np.exp(1j * s[0][2]) for s in samples])))
-        rate = np.mean([s[1] for s in samples], axis=0)
+        est, rate = peers_mean(samples)
         self.state = LawState(est=est, rate=rate, gain=self.state.gain)
         log.info("follower %d initialised its estimate from %d peer(s) at seq %d", self.id, len(samples), seq)
 

@@ -532,10 +532,9 @@ class LiveControls:
         sc = self.dash.scenario
         if sc is None:
             return []
-        drops = []
-        for a, b in map(parse_edge_label, dropped):
-            drops.append(("drop_leader_link", b, None, None) if a == wire.LEADER_ID else ("drop_link", None, a, b))
-        return sc.cut_off_by(drops)
+        edges = map(parse_edge_label, dropped)
+        return sc.cut_off_by([("drop_leader_link", b, None) if a == wire.LEADER_ID else ("drop_link", a, b)
+                              for a, b in edges])
 
     def _formation(self) -> None:
         name = self.preset.value

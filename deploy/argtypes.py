@@ -38,30 +38,23 @@ def positive_int(text: str) -> int:
     return _int_at_least(text, 1)
 
 
-def bounded_float(lo: float, hi: float):
-    """An argparse type: a finite number in [lo, hi] (a rate, a spacing: beyond is a typo)."""
+def bounded_float(lo: float, hi: float, open_lo: bool = False):
+    """An argparse type: a finite number in [lo, hi] (a rate, a spacing: beyond is a typo); in
+    (lo, hi] with ``open_lo``."""
 
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not lo <= value <= hi:  # (NaN fails too)
-            raise argparse.ArgumentTypeError(f"{text} is not a number in [{lo:g}, {hi:g}]")
+        if not ((lo < value) if open_lo else (lo <= value)) or not value <= hi:  # (NaN fails too)
+            raise argparse.ArgumentTypeError(f"{text} is not a number in {'(' if open_lo else '['}{lo:g}, {hi:g}]")
         return value
 
     return parse
 
 
-def loss_fraction(text: str) -> float:
-    """The fraction of a link's samples a lossy fault loses: a number in (0, 1]."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.0 < value <= 1.0:  # (NaN fails too)
-        raise argparse.ArgumentTypeError(f"{text} is not a number in (0, 1]")
-    return value
+loss_fraction = bounded_float(0.0, 1.0, open_lo=True)  # the fraction of a link's samples a lossy fault loses
 
 
 def output_dir(text: str) -> str:

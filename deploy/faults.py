@@ -48,8 +48,7 @@ RECOVERED_E = 0.01
 
 
 # the requests that undo a fault, and the faults each undoes
-UNDO_KINDS = {"restore_link": ("drop_link", "lossy_link"), "restore_leader_link": ("drop_leader_link", "lossy_leader_link"),
-              "heal": ("partition",)}
+UNDO_KINDS = {"restore_link": LINK_KINDS, "restore_leader_link": LEADER_LINK_KINDS, "heal": ("partition",)}
 
 
 def same_link_or_robot(fault_kind: str, robot: int, peer: int, want_robot: int, want_peer: int) -> bool:
@@ -354,8 +353,7 @@ class FaultInjector:
     def _cut_off(self) -> list[int]:
         """The running followers the faults going on leave with no path to the leader. Called
         under self.lock."""
-        return self.launcher.sc.cut_off_by([(a.kind, a.robot, a.robot, a.peer) for a in self.actions
-                                            if a.started and not a.ended])
+        return self.launcher.sc.cut_off_by([(a.kind, a.robot, a.peer) for a in self.actions if a.started and not a.ended])
 
     def _end_action(self, a: Action) -> None:
         with self.lock:  # (a timed kill ends by a restart: as for the starts)
@@ -402,13 +400,15 @@ class FaultInjector:
                         acting.setdefault(peer, []).append((a.kind, a.loss, a.index))
         return {peer: link_state(faults) for peer, faults in acting.items()}
 
-    def _send_link(self, robot: int, peer: int) -> None:
+    def _send_link(self, robot: int, peer: int) -> bool:
         """Tell follower ``robot`` the state the faults going on give its link from ``peer``
-        (none: up, nothing lost). Two overlapping drops of a link: the first to end leaves it
-        dropped under the other (it used to restore it, and the report showed the other running)."""
+        (none: up, nothing lost), and return whether that is up. Two overlapping drops of a link:
+        the first to end leaves it dropped under the other (it used to restore it, and the report
+        showed the other running)."""
         up, loss, seed = self._link_states(robot).get(peer, (True, 0.0, 0))
         self.session.put(wire.ctl_robot_key(self.fleet, robot), wire.encode(
             wire.SetLink(version=wire.PROTOCOL_VERSION, peer=peer, up=up, loss=loss, seed=seed)))
+        return up
 
     def _restart(self, robot: int) -> None:
         """Start a follower again with the links faults going on have dropped still down, and the
@@ -448,9 +448,8 @@ class FaultInjector:
         L = self.launcher
         if a.kind in LINK_KINDS or a.kind in LEADER_LINK_KINDS:
             for robot, peer in self._directions(a):
-                if not self._link_states(robot).get(peer, (True,))[0]:
+                if not self._send_link(robot, peer):
                     log.info("fault %d ends: link %d -> %d stays dropped (another fault drops it)", a.index, peer, robot)
-                self._send_link(robot, peer)
         elif a.kind == "kill":
             self._restart(a.robot)
         elif a.kind == "partition":

@@ -120,13 +120,11 @@ def add_set_option(p: argparse.ArgumentParser) -> None:
 
 def apply(raw: dict, override: Override) -> str | None:
     """Set ``override`` in the decoded TOML ``raw`` (in place); what is wrong with its key, or None."""
-    node: object = raw
+    node: dict = raw  # (every step below leaves a table)
     path = override.path
     k = 0
     while k < len(path) - 1:
         name = path[k]
-        if not isinstance(node, dict):  # (cannot happen: every step below leaves a table)
-            return f"{'.'.join(path[:k])} is not a table"
         child = node.get(name)
         if child is None:
             ident = path[k + 1]
@@ -159,8 +157,6 @@ def apply(raw: dict, override: Override) -> str | None:
             return f"{'.'.join(path[:k + 1])} is a value, not a table"
         node = child
         k += 1
-    if not isinstance(node, dict):  # pragma: no cover - see above
-        return f"{'.'.join(path[:-1])} is not a table"
     node[path[-1]] = override.value
     return None
 

@@ -701,26 +701,25 @@ class Scenario:
 
     CUT_OFF_KINDS = ("drop_link", "drop_leader_link", "kill", "partition")  # faults that take links away
 
-    def cut_off_by(self, going_on: Iterable[tuple]) -> list[int]:
+    def cut_off_by(self, going_on: Iterable[tuple[str, int | None, int | None]]) -> list[int]:
         """The running followers with no path to the leader while the faults ``going_on`` act,
-        each (kind, robot, i, j): a drop_link drops link i-j, a drop_leader_link robot's leader
-        link (robot None or < 0: every pinned follower's), and a killed or partitioned robot takes
+        each (kind, robot, peer) as :meth:`link_directions` takes them: a drop_link or a
+        drop_leader_link takes away the links it acts on, and a killed or partitioned robot takes
         its links with it (and is not counted itself); other kinds take no link away, and nor do
         ids the graph does not have (a dashboard's link made up by a stray message)."""
         a = self.graph.adjacency.copy()
         b = self.graph.pinning.copy()
         gone: set[int] = set()
         ids = range(1, len(b) + 1)
-        for kind, robot, i, j in going_on:
-            if any(x is not None and x >= 0 and x not in ids for x in (robot, i, j)):
+        for kind, robot, peer in going_on:
+            if any(x is not None and x > 0 and x not in ids for x in (robot, peer)):
                 continue
-            if kind == "drop_link":
-                a[i - 1, j - 1] = a[j - 1, i - 1] = 0.0
-            elif kind == "drop_leader_link":
-                if robot is None or robot < 0:
-                    b[:] = 0.0
-                else:
-                    b[robot - 1] = 0.0
+            if kind in ("drop_link", "drop_leader_link"):
+                for i, j in self.link_directions(kind, robot, peer):
+                    if j == 0:
+                        b[i - 1] = 0.0
+                    else:
+                        a[i - 1, j - 1] = 0.0
             elif kind in ("kill", "partition"):
                 gone.add(robot)
                 a[robot - 1, :] = a[:, robot - 1] = 0.0
@@ -753,8 +752,7 @@ class Scenario:
                 continue
             on = [j for j, g in enumerate(faults)
                   if g.kind in self.CUT_OFF_KINDS and j not in not_run and g.at <= f.at < end(j)]
-            cut = self.cut_off_by([(faults[j].kind, faults[j].robot, *(faults[j].link or (None, None)))
-                                   for j in on])
+            cut = self.cut_off_by([(faults[j].kind, *(faults[j].link or (faults[j].robot, None))) for j in on])
             if not cut:
                 continue
             others = [j for j in on if j != k]
@@ -798,7 +796,7 @@ class Scenario:
         if kind == "restore_link":
             ok = robot in (-1, *range(1, n + 1)) and peer in (-1, *range(1, n + 1))
             return None if ok else f"restore_link needs followers in 1..{n} or -1, got {robot}-{peer}"
-        if kind in ("drop_leader_link", "restore_leader_link", "lossy_leader_link"):
+        if kind in (*LEADER_LINK_KINDS, "restore_leader_link"):
             ok = robot == -1 or (follower and graph.is_pinned(robot))
             return None if ok else f"{kind} needs a pinned follower or -1, got {robot}"
         return None  # restart_router, garbage: no target

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,6 +30,7 @@ import numpy.typing as npt
 from agents.core.angles import sincos
 from agents.core.errors import ParameterError
 from agents.core.law import LawInputs, LawParams, LawState, law_step, outside_arena, pose_is_stale
+from agents.core.observer import peers_mean
 from agents.core.unicycle import unicycle_step
 from deploy.scenario import Scenario
 from mocap_sim import metrics
@@ -199,11 +199,8 @@ def _join(joining, before: LawState, state: LawState, out, inputs: LawInputs, pa
         if graph.is_pinned(r) and (links is None or links.counts(r, 0, k, stamp)):
             samples.append((lead[0][inst], lead[1][inst]))
         if samples:
-            moved = [np.concatenate([e[..., :3] + gap * q, e[..., 3:]], axis=-1) for e, q in samples]
-            est = np.mean(moved, axis=0)
-            est[..., 2] = np.angle(np.mean([np.exp(1j * m[..., 2]) for m in moved], axis=0))
-            est0[..., r - 1, :] = est
-            rate0[..., r - 1, :] = np.mean([q for _, q in samples], axis=0)
+            est0[..., r - 1, :], rate0[..., r - 1, :] = peers_mean(
+                [(np.concatenate([e[..., :3] + gap * q, e[..., 3:]], axis=-1), q) for e, q in samples])
         else:  # (no peer heard: the scenario's estimate, no rate)
             est0[..., r - 1, :] = scenario.initial_estimates[r - 1]
             rate0[..., r - 1, :] = 0.0

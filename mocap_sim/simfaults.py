@@ -197,6 +197,11 @@ class LinkSchedule:
         return a, b
 
 
+def runs_faults(scenario) -> bool:
+    """Whether the in-process simulator runs any of a scenario's faults (SIM_FAULT_KINDS)."""
+    return any(f.kind in SIM_FAULT_KINDS for f in scenario.spec.faults)
+
+
 def fleet_only_faults(scenario) -> list[str]:
     """The kinds of a scenario's faults that the in-process simulator does not run, in plan order."""
     return [f.kind for f in scenario.spec.faults if f.kind not in SIM_FAULT_KINDS]

@@ -264,6 +264,16 @@ def _like(like: Array, ufunc: np.ufunc, a: Array, b: Array) -> Array:
         return ufunc(a, b)
 
 
+def peers_mean(samples: list[tuple[Array, Array]]) -> tuple[Array, Array]:
+    """A (re)started follower's first estimate and rate from its peers' samples, each (est
+    (..., 5), rate (..., 3)) already moved to the tick it joins: their means, the headings' by
+    their circular mean. The follower process (agents.follower) and the simulator's restarts
+    (mocap_sim.sim) both take it."""
+    est = np.mean([e for e, _ in samples], axis=0)
+    est[..., TH] = np.angle(np.mean([np.exp(1j * e[..., TH]) for e, _ in samples], axis=0))
+    return est, np.mean([q for _, q in samples], axis=0)
+
+
 def leader_rates(leader: Array) -> Array:
     """[dx_L, dy_L, dtheta_L] of a leader state [x, y, theta, v, w] through eq. (2); (..., 3)."""
     theta, v, w = leader[..., TH], leader[..., V], leader[..., W]

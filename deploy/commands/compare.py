@@ -26,17 +26,17 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     add_set_option(p)
 
 
-def _fmt(value, spec: str = ".2f") -> str:
-    return "never" if value is None else format(value, spec)
+def _fmt(value, spec: str = ".2f", missing: str = "never") -> str:
+    return missing if value is None else format(value, spec)
 
 
 def main(args: argparse.Namespace) -> int:
-    from deploy.commands.sim import fault_rows_of, in_process_warnings
+    from deploy.commands.sim import in_process_warnings, run_fault_totals
     from deploy.progress import Progress
     from deploy.scenario import load_scenario
     from mocap_sim.figures import compare_plot
     from mocap_sim.sim import simulate
-    from mocap_sim.simfaults import SIM_FAULT_KINDS, fault_totals
+    from mocap_sim.simfaults import runs_faults
 
     scenario = load_scenario(args.scenario, args.overrides)
     scenario.check_run(args.duration or scenario.spec.duration_s, scenario.dt)  # before anything is made
@@ -46,7 +46,7 @@ def main(args: argparse.Namespace) -> int:
     make_output_dir(out)
     # with a plan of faults the simulator runs: over them, the largest max E during one and the
     # longest recovery (as a sweep's columns; "not by the end": one not recovered from by then)
-    faulted = any(f.kind in SIM_FAULT_KINDS for f in scenario.spec.faults)
+    faulted = runs_faults(scenario)
     rows = ["| controller | APF gain | settle time (s) | min distance (m) | collisions | max abs v (m/s) | max abs w (rad/s) | final E |"
             + (" faults: max E | faults: recovered after (s) |" if faulted else ""),
             "|---|---|---|---|---|---|---|---|" + ("---|---|" if faulted else "")]
@@ -60,10 +60,9 @@ def main(args: argparse.Namespace) -> int:
         row = (f"| {controller} | {apf} | {_fmt(m['settle_time_s'])} | {m['min_distance_m']:.3f} | "
                f"{m['collisions']} | {m['max_abs_v']:.2f} | {m['max_abs_w']:.2f} | {m['final_E']:.3g} |")
         if faulted:
-            totals = fault_totals([fault_rows_of(res)])
-            recover = totals["faults_recover_max_s"]
-            row += (f" {'-' if totals['faults_max_E'] is None else format(totals['faults_max_E'], '.4g')} | "
-                    f"{'not by the end' if recover is None else format(recover, '.2f')} |")
+            totals = run_fault_totals(res)
+            row += (f" {_fmt(totals['faults_max_E'], '.4g', '-')} | "
+                    f"{_fmt(totals['faults_recover_max_s'], missing='not by the end')} |")
         rows.append(row)
         if controller == "proposed":
             e_gain[f"{gain} gain"] = (res.t, res.E[:, 0])

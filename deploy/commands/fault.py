@@ -41,7 +41,7 @@ import typing
 
 from deploy.argtypes import bounded_float, fleet_name, loss_fraction
 from deploy.faults import UNDO_KINDS, describe, detail_of, same_link_or_robot
-from deploy.scenario import cut_off_phrase
+from deploy.scenario import LINK_KINDS, LOSSY_KINDS, cut_off_phrase
 
 KINDS = typing.get_args(__import__("agents.wire", fromlist=["FaultKind"]).FaultKind)
 
@@ -78,16 +78,16 @@ def main(args: argparse.Namespace) -> int:
 
     robot, peer = args.robot, -1
     if args.link:
-        if args.kind not in ("drop_link", "lossy_link", "restore_link"):
+        if args.kind not in (*LINK_KINDS, "restore_link"):
             raise FormationError(f"--link is for drop_link, lossy_link and restore_link; {args.kind} takes --robot")
         if args.robot != -1:
             raise FormationError("--link names the robots: leave --robot out")
         robot, peer = args.link
     if args.kind in ("kill", "restart", "partition", "blind") and robot < 0:
         raise FormationError(f"{args.kind} needs --robot")
-    if args.kind in ("drop_link", "lossy_link") and not args.link:
+    if args.kind in LINK_KINDS and not args.link:
         raise FormationError(f"{args.kind} needs --link I J")
-    lossy = args.kind in ("lossy_link", "lossy_leader_link")
+    lossy = args.kind in LOSSY_KINDS
     if lossy and args.loss is None:
         raise FormationError(f"{args.kind} needs --loss P, the fraction of samples lost (0 < P <= 1)")
     if not lossy and args.loss is not None:

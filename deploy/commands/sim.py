@@ -104,6 +104,16 @@ def fault_rows_of(result, instance: int = 0) -> list[dict]:
                       result.params.dt)
 
 
+def run_fault_totals(result) -> dict:
+    """A single run's fault figures, as a sweep's and a comparison's columns take them:
+    ``faults_max_E``, the largest max E during a fault, and ``faults_recover_max_s``, the longest
+    recovery (None: a fault not recovered from by the end of the run)."""
+    from mocap_sim.simfaults import fault_totals
+
+    totals = fault_totals([fault_rows_of(result)])
+    return {key: totals[key] for key in ("faults_max_E", "faults_recover_max_s")}
+
+
 def _batch(scenario, args, out: Path, common: dict) -> int:
     from mocap_sim.report import strict_json
 
@@ -198,9 +208,9 @@ def run_batch(scenario, m: int, seed: int | None, common: dict, before_run=None,
         "wall_time_s": round(result.wall_time_s, 3),
         "follower_steps_per_s": round(m * scenario.n_followers * len(result.t) / result.wall_time_s),
     }
-    from mocap_sim.simfaults import SIM_FAULT_KINDS, batch_fault_rows, fault_totals
+    from mocap_sim.simfaults import batch_fault_rows, fault_totals, runs_faults
 
-    if any(f.kind in SIM_FAULT_KINDS for f in scenario.spec.faults):
+    if runs_faults(scenario):
         # the plan's faults it ran (none if the run ends before them): each instance's fault
         # report, and each fault over the batch
         runs = [fault_rows_of(result, k) for k in range(m)]
@@ -211,28 +221,18 @@ def run_batch(scenario, m: int, seed: int | None, common: dict, before_run=None,
     return Batch(summary, per, poses, seeds)
 
 
-def _same_value(a, b) -> bool:
-    """a == b, with NaN equal to NaN (a diverged run's E and peaks are NaN in the batch and alone)."""
-    if isinstance(a, float) and isinstance(b, float) and a != a and b != b:
-        return True
-    if isinstance(a, dict) and isinstance(b, dict):
-        return a.keys() == b.keys() and all(_same_value(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
-        return len(a) == len(b) and all(_same_value(x, y) for x, y in zip(a, b))
-    return a == b
-
-
 def _closest_report(scenario, poses, seed: int, m: int, batch_metrics: dict, out: Path, args, common: dict) -> None:
     """The full report (metrics.json, timeseries.csv, figures) of the batch's closest call, in
     ``out/instance-<m>``: instance m run again alone (a batch gives the numbers of single runs)."""
-    from mocap_sim.report import run_from_sim, write_report
+    from mocap_sim.report import run_from_sim, strict_json, write_report
     from mocap_sim.sim import simulate
 
     alone = simulate(scenario, initial_poses=poses, seeds=[seed], quiet=True, record=True, **common)
     m_alone = alone.metrics()
     if "faults" in batch_metrics:
         m_alone["faults"] = fault_rows_of(alone)
-    differs = [k for k, v in batch_metrics.items() if not _same_value(m_alone.get(k), v)]
+    # (compared as batch.json has them: a diverged run's NaN is null in the batch and alone)
+    differs = [k for k, v in batch_metrics.items() if strict_json(m_alone.get(k)) != strict_json(v)]
     if differs:  # cannot happen unless the simulator breaks its batch = single runs property
         print(f"formation sim: warning: instance {m} alone differs from the batch in {', '.join(differs)}",
               file=sys.stderr)

@@ -25,7 +25,7 @@ from pathlib import Path
 from agents.core.errors import FormationError
 from deploy.argtypes import make_output_dir, non_negative_int, output_dir, positive_int
 from deploy.commands.sim import DURATION, STEP
-from deploy.overrides import add_set_option, vary_arg
+from deploy.overrides import add_set_option, describe, vary_arg
 
 MAX_COMBINATIONS = 1000  # a sweep beyond is a typo (or a job for a script around `formation sim --set`)
 MAX_PLOTTED = 12  # E(t) curves on one axis
@@ -100,7 +100,7 @@ def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario, parse_scenario
     from mocap_sim.figures import compare_plot
     from mocap_sim.report import strict_json
-    from mocap_sim.simfaults import SIM_FAULT_KINDS
+    from mocap_sim.simfaults import runs_faults
 
     combos = combinations(args)
     base = load_scenario(args.scenario)  # (read once: a pipe has nothing left for a second read)
@@ -113,7 +113,7 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{base.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     make_output_dir(out)
     keys = [_key(v[0]) for v in args.vary]
-    faulted = any(f.kind in SIM_FAULT_KINDS for sc in scenarios for f in sc.spec.faults)
+    faulted = any(runs_faults(sc) for sc in scenarios)
     columns = BATCH + (BATCH_FAULTS if faulted else []) if args.batch else SINGLE + (FAULTS if faulted else [])
     common = dict(dt=args.dt, duration=args.duration)
     plot = not args.batch and len(combos) <= MAX_PLOTTED
@@ -137,10 +137,10 @@ def main(args: argparse.Namespace) -> int:
     table = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     table += ["| " + " | ".join([*(f"`{v}`" for v in r["values"].values()),
                                  *(_cell(v) for v in r["metrics"].values())]) + " |" for r in rows]
-    what = f"batches of {args.batch} random starts (seed {_batch_seed(args, scenarios[0])})" if args.batch \
+    what = f"batches of {args.batch} random starts (seed {results[0][0]['seed']})" if args.batch \
         else "one run each from the scenario's starts"
     intro = [f"# Sweep of {base.name}", "",
-             f"`{args.scenario}`{''.join(f' --set {o.text}' for o in args.overrides)}: {len(rows)} combinations, "
+             f"`{args.scenario}`{' ' + describe(args.overrides) if args.overrides else ''}: {len(rows)} combinations, "
              f"{what}.", ""]
     (out / "sweep.md").write_text("\n".join(intro + table) + "\n")
     summary = {"scenario": base.name, "file": str(args.scenario), "set": [o.text for o in args.overrides],
@@ -171,17 +171,11 @@ def run_combination(text: str, source: str, overrides: list, batch: int | None, 
     sc = parse_scenario(text, source, overrides)
     if batch:
         return run_batch(sc, batch, seed, common, label=label, progress=progress).summary, None
-    from deploy.commands.sim import fault_rows_of
+    from deploy.commands.sim import run_fault_totals
 
     res = simulate(sc, seeds=[seed] if seed is not None else None, record=False, quiet=True,
                    progress=Progress(label, enabled=None if progress else False), **common)
-    from mocap_sim.simfaults import fault_totals
-
-    m = res.metrics()
-    rows = fault_rows_of(res)
-    totals = fault_totals([rows])  # (a single run recovered from every fault or not: its recovery, or null)
-    m["faults_max_E"] = totals["faults_max_E"]
-    m["faults_recover_max_s"] = totals["faults_recover_max_s"]
+    m = res.metrics() | run_fault_totals(res)
     return m, ((res.t, res.E[:, 0]) if curve else None)
 
 
@@ -209,10 +203,6 @@ def _run_all(tasks: list[dict], jobs: int) -> list:
     return results
 
 
-def _batch_seed(args, scenario) -> int:
-    return args.seed if args.seed is not None else scenario.spec.randomize.seed
-
-
 def _command(args, combo) -> str:
     """The `formation sim` command that runs one combination alone (a batch: the same batch)."""
     import shlex
@@ -231,7 +221,6 @@ def _warn_once(scenarios, combos, args) -> None:
     """Every combination's start warnings, each line once: a line that every combination gives is
     said without a label, the others with their combination's."""
     from deploy.commands.sim import in_process_warnings
-    from deploy.overrides import describe
 
     # (each line names its scenario as the file with its --set and --vary: named here as the file
     # with the --set, the combination's label saying the rest)
@@ -245,5 +234,5 @@ def _warn_once(scenarios, combos, args) -> None:
                 continue
             seen.add(line)
             common = all(line in other for other in lines)
-            where = "" if common else f"[{' '.join(o.text for o in combo)}] "
+            where = "" if common else f"[{_label(combo)}] "
             print(f"formation sweep: warning: {where}{line}", file=sys.stderr)
