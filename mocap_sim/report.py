@@ -198,23 +198,24 @@ FIGURE_FILES = ("trajectories.png", "criterion_E.png", "estimates.png", "formati
                 "distances.png")  # what mocap_sim.figures.all_figures writes
 REPORT_FILES = ("metrics.json", "timeseries.csv", "gains.csv", *FIGURE_FILES)
 BATCH_FILE = "batch.json"  # `formation sim --batch`, with the closest call's report in instance-<m>/
+FAULTS_FILE = "faults.json"  # the fault report of a run with a fault plan (`formation sim`, `formation run`)
 
 
 def clear_report(out: Path) -> list[str]:
     """Remove the files an earlier report left in ``out`` (a report, a batch's summary and its
-    instance-<m>/ reports), so that a report written into a used directory does not mix with the
+    instance-<m>/ reports, and their fault reports), so that a report written into a used directory does not mix with the
     last one (figures of another scenario, a batch's closest call from another run). Files the
     reports never write stay. Returns what was removed, relative to ``out``."""
     removed = []
     if not out.is_dir():
         return removed
-    for name in (*REPORT_FILES, BATCH_FILE):
+    for name in (*REPORT_FILES, BATCH_FILE, FAULTS_FILE):
         if (out / name).is_file():
             (out / name).unlink()
             removed.append(name)
     for sub in sorted(out.glob("instance-*")):
         if sub.is_dir() and sub.name[len("instance-"):].isdigit():
-            for name in REPORT_FILES:
+            for name in (*REPORT_FILES, FAULTS_FILE):
                 if (sub / name).is_file():
                     (sub / name).unlink()
                     removed.append(f"{sub.name}/{name}")

@@ -91,9 +91,9 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _write_faults(rows: list[dict], out: Path) -> None:
-    from mocap_sim.report import strict_json
+    from mocap_sim.report import FAULTS_FILE, strict_json
 
-    (out / "faults.json").write_text(json.dumps(strict_json({"faults": rows}), indent=2, allow_nan=False) + "\n")
+    (out / FAULTS_FILE).write_text(json.dumps(strict_json({"faults": rows}), indent=2, allow_nan=False) + "\n")
 
 
 def fault_rows_of(result, instance: int = 0) -> list[dict]:
@@ -168,17 +168,26 @@ def _need_randomize(scenario) -> None:
         raise ScenarioError(f"{scenario.source}: $.randomize: --batch needs a [randomize] table")
 
 
+def check_batch(scenario, m: int, seed: int | None, common: dict):
+    """A batch of M instances of ``scenario`` checked before it runs: it needs a [randomize] table
+    (said before the size: a scenario without one cannot batch at any size), a size whose
+    per-tick metrics fit, and room for the followers in the box; its starts (batch_starts)."""
+    from mocap_sim.sim import check_size, tick_count
+
+    _need_randomize(scenario)
+    check_size(tick_count(common.get("duration") or scenario.spec.duration_s, common.get("dt") or scenario.dt), m)
+    return batch_starts(scenario, m, seed)
+
+
 def run_batch(scenario, m: int, seed: int | None, common: dict, before_run=None, label: str | None = None,
               progress: bool = True) -> Batch:
     """M instances of ``scenario`` from random follower starts (``formation sim --batch``), summed up."""
     import numpy as np
 
     from deploy.progress import Progress
-    from mocap_sim.sim import check_size, simulate, tick_count
+    from mocap_sim.sim import simulate
 
-    _need_randomize(scenario)  # (said before the size: a scenario without one cannot batch at any size)
-    check_size(tick_count(common.get("duration") or scenario.spec.duration_s, common.get("dt") or scenario.dt), m)
-    seed, poses, seeds = batch_starts(scenario, m, seed)
+    seed, poses, seeds = check_batch(scenario, m, seed, common)
     if before_run is not None:
         before_run()
     result = simulate(scenario, initial_poses=poses, seeds=seeds, quiet=True, record=False,

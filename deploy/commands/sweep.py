@@ -102,12 +102,17 @@ def main(args: argparse.Namespace) -> int:
     from mocap_sim.report import strict_json
     from mocap_sim.simfaults import runs_faults
 
+    from deploy.commands.sim import check_batch
+
     combos = combinations(args)
+    common = dict(dt=args.dt, duration=args.duration)
     base = load_scenario(args.scenario)  # (read once: a pipe has nothing left for a second read)
     scenarios = []
-    for combo in combos:  # every combination checked before anything runs
+    for combo in combos:  # every combination checked before anything runs (a batch's too)
         sc = parse_scenario(base.text, str(args.scenario), [*args.overrides, *combo])
         sc.check_run(args.duration or sc.spec.duration_s, args.dt or sc.dt)
+        if args.batch:
+            check_batch(sc, args.batch, args.seed, common)
         scenarios.append(sc)
     _warn_once(scenarios, combos, args)
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{base.name}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -115,7 +120,6 @@ def main(args: argparse.Namespace) -> int:
     keys = [_key(v[0]) for v in args.vary]
     faulted = any(runs_faults(sc) for sc in scenarios)
     columns = BATCH + (BATCH_FAULTS if faulted else []) if args.batch else SINGLE + (FAULTS if faulted else [])
-    common = dict(dt=args.dt, duration=args.duration)
     plot = not args.batch and len(combos) <= MAX_PLOTTED
     tasks = [dict(text=base.text, source=str(args.scenario), overrides=[*args.overrides, *combo], batch=args.batch,
                   seed=args.seed, common=common, label=f"{n}/{len(combos)} {_label(combo)}", curve=plot)

@@ -229,3 +229,15 @@ def test_a_vary_without_values_names_the_form_of_a_vary():
     with pytest.raises(argparse.ArgumentTypeError) as err:
         vary_arg("apf.R")
     assert str(err.value) == "'apf.R' is not KEY=V1,V2,... (e.g. apf.R=0.5,0.7,0.9)"
+
+
+def test_a_batch_sweep_of_a_scenario_that_cannot_batch_is_refused_before_anything_runs(tmp_path):
+    """The batch's own checks ([randomize], its size, room in the box) ran only as each
+    combination's batch started: the sweep made its --out directory, then failed naming one
+    combination."""
+    out = tmp_path / "sweep"
+    r = cli("sweep", FORMATION, "--vary", "apf.R=0.5,0.6", "--batch", "2", "--duration", "2", "--out", out)
+    assert r.returncode == 2
+    assert r.stderr == (f"formation sweep: error: {FORMATION} with --vary apf.R=0.5: $.randomize: --batch needs a "
+                        "[randomize] table\n")
+    assert not out.exists()

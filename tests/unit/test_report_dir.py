@@ -38,6 +38,24 @@ def test_an_earlier_report_and_batch_are_replaced_and_other_files_stay(tmp_path,
     assert (out / "notes.txt").read_text() == "mine"
 
 
+def test_a_fault_report_of_an_earlier_run_is_replaced_too(tmp_path, scenarios_dir):
+    """A run of a fault plan writes faults.json (and its batch's closest call too): a later report
+    into the same --out left it beside a report of another scenario, and an instance-<m>/ with
+    it was never removed."""
+    out = tmp_path / "out"
+    faulted = _sim(str(scenarios_dir / "paper-avoidance-faults.toml"), "--out", str(out), "--duration", "20",
+                   "--no-figures")
+    assert faulted.returncode == 0 and (out / "faults.json").exists(), faulted.stderr
+    batch = _sim(str(scenarios_dir / "paper-avoidance-faults.toml"), "--out", str(out), "--duration", "20", "--batch",
+                 "2", "--no-figures")
+    assert batch.returncode == 0 and not (out / "faults.json").exists(), batch.stderr
+    (instance,) = out.glob("instance-[0-9]*")
+    assert (instance / "faults.json").exists()
+    plain = _sim(str(scenarios_dir / "paper-avoidance.toml"), "--out", str(out), "--duration", "1", "--no-figures")
+    assert plain.returncode == 0, plain.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["gains.csv", "metrics.json", "timeseries.csv"]
+
+
 def test_clear_report_keeps_a_batch_directory_that_holds_other_files(tmp_path):
     (tmp_path / "instance-3").mkdir()
     (tmp_path / "instance-3" / "metrics.json").write_text("{}")
