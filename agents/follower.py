@@ -124,6 +124,15 @@ class Link:
         return next((m for m, _ in reversed(self.history.values()) if not self.is_lost(m)), None)
 
 
+class StartOptionError(ValueError):
+    """A start option naming a link or neighbour the follower does not have; ``option`` is the
+    command-line option that gives it (``link-down``, ``link-loss``, ``joining-with``)."""
+
+    def __init__(self, option: str, message: str) -> None:
+        super().__init__(message)
+        self.option = option
+
+
 class FollowerNode:
     """The follower's state and its per-frame step; zenoh I/O is attached by :meth:`run`."""
 
@@ -154,12 +163,12 @@ class FollowerNode:
         # which), down from the start as a SetLink would have left them
         for peer in links_down:
             if peer not in self.links:
-                raise ValueError(f"follower {robot_id} has no link from {peer} (its links: {sorted(self.links)})")
+                raise StartOptionError("link-down", f"follower {robot_id} has no link from {peer} (its links: {sorted(self.links)})")
             self.links[peer].up = False
         # links lossy before this process started (a restart during a lossy_link fault)
         for peer, (loss, seed) in (links_lossy or {}).items():
             if peer not in self.links:
-                raise ValueError(f"follower {robot_id} has no link from {peer} (its links: {sorted(self.links)})")
+                raise StartOptionError("link-loss", f"follower {robot_id} has no link from {peer} (its links: {sorted(self.links)})")
             self.links[peer].loss, self.links[peer].loss_seed = loss, seed
         # lockstep: neighbours (re)started on the same tick as this process (the launcher says
         # which): none of them can send its sample of that tick before its own first step, so a
@@ -167,7 +176,7 @@ class FollowerNode:
         self.joining_with = set(joining_with)
         for peer in self.joining_with:
             if peer not in self.neighbours:
-                raise ValueError(f"follower {robot_id} has no neighbour {peer} (its neighbours: {self.neighbours})")
+                raise StartOptionError("joining-with", f"follower {robot_id} has no neighbour {peer} (its neighbours: {self.neighbours})")
         ids = scenario.body_ids
         self.body_index = {bid: k for k, bid in enumerate(ids)}
         self.n_bodies = len(ids)
@@ -753,9 +762,7 @@ def main(args: argparse.Namespace) -> int:
         node = FollowerNode(scenario, args.id, lockstep=args.lockstep, stale_after_s=args.stale_after,
                             links_down=args.link_down, joining_with=args.joining_with,
                             links_lossy={peer: (loss, seed) for peer, loss, seed in args.link_loss})
-    except ValueError as exc:
-        option = ("joining-with" if "neighbour" in str(exc) else
-                  "link-loss" if any(f"link from {p} " in str(exc) for p, _, _ in args.link_loss) else "link-down")
-        raise FormationError(f"--{option}: {exc}") from None
+    except StartOptionError as exc:
+        raise FormationError(f"--{exc.option}: {exc}") from None
     run_client(args, node.run)
     return 0

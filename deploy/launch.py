@@ -927,8 +927,8 @@ def main(args: argparse.Namespace) -> int:
                                     if v is not None]):
         print(f"formation run: warning: --headless starts no dashboard: {' and '.join(given)} "
               f"{'is' if len(given) == 1 else 'are'} not used", file=sys.stderr)
-    if not args.headless and (problem := bind_problem(args.host or DASHBOARD_HOST)) is not None:
-        raise FormationError(f"--host {args.host or DASHBOARD_HOST}: the dashboard cannot serve on it: {problem}")
+    if not args.headless and (problem := bind_problem(host := args.host or DASHBOARD_HOST)) is not None:
+        raise FormationError(f"--host {host}: the dashboard cannot serve on it: {problem}")
     if (problem := scenario.kill_restart_problem()) is not None:
         raise FormationError(f"{args.scenario}: {problem}")
     if args.netns:  # a precondition: one line and exit 2 before anything is made (root, ip, iptables)

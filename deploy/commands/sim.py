@@ -146,13 +146,12 @@ class Batch:
 
 
 def batch_starts(scenario, m: int, seed: int | None):
-    """(seed, the M random starts, the M mocap seeds) of a batch: the same for every run of the
-    scenario with that seed (and so for every combination of a sweep that keeps its followers
-    and its [randomize])."""
+    """(seed, the M random starts, the M mocap seeds) of a batch of a scenario with a [randomize]
+    table (check_batch checks it): the same for every run of the scenario with that seed (and so
+    for every combination of a sweep that keeps its followers and its [randomize])."""
     from deploy.scenario import ScenarioError
     from mocap_sim.sim import random_initial_poses
 
-    _need_randomize(scenario)
     seed = seed if seed is not None else scenario.spec.randomize.seed
     try:
         poses = random_initial_poses(scenario, m, seed)

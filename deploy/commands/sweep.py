@@ -124,7 +124,7 @@ def main(args: argparse.Namespace) -> int:
     tasks = [dict(text=base.text, source=str(args.scenario), overrides=[*args.overrides, *combo], batch=args.batch,
                   seed=args.seed, common=common, label=f"{n}/{len(combos)} {_label(combo)}", curve=plot)
              for n, combo in enumerate(combos, 1)]
-    results = _run_all(tasks, args.jobs)
+    results = _run_all(tasks, args.jobs, scenarios)
     rows, curves = [], {}
     for combo, (m, curve) in zip(combos, results):
         if curve is not None:
@@ -163,16 +163,17 @@ def _label(combo) -> str:
 
 
 def run_combination(text: str, source: str, overrides: list, batch: int | None, seed: int | None, common: dict,
-                    label: str, curve: bool, progress: bool = True):
+                    label: str, curve: bool, progress: bool = True, scenario=None):
     """(metrics, (t, E) or None) of one combination: its batch's summary, or its single run's
     metrics.json (and E(t) if ``curve``). A function of its arguments alone, so a pool's worker
-    gives what the sweep's own process would."""
+    gives what the sweep's own process would; ``scenario``, the combination already parsed from
+    them, spares the serial sweep a second parse."""
     from deploy.commands.sim import run_batch
     from deploy.progress import Progress
     from deploy.scenario import parse_scenario
     from mocap_sim.sim import simulate
 
-    sc = parse_scenario(text, source, overrides)
+    sc = scenario if scenario is not None else parse_scenario(text, source, overrides)
     if batch:
         return run_batch(sc, batch, seed, common, label=label, progress=progress).summary, None
     from deploy.commands.sim import run_fault_totals
@@ -183,11 +184,12 @@ def run_combination(text: str, source: str, overrides: list, batch: int | None, 
     return m, ((res.t, res.E[:, 0]) if curve else None)
 
 
-def _run_all(tasks: list[dict], jobs: int) -> list:
-    """Every combination's result, in order: here, one after the other (with a progress bar), or
-    in ``jobs`` worker processes (a line as each ends)."""
+def _run_all(tasks: list[dict], jobs: int, scenarios: list) -> list:
+    """Every combination's result, in order: here, one after the other (with a progress bar) from
+    its parsed ``scenarios``, or in ``jobs`` worker processes (a line as each ends), each parsing
+    its own."""
     if jobs <= 1 or len(tasks) <= 1:
-        return [run_combination(**task) for task in tasks]
+        return [run_combination(**task, scenario=sc) for task, sc in zip(tasks, scenarios)]
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 

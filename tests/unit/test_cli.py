@@ -148,3 +148,20 @@ def test_log_level_before_or_after_the_command(argv, level):
     chosen = _chosen(argv)
     assert chosen == next(a for a in argv if a in COMMANDS)  # (the value after --log-level skipped)
     assert build_parser(chosen).parse_args(argv).log_level == level
+
+
+@pytest.mark.parametrize("options, line", [
+    (["--link-loss", "3:0.5:1"], "--link-loss: follower 1 has no link from 3 (its links: [0, 2])"),
+    # a peer in both lists: named by the list that refused it (it was told by the message's text,
+    # which named --link-loss here)
+    (["--link-down", "3", "--link-loss", "3:0.5:1"], "--link-down: follower 1 has no link from 3 (its links: [0, 2])"),
+    (["--link-down", "2", "--link-loss", "3:0.5:1"], "--link-loss: follower 1 has no link from 3 (its links: [0, 2])"),
+    (["--joining-with", "3"], "--joining-with: follower 1 has no neighbour 3 (its neighbours: [2])"),
+])
+def test_a_follower_start_option_that_its_graph_lacks_is_named(options, line):
+    """`formation follower` refuses a link or neighbour the graph does not give it, in one line
+    naming the option, before it opens a session (no router is needed to see it)."""
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "follower", str(ROOT / "deploy/scenarios/paper-formation.toml"),
+                        "--id", "1", *options, "--router", "tcp/127.0.0.1:9"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.splitlines() == [f"formation follower: error: {line}"]
