@@ -64,8 +64,19 @@ def _log_level(text: str) -> str:
 LOG_HELP = "logging level (default from $FORMATION_LOG, else WARNING)"
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with its errors in one line, like every other refusal of `formation`: the usage
+    block it prints before them (30 lines for `formation run`) is left to ``--help``, which the
+    line names. Its subcommands' parsers are of this class too (add_subparsers takes the class of
+    the parser it is called on)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} ({self.prog} --help for usage)\n")
+
+
 def build_parser(chosen: str | None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="formation", description=__doc__.splitlines()[0])
+    parser = Parser(prog="formation", description=__doc__.splitlines()[0])
+    parser.set_defaults(_parser=parser)  # (a command's own replaces it: see _add_log_level)
     # (None: $FORMATION_LOG, checked in main, so that a bad value there is named as coming from it)
     parser.add_argument("--log-level", type=_log_level, default=None, help=LOG_HELP)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -81,8 +92,11 @@ def build_parser(chosen: str | None) -> argparse.ArgumentParser:
 def _add_log_level(parser: argparse.ArgumentParser) -> None:
     """--log-level after the command too (`formation run SCENARIO --log-level INFO`, and after a
     command's own subcommand, `formation bench fleet ... --log-level INFO`): given there, it
-    overrides the one before the command; not given, it leaves that one alone (SUPPRESS)."""
+    overrides the one before the command; not given, it leaves that one alone (SUPPRESS). Each
+    (sub)command's parser is its namespace's ``_parser`` (the innermost chosen one's), which
+    refuses words that no parser takes."""
     parser.add_argument("--log-level", type=_log_level, default=argparse.SUPPRESS, help=LOG_HELP)
+    parser.set_defaults(_parser=parser)
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
             for sub in action.choices.values():
@@ -94,7 +108,9 @@ def main(argv: list[str] | None = None) -> int:
     try:  # (Ctrl-C while the command's modules are still importing: no traceback either)
         chosen = _chosen(argv)
         parser = build_parser(chosen if chosen in COMMANDS else None)
-        args = parser.parse_args(argv)
+        args, extra = parser.parse_known_args(argv)
+        if extra:  # (said by the command's parser: argparse's own names `formation`)
+            args._parser.error(f"unrecognized arguments: {' '.join(extra)}")
     except KeyboardInterrupt:
         return 130
     if args.log_level is None:

@@ -165,3 +165,23 @@ def test_a_follower_start_option_that_its_graph_lacks_is_named(options, line):
                         "--id", "1", *options, "--router", "tcp/127.0.0.1:9"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, r.stderr
     assert r.stderr.splitlines() == [f"formation follower: error: {line}"]
+
+
+@pytest.mark.parametrize("argv, line", [
+    (["sim"], "formation sim: error: the following arguments are required: scenario (formation sim --help for usage)"),
+    (["run", "x.toml", "--speed", "fast"], "formation run: error: argument --speed: 'fast' is not a number "
+     "(formation run --help for usage)"),
+    (["bench", "sim", "--bogus"], "formation bench sim: error: unrecognized arguments: --bogus (formation bench sim --help for usage)"),
+    (["fault", "explode"], None),  # an invalid choice: its list of choices is argparse's
+])
+def test_a_bad_command_line_is_one_line_without_the_usage_block(argv, line):
+    """argparse printed its usage block (30 lines for `formation run`) before its error line."""
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", *argv], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1, r.stderr
+    if line is None:
+        assert lines[0].startswith("formation fault: error: argument kind: invalid choice: 'explode' (choose from ")
+        assert lines[0].endswith(") (formation fault --help for usage)")
+    else:
+        assert lines == [line]

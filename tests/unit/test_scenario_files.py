@@ -318,9 +318,12 @@ def test_bad_arguments_get_one_error_line_and_exit_2_before_any_run(tmp_path, ar
     r = subprocess.run([sys.executable, "-m", "deploy.cli", *argv], capture_output=True, text=True, timeout=60,
                        cwd=tmp_path)
     assert r.returncode == 2, r.stderr
+    line = line.format(**subs)
+    if ": error: argument " in line:  # argparse's: the usage block left to --help, which the line names
+        line += f" ({line.partition(': error:')[0]} --help for usage)"
     errors = [x for x in r.stderr.splitlines() if "error" in x]
-    assert errors == [line.format(**subs)], r.stderr
-    assert "Traceback" not in r.stderr and not (tmp_path / "runs").exists()
+    assert errors == [line], r.stderr
+    assert "Traceback" not in r.stderr and "usage: formation" not in r.stderr and not (tmp_path / "runs").exists()
 
 
 def test_a_batch_box_without_room_for_the_followers_is_one_line(tmp_path):
