@@ -267,10 +267,15 @@ def _like(like: Array, ufunc: np.ufunc, a: Array, b: Array) -> Array:
 def peers_mean(samples: list[tuple[Array, Array]]) -> tuple[Array, Array]:
     """A (re)started follower's first estimate and rate from its peers' samples, each (est
     (..., 5), rate (..., 3)) already moved to the tick it joins: their means, the headings' by
-    their circular mean. The follower process (agents.follower) and the simulator's restarts
-    (mocap_sim.sim) both take it."""
+    their circular mean. The follower process (agents.follower, samples of shape (5,)) and the
+    simulator's restarts (mocap_sim.sim, (M, 5) for M instances) both take it, and get the same
+    bits for each instance: every mean is over the first axis of an array with a last axis of
+    more than one element, which numpy sums in order whatever the shape. (The headings' mean was
+    of complex numbers, a 1-d array in the process, which numpy sums pairwise from 4 samples on:
+    an instance's restart differed from the process's in the last bit of its heading.)"""
     est = np.mean([e for e, _ in samples], axis=0)
-    est[..., TH] = np.angle(np.mean([np.exp(1j * e[..., TH]) for e, _ in samples], axis=0))
+    units = np.mean([np.stack(sincos(e[..., TH])[::-1], axis=-1) for e, _ in samples], axis=0)  # (..., 2): cos, sin
+    est[..., TH] = np.arctan2(units[..., 1], units[..., 0])
     return est, np.mean([q for _, q in samples], axis=0)
 
 

@@ -105,3 +105,27 @@ def test_rate_relaxation_is_checked():
     for bad in (0.0, -0.5, 1.5):
         with pytest.raises(ParameterError, match="rate_relaxation"):
             ObserverParams(rate_relaxation=bad)
+
+
+def test_a_joining_estimate_is_the_same_bits_for_one_follower_and_for_a_batch():
+    """peers_mean takes a follower process's samples, (5,) each, and the simulator's restarts of a
+    batch, (M, 5): every instance gets the process's bits, for any number of peers. The headings'
+    circular mean was a mean of complex numbers, summed pairwise by numpy in the 1-d case from 4
+    samples on: it differed in the last bit (20 of the 48 cases below failed)."""
+    from agents.core.observer import peers_mean
+
+    rng = np.random.default_rng(7)
+    for k in range(1, 17):
+        for m in (1, 3, 64):
+            est = rng.normal(size=(k, m, 5)) * rng.choice([1e-3, 1.0, 1e3], size=(k, m, 5))
+            est[..., 2] = rng.uniform(-np.pi, np.pi, size=(k, m))
+            rate = rng.normal(size=(k, m, 3))
+            batch = peers_mean([(est[j], rate[j]) for j in range(k)])
+            for i in range(m):
+                one = peers_mean([(est[j, i].copy(), rate[j, i].copy()) for j in range(k)])
+                assert np.array_equal(one[0], batch[0][i]) and np.array_equal(one[1], batch[1][i]), (k, m, i)
+    # the circular mean: the headings' mean direction, wrapped
+    est, rate = peers_mean([(np.array([0.0, 0.0, th, 0.0, 0.0]), np.zeros(3)) for th in (3.0, -3.0, np.pi)])
+    assert abs(abs(est[2]) - np.pi) < 1e-12 and np.all(rate == 0.0)
+    est, _ = peers_mean([(np.array([1.0, 2.0, th, 0.5, 0.1]), np.ones(3)) for th in (0.2, 0.4)])
+    assert np.allclose(est, [1.0, 2.0, 0.3, 0.5, 0.1], atol=1e-15)
