@@ -133,9 +133,10 @@ class MocapNode:
         self.stopped: dict[int, int] = {r: 0 for r in self.robot_ids}
         self.paused_frames = 0  # frames published paused (counted in `tick`, answered by none)
         # Holds (lockstep with the launcher, `--hold-for-faults`): the world pauses at the first frame
-        # at or after each fault of the plan, and again `duration` after it, until the launcher,
-        # which sees the held frame, has injected or undone the fault and releases it: every run
-        # meets the plan at the same ticks. Sim times of the holds to come, in order.
+        # at or after each fault of the plan, and again at the first at or after its end (at +
+        # duration), until the launcher, which sees the held frame, has injected or undone the
+        # fault and releases it: every run meets the plan at the same ticks, those of `formation
+        # sim` (mocap_sim.simfaults). Sim times of the holds to come, in order.
         self.hold_for_faults = hold_for_faults and lockstep  # (faults requested at run time for a time: _plan_hold)
         self.hold_at: list[float] = sorted({f.at for f in scenario.spec.faults}) if self.hold_for_faults else []
         self._durations = {}  # fault start time -> the durations of the faults starting then
@@ -265,8 +266,12 @@ class MocapNode:
             self.hold_at = [a for a in self.hold_at if a > self.t + eps]
             for at in due:
                 for d in self._durations.pop(at, []):
-                    if d > 0:  # ended `duration` after the tick it started at, as the launcher times it
-                        self.hold_at.append(self.t + d)
+                    # ended at the first frame at or after at + duration, as the launcher and the
+                    # simulator time it (not `duration` after this frame: an `at` between two
+                    # frames ended a frame late, and the launcher met that end unheld); one that
+                    # is due already ends with its start, in this hold
+                    if d > 0 and at + d > self.t + eps:
+                        self.hold_at.append(at + d)
             self.hold_at.sort()
             self.hold = self.holds
             self.holds += 1

@@ -184,13 +184,15 @@ def test_formation_sim_runs_a_plans_link_faults_and_blinds_as_a_lockstep_fleet_d
     """Drops and losses of links and of leader links, overlapping (a drop under a lossy link, two
     lossy faults on one link), and mocap dropouts of followers and of the leader (one for good):
     `formation sim` of the scenario with its plan gives the lockstep fleet's run
-    (mocap_sim.simfaults), and not the run without the faults."""
+    (mocap_sim.simfaults), and not the run without the faults. The drop's times fall between two
+    frames: the world held for its end a frame after the simulator's end (1.52 s), and the
+    launcher ended it unheld."""
     from deploy.scenario import parse_scenario
     from mocap_sim.recording import run_from_recording
     from mocap_sim.sim import simulate
 
     plan = [{"at": 0.5, "kind": "lossy_link", "link": [1, 2], "duration": 2.0, "loss": 0.4},
-            {"at": 1.0, "kind": "drop_link", "link": [2, 1], "duration": 0.5},
+            {"at": 1.004, "kind": "drop_link", "link": [2, 1], "duration": 0.503},  # (between frames: 1.01 to 1.51 s)
             {"at": 1.2, "kind": "lossy_link", "link": [2, 3], "duration": 1.0, "loss": 0.7},
             {"at": 1.4, "kind": "lossy_link", "link": [3, 2], "duration": 0.5, "loss": 0.3},
             {"at": 2.0, "kind": "lossy_leader_link", "duration": 0.8, "loss": 0.6},

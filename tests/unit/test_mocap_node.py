@@ -42,8 +42,8 @@ class _Ctl:
 
 def test_a_lockstep_world_holds_at_each_fault_of_its_plan_until_released(scenarios_dir):
     """With --hold-for-faults the world holds at the first frame at or after each fault's time, and
-    `duration` after the tick it held at (the fault's end), until the launcher releases that hold;
-    a release of another hold does nothing. Without --lockstep it never holds."""
+    at the first at or after its end (at + duration), until the launcher releases that hold; a
+    release of another hold does nothing. Without --lockstep it never holds."""
     import msgspec
 
     from deploy.scenario import FaultSpec
@@ -72,6 +72,36 @@ def test_a_lockstep_world_holds_at_each_fault_of_its_plan_until_released(scenari
             release(frame.hold)
         assert not node.make_frame(0.0).paused
     assert held == [(5, 0), (8, 1)]  # at 0.05 (both faults), and 0.03 later (the drop's end)
+
+
+def test_a_fault_between_two_frames_ends_on_the_tick_the_simulator_ends_it(scenarios_dir):
+    """A plan's fault whose `at` falls between two frames: the world holds for its end at the first
+    frame at or after at + duration, the tick of the launcher's end (Action.end_t) and of
+    `formation sim`'s. It held `duration` after the frame it started on, a tick late here (9), and
+    the launcher met the end on whatever tick its loop saw first. A fault that is over before its
+    first frame ends in its start's hold."""
+    import msgspec
+
+    from deploy.scenario import FaultSpec
+    from mocap_sim.simfaults import _first_tick_at
+
+    base = load_scenario(scenarios_dir / "paper-formation.toml")
+    plan = [FaultSpec(at=0.041, kind="drop_link", link=(1, 2), duration=0.031),
+            FaultSpec(at=0.101, kind="drop_link", link=(2, 3), duration=0.004)]
+    node = mocap_process.MocapNode(Scenario(msgspec.structs.replace(base.spec, faults=plan)), lockstep=True,
+                                   hold_for_faults=True)
+    assert node.dt == 0.01
+    held = []
+    for tick in range(20):
+        node.t = tick * node.dt
+        node._maybe_hold()
+        if node.make_frame(0.0).hold >= 0:
+            held.append(tick)
+            node.on_ctl(_Ctl(wire.ctl_mocap_key(base.spec.fleet),
+                             wire.WorldControl(version=wire.PROTOCOL_VERSION, action="release", hold=node.hold)))
+    sim_ticks = sorted({_first_tick_at(f.at, node.dt) for f in plan} | {_first_tick_at(f.at + f.duration, node.dt)
+                                                                        for f in plan})
+    assert held == sim_ticks == [5, 8, 11]
 
 
 def test_a_lockstep_world_holds_for_a_fault_requested_for_a_time_to_come(scenarios_dir, caplog):
