@@ -429,7 +429,7 @@ class LiveControls:
             self.lossy = gui.add_button("Make link lossy")
             self.preset = gui.add_dropdown("Formation", PRESETS, initial_value=PRESETS[0])
             self.apply = gui.add_button("Apply formation")
-            self.action = gui.add_text("Last action", "-", disabled=True)
+            self.action = gui.add_text("Last action", "-", multiline=True, disabled=True)  # (a long one wraps)
         self.pause.on_click(lambda _ev: self._world("pause"))
         self.resume.on_click(lambda _ev: self._world("resume"))
         self.reset.on_click(lambda _ev: self._world("reset"))

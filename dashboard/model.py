@@ -23,6 +23,12 @@ Definitions (the same as the README's, computed from what the dashboard receives
   (dropped > stale > missing > lossy > fresh); a direction whose follower is offline or has sent no
   telemetry for ``telemetry_timeout_s`` (while the world runs: robots do not answer a paused
   one) is unknown and does not count; an edge with no known direction is "unknown".
+* **Leader path**: a follower is reached by the leader when its telemetry reports a live ("fresh"
+  or "lossy") link from the leader or from a follower the leader reaches; one that reports its
+  links and is reached by none is *cut off*: no leader information gets to its observer, which
+  dead-reckons its estimate (:func:`leader_paths`). A kill, a dropped or fully lossy link, a
+  partition and a lost leader all show here, whoever made them (the panel, ``formation fault``,
+  the plan).
 * **Trail fade**: a trail point's weight in [0, 1] (1 at the newest point, 0 where the trail
   ends; a robot that stands still adds no point, so after ``trail_fade_s`` its trail is gone),
   the square root of the smaller of its age ramp (1 - age / ``trail_fade_s``, age in simulated
@@ -136,6 +142,29 @@ def fade_toward(colour: npt.ArrayLike, weights: npt.ArrayLike,
     c = np.asarray(colour, dtype=np.float64).reshape(-1, 3)
     bg = np.asarray(background, dtype=np.float64)
     return np.rint(bg + (c - bg) * w).astype(np.uint8)
+
+
+LIVE_LINK_STATES = ("fresh", "lossy")  # a link whose newest sample is in use (a lossy one: those it keeps)
+
+
+def leader_paths(directions: Mapping[tuple[int, int], tuple[str, float]],
+                 followers: Iterable[int]) -> dict[int, bool | None]:
+    """Which followers the leader reaches now through live links, by the links their telemetry
+    reports (``directions``: (receiver, sender) -> (state, age), those of followers online and
+    heard from): True reached, False cut off (it reports its links, and none of them is live
+    from the leader or from a reached follower), None unknown (no report from it)."""
+    live: dict[int, list[int]] = {}  # sender -> the receivers that take its samples
+    for (receiver, sender), (state, _age) in directions.items():
+        if state in LIVE_LINK_STATES:
+            live.setdefault(sender, []).append(receiver)
+    reached, todo = {wire.LEADER_ID}, [wire.LEADER_ID]
+    while todo:
+        for receiver in live.get(todo.pop(), ()):
+            if receiver not in reached:
+                reached.add(receiver)
+                todo.append(receiver)
+    reporting = {receiver for receiver, _sender in directions}
+    return {i: True if i in reached else False if i in reporting else None for i in followers}
 
 
 def edge_label(a: int, b: int) -> str:
@@ -263,6 +292,7 @@ class BodyView:
     label: str
     online: bool  # robots: liveliness token present; obstacles: always True
     intruded: bool  # another body within R (see the module docstring)
+    cut_off: bool = False  # a follower the leader does not reach (see Leader path in the module docstring)
 
     @property
     def is_leader(self) -> bool:
@@ -297,6 +327,7 @@ class FollowerRow:
     v: float
     w: float
     rejected: int
+    leader_path: bool | None = None  # reached by the leader (True), cut off (False), unknown (None)
 
 
 @dataclass(frozen=True)
@@ -313,6 +344,10 @@ class Panel:
     frames_seen: int
     frames_missing_s: float = 0.0  # wall s since the last frame, when longer than the world's usual gap; else 0
     presence_lost: bool = False  # no router: who is alive is unknown (the last known is kept)
+    # the followers known (rows), those the leader reaches, and those cut off from it (Leader path)
+    followers: int = 0
+    leader_reached: int = 0
+    cut_off: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -711,8 +746,8 @@ class SceneModel:
                 out[(i, link.peer)] = (link.state, link.age)
         return out
 
-    def _edge_views(self, now_wall: float) -> tuple[EdgeView, ...]:
-        known = self._link_directions(now_wall)
+    def _edge_views(self, known: dict[tuple[int, int], tuple[str, float]]) -> tuple[EdgeView, ...]:
+        """The graph's edges in the states of ``known`` (:meth:`_link_directions`)."""
         views = []
         for a, b in sorted(self._edges):
             dirs = []
@@ -743,6 +778,9 @@ class SceneModel:
         less often than the bodies skips their cost.
         """
         intruded = self._intruded()
+        directions = self._link_directions(now_wall)
+        paths = leader_paths(directions, self.follower_ids)
+        cut_off = tuple(i for i, reached in paths.items() if reached is False)
         bodies = []
         for bid in sorted(self._poses):
             kind, x, y, th = self._poses[bid]
@@ -753,7 +791,7 @@ class SceneModel:
             else:
                 colour, label, online = OBSTACLE_COLOUR, f"o{bid}", True
             bodies.append(BodyView(bid, kind, x, y, th, self._valid.get(bid, False), colour, label, online,
-                                   intruded.get(bid, False)))
+                                   intruded.get(bid, False), cut_off=kind == wire.ROBOT and bid in cut_off))
         leader = self._robot_xy(wire.LEADER_ID)
         targets = {}
         if leader is not None:
@@ -779,7 +817,7 @@ class SceneModel:
                 gain_min=loop.gain_min if loop else nan, gain_max=loop.gain_max if loop else nan,
                 latency_ms=loop.latency_ms if loop else nan, compute_ms=loop.compute_ms if loop else nan,
                 watchdog=t.watchdog if t else "-", xi=self.xi.get(i), v=c.v if c else nan, w=c.w if c else nan,
-                rejected=t.rejected if t else 0,
+                rejected=t.rejected if t else 0, leader_path=paths.get(i),
             ))
         f = self.frame
         expected = None if self.n_followers is None else self.n_followers + 1
@@ -789,6 +827,7 @@ class SceneModel:
             E=self.E, min_distance=self.min_distance, r=self.r, R=self.R,
             paused=bool(f.paused) if f is not None else False, frames_seen=self._frames_seen,
             frames_missing_s=self.frames_missing_for(now_wall), presence_lost=self.presence_lost,
+            followers=len(paths), leader_reached=sum(1 for reached in paths.values() if reached), cut_off=cut_off,
         )
         trail_arrays: dict[int, Array] | None = None
         trail_fade: dict[int, Array] | None = None
@@ -805,6 +844,6 @@ class SceneModel:
         return Scene(
             seq=f.seq if f is not None else -1, frame_wall=f.wall if f is not None else math.nan,
             bodies=tuple(bodies), trails=trail_arrays, trail_fade=trail_fade, targets=targets, ghosts=ghosts,
-            edges=self._edge_views(now_wall) if details else None, panel=panel,
+            edges=self._edge_views(directions) if details else None, panel=panel,
             rows=tuple(rows) if rows is not None else None, history=history,
         )

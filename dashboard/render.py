@@ -276,6 +276,8 @@ class SceneRenderer:
                 text += " (offline)"
             if not b.valid:
                 text += " (no pose)"
+            if b.cut_off:
+                text += " (cut off)"
             entry = self.labels.get(key)
             if entry is None:
                 name = f"/labels/{'robot' if b.kind == wire.ROBOT else 'obstacle'}{b.id}"
@@ -423,15 +425,17 @@ def fmt(value: float, spec: str, unit: str = "") -> str:
 
 
 def followers_markdown(scene: Scene) -> str:
-    """The per-follower table (observer error, gains, loop latency, watchdog)."""
-    lines = ["| id | up | observer error | APF gain ς (min-max) | latency ms | watchdog |", "|---|---|---|---|---|---|"]
+    """The per-follower table (leader path, observer error, gains, loop latency, watchdog)."""
+    lines = ["| id | up | leader | observer error | APF gain ς (min-max) | latency ms | watchdog |",
+             "|---|---|---|---|---|---|---|"]
     for row in scene.rows or ():
         gains = "-" if not math.isfinite(row.gain_min) else f"{row.gain_min:.2f}-{row.gain_max:.2f}"
         up = "?" if scene.panel.presence_lost else "yes" if row.online else "no"  # (router lost: unknown)
-        lines.append(f"| {row.id} | {up} | {fmt(row.observer_error, '.3f')} | {gains} | "
+        leader = {True: "reached", False: "**cut off**", None: "-"}[row.leader_path]
+        lines.append(f"| {row.id} | {up} | {leader} | {fmt(row.observer_error, '.3f')} | {gains} | "
                      f"{fmt(row.latency_ms, '.1f')} | {row.watchdog} |")
     if not scene.rows:
-        lines.append("| - | - | - | - | - | - |")
+        lines.append("| - | - | - | - | - | - | - |")
     return "\n".join(lines)
 
 
@@ -453,6 +457,19 @@ def online_label(p: Panel) -> str:
     unknown while the router is lost (with the count last seen)."""
     count = str(p.robots_online) + ("" if p.robots_expected is None else f" of {p.robots_expected}")
     return f"unknown: router lost (last seen {count})" if p.presence_lost else count
+
+
+def leader_path_label(p: Panel) -> str:
+    """The panel's Leader path: how many of the followers known the leader reaches through live
+    links, and which are cut off (their observers dead-reckon); "-" before any follower reports
+    its links, or while the router is lost."""
+    known = p.leader_reached + len(p.cut_off)
+    if p.presence_lost or known == 0:
+        return "-"
+    text = f"{p.leader_reached} of {p.followers} followers reached"
+    if p.cut_off:
+        text += f"; cut off: {', '.join(map(str, p.cut_off))} (dead-reckoning)"
+    return text
 
 
 def world_label(p: Panel, *, replay: str | None = None) -> str:
@@ -496,6 +513,10 @@ class PanelView:
             self.online = gui.add_text("Robots online", "0", disabled=True,  # (a number field looked editable)
                                        hint="robots (leader and followers) holding their liveliness token, of "
                                             "the scenario's fleet")
+            self.leader_path = gui.add_text(
+                "Leader path", "-", multiline=True, disabled=True,
+                hint="followers whose observers the leader's state reaches through live links (its own "
+                     "or a reached neighbour's); a cut-off one estimates the leader by dead reckoning")
             self.sim_time = gui.add_text("Sim time", "-", disabled=True)
             self.world = gui.add_text("World", "no frames yet", disabled=True)
             self.frame_rate = gui.add_text("Frame rate", "-", disabled=True)
@@ -547,6 +568,7 @@ class PanelView:
         ``plots_period`` seconds (``now``: a monotonic clock; ``replay``: see :func:`world_label`)."""
         p = scene.panel
         self.online.value = online_label(p)
+        self.leader_path.value = leader_path_label(p)
         self.sim_time.value = fmt(p.sim_time, ".2f", " s")
         self.world.value = world_label(p, replay=replay)
         self.frame_rate.value = frame_rate_label(p, replay=replay)

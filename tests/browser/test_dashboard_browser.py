@@ -323,10 +323,14 @@ def test_dropping_link_1_2_shows_in_the_page_and_in_follower_1_telemetry(page, w
     wait_until(lambda: watcher.link_state(2, 1) == "dropped", UI_S, "follower 2's telemetry: link from 1 dropped")
     # the leader link of follower 1 is untouched (a stalled leader can make it stale for a moment)
     wait_until(lambda: watcher.link_state(1, 0) == "fresh", UI_S, "follower 1's leader link fresh")
+    # on the chain leader -> 1 - 2 - 3, followers 2 and 3 no longer hear of the leader
+    expect(gui_input(page, "Leader path")).to_have_value("1 of 3 followers reached; cut off: 2, 3 (dead-reckoning)",
+                                                          timeout=UI_S * 1000)
 
     click(page, "Restore link")
     wait_until(lambda: watcher.link_state(1, 2) == "fresh", UI_S, "follower 1's telemetry: link from 2 fresh again")
     expect(row.get_by_role("cell", name="fresh", exact=True)).to_have_count(1, timeout=UI_S * 1000)
+    expect(gui_input(page, "Leader path")).to_have_value("3 of 3 followers reached", timeout=UI_S * 1000)
 
 
 def test_making_link_2_3_lossy_shows_in_the_page_and_in_both_ends_telemetry(page, watcher):

@@ -1203,3 +1203,51 @@ def test_make_link_lossy_sends_the_loss_to_both_ends_and_restore_ends_it(formati
         assert sent == [] and controls.action.value == "no link made lossy: the loss must be in (0, 1], got 0"
     finally:
         dash.close()
+
+
+def test_leader_paths_follow_the_live_links_the_followers_report():
+    """A chain 0 -> 1 - 2 - 3: the leader reaches a follower through live (fresh or lossy) links
+    only, in the direction samples travel; a follower with no report is unknown."""
+    from dashboard.model import leader_paths
+
+    chain = {(1, 0): ("fresh", 0.0), (1, 2): ("fresh", 0.0), (2, 1): ("lossy", 0.0), (2, 3): ("fresh", 0.0),
+             (3, 2): ("fresh", 0.0)}
+    assert leader_paths(chain, [1, 2, 3]) == {1: True, 2: True, 3: True}
+    for cut, state, expected in [
+        ((1, 0), "dropped", {1: False, 2: False, 3: False}),  # the leader link: everyone
+        ((2, 1), "stale", {1: True, 2: False, 3: False}),  # 1 still hears 2, but 2 does not hear 1
+        ((2, 1), "missing", {1: True, 2: False, 3: False}),  # a fully lossy link keeps nothing
+        ((3, 2), "dropped", {1: True, 2: True, 3: False}),
+        ((1, 2), "dropped", {1: True, 2: True, 3: True}),  # away from the leader: nobody cut off
+    ]:
+        assert leader_paths({**chain, cut: (state, 0.0)}, [1, 2, 3]) == expected, (cut, state)
+    no_3 = {k: v for k, v in chain.items() if k[0] != 3}
+    assert leader_paths(no_3, [1, 2, 3]) == {1: True, 2: True, 3: None}  # 3 has not reported
+    assert leader_paths({}, [1, 2]) == {1: None, 2: None}
+
+
+def test_a_follower_cut_off_from_the_leader_is_shown_so():
+    """The panel counts the followers the leader reaches, the table and the body's label name the
+    cut-off ones: a kill of follower 2 on a chain leaves 3 without the leader's information (its
+    link from 2 goes stale), which the page did not say unless the drop came from its own panel."""
+    from dashboard.render import followers_markdown, leader_path_label
+
+    model = SceneModel()
+    model.set_alive({"0", "1", "2", "3"})
+    model.on_frame(frame(0, 0.0, {0: (0, 0, 0), 1: (1, 0, 0), 2: (2, 0, 0), 3: (3, 0, 0)}), 0.0)
+    model.on_telemetry(telemetry(1, links=[(0, "fresh"), (2, "fresh")]), 0.0)
+    model.on_telemetry(telemetry(2, links=[(1, "fresh"), (3, "fresh")]), 0.0)
+    model.on_telemetry(telemetry(3, links=[(2, "fresh")]), 0.0)
+    scene = model.scene(0.1)
+    assert leader_path_label(scene.panel) == "3 of 3 followers reached"
+    assert [b.cut_off for b in scene.bodies] == [False] * 4
+    model.set_alive({"0", "1", "3"})  # follower 2 killed: 3's link from it goes stale
+    model.on_telemetry(telemetry(3, links=[(2, "stale")]), 0.2)
+    model.on_telemetry(telemetry(1, links=[(0, "fresh"), (2, "stale")]), 0.2)
+    scene = model.scene(0.3)
+    assert leader_path_label(scene.panel) == "1 of 3 followers reached; cut off: 3 (dead-reckoning)"
+    assert {b.id: b.cut_off for b in scene.bodies} == {0: False, 1: False, 2: False, 3: True}
+    table = followers_markdown(scene).splitlines()
+    assert table[0].startswith("| id | up | leader |")
+    assert [line.split(" | ")[2] for line in table[2:]] == ["reached", "-", "**cut off**"]
+    assert leader_path_label(SceneModel().scene(0.0).panel) == "-"
