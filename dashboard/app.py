@@ -42,7 +42,8 @@ from agents.transport import (Credentials, Presence, StopFlag, add_zenoh_args, c
                               refusal)
 from dashboard.decode import Decoder
 from dashboard.framing import ASSUMED_ASPECT, CAMERA_DIRECTION, FOV_Y, body_points, camera_offset, scenario_framing
-from dashboard.model import PRESETS, FormationKeeper, SceneModel, edge_label, formation_preset, parse_edge_label
+from dashboard.model import (PRESETS, FormationKeeper, LinkKeeper, SceneModel, edge_label, formation_preset,
+                             link_undone, parse_edge_label)
 from dashboard.render import PanelView, SceneRenderer, fleet_centre
 from dashboard.urls import local_addresses, served_urls, wildcard
 from deploy.argtypes import bind_address, bind_problem, bounded_float, fleet_name, is_loopback, port_number
@@ -439,27 +440,53 @@ class LiveControls:
         self.apply.on_click(lambda _ev: self._formation())
         self.keeper = FormationKeeper()
         self.keeper_name = ""
-        # links dropped from this panel and not restored (label -> monotonic time of the drop), for
-        # a reset while paused, when the states shown are the last reported
-        self.dropped: dict[str, float] = {}
+        # the links dropped or made lossy from this panel and not restored, sent again to a
+        # restarted end (LinkKeeper), and when each was set (label -> monotonic time): its
+        # telemetry takes a moment to say so
+        self.links = LinkKeeper()
+        self._set_at: dict[str, float] = {}
+
+    @property
+    def dropped(self) -> set[str]:
+        """The links dropped from this panel and not restored (labels), for a reset while paused,
+        when the states shown are the last reported."""
+        return {edge_label(a, b) for (a, b), (up, _loss) in self.links.links.items() if not up}
 
     def set_links(self, labels: tuple[str, ...]) -> None:
         self.link.options = labels or ("-",)
 
     def tick(self, scene) -> None:
         """A follower restarted after a preset gets the preset's offset again (FormationKeeper),
-        and the panel's drops that the running fleet no longer shows are forgotten."""
+        and the panel's drops and losses again (LinkKeeper); those that the running fleet no
+        longer shows, with no end restarted, are forgotten."""
         mono = time.monotonic()
         with self.dash.lock:  # (a click's preset or link is sent under it too: no old offset after a new one)
             model = self.dash.model
-            if scene.edges is not None and not scene.panel.paused and not scene.panel.presence_lost:
-                # a drop of this panel's that the running fleet's telemetry no longer shows (after
-                # the time it takes to say so) was undone elsewhere (formation fault, a restart)
-                shown = {e.label for e in scene.edges if e.state == "dropped"}
-                self.dropped = {label: at for label, at in self.dropped.items()
-                                if label in shown or mono - at < LINK_REPORT_S}
             if model.presence_lost:
                 return
+            links = {i: ({h.peer: h.state for h in st.msg.links}, st.recv_wall)  # type: ignore[attr-defined]
+                     for i, st in model.telemetry.items()}
+            # (first: an end whose token came back is known to be restarting before its new
+            # process's reports, the link up, are read below as the link set again elsewhere)
+            again = self.links.due(self.dash.tokens, links, time.time())
+            if scene.edges is not None and not scene.panel.paused:
+                # a link of this panel's that the running fleet's telemetry shows undone (after the
+                # time it takes to say so), no end of it restarted, was set again elsewhere
+                # (formation fault restore_link, another dashboard)
+                shown = {e.label: e.state for e in scene.edges}
+                for (a, b), (up, _loss) in list(self.links.links.items()):
+                    label = edge_label(a, b)
+                    state = shown.get(label, "unknown")
+                    if (state != "unknown" and link_undone(state, up) and not self.links.restarting(a, b)
+                            and mono - self._set_at.get(label, -math.inf) >= LINK_REPORT_S):
+                        self.links.forget(a, b)
+            if again:
+                v = wire.PROTOCOL_VERSION
+                names = ", ".join(f"{edge_label(i, peer)} at {i}" for i, peer, _up, _loss in again)
+                self._send(f"links sent again to restarted followers: {names}",
+                           [(wire.ctl_robot_key(self.dash.fleet, i),
+                             wire.SetLink(version=v, peer=peer, up=up, loss=loss, seed=LOSSY_SEED))
+                            for i, peer, up, loss in again])
             reported = {i: ((st.msg.xi_x, st.msg.xi_y), st.recv_wall)  # type: ignore[attr-defined]
                         for i, st in model.telemetry.items()}
             due = self.keeper.due(self.dash.tokens, reported, time.time())  # (raw tokens: a quick restart too)
@@ -486,7 +513,7 @@ class LiveControls:
             with self.dash.lock:
                 seen = {e.label for e in self.dash.model.scene(time.time()).edges or () if e.state == "dropped"}
                 # (and those dropped from this panel: while paused, the states shown are the last reported)
-                dropped = sorted(seen | set(self.dropped), key=parse_edge_label)
+                dropped = sorted(seen | self.dropped, key=parse_edge_label)
             if dropped:
                 what += f" (still dropped: {', '.join(dropped)}; restore with Restore link)"
         self._send(what, [(wire.ctl_mocap_key(self.dash.fleet), msg)])
@@ -521,10 +548,8 @@ class LiveControls:
             if not up and (cut := self._cut_off({*self.dropped, label})):
                 what += f"; it leaves {cut_off_phrase(cut)}"
             if self._send(what, messages):
-                if up:
-                    self.dropped.pop(label, None)
-                else:
-                    self.dropped[label] = time.monotonic()
+                self.links.set(a, b, up, loss)
+                self._set_at[label] = time.monotonic()
 
     def _cut_off(self, dropped) -> list[int]:
         """The followers the links ``dropped`` (labels; 0-i: follower i's leader link) leave with

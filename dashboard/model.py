@@ -278,6 +278,90 @@ class FormationKeeper:
         return out
 
 
+class LinkKeeper:
+    """The links an operator dropped or made lossy from the panel, kept for followers that start
+    again.
+
+    A follower process starts with every link up and nothing lost (the launcher restarts the
+    followers of its own faults with ``--link-down`` / ``--link-loss``, but knows nothing of the
+    panel's): a link dropped from the panel came back half up after a kill and restart of one end
+    (1<-2 dropped, 2<-1 fresh), and a leader link came back whole. :meth:`due` names the SetLinks
+    to send again: to the followers whose token came back after the link was set and whose new
+    process reports it undone (a drop not "dropped", a loss "fresh"), every RESEND_S until it
+    reports it done. As FormationKeeper: only restarted followers, and a router that comes back
+    (every token back at once, the links as they were) resends nothing.
+
+    ``links``: (a, b) -> (up, loss) as last set from the panel (a < b, a = 0 for the leader link of
+    follower b); a link restored (up, nothing lost) is not kept.
+    """
+
+    RESEND_S = FormationKeeper.RESEND_S
+    REPORT_DELAY_S = FormationKeeper.REPORT_DELAY_S
+
+    def __init__(self) -> None:
+        self.links: dict[tuple[int, int], tuple[bool, float]] = {}
+        self._alive: set[int] = set()
+        self._back: dict[int, float] = {}  # follower -> when its token came back
+        self._sent_at: dict[int, float] = {}
+
+    def set(self, a: int, b: int, up: bool, loss: float) -> None:
+        """The operator set link a-b (a SetLink to each follower end, as sent)."""
+        if up and loss == 0.0:
+            self.links.pop((a, b), None)
+        else:
+            self.links[(a, b)] = (up, loss)
+
+    def forget(self, a: int, b: int) -> None:
+        """Link a-b was set again elsewhere (``formation fault``, another dashboard)."""
+        self.links.pop((a, b), None)
+
+    def restarting(self, a: int, b: int) -> bool:
+        """Whether an end of link a-b came back and has not yet reported the link as set."""
+        return a in self._back or b in self._back
+
+    def ends(self, robot: int) -> list[tuple[int, bool, float]]:
+        """(peer, up, loss) of each kept link that follower ``robot`` receives."""
+        return [(a if robot == b else b, up, loss) for (a, b), (up, loss) in sorted(self.links.items())
+                if robot in (a, b) and robot != wire.LEADER_ID]
+
+    def due(self, tokens: Iterable[str], reported: dict[int, tuple[dict[int, str], float]],
+            now: float) -> list[tuple[int, int, bool, float]]:
+        """(follower, peer, up, loss) of the SetLinks to send now.
+
+        Args:
+            tokens: the tokens up now (as they are, see FormationKeeper.due).
+            reported: each follower's last reported link states (peer -> state) and when they
+                were received (the clock of ``now``).
+            now: the time (s).
+        """
+        robots = {r for r in (wire.robot_of_alive(n) for n in tokens) if r is not None}
+        for i in robots - self._alive:
+            if self.ends(i):
+                self._back[i] = now
+        self._alive = robots
+        out = []
+        for i, since in sorted(self._back.items()):
+            states, at = reported.get(i, (None, -math.inf))
+            if i not in robots or states is None or at < since + self.REPORT_DELAY_S:
+                continue  # down again, or no word from its new process yet
+            undone = [(peer, up, loss) for peer, up, loss in self.ends(i) if link_undone(states.get(peer), up)]
+            if not undone:
+                del self._back[i]
+            elif now - self._sent_at.get(i, -math.inf) >= self.RESEND_S:
+                out += [(i, peer, up, loss) for peer, up, loss in undone]
+                self._sent_at[i] = now
+        return out
+
+
+def link_undone(state: str | None, up: bool) -> bool:
+    """Whether a link reported in ``state`` no longer is as the panel set it: a drop not
+    "dropped", a loss "fresh" (a new process's link loses nothing; a lossy link it was told of
+    reads "lossy", or "missing" / "stale" while it keeps no sample). None: not reported."""
+    if state is None:
+        return False
+    return state != "dropped" if not up else state == "fresh"
+
+
 @dataclass(frozen=True)
 class BodyView:
     """One body of the latest frame (last valid pose if this frame had none for it)."""

@@ -766,9 +766,9 @@ def test_a_reset_names_the_links_dropped_from_the_panel_even_while_paused(format
         model.on_telemetry(telemetry(2, links=[(1, "fresh"), (3, "fresh")]), time.time())
         controls.tick(model.scene(time.time()))
         assert "1-2" in controls.dropped  # (just dropped: the telemetry may not say so yet)
-        controls.dropped["1-2"] -= app.LINK_REPORT_S
+        controls._set_at["1-2"] -= app.LINK_REPORT_S
         controls.tick(model.scene(time.time()))
-        assert controls.dropped == {}
+        assert controls.dropped == set() and controls.links.links == {}
     finally:
         dash.close()
 
@@ -1251,3 +1251,85 @@ def test_a_follower_cut_off_from_the_leader_is_shown_so():
     assert table[0].startswith("| id | up | leader |")
     assert [line.split(" | ")[2] for line in table[2:]] == ["reached", "-", "**cut off**"]
     assert leader_path_label(SceneModel().scene(0.0).panel) == "-"
+
+
+def test_a_follower_restarted_after_a_panel_drop_or_loss_is_sent_the_link_again():
+    """A follower process starts with its links up and losing nothing: a link dropped from the
+    panel came back half up after one end restarted (1<-2 dropped, 2<-1 fresh), a leader link
+    whole. The keeper names the SetLinks to send the restarted end once its new process reports
+    the link undone, every second until it reports it as set; the other end and a router that
+    comes back get nothing."""
+    from dashboard.model import LinkKeeper
+
+    keeper = LinkKeeper()
+    delay = keeper.REPORT_DELAY_S
+    alive = {"0", "1", "2", "3", "dashboard"}
+    assert keeper.due(alive, {}, 0.0) == []
+    keeper.set(1, 2, False, 0.0)  # Drop link 1-2
+    keeper.set(0, 1, False, 0.0)  # Drop link 0-1 (follower 1's leader link)
+    keeper.set(2, 3, True, 0.3)  # Make link 2-3 lossy
+    assert keeper.ends(1) == [(0, False, 0.0), (2, False, 0.0)] and keeper.ends(0) == []
+    fine = {1: ({0: "dropped", 2: "dropped"}, 0.1), 2: ({1: "dropped", 3: "lossy"}, 0.1), 3: ({2: "lossy"}, 0.1)}
+    assert keeper.due(alive, fine, 0.1) == []
+    assert keeper.due(alive - {"2"}, fine, 0.2) == []  # 2 killed
+    t = 0.4
+    assert keeper.due(alive, fine, t) == [] and keeper.restarting(1, 2) and keeper.restarting(2, 3)
+    new = {**fine, 2: ({1: "fresh", 3: "fresh"}, t + delay)}  # its new process: every link up, nothing lost
+    assert keeper.due(alive, new, t + delay) == [(2, 1, False, 0.0), (2, 3, True, 0.3)]
+    assert keeper.due(alive, new, t + delay + 0.5) == []  # (once a second)
+    half = {**fine, 2: ({1: "dropped", 3: "fresh"}, t + delay + 1.1)}  # the drop taken, the loss not yet
+    assert keeper.due(alive, half, t + delay + 1.1) == [(2, 3, True, 0.3)]
+    assert keeper.due(alive, {**fine, 2: ({1: "dropped", 3: "stale"}, 2.0)}, 2.0) == []  # done (a lossy link may read stale)
+    assert not keeper.restarting(1, 2)
+    # follower 1 restarted: its leader link and its link from 2, dropped again
+    assert keeper.due(alive - {"1"}, fine, 3.0) == [] and keeper.due(alive, fine, 3.1) == []
+    assert keeper.due(alive, {**fine, 1: ({0: "fresh", 2: "fresh"}, 3.7)}, 3.7) == [(1, 0, False, 0.0),
+                                                                                   (1, 2, False, 0.0)]
+    # the router goes and comes back: every token back at once, the links as they were
+    assert keeper.due({"dashboard"}, {}, 10.0) == []
+    assert keeper.due(alive, {i: (st, 12.0) for i, (st, _at) in fine.items()}, 12.0) == []
+    keeper.set(1, 2, True, 0.0)  # Restore link: not kept
+    keeper.forget(0, 1)  # restored elsewhere
+    assert list(keeper.links) == [(2, 3)]
+
+
+def test_the_panel_sends_a_dropped_link_again_to_an_end_that_restarted(formation_sc, monkeypatch):
+    """The dashboard of a fleet whose follower 2 is killed and restarted after Drop link 1-2:
+    the new process reports 2<-1 fresh, and the panel sends it the drop again (the other end,
+    follower 1, still has it), keeping the link as dropped meanwhile; a drop undone at both ends
+    with no end restarted is taken as restored elsewhere, and forgotten."""
+    from dashboard import app
+
+    monkeypatch.setattr(app.LinkKeeper, "REPORT_DELAY_S", 0.0)
+    dash = app.Dashboard(port=0, scenario=formation_sc)
+    try:
+        sent = []
+        monkeypatch.setattr(dash, "publish", lambda key, msg: sent.append((key, msg)) or True)
+        controls, model = dash.controls, dash.model
+        controls.set_links(("0-1", "1-2", "2-3"))
+        controls.link.value = "1-2"
+        controls._link(False)
+        sent.clear()
+        everyone = {"0", "1", "2", "3"}
+        model.on_frame(initial_frame(formation_sc), 0.0)
+        for tokens in (everyone, everyone - {"2"}, everyone):
+            dash.tokens = set(tokens)
+            model.set_alive(tokens)
+            controls.tick(model.scene(time.time()))
+        controls._set_at["1-2"] -= app.LINK_REPORT_S  # (long enough for the drop to show)
+        model.on_telemetry(telemetry(1, links=[(0, "fresh"), (2, "dropped")]), time.time())
+        model.on_telemetry(telemetry(2, links=[(1, "fresh"), (3, "fresh")]), time.time())  # the new process
+        controls.tick(model.scene(time.time()))
+        assert sent == [(wire.ctl_robot_key(dash.fleet, 2), wire.SetLink(version=V, peer=1, up=False, loss=0.0, seed=0))]
+        assert controls.action.value == "links sent again to restarted followers: 1-2 at 2"
+        assert controls.dropped == {"1-2"}
+        model.on_telemetry(telemetry(2, links=[(1, "dropped"), (3, "fresh")]), time.time())
+        controls.tick(model.scene(time.time()))
+        assert len(sent) == 1 and not controls.links.restarting(1, 2)  # taken: nothing more sent
+        # restored by `formation fault restore_link`: both ends up, neither restarted
+        model.on_telemetry(telemetry(1, links=[(0, "fresh"), (2, "fresh")]), time.time())
+        model.on_telemetry(telemetry(2, links=[(1, "fresh"), (3, "fresh")]), time.time())
+        controls.tick(model.scene(time.time()))
+        assert controls.dropped == set() and len(sent) == 1
+    finally:
+        dash.close()
