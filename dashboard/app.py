@@ -508,7 +508,7 @@ class LiveControls:
 
     def _world(self, action: str) -> None:
         msg = wire.WorldControl(version=wire.PROTOCOL_VERSION, action=action)  # type: ignore[arg-type]
-        what = f"world {action}"
+        what = "world " + {"pause": "paused", "resume": "resumed"}.get(action, action)
         if action == "reset":  # a reset restarts the world, not the links an operator dropped
             with self.dash.lock:
                 seen = {e.label for e in self.dash.model.scene(time.time()).edges or () if e.state == "dropped"}
@@ -651,7 +651,9 @@ def legend_markdown(trail_fade_s: float) -> str:
             "**Outlined chevrons**: each follower's estimate of the leader (x̂, ŷ, θ̂), in its colour, "
             "above the leader; their sizes cycle with the id, so agreeing estimates nest.  \n"
             "**Diamonds**: formation targets p_L + Ξ_i.  \n"
-            "**Rings**: r (red) and R (grey, orange while another body is inside).")
+            "**Rings**: r (red) and R (grey, orange while another body is inside).  \n"
+            "**Links** (the graph, 0 the leader): black fresh, teal lossy, magenta stale, magenta dashed "
+            "dropped, magenta dotted missing (no sample kept yet), grey unknown (no telemetry).")
 
 
 @dataclass

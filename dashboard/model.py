@@ -65,10 +65,11 @@ Array = npt.NDArray[np.float64]
 
 LEADER_COLOUR = (255, 179, 0)  # amber
 OBSTACLE_COLOUR = (110, 110, 120)
-# followers cycle through these (Tableau 10 without its orange, which is close to the leader's)
+# followers cycle through these 9 (Tableau 10 without its orange, which is close to the leader's,
+# and its grey, which read as an offline robot, an obstacle or an unknown link; a dark blue added)
 FOLLOWER_COLOURS = (
     (31, 119, 180), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
-    (227, 119, 194), (23, 190, 207), (188, 189, 34), (127, 127, 127), (57, 59, 121),
+    (227, 119, 194), (23, 190, 207), (188, 189, 34), (57, 59, 121),
 )
 
 BACKGROUND_COLOUR = (255, 255, 255)  # the page's (viser's light theme): trails fade toward it

@@ -37,17 +37,19 @@ from dashboard.model import Panel, Scene, chevron_segments, fade_toward, ghost_s
 RING_R_COLOUR = (200, 60, 60)  # collision circle r
 RING_BIG_COLOUR = (120, 120, 140)  # detection circle R, nobody inside
 RING_HOT_COLOUR = (255, 120, 0)  # detection circle R with another body inside
-# Link states in colours no robot has (robots take tab10 and amber, see dashboard.model), and a
-# dropped link dashed as well: an edge never reads as a robot's trail.
+# Link states in colours no robot has (robots take tab10 and amber, see dashboard.model), a
+# dropped link dashed and a missing one dotted as well: an edge never reads as a robot's trail.
+# (Missing was light grey, which the page's grid nearly hid: a link of no sample at all is as bad
+# as a stale one.)
 LINK_COLOURS = {
     "fresh": (25, 25, 25),
     "lossy": (0, 110, 110),  # dark teal (a lossy_link fault)
-    "missing": (190, 190, 190),
+    "missing": (230, 0, 230),
     "stale": (230, 0, 230),
     "dropped": (230, 0, 230),
     "unknown": (110, 110, 110),
 }
-LINK_DASHES = 7  # a dropped link is drawn as this many dashes
+LINK_DASHES = {"dropped": 7, "missing": 19}  # these states are drawn as that many dashes (short ones: dots)
 E_PLOT_DECADES = (-6, 3)  # the E(t) plot's axis: 1e-6 .. 1e3
 
 
@@ -333,9 +335,9 @@ class SceneRenderer:
         for e in edges:
             a, b = np.array(pos[e.a], np.float32), np.array(pos[e.b], np.float32)
             colour = LINK_COLOURS.get(e.state, LINK_COLOURS["unknown"])
-            if e.state == "dropped":  # dashes: k-th dash over [2k, 2k+1] of 2 * LINK_DASHES - 1 parts
-                parts = 2 * LINK_DASHES - 1
-                for k in range(LINK_DASHES):
+            if (dashes := LINK_DASHES.get(e.state)) is not None:  # k-th dash over [2k, 2k+1] of 2 dashes - 1 parts
+                parts = 2 * dashes - 1
+                for k in range(dashes):
                     segs.append((a + (b - a) * (2 * k / parts), a + (b - a) * ((2 * k + 1) / parts)))
                     cols.append(colour)
             else:
