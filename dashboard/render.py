@@ -522,7 +522,10 @@ class PanelView:
             self.sim_time = gui.add_text("Sim time", "-", disabled=True)
             self.world = gui.add_text("World", "no frames yet", disabled=True)
             self.frame_rate = gui.add_text("Frame rate", "-", disabled=True)
-            self.E = gui.add_text("E(t)", "-", disabled=True, hint="formation criterion of section V-A-1")
+            self.E = gui.add_text("E(t)", "-", disabled=True,
+                                  hint="formation criterion of section V-A-1, with the offsets the followers report: "
+                                       "after a preset, its offsets (formation run's status line and the reports "
+                                       "take the scenario's)")
             self.min_distance = gui.add_text("Min distance", "-", disabled=True,
                                              hint="smallest robot-robot / robot-obstacle centre distance, with r")
         with gui.add_folder("Plots", order=30):
