@@ -427,15 +427,23 @@ def fmt(value: float, spec: str, unit: str = "") -> str:
 
 
 def followers_markdown(scene: Scene) -> str:
-    """The per-follower table (leader path, observer error, gains, loop latency, watchdog)."""
+    """The per-follower table (leader path, observer error, gains, loop latency, marked late
+    beyond a frame period, watchdog)."""
     lines = ["| id | up | leader | observer error | APF gain ς (min-max) | latency ms | watchdog |",
              "|---|---|---|---|---|---|---|"]
+    p = scene.panel
+    # a command that comes more than a frame after its frame is late: the world applied the one
+    # before (or stopped the robot) over that frame's step (a paused world's rate says nothing)
+    period_ms = 1000.0 / p.frame_rate if p.frame_rate > 0 and not p.paused else math.inf
     for row in scene.rows or ():
         gains = "-" if not math.isfinite(row.gain_min) else f"{row.gain_min:.2f}-{row.gain_max:.2f}"
+        latency = fmt(row.latency_ms, '.1f')
+        if row.latency_ms > period_ms:
+            latency = f"**{latency} (late)**"
         up = "?" if scene.panel.presence_lost else "yes" if row.online else "no"  # (router lost: unknown)
         leader = {True: "reached", False: "**cut off**", None: "-"}[row.leader_path]
         lines.append(f"| {row.id} | {up} | {leader} | {fmt(row.observer_error, '.3f')} | {gains} | "
-                     f"{fmt(row.latency_ms, '.1f')} | {row.watchdog} |")
+                     f"{latency} | {row.watchdog} |")
     if not scene.rows:
         lines.append("| - | - | - | - | - | - | - |")
     return "\n".join(lines)

@@ -1333,3 +1333,20 @@ def test_the_panel_sends_a_dropped_link_again_to_an_end_that_restarted(formation
         assert controls.dropped == set() and len(sent) == 1
     finally:
         dash.close()
+
+
+def test_a_command_later_than_a_frame_period_is_marked_late():
+    """The launcher's end line said 93 % of the commands came late while the page showed their
+    latency (20-106 ms) at 50 frames a second with nothing to say it was beyond a frame."""
+    from dashboard.render import followers_markdown
+
+    model = SceneModel()
+    model.set_alive({"0", "1", "2"})
+    for k in range(101):  # 50 frames a second for 2 s
+        model.on_frame(frame(k, 0.02 * k, {0: (0, 0, 0), 1: (1, 0, 0), 2: (2, 0, 0)}), 0.02 * k)
+    model.on_telemetry(telemetry(1, latency=5.0), 2.0)
+    model.on_telemetry(telemetry(2, latency=35.0), 2.0)
+    scene = model.scene(2.0)
+    assert 45 < scene.panel.frame_rate < 55
+    cells = [line.split(" | ")[5] for line in followers_markdown(scene).splitlines()[2:]]
+    assert cells == ["5.0", "**35.0 (late)**"]
