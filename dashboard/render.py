@@ -503,11 +503,16 @@ def frame_rate_label(p: Panel, *, replay: str | None = None) -> str:
     """The panel's Frame rate: frames per second as the model counts them; at the end of a replay
     (``replay`` "ended", see :func:`world_label`) no frame comes any more: 0 Hz, and the rate the
     recording ended at (the replay's clock stops at its end, so the rate of its last 2 s stood
-    there as if frames still came)."""
+    there as if frames still came), and none while a replay is paused; a paused world's frames
+    are said to be paused ones."""
     if replay == "ended" and p.frames_seen:
         ended = "" if not math.isfinite(p.frame_rate) or p.frame_rate <= 0 else f" (ended at {p.frame_rate:.1f} Hz)"
         return "0 Hz" + ended
-    return fmt(p.frame_rate, ".1f", " Hz")
+    if replay == "paused" and p.frames_seen:  # (the rate of the last 2 s played stood there)
+        return "0 Hz (replay paused)"
+    rate = fmt(p.frame_rate, ".1f", " Hz")
+    # a paused world still sends its frames (paused ones, which no robot answers)
+    return rate + " (paused frames)" if p.paused and rate != "-" else rate
 
 
 class PanelView:

@@ -1350,3 +1350,16 @@ def test_a_command_later_than_a_frame_period_is_marked_late():
     assert 45 < scene.panel.frame_rate < 55
     cells = [line.split(" | ")[5] for line in followers_markdown(scene).splitlines()[2:]]
     assert cells == ["5.0", "**35.0 (late)**"]
+
+
+def test_a_paused_worlds_frame_rate_says_its_frames_are_paused_ones():
+    """A paused world goes on sending frames (paused ones): the panel showed 100 Hz beside
+    "paused" as if the world ran."""
+    from dashboard.render import frame_rate_label
+
+    model = SceneModel()
+    for k in range(101):
+        model.on_frame(frame(k, 0.5, {0: (0, 0, 0)}, paused=True), 0.02 * k)
+    assert frame_rate_label(model.scene(2.0).panel) == "50.0 Hz (paused frames)"
+    model.on_frame(frame(101, 0.52, {0: (0, 0, 0)}), 2.02)
+    assert frame_rate_label(model.scene(2.02).panel) == "50.0 Hz"

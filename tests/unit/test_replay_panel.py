@@ -37,7 +37,8 @@ def test_at_the_end_of_a_replay_the_frame_rate_says_no_frame_comes(formation_sc)
         with dash.lock:
             dash.model = replay.seek(1.0)
         dash.tick()
-        assert dash.panel.world.value == "replay paused" and dash.panel.frame_rate.value == "100.0 Hz"
+        # paused after the seek: no frame comes (the rate of the last 2 s played stood there)
+        assert dash.panel.world.value == "replay paused" and dash.panel.frame_rate.value == "0 Hz (replay paused)"
     finally:
         dash.close()
 
@@ -52,3 +53,4 @@ def test_the_frame_rate_label(formation_sc):  # noqa: F811
     p = model.scene(replay.now).panel
     assert frame_rate_label(p, replay="playing") == "-"  # (0.09 s of frames: too few for a rate)
     assert frame_rate_label(p, replay="ended") == "0 Hz"
+    assert frame_rate_label(p, replay="paused") == "0 Hz (replay paused)"
