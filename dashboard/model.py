@@ -413,6 +413,7 @@ class FollowerRow:
     w: float
     rejected: int
     leader_path: bool | None = None  # reached by the leader (True), cut off (False), unknown (None)
+    to_slot: float = math.nan  # m from its formation target p_L + Xi_i (NaN: no pose or no target)
 
 
 @dataclass(frozen=True)
@@ -903,6 +904,7 @@ class SceneModel:
                 latency_ms=loop.latency_ms if loop else nan, compute_ms=loop.compute_ms if loop else nan,
                 watchdog=t.watchdog if t else "-", xi=self.xi.get(i), v=c.v if c else nan, w=c.w if c else nan,
                 rejected=t.rejected if t else 0, leader_path=paths.get(i),
+                to_slot=math.dist(xy, targets[i]) if i in targets and (xy := self._robot_xy(i)) is not None else nan,
             ))
         f = self.frame
         expected = None if self.n_followers is None else self.n_followers + 1

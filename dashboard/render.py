@@ -427,10 +427,10 @@ def fmt(value: float, spec: str, unit: str = "") -> str:
 
 
 def followers_markdown(scene: Scene) -> str:
-    """The per-follower table (leader path, observer error, gains, loop latency, marked late
-    beyond a frame period, watchdog)."""
-    lines = ["| id | up | leader | observer error | APF gain ς (min-max) | latency ms | watchdog |",
-             "|---|---|---|---|---|---|---|"]
+    """The per-follower table (leader path, distance to its formation slot, observer error,
+    gains, loop latency, marked late beyond a frame period, watchdog)."""
+    lines = ["| id | up | leader | to slot m | observer error | APF gain ς (min-max) | latency ms | watchdog |",
+             "|---|---|---|---|---|---|---|---|"]
     p = scene.panel
     # a command that comes more than a frame after its frame is late: the world applied the one
     # before (or stopped the robot) over that frame's step (a paused world's rate says nothing)
@@ -442,10 +442,10 @@ def followers_markdown(scene: Scene) -> str:
             latency = f"**{latency} (late)**"
         up = "?" if scene.panel.presence_lost else "yes" if row.online else "no"  # (router lost: unknown)
         leader = {True: "reached", False: "**cut off**", None: "-"}[row.leader_path]
-        lines.append(f"| {row.id} | {up} | {leader} | {fmt(row.observer_error, '.3f')} | {gains} | "
+        lines.append(f"| {row.id} | {up} | {leader} | {fmt(row.to_slot, '.2f')} | {fmt(row.observer_error, '.3f')} | {gains} | "
                      f"{latency} | {row.watchdog} |")
     if not scene.rows:
-        lines.append("| - | - | - | - | - | - | - |")
+        lines.append("| - | - | - | - | - | - | - | - |")
     return "\n".join(lines)
 
 

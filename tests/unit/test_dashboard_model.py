@@ -1348,7 +1348,7 @@ def test_a_command_later_than_a_frame_period_is_marked_late():
     model.on_telemetry(telemetry(2, latency=35.0), 2.0)
     scene = model.scene(2.0)
     assert 45 < scene.panel.frame_rate < 55
-    cells = [line.split(" | ")[5] for line in followers_markdown(scene).splitlines()[2:]]
+    cells = [line.split(" | ")[6] for line in followers_markdown(scene).splitlines()[2:]]
     assert cells == ["5.0", "**35.0 (late)**"]
 
 
@@ -1363,3 +1363,16 @@ def test_a_paused_worlds_frame_rate_says_its_frames_are_paused_ones():
     assert frame_rate_label(model.scene(2.0).panel) == "50.0 Hz (paused frames)"
     model.on_frame(frame(101, 0.52, {0: (0, 0, 0)}), 2.02)
     assert frame_rate_label(model.scene(2.02).panel) == "50.0 Hz"
+
+
+def test_each_followers_distance_to_its_slot_is_in_its_row():
+    """A follower stuck away from its slot (behind an obstacle, after a preset) could not be told
+    from the page: its row gives the distance to p_L + Xi_i."""
+    from dashboard.render import followers_markdown
+
+    model = SceneModel(xi={1: (-1.0, 0.0), 2: (-2.0, 0.0)})
+    model.set_alive({"0", "1", "2"})
+    model.on_frame(frame(0, 0.0, {0: (1.0, 1.0, 0), 1: (0.0, 1.0, 0), 2: (-1.0, 5.0, 0)}), 0.0)
+    rows = model.scene(0.0).rows
+    assert [r.to_slot for r in rows] == [0.0, 4.0]
+    assert [line.split(" | ")[3] for line in followers_markdown(model.scene(0.0)).splitlines()[2:]] == ["0.00", "4.00"]
