@@ -8,6 +8,8 @@ from agents import wire
 
 log = logging.getLogger("formation.dashboard")
 
+FAULT_EVENTS = wire.fault_event_key("x").rpartition("x/")[2]  # "faults/events", under the fleet's prefix
+
 
 class Decoder:
     """Decodes the latest sample of each key with one typed decoder per message kind.
@@ -27,10 +29,21 @@ class Decoder:
             "telemetry": wire.Inbox(wire.Telemetry, log, check_seq=False),
             "cmd": wire.Inbox(wire.Command, log, check_seq=False),
         }
+        self.faults = wire.Inbox(wire.FaultEvent, log, check_seq=False)  # the launcher's fault events
 
     @property
     def rejected(self) -> int:
-        return sum(i.total_rejected for i in (self.frames, self.leader, *self.robot.values()))
+        return sum(i.total_rejected for i in (self.frames, self.leader, *self.robot.values(), self.faults))
+
+    def decode_all(self, key: str, payloads) -> list:
+        """The messages of every one of a key's samples that is not dropped, oldest first (a log,
+        such as the fault events, where each counts, not only the newest)."""
+        out = []
+        for payload in payloads:
+            msg = self.decode(key, payload if isinstance(payload, bytes) else payload.to_bytes())
+            if msg is not None:
+                out.append(msg)
+        return out
 
     def decode_newest(self, key: str, payloads):
         """The message of the newest of a key's samples (oldest first: bytes, or zenoh payloads)
@@ -51,6 +64,8 @@ class Decoder:
             return self.frames.accept(key, payload)
         if rest == "leader/state":
             return self.leader.accept(key, payload, sender=wire.LEADER_ID)
+        if rest == FAULT_EVENTS:
+            return self.faults.accept(key, payload)
         robot = wire.robot_of_key(key)
         if robot is not None:
             return self.robot[key.rsplit("/", 1)[1]].accept(key, payload, sender=robot)

@@ -29,6 +29,10 @@ Definitions (the same as the README's, computed from what the dashboard receives
   dead-reckons its estimate (:func:`leader_paths`). A kill, a dropped or fully lossy link, a
   partition and a lost leader all show here, whoever made them (the panel, ``formation fault``,
   the plan).
+* **Faults**: the launcher's fault events (``faults/events``: a plan's faults and those of
+  ``formation fault``, started, ended, scheduled or refused), the last FAULT_LOG, and the faults
+  started and not ended. The panel's own link controls act on the robots directly and are not
+  among them.
 * **Trail fade**: a trail point's weight in [0, 1] (1 at the newest point, 0 where the trail
   ends; a robot that stands still adds no point, so after ``trail_fade_s`` its trail is gone),
   the square root of the smaller of its age ramp (1 - age / ``trail_fade_s``, age in simulated
@@ -143,6 +147,36 @@ def fade_toward(colour: npt.ArrayLike, weights: npt.ArrayLike,
     c = np.asarray(colour, dtype=np.float64).reshape(-1, 3)
     bg = np.asarray(background, dtype=np.float64)
     return np.rint(bg + (c - bg) * w).astype(np.uint8)
+
+
+FAULT_LOG = 8  # the launcher's fault events the panel lists, newest first
+FAULTS_ON = 64  # faults going on kept at most
+FAULT_TEXT_CHARS = 200  # a refusal's reason is cut there
+
+
+def fault_event_text(ev: wire.FaultEvent) -> tuple[str, str]:
+    """(the fault, the event) for the panel, as `formation fault` says them: ``drop_link 1-2``,
+    ``drop_link 1-2 started; it leaves followers 2, 3 with no path to the leader: ...``; ``kill
+    robot 2 ended``, ``kill robot 2 scheduled for t = 30 s``, ``kill robot 2 refused: follower 2
+    is not running``."""
+    from deploy.faults import describe, detail_of
+    from deploy.scenario import cut_off_phrase
+
+    detail = detail_of(ev)
+    loss = detail.get("loss")
+    what = describe(ev.kind, ev.robot, ev.peer, loss=loss if isinstance(loss, (int, float)) else 0.0)
+    if ev.phase == "start":
+        cut = detail.get("cut_off")
+        text = f"{what} started" + (f"; it leaves {cut_off_phrase(cut)}" if isinstance(cut, list) and cut
+                                    and all(isinstance(i, int) for i in cut) else "")
+    elif ev.phase == "end":
+        text = f"{what} ended"
+    elif ev.phase == "scheduled":
+        at = detail.get("at")
+        text = f"{what} scheduled" + (f" for t = {at:g} s" if isinstance(at, (int, float)) else "")
+    else:
+        text = f"{what} refused: {detail.get('reason', '?')}"
+    return what, text[:FAULT_TEXT_CHARS]
 
 
 LIVE_LINK_STATES = ("fresh", "lossy")  # a link whose newest sample is in use (a lossy one: those it keeps)
@@ -451,6 +485,8 @@ class Scene:
     panel: Panel
     rows: tuple[FollowerRow, ...] | None  # None: not asked for
     history: tuple[Array, Array, Array]  # (t, E, min distance), each (H,)
+    faults: tuple[tuple[float, str], ...] = ()  # the launcher's last fault events (sim t, text), newest first
+    faults_on: tuple[tuple[float, str], ...] = ()  # the faults going on (since sim t, what), oldest first
 
 
 class _Trail:
@@ -554,6 +590,9 @@ class SceneModel:
         self._last_stamp = -math.inf
         self.E = math.nan
         self.min_distance = math.nan
+        # the launcher's fault events (faults/events): the last few, and the faults going on
+        self.fault_log: deque = deque(maxlen=FAULT_LOG)  # (stamp, text), oldest first
+        self.faults_on: dict[int, tuple[float, str]] = {}  # fault index -> (start stamp, what)
 
     @classmethod
     def from_scenario(cls, scenario, **kw) -> "SceneModel":
@@ -580,6 +619,20 @@ class SceneModel:
                 self.on_leader(msg, recv_wall)
             case wire.Command():
                 self.on_command(msg, recv_wall)
+            case wire.FaultEvent():
+                self.on_fault(msg)
+
+    def on_fault(self, msg: wire.FaultEvent) -> None:
+        """One of the launcher's fault events: into the log, and into or out of the faults going
+        on (at most FAULTS_ON of them: a publisher of made-up starts cannot grow it)."""
+        what, text = fault_event_text(msg)
+        if msg.phase == "start":
+            self.faults_on[msg.fault] = (msg.stamp, what)
+            while len(self.faults_on) > FAULTS_ON:
+                del self.faults_on[next(iter(self.faults_on))]
+        elif msg.phase == "end":
+            self.faults_on.pop(msg.fault, None)
+        self.fault_log.append((msg.stamp, text))
 
     def on_frame(self, frame: wire.MocapFrame, recv_wall: float) -> None:
         if frame.stamp < self._last_stamp - 1e-9:  # the world was reset (or restarted)
@@ -933,4 +986,5 @@ class SceneModel:
             bodies=tuple(bodies), trails=trail_arrays, trail_fade=trail_fade, targets=targets, ghosts=ghosts,
             edges=self._edge_views(directions) if details else None, panel=panel,
             rows=tuple(rows) if rows is not None else None, history=history,
+            faults=tuple(reversed(self.fault_log)), faults_on=tuple(self.faults_on.values()),
         )

@@ -462,6 +462,15 @@ def links_markdown(scene: Scene) -> str:
     return "\n".join(lines)
 
 
+def faults_markdown(scene: Scene) -> str:
+    """The Faults folder: the faults going on and the launcher's last fault events, newest first,
+    each at its simulated time."""
+    on = "; ".join(f"{what} (since {t:.2f} s)" for t, what in scene.faults_on) or "none"
+    lines = [f"**Going on**: {on}", ""]
+    lines += [f"- t = {t:.2f} s: {text}" for t, text in scene.faults] or ["No fault event yet."]
+    return "\n".join(lines)
+
+
 def online_label(p: Panel) -> str:
     """The panel's Robots online: ``3 of 4`` when the fleet's size is known (a scenario), else ``3``;
     unknown while the router is lost (with the count last seen)."""
@@ -561,6 +570,9 @@ class PanelView:
             self.followers = gui.add_markdown(followers_markdown(_EMPTY))
         with gui.add_folder("Links", order=50):
             self.links = gui.add_markdown(links_markdown(_EMPTY))
+        with gui.add_folder("Faults", order=55):  # (the launcher's: the plan's and formation fault's)
+            self.faults = gui.add_markdown(faults_markdown(_EMPTY))
+        self._faults_shown = faults_markdown(_EMPTY)
         self._plots_at = -math.inf
         self._last_hist_len = -1
 
@@ -596,6 +608,8 @@ class PanelView:
             self.followers.content = followers_markdown(scene)
         if scene.edges is not None:
             self.links.content = links_markdown(scene)
+        if (faults := faults_markdown(scene)) != self._faults_shown:  # (only when it changes: rare)
+            self.faults.content = self._faults_shown = faults
         if now - self._plots_at >= plots_period:
             self._plots_at = now
             self._update_plots(scene)

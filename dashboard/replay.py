@@ -26,6 +26,7 @@ import msgspec
 import numpy as np
 
 from agents import wire
+from dashboard.decode import FAULT_EVENTS
 from dashboard.eventlog import KIND_ALIVE, KIND_FRAME, NO_ROBOT, EventLog, ListLog
 from dashboard.model import SceneModel
 from mocap_sim.recording import as_array
@@ -166,7 +167,8 @@ class Replay:
         earlier than the first frame, so the scene is never empty.
 
         It is fed, in recording order, the tokens' changes and the frames SEEK_FRAME_STEP_S apart
-        up to ``t``, then the latest sample of every stream (frames included), oldest first; the
+        up to ``t``, every fault event up to ``t`` (the panel's log of them), then the latest
+        sample of every stream (frames included), oldest first; the
         latest sample of a robot's process is left out if that robot's token went after it (the
         model would refuse it anyway; a restarted process's samples come after). Samples with the
         same time go in the order their streams' first samples came since the stream was last left
@@ -183,9 +185,13 @@ class Replay:
         gone_n = int(np.searchsorted(self._gone, n))
         gone, gone_robot = self._gone[:gone_n], self._gone_robot[:gone_n]
         latest = []
-        for idx in ev.topic_events():
+        for topic, idx in zip(ev.topics, ev.topic_events()):
             p = int(np.searchsorted(idx, n))
             if p == 0:
+                continue
+            if topic.endswith(FAULT_EVENTS):  # a log, not a state: every event up to t (a few)
+                for i in idx[:p].tolist():
+                    self._apply(model, i)
                 continue
             last = int(idx[p - 1])
             robot = int(ev.robot[last])

@@ -388,6 +388,12 @@ def test_formation_presets_reach_the_followers(page, watcher, fleet):
     wait_until(lambda: gui_input(page, "Last action").input_value()
                == "formation column sent again to restarted follower 2", 60.0, "the column sent again to follower 2")
     wait_until(lambda: offsets() == {1: (-spacing, 0.0), 2: (-2 * spacing, 0.0)}, UI_S, "the column offsets again")
+    # the launcher's events of that kill in the Faults folder (on the chain it cut 3 off the leader)
+    from playwright.sync_api import expect
+
+    expect(page.get_by_text(re.compile(r"^t = [0-9.]+ s: kill robot 2 started; it leaves follower 3 with no path"))
+           ).to_have_count(1, timeout=UI_S * 1000)
+    expect(page.get_by_text(re.compile(r"^t = [0-9.]+ s: kill robot 2 ended$"))).to_have_count(1, timeout=UI_S * 1000)
 
     page.get_by_label("Formation", exact=True).click()
     page.get_by_role("option", name="scenario", exact=True).click()

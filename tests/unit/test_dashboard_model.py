@@ -1376,3 +1376,57 @@ def test_each_followers_distance_to_its_slot_is_in_its_row():
     rows = model.scene(0.0).rows
     assert [r.to_slot for r in rows] == [0.0, 4.0]
     assert [line.split(" | ")[3] for line in followers_markdown(model.scene(0.0)).splitlines()[2:]] == ["0.00", "4.00"]
+
+
+def _fault_event(seq, stamp, fault, kind, phase, robot=-1, peer=-1, detail=""):
+    return wire.FaultEvent(version=V, seq=seq, stamp=stamp, wall=0.0, fault=fault, kind=kind, phase=phase, robot=robot,
+                           peer=peer, detail=detail)
+
+
+def test_the_launchers_fault_events_are_listed_with_the_faults_going_on():
+    """The page said nothing of a plan's faults or of `formation fault`'s (Last action is the
+    panel's own): the launcher's events on faults/events are listed, newest first, with the
+    faults going on; a made-up detail does not take the list down."""
+    from dashboard.render import faults_markdown
+
+    model = SceneModel()
+    assert faults_markdown(model.scene(0.0)) == "**Going on**: none\n\nNo fault event yet."
+    model.feed(_fault_event(1, 15.0, 0, "drop_link", "start", 2, 3, '{"cut_off": [3]}'), 0.0)
+    model.feed(_fault_event(2, 20.0, 1, "lossy_leader_link", "start", 1, -1, '{"loss": 0.3}'), 0.0)
+    model.feed(_fault_event(3, 22.0, -1, "kill", "refused", 9, -1, '{"reason": "follower 9 is not in 1..3"}'), 0.0)
+    model.feed(_fault_event(4, 23.0, 2, "kill", "scheduled", 2, -1, '{"at": 30.0}'), 0.0)
+    model.feed(_fault_event(5, 25.0, 0, "drop_link", "end", 2, 3), 0.0)
+    model.feed(_fault_event(6, 26.0, 3, "garbage", "start", detail="[not an object"), 0.0)
+    text = faults_markdown(model.scene(0.0))
+    assert text.splitlines() == [
+        "**Going on**: lossy_leader_link robot 1 (30 % lost) (since 20.00 s); garbage (since 26.00 s)",
+        "",
+        "- t = 26.00 s: garbage started",
+        "- t = 25.00 s: drop_link 2-3 ended",
+        "- t = 23.00 s: kill robot 2 scheduled for t = 30 s",
+        "- t = 22.00 s: kill robot 9 refused: follower 9 is not in 1..3",
+        "- t = 20.00 s: lossy_leader_link robot 1 (30 % lost) started",
+        "- t = 15.00 s: drop_link 2-3 started; it leaves follower 3 with no path to the leader: its observer "
+        "dead-reckons the leader meanwhile (Assumption 1 does not hold)",
+    ]
+    for k in range(100):  # bounded: the last FAULT_LOG events, and FAULTS_ON faults going on
+        model.feed(_fault_event(10 + k, 30.0 + k, 10 + k, "blind", "start", 1), 0.0)
+    scene = model.scene(0.0)
+    assert len(scene.faults) == 8 and scene.faults[0][0] == 129.0 and len(scene.faults_on) == 64
+
+
+def test_a_replay_seek_lists_every_fault_event_before_it(formation_sc):
+    """A seek feeds the latest sample of each stream: of the fault events it would have fed the
+    last one alone; the panel's list after a seek is the one playing gave."""
+    topics = _recorded_run(formation_sc)
+    ns0 = 1_700_000_000_000_000_000
+    key = wire.fault_event_key(formation_sc.spec.fleet)
+    topics[key] = [(ns0 + int(t * 1e9), to_json_obj(_fault_event(k, t, k, "kill", "start", 2)))
+                   for k, t in enumerate((0.5, 1.0, 1.5))]
+    events = events_from_topics(topics)
+    make = lambda: SceneModel.from_scenario(formation_sc)  # noqa: E731
+    played = make()
+    replay = Replay(events, make)
+    replay.feed_until(played, 2.0)
+    sought = replay.seek(2.0)
+    assert [t for t, _ in sought.scene(2.0).faults] == [t for t, _ in played.scene(2.0).faults] == [1.5, 1.0, 0.5]

@@ -79,6 +79,8 @@ class OldReplay:
                 robot = wire.robot_of_alive(ev.msg[0])
                 if robot is not None and not ev.msg[1]:
                     latest = {key: e for key, e in latest.items() if not _from_robot(e.msg, robot)}
+            elif isinstance(ev.msg, wire.FaultEvent):  # (a log: every event, since the panel lists the faults)
+                self._apply(model, ev)
             elif isinstance(ev.msg, wire.MocapFrame):
                 latest[ev.key] = ev
                 if ev.t - last_frame_t >= self.SEEK_FRAME_STEP_S:
