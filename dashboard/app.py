@@ -551,6 +551,11 @@ class LiveControls:
         with self.dash.lock:
             if not up and (cut := self._cut_off({*self.dropped, label})):
                 what += f"; it leaves {cut_off_phrase(cut)}"
+            if up and not lossy and (a, b) not in self.links.links:
+                # (sent all the same: the link may be down by a fault of the launcher's, or another dashboard's)
+                state = next((e.state for e in self.dash.model.scene(time.time()).edges or () if e.label == label), None)
+                if state in ("fresh", "unknown", None):
+                    what += f" (it was {state or 'unknown'}, not dropped or lossy)"
             if self._send(what, messages):
                 self.links.set(a, b, up, loss)
                 self._set_at[label] = time.monotonic()

@@ -1198,6 +1198,9 @@ def test_make_link_lossy_sends_the_loss_to_both_ends_and_restore_ends_it(formati
         controls._link(True)
         assert [m.loss for _k, m in sent] == [0.0] and controls.action.value == "link 0-1 restored"
         sent.clear()
+        controls._link(True)  # nothing set from the panel, and no telemetry: sent, and said
+        assert len(sent) == 1 and controls.action.value == "link 0-1 restored (it was unknown, not dropped or lossy)"
+        sent.clear()
         controls.loss.value = 0.0  # (not in the field's bounds: the page cannot give it)
         controls._link(True, lossy=True)
         assert sent == [] and controls.action.value == "no link made lossy: the loss must be in (0, 1], got 0"
