@@ -430,7 +430,9 @@ class LiveControls:
             self.restore = gui.add_button("Restore link")
             self.loss = gui.add_number("Loss", LOSSY_DEFAULT, min=0.05, max=1.0, step=0.05,
                                        hint="the fraction of the link's samples that Make link lossy loses, "
-                                            "both ways (Restore link ends it)")
+                                            "both ways (Restore link ends it); an entry that is not a number "
+                                            "in the bounds is not taken: the last one stands, and Last action "
+                                            "names the loss used")
             self.lossy = gui.add_button("Make link lossy")
             self.preset = gui.add_dropdown("Formation", PRESETS, initial_value=PRESETS[0])
             self.apply = gui.add_button("Apply formation")
