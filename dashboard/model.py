@@ -26,7 +26,8 @@ Definitions (the same as the README's, computed from what the dashboard receives
 * **Leader path**: a follower is reached by the leader when its telemetry reports a live ("fresh"
   or "lossy") link from the leader or from a follower the leader reaches; one that reports its
   links and is reached by none is *cut off*: no leader information gets to its observer, which
-  dead-reckons its estimate (:func:`leader_paths`). A kill, a dropped or fully lossy link, a
+  dead-reckons its estimate (:func:`leader_paths`; one that a follower without a report might
+  reach is unknown, not cut off). A kill, a dropped or fully lossy link, a
   partition and a lost leader all show here, whoever made them (the panel, ``formation fault``,
   the plan).
 * **Faults**: the launcher's fault events (``faults/events``: a plan's faults and those of
@@ -159,16 +160,15 @@ def fault_event_text(ev: wire.FaultEvent) -> tuple[str, str]:
     ``drop_link 1-2 started; it leaves followers 2, 3 with no path to the leader: ...``; ``kill
     robot 2 ended``, ``kill robot 2 scheduled for t = 30 s``, ``kill robot 2 refused: follower 2
     is not running``."""
-    from deploy.faults import describe, detail_of
+    from deploy.faults import cut_off_of, describe, detail_of
     from deploy.scenario import cut_off_phrase
 
     detail = detail_of(ev)
     loss = detail.get("loss")
     what = describe(ev.kind, ev.robot, ev.peer, loss=loss if isinstance(loss, (int, float)) else 0.0)
     if ev.phase == "start":
-        cut = detail.get("cut_off")
-        text = f"{what} started" + (f"; it leaves {cut_off_phrase(cut)}" if isinstance(cut, list) and cut
-                                    and all(isinstance(i, int) for i in cut) else "")
+        cut = cut_off_of(ev)
+        text = f"{what} started" + (f"; it leaves {cut_off_phrase(cut)}" if cut else "")
     elif ev.phase == "end":
         text = f"{what} ended"
     elif ev.phase == "scheduled":
@@ -186,20 +186,29 @@ def leader_paths(directions: Mapping[tuple[int, int], tuple[str, float]],
                  followers: Iterable[int]) -> dict[int, bool | None]:
     """Which followers the leader reaches now through live links, by the links their telemetry
     reports (``directions``: (receiver, sender) -> (state, age), those of followers online and
-    heard from): True reached, False cut off (it reports its links, and none of them is live
-    from the leader or from a reached follower), None unknown (no report from it)."""
+    heard from): True reached (a path of live links from the leader), False cut off (no path from
+    the leader nor from any follower without a report, which may be reached: a follower behind
+    one that has not reported yet, after a reset or a dashboard's start, is not cut off), None
+    unknown (neither: no report from it, or its path goes through one without a report)."""
     live: dict[int, list[int]] = {}  # sender -> the receivers that take its samples
     for (receiver, sender), (state, _age) in directions.items():
         if state in LIVE_LINK_STATES:
             live.setdefault(sender, []).append(receiver)
-    reached, todo = {wire.LEADER_ID}, [wire.LEADER_ID]
-    while todo:
-        for receiver in live.get(todo.pop(), ()):
-            if receiver not in reached:
-                reached.add(receiver)
-                todo.append(receiver)
+    followers = list(followers)
     reporting = {receiver for receiver, _sender in directions}
-    return {i: True if i in reached else False if i in reporting else None for i in followers}
+
+    def from_(start: set[int]) -> set[int]:
+        seen, todo = set(start), list(start)
+        while todo:
+            for receiver in live.get(todo.pop(), ()):
+                if receiver not in seen:
+                    seen.add(receiver)
+                    todo.append(receiver)
+        return seen
+
+    reached = from_({wire.LEADER_ID})
+    maybe = from_({wire.LEADER_ID, *(i for i in followers if i not in reporting)})
+    return {i: True if i in reached else False if i not in maybe else None for i in followers}
 
 
 def edge_label(a: int, b: int) -> str:
@@ -257,16 +266,12 @@ def formation_preset(name: str, follower_ids: Sequence[int], spacing: float,
 
 
 # -- what the model hands out --------------------------------------------------------------
-class FormationKeeper:
-    """The formation an operator applied from the panel, kept for followers that start again.
-
-    A follower process starts on its scenario offset: a follower killed and restarted after a
-    preset stood on its old slot among the others on the new ones, with the panel still naming
-    the preset. :meth:`due` names the followers to send their applied offset again: those whose
-    token came back after the preset was applied and whose new process reports another offset
-    (sent again every RESEND_S, since a process just started may not yet hear its control key).
-    Only those: two dashboards with different presets do not fight over the others, and a router
-    that comes back (every token back at once) sends nothing to followers that kept their offset.
+class _RestartKeeper:
+    """What an operator set from the panel, kept for followers that start again: the followers
+    whose token came back since (a process started again), whose new process is heard from
+    REPORT_DELAY_S later (what came before is its old process's), sent the setting again every
+    RESEND_S until it reports it. Only those: a router that comes back (every token back at once,
+    the followers as they were) sends nothing, and two dashboards do not fight over the others.
     """
 
     RESEND_S = 1.0  # s
@@ -275,10 +280,49 @@ class FormationKeeper:
     REPORT_DELAY_S = 0.5
 
     def __init__(self) -> None:
-        self.applied: dict[int, tuple[float, float]] = {}
         self._alive: set[int] = set()
         self._back: dict[int, float] = {}  # follower -> when its token came back
         self._sent_at: dict[int, float] = {}
+
+    def _keeps(self, robot: int) -> bool:
+        """Whether a setting is kept for follower ``robot``."""
+        raise NotImplementedError
+
+    def _heard(self, tokens: Iterable[str], reported_at: Mapping[int, float], now: float) -> list[int]:
+        """Take the tokens up now (as they are: a restart shorter than the dashboard's grace for
+        a token gone must still be seen); the followers back and heard from since (``reported_at``:
+        when each last reported, on the clock of ``now``), to check."""
+        robots = {r for r in (wire.robot_of_alive(n) for n in tokens) if r is not None}
+        for i in robots - self._alive:
+            if self._keeps(i):
+                self._back[i] = now
+        self._alive = robots
+        return [i for i, since in sorted(self._back.items())
+                if i in robots and reported_at.get(i, -math.inf) >= since + self.REPORT_DELAY_S]
+
+    def _resend(self, robot: int, now: float) -> bool:
+        """Whether to send ``robot`` its setting again now (at most every RESEND_S)."""
+        if now - self._sent_at.get(robot, -math.inf) < self.RESEND_S:
+            return False
+        self._sent_at[robot] = now
+        return True
+
+
+class FormationKeeper(_RestartKeeper):
+    """The formation an operator applied from the panel, kept for followers that start again.
+
+    A follower process starts on its scenario offset: a follower killed and restarted after a
+    preset stood on its old slot among the others on the new ones, with the panel still naming
+    the preset. :meth:`due` names the followers to send their applied offset again: those whose
+    token came back after the preset was applied and whose new process reports another offset.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.applied: dict[int, tuple[float, float]] = {}
+
+    def _keeps(self, robot: int) -> bool:
+        return robot in self.applied
 
     def apply(self, xi: dict[int, tuple[float, float]]) -> None:
         """The operator sent these offsets to every follower."""
@@ -290,30 +334,21 @@ class FormationKeeper:
         """Offsets to send now.
 
         Args:
-            tokens: the tokens up now (as they are: a restart shorter than the dashboard's grace
-                for a token gone must still be seen).
+            tokens: the tokens up now.
             reported: each follower's last reported offset and when it was received (the clock
-                of ``now``); what came before its token came back is its old process's.
+                of ``now``).
             now: the time (s).
         """
-        robots = {r for r in (wire.robot_of_alive(n) for n in tokens) if r is not None}
-        for i in (robots - self._alive) & set(self.applied):
-            self._back[i] = now
-        self._alive = robots
         out = {}
-        for i, since in sorted(self._back.items()):
-            xi, at = reported.get(i, (None, -math.inf))
-            if i not in robots or xi is None or at < since + self.REPORT_DELAY_S:
-                continue  # down again, or no word from its new process yet
-            if math.dist(xi, self.applied[i]) < 1e-9:
+        for i in self._heard(tokens, {i: at for i, (_xi, at) in reported.items()}, now):
+            if math.dist(reported[i][0], self.applied[i]) < 1e-9:
                 del self._back[i]
-            elif now - self._sent_at.get(i, -math.inf) >= self.RESEND_S:
+            elif self._resend(i, now):
                 out[i] = self.applied[i]
-                self._sent_at[i] = now
         return out
 
 
-class LinkKeeper:
+class LinkKeeper(_RestartKeeper):
     """The links an operator dropped or made lossy from the panel, kept for followers that start
     again.
 
@@ -322,22 +357,18 @@ class LinkKeeper:
     panel's): a link dropped from the panel came back half up after a kill and restart of one end
     (1<-2 dropped, 2<-1 fresh), and a leader link came back whole. :meth:`due` names the SetLinks
     to send again: to the followers whose token came back after the link was set and whose new
-    process reports it undone (a drop not "dropped", a loss "fresh"), every RESEND_S until it
-    reports it done. As FormationKeeper: only restarted followers, and a router that comes back
-    (every token back at once, the links as they were) resends nothing.
+    process reports it undone (a drop not "dropped", a loss "fresh").
 
     ``links``: (a, b) -> (up, loss) as last set from the panel (a < b, a = 0 for the leader link of
     follower b); a link restored (up, nothing lost) is not kept.
     """
 
-    RESEND_S = FormationKeeper.RESEND_S
-    REPORT_DELAY_S = FormationKeeper.REPORT_DELAY_S
-
     def __init__(self) -> None:
+        super().__init__()
         self.links: dict[tuple[int, int], tuple[bool, float]] = {}
-        self._alive: set[int] = set()
-        self._back: dict[int, float] = {}  # follower -> when its token came back
-        self._sent_at: dict[int, float] = {}
+
+    def _keeps(self, robot: int) -> bool:
+        return bool(self.ends(robot))
 
     def set(self, a: int, b: int, up: bool, loss: float) -> None:
         """The operator set link a-b (a SetLink to each follower end, as sent)."""
@@ -364,27 +395,19 @@ class LinkKeeper:
         """(follower, peer, up, loss) of the SetLinks to send now.
 
         Args:
-            tokens: the tokens up now (as they are, see FormationKeeper.due).
+            tokens: the tokens up now.
             reported: each follower's last reported link states (peer -> state) and when they
                 were received (the clock of ``now``).
             now: the time (s).
         """
-        robots = {r for r in (wire.robot_of_alive(n) for n in tokens) if r is not None}
-        for i in robots - self._alive:
-            if self.ends(i):
-                self._back[i] = now
-        self._alive = robots
         out = []
-        for i, since in sorted(self._back.items()):
-            states, at = reported.get(i, (None, -math.inf))
-            if i not in robots or states is None or at < since + self.REPORT_DELAY_S:
-                continue  # down again, or no word from its new process yet
+        for i in self._heard(tokens, {i: at for i, (_states, at) in reported.items()}, now):
+            states = reported[i][0]
             undone = [(peer, up, loss) for peer, up, loss in self.ends(i) if link_undone(states.get(peer), up)]
             if not undone:
                 del self._back[i]
-            elif now - self._sent_at.get(i, -math.inf) >= self.RESEND_S:
+            elif self._resend(i, now):
                 out += [(i, peer, up, loss) for peer, up, loss in undone]
-                self._sent_at[i] = now
         return out
 
 

@@ -24,7 +24,9 @@ Scene tree (z up, metres, the world frame of the README):
 
 from __future__ import annotations
 
+import html
 import math
+import re
 import time
 
 import numpy as np
@@ -462,12 +464,23 @@ def links_markdown(scene: Scene) -> str:
     return "\n".join(lines)
 
 
+_MARKDOWN_SPECIALS = re.compile(r"([\\`*_{}\[\]()#+!|~])")
+
+
+def markdown_text(text: str) -> str:
+    """``text`` shown as it is in the panel's markdown: HTML escaped (viser renders raw HTML in
+    markdown, scripts included) and markdown's specials backslashed. For what the fleet's messages
+    say (a fault event's kind and reason are any string its publisher puts)."""
+    return _MARKDOWN_SPECIALS.sub(r"\\\1", html.escape(text, quote=False))
+
+
 def faults_markdown(scene: Scene) -> str:
     """The Faults folder: the faults going on and the launcher's last fault events, newest first,
-    each at its simulated time."""
-    on = "; ".join(f"{what} (since {t:.2f} s)" for t, what in scene.faults_on) or "none"
-    lines = [f"**Going on**: {on}", ""]
-    lines += [f"- t = {t:.2f} s: {text}" for t, text in scene.faults] or ["No fault event yet."]
+    each at its simulated time, since this dashboard started (a fault event is not kept for a
+    subscriber that comes later)."""
+    on = "; ".join(f"{markdown_text(what)} (since {t:.2f} s)" for t, what in scene.faults_on) or "none"
+    lines = [f"**Going on** (of the events since this dashboard started): {on}", ""]
+    lines += [f"- t = {t:.2f} s: {markdown_text(text)}" for t, text in scene.faults] or ["No fault event yet."]
     return "\n".join(lines)
 
 

@@ -109,8 +109,10 @@ def main(argv: list[str] | None = None) -> int:
         chosen = _chosen(argv)
         parser = build_parser(chosen if chosen in COMMANDS else None)
         args, extra = parser.parse_known_args(argv)
-        if extra:  # (said by the command's parser: argparse's own names `formation`)
-            args._parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        if extra:  # said by the parser of the words they came among (argparse's own names `formation`)
+            command_at = argv.index(chosen) if chosen in argv else len(argv)
+            first = min((k for k, word in enumerate(argv) if word in extra), default=len(argv))
+            (args._parser if first > command_at else parser).error(f"unrecognized arguments: {' '.join(extra)}")
     except KeyboardInterrupt:
         return 130
     if args.log_level is None:

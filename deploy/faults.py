@@ -92,14 +92,21 @@ def describe(kind: str, robot: int, peer: int, duration: float = 0.0, loss: floa
     return text + (f" for {duration:g} s" if duration > 0 else "")
 
 
+def cut_off_of(ev) -> list[int]:
+    """The followers a fault's start event says the faults going on leave with no path to the
+    leader (its detail's ``cut_off``; [] if none, or not a list of ids)."""
+    cut = detail_of(ev).get("cut_off")
+    return cut if isinstance(cut, list) and all(isinstance(i, int) and not isinstance(i, bool) for i in cut) else []
+
+
 def detail_of(ev) -> dict:
     """The JSON object in a fault event's ``detail`` (a FaultEvent or its recorded dict), or {}
     when it is empty or not a JSON object: anyone who may publish events may put anything there,
     and a bad one must not take a report (or a waiting `formation fault`) down."""
     text = ev.get("detail", "") if isinstance(ev, dict) else ev.detail
-    try:
-        value = json.loads(text) if text else {}
-    except ValueError:
+    try:  # (an integer of more digits than any measurement has is None: a float of it overflows)
+        value = json.loads(text, parse_int=lambda s: int(s) if len(s) <= 19 else None) if text else {}
+    except (ValueError, RecursionError):  # (RecursionError: nested deeper than the parser goes)
         log.warning("fault event with a detail that is not JSON: %.80r", text)
         return {}
     return value if isinstance(value, dict) else {}

@@ -40,7 +40,7 @@ import queue
 import typing
 
 from deploy.argtypes import bounded_float, fleet_name, loss_fraction
-from deploy.faults import UNDO_KINDS, describe, detail_of, same_link_or_robot
+from deploy.faults import UNDO_KINDS, cut_off_of, describe, detail_of, same_link_or_robot
 from deploy.scenario import LINK_KINDS, LOSSY_KINDS, cut_off_phrase
 
 KINDS = typing.get_args(__import__("agents.wire", fromlist=["FaultKind"]).FaultKind)
@@ -157,9 +157,9 @@ def print_answer(ev, what: str, at: float = -1.0) -> int:
     if ev.phase == "scheduled":
         print(f"scheduled {what} at t = {at:g} s (fault {ev.fault}; now t = {ev.stamp:.2f} s)", flush=True)
     elif ev.phase == "start":
-        cut = detail_of(ev).get("cut_off")  # (followers the faults going on leave with no path to the leader)
+        cut = cut_off_of(ev)  # (followers the faults going on leave with no path to the leader)
         print(f"started {what} (fault {ev.fault}, t = {ev.stamp:.2f} s)"
-              + (f"; it leaves {cut_off_phrase(cut)}" if isinstance(cut, list) and cut else ""), flush=True)
+              + (f"; it leaves {cut_off_phrase(cut)}" if cut else ""), flush=True)
     else:
         print(f"{what}: fault {ev.fault} ({ev.kind}) ended at t = {ev.stamp:.2f} s", flush=True)
     return 0

@@ -172,6 +172,7 @@ def test_a_follower_start_option_that_its_graph_lacks_is_named(options, line):
     (["run", "x.toml", "--speed", "fast"], "formation run: error: argument --speed: 'fast' is not a number "
      "(formation run --help for usage)"),
     (["bench", "sim", "--bogus"], "formation bench sim: error: unrecognized arguments: --bogus (formation bench sim --help for usage)"),
+    (["--bogus", "run", "x.toml"], "formation: error: unrecognized arguments: --bogus (formation --help for usage)"),
     (["fault", "explode"], None),  # an invalid choice: its list of choices is argparse's
 ])
 def test_a_bad_command_line_is_one_line_without_the_usage_block(argv, line):

@@ -1226,6 +1226,10 @@ def test_leader_paths_follow_the_live_links_the_followers_report():
         assert leader_paths({**chain, cut: (state, 0.0)}, [1, 2, 3]) == expected, (cut, state)
     no_3 = {k: v for k, v in chain.items() if k[0] != 3}
     assert leader_paths(no_3, [1, 2, 3]) == {1: True, 2: True, 3: None}  # 3 has not reported
+    # 2 has not reported (after a reset, say): 3, which hears 2, may be reached through it
+    assert leader_paths({(1, 0): ("fresh", 0.0), (3, 2): ("fresh", 0.0)}, [1, 2, 3]) == {1: True, 2: None, 3: None}
+    # but 3 does not hear 2: cut off whatever 2's links are
+    assert leader_paths({(1, 0): ("fresh", 0.0), (3, 2): ("stale", 0.0)}, [1, 2, 3]) == {1: True, 2: None, 3: False}
     assert leader_paths({}, [1, 2]) == {1: None, 2: None}
 
 
@@ -1393,7 +1397,8 @@ def test_the_launchers_fault_events_are_listed_with_the_faults_going_on():
     from dashboard.render import faults_markdown
 
     model = SceneModel()
-    assert faults_markdown(model.scene(0.0)) == "**Going on**: none\n\nNo fault event yet."
+    going = "**Going on** (of the events since this dashboard started): "
+    assert faults_markdown(model.scene(0.0)) == going + "none\n\nNo fault event yet."
     model.feed(_fault_event(1, 15.0, 0, "drop_link", "start", 2, 3, '{"cut_off": [3]}'), 0.0)
     model.feed(_fault_event(2, 20.0, 1, "lossy_leader_link", "start", 1, -1, '{"loss": 0.3}'), 0.0)
     model.feed(_fault_event(3, 22.0, -1, "kill", "refused", 9, -1, '{"reason": "follower 9 is not in 1..3"}'), 0.0)
@@ -1402,16 +1407,29 @@ def test_the_launchers_fault_events_are_listed_with_the_faults_going_on():
     model.feed(_fault_event(6, 26.0, 3, "garbage", "start", detail="[not an object"), 0.0)
     text = faults_markdown(model.scene(0.0))
     assert text.splitlines() == [
-        "**Going on**: lossy_leader_link robot 1 (30 % lost) (since 20.00 s); garbage (since 26.00 s)",
+        going + r"lossy\_leader\_link robot 1 \(30 % lost\) (since 20.00 s); garbage (since 26.00 s)",
         "",
         "- t = 26.00 s: garbage started",
-        "- t = 25.00 s: drop_link 2-3 ended",
+        r"- t = 25.00 s: drop\_link 2-3 ended",
         "- t = 23.00 s: kill robot 2 scheduled for t = 30 s",
         "- t = 22.00 s: kill robot 9 refused: follower 9 is not in 1..3",
-        "- t = 20.00 s: lossy_leader_link robot 1 (30 % lost) started",
-        "- t = 15.00 s: drop_link 2-3 started; it leaves follower 3 with no path to the leader: its observer "
-        "dead-reckons the leader meanwhile (Assumption 1 does not hold)",
+        r"- t = 20.00 s: lossy\_leader\_link robot 1 \(30 % lost\) started",
+        r"- t = 15.00 s: drop\_link 2-3 started; it leaves follower 3 with no path to the leader: its observer "
+        r"dead-reckons the leader meanwhile \(Assumption 1 does not hold\)",
     ]
+    # what a publisher of fault events puts is shown as text: no HTML (viser renders it, scripts
+    # included), no markdown; a number too big for a float, or a detail nested deeper than the
+    # parser goes, does not raise (the live tick, and a replay's play head, stopped on it)
+    evil = "<img src=x onerror=alert(1)>*b*"
+    model.feed(_fault_event(7, 27.0, -1, evil, "refused", detail='{"reason": "<script>alert(2)</script>"}'), 0.0)
+    model.feed(_fault_event(8, 28.0, 4, "lossy_link", "start", 1, 2, '{"loss": 1' + "0" * 400 + '}'), 0.0)
+    model.feed(_fault_event(9, 28.5, 5, "kill", "scheduled", 2, detail='{"at": ' + "9" * 400 + '}'), 0.0)
+    model.feed(_fault_event(10, 29.0, 6, "kill", "start", 2, detail="[" * 100_000), 0.0)
+    lines = faults_markdown(model.scene(0.0)).splitlines()
+    assert lines[2:6] == ["- t = 29.00 s: kill robot 2 started", "- t = 28.50 s: kill robot 2 scheduled",
+                          r"- t = 28.00 s: lossy\_link 1-2 \(0 % lost\) started",
+                          r"- t = 27.00 s: &lt;img src=x onerror=alert\(1\)&gt;\*b\* refused: &lt;script&gt;alert\(2\)"
+                          r"&lt;/script&gt;"]
     for k in range(100):  # bounded: the last FAULT_LOG events, and FAULTS_ON faults going on
         model.feed(_fault_event(10 + k, 30.0 + k, 10 + k, "blind", "start", 1), 0.0)
     scene = model.scene(0.0)
