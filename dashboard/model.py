@@ -616,6 +616,7 @@ class SceneModel:
         # the launcher's fault events (faults/events): the last few, and the faults going on
         self.fault_log: deque = deque(maxlen=FAULT_LOG)  # (stamp, text), oldest first
         self.faults_on: dict[int, tuple[float, str]] = {}  # fault index -> (start stamp, what)
+        self.faults_unreadable = 0
 
     @classmethod
     def from_scenario(cls, scenario, **kw) -> "SceneModel":
@@ -647,8 +648,15 @@ class SceneModel:
 
     def on_fault(self, msg: wire.FaultEvent) -> None:
         """One of the launcher's fault events: into the log, and into or out of the faults going
-        on (at most FAULTS_ON of them: a publisher of made-up starts cannot grow it)."""
-        what, text = fault_event_text(msg)
+        on (at most FAULTS_ON of them: a publisher of made-up starts cannot grow it); one whose
+        detail cannot be put in words is counted (``faults_unreadable``), logged once and left out."""
+        try:
+            what, text = fault_event_text(msg)
+        except (ValueError, TypeError, OverflowError) as exc:  # (a detail's values are any JSON)
+            self.faults_unreadable += 1
+            if self.faults_unreadable == 1:
+                log.warning("a fault event that cannot be put in words, left out (and any later ones): %s", exc)
+            return
         if msg.phase == "start":
             self.faults_on[msg.fault] = (msg.stamp, what)
             while len(self.faults_on) > FAULTS_ON:
