@@ -167,6 +167,7 @@ class Dashboard:
         self.server.initial_camera.look_at = tuple(look)
         self._placing: dict[int, _Placing] = {}  # client id -> its camera, being placed
         self._placed: set[int] = set()
+        self._fit_asked: deque[int] = deque()  # client ids whose Fit button was clicked (viser's thread appends)
         self.lock = threading.RLock()  # the model and the feed
         self.model = self.new_model()
         self.decoder = Decoder(self.fleet)
@@ -190,6 +191,10 @@ class Dashboard:
         with self.server.gui.add_folder("View", order=60):
             self.follow = self.server.gui.add_checkbox("Follow the fleet", True,
                                                        hint="move every tab's camera along with the robots")
+            self.fit = self.server.gui.add_button("Fit the fleet in view",
+                                                  hint="this tab's camera: every body with its R circle in view, "
+                                                       "from above at the starting angle")
+            self.fit.on_click(self._fit)
             self.legend = self.server.gui.add_markdown(legend_markdown(self.model.trail_fade_s))
         if replay is None:
             self.controls: LiveControls | ReplayControls = LiveControls(self)
@@ -345,6 +350,7 @@ class Dashboard:
         gets the vector that frames the scenario on its canvas (see PLACE_HOLD_S).
         """
         clients = self.server.get_clients()
+        self._fit_cameras(scene, clients)
         if not self.follow.value:
             # the user steers every tab now: turned back on, Follow keeps each tab's view (no
             # placement snapping a close-up back to the wide framing)
@@ -391,19 +397,32 @@ class Dashboard:
             camera.position = c + rel  # moves look-at along, onto c
             camera.look_at = c
 
+    def _fit(self, ev: viser.GuiEvent) -> None:
+        """Fit the fleet in view (the button): the clicking tab's camera frames every body with
+        its R circle at the next update (a fleet spread wider than the view, as a line preset of
+        12 followers, left robots and their slots out while Follow kept the zoom)."""
+        if ev.client is not None:
+            self._fit_asked.append(ev.client.client_id)  # (done by the update thread, which places cameras)
+
+    def _fit_cameras(self, scene, clients) -> None:
+        """The fits asked for since the last update."""
+        centre = fleet_centre(scene)
+        while self._fit_asked:
+            client = clients.get(self._fit_asked.popleft())
+            if client is None or centre is None or not scene.bodies:
+                continue
+            c = np.array([centre[0], centre[1], 0.0])
+            client.camera.position = c + fit_offset(scene, self.model.R, client.camera)
+            client.camera.look_at = c
+            self._placing.pop(client.client_id, None)  # (a tab still being placed: this is its view now)
+            self._placed.add(client.client_id)
+
     def _framing_offset(self, camera, scene) -> np.ndarray:
         """Camera minus look-at that frames the scenario (or, without one, the bodies in view) on
         this tab's canvas."""
-        w, h = camera.image_width, camera.image_height
-        aspect = w / h if w > 0 and h > 0 else ASSUMED_ASPECT
-        fov = camera.fov if camera.fov > 0 else FOV_Y
         if self._framing is not None:
-            return camera_offset(*self._framing, aspect=aspect, fov_y=fov)
-        xy = [(b.x, b.y) for b in scene.bodies]
-        centre = fleet_centre(scene)
-        if not xy or centre is None:
-            return CAMERA_OFFSET
-        return camera_offset(body_points(xy, self.model.R), (*centre, 0.0), aspect=aspect, fov_y=fov)
+            return camera_offset(*self._framing, **canvas_of(camera))
+        return fit_offset(scene, self.model.R, camera)
 
     # -- operator commands ------------------------------------------------------------------
     def publish(self, key: str, msg: wire.Message) -> bool:
@@ -413,6 +432,23 @@ class Dashboard:
             return False
         feed.publish(key, msg)
         return True
+
+
+def fit_offset(scene, R: float, camera) -> np.ndarray:
+    """Camera minus look-at that frames the scene's bodies, each with its R circle, on ``camera``'s
+    canvas, looking at the fleet's centre (CAMERA_OFFSET without a body)."""
+    xy = [(b.x, b.y) for b in scene.bodies]
+    centre = fleet_centre(scene)
+    if not xy or centre is None:
+        return CAMERA_OFFSET
+    return camera_offset(body_points(xy, R), (*centre, 0.0), **canvas_of(camera))
+
+
+def canvas_of(camera) -> dict[str, float]:
+    """A tab camera's canvas aspect and vertical field of view, for camera_offset (assumed ones
+    before the tab has said)."""
+    w, h = camera.image_width, camera.image_height
+    return {"aspect": w / h if w > 0 and h > 0 else ASSUMED_ASPECT, "fov_y": camera.fov if camera.fov > 0 else FOV_Y}
 
 
 class LiveControls:

@@ -1451,3 +1451,36 @@ def test_a_replay_seek_lists_every_fault_event_before_it(formation_sc):
     replay.feed_until(played, 2.0)
     sought = replay.seek(2.0)
     assert [t for t, _ in sought.scene(2.0).faults] == [t for t, _ in played.scene(2.0).faults] == [1.5, 1.0, 0.5]
+
+
+def test_fit_the_fleet_in_view_frames_every_body_from_the_clicking_tab(formation_sc, monkeypatch):
+    """Follow keeps a tab's zoom: a fleet that spread (a line preset of 12) left robots out of the
+    view for good. The View folder's button frames every body with its R circle, on the tab that
+    clicked it, at the next update (the update thread places cameras), whatever Follow is."""
+    import types
+
+    from dashboard import app
+    from dashboard.framing import fit_distance
+
+    dash = app.Dashboard(port=0, scenario=formation_sc)
+    try:
+        spread = {0: (0.0, 0.0, 0.0), 1: (-4.0, 0.0, 0.0), 2: (-8.0, 0.0, 0.0), 3: (-12.0, 3.0, 0.0)}
+        dash.model.on_frame(frame(0, 0.0, spread), time.time())
+        camera = types.SimpleNamespace(image_width=800, image_height=600, fov=0.9, position=(0.0, -1.0, 1.0),
+                                       look_at=(0.0, 0.0, 0.0), update_timestamp=1.0)
+        tab = types.SimpleNamespace(client_id=7, camera=camera)  # (a tab's handle: what viser's holds of it)
+        monkeypatch.setattr(dash.server, "get_clients", lambda: {7: tab})
+        dash.follow.value = False
+        scene = dash.model.scene(time.time())
+        dash._fit(types.SimpleNamespace(client=tab))
+        assert camera.position == (0.0, -1.0, 1.0)  # (not from viser's thread)
+        dash._follow(scene)
+        look, pos = np.asarray(camera.look_at), np.asarray(camera.position)
+        assert np.allclose(look, [-6.0, 1.5, 0.0])  # the robots' extent's middle
+        bodies = np.array([(x, y, 0.0) for x, y, _ in spread.values()])
+        ring = np.concatenate([bodies + [dx, dy, 0.0] for dx, dy in ((0.6, 0), (-0.6, 0), (0, 0.6), (0, -0.6))])
+        need = fit_distance(ring, look, (pos - look) / np.linalg.norm(pos - look), aspect=800 / 600, fov_y=0.9)
+        assert np.linalg.norm(pos - look) == pytest.approx(need, rel=0.05)  # everything in view, no farther
+        assert 7 in dash._placed and not dash._fit_asked
+    finally:
+        dash.close()
