@@ -697,80 +697,84 @@ def test_the_dashboard_prints_no_banner_of_vipers(formation_sc, capfd):
     assert "Websocket" not in out and "HTTP" not in out, out
 
 
-def test_a_restart_quicker_than_the_grace_for_a_gone_token_still_gets_the_preset(formation_sc, monkeypatch):
+@pytest.fixture
+def panel(formation_sc):
+    """A dashboard of paper-formation (no router) whose sent messages are kept: (dash, sent)."""
+    from dashboard import app
+
+    dash = app.Dashboard(port=0, scenario=formation_sc)
+    sent: list = []
+    dash.publish = lambda key, msg: sent.append((key, msg)) or True
+    try:
+        yield dash, sent
+    finally:
+        dash.close()
+
+
+def test_a_restart_quicker_than_the_grace_for_a_gone_token_still_gets_the_preset(monkeypatch, panel):
     """The model counts a token gone as up for 0.5 s (a router going takes every token a moment
     before the dashboard notices): a follower restarted within that never left the model's set,
     and the keeper fed from it never saw it come back. The keeper takes the tokens as they are."""
     from dashboard import app
 
     monkeypatch.setattr(app.FormationKeeper, "REPORT_DELAY_S", 0.0)
-    dash = app.Dashboard(port=0, scenario=formation_sc)
-    try:
-        sent = []
-        monkeypatch.setattr(dash, "publish", lambda key, msg: sent.append((key, msg)) or True)
-        controls, model = dash.controls, dash.model
-        controls.keeper.apply({1: (-1.0, 0.0), 2: (-2.0, 0.0), 3: (-3.0, 0.0)})
-        controls.keeper_name = "column"
-        everyone = {"0", "1", "2", "3"}
-        model.set_alive(everyone)
-        for tokens in (everyone, everyone - {"2"}, everyone):  # a restart between two updates (as Dashboard.tick)
-            dash.tokens = set(tokens)
-            model.set_alive(dash._presence(dash.tokens, time.monotonic()))
-            assert model.alive == everyone  # (the grace: the model never saw 2 go)
-            controls.tick(model.scene(time.time()))
-        model.on_telemetry(telemetry(2, xi=(-0.75, 0.0)), time.time())  # its new process, on its own slot
+    dash, sent = panel
+    controls, model = dash.controls, dash.model
+    controls.keeper.apply({1: (-1.0, 0.0), 2: (-2.0, 0.0), 3: (-3.0, 0.0)})
+    controls.keeper_name = "column"
+    everyone = {"0", "1", "2", "3"}
+    model.set_alive(everyone)
+    for tokens in (everyone, everyone - {"2"}, everyone):  # a restart between two updates (as Dashboard.tick)
+        dash.tokens = set(tokens)
+        model.set_alive(dash._presence(dash.tokens, time.monotonic()))
+        assert model.alive == everyone  # (the grace: the model never saw 2 go)
         controls.tick(model.scene(time.time()))
-        assert sent == [(wire.ctl_robot_key(dash.fleet, 2), wire.SetFormation(version=V, xi_x=-2.0, xi_y=0.0))]
-        assert controls.action.value == "formation column sent again to restarted follower 2"
-    finally:
-        dash.close()
+    model.on_telemetry(telemetry(2, xi=(-0.75, 0.0)), time.time())  # its new process, on its own slot
+    controls.tick(model.scene(time.time()))
+    assert sent == [(wire.ctl_robot_key(dash.fleet, 2), wire.SetFormation(version=V, xi_x=-2.0, xi_y=0.0))]
+    assert controls.action.value == "formation column sent again to restarted follower 2"
 
 
-def test_a_reset_names_the_links_dropped_from_the_panel_even_while_paused(formation_sc, monkeypatch):
+def test_a_reset_names_the_links_dropped_from_the_panel_even_while_paused(formation_sc, panel):
     """While the world is paused the link states shown are the last reported (fresh): a reset
     after a drop said only "world reset", and the link stayed dropped. The panel remembers the
     links it dropped (until it restores them) and names the control that restores them."""
     from dashboard import app
 
-    dash = app.Dashboard(port=0, scenario=formation_sc)
-    try:
-        sent = []
-        monkeypatch.setattr(dash, "publish", lambda key, msg: sent.append((key, msg)) or True)
-        controls = dash.controls
-        controls.set_links(("0-1", "1-2", "2-3"))
-        controls.link.value = "1-2"
-        controls._link(False)
-        assert [m.up for _k, m in sent] == [False, False]
-        # (on the chain the drop cuts 2 and 3 off the leader: said, as `formation fault` says it)
-        assert controls.action.value == ("link 1-2 dropped; it leaves followers 2, 3 with no path to the leader: "
-                                         "their observers dead-reckon the leader meanwhile (Assumption 1 does not hold)")
-        controls._world("reset")
-        assert controls.action.value == "world reset (still dropped: 1-2; restore with Restore link)"
-        controls._link(True)
-        assert controls.action.value == "link 1-2 restored"
-        controls._world("reset")
-        assert controls.action.value == "world reset"
-        controls.link.value = "2-3"
-        controls._link(False)
-        assert controls.action.value.startswith("link 2-3 dropped; it leaves follower 3 with no path")
-        controls._link(True)
-        assert controls._cut_off({"0-1"}) == [1, 2, 3] and controls._cut_off({"1-99", "0-7"}) == []
-        controls.link.value = "1-2"
-        # dropped from the panel, restored elsewhere (formation fault): the running fleet's
-        # telemetry says so, and the panel forgets it once the drop had time to show
-        controls._link(False)
-        model = dash.model
-        model.set_alive({"0", "1", "2", "3"})
-        model.on_frame(initial_frame(formation_sc), 0.0)
-        model.on_telemetry(telemetry(1, links=[(0, "fresh"), (2, "fresh")]), time.time())
-        model.on_telemetry(telemetry(2, links=[(1, "fresh"), (3, "fresh")]), time.time())
-        controls.tick(model.scene(time.time()))
-        assert "1-2" in controls.dropped  # (just dropped: the telemetry may not say so yet)
-        controls._set_at["1-2"] -= app.LINK_REPORT_S
-        controls.tick(model.scene(time.time()))
-        assert controls.dropped == set() and controls.links.links == {}
-    finally:
-        dash.close()
+    dash, sent = panel
+    controls = dash.controls
+    controls.set_links(("0-1", "1-2", "2-3"))
+    controls.link.value = "1-2"
+    controls._link(False)
+    assert [m.up for _k, m in sent] == [False, False]
+    # (on the chain the drop cuts 2 and 3 off the leader: said, as `formation fault` says it)
+    assert controls.action.value == ("link 1-2 dropped; it leaves followers 2, 3 with no path to the leader: "
+                                     "their observers dead-reckon the leader meanwhile (Assumption 1 does not hold)")
+    controls._world("reset")
+    assert controls.action.value == "world reset (still dropped: 1-2; restore with Restore link)"
+    controls._link(True)
+    assert controls.action.value == "link 1-2 restored"
+    controls._world("reset")
+    assert controls.action.value == "world reset"
+    controls.link.value = "2-3"
+    controls._link(False)
+    assert controls.action.value.startswith("link 2-3 dropped; it leaves follower 3 with no path")
+    controls._link(True)
+    assert controls._cut_off({"0-1"}) == [1, 2, 3] and controls._cut_off({"1-99", "0-7"}) == []
+    controls.link.value = "1-2"
+    # dropped from the panel, restored elsewhere (formation fault): the running fleet's
+    # telemetry says so, and the panel forgets it once the drop had time to show
+    controls._link(False)
+    model = dash.model
+    model.set_alive({"0", "1", "2", "3"})
+    model.on_frame(initial_frame(formation_sc), 0.0)
+    model.on_telemetry(telemetry(1, links=[(0, "fresh"), (2, "fresh")]), time.time())
+    model.on_telemetry(telemetry(2, links=[(1, "fresh"), (3, "fresh")]), time.time())
+    controls.tick(model.scene(time.time()))
+    assert "1-2" in controls.dropped  # (just dropped: the telemetry may not say so yet)
+    controls._set_at["1-2"] -= app.LINK_REPORT_S
+    controls.tick(model.scene(time.time()))
+    assert controls.dropped == set() and controls.links.links == {}
 
 
 # -- the graph --------------------------------------------------------------------------------------
@@ -1169,43 +1173,36 @@ def test_a_bad_sample_after_a_good_one_does_not_hide_it_from_the_dashboard(forma
         dash.close()
 
 
-def test_make_link_lossy_sends_the_loss_to_both_ends_and_restore_ends_it(formation_sc, monkeypatch):
+def test_make_link_lossy_sends_the_loss_to_both_ends_and_restore_ends_it(panel):
     """Make link lossy: SetLink up with the Loss field's fraction to both ends of a follower
     link (one end of a leader link), as `formation fault lossy_link` has the follower do; it
     undoes a drop of the panel's, and Restore link ends it (nothing lost)."""
-    from dashboard import app
-
-    dash = app.Dashboard(port=0, scenario=formation_sc)
-    try:
-        sent = []
-        monkeypatch.setattr(dash, "publish", lambda key, msg: sent.append((key, msg)) or True)
-        controls, fleet = dash.controls, dash.fleet
-        controls.set_links(("0-1", "1-2", "2-3"))
-        controls.link.value = "1-2"
-        controls._link(False)
-        assert "1-2" in controls.dropped
-        sent.clear()
-        controls.loss.value = 0.3
-        controls._link(True, lossy=True)
-        assert sent == [(wire.ctl_robot_key(fleet, 1), wire.SetLink(version=V, peer=2, up=True, loss=0.3, seed=0)),
-                        (wire.ctl_robot_key(fleet, 2), wire.SetLink(version=V, peer=1, up=True, loss=0.3, seed=0))]
-        assert controls.action.value == "link 1-2 lossy (30 %)" and not controls.dropped
-        sent.clear()
-        controls.link.value = "0-1"
-        controls._link(True, lossy=True)
-        assert sent == [(wire.ctl_robot_key(fleet, 1), wire.SetLink(version=V, peer=0, up=True, loss=0.3, seed=0))]
-        sent.clear()
-        controls._link(True)
-        assert [m.loss for _k, m in sent] == [0.0] and controls.action.value == "link 0-1 restored"
-        sent.clear()
-        controls._link(True)  # nothing set from the panel, and no telemetry: sent, and said
-        assert len(sent) == 1 and controls.action.value == "link 0-1 restored (it was unknown, not dropped or lossy)"
-        sent.clear()
-        controls.loss.value = 0.0  # (not in the field's bounds: the page cannot give it)
-        controls._link(True, lossy=True)
-        assert sent == [] and controls.action.value == "no link made lossy: the loss must be in (0, 1], got 0"
-    finally:
-        dash.close()
+    dash, sent = panel
+    controls, fleet = dash.controls, dash.fleet
+    controls.set_links(("0-1", "1-2", "2-3"))
+    controls.link.value = "1-2"
+    controls._link(False)
+    assert "1-2" in controls.dropped
+    sent.clear()
+    controls.loss.value = 0.3
+    controls._link(True, lossy=True)
+    assert sent == [(wire.ctl_robot_key(fleet, 1), wire.SetLink(version=V, peer=2, up=True, loss=0.3, seed=0)),
+                    (wire.ctl_robot_key(fleet, 2), wire.SetLink(version=V, peer=1, up=True, loss=0.3, seed=0))]
+    assert controls.action.value == "link 1-2 lossy (30 %)" and not controls.dropped
+    sent.clear()
+    controls.link.value = "0-1"
+    controls._link(True, lossy=True)
+    assert sent == [(wire.ctl_robot_key(fleet, 1), wire.SetLink(version=V, peer=0, up=True, loss=0.3, seed=0))]
+    sent.clear()
+    controls._link(True)
+    assert [m.loss for _k, m in sent] == [0.0] and controls.action.value == "link 0-1 restored"
+    sent.clear()
+    controls._link(True)  # nothing set from the panel, and no telemetry: sent, and said
+    assert len(sent) == 1 and controls.action.value == "link 0-1 restored (it was unknown, not dropped or lossy)"
+    sent.clear()
+    controls.loss.value = 0.0  # (not in the field's bounds: the page cannot give it)
+    controls._link(True, lossy=True)
+    assert sent == [] and controls.action.value == "no link made lossy: the loss must be in (0, 1], got 0"
 
 
 def test_leader_paths_follow_the_live_links_the_followers_report():
@@ -1300,7 +1297,7 @@ def test_a_follower_restarted_after_a_panel_drop_or_loss_is_sent_the_link_again(
     assert list(keeper.links) == [(2, 3)]
 
 
-def test_the_panel_sends_a_dropped_link_again_to_an_end_that_restarted(formation_sc, monkeypatch):
+def test_the_panel_sends_a_dropped_link_again_to_an_end_that_restarted(formation_sc, monkeypatch, panel):
     """The dashboard of a fleet whose follower 2 is killed and restarted after Drop link 1-2:
     the new process reports 2<-1 fresh, and the panel sends it the drop again (the other end,
     follower 1, still has it), keeping the link as dropped meanwhile; a drop undone at both ends
@@ -1308,38 +1305,33 @@ def test_the_panel_sends_a_dropped_link_again_to_an_end_that_restarted(formation
     from dashboard import app
 
     monkeypatch.setattr(app.LinkKeeper, "REPORT_DELAY_S", 0.0)
-    dash = app.Dashboard(port=0, scenario=formation_sc)
-    try:
-        sent = []
-        monkeypatch.setattr(dash, "publish", lambda key, msg: sent.append((key, msg)) or True)
-        controls, model = dash.controls, dash.model
-        controls.set_links(("0-1", "1-2", "2-3"))
-        controls.link.value = "1-2"
-        controls._link(False)
-        sent.clear()
-        everyone = {"0", "1", "2", "3"}
-        model.on_frame(initial_frame(formation_sc), 0.0)
-        for tokens in (everyone, everyone - {"2"}, everyone):
-            dash.tokens = set(tokens)
-            model.set_alive(tokens)
-            controls.tick(model.scene(time.time()))
-        controls._set_at["1-2"] -= app.LINK_REPORT_S  # (long enough for the drop to show)
-        model.on_telemetry(telemetry(1, links=[(0, "fresh"), (2, "dropped")]), time.time())
-        model.on_telemetry(telemetry(2, links=[(1, "fresh"), (3, "fresh")]), time.time())  # the new process
+    dash, sent = panel
+    controls, model = dash.controls, dash.model
+    controls.set_links(("0-1", "1-2", "2-3"))
+    controls.link.value = "1-2"
+    controls._link(False)
+    sent.clear()
+    everyone = {"0", "1", "2", "3"}
+    model.on_frame(initial_frame(formation_sc), 0.0)
+    for tokens in (everyone, everyone - {"2"}, everyone):
+        dash.tokens = set(tokens)
+        model.set_alive(tokens)
         controls.tick(model.scene(time.time()))
-        assert sent == [(wire.ctl_robot_key(dash.fleet, 2), wire.SetLink(version=V, peer=1, up=False, loss=0.0, seed=0))]
-        assert controls.action.value == "links sent again to restarted followers: 1-2 at 2"
-        assert controls.dropped == {"1-2"}
-        model.on_telemetry(telemetry(2, links=[(1, "dropped"), (3, "fresh")]), time.time())
-        controls.tick(model.scene(time.time()))
-        assert len(sent) == 1 and not controls.links.restarting(1, 2)  # taken: nothing more sent
-        # restored by `formation fault restore_link`: both ends up, neither restarted
-        model.on_telemetry(telemetry(1, links=[(0, "fresh"), (2, "fresh")]), time.time())
-        model.on_telemetry(telemetry(2, links=[(1, "fresh"), (3, "fresh")]), time.time())
-        controls.tick(model.scene(time.time()))
-        assert controls.dropped == set() and len(sent) == 1
-    finally:
-        dash.close()
+    controls._set_at["1-2"] -= app.LINK_REPORT_S  # (long enough for the drop to show)
+    model.on_telemetry(telemetry(1, links=[(0, "fresh"), (2, "dropped")]), time.time())
+    model.on_telemetry(telemetry(2, links=[(1, "fresh"), (3, "fresh")]), time.time())  # the new process
+    controls.tick(model.scene(time.time()))
+    assert sent == [(wire.ctl_robot_key(dash.fleet, 2), wire.SetLink(version=V, peer=1, up=False, loss=0.0, seed=0))]
+    assert controls.action.value == "links sent again to restarted followers: 1-2 at 2"
+    assert controls.dropped == {"1-2"}
+    model.on_telemetry(telemetry(2, links=[(1, "dropped"), (3, "fresh")]), time.time())
+    controls.tick(model.scene(time.time()))
+    assert len(sent) == 1 and not controls.links.restarting(1, 2)  # taken: nothing more sent
+    # restored by `formation fault restore_link`: both ends up, neither restarted
+    model.on_telemetry(telemetry(1, links=[(0, "fresh"), (2, "fresh")]), time.time())
+    model.on_telemetry(telemetry(2, links=[(1, "fresh"), (3, "fresh")]), time.time())
+    controls.tick(model.scene(time.time()))
+    assert controls.dropped == set() and len(sent) == 1
 
 
 def test_a_command_later_than_a_frame_period_is_marked_late():
