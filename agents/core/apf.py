@@ -46,7 +46,7 @@ from functools import cached_property
 import numpy as np
 import numpy.typing as npt
 
-from agents.core._np import FOUR, ONE, ZERO, einsum
+from agents.core._np import FOUR, ONE, ZERO, einsum, zero_d
 from agents.core.errors import ParameterError
 
 Array = npt.NDArray[np.float64]
@@ -218,7 +218,7 @@ def repulsion_terms(
     else:
         scale = scale * h
     hit = ~valid if mask is None else mask ^ valid  # counted bodies with D <= r
-    if hit.any():
+    if np.count_nonzero(hit):  # (hit.any(): a reduction costs numpy twice as much)
         inner = hit & (d2 > 0)
         if inner.any():
             scale = np.where(inner, -_INSIDE_PUSH / np.sqrt(np.where(inner, d2, 1.0)), scale)
@@ -269,7 +269,7 @@ def gain_step_terms(gain: Array, h: Array, diff: Array, e_world: Array, params: 
     else:
         rate = params.gain_descent * h
     rate *= dot
-    rate *= dt
+    rate *= zero_d(dt)
     if rate.shape == np.shape(gain):
         rate += gain
     else:

@@ -25,13 +25,14 @@ CONTROLLERS = ("proposed", "proposed-no-apf", "kanayama", "jiang")
 
 # Below this |x| tanh(x)/x is evaluated by its series (relative error < 1e-16 there).
 _TANHC_SERIES = 1e-3
+_TANHC_SERIES_0D = np.array(_TANHC_SERIES)
 
 
 def tanhc(x: Array) -> Array:
     """tanh(x)/x, continuous at 0 where it equals 1 (the removable singularity of eq. (17))."""
     x = np.asarray(x, dtype=np.float64)
-    big = np.abs(x) >= _TANHC_SERIES
-    if big.all():
+    big = np.abs(x) >= _TANHC_SERIES_0D
+    if np.count_nonzero(big) == big.size:  # (big.all(): a reduction costs numpy twice as much)
         return np.tanh(x) / x
     small = ~big
     out = np.tanh(x, out=np.empty_like(x))
@@ -88,6 +89,18 @@ class ControllerParams:
     def beta_0d(self) -> Array:
         return np.array(self.beta)
 
+    @cached_property
+    def limits_0d(self) -> tuple[Array, Array, Array, Array]:
+        """-v_max, v_max, -w_max, w_max as 0-d arrays, for :func:`saturate` (the same floats)."""
+        return tuple(np.array(x) for x in (-self.v_max, self.v_max, -self.w_max, self.w_max))
+
+    def saturate(self, v: Array, w: Array) -> tuple[Array, Array]:
+        """:func:`saturate` at this controller's limits."""
+        if self.v_max == np.inf and self.w_max == np.inf:
+            return v, w
+        lo_v, hi_v, lo_w, hi_w = self.limits_0d
+        return _clip(v, lo_v, hi_v), _clip(w, lo_w, hi_w)
+
 
 def tracking_error(
     leader_xy_hat: Array, p_i: Array, xi: Array, grad_sum: Array | None
@@ -136,4 +149,8 @@ def saturate(v: Array, w: Array, v_max: float, w_max: float) -> tuple[Array, Arr
     """Actuator limits |v| <= v_max, |w| <= w_max, applied after the law."""
     if v_max == np.inf and w_max == np.inf:
         return v, w
-    return np.minimum(np.maximum(v, -v_max), v_max), np.minimum(np.maximum(w, -w_max), w_max)
+    return _clip(v, -v_max, v_max), _clip(w, -w_max, w_max)
+
+
+def _clip(x: Array, lo, hi) -> Array:
+    return np.minimum(np.maximum(x, lo), hi)

@@ -30,13 +30,14 @@ loops run along the instance axis rather than along a 2-, 3- or 5-long last axis
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
 
 from agents.core import apf
 from agents.core.apf import ApfParams
-from agents.core.controller import ControllerParams, body_errors, control_law, saturate, tracking_error
+from agents.core.controller import ControllerParams, body_errors, control_law, tracking_error
 from agents.core.observer import TH, V, W, ObserverParams, observer_step
 
 Array = npt.NDArray[np.float64]
@@ -52,6 +53,12 @@ class LawParams:
     dt: float = 0.01  # s
     pose_timeout: float = 0.03  # s: no fresh own pose for longer -> zero command (watchdog)
     arena: tuple[float, float, float, float] | None = None  # (x_min, x_max, y_min, y_max), m: the geofence
+
+    @cached_property
+    def stale_after(self) -> Array:
+        """The age past which :func:`pose_is_stale` stops a follower, as a 0-d array (the same
+        float it compares with)."""
+        return np.array(self.pose_timeout + 1e-6 * self.dt)
 
 
 @dataclass(frozen=True)
@@ -161,9 +168,9 @@ def law_step(state: LawState, inputs: LawInputs, params: LawParams) -> tuple[Law
 
     x_e, y_e, th_e = body_errors(e_world, pose[..., TH], est[..., TH])  # eq. (16)
     v, w = control_law(ctl, x_e, y_e, th_e, est[..., V], est[..., W])  # eq. (17)
-    v, w = saturate(v, w, ctl.v_max, ctl.w_max)
-    stopped = pose_is_stale(inputs.pose_age, params.pose_timeout, dt)
-    if stopped.any():
+    v, w = ctl.saturate(v, w)
+    stopped = inputs.pose_age > params.stale_after  # pose_is_stale, its threshold made once
+    if np.count_nonzero(stopped):  # (stopped.any(): a reduction costs numpy twice as much)
         v = np.where(stopped, 0.0, v)
         w = np.where(stopped, 0.0, w)
     fenced = outside_arena(p_i, params.arena)

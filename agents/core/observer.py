@@ -53,7 +53,7 @@ from functools import cached_property
 import numpy as np
 import numpy.typing as npt
 
-from agents.core._np import ONE, ZERO, einsum
+from agents.core._np import ONE, ZERO, einsum, zero_d
 from agents.core.angles import sincos, wrap_
 from agents.core.errors import ParameterError
 
@@ -126,6 +126,11 @@ class ObserverParams:
         return got
 
     @cached_property
+    def relaxation(self) -> tuple[Array, Array]:
+        """(omega, 1 - omega) of the rate step as 0-d arrays (the same floats)."""
+        return np.array(self.rate_relaxation), np.array(1.0 - self.rate_relaxation)
+
+    @cached_property
     def _scaled(self) -> dict[float, tuple[Array, Array]]:
         return {}
 
@@ -168,7 +173,7 @@ def observer_step(
     """
     # Neighbour sums as contractions over K: sum_m a_im (z_i - z_m) = (sum_m a_im) z_i - sum_m a_im z_m
     # for every column but the heading, whose differences must be wrapped one by one.
-    w_sum = nb_weight.sum(axis=-1)
+    w_sum = np.add.reduce(nb_weight, axis=-1)  # (nb_weight.sum(axis=-1) without its Python wrapper)
     eta = w_sum + pin  # (...,)
     s_est = _contract(nb_weight, nb_est, est)
     s_rate = _contract(nb_weight, nb_rate, rate)
@@ -186,22 +191,23 @@ def observer_step(
     einsum("...k,...k->...", nb_weight, d_th, out=e_th)
     e_th += diff_l[..., TH]
 
-    alive = bool(eta.min() > 0) if eta.size else True  # eta >= 0 (0/1 weights): all(eta > 0)
-    eta_c = (eta if alive else np.where(eta > 0, eta, 1.0))[..., None]
+    live = eta > 0
+    alive = np.count_nonzero(live) == live.size  # all(eta > 0): eta.min() > 0, nan included, without a reduction
+    eta_c = (eta if alive else np.where(live, eta, 1.0))[..., None]
     # eq. (4): position and heading rates, then explicit Euler.
     rate_new = _like(rate, np.multiply, pin_c, leader_rate)
     rate_new += s_rate
     rate_new -= params.gamma_array * e[..., :TH + 1]
     rate_new /= eta_c
-    omega = params.rate_relaxation
-    if omega != 1.0:  # r_k = (1 - omega) r_k-1 + omega * (literal eq. (4)); see the module docstring
+    if params.rate_relaxation != 1.0:  # r_k = (1 - omega) r_k-1 + omega * (literal eq. (4)); see the module docstring
+        omega, keep = params.relaxation
         rate_new *= omega
-        rate_new += (1.0 - omega) * rate
+        rate_new += keep * rate
     if not alive:
-        rate_new = np.where(eta[..., None] > 0, rate_new, _turned(rate, dt))
+        rate_new = np.where(live[..., None], rate_new, _turned(rate, dt))
     out = np.empty_like(e)
     pos = out[..., :TH + 1]
-    np.multiply(rate_new, dt, out=pos)
+    np.multiply(rate_new, zero_d(dt), out=pos)
     pos += est[..., :TH + 1]
     wrap_(out[..., TH])
 
@@ -227,7 +233,7 @@ def observer_step(
         step *= dt
         np.subtract(vel, step, out=vel_new)
     if not alive:
-        vel_new[...] = np.where(eta[..., None] > 0, vel_new, vel)
+        vel_new[...] = np.where(live[..., None], vel_new, vel)
     return out, rate_new
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from agents.core._np import zero_d
 from agents.core.angles import sincos, wrap_
 
 Array = npt.NDArray[np.float64]
@@ -25,21 +26,25 @@ def unicycle_step(pose: Array, v: Array, w: Array, dt: float) -> Array:
         (..., 3) poses at t + dt, heading wrapped to (-pi, pi]; with the memory layout of
         ``pose`` when the shapes agree (the batched simulator keeps its instance axis fastest).
     """
-    half = np.multiply(0.5 * dt, w)
+    half = np.multiply(zero_d(0.5 * dt), w)
     # sinc(half) = sin(half) / half, 1 at half = 0 (where the division is skipped).
-    if half.all():  # no zero turn (the usual case): a plain division
+    # no zero turn (the usual case): a plain division. (half.all(), without a reduction: nan
+    # counts as nonzero in both)
+    if np.count_nonzero(half) == np.size(half):
         sinc_half = np.sin(half) / half
     else:
         sinc_half = np.divide(np.sin(half), half, out=np.ones(np.shape(half)), where=half != 0)
-    chord = np.multiply(v, dt) * sinc_half
+    chord = np.multiply(v, zero_d(dt)) * sinc_half
     mid = pose[..., 2] + half
     shape = np.shape(chord) + (3,)
     out = np.empty_like(pose, dtype=np.float64) if pose.shape == shape else np.empty(np.broadcast_shapes(pose.shape, shape))
     sin_mid, cos_mid = sincos(mid)
-    np.multiply(chord, cos_mid, out=out[..., 0])
-    out[..., 0] += pose[..., 0]
-    np.multiply(chord, sin_mid, out=out[..., 1])
-    out[..., 1] += pose[..., 1]
-    np.add(mid, half, out=out[..., 2])
-    wrap_(out[..., 2])
+    # (into column views: `out[..., 0] += x` would also write the sum back through a setitem)
+    x, y, th = out[..., 0], out[..., 1], out[..., 2]
+    np.multiply(chord, cos_mid, out=x)
+    x += pose[..., 0]
+    np.multiply(chord, sin_mid, out=y)
+    y += pose[..., 1]
+    np.add(mid, half, out=th)
+    wrap_(th)
     return out
