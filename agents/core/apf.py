@@ -229,7 +229,8 @@ def repulsion_terms(
     norm = np.sqrt(gx * gx + gy * gy)
     bound = np.sqrt(px * px + py * py) * push_ratio + grad_margin
     clip = np.minimum(bound / np.maximum(norm, _TINY), ONE)  # min(1, bound / max(|grad|, 1e-300))
-    grad *= clip[..., None]
+    gx *= clip  # grad *= clip[..., None], a column at a time: same-shape operands, no broadcast
+    gy *= clip
     return grad, h
 
 
@@ -260,9 +261,11 @@ def gain_step_terms(gain: Array, h: Array, diff: Array, e_world: Array, params: 
         return gain
     # bracket = (p_j - p_i) . E_i = -(diff . E_i), and rate = k 4 H bracket with k = sign * rate:
     # (-k 4) H (diff . E_i) is the same float (negation is exact).
-    ex, ey = e_world[..., None, 0], e_world[..., None, 1]
-    dot = diff[..., 0] * ex
-    rate = diff[..., 1] * ey
+    # (diff_x E_x, diff_y E_y) in one broadcast of E_i over the bodies (numpy's iterator, about
+    # 1 us a call on a small fleet, once instead of twice); F order: each product contiguous.
+    prod = np.multiply(diff, e_world[..., None, :], order="F")
+    dot = prod[..., 0]
+    rate = prod[..., 1]
     dot += rate
     if rate.shape == np.shape(h):
         np.multiply(params.gain_descent, h, out=rate)

@@ -103,6 +103,13 @@ class ObserverParams:
         return np.asarray(self.gamma, dtype=np.float64)
 
     @cached_property
+    def gamma_factor(self) -> Array:
+        """Gamma as a 0-d array when its three gains agree (the usual case: the same products,
+        without broadcasting a (3,) array over the followers), else :attr:`gamma_array`."""
+        g = self.gamma
+        return np.array(float(g[0])) if g[0] == g[1] == g[2] else self.gamma_array
+
+    @cached_property
     def kappa_array(self) -> Array:
         return np.array([self.kappa_v, self.kappa_w])
 
@@ -174,37 +181,44 @@ def observer_step(
     # Neighbour sums as contractions over K: sum_m a_im (z_i - z_m) = (sum_m a_im) z_i - sum_m a_im z_m
     # for every column but the heading, whose differences must be wrapped one by one.
     w_sum = np.add.reduce(nb_weight, axis=-1)  # (nb_weight.sum(axis=-1) without its Python wrapper)
-    eta = w_sum + pin  # (...,)
+    # sum_m a_im, a_i0 and eta_i on every column, laid out like est: the per-follower factors of
+    # eqs. (3)-(6) then combine with same-shape operands (a broadcast one, (..., 1) against
+    # (..., C), costs numpy its iterator, about 1 us a call on a small fleet); the same floats.
+    w_f = np.empty_like(est)
+    w_f[...] = w_sum[..., None]
+    pin_f = np.empty_like(est)
+    pin_f[...] = pin[..., None]
+    eta_f = w_f + pin_f  # eta = w_sum + pin, (..., 5)
     s_est = _contract(nb_weight, nb_est, est)
     s_rate = _contract(nb_weight, nb_rate, rate)
     d_th = wrap_(est[..., TH, None] - nb_est[..., TH])
-    pin_c = pin[..., None]
 
     # eq. (3) and eq. (5): neighbourhood errors.
     diff_l = est - leader
     wrap_(diff_l[..., TH])
-    diff_l *= pin_c
-    e = w_sum[..., None] * est
+    diff_l *= pin_f
+    e = w_f * est
     e -= s_est
     e += diff_l
     e_th = e[..., TH]
     einsum("...k,...k->...", nb_weight, d_th, out=e_th)
     e_th += diff_l[..., TH]
 
-    live = eta > 0
+    live = eta_f > 0
     alive = np.count_nonzero(live) == live.size  # all(eta > 0): eta.min() > 0, nan included, without a reduction
-    eta_c = (eta if alive else np.where(live, eta, 1.0))[..., None]
+    if not alive:
+        eta_f[~live] = 1.0
     # eq. (4): position and heading rates, then explicit Euler.
-    rate_new = _like(rate, np.multiply, pin_c, leader_rate)
+    rate_new = _like(rate, np.multiply, pin_f[..., :TH + 1], leader_rate)
     rate_new += s_rate
-    rate_new -= params.gamma_array * e[..., :TH + 1]
-    rate_new /= eta_c
+    rate_new -= params.gamma_factor * e[..., :TH + 1]
+    rate_new /= eta_f[..., :TH + 1]
     if params.rate_relaxation != 1.0:  # r_k = (1 - omega) r_k-1 + omega * (literal eq. (4)); see the module docstring
         omega, keep = params.relaxation
         rate_new *= omega
         rate_new += keep * rate
     if not alive:
-        rate_new = np.where(live[..., None], rate_new, _turned(rate, dt))
+        rate_new = np.where(live[..., :TH + 1], rate_new, _turned(rate, dt))
     out = np.empty_like(e)
     pos = out[..., :TH + 1]
     np.multiply(rate_new, zero_d(dt), out=pos)
@@ -218,12 +232,13 @@ def observer_step(
     sigma_dt, kappa_dt = params.scaled(dt)
     if params.implicit:
         # d = v_hat - u* = e / eta; the step lands on u* + soft(d, dt sigma) / (1 + dt kappa eta).
-        d = e_vel / eta_c
+        eta_vel = eta_f[..., V:]
+        d = e_vel / eta_vel
         shrink = np.abs(d)
         shrink -= sigma_dt
         np.maximum(shrink, ZERO, out=shrink)
         shrink *= np.sign(d)
-        den = _like(eta_c, np.multiply, kappa_dt, eta_c) if kappa_dt.ndim == 0 else _like(d, np.multiply, kappa_dt, eta_c)
+        den = _like(d, np.multiply, kappa_dt, eta_vel)
         den += ONE
         shrink /= den
         np.subtract(vel, d, out=vel_new)
@@ -233,7 +248,7 @@ def observer_step(
         step *= dt
         np.subtract(vel, step, out=vel_new)
     if not alive:
-        vel_new[...] = np.where(live[..., None], vel_new, vel)
+        vel_new[...] = np.where(live[..., V:], vel_new, vel)
     return out, rate_new
 
 
