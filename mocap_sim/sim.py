@@ -351,6 +351,13 @@ def simulate(
     leader_msg = np.zeros((m_inst, 5), order="F")
     leader_msg_rate = np.zeros((m_inst, 3), order="F")
     leader_in, leader_rate_in = leader_msg[inst][..., None, :], leader_msg_rate[inst][..., None, :]
+    # A single instance hands the law the message on every follower's row (copied in after each
+    # message): the law's elementwise operations with it then need no broadcast, which costs a
+    # small fleet's tick more than the copy. A batch's operations run along its instance axis,
+    # where the broadcast costs nothing: it keeps the views.
+    spread = m_inst == 1
+    if spread:
+        leader_in, leader_rate_in = np.zeros((n, 5), order="F"), np.zeros((n, 3), order="F")
 
     E = np.empty((n_ticks, m_inst))
     min_dist = np.empty((n_ticks, m_inst))
@@ -367,7 +374,8 @@ def simulate(
     # Ticks per block: up to BLOCK, fewer for a big batch so that the block buffers stay a few
     # MB (written every tick, reread by the metrics: they stay in cache, no fresh pages).
     bytes_per_tick = 8 * m_inst * (n_robots * 5 + n * 5 + n * n_bodies * record)
-    blk_len = int(min(BLOCK, max(16, BLOCK_BYTES // bytes_per_tick)))
+    # (no longer than the run: a shorter run flushes once at its end either way)
+    blk_len = int(min(BLOCK, max(16, BLOCK_BYTES // bytes_per_tick), n_ticks))
 
     def block(*shape: int, dtype: type = np.float64) -> Array:
         """(blk_len, *shape) buffer whose [j] slices are Fortran-ordered, like the arrays above."""
@@ -383,6 +391,14 @@ def simulate(
     keep_gains = record and n_ticks * m_inst * n * n_bodies <= GAINS_KEPT_MAX
     blk_stop = block(m_inst, n, dtype=bool) if record else None
     vw_ref = np.stack([v_ref, w_ref], axis=-1)
+    # What a tick writes, as views made once: the block rows (tick j's est, gains, stopped in the
+    # law's shape) and the command's columns (indexing anew costs numpy more than the copy).
+    est_rows = [blk_est[i][inst] for i in range(blk_len)]
+    pose_rows = list(blk_poses)
+    cmd_rows = list(blk_cmd)
+    gain_rows = [blk_gain[i][inst] for i in range(blk_len)] if record else None
+    stop_rows = [blk_stop[i][inst] for i in range(blk_len)] if record else None
+    cmd_v_l, cmd_w_l, cmd_v, cmd_w = world.cmd[:, 0, 0], world.cmd[:, 0, 1], world.cmd[inst, 1:, 0], world.cmd[inst, 1:, 1]
 
     def flush(k_end: int, count: int) -> None:
         k0 = k_end - count
@@ -414,7 +430,6 @@ def simulate(
 
     wall0 = time.perf_counter()
     j = 0
-    cmd = world.cmd
     # A diverging run (the summary says so) overflows: numpy's floating-point warnings would be
     # raw lines on stderr. One errstate around the loop: one per call would cost time every tick.
     with np.errstate(all="ignore") if quiet else contextlib.nullcontext():
@@ -477,9 +492,9 @@ def simulate(
             dead, joining = (kills.dead(k), kills.joining(k)) if kills is not None else ((), ())
             if kills is not None and not first:
                 inputs = _without_killed(inputs, kills.dead(k - 1), joining, m_inst, n, inst)
-            blk_est[j] = state.est
+            est_rows[j][...] = state.est
             if record:
-                blk_gain[j] = state.gain  # the gains this tick's command uses (as its estimate)
+                gain_rows[j][...] = state.gain  # the gains this tick's command uses (as its estimate)
             before = state
             state, out = law_step(state, inputs, params)
             if not leader_from_world:
@@ -498,19 +513,21 @@ def simulate(
                     state, out = _join(joining, before, state, out, inputs, params, lead, links, dead, k,
                                        scenario, inst)
 
-            blk_poses[j] = world.robots
-            cmd[:, 0, 0] = v_l
-            cmd[:, 0, 1] = w_l
-            cmd[:, 1:, 0] = out.v
-            cmd[:, 1:, 1] = out.w
-            blk_cmd[j] = cmd
+            pose_rows[j][...] = world.robots
+            cmd_v_l[...] = v_l
+            cmd_w_l[...] = w_l
+            cmd_v[...] = out.v
+            cmd_w[...] = out.w
+            cmd_rows[j][...] = world.cmd
             if record:
-                assert blk_stop is not None
-                blk_stop[j] = out.stopped
+                stop_rows[j][...] = out.stopped
             world.step(dt)
             if leader_from_world:
                 pred = world.robots[:, 0]
             _leader_message(pred, k, blind, v_ref, w_ref, vw_ref, leader_msg, leader_msg_rate)
+            if spread:
+                leader_in[...] = leader_msg
+                leader_rate_in[...] = leader_msg_rate
             j += 1
             if j == blk_len:
                 flush(k + 1, j)
