@@ -21,7 +21,9 @@ def _fault(fleet: FleetRun, *args: str, role: str = "operator") -> subprocess.Co
 
 def test_the_fault_command_reports_the_launchers_answer(tmp_path):
     run_dir = tmp_path / "run"
-    with FleetRun(SCENARIOS / "paper-formation.toml", "--speed", "2", "--duration", "50", "--record",
+    # (70 s at --speed 2: with 50 s, on a machine loaded by another job, the run ended before the
+    # pasted drop's 5 s were over, the commands below taking that long)
+    with FleetRun(SCENARIOS / "paper-formation.toml", "--speed", "2", "--duration", "70", "--record",
                   str(tmp_path / "run.mcap"), run_dir=run_dir) as fleet:
         fleet.creds("operator")
         fleet.wait_for_robots(4)
