@@ -553,7 +553,7 @@ class LiveControls:
         what = "world " + {"pause": "paused", "resume": "resumed"}.get(action, action)
         if action == "reset":  # a reset restarts the world, not the links an operator dropped
             with self.dash.lock:
-                seen = {e.label for e in self.dash.model.scene(time.time()).edges or () if e.state == "dropped"}
+                seen = {label for label, state in self.dash.model.edge_states(time.time()).items() if state == "dropped"}
                 # (and those dropped from this panel: while paused, the states shown are the last reported)
                 dropped = sorted(seen | self.dropped, key=parse_edge_label)
             if dropped:
@@ -591,7 +591,7 @@ class LiveControls:
                 what += f"; it leaves {cut_off_phrase(cut)}"
             if up and not lossy and (a, b) not in self.links.links:
                 # (sent all the same: the link may be down by a fault of the launcher's, or another dashboard's)
-                state = next((e.state for e in self.dash.model.scene(time.time()).edges or () if e.label == label), None)
+                state = self.dash.model.edge_states(time.time()).get(label)
                 if state in ("fresh", "unknown", None):
                     what += f" (it was {state or 'unknown'}, not dropped or lossy)"
             if self._send(what, messages):

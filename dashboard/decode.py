@@ -38,22 +38,16 @@ class Decoder:
     def decode_all(self, key: str, payloads) -> list:
         """The messages of every one of a key's samples that is not dropped, oldest first (a log,
         such as the fault events, where each counts, not only the newest)."""
-        out = []
-        for payload in payloads:
-            msg = self.decode(key, payload if isinstance(payload, bytes) else payload.to_bytes())
-            if msg is not None:
-                out.append(msg)
-        return out
+        return [msg for msg in (self._decode_sample(key, p) for p in payloads) if msg is not None]
+
+    def _decode_sample(self, key: str, payload):
+        return self.decode(key, payload if isinstance(payload, bytes) else payload.to_bytes())
 
     def decode_newest(self, key: str, payloads):
         """The message of the newest of a key's samples (oldest first: bytes, or zenoh payloads)
         that is not dropped, or None. The ones after it are dropped and counted; older ones are not
         decoded (only the newest state is shown)."""
-        for payload in reversed(payloads):
-            msg = self.decode(key, payload if isinstance(payload, bytes) else payload.to_bytes())
-            if msg is not None:
-                return msg
-        return None
+        return next((msg for msg in (self._decode_sample(key, p) for p in reversed(payloads)) if msg is not None), None)
 
     def decode(self, key: str, payload: bytes):
         """The message of one sample, or None (dropped, or not a stream the scene shows)."""

@@ -190,25 +190,24 @@ def leader_paths(directions: Mapping[tuple[int, int], tuple[str, float]],
     the leader nor from any follower without a report, which may be reached: a follower behind
     one that has not reported yet, after a reset or a dashboard's start, is not cut off), None
     unknown (neither: no report from it, or its path goes through one without a report)."""
-    live: dict[int, list[int]] = {}  # sender -> the receivers that take its samples
+    from agents.core.graph import unreachable_followers
+
+    ids = list(followers)
+    at = {i: k for k, i in enumerate(ids)}
+    # a[s, r]: r takes s's samples over a live link; heard[r]: r takes the leader's
+    a = np.zeros((len(ids), len(ids)), dtype=bool)
+    heard = np.zeros(len(ids), dtype=bool)
     for (receiver, sender), (state, _age) in directions.items():
-        if state in LIVE_LINK_STATES:
-            live.setdefault(sender, []).append(receiver)
-    followers = list(followers)
+        if state in LIVE_LINK_STATES and receiver in at:
+            if sender == wire.LEADER_ID:
+                heard[at[receiver]] = True
+            elif sender in at:
+                a[at[sender], at[receiver]] = True
     reporting = {receiver for receiver, _sender in directions}
-
-    def from_(start: set[int]) -> set[int]:
-        seen, todo = set(start), list(start)
-        while todo:
-            for receiver in live.get(todo.pop(), ()):
-                if receiver not in seen:
-                    seen.add(receiver)
-                    todo.append(receiver)
-        return seen
-
-    reached = from_({wire.LEADER_ID})
-    maybe = from_({wire.LEADER_ID, *(i for i in followers if i not in reporting)})
-    return {i: True if i in reached else False if i not in maybe else None for i in followers}
+    silent = np.array([i not in reporting for i in ids], dtype=bool)
+    unreached = {ids[k - 1] for k in unreachable_followers(a, heard)}
+    cut = {ids[k - 1] for k in unreachable_followers(a, heard | silent)}  # (a silent one may be reached)
+    return {i: False if i in cut else None if i in unreached else True for i in ids}
 
 
 def edge_label(a: int, b: int) -> str:
@@ -617,6 +616,7 @@ class SceneModel:
         self.fault_log: deque = deque(maxlen=FAULT_LOG)  # (stamp, text), oldest first
         self.faults_on: dict[int, tuple[float, str]] = {}  # fault index -> (start stamp, what)
         self.faults_unreadable = 0
+        self._paths: dict[int, bool | None] = {}  # leader_paths of the last scene with details
 
     @classmethod
     def from_scenario(cls, scenario, **kw) -> "SceneModel":
@@ -916,6 +916,10 @@ class SceneModel:
                 out[(i, link.peer)] = (link.state, link.age)
         return out
 
+    def edge_states(self, now_wall: float) -> dict[str, str]:
+        """Each graph link's state now (label -> state), as the scene's edges give them."""
+        return {e.label: e.state for e in self._edge_views(self._link_directions(now_wall))}
+
     def _edge_views(self, known: dict[tuple[int, int], tuple[str, float]]) -> tuple[EdgeView, ...]:
         """The graph's edges in the states of ``known`` (:meth:`_link_directions`)."""
         views = []
@@ -948,8 +952,10 @@ class SceneModel:
         less often than the bodies skips their cost.
         """
         intruded = self._intruded()
-        directions = self._link_directions(now_wall)
-        paths = leader_paths(directions, self.follower_ids)
+        if details:  # (the link states and leader paths: at the details' rate, the last ones between)
+            directions = self._link_directions(now_wall)
+            self._paths = leader_paths(directions, self.follower_ids)
+        paths = self._paths
         cut_off = tuple(i for i, reached in paths.items() if reached is False)
         bodies = []
         for bid in sorted(self._poses):

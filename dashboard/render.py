@@ -585,7 +585,7 @@ class PanelView:
             self.links = gui.add_markdown(links_markdown(_EMPTY))
         with gui.add_folder("Faults", order=55):  # (the launcher's: the plan's and formation fault's)
             self.faults = gui.add_markdown(faults_markdown(_EMPTY))
-        self._faults_shown = faults_markdown(_EMPTY)
+        self._faults_shown = (_EMPTY.faults, _EMPTY.faults_on)
         self._plots_at = -math.inf
         self._last_hist_len = -1
 
@@ -621,8 +621,9 @@ class PanelView:
             self.followers.content = followers_markdown(scene)
         if scene.edges is not None:
             self.links.content = links_markdown(scene)
-        if (faults := faults_markdown(scene)) != self._faults_shown:  # (only when it changes: rare)
-            self.faults.content = self._faults_shown = faults
+        if (scene.faults, scene.faults_on) != self._faults_shown:  # (only when they change: rare)
+            self._faults_shown = (scene.faults, scene.faults_on)
+            self.faults.content = faults_markdown(scene)
         if now - self._plots_at >= plots_period:
             self._plots_at = now
             self._update_plots(scene)

@@ -32,7 +32,7 @@ def zero_d(x: float) -> np.ndarray:
     if a is None:
         a = np.array(x, dtype=np.float64)
         a.setflags(write=False)
-        if x != 0:  # (-0.0 == 0.0 as a key: a zero is not kept, nor a nan, which no key finds)
+        if x != 0 and x == x:  # (-0.0 == 0.0 as a key: a zero is not kept, nor a nan, which no key finds)
             if len(_ZERO_D) >= 256:
                 _ZERO_D.clear()
             _ZERO_D[x] = a

@@ -11,12 +11,14 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from agents.core._np import ONE
+
 TWO_PI = 2.0 * np.pi
 
 # 0-d float64 operands (see agents.core._np).
 _PI = np.array(np.pi)
 _TWO_PI = np.array(TWO_PI)
-_ONE, _HALF, _TWO = np.array(1.0), np.array(0.5), np.array(2.0)
+_HALF, _TWO = np.array(0.5), np.array(2.0)
 # From this many elements on, wrap without np.mod (see _finish); below, fewer numpy calls win.
 _SHIFT_MIN_SIZE = 128
 
@@ -95,8 +97,8 @@ def sincos(theta: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     t = np.multiply(x, _HALF)  # (laid out like x: numpy's order "K")
     np.tan(t, out=t)
     r = np.multiply(t, t)
-    r += _ONE
+    r += ONE
     np.divide(_TWO, r, out=r)  # 2 / (1 + t^2) = 1 + cos
     t *= r  # sin
-    r -= _ONE  # cos
+    r -= ONE  # cos
     return t, r

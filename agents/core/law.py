@@ -58,7 +58,7 @@ class LawParams:
     def stale_after(self) -> Array:
         """The age past which :func:`pose_is_stale` stops a follower, as a 0-d array (the same
         float it compares with)."""
-        return np.array(self.pose_timeout + 1e-6 * self.dt)
+        return np.array(stale_threshold(self.pose_timeout, self.dt))
 
 
 @dataclass(frozen=True)
@@ -142,7 +142,13 @@ def pose_is_stale(pose_age, pose_timeout: float, dt: float):
     """The pose watchdog (followers here, the leader process too): no fresh pose for *longer* than
     ``pose_timeout``. Ages are whole frames (t = k dt), compared free of rounding: an age of
     exactly 3 frames never trips a 3-frame watchdog, 3 frames and a bit do."""
-    return pose_age > pose_timeout + 1e-6 * dt
+    return pose_age > stale_threshold(pose_timeout, dt)
+
+
+def stale_threshold(pose_timeout: float, dt: float) -> float:
+    """The pose age past which :func:`pose_is_stale` trips (a millionth of a frame above the
+    timeout: ages are whole frames)."""
+    return pose_timeout + 1e-6 * dt
 
 
 def law_step(state: LawState, inputs: LawInputs, params: LawParams) -> tuple[LawState, LawOutput]:
