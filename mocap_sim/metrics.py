@@ -30,14 +30,35 @@ def formation_error(poses: Array, xi: Array) -> Array:
 
     Returns:
         (...,) E, with heading differences wrapped.
+
+    Summed follower by follower, each follower's (e_x^2 + e_y^2) + e_theta^2 added to the total
+    in follower order: the dashboard's E (dashboard.model) is the same sum, and an elementwise
+    sum in a fixed order gives the same E whatever the shape and memory layout of ``poses``
+    (a batch's instances, a single run, a recording). A follower's terms are column operations,
+    contiguous along a batch's instance axis.
     """
-    d = poses[..., 1:, :] - poses[..., :1, :]
-    d[..., :2] -= xi
-    wrap_(d[..., 2])
-    # The sum runs over (i, k) in C order; np.einsum adds a contiguous row in its own (SIMD)
-    # order, so d is made C-contiguous whatever the memory layout of poses: the same E always.
-    d = np.ascontiguousarray(d)
-    return np.einsum("...ik,...ik->...", d, d)
+    xi = np.asarray(xi, dtype=np.float64)
+    lead = poses[..., 0, :]
+    d_th = np.subtract(poses[..., 1:, 2], lead[..., 2, None])
+    wrap_(d_th)
+    total = None
+    for i in range(poses.shape[-2] - 1):
+        ex = np.subtract(poses[..., i + 1, 0], lead[..., 0])
+        ex -= xi[i, 0]
+        ey = np.subtract(poses[..., i + 1, 1], lead[..., 1])
+        ey -= xi[i, 1]
+        ex *= ex
+        ey *= ey
+        ex += ey
+        th = d_th[..., i]
+        ex += th * th
+        if total is None:
+            total = ex
+        else:
+            total += ex
+    if total is None:
+        return np.zeros(poses.shape[:-2])
+    return total
 
 
 def formation_errors(poses: Array, xi: Array) -> Array:

@@ -91,7 +91,7 @@ def test_E_and_min_distance_match_the_metrics_of_formation_sim(avoidance_sc, rng
         obstacles = {oid: tuple(p) for oid, p in zip(sc.obstacle_ids, sc.obstacle_positions)}
         model.on_frame(frame(k, 0.01 * k, robots, obstacles), 0.0)
         p = model.scene(0.0).panel
-        assert p.E == pytest.approx(float(metrics.formation_error(poses, sc.xi)), rel=1e-12)
+        assert p.E == float(metrics.formation_error(poses, sc.xi))  # the same sum, in the same order
         assert p.min_distance == pytest.approx(float(metrics.min_distance(poses[:, :2], sc.obstacle_positions)),
                                                rel=1e-12)
         assert p.r == sc.spec.apf.r and p.sim_time == pytest.approx(0.01 * k)

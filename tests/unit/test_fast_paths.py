@@ -105,9 +105,14 @@ def test_block_metrics_equal_the_pair_formulas(rng):
         d = poses[..., 1:, :] - poses[..., :1, :]
         d[..., :2] -= xi
         d[..., 2] = _wrap_ref(d[..., 2])
-        e_ref = np.einsum("...ik,...ik->...", d, d)
+        e_ref = np.zeros(poses.shape[:-2])
+        for i in range(n_robots - 1):  # the dashboard's order: each follower's (ex^2 + ey^2) + eth^2
+            e_ref = e_ref + ((d[..., i, 0] ** 2 + d[..., i, 1] ** 2) + d[..., i, 2] ** 2)
         assert _same(metrics.formation_error(poses, xi), e_ref)
         assert _same(metrics.formation_error(np.asfortranarray(poses), xi), e_ref)
+        for m in range(3):  # an instance alone, a single pose: the same bits
+            assert _same(metrics.formation_error(poses[:, m], xi), e_ref[:, m])
+            assert _same(metrics.formation_error(poses[7, m], xi), e_ref[7, m])
         est = rng.uniform(-3, 3, (40, 3, n_robots - 1, 5))
         leader = rng.uniform(-3, 3, (40, 3, 5))
         d = est - leader[..., None, :]
