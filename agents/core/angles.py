@@ -1,9 +1,9 @@
 """Angle wrapping, and the sine and cosine of an angle together.
 
 Every heading and every heading difference in the project is wrapped here. Where the law, the
-world or the leader needs both the sine and the cosine of one angle (the arcs of eq. (2), the
-rotation of eq. (16), the leader's rates, Kanayama's law, a dead-reckoned estimate), it takes them
-from :func:`sincos`.
+world or the leader needs the sine or the cosine of an angle (the arcs of eq. (2), the rotation of
+eq. (16), the cos th_E of eq. (17), the leader's rates, the baselines, a dead-reckoned estimate),
+it takes them from :func:`sincos`, and sin(x)/x (an arc's chord) from :func:`sinc`.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def sincos(theta: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     3000 elements: 25 and 3.2 us); on a CPU without it, one scalar tan still replaces two
     calls. The arithmetic around it is five more numpy calls, which a big batch does not feel and
     a 3-robot fleet, whose tick is call overhead, does (README, Benchmarks, measures both). A
-    lone sine or cosine stays np.sin / np.cos.
+    lone cosine (th_E in eq. (17)) comes from here too, and sin(x)/x from :func:`sinc`.
 
     Accuracy: within 3.4e-16 of np.sin / np.cos (absolute) for any finite angle (measured on
     10^7 random points in each of [-pi, pi], [-1e6, 1e6] and [-1e-6, 1e-6]); the sine keeps its
@@ -102,3 +102,28 @@ def sincos(theta: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     t *= r  # sin
     r -= ONE  # cos
     return t, r
+
+
+def sinc(x: npt.ArrayLike) -> np.ndarray:
+    """sin(x) / x elementwise, 1 at x = 0: the chord factor of an arc (agents.core.unicycle).
+
+    From one tangent of the half angle, as :func:`sincos` (and for its reason: numpy's float64
+    sine is scalar libm, its tangent SIMD): with q = x / 2 and t = tan(q), sin x = 2 t / (1 + t^2),
+    so sin(x) / x = (t / (1 + t^2)) / q. Within a few ulp of np.sin(x) / x (relative;
+    tests/unit/test_angles.py), the same bits whatever the array's shape. Where q is 0 (x = 0,
+    or so small that its half underflows) the result is 1, its limit.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim == 0:  # (a ufunc hands a 0-d result back as a scalar, which takes no out=)
+        return sinc(x.reshape(1)).reshape(())
+    q = np.multiply(x, _HALF)
+    t = np.tan(q)
+    r = np.multiply(t, t)
+    r += ONE
+    t /= r  # sin(x) / 2
+    # no zero turn (the usual case): a plain division. (q.all(), without a reduction: nan counts
+    # as nonzero in both)
+    if np.count_nonzero(q) == q.size:
+        t /= q
+        return t
+    return np.divide(t, q, out=np.ones_like(t), where=q != 0)

@@ -10,14 +10,9 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from agents.core.angles import sincos
+from agents.core.angles import sinc, sincos
 
 Array = npt.NDArray[np.float64]
-
-
-def sinc(x: Array) -> Array:
-    """sin(x)/x with sinc(0) = 1 (numpy's sinc is normalised by pi)."""
-    return np.sinc(np.asarray(x) / np.pi)
 
 
 def kanayama(
@@ -33,4 +28,4 @@ def jiang(
 ) -> tuple[Array, Array]:
     """Jiang & Nijmeijer (1997): v = v_r cos th_E + c1 x_E,
     w = w_r + gamma v_r y_E sin(th_E)/th_E + c2 th_E."""
-    return v_r * np.cos(th_e) + c1 * x_e, w_r + gamma * v_r * y_e * sinc(th_e) + c2 * th_e
+    return v_r * sincos(th_e)[1] + c1 * x_e, w_r + gamma * v_r * y_e * sinc(th_e) + c2 * th_e

@@ -136,7 +136,7 @@ def control_law(
     """
     name = params.name
     if name in ("proposed", "proposed-no-apf"):
-        v = v_hat * np.cos(th_e) + params.alpha_0d * x_e
+        v = v_hat * sincos(th_e)[1] + params.alpha_0d * x_e  # (cos th_E from a SIMD tangent: agents.core.angles)
         w = w_hat + params.beta_0d * th_e + tanhc(th_e) * y_e * v_hat
     elif name == "kanayama":
         v, w = kanayama(x_e, y_e, th_e, v_hat, w_hat, params.kx, params.ky, params.ktheta)

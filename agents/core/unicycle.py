@@ -6,7 +6,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agents.core._np import zero_d
-from agents.core.angles import sincos, wrap_
+from agents.core.angles import sinc, sincos, wrap_
 
 Array = npt.NDArray[np.float64]
 
@@ -27,13 +27,7 @@ def unicycle_step(pose: Array, v: Array, w: Array, dt: float) -> Array:
         ``pose`` when the shapes agree (the batched simulator keeps its instance axis fastest).
     """
     half = np.multiply(zero_d(0.5 * dt), w)
-    # sinc(half) = sin(half) / half, 1 at half = 0 (where the division is skipped).
-    # no zero turn (the usual case): a plain division. (half.all(), without a reduction: nan
-    # counts as nonzero in both)
-    if np.count_nonzero(half) == np.size(half):
-        sinc_half = np.sin(half) / half
-    else:
-        sinc_half = np.divide(np.sin(half), half, out=np.ones(np.shape(half)), where=half != 0)
+    sinc_half = sinc(half)
     chord = np.multiply(v, zero_d(dt)) * sinc_half
     mid = pose[..., 2] + half
     shape = np.shape(chord) + (3,)

@@ -1,9 +1,9 @@
-"""agents.core.angles.sincos: the sine and cosine from one tangent of the half angle."""
+"""agents.core.angles.sincos and sinc: the sine and cosine, and sin(x)/x, from one tangent of the half angle."""
 
 import numpy as np
 import pytest
 
-from agents.core.angles import sincos
+from agents.core.angles import sinc, sincos
 
 
 @pytest.mark.parametrize("scale", [1e-6, np.pi, 4 * np.pi, 1e6])
@@ -49,3 +49,27 @@ def test_sincos_gives_the_same_bits_whatever_the_shape_layout_and_length(rng):
     for i in (0, 1, 2999):
         s, c = sincos(float(x[i]))
         assert s.shape == () and s == ref_s[i] and c == ref_c[i]
+
+
+@pytest.mark.parametrize("scale", [1e-6, 0.02, np.pi, 4 * np.pi, 1e6])
+def test_sinc_is_within_4_ulp_of_np_sin_over_x(rng, scale):
+    x = rng.uniform(-scale, scale, 200_000)
+    x = np.concatenate([x, np.pi * rng.integers(-4, 5, 20_000) + rng.uniform(-1e-6, 1e-6, 20_000)])  # near sin's zeros
+    ref = np.sin(x) / x
+    assert (np.abs(sinc(x) - ref) <= 4 * np.spacing(np.abs(ref))).all()
+
+
+def test_sinc_edges_and_shapes(rng):
+    x = np.array([0.0, -0.0, 5e-324, -5e-324, 1e-300])  # 0 and a half that underflows: the limit, 1
+    assert list(sinc(x)) == [1.0] * 5
+    assert sinc(0.0) == 1.0 and sinc(0.0).shape == ()
+    with np.errstate(invalid="ignore"):
+        assert np.isnan(sinc(np.array([np.nan, np.inf, -np.inf]))).all()
+    x = rng.uniform(-4, 4, 3000)
+    x[::5] = 0.0
+    ref = sinc(x)
+    for n in (1, 2, 3, 7, 9, 33):
+        assert np.array_equal(sinc(x[1:1 + n]), ref[1:1 + n])
+    f = np.asfortranarray(x.reshape(500, 2, 3))
+    assert np.array_equal(sinc(f[..., 1]), ref.reshape(500, 2, 3)[..., 1])
+    assert all(sinc(float(x[i])) == ref[i] for i in (0, 1, 2))

@@ -85,7 +85,9 @@ def test_unicycle_with_and_without_a_zero_turn(rng):
     v = rng.uniform(-1, 1, 50)
     for w in (rng.uniform(-2, 2, 50), np.where(np.arange(50) % 3 == 0, 0.0, rng.uniform(-2, 2, 50))):
         half = 0.5 * 0.01 * w
-        sinc = np.divide(np.sin(half), half, out=np.ones(50), where=half != 0)
+        q = 0.5 * half
+        t = np.tan(q)
+        sinc = np.divide(t / (1.0 + t * t), q, out=np.ones(50), where=q != 0)  # sin(half)/half, half-angle form
         chord = v * 0.01 * sinc
         mid = pose[:, 2] + half
         expect = np.stack([pose[:, 0] + chord * np.cos(mid), pose[:, 1] + chord * np.sin(mid), _wrap_ref(mid + half)], -1)
