@@ -91,11 +91,11 @@ class ControllerParams:
 
     @cached_property
     def limits_0d(self) -> tuple[Array, Array, Array, Array]:
-        """-v_max, v_max, -w_max, w_max as 0-d arrays, for :func:`saturate` (the same floats)."""
+        """-v_max, v_max, -w_max, w_max as 0-d arrays, for :meth:`saturate` (the same floats)."""
         return tuple(np.array(x) for x in (-self.v_max, self.v_max, -self.w_max, self.w_max))
 
     def saturate(self, v: Array, w: Array) -> tuple[Array, Array]:
-        """:func:`saturate` at this controller's limits."""
+        """Actuator limits |v| <= v_max, |w| <= w_max, applied after the law."""
         if self.v_max == np.inf and self.w_max == np.inf:
             return v, w
         lo_v, hi_v, lo_w, hi_w = self.limits_0d
@@ -143,13 +143,6 @@ def control_law(
     else:
         v, w = jiang(x_e, y_e, th_e, v_hat, w_hat, params.c1, params.c2, params.gamma)
     return v, w
-
-
-def saturate(v: Array, w: Array, v_max: float, w_max: float) -> tuple[Array, Array]:
-    """Actuator limits |v| <= v_max, |w| <= w_max, applied after the law."""
-    if v_max == np.inf and w_max == np.inf:
-        return v, w
-    return _clip(v, -v_max, v_max), _clip(w, -w_max, w_max)
 
 
 def _clip(x: Array, lo, hi) -> Array:

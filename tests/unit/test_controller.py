@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.core.controller import ControllerParams, body_errors, control_law, saturate, tanhc
+from agents.core.controller import ControllerParams, body_errors, control_law, tanhc
 from agents.core.errors import ParameterError
 
 
@@ -47,8 +47,11 @@ def test_baselines_vanish_at_zero_error(name):
 
 
 def test_saturation_after_the_law():
-    v, w = saturate(np.array([2.0, -2.0]), np.array([5.0, -0.1]), 0.7, np.pi)
+    v, w = ControllerParams(v_max=0.7, w_max=np.pi).saturate(np.array([2.0, -2.0]), np.array([5.0, -0.1]))
     assert v.tolist() == [0.7, -0.7] and w.tolist() == [np.pi, -0.1]
+    v, w = np.array([2.0]), np.array([-9.0])
+    out = ControllerParams(v_max=np.inf, w_max=np.inf).saturate(v, w)
+    assert out[0] is v and out[1] is w  # unsaturated: as they came
 
 
 def test_bad_controller_refused():
