@@ -291,12 +291,18 @@ def all_key(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/**"
 
 
+# The fleet-wide topics, under a fleet's prefix (its keys below; decoders match them).
+FRAME_TOPIC = "mocap/frame"
+LEADER_TOPIC = "leader/state"
+FAULT_EVENTS_TOPIC = "faults/events"
+
+
 def frame_key(fleet: str) -> str:
-    return f"{fleet_prefix(fleet)}/mocap/frame"
+    return f"{fleet_prefix(fleet)}/{FRAME_TOPIC}"
 
 
 def leader_key(fleet: str) -> str:
-    return f"{fleet_prefix(fleet)}/leader/state"
+    return f"{fleet_prefix(fleet)}/{LEADER_TOPIC}"
 
 
 def estimate_key(fleet: str, robot: int) -> str:
@@ -328,7 +334,7 @@ def ctl_launcher_key(fleet: str) -> str:
 
 
 def fault_event_key(fleet: str) -> str:
-    return f"{fleet_prefix(fleet)}/faults/events"
+    return f"{fleet_prefix(fleet)}/{FAULT_EVENTS_TOPIC}"
 
 
 def alive_key(fleet: str, name: str | int) -> str:
@@ -356,10 +362,10 @@ def robot_of_key(key: str) -> int | None:
     return int(m.group(1)) if m else None
 
 
-_KEY_TYPES = {"mocap/frame": (MocapFrame,), "leader/state": (LeaderState,), "estimate": (Estimate,),
+_KEY_TYPES = {FRAME_TOPIC: (MocapFrame,), LEADER_TOPIC: (LeaderState,), "estimate": (Estimate,),
               "cmd": (Command,), "telemetry": (Telemetry,), "ctl/robot": (SetLink, SetFormation),
               "ctl/mocap": (WorldControl, BodyDropout), "ctl/launcher": (FaultRequest,),
-              "faults/events": (FaultEvent,)}
+              FAULT_EVENTS_TOPIC: (FaultEvent,)}
 
 
 def key_types(key: str) -> tuple[type[msgspec.Struct], ...] | None:

@@ -40,7 +40,7 @@ import zenoh
 from agents import wire
 from agents.transport import (Credentials, Presence, StopFlag, add_zenoh_args, check_role, endpoints_from, open_client,
                               refusal)
-from dashboard.decode import FAULT_EVENTS, Decoder
+from dashboard.decode import Decoder
 from dashboard.framing import ASSUMED_ASPECT, CAMERA_DIRECTION, FOV_Y, body_points, camera_offset, scenario_framing
 from dashboard.model import (PRESETS, FormationKeeper, LinkKeeper, SceneModel, edge_label, formation_preset,
                              link_undone, parse_edge_label)
@@ -304,7 +304,7 @@ class Dashboard:
                             pending.extend(p.to_bytes() for p in payloads[-DEFERRED_KEPT:])
                             del pending[:-DEFERRED_KEPT]
                             continue
-                        if key.endswith(FAULT_EVENTS):  # (a log: every event counts)
+                        if key.endswith(wire.FAULT_EVENTS_TOPIC):  # (a log: every event counts)
                             for msg in self.decoder.decode_all(key, payloads):
                                 self.model.feed(msg, now)
                             continue

@@ -8,9 +8,6 @@ from agents import wire
 
 log = logging.getLogger("formation.dashboard")
 
-FAULT_EVENTS = wire.fault_event_key("x").rpartition("x/")[2]  # "faults/events", under the fleet's prefix
-
-
 class Decoder:
     """Decodes the latest sample of each key with one typed decoder per message kind.
 
@@ -54,11 +51,11 @@ class Decoder:
         if not key.startswith(self.prefix):
             return None
         rest = key[len(self.prefix):]
-        if rest == "mocap/frame":
+        if rest == wire.FRAME_TOPIC:
             return self.frames.accept(key, payload)
-        if rest == "leader/state":
+        if rest == wire.LEADER_TOPIC:
             return self.leader.accept(key, payload, sender=wire.LEADER_ID)
-        if rest == FAULT_EVENTS:
+        if rest == wire.FAULT_EVENTS_TOPIC:
             return self.faults.accept(key, payload)
         robot = wire.robot_of_key(key)
         if robot is not None:

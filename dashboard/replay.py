@@ -26,7 +26,6 @@ import msgspec
 import numpy as np
 
 from agents import wire
-from dashboard.decode import FAULT_EVENTS
 from dashboard.eventlog import KIND_ALIVE, KIND_FRAME, NO_ROBOT, EventLog, ListLog
 from dashboard.model import SceneModel
 from mocap_sim.recording import as_array
@@ -189,7 +188,7 @@ class Replay:
             p = int(np.searchsorted(idx, n))
             if p == 0:
                 continue
-            if topic.endswith(FAULT_EVENTS):  # a log, not a state: every event up to t (a few)
+            if topic.endswith(wire.FAULT_EVENTS_TOPIC):  # a log, not a state: every event up to t (a few)
                 for i in idx[:p].tolist():
                     self._apply(model, i)
                 continue
