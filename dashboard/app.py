@@ -43,7 +43,7 @@ from agents.transport import (Credentials, Presence, StopFlag, add_zenoh_args, c
 from dashboard.decode import Decoder
 from dashboard.framing import ASSUMED_ASPECT, CAMERA_DIRECTION, FOV_Y, body_points, camera_offset, scenario_framing
 from dashboard.model import (PRESETS, FormationKeeper, LinkKeeper, SceneModel, edge_label, formation_preset,
-                             link_undone, parse_edge_label)
+                             parse_edge_label)
 from dashboard.render import PanelView, SceneRenderer, fleet_centre
 from dashboard.urls import local_addresses, served_urls, wildcard
 from deploy.argtypes import bind_address, bind_problem, bounded_float, fleet_name, is_loopback, port_number
@@ -59,7 +59,6 @@ TRAILS_PERIOD_S = 0.1  # trails: 10 Hz (the largest message)
 PRESENCE_GRACE_S = 0.5  # s a token gone still counts, in case its router is what went
 LOSSY_DEFAULT = 0.5  # the Loss field's first value
 LOSSY_SEED = 0  # SetLink.seed of a link made lossy from the panel (agents.core.loss.sample_lost)
-LINK_REPORT_S = 2.0  # s a link dropped from the panel counts as dropped before telemetry says so
 STOPPED_NOTICE_S = 0.2  # s the stopping dashboard leaves viser to send its tabs the "stopped" notice
 DEFERRED_STREAMS = ("/telemetry", "/cmd")  # decoded at the tables' rate, not every update
 DEFERRED_KEPT = 8  # payloads of such a key kept until then (the newest that decodes is taken)
@@ -483,10 +482,8 @@ class LiveControls:
         self.keeper = FormationKeeper()
         self.keeper_name = ""
         # the links dropped or made lossy from this panel and not restored, sent again to a
-        # restarted end (LinkKeeper), and when each was set (label -> monotonic time): its
-        # telemetry takes a moment to say so
+        # restarted end (LinkKeeper, on the monotonic clock)
         self.links = LinkKeeper()
-        self._set_at: dict[str, float] = {}
 
     @property
     def dropped(self) -> set[str]:
@@ -511,17 +508,8 @@ class LiveControls:
             # (first: an end whose token came back is known to be restarting before its new
             # process's reports, the link up, are read below as the link set again elsewhere)
             again = self.links.due(self.dash.tokens, links, time.time())
-            if scene.edges is not None and not scene.panel.paused:
-                # a link of this panel's that the running fleet's telemetry shows undone (after the
-                # time it takes to say so), no end of it restarted, was set again elsewhere
-                # (formation fault restore_link, another dashboard)
-                shown = {e.label: e.state for e in scene.edges}
-                for (a, b), (up, _loss) in list(self.links.links.items()):
-                    label = edge_label(a, b)
-                    state = shown.get(label, "unknown")
-                    if (state != "unknown" and link_undone(state, up) and not self.links.restarting(a, b)
-                            and mono - self._set_at.get(label, -math.inf) >= LINK_REPORT_S):
-                        self.links.forget(a, b)
+            if scene.edges is not None and not scene.panel.paused:  # (paused: the states shown are the last reported)
+                self.links.forget_undone({e.label: e.state for e in scene.edges}, mono)
             if again:
                 v = wire.PROTOCOL_VERSION
                 names = ", ".join(f"{edge_label(i, peer)} at {i}" for i, peer, _up, _loss in again)
@@ -595,8 +583,7 @@ class LiveControls:
                 if state in ("fresh", "unknown", None):
                     what += f" (it was {state or 'unknown'}, not dropped or lossy)"
             if self._send(what, messages):
-                self.links.set(a, b, up, loss)
-                self._set_at[label] = time.monotonic()
+                self.links.set(a, b, up, loss, time.monotonic())
 
     def _cut_off(self, dropped) -> list[int]:
         """The followers the links ``dropped`` (labels; 0-i: follower i's leader link) leave with

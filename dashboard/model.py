@@ -359,18 +359,22 @@ class LinkKeeper(_RestartKeeper):
     process reports it undone (a drop not "dropped", a loss "fresh").
 
     ``links``: (a, b) -> (up, loss) as last set from the panel (a < b, a = 0 for the leader link of
-    follower b); a link restored (up, nothing lost) is not kept.
+    follower b); a link restored (up, nothing lost) is not kept. ``set_at``: when each was set.
     """
+
+    REPORT_S = 2.0  # s a link set from the panel counts as set before telemetry says so
 
     def __init__(self) -> None:
         super().__init__()
         self.links: dict[tuple[int, int], tuple[bool, float]] = {}
+        self.set_at: dict[tuple[int, int], float] = {}
 
     def _keeps(self, robot: int) -> bool:
         return bool(self.ends(robot))
 
-    def set(self, a: int, b: int, up: bool, loss: float) -> None:
-        """The operator set link a-b (a SetLink to each follower end, as sent)."""
+    def set(self, a: int, b: int, up: bool, loss: float, now: float = -math.inf) -> None:
+        """The operator set link a-b (a SetLink to each follower end, as sent) at time ``now``."""
+        self.set_at[(a, b)] = now
         if up and loss == 0.0:
             self.links.pop((a, b), None)
         else:
@@ -379,6 +383,17 @@ class LinkKeeper(_RestartKeeper):
     def forget(self, a: int, b: int) -> None:
         """Link a-b was set again elsewhere (``formation fault``, another dashboard)."""
         self.links.pop((a, b), None)
+
+    def forget_undone(self, shown: Mapping[str, str], now: float) -> None:
+        """Forget the kept links that the running fleet shows undone (``shown``: label -> state,
+        from its telemetry), REPORT_S after they were set (the time it takes to say so), no end
+        of them restarted: they were set again elsewhere (formation fault restore_link, another
+        dashboard)."""
+        for (a, b), (up, _loss) in list(self.links.items()):
+            state = shown.get(edge_label(a, b), "unknown")
+            if (state != "unknown" and link_undone(state, up) and not self.restarting(a, b)
+                    and now - self.set_at.get((a, b), -math.inf) >= self.REPORT_S):
+                self.forget(a, b)
 
     def restarting(self, a: int, b: int) -> bool:
         """Whether an end of link a-b came back and has not yet reported the link as set."""

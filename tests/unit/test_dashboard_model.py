@@ -772,7 +772,7 @@ def test_a_reset_names_the_links_dropped_from_the_panel_even_while_paused(format
     model.on_telemetry(telemetry(2, links=[(1, "fresh"), (3, "fresh")]), time.time())
     controls.tick(model.scene(time.time()))
     assert "1-2" in controls.dropped  # (just dropped: the telemetry may not say so yet)
-    controls._set_at["1-2"] -= app.LINK_REPORT_S
+    controls.links.set_at[(1, 2)] -= app.LinkKeeper.REPORT_S
     controls.tick(model.scene(time.time()))
     assert controls.dropped == set() and controls.links.links == {}
 
@@ -1297,6 +1297,31 @@ def test_a_follower_restarted_after_a_panel_drop_or_loss_is_sent_the_link_again(
     assert list(keeper.links) == [(2, 3)]
 
 
+def test_the_link_keeper_forgets_a_link_the_fleet_shows_undone():
+    """A link set from the panel that the running fleet's telemetry shows undone was set again
+    elsewhere (formation fault restore_link, another dashboard): forgotten, once it had time to
+    show as set (REPORT_S), unless an end of it is restarting or its state is unknown."""
+    from dashboard.model import LinkKeeper
+
+    keeper = LinkKeeper()
+    keeper.set(1, 2, False, 0.0, now=10.0)  # Drop link 1-2
+    keeper.set(2, 3, True, 0.3, now=10.0)  # Make link 2-3 lossy
+    keeper.set(0, 1, False, 0.0, now=10.0)
+    shown = {"1-2": "fresh", "2-3": "lossy", "0-1": "unknown"}
+    keeper.forget_undone(shown, 10.0 + keeper.REPORT_S - 0.1)  # too soon to say
+    assert set(keeper.links) == {(1, 2), (2, 3), (0, 1)}
+    keeper.forget_undone(shown, 10.0 + keeper.REPORT_S)
+    assert set(keeper.links) == {(2, 3), (0, 1)}  # 2-3 still lossy, 0-1 not known
+    keeper.forget_undone({"2-3": "fresh"}, 20.0)
+    assert set(keeper.links) == {(0, 1)}  # (a link not shown is unknown)
+    alive = {"0", "1", "2", "3"}
+    keeper.due(alive, {}, 20.0)
+    keeper.due(alive - {"1"}, {}, 21.0)
+    keeper.due(alive, {}, 22.0)  # follower 1 came back: restarting until it reports
+    keeper.forget_undone({"0-1": "fresh"}, 22.1)
+    assert set(keeper.links) == {(0, 1)}
+
+
 def test_the_panel_sends_a_dropped_link_again_to_an_end_that_restarted(formation_sc, monkeypatch, panel):
     """The dashboard of a fleet whose follower 2 is killed and restarted after Drop link 1-2:
     the new process reports 2<-1 fresh, and the panel sends it the drop again (the other end,
@@ -1317,7 +1342,7 @@ def test_the_panel_sends_a_dropped_link_again_to_an_end_that_restarted(formation
         dash.tokens = set(tokens)
         model.set_alive(tokens)
         controls.tick(model.scene(time.time()))
-    controls._set_at["1-2"] -= app.LINK_REPORT_S  # (long enough for the drop to show)
+    controls.links.set_at[(1, 2)] -= app.LinkKeeper.REPORT_S  # (long enough for the drop to show)
     model.on_telemetry(telemetry(1, links=[(0, "fresh"), (2, "dropped")]), time.time())
     model.on_telemetry(telemetry(2, links=[(1, "fresh"), (3, "fresh")]), time.time())  # the new process
     controls.tick(model.scene(time.time()))
