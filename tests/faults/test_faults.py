@@ -86,13 +86,28 @@ def test_blind_robot_stops_and_resumes(tmp_path):
 
 
 def test_garbage_plan_is_dropped_and_counted(tmp_path):
-    """Case 5 (as a planned fault): garbage on every key for 3 s; counted; nothing crashes."""
+    """Case 5 (as a planned fault): garbage on every key for 3 s; counted; nothing crashes, and
+    nothing else is lost: in a lockstep run every robot drives as `formation sim` drives it (the
+    simulator has no garbage), so no garbage sample reached a law or the world. (In real time at
+    --speed 2 this test bounded E during the garbage by 0.05, which a loaded machine's late ticks
+    alone broke once: 0.0512.)"""
+    from deploy.scenario import parse_scenario
+    from mocap_sim.recording import run_from_recording
+    from mocap_sim.sim import simulate
+
     text = with_faults(FORMATION, [{"at": 12.0, "kind": "garbage", "duration": 3.0}])
-    res = run_plan(tmp_path, text, duration=22.0)
+    rec = tmp_path / "run.mcap"
+    res = run_plan(tmp_path, text, duration=16.0, extra=("--lockstep", "--record", str(rec)))
     check_invariants(res, 0.165)
     (row,) = res["faults"]
-    assert row["rejected_total"] > 0
-    assert row["max_E"] < 0.05
+    assert row["rejected_total"] > 0 and (row["start_s"], row["end_s"]) == (12.0, 15.0), row
+    run = run_from_recording(rec)
+    ref = simulate(parse_scenario(text, "garbage.toml"), duration=16.0)
+    assert run.poses.shape == ref.trajectory.poses[:, 0].shape  # every frame recorded
+    d = run.poses - ref.trajectory.poses[:, 0]
+    d[..., 2] = np.angle(np.exp(1j * d[..., 2]))
+    assert np.abs(d).max() < 1e-6
+    assert np.nanmax(np.abs(run.cmd - ref.trajectory.cmd[:, 0])) < 1e-6
 
 
 def test_router_restart(tmp_path):
