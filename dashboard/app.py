@@ -685,7 +685,7 @@ def legend_markdown(trail_fade_s: float) -> str:
             "**Outlined chevrons**: each follower's estimate of the leader (x̂, ŷ, θ̂), in its colour, "
             "above the leader; their sizes cycle with the id, so agreeing estimates nest.  \n"
             "**Diamonds**: formation targets p_L + Ξ_i.  \n"
-            "**Rings**: r (red) and R (grey, orange while another body is inside).  \n"
+            "**Rings**: r (red) and R (slate blue, orange while another body is inside).  \n"
             "**Links** (the graph, 0 the leader): black fresh, teal lossy, magenta stale, magenta dashed "
             "dropped, magenta dotted missing (no sample kept yet), grey unknown (no telemetry).")
 

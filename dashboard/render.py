@@ -36,8 +36,8 @@ from agents import wire
 from dashboard.framing import robots_centre
 from dashboard.model import Panel, Scene, chevron_segments, fade_toward, ghost_scale
 
-RING_R_COLOUR = (200, 60, 60)  # collision circle r
-RING_BIG_COLOUR = (120, 120, 140)  # detection circle R, nobody inside
+RING_R_COLOUR = (170, 20, 20)  # collision circle r
+RING_BIG_COLOUR = (55, 65, 115)  # detection circle R, nobody inside (slate blue: a grey read paler than the grid)
 RING_HOT_COLOUR = (255, 120, 0)  # detection circle R with another body inside
 # Link states in colours no robot has (robots take tab10 and amber, see dashboard.model), a
 # dropped link dashed and a missing one dotted as well: an edge never reads as a robot's trail.
@@ -216,7 +216,7 @@ class SceneRenderer:
         self.robots = _Batched(self.scene, "/robots", robot_mesh())
         self.obstacles = _Batched(self.scene, "/obstacles", post_mesh())
         self.rings_r = _Batched(self.scene, "/rings/r", annulus_mesh(r, 0.02, Z_RING))
-        self.rings_big = _Batched(self.scene, "/rings/R", annulus_mesh(R, 0.02, Z_RING))
+        self.rings_big = _Batched(self.scene, "/rings/R", annulus_mesh(R, 0.03, Z_RING))
         self.targets = _Batched(self.scene, "/targets", _diamond_mesh(0.06, 0.08))
         self.ghosts = self.scene.add_line_segments("/ghosts", points=np.zeros((1, 2, 3), np.float32),
                                                    colors=np.zeros((1, 2, 3), np.uint8), thickness=GHOST_THICKNESS_PX,
