@@ -3,7 +3,8 @@
 Every heading and every heading difference in the project is wrapped here. Where the law, the
 world or the leader needs the sine or the cosine of an angle (the arcs of eq. (2), the rotation of
 eq. (16), the cos th_E of eq. (17), the leader's rates, the baselines, a dead-reckoned estimate),
-it takes them from :func:`sincos`, and sin(x)/x (an arc's chord) from :func:`sinc`.
+it takes them from :func:`sincos` (:func:`cos` for a cosine alone), and sin(x)/x (an arc's chord)
+from :func:`sinc`.
 """
 
 from __future__ import annotations
@@ -78,7 +79,7 @@ def sincos(theta: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     3000 elements: 25 and 3.2 us); on a CPU without it, one scalar tan still replaces two
     calls. The arithmetic around it is five more numpy calls, which a big batch does not feel and
     a 3-robot fleet, whose tick is call overhead, does (README, Benchmarks, measures both). A
-    lone cosine (th_E in eq. (17)) comes from here too, and sin(x)/x from :func:`sinc`.
+    lone cosine (th_E in eq. (17)) comes from :func:`cos`, sin(x)/x from :func:`sinc`.
 
     Accuracy: within 3.4e-16 of np.sin / np.cos (absolute) for any finite angle (measured on
     10^7 random points in each of [-pi, pi], [-1e6, 1e6] and [-1e-6, 1e-6]); the sine keeps its
@@ -94,14 +95,32 @@ def sincos(theta: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     if x.ndim == 0:  # (a ufunc hands a 0-d result back as a scalar, which takes no out=)
         s, c = sincos(x.reshape(1))
         return s.reshape(()), c.reshape(())
-    t = np.multiply(x, _HALF)  # (laid out like x: numpy's order "K")
-    np.tan(t, out=t)
-    r = np.multiply(t, t)
-    r += ONE
+    _, t, r = _tan_half(x)
     np.divide(_TWO, r, out=r)  # 2 / (1 + t^2) = 1 + cos
     t *= r  # sin
     r -= ONE  # cos
     return t, r
+
+
+def cos(theta: npt.ArrayLike) -> np.ndarray:
+    """cos theta alone, as :func:`sincos` gives it (the same bits), without its sine."""
+    x = np.asarray(theta, dtype=np.float64)
+    if x.ndim == 0:
+        return cos(x.reshape(1)).reshape(())
+    _, _, r = _tan_half(x)
+    np.divide(_TWO, r, out=r)
+    r -= ONE
+    return r
+
+
+def _tan_half(x: np.ndarray, keep_half: bool = False) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+    """(x / 2, or None unless ``keep_half``; t = tan(x / 2); 1 + t^2), new arrays laid out like
+    ``x`` (numpy's order "K"): what :func:`sincos`, :func:`cos` and :func:`sinc` start from."""
+    q = np.multiply(x, _HALF)
+    t = np.tan(q, out=None if keep_half else q)
+    r = np.multiply(t, t)
+    r += ONE
+    return (q if keep_half else None), t, r
 
 
 def sinc(x: npt.ArrayLike) -> np.ndarray:
@@ -116,10 +135,7 @@ def sinc(x: npt.ArrayLike) -> np.ndarray:
     x = np.asarray(x, dtype=np.float64)
     if x.ndim == 0:  # (a ufunc hands a 0-d result back as a scalar, which takes no out=)
         return sinc(x.reshape(1)).reshape(())
-    q = np.multiply(x, _HALF)
-    t = np.tan(q)
-    r = np.multiply(t, t)
-    r += ONE
+    q, t, r = _tan_half(x, keep_half=True)
     t /= r  # sin(x) / 2
     # no zero turn (the usual case): a plain division. (q.all(), without a reduction: nan counts
     # as nonzero in both)

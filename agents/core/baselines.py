@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from agents.core.angles import sinc, sincos
+from agents.core.angles import cos, sinc, sincos
 
 Array = npt.NDArray[np.float64]
 
@@ -19,8 +19,8 @@ def kanayama(
     x_e: Array, y_e: Array, th_e: Array, v_r: Array, w_r: Array, kx: float, ky: float, kth: float
 ) -> tuple[Array, Array]:
     """Kanayama et al. (1990): v = v_r cos th_E + Kx x_E, w = w_r + v_r (Ky y_E + Kth sin th_E)."""
-    sin, cos = sincos(th_e)
-    return v_r * cos + kx * x_e, w_r + v_r * (ky * y_e + kth * sin)
+    s, c = sincos(th_e)
+    return v_r * c + kx * x_e, w_r + v_r * (ky * y_e + kth * s)
 
 
 def jiang(
@@ -28,4 +28,4 @@ def jiang(
 ) -> tuple[Array, Array]:
     """Jiang & Nijmeijer (1997): v = v_r cos th_E + c1 x_E,
     w = w_r + gamma v_r y_E sin(th_E)/th_E + c2 th_E."""
-    return v_r * sincos(th_e)[1] + c1 * x_e, w_r + gamma * v_r * y_e * sinc(th_e) + c2 * th_e
+    return v_r * cos(th_e) + c1 * x_e, w_r + gamma * v_r * y_e * sinc(th_e) + c2 * th_e

@@ -11,7 +11,7 @@ from functools import cached_property
 import numpy as np
 import numpy.typing as npt
 
-from agents.core.angles import sincos, wrap
+from agents.core.angles import cos, sincos, wrap
 from agents.core.baselines import jiang, kanayama
 from agents.core.errors import ParameterError
 
@@ -136,7 +136,7 @@ def control_law(
     """
     name = params.name
     if name in ("proposed", "proposed-no-apf"):
-        v = v_hat * sincos(th_e)[1] + params.alpha_0d * x_e  # (cos th_E from a SIMD tangent: agents.core.angles)
+        v = v_hat * cos(th_e) + params.alpha_0d * x_e  # (cos th_E from a SIMD tangent: agents.core.angles)
         w = w_hat + params.beta_0d * th_e + tanhc(th_e) * y_e * v_hat
     elif name == "kanayama":
         v, w = kanayama(x_e, y_e, th_e, v_hat, w_hat, params.kx, params.ky, params.ktheta)

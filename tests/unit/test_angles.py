@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from agents.core.angles import sinc, sincos
+from agents.core.angles import cos, sinc, sincos
 
 
 @pytest.mark.parametrize("scale", [1e-6, np.pi, 4 * np.pi, 1e6])
@@ -73,3 +73,11 @@ def test_sinc_edges_and_shapes(rng):
     f = np.asfortranarray(x.reshape(500, 2, 3))
     assert np.array_equal(sinc(f[..., 1]), ref.reshape(500, 2, 3)[..., 1])
     assert all(sinc(float(x[i])) == ref[i] for i in (0, 1, 2))
+
+
+def test_cos_alone_is_sincos_cosine(rng):
+    x = np.concatenate([rng.uniform(-1e3, 1e3, 5000), [0.0, -0.0, np.pi, -np.pi]])
+    assert np.array_equal(cos(x), sincos(x)[1])
+    assert np.array_equal(cos(np.asfortranarray(x[:4998].reshape(2, 3, 833))[:, 1]),
+                          sincos(x[:4998].reshape(2, 3, 833)[:, 1])[1])
+    assert cos(0.3).shape == () and cos(0.3) == sincos(0.3)[1]
