@@ -234,6 +234,8 @@ class BodyDropout(_Msg, tag="dropout"):
     duration: Annotated[float, msgspec.Meta(ge=0, le=1e6)]
 
 
+RequestId = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]  # a FaultRequest's id, echoed by its answers (0: none)
+
 FaultKind = Literal["drop_link", "restore_link", "drop_leader_link", "restore_leader_link", "kill", "restart",
                     "blind", "partition", "heal", "restart_router", "garbage", "lossy_link", "lossy_leader_link"]
 
@@ -250,12 +252,16 @@ class FaultRequest(_Msg, tag="fault"):
     duration: Annotated[float, msgspec.Meta(ge=0, le=1e6)] = 0.0
     at: Annotated[float, msgspec.Meta(ge=-1, le=1e9)] = -1.0  # s (simulated)
     loss: Probability = 0.0  # lossy_link, lossy_leader_link: the fraction of samples lost (> 0)
+    request: RequestId = 0  # chosen by the sender (`formation fault`: random); the launcher's answers carry it
 
 
 class FaultEvent(_Msg, tag="fault_event"):
     """The launcher's log of a fault: ``phase`` start or end, at simulated time ``stamp``; or its
     answer to a request it did not carry out (``refused``, ``fault`` -1, the reason in ``detail``
-    as {"reason": ...})."""
+    as {"reason": ...}), or will carry out later: ``scheduled`` (for a time to come) or ``queued``
+    (at the world's first frame). ``request`` is the id of the request the event answers (its
+    refusal, scheduling or queueing, the start it asked for, or the end of a fault it undid), 0
+    for none (a fault of the plan, a timed end)."""
 
     version: int
     seq: int
@@ -263,10 +269,11 @@ class FaultEvent(_Msg, tag="fault_event"):
     wall: Time
     fault: int  # index of the fault in this run
     kind: Annotated[str, msgspec.Meta(max_length=64)]
-    phase: Literal["start", "end", "refused", "scheduled"]
+    phase: Literal["start", "end", "refused", "scheduled", "queued"]
     robot: int = -1
     peer: int = -1
     detail: Annotated[str, msgspec.Meta(max_length=65536)] = ""  # JSON object with the launcher's own measurements (e.g. router restart times)
+    request: RequestId = 0
 
 
 RobotControl = SetLink | SetFormation

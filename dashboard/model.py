@@ -31,7 +31,7 @@ Definitions (the same as the README's, computed from what the dashboard receives
   partition and a lost leader all show here, whoever made them (the panel, ``formation fault``,
   the plan).
 * **Faults**: the launcher's fault events (``faults/events``: a plan's faults and those of
-  ``formation fault``, started, ended, scheduled or refused), the last FAULT_LOG, and the faults
+  ``formation fault``, started, ended, scheduled, queued or refused), the last FAULT_LOG, and the faults
   started and not ended. The panel's own link controls act on the robots directly and are not
   among them.
 * **Trail fade**: a trail point's weight in [0, 1] (1 at the newest point, 0 where the trail
@@ -158,8 +158,8 @@ FAULT_TEXT_CHARS = 200  # a refusal's reason is cut there
 def fault_event_text(ev: wire.FaultEvent) -> tuple[str, str]:
     """(the fault, the event) for the panel, as `formation fault` says them: ``drop_link 1-2``,
     ``drop_link 1-2 started; it leaves followers 2, 3 with no path to the leader: ...``; ``kill
-    robot 2 ended``, ``kill robot 2 scheduled for t = 30 s``, ``kill robot 2 refused: follower 2
-    is not running``."""
+    robot 2 ended``, ``kill robot 2 scheduled for t = 30 s``, ``kill robot 2 queued for the first
+    frame``, ``kill robot 2 refused: follower 2 is not running``."""
     from deploy.faults import cut_off_of, describe, detail_of
     from deploy.scenario import cut_off_phrase
 
@@ -174,6 +174,8 @@ def fault_event_text(ev: wire.FaultEvent) -> tuple[str, str]:
     elif ev.phase == "scheduled":
         at = detail.get("at")
         text = f"{what} scheduled" + (f" for t = {at:g} s" if isinstance(at, (int, float)) else "")
+    elif ev.phase == "queued":
+        text = f"{what} queued for the first frame"
     else:
         text = f"{what} refused: {detail.get('reason', '?')}"
     return what, text[:FAULT_TEXT_CHARS]

@@ -134,6 +134,9 @@ class Action:
     end_now: bool = False
     start_t: float | None = None
     start_wall: float | None = None
+    request: int = 0  # the id of the request that asked for it (0: the plan's); its start event carries it
+    undo_request: int = 0  # the id of the request that undoes it (restore_link, ...); its end event carries it
+    undone_with: tuple[int, ...] = ()  # the faults that request undoes (this one among them), in its end event
 
     @property
     def end_t(self) -> float | None:
@@ -144,6 +147,20 @@ class Action:
         if self.start_t is None or duration <= 0:
             return None
         return (self.at if self.planned or self.scheduled else self.start_t) + duration
+
+
+def last_frame_time(duration: float, dt: float) -> float:
+    """The stamp of a run's last frame: its last tick at or before ``--duration``."""
+    from mocap_sim.sim import tick_count
+
+    return (tick_count(duration, dt) - 1) * dt
+
+
+def starts_after_run(at: float, last: float, lockstep: bool) -> bool:
+    """Whether a fault at ``at`` comes too late for a run whose last frame is stamped ``last``: a
+    lockstep world holds on its last frame for a fault due then, a real-time launcher ends with it
+    (it looks at the frames 20 times a second)."""
+    return at > last + FAULT_TIME_EPS_S or (not lockstep and at > last - FAULT_TIME_EPS_S)
 
 
 def _start_due(a: Action, t: float) -> bool:
@@ -162,7 +179,8 @@ def _end_due(a: Action, t: float) -> bool:
 class FaultInjector:
     """Executes faults for a launcher. ``launcher`` provides: ``fleet``, ``sc`` (scenario),
     ``kill_follower(i)``, ``restart_follower(i)``, ``restart_router(down_s)``, ``partition(i)``,
-    ``heal(i)`` and ``status`` (with the current sim time ``t`` and ``speed``)."""
+    ``heal(i)``, ``status`` (with the current sim time ``t`` and ``speed``), ``last_frame_t`` (the
+    run's last frame, None: until Ctrl-C) and ``lockstep``."""
 
     def __init__(self, launcher, session) -> None:
         self.launcher = launcher
@@ -204,6 +222,10 @@ class FaultInjector:
                 problem = f"{msg.kind} undoes a fault going on at once: it takes no start time"
             elif msg.at < t - FAULT_TIME_EPS_S:
                 problem = f"its start time t = {msg.at:g} s has passed (t = {t:.3f} s)"
+            elif (last := self.launcher.last_frame_t) is not None and starts_after_run(msg.at, last,
+                                                                                      self.launcher.lockstep):
+                # (it was taken, answered "scheduled", and left out of the fault report without a word)
+                problem = f"its start time t = {msg.at:g} s is after the run's end (its last frame: t = {last:g} s)"
         if problem is not None:
             self._refuse(msg, problem)
             return
@@ -220,22 +242,25 @@ class FaultInjector:
             if msg.kind in UNDO_KINDS:
                 undone = [a for a in self.actions if a.kind in UNDO_KINDS[msg.kind] and a.started and not a.ended
                           and same_link_or_robot(a.kind, a.robot, a.peer, msg.robot, msg.peer)]
-                for a in undone:
-                    a.end_now = True
+                for a in undone:  # (each end event names them all: `formation fault` waits for every one)
+                    a.end_now, a.undo_request, a.undone_with = True, msg.request, tuple(u.index for u in undone)
                 if not undone:
                     self._refuse(msg, f"no {' or '.join(UNDO_KINDS[msg.kind])} of that target is going on")
                 return
             action = Action(len(self.actions), msg.kind, start, msg.duration, msg.robot, msg.peer, loss=msg.loss,
-                            scheduled=msg.at >= 0)
+                            scheduled=msg.at >= 0, request=msg.request)
             self.actions.append(action)
             self.requested += 1
             if msg.at >= 0:
                 # said at once (it starts later), and a lockstep world holds at that time as for
                 # the plan's faults (one already there cannot: the fault then starts late)
-                self._publish(wire.FaultEvent(
-                    version=wire.PROTOCOL_VERSION, seq=0, stamp=t, wall=time.time(), fault=action.index, kind=msg.kind,
-                    phase="scheduled", robot=msg.robot, peer=msg.peer, detail=json.dumps({"at": msg.at})))
+                self._answer(msg, action.index, "scheduled", {"at": msg.at})
                 self._holds_asked.append((msg.at, msg.duration))
+            elif self.launcher.status.frames == 0:
+                # said at once too: nothing starts before the world's first frame (poll), which
+                # comes once every robot is up, seconds after a run starts (`formation fault`
+                # waited 3 s for the start and said the launcher had not answered)
+                self._answer(msg, action.index, "queued")
         if msg.at >= 0:
             self._ask_holds(t)  # (not under self.lock: it takes it)
 
@@ -268,9 +293,14 @@ class FaultInjector:
         """Log a request not carried out and answer it (``formation fault`` prints the reason)."""
         log.warning("fault request refused: %s: %s", describe(msg.kind, msg.robot, msg.peer, msg.duration, msg.loss),
                     reason)
+        self._answer(msg, -1, "refused", {"reason": reason})
+
+    def _answer(self, msg: wire.FaultRequest, fault: int, phase: str, detail: dict | None = None) -> None:
+        """Answer request ``msg`` before (or instead of) carrying it out: refused, scheduled, queued."""
         self._publish(wire.FaultEvent(
-            version=wire.PROTOCOL_VERSION, seq=0, stamp=self.launcher.status.t, wall=time.time(), fault=-1,
-            kind=msg.kind, phase="refused", robot=msg.robot, peer=msg.peer, detail=json.dumps({"reason": reason})))
+            version=wire.PROTOCOL_VERSION, seq=0, stamp=self.launcher.status.t, wall=time.time(), fault=fault,
+            kind=msg.kind, phase=phase, robot=msg.robot, peer=msg.peer, detail=json.dumps(detail) if detail else "",
+            request=msg.request))
 
     def close(self) -> None:
         """Stop taking requests and wait (bounded) for garbage still being sent: the session
@@ -374,9 +404,14 @@ class FaultInjector:
             self._event(a, "end", self.launcher.status.t)
 
     def _event(self, a: Action, phase: str, t: float, detail: dict | None = None) -> None:
+        """A fault's start or end: its start answers the request that asked for it, an end the
+        request that undid it (naming every fault that request undoes), if any."""
+        request = a.request if phase == "start" else a.undo_request
+        if phase == "end" and a.undo_request:
+            detail = dict(detail or {}, undone=list(a.undone_with))
         self._publish(wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=0, stamp=t, wall=time.time(), fault=a.index,
                                       kind=a.kind, phase=phase, robot=a.robot, peer=a.peer,
-                                      detail=json.dumps(detail) if detail else ""))
+                                      detail=json.dumps(detail) if detail else "", request=request))
         log.warning("fault %d %s: %s at t = %.2f s", a.index, phase, describe(a.kind, a.robot, a.peer, a.duration, a.loss), t)
 
     def _publish(self, msg: wire.FaultEvent) -> None:
@@ -568,7 +603,7 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
 
     faults: dict[int, FaultRecord] = {}
     for _, ev in events:
-        if ev["phase"] in ("refused", "scheduled"):  # not carried out, or not yet: no fault (yet)
+        if ev["phase"] in ("refused", "scheduled", "queued"):  # not carried out, or not yet: no fault (yet)
             continue
         rec = faults.setdefault(ev["fault"], FaultRecord(ev["fault"], ev["kind"], ev["robot"], ev["peer"], ev["stamp"],
                                                          start_wall=ev["wall"]))

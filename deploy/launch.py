@@ -34,6 +34,7 @@ from agents.core.errors import FormationError
 from agents.transport import Presence, StopFlag, die_with_parent, open_client
 from deploy.argtypes import (bind_address, bind_problem, bounded_float, check_new_recording, is_loopback, make_output_dir,
                              output_dir, port_number)
+from deploy.faults import last_frame_time, starts_after_run
 from deploy.overrides import add_set_option
 
 log = logging.getLogger("formation.run")
@@ -251,6 +252,11 @@ class Launcher:
             self.scenario_path = str(path.resolve())
         self.topology = None  # set by --netns
         self.injector = None  # deploy.faults.FaultInjector, made in run()
+        # the stamp of the run's last frame, None until Ctrl-C (--no-mocap: the run ends at the
+        # first frame at or after --duration): a fault requested for later is refused
+        self.last_frame_t = None if args.duration is None else (
+            last_frame_time(args.duration, 1.0 / (args.rate or scenario.spec.mocap.rate_hz)) if world else args.duration)
+        self.lockstep = bool(getattr(args, "lockstep", False))
         self._router_plan: list | None = None
         self.router_times: dict[str, float] = {}
         self.record_path = args.record
@@ -951,21 +957,15 @@ def main(args: argparse.Namespace) -> int:
 
 
 def late_fault_indices(scenario, duration: float, dt: float, lockstep: bool) -> list[int]:
-    """The plan's faults (their indices) that the run ends before. The run's last frame is its
-    last tick at or before ``--duration``; a lockstep world holds there for a fault due then, a
-    real-time launcher ends with it (it looks at the frames 20 times a second)."""
-    from mocap_sim.sim import tick_count
-
-    last = (tick_count(duration, dt) - 1) * dt
-    return [k for k, f in enumerate(scenario.spec.faults) if f.at > last + 1e-9 or (not lockstep and f.at > last - 1e-9)]
+    """The plan's faults (their indices) that the run ends before."""
+    last = last_frame_time(duration, dt)
+    return [k for k, f in enumerate(scenario.spec.faults) if starts_after_run(f.at, last, lockstep)]
 
 
 def late_faults(scenario, duration: float, dt: float, lockstep: bool) -> str | None:
     """A line naming the plan's faults that the run ends before, or None: they would be left out
     without a word (the fault report lists the faults that happened)."""
-    from mocap_sim.sim import tick_count
-
-    last = (tick_count(duration, dt) - 1) * dt
+    last = last_frame_time(duration, dt)
     late = [(k, scenario.spec.faults[k].at) for k in late_fault_indices(scenario, duration, dt, lockstep)]
     if not late:
         return None

@@ -784,6 +784,11 @@ class Scenario:
         n = self.n_followers
         graph = self.graph
         follower = 1 <= robot <= n
+        if kind in ("restart_router", "garbage"):
+            # (a robot given was taken and shown as the fault's target: `garbage robot 2`, which hits every key)
+            return None if robot == peer == -1 else f"{kind} takes no robot (it acts on the whole fleet)"
+        if kind not in (*LINK_KINDS, "restore_link") and peer != -1:
+            return f"{kind} takes no link (it takes a robot)"
         if kind in ("kill", "restart", "partition"):
             return None if follower else f"{kind} needs a follower id in 1..{n}, got {robot}"
         if kind == "heal":
@@ -792,7 +797,11 @@ class Scenario:
             return None if 0 <= robot <= n else f"blind needs a robot id in 0..{n}, got {robot}"
         if kind in LINK_KINDS:
             ok = follower and 1 <= peer <= n and peer in graph.neighbours(robot)
-            return None if ok else f"{kind} needs a graph edge, got {robot}-{peer}"
+            if ok:
+                return None
+            if not (follower and 1 <= peer <= n):
+                return f"{kind} needs a graph edge between followers 1..{n}, got {robot}-{peer}"
+            return f"{kind} needs a graph edge, got {robot}-{peer}: followers {robot} and {peer} are not neighbours"
         if kind == "restore_link":
             ok = robot in (-1, *range(1, n + 1)) and peer in (-1, *range(1, n + 1))
             return None if ok else f"restore_link needs followers in 1..{n} or -1, got {robot}-{peer}"

@@ -21,8 +21,14 @@ A request naming a robot or link the fleet does not have, a partition without ``
 a blind under ``run --no-mocap`` (no simulated world to make the dropout) is refused by the
 launcher (logged); with ``--scenario`` a bad target is refused here, with a
 one-line error, before anything is sent. The command waits for the launcher's answer (its fault
-event) and says what happened: started, ended, refused and why, or no answer (exit 1: no launcher,
-or a credential that may not send requests; the operator's may).
+event) and says what happened: started, ended (a restore names every fault it ended), refused and
+why, queued (sent before the world's first frame, which comes once every robot is up: it starts
+then), or no answer (exit 1: no launcher, or a credential that may not send requests; the
+operator's may). Each request carries a random id that the launcher's answers echo, so two
+operators asking for the same fault at once each get their own answer.
+
+A restart of a follower that a timed kill stopped brings it back then and ends that kill early
+(a plan's timed kill may not be cut short so: it restarts its follower itself).
 
 With ``--at S`` the fault starts at simulated time S (it must not have passed; not for the
 restore kinds), and its ``--duration`` is timed from S, as a fault of the scenario's plan; the
@@ -37,6 +43,8 @@ from __future__ import annotations
 import argparse
 import logging
 import queue
+import secrets
+import time
 import typing
 
 from deploy.argtypes import bounded_float, fleet_name, loss_fraction
@@ -58,7 +66,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loss", type=loss_fraction, default=None, metavar="P",
                    help="lossy_link, lossy_leader_link: the fraction of the link's samples lost, in (0, 1]")
     p.add_argument("--duration", type=bounded_float(0.0, 1e6), default=0.0,
-                   help="simulated seconds, then undo (0: until undone; at most 1e6)")
+                   help="simulated seconds, then undo (at most 1e6). 0: until undone (restore_link, "
+                        "restore_leader_link, restart, heal); a blind of 0 lasts for good, a garbage of 0 is "
+                        "a 1 s burst, a restart_router of 0 brings the router back at once")
     p.add_argument("--at", type=bounded_float(0.0, 1e9), default=None, metavar="S",
                    help="start at simulated time S (default: at once)")
     p.add_argument("--fleet", type=fleet_name, default=None,
@@ -69,14 +79,16 @@ def add_parser(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    import time
-
     from agents import wire
     from agents.transport import Credentials, StopFlag, endpoints_from, open_client_until
 
     from agents.core.errors import FormationError
 
     robot, peer = args.robot, -1
+    if not -1 <= robot <= wire.MAX_ID:  # (-5 read as no --robot: "kill needs --robot")
+        raise FormationError(f"--robot: {robot} is not a robot id (0..{wire.MAX_ID})")
+    if args.kind in ("garbage", "restart_router") and robot != -1:
+        raise FormationError(f"--robot: {args.kind} takes no robot (it acts on the whole fleet)")
     if args.link:
         if args.kind not in (*LINK_KINDS, "restore_link"):
             raise FormationError(f"--link is for drop_link, lossy_link and restore_link; {args.kind} takes --robot")
@@ -94,9 +106,9 @@ def main(args: argparse.Namespace) -> int:
         raise FormationError(f"--loss is for lossy_link and lossy_leader_link, not {args.kind}")
     if args.at is not None and args.kind in UNDO_KINDS:
         raise FormationError(f"--at: {args.kind} undoes a fault going on at once (give the fault a --duration instead)")
-    for what, value in (("--robot / --link", robot), ("--link", peer)):
+    for value in (robot, peer):
         if not -1 <= value <= wire.MAX_ID:
-            raise FormationError(f"{what}: {value} is not a robot id (0..{wire.MAX_ID})")
+            raise FormationError(f"--link: {value} is not a robot id (0..{wire.MAX_ID})")
     fleet = args.fleet or "default"
     if args.scenario:
         from deploy.scenario import load_scenario
@@ -107,7 +119,8 @@ def main(args: argparse.Namespace) -> int:
         if problem is not None:
             raise FormationError(f"{args.scenario}: {problem}")
     msg = wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind=args.kind, robot=robot, peer=peer,
-                            duration=args.duration, at=-1.0 if args.at is None else args.at, loss=args.loss or 0.0)
+                            duration=args.duration, at=-1.0 if args.at is None else args.at, loss=args.loss or 0.0,
+                            request=secrets.randbits(63) or 1)
     creds = Credentials.load(args.credentials)
     # one-shot: no router is one error line (RouterUnreachable), its retry only with --log-level INFO
     session = open_client_until(endpoints_from(args), creds, StopFlag(), patience_s=5.0, retry_level=logging.INFO)
@@ -135,33 +148,54 @@ def main(args: argparse.Namespace) -> int:
             return 1
         time.sleep(0.2)  # the event subscription reaches the router before the request
         pub.put(wire.encode(msg))
-        try:
-            ev = answers.get(timeout=ANSWER_TIMEOUT_S)
-        except queue.Empty:
-            ev = None
+        got = wait_answer(answers, ANSWER_TIMEOUT_S)
         sub.undeclare()
-    if ev is None:
+    if not got:
         print(f"formation fault: sent {what}, but the launcher did not answer within {ANSWER_TIMEOUT_S:g} s: "
               "this credential may not send fault requests (the operator's may), or the run is ending", flush=True)
         return 1
-    return print_answer(ev, what, msg.at)
+    return print_answer(got, what, msg.at)
 
 
-def print_answer(ev, what: str, at: float = -1.0) -> int:
-    """Print the launcher's answer ``ev`` to the request ``what`` (started at simulated time
-    ``at``, or at once: < 0) as `formation fault` says it; its exit code (1: refused)."""
+def wait_answer(answers: queue.Queue, timeout: float) -> list:
+    """The launcher's answer to a request, from ``answers`` (its events, in arrival order): one
+    event, or for an undo every end it made (each names them all, ``detail.undone``: a restore
+    of robot 1 may end two drops); [] if nothing came within ``timeout`` s."""
+    try:
+        got = [answers.get(timeout=timeout)]
+    except queue.Empty:
+        return []
+    want = set(detail_of(got[0]).get("undone") or []) if got[0].phase == "end" else set()
+    deadline = time.monotonic() + timeout
+    while want - {ev.fault for ev in got} and (left := deadline - time.monotonic()) > 0:
+        try:
+            got.append(answers.get(timeout=left))
+        except queue.Empty:
+            break
+    return got
+
+
+def print_answer(answer, what: str, at: float = -1.0) -> int:
+    """Print the launcher's answer to the request ``what`` (started at simulated time ``at``, or
+    at once: < 0) as `formation fault` says it; its exit code (1: refused). ``answer`` is the
+    event, or the list of them :func:`wait_answer` got (several: the ends of an undo)."""
+    events = answer if isinstance(answer, list) else [answer]
+    ev = events[0]
     if ev.phase == "refused":
         reason = detail_of(ev).get("reason", "?")
         print(f"formation fault: refused by the launcher: {reason}", flush=True)
         return 1
     if ev.phase == "scheduled":
         print(f"scheduled {what} at t = {at:g} s (fault {ev.fault}; now t = {ev.stamp:.2f} s)", flush=True)
+    elif ev.phase == "queued":
+        print(f"queued {what} (fault {ev.fault}): the world has sent no frame yet, it starts at the first", flush=True)
     elif ev.phase == "start":
         cut = cut_off_of(ev)  # (followers the faults going on leave with no path to the leader)
         print(f"started {what} (fault {ev.fault}, t = {ev.stamp:.2f} s)"
               + (f"; it leaves {cut_off_phrase(cut)}" if cut else ""), flush=True)
     else:
-        print(f"{what}: fault {ev.fault} ({ev.kind}) ended at t = {ev.stamp:.2f} s", flush=True)
+        ended = ", ".join(f"fault {e.fault} ({e.kind})" for e in events)
+        print(f"{what}: {ended} ended at t = {ev.stamp:.2f} s", flush=True)
     return 0
 
 
@@ -170,13 +204,19 @@ ANSWER_TIMEOUT_S = 3.0
 
 def answers_request(ev, req) -> bool:
     """Whether fault event ``ev`` is the launcher's answer to request ``req``: its refusal, the
-    start of the fault it asked for (its scheduling, for a request with a start time), or (for
-    restore_link, restore_leader_link, heal) the end of the fault it undoes. Another operator's
-    request for the same fault at the same moment would match too; the answer is then still true
-    of the fleet."""
+    start of the fault it asked for (its scheduling, for a request with a start time; its
+    queueing, before the world's first frame), or (for restore_link, restore_leader_link, heal)
+    the end of a fault it undoes. The launcher's answers carry the request's id: two requests
+    for the same fault at the same moment each get their own (both took the first answer, a
+    refusal of one, while the other's fault started). A request without an id (0) is answered by
+    what fits it."""
+    if req.request:
+        return ev.request == req.request
     same_target = ev.kind == req.kind and ev.robot == req.robot and ev.peer == req.peer
     if ev.phase == "refused":
         return same_target
+    if ev.phase == "queued":
+        return same_target and req.at < 0
     if (ev.phase == "scheduled") != (req.at >= 0):
         return False
     if ev.phase == "scheduled":

@@ -86,6 +86,7 @@ class _FleetOfThree:
     them in a dict and records the calls."""
 
     fleet, netns, world = "default", False, True
+    last_frame_t, lockstep = None, False  # (until Ctrl-C)
 
     def __init__(self, sc):
         self.sc = sc
@@ -130,6 +131,7 @@ def test_a_kill_of_a_stopped_follower_or_a_restart_of_a_running_one_is_refused(c
 
     class Launcher:
         fleet, sc, netns, world = "default", chain, False, True
+        last_frame_t, lockstep = None, False
         status = type("S", (), {"t": 1.0, "frames": 1})()
         running = {1: True, 2: False, 3: True}
 
@@ -195,6 +197,7 @@ def test_the_end_of_a_timed_kill_counts_as_a_restart_due_and_a_closed_injector_a
 
     class Launcher:
         fleet, sc, netns, world = "default", chain, False, True
+        last_frame_t, lockstep = None, False
         status = type("S", (), {"t": 1.0, "frames": 1})()
 
         def __init__(self):
@@ -243,6 +246,7 @@ def test_a_mocap_dropout_is_refused_when_the_launcher_started_no_world(chain):
 
     class Launcher:
         fleet, sc, netns, world = "default", chain, False, False
+        last_frame_t, lockstep = None, False
         status = type("S", (), {"t": 1.0, "frames": 1})()
 
     session = _Session()
@@ -818,3 +822,124 @@ def test_a_fault_that_cuts_followers_off_the_leader_says_so_when_it_starts(chain
     assert capsys.readouterr().out == ("started drop_link 2-3 (fault 1, t = 1.00 s); it leaves follower 3 with no "
                                        "path to the leader: its observer dead-reckons the leader meanwhile "
                                        "(Assumption 1 does not hold)\n")
+
+
+def _decoded(session):
+    import msgspec
+
+    from agents import wire
+
+    return [msgspec.msgpack.Decoder(wire.FaultEvent).decode(b) for b in session.pub.sent]
+
+
+def test_each_request_gets_its_own_answer_by_its_id(chain):
+    """Two `formation fault kill --robot 1` at once (found by a probing review): the launcher
+    starts one and refuses the other, and both commands printed the refusal, which matched either
+    request by its kind and target. The answers carry the request's id now; ends made by a
+    restore carry the restore's, and name every fault it ended (the command named one of two)."""
+    from agents import wire
+    from deploy.commands.fault import answers_request, wait_answer
+    from deploy.faults import FaultInjector
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    launcher.status.t = 1.0
+    inj = FaultInjector(launcher, session)
+    key = wire.ctl_launcher_key("default")
+    V = wire.PROTOCOL_VERSION
+    first, second = (wire.FaultRequest(version=V, kind="kill", robot=1, duration=1.0, request=r) for r in (11, 12))
+    for req in (first, second):
+        inj._on_request(_Sample(key, wire.encode(req)))
+    inj.poll()
+    events = _decoded(session)
+    assert [(e.phase, e.request) for e in events] == [("refused", 12), ("start", 11)]
+    mine = [[e for e in events if answers_request(e, req)] for req in (first, second)]
+    assert [[e.phase for e in got] for got in mine] == [["start"], ["refused"]]
+
+    # two drops of links of follower 2, one restore of both by robot 2
+    session.pub.sent.clear()
+    drops = [wire.FaultRequest(version=V, kind="drop_link", robot=a, peer=b, request=20 + a) for a, b in ((1, 2), (3, 2))]
+    restore = wire.FaultRequest(version=V, kind="restore_link", robot=2, request=30)
+    for req in drops:
+        inj._on_request(_Sample(key, wire.encode(req)))
+    inj.poll()
+    inj._on_request(_Sample(key, wire.encode(restore)))
+    launcher.status.t = 1.5
+    inj.poll()
+    events = _decoded(session)
+    ends = [e for e in events if answers_request(e, restore)]
+    assert [(e.phase, e.fault) for e in ends] == [("end", 1), ("end", 2)]
+    assert [e.phase for e in events if answers_request(e, drops[0])] == ["start"]
+    import queue
+
+    answers = queue.Queue()
+    for e in ends:
+        answers.put(e)
+    got = wait_answer(answers, 1.0)
+    assert got == ends  # (it waits for both: each names the faults the restore ends)
+    assert wait_answer(queue.Queue(), 0.01) == []
+
+
+def test_a_request_before_the_first_frame_is_answered_queued(chain, capsys):
+    """Nothing starts before the world's first frame, which comes when every robot is up (some
+    2 s into a run): a request sent then waited 3 s for its start and `formation fault` said the
+    launcher had not answered (exit 1), though it had taken the request."""
+    from agents import wire
+    from deploy.commands.fault import answers_request, print_answer
+    from deploy.faults import FaultInjector
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    launcher.status.frames = 0
+    inj = FaultInjector(launcher, session)
+    req = wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind="kill", robot=2, request=5)
+    inj._on_request(_Sample(wire.ctl_launcher_key("default"), wire.encode(req)))
+    inj.poll()
+    (queued,) = _decoded(session)
+    assert (queued.phase, queued.fault, queued.request) == ("queued", 0, 5) and answers_request(queued, req)
+    assert print_answer([queued], "kill robot 2") == 0
+    assert capsys.readouterr().out == "queued kill robot 2 (fault 0): the world has sent no frame yet, it starts at the first\n"
+    launcher.status.frames = 1
+    inj.poll()
+    assert [(e.phase, e.request) for e in _decoded(session)[1:]] == [("start", 5)] and not launcher.running[2]
+
+
+def test_a_request_for_after_the_runs_end_or_with_a_target_its_kind_has_not_is_refused(chain):
+    """`kill --at 1e9` in a run of --duration 12 was answered "scheduled" and left out of the
+    fault report without a word; `garbage --robot 2` was taken and shown as "garbage robot 2",
+    though garbage goes to every key."""
+    from agents import wire
+    from deploy.faults import FaultInjector, detail_of
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    launcher.status.t = 1.0
+    launcher.last_frame_t, launcher.lockstep = 11.99, False
+    inj = FaultInjector(launcher, session)
+    V = wire.PROTOCOL_VERSION
+    for req in (wire.FaultRequest(version=V, kind="kill", robot=1, at=1e9),
+                wire.FaultRequest(version=V, kind="kill", robot=1, at=11.99),  # real time: the run ends on it
+                wire.FaultRequest(version=V, kind="kill", robot=1, at=11.98),
+                wire.FaultRequest(version=V, kind="garbage", robot=2),
+                wire.FaultRequest(version=V, kind="kill", robot=2, peer=3)):
+        inj._on_request(_Sample(wire.ctl_launcher_key("default"), wire.encode(req)))
+    assert [(e.phase, detail_of(e).get("reason")) for e in _decoded(session)] == [
+        ("refused", "its start time t = 1e+09 s is after the run's end (its last frame: t = 11.99 s)"),
+        ("refused", "its start time t = 11.99 s is after the run's end (its last frame: t = 11.99 s)"),
+        ("scheduled", None),
+        ("refused", "garbage takes no robot (it acts on the whole fleet)"),
+        ("refused", "kill takes no link (it takes a robot)")]
+    launcher.lockstep = True  # a lockstep world holds on its last frame for a fault due then
+    session.pub.sent.clear()
+    inj._on_request(_Sample(wire.ctl_launcher_key("default"), wire.encode(
+        wire.FaultRequest(version=V, kind="kill", robot=3, at=11.99))))
+    assert [e.phase for e in _decoded(session)] == ["scheduled"]
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["kill", "--robot", "-5"], "--robot: -5 is not a robot id (0..999999)"),
+    (["garbage", "--robot", "2"], "--robot: garbage takes no robot (it acts on the whole fleet)"),
+    (["restart_router", "--robot", "1", "--duration", "1"], "--robot: restart_router takes no robot (it acts on the whole fleet)"),
+    (["drop_link", "--link", "1", "-3"], "--link: -3 is not a robot id (0..999999)"),
+])
+def test_the_cli_refuses_a_target_that_is_no_id_or_one_its_kind_takes_not(argv, message):
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "fault", *argv, "--router", "tcp/127.0.0.1:9"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and r.stderr == f"formation fault: error: {message}\n", r.stderr

@@ -69,7 +69,7 @@ BAD = {
     "loss-above-1": (BASE + '\n[[faults]]\nat = 1.0\nkind = "lossy_link"\nlink = [1, 2]\nloss = 1.5\n',
                      r"\$\.faults\[0\]\.loss: Expected `float` <= 1\.0, got 1\.5$"),
     "lossy-link-not-an-edge": (BASE + '\n[[faults]]\nat = 1.0\nkind = "lossy_link"\nlink = [1, 3]\nloss = 0.5\n',
-                               r"\$\.faults\[0\]\.link: lossy_link needs a graph edge, got 1-3$"),
+                               r"\$\.faults\[0\]\.link: lossy_link needs a graph edge, got 1-3: followers 1 and 3 are not neighbours$"),
     "id-beyond-the-wire": (BASE + "\n[[obstacles]]\nid = 1000000\nposition = [9.0, 9.0]\n",
                            r"\$\.obstacles\[0\]\.id: Expected `int` <= 999999"),
     # every number is bounded: NaN, inf and overflowing values would run to NaN and exit 0
