@@ -764,12 +764,13 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     add_zenoh_args(p)
     p.add_argument("--host", type=bind_address, default="127.0.0.1",
                    help="address to serve on, an IP address (default 127.0.0.1)")
-    p.add_argument("--port", type=port_number, default=8080, help="HTTP/websocket port (default 8080)")
+    p.add_argument("--port", "--dashboard-port", dest="port", type=port_number, default=8080,
+                   help="HTTP/websocket port (default 8080; --dashboard-port as `formation run` names it)")
     p.add_argument("--scenario", metavar="FILE",
                    help="scenario TOML: fleet size, graph, offsets and radii before telemetry arrives")
     p.add_argument("--replay", metavar="RUN.mcap", help="replay a recording instead of connecting to a router")
     p.add_argument("--speed", type=bounded_float(REPLAY_SPEED_MIN, REPLAY_SPEED_MAX), default=1.0, metavar="K",
-                   help="replay K times as fast as recorded (default 1)")
+                   help=f"replay K times as fast as recorded, {REPLAY_SPEED_MIN:g} to {REPLAY_SPEED_MAX:g} (default 1)")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -13,7 +13,7 @@ import numpy as np
 GRAPHS = {
     "grid": "4-neighbour grid, the first column pinned",
     "chain": "1-2, 2-3, ..., (n-1)-n, follower 1 pinned",
-    "ring": "the chain closed by n-1, follower 1 pinned",
+    "ring": "the chain and a link from follower n back to 1, follower 1 pinned",
     "complete": "every pair of followers, follower 1 pinned",
     "star": "no links between followers, every follower pinned",
 }

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from deploy.argtypes import bounded_float, make_output_dir, output_dir
-from deploy.overrides import add_set_option
+from deploy.overrides import add_set_option, describe
 
 RUNS = [
     ("proposed", "dynamic"),
@@ -42,6 +42,10 @@ def main(args: argparse.Namespace) -> int:
     scenario.check_run(args.duration or scenario.spec.duration_s, scenario.dt)  # before anything is made
     for line in in_process_warnings(scenario, dt=None, duration=args.duration):  # (as `formation sim` says them)
         print(f"formation compare: warning: {line}", file=sys.stderr)
+    for o in args.overrides:  # (taken, and then every run set them its own way, without a word)
+        if o.path in (("controller", "name"), ("apf", "gain")):
+            print(f"formation compare: warning: --set {o.text} has no effect: the comparison runs every controller "
+                  "and both APF gain modes", file=sys.stderr)
     out = Path(args.out) if args.out else Path("runs") / f"compare-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     make_output_dir(out)
     # with a plan of faults the simulator runs: over them, the largest max E during one and the
@@ -71,7 +75,10 @@ def main(args: argparse.Namespace) -> int:
     compare_plot(e_ctl, f"{scenario.name}: controllers (the comparison of Fig. 6)", out / "compare_controllers.png")
     compare_plot(e_gain, f"{scenario.name}: static vs dynamic APF gain (the comparison of Fig. 15)", out / "compare_gain.png")
     table = "\n".join(rows) + "\n"
-    (out / "compare.md").write_text(f"# {scenario.name}: controller comparison\n\n" + table)
+    # what was run, as metrics.json and batch.json say it for `formation sim`
+    ran = (f"{args.scenario}, {args.duration or scenario.spec.duration_s:g} s at dt = {scenario.dt:g} s"
+           + (f", with {describe(args.overrides)}" if args.overrides else ""))
+    (out / "compare.md").write_text(f"# {scenario.name}: controller comparison\n\n{ran}\n\n" + table)
     print(table)
     print(f"report: {out}")
     return 0

@@ -63,6 +63,9 @@ def main(args: argparse.Namespace) -> int:
     scenario.check_run(args.duration or scenario.spec.duration_s, args.dt or scenario.dt)  # before anything is made
     for line in in_process_warnings(scenario, dt=args.dt, duration=args.duration):
         print(f"formation sim: warning: {line}", file=sys.stderr)
+    if args.gain is not None and scenario.gain_mode(args.controller) == "none":
+        print(f"formation sim: warning: --gain {args.gain} has no effect: {args.controller or scenario.spec.controller.name} "
+              "has no APF, so no APF gain (metrics.json says gain none)", file=sys.stderr)
     common = dict(dt=args.dt, duration=args.duration, controller=args.controller, gain=args.gain)
     if args.batch:
         return _batch(scenario, args, out, common)

@@ -115,7 +115,8 @@ def test_a_dashboard_on_its_own_says_when_its_port_was_busy(tmp_path):
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         taken = busy.getsockname()[1]
-        proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "dashboard", "--port", str(taken), "--router",
+        # (--dashboard-port, as `formation run` names it: the other tests give --port)
+        proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "dashboard", "--dashboard-port", str(taken), "--router",
                                  f"tcp/127.0.0.1:{free_port()}"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                                 stdin=subprocess.DEVNULL, cwd=ROOT, text=True)
         lines: list[str] = []

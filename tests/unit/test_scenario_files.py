@@ -643,6 +643,30 @@ def test_formation_compare_warns_as_formation_sim_does(tmp_path):
     assert len(warned["sim"]) == 2 and warned["compare"] == warned["sim"]
 
 
+def test_a_field_a_command_sets_its_own_way_gets_a_warning_and_compare_md_names_what_ran(tmp_path):
+    """(From a fresh-user walkthrough) `compare --set apf.gain=static` and `--set
+    controller.name=jiang` gave the same table as without them, and `sim --controller kanayama
+    --gain static` wrote gain "none", all without a word; compare.md did not say what was run."""
+    path = tmp_path / "b.toml"
+    path.write_text(BASE)
+    out = subprocess.run([sys.executable, "-m", "deploy.cli", "compare", str(path), "--out", str(tmp_path / "c"),
+                          "--duration", "0.05", "--set", "apf.gain=static", "--set", "controller.name=jiang",
+                          "--set", "apf.R=0.7"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert [line for line in out.stderr.splitlines() if "has no effect" in line] == [
+        f"formation compare: warning: --set {kv} has no effect: the comparison runs every controller and both APF "
+        "gain modes" for kv in ("apf.gain=static", "controller.name=jiang")]
+    assert (tmp_path / "c" / "compare.md").read_text().splitlines()[2] == (
+        f"{path}, 0.05 s at dt = 0.01 s, with --set apf.gain=static --set controller.name=jiang --set apf.R=0.7")
+    for argv, warned in ((["--controller", "kanayama", "--gain", "static"], True),
+                         (["--controller", "proposed", "--gain", "static"], False), (["--controller", "jiang"], False)):
+        out = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(path), "--out", str(tmp_path / "s"),
+                              "--duration", "0.05", "--no-figures", *argv], capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr
+        line = "formation sim: warning: --gain static has no effect: kanayama has no APF, so no APF gain"
+        assert (line in out.stderr) == warned, out.stderr
+
+
 def test_a_slot_that_ends_inside_R_of_an_obstacle_is_warned_about():
     """An offset that puts a follower's slot on an obstacle where the run ends was run without
     a word: the APF keeps the follower off it, so E(t) may not settle."""
