@@ -180,7 +180,7 @@ class FaultInjector:
     """Executes faults for a launcher. ``launcher`` provides: ``fleet``, ``sc`` (scenario),
     ``kill_follower(i)``, ``restart_follower(i)``, ``restart_router(down_s)``, ``partition(i)``,
     ``heal(i)``, ``status`` (with the current sim time ``t`` and ``speed``), ``last_frame_t`` (the
-    run's last frame, None: until Ctrl-C) and ``lockstep``."""
+    run's last frame, None: until Ctrl-C) and ``last_frame_met`` (a fault due on it starts)."""
 
     def __init__(self, launcher, session) -> None:
         self.launcher = launcher
@@ -223,7 +223,7 @@ class FaultInjector:
             elif msg.at < t - FAULT_TIME_EPS_S:
                 problem = f"its start time t = {msg.at:g} s has passed (t = {t:.3f} s)"
             elif (last := self.launcher.last_frame_t) is not None and starts_after_run(msg.at, last,
-                                                                                      self.launcher.lockstep):
+                                                                                      self.launcher.last_frame_met):
                 # (it was taken, answered "scheduled", and left out of the fault report without a word)
                 problem = f"its start time t = {msg.at:g} s is after the run's end (its last frame: t = {last:g} s)"
         if problem is not None:
@@ -240,12 +240,16 @@ class FaultInjector:
                     self._refuse(msg, reason)
                     return
             if msg.kind in UNDO_KINDS:
-                undone = [a for a in self.actions if a.kind in UNDO_KINDS[msg.kind] and a.started and not a.ended
-                          and same_link_or_robot(a.kind, a.robot, a.peer, msg.robot, msg.peer)]
+                going = [a for a in self.actions if a.kind in UNDO_KINDS[msg.kind] and a.started and not a.ended
+                         and same_link_or_robot(a.kind, a.robot, a.peer, msg.robot, msg.peer)]
+                # (one an earlier undo is ending, at the next look, is its: its end event answers that one)
+                undone = [a for a in going if not a.end_now]
                 for a in undone:  # (each end event names them all: `formation fault` waits for every one)
                     a.end_now, a.undo_request, a.undone_with = True, msg.request, tuple(u.index for u in undone)
                 if not undone:
-                    self._refuse(msg, f"no {' or '.join(UNDO_KINDS[msg.kind])} of that target is going on")
+                    kinds = " or ".join(UNDO_KINDS[msg.kind])
+                    self._refuse(msg, f"the {kinds} of that target {'is' if len(going) == 1 else 'are'} being ended "
+                                      "already (by an earlier request)" if going else f"no {kinds} of that target is going on")
                 return
             action = Action(len(self.actions), msg.kind, start, msg.duration, msg.robot, msg.peer, loss=msg.loss,
                             scheduled=msg.at >= 0, request=msg.request)

@@ -253,10 +253,12 @@ class Launcher:
         self.topology = None  # set by --netns
         self.injector = None  # deploy.faults.FaultInjector, made in run()
         # the stamp of the run's last frame, None until Ctrl-C (--no-mocap: the run ends at the
-        # first frame at or after --duration): a fault requested for later is refused
+        # first frame at or after --duration), and whether a fault due then is met (a lockstep
+        # world holds there; without a world the launcher looks at that frame before it ends): a
+        # fault requested for later is refused
         self.last_frame_t = None if args.duration is None else (
             last_frame_time(args.duration, 1.0 / (args.rate or scenario.spec.mocap.rate_hz)) if world else args.duration)
-        self.lockstep = bool(getattr(args, "lockstep", False))
+        self.last_frame_met = bool(getattr(args, "lockstep", False)) or not world
         self._router_plan: list | None = None
         self.router_times: dict[str, float] = {}
         self.record_path = args.record

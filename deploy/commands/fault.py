@@ -165,7 +165,8 @@ def wait_answer(answers: queue.Queue, timeout: float) -> list:
         got = [answers.get(timeout=timeout)]
     except queue.Empty:
         return []
-    want = set(detail_of(got[0]).get("undone") or []) if got[0].phase == "end" else set()
+    undone = detail_of(got[0]).get("undone") if got[0].phase == "end" else None
+    want = {k for k in undone if isinstance(k, int)} if isinstance(undone, list) else set()
     deadline = time.monotonic() + timeout
     while want - {ev.fault for ev in got} and (left := deadline - time.monotonic()) > 0:
         try:
@@ -208,9 +209,11 @@ def answers_request(ev, req) -> bool:
     queueing, before the world's first frame), or (for restore_link, restore_leader_link, heal)
     the end of a fault it undoes. The launcher's answers carry the request's id: two requests
     for the same fault at the same moment each get their own (both took the first answer, a
-    refusal of one, while the other's fault started). A request without an id (0) is answered by
-    what fits it."""
-    if req.request:
+    refusal of one, while the other's fault started). An event without an id (from a launcher of
+    an earlier version, or a start or end no request made: the plan's, a timed end) is taken if
+    it fits the request's kind and target, as before, and so is anything for a request without
+    one."""
+    if req.request and ev.request:
         return ev.request == req.request
     same_target = ev.kind == req.kind and ev.robot == req.robot and ev.peer == req.peer
     if ev.phase == "refused":

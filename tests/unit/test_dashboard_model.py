@@ -1420,6 +1420,7 @@ def test_the_launchers_fault_events_are_listed_with_the_faults_going_on():
     model.feed(_fault_event(2, 20.0, 1, "lossy_leader_link", "start", 1, -1, '{"loss": 0.3}'), 0.0)
     model.feed(_fault_event(3, 22.0, -1, "kill", "refused", 9, -1, '{"reason": "follower 9 is not in 1..3"}'), 0.0)
     model.feed(_fault_event(4, 23.0, 2, "kill", "scheduled", 2, -1, '{"at": 30.0}'), 0.0)
+    model.feed(_fault_event(4, 24.0, 3, "kill", "queued", 1), 0.0)  # (before a world's first frame: no fault yet)
     model.feed(_fault_event(5, 25.0, 0, "drop_link", "end", 2, 3), 0.0)
     model.feed(_fault_event(6, 26.0, 3, "garbage", "start", detail="[not an object"), 0.0)
     text = faults_markdown(model.scene(0.0))
@@ -1428,6 +1429,7 @@ def test_the_launchers_fault_events_are_listed_with_the_faults_going_on():
         "",
         "- t = 26.00 s: garbage started",
         r"- t = 25.00 s: drop\_link 2-3 ended",
+        "- t = 24.00 s: kill robot 1 queued for the first frame",
         "- t = 23.00 s: kill robot 2 scheduled for t = 30 s",
         "- t = 22.00 s: kill robot 9 refused: follower 9 is not in 1..3",
         r"- t = 20.00 s: lossy\_leader\_link robot 1 \(30 % lost\) started",

@@ -86,7 +86,7 @@ class _FleetOfThree:
     them in a dict and records the calls."""
 
     fleet, netns, world = "default", False, True
-    last_frame_t, lockstep = None, False  # (until Ctrl-C)
+    last_frame_t, last_frame_met = None, False  # (until Ctrl-C)
 
     def __init__(self, sc):
         self.sc = sc
@@ -131,7 +131,7 @@ def test_a_kill_of_a_stopped_follower_or_a_restart_of_a_running_one_is_refused(c
 
     class Launcher:
         fleet, sc, netns, world = "default", chain, False, True
-        last_frame_t, lockstep = None, False
+        last_frame_t, last_frame_met = None, False
         status = type("S", (), {"t": 1.0, "frames": 1})()
         running = {1: True, 2: False, 3: True}
 
@@ -197,7 +197,7 @@ def test_the_end_of_a_timed_kill_counts_as_a_restart_due_and_a_closed_injector_a
 
     class Launcher:
         fleet, sc, netns, world = "default", chain, False, True
-        last_frame_t, lockstep = None, False
+        last_frame_t, last_frame_met = None, False
         status = type("S", (), {"t": 1.0, "frames": 1})()
 
         def __init__(self):
@@ -246,7 +246,7 @@ def test_a_mocap_dropout_is_refused_when_the_launcher_started_no_world(chain):
 
     class Launcher:
         fleet, sc, netns, world = "default", chain, False, False
-        last_frame_t, lockstep = None, False
+        last_frame_t, last_frame_met = None, False
         status = type("S", (), {"t": 1.0, "frames": 1})()
 
     session = _Session()
@@ -911,7 +911,7 @@ def test_a_request_for_after_the_runs_end_or_with_a_target_its_kind_has_not_is_r
 
     launcher, session = _FleetOfThree(chain), _Session()
     launcher.status.t = 1.0
-    launcher.last_frame_t, launcher.lockstep = 11.99, False
+    launcher.last_frame_t, launcher.last_frame_met = 11.99, False
     inj = FaultInjector(launcher, session)
     V = wire.PROTOCOL_VERSION
     for req in (wire.FaultRequest(version=V, kind="kill", robot=1, at=1e9),
@@ -926,7 +926,7 @@ def test_a_request_for_after_the_runs_end_or_with_a_target_its_kind_has_not_is_r
         ("scheduled", None),
         ("refused", "garbage takes no robot (it acts on the whole fleet)"),
         ("refused", "kill takes no link (it takes a robot)")]
-    launcher.lockstep = True  # a lockstep world holds on its last frame for a fault due then
+    launcher.last_frame_met = True  # a lockstep world holds on its last frame for a fault due then
     session.pub.sent.clear()
     inj._on_request(_Sample(wire.ctl_launcher_key("default"), wire.encode(
         wire.FaultRequest(version=V, kind="kill", robot=3, at=11.99))))
@@ -943,3 +943,51 @@ def test_the_cli_refuses_a_target_that_is_no_id_or_one_its_kind_takes_not(argv, 
     r = subprocess.run([sys.executable, "-m", "deploy.cli", "fault", *argv, "--router", "tcp/127.0.0.1:9"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and r.stderr == f"formation fault: error: {message}\n", r.stderr
+
+
+def test_a_restore_of_faults_an_earlier_restore_is_ending_is_refused_so(chain):
+    """(From a review) two restores of one drop before the launcher's next look: the second took
+    the drop over from the first, whose command then waited for an end that never came with its
+    id and said the launcher had not answered. The first restore's end answers it; the second is
+    told the drop is being ended already."""
+    from agents import wire
+    from deploy.commands.fault import answers_request
+    from deploy.faults import FaultInjector, detail_of
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    launcher.status.t = 1.0
+    inj = FaultInjector(launcher, session)
+    key = wire.ctl_launcher_key("default")
+    V = wire.PROTOCOL_VERSION
+    inj._on_request(_Sample(key, wire.encode(wire.FaultRequest(version=V, kind="drop_link", robot=1, peer=2, request=1))))
+    inj.poll()
+    first = wire.FaultRequest(version=V, kind="restore_link", robot=1, peer=2, request=100)
+    second = wire.FaultRequest(version=V, kind="restore_link", robot=2, request=200)
+    for req in (first, second):
+        inj._on_request(_Sample(key, wire.encode(req)))
+    inj.poll()
+    events = _decoded(session)[1:]
+    assert [(e.phase, e.request) for e in events] == [("refused", 200), ("end", 100)]
+    assert detail_of(events[0])["reason"] == "the drop_link or lossy_link of that target is being ended already (by an earlier request)"
+    assert [e.phase for e in events if answers_request(e, first)] == ["end"]
+    assert [e.phase for e in events if answers_request(e, second)] == ["refused"]
+
+
+@pytest.mark.parametrize("undone", ["5", "[[1]]", '"ab"', "[0, 1.5, null]"])
+def test_an_undo_answer_whose_list_of_ended_faults_is_garbage_is_taken_alone(undone):
+    """`formation fault` waits for every end a restore names: a detail that holds no list of
+    ids (anyone who may publish fault events decides it) must not raise or stall it."""
+    import queue
+
+    from agents import wire
+    from deploy.commands.fault import wait_answer
+
+    ev = wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=1, stamp=1.0, wall=0.0, fault=0, kind="drop_link",
+                         phase="end", robot=1, peer=2, detail='{"undone": ' + undone + '}', request=7)
+    answers = queue.Queue()
+    answers.put(ev)
+    import time
+
+    started = time.monotonic()
+    assert wait_answer(answers, 2.0) == [ev]
+    assert time.monotonic() - started < 1.0

@@ -252,7 +252,7 @@ def test_starts_that_already_collide_and_shared_slots_are_warned_about():
     (["report", "{dir}"], "formation report: error: {dir}: not a recording file (a directory)"),
     (["dashboard", "--credentials", "{fifo}", "--router", "tcp/127.0.0.1:9"],
      "formation dashboard: error: credentials {fifo}: not a regular file"),
-    (["dashboard", "--port", "70000"], "formation dashboard: error: argument --port: 70000 is not a port number (1-65535)"),
+    (["dashboard", "--port", "70000"], "formation dashboard: error: argument --port/--dashboard-port: 70000 is not a port number (1-65535)"),
     (["leader", "{base}", "--router", "bogus"],
      "formation leader: error: argument --router: 'bogus' is not a zenoh endpoint (<protocol>/<address>, e.g. "
      "tcp/127.0.0.1:7447)"),

@@ -239,7 +239,8 @@ def test_formation_compare_gets_each_controllers_fault_figures(tmp_path):
                         "--out", str(tmp_path / "c")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     lines = (tmp_path / "c" / "compare.md").read_text().splitlines()
-    assert lines[2].endswith("| faults: max E | faults: recovered after (s) |")
+    assert lines[2] == f"{path}, 5 s at dt = 0.01 s"  # (what was run)
+    assert lines[4].endswith("| faults: max E | faults: recovered after (s) |")
     sc = parse_scenario(path.read_text(), str(path))
     for controller, gain in (("proposed", "dynamic"), ("jiang", "static")):
         totals = fault_totals([fault_rows_of(simulate(sc, controller=controller, gain=gain, duration=5.0))])
