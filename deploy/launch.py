@@ -714,9 +714,10 @@ class Launcher:
             return None
 
     def end_line(self, stats: dict | None) -> str:
-        """The run's last line: where it ended (the newest frame seen), and its closest approach,
-        collisions and frames as the mocap counted them (every frame, true poses; ``stats``), or as
-        the sampled frames saw them when the mocap wrote no statistics."""
+        """The run's last line: where it ended (the newest frame seen), and its final E, closest
+        approach, collisions and frames as the mocap counted them (every frame, true poses, as
+        `formation sim` does; ``stats``), or as the sampled frames saw them (measured poses) when
+        the mocap wrote no statistics."""
         st = self.status
         try:
             closest, collisions, frames = stats["min_distance_m"], int(stats["collision_frames"]), int(stats["ticks"])
@@ -729,7 +730,10 @@ class Launcher:
         if frames == 0 and st.frames == 0:  # (t, E and distances of no frame read "0.00 s, nan, inf m")
             return ("end: no frame came" + ("" if self.world else f" (--no-mocap: no bridge published on "
                                            f"{wire.frame_key(self.sc.spec.fleet)}, with this run's credentials?)"))
-        return (f"end: t = {st.t:.2f} s, E = {st.E:.4g}, min distance {closest:.3f} m (r = {st.r}), "
+        final_e = stats.get("final_E") if isinstance(stats, dict) else None  # (under pose noise the frames' E
+        if isinstance(final_e, bool) or not isinstance(final_e, (int, float)):  # is another: 0.0769 for 0.0753)
+            final_e = st.E
+        return (f"end: t = {st.t:.2f} s, E = {final_e:.4g}, min distance {closest:.3f} m (r = {st.r}), "
                 f"collisions {collisions} ticks, frames {frames}{source}")
 
     LATE_NOTE_RATIO = 0.05  # late commands above this share of ticks get a line at the end

@@ -230,6 +230,12 @@ class ScenarioSpec(_Spec):
     deploy: DeploySpec = DeploySpec()
 
 
+def _ids(ids: list[int], most: int = 8) -> str:
+    """``id 3`` or ``ids 3, 5`` (the first ``most``, then how many more)."""
+    shown = ", ".join(map(str, ids[:most])) + (f" and {len(ids) - most} more" if len(ids) > most else "")
+    return f"id{'s' if len(ids) > 1 else ''} {shown}"
+
+
 class Scenario:
     """A checked scenario: the spec plus everything derived from it, ready to run.
 
@@ -259,7 +265,14 @@ class Scenario:
                              f"a mocap frame carries at most {MAX_BODIES}")
         ids = [f.id for f in spec.followers]
         if sorted(ids) != list(range(1, n + 1)):
-            raise self._fail("$.followers", f"follower ids must be 1..{n} once each, got {ids}")
+            # what is wrong, not the whole list (39 ids for a 40-follower file with one deleted)
+            twice = sorted({i for i in ids if ids.count(i) > 1})
+            missing = sorted(set(range(1, n + 1)) - set(ids))
+            beyond = sorted({i for i in ids if not 1 <= i <= n})
+            parts = [f"{_ids(twice)} more than once" if twice else "", f"no {_ids(missing)}" if missing else "",
+                     f"{_ids(beyond)} beyond {n}" if beyond else ""]
+            raise self._fail("$.followers", f"follower ids must be 1..{n} once each ({n} followers): "
+                             + ", ".join(p for p in parts if p))
         if not spec.apf.r < spec.apf.R:
             raise self._fail("$.apf.r", f"must be smaller than R={spec.apf.R}, got {spec.apf.r}")
         a = spec.apf
@@ -400,7 +413,9 @@ class Scenario:
         (:meth:`check_ticks`, unless ``ticks`` is False: the simulator evaluates them itself;
         FormationError otherwise)."""
         if duration < dt - 1e-9:
-            raise ParameterError(f"a run of {duration:g} s is shorter than its step dt = {dt:g} s")
+            source = (f"{self.source}'s $.mocap.rate_hz = {self.spec.mocap.rate_hz:g}" if dt == self.dt
+                      else "the command line's --dt or --rate")
+            raise ParameterError(f"a run of {duration:g} s is shorter than its step dt = {dt:g} s (from {source})")
         if duration > self.spec.duration_s:
             self.check_duration(duration)
         if ticks:
@@ -475,6 +490,7 @@ class Scenario:
                 "one slot for two robots, the formation cannot settle" for k in same[:self.WARNED_PAIRS]]
         if same.size > self.WARNED_PAIRS:
             out.append(f"{self.source}: and {same.size - self.WARNED_PAIRS} more pairs of followers with the same xi")
+        out += self._heading_warnings()
         out += self._slot_warnings()
         out += self._observer_step_warnings(self.dt if dt is None else dt)
         out += self._reference_limit_warnings(self.spec.duration_s if duration is None else duration)
@@ -485,6 +501,22 @@ class Scenario:
         if self.arena is not None:
             out += self._arena_warnings(*self.leader_path(self.spec.duration_s if duration is None else duration))
         return out
+
+    def _heading_warnings(self) -> list[str]:
+        """One line for the headings given beyond a turn (|theta| > 2 pi): they are radians and
+        are wrapped, so 90 meant as degrees starts the robot at 90 rad = 2.035 rad (-> 116.6
+        degrees), without a word (found by a review writing its own files)."""
+        spec = self.spec
+        given = [("$.leader.pose[2]", spec.leader.pose[2])]
+        for k, f in enumerate(spec.followers):
+            given += [(f"$.followers[{k}].pose[2]", f.pose[2]), (f"$.followers[{k}].estimate[2]", f.estimate[2])]
+        beyond = [(where, th) for where, th in given if abs(th) > 2.0 * math.pi]
+        if not beyond:
+            return []
+        named = ", ".join(f"{where} = {th:g}" for where, th in beyond[:self.WARNED_PAIRS])
+        more = f" and {len(beyond) - self.WARNED_PAIRS} more" if len(beyond) > self.WARNED_PAIRS else ""
+        return [f"{self.source}: {named}{more}: beyond a whole turn (headings are radians, wrapped to (-pi, pi]): "
+                "degrees?"]
 
     def _arena_warnings(self, t: np.ndarray, xy: np.ndarray) -> list[str]:
         """A line if the leader's path leaves the arena (it stops at the fence, and its followers
@@ -859,6 +891,10 @@ _AT = re.compile(r"^(?P<msg>.*?)(?: - at `(?P<path>[^`]*)`)?$", re.S)
 
 
 def _one_line(text: str) -> str:
+    """tomllib's message on one line, a table's key path as TOML writes it (its message names
+    a table declared twice by a Python tuple: ``Cannot declare ('graph',) twice``)."""
+    text = re.sub(r"\(((?:'[^']*',? ?)+)\)", lambda m: "[" + ".".join(re.findall(r"'([^']*)'", m.group(1))) + "]",
+                  text)
     return " ".join(text.split())
 
 

@@ -148,6 +148,7 @@ class MocapNode:
         # the run's closest approach and the frames closer than r, on the true poses of every
         # frame that went out unpaused (what `formation run` ends with: mocap-stats.json)
         self.min_distance = math.inf
+        self._last_true: np.ndarray | None = None  # the true poses of the last frame out, for the run's final E
         self.collision_frames = 0
         self._pair_a, self._pair_b = metrics.pair_indices(len(self.robot_ids), len(scenario.obstacle_ids))
         self.reset()
@@ -279,7 +280,9 @@ class MocapNode:
 
     def _track_distance(self) -> None:
         """The smallest centre distance of this frame's true poses (robot pairs and robot-obstacle
-        pairs, as `formation sim` counts them), into the run's minimum and collision count."""
+        pairs, as `formation sim` counts them), into the run's minimum and collision count; its
+        true poses kept for the run's final E (stats)."""
+        self._last_true = self.world.robots[0].copy()
         if not self._pair_a.size:
             return
         xy = np.concatenate((self.world.robots[0, :, :2], self.sc.obstacle_positions))
@@ -448,6 +451,9 @@ class MocapNode:
         return {"ticks": self.tick, "paused_frames": self.paused_frames, "sim_time_s": self.t,
                 "cmd_timeout_frames": self.cmd_timeout_frames,
                 "min_distance_m": self.min_distance if self.min_distance < math.inf else None,
+                # E of the last frame's true poses (as `formation sim`'s final_E; the launcher's
+                # status and a recording's report take the frames', which carry the pose noise)
+                "final_E": None if self._last_true is None else float(metrics.formation_error(self._last_true, self.sc.xi)),
                 "collision_frames": self.collision_frames, "robots": robots, "all": overall,
                 "rejected": self.inbox.total_rejected + self.ctl_inbox.total_rejected}
 

@@ -35,6 +35,7 @@ Reference = Callable[[npt.ArrayLike], npt.NDArray[np.float64]]
 
 
 MAX_LENGTH = 1000  # characters of an expression
+SHOWN_CHARS = 60  # of them an error message quotes
 
 
 REFERENCE_LIMIT = 1e3  # |v_L|, |w_L| beyond this cannot go on the wire (agents.wire.Rate)
@@ -74,63 +75,66 @@ def compile_reference(text: str, *, duration: float | None = None) -> Reference:
     Raises:
         ParameterError: the text is not a valid expression of the allowed form.
     """
+    shown = repr(text) if len(text) <= SHOWN_CHARS else repr(text[:SHOWN_CHARS]) + "..."  # (in messages: one line)
     if len(text) > MAX_LENGTH:
         raise ParameterError(f"reference of {len(text)} characters: at most {MAX_LENGTH}")
     try:
         tree = ast.parse(text.strip(), mode="eval")
     except SyntaxError as exc:
-        raise ParameterError(f"reference {text!r} is not an expression: {exc.msg}") from None
+        raise ParameterError(f"reference {shown} is not an expression: {exc.msg}") from None
     except (MemoryError, RecursionError):  # nested too deeply for the parser
-        raise ParameterError(f"reference {text[:40]!r}...: nested too deeply") from None
+        raise ParameterError(f"reference {shown}: nested too deeply") from None
     for node in ast.walk(tree):
         if not isinstance(node, _NODES):
-            raise ParameterError(f"reference {text!r}: {type(node).__name__} is not allowed")
+            raise ParameterError(f"reference {shown}: {type(node).__name__} is not allowed")
         if isinstance(node, ast.Name) and node.id not in _FUNCTIONS and node.id not in _CONSTANTS and node.id != "t":
-            raise ParameterError(f"reference {text!r}: unknown name {node.id!r}")
+            raise ParameterError(f"reference {shown}: unknown name {node.id!r}")
         if isinstance(node, ast.Call) and not (isinstance(node.func, ast.Name) and node.func.id in _FUNCTIONS):
-            raise ParameterError(f"reference {text!r}: only {', '.join(sorted(_FUNCTIONS))} may be called")
+            raise ParameterError(f"reference {shown}: only {', '.join(sorted(_FUNCTIONS))} may be called")
         if isinstance(node, ast.Call) and node.keywords:
-            raise ParameterError(f"reference {text!r}: {node.func.id} takes no keyword arguments")
+            raise ParameterError(f"reference {shown}: {node.func.id} takes no keyword arguments")
         if isinstance(node, ast.Call) and len(node.args) != (arity := _ARITY[node.func.id]):
-            raise ParameterError(f"reference {text!r}: {node.func.id} takes {arity} argument{'s' if arity > 1 else ''}, "
+            raise ParameterError(f"reference {shown}: {node.func.id} takes {arity} argument{'s' if arity > 1 else ''}, "
                                  f"got {len(node.args)}")
-        if isinstance(node, ast.Constant) and not isinstance(node.value, (int, float)):
-            raise ParameterError(f"reference {text!r}: constant {node.value!r} is not a number")
+        if isinstance(node, ast.Constant) and (not isinstance(node.value, (int, float)) or isinstance(node.value, bool)):
+            raise ParameterError(f"reference {shown}: constant {node.value!r} is not a number")
     for node in ast.walk(tree):  # (iterative: a long sum is a deep tree)
         if isinstance(node, ast.Constant) and type(node.value) is int:
             try:
                 node.value = float(node.value)
             except OverflowError:
-                raise ParameterError(f"reference {text!r}: a constant is too large for a float") from None
+                raise ParameterError(f"reference {shown}: a constant is too large for a float") from None
     try:
         code = compile(tree, "<reference>", "eval")
     except (RecursionError, MemoryError):
-        raise ParameterError(f"reference {text[:40]!r}...: nested too deeply") from None
+        raise ParameterError(f"reference {shown}: nested too deeply") from None
     namespace = {"__builtins__": {}, **_FUNCTIONS, **_CONSTANTS}
 
     def reference(t: npt.ArrayLike) -> npt.NDArray[np.float64]:
         t_arr = np.asarray(t, dtype=np.float64)
-        value = np.asarray(eval(code, namespace, {"t": t_arr}), dtype=np.float64)  # noqa: S307 - AST checked above
+        # (quiet: a value that is no number is the caller's to refuse, by first_unfit or is_fit;
+        # numpy's RuntimeWarning was a raw line on stderr and in every process's log, also for
+        # a reference that is fine, 1 / (1 + exp(t * t)) once exp overflows to inf)
+        with np.errstate(all="ignore"):
+            value = np.asarray(eval(code, namespace, {"t": t_arr}), dtype=np.float64)  # noqa: S307 - AST checked above
         if value.shape == t_arr.shape:  # (a constant gives a 0-d value for any t: broadcast below)
             return value.copy()  # a fresh array, the same numbers; broadcast_to costs ~6 us a call
         return np.broadcast_to(value, t_arr.shape).copy()
 
     probe_t = np.array([0.0, 1.0])
     try:
-        with np.errstate(all="ignore"):  # (numpy's RuntimeWarning would be a second line: the check below says it)
-            probe = reference(probe_t)
+        probe = reference(probe_t)
     except OverflowError:
-        raise ParameterError(f"reference {text!r} overflows a float") from None
+        raise ParameterError(f"reference {shown} overflows a float") from None
     except Exception as exc:  # noqa: BLE001 - any failure of a user expression is reported
-        raise ParameterError(f"reference {text!r} cannot be evaluated: {exc}") from None
+        raise ParameterError(f"reference {shown} cannot be evaluated: {exc}") from None
     if not np.all(np.isfinite(probe)):
         k = int(np.argmax(~np.isfinite(probe)))
-        raise ParameterError(f"reference {text!r} is {probe[k]:.6g} at t = {probe_t[k]:.3f} s (it must stay finite)")
+        raise ParameterError(f"reference {shown} is {probe[k]:.6g} at t = {probe_t[k]:.3f} s (it must stay finite)")
     if duration is not None:
         grid = probe_grid(duration)
-        with np.errstate(all="ignore"):
-            values = reference(grid)
+        values = reference(grid)
         if (k := first_unfit(values)) is not None:
-            raise ParameterError(f"reference {text!r} is {values[k]:.6g} at t = {grid[k]:.3f} s "
+            raise ParameterError(f"reference {shown} is {values[k]:.6g} at t = {grid[k]:.3f} s "
                                  f"(it must stay finite and within +-{REFERENCE_LIMIT:g} over the run)")
     return reference

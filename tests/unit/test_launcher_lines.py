@@ -311,6 +311,13 @@ def test_a_run_that_saw_no_frame_ends_with_a_line_that_says_so(tmp_path):
     # a run with frames keeps its line
     line = world.end_line({"min_distance_m": 0.5, "collision_frames": 0, "ticks": 10})
     assert line.startswith("end: t = ") and line.endswith("collisions 0 ticks, frames 10"), line
+    # its E the mocap's, of the last frame's true poses, as the rest of the line (and as `formation
+    # sim`'s final_E): the sampled frames' E carries the pose noise (a review's 0.07685 for 0.07528)
+    world.status.E = 0.07685
+    line = world.end_line({"min_distance_m": 0.5, "collision_frames": 0, "ticks": 10, "final_E": 0.0752836})
+    assert ", E = 0.07528, " in line, line
+    assert ", E = 0.07685, " in world.end_line({"min_distance_m": 0.5, "collision_frames": 0, "ticks": 10,
+                                                "final_E": None})
 
 
 def test_a_fault_the_run_ends_before_gets_no_warning_about_its_effect(tmp_path, capsys, monkeypatch):

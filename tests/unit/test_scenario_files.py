@@ -47,7 +47,13 @@ BAD = {
                            r"\$\.apf\.gain_max: must be at least gain_min = 0\.1, got 0\.05$"),
     "gain-init-outside": (BASE.replace("gain_init = 1.0", "gain_init = 5.0"),
                           r"\$\.apf\.gain_init: must lie in \[gain_min, gain_max\] = \[0\.1, 4\], got 5$"),
-    "duplicate-follower": (BASE.replace("id = 3", "id = 2"), r"\$\.followers: follower ids must be 1\.\.3"),
+    # what is wrong with the ids, not every id (39 of them for a 40-follower file with one deleted)
+    "duplicate-follower": (BASE.replace("id = 3", "id = 2"),
+                           r"\$\.followers: follower ids must be 1\.\.3 once each \(3 followers\): id 2 more than once, "
+                           r"no id 3$"),
+    "follower-beyond": (BASE.replace("id = 3", "id = 7"),
+                        r"\$\.followers: follower ids must be 1\.\.3 once each \(3 followers\): no id 3, id 7 beyond 3$"),
+    "table-twice": (BASE + "\n[graph]\nedges = [[1, 2]]\n", r"TOML syntax: Cannot declare \[graph\] twice \(at line \d+"),
     "singular-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "1 / (t - 0.5)"'),
                            r"\$\.leader\.v: reference .* is inf at t = 0\.500 s"),
     # numpy's RuntimeWarning for sqrt of a negative number used to come out as a second line
@@ -116,8 +122,12 @@ BAD = {
     "integer-power-tower": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "9**9**9"'), r"\$\.leader\.v: reference .* overflows a float"),
     "long-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "-" * 5000 + 't"'),
                        r"\$\.leader\.v: reference of 5001 characters: at most 1000"),
+    "bool-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "True"'),
+                       r"\$\.leader\.v: reference 'True': constant True is not a number$"),
+    "long-syntax-error": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "(" * 300 + "t" + ")" * 299 + '"'),
+                          r"\$\.leader\.v: reference '\({60}'\.\.\. is not an expression: .{1,80}$"),
     "deep-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "-" * 998 + 't"'),
-                       r"\$\.leader\.v: reference '-{40}'\.\.\.: nested too deeply"),
+                       r"\$\.leader\.v: reference '-{60}'\.\.\.: nested too deeply"),
 }
 
 
@@ -238,7 +248,7 @@ def test_starts_that_already_collide_and_shared_slots_are_warned_about():
 
 
 @pytest.mark.parametrize("argv, line", [
-    (["sim", "{base}", "--dt", "5", "--duration", "0.2"], "formation sim: error: a run of 0.2 s is shorter than its step dt = 5 s"),
+    (["sim", "{base}", "--dt", "5", "--duration", "0.2"], "formation sim: error: a run of 0.2 s is shorter than its step dt = 5 s (from the command line's --dt or --rate)"),
     (["sim", "{base}", "--out", "{file}"], "formation sim: error: argument --out: {file} exists and is not a directory"),
     (["sim", "{base}", "--out", "{file}/sub"], "formation sim: error: --out {file}/sub: cannot make the directory: Not a directory"),
     (["compare", "{base}", "--out", "{file}/sub"],
@@ -279,7 +289,7 @@ def test_starts_that_already_collide_and_shared_slots_are_warned_about():
     (["run", "{base}", "--tls", "--no-auth"], "formation run: error: --tls needs authentication: it cannot go with --no-auth"),
     (["run", "{base}", "--speed", "1e-9"], "formation run: error: argument --speed: 1e-9 is not a number in [0.001, 1000]"),
     (["run", "{base}", "--headless", "--duration", "0.001"],
-     "formation run: error: a run of 0.001 s is shorter than its step dt = 0.01 s"),
+     "formation run: error: a run of 0.001 s is shorter than its step dt = 0.01 s (from {base}'s $.mocap.rate_hz = 100)"),
     (["fault", "kill", "--robot", "1", "--link", "2", "3"],
      "formation fault: error: --link is for drop_link, lossy_link and restore_link; kill takes --robot"),
     (["fault", "lossy_link", "--link", "1", "2"],
@@ -665,6 +675,18 @@ def test_a_field_a_command_sets_its_own_way_gets_a_warning_and_compare_md_names_
         assert out.returncode == 0, out.stderr
         line = "formation sim: warning: --gain static has no effect: kanayama has no APF, so no APF gain"
         assert (line in out.stderr) == warned, out.stderr
+
+
+def test_headings_beyond_a_turn_are_warned_about_as_maybe_degrees():
+    """(From a review writing its own files) a heading of 90 meant as degrees started the robot
+    at 90 rad, wrapped to 2.035 rad, without a word."""
+    text = BASE.replace("pose = [-1.5, 1.5, 1.0]", "pose = [-1.5, 1.5, 90.0]").replace(
+        "pose = [2.0, 0.0, 0.6]", "pose = [2.0, 0.0, -180]")
+    assert parse_scenario(text, "d.toml").start_warnings() == [
+        "d.toml: $.leader.pose[2] = -180, $.followers[0].pose[2] = 90: beyond a whole turn (headings are radians, "
+        "wrapped to (-pi, pi]): degrees?"]
+    turn = BASE.replace("pose = [-1.5, 1.5, 1.0]", "pose = [-1.5, 1.5, 6.28]")  # (within one turn: no word)
+    assert parse_scenario(turn, "t.toml").start_warnings() == []
 
 
 def test_a_slot_that_ends_inside_R_of_an_obstacle_is_warned_about():
