@@ -491,6 +491,10 @@ class Scenario:
         if same.size > self.WARNED_PAIRS:
             out.append(f"{self.source}: and {same.size - self.WARNED_PAIRS} more pairs of followers with the same xi")
         out += self._heading_warnings()
+        out += self._graph_duplicate_warnings()
+        if self.spec.mocap.dropout >= 1.0:
+            out.append(f"{self.source}: $.mocap.dropout = 1: every body is dropped from every frame, so no robot "
+                       "ever sees its pose and none moves (their pose watchdogs)")
         out += self._slot_warnings()
         out += self._observer_step_warnings(self.dt if dt is None else dt)
         out += self._reference_limit_warnings(self.spec.duration_s if duration is None else duration)
@@ -500,6 +504,22 @@ class Scenario:
             out += self._end_slot_warnings(*path)
         if self.arena is not None:
             out += self._arena_warnings(*self.leader_path(self.spec.duration_s if duration is None else duration))
+        return out
+
+    def _graph_duplicate_warnings(self) -> list[str]:
+        """A line for a graph edge or a pinned follower given twice (an edge either way round):
+        harmless, the graph is the same, but often a copy-paste slip for another edge."""
+        edges = [tuple(sorted(e)) for e in self.spec.graph.edges]
+        twice = sorted({e for e in edges if edges.count(e) > 1})
+        pinned = self.spec.graph.pinned
+        pinned_twice = sorted({i for i in pinned if pinned.count(i) > 1})
+        out = []
+        if twice:
+            out.append(f"{self.source}: $.graph.edges gives {', '.join(f'{a}-{b}' for a, b in twice)} more than once "
+                       "(either way round: the graph is undirected): another edge meant?")
+        if pinned_twice:
+            out.append(f"{self.source}: $.graph.pinned gives {', '.join(map(str, pinned_twice))} "
+                       "more than once: another follower meant?")
         return out
 
     def _heading_warnings(self) -> list[str]:
@@ -994,7 +1014,18 @@ def _field_hint(path: str, unknown: str) -> str:
         return ""
     if close := difflib.get_close_matches(unknown, names, n=1, cutoff=0.6):
         return f" (did you mean `{close[0]}`?)"
+    # a field of another table, written in the wrong one (`alpha` under [leader], `r` at the top)
+    tables = [table for table in _SECTIONS if table != path.removeprefix("$.")
+              and unknown in {f.name for f in msgspec.structs.fields(_type_at(f"$.{table}"))}]
+    if tables:
+        where = " and ".join(f"[{table}]" for table in tables)
+        meant = " or ".join(f"`{table}.{unknown}`" for table in tables)
+        return f" (it is a field of {where}: did you mean {meant}?)"
     return f" (it takes {', '.join(names)})"
+
+
+# the top-level tables of a scenario whose fields the hint above looks through
+_SECTIONS = ("leader", "graph", "observer", "apf", "controller", "mocap", "randomize", "arena", "deploy")
 
 
 MAX_FILE_BYTES = 1 << 20  # a scenario is a few kB; more is not a scenario

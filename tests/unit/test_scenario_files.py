@@ -30,6 +30,12 @@ BAD = {
                           r"\$: Object contains unknown field `controler` \(did you mean `controller`\?\)$"),
     "typo-in-a-follower": (BASE.replace("xi = [-1.5, 0.75]", "xii = [-1.5, 0.75]"),
                            r"\$\.followers\[1\]: Object contains unknown field `xii` \(did you mean `xi`\?\)$"),
+    # a field of another table, in the wrong one: named where it belongs
+    "field-in-the-wrong-table": (BASE.replace("[leader]\n", "[leader]\nalpha = 1.0\n", 1),
+                                 r"\$\.leader: Object contains unknown field `alpha` \(it is a field of \[controller\]: "
+                                 r"did you mean `controller\.alpha`\?\)$"),
+    "table-field-at-the-top": ("r = 0.2\n" + BASE, r"\$: Object contains unknown field `r` \(it is a field of \[apf\]: "
+                                                   r"did you mean `apf\.r`\?\)$"),
     "unlike-any-field": (BASE.replace("rate_hz = 100.0", "rate_hz = 100.0\nzzz = 3"),
                          r"\$\.mocap: Object contains unknown field `zzz` \(it takes rate_hz, noise_xy_m, "
                          r"noise_theta_rad, latency_frames, dropout, seed\)$"),
@@ -675,6 +681,18 @@ def test_a_field_a_command_sets_its_own_way_gets_a_warning_and_compare_md_names_
         assert out.returncode == 0, out.stderr
         line = "formation sim: warning: --gain static has no effect: kanayama has no APF, so no APF gain"
         assert (line in out.stderr) == warned, out.stderr
+
+
+def test_a_graph_entry_given_twice_and_a_mocap_that_drops_everything_are_warned_about():
+    """(From a review writing its own files) edges [2, 3] and [3, 2], or pinned [1, 1], ran as
+    the graph without them, and dropout = 1 ran a fleet that never moved, all without a word."""
+    text = BASE.replace("edges = [[1, 2], [2, 3]]", "edges = [[1, 2], [2, 3], [3, 2]]").replace(
+        "pinned = [1]", "pinned = [1, 1]").replace("rate_hz = 100.0", "rate_hz = 100.0\ndropout = 1.0")
+    assert parse_scenario(text, "g.toml").start_warnings() == [
+        "g.toml: $.graph.edges gives 2-3 more than once (either way round: the graph is undirected): another edge meant?",
+        "g.toml: $.graph.pinned gives 1 more than once: another follower meant?",
+        "g.toml: $.mocap.dropout = 1: every body is dropped from every frame, so no robot ever sees its pose and none "
+        "moves (their pose watchdogs)"]
 
 
 def test_headings_beyond_a_turn_are_warned_about_as_maybe_degrees():
