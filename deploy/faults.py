@@ -21,7 +21,7 @@ kill r              r's liveliness token is gone, seen by the launcher (also in 
 blind r             r's telemetry shows the watchdog "no-pose"
 partition r         r's liveliness token is gone (the router noticed the lost lease)
 restart_router      the clients' liveliness tokens are gone
-garbage             some follower's telemetry counts more rejected samples
+garbage             some follower's telemetry counts more rejected samples (rejected_total: those from its start to 1 s after its end)
 ==================  =======================================================================
 
 Recovery: the fault has ended (restored, restarted, healed) and E(t) is back at or below
@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -589,6 +590,20 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
                          np.array([f["wall"] for f in frames]), np.array([f["stamp"] for f in frames]))
 
 
+GARBAGE_COUNT_AFTER_S = 1.0  # a garbage fault's rejected samples are counted until this long after its end
+
+
+def counter_growth(values: np.ndarray) -> np.ndarray:
+    """How much a per-process counter (a follower's telemetry ``rejected``) grew at each of its
+    messages since the one before: a value lower than the one before is a process started again,
+    counting from 0, so all of it is growth (the first message's value too)."""
+    values = np.asarray(values, dtype=np.int64)
+    if not values.size:
+        return values
+    d = np.diff(values)
+    return np.concatenate((values[:1], np.where(d >= 0, d, values[1:])))
+
+
 def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dict]], telemetry: dict, scenario,
                   E: np.ndarray, min_dist: np.ndarray, t: np.ndarray, walls: np.ndarray,
                   stamps: np.ndarray) -> list[dict]:
@@ -657,9 +672,6 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
     def of(i: int) -> TelemetryStream:
         return tel.get(i, none)
 
-    def most(values: np.ndarray) -> int:
-        return int(values.max()) if values.size else 0
-
     out = []
     graph = scenario.graph
     for rec in sorted(faults.values(), key=lambda r: r.index):
@@ -705,11 +717,21 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
                 extra["router_down_s"] = round(rec.extra["up_wall"] - killed, 3)
                 extra["reconnected_after_s_wall"] = round(rec.extra["all_back_wall"] - rec.extra["up_wall"], 3)
         elif rec.kind == "garbage":
-            base = {i: most(s.rejected[s.column("stamp") < rec.start]) for i, s in tel.items()}
-            times = [first(s, s.rejected > base[i], rec.start) for i, s in tel.items()]
-            times = [x for x in times if x is not None]
+            # A follower's `rejected` counts since its process started: a restarted one counts
+            # from 0 again, so the growth of the counter message by message, not its values, says
+            # when garbage came (against the most before the start, a restarted follower's never
+            # rose above its first process's: a garbage after restarts went undetected, and the
+            # total, the sum of the counters' maxima over the run, left it out).
+            until = (rec.end if rec.end is not None else math.inf) + GARBAGE_COUNT_AFTER_S
+            times, total = [], 0
+            for s in tel.values():
+                grew = counter_growth(s.rejected)
+                stamp = s.column("stamp")
+                if (at := first(s, grew > 0, rec.start)) is not None:
+                    times.append(at)
+                total += int(grew[(stamp >= rec.start - 1e-9) & (stamp <= until)].sum())
             detect = min(times) if times else None
-            extra["rejected_total"] = sum(most(s.rejected) for s in tel.values())
+            extra["rejected_total"] = total
         never_back = rec.kind in ("kill", "partition", "restart") and rec.end is not None and not came_back(rec)
         if never_back:  # (a follower that never came back has not recovered, though E may stay low a while)
             extra["never_back"] = True

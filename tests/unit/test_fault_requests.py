@@ -991,3 +991,46 @@ def test_an_undo_answer_whose_list_of_ended_faults_is_garbage_is_taken_alone(und
     started = time.monotonic()
     assert wait_answer(answers, 2.0) == [ev]
     assert time.monotonic() - started < 1.0
+
+
+def test_garbage_after_a_restart_is_detected_and_counted_by_the_counters_growth(chain):
+    """(From an 8-minute chaos run) a follower's `rejected` counts since its process started: a
+    garbage fault after restarts read "detected after -" and the total of the first garbage, as
+    the restarted processes' counters never rose above their first processes' maxima. Follower 2
+    rejects 40 samples of a garbage at 1 s, is restarted at 5 s (from 0), and rejects 10 of a
+    garbage at 7 s; followers 1 and 3 reject none of the second."""
+    import numpy as np
+
+    from agents import wire
+    from deploy.faults import counter_growth, fault_report
+    from deploy.record import to_json_obj
+
+    assert counter_growth(np.array([0, 0, 40, 40, 0, 3, 10, 2])).tolist() == [0, 0, 40, 0, 0, 3, 7, 2]
+    dt, T, wall0 = 0.01, 1000, 1000.0
+    t = np.arange(T) * dt
+    frames = [{"seq": k, "stamp": k * dt, "wall": wall0 + k * dt, "bodies": []} for k in range(T)]
+
+    def event(fault, phase, stamp):
+        msg = wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=0, stamp=stamp, wall=wall0 + stamp, fault=fault,
+                              kind="garbage", phase=phase)
+        return (0, to_json_obj(msg))
+
+    def rejected(i, stamp):
+        if i != 2:
+            return 0 if stamp < 1.05 else 30
+        if stamp < 5.0:  # the first process
+            return 0 if stamp < 1.05 else 40
+        return 0 if stamp < 7.05 else 10  # restarted at 5 s
+
+    fleet = chain.spec.fleet
+    topics = {wire.fault_event_key(fleet): [event(0, "start", 1.0), event(0, "end", 1.5),
+                                            event(1, "start", 7.0), event(1, "end", 7.5)]}
+    for i in (1, 2, 3):
+        stamps = [s for s in np.arange(0, 100) * 0.1 if i != 2 or not 2.0 <= s < 5.0]  # (2 is down 2-5 s)
+        topics[wire.telemetry_key(fleet, i)] = [
+            (int((wall0 + s) * 1e9), {"seq": k, "stamp": float(s), "gain_min": 1.0, "gain_max": 1.0,
+                                       "rejected": rejected(i, s), "watchdog": "ok", "links": []})
+            for k, s in enumerate(stamps)]
+    rows = {r["fault"]: r for r in fault_report(topics, chain, np.full(T, 0.005), np.full(T, 1.0), t, frames)}
+    assert (rows[0]["detect_s"], rows[0]["rejected_total"]) == (pytest.approx(0.1), 100)
+    assert (rows[1]["detect_s"], rows[1]["rejected_total"]) == (pytest.approx(0.1), 10)
