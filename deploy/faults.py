@@ -21,11 +21,12 @@ kill r              r's liveliness token is gone, seen by the launcher (also in 
 blind r             r's telemetry shows the watchdog "no-pose"
 partition r         r's liveliness token is gone (the router noticed the lost lease)
 restart_router      the clients' liveliness tokens are gone
-garbage             some follower's telemetry counts more rejected samples (rejected_total: those from its start to 1 s after its end)
+garbage             some follower's telemetry counts more rejected samples
 ==================  =======================================================================
 
 Recovery: the fault has ended (restored, restarted, healed) and E(t) is back at or below
-max(E at the start of the fault, 0.01).
+max(E at the start of the fault, 0.01). A garbage fault's ``rejected_total``: the samples the
+followers rejected from its start to 1 s after its end.
 """
 
 from __future__ import annotations
