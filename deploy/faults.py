@@ -363,6 +363,10 @@ class FaultInjector:
             self.session.put(wire.ctl_mocap_key(self.fleet), wire.encode(wire.WorldControl(
                 version=wire.PROTOCOL_VERSION, action="hold_at", at=at, duration=d)))
 
+    def going_on(self, kind: str) -> bool:
+        """Whether a fault of ``kind`` has started and not ended."""
+        return any(a.kind == kind and a.started and not a.ended for a in self.actions)
+
     def partitioned(self) -> set[int]:
         """The robots a partition going on cuts off (their tokens go with the lease)."""
         return {a.robot for a in self.actions if a.kind == "partition" and a.started and not a.ended}

@@ -184,12 +184,16 @@ class Status:
                 self.min_distance_run = min(self.min_distance_run, d)
                 self.collisions += int(d < self.r)
 
-    def line(self, n_robots: int) -> str:
+    def line(self, n_robots: int, note: str = "") -> str:
+        """The status line; ``note`` (e.g. "router restarting (a fault)") goes after the robots
+        alive, which it explains."""
         alive = self.alive
         robots = sum(1 for name in alive if name.isdigit())
         alive_text = f"robots alive {robots}/{n_robots}"
         if self.drivers:
             alive_text += f"  drivers {sum(1 for name in alive if name.startswith('driver-'))}/{self.drivers}"
+        if note:
+            alive_text += f"  {note}"
         with self.lock:
             if self.frames == 0:
                 return f"waiting for the first frame: {alive_text}"
@@ -871,14 +875,16 @@ class Launcher:
                 return 1
             self._announce_dashboard(tty)
             now = time.monotonic()
+            # (robots alive 0/4 and no word why: a status line fell in a router restart)
+            note = "router restarting (a fault)" if self.injector.going_on("restart_router") else ""
             if tty and now - last_line > 0.2:
                 last_line = now
-                sys.stdout.write("\r" + self.status.line(n_robots))
+                sys.stdout.write("\r" + self.status.line(n_robots, note))
                 sys.stdout.flush()
                 self._status_drawn = True
             elif not tty and now - last_line > 5.0:
                 last_line = now
-                print(self.status.line(n_robots), flush=True)
+                print(self.status.line(n_robots, note), flush=True)
         return 0
 
 

@@ -1034,3 +1034,16 @@ def test_garbage_after_a_restart_is_detected_and_counted_by_the_counters_growth(
     rows = {r["fault"]: r for r in fault_report(topics, chain, np.full(T, 0.005), np.full(T, 1.0), t, frames)}
     assert (rows[0]["detect_s"], rows[0]["rejected_total"]) == (pytest.approx(0.1), 100)
     assert (rows[1]["detect_s"], rows[1]["rejected_total"]) == (pytest.approx(0.1), 10)
+
+
+def test_what_goes_on_is_asked_by_kind(chain):
+    from deploy.faults import Action, FaultInjector
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    inj = FaultInjector(launcher, session)
+    inj.actions.append(Action(0, "restart_router", 1.0, 0.5, planned=True))
+    assert not inj.going_on("restart_router")
+    inj.actions[0].started = True
+    assert inj.going_on("restart_router") and not inj.going_on("kill")
+    inj.actions[0].ended = True
+    assert not inj.going_on("restart_router")

@@ -119,6 +119,9 @@ def test_the_status_line_says_when_frames_stop_and_counts_the_drivers(tmp_path, 
     assert st.line(4).startswith("t =    6.73 s") and st.line(4).endswith("robots alive 4/4  drivers 3/4")
     st.frame_at = time.monotonic() - 3.2  # then nothing for 3 s: a bridge, world or router down
     assert st.line(4) == "no frames for 3 s since t = 6.73 s  robots alive 4/4  drivers 3/4"
+    # (a chaos run's line in a router restart read `robots alive 0/4` and no word why)
+    assert st.line(4, "router restarting (a fault)") == (
+        "no frames for 3 s since t = 6.73 s  robots alive 4/4  drivers 3/4  router restarting (a fault)")
     st.frame_dt = 2.0  # a world at 0.5 Hz: 3.2 s between frames is its way (3 periods: 6 s)
     assert st.line(4).startswith("t =    6.73 s")
     st.speed = 4.0  # the same at --speed 4: a frame every 0.5 s of wall time
