@@ -40,6 +40,7 @@ import zenoh
 from agents import wire
 from agents.transport import (Credentials, Presence, StopFlag, add_zenoh_args, check_role, endpoints_from, open_client,
                               refusal)
+from dashboard import loopsafe
 from dashboard.decode import Decoder
 from dashboard.framing import ASSUMED_ASPECT, CAMERA_DIRECTION, FOV_Y, body_points, camera_offset, scenario_framing
 from dashboard.model import (PRESETS, FormationKeeper, LinkKeeper, SceneModel, edge_label, formation_preset,
@@ -152,6 +153,7 @@ class Dashboard:
         self.scenario = scenario
         self.replay = replay
         self.period = 1.0 / render_hz
+        loopsafe.install()  # (viser sets an asyncio.Event from this thread: see dashboard.loopsafe)
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints its URL box whatever verbose says
             self.server = viser.ViserServer(host=host, port=port, verbose=False)
         # a wide panel: the follower and link tables fit without wrapping; docked at the right
