@@ -168,6 +168,7 @@ class Dashboard:
         self.server.initial_camera.look_at = tuple(look)
         self._placing: dict[int, _Placing] = {}  # client id -> its camera, being placed
         self._placed: set[int] = set()
+        self._followed: dict[int, CameraFollow] = {}  # client id -> its placed camera, followed
         self._fit_asked: deque[int] = deque()  # client ids whose Fit button was clicked (viser's thread appends)
         self.lock = threading.RLock()  # the model and the feed
         self.model = self.new_model()
@@ -352,11 +353,14 @@ class Dashboard:
         """
         clients = self.server.get_clients()
         self._fit_cameras(scene, clients)
+        for cid in [cid for cid in self._followed if cid not in clients]:
+            del self._followed[cid]
         if not self.follow.value:
             # the user steers every tab now: turned back on, Follow keeps each tab's view (no
             # placement snapping a close-up back to the wide framing)
             self._placing.clear()
             self._placed |= {cid for cid, cl in clients.items() if cl.camera.update_timestamp != 0.0}
+            self._followed.clear()
             return
         centre = fleet_centre(scene)
         if centre is None:
@@ -391,12 +395,10 @@ class Dashboard:
                         placing.look = c
                         placing.pushed = time.time()
                     continue
-            if np.hypot(*(c - look_at)[:2]) < 0.005:
-                continue
-            if not np.all(np.isfinite(rel)) or np.linalg.norm(rel) < 0.1:
-                rel = CAMERA_OFFSET
-            camera.position = c + rel  # moves look-at along, onto c
-            camera.look_at = c
+            follow = self._followed.get(cid)
+            if follow is None:
+                follow = self._followed[cid] = CameraFollow(rel)
+            follow.step(camera, c, now)
 
     def _fit(self, ev: viser.GuiEvent) -> None:
         """Fit the fleet in view (the button): the clicking tab's camera frames every body with
@@ -413,10 +415,12 @@ class Dashboard:
             if client is None or centre is None or not scene.bodies:
                 continue
             c = np.array([centre[0], centre[1], 0.0])
-            client.camera.position = c + fit_offset(scene, self.model.R, client.camera)
+            rel = fit_offset(scene, self.model.R, client.camera)
+            client.camera.position = c + rel
             client.camera.look_at = c
             self._placing.pop(client.client_id, None)  # (a tab still being placed: this is its view now)
             self._placed.add(client.client_id)
+            self._followed[client.client_id] = CameraFollow(rel, fitted_at=time.time())
 
     def _framing_offset(self, camera, scene) -> np.ndarray:
         """Camera minus look-at that frames the scenario (or, without one, the bodies in view) on
@@ -690,6 +694,51 @@ def legend_markdown(trail_fade_s: float) -> str:
             "**Rings**: r (red) and R (slate blue, orange while another body is inside).  \n"
             "**Links** (the graph, 0 the leader): black fresh, teal lossy, magenta stale, magenta dashed "
             "dropped, magenta dotted missing (no sample kept yet), grey unknown (no telemetry).")
+
+
+class CameraFollow:
+    """Follow the fleet with one tab's camera, at the offset (look-at to position) the user chose.
+
+    The tab reports its camera a little after each change, and every placement of ours moves
+    its camera: placing it at the fleet with the offset of its last report undid a zoom or orbit
+    whose reports were still on their way, and a Fit that had not been reported back yet (a
+    browser review: ten wheel turns zoomed far with Follow off and barely with it on). So the
+    offset is kept here, taken from the tab only when a report of its own (newer than our last
+    placement) differs from it; while such reports come, and USER_HOLD_S after the last, the tab
+    is left alone, mid-gesture. Reports for FIT_GRACE_S after a Fit may be of the camera before it
+    and are not taken. (Where a report looks is no sign of a pan: the tab's echo of a placement
+    looks where the fleet was, which a moving fleet has left by then; Follow keeps the fleet in
+    the middle.)
+    """
+
+    USER_HOLD_S = 0.4
+    FIT_GRACE_S = 0.5
+    REL_TOL = 1e-3  # m: a report this close to the kept offset is an echo of ours
+    LOOK_TOL = 0.005  # m
+
+    def __init__(self, rel, *, fitted_at: float | None = None) -> None:
+        rel = np.asarray(rel, dtype=np.float64)
+        self.rel = rel if np.all(np.isfinite(rel)) and np.linalg.norm(rel) >= 0.1 else CAMERA_OFFSET.copy()
+        self.placed_at = -math.inf if fitted_at is None else fitted_at  # time.time() of our last placement
+        self.user_at = -math.inf  # when the tab last reported a camera of the user's
+        self.ignore_until = -math.inf if fitted_at is None else fitted_at + self.FIT_GRACE_S
+
+    def step(self, camera, centre, now: float) -> None:
+        """One update: take what the tab reported, then place its camera at ``centre`` (x, y, 0)
+        unless the user is steering it or it is there already."""
+        look_at = np.asarray(camera.look_at, dtype=np.float64)
+        rel = np.asarray(camera.position, dtype=np.float64) - look_at
+        if (camera.update_timestamp > self.placed_at and now >= self.ignore_until and np.all(np.isfinite(rel))
+                and np.linalg.norm(rel) >= 0.1 and not np.allclose(rel, self.rel, atol=self.REL_TOL)):
+            self.rel = rel  # the user zoomed or orbited
+            self.user_at = now
+        if now - self.user_at < self.USER_HOLD_S:
+            return
+        if np.hypot(*(centre - look_at)[:2]) < self.LOOK_TOL and np.allclose(rel, self.rel, atol=self.REL_TOL):
+            return
+        camera.position = centre + self.rel  # moves look-at along, onto the centre
+        camera.look_at = centre
+        self.placed_at = time.time()
 
 
 @dataclass
