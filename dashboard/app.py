@@ -655,10 +655,17 @@ class ReplayControls:
             self.time = gui.add_slider("Recording time", min=0.0, max=end, step=REPLAY_STEP_S, initial_value=0.0,
                                        hint="wall seconds since the first recorded message (a run at --speed K "
                                             "records K simulated seconds a second; Sim time is the world's clock)")
+            # (a time typed into the slider's own box while it plays was rewritten under the
+            # typing, 20 times a second: "200" became a seek to 2.2 s, or to the end; this box
+            # only the user writes)
+            self.seek_to = gui.add_number("Seek to (s)", 0.0, min=0.0, max=end, step=REPLAY_STEP_S,
+                                          hint="a Recording time to go to with Seek")
+            self.seek = gui.add_button("Seek")
             self.speed = gui.add_number("Replay speed", float(replay.speed), min=REPLAY_SPEED_MIN, max=REPLAY_SPEED_MAX,
                                         step=0.05)
         self.play.on_click(lambda _ev: self._toggle())
         self.time.on_update(self._seek)
+        self.seek.on_click(lambda _ev: self._seek_typed())
         self.speed.on_update(self._speed)
 
     def set_links(self, labels: tuple[str, ...]) -> None:
@@ -679,6 +686,10 @@ class ReplayControls:
             return
         with self.dash.lock:
             self.dash.model = self.dash.replay.seek(float(self.time.value))
+
+    def _seek_typed(self) -> None:
+        with self.dash.lock:
+            self.dash.model = self.dash.replay.seek(min(max(float(self.seek_to.value), 0.0), self.time.max))
 
     def _speed(self, ev: viser.GuiEvent) -> None:
         if ev.client is not None and self.speed.value > 0:

@@ -657,6 +657,13 @@ def test_replay_of_a_recording_plays_and_seeks(browser, tmp_path):
         wait_until(lambda: gui_float(tab, "Sim time") > t1 + 1.5, 30.0, "1.5 s more of the replay")
         e2 = gui_float(tab, "E(t)")
         assert e2 < e1, f"E(t) did not fall in the replay: {e1} at {t1} s, then {e2}"
+        # a time typed while it plays: the slider's own box is rewritten 20 times a second (a
+        # review's "200" became a seek to 2.2 s), Seek to is not
+        t2 = gui_float(tab, "Sim time")
+        gui_input(tab, "Seek to (s)").fill("0.5")
+        click(tab, "Seek")
+        wait_until(lambda: gui_float(tab, "Sim time") < t2 - 1.0, UI_S, "the typed seek back to 0.5 s")
+        expect(gui_input(tab, "Seek to (s)")).to_have_value("0.5")
     finally:
         if tab is not None:
             tab.close()
