@@ -581,7 +581,8 @@ class LiveControls:
         label = edge_label(a, b)
         what = f"link {label} lossy ({loss * 100:g} %)" if lossy else f"link {label} {'restored' if up else 'dropped'}"
         with self.dash.lock:
-            if not up and (cut := self._cut_off({*self.dropped, label})):
+            # (a link that loses all its samples cuts as a drop does: it was said for a drop only)
+            if (not up or loss >= 1.0) and (cut := self._cut_off({*self.dropped, label})):
                 what += f"; it leaves {cut_off_phrase(cut)}"
             if up and not lossy and (a, b) not in self.links.links:
                 # (sent all the same: the link may be down by a fault of the launcher's, or another dashboard's)

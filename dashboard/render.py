@@ -474,12 +474,13 @@ def markdown_text(text: str) -> str:
     return _MARKDOWN_SPECIALS.sub(r"\\\1", html.escape(text, quote=False))
 
 
-def faults_markdown(scene: Scene) -> str:
+def faults_markdown(scene: Scene, *, replay: bool = False) -> str:
     """The Faults folder: the faults going on and the launcher's last fault events, newest first,
     each at its simulated time, since this dashboard started (a fault event is not kept for a
-    subscriber that comes later)."""
+    subscriber that comes later), or, in a replay, the recording's up to the play head."""
     on = "; ".join(f"{markdown_text(what)} (since {t:.2f} s)" for t, what in scene.faults_on) or "none"
-    lines = [f"**Going on** (of the events since this dashboard started): {on}", ""]
+    of = "the recording's events up to here" if replay else "the events since this dashboard started"
+    lines = [f"**Going on** (of {of}): {on}", ""]
     lines += [f"- t = {t:.2f} s: {markdown_text(text)}" for t, text in scene.faults] or ["No fault event yet."]
     return "\n".join(lines)
 
@@ -623,7 +624,7 @@ class PanelView:
             self.links.content = links_markdown(scene)
         if (scene.faults, scene.faults_on) != self._faults_shown:  # (only when they change: rare)
             self._faults_shown = (scene.faults, scene.faults_on)
-            self.faults.content = faults_markdown(scene)
+            self.faults.content = faults_markdown(scene, replay=replay is not None)
         if now - self._plots_at >= plots_period:
             self._plots_at = now
             self._update_plots(scene)

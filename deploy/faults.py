@@ -42,7 +42,8 @@ import msgspec
 import numpy as np
 
 from agents import wire
-from deploy.scenario import LEADER_LINK_KINDS, LINK_KINDS, LOSSY_KINDS, Scenario, cut_off_phrase, link_state
+from deploy.scenario import (LEADER_LINK_KINDS, LINK_KINDS, LOSSY_KINDS, Scenario, cut_off_phrase, cutting_kind,
+                             link_state)
 
 log = logging.getLogger("formation.faults")
 
@@ -377,7 +378,7 @@ class FaultInjector:
             a.start_t = t
             a.start_wall = time.time()
             detail = {"loss": a.loss} if a.kind in LOSSY_KINDS else {}
-            if a.kind in Scenario.CUT_OFF_KINDS and (cut := self._cut_off()):
+            if cutting_kind(a.kind, a.loss) in Scenario.CUT_OFF_KINDS and (cut := self._cut_off()):
                 detail["cut_off"] = cut  # (`formation fault` says so; the plan's were warned of before the run)
                 log.warning("fault %d (%s) leaves %s", a.index, a.kind, cut_off_phrase(cut))
             self._event(a, "start", t, detail or None)
@@ -400,7 +401,8 @@ class FaultInjector:
     def _cut_off(self) -> list[int]:
         """The running followers the faults going on leave with no path to the leader. Called
         under self.lock."""
-        return self.launcher.sc.cut_off_by([(a.kind, a.robot, a.peer) for a in self.actions if a.started and not a.ended])
+        return self.launcher.sc.cut_off_by([(cutting_kind(a.kind, a.loss), a.robot, a.peer) for a in self.actions
+                                            if a.started and not a.ended])
 
     def _end_action(self, a: Action) -> None:
         with self.lock:  # (a timed kill ends by a restart: as for the starts)

@@ -230,6 +230,15 @@ class ScenarioSpec(_Spec):
     deploy: DeploySpec = DeploySpec()
 
 
+def cutting_kind(kind: str, loss: float | None) -> str:
+    """The kind a fault counts as when the links it takes away are weighed (Scenario.cut_off_by):
+    a lossy link that loses every sample as the drop it is (a drop was said to cut followers off,
+    a link lossy at 1 not)."""
+    if kind in LOSSY_KINDS and loss is not None and loss >= 1.0:
+        return "drop_link" if kind == "lossy_link" else "drop_leader_link"
+    return kind
+
+
 def _ids(ids: list[int], most: int = 8) -> str:
     """``id 3`` or ``ids 3, 5`` (the first ``most``, then how many more)."""
     shown = ", ".join(map(str, ids[:most])) + (f" and {len(ids) - most} more" if len(ids) > most else "")
@@ -799,12 +808,13 @@ class Scenario:
             return math.inf
 
         out = []
+        kinds = [cutting_kind(f.kind, f.loss) for f in faults]
         for k, f in enumerate(faults):
-            if f.kind not in self.CUT_OFF_KINDS or k in not_run:
+            if kinds[k] not in self.CUT_OFF_KINDS or k in not_run:
                 continue
             on = [j for j, g in enumerate(faults)
-                  if g.kind in self.CUT_OFF_KINDS and j not in not_run and g.at <= f.at < end(j)]
-            cut = self.cut_off_by([(faults[j].kind, *(faults[j].link or (faults[j].robot, None))) for j in on])
+                  if kinds[j] in self.CUT_OFF_KINDS and j not in not_run and g.at <= f.at < end(j)]
+            cut = self.cut_off_by([(kinds[j], *(faults[j].link or (faults[j].robot, None))) for j in on])
             if not cut:
                 continue
             others = [j for j in on if j != k]

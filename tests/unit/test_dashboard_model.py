@@ -602,6 +602,7 @@ def test_a_new_tab_gets_the_framing_camera_even_if_it_first_reports_vipers_defau
     from dashboard import app
 
     monkeypatch.setattr(app, "PLACE_HOLD_S", 0.0)
+    monkeypatch.setattr(app.CameraFollow, "USER_HOLD_S", 0.0)  # (the hold during a gesture: test_camera_follow.py)
     dash = app.Dashboard(port=0, scenario=avoidance_sc)
     try:
         dash.model.on_frame(initial_frame(avoidance_sc), 0.0)
@@ -761,6 +762,14 @@ def test_a_reset_names_the_links_dropped_from_the_panel_even_while_paused(format
     assert controls.action.value.startswith("link 2-3 dropped; it leaves follower 3 with no path")
     controls._link(True)
     assert controls._cut_off({"0-1"}) == [1, 2, 3] and controls._cut_off({"1-99", "0-7"}) == []
+    # a link that loses every sample cuts as a drop does (a review: said for a drop only)
+    controls.loss.value = 1.0
+    controls._link(True, lossy=True)
+    assert controls.action.value.startswith("link 2-3 lossy (100 %); it leaves follower 3 with no path")
+    controls.loss.value = 0.5
+    controls._link(True, lossy=True)
+    assert controls.action.value == "link 2-3 lossy (50 %)"
+    controls._link(True)
     controls.link.value = "1-2"
     # dropped from the panel, restored elsewhere (formation fault): the running fleet's
     # telemetry says so, and the panel forgets it once the drop had time to show
@@ -1416,6 +1425,8 @@ def test_the_launchers_fault_events_are_listed_with_the_faults_going_on():
     model = SceneModel()
     going = "**Going on** (of the events since this dashboard started): "
     assert faults_markdown(model.scene(0.0)) == going + "none\n\nNo fault event yet."
+    assert faults_markdown(model.scene(0.0), replay=True).startswith(  # (a replay's are the recording's)
+        "**Going on** (of the recording's events up to here): none")
     model.feed(_fault_event(1, 15.0, 0, "drop_link", "start", 2, 3, '{"cut_off": [3]}'), 0.0)
     model.feed(_fault_event(2, 20.0, 1, "lossy_leader_link", "start", 1, -1, '{"loss": 0.3}'), 0.0)
     model.feed(_fault_event(3, 22.0, -1, "kill", "refused", 9, -1, '{"reason": "follower 9 is not in 1..3"}'), 0.0)

@@ -817,6 +817,11 @@ def test_a_fault_that_cuts_followers_off_the_leader_says_so_when_it_starts(chain
     request("restore_link", 2, 3)
     blind = request("blind", 2)  # not a kind that takes a link away
     assert blind.phase == "start" and detail_of(blind) == {}
+    # a link that loses every sample cuts as a drop does (with kill 1 going on: 2 and 3 cut off)
+    whole = request("lossy_link", 2, 3, loss=1.0)
+    assert whole.phase == "start" and detail_of(whole) == {"loss": 1.0, "cut_off": [2, 3]}
+    leader = request("lossy_leader_link", 1, loss=1.0)  # (the faults going on still leave 2 and 3 cut off)
+    assert detail_of(leader) == {"loss": 1.0, "cut_off": [2, 3]}
 
     print_answer(drop, "drop_link 2-3")
     assert capsys.readouterr().out == ("started drop_link 2-3 (fault 1, t = 1.00 s); it leaves follower 3 with no "

@@ -475,6 +475,12 @@ def test_a_plan_that_cuts_followers_off_the_leader_gets_a_warning():
     assert "[1, 3]" in triangle
     dropped = triangle + '\n[[faults]]\nat = 9.0\nkind = "drop_link"\nlink = [2, 3]\nduration = 2.0\n'
     assert parse_scenario(dropped, "plan.toml").plan_cut_off_warnings() == []
+    # a link that loses every sample cuts as a drop does; one that loses some does not
+    lossy = BASE + ('\n[[faults]]\nat = 9.0\nkind = "lossy_link"\nlink = [2, 3]\nduration = 2.0\nloss = 1.0\n'
+                    '\n[[faults]]\nat = 20.0\nkind = "lossy_link"\nlink = [2, 3]\nduration = 2.0\nloss = 0.9\n')
+    assert parse_scenario(lossy, "plan.toml").plan_cut_off_warnings() == [
+        "plan.toml: $.faults[0] (lossy_link at 9 s for 2 s) leaves follower 3 with no path to the leader: its "
+        "observer dead-reckons the leader meanwhile (Assumption 1 does not hold)"]
 
 
 def test_faults_after_the_end_of_a_run_get_a_warning():
