@@ -431,14 +431,17 @@ def fmt(value: float, spec: str, unit: str = "") -> str:
 def followers_markdown(scene: Scene) -> str:
     """The per-follower table (leader path, distance to its formation slot, observer error,
     gains, loop latency, marked late beyond a frame period, watchdog)."""
-    lines = ["| id | up | leader | to slot m | observer error | APF gain ς (min-max) | latency ms | watchdog |",
+    # short headers, said in full under the table: the long ones wrapped over five lines, and
+    # watchdog ran past the panel's edge, in a 1280-wide window (a browser review)
+    lines = ["| id | up | leader | slot m | obs. err | ς | ms | watchdog |",
              "|---|---|---|---|---|---|---|---|"]
     p = scene.panel
     # a command that comes more than a frame after its frame is late: the world applied the one
     # before (or stopped the robot) over that frame's step (a paused world's rate says nothing)
     period_ms = 1000.0 / p.frame_rate if p.frame_rate > 0 and not p.paused else math.inf
     for row in scene.rows or ():
-        gains = "-" if not math.isfinite(row.gain_min) else f"{row.gain_min:.2f}-{row.gain_max:.2f}"
+        # (a non-breaking hyphen: "0.10-1.00" wrapped at its hyphen)
+        gains = "-" if not math.isfinite(row.gain_min) else f"{row.gain_min:.2f}\u2011{row.gain_max:.2f}"
         latency = fmt(row.latency_ms, '.1f')
         if row.latency_ms > period_ms:
             latency = f"**{latency} (late)**"
@@ -448,6 +451,8 @@ def followers_markdown(scene: Scene) -> str:
                      f"{latency} | {row.watchdog} |")
     if not scene.rows:
         lines.append("| - | - | - | - | - | - | - | - |")
+    lines += ["", "*slot m*: distance to its formation slot p_L + Ξ_i; *obs. err*: its observer's error; *ς*: its "
+              "APF gains, smallest and largest; *ms*: frame-to-command latency"]
     return "\n".join(lines)
 
 

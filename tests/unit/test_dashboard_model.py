@@ -349,13 +349,13 @@ def test_while_the_router_is_lost_who_is_online_is_unknown_not_offline():
     sc = model.scene(1000.1)
     assert online_label(sc.panel) == "unknown: router lost (last seen 3 of 3)"
     assert world_label(sc.panel) == "router lost: no news of the world"
-    assert [line.split(" | ")[1] for line in followers_markdown(sc).splitlines()[2:]] == ["?", "?"]
+    assert [line.split(" | ")[1] for line in followers_markdown(sc).splitlines()[2:] if line.startswith("|")] == ["?", "?"]
     assert all(b.online for b in sc.bodies)
     model.presence_lost = False
     model.set_alive({"0", "1"})
     sc = model.scene(1000.1)
     assert online_label(sc.panel) == "2 of 3" and world_label(sc.panel) == "running"
-    assert [line.split(" | ")[1] for line in followers_markdown(sc).splitlines()[2:]] == ["yes", "no"]
+    assert [line.split(" | ")[1] for line in followers_markdown(sc).splitlines()[2:] if line.startswith("|")] == ["yes", "no"]
 
 
 # -- streams: only the latest sample --------------------------------------------------------------
@@ -1262,7 +1262,8 @@ def test_a_follower_cut_off_from_the_leader_is_shown_so():
     assert {b.id: b.cut_off for b in scene.bodies} == {0: False, 1: False, 2: False, 3: True}
     table = followers_markdown(scene).splitlines()
     assert table[0].startswith("| id | up | leader |")
-    assert [line.split(" | ")[2] for line in table[2:]] == ["reached", "-", "**cut off**"]
+    assert [line.split(" | ")[2] for line in table[2:] if line.startswith("|")] == ["reached", "-", "**cut off**"]
+    assert table[-1].startswith("*slot m*: distance to its formation slot")  # (the short headers said in full)
     assert leader_path_label(SceneModel().scene(0.0).panel) == "-"
 
 
@@ -1381,7 +1382,7 @@ def test_a_command_later_than_a_frame_period_is_marked_late():
     model.on_telemetry(telemetry(2, latency=35.0), 2.0)
     scene = model.scene(2.0)
     assert 45 < scene.panel.frame_rate < 55
-    cells = [line.split(" | ")[6] for line in followers_markdown(scene).splitlines()[2:]]
+    cells = [line.split(" | ")[6] for line in followers_markdown(scene).splitlines()[2:] if line.startswith("|")]
     assert cells == ["5.0", "**35.0 (late)**"]
 
 
@@ -1408,7 +1409,7 @@ def test_each_followers_distance_to_its_slot_is_in_its_row():
     model.on_frame(frame(0, 0.0, {0: (1.0, 1.0, 0), 1: (0.0, 1.0, 0), 2: (-1.0, 5.0, 0)}), 0.0)
     rows = model.scene(0.0).rows
     assert [r.to_slot for r in rows] == [0.0, 4.0]
-    assert [line.split(" | ")[3] for line in followers_markdown(model.scene(0.0)).splitlines()[2:]] == ["0.00", "4.00"]
+    assert [line.split(" | ")[3] for line in followers_markdown(model.scene(0.0)).splitlines()[2:] if line.startswith("|")] == ["0.00", "4.00"]
 
 
 def _fault_event(seq, stamp, fault, kind, phase, robot=-1, peer=-1, detail=""):
