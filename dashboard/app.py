@@ -497,6 +497,11 @@ class LiveControls:
         when the states shown are the last reported."""
         return {edge_label(a, b) for (a, b), (up, _loss) in self.links.links.items() if not up}
 
+    @property
+    def cutting(self) -> set[str]:
+        """The links this panel took away: dropped, or lossy at 1 (they lose every sample)."""
+        return {edge_label(a, b) for (a, b), (up, loss) in self.links.links.items() if not up or loss >= 1.0}
+
     def set_links(self, labels: tuple[str, ...]) -> None:
         self.link.options = labels or ("-",)
 
@@ -582,7 +587,7 @@ class LiveControls:
         what = f"link {label} lossy ({loss * 100:g} %)" if lossy else f"link {label} {'restored' if up else 'dropped'}"
         with self.dash.lock:
             # (a link that loses all its samples cuts as a drop does: it was said for a drop only)
-            if (not up or loss >= 1.0) and (cut := self._cut_off({*self.dropped, label})):
+            if (not up or loss >= 1.0) and (cut := self._cut_off({*self.cutting, label})):
                 what += f"; it leaves {cut_off_phrase(cut)}"
             if up and not lossy and (a, b) not in self.links.links:
                 # (sent all the same: the link may be down by a fault of the launcher's, or another dashboard's)
@@ -725,6 +730,7 @@ class CameraFollow:
 
     USER_HOLD_S = 0.4
     FIT_GRACE_S = 0.5
+    ECHO_S = 1.0  # s: a report with the offset of a placement this recent may be its echo
     REL_TOL = 1e-3  # m: a report this close to the kept offset is an echo of ours
     LOOK_TOL = 0.005  # m
 
@@ -734,14 +740,20 @@ class CameraFollow:
         self.placed_at = -math.inf if fitted_at is None else fitted_at  # time.time() of our last placement
         self.user_at = -math.inf  # when the tab last reported a camera of the user's
         self.ignore_until = -math.inf if fitted_at is None else fitted_at + self.FIT_GRACE_S
+        # the offsets of our recent placements and when: a report of one of them is its echo (the
+        # tab applies a placement sent before a wheel turn it reported, and reports that: taken
+        # as the user's, it undid the turn)
+        self.sent: list[tuple[np.ndarray, float]] = [] if fitted_at is None else [(self.rel, fitted_at)]
 
     def step(self, camera, centre, now: float) -> None:
         """One update: take what the tab reported, then place its camera at ``centre`` (x, y, 0)
         unless the user is steering it or it is there already."""
         look_at = np.asarray(camera.look_at, dtype=np.float64)
         rel = np.asarray(camera.position, dtype=np.float64) - look_at
+        self.sent = [(r, at) for r, at in self.sent if now - at <= self.ECHO_S]
         if (camera.update_timestamp > self.placed_at and now >= self.ignore_until and np.all(np.isfinite(rel))
-                and np.linalg.norm(rel) >= 0.1 and not np.allclose(rel, self.rel, atol=self.REL_TOL)):
+                and np.linalg.norm(rel) >= 0.1 and not np.allclose(rel, self.rel, atol=self.REL_TOL)
+                and not any(np.allclose(rel, r, atol=self.REL_TOL) for r, _ in self.sent)):
             self.rel = rel  # the user zoomed or orbited
             self.user_at = now
         if now - self.user_at < self.USER_HOLD_S:
@@ -751,6 +763,10 @@ class CameraFollow:
         camera.position = centre + self.rel  # moves look-at along, onto the centre
         camera.look_at = centre
         self.placed_at = time.time()
+        if not self.sent or not np.allclose(self.sent[-1][0], self.rel, atol=self.REL_TOL):
+            self.sent.append((self.rel.copy(), now))
+        else:
+            self.sent[-1] = (self.sent[-1][0], now)
 
 
 @dataclass

@@ -734,7 +734,7 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
             for s in tel.values():
                 grew = counter_growth(s.rejected)
                 stamp = s.column("stamp")
-                if (at := first(s, grew > 0, rec.start)) is not None:
+                if (at := first(s, grew > 0, rec.start)) is not None and at <= until:  # (as the total counts)
                     times.append(at)
                 total += int(grew[(stamp >= rec.start - 1e-9) & (stamp <= until)].sum())
             detect = min(times) if times else None

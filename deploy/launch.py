@@ -879,7 +879,9 @@ class Launcher:
             note = "router restarting (a fault)" if self.injector.going_on("restart_router") else ""
             if tty and now - last_line > 0.2:
                 last_line = now
-                sys.stdout.write("\r" + self.status.line(n_robots, note))
+                # (erase to the end of the line: a shorter line left the tail of the last, as the
+                # router note's when its fault ended)
+                sys.stdout.write("\r" + self.status.line(n_robots, note) + "\x1b[K")
                 sys.stdout.flush()
                 self._status_drawn = True
             elif not tty and now - last_line > 5.0:

@@ -1024,9 +1024,15 @@ def _field_hint(path: str, unknown: str) -> str:
         return ""
     if close := difflib.get_close_matches(unknown, names, n=1, cutoff=0.6):
         return f" (did you mean `{close[0]}`?)"
-    # a field of another table, written in the wrong one (`alpha` under [leader], `r` at the top)
-    tables = [table for table in _SECTIONS if table != path.removeprefix("$.")
-              and unknown in {f.name for f in msgspec.structs.fields(_type_at(f"$.{table}"))}]
+    # a field of another table, written in the wrong one (`alpha` under [leader], `r` at the top);
+    # only for a table of the top level or the top itself (a follower's `v` is no leader's), and a
+    # top-level field first (`name` written below a table's header, as TOML reads it)
+    section = path.removeprefix("$.")
+    if path != "$" and "." not in section and "[" not in section and unknown in _TOP_FIELDS:
+        return " (it is a top-level field: write it above the first [table])"
+    tables = [] if path != "$" and ("." in section or "[" in section) else [
+        table for table in _SECTIONS if table != section
+        and unknown in {f.name for f in msgspec.structs.fields(_type_at(f"$.{table}"))}]
     if tables:
         where = " and ".join(f"[{table}]" for table in tables)
         meant = " or ".join(f"`{table}.{unknown}`" for table in tables)
@@ -1034,8 +1040,10 @@ def _field_hint(path: str, unknown: str) -> str:
     return f" (it takes {', '.join(names)})"
 
 
-# the top-level tables of a scenario whose fields the hint above looks through
+# the top-level tables of a scenario whose fields the hint above looks through, and its
+# top-level fields that are no table
 _SECTIONS = ("leader", "graph", "observer", "apf", "controller", "mocap", "randomize", "arena", "deploy")
+_TOP_FIELDS = ("name", "description", "duration_s", "fleet")
 
 
 MAX_FILE_BYTES = 1 << 20  # a scenario is a few kB; more is not a scenario

@@ -90,3 +90,21 @@ def test_a_fit_is_not_undone_by_reports_of_the_camera_before_it():
     follow.step(cam, np.array([0.2, 0.0, 0.0]), t0 + CameraFollow.FIT_GRACE_S + 0.1)
     follow.step(cam, np.array([0.3, 0.0, 0.0]), t0 + CameraFollow.FIT_GRACE_S + 0.2 + CameraFollow.USER_HOLD_S)
     assert np.allclose(cam.position - cam.look_at, fit * 0.8)
+
+
+def test_the_echo_of_a_placement_sent_before_a_wheel_turn_does_not_undo_it():
+    """(From a review) a placement at offset B was on its way when the user turned the wheel to
+    C; the report of C was taken, then the tab applied the placement and reported B, which,
+    differing from C, was taken as the user's too: the turn was lost."""
+    b = np.array([-3.0, 0.0, 4.0])
+    cam = _Camera(b, [0.0, 0.0, 0.0])
+    follow = CameraFollow(b)
+    t0 = time.time()
+    follow.step(cam, np.array([0.1, 0.0, 0.0]), t0)  # placement at B, on its way to the tab
+    c = b * 0.7
+    cam.report(np.array([0.05, 0.0, 0.0]) + c, [0.05, 0.0, 0.0])  # the wheel turn, reported first
+    follow.step(cam, np.array([0.15, 0.0, 0.0]), t0 + 0.05)
+    cam.report(np.array([0.1, 0.0, 0.0]) + b, [0.1, 0.0, 0.0])  # then the tab applies our placement
+    follow.step(cam, np.array([0.2, 0.0, 0.0]), t0 + 0.1)
+    follow.step(cam, np.array([0.3, 0.0, 0.0]), t0 + 0.1 + CameraFollow.USER_HOLD_S)
+    assert np.allclose(cam.position - cam.look_at, c) and np.allclose(cam.look_at, [0.3, 0.0, 0.0])

@@ -770,6 +770,15 @@ def test_a_reset_names_the_links_dropped_from_the_panel_even_while_paused(format
     controls._link(True, lossy=True)
     assert controls.action.value == "link 2-3 lossy (50 %)"
     controls._link(True)
+    controls.loss.value = 1.0  # the leader link lossy at 1 from the panel, then 2-3 dropped: both weighed
+    controls.link.value = "0-1"
+    controls._link(True, lossy=True)
+    controls.link.value = "2-3"
+    controls._link(False)
+    assert controls.action.value.startswith("link 2-3 dropped; it leaves followers 1, 2, 3 with no path")
+    controls._link(True)
+    controls.link.value = "0-1"
+    controls._link(True)
     controls.link.value = "1-2"
     # dropped from the panel, restored elsewhere (formation fault): the running fleet's
     # telemetry says so, and the panel forgets it once the drop had time to show

@@ -36,6 +36,13 @@ BAD = {
                                  r"did you mean `controller\.alpha`\?\)$"),
     "table-field-at-the-top": ("r = 0.2\n" + BASE, r"\$: Object contains unknown field `r` \(it is a field of \[apf\]: "
                                                    r"did you mean `apf\.r`\?\)$"),
+    # (not another table's field for a top-level one written below a header, nor for an entry of a list)
+    "top-field-below-a-header": (BASE.replace("[leader]\n", '[leader]\nname = "demo"\n', 1),
+                                 r"\$\.leader: Object contains unknown field `name` \(it is a top-level field: write it "
+                                 r"above the first \[table\]\)$"),
+    "leader-field-in-a-follower": (BASE.replace("xi = [-1.5, 0.75]", "xi = [-1.5, 0.75]\nv = 1", 1),
+                                   r"\$\.followers\[1\]: Object contains unknown field `v` \(it takes id, pose, xi, "
+                                   r"estimate\)$"),
     "unlike-any-field": (BASE.replace("rate_hz = 100.0", "rate_hz = 100.0\nzzz = 3"),
                          r"\$\.mocap: Object contains unknown field `zzz` \(it takes rate_hz, noise_xy_m, "
                          r"noise_theta_rad, latency_frames, dropout, seed\)$"),
