@@ -733,6 +733,13 @@ class CameraFollow:
     ECHO_S = 1.0  # s: a report with the offset of a placement this recent may be its echo
     REL_TOL = 1e-3  # m: a report this close to the kept offset is an echo of ours
     LOOK_TOL = 0.005  # m
+    # The fleet's centre may drift this fraction of the camera's distance from the middle of the
+    # view before the camera is placed again. Each placement is an absolute camera pose that the tab
+    # applies some 100 ms later, undoing a wheel turn made meanwhile; placed every update (the
+    # fleet moves a few mm a frame), that was most of them: 2 of 10 wheel turns kept (distance
+    # 4.79 -> 3.90 m), 8 of 10 with 3 % (-> 1.90 m; 10 turns make 1.72 m), headless chromium on
+    # paper-avoidance, measured with the offset this class keeps.
+    SLACK = 0.03
 
     def __init__(self, rel, *, fitted_at: float | None = None) -> None:
         rel = np.asarray(rel, dtype=np.float64)
@@ -758,7 +765,8 @@ class CameraFollow:
             self.user_at = now
         if now - self.user_at < self.USER_HOLD_S:
             return
-        if np.hypot(*(centre - look_at)[:2]) < self.LOOK_TOL and np.allclose(rel, self.rel, atol=self.REL_TOL):
+        slack = max(self.LOOK_TOL, self.SLACK * float(np.linalg.norm(self.rel)))
+        if np.hypot(*(centre - look_at)[:2]) < slack and np.allclose(rel, self.rel, atol=self.REL_TOL):
             return
         camera.position = centre + self.rel  # moves look-at along, onto the centre
         camera.look_at = centre

@@ -10,7 +10,15 @@ import time
 
 import numpy as np
 
+import pytest
+
 from dashboard.app import CameraFollow
+
+
+@pytest.fixture(autouse=True)
+def _every_move(monkeypatch):
+    """These tests move the fleet by centimetres: placed on every move (the slack has its test)."""
+    monkeypatch.setattr(CameraFollow, "SLACK", 0.0)
 
 
 class _Camera:
@@ -108,3 +116,17 @@ def test_the_echo_of_a_placement_sent_before_a_wheel_turn_does_not_undo_it():
     follow.step(cam, np.array([0.2, 0.0, 0.0]), t0 + 0.1)
     follow.step(cam, np.array([0.3, 0.0, 0.0]), t0 + 0.1 + CameraFollow.USER_HOLD_S)
     assert np.allclose(cam.position - cam.look_at, c) and np.allclose(cam.look_at, [0.3, 0.0, 0.0])
+
+
+def test_the_camera_is_placed_again_once_the_fleet_drifts_a_few_percent_of_its_distance(monkeypatch):
+    """Each placement undoes a wheel turn the tab has not reported yet, so the camera lets the
+    fleet drift SLACK of its distance before it follows (placed each update, 2 of 10 turns kept)."""
+    monkeypatch.setattr(CameraFollow, "SLACK", 0.03)
+    rel = np.array([-3.0, 0.0, 4.0])  # 5 m: the camera follows once the centre is 0.15 m off
+    cam = _Camera(rel, [0.0, 0.0, 0.0])
+    follow = CameraFollow(rel)
+    t0 = time.time()
+    follow.step(cam, np.array([0.1, 0.0, 0.0]), t0)
+    assert cam.placed == 0
+    follow.step(cam, np.array([0.16, 0.0, 0.0]), t0 + 0.05)
+    assert cam.placed == 1 and np.allclose(cam.look_at, [0.16, 0.0, 0.0])

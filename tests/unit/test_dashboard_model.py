@@ -645,6 +645,7 @@ def test_placement_ends_when_the_tab_echoes_it_though_the_fleet_moved_on(avoidan
     from dashboard import app
 
     monkeypatch.setattr(app, "PLACE_HOLD_S", 0.0)
+    monkeypatch.setattr(app.CameraFollow, "SLACK", 0.0)  # (it follows a 5 cm move here; the slack: test_camera_follow.py)
     dash = app.Dashboard(port=0, scenario=avoidance_sc)
     try:
         scene = _moved_scene(dash, avoidance_sc, 0.0, 0)
