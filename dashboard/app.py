@@ -737,7 +737,7 @@ class CameraFollow:
     # view before the camera is placed again. Each placement is an absolute camera pose that the tab
     # applies some 100 ms later, undoing a wheel turn made meanwhile; placed every update (the
     # fleet moves a few mm a frame), that was most of them: 2 of 10 wheel turns kept (distance
-    # 4.79 -> 3.90 m), 8 of 10 with 3 % (-> 1.90 m; 10 turns make 1.72 m), headless chromium on
+    # 4.79 -> 3.90 m), 9 of 10 with 3 % (-> 1.90 m; 10 turns make 1.72 m), headless chromium on
     # paper-avoidance, measured with the offset this class keeps.
     SLACK = 0.03
 
