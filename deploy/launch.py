@@ -261,7 +261,7 @@ class Launcher:
         # world holds there; without a world the launcher looks at that frame before it ends): a
         # fault requested for later is refused
         self.last_frame_t = None if args.duration is None else (
-            last_frame_time(args.duration, 1.0 / (args.rate or scenario.spec.mocap.rate_hz)) if world else args.duration)
+            last_frame_time(args.duration, frame_period(args, scenario)) if world else args.duration)
         self.last_frame_met = bool(getattr(args, "lockstep", False)) or not world
         self._router_plan: list | None = None
         self.router_times: dict[str, float] = {}
@@ -852,6 +852,11 @@ class Launcher:
                   f"fault plan and the leader's reference count on the frames' stamps, which a bridge starts at 0 "
                   f"when the robots start", file=sys.stderr, flush=True)
 
+    def _status_line(self, n_robots: int) -> str:
+        # (robots alive 0/4 and no word why: a status line fell in a router restart)
+        return self.status.line(n_robots, "router restarting (a fault)" if self.injector.going_on("restart_router")
+                                else "")
+
     def _supervise_loop(self, tty: bool) -> int:
         last_line = 0.0
         n_robots = self.sc.n_followers + 1
@@ -875,18 +880,16 @@ class Launcher:
                 return 1
             self._announce_dashboard(tty)
             now = time.monotonic()
-            # (robots alive 0/4 and no word why: a status line fell in a router restart)
-            note = "router restarting (a fault)" if self.injector.going_on("restart_router") else ""
             if tty and now - last_line > 0.2:
                 last_line = now
                 # (erase to the end of the line: a shorter line left the tail of the last, as the
                 # router note's when its fault ended)
-                sys.stdout.write("\r" + self.status.line(n_robots, note) + "\x1b[K")
+                sys.stdout.write("\r" + self._status_line(n_robots) + "\x1b[K")
                 sys.stdout.flush()
                 self._status_drawn = True
             elif not tty and now - last_line > 5.0:
                 last_line = now
-                print(self.status.line(n_robots, note), flush=True)
+                print(self._status_line(n_robots), flush=True)
         return 0
 
 
@@ -938,9 +941,9 @@ def main(args: argparse.Namespace) -> int:
     if last_port > 65535:
         raise FormationError(f"--port {args.port}: {len(scenario.spec.deploy.hosts)} routers need ports up to {last_port}")
     if args.duration is not None:  # at least one frame, and the leader's reference fine over it all
-        scenario.check_run(args.duration, 1.0 / (args.rate or scenario.spec.mocap.rate_hz))
+        scenario.check_run(args.duration, frame_period(args, scenario))
     else:  # until Ctrl-C: the reference at the ticks of the file's duration (later ones: the leader's own check)
-        scenario.check_ticks(scenario.spec.duration_s, 1.0 / (args.rate or scenario.spec.mocap.rate_hz))
+        scenario.check_ticks(scenario.spec.duration_s, frame_period(args, scenario))
     if args.record is not None:
         check_new_recording(args.record, f"--record {args.record}")
     if args.headless and (given := [o for o, v in (("--host", args.host), ("--dashboard-port", args.dashboard_port))
@@ -956,7 +959,7 @@ def main(args: argparse.Namespace) -> int:
 
         if (reason := netns_available()) is not None:
             raise FormationError(f"--netns: {reason}")
-    dt = 1.0 / (args.rate or scenario.spec.mocap.rate_hz)
+    dt = frame_period(args, scenario)
     for line in scenario.start_warnings(dt=dt, duration=args.duration):
         print(f"formation run: warning: {line}", file=sys.stderr)
     if args.duration is not None and (late := late_faults(scenario, args.duration, dt, args.lockstep)):
@@ -968,6 +971,11 @@ def main(args: argparse.Namespace) -> int:
     for line in scenario.plan_cut_off_warnings(not_run=not_run):  # (of the faults the run meets)
         print(f"formation run: warning: {line}", file=sys.stderr)
     return launcher.run()
+
+
+def frame_period(args: argparse.Namespace, scenario) -> float:
+    """The world's frame period of a run: ``--rate``'s, else the scenario's."""
+    return 1.0 / (args.rate or scenario.spec.mocap.rate_hz)
 
 
 def late_fault_indices(scenario, duration: float, dt: float, lockstep: bool) -> list[int]:

@@ -6,6 +6,7 @@ path (``$.followers[2].xi``) and what was wrong; the CLI prints it and exits wit
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 import tomllib
@@ -1028,10 +1029,11 @@ def _field_hint(path: str, unknown: str) -> str:
     # only for a table of the top level or the top itself (a follower's `v` is no leader's), and a
     # top-level field first (`name` written below a table's header, as TOML reads it)
     section = path.removeprefix("$.")
-    if path != "$" and "." not in section and "[" not in section and unknown in _TOP_FIELDS:
+    sections, top_fields = _top_level()
+    if path != "$" and "." not in section and "[" not in section and unknown in top_fields:
         return " (it is a top-level field: write it above the first [table])"
     tables = [] if path != "$" and ("." in section or "[" in section) else [
-        table for table in _SECTIONS if table != section
+        table for table in sections if table != section
         and unknown in {f.name for f in msgspec.structs.fields(_type_at(f"$.{table}"))}]
     if tables:
         where = " and ".join(f"[{table}]" for table in tables)
@@ -1040,10 +1042,17 @@ def _field_hint(path: str, unknown: str) -> str:
     return f" (it takes {', '.join(names)})"
 
 
-# the top-level tables of a scenario whose fields the hint above looks through, and its
-# top-level fields that are no table
-_SECTIONS = ("leader", "graph", "observer", "apf", "controller", "mocap", "randomize", "arena", "deploy")
-_TOP_FIELDS = ("name", "description", "duration_s", "fleet")
+@functools.cache
+def _top_level() -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(the tables, the plain fields) of a scenario's top level, from ScenarioSpec (an array of
+    tables, as [[followers]], is neither): what the hint above looks through."""
+    tables, plain = [], []
+    for f in msgspec.structs.fields(ScenarioSpec):
+        if typing.get_origin(f.type) is list:
+            continue
+        tp = _type_at(f"$.{f.name}")
+        (tables if isinstance(tp, type) and issubclass(tp, msgspec.Struct) else plain).append(f.name)
+    return tuple(tables), tuple(plain)
 
 
 MAX_FILE_BYTES = 1 << 20  # a scenario is a few kB; more is not a scenario
