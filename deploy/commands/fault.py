@@ -176,11 +176,10 @@ def wait_answer(answers: queue.Queue, timeout: float) -> list:
     return got
 
 
-def print_answer(answer, what: str, at: float = -1.0) -> int:
+def print_answer(events: list, what: str, at: float = -1.0) -> int:
     """Print the launcher's answer to the request ``what`` (started at simulated time ``at``, or
-    at once: < 0) as `formation fault` says it; its exit code (1: refused). ``answer`` is the
-    event, or the list of them :func:`wait_answer` got (several: the ends of an undo)."""
-    events = answer if isinstance(answer, list) else [answer]
+    at once: < 0) as `formation fault` says it; its exit code (1: refused). ``events``: what
+    :func:`wait_answer` got (one event, or the ends of an undo)."""
     ev = events[0]
     if ev.phase == "refused":
         reason = detail_of(ev).get("reason", "?")

@@ -823,7 +823,7 @@ def test_a_fault_that_cuts_followers_off_the_leader_says_so_when_it_starts(chain
     leader = request("lossy_leader_link", 1, loss=1.0)  # (the faults going on still leave 2 and 3 cut off)
     assert detail_of(leader) == {"loss": 1.0, "cut_off": [2, 3]}
 
-    print_answer(drop, "drop_link 2-3")
+    print_answer([drop], "drop_link 2-3")
     assert capsys.readouterr().out == ("started drop_link 2-3 (fault 1, t = 1.00 s); it leaves follower 3 with no "
                                        "path to the leader: its observer dead-reckons the leader meanwhile "
                                        "(Assumption 1 does not hold)\n")
