@@ -49,6 +49,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import secrets
 import threading
 import time
 from collections import OrderedDict
@@ -212,6 +213,7 @@ class FollowerNode:
         self.fenced = False  # outside the arena at the last tick (said once each time it goes out)
         self._last_zero = 0.0
         self._join_started: float | None = None
+        self.boot = secrets.randbits(63) or 1  # this process's id in its telemetry (wire.Telemetry.boot)
 
     # -- state ------------------------------------------------------------------------------
     def _initial_state(self) -> LawState:
@@ -494,7 +496,7 @@ class FollowerNode:
                 xi_x=float(self.xi[0]), xi_y=float(self.xi[1]), links=self.link_health(t),
                 watchdog="no-pose" if bool(out.stopped) else "geofence" if fenced else "ok",
                 compute_ms=compute_ms, latency_ms=(wall - frame.wall) * 1e3, rejected=self.rejected,
-                gains=self._moved_gains(gain),
+                gains=self._moved_gains(gain), boot=self.boot,
             )
 
         return estimate, command, telemetry
@@ -708,7 +710,8 @@ class FollowerNode:
                 version=wire.PROTOCOL_VERSION, sender=self.id, seq=last_seq, stamp=f.stamp, wall=now, ex=0.0,
                 ey=0.0, x_e=0.0, y_e=0.0, th_e=0.0, grad_x=0.0, grad_y=0.0, gain_min=0.0, gain_max=0.0,
                 xi_x=float(self.xi[0]), xi_y=float(self.xi[1]), links=links,
-                watchdog="no-frames", compute_ms=0.0, latency_ms=0.0, rejected=self.rejected)))
+                watchdog="no-frames", compute_ms=0.0, latency_ms=0.0, rejected=self.rejected,
+                boot=self.boot)))
 
 
 def _extrapolated(msg, t: float) -> tuple[np.ndarray, np.ndarray]:

@@ -148,6 +148,10 @@ LinkState = Literal["fresh", "stale", "dropped", "missing", "lossy"]
 Probability = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 
 
+# a random id (a FaultRequest's, echoed by its answers; a process's, in its telemetry); 0: none
+RequestId = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
+
+
 class LinkHealth(_Msg):
     """State of one incoming link (peer 0 is the leader link) and the age of its last sample (s,
     -1 if none yet)."""
@@ -191,6 +195,10 @@ class Telemetry(_Msg, tag="telemetry"):
     latency_ms: Number  # frame publication to command publication
     rejected: int  # samples dropped by this process's inboxes so far
     gains: Annotated[list[BodyGain], msgspec.Meta(max_length=MAX_BODIES)] = []
+    # the sending process's id, drawn at random when it starts (0: none, telemetry from before
+    # it): a follower started again counts `rejected` from 0, which this tells apart from a
+    # count that stayed (the fault report's garbage detection)
+    boot: RequestId = 0
 
 
 class SetLink(_Msg, tag="set_link"):
@@ -234,7 +242,6 @@ class BodyDropout(_Msg, tag="dropout"):
     duration: Annotated[float, msgspec.Meta(ge=0, le=1e6)]
 
 
-RequestId = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]  # a FaultRequest's id, echoed by its answers (0: none)
 
 FaultKind = Literal["drop_link", "restore_link", "drop_leader_link", "restore_leader_link", "kill", "restart",
                     "blind", "partition", "heal", "restart_router", "garbage", "lossy_link", "lossy_leader_link"]

@@ -600,15 +600,25 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
 GARBAGE_COUNT_AFTER_S = 1.0  # a garbage fault's rejected samples are counted until this long after its end
 
 
-def counter_growth(values: np.ndarray) -> np.ndarray:
+def counter_growth(values: np.ndarray, boots: np.ndarray | None = None) -> np.ndarray:
     """How much a per-process counter (a follower's telemetry ``rejected``) grew at each of its
-    messages since the one before: a value lower than the one before is a process started again,
-    counting from 0, so all of it is growth (the first message's value too)."""
-    values = np.asarray(values, dtype=np.int64)
+    messages since the one before. A message of another process than the one before (its
+    ``boot`` differs, both known) starts counting from 0, so all of its value is growth (the
+    first message's value too); so is a value lower than the one before (a process started
+    again, told by its count alone: telemetry without ``boot``, or a restart the boot ids miss).
+    By the count alone, a restarted process whose first count is at least its predecessor's
+    last would read as having grown by the difference only."""
+    values = np.asarray(values)
+    if values.dtype != object:  # (object: Python ints beyond int64, as a recording may hold)
+        values = values.astype(np.int64, copy=False)
     if not values.size:
         return values
     d = np.diff(values)
-    return np.concatenate((values[:1], np.where(d >= 0, d, values[1:])))
+    restarted = d < 0
+    if boots is not None:
+        boots = np.asarray(boots, dtype=np.int64)
+        restarted |= (boots[1:] != boots[:-1]) & (boots[1:] != 0) & (boots[:-1] != 0)
+    return np.concatenate((values[:1], np.where(restarted, values[1:], d)))
 
 
 def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dict]], telemetry: dict, scenario,
@@ -732,7 +742,7 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
             until = (rec.end if rec.end is not None else math.inf) + GARBAGE_COUNT_AFTER_S
             times, total = [], 0
             for s in tel.values():
-                grew = counter_growth(s.rejected)
+                grew = counter_growth(s.rejected, s.boot)
                 stamp = s.column("stamp")
                 if (at := first(s, grew > 0, rec.start)) is not None and at <= until:  # (as the total counts)
                     times.append(at)

@@ -165,13 +165,15 @@ class FrameStream(Stream):
 class TelemetryStream(Stream):
     """Telemetry: the gains (``gain_min``, ``gain_max``, ``gains`` by body id, ``has_gains`` False
     for telemetry from before Telemetry.gains) and what the fault report reads: the links' states
-    by peer, the watchdog (``no_pose``) and the ``rejected`` count."""
+    by peer, the watchdog (``no_pose``), the ``rejected`` count and the sender's ``boot`` (0 for
+    telemetry from before Telemetry.boot)."""
 
     FLOATS = ("stamp", "gain_min", "gain_max")
 
     def __init__(self) -> None:
         super().__init__()
         self._rejected = _Ints()
+        self._boot = array("q")  # (wire.RequestId: 0 to 2**63 - 1, an int64)
         self._flags = array("b")  # 1: watchdog no-pose, 2: has gains
         self._link_count = array("q")
         self._link_peer = array("q")
@@ -185,6 +187,7 @@ class TelemetryStream(Stream):
         self._seq.append(m["seq"])
         self._floats.extend((m["stamp"], m["gain_min"], m["gain_max"]))
         self._rejected.append(m["rejected"])
+        self._boot.append(m.get("boot", 0))
         gains = m.get("gains")
         self._flags.append((m["watchdog"] == "no-pose") | (2 if "gains" in m else 0))
         links = m["links"]
@@ -201,6 +204,7 @@ class TelemetryStream(Stream):
         super().finish()
 
         self.rejected = self._rejected.numpy()
+        self.boot = _numpy(self._boot, np.int64)
         flags = _numpy(self._flags, np.int8)
         self.no_pose, self.has_gains = (flags & 1).astype(bool), (flags & 2).astype(bool)
         self.link_count, self.link_peer = _numpy(self._link_count, np.int64), _numpy(self._link_peer, np.int64)
@@ -214,6 +218,7 @@ class TelemetryStream(Stream):
     def take(self, rows: np.ndarray) -> None:
         super().take(rows)
         self.rejected, self.no_pose, self.has_gains = self.rejected[rows], self.no_pose[rows], self.has_gains[rows]
+        self.boot = self.boot[rows]
         self.link_count, self.link_start = self.link_count[rows], self.link_start[rows]
         self.gain_count, self.gain_start = self.gain_count[rows], self.gain_start[rows]
 

@@ -1041,6 +1041,54 @@ def test_garbage_after_a_restart_is_detected_and_counted_by_the_counters_growth(
     assert (rows[1]["detect_s"], rows[1]["rejected_total"]) == (pytest.approx(0.1), 10)
 
 
+def test_a_restart_the_count_hides_is_told_by_the_telemetrys_boot_id(chain):
+    """A follower restarted while a garbage fault goes on can count more in its first telemetry
+    than its first process did in its last (here 45 after 40): by the count alone that read as 5
+    samples of garbage, and the fault as undetected by it. Telemetry names its process (boot)."""
+    import numpy as np
+
+    from agents import wire
+    from deploy.faults import counter_growth, fault_report
+    from deploy.record import to_json_obj
+
+    values, boots = np.array([0, 40, 40, 45, 50, 0, 3]), np.array([7, 7, 7, 9, 9, 11, 11])
+    assert counter_growth(values).tolist() == [0, 40, 0, 5, 5, 0, 3]
+    assert counter_growth(values, boots).tolist() == [0, 40, 0, 45, 5, 0, 3]
+    # telemetry without boot ids (0, from before them), or one side of the pair without, by the count alone
+    assert counter_growth(values, np.zeros(7, dtype=np.int64)).tolist() == [0, 40, 0, 5, 5, 0, 3]
+    assert counter_growth(values, np.array([7, 7, 7, 0, 9, 11, 11])).tolist() == [0, 40, 0, 5, 5, 0, 3]
+    # counts beyond int64 (a recording may hold any: mocap_sim.streams keeps them as Python ints)
+    assert counter_growth(np.array([0, 2**64, 3, 2**70], dtype=object), np.array([1, 1, 2, 2])).tolist() == [
+        0, 2**64, 3, 2**70 - 3]
+
+    dt, T, wall0 = 0.01, 1000, 1000.0
+    t = np.arange(T) * dt
+    frames = [{"seq": k, "stamp": k * dt, "wall": wall0 + k * dt, "bodies": []} for k in range(T)]
+    fleet = chain.spec.fleet
+
+    def event(fault, phase, stamp):
+        return (0, to_json_obj(wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=0, stamp=stamp, wall=wall0 + stamp,
+                                               fault=fault, kind="garbage", phase=phase)))
+
+    def tel(i, k, s):  # follower 2: 40 of the first garbage; down 4-5 s; its new process has 45 at once
+        if i != 2:
+            return {"seq": k, "stamp": s, "gain_min": 1.0, "gain_max": 1.0, "rejected": 0, "watchdog": "ok",
+                    "links": [], "boot": 100 + i}
+        first = s < 4.0
+        count = (40 if s >= 1.05 else 0) if first else 45
+        return {"seq": k, "stamp": s, "gain_min": 1.0, "gain_max": 1.0, "rejected": count, "watchdog": "ok",
+                "links": [], "boot": 1 if first else 2}
+
+    topics = {wire.fault_event_key(fleet): [event(0, "start", 1.0), event(0, "end", 1.5),
+                                            event(1, "start", 4.5), event(1, "end", 5.5)]}
+    for i in (1, 2, 3):
+        stamps = [float(s) for s in np.arange(0, 100) * 0.1 if i != 2 or not 4.0 <= s < 5.0]
+        topics[wire.telemetry_key(fleet, i)] = [(int((wall0 + s) * 1e9), tel(i, k, s)) for k, s in enumerate(stamps)]
+    rows = {r["fault"]: r for r in fault_report(topics, chain, np.full(T, 0.005), np.full(T, 1.0), t, frames)}
+    assert (rows[0]["detect_s"], rows[0]["rejected_total"]) == (pytest.approx(0.1), 40)
+    assert (rows[1]["detect_s"], rows[1]["rejected_total"]) == (pytest.approx(0.5), 45)
+
+
 def test_what_goes_on_is_asked_by_kind(chain):
     from deploy.faults import Action, FaultInjector
 

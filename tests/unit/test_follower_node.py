@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -565,3 +566,13 @@ def test_a_follower_started_with_a_lossy_link_and_its_option(scenarios_dir):
     for bad in ("0:0.25", "a:0.2:1", "1:1.5:0", "1:0.5:-1"):
         with pytest.raises(argparse.ArgumentTypeError):
             _link_loss(bad)
+
+
+def test_telemetry_names_the_process_that_sent_it(scenarios_dir):
+    """Each process draws its own boot id and sends it with every telemetry (the fault report
+    tells a follower started again by it: deploy.faults.counter_growth)."""
+    sc, node = _running_follower_2(scenarios_dir, ticks=3)
+    _, _, tel = node.step(_frame(sc, 3))
+    again = FollowerNode(sc, 2, lockstep=True)
+    assert tel.boot == node.boot > 0 and again.boot > 0 and again.boot != node.boot
+    assert msgspec.msgpack.decode(wire.encode(tel), type=wire.Telemetry).boot == node.boot
