@@ -55,6 +55,7 @@ Number = Annotated[float, msgspec.Meta(ge=-1e12, le=1e12)]  # anything else that
 # more is refused), a telemetry message at most as many links, and body / robot ids run
 # 0..MAX_ID: what a sender can make a receiver remember is bounded (see Inbox.MAX_SOURCES too).
 MAX_BODIES = 1024
+MAX_HOLDS_LISTED = 64  # MocapFrame.holds, MocapFrame.holds_late
 MAX_ID = 999_999
 BodyId = Annotated[int, msgspec.Meta(ge=0, le=MAX_ID)]
 # an id in a key or a token name: ASCII digits, as int() takes, written as the key builders write it (no
@@ -101,6 +102,13 @@ class MocapFrame(_Msg, tag="frame"):
     # >= 0: the world holds (paused) at this tick for fault number ``hold`` of a lockstep run's
     # plan, until the launcher has injected it and sends WorldControl("release", hold)
     hold: int = -1
+    # a lockstep world holding for faults, its answer to WorldControl hold_at (faults asked for at
+    # run time for a time to come): ``holds`` the times of those it took, earliest first, until
+    # the hold at that time is released; ``holds_late`` the latest it heard of too late (it was at
+    # that time or past it). The launcher answers a `formation fault --at` by them: scheduled, or
+    # refused (a fault started on some later tick would make another run each time)
+    holds: Annotated[list[Time], msgspec.Meta(max_length=MAX_HOLDS_LISTED)] = []
+    holds_late: Annotated[list[Time], msgspec.Meta(max_length=MAX_HOLDS_LISTED)] = []
 
 
 class _LeaderFields(_Msg):

@@ -140,6 +140,11 @@ class Action:
     request: int = 0  # the id of the request that asked for it (0: the plan's); its start event carries it
     undo_request: int = 0  # the id of the request that undoes it (restore_link, ...); its end event carries it
     undone_with: tuple[int, ...] = ()  # the faults that request undoes (this one among them), in its end event
+    # a request for a time to come that a lockstep world is to confirm before it is answered
+    # "scheduled" (FaultInjector._confirm_holds), and when it came (monotonic s)
+    unanswered: object | None = None
+    asked_at: float = 0.0
+    cancelled: bool = False  # refused after it was taken (the world heard of it too late): never started
 
     @property
     def end_t(self) -> float | None:
@@ -168,7 +173,7 @@ def starts_after_run(at: float, last: float, lockstep: bool) -> bool:
 
 def _start_due(a: Action, t: float) -> bool:
     """Whether fault ``a`` is to start at sim time t (and has not)."""
-    return not a.started and t >= a.at - FAULT_TIME_EPS_S  # a plan time on a tick is met on that tick
+    return not a.started and not a.cancelled and t >= a.at - FAULT_TIME_EPS_S  # a plan time on a tick is met on that tick
 
 
 def _end_due(a: Action, t: float) -> bool:
@@ -259,10 +264,14 @@ class FaultInjector:
             self.actions.append(action)
             self.requested += 1
             if msg.at >= 0:
-                # said at once (it starts later), and a lockstep world holds at that time as for
-                # the plan's faults (one already there cannot: the fault then starts late)
-                self._answer(msg, action.index, "scheduled", {"at": msg.at})
+                # a lockstep world holds at that time as for the plan's faults, once it has heard
+                # of it: answered when its frames list the hold (_confirm_holds), and refused if the
+                # world was there first; else (a real-time world, or before the first frame) at once
                 self._holds_asked.append((msg.at, msg.duration))
+                if getattr(self.launcher, "holds_for_faults", False) and self.launcher.status.frames > 0:
+                    action.unanswered, action.asked_at = msg, time.monotonic()
+                else:
+                    self._answer(msg, action.index, "scheduled", {"at": msg.at})
             elif self.launcher.status.frames == 0:
                 # said at once too: nothing starts before the world's first frame (poll), which
                 # comes once every robot is up, seconds after a run starts (`formation fault`
@@ -328,9 +337,9 @@ class FaultInjector:
         self._ask_holds(self.launcher.status.t)
         if self.launcher.status.frames == 0:
             return  # no world yet (t reads 0 before the first frame): a fault at 0 would do nothing
-        t = self.launcher.status.t
+        t = self._confirm_holds()
         with self.lock:
-            due = [(a.at, 0, a) for a in self.actions if _start_due(a, t)]
+            due = [(a.at, 0, a) for a in self.actions if _start_due(a, t) and a.unanswered is None]
             due += [(t if a.end_now or a.end_t is None else a.end_t, 1, a) for a in self.actions if _end_due(a, t)]
             # the followers this look (re)starts: a lockstep world holds this one tick for them all
             self._restarting = {a.robot for _, phase, a in due if (a.kind, phase) in (("restart", 0), ("kill", 1))}
@@ -353,12 +362,53 @@ class FaultInjector:
                     detail = dict(self.launcher.router_times, all_back_wall=time.time() if back else None)
                     self._event(a, "end", self.launcher.status.t, detail)
 
+    CONFIRM_WAIT_S = 1.0  # wall s a request for a time to come waits for a lockstep world's frames to list its hold
+
+    def _confirm_holds(self) -> float:
+        """Answer the requests for a time to come that wait for a lockstep world, by what its
+        newest frame says of the hold at their time: "scheduled" once it lists the hold
+        (MocapFrame.holds), refused if it heard of it too late (MocapFrame.holds_late: it was at
+        that time or past it, and a fault started on whatever tick the launcher met it would make
+        another run each time); "scheduled" after CONFIRM_WAIT_S without a word from the world
+        (it starts when the launcher sees it due, as before worlds answered). Returns the
+        simulated time of that frame."""
+        status = self.launcher.status
+        with status.lock:  # (t and the lists of one frame)
+            t, holds, late = status.t, status.holds, status.holds_late
+        now = time.monotonic()
+        answers = []
+        with self.lock:
+            for a in self.actions:
+                if (msg := a.unanswered) is None:
+                    continue
+                if any(abs(h - a.at) <= FAULT_TIME_EPS_S for h in holds):
+                    answers.append((msg, a, "scheduled", {"at": a.at}))
+                elif any(abs(h - a.at) <= FAULT_TIME_EPS_S for h in late):
+                    a.cancelled = True
+                    answers.append((msg, a, "refused", {"reason": (
+                        f"the lockstep world was at t = {a.at:g} s or past it when it heard of it (t = {t:.3f} s "
+                        "now), too late to hold there: ask for a later time")}))
+                elif now - a.asked_at > self.CONFIRM_WAIT_S:
+                    log.warning("fault %d: the world has not said it holds at t = %g s after %.0f s: scheduled, it "
+                                "may start on a later tick", a.index, a.at, self.CONFIRM_WAIT_S)
+                    answers.append((msg, a, "scheduled", {"at": a.at, "unconfirmed": True}))
+                else:
+                    continue
+                a.unanswered = None
+        for msg, a, phase, detail in answers:
+            if phase == "refused":
+                self._refuse(msg, detail["reason"])
+            else:
+                self._answer(msg, a.index, phase, detail)
+        return t
+
     def _ask_holds(self, t: float) -> None:
         """Ask the world (again) to hold at the times of faults requested for a time to come, at
         every look until it is there: a put before the mocap has subscribed (a request made as
         the run starts) reaches nobody, and the mocap takes each (at, duration) once."""
         with self.lock:
-            self._holds_asked = [(at, d) for at, d in self._holds_asked if at > t + FAULT_TIME_EPS_S]
+            # (one for the time the world is at too: a world holding there takes it, else it says too late)
+            self._holds_asked = [(at, d) for at, d in self._holds_asked if at >= t - FAULT_TIME_EPS_S]
             asked = list(self._holds_asked)
         for at, d in asked:
             self.session.put(wire.ctl_mocap_key(self.fleet), wire.encode(wire.WorldControl(

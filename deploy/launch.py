@@ -129,6 +129,8 @@ class Status:
     collisions: int = 0
     frames: int = 0  # frames sampled
     hold: int = -1  # the newest frame's hold (MocapFrame.hold)
+    holds: tuple[float, ...] = ()  # the newest frame's run-time holds (MocapFrame.holds)
+    holds_late: tuple[float, ...] = ()  # and those it heard of too late (MocapFrame.holds_late)
     presence: Presence | None = None  # the launcher's view of the liveliness tokens
     drivers: int = 0  # base drivers to count in the line (--no-mocap: one per robot), 0: none
     frame_at: float = -math.inf  # monotonic time of the newest frame sampled
@@ -177,6 +179,7 @@ class Status:
             self.frame_at = time.monotonic()
             self.frame_dt = msg.dt
             self.hold = msg.hold
+            self.holds, self.holds_late = tuple(msg.holds), tuple(msg.holds_late)
             self.E = e
             self.min_distance = d
             self.frames += 1
@@ -263,6 +266,10 @@ class Launcher:
         self.last_frame_t = None if args.duration is None else (
             last_frame_time(args.duration, frame_period(args, scenario)) if world else args.duration)
         self.last_frame_met = bool(getattr(args, "lockstep", False)) or not world
+        # the world holds for the faults (the plan's, and those asked for a time to come), and its
+        # frames list the run-time holds it took (MocapFrame.holds): a `formation fault --at` is
+        # answered once the world has it
+        self.holds_for_faults = bool(getattr(args, "lockstep", False)) and world
         self._router_plan: list | None = None
         self.router_times: dict[str, float] = {}
         self.record_path = args.record

@@ -144,6 +144,12 @@ class MocapNode:
         for f in scenario.spec.faults:
             self._durations.setdefault(f.at, []).append(f.duration)
         self.hold = -1  # number of the hold going on, -1: none
+        # the times of the run-time holds taken (hold_at) and not yet released, which every frame
+        # lists (MocapFrame.holds: the launcher's confirmation); a new list at each change, read
+        # without the lock
+        self.requested_holds: list[float] = []
+        self._holding_at: list[float] = []  # the times the hold going on is for
+        self.late_holds: list[float] = []  # the latest run-time holds asked for too late (MocapFrame.holds_late)
         self.holds = 0  # holds so far
         # the run's closest approach and the frames closer than r, on the true poses of every
         # frame that went out unpaused (what `formation run` ends with: mocap-stats.json)
@@ -209,6 +215,8 @@ class MocapNode:
                 elif msg.action == "release":
                     if msg.hold == self.hold >= 0:  # a release of an earlier hold does nothing
                         self.hold = -1
+                        held = self._holding_at
+                        self.requested_holds = [a for a in self.requested_holds if a not in held]
                 elif msg.action == "hold_at":
                     self._plan_hold(msg.at, msg.duration)  # (logged there, once: the launcher asks again and again)
                 else:
@@ -236,23 +244,39 @@ class MocapNode:
             bodies.append(wire.Body(id=bid, kind=self.kinds[k], x=float(x), y=float(y), theta=float(th), valid=ok,
                                     cmd_seq=applied))
         return wire.MocapFrame(version=wire.PROTOCOL_VERSION, seq=self.tick, stamp=self.t, wall=wall, bodies=bodies,
-                               dt=self.dt, paused=self.paused or self.hold >= 0, hold=self.hold)
+                               dt=self.dt, paused=self.paused or self.hold >= 0, hold=self.hold,
+                               holds=self.requested_holds[:wire.MAX_HOLDS_LISTED], holds_late=self.late_holds)
 
     def _plan_hold(self, at: float, duration: float) -> None:
         """A hold at ``at`` (and ``duration`` after it) for a fault requested at run time for that
-        time; too late once the world is there (the fault then starts when the launcher sees it
-        due, on no fixed tick). Called under self.lock."""
+        time, listed in every frame until it is released (MocapFrame.holds); one the world is
+        holding at already is for that fault too. Too late once the world is at that time or past
+        it (listed in MocapFrame.holds_late: the launcher refuses the fault). Called under
+        self.lock."""
         if not self.hold_for_faults or (at, duration) in self._holds_asked:  # (the launcher asks again and again)
             return
         self._holds_asked.add((at, duration))
+        if self.hold >= 0 and abs(at - self.t) <= FAULT_TIME_EPS_S:
+            # the hold going on is at that time: it is for this fault too (the launcher starts it
+            # before it releases the world), and the one that ends it is planned as _maybe_hold would
+            self._holding_at = [*self._holding_at, at]
+            if at not in self.requested_holds:
+                self.requested_holds = sorted([*self.requested_holds, at])
+            if duration > 0 and at + duration > self.t + FAULT_TIME_EPS_S and at + duration not in self.hold_at:
+                self.hold_at = sorted([*self.hold_at, at + duration])
+            log.info("mocap: the hold at t = %.3f s is for a fault requested at run time too", at)
+            return
         if at < self.t + FAULT_TIME_EPS_S:
-            log.warning("mocap: a hold at t = %.3f s asked for at t = %.3f s: too late, not held (the fault it is for "
-                        "starts on no fixed tick)", at, self.t)
+            log.warning("mocap: a hold at t = %.3f s asked for at t = %.3f s: too late, not held (the launcher refuses "
+                        "the fault it is for)", at, self.t)
+            self.late_holds = [*self.late_holds, at][-wire.MAX_HOLDS_LISTED:]
             return
         if at not in self.hold_at:
             self.hold_at.append(at)
             self.hold_at.sort()
         self._durations.setdefault(at, []).append(duration)
+        if at not in self.requested_holds:
+            self.requested_holds = sorted([*self.requested_holds, at])
         log.info("mocap: will hold at t = %.3f s for a fault requested at run time", at)
 
     def _maybe_hold(self) -> None:
@@ -276,6 +300,7 @@ class MocapNode:
             self.hold_at.sort()
             self.hold = self.holds
             self.holds += 1
+            self._holding_at = due
         log.info("holding at t = %.3f s for a fault of the plan or one requested for then (hold %d)", self.t, self.hold)
 
     def _track_distance(self) -> None:

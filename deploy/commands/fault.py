@@ -186,7 +186,9 @@ def print_answer(events: list, what: str, at: float = -1.0) -> int:
         print(f"formation fault: refused by the launcher: {reason}", flush=True)
         return 1
     if ev.phase == "scheduled":
-        print(f"scheduled {what} at t = {at:g} s (fault {ev.fault}; now t = {ev.stamp:.2f} s)", flush=True)
+        unsure = detail_of(ev).get("unconfirmed")  # (the lockstep world said nothing of its hold in time)
+        print(f"scheduled {what} at t = {at:g} s (fault {ev.fault}; now t = {ev.stamp:.2f} s)"
+              + ("; the world has not said it holds then: it may start on a later tick" if unsure else ""), flush=True)
     elif ev.phase == "queued":
         print(f"queued {what} (fault {ev.fault}): the world has sent no frame yet, it starts at the first", flush=True)
     elif ev.phase == "start":

@@ -104,3 +104,56 @@ def test_a_fault_requested_for_a_time_to_come_makes_the_same_lockstep_run_every_
     assert not down[:1500].any() and down[1501:2000].all() and not down[2000:].any(), np.flatnonzero(down)
     assert np.array_equal(np.isnan(a), np.isnan(b))
     assert np.nanmax(np.abs(a - b)) < 1e-12
+
+
+def test_a_fault_asked_for_mid_run_is_answered_by_what_the_lockstep_world_says_of_its_hold(tmp_path):
+    """Mid-run, the world's frames flowing: `formation fault kill --robot 3 --duration 1 --at T`
+    to a `run --lockstep` is answered "scheduled" once the world's frames list the hold at T
+    (MocapFrame.holds), and it starts and ends on the ticks of T and T + 1. A request for the time
+    a paused world is at is refused (the world is at that time: MocapFrame.holds_late), where it
+    was answered "scheduled" and started on whatever tick the launcher's loop met it."""
+    import logging
+    import math
+
+    from agents import wire
+    from agents.transport import open_client
+    from tests.support import wait_until
+
+    frames: list = []
+    fleet_name = "default"
+    with FleetRun(SCENARIOS / "paper-formation.toml", "--lockstep", "--duration", "9", "--faults",
+                  run_dir=tmp_path / "run") as fleet:
+        fleet.creds("operator")
+        with open_client([fleet.endpoint], fleet.creds("admin")) as watch, \
+                open_client([fleet.endpoint], fleet.creds("operator")) as operator:
+            inbox = wire.Inbox(wire.MocapFrame, logging.getLogger("test"), check_seq=False)
+
+            def on_frame(sample):
+                if (msg := inbox.accept(str(sample.key_expr), sample.payload.to_bytes())) is not None:
+                    frames.append(msg)
+
+            sub = watch.declare_subscriber(wire.frame_key(fleet_name), on_frame)
+            wait_until(lambda: frames and frames[-1].stamp >= 1.0, 60, "the run at t = 1 s")
+            at = math.ceil(frames[-1].stamp) + 2.0
+            asked = _fault(fleet, "kill", "--robot", "3", "--duration", "1", "--at", f"{at:g}")
+            assert asked.returncode == 0 and asked.stdout.startswith(f"scheduled kill robot 3 for 1 s at t = {at:g} s"), asked
+            assert any(at in f.holds for f in frames), "a frame listed the hold before the answer"
+
+            def world(action):
+                operator.put(wire.ctl_mocap_key(fleet_name),
+                             wire.encode(wire.WorldControl(version=wire.PROTOCOL_VERSION, action=action)))
+
+            world("pause")
+            wait_until(lambda: len(frames) > 3 and all(f.paused for f in frames[-3:]), 30, "paused frames")
+            paused_at = frames[-1].stamp
+            late = _fault(fleet, "drop_link", "--link", "1", "2", "--at", repr(paused_at))
+            assert late.returncode == 1 and "too late to hold there: ask for a later time" in late.stdout, late
+            world("resume")
+            wait_until(lambda: not frames[-1].paused, 30, "the world resumed")
+            sub.undeclare()
+        rc = fleet.wait(120)
+    assert rc == 0, "\n".join(fleet.lines[-20:])
+    mocap = fleet.log("mocap")
+    assert mocap.count("holding at t =") == 2 and mocap.count("too late") == 1, mocap[-3000:]
+    (row,) = json.loads((fleet.run_dir / "faults.json").read_text())["faults"]
+    assert (row["kind"], row["robot"], row["start_s"], row["end_s"]) == ("kill", 3, at, at + 1.0), row

@@ -3,6 +3,7 @@ the run: a restart of follower 99 spawned a process that died at once)."""
 
 import subprocess
 import sys
+import threading
 
 import pytest
 
@@ -90,7 +91,7 @@ class _FleetOfThree:
 
     def __init__(self, sc):
         self.sc = sc
-        self.status = type("S", (), {"t": 0.0, "frames": 1})()
+        self.status = type("S", (), {"lock": threading.Lock(), "holds": (), "holds_late": (), "t": 0.0, "frames": 1})()
         self.running = {1: True, 2: True, 3: True}
         self.calls = []
         self.joining_with = {}  # robot -> the neighbours its last restart was told restart with it
@@ -132,7 +133,7 @@ def test_a_kill_of_a_stopped_follower_or_a_restart_of_a_running_one_is_refused(c
     class Launcher:
         fleet, sc, netns, world = "default", chain, False, True
         last_frame_t, last_frame_met = None, False
-        status = type("S", (), {"t": 1.0, "frames": 1})()
+        status = type("S", (), {"lock": threading.Lock(), "holds": (), "holds_late": (), "t": 1.0, "frames": 1})()
         running = {1: True, 2: False, 3: True}
 
         def follower_running(self, i):
@@ -198,7 +199,7 @@ def test_the_end_of_a_timed_kill_counts_as_a_restart_due_and_a_closed_injector_a
     class Launcher:
         fleet, sc, netns, world = "default", chain, False, True
         last_frame_t, last_frame_met = None, False
-        status = type("S", (), {"t": 1.0, "frames": 1})()
+        status = type("S", (), {"lock": threading.Lock(), "holds": (), "holds_late": (), "t": 1.0, "frames": 1})()
 
         def __init__(self):
             self.running = {1: True, 2: True, 3: True}
@@ -247,7 +248,7 @@ def test_a_mocap_dropout_is_refused_when_the_launcher_started_no_world(chain):
     class Launcher:
         fleet, sc, netns, world = "default", chain, False, False
         last_frame_t, last_frame_met = None, False
-        status = type("S", (), {"t": 1.0, "frames": 1})()
+        status = type("S", (), {"lock": threading.Lock(), "holds": (), "holds_late": (), "t": 1.0, "frames": 1})()
 
     session = _Session()
     inj = FaultInjector(Launcher(), session)
@@ -273,7 +274,7 @@ def test_a_router_restart_ends_when_the_robots_and_the_world_are_back(chain, wor
 
     class Launcher:
         fleet, sc, netns = "default", chain, False
-        status = type("S", (), {"t": 1.0, "frames": 1, "alive": {"0", "1", "2", "3"}})()
+        status = type("S", (), {"lock": threading.Lock(), "holds": (), "holds_late": (), "t": 1.0, "frames": 1, "alive": {"0", "1", "2", "3"}})()
 
         def __init__(self):
             self.world = world
@@ -677,12 +678,68 @@ def test_a_request_for_a_time_to_come_is_scheduled_and_timed_as_a_fault_of_the_p
         launcher.status.t = t
         inj.poll()
         assert holds_asked() == [("hold_at", 5.0, 2.0)] and not session.pub.sent and launcher.running[2]
-    for t in (5.0, 6.0, 7.0):
+    for t in (5.0, 6.0, 7.0):  # (asked again while the world is at 5 s: one holding there takes it)
         launcher.status.t = t
         inj.poll()
-        assert holds_asked() == []
+        assert holds_asked() == ([("hold_at", 5.0, 2.0)] if t == 5.0 else [])
     assert _events(session) == [(0, "kill", "start"), (0, "kill", "end")]
     assert launcher.calls == [("kill", 2, True), ("restart", 2, False)]
+
+
+def test_a_lockstep_world_says_whether_it_holds_for_a_request_before_it_is_answered(chain, monkeypatch):
+    """`formation fault ... --at T` to a lockstep run: "scheduled" once the world's frames list
+    the hold at T (MocapFrame.holds), and the fault starts at T; one the world heard of too late
+    (MocapFrame.holds_late) is refused and never started. Both were answered "scheduled" at once,
+    the late one then started on whatever tick the launcher met it. A world that says nothing
+    within CONFIRM_WAIT_S gets the old answer, and before its first frame the answer is at once."""
+    from agents import wire
+    from deploy.faults import FaultInjector, detail_of
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    launcher.holds_for_faults = True
+    launcher.status.t = 1.0
+    inj = FaultInjector(launcher, session)
+    key = wire.ctl_launcher_key("default")
+
+    def request(kind, robot, at, duration=0.0, peer=-1, request_id=0):
+        inj._on_request(_Sample(key, wire.encode(wire.FaultRequest(
+            version=wire.PROTOCOL_VERSION, kind=kind, robot=robot, peer=peer, duration=duration, at=at,
+            request=request_id))))
+
+    def frame(t, holds=(), late=()):
+        launcher.status.t, launcher.status.holds, launcher.status.holds_late = t, tuple(holds), tuple(late)
+        inj.poll()
+
+    request("kill", 2, 5.0, duration=2.0, request_id=11)
+    request("drop_link", 1, 1.02, peer=2, request_id=12)
+    assert _decoded(session) == []  # neither answered yet
+    frame(1.01)  # a frame from before the world heard of them
+    assert _decoded(session) == []
+    frame(1.02, holds=[5.0], late=[1.02])
+    answers = {e.request: e for e in _decoded(session)}
+    assert (answers[11].phase, detail_of(answers[11])) == ("scheduled", {"at": 5.0})
+    assert answers[12].phase == "refused" and detail_of(answers[12])["reason"] == (
+        "the lockstep world was at t = 1.02 s or past it when it heard of it (t = 1.020 s now), too late to hold "
+        "there: ask for a later time")
+    session.pub.sent.clear()
+    for t in (2.0, 4.99):
+        frame(t, holds=[5.0], late=[1.02])
+    assert _decoded(session) == [] and launcher.calls == []
+    frame(5.0, holds=[5.0], late=[1.02])  # the world holds at 5 s
+    assert [(e.fault, e.kind, e.phase) for e in _decoded(session)] == [(0, "kill", "start")]
+    assert launcher.calls == [("kill", 2, True)]  # the late drop never started
+
+    session.pub.sent.clear()
+    monkeypatch.setattr(FaultInjector, "CONFIRM_WAIT_S", 0.0)
+    request("kill", 3, 9.0, request_id=13)
+    frame(5.5)  # (a world of an earlier version, or one whose frames do not come)
+    (ev,) = _decoded(session)
+    assert (ev.request, ev.phase, detail_of(ev)) == (13, "scheduled", {"at": 9.0, "unconfirmed": True})
+    session.pub.sent.clear()
+    launcher.status.frames = 0
+    request("kill", 1, 9.5, request_id=14)
+    (ev,) = _decoded(session)
+    assert (ev.request, ev.phase) == (14, "scheduled")
 
 
 def test_formation_fault_takes_the_scheduled_answer_for_a_request_with_a_start_time_only():

@@ -117,7 +117,7 @@ def test_a_lockstep_world_holds_for_a_fault_requested_for_a_time_to_come(scenari
     def ctl(**kw):
         node.on_ctl(_Ctl(key, wire.WorldControl(version=wire.PROTOCOL_VERSION, **kw)))
 
-    held = []
+    held, listed = [], []
     with caplog.at_level(logging.WARNING, logger="formation.mocap"):
         for tick in range(12):
             node.t = tick * node.dt
@@ -127,13 +127,18 @@ def test_a_lockstep_world_holds_for_a_fault_requested_for_a_time_to_come(scenari
                 ctl(action="hold_at", at=0.02)  # too late
             node._maybe_hold()
             frame = node.make_frame(0.0)
+            listed.append((frame.holds, frame.holds_late))
             if frame.hold >= 0:
                 held.append(tick)
                 ctl(action="release", hold=frame.hold)
     assert held == [5, 8]  # the first frame at or after 0.045 s, then 0.03 s after it
     assert [r.getMessage() for r in caplog.records if "too late" in r.getMessage()] == [
-        "mocap: a hold at t = 0.020 s asked for at t = 0.060 s: too late, not held (the fault it is for starts on no "
-        "fixed tick)"]
+        "mocap: a hold at t = 0.020 s asked for at t = 0.060 s: too late, not held (the launcher refuses the fault it "
+        "is for)"]
+    # the frames say so (the launcher's answer to `formation fault --at` waits for it): the hold
+    # taken, from the frame after the request to its release (its own held frame included), and
+    # the one heard of too late
+    assert listed == [([], [])] + [([0.045], [])] * 5 + [([], [0.02])] * 6
     real_time = mocap_process.MocapNode(base, hold_for_faults=True)
     real_time.on_ctl(_Ctl(key, wire.WorldControl(version=wire.PROTOCOL_VERSION, action="hold_at", at=1.0)))
     assert real_time.hold_at == []
@@ -350,3 +355,36 @@ def test_each_unpaused_frame_is_answered_missed_or_absent_once(scenarios_dir):
         assert robot["answered"] + robot["missed"] + robot["absent"] == running, (r, robot)
     assert stats["robots"]["1"]["missed"] == running
     assert stats["robots"]["3"]["absent"] == running
+
+
+def test_a_hold_asked_for_the_time_the_world_holds_at_is_that_hold(scenarios_dir):
+    """A `formation fault --at T` that comes while the world holds at T (for the plan's fault
+    there): that tick has not run, so the hold going on is for it too (listed: the launcher
+    starts it before it releases the world), and its end is held for as any; not "too late"."""
+    import msgspec
+
+    from deploy.scenario import FaultSpec
+
+    base = load_scenario(scenarios_dir / "paper-formation.toml")
+    plan = [FaultSpec(at=0.03, kind="drop_link", link=(1, 2), duration=0.01)]
+    node = mocap_process.MocapNode(Scenario(msgspec.structs.replace(base.spec, faults=plan)), lockstep=True,
+                                   hold_for_faults=True)
+    key = wire.ctl_mocap_key(base.spec.fleet)
+
+    def ctl(**kw):
+        node.on_ctl(_Ctl(key, wire.WorldControl(version=wire.PROTOCOL_VERSION, **kw)))
+
+    held, listed = [], []
+    for tick in range(8):
+        node.t = tick * node.dt
+        node._maybe_hold()
+        frame = node.make_frame(0.0)
+        if frame.hold >= 0:
+            held.append(tick)
+            if tick == 3:
+                ctl(action="hold_at", at=0.03, duration=0.03)
+                listed.append(node.make_frame(0.0).holds)
+            ctl(action="release", hold=frame.hold)
+        listed.append(node.make_frame(0.0).holds)
+    assert held == [3, 4, 6] and node.late_holds == []  # the plan's start and end, and the request's end
+    assert listed == [[]] * 3 + [[0.03], []] + [[]] * 4
