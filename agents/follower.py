@@ -124,6 +124,23 @@ class Link:
             return self.latest()
         return next((m for m, _ in reversed(self.history.values()) if not self.is_lost(m)), None)
 
+    def fresh_kept(self, t: float, stale_after: float):
+        """The newest sample not lost that is valid within ``stale_after`` of t, or None. That is
+        the newest kept one but for a sample from the future: a neighbour quicker than this
+        follower has answered frame k already, its estimate valid at t_k + dt, and where dt is
+        longer than ``stale_after`` (a world below 4 Hz at the default 0.25 s) that one is too far
+        ahead while its sample of tick k - 1, valid at t_k, is in the history (the link read
+        stale whenever the neighbour was first)."""
+        newest = self.latest_kept()
+        if newest is None:
+            return None
+        if abs(t - newest.stamp) <= stale_after:
+            return newest
+        if newest.stamp < t:  # too old: the others are older
+            return None
+        return next((m for m, _ in reversed(self.history.values())
+                     if abs(t - m.stamp) <= stale_after and not self.is_lost(m)), None)
+
 
 class StartOptionError(ValueError):
     """A start option naming a link or neighbour the follower does not have; ``option`` is the
@@ -189,6 +206,7 @@ class FollowerNode:
         self.pose = np.zeros(3)
         self.pose_stamp = -np.inf
         self.last_stamp = -np.inf
+        self.last_frame_seq = -1  # the seq of the last frame check_reset saw
         self.state = self._initial_state()
         self.started = False
         self._unknown_peers: set[int] = set()
@@ -196,8 +214,9 @@ class FollowerNode:
         self.est_valid_at: float | None = None  # sim time the own estimate is valid at (None: not stepped)
         self.lock = threading.Condition(threading.Lock())  # not reentrant: cheaper
         self.frame: wire.MocapFrame | None = None
-        self.frame_recv_wall = 0.0
-        self.frame_period_wall = 0.01
+        self.frame_recv_wall = 0.0  # (monotonic s)
+        self.frame_period_wall = 0.01  # s between frames (wall time): the frame watchdog's period
+        self._period_measured = False  # it has been measured from two frames in a row
         self.alive: set[str] = set()
         self.est_inbox = wire.Inbox(wire.Estimate, log)
         self.leader_inbox = wire.Inbox(wire.LeaderState, log)
@@ -232,11 +251,21 @@ class FollowerNode:
         msg = self.frame_period.accept(self.frame_inbox, str(sample.key_expr), sample.payload.to_bytes())
         if msg is None:
             return
-        now = time.time()
+        now = time.monotonic()
         with self.lock:
-            if self.frame is not None and msg.seq == self.frame.seq + 1:
+            if not wire.supersedes(msg, self.frame, self.frame_recv_wall, now):
+                return
+            if self.frame is None:
+                # the period the frames' watchdog counts in, from the world's own dt until two
+                # frames in a row have come (then the first gap, then a moving average): it began
+                # at 10 ms, and a world slower than that (--rate 10, --speed 0.5) read "no-frames"
+                # between frames that came on time, for its first frames
+                self.frame_period_wall = msg.dt
+            elif msg.seq == self.frame.seq + 1:
                 gap = now - self.frame_recv_wall
-                self.frame_period_wall = 0.9 * self.frame_period_wall + 0.1 * gap
+                self.frame_period_wall = (gap if not self._period_measured else
+                                          0.9 * self.frame_period_wall + 0.1 * gap)
+                self._period_measured = True
             self.frame = msg
             self.frame_recv_wall = now
             self.lock.notify_all()
@@ -335,17 +364,16 @@ class FollowerNode:
             return None if entry is None else entry[0]
         if not self.peer_alive(link.peer):
             return None
-        msg = link.latest_kept()
-        if link.loss > 0.0 and msg is not link.latest():
+        if link.loss > 0.0 and link.latest_kept() is not link.latest():
             link.lost += 1
-        if msg is None or abs(t - msg.stamp) > self.stale_after:
-            return None
-        return msg
+        return link.fresh_kept(t, self.stale_after)
 
     def link_health(self, t: float) -> list[wire.LinkHealth]:
         out = []
         for peer, link in sorted(self.links.items()):
-            msg = link.latest_kept()  # (a lossy link's age: of the newest sample it did not lose)
+            # (a lossy link's age: of the newest sample it did not lose; a fresh one, if the newest
+            # is from too far ahead, as _sample_for takes it)
+            msg = link.fresh_kept(t, self.stale_after) or link.latest_kept()
             age = -1.0 if msg is None else max(0.0, t - msg.stamp)
             if not link.up:
                 state = "dropped"
@@ -397,18 +425,31 @@ class FollowerNode:
         this frame's; a quicker peer may already have answered this frame (or a later one), and
         that sample of the new run is kept (dropping it left the next tick without it in lockstep:
         a peer already past a tick is not waited for)."""
-        if frame.stamp < self.last_stamp - 1e-9:
-            log.info("world reset at seq %d: re-initialising", frame.seq)
+        restarted = frame.seq < self.last_frame_seq  # a world started again numbers its frames from 0
+        if frame.stamp < self.last_stamp - 1e-9 or restarted:
+            log.info("world %s at seq %d: re-initialising", "started again" if restarted else "reset", frame.seq)
             self.state = self._initial_state()
             self.pose_stamp = -np.inf
             self.seen[:] = False  # a body of the new run counts once a frame of it has shown it
             self.prev_seq = None
             self.est_valid_at = None
+            # The old run's samples. A world started again numbers from 0: its ticks' samples
+            # have the seqs of the old world's first ticks, told apart by when they came (a frame
+            # of lower seq is taken after RESTART_AFTER_S without one, wire.FramePeriod; a quicker
+            # peer's sample of this world came within a tick or two); the old samples of higher
+            # seqs were taken for this tick's (ready_for), the others, once its seqs got there,
+            # for fresh ones (a killed peer's too). Which ticks lockstep waits for starts again.
+            old_before = time.time() - 0.5 * wire.RESTART_AFTER_S
             for link in self.links.values():
-                for seq in [s for s in link.history if s < frame.seq]:
+                stale = ([s for s, (_, came) in link.history.items() if came < old_before] if restarted
+                         else [s for s in link.history if s < frame.seq])
+                for seq in stale:
                     del link.history[seq]
                 link.joining = False  # (`left` stays: a peer down at the reset and back later has restarted)
+                if restarted:
+                    link.wait_from, link.joined_after = 0, -1
         self.last_stamp = frame.stamp
+        self.last_frame_seq = frame.seq
 
     def step(self, frame: wire.MocapFrame) -> tuple[wire.Estimate, wire.Command, wire.Telemetry]:
         """Compute tick ``frame.seq``: the messages to publish."""
@@ -669,7 +710,10 @@ class FollowerNode:
                     if stop:
                         break
                     if not ok:
-                        log.warning("follower %d: lockstep wait for tick %d timed out", self.id, frame.seq - 1)
+                        # (the tick waited for: the last stepped, which a pause or a hold puts
+                        # more than one frame back)
+                        log.warning("follower %d: lockstep wait for tick %d timed out", self.id,
+                                    frame.seq - 1 if self.prev_seq is None else self.prev_seq)
                 if not self.started and self._wait_for_peers(frame):
                     last_seq = frame.seq  # a restarted follower waits (bounded) to hear its peers first
                     continue
@@ -699,7 +743,7 @@ class FollowerNode:
         Kobuki base does)."""
         if self.frame is None or self.lockstep:
             return
-        now = time.time()
+        now = time.monotonic()  # (a step of the wall clock neither fakes nor hides a silence)
         period = max(self.frame_period_wall, 0.005)
         if now - self.frame_recv_wall > 3 * period and now - self._last_zero > period:
             self._last_zero = now
@@ -707,7 +751,7 @@ class FollowerNode:
                 f = self.frame
                 links = self.link_health(f.stamp)
             pub_tel.put(wire.encode(wire.Telemetry(
-                version=wire.PROTOCOL_VERSION, sender=self.id, seq=last_seq, stamp=f.stamp, wall=now, ex=0.0,
+                version=wire.PROTOCOL_VERSION, sender=self.id, seq=last_seq, stamp=f.stamp, wall=time.time(), ex=0.0,
                 ey=0.0, x_e=0.0, y_e=0.0, th_e=0.0, grad_x=0.0, grad_y=0.0, gain_min=0.0, gain_max=0.0,
                 xi_x=float(self.xi[0]), xi_y=float(self.xi[1]), links=links,
                 watchdog="no-frames", compute_ms=0.0, latency_ms=0.0, rejected=self.rejected,

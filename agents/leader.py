@@ -48,6 +48,7 @@ class LeaderNode:
         self.frame_period = wire.FramePeriod()  # a frame of another dt than the world's is dropped
         self.lock = threading.Condition()
         self.frame: wire.MocapFrame | None = None
+        self._frame_at = 0.0  # monotonic time the newest frame was taken at
         self.halted: str | None = None  # why the reference stopped the leader, if it did
 
     def reference_at(self, t: float) -> tuple[float, float] | None:
@@ -75,8 +76,11 @@ class LeaderNode:
         msg = self.frame_period.accept(self.inbox, str(sample.key_expr), sample.payload.to_bytes())
         if msg is None:
             return
+        now = time.monotonic()
         with self.lock:
-            self.frame = msg
+            if not wire.supersedes(msg, self.frame, self._frame_at, now):
+                return
+            self.frame, self._frame_at = msg, now
             self.lock.notify_all()
 
     def step(self, frame: wire.MocapFrame) -> tuple[wire.Command, wire.LeaderState]:

@@ -473,6 +473,16 @@ class FramePeriod:
         self._at = time.monotonic()
 
 
+def supersedes(frame: MocapFrame, newest: MocapFrame | None, newest_at: float, now: float) -> bool:
+    """Whether ``frame``, just taken (:meth:`FramePeriod.accept`), is to replace ``newest``, the
+    frame a robot holds as its newest (taken at monotonic time ``newest_at``; ``now`` is the
+    monotonic time): a later one, or any once none came for RESTART_AFTER_S (a world started
+    again numbers from 0). zenoh may call a subscriber on several threads: two frames taken in
+    order can reach the robot's lock in the other, and the older one, held as the newest, read
+    as a world reset (its stamp before the last stepped one)."""
+    return newest is None or frame.seq > newest.seq or now - newest_at >= RESTART_AFTER_S
+
+
 class Inbox(Generic[T]):
     """Decodes and checks the samples of one subscriber.
 

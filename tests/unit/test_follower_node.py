@@ -576,3 +576,104 @@ def test_telemetry_names_the_process_that_sent_it(scenarios_dir):
     again = FollowerNode(sc, 2, lockstep=True)
     assert tel.boot == node.boot > 0 and again.boot > 0 and again.boot != node.boot
     assert msgspec.msgpack.decode(wire.encode(tel), type=wire.Telemetry).boot == node.boot
+
+
+def test_below_4_hz_a_neighbour_that_answered_first_still_counts(scenarios_dir):
+    """Real time, a world at 2 Hz: neighbour 1 has answered frame k before this follower steps it,
+    so its newest sample is valid at t_k + 0.5 s, beyond the 0.25 s a sample may be off t_k; its
+    sample of tick k - 1, valid at t_k, is the one to take. The link read stale (weight 0) at
+    every tick the neighbour was first."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = FollowerNode(sc, 2)
+    for name in ("0", "1", "2", "3"):
+        node.on_presence(name, True)
+
+    def deliver(peer, seq, stamp):
+        sample = _Sample(node.links[peer].key, None)
+        sample._bytes = wire.encode(wire.Estimate(version=V, sender=peer, seq=seq, stamp=stamp, wall=time.time(),
+                                                  x=float(seq), y=0.0, theta=0.0, v=0.0, w=0.0, dx=0.0, dy=0.0,
+                                                  dtheta=0.0))
+        node.on_link(peer, sample)
+
+    t_k = 5.0
+    deliver(1, 9, t_k)  # its sample of tick k - 1 (valid at t_k)
+    deliver(1, 10, t_k + 0.5)  # and of tick k, already
+    deliver(3, 8, t_k - 0.5)  # neighbour 3 has not answered tick k - 1 yet: its newest is 0.5 s old
+    assert node._sample_for(node.links[1], 10, t_k).seq == 9
+    assert node._sample_for(node.links[3], 10, t_k) is None
+    health = {h.peer: (h.state, h.age) for h in node.link_health(t_k)}
+    assert health[1] == ("fresh", 0.0) and health[3] == ("stale", 0.5)
+    deliver(1, 11, t_k + 1.0)  # (a sample too far ahead with none near t_k: stale)
+    assert node._sample_for(node.links[1], 10, t_k + 0.3).seq == 10 and node._sample_for(node.links[1], 10, 4.0) is None
+
+
+def test_the_frame_watchdog_counts_in_the_worlds_period_from_its_first_frame(scenarios_dir, monkeypatch):
+    """A world at 10 Hz, its frames on time: no "no-frames" between them, the first ones included
+    (the period began at 10 ms, and the first frames of a world slower than 100 Hz each got one
+    or two); a silence of more than 3 periods gets one."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = FollowerNode(sc, 2)
+    clock = [100.0]
+    monkeypatch.setattr(time, "monotonic", lambda: clock[0])
+    sent = []
+    pub = type("Pub", (), {"put": lambda self, payload: sent.append(payload)})()
+    bodies = [wire.Body(id=b, kind=wire.ROBOT, x=float(b), y=0.0, theta=0.0, valid=True) for b in sc.body_ids]
+    for k in range(4):
+        sample = _Sample(wire.frame_key(sc.spec.fleet), None)
+        sample._bytes = wire.encode(wire.MocapFrame(version=V, seq=k, stamp=k * 0.1, wall=time.time(), bodies=bodies,
+                                                    dt=0.1))
+        node.on_frame(sample)
+        for _ in range(2):
+            clock[0] += 0.05
+            node._frame_watchdog(pub, k)
+    assert sent == []
+    clock[0] += 0.3
+    node._frame_watchdog(pub, 3)
+    assert [msgspec.msgpack.decode(p, type=wire.Telemetry).watchdog for p in sent] == ["no-frames"]
+
+
+def test_a_world_started_again_leaves_none_of_the_old_worlds_samples(scenarios_dir, monkeypatch):
+    """Lockstep, the mocap process started again (its frames number from 0, taken after 2 s
+    without a frame): the old world's samples, of seqs this world reaches later, are gone, and
+    which ticks are waited for starts again. They stayed: the next tick did not wait for its
+    peers' samples (an old one of higher seq stood for them), and once this world's seqs got
+    there a killed peer's old sample was taken as fresh."""
+    sc, node = _running_follower_2(scenarios_dir, ticks=30)
+    node.on_presence("3", False)  # peer 3 is killed with the old world
+    later, later_mono = time.time() + 3.0, time.monotonic() + 3.0
+    monkeypatch.setattr(time, "time", lambda: later)
+    monkeypatch.setattr(time, "monotonic", lambda: later_mono)
+    _deliver(node, 1, 0)  # a quicker peer has answered the new world's first frame already
+    node.step(_frame(sc, 0))
+    assert list(node.links[1].history) == [0] and not node.links[3].history
+    assert node.ready_for(1) and node._sample_for(node.links[1], 1, 0.01).seq == 0  # (peer 1's of tick 0 came)
+    node.step(_frame(sc, 1))
+    assert not node.ready_for(2)  # now it waits for peer 1's sample of tick 1
+    _deliver(node, 1, 1)
+    assert node.ready_for(2)
+    for seq in range(2, 24):
+        node.step(_frame(sc, seq))
+        _deliver(node, 1, seq)
+    assert node._sample_for(node.links[3], 23, 0.23) is None  # no old sample of dead peer 3
+
+
+def test_a_frame_that_reaches_the_lock_after_a_later_one_is_not_taken_as_the_newest(scenarios_dir, monkeypatch):
+    """zenoh may call the frame subscriber on several threads: frames 5 and 6, taken in order by
+    the inbox, can reach the node's lock 6 first; 5 then stood as the newest frame, and stepping
+    it after 6 read as a world reset. A lower seq is a world started again only after 2 s
+    without a frame (wire.supersedes); the leader takes frames by the same rule."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = FollowerNode(sc, 2)
+    key = wire.frame_key(sc.spec.fleet)
+    payloads = {seq: wire.encode(_frame(sc, seq)) for seq in (5, 6)}
+    taken = {p: node.frame_period.accept(node.frame_inbox, key, p) for p in payloads.values()}  # (in order)
+    assert all(taken.values())
+    monkeypatch.setattr(node.frame_period, "accept", lambda inbox, k, payload: taken[payload])
+    for seq in (6, 5):  # (their callbacks reach the lock the other way round)
+        sample = _Sample(key, None)
+        sample._bytes = payloads[seq]
+        node.on_frame(sample)
+    assert node.frame.seq == 6
+    newest = _frame(sc, 6)
+    assert not wire.supersedes(_frame(sc, 5), newest, 100.0, 101.9)
+    assert wire.supersedes(_frame(sc, 0), newest, 100.0, 102.0) and wire.supersedes(_frame(sc, 7), newest, 100.0, 100.0)
