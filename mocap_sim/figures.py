@@ -169,6 +169,9 @@ def estimates(run: RunData, path: Path) -> None:
         ax.plot(run.t, truth[:, k], "k--", lw=1, label="leader (true)", zorder=3)
         ax_err.axhline(metrics.SETTLE_OBSERVER, color="k", ls=":", lw=0.8,
                        label=f"{metrics.SETTLE_OBSERVER} (observers settled below)")
+        lo, hi = ax_err.get_ylim()
+        if hi < 2 * metrics.SETTLE_OBSERVER:  # (errors that stay below it: the line lay on the top edge, unseen)
+            ax_err.set_ylim(lo, 2 * metrics.SETTLE_OBSERVER)
         ax.set_ylabel(names[k])
         ax_err.set_ylabel(err_names[k])
         ax.grid(alpha=0.3)

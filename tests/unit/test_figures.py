@@ -141,6 +141,11 @@ def test_estimates_show_each_error_on_a_log_axis_with_the_settle_line(tmp_path, 
     expect = np.abs(run.est[:, 0, 2] - run.leader_state[:, 2])
     expect = np.minimum(expect, 2 * np.pi - expect)
     np.testing.assert_allclose(errors[2].get_lines()[0].get_ydata(), np.maximum(expect, figures.ERROR_FLOOR), atol=1e-12)
+    # estimates that stay within 0.01-0.05 of the truth: the line stays within the axes, not on
+    # their top edge (where the errors' own range put it, unseen)
+    run.est[:] = run.leader_state[:, None, :] + np.linspace(0.01, 0.05, len(run.t))[:, None, None]
+    fig = _drawn(monkeypatch, figures.estimates, run, tmp_path / "e2.png")
+    assert all(ax.get_ylim()[1] >= 2 * metrics.SETTLE_OBSERVER for ax in fig.axes[1::2])
 
 
 def test_trajectories_mark_each_followers_slot_at_the_end(tmp_path, monkeypatch, scenarios_dir):
