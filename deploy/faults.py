@@ -116,6 +116,13 @@ def detail_of(ev) -> dict:
 
 
 GARBAGE_BURST_S = 1.0  # s of garbage a fault of duration 0 sends (garbage has no undo to end it)
+
+
+def timed_duration(kind: str, duration: float) -> float:
+    """How long a fault lasts once started, as the launcher ends it and a lockstep world holds
+    for its end: its ``duration`` (0: until undone), but a garbage of duration 0 for
+    GARBAGE_BURST_S (it has no undo)."""
+    return GARBAGE_BURST_S if kind == "garbage" and duration <= 0 else duration
 BLIND_FOR_GOOD_S = 1e5  # s of mocap dropout a blind of duration 0 asks for (blind has no undo)
 # A fault time is met by a frame stamped this little before it (the mocap's holds use the same).
 FAULT_TIME_EPS_S = 1e-9
@@ -151,7 +158,7 @@ class Action:
         """When a timed fault is to end: a plan's fault at ``at + duration``, however late its
         start was met, as the plan was checked (Scenario.kill_restart_problem) and as a lockstep
         world holds for it; a request ``duration`` after it started. None: not started, or untimed."""
-        duration = GARBAGE_BURST_S if self.kind == "garbage" and self.duration <= 0 else self.duration
+        duration = timed_duration(self.kind, self.duration)
         if self.start_t is None or duration <= 0:
             return None
         return (self.at if self.planned or self.scheduled else self.start_t) + duration
@@ -267,7 +274,7 @@ class FaultInjector:
                 # a lockstep world holds at that time as for the plan's faults, once it has heard
                 # of it: answered when its frames list the hold (_confirm_holds), and refused if the
                 # world was there first; else (a real-time world, or before the first frame) at once
-                self._holds_asked.append((msg.at, msg.duration))
+                self._holds_asked.append((msg.at, timed_duration(msg.kind, msg.duration)))  # (its end held for too)
                 if getattr(self.launcher, "holds_for_faults", False) and self.launcher.status.frames > 0:
                     action.unanswered, action.asked_at = msg, time.monotonic()
                 else:
@@ -565,7 +572,7 @@ class FaultInjector:
         rng = np.random.default_rng(a.index)
         keys = garbage_keys(self.fleet, self.launcher.sc.n_followers)
         payloads = garbage_payloads(rng)
-        t_end = self.launcher.status.t + (a.duration if a.duration > 0 else GARBAGE_BURST_S)
+        t_end = self.launcher.status.t + timed_duration(a.kind, a.duration)
         import zenoh
 
         try:

@@ -30,7 +30,7 @@ import zenoh
 from agents import wire
 from agents.transport import Presence, StopFlag, add_zenoh_args, check_role, run_client
 from deploy.argtypes import bounded_float, non_negative_int, positive_float, seconds_or_forever
-from deploy.faults import FAULT_TIME_EPS_S
+from deploy.faults import FAULT_TIME_EPS_S, timed_duration
 from mocap_sim import metrics
 from mocap_sim.world import MocapModel, World
 
@@ -141,8 +141,8 @@ class MocapNode:
         self.hold_at: list[float] = sorted({f.at for f in scenario.spec.faults}) if self.hold_for_faults else []
         self._durations = {}  # fault start time -> the durations of the faults starting then
         self._holds_asked: set[tuple[float, float]] = set()  # (at, duration) of WorldControl hold_at taken
-        for f in scenario.spec.faults:
-            self._durations.setdefault(f.at, []).append(f.duration)
+        for f in scenario.spec.faults:  # (a garbage of duration 0 lasts GARBAGE_BURST_S: its end is held for too)
+            self._durations.setdefault(f.at, []).append(timed_duration(f.kind, f.duration))
         self.hold = -1  # number of the hold going on, -1: none
         # the times of the run-time holds taken (hold_at) and not yet released, which every frame
         # lists (MocapFrame.holds: the launcher's confirmation); a new list at each change, read

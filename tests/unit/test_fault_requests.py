@@ -742,6 +742,21 @@ def test_a_lockstep_world_says_whether_it_holds_for_a_request_before_it_is_answe
     assert (ev.request, ev.phase) == (14, "scheduled")
 
 
+def test_a_garbage_of_duration_0_asked_for_a_time_to_come_has_its_end_held_for(chain):
+    """(GARBAGE_BURST_S of garbage: the world is asked to hold at its end as for any timed fault.)"""
+    import msgspec
+
+    from agents import wire
+    from deploy.faults import FaultInjector
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    inj = FaultInjector(launcher, session)
+    inj._on_request(_Sample(wire.ctl_launcher_key("default"), wire.encode(wire.FaultRequest(
+        version=wire.PROTOCOL_VERSION, kind="garbage", at=9.5))))
+    asked = [msgspec.msgpack.Decoder(wire.WorldControl).decode(d) for k, d in session.puts if k.endswith("/ctl/mocap")]
+    assert [(m.action, m.at, m.duration) for m in asked] == [("hold_at", 9.5, 1.0)]
+
+
 def test_formation_fault_takes_the_scheduled_answer_for_a_request_with_a_start_time_only():
     import subprocess
     import sys

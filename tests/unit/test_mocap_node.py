@@ -388,3 +388,27 @@ def test_a_hold_asked_for_the_time_the_world_holds_at_is_that_hold(scenarios_dir
         listed.append(node.make_frame(0.0).holds)
     assert held == [3, 4, 6] and node.late_holds == []  # the plan's start and end, and the request's end
     assert listed == [[]] * 3 + [[0.03], []] + [[]] * 4
+
+
+def test_a_garbage_of_duration_0_is_held_for_at_its_end_too(scenarios_dir):
+    """A garbage fault of duration 0 sends GARBAGE_BURST_S of garbage (it has no undo), and the
+    launcher ends it then: a lockstep world holds there as for any timed end (it held only at the
+    start, and the end was met on whatever tick the launcher's loop saw it)."""
+    import msgspec
+
+    from deploy.faults import GARBAGE_BURST_S
+    from deploy.scenario import FaultSpec
+
+    base = load_scenario(scenarios_dir / "paper-formation.toml")
+    plan = [FaultSpec(at=0.03, kind="garbage", duration=0.0)]
+    node = mocap_process.MocapNode(Scenario(msgspec.structs.replace(base.spec, faults=plan)), lockstep=True,
+                                   hold_for_faults=True)
+    held = []
+    for tick in range(120):
+        node.t = tick * node.dt
+        node._maybe_hold()
+        if (hold := node.make_frame(0.0).hold) >= 0:
+            held.append(tick)
+            node.on_ctl(_Ctl(wire.ctl_mocap_key(base.spec.fleet),
+                             wire.WorldControl(version=wire.PROTOCOL_VERSION, action="release", hold=hold)))
+    assert GARBAGE_BURST_S == 1.0 and held == [3, 103]
