@@ -478,13 +478,14 @@ class LiveControls:
             self.preset = gui.add_dropdown("Formation", PRESETS, initial_value=PRESETS[0])
             self.apply = gui.add_button("Apply formation")
             self.action = gui.add_text("Last action", "-", multiline=True, disabled=True)  # (a long one wraps)
-        self.pause.on_click(lambda _ev: self._world("pause"))
-        self.resume.on_click(lambda _ev: self._world("resume"))
-        self.reset.on_click(lambda _ev: self._world("reset"))
-        self.drop.on_click(lambda _ev: self._link(False))
-        self.restore.on_click(lambda _ev: self._link(True))
-        self.lossy.on_click(lambda _ev: self._link(True, lossy=True))
-        self.apply.on_click(lambda _ev: self._formation())
+        # (each click names its tab and time in Last action: every tab shares this panel)
+        self.pause.on_click(lambda ev: self._world("pause", by=ev.client_id))
+        self.resume.on_click(lambda ev: self._world("resume", by=ev.client_id))
+        self.reset.on_click(lambda ev: self._world("reset", by=ev.client_id))
+        self.drop.on_click(lambda ev: self._link(False, by=ev.client_id))
+        self.restore.on_click(lambda ev: self._link(True, by=ev.client_id))
+        self.lossy.on_click(lambda ev: self._link(True, lossy=True, by=ev.client_id))
+        self.apply.on_click(lambda ev: self._formation(by=ev.client_id))
         self.keeper = FormationKeeper()
         self.keeper_name = ""
         # the links dropped or made lossy from this panel and not restored, sent again to a
@@ -538,16 +539,20 @@ class LiveControls:
                            [(wire.ctl_robot_key(self.dash.fleet, i), wire.SetFormation(version=v, xi_x=x, xi_y=y))
                             for i, (x, y) in due.items()])
 
-    def _say(self, text: str) -> None:
+    def _say(self, text: str, by: int | None = None) -> None:
+        """Last action: ``text``, and for a click the tab that made it (viser's client id) and the
+        time (every tab shares the panel: one tab's action showed in the others as if theirs)."""
+        if by is not None:
+            text += f" (tab {by}, {time.strftime('%H:%M:%S')})"
         log.info("%s", text)
         self.action.value = text
 
-    def _send(self, what: str, messages: list[tuple[str, wire.Message]]) -> bool:
+    def _send(self, what: str, messages: list[tuple[str, wire.Message]], by: int | None = None) -> bool:
         sent = all(self.dash.publish(key, msg) for key, msg in messages)
-        self._say(what if sent else f"not sent ({what}): not connected to the router")
+        self._say(what if sent else f"not sent ({what}): not connected to the router", by)
         return sent
 
-    def _world(self, action: str) -> None:
+    def _world(self, action: str, by: int | None = None) -> None:
         msg = wire.WorldControl(version=wire.PROTOCOL_VERSION, action=action)  # type: ignore[arg-type]
         what = "world " + {"pause": "paused", "resume": "resumed"}.get(action, action)
         if action == "reset":  # a reset restarts the world, not the links an operator dropped
@@ -557,22 +562,22 @@ class LiveControls:
                 dropped = sorted(seen | self.dropped, key=parse_edge_label)
             if dropped:
                 what += f" (still dropped: {', '.join(dropped)}; restore with Restore link)"
-        self._send(what, [(wire.ctl_mocap_key(self.dash.fleet), msg)])
+        self._send(what, [(wire.ctl_mocap_key(self.dash.fleet), msg)], by)
 
-    def _link(self, up: bool, lossy: bool = False) -> None:
+    def _link(self, up: bool, lossy: bool = False, by: int | None = None) -> None:
         """Drop, restore (up, nothing lost) or make lossy (up, losing the Loss field's fraction
         of the samples) the selected link, at both ends of a follower-follower link, as
         `formation fault drop_link / restore_link / lossy_link` would."""
         try:
             a, b = parse_edge_label(self.link.value)
         except ValueError as exc:
-            self._say(str(exc))
+            self._say(str(exc), by)
             return
         loss = 0.0
         if lossy:
             loss = float(self.loss.value)
             if not 0.0 < loss <= 1.0:  # (the field's bounds hold in the page; a value set otherwise)
-                self._say(f"no link made lossy: the loss must be in (0, 1], got {loss:g}")
+                self._say(f"no link made lossy: the loss must be in (0, 1], got {loss:g}", by)
                 return
         fleet = self.dash.fleet
         v = wire.PROTOCOL_VERSION
@@ -594,7 +599,7 @@ class LiveControls:
                 state = self.dash.model.edge_states(time.time()).get(label)
                 if state in ("fresh", "unknown", None):
                     what += f" (it was {state or 'unknown'}, not dropped or lossy)"
-            if self._send(what, messages):
+            if self._send(what, messages, by):
                 self.links.set(a, b, up, loss, time.monotonic())
 
     def _cut_off(self, dropped) -> list[int]:
@@ -607,7 +612,7 @@ class LiveControls:
         return sc.cut_off_by([("drop_leader_link", b, None) if a == wire.LEADER_ID else ("drop_link", a, b)
                               for a, b in edges])
 
-    def _formation(self) -> None:
+    def _formation(self, by: int | None = None) -> None:
         name = self.preset.value
         with self.dash.lock:
             model = self.dash.model
@@ -615,17 +620,18 @@ class LiveControls:
             spacing = max(0.75, 1.25 * model.R)
             scenario_xi = model.scenario_xi or None
         if not ids:
-            self._say("no followers known yet")
+            self._say("no followers known yet", by)
             return
         try:
             xi = formation_preset(name, ids, spacing, scenario_xi)
         except ValueError as exc:
-            self._say(str(exc))
+            self._say(str(exc), by)
             return
         v = wire.PROTOCOL_VERSION
         with self.dash.lock:  # (the keeper's resends go under it too)
             if self._send(f"formation {name}", [(wire.ctl_robot_key(self.dash.fleet, i),
-                                                 wire.SetFormation(version=v, xi_x=x, xi_y=y)) for i, (x, y) in xi.items()]):
+                                                 wire.SetFormation(version=v, xi_x=x, xi_y=y)) for i, (x, y) in xi.items()],
+                          by):
                 self.keeper.apply(xi)
                 self.keeper_name = name
 

@@ -357,7 +357,9 @@ def test_making_link_2_3_lossy_shows_in_the_page_and_in_both_ends_telemetry(page
     wait_until(lambda: watcher.link_state(2, 3) == watcher.link_state(3, 2) == "lossy", UI_S,
                "followers 2 and 3 to report link 2-3 lossy")
     expect(row.get_by_role("cell", name="lossy", exact=True)).to_have_count(1, timeout=UI_S * 1000)
-    expect(gui_input(page, "Last action")).to_have_value("link 2-3 lossy (30 %)", timeout=UI_S * 1000)
+    # (a click names its tab and time: every tab shares the panel)
+    expect(gui_input(page, "Last action")).to_have_value(re.compile(r"^link 2-3 lossy \(30 %\) \(tab \d+, \d\d:\d\d:\d\d\)$"),
+                                                         timeout=UI_S * 1000)
 
     click(page, "Restore link")
     wait_until(lambda: watcher.link_state(2, 3) == watcher.link_state(3, 2) == "fresh", UI_S,
@@ -377,8 +379,8 @@ def test_formation_presets_reach_the_followers(page, watcher, fleet):
     click(page, "Apply formation")
     spacing = 0.75  # max(0.75 m, 1.25 R) with R = 0.6
     wait_until(lambda: offsets() == {1: (-spacing, 0.0), 2: (-2 * spacing, 0.0)}, UI_S, "the column offsets")
-    wait_until(lambda: gui_input(page, "Last action").input_value() == "formation column", UI_S,
-               "Last action: formation column")
+    wait_until(lambda: re.fullmatch(r"formation column \(tab \d+, [\d:]{8}\)", gui_input(page, "Last action").input_value()),
+               UI_S, "Last action: formation column, by this tab")
     # follower 2 killed for 1 s and restarted by the launcher: its new process starts on its
     # scenario slot, and the dashboard sends it the column's offset again
     fault = subprocess.run([sys.executable, "-m", "deploy.cli", "fault", "kill", "--robot", "2", "--duration", "1",

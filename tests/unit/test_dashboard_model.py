@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 import subprocess
 import sys
 import time
@@ -758,6 +759,9 @@ def test_a_reset_names_the_links_dropped_from_the_panel_even_while_paused(format
     assert controls.action.value == "link 1-2 restored"
     controls._world("reset")
     assert controls.action.value == "world reset"
+    # a click names the tab that made it, and when (every tab shares the panel)
+    controls._world("pause", by=3)
+    assert re.fullmatch(r"world paused \(tab 3, \d\d:\d\d:\d\d\)", controls.action.value), controls.action.value
     controls.link.value = "2-3"
     controls._link(False)
     assert controls.action.value.startswith("link 2-3 dropped; it leaves follower 3 with no path")
