@@ -116,6 +116,9 @@ def detail_of(ev) -> dict:
 
 
 GARBAGE_BURST_S = 1.0  # s of garbage a fault of duration 0 sends (garbage has no undo to end it)
+BLIND_FOR_GOOD_S = 1e5  # s of mocap dropout a blind of duration 0 asks for (blind has no undo)
+# A fault time is met by a frame stamped this little before it (the mocap's holds use the same).
+FAULT_TIME_EPS_S = 1e-9
 
 
 def timed_duration(kind: str, duration: float) -> float:
@@ -123,9 +126,6 @@ def timed_duration(kind: str, duration: float) -> float:
     for its end: its ``duration`` (0: until undone), but a garbage of duration 0 for
     GARBAGE_BURST_S (it has no undo)."""
     return GARBAGE_BURST_S if kind == "garbage" and duration <= 0 else duration
-BLIND_FOR_GOOD_S = 1e5  # s of mocap dropout a blind of duration 0 asks for (blind has no undo)
-# A fault time is met by a frame stamped this little before it (the mocap's holds use the same).
-FAULT_TIME_EPS_S = 1e-9
 
 
 @dataclass
