@@ -157,8 +157,11 @@ def read_lines(fd: int, book: PoseBook, stop: StopFlag, eof: threading.Event) ->
                 continue
             chunk, skipping = chunk[end + 1:], False
         *lines, pending = (pending + chunk).split(b"\n")
-        for line in lines:
-            book.feed(line, now)
+        for line in lines:  # (a line ended by this read may be too long too: up to two reads' worth got in)
+            if len(line) > MAX_LINE_BYTES:
+                book.too_long(line[:200])
+            else:
+                book.feed(line, now)
         if len(pending) > MAX_LINE_BYTES:
             book.too_long(pending[:200])
             pending, skipping = b"", True

@@ -73,6 +73,9 @@ class CommandLines:
         self.stops = 0
         self.dropped = 0  # command lines the base's pipe had no room for (it reads slowly)
         self.closed = threading.Event()  # stdout went away
+        # finish() began: no command line after it (a zenoh callback already waiting for the lock
+        # as the subscriber went wrote a moving command after the last stop line: 2 runs in 12)
+        self.finished = False
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         self.accept(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic())
@@ -82,6 +85,8 @@ class CommandLines:
         if msg is None:
             return
         with self.lock:  # (zenoh's thread and the timeout loop: one line at a time, in order)
+            if self.finished:
+                return
             self._learn_period(msg.seq, msg.stamp)
             done = self._write({"v": msg.v, "w": msg.w, "seq": msg.seq, "stamp": msg.stamp})
             if done:
@@ -115,6 +120,8 @@ class CommandLines:
         """The driver stops: a last stop line if the base was moving (it would keep the last
         command until its own timeout), waiting up to ``patience_s`` for room in its pipe."""
         deadline = time.monotonic() + patience_s
+        with self.lock:
+            self.finished = True
         while True:
             with self.lock:
                 if self.last_at is None or self.closed.is_set():

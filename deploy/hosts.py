@@ -66,8 +66,29 @@ def _address_problem(address: str) -> str | None:
     except ValueError:
         pass
     if _HOSTNAME.fullmatch(address):
+        if address.rstrip(".").rsplit(".", 1)[-1].isdigit():
+            # (a top-level label is never all digits: 192.168.1.300, 010.0.0.1 or 0x0a.0.0.1 is a
+            # mistyped IPv4 address, which the resolver on each host read as a name, or as octal)
+            return (f"{address!r} is no IP address (four numbers 0-255, no leading zeros) and no host name (its last "
+                    "label is all digits)")
         return None
     return f"{address!r} is neither an IP address nor a host name"
+
+
+def _same_host_key(address: str):
+    """What two hosts' addresses are compared by: the IP address itself (fd00::1 is fd00:0::1),
+    a host name without case or a final dot (H0.LAB is h0.lab)."""
+    bare = address.strip("[]")
+    try:
+        return ipaddress.ip_address(bare)
+    except ValueError:
+        return bare.rstrip(".").lower()
+
+
+def _is_loopback_name(address: str) -> bool:
+    """localhost and its subdomains (RFC 6761), which resolve to a loopback address."""
+    name = address.rstrip(".").lower()
+    return name == "localhost" or name.endswith(".localhost")
 
 
 def _fleet_address_problem(addresses: dict[str, str]) -> str | None:
@@ -82,7 +103,7 @@ def _fleet_address_problem(addresses: dict[str, str]) -> str | None:
             ips[name] = ipaddress.ip_address(address.strip("[]"))
         except ValueError:
             ips[name] = None  # a host name: resolved on each host
-    loopback = [n for n, ip in ips.items() if ip is not None and ip.is_loopback]
+    loopback = [n for n, ip in ips.items() if (ip.is_loopback if ip is not None else _is_loopback_name(addresses[n]))]
     for name, address in addresses.items():
         ip, shown = ips[name], address.strip("[]")
         if ip is not None and ip.is_unspecified:
@@ -91,9 +112,10 @@ def _fleet_address_problem(addresses: dict[str, str]) -> str | None:
         if name in loopback and len(loopback) < len(addresses):
             return (f"--host {name}={shown}: a loopback address, which the other hosts cannot dial: give the address "
                     "they reach this host at (all hosts on loopback addresses make a rehearsal on one machine)")
-        if address in seen:
-            return f"--host {name}={shown}: the address of host {seen[address]} too"
-        seen[address] = name
+        key = _same_host_key(address)
+        if key in seen:
+            return f"--host {name}={shown}: the address of host {seen[key]} too"
+        seen[key] = name
     return None
 
 
@@ -231,8 +253,11 @@ def main(args: argparse.Namespace) -> int:
             if name == "mocap" and args.no_mocap:  # the lab's tracker instead, through the bridge (README)
                 lines += ["# the motion-capture bridge: your tracker's poses as JSON lines on its stdin (README, "
                           "\"Towards real robots\"); complete it, then uncomment it and the echo below",
-                          f"# YOUR-TRACKER-PROGRAM | {command} bridge {f(str(scenario_path))} --start-timeout forever "
-                          f"{zenoh_args} > bridge.log 2>&1 &", "# echo $! >> pids"]
+                          # (every stream to a file, as the other lines: a program left on the caller's
+                          # terminal or ssh session kept `sh start.sh | cat` and `ssh h0 sh start.sh` waiting)
+                          f"# YOUR-TRACKER-PROGRAM 2> tracker.log < /dev/null | {command} bridge "
+                          f"{f(str(scenario_path))} --start-timeout forever {zenoh_args} > bridge.log 2>&1 &",
+                          "# echo $! >> pids"]
                 continue
             if name == "mocap":  # (it waits for every robot, on whichever host: they are started by hand)
                 cmd = f"mocap {f(str(scenario_path))} --start-timeout forever"
@@ -248,7 +273,8 @@ def main(args: argparse.Namespace) -> int:
                           "then uncomment it and the lab_pid below (the pid is your program's: when it is killed, "
                           "the driver ends with it, so your program must stop the base as it ends)",
                           f"# {command} driver {f(str(scenario_path))} --id {robot} --router {client[host]} "
-                          f"--credentials {f(str(driver))} 2> driver-{robot}.log | YOUR-BASE-PROGRAM &",
+                          f"--credentials {f(str(driver))} 2> driver-{robot}.log < /dev/null | YOUR-BASE-PROGRAM "
+                          f"> base-{robot}.log 2>&1 &",
                           "# lab_pid $!"]
         script = hdir / "start.sh"
         script.write_text("\n".join(lines) + "\n")

@@ -2,8 +2,8 @@
 
 It prints ``router: <endpoint> <zid>`` once it listens, then waits for SIGINT/SIGTERM. When it
 links to other routers (``--connect``, or a config that does), it says so: ``link: router <zid>
-up`` / ``down`` as the links come and go, and ``link: no router linked after 10 s (...)`` once
-while none is (a peer router not started, unreachable, or refusing this one), so that a host's
+up`` / ``down`` as the links come and go, and ``link: no router linked after 10 s (...)`` (or
+``for 10 s since the last went down``) once in each while that none is (a peer router not started, unreachable, or refusing this one), so that a host's
 log tells a deployment whose routers never met from one that works.
 """
 
@@ -56,16 +56,23 @@ def main(args: argparse.Namespace) -> int:
             print(f"router: {endpoint} {zid}", flush=True)
         sys.stdout.flush()
         linked: set[str] = set()
-        opened, warned = time.monotonic(), False
+        # since when no router is linked (the start, or the last link's loss), and whether that
+        # was said: once per such while, LINK_WARN_S into it (it was counted from the start only,
+        # so said as the first link went down, a second after, and never for a later one)
+        alone_since, warned, ever_linked = time.monotonic(), False, False
         while not stop.wait(0.2):
             now = {str(z) for z in session.info.routers_zid()}
             for other in sorted(now - linked):
                 print(f"link: router {other} up", flush=True)
             for other in sorted(linked - now):
                 print(f"link: router {other} down", flush=True)
+            if linked and not now:
+                alone_since, warned = time.monotonic(), False
             linked = now
-            if connect and not linked and not warned and time.monotonic() - opened > LINK_WARN_S:
+            ever_linked = ever_linked or bool(linked)
+            if connect and not linked and not warned and time.monotonic() - alone_since > LINK_WARN_S:
                 warned = True
-                print(f"link: no router linked after {LINK_WARN_S:g} s (connecting to {', '.join(connect)}: is it "
+                when = f"for {LINK_WARN_S:g} s since the last went down" if ever_linked else f"after {LINK_WARN_S:g} s"
+                print(f"link: no router linked {when} (connecting to {', '.join(connect)}: is it "
                       "started and reachable from here, with this fleet's credentials and TLS files?)", flush=True)
     return 0

@@ -434,6 +434,9 @@ class MocapNode:
                 said = time.monotonic()
                 log.warning("waiting for %s to be alive (%.0f s so far)", ", ".join(missing), said - start)
             stop.wait(0.02)
+        if stop:  # (stopped while it waited: it starts nothing, and says so, not "starting without")
+            log.info("stopped while waiting for robots")
+            return
         missing = [name for name in self.wait_for if name not in self.presence]
         if missing:
             log.warning("starting without %s (not alive after %.0f s)", missing, self.start_timeout)

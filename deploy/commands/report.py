@@ -33,9 +33,16 @@ def main(args: argparse.Namespace) -> int:
     write_report(run, out, figures=not args.no_figures,
                  warn=lambda line: print(f"formation report: warning: {line}", file=sys.stderr))
     if run.metrics.get("rejected_messages"):
-        print(f"formation report: warning: {run.metrics['rejected_messages']} malformed message(s) in {path} "
-              "were left out", file=sys.stderr)
+        # (not all malformed: a bridge started again mid-run has its first 2 s of frames, numbered
+        # from 0 again, dropped by the robots, and so here)
+        print(f"formation report: warning: {run.metrics['rejected_messages']} message(s) in {path} were left out: "
+              "malformed, or dropped by their receivers (a seq not after the last one taken within 2 s, a frame "
+              "of another dt, a command for a frame not yet published)", file=sys.stderr)
     m = run.metrics
+    if len(run.t) and run.t[0] > 1.5 * m["dt_s"]:  # (a recorder started after the world's first frame)
+        print(f"formation report: warning: {path} starts at t = {run.t[0]:.2f} s (frame {m['first_seq']}): the run's "
+              "first seconds are not in it (the recorder started after the world), and its times and figures "
+              "count from there", file=sys.stderr)
     print(json.dumps({k: m[k] for k in ("scenario", "duration_s", "settle_time_s", "min_distance_m",
                                         "collision_radius_m", "collisions", "final_E")}, indent=2))
     if m.get("faults"):

@@ -7,6 +7,7 @@ import re
 import subprocess
 import sys
 import threading
+import time
 
 from tests.support import free_ports, stop_process, wait_until
 
@@ -53,6 +54,13 @@ def test_a_router_says_when_its_links_come_and_go_and_when_it_has_none():
         routers.remove(a)
         wait_until(lambda: b.has(rf"^link: router {a_zid} down$"), 30, "b sees a go")
         assert not a.has(r"^link: no router linked")  # a connects to nobody: nothing to miss
+        # b without a link: said 10 s after its last went down (it was said a second after, as b
+        # had started more than 10 s before, and never again for a later loss)
+        gone = len(b.lines)
+        time.sleep(3.0)
+        assert not any("no router linked" in line for line in b.lines[gone:]), b.lines
+        wait_until(lambda: b.has(r"^link: no router linked for 10 s since the last went down \(connecting to "
+                                 rf"tcp/127\.0\.0\.1:{a_port}"), 30, "b says it has had no link for 10 s")
     finally:
         for r in routers:
             r.stop()

@@ -150,9 +150,15 @@ def test_a_stopped_driver_leaves_its_base_stopped():
     lines = CommandLines(1, "default", 0.03, out)
     lines.finish()  # no command yet: the base stands, nothing to say
     assert out.lines == []
+    out = _Out()
+    lines = CommandLines(1, "default", 0.03, out)
     lines.accept(wire.cmd_key("default", 1), _cmd(1, 3, v=0.9, w=-2.6), 1.0)
     lines.finish()  # SIGINT / SIGTERM while the base moves
     assert out.lines[-1] == {"v": 0.0, "w": 0.0, "seq": -1, "stamp": None, "stop": "driver stopped"}
+    # a command whose zenoh callback was waiting for the lock as the subscriber went: no line
+    # after the last stop (the base acts on the newest line: it moved at 0.6 m/s, 2 runs in 12)
+    lines.accept(wire.cmd_key("default", 1), _cmd(1, 4, v=0.6, w=0.4), 1.01)
+    assert out.lines[-1]["stop"] == "driver stopped" and len(out.lines) == 2
     stopped = CommandLines(1, "default", 0.03, _Out())
     stopped.accept(wire.cmd_key("default", 1), _cmd(1, 3), 1.0)
     stopped.check(1.1)  # already stopped by the timeout: one stop line, not two
@@ -239,6 +245,19 @@ def test_a_line_too_long_is_dropped_whole_and_counted_once(avoidance):
     os.close(r)
     assert book.lines == 2 and book.rejected == {"too long": 1} and eof.is_set()
     assert {b.id for b in book.bodies(1e9, math.inf)} >= {2}
+    # one longer than MAX_LINE_BYTES that a second read ends (a 100 kB line was taken whole)
+    for size in (MAX_LINE_BYTES + 1, 100_000):
+        book, eof = PoseBook(avoidance), threading.Event()
+        r, w = os.pipe()
+        head = b'{"id": 1, "x": 0.5, "y": 0.5, "theta": 0.1, "pad": "'
+        line = head + b"x" * (size - len(head) - 2) + b'"}'
+        assert len(line) == size
+        writer = threading.Thread(target=lambda: (os.write(w, line + b"\n"), os.close(w)))
+        writer.start()
+        read_lines(r, book, StopFlag(install=False), eof)
+        writer.join(5)
+        os.close(r)
+        assert book.rejected == {"too long": 1} and 1 not in {b.id for b in book.bodies(1e9, math.inf)}, size
 
 
 def test_a_base_that_reads_slowly_never_stalls_the_driver_and_still_gets_its_stop_line():

@@ -100,13 +100,15 @@ def test_no_mocap_puts_the_bridge_and_the_drivers_where_the_scenario_places_them
     assert not any(f" mocap {scenario}" in line for line in h0 + h1)
     bridge = [line for line in h0 if " bridge " in line and "--credentials" in line]
     # (it waits for every robot however long the other hosts take, as the simulated world does)
-    assert bridge == [f"# YOUR-TRACKER-PROGRAM | {_formation()} bridge {scenario} --start-timeout forever "
-                      "--router tcp/192.168.1.10:7447 "
+    # (every stream of the lab's programs to a file too: start.sh returns, as from an ssh session)
+    assert bridge == [f"# YOUR-TRACKER-PROGRAM 2> tracker.log < /dev/null | {_formation()} bridge {scenario} "
+                      "--start-timeout forever --router tcp/192.168.1.10:7447 "
                       f"--credentials {creds / 'mocap.json'} > bridge.log 2>&1 &"]
     for lines, host, robots in ((h0, "192.168.1.10", (0, 1)), (h1, "192.168.1.11", (2, 3))):
         drivers = [line for line in lines if " driver " in line and "--credentials" in line]
         assert drivers == [f"# {_formation()} driver {scenario} --id {i} --router tcp/{host}:7447 --credentials "
-                           f"{creds / f'driver-{i}.json'} 2> driver-{i}.log | YOUR-BASE-PROGRAM &" for i in robots]
+                           f"{creds / f'driver-{i}.json'} 2> driver-{i}.log < /dev/null | YOUR-BASE-PROGRAM "
+                           f"> base-{i}.log 2>&1 &" for i in robots]
         assert all((creds / f"driver-{i}.json").exists() for i in robots)
     assert sum(" leader " in line for line in h0) == 1 and sum(" follower " in line for line in h1) == 2
     for host in ("h0", "h1"):  # still a valid script
@@ -124,6 +126,14 @@ def _formation() -> str:
     (("h0=127.0.0.1", "h1=192.168.1.11"), "--host h0=127.0.0.1: a loopback address, which the other hosts cannot dial"),
     (("h0=192.168.1.10", "h1=192.168.1.10"), "--host h1=192.168.1.10: the address of host h0 too"),
     (("h0=192.168.1.10", "h0=192.168.1.12", "h1=192.168.1.11"), "--host 'h0=192.168.1.12': host h0 is given twice"),
+    # a mistyped IPv4 address (accepted as a host name, and each host's router could not look it up)
+    (("h0=192.168.1.300", "h1=192.168.1.11"), "--host 'h0=192.168.1.300': '192.168.1.300' is no IP address"),
+    (("h0=010.0.0.1", "h1=192.168.1.11"), "--host 'h0=010.0.0.1': '010.0.0.1' is no IP address"),
+    (("h0=0x0a.0.0.1", "h1=192.168.1.11"), "--host 'h0=0x0a.0.0.1': '0x0a.0.0.1' is no IP address"),
+    # one address written two ways
+    (("h0=fd00::1", "h1=fd00:0::1"), "--host h1=fd00:0::1: the address of host h0 too"),
+    (("h0=h0.lab", "h1=H0.LAB"), "--host h1=H0.LAB: the address of host h0 too"),
+    (("h0=localhost", "h1=192.168.1.11"), "--host h0=localhost: a loopback address"),
 ])
 def test_addresses_the_other_hosts_cannot_dial_are_refused(tmp_path, hosts, problem):
     """Each host's address is the one the others dial: 0.0.0.0, a loopback address beside real
@@ -324,18 +334,16 @@ def test_start_sh_refuses_a_second_start_while_a_lab_program_of_the_first_still_
     assert r.returncode == 0, r.stderr
     h0 = tmp_path / "lab" / "h0"
     lines = (h0 / "start.sh").read_text().splitlines()
-    k = next(i for i, line in enumerate(lines) if "| YOUR-BASE-PROGRAM &" in line)
+    k = next(i for i, line in enumerate(lines) if "| YOUR-BASE-PROGRAM " in line)
     assert lines[k + 1] == "# lab_pid $!"
     lines[k] = lines[k][2:].replace("YOUR-BASE-PROGRAM", "sleep 30")  # (the driver is the fake: it ends at once)
     lines[k + 1] = "lab_pid $!"
     (h0 / "start.sh").write_text("\n".join(lines) + "\n")
     pids: list[int] = []
 
-    def start():  # (the base program keeps the script's stdout: not a pipe to wait on)
-        with open(tmp_path / "start.err", "w+") as err:
-            done = subprocess.run(["sh", str(h0 / "start.sh")], stdout=subprocess.DEVNULL, stderr=err, timeout=60)
-            err.seek(0)
-            return done.returncode, err.read()
+    def start():  # (as `sh start.sh | cat`, or over ssh: it returns, the base program left on no stream of it)
+        done = subprocess.run(["sh", str(h0 / "start.sh")], capture_output=True, text=True, timeout=60)
+        return done.returncode, done.stderr
     try:
         code, err = start()
         pids = [int(x) for x in (h0 / "pids").read_text().split()]

@@ -412,3 +412,21 @@ def test_a_garbage_of_duration_0_is_held_for_at_its_end_too(scenarios_dir):
             node.on_ctl(_Ctl(wire.ctl_mocap_key(base.spec.fleet),
                              wire.WorldControl(version=wire.PROTOCOL_VERSION, action="release", hold=hold)))
     assert GARBAGE_BURST_S == 1.0 and held == [3, 103]
+
+
+def test_a_world_stopped_while_it_waits_for_its_robots_does_not_say_it_starts_without_them(scenarios_dir, caplog):
+    """SIGTERM to a mocap waiting with --start-timeout forever (`kill $(cat pids)` on a host whose
+    robots never came): it said "starting without ['1', ...] (not alive after inf s)"."""
+    import logging
+    import math
+    import threading
+
+    from agents.transport import StopFlag
+
+    node = mocap_process.MocapNode(load_scenario(scenarios_dir / "paper-formation.toml"), start_timeout_s=math.inf)
+    stop = StopFlag(install=False)
+    threading.Timer(0.1, stop.set).start()
+    with caplog.at_level(logging.INFO, logger="formation.mocap"):
+        node._wait_for_robots(stop)
+    messages = [r.getMessage() for r in caplog.records]
+    assert "stopped while waiting for robots" in messages and not any("starting without" in m for m in messages)

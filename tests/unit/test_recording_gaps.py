@@ -414,3 +414,27 @@ def test_a_command_or_estimate_replayed_with_an_old_seq_is_not_what_the_run_appl
 
     restarted = [(0, {"seq": 7}), (1_000_000, {"seq": 8}), (3_000_000_000, {"seq": 0}), (3_010_000_000, {"seq": 0})]
     assert taken(restarted) == (restarted[:3], 1)
+
+
+def test_a_recording_that_starts_mid_run_is_said_so_by_the_report(tmp_path, scenarios_dir):
+    """A recorder started after the world (the README's multi-host step 5, done late): the report
+    gave a settle time of null and a short duration, without a word that the run's start is not
+    in the file."""
+    import subprocess
+    import sys
+
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    fleet = sc.spec.fleet
+    frames = []
+    for k in range(1000, 1100):  # from t = 10 s
+        bodies = [wire.Body(id=b, kind=wire.ROBOT, x=float(b), y=0.0, theta=0.0, valid=True)
+                  for b in range(sc.n_followers + 1)]
+        frames.append((int(k * DT * 1e9), to_json_obj(wire.MocapFrame(version=V, seq=k, stamp=k * DT, wall=k * DT,
+                                                                     bodies=bodies, dt=DT))))
+    path = tmp_path / "late.mcap"
+    _write_recording(path, (scenarios_dir / "paper-formation.toml").read_text(), {wire.frame_key(fleet): frames})
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "report", str(path), "--no-figures"], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert (f"formation report: warning: {path} starts at t = 10.00 s (frame 1000): the run's first seconds are not "
+            "in it") in r.stderr, r.stderr
