@@ -164,7 +164,10 @@ class RecordingLog(EventLog):
         try:
             msg = message_from_json(self._decode(data))
             if i in self._keep:
-                self._kept[i] = _encode(msg)
+                try:
+                    self._kept[i] = _encode(msg)
+                except OverflowError:  # (an int beyond msgpack's 64 bits, as a file may hold: read again when asked)
+                    self._keep.discard(i)
             return msg
         except (ValueError, RecursionError) as exc:  # (it was checked when the file was read: the file changed?)
             if self.unconverted == 0:
@@ -211,8 +214,17 @@ def _data_stream(data: bytes):
 
 
 def _decompressed(chunk: Chunk) -> bytes:
-    stream, length = get_chunk_data_stream(chunk)
-    return stream.read(length)
+    """A chunk's data; one that does not decompress is the McapError of a damaged file (zstd's
+    and lz4's own errors were a traceback)."""
+    from mcap.exceptions import McapError
+
+    from mocap_sim.recording import DECOMPRESSION_ERRORS
+
+    try:
+        stream, length = get_chunk_data_stream(chunk)
+        return stream.read(length)
+    except DECOMPRESSION_ERRORS as exc:
+        raise McapError(f"a chunk does not decompress: {str(exc) or type(exc).__name__}") from None
 
 
 def _chunk_messages(data: bytes):

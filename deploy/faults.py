@@ -121,6 +121,14 @@ BLIND_FOR_GOOD_S = 1e5  # s of mocap dropout a blind of duration 0 asks for (bli
 FAULT_TIME_EPS_S = 1e-9
 
 
+def _number(x) -> float | None:
+    """``x`` if it is a finite number (not a bool), else None: a fault event's detail is any JSON."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return None
+    x = float(x) if isinstance(x, float) or abs(x) < 2**53 else None
+    return x if x is not None and math.isfinite(x) else None
+
+
 def timed_duration(kind: str, duration: float) -> float:
     """How long a fault lasts once started, as the launcher ends it and a lockstep world holds
     for its end: its ``duration`` (0: until undone), but a garbage of duration 0 for
@@ -714,7 +722,11 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
     # would pin them to the last frame's time (a follower restarted at 26 s of a 35 s run, whose
     # process came up only after the world had stopped, read "back after 8.94 s")
     last_wall = float(walls[-1]) if walls.size else float("inf")
-    alive = [(ns / 1e9, m["name"], m["alive"]) for ns, m in alive_log if ns / 1e9 <= last_wall]
+    # (a recording written otherwise may hold anything on the liveliness log's topic: what is not
+    # {"name": str, "alive": bool} is left out)
+    alive = [(ns / 1e9, m["name"], m["alive"]) for ns, m in alive_log
+             if isinstance(m, dict) and isinstance(m.get("name"), str) and isinstance(m.get("alive"), bool)
+             and ns / 1e9 <= last_wall]
 
     def sim_of_wall(w: float) -> float:
         return float(np.interp(w, walls, stamps)) if walls.size else float("nan")
@@ -752,12 +764,13 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
         detect = None
         extra: dict = {}
         shown = ("lossy",) if rec.kind in LOSSY_KINDS else ("dropped",)  # what telemetry shows of a link fault
-        if rec.kind in LOSSY_KINDS and isinstance(rec.extra.get("loss"), (int, float)):
-            extra["loss"] = rec.extra["loss"]
+        if rec.kind in LOSSY_KINDS and (loss := _number(rec.extra.get("loss"))) is not None and 0 < loss <= 1:
+            extra["loss"] = loss
         if rec.kind in LINK_KINDS:
             detect = first(of(rec.robot), of(rec.robot).link_is(rec.peer, shown), rec.start)
         elif rec.kind in LEADER_LINK_KINDS:
-            targets = [rec.robot] if rec.robot > 0 else [i for i in tel if graph.is_pinned(i)]
+            targets = [rec.robot] if rec.robot > 0 else [i for i in tel if 1 <= i <= scenario.n_followers
+                                                          and graph.is_pinned(i)]
             times = [first(of(i), of(i).link_is(wire.LEADER_ID, shown), rec.start) for i in targets]
             detect = None if None in times else max(times)
         elif rec.kind in ("kill", "partition"):
@@ -765,8 +778,9 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
             if gone:
                 extra["liveliness_gone_ms"] = round((gone[0] - rec.start_wall) * 1e3, 1)
                 detect = max(rec.start, sim_of_wall(gone[0]))  # (a lockstep hold: interpolated before it)
+            known = 1 <= rec.robot <= scenario.n_followers  # (an event of a robot the fleet lacks: a file written otherwise)
             stale = [first(of(j), of(j).link_is(rec.robot, ("stale", "missing")), rec.start, onset=True)
-                     for j in graph.neighbours(rec.robot)]
+                     for j in (graph.neighbours(rec.robot) if known else [])]
             stale = [s for s in stale if s is not None]
             if stale:
                 extra["neighbour_stale_after_s"] = round(min(stale) - rec.start, 3)
@@ -782,14 +796,17 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
         elif rec.kind == "blind":
             detect = first(of(rec.robot), of(rec.robot).no_pose, rec.start) if rec.robot > 0 else None
         elif rec.kind == "restart_router":
-            killed = rec.extra.get("killed_wall", rec.start_wall)
+            # (the launcher's wall clocks in the event's detail; anything else there is left out)
+            killed = _number(rec.extra.get("killed_wall"))
+            killed = rec.start_wall if killed is None else killed
             gone = [w for w, name, up in alive if not up and w >= killed]  # (killed: stamped before the SIGKILL)
             if gone:  # (in simulated seconds, as every figure: at --speed 2 a wall second is two)
                 detect = max(rec.start, sim_of_wall(gone[0]))
                 extra["clients_gone_ms"] = round(max(0.0, gone[0] - killed) * 1e3, 1)
-            if rec.extra.get("all_back_wall") and rec.extra.get("up_wall"):
-                extra["router_down_s"] = round(rec.extra["up_wall"] - killed, 3)
-                extra["reconnected_after_s_wall"] = round(rec.extra["all_back_wall"] - rec.extra["up_wall"], 3)
+            up_wall, all_back = _number(rec.extra.get("up_wall")), _number(rec.extra.get("all_back_wall"))
+            if all_back and up_wall:
+                extra["router_down_s"] = round(up_wall - killed, 3)
+                extra["reconnected_after_s_wall"] = round(all_back - up_wall, 3)
         elif rec.kind == "garbage":
             # A follower's `rejected` counts since its process started: a restarted one counts
             # from 0 again, so the growth of the counter message by message, not its values, says

@@ -295,7 +295,14 @@ def value_at(t: Array, series: Array, times: list[float] | None = None) -> dict[
     out: dict[str, float] = {}
     if len(t) == 0:
         return out
-    for when in e_at_times(float(t[-1])) if times is None else times:
+    if times is None:
+        # e_at_times(t[-1]), but only the marks with a tick within E_AT_EVERY before them: a frame
+        # stamped 1e12 s (valid on the wire) made that 10^11 marks, a report that never ended
+        # and took gigabytes; a run of frames every tick gives the same marks
+        marks = np.unique(np.ceil(t / E_AT_EVERY - 1e-12).astype(np.int64))
+        times = ([E_AT_FIRST] if t[0] - 1e-9 <= E_AT_FIRST <= t[-1] + 1e-9 else []) + [
+            float(k * E_AT_EVERY) for k in marks if k >= 1]
+    for when in times:
         if when < t[0] - 1e-9 or when > t[-1] + 1e-9:
             continue
         k = int(np.searchsorted(t, when + 1e-9) - 1)

@@ -72,31 +72,49 @@ def _checked(topic: str, data: bytes, problems: dict | None = None):
         return None
     for cls in kinds:
         if obj.get("type") == cls.__struct_config__.tag:
-            msg = _as_message(obj, cls)
+            msg, as_is = _as_message(obj, cls)
             if msg is None or _key_problem(topic, msg, problems) is not None or wire.validate(msg) is not None:
                 return None
-            return obj
+            # (an object that fits only as the array form reads it, with bodies as arrays or a
+            # field missing before others, is given as the message it stands for, as the recorder
+            # writes one: the readers took bodies as arrays for objects, and the fields after a
+            # missing one, which the array form never looks at, unchecked: a traceback)
+            if as_is:
+                return obj
+            from deploy.record import to_json_obj  # (here: deploy.record imports zenoh, which a replay does without)
+
+            return to_json_obj(msg)
     return None
 
 
-def _as_message(obj: dict, cls: type[msgspec.Struct]) -> msgspec.Struct | None:
+def _as_message(obj: dict, cls: type[msgspec.Struct]) -> tuple[msgspec.Struct | None, bool]:
     """The wire message of type ``cls`` a JSON object stands for (as :func:`as_array` reads it),
-    or None if it does not fit. An object with every field of ``cls`` converts straight to
+    or None if it does not fit, and whether the object is that message's object form as it is
+    (every field there, checked). An object with every field of ``cls`` converts straight to
     ``cls``'s object form (:func:`_object_form`: the same fields and checks), to the same
     message: a recorded message is checked in half the time so (4.8 us against 9.2, JSON decoding
     included; the 153,346 messages of a 150 s recording of a 6-follower fleet at 50 Hz). One
     without every field (a field missing ends the array there) goes through as_array, and so does
     one the object form refuses, which may still fit (bodies given as arrays)."""
     form, names = _object_form(cls)
-    if names <= obj.keys():
+    if names <= obj.keys() or _only_trailing_missing(obj, cls):
+        # (the fields a recording of an earlier version lacks, the newest ones, are the last: the
+        # array form ends where they begin, the object form gives them their defaults: the same)
         try:
-            return msgspec.convert(obj, form)
+            return msgspec.convert(obj, form), True
         except (msgspec.ValidationError, TypeError, KeyError):
             pass
     try:
-        return msgspec.convert(as_array(obj, cls), cls)
+        return msgspec.convert(as_array(obj, cls), cls), False
     except (msgspec.ValidationError, TypeError, KeyError):
-        return None
+        return None, False
+
+
+def _only_trailing_missing(obj: dict, cls: type[msgspec.Struct]) -> bool:
+    """Whether the fields of ``cls`` that ``obj`` lacks all come after those it has."""
+    order = cls.__struct_fields__
+    present = sum(1 for name in order if name in obj)
+    return all(name in obj for name in order[:present])
 
 
 @functools.cache
@@ -284,7 +302,7 @@ def _read_messages(path: str | Path, add, rejected: dict[str, int]) -> str | Non
         channels: dict[int, str] = {}
         problems: dict = {}  # (see _key_problem)
         try:
-            for record in StreamReader(f, skip_magic=False).records:
+            for record in records(f):
                 if isinstance(record, Message):
                     topic = channels.get(record.channel_id)
                     if topic is not None:
@@ -317,6 +335,36 @@ def open_recording(path: Path):
 # what reading a recording that is no MCAP file, or one cut short, raises (struct.error: cut
 # inside a record)
 UNREADABLE = (McapError, EOFError, ValueError, struct.error)
+
+
+def _decompression_errors() -> tuple[type[BaseException], ...]:
+    """What a damaged compressed chunk raises: zstandard's ZstdError, lz4's RuntimeError (not
+    McapErrors: a traceback)."""
+    errors: list[type[BaseException]] = [RuntimeError]
+    try:
+        import zstandard
+
+        errors.append(zstandard.ZstdError)
+    except ImportError:  # pragma: no cover - mcap without zstd support
+        pass
+    return tuple(errors)
+
+
+DECOMPRESSION_ERRORS = _decompression_errors()
+
+
+def records(f):
+    """The records of an MCAP stream (mcap's StreamReader), a chunk that does not decompress
+    raised as the McapError of a damaged file."""
+    it = iter(StreamReader(f, skip_magic=False).records)
+    while True:
+        try:
+            record = next(it)
+        except StopIteration:
+            return
+        except DECOMPRESSION_ERRORS as exc:
+            raise McapError(f"a chunk does not decompress: {str(exc) or type(exc).__name__}") from None
+        yield record
 
 
 def ended_early(path, exc: BaseException, kept: bool) -> None:

@@ -55,11 +55,19 @@ class Graph:
 
     def neighbours(self, follower_id: int) -> list[int]:
         """Graph neighbours of a follower, as 1-based ids."""
-        row = self.adjacency[follower_id - 1]
+        row = self.adjacency[self._index(follower_id)]
         return [int(j) + 1 for j in np.flatnonzero(row)]
 
     def is_pinned(self, follower_id: int) -> bool:
-        return bool(self.pinning[follower_id - 1] > 0)
+        return bool(self.pinning[self._index(follower_id)] > 0)
+
+    def _index(self, follower_id: int) -> int:
+        """The row of follower ``follower_id`` (1..N); another id is a ValueError (0 or -1 read
+        the last followers' rows)."""
+        n = len(self.pinning)
+        if not (isinstance(follower_id, (int, np.integer)) and 1 <= follower_id <= n):
+            raise ValueError(f"no follower {follower_id} in a graph of {n}")
+        return int(follower_id) - 1
 
     def edges(self) -> list[tuple[int, int]]:
         """Undirected follower edges (i < j), 1-based."""

@@ -104,8 +104,11 @@ def test_every_recorded_message_gets_the_verdict_of_the_array_form(topic, msg):
             expected = _verdict_by_the_array_form(key, data)
             got = recording._checked(key, data, problems)
             assert (got is not None) == expected, (key, variant)
-            if expected:
-                assert got == variant
+            if expected:  # the message the array form reads, as it is or as the recorder writes it
+                cls = type(msg)
+                read = msgspec.convert(recording.as_array(variant, cls), cls)
+                assert got in (variant, to_json_obj(read)), (key, variant)
+                assert msgspec.convert(recording.as_array(got, cls), cls) == read
             checked += 1
     assert recording._checked(topic, json.dumps(obj).encode()) == obj
     assert checked > 100
