@@ -3,8 +3,9 @@
 It prints ``router: <endpoint> <zid>`` once it listens, then waits for SIGINT/SIGTERM. When it
 links to other routers (``--connect``, or a config that does), it says so: ``link: router <zid>
 up`` / ``down`` as the links come and go, and ``link: no router linked after 10 s (...)`` (or
-``for 10 s since the last went down``) once in each while that none is (a peer router not started, unreachable, or refusing this one), so that a host's
-log tells a deployment whose routers never met from one that works.
+``for 10 s since the last went down``) once in each while that none is (a peer router not
+started, unreachable, or refusing this one), so that a host's log tells a deployment whose
+routers never met from one that works.
 """
 
 from __future__ import annotations
