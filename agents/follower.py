@@ -70,6 +70,7 @@ log = logging.getLogger("formation.follower")
 
 HISTORY = 8  # samples kept per link (lockstep picks the one of tick k-1)
 JOIN_WAIT_S = 1.0  # a follower joining a running fleet waits this long (wall) to hear a peer
+FIRST_PERIOD_S = 1.0  # the frame watchdog's period (wall s, at least) until two frames in a row have come
 UNKNOWN_PEERS_LOGGED = 16  # SetLinks naming a peer of no link: logged for this many peers, then dropped silently
 
 
@@ -256,11 +257,12 @@ class FollowerNode:
             if not wire.supersedes(msg, self.frame, self.frame_recv_wall, now):
                 return
             if self.frame is None:
-                # the period the frames' watchdog counts in, from the world's own dt until two
-                # frames in a row have come (then the first gap, then a moving average): it began
-                # at 10 ms, and a world slower than that (--rate 10, --speed 0.5) read "no-frames"
-                # between frames that came on time, for its first frames
-                self.frame_period_wall = msg.dt
+                # the period the frames' watchdog counts in, until two frames in a row have come
+                # (then their gap, then a moving average): the world's dt, at least FIRST_PERIOD_S
+                # (a dt is simulated time, which --speed below 1 stretches). It began at 10 ms,
+                # and a world slower than that (--rate 10, --speed 0.5) read "no-frames" between
+                # frames that came on time, for its first frames
+                self.frame_period_wall = max(msg.dt, FIRST_PERIOD_S)
             elif msg.seq == self.frame.seq + 1:
                 gap = now - self.frame_recv_wall
                 self.frame_period_wall = (gap if not self._period_measured else

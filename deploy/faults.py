@@ -218,6 +218,7 @@ class FaultInjector:
         self._garbage_threads: list[threading.Thread] = []
         self._closing = False  # close() began: no request is taken, no event published
         self.requested = 0  # faults asked for at run time (formation fault), not in the plan
+        self.carried_out = 0  # starts and ends carried out so far (a lockstep hold settles after the last)
         self.pub = session.declare_publisher(wire.fault_event_key(self.fleet))
         for k, f in enumerate(launcher.sc.spec.faults):
             robot = f.robot if f.robot is not None else -1
@@ -335,7 +336,15 @@ class FaultInjector:
 
     def close(self) -> None:
         """Stop taking requests and wait (bounded) for garbage still being sent: the session
-        closes after this, and a put on a closed session raises."""
+        closes after this, and a put on a closed session raises. A request still waiting for
+        the world's word is answered (it went unanswered when the run ended within CONFIRM_WAIT_S)."""
+        with self.lock:
+            waiting = [(a.unanswered, a) for a in self.actions if a.unanswered is not None]
+            for msg, a in waiting:
+                a.unanswered, a.cancelled = None, True
+                self.requested -= 1
+        for msg, a in waiting:
+            self._refuse(msg, f"the run ended before the world said it holds at t = {a.at:g} s")
         with self._pub_lock:  # (a request zenoh still delivers after the undeclare is dropped)
             self._closing = True
         self.sub.undeclare()
@@ -400,6 +409,7 @@ class FaultInjector:
                     answers.append((msg, a, "scheduled", {"at": a.at}))
                 elif any(abs(h - a.at) <= FAULT_TIME_EPS_S for h in late):
                     a.cancelled = True
+                    self.requested -= 1  # (refused: no fault injected)
                     answers.append((msg, a, "refused", {"reason": (
                         f"the lockstep world was at t = {a.at:g} s or past it when it heard of it (t = {t:.3f} s "
                         "now), too late to hold there: ask for a later time")}))
@@ -416,6 +426,14 @@ class FaultInjector:
             else:
                 self._answer(msg, a.index, phase, detail)
         return t
+
+    def awaits_world_at(self, t: float) -> bool:
+        """Whether a request for time ``t`` waits for the world to say it holds there: a lockstep
+        world holding at t takes it into that hold, and is not to be released before the launcher
+        has seen that and started it (released on the hold's own timer, the world dropped t from
+        its list, and the fault started late, on whatever tick, once CONFIRM_WAIT_S had passed)."""
+        with self.lock:
+            return any(a.unanswered is not None and abs(a.at - t) <= FAULT_TIME_EPS_S for a in self.actions)
 
     def _ask_holds(self, t: float) -> None:
         """Ask the world (again) to hold at the times of faults requested for a time to come, at
@@ -439,6 +457,7 @@ class FaultInjector:
 
     def _start_action(self, a: Action, t: float) -> None:
         with self.lock:  # a request's check (_on_request) sees a fault either due or done, never halfway
+            self.carried_out += 1
             a.started = True
             a.start_t = t
             a.start_wall = time.time()
@@ -473,6 +492,7 @@ class FaultInjector:
         with self.lock:  # (a timed kill ends by a restart: as for the starts)
             if a.ended:  # (a restart started in this same look has ended it)
                 return
+            self.carried_out += 1
             a.ended = True
             try:
                 self._end(a)

@@ -251,6 +251,7 @@ class Launcher:
         self._released = -1  # the last hold of the world released (a lockstep run's fault plan)
         self._release_at: tuple[int, float] | None = None
         self._hold_seen: tuple[int, float] | None = None  # the hold going on and when the launcher saw it
+        self._settled_after: tuple[int, int] | None = None  # (hold, injector.carried_out) its release timer began at
         self._frames = None  # the launcher's ring subscriber to the frames (16 slots), once its session is open
         self.scenario_path = str(Path(args.scenario).resolve())
         if getattr(args, "overrides", None):  # --set: every process reads the scenario with them
@@ -690,7 +691,13 @@ class Launcher:
                 self.injector.world_control("release", hold)
                 log.info("released hold %d again at t = %.3f s", hold, self.status.t)
             return
+        if self.injector.awaits_world_at(self.status.t):
+            return  # (a request for this tick, taken into this hold: started first, then released)
+        if self._release_at is not None and self._release_at[0] == hold and self._settled_after != (
+                hold, self.injector.carried_out):
+            self._release_at = None  # a fault started or ended in this hold since: its settling begins again
         if self._release_at is None or self._release_at[0] != hold:
+            self._settled_after = (hold, self.injector.carried_out)
             waiting = self._tokens_disagree()
             if waiting and now - self._hold_seen[1] < self.HOLD_TOKENS_WAIT_S:
                 return

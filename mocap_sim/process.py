@@ -164,6 +164,10 @@ class MocapNode:
         self.t = 0.0
         with self.lock:
             self.run_first_tick = self.tick  # the next frame is the new run's first
+            # the run-time holds heard of too late were the old run's times: asked again, they are
+            # for the new run (those taken and not met yet stand)
+            self.late_holds = []
+            self._holds_asked = {(a, d) for a, d in self._holds_asked if a in self.requested_holds}
             self.cmd.clear()
             self.cmd_for_tick.clear()
             self.dropout_until.clear()  # blackouts were in the old run's time
@@ -253,23 +257,35 @@ class MocapNode:
         holding at already is for that fault too. Too late once the world is at that time or past
         it (listed in MocapFrame.holds_late: the launcher refuses the fault). Called under
         self.lock."""
-        if not self.hold_for_faults or (at, duration) in self._holds_asked:  # (the launcher asks again and again)
+        if not self.hold_for_faults:
             return
+        # (the launcher asks again and again: each (at, duration) is taken once, but the answer
+        # the frames give stands for every asking, a request repeated after the hold was released
+        # too, which said nothing and was answered "unconfirmed")
+        again = (at, duration) in self._holds_asked
         self._holds_asked.add((at, duration))
         if self.hold >= 0 and abs(at - self.t) <= FAULT_TIME_EPS_S:
             # the hold going on is at that time: it is for this fault too (the launcher starts it
             # before it releases the world), and the one that ends it is planned as _maybe_hold would
-            self._holding_at = [*self._holding_at, at]
+            if at not in self._holding_at:
+                self._holding_at = [*self._holding_at, at]
             if at not in self.requested_holds:
                 self.requested_holds = sorted([*self.requested_holds, at])
             if duration > 0 and at + duration > self.t + FAULT_TIME_EPS_S and at + duration not in self.hold_at:
                 self.hold_at = sorted([*self.hold_at, at + duration])
-            log.info("mocap: the hold at t = %.3f s is for a fault requested at run time too", at)
+            if not again:
+                log.info("mocap: the hold at t = %.3f s is for a fault requested at run time too", at)
             return
         if at < self.t + FAULT_TIME_EPS_S:
-            log.warning("mocap: a hold at t = %.3f s asked for at t = %.3f s: too late, not held (the launcher refuses "
-                        "the fault it is for)", at, self.t)
-            self.late_holds = [*self.late_holds, at][-wire.MAX_HOLDS_LISTED:]
+            if at in self.requested_holds:
+                return  # (taken in time, its hold not met yet: a world reset went back before it)
+            if at not in self.late_holds:
+                self.late_holds = [*self.late_holds, at][-wire.MAX_HOLDS_LISTED:]
+            if not again:
+                log.warning("mocap: a hold at t = %.3f s asked for at t = %.3f s: too late, not held (the launcher "
+                            "refuses the fault it is for)", at, self.t)
+            return
+        if again:
             return
         if at not in self.hold_at:
             self.hold_at.append(at)

@@ -729,6 +729,7 @@ def test_a_lockstep_world_says_whether_it_holds_for_a_request_before_it_is_answe
     assert [(e.fault, e.kind, e.phase) for e in _decoded(session)] == [(0, "kill", "start")]
     assert launcher.calls == [("kill", 2, True)]  # the late drop never started
 
+    assert inj.requested == 1  # (the refused one is no fault injected)
     session.pub.sent.clear()
     monkeypatch.setattr(FaultInjector, "CONFIRM_WAIT_S", 0.0)
     request("kill", 3, 9.0, request_id=13)
@@ -740,6 +741,67 @@ def test_a_lockstep_world_says_whether_it_holds_for_a_request_before_it_is_answe
     request("kill", 1, 9.5, request_id=14)
     (ev,) = _decoded(session)
     assert (ev.request, ev.phase) == (14, "scheduled")
+    # the run ends while a request waits for the world: answered (it got no answer at all)
+    session.pub.sent.clear()
+    launcher.status.frames = 1
+    monkeypatch.setattr(FaultInjector, "CONFIRM_WAIT_S", 60.0)
+    request("drop_link", 2, 9.8, peer=3, request_id=15)
+    assert _decoded(session) == []
+    inj.close()
+    (ev,) = _decoded(session)
+    assert (ev.request, ev.phase, detail_of(ev)["reason"]) == (
+        15, "refused", "the run ended before the world said it holds at t = 9.8 s")
+
+
+def test_a_hold_that_a_request_waits_on_is_released_only_once_its_fault_has_started(chain, monkeypatch):
+    """(From a review, reproduced in a lockstep fleet at 10 Hz.) A `--at 15` that came while the
+    world held at 15 s for the plan: the world took it into that hold, but the launcher released
+    the hold on the timer the plan's fault had started, before it saw the world's list; the world
+    then dropped 15 from it, and the kill started 10 s late, with no length, after the launcher's
+    1 s wait. The hold now waits for the request's answer, and its settling begins again once
+    the fault has started."""
+    import time
+
+    from agents import wire
+    from deploy.faults import FaultInjector
+    from deploy.launch import Launcher
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    launcher.holds_for_faults = True
+    launcher.status.t, launcher.status.hold = 15.0, 0
+    inj = FaultInjector(launcher, session)
+    released = []
+    monkeypatch.setattr(inj, "world_control", lambda action, hold=-1: released.append((action, hold)))
+
+    class Loop:  # the launcher's part that releases holds
+        HOLD_SETTLE_S, RELEASE_RETRY_S, HOLD_TOKENS_WAIT_S = 0.05, 0.5, 10.0
+        _release_hold = Launcher._release_hold
+
+        def __init__(self):
+            self.status, self.injector = launcher.status, inj
+            self._hold_seen = self._release_at = self._settled_after = None
+            self._released = -1
+
+        def _tokens_disagree(self):
+            return []
+
+    loop = Loop()
+    loop._release_hold()  # the plan's fault started: its settling begins
+    inj._on_request(_Sample(wire.ctl_launcher_key("default"), wire.encode(wire.FaultRequest(
+        version=wire.PROTOCOL_VERSION, kind="kill", robot=2, duration=3.0, at=15.0, request=5))))
+    assert inj.awaits_world_at(15.0) and not inj.awaits_world_at(15.5)
+    time.sleep(0.1)  # past the settling
+    inj.poll()  # (a frame without the list yet)
+    loop._release_hold()
+    assert released == [] and launcher.calls == []  # not released under the request
+    launcher.status.holds = (15.0,)  # the world's frame lists it
+    inj.poll()
+    assert launcher.calls == [("kill", 2, True)] and not inj.awaits_world_at(15.0)
+    loop._release_hold()
+    assert released == []  # the kill's settling begins
+    time.sleep(0.1)
+    loop._release_hold()
+    assert released == [("release", 0)]
 
 
 def test_a_garbage_of_duration_0_asked_for_a_time_to_come_has_its_end_held_for(chain):

@@ -430,3 +430,30 @@ def test_a_world_stopped_while_it_waits_for_its_robots_does_not_say_it_starts_wi
         node._wait_for_robots(stop)
     messages = [r.getMessage() for r in caplog.records]
     assert "stopped while waiting for robots" in messages and not any("starting without" in m for m in messages)
+
+
+def test_a_hold_asked_again_after_its_release_is_said_too_late_and_a_reset_forgets_the_late(scenarios_dir):
+    """(From a review.) The same (at, duration) asked after the hold at that time was released:
+    the world took each pair once, so it said nothing, and the launcher answered "unconfirmed"
+    and started the fault on no fixed tick; it is listed late now, as another duration was. A
+    world reset forgets the late ones (the old run's times)."""
+    base = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = mocap_process.MocapNode(base, lockstep=True, hold_for_faults=True)
+    key = wire.ctl_mocap_key(base.spec.fleet)
+
+    def ctl(**kw):
+        node.on_ctl(_Ctl(key, wire.WorldControl(version=wire.PROTOCOL_VERSION, **kw)))
+
+    ctl(action="hold_at", at=0.05, duration=0.0)
+    for tick in range(6):
+        node.t = tick * node.dt
+        node._maybe_hold()
+        if (frame := node.make_frame(0.0)).hold >= 0:
+            ctl(action="release", hold=frame.hold)
+    assert node.t == 0.05 and node.make_frame(0.0).holds == []
+    ctl(action="hold_at", at=0.05, duration=0.0)  # the same request, after the release
+    assert node.make_frame(0.0).holds_late == [0.05]
+    node.reset()
+    assert node.make_frame(0.0).holds_late == []
+    ctl(action="hold_at", at=0.05, duration=0.0)  # in the new run: in time
+    assert node.make_frame(0.0).holds == [0.05]
