@@ -184,7 +184,9 @@ def _holding_launcher(launch, sent, disagree=()):
     from types import SimpleNamespace
 
     return SimpleNamespace(status=SimpleNamespace(hold=300, t=3.0), _released=-1, _release_at=None, _hold_seen=None,
-                           injector=SimpleNamespace(world_control=lambda action, hold: sent.append((action, hold))),
+                           _settled_after=None,
+                           injector=SimpleNamespace(world_control=lambda action, hold: sent.append((action, hold)),
+                                                    awaits_world_at=lambda t: False, carried_out=1),
                            _tokens_disagree=lambda: list(disagree),
                            HOLD_SETTLE_S=launch.Launcher.HOLD_SETTLE_S, RELEASE_RETRY_S=launch.Launcher.RELEASE_RETRY_S,
                            HOLD_TOKENS_WAIT_S=launch.Launcher.HOLD_TOKENS_WAIT_S)
