@@ -125,14 +125,14 @@ class Link:
             return self.latest()
         return next((m for m, _ in reversed(self.history.values()) if not self.is_lost(m)), None)
 
-    def fresh_kept(self, t: float, stale_after: float):
+    def fresh_kept(self, t: float, stale_after: float, newest=None):
         """The newest sample not lost that is valid within ``stale_after`` of t, or None. That is
         the newest kept one but for a sample from the future: a neighbour quicker than this
         follower has answered frame k already, its estimate valid at t_k + dt, and where dt is
         longer than ``stale_after`` (a world below 4 Hz at the default 0.25 s) that one is too far
         ahead while its sample of tick k - 1, valid at t_k, is in the history (the link read
-        stale whenever the neighbour was first)."""
-        newest = self.latest_kept()
+        stale whenever the neighbour was first). ``newest``: latest_kept(), if the caller has it."""
+        newest = self.latest_kept() if newest is None else newest
         if newest is None:
             return None
         if abs(t - newest.stamp) <= stale_after:
@@ -215,7 +215,7 @@ class FollowerNode:
         self.est_valid_at: float | None = None  # sim time the own estimate is valid at (None: not stepped)
         self.lock = threading.Condition(threading.Lock())  # not reentrant: cheaper
         self.frame: wire.MocapFrame | None = None
-        self.frame_recv_wall = 0.0  # (monotonic s)
+        self.frame_recv_at = 0.0  # monotonic s the newest frame was taken at
         self.frame_period_wall = 0.01  # s between frames (wall time): the frame watchdog's period
         self._period_measured = False  # it has been measured from two frames in a row
         self.alive: set[str] = set()
@@ -254,7 +254,7 @@ class FollowerNode:
             return
         now = time.monotonic()
         with self.lock:
-            if not wire.supersedes(msg, self.frame, self.frame_recv_wall, now):
+            if not wire.supersedes(msg, self.frame, self.frame_recv_at, now):
                 return
             if self.frame is None:
                 # the period the frames' watchdog counts in, until two frames in a row have come
@@ -264,12 +264,12 @@ class FollowerNode:
                 # frames that came on time, for its first frames
                 self.frame_period_wall = max(msg.dt, FIRST_PERIOD_S)
             elif msg.seq == self.frame.seq + 1:
-                gap = now - self.frame_recv_wall
+                gap = now - self.frame_recv_at
                 self.frame_period_wall = (gap if not self._period_measured else
                                           0.9 * self.frame_period_wall + 0.1 * gap)
                 self._period_measured = True
             self.frame = msg
-            self.frame_recv_wall = now
+            self.frame_recv_at = now
             self.lock.notify_all()
 
     def on_link(self, peer: int, sample: zenoh.Sample) -> None:
@@ -366,16 +366,18 @@ class FollowerNode:
             return None if entry is None else entry[0]
         if not self.peer_alive(link.peer):
             return None
-        if link.loss > 0.0 and link.latest_kept() is not link.latest():
+        kept = link.latest_kept()
+        if link.loss > 0.0 and kept is not link.latest():
             link.lost += 1
-        return link.fresh_kept(t, self.stale_after)
+        return link.fresh_kept(t, self.stale_after, kept)
 
     def link_health(self, t: float) -> list[wire.LinkHealth]:
         out = []
         for peer, link in sorted(self.links.items()):
             # (a lossy link's age: of the newest sample it did not lose; a fresh one, if the newest
             # is from too far ahead, as _sample_for takes it)
-            msg = link.fresh_kept(t, self.stale_after) or link.latest_kept()
+            kept = link.latest_kept()
+            msg = link.fresh_kept(t, self.stale_after, kept) or kept
             age = -1.0 if msg is None else max(0.0, t - msg.stamp)
             if not link.up:
                 state = "dropped"
@@ -747,7 +749,7 @@ class FollowerNode:
             return
         now = time.monotonic()  # (a step of the wall clock neither fakes nor hides a silence)
         period = max(self.frame_period_wall, 0.005)
-        if now - self.frame_recv_wall > 3 * period and now - self._last_zero > period:
+        if now - self.frame_recv_at > 3 * period and now - self._last_zero > period:
             self._last_zero = now
             with self.lock:  # the link histories change under zenoh's threads
                 f = self.frame

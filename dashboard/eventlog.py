@@ -216,15 +216,13 @@ def _data_stream(data: bytes):
 def _decompressed(chunk: Chunk) -> bytes:
     """A chunk's data; one that does not decompress is the McapError of a damaged file (zstd's
     and lz4's own errors were a traceback)."""
-    from mcap.exceptions import McapError
-
-    from mocap_sim.recording import DECOMPRESSION_ERRORS
+    from mocap_sim.recording import DECOMPRESSION_ERRORS, damaged_chunk
 
     try:
         stream, length = get_chunk_data_stream(chunk)
         return stream.read(length)
     except DECOMPRESSION_ERRORS as exc:
-        raise McapError(f"a chunk does not decompress: {str(exc) or type(exc).__name__}") from None
+        raise damaged_chunk(exc) from None
 
 
 def _chunk_messages(data: bytes):

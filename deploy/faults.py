@@ -125,8 +125,11 @@ def _number(x) -> float | None:
     """``x`` if it is a finite number (not a bool), else None: a fault event's detail is any JSON."""
     if isinstance(x, bool) or not isinstance(x, (int, float)):
         return None
-    x = float(x) if isinstance(x, float) or abs(x) < 2**53 else None
-    return x if x is not None and math.isfinite(x) else None
+    try:
+        x = float(x)
+    except OverflowError:  # (an int beyond a float's range)
+        return None
+    return x if math.isfinite(x) else None
 
 
 def timed_duration(kind: str, duration: float) -> float:

@@ -353,6 +353,11 @@ def _decompression_errors() -> tuple[type[BaseException], ...]:
 DECOMPRESSION_ERRORS = _decompression_errors()
 
 
+def damaged_chunk(exc: BaseException) -> McapError:
+    """The McapError of a chunk that does not decompress (``exc``: one of DECOMPRESSION_ERRORS)."""
+    return McapError(f"a chunk does not decompress: {str(exc) or type(exc).__name__}")
+
+
 def records(f):
     """The records of an MCAP stream (mcap's StreamReader), a chunk that does not decompress
     raised as the McapError of a damaged file."""
@@ -363,7 +368,7 @@ def records(f):
         except StopIteration:
             return
         except DECOMPRESSION_ERRORS as exc:
-            raise McapError(f"a chunk does not decompress: {str(exc) or type(exc).__name__}") from None
+            raise damaged_chunk(exc) from None
         yield record
 
 
