@@ -209,6 +209,9 @@ class FollowerNode:
         self.last_stamp = -np.inf
         self.last_frame_seq = -1  # the seq of the last frame check_reset saw
         self.state = self._initial_state()
+        # the last command sent and the frame time it answered: an acceleration limit ramps from it
+        self.last_cmd = np.zeros(2)
+        self.last_cmd_at = -np.inf
         self.started = False
         self._unknown_peers: set[int] = set()
         self.prev_seq: int | None = None  # the last tick stepped (lockstep reads the peers' samples of it)
@@ -434,6 +437,7 @@ class FollowerNode:
             log.info("world %s at seq %d: re-initialising", "started again" if restarted else "reset", frame.seq)
             self.state = self._initial_state()
             self.pose_stamp = -np.inf
+            self.last_cmd_at = -np.inf  # the world places its robots anew, at rest
             self.seen[:] = False  # a body of the new run counts once a frame of it has shown it
             self.prev_seq = None
             self.est_valid_at = None
@@ -500,9 +504,12 @@ class FollowerNode:
             pose=self.pose.copy(), pose_age=np.asarray(pose_age), xi=self.xi, bodies=self.bodies.copy(),
             body_mask=self.not_self & self.seen, nb_est=nb_est, nb_rate=nb_rate, nb_weight=nb_w,
             leader=leader, leader_rate=leader_rate, pin=np.asarray(pin),
+            cmd_prev=self._cmd_prev(t) if self.params.controller.ramped else None,
         )
         gain = self.state.gain[self.not_self]  # the gains this command is made with (telemetry)
         self.state, out = law_step(self.state, inputs, self.params)
+        self.last_cmd = np.array([float(out.v), float(out.w)])
+        self.last_cmd_at = t
         wall = time.time()
         e = self.state.est
         r = self.state.rate
@@ -545,6 +552,14 @@ class FollowerNode:
             )
 
         return estimate, command, telemetry
+
+    def _cmd_prev(self, t: float) -> np.ndarray:
+        """The command the robot drove over the tick before frame time ``t``, which an
+        acceleration limit ramps from: the last one sent, unless it answered a frame older than
+        the pose timeout (frames skipped or missed: the world, or a base, has stopped a robot
+        whose command is that old; so has a reset or a new process), then rest."""
+        age = t - self.last_cmd_at
+        return self.last_cmd if 0.0 <= age <= self.params.stale_after else np.zeros(2)
 
     def _moved_gains(self, gain: np.ndarray) -> list[wire.BodyGain]:
         """The gains (of the bodies other than itself, in body order) that left gain_init."""

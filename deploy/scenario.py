@@ -128,6 +128,10 @@ class ControllerSpec(_Spec):
     gamma: Pos = 4.0
     v_max: PosOrInf = V_MAX_QBOT
     w_max: PosOrInf = W_MAX_QBOT
+    # acceleration limits, m/s^2 and rad/s^2 (agents.core.controller.ControllerParams.ramp): inf,
+    # none, as in the paper
+    accel_v_max: PosOrInf = math.inf
+    accel_w_max: PosOrInf = math.inf
     pose_timeout_frames: Annotated[int, msgspec.Meta(ge=1, le=1000)] = 3
 
 
@@ -584,6 +588,19 @@ class Scenario:
                            f"{limit:g} {unit} from t = {t[int(np.argmax(over))]:.2f} s (up to |{name}| = "
                            f"{values.max():.3g}): the leader is not saturated, its followers are, so they cannot keep "
                            "their slots")
+        if len(t) < 2:
+            return out
+        for name, fun, limit, unit in zip(("v", "w"), self.reference(), (c.accel_v_max, c.accel_w_max),
+                                          ("m/s^2", "rad/s^2"), strict=True):
+            if limit == math.inf:
+                continue
+            rates = np.abs(np.diff(fun(t))) / np.diff(t)  # (a step of the reference shows as a rate of 1/grid step)
+            over = rates > limit * (1 + 1e-9)
+            if over.any():
+                out.append(f"{self.source}: $.leader.{name}: the leader's reference changes faster than [controller] "
+                           f"accel_{name}_max = {limit:g} {unit} from t = {t[int(np.argmax(over))]:.2f} s (up to "
+                           f"{rates.max():.3g} {unit}): the leader follows it at once, its followers ramp, so they fall "
+                           "behind their slots")
         return out
 
     def _end_slot_warnings(self, t: np.ndarray, xy: np.ndarray) -> list[str]:
@@ -909,6 +926,7 @@ class Scenario:
             # never beyond the wire's speeds: a command of |v| > 1e3 (v_max = inf) is dropped by the
             # mocap every tick, and `formation sim` and the fleet must drive the same
             v_max=min(c.v_max, RATE_LIMIT), w_max=min(c.w_max, RATE_LIMIT),
+            accel_v_max=c.accel_v_max, accel_w_max=c.accel_w_max,
         )
         step = dt if dt is not None else self.dt
         return LawParams(

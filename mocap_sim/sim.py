@@ -399,6 +399,9 @@ def simulate(
     gain_rows = [blk_gain[i][inst] for i in range(blk_len)] if record else None
     stop_rows = [blk_stop[i][inst] for i in range(blk_len)] if record else None
     cmd_v_l, cmd_w_l, cmd_v, cmd_w = world.cmd[:, 0, 0], world.cmd[:, 0, 1], world.cmd[inst, 1:, 0], world.cmd[inst, 1:, 1]
+    # the followers' commands the world holds over the tick before, which an acceleration limit
+    # ramps from (a killed follower's is 0: its robot stops, and a restarted one starts from rest)
+    cmd_prev = world.cmd[inst, 1:] if params.controller.ramped else None
 
     def flush(k_end: int, count: int) -> None:
         k0 = k_end - count
@@ -485,6 +488,7 @@ def simulate(
                 leader=leader_in,
                 leader_rate=leader_rate_in,
                 pin=no_pin if first else pin,
+                cmd_prev=cmd_prev,
             )
             if links is not None and not first and (faulted := links.at(k)) is not None:
                 inputs = dataclasses.replace(inputs, nb_weight=faulted[0],

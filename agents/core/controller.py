@@ -54,6 +54,9 @@ class ControllerParams:
         c1, c2, gamma: Jiang & Nijmeijer (1997) gains.
         v_max, w_max: actuator limits applied after the law (inf: unsaturated; a scenario's are
             at most the wire's 1e3, see deploy.scenario.Scenario.law_params).
+        accel_v_max, accel_w_max: acceleration limits (m/s^2, rad/s^2) applied after v_max,
+            w_max: a command moves from the robot's last one by at most accel * dt a tick
+            (:meth:`ramp`). inf (the default, and the paper's): no limit.
     """
 
     name: str = "proposed"
@@ -67,11 +70,14 @@ class ControllerParams:
     gamma: float = 4.0
     v_max: float = V_MAX_QBOT
     w_max: float = W_MAX_QBOT
+    accel_v_max: float = np.inf
+    accel_w_max: float = np.inf
 
     def __post_init__(self) -> None:
         if self.name not in CONTROLLERS:
             raise ParameterError(f"controller must be one of {', '.join(CONTROLLERS)}, got {self.name!r}")
-        for key in ("alpha", "beta", "kx", "ky", "ktheta", "c1", "c2", "gamma", "v_max", "w_max"):
+        for key in ("alpha", "beta", "kx", "ky", "ktheta", "c1", "c2", "gamma", "v_max", "w_max", "accel_v_max",
+                    "accel_w_max"):
             value = getattr(self, key)
             if not value > 0:
                 raise ParameterError(f"controller parameter {key} must be > 0, got {value}")
@@ -100,6 +106,30 @@ class ControllerParams:
             return v, w
         lo_v, hi_v, lo_w, hi_w = self.limits_0d
         return _clip(v, lo_v, hi_v), _clip(w, lo_w, hi_w)
+
+    @cached_property
+    def ramped(self) -> bool:
+        """Whether an acceleration limit is set (:meth:`ramp` changes commands)."""
+        return self.accel_v_max != np.inf or self.accel_w_max != np.inf
+
+    def ramp(self, v: Array, w: Array, last: Array | None, dt: float) -> tuple[Array, Array]:
+        """Acceleration limits: v within last_v +- accel_v_max dt, w within last_w +-
+        accel_w_max dt, where ``last`` (..., 2) is the command the robot drove over the tick
+        before (None: at rest). Applied after :meth:`saturate`; since the last command is within
+        the actuator limits too, so is the result. The paper's law has no such limit (its
+        analysis assumes the commanded velocities are the robot's); a real base needs one, or its
+        own ramp, where mocap noise near a body makes the law's commands jump (README, Measured
+        figures). The watchdog's and the geofence's zero commands are not ramped (a stop)."""
+        if last is None:
+            last = np.zeros(np.shape(v) + (2,))
+        out = []
+        for x, prev, accel in ((v, last[..., 0], self.accel_v_max), (w, last[..., 1], self.accel_w_max)):
+            if accel == np.inf:
+                out.append(x)
+            else:
+                step = accel * dt
+                out.append(_clip(x, prev - step, prev + step))
+        return out[0], out[1]
 
 
 def tracking_error(

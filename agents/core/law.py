@@ -13,6 +13,7 @@ body_mask      (N, B)                      (B,)
 nb_est         (M, 1, N, 5)                (K, 5)
 nb_weight      (N, N) adjacency            (K,)
 gain           (M, N, B)                   (B,)
+cmd_prev       (M, N, 2)                   (2,)
 =============  ==========================  =====================
 
 B counts every body the robot may meet (leader, followers, obstacles); the mask removes the
@@ -88,6 +89,11 @@ class LawInputs:
         body_mask: which of them count.
         nb_est, nb_rate, nb_weight: neighbours' estimates, their rates and link weights a_im.
         leader, leader_rate, pin: leader state, its rates, and a_i0.
+        cmd_prev: (..., 2) the command [v, w] the robot drove over the tick before, from which an
+            acceleration limit ramps (ControllerParams.ramp; None: at rest). Read only when the
+            controller has such a limit. The simulator passes the world's held commands; a
+            follower process its own last command, or zeros when that is older than its pose
+            timeout (the world and a base stop a robot whose command is that old).
     """
 
     pose: Array
@@ -101,6 +107,7 @@ class LawInputs:
     leader: Array
     leader_rate: Array
     pin: Array
+    cmd_prev: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -108,7 +115,7 @@ class LawOutput:
     """The command and what telemetry reports about how it was made.
 
     Attributes:
-        v, w: command after actuator limits and the pose watchdog.
+        v, w: command after actuator limits (speed, then acceleration) and the pose watchdog.
         e_world: (..., 2) E_i of eq. (15) (with the APF term for the proposed law).
         x_e, y_e, th_e: body-frame errors of eq. (16).
         grad: (..., 2) sum over bodies of the saturated APF gradient.
@@ -175,6 +182,8 @@ def law_step(state: LawState, inputs: LawInputs, params: LawParams) -> tuple[Law
     x_e, y_e, th_e = body_errors(e_world, pose[..., TH], est[..., TH])  # eq. (16)
     v, w = control_law(ctl, x_e, y_e, th_e, est[..., V], est[..., W])  # eq. (17)
     v, w = ctl.saturate(v, w)
+    if ctl.ramped:
+        v, w = ctl.ramp(v, w, inputs.cmd_prev, dt)
     stopped = inputs.pose_age > params.stale_after  # pose_is_stale, its threshold made once
     if np.count_nonzero(stopped):  # (stopped.any(): a reduction costs numpy twice as much)
         v = np.where(stopped, 0.0, v)

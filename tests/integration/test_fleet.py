@@ -58,10 +58,13 @@ def test_lockstep_run_reproduces_the_simulator(tmp_path):
 
 def test_a_lockstep_run_with_set_runs_every_process_on_the_overridden_scenario(tmp_path):
     """`run --set`: the launcher hands its processes the scenario with the fields set
-    (RUN_DIR/scenario.toml), so the lockstep run is `formation sim --set`'s, not the file's."""
+    (RUN_DIR/scenario.toml), so the lockstep run is `formation sim --set`'s, not the file's.
+    Acceleration limits among them: each follower process ramps its commands from its last
+    one as the simulator does from the world's."""
     from deploy.overrides import set_arg
 
-    sets = ["controller.alpha=2", "apf.R=0.5", "followers.3.xi=[-1.2, -0.8]"]
+    sets = ["controller.alpha=2", "apf.R=0.5", "followers.3.xi=[-1.2, -0.8]", "controller.accel_v_max=1",
+            "controller.accel_w_max=2"]
     rec = tmp_path / "run.mcap"
     argv = [a for s in sets for a in ("--set", s)]
     with FleetRun(SCENARIOS / "paper-formation.toml", *argv, "--lockstep", "--duration", "4", "--record", str(rec),
@@ -79,6 +82,9 @@ def test_a_lockstep_run_with_set_runs_every_process_on_the_overridden_scenario(t
     d[..., 2] = np.angle(np.exp(1j * d[..., 2]))
     assert np.abs(d).max() < 1e-6
     assert np.abs(run.poses[..., :2] - plain[..., :2]).max() > 0.05  # (the fields set made another run)
+    steps = np.abs(np.diff(run.cmd[:, 1:], axis=0))  # the followers' commands, tick to tick
+    assert steps[..., 0].max() <= 0.01 + 1e-9 and steps[..., 1].max() <= 0.02 + 1e-9
+    assert np.abs(run.cmd[:, 1:, 0]).max() > 0.3  # (driving, by steps of at most accel dt)
 
 
 def _imperfect_mocap_scenario(tmp_path) -> Path:

@@ -1,0 +1,145 @@
+"""Acceleration limits ([controller] accel_v_max, accel_w_max): the law's commands ramp from the
+robot's last one, in `formation sim` and in a follower process alike."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from agents import wire
+from agents.core.controller import ControllerParams
+from agents.core.errors import ParameterError
+from agents.core.law import LawInputs, LawParams, LawState, law_step
+from agents.follower import FollowerNode
+from deploy.overrides import set_arg
+from deploy.scenario import ScenarioError, load_scenario, parse_scenario
+from mocap_sim.sim import simulate
+
+RAMP = ("controller.accel_v_max=1", "controller.accel_w_max=2")
+
+
+def test_ramp_moves_a_command_by_at_most_accel_dt_from_the_last_one():
+    ctl = ControllerParams(v_max=0.7, w_max=np.pi, accel_v_max=1.0, accel_w_max=2.0)
+    v, w = ctl.saturate(np.array([5.0, -5.0, 0.3, 0.305]), np.array([4.0, -4.0, 0.0, 1.0]))
+    last = np.array([[0.5, 0.0], [0.0, 3.0], [0.3, 0.1], [0.3, 0.99]])
+    v, w = ctl.ramp(v, w, last, 0.01)
+    assert np.allclose(v, [0.51, -0.01, 0.3, 0.305])  # within 0.01 of the last: as asked
+    assert np.allclose(w, [0.02, 2.98, 0.08, 1.0])
+    # from rest (None), and an axis without a limit passes through
+    v, w = ControllerParams(accel_v_max=2.0).ramp(np.array(0.5), np.array(3.0), None, 0.1)
+    assert float(v) == pytest.approx(0.2) and float(w) == 3.0
+
+
+def test_no_acceleration_limit_by_default_and_none_below_zero():
+    assert not ControllerParams().ramped and ControllerParams(accel_w_max=1.0).ramped
+    with pytest.raises(ParameterError, match="accel_v_max"):
+        ControllerParams(accel_v_max=0.0)
+
+
+def _inputs(pose_age: float, cmd_prev):
+    return LawInputs(
+        pose=np.array([0.0, 0.0, 0.0]), pose_age=np.asarray(pose_age), xi=np.array([-1.0, 0.0]),
+        bodies=np.zeros((2, 2)), body_mask=np.array([False, False]), nb_est=np.zeros((0, 5)),
+        nb_rate=np.zeros((0, 3)), nb_weight=np.zeros(0), leader=np.zeros(5), leader_rate=np.zeros(3),
+        pin=np.asarray(0.0), cmd_prev=cmd_prev,
+    )
+
+
+def test_the_law_ramps_its_command_but_a_watchdog_stop_is_at_once():
+    state = LawState(est=np.array([3.0, 0.0, 0.0, 0.5, 0.0]), rate=np.zeros(3), gain=np.ones(2))
+    plain = LawParams(controller=ControllerParams(v_max=np.inf, w_max=np.inf))
+    ramped = LawParams(controller=ControllerParams(v_max=np.inf, w_max=np.inf, accel_v_max=1.0, accel_w_max=1.0))
+    moving = np.array([0.4, 0.0])
+    _, out = law_step(state, _inputs(0.0, moving), plain)
+    assert float(out.v) == pytest.approx(2.5)  # v_hat + alpha x_E: far from the last command
+    _, out = law_step(state, _inputs(0.0, moving), ramped)
+    assert float(out.v) == pytest.approx(0.41)
+    _, out = law_step(state, _inputs(1.0, moving), ramped)  # no fresh pose for 1 s: stop now
+    assert float(out.v) == 0.0 and bool(out.stopped)
+
+
+def test_a_scenario_sets_the_limits_and_refuses_a_bad_one(scenarios_dir):
+    path = scenarios_dir / "paper-formation.toml"
+    ctl = load_scenario(path, [set_arg(s) for s in RAMP]).law_params().controller
+    assert (ctl.accel_v_max, ctl.accel_w_max) == (1.0, 2.0)
+    assert load_scenario(path).law_params().controller.accel_v_max == np.inf
+    text = path.read_text().replace("\n[controller]\n", "\n[controller]\naccel_v_max = -1\n")
+    with pytest.raises(ScenarioError, match=r"\$\.controller\.accel_v_max"):
+        parse_scenario(text, "bad.toml")
+
+
+def test_a_reference_that_changes_faster_than_the_followers_may_is_warned(scenarios_dir):
+    """paper-formation's v_L = 0.6 tanh(t) changes at 0.6 m/s^2 at t = 0."""
+    path = scenarios_dir / "paper-formation.toml"
+
+    def warned(limit):
+        sc = load_scenario(path, [set_arg(f"controller.accel_v_max={limit}")])
+        return [w for w in sc.start_warnings() if "accel_v_max" in w]
+
+    assert warned(1.0) == []
+    (line,) = warned(0.5)
+    assert "$.leader.v" in line and "changes faster than [controller] accel_v_max = 0.5 m/s^2 from t = 0.00 s" in line
+
+
+def _steps(cmd):
+    """|change| of each follower's v and w from one tick to the next, from rest at t = 0."""
+    full = np.concatenate([np.zeros_like(cmd[:1]), cmd], axis=0)
+    return np.abs(np.diff(full, axis=0))
+
+
+def test_a_ramped_run_in_the_simulator_keeps_every_step_within_the_limits(scenarios_dir):
+    """paper-experiment, with its mocap noise (whose stiff field makes the law's commands jump
+    by up to 1.35 m/s a tick, README: Measured figures): with the limits no step is more than
+    accel dt, the run has no collision and settles."""
+    path = scenarios_dir / "paper-experiment.toml"
+    plain = simulate(load_scenario(path), record=True)
+    res = simulate(load_scenario(path, [set_arg(s) for s in RAMP]), record=True)
+    dt = res.params.dt
+    for run, limited in ((plain, False), (res, True)):
+        steps = _steps(run.trajectory.cmd[:, 0, 1:])
+        within = (steps[..., 0].max() <= 1.0 * dt + 1e-12) and (steps[..., 1].max() <= 2.0 * dt + 1e-12)
+        assert within == limited
+    m = res.metrics()
+    assert m["collisions"] == 0 and m["settle_time_s"] is not None
+
+
+def test_a_follower_killed_and_restarted_in_the_simulator_starts_again_from_rest(scenarios_dir):
+    """A killed follower's robot stops, and the new process ramps from rest (as a follower process
+    does, agents.follower): paper-avoidance-faults kills follower 3 from 30 s to 35 s."""
+    sc = load_scenario(scenarios_dir / "paper-avoidance-faults.toml",
+                       [set_arg(s) for s in RAMP] + [set_arg("duration_s=40")])
+    res = simulate(sc, record=True)
+    cmd = res.trajectory.cmd[:, 0, 3]  # follower 3's (v, w)
+    k_kill, k_back = round(30 / res.params.dt), round(35 / res.params.dt)
+    assert np.all(cmd[k_kill:k_back] == 0.0)
+    assert np.abs(cmd[k_back - 1] - cmd[k_back - 2]).max() == 0.0
+    assert np.abs(cmd[k_back]).max() > 0.0  # moving again, by a step from rest
+    assert abs(cmd[k_back, 0]) <= 1.0 * res.params.dt + 1e-12 and abs(cmd[k_back, 1]) <= 2.0 * res.params.dt + 1e-12
+    steps = _steps(res.trajectory.cmd[:, 0, 1:])[..., 0]
+    assert steps[k_kill, 2] > 1.0 * res.params.dt  # the kill stops the robot at once (a base's timeout),
+    steps[k_kill, 2] = 0.0
+    assert steps.max() <= 1.0 * res.params.dt + 1e-12  # every other step is ramped
+
+
+def _frame(sc, seq, stamp=None):
+    bodies = [wire.Body(id=b, kind=wire.ROBOT, x=float(b), y=0.0, theta=0.0, valid=True) for b in sc.body_ids]
+    return wire.MocapFrame(version=wire.PROTOCOL_VERSION, seq=seq, stamp=seq * 0.01 if stamp is None else stamp,
+                           wall=time.time(), bodies=bodies)
+
+
+def test_a_follower_process_ramps_from_its_last_command_or_from_rest(scenarios_dir):
+    """A follower ramps from the command it sent for the frame before; from rest once that
+    command is older than its pose timeout (3 frames: the world has stopped the robot), and after
+    a world reset."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml", [set_arg(s) for s in RAMP])
+    node = FollowerNode(sc, 1)
+    vs = [-node.step(_frame(sc, k))[1].v for k in range(5)]  # (backwards: its slot is behind it)
+    assert vs == pytest.approx([0.01, 0.02, 0.03, 0.04, 0.05])  # (1 m and more from its slot: a full ramp)
+    assert -node.step(_frame(sc, 7))[1].v == pytest.approx(0.06)  # 3 frames later: still driving
+    assert -node.step(_frame(sc, 11))[1].v == pytest.approx(0.01)  # 4 frames: stopped by now, from rest
+    node.step(_frame(sc, 12))
+    assert -node.step(_frame(sc, 0))[1].v == pytest.approx(0.01)  # a reset: at rest again
+    plain = FollowerNode(load_scenario(scenarios_dir / "paper-formation.toml"), 1)
+    assert -plain.step(_frame(sc, 0))[1].v > 0.4  # (without the limits: no ramp)
