@@ -143,3 +143,16 @@ def test_a_follower_process_ramps_from_its_last_command_or_from_rest(scenarios_d
     assert -node.step(_frame(sc, 0))[1].v == pytest.approx(0.01)  # a reset: at rest again
     plain = FollowerNode(load_scenario(scenarios_dir / "paper-formation.toml"), 1)
     assert -plain.step(_frame(sc, 0))[1].v > 0.4  # (without the limits: no ramp)
+
+
+def test_a_ramped_batch_gives_its_runs_numbers_alone(scenarios_dir):
+    from mocap_sim.sim import random_initial_poses
+
+    sc = load_scenario(scenarios_dir / "paper-avoidance.toml", [set_arg(s) for s in RAMP])
+    poses = random_initial_poses(sc, 3, 0)
+    batch = simulate(sc, initial_poses=poses, duration=5, record=True).trajectory.cmd
+    for m in range(3):
+        alone = simulate(sc, initial_poses=poses[m:m + 1], duration=5, record=True).trajectory.cmd[:, 0]
+        assert np.array_equal(alone, batch[:, m])
+    largest = _steps(batch[:, :, 1:])[..., 0].max()
+    assert 0.01 - 1e-12 <= largest <= 0.01 + 1e-12  # (every instance ramps, at the limit)
