@@ -955,7 +955,7 @@ def main(args: argparse.Namespace) -> int:
     if last_port > 65535:
         raise FormationError(f"--port {args.port}: {len(scenario.spec.deploy.hosts)} routers need ports up to {last_port}")
     if args.duration is not None:  # at least one frame, and the leader's reference fine over it all
-        scenario.check_run(args.duration, frame_period(args, scenario))
+        scenario.check_run(args.duration, frame_period(args, scenario), step_from="--rate" if args.rate else None)
     else:  # until Ctrl-C: the reference at the ticks of the file's duration (later ones: the leader's own check)
         scenario.check_ticks(scenario.spec.duration_s, frame_period(args, scenario))
     if args.record is not None:

@@ -421,13 +421,15 @@ class Scenario:
                 f"(at ({x:.6g}, {y:.6g})): the wire carries positions within +-{COORD_LIMIT:g} m, less the room of its "
                 f"formation (max |xi| + R = {room:g} m)")
 
-    def check_run(self, duration: float, dt: float, *, ticks: bool = True) -> None:
+    def check_run(self, duration: float, dt: float, *, ticks: bool = True, step_from: str | None = None) -> None:
         """A run of ``duration`` s at step ``dt`` (the command line's, or the file's): at least one
         step long, and the leader's reference fine over all of it, at its own ticks too
         (:meth:`check_ticks`, unless ``ticks`` is False: the simulator evaluates them itself;
-        FormationError otherwise)."""
+        FormationError otherwise). ``step_from``: the option that gave ``dt`` (``--dt``,
+        ``--rate``), None for the file's rate."""
         if duration < dt - 1e-9:
-            source = (f"{self.source}'s $.mocap.rate_hz = {self.spec.mocap.rate_hz:g}" if dt == self.dt
+            source = (f"the command line's {step_from}" if step_from is not None
+                      else f"{self.source}'s $.mocap.rate_hz = {self.spec.mocap.rate_hz:g}" if dt == self.dt
                       else "the command line's --dt or --rate")
             raise ParameterError(f"a run of {duration:g} s is shorter than its step dt = {dt:g} s (from {source})")
         if duration > self.spec.duration_s:

@@ -261,7 +261,12 @@ def test_starts_that_already_collide_and_shared_slots_are_warned_about():
 
 
 @pytest.mark.parametrize("argv, line", [
-    (["sim", "{base}", "--dt", "5", "--duration", "0.2"], "formation sim: error: a run of 0.2 s is shorter than its step dt = 5 s (from the command line's --dt or --rate)"),
+    (["sim", "{base}", "--dt", "5", "--duration", "0.2"], "formation sim: error: a run of 0.2 s is shorter than its step dt = 5 s (from the command line's --dt)"),
+    # the option named when it gives the file's own step (the file's rate was blamed)
+    (["sim", "{base}", "--dt", "0.01", "--duration", "0.001"],
+     "formation sim: error: a run of 0.001 s is shorter than its step dt = 0.01 s (from the command line's --dt)"),
+    (["run", "{base}", "--headless", "--rate", "100", "--duration", "0.001"],
+     "formation run: error: a run of 0.001 s is shorter than its step dt = 0.01 s (from the command line's --rate)"),
     (["sim", "{base}", "--out", "{file}"], "formation sim: error: argument --out: {file} exists and is not a directory"),
     (["sim", "{base}", "--out", "{file}/sub"], "formation sim: error: --out {file}/sub: cannot make the directory: Not a directory"),
     (["compare", "{base}", "--out", "{file}/sub"],
