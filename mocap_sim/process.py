@@ -151,6 +151,9 @@ class MocapNode:
         self._holding_at: list[float] = []  # the times the hold going on is for
         self.late_holds: list[float] = []  # the latest run-time holds asked for too late (MocapFrame.holds_late)
         self.holds = 0  # holds so far
+        # the stamp of the last frame that went out unpaused (its tick the robots step): a world
+        # the user paused at t has sent none of t yet, so a hold at t is still in time (_plan_hold)
+        self.last_unpaused_t = -math.inf
         # the run's closest approach and the frames closer than r, on the true poses of every
         # frame that went out unpaused (what `formation run` ends with: mocap-stats.json)
         self.min_distance = math.inf
@@ -168,6 +171,7 @@ class MocapNode:
             # for the new run (those taken and not met yet stand)
             self.late_holds = []
             self._holds_asked = {(a, d) for a, d in self._holds_asked if a in self.requested_holds}
+            self.last_unpaused_t = -math.inf
             self.cmd.clear()
             self.cmd_for_tick.clear()
             self.dropout_until.clear()  # blackouts were in the old run's time
@@ -236,7 +240,17 @@ class MocapNode:
             self.lock.notify_all()
 
     # -- ticks ------------------------------------------------------------------------------
-    def make_frame(self, wall: float) -> wire.MocapFrame:
+    def _frame_paused(self) -> bool:
+        """Whether the next frame goes out paused (the user's pause, or a hold), noting the time
+        of one that does not (last_unpaused_t)."""
+        paused = self.paused or self.hold >= 0
+        if not paused:
+            self.last_unpaused_t = self.t
+        return paused
+
+    def make_frame(self, wall: float, *, paused: bool | None = None) -> wire.MocapFrame:
+        """The frame of the world now; ``paused`` as :meth:`_frame_paused` said under the lock
+        (None: ask it now)."""
         poses, valid = self.world.frame()
         if (problem := out_of_range_problem(self.body_ids, poses[0])) is not None:
             raise WorldOutOfRange(f"tick {self.tick}, t = {self.t:.3f} s: {problem}")
@@ -247,16 +261,20 @@ class MocapNode:
             applied = self.applied_seq.get(bid, -1) if self.kinds[k] == wire.ROBOT else -1
             bodies.append(wire.Body(id=bid, kind=self.kinds[k], x=float(x), y=float(y), theta=float(th), valid=ok,
                                     cmd_seq=applied))
+        if paused is None:
+            paused = self._frame_paused()
         return wire.MocapFrame(version=wire.PROTOCOL_VERSION, seq=self.tick, stamp=self.t, wall=wall, bodies=bodies,
-                               dt=self.dt, paused=self.paused or self.hold >= 0, hold=self.hold,
+                               dt=self.dt, paused=paused, hold=self.hold,
                                holds=self.requested_holds[:wire.MAX_HOLDS_LISTED], holds_late=self.late_holds)
 
     def _plan_hold(self, at: float, duration: float) -> None:
         """A hold at ``at`` (and ``duration`` after it) for a fault requested at run time for that
         time, listed in every frame until it is released (MocapFrame.holds); one the world is
         holding at already is for that fault too. Too late once the world is at that time or past
-        it (listed in MocapFrame.holds_late: the launcher refuses the fault). Called under
-        self.lock."""
+        it (listed in MocapFrame.holds_late: the launcher refuses the fault), except at the time a
+        world paused by its user is at, whose frames of that time all went out paused: no robot
+        has stepped it, so the hold is taken there (it starts at the next frame: ``run`` starts
+        holds and makes the frame in one hold of the lock). Called under self.lock."""
         if not self.hold_for_faults:
             return
         # (the launcher asks again and again: each (at, duration) is taken once, but the answer
@@ -276,7 +294,9 @@ class MocapNode:
             if not again:
                 log.info("mocap: the hold at t = %.3f s is for a fault requested at run time too", at)
             return
-        if at < self.t + FAULT_TIME_EPS_S:
+        paused_there = (self.paused and abs(at - self.t) <= FAULT_TIME_EPS_S and not again
+                        and self.last_unpaused_t < self.t - FAULT_TIME_EPS_S)
+        if at < self.t + FAULT_TIME_EPS_S and not paused_there:
             if at in self.requested_holds:
                 return  # (taken in time, its hold not met yet: a world reset went back before it)
             if at not in self.late_holds:
@@ -376,15 +396,19 @@ class MocapNode:
                 if self._reset_requested:
                     self._reset_requested = False
                     self.reset()
-                self._maybe_hold()
                 wall = time.time()
                 with self.lock:
+                    # the hold and whether the frame goes out paused in one hold of the lock: a
+                    # hold planned for the time a paused world is at (_plan_hold) cannot miss a
+                    # frame that a resume sends out unpaused between them
+                    self._maybe_hold()
+                    paused = self._frame_paused()
                     self.frame_wall[self.tick] = wall
                     self.frame_wall.pop(self.tick - FRAME_WALL_KEPT, None)
                     self.cmd_for_tick = {}
                     self.answering = self.tick
                 try:
-                    frame = self.make_frame(wall)
+                    frame = self.make_frame(wall, paused=paused)
                 except WorldOutOfRange as exc:  # a diverging fleet: say so, end the run (exit 1)
                     self.failure = str(exc)
                     log.error("%s", exc)

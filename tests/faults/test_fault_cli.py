@@ -110,8 +110,9 @@ def test_a_fault_asked_for_mid_run_is_answered_by_what_the_lockstep_world_says_o
     """Mid-run, the world's frames flowing: `formation fault kill --robot 3 --duration 1 --at T`
     to a `run --lockstep` is answered "scheduled" once the world's frames list the hold at T
     (MocapFrame.holds), and it starts and ends on the ticks of T and T + 1. A request for the time
-    a paused world is at is refused (the world is at that time: MocapFrame.holds_late), where it
-    was answered "scheduled" and started on whatever tick the launcher's loop met it."""
+    the user paused the world at is held there too (no robot has stepped it: it was refused as too
+    late); one for a time the world has stepped is refused (MocapFrame.holds_late), where it was
+    answered "scheduled" and started on whatever tick the launcher's loop met it."""
     import logging
     import math
 
@@ -146,14 +147,19 @@ def test_a_fault_asked_for_mid_run_is_answered_by_what_the_lockstep_world_says_o
             world("pause")
             wait_until(lambda: len(frames) > 3 and all(f.paused for f in frames[-3:]), 30, "paused frames")
             paused_at = frames[-1].stamp
-            late = _fault(fleet, "drop_link", "--link", "1", "2", "--at", repr(paused_at))
-            assert late.returncode == 1 and "too late to hold there: ask for a later time" in late.stdout, late
+            there = _fault(fleet, "drop_link", "--link", "1", "2", "--duration", "1", "--at", repr(paused_at))
+            assert there.returncode == 0 and there.stdout.startswith("scheduled drop_link"), there
+            late = _fault(fleet, "drop_link", "--link", "2", "3", "--at", repr(paused_at - 0.5))
+            assert late.returncode == 1 and "has passed" in late.stdout, late  # (the launcher's own check)
             world("resume")
             wait_until(lambda: not frames[-1].paused, 30, "the world resumed")
             sub.undeclare()
         rc = fleet.wait(120)
     assert rc == 0, "\n".join(fleet.lines[-20:])
     mocap = fleet.log("mocap")
-    assert mocap.count("holding at t =") == 2 and mocap.count("too late") == 1, mocap[-3000:]
-    (row,) = json.loads((fleet.run_dir / "faults.json").read_text())["faults"]
+    assert mocap.count("holding at t =") == 4, mocap[-3000:]  # the kill's start and end, the drop's
+    rows = {r["kind"]: r for r in json.loads((fleet.run_dir / "faults.json").read_text())["faults"]}
+    row = rows["kill"]
     assert (row["kind"], row["robot"], row["start_s"], row["end_s"]) == ("kill", 3, at, at + 1.0), row
+    row = rows["drop_link"]
+    assert (row["start_s"], row["end_s"]) == (paused_at, paused_at + 1.0), row

@@ -457,3 +457,45 @@ def test_a_hold_asked_again_after_its_release_is_said_too_late_and_a_reset_forge
     assert node.make_frame(0.0).holds_late == []
     ctl(action="hold_at", at=0.05, duration=0.0)  # in the new run: in time
     assert node.make_frame(0.0).holds == [0.05]
+
+
+def test_a_hold_asked_for_the_time_a_paused_world_is_at_is_taken_there(scenarios_dir):
+    """The user paused the lockstep world (the dashboard's Pause): its frames of the time it is
+    at all went out paused, so no robot has stepped that time, and a `formation fault --at` for it
+    is held there, not refused as too late (it was). A pause that came while a frame of that time
+    was out unpaused (its tick runs to its end) leaves that time stepped: too late."""
+    base = load_scenario(scenarios_dir / "paper-formation.toml")
+    node = mocap_process.MocapNode(base, lockstep=True, hold_for_faults=True)
+    key = wire.ctl_mocap_key(base.spec.fleet)
+
+    def ctl(**kw):
+        node.on_ctl(_Ctl(key, wire.WorldControl(version=wire.PROTOCOL_VERSION, **kw)))
+
+    frames = []
+    for tick in range(4):
+        node.t = tick * node.dt
+        if tick == 3:
+            ctl(action="pause")  # before the frame of t = 0.03: it goes out paused
+        node._maybe_hold()
+        frames.append(node.make_frame(0.0))
+    assert frames[-1].paused and frames[-1].hold < 0 and node.t == 0.03
+    ctl(action="hold_at", at=0.03, duration=0.0)
+    ctl(action="hold_at", at=0.03, duration=0.0)  # (the launcher asking again)
+    frame = node.make_frame(0.0)
+    assert frame.holds == [0.03] and frame.holds_late == []
+    node._maybe_hold()
+    frame = node.make_frame(0.0)
+    assert frame.hold >= 0 and frame.stamp == 0.03  # held at that time, before any robot stepped it
+    ctl(action="release", hold=frame.hold)
+    ctl(action="resume")
+    node._maybe_hold()
+    frame = node.make_frame(0.0)
+    assert not frame.paused and frame.stamp == 0.03 and frame.holds == []
+    # paused after the frame of t = 0.04 went out unpaused: that time is stepped, too late for it
+    node.t = 0.04
+    node._maybe_hold()
+    assert not node.make_frame(0.0).paused
+    ctl(action="pause")
+    assert node.make_frame(0.0).paused
+    ctl(action="hold_at", at=0.04, duration=0.0)
+    assert node.make_frame(0.0).holds_late == [0.04] and node.hold_at == []
