@@ -209,9 +209,11 @@ class FollowerNode:
         self.last_stamp = -np.inf
         self.last_frame_seq = -1  # the seq of the last frame check_reset saw
         self.state = self._initial_state()
-        # the last command sent and the frame time it answered: an acceleration limit ramps from it
-        self.last_cmd = np.zeros(2)
-        self.last_cmd_at = -np.inf
+        # what an acceleration limit ramps from (_cmd_prev): the commands sent, by the seq of the
+        # frame each answered (the last CMD_HISTORY), and the own body's cmd_seq in the newest frame
+        self.sent_cmds: dict[int, np.ndarray] = {}
+        self.own_cmd_seq = -1
+        self.world_says_applied = False  # a frame has named a command of this robot's (not a bridge's)
         self.started = False
         self._unknown_peers: set[int] = set()
         self.prev_seq: int | None = None  # the last tick stepped (lockstep reads the peers' samples of it)
@@ -351,6 +353,12 @@ class FollowerNode:
             if body.id == self.id:
                 self.pose[:] = (body.x, body.y, body.theta)
                 self.pose_stamp = frame.stamp
+        own = frame.bodies[self.body_index[self.id]] if len(frame.bodies) == self.n_bodies else None
+        if own is None or own.id != self.id:  # (the world's frames list the bodies in order; a bridge's may not)
+            own = next((b for b in frame.bodies if b.id == self.id), None)
+        self.own_cmd_seq = -1 if own is None else own.cmd_seq
+        if self.own_cmd_seq >= 0:
+            self.world_says_applied = True
 
     def _sample_for(self, link: Link, seq: int, t: float):
         """The sample link contributes at tick seq (time t), or None if stale/dropped/missing.
@@ -437,7 +445,7 @@ class FollowerNode:
             log.info("world %s at seq %d: re-initialising", "started again" if restarted else "reset", frame.seq)
             self.state = self._initial_state()
             self.pose_stamp = -np.inf
-            self.last_cmd_at = -np.inf  # the world places its robots anew, at rest
+            self.sent_cmds.clear()  # the world places its robots anew, at rest
             self.seen[:] = False  # a body of the new run counts once a frame of it has shown it
             self.prev_seq = None
             self.est_valid_at = None
@@ -504,12 +512,14 @@ class FollowerNode:
             pose=self.pose.copy(), pose_age=np.asarray(pose_age), xi=self.xi, bodies=self.bodies.copy(),
             body_mask=self.not_self & self.seen, nb_est=nb_est, nb_rate=nb_rate, nb_weight=nb_w,
             leader=leader, leader_rate=leader_rate, pin=np.asarray(pin),
-            cmd_prev=self._cmd_prev(t) if self.params.controller.ramped else None,
+            cmd_prev=self._cmd_prev(frame.seq) if self.params.controller.ramped else None,
         )
         gain = self.state.gain[self.not_self]  # the gains this command is made with (telemetry)
         self.state, out = law_step(self.state, inputs, self.params)
-        self.last_cmd = np.array([float(out.v), float(out.w)])
-        self.last_cmd_at = t
+        if self.params.controller.ramped:
+            self.sent_cmds[frame.seq] = np.array([float(out.v), float(out.w)])
+            if len(self.sent_cmds) > CMD_HISTORY:
+                del self.sent_cmds[min(self.sent_cmds)]
         wall = time.time()
         e = self.state.est
         r = self.state.rate
@@ -553,13 +563,23 @@ class FollowerNode:
 
         return estimate, command, telemetry
 
-    def _cmd_prev(self, t: float) -> np.ndarray:
-        """The command the robot drove over the tick before frame time ``t``, which an
-        acceleration limit ramps from: the last one sent, unless it answered a frame older than
-        the pose timeout (frames skipped or missed: the world, or a base, has stopped a robot
-        whose command is that old; so has a reset or a new process), then rest."""
-        age = t - self.last_cmd_at
-        return self.last_cmd if 0.0 <= age <= self.params.stale_after else np.zeros(2)
+    def _cmd_prev(self, seq: int) -> np.ndarray:
+        """The command the robot drove over the step before frame ``seq``, which an acceleration
+        limit ramps from (the simulator's: the world's held command).
+
+        The world's frames say which (``Body.cmd_seq``, the seq of the frame the command applied
+        answered, -1: none, the robot stopped): that one of the commands sent, or rest (-1, one
+        not sent by this process, or a world reset since). So a late command, frames skipped or a
+        pause ramp from what the robot does. A frame source that never names a command (a
+        tracker's bridge) gets the last command sent while a base still drives it (answering one
+        of the CMD_TIMEOUT_FRAMES frames before the step: the world's and `formation driver`'s
+        default timeout), else rest."""
+        if self.world_says_applied:
+            return self.sent_cmds.get(self.own_cmd_seq, _REST) if self.own_cmd_seq >= 0 else _REST
+        last = max(self.sent_cmds, default=None)
+        if last is not None and 0 < seq - last <= wire.CMD_TIMEOUT_FRAMES + 1:
+            return self.sent_cmds[last]
+        return _REST
 
     def _moved_gains(self, gain: np.ndarray) -> list[wire.BodyGain]:
         """The gains (of the bodies other than itself, in body order) that left gain_init."""
@@ -775,6 +795,11 @@ class FollowerNode:
                 xi_x=float(self.xi[0]), xi_y=float(self.xi[1]), links=links,
                 watchdog="no-frames", compute_ms=0.0, latency_ms=0.0, rejected=self.rejected,
                 boot=self.boot)))
+
+
+CMD_HISTORY = 64  # commands a follower remembers for _cmd_prev (the world applies none older than a few frames)
+_REST = np.zeros(2)
+_REST.flags.writeable = False
 
 
 def _extrapolated(msg, t: float) -> tuple[np.ndarray, np.ndarray]:

@@ -87,6 +87,9 @@ class Body(_Msg):
 
 
 ROBOT, OBSTACLE = 0, 1
+# A robot's command drives it while it answers one of the last CMD_TIMEOUT_FRAMES frames, then the
+# robot stops (`formation mocap`'s and `formation driver`'s default)
+CMD_TIMEOUT_FRAMES = 3
 
 
 class MocapFrame(_Msg, tag="frame"):

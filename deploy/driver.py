@@ -250,7 +250,7 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--id", type=non_negative_int, required=True, help="the robot (0 = the leader)")
     p.add_argument("--rate", type=bounded_float(0.1, 1e4), metavar="HZ",
                    help="the frames' rate, for the timeout (default: the scenario's [mocap] rate_hz)")
-    p.add_argument("--timeout-frames", type=bounded_float(1.0, 1e3), default=3.0, metavar="N",
+    p.add_argument("--timeout-frames", type=bounded_float(1.0, 1e3), default=float(wire.CMD_TIMEOUT_FRAMES), metavar="N",
                    help="stop line after N frame periods without a command (default 3)")
     add_zenoh_args(p)
 

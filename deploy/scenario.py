@@ -465,6 +465,7 @@ class Scenario:
         return out[0], out[1]
 
     START_CLEARANCE_NOTE = "starts inside"
+    START_RAMP_WARN_S = 1.0  # s: a ramp from rest to the leader's start speed longer than this is warned
     WARNED_PAIRS = 3  # pairs named one a line, the rest counted in one more (a big fleet: not a line a pair)
 
     def unsaturated_warning(self) -> str | None:
@@ -590,19 +591,28 @@ class Scenario:
                            f"{limit:g} {unit} from t = {t[int(np.argmax(over))]:.2f} s (up to |{name}| = "
                            f"{values.max():.3g}): the leader is not saturated, its followers are, so they cannot keep "
                            "their slots")
-        if len(t) < 2:
-            return out
         for name, fun, limit, unit in zip(("v", "w"), self.reference(), (c.accel_v_max, c.accel_w_max),
-                                          ("m/s^2", "rad/s^2"), strict=True):
+                                          ("m/s", "rad/s"), strict=True):
+            per_s = f"{unit}^2"  # (m/s^2, rad/s^2)
             if limit == math.inf:
                 continue
-            rates = np.abs(np.diff(fun(t))) / np.diff(t)  # (a step of the reference shows as a rate of 1/grid step)
+            values = np.broadcast_to(fun(t), t.shape)
+            # the start: the leader drives v(0) at once, its followers ramp from rest (a start
+            # they reach within START_RAMP_WARN_S is not worth a line: paper-avoidance's 0.1 m/s
+            # at 1 m/s^2 takes them 0.1 s)
+            if (ramp := abs(float(values[0])) / limit) > self.START_RAMP_WARN_S:
+                out.append(f"{self.source}: $.leader.{name}: the leader starts at {name} = {float(values[0]):g} {unit} at "
+                           f"once, its followers ramp from rest at [controller] accel_{name}_max = {limit:g} {per_s} "
+                           f"and need {ramp:.3g} s to reach it: they fall behind their slots")
+            if len(t) < 2:
+                continue
+            rates = np.abs(np.diff(values)) / np.diff(t)  # (a step of the reference shows as a rate of 1/grid step)
             over = rates > limit * (1 + 1e-9)
             if over.any():
                 out.append(f"{self.source}: $.leader.{name}: the leader's reference changes faster than [controller] "
-                           f"accel_{name}_max = {limit:g} {unit} from t = {t[int(np.argmax(over))]:.2f} s (up to "
-                           f"{rates.max():.3g} {unit}): the leader follows it at once, its followers ramp, so they fall "
-                           "behind their slots")
+                           f"accel_{name}_max = {limit:g} {per_s} from t = {t[int(np.argmax(over))]:.2f} s (up to "
+                           f"{rates.max():.3g} {per_s}): the leader follows it at once, its followers ramp, so they "
+                           "fall behind their slots")
         return out
 
     def _end_slot_warnings(self, t: np.ndarray, xy: np.ndarray) -> list[str]:

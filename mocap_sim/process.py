@@ -84,7 +84,7 @@ def out_of_range_problem(body_ids: list[int], poses: np.ndarray) -> str | None:
 
 class MocapNode:
     def __init__(self, scenario, *, rate_hz: float | None = None, speed: float = 1.0, lockstep: bool = False,
-                 duration: float | None = None, cmd_timeout_frames: int = 3, lockstep_timeout_s: float = 2.0,
+                 duration: float | None = None, cmd_timeout_frames: int = wire.CMD_TIMEOUT_FRAMES, lockstep_timeout_s: float = 2.0,
                  start_timeout_s: float = 30.0, seed: int | None = None, wait_for: list[str] | None = None,
                  hold_for_faults: bool = False) -> None:
         self.sc = scenario

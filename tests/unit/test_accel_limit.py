@@ -83,6 +83,22 @@ def test_a_reference_that_changes_faster_than_the_followers_may_is_warned(scenar
     assert "$.leader.v" in line and "changes faster than [controller] accel_v_max = 0.5 m/s^2 from t = 0.00 s" in line
 
 
+def test_a_leader_that_starts_faster_than_its_followers_reach_soon_is_warned(scenarios_dir):
+    """paper-avoidance's leader drives v = 0.1 m/s, w = 0.3 rad/s from t = 0, its followers start
+    at rest: a ramp of more than START_RAMP_WARN_S (1 s) to the leader's start speed is warned
+    (0.1 s at 1 m/s^2 is not)."""
+    path = scenarios_dir / "paper-avoidance.toml"
+
+    def warned(*sets):
+        return [w for w in load_scenario(path, [set_arg(s) for s in sets]).start_warnings() if "accel_" in w]
+
+    assert warned(*RAMP) == []
+    lines = warned("controller.accel_v_max=0.02", "controller.accel_w_max=0.02")
+    assert [ln.split(": ", 2)[1] for ln in lines] == ["$.leader.v", "$.leader.w"]
+    assert "starts at v = 0.1 m/s at once" in lines[0] and "need 5 s to reach it" in lines[0]
+    assert "need 15 s to reach it" in lines[1]
+
+
 def _steps(cmd):
     """|change| of each follower's v and w from one tick to the next, from rest at t = 0."""
     full = np.concatenate([np.zeros_like(cmd[:1]), cmd], axis=0)
@@ -91,7 +107,7 @@ def _steps(cmd):
 
 def test_a_ramped_run_in_the_simulator_keeps_every_step_within_the_limits(scenarios_dir):
     """paper-experiment, with its mocap noise (whose stiff field makes the law's commands jump
-    by up to 1.35 m/s a tick, README: Measured figures): with the limits no step is more than
+    by up to 1.34 m/s a tick, README: Measured figures): with the limits no step is more than
     accel dt, the run has no collision and settles."""
     path = scenarios_dir / "paper-experiment.toml"
     plain = simulate(load_scenario(path), record=True)
@@ -123,26 +139,44 @@ def test_a_follower_killed_and_restarted_in_the_simulator_starts_again_from_rest
     assert steps.max() <= 1.0 * res.params.dt + 1e-12  # every other step is ramped
 
 
-def _frame(sc, seq, stamp=None):
-    bodies = [wire.Body(id=b, kind=wire.ROBOT, x=float(b), y=0.0, theta=0.0, valid=True) for b in sc.body_ids]
-    return wire.MocapFrame(version=wire.PROTOCOL_VERSION, seq=seq, stamp=seq * 0.01 if stamp is None else stamp,
-                           wall=time.time(), bodies=bodies)
+def _frame(sc, seq, applied=-1):
+    """Frame ``seq`` with every body still, the world saying it applied follower 1's command of
+    frame ``applied`` over the step before (-1: none; a tracker's bridge never says)."""
+    bodies = [wire.Body(id=b, kind=wire.ROBOT, x=float(b), y=0.0, theta=0.0, valid=True,
+                        cmd_seq=applied if b == 1 else -1) for b in sc.body_ids]
+    return wire.MocapFrame(version=wire.PROTOCOL_VERSION, seq=seq, stamp=seq * 0.01, wall=time.time(), bodies=bodies)
 
 
-def test_a_follower_process_ramps_from_its_last_command_or_from_rest(scenarios_dir):
-    """A follower ramps from the command it sent for the frame before; from rest once that
-    command is older than its pose timeout (3 frames: the world has stopped the robot), and after
-    a world reset."""
+def test_a_follower_process_ramps_from_the_command_the_world_says_it_applied(scenarios_dir):
+    """Each frame names the command the world drove the robot with over the step before
+    (Body.cmd_seq): the follower ramps from that one, so a late command (the world drove the one
+    before), a stop (none) and a world reset (robots placed anew) ramp from what the robot did."""
     sc = load_scenario(scenarios_dir / "paper-formation.toml", [set_arg(s) for s in RAMP])
     node = FollowerNode(sc, 1)
-    vs = [-node.step(_frame(sc, k))[1].v for k in range(5)]  # (backwards: its slot is behind it)
-    assert vs == pytest.approx([0.01, 0.02, 0.03, 0.04, 0.05])  # (1 m and more from its slot: a full ramp)
-    assert -node.step(_frame(sc, 7))[1].v == pytest.approx(0.06)  # 3 frames later: still driving
-    assert -node.step(_frame(sc, 11))[1].v == pytest.approx(0.01)  # 4 frames: stopped by now, from rest
-    node.step(_frame(sc, 12))
-    assert -node.step(_frame(sc, 0))[1].v == pytest.approx(0.01)  # a reset: at rest again
+    # (backwards: its slot is behind it; 1 m and more away, the ramp is at its limit)
+    vs = [-node.step(_frame(sc, k, k - 1))[1].v for k in range(5)]
+    assert vs == pytest.approx([0.01, 0.02, 0.03, 0.04, 0.05])
+    assert -node.step(_frame(sc, 5, 3))[1].v == pytest.approx(0.05)  # the command of frame 4 came late
+    assert -node.step(_frame(sc, 6, 5))[1].v == pytest.approx(0.06)
+    assert -node.step(_frame(sc, 9, 6))[1].v == pytest.approx(0.07)  # frames 7, 8 skipped: still driving
+    assert -node.step(_frame(sc, 14, -1))[1].v == pytest.approx(0.01)  # stopped by the world's timeout
+    node.step(_frame(sc, 15, 14))
+    assert -node.step(_frame(sc, 0, 15))[1].v == pytest.approx(0.01)  # a reset: at rest again
     plain = FollowerNode(load_scenario(scenarios_dir / "paper-formation.toml"), 1)
     assert -plain.step(_frame(sc, 0))[1].v > 0.4  # (without the limits: no ramp)
+
+
+def test_a_follower_fed_by_a_bridge_ramps_from_its_last_command_while_a_base_drives_it(scenarios_dir):
+    """A tracker's bridge names no command (cmd_seq -1 always): the last one sent drives the base
+    while it answers one of the CMD_TIMEOUT_FRAMES frames before the step (the world's and
+    `formation driver`'s timeout), then the base has stopped."""
+    assert wire.CMD_TIMEOUT_FRAMES == 3
+    sc = load_scenario(scenarios_dir / "paper-formation.toml", [set_arg(s) for s in RAMP])
+    node = FollowerNode(sc, 1)
+    vs = [-node.step(_frame(sc, k))[1].v for k in range(5)]
+    assert vs == pytest.approx([0.01, 0.02, 0.03, 0.04, 0.05])
+    assert -node.step(_frame(sc, 8))[1].v == pytest.approx(0.06)  # the command of frame 4 drove step 7 too
+    assert -node.step(_frame(sc, 13))[1].v == pytest.approx(0.01)  # 5 frames on: stopped
 
 
 def test_a_ramped_batch_gives_its_runs_numbers_alone(scenarios_dir):
