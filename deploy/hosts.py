@@ -7,7 +7,8 @@ of every host, it writes into ``--out DIR``:
   with ``--tls`` a CA and certificates), as `formation run` makes for a local run;
 * ``<host>/router.json5``: that host's router, default-deny ACL from the graph, listening on the
   host's address and linked to the routers of the hosts listed before it;
-* ``<host>/start.sh``: the exact commands to start that host's router and processes.
+* ``<host>/start.sh``: the exact commands to start that host's router and processes; each start
+  writes ``<host>/stop.sh`` beside it, which stops those of them still running.
 
 Copy DIR to the same path on every machine (the scripts use absolute paths), then run
 ``sh DIR/<host>/start.sh`` on each, in the order of ``[deploy].hosts``.
@@ -40,8 +41,8 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true",
                    help="write into a non-empty --out: new credentials, so copies on the hosts stop matching")
     p.add_argument("--no-mocap", action="store_true",
-                   help="real robots: no simulated world; the mocap's host gets the `formation bridge` line and each "
-                        "robot's host its `formation driver` line, as comments to complete with the lab's programs")
+                   help="real robots: no simulated world; start.sh starts the `formation bridge` on the mocap's host "
+                        "and a `formation driver` per robot on its host, with the lab's programs named in its lab()")
     add_set_option(p)  # (DIR/scenario.toml is then the scenario with them)
     p.add_argument("--python", default=None, metavar="COMMAND",
                    help="how to call formation on the hosts (default: the absolute path of this formation, "
@@ -119,9 +120,85 @@ def _fleet_address_problem(addresses: dict[str, str]) -> str | None:
     return None
 
 
+def _lab_lines(host: str, procs: list[str], *, command: str, scenario: Path, router: str,
+               credentials: dict[str, Path]) -> list[str]:
+    """The --no-mocap part of a start.sh: the lab's programs, named once in lab(), which start.sh
+    runs twice, first to check every program (before anything starts: a base program not found
+    had the script exit 0, its driver and robot left running), then to start them. Each program
+    and what feeds it or reads it is started apart on the two ends of one pipe, so that both pids
+    go to pids and stop.sh (the $! of a pipeline is its last program's: the tracker's was in no
+    file, and outlived the bridge that `kill $(cat pids)` stopped)."""
+    from deploy.security import driver_role
+
+    f = shlex.quote
+    robots = [0 if name == "leader" else int(name.split("-")[1]) for name in procs if name != "mocap"]
+    if "mocap" not in procs and not robots:
+        return []
+    lines = ["# the lab's programs (--no-mocap; README, \"Towards real robots\"): uncomment a line of lab() below "
+             "for each,",
+             "# with your program's command and its arguments in place of YOUR-...-PROGRAM. start.sh checks every "
+             "program",
+             "# named there before it starts anything, and starts them after this host's robots (pids in pids and "
+             "lab-pids).",
+             "lab() {",
+             "  :",
+             *(["  # tracker YOUR-TRACKER-PROGRAM"] if "mocap" in procs else []),
+             *(f"  # base {robot} YOUR-BASE-PROGRAM" for robot in robots),
+             "}",
+             # (a name with a slash is a path, which command -v of dash takes unless it is missing)
+             "need() {",
+             "  case $2 in */*) [ -f \"$2\" ] && [ -x \"$2\" ] ;; ?*) command -v \"$2\" > /dev/null ;; "
+             "*) false ;; esac || {",
+             "    echo \"start.sh: $1 ${2:-(none named)} not found or not executable (lab() of this script): nothing "
+             "was started\" >&2; exit 1; }",
+             "}",
+             # the two ends of a pipe between two programs started apart: a fifo opened read-write first,
+             # so that neither open waits for the other end (Linux), then removed (a fifo left in the
+             # directory would hang an scp -r of it)
+             "lab_pipe() { rm -f lab.fifo; mkfifo lab.fifo; exec 3<> lab.fifo 4< lab.fifo 5> lab.fifo 3>&-; "
+             "rm lab.fifo; }"]
+    if "mocap" in procs:
+        lines += ["# tracker PROGRAM [ARGUMENT...]: the motion-capture bridge, with PROGRAM's poses as JSON lines on "
+                  "its stdin",
+                  # (every stream to a file, as the other lines: a program left on the caller's
+                  # terminal or ssh session kept `sh start.sh | cat` and `ssh h0 sh start.sh` waiting)
+                  "tracker() {",
+                  "  if [ -n \"$checking\" ]; then need 'the tracker program' \"$1\"; return; fi",
+                  "  lab_pipe",
+                  f"  {command} bridge {f(str(scenario))} --start-timeout forever --router {router} "
+                  f"--credentials {f(str(credentials['mocap']))} <&4 4<&- 5>&- > bridge.log 2>&1 &",
+                  "  fleet_pid $!",
+                  "  \"$@\" 2> tracker.log < /dev/null >&5 4<&- 5>&- &",
+                  "  lab_pid $!",
+                  "  exec 4<&- 5>&-",
+                  "}"]
+    if robots:
+        lines += ["# base ROBOT PROGRAM [ARGUMENT...]: robot ROBOT's base, with its driver's commands as JSON lines "
+                  "on PROGRAM's stdin;",
+                  "# PROGRAM must stop the base as it ends (stop.sh signals it and the driver: the driver's last stop "
+                  "line may not reach it)",
+                  "base() {",
+                  "  case $1 in",
+                  *(f"    {robot}) credentials={f(str(credentials[driver_role(robot)]))} ;;" for robot in robots),
+                  f"    *) echo \"start.sh: base $1: no robot $1 runs on host {host} (its robots: "
+                  f"{', '.join(map(str, robots))})\" >&2; exit 1 ;;",
+                  "  esac",
+                  "  robot=$1; shift",
+                  "  if [ -n \"$checking\" ]; then need \"robot $robot's base program\" \"$1\"; return; fi",
+                  "  lab_pipe",
+                  f"  {command} driver {f(str(scenario))} --id $robot --router {router} --credentials \"$credentials\" "
+                  "2> driver-$robot.log < /dev/null >&5 4<&- 5>&- &",
+                  "  fleet_pid $!",
+                  "  \"$@\" <&4 4<&- 5>&- > base-$robot.log 2>&1 &",
+                  "  lab_pid $!",
+                  "  exec 4<&- 5>&-",
+                  "}"]
+    return lines + ["checking=1; lab; checking="]
+
+
 def main(args: argparse.Namespace) -> int:
     from deploy.scenario import ScenarioError, load_scenario
-    from deploy.security import driver_role, make_run_security
+    from deploy.security import make_run_security
 
     sc = load_scenario(args.scenario, args.overrides)
     addresses: dict[str, str] = {}
@@ -181,21 +258,28 @@ def main(args: argparse.Namespace) -> int:
                                     name=f"router-{host}")
         procs = [name for name in ["mocap", "leader", *(f"follower-{i}" for i in range(1, sc.n_followers + 1))]
                  if sc.host_of(name) == host]
+        stop = f"sh {f(str(hdir / 'stop.sh'))}"
+        lab = _lab_lines(host, procs, command=command, scenario=scenario_path, router=client[host],
+                         credentials=sec.credentials) if args.no_mocap else []
         lines = ["#!/bin/sh", f"# host {host}: its router and {', '.join(procs) or 'no process'}",
-                 "# generated by `formation hosts`; stop with: kill $(cat pids)", "set -e",
+                 f"# generated by `formation hosts`; stop with: {stop} (which each start writes: `kill $(cat pids)` "
+                 "stops them too, with an error for each that has already ended)", "set -e",
                  # the processes outlive the terminal or ssh session that started them (SIGHUP killed them all)
                  "trap '' HUP",
                  f"cd {f(str(hdir))}",
                  # a process's start time (field 22 of its stat, counted after its name's closing
                  # parenthesis): a pid the system has given to another process since has another
                  "started() { sed 's/.*) //' /proc/$1/stat 2> /dev/null | cut -d ' ' -f 20; }",
-                 # a lab program's pid (a base program's, fed by its driver): in pids, which stops it,
-                 # and in lab-pids with its start time, which the check below reads (its command
-                 # line need not name this directory)
-                 "lab_pid() { echo $1 >> pids; echo \"$1 $(started $1)\" >> lab-pids; }",
+                 # a pid of every process started in the background: in pids (kill $(cat pids)), and in
+                 # stop.sh with its start time, which stops it only while it is still that process
+                 "fleet_pid() { echo $1 >> pids; echo \"stop $1 $(started $1)\" >> stop.sh; }",
+                 # a lab program's pid (a base or tracker program's): also in lab-pids with its start
+                 # time, which the check below reads (its command line need not name this directory)
+                 "lab_pid() { fleet_pid $1; echo \"$1 $(started $1)\" >> lab-pids; }",
                  f"command -v {f(program)} > /dev/null || {{ echo \"start.sh: {program} not found: install formation "
                  "at that path on this host, or write the scripts again with formation hosts --python COMMAND\" >&2; "
                  "exit 1; }",
+                 *lab,
                  # the routers' access rules were made from this scenario: an edited copy would not match them
                  f"if [ \"$(sha256sum ../scenario.toml | cut -d ' ' -f 1)\" != {digest} ]; then",
                  "  echo \"start.sh: ../scenario.toml changed since formation hosts wrote these files: the routers' "
@@ -208,8 +292,8 @@ def main(args: argparse.Namespace) -> int:
                  "if [ -s pids ]; then",
                  "  for p in $(cat pids); do",
                  f"    if kill -0 $p 2> /dev/null && grep -qF {f(str(out))} /proc/$p/cmdline 2> /dev/null; then",
-                 "      echo \"start.sh: this host's fleet is running (pid $p of pids): stop it first with kill \\$(cat "
-                 "pids)\" >&2; exit 1",
+                 "      echo \"start.sh: this host's fleet is running (pid $p of pids): stop it first with "
+                 f"{stop}\" >&2; exit 1",
                  "    fi",
                  "  done",
                  "fi",
@@ -217,18 +301,37 @@ def main(args: argparse.Namespace) -> int:
                  "  while read p t; do",
                  "    if [ -n \"$t\" ] && [ \"$(started $p)\" = \"$t\" ]; then",
                  "      echo \"start.sh: this host's fleet is running (pid $p of lab-pids, a lab program): stop it "
-                 "first with kill \\$(cat pids)\" >&2; exit 1",
+                 f"first with {stop}\" >&2; exit 1",
                  "    fi",
                  "  done < lab-pids",
                  "fi",
                  ": > pids",
                  ": > lab-pids",
+                 # this start's stop.sh, to which fleet_pid adds a line per process: a process that has
+                 # ended is passed over without a word (`kill $(cat pids)` says "No such process" of a
+                 # base program that its driver's end ended), and so is a pid the system has given to
+                 # another process since (another start time)
+                 "cat > stop.sh << 'EOF'",
+                 "#!/bin/sh",
+                 f"# host {host}: stops the processes that start.sh started last, as those still running; written by "
+                 "start.sh",
+                 "started() { sed 's/.*) //' /proc/$1/stat 2> /dev/null | cut -d ' ' -f 20; }",
+                 "status=0",
+                 # (the last line's return is the script's status: 1 if a kill of a running process failed)
+                 "stop() {",
+                 "  if [ -n \"$2\" ] && [ \"$(started $1)\" = \"$2\" ] && ! kill $1 2> /dev/null "
+                 "&& [ \"$(started $1)\" = \"$2\" ]; then",
+                 "    kill $1 || status=1",
+                 "  fi",
+                 "  return $status",
+                 "}",
+                 "EOF",
                  # emptied here, not by the router's own `> router.log` (done in its child, after the
                  # loop below may have read the file): that loop said "grep: router.log: No such file
                  # or directory" on a first start, and on a restart could read the last run's lines
                  ": > router.log",
                  f"{command} router --config {f(str(config))} --listen {client[host]} > router.log 2>&1 < /dev/null &",
-                 "router=$!", "echo $router >> pids",
+                 "router=$!", "fleet_pid $router",
                  # the robots only once the router listens (its port may be taken, its config refused)
                  "n=0",
                  "until grep -q '^router: ' router.log; do",
@@ -249,33 +352,18 @@ def main(args: argparse.Namespace) -> int:
                       "  n=$((n + 1)); sleep 0.1",
                       "done"]
         for name in procs:
-            zenoh_args = f"--router {client[host]} --credentials {f(str(sec.credentials[name]))}"
-            if name == "mocap" and args.no_mocap:  # the lab's tracker instead, through the bridge (README)
-                lines += ["# the motion-capture bridge: your tracker's poses as JSON lines on its stdin (README, "
-                          "\"Towards real robots\"); complete it, then uncomment it and the echo below",
-                          # (every stream to a file, as the other lines: a program left on the caller's
-                          # terminal or ssh session kept `sh start.sh | cat` and `ssh h0 sh start.sh` waiting)
-                          f"# YOUR-TRACKER-PROGRAM 2> tracker.log < /dev/null | {command} bridge "
-                          f"{f(str(scenario_path))} --start-timeout forever {zenoh_args} > bridge.log 2>&1 &",
-                          "# echo $! >> pids"]
+            if name == "mocap" and args.no_mocap:  # the lab's tracker instead, through the bridge (lab() above)
                 continue
+            zenoh_args = f"--router {client[host]} --credentials {f(str(sec.credentials[name]))}"
             if name == "mocap":  # (it waits for every robot, on whichever host: they are started by hand)
                 cmd = f"mocap {f(str(scenario_path))} --start-timeout forever"
             elif name == "leader":
                 cmd = f"leader {f(str(scenario_path))}"
             else:
                 cmd = f"follower {f(str(scenario_path))} --id {name.split('-')[1]}"
-            lines += [f"{command} {cmd} {zenoh_args} > {name}.log 2>&1 < /dev/null &", "echo $! >> pids"]
-            if args.no_mocap:  # this robot's base, fed by its driver
-                robot = 0 if name == "leader" else int(name.split("-")[1])
-                driver = sec.credentials[driver_role(robot)]
-                lines += [f"# robot {robot}'s base: its commands as JSON lines into your base program; complete it, "
-                          "then uncomment it and the lab_pid below (the pid is your program's: when it is killed, "
-                          "the driver ends with it, so your program must stop the base as it ends)",
-                          f"# {command} driver {f(str(scenario_path))} --id {robot} --router {client[host]} "
-                          f"--credentials {f(str(driver))} 2> driver-{robot}.log < /dev/null | YOUR-BASE-PROGRAM "
-                          f"> base-{robot}.log 2>&1 &",
-                          "# lab_pid $!"]
+            lines += [f"{command} {cmd} {zenoh_args} > {name}.log 2>&1 < /dev/null &", "fleet_pid $!"]
+        if lab:  # the lab's programs of lab(), after this host's robots
+            lines += ["lab"]
         script = hdir / "start.sh"
         script.write_text("\n".join(lines) + "\n")
         os.chmod(script, 0o700)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -98,18 +99,23 @@ def test_no_mocap_puts_the_bridge_and_the_drivers_where_the_scenario_places_them
     h0, h1 = ((out / h / "start.sh").read_text().splitlines() for h in ("h0", "h1"))
     # lab-two-hosts: the mocap, the leader and follower 1 on h0, followers 2 and 3 on h1
     assert not any(f" mocap {scenario}" in line for line in h0 + h1)
-    bridge = [line for line in h0 if " bridge " in line and "--credentials" in line]
+    bridge = [line for line in h0 + h1 if " bridge " in line and "--credentials" in line]
     # (it waits for every robot however long the other hosts take, as the simulated world does)
     # (every stream of the lab's programs to a file too: start.sh returns, as from an ssh session)
-    assert bridge == [f"# YOUR-TRACKER-PROGRAM 2> tracker.log < /dev/null | {_formation()} bridge {scenario} "
-                      "--start-timeout forever --router tcp/192.168.1.10:7447 "
-                      f"--credentials {creds / 'mocap.json'} > bridge.log 2>&1 &"]
-    for lines, host, robots in ((h0, "192.168.1.10", (0, 1)), (h1, "192.168.1.11", (2, 3))):
+    assert bridge == [f"  {_formation()} bridge {scenario} --start-timeout forever --router tcp/192.168.1.10:7447 "
+                      f"--credentials {creds / 'mocap.json'} <&4 4<&- 5>&- > bridge.log 2>&1 &"]
+    assert '  "$@" 2> tracker.log < /dev/null >&5 4<&- 5>&- &' in h0
+    for lines, host, robots, tracker in ((h0, "192.168.1.10", (0, 1), True), (h1, "192.168.1.11", (2, 3), False)):
         drivers = [line for line in lines if " driver " in line and "--credentials" in line]
-        assert drivers == [f"# {_formation()} driver {scenario} --id {i} --router tcp/{host}:7447 --credentials "
-                           f"{creds / f'driver-{i}.json'} 2> driver-{i}.log < /dev/null | YOUR-BASE-PROGRAM "
-                           f"> base-{i}.log 2>&1 &" for i in robots]
+        assert drivers == [f"  {_formation()} driver {scenario} --id $robot --router tcp/{host}:7447 --credentials "
+                           '"$credentials" 2> driver-$robot.log < /dev/null >&5 4<&- 5>&- &']
+        assert [line for line in lines if ") credentials=" in line] == [
+            f"    {i}) credentials={creds / f'driver-{i}.json'} ;;" for i in robots]
         assert all((creds / f"driver-{i}.json").exists() for i in robots)
+        # the lab's part: a line of lab() to complete per program, this host's only
+        k = lines.index("lab() {")
+        assert lines[k + 1:lines.index("}", k)] == ["  :", *(["  # tracker YOUR-TRACKER-PROGRAM"] if tracker else []),
+                                                    *(f"  # base {i} YOUR-BASE-PROGRAM" for i in robots)]
     assert sum(" leader " in line for line in h0) == 1 and sum(" follower " in line for line in h1) == 2
     for host in ("h0", "h1"):  # still a valid script
         assert subprocess.run(["sh", "-n", str(out / host / "start.sh")], timeout=10).returncode == 0
@@ -333,12 +339,7 @@ def test_start_sh_refuses_a_second_start_while_a_lab_program_of_the_first_still_
                         "--no-mocap"], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     h0 = tmp_path / "lab" / "h0"
-    lines = (h0 / "start.sh").read_text().splitlines()
-    k = next(i for i, line in enumerate(lines) if "| YOUR-BASE-PROGRAM " in line)
-    assert lines[k + 1] == "# lab_pid $!"
-    lines[k] = lines[k][2:].replace("YOUR-BASE-PROGRAM", "sleep 30")  # (the driver is the fake: it ends at once)
-    lines[k + 1] = "lab_pid $!"
-    (h0 / "start.sh").write_text("\n".join(lines) + "\n")
+    _complete_lab(h0, "  base 0 sleep 30")  # (the driver is the fake: it ends at once)
     pids: list[int] = []
 
     def start():  # (as `sh start.sh | cat`, or over ssh: it returns, the base program left on no stream of it)
@@ -349,7 +350,7 @@ def test_start_sh_refuses_a_second_start_while_a_lab_program_of_the_first_still_
         pids = [int(x) for x in (h0 / "pids").read_text().split()]
         assert code == 0, err
         base = int((h0 / "lab-pids").read_text().split()[0])
-        assert base in pids
+        assert base in pids and len(pids) == 5  # router, leader, follower 1, robot 0's driver and base program
         for p in (p for p in pids if p != base):  # the fleet's own processes stopped; the base program left running
             try:
                 os.kill(p, signal.SIGTERM)
@@ -359,7 +360,7 @@ def test_start_sh_refuses_a_second_start_while_a_lab_program_of_the_first_still_
         again = subprocess.run(["sh", str(h0 / "start.sh")], capture_output=True, text=True, timeout=60)
         assert again.returncode == 1
         assert again.stderr.strip() == (f"start.sh: this host's fleet is running (pid {base} of lab-pids, a lab "
-                                        "program): stop it first with kill $(cat pids)")
+                                        f"program): stop it first with sh {h0 / 'stop.sh'}")
         # a pid of lab-pids whose start time is another (given to another process since) is none of the fleet's
         (h0 / "lab-pids").write_text(f"{base} 1\n")
         code, err = start()
@@ -371,6 +372,164 @@ def test_start_sh_refuses_a_second_start_while_a_lab_program_of_the_first_still_
                 os.kill(p, signal.SIGKILL)
             except ProcessLookupError:
                 pass
+
+
+def _complete_lab(hdir: Path, *programs: str) -> None:
+    """What a lab does to its start.sh under --no-mocap: lines of lab() naming its programs
+    (``"  base 0 PROGRAM ..."``) in place of the placeholders."""
+    lines = (hdir / "start.sh").read_text().splitlines()
+    k = lines.index("lab() {")
+    end = lines.index("}", k)
+    assert all(line.lstrip().startswith("#") for line in lines[k + 2:end]), lines[k:end]
+    lines[k + 2:end] = programs
+    (hdir / "start.sh").write_text("\n".join(lines) + "\n")
+
+
+def _stand_in(tmp_path: Path) -> Path:
+    """A formation, and a lab program, that stay until signalled: its router says it is up. A
+    process (Python, not `exec sleep`) whose command line names tmp_path, so that the test finds
+    every one start.sh left running."""
+    fake = tmp_path / "stand-in"
+    fake.write_text(f"#!{sys.executable}\nimport sys, time\nif sys.argv[1:2] == ['router']:\n"
+                    "    print('router: up', flush=True)\ntime.sleep(60)\n")
+    fake.chmod(0o755)
+    return fake
+
+
+def _running_under(path: Path) -> set[int]:
+    """The live processes whose command line names path."""
+    from tests.support import pid_alive
+
+    found = set()
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and str(path).encode() in (proc / "cmdline").read_bytes():
+                found.add(int(proc.name))
+        except OSError:
+            pass
+    return {p for p in found if pid_alive(p)}
+
+
+# `sh start.sh` under a process that reaps what the script leaves, as init does on a lab host (here
+# the container's pid 1 does not: a process that ended stayed a zombie, which kill does not refuse)
+_INIT = """import ctypes, json, os, subprocess, sys, time
+ctypes.CDLL(None).prctl(36, 1, 0, 0, 0)  # PR_SET_CHILD_SUBREAPER: the script's orphans are this process's
+run = subprocess.run(["sh", sys.argv[2]], capture_output=True, text=True)
+with open(sys.argv[1] + ".part", "w") as f:
+    json.dump([run.returncode, run.stderr], f)
+os.rename(sys.argv[1] + ".part", sys.argv[1])
+while True:
+    try:
+        os.wait()
+    except ChildProcessError:
+        time.sleep(0.05)
+"""
+
+
+def _start_under_an_init(script: Path, result: Path) -> tuple[subprocess.Popen, int, str]:
+    """The init process (stop it at the end), and start.sh's exit code and stderr."""
+    import json
+
+    from tests.support import wait_until
+
+    init = subprocess.Popen([sys.executable, "-c", _INIT, str(result), str(script)])
+    wait_until(lambda: result.exists() or init.poll() is not None, 60, "start.sh to end")
+    code, err = json.loads(result.read_text())
+    return init, code, err
+
+
+def _lab_scripts(tmp_path: Path, fake: Path) -> Path:
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+                        "h1=127.0.0.2", "--port", "9", "--out", str(tmp_path / "lab"), "--python", str(fake),
+                        "--no-mocap"], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    return tmp_path / "lab" / "h0"
+
+
+@pytest.mark.parametrize("line, error", [
+    ("  base 1 /nonexistent/base-program", "robot 1's base program /nonexistent/base-program not found or not "
+                                           "executable (lab() of this script): nothing was started"),
+    ("  base 1 no-such-base-program", "robot 1's base program no-such-base-program not found or not executable "
+                                      "(lab() of this script): nothing was started"),
+    ("  base 1", "robot 1's base program (none named) not found or not executable (lab() of this script): nothing "
+                 "was started"),
+    ("  base 2 STAND-IN", "base 2: no robot 2 runs on host h0 (its robots: 0, 1)"),
+    ("  tracker /nonexistent/tracker-program", "the tracker program /nonexistent/tracker-program not found or not "
+                                               "executable (lab() of this script): nothing was started"),
+])
+def test_a_lab_program_that_is_not_found_stops_start_sh_before_it_starts_anything(tmp_path, line, error):
+    """A base program the lab named that is not on this host (not installed, a typo) was started
+    at the end of start.sh in a background pipeline: the script exited 0, and the router, the
+    robots and that robot's driver ran on without its base. start.sh now checks every program of
+    lab() before it starts anything: one line, exit 1, no process left."""
+    import os
+    import signal
+
+    fake = _stand_in(tmp_path)
+    h0 = _lab_scripts(tmp_path, fake)
+    _complete_lab(h0, f"  tracker {fake}", f"  base 0 {fake}", line.replace("STAND-IN", str(fake)))
+    try:
+        run = subprocess.run(["sh", str(h0 / "start.sh")], capture_output=True, text=True, timeout=60)
+        assert run.returncode == 1 and run.stderr.splitlines() == [f"start.sh: {error}"], run.stderr
+        assert not (h0 / "pids").exists() and not _running_under(tmp_path)
+    finally:
+        for p in _running_under(tmp_path):
+            os.kill(p, signal.SIGKILL)
+
+
+@pytest.mark.parametrize("stop", ["stop.sh", "kill"])
+def test_every_process_start_sh_starts_is_in_pids_and_stop_sh_passes_over_those_gone(tmp_path, stop):
+    """The tracker program (the first of its pipeline into the bridge) was in no file: `kill $(cat
+    pids)` stopped the bridge and left the tracker running (one waiting for its cameras writes
+    nothing, so no SIGPIPE ends it), holding the tracker for the next start. Every process that
+    start.sh starts is now in pids, a lab program in lab-pids too. And `kill $(cat pids)` said "No
+    such process" of a base program that had ended with its driver: each start writes stop.sh,
+    which stops those still running, without a word of the others, nor a pid the system has given
+    to another process since (another start time). `kill $(cat pids)` stops the host as before."""
+    import os
+    import signal
+
+    from tests.support import pid_alive, wait_until
+
+    fake = _stand_in(tmp_path)
+    h0 = _lab_scripts(tmp_path, fake)
+    _complete_lab(h0, f"  tracker {fake} tracker", "  base 0 cat", f"  base 1 {fake} base")  # cat: ends with its input
+    other = subprocess.Popen(["sleep", "60"])  # not the fleet's: a stop line with its pid and another start time
+    init = None
+    try:
+        init, code, err = _start_under_an_init(h0 / "start.sh", tmp_path / "start.json")
+        assert code == 0 and err == "", err
+        pids = [int(x) for x in (h0 / "pids").read_text().split()]
+        # router, leader, follower 1; the bridge and the tracker; robot 0's driver and cat; robot 1's driver and base
+        assert len(pids) == 9 and all(pid_alive(p) for p in pids)
+        assert _running_under(tmp_path) - {init.pid} <= set(pids)  # (the stand-ins, and what start.sh forked)
+        cmdlines = {p: Path(f"/proc/{p}/cmdline").read_bytes().split(b"\0") for p in pids}
+        tracker = next(p for p, c in cmdlines.items() if c[-2:] == [b"tracker", b""])
+        driver_0 = next(p for p, c in cmdlines.items() if b"driver" in c and c[c.index(b"--id") + 1] == b"0")
+        assert [int(line.split()[0]) for line in (h0 / "lab-pids").read_text().splitlines()] == [
+            tracker, pids[pids.index(driver_0) + 1], pids[-1]]
+        os.kill(driver_0, signal.SIGTERM)  # its base program, cat, ends with its input
+        wait_until(lambda: not pid_alive(pids[pids.index(driver_0) + 1]), 10, "robot 0's base program to end")
+        with open(h0 / "stop.sh", "a") as script:
+            script.write(f"stop {other.pid} 1\n")
+        if stop == "stop.sh":
+            done = subprocess.run(["sh", str(h0 / "stop.sh")], capture_output=True, text=True, timeout=60)
+            assert done.returncode == 0 and done.stdout == done.stderr == "", done.stderr
+            assert other.poll() is None
+        else:  # as before: the two gone said so
+            done = subprocess.run(["sh", "-c", "kill $(cat pids)"], capture_output=True, text=True, timeout=60,
+                                  cwd=h0)
+            assert done.returncode == 1 and len(re.findall("No such process", done.stderr)) == 2, done.stderr
+        wait_until(lambda: not any(pid_alive(p) for p in pids), 10, "the host's processes to stop")
+        assert _running_under(tmp_path) == {init.pid}
+    finally:
+        for p in _running_under(tmp_path):
+            os.kill(p, signal.SIGKILL)
+        other.kill()
+        other.wait(5)
+        if init is not None:
+            init.kill()
+            init.wait(5)
 
 
 def test_hosts_with_set_writes_the_overridden_scenario_for_every_host(tmp_path):
