@@ -92,8 +92,8 @@ class LawInputs:
         cmd_prev: (..., 2) the command [v, w] the robot drove over the tick before, from which an
             acceleration limit ramps (ControllerParams.ramp; None: at rest). Read only when the
             controller has such a limit. The simulator passes the world's held commands; a
-            follower process its own last command, or zeros when that is older than its pose
-            timeout (the world and a base stop a robot whose command is that old).
+            follower process the one of its commands its frame says the world applied
+            (agents.follower.FollowerNode._cmd_prev).
     """
 
     pose: Array
