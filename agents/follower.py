@@ -550,18 +550,27 @@ class FollowerNode:
                             *self.pose[:2], t)
 
         def telemetry() -> wire.Telemetry:
-            return wire.Telemetry(
-                version=wire.PROTOCOL_VERSION, sender=self.id, seq=frame.seq, stamp=t, wall=wall,
+            return self._telemetry(
+                frame.seq, t, wall, "no-pose" if bool(out.stopped) else "geofence" if fenced else "ok",
                 ex=float(out.e_world[0]), ey=float(out.e_world[1]), x_e=float(out.x_e), y_e=float(out.y_e),
                 th_e=float(out.th_e), grad_x=float(out.grad[0]), grad_y=float(out.grad[1]),
                 gain_min=float(gain.min()) if gain.size else 0.0, gain_max=float(gain.max()) if gain.size else 0.0,
-                xi_x=float(self.xi[0]), xi_y=float(self.xi[1]), links=self.link_health(t),
-                watchdog="no-pose" if bool(out.stopped) else "geofence" if fenced else "ok",
-                compute_ms=compute_ms, latency_ms=(wall - frame.wall) * 1e3, rejected=self.rejected,
-                gains=self._moved_gains(gain), boot=self.boot,
+                compute_ms=compute_ms, latency_ms=(wall - frame.wall) * 1e3, gains=self._moved_gains(gain),
             )
 
         return estimate, command, telemetry
+
+    def _telemetry(self, seq: int, stamp: float, wall: float, watchdog: str, **tick) -> wire.Telemetry:
+        """This follower's telemetry of tick ``seq``: what every report carries (offset, links,
+        rejected count, process id) and ``tick``'s fields, how the tick's command was made (left
+        at 0 by the frame watchdog's report, which answers no tick). Call under self.lock (the
+        link states change under zenoh's threads)."""
+        fields = dict(ex=0.0, ey=0.0, x_e=0.0, y_e=0.0, th_e=0.0, grad_x=0.0, grad_y=0.0, gain_min=0.0, gain_max=0.0,
+                      compute_ms=0.0, latency_ms=0.0) | tick
+        return wire.Telemetry(
+            version=wire.PROTOCOL_VERSION, sender=self.id, seq=seq, stamp=stamp, wall=wall, xi_x=float(self.xi[0]),
+            xi_y=float(self.xi[1]), links=self.link_health(stamp), watchdog=watchdog, rejected=self.rejected,
+            boot=self.boot, **fields)
 
     def _cmd_prev(self, seq: int) -> np.ndarray:
         """The command the robot drove over the step before frame ``seq``, which an acceleration
@@ -787,14 +796,8 @@ class FollowerNode:
         if now - self.frame_recv_at > 3 * period and now - self._last_zero > period:
             self._last_zero = now
             with self.lock:  # the link histories change under zenoh's threads
-                f = self.frame
-                links = self.link_health(f.stamp)
-            pub_tel.put(wire.encode(wire.Telemetry(
-                version=wire.PROTOCOL_VERSION, sender=self.id, seq=last_seq, stamp=f.stamp, wall=time.time(), ex=0.0,
-                ey=0.0, x_e=0.0, y_e=0.0, th_e=0.0, grad_x=0.0, grad_y=0.0, gain_min=0.0, gain_max=0.0,
-                xi_x=float(self.xi[0]), xi_y=float(self.xi[1]), links=links,
-                watchdog="no-frames", compute_ms=0.0, latency_ms=0.0, rejected=self.rejected,
-                boot=self.boot)))
+                tel = self._telemetry(last_seq, self.frame.stamp, time.time(), "no-frames")
+            pub_tel.put(wire.encode(tel))
 
 
 CMD_HISTORY = 64  # commands a follower remembers for _cmd_prev (the world applies none older than a few frames)
