@@ -515,6 +515,7 @@ class Scenario:
         out += self._slot_warnings()
         out += self._observer_step_warnings(self.dt if dt is None else dt)
         out += self._reference_limit_warnings(self.spec.duration_s if duration is None else duration)
+        out += self._braking_warnings()
         if self.spec.obstacles:
             path = self.leader_path(self.spec.duration_s if duration is None else duration)
             out += self._leader_obstacle_warnings(*path)
@@ -522,6 +523,31 @@ class Scenario:
         if self.arena is not None:
             out += self._arena_warnings(*self.leader_path(self.spec.duration_s if duration is None else duration))
         return out
+
+    def _braking_warnings(self) -> list[str]:
+        """A line when an acceleration limit lets two robots driving at each other at full speed
+        close more than R - r while they brake (v_max^2 / accel_v_max): the APF pushes a robot off
+        a body only within R of it, and a ramped one drives on while it brakes. Measured
+        (`formation sim deploy/scenarios/paper-avoidance.toml --batch 200 --seed 0`, README): with
+        accel 1 m/s^2, 2 rad/s^2, 35 of the 200 random starts collided at v_max = inf and 1 (two
+        followers, 0.327 m apart, r = 0.33) at v_max = 0.7 m/s (0.49 m closed, R - r = 0.37 m);
+        none without the ramp."""
+        c, a = self.spec.controller, self.spec.apf
+        if c.accel_v_max == math.inf:
+            return []
+        v = min(c.v_max, RATE_LIMIT)
+        closing = v * v / c.accel_v_max  # (each of two robots drives v^2 / 2a while it brakes)
+        if closing <= a.R - a.r:
+            return []
+        band = (f"R - r = {a.R - a.r:.3g} m, the band where the APF pushes a robot off a body: the field may not keep the "
+                "robots apart")
+        if math.isinf(c.v_max):
+            return [f"{self.source}: $.controller.accel_v_max: a ramp of {c.accel_v_max:g} m/s^2 with v_max = inf (no "
+                    f"speed limit below the wire's {RATE_LIMIT:g} m/s): a fast robot may need more to stop than {band} "
+                    "(set v_max to your bases' speed)"]
+        return [f"{self.source}: $.controller.accel_v_max: two robots driving at each other at v_max = {c.v_max:g} m/s "
+                f"close {closing:.3g} m while they brake at {c.accel_v_max:g} m/s^2, more than {band} (a lower v_max, a "
+                "higher accel_v_max or a larger R)"]
 
     def _graph_duplicate_warnings(self) -> list[str]:
         """A line for a graph edge or a pinned follower given twice (an edge either way round):

@@ -76,7 +76,7 @@ def test_a_reference_that_changes_faster_than_the_followers_may_is_warned(scenar
 
     def warned(limit):
         sc = load_scenario(path, [set_arg(f"controller.accel_v_max={limit}")])
-        return [w for w in sc.start_warnings() if "accel_v_max" in w]
+        return [w for w in sc.start_warnings() if "$.leader" in w]
 
     assert warned(1.0) == []
     (line,) = warned(0.5)
@@ -90,7 +90,7 @@ def test_a_leader_that_starts_faster_than_its_followers_reach_soon_is_warned(sce
     path = scenarios_dir / "paper-avoidance.toml"
 
     def warned(*sets):
-        return [w for w in load_scenario(path, [set_arg(s) for s in sets]).start_warnings() if "accel_" in w]
+        return [w for w in load_scenario(path, [set_arg(s) for s in sets]).start_warnings() if "$.leader" in w]
 
     assert warned(*RAMP) == []
     lines = warned("controller.accel_v_max=0.02", "controller.accel_w_max=0.02")
@@ -190,3 +190,22 @@ def test_a_ramped_batch_gives_its_runs_numbers_alone(scenarios_dir):
         assert np.array_equal(alone, batch[:, m])
     largest = _steps(batch[:, :, 1:])[..., 0].max()
     assert 0.01 - 1e-12 <= largest <= 0.01 + 1e-12  # (every instance ramps, at the limit)
+
+
+def test_a_ramp_that_lets_robots_close_more_than_the_fields_band_while_they_brake_is_warned(scenarios_dir):
+    """Two robots driving at each other at v_max close v_max^2 / accel_v_max while they brake; the
+    APF pushes only within R - r of a body. paper-avoidance (R - r = 0.37 m): v_max = inf and 0.7
+    m/s with 1 m/s^2 are warned (measured, README: 35 and 1 of 200 random starts collided); at
+    2 m/s^2 (0.245 m) not, nor paper-experiment (R - r = 0.735 m) at 1 m/s^2 (0.49 m)."""
+
+    def braking(name, *sets):
+        sc = load_scenario(scenarios_dir / f"{name}.toml", [set_arg(s) for s in sets])
+        return [w for w in sc.start_warnings() if "$.controller.accel_v_max" in w]
+
+    (line,) = braking("paper-avoidance", "controller.accel_v_max=1")
+    assert "with v_max = inf" in line and "R - r = 0.37 m" in line
+    (line,) = braking("paper-avoidance", "controller.accel_v_max=1", "controller.v_max=0.7")
+    assert "at v_max = 0.7 m/s close 0.49 m while they brake at 1 m/s^2, more than R - r = 0.37 m" in line
+    assert braking("paper-avoidance", "controller.accel_v_max=2", "controller.v_max=0.7") == []
+    assert braking("paper-experiment", "controller.accel_v_max=1") == []
+    assert braking("paper-avoidance") == []  # (no ramp)
