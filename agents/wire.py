@@ -236,13 +236,16 @@ class WorldControl(_Msg, tag="world"):
     """Pause, resume or reset the simulated world, or release its hold number ``hold`` (see
     MocapFrame.hold; a release of another hold than the current one is ignored); ``hold_at``: a
     lockstep world holding for faults holds also at the first frame at or after simulated time
-    ``at``, and ``duration`` after that when it is > 0 (a fault requested for a time to come)."""
+    ``at``, and ``duration`` after that when it is > 0 (a fault requested for a time to come);
+    ``fault`` names that fault (the launcher's number + 1; 0: none said), so that another fault of
+    the same time and duration is another request, not the same one asked again."""
 
     version: int
     action: Literal["pause", "resume", "reset", "release", "hold_at"]
     hold: int = -1
     at: Annotated[float, msgspec.Meta(ge=-1, le=1e9)] = -1.0  # s (simulated)
     duration: Annotated[float, msgspec.Meta(ge=0, le=1e6)] = 0.0
+    fault: RequestId = 0
 
 
 class BodyDropout(_Msg, tag="dropout"):

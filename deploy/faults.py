@@ -215,7 +215,9 @@ class FaultInjector:
         self.actions: list[Action] = []
         self.lock = threading.Lock()
         self._restarting: set[int] = set()  # the followers the look going on (re)starts (poll)
-        self._holds_asked: list[tuple[float, float]] = []  # (at, duration) of faults requested for a time to come
+        # (at, duration, fault number) of faults requested for a time to come, asked of the world
+        # until its frames answer (_confirm_holds) or it is past that time
+        self._holds_asked: list[tuple[float, float, int]] = []
         self._pub_lock = threading.Lock()
         self.seq = 0
         self._garbage_threads: list[threading.Thread] = []
@@ -286,7 +288,7 @@ class FaultInjector:
                 # a lockstep world holds at that time as for the plan's faults, once it has heard
                 # of it: answered when its frames list the hold (_confirm_holds), and refused if the
                 # world was there first; else (a real-time world, or before the first frame) at once
-                self._holds_asked.append((msg.at, timed_duration(msg.kind, msg.duration)))  # (its end held for too)
+                self._holds_asked.append(self._hold_of(action))  # (its end held for too)
                 if getattr(self.launcher, "holds_for_faults", False) and self.launcher.status.frames > 0:
                     action.unanswered, action.asked_at = msg, time.monotonic()
                 else:
@@ -423,6 +425,11 @@ class FaultInjector:
                 else:
                     continue
                 a.unanswered = None
+                if answers[-1][2] == "refused" or not answers[-1][3].get("unconfirmed"):
+                    # the world has said: asked again, a hold taken and released (a paused world
+                    # stays at its time) would be listed late, and the frames' late list stood
+                    # for the next request at that time, refused in a race with the world's yes
+                    self._holds_asked = [h for h in self._holds_asked if h != self._hold_of(a)]
         for msg, a, phase, detail in answers:
             if phase == "refused":
                 self._refuse(msg, detail["reason"])
@@ -444,11 +451,17 @@ class FaultInjector:
         the run starts) reaches nobody, and the mocap takes each (at, duration) once."""
         with self.lock:
             # (one for the time the world is at too: a world holding there takes it, else it says too late)
-            self._holds_asked = [(at, d) for at, d in self._holds_asked if at >= t - FAULT_TIME_EPS_S]
+            self._holds_asked = [h for h in self._holds_asked if h[0] >= t - FAULT_TIME_EPS_S]
             asked = list(self._holds_asked)
-        for at, d in asked:
+        for at, d, index in asked:
             self.session.put(wire.ctl_mocap_key(self.fleet), wire.encode(wire.WorldControl(
-                version=wire.PROTOCOL_VERSION, action="hold_at", at=at, duration=d)))
+                version=wire.PROTOCOL_VERSION, action="hold_at", at=at, duration=d, fault=index + 1)))
+
+    @staticmethod
+    def _hold_of(a: "Action") -> tuple[float, float, int]:
+        """What the world is asked to hold for fault ``a``: its time, how long (its end is held
+        for too) and its number."""
+        return (a.at, timed_duration(a.kind, a.duration), a.index)
 
     def going_on(self, kind: str) -> bool:
         """Whether a fault of ``kind`` has started and not ended."""

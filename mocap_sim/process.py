@@ -140,7 +140,7 @@ class MocapNode:
         self.hold_for_faults = hold_for_faults and lockstep  # (faults requested at run time for a time: _plan_hold)
         self.hold_at: list[float] = sorted({f.at for f in scenario.spec.faults}) if self.hold_for_faults else []
         self._durations = {}  # fault start time -> the durations of the faults starting then
-        self._holds_asked: set[tuple[float, float]] = set()  # (at, duration) of WorldControl hold_at taken
+        self._holds_asked: set[tuple[int, float, float]] = set()  # (fault, at, duration) of WorldControl hold_at taken
         for f in scenario.spec.faults:  # (a garbage of duration 0 lasts GARBAGE_BURST_S: its end is held for too)
             self._durations.setdefault(f.at, []).append(timed_duration(f.kind, f.duration))
         self.hold = -1  # number of the hold going on, -1: none
@@ -170,7 +170,7 @@ class MocapNode:
             # the run-time holds heard of too late were the old run's times: asked again, they are
             # for the new run (those taken and not met yet stand)
             self.late_holds = []
-            self._holds_asked = {(a, d) for a, d in self._holds_asked if a in self.requested_holds}
+            self._holds_asked = {(n, a, d) for n, a, d in self._holds_asked if a in self.requested_holds}
             self.last_unpaused_t = -math.inf
             self.cmd.clear()
             self.cmd_for_tick.clear()
@@ -226,7 +226,8 @@ class MocapNode:
                         held = self._holding_at
                         self.requested_holds = [a for a in self.requested_holds if a not in held]
                 elif msg.action == "hold_at":
-                    self._plan_hold(msg.at, msg.duration)  # (logged there, once: the launcher asks again and again)
+                    # (logged there, once: the launcher asks again until the frames answer)
+                    self._plan_hold(msg.at, msg.duration, msg.fault)
                 else:
                     self._reset_requested = True
                 if msg.action != "hold_at":
@@ -267,7 +268,7 @@ class MocapNode:
                                dt=self.dt, paused=paused, hold=self.hold,
                                holds=self.requested_holds[:wire.MAX_HOLDS_LISTED], holds_late=self.late_holds)
 
-    def _plan_hold(self, at: float, duration: float) -> None:
+    def _plan_hold(self, at: float, duration: float, fault: int = 0) -> None:
         """A hold at ``at`` (and ``duration`` after it) for a fault requested at run time for that
         time, listed in every frame until it is released (MocapFrame.holds); one the world is
         holding at already is for that fault too. Too late once the world is at that time or past
@@ -280,8 +281,8 @@ class MocapNode:
         # (the launcher asks again and again: each (at, duration) is taken once, but the answer
         # the frames give stands for every asking, a request repeated after the hold was released
         # too, which said nothing and was answered "unconfirmed")
-        again = (at, duration) in self._holds_asked
-        self._holds_asked.add((at, duration))
+        again = (fault, at, duration) in self._holds_asked
+        self._holds_asked.add((fault, at, duration))
         if self.hold >= 0 and abs(at - self.t) <= FAULT_TIME_EPS_S:
             # the hold going on is at that time: it is for this fault too (the launcher starts it
             # before it releases the world), and the one that ends it is planned as _maybe_hold would

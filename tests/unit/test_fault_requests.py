@@ -1234,3 +1234,80 @@ def test_what_goes_on_is_asked_by_kind(chain):
     assert inj.going_on("restart_router") and not inj.going_on("kill")
     inj.actions[0].ended = True
     assert not inj.going_on("restart_router")
+
+
+def test_faults_asked_for_the_time_a_paused_lockstep_world_is_at_are_each_held_and_started(chain):
+    """(From a review, in a fleet too.) The world and the launcher's side wired in one process:
+    the user paused the world at S, and two faults are asked for S, a kill for 1 s, then, once
+    its hold is released (the world still paused), a drop for 1 s too. Both are held for and
+    start at S. Before, the launcher asked the world again for the kill's (S, 1 s) after the
+    release, the world listed S late, and the drop was refused in a race with the world's yes
+    (the world held for it all the same); a drop of the kill's very (at, duration) was taken for
+    the kill asked again and refused every time."""
+    from agents import wire
+    from deploy.faults import FaultInjector, detail_of
+    from deploy.launch import Launcher
+    from mocap_sim import process as mocap_process
+
+    world = mocap_process.MocapNode(chain, lockstep=True, hold_for_faults=True)
+    mocap_key = wire.ctl_mocap_key("default")
+
+    class Wired(_Session):  # the launcher's puts on the mocap's key reach the world at once
+        def put(self, key, data):
+            super().put(key, data)
+            if key == mocap_key:
+                world.on_ctl(_Sample(mocap_key, data))
+
+    class Loop:  # the launcher's hold release, its waits cut to nothing
+        HOLD_SETTLE_S, RELEASE_RETRY_S, HOLD_TOKENS_WAIT_S = 0.0, 0.5, 10.0
+        _release_hold = Launcher._release_hold
+
+        def __init__(self):
+            self.status, self.injector = launcher.status, inj
+            self._hold_seen = self._release_at = self._settled_after = None
+            self._released = -1
+
+        def _tokens_disagree(self):
+            return []
+
+    launcher, session = _FleetOfThree(chain), Wired()
+    launcher.holds_for_faults = True
+    inj = FaultInjector(launcher, session)
+    inj.world_control = lambda action, hold=-1: session.put(mocap_key, wire.encode(wire.WorldControl(
+        version=wire.PROTOCOL_VERSION, action=action, hold=hold)))
+    loop = Loop()
+
+    def tick():
+        with world.lock:  # (as MocapNode.run: the hold and the frame's pause in one hold of the lock)
+            world._maybe_hold()
+            paused = world._frame_paused()
+        f = world.make_frame(0.0, paused=paused)
+        st = launcher.status
+        st.t, st.hold, st.holds, st.holds_late = f.stamp, f.hold, tuple(f.holds), tuple(f.holds_late)
+        st.frames += 1
+        inj.poll()
+        loop._release_hold()
+        if not f.paused:
+            world.world.step(world.dt)
+            world.t = world.world.tick * world.dt
+        world.tick += 1
+        return f
+
+    def request(kind, robot, request_id, peer=-1):
+        inj._on_request(_Sample(wire.ctl_launcher_key("default"), wire.encode(wire.FaultRequest(
+            version=wire.PROTOCOL_VERSION, kind=kind, robot=robot, peer=peer, duration=1.0, at=at,
+            request=request_id))))
+
+    for _ in range(3):
+        tick()
+    world.on_ctl(_Sample(mocap_key, wire.encode(wire.WorldControl(version=wire.PROTOCOL_VERSION, action="pause"))))
+    at = tick().stamp
+    request("kill", 3, 1)
+    frames = [tick() for _ in range(6)]
+    assert any(f.hold >= 0 for f in frames) and frames[-1].hold < 0 and frames[-1].holds_late == []
+    request("drop_link", 1, 2, peer=2)
+    frames = [tick() for _ in range(6)]
+    assert all(f.paused and f.stamp == at for f in frames) and frames[-1].holds_late == []
+    events = [(e.request, e.phase, detail_of(e)) for e in _decoded(session)]
+    assert [(r, p) for r, p, _ in events] == [(1, "scheduled"), (1, "start"), (2, "scheduled"), (2, "start")], events
+    assert world.holds == 2  # one hold at S for each, none for a fault refused
