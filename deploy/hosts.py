@@ -8,7 +8,8 @@ of every host, it writes into ``--out DIR``:
 * ``<host>/router.json5``: that host's router, default-deny ACL from the graph, listening on the
   host's address and linked to the routers of the hosts listed before it;
 * ``<host>/start.sh``: the exact commands to start that host's router and processes; each start
-  writes ``<host>/stop.sh`` beside it, which stops those of them still running.
+  writes ``<host>/stop.sh`` beside it, which stops those of them still running and waits for
+  them to end (and a start that fails runs it).
 
 Copy DIR to the same path on every machine (the scripts use absolute paths), then run
 ``sh DIR/<host>/start.sh`` on each, in the order of ``[deploy].hosts``.
@@ -120,26 +121,34 @@ def _fleet_address_problem(addresses: dict[str, str]) -> str | None:
     return None
 
 
-def _lab_lines(host: str, procs: list[str], *, command: str, scenario: Path, router: str,
+# a process's stat after its name's closing parenthesis (field 3, its state, on), none for a zombie
+_STAT = "sed -e 's/.*) //' -e '/^[ZX] /d' /proc/$1/stat 2> /dev/null"
+
+
+def _lab_lines(host: str, procs: list[str], *, mocap_host: str, command: str, scenario: Path, router: str,
                credentials: dict[str, Path]) -> list[str]:
     """The --no-mocap part of a start.sh: the lab's programs, named once in lab(), which start.sh
     runs twice, first to check every program (before anything starts: a base program not found
     had the script exit 0, its driver and robot left running), then to start them. Each program
     and what feeds it or reads it is started apart on the two ends of one pipe, so that both pids
     go to pids and stop.sh (the $! of a pipeline is its last program's: the tracker's was in no
-    file, and outlived the bridge that `kill $(cat pids)` stopped)."""
+    file, and outlived the bridge that `kill $(cat pids)` stopped). The script calls lab_unnamed
+    once it is past its refusals, and lab_ended after it has started them."""
     from deploy.security import driver_role
 
     f = shlex.quote
     robots = [0 if name == "leader" else int(name.split("-")[1]) for name in procs if name != "mocap"]
     if "mocap" not in procs and not robots:
         return []
+    listed = ", ".join(map(str, robots))
     lines = ["# the lab's programs (--no-mocap; README, \"Towards real robots\"): uncomment a line of lab() below "
              "for each,",
-             "# with your program's command and its arguments in place of YOUR-...-PROGRAM. start.sh checks every "
-             "program",
-             "# named there before it starts anything, and starts them after this host's robots (pids in pids and "
-             "lab-pids).",
+             "# with your program's command and its arguments in place of YOUR-...-PROGRAM (a relative path is "
+             "from this",
+             "# script's directory). start.sh checks every program named there before it starts anything, and "
+             "starts them",
+             "# after this host's robots (pids in pids and lab-pids), each in its own process group, which stop.sh "
+             "signals.",
              "lab() {",
              "  :",
              *(["  # tracker YOUR-TRACKER-PROGRAM"] if "mocap" in procs else []),
@@ -152,25 +161,75 @@ def _lab_lines(host: str, procs: list[str], *, command: str, scenario: Path, rou
              "    echo \"start.sh: $1 ${2:-(none named)} not found or not executable (lab() of this script): nothing "
              "was started\" >&2; exit 1; }",
              "}",
+             # a line of lab() named twice started a second bridge or driver beside the first, and
+             # truncated its logs
+             "named=",
+             "once() {",
+             "  case \"|$named|\" in *\"|$1|\"*) echo \"start.sh: $1: named twice in lab()\" >&2; exit 1 ;; esac",
+             "  named=\"$named|$1\"",
+             "}",
+             # a line left out is no error (a rehearsal without some base), but the robot has no driver
+             "lab_unnamed() {",
+             *(["  case \"|$named|\" in *\"|tracker|\"*) ;; *) echo \"start.sh: warning: lab() has no tracker line: "
+                "no bridge is started, so the robots get no frames\" >&2 ;; esac"] if "mocap" in procs else []),
+             *([f"  for robot in {' '.join(map(str, robots))}; do",
+                "    case \"|$named|\" in *\"|base $robot|\"*) ;; *) echo \"start.sh: warning: lab() has no base line "
+                "for robot $robot: no driver is started for it\" >&2 ;; esac",
+                "  done"] if robots else []),
+             "}",
              # the two ends of a pipe between two programs started apart: a fifo opened read-write first,
              # so that neither open waits for the other end (Linux), then removed (a fifo left in the
              # directory would hang an scp -r of it)
              "lab_pipe() { rm -f lab.fifo; mkfifo lab.fifo; exec 3<> lab.fifo 4< lab.fifo 5> lab.fifo 3>&-; "
-             "rm lab.fifo; }"]
+             "rm lab.fifo; }",
+             # a lab program leads a process group of its own (setsid: util-linux's, on every Debian),
+             # which stop.sh signals whole: the children of a `sh -c '...'` program, in no file, outlived
+             # it (without setsid, each program alone)
+             "lab_group=",
+             "if command -v setsid > /dev/null; then lab_group=setsid; fi",
+             # a lab program and its bridge or driver, checked a moment after they start: one that
+             # ended at once (`python3 /missing.py`, whose first word the check finds; a base program
+             # that cannot open its serial port) left start.sh exiting 0, the robots running without it
+             "watched=",
+             # (a process that has ended by then has no start time: "ended" in its place, which no
+             # start time is)
+             "watch() { t=$(started $1); watched=\"$watched$(printf '\\n%s %s %s %s' $1 \"${t:-ended}\" \"$2\" "
+             "\"$3\")\"; }",
+             "lab_ended() {",
+             "  [ -n \"$watched\" ] || return 0",
+             "  sleep 1",
+             "  ended=",
+             "  while read p t log what; do",
+             "    if [ -n \"$p\" ] && [ \"$(started $p)\" != \"$t\" ]; then",
+             "      wait $p && code=0 || code=$?",
+             "      echo \"start.sh: $what (pid $p) ended at once, exit status $code; $log ends:\" >&2; "
+             "tail -n 3 $log >&2; ended=1",
+             "    fi",
+             "  done << EOF",
+             "$watched",
+             "EOF",
+             "  [ -z \"$ended\" ]",
+             "}"]
     if "mocap" in procs:
         lines += ["# tracker PROGRAM [ARGUMENT...]: the motion-capture bridge, with PROGRAM's poses as JSON lines on "
                   "its stdin",
                   # (every stream to a file, as the other lines: a program left on the caller's
                   # terminal or ssh session kept `sh start.sh | cat` and `ssh h0 sh start.sh` waiting)
                   "tracker() {",
-                  "  if [ -n \"$checking\" ]; then need 'the tracker program' \"$1\"; return; fi",
+                  "  if [ -n \"$checking\" ]; then once tracker; need 'the tracker program' \"$1\"; return; fi",
                   "  lab_pipe",
                   f"  {command} bridge {f(str(scenario))} --start-timeout forever --router {router} "
                   f"--credentials {f(str(credentials['mocap']))} <&4 4<&- 5>&- > bridge.log 2>&1 &",
-                  "  fleet_pid $!",
-                  "  \"$@\" 2> tracker.log < /dev/null >&5 4<&- 5>&- &",
+                  "  fleet_pid $!; bridge=$!",
+                  "  $lab_group \"$@\" 2> tracker.log < /dev/null >&5 4<&- 5>&- &",
                   "  lab_pid $!",
+                  "  watch $! tracker.log 'the tracker program'; watch $bridge bridge.log 'the bridge'",
                   "  exec 4<&- 5>&-",
+                  "}"]
+    else:  # (it said "tracker: not found", exit 127)
+        lines += ["tracker() {",
+                  f"  echo \"start.sh: tracker: the mocap runs on host {mocap_host}, not on host {host}: name the "
+                  f"tracker program in lab() of {mocap_host}'s start.sh\" >&2; exit 1",
                   "}"]
     if robots:
         lines += ["# base ROBOT PROGRAM [ARGUMENT...]: robot ROBOT's base, with its driver's commands as JSON lines "
@@ -180,18 +239,27 @@ def _lab_lines(host: str, procs: list[str], *, command: str, scenario: Path, rou
                   "base() {",
                   "  case $1 in",
                   *(f"    {robot}) credentials={f(str(credentials[driver_role(robot)]))} ;;" for robot in robots),
-                  f"    *) echo \"start.sh: base $1: no robot $1 runs on host {host} (its robots: "
-                  f"{', '.join(map(str, robots))})\" >&2; exit 1 ;;",
+                  f"    '') echo \"start.sh: base: no robot named (base ROBOT PROGRAM ...; this host's robots: "
+                  f"{listed})\" >&2; exit 1 ;;",
+                  f"    *) echo \"start.sh: base $1: no robot $1 runs on host {host} (its robots: {listed})\" >&2; "
+                  "exit 1 ;;",
                   "  esac",
                   "  robot=$1; shift",
-                  "  if [ -n \"$checking\" ]; then need \"robot $robot's base program\" \"$1\"; return; fi",
+                  "  if [ -n \"$checking\" ]; then once \"base $robot\"; need \"robot $robot's base program\" \"$1\"; "
+                  "return; fi",
                   "  lab_pipe",
                   f"  {command} driver {f(str(scenario))} --id $robot --router {router} --credentials \"$credentials\" "
                   "2> driver-$robot.log < /dev/null >&5 4<&- 5>&- &",
-                  "  fleet_pid $!",
-                  "  \"$@\" <&4 4<&- 5>&- > base-$robot.log 2>&1 &",
+                  "  fleet_pid $!; driver=$!",
+                  "  $lab_group \"$@\" <&4 4<&- 5>&- > base-$robot.log 2>&1 &",
                   "  lab_pid $!",
+                  "  watch $! base-$robot.log \"robot $robot's base program\"; "
+                  "watch $driver driver-$robot.log \"robot $robot's driver\"",
                   "  exec 4<&- 5>&-",
+                  "}"]
+    else:
+        lines += ["base() {",
+                  f"  echo \"start.sh: base${{1:+ $1}}: no robot runs on host {host}\" >&2; exit 1",
                   "}"]
     return lines + ["checking=1; lab; checking="]
 
@@ -259,17 +327,21 @@ def main(args: argparse.Namespace) -> int:
         procs = [name for name in ["mocap", "leader", *(f"follower-{i}" for i in range(1, sc.n_followers + 1))]
                  if sc.host_of(name) == host]
         stop = f"sh {f(str(hdir / 'stop.sh'))}"
-        lab = _lab_lines(host, procs, command=command, scenario=scenario_path, router=client[host],
-                         credentials=sec.credentials) if args.no_mocap else []
+        lab = _lab_lines(host, procs, mocap_host=sc.host_of("mocap"), command=command, scenario=scenario_path,
+                         router=client[host], credentials=sec.credentials) if args.no_mocap else []
         lines = ["#!/bin/sh", f"# host {host}: its router and {', '.join(procs) or 'no process'}",
-                 f"# generated by `formation hosts`; stop with: {stop} (which each start writes: `kill $(cat pids)` "
-                 "stops them too, with an error for each that has already ended)", "set -e",
+                 f"# generated by `formation hosts`; stop with: {stop} (which each start writes, and which waits for "
+                 "them to end: `kill $(cat pids)` stops them too, without waiting"
+                 + (" and not what a lab program started" if lab else "")
+                 + ", with an error for each that has already ended)", "set -e",
                  # the processes outlive the terminal or ssh session that started them (SIGHUP killed them all)
                  "trap '' HUP",
                  f"cd {f(str(hdir))}",
                  # a process's start time (field 22 of its stat, counted after its name's closing
-                 # parenthesis): a pid the system has given to another process since has another
-                 "started() { sed 's/.*) //' /proc/$1/stat 2> /dev/null | cut -d ' ' -f 20; }",
+                 # parenthesis): a pid the system has given to another process since has another; none
+                 # for a process that has ended and is not yet reaped (state Z, field 3: a parent that
+                 # reaps nothing left one, which counted as running)
+                 f"started() {{ {_STAT} | cut -d ' ' -f 20; }}",
                  # a pid of every process started in the background: in pids (kill $(cat pids)), and in
                  # stop.sh with its start time, which stops it only while it is still that process
                  "fleet_pid() { echo $1 >> pids; echo \"stop $1 $(started $1)\" >> stop.sh; }",
@@ -305,6 +377,7 @@ def main(args: argparse.Namespace) -> int:
                  "    fi",
                  "  done < lab-pids",
                  "fi",
+                 *(["lab_unnamed"] if lab else []),
                  ": > pids",
                  ": > lab-pids",
                  # this start's stop.sh, to which fleet_pid adds a line per process: a process that has
@@ -315,17 +388,57 @@ def main(args: argparse.Namespace) -> int:
                  "#!/bin/sh",
                  f"# host {host}: stops the processes that start.sh started last, as those still running; written by "
                  "start.sh",
-                 "started() { sed 's/.*) //' /proc/$1/stat 2> /dev/null | cut -d ' ' -f 20; }",
+                 f"field() {{ {_STAT} | cut -d ' ' -f $2; }}",
+                 "started() { field $1 20; }",
+                 # a live process of process group $1 (a zombie, which kill -0 counts, is none)
+                 "group_runs() { sed -n 's/.*) [^ZX] [0-9]* \\([0-9]*\\) .*/\\1/p' /proc/[0-9]*/stat 2> /dev/null | "
+                 "grep -qx \"$1\"; }",
                  "status=0",
-                 # (the last line's return is the script's status: 1 if a kill of a running process failed)
+                 "signalled=",
+                 # a lab program leads its process group (its pgid, field 5, is its pid): the group is
+                 # signalled, and with it what the program started; only while the program is the one
+                 # started (its start time), whose pid no other group can have
                  "stop() {",
-                 "  if [ -n \"$2\" ] && [ \"$(started $1)\" = \"$2\" ] && ! kill $1 2> /dev/null "
-                 "&& [ \"$(started $1)\" = \"$2\" ]; then",
-                 "    kill $1 || status=1",
+                 "  if [ -n \"$2\" ] && [ \"$(started $1)\" = \"$2\" ]; then",
+                 "    if [ \"$(field $1 3)\" = \"$1\" ]; then target=-$1; else target=$1; fi",
+                 "    if ! kill -- $target 2> /dev/null && [ \"$(started $1)\" = \"$2\" ]; then kill -- $target || "
+                 "status=1; fi",
+                 "    signalled=\"$signalled $1:$2:$target\"",
                  "  fi",
-                 "  return $status",
                  "}",
+                 # after the last stop line (the script's end), up to 5 s for those signalled to end:
+                 # stop.sh returned while they still ran, and a start right after it refused them
+                 "waited() {",
+                 "  n=0",
+                 "  while :; do",
+                 "    left=",
+                 "    for s in $signalled; do",
+                 "      p=${s%%:*}; t=${s#*:}; t=${t%:*}",
+                 "      if [ \"$(started $p)\" = \"$t\" ] || { [ \"${s##*:}\" = \"-$p\" ] && group_runs $p; }; then "
+                 "left=\"$left $s\"; fi",
+                 "    done",
+                 "    signalled=$left",
+                 "    if [ -z \"$signalled\" ] || [ $n -ge 50 ]; then break; fi",
+                 "    n=$((n + 1)); sleep 0.1",
+                 "  done",
+                 "  if [ -n \"$signalled\" ]; then",
+                 "    names=",
+                 "    for s in $signalled; do",
+                 "      p=${s%%:*}; t=${s#*:}; t=${t%:*}",
+                 "      if [ \"$(started $p)\" = \"$t\" ]; then names=\"$names, pid $p ($(tr '\\0' ' ' < /proc/$p/cmdline "
+                 "2> /dev/null | sed 's/ $//'))\"; else names=\"$names, process group $p\"; fi",
+                 "    done",
+                 "    echo \"stop.sh: still running 5 s after SIGTERM: ${names#, }\" >&2; status=1",
+                 "  fi",
+                 "  exit $status",
+                 "}",
+                 "trap waited EXIT",
                  "EOF",
+                 # from here on, a start that fails (a set -e error, an exit 1 below, Ctrl-C, SIGTERM)
+                 # stops what it has started: the router and robots were left running
+                 f"trap '[ $? = 0 ] || {{ {stop} && echo \"start.sh: failed: stopped what it had started\" >&2 || "
+                 "echo \"start.sh: failed, and stop.sh did not stop all it had started\" >&2; }' EXIT",
+                 "trap 'exit 1' INT TERM",
                  # emptied here, not by the router's own `> router.log` (done in its child, after the
                  # loop below may have read the file): that loop said "grep: router.log: No such file
                  # or directory" on a first start, and on a restart could read the last run's lines
@@ -337,7 +450,7 @@ def main(args: argparse.Namespace) -> int:
                  "until grep -q '^router: ' router.log; do",
                  "  if ! kill -0 $router 2> /dev/null || [ $n -ge 150 ]; then",
                  "    echo \"start.sh: the router did not come up; router.log ends:\" >&2; tail -n 3 router.log >&2",
-                 "    kill $router 2> /dev/null || true; exit 1",
+                 "    exit 1",  # (the trap above stops it)
                  "  fi",
                  "  n=$((n + 1)); sleep 0.1",
                  "done"]
@@ -363,7 +476,8 @@ def main(args: argparse.Namespace) -> int:
                 cmd = f"follower {f(str(scenario_path))} --id {name.split('-')[1]}"
             lines += [f"{command} {cmd} {zenoh_args} > {name}.log 2>&1 < /dev/null &", "fleet_pid $!"]
         if lab:  # the lab's programs of lab(), after this host's robots
-            lines += ["lab"]
+            lines += ["lab", "lab_ended || exit 1"]
+        lines += ["trap - EXIT INT TERM"]  # (a start that has done all it does stops nothing)
         script = hdir / "start.sh"
         script.write_text("\n".join(lines) + "\n")
         os.chmod(script, 0o700)

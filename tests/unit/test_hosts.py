@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -104,7 +105,7 @@ def test_no_mocap_puts_the_bridge_and_the_drivers_where_the_scenario_places_them
     # (every stream of the lab's programs to a file too: start.sh returns, as from an ssh session)
     assert bridge == [f"  {_formation()} bridge {scenario} --start-timeout forever --router tcp/192.168.1.10:7447 "
                       f"--credentials {creds / 'mocap.json'} <&4 4<&- 5>&- > bridge.log 2>&1 &"]
-    assert '  "$@" 2> tracker.log < /dev/null >&5 4<&- 5>&- &' in h0
+    assert '  $lab_group "$@" 2> tracker.log < /dev/null >&5 4<&- 5>&- &' in h0
     for lines, host, robots, tracker in ((h0, "192.168.1.10", (0, 1), True), (h1, "192.168.1.11", (2, 3), False)):
         drivers = [line for line in lines if " driver " in line and "--credentials" in line]
         assert drivers == [f"  {_formation()} driver {scenario} --id $robot --router tcp/{host}:7447 --credentials "
@@ -331,15 +332,18 @@ def test_start_sh_refuses_a_second_start_while_a_lab_program_of_the_first_still_
     import signal
     import time
 
-    fake = tmp_path / "fake-formation"  # a router that comes up and stays; robots that end at once
-    fake.write_text("#!/bin/sh\nif [ \"$1\" = router ]; then echo 'router: up'; exec sleep 30; fi\nexit 0\n")
+    # a router that comes up and stays, a driver that stays (start.sh stops a start whose driver ended at once),
+    # robots that end at once
+    fake = tmp_path / "fake-formation"
+    fake.write_text("#!/bin/sh\nif [ \"$1\" = router ]; then echo 'router: up'; exec sleep 30; fi\n"
+                    "if [ \"$1\" = driver ]; then exec sleep 30; fi\nexit 0\n")
     fake.chmod(0o755)
     r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
                         "h1=127.0.0.2", "--port", "9", "--out", str(tmp_path / "lab"), "--python", str(fake),
                         "--no-mocap"], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     h0 = tmp_path / "lab" / "h0"
-    _complete_lab(h0, "  base 0 sleep 30")  # (the driver is the fake: it ends at once)
+    _complete_lab(h0, "  base 0 sleep 30")
     pids: list[int] = []
 
     def start():  # (as `sh start.sh | cat`, or over ssh: it returns, the base program left on no stream of it)
@@ -414,7 +418,7 @@ def _running_under(path: Path) -> set[int]:
 # the container's pid 1 does not: a process that ended stayed a zombie, which kill does not refuse)
 _INIT = """import ctypes, json, os, subprocess, sys, time
 ctypes.CDLL(None).prctl(36, 1, 0, 0, 0)  # PR_SET_CHILD_SUBREAPER: the script's orphans are this process's
-run = subprocess.run(["sh", sys.argv[2]], capture_output=True, text=True)
+run = subprocess.run([*sys.argv[3:], sys.argv[2]], capture_output=True, text=True)
 with open(sys.argv[1] + ".part", "w") as f:
     json.dump([run.returncode, run.stderr], f)
 os.rename(sys.argv[1] + ".part", sys.argv[1])
@@ -426,13 +430,14 @@ while True:
 """
 
 
-def _start_under_an_init(script: Path, result: Path) -> tuple[subprocess.Popen, int, str]:
+def _start_under_an_init(script: Path, result: Path, shell: tuple[str, ...] = ("sh",)
+                         ) -> tuple[subprocess.Popen, int, str]:
     """The init process (stop it at the end), and start.sh's exit code and stderr."""
     import json
 
     from tests.support import wait_until
 
-    init = subprocess.Popen([sys.executable, "-c", _INIT, str(result), str(script)])
+    init = subprocess.Popen([sys.executable, "-c", _INIT, str(result), str(script), *shell])
     wait_until(lambda: result.exists() or init.poll() is not None, 60, "start.sh to end")
     code, err = json.loads(result.read_text())
     return init, code, err
@@ -467,7 +472,8 @@ def test_a_lab_program_that_is_not_found_stops_start_sh_before_it_starts_anythin
 
     fake = _stand_in(tmp_path)
     h0 = _lab_scripts(tmp_path, fake)
-    _complete_lab(h0, f"  tracker {fake}", f"  base 0 {fake}", line.replace("STAND-IN", str(fake)))
+    tracker = [] if line.startswith("  tracker") else [f"  tracker {fake}"]  # (named once)
+    _complete_lab(h0, *tracker, f"  base 0 {fake}", line.replace("STAND-IN", str(fake)))
     try:
         run = subprocess.run(["sh", str(h0 / "start.sh")], capture_output=True, text=True, timeout=60)
         assert run.returncode == 1 and run.stderr.splitlines() == [f"start.sh: {error}"], run.stderr
@@ -530,6 +536,231 @@ def test_every_process_start_sh_starts_is_in_pids_and_stop_sh_passes_over_those_
         if init is not None:
             init.kill()
             init.wait(5)
+
+
+# the scripts are POSIX sh: dash (Debian's sh), and busybox's where it is installed
+_SHELLS = [pytest.param(("sh",), id="sh"),
+           pytest.param(("busybox", "sh"), id="busybox",
+                        marks=pytest.mark.skipif(shutil.which("busybox") is None, reason="no busybox"))]
+
+
+def _kill_all_under(path: Path) -> None:
+    import os
+    import signal
+
+    for p in _running_under(path):
+        try:
+            os.kill(p, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+@pytest.mark.parametrize("shell", _SHELLS)
+@pytest.mark.parametrize("line, fails, error, log", [
+    # a program found by its first word that ends at once: python3 is there, its script is not
+    ("  tracker PYTHON /missing.py", "", r"the tracker program \(pid \d+\) ended at once, exit status 2; tracker.log "
+                                         "ends:", "can't open file '/missing.py'"),
+    ("  base 1 sh -c 'echo cannot open /dev/ttyUSB0 >&2; exit 1'", "",
+     r"robot 1's base program \(pid \d+\) ended at once, exit status 1; base-1.log ends:", "cannot open /dev/ttyUSB0"),
+    # its partner: robot 0's driver, which ends at once (here the stand-in formation's)
+    ("", "driver --id 0", r"robot 0's driver \(pid \d+\) ended at once, exit status 1; driver-0.log ends:",
+     "driver 0: refused"),
+])
+def test_a_lab_program_or_its_partner_that_ends_at_once_stops_the_start(tmp_path, shell, line, fails, error, log):
+    """A lab program that was found but ended at once (`tracker python3 /missing.py`: the check
+    looks at the first word only; a base program that cannot open its serial port) left start.sh
+    exiting 0, the router and robots running with no bridge or driver. start.sh now looks again a
+    second after it starts them: a lab program, or its bridge or driver, that has ended is named
+    with the end of its log, and everything this start started is stopped (exit 1)."""
+    from tests.support import pid_alive
+
+    fake = _stand_in(tmp_path)
+    formation = fake
+    if fails:  # a formation whose `driver ... --id 0` says why and ends
+        formation = tmp_path / "stand-in-formation"
+        formation.write_text(f"#!/bin/sh\nif [ \"$1 $3 $4\" = '{fails}' ]; then echo 'driver 0: refused' >&2; exit 1; "
+                             f"fi\nexec {fake} \"$@\"\n")
+        formation.chmod(0o755)
+    h0 = _lab_scripts(tmp_path, formation)
+    lab = {"tracker": f"  tracker {fake} tracker", "base 0": f"  base 0 {fake} base", "base 1": f"  base 1 {fake} base"}
+    if line:  # (in place of that program's line)
+        lab[line.split()[0] if line.split()[0] == "tracker" else " ".join(line.split()[:2])] = line.replace(
+            "PYTHON", sys.executable)
+    _complete_lab(h0, *lab.values())
+    try:
+        run = subprocess.run([*shell, str(h0 / "start.sh")], capture_output=True, text=True, timeout=60)
+        lines = run.stderr.splitlines()
+        assert run.returncode == 1 and len(lines) == 3, run.stderr
+        assert re.fullmatch(f"start.sh: {error}", lines[0]) and log in lines[1], run.stderr
+        assert lines[2] == "start.sh: failed: stopped what it had started"
+        pids = [int(x) for x in (h0 / "pids").read_text().split()]
+        assert len(pids) == 9 and not any(pid_alive(p) for p in pids) and not _running_under(tmp_path)
+    finally:
+        _kill_all_under(tmp_path)
+
+
+@pytest.mark.parametrize("shell", _SHELLS)
+def test_a_start_that_fails_once_its_router_is_up_stops_what_it_had_started(tmp_path, shell):
+    """A start that failed after its router was up (here the fifo between a lab program and its
+    bridge cannot be made: a `set -e` error) left the router and the robots running. From the
+    moment it writes stop.sh, start.sh runs it as it fails, and says so."""
+    from tests.support import pid_alive
+
+    fake = _stand_in(tmp_path)
+    h0 = _lab_scripts(tmp_path, fake)
+    _complete_lab(h0, f"  tracker {fake} tracker", f"  base 0 {fake} base", f"  base 1 {fake} base")
+    (h0 / "lab.fifo").mkdir()  # (rm -f lab.fifo fails: a directory)
+    try:
+        run = subprocess.run([*shell, str(h0 / "start.sh")], capture_output=True, text=True, timeout=60)
+        assert run.returncode == 1, run.stderr
+        assert run.stderr.splitlines()[-1] == "start.sh: failed: stopped what it had started", run.stderr
+        pids = [int(x) for x in (h0 / "pids").read_text().split()]
+        assert len(pids) == 3  # router, leader, follower 1
+        assert not any(pid_alive(p) for p in pids) and not _running_under(tmp_path)
+    finally:
+        _kill_all_under(tmp_path)
+
+
+@pytest.mark.parametrize("host, line, error", [
+    # a second bridge or driver beside the first (its logs truncated) passed the check
+    ("h0", "  base 0 STAND-IN", "base 0: named twice in lab()"),
+    ("h0", "  tracker STAND-IN", "tracker: named twice in lab()"),
+    ("h0", "  base", "base: no robot named (base ROBOT PROGRAM ...; this host's robots: 0, 1)"),
+    # (it said "tracker: not found", exit 127)
+    ("h1", "  tracker STAND-IN", "tracker: the mocap runs on host h0, not on host h1: name the tracker program in "
+                                 "lab() of h0's start.sh"),
+])
+def test_a_line_of_lab_named_twice_or_not_this_hosts_is_refused_before_anything_starts(tmp_path, host, line, error):
+    """A line of lab() named twice (two `tracker`, two `base 0`) passed the check and started two
+    bridges or two drivers; a bare `base` said "no robot  runs on host h0"; a `tracker` on a host
+    that does not run the mocap said "tracker: not found". Each is now one line of the check,
+    before anything starts."""
+    fake = _stand_in(tmp_path)
+    hdir = _lab_scripts(tmp_path, fake).parent / host
+    lab = ([f"  tracker {fake}", f"  base 0 {fake}", f"  base 1 {fake}"] if host == "h0" else
+           [f"  base 2 {fake}", f"  base 3 {fake}"])
+    _complete_lab(hdir, *lab, line.replace("STAND-IN", str(fake)))
+    try:
+        run = subprocess.run(["sh", str(hdir / "start.sh")], capture_output=True, text=True, timeout=60)
+        assert run.returncode == 1 and run.stderr.splitlines() == [f"start.sh: {error}"], run.stderr
+        assert not (hdir / "pids").exists() and not _running_under(tmp_path)
+    finally:
+        _kill_all_under(tmp_path)
+
+
+def test_a_lab_left_without_a_line_for_a_program_gets_a_warning_for_each(tmp_path):
+    """A lab() with no tracker line on the mocap's host, or no base line for one of the host's
+    robots, is no error (a rehearsal without some base), but that robot gets no driver: a warning
+    line each."""
+    fake = _stand_in(tmp_path)
+    h0 = _lab_scripts(tmp_path, fake)
+    _complete_lab(h0, f"  base 0 {fake} base")
+    try:
+        run = subprocess.run(["sh", str(h0 / "start.sh")], capture_output=True, text=True, timeout=60)
+        assert run.returncode == 0 and run.stderr.splitlines() == [
+            "start.sh: warning: lab() has no tracker line: no bridge is started, so the robots get no frames",
+            "start.sh: warning: lab() has no base line for robot 1: no driver is started for it"], run.stderr
+        assert len((h0 / "pids").read_text().split()) == 5  # router, leader, follower 1, robot 0's driver and base
+        done = subprocess.run(["sh", str(h0 / "stop.sh")], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0 and done.stderr == "", done.stderr
+    finally:
+        _kill_all_under(tmp_path)
+
+
+@pytest.mark.parametrize("shell", _SHELLS)
+def test_stop_sh_stops_the_children_of_a_lab_program_too(tmp_path, shell):
+    """A lab program `sh -c '...'` (the README's way to more than one command) was the only one of
+    its processes in pids and stop.sh: what it started outlived stop.sh. A lab program now leads a
+    process group of its own, which stop.sh signals."""
+    from tests.support import pid_alive
+
+    fake = _stand_in(tmp_path)
+    h0 = _lab_scripts(tmp_path, fake)
+    _complete_lab(h0, f"  tracker {fake} tracker", f"  base 0 sh -c '{fake} child & wait'", f"  base 1 {fake} base")
+    init = None
+    try:
+        init, code, err = _start_under_an_init(h0 / "start.sh", tmp_path / "start.json", shell)
+        assert code == 0 and err == "", err
+        pids = [int(x) for x in (h0 / "pids").read_text().split()]
+        child = next(p for p in _running_under(tmp_path)
+                     if Path(f"/proc/{p}/cmdline").read_bytes().split(b"\0")[-2:] == [b"child", b""])
+        assert child not in pids
+        done = subprocess.run([*shell, str(h0 / "stop.sh")], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0 and done.stderr == "", done.stderr
+        assert not pid_alive(child) and not any(pid_alive(p) for p in pids)
+        assert _running_under(tmp_path) == {init.pid}
+    finally:
+        _kill_all_under(tmp_path)
+        if init is not None:
+            init.kill()
+            init.wait(5)
+
+
+@pytest.mark.parametrize("shell", _SHELLS)
+def test_stop_sh_waits_for_what_it_stops_and_names_what_outlives_it(tmp_path, shell):
+    """stop.sh returned while its processes still ended, so `sh stop.sh && sh start.sh` was
+    refused ("this host's fleet is running"). It now waits for them (by their start times), up to
+    5 s, then names those still running and exits 1."""
+    import os
+    import signal
+
+    fake = _stand_in(tmp_path)
+    slow = tmp_path / "slow"  # a tracker program that takes half a second to end
+    slow.write_text(f"#!{sys.executable}\nimport signal, sys, time\n"
+                    "signal.signal(signal.SIGTERM, lambda *_: (time.sleep(0.5), sys.exit(0)))\ntime.sleep(60)\n")
+    deaf = tmp_path / "deaf"  # a base program that ignores SIGTERM
+    deaf.write_text(f"#!{sys.executable}\nimport signal, time\nsignal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+                    "time.sleep(60)\n")
+    for program in (slow, deaf):
+        program.chmod(0o755)
+    h0 = _lab_scripts(tmp_path, fake)
+    _complete_lab(h0, f"  tracker {slow}", f"  base 0 {fake} base", f"  base 1 {fake} base")
+    start, stop = (f"{' '.join(shell)} {h0 / name}" for name in ("start.sh", "stop.sh"))
+    try:
+        run = subprocess.run([*shell, str(h0 / "start.sh")], capture_output=True, text=True, timeout=60)
+        assert run.returncode == 0, run.stderr
+        again = subprocess.run(["sh", "-c", f"{stop} && {start}"], capture_output=True, text=True, timeout=60)
+        assert again.returncode == 0 and again.stderr == "", again.stderr
+        done = subprocess.run([*shell, str(h0 / "stop.sh")], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0 and done.stderr == "" and not _running_under(tmp_path), done.stderr
+        script = (h0 / "start.sh").read_text()  # (lab() edited again)
+        (h0 / "start.sh").write_text(script.replace(f"  tracker {slow}\n", f"  tracker {fake} tracker\n").replace(
+            f"  base 0 {fake} base\n", f"  base 0 {deaf}\n"))
+        run = subprocess.run([*shell, str(h0 / "start.sh")], capture_output=True, text=True, timeout=60)
+        assert run.returncode == 0, run.stderr
+        base = int((h0 / "lab-pids").read_text().splitlines()[1].split()[0])
+        done = subprocess.run([*shell, str(h0 / "stop.sh")], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 1 and done.stderr == (f"stop.sh: still running 5 s after SIGTERM: pid {base} "
+                                                        f"({sys.executable} {deaf})\n"), done.stderr
+        os.kill(base, signal.SIGKILL)
+    finally:
+        _kill_all_under(tmp_path)
+
+
+def test_a_zombie_of_lab_pids_is_no_running_fleet(tmp_path):
+    """A lab program that has ended under a parent that does not reap it stays a zombie, whose
+    start time still matched lab-pids': start.sh refused to start ("this host's fleet is
+    running"). A zombie (state Z) now has no start time."""
+    import time
+
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+                        "h1=127.0.0.2", "--port", "9", "--out", str(tmp_path / "lab")],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    h1 = tmp_path / "lab" / "h1"
+    zombie = subprocess.Popen(["true"])  # (not waited for until the end: a zombie of this test's)
+    try:
+        deadline = time.monotonic() + 10
+        while (stat := Path(f"/proc/{zombie.pid}/stat").read_text().rsplit(") ", 1)[1].split())[0] != "Z":
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        (h1 / "lab-pids").write_text(f"{zombie.pid} {stat[19]}\n")
+        script = (h1 / "start.sh").read_text()
+        (h1 / "probe.sh").write_text(script[:script.index(": > pids")] + "echo passed\n")  # the checks only
+        run = subprocess.run(["sh", str(h1 / "probe.sh")], capture_output=True, text=True, timeout=60)
+        assert run.returncode == 0 and run.stdout == "passed\n", run.stderr
+    finally:
+        zombie.wait(5)
 
 
 def test_hosts_with_set_writes_the_overridden_scenario_for_every_host(tmp_path):
