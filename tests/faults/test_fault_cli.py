@@ -28,6 +28,13 @@ def test_the_fault_command_reports_the_launchers_answer(tmp_path):
         fleet.creds("operator")
         fleet.wait_for_robots(4)
         follower_2 = [pid for pid, cmd in fleet.children().items() if "--id 2" in cmd]
+        # the world's first frame (the mocap starts it once every robot's token is up): before it a
+        # request is answered "queued" (CI's loaded machine once got there first: the processes
+        # were up, their tokens not yet)
+        from tests.support import wait_until
+
+        wait_until(lambda: "alive: starting" in fleet.log("mocap"), 60, "the world's first frame")
+        time.sleep(0.2)  # (the launcher samples the frames 20 times a second)
 
         dropped = _fault(fleet, "drop_link", "--link", "1", "2")
         assert dropped.returncode == 0 and dropped.stdout.startswith("started drop_link 1-2 (fault "), dropped
