@@ -764,7 +764,6 @@ def test_a_hold_that_a_request_waits_on_is_released_only_once_its_fault_has_star
 
     from agents import wire
     from deploy.faults import FaultInjector
-    from deploy.launch import Launcher
 
     launcher, session = _FleetOfThree(chain), _Session()
     launcher.holds_for_faults = True
@@ -773,19 +772,7 @@ def test_a_hold_that_a_request_waits_on_is_released_only_once_its_fault_has_star
     released = []
     monkeypatch.setattr(inj, "world_control", lambda action, hold=-1: released.append((action, hold)))
 
-    class Loop:  # the launcher's part that releases holds
-        HOLD_SETTLE_S, RELEASE_RETRY_S, HOLD_TOKENS_WAIT_S = 0.05, 0.5, 10.0
-        _release_hold = Launcher._release_hold
-
-        def __init__(self):
-            self.status, self.injector = launcher.status, inj
-            self._hold_seen = self._release_at = self._settled_after = None
-            self._released = -1
-
-        def _tokens_disagree(self):
-            return []
-
-    loop = Loop()
+    loop = _HoldLoop(launcher, inj, settle_s=0.05)
     loop._release_hold()  # the plan's fault started: its settling begins
     inj._on_request(_Sample(wire.ctl_launcher_key("default"), wire.encode(wire.FaultRequest(
         version=wire.PROTOCOL_VERSION, kind="kill", robot=2, duration=3.0, at=15.0, request=5))))
@@ -1246,7 +1233,6 @@ def test_faults_asked_for_the_time_a_paused_lockstep_world_is_at_are_each_held_a
     the kill asked again and refused every time."""
     from agents import wire
     from deploy.faults import FaultInjector, detail_of
-    from deploy.launch import Launcher
     from mocap_sim import process as mocap_process
 
     world = mocap_process.MocapNode(chain, lockstep=True, hold_for_faults=True)
@@ -1258,24 +1244,12 @@ def test_faults_asked_for_the_time_a_paused_lockstep_world_is_at_are_each_held_a
             if key == mocap_key:
                 world.on_ctl(_Sample(mocap_key, data))
 
-    class Loop:  # the launcher's hold release, its waits cut to nothing
-        HOLD_SETTLE_S, RELEASE_RETRY_S, HOLD_TOKENS_WAIT_S = 0.0, 0.5, 10.0
-        _release_hold = Launcher._release_hold
-
-        def __init__(self):
-            self.status, self.injector = launcher.status, inj
-            self._hold_seen = self._release_at = self._settled_after = None
-            self._released = -1
-
-        def _tokens_disagree(self):
-            return []
-
     launcher, session = _FleetOfThree(chain), Wired()
     launcher.holds_for_faults = True
     inj = FaultInjector(launcher, session)
     inj.world_control = lambda action, hold=-1: session.put(mocap_key, wire.encode(wire.WorldControl(
         version=wire.PROTOCOL_VERSION, action=action, hold=hold)))
-    loop = Loop()
+    loop = _HoldLoop(launcher, inj, settle_s=0.0)  # (its waits cut to nothing)
 
     def tick():
         with world.lock:  # (as MocapNode.run: the hold and the frame's pause in one hold of the lock)
@@ -1311,3 +1285,25 @@ def test_faults_asked_for_the_time_a_paused_lockstep_world_is_at_are_each_held_a
     events = [(e.request, e.phase, detail_of(e)) for e in _decoded(session)]
     assert [(r, p) for r, p, _ in events] == [(1, "scheduled"), (1, "start"), (2, "scheduled"), (2, "start")], events
     assert world.holds == 2  # one hold at S for each, none for a fault refused
+
+
+class _HoldLoop:
+    """The launcher's part that releases the world's holds (Launcher._release_hold), around a
+    stand-in launcher and its FaultInjector, with a hold's settling of ``settle_s``."""
+
+    RELEASE_RETRY_S, HOLD_TOKENS_WAIT_S = 0.5, 10.0
+
+    def __init__(self, launcher, inj, settle_s: float) -> None:
+        from deploy.launch import Launcher
+
+        self.HOLD_SETTLE_S = settle_s
+        self._release = Launcher._release_hold
+        self.status, self.injector = launcher.status, inj
+        self._hold_seen = self._release_at = self._settled_after = None
+        self._released = -1
+
+    def _release_hold(self) -> None:
+        self._release(self)
+
+    def _tokens_disagree(self):
+        return []
