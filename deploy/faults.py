@@ -448,7 +448,7 @@ class FaultInjector:
     def _ask_holds(self, t: float) -> None:
         """Ask the world (again) to hold at the times of faults requested for a time to come, at
         every look until it is there: a put before the mocap has subscribed (a request made as
-        the run starts) reaches nobody, and the mocap takes each (at, duration) once."""
+        the run starts) reaches nobody, and the mocap takes each (fault, at, duration) once."""
         with self.lock:
             # (one for the time the world is at too: a world holding there takes it, else it says too late)
             self._holds_asked = [h for h in self._holds_asked if h[0] >= t - FAULT_TIME_EPS_S]

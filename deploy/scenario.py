@@ -604,7 +604,9 @@ class Scenario:
         """One line per reference input (v, w) that goes beyond the followers' actuator limit over
         a run of ``duration`` s: the leader drives its reference unsaturated, and a follower keeps a
         world-frame offset only at the leader's own speeds, so the saturated followers fall behind
-        (their slots run away from them)."""
+        (their slots run away from them). With acceleration limits, also one per input that
+        changes faster than its limit, or starts at a speed the followers, ramping from rest,
+        need more than START_RAMP_WARN_S to reach."""
         t = probe_grid(duration)
         c = self.spec.controller
         out = []

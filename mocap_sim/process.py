@@ -84,9 +84,9 @@ def out_of_range_problem(body_ids: list[int], poses: np.ndarray) -> str | None:
 
 class MocapNode:
     def __init__(self, scenario, *, rate_hz: float | None = None, speed: float = 1.0, lockstep: bool = False,
-                 duration: float | None = None, cmd_timeout_frames: int = wire.CMD_TIMEOUT_FRAMES, lockstep_timeout_s: float = 2.0,
-                 start_timeout_s: float = 30.0, seed: int | None = None, wait_for: list[str] | None = None,
-                 hold_for_faults: bool = False) -> None:
+                 duration: float | None = None, cmd_timeout_frames: int = wire.CMD_TIMEOUT_FRAMES,
+                 lockstep_timeout_s: float = 2.0, start_timeout_s: float = 30.0, seed: int | None = None,
+                 wait_for: list[str] | None = None, hold_for_faults: bool = False) -> None:
         self.sc = scenario
         self.fleet = scenario.spec.fleet
         self.rate_hz = rate_hz or scenario.spec.mocap.rate_hz
@@ -278,9 +278,9 @@ class MocapNode:
         holds and makes the frame in one hold of the lock). Called under self.lock."""
         if not self.hold_for_faults:
             return
-        # (the launcher asks again and again: each (at, duration) is taken once, but the answer
-        # the frames give stands for every asking, a request repeated after the hold was released
-        # too, which said nothing and was answered "unconfirmed")
+        # (the launcher asks again until the frames answer: each (fault, at, duration) is taken
+        # once, but the answer the frames give stands for every asking, a request repeated after
+        # the hold was released too, which said nothing and was answered "unconfirmed")
         again = (fault, at, duration) in self._holds_asked
         self._holds_asked.add((fault, at, duration))
         if self.hold >= 0 and abs(at - self.t) <= FAULT_TIME_EPS_S:
