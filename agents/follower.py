@@ -71,6 +71,9 @@ log = logging.getLogger("formation.follower")
 HISTORY = 8  # samples kept per link (lockstep picks the one of tick k-1)
 JOIN_WAIT_S = 1.0  # a follower joining a running fleet waits this long (wall) to hear a peer
 FIRST_PERIOD_S = 1.0  # the frame watchdog's period (wall s, at least) until two frames in a row have come
+CMD_HISTORY = 64  # commands a follower remembers for _cmd_prev (the world applies none older than a few frames)
+_REST = np.zeros(2)  # the command of a robot at rest (_cmd_prev)
+_REST.flags.writeable = False
 UNKNOWN_PEERS_LOGGED = 16  # SetLinks naming a peer of no link: logged for this many peers, then dropped silently
 
 
@@ -342,8 +345,12 @@ class FollowerNode:
 
     # -- one tick ---------------------------------------------------------------------------
     def ingest_frame(self, frame: wire.MocapFrame) -> None:
-        """Hold the last valid position of every body; take the own pose."""
+        """Hold the last valid position of every body; take the own pose, and the command the
+        world says it applied to this robot (Body.cmd_seq; -1 if the frame lists no such body)."""
+        self.own_cmd_seq = -1
         for body in frame.bodies:
+            if body.id == self.id:
+                self.own_cmd_seq = body.cmd_seq
             k = self.body_index.get(body.id)
             if k is None or not body.valid:
                 continue
@@ -353,10 +360,6 @@ class FollowerNode:
             if body.id == self.id:
                 self.pose[:] = (body.x, body.y, body.theta)
                 self.pose_stamp = frame.stamp
-        own = frame.bodies[self.body_index[self.id]] if len(frame.bodies) == self.n_bodies else None
-        if own is None or own.id != self.id:  # (the world's frames list the bodies in order; a bridge's may not)
-            own = next((b for b in frame.bodies if b.id == self.id), None)
-        self.own_cmd_seq = -1 if own is None else own.cmd_seq
         if self.own_cmd_seq >= 0:
             self.world_says_applied = True
 
@@ -518,8 +521,8 @@ class FollowerNode:
         self.state, out = law_step(self.state, inputs, self.params)
         if self.params.controller.ramped:
             self.sent_cmds[frame.seq] = np.array([float(out.v), float(out.w)])
-            if len(self.sent_cmds) > CMD_HISTORY:
-                del self.sent_cmds[min(self.sent_cmds)]
+            if len(self.sent_cmds) > CMD_HISTORY:  # (in the order of their seqs: a reset empties it)
+                del self.sent_cmds[next(iter(self.sent_cmds))]
         wall = time.time()
         e = self.state.est
         r = self.state.rate
@@ -585,7 +588,7 @@ class FollowerNode:
         default timeout), else rest."""
         if self.world_says_applied:
             return self.sent_cmds.get(self.own_cmd_seq, _REST) if self.own_cmd_seq >= 0 else _REST
-        last = max(self.sent_cmds, default=None)
+        last = next(reversed(self.sent_cmds), None)
         if last is not None and 0 < seq - last <= wire.CMD_TIMEOUT_FRAMES + 1:
             return self.sent_cmds[last]
         return _REST
@@ -798,11 +801,6 @@ class FollowerNode:
             with self.lock:  # the link histories change under zenoh's threads
                 tel = self._telemetry(last_seq, self.frame.stamp, time.time(), "no-frames")
             pub_tel.put(wire.encode(tel))
-
-
-CMD_HISTORY = 64  # commands a follower remembers for _cmd_prev (the world applies none older than a few frames)
-_REST = np.zeros(2)
-_REST.flags.writeable = False
 
 
 def _extrapolated(msg, t: float) -> tuple[np.ndarray, np.ndarray]:

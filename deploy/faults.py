@@ -410,6 +410,7 @@ class FaultInjector:
             for a in self.actions:
                 if (msg := a.unanswered) is None:
                     continue
+                world_said = True
                 if any(abs(h - a.at) <= FAULT_TIME_EPS_S for h in holds):
                     answers.append((msg, a, "scheduled", {"at": a.at}))
                 elif any(abs(h - a.at) <= FAULT_TIME_EPS_S for h in late):
@@ -422,10 +423,11 @@ class FaultInjector:
                     log.warning("fault %d: the world has not said it holds at t = %g s after %.0f s: scheduled, it "
                                 "may start on a later tick", a.index, a.at, self.CONFIRM_WAIT_S)
                     answers.append((msg, a, "scheduled", {"at": a.at, "unconfirmed": True}))
+                    world_said = False
                 else:
                     continue
                 a.unanswered = None
-                if answers[-1][2] == "refused" or not answers[-1][3].get("unconfirmed"):
+                if world_said:
                     # the world has said: asked again, a hold taken and released (a paused world
                     # stays at its time) would be listed late, and the frames' late list stood
                     # for the next request at that time, refused in a race with the world's yes

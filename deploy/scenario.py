@@ -610,21 +610,20 @@ class Scenario:
         t = probe_grid(duration)
         c = self.spec.controller
         out = []
-        for name, fun, limit, unit in zip(("v", "w"), self.reference(), (c.v_max, c.w_max), ("m/s", "rad/s"),
-                                          strict=True):
-            values = np.abs(fun(t))  # (finite: checked over the same grid)
+        refs = [np.broadcast_to(fun(t), t.shape) for fun in self.reference()]  # (finite: checked over the same grid)
+        for name, ref, limit, unit in zip(("v", "w"), refs, (c.v_max, c.w_max), ("m/s", "rad/s"), strict=True):
+            values = np.abs(ref)
             over = values > limit
             if over.any():
                 out.append(f"{self.source}: $.leader.{name}: the leader's reference goes above [controller] {name}_max = "
                            f"{limit:g} {unit} from t = {t[int(np.argmax(over))]:.2f} s (up to |{name}| = "
                            f"{values.max():.3g}): the leader is not saturated, its followers are, so they cannot keep "
                            "their slots")
-        for name, fun, limit, unit in zip(("v", "w"), self.reference(), (c.accel_v_max, c.accel_w_max),
-                                          ("m/s", "rad/s"), strict=True):
+        for name, values, limit, unit in zip(("v", "w"), refs, (c.accel_v_max, c.accel_w_max), ("m/s", "rad/s"),
+                                             strict=True):
             per_s = f"{unit}^2"  # (m/s^2, rad/s^2)
             if limit == math.inf:
                 continue
-            values = np.broadcast_to(fun(t), t.shape)
             # the start: the leader drives v(0) at once, its followers ramp from rest (a start
             # they reach within START_RAMP_WARN_S is not worth a line: paper-avoidance's 0.1 m/s
             # at 1 m/s^2 takes them 0.1 s)
