@@ -169,5 +169,6 @@ def test_a_fault_asked_for_mid_run_is_answered_by_what_the_lockstep_world_says_o
     row = rows["kill"]
     assert (row["kind"], row["robot"], row["start_s"], row["end_s"]) == ("kill", 3, at, at + 1.0), row
     row = rows["drop_link"]
-    # (ended on the frame of P + 1, whose stamp is k dt: 4.19 where P + 1.0 is 4.1899999999999995)
-    assert row["start_s"] == paused_at and abs(row["end_s"] - (paused_at + 1.0)) < 1e-9, row
+    # (started and ended on the frames of P and P + 1, to 1e-9: the report's times are the ticks' k dt,
+    # 4.19 where P + 1.0 is 4.1899999999999995, and 3.53 where the frame said 3.5300000000000002)
+    assert abs(row["start_s"] - paused_at) < 1e-9 and abs(row["end_s"] - (paused_at + 1.0)) < 1e-9, row
