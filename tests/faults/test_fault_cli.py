@@ -164,7 +164,11 @@ def test_a_fault_asked_for_mid_run_is_answered_by_what_the_lockstep_world_says_o
         rc = fleet.wait(120)
     assert rc == 0, "\n".join(fleet.lines[-20:])
     mocap = fleet.log("mocap")
-    assert mocap.count("holding at t =") == 4, mocap[-3000:]  # the kill's start and end, the drop's
+    # held at the kill's start and end and the drop's (the times may coincide: CI's run had reached the
+    # kill's hold at 3 s when the pause came, P = 3, and held at 3 s again for the drop, then at 4 s once)
+    held = {round(float(line.split("holding at t = ")[1].split(" s")[0]), 3) for line in mocap.splitlines()
+            if "holding at t = " in line}
+    assert held == {round(x, 3) for x in (at, at + 1.0, paused_at, paused_at + 1.0)}, mocap[-3000:]
     rows = {r["kind"]: r for r in json.loads((fleet.run_dir / "faults.json").read_text())["faults"]}
     row = rows["kill"]
     assert (row["kind"], row["robot"], row["start_s"], row["end_s"]) == ("kill", 3, at, at + 1.0), row
