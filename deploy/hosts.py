@@ -9,7 +9,8 @@ of every host, it writes into ``--out DIR``:
   host's address and linked to the routers of the hosts listed before it;
 * ``<host>/start.sh``: the exact commands to start that host's router and processes; each start
   writes ``<host>/stop.sh`` beside it, which stops those of them still running and waits for
-  them to end (and a start that fails runs it).
+  them to end, or with ``--kill`` SIGKILLs those that outlive SIGTERM by 5 s (and a start that
+  fails runs it).
 
 Copy DIR to the same path on every machine (the scripts use absolute paths), then run
 ``sh DIR/<host>/start.sh`` on each, in the order of ``[deploy].hosts``.
@@ -123,6 +124,105 @@ def _fleet_address_problem(addresses: dict[str, str]) -> str | None:
 
 # a process's stat after its name's closing parenthesis (field 3, its state, on), none for a zombie
 _STAT = "sed -e 's/.*) //' -e '/^[ZX] /d' /proc/$1/stat 2> /dev/null"
+
+
+# The body of stop.sh (start.sh appends a `stop PID START-TIME` line for each process it starts).
+# A process is told by its pid and start time: a pid the system has given to another process since
+# has another start time, and is passed over without a word, as is one that has ended. A lab
+# program leads its own process group (setsid): while it is the program started, its group is
+# signalled whole, and the group's members at that moment are tracked as processes of their own.
+# It waits up to 5 s for all of them (so that `sh stop.sh && sh start.sh` restarts the host) and
+# names what is left, exit 1; `--kill` SIGKILLs what is left instead, and waits 1 s more. What is
+# left at its exit goes in still-running, which the next stop.sh stops too (a `sh -c` program's
+# child that ignores SIGTERM outlives the program, whose pid no longer tells its group) and
+# start.sh reads as a running fleet.
+_STOP_SH = r"""field() { @STAT@ | cut -d ' ' -f $2; }
+started() { field $1 20; }
+# the live processes of process group $1 (a zombie, which kill -0 counts, is none)
+members() { sed -n 's/^\([0-9]*\) (.*) [^ZX] [0-9]* \([0-9]*\) .*/\1 \2/p' /proc/[0-9]*/stat 2> /dev/null | \
+  while read m g; do if [ "$g" = "$1" ]; then echo $m; fi; done; }
+group_runs() { [ -n "$(members $1)" ]; }
+case "$*" in
+  '') force= ;;
+  --kill) force=1 ;;
+  *) echo "stop.sh: unknown argument(s) $*: the only one is --kill (SIGKILL what is still running 5 s after SIGTERM)" >&2
+     exit 2 ;;
+esac
+status=0
+signalled=
+stop() {
+  case " $signalled " in *" $1:$2:"*) return ;; esac
+  if [ -n "$2" ] && [ "$(started $1)" = "$2" ]; then
+    if [ "$(field $1 3)" = "$1" ]; then
+      target=-$1
+      for m in $(members $1); do
+        if [ $m != $1 ] && t=$(started $m) && [ -n "$t" ]; then signalled="$signalled $m:$t:$m"; fi
+      done
+    else
+      target=$1
+    fi
+    if ! kill -- $target 2> /dev/null && [ "$(started $1)" = "$2" ]; then kill -- $target || status=1; fi
+    signalled="$signalled $1:$2:$target"
+  fi
+}
+# the entries of $signalled that still run (the process itself, or a group of its that has a member)
+runs() { [ "$(started $1)" = "$2" ] || { [ "$3" = "-$1" ] && group_runs $1; }; }
+wait_for() {
+  n=0
+  while :; do
+    left=
+    for s in $signalled; do
+      p=${s%%:*}; t=${s#*:}; t=${t%:*}
+      if runs $p "$t" ${s##*:}; then left="$left $s"; fi
+    done
+    signalled=$left
+    if [ -z "$signalled" ] || [ $n -ge $1 ]; then break; fi
+    n=$((n + 1)); sleep 0.1
+  done
+}
+# what is left, by pid and command line; a group only when none of its processes is named
+names() {
+  named= groups= out=
+  for s in $signalled; do
+    p=${s%%:*}; t=${s#*:}; t=${t%:*}
+    if [ "$(started $p)" = "$t" ]; then
+      out="$out, pid $p ($(tr '\0' ' ' < /proc/$p/cmdline 2> /dev/null | sed 's/ $//'))"; groups="$groups $(field $p 3)"
+    fi
+  done
+  for s in $signalled; do
+    p=${s%%:*}; t=${s#*:}; t=${t%:*}
+    if [ "$(started $p)" != "$t" ]; then
+      case " $groups " in *" $p "*) ;; *) out="$out, process group $p" ;; esac
+    fi
+  done
+  echo "${out#, }"
+}
+waited() {
+  wait_for 50
+  if [ -n "$signalled" ] && [ -n "$force" ]; then
+    killed=$(names)
+    for s in $signalled; do
+      p=${s%%:*}; t=${s#*:}; t=${t%:*}
+      if runs $p "$t" ${s##*:}; then kill -s KILL -- ${s##*:} 2> /dev/null || :; fi
+    done
+    wait_for 10
+    echo "stop.sh: SIGKILLed, still running 5 s after SIGTERM: $killed" >&2
+    if [ -n "$signalled" ]; then echo "stop.sh: still running after SIGKILL: $(names)" >&2; fi
+  elif [ -n "$signalled" ]; then
+    echo "stop.sh: still running 5 s after SIGTERM: $(names) (sh $0 --kill SIGKILLs them)" >&2
+  fi
+  : > @LEFT@
+  for s in $signalled; do
+    p=${s%%:*}; t=${s#*:}; t=${t%:*}
+    if [ "$(started $p)" = "$t" ]; then echo "$p $t" >> @LEFT@; fi
+  done
+  if [ -n "$signalled" ]; then exit 1; fi
+  exit $status
+}
+trap waited EXIT
+# what an earlier stop.sh left running
+if [ -s @LEFT@ ]; then while read p t; do stop $p $t; done < @LEFT@; fi
+"""
 
 
 def _lab_lines(host: str, procs: list[str], *, mocap_host: str, command: str, scenario: Path, router: str,
@@ -369,17 +469,22 @@ def main(args: argparse.Namespace) -> int:
                  "    fi",
                  "  done",
                  "fi",
-                 "if [ -s lab-pids ]; then",
-                 "  while read p t; do",
-                 "    if [ -n \"$t\" ] && [ \"$(started $p)\" = \"$t\" ]; then",
-                 "      echo \"start.sh: this host's fleet is running (pid $p of lab-pids, a lab program): stop it "
-                 f"first with {stop}\" >&2; exit 1",
-                 "    fi",
-                 "  done < lab-pids",
-                 "fi",
+                 # (and what a stop.sh left running: still-running, by start time too)
+                 "for list in lab-pids still-running; do",
+                 "  if [ -s $list ]; then",
+                 "    while read p t; do",
+                 "      if [ -n \"$t\" ] && [ \"$(started $p)\" = \"$t\" ]; then",
+                 "        if [ $list = lab-pids ]; then what='a lab program'; else what='left running by stop.sh'; fi",
+                 "        echo \"start.sh: this host's fleet is running (pid $p of $list, $what): stop it first with "
+                 f"{stop}\" >&2; exit 1",
+                 "      fi",
+                 "    done < $list",
+                 "  fi",
+                 "done",
                  *(["lab_unnamed"] if lab else []),
                  ": > pids",
                  ": > lab-pids",
+                 ": > still-running",
                  # this start's stop.sh, to which fleet_pid adds a line per process: a process that has
                  # ended is passed over without a word (`kill $(cat pids)` says "No such process" of a
                  # base program that its driver's end ended), and so is a pid the system has given to
@@ -388,51 +493,7 @@ def main(args: argparse.Namespace) -> int:
                  "#!/bin/sh",
                  f"# host {host}: stops the processes that start.sh started last, as those still running; written by "
                  "start.sh",
-                 f"field() {{ {_STAT} | cut -d ' ' -f $2; }}",
-                 "started() { field $1 20; }",
-                 # a live process of process group $1 (a zombie, which kill -0 counts, is none)
-                 "group_runs() { sed -n 's/.*) [^ZX] [0-9]* \\([0-9]*\\) .*/\\1/p' /proc/[0-9]*/stat 2> /dev/null | "
-                 "grep -qx \"$1\"; }",
-                 "status=0",
-                 "signalled=",
-                 # a lab program leads its process group (its pgid, field 5, is its pid): the group is
-                 # signalled, and with it what the program started; only while the program is the one
-                 # started (its start time), whose pid no other group can have
-                 "stop() {",
-                 "  if [ -n \"$2\" ] && [ \"$(started $1)\" = \"$2\" ]; then",
-                 "    if [ \"$(field $1 3)\" = \"$1\" ]; then target=-$1; else target=$1; fi",
-                 "    if ! kill -- $target 2> /dev/null && [ \"$(started $1)\" = \"$2\" ]; then kill -- $target || "
-                 "status=1; fi",
-                 "    signalled=\"$signalled $1:$2:$target\"",
-                 "  fi",
-                 "}",
-                 # after the last stop line (the script's end), up to 5 s for those signalled to end:
-                 # stop.sh returned while they still ran, and a start right after it refused them
-                 "waited() {",
-                 "  n=0",
-                 "  while :; do",
-                 "    left=",
-                 "    for s in $signalled; do",
-                 "      p=${s%%:*}; t=${s#*:}; t=${t%:*}",
-                 "      if [ \"$(started $p)\" = \"$t\" ] || { [ \"${s##*:}\" = \"-$p\" ] && group_runs $p; }; then "
-                 "left=\"$left $s\"; fi",
-                 "    done",
-                 "    signalled=$left",
-                 "    if [ -z \"$signalled\" ] || [ $n -ge 50 ]; then break; fi",
-                 "    n=$((n + 1)); sleep 0.1",
-                 "  done",
-                 "  if [ -n \"$signalled\" ]; then",
-                 "    names=",
-                 "    for s in $signalled; do",
-                 "      p=${s%%:*}; t=${s#*:}; t=${t%:*}",
-                 "      if [ \"$(started $p)\" = \"$t\" ]; then names=\"$names, pid $p ($(tr '\\0' ' ' < /proc/$p/cmdline "
-                 "2> /dev/null | sed 's/ $//'))\"; else names=\"$names, process group $p\"; fi",
-                 "    done",
-                 "    echo \"stop.sh: still running 5 s after SIGTERM: ${names#, }\" >&2; status=1",
-                 "  fi",
-                 "  exit $status",
-                 "}",
-                 "trap waited EXIT",
+                 *_STOP_SH.replace("@STAT@", _STAT).replace("@LEFT@", f(str(hdir / "still-running"))).splitlines(),
                  "EOF",
                  # from here on, a start that fails (a set -e error, an exit 1 below, Ctrl-C, SIGTERM)
                  # stops what it has started: the router and robots were left running

@@ -700,9 +700,11 @@ def test_stop_sh_stops_the_children_of_a_lab_program_too(tmp_path, shell):
 def test_stop_sh_waits_for_what_it_stops_and_names_what_outlives_it(tmp_path, shell):
     """stop.sh returned while its processes still ended, so `sh stop.sh && sh start.sh` was
     refused ("this host's fleet is running"). It now waits for them (by their start times), up to
-    5 s, then names those still running and exits 1."""
+    5 s, then names those still running and exits 1; `stop.sh --kill` SIGKILLs them then (a lab
+    program's whole group: a `sh -c` whose child ignores SIGTERM too) and exits 0."""
     import os
-    import signal
+
+    from tests.support import pid_alive
 
     fake = _stand_in(tmp_path)
     slow = tmp_path / "slow"  # a tracker program that takes half a second to end
@@ -725,14 +727,37 @@ def test_stop_sh_waits_for_what_it_stops_and_names_what_outlives_it(tmp_path, sh
         assert done.returncode == 0 and done.stderr == "" and not _running_under(tmp_path), done.stderr
         script = (h0 / "start.sh").read_text()  # (lab() edited again)
         (h0 / "start.sh").write_text(script.replace(f"  tracker {slow}\n", f"  tracker {fake} tracker\n").replace(
-            f"  base 0 {fake} base\n", f"  base 0 {deaf}\n"))
+            f"  base 0 {fake} base\n", f"  base 0 {deaf}\n").replace(
+            f"  base 1 {fake} base\n", f"  base 1 sh -c '{deaf} & wait'\n"))
         run = subprocess.run([*shell, str(h0 / "start.sh")], capture_output=True, text=True, timeout=60)
         assert run.returncode == 0, run.stderr
-        base = int((h0 / "lab-pids").read_text().splitlines()[1].split()[0])
+        base, group = (int(line.split()[0]) for line in (h0 / "lab-pids").read_text().splitlines()[1:])
+        deaf_child = next(p for p in _running_under(tmp_path) if os.getpgid(p) == group and p != group)
         done = subprocess.run([*shell, str(h0 / "stop.sh")], capture_output=True, text=True, timeout=60)
-        assert done.returncode == 1 and done.stderr == (f"stop.sh: still running 5 s after SIGTERM: pid {base} "
-                                                        f"({sys.executable} {deaf})\n"), done.stderr
-        os.kill(base, signal.SIGKILL)
+        deaf_named = f"pid {base} ({sys.executable} {deaf}), pid {deaf_child} ({sys.executable} {deaf})"
+        assert done.returncode == 1 and done.stderr == (
+            f"stop.sh: still running 5 s after SIGTERM: {deaf_named} (sh {h0 / 'stop.sh'} --kill SIGKILLs them)\n"
+        ), done.stderr
+        assert pid_alive(base) and pid_alive(deaf_child) and not pid_alive(group)
+        refused = subprocess.run([*shell, str(h0 / "start.sh")], capture_output=True, text=True, timeout=60)
+        assert refused.returncode == 1 and refused.stderr == (
+            f"start.sh: this host's fleet is running (pid {base} of lab-pids, a lab program): stop it first with "
+            f"sh {h0 / 'stop.sh'}\n"), refused.stderr
+        (h0 / "lab-pids").write_text("")  # (the deaf child, which outlived its program, is in still-running)
+        refused = subprocess.run([*shell, str(h0 / "start.sh")], capture_output=True, text=True, timeout=60)
+        assert refused.returncode == 1 and refused.stderr == (
+            f"start.sh: this host's fleet is running (pid {base} of still-running, left running by stop.sh): stop it "
+            f"first with sh {h0 / 'stop.sh'}\n"), refused.stderr
+        wrong = subprocess.run([*shell, str(h0 / "stop.sh"), "-9"], capture_output=True, text=True, timeout=60)
+        assert wrong.returncode == 2 and wrong.stderr == (
+            "stop.sh: unknown argument(s) -9: the only one is --kill (SIGKILL what is still running 5 s after "
+            "SIGTERM)\n") and pid_alive(base), wrong.stderr
+        done = subprocess.run([*shell, str(h0 / "stop.sh"), "--kill"], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0 and done.stderr == (
+            f"stop.sh: SIGKILLed, still running 5 s after SIGTERM: {deaf_named}\n"), done.stderr
+        assert not _running_under(tmp_path)
+        again = subprocess.run(["sh", "-c", f"{stop} --kill && {start}"], capture_output=True, text=True, timeout=60)
+        assert again.returncode == 0 and again.stderr == "", again.stderr  # (nothing left to kill: no word)
     finally:
         _kill_all_under(tmp_path)
 
