@@ -434,6 +434,9 @@ def main(args: argparse.Namespace) -> int:
                  "them to end: `kill $(cat pids)` stops them too, without waiting"
                  + (" and not what a lab program started" if lab else "")
                  + ", with an error for each that has already ended)", "set -e",
+                 # job control off: under `sh -m` on a terminal a background job leads a process group,
+                 # so setsid (a lab program's) forked and its pid, in pids, ended at once: a failed start
+                 "set +m",
                  # the processes outlive the terminal or ssh session that started them (SIGHUP killed them all)
                  "trap '' HUP",
                  f"cd {f(str(hdir))}",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -758,6 +759,31 @@ def test_stop_sh_waits_for_what_it_stops_and_names_what_outlives_it(tmp_path, sh
         assert not _running_under(tmp_path)
         again = subprocess.run(["sh", "-c", f"{stop} --kill && {start}"], capture_output=True, text=True, timeout=60)
         assert again.returncode == 0 and again.stderr == "", again.stderr  # (nothing left to kill: no word)
+    finally:
+        _kill_all_under(tmp_path)
+
+
+@pytest.mark.parametrize("shell", _SHELLS)
+@pytest.mark.skipif(shutil.which("script") is None, reason="no script (util-linux) for a terminal")
+def test_start_sh_under_job_control_on_a_terminal_keeps_its_lab_programs_pids(tmp_path, shell):
+    """`sh -m start.sh` on a terminal ran each background job as a process group's leader, so
+    setsid forked: the pid start.sh had of a lab program was setsid's, which ended at once, and the
+    start failed ("the tracker program ... ended at once"). start.sh turns job control off."""
+    import os
+
+    from tests.support import pid_alive
+
+    fake = _stand_in(tmp_path)
+    h0 = _lab_scripts(tmp_path, fake)
+    _complete_lab(h0, f"  tracker {fake} tracker", f"  base 0 {fake} base", f"  base 1 {fake} base")
+    try:
+        line = " ".join(shlex.quote(a) for a in (*shell, "-m", str(h0 / "start.sh")))
+        run = subprocess.run(["script", "-qec", line, "/dev/null"], capture_output=True, text=True, timeout=60)
+        assert run.returncode == 0, run.stdout + run.stderr
+        lab = [int(x.split()[0]) for x in (h0 / "lab-pids").read_text().splitlines()]
+        assert len(lab) == 3 and all(pid_alive(p) and os.getpgid(p) == p for p in lab)
+        done = subprocess.run([*shell, str(h0 / "stop.sh")], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0 and done.stderr == "" and not _running_under(tmp_path), done.stderr
     finally:
         _kill_all_under(tmp_path)
 
