@@ -144,9 +144,10 @@ def apply(raw: dict, override: Override) -> str | None:
             elif not ident.lstrip("-").isdigit():
                 return f"name an entry of {name} by its id ({name}.<id>.<field>), not {ident!r}"
             else:
-                entries = [e for e in child if isinstance(e, dict) and e.get("id") == int(ident)]
+                ids = [_entry_id(name, place, e) for place, e in enumerate(child)]
+                entries = [e for e, i in zip(child, ids) if isinstance(e, dict) and i == int(ident)]
             if not entries:
-                ids = [e.get("id") for e in child if isinstance(e, dict)]
+                ids = [i for e, i in zip(child, ids) if isinstance(e, dict)]
                 return f"no entry of {name} has id {ident} (ids: {', '.join(map(str, ids)) or 'none'})"
             if not isinstance(entries[0], dict):
                 return f"{name}.{ident} is a value, not a table"
@@ -159,6 +160,17 @@ def apply(raw: dict, override: Override) -> str | None:
         k += 1
     node[path[-1]] = override.value
     return None
+
+
+def _entry_id(name: str, place: int, entry: object) -> object:
+    """The id an entry of ``name`` goes by: its ``id``, or for an obstacle without one the
+    schema's default, 100 + its place (``obstacles.100`` is the first obstacle of a file that
+    numbers none)."""
+    if not isinstance(entry, dict):
+        return None
+    if name == "obstacles" and "id" not in entry:
+        return 100 + place
+    return entry.get("id")
 
 
 def describe(overrides) -> str:

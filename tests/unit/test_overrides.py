@@ -129,6 +129,20 @@ def test_a_fault_of_the_plan_is_named_by_its_place():
     assert str(err.value) == "f.toml: --set faults.0.loss=0.5: faults has 0 entries: no faults.0"
 
 
+def test_an_obstacle_without_an_id_is_named_by_its_default_id():
+    """An obstacle that gives no id goes by 100 + its place, as the schema numbers it (it was
+    "no entry of obstacles has id 100 (ids: None, 200)")."""
+    text = AVOID.read_text().replace("id = 101\n", "").replace("id = 102\n", "id = 200\n")
+    assert "id = 101" not in text and "id = 200" in text
+    sc = parse_scenario(text, "mine.toml", [set_arg("obstacles.100.position=[0.5, 0.25]"),
+                                            set_arg("obstacles.200.position=[-1.5, -0.5]")])
+    assert [tuple(o.position) for o in sc.spec.obstacles] == [(0.5, 0.25), (-1.5, -0.5)]
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(text, "mine.toml", [set_arg("obstacles.101.position=[0, 0]")])
+    assert str(err.value) == ("mine.toml: --set obstacles.101.position=[0, 0]: no entry of obstacles has id 101 "
+                              "(ids: 100, 200)")
+
+
 @pytest.mark.parametrize("text, message", [
     ("apf.R=[", "'apf.R=[': '[' is not a TOML value: invalid value"),
     ("apf.xi=[1, 2", "'apf.xi=[1, 2': '[1, 2' is not a TOML value: unclosed array"),
