@@ -1021,6 +1021,9 @@ def parse_scenario(text: str, source: str = "<scenario>", overrides: Sequence = 
         for pattern, words in PATTERN_WORDS.items():
             if msg == f"Expected `str` matching regex {pattern!r}":
                 msg = f"Expected {words}, got {_value_at(raw, path)!r}"
+        if path in ("$.leader.v", "$.leader.w") and re.fullmatch(r"Expected `str`, got `(float|int)`", msg):
+            # a constant speed written as a number (v = 0.3): the reference is an expression, a string
+            msg += f" (a reference is an expression of t, in quotes: \"{_value_at(raw, path)}\")"
         if re.fullmatch(r"Expected `(float|int)` [<>]=? \S+", msg):  # a number out of its bounds: which one
             msg += f", got {_short_repr(_value_at(raw, path))}"
         raise ScenarioError(f"{source}: {path}: {msg}") from None

@@ -135,6 +135,14 @@ BAD = {
     "integer-power-tower": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "9**9**9"'), r"\$\.leader\.v: reference .* overflows a float"),
     "long-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "-" * 5000 + 't"'),
                        r"\$\.leader\.v: reference of 5001 characters: at most 1000"),
+    # a constant speed written as a number: the reference is an expression, a string (it was
+    # "Expected `str`, got `float`" alone)
+    "number-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = 0.3'),
+                         r'\$\.leader\.v: Expected `str`, got `float` \(a reference is an expression of t, in quotes: '
+                         r'"0\.3"\)$'),
+    "integer-reference": (BASE.replace('w = "0.5 * sin(pi * t / 4)"', 'w = 1'),
+                          r'\$\.leader\.w: Expected `str`, got `int` \(a reference is an expression of t, in quotes: '
+                          r'"1"\)$'),
     "bool-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "True"'),
                        r"\$\.leader\.v: reference 'True': constant True is not a number$"),
     "long-syntax-error": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "(" * 300 + "t" + ")" * 299 + '"'),
