@@ -64,7 +64,11 @@ def main(args: argparse.Namespace) -> int:
     if args.out is None:
         sys.stdout.write(header + text)
         return 0
+    if args.out == "":  # (Path("") is ".", which "exists")
+        raise FormationError("--out: an empty path: give the file to write")
     out = Path(args.out)
+    if out.is_dir():
+        raise FormationError(f"{out}: is a directory: give the file to write (--out {out / (name + '.toml')})")
     if out.exists():
         raise FormationError(f"{out}: exists (not overwritten)")
     try:

@@ -94,3 +94,15 @@ def test_a_duration_shorter_than_a_frame_is_named_as_the_option_given():
     assert r.returncode == 2
     assert r.stderr.strip() == ("formation new: error: --duration: 0.001 s is shorter than one frame period "
                                 "(0.02 s at --rate 50)")
+
+
+def test_an_out_that_is_a_directory_or_empty_is_named_as_such(tmp_path):
+    """They were "DIR: exists (not overwritten)" and ".: exists (not overwritten)": an empty
+    --out was named as the current directory, and neither said what to give instead."""
+    for out, line in ((str(tmp_path), f"formation new: error: {tmp_path}: is a directory: give the file to write "
+                                      f"(--out {tmp_path / 'grid-3.toml'})"),
+                      ("", "formation new: error: --out: an empty path: give the file to write")):
+        r = subprocess.run([sys.executable, "-m", "deploy.cli", "new", "--followers", "3", "--out", out],
+                           capture_output=True, text=True, timeout=60, cwd=tmp_path)
+        assert r.returncode == 2 and r.stderr.strip().splitlines() == [line], r.stderr
+    assert list(tmp_path.iterdir()) == []
