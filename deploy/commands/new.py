@@ -59,7 +59,8 @@ def main(args: argparse.Namespace) -> int:
               "their slots repel each other, so the formation cannot settle and robots may come closer than r "
               "(raise --spacing, or lower R in the file)", file=sys.stderr)
     command = (f"formation new --followers {args.followers} --spacing {args.spacing:g} --duration {args.duration:g} "
-               f"--rate {args.rate:g} --seed {args.seed}" + (f" --graph {args.graph}" if args.graph != "grid" else ""))
+               f"--rate {args.rate:g} --seed {args.seed}" + (f" --graph {args.graph}" if args.graph != "grid" else "")
+               + (f" --name {args.name}" if args.name else ""))
     header = f"# written by `{command}`: edit freely, `formation sim` checks it\n"
     if args.out is None:
         sys.stdout.write(header + text)

@@ -75,6 +75,17 @@ def test_the_header_and_the_name_say_a_graph_other_than_the_grid(tmp_path):
     assert load_scenario(out).name == "ring-3"  # (it was grid-3: a run directory named after another graph)
 
 
+def test_the_header_command_writes_the_same_file_again_with_a_name_given(tmp_path):
+    """The header's command left out --name: run again, it wrote a file of another name."""
+    first, again = tmp_path / "first.toml", tmp_path / "again.toml"
+    assert main(["new", "--followers", "2", "--graph", "chain", "--name", "mybots", "--out", str(first)]) == 0
+    header = first.read_text().splitlines()[0]
+    command = header.split("`")[1].split()
+    assert command[:2] == ["formation", "new"] and command[-2:] == ["--name", "mybots"]
+    assert main([*command[1:], "--out", str(again)]) == 0
+    assert again.read_text() == first.read_text()
+
+
 def test_the_description_counts_its_followers_in_words():
     from deploy.generate import grid_scenario_toml
     from deploy.scenario import parse_scenario
