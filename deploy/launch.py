@@ -417,7 +417,8 @@ class Launcher:
         for i in range(1, self.sc.n_followers + 1):
             self.spawn(f"follower-{i}", self.robot_argv("follower", i))
         self.spawn("leader", self.robot_argv("leader"))
-        mocap = ["mocap", self.scenario_path, "--speed", str(self.args.speed), *wait_for,
+        mocap = ["mocap", self.scenario_path, *(["--speed", str(self.args.speed)] if self.args.paced else []),
+                 *wait_for,
                  "--stats", str((self.run_dir / MOCAP_STATS).resolve())]
         if self.args.rate is not None:
             mocap += ["--rate", repr(self.args.rate)]
@@ -911,7 +912,8 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--headless", action="store_true", help="no dashboard")
     p.add_argument("--speed", type=bounded_float(1e-3, 1e3), metavar="K",
-                   help="run K times faster than real time (1e-3 to 1e3; default 1)")
+                   help="run K times faster than real time (1e-3 to 1e3; default 1); with --lockstep, at most K "
+                        "times (default: as fast as the robots answer)")
     p.add_argument("--rate", type=bounded_float(0.1, 1e4), metavar="HZ",
                    help="mocap frames per simulated second (default: the scenario's [mocap] rate_hz); the "
                         "robots step at the frames' period")
@@ -937,6 +939,16 @@ def add_parser(p: argparse.ArgumentParser) -> None:
                         "`formation mocap` started apart), and the robots' commands go to their base drivers")
 
 
+def default_speed(args: argparse.Namespace) -> None:
+    """``args.speed`` 1 when not given, and ``args.paced``: whether the world keeps to it. A real-time
+    world always does; a lockstep one (which waits for every command) only when --speed is given,
+    as at most K times real time, to watch a deterministic run; without it, as fast as the robots
+    answer."""
+    args.paced = not args.lockstep or args.speed is not None
+    if args.speed is None:
+        args.speed = 1.0
+
+
 def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario
 
@@ -949,8 +961,7 @@ def main(args: argparse.Namespace) -> int:
         if given:
             raise FormationError(f"--no-mocap: {', '.join(given)} {'belongs' if len(given) == 1 else 'belong'} to the "
                                  f"world, which this run does not start (a bridge runs in real time at its own rate)")
-    if args.speed is None:
-        args.speed = 1.0
+    default_speed(args)
     last_port = args.port + (0 if args.netns else len(scenario.spec.deploy.hosts) - 1)  # (netns: one port each)
     if last_port > 65535:
         raise FormationError(f"--port {args.port}: {len(scenario.spec.deploy.hosts)} routers need ports up to {last_port}")

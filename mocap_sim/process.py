@@ -7,7 +7,8 @@ applies each robot's command over [t_k, t_k+1) and steps the world (exact arcs o
   sent, if that answers a frame no older than ``cmd_timeout_frames`` ticks; otherwise the robot
   stops (no stale command ever drives a robot).
 * ``--lockstep``: after publishing frame k it waits (bounded) for command(k) of every live robot,
-  and applies exactly those: a run is deterministic.
+  and applies exactly those: a run is deterministic. It goes as fast as the robots answer, or
+  with ``--speed K`` no faster than K times real time (to watch it), on the same schedule.
 
 Before the first frame it waits (bounded) for every robot of the scenario to be alive, so all
 start from tick 0. Latency from a frame's publication to each command's arrival and the ticks
@@ -83,7 +84,7 @@ def out_of_range_problem(body_ids: list[int], poses: np.ndarray) -> str | None:
 
 
 class MocapNode:
-    def __init__(self, scenario, *, rate_hz: float | None = None, speed: float = 1.0, lockstep: bool = False,
+    def __init__(self, scenario, *, rate_hz: float | None = None, speed: float | None = None, lockstep: bool = False,
                  duration: float | None = None, cmd_timeout_frames: int = wire.CMD_TIMEOUT_FRAMES,
                  lockstep_timeout_s: float = 2.0, start_timeout_s: float = 30.0, seed: int | None = None,
                  wait_for: list[str] | None = None, hold_for_faults: bool = False) -> None:
@@ -91,7 +92,10 @@ class MocapNode:
         self.fleet = scenario.spec.fleet
         self.rate_hz = rate_hz or scenario.spec.mocap.rate_hz
         self.dt = 1.0 / self.rate_hz
-        self.speed = speed
+        # real time: K times it (1 by default); lockstep: no faster than K times it when K is given,
+        # else as fast as every robot answers
+        self.speed = 1.0 if speed is None else speed
+        self.paced = not lockstep or speed is not None
         self.lockstep = lockstep
         self.duration = duration
         self.cmd_timeout_frames = cmd_timeout_frames
@@ -422,18 +426,18 @@ class MocapNode:
                 paused = frame.paused
                 if not paused:
                     self._track_distance()
-                if self.lockstep:
-                    if not paused and self.live_robots():
-                        self._wait_for_commands(stop)
-                    else:  # paused, or no robot live (all down, the router restarting): tick at
-                        stop.wait(period)  # the nominal rate, neither racing through the run nor stalling
-                else:
+                answered = self.lockstep and not paused and bool(self.live_robots())
+                if answered:
+                    self._wait_for_commands(stop)
+                if self.paced:  # the next frame at its time on the schedule of dt / speed
                     next_at = wall0 + (self.tick + 1) * period
                     delay = next_at - time.monotonic()
                     if delay > 0:
                         stop.wait(delay)
                     else:
                         wall0 -= delay if delay < -10 * period else 0.0  # fell far behind: do not race
+                elif not answered:  # lockstep, paused or no robot live (all down, the router restarting):
+                    stop.wait(period)  # tick at the nominal rate, neither racing through the run nor stalling
                 # The tick closes in one hold of the lock: each robot's frame is answered, missed or
                 # absent, and the commands counted answered are the ones taken. A command that comes
                 # later is late (one that came while the world stepped was counted answered as well
@@ -531,8 +535,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--rate", type=bounded_float(0.1, 1e4), metavar="HZ",
                    help="frames per simulated second, 0.1 to 1e4 (default: the scenario's)")
-    p.add_argument("--speed", type=bounded_float(1e-3, 1e3), default=1.0, metavar="K",
-                   help="run K times faster than real time (1e-3 to 1e3)")
+    p.add_argument("--speed", type=bounded_float(1e-3, 1e3), metavar="K",
+                   help="run K times faster than real time (1e-3 to 1e3; default 1); with --lockstep, at most K "
+                        "times (default: as fast as the robots answer)")
     p.add_argument("--lockstep", action="store_true", help="wait for every live robot's command each tick")
     p.add_argument("--duration", type=positive_float, metavar="S", help="stop after S simulated seconds (default: never)")
     p.add_argument("--seed", type=non_negative_int, help="mocap noise seed (default: the scenario's)")

@@ -29,7 +29,8 @@ def run_plan(tmp_path: Path, text: str, *, duration: float, speed: float = 2.0, 
     scenario = tmp_path / "scenario.toml"
     scenario.write_text(text)
     run_dir = tmp_path / "run"
-    with FleetRun(scenario, "--speed", str(speed), "--duration", str(duration), *extra, run_dir=run_dir) as fleet:
+    pace = () if "--lockstep" in extra else ("--speed", str(speed))  # (lockstep: as fast as the robots answer)
+    with FleetRun(scenario, *pace, "--duration", str(duration), *extra, run_dir=run_dir) as fleet:
         rc = fleet.wait(60 + 4 * duration / speed)
     def refuse(constant):  # faults.json is strict JSON: other tools read it
         raise AssertionError(f"{constant} in faults.json")

@@ -56,6 +56,28 @@ def test_lockstep_run_reproduces_the_simulator(tmp_path):
     assert np.nanmax(np.abs(run.observer_error - sim_run.observer_error)) < 1e-6
 
 
+def test_a_lockstep_run_given_a_speed_keeps_to_it_and_is_still_the_simulators_run(tmp_path):
+    """`run --lockstep --speed K` (to watch a deterministic run) went as fast as the robots answered,
+    the --speed unused without a word. The world now publishes no faster than K times real time,
+    and the run stays `formation sim`'s."""
+    rec = tmp_path / "run.mcap"
+    speed = 0.2
+    with FleetRun(SCENARIOS / "paper-formation.toml", "--lockstep", "--speed", f"{speed}", "--duration", "1",
+                  "--record", str(rec), run_dir=tmp_path / "run") as fleet:
+        assert fleet.wait(120) == 0, "\n".join(fleet.lines)
+    sc, topics = load_recording(rec)
+    frames = [m for _t, m in topics[wire.frame_key(sc.spec.fleet)]]
+    simulated = frames[-1]["stamp"] - frames[0]["stamp"]
+    assert simulated > 0.98
+    # (a lower bound only: a slow machine answers later, never sooner; unpaced it took about 1 s)
+    assert frames[-1]["wall"] - frames[0]["wall"] >= 0.98 * simulated / speed
+    run = run_from_recording(rec)
+    ref = simulate(sc, duration=1.0)
+    d = run.poses - ref.trajectory.poses[:, 0]
+    d[..., 2] = np.angle(np.exp(1j * d[..., 2]))
+    assert np.abs(d).max() < 1e-6
+
+
 def test_a_lockstep_run_with_set_runs_every_process_on_the_overridden_scenario(tmp_path):
     """`run --set`: the launcher hands its processes the scenario with the fields set
     (RUN_DIR/scenario.toml), so the lockstep run is `formation sim --set`'s, not the file's.

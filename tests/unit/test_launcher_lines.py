@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from deploy.launch import Launcher, add_parser
+from deploy.launch import Launcher, add_parser, default_speed
 from deploy.scenario import load_scenario, parse_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -24,7 +24,7 @@ def _launcher(tmp_path, scenario_path, *argv: str) -> Launcher:
     p.add_argument("--log-level", default="WARNING")
     add_parser(p)
     args = p.parse_args([str(scenario_path), "--run-dir", str(tmp_path / "run"), "--port", "17000", *argv])
-    args.speed = 1.0 if args.speed is None else args.speed  # (as deploy.launch.main does)
+    default_speed(args)  # (as deploy.launch.main does)
     launcher = Launcher(args, load_scenario(args.scenario))
     if launcher.auth:
         launcher._make_security()
