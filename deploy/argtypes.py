@@ -48,7 +48,8 @@ def bounded_float(lo: float, hi: float, open_lo: bool = False):
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
         if not ((lo < value) if open_lo else (lo <= value)) or not value <= hi:  # (NaN fails too)
-            raise argparse.ArgumentTypeError(f"{text} is not a number in {'(' if open_lo else '['}{lo:g}, {hi:g}]")
+            raise argparse.ArgumentTypeError(f"{text} is out of range: give a number in "
+                                             f"{'(' if open_lo else '['}{lo:g}, {hi:g}]")
         return value
 
     return parse

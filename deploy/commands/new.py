@@ -75,6 +75,6 @@ def main(args: argparse.Namespace) -> int:
     try:
         out.write_text(header + text)
     except OSError as exc:
-        raise FormationError(f"{out}: {exc.strerror or exc}") from None
+        raise FormationError(f"--out {out}: cannot write it: {exc.strerror or exc}") from None
     print(f"scenario: {out}")
     return 0

@@ -109,10 +109,14 @@ def test_a_duration_shorter_than_a_frame_is_named_as_the_option_given():
 
 def test_an_out_that_is_a_directory_or_empty_is_named_as_such(tmp_path):
     """They were "DIR: exists (not overwritten)" and ".: exists (not overwritten)": an empty
-    --out was named as the current directory, and neither said what to give instead."""
+    --out was named as the current directory, and neither said what to give instead. A file that
+    cannot be written names --out."""
     for out, line in ((str(tmp_path), f"formation new: error: {tmp_path}: is a directory: give the file to write "
                                       f"(--out {tmp_path / 'grid-3.toml'})"),
-                      ("", "formation new: error: --out: an empty path: give the file to write")):
+                      ("", "formation new: error: --out: an empty path: give the file to write"),
+                      (str(tmp_path / "no-such-dir" / "x.toml"),  # (it said "PATH: No such file or directory")
+                       f"formation new: error: --out {tmp_path / 'no-such-dir' / 'x.toml'}: cannot write it: No such "
+                       "file or directory")):
         r = subprocess.run([sys.executable, "-m", "deploy.cli", "new", "--followers", "3", "--out", out],
                            capture_output=True, text=True, timeout=60, cwd=tmp_path)
         assert r.returncode == 2 and r.stderr.strip().splitlines() == [line], r.stderr
