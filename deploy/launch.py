@@ -977,8 +977,7 @@ def main(args: argparse.Namespace) -> int:
               f"{'is' if len(given) == 1 else 'are'} not used", file=sys.stderr)
     if not args.headless and (problem := bind_problem(host := args.host or DASHBOARD_HOST)) is not None:
         raise FormationError(f"--host {host}: the dashboard cannot serve on it: {problem}")
-    if (problem := scenario.kill_restart_problem()) is not None:
-        raise FormationError(f"{args.scenario}: {problem}")
+    scenario.check_plan()
     if args.netns:  # a precondition: one line and exit 2 before anything is made (root, ip, iptables)
         from deploy.netns import netns_available
 

@@ -785,8 +785,8 @@ class Scenario:
         kill for good (duration 0) stopped; a timed kill restarts its follower itself at its end.
         At one time starts come before ends, as the launcher's injector takes them (the launcher
         would log that it cannot, and the fault report list a fault that did nothing). Checked by
-        `formation run`, not when a scenario is loaded: a recording's scenario must load whatever
-        its plan."""
+        :meth:`check_plan` before a run (`formation run`, `sim`, `compare`, `sweep`), not when a
+        scenario is loaded: a recording's scenario must load whatever its plan."""
         faults = self.spec.faults
         events: list[tuple[float, int, str]] = []  # (t, fault index, what)
         for k, f in enumerate(faults):
@@ -816,6 +816,14 @@ class Scenario:
             else:
                 del down_by[robot]
         return None
+
+    def check_plan(self) -> None:
+        """ScenarioError, naming the file and the fault, if the plan's kills and restarts cannot
+        be carried out (:meth:`kill_restart_problem`): the fleet refuses such a plan, so the
+        in-process simulator, which runs the fleet's run, refuses it too (it ran it, a second
+        kill of a stopped follower reported as a fault it recovered from)."""
+        if (problem := self.kill_restart_problem()) is not None:
+            raise ScenarioError(f"{self.source}: {problem}")
 
     CUT_OFF_KINDS = ("drop_link", "drop_leader_link", "kill", "partition")  # faults that take links away
 

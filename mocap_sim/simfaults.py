@@ -117,7 +117,7 @@ class KillSchedule:
                 self.spans.append((index, f.robot, k, k_r))
                 if f.duration <= 0:
                     open_kills[f.robot] = len(self.spans) - 1
-            elif f.kind == "restart" and f.robot in open_kills:  # (Scenario.kill_restart_problem checked the plan)
+            elif f.kind == "restart" and f.robot in open_kills:  # (Scenario.check_plan checked the plan)
                 i = open_kills.pop(f.robot)
                 self.spans[i] = (*self.spans[i][:3], k)
 

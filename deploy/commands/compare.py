@@ -40,6 +40,7 @@ def main(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario, args.overrides)
     scenario.check_run(args.duration or scenario.spec.duration_s, scenario.dt)  # before anything is made
+    scenario.check_plan()
     for line in in_process_warnings(scenario, dt=None, duration=args.duration):  # (as `formation sim` says them)
         print(f"formation compare: warning: {line}", file=sys.stderr)
     for o in args.overrides:  # (taken, and then every run set them its own way, without a word)

@@ -62,6 +62,7 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default_out(scenario.name)
     scenario.check_run(args.duration or scenario.spec.duration_s, args.dt or scenario.dt,
                        step_from="--dt" if args.dt else None)  # before anything is made
+    scenario.check_plan()
     for line in in_process_warnings(scenario, dt=args.dt, duration=args.duration):
         print(f"formation sim: warning: {line}", file=sys.stderr)
     if args.gain is not None and scenario.gain_mode(args.controller) == "none":

@@ -111,6 +111,7 @@ def main(args: argparse.Namespace) -> int:
     for combo in combos:  # every combination checked before anything runs (a batch's too)
         sc = parse_scenario(base.text, str(args.scenario), [*args.overrides, *combo])
         sc.check_run(args.duration or sc.spec.duration_s, args.dt or sc.dt, step_from="--dt" if args.dt else None)
+        sc.check_plan()
         if args.batch:
             check_batch(sc, args.batch, args.seed, common)
         scenarios.append(sc)

@@ -464,6 +464,21 @@ def test_formation_run_refuses_such_a_plan_in_one_line_before_it_starts(tmp_path
                                              "duration 0)"]
 
 
+@pytest.mark.parametrize("command, which", [(["sim"], ""), (["compare"], ""),
+                                            (["sweep", "--vary", "apf.R=0.6,0.7"], " with --vary apf.R=0.6")],
+                         ids=["sim", "compare", "sweep"])
+def test_the_in_process_commands_refuse_such_a_plan_as_formation_run_does(tmp_path, command, which):
+    # they ran it: a second kill of a follower a kill for good had stopped came out as a fault
+    # recovered from after 0.00 s, in a run the fleet refuses
+    path = tmp_path / "plan.toml"
+    path.write_text(_plan((3.0, "kill", 2, 0.0), (5.0, "kill", 2, 2.0)))
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", command[0], str(path), *command[1:], "--out",
+                        str(tmp_path / "out")], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert r.returncode == 2 and not (tmp_path / "out").exists()
+    assert r.stderr.strip().splitlines() == [f"formation {command[0]}: error: {path}{which}: $.faults[1]: kill of follower 2 "
+                                             "at 5 s: it is not running then ($.faults[0] stopped it)"]
+
+
 def test_a_plan_of_kills_and_restarts_that_each_find_their_follower_passes():
     sc = parse_scenario(_plan((3.0, "kill", 2, 0.0), (6.0, "restart", 2, 0.0), (7.0, "kill", 2, 2.0),
                               (10.0, "kill", 2, 0.0), (12.0, "restart", 2, 0.0), (4.0, "kill", 3, 1.0)), "plan.toml")
