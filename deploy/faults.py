@@ -36,6 +36,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Collection
 from dataclasses import dataclass, field
 
 import msgspec
@@ -187,6 +188,29 @@ def starts_after_run(at: float, last: float, lockstep: bool) -> bool:
     lockstep world holds on its last frame for a fault due then, a real-time launcher ends with it
     (it looks at the frames 20 times a second)."""
     return at > last + FAULT_TIME_EPS_S or (not lockstep and at > last - FAULT_TIME_EPS_S)
+
+
+def late_fault_indices(scenario, duration: float, dt: float, lockstep: bool,
+                       kinds: Collection[str] | None = None) -> list[int]:
+    """The plan's faults (their indices) that the run ends before; of ``kinds`` only, if given."""
+    last = last_frame_time(duration, dt)
+    return [k for k, f in enumerate(scenario.spec.faults)
+            if starts_after_run(f.at, last, lockstep) and (kinds is None or f.kind in kinds)]
+
+
+def late_faults(scenario, duration: float, dt: float, lockstep: bool, given: str | None = None,
+                kinds: Collection[str] | None = None) -> str | None:
+    """A line naming the plan's faults (of ``kinds``, if given) that the run ends before, or None:
+    they would be left out without a word (the fault report lists the faults that happened).
+    ``given``: where the duration came from, as the line says it (default ``--duration D``)."""
+    last = last_frame_time(duration, dt)
+    late = [(k, scenario.spec.faults[k].at) for k in late_fault_indices(scenario, duration, dt, lockstep, kinds)]
+    if not late:
+        return None
+    names = ", ".join(f"$.faults[{k}] at {at:g} s" for k, at in late)
+    when = "after the run's last frame" if lockstep else "at or after the run's last frame"
+    given = given or f"--duration {duration:g}"
+    return f"{names} start{'s' if len(late) == 1 else ''} {when} (t = {last:g} s, {given}): not injected"
 
 
 def _start_due(a: Action, t: float) -> bool:

@@ -34,7 +34,7 @@ from agents.core.errors import FormationError
 from agents.transport import Presence, StopFlag, die_with_parent, open_client
 from deploy.argtypes import (bind_address, bind_problem, bounded_float, check_new_recording, is_loopback, make_output_dir,
                              output_dir, port_number)
-from deploy.faults import last_frame_time, starts_after_run
+from deploy.faults import last_frame_time, late_fault_indices, late_faults
 from deploy.overrides import add_set_option
 
 log = logging.getLogger("formation.run")
@@ -1000,22 +1000,3 @@ def main(args: argparse.Namespace) -> int:
 def frame_period(args: argparse.Namespace, scenario) -> float:
     """The world's frame period of a run: ``--rate``'s, else the scenario's."""
     return 1.0 / (args.rate or scenario.spec.mocap.rate_hz)
-
-
-def late_fault_indices(scenario, duration: float, dt: float, lockstep: bool) -> list[int]:
-    """The plan's faults (their indices) that the run ends before."""
-    last = last_frame_time(duration, dt)
-    return [k for k, f in enumerate(scenario.spec.faults) if starts_after_run(f.at, last, lockstep)]
-
-
-def late_faults(scenario, duration: float, dt: float, lockstep: bool) -> str | None:
-    """A line naming the plan's faults that the run ends before, or None: they would be left out
-    without a word (the fault report lists the faults that happened)."""
-    last = last_frame_time(duration, dt)
-    late = [(k, scenario.spec.faults[k].at) for k in late_fault_indices(scenario, duration, dt, lockstep)]
-    if not late:
-        return None
-    names = ", ".join(f"$.faults[{k}] at {at:g} s" for k, at in late)
-    when = "after the run's last frame" if lockstep else "at or after the run's last frame"
-    return (f"{names} start{'s' if len(late) == 1 else ''} {when} (t = {last:g} s, --duration {duration:g}): "
-            "not injected")

@@ -35,9 +35,11 @@ def _warn(line: str) -> None:
 
 def in_process_warnings(scenario, dt: float | None, duration: float | None) -> list[str]:
     """The lines `formation sim` and `formation compare` warn with before they run: the faults of
-    the plan they leave out (mocap_sim.simfaults.fleet_only_faults), and the scenario's start
-    warnings (once its run is checked: the leader's path over ``duration``)."""
-    from mocap_sim.simfaults import fleet_only_faults
+    the plan they leave out (mocap_sim.simfaults.fleet_only_faults), those of the others that the
+    run ends before (as a `--lockstep` fleet's; left out of the fault table without a word), and the
+    scenario's start warnings (once its run is checked: the leader's path over ``duration``)."""
+    from deploy.faults import late_faults
+    from mocap_sim.simfaults import SIM_FAULT_KINDS, fleet_only_faults
 
     out = []
     if kinds := fleet_only_faults(scenario):
@@ -45,6 +47,10 @@ def in_process_warnings(scenario, dt: float | None, duration: float | None) -> l
                    "only in the distributed fleet (`formation run`); the in-process simulation runs without them "
                    "(it runs kill, restart, blind and the link faults: drop_link, drop_leader_link, lossy_link, "
                    "lossy_leader_link)")
+    given = None if duration is not None else f"the file's duration_s = {scenario.spec.duration_s:g}"
+    if late := late_faults(scenario, duration or scenario.spec.duration_s, dt or scenario.dt, True, given,
+                           kinds=SIM_FAULT_KINDS):  # (of those it runs: the others are named above)
+        out.append(f"{scenario.source}: {late}")
     return out + scenario.start_warnings(dt=dt, duration=duration)
 
 

@@ -519,7 +519,7 @@ def test_a_plan_that_cuts_followers_off_the_leader_gets_a_warning():
 
 
 def test_faults_after_the_end_of_a_run_get_a_warning():
-    from deploy.launch import late_faults
+    from deploy.faults import late_faults
 
     plan = "".join(f'\n[[faults]]\nat = {at}\nkind = "garbage"\nduration = 1.0\n' for at in (6.0, 12.0, 16.0))
     sc = parse_scenario(BASE + plan, "plan.toml")
@@ -534,6 +534,28 @@ def test_faults_after_the_end_of_a_run_get_a_warning():
     assert late_faults(sc, 11.995, 0.01, True).startswith(
         "$.faults[1] at 12 s, $.faults[2] at 16 s start after the run's last frame (t = 11.99 s")
     assert late_faults(sc, 20.0, 0.01, False) is None
+
+
+def test_formation_sim_warns_of_the_faults_its_run_ends_before():
+    # they were left out of its fault table without a word, where `formation run` warns of them
+    from deploy.commands.sim import in_process_warnings
+
+    sc = parse_scenario(_plan((5.0, "kill", 2, 1.0), (12.0, "kill", 3, 1.0)), "plan.toml")
+    assert in_process_warnings(sc, dt=None, duration=8.0) == [
+        "plan.toml: $.faults[1] at 12 s starts after the run's last frame (t = 8 s, --duration 8): not injected"]
+    assert in_process_warnings(sc, dt=None, duration=12.0) == []  # (met on the run's last tick, as in lockstep)
+    assert in_process_warnings(sc, dt=0.1, duration=4.05) == [  # (it ends on the tick before 4.05 s)
+        "plan.toml: $.faults[0] at 5 s, $.faults[1] at 12 s start after the run's last frame (t = 4 s, --duration 4.05): "
+        "not injected"]
+    # a fault of a kind the simulator leaves out is named once, in the line that says so
+    fleet = parse_scenario(BASE + '\n[[faults]]\nat = 12.0\nkind = "garbage"\nduration = 1.0\n', "fleet.toml")
+    assert [line for line in in_process_warnings(fleet, dt=None, duration=8.0) if "not injected" in line] == []
+    short = parse_scenario(_plan((5.0, "kill", 2, 1.0), (12.0, "kill", 3, 1.0)).replace(
+        f"duration_s = {sc.spec.duration_s:g}", "duration_s = 10"), "short.toml")
+    assert short.spec.duration_s == 10.0
+    assert in_process_warnings(short, dt=None, duration=None) == [
+        "short.toml: $.faults[1] at 12 s starts after the run's last frame (t = 10 s, the file's duration_s = 10): "
+        "not injected"]
 
 
 def test_formation_slots_closer_than_R_are_warned_about():
