@@ -933,8 +933,10 @@ class Scenario:
             ok = robot in (-1, *range(1, n + 1)) and peer in (-1, *range(1, n + 1))
             return None if ok else f"restore_link needs followers in 1..{n} or -1, got {robot}-{peer}"
         if kind in (*LEADER_LINK_KINDS, "restore_leader_link"):
-            ok = robot == -1 or (follower and graph.is_pinned(robot))
-            return None if ok else f"{kind} needs a pinned follower or -1, got {robot}"
+            if robot == -1 or (follower and graph.is_pinned(robot)):
+                return None
+            pinned = ", ".join(str(i) for i in range(1, n + 1) if graph.is_pinned(i))  # (as the others name their ids)
+            return f"{kind} needs a pinned follower ({pinned}) or -1 (every pinned one), got {robot}"
         return None  # restart_router, garbage: no target
 
     def reference(self):

@@ -35,6 +35,17 @@ def test_targets_it_does_not_have_are_refused_with_a_reason(chain, kind, robot, 
     assert problem is not None and kind in problem
 
 
+def test_a_leader_link_fault_of_an_unpinned_follower_names_the_pinned_ones(chain, scenarios_dir):
+    # it said "needs a pinned follower or -1", where the other refusals name the ids they take
+    assert chain.fault_target_problem("drop_leader_link", 2, -1) == (
+        "drop_leader_link needs a pinned follower (1) or -1 (every pinned one), got 2")
+    from deploy.overrides import set_arg
+
+    two = load_scenario(scenarios_dir / "paper-formation.toml", [set_arg("graph.pinned=[1, 3]")])
+    assert two.fault_target_problem("lossy_leader_link", 2, -1).startswith("lossy_leader_link needs a pinned follower "
+                                                                           "(1, 3) or -1")
+
+
 def test_the_cli_refuses_before_sending(scenarios_dir):
     r = subprocess.run([sys.executable, "-m", "deploy.cli", "fault", "restart", "--robot", "99", "--scenario",
                         str(scenarios_dir / "paper-formation.toml"), "--router", "tcp/127.0.0.1:9"],
