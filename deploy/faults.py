@@ -96,6 +96,21 @@ def describe(kind: str, robot: int, peer: int, duration: float = 0.0, loss: floa
     return text + (f" for {duration:g} s" if duration > 0 else "")
 
 
+def not_started_note(actions: list[Action], t_end: float) -> str | None:
+    """A note naming the faults asked for at run time (``--at`` a time to come, or queued before
+    the first frame) that had not started when the run ended, or None: answered "scheduled",
+    they were left out of the fault report without a word (a run stopped by Ctrl-C before their
+    time; with ``--duration`` a time after its end is refused)."""
+    late = [a for a in actions if not a.planned and not a.started and not a.cancelled]
+    if not late:
+        return None
+    names = ", ".join(f"fault {a.index} ({describe(a.kind, a.robot, a.peer, a.duration, a.loss)} at t = {a.at:g} s)"
+                      if a.scheduled else f"fault {a.index} ({describe(a.kind, a.robot, a.peer, a.duration, a.loss)})"
+                      for a in late)
+    return (f"note: {names} had not started when the run ended (t = {t_end:.2f} s): "
+            f"{'it is' if len(late) == 1 else 'they are'} not in the fault report")
+
+
 def cut_off_of(ev) -> list[int]:
     """The followers a fault's start event says the faults going on leave with no path to the
     leader (its detail's ``cut_off``; [] if none, or not a list of ids)."""

@@ -1318,3 +1318,20 @@ class _HoldLoop:
 
     def _tokens_disagree(self):
         return []
+
+
+def test_a_request_for_a_time_the_run_never_reached_gets_a_note_at_the_end():
+    # `formation fault drop_link --link 2 3 --at 60` was answered "scheduled"; the run stopped by
+    # Ctrl-C at 59.8 s left it out of the fault report without a word
+    from deploy.faults import Action, not_started_note
+
+    actions = [Action(0, "drop_link", 15.0, 5.0, 1, 2, started=True, ended=True),  # (it happened)
+               Action(1, "kill", 70.0, 0.0, 3, planned=True),  # (the plan's: said before the run)
+               Action(2, "kill", 40.0, 5.0, 2, scheduled=True, cancelled=True),  # (refused: its answer said so)
+               Action(3, "drop_link", 60.0, 2.0, 2, 3, scheduled=True)]
+    assert not_started_note(actions, 59.8) == ("note: fault 3 (drop_link 2-3 for 2 s at t = 60 s) had not started when "
+                                               "the run ended (t = 59.80 s): it is not in the fault report")
+    actions.append(Action(4, "garbage", 0.0, 1.0))  # (queued before the first frame, which never came)
+    assert not_started_note(actions, 0.0).startswith("note: fault 3 (drop_link 2-3 for 2 s at t = 60 s), fault 4 "
+                                                     "(garbage for 1 s) had not started")
+    assert not_started_note(actions[:3], 59.8) is None
