@@ -12,6 +12,7 @@ import argparse
 import json
 import logging
 import queue
+import sys
 import threading
 import time
 import typing
@@ -229,6 +230,9 @@ def main(args: argparse.Namespace) -> int:
             fleet = scenario.spec.fleet
     check_new_recording(args.file, args.file)
     check_role(args.credentials, "recorder", "the router lets the recorder's credentials receive everything", ("admin",))
+    if text is None:  # (it recorded without a word, and the report and the replay then refused the file)
+        print(f"formation record: warning: no --scenario: {args.file} will hold no scenario, which `formation report` "
+              "and `formation dashboard --replay` need (it still opens in Foxglove)", file=sys.stderr)
     rec = Recorder(args.file, fleet, text)
     run_client(args, rec.run)
     return 0

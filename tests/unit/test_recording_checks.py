@@ -121,3 +121,20 @@ def test_the_object_form_of_a_wire_type_is_that_type():
         converted = msgspec.convert(to_json_obj(msg), form)
         assert isinstance(converted, type(msg)) and names == set(type(msg).__struct_fields__)
         assert msgspec.structs.asdict(converted).keys() == msgspec.structs.asdict(msg).keys()
+
+
+def test_formation_record_without_a_scenario_warns_that_report_and_replay_will_refuse_the_file(
+        tmp_path, monkeypatch, capsys, scenarios_dir):
+    # it recorded without a word, and `formation report` then said "no scenario metadata"
+    import deploy.record
+    from deploy.cli import main
+
+    monkeypatch.setattr(deploy.record, "run_client", lambda args, run: None)  # (no fleet: the lines before it)
+    path = tmp_path / "x.mcap"
+    assert main(["record", str(path), "--router", "tcp/127.0.0.1:9"]) == 0
+    assert capsys.readouterr().err.splitlines() == [
+        f"formation record: warning: no --scenario: {path} will hold no scenario, which `formation report` and "
+        "`formation dashboard --replay` need (it still opens in Foxglove)"]
+    assert main(["record", str(tmp_path / "y.mcap"), "--scenario", str(scenarios_dir / "paper-formation.toml"),
+                 "--router", "tcp/127.0.0.1:9"]) == 0
+    assert capsys.readouterr().err == ""
