@@ -989,7 +989,7 @@ def main(args: argparse.Namespace) -> int:
     for line in scenario.start_warnings(dt=dt, duration=args.duration):
         print(f"formation run: warning: {line}", file=sys.stderr)
     if args.duration is not None and (late := late_faults(scenario, args.duration, dt, args.lockstep)):
-        print(f"formation run: warning: {late}", file=sys.stderr)
+        print(f"formation run: warning: {scenario.source}: {late}", file=sys.stderr)  # (as the lines around it)
     launcher = Launcher(args, scenario)  # (it refuses a plan the run cannot carry out: before the lines below)
     if args.no_mocap and (line := scenario.unsaturated_warning()) is not None:
         print(f"formation run: warning: {line}", file=sys.stderr)

@@ -350,6 +350,29 @@ def test_a_fault_the_run_ends_before_gets_no_warning_about_its_effect(tmp_path, 
         assert ("$.faults[0] (drop_link at 15 s for 10 s) leaves follower 3 with no path" in err) == cut_off, err
 
 
+def test_the_warning_of_faults_the_run_ends_before_names_the_file(tmp_path, capsys, monkeypatch):
+    """It read `formation run: warning: $.faults[2] at 45 s starts after ...`, the one line of the
+    run's warnings without the file its path is in (the cut-off warning below it has it)."""
+    from deploy import launch
+
+    class Idle:
+        def __init__(self, args, scenario):
+            pass
+
+        def run(self):
+            return 0
+
+    monkeypatch.setattr(launch, "Launcher", Idle)
+    p = argparse.ArgumentParser()
+    add_parser(p)
+    scenario = ROOT / "deploy/scenarios/paper-avoidance-faults.toml"
+    args = p.parse_args([str(scenario), "--headless", "--lockstep", "--run-dir", str(tmp_path / "run"),
+                         "--duration", "40"])
+    assert launch.main(args) == 0
+    assert (f"formation run: warning: {scenario}: $.faults[2] at 45 s starts after the run's last frame (t = 40 s, "
+            "--duration 40): not injected") in capsys.readouterr().err.splitlines()
+
+
 def test_a_run_dir_that_cannot_be_made_is_named_as_given(tmp_path):
     """`--run-dir /proc/x` was refused as "--run-dir /proc/x/logs: ...", a path the user never gave."""
     from agents.core.errors import FormationError
