@@ -928,6 +928,8 @@ class Scenario:
                 return None
             if not (follower and 1 <= peer <= n):
                 return f"{kind} needs a graph edge between followers 1..{n}, got {robot}-{peer}"
+            if robot == peer:
+                return f"{kind} needs a graph edge, got {robot}-{peer}: a link joins two followers"
             return f"{kind} needs a graph edge, got {robot}-{peer}: followers {robot} and {peer} are not neighbours"
         if kind == "restore_link":
             ok = robot in (-1, *range(1, n + 1)) and peer in (-1, *range(1, n + 1))

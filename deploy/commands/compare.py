@@ -31,12 +31,11 @@ def _fmt(value, spec: str = ".2f", missing: str = "never") -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    from deploy.commands.sim import in_process_warnings, run_fault_totals
+    from deploy.commands.sim import in_process_warnings, meets_faults, run_fault_totals
     from deploy.progress import Progress
     from deploy.scenario import load_scenario
     from mocap_sim.figures import compare_plot
     from mocap_sim.sim import simulate
-    from mocap_sim.simfaults import runs_faults
 
     scenario = load_scenario(args.scenario, args.overrides)
     scenario.check_run(args.duration or scenario.spec.duration_s, scenario.dt)  # before anything is made
@@ -51,7 +50,7 @@ def main(args: argparse.Namespace) -> int:
     make_output_dir(out)
     # with a plan of faults the simulator runs: over them, the largest max E during one and the
     # longest recovery (as a sweep's columns; "not by the end": one not recovered from by then)
-    faulted = runs_faults(scenario)
+    faulted = meets_faults(scenario, args.duration, None)
     rows = ["| controller | APF gain | settle time (s) | min distance (m) | collisions | max abs v (m/s) | max abs w (rad/s) | final E |"
             + (" faults: max E | faults: recovered after (s) |" if faulted else ""),
             "|---|---|---|---|---|---|---|---|" + ("---|---|" if faulted else "")]

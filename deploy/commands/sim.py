@@ -115,6 +115,18 @@ def fault_rows_of(result, instance: int = 0) -> list[dict]:
                       result.params.dt)
 
 
+def meets_faults(scenario, duration: float | None, dt: float | None) -> bool:
+    """Whether an in-process run of ``duration`` s at step ``dt`` (None: the file's) meets a fault
+    of its plan (of the kinds the simulator runs): a comparison's and a sweep's fault columns,
+    which read "never" and "not by the end" over a run that met none (a plan whose faults all
+    start after the run's end, of which `in_process_warnings` warns)."""
+    from deploy.faults import late_fault_indices
+    from mocap_sim.simfaults import SIM_FAULT_KINDS
+
+    late = set(late_fault_indices(scenario, duration or scenario.spec.duration_s, dt or scenario.dt, True))
+    return any(f.kind in SIM_FAULT_KINDS and k not in late for k, f in enumerate(scenario.spec.faults))
+
+
 def run_fault_totals(result) -> dict:
     """A single run's fault figures, as a sweep's and a comparison's columns take them:
     ``faults_max_E``, the largest max E during a fault, and ``faults_recover_max_s``, the longest
@@ -229,10 +241,9 @@ def run_batch(scenario, m: int, seed: int | None, common: dict, before_run=None,
     }
     from mocap_sim.simfaults import batch_fault_rows, fault_totals, runs_faults
 
-    if runs_faults(scenario):
-        # the plan's faults it ran (none if the run ends before them): each instance's fault
-        # report, and each fault over the batch
-        runs = [fault_rows_of(result, k) for k in range(m)]
+    runs = [fault_rows_of(result, k) for k in range(m)] if runs_faults(scenario) else []
+    if any(runs):  # (the same faults in every instance; none when the run ends before them)
+        # the plan's faults it ran: each instance's fault report, and each fault over the batch
         for p, rows in zip(per, runs):
             p["faults"] = rows
         summary |= fault_totals(runs)

@@ -100,9 +100,8 @@ def main(args: argparse.Namespace) -> int:
     from deploy.scenario import load_scenario, parse_scenario
     from mocap_sim.figures import compare_plot
     from mocap_sim.report import strict_json
-    from mocap_sim.simfaults import runs_faults
 
-    from deploy.commands.sim import check_batch
+    from deploy.commands.sim import check_batch, meets_faults
 
     combos = combinations(args)
     common = dict(dt=args.dt, duration=args.duration)
@@ -119,7 +118,7 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{base.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     make_output_dir(out)
     keys = [_key(v[0]) for v in args.vary]
-    faulted = any(runs_faults(sc) for sc in scenarios)
+    faulted = any(meets_faults(sc, args.duration, args.dt) for sc in scenarios)
     columns = BATCH + (BATCH_FAULTS if faulted else []) if args.batch else SINGLE + (FAULTS if faulted else [])
     plot = not args.batch and len(combos) <= MAX_PLOTTED
     tasks = [dict(text=base.text, source=str(args.scenario), overrides=[*args.overrides, *combo], batch=args.batch,

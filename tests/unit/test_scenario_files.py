@@ -89,6 +89,8 @@ BAD = {
                      r"\$\.faults\[0\]\.loss: Expected `float` <= 1\.0, got 1\.5$"),
     "lossy-link-not-an-edge": (BASE + '\n[[faults]]\nat = 1.0\nkind = "lossy_link"\nlink = [1, 3]\nloss = 0.5\n',
                                r"\$\.faults\[0\]\.link: lossy_link needs a graph edge, got 1-3: followers 1 and 3 are not neighbours$"),
+    "drop-link-to-itself": (BASE + '\n[[faults]]\nat = 1.0\nkind = "drop_link"\nlink = [2, 2]\n',
+                            r"\$\.faults\[0\]\.link: drop_link needs a graph edge, got 2-2: a link joins two followers$"),
     "id-beyond-the-wire": (BASE + "\n[[obstacles]]\nid = 1000000\nposition = [9.0, 9.0]\n",
                            r"\$\.obstacles\[0\]\.id: Expected `int` <= 999999"),
     # every number is bounded: NaN, inf and overflowing values would run to NaN and exit 0
@@ -556,6 +558,25 @@ def test_formation_sim_warns_of_the_faults_its_run_ends_before():
     assert in_process_warnings(short, dt=None, duration=None) == [
         "short.toml: $.faults[1] at 12 s starts after the run's last frame (t = 10 s, the file's duration_s = 10): "
         "not injected"]
+
+
+def test_a_run_that_ends_before_every_fault_of_its_plan_gets_no_fault_columns():
+    """`formation compare` and `sweep` decided their fault columns from the plan alone: a run that
+    met none of its faults (all after its end) read "never" and "not by the end" there, as if a
+    fault had not been recovered from, and a batch's summary "recovered 1" of no fault."""
+    from deploy.commands.sim import meets_faults, run_batch
+
+    sc = parse_scenario(_plan((5.0, "kill", 2, 1.0), (12.0, "kill", 3, 1.0)), "plan.toml")
+    assert meets_faults(sc, 8.0, None) and meets_faults(sc, 4.0, None) is False
+    assert meets_faults(sc, 5.0, None) and meets_faults(sc, 4.95, 0.1) is False  # (its last tick at 4.9 s)
+    fleet = parse_scenario(BASE + '\n[[faults]]\nat = 1.0\nkind = "garbage"\nduration = 1.0\n', "fleet.toml")
+    assert meets_faults(fleet, 8.0, None) is False  # (a kind the simulator leaves out)
+    avoidance = parse_scenario((SHIPPED[0].parent / "paper-avoidance.toml").read_text()  # (it has a [randomize] table)
+                               + '\n[[faults]]\nat = 2.0\nkind = "kill"\nrobot = 2\nduration = 1.0\n', "a.toml")
+    unmet = run_batch(avoidance, 2, 0, dict(dt=None, duration=1.0), label="b", progress=False).summary
+    assert not any(key.startswith("faults") for key in unmet), unmet
+    met = run_batch(avoidance, 2, 0, dict(dt=None, duration=4.0), label="b", progress=False).summary
+    assert [f["fault"] for f in met["faults"]] == [0] and "faults_recovered_fraction" in met
 
 
 def test_formation_slots_closer_than_R_are_warned_about():
