@@ -28,7 +28,7 @@ from pathlib import Path
 
 import msgspec
 import numpy as np
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, InvalidMagic, McapError
 from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 
@@ -376,9 +376,29 @@ def ended_early(path, exc: BaseException, kept: bool) -> None:
     """A recording read up to ``exc``: with messages ``kept`` before it, one cut short (a
     recorder that did not finish), logged; with none, not a recording (RecordingError)."""
     if not kept:
-        raise RecordingError(f"{path}: not a readable MCAP file ({str(exc) or type(exc).__name__})") from None
+        raise RecordingError(f"{path}: not a readable MCAP file ({_unreadable_why(path, exc)})") from None
     log.warning("%s: the file ends early (%s; a recorder that did not finish?): read up to its last "
                 "complete chunk", path, str(exc) or type(exc).__name__)
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # the first 8 bytes of an MCAP file
+
+
+def _unreadable_why(path, exc: BaseException) -> str:
+    """Why a file that held no message is no recording, in words (mcap's own were "EndOfFile" or
+    struct's "unpack requires a buffer of 8 bytes")."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError:
+        head = None
+    if head == b"":
+        return "the file is empty"
+    if isinstance(exc, InvalidMagic) or (head is not None and not MCAP_MAGIC.startswith(head)):
+        return "it does not begin as an MCAP file does"
+    if isinstance(exc, (EndOfFile, EOFError, struct.error)):
+        return "it ends before its first message: cut short"
+    return str(exc) or type(exc).__name__
 
 
 def _scenario(path: str | Path, scenario_text: str | None) -> Scenario:

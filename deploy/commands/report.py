@@ -23,7 +23,7 @@ def main(args: argparse.Namespace) -> int:
 
     path = Path(args.recording)
     if path.is_dir():
-        raise FormationError(f"{path}: not a recording file (a directory)")
+        raise FormationError(f"{path}: cannot read: a directory")  # (as the replay says it)
     out = Path(args.out) if args.out else path.with_name(path.stem + "-report")
     try:
         run = run_from_recording(path)

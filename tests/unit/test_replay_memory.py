@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import tracemalloc
 
 import numpy as np
@@ -310,7 +311,14 @@ def test_a_file_that_is_no_recording_is_refused_in_one_line(tmp_path):
     from mocap_sim.recording import RecordingError
 
     (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
-    for path, says in ((tmp_path / "junk.mcap", "not a readable MCAP file"), (tmp_path, "a directory"),
-                       (tmp_path / "nope.mcap", "cannot read")):
-        with pytest.raises(RecordingError, match=says):
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    (tmp_path / "cut.mcap").write_bytes(b"\x89MCAP0\r\n\x01\x10")  # (the magic, then a record cut short)
+    (tmp_path / "half.mcap").write_bytes(b"\x89MC")
+    # (mcap's own words were "EndOfFile" and "unpack requires a buffer of 8 bytes")
+    for path, says in ((tmp_path / "junk.mcap", "not a readable MCAP file (it does not begin as an MCAP file does)"),
+                       (tmp_path / "empty.mcap", "not a readable MCAP file (the file is empty)"),
+                       (tmp_path / "cut.mcap", "not a readable MCAP file (it ends before its first message: cut short)"),
+                       (tmp_path / "half.mcap", "not a readable MCAP file (it ends before its first message: cut short)"),
+                       (tmp_path, "cannot read: a directory"), (tmp_path / "nope.mcap", "cannot read")):
+        with pytest.raises(RecordingError, match=re.escape(f"{path}: {says}")):
             load_replay(path)

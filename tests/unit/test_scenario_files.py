@@ -287,7 +287,7 @@ def test_starts_that_already_collide_and_shared_slots_are_warned_about():
      "formation new: error: --name: '../x' is not a scenario name (letters, digits, '.', '-', '_', at most 64, "
      "starting with a letter or digit)"),
     (["new", "--followers", "2", "--spacing", "1e308"], "formation new: error: argument --spacing: 1e308 is out of range: give a number in [0.001, 100]"),
-    (["report", "{dir}"], "formation report: error: {dir}: not a recording file (a directory)"),
+    (["report", "{dir}"], "formation report: error: {dir}: cannot read: a directory"),
     (["dashboard", "--credentials", "{fifo}", "--router", "tcp/127.0.0.1:9"],
      "formation dashboard: error: credentials {fifo}: not a regular file"),
     (["dashboard", "--port", "70000"], "formation dashboard: error: argument --port/--dashboard-port: 70000 is not a port number (1-65535)"),
