@@ -325,13 +325,12 @@ def test_a_run_that_saw_no_frame_ends_with_a_line_that_says_so(tmp_path):
                                                 "final_E": None})
 
 
-def test_a_fault_the_run_ends_before_gets_no_warning_about_its_effect(tmp_path, capsys, monkeypatch):
-    """`formation run paper-avoidance-faults.toml --duration 2` said its three faults were not
-    injected, then warned that the first one (a drop at 15 s) would cut follower 3 off the
-    leader. Only the faults the run meets are weighed (with a --duration the drop comes)."""
+def _idle_run_parser(monkeypatch) -> argparse.ArgumentParser:
+    """`formation run`'s parser, with deploy.launch.main's checks and lines and no process started
+    (its Launcher one that runs nothing)."""
     from deploy import launch
 
-    class Idle:  # the launcher's checks and lines, no process started
+    class Idle:
         def __init__(self, args, scenario):
             pass
 
@@ -341,6 +340,16 @@ def test_a_fault_the_run_ends_before_gets_no_warning_about_its_effect(tmp_path, 
     monkeypatch.setattr(launch, "Launcher", Idle)
     p = argparse.ArgumentParser()
     add_parser(p)
+    return p
+
+
+def test_a_fault_the_run_ends_before_gets_no_warning_about_its_effect(tmp_path, capsys, monkeypatch):
+    """`formation run paper-avoidance-faults.toml --duration 2` said its three faults were not
+    injected, then warned that the first one (a drop at 15 s) would cut follower 3 off the
+    leader. Only the faults the run meets are weighed (with a --duration the drop comes)."""
+    from deploy import launch
+
+    p = _idle_run_parser(monkeypatch)
     scenario = ROOT / "deploy/scenarios/paper-avoidance-faults.toml"
     for duration, cut_off in (("2", False), ("20", True)):
         args = p.parse_args([str(scenario), "--headless", "--run-dir", str(tmp_path / "run"), "--duration", duration])
@@ -355,16 +364,7 @@ def test_the_warning_of_faults_the_run_ends_before_names_the_file(tmp_path, caps
     run's warnings without the file its path is in (the cut-off warning below it has it)."""
     from deploy import launch
 
-    class Idle:
-        def __init__(self, args, scenario):
-            pass
-
-        def run(self):
-            return 0
-
-    monkeypatch.setattr(launch, "Launcher", Idle)
-    p = argparse.ArgumentParser()
-    add_parser(p)
+    p = _idle_run_parser(monkeypatch)
     scenario = ROOT / "deploy/scenarios/paper-avoidance-faults.toml"
     args = p.parse_args([str(scenario), "--headless", "--lockstep", "--run-dir", str(tmp_path / "run"),
                          "--duration", "40"])
