@@ -287,10 +287,12 @@ class Dashboard:
             if self.replay is None:
                 now = time.time()
                 feed = self.feed
+                # without a router, never reached or lost, who is online is unknown (it read
+                # "0 of 4", every follower "no", while the router was not up yet)
+                self.model.presence_lost = not self._connection[0]
                 if feed is not None:
                     # presence first: once a token is gone (past the grace), what its process sent
                     # is not taken; without a router the tokens' absence means nothing (the last known stays)
-                    self.model.presence_lost = not self._connection[0]
                     if self.model.presence_lost:
                         self._gone_at.clear()  # (tokens that went with the router: no grace to run out on its return)
                     else:

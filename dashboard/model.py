@@ -507,6 +507,7 @@ class Panel:
     followers: int = 0
     leader_reached: int = 0
     cut_off: tuple[int, ...] = ()
+    presence_known: bool = True  # any liveliness seen yet (False: no router reached so far)
 
 
 @dataclass(frozen=True)
@@ -1022,6 +1023,7 @@ class SceneModel:
             paused=bool(f.paused) if f is not None else False, frames_seen=self._frames_seen,
             frames_missing_s=self.frames_missing_for(now_wall), presence_lost=self.presence_lost,
             followers=len(paths), leader_reached=sum(1 for reached in paths.values() if reached), cut_off=cut_off,
+            presence_known=self.presence_known,
         )
         trail_arrays: dict[int, Array] | None = None
         trail_fade: dict[int, Array] | None = None

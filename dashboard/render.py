@@ -492,7 +492,9 @@ def faults_markdown(scene: Scene, *, replay: bool = False) -> str:
 
 def online_label(p: Panel) -> str:
     """The panel's Robots online: ``3 of 4`` when the fleet's size is known (a scenario), else ``3``;
-    unknown while the router is lost (with the count last seen)."""
+    unknown while the router is lost (with the count last seen), or not reached yet."""
+    if p.presence_lost and not p.presence_known:
+        return "unknown: no router reached yet"
     count = str(p.robots_online) + ("" if p.robots_expected is None else f" of {p.robots_expected}")
     return f"unknown: router lost (last seen {count})" if p.presence_lost else count
 

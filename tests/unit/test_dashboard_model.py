@@ -1529,3 +1529,25 @@ def test_fit_the_fleet_in_view_frames_every_body_from_the_clicking_tab(formation
         assert 7 in dash._placed and not dash._fit_asked
     finally:
         dash.close()
+
+
+def test_before_the_router_is_reached_who_is_online_is_unknown_not_offline(avoidance_sc):
+    """A dashboard started before its fleet (the router not up yet) read "0 of 4" and every
+    follower "no", as if the fleet were down: who is online is unknown until a router answers."""
+    from dashboard import app
+    from dashboard.render import followers_markdown, online_label
+
+    dash = app.Dashboard(port=0, scenario=avoidance_sc)
+    try:
+        dash.set_connection(False, "router unreachable at tcp/127.0.0.1:1: retrying every 1 s (attempt 1)")
+        dash.tick()
+        sc = dash.model.scene(0.0)
+        assert online_label(sc.panel) == "unknown: no router reached yet"
+        assert [line.split(" | ")[1] for line in followers_markdown(sc).splitlines()[2:] if line.startswith("|")] \
+            == ["?", "?", "?"]
+    finally:
+        dash.close()
+    model = SceneModel(n_followers=1)  # reached, then lost: the count last seen, as before
+    model.set_alive({"0"})
+    model.presence_lost = True
+    assert online_label(model.scene(0.0).panel) == "unknown: router lost (last seen 1 of 2)"
