@@ -46,9 +46,21 @@ def add_parser(p: argparse.ArgumentParser) -> None:
                    help="real robots: no simulated world; start.sh starts the `formation bridge` on the mocap's host "
                         "and a `formation driver` per robot on its host, with the lab's programs named in its lab()")
     add_set_option(p)  # (DIR/scenario.toml is then the scenario with them)
-    p.add_argument("--python", default=None, metavar="COMMAND",
+    p.add_argument("--python", type=python_command, default=None, metavar="COMMAND",
                    help="how to call formation on the hosts (default: the absolute path of this formation, "
                         "so install the project at the same path on every host)")
+
+
+def python_command(text: str) -> str:
+    """--python: a shell command whose first word calls formation (a blank one, or one with an
+    unclosed quote, was an IndexError or a ValueError traceback, after the credentials were written)."""
+    try:
+        words = shlex.split(text)
+    except ValueError as exc:  # "No closing quotation", "No escaped character"
+        raise argparse.ArgumentTypeError(f"{text!r}: {exc}: give a command as the shell would read it") from None
+    if not words:
+        raise argparse.ArgumentTypeError(f"{text!r} names no command: give the one that calls formation on the hosts")
+    return text
 
 
 def default_command() -> str:

@@ -51,6 +51,20 @@ def test_an_address_that_is_no_ip_or_host_name_is_refused_in_one_line(tmp_path, 
     assert not (tmp_path / "lab").exists()
 
 
+@pytest.mark.parametrize("command, error", [(" ", "names no command"), ("'/opt/venv/bin/formation", "No closing quotation")])
+def test_a_python_command_the_shell_cannot_read_is_refused_in_one_line_before_anything_is_written(tmp_path, command,
+                                                                                                  error):
+    """A blank --python, or one with an unclosed quote, was an IndexError / ValueError traceback,
+    after the credentials and the scenario were written to --out."""
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=192.168.1.10",
+                        "--host", "h1=192.168.1.11", "--python", command, "--out", str(tmp_path / "lab")],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert r.stderr.startswith("formation hosts: error: argument --python: ") and error in r.stderr, r.stderr
+    assert not (tmp_path / "lab").exists()
+
+
 def test_start_sh_calls_this_formation_by_path_and_stops_if_its_router_does_not_come_up(tmp_path):
     """A venv's formation is not on PATH: the scripts used to call a bare `formation`, exit 0 and
     leave the log saying "formation: not found". Now they call this installation's by absolute
