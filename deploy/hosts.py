@@ -558,6 +558,6 @@ def main(args: argparse.Namespace) -> int:
         script.write_text("\n".join(lines) + "\n")
         os.chmod(script, 0o700)
         print(f"{host}: {script}")
-    print(f"credentials: {sec.credentials_dir} (copy DIR to every host; the dashboard uses "
+    print(f"credentials: {sec.credentials_dir} (copy {out} to the same path on every host; the dashboard uses "
           f"--credentials {sec.credentials['dashboard']} --router {client[hosts[0]]})")
     return 0

@@ -25,6 +25,8 @@ def test_a_router_per_host_and_nothing_else_at_the_top(tmp_path, h1):
     r = _hosts(tmp_path, "h0=192.168.1.10", f"h1={h1}")
     assert r.returncode == 0, r.stderr
     out = tmp_path / "lab"
+    # the directory to copy, by its path (it said "copy DIR", a name the command line has not)
+    assert f"(copy {out} to the same path on every host; " in r.stdout, r.stdout
     assert sorted(p.name for p in out.iterdir()) == ["credentials", "h0", "h1", "scenario.toml"]
     for host in ("h0", "h1"):
         assert (out / host / "router.json5").stat().st_mode & 0o777 == 0o600
