@@ -147,7 +147,12 @@ def is_loopback(host: str) -> bool:
 
 def seconds_or_forever(text: str) -> float:
     """A wait in seconds (0 to 1e6), or ``forever`` (inf): the world's and a bridge's --start-timeout."""
-    return math.inf if text == "forever" else bounded_float(0.0, 1e6)(text)
+    if text == "forever":
+        return math.inf
+    try:
+        return bounded_float(0.0, 1e6)(text)
+    except argparse.ArgumentTypeError as exc:  # (it said "'never' is not a number", of forever nothing)
+        raise argparse.ArgumentTypeError(f"{exc}, or forever") from None
 
 
 def bind_problem(host: str) -> str | None:

@@ -204,6 +204,20 @@ def test_a_mocap_told_to_wait_forever_waits_for_every_robot_and_says_who_is_miss
     assert not any("starting without" in r.getMessage() for r in caplog.records)
 
 
+@pytest.mark.parametrize("bad, said", [("never", "'never' is not a number, or forever"),
+                                       ("-1", "-1 is out of range: give a number in [0, 1e+06], or forever")])
+def test_a_start_timeout_that_is_no_wait_says_forever_is_one_too(bad, said):
+    """`--start-timeout never` said "'never' is not a number", of forever (what `formation hosts`
+    writes on the world's and the bridge's lines) nothing."""
+    import argparse
+
+    from deploy.argtypes import seconds_or_forever
+
+    with pytest.raises(argparse.ArgumentTypeError) as caught:
+        seconds_or_forever(bad)
+    assert str(caught.value) == said
+
+
 def test_a_frame_with_a_body_beyond_the_wire_is_not_made(scenarios_dir):
     """Every receiver would drop it (wire.Coord): make_frame refuses it, naming the body."""
     sc = load_scenario(scenarios_dir / "paper-avoidance.toml")
