@@ -510,6 +510,8 @@ def main(args: argparse.Namespace) -> int:
                  "start.sh",
                  *_STOP_SH.replace("@STAT@", _STAT).replace("@LEFT@", f(str(hdir / "still-running"))).splitlines(),
                  "EOF",
+                 # executable, as start.sh is: `./stop.sh` after `./start.sh` said "Permission denied"
+                 "chmod 700 stop.sh",
                  # from here on, a start that fails (a set -e error, an exit 1 below, Ctrl-C, SIGTERM)
                  # stops what it has started: the router and robots were left running
                  f"trap '[ $? = 0 ] || {{ {stop} && echo \"start.sh: failed: stopped what it had started\" >&2 || "

@@ -67,6 +67,30 @@ def test_a_python_command_the_shell_cannot_read_is_refused_in_one_line_before_an
     assert not (tmp_path / "lab").exists()
 
 
+def test_the_stop_sh_a_start_writes_runs_as_a_program_as_start_sh_does(tmp_path):
+    """start.sh is written executable, and `./start.sh` works; the stop.sh it writes was not
+    (mode 0644 from `cat >`), so `./stop.sh` said "Permission denied" and stopped nothing."""
+    import socket
+
+    from tests.support import free_port
+
+    port = free_port()
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+                        "h1=127.0.0.2", "--port", str(port), "--out", str(tmp_path / "lab")],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    h0 = tmp_path / "lab" / "h0"
+    with socket.socket() as squatter:  # the router cannot listen: the start writes stop.sh, runs it and fails
+        squatter.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        squatter.bind(("127.0.0.1", port))
+        squatter.listen()
+        run = subprocess.run([str(h0 / "start.sh")], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 1 and "start.sh: the router did not come up" in run.stderr, run.stderr
+    assert (h0 / "stop.sh").stat().st_mode & 0o777 == (h0 / "start.sh").stat().st_mode & 0o777 == 0o700
+    done = subprocess.run([str(h0 / "stop.sh")], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+
+
 def test_start_sh_calls_this_formation_by_path_and_stops_if_its_router_does_not_come_up(tmp_path):
     """A venv's formation is not on PATH: the scripts used to call a bare `formation`, exit 0 and
     leave the log saying "formation: not found". Now they call this installation's by absolute
