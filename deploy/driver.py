@@ -230,8 +230,9 @@ def run(session: zenoh.Session, stop: StopFlag, robot: int, fleet: str, timeout_
                 lines.closed.set()
             if not warned and lines.commands == 0 and now - started > NO_COMMAND_WARN_S:
                 warned = True
-                log.warning("driver %d: no command in %.0f s: is the fleet running, and are these the run's "
-                            "credentials of driver-%d?", robot, NO_COMMAND_WARN_S, robot)
+                log.warning("driver %d: no command in %.0f s: is the fleet running (its world, or bridge, waits "
+                            "for every robot before its first frame: its log says which it waits for), and are "
+                            "these the run's credentials of driver-%d?", robot, NO_COMMAND_WARN_S, robot)
     finally:
         sub.undeclare()
         lines.finish()
