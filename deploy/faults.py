@@ -649,7 +649,10 @@ class FaultInjector:
         elif a.kind == "kill":
             self._restart(a.robot)
         elif a.kind == "partition":
-            L.heal(a.robot)
+            if a.robot in self.partitioned():  # (a is ended already) another partition of it goes on
+                log.info("fault %d ends: robot %d stays cut off (another partition goes on)", a.index, a.robot)
+            else:
+                L.heal(a.robot)
         # blind ends by itself in the mocap; a router restart ends when the router is back
 
     def _garbage(self, a: Action) -> None:

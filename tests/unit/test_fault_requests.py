@@ -1335,3 +1335,34 @@ def test_a_request_for_a_time_the_run_never_reached_gets_a_note_at_the_end():
     assert not_started_note(actions, 0.0).startswith("note: fault 3 (drop_link 2-3 for 2 s at t = 60 s), fault 4 "
                                                      "(garbage for 1 s) had not started")
     assert not_started_note(actions[:3], 59.8) is None
+
+
+def test_the_first_of_two_overlapping_partitions_to_end_leaves_the_robot_cut_off(chain):
+    """Two partitions of follower 2 (one for 20 s, one for good): the first to end used to heal it
+    while the other went on, so the report showed a partition running and the robot was back
+    (as overlapping link drops, fixed before)."""
+    from deploy.faults import Action, FaultInjector
+
+    class Fleet(_FleetOfThree):
+        netns = True
+
+        def __init__(self, sc):
+            super().__init__(sc)
+            self.cut = set()
+
+        def partition(self, i):
+            self.calls.append(("partition", i))
+            self.cut.add(i)
+
+        def heal(self, i):
+            self.calls.append(("heal", i))
+            self.cut.discard(i)
+
+    launcher, session = Fleet(chain), _Session()
+    inj = FaultInjector(launcher, session)
+    inj.actions += [Action(0, "partition", 1.0, 20.0, robot=2), Action(1, "partition", 2.0, 0.0, robot=2)]
+    for t in (1.0, 2.0, 21.0):
+        launcher.status.t = t
+        inj.poll()
+    assert _events(session) == [(0, "partition", "start"), (1, "partition", "start"), (0, "partition", "end")]
+    assert launcher.cut == {2} and inj.partitioned() == {2}
