@@ -540,6 +540,17 @@ class Launcher:
         if self.topology is not None:
             self.topology.heal(f"follower-{robot}")
 
+    def _heal_partitions(self) -> None:
+        """Heal the partitions going on, once the fleet is asked to stop: a follower cut off cannot
+        close its zenoh session (it waits on the dead link), and was killed after its grace."""
+        if self.topology is None or self.injector is None:
+            return
+        for robot in sorted(self.injector.partitioned()):
+            try:
+                self.topology.heal(f"follower-{robot}")
+            except FormationError as exc:  # (deploy.netns.NetnsError)
+                log.warning("could not heal follower %d for the shutdown: %s", robot, exc)
+
     # exits of a child that the user's own stop explains: Ctrl-C reaches the whole process group,
     # and a child still importing when it comes dies of it before its handler is installed
     USER_STOP_CODES = frozenset({-signal.SIGINT, -signal.SIGTERM, 130})
@@ -568,6 +579,8 @@ class Launcher:
             for c in running:
                 c.expected_exit = True
                 c.proc.send_signal(signal.SIGTERM)
+            if group is groups[0]:
+                self._heal_partitions()
             deadline = asked + wait_s
             for c in running:
                 try:

@@ -34,6 +34,7 @@ def test_a_process_that_ignores_sigterm_is_killed_after_its_grace(tmp_path, monk
         assert stubborn.proc.stdout.readline().strip() == "ready"  # its handler is installed
         launcher = launch.Launcher.__new__(launch.Launcher)
         launcher.routers, launcher.children = [], [polite, stubborn]
+        launcher.topology = launcher.injector = None  # (no --netns)
         t0 = time.monotonic()
         with caplog.at_level(logging.INFO, logger="formation.run"):
             launcher.shutdown()
@@ -70,6 +71,7 @@ def test_the_launchers_worst_case_is_every_groups_grace_in_turn(tmp_path, monkey
             assert c.proc.stdout.readline().strip() == "ready"
         launcher = launch.Launcher.__new__(launch.Launcher)
         launcher.routers, launcher.children = [SimpleNamespace(name="router")], kids
+        launcher.topology = launcher.injector = None  # (no --netns)
         t0 = time.monotonic()
         launcher.shutdown()
         took = time.monotonic() - t0
@@ -83,6 +85,42 @@ def test_the_launchers_worst_case_is_every_groups_grace_in_turn(tmp_path, monkey
                 c.proc.kill()
             c.proc.wait(5)
             c.proc.stdout.close()
+
+
+def test_a_partition_going_on_is_healed_once_the_fleet_is_asked_to_stop(tmp_path, monkeypatch):
+    """A follower cut off by a partition cannot close its zenoh session (it waits on the dead
+    link): a run ended mid-partition (Ctrl-C, or its --duration) used to wait out its 10 s grace
+    and kill it, with a warning. Here the follower ends on SIGTERM only once its link is back."""
+    from types import SimpleNamespace
+
+    monkeypatch.setitem(launch.SHUTDOWN_GRACE_S, "node", 3.0)
+    healed = tmp_path / "healed"
+    cut_off = ("import os, signal, sys, time\n"
+               "signal.signal(signal.SIGTERM, lambda *_: [time.sleep(0.02) for _ in iter("
+               f"lambda: os.path.exists({str(healed)!r}), True)] and sys.exit(0))\n"
+               "print('ready', flush=True)\ntime.sleep(60)\n")
+    follower = _child("follower-2", cut_off, tmp_path)
+    calls = []
+
+    def heal(name):
+        calls.append(name)
+        healed.touch()
+
+    try:
+        assert follower.proc.stdout.readline().strip() == "ready"
+        launcher = launch.Launcher.__new__(launch.Launcher)
+        launcher.routers, launcher.children = [], [follower]
+        launcher.topology = SimpleNamespace(heal=heal)
+        launcher.injector = SimpleNamespace(partitioned=lambda: {2})
+        t0 = time.monotonic()
+        launcher.shutdown()
+        assert calls == ["follower-2"]
+        assert follower.proc.returncode == 0 and time.monotonic() - t0 < 2.5
+    finally:
+        if follower.proc.poll() is None:
+            follower.proc.kill()
+        follower.proc.wait(5)
+        follower.proc.stdout.close()
 
 
 def test_mocap_writes_its_statistics_when_its_loop_fails(tmp_path, monkeypatch):
