@@ -47,9 +47,9 @@ class Credentials:
         """Read a credentials JSON file ({"user", "password", "ca", "cert", "key"})."""
         if path is None:
             return Credentials()
-        if Path(path).exists() and not Path(path).is_file():  # a FIFO would block (deaf to SIGTERM)
-            raise FormationError(f"credentials {path}: not a regular file")
-        try:
+        try:  # (stat too: root's credentials of a `sudo ... --netns` run are EACCES to a user)
+            if Path(path).exists() and not Path(path).is_file():  # a FIFO would block (deaf to SIGTERM)
+                raise FormationError(f"credentials {path}: not a regular file")
             data = json.loads(Path(path).read_text())
             if not isinstance(data, dict):
                 raise ValueError("not a JSON object")

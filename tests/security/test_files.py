@@ -141,3 +141,24 @@ def test_tls_turns_tcp_endpoints_into_tls(tmp_path, scenario):
     assert config["listen"]["endpoints"] == ["tls/127.0.0.1:7447"]
     assert config["transport"]["link"]["protocols"] == ["tls"]
     assert config["transport"]["link"]["tls"]["enable_mtls"] is True
+
+
+def test_credentials_another_user_may_not_read_are_one_line_not_a_traceback(tmp_path, monkeypatch):
+    """A run under sudo writes root's credentials (a 0700 directory): `formation fault` pasted
+    without sudo died of a PermissionError traceback from Path.exists() (stat: EACCES)."""
+    import pathlib
+
+    from agents.core.errors import FormationError
+
+    path = tmp_path / "credentials" / "operator.json"
+    real_stat = pathlib.Path.stat
+
+    def stat(self, *args, **kw):
+        if str(self).startswith(str(path.parent)):
+            raise PermissionError(13, "Permission denied", str(self))
+        return real_stat(self, *args, **kw)
+
+    monkeypatch.setattr(pathlib.Path, "stat", stat)
+    with pytest.raises(FormationError) as info:
+        Credentials.load(path)
+    assert str(info.value) == f"credentials {path}: [Errno 13] Permission denied: '{path}'"
