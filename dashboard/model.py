@@ -686,9 +686,6 @@ class SceneModel:
     def on_frame(self, frame: wire.MocapFrame, recv_wall: float) -> None:
         if frame.stamp < self._last_stamp - 1e-9:  # the world was reset (or restarted)
             self.clear_series()
-            if self.fault_log:  # (their times are the old run's: the Faults folder read t = 177.93 s at 154 s)
-                self.fault_log.append((frame.stamp, f"the world was reset at t = {self._last_stamp:.2f} s: the events "
-                                                    "below are of the run before"))
         self._last_stamp = frame.stamp
         self.frame = frame
         self.frame_recv = recv_wall

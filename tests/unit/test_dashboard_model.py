@@ -281,25 +281,6 @@ def test_a_reset_forgets_the_old_runs_estimates_telemetry_and_commands():
     assert model.xi[1] == (0.0, 0.0)  # the offset the follower last reported stays (a preset survives a reset)
 
 
-def test_the_fault_events_of_the_run_before_a_reset_are_set_apart():
-    """After a world reset the Faults folder listed the old run's events at their times ("t =
-    177.93 s: kill robot 3 ended" while Sim time read 154 s), nothing saying they were of the run
-    before: a line says where the world was reset (none when there was no event)."""
-    from dashboard.render import faults_markdown
-
-    model = SceneModel(n_followers=1)
-    model.on_frame(frame(100, 1.0, {0: (0, 0, 0), 1: (-1, 0, 0)}), 0.0)
-    model.on_frame(frame(101, 0.0, {0: (0, 0, 0), 1: (-1, 0, 0)}), 0.0)  # a reset, no event yet
-    model.on_frame(frame(102, 2.0, {0: (0, 0, 0), 1: (-1, 0, 0)}), 0.0)
-    model.feed(_fault_event(1, 1.5, 0, "kill", "start", 1), 0.0)
-    model.on_frame(frame(103, 0.01, {0: (0, 0, 0), 1: (-1, 0, 0)}), 0.0)  # reset
-    model.feed(_fault_event(2, 0.5, 0, "kill", "end", 1), 0.0)
-    assert faults_markdown(model.scene(0.0)).splitlines()[2:] == [
-        "- t = 0.50 s: kill robot 1 ended",
-        "- t = 0.01 s: the world was reset at t = 2.00 s: the events below are of the run before",
-        "- t = 1.50 s: kill robot 1 started"]
-
-
 def test_a_robot_whose_token_went_shows_nothing_of_its_dead_process():
     model = SceneModel(n_followers=2)
     model.set_alive({"0", "1", "2"})
