@@ -104,9 +104,8 @@ def not_started_note(actions: list[Action], t_end: float) -> str | None:
     late = [a for a in actions if not a.planned and not a.started and not a.cancelled]
     if not late:
         return None
-    names = ", ".join(f"fault {a.index} ({describe(a.kind, a.robot, a.peer, a.duration, a.loss)} at t = {a.at:g} s)"
-                      if a.scheduled else f"fault {a.index} ({describe(a.kind, a.robot, a.peer, a.duration, a.loss)})"
-                      for a in late)
+    names = ", ".join(f"fault {a.index} ({describe(a.kind, a.robot, a.peer, a.duration, a.loss)}"
+                      + (f" at t = {a.at:g} s)" if a.scheduled else ")") for a in late)
     return (f"note: {names} had not started when the run ended (t = {t_end:.2f} s): "
             f"{'it is' if len(late) == 1 else 'they are'} not in the fault report")
 

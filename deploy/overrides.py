@@ -166,10 +166,12 @@ def _entry_id(name: str, place: int, entry: object) -> object:
     """The id an entry of ``name`` goes by: its ``id``, or for an obstacle without one the
     schema's default, 100 + its place (``obstacles.100`` is the first obstacle of a file that
     numbers none)."""
+    from deploy.scenario import default_obstacle_id
+
     if not isinstance(entry, dict):
         return None
     if name == "obstacles" and "id" not in entry:
-        return 100 + place
+        return default_obstacle_id(place)
     return entry.get("id")
 
 

@@ -731,7 +731,7 @@ class Scenario:
 
     @cached_property
     def obstacle_ids(self) -> list[int]:
-        return [o.id if o.id is not None else 100 + k for k, o in enumerate(self.spec.obstacles)]
+        return [o.id if o.id is not None else default_obstacle_id(k) for k, o in enumerate(self.spec.obstacles)]
 
     @property
     def body_ids(self) -> list[int]:
@@ -996,6 +996,11 @@ def _one_line(text: str) -> str:
     text = re.sub(r"\(((?:'[^']*',? ?)+)\)", lambda m: "[" + ".".join(re.findall(r"'([^']*)'", m.group(1))) + "]",
                   text)
     return " ".join(text.split())
+
+
+def default_obstacle_id(place: int) -> int:
+    """The id of the obstacle at ``place`` (from 0) of a file that gives it none: 100 + place."""
+    return 100 + place
 
 
 def parse_scenario(text: str, source: str = "<scenario>", overrides: Sequence = ()) -> Scenario:

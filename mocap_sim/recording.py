@@ -31,6 +31,7 @@ import numpy as np
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError
 from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
+from mcap.writer import MCAP0_MAGIC
 
 from agents import wire
 from deploy.scenario import Scenario, parse_scenario
@@ -381,20 +382,17 @@ def ended_early(path, exc: BaseException, kept: bool) -> None:
                 "complete chunk", path, str(exc) or type(exc).__name__)
 
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"  # the first 8 bytes of an MCAP file
-
-
 def _unreadable_why(path, exc: BaseException) -> str:
     """Why a file that held no message is no recording, in words (mcap's own were "EndOfFile" or
     struct's "unpack requires a buffer of 8 bytes")."""
     try:
         with open(path, "rb") as f:
-            head = f.read(len(MCAP_MAGIC))
+            head = f.read(len(MCAP0_MAGIC))
     except OSError:
         head = None
     if head == b"":
         return "the file is empty"
-    if isinstance(exc, InvalidMagic) or (head is not None and not MCAP_MAGIC.startswith(head)):
+    if isinstance(exc, InvalidMagic) or (head is not None and not MCAP0_MAGIC.startswith(head)):
         return "it does not begin as an MCAP file does"
     if isinstance(exc, (EndOfFile, EOFError, struct.error)):
         return "it ends before its first message: cut short"
