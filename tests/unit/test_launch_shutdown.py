@@ -95,9 +95,14 @@ def test_a_partition_going_on_is_healed_once_the_fleet_is_asked_to_stop(tmp_path
 
     monkeypatch.setitem(launch.SHUTDOWN_GRACE_S, "node", 3.0)
     healed = tmp_path / "healed"
+    # (the handler ends the child whether or not the link is back when SIGTERM is handled: the
+    # launcher heals right after signalling, and a loaded machine may run the handler later)
     cut_off = ("import os, signal, sys, time\n"
-               "signal.signal(signal.SIGTERM, lambda *_: [time.sleep(0.02) for _ in iter("
-               f"lambda: os.path.exists({str(healed)!r}), True)] and sys.exit(0))\n"
+               "def on_term(*_):\n"
+               f"    while not os.path.exists({str(healed)!r}):\n"
+               "        time.sleep(0.02)\n"
+               "    sys.exit(0)\n"
+               "signal.signal(signal.SIGTERM, on_term)\n"
                "print('ready', flush=True)\ntime.sleep(60)\n")
     follower = _child("follower-2", cut_off, tmp_path)
     calls = []
