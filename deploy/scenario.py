@@ -184,6 +184,14 @@ def link_state(faults) -> tuple[bool, float, int]:
 
 
 # The target fields a plan's fault kind takes (others are refused: a blind's stray link did nothing).
+def instant_phrase(kind: str) -> str:
+    """What a fault kind that acts at once does (a restart, or an undo request), for the error that
+    refuses it a duration: it used to be ignored without a word."""
+    if kind == "restart":
+        return "brings its follower back at once (a kill's duration times its restart)"
+    return "ends a fault going on at once (the fault's own duration times its end)"
+
+
 FAULT_TARGETS = {"drop_link": ("link",), "drop_leader_link": ("robot",), "kill": ("robot",), "restart": ("robot",),
                  "blind": ("robot",), "partition": ("robot",), "restart_router": (), "garbage": (),
                  "lossy_link": ("link",), "lossy_leader_link": ("robot",)}
@@ -335,6 +343,8 @@ class Scenario:
                 if getattr(fault, name) is not None and name not in takes:
                     raise self._fail(f"$.faults[{k}].{name}", f"{fault.kind} takes no {name} "
                                      f"({'it takes ' + ' or '.join(takes) if takes else 'it acts on the whole fleet'})")
+            if fault.kind == "restart" and fault.duration > 0:
+                raise self._fail(f"$.faults[{k}].duration", f"restart {instant_phrase('restart')} and takes no duration")
             robot, peer = fault.link if fault.link is not None else (-1 if fault.robot is None else fault.robot, -1)
             problem = self.fault_target_problem(fault.kind, robot, peer)
             if problem is not None:

@@ -49,7 +49,7 @@ import typing
 
 from deploy.argtypes import bounded_float, fleet_name, loss_fraction
 from deploy.faults import UNDO_KINDS, cut_off_of, describe, detail_of, same_link_or_robot
-from deploy.scenario import LINK_KINDS, LOSSY_KINDS, cut_off_phrase
+from deploy.scenario import LINK_KINDS, LOSSY_KINDS, cut_off_phrase, instant_phrase
 
 KINDS = typing.get_args(__import__("agents.wire", fromlist=["FaultKind"]).FaultKind)
 
@@ -104,6 +104,8 @@ def main(args: argparse.Namespace) -> int:
         raise FormationError(f"{args.kind} needs --loss P, the fraction of samples lost (0 < P <= 1)")
     if not lossy and args.loss is not None:
         raise FormationError(f"--loss is for lossy_link and lossy_leader_link, not {args.kind}")
+    if args.duration > 0 and (args.kind in UNDO_KINDS or args.kind == "restart"):
+        raise FormationError(f"--duration: {args.kind} {instant_phrase(args.kind)} and takes no duration")
     if args.at is not None and args.kind in UNDO_KINDS:
         raise FormationError(f"--at: {args.kind} undoes a fault going on at once (give the fault a --duration instead)")
     for value in (robot, peer):

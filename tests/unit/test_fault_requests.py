@@ -1075,6 +1075,11 @@ def test_a_request_for_after_the_runs_end_or_with_a_target_its_kind_has_not_is_r
     (["garbage", "--robot", "2"], "--robot: garbage takes no robot (it acts on the whole fleet)"),
     (["restart_router", "--robot", "1", "--duration", "1"], "--robot: restart_router takes no robot (it acts on the whole fleet)"),
     (["drop_link", "--link", "1", "-3"], "--link: -3 is not a robot id (0..999999)"),
+    # (a duration on a kind that acts at once was ignored without a word)
+    (["heal", "--robot", "2", "--duration", "5"],
+     "--duration: heal ends a fault going on at once (the fault's own duration times its end) and takes no duration"),
+    (["restart", "--robot", "2", "--duration", "5"],
+     "--duration: restart brings its follower back at once (a kill's duration times its restart) and takes no duration"),
 ])
 def test_the_cli_refuses_a_target_that_is_no_id_or_one_its_kind_takes_not(argv, message):
     r = subprocess.run([sys.executable, "-m", "deploy.cli", "fault", *argv, "--router", "tcp/127.0.0.1:9"],

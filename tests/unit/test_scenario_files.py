@@ -680,10 +680,12 @@ def test_a_longer_run_than_the_file_checks_the_leaders_path_over_it():
     ('kind = "blind"\nrobot = 2\nlink = [1, 2]', "$.faults[0].link", "blind takes no link (it takes robot)"),
     ('kind = "garbage"\nrobot = 2', "$.faults[0].robot", "garbage takes no robot (it acts on the whole fleet)"),
     ('kind = "drop_link"\nlink = [1, 2]\nrobot = 1', "$.faults[0].robot", "drop_link takes no robot (it takes link)"),
+    ('kind = "restart"\nrobot = 2\nduration = 3', "$.faults[0].duration",
+     "restart brings its follower back at once (a kill's duration times its restart) and takes no duration"),
 ])
 def test_a_plans_fault_with_a_target_it_does_not_take_is_refused(fault, where, message):
     """A drop_link given a robot and no link was refused as 'needs a graph edge, got 2--1'; a
-    blind's stray link or a garbage's robot was taken silently and did nothing."""
+    blind's stray link, a garbage's robot or a restart's duration was taken silently and did nothing."""
     with pytest.raises(ScenarioError) as exc:
         parse_scenario(BASE + f"\n[[faults]]\nat = 1.0\n{fault}\n", "f.toml")
     assert str(exc.value) == f"f.toml: {where}: {message}"
