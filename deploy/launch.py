@@ -498,9 +498,11 @@ class Launcher:
         self.spawn(f"follower-{robot}", self.robot_argv("follower", robot) + down)
 
     def restart_router(self, down_s: float) -> None:
-        """SIGKILL the router shortly (so the fault's start event is out), start a new one down_s
+        """SIGKILL the routers shortly (so the fault's start event is out), start new ones down_s
         later. Both happen in the supervising loop: children are only spawned from the main thread,
-        as PR_SET_PDEATHSIG fires when the spawning *thread* exits."""
+        as PR_SET_PDEATHSIG fires when the spawning *thread* exits. A run over several hosts
+        restarts every host's router (the fault acts on the whole fleet; it used to restart the
+        first host's only, while the report named its target `all`)."""
         kill_at = time.monotonic() + 0.2
         self._router_plan = [kill_at, kill_at + down_s]
         self.router_times = {}
@@ -510,24 +512,25 @@ class Launcher:
             return
         now = time.monotonic()
         kill_at, up_at = self._router_plan
-        plan = self.routers[0]
         if kill_at is not None and now >= kill_at:
-            router = self.child(plan.name)
             # stamped before the signal: the recorder can log the clients' tokens gone before wait()
             # returns here, and the fault report looks for them from this time on (they were missed
             # in 1 of 5 runs seen when stamped after, and the report took the end of the run for them)
             self.router_times["killed_wall"] = time.time()
-            if router is not None and router.proc is not None and router.proc.poll() is None:
+            killed = [r for r in (self.child(p.name) for p in self.routers)
+                      if r is not None and r.proc is not None and r.proc.poll() is None]
+            for router in killed:
                 router.expected_exit = True
                 router.proc.send_signal(signal.SIGKILL)
+            for router in killed:
                 try:
                     router.proc.wait(timeout=5.0)
                 except subprocess.TimeoutExpired:
-                    log.warning("the router (pid %d) has not died 5 s after SIGKILL", router.proc.pid)
+                    log.warning("%s (pid %d) has not died 5 s after SIGKILL", router.name, router.proc.pid)
             self._router_plan[0] = None
         elif kill_at is None and now >= up_at:
             self._router_plan = None
-            self.start_router(plan)
+            self.start_router()
             self.router_times["up_wall"] = time.time()
 
     def partition(self, robot: int) -> None:

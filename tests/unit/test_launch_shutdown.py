@@ -1,5 +1,6 @@
 """The launcher's shutdown: each group is asked with SIGTERM, given its grace, then killed; and
-the mocap writes its statistics as its loop ends, whatever ended it."""
+the mocap writes its statistics as its loop ends, whatever ended it; a router restart restarts
+every host's router."""
 
 from __future__ import annotations
 
@@ -150,3 +151,34 @@ def test_mocap_writes_its_statistics_when_its_loop_fails(tmp_path, monkeypatch):
     written = json.loads(stats.read_text())
     assert written["ticks"] == 7 and set(written["robots"]) == {"0", "1", "2", "3"}
 
+
+
+def test_a_router_restart_of_a_run_over_several_hosts_restarts_every_hosts_router(tmp_path, monkeypatch):
+    """restart_router acts on the whole fleet (its report's target is `all`): it used to SIGKILL
+    and start again the first host's router only, leaving the other hosts' clients connected."""
+    from types import SimpleNamespace
+
+    routers = [_child(name, STUBBORN, tmp_path) for name in ("router-h0", "router-h1")]
+    started = []
+    try:
+        for r in routers:
+            assert r.proc.stdout.readline().strip() == "ready"
+        launcher = launch.Launcher.__new__(launch.Launcher)
+        launcher.routers = [SimpleNamespace(name=r.name) for r in routers]
+        launcher.children = list(routers)
+        launcher._router_plan = None
+        monkeypatch.setattr(launcher, "start_router", lambda plan=None: started.append(plan), raising=False)
+        launcher.restart_router(0.1)
+        deadline = time.monotonic() + 10
+        while launcher._router_plan is not None and time.monotonic() < deadline:
+            launcher._router_restart_step()
+            time.sleep(0.02)
+        assert [r.proc.returncode for r in routers] == [-9, -9] and all(r.expected_exit for r in routers)
+        assert started == [None]  # (start_router() starts every host's router)
+        assert set(launcher.router_times) == {"killed_wall", "up_wall"}
+    finally:
+        for r in routers:
+            if r.proc.poll() is None:
+                r.proc.kill()
+            r.proc.wait(5)
+            r.proc.stdout.close()
