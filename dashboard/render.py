@@ -534,11 +534,14 @@ def frame_rate_label(p: Panel, *, replay: str | None = None) -> str:
     (``replay`` "ended", see :func:`world_label`) no frame comes any more: 0 Hz, and the rate the
     recording ended at (the replay's clock stops at its end, so the rate of its last 2 s stood
     there as if frames still came), and none while a replay is paused; a paused world's frames
-    are said to be paused ones."""
-    if replay == "ended" and p.frames_seen:
+    are said to be paused ones. Before the first frame: "-" (the World field says no frames yet;
+    it read "0.0 Hz" as if a world had stopped)."""
+    if p.frames_seen == 0:
+        return "-"
+    if replay == "ended":
         ended = "" if not math.isfinite(p.frame_rate) or p.frame_rate <= 0 else f" (ended at {p.frame_rate:.1f} Hz)"
         return "0 Hz" + ended
-    if replay == "paused" and p.frames_seen:  # (the rate of the last 2 s played stood there)
+    if replay == "paused":  # (the rate of the last 2 s played stood there)
         return "0 Hz (replay paused)"
     rate = fmt(p.frame_rate, ".1f", " Hz")
     # a paused world still sends its frames (paused ones, which no robot answers)

@@ -47,7 +47,8 @@ def test_the_frame_rate_label(formation_sc):  # noqa: F811
     from dashboard.render import frame_rate_label
 
     model = SceneModel.from_scenario(formation_sc)
-    assert frame_rate_label(model.scene(0.0).panel, replay="ended") == "0.0 Hz"  # (no frame at all: as before)
+    for replay in (None, "playing", "ended"):  # (no frame at all: it read "0.0 Hz" as a world stopped)
+        assert frame_rate_label(model.scene(0.0).panel, replay=replay) == "-"
     replay = Replay(events_from_topics(_recorded_run(formation_sc, ticks=10)), lambda: SceneModel.from_scenario(formation_sc))
     replay.feed_until(model, replay.duration)
     p = model.scene(replay.now).panel
