@@ -7,6 +7,7 @@ import shlex
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -741,8 +742,8 @@ def test_stop_sh_stops_the_children_of_a_lab_program_too(tmp_path, shell):
 def test_stop_sh_waits_for_what_it_stops_and_names_what_outlives_it(tmp_path, shell):
     """stop.sh returned while its processes still ended, so `sh stop.sh && sh start.sh` was
     refused ("this host's fleet is running"). It now waits for them (by their start times), up to
-    5 s, then names those still running and exits 1; `stop.sh --kill` SIGKILLs them then (a lab
-    program's whole group: a `sh -c` whose child ignores SIGTERM too) and exits 0."""
+    5 s (--wait S: S), then names those still running and exits 1; `stop.sh --kill` SIGKILLs them
+    then (a lab program's whole group: a `sh -c` whose child ignores SIGTERM too) and exits 0."""
     import os
 
     from tests.support import pid_alive
@@ -789,13 +790,18 @@ def test_stop_sh_waits_for_what_it_stops_and_names_what_outlives_it(tmp_path, sh
         assert refused.returncode == 1 and refused.stderr == (
             f"start.sh: this host's fleet is running (pid {base} of still-running, left running by stop.sh): stop it "
             f"first with sh {h0 / 'stop.sh'}\n"), refused.stderr
-        wrong = subprocess.run([*shell, str(h0 / "stop.sh"), "-9"], capture_output=True, text=True, timeout=60)
-        assert wrong.returncode == 2 and wrong.stderr == (
-            "stop.sh: unknown argument(s) -9: the only one is --kill (SIGKILL what is still running 5 s after "
-            "SIGTERM)\n") and pid_alive(base), wrong.stderr
-        done = subprocess.run([*shell, str(h0 / "stop.sh"), "--kill"], capture_output=True, text=True, timeout=60)
+        for argv, said in ((["-9"], "unknown argument -9: give --kill (SIGKILL what is still running after the "
+                                    "wait) and --wait S (the seconds to wait after SIGTERM, default 5)"),
+                           (["--kill", "--wait"], "--wait needs a whole number of seconds, got ''"),
+                           (["--wait", "0.5"], "--wait needs a whole number of seconds, got '0.5'")):
+            wrong = subprocess.run([*shell, str(h0 / "stop.sh"), *argv], capture_output=True, text=True, timeout=60)
+            assert wrong.returncode == 2 and wrong.stderr == f"stop.sh: {said}\n" and pid_alive(base), wrong.stderr
+        t0 = time.monotonic()
+        done = subprocess.run([*shell, str(h0 / "stop.sh"), "--kill", "--wait", "1"], capture_output=True, text=True,
+                              timeout=60)
         assert done.returncode == 0 and done.stderr == (
-            f"stop.sh: SIGKILLed, still running 5 s after SIGTERM: {deaf_named}\n"), done.stderr
+            f"stop.sh: SIGKILLed, still running 1 s after SIGTERM: {deaf_named}\n"), done.stderr
+        assert 1.0 <= time.monotonic() - t0 < 4.5  # (--wait 1: not the default 5 s)
         assert not _running_under(tmp_path)
         again = subprocess.run(["sh", "-c", f"{stop} --kill && {start}"], capture_output=True, text=True, timeout=60)
         assert again.returncode == 0 and again.stderr == "", again.stderr  # (nothing left to kill: no word)
