@@ -585,15 +585,23 @@ class Launcher:
             if group is groups[0]:
                 self._heal_partitions()
             deadline = asked + wait_s
-            for c in running:
-                try:
-                    c.proc.wait(max(0.0, deadline - time.monotonic()))
-                    stopped.append(f"{c.name} {time.monotonic() - asked:.2f}")
-                except subprocess.TimeoutExpired:
-                    log.warning("%s (pid %d) still running %.0f s after SIGTERM: killing it", c.name, c.proc.pid, wait_s)
-                    c.proc.kill()
-                    c.proc.wait()
-                    stopped.append(f"{c.name} killed")
+            # each one's time is when it was seen to end, all of the group watched at once (waited
+            # for in turn, one that ended early was given the time of the slowest before it)
+            took: dict[int, float] = {}  # (by place in the group)
+            while len(took) < len(running) and time.monotonic() < deadline:
+                for k, c in enumerate(running):
+                    if k not in took and c.proc.poll() is not None:
+                        took[k] = time.monotonic() - asked
+                if len(took) < len(running):
+                    time.sleep(0.01)
+            for k, c in enumerate(running):
+                if k in took:
+                    stopped.append(f"{c.name} {took[k]:.2f}")
+                    continue
+                log.warning("%s (pid %d) still running %.0f s after SIGTERM: killing it", c.name, c.proc.pid, wait_s)
+                c.proc.kill()
+                c.proc.wait()
+                stopped.append(f"{c.name} killed")
         if stopped:
             log.info("stopped (s after SIGTERM): %s", ", ".join(stopped))
 

@@ -182,3 +182,30 @@ def test_a_router_restart_of_a_run_over_several_hosts_restarts_every_hosts_route
                 r.proc.kill()
             r.proc.wait(5)
             r.proc.stdout.close()
+
+
+def test_each_processs_stop_time_is_its_own_not_the_slowest_before_it(tmp_path, monkeypatch, caplog):
+    """The group was waited for in turn, so one that ended at once after a slow one was logged
+    with the slow one's time."""
+    import re
+
+    slow = _child("follower-1", "import signal, sys, time\nsignal.signal(signal.SIGTERM, lambda *_: (time.sleep(0.8), "
+                  "sys.exit(0)))\nprint('ready', flush=True)\ntime.sleep(60)\n", tmp_path)
+    quick = _child("follower-2", "import signal, sys, time\nsignal.signal(signal.SIGTERM, lambda *_: sys.exit(0))\n"
+                   "print('ready', flush=True)\ntime.sleep(60)\n", tmp_path)
+    try:
+        for c in (slow, quick):
+            assert c.proc.stdout.readline().strip() == "ready"
+        launcher = launch.Launcher.__new__(launch.Launcher)
+        launcher.routers, launcher.children = [], [slow, quick]
+        launcher.topology = launcher.injector = None
+        with caplog.at_level(logging.INFO, logger="formation.run"):
+            launcher.shutdown()
+        times = dict(re.findall(r"(follower-\d) (\d+\.\d+)", caplog.text))
+        assert float(times["follower-1"]) >= 0.8 and float(times["follower-2"]) < 0.5, times
+    finally:
+        for c in (slow, quick):
+            if c.proc.poll() is None:
+                c.proc.kill()
+            c.proc.wait(5)
+            c.proc.stdout.close()
