@@ -28,6 +28,15 @@ def _child(name: str, code: str, tmp_path: Path) -> launch.Child:
     return launch.Child(name=name, argv=[], log_path=tmp_path / f"{name}.log", proc=proc)
 
 
+def _reap(children) -> None:
+    """Stop (SIGKILL) what a test left running and close its pipes."""
+    for c in children:
+        if c.proc.poll() is None:
+            c.proc.kill()
+        c.proc.wait(5)
+        c.proc.stdout.close()
+
+
 def test_a_process_that_ignores_sigterm_is_killed_after_its_grace(tmp_path, monkeypatch, caplog):
     monkeypatch.setitem(launch.SHUTDOWN_GRACE_S, "node", 0.5)
     polite, stubborn = _child("mocap", POLITE, tmp_path), _child("follower-1", STUBBORN, tmp_path)
@@ -52,11 +61,7 @@ def test_a_process_that_ignores_sigterm_is_killed_after_its_grace(tmp_path, monk
             launcher.shutdown()
         assert "stopped" not in caplog.text
     finally:
-        for c in (polite, stubborn):
-            if c.proc.poll() is None:
-                c.proc.kill()
-            c.proc.wait(5)
-            c.proc.stdout.close()
+        _reap([polite, stubborn])
 
 
 def test_the_launchers_worst_case_is_every_groups_grace_in_turn(tmp_path, monkeypatch):
@@ -81,11 +86,7 @@ def test_the_launchers_worst_case_is_every_groups_grace_in_turn(tmp_path, monkey
         assert worst == pytest.approx(1.2)
         assert worst <= took < worst + 3.0, took
     finally:
-        for c in kids:
-            if c.proc.poll() is None:
-                c.proc.kill()
-            c.proc.wait(5)
-            c.proc.stdout.close()
+        _reap(kids)
 
 
 def test_a_partition_going_on_is_healed_once_the_fleet_is_asked_to_stop(tmp_path, monkeypatch):
@@ -123,10 +124,7 @@ def test_a_partition_going_on_is_healed_once_the_fleet_is_asked_to_stop(tmp_path
         assert calls == ["follower-2"]
         assert follower.proc.returncode == 0 and time.monotonic() - t0 < 2.5
     finally:
-        if follower.proc.poll() is None:
-            follower.proc.kill()
-        follower.proc.wait(5)
-        follower.proc.stdout.close()
+        _reap([follower])
 
 
 def test_mocap_writes_its_statistics_when_its_loop_fails(tmp_path, monkeypatch):
@@ -177,11 +175,7 @@ def test_a_router_restart_of_a_run_over_several_hosts_restarts_every_hosts_route
         assert started == [None]  # (start_router() starts every host's router)
         assert set(launcher.router_times) == {"killed_wall", "up_wall"}
     finally:
-        for r in routers:
-            if r.proc.poll() is None:
-                r.proc.kill()
-            r.proc.wait(5)
-            r.proc.stdout.close()
+        _reap(routers)
 
 
 def test_each_processs_stop_time_is_its_own_not_the_slowest_before_it(tmp_path, monkeypatch, caplog):
@@ -204,8 +198,4 @@ def test_each_processs_stop_time_is_its_own_not_the_slowest_before_it(tmp_path, 
         times = dict(re.findall(r"(follower-\d) (\d+\.\d+)", caplog.text))
         assert float(times["follower-1"]) >= 0.8 and float(times["follower-2"]) < 0.5, times
     finally:
-        for c in (slow, quick):
-            if c.proc.poll() is None:
-                c.proc.kill()
-            c.proc.wait(5)
-            c.proc.stdout.close()
+        _reap([slow, quick])
