@@ -518,6 +518,8 @@ class FaultInjector:
             a.start_t = t
             a.start_wall = time.time()
             detail = {"loss": a.loss} if a.kind in LOSSY_KINDS else {}
+            if (duration := timed_duration(a.kind, a.duration)) > 0:
+                detail["duration"] = duration  # (a report of a recording cut short mid-fault reads it)
             if cutting_kind(a.kind, a.loss) in Scenario.CUT_OFF_KINDS and (cut := self._cut_off()):
                 detail["cut_off"] = cut  # (`formation fault` says so; the plan's were warned of before the run)
                 log.warning("fault %d (%s) leaves %s", a.index, a.kind, cut_off_phrase(cut))
@@ -842,6 +844,7 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
     for rec in sorted(faults.values(), key=lambda r: r.index):
         detect = None
         extra: dict = {}
+        effect_end = rec.end  # the end of the window of its max E and min distance
         shown = ("lossy",) if rec.kind in LOSSY_KINDS else ("dropped",)  # what telemetry shows of a link fault
         if rec.kind in LOSSY_KINDS and (loss := _number(rec.extra.get("loss"))) is not None and 0 < loss <= 1:
             extra["loss"] = loss
@@ -867,6 +870,9 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
             back = token_back(rec.robot, rec.start_wall)
             if back is not None:
                 extra["back_after_s"] = round(sim_of_wall(back) - rec.start, 3)
+                if rec.end is not None:  # it lasts, for E, until its follower is back: a new process
+                    # takes a second to start, and E went on growing (its max was 44 % low)
+                    effect_end = max(rec.end, sim_of_wall(back))
         elif rec.kind == "restart":  # "detected" when its liveliness token is back
             back = token_back(rec.robot, rec.start_wall - 1e-3)
             if back is not None:
@@ -911,22 +917,27 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
             "peer": rec.peer if rec.peer >= 0 else None,
             "start_s": round(rec.start, 3), "end_s": None if rec.end is None else round(rec.end, 3),
             "detect_s": None if detect is None else round(detect - rec.start, 3),
-            **window_figures(E, min_dist, t, rec.start, rec.end, recovered=not never_back),
-            **extra,
+            **window_figures(E, min_dist, t, rec.start, rec.end, recovered=not never_back, effect_end=effect_end,
+                             planned=_number(rec.extra.get("duration"))),
+            **{k: v for k, v in extra.items() if k != "duration"},
         })
     return out
 
 
 def window_figures(E: np.ndarray, min_dist: np.ndarray, t: np.ndarray, start: float, end: float | None,
-                   *, recovered: bool = True) -> dict:
+                   *, recovered: bool = True, effect_end: float | None = None, planned: float | None = None) -> dict:
     """A fault's figures from a run's per-tick series: ``recover_s`` (from its end until E is back
     at or below max(E at its start, 0.01); None while it goes on, or not ``recovered``),
-    ``max_E`` and ``min_distance_m`` while it lasts, and ``max_E_before`` over as long before it
-    (1 to 10 s). The fleet's fault report and `formation sim`'s (mocap_sim.report) both use it."""
+    ``max_E`` and ``min_distance_m`` while it lasts (until ``effect_end`` if later than its end: a
+    killed follower's new process is back a second after the kill's end), and ``max_E_before``
+    over as long before it as it lasts (1 to 10 s; a fault still going on at the end of the run,
+    which a recording cut short may hold, lasts its ``planned`` duration, when known). The fleet's
+    fault report and `formation sim`'s (mocap_sim.report) both use it."""
     from mocap_sim.metrics import finite_max, finite_min
 
     k0 = int(np.searchsorted(t, start))
-    k1 = len(t) if end is None else int(np.searchsorted(t, end, side="right"))
+    until = end if end is None or effect_end is None else max(end, effect_end)
+    k1 = len(t) if until is None else int(np.searchsorted(t, until, side="right"))
     e_start = float(E[min(k0, len(E) - 1)]) if len(E) else float("nan")
     window = slice(k0, max(k1, k0 + 1))
     recover = None
@@ -936,7 +947,7 @@ def window_figures(E: np.ndarray, min_dist: np.ndarray, t: np.ndarray, start: fl
         below = np.flatnonzero(E[k_end:] <= target)
         if below.size:
             recover = round(float(t[k_end + below[0]] - end), 3)
-    span = (end if end is not None else float(t[-1])) - start
+    span = end - start if end is not None else planned if planned is not None and planned > 0 else float(t[-1]) - start
     kb = int(np.searchsorted(t, start - min(10.0, max(span, 1.0))))
     return {"recover_s": recover, "max_E": finite_max(E[window]), "max_E_before": finite_max(E[kb:max(k0, kb + 1)]),
             "min_distance_m": finite_min(min_dist[window])}

@@ -1371,3 +1371,56 @@ def test_the_first_of_two_overlapping_partitions_to_end_leaves_the_robot_cut_off
         inj.poll()
     assert _events(session) == [(0, "partition", "start"), (1, "partition", "start"), (0, "partition", "end")]
     assert launcher.cut == {2} and inj.partitioned() == {2}
+
+
+def test_a_kills_max_E_lasts_until_its_follower_is_back_and_a_cut_recordings_fault_looks_back_its_planned_time(chain):
+    """(From a user's trial) a kill of 5 s whose new process was back 1 s after its end: E went on
+    growing until then, and its "max E during" was the value at the kill's end (44 % low). A
+    recording cut 2.7 s into a 10 s fault took 2.7 s for its "max E before" (its start event now
+    carries the duration)."""
+    import json
+
+    import numpy as np
+
+    from agents import wire
+    from deploy.faults import fault_report
+    from deploy.record import to_json_obj
+
+    dt, T = 0.01, 1000
+    t = np.arange(T) * dt
+    wall0 = 1000.0
+    frames = [{"seq": k, "stamp": k * dt, "wall": wall0 + k * dt, "bodies": []} for k in range(T)]
+    V, fleet = wire.PROTOCOL_VERSION, chain.spec.fleet
+
+    def event(fault, kind, phase, stamp, robot=-1, detail=""):
+        return (0, to_json_obj(wire.FaultEvent(version=V, seq=0, stamp=stamp, wall=wall0 + stamp, fault=fault,
+                                               kind=kind, phase=phase, robot=robot, peer=-1, detail=detail)))
+
+    E = np.where(t < 2.0, 0.01, np.where(t < 7.0, 1.0 + (t - 2.0), np.where(t < 8.0, 6.0 + (t - 7.0), 0.005)))
+    E[t < 1.0] = 9.0  # (forming: higher than at any later time)
+    alive = [(int((wall0 + 2.01) * 1e9), {"name": "2", "alive": False}),
+             (int((wall0 + 8.0) * 1e9), {"name": "2", "alive": True})]
+    topics = {wire.fault_event_key(fleet): [event(0, "kill", "start", 2.0, 2, json.dumps({"duration": 5.0})),
+                                           event(0, "kill", "end", 7.0, 2),
+                                           event(1, "drop_leader_link", "start", 7.3, 1, json.dumps({"duration": 10.0}))],
+              f"{wire.fleet_prefix(fleet)}/alive": alive}
+    rows = fault_report(topics, chain, E, np.full(T, 1.0), t, frames)
+    kill, drop = rows
+    assert kill["back_after_s"] == 6.0 and kill["max_E"] == pytest.approx(7.0, abs=0.02), kill
+    assert "duration" not in kill  # (the start event's duration is no column)
+    # 10 s back from 7.3 s reaches the forming (over the 2.7 s left in the file: 6.29)
+    assert drop["end_s"] is None and drop["max_E_before"] == 9.0, drop
+
+
+def test_a_timed_faults_start_event_says_its_duration(chain):
+    """(What the report of a recording cut mid-fault reads, above.) A fault for good says none."""
+    from deploy.faults import Action, FaultInjector, detail_of
+
+    launcher, session = _FleetOfThree(chain), _Session()
+    inj = FaultInjector(launcher, session)
+    inj.actions += [Action(0, "drop_link", 1.0, 5.0, robot=1, peer=2, planned=True),
+                    Action(1, "drop_link", 1.0, 0.0, robot=2, peer=3, planned=True)]
+    launcher.status.t = 1.0
+    inj.poll()
+    starts = [e for e in _decoded(session) if e.phase == "start"]
+    assert [detail_of(e).get("duration") for e in starts] == [5.0, None]
