@@ -918,7 +918,9 @@ def main(args: argparse.Namespace) -> int:
     dash.start()
     try:
         if replay is not None:
-            print(f"replay: {Path(args.replay)} ({replay.duration:.1f} s, {len(replay.events)} messages)", flush=True)
+            # (what it plays: the messages logged after the last frame, the fleet's tokens going, are left out)
+            print(f"replay: {Path(args.replay)} ({replay.duration:.1f} s, {len(replay.events)} messages up to its "
+                  "last frame)", flush=True)
             while not stop.wait(0.2):
                 pass
         else:
