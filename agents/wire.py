@@ -75,7 +75,8 @@ class _Msg(msgspec.Struct, frozen=True, array_like=True):
 
 
 class Body(_Msg):
-    """One rigid body in a mocap frame. kind: 0 robot, 1 obstacle."""
+    """One rigid body in a mocap frame. kind: 0 robot, 1 obstacle. cmd_seq (robots): the seq of the
+    command the world applied over the step that ended at this frame (-1: none, the robot stood)."""
 
     id: BodyId
     kind: int
@@ -83,7 +84,7 @@ class Body(_Msg):
     y: Coord
     theta: Angle
     valid: bool
-    cmd_seq: int = -1  # robots: seq of the command the world applied over the last step (-1: none, stopped)
+    cmd_seq: int = -1
 
 
 ROBOT, OBSTACLE = 0, 1
@@ -180,31 +181,35 @@ class BodyGain(_Msg):
 
 
 class Telemetry(_Msg, tag="telemetry"):
-    """What a follower reports every tick. ``gain_min``/``gain_max`` and ``gains`` are the APF
-    gains the tick's command was made with; ``gains`` lists only those that differ from the
-    scenario's gain_init (the others are at it)."""
+    """What a follower reports every tick (``seq``, ``stamp``: the frame its command answers).
+    ``ex``, ``ey``: E_i of eq. (15), world frame; ``x_e``, ``y_e``, ``th_e``: the errors of eq.
+    (16); ``grad_x``, ``grad_y``: the summed, saturated APF gradient; ``xi_x``, ``xi_y``: the
+    formation offset it holds now; ``latency_ms``: frame publication to command publication;
+    ``rejected``: samples its inboxes dropped so far. ``gain_min``/``gain_max`` and ``gains`` are
+    the APF gains the tick's command was made with; ``gains`` lists only those that differ from
+    the scenario's gain_init (the others are at it)."""
 
     version: int
     sender: BodyId
     seq: int
     stamp: Time
     wall: Time
-    ex: Number  # E_i of eq. (15), world frame
+    ex: Number
     ey: Number
-    x_e: Number  # eq. (16)
+    x_e: Number
     y_e: Number
     th_e: Number
-    grad_x: Number  # summed, saturated APF gradient
+    grad_x: Number
     grad_y: Number
     gain_min: Number
     gain_max: Number
-    xi_x: Coord  # current formation offset
+    xi_x: Coord
     xi_y: Coord
     links: Annotated[list[LinkHealth], msgspec.Meta(max_length=MAX_BODIES)]
     watchdog: Literal["ok", "no-pose", "no-frames", "geofence"]
     compute_ms: Number
-    latency_ms: Number  # frame publication to command publication
-    rejected: int  # samples dropped by this process's inboxes so far
+    latency_ms: Number
+    rejected: int
     gains: Annotated[list[BodyGain], msgspec.Meta(max_length=MAX_BODIES)] = []
     # the sending process's id, drawn at random when it starts (0: none, telemetry from before
     # it): a follower started again counts `rejected` from 0, which this tells apart from a
@@ -282,7 +287,8 @@ class FaultEvent(_Msg, tag="fault_event"):
     as {"reason": ...}), or will carry out later: ``scheduled`` (for a time to come) or ``queued``
     (at the world's first frame). ``request`` is the id of the request the event answers (its
     refusal, scheduling or queueing, the start it asked for, or the end of a fault it undid), 0
-    for none (a fault of the plan, a timed end)."""
+    for none (a fault of the plan, a timed end). ``robot``, ``peer``: -1 for none; ``detail``: a
+    JSON object in a string (a timed fault's start: its ``duration``)."""
 
     version: int
     seq: int

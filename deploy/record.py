@@ -9,6 +9,7 @@ opens in Foxglove Studio; liveliness changes go on the channel ``<prefix>/alive`
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import logging
 import queue
@@ -82,7 +83,10 @@ def struct_schema(cls: type[msgspec.Struct]) -> dict:
     tag = cls.__struct_config__.tag
     if tag is not None:
         props = {"type": {"type": "string", "const": tag}, **props}
-    return {"title": cls.__name__, "type": "object", "properties": props}
+    schema = {"title": cls.__name__, "type": "object", "properties": props}
+    if cls.__doc__:  # (what the type is, as agents/wire.py says it: Foxglove and a reader's script show it)
+        schema["description"] = inspect.cleandoc(cls.__doc__)
+    return schema
 
 
 class Recorder:

@@ -238,3 +238,16 @@ def test_a_telemetry_without_per_body_gains_still_decodes():
     old = msgspec.msgpack.encode([*msgspec.msgpack.decode(wire.encode(t))][:-1])  # the message without the field
     decoded = msgspec.msgpack.Decoder(wire.Message).decode(old)
     assert decoded == t and decoded.gains == []
+
+
+def test_a_recordings_schemas_say_what_each_type_and_its_fields_are():
+    """(From a user's trial: the meaning of a body's kind and cmd_seq, telemetry's ex/x_e, a fault
+    event's -1 and detail were in agents/wire.py only.) Each recorded channel's JSON schema carries
+    the type's docstring."""
+    from deploy.record import struct_schema
+
+    frame = struct_schema(wire.MocapFrame)
+    body = frame["properties"]["bodies"]["items"]
+    assert "0 robot, 1 obstacle" in body["description"] and "cmd_seq" in body["description"]
+    assert "eq. (15)" in struct_schema(wire.Telemetry)["description"]
+    assert "-1 for none" in struct_schema(wire.FaultEvent)["description"]
