@@ -37,3 +37,28 @@ def zero_d(x: float) -> np.ndarray:
                 _ZERO_D.clear()
             _ZERO_D[x] = a
     return a
+
+
+# The law's sums over neighbours (agents.core.observer) and bodies (agents.core.apf) are einsum
+# contractions over an axis k. einsum adds the terms one after the other in k order when its inner
+# loop runs over another axis (the instances of a batch, the followers, the columns), but with SIMD
+# partial sums in another order when k is the inner loop, which a single run's layout made it (its
+# instance axis has one element): an instance of a batch and the same run alone then differed in
+# the last bit on graphs where a follower has 3 or more neighbours (a user's 10-follower grid: 1e-16
+# relative by tick 149, and `formation sim --batch` warned that its closest call alone differs
+# from the batch). k_not_inner copies such an operand into a layout where k is not the inner loop;
+# every layout then sums in k order (tests/unit/test_sim_paper.py checks a batch against its runs
+# alone on such graphs).
+
+
+def k_not_inner(a: np.ndarray, k_axis: int) -> np.ndarray:
+    """``a``, or a copy of it in which axis ``k_axis`` does not have the smallest stride (so an
+    einsum summing over it does not loop over it innermost): C order for an inner k axis, Fortran
+    order for the last."""
+    k = k_axis % a.ndim
+    if a.shape[k] < 3:  # (one or two terms: every order is the same)
+        return a
+    others = [abs(st) for ax, (n, st) in enumerate(zip(a.shape, a.strides)) if ax != k and n > 1 and st != 0]
+    if others and abs(a.strides[k]) < min(others):
+        return np.asfortranarray(a) if k == a.ndim - 1 else np.ascontiguousarray(a)
+    return a

@@ -46,7 +46,7 @@ from functools import cached_property
 import numpy as np
 import numpy.typing as npt
 
-from agents.core._np import FOUR, ONE, ZERO, einsum, zero_d
+from agents.core._np import FOUR, ONE, ZERO, einsum, k_not_inner, zero_d
 from agents.core.errors import ParameterError
 
 Array = npt.NDArray[np.float64]
@@ -222,7 +222,7 @@ def repulsion_terms(
         inner = hit & (d2 > 0)
         if inner.any():
             scale = np.where(inner, -_INSIDE_PUSH / np.sqrt(np.where(inner, d2, 1.0)), scale)
-    grad = einsum("...b,...bk->...k", scale, diff)
+    grad = einsum("...b,...bk->...k", scale, k_not_inner(diff, -2))
     gx, gy = grad[..., 0], grad[..., 1]
     px, py = pull[..., 0], pull[..., 1]
     push_ratio, grad_margin, _, _ = params.consts

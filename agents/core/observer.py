@@ -53,7 +53,7 @@ from functools import cached_property
 import numpy as np
 import numpy.typing as npt
 
-from agents.core._np import ONE, ZERO, einsum, zero_d
+from agents.core._np import ONE, ZERO, einsum, k_not_inner, zero_d
 from agents.core.angles import sincos, wrap_
 from agents.core.errors import ParameterError
 
@@ -201,7 +201,7 @@ def observer_step(
     e -= s_est
     e += diff_l
     e_th = e[..., TH]
-    einsum("...k,...k->...", nb_weight, d_th, out=e_th)
+    einsum("...k,...k->...", nb_weight, k_not_inner(d_th, -1), out=e_th)
     e_th += diff_l[..., TH]
 
     live = eta_f > 0
@@ -269,7 +269,9 @@ def _turned(rate: Array, dt: float) -> Array:
 
 
 def _contract(weight: Array, z: Array, like: Array) -> Array:
-    """sum_k weight[..., k] z[..., k, :], summed in k order, laid out like ``like`` if it fits."""
+    """sum_k weight[..., k] z[..., k, :], summed in k order (agents.core._np.k_not_inner), laid
+    out like ``like`` if it fits."""
+    z = k_not_inner(z, -2)
     try:
         return einsum("...k,...kc->...c", weight, z, out=np.empty_like(like))
     except ValueError:  # the result has another shape than `like`

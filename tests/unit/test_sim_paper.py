@@ -136,3 +136,23 @@ def test_a_leader_blind_most_of_the_time_is_estimated_as_the_stopped_leader_it_i
     for c, ref in ((0, 0.1), (1, 0.3)):  # v_hat, w_hat of every follower
         est = res.trajectory.est[500:, 0, :, 3 + c].mean(axis=0)
         assert np.all(est < ref / 3) and applied[:, c].max() == ref, (c, est)
+
+
+@pytest.mark.parametrize("n,graph", [(10, "grid"), (6, "complete")])
+def test_batch_equals_single_runs_where_followers_have_three_or_more_neighbours(n, graph):
+    """(From a user's trial) on a graph where a follower sums 3 or more neighbours' estimates
+    (and bodies around it), einsum added them in another order for a run alone than for the same
+    instance in a batch: the last bit differed by tick 149 of a 10-follower grid, and `formation
+    sim --batch` warned that its closest call alone differs (agents.core._np.k_not_inner)."""
+    from deploy.generate import grid_scenario_toml
+    from deploy.scenario import parse_scenario
+
+    text = grid_scenario_toml(n, graph=graph, duration_s=4.0) + "\n[randomize]\nx = [-6, -0.5]\ny = [-4, 4]\n"
+    sc = parse_scenario(text, "<generated>")
+    poses = random_initial_poses(sc, 3, seed=0)
+    batch = simulate(sc, initial_poses=poses, seeds=[0, 1, 2], duration=4.0)
+    for m in range(3):
+        one = simulate(sc, initial_poses=poses[m:m + 1], seeds=[m], duration=4.0)
+        assert np.array_equal(batch.E[:, m], one.E[:, 0]), np.flatnonzero(batch.E[:, m] != one.E[:, 0])[:1]
+        assert np.array_equal(batch.trajectory.poses[:, m], one.trajectory.poses[:, 0])
+        assert np.array_equal(batch.observer_error[:, m], one.observer_error[:, 0])
