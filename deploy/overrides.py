@@ -68,7 +68,9 @@ def _toml_problem(exc: tomllib.TOMLDecodeError) -> str:
 
 
 def split_values(text: str) -> list[str]:
-    """``a,b,c`` split at the commas outside brackets, braces and quotes (``[1, 2],[3, 4]`` is two)."""
+    """``a,b,c`` split at the commas outside brackets, braces, parentheses and quotes (``[1, 2],[3,
+    4]`` is two, and so is ``0.2*tanh(t),minimum(0.35*t,0.35)``: a reference's function takes
+    commas)."""
     out, depth, quote, start = [], 0, "", 0
     for k, ch in enumerate(text):
         if quote:
@@ -76,9 +78,9 @@ def split_values(text: str) -> list[str]:
                 quote = ""
         elif ch in "\"'":
             quote = ch
-        elif ch in "[{":
+        elif ch in "[{(":
             depth += 1
-        elif ch in "]}":
+        elif ch in "]})":
             depth -= 1
         elif ch == "," and depth == 0:
             out.append(text[start:k].strip())

@@ -43,6 +43,9 @@ def test_values_split_at_the_commas_outside_brackets_and_quotes():
                                                                            "'c,d'", "e"]
     assert [o.value for o in vary_arg("graph.edges=[[1,2],[2,3]],[[1,2],[2,3],[1,3]]")] == [
         [[1, 2], [2, 3]], [[1, 2], [2, 3], [1, 3]]]
+    # (a user's trial: a reference's function takes commas, which split it in two)
+    assert [o.value for o in vary_arg("leader.v=0.2*tanh(t),minimum(0.35*t,0.35)")] == [
+        "0.2*tanh(t)", "minimum(0.35*t,0.35)"]
     with pytest.raises(argparse.ArgumentTypeError, match="twice"):
         vary_arg("apf.R=0.6,0.6")
     with pytest.raises(argparse.ArgumentTypeError, match="empty"):
