@@ -1034,6 +1034,7 @@ def parse_scenario(text: str, source: str = "<scenario>", overrides: Sequence = 
         # the file's text is not this scenario's: what is stored or handed on (a recording, the
         # processes of `run --set`, the files of `hosts --set`) is this one, comments lost
         text = f"# {_one_line(source)}\n{to_toml(raw)}"
+    _numbers_as_references(raw)
     try:
         spec = msgspec.convert(raw, ScenarioSpec)
     except msgspec.ValidationError as exc:
@@ -1048,13 +1049,22 @@ def parse_scenario(text: str, source: str = "<scenario>", overrides: Sequence = 
         for pattern, words in PATTERN_WORDS.items():
             if msg == f"Expected `str` matching regex {pattern!r}":
                 msg = f"Expected {words}, got {_value_at(raw, path)!r}"
-        if path in ("$.leader.v", "$.leader.w") and re.fullmatch(r"Expected `str`, got `(float|int)`", msg):
-            # a constant speed written as a number (v = 0.3): the reference is an expression, a string
-            msg += f" (a reference is an expression of t, in quotes: \"{_value_at(raw, path)}\")"
         if re.fullmatch(r"Expected `(float|int)` [<>]=? \S+", msg):  # a number out of its bounds: which one
             msg += f", got {_short_repr(_value_at(raw, path))}"
         raise ScenarioError(f"{source}: {path}: {msg}") from None
     return Scenario(spec, source, text)
+
+
+def _numbers_as_references(raw: object) -> None:
+    """A leader reference given as a number (``v = 0.3``, ``--set leader.v=0.3``) is that constant
+    expression: it was refused ("Expected `str`, got `float`"), with a hint to quote it that a
+    shell then stripped from ``--set leader.v="0.3"``."""
+    lead = raw.get("leader") if isinstance(raw, dict) else None
+    if isinstance(lead, dict):
+        for name in ("v", "w"):
+            x = lead.get(name)
+            if isinstance(x, (int, float)) and not isinstance(x, bool):
+                lead[name] = repr(x)
 
 
 def _value_at(raw: object, path: str) -> object:

@@ -137,14 +137,9 @@ BAD = {
     "integer-power-tower": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "9**9**9"'), r"\$\.leader\.v: reference .* overflows a float"),
     "long-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "-" * 5000 + 't"'),
                        r"\$\.leader\.v: reference of 5001 characters: at most 1000"),
-    # a constant speed written as a number: the reference is an expression, a string (it was
-    # "Expected `str`, got `float`" alone)
-    "number-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = 0.3'),
-                         r'\$\.leader\.v: Expected `str`, got `float` \(a reference is an expression of t, in quotes: '
-                         r'"0\.3"\)$'),
-    "integer-reference": (BASE.replace('w = "0.5 * sin(pi * t / 4)"', 'w = 1'),
-                          r'\$\.leader\.w: Expected `str`, got `int` \(a reference is an expression of t, in quotes: '
-                          r'"1"\)$'),
+    # (a number is a constant reference, below; a boolean is not one)
+    "bool-typed-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = true'),
+                             r'\$\.leader\.v: Expected `str`, got `bool`$'),
     "bool-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "True"'),
                        r"\$\.leader\.v: reference 'True': constant True is not a number$"),
     "long-syntax-error": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "(" * 300 + "t" + ")" * 299 + '"'),
@@ -819,3 +814,20 @@ def test_a_reference_beyond_the_actuator_limits_is_warned_about():
         "l.toml: $.leader.w: the leader's reference goes above [controller] w_max = 0.4 rad/s from t = 1.18 s (up to "
         "|w| = 0.5): the leader is not saturated, its followers are, so they cannot keep their slots"]
     assert parse_scenario(BASE, "ok.toml").start_warnings() == []  # unsaturated
+
+
+def test_a_leader_reference_given_as_a_number_is_that_constant(tmp_path):
+    """`v = 0.3` in a file, or `--set leader.v=0.3` (whose quotes, `--set leader.v="0.3"`, the
+    shell strips), was refused with a hint to quote it: a number is the constant expression."""
+    import subprocess
+    import sys
+
+    sc = parse_scenario(BASE.replace('v = "0.6 * tanh(t)"', 'v = 0.3').replace('w = "0.5 * sin(pi * t / 4)"', 'w = 1'),
+                        "n.toml")
+    assert (sc.spec.leader.v, sc.spec.leader.w) == ("0.3", "1")
+    path = tmp_path / "s.toml"
+    path.write_text(BASE)
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(path), "--duration", "0.5", "--no-figures",
+                        "--set", "leader.v=0.25", "--out", str(tmp_path / "out")], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
