@@ -463,6 +463,9 @@ class Launcher:
         driver = f", credentials {self.security.credentials_dir / DRIVER_ROLE.format('<i>')}.json" if auth else ""
         print(f"drivers: robot <i> (0 = leader) reads its commands on {wire.fleet_prefix(self.fleet)}/robot/<i>/cmd"
               f"{driver}", flush=True)
+        if getattr(self.args, "overrides", None):  # (given the file, they ran without the --set fields)
+            print(f"scenario: {self.scenario_path}, the scenario with the --set fields: give this one to the "
+                  "bridge and the drivers", flush=True)
 
     # -- faults (called by deploy.faults.FaultInjector) ---------------------------------------
     def follower_running(self, robot: int) -> bool:

@@ -25,7 +25,7 @@ def _launcher(tmp_path, scenario_path, *argv: str) -> Launcher:
     add_parser(p)
     args = p.parse_args([str(scenario_path), "--run-dir", str(tmp_path / "run"), "--port", "17000", *argv])
     default_speed(args)  # (as deploy.launch.main does)
-    launcher = Launcher(args, load_scenario(args.scenario))
+    launcher = Launcher(args, load_scenario(args.scenario, args.overrides))  # (as main does)
     if launcher.auth:
         launcher._make_security()
     return launcher
@@ -420,3 +420,15 @@ def test_headless_says_the_dashboards_options_are_not_used_and_the_dashboard_get
     assert (launcher.args.host, launcher.args.dashboard_port) == (launch.DASHBOARD_HOST, launch.DASHBOARD_PORT) == \
         ("127.0.0.1", 8080)
     assert _launcher(tmp_path, scenario, "--host", "0.0.0.0", "--dashboard-port", "9000").args.dashboard_port == 9000
+
+
+def test_no_mocap_with_set_names_the_scenario_file_the_bridge_and_the_drivers_are_to_read(tmp_path, capsys):
+    """(From a user's trial) `run --no-mocap --set controller.v_max=0.7` wrote RUN_DIR/scenario.toml for
+    its own processes; the bridge and the drivers, given the original file, ran without the field."""
+    launcher = _launcher(tmp_path, ROOT / "deploy/scenarios/paper-formation.toml", "--no-mocap", "--no-auth",
+                         "--set", "controller.v_max=0.7")
+    launcher._announce_bridges()
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[2] == (f"scenario: {(tmp_path / 'run' / 'scenario.toml').resolve()}, the scenario with the --set "
+                        "fields: give this one to the bridge and the drivers")
+    assert "v_max = 0.7" in (tmp_path / "run" / "scenario.toml").read_text()
