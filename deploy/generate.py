@@ -110,5 +110,12 @@ def grid_scenario_toml(
         "[mocap]",
         f"rate_hz = {rate_hz}",
         "",
+        "# random follower starts for `formation sim --batch M` and `formation sweep --batch M`: a box",
+        "# around the formation's slots behind the leader",
+        "[randomize]",
+        f"x = [{-spacing * (cols + 1):g}, {-0.5 * spacing:g}]",
+        f"y = [{-spacing * (rows + 1) / 2:g}, {spacing * (rows + 1) / 2:g}]",
+        "min_clearance_m = 0.1",
+        "",
     ]
     return "\n".join(lines)

@@ -187,7 +187,9 @@ def _need_randomize(scenario) -> None:
     from deploy.scenario import ScenarioError
 
     if scenario.spec.randomize is None:
-        raise ScenarioError(f"{scenario.source}: $.randomize: --batch needs a [randomize] table")
+        raise ScenarioError(f"{scenario.source}: $.randomize: --batch needs a [randomize] table, the box its random "
+                            "follower starts are drawn from: x = [min, max] and y = [min, max] (m; optional theta, "
+                            "min_clearance_m, seed)")
 
 
 def check_batch(scenario, m: int, seed: int | None, common: dict):

@@ -121,3 +121,17 @@ def test_an_out_that_is_a_directory_or_empty_is_named_as_such(tmp_path):
                            capture_output=True, text=True, timeout=60, cwd=tmp_path)
         assert r.returncode == 2 and r.stderr.strip().splitlines() == [line], r.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_generated_scenario_batches(tmp_path):
+    """(From a user's trial) `formation sim --batch` of a `formation new` file said it needs a
+    [randomize] table, which `formation new` did not write: it writes a box around the slots."""
+    import json
+
+    path = tmp_path / "g.toml"
+    assert main(["new", "--followers", "10", "--out", str(path)]) == 0
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", str(path), "--batch", "3", "--duration", "1",
+                        "--no-figures", "--out", str(tmp_path / "b")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
+    batch = json.loads((tmp_path / "b" / "batch.json").read_text())
+    assert len(batch["instances"]) == 3 and batch["summary"]["instances_with_collisions"] == 0

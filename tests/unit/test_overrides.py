@@ -256,5 +256,6 @@ def test_a_batch_sweep_of_a_scenario_that_cannot_batch_is_refused_before_anythin
     r = cli("sweep", FORMATION, "--vary", "apf.R=0.5,0.6", "--batch", "2", "--duration", "2", "--out", out)
     assert r.returncode == 2
     assert r.stderr == (f"formation sweep: error: {FORMATION} with --vary apf.R=0.5: $.randomize: --batch needs a "
-                        "[randomize] table\n")
+                        "[randomize] table, the box its random follower starts are drawn from: x = [min, max] and "
+                        "y = [min, max] (m; optional theta, min_clearance_m, seed)\n")
     assert not out.exists()

@@ -147,8 +147,7 @@ def test_batch_equals_single_runs_where_followers_have_three_or_more_neighbours(
     from deploy.generate import grid_scenario_toml
     from deploy.scenario import parse_scenario
 
-    text = grid_scenario_toml(n, graph=graph, duration_s=4.0) + "\n[randomize]\nx = [-6, -0.5]\ny = [-4, 4]\n"
-    sc = parse_scenario(text, "<generated>")
+    sc = parse_scenario(grid_scenario_toml(n, graph=graph, duration_s=4.0), "<generated>")  # (its [randomize] box)
     poses = random_initial_poses(sc, 3, seed=0)
     batch = simulate(sc, initial_poses=poses, seeds=[0, 1, 2], duration=4.0)
     for m in range(3):
