@@ -321,8 +321,13 @@ class Scenario:
                              f"{spec.mocap.rate_hz:g} Hz), got {spec.duration_s:g}")
         self.check_duration(spec.duration_s, what="$.duration_s")
         obstacle_ids = self.obstacle_ids
-        if len(set(obstacle_ids)) != len(obstacle_ids) or set(obstacle_ids) & set(range(n + 1)):
-            raise self._fail("$.obstacles", f"obstacle ids must be unique and > {n}, got {obstacle_ids}")
+        for k, oid in enumerate(obstacle_ids):  # (it said "must be unique and > N" of either)
+            if oid <= n:
+                raise self._fail(f"$.obstacles[{k}].id", f"{oid} is a robot's id (0 the leader, 1..{n} the "
+                                 f"followers): an obstacle's id must be above {n}")
+            if oid in obstacle_ids[:k]:
+                raise self._fail(f"$.obstacles[{k}].id", f"{oid} is the id of $.obstacles[{obstacle_ids.index(oid)}] "
+                                 f"too (an id without one is 100 + its place): give each obstacle its own")
         if spec.randomize is not None:
             for axis in ("x", "y", "theta"):
                 lo, hi = getattr(spec.randomize, axis)

@@ -91,6 +91,13 @@ BAD = {
                                r"\$\.faults\[0\]\.link: lossy_link needs a graph edge, got 1-3: followers 1 and 3 are not neighbours$"),
     "drop-link-to-itself": (BASE + '\n[[faults]]\nat = 1.0\nkind = "drop_link"\nlink = [2, 2]\n',
                             r"\$\.faults\[0\]\.link: drop_link needs a graph edge, got 2-2: a link joins two followers$"),
+    # (both said "obstacle ids must be unique and > 3, got [...]", not which rule an id broke)
+    "obstacle-id-of-a-robot": (BASE + "\n[[obstacles]]\nid = 2\nposition = [9.0, 9.0]\n",
+                               r"\$\.obstacles\[0\]\.id: 2 is a robot's id \(0 the leader, 1\.\.3 the followers\): an "
+                               r"obstacle's id must be above 3$"),
+    "obstacle-id-twice": (BASE + "\n[[obstacles]]\nposition = [9.0, 9.0]\n\n[[obstacles]]\nid = 100\nposition = [8.0, 9.0]\n",
+                          r"\$\.obstacles\[1\]\.id: 100 is the id of \$\.obstacles\[0\] too \(an id without one is 100 "
+                          r"\+ its place\): give each obstacle its own$"),
     "id-beyond-the-wire": (BASE + "\n[[obstacles]]\nid = 1000000\nposition = [9.0, 9.0]\n",
                            r"\$\.obstacles\[0\]\.id: Expected `int` <= 999999"),
     # every number is bounded: NaN, inf and overflowing values would run to NaN and exit 0
