@@ -801,14 +801,16 @@ class Launcher:
             still = {}
         if late > self.LATE_NOTE_RATIO:
             print(f"note: {100 * late:.0f} % of commands reached the world after the next frame (mocap-stats.json): "
-                  f"the run differs from `formation sim` / --lockstep by that delay; a lower --speed or a quieter "
-                  f"machine gets closer", flush=True)
+                  f"the run differs from `formation sim` / --lockstep by that delay; a lower --speed, a lower --rate "
+                  f"(fewer, longer steps: `formation sim --dt` of its period to compare with) or a quieter machine "
+                  f"gets closer", flush=True)
         if still and max(still.values()) > self.LATE_NOTE_RATIO:  # late beyond the world's patience: no motion
             worst = max(still, key=lambda r: (still[r], -r))
             who = "the leader" if worst == 0 else f"follower {worst}"
             print(f"note: with no command from the last {stats.get('cmd_timeout_frames', 3)} frames the "
                   f"robots stood still in {100 * sum(still.values()) / len(still):.0f} % of their steps ({who} in "
-                  f"{100 * still[worst]:.0f} %): their motion is not the scenario's; a lower --speed gets closer", flush=True)
+                  f"{100 * still[worst]:.0f} %): their motion is not the scenario's; a lower --speed or --rate gets "
+                  "closer", flush=True)
 
     def _fault_report(self) -> None:
         from deploy.faults import format_report

@@ -297,7 +297,7 @@ def test_the_end_of_a_run_says_when_robots_stood_still(capsys):
     launcher._late_commands_note(stats)
     lines = capsys.readouterr().out.splitlines()
     assert lines[1] == ("note: with no command from the last 3 frames the robots stood still in 73 % of their steps "
-                        "(the leader in 96 %): their motion is not the scenario's; a lower --speed gets closer")
+                        "(the leader in 96 %): their motion is not the scenario's; a lower --speed or --rate gets closer")
     launcher._late_commands_note({"all": {"missed_ratio": 0.5}, "robots": {"0": {"missed": 3}}})  # an older mocap's
     assert len(capsys.readouterr().out.splitlines()) == 1
 
