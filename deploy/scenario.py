@@ -274,7 +274,7 @@ class Scenario:
 
     # -- checks -----------------------------------------------------------------------------
     def _fail(self, path: str, message: str) -> ScenarioError:
-        return ScenarioError(f"{self.source}: {path}: {message}")
+        return ScenarioError(f"{self.source}: {with_follower_id(path, [f.id for f in self.spec.followers])}: {message}")
 
     def _check(self) -> None:
         spec = self.spec
@@ -587,7 +587,8 @@ class Scenario:
         spec = self.spec
         given = [("$.leader.pose[2]", spec.leader.pose[2])]
         for k, f in enumerate(spec.followers):
-            given += [(f"$.followers[{k}].pose[2]", f.pose[2]), (f"$.followers[{k}].estimate[2]", f.estimate[2])]
+            given += [(f"$.followers[{k}].pose[2] (follower {f.id})", f.pose[2]),
+                      (f"$.followers[{k}].estimate[2] (follower {f.id})", f.estimate[2])]
         beyond = [(where, th) for where, th in given if abs(th) > 2.0 * math.pi]
         if not beyond:
             return []
@@ -1056,8 +1057,21 @@ def parse_scenario(text: str, source: str = "<scenario>", overrides: Sequence = 
                 msg = f"Expected {words}, got {_value_at(raw, path)!r}"
         if re.fullmatch(r"Expected `(float|int)` [<>]=? \S+", msg):  # a number out of its bounds: which one
             msg += f", got {_short_repr(_value_at(raw, path))}"
-        raise ScenarioError(f"{source}: {path}: {msg}") from None
+        followers = raw.get("followers") if isinstance(raw, dict) else None
+        ids = [f.get("id") if isinstance(f, dict) else None for f in followers] if isinstance(followers, list) else []
+        raise ScenarioError(f"{source}: {with_follower_id(path, ids)}: {msg}") from None
     return Scenario(spec, source, text)
+
+
+def with_follower_id(path: str, ids: Sequence) -> str:
+    """``$.followers[1].xi`` as ``$.followers[1].xi (follower 2)``: the file's place of a follower
+    (from 0) and its id, which `--set followers.2.xi` and every message of the fleet name it by
+    (a user took one for the other). ``ids``: the followers' ids in the file's order."""
+    m = re.match(r"\$\.followers\[(\d+)\]", path)
+    if m is None or int(m.group(1)) >= len(ids):
+        return path
+    fid = ids[int(m.group(1))]
+    return f"{path} (follower {fid})" if isinstance(fid, int) and not isinstance(fid, bool) else path
 
 
 def _numbers_as_references(raw: object) -> None:

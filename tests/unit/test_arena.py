@@ -104,7 +104,7 @@ def test_a_formation_offset_larger_than_the_arena_is_refused_counted_and_logged_
 @pytest.mark.parametrize(("extra", "line"), [
     ("\n[arena]\nx = [1.0, 1.0]\ny = [-3.0, 5.0]\n", "<arena>: $.arena.x: needs min < max, got [1, 1]"),
     ("\n[arena]\nx = [-2.0, 4.0]\ny = [-3.0, 5.0]\n",
-     "<arena>: $.followers[1].pose: (-2.5, -0.5) is outside the arena x = [-2, 4], y = [-3, 5]: the robot would stand "
+     "<arena>: $.followers[1].pose (follower 2): (-2.5, -0.5) is outside the arena x = [-2, 4], y = [-3, 5]: the robot would stand "
      "still all run"),
     ("\n[arena]\nx = [-3.0, 4.0]\ny = [-3.0, 5.0]\n[randomize]\nx = [-4.0, 0.0]\ny = [-2.0, 2.0]\n",
      "<arena>: $.randomize: its box x = [-4, 0], y = [-2, 2] reaches outside the arena"),

@@ -29,7 +29,7 @@ BAD = {
     "typo-in-a-section": (BASE.replace("[controller]", "[controler]"),
                           r"\$: Object contains unknown field `controler` \(did you mean `controller`\?\)$"),
     "typo-in-a-follower": (BASE.replace("xi = [-1.5, 0.75]", "xii = [-1.5, 0.75]"),
-                           r"\$\.followers\[1\]: Object contains unknown field `xii` \(did you mean `xi`\?\)$"),
+                           r"\$\.followers\[1\] \(follower 2\): Object contains unknown field `xii` \(did you mean `xi`\?\)$"),
     # a field of another table, in the wrong one: named where it belongs
     "field-in-the-wrong-table": (BASE.replace("[leader]\n", "[leader]\nalpha = 1.0\n", 1),
                                  r"\$\.leader: Object contains unknown field `alpha` \(it is a field of \[controller\]: "
@@ -41,7 +41,7 @@ BAD = {
                                  r"\$\.leader: Object contains unknown field `name` \(it is a top-level field: write it "
                                  r"above the first \[table\]\)$"),
     "leader-field-in-a-follower": (BASE.replace("xi = [-1.5, 0.75]", "xi = [-1.5, 0.75]\nv = 1", 1),
-                                   r"\$\.followers\[1\]: Object contains unknown field `v` \(it takes id, pose, xi, "
+                                   r"\$\.followers\[1\] \(follower 2\): Object contains unknown field `v` \(it takes id, pose, xi, "
                                    r"estimate\)$"),
     "unlike-any-field": (BASE.replace("rate_hz = 100.0", "rate_hz = 100.0\nzzz = 3"),
                          r"\$\.mocap: Object contains unknown field `zzz` \(it takes rate_hz, noise_xy_m, "
@@ -50,7 +50,7 @@ BAD = {
     "disconnected-graph": (BASE.replace("edges = [[1, 2], [2, 3]]", "edges = [[1, 2]]"),
                            r"\$\.graph: follower 3 cannot reach the leader"),
     "wrong-type": (BASE.replace("r = 0.165", 'r = "small"'), r"\$\.apf\.r: Expected `float`, got `str`"),
-    "short-vector": (BASE.replace("xi = [-1.5, 0.75]", "xi = [-1.5]"), r"\$\.followers\[1\]\.xi: Expected `array` of length 2"),
+    "short-vector": (BASE.replace("xi = [-1.5, 0.75]", "xi = [-1.5]"), r"\$\.followers\[1\]\.xi \(follower 2\): Expected `array` of length 2"),
     "toml-syntax": ('name = "x"\n[leader\n', r"TOML syntax: "),
     "code-in-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "__import__(1)"'), r"\$\.leader\.v: reference"),
     "r-above-R": (BASE.replace("r = 0.165", "r = 0.9"), r"\$\.apf\.r: must be smaller than R"),
@@ -103,9 +103,9 @@ BAD = {
     # every number is bounded: NaN, inf and overflowing values would run to NaN and exit 0
     "nan-pose": (BASE.replace("pose = [2.0, 0.0, 0.6]", "pose = [nan, 0.0, 0.6]"),
                  r"\$\.leader\.pose\[0\]: Expected `float` >= -10000"),
-    "inf-xi": (BASE.replace("xi = [-1.5, 0.75]", "xi = [-1.5, inf]"), r"\$\.followers\[1\]\.xi\[1\]: Expected `float` <= 10000"),
+    "inf-xi": (BASE.replace("xi = [-1.5, 0.75]", "xi = [-1.5, inf]"), r"\$\.followers\[1\]\.xi\[1\] \(follower 2\): Expected `float` <= 10000"),
     "huge-estimate": (BASE.replace("estimate = [1.0, 0.2, 0.2, 0.3, 0.2]", "estimate = [1.0, 0.2, 0.2, 1e308, 0.2]"),
-                      r"\$\.followers\[0\]\.estimate\[3\]: Expected `float` <= 1000"),
+                      r"\$\.followers\[0\]\.estimate\[3\] \(follower 1\): Expected `float` <= 1000"),
     "inf-gain": (BASE.replace("alpha = 1.0", "alpha = inf"), r"\$\.controller\.alpha: Expected `float` <= 1000000"),
     "inf-gamma": (BASE.replace("gamma = [4.0, 4.0, 4.0]", "gamma = [4.0, 1e308, 4.0]"),
                   r"\$\.observer\.gamma\[1\]: Expected `float` <= 1000000"),
@@ -789,7 +789,7 @@ def test_headings_beyond_a_turn_are_warned_about_as_maybe_degrees():
     text = BASE.replace("pose = [-1.5, 1.5, 1.0]", "pose = [-1.5, 1.5, 90.0]").replace(
         "pose = [2.0, 0.0, 0.6]", "pose = [2.0, 0.0, -180]")
     assert parse_scenario(text, "d.toml").start_warnings() == [
-        "d.toml: $.leader.pose[2] = -180, $.followers[0].pose[2] = 90: beyond a whole turn (headings are radians, "
+        "d.toml: $.leader.pose[2] = -180, $.followers[0].pose[2] (follower 1) = 90: beyond a whole turn (headings are radians, "
         "wrapped to (-pi, pi]): degrees?"]
     turn = BASE.replace("pose = [-1.5, 1.5, 1.0]", "pose = [-1.5, 1.5, 6.28]")  # (within one turn: no word)
     assert parse_scenario(turn, "t.toml").start_warnings() == []
