@@ -17,6 +17,12 @@ authentication, logs in as ``driver-<I>``, which may read robot I's command key 
 else (another robot's credentials are refused here, in one line: the router would silently give
 it no command). It stops on SIGINT/SIGTERM, with a last stop line (``"stop": "driver
 stopped"``) if the base was moving, or when stdout is closed (the base's program ended).
+
+Exit codes: 0 when stopped by a signal with the base told (a last stop line written, or none
+owed); 1 when the base program ended (its stdout closed, before a router answered or mid-run),
+or when the driver ended owing the base a stop line it could not write (the pipe full: the base
+program no longer reads); 2 when refused at the start (an argument, the scenario, the
+credentials, the router).
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ log = logging.getLogger("formation.driver")
 
 NO_COMMAND_WARN_S = 10.0  # wall s without a first command before the driver says so
 LEARNED_TIMEOUT_MAX_S = 1.0  # s: the longest timeout the driver takes from slow frames (a stop line must come)
+SAY_EVERY_S = 10.0  # wall s between two warnings of dropped lines while they go on
 
 
 def stop_line(reason: str) -> dict:
@@ -72,6 +79,9 @@ class CommandLines:
         self.commands = 0
         self.stops = 0
         self.dropped = 0  # command lines the base's pipe had no room for (it reads slowly)
+        self.dropped_said: tuple[float, int] | None = None  # (when, self.dropped) at the last warning of them
+        self.stop_waits = False  # a stop line is owed and found no room yet (said once per wait)
+        self.lost_stop = False  # the driver ended owing the base a stop line it could not write
         self.closed = threading.Event()  # stdout went away
         # finish() began: no command line after it (a zenoh callback already waiting for the lock
         # as the subscriber went wrote a moving command after the last stop line: 2 runs in 12)
@@ -94,6 +104,22 @@ class CommandLines:
                 self.commands += 1
             elif done is None:
                 self.dropped += 1
+                self._say_dropped(now)
+
+    def _say_dropped(self, now: float) -> None:
+        """A warning at the first command line dropped, then one every SAY_EVERY_S while lines are
+        dropped (not one a line): a base program that stopped reading leaves the base on the last
+        line it read, and no stop line can reach it."""
+        if self.dropped_said is None:
+            log.warning("driver %d: the base program is not reading its commands: its pipe is full and command lines "
+                        "are being dropped (it should read every line as it comes and act on the newest)", self.robot)
+        elif now - self.dropped_said[0] >= SAY_EVERY_S:
+            log.warning("driver %d: %d more command lines dropped in the last %.0f s (%d in all): the base program "
+                        "still does not read them, and no stop line can reach the base", self.robot,
+                        self.dropped - self.dropped_said[1], now - self.dropped_said[0], self.dropped)
+        else:
+            return
+        self.dropped_said = (now, self.dropped)
 
     def _learn_period(self, seq: int, stamp: float) -> None:
         """Lengthen the timeout to ``timeout_frames`` periods of the frames the commands answer,
@@ -124,14 +150,21 @@ class CommandLines:
             self.finished = True
         while True:
             with self.lock:
-                if self.last_at is None or self.closed.is_set():
+                if self.last_at is None:
+                    return
+                if self.closed.is_set():
+                    self.lost_stop = True
+                    log.error("driver %d: the base program ended while the base was moving: no stop line can reach "
+                              "it (the base program should stop the base as it ends)", self.robot)
                     return
                 if self._write(stop_line("driver stopped")):
                     self.last_at = None
                     self.stops += 1
                     return
             if time.monotonic() > deadline:
-                log.error("driver %d: no room in the base's pipe for the last stop line", self.robot)
+                self.lost_stop = True
+                log.error("driver %d: no room in the base's pipe for the last stop line: the base program is not "
+                          "reading, and the base keeps its last command", self.robot)
                 return
             time.sleep(0.005)
 
@@ -141,8 +174,14 @@ class CommandLines:
         with self.lock:
             if self.last_at is None or now - self.last_at <= self.timeout_s:
                 return
-            if not self._write(stop_line(f"no command for {self.timeout_s:.3f} s")):
-                return  # (a full pipe: tried again at the next check, the base still moving)
+            done = self._write(stop_line(f"no command for {self.timeout_s:.3f} s"))
+            if not done:  # (a full pipe: tried again at the next check, the base still moving)
+                if done is None and not self.stop_waits:
+                    self.stop_waits = True
+                    log.warning("driver %d: no room in the base's pipe for a stop line: the base program is not "
+                                "reading (tried again until it fits)", self.robot)
+                return
+            self.stop_waits = False
             self.last_at = None
             self.stops += 1
         # after a gap any seq is taken again: a world or bridge started anew counts frames from 0
@@ -212,7 +251,9 @@ def reader_gone(fd: int) -> bool:
 
 
 def run(session: zenoh.Session, stop: StopFlag, robot: int, fleet: str, timeout_s: float, write,
-        out_fd: int | None = None, where: str = "its router", timeout_frames: float | None = None) -> None:
+        out_fd: int | None = None, where: str = "its router", timeout_frames: float | None = None) -> int:
+    """Robot ``robot``'s commands to ``write`` until the stop or the end of its reader; the exit
+    code: 1 if the base program ended or the driver ended owing the base a stop line, else 0."""
     lines = CommandLines(robot, fleet, timeout_s, write, timeout_frames)
     watch = RouterWatch(session, f"driver {robot}", where, log)
     sub = session.declare_subscriber(lines.key, lines.on_sample)
@@ -238,12 +279,13 @@ def run(session: zenoh.Session, stop: StopFlag, robot: int, fleet: str, timeout_
         lines.finish()
         token.undeclare()
     if lines.closed.is_set():
-        log.warning("driver %d: stdout closed: stopping", robot)
+        log.error("driver %d: stdout closed (the base program ended): stopping, exit 1", robot)
     if lines.dropped:
         log.warning("driver %d: %d command lines dropped: the base's program read them too slowly (it should "
                     "read every line as it comes and act on the newest)", robot, lines.dropped)
     log.info("driver %d: %d commands, %d stop lines, %d rejected", robot, lines.commands, lines.stops,
              lines.inbox.total_rejected)
+    return 1 if lines.closed.is_set() or lines.lost_stop else 0
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
@@ -276,16 +318,21 @@ def main(args: argparse.Namespace) -> int:
     except (AttributeError, OSError, ValueError):  # (None: started with >&-)
         raise FormationError("no stdout to write the commands to (it is closed)") from None
     out = LineOut(out_fd)
+    code = 0
+
+    def go(session: zenoh.Session, stop: StopFlag) -> None:
+        nonlocal code
+        code = run(session, stop, args.id, scenario.spec.fleet, timeout_s, out, out_fd=out_fd,
+                   where=", ".join(endpoints_from(args)), timeout_frames=None if args.rate else args.timeout_frames)
+
     # (a base program that ends while the driver still waits for its router ends the driver too,
     # as it does once connected: it used to retry the router for its whole patience, 30 s)
     try:
-        hung_up = run_unless_hung_up(args, out_fd, "driver-hangup", lambda session, stop: run(
-            session, stop, args.id, scenario.spec.fleet, timeout_s, out, out_fd=out_fd,
-            where=", ".join(endpoints_from(args)), timeout_frames=None if args.rate else args.timeout_frames))
+        hung_up = run_unless_hung_up(args, out_fd, "driver-hangup", go)
     finally:
         out.close()
     if hung_up:
         print("formation driver: error: the program reading its commands ended before a router answered",
               file=sys.stderr, flush=True)
         return 1
-    return 0
+    return code

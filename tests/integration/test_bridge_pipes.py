@@ -172,7 +172,8 @@ def test_the_bridge_stops_cleanly_on_a_signal_while_its_input_is_open(tmp_path):
                         f.close()
                 assert rc == 0 and "Fatal" not in err, (sig, rc, err)
                 assert re.search(r"bridge: 1 input lines \(none rejected\), \d+ frames published$", err.strip()), err
-            # a driver whose base program ends (its stdout's reader gone) ends too, with nothing to write
+            # a driver whose base program ends (its stdout's reader gone) ends too, with nothing to
+            # write, and exit 1 (it exited 0: a base program that died mid-run went unseen by a script)
             driver = subprocess.Popen([sys.executable, "-m", "deploy.cli", "--log-level", "INFO", "driver",
                                        str(scenario), "--id", "2", "--router", endpoint], cwd=ROOT,
                                       stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -185,7 +186,7 @@ def test_the_bridge_stops_cleanly_on_a_signal_while_its_input_is_open(tmp_path):
                 stop_process(driver)
                 err = driver.stderr.read()
                 driver.stderr.close()
-            assert rc == 0 and "stdout closed: stopping" in err, (rc, err)
+            assert rc == 1 and "stdout closed (the base program ended): stopping, exit 1" in err, (rc, err)
             sub.undeclare()
             for t in tokens:
                 t.undeclare()

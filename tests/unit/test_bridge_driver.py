@@ -452,3 +452,69 @@ def test_a_driver_waiting_for_its_router_ends_when_the_program_reading_it_ends(t
     assert proc.returncode == 1
     assert err.decode().strip().splitlines()[-1] == ("formation driver: error: the program reading its commands "
                                                       "ended before a router answered")
+
+
+class _FullPipe(_Out):
+    """A base program that read ``room`` lines and then stopped reading."""
+
+    def __init__(self, room):
+        super().__init__()
+        self.room = room
+
+    def __call__(self, line):
+        if len(self.lines) >= self.room:
+            raise BlockingIOError
+        super().__call__(line)
+
+
+def test_a_base_program_that_stops_reading_is_said_at_the_first_dropped_line_then_every_10_s(caplog):
+    """A base program that stopped reading left the base on its last line, and the driver dropped
+    549 command lines without a word until its SIGTERM. It now says so at the first dropped line,
+    then once every 10 s while lines are dropped (not once a line)."""
+    lines = CommandLines(1, "default", 0.03, _FullPipe(room=50))
+    key = wire.cmd_key("default", 1)
+    with caplog.at_level(logging.WARNING, logger="formation.driver"):
+        for seq in range(2550):  # 25.5 s at 100 Hz: the pipe full after 0.5 s
+            lines.accept(key, _cmd(1, seq), seq * 0.01)
+    said = [r.getMessage() for r in caplog.records]
+    assert said == [
+        "driver 1: the base program is not reading its commands: its pipe is full and command lines are being dropped "
+        "(it should read every line as it comes and act on the newest)",
+        "driver 1: 1000 more command lines dropped in the last 10 s (1001 in all): the base program still does not "
+        "read them, and no stop line can reach the base",
+        "driver 1: 1000 more command lines dropped in the last 10 s (2001 in all): the base program still does not "
+        "read them, and no stop line can reach the base"], said
+    assert (lines.commands, lines.dropped) == (50, 2500)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="formation.driver"):
+        lines.check(30.0)  # commands stopped: no room for the stop line either, said once
+        lines.check(30.01)
+    assert [r.getMessage() for r in caplog.records] == [
+        "driver 1: no room in the base's pipe for a stop line: the base program is not reading (tried again until it "
+        "fits)"]
+
+
+def test_a_driver_that_ends_owing_its_base_a_stop_line_says_so_and_knows_it(caplog):
+    """The exit code follows `lost_stop` (1): a driver that could not write its last stop line, to a
+    full pipe or to a base program gone, exited 0."""
+    key = wire.cmd_key("default", 1)
+    full = CommandLines(1, "default", 0.03, _FullPipe(room=1))
+    full.accept(key, _cmd(1, 1), 1.0)
+    with caplog.at_level(logging.ERROR, logger="formation.driver"):
+        full.finish(patience_s=0.05)
+    assert full.lost_stop and "no room in the base's pipe for the last stop line" in caplog.text
+    out = _Out()
+    gone = CommandLines(1, "default", 0.03, out)
+    gone.accept(key, _cmd(1, 1), 1.0)
+    out.broken = True
+    gone.accept(key, _cmd(1, 2), 1.01)  # the base program ended while the base moved
+    gone.finish()
+    assert gone.closed.is_set() and gone.lost_stop
+    told = CommandLines(1, "default", 0.03, _Out())
+    told.accept(key, _cmd(1, 1), 1.0)
+    told.finish()
+    assert not told.lost_stop and told.write.lines[-1]["stop"] == "driver stopped"
+    idle = CommandLines(1, "default", 0.03, _FullPipe(room=0))
+    idle.finish(patience_s=0.05)  # never moved: no stop line owed
+    assert not idle.lost_stop
+
