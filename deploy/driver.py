@@ -28,6 +28,7 @@ credentials, the router).
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import logging
 import fcntl
@@ -48,7 +49,10 @@ log = logging.getLogger("formation.driver")
 
 NO_COMMAND_WARN_S = 10.0  # wall s without a first command before the driver says so
 LEARNED_TIMEOUT_MAX_S = 1.0  # s: the longest timeout the driver takes from slow frames (a stop line must come)
-SAY_EVERY_S = 10.0  # wall s between two warnings of dropped lines while they go on
+SAY_EVERY_S = 10.0  # wall s between two warnings of one kind while it goes on (dropped lines, frequent stops)
+STOPS_WINDOW_S = 10.0  # wall s over which the share of stop lines is taken
+STOPS_FREQUENT = 0.05  # share of stop lines among the lines of the window that is warned of
+STOPS_FREQUENT_MIN = 3  # ... and at least this many in the window (one stop per pause is no jerking)
 
 
 def stop_line(reason: str) -> dict:
@@ -82,6 +86,10 @@ class CommandLines:
         self.dropped_said: tuple[float, int] | None = None  # (when, self.dropped) at the last warning of them
         self.stop_waits = False  # a stop line is owed and found no room yet (said once per wait)
         self.lost_stop = False  # the driver ended owing the base a stop line it could not write
+        # (monotonic time, a stop line?) of the lines of the last STOPS_WINDOW_S, and when their
+        # share of stop lines was last warned of (a timeout too short for late commands jerks the base)
+        self.recent: collections.deque[tuple[float, bool]] = collections.deque()
+        self.stops_said: float | None = None
         self.closed = threading.Event()  # stdout went away
         # finish() began: no command line after it (a zenoh callback already waiting for the lock
         # as the subscriber went wrote a moving command after the last stop line: 2 runs in 12)
@@ -102,6 +110,7 @@ class CommandLines:
             if done:
                 self.last_at = now
                 self.commands += 1
+                self._count_line(now, False)
             elif done is None:
                 self.dropped += 1
                 self._say_dropped(now)
@@ -120,6 +129,23 @@ class CommandLines:
         else:
             return
         self.dropped_said = (now, self.dropped)
+
+    def _count_line(self, now: float, stop: bool) -> None:
+        """Keep the lines of the last STOPS_WINDOW_S; after a stop line, warn (once per
+        SAY_EVERY_S) if more than STOPS_FREQUENT of them were stop lines: the base stops and drives
+        again, which jerks it, because commands come later than the timeout (a loaded machine)."""
+        self.recent.append((now, stop))
+        while self.recent and self.recent[0][0] < now - STOPS_WINDOW_S:
+            self.recent.popleft()
+        if not stop or (self.stops_said is not None and now - self.stops_said < SAY_EVERY_S):
+            return
+        stops = sum(1 for _, s in self.recent if s)
+        if stops >= STOPS_FREQUENT_MIN and stops > STOPS_FREQUENT * len(self.recent):
+            self.stops_said = now
+            log.warning("driver %d: %d of its last %d lines (%.0f s) were stop lines: commands come more than the "
+                        "timeout (%.3f s) apart, and the base stops and drives again (it jerks); raise "
+                        "--timeout-frames (a loaded machine's commands come late)", self.robot, stops,
+                        len(self.recent), STOPS_WINDOW_S, self.timeout_s)
 
     def _learn_period(self, seq: int, stamp: float) -> None:
         """Lengthen the timeout to ``timeout_frames`` periods of the frames the commands answer,
@@ -184,6 +210,7 @@ class CommandLines:
             self.stop_waits = False
             self.last_at = None
             self.stops += 1
+            self._count_line(now, True)
         # after a gap any seq is taken again: a world or bridge started anew counts frames from 0
         self.inbox.forget(self.key)
 

@@ -518,3 +518,29 @@ def test_a_driver_that_ends_owing_its_base_a_stop_line_says_so_and_knows_it(capl
     idle.finish(patience_s=0.05)  # never moved: no stop line owed
     assert not idle.lost_stop
 
+
+def test_frequent_stop_lines_are_warned_of_at_most_once_in_10_s_naming_timeout_frames(caplog):
+    """With --timeout-frames 3 on a loaded machine each driver wrote hundreds of stop lines (the base
+    jerks), said only at INFO at the end. More than 5 % of the last 10 s's lines now get a warning
+    naming the knob, at most one in 10 s; one stop per pause gets none."""
+    key = wire.cmd_key("default", 1)
+    lines = CommandLines(1, "default", 0.03, _Out())
+    with caplog.at_level(logging.WARNING, logger="formation.driver"):
+        t = 0.0
+        for seq in range(1000):  # 25 s: commands every 20 ms, and every 10th 40 ms late: a stop line before it
+            t += 0.06 if seq % 10 == 9 else 0.02
+            lines.check(t - 0.005)
+            lines.accept(key, _cmd(1, seq), t)
+    said = [r.getMessage() for r in caplog.records]
+    assert len(said) == 3 and lines.stops == 100, (said, lines.stops)  # at about 0.7, 10.7 and 20.7 s
+    assert said[0].startswith("driver 1: 3 of its last ") and said[0].endswith(
+        "lines (10 s) were stop lines: commands come more than the timeout (0.030 s) apart, and the base stops and "
+        "drives again (it jerks); raise --timeout-frames (a loaded machine's commands come late)"), said[0]
+    caplog.clear()
+    calm = CommandLines(1, "default", 0.03, _Out())
+    with caplog.at_level(logging.WARNING, logger="formation.driver"):
+        for k in range(20):  # 1 s of commands, then a pause with its stop line, 20 times
+            for seq in range(100):
+                calm.accept(key, _cmd(1, seq), 2.0 * k + seq * 0.01)
+            calm.check(2.0 * k + 1.5)
+    assert calm.stops == 20 and not caplog.records
