@@ -17,7 +17,10 @@ body never seen yet is left out of the frame (a pose at the origin would read as
 the run's metrics). The scenario's obstacles are sent from the scenario unless the lines give them.
 
 A line that is not such a JSON object, a pose out of range or an id that is not a body of the
-scenario is counted, logged (the first of each kind) and dropped; the bridge goes on. It stops on
+scenario is counted, logged (the first of each kind) and dropped; the bridge goes on. A pose that
+is implausible but may be right is published as it is, and counted, and warned of once per body
+and kind: a theta beyond 2 pi (degrees?), and a body that moved faster than ``--max-speed``
+(10 m/s) between two frames (a replayed old line, millimetres). It stops on
 SIGINT/SIGTERM, or at the end of stdin; a pipe whose writer ends while the bridge still waits for
 its router ends it too (exit 1, nothing was published).
 """
@@ -49,6 +52,7 @@ log = logging.getLogger("formation.bridge")
 
 MAX_LINE_BYTES = 1 << 16  # a longer line is no pose: dropped, not buffered without end
 START_TIMEOUT_S = 30.0  # wall s to wait for every robot's token before the first frame (as the world)
+MAX_SPEED = 10.0  # m/s: a body faster than this between two frames is warned of (published all the same)
 
 
 # theta: any finite angle (it is wrapped to (-pi, pi]); bounded so that NaN and inf are refused at decode
@@ -68,7 +72,7 @@ class PoseLine(msgspec.Struct):
 class PoseBook:
     """The newest pose of every body of the scenario, from the input lines (thread-safe)."""
 
-    def __init__(self, scenario) -> None:
+    def __init__(self, scenario, max_speed: float = MAX_SPEED) -> None:
         self.robot_ids = list(range(scenario.n_followers + 1))
         self.obstacle_ids = list(scenario.obstacle_ids)
         self.kind = {i: wire.ROBOT for i in self.robot_ids} | {i: wire.OBSTACLE for i in self.obstacle_ids}
@@ -80,6 +84,13 @@ class PoseBook:
         self.decoder = msgspec.json.Decoder(PoseLine)
         self.lines = 0
         self.rejected: Counter[str] = Counter()
+        # poses taken but implausible (a tracker may be right): counted by kind, said once per body and kind
+        self.max_speed = max_speed
+        self.implausible: Counter[str] = Counter()
+        self.warned: set[tuple[int, str]] = set()
+        # per body from the lines, its last valid pose sent: (x, y, monotonic time, stamp) of the
+        # frame that first sent it (a pose held over frames moved over all of them)
+        self.sent: dict[int, tuple[float, float, float, float]] = {}
 
     def feed(self, line: bytes, now: float) -> None:
         """One input line, received at monotonic time ``now``."""
@@ -98,8 +109,18 @@ class PoseBook:
             self._reject("unknown id", f"id {pose.id} is not a body of the scenario (robots {self.robot_ids[0]}.."
                                        f"{self.robot_ids[-1]}, obstacles {self.obstacle_ids})")
             return
+        if abs(pose.theta) > 2 * math.pi:
+            self._implausible(pose.id, THETA, f"theta {pose.theta:g}, beyond 2 pi: is the tracker sending degrees? "
+                                              "the bridge takes radians")
         with self.lock:
             self.pose[pose.id] = (pose.x, pose.y, float(wrap(pose.theta)), pose.valid, now)
+
+    def _implausible(self, bid: int, kind: str, detail: str) -> None:
+        if (bid, kind) not in self.warned:
+            self.warned.add((bid, kind))
+            log.warning("bridge: body %d: %s (published as it is; later ones of this body are only counted)", bid,
+                        detail)
+        self.implausible[kind] += 1
 
     def too_long(self, start: bytes) -> None:
         """A line longer than the reader takes (no pose is): counted, logged the first time."""
@@ -111,9 +132,11 @@ class PoseBook:
             log.warning("bridge: dropped an input line (%s): %s; later ones are only counted", kind, detail)
         self.rejected[kind] += 1
 
-    def bodies(self, now: float, max_age: float) -> list[wire.Body]:
+    def bodies(self, now: float, max_age: float, stamp: float | None = None) -> list[wire.Body]:
         """Every body of the scenario seen so far, as it stands at ``now``: its newest pose, valid
-        if it is fresh (obstacles from the scenario are always fresh)."""
+        if it is fresh (obstacles from the scenario are always fresh). With ``stamp``, these are
+        the frame of that stamp, and a body from the lines that moved faster than ``max_speed``
+        since its last valid pose sent is warned of (:meth:`_check_speed`)."""
         out = []
         with self.lock:
             for bid, kind in self.kind.items():
@@ -122,7 +145,42 @@ class PoseBook:
                 x, y, theta, valid, at = self.pose[bid]
                 fresh = at == math.inf or now - at <= max_age
                 out.append(wire.Body(id=bid, kind=kind, x=x, y=y, theta=theta, valid=valid and fresh))
+                if stamp is not None and valid and fresh and at != math.inf:
+                    self._check_speed(bid, x, y, now, stamp)
         return out
+
+    def _check_speed(self, bid: int, x: float, y: float, now: float, stamp: float) -> None:
+        """A body's valid pose, about to be sent in the frame of ``stamp`` (at monotonic ``now``):
+        faster than ``max_speed`` since its last valid pose sent, it is warned of (a replayed old
+        line, a tracker in millimetres: a follower of a body that jumped 2 m in a frame was
+        commanded 7 m/s). The time is the longer of the frames' stamps and the bridge's clock (a
+        bridge that fell behind sends frames closer than their stamps); an obstacle that stood
+        where the scenario put it is not compared with its first line (it is where the lab put it)."""
+        last = self.sent.get(bid)
+        if last is not None and (x, y) == last[:2]:
+            return  # (the same pose again: its motion is measured from the frame that first sent it)
+        self.sent[bid] = (x, y, now, stamp)
+        if last is None:
+            return
+        dist, dt = math.hypot(x - last[0], y - last[1]), max(now - last[2], stamp - last[3])
+        if dt > 0 and dist > self.max_speed * dt:
+            self._implausible(bid, JUMP, f"moved {dist:.3f} m in {dt:.3f} s between the frames of t = {last[3]:.2f} s "
+                                         f"and t = {stamp:.2f} s ({dist / dt:.0f} m/s, more than --max-speed "
+                                         f"{self.max_speed:g} m/s): a replayed old line, another body's pose, or a "
+                                         "tracker in millimetres? the bridge takes metres")
+
+    def end_line(self, frames: int, input_ended: bool) -> str:
+        """The bridge's last line: the lines it read and dropped, the frames it sent, and the poses
+        it took that looked implausible."""
+        rejected = ", ".join(f"{v} {k}" for k, v in sorted(self.rejected.items()))
+        said = {THETA: "with theta beyond 2 pi", JUMP: f"jumps faster than {self.max_speed:g} m/s"}
+        implausible = ", ".join(f"{self.implausible[k]} {said[k]}" for k in (THETA, JUMP) if self.implausible[k])
+        return (f"bridge: {self.lines} input lines ({rejected or 'none rejected'}), {frames} frames published"
+                + (" (end of input)" if input_ended else "")
+                + (f"; taken but implausible: {implausible}" if implausible else ""))
+
+
+THETA, JUMP = "theta", "jump"  # the kinds of implausible poses
 
 
 READ_POLL_S = 0.1  # the reader looks at the stop this often while no input comes
@@ -178,9 +236,10 @@ def stdin_fd() -> int:
 
 
 def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_frames: int,
-        fd: int | None = None, where: str = "its router", start_timeout_s: float = START_TIMEOUT_S) -> None:
+        fd: int | None = None, where: str = "its router", start_timeout_s: float = START_TIMEOUT_S,
+        max_speed: float = MAX_SPEED) -> None:
     fleet = scenario.spec.fleet
-    book = PoseBook(scenario)
+    book = PoseBook(scenario, max_speed)
     eof = threading.Event()
     reader = threading.Thread(target=read_lines, args=(stdin_fd() if fd is None else fd, book, stop, eof),
                               name="bridge-stdin")
@@ -217,7 +276,7 @@ def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_
         t0 = time.monotonic()
         while not stop and not eof.is_set():
             now = time.monotonic()
-            bodies = book.bodies(now, stale_frames * period)
+            bodies = book.bodies(now, stale_frames * period, stamp=frames * period)
             pub.put(wire.encode(wire.MocapFrame(version=wire.PROTOCOL_VERSION, seq=frames, stamp=frames * period,
                                                 wall=time.time(), bodies=bodies, dt=period)))
             frames += 1
@@ -233,9 +292,7 @@ def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_
         reader.join(2 * READ_POLL_S + 1.0)
         pub.undeclare()
         sub.undeclare()
-    rejected = ", ".join(f"{v} {k}" for k, v in sorted(book.rejected.items()))
-    print(f"bridge: {book.lines} input lines ({rejected or 'none rejected'}), {frames} frames published"
-          + (" (end of input)" if input_ended else ""), file=sys.stderr, flush=True)
+    print(book.end_line(frames, input_ended), file=sys.stderr, flush=True)
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
@@ -247,6 +304,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--start-timeout", type=seconds_or_forever, default=START_TIMEOUT_S, metavar="S",
                    help=f"wait up to S wall seconds for every robot before the first frame, or 'forever' (saying every "
                         f"10 s which it waits for: robots on other machines; default {START_TIMEOUT_S:g})")
+    p.add_argument("--max-speed", type=bounded_float(0.01, 1e4), default=MAX_SPEED, metavar="M_S",
+                   help=f"warn (once per body) of a body faster than M_S m/s between two frames; it is published all "
+                        f"the same (default {MAX_SPEED:g})")
     add_zenoh_args(p)
 
 
@@ -298,7 +358,7 @@ def main(args: argparse.Namespace) -> int:
     fd = stdin_fd()  # (before connecting: a closed stdin is one line)
     if run_unless_hung_up(args, fd, "bridge-hangup", lambda session, stop: run(
             session, stop, scenario, rate, args.stale_frames, fd, where=", ".join(endpoints_from(args)),
-            start_timeout_s=args.start_timeout)):
+            start_timeout_s=args.start_timeout, max_speed=args.max_speed)):
         print("formation bridge: error: the input ended before a router answered: nothing published",
               file=sys.stderr, flush=True)
         return 1

@@ -116,6 +116,9 @@ def test_a_fleet_on_real_robot_pipes_forms_without_collision(tmp_path):
     assert re.search(r"bridge: \d+ input lines \(none rejected\), \d+ frames published \(end of input\)", bridge_out), \
         bridge_out
     assert all(c in (0, -15) for c in codes[1:]), codes
+    # the poses of a real motion are plausible: no warning of degrees or of a jump (the robots
+    # appear 2 s in, from nowhere: not a jump either)
+    assert "implausible" not in bridge_out and "bridge: body" not in bridge_out, bridge_out
     assert "bridge: publishing frames at 100 Hz on formation/v1/default/mocap/frame" in bridge_out
     end = next(x for x in fleet.lines if x.startswith("end: "))
     m = re.match(r"end: t = ([\d.]+) s, E = (\S+), min distance ([\d.]+) m \(r = 0.165\), collisions 0 ticks", end)

@@ -544,3 +544,70 @@ def test_frequent_stop_lines_are_warned_of_at_most_once_in_10_s_naming_timeout_f
                 calm.accept(key, _cmd(1, seq), 2.0 * k + seq * 0.01)
             calm.check(2.0 * k + 1.5)
     assert calm.stops == 20 and not caplog.records
+
+
+def test_a_theta_beyond_2_pi_is_published_wrapped_and_warned_of_once_per_body_as_degrees(avoidance, caplog):
+    """A tracker sending degrees (a heading of 90) was taken without a word, its theta wrapped."""
+    book = PoseBook(avoidance)
+    with caplog.at_level(logging.WARNING, logger="formation.bridge"):
+        for k in range(3):
+            book.feed(b'{"id": 1, "x": 0.5, "y": -1.0, "theta": 90}\n', 10.0 + k * 0.01)
+        book.feed(b'{"id": 2, "x": 1.0, "y": 2.0, "theta": -180.0}\n', 10.0)
+        book.feed(b'{"id": 3, "x": 1.0, "y": 0.0, "theta": 3.1}\n', 10.0)  # radians: nothing to say
+    assert [r.getMessage() for r in caplog.records] == [
+        f"bridge: body {i}: theta {t}, beyond 2 pi: is the tracker sending degrees? the bridge takes radians (published "
+        "as it is; later ones of this body are only counted)" for i, t in ((1, 90), (2, -180))]
+    assert _bodies(book, 10.03)[1].theta == pytest.approx(90 - 28 * math.pi)  # published, wrapped, as before
+    assert book.implausible == {"theta": 4} and not book.rejected
+    assert book.end_line(7, True) == ("bridge: 5 input lines (none rejected), 7 frames published (end of input); taken "
+                                      "but implausible: 4 with theta beyond 2 pi")
+
+
+def test_a_body_faster_than_max_speed_between_two_frames_is_published_and_warned_of_once(avoidance, caplog):
+    """A replayed old line (a body 2 m away for one frame) and a tracker in millimetres were taken
+    without a word, and a follower of the jumping body was commanded 7 m/s."""
+    period = 0.01
+
+    def frames(book, poses, t0=0.0):
+        """One frame per entry of ``poses`` ({id: (x, y)} fed just before it), 100 Hz."""
+        for k, step in enumerate(poses):
+            now = 100.0 + t0 + k * period
+            for bid, (x, y) in step.items():
+                book.feed(json.dumps({"id": bid, "x": x, "y": y, "theta": 0.0}).encode(), now - 0.002)
+            book.bodies(now, 3 * period, stamp=t0 + k * period)
+
+    book = PoseBook(avoidance)
+    obstacle = avoidance.obstacle_ids[0]
+    with caplog.at_level(logging.WARNING, logger="formation.bridge"):
+        # robot 1 at 1 m/s, robot 2 standing; the replayed line puts robot 1 2 m back at t = 0.50 s;
+        # the obstacle's first line moves it 0.5 m from where the scenario put it (not a jump)
+        steps = [{1: (0.01 * k, 0.0), 2: (1.0, 1.0)} for k in range(100)]
+        steps[50] = {1: (-1.51, 0.0), 2: (1.0, 1.0)}
+        steps[20][obstacle] = tuple(avoidance.obstacle_positions[0] + [0.5, 0.0])
+        frames(book, steps)
+        # a stale gap: robot 2 lost for 1 s, seen again 3 m away (3 m/s: fine)
+        frames(book, [{2: (4.0, 1.0)}], t0=2.0)
+    said = [r.getMessage() for r in caplog.records]
+    assert said == ["bridge: body 1: moved 2.000 m in 0.010 s between the frames of t = 0.49 s and t = 0.50 s (200 m/s, "
+                    "more than --max-speed 10 m/s): a replayed old line, another body's pose, or a tracker in "
+                    "millimetres? the bridge takes metres (published as it is; later ones of this body are only "
+                    "counted)"], said
+    assert book.implausible == {"jump": 2}  # there and back
+    assert book.end_line(101, False).endswith("frames published; taken but implausible: 2 jumps faster than 10 m/s")
+    # millimetres: -1500, -2000 standing (within the wire's range), the tracker's noise of 1 mm a frame
+    mm = PoseBook(avoidance, max_speed=5.0)
+    with caplog.at_level(logging.WARNING, logger="formation.bridge"):
+        caplog.clear()
+        frames(mm, [{3: (-1500.0 + (k % 2), -2000.0)} for k in range(10)])
+    assert mm.implausible == {"jump": 9} and len(caplog.records) == 1
+    assert "body 3: moved 1.000 m in 0.010 s" in caplog.records[0].getMessage()
+    assert "more than --max-speed 5 m/s" in caplog.records[0].getMessage()
+    assert _bodies(mm, 100.09)[3].x == -1500.0 + 1  # published as it is
+
+
+def test_the_bridge_takes_max_speed_on_its_command_line():
+    from deploy.cli import build_parser
+
+    args = build_parser("bridge").parse_args(["bridge", "s.toml", "--max-speed", "3"])
+    assert args.max_speed == 3.0
+    assert build_parser("bridge").parse_args(["bridge", "s.toml"]).max_speed == 10.0
