@@ -296,7 +296,8 @@ class Scenario:
             raise self._fail("$.followers", f"follower ids must be 1..{n} once each ({n} followers): "
                              + ", ".join(p for p in parts if p))
         if not spec.apf.r < spec.apf.R:
-            raise self._fail("$.apf.r", f"must be smaller than R={spec.apf.R}, got {spec.apf.r}")
+            # (named neither r nor R: either may be the one set wrong; it blamed r of an R set too small)
+            raise self._fail("$.apf", f"r must be smaller than R, got r = {spec.apf.r:g}, R = {spec.apf.R:g}")
         a = spec.apf
         if not a.gain_min <= a.gain_max:
             raise self._fail("$.apf.gain_max", f"must be at least gain_min = {a.gain_min:g}, got {a.gain_max:g}")

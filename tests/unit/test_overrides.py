@@ -92,7 +92,7 @@ def test_an_overridden_scenario_is_the_file_with_those_values_written_in(tmp_pat
 
 @pytest.mark.parametrize("text, message", [
     ("apf.RR=0.8", " with --set apf.RR=0.8: $.apf: Object contains unknown field `RR` (did you mean `R`?)"),
-    ("apf.R=0.2", " with --set apf.R=0.2: $.apf.r: must be smaller than R=0.2, got 0.33"),
+    ("apf.R=0.2", " with --set apf.R=0.2: $.apf: r must be smaller than R, got r = 0.33, R = 0.2"),
     ("apf.R=abc", " with --set apf.R=abc: $.apf.R: Expected `float`, got `str`"),
     ("followers.9.xi=[0, 0]", ": --set followers.9.xi=[0, 0]: no entry of followers has id 9 (ids: 1, 2, 3)"),
     ("followers.xi=[0, 0]", ": --set followers.xi=[0, 0]: name an entry of followers by its id "
@@ -230,9 +230,9 @@ def test_a_batch_sweep_gives_every_combination_the_same_random_starts(tmp_path):
     (["--vary", "apf.R=0.6,0.7", "--set", "apf.R=0.8"], "apf.R is both --set and --vary"),
     (["--vary", "apf.R=" + ",".join(f"0.{k:03d}" for k in range(400, 450)), "--vary",
       "controller.alpha=" + ",".join(str(k) for k in range(1, 22))], "--vary gives 1050 combinations, more than 1000"),
-    (["--vary", "apf.R=0.7,0.2"], f"{AVOID} with --vary apf.R=0.2: $.apf.r: must be smaller than R=0.2, got 0.33"),
+    (["--vary", "apf.R=0.7,0.2"], f"{AVOID} with --vary apf.R=0.2: $.apf: r must be smaller than R, got r = 0.33, R = 0.2"),
     (["--set", "controller.alpha=2", "--vary", "apf.R=0.7,0.2"],
-     f"{AVOID} with --set controller.alpha=2 --vary apf.R=0.2: $.apf.r: must be smaller than R=0.2, got 0.33"),
+     f"{AVOID} with --set controller.alpha=2 --vary apf.R=0.2: $.apf: r must be smaller than R, got r = 0.33, R = 0.2"),
 ])
 def test_a_bad_sweep_is_refused_in_one_line_before_anything_runs(tmp_path, argv, message):
     out = tmp_path / "sweep"

@@ -53,7 +53,7 @@ BAD = {
     "short-vector": (BASE.replace("xi = [-1.5, 0.75]", "xi = [-1.5]"), r"\$\.followers\[1\]\.xi \(follower 2\): Expected `array` of length 2"),
     "toml-syntax": ('name = "x"\n[leader\n', r"TOML syntax: "),
     "code-in-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "__import__(1)"'), r"\$\.leader\.v: reference"),
-    "r-above-R": (BASE.replace("r = 0.165", "r = 0.9"), r"\$\.apf\.r: must be smaller than R"),
+    "r-above-R": (BASE.replace("r = 0.165", "r = 0.9"), r"\$\.apf: r must be smaller than R, got r = 0\.9, R = 0\.6$"),
     # the bound that is wrong is named, with the values (it read "$.apf.gain_init: must lie in
     # [gain_min, gain_max]" for a gain_max below the default gain_min, gain_init untouched)
     "gain-max-below-min": (BASE.replace("gain_init = 1.0", "gain_init = 1.0\ngain_max = 0.05"),
