@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "compare": ("deploy.commands.compare", "run every controller and gain mode on a scenario"),
     "sweep": ("deploy.commands.sweep", "run a scenario for every combination of values of some of its fields"),
     "new": ("deploy.commands.new", "write a scenario file for a fleet of your size (a grid formation) to start from"),
+    "check": ("deploy.commands.check", "check a scenario file without running it: its errors, then its warnings"),
     "run": ("deploy.launch", "start the distributed fleet: router, mocap, leader, followers, dashboard"),
     "router": ("deploy.router", "a zenoh router (opened from Python)"),
     "mocap": ("mocap_sim.process", "the simulated world and mocap system"),
