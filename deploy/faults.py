@@ -822,9 +822,13 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
         the lease takes no token away), or, for a restart, after the restart began."""
         if rec.kind == "restart":
             return token_back(rec.robot, rec.start_wall - 1e-3) is not None
-        end = rec.end_wall if rec.end_wall is not None else last_wall
-        went = [w for w, name, up in alive if name == str(rec.robot) and not up and rec.start_wall - 1e-3 <= w <= end]
+        went = went_during(rec)
         return not went or token_back(rec.robot, went[-1]) is not None
+
+    def went_during(rec: FaultRecord) -> list[float]:
+        """The wall times robot's token went while fault ``rec`` lasted (to the run's last frame)."""
+        end = rec.end_wall if rec.end_wall is not None else last_wall
+        return [w for w, name, up in alive if name == str(rec.robot) and not up and rec.start_wall - 1e-3 <= w <= end]
 
     def first(s: TelemetryStream, cond: np.ndarray, after: float, onset: bool = False) -> float | None:
         """The first stamp of telemetry ``s`` from ``after`` on where cond (per message) holds;
@@ -867,7 +871,10 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
             if stale:
                 extra["neighbour_stale_after_s"] = round(min(stale) - rec.start, 3)
                 detect = min(stale) if detect is None else min(detect, min(stale))
-            back = token_back(rec.robot, rec.start_wall)
+            # back: its token up again after it last went during the fault (a partition shorter
+            # than the lease takes none away, and a later kill's restart is no return of it)
+            went = went_during(rec)
+            back = token_back(rec.robot, went[-1]) if went else None
             if back is not None:
                 extra["back_after_s"] = round(sim_of_wall(back) - rec.start, 3)
                 if rec.end is not None:  # it lasts, for E, until its follower is back: a new process
@@ -919,7 +926,7 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
             "detect_s": None if detect is None else round(detect - rec.start, 3),
             **window_figures(E, min_dist, t, rec.start, rec.end, recovered=not never_back, effect_end=effect_end,
                              planned=_number(rec.extra.get("duration"))),
-            **{k: v for k, v in extra.items() if k != "duration"},
+            **extra,
         })
     return out
 

@@ -1407,7 +1407,6 @@ def test_a_kills_max_E_lasts_until_its_follower_is_back_and_a_cut_recordings_fau
     rows = fault_report(topics, chain, E, np.full(T, 1.0), t, frames)
     kill, drop = rows
     assert kill["back_after_s"] == 6.0 and kill["max_E"] == pytest.approx(7.0, abs=0.02), kill
-    assert "duration" not in kill  # (the start event's duration is no column)
     # 10 s back from 7.3 s reaches the forming (over the 2.7 s left in the file: 6.29)
     assert drop["end_s"] is None and drop["max_E_before"] == 9.0, drop
 
@@ -1424,3 +1423,33 @@ def test_a_timed_faults_start_event_says_its_duration(chain):
     inj.poll()
     starts = [e for e in _decoded(session) if e.phase == "start"]
     assert [detail_of(e).get("duration") for e in starts] == [5.0, None]
+
+
+def test_a_partition_shorter_than_the_lease_is_not_back_at_a_later_kills_restart(chain):
+    """(From a review) a partition of 2-3 s that took no token away took the token's return from a
+    kill at 5-7 s for its own: back after 6 s, and its max E over the kill's window."""
+    import numpy as np
+
+    from agents import wire
+    from deploy.faults import fault_report
+    from deploy.record import to_json_obj
+
+    dt, T = 0.01, 1000
+    t = np.arange(T) * dt
+    wall0 = 1000.0
+    frames = [{"seq": k, "stamp": k * dt, "wall": wall0 + k * dt, "bodies": []} for k in range(T)]
+    V, fleet = wire.PROTOCOL_VERSION, chain.spec.fleet
+
+    def event(fault, kind, phase, stamp, robot):
+        return (0, to_json_obj(wire.FaultEvent(version=V, seq=0, stamp=stamp, wall=wall0 + stamp, fault=fault,
+                                               kind=kind, phase=phase, robot=robot, peer=-1)))
+
+    E = np.where((t >= 7.0) & (t < 8.0), 5.0, 0.01)
+    alive = [(int((wall0 + 5.01) * 1e9), {"name": "2", "alive": False}),
+             (int((wall0 + 8.0) * 1e9), {"name": "2", "alive": True})]
+    topics = {wire.fault_event_key(fleet): [event(0, "partition", "start", 2.0, 2), event(0, "partition", "end", 3.0, 2),
+                                           event(1, "kill", "start", 5.0, 2), event(1, "kill", "end", 7.0, 2)],
+              f"{wire.fleet_prefix(fleet)}/alive": alive}
+    partition, kill = fault_report(topics, chain, E, np.full(T, 1.0), t, frames)
+    assert "back_after_s" not in partition and partition["max_E"] == 0.01, partition
+    assert kill["back_after_s"] == 3.0 and kill["max_E"] == 5.0, kill
