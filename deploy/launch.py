@@ -520,8 +520,10 @@ class Launcher:
             # returns here, and the fault report looks for them from this time on (they were missed
             # in 1 of 5 runs seen when stamped after, and the report took the end of the run for them)
             self.router_times["killed_wall"] = time.time()
-            killed = [r for r in (self.child(p.name) for p in self.routers)
-                      if r is not None and r.proc is not None and r.proc.poll() is None]
+            # (the routers running: one that had ended, of a crash already reported, is not started)
+            self._routers_killed = [p for p in self.routers if (r := self.child(p.name)) is not None
+                                    and r.proc is not None and r.proc.poll() is None]
+            killed = [self.child(p.name) for p in self._routers_killed]
             for router in killed:
                 router.expected_exit = True
                 router.proc.send_signal(signal.SIGKILL)
@@ -533,7 +535,8 @@ class Launcher:
             self._router_plan[0] = None
         elif kill_at is None and now >= up_at:
             self._router_plan = None
-            self.start_router()
+            for plan in self._routers_killed:
+                self.start_router(plan)
             self.router_times["up_wall"] = time.time()
 
     def partition(self, robot: int) -> None:
@@ -598,6 +601,8 @@ class Launcher:
                 if len(took) < len(running):
                     time.sleep(0.01)
             for k, c in enumerate(running):
+                if k not in took and c.proc.poll() is not None:  # (it ended after the last look)
+                    took[k] = time.monotonic() - asked
                 if k in took:
                     stopped.append(f"{c.name} {took[k]:.2f}")
                     continue

@@ -153,17 +153,20 @@ def test_mocap_writes_its_statistics_when_its_loop_fails(tmp_path, monkeypatch):
 
 def test_a_router_restart_of_a_run_over_several_hosts_restarts_every_hosts_router(tmp_path, monkeypatch):
     """restart_router acts on the whole fleet (its report's target is `all`): it used to SIGKILL
-    and start again the first host's router only, leaving the other hosts' clients connected."""
+    and start again the first host's router only, leaving the other hosts' clients connected. A
+    router that had ended before (a crash, reported as such) is not started."""
     from types import SimpleNamespace
 
     routers = [_child(name, STUBBORN, tmp_path) for name in ("router-h0", "router-h1")]
+    ended = _child("router-h2", "print('ready', flush=True)\n", tmp_path)  # (a router that had ended)
     started = []
     try:
         for r in routers:
             assert r.proc.stdout.readline().strip() == "ready"
+        assert ended.proc.wait(5) == 0
         launcher = launch.Launcher.__new__(launch.Launcher)
-        launcher.routers = [SimpleNamespace(name=r.name) for r in routers]
-        launcher.children = list(routers)
+        launcher.routers = [SimpleNamespace(name=r.name) for r in (*routers, ended)]
+        launcher.children = [*routers, ended]
         launcher._router_plan = None
         monkeypatch.setattr(launcher, "start_router", lambda plan=None: started.append(plan), raising=False)
         launcher.restart_router(0.1)
@@ -172,10 +175,10 @@ def test_a_router_restart_of_a_run_over_several_hosts_restarts_every_hosts_route
             launcher._router_restart_step()
             time.sleep(0.02)
         assert [r.proc.returncode for r in routers] == [-9, -9] and all(r.expected_exit for r in routers)
-        assert started == [None]  # (start_router() starts every host's router)
+        assert started == launcher.routers[:2]  # (each router killed, not the one that had ended)
         assert set(launcher.router_times) == {"killed_wall", "up_wall"}
     finally:
-        _reap(routers)
+        _reap([*routers, ended])
 
 
 def test_each_processs_stop_time_is_its_own_not_the_slowest_before_it(tmp_path, monkeypatch, caplog):
