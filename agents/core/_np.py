@@ -6,6 +6,8 @@ around each call matters more than the arithmetic: these helpers shave that, nev
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 try:  # what np.einsum calls when optimize=False, without its Python wrapper (~0.6 us a call)
@@ -47,8 +49,10 @@ def zero_d(x: float) -> np.ndarray:
 # the last bit on graphs where a follower has 3 or more neighbours (a user's 10-follower grid: 1e-16
 # relative by tick 149, and `formation sim --batch` warned that its closest call alone differs
 # from the batch). k_not_inner copies such an operand into a layout where k is not the inner loop;
-# every layout then sums in k order (tests/unit/test_sim_paper.py checks a batch against its runs
-# alone on such graphs).
+# every layout of the simulator then sums in k order (tests/unit/test_sim_paper.py checks a batch
+# against its runs alone on such graphs; tests/unit/test_fast_paths.py the layouts). A follower
+# process's heading sum is 1-D, over its K neighbours alone, which numpy sums as it likes: a
+# follower process and `formation sim` agree to the 1e-6 the fleet's tests check, not to the bit.
 
 
 def k_not_inner(a: np.ndarray, k_axis: int) -> np.ndarray:
@@ -58,7 +62,10 @@ def k_not_inner(a: np.ndarray, k_axis: int) -> np.ndarray:
     k = k_axis % a.ndim
     if a.shape[k] < 3:  # (one or two terms: every order is the same)
         return a
-    others = [abs(st) for ax, (n, st) in enumerate(zip(a.shape, a.strides)) if ax != k and n > 1 and st != 0]
-    if others and abs(a.strides[k]) < min(others):
+    sized = [(n, abs(st)) for ax, (n, st) in enumerate(zip(a.shape, a.strides)) if ax != k and n > 1]
+    if not sized:  # (k alone, a 1-D sum: no other axis to loop over innermost)
+        return a
+    others = [st for _, st in sized if st != 0]  # (a broadcast axis, stride 0, does not keep k from the inner loop)
+    if abs(a.strides[k]) < min(others, default=math.inf):
         return np.asfortranarray(a) if k == a.ndim - 1 else np.ascontiguousarray(a)
     return a

@@ -191,7 +191,9 @@ def observer_step(
     eta_f = w_f + pin_f  # eta = w_sum + pin, (..., 5)
     s_est = _contract(nb_weight, nb_est, est)
     s_rate = _contract(nb_weight, nb_rate, rate)
-    d_th = wrap_(est[..., TH, None] - nb_est[..., TH])
+    # (Fortran order: a single run's (1, N, K) then loops over its followers innermost, as a
+    # batch's over its instances, and its sum over k needs no copy, agents.core._np.k_not_inner)
+    d_th = wrap_(np.subtract(est[..., TH, None], nb_est[..., TH], order="F"))
 
     # eq. (3) and eq. (5): neighbourhood errors.
     diff_l = est - leader

@@ -222,3 +222,34 @@ def test_batch_equals_single_runs_with_dropout_and_latency(scenarios_dir):
         for name in ("poses", "cmd", "est", "gain_min", "gain_max", "stopped"):
             assert np.array_equal(getattr(batch.trajectory, name)[:, m], getattr(one.trajectory, name)[:, 0]), name
         assert np.array_equal(batch.E[:, m], one.E[:, 0]) and np.array_equal(batch.observer_error[:, m], one.observer_error[:, 0])
+
+
+@pytest.mark.parametrize("K", [3, 8, 17])
+def test_k_not_inner_gives_einsum_operands_it_sums_in_k_order(K):
+    """agents.core._np.k_not_inner: in the layouts the law meets (a single run's (1, N, K) heading
+    differences and (1, 1, K, C) neighbour estimates, a follower's (B, 2) body differences in
+    Fortran order, a broadcast column), einsum over the copy it gives adds the terms in k order:
+    ((t_0 + t_1) + t_2) + ... (an instance of a batch and its run alone differed in the last bit)."""
+    from agents.core._np import einsum, k_not_inner
+
+    rng = np.random.default_rng(K)
+
+    def in_order(w, z, k_axis):
+        terms = np.moveaxis(w * z, k_axis, 0)
+        total = terms[0].copy()
+        for t in terms[1:]:
+            total += t
+        return total
+
+    w = rng.random((K, K))
+    d = np.ascontiguousarray(rng.standard_normal((1, K, K)))  # (k last, contiguous: k inner)
+    assert np.array_equal(einsum("...k,...k->...", w, k_not_inner(d, -1)), in_order(w, d, -1))
+    est = np.asfortranarray(rng.standard_normal((1, K, 5)))
+    z = est[..., None, :, :]
+    wk = w[..., None]
+    assert np.array_equal(einsum("...k,...kc->...c", w, k_not_inner(z, -2)), in_order(wk, z, -2))
+    diff = np.asfortranarray(rng.standard_normal((K, 2)))
+    s = rng.standard_normal(K)
+    assert np.array_equal(einsum("...b,...bk->...k", s, k_not_inner(diff, -2)), in_order(s[:, None], diff, -2))
+    col = np.broadcast_to(rng.standard_normal((K, 1)), (K, 5))  # (a broadcast axis: stride 0)
+    assert np.array_equal(einsum("...b,...bk->...k", s, k_not_inner(col, -2)), in_order(s[:, None], col, -2))

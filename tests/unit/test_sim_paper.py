@@ -140,10 +140,11 @@ def test_a_leader_blind_most_of_the_time_is_estimated_as_the_stopped_leader_it_i
 
 @pytest.mark.parametrize("n,graph", [(10, "grid"), (6, "complete")])
 def test_batch_equals_single_runs_where_followers_have_three_or_more_neighbours(n, graph):
-    """(From a user's trial) on a graph where a follower sums 3 or more neighbours' estimates
-    (and bodies around it), einsum added them in another order for a run alone than for the same
-    instance in a batch: the last bit differed by tick 149 of a 10-follower grid, and `formation
-    sim --batch` warned that its closest call alone differs (agents.core._np.k_not_inner)."""
+    """(From a user's trial) on a graph where a follower sums 3 or more neighbours' estimates,
+    einsum added them in another order for a run alone than for the same instance in a batch: the
+    last bit differed by tick 149 of a 10-follower grid, and `formation sim --batch` warned that
+    its closest call alone differs (agents.core._np.k_not_inner; its layouts, the APF's body sums
+    included, in tests/unit/test_fast_paths.py)."""
     from deploy.generate import grid_scenario_toml
     from deploy.scenario import parse_scenario
 
