@@ -183,7 +183,6 @@ def link_state(faults) -> tuple[bool, float, int]:
     return up, loss, seed
 
 
-# The target fields a plan's fault kind takes (others are refused: a blind's stray link did nothing).
 def instant_phrase(kind: str) -> str:
     """What a fault kind that acts at once does (a restart, or an undo request), for the error that
     refuses it a duration: it used to be ignored without a word."""
@@ -192,6 +191,7 @@ def instant_phrase(kind: str) -> str:
     return "ends a fault going on at once (the fault's own duration times its end)"
 
 
+# The target fields a plan's fault kind takes (others are refused: a blind's stray link did nothing).
 FAULT_TARGETS = {"drop_link": ("link",), "drop_leader_link": ("robot",), "kill": ("robot",), "restart": ("robot",),
                  "blind": ("robot",), "partition": ("robot",), "restart_router": (), "garbage": (),
                  "lossy_link": ("link",), "lossy_leader_link": ("robot",)}
@@ -327,8 +327,11 @@ class Scenario:
                 raise self._fail(f"$.obstacles[{k}].id", f"{oid} is a robot's id (0 the leader, 1..{n} the "
                                  f"followers): an obstacle's id must be above {n}")
             if oid in obstacle_ids[:k]:
-                raise self._fail(f"$.obstacles[{k}].id", f"{oid} is the id of $.obstacles[{obstacle_ids.index(oid)}] "
-                                 f"too (an id without one is 100 + its place): give each obstacle its own")
+                j = obstacle_ids.index(oid)
+                defaulted = spec.obstacles[j].id is None or spec.obstacles[k].id is None
+                raise self._fail(f"$.obstacles[{k}].id", f"{oid} is the id of $.obstacles[{j}] too"
+                                 + (" (an id without one is 100 + its place)" if defaulted else "")
+                                 + ": give each obstacle its own")
         if spec.randomize is not None:
             for axis in ("x", "y", "theta"):
                 lo, hi = getattr(spec.randomize, axis)
@@ -587,9 +590,10 @@ class Scenario:
         degrees), without a word (found by a review writing its own files)."""
         spec = self.spec
         given = [("$.leader.pose[2]", spec.leader.pose[2])]
+        ids = [f.id for f in spec.followers]
         for k, f in enumerate(spec.followers):
-            given += [(f"$.followers[{k}].pose[2] (follower {f.id})", f.pose[2]),
-                      (f"$.followers[{k}].estimate[2] (follower {f.id})", f.estimate[2])]
+            given += [(with_follower_id(f"$.followers[{k}].pose[2]", ids), f.pose[2]),
+                      (with_follower_id(f"$.followers[{k}].estimate[2]", ids), f.estimate[2])]
         beyond = [(where, th) for where, th in given if abs(th) > 2.0 * math.pi]
         if not beyond:
             return []

@@ -95,6 +95,9 @@ BAD = {
     "obstacle-id-of-a-robot": (BASE + "\n[[obstacles]]\nid = 2\nposition = [9.0, 9.0]\n",
                                r"\$\.obstacles\[0\]\.id: 2 is a robot's id \(0 the leader, 1\.\.3 the followers\): an "
                                r"obstacle's id must be above 3$"),
+    "obstacle-id-twice-given": (BASE + "\n[[obstacles]]\nid = 7\nposition = [9.0, 9.0]\n\n[[obstacles]]\nid = 7\n"
+                                "position = [8.0, 9.0]\n",
+                                r"\$\.obstacles\[1\]\.id: 7 is the id of \$\.obstacles\[0\] too: give each obstacle its own$"),
     "obstacle-id-twice": (BASE + "\n[[obstacles]]\nposition = [9.0, 9.0]\n\n[[obstacles]]\nid = 100\nposition = [8.0, 9.0]\n",
                           r"\$\.obstacles\[1\]\.id: 100 is the id of \$\.obstacles\[0\] too \(an id without one is 100 "
                           r"\+ its place\): give each obstacle its own$"),
