@@ -91,6 +91,12 @@ class PoseBook:
         # per body from the lines, its last valid pose sent: (x, y, monotonic time, stamp) of the
         # frame that first sent it (a pose held over frames moved over all of them)
         self.sent: dict[int, tuple[float, float, float, float]] = {}
+        # a robot with no valid fresh pose in the frames since (monotonic time): said once it has
+        # lasted LOST_SAY_S, and again when it is back (occlusions and a silent tracker showed
+        # nowhere in a headless run); the outages said, counted for the end line
+        self.lost_since: dict[int, float] = {}
+        self.said_lost: set[int] = set()
+        self.outages = 0
 
     def feed(self, line: bytes, now: float) -> None:
         """One input line, received at monotonic time ``now``."""
@@ -147,7 +153,34 @@ class PoseBook:
                 out.append(wire.Body(id=bid, kind=kind, x=x, y=y, theta=theta, valid=valid and fresh))
                 if stamp is not None and valid and fresh and at != math.inf:
                     self._check_speed(bid, x, y, now, stamp)
+            if stamp is not None:
+                self._watch_lost(out, now)
         return out
+
+    LOST_SAY_S = 0.5  # s a robot goes without a valid fresh pose before the bridge says so
+
+    def _watch_lost(self, bodies: list[wire.Body], now: float) -> None:
+        """Say which robots have had no valid fresh pose in the frames for LOST_SAY_S (their robots
+        stop: occluded, out of the tracker's volume, or a tracker gone quiet), in one line for those
+        lost together, and when they are back."""
+        lost, back = [], []
+        for b in bodies:
+            if b.kind != wire.ROBOT:
+                continue
+            if not b.valid:
+                since = self.lost_since.setdefault(b.id, now)
+                if now - since >= self.LOST_SAY_S and b.id not in self.said_lost:
+                    self.said_lost.add(b.id)
+                    lost.append(b.id)
+            elif self.lost_since.pop(b.id, None) is not None and b.id in self.said_lost:
+                self.said_lost.discard(b.id)
+                back.append(b.id)
+        if lost:
+            self.outages += len(lost)
+            log.warning("bridge: %s: no valid pose for %g s (a line with valid false, or none fresher than "
+                        "--stale-frames): stopped until poses come again", _robots(lost), self.LOST_SAY_S)
+        if back:
+            log.warning("bridge: %s: valid poses again", _robots(back))
 
     def _check_speed(self, bid: int, x: float, y: float, now: float, stamp: float) -> None:
         """A body's valid pose, about to be sent in the frame of ``stamp`` (at monotonic ``now``):
@@ -177,10 +210,16 @@ class PoseBook:
         implausible = ", ".join(f"{self.implausible[k]} {said[k]}" for k in (THETA, JUMP) if self.implausible[k])
         return (f"bridge: {self.lines} input lines ({rejected or 'none rejected'}), {frames} frames published"
                 + (" (end of input)" if input_ended else "")
-                + (f"; taken but implausible: {implausible}" if implausible else ""))
+                + (f"; taken but implausible: {implausible}" if implausible else "")
+                + (f"; robots without a valid pose for {self.LOST_SAY_S:g} s or more: {self.outages} time"
+                   f"{'s' if self.outages != 1 else ''}" if self.outages else ""))
 
 
 THETA, JUMP = "theta", "jump"  # the kinds of implausible poses
+
+
+def _robots(ids: list[int]) -> str:
+    return ("robot " if len(ids) == 1 else "robots ") + ", ".join(map(str, ids))
 
 
 READ_POLL_S = 0.1  # the reader looks at the stop this often while no input comes

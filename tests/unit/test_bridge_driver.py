@@ -611,3 +611,28 @@ def test_the_bridge_takes_max_speed_on_its_command_line():
     args = build_parser("bridge").parse_args(["bridge", "s.toml", "--max-speed", "3"])
     assert args.max_speed == 3.0
     assert build_parser("bridge").parse_args(["bridge", "s.toml"]).max_speed == 10.0
+
+
+def test_a_robot_without_a_valid_pose_for_half_a_second_is_said_and_so_is_its_return(avoidance, caplog):
+    """(From a user's trial) an occluded body and a tracker gone quiet for under the drivers' and
+    launcher's patience showed nowhere in a headless run: their robots just stood."""
+    period = 0.01
+    book = PoseBook(avoidance)
+
+    def tick(k, seen):
+        now = 100.0 + k * period
+        for bid in seen:
+            book.feed(json.dumps({"id": bid, "x": float(bid), "y": 0.0, "theta": 0.0}).encode(), now - 0.002)
+        book.bodies(now, 3 * period, stamp=k * period)
+
+    with caplog.at_level(logging.WARNING, logger="formation.bridge"):
+        for k in range(200):
+            # robot 2 occluded 0.5-1.5 s; robots 1 and 3 silent 0.2 s (under LOST_SAY_S: nothing said)
+            seen = [0] + ([1, 3] if not 100 <= k < 120 else []) + ([2] if not 50 <= k < 150 else [])
+            tick(k, seen)
+    messages = [r.getMessage() for r in caplog.records]
+    assert messages == [
+        "bridge: robot 2: no valid pose for 0.5 s (a line with valid false, or none fresher than --stale-frames): "
+        "stopped until poses come again",
+        "bridge: robot 2: valid poses again"], messages
+    assert book.end_line(200, False).endswith("; robots without a valid pose for 0.5 s or more: 1 time")
