@@ -848,7 +848,7 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
     for rec in sorted(faults.values(), key=lambda r: r.index):
         detect = None
         extra: dict = {}
-        effect_end = rec.end  # the end of the window of its max E and min distance
+        effect_end = None  # a later end of the window of its max E and min distance (a kill's return)
         shown = ("lossy",) if rec.kind in LOSSY_KINDS else ("dropped",)  # what telemetry shows of a link fault
         if rec.kind in LOSSY_KINDS and (loss := _number(rec.extra.get("loss"))) is not None and 0 < loss <= 1:
             extra["loss"] = loss
@@ -877,9 +877,9 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
             back = token_back(rec.robot, went[-1]) if went else None
             if back is not None:
                 extra["back_after_s"] = round(sim_of_wall(back) - rec.start, 3)
-                if rec.end is not None:  # it lasts, for E, until its follower is back: a new process
-                    # takes a second to start, and E went on growing (its max was 44 % low)
-                    effect_end = max(rec.end, sim_of_wall(back))
+                # it lasts, for E, until its follower is back (window_figures takes the later of the
+                # two): a new process takes a second to start, and E went on growing (its max was 44 % low)
+                effect_end = sim_of_wall(back)
         elif rec.kind == "restart":  # "detected" when its liveliness token is back
             back = token_back(rec.robot, rec.start_wall - 1e-3)
             if back is not None:

@@ -594,15 +594,15 @@ class Launcher:
             # each one's time is when it was seen to end, all of the group watched at once (waited
             # for in turn, one that ended early was given the time of the slowest before it)
             took: dict[int, float] = {}  # (by place in the group)
-            while len(took) < len(running) and time.monotonic() < deadline:
+            while True:  # (a last look once the grace is over: one that ended then is not killed)
+                past = time.monotonic() >= deadline
                 for k, c in enumerate(running):
                     if k not in took and c.proc.poll() is not None:
                         took[k] = time.monotonic() - asked
-                if len(took) < len(running):
-                    time.sleep(0.01)
+                if len(took) == len(running) or past:
+                    break
+                time.sleep(0.01)
             for k, c in enumerate(running):
-                if k not in took and c.proc.poll() is not None:  # (it ended after the last look)
-                    took[k] = time.monotonic() - asked
                 if k in took:
                     stopped.append(f"{c.name} {took[k]:.2f}")
                     continue

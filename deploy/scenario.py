@@ -330,7 +330,7 @@ class Scenario:
                 j = obstacle_ids.index(oid)
                 defaulted = spec.obstacles[j].id is None or spec.obstacles[k].id is None
                 raise self._fail(f"$.obstacles[{k}].id", f"{oid} is the id of $.obstacles[{j}] too"
-                                 + (" (an id without one is 100 + its place)" if defaulted else "")
+                                 + (f" (an id without one is {default_obstacle_id(0)} + its place)" if defaulted else "")
                                  + ": give each obstacle its own")
         if spec.randomize is not None:
             for axis in ("x", "y", "theta"):
