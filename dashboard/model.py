@@ -32,8 +32,9 @@ Definitions (the same as the README's, computed from what the dashboard receives
   the plan).
 * **Faults**: the launcher's fault events (``faults/events``: a plan's faults and those of
   ``formation fault``, started, ended, scheduled, queued or refused), the last FAULT_LOG, and the faults
-  started and not ended. The panel's own link controls act on the robots directly and are not
-  among them.
+  started and not ended; a world reset is a line of that log (the events before it are of the
+  earlier run) and a fault going on across it is from before it. The panel's own link controls
+  act on the robots directly and are not among them.
 * **Trail fade**: a trail point's weight in [0, 1] (1 at the newest point, 0 where the trail
   ends; a robot that stands still adds no point, so after ``trail_fade_s`` its trail is gone),
   the square root of the smaller of its age ramp (1 - age / ``trail_fade_s``, age in simulated
@@ -683,9 +684,22 @@ class SceneModel:
             self.faults_on.pop(msg.fault, None)
         self.fault_log.append((msg.stamp, text))
 
+    def _fault_log_reset(self, was: float, now: float) -> None:
+        """The world's time went back from ``was`` to ``now`` (a reset): the fault log says so where
+        it happened, so that the earlier run's events are not read as this one's, and a fault still
+        going on (a link stays dropped, a killed robot down, across a reset) is said to be from
+        before the reset (its start time is of the earlier run); the launcher's own timed faults
+        keep counting simulated time, so one started before may end later than planned."""
+        if not self.fault_log and not self.faults_on:
+            return
+        self.fault_log.append((was, f"world reset: time went back to {now:.2f} s"))
+        for k, (_t, what) in self.faults_on.items():
+            self.faults_on[k] = (math.nan, what)
+
     def on_frame(self, frame: wire.MocapFrame, recv_wall: float) -> None:
         if frame.stamp < self._last_stamp - 1e-9:  # the world was reset (or restarted)
             self.clear_series()
+            self._fault_log_reset(self._last_stamp, frame.stamp)
         self._last_stamp = frame.stamp
         self.frame = frame
         self.frame_recv = recv_wall

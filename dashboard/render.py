@@ -483,7 +483,8 @@ def faults_markdown(scene: Scene, *, replay: bool = False) -> str:
     """The Faults folder: the faults going on and the launcher's last fault events, newest first,
     each at its simulated time, since this dashboard started (a fault event is not kept for a
     subscriber that comes later), or, in a replay, the recording's up to the play head."""
-    on = "; ".join(f"{markdown_text(what)} (since {t:.2f} s)" for t, what in scene.faults_on) or "none"
+    on = "; ".join(f"{markdown_text(what)} ({'since before the world reset' if math.isnan(t) else f'since {t:.2f} s'})"
+                   for t, what in scene.faults_on) or "none"
     of = "the recording's events up to here" if replay else "the events since this dashboard started"
     lines = [f"**Going on** (of {of}): {on}", ""]
     lines += [f"- t = {t:.2f} s: {markdown_text(text)}" for t, text in scene.faults] or ["No fault event yet."]

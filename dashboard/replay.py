@@ -128,6 +128,11 @@ class Replay:
         self._sampled = np.array(sampled, dtype=np.int64)
         events.keep(self._sampled)
         self._alive = np.flatnonzero(events.kind == KIND_ALIVE)
+        # the launcher's fault events: a log, not a state; a seek feeds every one up to its time, in
+        # order with the frames (a world reset between them is logged where it came)
+        self._fault_topics = {k for k, topic in enumerate(events.topics) if topic.endswith(wire.FAULT_EVENTS_TOPIC)}
+        self._faults = np.sort(np.concatenate([np.zeros(0, dtype=np.int64)] + [
+            idx.astype(np.int64) for k, idx in enumerate(events.topic_events()) if k in self._fault_topics]))
         gone = [(int(i), wire.robot_of_alive(name)) for i in self._alive.tolist()
                 for name, up in (events.message(int(i)),) if not up]
         self._gone = np.array([i for i, r in gone if r is not None], dtype=np.int64)  # a robot's token went
@@ -165,8 +170,8 @@ class Replay:
         """A fresh model holding the state at recording time ``t`` (trails and plots at 20 Hz); no
         earlier than the first frame, so the scene is never empty.
 
-        It is fed, in recording order, the tokens' changes and the frames SEEK_FRAME_STEP_S apart
-        up to ``t``, every fault event up to ``t`` (the panel's log of them), then the latest
+        It is fed, in recording order, the tokens' changes, the frames SEEK_FRAME_STEP_S apart and
+        every fault event (the panel's log of them) up to ``t``, then the latest
         sample of every stream (frames included), oldest first; the
         latest sample of a robot's process is left out if that robot's token went after it (the
         model would refuse it anyway; a restarted process's samples come after). Samples with the
@@ -178,19 +183,16 @@ class Replay:
         model = self.make_model()
         n = int(np.searchsorted(ev.t, t, side="right"))  # the events up to t
         fed = np.concatenate([self._sampled[:np.searchsorted(self._sampled, n)],
-                              self._alive[:np.searchsorted(self._alive, n)]])
+                              self._alive[:np.searchsorted(self._alive, n)],
+                              self._faults[:np.searchsorted(self._faults, n)]])
         for i in np.sort(fed).tolist():
             self._apply(model, i)
         gone_n = int(np.searchsorted(self._gone, n))
         gone, gone_robot = self._gone[:gone_n], self._gone_robot[:gone_n]
         latest = []
-        for topic, idx in zip(ev.topics, ev.topic_events()):
+        for k, idx in enumerate(ev.topic_events()):
             p = int(np.searchsorted(idx, n))
-            if p == 0:
-                continue
-            if topic.endswith(wire.FAULT_EVENTS_TOPIC):  # a log, not a state: every event up to t (a few)
-                for i in idx[:p].tolist():
-                    self._apply(model, i)
+            if p == 0 or k in self._fault_topics:  # (those were all fed above)
                 continue
             last = int(idx[p - 1])
             robot = int(ev.robot[last])

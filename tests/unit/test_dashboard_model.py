@@ -1498,6 +1498,57 @@ def test_a_replay_seek_lists_every_fault_event_before_it(formation_sc):
     assert [t for t, _ in sought.scene(2.0).faults] == [t for t, _ in played.scene(2.0).faults] == [1.5, 1.0, 0.5]
 
 
+def test_a_world_reset_is_logged_among_the_fault_events_and_faults_going_on_are_from_before_it(formation_sc):
+    """After a world reset the Faults folder listed the earlier run's events at their old times as
+    if they were this run's, and a fault still going on (a link stays dropped across a reset)
+    "since" a time of the earlier run: the reset is logged where it came, and such a fault is said
+    to be from before it. A reset with no fault event yet adds nothing. A replay's seek across a
+    reset lists it between the same events as playing did (the fault events go in order with the
+    frames; it fed them after every frame, the reset's line would have come first)."""
+    from dashboard.render import faults_markdown
+
+    robots = {0: (0.0, 0.0, 0.0), 1: (-1.0, 0.0, 0.0)}
+    model = SceneModel()
+    model.feed(frame(0, 5.0, robots), 0.0)
+    model.feed(frame(1, 0.0, robots), 0.0)  # a reset before any fault event: nothing to say
+    assert model.scene(0.0).faults == ()
+    model.feed(frame(2, 30.0, robots), 0.0)
+    model.feed(_fault_event(1, 30.0, 0, "drop_link", "start", 1, 2), 0.0)
+    model.feed(_fault_event(2, 31.0, 1, "blind", "start", 1), 0.0)
+    model.feed(_fault_event(3, 32.0, 1, "blind", "end", 1), 0.0)
+    model.feed(frame(3, 42.5, robots), 0.0)
+    model.feed(frame(4, 0.0, robots), 0.0)  # the reset
+    model.feed(frame(5, 0.01, robots), 0.0)
+    model.feed(_fault_event(4, 3.0, 2, "kill", "start", 1), 0.0)
+    lines = faults_markdown(model.scene(0.0)).splitlines()
+    assert lines[0].endswith(r"drop\_link 1-2 (since before the world reset); kill robot 1 (since 3.00 s)")
+    assert lines[2:5] == ["- t = 3.00 s: kill robot 1 started", "- t = 42.50 s: world reset: time went back to 0.00 s",
+                          "- t = 32.00 s: blind robot 1 ended"]
+    # a replay: the seek's list is the one playing gave
+    topics = _recorded_run(formation_sc)
+    ns0 = 1_700_000_000_000_000_000
+    fleet = formation_sc.spec.fleet
+    frames = topics[wire.frame_key(fleet)]
+    for k in range(150, len(frames)):  # reset at the 150th frame: its time starts again from 0
+        ns, obj = frames[k]
+        frames[k] = (ns, {**obj, "stamp": (k - 150) * 0.01})
+    topics[wire.fault_event_key(fleet)] = [
+        (ns0 + int(t * 1e9), to_json_obj(_fault_event(k, stamp, k, "drop_link", "start", 1, 2)))
+        for k, (t, stamp) in enumerate(((0.5, 0.5), (1.8, 0.3)))]
+    make = lambda: SceneModel.from_scenario(formation_sc)  # noqa: E731
+    replay = Replay(events_from_topics(topics), make)
+    played = make()
+    replay.feed_until(played, 2.5)
+    assert played.scene(2.5).faults == ((0.3, "drop_link 1-2 started"), (1.49, "world reset: time went back to 0.00 s"),
+                                        (0.5, "drop_link 1-2 started"))
+    # a seek feeds the frames 50 ms apart: the reset is seen between two of them (the times of
+    # that line are those frames')
+    sought = replay.seek(2.5).scene(2.5)
+    assert [t for t, _ in sought.faults] == [0.3, 1.46, 0.5]
+    assert [text for _t, text in sought.faults] == ["drop_link 1-2 started", "world reset: time went back to 0.02 s",
+                                                     "drop_link 1-2 started"]
+
+
 def test_fit_the_fleet_in_view_frames_every_body_from_the_clicking_tab(formation_sc, monkeypatch):
     """Follow keeps a tab's zoom: a fleet that spread (a line preset of 12) left robots out of the
     view for good. The View folder's button frames every body with its R circle, on the tab that
