@@ -96,7 +96,7 @@ def main(args: argparse.Namespace) -> int:
 
     print(f"{scenario.name}: settle {secs(m['settle_time_s'])}, observers {secs(m['observer_settle_time_s'])}, "
           f"min distance {m['min_distance_m']:.3f} m (r = {m['collision_radius_m']}), "
-          f"collisions {m['collisions']}, final E {m['final_E']:.3g}, {m['sim_speed']}x real time")
+          f"collisions {m['collisions']}, final E {m['final_E']:.4g}, {m['sim_speed']}x real time")
     print(f"report: {out}")
     return 0
 
