@@ -21,8 +21,9 @@ def _fault(fleet: FleetRun, *args: str, role: str = "operator") -> subprocess.Co
 
 def test_the_fault_command_reports_the_launchers_answer(tmp_path):
     run_dir = tmp_path / "run"
-    # (70 s at --speed 2: with 50 s, on a machine loaded by another job, the run ended before the
-    # pasted drop's 5 s were over, the commands below taking that long)
+    # (70 s at --speed 2, a bound: the run is stopped once the pasted drop's 5 s are over; with 50
+    # s, on a machine loaded by another job, a run that went its length ended before then, the
+    # commands below taking that long)
     with FleetRun(SCENARIOS / "paper-formation.toml", "--speed", "2", "--duration", "70", "--record",
                   str(tmp_path / "run.mcap"), run_dir=run_dir) as fleet:
         fleet.creds("operator")
@@ -68,7 +69,10 @@ def test_the_fault_command_reports_the_launchers_answer(tmp_path):
         assert pasted.returncode == 0 and pasted.stdout.startswith("started drop_link 1-2 for 5 s (fault "), pasted
         # on paper-formation's chain it cuts 2 and 3 off the leader, and says so
         assert "; it leaves followers 2, 3 with no path to the leader: their observers dead-reckon" in pasted.stdout, pasted
-        rc = fleet.wait(120)
+        # once it is over, the run is stopped as Ctrl-C would (its reports written, exit code 0)
+        wait_until(lambda: fleet.proc.poll() is not None or any(
+            " end: drop_link 1-2 for 5 s at t = " in line for line in fleet.lines), 60, "the pasted drop's end")
+        rc = fleet.stop()
     assert rc == 0, "\n".join(fleet.lines[-20:])
     report = json.loads((run_dir / "faults.json").read_text())["faults"]
     assert [(r["kind"], r["robot"], r["peer"]) for r in report] == [("drop_link", 1, 2), ("drop_link", 2, 3),
