@@ -95,6 +95,9 @@ def _base(c: zenoh.Config) -> None:
     c.insert_json5("transport/link/tx/queue/size", json.dumps(sizes))
 
 
+OPEN_TIMEOUT_MS = 2000  # a client's session handshake (see client_config)
+
+
 def client_config(
     endpoints: list[str], creds: Credentials | None = None, *, lease_ms: int = LEASE_MS, timeout_ms: int = 5000
 ) -> zenoh.Config:
@@ -108,6 +111,12 @@ def client_config(
     c.insert_json5("transport/link/tx/keep_alive", "4")
     c.insert_json5("connect/timeout_ms", str(int(timeout_ms)))
     c.insert_json5("connect/retry", json.dumps({"period_init_ms": 100, "period_max_ms": 200, "period_increase_factor": 1.5}))
+    # a session's handshake gives up after this (zenoh's default: 10 s). Closing a session while a
+    # reconnection's handshake waits (a router gone, its port taken by something that accepts and
+    # never answers, a host that hangs) waits for it: a run whose router could not come back took
+    # 10 s to stop its recorder and the launcher's own session as long again (measured: close 7-9 s
+    # with the default, see tests/integration/test_session_close.py). A handshake here takes milliseconds.
+    c.insert_json5("transport/unicast/open_timeout", str(OPEN_TIMEOUT_MS))
     _apply_credentials(c, creds)
     return c
 

@@ -327,14 +327,14 @@ def test_a_router_that_cannot_come_back_ends_the_run_with_an_error_and_leaves_no
     from tests.integration.fleet import FleetRun
 
     scenario = tmp_path / "scenario.toml"
-    scenario.write_text(with_faults(FORMATION, [{"at": 3.0, "kind": "restart_router", "duration": 3.0}]))
+    scenario.write_text(with_faults(FORMATION, [{"at": 2.0, "kind": "restart_router", "duration": 1.0}]))
     with FleetRun(scenario, "--speed", "1", "--duration", "20", run_dir=tmp_path / "run") as fleet:
         kids = fleet.wait_for_robots(4)
         squatter = socket.socket()
         squatter.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # (the old router's connections wait in TIME_WAIT)
         try:
             deadline = time.monotonic() + 60
-            while True:  # the port is free between the router's SIGKILL and its restart 3 s later
+            while True:  # the port is free between the router's SIGKILL and its restart 1 s later
                 try:
                     squatter.bind(("127.0.0.1", fleet.port))
                     squatter.listen()

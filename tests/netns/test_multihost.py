@@ -34,7 +34,10 @@ def test_paper_avoidance_on_two_host_namespaces_with_auth(tmp_path):
     # (paper-avoidance at 258 us a tick in-process instead of 181), every robot answered after the
     # next frame in 95-100 % of the ticks and the formation had not formed by 80 s (E 1.37), with
     # the code of the previous landing too. At 2, the same hour: 49-68 %, E 1e-4 after 70 s.
-    res = run_plan(tmp_path, AVOIDANCE + TWO_HOSTS, duration=80.0, speed=2.0, extra=("--netns", "--faults"))
+    # 56 s of its 80: in process it passes the obstacles at 10.9 s (its closest call) and settles
+    # at 30.3 s (E 6.7e-4 at 40 s, 3.3e-5 at 50 s); the full 80 s at speed 2 took 46 s of the suite
+    # (the single-host run of test_fleet.py goes the whole duration)
+    res = run_plan(tmp_path, AVOIDANCE + TWO_HOSTS, duration=56.0, speed=2.0, extra=("--netns", "--faults"))
     assert res["rc"] == 0, "\n".join(res["lines"][-20:])
     assert any(line.startswith("credentials: ") for line in res["lines"])  # auth was on
     assert sum(line.startswith("router: ") for line in res["lines"]) == 2
@@ -44,7 +47,7 @@ def test_paper_avoidance_on_two_host_namespaces_with_auth(tmp_path):
     # robot stopped for a few ticks under load lifts E for a moment (measured: 0.0104 at the very
     # end of a run that was at 9.5e-4 at 60 s), so no "settled to the end" here.
     run = run_from_recording(res["run_dir"] / "run.mcap")
-    late = float(run.E[run.t >= 70.0].max())
+    late = float(run.E[run.t >= 50.0].max())
     assert run.E[run.t >= 40.0].min() < 0.01 and late < 0.05, (m["E_at"], late)
     argv_h1 = [p for p in res["lines"] if "(h1)" in p]
     assert argv_h1 and argv_h1[0].startswith("router: tcp/10.101.0.1:")
