@@ -19,7 +19,9 @@ lossy_leader_link   telemetry of every target shows its leader link "lossy"
 kill r              r's liveliness token is gone, seen by the launcher (also in wall ms), and
                     a neighbour's telemetry shows the link from r "stale"
 blind r             r's telemetry shows the watchdog "no-pose"
-partition r         r's liveliness token is gone (the router noticed the lost lease)
+partition r         r's liveliness token is gone (the router noticed the lost lease), and a
+                    neighbour's telemetry (of the leader, 0: a pinned follower's) shows the link
+                    from r "stale"
 restart_router      the clients' liveliness tokens are gone
 garbage             some follower's telemetry counts more rejected samples
 ==================  =======================================================================
@@ -418,10 +420,10 @@ class FaultInjector:
         for a in self.actions:
             if a.kind == "restart_router" and a.started and not a.ended and "up_wall" in self.launcher.router_times:
                 # the robots, and the simulated world's token (a bridge of --no-mocap holds none)
-                # (not a follower that a fault keeps down: killed, or cut off in a partition)
+                # (not a robot that a fault keeps down: a follower killed, a robot cut off in a partition)
                 cut = self.partitioned()
-                expected = {"0"} | {str(r) for r in range(1, self.launcher.sc.n_followers + 1)
-                                    if r not in cut and self.launcher.follower_running(r)} | (
+                expected = {str(r) for r in range(self.launcher.sc.n_followers + 1)
+                            if r not in cut and (r == wire.LEADER_ID or self.launcher.follower_running(r))} | (
                     {"mocap"} if self.launcher.world else set())
                 back = expected <= set(self.launcher.status.alive)
                 if back or time.time() - self.launcher.router_times["up_wall"] > 10.0:
@@ -864,9 +866,13 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
             if gone:
                 extra["liveliness_gone_ms"] = round((gone[0] - rec.start_wall) * 1e3, 1)
                 detect = max(rec.start, sim_of_wall(gone[0]))  # (a lockstep hold: interpolated before it)
-            known = 1 <= rec.robot <= scenario.n_followers  # (an event of a robot the fleet lacks: a file written otherwise)
+            # who hears it: its neighbours, the pinned followers for the leader (none for an event of
+            # a robot the fleet lacks: a file written otherwise)
+            hearers = (graph.neighbours(rec.robot) if 1 <= rec.robot <= scenario.n_followers else
+                       [i for i in range(1, scenario.n_followers + 1) if graph.is_pinned(i)]
+                       if rec.robot == wire.LEADER_ID else [])
             stale = [first(of(j), of(j).link_is(rec.robot, ("stale", "missing")), rec.start, onset=True)
-                     for j in (graph.neighbours(rec.robot) if known else [])]
+                     for j in hearers]
             stale = [s for s in stale if s is not None]
             if stale:
                 extra["neighbour_stale_after_s"] = round(min(stale) - rec.start, 3)

@@ -539,15 +539,20 @@ class Launcher:
                 self.start_router(plan)
             self.router_times["up_wall"] = time.time()
 
+    @staticmethod
+    def robot_node(robot: int) -> str:
+        """The process (and, under --netns, the namespace) of robot ``robot``: 0 is the leader."""
+        return "leader" if robot == wire.LEADER_ID else f"follower-{robot}"
+
     def partition(self, robot: int) -> None:
         if self.topology is None:
             log.error("partition needs `formation run --netns`")
             return
-        self.topology.partition(f"follower-{robot}")
+        self.topology.partition(self.robot_node(robot))
 
     def heal(self, robot: int) -> None:
         if self.topology is not None:
-            self.topology.heal(f"follower-{robot}")
+            self.topology.heal(self.robot_node(robot))
 
     def _heal_partitions(self) -> None:
         """Heal the partitions going on, once the fleet is asked to stop: a follower cut off cannot
@@ -556,9 +561,9 @@ class Launcher:
             return
         for robot in sorted(self.injector.partitioned()):
             try:
-                self.topology.heal(f"follower-{robot}")
+                self.topology.heal(self.robot_node(robot))
             except FormationError as exc:  # (deploy.netns.NetnsError)
-                log.warning("could not heal follower %d for the shutdown: %s", robot, exc)
+                log.warning("could not heal %s for the shutdown: %s", self.robot_node(robot), exc)
 
     # exits of a child that the user's own stop explains: Ctrl-C reaches the whole process group,
     # and a child still importing when it comes dies of it before its handler is installed

@@ -852,7 +852,8 @@ class Scenario:
         """The running followers with no path to the leader while the faults ``going_on`` act,
         each (kind, robot, peer) as :meth:`link_directions` takes them: a drop_link or a
         drop_leader_link takes away the links it acts on, and a killed or partitioned robot takes
-        its links with it (and is not counted itself); other kinds take no link away, and nor do
+        its links with it (and is not counted itself; the leader partitioned, every leader link);
+        other kinds take no link away, and nor do
         ids the graph does not have (a dashboard's link made up by a stray message)."""
         a = self.graph.adjacency.copy()
         b = self.graph.pinning.copy()
@@ -867,7 +868,9 @@ class Scenario:
                         b[i - 1] = 0.0
                     else:
                         a[i - 1, j - 1] = 0.0
-            elif kind in ("kill", "partition"):
+            elif kind == "partition" and robot == 0:  # the leader cut off: no follower hears it
+                b[:] = 0.0
+            elif kind in ("kill", "partition") and robot is not None and robot > 0:
                 gone.add(robot)
                 a[robot - 1, :] = a[:, robot - 1] = 0.0
                 b[robot - 1] = 0.0
@@ -937,10 +940,12 @@ class Scenario:
             return None if robot == peer == -1 else f"{kind} takes no robot (it acts on the whole fleet)"
         if kind not in (*LINK_KINDS, "restore_link") and peer != -1:
             return f"{kind} takes no link (it takes a robot)"
-        if kind in ("kill", "restart", "partition"):
+        if kind in ("kill", "restart"):
             return None if follower else f"{kind} needs a follower id in 1..{n}, got {robot}"
+        if kind == "partition":  # (the leader's process too: its network, not its robot, is cut)
+            return None if 0 <= robot <= n else f"partition needs a robot id in 0..{n} (0: the leader), got {robot}"
         if kind == "heal":
-            return None if robot == -1 or follower else f"heal needs a follower id in 1..{n} or -1, got {robot}"
+            return None if -1 <= robot <= n else f"heal needs a robot id in 0..{n} or -1, got {robot}"
         if kind == "blind":
             return None if 0 <= robot <= n else f"blind needs a robot id in 0..{n}, got {robot}"
         if kind in LINK_KINDS:

@@ -12,7 +12,7 @@ scenario's plan and logs it, so it appears in the fault report (of `run --faults
     formation fault kill --robot 2 [--duration 10]        SIGKILL follower 2 (restart after 10 s)
     formation fault restart --robot 2
     formation fault blind --robot 2 --duration 3          mocap dropout of body 2
-    formation fault partition --robot 2 --duration 5      network partition (needs run --netns)
+    formation fault partition --robot 2 --duration 5      network partition (needs run --netns; 0: the leader)
     formation fault restart_router --duration 1           router down for 1 s
     formation fault garbage --duration 2                  garbage on every key
     formation fault kill --robot 2 --duration 5 --at 30   at simulated t = 30 s, as a fault of the plan

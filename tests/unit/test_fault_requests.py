@@ -1,6 +1,7 @@
 """Fault requests naming a robot or link the fleet does not have are refused (they used to end
 the run: a restart of follower 99 spawned a process that died at once)."""
 
+import json
 import subprocess
 import sys
 import threading
@@ -16,7 +17,8 @@ def chain(scenarios_dir):
 
 
 @pytest.mark.parametrize("kind,robot,peer", [
-    ("kill", 2, -1), ("restart", 3, -1), ("partition", 1, -1), ("heal", -1, -1), ("blind", 0, -1),
+    ("kill", 2, -1), ("restart", 3, -1), ("partition", 1, -1), ("partition", 0, -1), ("heal", -1, -1),
+    ("heal", 0, -1), ("heal", 3, -1), ("blind", 0, -1),
     ("drop_link", 1, 2), ("drop_link", 3, 2), ("restore_link", 1, 2), ("restore_link", -1, -1),
     ("drop_leader_link", -1, -1), ("drop_leader_link", 1, -1), ("restore_leader_link", 1, -1),
     ("restart_router", -1, -1), ("garbage", -1, -1),
@@ -28,11 +30,16 @@ def test_targets_the_fleet_has_are_accepted(chain, kind, robot, peer):
 @pytest.mark.parametrize("kind,robot,peer", [
     ("kill", 0, -1), ("kill", 99, -1), ("restart", -1, -1), ("partition", 4, -1), ("blind", 7, -1),
     ("drop_link", 1, 3), ("drop_link", 1, 1), ("drop_link", -1, -1), ("restore_link", 9, 2),
-    ("drop_leader_link", 2, -1), ("restore_leader_link", 5, -1), ("heal", 0, -1),
+    ("drop_leader_link", 2, -1), ("restore_leader_link", 5, -1), ("heal", 4, -1), ("partition", -1, -1),
 ])
 def test_targets_it_does_not_have_are_refused_with_a_reason(chain, kind, robot, peer):
     problem = chain.fault_target_problem(kind, robot, peer)
     assert problem is not None and kind in problem
+
+
+def test_a_partition_takes_the_leader_and_says_so_when_refused(chain):
+    assert chain.fault_target_problem("partition", 4, -1) == "partition needs a robot id in 0..3 (0: the leader), got 4"
+    assert chain.fault_target_problem("kill", 0, -1) == "kill needs a follower id in 1..3, got 0"  # (its robot would stay)
 
 
 def test_a_leader_link_fault_of_an_unpinned_follower_names_the_pinned_ones(chain, scenarios_dir):
@@ -521,6 +528,23 @@ def test_a_router_restart_does_not_wait_for_a_follower_a_fault_keeps_down(chain)
     inj.poll()
     events = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(b) for b in session.pub.sent]
     assert [(e.kind, e.phase) for e in events] == [("restart_router", "start"), ("restart_router", "end")]
+    # nor for the leader's process partitioned off (its token is gone until the heal)
+    launcher, session = _FleetOfThree(chain), _Session()
+    launcher.world = False
+    launcher.status.alive = {"1", "2", "3"}
+    launcher.router_times = {}
+    launcher.args = type("A", (), {"speed": 1.0})()
+    launcher.restart_router = restart_router
+    launcher.partition = lambda robot: None
+    inj = FaultInjector(launcher, session)
+    inj.actions += [Action(0, "partition", 0.5, 0.0, robot=0), Action(1, "restart_router", 1.0, 1.0)]
+    for t in (0.5, 1.0, 1.0):
+        launcher.status.t = t
+        inj.poll()
+    events = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(b) for b in session.pub.sent]
+    assert [(e.kind, e.phase) for e in events] == [("partition", "start"), ("restart_router", "start"),
+                                                   ("restart_router", "end")]
+    assert json.loads(events[0].detail) == {"cut_off": [1, 2, 3]}  # (every follower loses the leader)
 
 
 def _links_sent(session):

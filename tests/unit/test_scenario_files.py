@@ -523,6 +523,13 @@ def test_a_plan_that_cuts_followers_off_the_leader_gets_a_warning():
     assert parse_scenario(lossy, "plan.toml").plan_cut_off_warnings() == [
         "plan.toml: $.faults[0] (lossy_link at 9 s for 2 s) leaves follower 3 with no path to the leader: its "
         "observer dead-reckons the leader meanwhile (Assumption 1 does not hold)"]
+    # the leader's process partitioned off: no follower hears it; a follower's partition cuts its own
+    # links only (the triangle: 1 and 3 still have each other)
+    cut = triangle + ('\n[[faults]]\nat = 9.0\nkind = "partition"\nrobot = 0\nduration = 2.0\n'
+                      '\n[[faults]]\nat = 20.0\nkind = "partition"\nrobot = 2\nduration = 2.0\n')
+    assert parse_scenario(cut, "plan.toml").plan_cut_off_warnings() == [
+        "plan.toml: $.faults[0] (partition at 9 s for 2 s) leaves followers 1, 2, 3 with no path to the leader: "
+        "their observers dead-reckon the leader meanwhile (Assumption 1 does not hold)"]
 
 
 def test_faults_after_the_end_of_a_run_get_a_warning():
