@@ -268,8 +268,9 @@ FaultKind = Literal["drop_link", "restore_link", "drop_leader_link", "restore_le
 
 class FaultRequest(_Msg, tag="fault"):
     """Ask the launcher to inject (or undo) a fault; ``duration`` > 0 undoes it after that many
-    simulated seconds. ``robot`` and ``peer`` name the target (a link is robot-peer). ``at`` >= 0:
-    start it at that simulated time, as a fault of the plan (-1: at once)."""
+    simulated seconds. ``robot`` and ``peer`` name the target (a link is robot-peer); ``host``, of a
+    partition or heal, names a host of the scenario's ``[deploy] hosts`` instead (its uplink cut).
+    ``at`` >= 0: start it at that simulated time, as a fault of the plan (-1: at once)."""
 
     version: int
     kind: FaultKind
@@ -279,6 +280,7 @@ class FaultRequest(_Msg, tag="fault"):
     at: Annotated[float, msgspec.Meta(ge=-1, le=1e9)] = -1.0  # s (simulated)
     loss: Probability = 0.0  # lossy_link, lossy_leader_link: the fraction of samples lost (> 0)
     request: RequestId = 0  # chosen by the sender (`formation fault`: random); the launcher's answers carry it
+    host: Annotated[str, msgspec.Meta(max_length=8)] = ""  # partition, heal: a host ("": none)
 
 
 class FaultEvent(_Msg, tag="fault_event"):

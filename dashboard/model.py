@@ -166,7 +166,9 @@ def fault_event_text(ev: wire.FaultEvent) -> tuple[str, str]:
 
     detail = detail_of(ev)
     loss = detail.get("loss")
-    what = describe(ev.kind, ev.robot, ev.peer, loss=loss if isinstance(loss, (int, float)) else 0.0)
+    host = detail.get("host")  # (a host's partition; any string a publisher put: shown as text)
+    what = describe(ev.kind, ev.robot, ev.peer, loss=loss if isinstance(loss, (int, float)) else 0.0,
+                    host=host[:16] if isinstance(host, str) else "")
     if ev.phase == "start":
         cut = cut_off_of(ev)
         text = f"{what} started" + (f"; it leaves {cut_off_phrase(cut)}" if cut else "")

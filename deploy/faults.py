@@ -78,16 +78,19 @@ def unsupported(kind: str, *, netns: bool, world: bool = True) -> str | None:
     return None
 
 
-def refusal(scenario, kind: str, robot: int, peer: int, *, netns: bool, world: bool = True) -> str | None:
+def refusal(scenario, kind: str, robot: int, peer: int, *, netns: bool, world: bool = True,
+            host: str = "") -> str | None:
     """Why the launcher cannot carry out fault ``kind`` on this target, or None: :func:`unsupported`,
     or a target the fleet does not have (Scenario.fault_target_problem)."""
-    return unsupported(kind, netns=netns, world=world) or scenario.fault_target_problem(kind, robot, peer)
+    return unsupported(kind, netns=netns, world=world) or scenario.fault_target_problem(kind, robot, peer, host)
 
 
-def describe(kind: str, robot: int, peer: int, duration: float = 0.0, loss: float = 0.0) -> str:
+def describe(kind: str, robot: int, peer: int, duration: float = 0.0, loss: float = 0.0, host: str = "") -> str:
     """A fault for people: ``drop_link 1-2 for 5 s``, ``kill robot 2``, ``garbage for 2 s``,
-    ``lossy_link 1-2 (30 % lost)`` (-1, the wire's "none", never shows)."""
-    if kind in (*LINK_KINDS, "restore_link") and robot >= 0 and peer >= 0:
+    ``lossy_link 1-2 (30 % lost)``, ``partition host h1`` (-1, the wire's "none", never shows)."""
+    if host:
+        text = f"{kind} host {host}"
+    elif kind in (*LINK_KINDS, "restore_link") and robot >= 0 and peer >= 0:
         text = f"{kind} {robot}-{peer}"
     elif kind in (*LINK_KINDS, "restore_link") and max(robot, peer) >= 0:
         text = f"{kind} of robot {max(robot, peer)}"
@@ -106,7 +109,7 @@ def not_started_note(actions: list[Action], t_end: float) -> str | None:
     late = [a for a in actions if not a.planned and not a.started and not a.cancelled]
     if not late:
         return None
-    names = ", ".join(f"fault {a.index} ({describe(a.kind, a.robot, a.peer, a.duration, a.loss)}"
+    names = ", ".join(f"fault {a.index} ({describe(a.kind, a.robot, a.peer, a.duration, a.loss, a.host)}"
                       + (f" at t = {a.at:g} s)" if a.scheduled else ")") for a in late)
     return (f"note: {names} had not started when the run ended (t = {t_end:.2f} s): "
             f"{'it is' if len(late) == 1 else 'they are'} not in the fault report")
@@ -165,6 +168,7 @@ class Action:
     robot: int = -1
     peer: int = -1
     loss: float = 0.0  # lossy_link, lossy_leader_link: the fraction of samples lost
+    host: str = ""  # partition: a host's uplink (robot -1), of the scenario's [deploy] hosts
     planned: bool = False  # from the scenario's plan (else asked for at run time)
     scheduled: bool = False  # asked for at run time for a simulated time (formation fault --at): timed as the plan's
     started: bool = False
@@ -270,7 +274,8 @@ class FaultInjector:
             peer = -1
             if f.kind in LINK_KINDS:
                 robot, peer = f.link
-            self.actions.append(Action(k, f.kind, f.at, f.duration, robot, peer, loss=f.loss or 0.0, planned=True))
+            self.actions.append(Action(k, f.kind, f.at, f.duration, robot, peer, loss=f.loss or 0.0, host=f.host or "",
+                                       planned=True))
         self.inbox = wire.Inbox(wire.FaultRequest, log, check_seq=False)
         self.sub = session.declare_subscriber(wire.ctl_launcher_key(self.fleet), self._on_request)
 
@@ -281,7 +286,7 @@ class FaultInjector:
         if msg is None:
             return
         problem = refusal(self.launcher.sc, msg.kind, msg.robot, msg.peer, netns=self.launcher.netns,
-                          world=self.launcher.world)
+                          world=self.launcher.world, host=msg.host)
         t = self.launcher.status.t
         if problem is None and (msg.kind in LOSSY_KINDS) != (msg.loss > 0):
             problem = (f"{msg.kind} needs a loss > 0 (the fraction of samples lost)" if msg.kind in LOSSY_KINDS
@@ -310,7 +315,8 @@ class FaultInjector:
                     return
             if msg.kind in UNDO_KINDS:
                 going = [a for a in self.actions if a.kind in UNDO_KINDS[msg.kind] and a.started and not a.ended
-                         and same_link_or_robot(a.kind, a.robot, a.peer, msg.robot, msg.peer)]
+                         and (a.host == msg.host if msg.host else (msg.robot == msg.peer == -1 or not a.host)
+                              and same_link_or_robot(a.kind, a.robot, a.peer, msg.robot, msg.peer))]
                 # (one an earlier undo is ending, at the next look, is its: its end event answers that one)
                 undone = [a for a in going if not a.end_now]
                 for a in undone:  # (each end event names them all: `formation fault` waits for every one)
@@ -321,7 +327,7 @@ class FaultInjector:
                                       "already (by an earlier request)" if going else f"no {kinds} of that target is going on")
                 return
             action = Action(len(self.actions), msg.kind, start, msg.duration, msg.robot, msg.peer, loss=msg.loss,
-                            scheduled=msg.at >= 0, request=msg.request)
+                            host=msg.host, scheduled=msg.at >= 0, request=msg.request)
             self.actions.append(action)
             self.requested += 1
             if msg.at >= 0:
@@ -368,15 +374,16 @@ class FaultInjector:
 
     def _refuse(self, msg: wire.FaultRequest, reason: str) -> None:
         """Log a request not carried out and answer it (``formation fault`` prints the reason)."""
-        log.warning("fault request refused: %s: %s", describe(msg.kind, msg.robot, msg.peer, msg.duration, msg.loss),
-                    reason)
+        log.warning("fault request refused: %s: %s",
+                    describe(msg.kind, msg.robot, msg.peer, msg.duration, msg.loss, msg.host), reason)
         self._answer(msg, -1, "refused", {"reason": reason})
 
     def _answer(self, msg: wire.FaultRequest, fault: int, phase: str, detail: dict | None = None) -> None:
         """Answer request ``msg`` before (or instead of) carrying it out: refused, scheduled, queued."""
         self._publish(wire.FaultEvent(
             version=wire.PROTOCOL_VERSION, seq=0, stamp=self.launcher.status.t, wall=time.time(), fault=fault,
-            kind=msg.kind, phase=phase, robot=msg.robot, peer=msg.peer, detail=json.dumps(detail) if detail else "",
+            kind=msg.kind, phase=phase, robot=msg.robot, peer=msg.peer,
+            detail=json.dumps(dict(detail or {}, host=msg.host) if msg.host else detail) if detail or msg.host else "",
             request=msg.request))
 
     def close(self) -> None:
@@ -510,8 +517,17 @@ class FaultInjector:
         return any(a.kind == kind and a.started and not a.ended for a in self.actions)
 
     def partitioned(self) -> set[int]:
-        """The robots a partition going on cuts off (their tokens go with the lease)."""
-        return {a.robot for a in self.actions if a.kind == "partition" and a.started and not a.ended}
+        """The robots a partition going on cuts off from the launcher (their tokens go with the
+        lease): a robot's own, and those behind a host's (Scenario.unseen_behind)."""
+        out = set()
+        for a in self.actions:
+            if a.kind == "partition" and a.started and not a.ended:
+                out |= set(self.launcher.sc.unseen_behind(a.host)) if a.host else {a.robot}
+        return out
+
+    def partitioned_nodes(self) -> set[tuple[int, str]]:
+        """What the partitions going on cut: (robot, "") of a robot's, (-1, host) of a host's."""
+        return {(a.robot, a.host) for a in self.actions if a.kind == "partition" and a.started and not a.ended}
 
     def _start_action(self, a: Action, t: float) -> None:
         with self.lock:  # a request's check (_on_request) sees a fault either due or done, never halfway
@@ -545,8 +561,8 @@ class FaultInjector:
     def _cut_off(self) -> list[int]:
         """The running followers the faults going on leave with no path to the leader. Called
         under self.lock."""
-        return self.launcher.sc.cut_off_by([(cutting_kind(a.kind, a.loss), a.robot, a.peer) for a in self.actions
-                                            if a.started and not a.ended])
+        return self.launcher.sc.cut_off_by([(cutting_kind(a.kind, a.loss), a.robot, a.peer, a.host)
+                                            for a in self.actions if a.started and not a.ended])
 
     def _end_action(self, a: Action) -> None:
         with self.lock:  # (a timed kill ends by a restart: as for the starts)
@@ -566,10 +582,13 @@ class FaultInjector:
         request = a.request if phase == "start" else a.undo_request
         if phase == "end" and a.undo_request:
             detail = dict(detail or {}, undone=list(a.undone_with))
+        if a.host:  # (the event's robot is -1: the host is in its detail)
+            detail = dict(detail or {}, host=a.host)
         self._publish(wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=0, stamp=t, wall=time.time(), fault=a.index,
                                       kind=a.kind, phase=phase, robot=a.robot, peer=a.peer,
                                       detail=json.dumps(detail) if detail else "", request=request))
-        log.warning("fault %d %s: %s at t = %.2f s", a.index, phase, describe(a.kind, a.robot, a.peer, a.duration, a.loss), t)
+        log.warning("fault %d %s: %s at t = %.2f s", a.index, phase,
+                    describe(a.kind, a.robot, a.peer, a.duration, a.loss, a.host), t)
 
     def _publish(self, msg: wire.FaultEvent) -> None:
         """Number and put an event (from the launcher's loop and from zenoh's callback threads)."""
@@ -632,6 +651,8 @@ class FaultInjector:
         elif a.kind == "blind":
             self.session.put(wire.ctl_mocap_key(self.fleet), wire.encode(wire.BodyDropout(
                 version=wire.PROTOCOL_VERSION, body=a.robot, duration=a.duration if a.duration > 0 else BLIND_FOR_GOOD_S)))
+        elif a.kind == "partition" and a.host:
+            L.partition_host(a.host)
         elif a.kind == "partition":
             L.partition(a.robot)
         elif a.kind == "restart_router":
@@ -652,8 +673,11 @@ class FaultInjector:
         elif a.kind == "kill":
             self._restart(a.robot)
         elif a.kind == "partition":
-            if a.robot in self.partitioned():  # (a is ended already) another partition of it goes on
-                log.info("fault %d ends: robot %d stays cut off (another partition goes on)", a.index, a.robot)
+            if (a.robot, a.host) in self.partitioned_nodes():  # (a is ended already) another partition of it goes on
+                log.info("fault %d ends: %s stays cut off (another partition goes on)", a.index,
+                         f"host {a.host}" if a.host else f"robot {a.robot}")
+            elif a.host:
+                L.heal_host(a.host)
             else:
                 L.heal(a.robot)
         # blind ends by itself in the mocap; a router restart ends when the router is back
@@ -818,19 +842,34 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
         """The wall time robot's liveliness token came up after ``after_wall``, or None."""
         return next((w for w, name, up in alive if name == str(robot) and up and w > after_wall), None)
 
+    def host_of_record(rec: FaultRecord) -> str | None:
+        """The host a partition cut (its start event's detail), if it is one of the scenario's."""
+        host = rec.extra.get("host")
+        return host if rec.kind == "partition" and isinstance(host, str) and host in scenario.spec.deploy.hosts else None
+
+    def robots_of(rec: FaultRecord) -> list[int]:
+        """The robots whose tokens a fault takes away: its robot, or those behind a host's cut."""
+        host = host_of_record(rec)
+        return scenario.unseen_behind(host) if host is not None else [rec.robot]
+
     def came_back(rec: FaultRecord) -> bool:
         """Whether a killed, partitioned or restarted follower was up again before the run's last
         frame: its token came up after it last went during the fault (a partition shorter than
-        the lease takes no token away), or, for a restart, after the restart began."""
+        the lease takes no token away), or, for a restart, after the restart began; for a host's
+        partition, every robot behind it."""
         if rec.kind == "restart":
             return token_back(rec.robot, rec.start_wall - 1e-3) is not None
-        went = went_during(rec)
-        return not went or token_back(rec.robot, went[-1]) is not None
+        for robot in robots_of(rec):
+            went = went_during(rec, robot)
+            if went and token_back(robot, went[-1]) is None:
+                return False
+        return True
 
-    def went_during(rec: FaultRecord) -> list[float]:
+    def went_during(rec: FaultRecord, robot: int | None = None) -> list[float]:
         """The wall times robot's token went while fault ``rec`` lasted (to the run's last frame)."""
+        robot = rec.robot if robot is None else robot
         end = rec.end_wall if rec.end_wall is not None else last_wall
-        return [w for w, name, up in alive if name == str(rec.robot) and not up and rec.start_wall - 1e-3 <= w <= end]
+        return [w for w, name, up in alive if name == str(robot) and not up and rec.start_wall - 1e-3 <= w <= end]
 
     def first(s: TelemetryStream, cond: np.ndarray, after: float, onset: bool = False) -> float | None:
         """The first stamp of telemetry ``s`` from ``after`` on where cond (per message) holds;
@@ -861,6 +900,27 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
                                                           and graph.is_pinned(i)]
             times = [first(of(i), of(i).link_is(wire.LEADER_ID, shown), rec.start) for i in targets]
             detect = None if None in times else max(times)
+        elif (host := host_of_record(rec)) is not None:
+            extra["host"] = host
+            behind = {str(r) for r in robots_of(rec)}
+            gone = [w for w, name, up in alive if name in behind and not up and w >= rec.start_wall - 1e-3]
+            if gone:  # (the first robot the recorder no longer hears)
+                extra["liveliness_gone_ms"] = round((gone[0] - rec.start_wall) * 1e3, 1)
+                detect = max(rec.start, sim_of_wall(gone[0]))
+            # or a follower on this side whose link from one behind it went stale (the leader's too)
+            seen = [j for j in range(1, scenario.n_followers + 1) if str(j) not in behind]
+            stale = [s for j in seen for k in graph.neighbours(j) + ([wire.LEADER_ID] if graph.is_pinned(j) else [])
+                     if str(k) in behind and (s := first(of(j), of(j).link_is(k, ("stale", "missing")), rec.start,
+                                                          onset=True)) is not None]
+            if stale:
+                extra["neighbour_stale_after_s"] = round(min(stale) - rec.start, 3)
+                detect = min(stale) if detect is None else min(detect, min(stale))
+            # back: every robot whose token went heard again (the last of them)
+            backs = [token_back(r, went[-1]) for r in robots_of(rec) if (went := went_during(rec, r))]
+            if backs and None not in backs:
+                back = max(backs)  # type: ignore[type-var]
+                extra["back_after_s"] = round(sim_of_wall(back) - rec.start, 3)
+                effect_end = sim_of_wall(back)
         elif rec.kind in ("kill", "partition"):
             gone = [w for w, name, up in alive if name == str(rec.robot) and not up and w >= rec.start_wall - 1e-3]
             if gone:
@@ -1033,8 +1093,11 @@ def _cell(value, missing: str = "-", fmt: str = "") -> str:
 
 
 def _target(row: dict) -> str:
-    """A report row's target: the link "i-j" (an end may be missing), or the robot ("all": every pinned follower)."""
+    """A report row's target: the link "i-j" (an end may be missing), the robot ("all": every pinned
+    follower), or a host."""
     robot, peer = row["robot"], row["peer"]
+    if isinstance(row.get("host"), str):
+        return f"host {row['host']}"
     if row["kind"] in LINK_KINDS:
         return "-".join(str(x) for x in (robot, peer) if x is not None)
     return "all" if robot is None else str(robot)

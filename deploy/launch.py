@@ -554,16 +554,29 @@ class Launcher:
         if self.topology is not None:
             self.topology.heal(self.robot_node(robot))
 
+    def partition_host(self, host: str) -> None:
+        """Cut host ``host``'s uplink (its robots still reach its router, which no longer reaches
+        the other hosts'): a machine of a lab off the network."""
+        if self.topology is None:
+            log.error("partition needs `formation run --netns`")
+            return
+        self.topology.partition(host)
+
+    def heal_host(self, host: str) -> None:
+        if self.topology is not None:
+            self.topology.heal(host)
+
     def _heal_partitions(self) -> None:
         """Heal the partitions going on, once the fleet is asked to stop: a follower cut off cannot
         close its zenoh session (it waits on the dead link), and was killed after its grace."""
         if self.topology is None or self.injector is None:
             return
-        for robot in sorted(self.injector.partitioned()):
+        for robot, host in sorted(self.injector.partitioned_nodes()):
+            name = host or self.robot_node(robot)
             try:
-                self.topology.heal(self.robot_node(robot))
+                self.topology.heal(name)
             except FormationError as exc:  # (deploy.netns.NetnsError)
-                log.warning("could not heal %s for the shutdown: %s", self.robot_node(robot), exc)
+                log.warning("could not heal %s for the shutdown: %s", name, exc)
 
     # exits of a child that the user's own stop explains: Ctrl-C reaches the whole process group,
     # and a child still importing when it comes dies of it before its handler is installed

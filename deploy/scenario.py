@@ -193,7 +193,7 @@ def instant_phrase(kind: str) -> str:
 
 # The target fields a plan's fault kind takes (others are refused: a blind's stray link did nothing).
 FAULT_TARGETS = {"drop_link": ("link",), "drop_leader_link": ("robot",), "kill": ("robot",), "restart": ("robot",),
-                 "blind": ("robot",), "partition": ("robot",), "restart_router": (), "garbage": (),
+                 "blind": ("robot",), "partition": ("robot", "host"), "restart_router": (), "garbage": (),
                  "lossy_link": ("link",), "lossy_leader_link": ("robot",)}
 
 
@@ -201,14 +201,16 @@ class FaultSpec(_Spec):
     """One entry of the fault plan: at simulated time ``at``, inject ``kind`` for ``duration`` s
     (0: for good; a killed robot is then not restarted). Targets: ``link = [i, j]`` for
     drop_link and lossy_link, ``robot`` for kill / restart / blind / partition (drop_leader_link,
-    lossy_leader_link: every pinned follower unless ``robot`` names one). ``loss``: the fraction
-    of samples a lossy_link or lossy_leader_link loses, in (0, 1]."""
+    lossy_leader_link: every pinned follower unless ``robot`` names one); a partition takes a
+    ``host`` of ``[deploy] hosts`` instead (that host's uplink cut). ``loss``: the fraction of
+    samples a lossy_link or lossy_leader_link loses, in (0, 1]."""
 
     at: NonNeg
     kind: FaultKindSpec
     duration: NonNeg = 0.0
     link: tuple[int, int] | None = None
     robot: int | None = None
+    host: str | None = None
     loss: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] | None = None
 
 
@@ -348,10 +350,16 @@ class Scenario:
                                  f"{fault.kind} needs loss = p, the fraction of samples lost (0 < p <= 1)"
                                  if fault.loss is None else f"{fault.kind} takes no loss (lossy_link and "
                                  "lossy_leader_link do)")
-            for name in ("link", "robot"):
+            for name in ("link", "robot", "host"):
                 if getattr(fault, name) is not None and name not in takes:
                     raise self._fail(f"$.faults[{k}].{name}", f"{fault.kind} takes no {name} "
                                      f"({'it takes ' + ' or '.join(takes) if takes else 'it acts on the whole fleet'})")
+            if fault.host is not None:
+                if fault.robot is not None:
+                    raise self._fail(f"$.faults[{k}].host", f"{fault.kind} takes robot or host, not both")
+                if (problem := self.host_target_problem(fault.kind, fault.host)) is not None:
+                    raise self._fail(f"$.faults[{k}].host", problem)
+                continue
             if fault.kind == "restart" and fault.duration > 0:
                 raise self._fail(f"$.faults[{k}].duration", f"restart {instant_phrase('restart')} and takes no duration")
             robot, peer = fault.link if fault.link is not None else (-1 if fault.robot is None else fault.robot, -1)
@@ -848,18 +856,26 @@ class Scenario:
 
     CUT_OFF_KINDS = ("drop_link", "drop_leader_link", "kill", "partition")  # faults that take links away
 
-    def cut_off_by(self, going_on: Iterable[tuple[str, int | None, int | None]]) -> list[int]:
+    def cut_off_by(self, going_on: Iterable[tuple]) -> list[int]:
         """The running followers with no path to the leader while the faults ``going_on`` act,
-        each (kind, robot, peer) as :meth:`link_directions` takes them: a drop_link or a
-        drop_leader_link takes away the links it acts on, and a killed or partitioned robot takes
-        its links with it (and is not counted itself; the leader partitioned, every leader link);
-        other kinds take no link away, and nor do
-        ids the graph does not have (a dashboard's link made up by a stray message)."""
+        each (kind, robot, peer) as :meth:`link_directions` takes them, or (kind, robot, peer,
+        host) for a host's partition: a drop_link or a drop_leader_link takes away the links it
+        acts on, and a killed or partitioned robot takes its links with it (and is not counted
+        itself; the leader partitioned, every leader link); a host partitioned takes the links
+        between its robots and the others (the leader's too, on whichever side it is); other kinds
+        take no link away, and nor do ids the graph does not have (a dashboard's link made up by a
+        stray message)."""
         a = self.graph.adjacency.copy()
         b = self.graph.pinning.copy()
         gone: set[int] = set()
         ids = range(1, len(b) + 1)
-        for kind, robot, peer in going_on:
+        for kind, robot, peer, *rest in going_on:
+            host = rest[0] if rest else None
+            if kind == "partition" and host:
+                side = np.array([i in self.robots_on(host) for i in ids])
+                a[side[:, None] != side[None, :]] = 0.0
+                b[side != (0 in self.robots_on(host))] = 0.0
+                continue
             if any(x is not None and x > 0 and x not in ids for x in (robot, peer)):
                 continue
             if kind in ("drop_link", "drop_leader_link"):
@@ -903,7 +919,7 @@ class Scenario:
                 continue
             on = [j for j, g in enumerate(faults)
                   if kinds[j] in self.CUT_OFF_KINDS and j not in not_run and g.at <= f.at < end(j)]
-            cut = self.cut_off_by([(kinds[j], *(faults[j].link or (faults[j].robot, None))) for j in on])
+            cut = self.cut_off_by([(kinds[j], *(faults[j].link or (faults[j].robot, None)), faults[j].host) for j in on])
             if not cut:
                 continue
             others = [j for j in on if j != k]
@@ -928,10 +944,40 @@ class Scenario:
             return [(i, 0) for i in targets]
         return []
 
-    def fault_target_problem(self, kind: str, robot: int, peer: int) -> str | None:
-        """Why a fault (of the plan, or requested at run time) names a robot or link this fleet does
-        not have, or None. ``robot``/``peer`` are -1 when not given; the undo kinds take -1 for
-        "every matching fault"."""
+    def host_target_problem(self, kind: str, host: str) -> str | None:
+        """Why a fault cannot name host ``host`` (a partition of its uplink, or the heal of one), or
+        None. A fleet on one host has no other side to cut off."""
+        hosts = self.spec.deploy.hosts
+        if kind not in ("partition", "heal"):
+            return f"{kind} takes no host (a partition or heal does)"
+        if len(hosts) < 2:
+            return (f"{kind} of a host needs a fleet over several hosts ([deploy] hosts): on one "
+                    f"({hosts[0]}) nothing is on the other side of its uplink")
+        if host not in hosts:
+            return f"{kind} needs a host of [deploy] hosts ({', '.join(hosts)}), got {host!r}"
+        return None
+
+    def robots_on(self, host: str) -> list[int]:
+        """The robots (0 the leader, then followers) whose processes run on ``host``."""
+        return [r for r in range(self.n_followers + 1)
+                if self.host_of("leader" if r == 0 else f"follower-{r}") == host]
+
+    def unseen_behind(self, host: str) -> list[int]:
+        """The robots whose processes the first host (where the launcher and the recorder are
+        clients) no longer hears while ``host``'s uplink is cut: those on ``host``, or, when it is
+        the first host, those on every other."""
+        on = set(self.robots_on(host))
+        first = host == self.spec.deploy.hosts[0]
+        return [r for r in range(self.n_followers + 1) if (r not in on) == first]
+
+    def fault_target_problem(self, kind: str, robot: int, peer: int, host: str = "") -> str | None:
+        """Why a fault (of the plan, or requested at run time) names a robot, link or host this fleet
+        does not have, or None. ``robot``/``peer`` are -1 when not given, ``host`` ""; the undo kinds
+        take -1 for "every matching fault"."""
+        if host:
+            if robot != -1 or peer != -1:
+                return f"{kind} takes a robot or a host, not both"
+            return self.host_target_problem(kind, host)
         n = self.n_followers
         graph = self.graph
         follower = 1 <= robot <= n

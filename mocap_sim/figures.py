@@ -109,7 +109,8 @@ def fault_spans(run: RunData) -> list[tuple[float, float, str]]:
     for row in run.metrics.get("faults") or ():
         end = row["end_s"] if row.get("end_s") is not None else end_of_run
         robot, peer = (-1 if row.get(key) is None else row[key] for key in ("robot", "peer"))  # (null: none)
-        label = f"#{row['fault']} {describe(row['kind'], robot, peer)}"
+        host = row.get("host")
+        label = f"#{row['fault']} {describe(row['kind'], robot, peer, host=host if isinstance(host, str) else '')}"
         spans.append((float(row["start_s"]), float(end), label))
     return spans
 

@@ -13,6 +13,8 @@ scenario's plan and logs it, so it appears in the fault report (of `run --faults
     formation fault restart --robot 2
     formation fault blind --robot 2 --duration 3          mocap dropout of body 2
     formation fault partition --robot 2 --duration 5      network partition (needs run --netns; 0: the leader)
+    formation fault partition --host h1 --duration 5      host h1's uplink cut (a run over several hosts)
+    formation fault heal [--robot 2 | --host h1]          heal a partition (every one without a target)
     formation fault restart_router --duration 1           router down for 1 s
     formation fault garbage --duration 2                  garbage on every key
     formation fault kill --robot 2 --duration 5 --at 30   at simulated t = 30 s, as a fault of the plan
@@ -43,6 +45,7 @@ from __future__ import annotations
 import argparse
 import logging
 import queue
+import re
 import secrets
 import time
 import typing
@@ -61,6 +64,8 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.description = __doc__
     p.add_argument("kind", choices=KINDS)
     p.add_argument("--robot", type=int, default=-1, help="target robot id")
+    p.add_argument("--host", default="", metavar="HOST",
+                   help="partition, heal: a host of the scenario's [deploy] hosts (its uplink), instead of --robot")
     p.add_argument("--link", type=int, nargs=2, metavar=("I", "J"),
                    help="target link (drop_link, lossy_link, restore_link)")
     p.add_argument("--loss", type=loss_fraction, default=None, metavar="P",
@@ -95,8 +100,17 @@ def main(args: argparse.Namespace) -> int:
         if args.robot != -1:
             raise FormationError("--link names the robots: leave --robot out")
         robot, peer = args.link
-    if args.kind in ("kill", "restart", "partition", "blind") and robot < 0:
-        raise FormationError(f"{args.kind} needs --robot")
+    if args.host:
+        from deploy.scenario import HOST_PATTERN, PATTERN_WORDS
+
+        if args.kind not in ("partition", "heal"):
+            raise FormationError(f"--host is for partition and heal, not {args.kind}")
+        if robot != -1 or args.link:
+            raise FormationError("--host names the target: leave --robot and --link out")
+        if not re.match(HOST_PATTERN, args.host):
+            raise FormationError(f"--host: {args.host!r} is not a host name ({PATTERN_WORDS[HOST_PATTERN]})")
+    elif args.kind in ("kill", "restart", "partition", "blind") and robot < 0:
+        raise FormationError(f"{args.kind} needs --robot" + (" (or --host)" if args.kind == "partition" else ""))
     if args.kind in LINK_KINDS and not args.link:
         raise FormationError(f"{args.kind} needs --link I J")
     lossy = args.kind in LOSSY_KINDS
@@ -117,18 +131,18 @@ def main(args: argparse.Namespace) -> int:
 
         scenario = load_scenario(args.scenario)
         fleet = args.fleet or scenario.spec.fleet
-        problem = scenario.fault_target_problem(args.kind, robot, peer)
+        problem = scenario.fault_target_problem(args.kind, robot, peer, args.host)
         if problem is not None:
             raise FormationError(f"{args.scenario}: {problem}")
     msg = wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind=args.kind, robot=robot, peer=peer,
                             duration=args.duration, at=-1.0 if args.at is None else args.at, loss=args.loss or 0.0,
-                            request=secrets.randbits(63) or 1)
+                            request=secrets.randbits(63) or 1, host=args.host)
     creds = Credentials.load(args.credentials)
     # one-shot: no router is one error line (RouterUnreachable), its retry only with --log-level INFO
     session = open_client_until(endpoints_from(args), creds, StopFlag(), patience_s=5.0, retry_level=logging.INFO)
     if session is None:
         return 130
-    what = describe(args.kind, robot, peer, args.duration, args.loss or 0.0)
+    what = describe(args.kind, robot, peer, args.duration, args.loss or 0.0, args.host)
     answers: queue.Queue = queue.Queue()
     inbox = wire.Inbox(wire.FaultEvent, logging.getLogger("formation.fault"), check_seq=False)
 

@@ -107,3 +107,30 @@ def test_generated_lab_scripts_run_a_fleet(tmp_path):
         # followers 2 and 3 (host h1) answer the frames (in real time a loaded robot may skip one)
         assert np.isfinite(run.cmd[100:-100, 2:, 0]).mean() > 0.8
         assert run.E[-1] < 0.1 < run.E[0]
+
+
+def test_a_host_cut_off_the_network_stops_its_robots_and_they_rejoin(tmp_path):
+    """`partition host h1` (a plan's fault; `formation fault partition --host h1` asks the same):
+    h1's uplink cut, its router no longer reaches h0's, where the mocap and the leader are.
+    Followers 2 and 3 (on h1) get no frames and stop; follower 1 goes on; nothing collides; once
+    healed, h1's robots are heard again and driven."""
+    plan = '\n[[faults]]\nat = 10.0\nkind = "partition"\nhost = "h1"\nduration = 3.0\n'
+    res = run_plan(tmp_path, FORMATION + TWO_HOSTS + plan, duration=22.0, speed=2.0, extra=("--netns",))
+    assert res["rc"] == 0, "\n".join(res["lines"][-20:])
+    m = res["metrics"]
+    assert m["collisions"] == 0 and m["min_distance_m"] > 0.165 and m["stale_command_ticks"] == 0, m
+    (row,) = res["faults"]
+    assert (row["kind"], row["robot"], row["host"]) == ("partition", None, "h1"), row
+    # the routers' link lease (1 s) and the clients' (1 s): measured 1.3 s
+    assert row["liveliness_gone_ms"] is not None and row["liveliness_gone_ms"] <= 3000.0, row
+    assert row["back_after_s"] is not None, row
+    assert any("| partition | host h1 |" in line for line in res["lines"]), res["lines"][-10:]
+    assert any("leaves followers 2, 3 with no path to the leader" in line for line in res["lines"])
+    run = run_from_recording(res["run_dir"] / "run.mcap")
+    import numpy as np
+
+    cut = (run.t > row["start_s"] + row["liveliness_gone_ms"] / 1000.0 * 2.0 + 0.1) & (run.t < row["end_s"])
+    assert cut.any() and np.isnan(run.cmd[cut][:, 2:, 0]).all()  # no command from h1 reaches the world
+    assert np.isfinite(run.cmd[cut][:, :2, 0]).mean() > 0.8  # the leader and follower 1 go on
+    after = run.t > row["start_s"] + row["back_after_s"] + 1.0
+    assert after.any() and np.isfinite(run.cmd[after][:, 2:, 0]).mean() > 0.8  # driven again

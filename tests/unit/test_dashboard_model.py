@@ -1498,6 +1498,15 @@ def test_a_replay_seek_lists_every_fault_event_before_it(formation_sc):
     assert [t for t, _ in sought.scene(2.0).faults] == [t for t, _ in played.scene(2.0).faults] == [1.5, 1.0, 0.5]
 
 
+def test_a_host_partition_is_named_by_its_host():
+    from dashboard.model import fault_event_text
+
+    ev = _fault_event(1, 10.0, 0, "partition", "start", detail='{"host": "h1", "cut_off": [2, 3]}')
+    assert fault_event_text(ev) == ("partition host h1", "partition host h1 started; it leaves followers 2, 3 with no "
+                                    "path to the leader: their observers dead-reckon the leader meanwhile (Assumption "
+                                    "1 does not hold)")
+
+
 def test_a_world_reset_is_logged_among_the_fault_events_and_faults_going_on_are_from_before_it(formation_sc):
     """After a world reset the Faults folder listed the earlier run's events at their old times as
     if they were this run's, and a fault still going on (a link stays dropped across a reset)

@@ -60,6 +60,17 @@ def test_the_cli_refuses_before_sending(scenarios_dir):
     assert r.returncode == 2
     assert r.stderr.strip().endswith("restart needs a follower id in 1..3, got 99")
     assert r.stderr.count("\n") == 1
+    for argv, said in ((["kill", "--host", "h1"], "--host is for partition and heal, not kill"),
+                       (["partition", "--host", "h1", "--robot", "2"], "--host names the target: leave --robot and "
+                                                                          "--link out"),
+                       (["partition", "--host", "H 1"], "--host: 'H 1' is not a host name (1 to 8 lowercase letters "
+                                                        "or digits, starting with a letter)"),
+                       (["partition"], "partition needs --robot (or --host)"),
+                       (["partition", "--host", "h1", "--scenario", str(scenarios_dir / "paper-formation.toml")],
+                        "partition of a host needs a fleet over several hosts")):
+        r = subprocess.run([sys.executable, "-m", "deploy.cli", "fault", *argv, "--router", "tcp/127.0.0.1:9"],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and said in r.stderr and r.stderr.count("\n") == 1, (argv, r.stderr)
 
 
 class _Pub:
@@ -1477,3 +1488,146 @@ def test_a_partition_shorter_than_the_lease_is_not_back_at_a_later_kills_restart
     partition, kill = fault_report(topics, chain, E, np.full(T, 1.0), t, frames)
     assert "back_after_s" not in partition and partition["max_E"] == 0.01, partition
     assert kill["back_after_s"] == 3.0 and kill["max_E"] == 5.0, kill
+
+
+TWO_HOSTS = """
+[deploy]
+hosts = ["h0", "h1"]
+placement = { "mocap" = "h0", "leader" = "h0", "follower-1" = "h0", "follower-2" = "h1", "follower-3" = "h1" }
+"""
+
+
+@pytest.fixture(scope="module")
+def two_hosts(scenarios_dir):
+    from deploy.scenario import parse_scenario
+
+    return parse_scenario((scenarios_dir / "paper-formation.toml").read_text() + TWO_HOSTS, "lab.toml")
+
+
+def test_a_partition_of_a_host_is_checked_and_cuts_off_what_is_behind_it(two_hosts, chain):
+    """A partition may name a host of [deploy] hosts instead of a robot: its uplink is cut, so the
+    first host (the launcher's and the recorder's) no longer hears the robots behind it, and the
+    followers on the other side of the leader lose it."""
+    assert two_hosts.fault_target_problem("partition", -1, -1, "h1") is None
+    assert two_hosts.fault_target_problem("heal", -1, -1, "h0") is None
+    assert two_hosts.fault_target_problem("partition", -1, -1, "h7") == (
+        "partition needs a host of [deploy] hosts (h0, h1), got 'h7'")
+    assert two_hosts.fault_target_problem("kill", -1, -1, "h1") == "kill takes no host (a partition or heal does)"
+    assert two_hosts.fault_target_problem("partition", 2, -1, "h1") == "partition takes a robot or a host, not both"
+    assert chain.fault_target_problem("partition", -1, -1, "h0") == (
+        "partition of a host needs a fleet over several hosts ([deploy] hosts): on one (h0) nothing is on the other "
+        "side of its uplink")
+    assert two_hosts.robots_on("h1") == [2, 3] and two_hosts.robots_on("h0") == [0, 1]
+    assert two_hosts.unseen_behind("h1") == [2, 3] and two_hosts.unseen_behind("h0") == [2, 3]
+    # the chain leader -> 1, 1-2, 2-3 cut between 1 and 2 whichever side is cut; a follower's own
+    # partition on top cuts its links too
+    assert two_hosts.cut_off_by([("partition", -1, -1, "h1")]) == [2, 3]
+    assert two_hosts.cut_off_by([("partition", -1, -1, "h0")]) == [2, 3]
+    assert two_hosts.cut_off_by([("partition", -1, -1, None), ("partition", 1, -1)]) == [2, 3]
+
+
+def test_a_plans_host_partition_is_checked_in_one_line(scenarios_dir):
+    from deploy.scenario import ScenarioError, parse_scenario
+
+    text = (scenarios_dir / "paper-formation.toml").read_text()
+
+    def problem(extra, deploy=TWO_HOSTS):
+        with pytest.raises(ScenarioError) as err:
+            parse_scenario(text + deploy + extra, "lab.toml")
+        return str(err.value)
+
+    ok = parse_scenario(text + TWO_HOSTS + '\n[[faults]]\nat = 5.0\nkind = "partition"\nhost = "h1"\nduration = 2.0\n',
+                        "lab.toml")
+    assert ok.plan_cut_off_warnings() == [
+        "lab.toml: $.faults[0] (partition at 5 s for 2 s) leaves followers 2, 3 with no path to the leader: their "
+        "observers dead-reckon the leader meanwhile (Assumption 1 does not hold)"]
+    assert problem('\n[[faults]]\nat = 5.0\nkind = "partition"\nhost = "h3"\n') == (
+        "lab.toml: $.faults[0].host: partition needs a host of [deploy] hosts (h0, h1), got 'h3'")
+    assert problem('\n[[faults]]\nat = 5.0\nkind = "partition"\nhost = "h1"\nrobot = 2\n') == (
+        "lab.toml: $.faults[0].host: partition takes robot or host, not both")
+    assert problem('\n[[faults]]\nat = 5.0\nkind = "kill"\nhost = "h1"\nrobot = 2\n') == (
+        "lab.toml: $.faults[0].host: kill takes no host (it takes robot)")
+    assert problem('\n[[faults]]\nat = 5.0\nkind = "partition"\nhost = "h0"\n', deploy="") == (
+        "lab.toml: $.faults[0].host: partition of a host needs a fleet over several hosts ([deploy] hosts): on one "
+        "(h0) nothing is on the other side of its uplink")
+
+
+def test_a_host_partition_is_cut_and_healed_and_its_robots_are_not_waited_for(two_hosts):
+    """The injector cuts and heals the host (not a robot), its events name the host in their
+    detail, the robots behind it count as partitioned (a router restart, a lockstep hold do not
+    wait for their tokens), and a heal of that host, or of every partition, undoes it; a heal of
+    a robot does not."""
+    from agents import wire
+    from deploy.faults import FaultInjector, detail_of
+
+    class Fleet(_FleetOfThree):
+        netns = True
+
+        def partition_host(self, host):
+            self.calls.append(("partition_host", host))
+
+        def heal_host(self, host):
+            self.calls.append(("heal_host", host))
+
+    launcher, session = Fleet(two_hosts), _Session()
+    inj = FaultInjector(launcher, session)
+    key = wire.ctl_launcher_key("default")
+
+    def ask(kind, robot=-1, host=""):
+        inj._on_request(_Sample(key, wire.encode(wire.FaultRequest(version=wire.PROTOCOL_VERSION, kind=kind,
+                                                                    robot=robot, host=host, request=7))))
+        inj.poll()
+
+    ask("partition", host="h1")
+    assert launcher.calls == [("partition_host", "h1")] and inj.partitioned() == {2, 3}
+    ask("heal", robot=2)  # (no partition of robot 2: refused)
+    ask("heal", host="h0")
+    ask("heal", host="h1")
+    assert launcher.calls == [("partition_host", "h1"), ("heal_host", "h1")] and inj.partitioned() == set()
+    ask("partition", host="h1")
+    ask("heal")
+    assert launcher.calls[-1] == ("heal_host", "h1")
+    import msgspec
+
+    events = [msgspec.msgpack.Decoder(wire.FaultEvent).decode(b) for b in session.pub.sent]
+    assert [(e.phase, e.robot) for e in events] == [("start", -1), ("refused", 2), ("refused", -1), ("end", -1),
+                                                    ("start", -1), ("end", -1)]
+    assert detail_of(events[0]) == {"host": "h1", "cut_off": [2, 3]}
+    assert detail_of(events[2]) == {"reason": "no partition of that target is going on", "host": "h0"}
+    assert all(detail_of(e).get("host") == "h1" for e in events if e.phase in ("start", "end"))
+
+
+def test_the_report_of_a_host_partition_waits_for_every_robot_behind_it(two_hosts):
+    import numpy as np
+
+    from agents import wire
+    from deploy.faults import fault_report, format_report
+    from deploy.record import to_json_obj
+
+    dt, T, wall0 = 0.01, 600, 1000.0
+    t = np.arange(T) * dt
+    frames = [{"seq": k, "stamp": k * dt, "wall": wall0 + k * dt, "bodies": []} for k in range(T)]
+    fleet = two_hosts.spec.fleet
+
+    def event(phase, stamp):
+        return (0, to_json_obj(wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=0, stamp=stamp, wall=wall0 + stamp,
+                                               fault=0, kind="partition", phase=phase, robot=-1, peer=-1,
+                                               detail='{"host": "h1", "duration": 1.0}')))
+
+    alive = [(int((wall0 + w) * 1e9), {"name": n, "alive": up})
+             for w, n, up in [(1.2, "2", False), (1.3, "3", False), (2.4, "2", True), (2.9, "3", True)]]
+    topics = {wire.fault_event_key(fleet): [event("start", 1.0), event("end", 2.0)],
+              f"{wire.fleet_prefix(fleet)}/alive": alive}
+    (row,) = fault_report(topics, two_hosts, np.full(T, 0.005), np.full(T, 1.0), t, frames)
+    assert (row["host"], row["robot"], row["liveliness_gone_ms"], row["back_after_s"]) == ("h1", None, 200.0, 1.9)
+    assert row["detect_s"] == 0.2 and "never_back" not in row
+    assert "| 0 | partition | host h1 | 1.00 | 2.00 |" in format_report([row])
+    # follower 1 (h0) sees its link from 2 (h1) stale sooner than the tokens go
+    topics[wire.telemetry_key(fleet, 1)] = [(0, {"stamp": k * dt, "links": [
+        {"peer": 2, "state": "stale" if 1.1 <= k * dt < 2.1 else "fresh"}], "watchdog": "ok", "rejected": 0})
+        for k in range(T)]
+    (row,) = fault_report(topics, two_hosts, np.full(T, 0.005), np.full(T, 1.0), t, frames)
+    assert row["detect_s"] == row["neighbour_stale_after_s"] == 0.1
+    alive.pop()  # follower 3 never heard again
+    (row,) = fault_report(topics, two_hosts, np.full(T, 0.005), np.full(T, 1.0), t, frames)
+    assert "back_after_s" not in row and row["never_back"] is True

@@ -118,10 +118,10 @@ def test_a_partition_going_on_is_healed_once_the_fleet_is_asked_to_stop(tmp_path
         launcher = launch.Launcher.__new__(launch.Launcher)
         launcher.routers, launcher.children = [], [follower]
         launcher.topology = SimpleNamespace(heal=heal)
-        launcher.injector = SimpleNamespace(partitioned=lambda: {2})
+        launcher.injector = SimpleNamespace(partitioned_nodes=lambda: {(2, ""), (-1, "h1")})  # (a host's too)
         t0 = time.monotonic()
         launcher.shutdown()
-        assert calls == ["follower-2"]
+        assert calls == ["h1", "follower-2"]
         assert follower.proc.returncode == 0 and time.monotonic() - t0 < 2.5
     finally:
         _reap([follower])
