@@ -290,7 +290,8 @@ class FaultEvent(_Msg, tag="fault_event"):
     (at the world's first frame). ``request`` is the id of the request the event answers (its
     refusal, scheduling or queueing, the start it asked for, or the end of a fault it undid), 0
     for none (a fault of the plan, a timed end). ``robot``, ``peer``: -1 for none; ``detail``: a
-    JSON object in a string (a timed fault's start: its ``duration``)."""
+    JSON object in a string (a timed fault's start: its ``duration``; a host's partition: its
+    ``host``)."""
 
     version: int
     seq: int
