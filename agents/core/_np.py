@@ -55,17 +55,34 @@ def zero_d(x: float) -> np.ndarray:
 # follower process and `formation sim` agree to the 1e-6 the fleet's tests check, not to the bit.
 
 
+_LAYOUT: dict[tuple, int] = {}  # (shape, strides, k_axis) -> what k_not_inner does: 0 nothing, 1 C copy, 2 F copy
+
+
 def k_not_inner(a: np.ndarray, k_axis: int) -> np.ndarray:
     """``a``, or a copy of it in which axis ``k_axis`` does not have the smallest stride (so an
     einsum summing over it does not loop over it innermost): C order for an inner k axis, Fortran
-    order for the last."""
-    k = k_axis % a.ndim
-    if a.shape[k] < 3:  # (one or two terms: every order is the same)
+    order for the last. What a layout needs is worked out once per shape and strides (a tick
+    asks three times, always of the same few layouts)."""
+    key = (a.shape, a.strides, k_axis)
+    how = _LAYOUT.get(key)
+    if how is None:
+        how = _layout_fix(a.shape, a.strides, k_axis % a.ndim)
+        if len(_LAYOUT) >= 256:
+            _LAYOUT.clear()
+        _LAYOUT[key] = how
+    if how == 0:
         return a
-    sized = [(n, abs(st)) for ax, (n, st) in enumerate(zip(a.shape, a.strides)) if ax != k and n > 1]
+    return np.ascontiguousarray(a) if how == 1 else np.asfortranarray(a)
+
+
+def _layout_fix(shape: tuple, strides: tuple, k: int) -> int:
+    """What :func:`k_not_inner` does to an array of this shape and these strides (see there)."""
+    if shape[k] < 3:  # (one or two terms: every order is the same)
+        return 0
+    sized = [(n, abs(st)) for ax, (n, st) in enumerate(zip(shape, strides)) if ax != k and n > 1]
     if not sized:  # (k alone, a 1-D sum: no other axis to loop over innermost)
-        return a
+        return 0
     others = [st for _, st in sized if st != 0]  # (a broadcast axis, stride 0, does not keep k from the inner loop)
-    if abs(a.strides[k]) < min(others, default=math.inf):
-        return np.asfortranarray(a) if k == a.ndim - 1 else np.ascontiguousarray(a)
-    return a
+    if abs(strides[k]) < min(others, default=math.inf):
+        return 2 if k == len(shape) - 1 else 1
+    return 0
