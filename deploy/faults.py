@@ -22,6 +22,9 @@ blind r             r's telemetry shows the watchdog "no-pose"
 partition r         r's liveliness token is gone (the router noticed the lost lease), and a
                     neighbour's telemetry (of the leader, 0: a pinned follower's) shows the link
                     from r "stale"
+partition host H    the first token of a robot behind the cut is gone, or a follower on the
+                    near side shows its link from one behind "stale" (back: every robot behind
+                    it heard again, but one a kill keeps down)
 restart_router      the clients' liveliness tokens are gone
 garbage             some follower's telemetry counts more rejected samples
 ==================  =======================================================================
@@ -848,9 +851,15 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
         return host if rec.kind == "partition" and isinstance(host, str) and host in scenario.spec.deploy.hosts else None
 
     def robots_of(rec: FaultRecord) -> list[int]:
-        """The robots whose tokens a fault takes away: its robot, or those behind a host's cut."""
+        """The robots whose tokens a fault takes away: its robot, or those behind a host's cut (but
+        one a kill keeps down at some time of it: its absence after the heal is the kill's)."""
         host = host_of_record(rec)
-        return scenario.unseen_behind(host) if host is not None else [rec.robot]
+        if host is None:
+            return [rec.robot]
+        end = rec.end_wall if rec.end_wall is not None else last_wall
+        killed = {k.robot for k in faults.values() if k.kind == "kill" and k.start_wall <= end
+                  and (k.end_wall is None or k.end_wall >= rec.start_wall)}
+        return [r for r in scenario.unseen_behind(host) if r not in killed]
 
     def came_back(rec: FaultRecord) -> bool:
         """Whether a killed, partitioned or restarted follower was up again before the run's last

@@ -955,6 +955,13 @@ class Scenario:
                     f"({hosts[0]}) nothing is on the other side of its uplink")
         if host not in hosts:
             return f"{kind} needs a host of [deploy] hosts ({', '.join(hosts)}), got {host!r}"
+        world = self.host_of("mocap")
+        if kind == "partition" and (world == host) != (host == hosts[0]):
+            # (the launcher, a client of the first host's router, times the faults by the world's
+            # frames: it would wait for ever for the heal, and a lockstep world for its release)
+            return (f"partition of host {host} would cut the world (the mocap, on {world}) off the first host "
+                    f"{hosts[0]}, where the launcher times the faults by its frames: cut another host, or place "
+                    f"the mocap on {hosts[0]}'s side")
         return None
 
     def robots_on(self, host: str) -> list[int]:
@@ -989,7 +996,8 @@ class Scenario:
         if kind in ("kill", "restart"):
             return None if follower else f"{kind} needs a follower id in 1..{n}, got {robot}"
         if kind == "partition":  # (the leader's process too: its network, not its robot, is cut)
-            return None if 0 <= robot <= n else f"partition needs a robot id in 0..{n} (0: the leader), got {robot}"
+            hosts = " or a host of [deploy] hosts" if len(self.spec.deploy.hosts) > 1 else ""
+            return None if 0 <= robot <= n else f"partition needs a robot id in 0..{n} (0: the leader){hosts}, got {robot}"
         if kind == "heal":
             return None if -1 <= robot <= n else f"heal needs a robot id in 0..{n} or -1, got {robot}"
         if kind == "blind":

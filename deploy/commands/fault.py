@@ -232,7 +232,8 @@ def answers_request(ev, req) -> bool:
     one."""
     if req.request and ev.request:
         return ev.request == req.request
-    same_target = ev.kind == req.kind and ev.robot == req.robot and ev.peer == req.peer
+    same_target = (ev.kind == req.kind and ev.robot == req.robot and ev.peer == req.peer
+                   and detail_of(ev).get("host", "") == req.host)  # (a host's events carry robot -1)
     if ev.phase == "refused":
         return same_target
     if ev.phase == "queued":
@@ -244,4 +245,7 @@ def answers_request(ev, req) -> bool:
     kinds, phase = (UNDO_KINDS[req.kind], "end") if req.kind in UNDO_KINDS else ((req.kind,), "start")
     if ev.kind not in kinds or ev.phase != phase:
         return False
+    host = detail_of(ev).get("host", "")
+    if req.host or host:  # a host's fault answers a request for that host (a heal of every partition too)
+        return host == req.host or (req.kind in UNDO_KINDS and req.robot == req.peer == -1 and not req.host)
     return same_link_or_robot(ev.kind, ev.robot, ev.peer, req.robot, req.peer)

@@ -111,13 +111,14 @@ def test_garbage_plan_is_dropped_and_counted(tmp_path):
 
 
 def test_router_restart(tmp_path):
-    """Case 6: the router restarted; every client reconnects within 2 s and the fleet resumes."""
+    """Case 6: the router restarted; every client is back within 2 s (plus the time it was down)
+    of the router's return, and the fleet resumes."""
     text = with_faults(FORMATION, [{"at": 12.0, "kind": "restart_router", "duration": 1.0}])
     speed = 2.0  # (30 s at speed 1 took 32 s of the suite; at 2: detected 0.45 s, reconnected 0.2 s wall)
     res = run_plan(tmp_path, text, duration=30.0, speed=speed)
     check_invariants(res, 0.165)
     (row,) = res["faults"]
-    down_wall = 1.0
+    down_wall = 1.0 / speed  # (the plan's 1 s is simulated time)
     # the launcher kills the router 0.2 s (wall) after the start; the clients' tokens go at once
     # (the report used to miss them about 1 run in 4, and took the end of the run instead):
     # detected within 0.5 s of wall time, in simulated seconds

@@ -1497,11 +1497,18 @@ placement = { "mocap" = "h0", "leader" = "h0", "follower-1" = "h0", "follower-2"
 """
 
 
-@pytest.fixture(scope="module")
-def two_hosts(scenarios_dir):
+def parse_two_hosts(overrides=(), text=TWO_HOSTS):
+    from pathlib import Path
+
     from deploy.scenario import parse_scenario
 
-    return parse_scenario((scenarios_dir / "paper-formation.toml").read_text() + TWO_HOSTS, "lab.toml")
+    base = (Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / "paper-formation.toml").read_text()
+    return parse_scenario(base + text, "lab.toml", list(overrides))
+
+
+@pytest.fixture(scope="module")
+def two_hosts():
+    return parse_two_hosts()
 
 
 def test_a_partition_of_a_host_is_checked_and_cuts_off_what_is_behind_it(two_hosts, chain):
@@ -1520,10 +1527,23 @@ def test_a_partition_of_a_host_is_checked_and_cuts_off_what_is_behind_it(two_hos
     assert two_hosts.robots_on("h1") == [2, 3] and two_hosts.robots_on("h0") == [0, 1]
     assert two_hosts.unseen_behind("h1") == [2, 3] and two_hosts.unseen_behind("h0") == [2, 3]
     # the chain leader -> 1, 1-2, 2-3 cut between 1 and 2 whichever side is cut; a follower's own
-    # partition on top cuts its links too
+    # partition on top cuts its links too (2, pinned as well, alone behind h1: 3 still hears it)
     assert two_hosts.cut_off_by([("partition", -1, -1, "h1")]) == [2, 3]
     assert two_hosts.cut_off_by([("partition", -1, -1, "h0")]) == [2, 3]
-    assert two_hosts.cut_off_by([("partition", -1, -1, None), ("partition", 1, -1)]) == [2, 3]
+    from deploy.overrides import set_arg
+
+    pinned = parse_two_hosts([set_arg("graph.pinned=[1, 2]")])
+    assert pinned.cut_off_by([("partition", -1, -1, "h1")]) == [2, 3]
+    assert pinned.cut_off_by([("partition", 2, -1)]) == [3]
+    assert pinned.cut_off_by([("partition", -1, -1, "h0")]) == [2, 3]
+    assert pinned.cut_off_by([("partition", -1, -1, "h1"), ("partition", 3, -1)]) == [2]  # (3 not counted: gone)
+    # the world on the far side from the first host (the launcher's clock) is refused
+    mocap_h1 = parse_two_hosts(text=TWO_HOSTS.replace('"mocap" = "h0"', '"mocap" = "h1"'))
+    assert mocap_h1.fault_target_problem("partition", -1, -1, "h1") == (
+        "partition of host h1 would cut the world (the mocap, on h1) off the first host h0, where the launcher times "
+        "the faults by its frames: cut another host, or place the mocap on h0's side")
+    assert mocap_h1.fault_target_problem("partition", -1, -1, "h0") is not None
+    assert mocap_h1.fault_target_problem("heal", -1, -1, "h1") is None
 
 
 def test_a_plans_host_partition_is_checked_in_one_line(scenarios_dir):
@@ -1631,3 +1651,33 @@ def test_the_report_of_a_host_partition_waits_for_every_robot_behind_it(two_host
     alive.pop()  # follower 3 never heard again
     (row,) = fault_report(topics, two_hosts, np.full(T, 0.005), np.full(T, 1.0), t, frames)
     assert "back_after_s" not in row and row["never_back"] is True
+    # ... because a kill for good stopped it during the cut: that is the kill's, the host is back
+    topics[wire.fault_event_key(fleet)].append((0, to_json_obj(wire.FaultEvent(
+        version=wire.PROTOCOL_VERSION, seq=0, stamp=1.5, wall=wall0 + 1.5, fault=1, kind="kill", phase="start",
+        robot=3, peer=-1, detail=""))))
+    host_row, kill_row = fault_report(topics, two_hosts, np.full(T, 0.005), np.full(T, 1.0), t, frames)
+    assert host_row["back_after_s"] == 1.4 and "never_back" not in host_row and kill_row["kind"] == "kill"
+
+
+def test_a_host_request_takes_only_its_hosts_events_for_an_answer():
+    """Events without a request id (the plan's, a timed end) are matched by kind and target: a
+    host's request (robot -1) took a plan's partition of robot 2 for its answer."""
+    from agents import wire
+    from deploy.commands.fault import answers_request
+
+    V = wire.PROTOCOL_VERSION
+
+    def event(phase, robot=-1, host=""):
+        return wire.FaultEvent(version=V, seq=1, stamp=1.0, wall=0.0, fault=0, kind="partition", phase=phase,
+                               robot=robot, detail=f'{{"host": "{host}"}}' if host else "")
+
+    cut_h1 = wire.FaultRequest(version=V, kind="partition", host="h1")
+    heal_h1 = wire.FaultRequest(version=V, kind="heal", host="h1")
+    heal_2 = wire.FaultRequest(version=V, kind="heal", robot=2)
+    heal_all = wire.FaultRequest(version=V, kind="heal")
+    assert answers_request(event("start", host="h1"), cut_h1) and not answers_request(event("start", 2), cut_h1)
+    assert not answers_request(event("start", host="h0"), cut_h1)
+    assert answers_request(event("end", host="h1"), heal_h1) and not answers_request(event("end", 2), heal_h1)
+    assert answers_request(event("end", 2), heal_2) and not answers_request(event("end", host="h1"), heal_2)
+    assert answers_request(event("end", 2), heal_all) and answers_request(event("end", host="h1"), heal_all)
+    assert answers_request(event("refused", host="h1"), cut_h1) and not answers_request(event("refused", 2), cut_h1)
