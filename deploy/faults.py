@@ -326,8 +326,14 @@ class FaultInjector:
                     a.end_now, a.undo_request, a.undone_with = True, msg.request, tuple(u.index for u in undone)
                 if not undone:
                     kinds = " or ".join(UNDO_KINDS[msg.kind])
-                    self._refuse(msg, f"the {kinds} of that target {'is' if len(going) == 1 else 'are'} being ended "
-                                      "already (by an earlier request)" if going else f"no {kinds} of that target is going on")
+                    reason = (f"the {kinds} of that target {'is' if len(going) == 1 else 'are'} being ended already (by "
+                              "an earlier request)" if going else f"no {kinds} of that target is going on")
+                    hosts = [a for a in self.actions if a.kind == "partition" and a.host and a.started and not a.ended
+                             and msg.robot in self.launcher.sc.robots_on(a.host)] if msg.kind == "heal" else []
+                    if hosts and not going:  # (the robot is cut off with its host: a user asked `heal --robot 2`)
+                        reason += (f"; robot {msg.robot} is on host {hosts[0].host}, whose partition (fault "
+                                   f"{hosts[0].index}) goes on: heal --host {hosts[0].host}")
+                    self._refuse(msg, reason)
                 return
             action = Action(len(self.actions), msg.kind, start, msg.duration, msg.robot, msg.peer, loss=msg.loss,
                             host=msg.host, scheduled=msg.at >= 0, request=msg.request)
@@ -773,6 +779,9 @@ def fault_report(topics: dict, scenario, E: np.ndarray, min_dist: np.ndarray, t:
 
 
 GARBAGE_COUNT_AFTER_S = 1.0  # a garbage fault's rejected samples are counted until this long after its end
+# a token going this long (wall s) after a partition's heal is still the partition's: the lease (1
+# s, agents.transport.LEASE_MS) is checked once per lease, so it runs out 1-2 s after the cut
+PARTITION_GONE_AFTER_S = 2.0
 
 
 def counter_growth(values: np.ndarray, boots: np.ndarray | None = None) -> np.ndarray:
@@ -874,10 +883,18 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
                 return False
         return True
 
-    def went_during(rec: FaultRecord, robot: int | None = None) -> list[float]:
-        """The wall times robot's token went while fault ``rec`` lasted (to the run's last frame)."""
-        robot = rec.robot if robot is None else robot
+    def went_end(rec: FaultRecord) -> float:
+        """Until when (wall) a token going is fault ``rec``'s: its end (the run's last frame if it
+        runs on), and for a partition PARTITION_GONE_AFTER_S more (its tokens go with the lease,
+        which may run out after a short partition's heal: such a token was reported gone, its
+        return not looked for, and the fault neither back nor never back)."""
         end = rec.end_wall if rec.end_wall is not None else last_wall
+        return min(end + PARTITION_GONE_AFTER_S, last_wall) if rec.kind == "partition" else end
+
+    def went_during(rec: FaultRecord, robot: int | None = None) -> list[float]:
+        """The wall times robot's token went while fault ``rec`` lasted (see went_end)."""
+        robot = rec.robot if robot is None else robot
+        end = went_end(rec)
         return [w for w, name, up in alive if name == str(robot) and not up and rec.start_wall - 1e-3 <= w <= end]
 
     def first(s: TelemetryStream, cond: np.ndarray, after: float, onset: bool = False) -> float | None:
@@ -912,7 +929,7 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
         elif (host := host_of_record(rec)) is not None:
             extra["host"] = host
             behind = {str(r) for r in robots_of(rec)}
-            gone = [w for w, name, up in alive if name in behind and not up and w >= rec.start_wall - 1e-3]
+            gone = [w for w, name, up in alive if name in behind and not up and rec.start_wall - 1e-3 <= w <= went_end(rec)]
             if gone:  # (the first robot the recorder no longer hears)
                 extra["liveliness_gone_ms"] = round((gone[0] - rec.start_wall) * 1e3, 1)
                 detect = max(rec.start, sim_of_wall(gone[0]))
@@ -931,7 +948,8 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
                 extra["back_after_s"] = round(sim_of_wall(back) - rec.start, 3)
                 effect_end = sim_of_wall(back)
         elif rec.kind in ("kill", "partition"):
-            gone = [w for w, name, up in alive if name == str(rec.robot) and not up and w >= rec.start_wall - 1e-3]
+            gone = [w for w, name, up in alive if name == str(rec.robot) and not up
+                    and rec.start_wall - 1e-3 <= w <= went_end(rec)]
             if gone:
                 extra["liveliness_gone_ms"] = round((gone[0] - rec.start_wall) * 1e3, 1)
                 detect = max(rec.start, sim_of_wall(gone[0]))  # (a lockstep hold: interpolated before it)

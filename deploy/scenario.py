@@ -956,12 +956,18 @@ class Scenario:
         if host not in hosts:
             return f"{kind} needs a host of [deploy] hosts ({', '.join(hosts)}), got {host!r}"
         world = self.host_of("mocap")
-        if kind == "partition" and (world == host) != (host == hosts[0]):
+
+        def cuts_world(h: str) -> bool:
+            return (world == h) != (h == hosts[0])
+
+        if kind == "partition" and cuts_world(host):
             # (the launcher, a client of the first host's router, times the faults by the world's
             # frames: it would wait for ever for the heal, and a lockstep world for its release)
+            others = [h for h in hosts if not cuts_world(h)]
             return (f"partition of host {host} would cut the world (the mocap, on {world}) off the first host "
-                    f"{hosts[0]}, where the launcher times the faults by its frames: cut another host, or place "
-                    f"the mocap on {hosts[0]}'s side")
+                    f"{hosts[0]}, where the launcher times the faults by its frames: "
+                    + (f"cut {' or '.join(others)}, or place the mocap on {hosts[0]}" if others else
+                       f"with the mocap on {world}, no host of this fleet can be cut; place it on {hosts[0]}"))
         return None
 
     def robots_on(self, host: str) -> list[int]:

@@ -1541,8 +1541,12 @@ def test_a_partition_of_a_host_is_checked_and_cuts_off_what_is_behind_it(two_hos
     mocap_h1 = parse_two_hosts(text=TWO_HOSTS.replace('"mocap" = "h0"', '"mocap" = "h1"'))
     assert mocap_h1.fault_target_problem("partition", -1, -1, "h1") == (
         "partition of host h1 would cut the world (the mocap, on h1) off the first host h0, where the launcher times "
-        "the faults by its frames: cut another host, or place the mocap on h0's side")
+        "the faults by its frames: with the mocap on h1, no host of this fleet can be cut; place it on h0")
     assert mocap_h1.fault_target_problem("partition", -1, -1, "h0") is not None
+    three = parse_two_hosts(text=TWO_HOSTS.replace('["h0", "h1"]', '["h0", "h1", "h2"]').replace(
+        '"mocap" = "h0"', '"mocap" = "h1"'))
+    assert three.fault_target_problem("partition", -1, -1, "h1").endswith(": cut h2, or place the mocap on h0")
+    assert three.fault_target_problem("partition", -1, -1, "h2") is None
     assert mocap_h1.fault_target_problem("heal", -1, -1, "h1") is None
 
 
@@ -1613,6 +1617,8 @@ def test_a_host_partition_is_cut_and_healed_and_its_robots_are_not_waited_for(tw
     assert [(e.phase, e.robot) for e in events] == [("start", -1), ("refused", 2), ("refused", -1), ("end", -1),
                                                     ("start", -1), ("end", -1)]
     assert detail_of(events[0]) == {"host": "h1", "cut_off": [2, 3]}
+    assert detail_of(events[1]) == {"reason": "no partition of that target is going on; robot 2 is on host h1, whose "
+                                              "partition (fault 0) goes on: heal --host h1"}
     assert detail_of(events[2]) == {"reason": "no partition of that target is going on", "host": "h0"}
     assert all(detail_of(e).get("host") == "h1" for e in events if e.phase in ("start", "end"))
 
@@ -1681,3 +1687,36 @@ def test_a_host_request_takes_only_its_hosts_events_for_an_answer():
     assert answers_request(event("end", 2), heal_2) and not answers_request(event("end", host="h1"), heal_2)
     assert answers_request(event("end", 2), heal_all) and answers_request(event("end", host="h1"), heal_all)
     assert answers_request(event("refused", host="h1"), cut_h1) and not answers_request(event("refused", 2), cut_h1)
+
+
+def test_a_token_that_goes_just_after_a_short_partitions_heal_is_the_partitions_and_its_return_is_looked_for(chain):
+    """(From a user's trial) a partition of 1 s of wall time healed before the lease ran out: the
+    token went after the heal, so the report had its liveliness_gone_ms but neither back_after_s
+    nor never_back. A token going within PARTITION_GONE_AFTER_S of the heal is the partition's."""
+    import numpy as np
+
+    from agents import wire
+    from deploy.faults import PARTITION_GONE_AFTER_S, fault_report
+    from deploy.record import to_json_obj
+
+    dt, T, wall0 = 0.01, 600, 1000.0
+    t = np.arange(T) * dt
+    frames = [{"seq": k, "stamp": k * dt, "wall": wall0 + k * dt, "bodies": []} for k in range(T)]
+    fleet = chain.spec.fleet
+
+    def event(phase, stamp):
+        return (0, to_json_obj(wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=0, stamp=stamp, wall=wall0 + stamp,
+                                               fault=0, kind="partition", phase=phase, robot=2, peer=-1, detail="")))
+
+    def row(gone_at, back_at):
+        alive = [(int((wall0 + gone_at) * 1e9), {"name": "2", "alive": False}),
+                 (int((wall0 + back_at) * 1e9), {"name": "2", "alive": True})]
+        topics = {wire.fault_event_key(fleet): [event("start", 1.0), event("end", 1.5)],
+                  f"{wire.fleet_prefix(fleet)}/alive": alive}
+        (r,) = fault_report(topics, chain, np.full(T, 0.005), np.full(T, 1.0), t, frames)
+        return r
+
+    r = row(1.8, 2.6)
+    assert (r["liveliness_gone_ms"], r["back_after_s"]) == (800.0, 1.6) and "never_back" not in r
+    late = row(1.5 + PARTITION_GONE_AFTER_S + 0.5, 4.8)  # (gone long after: something else took it)
+    assert "liveliness_gone_ms" not in late and "back_after_s" not in late
