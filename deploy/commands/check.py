@@ -30,11 +30,19 @@ def add_parser(p: argparse.ArgumentParser) -> None:
 def warnings_of(scenario) -> list[str]:
     """Every warning the commands that run ``scenario`` give before they start, over its own
     duration and step: the in-process simulation's (deploy.commands.sim.in_process_warnings:
-    the plan's fleet-only and late faults, the start warnings) and, for real robots, the
-    unsaturated line of `formation run --no-mocap` and `formation driver`."""
+    the plan's fleet-only and late faults, the start warnings), `formation run`'s (the plan's
+    faults that leave followers with no path to the leader; that a partition needs `--netns`)
+    and, for real robots, the unsaturated line of `formation run --no-mocap` and `formation
+    driver`."""
     from deploy.commands.sim import in_process_warnings
+    from deploy.faults import late_fault_indices
 
     lines = in_process_warnings(scenario, dt=None, duration=None)
+    not_run = late_fault_indices(scenario, scenario.spec.duration_s, scenario.dt, True)
+    lines += [f"{line} (formation run)" for line in scenario.plan_cut_off_warnings(not_run=not_run)]
+    if any(f.kind == "partition" for f in scenario.spec.faults):
+        lines.append(f"{scenario.source}: its partition faults need `formation run --netns` (network namespaces, as "
+                     "root): without it the run is refused")
     if (line := scenario.unsaturated_warning()) is not None:
         lines.append(f"{line} (for real robots: `formation run --no-mocap`, `formation driver`)")
     return lines

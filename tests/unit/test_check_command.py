@@ -38,3 +38,16 @@ def test_a_warning_on_the_leaders_whole_path_is_given_and_a_bad_file_is_one_line
     bad.write_text(text.replace("[apf]", "[apf]\nRR = 1.0", 1))
     r = _check(bad)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "unknown field `RR`" in r.stderr, r.stderr
+
+
+def test_the_runs_own_warnings_of_a_plan_are_given(tmp_path):
+    """(A user's trial) a plan whose partition leaves followers with no path to the leader was
+    `ok` with no word of it, nor of the `--netns` the run needs: `formation run` says both."""
+    plan = tmp_path / "cut.toml"
+    plan.write_text((ROOT / "deploy/scenarios/paper-formation.toml").read_text()
+                    + '\n[[faults]]\nat = 5.0\nkind = "partition"\nrobot = 1\nduration = 2.0\n')
+    r = _check(plan)
+    assert r.returncode == 0, r.stderr
+    assert ("$.faults[0] (partition at 5 s for 2 s) leaves followers 2, 3 with no path to the leader" in r.stderr
+            and "(formation run)" in r.stderr), r.stderr
+    assert "its partition faults need `formation run --netns`" in r.stderr, r.stderr
