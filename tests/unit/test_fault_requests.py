@@ -1623,6 +1623,26 @@ def test_a_host_partition_is_cut_and_healed_and_its_robots_are_not_waited_for(tw
     assert all(detail_of(e).get("host") == "h1" for e in events if e.phase in ("start", "end"))
 
 
+def _partition_run(robot, detail=""):
+    """A 6 s run of 10 ms frames (wall clock from 1000 s) and a maker of fault 0's partition
+    events of ``robot`` (-1: a host's, named in ``detail``): (t, frames, event, wall0, T)."""
+    import numpy as np
+
+    from agents import wire
+    from deploy.record import to_json_obj
+
+    dt, T, wall0 = 0.01, 600, 1000.0
+    t = np.arange(T) * dt
+    frames = [{"seq": k, "stamp": k * dt, "wall": wall0 + k * dt, "bodies": []} for k in range(T)]
+
+    def event(phase, stamp):
+        return (0, to_json_obj(wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=0, stamp=stamp, wall=wall0 + stamp,
+                                               fault=0, kind="partition", phase=phase, robot=robot, peer=-1,
+                                               detail=detail)))
+
+    return t, frames, event, wall0, T
+
+
 def test_the_report_of_a_host_partition_waits_for_every_robot_behind_it(two_hosts):
     import numpy as np
 
@@ -1630,15 +1650,9 @@ def test_the_report_of_a_host_partition_waits_for_every_robot_behind_it(two_host
     from deploy.faults import fault_report, format_report
     from deploy.record import to_json_obj
 
-    dt, T, wall0 = 0.01, 600, 1000.0
-    t = np.arange(T) * dt
-    frames = [{"seq": k, "stamp": k * dt, "wall": wall0 + k * dt, "bodies": []} for k in range(T)]
+    t, frames, event, wall0, T = _partition_run(-1, '{"host": "h1", "duration": 1.0}')
+    dt = float(t[1])
     fleet = two_hosts.spec.fleet
-
-    def event(phase, stamp):
-        return (0, to_json_obj(wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=0, stamp=stamp, wall=wall0 + stamp,
-                                               fault=0, kind="partition", phase=phase, robot=-1, peer=-1,
-                                               detail='{"host": "h1", "duration": 1.0}')))
 
     alive = [(int((wall0 + w) * 1e9), {"name": n, "alive": up})
              for w, n, up in [(1.2, "2", False), (1.3, "3", False), (2.4, "2", True), (2.9, "3", True)]]
@@ -1697,16 +1711,9 @@ def test_a_token_that_goes_just_after_a_short_partitions_heal_is_the_partitions_
 
     from agents import wire
     from deploy.faults import PARTITION_GONE_AFTER_S, fault_report
-    from deploy.record import to_json_obj
 
-    dt, T, wall0 = 0.01, 600, 1000.0
-    t = np.arange(T) * dt
-    frames = [{"seq": k, "stamp": k * dt, "wall": wall0 + k * dt, "bodies": []} for k in range(T)]
+    t, frames, event, wall0, T = _partition_run(2)
     fleet = chain.spec.fleet
-
-    def event(phase, stamp):
-        return (0, to_json_obj(wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=0, stamp=stamp, wall=wall0 + stamp,
-                                               fault=0, kind="partition", phase=phase, robot=2, peer=-1, detail="")))
 
     def row(gone_at, back_at):
         alive = [(int((wall0 + gone_at) * 1e9), {"name": "2", "alive": False}),
