@@ -104,6 +104,18 @@ def describe(kind: str, robot: int, peer: int, duration: float = 0.0, loss: floa
     return text + (f" for {duration:g} s" if duration > 0 else "")
 
 
+def going_on_note(actions: list[Action]) -> str | None:
+    """A note naming the faults still going on when the run ended (a partition or a link drop
+    asked for with no duration and never undone), or None: said where no fault report lists them
+    as running (a run without --faults or --record)."""
+    on = [a for a in actions if a.started and not a.ended and a.kind != "restart_router"]
+    if not on:
+        return None
+    names = ", ".join(f"fault {a.index} ({describe(a.kind, a.robot, a.peer, a.duration, a.loss, a.host)})" for a in on)
+    healed = " (a partition is healed for the shutdown)" if any(a.kind == "partition" for a in on) else ""
+    return f"note: {names} {'was' if len(on) == 1 else 'were'} still going on when the run ended{healed}"
+
+
 def not_started_note(actions: list[Action], t_end: float) -> str | None:
     """A note naming the faults asked for at run time (``--at`` a time to come, or queued before
     the first frame) that had not started when the run ended, or None: answered "scheduled",

@@ -34,7 +34,7 @@ from agents.core.errors import FormationError
 from agents.transport import Presence, StopFlag, die_with_parent, open_client
 from deploy.argtypes import (bind_address, bind_problem, bounded_float, check_new_recording, is_loopback, make_output_dir,
                              output_dir, port_number)
-from deploy.faults import last_frame_time, late_fault_indices, late_faults, not_started_note
+from deploy.faults import going_on_note, last_frame_time, late_fault_indices, late_faults, not_started_note
 from deploy.overrides import add_set_option
 
 log = logging.getLogger("formation.run")
@@ -707,6 +707,8 @@ class Launcher:
         elif injected:
             print(f"formation run: {injected} fault(s) injected by `formation fault`; for a fault report, run with "
                   "--faults (or --record FILE, then `formation report FILE`)", flush=True)
+            if note := going_on_note(self.injector.actions):
+                print(note, flush=True)
         if self.injector is not None and (note := not_started_note(self.injector.actions, self.status.t)):
             print(note, flush=True)
         return rc

@@ -1377,6 +1377,19 @@ def test_a_request_for_a_time_the_run_never_reached_gets_a_note_at_the_end():
     assert not_started_note(actions[:3], 59.8) is None
 
 
+def test_faults_still_going_on_at_the_end_get_a_note():
+    # (a user's trial) an untimed `partition --host h1` never healed: the run without --faults
+    # said only how many faults were injected
+    from deploy.faults import Action, going_on_note
+
+    actions = [Action(0, "drop_link", 15.0, 5.0, 1, 2, started=True, ended=True),
+               Action(1, "partition", 20.0, 0.0, host="h1", started=True),
+               Action(2, "kill", 22.0, 0.0, 3, started=True)]
+    assert going_on_note(actions) == ("note: fault 1 (partition host h1), fault 2 (kill robot 3) were still going on "
+                                      "when the run ended (a partition is healed for the shutdown)")
+    assert going_on_note(actions[:1]) is None
+
+
 def test_the_first_of_two_overlapping_partitions_to_end_leaves_the_robot_cut_off(chain):
     """Two partitions of follower 2 (one for 20 s, one for good): the first to end used to heal it
     while the other went on, so the report showed a partition running and the robot was back
