@@ -213,12 +213,8 @@ class RouterStartError(RuntimeError):
 
 class Launcher:
     def __init__(self, args: argparse.Namespace, scenario) -> None:
-        from deploy.faults import unsupported
-
+        check_plan_supported(args, scenario)  # before anything is made or started
         world = not getattr(args, "no_mocap", False)
-        for k, f in enumerate(scenario.spec.faults):  # before anything is made or started
-            if (problem := unsupported(f.kind, netns=bool(getattr(args, "netns", False)), world=world)) is not None:
-                raise FormationError(f"{args.scenario}: $.faults[{k}]: {problem}")
         self.args = args
         self.sc = scenario
         self.fleet = scenario.spec.fleet
@@ -1034,6 +1030,7 @@ def main(args: argparse.Namespace) -> int:
     if not args.headless and (problem := bind_problem(host := args.host or DASHBOARD_HOST)) is not None:
         raise FormationError(f"--host {host}: the dashboard cannot serve on it: {problem}")
     scenario.check_plan()
+    check_plan_supported(args, scenario)  # (before the warnings of a plan that will not run)
     if args.netns:  # a precondition: one line and exit 2 before anything is made (root, ip, iptables)
         from deploy.netns import netns_available
 
@@ -1051,6 +1048,17 @@ def main(args: argparse.Namespace) -> int:
     for line in scenario.plan_cut_off_warnings(not_run=not_run):  # (of the faults the run meets)
         print(f"formation run: warning: {line}", file=sys.stderr)
     return launcher.run()
+
+
+def check_plan_supported(args: argparse.Namespace, scenario) -> None:
+    """Refuse a plan's fault that this run cannot inject (a partition without --netns, a blind
+    without the simulated world), in one line."""
+    from deploy.faults import unsupported
+
+    world = not getattr(args, "no_mocap", False)
+    for k, f in enumerate(scenario.spec.faults):
+        if (problem := unsupported(f.kind, netns=bool(getattr(args, "netns", False)), world=world)) is not None:
+            raise FormationError(f"{args.scenario}: $.faults[{k}]: {problem}")
 
 
 def frame_period(args: argparse.Namespace, scenario) -> float:

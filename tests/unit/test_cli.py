@@ -68,6 +68,11 @@ def test_a_plan_with_a_partition_needs_netns_and_says_so_before_starting(tmp_pat
     assert r.stderr.strip() == (f"formation run: error: {path}: $.faults[0]: partition needs `formation run --netns` "
                                 "(a partition is a network fault)")
     assert not (tmp_path / "run").exists()  # nothing was made, nothing started
+    # (a user's trial) with --duration, a fault after its end was warned of first, then the run refused
+    path.write_text(path.read_text() + '\n[[faults]]\nat = 900.0\nkind = "blind"\nrobot = 2\nduration = 1.0\n')
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "run", str(path), "--headless", "--duration", "5",
+                        "--run-dir", str(tmp_path / "run")], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "partition needs" in r.stderr, r.stderr
 
 
 def test_a_plan_with_a_mocap_dropout_needs_the_simulated_world(tmp_path):
