@@ -401,10 +401,11 @@ class FaultInjector:
 
     def _answer(self, msg: wire.FaultRequest, fault: int, phase: str, detail: dict | None = None) -> None:
         """Answer request ``msg`` before (or instead of) carrying it out: refused, scheduled, queued."""
+        if msg.host:  # (the event's robot is -1: the host is in its detail, as in _event)
+            detail = dict(detail or {}, host=msg.host)
         self._publish(wire.FaultEvent(
             version=wire.PROTOCOL_VERSION, seq=0, stamp=self.launcher.status.t, wall=time.time(), fault=fault,
-            kind=msg.kind, phase=phase, robot=msg.robot, peer=msg.peer,
-            detail=json.dumps(dict(detail or {}, host=msg.host) if msg.host else detail) if detail or msg.host else "",
+            kind=msg.kind, phase=phase, robot=msg.robot, peer=msg.peer, detail=json.dumps(detail) if detail else "",
             request=msg.request))
 
     def close(self) -> None:
@@ -940,7 +941,8 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
             detect = None if None in times else max(times)
         elif (host := host_of_record(rec)) is not None:
             extra["host"] = host
-            behind = {str(r) for r in robots_of(rec)}
+            robots = robots_of(rec)
+            behind = {str(r) for r in robots}
             gone = [w for w, name, up in alive if name in behind and not up and rec.start_wall - 1e-3 <= w <= went_end(rec)]
             if gone:  # (the first robot the recorder no longer hears)
                 extra["liveliness_gone_ms"] = round((gone[0] - rec.start_wall) * 1e3, 1)
@@ -954,7 +956,7 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
                 extra["neighbour_stale_after_s"] = round(min(stale) - rec.start, 3)
                 detect = min(stale) if detect is None else min(detect, min(stale))
             # back: every robot whose token went heard again (the last of them)
-            backs = [token_back(r, went[-1]) for r in robots_of(rec) if (went := went_during(rec, r))]
+            backs = [token_back(r, went[-1]) for r in robots if (went := went_during(rec, r))]
             if backs and None not in backs:
                 back = max(backs)  # type: ignore[type-var]
                 extra["back_after_s"] = round(sim_of_wall(back) - rec.start, 3)

@@ -35,6 +35,7 @@ from agents.transport import Presence, StopFlag, die_with_parent, open_client
 from deploy.argtypes import (bind_address, bind_problem, bounded_float, check_new_recording, is_loopback, make_output_dir,
                              output_dir, port_number)
 from deploy.faults import going_on_note, last_frame_time, late_fault_indices, late_faults, not_started_note
+from deploy.scenario import process_of
 from deploy.overrides import add_set_option
 
 log = logging.getLogger("formation.run")
@@ -213,7 +214,6 @@ class RouterStartError(RuntimeError):
 
 class Launcher:
     def __init__(self, args: argparse.Namespace, scenario) -> None:
-        check_plan_supported(args, scenario)  # before anything is made or started
         world = not getattr(args, "no_mocap", False)
         self.args = args
         self.sc = scenario
@@ -535,20 +535,15 @@ class Launcher:
                 self.start_router(plan)
             self.router_times["up_wall"] = time.time()
 
-    @staticmethod
-    def robot_node(robot: int) -> str:
-        """The process (and, under --netns, the namespace) of robot ``robot``: 0 is the leader."""
-        return "leader" if robot == wire.LEADER_ID else f"follower-{robot}"
-
     def partition(self, robot: int) -> None:
         if self.topology is None:
             log.error("partition needs `formation run --netns`")
             return
-        self.topology.partition(self.robot_node(robot))
+        self.topology.partition(process_of(robot))
 
     def heal(self, robot: int) -> None:
         if self.topology is not None:
-            self.topology.heal(self.robot_node(robot))
+            self.topology.heal(process_of(robot))
 
     def partition_host(self, host: str) -> None:
         """Cut host ``host``'s uplink (its robots still reach its router, which no longer reaches
@@ -568,7 +563,7 @@ class Launcher:
         if self.topology is None or self.injector is None:
             return
         for robot, host in sorted(self.injector.partitioned_nodes()):
-            name = host or self.robot_node(robot)
+            name = host or process_of(robot)
             try:
                 self.topology.heal(name)
             except FormationError as exc:  # (deploy.netns.NetnsError)
@@ -1030,7 +1025,7 @@ def main(args: argparse.Namespace) -> int:
     if not args.headless and (problem := bind_problem(host := args.host or DASHBOARD_HOST)) is not None:
         raise FormationError(f"--host {host}: the dashboard cannot serve on it: {problem}")
     scenario.check_plan()
-    check_plan_supported(args, scenario)  # (before the warnings of a plan that will not run)
+    check_plan_supported(args, scenario)  # (before anything is made, and the warnings of a plan that will not run)
     if args.netns:  # a precondition: one line and exit 2 before anything is made (root, ip, iptables)
         from deploy.netns import netns_available
 
@@ -1041,7 +1036,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"formation run: warning: {line}", file=sys.stderr)
     if args.duration is not None and (late := late_faults(scenario, args.duration, dt, args.lockstep)):
         print(f"formation run: warning: {scenario.source}: {late}", file=sys.stderr)  # (as the lines around it)
-    launcher = Launcher(args, scenario)  # (it refuses a plan the run cannot carry out: before the lines below)
+    launcher = Launcher(args, scenario)  # (it refuses a run directory it cannot make: before the lines below)
     if args.no_mocap and (line := scenario.unsaturated_warning()) is not None:
         print(f"formation run: warning: {line}", file=sys.stderr)
     not_run = late_fault_indices(scenario, args.duration, dt, args.lockstep) if args.duration is not None else []

@@ -245,6 +245,12 @@ class ScenarioSpec(_Spec):
     deploy: DeploySpec = DeploySpec()
 
 
+def process_of(robot: int) -> str:
+    """The process of robot ``robot`` in a run (its namespace under --netns): "leader" for 0, else
+    "follower-<robot>"."""
+    return "leader" if robot == 0 else f"follower-{robot}"
+
+
 def cutting_kind(kind: str, loss: float | None) -> str:
     """The kind a fault counts as when the links it takes away are weighed (Scenario.cut_off_by):
     a lossy link that loses every sample as the drop it is (a drop was said to cut followers off,
@@ -872,9 +878,10 @@ class Scenario:
         for kind, robot, peer, *rest in going_on:
             host = rest[0] if rest else None
             if kind == "partition" and host:
-                side = np.array([i in self.robots_on(host) for i in ids])
+                on = self.robots_on(host)
+                side = np.array([i in on for i in ids])
                 a[side[:, None] != side[None, :]] = 0.0
-                b[side != (0 in self.robots_on(host))] = 0.0
+                b[side != (0 in on)] = 0.0
                 continue
             if any(x is not None and x > 0 and x not in ids for x in (robot, peer)):
                 continue
@@ -972,8 +979,7 @@ class Scenario:
 
     def robots_on(self, host: str) -> list[int]:
         """The robots (0 the leader, then followers) whose processes run on ``host``."""
-        return [r for r in range(self.n_followers + 1)
-                if self.host_of("leader" if r == 0 else f"follower-{r}") == host]
+        return [r for r in range(self.n_followers + 1) if self.host_of(process_of(r)) == host]
 
     def unseen_behind(self, host: str) -> list[int]:
         """The robots whose processes the first host (where the launcher and the recorder are
