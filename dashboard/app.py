@@ -919,8 +919,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         if replay is not None:
             # (what it plays: the messages logged after the last frame, the fleet's tokens going, are left out)
-            print(f"replay: {Path(args.replay)} ({replay.duration:.1f} s, {len(replay.events)} messages up to its "
-                  "last frame)", flush=True)
+            print(f"replay: {Path(args.replay)} ({replay.describe()})", flush=True)
             while not stop.wait(0.2):
                 pass
         else:

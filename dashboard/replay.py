@@ -111,6 +111,8 @@ class Replay:
             if n < len(events):
                 events = events.truncated(n)
         self.first_frame_t = float(events.t[frames[0]]) if frames.size else 0.0
+        # the simulated times (the frames' stamps) of the first and the last frame, or None
+        self.sim_span = self._stamps(events, frames[0], frames[-1]) if frames.size else None
         self.events = events
         self.make_model = make_model
         self.speed = float(speed)
@@ -137,6 +139,20 @@ class Replay:
                 for name, up in (events.message(int(i)),) if not up]
         self._gone = np.array([i for i, r in gone if r is not None], dtype=np.int64)  # a robot's token went
         self._gone_robot = np.array([r for _i, r in gone if r is not None], dtype=np.int64)
+
+    @staticmethod
+    def _stamps(events: EventLog, first: int, last: int) -> tuple[float, float] | None:
+        msgs = events.message(int(first)), events.message(int(last))
+        if not all(isinstance(m, wire.MocapFrame) for m in msgs):
+            return None
+        return msgs[0].stamp, msgs[1].stamp  # type: ignore[union-attr]
+
+    def describe(self) -> str:
+        """The replay's length as one line's parenthesis: the recording's (wall) seconds, which
+        the timeline shows, and the simulated span of its frames (a run at --speed K records K
+        simulated seconds a wall second; a world reset makes the span start again)."""
+        span = "" if self.sim_span is None else f", frames at simulated t = {self.sim_span[0]:.2f}-{self.sim_span[1]:.2f} s"
+        return f"{self.duration:.1f} s recorded{span}, {len(self.events)} messages up to its last frame"
 
     @property
     def at_end(self) -> bool:

@@ -1001,8 +1001,9 @@ def test_recorded_json_converts_back_to_the_same_messages():
         message_from_json({**to_json_obj(msgs[0]), "seq": "three"})
 
 
-def _recorded_run(sc, ticks=300):
-    """Topics as load_recording returns them: a fleet drifting towards its slots, 100 Hz."""
+def _recorded_run(sc, ticks=300, speed=1.0):
+    """Topics as load_recording returns them: a fleet drifting towards its slots, 100 Hz (of
+    simulated time; recorded at ``speed`` simulated seconds a wall second)."""
     topics: dict[str, list] = {}
     ns0 = 1_700_000_000_000_000_000
     fleet = sc.spec.fleet
@@ -1012,11 +1013,12 @@ def _recorded_run(sc, ticks=300):
         slots = poses[0, :2] + sc.xi
         poses[1:, :2] += 0.02 * (slots - poses[1:, :2])
         poses[0, 0] += 0.005
-        f = frame(k, k * 0.01, {i: tuple(p) for i, p in enumerate(poses)}, wall=k * 0.01)
-        topics.setdefault(wire.frame_key(fleet), []).append((ns0 + k * 10_000_000, to_json_obj(f)))
+        ns = ns0 + round(k * 10_000_000 / speed)
+        f = frame(k, k * 0.01, {i: tuple(p) for i, p in enumerate(poses)}, wall=k * 0.01 / speed)
+        topics.setdefault(wire.frame_key(fleet), []).append((ns, to_json_obj(f)))
         for i in (1, 2, 3):
             tel = telemetry(i, k, xi=tuple(float(c) for c in sc.xi[i - 1]), links=[])
-            topics.setdefault(wire.telemetry_key(fleet, i), []).append((ns0 + k * 10_000_000 + 1000, to_json_obj(tel)))
+            topics.setdefault(wire.telemetry_key(fleet, i), []).append((ns + 1000, to_json_obj(tel)))
     return topics
 
 

@@ -43,6 +43,17 @@ def test_at_the_end_of_a_replay_the_frame_rate_says_no_frame_comes(formation_sc)
         dash.close()
 
 
+def test_the_replay_line_gives_the_recorded_and_the_simulated_length(formation_sc):  # noqa: F811
+    """`formation dashboard --replay` prints its length: the timeline's (wall) seconds and the
+    frames' simulated span, which differ for a run at --speed 2 (a user took the one for the other)."""
+    replay = Replay(events_from_topics(_recorded_run(formation_sc, speed=2.0)), lambda: SceneModel.from_scenario(formation_sc))
+    assert replay.sim_span == (0.0, 2.99)
+    assert replay.describe() == "1.5 s recorded, frames at simulated t = 0.00-2.99 s, 1204 messages up to its last frame"
+    no_frames = Replay([ev for ev in events_from_topics(_recorded_run(formation_sc, ticks=3)) if ev.key.endswith("alive")
+                        or "telemetry" in ev.key], lambda: SceneModel.from_scenario(formation_sc))
+    assert no_frames.sim_span is None and no_frames.describe().startswith("0.0 s recorded, ")
+
+
 def test_the_frame_rate_label(formation_sc):  # noqa: F811
     from dashboard.render import frame_rate_label
 
