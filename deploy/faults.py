@@ -1025,6 +1025,10 @@ def report_faults(events: list[tuple[int, dict]], alive_log: list[tuple[int, dic
         never_back = rec.kind in ("kill", "partition", "restart") and rec.end is not None and not came_back(rec)
         if never_back:  # (a follower that never came back has not recovered, though E may stay low a while)
             extra["never_back"] = True
+            # how long the run went on after the fault's end: "never back" of a fault healed just
+            # before the end read as a failure (a user's trial)
+            if stamps.size:
+                extra["run_after_end_s"] = round(max(0.0, float(stamps[-1]) - rec.end), 3)
         out.append({
             # the wire's -1 ("none": the fleet, no peer) is null here, as a reader of faults.json expects
             "fault": rec.index, "kind": rec.kind, "robot": rec.robot if rec.robot >= 0 else None,
@@ -1103,7 +1107,10 @@ def format_report(rows: list[dict]) -> str:
              "max E during | min distance (m) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        recovered = "never back" if r.get("never_back") else _cell(r["recover_s"], fmt=".2f")
+        recovered = _cell(r["recover_s"], fmt=".2f")
+        if r.get("never_back"):
+            after = _number(r.get("run_after_end_s"))
+            recovered = "never back" if after is None else f"never back (run ended {after:.2f} s after)"
         lines.append(f"| {r['fault']} | {_kind(r)} | {_target(r)} | {r['start_s']:.2f} | "
                      f"{_cell(r['end_s'], 'running', '.2f')} | {_cell(r['detect_s'], fmt='.3f')} | {recovered} | "
                      f"{_cell(r['max_E_before'], fmt='.4g')} | {_cell(r['max_E'], fmt='.4g')} | "

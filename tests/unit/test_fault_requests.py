@@ -477,9 +477,13 @@ def test_a_kill_and_a_restart_whose_follower_never_came_back_have_not_recovered(
     rows = _kill_then_restart_report(chain, 10.2, [(2, "partition", "start", 7.0, 3), (2, "partition", "end", 7.5, 3)])
     for r in (rows[0], rows[1]):
         assert r["recover_s"] is None and r["never_back"] is True, r
-    assert rows[2]["recover_s"] == 0.0 and "never_back" not in rows[2]
+    assert rows[2]["recover_s"] == 0.0 and "never_back" not in rows[2] and "run_after_end_s" not in rows[2]
+    # how long the run went on after each fault's end (the last frame at 9.99 s)
+    assert (rows[0]["run_after_end_s"], rows[1]["run_after_end_s"]) == (round(9.99 - rows[0]["end_s"], 3),
+                                                                        round(9.99 - rows[1]["end_s"], 3)), rows
     table = format_report(list(rows.values()))
-    assert table.count("| never back |") == 2, table
+    assert table.count("| never back (run ended ") == 2, table
+    assert f"| never back (run ended {rows[0]['run_after_end_s']:.2f} s after) |" in table, table
 
 
 def test_formation_fault_without_a_router_is_one_error_line():
