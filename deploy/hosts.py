@@ -386,7 +386,7 @@ def _lab_lines(host: str, procs: list[str], *, mocap_host: str, command: str, sc
 
 
 def main(args: argparse.Namespace) -> int:
-    from deploy.scenario import ScenarioError, load_scenario
+    from deploy.scenario import ScenarioError, fleet_processes, load_scenario
     from deploy.security import make_run_security
 
     sc = load_scenario(args.scenario, args.overrides)
@@ -445,8 +445,7 @@ def main(args: argparse.Namespace) -> int:
         else:
             sec.write_router_config(config, listen=[endpoint[host]], connect=[endpoint[h] for h in hosts[:k]],
                                     name=f"router-{host}")
-        procs = [name for name in ["mocap", "leader", *(f"follower-{i}" for i in range(1, sc.n_followers + 1))]
-                 if sc.host_of(name) == host]
+        procs = [name for name in fleet_processes(sc.n_followers) if sc.host_of(name) == host]
         stop = f"sh {f(str(hdir / 'stop.sh'))}"
         lab = _lab_lines(host, procs, mocap_host=sc.host_of("mocap"), command=command, scenario=scenario_path,
                          router=client[host], credentials=sec.credentials) if args.no_mocap else []

@@ -35,7 +35,7 @@ from agents.transport import Presence, StopFlag, die_with_parent, open_client
 from deploy.argtypes import (bind_address, bind_problem, bounded_float, check_new_recording, is_loopback, make_output_dir,
                              output_dir, port_number)
 from deploy.faults import going_on_note, last_frame_time, late_fault_indices, late_faults, not_started_note
-from deploy.scenario import process_of
+from deploy.scenario import fleet_processes, process_of
 from deploy.overrides import add_set_option
 
 log = logging.getLogger("formation.run")
@@ -404,7 +404,7 @@ class Launcher:
         local = ["--router", self.endpoint]
         wait_for = []
         if self.topology is not None:
-            for name in ["mocap", "leader", *(f"follower-{i}" for i in range(1, self.sc.n_followers + 1))]:
+            for name in fleet_processes(self.sc.n_followers):
                 self.topology.add_node(name, self.sc.host_of(name))
         if self.record_path:
             self.spawn("recorder", self._argv("record", self.record_path, "--scenario", self.scenario_path, *local,

@@ -251,6 +251,11 @@ def process_of(robot: int) -> str:
     return "leader" if robot == 0 else f"follower-{robot}"
 
 
+def fleet_processes(n_followers: int) -> list[str]:
+    """Every process of a run's fleet, in the order it starts: the mocap, then each robot's."""
+    return ["mocap", *(process_of(r) for r in range(n_followers + 1))]
+
+
 def cutting_kind(kind: str, loss: float | None) -> str:
     """The kind a fault counts as when the links it takes away are weighed (Scenario.cut_off_by):
     a lossy link that loses every sample as the drop it is (a drop was said to cut followers off,
@@ -375,7 +380,7 @@ class Scenario:
         hosts = spec.deploy.hosts
         if not hosts or len(set(hosts)) != len(hosts):
             raise self._fail("$.deploy.hosts", f"needs distinct host names, got {hosts}")
-        names = {"mocap", "leader", *(f"follower-{i}" for i in range(1, n + 1))}
+        names = set(fleet_processes(n))
         for proc, host in spec.deploy.placement.items():
             if proc not in names:
                 raise self._fail(f"$.deploy.placement.{proc}", "is not a process (mocap, leader, follower-<i>)")
