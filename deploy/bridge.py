@@ -19,8 +19,10 @@ the run's metrics). The scenario's obstacles are sent from the scenario unless t
 A line that is not such a JSON object, a pose out of range or an id that is not a body of the
 scenario is counted, logged (the first of each kind) and dropped; the bridge goes on. A pose that
 is implausible but may be right is published as it is, and counted, and warned of once per body
-and kind: a theta beyond 2 pi (degrees?), and a body that moved faster than ``--max-speed``
-(10 m/s) between two frames (a replayed old line, millimetres). It stops on
+and kind: a theta beyond 2 pi (degrees?), a body that moved faster than ``--max-speed``
+(10 m/s) between two frames (a replayed old line, millimetres), and a body more than FAR_M
+(50 m) from every place the scenario gives a body (its start poses, its obstacles: millimetres
+again, which a body standing still shows no other way). It stops on
 SIGINT/SIGTERM, or at the end of stdin; a pipe whose writer ends while the bridge still waits for
 its router ends it too (exit 1, nothing was published).
 """
@@ -53,6 +55,10 @@ log = logging.getLogger("formation.bridge")
 MAX_LINE_BYTES = 1 << 16  # a longer line is no pose: dropped, not buffered without end
 START_TIMEOUT_S = 30.0  # wall s to wait for every robot's token before the first frame (as the world)
 MAX_SPEED = 10.0  # m/s: a body faster than this between two frames is warned of (published all the same)
+# m: a body farther than this from every place the scenario gives a body is warned of (published all
+# the same): a tracker in millimetres (Vicon's DataStream gives millimetres) puts a robot 1 m from
+# the origin at 1000
+FAR_M = 50.0
 
 
 # theta: any finite angle (it is wrapped to (-pi, pi]); bounded so that NaN and inf are refused at decode
@@ -76,6 +82,9 @@ class PoseBook:
         self.robot_ids = list(range(scenario.n_followers + 1))
         self.obstacle_ids = list(scenario.obstacle_ids)
         self.kind = {i: wire.ROBOT for i in self.robot_ids} | {i: wire.OBSTACLE for i in self.obstacle_ids}
+        # the places the scenario gives bodies (start positions, obstacles), for the FAR_M check
+        self.places = [tuple(map(float, xy)) for xy in scenario.initial_poses[:, :2]] + \
+            [tuple(map(float, xy)) for xy in scenario.obstacle_positions.reshape(-1, 2)]
         # obstacles stand where the scenario puts them until a line says otherwise
         self.pose: dict[int, tuple[float, float, float, bool, float]] = {
             bid: (float(x), float(y), 0.0, True, math.inf) for bid, (x, y) in
@@ -118,6 +127,10 @@ class PoseBook:
         if abs(pose.theta) > 2 * math.pi:
             self._implausible(pose.id, THETA, f"theta {pose.theta:g}, beyond 2 pi: is the tracker sending degrees? "
                                               "the bridge takes radians")
+        if pose.valid and (far := min(math.hypot(pose.x - px, pose.y - py) for px, py in self.places)) > FAR_M:
+            self._implausible(pose.id, FAR, f"at ({pose.x:g}, {pose.y:g}), {far:.0f} m from every place the scenario "
+                                            f"gives a body (more than {FAR_M:g} m): is the tracker sending "
+                                            "millimetres? the bridge takes metres")
         with self.lock:
             self.pose[pose.id] = (pose.x, pose.y, float(wrap(pose.theta)), pose.valid, now)
 
@@ -206,8 +219,9 @@ class PoseBook:
         """The bridge's last line: the lines it read and dropped, the frames it sent, and the poses
         it took that looked implausible."""
         rejected = ", ".join(f"{v} {k}" for k, v in sorted(self.rejected.items()))
-        said = {THETA: "with theta beyond 2 pi", JUMP: f"jumps faster than {self.max_speed:g} m/s"}
-        implausible = ", ".join(f"{self.implausible[k]} {said[k]}" for k in (THETA, JUMP) if self.implausible[k])
+        said = {THETA: "with theta beyond 2 pi", JUMP: f"jumps faster than {self.max_speed:g} m/s",
+                FAR: f"farther than {FAR_M:g} m from the scenario's bodies"}
+        implausible = ", ".join(f"{self.implausible[k]} {said[k]}" for k in (THETA, JUMP, FAR) if self.implausible[k])
         return (f"bridge: {self.lines} input lines ({rejected or 'none rejected'}), {frames} frames published"
                 + (" (end of input)" if input_ended else "")
                 + (f"; taken but implausible: {implausible}" if implausible else "")
@@ -215,7 +229,7 @@ class PoseBook:
                    f"{'s' if self.outages != 1 else ''}" if self.outages else ""))
 
 
-THETA, JUMP = "theta", "jump"  # the kinds of implausible poses
+THETA, JUMP, FAR = "theta", "jump", "far"  # the kinds of implausible poses
 
 
 def _robots(ids: list[int]) -> str:

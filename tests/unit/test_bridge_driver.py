@@ -599,10 +599,31 @@ def test_a_body_faster_than_max_speed_between_two_frames_is_published_and_warned
     with caplog.at_level(logging.WARNING, logger="formation.bridge"):
         caplog.clear()
         frames(mm, [{3: (-1500.0 + (k % 2), -2000.0)} for k in range(10)])
-    assert mm.implausible == {"jump": 9} and len(caplog.records) == 1
-    assert "body 3: moved 1.000 m in 0.010 s" in caplog.records[0].getMessage()
-    assert "more than --max-speed 5 m/s" in caplog.records[0].getMessage()
+    assert mm.implausible == {"jump": 9, "far": 10} and len(caplog.records) == 2
+    jumps = [r.getMessage() for r in caplog.records if "moved" in r.getMessage()]
+    assert len(jumps) == 1 and "body 3: moved 1.000 m in 0.010 s" in jumps[0]
+    assert "more than --max-speed 5 m/s" in jumps[0]
     assert _bodies(mm, 100.09)[3].x == -1500.0 + 1  # published as it is
+
+
+def test_a_body_far_from_every_place_of_the_scenario_is_published_and_warned_of_once(avoidance, caplog):
+    """A tracker in millimetres whose bodies stand perfectly still was taken without a word (no
+    jump to see): robot 1 at (1500, -2000) for (1.5, -2.0). A body 40 m away is not warned of."""
+    book = PoseBook(avoidance)
+    with caplog.at_level(logging.WARNING, logger="formation.bridge"):
+        for k in range(3):
+            book.feed(b'{"id": 1, "x": 1500, "y": -2000, "theta": 0.1}\n', 10.0 + k * 0.01)
+        book.feed(b'{"id": 2, "x": 1500, "y": -2000, "theta": 0.1, "valid": false}\n', 10.0)  # (invalid: not looked at)
+        x0, y0 = avoidance.initial_poses[3, :2]
+        book.feed(json.dumps({"id": 3, "x": x0 + 40.0, "y": y0, "theta": 0.0}).encode(), 10.0)
+    messages = [r.getMessage() for r in caplog.records]
+    assert len(messages) == 1 and messages[0].startswith("bridge: body 1: at (1500, -2000), "), messages
+    assert messages[0].endswith("m from every place the scenario gives a body (more than 50 m): is the tracker "
+                                "sending millimetres? the bridge takes metres (published as it is; later ones of "
+                                "this body are only counted)")
+    assert book.implausible == {"far": 3} and not book.rejected
+    assert _bodies(book, 10.03)[1].x == 1500.0  # published as it is
+    assert book.end_line(4, False).endswith("taken but implausible: 3 farther than 50 m from the scenario's bodies")
 
 
 def test_the_bridge_takes_max_speed_on_its_command_line():
