@@ -80,6 +80,11 @@ class CommandLines:
         self.inbox = wire.Inbox(wire.Command, log)
         self.lock = threading.Lock()
         self.last_at = None  # monotonic time of the last command written; None: stopped (or none yet)
+        self.last_wall: float | None = None  # the sender's wall clock of the last command written
+        # after a stop line, (the last command's wall, monotonic time of the stop): for
+        # wire.RESTART_AFTER_S a command sent before that one is a late one, not a restart's
+        self.stopped_after: tuple[float, float] | None = None
+        self.late = 0  # commands dropped as sent before one already written (late after a stop line)
         self.commands = 0
         self.stops = 0
         self.dropped = 0  # command lines the base's pipe had no room for (it reads slowly)
@@ -105,15 +110,39 @@ class CommandLines:
         with self.lock:  # (zenoh's thread and the timeout loop: one line at a time, in order)
             if self.finished:
                 return
+            if self._late(msg, now):
+                return
             self._learn_period(msg.seq, msg.stamp)
             done = self._write({"v": msg.v, "w": msg.w, "seq": msg.seq, "stamp": msg.stamp})
             if done:
-                self.last_at = now
+                self.last_at, self.last_wall, self.stopped_after = now, msg.wall, None
                 self.commands += 1
                 self._count_line(now, False)
             elif done is None:
                 self.dropped += 1
                 self._say_dropped(now)
+
+    def _late(self, msg: wire.Command, now: float) -> bool:
+        """Whether ``msg`` came late: sent (its wall clock) no later than the last command written
+        before the last stop line, within wire.RESTART_AFTER_S of that stop. The inbox takes any seq
+        after a stop (a world or bridge started again numbers frames from 0), and a command delayed
+        past the timeout drove the base again after the stop line (seq 7, a stop, then seq 3). A
+        restarted sender's commands are sent later; after RESTART_AFTER_S the check is off, as
+        every inbox's (a sender's clock stepped back)."""
+        if self.stopped_after is None:
+            return False
+        wall, at = self.stopped_after
+        if now - at >= wire.RESTART_AFTER_S:
+            self.stopped_after = None
+            return False
+        if msg.wall > wall:
+            return False
+        if self.late == 0:
+            log.warning("driver %d: dropped a command sent before the last one the base was given (seq %d, "
+                        "%.3f s older): it came after the stop line; further ones are only counted", self.robot,
+                        msg.seq, wall - msg.wall)
+        self.late += 1
+        return True
 
     def _say_dropped(self, now: float) -> None:
         """A warning at the first command line dropped, then one every SAY_EVERY_S while lines are
@@ -211,8 +240,19 @@ class CommandLines:
             self.last_at = None
             self.stops += 1
             self._count_line(now, True)
+            if self.last_wall is not None:
+                self.stopped_after = (self.last_wall, now)
         # after a gap any seq is taken again: a world or bridge started anew counts frames from 0
         self.inbox.forget(self.key)
+
+    def end_line(self) -> str:
+        """The driver's last line (on stderr, whatever the log level, as the bridge's): the lines it
+        wrote and the commands it did not pass on."""
+        rejected = self.inbox.rejected
+        return (f"driver {self.robot}: {self.commands} command lines, {self.stops} stop lines; dropped: "
+                f"{self.inbox.total_rejected} rejected"
+                + (f" ({', '.join(f'{v} {k}' for k, v in sorted(rejected.items()))})" if rejected else "")
+                + f", {self.late} late after a stop line, {self.dropped} with no room in the base's pipe")
 
     def _write(self, obj: dict) -> bool | None:
         """One line out (the lock held): True; None when the pipe is full (the line is not
@@ -310,8 +350,7 @@ def run(session: zenoh.Session, stop: StopFlag, robot: int, fleet: str, timeout_
     if lines.dropped:
         log.warning("driver %d: %d command lines dropped: the base's program read them too slowly (it should "
                     "read every line as it comes and act on the newest)", robot, lines.dropped)
-    log.info("driver %d: %d commands, %d stop lines, %d rejected", robot, lines.commands, lines.stops,
-             lines.inbox.total_rejected)
+    print(lines.end_line(), file=sys.stderr, flush=True)
     return 1 if lines.closed.is_set() or lines.lost_stop else 0
 
 

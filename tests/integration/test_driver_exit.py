@@ -57,7 +57,7 @@ def test_a_driver_exits_1_when_its_base_program_stops_reading_or_ends_and_0_when
                 seq = 0
                 while publishing.is_set():
                     pub.put(wire.encode(wire.Command(version=wire.PROTOCOL_VERSION, sender=2, seq=seq,
-                                                     stamp=seq * 0.01, wall=0.0, v=0.2, w=0.1, frame_wall=0.0)))
+                                                     stamp=seq * 0.01, wall=time.time(), v=0.2, w=0.1, frame_wall=0.0)))
                     seq += 1
                     time.sleep(0.01)
 

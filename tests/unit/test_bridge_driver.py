@@ -3,6 +3,7 @@ commands out as JSON lines): their pure parts, without zenoh."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import math
@@ -79,8 +80,14 @@ class _Out:
         self.lines.append(json.loads(line))
 
 
-def _cmd(sender, seq, v=0.1, w=-0.2):
-    return wire.encode(wire.Command(version=wire.PROTOCOL_VERSION, sender=sender, seq=seq, stamp=seq * 0.01, wall=0.0,
+_SENT = itertools.count()
+
+
+def _cmd(sender, seq, v=0.1, w=-0.2, wall=None):
+    """Robot ``sender``'s command answering frame ``seq``, sent at wall ``wall`` (by default each
+    one later than the one made before it, as a sender's are)."""
+    wall = 1e4 + next(_SENT) * 1e-3 if wall is None else wall
+    return wire.encode(wire.Command(version=wire.PROTOCOL_VERSION, sender=sender, seq=seq, stamp=seq * 0.01, wall=wall,
                                     v=v, w=w, frame_wall=0.0))
 
 
@@ -100,9 +107,43 @@ def test_the_driver_writes_each_command_then_one_stop_line_when_they_stop():
     lines.accept(key, _cmd(2, 0, v=0.3), 2.0)  # a world started anew counts from 0: taken after the gap
     assert out.lines[2]["seq"] == 0 and out.lines[2]["v"] == 0.3
     assert (lines.commands, lines.stops, lines.inbox.total_rejected) == (2, 1, 2)
+    assert lines.end_line() == ("driver 2: 2 command lines, 1 stop lines; dropped: 2 rejected (1 old-seq, 1 spoofed), "
+                                "0 late after a stop line, 0 with no room in the base's pipe")
     out.broken = True  # the base's program ended
     lines.accept(key, _cmd(2, 1), 2.01)
     assert lines.closed.is_set()
+
+
+def test_a_command_delayed_past_a_stop_line_does_not_drive_the_base_again(caplog):
+    """(A user's trial) seq 7, a stop line 30 ms later, then a delayed seq 3: the stop line made
+    the driver take any seq again (as a world started anew numbers from 0), and seq 3 drove the
+    base. A command sent before the last one written is dropped within RESTART_AFTER_S of the stop;
+    a restarted sender's, sent later, is taken, and so is any after RESTART_AFTER_S."""
+    out = _Out()
+    lines = CommandLines(1, "default", 0.03, out)
+    key = wire.cmd_key("default", 1)
+    with caplog.at_level(logging.WARNING, logger="formation.driver"):
+        lines.accept(key, _cmd(1, 7, wall=100.07), 1.00)
+        lines.check(1.04)  # the stop line
+        lines.accept(key, _cmd(1, 3, v=0.3, wall=100.03), 1.10)  # delayed: dropped
+        lines.accept(key, _cmd(1, 5, v=0.3, wall=100.05), 1.20)  # another: only counted
+        lines.accept(key, _cmd(1, 8, v=0.4, wall=100.08), 1.30)  # sent after seq 7: taken
+    assert [ln["seq"] for ln in out.lines] == [7, -1, 8] and out.lines[2]["v"] == 0.4
+    assert lines.late == 2 and lines.commands == 2
+    assert [r.getMessage() for r in caplog.records] == [
+        "driver 1: dropped a command sent before the last one the base was given (seq 3, 0.040 s older): it came "
+        "after the stop line; further ones are only counted"]
+    assert ", 2 late after a stop line, " in lines.end_line()
+    # a stop, then a restarted sender (its seqs from 0, sent later) is taken at once
+    lines.check(1.40)
+    lines.accept(key, _cmd(1, 0, v=0.2, wall=101.0), 1.45)
+    assert out.lines[-1]["seq"] == 0 and out.lines[-1]["v"] == 0.2
+    # a stop, then a sender whose clock went back: taken once RESTART_AFTER_S has passed
+    lines.check(1.50)
+    lines.accept(key, _cmd(1, 1, wall=50.0), 1.60)
+    assert out.lines[-1]["seq"] == -1
+    lines.accept(key, _cmd(1, 2, wall=50.1), 1.50 + wire.RESTART_AFTER_S)
+    assert out.lines[-1]["seq"] == 2 and lines.late == 3
 
 
 def test_the_bridge_reads_whole_lines_from_its_fd_and_stops_when_told(avoidance):
@@ -371,7 +412,7 @@ def test_a_driver_follows_frames_slower_than_its_rate_instead_of_stopping_betwee
         lines = CommandLines(1, "default", 0.03, out, timeout_frames)
         for k in range(60):  # 30 Hz commands, checked every 5 ms between them
             lines.accept(key, wire.encode(wire.Command(version=wire.PROTOCOL_VERSION, sender=1, seq=k, stamp=k / 30,
-                                                       wall=0.0, v=0.1, w=0.0, frame_wall=0.0)), k / 30)
+                                                       wall=k / 30, v=0.1, w=0.0, frame_wall=0.0)), k / 30)
             for j in range(1, 7):
                 lines.check(k / 30 + j * 0.005)
         for j in range(1, 40):  # then they stop: one stop line, after 3 frames of 33 ms
