@@ -290,7 +290,9 @@ def stdin_fd() -> int:
 
 def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_frames: int,
         fd: int | None = None, where: str = "its router", start_timeout_s: float = START_TIMEOUT_S,
-        max_speed: float = MAX_SPEED) -> None:
+        max_speed: float = MAX_SPEED) -> int:
+    """Frames from the input's poses until the stop or the end of the input. The exit code: 1 if
+    the input ended before the first frame (nothing published), else 0."""
     fleet = scenario.spec.fleet
     book = PoseBook(scenario, max_speed)
     eof = threading.Event()
@@ -346,6 +348,13 @@ def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_
         pub.undeclare()
         sub.undeclare()
     print(book.end_line(frames, input_ended), file=sys.stderr, flush=True)
+    if input_ended and frames == 0:
+        print("formation bridge: error: the input ended before the first frame: nothing published (the first "
+              "frame waits for every robot to be alive; a tracker's program writes each pose as it comes, at the "
+              "frame rate: a pose goes stale after --stale-frames periods, so a file of poses read at once is no "
+              "tracker)", file=sys.stderr, flush=True)
+        return 1
+    return 0
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
@@ -409,10 +418,15 @@ def main(args: argparse.Namespace) -> int:
     check_role(args.credentials, "mocap",
                "the router lets only the mocap's (and the injector's) credentials publish frames", ("injector",))
     fd = stdin_fd()  # (before connecting: a closed stdin is one line)
-    if run_unless_hung_up(args, fd, "bridge-hangup", lambda session, stop: run(
-            session, stop, scenario, rate, args.stale_frames, fd, where=", ".join(endpoints_from(args)),
-            start_timeout_s=args.start_timeout, max_speed=args.max_speed)):
+    code = 0
+
+    def go(session: zenoh.Session, stop: StopFlag) -> None:
+        nonlocal code
+        code = run(session, stop, scenario, rate, args.stale_frames, fd, where=", ".join(endpoints_from(args)),
+                     start_timeout_s=args.start_timeout, max_speed=args.max_speed)
+
+    if run_unless_hung_up(args, fd, "bridge-hangup", go):
         print("formation bridge: error: the input ended before a router answered: nothing published",
               file=sys.stderr, flush=True)
         return 1
-    return 0
+    return code

@@ -153,6 +153,17 @@ def test_the_bridge_stops_cleanly_on_a_signal_while_its_input_is_open(tmp_path):
     router = subprocess.Popen([sys.executable, "-m", "deploy.cli", "router", "--listen", endpoint], cwd=ROOT,
                               stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
+        # a file of poses, no robot alive yet: read at once, the input ends before the first frame
+        # (it exited 0 with "0 frames published": a user's trial took the file for a still tracker)
+        poses = tmp_path / "still.jsonl"
+        poses.write_text('{"id": 1, "x": 0.5, "y": 0.0, "theta": 0.0}\n')
+        with open(poses) as f:
+            filed = subprocess.run([sys.executable, "-m", "deploy.cli", "bridge", str(scenario), "--router", endpoint],
+                                   cwd=ROOT, stdin=f, capture_output=True, text=True, timeout=60)
+        last = filed.stderr.strip().splitlines()[-2:]
+        assert filed.returncode == 1 and last[0] == "bridge: 1 input lines (none rejected), 0 frames published (end of " \
+            "input)" and last[1].startswith("formation bridge: error: the input ended before the first frame: nothing "
+                                            "published"), filed.stderr
         with open_client([endpoint]) as session:
             tokens = [session.liveliness().declare_token(wire.alive_key("default", i)) for i in range(4)]
             frames = []
