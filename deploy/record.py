@@ -162,6 +162,8 @@ class Recorder:
             if self.scenario_text is not None:
                 writer.add_metadata(name="scenario", data={"toml": self.scenario_text, "fleet": self.fleet})
             f.flush()  # the file shows its header once the recorder listens (scripts can wait for it)
+            print(f"record: recording fleet {self.fleet!r} to {self.path} (Ctrl-C or SIGTERM to finish the file)",
+                  flush=True)
             alive_schema = {"title": "Alive", "type": "object",
                             "properties": {"name": {"type": "string"}, "alive": {"type": "boolean"}}}
             drain_until = None
@@ -212,7 +214,9 @@ class Recorder:
                                                            "dropped": str(self.dropped),
                                                            "unrecorded": str(self.unrecorded)})
                 writer.finish()
-        log.info("recorded %d messages to %s", self.count, self.path)
+        print(f"record: {self.count} messages to {self.path}; left out: {self.inbox.total_rejected} rejected, "
+              f"{self.dropped} dropped (queue full), {self.unrecorded} on keys beyond the channels' most",
+              file=sys.stderr, flush=True)
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
