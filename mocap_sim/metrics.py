@@ -240,6 +240,17 @@ def observer_error(est: Array, leader_state: Array, *, skip_unknown: bool = Fals
     return best
 
 
+def diverged_at(t: Array, *series: Array) -> float | None:
+    """The first t at which any of ``series`` ((T,) each) is not finite (NaN or inf: a run whose
+    states blew up, e.g. an explicit observer with too high a gain for its step), or None. From
+    then on its min distance and collisions count nothing (NaN compares false)."""
+    bad = np.zeros(len(t), dtype=bool)
+    for s in series:
+        bad |= ~np.isfinite(np.asarray(s, dtype=np.float64))
+    k = np.flatnonzero(bad)
+    return round(float(t[k[0]]), 6) if k.size else None
+
+
 def settle_time(t: Array, series: Array, threshold: float) -> float | None:
     """First t after which ``series < threshold`` holds to the end; None if it never settles.
 

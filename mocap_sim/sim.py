@@ -135,6 +135,8 @@ def summarise(
         "min_distance_m": metrics.finite_min(min_dist),
         "collision_radius_m": r,
         "collisions": int(np.sum(min_dist < r)),
+        # (null, or the t from which E, a distance or an observer's error is NaN / inf)
+        "diverged_at_s": metrics.diverged_at(t, E, min_dist, obs_err),
         "final_E": float(E[-1]),
         "E_at": metrics.value_at(t, E),
         "max_abs_v": max_abs_v,

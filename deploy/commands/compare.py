@@ -51,7 +51,7 @@ def main(args: argparse.Namespace) -> int:
     # with a plan of faults the simulator runs: over them, the largest max E during one and the
     # longest recovery (as a sweep's columns; "not by the end": one not recovered from by then)
     faulted = meets_faults(scenario, args.duration, None)
-    rows = ["| controller | APF gain | settle time (s) | min distance (m) | collisions | max abs v (m/s) | max abs w (rad/s) | final E |"
+    rows = ["| controller | APF gain | settle time (s) | min distance (m) | collision ticks | max abs v (m/s) | max abs w (rad/s) | final E |"
             + (" faults: max E | faults: recovered after (s) |" if faulted else ""),
             "|---|---|---|---|---|---|---|---|" + ("---|---|" if faulted else "")]
     e_ctl: dict = {}

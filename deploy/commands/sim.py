@@ -96,7 +96,11 @@ def main(args: argparse.Namespace) -> int:
 
     print(f"{scenario.name}: settle {secs(m['settle_time_s'])}, observers {secs(m['observer_settle_time_s'])}, "
           f"min distance {m['min_distance_m']:.3f} m (r = {m['collision_radius_m']}), "
-          f"collisions {m['collisions']}, final E {m['final_E']:.4g}, {m['sim_speed']}x real time")
+          f"collisions {m['collisions']} ticks, final E {m['final_E']:.4g}, {m['sim_speed']}x real time")
+    if (at := m["diverged_at_s"]) is not None:
+        print(f"formation sim: warning: the run diverged at t = {at:g} s: its states are not finite (NaN / inf) from "
+              "then on, and its min distance and collisions count only the time before (metrics.json: "
+              "diverged_at_s)", file=sys.stderr)
     print(f"report: {out}")
     return 0
 
@@ -228,8 +232,10 @@ def run_batch(scenario, m: int, seed: int | None, common: dict, before_run=None,
         "controller": result.params.controller.name, "gain": result.gain_mode,
         "duration_s": per[0]["duration_s"], "dt_s": per[0]["dt_s"],
         "instances_with_collisions": int(sum(p["collisions"] > 0 for p in per)),
+        "instances_diverged": int(sum(p["diverged_at_s"] is not None for p in per)),
         "min_distance_m": per[closest]["min_distance_m"],
         "closest_instance": closest,
+        "closest_at_s": per[closest].get("closest_at_s"),
         "collision_radius_m": result.params.apf.r,
         "settled_fraction": len(settle) / m,
         "settle_time_s_median": round(float(np.median(settle)), 6) if settle else None,  # as settle times are

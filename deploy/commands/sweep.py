@@ -31,8 +31,11 @@ MAX_COMBINATIONS = 1000  # a sweep beyond is a typo (or a job for a script aroun
 MAX_PLOTTED = 12  # E(t) curves on one axis
 
 # (column, metrics key) of a single run's row, and of a batch's (batch.json's summary keys)
+# (a time to 10 ms, a tick of the paper's rate: 4 digits read a settle time of 149.96 s, 0.04 s
+# before the end of a run, as 150, the run's length)
 SINGLE = [("settle (s)", "settle_time_s"), ("observers settle (s)", "observer_settle_time_s"),
-          ("min distance (m)", "min_distance_m"), ("collisions", "collisions"), ("final E", "final_E"),
+          ("min distance (m)", "min_distance_m"), ("closest at (s)", "closest_at_s"),
+          ("collision ticks", "collisions"), ("diverged at (s)", "diverged_at_s"), ("final E", "final_E"),
           ("max abs v (m/s)", "max_abs_v"), ("max abs w (rad/s)", "max_abs_w")]
 # a single run's with a plan of faults the simulator runs (mocap_sim.simfaults): over them, the largest
 # max E during one and the longest recovery (null: one not recovered by the end of the run)
@@ -41,10 +44,15 @@ FAULTS = [("faults: max E", "faults_max_E"), ("faults: recovered after (s)", "fa
 # recovered from every fault, the longest recovery in those, the largest max E in any
 BATCH_FAULTS = [("faults: recovered", "faults_recovered_fraction"), ("faults: max E", "faults_max_E"),
                 ("faults: recovered after, max (s)", "faults_recover_max_s")]
-BATCH = [("with collisions", "instances_with_collisions"), ("min distance (m)", "min_distance_m"),
-         ("settled", "settled_fraction"), ("settle median (s)", "settle_time_s_median"),
-         ("settle max (s)", "settle_time_s_max"), ("observers settled", "observers_settled_fraction"),
+# (the settle times over the runs that settled; the closest call's time tells one at the random
+# starts, t = 0, from one the controller let happen)
+BATCH = [("runs with collisions", "instances_with_collisions"), ("runs diverged", "instances_diverged"),
+         ("min distance (m)", "min_distance_m"), ("closest at (s)", "closest_at_s"),
+         ("share settled", "settled_fraction"), ("settle median of those (s)", "settle_time_s_median"),
+         ("settle max of those (s)", "settle_time_s_max"), ("share observers settled", "observers_settled_fraction"),
          ("max abs v (m/s)", "max_abs_v"), ("max abs w (rad/s)", "max_abs_w")]
+TIMES = {"settle_time_s", "observer_settle_time_s", "closest_at_s", "diverged_at_s", "settle_time_s_median",
+         "settle_time_s_max", "faults_recover_max_s"}
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
@@ -71,11 +79,11 @@ def _value_text(o) -> str:
     return o.text.partition("=")[2]
 
 
-def _cell(value) -> str:
+def _cell(value, key: str = "") -> str:
     if value is None:
         return "never"
     if isinstance(value, float):
-        return f"{value:.4g}"
+        return f"{value:.2f}" if key in TIMES else f"{value:.4g}"
     return str(value)
 
 
@@ -140,7 +148,7 @@ def main(args: argparse.Namespace) -> int:
             w.writerow([*r["values"].values(), *("" if v is None else v for v in r["metrics"].values())])
     table = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     table += ["| " + " | ".join([*(f"`{v}`" for v in r["values"].values()),
-                                 *(_cell(v) for v in r["metrics"].values())]) + " |" for r in rows]
+                                 *(_cell(v, k) for k, v in r["metrics"].items())]) + " |" for r in rows]
     what = f"batches of {args.batch} random starts (seed {results[0][0]['seed']})" if args.batch \
         else "one run each from the scenario's starts"
     intro = [f"# Sweep of {base.name}", "",

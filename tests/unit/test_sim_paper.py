@@ -23,6 +23,33 @@ def test_paper_formation_figures(formation):
     assert m["settle_time_s"] is not None and m["settle_time_s"] <= 11.0
     assert m["collisions"] == 0
     assert m["dt_s"] == 0.01 and m["duration_s"] == 40.0
+    assert m["diverged_at_s"] is None
+
+
+def test_a_run_that_blows_up_says_when(scenarios_dir):
+    """(A user's trial) the literal explicit observer with dt * gamma = 3 goes to NaN at some
+    time, and the run read "collisions 0 ticks, final E nan", its min distance that of the time before:
+    nothing said it had diverged. metrics.json says from when (and `formation sim` on stderr)."""
+    from deploy.overrides import set_arg
+
+    sc = load_scenario(scenarios_dir / "paper-formation.toml",
+                       [set_arg("observer.gamma=[300,300,300]"), set_arg("observer.discretisation=explicit")])
+    res = simulate(sc, dt=0.01, duration=20.0, quiet=True)  # (as `formation sim`: no numpy warnings)
+    m = res.metrics()
+    at = m["diverged_at_s"]
+    assert at is not None and 0 < at < 20, m
+    k = int(np.searchsorted(res.t, at))
+    bad = ~np.isfinite(res.E[:, 0]) | ~np.isfinite(res.min_distance[:, 0]) | ~np.isfinite(res.observer_error[:, 0])
+    assert bad[k] and not bad[:k].any()
+    assert not np.isfinite(m["final_E"])
+
+
+def test_diverged_at_is_the_first_time_any_series_is_not_finite():
+    from mocap_sim.metrics import diverged_at
+
+    t = np.arange(5) * 0.5
+    assert diverged_at(t, np.ones(5), np.ones(5)) is None
+    assert diverged_at(t, np.array([1, 1, np.inf, 1, np.nan]), np.array([1, np.nan, 1, 1, 1])) == 0.5
 
 
 @pytest.mark.parametrize("name,duration", [("paper-avoidance", 80.0), ("paper-experiment", 100.0)])
