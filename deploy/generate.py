@@ -38,6 +38,9 @@ def graph_edges(graph: str, slot: dict[tuple[int, int], int]) -> tuple[list[tupl
     raise ValueError(f"graph must be one of {', '.join(GRAPHS)}, got {graph!r}")
 
 
+GRID_R = 0.165  # the collision radius a generated file writes (a QBot's)
+
+
 def grid_scenario_toml(
     n: int,
     *,
@@ -53,9 +56,13 @@ def grid_scenario_toml(
     """TOML of n followers in a grid formation behind a leader, starting near their slots.
 
     Slots are ``spacing`` apart (above R = 0.6), and each follower starts up to ``jitter`` metres
-    off its slot with a random heading error of up to 0.3 rad. ``graph`` is one of GRAPHS (see
+    off its slot in x and in y with a random heading error of up to 0.3 rad; the jitter is cut so
+    that no two starts (the leader's too) can be within r = 0.165 m plus 10 % of the margin
+    (spacing 0.5 wrote two starts 0.133 m apart). ``graph`` is one of GRAPHS (see
     :func:`graph_edges`).
     """
+    # two neighbours each off by up to j in x and y come 2 * sqrt(2) * j nearer
+    jitter = max(0.0, min(jitter, 0.9 * (spacing - GRID_R) / (2 * math.sqrt(2))))
     rows = max(1, int(math.floor(math.sqrt(n))))
     cols = int(math.ceil(n / rows))
     rng = np.random.default_rng(seed)
@@ -94,7 +101,7 @@ def grid_scenario_toml(
         f"pinned = {pinned}",
         "",
         "[apf]",
-        "r = 0.165",
+        f"r = {GRID_R}",
         "R = 0.6",
         "",
         "[controller]",

@@ -135,3 +135,23 @@ def test_a_generated_scenario_batches(tmp_path):
     assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
     batch = json.loads((tmp_path / "b" / "batch.json").read_text())
     assert len(batch["instances"]) == 3 and batch["summary"]["instances_with_collisions"] == 0
+
+
+@pytest.mark.parametrize("spacing", [0.2, 0.3, 0.5, 0.7, 1.0, 2.0])
+def test_no_two_generated_starts_are_within_r_whatever_the_spacing(spacing):
+    """(A user's trial) `formation new --spacing 0.5` wrote two starts 0.133 m apart, which its
+    own `formation check` then called a collision from t = 0: the jitter is cut to the spacing."""
+    import numpy as np
+
+    from deploy.generate import GRID_R, grid_scenario_toml
+    from deploy.scenario import parse_scenario
+
+    for seed in range(5):
+        sc = parse_scenario(grid_scenario_toml(30, spacing=spacing, seed=seed), "<generated>")
+        xy = sc.initial_poses[:, :2]
+        d = np.linalg.norm(xy[:, None] - xy[None], axis=-1)[np.triu_indices(len(xy), 1)]
+        assert d.min() > GRID_R, (spacing, seed, d.min())
+    # the default spacing keeps its jitter of up to 0.2 m (the files written before: the same)
+    sc = parse_scenario(grid_scenario_toml(30), "<generated>")
+    off = np.abs(sc.initial_poses[1:, :2] - sc.xi)
+    assert 0.18 < off.max() <= 0.2
