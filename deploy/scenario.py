@@ -527,7 +527,7 @@ class Scenario:
         meant."""
         poses, r = self.initial_poses, self.spec.apf.r
         names = ["the leader", *(f"follower {i}" for i in range(1, self.n_followers + 1))]
-        others = names + [f"obstacle {oid}" for oid in self.obstacle_ids]
+        others = names + [self._obstacle_name(o) for o in range(len(self.obstacle_ids))]
         points = np.vstack([poses[:, :2], self.obstacle_positions.reshape(-1, 2)])
         a, b = np.triu_indices(len(points), k=1)
         robot = a < len(names)  # (two obstacles may overlap: no robot's start)
@@ -693,8 +693,8 @@ class Scenario:
         d = np.linalg.norm(slots[:, None, :] - self.obstacle_positions.reshape(-1, 2)[None], axis=-1)  # (N, O)
         i, o = np.nonzero(d < R)
         out = [f"{self.source}: the slot of follower {i[k] + 1} where the run ends (t = {t[-1]:g} s) is {d[i[k], o[k]]:.3g} "
-               f"m from obstacle {self.obstacle_ids[o[k]]}, inside R = {R:g} m: the APF keeps follower {i[k] + 1} off "
-               "it, so E(t) may not settle (move the obstacle, $.followers.xi or $.leader)"
+               f"m from {self._obstacle_name(o[k])}, inside R = {R:g} m: the APF keeps follower {i[k] + 1} off "
+               f"it, so E(t) may not settle (move the obstacle, {self._xi_path(i[k] + 1)} or $.leader)"
                for k in range(min(len(i), self.WARNED_PAIRS))]
         if len(i) > self.WARNED_PAIRS:
             out.append(f"{self.source}: and {len(i) - self.WARNED_PAIRS} more slots inside R of an obstacle at the end")
@@ -716,7 +716,7 @@ class Scenario:
         started_inside = np.hypot(*(obstacles - xy[0]).T) < r  # (warned about as a start already)
         hit = np.flatnonzero((closest < r) & ~started_inside)
         out = [f"{self.source}: the leader's path passes within r = {r:g} m of obstacle {self.obstacle_ids[o]} "
-               f"({closest[o]:.3g} m at t = {t[k[o]]:.2f} s): the leader drives its reference and avoids nothing, so "
+               f"({closest[o]:.3g} m at t = {t[k[o]]:.2f} s; the file's {self._obstacle_ref(o)}): the leader drives its reference and avoids nothing, so "
                "the run counts collisions there (move the obstacle or change $.leader)" for o in hit[:self.WARNED_PAIRS]]
         if hit.size > self.WARNED_PAIRS:
             out.append(f"{self.source}: and {hit.size - self.WARNED_PAIRS} more obstacles on the leader's path")
@@ -772,6 +772,19 @@ class Scenario:
     @cached_property
     def obstacle_ids(self) -> list[int]:
         return [o.id if o.id is not None else default_obstacle_id(k) for k, o in enumerate(self.spec.obstacles)]
+
+    def _obstacle_name(self, o: int) -> str:
+        """Obstacle ``o`` (its place in the file, from 0) as a warning names it: its id, which the
+        fleet's messages use, and its place (ids default to 100 + place: a user edited the wrong one)."""
+        return f"obstacle {self.obstacle_ids[o]} ({self._obstacle_ref(o)})"
+
+    @staticmethod
+    def _obstacle_ref(o: int) -> str:
+        return f"$.obstacles[{o}]"
+
+    def _xi_path(self, fid: int) -> str:
+        """The path of follower ``fid``'s xi in the file (its place there, from 0)."""
+        return f"$.followers[{[f.id for f in self.spec.followers].index(fid)}].xi"
 
     @property
     def body_ids(self) -> list[int]:

@@ -728,7 +728,7 @@ def test_an_obstacle_on_the_leaders_path_is_warned_about(tmp_path):
     text = straight + f"\n[[obstacles]]\nid = 107\nposition = [{ahead[0]:.4f}, {ahead[1] + 0.05:.4f}]\n"
     sc = parse_scenario(text, "o.toml")
     assert sc.start_warnings() == [
-        "o.toml: the leader's path passes within r = 0.165 m of obstacle 107 (0.0413 m at t = 4.06 s): the leader "
+        "o.toml: the leader's path passes within r = 0.165 m of obstacle 107 (0.0413 m at t = 4.06 s; the file's $.obstacles[0]): the leader "
         "drives its reference and avoids nothing, so the run counts collisions there (move the obstacle or change "
         "$.leader)"]
     assert sc.start_warnings(duration=3.0) == []  # a run over before the leader gets there
@@ -814,8 +814,9 @@ def test_a_slot_that_ends_inside_R_of_an_obstacle_is_warned_about():
     text = straight + f"\n[[obstacles]]\nposition = [{slot_3[0]:.4f}, {slot_3[1] + 0.3:.4f}]\n"
     sc = parse_scenario(text, "s.toml")
     assert sc.start_warnings() == [
-        "s.toml: the slot of follower 3 where the run ends (t = 40 s) is 0.3 m from obstacle 100, inside R = 0.6 m: "
-        "the APF keeps follower 3 off it, so E(t) may not settle (move the obstacle, $.followers.xi or $.leader)"]
+        "s.toml: the slot of follower 3 where the run ends (t = 40 s) is 0.3 m from obstacle 100 ($.obstacles[0]), "
+        "inside R = 0.6 m: the APF keeps follower 3 off it, so E(t) may not settle (move the obstacle, "
+        "$.followers[2].xi or $.leader)"]
     assert sc.start_warnings(duration=30.0) == []  # the leader, and its formation, are elsewhere by then
 
 
