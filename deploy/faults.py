@@ -39,6 +39,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import sys
 import threading
 import time
 from collections.abc import Collection
@@ -609,8 +610,11 @@ class FaultInjector:
         self._publish(wire.FaultEvent(version=wire.PROTOCOL_VERSION, seq=0, stamp=t, wall=time.time(), fault=a.index,
                                       kind=a.kind, phase=phase, robot=a.robot, peer=a.peer,
                                       detail=json.dumps(detail) if detail else "", request=request))
-        log.warning("fault %d %s: %s at t = %.2f s", a.index, phase,
-                    describe(a.kind, a.robot, a.peer, a.duration, a.loss, a.host), t)
+        # (a line of the run's, at any log level; it was a WARNING log record, and "fault 0 end:
+        # drop_link 1-2 for 5 s at t = 13.42 s" read as a new fault of 5 s starting then)
+        what = describe(a.kind, a.robot, a.peer, a.duration, a.loss, a.host)
+        print(f"fault {a.index} started at t = {t:.2f} s: {what}" if phase == "start" else
+              f"fault {a.index} ended at t = {t:.2f} s (it was {what})", file=sys.stderr, flush=True)
 
     def _publish(self, msg: wire.FaultEvent) -> None:
         """Number and put an event (from the launcher's loop and from zenoh's callback threads)."""

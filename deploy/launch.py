@@ -843,7 +843,8 @@ class Launcher:
         (self.run_dir / FAULT_REPORT).write_text(  # (NaN, e.g. E at 5 s before a late tracker's first pose: null)
             json.dumps(strict_json({"faults": rows, "metrics": run.metrics}), indent=2, allow_nan=False))
         print("fault report:")
-        print(format_report(rows))
+        # (--faults and no fault: it printed a table's header alone)
+        print(format_report(rows) if rows else "no fault was injected in this run")
         closest = run.metrics["min_distance_m"]
         pair = ""
         if "closest_pair" in run.metrics:
