@@ -25,6 +25,7 @@ import os
 import re
 import shlex
 import shutil
+import socket
 import sys
 from pathlib import Path
 
@@ -104,6 +105,24 @@ def _is_loopback_name(address: str) -> bool:
     """localhost and its subdomains (RFC 6761), which resolve to a loopback address."""
     name = address.rstrip(".").lower()
     return name == "localhost" or name.endswith(".localhost")
+
+
+def unresolved_names(addresses: dict[str, str]) -> list[str]:
+    """The hosts whose address is a name this machine cannot resolve (a typo, or a name only the
+    lab's network knows): written as given, with a warning, since the other hosts dial it by that
+    name (an unresolvable name was taken without a word)."""
+    out = []
+    for name, address in addresses.items():
+        try:
+            ipaddress.ip_address(address.strip("[]"))
+            continue
+        except ValueError:
+            pass
+        try:
+            socket.getaddrinfo(address, None)
+        except (socket.gaierror, UnicodeError, OSError):
+            out.append(name)
+    return out
 
 
 def _fleet_address_problem(addresses: dict[str, str]) -> str | None:
@@ -413,6 +432,10 @@ def main(args: argparse.Namespace) -> int:
     make_output_dir(out)  # (a path that cannot be a directory: one line, before anything is written)
     if any(out.iterdir()) and not args.force:
         raise ScenarioError(f"--out {out}: not empty (it would get new credentials: add --force to replace them)")
+    for name in unresolved_names(addresses):
+        print(f"formation hosts: warning: --host {name}={addresses[name]}: this machine cannot resolve that name; "
+              "the other hosts dial it by that name, so each of them must (DNS, mDNS or /etc/hosts), or give "
+              "the address", file=sys.stderr)
     for line in sc.start_warnings():  # (as formation run and formation sim say them)
         print(f"formation hosts: warning: {line}", file=sys.stderr)
     if args.no_mocap and (line := sc.unsaturated_warning()) is not None:

@@ -35,6 +35,20 @@ def test_a_router_per_host_and_nothing_else_at_the_top(tmp_path, h1):
     assert f"--listen {listen}" in (out / "h1" / "start.sh").read_text()
 
 
+def test_a_host_name_this_machine_cannot_resolve_is_written_with_a_warning(tmp_path):
+    """(A user's trial) an unresolvable name was taken without a word, while localhost was
+    resolved and refused: it is written as given (the lab's network may know it), with a warning.
+    (.invalid never resolves: RFC 6761.)"""
+    from deploy.hosts import unresolved_names
+
+    r = _hosts(tmp_path, "h0=192.168.1.10", "h1=robot-pc.invalid")
+    assert r.returncode == 0, r.stderr
+    assert ("formation hosts: warning: --host h1=robot-pc.invalid: this machine cannot resolve that name; the other "
+            "hosts dial it by that name") in r.stderr, r.stderr
+    assert "--listen tcp/robot-pc.invalid:7447" in (tmp_path / "lab" / "h1" / "start.sh").read_text()
+    assert unresolved_names({"h0": "192.168.1.10", "h1": "[fd00::11]", "h2": "localhost", "h3": "x.invalid"}) == ["h3"]
+
+
 def test_with_tls_every_hosts_router_certificate_is_named_after_its_host(tmp_path):
     r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=192.168.1.10",
                         "--host", "h1=192.168.1.11", "--tls", "--out", str(tmp_path / "lab")],
