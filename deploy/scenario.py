@@ -320,12 +320,15 @@ class Scenario:
         for k, edge in enumerate(spec.graph.edges):
             for i in edge:
                 if not 1 <= i <= n:
-                    raise self._fail(f"$.graph.edges[{k}]", f"names follower {i}, ids run 1..{n}")
+                    raise self._fail(f"$.graph.edges[{k}]", f"names follower {i}, ids run 1..{n}" + (
+                        " (the leader, 0, is in no edge: $.graph.pinned lists the followers it talks to)" if i == 0
+                        else ""))
             if edge[0] == edge[1]:
                 raise self._fail(f"$.graph.edges[{k}]", "is a self loop")
         for k, i in enumerate(spec.graph.pinned):
             if not 1 <= i <= n:
-                raise self._fail(f"$.graph.pinned[{k}]", f"names follower {i}, ids run 1..{n}")
+                raise self._fail(f"$.graph.pinned[{k}]", f"names follower {i}, ids run 1..{n}" + (
+                    " (pinned lists the followers the leader talks to, not the leader)" if i == 0 else ""))
         try:
             self.graph  # noqa: B018 - builds and checks Assumption 1
         except FormationError as exc:
@@ -1108,6 +1111,36 @@ def _one_line(text: str) -> str:
     return " ".join(text.split())
 
 
+def _string_hint(wanted: str, value: object) -> str:
+    """What a string given for a number or an array was (a --set's or --vary's value that is no
+    TOML value is taken as a string: `--vary apf.R=0.5;0.6`, `--set followers.2.xi=0,0`)."""
+    if not isinstance(value, str):
+        return ""
+    shown = f": {_short_repr(value)}"
+    if wanted == "array" and "," in value:
+        return shown + " (an array is written in brackets: [" + ", ".join(v.strip() for v in value.split(",")) + "])"
+    if ";" in value:
+        return shown + " (a --vary's values are separated by commas)"
+    if wanted != "array":
+        try:
+            float(value)
+            return shown + " (a number is written without quotes)"
+        except ValueError:
+            pass
+    return shown
+
+
+def _toml_line(text: str, message: str) -> str:
+    """The line a TOML syntax error names, quoted (tomllib names no key: "Cannot overwrite a
+    value (at line 66, column 10)" of a key set twice)."""
+    m = re.search(r"\(at line (\d+), column \d+\)", message)
+    lines = text.splitlines()
+    if m is None or not 1 <= int(m.group(1)) <= len(lines):
+        return ""
+    line = lines[int(m.group(1)) - 1].strip()
+    return f": {_short_repr(line)}" if line else ""
+
+
 def default_obstacle_id(place: int) -> int:
     """The id of the obstacle at ``place`` (from 0) of a file that gives it none: 100 + place."""
     return 100 + place
@@ -1123,7 +1156,7 @@ def parse_scenario(text: str, source: str = "<scenario>", overrides: Sequence = 
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{source}: TOML syntax: {_one_line(str(exc))}") from None
+        raise ScenarioError(f"{source}: TOML syntax: {_one_line(str(exc))}{_toml_line(text, str(exc))}") from None
     if overrides:
         from deploy.overrides import apply, describe, to_toml
 
@@ -1151,6 +1184,8 @@ def parse_scenario(text: str, source: str = "<scenario>", overrides: Sequence = 
                 msg = f"Expected {words}, got {_value_at(raw, path)!r}"
         if re.fullmatch(r"Expected `(float|int)` [<>]=? \S+", msg):  # a number out of its bounds: which one
             msg += f", got {_short_repr(_value_at(raw, path))}"
+        if (wanted := re.fullmatch(r"Expected `(float|int|array)`, got `str`", msg)) is not None:
+            msg += _string_hint(wanted.group(1), _value_at(raw, path))
         followers = raw.get("followers") if isinstance(raw, dict) else None
         ids = [f.get("id") if isinstance(f, dict) else None for f in followers] if isinstance(followers, list) else []
         raise ScenarioError(f"{source}: {with_follower_id(path, ids)}: {msg}") from None
@@ -1235,6 +1270,9 @@ def _field_hint(path: str, unknown: str) -> str:
         return ""
     if close := difflib.get_close_matches(unknown, names, n=1, cutoff=0.6):
         return f" (did you mean `{close[0]}`?)"
+    if unknown in ("dt", "dt_s", "step") and "mocap" not in path:  # (the step is no field of its own)
+        return (" (the step is the frames' period, 1 / [mocap] rate_hz; `formation sim --dt S` sets another for "
+                "a run)")
     # a field of another table, written in the wrong one (`alpha` under [leader], `r` at the top);
     # only for a table of the top level or the top itself (a follower's `v` is no leader's), and a
     # top-level field first (`name` written below a table's header, as TOML reads it)

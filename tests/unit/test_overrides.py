@@ -259,3 +259,17 @@ def test_a_batch_sweep_of_a_scenario_that_cannot_batch_is_refused_before_anythin
                         "[randomize] table, the box its random follower starts are drawn from: x = [min, max] and "
                         "y = [min, max] (m; optional theta, min_clearance_m, seed)\n")
     assert not out.exists()
+
+
+@pytest.mark.parametrize("given, said", [
+    ("apf.R=0.5;0.6", "$.apf.R: Expected `float`, got `str`: '0.5;0.6' (a --vary's values are separated by commas)"),
+    ("followers.2.xi=0,0", "$.followers[1].xi (follower 2): Expected `array`, got `str`: '0,0' (an array is written in "
+                           "brackets: [0, 0])"),
+    ("apf.R=abc", "$.apf.R: Expected `float`, got `str`: 'abc'"),
+])
+def test_a_value_taken_as_a_string_says_what_it_was_and_how_to_write_it(given, said):
+    """(A user's trial) `--vary apf.R=0.5;0.6` and `--set followers.2.xi=0,0` said only
+    "Expected float, got str" (a value that is no TOML value is a string)."""
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(FORMATION, [set_arg(given)])
+    assert str(exc.value) == f"{FORMATION} with --set {given}: {said}"

@@ -156,6 +156,20 @@ BAD = {
                           r"\$\.leader\.v: reference '\({60}'\.\.\. is not an expression: .{1,80}$"),
     "deep-reference": (BASE.replace('v = "0.6 * tanh(t)"', 'v = "' + "-" * 998 + 't"'),
                        r"\$\.leader\.v: reference '-{60}'\.\.\.: nested too deeply"),
+    # (a user's trial) a top-level dt, a key set twice, a number quoted: what to write instead
+    "top-level-dt": ("dt = 0.01\n" + BASE, r"\$: Object contains unknown field `dt` \(the step is the frames' period, "
+                     r"1 / \[mocap\] rate_hz; `formation sim --dt S` sets another for a run\)$"),
+    "key-twice": (BASE.replace("[apf]", "[apf]\nR = 0.7", 1),
+                  r"^bad\.toml: TOML syntax: Cannot overwrite a value \(at line \d+, column \d+\): 'R = 0\.6'$"),
+    "quoted-number": (BASE.replace("R = 0.6", 'R = "0.6"', 1),
+                      r"\$\.apf\.R: Expected `float`, got `str`: '0\.6' \(a number is written without quotes\)$"),
+    # the leader in the graph's lists (a user's trial: "names follower 0" told nothing of pinned)
+    "leader-pinned": (BASE.replace("pinned = [1]", "pinned = [0]"),
+                      r"\$\.graph\.pinned\[0\]: names follower 0, ids run 1\.\.3 \(pinned lists the followers the "
+                      r"leader talks to, not the leader\)$"),
+    "leader-edge": (BASE.replace("edges = [[1, 2], [2, 3]]", "edges = [[0, 1], [1, 2], [2, 3]]"),
+                    r"\$\.graph\.edges\[0\]: names follower 0, ids run 1\.\.3 \(the leader, 0, is in no edge: "
+                    r"\$\.graph\.pinned lists the followers it talks to\)$"),
 }
 
 
