@@ -149,8 +149,9 @@ class CommandLines:
         dropped (not one a line): a base program that stopped reading leaves the base on the last
         line it read, and no stop line can reach it."""
         if self.dropped_said is None:
-            log.warning("driver %d: the base program is not reading its commands: its pipe is full and command lines "
-                        "are being dropped (it should read every line as it comes and act on the newest)", self.robot)
+            log.warning("driver %d: the base program is not reading its commands as they come: its pipe is full and "
+                        "command lines are being dropped (it should read every line as it comes and act on the newest; "
+                        "on a loaded machine a base program that does may still be starved of CPU)", self.robot)
         elif now - self.dropped_said[0] >= SAY_EVERY_S:
             log.warning("driver %d: %d more command lines dropped in the last %.0f s (%d in all): the base program "
                         "still does not read them, and no stop line can reach the base", self.robot,

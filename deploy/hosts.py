@@ -593,4 +593,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"{host}: {script}")
     print(f"credentials: {sec.credentials_dir} (copy {out} to the same path on every host; the dashboard uses "
           f"--credentials {sec.credentials['dashboard']} --router {client[hosts[0]]})")
+    # the run's order, which the README's steps give (a user's trial: it was hard to dig out)
+    starts = ", then ".join(f"sh {f(str(out / h / 'start.sh'))} on {h}" for h in hosts)
+    print(f"then: {starts}; to record from the first frame, once {hosts[0]}'s start.sh has run and before the "
+          f"last host's: {command} record run.mcap --scenario {f(str(scenario_path))} --router {client[hosts[0]]} "
+          f"--credentials {f(str(sec.credentials['recorder']))}; stop each host with sh {f(str(out))}/<host>/stop.sh")
     return 0

@@ -314,15 +314,20 @@ def all_figures(run: RunData, out: Path) -> list[str]:
 
 
 def compare_plot(series: dict[str, tuple[np.ndarray, np.ndarray]], title: str, path: Path) -> None:
-    """E(t) of several runs on one axis (Figs. 6 and 15)."""
-    fig, ax = plt.subplots(figsize=(7, 3.5))
+    """E(t) of several runs on one axis (Figs. 6 and 15); the legend beside the axis when its
+    labels are long or many (a sweep's `graph.edges=[[1, 2], ...]` covered the curves)."""
+    beside = len(series) > 6 or max((len(name) for name in series), default=0) > 24
+    fig, ax = plt.subplots(figsize=(10.5, 3.5) if beside else (7, 3.5))
     for name, (t, e) in series.items():
         ax.semilogy(t, np.maximum(_plottable(e), 1e-12), label=name)
     ax.axhline(metrics.SETTLE_E, color="k", ls=":", lw=0.8, label=f"E = {metrics.SETTLE_E} (settled below)")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("E(t)")
     ax.set_title(title)
-    ax.legend(fontsize=8)
+    if beside:
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    else:
+        ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
     _save(fig, path)
 

@@ -519,8 +519,9 @@ def test_a_base_program_that_stops_reading_is_said_at_the_first_dropped_line_the
             lines.accept(key, _cmd(1, seq), seq * 0.01)
     said = [r.getMessage() for r in caplog.records]
     assert said == [
-        "driver 1: the base program is not reading its commands: its pipe is full and command lines are being dropped "
-        "(it should read every line as it comes and act on the newest)",
+        "driver 1: the base program is not reading its commands as they come: its pipe is full and command lines are "
+        "being dropped (it should read every line as it comes and act on the newest; on a loaded machine a base "
+        "program that does may still be starved of CPU)",
         "driver 1: 1000 more command lines dropped in the last 10 s (1001 in all): the base program still does not "
         "read them, and no stop line can reach the base",
         "driver 1: 1000 more command lines dropped in the last 10 s (2001 in all): the base program still does not "

@@ -28,6 +28,11 @@ def test_a_router_per_host_and_nothing_else_at_the_top(tmp_path, h1):
     out = tmp_path / "lab"
     # the directory to copy, by its path (it said "copy DIR", a name the command line has not)
     assert f"(copy {out} to the same path on every host; " in r.stdout, r.stdout
+    # and the run's order, with the recorder's command line
+    assert f"then: sh {out}/h0/start.sh on h0, then sh {out}/h1/start.sh on h1; to record from the first frame" \
+        in r.stdout, r.stdout
+    assert (f"record run.mcap --scenario {out}/scenario.toml --router tcp/192.168.1.10:7447 --credentials "
+            f"{out}/credentials/recorder.json; stop each host with sh {out}/<host>/stop.sh") in r.stdout, r.stdout
     assert sorted(p.name for p in out.iterdir()) == ["credentials", "h0", "h1", "scenario.toml"]
     for host in ("h0", "h1"):
         assert (out / host / "router.json5").stat().st_mode & 0o777 == 0o600
