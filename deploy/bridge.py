@@ -8,7 +8,11 @@ lab's own, in any language, that writes one line per pose update::
     {"id": 2, "x": 1.02, "y": -0.40, "theta": 0.10, "valid": false}
 
 (world frame, metres and radians, as in the README; ``valid`` defaults to true; other fields are
-ignored, so a line may carry z or a quaternion too.) The bridge publishes a frame every period of
+ignored.) Instead of theta a line may give the body's orientation as a quaternion, ``"qx", "qy",
+"qz", "qw"`` (the tracker's own, scalar last): the heading is then the direction of the rigid
+body's local +x axis on the floor (define the body in the tracker with x forward). ``--up y``
+takes a tracker whose vertical axis is y (OptiTrack Motive's default): the floor's (x, y) are the
+line's (x, -z), and the heading is about its y axis. The bridge publishes a frame every period of
 the scenario's rate (or ``--rate``), on its own clock: ``seq`` counts frames, ``stamp`` is
 ``seq / rate`` from 0 when every robot of the scenario is alive (as the simulated world starts),
 and each body its newest pose. A body whose newest pose is older than ``--stale-frames``
@@ -63,22 +67,46 @@ FAR_M = 50.0
 
 # theta: any finite angle (it is wrapped to (-pi, pi]); bounded so that NaN and inf are refused at decode
 Theta = Annotated[float, msgspec.Meta(ge=-1e6, le=1e6)]
+Quat = Annotated[float, msgspec.Meta(ge=-1e6, le=1e6)]  # a quaternion's component (normalised here)
+UP_AXES = ("z", "y")  # --up: the tracker's vertical axis
 
 
 class PoseLine(msgspec.Struct):
-    """One line of the bridge's input. Unknown fields are ignored (a tracker's z, quaternion, ...)."""
+    """One line of the bridge's input: theta, or the quaternion (qx, qy, qz, qw); z with --up y.
+    Unknown fields are ignored (a tracker's frame number, residual, ...)."""
 
     id: wire.BodyId
     x: wire.Coord
     y: wire.Coord
-    theta: Theta
+    theta: Theta | None = None
+    z: wire.Coord | None = None
+    qx: Quat | None = None
+    qy: Quat | None = None
+    qz: Quat | None = None
+    qw: Quat | None = None
     valid: bool = True
+
+
+def heading_of_quaternion(qx: float, qy: float, qz: float, qw: float, up: str = "z") -> float:
+    """The heading on the floor of the body's local +x axis, rotated by the unit quaternion
+    (qx, qy, qz, qw) (normalised here): atan2 of its floor components, which are (x, y) for a
+    tracker whose vertical is z and (x, -z) for one whose vertical is y (a right-handed frame with
+    y up: the floor's y is -z). Raises ValueError for a quaternion of norm 0."""
+    n2 = qx * qx + qy * qy + qz * qz + qw * qw
+    if not n2 > 1e-18:
+        raise ValueError("a quaternion of norm 0")
+    s = 2.0 / n2  # (R(q) e_x for a quaternion of any norm)
+    fx = 1.0 - s * (qy * qy + qz * qz)
+    fy = s * (qx * qy + qw * qz)
+    fz = s * (qx * qz - qw * qy)
+    return math.atan2(fy, fx) if up == "z" else math.atan2(-fz, fx)
 
 
 class PoseBook:
     """The newest pose of every body of the scenario, from the input lines (thread-safe)."""
 
-    def __init__(self, scenario, max_speed: float = MAX_SPEED) -> None:
+    def __init__(self, scenario, max_speed: float = MAX_SPEED, up: str = "z") -> None:
+        self.up = up  # the tracker's vertical axis (UP_AXES)
         self.robot_ids = list(range(scenario.n_followers + 1))
         self.obstacle_ids = list(scenario.obstacle_ids)
         self.kind = {i: wire.ROBOT for i in self.robot_ids} | {i: wire.OBSTACLE for i in self.obstacle_ids}
@@ -124,15 +152,36 @@ class PoseBook:
             self._reject("unknown id", f"id {pose.id} is not a body of the scenario (robots {self.robot_ids[0]}.."
                                        f"{self.robot_ids[-1]}, obstacles {self.obstacle_ids})")
             return
-        if abs(pose.theta) > 2 * math.pi:
+        try:
+            x, y, theta = self._floor_pose(pose)
+        except ValueError as exc:
+            self._reject("invalid pose", f"{exc}: {line[:200]!r}")
+            return
+        if pose.theta is not None and abs(pose.theta) > 2 * math.pi:
             self._implausible(pose.id, THETA, f"theta {pose.theta:g}, beyond 2 pi: is the tracker sending degrees? "
                                               "the bridge takes radians")
-        if pose.valid and (far := min(math.hypot(pose.x - px, pose.y - py) for px, py in self.places)) > FAR_M:
-            self._implausible(pose.id, FAR, f"at ({pose.x:g}, {pose.y:g}), {far:.0f} m from every place the scenario "
+        if pose.valid and (far := min(math.hypot(x - px, y - py) for px, py in self.places)) > FAR_M:
+            self._implausible(pose.id, FAR, f"at ({x:g}, {y:g}), {far:.0f} m from every place the scenario "
                                             f"gives a body (more than {FAR_M:g} m): is the tracker sending "
                                             "millimetres? the bridge takes metres")
         with self.lock:
-            self.pose[pose.id] = (pose.x, pose.y, float(wrap(pose.theta)), pose.valid, now)
+            self.pose[pose.id] = (x, y, float(wrap(theta)), pose.valid, now)
+
+    def _floor_pose(self, pose: PoseLine) -> tuple[float, float, float]:
+        """(x, y, theta) on the floor of a line: its x and y (or x and -z, --up y) and its theta,
+        or the heading of its quaternion; ValueError naming what the line lacks."""
+        if self.up == "y":
+            if pose.z is None:
+                raise ValueError("--up y: the floor's y is the line's -z, and the line has no z")
+            x, y = pose.x, -pose.z
+        else:
+            x, y = pose.x, pose.y
+        if pose.theta is not None:
+            return x, y, pose.theta
+        q = (pose.qx, pose.qy, pose.qz, pose.qw)
+        if any(c is None for c in q):
+            raise ValueError("a pose needs theta, or the quaternion qx, qy, qz, qw")
+        return x, y, heading_of_quaternion(*q, up=self.up)  # type: ignore[arg-type]
 
     def _implausible(self, bid: int, kind: str, detail: str) -> None:
         if (bid, kind) not in self.warned:
@@ -290,11 +339,11 @@ def stdin_fd() -> int:
 
 def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_frames: int,
         fd: int | None = None, where: str = "its router", start_timeout_s: float = START_TIMEOUT_S,
-        max_speed: float = MAX_SPEED) -> int:
+        max_speed: float = MAX_SPEED, up: str = "z") -> int:
     """Frames from the input's poses until the stop or the end of the input. The exit code: 1 if
     the input ended before the first frame (nothing published), else 0."""
     fleet = scenario.spec.fleet
-    book = PoseBook(scenario, max_speed)
+    book = PoseBook(scenario, max_speed, up)
     eof = threading.Event()
     reader = threading.Thread(target=read_lines, args=(stdin_fd() if fd is None else fd, book, stop, eof),
                               name="bridge-stdin")
@@ -369,6 +418,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-speed", type=bounded_float(0.01, 1e4), default=MAX_SPEED, metavar="M_S",
                    help=f"warn (once per body) of a body faster than M_S m/s between two frames; it is published all "
                         f"the same (default {MAX_SPEED:g})")
+    p.add_argument("--up", choices=UP_AXES, default="z",
+                   help="the tracker's vertical axis: z (default; Vicon), or y (OptiTrack Motive's default: the floor's "
+                        "(x, y) are the line's (x, -z), and a quaternion's heading is about y)")
     add_zenoh_args(p)
 
 
@@ -423,7 +475,7 @@ def main(args: argparse.Namespace) -> int:
     def go(session: zenoh.Session, stop: StopFlag) -> None:
         nonlocal code
         code = run(session, stop, scenario, rate, args.stale_frames, fd, where=", ".join(endpoints_from(args)),
-                     start_timeout_s=args.start_timeout, max_speed=args.max_speed)
+                     start_timeout_s=args.start_timeout, max_speed=args.max_speed, up=args.up)
 
     if run_unless_hung_up(args, fd, "bridge-hangup", go):
         print("formation bridge: error: the input ended before a router answered: nothing published",

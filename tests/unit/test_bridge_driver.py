@@ -699,3 +699,62 @@ def test_a_robot_without_a_valid_pose_for_half_a_second_is_said_and_so_is_its_re
         "stopped until poses come again",
         "bridge: robot 2: valid poses again"], messages
     assert book.end_line(200, False).endswith("; robots without a valid pose for 0.5 s or more: 1 time")
+
+
+def _quat_about(axis, angle):
+    """The unit quaternion (qx, qy, qz, qw) of a rotation by ``angle`` about the unit ``axis``."""
+    s = math.sin(angle / 2)
+    return (axis[0] * s, axis[1] * s, axis[2] * s, math.cos(angle / 2))
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.3, 1.57, -2.5, math.pi])
+def test_a_quaternion_gives_the_heading_of_the_bodys_x_axis_about_the_trackers_vertical(angle):
+    from deploy.bridge import heading_of_quaternion
+
+    def same(a, b):
+        return abs(math.remainder(a - b, 2 * math.pi)) < 1e-12
+
+    assert same(heading_of_quaternion(*_quat_about((0, 0, 1), angle)), angle)  # z up: yaw
+    assert same(heading_of_quaternion(*_quat_about((0, 1, 0), angle), up="y"), angle)  # y up, about y
+    # a quaternion not of norm 1 is normalised; a small tilt (roll about x) leaves the heading
+    qx, qy, qz, qw = _quat_about((0, 0, 1), angle)
+    assert same(heading_of_quaternion(3 * qx, 3 * qy, 3 * qz, 3 * qw), angle)
+    roll = _quat_about((1, 0, 0), 0.2)  # the body rolled, then turned: q = q_yaw * q_roll
+    w1, x1, y1, z1 = qw, qx, qy, qz
+    w2, x2, y2, z2 = roll[3], roll[0], roll[1], roll[2]
+    q = (w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2, w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+         w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2, w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2)
+    assert same(heading_of_quaternion(*q), angle)
+    with pytest.raises(ValueError, match="norm 0"):
+        heading_of_quaternion(0.0, 0.0, 0.0, 0.0)
+
+
+def test_the_bridge_takes_a_quaternion_and_a_y_up_tracker(avoidance, caplog):
+    """(A user's trial) a tracker's quaternion was ignored, and a y-up tracker (Motive) had to be
+    converted by the lab's script, with no word of how."""
+    q = _quat_about((0, 0, 1), 0.8)
+    book = PoseBook(avoidance)
+    book.feed(json.dumps({"id": 1, "x": 0.5, "y": -1.0, "qx": q[0], "qy": q[1], "qz": q[2], "qw": q[3]}).encode(), 10.0)
+    book.feed(json.dumps({"id": 2, "x": 1.0, "y": 2.0, "theta": 0.1, "qx": 0, "qy": 0, "qz": 1, "qw": 0}).encode(), 10.0)
+    with caplog.at_level(logging.WARNING, logger="formation.bridge"):
+        book.feed(b'{"id": 3, "x": 1.0, "y": 2.0}', 10.0)  # neither: dropped, counted
+    bodies = _bodies(book, 10.0)
+    assert bodies[1].theta == pytest.approx(0.8) and bodies[2].theta == pytest.approx(0.1)  # (theta first)
+    assert 3 not in bodies and book.rejected == {"invalid pose": 1}
+    assert "a pose needs theta, or the quaternion qx, qy, qz, qw" in caplog.records[0].getMessage()
+    # y up: the floor's (x, y) are (x, -z), the heading about y; a line without z is dropped
+    up = PoseBook(avoidance, up="y")
+    q = _quat_about((0, 1, 0), -1.2)
+    up.feed(json.dumps({"id": 1, "x": 0.5, "y": 0.1, "z": 1.5, "qx": q[0], "qy": q[1], "qz": q[2], "qw": q[3]}).encode(),
+            10.0)
+    up.feed(b'{"id": 2, "x": 1.0, "y": 0.1, "theta": 0.3}', 10.0)
+    body = _bodies(up, 10.0)[1]
+    assert (body.x, body.y) == (0.5, -1.5) and body.theta == pytest.approx(-1.2)
+    assert up.rejected == {"invalid pose": 1}
+
+
+def test_the_bridge_takes_up_on_its_command_line():
+    from deploy.cli import build_parser
+
+    assert build_parser("bridge").parse_args(["bridge", "s.toml", "--up", "y"]).up == "y"
+    assert build_parser("bridge").parse_args(["bridge", "s.toml"]).up == "z"

@@ -93,7 +93,7 @@ def test_an_overridden_scenario_is_the_file_with_those_values_written_in(tmp_pat
 @pytest.mark.parametrize("text, message", [
     ("apf.RR=0.8", " with --set apf.RR=0.8: $.apf: Object contains unknown field `RR` (did you mean `R`?)"),
     ("apf.R=0.2", " with --set apf.R=0.2: $.apf: r must be smaller than R, got r = 0.33, R = 0.2"),
-    ("apf.R=abc", " with --set apf.R=abc: $.apf.R: Expected `float`, got `str`"),
+    ("apf.R=abc", " with --set apf.R=abc: $.apf.R: Expected `float`, got `str`: 'abc'"),
     ("followers.9.xi=[0, 0]", ": --set followers.9.xi=[0, 0]: no entry of followers has id 9 (ids: 1, 2, 3)"),
     ("followers.xi=[0, 0]", ": --set followers.xi=[0, 0]: name an entry of followers by its id "
                             "(followers.<id>.<field>), not 'xi'"),

@@ -161,7 +161,7 @@ BAD = {
                      r"1 / \[mocap\] rate_hz; `formation sim --dt S` sets another for a run\)$"),
     "key-twice": (BASE.replace("[apf]", "[apf]\nR = 0.7", 1),
                   r"^bad\.toml: TOML syntax: Cannot overwrite a value \(at line \d+, column \d+\): 'R = 0\.6'$"),
-    "quoted-number": (BASE.replace("R = 0.6", 'R = "0.6"', 1),
+    "quoted-number": (BASE.replace("\nR = 0.6\n", '\nR = "0.6"\n', 1),
                       r"\$\.apf\.R: Expected `float`, got `str`: '0\.6' \(a number is written without quotes\)$"),
     # the leader in the graph's lists (a user's trial: "names follower 0" told nothing of pinned)
     "leader-pinned": (BASE.replace("pinned = [1]", "pinned = [0]"),
