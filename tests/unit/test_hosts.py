@@ -16,9 +16,39 @@ ROOT = Path(__file__).resolve().parents[2]
 LAB = ROOT / "deploy" / "scenarios" / "lab-two-hosts.toml"
 
 
+def _cli(argv: list[str]) -> subprocess.CompletedProcess:
+    """`formation ARGV` run in this process, as subprocess.run(capture_output=True, text=True) gives
+    it: its exit code, stdout and stderr (a process of its own costs a second of imports, 18 of
+    these tests; `formation hosts` as a process of its own: test_hosts_writes_through_the_entry_point)."""
+    import contextlib
+    import io
+
+    from deploy.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main([str(a) for a in argv])
+        except SystemExit as exc:  # (argparse's errors)
+            code = exc.code if isinstance(exc.code, int) else 2
+    return subprocess.CompletedProcess(argv, code, out.getvalue(), err.getvalue())
+
+
 def _hosts(tmp_path, *hosts: str):
-    return subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), *(a for h in hosts for a in ("--host", h)),
-                           "--out", str(tmp_path / "lab")], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    return _cli(["hosts", str(LAB), *(a for h in hosts for a in ("--host", h)),
+                           "--out", str(tmp_path / "lab")])
+
+
+def test_hosts_writes_through_the_entry_point(tmp_path):
+    """The console script's way in, in a process of its own (the other tests call deploy.cli.main)."""
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=192.168.1.10", "--host",
+                        "h1=192.168.1.11", "--out", str(tmp_path / "lab")], capture_output=True, text=True, timeout=60,
+                       cwd=ROOT)
+    assert r.returncode == 0 and (tmp_path / "lab" / "h1" / "start.sh").exists(), r.stderr
+    bad = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=0.0.0.0", "--host",
+                          "h1=192.168.1.11", "--out", str(tmp_path / "bad")], capture_output=True, text=True, timeout=60,
+                         cwd=ROOT)
+    assert bad.returncode == 2 and bad.stderr.startswith("formation hosts: error: --host h0=0.0.0.0: "), bad.stderr
 
 
 @pytest.mark.parametrize("h1", ["robot-pc.lab", "192.168.1.11", "fd00::11"])
@@ -55,9 +85,8 @@ def test_a_host_name_this_machine_cannot_resolve_is_written_with_a_warning(tmp_p
 
 
 def test_with_tls_every_hosts_router_certificate_is_named_after_its_host(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=192.168.1.10",
-                        "--host", "h1=192.168.1.11", "--tls", "--out", str(tmp_path / "lab")],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = _cli(["hosts", str(LAB), "--host", "h0=192.168.1.10",
+                        "--host", "h1=192.168.1.11", "--tls", "--out", str(tmp_path / "lab")])
     assert r.returncode == 0, r.stderr
     cred = tmp_path / "lab" / "credentials"
     assert sorted(p.name for p in cred.glob("router-*.crt")) == ["router-h0.crt", "router-h1.crt"]
@@ -78,9 +107,8 @@ def test_a_python_command_the_shell_cannot_read_is_refused_in_one_line_before_an
                                                                                                   error):
     """A blank --python, or one with an unclosed quote, was an IndexError / ValueError traceback,
     after the credentials and the scenario were written to --out."""
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=192.168.1.10",
-                        "--host", "h1=192.168.1.11", "--python", command, "--out", str(tmp_path / "lab")],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = _cli(["hosts", str(LAB), "--host", "h0=192.168.1.10",
+                        "--host", "h1=192.168.1.11", "--python", command, "--out", str(tmp_path / "lab")])
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert r.stderr.startswith("formation hosts: error: argument --python: ") and error in r.stderr, r.stderr
@@ -95,9 +123,8 @@ def test_the_stop_sh_a_start_writes_runs_as_a_program_as_start_sh_does(tmp_path)
     from tests.support import free_port
 
     port = free_port()
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
-                        "h1=127.0.0.2", "--port", str(port), "--out", str(tmp_path / "lab")],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = _cli(["hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+                        "h1=127.0.0.2", "--port", str(port), "--out", str(tmp_path / "lab")])
     assert r.returncode == 0, r.stderr
     h0 = tmp_path / "lab" / "h0"
     with socket.socket() as squatter:  # the router cannot listen: the start writes stop.sh, runs it and fails
@@ -120,9 +147,8 @@ def test_start_sh_calls_this_formation_by_path_and_stops_if_its_router_does_not_
     from tests.support import free_port
 
     port = free_port()
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
-                        "h1=127.0.0.2", "--port", str(port), "--out", str(tmp_path / "lab")],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = _cli(["hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+                        "h1=127.0.0.2", "--port", str(port), "--out", str(tmp_path / "lab")])
     assert r.returncode == 0, r.stderr
     script = (tmp_path / "lab" / "h0" / "start.sh").read_text()
     formation = Path(sys.executable).parent / "formation"
@@ -138,10 +164,9 @@ def test_start_sh_calls_this_formation_by_path_and_stops_if_its_router_does_not_
     assert "Address already in use" in run.stderr
     pids = [int(x) for x in (tmp_path / "lab" / "h0" / "pids").read_text().split()]
     assert len(pids) == 1  # the router only: no robot was started
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+    r = _cli(["hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
                         "h1=127.0.0.2", "--port", str(port), "--out", str(tmp_path / "lab2"), "--python",
-                        "/nonexistent/formation"],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+                        "/nonexistent/formation"])
     assert r.returncode == 0, r.stderr
     run = subprocess.run(["sh", str(tmp_path / "lab2" / "h0" / "start.sh")], capture_output=True, text=True, timeout=60)
     assert run.returncode == 1 and run.stderr.startswith("start.sh: /nonexistent/formation not found"), run.stderr
@@ -151,9 +176,8 @@ def test_no_mocap_puts_the_bridge_and_the_drivers_where_the_scenario_places_them
     """Real robots: the mocap's host gets the bridge's line in place of the simulated world, each
     robot's host a driver line per robot, as comments for the lab to complete (its tracker and
     base programs); everything else is as without --no-mocap."""
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=192.168.1.10", "--host",
-                        "h1=192.168.1.11", "--no-mocap", "--out", str(tmp_path / "lab")],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = _cli(["hosts", str(LAB), "--host", "h0=192.168.1.10", "--host",
+                        "h1=192.168.1.11", "--no-mocap", "--out", str(tmp_path / "lab")])
     assert r.returncode == 0, r.stderr
     out = tmp_path / "lab"
     creds = out / "credentials"
@@ -220,17 +244,15 @@ def test_hosts_no_longer_in_the_scenario_go_and_a_fault_plan_gets_a_warning(tmp_
     (out / "h2").mkdir(parents=True)
     (out / "h2" / "start.sh").write_text("#!/bin/sh\n")
     (out / "notes").mkdir()
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=192.168.1.10", "--host",
-                        "h1=192.168.1.11", "--out", str(out), "--force"], capture_output=True, text=True, timeout=60,
-                       cwd=ROOT)
+    r = _cli(["hosts", str(LAB), "--host", "h0=192.168.1.10", "--host",
+                        "h1=192.168.1.11", "--out", str(out), "--force"])
     assert r.returncode == 0, r.stderr
     assert not (out / "h2").exists() and (out / "notes").is_dir()  # (not a host's: kept)
     assert f"formation hosts: removed {out / 'h2'} (host h2 is not in $.deploy.hosts any more)" in r.stderr
     text = LAB.read_text() + '\n[[faults]]\nat = 5.0\nkind = "garbage"\nduration = 1.0\n'
     (tmp_path / "faulty.toml").write_text(text)
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(tmp_path / "faulty.toml"), "--host",
-                        "h0=192.168.1.10", "--host", "h1=192.168.1.11", "--out", str(tmp_path / "f")],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = _cli(["hosts", str(tmp_path / "faulty.toml"), "--host",
+                        "h0=192.168.1.10", "--host", "h1=192.168.1.11", "--out", str(tmp_path / "f")])
     assert r.returncode == 0 and "its 1 planned fault(s) are not run across machines" in r.stderr, r.stderr
 
 
@@ -239,9 +261,8 @@ def test_a_scenario_the_run_would_warn_of_gets_the_same_warning_from_formation_h
     warnings of Scenario.start_warnings); formation hosts said nothing of them."""
     text = LAB.read_text() + "\n[[obstacles]]\nid = 103\nposition = [3.0, 0.1]\n"  # 0.1 m from the leader's start
     (tmp_path / "close.toml").write_text(text)
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(tmp_path / "close.toml"), "--host",
-                        "h0=192.168.1.10", "--host", "h1=192.168.1.11", "--out", str(tmp_path / "f")],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = _cli(["hosts", str(tmp_path / "close.toml"), "--host",
+                        "h0=192.168.1.10", "--host", "h1=192.168.1.11", "--out", str(tmp_path / "f")])
     from deploy.scenario import load_scenario
 
     warnings = load_scenario(tmp_path / "close.toml").start_warnings()
@@ -260,9 +281,8 @@ def test_start_sh_refuses_an_edited_scenario_and_a_second_start_and_its_fleet_ig
 
     from tests.support import free_port
 
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
-                        "h1=127.0.0.2", "--port", str(free_port()), "--out", str(tmp_path / "lab")],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = _cli(["hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+                        "h1=127.0.0.2", "--port", str(free_port()), "--out", str(tmp_path / "lab")])
     assert r.returncode == 0, r.stderr
     lab = tmp_path / "lab"
     start = ["sh", str(lab / "h0" / "start.sh")]
@@ -313,9 +333,8 @@ def test_a_pids_file_whose_pids_are_no_longer_the_fleets_does_not_stop_a_start(t
     start, telling the user to kill an unrelated process)."""
     import os
 
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
-                        "h1=127.0.0.2", "--port", "9", "--out", str(tmp_path / "lab")],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = _cli(["hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+                        "h1=127.0.0.2", "--port", "9", "--out", str(tmp_path / "lab")])
     assert r.returncode == 0, r.stderr
     h1 = tmp_path / "lab" / "h1"
     (h1 / "pids").write_text(f"{os.getpid()}\n")  # alive, but this test's, not the fleet's
@@ -336,9 +355,8 @@ def test_start_sh_empties_router_log_itself_before_it_waits_on_it(tmp_path):
     fake.write_text("#!/bin/sh\nif [ \"$1\" = router ]; then sleep 0.3; echo 'formation router: error: fake' >&2; "
                     "exit 1; fi\nexit 0\n")
     fake.chmod(0o755)
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
-                        "h1=127.0.0.2", "--port", "9", "--out", str(tmp_path / "lab"), "--python", str(fake)],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = _cli(["hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+                        "h1=127.0.0.2", "--port", "9", "--out", str(tmp_path / "lab"), "--python", str(fake)])
     assert r.returncode == 0, r.stderr
     for host in ("h0", "h1"):
         lines = (tmp_path / "lab" / host / "start.sh").read_text().splitlines()
@@ -363,9 +381,8 @@ def test_real_robots_of_a_scenario_without_actuator_limits_get_a_warning(tmp_pat
     run --no-mocap` and `formation driver` now say so; a file with limits gets no such line."""
     warning = (f"{LAB}: [controller] v_max = inf, w_max = inf: real bases get the law's commands unsaturated (up to "
                "the wire's 1e3); set them to your bases' limits (as paper-experiment.toml does: v_max = 0.7, w_max = 3.141592653589793)")
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=192.168.1.10", "--host",
-                        "h1=192.168.1.11", "--out", str(tmp_path / "lab"), "--no-mocap"],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = _cli(["hosts", str(LAB), "--host", "h0=192.168.1.10", "--host",
+                        "h1=192.168.1.11", "--out", str(tmp_path / "lab"), "--no-mocap"])
     assert r.returncode == 0 and r.stderr.splitlines() == [f"formation hosts: warning: {warning}"], r.stderr
     r = _hosts(tmp_path / "sim", "h0=192.168.1.10", "h1=192.168.1.11")  # a simulated world: no line
     assert r.returncode == 0 and r.stderr == "", r.stderr
@@ -399,9 +416,9 @@ def test_start_sh_refuses_a_second_start_while_a_lab_program_of_the_first_still_
     fake.write_text("#!/bin/sh\nif [ \"$1\" = router ]; then echo 'router: up'; exec sleep 30; fi\n"
                     "if [ \"$1\" = driver ]; then exec sleep 30; fi\nexit 0\n")
     fake.chmod(0o755)
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+    r = _cli(["hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
                         "h1=127.0.0.2", "--port", "9", "--out", str(tmp_path / "lab"), "--python", str(fake),
-                        "--no-mocap"], capture_output=True, text=True, timeout=60, cwd=ROOT)
+                        "--no-mocap"])
     assert r.returncode == 0, r.stderr
     h0 = tmp_path / "lab" / "h0"
     _complete_lab(h0, "  base 0 sleep 30")
@@ -505,9 +522,9 @@ def _start_under_an_init(script: Path, result: Path, shell: tuple[str, ...] = ("
 
 
 def _lab_scripts(tmp_path: Path, fake: Path) -> Path:
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+    r = _cli(["hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
                         "h1=127.0.0.2", "--port", "9", "--out", str(tmp_path / "lab"), "--python", str(fake),
-                        "--no-mocap"], capture_output=True, text=True, timeout=60, cwd=ROOT)
+                        "--no-mocap"])
     assert r.returncode == 0, r.stderr
     return tmp_path / "lab" / "h0"
 
@@ -859,9 +876,8 @@ def test_a_zombie_of_lab_pids_is_no_running_fleet(tmp_path):
     running"). A zombie (state Z) now has no start time."""
     import time
 
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
-                        "h1=127.0.0.2", "--port", "9", "--out", str(tmp_path / "lab")],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = _cli(["hosts", str(LAB), "--host", "h0=127.0.0.1", "--host",
+                        "h1=127.0.0.2", "--port", "9", "--out", str(tmp_path / "lab")])
     assert r.returncode == 0, r.stderr
     h1 = tmp_path / "lab" / "h1"
     zombie = subprocess.Popen(["true"])  # (not waited for until the end: a zombie of this test's)
@@ -887,9 +903,9 @@ def test_hosts_with_set_writes_the_overridden_scenario_for_every_host(tmp_path):
     from deploy.overrides import set_arg
     from deploy.scenario import load_scenario
 
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "hosts", str(LAB), "--host", "h0=192.168.1.10", "--host",
+    r = _cli(["hosts", str(LAB), "--host", "h0=192.168.1.10", "--host",
                         "h1=192.168.1.11", "--set", "apf.R=0.5", "--set", "controller.alpha=2", "--out",
-                        str(tmp_path / "lab")], capture_output=True, text=True, timeout=60, cwd=ROOT)
+                        str(tmp_path / "lab")])
     assert r.returncode == 0, r.stderr
     written = tmp_path / "lab" / "scenario.toml"
     want = load_scenario(LAB, [set_arg("apf.R=0.5"), set_arg("controller.alpha=2")])
