@@ -902,6 +902,7 @@ class Launcher:
     FIRST_STAMP_WARN_S = 2.0  # --no-mocap: a first frame stamped later than this gets a warning
 
     _first_stamp_checked = False
+    _frames_stopped_said = False
 
     def _check_first_stamp(self) -> None:
         """--no-mocap: say so once when the bridge's first frame is stamped well after 0 (a bridge
@@ -914,6 +915,23 @@ class Launcher:
             print(f"formation run: warning: the first frame is stamped t = {self.status.t:.2f} s: --duration, the "
                   f"fault plan and the leader's reference count on the frames' stamps, which a bridge starts at 0 "
                   f"when the robots start", file=sys.stderr, flush=True)
+
+    FRAMES_STOPPED_SAY_S = 10.0  # --no-mocap --duration: wall s without a frame before the note below
+
+    def _check_frames_stopped(self) -> None:
+        """--no-mocap with --duration: say once, when frames stop for FRAMES_STOPPED_SAY_S before the
+        run's end, that it waits for them (a lab script waiting on the launcher hung while its
+        tracker had ended, the status line saying only "no frames for N s")."""
+        if self.args.duration is None or self._frames_stopped_said or self.status.frames == 0:
+            return
+        with self.status.lock:
+            quiet, t = time.monotonic() - self.status.frame_at, self.status.t
+        if quiet > self.FRAMES_STOPPED_SAY_S and t < self.args.duration:
+            self._frames_stopped_said = True
+            print(("\n" if self._status_drawn and sys.stdout.isatty() else "")
+                  + f"note: no frame for {quiet:.0f} s at t = {t:.2f} s of --duration {self.args.duration:g}: the run "
+                  "ends when a frame's stamp reaches it, so it waits for the bridge's frames (has the tracker's "
+                  "program or the bridge ended?); Ctrl-C ends it", flush=True)
 
     def _status_line(self, n_robots: int) -> str:
         # (robots alive 0/4 and no word why: a status line fell in a router restart)
@@ -936,6 +954,7 @@ class Launcher:
                 return 1
             if not self.world:
                 self._check_first_stamp()
+                self._check_frames_stopped()
                 if self.args.duration is not None and self.status.t >= self.args.duration:
                     self._announce_dashboard(tty)  # (as above)
                     return 0  # (--no-mocap: no world to end the run; the frames' stamps are the run's time)

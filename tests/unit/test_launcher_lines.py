@@ -93,6 +93,31 @@ def test_no_mocap_warns_once_of_a_first_frame_stamped_long_after_0(tmp_path, cap
                     "the robots start"] if warned else [])
 
 
+def test_no_mocap_with_a_duration_says_once_that_it_waits_for_frames_that_stopped(tmp_path, capsys):
+    """(A user's trial) the tracker ended at t = 24.77 s of a --duration 25 run, and the launcher
+    waited for ever, its status line saying "no frames for N s": a lab script waiting on it hung."""
+    import time
+
+    launcher = _launcher(tmp_path, ROOT / "deploy/scenarios/paper-formation.toml", "--no-mocap", "--no-auth",
+                         "--duration", "25")
+    launcher._check_frames_stopped()  # no frame yet: nothing to say (the robots wait for the first)
+    launcher.status.t, launcher.status.frames, launcher.status.frame_at = 24.77, 2477, time.monotonic() - 5.0
+    launcher._check_frames_stopped()  # 5 s: not yet
+    assert capsys.readouterr().out == ""
+    launcher.status.frame_at = time.monotonic() - 11.0
+    launcher._check_frames_stopped()
+    launcher._check_frames_stopped()  # (once)
+    out = capsys.readouterr().out.splitlines()
+    assert out == ["note: no frame for 11 s at t = 24.77 s of --duration 25: the run ends when a frame's stamp reaches "
+                   "it, so it waits for the bridge's frames (has the tracker's program or the bridge ended?); Ctrl-C "
+                   "ends it"], out
+    # without --duration the run goes on until Ctrl-C anyway: nothing to say
+    plain = _launcher(tmp_path / "b", ROOT / "deploy/scenarios/paper-formation.toml", "--no-mocap", "--no-auth")
+    plain.status.t, plain.status.frames, plain.status.frame_at = 24.77, 2477, time.monotonic() - 60.0
+    plain._check_frames_stopped()
+    assert capsys.readouterr().out == ""
+
+
 def test_the_status_line_says_when_frames_stop_and_counts_the_drivers(tmp_path, capsys):
     import time
 
