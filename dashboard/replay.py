@@ -151,7 +151,8 @@ class Replay:
         """The replay's length as one line's parenthesis: the recording's (wall) seconds, which
         the timeline shows, and the simulated span of its frames (a run at --speed K records K
         simulated seconds a wall second; a world reset makes the span start again)."""
-        span = "" if self.sim_span is None else f", frames at simulated t = {self.sim_span[0]:.2f}-{self.sim_span[1]:.2f} s"
+        span = "" if self.sim_span is None else (f", its first frame at simulated t = {self.sim_span[0]:.2f} s, its "
+                                                 f"last at {self.sim_span[1]:.2f} s")
         return f"{self.duration:.1f} s recorded{span}, {len(self.events)} messages up to its last frame"
 
     @property

@@ -25,10 +25,12 @@ scenario is counted, logged (the first of each kind) and dropped; the bridge goe
 is implausible but may be right is published as it is, and counted, and warned of once per body
 and kind: a theta beyond 2 pi (degrees?), a body that moved faster than ``--max-speed``
 (10 m/s) between two frames (a replayed old line, millimetres), and a body more than FAR_M
-(50 m) from every place the scenario gives a body (its start poses, its obstacles: millimetres
-again, which a body standing still shows no other way). It stops on
+(50 m) outside the area of the scenario's start poses, obstacles, leader's path and arena
+(millimetres again, which a body standing still shows no other way). It stops on
 SIGINT/SIGTERM, or at the end of stdin; a pipe whose writer ends while the bridge still waits for
-its router ends it too (exit 1, nothing was published).
+its router ends it too (exit 1, nothing was published), and so does an input that ends before
+the first frame (exit 1: a file of poses is read at once, and the first frame waits for every
+robot to be alive).
 """
 
 from __future__ import annotations
@@ -67,23 +69,24 @@ FAR_M = 50.0
 
 # theta: any finite angle (it is wrapped to (-pi, pi]); bounded so that NaN and inf are refused at decode
 Theta = Annotated[float, msgspec.Meta(ge=-1e6, le=1e6)]
-Quat = Annotated[float, msgspec.Meta(ge=-1e6, le=1e6)]  # a quaternion's component (normalised here)
 UP_AXES = ("z", "y")  # --up: the tracker's vertical axis
 
 
 class PoseLine(msgspec.Struct):
     """One line of the bridge's input: theta, or the quaternion (qx, qy, qz, qw); z with --up y.
-    Unknown fields are ignored (a tracker's frame number, residual, ...)."""
+    z and the quaternion, numbers when given, are checked where they are used (a z in another
+    unit under --up z is no reason to drop a pose). Unknown fields are ignored (a tracker's frame
+    number, residual, ...)."""
 
     id: wire.BodyId
     x: wire.Coord
     y: wire.Coord
     theta: Theta | None = None
-    z: wire.Coord | None = None
-    qx: Quat | None = None
-    qy: Quat | None = None
-    qz: Quat | None = None
-    qw: Quat | None = None
+    z: float | None = None
+    qx: float | None = None
+    qy: float | None = None
+    qz: float | None = None
+    qw: float | None = None
     valid: bool = True
 
 
@@ -93,8 +96,8 @@ def heading_of_quaternion(qx: float, qy: float, qz: float, qw: float, up: str = 
     tracker whose vertical is z and (x, -z) for one whose vertical is y (a right-handed frame with
     y up: the floor's y is -z). Raises ValueError for a quaternion of norm 0."""
     n2 = qx * qx + qy * qy + qz * qz + qw * qw
-    if not n2 > 1e-18:
-        raise ValueError("a quaternion of norm 0")
+    if not 1e-18 < n2 < 1e300:
+        raise ValueError("a quaternion of norm 0" if not n2 > 1e-18 else "a quaternion too large to normalise")
     s = 2.0 / n2  # (R(q) e_x for a quaternion of any norm)
     fx = 1.0 - s * (qy * qy + qz * qz)
     fy = s * (qx * qy + qw * qz)
@@ -110,9 +113,10 @@ class PoseBook:
         self.robot_ids = list(range(scenario.n_followers + 1))
         self.obstacle_ids = list(scenario.obstacle_ids)
         self.kind = {i: wire.ROBOT for i in self.robot_ids} | {i: wire.OBSTACLE for i in self.obstacle_ids}
-        # the places the scenario gives bodies (start positions, obstacles), for the FAR_M check
-        self.places = [tuple(map(float, xy)) for xy in scenario.initial_poses[:, :2]] + \
-            [tuple(map(float, xy)) for xy in scenario.obstacle_positions.reshape(-1, 2)]
+        # the box around the places the scenario gives bodies (start positions, obstacles), the
+        # leader's path over the file's duration and its arena, for the FAR_M check (a box: one
+        # test a line)
+        self.box = _scenario_box(scenario)
         # obstacles stand where the scenario puts them until a line says otherwise
         self.pose: dict[int, tuple[float, float, float, bool, float]] = {
             bid: (float(x), float(y), 0.0, True, math.inf) for bid, (x, y) in
@@ -160,28 +164,43 @@ class PoseBook:
         if pose.theta is not None and abs(pose.theta) > 2 * math.pi:
             self._implausible(pose.id, THETA, f"theta {pose.theta:g}, beyond 2 pi: is the tracker sending degrees? "
                                               "the bridge takes radians")
-        if pose.valid and (far := min(math.hypot(x - px, y - py) for px, py in self.places)) > FAR_M:
-            self._implausible(pose.id, FAR, f"at ({x:g}, {y:g}), {far:.0f} m from every place the scenario "
-                                            f"gives a body (more than {FAR_M:g} m): is the tracker sending "
-                                            "millimetres? the bridge takes metres")
+        if pose.valid and (far := _outside(self.box, x, y)) > FAR_M:
+            self._implausible(pose.id, FAR, f"at ({x:g}, {y:g}), {far:.0f} m outside the area of the scenario's "
+                                            f"bodies and the leader's path (more than {FAR_M:g} m): is the tracker "
+                                            "sending millimetres? the bridge takes metres")
         with self.lock:
             self.pose[pose.id] = (x, y, float(wrap(theta)), pose.valid, now)
 
     def _floor_pose(self, pose: PoseLine) -> tuple[float, float, float]:
         """(x, y, theta) on the floor of a line: its x and y (or x and -z, --up y) and its theta,
-        or the heading of its quaternion; ValueError naming what the line lacks."""
-        if self.up == "y":
-            if pose.z is None:
-                raise ValueError("--up y: the floor's y is the line's -z, and the line has no z")
-            x, y = pose.x, -pose.z
-        else:
-            x, y = pose.x, pose.y
+        or the heading of its quaternion; ValueError naming what the line lacks. A line with
+        ``"valid": false`` (a body the tracker lost, often sent with a zero quaternion) keeps the
+        body's last heading, and position, for what it cannot give."""
+        last = self.pose.get(pose.id)
+        try:
+            if self.up == "y":
+                if pose.z is None:
+                    raise ValueError("--up y: the floor's y is the line's -z, and the line has no z")
+                if not abs(pose.z) <= wire.COORD_LIMIT:
+                    raise ValueError(f"--up y: z = {pose.z:g} is beyond +-{wire.COORD_LIMIT:g} m")
+                x, y = pose.x, -pose.z
+            else:
+                x, y = pose.x, pose.y
+        except ValueError:
+            if pose.valid:
+                raise
+            x, y = (last[0], last[1]) if last is not None else (pose.x, pose.y)
         if pose.theta is not None:
             return x, y, pose.theta
         q = (pose.qx, pose.qy, pose.qz, pose.qw)
-        if any(c is None for c in q):
-            raise ValueError("a pose needs theta, or the quaternion qx, qy, qz, qw")
-        return x, y, heading_of_quaternion(*q, up=self.up)  # type: ignore[arg-type]
+        try:
+            if any(c is None for c in q):
+                raise ValueError("a pose needs theta, or the quaternion qx, qy, qz, qw")
+            return x, y, heading_of_quaternion(*q, up=self.up)  # type: ignore[arg-type]
+        except ValueError:
+            if pose.valid:
+                raise
+            return x, y, last[2] if last is not None else 0.0
 
     def _implausible(self, bid: int, kind: str, detail: str) -> None:
         if (bid, kind) not in self.warned:
@@ -269,7 +288,7 @@ class PoseBook:
         it took that looked implausible."""
         rejected = ", ".join(f"{v} {k}" for k, v in sorted(self.rejected.items()))
         said = {THETA: "with theta beyond 2 pi", JUMP: f"jumps faster than {self.max_speed:g} m/s",
-                FAR: f"farther than {FAR_M:g} m from the scenario's bodies"}
+                FAR: f"farther than {FAR_M:g} m from the scenario's area"}
         implausible = ", ".join(f"{self.implausible[k]} {said[k]}" for k in (THETA, JUMP, FAR) if self.implausible[k])
         return (f"bridge: {self.lines} input lines ({rejected or 'none rejected'}), {frames} frames published"
                 + (" (end of input)" if input_ended else "")
@@ -279,6 +298,27 @@ class PoseBook:
 
 
 THETA, JUMP, FAR = "theta", "jump", "far"  # the kinds of implausible poses
+
+
+def _scenario_box(scenario) -> tuple[float, float, float, float]:
+    """(x_lo, x_hi, y_lo, y_hi) around the scenario's start positions, obstacles, the leader's
+    path over its duration_s and its arena."""
+    import numpy as np
+
+    points = [scenario.initial_poses[:, :2], scenario.obstacle_positions.reshape(-1, 2),
+              scenario.leader_path(scenario.spec.duration_s)[1]]
+    if scenario.arena is not None:
+        x0, x1, y0, y1 = scenario.arena
+        points.append(np.array([[x0, y0], [x1, y1]]))
+    xy = np.vstack(points)
+    return float(xy[:, 0].min()), float(xy[:, 0].max()), float(xy[:, 1].min()), float(xy[:, 1].max())
+
+
+def _outside(box: tuple[float, float, float, float], x: float, y: float) -> float:
+    """How far (x, y) lies outside ``box`` (0 inside)."""
+    dx = max(box[0] - x, 0.0, x - box[1])
+    dy = max(box[2] - y, 0.0, y - box[3])
+    return math.hypot(dx, dy)
 
 
 def _robots(ids: list[int]) -> str:
@@ -398,10 +438,12 @@ def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_
         sub.undeclare()
     print(book.end_line(frames, input_ended), file=sys.stderr, flush=True)
     if input_ended and frames == 0:
-        print("formation bridge: error: the input ended before the first frame: nothing published (the first "
-              "frame waits for every robot to be alive; a tracker's program writes each pose as it comes, at the "
-              "frame rate: a pose goes stale after --stale-frames periods, so a file of poses read at once is no "
-              "tracker)", file=sys.stderr, flush=True)
+        waiting = [r for r in robots if r not in presence]
+        print("formation bridge: error: the input ended before the first frame"
+              + (f", while the bridge waited for robots {', '.join(waiting)} to be alive" if waiting else "")
+              + ": nothing published (a tracker's program keeps writing each pose as it comes: a pose goes stale "
+              "after --stale-frames periods, so a file of poses, read at once, is no tracker)", file=sys.stderr,
+              flush=True)
         return 1
     return 0
 

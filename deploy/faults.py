@@ -613,8 +613,9 @@ class FaultInjector:
         # (a line of the run's, at any log level; it was a WARNING log record, and "fault 0 end:
         # drop_link 1-2 for 5 s at t = 13.42 s" read as a new fault of 5 s starting then)
         what = describe(a.kind, a.robot, a.peer, a.duration, a.loss, a.host)
-        print(f"fault {a.index} started at t = {t:.2f} s: {what}" if phase == "start" else
-              f"fault {a.index} ended at t = {t:.2f} s (it was {what})", file=sys.stderr, flush=True)
+        below = getattr(self.launcher, "line_break", lambda: "")()  # (below a terminal's status line)
+        print(below + (f"fault {a.index} started at t = {t:.2f} s: {what}" if phase == "start" else
+                       f"fault {a.index} ended at t = {t:.2f} s (it was {what})"), file=sys.stderr, flush=True)
 
     def _publish(self, msg: wire.FaultEvent) -> None:
         """Number and put an event (from the launcher's loop and from zenoh's callback threads)."""

@@ -57,12 +57,14 @@ def grid_scenario_toml(
 
     Slots are ``spacing`` apart (above R = 0.6), and each follower starts up to ``jitter`` metres
     off its slot in x and in y with a random heading error of up to 0.3 rad; the jitter is cut so
-    that no two starts (the leader's too) can be within r = 0.165 m plus 10 % of the margin
+    that no two starts (the leader's too) can be within r = 0.165 m, with 10 % of the room to spare
     (spacing 0.5 wrote two starts 0.133 m apart). ``graph`` is one of GRAPHS (see
     :func:`graph_edges`).
     """
-    # two neighbours each off by up to j in x and y come 2 * sqrt(2) * j nearer
-    jitter = max(0.0, min(jitter, 0.9 * (spacing - GRID_R) / (2 * math.sqrt(2))))
+    # two neighbours in a row or a column, each off by up to j along it, stay spacing - 2 j apart
+    # along it at least; diagonal ones start sqrt(2) spacing apart and come at most 2 sqrt(2) j
+    # nearer, which leaves more
+    jitter = max(0.0, min(jitter, 0.9 * (spacing - GRID_R) / 2))
     rows = max(1, int(math.floor(math.sqrt(n))))
     cols = int(math.ceil(n / rows))
     rng = np.random.default_rng(seed)

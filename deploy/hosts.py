@@ -434,8 +434,8 @@ def main(args: argparse.Namespace) -> int:
         raise ScenarioError(f"--out {out}: not empty (it would get new credentials: add --force to replace them)")
     for name in unresolved_names(addresses):
         print(f"formation hosts: warning: --host {name}={addresses[name]}: this machine cannot resolve that name; "
-              "the other hosts dial it by that name, so each of them must (DNS, mDNS or /etc/hosts), or give "
-              "the address", file=sys.stderr)
+              "the other hosts dial it by that name, so each of them must resolve it (DNS, mDNS or /etc/hosts), "
+              "or give an IP address", file=sys.stderr)
     for line in sc.start_warnings():  # (as formation run and formation sim say them)
         print(f"formation hosts: warning: {line}", file=sys.stderr)
     if args.no_mocap and (line := sc.unsaturated_warning()) is not None:

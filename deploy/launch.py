@@ -765,8 +765,7 @@ class Launcher:
         with self.status.lock:
             back, self.status.went_back = self.status.went_back, None
         if back is not None:  # (on a terminal, below the status line)
-            print(("\n" if self._status_drawn and sys.stdout.isatty() else "")
-                  + f"note: the frames' time went back from {back[0]:.2f} s to {back[1]:.2f} s (a world reset, or "
+            print(self.line_break() + f"note: the frames' time went back from {back[0]:.2f} s to {back[1]:.2f} s (a world reset, or "
                   f"a bridge started again): the run's clock starts over, and --duration and the fault plan count "
                   f"on it", flush=True)
 
@@ -899,6 +898,11 @@ class Launcher:
 
     _status_drawn = False  # a status line is on the terminal, without its newline
 
+    def line_break(self) -> str:
+        """What a line printed mid-run starts with: a newline when a terminal's status line
+        (drawn with \\r, no newline) is on it, so that the line goes below it."""
+        return "\n" if self._status_drawn and sys.stdout.isatty() else ""
+
     FIRST_STAMP_WARN_S = 2.0  # --no-mocap: a first frame stamped later than this gets a warning
 
     _first_stamp_checked = False
@@ -928,8 +932,7 @@ class Launcher:
             quiet, t = time.monotonic() - self.status.frame_at, self.status.t
         if quiet > self.FRAMES_STOPPED_SAY_S and t < self.args.duration:
             self._frames_stopped_said = True
-            print(("\n" if self._status_drawn and sys.stdout.isatty() else "")
-                  + f"note: no frame for {quiet:.0f} s at t = {t:.2f} s of --duration {self.args.duration:g}: the run "
+            print(self.line_break() + f"note: no frame for {quiet:.0f} s at t = {t:.2f} s of --duration {self.args.duration:g}: the run "
                   "ends when a frame's stamp reaches it, so it waits for the bridge's frames (has the tracker's "
                   "program or the bridge ended?); Ctrl-C ends it", flush=True)
 

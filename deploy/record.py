@@ -215,7 +215,7 @@ class Recorder:
                                                            "unrecorded": str(self.unrecorded)})
                 writer.finish()
         print(f"record: {self.count} messages to {self.path}; left out: {self.inbox.total_rejected} rejected, "
-              f"{self.dropped} dropped (queue full), {self.unrecorded} on keys beyond the channels' most",
+              f"{self.dropped} dropped (queue full), {self.unrecorded} on keys past its limit of {CHANNELS_MAX} channels",
               file=sys.stderr, flush=True)
 
 

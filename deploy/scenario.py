@@ -1120,7 +1120,7 @@ def _string_hint(wanted: str, value: object) -> str:
     if wanted == "array" and "," in value:
         return shown + " (an array is written in brackets: [" + ", ".join(v.strip() for v in value.split(",")) + "])"
     if ";" in value:
-        return shown + " (a --vary's values are separated by commas)"
+        return shown + " (a --set takes one value; a --vary's values are separated by commas)"
     if wanted != "array":
         try:
             float(value)

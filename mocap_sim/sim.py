@@ -110,6 +110,10 @@ class SimResult:
             max_abs_v=float(self.max_abs_v[instance]), max_abs_w=float(self.max_abs_w[instance]),
             wall_time_s=self.wall_time_s,
         )
+        # null, or the t from which E, a distance or an observer's error is NaN / inf: in the
+        # simulator every body has a pose and every follower an estimate from t = 0
+        out["diverged_at_s"] = metrics.diverged_at(self.t, self.E[:, instance], self.min_distance[:, instance],
+                                                   self.observer_error[:, instance])
         if self.closest_tick is not None and self.closest_tick[instance] >= 0:
             sc = self.scenario
             labels = metrics.pair_labels(list(range(sc.n_followers + 1)), list(sc.obstacle_ids))
@@ -135,8 +139,8 @@ def summarise(
         "min_distance_m": metrics.finite_min(min_dist),
         "collision_radius_m": r,
         "collisions": int(np.sum(min_dist < r)),
-        # (null, or the t from which E, a distance or an observer's error is NaN / inf)
-        "diverged_at_s": metrics.diverged_at(t, E, min_dist, obs_err),
+        # (the simulator's, below; a recording's NaN before a robot's first pose or estimate is none)
+        "diverged_at_s": None,
         "final_E": float(E[-1]),
         "E_at": metrics.value_at(t, E),
         "max_abs_v": max_abs_v,

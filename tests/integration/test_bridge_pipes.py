@@ -162,8 +162,9 @@ def test_the_bridge_stops_cleanly_on_a_signal_while_its_input_is_open(tmp_path):
                                    cwd=ROOT, stdin=f, capture_output=True, text=True, timeout=60)
         last = filed.stderr.strip().splitlines()[-2:]
         assert filed.returncode == 1 and last[0] == "bridge: 1 input lines (none rejected), 0 frames published (end of " \
-            "input)" and last[1].startswith("formation bridge: error: the input ended before the first frame: nothing "
-                                            "published"), filed.stderr
+            "input)" and last[1].startswith("formation bridge: error: the input ended before the first frame, while the "
+                                            "bridge waited for robots 0, 1, 2, 3 to be alive: nothing published"), \
+            filed.stderr
         with open_client([endpoint]) as session:
             tokens = [session.liveliness().declare_token(wire.alive_key("default", i)) for i in range(4)]
             frames = []

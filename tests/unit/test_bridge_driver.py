@@ -659,13 +659,22 @@ def test_a_body_far_from_every_place_of_the_scenario_is_published_and_warned_of_
         x0, y0 = avoidance.initial_poses[3, :2]
         book.feed(json.dumps({"id": 3, "x": x0 + 40.0, "y": y0, "theta": 0.0}).encode(), 10.0)
     messages = [r.getMessage() for r in caplog.records]
-    assert len(messages) == 1 and messages[0].startswith("bridge: body 1: at (1500, -2000), "), messages
-    assert messages[0].endswith("m from every place the scenario gives a body (more than 50 m): is the tracker "
-                                "sending millimetres? the bridge takes metres (published as it is; later ones of "
-                                "this body are only counted)")
+    assert messages == [
+        "bridge: body 1: at (1500, -2000), 2497 m outside the area of the scenario's bodies and the leader's path "
+        "(more than 50 m): is the tracker sending millimetres? the bridge takes metres (published as it is; later "
+        "ones of this body are only counted)"], messages
     assert book.implausible == {"far": 3} and not book.rejected
     assert _bodies(book, 10.03)[1].x == 1500.0  # published as it is
-    assert book.end_line(4, False).endswith("taken but implausible: 3 farther than 50 m from the scenario's bodies")
+    assert book.end_line(4, False).endswith("taken but implausible: 3 farther than 50 m from the scenario's area")
+    # the area takes in the leader's path: a body 80 m down a straight reference is none of it
+    from deploy.scenario import parse_scenario
+
+    far_road = parse_scenario(avoidance.text.replace('w = "0.3"', 'w = "0"').replace("duration_s = 80.0", "duration_s = 1000.0"),
+                              "road.toml")
+    road = PoseBook(far_road)
+    x0, y0, th0 = far_road.initial_poses[0]
+    road.feed(json.dumps({"id": 0, "x": x0 + 80 * math.cos(th0), "y": y0 + 80 * math.sin(th0), "theta": th0}).encode(), 1.0)
+    assert not road.implausible
 
 
 def test_the_bridge_takes_max_speed_on_its_command_line():
@@ -729,6 +738,54 @@ def test_a_quaternion_gives_the_heading_of_the_bodys_x_axis_about_the_trackers_v
         heading_of_quaternion(0.0, 0.0, 0.0, 0.0)
 
 
+def _hamilton(a, b):
+    """The quaternion product a * b of (qx, qy, qz, qw) tuples."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
+
+
+def _rotation(axis, angle):
+    """The 3x3 rotation matrix by ``angle`` about a coordinate axis (0, 1, 2), by its own formula."""
+    import numpy as np
+
+    c, s = math.cos(angle), math.sin(angle)
+    i, j = [k for k in range(3) if k != axis]
+    m = np.eye(3)
+    m[i, i], m[i, j], m[j, i], m[j, j] = c, -s, s, c
+    if axis == 1:  # (about y the plane is z-x: the sine's sign follows the cyclic order)
+        m[i, j], m[j, i] = s, -s
+    return m
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_quaternion_of_any_tilt_gives_the_heading_of_the_rotated_x_axis_on_the_floor(seed):
+    """(A review) the test above composes a yaw with tilts about the body's own x, which leave e_x
+    where it is: 2 * atan2(qz, qw) passed it. Here the body is tilted in the world's frame too, and
+    the heading is checked against the x axis rotated by the rotation matrices of the same turns,
+    for a z-up tracker and a y-up one."""
+    import numpy as np
+
+    from deploy.bridge import heading_of_quaternion
+
+    rng = np.random.default_rng(seed)
+    for up, vertical in (("z", 2), ("y", 1)):
+        turns = [(int(a), float(rng.uniform(-0.6, 0.6))) for a in rng.permutation(3)]  # a tilt of up to 0.6 rad a turn
+        turns.append((vertical, float(rng.uniform(-math.pi, math.pi))))  # and a heading
+        matrix, quat = np.eye(3), (0.0, 0.0, 0.0, 1.0)
+        for axis, angle in turns:  # each turn about the world's axis: applied on the left
+            unit = [0.0, 0.0, 0.0]
+            unit[axis] = 1.0
+            matrix = _rotation(axis, angle) @ matrix
+            quat = _hamilton(_quat_about(unit, angle), quat)
+        fx, fy, fz = matrix @ np.array([1.0, 0.0, 0.0])
+        expected = math.atan2(fy, fx) if up == "z" else math.atan2(-fz, fx)
+        got = heading_of_quaternion(*quat, up=up)
+        assert abs(math.remainder(got - expected, 2 * math.pi)) < 1e-9, (up, turns, got, expected)
+        assert abs(math.remainder(got - 2 * math.atan2(quat[2 if up == "z" else 1], quat[3]), 2 * math.pi)) > 1e-6
+
+
 def test_the_bridge_takes_a_quaternion_and_a_y_up_tracker(avoidance, caplog):
     """(A user's trial) a tracker's quaternion was ignored, and a y-up tracker (Motive) had to be
     converted by the lab's script, with no word of how."""
@@ -751,6 +808,15 @@ def test_the_bridge_takes_a_quaternion_and_a_y_up_tracker(avoidance, caplog):
     body = _bodies(up, 10.0)[1]
     assert (body.x, body.y) == (0.5, -1.5) and body.theta == pytest.approx(-1.2)
     assert up.rejected == {"invalid pose": 1}
+    # (a review) a lost body, sent with a zero quaternion (and no z) and "valid": false, is taken
+    # as lost where it last was; it was dropped as an invalid pose, its last pose left valid
+    up.feed(b'{"id": 1, "x": 0.0, "y": 0.0, "qx": 0, "qy": 0, "qz": 0, "qw": 0, "valid": false}', 10.01)
+    lost = _bodies(up, 10.01)[1]
+    assert not lost.valid and (lost.x, lost.y) == (0.5, -1.5) and lost.theta == pytest.approx(-1.2)
+    assert up.rejected == {"invalid pose": 1}
+    # z and a quaternion not used are not checked: a z in millimetres under --up z drops no pose
+    book.feed(b'{"id": 3, "x": 1.0, "y": 2.0, "z": 20000, "theta": 0.2}', 10.0)
+    assert _bodies(book, 10.0)[3].theta == pytest.approx(0.2) and book.rejected == {"invalid pose": 1}
 
 
 def test_the_bridge_takes_up_on_its_command_line():

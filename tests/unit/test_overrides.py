@@ -262,7 +262,8 @@ def test_a_batch_sweep_of_a_scenario_that_cannot_batch_is_refused_before_anythin
 
 
 @pytest.mark.parametrize("given, said", [
-    ("apf.R=0.5;0.6", "$.apf.R: Expected `float`, got `str`: '0.5;0.6' (a --vary's values are separated by commas)"),
+    ("apf.R=0.5;0.6", "$.apf.R: Expected `float`, got `str`: '0.5;0.6' (a --set takes one value; a --vary's values are "
+                      "separated by commas)"),
     ("followers.2.xi=0,0", "$.followers[1].xi (follower 2): Expected `array`, got `str`: '0,0' (an array is written in "
                            "brackets: [0, 0])"),
     ("apf.R=abc", "$.apf.R: Expected `float`, got `str`: 'abc'"),

@@ -295,6 +295,24 @@ def test_a_recording_started_late_has_no_estimate_before_its_first_message(scena
     assert np.isnan(run.est[0]).all() and not np.isnan(run.est[1]).any()
 
 
+def test_a_recordings_nan_before_first_poses_and_estimates_is_no_divergence(scenarios_dir):
+    """(A review) diverged_at_s, shared with `formation report`, read 0.0 for a recording whose
+    robot was not tracked for its first ticks, and 0.26 for one whose estimates came late: NaN
+    there is no blow-up. It is the simulator's only."""
+    sc = load_scenario(scenarios_dir / "paper-formation.toml")
+    topics = _topics(sc, 60, lambda i, k: True)
+    key = wire.frame_key(sc.spec.fleet)
+    for _, frame in topics[key][:10]:  # follower 3 untracked for the first 10 frames
+        frame["bodies"] = [b for b in frame["bodies"] if b["id"] != 3]
+    run = run_from_topics(sc, topics)
+    assert np.isnan(run.min_distance[0])  # (what the report sees)
+    assert run.metrics["diverged_at_s"] is None and run.metrics["min_distance_m"] == 1.0
+    # a recording started late: no estimate of its first tick (the report takes its observer error as inf)
+    topics = {k: [(n, m) for n, m in v if m["seq"] >= 5] for k, v in _topics(sc, 60, lambda i, k: True).items()}
+    run = run_from_topics(sc, topics)
+    assert np.isnan(run.observer_error[0]) and run.metrics["diverged_at_s"] is None
+
+
 def test_after_a_world_reset_the_first_tick_has_the_initial_estimate_not_the_old_runs_last(scenarios_dir):
     """A world reset (the simulated mocap) numbers its frames on, and restarts their time: the old
     run's last estimate, numbered for the frame after it, is valid at the old run's next tick and

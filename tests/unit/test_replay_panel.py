@@ -48,7 +48,8 @@ def test_the_replay_line_gives_the_recorded_and_the_simulated_length(formation_s
     frames' simulated span, which differ for a run at --speed 2 (a user took the one for the other)."""
     replay = Replay(events_from_topics(_recorded_run(formation_sc, speed=2.0)), lambda: SceneModel.from_scenario(formation_sc))
     assert replay.sim_span == (0.0, 2.99)
-    assert replay.describe() == "1.5 s recorded, frames at simulated t = 0.00-2.99 s, 1204 messages up to its last frame"
+    assert replay.describe() == ("1.5 s recorded, its first frame at simulated t = 0.00 s, its last at 2.99 s, 1204 "
+                                 "messages up to its last frame")
     no_frames = Replay([ev for ev in events_from_topics(_recorded_run(formation_sc, ticks=3)) if ev.key.endswith("alive")
                         or "telemetry" in ev.key], lambda: SceneModel.from_scenario(formation_sc))
     assert no_frames.sim_span is None and no_frames.describe().startswith("0.0 s recorded, ")
