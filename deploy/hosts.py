@@ -29,7 +29,7 @@ import socket
 import sys
 from pathlib import Path
 
-from deploy.argtypes import make_output_dir, output_dir, port_number
+from deploy.argtypes import bounded_float, make_output_dir, output_dir, port_number
 from deploy.overrides import add_set_option
 
 
@@ -47,6 +47,9 @@ def add_parser(p: argparse.ArgumentParser) -> None:
                    help="real robots: no simulated world; start.sh starts the `formation bridge` on the mocap's host "
                         "and a `formation driver` per robot on its host, with the lab's programs named in its lab()")
     add_set_option(p)  # (DIR/scenario.toml is then the scenario with them)
+    p.add_argument("--duration", type=bounded_float(1e-4, 1e6), metavar="S",
+                   help="the simulated world stops after S simulated seconds (its mocap line's --duration; default: "
+                        "it runs until stop.sh); not with --no-mocap, where the lab's tracker decides")
     p.add_argument("--python", type=python_command, default=None, metavar="COMMAND",
                    help="how to call formation on the hosts (default: the absolute path of this formation, "
                         "so install the project at the same path on every host)")
@@ -428,6 +431,11 @@ def main(args: argparse.Namespace) -> int:
     if missing or extra:
         raise ScenarioError(f"{sc.source}: $.deploy.hosts: hosts {hosts}; --host gave {sorted(addresses)}"
                             + (f" (missing {missing})" if missing else "") + (f" (unknown {extra})" if extra else ""))
+    if args.duration is not None:
+        if args.no_mocap:
+            raise ScenarioError("--duration: with --no-mocap there is no simulated world to stop; the lab's tracker "
+                                "and its bridge decide how long the run is")
+        sc.check_duration(args.duration)  # (its leader's reference over it, as formation run checks it)
     out = Path(args.out).resolve()
     make_output_dir(out)  # (a path that cannot be a directory: one line, before anything is written)
     if any(out.iterdir()) and not args.force:
@@ -579,6 +587,8 @@ def main(args: argparse.Namespace) -> int:
             zenoh_args = f"--router {client[host]} --credentials {f(str(sec.credentials[name]))}"
             if name == "mocap":  # (it waits for every robot, on whichever host: they are started by hand)
                 cmd = f"mocap {f(str(scenario_path))} --start-timeout forever"
+                if args.duration is not None:
+                    cmd += f" --duration {args.duration:g}"
             elif name == "leader":
                 cmd = f"leader {f(str(scenario_path))}"
             else:

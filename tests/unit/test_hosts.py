@@ -70,6 +70,19 @@ def test_a_router_per_host_and_nothing_else_at_the_top(tmp_path, h1):
     assert f"--listen {listen}" in (out / "h1" / "start.sh").read_text()
 
 
+def test_a_duration_goes_on_the_mocap_line_and_is_refused_with_no_mocap(tmp_path):
+    """(A user's trial) a run of S simulated seconds across machines meant editing start.sh."""
+    r = _cli(["hosts", LAB, "--host", "h0=192.168.1.10", "--host", "h1=192.168.1.11", "--duration", "30", "--out",
+              tmp_path / "lab"])
+    assert r.returncode == 0, r.stderr
+    mocap = [ln for ln in (tmp_path / "lab" / "h0" / "start.sh").read_text().splitlines() if " mocap " in ln]
+    assert len(mocap) == 1 and "--start-timeout forever --duration 30 " in mocap[0], mocap
+    bad = _cli(["hosts", LAB, "--host", "h0=192.168.1.10", "--host", "h1=192.168.1.11", "--duration", "30",
+                "--no-mocap", "--out", tmp_path / "lab2"])
+    assert bad.returncode == 2 and bad.stderr.startswith("formation hosts: error: --duration: with --no-mocap "), bad.stderr
+    assert not (tmp_path / "lab2").exists()
+
+
 def test_a_host_name_this_machine_cannot_resolve_is_written_with_a_warning(tmp_path):
     """(A user's trial) an unresolvable name was taken without a word, while localhost was
     resolved and refused: it is written as given (the lab's network may know it), with a warning.
