@@ -125,6 +125,7 @@ class PoseBook:
         self.decoder = msgspec.json.Decoder(PoseLine)
         self.lines = 0
         self.rejected: Counter[str] = Counter()
+        self.reasons: set[str] = set()  # the invalid poses' reasons logged (see _reject)
         # poses taken but implausible (a tracker may be right): counted by kind, said once per body and kind
         self.max_speed = max_speed
         self.implausible: Counter[str] = Counter()
@@ -147,7 +148,7 @@ class PoseBook:
         try:
             pose = self.decoder.decode(line)
         except msgspec.ValidationError as exc:  # JSON, but not a pose in range
-            self._reject("invalid pose", f"{exc}: {line[:200]!r}")
+            self._reject("invalid pose", f"{exc}: {line[:200]!r}", reason=str(exc))
             return
         except msgspec.DecodeError as exc:
             self._reject("not JSON", f"{exc}: {line[:200]!r}")
@@ -159,7 +160,7 @@ class PoseBook:
         try:
             x, y, theta = self._floor_pose(pose)
         except ValueError as exc:
-            self._reject("invalid pose", f"{exc}: {line[:200]!r}")
+            self._reject("invalid pose", f"{exc}: {line[:200]!r}", reason=str(exc))
             return
         if pose.theta is not None and abs(pose.theta) > 2 * math.pi:
             self._implausible(pose.id, THETA, f"theta {pose.theta:g}, beyond 2 pi: is the tracker sending degrees? "
@@ -214,9 +215,19 @@ class PoseBook:
         self.lines += 1
         self._reject("too long", f"a line of more than {MAX_LINE_BYTES} bytes, starting {start!r}")
 
-    def _reject(self, kind: str, detail: str) -> None:
-        if not self.rejected[kind]:
-            log.warning("bridge: dropped an input line (%s): %s; later ones are only counted", kind, detail)
+    REASONS_SAID = 10  # invalid poses: the first line of each of this many reasons is logged
+
+    def _reject(self, kind: str, detail: str, reason: str | None = None) -> None:
+        """Count a dropped line; log the first of its kind, and of an invalid pose the first of each
+        ``reason`` (the decoder's message, which names the field and not the value: a missing theta
+        said, an x out of range after it went unsaid), up to REASONS_SAID of them."""
+        said = not self.rejected[kind]
+        if reason is not None and reason not in self.reasons and len(self.reasons) < self.REASONS_SAID:
+            self.reasons.add(reason)
+            said = True
+        if said:
+            log.warning("bridge: dropped an input line (%s): %s; later ones %s are only counted", kind, detail,
+                        "of this kind" if reason is None else "for this reason")
         self.rejected[kind] += 1
 
     def bodies(self, now: float, max_age: float, stamp: float | None = None) -> list[wire.Body]:

@@ -69,6 +69,22 @@ def test_a_bad_input_line_is_counted_logged_once_and_dropped(avoidance, caplog, 
     assert _bodies(book, 10.0)[1].x == 0.5  # nothing else lost
 
 
+def test_each_reason_of_an_invalid_pose_is_logged_once(avoidance, caplog):
+    """(A user's trial) of 7 invalid poses of 6 kinds of mistake only the first (a missing theta)
+    was logged: an x out of range, an id of 1.0 or "1" went unsaid. Each reason is said once (up
+    to REASONS_SAID), a repeat only counted."""
+    book = PoseBook(avoidance)
+    bad = [b'{"id": 1, "x": 0.5, "y": 0.0}', b'{"id": 1, "x": 1e9, "y": 0, "theta": 0}', b'{"id": 1.0, "x": 0, "y": 0, '
+           b'"theta": 0}', b'{"id": "1", "x": 0, "y": 0, "theta": 0}', b'{"id": 1, "x": 2e9, "y": 0, "theta": 0}']
+    with caplog.at_level(logging.WARNING, logger="formation.bridge"):
+        for line in bad:
+            book.feed(line, 10.0)
+    said = [r.getMessage() for r in caplog.records]
+    assert len(said) == 4 and book.rejected == {"invalid pose": 5}, said  # (the two x out of range: one reason)
+    assert "a pose needs theta, or the quaternion qx, qy, qz, qw" in said[0] and "`$.x`" in said[1], said
+    assert all(s.endswith("later ones for this reason are only counted") for s in said), said
+
+
 class _Out:
     def __init__(self):
         self.lines = []
