@@ -510,6 +510,9 @@ class Panel:
     followers: int = 0
     leader_reached: int = 0
     cut_off: tuple[int, ...] = ()
+    # of the others (no link known): those whose token is gone, and those up but not heard yet
+    path_offline: tuple[int, ...] = ()
+    path_unknown: tuple[int, ...] = ()
     presence_known: bool = True  # any liveliness seen yet (False: no router reached so far)
 
 
@@ -1039,6 +1042,8 @@ class SceneModel:
             paused=bool(f.paused) if f is not None else False, frames_seen=self._frames_seen,
             frames_missing_s=self.frames_missing_for(now_wall), presence_lost=self.presence_lost,
             followers=len(paths), leader_reached=sum(1 for reached in paths.values() if reached), cut_off=cut_off,
+            path_offline=tuple(i for i, reached in paths.items() if reached is None and str(i) not in self.alive),
+            path_unknown=tuple(i for i, reached in paths.items() if reached is None and str(i) in self.alive),
             presence_known=self.presence_known,
         )
         trail_arrays: dict[int, Array] | None = None

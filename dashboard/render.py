@@ -510,6 +510,11 @@ def leader_path_label(p: Panel) -> str:
     text = f"{p.leader_reached} of {p.followers} followers reached"
     if p.cut_off:
         text += f"; cut off: {', '.join(map(str, p.cut_off))} (dead-reckoning)"
+    # (the rest named too: a killed follower was counted as not reached and named nowhere)
+    if p.path_offline:
+        text += f"; offline: {', '.join(map(str, p.path_offline))}"
+    if p.path_unknown:
+        text += f"; no links heard yet: {', '.join(map(str, p.path_unknown))}"
     return text
 
 

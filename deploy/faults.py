@@ -562,8 +562,8 @@ class FaultInjector:
             if (duration := timed_duration(a.kind, a.duration)) > 0:
                 detail["duration"] = duration  # (a report of a recording cut short mid-fault reads it)
             if cutting_kind(a.kind, a.loss) in Scenario.CUT_OFF_KINDS and (cut := self._cut_off()):
-                detail["cut_off"] = cut  # (`formation fault` says so; the plan's were warned of before the run)
-                log.warning("fault %d (%s) leaves %s", a.index, a.kind, cut_off_phrase(cut))
+                detail["cut_off"] = cut  # (`formation fault` says so, and the start line below; the plan's were
+                # warned of before the run too)
             self._event(a, "start", t, detail or None)
             try:
                 self._start(a)
@@ -614,8 +614,11 @@ class FaultInjector:
         # drop_link 1-2 for 5 s at t = 13.42 s" read as a new fault of 5 s starting then)
         what = describe(a.kind, a.robot, a.peer, a.duration, a.loss, a.host)
         below = getattr(self.launcher, "line_break", lambda: "")()  # (below a terminal's status line)
-        print(below + (f"fault {a.index} started at t = {t:.2f} s: {what}" if phase == "start" else
-                       f"fault {a.index} ended at t = {t:.2f} s (it was {what})"), file=sys.stderr, flush=True)
+        cut = (detail or {}).get("cut_off") if phase == "start" else None
+        print(below + (f"fault {a.index} started at t = {t:.2f} s: {what}" + (f"; it leaves {cut_off_phrase(cut)}"
+                                                                             if cut else "")
+                       if phase == "start" else f"fault {a.index} ended at t = {t:.2f} s (it was {what})"),
+              file=sys.stderr, flush=True)
 
     def _publish(self, msg: wire.FaultEvent) -> None:
         """Number and put an event (from the launcher's loop and from zenoh's callback threads)."""
@@ -1104,14 +1107,16 @@ def stale_ticks(seq: np.ndarray, body_start: np.ndarray, body_count: np.ndarray,
 
 
 def format_report(rows: list[dict]) -> str:
-    """The fault report as a markdown table. A fault still going at the end of the run has end
+    """The fault report as a markdown table, in the order the faults started (a fault asked for
+    with `formation fault` is numbered when asked, and one asked for a later time came before the
+    plan's earlier ones; a user's trial). A fault still going at the end of the run has end
     "running"; a time not measured (no detection, no recovery) is "-". Times have the same
     decimals down a column: 2 (10 ms, a tick of the paper's rate), 3 for the detection (a link's
     drop shows within a tick or two); one table mixed 16.8, 5.27 and 2.119."""
     lines = ["| # | fault | target | start (s) | end (s) | detected after (s) | recovered after (s) | max E before | "
              "max E during | min distance (m) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
+    for r in sorted(rows, key=lambda r: (r["start_s"], r["fault"])):
         recovered = _cell(r["recover_s"], fmt=".2f")
         if r.get("never_back"):
             after = _number(r.get("run_after_end_s"))

@@ -697,7 +697,7 @@ class Launcher:
             self._fault_report()
         elif injected:
             print(f"formation run: {injected} fault(s) injected by `formation fault`; for a fault report, run with "
-                  "--faults (or --record FILE, then `formation report FILE`)", flush=True)
+                  "--faults or --record FILE (at the run's end, as a plan's faults are reported)", flush=True)
             if note := going_on_note(self.injector.actions):
                 print(note, flush=True)
         if self.injector is not None and (note := not_started_note(self.injector.actions, self.status.t)):

@@ -109,8 +109,10 @@ def fault_spans(run: RunData) -> list[tuple[float, float, str]]:
     for row in run.metrics.get("faults") or ():
         end = row["end_s"] if row.get("end_s") is not None else end_of_run
         robot, peer = (-1 if row.get(key) is None else row[key] for key in ("robot", "peer"))  # (null: none)
-        host = row.get("host")
-        label = f"#{row['fault']} {describe(row['kind'], robot, peer, host=host if isinstance(host, str) else '')}"
+        host, loss = row.get("host"), row.get("loss")
+        # (the row's loss: a lossy fault's band read "(0 % lost)" without it)
+        label = f"#{row['fault']} " + describe(row["kind"], robot, peer, loss=float(loss) if isinstance(loss, (int, float)) else 0.0,
+                                               host=host if isinstance(host, str) else "")
         spans.append((float(row["start_s"]), float(end), label))
     return spans
 

@@ -85,7 +85,7 @@ def add_parser(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from agents import wire
-    from agents.transport import Credentials, StopFlag, endpoints_from, open_client_until
+    from agents.transport import Credentials, RouterUnreachable, StopFlag, endpoints_from, open_client_until
 
     from agents.core.errors import FormationError
 
@@ -139,7 +139,10 @@ def main(args: argparse.Namespace) -> int:
                             request=secrets.randbits(63) or 1, host=args.host)
     creds = Credentials.load(args.credentials)
     # one-shot: no router is one error line (RouterUnreachable), its retry only with --log-level INFO
-    session = open_client_until(endpoints_from(args), creds, StopFlag(), patience_s=5.0, retry_level=logging.INFO)
+    try:
+        session = open_client_until(endpoints_from(args), creds, StopFlag(), patience_s=5.0, retry_level=logging.INFO)
+    except RouterUnreachable as exc:  # (a user's trial: a fault sent just after the run ended got this alone)
+        raise RouterUnreachable(f"{exc} (is the run still going? `formation run`'s router ends with it)") from None
     if session is None:
         return 130
     what = describe(args.kind, robot, peer, args.duration, args.loss or 0.0, args.host)

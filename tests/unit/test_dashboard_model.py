@@ -1274,13 +1274,20 @@ def test_a_follower_cut_off_from_the_leader_is_shown_so():
     model.on_telemetry(telemetry(3, links=[(2, "stale")]), 0.2)
     model.on_telemetry(telemetry(1, links=[(0, "fresh"), (2, "stale")]), 0.2)
     scene = model.scene(0.3)
-    assert leader_path_label(scene.panel) == "1 of 3 followers reached; cut off: 3 (dead-reckoning)"
+    assert leader_path_label(scene.panel) == "1 of 3 followers reached; cut off: 3 (dead-reckoning); offline: 2"
     assert {b.id: b.cut_off for b in scene.bodies} == {0: False, 1: False, 2: False, 3: True}
     table = followers_markdown(scene).splitlines()
     assert table[0].startswith("| id | up | leader |")
     assert [line.split(" | ")[2] for line in table[2:] if line.startswith("|")] == ["reached", "-", "**cut off**"]
     assert table[-1].startswith("*slot m*: distance to its formation slot")  # (the short headers said in full)
     assert leader_path_label(SceneModel().scene(0.0).panel) == "-"
+    # a follower up but whose telemetry has not come yet is named as such
+    early = SceneModel()
+    early.set_alive({"0", "1", "2", "3"})
+    early.on_frame(frame(0, 0.0, {0: (0, 0, 0), 1: (1, 0, 0), 2: (2, 0, 0), 3: (3, 0, 0)}), 0.0)
+    early.on_telemetry(telemetry(1, links=[(0, "fresh"), (2, "fresh")]), 0.0)
+    early.on_telemetry(telemetry(2, links=[(1, "fresh")]), 0.0)
+    assert leader_path_label(early.scene(0.1).panel) == "2 of 3 followers reached; no links heard yet: 3"
 
 
 def test_a_follower_restarted_after_a_panel_drop_or_loss_is_sent_the_link_again():

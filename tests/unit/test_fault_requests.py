@@ -500,6 +500,7 @@ def test_formation_fault_without_a_router_is_one_error_line():
     assert r.returncode == 2
     (line,) = r.stderr.splitlines()
     assert line.startswith(f"formation fault: error: no router at {endpoint} after ") and " in 5 s: " in line, line
+    assert line.endswith(" (is the run still going? `formation run`'s router ends with it)"), line
 
 
 def test_a_node_still_warns_that_it_retries_an_absent_router(caplog):

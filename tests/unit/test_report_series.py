@@ -165,6 +165,11 @@ def test_a_recorded_runs_faults_are_shaded_in_the_E_and_distance_figures(tmp_pat
         {"fault": 1, "kind": "garbage", "robot": None, "peer": None, "start_s": 1.5, "end_s": None},
     ]
     assert figures.fault_spans(run) == [(0.5, 1.0, "#0 drop_link 1-2"), (1.5, float(run.t[-1]), "#1 garbage")]
+    # a lossy fault's band names its loss, as the table does (it read "(0 % lost)": a user's trial)
+    lossy = {"fault": 2, "kind": "lossy_link", "robot": 1, "peer": 2, "start_s": 0.2, "end_s": 0.4, "loss": 0.3}
+    run.metrics["faults"].append(lossy)
+    assert figures.fault_spans(run)[-1] == (0.2, 0.4, "#2 lossy_link 1-2 (30 % lost)")
+    run.metrics["faults"].pop()
     fig, ax = plt.subplots()
     figures._shade_faults(ax, run)
     assert len(ax.patches) == 2 and [t.get_text() for t in ax.texts] == ["#0 drop_link 1-2", "#1 garbage"]
@@ -281,4 +286,5 @@ def test_the_fault_tables_times_have_the_same_decimals_down_a_column():
             {"fault": 1, "kind": "restart", "robot": 3, "peer": None, "start_s": 5.27, "end_s": None, "detect_s": 0.4,
              "recover_s": None, "max_E_before": None, "max_E": 0.5, "min_distance_m": 0.8}]
     cells = [line.split(" | ")[3:7] for line in format_report(rows).splitlines()[2:]]
-    assert cells == [["16.80", "21.80", "0.015", "2.12"], ["5.27", "running", "0.400", "-"]]
+    # (in the order they started: fault 1 first)
+    assert cells == [["5.27", "running", "0.400", "-"], ["16.80", "21.80", "0.015", "2.12"]]
