@@ -588,7 +588,7 @@ def main(args: argparse.Namespace) -> int:
             if name == "mocap":  # (it waits for every robot, on whichever host: they are started by hand)
                 cmd = f"mocap {f(str(scenario_path))} --start-timeout forever"
                 if args.duration is not None:
-                    cmd += f" --duration {args.duration:g}"
+                    cmd += f" --duration {args.duration:.12g}"
             elif name == "leader":
                 cmd = f"leader {f(str(scenario_path))}"
             else:
