@@ -401,6 +401,9 @@ def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_
     reader.start()
     presence = Presence(wire.alive_prefix(fleet))
     sub = presence.attach(session)
+    # the mocap's token, as the simulated world holds it: `formation run --no-mocap` tells a bridge
+    # that ended from a tracker gone quiet by it
+    token = session.liveliness().declare_token(wire.alive_key(fleet, "mocap"))
     pub = session.declare_publisher(wire.frame_key(fleet), express=True,
                                     congestion_control=zenoh.CongestionControl.DROP,
                                     priority=zenoh.Priority.REAL_TIME)
@@ -447,6 +450,7 @@ def run(session: zenoh.Session, stop: StopFlag, scenario, rate_hz: float, stale_
         reader.join(2 * READ_POLL_S + 1.0)
         pub.undeclare()
         sub.undeclare()
+        token.undeclare()
     print(book.end_line(frames, input_ended), file=sys.stderr, flush=True)
     if input_ended and frames == 0:
         waiting = [r for r in robots if r not in presence]

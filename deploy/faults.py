@@ -449,7 +449,8 @@ class FaultInjector:
                 self._end_action(a)
         for a in self.actions:
             if a.kind == "restart_router" and a.started and not a.ended and "up_wall" in self.launcher.router_times:
-                # the robots, and the simulated world's token (a bridge of --no-mocap holds none)
+                # the robots, and the simulated world's token (under --no-mocap not the bridge's: `formation
+                # bridge` holds the mocap's token, a lab's own bridge need not)
                 # (not a robot that a fault keeps down: a follower killed, a robot cut off in a partition)
                 cut = self.partitioned()
                 expected = {str(r) for r in range(self.launcher.sc.n_followers + 1)

@@ -194,8 +194,9 @@ class Status:
         alive = self.alive
         robots = sum(1 for name in alive if name.isdigit())
         alive_text = f"robots alive {robots}/{n_robots}"
-        if self.drivers:
-            alive_text += f"  drivers {sum(1 for name in alive if name.startswith('driver-'))}/{self.drivers}"
+        if self.drivers:  # (--no-mocap: the bridge holds the mocap's token, as the simulated world does)
+            alive_text += (f"  drivers {sum(1 for name in alive if name.startswith('driver-'))}/{self.drivers}"
+                           f"  {'bridge up' if 'mocap' in alive else 'no bridge'}")
         if note:
             alive_text += f"  {note}"
         with self.lock:
@@ -932,9 +933,11 @@ class Launcher:
             quiet, t = time.monotonic() - self.status.frame_at, self.status.t
         if quiet > self.FRAMES_STOPPED_SAY_S and t < self.args.duration:
             self._frames_stopped_said = True
+            why = ("the bridge is up: has the tracker's program gone quiet?" if "mocap" in self.status.alive else
+                   "the bridge's token is gone: it ended, or lost its router")
             print(self.line_break() + f"note: no frame for {quiet:.0f} s at t = {t:.2f} s of --duration {self.args.duration:g}: the run "
-                  "ends when a frame's stamp reaches it, so it waits for the bridge's frames (has the tracker's "
-                  "program or the bridge ended?); Ctrl-C ends it", flush=True)
+                  f"ends when a frame's stamp reaches it, so it waits for the bridge's frames ({why}); Ctrl-C ends it",
+                  flush=True)
 
     def _status_line(self, n_robots: int) -> str:
         # (robots alive 0/4 and no word why: a status line fell in a router restart)

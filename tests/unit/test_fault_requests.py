@@ -291,9 +291,9 @@ def test_a_mocap_dropout_is_refused_when_the_launcher_started_no_world(chain):
 
 @pytest.mark.parametrize("world", [True, False])
 def test_a_router_restart_ends_when_the_robots_and_the_world_are_back(chain, world):
-    """The fault ends once every token is back: the robots' and the simulated world's. A bridge
-    (`run --no-mocap`) holds no token, so there the robots' suffice (it waited 10 s for a token
-    that never comes, and the report lost the fault's times)."""
+    """The fault ends once every token is back: the robots' and the simulated world's. Under
+    `run --no-mocap` the robots' suffice: a lab's own bridge need hold no token (it waited 10 s for a
+    token that never comes, and the report lost the fault's times)."""
     import time
 
     import msgspec

@@ -109,8 +109,15 @@ def test_no_mocap_with_a_duration_says_once_that_it_waits_for_frames_that_stoppe
     launcher._check_frames_stopped()  # (once)
     out = capsys.readouterr().out.splitlines()
     assert out == ["note: no frame for 11 s at t = 24.77 s of --duration 25: the run ends when a frame's stamp reaches "
-                   "it, so it waits for the bridge's frames (has the tracker's program or the bridge ended?); Ctrl-C "
-                   "ends it"], out
+                   "it, so it waits for the bridge's frames (the bridge's token is gone: it ended, or lost its router); "
+                   "Ctrl-C ends it"], out
+    # the bridge up (its token, the mocap's): the tracker's program went quiet
+    quiet = _launcher(tmp_path / "q", ROOT / "deploy/scenarios/paper-formation.toml", "--no-mocap", "--no-auth",
+                      "--duration", "25")
+    quiet.status.presence = type("P", (), {"snapshot": lambda self: {"0", "1", "2", "3", "mocap"}})()
+    quiet.status.t, quiet.status.frames, quiet.status.frame_at = 3.0, 300, time.monotonic() - 12.0
+    quiet._check_frames_stopped()
+    assert "(the bridge is up: has the tracker's program gone quiet?)" in capsys.readouterr().out
     # without --duration the run goes on until Ctrl-C anyway: nothing to say
     plain = _launcher(tmp_path / "b", ROOT / "deploy/scenarios/paper-formation.toml", "--no-mocap", "--no-auth")
     plain.status.t, plain.status.frames, plain.status.frame_at = 24.77, 2477, time.monotonic() - 60.0
@@ -134,19 +141,22 @@ def test_the_status_line_says_when_frames_stop_and_counts_the_drivers(tmp_path, 
             return set(self.names)
 
     st.presence = _Presence({"0", "1", "2", "3", "mocap", "driver-0", "driver-1", "driver-3"})
-    assert st.line(4) == "waiting for the first frame: robots alive 4/4  drivers 3/4"
+    assert st.line(4) == "waiting for the first frame: robots alive 4/4  drivers 3/4  bridge up"
 
     def frame(seq, t):
         return wire.MocapFrame(version=wire.PROTOCOL_VERSION, seq=seq, stamp=t, wall=0.0, bodies=[
             wire.Body(id=i, kind=wire.ROBOT, x=float(i), y=0.0, theta=0.0, valid=True) for i in range(4)])
 
     st.on_frame(frame(0, 6.73))
-    assert st.line(4).startswith("t =    6.73 s") and st.line(4).endswith("robots alive 4/4  drivers 3/4")
+    assert st.line(4).startswith("t =    6.73 s") and st.line(4).endswith("robots alive 4/4  drivers 3/4  bridge up")
     st.frame_at = time.monotonic() - 3.2  # then nothing for 3 s: a bridge, world or router down
-    assert st.line(4) == "no frames for 3 s since t = 6.73 s  robots alive 4/4  drivers 3/4"
+    assert st.line(4) == "no frames for 3 s since t = 6.73 s  robots alive 4/4  drivers 3/4  bridge up"
     # (a chaos run's line in a router restart read `robots alive 0/4` and no word why)
     assert st.line(4, "router restarting (a fault)") == (
-        "no frames for 3 s since t = 6.73 s  robots alive 4/4  drivers 3/4  router restarting (a fault)")
+        "no frames for 3 s since t = 6.73 s  robots alive 4/4  drivers 3/4  bridge up  router restarting (a fault)")
+    st.presence = _Presence({"0", "1", "2", "3", "driver-0", "driver-1", "driver-3"})  # the bridge's token went
+    assert st.line(4) == "no frames for 3 s since t = 6.73 s  robots alive 4/4  drivers 3/4  no bridge"
+    st.presence = _Presence({"0", "1", "2", "3", "mocap", "driver-0", "driver-1", "driver-3"})
     st.frame_dt = 2.0  # a world at 0.5 Hz: 3.2 s between frames is its way (3 periods: 6 s)
     assert st.line(4).startswith("t =    6.73 s")
     st.speed = 4.0  # the same at --speed 4: a frame every 0.5 s of wall time
