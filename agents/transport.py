@@ -224,7 +224,7 @@ def refusal(endpoints: list[str], creds: "Credentials | None", **kw) -> str | No
     return f"the router at {listener} refused the session: {_refusal_reason(listener, creds)}"
 
 
-def _unresolved(endpoints: list[str], timeout_s: float = 2.0) -> list[str]:
+def unresolved_hosts(endpoints: list[str], timeout_s: float = 2.0) -> list[str]:
     """The host names of ``endpoints`` that do not resolve here (looked up for at most ``timeout_s``
     in all, in a thread: a resolver may take its time; what it has not answered by then is left out)."""
     import ipaddress
@@ -290,7 +290,7 @@ def open_client_until(endpoints: list[str], creds: Credentials | None, stop: "St
                 raise SessionRefused(f"the router at {listener} refused the session: "
                                      + _refusal_reason(listener, creds)) from None
             if time.monotonic() > deadline:
-                unresolved = _unresolved(endpoints)  # (zenoh says "Timeout!" for a name that does not resolve)
+                unresolved = unresolved_hosts(endpoints)  # (zenoh says "Timeout!" for a name that does not resolve)
                 raise RouterUnreachable(f"no router at {where} after {attempt} attempts in {patience_s:g} s: "
                                         f"{reason}" + (f" ({', '.join(unresolved)}: no such host name here, it does "
                                                        "not resolve)" if unresolved else "")) from None

@@ -25,7 +25,6 @@ import os
 import re
 import shlex
 import shutil
-import socket
 import sys
 from pathlib import Path
 
@@ -114,18 +113,10 @@ def unresolved_names(addresses: dict[str, str]) -> list[str]:
     """The hosts whose address is a name this machine cannot resolve (a typo, or a name only the
     lab's network knows): written as given, with a warning, since the other hosts dial it by that
     name (an unresolvable name was taken without a word)."""
-    out = []
-    for name, address in addresses.items():
-        try:
-            ipaddress.ip_address(address.strip("[]"))
-            continue
-        except ValueError:
-            pass
-        try:
-            socket.getaddrinfo(address, None)
-        except (socket.gaierror, UnicodeError, OSError):
-            out.append(name)
-    return out
+    from agents.transport import unresolved_hosts  # (the resolver bounded in time, as a client's error uses it)
+
+    unresolved = set(unresolved_hosts([f"tcp/{address}:7447" for address in addresses.values()]))
+    return [name for name, address in addresses.items() if address.strip("[]") in unresolved]
 
 
 def _fleet_address_problem(addresses: dict[str, str]) -> str | None:

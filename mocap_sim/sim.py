@@ -139,7 +139,8 @@ def summarise(
         "min_distance_m": metrics.finite_min(min_dist),
         "collision_radius_m": r,
         "collisions": int(np.sum(min_dist < r)),
-        # (the simulator's, below; a recording's NaN before a robot's first pose or estimate is none)
+        # (SimResult.metrics sets the simulator's; a recording's NaN before a robot's first pose or
+        # estimate is no divergence)
         "diverged_at_s": None,
         "final_E": float(E[-1]),
         "E_at": metrics.value_at(t, E),
